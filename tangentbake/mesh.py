@@ -1,0 +1,88 @@
+"""The data model that flows through the pipeline.
+
+A :class:`Primitive` is one indexed triangle mesh with per-vertex attributes, always float64 /
+int64 inside. UVs follow the glTF convention everywhere in the package: (0, 0) is the image's
+upper-left corner and v grows downwards. Loaders of formats with v up (OBJ, PLY, ...) flip v on
+the way in; the writer stores UVs unchanged.
+
+``source_vertex`` maps each vertex to the vertex of the *original* primitive it was made from
+(vertices are split by crease normals, UV unwrapping and mirrored-UV handedness). The glTF writer
+uses it to carry every other attribute (colours, joints, morph targets, ...) to the new layout.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Primitive:
+    """One triangle primitive.
+
+    positions : (n, 3) float64
+    faces : (m, 3) int64, counter-clockwise about the front face
+    normals : (n, 3) float64 or None, unit length
+    uvs : (n, 2) float64 or None, glTF convention (v down)
+    tangents : (n, 4) float64 or None, xyz unit, w = ±1 (glTF convention)
+    source_vertex : (n,) int64, index into the primitive as loaded
+    name : label used in messages and reports, e.g. ``"mesh 0 'Body' primitive 1"``
+    key : (mesh index, primitive index) in the source glTF, or None for other formats
+    texcoord : which TEXCOORD_n set ``uvs`` came from (glTF), or None
+    indexed : False for a glTF primitive without indices (vertices are never shared)
+    """
+
+    positions: np.ndarray
+    faces: np.ndarray
+    normals: np.ndarray | None = None
+    uvs: np.ndarray | None = None
+    tangents: np.ndarray | None = None
+    source_vertex: np.ndarray | None = None
+    name: str = "mesh"
+    key: tuple[int, int] | None = None
+    texcoord: int | None = None
+    indexed: bool = True
+    stats: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.source_vertex is None:
+            object.__setattr__(self, "source_vertex", np.arange(len(self.positions), dtype=np.int64))
+
+    @property
+    def vertex_count(self) -> int:
+        return int(len(self.positions))
+
+    @property
+    def face_count(self) -> int:
+        return int(len(self.faces))
+
+    def with_(self, **changes) -> "Primitive":
+        """A copy with some fields replaced (the model is immutable)."""
+        return replace(self, **changes)
+
+    def remap(self, vertex_map: np.ndarray, faces: np.ndarray, **changes) -> "Primitive":
+        """A copy whose vertices are ``vertex_map`` (indices into this primitive's vertices).
+
+        Attributes not given in ``changes`` are gathered through ``vertex_map``.
+        """
+        vertex_map = np.asarray(vertex_map, dtype=np.int64)
+        gathered = {}
+        for name in ("positions", "normals", "uvs", "tangents"):
+            if name in changes:
+                continue
+            value = getattr(self, name)
+            gathered[name] = None if value is None else value[vertex_map]
+        gathered["source_vertex"] = self.source_vertex[vertex_map]
+        gathered.update(changes)
+        return replace(self, faces=faces, **gathered)
+
+
+@dataclass
+class Asset:
+    """What ingest returns: the primitives of one file, and the source glTF document if any."""
+
+    path: str
+    primitives: list[Primitive]
+    gltf: object | None = None  # tangentbake.gltf.document.GltfDocument for glTF/GLB input
+    format: str = ""

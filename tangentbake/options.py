@@ -1,0 +1,76 @@
+"""Options of every stage, as frozen dataclasses with documented defaults.
+
+The CLI reads its ``default=`` values from these classes, so the library and the command line
+cannot drift apart.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+from .errors import OptionsError
+
+METHODS = ("exact", "seed", "mikktspace")
+WEIGHTS = ("angle", "area", "uniform")
+UNWRAP_MODES = ("auto", "always", "never")
+
+
+@dataclass(frozen=True)
+class TangentOptions:
+    """How tangent frames are computed.
+
+    method: ``exact`` (edge/UV-determinant, the default), ``seed`` (the original tutorial's
+        variant that normalizes edges before the determinant; kept for comparison) or
+        ``mikktspace`` (reproduces MikkTSpace).
+    weight: per-vertex accumulation weight of each incident triangle: ``angle`` (corner angle),
+        ``area`` or ``uniform``. Ignored by ``mikktspace``, which always uses projected angles.
+    """
+
+    method: str = "exact"
+    weight: str = "angle"
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise OptionsError(f"unknown tangent method {self.method!r}; choose one of {', '.join(METHODS)}")
+        if self.weight not in WEIGHTS:
+            raise OptionsError(f"unknown weight {self.weight!r}; choose one of {', '.join(WEIGHTS)}")
+
+
+@dataclass(frozen=True)
+class IngestOptions:
+    """How meshes are read and prepared before tangents.
+
+    crease: when normals are computed, faces meeting at more than this many degrees keep
+        separate normals (hard edges stay hard); 180 smooths everything.
+    unwrap: ``auto`` unwraps primitives without UVs with xatlas, ``always`` re-unwraps every
+        primitive, ``never`` makes a primitive without UVs an input error.
+    """
+
+    crease: float = 60.0
+    unwrap: str = "auto"
+
+    def __post_init__(self):
+        if not (0.0 <= float(self.crease) <= 180.0):
+            raise OptionsError(f"--crease must be between 0 and 180 degrees, got {self.crease}")
+        if self.unwrap not in UNWRAP_MODES:
+            raise OptionsError(f"unknown unwrap mode {self.unwrap!r}; choose one of {', '.join(UNWRAP_MODES)}")
+
+
+@dataclass(frozen=True)
+class BakeOptions:
+    """Everything ``bake`` needs: ingest, tangents and write.
+
+    overwrite: replace TANGENT data already present in a glTF (otherwise it is kept).
+    """
+
+    ingest: IngestOptions = IngestOptions()
+    tangents: TangentOptions = TangentOptions()
+    overwrite: bool = False
+
+
+def default(cls, name: str):
+    """The documented default of field ``name`` of options class ``cls`` (used by the CLI)."""
+    for f in fields(cls):
+        if f.name == name:
+            return f.default
+    raise KeyError(name)
