@@ -10,7 +10,7 @@ from dataclasses import dataclass, fields
 
 from .errors import OptionsError
 
-METHODS = ("exact", "seed", "mikktspace")
+METHODS = ("exact", "seed")
 WEIGHTS = ("angle", "area", "uniform")
 UNWRAP_MODES = ("auto", "always", "never")
 
@@ -19,11 +19,10 @@ UNWRAP_MODES = ("auto", "always", "never")
 class TangentOptions:
     """How tangent frames are computed.
 
-    method: ``exact`` (edge/UV-determinant, the default), ``seed`` (the original tutorial's
-        variant that normalizes edges before the determinant; kept for comparison) or
-        ``mikktspace`` (reproduces MikkTSpace).
+    method: ``exact`` (edge/UV-determinant, the default) or ``seed`` (the original tutorial's
+        variant that normalizes edges before the determinant; kept for comparison).
     weight: per-vertex accumulation weight of each incident triangle: ``angle`` (corner angle),
-        ``area`` or ``uniform``. Ignored by ``mikktspace``, which always uses projected angles.
+        ``area`` or ``uniform``.
     """
 
     method: str = "exact"

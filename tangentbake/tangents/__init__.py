@@ -1,0 +1,33 @@
+"""The tangent stage: per-triangle frames, then per-vertex frames with seam splitting."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..mesh import Primitive
+from ..options import TangentOptions
+from .triangle import TriangleFrames, triangle_frames
+from .vertex import VertexFrames, vertex_frames
+
+__all__ = ["bake_tangents", "triangle_frames", "vertex_frames", "TriangleFrames", "VertexFrames"]
+
+
+def bake_tangents(primitive: Primitive, options: TangentOptions = TangentOptions()) -> Primitive:
+    """A copy of ``primitive`` with glTF tangents, vertices split where mirrored UVs meet.
+
+    The primitive must have unit normals and UVs (ingest.prepare guarantees both). Counts go into
+    the returned primitive's ``stats``: split_vertices, degenerate_triangles, inherited_vertices,
+    fallback_vertices.
+    """
+    if primitive.normals is None or primitive.uvs is None:
+        raise ValueError("bake_tangents: the primitive needs normals and UVs (run ingest.prepare first)")
+    frames = triangle_frames(primitive.positions, primitive.uvs, primitive.normals, primitive.faces, options.method)
+    result = vertex_frames(primitive.positions, primitive.normals, primitive.faces, frames, options.weight)
+    stats = dict(primitive.stats)
+    stats.update(
+        split_vertices=result.split_vertices,
+        degenerate_triangles=int(np.count_nonzero(frames.degenerate)),
+        inherited_vertices=result.inherited_vertices,
+        fallback_vertices=result.fallback_vertices,
+    )
+    return primitive.remap(result.vertex_map, result.faces, tangents=result.tangents, stats=stats)

@@ -1,0 +1,129 @@
+"""glTF/GLB to an :class:`~tangentbake.mesh.Asset`: one Primitive per triangle primitive.
+
+Triangle strips and fans are expanded to lists (the writer then stores mode 4). Point and line
+primitives are not triangle primitives and are left alone. The UV set used for tangents is the
+one the material's normalTexture names (texCoord), else TEXCOORD_0: tangents only mean something
+relative to the UVs the normal map is sampled with.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import InputError
+from ..mesh import Asset, Primitive
+from .document import GltfDocument, read_accessor, read_document
+
+TRIANGLES, TRIANGLE_STRIP, TRIANGLE_FAN = 4, 5, 6
+MAX_VERTICES = 1 << 31
+
+
+def read_gltf(path) -> Asset:
+    """Read every triangle primitive of a .gltf/.glb file (the document is kept for the writer)."""
+    document = read_document(path)
+    primitives = []
+    for mesh_index, mesh in enumerate(document.list("meshes")):
+        for primitive_index, primitive in enumerate(mesh.get("primitives", [])):
+            if primitive.get("mode", TRIANGLES) not in (TRIANGLES, TRIANGLE_STRIP, TRIANGLE_FAN):
+                continue
+            primitives.append(_read_primitive(document, mesh_index, mesh, primitive_index, primitive))
+    if not primitives:
+        raise InputError(document.path, "no triangles (the asset has no triangle primitives)")
+    return Asset(path=str(document.path), primitives=primitives, gltf=document, format="glb" if document.is_glb else "gltf")
+
+
+def normal_texcoord(document: GltfDocument, primitive: dict) -> int:
+    """The TEXCOORD set index a primitive's normal map is sampled with (0 without one)."""
+    material_index = primitive.get("material")
+    materials = document.list("materials")
+    if isinstance(material_index, int) and 0 <= material_index < len(materials):
+        normal_texture = materials[material_index].get("normalTexture")
+        if isinstance(normal_texture, dict):
+            texcoord = normal_texture.get("texCoord", 0)
+            # KHR_texture_transform may override the set the texture is sampled with.
+            transform = normal_texture.get("extensions", {}).get("KHR_texture_transform", {})
+            texcoord = transform.get("texCoord", texcoord)
+            if isinstance(texcoord, int) and texcoord >= 0:
+                return texcoord
+    return 0
+
+
+def primitive_faces(document: GltfDocument, primitive: dict, vertex_count: int, name: str) -> np.ndarray:
+    """(m, 3) int64 triangle list of a triangle, strip or fan primitive, range-checked."""
+    if "indices" in primitive:
+        indices = read_accessor(document, primitive["indices"], normalize=False)
+        if indices.ndim != 1:
+            raise document.fail(f"{name}: indices accessor is not SCALAR")
+        if len(indices) and (indices.min() < 0 or indices.max() >= vertex_count):
+            bad = int(np.count_nonzero((indices < 0) | (indices >= vertex_count)))
+            raise document.fail(f"{name}: {bad} indices out of range (the primitive has {vertex_count} vertices)")
+    else:
+        indices = np.arange(vertex_count, dtype=np.int64)
+    mode = primitive.get("mode", TRIANGLES)
+    if mode == TRIANGLES:
+        usable = len(indices) - len(indices) % 3
+        return indices[:usable].reshape(-1, 3).astype(np.int64)
+    count = max(len(indices) - 2, 0)
+    k = np.arange(count)
+    if mode == TRIANGLE_STRIP:
+        # Odd triangles swap their first two corners so every triangle keeps the strip's winding.
+        even = (k % 2) == 0
+        first = np.where(even, indices[k], indices[k + 1])
+        second = np.where(even, indices[k + 1], indices[k])
+        return np.stack([first, second, indices[k + 2]], axis=1).astype(np.int64)
+    return np.stack([np.full(count, indices[0] if len(indices) else 0), indices[k + 1], indices[k + 2]], axis=1).astype(np.int64)
+
+
+def _read_primitive(document: GltfDocument, mesh_index: int, mesh: dict, primitive_index: int, primitive: dict) -> Primitive:
+    label = f"mesh {mesh_index}"
+    if mesh.get("name"):
+        label += f" '{mesh['name']}'"
+    name = f"{label} primitive {primitive_index}"
+    attributes = primitive.get("attributes", {})
+    if "POSITION" not in attributes:
+        raise document.fail(f"{name} has no POSITION attribute")
+    positions = _attribute(document, attributes["POSITION"], name, "POSITION", 3)
+    n = len(positions)
+    if n > MAX_VERTICES:
+        raise document.fail(f"{name}: absurd vertex count {n}")
+    bad = ~np.isfinite(positions).all(axis=1)
+    if bad.any():
+        raise document.fail(f"{name}: non-finite positions in {int(bad.sum())} vertices")
+    faces = primitive_faces(document, primitive, n, name)
+    if len(faces) == 0:
+        raise document.fail(f"{name}: no triangles")
+
+    normals = None
+    if "NORMAL" in attributes:
+        normals = _attribute(document, attributes["NORMAL"], name, "NORMAL", 3, n)
+    texcoord = normal_texcoord(document, primitive)
+    uvs = None
+    key = f"TEXCOORD_{texcoord}"
+    if key in attributes:
+        uvs = _attribute(document, attributes[key], name, key, 2, n)
+        bad = ~np.isfinite(uvs).all(axis=1)
+        if bad.any():
+            raise document.fail(f"{name}: non-finite {key} in {int(bad.sum())} vertices")
+    tangents = None
+    if "TANGENT" in attributes:
+        tangents = _attribute(document, attributes["TANGENT"], name, "TANGENT", 4, n)
+    return Primitive(
+        positions=positions,
+        faces=faces,
+        normals=normals,
+        uvs=uvs,
+        tangents=tangents,
+        name=name,
+        key=(mesh_index, primitive_index),
+        texcoord=texcoord,
+        indexed="indices" in primitive,
+    )
+
+
+def _attribute(document: GltfDocument, index, name: str, semantic: str, width: int, count: int | None = None) -> np.ndarray:
+    values = read_accessor(document, index)
+    if values.ndim != 2 or values.shape[1] != width:
+        raise document.fail(f"{name}: {semantic} accessor has the wrong type (expected {width} components)")
+    if count is not None and len(values) != count:
+        raise document.fail(f"{name}: {semantic} has {len(values)} values for {count} vertices")
+    return values.astype(np.float64)

@@ -1,0 +1,129 @@
+"""The one place that knows the order of the stages.
+
+    load -> prepare (normals, UVs) -> tangents -> check -> write
+
+The CLI and the batch runner only call :func:`bake_file`. Stages are functions of arrays; only
+ingest and the writer touch the file system, and the writer writes atomically, so an error at any
+stage leaves no output behind.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import ingest
+from .errors import InputError, TangentbakeError
+from .gltf.writer import write_asset
+from .mesh import Primitive
+from .options import BakeOptions
+from .tangents import bake_tangents
+
+UNIT_TOLERANCE = 1e-6
+
+
+class InternalError(TangentbakeError):
+    """A result failed the output checks: a bug, never written to disk."""
+
+    exit_code = 3
+
+
+def check_tangents(primitive: Primitive) -> None:
+    """Refuse to write tangents that break the output contract (DESIGN.md, Output TANGENT)."""
+    t = primitive.tangents
+    problems = []
+    if not np.isfinite(t).all():
+        problems.append("non-finite values")
+    length = np.linalg.norm(t[:, :3], axis=1)
+    if np.any(np.abs(length - 1.0) >= UNIT_TOLERANCE):
+        problems.append(f"{int(np.count_nonzero(np.abs(length - 1.0) >= UNIT_TOLERANCE))} non-unit tangents")
+    if not np.isin(t[:, 3], (-1.0, 1.0)).all():
+        problems.append("w not +-1")
+    w = t[primitive.faces, 3]
+    if np.any(w != w[:, :1]):
+        problems.append("w differs inside a triangle")
+    if problems:
+        raise InternalError(f"tangents: {primitive.name}: {', '.join(problems)} — this is a bug, please report it")
+
+
+def _normals_changed(original: Primitive, prepared: Primitive) -> bool:
+    if original.normals is None:
+        return True
+    before = original.normals[prepared.source_vertex]
+    return bool(np.max(np.abs(before - prepared.normals), initial=0.0) > UNIT_TOLERANCE)
+
+
+def bake_file(input_path, output_path, options: BakeOptions = BakeOptions()) -> dict:
+    """Bake tangents into ``input_path`` and write glTF to ``output_path``; returns the summary."""
+    timings = {"load": 0.0, "prepare": 0.0, "tangents": 0.0, "write": 0.0}
+    started = time.perf_counter()
+    asset = ingest.load(input_path)
+    timings["load"] = time.perf_counter() - started
+
+    processed, changes, reports = [], [], []
+    for primitive in asset.primitives:
+        report = {"name": primitive.name, "vertices_in": primitive.vertex_count, "triangles": primitive.face_count}
+        if primitive.tangents is not None and not options.overwrite:
+            processed.append(primitive)
+            changes.append({})
+            report.update(status="kept", vertices_out=primitive.vertex_count)
+            reports.append(report)
+            continue
+        mark = time.perf_counter()
+        try:
+            prepared = ingest.prepare(primitive, options.ingest)
+        except InputError as error:
+            if error.path is None:
+                raise InputError(asset.path, error.problem) from None
+            raise
+        timings["prepare"] += time.perf_counter() - mark
+        mark = time.perf_counter()
+        baked = bake_tangents(prepared, options.tangents)
+        check_tangents(baked)
+        timings["tangents"] += time.perf_counter() - mark
+        stats = baked.stats
+        processed.append(baked)
+        changes.append({"tangents": True, "normals": _normals_changed(primitive, prepared), "uvs": bool(stats.get("unwrapped"))})
+        report.update(
+            status="baked",
+            vertices_out=baked.vertex_count,
+            split_vertices=stats["split_vertices"],
+            degenerate_triangles=stats["degenerate_triangles"],
+            inherited_vertices=stats["inherited_vertices"],
+            fallback_frames=stats["fallback_vertices"],
+            normals="computed" if stats.get("normals_computed") else "supplied",
+            repaired_normals=int(stats.get("normals_repaired", 0)),
+            unwrapped=bool(stats.get("unwrapped")),
+        )
+        reports.append(report)
+
+    mark = time.perf_counter()
+    written = write_asset(asset, processed, output_path, changes)
+    timings["write"] = time.perf_counter() - mark
+    timings["total"] = time.perf_counter() - started
+
+    baked_reports = [r for r in reports if r["status"] == "baked"]
+    totals = {
+        "primitives": len(reports),
+        "baked_primitives": len(baked_reports),
+        "kept_primitives": len(reports) - len(baked_reports),
+        "vertices_in": sum(r["vertices_in"] for r in reports),
+        "vertices_out": sum(r["vertices_out"] for r in reports),
+        "triangles": sum(r["triangles"] for r in reports),
+    }
+    for key in ("split_vertices", "degenerate_triangles", "inherited_vertices", "fallback_frames", "repaired_normals"):
+        totals[key] = sum(r[key] for r in baked_reports)
+    totals["unwrapped_primitives"] = sum(1 for r in baked_reports if r["unwrapped"])
+    totals["computed_normals_primitives"] = sum(1 for r in baked_reports if r["normals"] == "computed")
+    return {
+        "input": str(input_path),
+        "output": str(output_path),
+        "files": [str(Path(p)) for p in written],
+        "method": options.tangents.method,
+        "weight": options.tangents.weight,
+        "totals": totals,
+        "primitives": reports,
+        "timings": {k: round(v, 6) for k, v in timings.items()},
+    }

@@ -1,0 +1,200 @@
+"""Per-vertex tangent frames from per-triangle frames.
+
+Order of work, all whole-array:
+
+1. Every triangle gets one handedness w. Good triangles have theirs from the UV determinant;
+   degenerate ones take the majority of their good neighbours (so w is constant per triangle and
+   a zero-area triangle never forces a split).
+2. Vertices used by triangles of both handednesses (mirrored-UV seams) are split: the original
+   vertex keeps its index and serves the w = +1 triangles, a copy appended after all original
+   vertices serves the w = -1 ones. Vertices and triangle order are otherwise kept, so an output
+   without seams has exactly the input's vertex layout.
+3. Each corner contributes the triangle's unit tangent direction, projected onto the vertex
+   normal's plane and renormalized, times its weight (corner angle by default). Unit directions,
+   not dP/du itself: a triangle with a nearly collapsed UV has a huge |dP/du| and would dominate
+   the sum (anchors report, D4); with unit directions its say is bounded by its corner angle.
+4. The sum is orthogonalized against N (Gram-Schmidt) and normalized.
+5. A vertex with no usable contribution (only degenerate triangles, or contributions that cancel)
+   inherits from neighbouring vertices across mesh edges, breadth-first, projected onto its own
+   normal plane; a vertex that no good frame reaches gets a deterministic fallback frame
+   orthogonal to N: N x (the world axis least aligned with N).
+
+The scatter-add of corners into vertices is one np.bincount per component (measured about as
+fast as np.add.at on numpy 2 with less memory than one big bincount); it lives in _scatter_add.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .triangle import TriangleFrames, corner_angles, triangle_areas
+
+CANCEL_EPSILON = 1e-6  # |sum| below this fraction of the summed weights counts as cancelled
+MAX_INHERIT_STEPS = 64
+
+
+@dataclass(frozen=True)
+class VertexFrames:
+    """Per-vertex result, in the output (possibly split) vertex layout.
+
+    tangents : (k, 4) float64, xyz unit and orthogonal to the normal, w = +1 or -1
+    faces : (m, 3) int64, the input faces re-indexed to output vertices, same order
+    vertex_map : (k,) int64, input vertex of each output vertex (identity on the first n)
+    split_vertices : vertices that got a copy for the opposite handedness
+    inherited_vertices : vertices whose frame came from neighbours (no usable triangle of their own)
+    fallback_vertices : referenced vertices that got the deterministic fallback frame
+    """
+
+    tangents: np.ndarray
+    faces: np.ndarray
+    vertex_map: np.ndarray
+    split_vertices: int
+    inherited_vertices: int
+    fallback_vertices: int
+
+
+def _scatter_add(index: np.ndarray, values: np.ndarray, length: int) -> np.ndarray:
+    """Sum rows of values (c, k) into (length, k) bins by index (c,)."""
+    values = values.reshape(len(index), -1)
+    out = np.zeros((length, values.shape[1]), dtype=np.float64)
+    for column in range(values.shape[1]):
+        out[:, column] = np.bincount(index, weights=values[:, column], minlength=length)
+    return out
+
+
+def _project_unit(vectors: np.ndarray, normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Gram-Schmidt rows of vectors against unit normals, then normalize; returns (unit, length)."""
+    projected = vectors - normals * np.einsum("ij,ij->i", vectors, normals)[:, None]
+    length = np.sqrt(np.einsum("ij,ij->i", projected, projected))
+    unit = projected / np.where(length > 0.0, length, 1.0)[:, None]
+    return unit, length
+
+
+def fallback_tangents(normals: np.ndarray) -> np.ndarray:
+    """Deterministic unit tangents orthogonal to unit normals: N x (least aligned world axis)."""
+    axis = np.zeros_like(normals)
+    axis[np.arange(len(normals)), np.argmin(np.abs(normals), axis=1)] = 1.0
+    tangent = np.cross(normals, axis)
+    # The axis least aligned with a unit N is at least 54.7 deg away from it, so |N x axis| >= 0.577.
+    length = np.sqrt(np.einsum("ij,ij->i", tangent, tangent))
+    return tangent / np.where(length > 0.0, length, 1.0)[:, None]
+
+
+def _triangle_handedness(frames: TriangleFrames, faces: np.ndarray, n: int) -> np.ndarray:
+    """One w per triangle: its own where good, the vote of its vertices' good triangles otherwise."""
+    w = frames.handedness.copy()
+    good = ~frames.degenerate
+    if good.all():
+        return w
+    votes = np.bincount(faces[good].ravel(), weights=np.repeat(w[good], 3), minlength=n)
+    bad = ~good
+    score = votes[faces[bad]].sum(axis=1)
+    w[bad] = np.where(score < 0.0, -1.0, 1.0)
+    return w
+
+
+def _split_by_handedness(faces: np.ndarray, w: np.ndarray, n: int):
+    """Give vertices used with both handednesses one copy for the w = -1 triangles."""
+    corner_w = np.repeat(w, 3)
+    flat = faces.ravel()
+    positive = np.bincount(flat[corner_w > 0], minlength=n) > 0
+    negative = np.bincount(flat[corner_w < 0], minlength=n) > 0
+    both = np.flatnonzero(positive & negative)
+    if len(both) == 0:
+        return faces, np.arange(n, dtype=np.int64), 0
+    copy_of = np.full(n, -1, dtype=np.int64)
+    copy_of[both] = n + np.arange(len(both), dtype=np.int64)
+    moved = (corner_w < 0) & (copy_of[flat] >= 0)
+    new_flat = flat.copy()
+    new_flat[moved] = copy_of[flat[moved]]
+    vertex_map = np.concatenate([np.arange(n, dtype=np.int64), both])
+    return new_flat.reshape(-1, 3), vertex_map, len(both)
+
+
+def _inherit(tangent: np.ndarray, valid: np.ndarray, normals: np.ndarray, faces: np.ndarray, referenced: np.ndarray):
+    """Fill invalid referenced vertices from valid neighbours across edges; returns count filled."""
+    todo = referenced & ~valid
+    if not todo.any() or not valid.any():
+        return 0
+    from scipy import sparse  # lazy: only meshes with degenerate regions pay for the import
+
+    k = len(tangent)
+    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    edges = np.concatenate([edges, edges[:, ::-1]])
+    adjacency = sparse.csr_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(k, k))
+    filled = 0
+    for _ in range(MAX_INHERIT_STEPS):
+        source = np.where(valid[:, None], tangent, 0.0)
+        gathered = adjacency @ source
+        candidates = np.flatnonzero(todo)
+        unit, length = _project_unit(gathered[candidates], normals[candidates])
+        weight = (adjacency @ valid.astype(np.float64))[candidates]
+        ok = length > CANCEL_EPSILON * np.maximum(weight, 1.0)
+        if not ok.any():
+            break
+        chosen = candidates[ok]
+        tangent[chosen] = unit[ok]
+        valid[chosen] = True
+        todo[chosen] = False
+        filled += len(chosen)
+        if not todo.any():
+            break
+    return filled
+
+
+def vertex_frames(positions, normals, faces, frames: TriangleFrames, weight: str = "angle") -> VertexFrames:
+    """Accumulate per-triangle frames into per-vertex glTF tangents (see the module notes).
+
+    positions : (n, 3) float64
+    normals : (n, 3) float64, unit
+    faces : (m, 3) int64
+    frames : per-triangle frames of these faces
+    weight : "angle", "area" or "uniform"
+    """
+    n = len(positions)
+    w = _triangle_handedness(frames, faces, n)
+    out_faces, vertex_map, split = _split_by_handedness(faces, w, n)
+    k = len(vertex_map)
+    out_normals = normals[vertex_map]
+
+    if weight == "angle":
+        corner_weight = corner_angles(positions, faces)
+    elif weight == "area":
+        corner_weight = np.repeat(triangle_areas(positions, faces)[:, None], 3, axis=1)
+    elif weight == "uniform":
+        corner_weight = np.ones(faces.shape, dtype=np.float64)
+    else:
+        raise ValueError(f"vertex_frames: unknown weight {weight!r}")
+    corner_weight = np.where(frames.degenerate[:, None], 0.0, corner_weight)
+
+    flat = out_faces.ravel()
+    corner_tangent = np.repeat(frames.tangent, 3, axis=0)
+    projected, length = _project_unit(corner_tangent, out_normals[flat])
+    # A triangle whose tangent is parallel to this vertex's normal has no direction to offer here.
+    usable = (length > CANCEL_EPSILON) & (corner_weight.ravel() > 0.0)
+    contribution = projected * np.where(usable, corner_weight.ravel(), 0.0)[:, None]
+    summed = _scatter_add(flat, contribution, k)
+    total_weight = np.bincount(flat, weights=np.where(usable, corner_weight.ravel(), 0.0), minlength=k)
+
+    tangent, length = _project_unit(summed, out_normals)
+    valid = (total_weight > 0.0) & (length > CANCEL_EPSILON * total_weight)
+    referenced = np.bincount(flat, minlength=k) > 0
+    inherited = _inherit(tangent, valid, out_normals, out_faces, referenced)
+
+    missing = ~valid
+    tangent[missing] = fallback_tangents(out_normals[missing])
+    fallback = int(np.count_nonzero(missing & referenced))
+
+    handedness = np.ones(k, dtype=np.float64)
+    handedness[flat] = np.repeat(w, 3)
+    tangents = np.concatenate([tangent, handedness[:, None]], axis=1)
+    return VertexFrames(
+        tangents=tangents,
+        faces=out_faces,
+        vertex_map=vertex_map,
+        split_vertices=int(split),
+        inherited_vertices=int(inherited),
+        fallback_vertices=fallback,
+    )
