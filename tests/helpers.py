@@ -1,0 +1,42 @@
+"""Shared test helpers: fixture paths, the Khronos validator, angle metrics."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+FIXTURES = ROOT / "fixtures"
+VALIDATE_SCRIPT = Path(__file__).resolve().parent / "tools" / "validate.mjs"
+
+
+def validate_gltf(*paths) -> list[dict]:
+    """Run the Khronos glTF validator (npm gltf-validator) on each file; one report per file."""
+    node = shutil.which("node")
+    if node is None or not (ROOT / "node_modules" / "gltf-validator").is_dir():
+        raise RuntimeError("the glTF validator is not installed: run `npm ci` in the project root")
+    result = subprocess.run([node, str(VALIDATE_SCRIPT), *map(str, paths)], capture_output=True, text=True, check=True)
+    return [json.loads(line) for line in result.stdout.splitlines()]
+
+
+def assert_valid_gltf(*paths) -> None:
+    """Every file passes with 0 errors and 0 warnings."""
+    for report in validate_gltf(*paths):
+        bad = [m for m in report["messages"] if m["severity"] in (0, 1)]
+        assert (report["errors"], report["warnings"]) == (0, 0), (report["path"], bad[:10])
+
+
+def angle_degrees(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Angle between rows of a and b, in degrees (accurate near 0 and 180)."""
+    a = a / np.linalg.norm(a, axis=1, keepdims=True)
+    b = b / np.linalg.norm(b, axis=1, keepdims=True)
+    return np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), np.einsum("ij,ij->i", a, b)))
+
+
+def project_unit(v: np.ndarray, n: np.ndarray) -> np.ndarray:
+    p = v - n * np.einsum("ij,ij->i", v, n)[:, None]
+    return p / np.linalg.norm(p, axis=1, keepdims=True)
