@@ -67,8 +67,8 @@ def _accuracy(primitive, truth, options=TangentOptions()):
 
 
 @pytest.mark.parametrize("make, sizes", [
-    (generate.uv_sphere, [(8, 4), (16, 8), (32, 16), (64, 32)]),
-    (generate.torus, [(8, 4), (16, 8), (32, 16), (64, 32)]),
+    (generate.uv_sphere, [(16, 8), (32, 16), (64, 32), (128, 64)]),
+    (generate.torus, [(16, 8), (32, 16), (64, 32), (128, 64)]),
 ])
 def test_error_to_analytic_tangent_falls_with_resolution(make, sizes):
     errors = [_accuracy(*make(*size)) for size in sizes]
@@ -78,7 +78,7 @@ def test_error_to_analytic_tangent_falls_with_resolution(make, sizes):
     # the numbers are recorded in docs/accuracy.md.
     assert all(a / b > 3.0 for a, b in zip(means, means[1:])), means
     assert all(a / b > 1.8 for a, b in zip(maxima, maxima[1:])), maxima
-    assert means[-1] < 0.06 and maxima[-1] < 3.0
+    assert means[-1] < 0.015 and maxima[-1] < 1.5
 
 
 def test_seed_variant_does_not_converge_on_the_torus():
