@@ -1,0 +1,69 @@
+"""Ingest stage: read a file, then give every primitive normals and UVs.
+
+``load(path)`` returns an :class:`~tangentbake.mesh.Asset`; ``prepare(primitive, options)``
+returns a new primitive with normals (computed or repaired) and UVs (kept or unwrapped). Vertex
+splits from crease normals and from unwrapping go through :meth:`Primitive.remap`, so
+``source_vertex`` always points at the vertex as loaded.
+"""
+
+from __future__ import annotations
+
+import os
+
+from ..errors import InputError
+from ..mesh import Asset, Primitive
+from ..options import IngestOptions
+from .load import load_mesh
+from .normals import repair_normals, vertex_normals
+from .unwrap import unwrap
+
+__all__ = ["load", "load_mesh", "prepare", "repair_normals", "unwrap", "vertex_normals"]
+
+GLTF_FORMATS = ("gltf", "glb")
+
+
+def load(path) -> Asset:
+    """Read any supported file: glTF/GLB through the glTF reader, the rest through load_mesh."""
+    extension = os.path.splitext(os.fspath(path))[1].lower()
+    if extension[1:] in GLTF_FORMATS:
+        # Imported here so the glTF package loads only for glTF input.
+        from ..gltf.reader import read_gltf
+
+        return read_gltf(path)
+    return load_mesh(path)
+
+
+def prepare(primitive: Primitive, options: IngestOptions = IngestOptions()) -> Primitive:
+    """Normals and UVs for one primitive; the input is not modified.
+
+    Normals: computed with ``vertex_normals(crease)`` when missing (``stats['normals_computed']``),
+    otherwise repaired (``stats['normals_repaired']`` = how many were replaced). UVs: kept;
+    unwrapped with xatlas when missing and ``unwrap='auto'``, or always with ``'always'``
+    (``stats['unwrapped']``); missing with ``'never'`` is an :class:`InputError` (path None:
+    the caller knows the file).
+    """
+    stats = dict(primitive.stats)
+    current = primitive
+    needs_unwrap = options.unwrap == "always" or (current.uvs is None and options.unwrap == "auto")
+    if current.uvs is None and options.unwrap == "never":
+        raise InputError(None, f"{current.name} has no UVs; run with --unwrap auto")
+
+    if current.normals is None:
+        normals, faces, vertex_map = vertex_normals(current.positions, current.faces, options.crease)
+        current = current.remap(vertex_map, faces, normals=normals)
+        stats["normals_computed"] = True
+        stats["normals_repaired"] = 0
+    else:
+        normals, count = repair_normals(current.normals, current.positions, current.faces)
+        current = current.with_(normals=normals)
+        stats["normals_computed"] = False
+        stats["normals_repaired"] = count
+
+    if needs_unwrap:
+        uvs, faces, vertex_map = unwrap(current.positions, current.faces)
+        # Discard old UVs (if any) instead of gathering them, so 'always' really replaces them.
+        current = current.remap(vertex_map, faces, uvs=uvs)
+        stats["unwrapped"] = True
+    else:
+        stats["unwrapped"] = False
+    return current.with_(stats=stats)
