@@ -70,6 +70,8 @@ def load_mesh(path) -> Asset:
         except IndexError:
             raise InputError(path, "face indices out of range") from None
         except Exception as error:  # any parser failure on corrupt bytes: report, never a traceback
+            if "outside the range" in str(error):  # trimesh's OFF reader checks indices itself
+                raise InputError(path, "face indices out of range") from None
             raise InputError(path, f"cannot parse {fmt.upper()}: {_one_line(error)}") from None
     else:
         meshes = _read_pymeshlab(path, fmt)

@@ -1,0 +1,121 @@
+"""xatlas unwrapping: contract, glTF orientation, determinism across processes."""
+
+from __future__ import annotations
+
+import hashlib
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tangentbake.errors import MissingDependency
+from tangentbake.ingest import load
+from tangentbake.ingest.unwrap import unwrap
+
+pytest.importorskip("xatlas")
+
+ROOT = Path(__file__).resolve().parent.parent
+SPOT = ROOT / "fixtures" / "Spot" / "spot_triangulated.obj"
+
+
+def _sphere():
+    import trimesh
+
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    return np.asarray(sphere.vertices, dtype=np.float64), np.asarray(sphere.faces, dtype=np.int64)
+
+
+def test_contract_on_a_sphere():
+    positions, faces = _sphere()
+    uvs, new_faces, vertex_map = unwrap(positions, faces)
+    assert uvs.dtype == np.float64 and new_faces.dtype == np.int64 and vertex_map.dtype == np.int64
+    assert uvs.shape == (len(vertex_map), 2)
+    assert uvs.min() >= 0.0 and uvs.max() <= 1.0
+    # Same triangles in the same order, each corner mapped back to its input vertex.
+    np.testing.assert_array_equal(vertex_map[new_faces], faces)
+    # A closed sphere needs seams: some vertices are split.
+    assert len(vertex_map) > len(positions)
+    # Every triangle gets a non-degenerate UV triangle.
+    t = uvs[new_faces]
+    e1, e2 = t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]
+    area = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    assert np.all(np.abs(area) > 0)
+
+
+def test_orientation_matches_the_xatlas_chart_image():
+    # The glTF convention puts v = 0 at the image top (row 0). xatlas's own chart image must have
+    # a chart pixel under every face centroid at row = v·height; this pins "no flip needed".
+    import xatlas
+
+    positions, faces = _sphere()
+    uvs, new_faces, _ = unwrap(positions, faces)
+    atlas = xatlas.Atlas()
+    scaled = positions - (positions.max(axis=0) + positions.min(axis=0)) / 2
+    atlas.add_mesh((scaled / np.max(np.ptp(positions, axis=0))).astype(np.float32), faces.astype(np.uint32))
+    pack = xatlas.PackOptions()
+    pack.resolution, pack.padding, pack.create_image = 1024, 4, True
+    atlas.generate(xatlas.ChartOptions(), pack)
+    image = np.asarray(atlas.chart_image)
+    height, width = image.shape[:2]
+    assert np.array_equal(np.asarray(atlas[0][2], dtype=np.float64).clip(0, 1), uvs)
+    centroid = uvs[new_faces].mean(axis=1)
+    rows = np.minimum((centroid[:, 1] * height).astype(int), height - 1)
+    cols = np.minimum((centroid[:, 0] * width).astype(int), width - 1)
+    assert np.all(image[rows, cols].reshape(len(rows), -1).sum(axis=1) > 0)
+
+
+def test_scale_and_translation_do_not_change_the_atlas():
+    positions, faces = _sphere()
+    a = unwrap(positions, faces)
+    b = unwrap(positions * 1000.0 + 5.0e3, faces)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+
+
+_SCRIPT = """
+import hashlib, sys
+import numpy as np
+from tangentbake.ingest import load
+from tangentbake.ingest.unwrap import unwrap
+p = load(sys.argv[1]).primitives[0]
+uvs, faces, vertex_map = unwrap(p.positions, p.faces)
+h = hashlib.sha256()
+for a in (uvs, faces, vertex_map):
+    h.update(np.ascontiguousarray(a).tobytes())
+sys.stdout.write(h.hexdigest())
+"""
+
+
+def test_spot_is_byte_identical_across_processes():
+    runs = [
+        subprocess.run(
+            [sys.executable, "-c", _SCRIPT, str(SPOT)], cwd=ROOT, capture_output=True, text=True, check=True
+        ).stdout
+        for _ in range(2)
+    ]
+    primitive = load(SPOT).primitives[0]
+    uvs, faces, vertex_map = unwrap(primitive.positions, primitive.faces)
+    here = hashlib.sha256()
+    for a in (uvs, faces, vertex_map):
+        here.update(np.ascontiguousarray(a).tobytes())
+    assert runs[0] == runs[1] == here.hexdigest()
+    np.testing.assert_array_equal(vertex_map[faces], primitive.faces)
+
+
+def test_degenerate_triangles_keep_their_place():
+    positions = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [2, 0, 0]], dtype=np.float64)
+    faces = np.array([[0, 1, 2], [1, 3, 2], [0, 1, 4], [1, 1, 3]], dtype=np.int64)  # collinear, repeated
+    uvs, new_faces, vertex_map = unwrap(positions, faces)
+    np.testing.assert_array_equal(vertex_map[new_faces], faces)
+    assert np.isfinite(uvs).all()
+
+
+def test_missing_xatlas_is_a_missing_dependency(monkeypatch):
+    monkeypatch.setitem(sys.modules, "xatlas", None)  # makes `import xatlas` raise ImportError
+    positions, faces = _sphere()
+    with pytest.raises(MissingDependency) as info:
+        unwrap(positions, faces)
+    assert info.value.package == "xatlas"
+    assert str(info.value) == "UV unwrapping needs the package 'xatlas' — pip install xatlas"
