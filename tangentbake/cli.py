@@ -14,7 +14,7 @@ import click
 
 from . import __version__
 from .errors import TangentbakeError
-from .options import METHODS, UNWRAP_MODES, WEIGHTS, BakeOptions, IngestOptions, TangentOptions, default
+from .cli_options import bake_options, build_bake_options
 
 CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
 
@@ -39,16 +39,7 @@ def main():
 @click.argument("input", type=click.Path(dir_okay=False, path_type=str))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=str),
               help="Output file: .glb, or .gltf (writes a .bin beside it).")
-@click.option("--method", type=click.Choice(METHODS), default=default(TangentOptions, "method"), show_default=True,
-              help="Tangent method: exact edge/UV-determinant, or the original tutorial's seed variant.")
-@click.option("--weight", type=click.Choice(WEIGHTS), default=default(TangentOptions, "weight"), show_default=True,
-              help="Per-vertex accumulation weight of each incident triangle.")
-@click.option("--crease", type=click.FloatRange(0, 180), default=default(IngestOptions, "crease"), show_default=True,
-              help="When normals are computed: faces meeting at more than this angle (degrees) keep hard edges.")
-@click.option("--unwrap", type=click.Choice(UNWRAP_MODES), default=default(IngestOptions, "unwrap"), show_default=True,
-              help="UV unwrapping with xatlas: auto (only primitives without UVs), always, never.")
-@click.option("--overwrite", is_flag=True, default=default(BakeOptions, "overwrite"),
-              help="Replace TANGENT data already in the input (kept by default).")
+@bake_options
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
 @click.option("-q", "--quiet", is_flag=True, help="No summary on stderr.")
 def bake(input, output, method, weight, crease, unwrap, overwrite, as_json, quiet):
@@ -66,11 +57,7 @@ def bake(input, output, method, weight, crease, unwrap, overwrite, as_json, quie
     from .pipeline import bake_file
 
     try:
-        options = BakeOptions(
-            ingest=IngestOptions(crease=crease, unwrap=unwrap),
-            tangents=TangentOptions(method=method, weight=weight),
-            overwrite=overwrite,
-        )
+        options = build_bake_options(method, weight, crease, unwrap, overwrite)
         summary = bake_file(input, output, options)
     except TangentbakeError as error:
         _fail(error)
