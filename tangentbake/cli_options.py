@@ -15,7 +15,7 @@ BAKE_OPTION_NAMES = ("method", "weight", "crease", "unwrap", "overwrite")
 
 _BAKE_OPTIONS = (
     click.option("--method", type=click.Choice(METHODS), default=default(TangentOptions, "method"), show_default=True,
-                 help="Tangent method: exact edge/UV-determinant, or the original tutorial's seed variant."),
+                 help="Tangent method: exact edge/UV-determinant, mikktspace (matches MikkTSpace bakers), or the original tutorial's seed variant."),
     click.option("--weight", type=click.Choice(WEIGHTS), default=default(TangentOptions, "weight"), show_default=True,
                  help="Per-vertex accumulation weight of each incident triangle."),
     click.option("--crease", type=click.FloatRange(0, 180), default=default(IngestOptions, "crease"), show_default=True,

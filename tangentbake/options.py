@@ -10,7 +10,7 @@ from dataclasses import dataclass, fields
 
 from .errors import OptionsError
 
-METHODS = ("exact", "seed")
+METHODS = ("exact", "seed", "mikktspace")
 WEIGHTS = ("angle", "area", "uniform")
 UNWRAP_MODES = ("auto", "always", "never")
 
@@ -19,10 +19,12 @@ UNWRAP_MODES = ("auto", "always", "never")
 class TangentOptions:
     """How tangent frames are computed.
 
-    method: ``exact`` (edge/UV-determinant, the default) or ``seed`` (the original tutorial's
-        variant that normalizes edges before the determinant; kept for comparison).
+    method: ``exact`` (edge/UV-determinant, the default), ``seed`` (the original tutorial's
+        variant that normalizes edges before the determinant; kept for comparison) or
+        ``mikktspace`` (reproduces MikkTSpace, what Substance, Marmoset, xNormal and Blender bake
+        with).
     weight: per-vertex accumulation weight of each incident triangle: ``angle`` (corner angle),
-        ``area`` or ``uniform``.
+        ``area`` or ``uniform``. ``mikktspace`` always uses its own projected corner angles.
     """
 
     method: str = "exact"

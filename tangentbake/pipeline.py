@@ -96,6 +96,7 @@ def bake_file(input_path, output_path, options: BakeOptions = BakeOptions()) -> 
             normals="computed" if stats.get("normals_computed") else "supplied",
             repaired_normals=int(stats.get("normals_repaired", 0)),
             unwrapped=bool(stats.get("unwrapped")),
+            mikktspace_repaired_corners=int(stats.get("mikktspace_repaired_corners", 0)),
         )
         reports.append(report)
 
@@ -113,7 +114,8 @@ def bake_file(input_path, output_path, options: BakeOptions = BakeOptions()) -> 
         "vertices_out": sum(r["vertices_out"] for r in reports),
         "triangles": sum(r["triangles"] for r in reports),
     }
-    for key in ("split_vertices", "degenerate_triangles", "inherited_vertices", "fallback_frames", "repaired_normals"):
+    for key in ("split_vertices", "degenerate_triangles", "inherited_vertices", "fallback_frames", "repaired_normals",
+                "mikktspace_repaired_corners"):
         totals[key] = sum(r[key] for r in baked_reports)
     totals["unwrapped_primitives"] = sum(1 for r in baked_reports if r["unwrapped"])
     totals["computed_normals_primitives"] = sum(1 for r in baked_reports if r["normals"] == "computed")

@@ -7,9 +7,10 @@ import numpy as np
 from ..mesh import Primitive
 from ..options import TangentOptions
 from .triangle import TriangleFrames, triangle_frames
+from .mikktspace import MikkResult, mikktspace_frames
 from .vertex import VertexFrames, vertex_frames
 
-__all__ = ["bake_tangents", "triangle_frames", "vertex_frames", "TriangleFrames", "VertexFrames"]
+__all__ = ["bake_tangents", "triangle_frames", "vertex_frames", "mikktspace_frames", "TriangleFrames", "VertexFrames", "MikkResult"]
 
 
 def bake_tangents(primitive: Primitive, options: TangentOptions = TangentOptions()) -> Primitive:
@@ -21,9 +22,21 @@ def bake_tangents(primitive: Primitive, options: TangentOptions = TangentOptions
     """
     if primitive.normals is None or primitive.uvs is None:
         raise ValueError("bake_tangents: the primitive needs normals and UVs (run ingest.prepare first)")
+    stats = dict(primitive.stats)
+    if options.method == "mikktspace":
+        mikk = mikktspace_frames(primitive.positions, primitive.normals, primitive.uvs, primitive.faces)
+        counts = mikk.counts
+        stats.update(
+            split_vertices=counts["split_vertices"],
+            degenerate_triangles=counts["degenerate_triangles"] + counts["group_with_any_triangles"],
+            inherited_vertices=0,
+            fallback_vertices=0,
+            mikktspace_repaired_corners=counts["repaired_corners"],
+            mikktspace_counts=counts,
+        )
+        return primitive.remap(mikk.vertex_map, mikk.faces, tangents=mikk.tangents, stats=stats)
     frames = triangle_frames(primitive.positions, primitive.uvs, primitive.normals, primitive.faces, options.method)
     result = vertex_frames(primitive.positions, primitive.normals, primitive.faces, frames, options.weight)
-    stats = dict(primitive.stats)
     stats.update(
         split_vertices=result.split_vertices,
         degenerate_triangles=int(np.count_nonzero(frames.degenerate)),

@@ -1,0 +1,382 @@
+"""MikkTSpace-compatible tangents, whole-array.
+
+Reproduces Morten Mikkelsen's reference (``mikktspace.c``, as described in the anchors report
+section 1.2) for triangle meshes, with glTF's w convention: the reference is defined on v-up
+texture coordinates, so it runs on (u, 1 - v) and its sign is the glTF w (DESIGN.md).
+
+The reference walks triangles one by one; here every step is an array operation:
+
+1. weld: corners with bitwise-equal position, normal and UV (after folding -0 into +0, as float
+   ``==`` does) share one welded index;
+2. a triangle with two exactly equal positions is *degenerate*; one whose UV determinant or
+   tangent magnitudes are not above FLT_MIN "groups with anything" (contributes nothing and
+   takes the orientation of the first group that reaches it);
+3. adjacency: directed edges between welded indices matched with their reverse (non-manifold
+   edges pair the k-th occurrence of (a, b) with the k-th occurrence of (b, a), in face order);
+4. groups: corners around one welded vertex connected through adjacent triangles of the same
+   orientation, found as connected components of a corner graph (scipy.sparse.csgraph) instead
+   of the reference's recursive flood fill. "Group with anything" triangles get their orientation
+   from the earliest-created adjacent group (the one with the smallest seed corner), iterated to
+   a fixed point; the reference's visiting order inside chains of such triangles at mirror seams
+   is not reproduced exactly (its own "only existing order dependency");
+5. per group: sum over member corners of the triangle's unit tangent direction projected on the
+   vertex normal's plane, weighted by the corner angle between the projected edges;
+6. degenerate triangles copy the frame of the first good corner with the same welded index.
+
+The reference's default 180 degree angular threshold only separates exactly opposite projected
+tangents inside a group; that sub-grouping is not reproduced.
+
+Where the reference emits something invalid glTF cannot carry: a zero tangent (the end corners of
+collinear slivers, a normal parallel to the tangent), its never-assigned default frame (1, 0, 0)
+with w = -1, or mixed w inside one triangle; we write a valid frame instead and report those
+corners (``repaired``): the triangle takes the w of its valid corners (or their vertices'
+majority), an invalid corner takes the frame of a valid corner with the same welded index and w
+(else one of its own triangle), projected on its normal, else the deterministic fallback of
+vertex.py.
+
+Output is per corner, then re-indexed: corners of one input vertex that got bit-identical frames
+share one output vertex; the first such frame keeps the input vertex's index and the others are
+appended, so triangle order and, without splits, the vertex layout are kept.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .vertex import fallback_tangents
+
+FLT_MIN = float(np.finfo(np.float32).tiny)
+
+
+@dataclass(frozen=True)
+class MikkResult:
+    """Per-corner and re-indexed results.
+
+    corner_tangents : (m, 3, 4) float64, the per-corner frames written (after repairs)
+    reference_valid : (m, 3) bool, corners where the output equals the reference's algorithm
+        (False where we repaired its invalid output)
+    tangents : (k, 4), faces : (m, 3), vertex_map : (k,) the re-indexed result
+    counts : dict of repaired corners by reason, degenerate / group-with-any triangles, splits
+    """
+
+    corner_tangents: np.ndarray
+    reference_valid: np.ndarray
+    tangents: np.ndarray
+    faces: np.ndarray
+    vertex_map: np.ndarray
+    counts: dict
+
+
+def _weld(positions, normals, uvs) -> np.ndarray:
+    """Welded index per vertex: equal for vertices whose position, normal and UV compare equal."""
+    data = np.concatenate([positions, normals, uvs], axis=1) + 0.0  # -0.0 + 0.0 == +0.0
+    finite = np.isfinite(data).all(axis=1)
+    rows = np.ascontiguousarray(data).view(np.dtype((np.void, data.dtype.itemsize * data.shape[1])))[:, 0]
+    _, first, inverse = np.unique(rows, return_index=True, return_inverse=True)
+    welded = first[inverse.ravel()].astype(np.int64)  # the lowest vertex index of each class
+    # NaN never compares equal: such vertices stay alone.
+    welded[~finite] = np.flatnonzero(~finite)
+    return welded
+
+
+def _adjacency(wv: np.ndarray, active: np.ndarray, n_keys: int) -> np.ndarray:
+    """(m, 3) neighbour across edge k (corner k -> k+1), -1 where none; only active triangles."""
+    m = len(wv)
+    neighbour = np.full((m, 3), -1, dtype=np.int64)
+    faces = np.flatnonzero(active)
+    if len(faces) == 0:
+        return neighbour
+    a = wv[faces].ravel()
+    b = wv[faces][:, [1, 2, 0]].ravel()
+    edge_face = np.repeat(faces, 3)
+    edge_slot = np.tile(np.arange(3), len(faces))
+    key = a * n_keys + b
+    reverse = b * n_keys + a
+    order = np.lexsort((edge_face, key))  # by key, then face order
+    sorted_keys = key[order]
+    # rank of each edge among the edges with the same key (k-th occurrence)
+    starts = np.searchsorted(sorted_keys, sorted_keys, side="left")
+    rank_sorted = np.arange(len(order)) - starts
+    rank = np.zeros(len(order), dtype=np.int64)
+    rank[order] = rank_sorted
+    # the k-th reverse edge: position first index of the reverse key + rank
+    lo = np.searchsorted(sorted_keys, reverse, side="left")
+    hi = np.searchsorted(sorted_keys, reverse, side="right")
+    target = lo + rank
+    found = target < hi
+    partner = order[np.where(found, target, 0)]
+    ok = found & (edge_face[partner] != edge_face)
+    neighbour[edge_face[ok], edge_slot[ok]] = edge_face[partner[ok]]
+    return neighbour
+
+
+def _unit_if_nonzero(v: np.ndarray) -> np.ndarray:
+    length = np.sqrt(np.einsum("...i,...i->...", v, v))
+    return np.where((length > FLT_MIN)[..., None], v / np.where(length > FLT_MIN, length, 1.0)[..., None], v)
+
+
+def mikktspace_frames(positions, normals, uvs, faces) -> MikkResult:
+    """MikkTSpace tangents for a triangle mesh (see the module notes).
+
+    positions : (n, 3) float64; normals : (n, 3) float64 unit; uvs : (n, 2) float64 glTF
+    convention; faces : (m, 3) int64.
+    """
+    from scipy import sparse
+    from scipy.sparse import csgraph
+
+    n = len(positions)
+    m = len(faces)
+    corners = 3 * m
+    mikk_uv = np.stack([uvs[:, 0], 1.0 - uvs[:, 1]], axis=1)
+    welded_vertex = _weld(positions, normals, mikk_uv)
+    wv = welded_vertex[faces]  # (m, 3)
+
+    p = positions[faces]
+    t = mikk_uv[faces]
+    degenerate = (
+        (p[:, 0] == p[:, 1]).all(axis=1) | (p[:, 0] == p[:, 2]).all(axis=1) | (p[:, 1] == p[:, 2]).all(axis=1)
+    ) | ~np.isfinite(p).all(axis=(1, 2))
+    good = ~degenerate
+
+    d1 = p[:, 1] - p[:, 0]
+    d2 = p[:, 2] - p[:, 0]
+    t21 = t[:, 1] - t[:, 0]
+    t31 = t[:, 2] - t[:, 0]
+    det = t21[:, 0] * t31[:, 1] - t21[:, 1] * t31[:, 0]
+    v_os = t31[:, 1, None] * d1 - t21[:, 1, None] * d2
+    v_ot = -t31[:, 0, None] * d1 + t21[:, 0, None] * d2
+    orient_preserving = det > 0.0
+    sign = np.where(orient_preserving, 1.0, -1.0)
+    area = np.abs(det)
+    len_os = np.sqrt(np.einsum("ij,ij->i", v_os, v_os))
+    len_ot = np.sqrt(np.einsum("ij,ij->i", v_ot, v_ot))
+    nonzero_area = area > FLT_MIN
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tangent_dir = np.where((len_os > FLT_MIN)[:, None], v_os * (sign / np.where(len_os > 0, len_os, 1.0))[:, None], v_os)
+        mag_s = np.where(nonzero_area, len_os / np.where(nonzero_area, area, 1.0), 0.0)
+        mag_t = np.where(nonzero_area, len_ot / np.where(nonzero_area, area, 1.0), 0.0)
+    group_with_any = ~(nonzero_area & (mag_s > FLT_MIN) & (mag_t > FLT_MIN)) | ~np.isfinite(tangent_dir).all(axis=1)
+    tangent_dir = np.where(np.isfinite(tangent_dir), tangent_dir, 0.0)
+
+    neighbour = _adjacency(wv, good, n)
+
+    # Corner links: corner (f, i) reaches the neighbours across the two edges that touch it,
+    # edge i (i -> i+1) and edge i-1 (i-1 -> i), at the corner with the same welded vertex.
+    f_idx = np.repeat(np.arange(m), 3)
+    i_idx = np.tile(np.arange(3), m)
+    link_from = []
+    link_to = []
+    for edge_of_corner in (i_idx, (i_idx + 2) % 3):
+        g = neighbour[f_idx, edge_of_corner]
+        has = g >= 0
+        src = np.flatnonzero(has)
+        gg = g[has]
+        vertex = wv[f_idx[has], i_idx[has]]
+        match = wv[gg] == vertex[:, None]
+        j = np.argmax(match, axis=1)
+        ok = match[np.arange(len(gg)), j]
+        link_from.append(src[ok])
+        link_to.append(3 * gg[ok] + j[ok])
+    link_from = np.concatenate(link_from)
+    link_to = np.concatenate(link_to)
+
+    orientation = np.where(group_with_any, 0, np.where(orient_preserving, 1, -1)).astype(np.int8)
+    orientation[degenerate] = 0
+    seeds = ~group_with_any & good  # triangles whose corners can start a group
+    corner_seed = np.repeat(seeds, 3)
+    corner_index = np.arange(corners)
+    group = np.full(corners, -1, dtype=np.int64)
+    for _ in range(64):
+        face_from = link_from // 3
+        face_to = link_to // 3
+        active = (orientation[face_from] != 0) & (orientation[face_from] == orientation[face_to])
+        graph = sparse.coo_matrix((np.ones(int(active.sum()), dtype=np.int8), (link_from[active], link_to[active])), shape=(corners, corners))
+        _, labels = csgraph.connected_components(graph, directed=False)
+        # A component is a group only if one of its corners can seed; its creation order in the
+        # reference is its smallest seeding corner.
+        big = np.iinfo(np.int64).max
+        seed_of = np.full(corners, big, dtype=np.int64)
+        seeding = corner_index[corner_seed]
+        seeded_labels, first = np.unique(labels[seeding], return_index=True)
+        seed_of[seeded_labels] = seeding[first]  # corners ascend, so the first is the smallest
+        corner_group_seed = seed_of[labels]
+        in_group = (corner_group_seed != big) & (orientation[f_idx] != 0)
+        group = np.where(in_group, corner_group_seed, -1)
+        # Unoriented group-with-anything triangles adopt the orientation of the earliest group
+        # that reaches any of their corners.
+        pending = (orientation[face_from] == 0) & group_with_any[face_from] & good[face_from] & (group[link_to] >= 0)
+        if not pending.any():
+            break
+        faces_pending = face_from[pending]
+        seed_pending = group[link_to[pending]]
+        order = np.lexsort((seed_pending, faces_pending))
+        first = np.ones(len(order), dtype=bool)
+        first[1:] = faces_pending[order][1:] != faces_pending[order][:-1]
+        chosen = order[first]
+        orientation[faces_pending[chosen]] = orientation[link_to[pending][chosen] // 3]
+
+    # Evaluate each group: projected unit tangent directions weighted by projected corner angles.
+    n_corner = normals[faces].reshape(-1, 3)
+    contributes = (group >= 0) & ~group_with_any[f_idx] & good[f_idx]
+    c = np.flatnonzero(contributes)
+    nc = n_corner[c]
+    vos = tangent_dir[f_idx[c]]
+    vos = _unit_if_nonzero(vos - nc * np.einsum("ij,ij->i", nc, vos)[:, None])
+    pc = p.reshape(-1, 3, 3)[f_idx[c]]
+    ic = i_idx[c]
+    rows = np.arange(len(c))
+    here = pc[rows, ic]
+    v1 = pc[rows, (ic + 2) % 3] - here
+    v2 = pc[rows, (ic + 1) % 3] - here
+    v1 = _unit_if_nonzero(v1 - nc * np.einsum("ij,ij->i", nc, v1)[:, None])
+    v2 = _unit_if_nonzero(v2 - nc * np.einsum("ij,ij->i", nc, v2)[:, None])
+    angle = np.arccos(np.clip(np.einsum("ij,ij->i", v1, v2), -1.0, 1.0))
+    labels_used, group_slot = np.unique(group[c], return_inverse=True)
+    summed = np.zeros((len(labels_used), 3))
+    for axis in range(3):
+        summed[:, axis] = np.bincount(group_slot, weights=angle * vos[:, axis], minlength=len(labels_used))
+    summed = _unit_if_nonzero(summed)
+
+    corner_t = np.zeros((corners, 3))
+    corner_t[:, 0] = 1.0  # the reference's initial value, kept where no group reaches
+    corner_w = np.full(corners, -1.0)
+    assigned = group >= 0
+    slot = np.searchsorted(labels_used, group[assigned])
+    found = (slot < len(labels_used))
+    found[found] = labels_used[slot[found]] == group[assigned][found]
+    idx_assigned = np.flatnonzero(assigned)
+    # groups without any contributing corner keep a zero sum, as in the reference
+    group_t = np.zeros((np.count_nonzero(assigned), 3))
+    group_t[found] = summed[slot[found]]
+    corner_t[idx_assigned] = group_t
+    corner_w[idx_assigned] = orientation[f_idx[idx_assigned]].astype(np.float64)
+
+    # Degenerate epilogue: copy the first good corner with the same welded index.
+    flat_wv = wv.ravel()
+    good_corners = np.flatnonzero(np.repeat(good, 3))
+    bad_corners = np.flatnonzero(np.repeat(degenerate, 3))
+    copied = np.zeros(corners, dtype=bool)
+    if len(bad_corners) and len(good_corners):
+        keys, first = np.unique(flat_wv[good_corners], return_index=True)
+        source_of = good_corners[first]
+        pos = np.searchsorted(keys, flat_wv[bad_corners])
+        hit = pos < len(keys)
+        hit[hit] = keys[pos[hit]] == flat_wv[bad_corners][hit]
+        dst = bad_corners[hit]
+        src = source_of[pos[hit]]
+        corner_t[dst] = corner_t[src]
+        corner_w[dst] = corner_w[src]
+        assigned_src = assigned[src]
+        assigned[dst] = assigned_src
+        copied[dst] = True
+
+    # --- repairs: what glTF cannot carry ---
+    length = np.sqrt(np.einsum("ij,ij->i", corner_t, corner_t))
+    zero = length <= 1e-12
+    default = ~assigned
+    # orthogonal-to-N check catches default (1,0,0) frames parallel or oblique to N
+    valid = ~zero & ~default & np.isfinite(corner_t).all(axis=1)
+
+    w_tri = corner_w.reshape(m, 3)
+    valid_tri = valid.reshape(m, 3)
+    plus = (valid_tri & (w_tri > 0)).sum(axis=1)
+    minus = (valid_tri & (w_tri < 0)).sum(axis=1)
+    face_w = np.where(plus >= minus, 1.0, -1.0)
+    none_valid = (plus + minus) == 0
+    if none_valid.any():
+        votes = np.bincount(flat_wv[valid], weights=corner_w[valid], minlength=n)
+        score = votes[wv[none_valid]].sum(axis=1)
+        fw = np.where(score < 0.0, -1.0, 1.0)
+        # a triangle nobody votes on keeps the reference's own orientation where it has one
+        own = np.where(orient_preserving[none_valid], 1.0, -1.0)
+        fw = np.where(score == 0.0, np.where(nonzero_area[none_valid], own, 1.0), fw)
+        face_w[none_valid] = fw
+    corner_face_w = np.repeat(face_w, 3)
+    mixed = corner_w != corner_face_w
+    corner_w = corner_face_w.copy()
+    # a valid corner whose w had to change keeps its direction (it came from a neighbour)
+    needs = ~valid
+    if needs.any():
+        # same welded vertex, same w, valid: the first such corner
+        key_valid = flat_wv[valid] * 2 + (corner_w[valid] > 0)
+        keys, first = np.unique(key_valid, return_index=True)
+        src_pool = np.flatnonzero(valid)[first]
+        want = np.flatnonzero(needs)
+        k = flat_wv[want] * 2 + (corner_w[want] > 0)
+        pos = np.searchsorted(keys, k)
+        hit = pos < len(keys)
+        hit[hit] = keys[pos[hit]] == k[hit]
+        replacement = np.zeros((len(want), 3))
+        replacement[hit] = corner_t[src_pool[pos[hit]]]
+        # else: a valid corner of the same triangle
+        rest = ~hit
+        if rest.any():
+            tri = want[rest] // 3
+            vt = valid_tri[tri]
+            has = vt.any(axis=1)
+            pick = 3 * tri + np.argmax(vt, axis=1)
+            replacement[np.flatnonzero(rest)[has]] = corner_t[pick[has]]
+            hit[np.flatnonzero(rest)[has]] = True
+        nn = n_corner[want]
+        projected = replacement - nn * np.einsum("ij,ij->i", nn, replacement)[:, None]
+        plen = np.sqrt(np.einsum("ij,ij->i", projected, projected))
+        ok = hit & (plen > 1e-6)
+        out = fallback_tangents(nn)
+        out[ok] = projected[ok] / plen[ok, None]
+        corner_t[want] = out
+    # renormalize valid output exactly (projection sums can drift by an ulp)
+    corner_t = corner_t / np.sqrt(np.einsum("ij,ij->i", corner_t, corner_t))[:, None]
+    repaired = ~valid | mixed
+    corner_tangents = np.concatenate([corner_t, corner_w[:, None]], axis=1).reshape(m, 3, 4)
+
+    tangents, out_faces, vertex_map = _reindex(faces, corner_tangents, normals)
+    counts = {
+        "degenerate_triangles": int(np.count_nonzero(degenerate)),
+        "group_with_any_triangles": int(np.count_nonzero(group_with_any & good)),
+        "repaired_zero_corners": int(np.count_nonzero(zero & assigned)),
+        "repaired_default_corners": int(np.count_nonzero(default)),
+        "repaired_mixed_w_corners": int(np.count_nonzero(mixed & valid)),
+        "repaired_corners": int(np.count_nonzero(repaired)),
+        "split_vertices": int(len(vertex_map) - n),
+    }
+    return MikkResult(
+        corner_tangents=corner_tangents,
+        reference_valid=(~repaired).reshape(m, 3),
+        tangents=tangents,
+        faces=out_faces,
+        vertex_map=vertex_map,
+        counts=counts,
+    )
+
+
+def _reindex(faces: np.ndarray, corner_tangents: np.ndarray, normals: np.ndarray):
+    """Share output vertices between corners of one input vertex with bit-identical frames."""
+    n = len(normals)
+    flat = faces.ravel()
+    frames = corner_tangents.reshape(-1, 4) + 0.0
+    rows = np.ascontiguousarray(np.concatenate([flat[:, None].astype(np.float64), frames], axis=1))
+    keyed = rows.view(np.dtype((np.void, rows.dtype.itemsize * 5)))[:, 0]
+    _, first, inverse = np.unique(keyed, return_index=True, return_inverse=True)
+    inverse = inverse.ravel()
+    class_vertex = flat[first]
+    # Of the classes of one vertex, the one met first in corner order keeps the vertex's index;
+    # the others are appended in the order they are first met.
+    order = np.argsort(first, kind="stable")
+    _, first_of_vertex = np.unique(class_vertex[order], return_index=True)
+    is_primary = np.zeros(len(first), dtype=bool)
+    is_primary[order[first_of_vertex]] = True
+    out_index = np.where(is_primary, class_vertex, 0)
+    extra = order[~is_primary[order]]
+    out_index[extra] = n + np.arange(len(extra))
+    new_faces = out_index[inverse].reshape(-1, 3)
+    vertex_map = np.concatenate([np.arange(n, dtype=np.int64), class_vertex[extra]])
+    tangents = np.zeros((len(vertex_map), 4))
+    referenced = np.zeros(len(vertex_map), dtype=bool)
+    referenced[new_faces.ravel()] = True
+    tangents[new_faces.ravel()] = frames
+    # vertices no triangle uses still need a valid frame in the file
+    tangents[~referenced, :3] = fallback_tangents(normals[vertex_map[~referenced]])
+    tangents[~referenced, 3] = 1.0
+    return tangents, new_faces, vertex_map

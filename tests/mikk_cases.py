@@ -1,0 +1,83 @@
+"""The meshes MikkTSpace agreement is measured on, built deterministically.
+
+Each case returns (positions, normals, uvs, faces) as float64 values that are exactly
+representable in float32 (the reference reads float32), UVs in the glTF convention.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from helpers import FIXTURES
+from tangentbake import generate
+
+
+def _f32(*arrays):
+    return [np.asarray(a, dtype=np.float32).astype(np.float64) for a in arrays]
+
+
+def _unit(v):
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def _generated(name):
+    if name == "sphere":
+        p, _ = generate.uv_sphere(48, 24)
+        uvs = p.uvs
+    elif name == "torus":
+        p, _ = generate.torus(48, 24)
+        uvs = p.uvs
+    elif name == "u_mirrored_sphere":
+        p, _ = generate.uv_sphere(48, 24)
+        uvs = p.uvs.copy()
+        uvs[:, 0] = np.abs(2.0 * uvs[:, 0] - 1.0)  # both halves share the u = 0.5 seam column
+    elif name == "zero_uv_torus":
+        p, _ = generate.torus(32, 16)
+        uvs = p.uvs.copy()
+        rng = np.random.default_rng(7)
+        for face in p.faces[rng.choice(len(p.faces), 60, replace=False)]:
+            uvs[face] = uvs[face[0]]  # collapse the triangle's UVs to a point
+    elif name.startswith("random_hull"):
+        from scipy.spatial import ConvexHull
+
+        seed = int(name.rsplit("_", 1)[1])
+        rng = np.random.default_rng(seed)
+        points = _unit(rng.normal(size=(400, 3)))
+        faces = ConvexHull(points).simplices.astype(np.int64)
+        normal = np.cross(points[faces[:, 1]] - points[faces[:, 0]], points[faces[:, 2]] - points[faces[:, 0]])
+        outward = np.einsum("ij,ij->i", normal, points[faces].mean(axis=1)) > 0
+        faces[~outward] = faces[~outward][:, ::-1]
+        uvs = rng.uniform(size=(400, 2))  # random UVs: mirrored and stretched triangles everywhere
+        positions, normals, uvs = _f32(points, points, uvs)
+        return positions, normals, uvs, faces
+    else:
+        raise KeyError(name)
+    positions, normals, uvs = _f32(p.positions, p.normals, uvs)
+    return positions, normals, uvs, p.faces
+
+
+def _asset(name):
+    from tangentbake import ingest
+    from tangentbake.options import IngestOptions
+
+    path = {
+        "NormalTangentTest": "NormalTangentTest/NormalTangentTest.glb",
+        "Avocado": "Avocado/Avocado.gltf",
+        "Cube": "Cube/Cube.gltf",
+        "BoxWithSpaces": "BoxWithSpaces/Box With Spaces.gltf",
+        "AnisotropyRotationTest": "AnisotropyRotationTest/AnisotropyRotationTest.glb",
+        "Spot": "Spot/spot_triangulated.obj",
+    }[name.split(":")[0]]
+    index = int(name.split(":")[1]) if ":" in name else 0
+    primitive = ingest.prepare(ingest.load(FIXTURES / path).primitives[index], IngestOptions(unwrap="never"))
+    positions, normals, uvs = _f32(primitive.positions, primitive.normals, primitive.uvs)
+    return positions, _unit(normals), uvs, primitive.faces
+
+
+GENERATED = ["sphere", "torus", "u_mirrored_sphere", "zero_uv_torus", "random_hull_1", "random_hull_2", "random_hull_3"]
+ASSETS = ["NormalTangentTest", "Avocado", "Cube", "BoxWithSpaces", "AnisotropyRotationTest:0", "AnisotropyRotationTest:5", "Spot"]
+CASES = GENERATED + ASSETS
+
+
+def build(name):
+    return _generated(name) if name in GENERATED else _asset(name)

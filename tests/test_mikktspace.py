@@ -1,0 +1,135 @@
+"""--method mikktspace against the MikkTSpace reference's stored outputs and its documented cases."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from helpers import FIXTURES, angle_degrees
+from mikk_cases import CASES, build
+from tangentbake.mesh import Primitive
+from tangentbake.options import TangentOptions
+from tangentbake.tangents import bake_tangents
+from tangentbake.tangents.mikktspace import _weld, mikktspace_frames
+
+sys.path.insert(0, str(Path(__file__).resolve().parent / "tools"))
+from make_mikk_goldens import GOLDEN, digest  # noqa: E402
+
+
+def reference_edge_defect_corners(positions, normals, uvs, faces):
+    """Corners at the ends of the edges the reference may fail to pair.
+
+    The reference sorts edges by their lower welded index and then sub-sorts each run by the
+    higher index, but its loop never sub-sorts the last run (anchors report 1.2, known defects;
+    mmikk/MikkTSpace issue #5), so it can miss the adjacency across those edges. We pair them;
+    corners touching them are excluded from the comparison.
+    """
+    welded = _weld(positions, normals, np.stack([uvs[:, 0], 1.0 - uvs[:, 1]], axis=1))[faces]
+    representative = np.full(len(positions), np.iinfo(np.int64).max)
+    np.minimum.at(representative, welded.ravel(), np.arange(welded.size))
+    rep = representative[welded]
+    low = np.minimum(rep, rep[:, [1, 2, 0]])
+    f, k = np.nonzero(low == low.max())
+    ends = np.union1d(welded[f, k], welded[f, (k + 1) % 3])
+    return np.isin(welded, ends)
+
+
+@pytest.mark.parametrize("name", CASES)
+def test_agrees_with_the_reference(name):
+    positions, normals, uvs, faces = build(name)
+    golden = np.load(GOLDEN / f"{name.replace(':', '_')}.npz")
+    assert str(golden["digest"]) == digest(positions, normals, uvs, faces), "input changed: rerun make_mikk_goldens.py"
+    reference = golden["corner_tangents"].astype(np.float64)
+    result = mikktspace_frames(positions, normals, uvs, faces)
+    compared = result.reference_valid & ~reference_edge_defect_corners(positions, normals, uvs, faces)
+    assert np.count_nonzero(~compared) <= max(0.05 * compared.size, 6)
+    angle = angle_degrees(result.corner_tangents[compared][:, :3], reference[compared][:, :3])
+    assert np.percentile(angle, 99) <= 0.01
+    assert angle.max() <= 0.1
+    np.testing.assert_array_equal(result.corner_tangents[compared][:, 3], reference[compared][:, 3])
+    # The same output vertices: corners of one input vertex share a vertex exactly when the
+    # reference gave them the same frame.
+    rows = np.concatenate([faces.reshape(-1, 1).astype(np.float64), reference.reshape(-1, 4)], axis=1)
+    reference_count = len(np.unique(rows, axis=0)) + (len(positions) - len(np.unique(faces)))
+    if result.counts["repaired_corners"] == 0:
+        assert len(result.vertex_map) == reference_count
+    # Output contract everywhere, repaired corners included.
+    t = result.tangents
+    assert np.isfinite(t).all()
+    np.testing.assert_allclose(np.linalg.norm(t[:, :3], axis=1), 1.0, atol=1e-12)
+    w = t[result.faces, 3]
+    assert (w == w[:, :1]).all()
+
+
+def _tri(positions, faces, uvs, normal=(0.0, 0.0, 1.0)):
+    positions = np.asarray(positions, dtype=np.float64)
+    return (positions, np.tile(np.asarray(normal, float), (len(positions), 1)), np.asarray(uvs, float), np.asarray(faces, np.int64))
+
+
+def test_unit_triangle_identity_uv():
+    # Reference: T = (1,0,0), w = +1 with v-up identity UVs, i.e. stored glTF v = 1 - y.
+    result = mikktspace_frames(*_tri([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]], [[0, 1], [1, 1], [0, 0]]))
+    assert result.corner_tangents.reshape(-1, 4).tolist() == [[1.0, 0.0, 0.0, 1.0]] * 3
+
+
+def test_two_triangle_fan_is_13_28_degrees():
+    positions = [[0, 0, 0], [1, 0, 0], [0, 1, 0], [-1, 0, 0]]
+    uvs = np.array([[0, 0], [1, 0], [0, 1], [-0.1, 0.5]])
+    uvs[:, 1] = 1.0 - uvs[:, 1]
+    result = mikktspace_frames(*_tri(positions, [[0, 1, 2], [0, 2, 3]], uvs))
+    t = result.corner_tangents[0, 0]
+    assert np.degrees(np.arctan2(t[1], t[0])) == pytest.approx(13.28, abs=0.005)
+
+
+def test_fan_split_by_a_uv_seam_at_the_other_endpoint_stays_separate():
+    # Anchors report D7: two triangles touching vertex 0 whose shared edge has different UVs at
+    # its other end are not welded neighbours, so the corners at vertex 0 keep their own frames.
+    positions = [[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 1, 0], [-1, 0, 0]]
+    uvs = [[0, 0], [1, 0], [0, 1], [0, 10], [-1, 5]]
+    result = mikktspace_frames(*_tri(positions, [[0, 1, 2], [0, 3, 4]], np.array(uvs, float)))
+    a, b = result.corner_tangents[0, 0, :3], result.corner_tangents[1, 0, :3]
+    np.testing.assert_allclose(a, [1.0, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(b, np.array([1.0, 0.5, 0.0]) / np.sqrt(1.25), atol=1e-12)
+    assert result.counts["split_vertices"] == 1
+
+
+def test_signed_zero_welds():
+    # Anchors report 7.11: -0.0 and +0.0 on a mirror plane weld like float ==.
+    positions, normals, uvs, faces = _tri([[0, 0, 0], [1, 0, 0], [0, 1, 0], [-0.0, 0, 0], [0, -1, 0]],
+                                          [[0, 1, 2], [3, 4, 1]], [[0, 0], [1, 0], [0, 1], [0, 0], [0, -1]])
+    welded = _weld(positions, normals, uvs)
+    assert welded[3] == welded[0]
+
+
+def test_sliver_and_zero_uv_corners_are_repaired_and_counted():
+    # A collinear sliver next to a good quad: the reference writes zero or default frames at
+    # some of its corners; we write valid frames and count them.
+    positions = [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [2, 0, 0]]
+    uvs = [[0, 1], [1, 1], [1, 0], [0, 0], [2, 1]]
+    primitive = Primitive(*(np.asarray(a, float) for a in (positions,)), faces=np.array([[0, 1, 2], [0, 2, 3], [0, 4, 1]]),
+                          normals=np.tile([0.0, 0.0, 1.0], (5, 1)), uvs=np.asarray(uvs, float))
+    baked = bake_tangents(primitive, TangentOptions(method="mikktspace"))
+    assert baked.stats["mikktspace_repaired_corners"] >= 1
+    t = baked.tangents
+    np.testing.assert_allclose(np.linalg.norm(t[:, :3], axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(t[:, :3], np.tile([1.0, 0, 0], (len(t), 1)), atol=1e-12)
+    assert (t[:, 3] == 1.0).all()
+
+
+def test_isolated_degenerate_triangle_never_gets_a_frame_parallel_to_n():
+    # The reference leaves (1,0,0), w = -1 here, parallel to this normal.
+    result = mikktspace_frames(*_tri([[0, 0, 0], [0, 1, 0], [0, 0, 1]], [[0, 1, 2]], [[0.5, 0.5]] * 3, normal=(1.0, 0.0, 0.0)))
+    t = result.corner_tangents.reshape(-1, 4)
+    np.testing.assert_allclose(t[:, :3] @ np.array([1.0, 0.0, 0.0]), 0.0, atol=1e-15)
+    assert result.counts["repaired_default_corners"] == 3
+
+
+def test_face_permutation_changes_nothing():
+    positions, normals, uvs, faces = build("u_mirrored_sphere")
+    base = mikktspace_frames(positions, normals, uvs, faces)
+    order = np.random.default_rng(3).permutation(len(faces))
+    permuted = mikktspace_frames(positions, normals, uvs, faces[order])
+    np.testing.assert_allclose(permuted.corner_tangents, base.corner_tangents[order], atol=1e-12)
