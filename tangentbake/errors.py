@@ -43,3 +43,7 @@ class MissingDependency(TangentbakeError):
         hint = f"pip install 'tangentbake[{extra}]'" if extra else f"pip install {package}"
         super().__init__(f"{feature} needs the package '{package}' — {hint}")
         self.package = package
+
+
+class DeviceError(TangentbakeError):
+    """The emulated preview device refused to recover (a leaked DEFAULT resource, endless loss)."""

@@ -1,0 +1,132 @@
+"""Image files for the preview, through OpenImageIO (imported here only, so --help stays fast).
+
+Reading: any format OpenImageIO reads; 8- and 16-bit integer images are decoded in float64 as
+value / (2^bits − 1) (exactly what a GPU's UNORM sampler does). Images embedded in a GLB buffer
+view or a data: URI are written to a temporary file first, because the Python binding reads from
+files; the file is removed before returning.
+
+Writing is atomic: every output of a run is first written to a temporary file next to its
+target, and only when all of them are complete are they renamed into place, so an error never
+leaves a partial PNG behind, nor a new PNG beside a stale heat map.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError, OutputError
+
+MIME_SUFFIX = {"image/png": ".png", "image/jpeg": ".jpg", "image/webp": ".webp", "image/ktx2": ".ktx2"}
+
+
+def _oiio():
+    import OpenImageIO
+
+    return OpenImageIO
+
+
+def read_image(path, label: str | None = None) -> np.ndarray:
+    """(h, w, c) float64 in [0, 1] (row 0 at the image top). Errors name ``label`` or the path."""
+    oiio = _oiio()
+    name = label or os.fspath(path)
+    image = oiio.ImageInput.open(os.fspath(path))
+    if image is None:
+        raise InputError(name, f"cannot read image ({_first_line(oiio.geterror()) or 'unknown format'})")
+    try:
+        spec = image.spec()
+        native = {oiio.UINT8: ("uint8", 255.0), oiio.UINT16: ("uint16", 65535.0)}.get(spec.format.basetype)
+        if native is not None:
+            pixels = image.read_image(0, 0, 0, spec.nchannels, native[0])
+        else:
+            pixels = image.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
+        if pixels is None:
+            raise InputError(name, f"cannot decode image ({_first_line(image.geterror())})")
+    finally:
+        image.close()
+    pixels = np.asarray(pixels).reshape(spec.height, spec.width, spec.nchannels)
+    if native is not None:
+        return pixels.astype(np.float64) / native[1]
+    out = pixels.astype(np.float64)
+    if not np.isfinite(out).all():
+        raise InputError(name, "image holds non-finite values")
+    return out
+
+
+def read_image_bytes(data: bytes, mime: str | None, label: str) -> np.ndarray:
+    """An embedded image (GLB buffer view or data: URI)."""
+    suffix = MIME_SUFFIX.get(mime or "", ".png" if data[:8] == b"\x89PNG\r\n\x1a\n" else ".jpg" if data[:2] == b"\xff\xd8" else ".bin")
+    handle, temporary = tempfile.mkstemp(prefix="tangentbake-image-", suffix=suffix)
+    try:
+        with os.fdopen(handle, "wb") as out:
+            out.write(data)
+        return read_image(temporary, label)
+    finally:
+        os.unlink(temporary)
+
+
+def _first_line(text: str) -> str:
+    return (text or "").strip().splitlines()[0] if (text or "").strip() else ""
+
+
+def srgb_to_linear(c: np.ndarray) -> np.ndarray:
+    """The standard sRGB transfer function (IEC 61966-2-1), decoding."""
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+
+
+def linear_to_srgb(c: np.ndarray) -> np.ndarray:
+    """The standard sRGB transfer function, encoding; c in [0, 1]."""
+    return np.where(c <= 0.0031308, 12.92 * c, 1.055 * np.power(c, 1.0 / 2.4) - 0.055)
+
+
+def encode_8bit(c: np.ndarray, srgb: bool) -> np.ndarray:
+    """round(255·srgb(clip(c, 0, 1))) as uint8 (or without the curve)."""
+    c = np.clip(c, 0.0, 1.0)
+    if srgb:
+        c = linear_to_srgb(c)
+    return np.round(255.0 * c).astype(np.uint8)
+
+
+class AtomicOutputs:
+    """Collect (path, pixels) pairs, write each to a temporary file beside it, rename all at the end."""
+
+    def __init__(self):
+        self._pending: list[tuple[Path, np.ndarray]] = []
+
+    def add(self, path, pixels: np.ndarray) -> None:
+        self._pending.append((Path(path), pixels))
+
+    def commit(self) -> list[str]:
+        oiio = _oiio()
+        temporaries = []
+        try:
+            for path, pixels in self._pending:
+                if not path.parent.is_dir():
+                    raise OutputError(f"{path}: cannot write: folder '{path.parent}' does not exist")
+                # OpenImageIO picks the format from the extension, so the temporary keeps it.
+                handle, temporary = tempfile.mkstemp(prefix=f".{path.stem}-", suffix=path.suffix, dir=path.parent)
+                os.close(handle)
+                temporaries.append(temporary)
+                height, width = pixels.shape[:2]
+                channels = 1 if pixels.ndim == 2 else pixels.shape[2]
+                kind = "uint8" if pixels.dtype == np.uint8 else "float"
+                out = oiio.ImageOutput.create(temporary)
+                if out is None or not out.open(temporary, oiio.ImageSpec(width, height, channels, kind)):
+                    raise OutputError(f"{path}: cannot write ({_first_line(oiio.geterror())})")
+                ok = out.write_image(np.ascontiguousarray(pixels if kind == "uint8" else pixels.astype(np.float32)))
+                out.close()
+                if not ok:
+                    raise OutputError(f"{path}: cannot write ({_first_line(out.geterror())})")
+            for (path, _), temporary in zip(self._pending, temporaries):
+                os.replace(temporary, path)
+            temporaries = []
+        except OSError as error:
+            raise OutputError(f"cannot write output: {error}") from None
+        finally:
+            for temporary in temporaries:
+                if os.path.exists(temporary):
+                    os.unlink(temporary)
+        return [str(path) for path, _ in self._pending]

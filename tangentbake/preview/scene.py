@@ -1,0 +1,521 @@
+"""The preview scene: options, camera, and the draw list (world-space primitives with materials).
+
+Every default below is an option so renders are reproducible and comparable between runs and
+machines (issue 5, "The scene"). World space is the glTF scene with node transforms applied
+(object space for other formats). The camera is placed so the bounding sphere (centre = the
+bounding-box centre c, radius R = max |p − c|) fills the vertical field of view and lies
+entirely between the near and far planes; the rasterizer relies on that (no near clipping).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import InputError, OptionsError
+from ..mesh import Asset, Primitive
+from .shading import CLAMP_TO_EDGE, MIRRORED_REPEAT, MODES, REPEAT
+
+CULL_MODES = ("none", "back")
+ENCODINGS = ("srgb", "linear")
+GREEN = ("opengl", "directx")
+TANGENT_SOURCES = ("file", "bake")
+MAX_FOV = 170.0  # beyond this the near plane (dist − 1.01R) would cut into the bounding sphere
+
+
+@dataclass(frozen=True)
+class PreviewOptions:
+    """How ``preview`` renders (every field is a CLI option of the same name).
+
+    size: (width, height) in pixels.
+    fov: vertical field of view in degrees, 0 < fov <= 170.
+    view: direction from the bounding-box centre towards the eye.
+    light: direction towards the (white, intensity 1, directional) light.
+    ka, kd, ks, shininess: ambient, diffuse, specular weights and Blinn-Phong exponent.
+    mode: shaded, or a debug view: normals, tangents, bitangents, uv, handedness.
+    cull: ``none`` or ``back`` (counter-clockwise is front, as in glTF).
+    encode: ``srgb`` (the standard curve before 8-bit rounding) or ``linear``.
+    exr: also write the linear float image beside the PNG.
+    shadows: one shadow map (a DEFAULT resource) from the light, point-sampled.
+    shadow_size: shadow map width and height.
+    tile: screen tile size of one draw call, in pixels.
+    green: normal-map green convention: ``opengl`` (+Y up, glTF) or ``directx``.
+    tangents: ``file`` (the file's TANGENT where present, baked where missing) or ``bake``
+        (always bake with ``method``).
+    method: tangent method for baking (tangentbake.options.METHODS).
+    tolerance: --verify fails when the 99th percentile of the per-pixel angle is above this
+        many degrees.
+    max_losses: a frame that has not completed after this many device losses is an error
+        (a schedule like every:2 can never complete one).
+    """
+
+    size: tuple[int, int] = (512, 512)
+    fov: float = 45.0
+    view: tuple[float, float, float] = (1.0, 0.5, 1.0)
+    light: tuple[float, float, float] = (0.0, 1.0, 1.0)
+    ka: float = 0.1
+    kd: float = 0.6
+    ks: float = 0.3
+    shininess: float = 32.0
+    mode: str = "shaded"
+    cull: str = "none"
+    encode: str = "srgb"
+    exr: bool = False
+    shadows: bool = False
+    shadow_size: int = 1024
+    tile: int = 128
+    green: str = "opengl"
+    tangents: str = "file"
+    method: str = "exact"
+    tolerance: float = 1.0
+    max_losses: int = 64
+
+    def __post_init__(self):
+        from ..options import METHODS
+
+        width, height = self.size
+        if not (1 <= int(width) <= 16384 and 1 <= int(height) <= 16384):
+            raise OptionsError(f"--size must be between 1 and 16384 pixels per side, got {width}x{height}")
+        if not (0.0 < float(self.fov) <= MAX_FOV):
+            raise OptionsError(f"--fov must be in (0, {MAX_FOV:g}] degrees, got {self.fov}")
+        for name in ("view", "light"):
+            vector = np.asarray(getattr(self, name), dtype=np.float64)
+            if vector.shape != (3,) or not np.isfinite(vector).all() or not np.linalg.norm(vector) > 0.0:
+                raise OptionsError(f"--{name} must be three finite numbers, not all zero, got {getattr(self, name)!r}")
+        for name in ("ka", "kd", "ks", "shininess", "tolerance"):
+            value = float(getattr(self, name))
+            if not (math.isfinite(value) and value >= 0.0):
+                raise OptionsError(f"--{name} must be a finite number >= 0, got {value}")
+        for name, allowed in (("mode", MODES), ("cull", CULL_MODES), ("encode", ENCODINGS), ("green", GREEN),
+                              ("tangents", TANGENT_SOURCES), ("method", METHODS)):
+            if getattr(self, name) not in allowed:
+                raise OptionsError(f"--{name}: unknown value {getattr(self, name)!r}; choose one of {', '.join(allowed)}")
+        if not (1 <= int(self.tile) <= 4096):
+            raise OptionsError(f"--tile must be between 1 and 4096 pixels, got {self.tile}")
+        if not (1 <= int(self.shadow_size) <= 16384):
+            raise OptionsError(f"--shadow-size must be between 1 and 16384, got {self.shadow_size}")
+        if int(self.max_losses) < 1:
+            raise OptionsError(f"--max-losses must be >= 1, got {self.max_losses}")
+
+
+def reference_method() -> str:
+    """The method --verify compares against: MikkTSpace once it exists, the exact method until then."""
+    from ..options import METHODS
+
+    return "mikktspace" if "mikktspace" in METHODS else "exact"
+
+
+# --------------------------------------------------------------------------- camera
+
+
+@dataclass(frozen=True)
+class Camera:
+    eye: np.ndarray
+    view_projection: np.ndarray  # (4, 4), column vectors: clip = VP @ (p, 1)
+    near: float
+    far: float
+    distance: float
+
+
+def _unit(v) -> np.ndarray:
+    v = np.asarray(v, dtype=np.float64)
+    return v / np.linalg.norm(v)
+
+
+def _look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray) -> np.ndarray:
+    forward = _unit(target - eye)
+    side = _unit(np.cross(forward, up))
+    true_up = np.cross(side, forward)
+    view = np.eye(4)
+    view[0, :3], view[1, :3], view[2, :3] = side, true_up, -forward
+    view[:3, 3] = -view[:3, :3] @ eye
+    return view
+
+
+def _up_for(direction: np.ndarray) -> np.ndarray:
+    # +Y up, except when looking along Y, where +Y would be parallel to the view.
+    return np.array([0.0, 0.0, 1.0]) if abs(direction[1]) > 0.999 else np.array([0.0, 1.0, 0.0])
+
+
+def bounding_sphere(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """Centre of the bounding box and R = max |p − c|."""
+    centre = 0.5 * (points.min(axis=0) + points.max(axis=0))
+    return centre, float(np.sqrt(((points - centre) ** 2).sum(axis=1).max()))
+
+
+def make_camera(centre: np.ndarray, radius: float, options: PreviewOptions) -> Camera:
+    """Perspective camera per the issue: distance R / sin(fov/2), near = max(dist − 1.01R, 1e-4R),
+    far = dist + 1.01R, D3D-style depth in [0, 1]."""
+    half = math.radians(options.fov) / 2.0
+    distance = radius / math.sin(half)
+    direction = _unit(options.view)
+    eye = centre + distance * direction
+    near = max(distance - 1.01 * radius, 1e-4 * radius)
+    far = distance + 1.01 * radius
+    width, height = options.size
+    f = 1.0 / math.tan(half)
+    projection = np.zeros((4, 4))
+    projection[0, 0] = f * height / width
+    projection[1, 1] = f
+    projection[2, 2] = far / (near - far)
+    projection[2, 3] = near * far / (near - far)
+    projection[3, 2] = -1.0
+    return Camera(eye=eye, view_projection=projection @ _look_at(eye, centre, _up_for(direction)),
+                  near=near, far=far, distance=distance)
+
+
+def light_camera(centre: np.ndarray, radius: float, light) -> np.ndarray:
+    """Orthographic view-projection of the shadow map: looks along −L at the bounding sphere."""
+    direction = _unit(light)
+    eye = centre + 2.0 * radius * direction
+    near, far = 0.99 * radius, 3.01 * radius
+    extent = 1.01 * radius
+    projection = np.zeros((4, 4))
+    projection[0, 0] = projection[1, 1] = 1.0 / extent
+    projection[2, 2] = -1.0 / (far - near)
+    projection[2, 3] = -near / (far - near)
+    projection[3, 3] = 1.0
+    return projection @ _look_at(eye, centre, _up_for(direction))
+
+
+# --------------------------------------------------------------------------- scene graph
+
+
+@dataclass
+class Material:
+    base_factor: tuple = (1.0, 1.0, 1.0)
+    base_image: object = None  # key into Scene.images
+    base_wrap: tuple = (REPEAT, REPEAT)
+    base_uv: str = "uv"
+    normal_image: object = None
+    normal_wrap: tuple = (REPEAT, REPEAT)
+    normal_scale: float = 1.0
+    double_sided: bool = False
+
+
+@dataclass
+class DrawItem:
+    """One primitive instance in world space. attributes: position, normal (n, 3); tangent (n, 4),
+    uv, uv_base (n, 2) where present. faces (m, 3) int64, counter-clockwise front."""
+
+    name: str
+    attributes: dict
+    faces: np.ndarray
+    material: Material
+    source: Primitive
+
+
+@dataclass
+class Scene:
+    items: list[DrawItem]
+    images: dict = field(default_factory=dict)  # key -> (h, w, c) float64; base colour already linear
+    centre: np.ndarray = None
+    radius: float = 0.0
+
+    @property
+    def triangles(self) -> int:
+        return sum(len(item.faces) for item in self.items)
+
+
+def node_matrix(document, index: int) -> np.ndarray:
+    """A glTF node's local matrix: ``matrix`` (column-major) or T·R·S."""
+    node = document.list("nodes")[index]
+    if "matrix" in node:
+        values = np.asarray(node["matrix"], dtype=np.float64)
+        if values.shape != (16,) or not np.isfinite(values).all():
+            raise document.fail(f"nodes[{index}].matrix is not 16 finite numbers")
+        return values.reshape(4, 4).T
+    t = np.asarray(node.get("translation", [0, 0, 0]), dtype=np.float64)
+    x, y, z, w = np.asarray(node.get("rotation", [0, 0, 0, 1]), dtype=np.float64)
+    s = np.asarray(node.get("scale", [1, 1, 1]), dtype=np.float64)
+    if t.shape != (3,) or s.shape != (3,) or not np.isfinite(np.r_[t, s, x, y, z, w]).all():
+        raise document.fail(f"nodes[{index}] has an invalid translation, rotation or scale")
+    norm = math.sqrt(x * x + y * y + z * z + w * w)
+    if norm == 0.0:
+        raise document.fail(f"nodes[{index}].rotation is a zero quaternion")
+    x, y, z, w = x / norm, y / norm, z / norm, w / norm
+    rotation = np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+    matrix = np.eye(4)
+    matrix[:3, :3] = rotation * s[None, :]
+    matrix[:3, 3] = t
+    return matrix
+
+
+def mesh_instances(document) -> list[tuple[int, np.ndarray]]:
+    """(mesh index, world matrix) for every node of the default scene that draws a mesh.
+
+    The default scene is ``scene`` (else scene 0); without scenes, every root node; without
+    nodes, every mesh once at the origin.
+    """
+    nodes = document.list("nodes")
+    scenes = document.list("scenes")
+    if scenes:
+        chosen = document.json.get("scene", 0)
+        if not (isinstance(chosen, int) and 0 <= chosen < len(scenes)):
+            raise document.fail(f"scene {chosen} does not exist")
+        roots = scenes[chosen].get("nodes", [])
+    elif nodes:
+        children = {c for node in nodes for c in node.get("children", [])}
+        roots = [i for i in range(len(nodes)) if i not in children]
+    else:
+        return [(i, np.eye(4)) for i in range(len(document.list("meshes")))]
+    instances = []
+    stack = [(root, np.eye(4), ()) for root in reversed(roots)]
+    while stack:
+        index, parent, path = stack.pop()
+        if not (isinstance(index, int) and 0 <= index < len(nodes)):
+            raise document.fail(f"node {index} does not exist")
+        if index in path:
+            raise document.fail(f"the node hierarchy has a cycle through node {index}")
+        world = parent @ node_matrix(document, index)
+        node = nodes[index]
+        if isinstance(node.get("mesh"), int):
+            instances.append((node["mesh"], world))
+        for child in reversed(node.get("children", [])):
+            stack.append((child, world, path + (index,)))
+    return instances
+
+
+def transform_item(primitive: Primitive, matrix: np.ndarray) -> dict:
+    """World-space attributes. Normals go through the inverse transpose; tangents through the
+    matrix; w flips when the matrix mirrors (det < 0): cross(M a, M b) = det(M)·M⁻ᵀ(a × b), so
+    the bitangent the file meant, M·B, is w·sign(det)·cross(N', T')."""
+    linear = matrix[:3, :3]
+    attributes = {"position": primitive.positions @ linear.T + matrix[:3, 3]}
+    det = float(np.linalg.det(linear))
+    if det == 0.0 or not math.isfinite(det):
+        raise InputError(None, f"{primitive.name}: its node transform is singular")
+    if primitive.normals is not None:
+        normal = primitive.normals @ np.linalg.inv(linear)
+        attributes["normal"] = normal / np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-300)
+    if primitive.tangents is not None:
+        tangent = primitive.tangents[:, :3] @ linear.T
+        tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-300)
+        attributes["tangent"] = np.concatenate([tangent, primitive.tangents[:, 3:4] * math.copysign(1.0, det)], axis=1)
+    if primitive.uvs is not None:
+        attributes["uv"] = primitive.uvs
+    return attributes, det < 0.0
+
+
+# --------------------------------------------------------------------------- building the draw list
+
+WRAPS = (REPEAT, CLAMP_TO_EDGE, MIRRORED_REPEAT)
+
+
+def _texture_transform(info: dict) -> np.ndarray | None:
+    """KHR_texture_transform as a 3×3 matrix on (u, v, 1): T·R·S, per the extension's spec."""
+    transform = info.get("extensions", {}).get("KHR_texture_transform")
+    if not isinstance(transform, dict):
+        return None
+    ox, oy = transform.get("offset", [0.0, 0.0])
+    sx, sy = transform.get("scale", [1.0, 1.0])
+    r = float(transform.get("rotation", 0.0))
+    translation = np.array([[1.0, 0.0, ox], [0.0, 1.0, oy], [0.0, 0.0, 1.0]])
+    rotation = np.array([[math.cos(r), math.sin(r), 0.0], [-math.sin(r), math.cos(r), 0.0], [0.0, 0.0, 1.0]])
+    return translation @ rotation @ np.diag([sx, sy, 1.0])
+
+
+class _TextureLoader:
+    """Reads each glTF image once (file, data: URI or GLB buffer view) into Scene.images."""
+
+    def __init__(self, document, images: dict):
+        self.document = document
+        self.images = images
+
+    def texture(self, info, srgb: bool, what: str):
+        """(image key, (wrapS, wrapT), texCoord, uv transform) of a textureInfo, or None."""
+        document = self.document
+        if not isinstance(info, dict) or not isinstance(info.get("index"), int):
+            return None
+        textures = document.list("textures")
+        if not 0 <= info["index"] < len(textures):
+            raise document.fail(f"{what} names texture {info['index']}, which does not exist")
+        texture = textures[info["index"]]
+        source = texture.get("source")
+        if source is None:  # only an extension image (webp, basisu): use the one we can read
+            for extension in texture.get("extensions", {}).values():
+                if isinstance(extension, dict) and isinstance(extension.get("source"), int):
+                    source = extension["source"]
+                    break
+        images = document.list("images")
+        if not (isinstance(source, int) and 0 <= source < len(images)):
+            raise document.fail(f"{what}: texture {info['index']} has no image")
+        wrap = (REPEAT, REPEAT)
+        sampler_index = texture.get("sampler")
+        samplers = document.list("samplers")
+        if isinstance(sampler_index, int) and 0 <= sampler_index < len(samplers):
+            sampler = samplers[sampler_index]
+            wrap = (sampler.get("wrapS", REPEAT), sampler.get("wrapT", REPEAT))
+            if wrap[0] not in WRAPS or wrap[1] not in WRAPS:
+                raise document.fail(f"samplers[{sampler_index}] has an unknown wrap mode {wrap}")
+        key = (source, srgb)
+        if key not in self.images:
+            self.images[key] = self._read(images[source], source, srgb, what)
+        return key, wrap, int(info.get("texCoord", 0)), _texture_transform(info)
+
+    def _read(self, image: dict, index: int, srgb: bool, what: str) -> np.ndarray:
+        from ..gltf.document import buffer_view_bytes, decode_data_uri, resolve_uri
+        from . import images as io
+
+        document = self.document
+        label = f"{document.path} (images[{index}])"
+        uri = image.get("uri")
+        if isinstance(uri, str) and uri.startswith("data:"):
+            mime = uri[5:].split(";")[0].split(",")[0]
+            pixels = io.read_image_bytes(decode_data_uri(document, uri, f"images[{index}]"), mime, label)
+        elif isinstance(uri, str):
+            path = resolve_uri(document, uri, f"images[{index}]")
+            if not path.is_file():
+                raise document.fail(f"images[{index}] file '{path.name}' not found")
+            pixels = io.read_image(path)
+        elif isinstance(image.get("bufferView"), int):
+            data = bytes(buffer_view_bytes(document, image["bufferView"]))
+            pixels = io.read_image_bytes(data, image.get("mimeType"), label)
+        else:
+            raise document.fail(f"images[{index}] has neither a uri nor a bufferView")
+        return _texture_pixels(pixels, srgb, label)
+
+
+def _texture_pixels(pixels: np.ndarray, srgb: bool, label: str) -> np.ndarray:
+    from . import images as io
+
+    channels = pixels.shape[2]
+    if channels < 3:
+        if srgb:  # grey (+alpha) base colour
+            pixels = np.repeat(pixels[:, :, :1], 3, axis=2)
+        else:
+            raise InputError(label, f"normal map has {channels} channel(s); it needs 3 (RGB) or 4")
+    rgb = np.ascontiguousarray(pixels[:, :, :3])
+    return io.srgb_to_linear(rgb) if srgb else rgb
+
+
+def _extra_uvs(document, primitive_json: dict, texcoord: int, source_vertex: np.ndarray, name: str) -> np.ndarray:
+    from ..gltf.document import read_accessor
+
+    key = f"TEXCOORD_{texcoord}"
+    attributes = primitive_json.get("attributes", {})
+    if key not in attributes:
+        raise document.fail(f"{name}: the material samples {key}, which the primitive does not have")
+    return read_accessor(document, attributes[key])[source_vertex]
+
+
+def _apply_uv_transform(uv: np.ndarray, matrix: np.ndarray | None) -> np.ndarray:
+    return uv if matrix is None else uv @ matrix[:2, :2].T + matrix[:2, 2]
+
+
+def _prepare(primitive: Primitive, needs_tangents: bool, tangent_source: str, method: str, path) -> Primitive:
+    """Normals (computed where missing) and, when needed, tangents (baked where missing or asked)."""
+    from .. import ingest
+    from ..options import IngestOptions, TangentOptions
+    from ..tangents import bake_tangents
+
+    bake = needs_tangents and (tangent_source == "bake" or primitive.tangents is None)
+    current = primitive
+    try:
+        if bake:
+            current = ingest.prepare(current.with_(tangents=None), IngestOptions())
+            current = bake_tangents(current, TangentOptions(method=method))
+        elif current.normals is None:
+            normals, faces, vertex_map = ingest.vertex_normals(current.positions, current.faces, IngestOptions().crease)
+            current = current.remap(vertex_map, faces, normals=normals)
+    except InputError as error:
+        if error.path is None:
+            raise InputError(path, error.problem) from None
+        raise
+    return current
+
+
+def build_scene(asset: Asset, options: PreviewOptions, normal_map=None, tangent_source: str | None = None,
+                method: str | None = None, force_tangents: bool = False, images: dict | None = None,
+                fallback_normal_map=None) -> Scene:
+    """World-space draw list of ``asset``.
+
+    normal_map : (h, w, 3) float64 in [0, 1], replacing every material's normal texture.
+    tangent_source / method : override ``options.tangents`` / ``options.method`` (--verify renders
+    the reference with ``"bake"`` and the reference method).
+    force_tangents : give every primitive tangents even without a normal map (--verify).
+    images : a cache shared between the two renders of --verify.
+    fallback_normal_map : like ``normal_map`` but only for materials without a normal texture.
+    """
+    tangent_source = tangent_source or options.tangents
+    method = method or options.method
+    images = {} if images is None else images
+    document = asset.gltf
+    loader = _TextureLoader(document, images) if document is not None else None
+    if normal_map is not None:
+        images["override-normal"] = normal_map
+    if fallback_normal_map is not None:
+        images["fallback-normal"] = fallback_normal_map
+    by_key = {primitive.key: primitive for primitive in asset.primitives}
+    if document is not None:
+        instances = []
+        meshes = document.list("meshes")
+        for mesh_index, matrix in mesh_instances(document):
+            if not 0 <= mesh_index < len(meshes):
+                raise document.fail(f"a node names mesh {mesh_index}, which does not exist")
+            for primitive_index, primitive_json in enumerate(meshes[mesh_index].get("primitives", [])):
+                primitive = by_key.get((mesh_index, primitive_index))
+                if primitive is not None:
+                    instances.append((primitive, primitive_json, matrix))
+    else:
+        instances = [(primitive, {}, np.eye(4)) for primitive in asset.primitives]
+
+    tangent_modes = options.mode in ("tangents", "bitangents", "handedness")
+    items = []
+    prepared_cache = {}
+    for primitive, primitive_json, matrix in instances:
+        material = Material()
+        material_json = {}
+        materials = document.list("materials") if document is not None else []
+        if isinstance(primitive_json.get("material"), int) and 0 <= primitive_json["material"] < len(materials):
+            material_json = materials[primitive_json["material"]]
+        pbr = material_json.get("pbrMetallicRoughness", {})
+        factor = pbr.get("baseColorFactor", [1.0, 1.0, 1.0, 1.0])
+        material.base_factor = tuple(float(c) for c in factor[:3])
+        material.double_sided = bool(material_json.get("doubleSided", False))
+        base = loader.texture(pbr.get("baseColorTexture"), True, f"{primitive.name} baseColorTexture") if loader else None
+        normal = loader.texture(material_json.get("normalTexture"), False, f"{primitive.name} normalTexture") if loader and normal_map is None else None
+        has_normal_map = normal is not None or normal_map is not None or fallback_normal_map is not None
+        needs_tangents = has_normal_map or tangent_modes or force_tangents
+        cache_key = id(primitive)
+        if cache_key not in prepared_cache:
+            prepared_cache[cache_key] = _prepare(primitive, needs_tangents, tangent_source, method, asset.path)
+        prepared = prepared_cache[cache_key]
+        attributes, mirrored = transform_item(prepared, matrix)
+        faces = prepared.faces[:, ::-1].copy() if mirrored else prepared.faces  # keep CCW = front
+        if normal is not None:
+            key, wrap, texcoord, uv_matrix = normal
+            material.normal_image, material.normal_wrap = key, wrap
+            material.normal_scale = float(material_json["normalTexture"].get("scale", 1.0))
+            if "uv" in attributes:
+                attributes["uv"] = _apply_uv_transform(attributes["uv"], uv_matrix)
+        elif normal_map is not None:
+            material.normal_image = "override-normal"
+        elif fallback_normal_map is not None:
+            material.normal_image = "fallback-normal"
+        if base is not None:
+            key, wrap, texcoord, uv_matrix = base
+            material.base_image, material.base_wrap = key, wrap
+            if texcoord != (prepared.texcoord or 0) or (normal is not None and normal[3] is not None):
+                uvs = _extra_uvs(document, primitive_json, texcoord, prepared.source_vertex, primitive.name)
+                attributes["uv_base"] = _apply_uv_transform(uvs, uv_matrix)
+                material.base_uv = "uv_base"
+            elif uv_matrix is not None and "uv" in attributes:
+                attributes["uv_base"] = _apply_uv_transform(attributes["uv"], uv_matrix)
+                material.base_uv = "uv_base"
+        if has_normal_map and "uv" not in attributes:
+            raise InputError(asset.path, f"{primitive.name} has a normal map but no UVs")
+        items.append(DrawItem(name=primitive.name, attributes=attributes, faces=faces, material=material, source=prepared))
+    if not items:
+        raise InputError(asset.path, "nothing to draw (no node of the default scene draws a triangle primitive)")
+    points = np.concatenate([item.attributes["position"] for item in items])
+    centre, radius = bounding_sphere(points)
+    if not (radius > 0.0 and math.isfinite(radius)):
+        raise InputError(asset.path, "the scene has zero extent (all positions are the same point)")
+    return Scene(items=items, images=images, centre=centre, radius=radius)
