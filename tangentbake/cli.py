@@ -78,5 +78,10 @@ def bake(input, output, method, weight, crease, unwrap, overwrite, as_json, quie
                 click.echo(f"  kept existing TANGENT: {report['name']} (use --overwrite to replace)", err=True)
 
 
+from .preview.command import preview  # noqa: E402
+
+main.add_command(preview)
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()
