@@ -33,6 +33,9 @@ def main():
     Example:
       tangentbake bake model.obj -o model.glb
     """
+    from ._malloc import keep_freed_memory
+
+    keep_freed_memory()
 
 
 @main.command(context_settings=CONTEXT)
@@ -81,6 +84,10 @@ def bake(input, output, method, weight, crease, unwrap, overwrite, as_json, quie
 from .preview.command import preview  # noqa: E402
 
 main.add_command(preview)
+
+from .batch.command import batch  # noqa: E402
+
+main.add_command(batch)
 
 
 if __name__ == "__main__":  # pragma: no cover

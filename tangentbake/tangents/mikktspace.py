@@ -45,6 +45,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .triangle import _dot
 from .vertex import fallback_tangents
 
 FLT_MIN = float(np.finfo(np.float32).tiny)
@@ -69,20 +70,51 @@ class MikkResult:
     counts: dict
 
 
+_MIX = np.array([0x9E3779B97F4A7C15, 0xC2B2AE3D27D4EB4F, 0x165667B19E3779F9, 0xD6E8FEB86659FD93,
+                 0xFF51AFD7ED558CCD, 0xC4CEB9FE1A85EC53, 0x94D049BB133111EB, 0xBF58476D1CE4E5B9], dtype=np.uint64)
+
+
+def _row_classes(rows: np.ndarray):
+    """(first, inverse) over bitwise-equal rows of a (k, c) 8-byte array, c <= 8.
+
+    Hashing the rows to one uint64 and sorting that is about 5x faster than np.unique over
+    (k, c) void rows; the classes are then verified against the rows, and the rare collision
+    falls back to the exact row sort.
+    """
+    bits = np.ascontiguousarray(rows).view(np.uint64)
+    digest = np.zeros(len(bits), dtype=np.uint64)
+    for column in range(bits.shape[1]):
+        digest ^= bits[:, column] * _MIX[column]
+        digest ^= digest >> np.uint64(31)
+    digest *= _MIX[0]
+    digest ^= digest >> np.uint64(29)
+    _, first, inverse = np.unique(digest, return_index=True, return_inverse=True)
+    inverse = inverse.ravel()
+    if not np.array_equal(bits, bits[first[inverse]]):
+        void = bits.view(np.dtype((np.void, 8 * bits.shape[1])))[:, 0]
+        _, first, inverse = np.unique(void, return_index=True, return_inverse=True)
+        inverse = inverse.ravel()
+    return first, inverse
+
+
 def _weld(positions, normals, uvs) -> np.ndarray:
     """Welded index per vertex: equal for vertices whose position, normal and UV compare equal."""
     data = np.concatenate([positions, normals, uvs], axis=1) + 0.0  # -0.0 + 0.0 == +0.0
-    finite = np.isfinite(data).all(axis=1)
-    rows = np.ascontiguousarray(data).view(np.dtype((np.void, data.dtype.itemsize * data.shape[1])))[:, 0]
-    _, first, inverse = np.unique(rows, return_index=True, return_inverse=True)
-    welded = first[inverse.ravel()].astype(np.int64)  # the lowest vertex index of each class
+    first, inverse = _row_classes(data)
+    welded = first[inverse].astype(np.int64)  # the lowest vertex index of each class
     # NaN never compares equal: such vertices stay alone.
+    finite = np.isfinite(data).all(axis=1)
     welded[~finite] = np.flatnonzero(~finite)
     return welded
 
 
 def _adjacency(wv: np.ndarray, active: np.ndarray, n_keys: int) -> np.ndarray:
-    """(m, 3) neighbour across edge k (corner k -> k+1), -1 where none; only active triangles."""
+    """(m, 3) neighbour across edge k (corner k -> k+1), -1 where none; only active triangles.
+
+    Directed edge (a, b) pairs with a reversed (b, a) of another triangle. One stable sort by
+    (undirected edge, direction) puts each edge's forward copies, then its backward copies, in
+    face order; the k-th forward pairs with the k-th backward (non-manifold edges included).
+    """
     m = len(wv)
     neighbour = np.full((m, 3), -1, dtype=np.int64)
     faces = np.flatnonzero(active)
@@ -90,31 +122,35 @@ def _adjacency(wv: np.ndarray, active: np.ndarray, n_keys: int) -> np.ndarray:
         return neighbour
     a = wv[faces].ravel()
     b = wv[faces][:, [1, 2, 0]].ravel()
+    backward = a > b
+    key = (np.minimum(a, b) * n_keys + np.maximum(a, b)) * 2 + backward
+    order = np.argsort(key, kind="stable")
+    sorted_key = key[order]
+    canonical = sorted_key >> 1
+    starts_here = np.ones(len(order), dtype=bool)
+    starts_here[1:] = canonical[1:] != canonical[:-1]
+    group = np.cumsum(starts_here) - 1
+    group_start = np.flatnonzero(starts_here)
+    forward_count = np.bincount(group, weights=(sorted_key & 1) == 0, minlength=len(group_start)).astype(np.int64)
+    group_size = np.diff(np.append(group_start, len(order)))
+    rank = np.arange(len(order)) - group_start[group]
+    is_forward = rank < forward_count[group]
+    # partner of a forward entry of rank r: backward entry of rank r, and vice versa
+    partner_rank = np.where(is_forward, forward_count[group] + rank, rank - forward_count[group])
+    has_partner = np.where(is_forward, partner_rank < group_size[group], partner_rank < forward_count[group])
+    partner = order[np.where(has_partner, group_start[group] + partner_rank, 0)]
+    source = order[has_partner]
+    partner = partner[has_partner]
     edge_face = np.repeat(faces, 3)
     edge_slot = np.tile(np.arange(3), len(faces))
-    key = a * n_keys + b
-    reverse = b * n_keys + a
-    order = np.lexsort((edge_face, key))  # by key, then face order
-    sorted_keys = key[order]
-    # rank of each edge among the edges with the same key (k-th occurrence)
-    starts = np.searchsorted(sorted_keys, sorted_keys, side="left")
-    rank_sorted = np.arange(len(order)) - starts
-    rank = np.zeros(len(order), dtype=np.int64)
-    rank[order] = rank_sorted
-    # the k-th reverse edge: position first index of the reverse key + rank
-    lo = np.searchsorted(sorted_keys, reverse, side="left")
-    hi = np.searchsorted(sorted_keys, reverse, side="right")
-    target = lo + rank
-    found = target < hi
-    partner = order[np.where(found, target, 0)]
-    ok = found & (edge_face[partner] != edge_face)
-    neighbour[edge_face[ok], edge_slot[ok]] = edge_face[partner[ok]]
+    neighbour[edge_face[source], edge_slot[source]] = edge_face[partner]
     return neighbour
 
 
 def _unit_if_nonzero(v: np.ndarray) -> np.ndarray:
-    length = np.sqrt(np.einsum("...i,...i->...", v, v))
-    return np.where((length > FLT_MIN)[..., None], v / np.where(length > FLT_MIN, length, 1.0)[..., None], v)
+    """The reference's ``if (VNotZero(v)) v = Normalize(v)``: tiny vectors stay as they are."""
+    length = np.sqrt(_dot(v, v))
+    return v / np.where(length > FLT_MIN, length, 1.0)[..., None]
 
 
 def mikktspace_frames(positions, normals, uvs, faces) -> MikkResult:
@@ -150,8 +186,8 @@ def mikktspace_frames(positions, normals, uvs, faces) -> MikkResult:
     orient_preserving = det > 0.0
     sign = np.where(orient_preserving, 1.0, -1.0)
     area = np.abs(det)
-    len_os = np.sqrt(np.einsum("ij,ij->i", v_os, v_os))
-    len_ot = np.sqrt(np.einsum("ij,ij->i", v_ot, v_ot))
+    len_os = np.sqrt(_dot(v_os, v_os))
+    len_ot = np.sqrt(_dot(v_ot, v_ot))
     nonzero_area = area > FLT_MIN
     with np.errstate(divide="ignore", invalid="ignore"):
         tangent_dir = np.where((len_os > FLT_MIN)[:, None], v_os * (sign / np.where(len_os > 0, len_os, 1.0))[:, None], v_os)
@@ -218,39 +254,33 @@ def mikktspace_frames(positions, normals, uvs, faces) -> MikkResult:
         orientation[faces_pending[chosen]] = orientation[link_to[pending][chosen] // 3]
 
     # Evaluate each group: projected unit tangent directions weighted by projected corner angles.
-    n_corner = normals[faces].reshape(-1, 3)
-    contributes = (group >= 0) & ~group_with_any[f_idx] & good[f_idx]
-    c = np.flatnonzero(contributes)
-    nc = n_corner[c]
-    vos = tangent_dir[f_idx[c]]
-    vos = _unit_if_nonzero(vos - nc * np.einsum("ij,ij->i", nc, vos)[:, None])
-    pc = p.reshape(-1, 3, 3)[f_idx[c]]
-    ic = i_idx[c]
-    rows = np.arange(len(c))
-    here = pc[rows, ic]
-    v1 = pc[rows, (ic + 2) % 3] - here
-    v2 = pc[rows, (ic + 1) % 3] - here
-    v1 = _unit_if_nonzero(v1 - nc * np.einsum("ij,ij->i", nc, v1)[:, None])
-    v2 = _unit_if_nonzero(v2 - nc * np.einsum("ij,ij->i", nc, v2)[:, None])
-    angle = np.arccos(np.clip(np.einsum("ij,ij->i", v1, v2), -1.0, 1.0))
-    labels_used, group_slot = np.unique(group[c], return_inverse=True)
-    summed = np.zeros((len(labels_used), 3))
+    # Computed on the (m, 3) corner layout with a zero weight where a corner does not contribute:
+    # cheaper than compressing to the contributing corners with fancy indexing.
+    n_corner = normals[faces]  # (m, 3, 3)
+    contributes = ((group >= 0) & ~group_with_any[f_idx] & good[f_idx]).reshape(m, 3)
+    vos = np.broadcast_to(tangent_dir[:, None, :], (m, 3, 3))
+    vos = _unit_if_nonzero(vos - n_corner * _dot(n_corner, vos)[..., None])
+    v1 = p[:, [2, 0, 1]] - p  # to the previous corner
+    v2 = p[:, [1, 2, 0]] - p  # to the next corner
+    v1 = _unit_if_nonzero(v1 - n_corner * _dot(n_corner, v1)[..., None])
+    v2 = _unit_if_nonzero(v2 - n_corner * _dot(n_corner, v2)[..., None])
+    weight = np.where(contributes, np.arccos(np.clip(_dot(v1, v2), -1.0, 1.0)), 0.0).ravel()
+    # Group labels are their seed corner's index, so they index a corners-long table directly.
+    target = np.where(contributes.ravel(), group, 0)
+    vos = vos.reshape(-1, 3)
+    summed = np.zeros((corners, 3))
     for axis in range(3):
-        summed[:, axis] = np.bincount(group_slot, weights=angle * vos[:, axis], minlength=len(labels_used))
+        summed[:, axis] = np.bincount(target, weights=weight * vos[:, axis], minlength=corners)
     summed = _unit_if_nonzero(summed)
+    n_corner = n_corner.reshape(-1, 3)
 
     corner_t = np.zeros((corners, 3))
     corner_t[:, 0] = 1.0  # the reference's initial value, kept where no group reaches
     corner_w = np.full(corners, -1.0)
     assigned = group >= 0
-    slot = np.searchsorted(labels_used, group[assigned])
-    found = (slot < len(labels_used))
-    found[found] = labels_used[slot[found]] == group[assigned][found]
     idx_assigned = np.flatnonzero(assigned)
     # groups without any contributing corner keep a zero sum, as in the reference
-    group_t = np.zeros((np.count_nonzero(assigned), 3))
-    group_t[found] = summed[slot[found]]
-    corner_t[idx_assigned] = group_t
+    corner_t[idx_assigned] = summed[group[idx_assigned]]
     corner_w[idx_assigned] = orientation[f_idx[idx_assigned]].astype(np.float64)
 
     # Degenerate epilogue: copy the first good corner with the same welded index.
@@ -273,7 +303,7 @@ def mikktspace_frames(positions, normals, uvs, faces) -> MikkResult:
         copied[dst] = True
 
     # --- repairs: what glTF cannot carry ---
-    length = np.sqrt(np.einsum("ij,ij->i", corner_t, corner_t))
+    length = np.sqrt(_dot(corner_t, corner_t))
     zero = length <= 1e-12
     default = ~assigned
     # orthogonal-to-N check catches default (1,0,0) frames parallel or oblique to N
@@ -327,7 +357,7 @@ def mikktspace_frames(positions, normals, uvs, faces) -> MikkResult:
         out[ok] = projected[ok] / plen[ok, None]
         corner_t[want] = out
     # renormalize valid output exactly (projection sums can drift by an ulp)
-    corner_t = corner_t / np.sqrt(np.einsum("ij,ij->i", corner_t, corner_t))[:, None]
+    corner_t /= np.sqrt(_dot(corner_t, corner_t))[:, None]
     repaired = ~valid | mixed
     corner_tangents = np.concatenate([corner_t, corner_w[:, None]], axis=1).reshape(m, 3, 4)
 
@@ -356,10 +386,8 @@ def _reindex(faces: np.ndarray, corner_tangents: np.ndarray, normals: np.ndarray
     n = len(normals)
     flat = faces.ravel()
     frames = corner_tangents.reshape(-1, 4) + 0.0
-    rows = np.ascontiguousarray(np.concatenate([flat[:, None].astype(np.float64), frames], axis=1))
-    keyed = rows.view(np.dtype((np.void, rows.dtype.itemsize * 5)))[:, 0]
-    _, first, inverse = np.unique(keyed, return_index=True, return_inverse=True)
-    inverse = inverse.ravel()
+    rows = np.concatenate([flat[:, None].view(np.float64), frames], axis=1)  # index bits as a column
+    first, inverse = _row_classes(rows)
     class_vertex = flat[first]
     # Of the classes of one vertex, the one met first in corner order keeps the vertex's index;
     # the others are appended in the order they are first met.

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .triangle import TriangleFrames, corner_angles, triangle_areas
+from .triangle import TriangleFrames, _cross, _dot, corner_angles, triangle_areas
 
 CANCEL_EPSILON = 1e-6  # |sum| below this fraction of the summed weights counts as cancelled
 MAX_INHERIT_STEPS = 64
@@ -66,8 +66,8 @@ def _scatter_add(index: np.ndarray, values: np.ndarray, length: int) -> np.ndarr
 
 def _project_unit(vectors: np.ndarray, normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Gram-Schmidt rows of vectors against unit normals, then normalize; returns (unit, length)."""
-    projected = vectors - normals * np.einsum("ij,ij->i", vectors, normals)[:, None]
-    length = np.sqrt(np.einsum("ij,ij->i", projected, projected))
+    projected = vectors - normals * _dot(vectors, normals)[:, None]
+    length = np.sqrt(_dot(projected, projected))
     unit = projected / np.where(length > 0.0, length, 1.0)[:, None]
     return unit, length
 
@@ -76,9 +76,9 @@ def fallback_tangents(normals: np.ndarray) -> np.ndarray:
     """Deterministic unit tangents orthogonal to unit normals: N x (least aligned world axis)."""
     axis = np.zeros_like(normals)
     axis[np.arange(len(normals)), np.argmin(np.abs(normals), axis=1)] = 1.0
-    tangent = np.cross(normals, axis)
+    tangent = _cross(normals, axis)
     # The axis least aligned with a unit N is at least 54.7 deg away from it, so |N x axis| >= 0.577.
-    length = np.sqrt(np.einsum("ij,ij->i", tangent, tangent))
+    length = np.sqrt(_dot(tangent, tangent))
     return tangent / np.where(length > 0.0, length, 1.0)[:, None]
 
 
