@@ -1,0 +1,200 @@
+"""``tangentbake batch``: the click command over batch.runner."""
+
+from __future__ import annotations
+
+import json
+import re
+import signal
+import sys
+from pathlib import Path
+
+import click
+from click.core import ParameterSource
+
+from ..cli_options import BAKE_OPTION_NAMES, bake_options
+from ..errors import OptionsError, TangentbakeError
+from ..options import default
+from .config import CONFIG_NAME, library_defaults, load_config
+from .runner import BatchOptions, default_jobs, run_batch
+from .walk import OUTPUT_FORMATS, parse_shard
+
+CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
+_SIZE = re.compile(r"\s*(\d+(?:\.\d+)?)\s*([kmgt]?)(i?b)?\s*", re.IGNORECASE)
+
+
+def parse_size(text) -> int:
+    """'512M', '2G', '1.5GiB' or a plain number of bytes; binary multiples (1G = 2**30)."""
+    if text is None:
+        return 0
+    if isinstance(text, int):
+        return text
+    match = _SIZE.fullmatch(str(text))
+    if not match:
+        raise OptionsError(f"--max-memory must be a size such as 512M or 4G, got {text!r}")
+    number, unit = float(match.group(1)), match.group(2).lower()
+    return int(number * (1 << (10 * " kmgt".index(unit or " "))))
+
+
+def _given(ctx: click.Context, name: str) -> bool:
+    return ctx.get_parameter_source(name) not in (ParameterSource.DEFAULT, ParameterSource.DEFAULT_MAP, None)
+
+
+class _Interrupts:
+    """SIGINT/SIGTERM: stop starting files, let the running ones end, keep the manifest right."""
+
+    def __init__(self):
+        self.signal = None
+        self._previous = {}
+
+    def __enter__(self):
+        for number in (signal.SIGINT, signal.SIGTERM):
+            self._previous[number] = signal.signal(number, self._handle)
+        return self
+
+    def _handle(self, number, frame):
+        if self.signal is not None and number == signal.SIGINT:
+            raise KeyboardInterrupt  # a second Ctrl-C: stop now
+        self.signal = number
+
+    def __exit__(self, *exc):
+        for number, handler in self._previous.items():
+            signal.signal(number, handler)
+
+    def __call__(self) -> bool:
+        return self.signal is not None
+
+
+@click.command(context_settings=CONTEXT)
+@click.argument("src_dir", type=click.Path(file_okay=False, path_type=str))
+@click.option("-o", "--output", "out_dir", required=True, type=click.Path(file_okay=False, path_type=str),
+              help="Output folder; mirrors SRC_DIR's tree.")
+@bake_options
+@click.option("--include", multiple=True, metavar="GLOB",
+              help="Only files matching (repeatable; default: every format bake reads). '**' spans folders.")
+@click.option("--exclude", multiple=True, metavar="GLOB", help="Skip files matching (repeatable).")
+@click.option("--format", "fmt", type=click.Choice(OUTPUT_FORMATS), default=default(BatchOptions, "format"), show_default=True,
+              help="Output format: glb, or gltf (.gltf + .bin, textures copied beside).")
+@click.option("--validate", is_flag=True, help="Also validate each output and its normal maps; errors fail the file.")
+@click.option("-j", "--jobs", type=click.IntRange(0), default=default(BatchOptions, "jobs"),
+              help="Worker processes [default: one per CPU].")
+@click.option("--timeout", type=click.FloatRange(0, min_open=True), metavar="SECONDS",
+              help="Fail a file that takes longer (its worker is stopped) [default: no limit].")
+@click.option("--max-memory", metavar="SIZE", help="Address-space limit per worker, e.g. 4G; a file over it fails.")
+@click.option("--max-tasks-per-child", type=click.IntRange(1), default=default(BatchOptions, "max_tasks_per_child"),
+              show_default=True, help="Replace each worker after this many files.")
+@click.option("--force", is_flag=True, help="Redo unchanged files too.")
+@click.option("--prune", is_flag=True, help="Delete outputs whose input vanished (otherwise only reported).")
+@click.option("--rehash", is_flag=True, help="Hash every input, even those whose size and mtime are unchanged.")
+@click.option("--shard", metavar="K/N", help="Only shard K of N (1-based, stable by path hash), for CI matrices.")
+@click.option("--config", "config_path", type=click.Path(dir_okay=False, path_type=str),
+              help=f"Configuration file [default: SRC_DIR/{CONFIG_NAME} if present].")
+@click.option("--scheduler", metavar="tcp://HOST:PORT", help="Run the files on this Dask distributed scheduler.")
+@click.option("--report", "report_path", type=click.Path(dir_okay=False, path_type=str), metavar="FILE.json",
+              help="Write the NDJSON records here (sorted by path) instead of to stdout.")
+@click.option("-q", "--quiet", is_flag=True, help="No progress bar, failure lines or summary on stderr.")
+@click.pass_context
+def batch(ctx, src_dir, out_dir, method, weight, crease, unwrap, overwrite, include, exclude, fmt, validate, jobs,
+          timeout, max_memory, max_tasks_per_child, force, prune, rehash, shard, config_path, scheduler, report_path, quiet):
+    """Bake every mesh under SRC_DIR into OUT_DIR, in parallel and incrementally.
+
+    Mirrors the tree (same relative paths, .glb or .gltf). Writes one NDJSON record per file
+    (stdout, or --report) and a summary line on stderr. Unchanged files are skipped using a
+    manifest in OUT_DIR; outputs are written atomically, so an interrupted run is simply run
+    again. Exit 0: every file succeeded; 1: some failed; 2: usage error.
+
+    \b
+    Example:
+      tangentbake batch assets/ -o build/assets --jobs 8 --report build/bake.json
+      tangentbake batch assets/ -o out --include 'characters/**' --weight area --shard 2/4
+      tangentbake batch /shared/assets -o /shared/out --scheduler tcp://10.0.0.5:8786
+    """
+    from ..cli import _fail
+
+    try:
+        config_file = Path(config_path) if config_path else Path(src_dir) / CONFIG_NAME
+        if not config_path and not config_file.is_file():
+            config_file = None
+        config = load_config(config_file)
+        settings = dict(config.batch)
+        cli = {"include": tuple(include), "exclude": tuple(exclude), "format": fmt, "validate": validate, "jobs": jobs,
+               "timeout": timeout, "max_memory": max_memory, "max_tasks_per_child": max_tasks_per_child}
+        params = {"include": "include", "exclude": "exclude", "format": "fmt", "validate": "validate", "jobs": "jobs",
+                  "timeout": "timeout", "max_memory": "max_memory", "max_tasks_per_child": "max_tasks_per_child"}
+        for key, param in params.items():
+            if _given(ctx, param) or key not in settings:
+                settings[key] = cli[key]
+        if not settings["include"]:
+            settings["include"] = default(BatchOptions, "include")
+        options = BatchOptions(
+            include=tuple(settings["include"]), exclude=tuple(settings["exclude"]), format=settings["format"],
+            jobs=int(settings["jobs"]) or default_jobs(), timeout=settings["timeout"],
+            max_memory=parse_size(settings["max_memory"]), max_tasks_per_child=int(settings["max_tasks_per_child"]),
+            validate=bool(settings["validate"]), force=force, prune=prune, rehash=rehash, shard=parse_shard(shard),
+            scheduler=scheduler,
+        )
+        values = {"method": method, "weight": weight, "crease": crease, "unwrap": unwrap, "overwrite": overwrite}
+        base = {**library_defaults(), **config.bake, **{k: values[k] for k in BAKE_OPTION_NAMES if _given(ctx, k)}}
+        validate_settings = None
+        if options.validate:
+            from .validation import validate_settings as check
+
+            validate_settings = check()
+        if scheduler:
+            from .cluster import _import_distributed
+
+            _import_distributed()  # a missing extra is a usage error before any work
+        if report_path and not Path(report_path).resolve().parent.is_dir():
+            raise OptionsError(f"{report_path}: the report's folder does not exist")
+    except TangentbakeError as error:
+        _fail(error)
+
+    from .progress import Progress
+
+    progress = Progress(0, sys.stderr, enabled=not quiet)
+    if quiet:
+        progress.message = lambda text: None
+
+    def emit(record):
+        if report_path is None:
+            click.echo(json.dumps(record, separators=(",", ":"), ensure_ascii=False))
+
+    with _Interrupts() as interrupts:
+        try:
+            result = run_batch(src_dir, out_dir, options, base, config, validate_settings=validate_settings,
+                               emit=emit, progress=progress, should_stop=interrupts)
+        except TangentbakeError as error:
+            progress.close()
+            _fail(error)
+    progress.close()
+    summary = result.summary
+    if interrupts.signal is not None:
+        summary["exit_code"] = 128 + interrupts.signal
+    if report_path is None:
+        click.echo(json.dumps(summary, separators=(",", ":"), ensure_ascii=False))
+    else:
+        _write_report(Path(report_path), result.records, summary)
+    if not quiet:
+        click.echo(_summary_line(summary), err=True)
+    sys.exit(summary["exit_code"])
+
+
+def _write_report(path: Path, records: list, summary: dict) -> None:
+    from .manifest import write_atomic
+
+    lines = [json.dumps(r, separators=(",", ":"), ensure_ascii=False) for r in sorted(records, key=lambda r: r["path"])]
+    lines.append(json.dumps(summary, separators=(",", ":"), ensure_ascii=False))
+    write_atomic(path.resolve(), ("\n".join(lines) + "\n").encode("utf-8"))
+
+
+def _summary_line(s: dict) -> str:
+    parts = [f"{s['ok']} ok", f"{s['failed']} failed", f"{s['skipped']} skipped"]
+    if s["orphaned"]:
+        parts.append(f"{s['orphaned']} orphaned outputs (use --prune)")
+    if s["pruned"]:
+        parts.append(f"{s['pruned']} pruned")
+    rate = f", {s['files_per_second']:.1f} files/s" if s["tasks"] and s["files_per_second"] else ""
+    where = f" on {s['scheduler']}" if s["scheduler"] else f", {s['jobs']} jobs"
+    line = f"batch: {s['files']} files: {', '.join(parts)}; {s['seconds']:.2f} s{rate}{where}"
+    if s["interrupted"]:
+        line += f"; interrupted, {s['not_run']} not finished (run again to finish)"
+    return line

@@ -1,0 +1,134 @@
+"""Fingerprints of inputs: the file's bytes and every external file its output depends on.
+
+A glTF's output depends on its external buffers (``buffers[].uri``) and images
+(``images[].uri``: embedded in a GLB output, copied beside a .gltf one), so they are part of the
+fingerprint: editing a texture redoes the asset. data: URIs are inside the file already. Other
+formats have no dependencies: ingest skips OBJ materials (see ingest/load.py), so an .mtl file
+cannot change the output.
+
+Cost, and the stat cache. Hashing reads every byte (blake2b, about 1 GB/s on one core), which
+for a texture-heavy tree of tens of GB would dominate a no-change run. Like git's index, the
+manifest keeps (size, mtime_ns, inode) beside each hash and a file whose stat is unchanged is not
+re-read. The "racy" case — a file modified again within the file system's timestamp
+granularity after we hashed it, so its stat looks unchanged — is closed the way git closes it:
+a stat is only recorded when the file's mtime is at least RACY_NS older than the moment it was
+hashed; younger files are simply hashed again next time. ``--rehash`` ignores the cache.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import struct
+import time
+import urllib.parse
+from pathlib import Path
+
+CHUNK = 1 << 20
+RACY_NS = 2_000_000_000  # coarser than any file system's mtime granularity we expect (FAT: 2 s)
+MISSING = "missing"
+
+
+def file_digest(path: str) -> str:
+    """blake2b-128 of a file's bytes, hex."""
+    digest = hashlib.blake2b(digest_size=16)
+    with open(path, "rb") as handle:
+        while chunk := handle.read(CHUNK):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def _gltf_json(path: str) -> dict | None:
+    """The JSON of a .gltf/.glb, or None when it cannot be read (the bake reports why)."""
+    try:
+        with open(path, "rb") as handle:
+            head = handle.read(20)
+            if head[:4] == b"glTF":
+                if len(head) < 20:
+                    return None
+                length, kind = struct.unpack_from("<II", head, 12)
+                if kind != 0x4E4F534A or length > 512 * 1024 * 1024:
+                    return None
+                text = handle.read(length)
+            else:
+                text = head + handle.read()
+        tree = json.loads(text.decode("utf-8"))
+    except (OSError, ValueError, UnicodeDecodeError, struct.error):
+        return None
+    return tree if isinstance(tree, dict) else None
+
+
+def dependencies(source_root: str, relative: str) -> list[str]:
+    """External files (relative to the source root, POSIX) a glTF input refers to, sorted."""
+    if not relative.lower().endswith((".gltf", ".glb")):
+        return []
+    tree = _gltf_json(os.path.join(source_root, relative))
+    if tree is None:
+        return []
+    uris = []
+    for key in ("buffers", "images"):
+        items = tree.get(key)
+        if isinstance(items, list):
+            uris.extend(item.get("uri") for item in items if isinstance(item, dict))
+    folder = os.path.dirname(relative)
+    found = set()
+    for uri in uris:
+        if not isinstance(uri, str) or uri.startswith("data:"):
+            continue
+        parsed = urllib.parse.urlsplit(uri)
+        if parsed.scheme or parsed.netloc:
+            continue  # the reader refuses these; the bake reports it
+        target = os.path.normpath(os.path.join(folder, urllib.parse.unquote(parsed.path))).replace(os.sep, "/")
+        if target.startswith("../") or target == ".." or os.path.isabs(target):
+            continue  # outside the tree: refused by the reader too
+        found.add(target)
+    found.discard(relative)
+    return sorted(found)
+
+
+def _stat_key(stat: os.stat_result) -> list[int]:
+    return [stat.st_size, stat.st_mtime_ns, stat.st_ino]
+
+
+def _hash_one(source_root: str, relative: str, cached: dict | None, rehash: bool, now_ns: int) -> dict:
+    path = os.path.join(source_root, relative)
+    try:
+        stat = os.stat(path)
+    except OSError:
+        return {"hash": MISSING}
+    key = _stat_key(stat)
+    if not rehash and cached and cached.get("stat") == key and cached.get("hash") not in (None, MISSING):
+        return cached
+    try:
+        value = file_digest(path)
+    except OSError:
+        return {"hash": MISSING}
+    entry = {"hash": value}
+    if now_ns - stat.st_mtime_ns >= RACY_NS:
+        entry["stat"] = key
+    return entry
+
+
+def fingerprint(source_root: str, relative: str, cached_inputs: dict | None, rehash: bool = False) -> tuple[str, dict]:
+    """(input_hash, inputs) for one input file.
+
+    inputs maps every file read (the input first, then its dependencies) to
+    ``{"hash": ..., "stat": [size, mtime_ns, inode]}`` (stat only when it may be trusted later).
+    cached_inputs: the same mapping from the manifest, or None.
+    """
+    cached_inputs = cached_inputs or {}
+    now_ns = time.time_ns()
+    main = _hash_one(source_root, relative, cached_inputs.get(relative), rehash, now_ns)
+    if main is cached_inputs.get(relative) and main is not None:
+        # Unchanged bytes: the dependencies named inside are unchanged too.
+        names = [name for name in cached_inputs if name != relative]
+    else:
+        names = dependencies(source_root, relative)
+    inputs = {relative: main}
+    for name in names:
+        inputs[name] = _hash_one(source_root, name, cached_inputs.get(name), rehash, now_ns)
+    digest = hashlib.blake2b(digest_size=16)
+    for name, entry in inputs.items():
+        digest.update(name.encode("utf-8") + b"\0" + entry["hash"].encode("ascii") + b"\n")
+    return digest.hexdigest(), inputs

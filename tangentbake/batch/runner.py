@@ -1,0 +1,457 @@
+"""The batch runner: plan (walk, shard, fingerprint, decide) → run (local pool or Dask) → record.
+
+The parent process never touches mesh data: it walks, hashes, keeps the manifest, writes the
+report and draws progress; every file's work is ``worker.run_task`` in a worker process, the same
+function whatever the executor, so local and cluster runs give the same outputs.
+
+Order of effects for one file, chosen so that a kill at any moment is safe:
+1. the worker stages the output in a hidden folder and renames it into place (main file last);
+2. the parent stats the outputs and appends the manifest entry to the journal;
+3. the record goes to stdout / the report.
+A kill between 1 and 2 leaves a correct output without an entry (it is redone, identically).
+A failed file leaves no output: the worker never renames a failed stage into place, and the
+parent removes outputs of an earlier, now stale, success (a file that was fine before and fails
+after an edit must not leave the old version looking current).
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import json
+import os
+import shutil
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .. import __version__
+from ..errors import OptionsError
+from .config import BatchConfig, OptionsResolver, flat_options
+from .manifest import Manifest, other_manifest_outputs
+from .progress import Progress
+from .walk import DEFAULT_INCLUDE, OUTPUT_FORMATS, GlobSet, output_path, shard_of, walk
+from .worker import STAGE_PREFIX, error_record
+
+# Every batch holds this shared; exclusive means no other batch is writing the folder.
+PRESENCE_LOCK = ".tangentbake-batch.lock"
+# Bumped whenever the meaning of an output changes without the tool version changing.
+TASK_FORMAT = 1
+
+
+def default_jobs() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:
+        return max(1, os.cpu_count() or 1)
+
+
+@dataclass(frozen=True)
+class BatchOptions:
+    """How a batch runs (bake options are separate: they may differ per file).
+
+    include / exclude: globs relative to SRC (walk.py); include defaults to every format
+        ingest reads.
+    format: ``glb`` or ``gltf`` (.gltf + .bin, textures copied beside).
+    jobs: worker processes (0: one per CPU).
+    timeout: seconds one file may take (None: no limit).
+    max_memory: bytes of address space per worker (0: no limit).
+    max_tasks_per_child: files a worker bakes before it is replaced.
+    validate: also validate each output and its normal maps; errors fail the file.
+    force: redo unchanged files too. prune: delete outputs whose input vanished.
+    rehash: hash every input even when its size and mtime are unchanged.
+    shard: (K, N): only the files in shard K of N (1-based, stable by path hash).
+    scheduler: a Dask scheduler address (tcp://HOST:PORT) to run the files on.
+    """
+
+    include: tuple = DEFAULT_INCLUDE
+    exclude: tuple = ()
+    format: str = "glb"
+    jobs: int = 0
+    timeout: float | None = None
+    max_memory: int = 0
+    max_tasks_per_child: int = 250
+    validate: bool = False
+    force: bool = False
+    prune: bool = False
+    rehash: bool = False
+    shard: tuple | None = None
+    scheduler: str | None = None
+
+    def __post_init__(self):
+        if self.format not in OUTPUT_FORMATS:
+            raise OptionsError(f"--format must be one of {', '.join(OUTPUT_FORMATS)}, got {self.format!r}")
+        if int(self.jobs) < 0:
+            raise OptionsError(f"--jobs must be 0 (one per CPU) or more, got {self.jobs}")
+        if self.timeout is not None and not float(self.timeout) > 0:
+            raise OptionsError(f"--timeout must be a positive number of seconds, got {self.timeout}")
+        if int(self.max_memory) < 0:
+            raise OptionsError("--max-memory must not be negative")
+        if int(self.max_tasks_per_child) < 1:
+            raise OptionsError(f"--max-tasks-per-child must be at least 1, got {self.max_tasks_per_child}")
+
+
+@dataclass
+class BatchResult:
+    records: list = field(default_factory=list)
+    summary: dict = field(default_factory=dict)
+
+    @property
+    def exit_code(self) -> int:
+        return self.summary.get("exit_code", 0)
+
+
+def options_hash(flat: dict, batch: BatchOptions, validate_settings) -> str:
+    """What, besides the input bytes, decides an output's bytes."""
+    key = {"bake": flat, "format": batch.format, "validate": validate_settings, "tool": __version__, "task": TASK_FORMAT}
+    return hashlib.blake2b(json.dumps(key, sort_keys=True).encode("utf-8"), digest_size=16).hexdigest()
+
+
+def _outputs_intact(out_root: Path, outputs: dict) -> bool:
+    for relative, expected in outputs.items():
+        try:
+            stat = os.stat(out_root / relative)
+        except OSError:
+            return False
+        if [stat.st_size, stat.st_mtime_ns] != expected:
+            return False
+    return True
+
+
+def _clean_leftovers(out_root: Path) -> int:
+    """Remove staging folders and writer temporaries a killed run left in OUT; returns how many."""
+    removed = 0
+    for folder, directories, files in os.walk(out_root):
+        for name in list(directories):
+            if name.startswith(STAGE_PREFIX):
+                shutil.rmtree(os.path.join(folder, name), ignore_errors=True)
+                directories.remove(name)
+                removed += 1
+        for name in files:
+            # tempfile names of the writer and the manifest: ".<final name>.<random>.tmp"
+            if name.startswith(".") and name.endswith(".tmp"):
+                try:
+                    os.unlink(os.path.join(folder, name))
+                    removed += 1
+                except OSError:
+                    pass
+    return removed
+
+
+def _remove_outputs(out_root: Path, outputs, claimed: set) -> list[str]:
+    """Delete outputs no other entry claims, then folders left empty; returns what was deleted."""
+    removed = []
+    for relative in outputs:
+        if relative in claimed:
+            continue
+        path = out_root / relative
+        try:
+            path.unlink()
+            removed.append(relative)
+        except FileNotFoundError:
+            continue
+        parent = path.parent
+        while parent != out_root:
+            try:
+                parent.rmdir()  # only succeeds when empty
+            except OSError:
+                break
+            parent = parent.parent
+    return removed
+
+
+class BatchRunner:
+    def __init__(self, source, output, options: BatchOptions, base_bake: dict, config: BatchConfig = BatchConfig(),
+                 validate_settings=None, emit=lambda record: None, progress: Progress | None = None,
+                 should_stop=lambda: False):
+        self.source = Path(source).resolve()
+        self.output = Path(output).resolve()
+        self.options = options
+        self.resolver = OptionsResolver(config, base_bake)
+        self.validate_settings = validate_settings if options.validate else None
+        self.emit = emit
+        self.progress = progress
+        self.should_stop = should_stop
+        self.records: list[dict] = []
+        self.counts = {"ok": 0, "failed": 0, "skipped": 0, "orphaned": 0, "pruned": 0}
+
+    # ------------------------------------------------------------------ planning
+
+    def _check_folders(self) -> None:
+        if not self.source.exists():
+            raise OptionsError(f"{self.source}: source folder not found")
+        if not self.source.is_dir():
+            raise OptionsError(f"{self.source}: the source must be a folder (use `tangentbake bake` for one file)")
+        if self.output == self.source:
+            raise OptionsError(f"{self.output}: the output folder must differ from the source folder")
+        if self.output.exists() and not self.output.is_dir():
+            raise OptionsError(f"{self.output}: the output exists and is not a folder")
+        self.output.mkdir(parents=True, exist_ok=True)
+
+    def _record(self, record: dict) -> None:
+        self.records.append(record)
+        self.counts[record["status"]] += 1
+        self.emit(record)
+
+    def run(self) -> BatchResult:
+        started = time.perf_counter()
+        self._check_folders()
+        include = GlobSet(self.options.include, "--include glob")
+        exclude = GlobSet(self.options.exclude, "--exclude glob")
+        skip_dir = self.output if self.source in self.output.parents else None
+        walked = walk(self.source, include, exclude, skip_dir)
+        shard = self.options.shard
+        mine = [r for r in walked if shard is None or shard_of(r, shard[1]) == shard[0]]
+        out_of = {relative: output_path(relative, self.options.format) for relative in mine}
+
+        manifest = Manifest(self.output, shard).open()
+        presence = os.open(self.output / PRESENCE_LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            leftovers = 0
+            try:
+                # Only when no other batch (another shard) is writing OUT may its hidden
+                # temporaries be treated as leftovers of a killed run.
+                fcntl.flock(presence, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                leftovers = _clean_leftovers(self.output)
+            except BlockingIOError:
+                pass
+            fcntl.flock(presence, fcntl.LOCK_SH)
+            for warning in manifest.warnings:
+                self._message(f"tangentbake: warning: {warning}")
+            tasks, plan = self._plan(mine, out_of, manifest)
+            self.stats = {"tasks": len(tasks), "leftovers_removed": leftovers}
+            unfinished = self._execute(tasks, plan, manifest)
+            interrupted = unfinished > 0 or self.should_stop()
+            if not interrupted:
+                self._orphans(set(walked), manifest)
+            manifest.compact()
+        finally:
+            os.close(presence)
+            manifest.close()
+        elapsed = time.perf_counter() - started
+        processed = self.counts["ok"] + self.counts["failed"]
+        summary = {
+            "type": "summary",
+            "files": len(mine),
+            **self.counts,
+            "interrupted": interrupted,
+            "not_run": unfinished,
+            "tasks": len(tasks),
+            "workers_started": getattr(self, "workers_started", 0),
+            "jobs": self._jobs(),
+            "scheduler": self.options.scheduler,
+            "shard": None if shard is None else f"{shard[0]}/{shard[1]}",
+            "seconds": round(elapsed, 3),
+            "files_per_second": round(processed / elapsed, 2) if elapsed > 0 else None,
+            "peak_worker_rss_mb": max((r.get("peak_rss_mb") or 0 for r in self.records), default=0) or None,
+            "leftovers_removed": leftovers,
+            "tool_version": __version__,
+        }
+        summary["exit_code"] = 130 if interrupted else (1 if self.counts["failed"] else 0)
+        return BatchResult(records=self.records, summary=summary)
+
+    def _jobs(self) -> int:
+        return self.options.jobs or default_jobs()
+
+    def _message(self, text: str) -> None:
+        if self.progress is not None:
+            self.progress.message(text)
+
+    def _plan(self, mine, out_of, manifest):
+        # Two inputs that map to one output (x.obj and x.ply -> x.glb) cannot both be written.
+        by_output: dict[str, list[str]] = {}
+        for relative in mine:
+            by_output.setdefault(out_of[relative], []).append(relative)
+        colliding = {r for group in by_output.values() if len(group) > 1 for r in group}
+
+        def fingerprint(relative):
+            from .hashing import fingerprint as compute
+
+            entry = manifest.entries.get(relative)
+            return compute(str(self.source), relative, entry.get("inputs") if entry else None, self.options.rehash)
+
+        candidates = [r for r in mine if r not in colliding]
+        # Hashing is I/O and hashlib releases the GIL on large buffers: a few threads overlap it.
+        with ThreadPoolExecutor(max_workers=8) as pool:
+            prints = dict(zip(candidates, pool.map(fingerprint, candidates)))
+
+        tasks, plan = [], {}
+        for relative in mine:
+            if relative in colliding:
+                others = [r for r in by_output[out_of[relative]] if r != relative]
+                self._fail_now(relative, out_of[relative], manifest, error_record(
+                    "collision", f"{self.source / relative}: its output {out_of[relative]} is also the output of "
+                    f"{', '.join(others)}; rename one of them or --exclude it", 2))
+                continue
+            options = self.resolver.options_for(relative)
+            flat = flat_options(options)
+            key = options_hash(flat, self.options, self.validate_settings)
+            input_hash, inputs = prints[relative]
+            entry = manifest.entries.get(relative)
+            if entry is None:
+                reason = "new"
+            elif entry.get("input_hash") != input_hash:
+                reason = "input changed"
+            elif entry.get("options_hash") != key:
+                reason = "options changed"
+            elif not _outputs_intact(self.output, entry.get("outputs", {})):
+                reason = "output missing or modified"
+            elif self.options.force:
+                reason = "forced"
+            else:
+                if entry.get("inputs") != inputs:
+                    manifest.set(relative, {**entry, "inputs": inputs})  # refreshed stats only
+                self._record({"type": "file", "path": relative, "status": "skipped", "reason": "unchanged",
+                              "output": out_of[relative], "files": sorted(entry.get("outputs", {})), "error": None,
+                              "options": flat, "counts": entry.get("counts"), "timings": None, "input_hash": input_hash})
+                continue
+            plan[relative] = {"reason": reason, "input_hash": input_hash, "inputs": inputs, "options_hash": key, "flat": flat}
+            tasks.append({
+                "relative": relative,
+                "source": str(self.source / relative),
+                "output": str(self.output / out_of[relative]),
+                "out_root": str(self.output),
+                "options": options,
+                "validate": self.validate_settings,
+            })
+        return tasks, plan
+
+    # ------------------------------------------------------------------ running
+
+    def _execute(self, tasks, plan, manifest) -> int:
+        if self.progress is not None:
+            self.progress.total = len(tasks)
+            self.progress.started = time.monotonic()
+
+        def on_result(task, result):
+            self._finish(task, result, plan[task["relative"]], manifest)
+
+        tick = self.progress.tick if self.progress is not None else (lambda: None)
+        if not tasks:
+            self.workers_started = 0
+            return 0
+        if self.options.scheduler:
+            from .cluster import run_on_cluster
+
+            unfinished, self.workers_started = run_on_cluster(self.options.scheduler, tasks, self.options, on_result,
+                                                              self.should_stop, tick)
+            return unfinished
+        from .pool import LocalPool
+
+        pool = LocalPool(min(self._jobs(), len(tasks)), self.options.timeout, self.options.max_memory,
+                         self.options.max_tasks_per_child)
+        unfinished = pool.run(tasks, on_result, self.should_stop, tick)
+        self.workers_started = pool.workers_started
+        return unfinished
+
+    def _claimed(self, manifest, excluding: str) -> set:
+        claimed = set()
+        for relative, entry in manifest.entries.items():
+            if relative != excluding:
+                claimed.update(entry.get("outputs", {}))
+        return claimed | other_manifest_outputs(self.output, manifest.path)
+
+    def _fail_now(self, relative, output, manifest, error, result=None, planned=None):
+        entry = manifest.entries.get(relative)
+        removed = []
+        if entry is not None:
+            still_current = (planned is not None and entry.get("input_hash") == planned["input_hash"]
+                             and entry.get("options_hash") == planned["options_hash"]
+                             and _outputs_intact(self.output, entry.get("outputs", {})))
+            if not still_current:
+                # The old output was made from other bytes or options: it must not look current.
+                manifest.delete(relative)
+                removed = _remove_outputs(self.output, entry.get("outputs", {}), self._claimed(manifest, relative))
+        record = {"type": "file", "path": relative, "status": "failed", "reason": planned["reason"] if planned else None,
+                  "output": output, "files": [], "error": error, "options": planned["flat"] if planned else None,
+                  "counts": None, "timings": None, "input_hash": planned["input_hash"] if planned else None}
+        if result is not None:
+            record["timings"] = {"wall": result.get("seconds")}
+            record["peak_rss_mb"] = result.get("peak_rss_mb")
+            if result.get("validation") is not None:
+                record["validation"] = result["validation"]
+        if removed:
+            record["removed_stale"] = removed
+        self._record(record)
+        self._message(f"tangentbake: {error['code']}: {error['message']}")
+        if self.progress is not None and result is not None:
+            self.progress.advance(failed=True)
+
+    def _finish(self, task, result, planned, manifest) -> None:
+        relative = task["relative"]
+        output = Path(task["output"]).relative_to(self.output).as_posix()
+        if result["status"] != "ok":
+            self._fail_now(relative, output, manifest, result["error"], result, planned)
+            return
+        summary = result["summary"]
+        outputs = {}
+        for name in result["files"]:
+            stat = os.stat(self.output / name)
+            outputs[name] = [stat.st_size, stat.st_mtime_ns]
+        old = manifest.entries.get(relative)
+        manifest.set(relative, {
+            "input_hash": planned["input_hash"],
+            "options_hash": planned["options_hash"],
+            "tool_version": __version__,
+            "inputs": planned["inputs"],
+            "outputs": outputs,
+            "options": planned["flat"],
+            "counts": summary["totals"],
+        })
+        if old is not None:
+            # Outputs the old version had and the new one does not (e.g. a texture it no longer uses).
+            stale = set(old.get("outputs", {})) - set(outputs)
+            if stale:
+                _remove_outputs(self.output, sorted(stale), self._claimed(manifest, ""))
+        timings = dict(summary["timings"])
+        timings["wall"] = result["seconds"]
+        record = {"type": "file", "path": relative, "status": "ok", "reason": planned["reason"], "output": output,
+                  "files": result["files"], "error": None, "options": planned["flat"], "counts": summary["totals"],
+                  "timings": timings, "input_hash": planned["input_hash"], "peak_rss_mb": result.get("peak_rss_mb")}
+        if result.get("validation") is not None:
+            record["validation"] = result["validation"]
+        kept = [p["name"] for p in summary["primitives"] if p["status"] == "kept"]
+        if kept:
+            record["kept_tangents"] = kept
+        self._record(record)
+        if self.progress is not None:
+            self.progress.advance()
+
+    # ------------------------------------------------------------------ orphans
+
+    def _orphans(self, walked: set, manifest) -> None:
+        for relative in sorted(set(manifest.entries) - walked):
+            entry = manifest.entries[relative]
+            files = sorted(entry.get("outputs", {}))
+            if self.options.prune:
+                manifest.delete(relative)
+                removed = _remove_outputs(self.output, files, self._claimed(manifest, relative))
+                self._record({"type": "file", "path": relative, "status": "pruned", "reason": "input vanished",
+                              "output": None, "files": removed, "error": None})
+            else:
+                self._record({"type": "file", "path": relative, "status": "orphaned", "reason": "input vanished",
+                              "output": None, "files": files, "error": None})
+
+
+def run_batch(source, output, options: BatchOptions = BatchOptions(), bake=None, config: BatchConfig = BatchConfig(),
+              **kwargs) -> BatchResult:
+    """Library entry point: bake every matching file of ``source`` into ``output``.
+
+    bake: a flat dict of bake option names (method, weight, crease, unwrap, overwrite) or a
+    BakeOptions; per-glob overrides of ``config`` apply on top. kwargs go to BatchRunner (emit,
+    progress, should_stop, validate_settings).
+    """
+    from ..options import BakeOptions
+    from .config import library_defaults
+
+    if bake is None:
+        base = {**library_defaults(), **config.bake}
+    elif isinstance(bake, BakeOptions):
+        base = flat_options(bake)
+    else:
+        base = {**library_defaults(), **config.bake, **bake}
+    return BatchRunner(source, output, options, base, config, **kwargs).run()
+
+
+__all__ = ["BatchOptions", "BatchResult", "BatchRunner", "run_batch", "default_jobs"]

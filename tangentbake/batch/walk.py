@@ -1,0 +1,146 @@
+"""Find the input files of a batch: walk SRC, filter with globs, shard, map to output paths.
+
+Globs match the path relative to SRC, with forward slashes, case-sensitively:
+
+* ``*`` matches within one path component, ``?`` one character of a component, ``[abc]`` one
+  of a set; ``**`` as a whole component matches any number of components, zero included
+  (``characters/**`` is everything under characters/, ``**/*.obj`` every OBJ at any depth).
+* A pattern without a ``/`` matches the file *name* at any depth (``*.obj``), as in .gitignore:
+  the common case stays short.
+
+We translate globs to regular expressions ourselves instead of using fnmatch (whose ``*``
+crosses ``/``) or PurePath.match (no ``**`` before Python 3.13), so matching is the same on
+every supported Python.
+
+The walk visits directories in sorted order and returns sorted relative paths, so the order of
+the work, the report and the shards never depends on the file system's directory order.
+Hidden directories and files (names starting with '.') are skipped: they hold VCS metadata and
+our own manifest and temporary files.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import re
+from pathlib import Path, PurePosixPath
+
+from ..errors import OptionsError
+
+# Every format ingest reads (ingest.load dispatches glTF itself and the rest to load_mesh).
+from ..ingest.load import FORMATS as _MESH_FORMATS
+
+INPUT_FORMATS = ("gltf", "glb") + tuple(_MESH_FORMATS)
+DEFAULT_INCLUDE = tuple(f"*.{extension}" for extension in INPUT_FORMATS)
+OUTPUT_FORMATS = ("glb", "gltf")
+
+
+def _glob_to_regex(pattern: str) -> str:
+    parts = pattern.split("/")
+    out = []
+    for index, part in enumerate(parts):
+        last = index == len(parts) - 1
+        if part == "**":
+            # Zero or more whole components; at the end it also matches the files below.
+            out.append(".*" if last else "(?:[^/]+/)*")
+            continue
+        regex = []
+        i = 0
+        while i < len(part):
+            char = part[i]
+            if char == "*":
+                regex.append("[^/]*")
+            elif char == "?":
+                regex.append("[^/]")
+            elif char == "[":
+                end = part.find("]", i + 2 if part[i + 1 : i + 2] in ("!", "^") else i + 1)
+                if end == -1:
+                    regex.append(re.escape(char))
+                else:
+                    body = part[i + 1 : end]
+                    negate = body[:1] in ("!", "^")
+                    body = body[1:] if negate else body
+                    body = body.replace("\\", "\\\\")
+                    regex.append(f"[{'^/' if negate else ''}{body}]")
+                    i = end
+            else:
+                regex.append(re.escape(char))
+            i += 1
+        out.append("".join(regex) + ("" if last else "/"))
+    return "".join(out)
+
+
+class GlobSet:
+    """A list of globs; ``match(relative_path)`` is true when any matches."""
+
+    def __init__(self, patterns, what: str = "glob"):
+        self.patterns = tuple(patterns)
+        regexes = []
+        for pattern in self.patterns:
+            if not isinstance(pattern, str) or not pattern or pattern.startswith("/"):
+                raise OptionsError(f"{what} {pattern!r} must be a non-empty path relative to the source folder")
+            body = pattern.rstrip("/")
+            if "/" not in body:
+                body = "**/" + body
+            regexes.append(_glob_to_regex(body))
+        self._regex = re.compile("|".join(f"(?:{r})" for r in regexes) + "$" if regexes else r"(?!)")
+
+    def match(self, relative: str) -> bool:
+        return self._regex.match(relative) is not None
+
+
+def walk(source: Path, include: GlobSet, exclude: GlobSet, skip_dir: Path | None = None) -> list[str]:
+    """Relative POSIX paths of the files under ``source`` that ``include`` and not ``exclude`` match.
+
+    skip_dir: a folder never entered (the output folder when it lies inside the source).
+    """
+    found = []
+    skip = None if skip_dir is None else os.path.realpath(skip_dir)
+
+    def visit(folder: str, prefix: str):
+        try:
+            entries = sorted(os.scandir(folder), key=lambda e: e.name)
+        except OSError as error:
+            raise OptionsError(f"{folder}: cannot list the folder ({error.strerror or error})") from None
+        for entry in entries:
+            if entry.name.startswith("."):
+                continue
+            relative = prefix + entry.name
+            # Directory symlinks are not followed: a link back up the tree would never end.
+            if entry.is_dir(follow_symlinks=False):
+                if skip is not None and os.path.realpath(entry.path) == skip:
+                    continue
+                if exclude.match(relative) or exclude.match(relative + "/"):
+                    continue
+                visit(entry.path, relative + "/")
+            elif entry.is_file():
+                if include.match(relative) and not exclude.match(relative):
+                    found.append(relative)
+
+    visit(os.fspath(source), "")
+    return found
+
+
+def parse_shard(text: str | None) -> tuple[int, int] | None:
+    """``"K/N"`` (1 ≤ K ≤ N) to (K, N)."""
+    if text is None:
+        return None
+    match = re.fullmatch(r"\s*(\d+)\s*/\s*(\d+)\s*", text)
+    if not match:
+        raise OptionsError(f"--shard must look like K/N (e.g. 2/8), got {text!r}")
+    k, n = int(match.group(1)), int(match.group(2))
+    if n < 1 or not (1 <= k <= n):
+        raise OptionsError(f"--shard {text}: K must be between 1 and N (shards are numbered from 1)")
+    return k, n
+
+
+def shard_of(relative: str, count: int) -> int:
+    """The shard (1..count) a path belongs to: a hash of the path, so it never moves when other
+    files are added or removed and is the same on every machine."""
+    digest = hashlib.blake2b(relative.encode("utf-8"), digest_size=8).digest()
+    return int.from_bytes(digest, "big") % count + 1
+
+
+def output_path(relative: str, fmt: str) -> str:
+    """The output's path relative to OUT: the input's, with the output extension."""
+    return str(PurePosixPath(relative).with_suffix("." + fmt))
