@@ -72,7 +72,7 @@ class PresentParams:
 
 @dataclass(frozen=True)
 class FaultSchedule:
-    """When the device is lost: ``at:N`` (call N only), ``every:K`` (calls K, 2K, ...),
+    """When the device is lost: ``at:N`` (call N only; ``at:N,M,...`` several), ``every:K`` (calls K, 2K, ...),
     ``random:P:SEED`` (each call with probability P, from a generator seeded with SEED),
     or ``none``."""
 
@@ -80,16 +80,17 @@ class FaultSchedule:
     n: int = 0
     p: float = 0.0
     seed: int = 0
+    indices: tuple = ()
     _rng: random.Random | None = field(default=None, compare=False, repr=False)
 
     @classmethod
     def parse(cls, spec: str | None) -> "FaultSchedule":
         if spec is None or spec == "" or spec == "none":
             return cls()
-        if m := re.fullmatch(r"at:(\d+)", spec):
-            n = int(m.group(1))
-            if n >= 1:
-                return cls("at", n=n)
+        if m := re.fullmatch(r"at:(\d+(?:,\d+)*)", spec):
+            indices = tuple(sorted({int(part) for part in m.group(1).split(",")}))
+            if indices[0] >= 1:
+                return cls("at", n=indices[0], indices=indices)
         elif m := re.fullmatch(r"every:(\d+)", spec):
             n = int(m.group(1))
             if n >= 1:
@@ -101,11 +102,11 @@ class FaultSchedule:
                 p = -1.0
             if 0.0 <= p < 1.0:
                 return cls("random", p=p, seed=int(m.group(2)), _rng=random.Random(int(m.group(2))))
-        raise OptionsError(f"--lose-device: cannot read {spec!r}; use at:N or every:K (N, K >= 1) or random:P:SEED (0 <= P < 1)")
+        raise OptionsError(f"--lose-device: cannot read {spec!r}; use at:N[,M...] or every:K (N, K >= 1) or random:P:SEED (0 <= P < 1)")
 
     def strikes(self, index: int) -> bool:
         if self.kind == "at":
-            return index == self.n
+            return index in self.indices
         if self.kind == "every":
             return index % self.n == 0
         if self.kind == "random":
@@ -115,7 +116,7 @@ class FaultSchedule:
         return False
 
     def __str__(self) -> str:
-        return {"at": f"at:{self.n}", "every": f"every:{self.n}", "random": f"random:{self.p}:{self.seed}"}.get(self.kind, "none")
+        return {"at": "at:" + ",".join(map(str, self.indices)), "every": f"every:{self.n}", "random": f"random:{self.p}:{self.seed}"}.get(self.kind, "none")
 
 
 # --------------------------------------------------------------------------- resources
