@@ -63,6 +63,8 @@ def _default_text(name: str) -> str:
               help="8-bit encoding of the shaded image: the sRGB curve or none.")
 @click.option("--exr", is_flag=True, help="Also write the linear float image as OUT.exr.")
 @click.option("--shadows", is_flag=True, help="Cast shadows from the light (one shadow map).")
+@click.option("--shadow-size", type=int, default=default(PreviewOptions, "shadow_size"), show_default=True,
+              help="Shadow map width and height, pixels.")
 @click.option("--tangents", type=click.Choice(TANGENT_SOURCES), default=default(PreviewOptions, "tangents"), show_default=True,
               help="file: the file's TANGENT (baked where missing); bake: always bake with --method.")
 @click.option("--method", type=click.Choice(METHODS), default=default(PreviewOptions, "method"), show_default=True,
@@ -78,7 +80,7 @@ def _default_text(name: str) -> str:
               help="Screen tile of one draw call, pixels.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary (device losses, recoveries, draw calls, timings) as JSON.")
 @click.option("-q", "--quiet", is_flag=True, help="No summary on stderr.")
-def preview(input, output, normal_map, green, size, fov, view, light, mode, cull, encode, exr, shadows, tangents,
+def preview(input, output, normal_map, green, size, fov, view, light, mode, cull, encode, exr, shadows, shadow_size, tangents,
             method, verify, tolerance, lose_device, max_losses, tile, as_json, quiet):
     """Render INPUT with normal-mapped shading to a PNG; --verify checks its tangents by rendering.
 
@@ -99,7 +101,7 @@ def preview(input, output, normal_map, green, size, fov, view, light, mode, cull
     try:
         options = PreviewOptions(
             size=_size(size), fov=fov, view=_vector(view, "--view"), light=_vector(light, "--light"), mode=mode,
-            cull=cull, encode=encode, exr=exr, shadows=shadows, tile=tile, green=green, tangents=tangents,
+            cull=cull, encode=encode, exr=exr, shadows=shadows, shadow_size=shadow_size, tile=tile, green=green, tangents=tangents,
             method=method, tolerance=tolerance, max_losses=max_losses,
         )
         summary = render_preview(input, output, options, normal_map=normal_map, lose_device=lose_device, verify=verify)
