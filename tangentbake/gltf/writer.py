@@ -258,8 +258,16 @@ def _atomic_write(path: Path, write, stack: ExitStack) -> Path:
     with handle:
         write(handle)
         handle.flush()
+        # NamedTemporaryFile creates 0600; give the output the mode a plain open() would.
+        os.fchmod(handle.fileno(), 0o666 & ~_umask())
         os.fsync(handle.fileno())
     return temporary
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def _fresh_tree() -> dict:
