@@ -310,3 +310,17 @@ def test_gltf_output_in_another_folder_copies_images(tmp_path):
     for image in ("Normal Map.png", "glTF Logo With Spaces.png", "Roughness Metallic.png"):
         assert (out.parent / image).read_bytes() == (FIXTURES / "BoxWithSpaces" / image).read_bytes()
     assert _folder_listing(out.parent) == sorted(["box.gltf", "box.bin", "Normal Map.png", "glTF Logo With Spaces.png", "Roughness Metallic.png"])
+
+
+@pytest.mark.parametrize("extension", ["dae", "3ds", "x3d", "wrl"])
+def test_formats_read_through_pymeshlab_bake_to_valid_gltf(tmp_path, extension):
+    import pymeshlab
+
+    meshes = pymeshlab.MeshSet()
+    meshes.load_new_mesh(str(FIXTURES / MODELS["Spot"]))
+    source = tmp_path / f"spot.{extension}"
+    meshes.save_current_mesh(str(source))
+    out = tmp_path / "spot.glb"
+    summary = json.loads(bake(source, "-o", out, "--json", "-q").stdout)
+    assert summary["totals"]["triangles"] == 5856
+    assert_valid_gltf(out)
