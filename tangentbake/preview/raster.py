@@ -74,8 +74,11 @@ class TriangleSetup:
 
 def transform_vertices(positions: np.ndarray, view_projection: np.ndarray, width: int, height: int) -> ScreenVertices:
     """positions : (n, 3) float64 world space; view_projection : (4, 4) (column vectors)."""
-    clip = positions @ view_projection[:3, :3].T + view_projection[:3, 3]
-    w = positions @ view_projection[3, :3] + view_projection[3, 3]
+    # Column by column: a (n, 3) @ (3, 4) matmul measured slower than these fused axpy's.
+    px, py, pz = positions[:, 0], positions[:, 1], positions[:, 2]
+    rows = [view_projection[r, 0] * px + view_projection[r, 1] * py + view_projection[r, 2] * pz + view_projection[r, 3] for r in range(4)]
+    clip = np.stack(rows[:3], axis=1)
+    w = rows[3]
     with np.errstate(divide="ignore", invalid="ignore"):
         inv_w = np.where(w > 0.0, 1.0 / w, 0.0)
     x = (clip[:, 0] * inv_w + 1.0) * (0.5 * width)
@@ -92,11 +95,13 @@ def setup_triangles(vertices: ScreenVertices, faces: np.ndarray, width: int, hei
     (counter-clockwise in world space, seen from the front, stays counter-clockwise in NDC; the
     screen's y axis points down, which flips the sign of the area computed below).
     """
-    x = vertices.x[faces]
-    y = vertices.y[faces]
-    behind = (vertices.inv_w[faces] <= 0.0).any(axis=1)
-    x0, x1, x2 = x[:, 0], x[:, 1], x[:, 2]
-    y0, y1, y2 = y[:, 0], y[:, 1], y[:, 2]
+    # Per-corner 1-D gathers and element-wise min/max: reductions along a length-3 axis of an
+    # (m, 3) array measured several times slower on a million triangles.
+    i0, i1, i2 = faces[:, 0], faces[:, 1], faces[:, 2]
+    x0, x1, x2 = vertices.x[i0], vertices.x[i1], vertices.x[i2]
+    y0, y1, y2 = vertices.y[i0], vertices.y[i1], vertices.y[i2]
+    inv_w = vertices.inv_w
+    behind = (inv_w[i0] <= 0.0) | (inv_w[i1] <= 0.0) | (inv_w[i2] <= 0.0)
     # Twice the signed screen area; negative for triangles facing the camera (y down).
     area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
     keep = ~behind & (area != 0.0) & np.isfinite(area)
@@ -106,10 +111,10 @@ def setup_triangles(vertices: ScreenVertices, faces: np.ndarray, width: int, hei
         back = keep & (area > 0.0)
         culled = int(np.count_nonzero(back))
         keep &= area < 0.0
-    box_x0 = np.ceil(x.min(axis=1) - 0.5)
-    box_x1 = np.floor(x.max(axis=1) - 0.5)
-    box_y0 = np.ceil(y.min(axis=1) - 0.5)
-    box_y1 = np.floor(y.max(axis=1) - 0.5)
+    box_x0 = np.ceil(np.minimum(np.minimum(x0, x1), x2) - 0.5)
+    box_x1 = np.floor(np.maximum(np.maximum(x0, x1), x2) - 0.5)
+    box_y0 = np.ceil(np.minimum(np.minimum(y0, y1), y2) - 0.5)
+    box_y1 = np.floor(np.maximum(np.maximum(y0, y1), y2) - 0.5)
     box = np.stack([np.clip(box_x0, 0, width), np.clip(box_x1, -1, width - 1),
                     np.clip(box_y0, 0, height), np.clip(box_y1, -1, height - 1)], axis=1)
     box = np.where(np.isfinite(box), box, -1).astype(np.int64)
