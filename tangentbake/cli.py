@@ -89,6 +89,10 @@ from .batch.command import batch  # noqa: E402
 
 main.add_command(batch)
 
+from .validate.command import validate  # noqa: E402
+
+main.add_command(validate)
+
 
 if __name__ == "__main__":  # pragma: no cover
     main()

@@ -1,0 +1,181 @@
+"""Checks on supplied tangent data (and the normals it depends on): research notes §1.5, §7 1-6.
+
+Per primitive, whole-array: finite; unit length (two levels: the Khronos validator's 0.00674,
+an error, and float precision 1e-4, a warning; normalized-BYTE data is judged only against its
+quantization); w exactly +-1; T perpendicular to N; w constant per triangle; w equal to the UV
+handedness by the glTF rule w = -sign(dot(cross(N, dP/du), dP/dv)) on non-degenerate
+triangles (tangents.triangle_frames computes exactly that); and agreement with tangents computed
+fresh by every method in ValidateOptions.compare (from tangentbake.options.METHODS), as the
+fraction of vertices whose direction is off by more than 1 and 10 degrees.
+
+A fresh bake may split vertices (mirrored seams); each split copy maps back through
+``source_vertex``, and a supplied vertex is compared with its closest copy, so data that was
+never split is not blamed for the split.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..mesh import Primitive
+from ..options import TangentOptions
+from ..tangents import bake_tangents, triangle_frames
+from .findings import Finding, finding
+
+BYTE_UNIT_ERROR = 0.00674  # |1 - |v|| of signed 8-bit quantization, the validator's bound
+SHORT_UNIT_ERROR = 1e-4  # signed 16-bit quantization stays well inside float precision's 1e-4 here
+EXAMPLES = 10
+
+
+def _norm(v: np.ndarray) -> np.ndarray:
+    return np.sqrt(np.einsum("ij,ij->i", v, v))
+
+
+def _examples(mask: np.ndarray) -> list[int]:
+    return [int(i) for i in np.flatnonzero(mask)[:EXAMPLES]]
+
+
+def _pct(x: float) -> str:
+    return f"{100 * x:.3g}%"
+
+
+def _unit_checks(values, kind: str, component: str, t, where: dict, out: list[Finding], pointer: str | None):
+    """Finite and unit length of (n, 3) vectors; returns the finite mask."""
+    finite = np.isfinite(values).all(axis=1)
+    if not finite.all():
+        bad = ~finite
+        out.append(finding(f"{kind}_NOT_FINITE", f"{int(bad.sum())} of {len(values)} {kind} values are NaN or infinite",
+                           vertices=_examples(bad), pointer=pointer, **where))
+    length = _norm(np.where(finite[:, None], values, 0.0))
+    deviation = np.where(finite, np.abs(length - 1.0), 0.0)
+    error_limit = max(t.vector_unit_error, BYTE_UNIT_ERROR if component == "BYTE" else 0.0)
+    warn_limit = error_limit if component == "BYTE" else t.vector_unit_tolerance
+    errors = deviation > error_limit
+    if errors.any():
+        zero = int(np.count_nonzero(finite & (length == 0.0)))
+        out.append(finding(f"{kind}_NOT_UNIT", f"{int(errors.sum())} of {len(values)} {kind} vectors are off unit length by more than {error_limit} "
+                           f"(worst |v| = {length[np.argmax(deviation)]:.4g}{f'; {zero} zero vectors' if zero else ''})",
+                           vertices=_examples(errors), pointer=pointer, **where))
+    warns = (deviation > warn_limit) & ~errors
+    if warns.any():
+        out.append(finding(f"{kind}_UNIT_IMPRECISE", f"{int(warns.sum())} of {len(values)} {kind} vectors are off unit length by more than {warn_limit:g} "
+                           f"(worst {deviation[warns].max():.3g}); renormalize in float64 before writing",
+                           vertices=_examples(warns), pointer=pointer, **where))
+    return finite
+
+
+def check_tangent_data(primitive: Primitive, options, *, tangent_component: str = "FLOAT", normal_component: str = "FLOAT",
+                       pointer: str | None = None) -> tuple[list[Finding], dict]:
+    """Every tangent-data check on one primitive with TANGENT (and NORMAL, UVs of its normal map).
+
+    tangent_component / normal_component : the accessors' component types ("FLOAT", "SHORT", "BYTE")
+    pointer : JSON pointer of the primitive in its glTF, e.g. "/meshes/0/primitives/0"
+    """
+    t = options.thresholds
+    out: list[Finding] = []
+    where = {"primitive": primitive.name}
+    tangent_pointer = f"{pointer}/attributes/TANGENT" if pointer else None
+    normal_pointer = f"{pointer}/attributes/NORMAL" if pointer else None
+    stats: dict = {"tangents": True}
+    tangents = primitive.tangents
+    faces = primitive.faces
+    xyz, w = tangents[:, :3], tangents[:, 3]
+    referenced = np.zeros(len(tangents), dtype=bool)
+    referenced[faces.ravel()] = True
+
+    t_finite = _unit_checks(xyz, "TANGENT", tangent_component, t, where, out, tangent_pointer)
+    t_finite &= np.isfinite(w)
+    sign_ok = (w == 1.0) | (w == -1.0)
+    if not sign_ok.all():
+        bad = ~sign_ok
+        values = np.unique(w[bad & np.isfinite(w)])[:5]
+        out.append(finding("TANGENT_INVALID_SIGN", f"{int(bad.sum())} of {len(w)} TANGENT w values are not exactly +1 or -1 "
+                           f"(e.g. {', '.join(f'{v:.6g}' for v in values) or 'NaN'}); store sign(w)",
+                           vertices=_examples(bad), pointer=tangent_pointer, **where))
+
+    if primitive.normals is None:
+        out.append(finding("TANGENT_WITHOUT_NORMAL", "TANGENT without NORMAL: glTF renderers must use flat normals and ignore these tangents",
+                           pointer=tangent_pointer, **where))
+        return out, stats
+    normals = primitive.normals
+    n_finite = _unit_checks(normals, "NORMAL", normal_component, t, where, out, normal_pointer)
+    n_length = _norm(np.where(n_finite[:, None], normals, 0.0))
+    unit_normals = np.where((n_length > 0)[:, None], normals / np.where(n_length > 0, n_length, 1.0)[:, None], 0.0)
+
+    # T . N with both normalized, so this is the cosine of their angle, not a length effect.
+    t_length = _norm(np.where(t_finite[:, None], xyz, 0.0))
+    usable = t_finite & n_finite & (t_length > 0) & (n_length > 0) & referenced
+    cosine = np.zeros(len(xyz))
+    cosine[usable] = np.einsum("ij,ij->i", xyz[usable], unit_normals[usable]) / t_length[usable]
+    ortho_limit = max(t.orthogonal_tolerance, 2 * BYTE_UNIT_ERROR if "BYTE" in (tangent_component, normal_component) else 0.0)
+    skew = np.abs(cosine) > ortho_limit
+    stats["max_abs_tangent_dot_normal"] = float(np.abs(cosine).max()) if len(cosine) else 0.0
+    if skew.any():
+        out.append(finding("TANGENT_NOT_ORTHOGONAL", f"{int(skew.sum())} of {int(usable.sum())} tangents are not perpendicular to their normal "
+                           f"(|T.N| up to {np.abs(cosine).max():.3g}, limit {ortho_limit:g}); Gram-Schmidt them against N",
+                           vertices=_examples(skew), pointer=tangent_pointer, **where))
+
+    corner_w = w[faces]
+    varies = ~((corner_w == corner_w[:, :1]).all(axis=1))
+    stats["triangles"] = int(len(faces))
+    if varies.any():
+        out.append(finding("TANGENT_SIGN_VARIES_IN_TRIANGLE", f"{int(varies.sum())} of {len(faces)} triangles have corners with different w: "
+                           "the tangent space is undefined there; split their vertices", triangles=_examples(varies),
+                           pointer=tangent_pointer, **where))
+
+    if primitive.uvs is None:
+        return out, stats
+    frames = triangle_frames(primitive.positions, primitive.uvs, np.where(n_finite[:, None], unit_normals, 0.0), faces, "exact")
+    decidable = ~frames.degenerate & ~varies & np.isfinite(corner_w).all(axis=1)
+    triangle_w = np.sign(corner_w[:, 0])
+    mismatch = decidable & (triangle_w != frames.handedness)
+    n_decidable = int(decidable.sum())
+    agreement = 1.0 - (int(mismatch.sum()) / n_decidable) if n_decidable else 1.0
+    stats["sign_agreement"] = round(agreement, 6)
+    stats["degenerate_uv_triangles"] = int(np.count_nonzero(frames.uv_degenerate))
+    if n_decidable and agreement < t.sign_min_agreement:
+        out.append(finding("TANGENT_SIGN_MISMATCH", f"w disagrees with the UV handedness (glTF rule w = -sign(dot(cross(N, dP/du), dP/dv))) on "
+                           f"{int(mismatch.sum())} of {n_decidable} triangles ({_pct(1 - agreement)}; need {_pct(t.sign_min_agreement)} to agree): "
+                           "the tangents were made for v-up UVs or their sign was dropped; negate w or re-bake",
+                           triangles=_examples(mismatch), pointer=tangent_pointer, **where))
+    if frames.uv_degenerate.any():
+        out.append(finding("UV_DEGENERATE_TRIANGLES", f"{int(frames.uv_degenerate.sum())} of {len(faces)} triangles have zero UV area "
+                           "(no tangent direction of their own)", triangles=_examples(frames.uv_degenerate), **where))
+
+    stats["agreement"] = {}
+    base = primitive.with_(normals=np.where((n_length > 0)[:, None], unit_normals, np.array([0.0, 0.0, 1.0])), tangents=None,
+                           source_vertex=np.arange(primitive.vertex_count, dtype=np.int64))
+    for method in options.compare:
+        fresh = bake_tangents(base, TangentOptions(method=method))
+        # Angle of every fresh copy to the supplied tangent of its source vertex; keep the closest.
+        source = fresh.source_vertex
+        a = fresh.tangents[:, :3]
+        b = np.where(t_finite[:, None], xyz, 0.0)[source]
+        bl = _norm(b)
+        cos = np.einsum("ij,ij->i", a, b) / np.where(bl > 0, bl, 1.0)
+        sin = _norm(np.cross(a, b)) / np.where(bl > 0, bl, 1.0)
+        angle = np.degrees(np.arctan2(sin, cos))
+        angle = np.where(bl > 0, angle, 180.0)
+        best = np.full(primitive.vertex_count, np.inf)
+        np.minimum.at(best, source, angle)
+        compared = referenced & np.isfinite(best)
+        count = int(compared.sum())
+        if not count:
+            continue
+        over1 = float(np.count_nonzero(best[compared] > 1.0)) / count
+        over10 = float(np.count_nonzero(best[compared] > t.agreement_degrees)) / count
+        median = float(np.median(best[compared]))
+        stats["agreement"][method] = {"vertices": count, "over_1_degree": round(over1, 6), f"over_{t.agreement_degrees:g}_degrees": round(over10, 6),
+                                      "median_degrees": round(median, 4)}
+        text = (f"vs freshly computed '{method}' tangents: {_pct(over1)} of {count} vertices differ by more than 1 deg, "
+                f"{_pct(over10)} by more than {t.agreement_degrees:g} deg (median {median:.2f} deg)")
+        if over10 > t.agreement_max_fraction:
+            worst = compared & (best > t.agreement_degrees)
+            out.append(finding("TANGENT_METHOD_DISAGREES", f"{text}; limit {_pct(t.agreement_max_fraction)}: a baker using '{method}' tangents "
+                               "will not match these", vertices=_examples(worst), pointer=tangent_pointer, **where))
+        else:
+            out.append(finding("TANGENT_METHOD_AGREES", text, pointer=tangent_pointer, **where))
+    return out, stats
+
+
+__all__ = ["check_tangent_data"]

@@ -1,0 +1,262 @@
+"""Which way is green? The integrability (curl) test of research notes §3.2.
+
+A tangent-space map of a height field h stores slopes: with image rows r growing downward and
+the OpenGL (+Y up) convention, dh/dx = -nx/nz and dh/dr = +ny/nz. A gradient field has no curl,
+so d(dh/dx)/dr = d(dh/dr)/dx. Flipping green negates the second slope, so under the wrong
+hypothesis the two cross derivatives are equal and opposite instead of equal. On every 2x2
+texel block we take A = the mean vertical difference of gx = -nx/nz and B = the mean horizontal
+difference of gr = +ny/nz, clip both at their 99th percentile (seams, outliers), and score
+
+    s = 2 sum(A B) / (sum(A^2) + sum(B^2))  in [-1, 1]:  s > 0 OpenGL, s < 0 DirectX.
+
+s is exactly antisymmetric under a green flip, so a map and its flip never get the same verdict;
+the failure modes are |s| ~ 0 (one-directional or separable relief, h = f(x) + g(y) has no
+cross derivative: "inconclusive") and content that is not height-like (baked atlases carry
+low-poly shading compensation and seams; their tile votes still decide, §3.2 measurements).
+
+Decision rule (§3.2): a verdict only when the median score over mips 0..3 (box-filtered and
+renormalized here, whatever mips the file stores) is at least 0.15 from 0, no two mips disagree
+beyond +-0.3, and at least 80 % of the 128^2 tiles with |s| > 0.2 agree; otherwise
+"inconclusive", never a guess. A Frankot-Chellappa least-squares integration under both
+hypotheses is reported beside it: the fraction of gradient energy each leaves unexplained.
+
+Alternatives considered: google/audit-normalmap's per-block least-squares fit a*part_x = b*part_y
+gives the same sign with a scale estimate, but needs a per-block solve; the curvature ("bumps
+are likelier than saddles") statistic fails on separable patterns and is only heuristic.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+GL, DX, INCONCLUSIVE = "gl", "dx", "inconclusive"
+MIN_BLOCKS = 64  # a mip with fewer usable 2x2 blocks has no score
+FFT_MAX_SIZE = 512  # the integration check runs on the first mip no larger than this
+
+
+@dataclass
+class GreenVerdict:
+    verdict: str
+    reason: str
+    mip_scores: list[float | None]
+    median_score: float | None
+    tiles_voting: int
+    tiles_agreeing: int
+    residual_gl: float | None = None
+    residual_dx: float | None = None
+    islands: dict = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        return {
+            "verdict": self.verdict,
+            "reason": self.reason,
+            "mip_scores": [None if s is None else round(s, 4) for s in self.mip_scores],
+            "median_score": None if self.median_score is None else round(self.median_score, 4),
+            "tiles_voting": self.tiles_voting,
+            "tiles_agreeing": self.tiles_agreeing,
+            "residual_gl": None if self.residual_gl is None else round(self.residual_gl, 4),
+            "residual_dx": None if self.residual_dx is None else round(self.residual_dx, 4),
+        }
+
+
+def slopes(normals: np.ndarray, valid: np.ndarray, min_z: float):
+    """gx = -nx/nz and gr = +ny/nz (OpenGL hypothesis, rows down), zero where unusable.
+
+    normals : (h, w, 3) float64 ; valid : (h, w) bool. Returns gx, gr (h, w) and ok (h, w).
+    """
+    nz = normals[..., 2]
+    ok = valid & (nz > min_z)
+    safe = np.where(ok, nz, 1.0)
+    gx = np.where(ok, -normals[..., 0] / safe, 0.0)
+    gr = np.where(ok, normals[..., 1] / safe, 0.0)
+    return gx, gr, ok
+
+
+def cross_derivatives(gx: np.ndarray, gr: np.ndarray, ok: np.ndarray):
+    """Per 2x2 block: A = d(gx)/dr, B = d(gr)/dx, and the blocks whose four texels are usable."""
+    a = 0.5 * ((gx[1:, :-1] - gx[:-1, :-1]) + (gx[1:, 1:] - gx[:-1, 1:]))
+    b = 0.5 * ((gr[:-1, 1:] - gr[:-1, :-1]) + (gr[1:, 1:] - gr[1:, :-1]))
+    block_ok = ok[1:, 1:] & ok[:-1, :-1] & ok[1:, :-1] & ok[:-1, 1:]
+    return a, b, block_ok
+
+
+def _clip_limit(values: np.ndarray) -> float:
+    if values.size == 0:
+        return 0.0
+    magnitude = np.abs(values)
+    k = int(0.99 * (magnitude.size - 1))
+    return float(np.partition(magnitude, k)[k])
+
+
+def clipped_products(a: np.ndarray, b: np.ndarray, block_ok: np.ndarray):
+    """A*B, A^2, B^2 per block after clipping |A|, |B| at their 99th percentile; 0 off the mask."""
+    limit_a = _clip_limit(a[block_ok])
+    limit_b = _clip_limit(b[block_ok])
+    a = np.where(block_ok, np.clip(a, -limit_a, limit_a), 0.0)
+    b = np.where(block_ok, np.clip(b, -limit_b, limit_b), 0.0)
+    return a * b, a * a, b * b
+
+
+def _score(ab: float, aa: float, bb: float) -> float | None:
+    energy = aa + bb
+    if not energy > 0.0:
+        return None
+    return float(2.0 * ab / energy)
+
+
+def downsample(normals: np.ndarray, valid: np.ndarray):
+    """One mip down: box filter of the valid normals, renormalized; a texel is valid only when
+    all four of its sources are (so island borders do not leak into the next level)."""
+    h, w = normals.shape[0] // 2 * 2, normals.shape[1] // 2 * 2
+    n = np.where(valid[:h, :w, None], normals[:h, :w], 0.0)
+    summed = n[0::2, 0::2] + n[1::2, 0::2] + n[0::2, 1::2] + n[1::2, 1::2]
+    v = valid[:h, :w]
+    ok = v[0::2, 0::2] & v[1::2, 0::2] & v[0::2, 1::2] & v[1::2, 1::2]
+    length = np.sqrt(np.einsum("...i,...i->...", summed, summed))
+    ok &= length > 0.0
+    summed /= np.where(ok, length, 1.0)[..., None]
+    return summed, ok
+
+
+def _tile_sums(values: np.ndarray, tile: int) -> np.ndarray:
+    """Sum of (h, w) values over tile x tile squares (partial tiles at the edges included)."""
+    h, w = values.shape
+    th, tw = -(-h // tile), -(-w // tile)
+    padded = np.zeros((th * tile, tw * tile), dtype=np.float64)
+    padded[:h, :w] = values
+    return padded.reshape(th, tile, tw, tile).sum(axis=(1, 3))
+
+
+def integration_residuals(normals: np.ndarray, valid: np.ndarray, min_z: float):
+    """Unexplained gradient energy of a least-squares (Frankot-Chellappa) height under GL and DX.
+
+    Runs on the first mip no larger than FFT_MAX_SIZE (the answer is a global ratio; full
+    resolution adds cost, not information). Returns (residual_gl, residual_dx) in [0, 1] or None.
+    """
+    n, v = normals, valid
+    while max(n.shape[:2]) > FFT_MAX_SIZE:
+        n, v = downsample(n, v)
+    gx, gr, ok = slopes(n, v, min_z)
+    if np.count_nonzero(ok) < MIN_BLOCKS:
+        return None, None
+    h, w = gx.shape
+    wx = 2.0 * np.pi * np.fft.fftfreq(w)[None, :]
+    wr = 2.0 * np.pi * np.fft.fftfreq(h)[:, None]
+    denominator = wx * wx + wr * wr
+    denominator[0, 0] = 1.0
+    fx = np.fft.fft2(gx)
+    results = []
+    for sign in (1.0, -1.0):
+        q = sign * gr
+        fr = np.fft.fft2(q)
+        height = (-1j * wx * fx - 1j * wr * fr) / denominator
+        height[0, 0] = 0.0
+        rx = np.real(np.fft.ifft2(1j * wx * height))
+        rr = np.real(np.fft.ifft2(1j * wr * height))
+        energy = float(np.sum((gx * gx + q * q)[ok]))
+        if not energy > 0.0:
+            return None, None
+        results.append(float(np.sum(((gx - rx) ** 2 + (q - rr) ** 2)[ok]) / energy))
+    return results[0], results[1]
+
+
+def green_convention(normals: np.ndarray, valid: np.ndarray, thresholds, labels: np.ndarray | None = None) -> GreenVerdict:
+    """Decide the green convention of a decoded tangent-space map.
+
+    normals : (h, w, 3) float64 decoded (not necessarily unit) normals, mip 0
+    valid : (h, w) bool, texels to use (island interiors with a mesh)
+    thresholds : validate.options.Thresholds
+    labels : (h, w) int island id per texel (-1 outside) for the per-island vote, or None
+    """
+    t = thresholds
+    length = np.sqrt(np.einsum("...i,...i->...", normals, normals))
+    unit = normals / np.where(length > 0.0, length, 1.0)[..., None]
+    valid = valid & (length > 0.0)
+
+    mip_scores: list[float | None] = []
+    tiles_voting = tiles_agreeing = 0
+    tile_scores = None
+    island_sums = None
+    level_n, level_v = unit, valid
+    for level in range(t.green_mips):
+        if level:
+            if min(level_n.shape[:2]) < 4:
+                break
+            level_n, level_v = downsample(level_n, level_v)
+        gx, gr, ok = slopes(level_n, level_v, t.green_min_z)
+        a, b, block_ok = cross_derivatives(gx, gr, ok)
+        del gx, gr
+        if np.count_nonzero(block_ok) < MIN_BLOCKS:
+            mip_scores.append(None)
+            continue
+        ab, aa, bb = clipped_products(a, b, block_ok)
+        del a, b
+        mip_scores.append(_score(float(ab.sum()), float(aa.sum()), float(bb.sum())))
+        if level == 0:
+            tile = int(t.green_tile_size)
+            s_ab, s_aa, s_bb = (_tile_sums(x, tile) for x in (ab, aa, bb))
+            count = _tile_sums(block_ok.astype(np.float64), tile)
+            energy = s_aa + s_bb
+            with np.errstate(invalid="ignore", divide="ignore"):
+                tile_scores = np.where((energy > 0) & (count >= 0.25 * tile * tile), 2.0 * s_ab / energy, 0.0)
+            if labels is not None:
+                island = labels[:-1, :-1]
+                use = block_ok & (island >= 0)
+                ids = island[use]
+                k = int(labels.max()) + 1 if labels.size else 0
+                island_sums = (
+                    np.bincount(ids, weights=ab[use], minlength=k),
+                    np.bincount(ids, weights=aa[use], minlength=k),
+                    np.bincount(ids, weights=bb[use], minlength=k),
+                    np.bincount(ids, minlength=k),
+                )
+        del ab, aa, bb
+
+    scored = [s for s in mip_scores if s is not None]
+    median = float(np.median(scored)) if scored else None
+    residual_gl, residual_dx = integration_residuals(unit, valid, t.green_min_z)
+
+    weak = False
+    if median is None:
+        verdict, reason = INCONCLUSIVE, "too few usable texels"
+    else:
+        conflict = any(s > t.green_mip_conflict for s in scored) and any(s < -t.green_mip_conflict for s in scored)
+        side = 1.0 if median > 0 else -1.0
+        if tile_scores is not None:
+            strong = np.abs(tile_scores) > t.green_tile_min_score
+            tiles_voting = int(np.count_nonzero(strong))
+            tiles_agreeing = int(np.count_nonzero(strong & (np.sign(tile_scores) == side)))
+        if abs(median) < t.green_min_score:
+            weak = True
+            verdict, reason = INCONCLUSIVE, f"weak evidence (|median score| {abs(median):.3f} < {t.green_min_score})"
+        elif conflict:
+            verdict, reason = INCONCLUSIVE, f"mip levels disagree (scores beyond +-{t.green_mip_conflict} on both sides)"
+        elif tiles_voting and tiles_agreeing < t.green_tile_agreement * tiles_voting:
+            verdict, reason = INCONCLUSIVE, f"tiles disagree ({tiles_agreeing} of {tiles_voting} voting tiles agree)"
+        else:
+            verdict, reason = (GL if side > 0 else DX), "curl score"
+
+    result = GreenVerdict(verdict, reason, mip_scores, median, tiles_voting, tiles_agreeing, residual_gl, residual_dx)
+    if island_sums is not None:
+        s_ab, s_aa, s_bb, count = island_sums
+        energy = s_aa + s_bb
+        with np.errstate(invalid="ignore", divide="ignore"):
+            scores = np.where(energy > 0, 2.0 * s_ab / energy, 0.0)
+        decisive = (count >= t.island_min_blocks) & (np.abs(scores) > t.green_tile_min_score)
+        result.islands = {
+            "scores": scores,
+            "blocks": count,
+            "gl": np.flatnonzero(decisive & (scores > 0)),
+            "dx": np.flatnonzero(decisive & (scores < 0)),
+        }
+        # Baked atlases score weakly as a whole but their islands are near-unanimous (§3.2:
+        # Lantern 214/214 tiles); when the evidence is only weak (not contradictory across mips
+        # or tiles, the multi-scale safety), a clear island majority decides.
+        n_gl, n_dx = len(result.islands["gl"]), len(result.islands["dx"])
+        voters = n_gl + n_dx
+        if weak and voters >= 3 and max(n_gl, n_dx) >= t.island_min_agreement * voters:
+            result.verdict = GL if n_gl > n_dx else DX
+            result.reason = f"island vote ({max(n_gl, n_dx)} of {voters} decisive islands)"
+    return result

@@ -1,0 +1,276 @@
+"""What ``validate`` does with each input: an image alone, a glTF asset as a whole, another mesh.
+
+* An image (.png, .tga, .tif, .exr, .jpg, .webp, .dds, ...): the image checks.
+* A glTF/GLB: every triangle primitive's tangent data and material linkage, then every image
+  some material uses as its normalTexture, checked together with the primitives that use it,
+  on the UV set its texCoord names (after KHR_texture_transform, which moves where it samples).
+* Any other mesh ingest reads (OBJ, PLY, ...): tangent data if the format carries it, and with
+  ``normal_map`` the with-mesh image checks on its UVs.
+
+An input that cannot be read (missing, corrupt, a missing image file of a glTF) is recorded on
+its file entry and the run goes on with the next input; the run then exits 2.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError, TangentbakeError
+from ..mesh import Primitive
+from .findings import FileReport, Report, finding
+from .image import IMAGE_SUFFIXES, UNREADABLE_MIME, read_map, read_map_bytes
+from .islands import MeshUV, build_islands
+from .normalmap import check_normal_map
+from .options import ValidateOptions
+
+GLTF_SUFFIXES = (".gltf", ".glb")
+COMPONENT_NAMES = {5126: "FLOAT", 5122: "SHORT", 5120: "BYTE", 5123: "UNSIGNED_SHORT", 5121: "UNSIGNED_BYTE"}
+
+
+def validate_paths(paths, options: ValidateOptions = ValidateOptions(), *, normal_map=None, progress=None) -> Report:
+    """Validate every input; ``normal_map`` pairs one map with non-glTF meshes."""
+    files = []
+    for path in paths:
+        if progress:
+            progress(str(path))
+        files.append(validate_file(path, options, normal_map=normal_map))
+    return Report(files=files, options=options.as_dict(), strict=options.strict)
+
+
+def validate_file(path, options: ValidateOptions = ValidateOptions(), *, normal_map=None) -> FileReport:
+    """One input's FileReport; input errors are recorded, never raised."""
+    started = time.perf_counter()
+    path = Path(path)
+    suffix = path.suffix.lower()
+    kind = "image" if suffix in IMAGE_SUFFIXES else "gltf" if suffix in GLTF_SUFFIXES else "mesh"
+    report = FileReport(path=str(path), kind=kind)
+    try:
+        if kind == "image":
+            _validate_image(report, path, options)
+        elif kind == "gltf":
+            _validate_gltf(report, path, options)
+        else:
+            _validate_mesh(report, path, options, normal_map)
+    except InputError as error:
+        report.input_errors.append(str(error))
+    except TangentbakeError as error:
+        report.input_errors.append(f"{path}: {error}")
+    report.seconds = time.perf_counter() - started
+    return report
+
+
+def _validate_image(report: FileReport, path: Path, options: ValidateOptions, islands=None, in_gltf=False, where=None):
+    image = read_map(path)
+    found, stats = check_normal_map(image, options, in_gltf=in_gltf, islands=islands, where=where or {"image": str(path)})
+    report.findings.extend(found)
+    report.images.append({"image": str(path), **stats})
+
+
+# --- glTF ---------------------------------------------------------------------------------------
+
+def _texture_source(document, texture_index):
+    """(image index, mime hint) a texture samples, preferring extension sources renderers use."""
+    textures = document.list("textures")
+    if not (isinstance(texture_index, int) and 0 <= texture_index < len(textures)):
+        return None, None
+    texture = textures[texture_index]
+    extensions = texture.get("extensions", {}) or {}
+    for name, mime in (("KHR_texture_basisu", "image/ktx2"), ("EXT_texture_webp", "image/webp"), ("EXT_texture_avif", "image/avif")):
+        if name in extensions and isinstance(extensions[name].get("source"), int):
+            return extensions[name]["source"], mime
+    source = texture.get("source")
+    return (source, None) if isinstance(source, int) else (None, None)
+
+
+def _uv_transform(texture_info: dict):
+    """KHR_texture_transform as a function of (n, 2) UVs (identity without the extension).
+
+    The extension's reference GLSL is translation * rotation * scale with
+    rotation = mat3(cos, sin, 0, -sin, cos, 0, 0, 0, 1) (column-major), i.e.
+    u' = ox + cos*sx*u - sin*sy*v, v' = oy + sin*sx*u + cos*sy*v.
+    """
+    transform = (texture_info.get("extensions") or {}).get("KHR_texture_transform")
+    if not isinstance(transform, dict):
+        return None
+    ox, oy = (transform.get("offset") or [0.0, 0.0])[:2]
+    sx, sy = (transform.get("scale") or [1.0, 1.0])[:2]
+    r = float(transform.get("rotation", 0.0))
+    c, s = np.cos(r), np.sin(r)
+
+    def apply(uv):
+        u, v = uv[:, 0] * sx, uv[:, 1] * sy
+        return np.stack([ox + c * u - s * v, oy + s * u + c * v], axis=1)
+
+    return apply
+
+
+def _component(document, primitive_json: dict, semantic: str) -> str:
+    index = primitive_json.get("attributes", {}).get(semantic)
+    accessors = document.list("accessors")
+    if isinstance(index, int) and 0 <= index < len(accessors):
+        return COMPONENT_NAMES.get(accessors[index].get("componentType"), "FLOAT")
+    return "FLOAT"
+
+
+def _image_label(document, index: int) -> tuple[str, str | None, bytes | None, Path | None]:
+    """(label, mime, embedded bytes or None, file path or None) of images[index]."""
+    from ..gltf.document import buffer_view_bytes, decode_data_uri, resolve_uri
+
+    images = document.list("images")
+    if not (0 <= index < len(images)):
+        raise document.fail(f"images[{index}] does not exist")
+    image = images[index]
+    mime = image.get("mimeType")
+    name = image.get("name")
+    if "bufferView" in image:
+        data = bytes(buffer_view_bytes(document, image["bufferView"]))
+        label = f"images[{index}]" + (f" '{name}'" if name else "") + " (embedded)"
+        return label, mime, data, None
+    uri = image.get("uri")
+    if not isinstance(uri, str):
+        raise document.fail(f"images[{index}] has neither a uri nor a bufferView")
+    if uri.startswith("data:"):
+        label = f"images[{index}]" + (f" '{name}'" if name else "") + " (data URI)"
+        mime = mime or uri[5:].split(";")[0]
+        return label, mime, decode_data_uri(document, uri, f"images[{index}]"), None
+    target = resolve_uri(document, uri, f"images[{index}]")
+    import urllib.parse
+
+    return urllib.parse.unquote(uri), mime, None, target
+
+
+def _validate_gltf(report: FileReport, path: Path, options: ValidateOptions):
+    from ..gltf.reader import normal_texcoord, read_gltf
+
+    asset = read_gltf(path)
+    document = asset.gltf
+    materials = document.list("materials")
+    meshes_json = document.list("meshes")
+    users: dict[int, list] = {}
+    for primitive in asset.primitives:
+        mesh_index, primitive_index = primitive.key
+        primitive_json = meshes_json[mesh_index]["primitives"][primitive_index]
+        pointer = f"/meshes/{mesh_index}/primitives/{primitive_index}"
+        attributes = primitive_json.get("attributes", {})
+        material_index = primitive_json.get("material")
+        material = materials[material_index] if isinstance(material_index, int) and 0 <= material_index < len(materials) else {}
+        normal_texture = material.get("normalTexture") if isinstance(material.get("normalTexture"), dict) else None
+        extensions = material.get("extensions", {}) or {}
+        anisotropy = extensions.get("KHR_materials_anisotropy")
+        clearcoat_normal = (extensions.get("KHR_materials_clearcoat") or {}).get("clearcoatNormalTexture")
+        needs_tangents = normal_texture is not None or anisotropy is not None or isinstance(clearcoat_normal, dict)
+        where = {"primitive": primitive.name}
+        entry = {"name": primitive.name, "pointer": pointer, "vertices": primitive.vertex_count, "triangles": primitive.face_count,
+                 "material": material_index if isinstance(material_index, int) else None, "tangents": primitive.tangents is not None,
+                 "texcoord": None}
+        material_pointer = f"/materials/{material_index}"
+        texcoord = None
+        if normal_texture is not None:
+            texcoord = normal_texcoord(document, primitive_json)
+            entry["texcoord"] = texcoord
+            if f"TEXCOORD_{texcoord}" not in attributes:
+                report.findings.append(finding("TEXCOORD_MISSING", f"the material's normalTexture samples TEXCOORD_{texcoord}, which this primitive does not have",
+                                               pointer=f"{material_pointer}/normalTexture", **where))
+            if primitive.tangents is None:
+                report.findings.append(finding("TANGENT_MISSING", "normal-mapped but no TANGENT: renderers generate MikkTSpace tangents, which may not match "
+                                               "the baker's; run `tangentbake bake`", pointer=f"{pointer}/attributes", **where))
+            source, mime = _texture_source(document, normal_texture.get("index"))
+            if source is not None:
+                users.setdefault(source, []).append((primitive, _uv_transform(normal_texture), mime))
+        elif needs_tangents and primitive.tangents is None:
+            report.findings.append(finding("TANGENT_SPACE_MISSING", "the material needs a tangent space (anisotropy or a clearcoat normal map) "
+                                           "but there is no TANGENT and no normalTexture to generate one from", pointer=f"{pointer}/attributes", **where))
+        for label, info in (("KHR_materials_clearcoat.clearcoatNormalTexture", clearcoat_normal),
+                            ("KHR_materials_anisotropy.anisotropyTexture", (anisotropy or {}).get("anisotropyTexture"))):
+            if isinstance(info, dict) and normal_texture is not None and info.get("texCoord", 0) != texcoord:
+                report.findings.append(finding("TEXCOORD_SET_CONFLICT", f"{label} samples TEXCOORD_{info.get('texCoord', 0)} but normalTexture samples "
+                                               f"TEXCOORD_{texcoord}; one TANGENT can follow only one of them", pointer=material_pointer, **where))
+        if primitive.tangents is not None:
+            if not needs_tangents:
+                report.findings.append(finding("TANGENT_UNUSED", "TANGENT present but the material uses no normal, anisotropy or clearcoat-normal texture",
+                                               pointer=f"{pointer}/attributes/TANGENT", **where))
+            found, stats = _tangent_checks(primitive, options, document, primitive_json, pointer)
+            report.findings.extend(found)
+            entry.update(stats)
+        report.primitives.append(entry)
+
+    for image_index in sorted(users):
+        _validate_gltf_image(report, document, image_index, users[image_index], options)
+
+
+def _tangent_checks(primitive: Primitive, options, document, primitive_json, pointer):
+    from .frames import check_tangent_data
+
+    return check_tangent_data(primitive, options, tangent_component=_component(document, primitive_json, "TANGENT"),
+                              normal_component=_component(document, primitive_json, "NORMAL"), pointer=pointer)
+
+
+def _validate_gltf_image(report: FileReport, document, image_index: int, image_users: list, options: ValidateOptions):
+    pointer = f"/images/{image_index}"
+    try:
+        label, mime, data, target = _image_label(document, image_index)
+        hinted = next((m for _, _, m in image_users if m), None)
+        mime = mime or hinted
+        if mime in UNREADABLE_MIME:
+            report.findings.append(finding("NORMALMAP_UNSUPPORTED_FORMAT", f"{UNREADABLE_MIME[mime]} normal maps cannot be decoded here, so this map was not checked; "
+                                           "validate the source PNG instead", pointer=pointer, image=label))
+            return
+        if data is not None:
+            image = read_map_bytes(data, label, document.path, mime)
+        else:
+            if not target.is_file():
+                raise InputError(document.path, f"{pointer}: image file '{label}' not found")
+            image = read_map(target, name=label, report_path=document.path)
+    except InputError as error:
+        report.input_errors.append(str(error))
+        return
+    islands = None
+    if options.mesh_checks:
+        meshes = []
+        for primitive, transform, _ in image_users:
+            if primitive.uvs is None:
+                continue
+            uvs = transform(primitive.uvs) if transform else primitive.uvs
+            meshes.append(MeshUV(primitive.name, primitive.positions, uvs, primitive.faces))
+        if meshes:
+            islands = build_islands(meshes, image.width, image.height, options.thresholds)
+    found, stats = check_normal_map(image, options, in_gltf=True, islands=islands, where={"image": label, "pointer": pointer})
+    report.findings.extend(found)
+    report.images.append({"image": label, "pointer": pointer, "used_by": [p.name for p, _, _ in image_users], **stats})
+
+
+# --- other meshes -------------------------------------------------------------------------------
+
+def _validate_mesh(report: FileReport, path: Path, options: ValidateOptions, normal_map):
+    from .. import ingest
+
+    if not path.exists():
+        raise InputError(path, "file not found")
+    load = getattr(ingest, "load", None)
+    if load is None:  # pragma: no cover - ingest always provides load once installed whole
+        raise InputError(path, "reading this mesh format needs tangentbake.ingest.load, which this installation lacks")
+    asset = load(path)
+    from .frames import check_tangent_data
+
+    meshes = []
+    for primitive in asset.primitives:
+        entry = {"name": primitive.name, "vertices": primitive.vertex_count, "triangles": primitive.face_count,
+                 "tangents": primitive.tangents is not None}
+        if primitive.tangents is not None:
+            found, stats = check_tangent_data(primitive, options)
+            report.findings.extend(found)
+            entry.update(stats)
+        report.primitives.append(entry)
+        if primitive.uvs is not None:
+            meshes.append(MeshUV(primitive.name, primitive.positions, primitive.uvs, primitive.faces))
+        elif normal_map is not None:
+            report.findings.append(finding("MESH_NO_UVS", "a normal map was given but this primitive has no UVs to sample it with", primitive=primitive.name))
+    if normal_map is not None:
+        image = read_map(normal_map)
+        islands = build_islands(meshes, image.width, image.height, options.thresholds) if meshes and options.mesh_checks else None
+        found, stats = check_normal_map(image, options, in_gltf=False, islands=islands, where={"image": str(normal_map)})
+        report.findings.extend(found)
+        report.images.append({"image": str(normal_map), "used_by": [m.name for m in meshes], **stats})

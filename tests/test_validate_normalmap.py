@@ -1,0 +1,238 @@
+"""Image checks on generated normal maps: every fixture classified by exact codes and severities.
+
+Maps are 256^2 (4 tiles of 128^2) so the whole module runs in a few seconds; the research notes
+measured the same detectors at 512^2 (§3.2). Every file is generated into tmp_path.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import normalmap_fixtures as F
+from tangentbake.validate import Thresholds, ValidateOptions, check_normal_map, read_map
+from tangentbake.validate.green import green_convention
+from tangentbake.validate.normalmap import decode
+
+SIZE = 256
+
+
+def codes(findings, severity=None):
+    return sorted(f.code for f in findings if severity is None or f.severity == severity)
+
+
+def check(path, **options):
+    return check_normal_map(read_map(path), ValidateOptions(**options))
+
+
+@pytest.fixture(scope="module")
+def bumps_normals():
+    return F.normals_from_height(F.bumps(SIZE))
+
+
+@pytest.fixture(scope="module")
+def bumps_codes(bumps_normals):
+    return F.encode(bumps_normals)
+
+
+@pytest.mark.parametrize("field", sorted(F.HEIGHT_FIELDS))
+@pytest.mark.parametrize("convention", ["gl", "dx"])
+@pytest.mark.parametrize("bits", [8, 16])
+def test_height_fields_get_the_right_green_verdict(tmp_path, field, convention, bits):
+    n = F.normals_from_height(F.HEIGHT_FIELDS[field](SIZE), convention)
+    path = F.write_image(tmp_path / f"{field}.png", F.encode(n, bits))
+    findings, stats = check(path)
+    assert stats["green"]["verdict"] == convention, stats["green"]
+    assert stats["decoding"] == "standard" and stats["unit"]["fraction"] == 1.0
+    if convention == "gl":
+        assert codes(findings) == ["NORMALMAP_GREEN_CONVENTION"]
+    else:
+        assert codes(findings) == ["NORMALMAP_GREEN_FLIPPED"]
+        assert [f.severity for f in findings] == ["error"]
+    # The same map checked against a declared DirectX convention flips the outcome.
+    findings, _ = check(path, convention="dx")
+    assert codes(findings) == (["NORMALMAP_GREEN_CONVENTION"] if convention == "dx" else ["NORMALMAP_GREEN_FLIPPED"])
+
+
+@pytest.mark.parametrize("field", sorted(F.HEIGHT_FIELDS))
+def test_green_score_is_antisymmetric_under_a_flip(field):
+    n = F.normals_from_height(F.HEIGHT_FIELDS[field](SIZE))
+    flipped = n * np.array([1.0, -1.0, 1.0])
+    valid = np.ones(n.shape[:2], dtype=bool)
+    a = green_convention(n, valid, Thresholds())
+    b = green_convention(flipped, valid, Thresholds())
+    assert a.verdict == "gl" and b.verdict == "dx"
+    assert np.allclose(a.mip_scores, [-s for s in b.mip_scores], atol=1e-12)
+
+
+@pytest.mark.parametrize("field", ["ridges", "separable"])
+def test_one_directional_and_separable_patterns_are_inconclusive(tmp_path, field):
+    h = getattr(F, field)(SIZE)
+    for convention in ("gl", "dx"):
+        path = F.write_image(tmp_path / f"{field}-{convention}.png", F.encode(F.normals_from_height(h, convention)))
+        findings, stats = check(path)
+        assert stats["green"]["verdict"] == "inconclusive"
+        assert codes(findings) == ["NORMALMAP_GREEN_INCONCLUSIVE"]
+        assert findings[0].severity == "warning"
+
+
+@pytest.mark.parametrize("kind, code", [
+    ("srgb_encoded", "NORMALMAP_GAMMA_ENCODED"),
+    ("srgb_decoded", "NORMALMAP_GAMMA_DECODED"),
+    ("z_zero", "NORMALMAP_Z_ZERO_ENCODING"),
+])
+def test_encoding_damage_is_named(tmp_path, bumps_codes, bumps_normals, kind, code):
+    path = F.write_image(tmp_path / f"{kind}.png", F.damage(bumps_codes, kind, bumps_normals))
+    findings, stats = check(path)
+    assert codes(findings, "error") == [code]
+    assert "NORMALMAP_NOT_UNIT" not in codes(findings)  # the damage is named instead
+    # The green verdict survives the damage (it runs on the undone decoding).
+    assert stats["green"]["verdict"] == "gl"
+
+
+def test_gamma_messages_carry_the_signature_numbers(tmp_path, bumps_codes):
+    path = F.write_image(tmp_path / "dec.png", F.damage(bumps_codes, "srgb_decoded"))
+    findings, stats = check(path)
+    message = next(f.message for f in findings if f.code == "NORMALMAP_GAMMA_DECODED")
+    assert "median |n|" in message and "most common (R, G)" in message
+    assert stats["median_length"] > 1.1
+
+
+def test_green_flipped_copy(tmp_path, bumps_codes):
+    path = F.write_image(tmp_path / "flip.png", F.damage(bumps_codes, "green_flipped"))
+    findings, stats = check(path)
+    assert codes(findings) == ["NORMALMAP_GREEN_FLIPPED"]
+    assert "flip green" in findings[0].message
+
+
+def test_object_space_map(tmp_path):
+    path = F.write_image(tmp_path / "object.png", F.encode(F.object_space_map(SIZE)))
+    findings, stats = check(path)
+    assert codes(findings) == ["NORMALMAP_OBJECT_SPACE"]
+    assert findings[0].severity == "error"
+    assert "green" not in stats  # no convention verdict on a map that is not tangent space
+
+
+def test_jpeg_is_lossy_but_keeps_its_convention(tmp_path, bumps_codes):
+    path = F.write_image(tmp_path / "map.jpg", bumps_codes, CompressionQuality=90)
+    findings, stats = check(path)
+    assert codes(findings) == ["NORMALMAP_GREEN_CONVENTION", "NORMALMAP_LOSSY", "NORMALMAP_NOT_UNIT"]
+    assert {f.code: f.severity for f in findings}["NORMALMAP_NOT_UNIT"] == "warning"
+    assert stats["green"]["verdict"] == "gl"
+
+
+def test_bc5_dds_two_channel_with_mips(tmp_path, bumps_normals):
+    levels = [F.encode(m) for m in F.mip_chain(bumps_normals)]
+    image = read_map(F.write_dds_bc5(tmp_path / "map.dds", levels))
+    assert image.two_channel and len(image.levels) == len(levels)
+    findings, stats = check_normal_map(image)
+    assert codes(findings) == ["NORMALMAP_GREEN_CONVENTION", "NORMALMAP_TWO_CHANNEL"]
+    assert {f.code: f.severity for f in findings}["NORMALMAP_TWO_CHANNEL"] == "info"
+    assert stats["green"]["verdict"] == "gl"
+    # Z reconstruction: decoded normals are unit and close to the originals.
+    n = decode(image.levels[0], signed=False, two_channel=True)
+    assert np.allclose(np.linalg.norm(n, axis=-1), 1.0)
+    assert np.median(np.degrees(np.arccos(np.clip(np.sum(n * bumps_normals, -1), -1, 1)))) < 2.0
+    # The same map as a glTF normalTexture is an error: glTF needs RGB.
+    findings, _ = check_normal_map(image, in_gltf=True)
+    assert {f.code: f.severity for f in findings}["NORMALMAP_TWO_CHANNEL"] == "error"
+
+
+def test_bc5_green_flipped(tmp_path, bumps_normals):
+    levels = [F.damage(F.encode(m), "green_flipped") for m in F.mip_chain(bumps_normals)]
+    findings, _ = check(F.write_dds_bc5(tmp_path / "flip.dds", levels))
+    assert codes(findings) == ["NORMALMAP_GREEN_FLIPPED", "NORMALMAP_TWO_CHANNEL"]
+
+
+def test_two_channel_png(tmp_path, bumps_codes):
+    findings, stats = check(F.write_image(tmp_path / "rg.png", bumps_codes[..., :2].copy()))
+    assert codes(findings) == ["NORMALMAP_GREEN_CONVENTION", "NORMALMAP_TWO_CHANNEL"]
+    assert stats["green"]["verdict"] == "gl"
+
+
+def test_xy_only_in_rgb(tmp_path, bumps_codes):
+    rgb = bumps_codes.copy()
+    rgb[..., 2] = 0
+    findings, stats = check(F.write_image(tmp_path / "xy.png", rgb))
+    assert codes(findings, "error") == ["NORMALMAP_XY_ONLY"]
+    assert stats["green"]["verdict"] == "gl"
+
+
+def test_sixteen_bit_holding_eight_bit_data(tmp_path, bumps_codes):
+    for name, widened in (("x257", bumps_codes.astype(np.uint16) * 257), ("x256", bumps_codes.astype(np.uint16) << 8)):
+        findings, stats = check(F.write_image(tmp_path / f"{name}.png", widened))
+        assert codes(findings) == ["NORMALMAP_EFFECTIVELY_8BIT", "NORMALMAP_GREEN_CONVENTION"], name
+        assert stats["effective_bits"] == 8 and stats["unit"]["fraction"] == 1.0
+    genuine = F.encode(F.normals_from_height(F.bumps(SIZE)), 16)
+    findings, stats = check(F.write_image(tmp_path / "real16.png", genuine))
+    assert codes(findings) == ["NORMALMAP_GREEN_CONVENTION"] and stats["effective_bits"] == 16
+    assert stats["unit"]["tolerance"] < 3e-5
+
+
+def test_alpha_flat_and_npot(tmp_path, bumps_codes):
+    rgba = np.concatenate([bumps_codes, np.full(bumps_codes.shape[:2] + (1,), 255, np.uint8)], axis=-1)
+    findings, _ = check(F.write_image(tmp_path / "rgba.png", rgba))
+    assert codes(findings) == ["NORMALMAP_GREEN_CONVENTION", "NORMALMAP_HAS_ALPHA"]
+    assert "constant" in next(f.message for f in findings if f.code == "NORMALMAP_HAS_ALPHA")
+    flat = np.zeros((48, 40, 3), np.uint8)
+    flat[...] = (128, 128, 255)
+    findings, _ = check(F.write_image(tmp_path / "flat.png", flat))
+    assert codes(findings) == ["NORMALMAP_FLAT", "NORMALMAP_NPOT"]
+    assert all(f.severity == "info" for f in findings)
+
+
+def test_unnormalized_and_negative_z(tmp_path, bumps_normals):
+    long = F.encode(np.clip(bumps_normals * 1.05, -1, 1))
+    findings, stats = check(F.write_image(tmp_path / "long.png", long))
+    assert "NORMALMAP_NOT_UNIT" in codes(findings, "warning") and stats["unit"]["fraction"] < 0.99
+    n = bumps_normals.copy()
+    n[:4, :, 2] *= -1  # 4 of 256 rows point into the surface: 1.6 %, over the object-space limit
+    findings, _ = check(F.write_image(tmp_path / "neg.png", F.encode(n)))
+    assert "NORMALMAP_OBJECT_SPACE" in codes(findings)
+    n = bumps_normals.copy()
+    n[:1, :128, 2] *= -1  # 128 texels: 0.1 % < 0.2 % < 1 %
+    findings, _ = check(F.write_image(tmp_path / "few.png", F.encode(n)))
+    assert codes(findings, "warning") == ["NORMALMAP_NEGATIVE_Z"]
+
+
+def test_float_maps_signed_and_nonfinite(tmp_path, bumps_normals):
+    signed = bumps_normals.astype(np.float32)
+    findings, stats = check(F.write_image(tmp_path / "signed.exr", signed))
+    assert codes(findings) == ["NORMALMAP_GREEN_CONVENTION", "NORMALMAP_SIGNED_FLOAT"]
+    broken = ((bumps_normals + 1) / 2).astype(np.float32)
+    broken[3, 5] = np.nan
+    findings, _ = check(F.write_image(tmp_path / "nan.exr", broken))
+    assert "NORMALMAP_NOT_FINITE" in codes(findings, "error")
+    location = next(f.location for f in findings if f.code == "NORMALMAP_NOT_FINITE")
+    assert location["region"] == [5, 3, 6, 4]
+
+
+def test_stored_mip_chains(tmp_path, bumps_normals):
+    good = [F.encode(m) for m in F.mip_chain(bumps_normals)]
+    findings, stats = check(F.write_dds_bgra(tmp_path / "good.dds", good))
+    assert codes(findings) == ["NORMALMAP_GREEN_CONVENTION", "NORMALMAP_HAS_ALPHA"]
+    assert len(stats["mips"]) >= 5 and all(m["median_degrees"] < 1 for m in stats["mips"])
+
+    shortened = [F.encode(m) for m in F.mip_chain(bumps_normals, renormalize=False)]
+    findings, _ = check(F.write_dds_bgra(tmp_path / "short.dds", shortened))
+    assert "NORMALMAP_MIP_NOT_NORMALIZED" in codes(findings, "warning")
+    assert "Toksvig" in next(f.message for f in findings if f.code == "NORMALMAP_MIP_NOT_NORMALIZED")
+
+    flipped = list(good)
+    flipped[2] = F.damage(flipped[2], "green_flipped")
+    findings, _ = check(F.write_dds_bgra(tmp_path / "flipped.dds", flipped))
+    mip_codes = [(f.code, f.location.get("mip")) for f in findings if f.code.startswith("NORMALMAP_MIP")]
+    assert ("NORMALMAP_MIP_FLIPPED", 2) in mip_codes
+
+    other = list(good)
+    other[1] = F.encode(F.mip_chain(F.normals_from_height(F.egg_crate(SIZE)))[1])
+    findings, _ = check(F.write_dds_bgra(tmp_path / "other.dds", other))
+    assert ("NORMALMAP_MIP_INCONSISTENT", 1) in [(f.code, f.location.get("mip")) for f in findings]
+
+
+def test_thresholds_change_decisions(tmp_path, bumps_normals):
+    n = bumps_normals.copy()
+    n[:1, :128, 2] *= -1
+    path = F.write_image(tmp_path / "few.png", F.encode(n))
+    findings, _ = check(path, thresholds=Thresholds(negative_z_max_fraction=0.01))
+    assert "NORMALMAP_NEGATIVE_Z" not in codes(findings)
