@@ -2,17 +2,20 @@
 
 Why not multiprocessing.Pool or concurrent.futures. Pool hangs forever on a task whose worker was
 killed; ProcessPoolExecutor breaks the whole pool (BrokenProcessPool) when one worker dies; neither
-has a per-task timeout, and both refuse to start children inside a daemonic process, which a Dask
-worker is. Here each worker is a plain ``subprocess`` (``python -m tangentbake.batch.worker``)
-talking pickles over a socketpair, and the parent multiplexes them with
-``multiprocessing.connection.wait``: a worker that dies shows up as EOF on its socket (that file
-fails with code ``crash``), one that runs past its deadline is stopped (``timeout``), and either
-way a fresh worker takes its place. After ``max_tasks_per_child`` files a worker is replaced, so
-a leak in a parser cannot grow for the whole batch.
+has a per-task timeout, and neither may start children inside a daemonic process, which a Dask
+worker is. Here a zygote (``python -m tangentbake.batch.worker``, a plain subprocess) imports the
+stages once and forks one worker per request; each worker talks pickles over its own socketpair
+and the parent multiplexes them with ``multiprocessing.connection.wait``. A worker that dies
+shows up as EOF on its socket (that file fails with code ``crash``, with the signal the zygote
+reports and the last line of the worker's own stderr), one that runs past its deadline is
+stopped (``timeout``), and either way a fresh fork takes its place. After
+``max_tasks_per_child`` files a worker is replaced, so a leak in a parser cannot grow for the
+whole batch.
 
-Cost, measured on the 2-core CI machine: a worker is ready about 0.4 s after it is started
-(importing numpy and trimesh); a round trip of a small task is well under a millisecond. With
-the default of 250 files per worker, recycling costs under 1 % of a batch of small files.
+Measured on the 2-core CI machine, 1,000 small files: starting a fresh interpreter per worker
+cost 0.49 s of CPU (numpy and trimesh imports) — with recycling every 250 files, more than half
+of all worker CPU; a fork from the zygote is ready in about 5 ms. The parent hands a worker its
+next file before recording the last result, so its bookkeeping never leaves a worker idle.
 """
 
 from __future__ import annotations
@@ -58,22 +61,117 @@ def _signal_name(number: int) -> str:
         return f"signal {number}"
 
 
-class WorkerProcess:
-    """One worker subprocess and the task it is running."""
+class Zygote:
+    """The process that forks workers (worker.zygote); one per pool."""
 
     def __init__(self, max_memory: int = 0, env: dict | None = None):
-        parent_socket, child_socket = socket.socketpair()
+        self.control, child = socket.socketpair()
         self.stderr = tempfile.TemporaryFile()
         try:
             self.process = subprocess.Popen(
-                [sys.executable, "-m", "tangentbake.batch.worker", str(child_socket.fileno()), str(os.getpid()), str(max_memory)],
-                pass_fds=(child_socket.fileno(),), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                [sys.executable, "-m", "tangentbake.batch.worker", str(child.fileno()), str(os.getpid()), str(max_memory)],
+                pass_fds=(child.fileno(),), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                 stderr=self.stderr, env=env or worker_environment(),
             )
         finally:
-            child_socket.close()
-        self.connection = Connection(parent_socket.detach())
-        self.max_memory = max_memory
+            child.close()
+        self.connection = Connection(os.dup(self.control.fileno()))
+        self.exits: dict[int, int] = {}  # pid -> wait status, as reported
+        if not self.connection.poll(START_TIMEOUT):
+            self.close()
+            raise InternalError(f"batch: the worker process did not start within {START_TIMEOUT:g} s: {self.stderr_tail()}")
+        message = self._receive()
+        if message is None or message[0] != "ready":
+            code = self.process.wait()
+            tail = self.stderr_tail()
+            self.close()
+            raise InternalError(f"batch: the worker process failed to start (status {code}){': ' + tail if tail else ''}")
+
+    def fileno(self) -> int:
+        return self.connection.fileno()
+
+    def _receive(self):
+        try:
+            message = self.connection.recv()
+        except (EOFError, OSError):
+            return None
+        if message[0] == "exit":
+            self.exits[message[1]] = message[2]
+        return message
+
+    def pump(self) -> bool:
+        """Read every pending message (exit reports); False when the zygote is gone."""
+        while self.connection.poll(0):
+            if self._receive() is None:
+                return False
+        return True
+
+    def spawn(self) -> "ForkedWorker":
+        ours, theirs = socket.socketpair()
+        stderr = tempfile.TemporaryFile()
+        try:
+            self.connection.send("spawn")
+            socket.send_fds(self.control, [b"s"], [theirs.fileno(), stderr.fileno()])
+        except OSError:
+            ours.close()
+            stderr.close()
+            raise InternalError(f"batch: the worker process died: {self.stderr_tail()}") from None
+        finally:
+            theirs.close()
+        while True:
+            message = self._receive()
+            if message is None:
+                ours.close()
+                stderr.close()
+                raise InternalError(f"batch: the worker process died: {self.stderr_tail()}")
+            if message[0] == "spawned":
+                return ForkedWorker(message[1], Connection(ours.detach()), stderr, self)
+
+    def exit_status(self, pid: int, timeout: float) -> int | None:
+        deadline = time.monotonic() + timeout
+        while pid not in self.exits:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0 or not self.connection.poll(remaining) or self._receive() is None:
+                break
+        return self.exits.pop(pid, None)
+
+    def stderr_tail(self) -> str:
+        return _tail(self.stderr)
+
+    def close(self) -> None:
+        try:
+            self.connection.close()
+            self.control.close()
+        except OSError:
+            pass
+        if self.process.poll() is None:
+            self.process.terminate()
+            try:
+                self.process.wait(STOP_GRACE)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait()
+        self.stderr.close()
+
+
+def _tail(handle) -> str:
+    try:
+        handle.seek(0)
+        lines = [line.strip() for line in handle.read().decode("utf-8", "replace").splitlines() if line.strip()]
+    except (OSError, ValueError):
+        return ""
+    return lines[-1][:300] if lines else ""
+
+
+class ForkedWorker:
+    """One worker process (a child of the zygote) and the task it is running."""
+
+    def __init__(self, pid: int, connection: Connection, stderr, zygote: Zygote):
+        self.pid = pid
+        self.connection = connection
+        self.stderr = stderr
+        self.zygote = zygote
+        self.max_memory = 0
         self.state = "starting"
         self.since = time.monotonic()
         self.task: dict | None = None
@@ -95,40 +193,41 @@ class WorkerProcess:
         except (EOFError, OSError):
             return None
 
-    def stderr_tail(self) -> str:
-        try:
-            self.stderr.seek(0)
-            lines = [line.strip() for line in self.stderr.read().decode("utf-8", "replace").splitlines() if line.strip()]
-        except OSError:
-            return ""
-        return lines[-1][:300] if lines else ""
-
     def death_message(self) -> str:
-        code = self.process.wait()
-        if code < 0:
-            how = f"was killed by {_signal_name(-code)}"
-            if self.max_memory and -code in (signal.SIGKILL, signal.SIGSEGV, signal.SIGABRT, signal.SIGBUS):
-                how += " (possibly out of memory under --max-memory)"
+        status = self.zygote.exit_status(self.pid, 5.0)
+        if status is None:
+            how = "ended (exit status unknown)"
         else:
-            how = f"exited with status {code}"
-        tail = self.stderr_tail()
+            code = os.waitstatus_to_exitcode(status)
+            if code < 0:
+                how = f"was killed by {_signal_name(-code)}"
+                if self.max_memory and -code in (signal.SIGKILL, signal.SIGSEGV, signal.SIGABRT, signal.SIGBUS):
+                    how += " (possibly out of memory under --max-memory)"
+            else:
+                how = f"exited with status {code}"
+        tail = _tail(self.stderr)
         return how + (f": {tail}" if tail else "")
 
+    def _signal(self, number: int) -> None:
+        try:
+            os.kill(self.pid, number)
+        except ProcessLookupError:
+            pass
+
     def stop(self, force: bool = False) -> None:
-        """Stop the worker: ask nicely when idle, else SIGTERM then SIGKILL; always reaps it."""
-        if self.process.poll() is None:
-            if not force and self.state == "idle":
-                try:
-                    self.connection.send(None)
-                except OSError:
-                    pass
-            else:
-                self.process.send_signal(signal.SIGTERM)
+        """Stop the worker: an idle one is told to exit (no waiting); a busy one gets SIGTERM,
+        SIGKILL after STOP_GRACE s if it is still there."""
+        if not force and self.state == "idle":
             try:
-                self.process.wait(STOP_GRACE)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait()
+                self.connection.send(None)
+            except OSError:
+                pass
+        elif self.state != "dead":
+            self._signal(signal.SIGTERM)
+            if self.zygote.exit_status(self.pid, STOP_GRACE) is None:
+                self._signal(signal.SIGKILL)
+                self.zygote.exit_status(self.pid, STOP_GRACE)
+        self.state = "dead"
         self.close()
 
     def close(self) -> None:
@@ -145,12 +244,21 @@ class LocalPool:
         self.max_memory = max_memory
         self.max_tasks_per_child = max(1, int(max_tasks_per_child))
         self.workers_started = 0
-        self._env = worker_environment()
         self._start_failures = 0
+        self.zygote: Zygote | None = None
 
-    def _spawn(self) -> WorkerProcess:
+    def _spawn(self) -> ForkedWorker:
+        if self.zygote is None:
+            self.zygote = Zygote(self.max_memory)
         self.workers_started += 1
-        return WorkerProcess(self.max_memory, self._env)
+        worker = self.zygote.spawn()
+        worker.max_memory = self.max_memory
+        return worker
+
+    def close(self) -> None:
+        if self.zygote is not None:
+            self.zygote.close()
+            self.zygote = None
 
     def run(self, tasks, on_result, should_stop=lambda: False, on_tick=lambda: None) -> int:
         """Run every task; ``on_result(task, result)`` for each, in completion order.
@@ -158,8 +266,13 @@ class LocalPool:
         Returns the number of tasks not finished because ``should_stop()`` became true.
         """
         pending = list(reversed(tasks))  # pop() from the end keeps the given order
-        workers = [self._spawn() for _ in range(min(self.jobs, len(pending)))]
+
+        def next_task():
+            return pending.pop() if pending and not should_stop() else None
+
+        workers = []
         try:
+            workers = [self._spawn() for _ in range(min(self.jobs, len(pending)))]
             while (pending or any(w.state == "busy" for w in workers)) and not should_stop():
                 for worker in workers:
                     if worker.state == "idle" and pending:
@@ -169,7 +282,10 @@ class LocalPool:
                 for worker in workers:
                     if worker.state == "busy" and self.timeout:
                         timeout = min(timeout, max(0.0, worker.since + self.timeout - now))
-                gone = [w for w in wait(workers, timeout) if self._handle(w, on_result)]
+                ready = wait([*workers, self.zygote], timeout)
+                if self.zygote in ready and not self.zygote.pump():
+                    raise InternalError(f"batch: the worker process died: {self.zygote.stderr_tail()}")
+                gone = [w for w in ready if w is not self.zygote and self._handle(w, on_result, next_task)]
                 now = time.monotonic()
                 for worker in workers:
                     if worker in gone:
@@ -181,14 +297,13 @@ class LocalPool:
                         on_result(task, _failure("timeout", f"{task['source']}: took longer than --timeout "
                                                  f"{self.timeout:g} s; its worker was stopped", seconds))
                     elif worker.state == "starting" and now - worker.since > START_TIMEOUT:
-                        raise InternalError(f"batch: a worker process did not start within {START_TIMEOUT:g} s: {worker.stderr_tail()}")
+                        raise InternalError(f"batch: a worker process did not start within {START_TIMEOUT:g} s")
                     elif worker.state in ("idle", "starting") and not pending:
-                        # Nothing left for it: let it go now so its memory is returned early.
-                        worker.stop()
+                        worker.stop()  # nothing left for it: its memory is returned now
                         gone.append(worker)
                 for worker in gone:
                     index = workers.index(worker)
-                    if pending:
+                    if pending and not should_stop():
                         workers[index] = self._spawn()
                     else:
                         del workers[index]
@@ -197,13 +312,19 @@ class LocalPool:
         finally:
             for worker in workers:
                 worker.stop(force=worker.state != "idle")
+            self.close()
 
-    def _handle(self, worker: WorkerProcess, on_result) -> bool:
-        """React to a readable worker socket; True when the worker is gone (died or recycled)."""
+    def _handle(self, worker: ForkedWorker, on_result, next_task=lambda: None) -> bool:
+        """React to a readable worker socket; True when the worker is gone (died or recycled).
+
+        A finished worker is given its next file *before* the result is recorded, so the
+        parent's bookkeeping never leaves a worker waiting.
+        """
         message = worker.receive()
         if message is None:
             task = worker.task if worker.state == "busy" else None
             reason = worker.death_message()
+            worker.state = "dead"
             worker.close()
             if task is None:
                 self._start_failures += 1
@@ -221,8 +342,13 @@ class LocalPool:
         worker.state = "idle"
         worker.task = None
         worker.tasks_done += 1
+        retire = worker.tasks_done >= self.max_tasks_per_child or payload.get("recycle")
+        if not retire:
+            following = next_task()
+            if following is not None:
+                worker.send(following)
         on_result(task, payload)
-        if worker.tasks_done >= self.max_tasks_per_child or payload.get("recycle"):
+        if retire:
             worker.stop()
             return True
         return False
@@ -242,10 +368,12 @@ class IsolatedRunner:
 
     def __init__(self, timeout: float | None, max_memory: int, max_tasks_per_child: int):
         self.pool = LocalPool(1, timeout, max_memory, max_tasks_per_child)
-        self.worker: WorkerProcess | None = None
+        self.worker: ForkedWorker | None = None
 
     def run(self, task: dict) -> dict:
         pool = self.pool
+        if pool.zygote is not None:
+            pool.zygote.pump()  # collect exit reports, so its socket never fills up
         results = []
 
         def collect(_task, result):
@@ -279,3 +407,4 @@ class IsolatedRunner:
         if self.worker is not None:
             self.worker.stop(force=self.worker.state != "idle")
             self.worker = None
+        self.pool.close()

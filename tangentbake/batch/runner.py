@@ -36,6 +36,10 @@ from .worker import STAGE_PREFIX, error_record
 
 # Every batch holds this shared; exclusive means no other batch is writing the folder.
 PRESENCE_LOCK = ".tangentbake-batch.lock"
+# Failures that depend only on the input bytes, the options and the tool: an unchanged file is
+# not retried (reported again from the manifest). Timeouts, crashes and out-of-memory depend on
+# the machine and are always retried.
+CACHED_FAILURES = frozenset({"input", "validation"})
 # Bumped whenever the meaning of an output changes without the tool version changing.
 TASK_FORMAT = 1
 
@@ -175,6 +179,7 @@ class BatchRunner:
         self.should_stop = should_stop
         self.records: list[dict] = []
         self.counts = {"ok": 0, "failed": 0, "skipped": 0, "orphaned": 0, "pruned": 0}
+        self.completed = 0  # tasks that came back from a worker
 
     # ------------------------------------------------------------------ planning
 
@@ -220,8 +225,9 @@ class BatchRunner:
             for warning in manifest.warnings:
                 self._message(f"tangentbake: warning: {warning}")
             tasks, plan = self._plan(mine, out_of, manifest)
-            self.stats = {"tasks": len(tasks), "leftovers_removed": leftovers}
+            planned_at = time.perf_counter()
             unfinished = self._execute(tasks, plan, manifest)
+            run_seconds = time.perf_counter() - planned_at
             interrupted = unfinished > 0 or self.should_stop()
             if not interrupted:
                 self._orphans(set(walked), manifest)
@@ -230,7 +236,6 @@ class BatchRunner:
             os.close(presence)
             manifest.close()
         elapsed = time.perf_counter() - started
-        processed = self.counts["ok"] + self.counts["failed"]
         summary = {
             "type": "summary",
             "files": len(mine),
@@ -243,7 +248,10 @@ class BatchRunner:
             "scheduler": self.options.scheduler,
             "shard": None if shard is None else f"{shard[0]}/{shard[1]}",
             "seconds": round(elapsed, 3),
-            "files_per_second": round(processed / elapsed, 2) if elapsed > 0 else None,
+            "plan_seconds": round(planned_at - started, 3),
+            "run_seconds": round(run_seconds, 3),
+            # Files baked (or failed in a worker) per second of the run phase.
+            "files_per_second": round(self.completed / run_seconds, 2) if self.completed and run_seconds > 0 else None,
             "peak_worker_rss_mb": max((r.get("peak_rss_mb") or 0 for r in self.records), default=0) or None,
             "leftovers_removed": leftovers,
             "tool_version": __version__,
@@ -299,6 +307,13 @@ class BatchRunner:
                 reason = "output missing or modified"
             elif self.options.force:
                 reason = "forced"
+            elif entry.get("status") == "failed":
+                # Same bytes, same options, same tool: the same failure, without redoing it.
+                self._record({"type": "file", "path": relative, "status": "failed", "reason": "unchanged", "cached": True,
+                              "output": out_of[relative], "files": [], "error": entry["error"], "options": flat,
+                              "counts": None, "timings": None, "input_hash": input_hash})
+                self._message(f"tangentbake: {entry['error']['code']}: {entry['error']['message']} (unchanged since the last run)")
+                continue
             else:
                 if entry.get("inputs") != inputs:
                     manifest.set(relative, {**entry, "inputs": inputs})  # refreshed stats only
@@ -355,14 +370,20 @@ class BatchRunner:
     def _fail_now(self, relative, output, manifest, error, result=None, planned=None):
         entry = manifest.entries.get(relative)
         removed = []
-        if entry is not None:
-            still_current = (planned is not None and entry.get("input_hash") == planned["input_hash"]
-                             and entry.get("options_hash") == planned["options_hash"]
-                             and _outputs_intact(self.output, entry.get("outputs", {})))
-            if not still_current:
-                # The old output was made from other bytes or options: it must not look current.
-                manifest.delete(relative)
-                removed = _remove_outputs(self.output, entry.get("outputs", {}), self._claimed(manifest, relative))
+        still_current = (entry is not None and entry.get("status", "ok") == "ok" and planned is not None
+                         and entry.get("input_hash") == planned["input_hash"]
+                         and entry.get("options_hash") == planned["options_hash"]
+                         and _outputs_intact(self.output, entry.get("outputs", {})))
+        if entry is not None and not still_current:
+            # The old output was made from other bytes or options: it must not look current.
+            manifest.delete(relative)
+            removed = _remove_outputs(self.output, entry.get("outputs", {}), self._claimed(manifest, relative))
+        if planned is not None and not still_current and error["code"] in CACHED_FAILURES:
+            manifest.set(relative, {
+                "status": "failed", "input_hash": planned["input_hash"], "options_hash": planned["options_hash"],
+                "tool_version": __version__, "inputs": planned["inputs"], "outputs": {}, "options": planned["flat"],
+                "error": error,
+            })
         record = {"type": "file", "path": relative, "status": "failed", "reason": planned["reason"] if planned else None,
                   "output": output, "files": [], "error": error, "options": planned["flat"] if planned else None,
                   "counts": None, "timings": None, "input_hash": planned["input_hash"] if planned else None}
@@ -379,6 +400,7 @@ class BatchRunner:
             self.progress.advance(failed=True)
 
     def _finish(self, task, result, planned, manifest) -> None:
+        self.completed += 1
         relative = task["relative"]
         output = Path(task["output"]).relative_to(self.output).as_posix()
         if result["status"] != "ok":
@@ -391,6 +413,7 @@ class BatchRunner:
             outputs[name] = [stat.st_size, stat.st_mtime_ns]
         old = manifest.entries.get(relative)
         manifest.set(relative, {
+            "status": "ok",
             "input_hash": planned["input_hash"],
             "options_hash": planned["options_hash"],
             "tool_version": __version__,
@@ -423,6 +446,9 @@ class BatchRunner:
     def _orphans(self, walked: set, manifest) -> None:
         for relative in sorted(set(manifest.entries) - walked):
             entry = manifest.entries[relative]
+            if entry.get("status") == "failed":
+                manifest.delete(relative)  # a failure without an input is nothing to report
+                continue
             files = sorted(entry.get("outputs", {}))
             if self.options.prune:
                 manifest.delete(relative)

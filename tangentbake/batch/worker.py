@@ -7,11 +7,14 @@ with ``status`` ("ok" or "failed"), ``error`` (None or {"code", "message", "exit
 ``summary`` (bake_file's), ``files`` (outputs, relative to out_root), ``validation``,
 ``seconds``, ``peak_rss_mb`` and ``recycle`` (the worker should be replaced).
 
-Staging. The file is baked into a private hidden folder beside its final place, validated there
-when asked, and only then renamed into place — the main file last, so nothing points at new
-sidecars before they exist. A file that fails (bake or validation) never appears in OUT.
-A .gltf being redone has its old main file removed first: otherwise, between the rename of the
-new .bin and of the new .gltf, the old .gltf would describe the new .bin.
+Atomic outputs. The writer renames each file it writes into place, the main file last, so
+nothing points at new sidecars before they exist; a file that fails to bake never appears.
+With --validate the file is baked into a private hidden folder beside its final place,
+validated there, and only renamed into place when it passes, so an output that fails
+validation never appears in OUT either. (Staging is not used without --validate: creating
+and removing the folder cost 2.7 ms per file on the CI disk, as much as the bake of a small
+mesh.) A .gltf being redone has its old main file removed first: otherwise, between the rename
+of the new .bin and of the new .gltf, the old .gltf would describe the new .bin.
 
 The worker process runs tasks read from a socket until told to stop. It limits its address space
 (RLIMIT_AS) when the batch has ``--max-memory``, so a runaway allocation is a MemoryError in that
@@ -85,24 +88,28 @@ def run_task(task: dict) -> dict:
     stage = None
     try:
         output.parent.mkdir(parents=True, exist_ok=True)
-        # Resolved, because the writer resolves the paths of the images it copies.
-        stage = Path(tempfile.mkdtemp(prefix=STAGE_PREFIX, dir=output.parent)).resolve()
-        summary = bake_file(task["source"], stage / output.name, task["options"])
-        staged = [Path(p).resolve() for p in summary["files"]]
-        if task.get("validate") is not None:
+        if output.suffix.lower() == ".gltf":
+            output.unlink(missing_ok=True)
+        if task.get("validate") is None:
+            # The writer renames each file into place itself (main file last).
+            summary = bake_file(task["source"], output, task["options"])
+            placed = [Path(p).resolve() for p in summary["files"]]
+        else:
+            # Resolved, because the writer resolves the paths of the images it copies.
+            stage = Path(tempfile.mkdtemp(prefix=STAGE_PREFIX, dir=output.parent)).resolve()
+            summary = bake_file(task["source"], stage / output.name, task["options"])
+            staged = [Path(p).resolve() for p in summary["files"]]
             from .validation import validate_output
 
             result["validation"] = validate_output(task, stage / output.name, staged)
             if result["validation"]["errors"]:
                 first = result["validation"]["first_error"]
                 raise _ValidationFailed(f"{task['source']}: validation found {result['validation']['errors']} error(s): {first}")
-        if output.suffix.lower() == ".gltf":
-            output.unlink(missing_ok=True)
-        placed = _move_into_place(stage, output, staged)
-        summary["output"] = str(output)
-        summary["files"] = [str(p) for p in placed]
+            placed = _move_into_place(stage, output.resolve(), staged)
+            summary["output"] = str(output)
+            summary["files"] = [str(p) for p in placed]
         result["summary"] = summary
-        result["files"] = [p.relative_to(out_root).as_posix() for p in placed]
+        result["files"] = [p.relative_to(out_root.resolve()).as_posix() for p in placed]
         result["status"] = "ok"
     except MemoryError:
         # The heap may be fragmented or half-freed: replace this process before the next file.
@@ -131,10 +138,16 @@ class _ValidationFailed(Exception):
     pass
 
 
-# ---------------------------------------------------------------------------- worker process
+# ---------------------------------------------------------------------------- worker processes
+#
+# A zygote process imports everything once and forks a worker for each request: a fork is ready
+# in milliseconds where a fresh interpreter needs about 0.5 s of CPU to import numpy and trimesh
+# (on a tree of small files that was more than half of all worker CPU time), so recycling
+# workers and replacing crashed ones is nearly free, and the workers share the zygote's pages.
 
 
-def _die_with_parent(parent_pid: int) -> None:
+def _die_with(parent_pid: int) -> None:
+    """Get SIGTERM when the process that started us dies (Linux); exit if it already has."""
     if sys.platform.startswith("linux"):
         try:
             import ctypes
@@ -142,49 +155,127 @@ def _die_with_parent(parent_pid: int) -> None:
             libc = ctypes.CDLL(None, use_errno=True)
             libc.prctl(1, signal.SIGTERM, 0, 0, 0)  # PR_SET_PDEATHSIG = 1
         except (OSError, AttributeError):
-            pass  # the socket's EOF still ends us once the current file is done
+            pass  # the socket's EOF still ends a worker once its current file is done
     if os.getppid() != parent_pid:
-        os._exit(0)  # the parent died before the death signal was armed
+        os._exit(0)
 
 
 def _terminate(signum, frame):
     raise SystemExit(128 + signum)
 
 
-def serve(fd: int, parent_pid: int, max_memory: int) -> None:
-    from multiprocessing.connection import Connection
-
-    _die_with_parent(parent_pid)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, _terminate)
-    import faulthandler
-
-    faulthandler.enable()  # a segfault leaves its Python traceback in our stderr for the report
-    connection = Connection(fd)
-    # Import the stages before the first file so its timing (and the per-file timeout) does not
-    # include start-up, and before the memory limit so imports never hit it.
+def _preload() -> None:
+    # Import the stages before the first file, so a file's time (and --timeout) never includes
+    # start-up and the memory limit never hits an import.
     from .. import pipeline  # noqa: F401
+    from .._malloc import keep_freed_memory
     from ..ingest import load as _load  # noqa: F401
 
     try:
-        import trimesh.exchange.obj  # noqa: F401  (ingest imports it lazily on the first OBJ)
+        from trimesh.exchange import obj, off, ply, stl  # noqa: F401  (ingest imports them lazily)
     except ImportError:
         pass
+    # The same malloc tuning as the bake command: freed arrays stay in the heap for the next
+    # file instead of being unmapped and page-faulted in again. Recycling bounds the heap.
+    keep_freed_memory()
+
+
+def _worker_main(fd: int, zygote_pid: int, max_memory: int) -> int:
+    """A forked worker: bake the files it is sent until told to stop; returns the exit status."""
+    from multiprocessing.connection import Connection
+
+    signal.signal(signal.SIGCHLD, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the batch decides what an interrupt means
+    signal.signal(signal.SIGTERM, _terminate)  # SystemExit: temporary files are removed on the way out
+    _die_with(zygote_pid)
+    import faulthandler
+
+    faulthandler.enable()  # a segfault leaves its traceback in this worker's stderr file
     if max_memory > 0:
         _soft, hard = resource.getrlimit(resource.RLIMIT_AS)
         limit = max_memory if hard == resource.RLIM_INFINITY else min(max_memory, hard)
         resource.setrlimit(resource.RLIMIT_AS, (limit, hard))
+    connection = Connection(fd)
+    try:
+        connection.send(("ready", os.getpid()))
+        while True:
+            try:
+                task = connection.recv()
+            except EOFError:
+                return 0
+            if task is None:
+                return 0
+            connection.send(("done", run_task(task)))
+    except SystemExit as stop:
+        return stop.code if isinstance(stop.code, int) else 1
+    except OSError:
+        return 0  # the batch went away
+
+
+def zygote(fd: int, parent_pid: int, max_memory: int) -> None:
+    """Fork a worker for every request on the control socket; report each worker's exit status.
+
+    Protocol on the control socket (multiprocessing Connection messages): the batch sends
+    "spawn" followed by two descriptors (the worker's socket and its stderr file) passed with
+    SCM_RIGHTS; we answer ("spawned", pid). Whenever a worker ends we send ("exit", pid, status).
+    """
+    import socket
+    from multiprocessing.connection import Connection, wait
+
+    _die_with(parent_pid)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _preload()
+    control = socket.socket(fileno=fd)
+    connection = Connection(os.dup(fd))
+    wake_read, wake_write = os.pipe()
+    os.set_blocking(wake_write, False)
+    signal.set_wakeup_fd(wake_write)
+    signal.signal(signal.SIGCHLD, lambda *_: None)  # only to wake the wait below
     connection.send(("ready", os.getpid()))
+    me = os.getpid()
     while True:
-        try:
-            task = connection.recv()
-        except EOFError:
-            return
-        if task is None:
-            return
-        result = run_task(task)
-        connection.send(("done", result))
+        ready = wait([connection, wake_read])
+        if wake_read in ready:
+            os.read(wake_read, 4096)
+            while True:
+                try:
+                    pid, status = os.waitpid(-1, os.WNOHANG)
+                except ChildProcessError:
+                    break
+                if pid == 0:
+                    break
+                connection.send(("exit", pid, status))
+        if connection in ready:
+            try:
+                message = connection.recv()
+            except (EOFError, OSError):
+                return
+            if message != "spawn":
+                return
+            _, fds, _, _ = socket.recv_fds(control, 1, 2)
+            worker_fd, stderr_fd = fds
+            pid = os.fork()
+            if pid == 0:
+                code = 1
+                try:
+                    signal.set_wakeup_fd(-1)
+                    for descriptor in (wake_read, wake_write):
+                        os.close(descriptor)
+                    connection.close()
+                    control.close()
+                    os.dup2(stderr_fd, 2)
+                    os.close(stderr_fd)
+                    code = _worker_main(worker_fd, me, max_memory)
+                except Exception:  # noqa: BLE001 - a bug here must still end in _exit, with its traceback
+                    import traceback
+
+                    traceback.print_exc()
+                finally:
+                    os._exit(code)  # never return into the zygote's loop
+            os.close(worker_fd)
+            os.close(stderr_fd)
+            connection.send(("spawned", pid))
 
 
 if __name__ == "__main__":
-    serve(int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3]))
+    zygote(int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3]))
