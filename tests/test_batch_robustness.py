@@ -1,0 +1,164 @@
+"""Batch under abuse: kill -9 at random moments, SIGTERM, hangs, crashed and memory-starved workers."""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import time
+
+import psutil
+import pytest
+
+from batch_cli import batch, batch_process, output_files, parse
+from batch_tree import make_tree, write_glb
+from tangentbake import generate
+
+
+@pytest.fixture(scope="module")
+def small_tree(tmp_path_factory):
+    """~200 files (a few broken) and the outputs of one uninterrupted reference run."""
+    root = tmp_path_factory.mktemp("batch_kill")
+    src = root / "src"
+    info = make_tree(src, 190, fixture_copies=1)
+    reference = root / "reference"
+    started = time.perf_counter()
+    run = batch(src, "-o", reference, "--jobs", 2, "-q")
+    assert run.exit_code == 1 and run.summary["ok"] == len(info["good"])
+    return src, reference, info, time.perf_counter() - started
+
+
+def _descendants(pid: int) -> list[psutil.Process]:
+    try:
+        return psutil.Process(pid).children(recursive=True)
+    except psutil.NoSuchProcess:
+        return []
+
+
+def _wait_gone(processes, timeout=10.0) -> list:
+    _, alive = psutil.wait_procs(processes, timeout=timeout)
+    return alive
+
+
+def _assert_only_complete_outputs(out, reference_files):
+    """Every visible file in OUT is byte-identical to the reference run's file of that name."""
+    for relative, data in output_files(out).items():
+        assert not os.path.basename(relative).startswith("."), relative
+        assert data == reference_files[relative], f"{relative} differs from the uninterrupted run's output"
+
+
+def test_kill_9_at_random_moments_never_leaves_a_partial_output(small_tree, tmp_path):
+    src, reference, info, seconds = small_tree
+    reference_files = output_files(reference)
+    out = tmp_path / "out"
+    rng = random.Random(20260614)
+    for attempt in range(6):
+        process = batch_process(src, "-o", out, "--jobs", 2, "-q", start_new_session=True)
+        time.sleep(rng.uniform(0.05, max(seconds, 0.5)))
+        children = _descendants(process.pid)
+        if attempt % 2:
+            os.killpg(process.pid, signal.SIGKILL)  # the whole process group, workers included
+        else:
+            process.kill()  # the batch alone: its workers must notice and go
+        process.wait()
+        process.stdout.close()
+        process.stderr.close()
+        assert _wait_gone(children) == [], "workers outlived a killed batch"
+        _assert_only_complete_outputs(out, reference_files)
+    run = batch(src, "-o", out, "--jobs", 2, "-q")
+    assert run.exit_code == 1
+    assert sorted(r["path"] for r in run.records if r["status"] in ("ok", "skipped")) == info["good"]
+    assert output_files(out) == reference_files
+    # The manifest after all that is trusted: nothing left to do.
+    again = batch(src, "-o", out, "-q")
+    assert again.summary["tasks"] == 0 and len(again.with_status("skipped")) == len(info["good"])
+    leftovers = [p for p in out.rglob(".*") if not p.name.startswith(".tangentbake-")]
+    assert leftovers == []
+
+
+@pytest.mark.parametrize("number", [signal.SIGTERM, signal.SIGINT])
+def test_sigterm_and_sigint_stop_cleanly_and_the_next_run_finishes(small_tree, tmp_path, number):
+    src, reference, info, seconds = small_tree
+    out = tmp_path / "out"
+    process = batch_process(src, "-o", out, "--jobs", 1)
+    # Signal once 20 files are done (records stream out as files finish), well before the end.
+    head = [process.stdout.readline() for _ in range(20)]
+    process.send_signal(number)
+    stdout, stderr = process.communicate(timeout=30)
+    assert process.returncode == 128 + number, stderr
+    records, summary = parse("".join(head) + stdout)
+    assert summary["interrupted"] and "interrupted" in stderr
+    _assert_only_complete_outputs(out, output_files(reference))
+    done = {r["path"] for r in records if r["status"] == "ok"}
+    run = batch(src, "-o", out, "-q")
+    assert done <= set(run.with_status("skipped"))
+    assert set(run.with_status("ok")) == set(info["good"]) - done
+    assert output_files(out) == output_files(reference)
+
+
+def _big_tree(root, triangles=600_000):
+    src = root / "src"
+    (src / "small").mkdir(parents=True)
+    primitive, _ = generate.sphere_mesh(triangles)
+    write_glb(src / "a_big.glb", primitive)
+    for i in range(3):
+        small, _ = generate.torus(8 + i, 6)
+        write_glb(src / "small" / f"t{i}.glb", small)
+    return src
+
+
+def test_a_file_past_the_timeout_fails_alone_and_is_retried_next_time(tmp_path):
+    src = _big_tree(tmp_path)
+    run = batch(src, "-o", tmp_path / "out", "--jobs", 1, "--timeout", 0.05, "-q")
+    record = run.by_path()["a_big.glb"]
+    assert record["status"] == "failed" and record["error"]["code"] == "timeout"
+    assert record["error"]["message"] == f"{src / 'a_big.glb'}: took longer than --timeout 0.05 s; its worker was stopped"
+    assert run.with_status("ok") == ["small/t0.glb", "small/t1.glb", "small/t2.glb"]
+    assert run.exit_code == 1 and not (tmp_path / "out" / "a_big.glb").exists()
+    assert [p.name for p in (tmp_path / "out").iterdir() if p.name.endswith(".tmp")] == []
+    # A timeout depends on the machine, so it is not remembered: the next run tries again.
+    again = batch(src, "-o", tmp_path / "out", "--jobs", 1, "--timeout", 120, "-q")
+    assert again.with_status("ok") == ["a_big.glb"] and again.exit_code == 0
+
+
+def test_a_worker_that_dies_is_that_files_failure(tmp_path):
+    src = _big_tree(tmp_path, 2_000_000)
+    process = batch_process(src, "-o", tmp_path / "out", "--jobs", 1, "-q")
+    deadline = time.monotonic() + 30
+    workers = []
+    while time.monotonic() < deadline and not workers:
+        # batch -> zygote -> worker: the worker is a grandchild.
+        workers = [p for p in _descendants(process.pid) if p.ppid() != process.pid]
+        time.sleep(0.05)
+    assert workers, "no worker process appeared"
+    time.sleep(0.3)  # well inside the big file's bake (several seconds)
+    workers[0].send_signal(signal.SIGKILL)
+    stdout, stderr = process.communicate(timeout=120)
+    records, summary = parse(stdout)
+    by_path = {r["path"]: r for r in records}
+    assert by_path["a_big.glb"]["error"]["code"] == "crash"
+    assert "the worker process was killed by SIGKILL" in by_path["a_big.glb"]["error"]["message"]
+    assert [r for r in records if r["status"] == "ok"] and summary["ok"] == 3
+    assert process.returncode == 1 and summary["workers_started"] >= 2
+
+
+def test_max_memory_turns_an_allocation_into_that_files_failure(tmp_path):
+    src = _big_tree(tmp_path, 1_000_000)
+    run = batch(src, "-o", tmp_path / "out", "--jobs", 1, "--max-memory", "400M", "-q")
+    record = run.by_path()["a_big.glb"]
+    assert record["error"]["code"] in ("memory", "crash"), record["error"]
+    if record["error"]["code"] == "memory":
+        assert record["error"]["message"].startswith(f"{src / 'a_big.glb'}: out of memory")
+    else:  # pragma: no cover - a C extension that aborts instead of raising MemoryError
+        assert "possibly out of memory" in record["error"]["message"]
+    # The small files after it get a fresh worker and succeed.
+    assert run.with_status("ok") == ["small/t0.glb", "small/t1.glb", "small/t2.glb"]
+    assert run.summary["peak_worker_rss_mb"] < 400
+
+
+def test_workers_are_recycled_after_max_tasks_per_child(small_tree, tmp_path):
+    src, reference, info, _ = small_tree
+    run = batch(src, "-o", tmp_path / "out", "--jobs", 2, "--max-tasks-per-child", 20, "-q")
+    tasks = run.summary["tasks"]
+    assert run.summary["workers_started"] >= tasks // 20
+    assert output_files(tmp_path / "out") == output_files(reference)
