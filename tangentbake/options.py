@@ -42,19 +42,27 @@ class IngestOptions:
     """How meshes are read and prepared before tangents.
 
     crease: when normals are computed, faces meeting at more than this many degrees keep
-        separate normals (hard edges stay hard); 180 smooths everything.
+        separate normals (hard edges stay hard); 180 smooths everything. None (the default)
+        means 60 for most formats and 0 (flat) for glTF, whose specification says a primitive
+        without normals is shaded flat, so the baked asset looks the same in every viewer.
     unwrap: ``auto`` unwraps primitives without UVs with xatlas, ``always`` re-unwraps every
         primitive, ``never`` makes a primitive without UVs an input error.
     """
 
-    crease: float = 60.0
+    crease: float | None = None
     unwrap: str = "auto"
 
     def __post_init__(self):
-        if not (0.0 <= float(self.crease) <= 180.0):
+        if self.crease is not None and not (0.0 <= float(self.crease) <= 180.0):
             raise OptionsError(f"--crease must be between 0 and 180 degrees, got {self.crease}")
         if self.unwrap not in UNWRAP_MODES:
             raise OptionsError(f"unknown unwrap mode {self.unwrap!r}; choose one of {', '.join(UNWRAP_MODES)}")
+
+    def crease_for(self, is_gltf: bool) -> float:
+        """The crease angle in effect for a primitive (see ``crease``)."""
+        if self.crease is not None:
+            return float(self.crease)
+        return 0.0 if is_gltf else 60.0
 
 
 @dataclass(frozen=True)

@@ -324,3 +324,42 @@ def test_formats_read_through_pymeshlab_bake_to_valid_gltf(tmp_path, extension):
     summary = json.loads(bake(source, "-o", out, "--json", "-q").stdout)
     assert summary["totals"]["triangles"] == 5856
     assert_valid_gltf(out)
+
+
+def _shallow_pyramid():
+    positions = np.array([[0, 0, 0.1], [1, 1, 0], [-1, 1, 0], [-1, -1, 0], [1, -1, 0]], dtype="<f4")
+    faces = np.array([[0, 1, 2], [0, 2, 3], [0, 3, 4], [0, 4, 1]], dtype="<u2")
+    uvs = (positions[:, :2] * 0.5 + 0.5).astype("<f4")
+    return positions, faces, uvs
+
+
+def test_gltf_without_normals_gets_flat_normals_as_its_spec_says(tmp_path):
+    positions, faces, uvs = _shallow_pyramid()
+    blob = positions.tobytes() + uvs.tobytes() + faces.tobytes()
+    tree = {
+        "asset": {"version": "2.0"},
+        "buffers": [{"byteLength": len(blob), "uri": "data:application/octet-stream;base64," + base64.b64encode(blob).decode()}],
+        "bufferViews": [{"buffer": 0, "byteLength": positions.nbytes}, {"buffer": 0, "byteOffset": positions.nbytes, "byteLength": uvs.nbytes},
+                        {"buffer": 0, "byteOffset": positions.nbytes + uvs.nbytes, "byteLength": faces.nbytes}],
+        "accessors": [{"bufferView": 0, "componentType": 5126, "count": 5, "type": "VEC3", "min": positions.min(0).tolist(), "max": positions.max(0).tolist()},
+                      {"bufferView": 1, "componentType": 5126, "count": 5, "type": "VEC2"},
+                      {"bufferView": 2, "componentType": 5123, "count": 12, "type": "SCALAR"}],
+        "meshes": [{"primitives": [{"attributes": {"POSITION": 0, "TEXCOORD_0": 1}, "indices": 2}]}],
+    }
+    source = tmp_path / "pyramid.gltf"
+    source.write_text(json.dumps(tree))
+    bake(source, "-o", tmp_path / "flat.glb", "-q")
+    flat = read_gltf(tmp_path / "flat.glb").primitives[0]
+    face_normals = np.cross(flat.positions[flat.faces[:, 1]] - flat.positions[flat.faces[:, 0]], flat.positions[flat.faces[:, 2]] - flat.positions[flat.faces[:, 0]])
+    face_normals /= np.linalg.norm(face_normals, axis=1, keepdims=True)
+    np.testing.assert_allclose(flat.normals[flat.faces], np.repeat(face_normals[:, None], 3, axis=1), atol=1e-6)
+    assert flat.vertex_count == 12
+    # The same mesh as OBJ (no flat-shading rule) is smoothed below the 60 degree crease.
+    obj = tmp_path / "pyramid.obj"
+    obj.write_text("".join(f"v {x} {y} {z}\n" for x, y, z in positions) + "".join(f"vt {u} {1 - v}\n" for u, v in uvs)
+                   + "".join(f"f {a + 1}/{a + 1} {b + 1}/{b + 1} {c + 1}/{c + 1}\n" for a, b, c in faces))
+    bake(obj, "-o", tmp_path / "smooth.glb", "-q")
+    assert read_gltf(tmp_path / "smooth.glb").primitives[0].vertex_count == 5
+    # An explicit --crease applies to glTF too.
+    bake(source, "-o", tmp_path / "smooth2.glb", "--crease", "60", "-q")
+    assert read_gltf(tmp_path / "smooth2.glb").primitives[0].vertex_count == 5

@@ -156,7 +156,7 @@ def flat_options(options: BakeOptions) -> dict:
     return {
         "method": options.tangents.method,
         "weight": options.tangents.weight,
-        "crease": float(options.ingest.crease),
+        "crease": None if options.ingest.crease is None else float(options.ingest.crease),
         "unwrap": options.ingest.unwrap,
         "overwrite": bool(options.overwrite),
     }

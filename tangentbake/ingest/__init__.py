@@ -36,7 +36,7 @@ def load(path) -> Asset:
 def prepare(primitive: Primitive, options: IngestOptions = IngestOptions()) -> Primitive:
     """Normals and UVs for one primitive; the input is not modified.
 
-    Normals: computed with ``vertex_normals(crease)`` when missing (``stats['normals_computed']``),
+    Normals: computed with ``vertex_normals(crease)`` when missing (flat for glTF by default) (``stats['normals_computed']``),
     otherwise repaired (``stats['normals_repaired']`` = how many were replaced). UVs: kept;
     unwrapped with xatlas when missing and ``unwrap='auto'``, or always with ``'always'``
     (``stats['unwrapped']``); missing with ``'never'`` is an :class:`InputError` (path None:
@@ -49,7 +49,7 @@ def prepare(primitive: Primitive, options: IngestOptions = IngestOptions()) -> P
         raise InputError(None, f"{current.name} has no UVs; run with --unwrap auto")
 
     if current.normals is None:
-        normals, faces, vertex_map = vertex_normals(current.positions, current.faces, options.crease)
+        normals, faces, vertex_map = vertex_normals(current.positions, current.faces, options.crease_for(current.key is not None))
         current = current.remap(vertex_map, faces, normals=normals)
         stats["normals_computed"] = True
         stats["normals_repaired"] = 0
