@@ -237,6 +237,8 @@ BAD_INPUTS = {
     "indices out of range (obj)": ("range.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 7\n", "face indices out of range"),
     "indices out of range (gltf)": ("range.glb", lambda: _glb_with(_triangle_gltf(index_values=(0, 1, 9))),
                                     "mesh 0 primitive 0: 1 indices out of range (the primitive has 3 vertices)"),
+    "partial triangle (gltf)": ("partial.glb", lambda: _glb_with(_triangle_gltf(index_values=(0, 1, 2, 0))),
+                                "mesh 0 primitive 0: 4 indices is not a multiple of 3 for a triangle list"),
     "nan positions (gltf)": ("nan.glb", lambda: _glb_with(_triangle_gltf(position_values=[[0, 0, 0], [np.nan, 0, 0], [0, 1, 0]])),
                              "mesh 0 primitive 0: non-finite positions in 1 vertices"),
     "uri outside folder": ("escape.gltf", lambda: json.dumps(_triangle_gltf(uri="../secret.bin")),
@@ -363,3 +365,21 @@ def test_gltf_without_normals_gets_flat_normals_as_its_spec_says(tmp_path):
     # An explicit --crease applies to glTF too.
     bake(source, "-o", tmp_path / "smooth2.glb", "--crease", "60", "-q")
     assert read_gltf(tmp_path / "smooth2.glb").primitives[0].vertex_count == 5
+
+
+@pytest.mark.parametrize("mode, indices, expected", [
+    (5, (0, 1, 2, 3), [[0, 1, 2], [2, 1, 3]]),  # strip: odd triangles swap to keep the winding
+    (6, (0, 1, 3, 2), [[0, 1, 3], [0, 3, 2]]),  # fan around the first index
+])
+def test_strips_and_fans_become_triangle_lists(tmp_path, mode, indices, expected):
+    tree = _triangle_gltf(index_values=indices, position_values=[[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]])
+    tree["meshes"][0]["primitives"][0]["mode"] = mode
+    source = tmp_path / "strip.glb"
+    source.write_bytes(_glb_with(tree))
+    out = tmp_path / "out.glb"
+    bake(source, "-o", out, "--unwrap", "auto", "--crease", "180", "-q")
+    assert_valid_gltf(out)
+    written = read_document(out).json["meshes"][0]["primitives"][0]
+    assert "mode" not in written  # a plain triangle list now
+    baked = read_gltf(out).primitives[0]
+    np.testing.assert_allclose(baked.positions[baked.faces], np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], float)[np.array(expected)], atol=0)

@@ -61,8 +61,10 @@ def primitive_faces(document: GltfDocument, primitive: dict, vertex_count: int, 
         indices = np.arange(vertex_count, dtype=np.int64)
     mode = primitive.get("mode", TRIANGLES)
     if mode == TRIANGLES:
-        usable = len(indices) - len(indices) % 3
-        return indices[:usable].reshape(-1, 3).astype(np.int64)
+        if len(indices) % 3:
+            what = "indices" if "indices" in primitive else "vertices"
+            raise document.fail(f"{name}: {len(indices)} {what} is not a multiple of 3 for a triangle list")
+        return indices.reshape(-1, 3).astype(np.int64)
     count = max(len(indices) - 2, 0)
     k = np.arange(count)
     if mode == TRIANGLE_STRIP:
