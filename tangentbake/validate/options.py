@@ -43,10 +43,11 @@ class Thresholds:
     object_space_mean_z: float = 0.5
     """... or the mean z is below this."""
     gamma_min_gain: float = 0.5
-    """A gamma or encoding-family hypothesis wins when it makes at least this fraction more of
-    the sampled texels unit length than the standard 2c - 1 decoding ..."""
+    """A gamma or encoding-family hypothesis wins when, on the sampled texels where the
+    hypotheses disagree, it makes at least this fraction more of them unit length (within 0.03)
+    than the standard 2c - 1 decoding ..."""
     gamma_min_fit: float = 0.8
-    """... and fits at least this fraction of them (within the hypothesis' own tolerance)."""
+    """... and makes at least this fraction of them unit length."""
     clipped_max_fraction: float = 0.005
     """NORMALMAP_CLIPPED when more texels than this have R or G at 0 or full scale."""
     flat_max_degrees: float = 1.0
@@ -86,7 +87,7 @@ class Thresholds:
     """NORMALMAP_UNUSED_TEXELS (info) when islands cover less of the map than this."""
     density_max_spread: float = 2.0
     """UV_TEXEL_DENSITY_SPREAD (info) when the densest island is more than this many times the sparsest."""
-    stretch_ratio: float = 2.0
+    stretch_ratio: float = 3.0
     """A triangle is stretched when the singular values of its UV Jacobian differ by more than this ratio ..."""
     stretch_max_fraction: float = 0.1
     """... and UV_STRETCH (warning) when more than this fraction of the surface area is stretched."""

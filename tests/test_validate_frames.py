@@ -1,0 +1,130 @@
+"""Tangent-data checks: each mutation of good tangents gives exactly its code and severity."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tangentbake import generate
+from tangentbake.options import METHODS, TangentOptions
+from tangentbake.tangents import bake_tangents
+from tangentbake.validate import ValidateOptions, check_tangent_data
+from tangentbake.validate.options import COMPARE_METHODS
+
+
+def codes(findings, severity=None):
+    return sorted(f.code for f in findings if severity is None or f.severity == severity)
+
+
+@pytest.fixture(scope="module")
+def torus():
+    primitive, _ = generate.torus(24, 12)
+    return bake_tangents(primitive, TangentOptions())
+
+
+def with_tangents(primitive, tangents):
+    return primitive.with_(tangents=tangents)
+
+
+def test_compare_methods_come_from_the_tangent_stage():
+    assert COMPARE_METHODS == tuple(m for m in METHODS if m != "seed")
+    assert "exact" in COMPARE_METHODS
+
+
+def test_good_tangents_have_no_problems(torus):
+    findings, stats = check_tangent_data(torus, ValidateOptions())
+    assert codes(findings) == ["TANGENT_METHOD_AGREES"] * len(COMPARE_METHODS)
+    assert stats["sign_agreement"] == 1.0
+    assert stats["agreement"]["exact"]["over_1_degree"] == 0.0
+
+
+def test_negated_w_is_a_sign_mismatch(torus):
+    t = torus.tangents.copy()
+    t[:, 3] *= -1
+    findings, stats = check_tangent_data(with_tangents(torus, t), ValidateOptions(compare=()))
+    assert codes(findings) == ["TANGENT_SIGN_MISMATCH"]
+    assert findings[0].severity == "error" and stats["sign_agreement"] == 0.0
+    assert "100%" in findings[0].message
+
+
+def test_invalid_sign_and_varying_sign(torus):
+    t = torus.tangents.copy()
+    t[0, 3] = 0.999
+    findings, _ = check_tangent_data(with_tangents(torus, t), ValidateOptions(compare=()))
+    assert codes(findings) == ["TANGENT_INVALID_SIGN", "TANGENT_SIGN_VARIES_IN_TRIANGLE"]
+    assert findings[0].location["vertices"] == [0]
+    t = torus.tangents.copy()
+    t[torus.faces[5, 0], 3] *= -1
+    findings, _ = check_tangent_data(with_tangents(torus, t), ValidateOptions(compare=()))
+    assert "TANGENT_SIGN_VARIES_IN_TRIANGLE" in codes(findings, "error")
+
+
+@pytest.mark.parametrize("scale, expected", [
+    (1.0 + 5e-5, []),
+    (1.0 + 5e-4, ["TANGENT_UNIT_IMPRECISE"]),
+    (1.01, ["TANGENT_NOT_UNIT"]),
+    (0.0, ["TANGENT_NOT_UNIT"]),
+])
+def test_unit_length_levels(torus, scale, expected):
+    t = torus.tangents.copy()
+    t[7, :3] *= scale
+    findings, _ = check_tangent_data(with_tangents(torus, t), ValidateOptions(compare=()))
+    assert [c for c in codes(findings) if c.startswith("TANGENT_") and "UNIT" in c] == expected
+    if scale == 0.0:
+        assert "1 zero vectors" in findings[0].message
+
+
+def test_byte_quantized_tangents_get_their_own_tolerance(torus):
+    quantized = np.round(torus.tangents * 127) / 127
+    findings, _ = check_tangent_data(with_tangents(torus, quantized), ValidateOptions(compare=()), tangent_component="BYTE")
+    assert codes(findings) == []
+    findings, _ = check_tangent_data(with_tangents(torus, quantized), ValidateOptions(compare=()))
+    assert "TANGENT_UNIT_IMPRECISE" in codes(findings)
+
+
+def test_non_finite_and_non_orthogonal(torus):
+    t = torus.tangents.copy()
+    t[3, 0] = np.nan
+    findings, _ = check_tangent_data(with_tangents(torus, t), ValidateOptions(compare=()))
+    assert "TANGENT_NOT_FINITE" in codes(findings, "error")
+    t = torus.tangents.copy()
+    skewed = t[:, :3] + 0.05 * torus.normals
+    t[:, :3] = skewed / np.linalg.norm(skewed, axis=1, keepdims=True)
+    findings, _ = check_tangent_data(with_tangents(torus, t), ValidateOptions(compare=()))
+    assert codes(findings) == ["TANGENT_NOT_ORTHOGONAL"]
+    assert findings[0].severity == "warning"
+
+
+def test_rotated_tangents_disagree_with_fresh_ones(torus):
+    t = torus.tangents.copy()
+    # Rotate every tangent 20 degrees about its normal: still unit, orthogonal, right sign.
+    n = torus.normals
+    b = np.cross(n, t[:, :3])
+    angle = np.radians(20.0)
+    t[:, :3] = np.cos(angle) * t[:, :3] + np.sin(angle) * b
+    findings, stats = check_tangent_data(with_tangents(torus, t), ValidateOptions(compare=("exact",)))
+    assert codes(findings) == ["TANGENT_METHOD_DISAGREES"]
+    assert stats["agreement"]["exact"]["over_10_degrees"] == 1.0
+    assert abs(stats["agreement"]["exact"]["median_degrees"] - 20.0) < 0.01
+
+
+def test_tangents_without_normals(torus):
+    findings, _ = check_tangent_data(torus.with_(normals=None), ValidateOptions())
+    assert codes(findings) == ["TANGENT_WITHOUT_NORMAL"]
+
+
+def test_normals_are_checked_too(torus):
+    n = torus.normals.copy()
+    n[2] *= 1.02
+    findings, _ = check_tangent_data(torus.with_(normals=n), ValidateOptions(compare=()))
+    assert "NORMAL_NOT_UNIT" in codes(findings, "error")
+
+
+def test_mirrored_strip_split_vertices_are_matched_to_their_copy():
+    primitive, truth = generate.mirrored_strip(4)
+    # Supplied tangents as a tool that never splits would write them: the analytic frame with
+    # its per-vertex w, on the unsplit layout.
+    dpdu = truth["dpdu"] / np.linalg.norm(truth["dpdu"], axis=1, keepdims=True)
+    supplied = primitive.with_(tangents=np.concatenate([dpdu, truth["w"][:, None]], axis=1))
+    findings, stats = check_tangent_data(supplied, ValidateOptions(compare=("exact",)))
+    assert "TANGENT_SIGN_MISMATCH" not in codes(findings)
