@@ -18,7 +18,9 @@ task carries absolute paths, not file contents. ``distributed`` is an optional e
 
 from __future__ import annotations
 
+import socket
 import threading
+import time
 import uuid
 
 from ..errors import MissingDependency, OptionsError
@@ -57,6 +59,13 @@ def run_on_cluster(address: str, tasks: list[dict], options, on_result, should_s
     distributed = _import_distributed()
     if not address.startswith(("tcp://", "tls://", "inproc://", "ws://", "wss://", "ucx://")):
         raise OptionsError(f"--scheduler {address}: expected an address like tcp://HOST:PORT")
+    if address.startswith("tcp://"):
+        # A refused connection is known at once; distributed would keep retrying for its timeout.
+        host, _, port = address[len("tcp://"):].rpartition(":")
+        try:
+            socket.create_connection((host.strip("[]"), int(port)), timeout=10).close()
+        except (OSError, ValueError) as error:
+            raise OptionsError(f"--scheduler {address}: cannot connect to the Dask scheduler ({error})") from None
     try:
         client = distributed.Client(address, timeout="20s", set_as_default=False)
     except (OSError, TimeoutError) as error:
@@ -74,12 +83,15 @@ def run_on_cluster(address: str, tasks: list[dict], options, on_result, should_s
             )
             futures[future] = task
         pending = set(futures)
+        with client.as_current():  # as_completed looks for a current client; we never set a global one
+            completed = distributed.as_completed(list(futures))
         while pending and not should_stop():
-            try:
-                done, pending = distributed.wait(pending, timeout=0.2, return_when="FIRST_COMPLETED")
-            except TimeoutError:  # nothing finished in 0.2 s: refresh progress, check for interrupts
-                done = set()
+            # Polling (not a blocking iterator) so progress and interrupts are handled meanwhile.
+            done = completed.next_batch(block=False) if completed.has_ready() else []
+            if not done:
+                time.sleep(0.05)
             for future in sorted(done, key=lambda f: f.key):
+                pending.discard(future)
                 task = futures[future]
                 try:
                     result = future.result()

@@ -1,0 +1,64 @@
+"""`batch --scheduler`: the same per-file tasks on a Dask LocalCluster on loopback."""
+
+from __future__ import annotations
+
+import distributed  # the 'cluster' extra; the 'test' extra includes it, so CI runs these
+import pytest
+
+from batch_cli import batch, output_files
+from batch_tree import make_tree
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                  dashboard_address=None) as local:
+        yield local.scheduler_address
+
+
+def _comparable(run):
+    """Records without what legitimately differs between runs (timings, memory)."""
+    keep = ("path", "status", "reason", "output", "files", "error", "options", "counts", "input_hash")
+    return sorted(({k: r.get(k) for k in keep} for r in run.records), key=lambda r: r["path"])
+
+
+def test_dask_run_equals_the_local_run(cluster, tmp_path):
+    src = tmp_path / "src"
+    make_tree(src, 60, fixture_copies=1)
+    local = batch(src, "-o", tmp_path / "local", "--jobs", 2, "-q")
+    remote = batch(src, "-o", tmp_path / "dask", "--scheduler", cluster, "--timeout", 60, "-q")
+    assert remote.exit_code == local.exit_code == 1
+    assert remote.summary["scheduler"] == cluster and remote.summary["workers_started"] >= 1
+    assert _comparable(remote) == _comparable(local)
+    assert output_files(tmp_path / "dask") == output_files(tmp_path / "local")
+    # Same manifest: a local run after the cluster run has nothing to do, and the reverse.
+    assert batch(src, "-o", tmp_path / "dask", "-q").summary["tasks"] == 0
+    assert batch(src, "-o", tmp_path / "local", "--scheduler", cluster, "-q").summary["tasks"] == 0
+
+
+def test_dask_timeout_is_that_files_failure(cluster, tmp_path):
+    from tangentbake import generate
+    from batch_tree import write_glb
+
+    src = tmp_path / "src"
+    src.mkdir()
+    big, _ = generate.sphere_mesh(600_000)
+    write_glb(src / "big.glb", big)
+    small, _ = generate.torus(8, 6)
+    write_glb(src / "small.glb", small)
+    run = batch(src, "-o", tmp_path / "out", "--scheduler", cluster, "--timeout", 0.05, "-q")
+    assert run.by_path()["big.glb"]["error"]["code"] == "timeout"
+    assert run.by_path()["small.glb"]["status"] == "ok"
+    assert run.exit_code == 1
+
+
+def test_unreachable_scheduler_is_a_usage_error(tmp_path):
+    src = tmp_path / "src"
+    make_tree(src, 3, bad=False)
+    from click.testing import CliRunner
+
+    from tangentbake.cli import main
+
+    result = CliRunner().invoke(main, ["batch", str(src), "-o", str(tmp_path / "out"), "--scheduler", "tcp://127.0.0.1:9"])
+    assert result.exit_code == 2
+    assert result.stderr.startswith("tangentbake: error: --scheduler tcp://127.0.0.1:9: cannot connect to the Dask scheduler")
