@@ -1,0 +1,41 @@
+"""Error of baked tangents against the analytic truth of a generated mesh.
+
+Truth is tangentbake.generate's per-vertex ``dpdu`` projected off the vertex normal (what a
+perfect per-vertex tangent is), and its glTF ``w``. Every output vertex is compared with the
+truth of the input vertex it came from (``source_vertex``), so vertex splits are measured too;
+vertices whose dP/du has no single value (``truth['undefined']``: sphere poles, a shared mirror
+seam) are left out of the angle statistics but still count for the output contract.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..mesh import Primitive
+from ..tangents import bake_tangents
+from .metrics import Configuration, angle_degrees, contract, project_unit, summarize
+
+
+def vertex_errors(baked: Primitive, truth: dict) -> tuple[np.ndarray, np.ndarray]:
+    """(angle in degrees, w equal to truth) per measured output vertex of a baked primitive."""
+    source = baked.source_vertex
+    keep = ~truth["undefined"][source]
+    expected = project_unit(truth["dpdu"][source[keep]], baked.normals[keep])
+    angle = angle_degrees(baked.tangents[keep, :3], expected)
+    w_ok = baked.tangents[keep, 3] == truth["w"][source[keep]]
+    return angle, w_ok
+
+
+def accuracy(primitive: Primitive, truth: dict, configuration: Configuration) -> dict:
+    """Bake with one configuration and measure it: angle stats, w mismatches, output contract."""
+    return accuracy_of(bake_tangents(primitive, configuration.options), truth)
+
+
+def accuracy_of(baked: Primitive, truth: dict) -> dict:
+    """Angle stats, w mismatches and the output contract of an already baked primitive."""
+    angle, w_ok = vertex_errors(baked, truth)
+    result = summarize(angle)
+    result["w_mismatch"] = int(np.count_nonzero(~w_ok))
+    result["contract"] = contract(baked.tangents, baked.normals, baked.faces)
+    result["vertices_out"] = baked.vertex_count
+    return result

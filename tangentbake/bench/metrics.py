@@ -1,0 +1,132 @@
+"""Angle errors and the output-contract checks every measurement uses.
+
+The contract is DESIGN.md's "Output TANGENT": xyz finite and unit (|1 - |t|| < 1e-6 before the
+cast), orthogonal to N, w exactly +1 or -1 and the same on the three corners of a triangle.
+Orthogonality uses the same 1e-6 (as a cosine): that is the tolerance the writer's checks
+imply for a unit vector stored in float32.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..options import METHODS, WEIGHTS, TangentOptions
+
+UNIT_TOLERANCE = 1e-6
+ORTHOGONAL_TOLERANCE = 1e-6
+
+
+@dataclass(frozen=True)
+class Configuration:
+    """One way of baking: a method and, for exact and seed, an accumulation weight."""
+
+    method: str
+    weight: str = "angle"
+
+    @property
+    def label(self) -> str:
+        # mikktspace always uses its own projected corner angles: the weight is not part of it
+        return self.method if self.method == "mikktspace" else f"{self.method}/{self.weight}"
+
+    @property
+    def options(self) -> TangentOptions:
+        return TangentOptions(method=self.method, weight=self.weight)
+
+
+CONFIGURATIONS = tuple(
+    [Configuration(m, w) for m in METHODS if m != "mikktspace" for w in WEIGHTS] + [Configuration("mikktspace")]
+)
+
+
+def configurations(methods=METHODS, weights=WEIGHTS) -> list[Configuration]:
+    """The configurations of the given methods and weights (mikktspace once, whatever the weights)."""
+    chosen = []
+    for method in methods:
+        if method == "mikktspace":
+            chosen.append(Configuration("mikktspace"))
+        else:
+            chosen.extend(Configuration(method, weight) for weight in weights)
+    return chosen
+
+
+def angle_degrees(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(k,) angle between rows of a and b in degrees; NaN where either row is zero or not finite.
+
+    atan2(|a x b|, a . b) stays accurate near 0 and 180 degrees, where arccos loses half the digits.
+    """
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    with np.errstate(invalid="ignore", over="ignore"):
+        cross = np.cross(a, b)
+        sine = np.sqrt(np.einsum("ij,ij->i", cross, cross))
+        cosine = np.einsum("ij,ij->i", a, b)
+        angle = np.degrees(np.arctan2(sine, cosine))
+        bad = ~(np.isfinite(a).all(axis=1) & np.isfinite(b).all(axis=1))
+        bad |= ~(np.einsum("ij,ij->i", a, a) > 0.0) | ~(np.einsum("ij,ij->i", b, b) > 0.0)
+    angle[bad] = np.nan
+    return angle
+
+
+def project_unit(vectors: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """Rows of vectors with their component along the (unit) normals removed, normalized."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        projected = vectors - normals * np.einsum("ij,ij->i", vectors, normals)[:, None]
+        return projected / np.linalg.norm(projected, axis=1, keepdims=True)
+
+
+def summarize(errors: np.ndarray) -> dict:
+    """mean / p99 / max of an error array in degrees; NaN entries count as failures, not as 0.
+
+    ``nonfinite`` says how many entries could not be measured (a NaN or zero output); max is then
+    reported as inf, so a broken output can never look accurate.
+    """
+    errors = np.asarray(errors, dtype=np.float64)
+    finite = errors[np.isfinite(errors)]
+    nonfinite = int(len(errors) - len(finite))
+    if len(finite) == 0:
+        return {"count": int(len(errors)), "nonfinite": nonfinite, "mean": float("inf"), "p99": float("inf"), "max": float("inf")}
+    return {
+        "count": int(len(errors)),
+        "nonfinite": nonfinite,
+        "mean": float(finite.mean()),
+        "p99": float(np.percentile(finite, 99)),
+        "max": float("inf") if nonfinite else float(finite.max()),
+    }
+
+
+def contract(tangents: np.ndarray, normals: np.ndarray, faces: np.ndarray) -> dict:
+    """Which parts of the output contract hold for per-vertex glTF tangents (k, 4).
+
+    normals : (k, 3) the normals of the same vertices (normalized here, so a kernel fed
+        non-unit normals is judged against the direction it was given)
+    Returns booleans ``finite``, ``unit``, ``orthogonal``, ``w_sign``, ``w_constant`` and their
+    conjunction ``valid``, plus the worst unit and orthogonality deviations.
+    """
+    t = np.asarray(tangents, dtype=np.float64)
+    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+        xyz = t[:, :3]
+        finite = bool(np.isfinite(t).all())
+        length = np.sqrt(np.einsum("ij,ij->i", xyz, xyz))
+        unit_deviation = np.abs(length - 1.0)
+        n = normals / np.linalg.norm(normals, axis=1, keepdims=True)
+        cosine = np.abs(np.einsum("ij,ij->i", xyz, n)) / np.where(length > 0, length, 1.0)
+    worst_unit = float(np.nanmax(unit_deviation, initial=0.0)) if np.isfinite(unit_deviation).any() else float("inf")
+    worst_cos = float(np.nanmax(cosine, initial=0.0)) if np.isfinite(cosine).any() else float("inf")
+    unit = bool(np.all(unit_deviation < UNIT_TOLERANCE))
+    orthogonal = bool(np.all(cosine < ORTHOGONAL_TOLERANCE))
+    w = t[:, 3]
+    w_sign = bool(np.isin(w, (-1.0, 1.0)).all())
+    corner_w = w[faces]
+    w_constant = bool((corner_w == corner_w[:, :1]).all())
+    return {
+        "finite": finite,
+        "unit": unit,
+        "orthogonal": orthogonal,
+        "w_sign": w_sign,
+        "w_constant": w_constant,
+        "valid": finite and unit and orthogonal and w_sign and w_constant,
+        "worst_unit_deviation": worst_unit,
+        "worst_normal_cosine": worst_cos,
+    }
