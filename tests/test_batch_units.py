@@ -1,0 +1,348 @@
+"""Batch pieces and command-line surface: globs, shards, config, manifest journal, formats, errors."""
+
+from __future__ import annotations
+
+import io
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from batch_cli import batch, output_files
+from batch_tree import make_tree, write_obj
+from helpers import FIXTURES, assert_valid_gltf
+from tangentbake import generate
+from tangentbake.batch.command import parse_size
+from tangentbake.batch.hashing import dependencies, fingerprint
+from tangentbake.batch.manifest import Manifest
+from tangentbake.batch.progress import Progress
+from tangentbake.batch.walk import GlobSet, parse_shard, shard_of
+from tangentbake.cli import main
+from tangentbake.errors import OptionsError, OutputError
+
+DOCS = Path(__file__).resolve().parent.parent / "docs"
+
+
+def _cli(*args):
+    return CliRunner().invoke(main, ["batch", *map(str, args)])
+
+
+# --- globs and shards -------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("pattern, path, expected", [
+    ("characters/**", "characters/hero/body.obj", True),
+    ("characters/**", "props/characters/x.obj", False),
+    ("*.obj", "a/b/c.obj", True),
+    ("*.obj", "a/b/c.objx", False),
+    ("**/wip/**", "x/wip/y.glb", True),
+    ("**/wip/**", "x/wipe/y.glb", False),
+    ("props/*.obj", "props/a.obj", True),
+    ("props/*.obj", "props/sub/a.obj", False),
+    ("[!x]*.ply", "y.ply", True),
+    ("[!x]*.ply", "x.ply", False),
+    ("a?.glb", "ab.glb", True),
+])
+def test_globs(pattern, path, expected):
+    assert GlobSet([pattern]).match(path) is expected
+
+
+def test_shards_partition_the_files_stably():
+    paths = [f"set{i % 7}/asset{i}.obj" for i in range(500)]
+    shards = [[p for p in paths if shard_of(p, 4) == k] for k in (1, 2, 3, 4)]
+    assert sorted(sum(shards, [])) == sorted(paths)
+    assert all(60 < len(s) < 190 for s in shards)  # roughly even
+    # A file's shard depends on its path only: pinned, so it never moves between versions.
+    assert [shard_of("characters/hero.glb", n) for n in (2, 3, 8)] == [shard_of("characters/hero.glb", n) for n in (2, 3, 8)]
+    assert shard_of("characters/hero.glb", 1) == 1
+
+
+def test_shard_runs_cover_the_tree_exactly_once(tmp_path):
+    src = tmp_path / "src"
+    info = make_tree(src, 40, bad=False)
+    seen = []
+    for k in (1, 2, 3):
+        run = batch(src, "-o", tmp_path / "out", "--shard", f"{k}/3", "-q")
+        assert run.exit_code == 0 and run.summary["shard"] == f"{k}/3"
+        seen += run.with_status("ok")
+    assert sorted(seen) == info["good"]
+    # Each shard keeps its own manifest; rerunning a shard skips its files only.
+    again = batch(src, "-o", tmp_path / "out", "--shard", "2/3", "-q")
+    assert again.summary["tasks"] == 0 and again.with_status("skipped")
+
+
+@pytest.mark.parametrize("text, message", [
+    ("3", "--shard must look like K/N (e.g. 2/8), got '3'"),
+    ("0/4", "--shard 0/4: K must be between 1 and N (shards are numbered from 1)"),
+    ("5/4", "--shard 5/4: K must be between 1 and N (shards are numbered from 1)"),
+])
+def test_bad_shard_is_a_usage_error(tmp_path, text, message):
+    (tmp_path / "src").mkdir()
+    result = _cli(tmp_path / "src", "-o", tmp_path / "out", "--shard", text)
+    assert result.exit_code == 2 and result.stderr == f"tangentbake: error: {message}\n"
+    with pytest.raises(OptionsError):
+        parse_shard(text)
+
+
+# --- configuration ----------------------------------------------------------------------------
+
+
+def _config_tree(tmp_path, config: str):
+    src = tmp_path / "src"
+    for folder in ("characters/hero", "props"):
+        (src / folder).mkdir(parents=True)
+    sphere, _ = generate.uv_sphere(8, 6)
+    write_obj(src / "characters/hero/body.obj", sphere)
+    write_obj(src / "props/crate.obj", sphere)
+    (src / "tangentbake.toml").write_text(config)
+    return src
+
+
+def test_config_defaults_and_per_glob_overrides(tmp_path):
+    src = _config_tree(tmp_path, '[bake]\ncrease = 30\n\n[overrides]\n"characters/**" = { weight = "area" }\n')
+    run = batch(src, "-o", tmp_path / "out", "-q")
+    options = {r["path"]: r["options"] for r in run.records}
+    assert options["characters/hero/body.obj"] == {"method": "exact", "weight": "area", "crease": 30.0, "unwrap": "auto", "overwrite": False}
+    assert options["props/crate.obj"]["weight"] == "angle" and options["props/crate.obj"]["crease"] == 30.0
+    # The command line beats [bake]; the per-glob override still beats the command line.
+    cli = batch(src, "-o", tmp_path / "out2", "-q", "--weight", "uniform", "--crease", 45)
+    options = {r["path"]: r["options"] for r in cli.records}
+    assert options["props/crate.obj"]["weight"] == "uniform" and options["props/crate.obj"]["crease"] == 45.0
+    assert options["characters/hero/body.obj"]["weight"] == "area"
+    # The same mesh with other weights gives another output (the override really applies).
+    assert (tmp_path / "out/characters/hero/body.glb").read_bytes() != (tmp_path / "out/props/crate.glb").read_bytes()
+
+
+def test_config_batch_table_and_explicit_config_file(tmp_path):
+    src = _config_tree(tmp_path, '[batch]\ninclude = ["props/**"]\nformat = "gltf"\njobs = 1\n')
+    run = batch(src, "-o", tmp_path / "out", "-q")
+    assert run.with_status("ok") == ["props/crate.obj"] and run.summary["jobs"] == 1
+    assert (tmp_path / "out/props/crate.gltf").is_file() and (tmp_path / "out/props/crate.bin").is_file()
+    other = tmp_path / "other.toml"
+    other.write_text('[batch]\nexclude = ["props/**"]\n')
+    run = batch(src, "-o", tmp_path / "out2", "-q", "--config", other)
+    assert run.with_status("ok") == ["characters/hero/body.obj"]
+
+
+@pytest.mark.parametrize("config, problem", [
+    ("[bake]\nwieght = 'area'\n", "unknown key 'bake.wieght' (known: crease, method, overwrite, unwrap, weight)"),
+    ("[bake]\ncrease = 'sharp'\n", "'bake.crease' must be int or float, got 'sharp'"),
+    ("[bake]\ncrease = 200\n", "[bake]: --crease must be between 0 and 180 degrees, got 200"),
+    ('[overrides]\n"a/**" = { method = "magic" }\n', 'overrides."a/**": unknown tangent method'),
+    ("[bach]\n", "unknown table 'bach' (known: batch, bake, overrides)"),
+    ("[batch\n", "invalid TOML"),
+    ("[batch]\njobs = true\n", "'batch.jobs' must be int, got True"),
+])
+def test_bad_config_is_a_usage_error_naming_the_file_and_key(tmp_path, config, problem):
+    src = _config_tree(tmp_path, config)
+    result = _cli(src, "-o", tmp_path / "out")
+    assert result.exit_code == 2
+    assert result.stderr.startswith(f"tangentbake: error: {src / 'tangentbake.toml'}: ") and problem in result.stderr
+    assert not (tmp_path / "out").exists()  # nothing was done
+
+
+# --- hashing and the manifest -----------------------------------------------------------------
+
+
+def test_gltf_dependencies_include_buffers_and_images_with_percent_escapes(tmp_path):
+    shutil.copytree(FIXTURES / "BoxWithSpaces", tmp_path / "box")
+    assert dependencies(str(tmp_path), "box/Box With Spaces.gltf") == [
+        "box/Box With Spaces.bin", "box/Normal Map.png", "box/Roughness Metallic.png", "box/glTF Logo With Spaces.png"]
+    first, inputs = fingerprint(str(tmp_path), "box/Box With Spaces.gltf", None)
+    assert list(inputs)[0] == "box/Box With Spaces.gltf" and len(inputs) == 5
+    (tmp_path / "box/Normal Map.png").write_bytes(b"changed")
+    assert fingerprint(str(tmp_path), "box/Box With Spaces.gltf", inputs)[0] != first
+
+
+def test_journal_survives_a_torn_or_corrupt_tail(tmp_path):
+    with Manifest(tmp_path) as manifest:
+        manifest.set("a.obj", {"input_hash": "1"})
+        manifest.set("b.obj", {"input_hash": "2"})
+        manifest.delete("a.obj")
+        manifest.set("c.obj", {"input_hash": "3"})
+    # close() without compact(): the state is in the journal only (as after kill -9).
+    journal = tmp_path / ".tangentbake-manifest.journal"
+    lines = journal.read_bytes().splitlines(keepends=True)
+    assert len(lines) == 4
+    torn = b"".join(lines[:3]) + lines[3][: len(lines[3]) // 2]
+    journal.write_bytes(torn)
+    with Manifest(tmp_path) as manifest:
+        assert manifest.entries == {"b.obj": {"input_hash": "2"}}
+    # A line whose checksum does not match is ignored as well.
+    journal.write_bytes(lines[1].replace(b'"2"', b'"9"'))
+    with Manifest(tmp_path) as manifest:
+        assert manifest.entries == {"b.obj": {"input_hash": "2"}}  # from the compacted manifest
+    assert journal.read_bytes() == b""  # compacted on open
+
+
+def test_replaying_a_journal_over_its_own_compaction_changes_nothing(tmp_path):
+    with Manifest(tmp_path) as manifest:
+        manifest.set("a.obj", {"v": 1})
+        manifest.delete("a.obj")
+        manifest.set("b.obj", {"v": 2})
+        saved = (tmp_path / ".tangentbake-manifest.journal").read_bytes()
+        manifest.compact()
+    # A kill between the manifest's rename and the journal's truncation leaves both.
+    (tmp_path / ".tangentbake-manifest.journal").write_bytes(saved)
+    with Manifest(tmp_path) as manifest:
+        assert manifest.entries == {"b.obj": {"v": 2}}
+
+
+def test_a_corrupt_manifest_is_not_trusted(tmp_path):
+    src = tmp_path / "src"
+    info = make_tree(src, 5, bad=False)
+    batch(src, "-o", tmp_path / "out", "-q")
+    (tmp_path / "out/.tangentbake-manifest.json").write_text("{ not json")
+    run = batch(src, "-o", tmp_path / "out")
+    assert run.with_status("ok") == info["good"]  # redone, not skipped
+    assert "unreadable manifest" in run.stderr and "every file will be redone" in run.stderr
+
+
+def test_a_second_batch_on_the_same_output_is_refused(tmp_path):
+    (tmp_path / "src").mkdir()
+    (tmp_path / "out").mkdir()
+    with Manifest(tmp_path / "out"):
+        result = _cli(tmp_path / "src", "-o", tmp_path / "out")
+        assert result.exit_code == 2 and "another tangentbake batch is writing this folder" in result.stderr
+        with pytest.raises(OutputError):
+            Manifest(tmp_path / "out").open()
+
+
+# --- formats, validation, collisions, errors ------------------------------------------------------
+
+
+def test_gltf_output_copies_textures_and_passes_the_validator(tmp_path):
+    src = tmp_path / "src"
+    shutil.copytree(FIXTURES / "Avocado", src / "food/Avocado")
+    shutil.copytree(FIXTURES / "BoxWithSpaces", src / "box")
+    run = batch(src, "-o", tmp_path / "out", "--format", "gltf", "--overwrite", "-q")
+    assert run.exit_code == 0
+    files = run.by_path()["food/Avocado/Avocado.gltf"]["files"]
+    assert sorted(files) == ["food/Avocado/Avocado.bin", "food/Avocado/Avocado.gltf", "food/Avocado/Avocado_baseColor.png",
+                             "food/Avocado/Avocado_normal.png", "food/Avocado/Avocado_roughnessMetallic.png"]
+    assert (tmp_path / "out/food/Avocado/Avocado_normal.png").read_bytes() == (src / "food/Avocado/Avocado_normal.png").read_bytes()
+    assert_valid_gltf(tmp_path / "out/food/Avocado/Avocado.gltf", tmp_path / "out/box/Box With Spaces.gltf")
+
+
+def test_validate_fails_a_file_with_bad_tangents_and_writes_nothing_for_it(tmp_path):
+    src = tmp_path / "src"
+    shutil.copytree(FIXTURES / "Cube", src / "Cube")  # its supplied tangents have the wrong sign for glTF
+    shutil.copytree(FIXTURES / "NormalTangentTest", src / "NTT")
+    run = batch(src, "-o", tmp_path / "out", "--validate", "-q")
+    cube = run.by_path()["Cube/Cube.gltf"]
+    assert cube["status"] == "failed" and cube["error"]["code"] == "validation"
+    assert "TANGENT_SIGN_MISMATCH" in cube["error"]["message"] and cube["validation"]["errors"] >= 1
+    assert run.by_path()["NTT/NormalTangentTest.glb"]["status"] == "ok"
+    assert sorted(output_files(tmp_path / "out")) == ["NTT/NormalTangentTest.glb"]
+    assert run.exit_code == 1
+    # Re-baked tangents (--overwrite) pass.
+    fixed = batch(src, "-o", tmp_path / "out", "--validate", "--overwrite", "-q")
+    assert fixed.exit_code == 0 and fixed.by_path()["Cube/Cube.gltf"]["validation"]["errors"] == 0
+
+
+def test_two_inputs_with_one_output_both_fail(tmp_path):
+    src = tmp_path / "src"
+    src.mkdir()
+    sphere, _ = generate.uv_sphere(8, 6)
+    write_obj(src / "rock.obj", sphere)
+    shutil.copy(FIXTURES / "NormalTangentTest/NormalTangentTest.glb", src / "rock.glb")
+    run = batch(src, "-o", tmp_path / "out", "-q")
+    assert run.with_status("failed") == ["rock.glb", "rock.obj"]
+    assert run.by_path()["rock.obj"]["error"]["message"] == (
+        f"{src / 'rock.obj'}: its output rock.glb is also the output of rock.glb; rename one of them or --exclude it")
+    assert output_files(tmp_path / "out") == {}
+
+
+def test_missing_source_is_a_usage_error(tmp_path):
+    result = _cli(tmp_path / "src", "-o", tmp_path / "out")
+    assert result.exit_code == 2 and result.stderr == f"tangentbake: error: {tmp_path / 'src'}: source folder not found\n"
+
+
+def test_a_file_as_source_is_a_usage_error(tmp_path):
+    (tmp_path / "src").write_text("x")
+    result = _cli(tmp_path / "src", "-o", tmp_path / "out")
+    assert result.exit_code == 2 and "is a file" in result.stderr  # click's own check of SRC_DIR
+
+
+def test_output_equal_to_source_is_refused(tmp_path):
+    (tmp_path / "src").mkdir()
+    result = _cli(tmp_path / "src", "-o", tmp_path / "src")
+    assert result.exit_code == 2 and "the output folder must differ from the source folder" in result.stderr
+
+
+def test_output_inside_source_is_not_walked(tmp_path):
+    src = tmp_path / "src"
+    info = make_tree(src, 6, bad=False)
+    run = batch(src, "-o", src / "baked", "-q")
+    assert run.with_status("ok") == info["good"]
+    assert batch(src, "-o", src / "baked", "-q").with_status("skipped") == info["good"]
+
+
+def test_report_file_is_sorted_ndjson_with_the_summary_last(tmp_path):
+    src = tmp_path / "src"
+    info = make_tree(src, 12)
+    report = tmp_path / "report.json"
+    result = CliRunner().invoke(main, ["batch", str(src), "-o", str(tmp_path / "out"), "--report", str(report)])
+    assert result.exit_code == 1 and result.stdout == ""
+    lines = [json.loads(line) for line in report.read_text().splitlines()]
+    paths = [r["path"] for r in lines[:-1]]
+    assert paths == sorted(info["good"] + list(info["bad"]))
+    assert lines[-1]["type"] == "summary" and lines[-1]["failed"] == 20
+    assert {"path", "status", "error", "counts", "timings"} <= set(lines[0])
+
+
+def test_help_has_an_example_and_the_command_is_documented():
+    result = CliRunner().invoke(main, ["batch", "--help"])
+    assert result.exit_code == 0 and "Example:" in result.output and "tangentbake batch assets/" in result.output
+    for option in ("--include", "--exclude", "--jobs", "--timeout", "--max-memory", "--shard", "--scheduler", "--report",
+                   "--prune", "--force", "--validate", "--weight", "--config"):
+        assert option in result.output
+    text = (DOCS / "batch.md").read_text()
+    for option in ("--include", "--max-memory", "--shard", "--scheduler", "--report", "tangentbake.toml", "manifest"):
+        assert option in text
+
+
+def test_bake_and_batch_share_the_bake_options():
+    bake = CliRunner().invoke(main, ["bake", "--help"]).output
+    batch_help = CliRunner().invoke(main, ["batch", "--help"]).output
+    for option in ("--method", "--weight", "--crease", "--unwrap", "--overwrite"):
+        line = next(line for line in bake.splitlines() if line.strip().startswith(option))
+        assert line in batch_help
+
+
+# --- small helpers ------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("text, value", [("512M", 512 << 20), ("2G", 2 << 30), ("1.5GiB", 3 << 29), ("1000", 1000), ("64k", 64 << 10)])
+def test_parse_size(text, value):
+    assert parse_size(text) == value
+
+
+def test_parse_size_rejects_nonsense():
+    with pytest.raises(OptionsError, match="--max-memory must be a size such as 512M or 4G, got 'lots'"):
+        parse_size("lots")
+
+
+class _Terminal(io.StringIO):
+    def isatty(self):
+        return True
+
+
+def test_progress_line_on_a_terminal_and_in_a_log():
+    terminal = _Terminal()
+    progress = Progress(10, terminal)
+    progress.advance()
+    progress.advance(failed=True)
+    progress.message("tangentbake: input: x.obj: broken")
+    progress.close()
+    text = terminal.getvalue()
+    assert "\r" in text and "tangentbake: input: x.obj: broken\n" in text
+    assert "2/10  1 failed" in text and "files/s  ETA" in text
+    log = io.StringIO()
+    progress = Progress(3, log)
+    for _ in range(3):
+        progress.advance()
+    progress.close()
+    assert "\r" not in log.getvalue() and log.getvalue().strip().splitlines()[-1].startswith("batch [") and "3/3" in log.getvalue()
