@@ -67,10 +67,13 @@ def slopes(normals: np.ndarray, valid: np.ndarray, min_z: float):
     normals : (h, w, 3) float64 ; valid : (h, w) bool. Returns gx, gr (h, w) and ok (h, w).
     """
     nz = normals[..., 2]
-    ok = valid & (nz > min_z)
-    safe = np.where(ok, nz, 1.0)
-    gx = np.where(ok, -normals[..., 0] / safe, 0.0)
-    gr = np.where(ok, normals[..., 1] / safe, 0.0)
+    length = np.sqrt(np.einsum("...i,...i->...", normals, normals))
+    # min_z is a cosine (tilt below ~73 deg): compare nz with min_z * |n| so mip 0 needs no normalization.
+    ok = valid & (nz > min_z * length)
+    inverse = np.divide(1.0, nz, out=np.zeros_like(nz), where=ok)
+    gx = normals[..., 0] * inverse
+    np.negative(gx, out=gx)
+    gr = normals[..., 1] * inverse
     return gx, gr, ok
 
 
@@ -171,9 +174,12 @@ def green_convention(normals: np.ndarray, valid: np.ndarray, thresholds, labels:
     labels : (h, w) int island id per texel (-1 outside) for the per-island vote, or None
     """
     t = thresholds
-    length = np.sqrt(np.einsum("...i,...i->...", normals, normals))
-    unit = normals / np.where(length > 0.0, length, 1.0)[..., None]
-    valid = valid & (length > 0.0)
+    # The slopes -nx/nz and ny/nz do not depend on |n|, so mip 0 is used as decoded (saves two
+    # full-size passes); only the box-filtered mips are renormalized.
+    unit = normals
+    valid = valid & (normals[..., 2] != 0.0)
+    residual_gl = residual_dx = None
+    residual_done = False
 
     mip_scores: list[float | None] = []
     tiles_voting = tiles_agreeing = 0
@@ -185,6 +191,10 @@ def green_convention(normals: np.ndarray, valid: np.ndarray, thresholds, labels:
             if min(level_n.shape[:2]) < 4:
                 break
             level_n, level_v = downsample(level_n, level_v)
+        if not residual_done and max(level_n.shape[:2]) <= FFT_MAX_SIZE:
+            # Reuse the mip chain for the integration check instead of filtering mip 0 again.
+            residual_gl, residual_dx = integration_residuals(level_n, level_v, t.green_min_z)
+            residual_done = True
         gx, gr, ok = slopes(level_n, level_v, t.green_min_z)
         a, b, block_ok = cross_derivatives(gx, gr, ok)
         del gx, gr
@@ -216,7 +226,8 @@ def green_convention(normals: np.ndarray, valid: np.ndarray, thresholds, labels:
 
     scored = [s for s in mip_scores if s is not None]
     median = float(np.median(scored)) if scored else None
-    residual_gl, residual_dx = integration_residuals(unit, valid, t.green_min_z)
+    if not residual_done:
+        residual_gl, residual_dx = integration_residuals(level_n, level_v, t.green_min_z)
 
     weak = False
     if median is None:
