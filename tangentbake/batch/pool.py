@@ -27,6 +27,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections import deque
 from multiprocessing.connection import Connection, wait
 from pathlib import Path
 
@@ -36,6 +37,13 @@ from .worker import error_record
 START_TIMEOUT = 120.0  # seconds a new worker may take to import everything
 STOP_GRACE = 2.0  # seconds between SIGTERM (clean up temporary files) and SIGKILL
 MAX_START_FAILURES = 3
+# Files queued on a worker. For small files (under SHORT_TASK s) the next few are already in its
+# socket when it finishes one, so it never waits for the parent, whose per-file bookkeeping is
+# of the order of a small bake and who may itself wait for a CPU on a loaded machine. Long files
+# are sent one at a time: the parent's latency is then negligible, and a queue would leave other
+# workers idle at the end of the batch while one still has files lined up.
+PREFETCH_SHORT = 4
+SHORT_TASK = 0.05
 # One BLAS/OpenMP thread per worker: we parallelize across files, and a fixed thread count keeps
 # floating-point reductions (hence the output bytes) the same whatever --jobs is. A fixed hash
 # seed keeps any set/dict-of-str iteration order the same in every worker.
@@ -164,7 +172,12 @@ def _tail(handle) -> str:
 
 
 class ForkedWorker:
-    """One worker process (a child of the zygote) and the task it is running."""
+    """One worker process (a child of the zygote) and the tasks sent to it, oldest (running) first.
+
+    ``state``: starting, idle (nothing queued), busy, dead. ``since``: when the running task
+    started, as far as the parent can tell (when it was sent to an idle worker, or when the
+    task before it came back) — never later than the truth, so --timeout is never shortened.
+    """
 
     def __init__(self, pid: int, connection: Connection, stderr, zygote: Zygote):
         self.pid = pid
@@ -174,16 +187,25 @@ class ForkedWorker:
         self.max_memory = 0
         self.state = "starting"
         self.since = time.monotonic()
-        self.task: dict | None = None
+        self.queue: deque[dict] = deque()
+        self.sent = 0
         self.tasks_done = 0
+        self.retiring = False
+        self.last_seconds: float | None = None  # how long its last file took
+
+    @property
+    def task(self) -> dict | None:
+        return self.queue[0] if self.queue else None
 
     def fileno(self) -> int:
         return self.connection.fileno()
 
     def send(self, task: dict) -> None:
-        self.task = task
+        if not self.queue:
+            self.since = time.monotonic()
+        self.queue.append(task)
+        self.sent += 1
         self.state = "busy"
-        self.since = time.monotonic()
         self.connection.send(task)
 
     def receive(self):
@@ -260,44 +282,52 @@ class LocalPool:
             self.zygote.close()
             self.zygote = None
 
+    def _refill(self, worker: ForkedWorker, pending: list, should_stop) -> None:
+        """Keep tasks queued on a worker (see PREFETCH_SHORT), within its max_tasks_per_child."""
+        depth = PREFETCH_SHORT if worker.last_seconds is not None and worker.last_seconds < SHORT_TASK else 1
+        while (pending and not should_stop() and not worker.retiring and len(worker.queue) < depth
+               and worker.sent < self.max_tasks_per_child):
+            worker.send(pending.pop())
+
     def run(self, tasks, on_result, should_stop=lambda: False, on_tick=lambda: None) -> int:
         """Run every task; ``on_result(task, result)`` for each, in completion order.
 
         Returns the number of tasks not finished because ``should_stop()`` became true.
         """
         pending = list(reversed(tasks))  # pop() from the end keeps the given order
-
-        def next_task():
-            return pending.pop() if pending and not should_stop() else None
-
         workers = []
         try:
             workers = [self._spawn() for _ in range(min(self.jobs, len(pending)))]
-            while (pending or any(w.state == "busy" for w in workers)) and not should_stop():
+            while (pending or any(w.queue for w in workers)) and not should_stop():
                 for worker in workers:
-                    if worker.state == "idle" and pending:
-                        worker.send(pending.pop())
+                    if worker.state == "idle":
+                        self._refill(worker, pending, should_stop)
                 timeout = 0.2  # also the progress refresh period
                 now = time.monotonic()
                 for worker in workers:
-                    if worker.state == "busy" and self.timeout:
+                    if worker.queue and self.timeout:
                         timeout = min(timeout, max(0.0, worker.since + self.timeout - now))
                 ready = wait([*workers, self.zygote], timeout)
                 if self.zygote in ready and not self.zygote.pump():
                     raise InternalError(f"batch: the worker process died: {self.zygote.stderr_tail()}")
-                gone = [w for w in ready if w is not self.zygote and self._handle(w, on_result, next_task)]
+                gone = [w for w in ready if w is not self.zygote and self._handle(w, on_result, pending, should_stop)]
                 now = time.monotonic()
                 for worker in workers:
                     if worker in gone:
                         continue
-                    if worker.state == "busy" and self.timeout and now - worker.since > self.timeout:
-                        task, seconds = worker.task, now - worker.since
+                    if worker.queue and self.timeout and now - worker.since > self.timeout:
+                        task, seconds = worker.queue.popleft(), now - worker.since
+                        pending.extend(reversed(worker.queue))  # sent but not started: they go back
+                        worker.queue.clear()
                         worker.stop(force=True)
                         gone.append(worker)
                         on_result(task, _failure("timeout", f"{task['source']}: took longer than --timeout "
                                                  f"{self.timeout:g} s; its worker was stopped", seconds))
                     elif worker.state == "starting" and now - worker.since > START_TIMEOUT:
                         raise InternalError(f"batch: a worker process did not start within {START_TIMEOUT:g} s")
+                    elif not worker.queue and worker.state != "starting" and (worker.retiring or worker.sent >= self.max_tasks_per_child):
+                        worker.stop()  # recycled: a fresh fork takes its place
+                        gone.append(worker)
                     elif worker.state in ("idle", "starting") and not pending:
                         worker.stop()  # nothing left for it: its memory is returned now
                         gone.append(worker)
@@ -308,21 +338,23 @@ class LocalPool:
                     else:
                         del workers[index]
                 on_tick()
-            return len(pending) + sum(1 for w in workers if w.state == "busy")
+            return len(pending) + sum(len(w.queue) for w in workers)
         finally:
             for worker in workers:
                 worker.stop(force=worker.state != "idle")
             self.close()
 
-    def _handle(self, worker: ForkedWorker, on_result, next_task=lambda: None) -> bool:
-        """React to a readable worker socket; True when the worker is gone (died or recycled).
+    def _handle(self, worker: ForkedWorker, on_result, pending: list, should_stop=lambda: False) -> bool:
+        """React to a readable worker socket; True when the worker died.
 
-        A finished worker is given its next file *before* the result is recorded, so the
-        parent's bookkeeping never leaves a worker waiting.
+        A finished worker is given more work *before* the result is recorded, so the parent's
+        bookkeeping never leaves a worker waiting.
         """
         message = worker.receive()
         if message is None:
-            task = worker.task if worker.state == "busy" else None
+            task = worker.queue.popleft() if worker.queue else None
+            pending.extend(reversed(worker.queue))  # sent but never started: they go back
+            worker.queue.clear()
             reason = worker.death_message()
             worker.state = "dead"
             worker.close()
@@ -338,19 +370,16 @@ class LocalPool:
             worker.state = "idle"
             self._start_failures = 0
             return False
-        task = worker.task
-        worker.state = "idle"
-        worker.task = None
+        task = worker.queue.popleft()
         worker.tasks_done += 1
-        retire = worker.tasks_done >= self.max_tasks_per_child or payload.get("recycle")
-        if not retire:
-            following = next_task()
-            if following is not None:
-                worker.send(following)
+        worker.since = time.monotonic()  # the next queued task starts now
+        worker.last_seconds = payload.get("seconds")
+        if payload.get("recycle"):
+            worker.retiring = True
+        self._refill(worker, pending, should_stop)
+        if not worker.queue:
+            worker.state = "idle"
         on_result(task, payload)
-        if retire:
-            worker.stop()
-            return True
         return False
 
 
@@ -379,24 +408,28 @@ class IsolatedRunner:
         def collect(_task, result):
             results.append(result)
 
-        while self.worker is None or self.worker.state == "starting":
-            if self.worker is None:
-                self.worker = pool._spawn()
-            if not wait([self.worker], START_TIMEOUT):
-                self.worker.stop(force=True)
+        worker = self.worker
+        if worker is not None and (worker.retiring or worker.sent >= pool.max_tasks_per_child):
+            worker.stop()
+            worker = self.worker = None
+        while worker is None or worker.state == "starting":
+            if worker is None:
+                worker = self.worker = pool._spawn()
+            if not wait([worker], START_TIMEOUT):
+                worker.stop(force=True)
                 self.worker = None
                 raise InternalError(f"batch: a worker process did not start within {START_TIMEOUT:g} s")
-            if pool._handle(self.worker, collect):
-                self.worker = None
-        worker = self.worker
+            if pool._handle(worker, collect, []):
+                worker = self.worker = None
         worker.send(task)
         while not results:
             remaining = None if not pool.timeout else max(0.0, worker.since + pool.timeout - time.monotonic())
             if wait([worker], remaining):
-                if pool._handle(worker, collect):
+                if pool._handle(worker, collect, []):
                     self.worker = None
             else:
                 seconds = time.monotonic() - worker.since
+                worker.queue.clear()
                 worker.stop(force=True)
                 self.worker = None
                 return _failure("timeout", f"{task['source']}: took longer than --timeout {pool.timeout:g} s; "

@@ -1,0 +1,187 @@
+"""Batch benchmark: files per second at --jobs 1 and 2, a no-change re-run, peak memory per worker.
+
+Run on demand (pytest does not collect it):
+
+    python tests/bench/bench_batch.py --json batch.json
+    python tests/bench/bench_batch.py --without-fsync     # also measure with fsync stubbed out
+
+The tree is the acceptance test's (tests/batch_tree.make_tree): 1,000 good assets (generated
+OBJ/PLY/GLB meshes of 20-150 triangles in nested folders and two copies of the fast fixtures)
+and 20 corrupt or unsupported files. Each measurement is a whole `python -m tangentbake batch`
+process into a fresh output folder, start-up included, because that is what a build script pays.
+--jobs 1 and --jobs 2 runs alternate, so drift on the machine (other load) hits both alike; the
+median of the repeats is reported.
+
+Every run happens in its own fresh measuring child (as in bench_bake.py), so
+getrusage(RUSAGE_CHILDREN).ru_maxrss there is the largest single process of that one batch
+(parent, zygote or a worker). The per-worker peak is the largest ``peak_rss_mb`` the workers
+report in their records (ru_maxrss of the worker process: a fork shares the zygote's pages, so
+this counts the shared libraries too).
+
+--without-fsync repeats the local runs with ``os.fsync`` replaced by a no-op (a sitecustomize on
+PYTHONPATH, inherited by every worker). It is a diagnostic, not a way to run: the glTF writer
+fsyncs every output, and on a disk whose flushes serialize, that latency, not the CPU, bounds the
+rate of small files; the stubbed run shows what the second core gives the CPU-bound part.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parents[1]
+sys.path[:0] = [str(REPO), str(REPO / "tests")]
+
+_MEASURE = r"""
+import json, resource, subprocess, sys, time
+start = time.perf_counter()
+code = subprocess.call(sys.argv[1:], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+wall = time.perf_counter() - start
+usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+scale = 1 if sys.platform == "darwin" else 1024
+print(json.dumps({"code": code, "wall_s": wall, "cpu_s": usage.ru_utime + usage.ru_stime,
+                  "max_rss_bytes": usage.ru_maxrss * scale}))
+"""
+
+
+def _environment(without_fsync: Path | None) -> dict:
+    env = dict(os.environ)
+    paths = [str(REPO)] + ([str(without_fsync)] if without_fsync else [])
+    env["PYTHONPATH"] = os.pathsep.join(paths + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
+    return env
+
+
+def run_batch(src: Path, out: Path, jobs: int, env: dict) -> dict:
+    report = out.parent / f"{out.name}.report.json"
+    command = [sys.executable, "-m", "tangentbake", "batch", str(src), "-o", str(out), "--jobs", str(jobs), "-q",
+               "--report", str(report)]
+    measured = subprocess.run([sys.executable, "-c", _MEASURE, *command], env=env, capture_output=True, text=True, check=True)
+    result = json.loads(measured.stdout)
+    lines = [json.loads(line) for line in report.read_text().splitlines()]
+    summary, records = lines[-1], lines[:-1]
+    if result["code"] != summary["exit_code"]:
+        raise RuntimeError(f"exit code {result['code']} but the summary says {summary['exit_code']}")
+    result.update(
+        tasks=summary["tasks"], ok=summary["ok"], failed=summary["failed"], skipped=summary["skipped"],
+        run_s=summary["run_seconds"], workers_started=summary["workers_started"],
+        worker_peak_mb=max((r.get("peak_rss_mb") or 0 for r in records), default=0),
+        files_per_s=summary["tasks"] / result["wall_s"] if summary["tasks"] else None,
+    )
+    return result
+
+
+def _median(runs: list[dict], key: str):
+    values = [r[key] for r in runs if r[key] is not None]
+    return statistics.median(values) if values else None
+
+
+def _loadavg() -> list[float] | None:
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        return None
+
+
+def machine() -> dict:
+    import numpy
+
+    cpu = platform.processor()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    commit = subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
+    return {"nproc": os.cpu_count(), "cpu": cpu, "os": f"{platform.system()} {platform.release()}",
+            "python": platform.python_version(), "numpy": numpy.__version__, "commit": commit}
+
+
+def series(src: Path, work: Path, label: str, repeats: int, env: dict) -> dict:
+    runs = {1: [], 2: []}
+    for repeat in range(repeats):
+        for jobs in (1, 2):
+            out = work / f"{label}-j{jobs}-{repeat}"
+            runs[jobs].append(run_batch(src, out, jobs, env))
+            print(f"  {label} jobs={jobs} run {repeat + 1}: {runs[jobs][-1]['wall_s']:.2f} s", file=sys.stderr)
+    # Outputs must not depend on --jobs (the acceptance test checks it too; a benchmark of wrong
+    # outputs would be worthless).
+    from batch_cli import output_files
+
+    if output_files(work / f"{label}-j1-0") != output_files(work / f"{label}-j2-0"):
+        raise RuntimeError("--jobs 1 and --jobs 2 outputs differ")
+    result = {}
+    for jobs in (1, 2):
+        result[f"jobs{jobs}"] = {
+            "wall_s": _median(runs[jobs], "wall_s"), "files_per_s": _median(runs[jobs], "files_per_s"),
+            "cpu_s": _median(runs[jobs], "cpu_s"), "worker_peak_mb": max(r["worker_peak_mb"] for r in runs[jobs]),
+            "max_process_rss_mb": max(r["max_rss_bytes"] for r in runs[jobs]) / 2**20,
+            "workers_started": runs[jobs][0]["workers_started"], "tasks": runs[jobs][0]["tasks"],
+            "runs_wall_s": [round(r["wall_s"], 3) for r in runs[jobs]],
+        }
+    result["speedup"] = result["jobs2"]["files_per_s"] / result["jobs1"]["files_per_s"]
+    # No-change re-run on a finished output folder.
+    again = [run_batch(src, work / f"{label}-j2-0", 2, env) for _ in range(repeats)]
+    if any(r["tasks"] for r in again):
+        raise RuntimeError("a no-change re-run did mesh work")
+    result["no_change"] = {"wall_s": _median(again, "wall_s"), "runs_wall_s": [round(r["wall_s"], 3) for r in again]}
+    return result
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--files", type=int, default=1000, help="good assets in the tree (plus 20 broken)")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--without-fsync", action="store_true", help="also measure with os.fsync stubbed out")
+    parser.add_argument("--json", type=Path, help="write every number here")
+    parser.add_argument("--keep", type=Path, help="build the tree and outputs here and keep them")
+    args = parser.parse_args(argv)
+
+    from batch_tree import make_tree
+
+    work = args.keep or Path(tempfile.mkdtemp(prefix="tangentbake-bench-batch-"))
+    if args.keep and work.exists():
+        shutil.rmtree(work)
+    work.mkdir(parents=True, exist_ok=True)
+    try:
+        src = work / "src"
+        info = make_tree(src, args.files - 12, fixture_copies=2)
+        results = {"machine": machine(), "files": len(info["good"]), "broken": len(info["bad"]), "loadavg_before": _loadavg()}
+        print(f"tree: {len(info['good'])} good + {len(info['bad'])} broken files", file=sys.stderr)
+        results["local"] = series(src, work, "local", args.repeats, _environment(None))
+        if args.without_fsync:
+            stub = work / "without-fsync"
+            stub.mkdir()
+            (stub / "sitecustomize.py").write_text("import os\nos.fsync = lambda fd: None\n")
+            results["without_fsync"] = series(src, work, "nofsync", args.repeats, _environment(stub))
+        results["loadavg_after"] = _loadavg()
+    finally:
+        if not args.keep:
+            shutil.rmtree(work, ignore_errors=True)
+
+    print(f"\n{'':16}{'jobs 1':>12}{'jobs 2':>12}{'speedup':>10}{'no-change':>12}{'worker peak':>13}")
+    for label in ("local", "without_fsync"):
+        if label not in results:
+            continue
+        r = results[label]
+        print(f"{label:16}{r['jobs1']['files_per_s']:>9.1f} f/s{r['jobs2']['files_per_s']:>9.1f} f/s"
+              f"{r['speedup']:>9.2f}×{r['no_change']['wall_s']:>10.2f} s{r['jobs2']['worker_peak_mb']:>10.1f} MB")
+    print(f"load average before {results['loadavg_before']}, after {results['loadavg_after']}")
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
