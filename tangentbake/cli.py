@@ -93,6 +93,10 @@ from .validate.command import validate  # noqa: E402
 
 main.add_command(validate)
 
+from .bench.command import bench  # noqa: E402
+
+main.add_command(bench)
+
 
 if __name__ == "__main__":  # pragma: no cover
     main()

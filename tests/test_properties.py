@@ -16,10 +16,10 @@ Section 7 cases of ../shared/reference/tangent-anchors.md and where each is test
 | 3  | u-mirrored strip, (a)symmetric, split, no zero   | test_tangents::test_mirrored_strip_splits_seam_and_is_right_on_both_sides, test_mirrored_strip_every_method_matches_mikktspace_per_corner, golden u_mirrored_sphere |
 | 4  | zero-UV, coincident, collinear triangles         | test_tangents::test_zero_uv_area_coincident_and_sliver_triangles, test_mikktspace::test_sliver_and_zero_uv_corners_are_repaired_and_counted, test_output_contract_holds_on_broken_meshes |
 | 5  | near-zero det next to healthy triangles (D4)     | test_near_zero_det_neighbour_cannot_dominate                                                 |
-| 6  | scale invariance (UV x1e-3, positions x1e3)      | test_tangents::test_uniform_scaling_changes_nothing, test_uniform_scaling_changes_nothing_any_method |
+| 6  | scale invariance (UV x1e-3, positions x1e3)      | test_tangents::test_uniform_scaling_changes_nothing, test_uniform_scaling_changes_nothing_any_method, test_mikktspace_keeps_its_digits_when_the_v_extent_is_tiny |
 | 7  | anisotropic and sheared UVs, oblique edges       | test_tangents::test_affine_uv_planes_are_exact, test_tangents::test_seed_variant_reproduces_the_tutorial_error_and_exact_does_not, test_affine_uv_planes_exact_for_exact_and_mikktspace |
 | 8  | NaN / inf in position, UV, normal                | test_bake_cli::test_bad_input_is_one_line_exit_2_and_no_output (CLI rejects), test_nonfinite_input_never_crashes_a_kernel |
-| 9  | N parallel to dP/du, zero normal, N vs 3N        | test_tangents::test_normal_parallel_to_dpdu_falls_back_cleanly, test_mikktspace::test_isolated_degenerate_triangle_never_gets_a_frame_parallel_to_n, test_zero_and_scaled_normals_through_prepare |
+| 9  | N parallel to dP/du, zero normal, N vs 3N        | test_tangents::test_normal_parallel_to_dpdu_falls_back_cleanly, test_mikktspace_output_stays_orthogonal_as_n_turns_parallel_to_dpdu, test_mikktspace::test_isolated_degenerate_triangle_never_gets_a_frame_parallel_to_n, test_zero_and_scaled_normals_through_prepare |
 | 10 | face permutation, corner rotation                | test_mikktspace::test_face_permutation_changes_nothing, test_face_permutation_changes_nothing_any_method, test_corner_rotation_changes_nothing (exact, mikktspace), test_seed_depends_on_corner_order_where_uvs_are_not_a_similarity |
 | 11 | signed zero on a mirror plane                    | test_mikktspace::test_signed_zero_welds, test_signed_zero_changes_nothing                     |
 | 12 | quads: shortest-UV-diagonal split                | test_obj_quads_are_split_along_the_shorter_uv_diagonal (xfail: ingest fans from corner 0)     |
@@ -372,3 +372,27 @@ def test_non_manifold_edge(method):
     primitive = Primitive(positions=np.array(positions, float), faces=np.array(faces), normals=normals, uvs=np.array(uvs, float))
     baked = _bake(primitive, method)
     assert contract(baked.tangents, baked.normals, baked.faces)["valid"]
+
+
+def _sweep_corners(name, value, method):
+    case = SWEEPS[name].case(value)
+    baked = _bake(Primitive(positions=case.positions, faces=case.faces, normals=case.normals, uvs=case.uvs), method)
+    angle = angle_degrees(_corners(baked).reshape(-1, 4)[:, :3], case.expected[case.faces].reshape(-1, 3))
+    return baked, angle
+
+
+@pytest.mark.parametrize("delta", [1e-9, 1e-11, 1e-13])
+def test_mikktspace_output_stays_orthogonal_as_n_turns_parallel_to_dpdu(delta):
+    # Regression (normal-parallel sweep): the group sums were orthogonal to N only up to rounding
+    # relative to their length, |T.N| = 1e-5 at 1e-11 rad; a final Gram-Schmidt fixed it.
+    baked, angle = _sweep_corners("normal-parallel", delta, "mikktspace")
+    assert contract(baked.tangents, baked.normals, baked.faces)["valid"]
+    assert angle.max() < 1.0
+
+
+@pytest.mark.parametrize("squash", [1e-12, 1e-14, 1e-16])
+def test_mikktspace_keeps_its_digits_when_the_v_extent_is_tiny(squash):
+    # Regression (uv-det sweep): computing on 1 - v cancelled the low digits of tiny v values and
+    # passed 1 deg at relative determinant 3e-14; -v is exact (same orientation, same welds).
+    baked, angle = _sweep_corners("uv-det", squash, "mikktspace")
+    assert angle.max() < 1e-9

@@ -2,7 +2,8 @@
 
 Reproduces Morten Mikkelsen's reference (``mikktspace.c``, as described in the anchors report
 section 1.2) for triangle meshes, with glTF's w convention: the reference is defined on v-up
-texture coordinates, so it runs on (u, 1 - v) and its sign is the glTF w (DESIGN.md).
+texture coordinates, so it runs on (u, -v) (the same as (u, 1 - v): only UV differences and
+equality enter) and its sign is the glTF w (DESIGN.md).
 
 The reference walks triangles one by one; here every step is an array operation:
 
@@ -165,7 +166,10 @@ def mikktspace_frames(positions, normals, uvs, faces) -> MikkResult:
     n = len(positions)
     m = len(faces)
     corners = 3 * m
-    mikk_uv = np.stack([uvs[:, 0], 1.0 - uvs[:, 1]], axis=1)
+    # The reference wants v up. -v instead of 1 - v: the same orientation (only UV differences
+    # and equality matter), but exact, where 1 - v loses the low digits of small v values
+    # (the uv-det sweep passed 1 deg at relative determinant 3e-14 with 1 - v).
+    mikk_uv = np.stack([uvs[:, 0], -uvs[:, 1]], axis=1)
     welded_vertex = _weld(positions, normals, mikk_uv)
     wv = welded_vertex[faces]  # (m, 3)
 
@@ -356,7 +360,13 @@ def mikktspace_frames(positions, normals, uvs, faces) -> MikkResult:
         out = fallback_tangents(nn)
         out[ok] = projected[ok] / plen[ok, None]
         corner_t[want] = out
-    # renormalize valid output exactly (projection sums can drift by an ulp)
+    # One last Gram-Schmidt against N, then renormalize exactly: a group sum is orthogonal to N
+    # only up to rounding relative to its length, which is large when N is within ~1e-11 rad of
+    # dP/du (normal-parallel sweep: |T.N| reached 1e-5); this moves no corner by more than that.
+    n_flat = normals[faces].reshape(-1, 3)
+    orthogonal = corner_t - n_flat * _dot(n_flat, corner_t)[:, None]
+    keep = _dot(orthogonal, orthogonal) > 1e-24
+    corner_t[keep] = orthogonal[keep]
     corner_t /= np.sqrt(_dot(corner_t, corner_t))[:, None]
     repaired = ~valid | mixed
     corner_tangents = np.concatenate([corner_t, corner_w[:, None]], axis=1).reshape(m, 3, 4)
