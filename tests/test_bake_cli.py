@@ -70,16 +70,22 @@ def test_seed_method_bakes_valid_gltf(tmp_path):
     assert_valid_gltf(out)
 
 
-def test_bunny_without_uvs_or_normals_is_unwrapped_deterministically(tmp_path):
-    first, second = tmp_path / "a.glb", tmp_path / "b.glb"
-    result = bake(FIXTURES / "StanfordBunny" / "stanford-bunny.obj", "-o", first, "--json", "-q")
+def test_bunny_without_uvs_or_normals_is_unwrapped(tmp_path):
+    out = tmp_path / "bunny.glb"
+    result = bake(FIXTURES / "StanfordBunny" / "stanford-bunny.obj", "-o", out, "--json", "-q")
     summary = json.loads(result.stdout)
     totals = summary["totals"]
     assert totals["unwrapped_primitives"] == 1 and totals["computed_normals_primitives"] == 1
     assert summary["primitives"][0]["normals"] == "computed"
-    bake(FIXTURES / "StanfordBunny" / "stanford-bunny.obj", "-o", second, "-q")
+    assert totals["triangles"] == 69451
+    assert_valid_gltf(out)
+
+
+def test_unwrapped_output_is_byte_identical_run_to_run(tmp_path):
+    first, second = tmp_path / "a.glb", tmp_path / "b.glb"
+    for out in (first, second):
+        bake(FIXTURES / MODELS["Spot"], "-o", out, "--unwrap", "always", "-q")
     assert first.read_bytes() == second.read_bytes()
-    assert_valid_gltf(first)
 
 
 def _obj(path: Path, primitive, with_normals=False):
