@@ -49,13 +49,26 @@ def test_globs(pattern, path, expected):
     assert GlobSet([pattern]).match(path) is expected
 
 
+def test_default_include_matches_every_input_format_in_any_case_and_nothing_else():
+    from tangentbake.batch.walk import DEFAULT_INCLUDE
+
+    default = GlobSet(DEFAULT_INCLUDE, ignore_case=True)
+    for path in ("a.obj", "b/C.OBJ", "x/y.gltf", "z.glb", "m.ply", "n.stl", "o.off", "p.dae"):
+        assert default.match(path), path
+    for path in ("a.obj.bak", "a.bin", "tex.png", "a.gltf~", "notes.txt", "tangentbake.toml"):
+        assert not default.match(path), path
+    assert not GlobSet(["*.obj"]).match("C.OBJ")  # user globs are case-sensitive
+
+
 def test_shards_partition_the_files_stably():
     paths = [f"set{i % 7}/asset{i}.obj" for i in range(500)]
     shards = [[p for p in paths if shard_of(p, 4) == k] for k in (1, 2, 3, 4)]
     assert sorted(sum(shards, [])) == sorted(paths)
     assert all(60 < len(s) < 190 for s in shards)  # roughly even
     # A file's shard depends on its path only: pinned, so it never moves between versions.
-    assert [shard_of("characters/hero.glb", n) for n in (2, 3, 8)] == [shard_of("characters/hero.glb", n) for n in (2, 3, 8)]
+    # (blake2b-64 of the UTF-8 path, big-endian, mod N, plus 1)
+    assert [shard_of("characters/hero.glb", n) for n in (2, 3, 8)] == [2, 2, 2]
+    assert [shard_of(f"props/p{i}.obj", 5) for i in range(6)] == [2, 4, 2, 5, 5, 2]
     assert shard_of("characters/hero.glb", 1) == 1
 
 

@@ -85,6 +85,12 @@ class Zygote:
             child.close()
         self.connection = Connection(os.dup(self.control.fileno()))
         self.exits: dict[int, int] = {}  # pid -> wait status, as reported
+        self.ready = False
+
+    def wait_ready(self) -> None:
+        """Block until the zygote has imported everything (it starts in the background)."""
+        if self.ready:
+            return
         if not self.connection.poll(START_TIMEOUT):
             self.close()
             raise InternalError(f"batch: the worker process did not start within {START_TIMEOUT:g} s: {self.stderr_tail()}")
@@ -94,6 +100,7 @@ class Zygote:
             tail = self.stderr_tail()
             self.close()
             raise InternalError(f"batch: the worker process failed to start (status {code}){': ' + tail if tail else ''}")
+        self.ready = True
 
     def fileno(self) -> int:
         return self.connection.fileno()
@@ -115,6 +122,7 @@ class Zygote:
         return True
 
     def spawn(self) -> "ForkedWorker":
+        self.wait_ready()
         ours, theirs = socket.socketpair()
         stderr = tempfile.TemporaryFile()
         try:
@@ -268,6 +276,11 @@ class LocalPool:
         self.workers_started = 0
         self._start_failures = 0
         self.zygote: Zygote | None = None
+
+    def prestart(self) -> None:
+        """Start the zygote now, so its imports overlap with the caller's planning."""
+        if self.zygote is None:
+            self.zygote = Zygote(self.max_memory)
 
     def _spawn(self) -> ForkedWorker:
         if self.zygote is None:

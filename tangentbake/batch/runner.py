@@ -202,7 +202,9 @@ class BatchRunner:
     def run(self) -> BatchResult:
         started = time.perf_counter()
         self._check_folders()
-        include = GlobSet(self.options.include, "--include glob")
+        # The default include matches extensions in any case (MODEL.OBJ from a Windows tree);
+        # globs given by the user are case-sensitive, as paths are.
+        include = GlobSet(self.options.include, "--include glob", ignore_case=tuple(self.options.include) == DEFAULT_INCLUDE)
         exclude = GlobSet(self.options.exclude, "--exclude glob")
         skip_dir = self.output if self.source in self.output.parents else None
         walked = walk(self.source, include, exclude, skip_dir)
@@ -224,9 +226,22 @@ class BatchRunner:
             fcntl.flock(presence, fcntl.LOCK_SH)
             for warning in manifest.warnings:
                 self._message(f"tangentbake: warning: {warning}")
-            tasks, plan = self._plan(mine, out_of, manifest)
-            planned_at = time.perf_counter()
-            unfinished = self._execute(tasks, plan, manifest)
+            self.pool = None
+            if not self.options.scheduler and (self.options.force or any(r not in manifest.entries for r in mine)):
+                # Some file is new: there will be work, so the zygote's imports (about 0.5 s)
+                # can run on another core while we hash.
+                from .pool import LocalPool
+
+                self.pool = LocalPool(self._jobs(), self.options.timeout, self.options.max_memory,
+                                      self.options.max_tasks_per_child)
+                self.pool.prestart()
+            try:
+                tasks, plan = self._plan(mine, out_of, manifest)
+                planned_at = time.perf_counter()
+                unfinished = self._execute(tasks, plan, manifest)
+            finally:
+                if self.pool is not None:
+                    self.pool.close()
             run_seconds = time.perf_counter() - planned_at
             interrupted = unfinished > 0 or self.should_stop()
             if not interrupted:
@@ -354,8 +369,8 @@ class BatchRunner:
             return unfinished
         from .pool import LocalPool
 
-        pool = LocalPool(min(self._jobs(), len(tasks)), self.options.timeout, self.options.max_memory,
-                         self.options.max_tasks_per_child)
+        pool = self.pool or LocalPool(self._jobs(), self.options.timeout, self.options.max_memory,
+                                      self.options.max_tasks_per_child)
         unfinished = pool.run(tasks, on_result, self.should_stop, tick)
         self.workers_started = pool.workers_started
         return unfinished

@@ -73,7 +73,7 @@ def _glob_to_regex(pattern: str) -> str:
 class GlobSet:
     """A list of globs; ``match(relative_path)`` is true when any matches."""
 
-    def __init__(self, patterns, what: str = "glob"):
+    def __init__(self, patterns, what: str = "glob", ignore_case: bool = False):
         self.patterns = tuple(patterns)
         regexes = []
         for pattern in self.patterns:
@@ -83,7 +83,8 @@ class GlobSet:
             if "/" not in body:
                 body = "**/" + body
             regexes.append(_glob_to_regex(body))
-        self._regex = re.compile("|".join(f"(?:{r})" for r in regexes) + "$" if regexes else r"(?!)")
+        flags = re.IGNORECASE if ignore_case else 0
+        self._regex = re.compile("(?:" + "|".join(f"(?:{r})" for r in regexes) + ")$" if regexes else r"(?!)", flags)
 
     def match(self, relative: str) -> bool:
         return self._regex.match(relative) is not None
