@@ -11,7 +11,7 @@ import pytest
 from click.testing import CliRunner
 
 from batch_cli import batch, output_files
-from batch_tree import make_tree, write_obj
+from batch_tree import make_tree, write_glb, write_obj
 from helpers import FIXTURES, assert_valid_gltf
 from tangentbake import generate
 from tangentbake.batch.command import parse_size
@@ -242,13 +242,14 @@ def test_gltf_output_copies_textures_and_passes_the_validator(tmp_path):
 def test_validate_fails_a_file_with_bad_tangents_and_writes_nothing_for_it(tmp_path):
     src = tmp_path / "src"
     shutil.copytree(FIXTURES / "Cube", src / "Cube")  # its supplied tangents have the wrong sign for glTF
-    shutil.copytree(FIXTURES / "NormalTangentTest", src / "NTT")
+    torus, _ = generate.torus(10, 6)
+    write_glb(src / "torus.glb", torus)
     run = batch(src, "-o", tmp_path / "out", "--validate", "-q")
     cube = run.by_path()["Cube/Cube.gltf"]
     assert cube["status"] == "failed" and cube["error"]["code"] == "validation"
     assert "TANGENT_SIGN_MISMATCH" in cube["error"]["message"] and cube["validation"]["errors"] >= 1
-    assert run.by_path()["NTT/NormalTangentTest.glb"]["status"] == "ok"
-    assert sorted(output_files(tmp_path / "out")) == ["NTT/NormalTangentTest.glb"]
+    assert run.by_path()["torus.glb"]["status"] == "ok" and run.by_path()["torus.glb"]["validation"]["errors"] == 0
+    assert sorted(output_files(tmp_path / "out")) == ["torus.glb"]
     assert run.exit_code == 1
     # Re-baked tangents (--overwrite) pass.
     fixed = batch(src, "-o", tmp_path / "out", "--validate", "--overwrite", "-q")
