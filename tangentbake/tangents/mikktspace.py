@@ -363,10 +363,12 @@ def mikktspace_frames(positions, normals, uvs, faces) -> MikkResult:
     # One last Gram-Schmidt against N, then renormalize exactly: a group sum is orthogonal to N
     # only up to rounding relative to its length, which is large when N is within ~1e-11 rad of
     # dP/du (normal-parallel sweep: |T.N| reached 1e-5); this moves no corner by more than that.
-    n_flat = normals[faces].reshape(-1, 3)
-    orthogonal = corner_t - n_flat * _dot(n_flat, corner_t)[:, None]
-    keep = _dot(orthogonal, orthogonal) > 1e-24
-    corner_t[keep] = orthogonal[keep]
+    # In place, one component at a time: a (corners, 3) temporary costs more here (first-touch
+    # page faults in the CLI process) than the projection itself. Every corner is unit and
+    # orthogonal to its own normal up to rounding at this point, so nothing can collapse.
+    along = _dot(n_corner, corner_t)
+    for axis in range(3):
+        corner_t[:, axis] -= n_corner[:, axis] * along
     corner_t /= np.sqrt(_dot(corner_t, corner_t))[:, None]
     repaired = ~valid | mixed
     corner_tangents = np.concatenate([corner_t, corner_w[:, None]], axis=1).reshape(m, 3, 4)
