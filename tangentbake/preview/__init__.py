@@ -15,7 +15,7 @@ import numpy as np
 
 from ..errors import InputError, OutputError
 from .device import FaultSchedule
-from .scene import PreviewOptions, build_scene, reference_method
+from .scene import TEXTURE_DTYPE, PreviewOptions, build_scene, reference_method
 
 __all__ = ["render_preview", "PreviewOptions", "probe_normal_map", "verify_frames", "heat_map"]
 
@@ -96,7 +96,7 @@ def render_preview(input_path, output_path, options: PreviewOptions = PreviewOpt
     if normal_map is not None:
         if not Path(normal_map).is_file():
             raise InputError(normal_map, "file not found")
-        override = io.read_image(normal_map)
+        override = io.read_image(normal_map, dtype=TEXTURE_DTYPE)
         if override.shape[2] < 3:
             raise InputError(normal_map, f"normal map has {override.shape[2]} channel(s); it needs 3 (RGB) or 4")
         override = np.ascontiguousarray(override[:, :, :3])

@@ -181,28 +181,57 @@ class ConstantTable(Resource):
 
 
 class ManagedResource(Resource):
-    """MANAGED pool: a CPU copy plus a resident (device) copy the device restores on reset."""
+    """MANAGED pool: a CPU copy plus a resident (device) copy the device restores on reset.
+
+    Textures and index buffers: the resident copy is a read-only view of the CPU copy, not a
+    second array. Nothing ever writes to either, so a view behaves exactly like an uploaded
+    copy (it is dropped on loss and re-made by reset like one), and a 2048² RGB map is held
+    once instead of twice (the copy was 100 MB at float64). Vertex buffers: see VertexData.
+    """
 
     def __init__(self, device, name, kind, cpu):
         super().__init__(device, Pool.MANAGED, name)
         self.kind = kind
         self.cpu = cpu
-        self.resident = _copy(cpu)
+        self.resident = self._upload()
         self.uploads = 1
+
+    def _upload(self):
+        return _read_only(self.cpu)
 
     def _lose(self):
         self.resident = None
 
     def _restore(self):
-        self.resident = _copy(self.cpu)
+        self.resident = self._upload()
         self.uploads += 1
 
 
-def _copy(value):
-    if isinstance(value, dict):
-        return {k: _copy(v) for k, v in value.items()}
+class VertexData(dict):
+    """The resident copy of a vertex buffer: name -> (n, c) view, all views into ``packed``,
+    one (n, Σc) float64 array (an interleaved vertex layout, as a driver would lay it out),
+    with ``layout`` name -> column slice. The shader gathers a fragment's three corners as
+    three rows of ``packed`` instead of one gather per attribute (shading.interpolate_all)."""
+
+    def __init__(self, attributes: dict):
+        from .shading import pack_attributes
+
+        self.layout, packed = pack_attributes(attributes)
+        packed.flags.writeable = False
+        self.packed = packed
+        super().__init__({name: packed[:, columns] for name, columns in self.layout.items()})
+
+
+class VertexBuffer(ManagedResource):
+    def _upload(self):
+        return VertexData(self.cpu)
+
+
+def _read_only(value):
     if isinstance(value, np.ndarray):
-        return value.copy()
+        view = value.view()
+        view.flags.writeable = False
+        return view
     return value
 
 
@@ -341,15 +370,20 @@ class Device:
     def create_vertex_buffer(self, attributes: dict, name: str) -> ManagedResource:
         """MANAGED: works on a lost device too (D3D9 allows it); attributes: name -> (n, k) array."""
         self.stats.uploads += 1
-        return self._register(ManagedResource(self, name, "vertex buffer", attributes))
+        return self._register(VertexBuffer(self, name, "vertex buffer", attributes))
 
     def create_index_buffer(self, faces: np.ndarray, name: str) -> ManagedResource:
         self.stats.uploads += 1
         return self._register(ManagedResource(self, name, "index buffer", np.asarray(faces, dtype=np.int64)))
 
     def create_texture(self, pixels: np.ndarray, name: str) -> ManagedResource:
+        """MANAGED: (h, w, c) float32 or float64 texels are kept as they are (no conversion copy;
+        the scene stores textures as float32, see scene.TEXTURE_DTYPE)."""
         self.stats.uploads += 1
-        return self._register(ManagedResource(self, name, "texture", np.asarray(pixels, dtype=np.float64)))
+        pixels = np.asarray(pixels)
+        if pixels.dtype not in (np.float32, np.float64):
+            pixels = pixels.astype(np.float64)
+        return self._register(ManagedResource(self, name, "texture", pixels))
 
     # ---- state (never fails; wiped by reset)
 

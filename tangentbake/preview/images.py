@@ -1,9 +1,10 @@
 """Image files for the preview, through OpenImageIO (imported here only, so --help stays fast).
 
 Reading: any format OpenImageIO reads; 8- and 16-bit integer images are decoded in float64 as
-value / (2^bits − 1) (exactly what a GPU's UNORM sampler does). Images embedded in a GLB buffer
-view or a data: URI are written to a temporary file first, because the Python binding reads from
-files; the file is removed before returning.
+value / (2^bits − 1) (exactly what a GPU's UNORM sampler does), then stored as the caller asks
+(float64 by default; the preview's textures are float32, see scene.TEXTURE_DTYPE). Images
+embedded in a GLB buffer view or a data: URI are written to a temporary file first, because
+the Python binding reads from files; the file is removed before returning.
 
 Writing is atomic: every output of a run is first written to a temporary file next to its
 target, and only when all of them are complete are they renamed into place, so an error never
@@ -29,8 +30,14 @@ def _oiio():
     return OpenImageIO
 
 
-def read_image(path, label: str | None = None) -> np.ndarray:
-    """(h, w, c) float64 in [0, 1] (row 0 at the image top). Errors name ``label`` or the path."""
+def read_image(path, label: str | None = None, dtype=np.float64, srgb: bool = False) -> np.ndarray:
+    """(h, w, c) ``dtype`` in [0, 1] (row 0 at the image top). Errors name ``label`` or the path.
+
+    srgb: decode the sRGB curve as well (base colour textures). Integer images are decoded
+    through a table of their 2^bits levels, computed in float64 and rounded to ``dtype`` once,
+    so a float32 texture holds the float64 decode correctly rounded, and no float64 copy of
+    the image is ever made.
+    """
     oiio = _oiio()
     name = label or os.fspath(path)
     image = oiio.ImageInput.open(os.fspath(path))
@@ -38,7 +45,7 @@ def read_image(path, label: str | None = None) -> np.ndarray:
         raise InputError(name, f"cannot read image ({_first_line(oiio.geterror()) or 'unknown format'})")
     try:
         spec = image.spec()
-        native = {oiio.UINT8: ("uint8", 255.0), oiio.UINT16: ("uint16", 65535.0)}.get(spec.format.basetype)
+        native = {oiio.UINT8: ("uint8", 255), oiio.UINT16: ("uint16", 65535)}.get(spec.format.basetype)
         if native is not None:
             pixels = image.read_image(0, 0, 0, spec.nchannels, native[0])
         else:
@@ -49,21 +56,25 @@ def read_image(path, label: str | None = None) -> np.ndarray:
         image.close()
     pixels = np.asarray(pixels).reshape(spec.height, spec.width, spec.nchannels)
     if native is not None:
-        return pixels.astype(np.float64) / native[1]
-    out = pixels.astype(np.float64)
-    if not np.isfinite(out).all():
+        levels = np.arange(native[1] + 1, dtype=np.float64) / float(native[1])
+        if srgb:
+            levels = srgb_to_linear(levels)
+        return levels.astype(dtype)[pixels]
+    if not np.isfinite(pixels).all():
         raise InputError(name, "image holds non-finite values")
-    return out
+    if srgb:
+        return srgb_to_linear(pixels.astype(np.float64)).astype(dtype)
+    return pixels.astype(dtype)
 
 
-def read_image_bytes(data: bytes, mime: str | None, label: str) -> np.ndarray:
+def read_image_bytes(data: bytes, mime: str | None, label: str, dtype=np.float64, srgb: bool = False) -> np.ndarray:
     """An embedded image (GLB buffer view or data: URI)."""
     suffix = MIME_SUFFIX.get(mime or "", ".png" if data[:8] == b"\x89PNG\r\n\x1a\n" else ".jpg" if data[:2] == b"\xff\xd8" else ".bin")
     handle, temporary = tempfile.mkstemp(prefix="tangentbake-image-", suffix=suffix)
     try:
         with os.fdopen(handle, "wb") as out:
             out.write(data)
-        return read_image(temporary, label)
+        return read_image(temporary, label, dtype, srgb)
     finally:
         os.unlink(temporary)
 

@@ -314,6 +314,13 @@ def transform_item(primitive: Primitive, matrix: np.ndarray) -> dict:
 # --------------------------------------------------------------------------- building the draw list
 
 WRAPS = (REPEAT, CLAMP_TO_EDGE, MIRRORED_REPEAT)
+# Texels are stored in float32, the one exception to "float64 inside" (DESIGN.md): a 2048² RGB
+# map is 50 MB instead of 100 MB, and sampling widens to float64 before any arithmetic. The
+# rounding (relative 6e-8) is far below one 8-bit step (4e-3). Measured: 16 renders at 256²
+# (Cube in four views, AnisotropyRotationTest, Avocado's base colour and normal textures,
+# NormalTangentTest in two views; each with and without shadows) came out byte-identical
+# with float32 and with float64 texels, and the golden and self-check tests pass unchanged.
+TEXTURE_DTYPE = np.float32
 
 
 def _texture_transform(info: dict) -> np.ndarray | None:
@@ -376,31 +383,29 @@ class _TextureLoader:
         uri = image.get("uri")
         if isinstance(uri, str) and uri.startswith("data:"):
             mime = uri[5:].split(";")[0].split(",")[0]
-            pixels = io.read_image_bytes(decode_data_uri(document, uri, f"images[{index}]"), mime, label)
+            pixels = io.read_image_bytes(decode_data_uri(document, uri, f"images[{index}]"), mime, label, TEXTURE_DTYPE, srgb)
         elif isinstance(uri, str):
             path = resolve_uri(document, uri, f"images[{index}]")
             if not path.is_file():
                 raise document.fail(f"images[{index}] file '{path.name}' not found")
-            pixels = io.read_image(path)
+            pixels = io.read_image(path, None, TEXTURE_DTYPE, srgb)
         elif isinstance(image.get("bufferView"), int):
             data = bytes(buffer_view_bytes(document, image["bufferView"]))
-            pixels = io.read_image_bytes(data, image.get("mimeType"), label)
+            pixels = io.read_image_bytes(data, image.get("mimeType"), label, TEXTURE_DTYPE, srgb)
         else:
             raise document.fail(f"images[{index}] has neither a uri nor a bufferView")
         return _texture_pixels(pixels, srgb, label)
 
 
 def _texture_pixels(pixels: np.ndarray, srgb: bool, label: str) -> np.ndarray:
-    from . import images as io
-
+    """RGB of a decoded image (already linear for a base colour: images.read_image(srgb=True))."""
     channels = pixels.shape[2]
     if channels < 3:
         if srgb:  # grey (+alpha) base colour
             pixels = np.repeat(pixels[:, :, :1], 3, axis=2)
         else:
             raise InputError(label, f"normal map has {channels} channel(s); it needs 3 (RGB) or 4")
-    rgb = np.ascontiguousarray(pixels[:, :, :3])
-    return io.srgb_to_linear(rgb) if srgb else rgb
+    return np.ascontiguousarray(pixels[:, :, :3], dtype=TEXTURE_DTYPE)
 
 
 def _extra_uvs(document, primitive_json: dict, texcoord: int, source_vertex: np.ndarray, name: str) -> np.ndarray:
@@ -457,9 +462,9 @@ def build_scene(asset: Asset, options: PreviewOptions, normal_map=None, tangent_
     document = asset.gltf
     loader = _TextureLoader(document, images) if document is not None else None
     if normal_map is not None:
-        images["override-normal"] = normal_map
+        images["override-normal"] = np.asarray(normal_map, dtype=TEXTURE_DTYPE)
     if fallback_normal_map is not None:
-        images["fallback-normal"] = fallback_normal_map
+        images["fallback-normal"] = np.asarray(fallback_normal_map, dtype=TEXTURE_DTYPE)
     by_key = {primitive.key: primitive for primitive in asset.primitives}
     if document is not None:
         instances = []

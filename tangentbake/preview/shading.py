@@ -32,9 +32,11 @@ def _wrap(index: np.ndarray, size: int, mode: int) -> np.ndarray:
 
 
 def sample_bilinear(texture: np.ndarray, uv: np.ndarray, wrap_s: int = REPEAT, wrap_t: int = REPEAT) -> np.ndarray:
-    """Bilinear lookup without mipmaps. texture : (h, w, c) float64, row 0 at the image top
-    (glTF: v = 0 is the top row); uv : (k, 2). Texel centres sit at (i + ½)/w."""
+    """Bilinear lookup without mipmaps. texture : (h, w, c) float32 or float64, row 0 at the
+    image top (glTF: v = 0 is the top row); uv : (k, 2). Texel centres sit at (i + ½)/w.
+    Returns (k, c) float64: the weights are float64, so float32 texels are widened here."""
     height, width = texture.shape[:2]
+    texels = texture.reshape(height * width, -1)
     x = uv[:, 0] * width - 0.5
     y = uv[:, 1] * height - 0.5
     fx0 = np.floor(x)
@@ -44,19 +46,36 @@ def sample_bilinear(texture: np.ndarray, uv: np.ndarray, wrap_s: int = REPEAT, w
     ix0 = fx0.astype(np.int64)
     iy0 = fy0.astype(np.int64)
     xa, xb = _wrap(ix0, width, wrap_s), _wrap(ix0 + 1, width, wrap_s)
-    ya, yb = _wrap(iy0, height, wrap_t), _wrap(iy0 + 1, height, wrap_t)
-    top = texture[ya, xa] * (1.0 - fx) + texture[ya, xb] * fx
-    bottom = texture[yb, xa] * (1.0 - fx) + texture[yb, xb] * fx
-    return top * (1.0 - fy) + bottom * fy
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    length = np.linalg.norm(v, axis=1, keepdims=True)
-    return np.divide(v, length, out=np.zeros_like(v), where=length > 0.0)
+    ya, yb = _wrap(iy0, height, wrap_t) * width, _wrap(iy0 + 1, height, wrap_t) * width
+    # One flat row gather per corner: indexing (h, w, c) with two index arrays measured about
+    # 10% slower than computing the flat index once.
+    top = texels[ya + xa] * (1.0 - fx)
+    top += texels[ya + xb] * fx
+    bottom = texels[yb + xa] * (1.0 - fx)
+    bottom += texels[yb + xb] * fx
+    top *= 1.0 - fy
+    bottom *= fy
+    top += bottom
+    return top
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.einsum("ij,ij->i", a, b)
+    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    # Column by column: np.cross measured about 1.5× slower on (k, 3) fragment arrays (it
+    # moves axes and broadcasts generally); same products, same rounding.
+    out = np.zeros((len(a), 3))
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    length = np.sqrt(_dot(v, v))[:, None]
+    return np.divide(v, length, out=np.zeros(v.shape), where=length > 0.0)
 
 
 def perturbed_normal(normal: np.ndarray, tangent: np.ndarray, texel: np.ndarray, scale: float = 1.0,
@@ -68,17 +87,22 @@ def perturbed_normal(normal: np.ndarray, tangent: np.ndarray, texel: np.ndarray,
     if green_down:  # DirectX-convention maps store −Y
         t[:, 1] = -t[:, 1]
     tangent_xyz = tangent[:, :3]
-    bitangent = tangent[:, 3:4] * np.cross(normal, tangent_xyz)
-    return _unit(t[:, 0:1] * tangent_xyz + t[:, 1:2] * bitangent + t[:, 2:3] * normal)
+    bitangent = _cross(normal, tangent_xyz)
+    bitangent *= tangent[:, 3:4]
+    bitangent *= t[:, 1:2]
+    bitangent += t[:, 0:1] * tangent_xyz
+    bitangent += t[:, 2:3] * normal
+    return _unit(bitangent)
 
 
 def blinn_phong(base: np.ndarray, n: np.ndarray, position: np.ndarray, eye: np.ndarray, light: np.ndarray,
                 ka: float, kd: float, ks: float, shininess: float, lit: np.ndarray | None = None) -> np.ndarray:
     """c = base·(ka + kd·max(n·L, 0)) + ks·(n·L > 0 ? max(n·H, 0)^shininess : 0), white light of
     intensity 1; ``lit`` (k,) bool drops the direct terms where the shadow map says so."""
-    n_dot_l = n @ light
+    n_dot_l = n[:, 0] * light[0] + n[:, 1] * light[1] + n[:, 2] * light[2]
     view = _unit(eye - position)
-    half = _unit(view + light)
+    view += light
+    half = _unit(view)
     specular = np.where(n_dot_l > 0.0, np.maximum(_dot(n, half), 0.0) ** shininess, 0.0)
     diffuse = np.maximum(n_dot_l, 0.0)
     if lit is not None:
@@ -101,6 +125,39 @@ def shadow_lit(position: np.ndarray, light_view_projection: np.ndarray, shadow_m
     return z <= shadow_map[iy, ix] + bias
 
 
+def interpolate_all(attributes: dict, faces: np.ndarray, fragments: Fragments) -> dict:
+    """Every vertex attribute at every fragment: name -> (k, c) float64.
+
+    With an interleaved vertex buffer (``attributes.packed``, see device.VertexData) the three
+    corners of each fragment are one row gather each for all attributes together; that
+    measured about 2× faster than one gather and einsum per attribute. A plain dict is packed
+    here first.
+    """
+    packed, layout = getattr(attributes, "packed", None), getattr(attributes, "layout", None)
+    if packed is None:
+        layout, packed = pack_attributes(attributes)
+    corners = faces[fragments.triangle]
+    weights = fragments.weights
+    out = packed[corners[:, 0]] * weights[:, 0:1]
+    out += packed[corners[:, 1]] * weights[:, 1:2]
+    out += packed[corners[:, 2]] * weights[:, 2:3]
+    return {name: out[:, columns] for name, columns in layout.items()}
+
+
+def pack_attributes(attributes: dict) -> tuple[dict, np.ndarray]:
+    """(layout name -> column slice, (n, total columns) float64): the attributes side by side."""
+    layout, start = {}, 0
+    for name, value in attributes.items():
+        width = 1 if value.ndim == 1 else value.shape[1]
+        layout[name] = slice(start, start + width)
+        start += width
+    n = len(next(iter(attributes.values()))) if attributes else 0
+    packed = np.zeros((n, start))
+    for name, value in attributes.items():
+        packed[:, layout[name]] = value.reshape(n, -1)
+    return layout, packed
+
+
 def shade_fragments(fragments: Fragments, attributes: dict, faces: np.ndarray, textures: dict, constants: dict,
                     front: np.ndarray) -> dict:
     """Colour (k, 3) linear and shading normal (k, 3) unit, per fragment.
@@ -109,16 +166,11 @@ def shade_fragments(fragments: Fragments, attributes: dict, faces: np.ndarray, t
     textures: optional ``base`` (h, w, 3) linear, ``normal`` (h, w, 3) in [0, 1], ``shadow``.
     front : (m,) bool per face, True where the triangle faces the camera.
     """
-    corners = faces[fragments.triangle]
-    weights = fragments.weights
-
-    def interpolate(name):
-        return np.einsum("ij,ijk->ik", weights, attributes[name][corners])
-
-    position = interpolate("position")
-    normal = interpolate("normal")
-    uv = interpolate("uv") if "uv" in attributes else None
-    tangent = interpolate("tangent") if "tangent" in attributes else None
+    values = interpolate_all(attributes, faces, fragments)
+    position = values["position"]
+    normal = values["normal"]
+    uv = values.get("uv")
+    tangent = values.get("tangent")
     if constants.get("normal_function") is not None:
         # Analytic truth for the self-check: normals from the exact surface at (u, v).
         n = _unit(constants["normal_function"](uv, position))
@@ -135,7 +187,7 @@ def shade_fragments(fragments: Fragments, attributes: dict, faces: np.ndarray, t
     mode = constants["technique"]
     if mode == "shaded":
         base = np.broadcast_to(np.asarray(constants["base_factor"], dtype=np.float64), (len(position), 3))
-        base_uv = interpolate(constants["base_uv"]) if constants["base_uv"] in attributes else uv
+        base_uv = values.get(constants["base_uv"], uv)
         if "base" in textures and base_uv is not None:
             base = sample_bilinear(textures["base"], base_uv, *constants["base_wrap"])[:, :3] * base
         lit = None
@@ -149,7 +201,7 @@ def shade_fragments(fragments: Fragments, attributes: dict, faces: np.ndarray, t
         if tangent is None:
             color = np.zeros_like(n)
         else:
-            vector = tangent[:, :3] if mode == "tangents" else tangent[:, 3:4] * np.cross(normal, tangent[:, :3])
+            vector = tangent[:, :3] if mode == "tangents" else tangent[:, 3:4] * _cross(normal, tangent[:, :3])
             color = 0.5 + 0.5 * _unit(vector)
     elif mode == "uv":
         color = np.zeros_like(n)

@@ -138,9 +138,19 @@ def write_inputs(folder: Path, triangles: int) -> tuple[Path, Path]:
     return glb, png
 
 
-def timed(command: list[str]) -> float:
+def process_environment(folder: Path) -> dict:
+    """Both peers run as an installed package does: from compiled bytecode. The warm-up run
+    writes it under the bench folder (never into the repository); without this, an
+    environment that sets PYTHONDONTWRITEBYTECODE recompiles every tangentbake module in
+    every timed process (about 0.07 s of CPU per preview on the benchmark machine)."""
+    env = {**os.environ, "PYTHONPATH": str(REPO), "PYTHONPYCACHEPREFIX": str(folder / "pycache")}
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
+    return env
+
+
+def timed(command: list[str], env: dict) -> float:
     start = time.perf_counter()
-    result = subprocess.run(command, capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(REPO)})
+    result = subprocess.run(command, capture_output=True, text=True, env=env)
     wall = time.perf_counter() - start
     if result.returncode != 0:
         raise SystemExit(f"bench: {' '.join(command[:3])} ... failed: {result.stderr.strip()[-400:]}")
@@ -168,6 +178,7 @@ def main() -> None:
     folder.mkdir(parents=True, exist_ok=True)
     peer_script = folder / "peer_moderngl.py"
     peer_script.write_text(PEER)
+    env = process_environment(folder)
     results = []
     for case in args.cases.split(","):
         triangles, size = (int(x) for x in case.split(":"))
@@ -176,11 +187,11 @@ def main() -> None:
         ours = [sys.executable, "-m", "tangentbake", "preview", str(glb), "--normal-map", str(png), "-o", str(ours_png),
                 "--size", str(size), "-q"]
         peer = [sys.executable, str(peer_script), str(glb), str(png), str(peer_png), str(size), str(REPO)]
-        timed(ours), timed(peer)  # warm-up: file cache, shader cache
+        timed(ours, env), timed(peer, env)  # warm-up: file cache, shader cache, bytecode
         times = {"tangentbake": [], "llvmpipe": []}
         for _ in range(args.repeats):
-            times["tangentbake"].append(timed(ours))
-            times["llvmpipe"].append(timed(peer))
+            times["tangentbake"].append(timed(ours, env))
+            times["llvmpipe"].append(timed(peer, env))
         median = {k: statistics.median(v) for k, v in times.items()}
         row = {"triangles": triangles, "size": size, "median_s": median, "runs_s": times,
                "ratio": median["tangentbake"] / median["llvmpipe"], "agreement": agreement(ours_png, peer_png)}
