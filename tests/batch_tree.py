@@ -27,20 +27,25 @@ FAST_FIXTURES = {
 }
 
 
-def _mesh(index: int):
-    """A small analytic mesh, different for every index (so every file has its own bytes)."""
+def _mesh(index: int, detail: int = 1):
+    """A small analytic mesh, different for every index (so every file has its own bytes).
+
+    detail multiplies the resolution in both directions (detail² as many triangles): 1 gives
+    20-150 triangles, for tests; the benchmark also measures larger ones.
+    """
     kind = index % 5
     k = index // 5
+    d = detail
     if kind == 0:
-        primitive, _ = generate.uv_sphere(6 + k % 7, 4 + k % 5, radius=1.0 + 0.01 * k)
+        primitive, _ = generate.uv_sphere((6 + k % 7) * d, (4 + k % 5) * d, radius=1.0 + 0.01 * k)
     elif kind == 1:
-        primitive, _ = generate.torus(6 + k % 6, 4 + k % 4, R=1.0 + 0.01 * k)
+        primitive, _ = generate.torus((6 + k % 6) * d, (4 + k % 4) * d, R=1.0 + 0.01 * k)
     elif kind == 2:
-        primitive, _ = generate.plane(2 + k % 5, 2 + k % 4, size=1.0 + 0.01 * k)
+        primitive, _ = generate.plane((2 + k % 5) * d, (2 + k % 4) * d, size=1.0 + 0.01 * k)
     elif kind == 3:
-        primitive, _ = generate.cylinder(6 + k % 5, 2 + k % 3, radius=1.0 + 0.01 * k)
+        primitive, _ = generate.cylinder((6 + k % 5) * d, (2 + k % 3) * d, radius=1.0 + 0.01 * k)
     else:
-        primitive, _ = generate.mirrored_strip(2 + k % 4)
+        primitive, _ = generate.mirrored_strip((2 + k % 4) * d)
         primitive = primitive.with_(positions=primitive.positions * (1.0 + 0.01 * k))
     return primitive
 
@@ -131,9 +136,9 @@ def write_glb(path: Path, primitive) -> None:
     path.write_bytes(glb_bytes(tree, data))
 
 
-def write_good(path: Path, index: int) -> None:
+def write_good(path: Path, index: int, detail: int = 1) -> None:
     """One good generated asset; the format follows the file extension."""
-    primitive = _mesh(index)
+    primitive = _mesh(index, detail)
     path.parent.mkdir(parents=True, exist_ok=True)
     if path.suffix == ".obj":
         # Every 7th OBJ has no normals (computed), every 97th no UVs (unwrapped with xatlas).
@@ -193,7 +198,7 @@ def copy_fixtures(root: Path, folder: str) -> list[str]:
     return inputs
 
 
-def make_tree(root: Path, n_generated: int, fixture_copies: int = 1, bad: bool = True) -> dict:
+def make_tree(root: Path, n_generated: int, fixture_copies: int = 1, bad: bool = True, detail: int = 1) -> dict:
     """A nested tree: generated meshes in folders up to three deep, fixture copies, broken files.
 
     Returns {"good": [relative inputs], "bad": {relative: code}}.
@@ -205,6 +210,6 @@ def make_tree(root: Path, n_generated: int, fixture_copies: int = 1, bad: bool =
     for index in range(n_generated):
         folder = f"set{index % 4}/group{index % 10}" + (f"/deep{index % 3}" if index % 2 else "")
         relative = f"{folder}/asset{index:04d}{extensions[index % 3]}"
-        write_good(root / relative, index)
+        write_good(root / relative, index, detail)
         good.append(relative)
     return {"good": sorted(good), "bad": write_bad(root) if bad else {}}

@@ -6,9 +6,11 @@ Run on demand (pytest does not collect it):
     python tests/bench/bench_batch.py --without-fsync     # also measure with fsync stubbed out
 
 The tree is the acceptance test's (tests/batch_tree.make_tree): 1,000 good assets (generated
-OBJ/PLY/GLB meshes of 20-150 triangles in nested folders and two copies of the fast fixtures)
-and 20 corrupt or unsupported files. Each measurement is a whole `python -m tangentbake batch`
-process into a fresh output folder, start-up included, because that is what a build script pays.
+OBJ/PLY/GLB meshes of 8-150 triangles in nested folders and two copies of the fast fixtures)
+and 20 corrupt or unsupported files. ``--detail D`` builds the same tree with D² times as many
+triangles per generated mesh (D = 8: 500-9,600, most of them 1,500-9,600), closer to game
+assets. Each measurement is a whole `python -m tangentbake batch` process into a fresh output
+folder, start-up included, because that is what a build script pays.
 --jobs 1 and --jobs 2 runs alternate, so drift on the machine (other load) hits both alike; the
 median of the repeats is reported.
 
@@ -45,7 +47,7 @@ sys.path[:0] = [str(REPO), str(REPO / "tests")]
 _MEASURE = r"""
 import json, resource, subprocess, sys, time
 start = time.perf_counter()
-code = subprocess.call(sys.argv[1:], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+code = subprocess.call(sys.argv[1:], stdout=subprocess.DEVNULL, stderr=sys.stderr)
 wall = time.perf_counter() - start
 usage = resource.getrusage(resource.RUSAGE_CHILDREN)
 scale = 1 if sys.platform == "darwin" else 1024
@@ -67,6 +69,8 @@ def run_batch(src: Path, out: Path, jobs: int, env: dict) -> dict:
                "--report", str(report)]
     measured = subprocess.run([sys.executable, "-c", _MEASURE, *command], env=env, capture_output=True, text=True, check=True)
     result = json.loads(measured.stdout)
+    if not report.is_file():
+        raise RuntimeError(f"batch exited {result['code']} without a report: {' '.join(command)}")
     lines = [json.loads(line) for line in report.read_text().splitlines()]
     summary, records = lines[-1], lines[:-1]
     if result["code"] != summary["exit_code"]:
@@ -144,20 +148,23 @@ def main(argv=None) -> int:
     parser.add_argument("--files", type=int, default=1000, help="good assets in the tree (plus 20 broken)")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--without-fsync", action="store_true", help="also measure with os.fsync stubbed out")
+    parser.add_argument("--detail", type=int, default=1,
+                        help="mesh resolution factor (detail² as many triangles; 1 = the acceptance tree)")
     parser.add_argument("--json", type=Path, help="write every number here")
     parser.add_argument("--keep", type=Path, help="build the tree and outputs here and keep them")
     args = parser.parse_args(argv)
 
     from batch_tree import make_tree
 
-    work = args.keep or Path(tempfile.mkdtemp(prefix="tangentbake-bench-batch-"))
+    work = args.keep or Path(tempfile.mkdtemp(prefix="tb-bench-batch-"))
     if args.keep and work.exists():
         shutil.rmtree(work)
     work.mkdir(parents=True, exist_ok=True)
     try:
         src = work / "src"
-        info = make_tree(src, args.files - 12, fixture_copies=2)
-        results = {"machine": machine(), "files": len(info["good"]), "broken": len(info["bad"]), "loadavg_before": _loadavg()}
+        info = make_tree(src, args.files - 12, fixture_copies=2, detail=args.detail)
+        results = {"machine": machine(), "files": len(info["good"]), "broken": len(info["bad"]), "detail": args.detail,
+                   "loadavg_before": _loadavg()}
         print(f"tree: {len(info['good'])} good + {len(info['bad'])} broken files", file=sys.stderr)
         results["local"] = series(src, work, "local", args.repeats, _environment(None))
         if args.without_fsync:
