@@ -33,9 +33,9 @@ def main():
     Example:
       tangentbake bake model.obj -o model.glb
     """
-    from ._malloc import keep_freed_memory
+    from ._malloc import tune_process_memory
 
-    keep_freed_memory()
+    tune_process_memory()
 
 
 @main.command(context_settings=CONTEXT)

@@ -7,7 +7,7 @@ Design notes (alternatives and why this one):
   on how a face is triangulated; the corner angle does neither, and MikkTSpace and Blender both
   weight by angle. The angle is ``atan2(|e1 × e2|, e1 · e2)``, which stays accurate for angles
   near 0 and π where ``arccos`` of a normalized dot product loses all digits.
-- Scatter-add goes through :func:`_scatter_add` only (one ``np.bincount`` per component; about
+- Scatter-add goes through :func:`tangentbake.arrays.scatter_add` only (one ``np.bincount`` per component; about
   as fast as ``np.add.at`` on numpy 2 and smaller than one bincount over 3·m entries).
 - Creases. A corner's normal sums the incident faces at its vertex whose face normal is within
   the crease angle of *this corner's* face normal. The test is not transitive, so it is done per
@@ -30,6 +30,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..arrays import scatter_add as _scatter_add
+
 # Upper bound on corner pairs held in memory at once by the crease pass (~100 MB of temporaries).
 _PAIR_CHUNK = 2_000_000
 
@@ -38,14 +40,6 @@ _PAIR_CHUNK = 2_000_000
 _DEGENERATE_SINE = 1e-12
 
 _FALLBACK = np.array([0.0, 0.0, 1.0])
-
-
-def _scatter_add(index: np.ndarray, values: np.ndarray, length: int) -> np.ndarray:
-    """Sum rows of ``values`` (k, c) into ``length`` bins by ``index`` (k,); returns (length, c)."""
-    out = np.zeros((length, values.shape[1]), dtype=np.float64)
-    for c in range(values.shape[1]):
-        out[:, c] = np.bincount(index, weights=values[:, c], minlength=length)
-    return out
 
 
 def _face_geometry(positions: np.ndarray, faces: np.ndarray):

@@ -9,8 +9,7 @@ import click
 
 from ..errors import TangentbakeError
 from ..options import METHODS, default
-from .scene import CULL_MODES, ENCODINGS, GREEN, TANGENT_SOURCES, PreviewOptions
-from .shading import MODES
+from .options import CULL_MODES, ENCODINGS, GREEN, MODES, TANGENT_SOURCES, PreviewOptions
 
 CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
 
@@ -36,26 +35,6 @@ def _size(text: str) -> tuple[int, int]:
     if len(values) != 2:
         raise click.BadParameter(f"expected N or WxH, got {text!r}", param_hint="--size")
     return values
-
-
-def _no_huge_page_advice() -> None:
-    """Stop numpy from asking the kernel for transparent huge pages on large arrays.
-
-    Where THP is in "madvise" mode with "madvise" defrag (a common kernel default), every
-    first touch of an advised array may stall in memory compaction. On the 1M-triangle
-    benchmark at 1024² this doubled to sextupled the system time of a preview process
-    (0.47-1.19 s against 0.18-0.24 s without the advice; 2 cores, other jobs running), while
-    the arrays here are streamed once and gain little from fewer TLB misses. Process-wide, so
-    only the command calls it; importing the library changes nothing. The switch is private
-    numpy API, hence the guard.
-    """
-    for module in ("numpy._core.multiarray", "numpy.core.multiarray"):
-        try:
-            switch = getattr(__import__(module, fromlist=["_set_madvise_hugepage"]), "_set_madvise_hugepage")
-        except (ImportError, AttributeError):
-            continue
-        switch(False)
-        return
 
 
 def _default_text(name: str) -> str:
@@ -118,7 +97,6 @@ def preview(input, output, normal_map, green, size, fov, view, light, mode, cull
     """
     from . import render_preview
 
-    _no_huge_page_advice()
     try:
         options = PreviewOptions(
             size=_size(size), fov=fov, view=_vector(view, "--view"), light=_vector(light, "--light"), mode=mode,

@@ -19,7 +19,7 @@ from .raster import Fragments
 
 # glTF sampler wrap modes (KHR constants).
 REPEAT, CLAMP_TO_EDGE, MIRRORED_REPEAT = 10497, 33071, 33648
-MODES = ("shaded", "normals", "tangents", "bitangents", "uv", "handedness")
+from .options import MODES  # noqa: E402,F401
 
 
 def _wrap(index: np.ndarray, size: int, mode: int) -> np.ndarray:

@@ -46,7 +46,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .triangle import _dot
+from ..arrays import dot as _dot
 from .vertex import fallback_tangents
 
 FLT_MIN = float(np.finfo(np.float32).tiny)

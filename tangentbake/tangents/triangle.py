@@ -34,6 +34,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..arrays import cross, dot, norm, unit
+
 UV_EPSILON = 1e-9
 POSITION_EPSILON = 1e-9
 SEED_DET_EPSILON = 1e-6
@@ -49,6 +51,8 @@ class TriangleFrames:
     handedness : (m,) float64, the glTF w of the triangle, +1 or -1 (+1 where undecidable)
     degenerate : (m,) bool, True where the triangle gets no weight
     uv_degenerate, position_degenerate : (m,) bool, the two reasons, for reporting
+    corner_angle : (m, 3) float64 interior corner angles in radians (0 where not finite)
+    area : (m,) float64 triangle areas
     """
 
     tangent: np.ndarray
@@ -57,34 +61,8 @@ class TriangleFrames:
     degenerate: np.ndarray
     uv_degenerate: np.ndarray
     position_degenerate: np.ndarray
-
-
-def _norm(v: np.ndarray) -> np.ndarray:
-    return np.sqrt(_dot(v, v))
-
-
-def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    # Component-wise sums beat einsum and np.sum(axis=-1) on (m, 3) arrays by about 2x.
-    total = a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1]
-    if a.shape[-1] == 3:
-        total += a[..., 2] * b[..., 2]
-    return total
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    # np.cross handles general shapes and broadcasting; this is about 3x faster for (m, 3).
-    out = np.zeros(a.shape, dtype=np.float64)
-    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
-    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
-    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
-    return out
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    """Rows of v scaled to unit length; zero rows stay zero."""
-    length = _norm(v)
-    safe = np.where(length > 0.0, length, 1.0)
-    return v / safe[..., None]
+    corner_angle: np.ndarray | None = None
+    area: np.ndarray | None = None
 
 
 def triangle_frames(positions, uvs, normals, faces, method: str = "exact") -> TriangleFrames:
@@ -98,51 +76,71 @@ def triangle_frames(positions, uvs, normals, faces, method: str = "exact") -> Tr
     """
     if method not in ("exact", "seed"):
         raise ValueError(f"triangle_frames: unknown method {method!r}")
-    p0, p1, p2 = (positions[faces[:, k]] for k in range(3))
-    t0, t1, t2 = (uvs[faces[:, k]] for k in range(3))
-    e1 = p1 - p0
-    e2 = p2 - p0
-    d1 = t1 - t0
-    d2 = t2 - t0
-    finite = np.isfinite(e1).all(axis=1) & np.isfinite(e2).all(axis=1) & np.isfinite(d1).all(axis=1) & np.isfinite(d2).all(axis=1)
+    p0 = positions[faces[:, 0]]
+    e1 = positions[faces[:, 1]] - p0
+    e2 = positions[faces[:, 2]] - p0
+    del p0
+    t0 = uvs[faces[:, 0]]
+    d1 = uvs[faces[:, 1]] - t0
+    d2 = uvs[faces[:, 2]] - t0
+    del t0
 
-    cross = _cross(e1, e2)
+    normal = cross(e1, e2)
+    normal_length2 = dot(normal, normal)
+    e1_length2 = dot(e1, e1)
+    e2_length2 = dot(e2, e2)
+    det = d1[:, 0] * d2[:, 1] - d2[:, 0] * d1[:, 1]
+    # A NaN or inf anywhere in a triangle's positions or UVs reaches its cross product or its
+    # determinant (inf * 0 and inf - inf are NaN), so two checks cover all twelve inputs.
+    finite = np.isfinite(normal_length2) & np.isfinite(det)
     # Squared form of |e1 x e2| > eps |e1| |e2|: no square roots on the hot path.
-    position_degenerate = ~(_dot(cross, cross) > POSITION_EPSILON**2 * _dot(e1, e1) * _dot(e2, e2))
+    position_degenerate = ~(normal_length2 > POSITION_EPSILON**2 * e1_length2 * e2_length2)
+
+    # Corner angles from the shared |e1 x e2| and each corner's edge dot product (atan2 is
+    # accurate near 0 and pi, and needs no normalized edges).
+    twice_area = np.sqrt(normal_length2)
+    e1_dot_e2 = dot(e1, e2)
+    angle = np.zeros(faces.shape, dtype=np.float64)
+    angle[:, 0] = np.arctan2(twice_area, e1_dot_e2)
+    angle[:, 1] = np.arctan2(twice_area, e1_length2 - e1_dot_e2)  # (p0 - p1).(p2 - p1)
+    angle[:, 2] = np.arctan2(twice_area, e2_length2 - e1_dot_e2)  # (p0 - p2).(p1 - p2)
 
     if method == "seed":
         # The tutorial's variant: normalize the edges first. Kept faithfully for comparison.
-        e1, e2, d1, d2 = _unit(e1), _unit(e2), _unit(d1), _unit(d2)
+        e1, e2, d1, d2 = unit(e1), unit(e2), unit(d1), unit(d2)
         det = d1[:, 0] * d2[:, 1] - d2[:, 0] * d1[:, 1]
         uv_degenerate = ~(np.abs(det) >= SEED_DET_EPSILON)
     else:
-        det = d1[:, 0] * d2[:, 1] - d2[:, 0] * d1[:, 1]
         uv_length2 = (d1[:, 0] ** 2 + d1[:, 1] ** 2) * (d2[:, 0] ** 2 + d2[:, 1] ** 2)
         uv_degenerate = ~(det * det > UV_EPSILON**2 * uv_length2)
     uv_degenerate |= ~finite
     position_degenerate |= ~finite
 
     # T = (dv2 e1 - dv1 e2) / det; only its direction is kept, so multiply by sign(det) instead
-    # of dividing (and the division by a tiny det can no longer overflow).
+    # of dividing (and a tiny det can no longer overflow).
     det_sign = np.sign(det)
-    tangent = _unit((d2[:, 1, None] * e1 - d1[:, 1, None] * e2) * det_sign[:, None])
+    tangent = e1 * (d2[:, 1] * det_sign)[:, None]
+    tangent -= e2 * (d1[:, 1] * det_sign)[:, None]
+    tangent = unit(tangent)
     bitangent = None
-    face_normal = normals[faces[:, 0]] + normals[faces[:, 1]] + normals[faces[:, 2]]
-    handedness = -det_sign * np.sign(_dot(face_normal, cross))
+    face_normal = normals[faces[:, 0]] + normals[faces[:, 1]]
+    face_normal += normals[faces[:, 2]]
+    handedness = -det_sign * np.sign(dot(face_normal, normal))
     if method == "seed":
-        bitangent = _unit((d1[:, 0, None] * e2 - d2[:, 0, None] * e1) * det_sign[:, None])
+        bitangent = unit((d1[:, 0, None] * e2 - d2[:, 0, None] * e1) * det_sign[:, None])
         # Degenerate seed triangles still contribute the tutorial's fixed frame; its handedness
         # is then decided from that frame exactly as the tutorial does (B against N x T).
         tangent[uv_degenerate] = (1.0, 0.0, 0.0)
         bitangent[uv_degenerate] = (0.0, 0.0, 1.0)
-        n_unit = _unit(face_normal[uv_degenerate])
-        seed_sign = np.sign(_dot(_cross(n_unit, tangent[uv_degenerate]), bitangent[uv_degenerate]))
+        n_unit = unit(face_normal[uv_degenerate])
+        seed_sign = np.sign(dot(cross(n_unit, tangent[uv_degenerate]), bitangent[uv_degenerate]))
         handedness[uv_degenerate] = -seed_sign
         degenerate = position_degenerate
     else:
         degenerate = uv_degenerate | position_degenerate
         tangent[degenerate] = 0.0
     handedness[handedness == 0.0] = 1.0
+    angle[~finite] = 0.0
     return TriangleFrames(
         tangent=tangent,
         bitangent=bitangent,
@@ -150,27 +148,23 @@ def triangle_frames(positions, uvs, normals, faces, method: str = "exact") -> Tr
         degenerate=degenerate,
         uv_degenerate=uv_degenerate,
         position_degenerate=position_degenerate,
+        corner_angle=angle,
+        area=0.5 * np.where(finite, twice_area, 0.0),
     )
 
 
 def corner_angles(positions, faces) -> np.ndarray:
-    """(m, 3) float64 interior angle of each triangle corner, in radians (0 at zero-length edges).
-
-    arccos of the dot of unit edges: its error near 0 and pi (about 1e-8 rad) is irrelevant for
-    a weight, and it is several times cheaper than atan2(|a x b|, a.b) on every corner.
-    """
-    p0, p1, p2 = (positions[faces[:, k]] for k in range(3))
-    a = _unit(p1 - p0)
-    b = _unit(p2 - p1)
-    c = _unit(p0 - p2)
-    cosines = np.stack([-_dot(c, a), -_dot(a, b), -_dot(b, c)], axis=1)
-    angles = np.arccos(np.clip(cosines, -1.0, 1.0))
-    zero_edge = np.stack([~a.any(axis=1) | ~c.any(axis=1), ~a.any(axis=1) | ~b.any(axis=1), ~b.any(axis=1) | ~c.any(axis=1)], axis=1)
-    angles[zero_edge] = 0.0
-    return angles
+    """(m, 3) float64 interior angle of each triangle corner, in radians."""
+    p0 = positions[faces[:, 0]]
+    e1 = positions[faces[:, 1]] - p0
+    e2 = positions[faces[:, 2]] - p0
+    twice_area = norm(cross(e1, e2))
+    e1_dot_e2 = dot(e1, e2)
+    return np.stack([np.arctan2(twice_area, e1_dot_e2), np.arctan2(twice_area, dot(e1, e1) - e1_dot_e2),
+                     np.arctan2(twice_area, dot(e2, e2) - e1_dot_e2)], axis=1)
 
 
 def triangle_areas(positions, faces) -> np.ndarray:
     """(m,) float64 area of each triangle."""
     p = positions[faces]
-    return 0.5 * _norm(_cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]))
+    return 0.5 * norm(cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]))

@@ -8,16 +8,41 @@ Library entry points:
 * :func:`read_map`: a normal-map image with its mip levels (OpenImageIO, imported lazily).
 """
 
-from .findings import CODES, JSON_SCHEMA, SCHEMA, FileReport, Finding, Report
-from .frames import check_tangent_data
-from .image import MapImage, read_map
-from .islands import IslandMap, MeshUV, build_islands
-from .normalmap import check_normal_map
-from .options import COMPARE_METHODS, Thresholds, ValidateOptions
-from .run import validate_file, validate_paths
+_EXPORTS = {
+    "CODES": "findings",
+    "JSON_SCHEMA": "findings",
+    "SCHEMA": "findings",
+    "FileReport": "findings",
+    "Finding": "findings",
+    "Report": "findings",
+    "check_tangent_data": "frames",
+    "MapImage": "image",
+    "read_map": "image",
+    "IslandMap": "islands",
+    "MeshUV": "islands",
+    "build_islands": "islands",
+    "check_normal_map": "normalmap",
+    "COMPARE_METHODS": "options",
+    "Thresholds": "options",
+    "ValidateOptions": "options",
+    "validate_file": "run",
+    "validate_paths": "run",
+}
 
 __all__ = [
     "CODES", "JSON_SCHEMA", "SCHEMA", "FileReport", "Finding", "Report", "check_tangent_data", "MapImage", "read_map",
     "IslandMap", "MeshUV", "build_islands", "check_normal_map", "COMPARE_METHODS", "Thresholds", "ValidateOptions",
     "validate_file", "validate_paths",
 ]
+
+
+def __getattr__(name):
+    # Imported on first use: the CLI imports validate.command to build --help, and that must not
+    # import numpy.
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'tangentbake.validate' has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+    globals()[name] = value
+    return value

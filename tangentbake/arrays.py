@@ -1,0 +1,49 @@
+"""Small whole-array kernels shared by the stages (no I/O, no data model).
+
+They exist because the generic numpy spellings are measurably slower on the (m, 3) arrays the
+pipeline lives on (numpy 2.4, 1M rows): component-wise dot products beat einsum and
+``np.sum(a * b, axis=1)`` by about 2x, a hand-written cross product beats ``np.cross`` by about
+3x, and the corner-to-vertex scatter-add is one ``np.bincount`` per component (about as fast as
+``np.add.at`` and smaller than one bincount over all components). Keeping each choice in one
+place lets it be re-measured once.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise dot product of (..., 2) or (..., 3) arrays."""
+    total = a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1]
+    if a.shape[-1] == 3:
+        total += a[..., 2] * b[..., 2]
+    return total
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (..., 3) arrays."""
+    out = np.zeros(np.broadcast_shapes(a.shape, b.shape), dtype=np.float64)
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
+
+
+def norm(v: np.ndarray) -> np.ndarray:
+    return np.sqrt(dot(v, v))
+
+
+def unit(v: np.ndarray) -> np.ndarray:
+    """Rows of v scaled to unit length; zero rows stay zero."""
+    length = norm(v)
+    return v / np.where(length > 0.0, length, 1.0)[..., None]
+
+
+def scatter_add(index: np.ndarray, values: np.ndarray, length: int) -> np.ndarray:
+    """Sum rows of values (c, k) into (length, k) bins by index (c,)."""
+    values = values.reshape(len(index), -1)
+    out = np.zeros((length, values.shape[1]), dtype=np.float64)
+    for column in range(values.shape[1]):
+        out[:, column] = np.bincount(index, weights=values[:, column], minlength=length)
+    return out
