@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from . import ingest
+from .arrays import dot
 from .errors import InputError, TangentbakeError
 from .gltf.writer import write_asset
 from .mesh import Primitive
@@ -36,13 +37,15 @@ def check_tangents(primitive: Primitive) -> None:
     problems = []
     if not np.isfinite(t).all():
         problems.append("non-finite values")
-    length = np.linalg.norm(t[:, :3], axis=1)
-    if np.any(np.abs(length - 1.0) >= UNIT_TOLERANCE):
-        problems.append(f"{int(np.count_nonzero(np.abs(length - 1.0) >= UNIT_TOLERANCE))} non-unit tangents")
-    if not np.isin(t[:, 3], (-1.0, 1.0)).all():
+    off_unit = np.abs(np.sqrt(dot(t[:, :3], t[:, :3])) - 1.0) >= UNIT_TOLERANCE
+    if off_unit.any():
+        problems.append(f"{int(np.count_nonzero(off_unit))} non-unit tangents")
+    w = np.ascontiguousarray(t[:, 3])
+    if not ((w == 1.0) | (w == -1.0)).all():
         problems.append("w not +-1")
-    w = t[primitive.faces, 3]
-    if np.any(w != w[:, :1]):
+    faces = primitive.faces
+    w0 = w.take(faces[:, 0])
+    if not ((w0 == w.take(faces[:, 1])) & (w0 == w.take(faces[:, 2]))).all():
         problems.append("w differs inside a triangle")
     if problems:
         raise InternalError(f"tangents: {primitive.name}: {', '.join(problems)} — this is a bug, please report it")

@@ -65,6 +65,16 @@ class TriangleFrames:
     area: np.ndarray | None = None
 
 
+def _columns(values: np.ndarray) -> list[np.ndarray]:
+    """Contiguous copies of the columns of an (n, k) array.
+
+    Every step below is a 1-D pass over contiguous arrays: on 1M triangles that runs about twice
+    as fast as the same arithmetic on (m, 3) rows, whose column slices are strided, and the
+    gathers become 1-D takes.
+    """
+    return [np.ascontiguousarray(values[:, k]) for k in range(values.shape[1])]
+
+
 def triangle_frames(positions, uvs, normals, faces, method: str = "exact") -> TriangleFrames:
     """Unit tangent (and for ``seed`` bitangent) directions, handedness and degeneracy per triangle.
 
@@ -76,42 +86,49 @@ def triangle_frames(positions, uvs, normals, faces, method: str = "exact") -> Tr
     """
     if method not in ("exact", "seed"):
         raise ValueError(f"triangle_frames: unknown method {method!r}")
-    p0 = positions[faces[:, 0]]
-    e1 = positions[faces[:, 1]] - p0
-    e2 = positions[faces[:, 2]] - p0
-    del p0
-    t0 = uvs[faces[:, 0]]
-    d1 = uvs[faces[:, 1]] - t0
-    d2 = uvs[faces[:, 2]] - t0
-    del t0
+    corner = _columns(faces)
+    p = _columns(positions)
+    t = _columns(uvs)
+    # Edges e1 = p1 - p0, e2 = p2 - p0 and UV edges d1, d2, one component at a time.
+    e1 = [c.take(corner[1]) - c.take(corner[0]) for c in p]
+    e2 = [c.take(corner[2]) - c.take(corner[0]) for c in p]
+    d1 = [c.take(corner[1]) - c.take(corner[0]) for c in t]
+    d2 = [c.take(corner[2]) - c.take(corner[0]) for c in t]
 
-    normal = cross(e1, e2)
-    normal_length2 = dot(normal, normal)
-    e1_length2 = dot(e1, e1)
-    e2_length2 = dot(e2, e2)
-    det = d1[:, 0] * d2[:, 1] - d2[:, 0] * d1[:, 1]
+    def dot3(a, b):
+        return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+    normal = [e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2], e1[0] * e2[1] - e1[1] * e2[0]]
+    normal_length2 = dot3(normal, normal)
+    e1_length2 = dot3(e1, e1)
+    e2_length2 = dot3(e2, e2)
+    det = d1[0] * d2[1] - d2[0] * d1[1]
     # A NaN or inf anywhere in a triangle's positions or UVs reaches its cross product or its
     # determinant (inf * 0 and inf - inf are NaN), so two checks cover all twelve inputs.
     finite = np.isfinite(normal_length2) & np.isfinite(det)
-    # Squared form of |e1 x e2| > eps |e1| |e2|: no square roots on the hot path.
+    # Squared form of |e1 x e2| > eps |e1| |e2|: no square roots for the decision.
     position_degenerate = ~(normal_length2 > POSITION_EPSILON**2 * e1_length2 * e2_length2)
 
     # Corner angles from the shared |e1 x e2| and each corner's edge dot product (atan2 is
     # accurate near 0 and pi, and needs no normalized edges).
     twice_area = np.sqrt(normal_length2)
-    e1_dot_e2 = dot(e1, e2)
-    angle = np.zeros(faces.shape, dtype=np.float64)
-    angle[:, 0] = np.arctan2(twice_area, e1_dot_e2)
-    angle[:, 1] = np.arctan2(twice_area, e1_length2 - e1_dot_e2)  # (p0 - p1).(p2 - p1)
-    angle[:, 2] = np.arctan2(twice_area, e2_length2 - e1_dot_e2)  # (p0 - p2).(p1 - p2)
+    e1_dot_e2 = dot3(e1, e2)
+    angle = np.stack([
+        np.arctan2(twice_area, e1_dot_e2),
+        np.arctan2(twice_area, e1_length2 - e1_dot_e2),  # (p0 - p1).(p2 - p1)
+        np.arctan2(twice_area, e2_length2 - e1_dot_e2),  # (p0 - p2).(p1 - p2)
+    ], axis=1)
 
     if method == "seed":
         # The tutorial's variant: normalize the edges first. Kept faithfully for comparison.
-        e1, e2, d1, d2 = unit(e1), unit(e2), unit(d1), unit(d2)
-        det = d1[:, 0] * d2[:, 1] - d2[:, 0] * d1[:, 1]
+        e1 = list(unit(np.stack(e1, axis=1)).T)
+        e2 = list(unit(np.stack(e2, axis=1)).T)
+        d1 = list(unit(np.stack(d1, axis=1)).T)
+        d2 = list(unit(np.stack(d2, axis=1)).T)
+        det = d1[0] * d2[1] - d2[0] * d1[1]
         uv_degenerate = ~(np.abs(det) >= SEED_DET_EPSILON)
     else:
-        uv_length2 = (d1[:, 0] ** 2 + d1[:, 1] ** 2) * (d2[:, 0] ** 2 + d2[:, 1] ** 2)
+        uv_length2 = (d1[0] * d1[0] + d1[1] * d1[1]) * (d2[0] * d2[0] + d2[1] * d2[1])
         uv_degenerate = ~(det * det > UV_EPSILON**2 * uv_length2)
     uv_degenerate |= ~finite
     position_degenerate |= ~finite
@@ -119,26 +136,32 @@ def triangle_frames(positions, uvs, normals, faces, method: str = "exact") -> Tr
     # T = (dv2 e1 - dv1 e2) / det; only its direction is kept, so multiply by sign(det) instead
     # of dividing (and a tiny det can no longer overflow).
     det_sign = np.sign(det)
-    tangent = e1 * (d2[:, 1] * det_sign)[:, None]
-    tangent -= e2 * (d1[:, 1] * det_sign)[:, None]
-    tangent = unit(tangent)
+    a = d2[1] * det_sign
+    b = d1[1] * det_sign
+    tangent = np.stack([e1[k] * a - e2[k] * b for k in range(3)])  # (3, m)
+    length = np.sqrt(dot3(tangent, tangent))
+    tangent /= np.where(length > 0.0, length, 1.0)
+
+    n = _columns(normals)
+    face_normal = [c.take(corner[0]) + c.take(corner[1]) + c.take(corner[2]) for c in n]
+    handedness = -det_sign * np.sign(dot3(face_normal, normal))
     bitangent = None
-    face_normal = normals[faces[:, 0]] + normals[faces[:, 1]]
-    face_normal += normals[faces[:, 2]]
-    handedness = -det_sign * np.sign(dot(face_normal, normal))
     if method == "seed":
-        bitangent = unit((d1[:, 0, None] * e2 - d2[:, 0, None] * e1) * det_sign[:, None])
+        bitangent = np.stack([(d1[0] * e2[k] - d2[0] * e1[k]) * det_sign for k in range(3)])
+        bitangent = unit(bitangent.T)
+        tangent = tangent.T.copy()
         # Degenerate seed triangles still contribute the tutorial's fixed frame; its handedness
         # is then decided from that frame exactly as the tutorial does (B against N x T).
         tangent[uv_degenerate] = (1.0, 0.0, 0.0)
         bitangent[uv_degenerate] = (0.0, 0.0, 1.0)
-        n_unit = unit(face_normal[uv_degenerate])
+        n_unit = unit(np.stack(face_normal, axis=1)[uv_degenerate])
         seed_sign = np.sign(dot(cross(n_unit, tangent[uv_degenerate]), bitangent[uv_degenerate]))
         handedness[uv_degenerate] = -seed_sign
         degenerate = position_degenerate
     else:
         degenerate = uv_degenerate | position_degenerate
-        tangent[degenerate] = 0.0
+        tangent[:, degenerate] = 0.0
+        tangent = tangent.T  # (m, 3) view whose columns stay contiguous for the vertex stage
     handedness[handedness == 0.0] = 1.0
     angle[~finite] = 0.0
     return TriangleFrames(
