@@ -13,7 +13,9 @@ from ..errors import MissingDependency
 ERROR_FLOOR = 1e-10
 STABILITY_FLOOR = 1e-14
 MARKERS = {"exact": "o", "seed": "s", "mikktspace": "D"}
-COLOURS = {"angle": "tab:blue", "area": "tab:orange", "uniform": "tab:green", None: "tab:red"}
+# colour says the method, line style the weight: seven lines stay apart where they overlap
+COLOURS = {"exact": "tab:blue", "seed": "tab:orange", "mikktspace": "tab:red"}
+STYLES = {"angle": "-", "area": "--", "uniform": ":", None: "-"}
 
 
 def require_matplotlib():
@@ -55,8 +57,11 @@ def _grid(pyplot, count, width=4.2, height=3.4):
 
 
 def speed_accuracy(rows: list[dict], path: str, title: str | None = None) -> None:
-    """One panel per mesh: throughput (M triangles/s) against p99 error, one line per configuration
-    through the mesh sizes measured. Written to ``path`` (format from its extension)."""
+    """One panel per mesh: throughput (M triangles/s) against mean error, one line per configuration
+    through the mesh sizes measured. Written to ``path`` (format from its extension).
+
+    The mean, not p99: on the symmetric generated meshes almost every vertex is exact and the p99
+    jumps between the pole rows and zero as the resolution changes; the mean shows convergence."""
     pyplot = require_matplotlib()
     meshes = list(dict.fromkeys(row["mesh"] for row in rows))
     figure, axes = _grid(pyplot, len(meshes))
@@ -66,16 +71,17 @@ def speed_accuracy(rows: list[dict], path: str, title: str | None = None) -> Non
         for label in dict.fromkeys(row["configuration"] for row in mine):
             points = sorted((row for row in mine if row["configuration"] == label), key=lambda r: r["triangles"])
             xs = [row["mtri_per_s"] for row in points]
-            ys = [_floor(row["p99"], ERROR_FLOOR) for row in points]
+            ys = [_floor(row["mean"], ERROR_FLOOR) for row in points]
             first = points[0]
             axis.plot(xs, [y if y is not None else math.nan for y in ys], marker=MARKERS[first["method"]],
-                      color=COLOURS[first["weight"]], label=label, linewidth=1, markersize=5)
+                      color=COLOURS[first["method"]], linestyle=STYLES[first["weight"]], label=label, linewidth=1,
+                      markersize=5, alpha=0.8)
         axis.set_xscale("log")
         axis.set_yscale("log")
         _plain_ticks(axis)
         axis.set_title(mesh if len(mesh) < 40 else "..." + mesh[-37:], fontsize=9)
         axis.set_xlabel("speed, M triangles / s (faster ->)", fontsize=8)
-        axis.set_ylabel("p99 angle to " + ("analytic tangent" if reference == "analytic" else "mikktspace") + ", deg",
+        axis.set_ylabel("mean angle to " + ("analytic tangent" if reference == "analytic" else "mikktspace") + ", deg",
                         fontsize=8)
         axis.grid(True, which="both", alpha=0.3)
         axis.tick_params(labelsize=7)
@@ -95,14 +101,16 @@ def stability(results: list[dict], path: str) -> None:
     figure, axes = _grid(pyplot, len(results), width=4.4, height=3.3)
     for axis, result in zip(axes, results):
         values = result["values"]
-        keep = [i for i, v in enumerate(values) if v > 0]  # the clean offset 0 has no log position
+        # the clean offset 0 has no log position; scale sweeps alternate small and large factors,
+        # so points are drawn in x order
+        keep = sorted((i for i, v in enumerate(values) if v > 0), key=lambda i: values[i])
         xs = [values[i] for i in keep]
         for label, data in result["configurations"].items():
             method = label.split("/")[0]
             weight = label.split("/")[1] if "/" in label else None
             ys = [min(max(data["errors"][i], STABILITY_FLOOR), 180.0) for i in keep]
-            axis.plot(xs, ys, marker=MARKERS[method], color=COLOURS[weight], label=label, linewidth=1, markersize=3,
-                      alpha=0.85)
+            axis.plot(xs, ys, marker=MARKERS[method], color=COLOURS[method], linestyle=STYLES[weight], label=label,
+                      linewidth=1, markersize=3, alpha=0.8)
             bad = [(x, y) for x, y, i in zip(xs, ys, keep) if not data["valid"][i]]
             if bad:
                 axis.scatter(*zip(*bad), marker="x", color="black", s=30, zorder=5)
@@ -113,8 +121,8 @@ def stability(results: list[dict], path: str) -> None:
         axis.set_xscale("log")
         axis.set_yscale("log")
         axis.set_ylim(STABILITY_FLOOR / 3, 400)
-        if xs and xs[0] > xs[-1]:
-            axis.invert_xaxis()  # towards degeneracy reads left to right
+        if values[-1] < values[1]:
+            axis.invert_xaxis()  # shrinking sweeps: towards degeneracy reads left to right
         axis.set_title(result["sweep"], fontsize=9)
         axis.set_xlabel(result["parameter"], fontsize=8)
         axis.set_ylabel("max error, deg", fontsize=8)
