@@ -24,7 +24,35 @@ def _fail(error: TangentbakeError):
     sys.exit(error.exit_code)
 
 
-@click.group(context_settings=CONTEXT)
+class _LazyGroup(click.Group):
+    """A group whose other commands are imported only when they run (or when --help lists them).
+
+    Importing every command module up front pulled in numpy, the batch runner and the
+    validators for any call: 0.22 s before `tangentbake bake` did any work.
+    """
+
+    LAZY = {
+        "batch": ("tangentbake.batch.command", "batch"),
+        "bench": ("tangentbake.bench.command", "bench"),
+        "preview": ("tangentbake.preview.command", "preview"),
+        "validate": ("tangentbake.validate.command", "validate"),
+    }
+
+    def list_commands(self, ctx):
+        return sorted(set(super().list_commands(ctx)) | set(self.LAZY))
+
+    def get_command(self, ctx, name):
+        command = super().get_command(ctx, name)
+        if command is None and name in self.LAZY:
+            import importlib
+
+            module, attribute = self.LAZY[name]
+            command = getattr(importlib.import_module(module), attribute)
+            self.add_command(command, name)
+        return command
+
+
+@click.group(cls=_LazyGroup, context_settings=CONTEXT)
 @click.version_option(__version__, "--version", prog_name="tangentbake")
 def main():
     """Bake tangent frames into meshes (MikkTSpace/glTF conventions), validate them, preview them.
@@ -79,23 +107,6 @@ def bake(input, output, method, weight, crease, unwrap, overwrite, as_json, quie
         for report in summary["primitives"]:
             if report["status"] == "kept":
                 click.echo(f"  kept existing TANGENT: {report['name']} (use --overwrite to replace)", err=True)
-
-
-from .preview.command import preview  # noqa: E402
-
-main.add_command(preview)
-
-from .batch.command import batch  # noqa: E402
-
-main.add_command(batch)
-
-from .validate.command import validate  # noqa: E402
-
-main.add_command(validate)
-
-from .bench.command import bench  # noqa: E402
-
-main.add_command(bench)
 
 
 if __name__ == "__main__":  # pragma: no cover
