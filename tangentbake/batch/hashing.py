@@ -23,7 +23,6 @@ import os
 import struct
 import time
 import urllib.parse
-from pathlib import Path
 
 CHUNK = 1 << 20
 RACY_NS = 2_000_000_000  # coarser than any file system's mtime granularity we expect (FAT: 2 s)
