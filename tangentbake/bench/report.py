@@ -67,6 +67,20 @@ def _machine() -> str:
     return f"{os.cpu_count()} cores ({cpu}), {platform.system()}, Python {platform.python_version()}, numpy {numpy.__version__}"
 
 
+def _commit() -> str:
+    """The checkout's commit, so the page says which code its numbers belong to."""
+    import subprocess
+
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=10)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", "tangentbake"], capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    if head.returncode != 0:
+        return "unknown"
+    return head.stdout.strip() + (" with local changes" if dirty.stdout.strip() else "")
+
+
 def generated_table(rows) -> str:
     sizes = sorted({r["triangles_target"] for r in rows})
     head = "| mesh | configuration | " + " | ".join(f"{s // 1000}k mean / p99 / max" for s in sizes) + \
@@ -134,8 +148,8 @@ Regenerate everything in this part of the page, and both charts, with
 {max(1, round(data['seconds'] / 60))} min on the machine below); `tangentbake bench` prints the same
 measurements for any sizes or meshes. Angle to the analytic tangent (∂P/∂u projected off N) at every output
 vertex with a defined ∂P/∂u; w is checked against the analytic glTF w (0 mismatches in every row).
-Speed: the tangent stage alone (`bake_tangents`), fastest of 3 runs, on {data['machine']}; other sessions
-shared the machine, so treat speeds as ±30%.
+Speed: the tangent stage alone (`bake_tangents`), fastest of 3 runs, code at commit {data['commit']}, on
+{data['machine']}; other sessions shared the machine, so treat speeds as ±30%.
 
 {generated_table(data['generated'])}
 
@@ -225,7 +239,7 @@ def main(argv=None) -> int:
     models = run_meshes(fixture_models(args.fixtures), list(CONFIGURATIONS), repeats=1, progress=note)
     sweeps = run_sweeps(list(CONFIGURATIONS))
     nonfinite = nonfinite_table(list(CONFIGURATIONS))
-    data = {"machine": _machine(), "generated": generated, "models": models, "sweeps": sweeps, "nonfinite": nonfinite,
+    data = {"machine": _machine(), "commit": _commit(), "generated": generated, "models": models, "sweeps": sweeps, "nonfinite": nonfinite,
             "seconds": time.perf_counter() - started}
 
     images = args.docs / "img"
