@@ -40,7 +40,9 @@ def _given(ctx: click.Context, name: str) -> bool:
 
 
 class _Interrupts:
-    """SIGINT/SIGTERM: stop starting files, let the running ones end, keep the manifest right."""
+    """SIGINT/SIGTERM: hand out no more files, stop the running ones (their workers get SIGTERM and
+    remove their temporary files), record what finished, compact the manifest, exit 128 + signal.
+    A second Ctrl-C raises KeyboardInterrupt at once."""
 
     def __init__(self):
         self.signal = None
