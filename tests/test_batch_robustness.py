@@ -162,3 +162,24 @@ def test_workers_are_recycled_after_max_tasks_per_child(small_tree, tmp_path):
     tasks = run.summary["tasks"]
     assert run.summary["workers_started"] >= tasks // 20
     assert output_files(tmp_path / "out") == output_files(reference)
+
+
+def test_a_killed_zygote_costs_only_the_files_in_flight(small_tree, tmp_path):
+    src, reference, info, _ = small_tree
+    out = tmp_path / "out"
+    process = batch_process(src, "-o", out, "--jobs", 2)
+    head = [process.stdout.readline() for _ in range(20)]  # 20 files done: the run is going
+    zygotes = [p for p in psutil.Process(process.pid).children() if "tangentbake.batch.worker" in " ".join(p.cmdline())]
+    assert len(zygotes) == 1
+    zygotes[0].send_signal(signal.SIGKILL)
+    stdout, stderr = process.communicate(timeout=120)
+    records, summary = parse("".join(head) + stdout)
+    crashed = [r for r in records if r["status"] == "failed" and r["error"]["code"] == "crash"]
+    # At most the files running at that moment (one per worker) fail; the queued ones are re-sent.
+    assert 1 <= len(crashed) <= 2, [r["error"] for r in crashed]
+    assert all("died with the zygote process that forked it, which was killed by SIGKILL" in r["error"]["message"] for r in crashed)
+    assert summary["ok"] == len(info["good"]) - len(crashed)
+    _assert_only_complete_outputs(out, output_files(reference))
+    run = batch(src, "-o", out, "-q")
+    assert sorted(run.with_status("ok")) == sorted(r["path"] for r in crashed)
+    assert output_files(out) == output_files(reference)

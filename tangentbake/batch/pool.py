@@ -144,11 +144,15 @@ class Zygote:
                 return ForkedWorker(message[1], Connection(ours.detach()), stderr, self)
 
     def exit_status(self, pid: int, timeout: float) -> int | None:
+        """The wait status the zygote reported for ``pid`` (None if it did not within timeout)."""
         deadline = time.monotonic() + timeout
-        while pid not in self.exits:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0 or not self.connection.poll(remaining) or self._receive() is None:
-                break
+        try:
+            while pid not in self.exits:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0 or not self.connection.poll(remaining) or self._receive() is None:
+                    break
+        except OSError:
+            pass  # the zygote is gone (and closed): nobody can tell any more
         return self.exits.pop(pid, None)
 
     def stderr_tail(self) -> str:
@@ -225,7 +229,11 @@ class ForkedWorker:
 
     def death_message(self) -> str:
         status = self.zygote.exit_status(self.pid, 5.0)
-        if status is None:
+        zygote_code = self.zygote.process.poll()
+        if status is None and zygote_code is not None:
+            how = ("died with the zygote process that forked it, which "
+                   + (f"was killed by {_signal_name(-zygote_code)}" if zygote_code < 0 else f"exited with status {zygote_code}"))
+        elif status is None:
             how = "ended (exit status unknown)"
         else:
             code = os.waitstatus_to_exitcode(status)
@@ -276,6 +284,7 @@ class LocalPool:
         self.workers_started = 0
         self._start_failures = 0
         self.zygote: Zygote | None = None
+        self._zygote_deaths = 0
 
     def prestart(self) -> None:
         """Start the zygote now, so its imports overlap with the caller's planning."""
@@ -289,6 +298,16 @@ class LocalPool:
         worker = self.zygote.spawn()
         worker.max_memory = self.max_memory
         return worker
+
+    def _zygote_died(self) -> None:
+        """The zygote was killed (OOM killer, a stray signal): its workers die with it and show
+        up as crashes of their files; the next spawn starts a new zygote."""
+        tail = self.zygote.stderr_tail()
+        self.zygote.close()
+        self.zygote = None
+        self._zygote_deaths += 1
+        if self._zygote_deaths >= MAX_START_FAILURES:
+            raise InternalError(f"batch: the worker process keeps dying{': ' + tail if tail else ''}")
 
     def close(self) -> None:
         if self.zygote is not None:
@@ -320,10 +339,11 @@ class LocalPool:
                 for worker in workers:
                     if worker.queue and self.timeout:
                         timeout = min(timeout, max(0.0, worker.since + self.timeout - now))
-                ready = wait([*workers, self.zygote], timeout)
-                if self.zygote in ready and not self.zygote.pump():
-                    raise InternalError(f"batch: the worker process died: {self.zygote.stderr_tail()}")
-                gone = [w for w in ready if w is not self.zygote and self._handle(w, on_result, pending, should_stop)]
+                zygote = self.zygote
+                ready = wait([*workers] + ([zygote] if zygote is not None else []), timeout)
+                if zygote is not None and zygote in ready and not zygote.pump():
+                    self._zygote_died()
+                gone = [w for w in ready if w is not zygote and self._handle(w, on_result, pending, should_stop)]
                 now = time.monotonic()
                 for worker in workers:
                     if worker in gone:
