@@ -360,3 +360,21 @@ def test_progress_line_on_a_terminal_and_in_a_log():
         progress.advance()
     progress.close()
     assert "\r" not in log.getvalue() and log.getvalue().strip().splitlines()[-1].startswith("batch [") and "3/3" in log.getvalue()
+
+
+def test_prune_keeps_a_texture_another_gltf_output_still_uses(tmp_path):
+    src = tmp_path / "src"
+    shutil.copytree(FIXTURES / "Avocado", src / "food", ignore=shutil.ignore_patterns("*.md"))
+    shutil.copy(src / "food/Avocado.gltf", src / "food/Avocado2.gltf")  # same .bin and textures
+    out = tmp_path / "out"
+    assert batch(src, "-o", out, "--format", "gltf", "-q").exit_code == 0
+    texture = out / "food/Avocado_normal.png"
+    assert texture.is_file()
+    (src / "food/Avocado2.gltf").unlink()
+    pruned = batch(src, "-o", out, "--format", "gltf", "--prune", "-q")
+    assert pruned.with_status("pruned") == ["food/Avocado2.gltf"]
+    assert sorted(pruned.by_path()["food/Avocado2.gltf"]["files"]) == ["food/Avocado2.bin", "food/Avocado2.gltf"]
+    assert texture.is_file() and (out / "food/Avocado.gltf").is_file()
+    (src / "food/Avocado.gltf").unlink()
+    batch(src, "-o", out, "--format", "gltf", "--prune", "-q")
+    assert not (out / "food").exists()  # the last user gone: textures and the empty folder too
