@@ -286,3 +286,23 @@ def test_prepare_crease_splits_compose_source_vertex():
     np.testing.assert_array_equal(prepared.source_vertex, [10, 11, 12, 13, 10, 12])
     prepared = prepare(source, IngestOptions(crease=180.0))
     np.testing.assert_array_equal(prepared.source_vertex, [10, 11, 12, 13])
+
+
+def test_quads_split_like_mikktspace_in_obj_and_ply(tmp_path):
+    # Two quads: the first has the shorter UV diagonal 1-3, the second ties in UV and in position
+    # (a unit square), which goes to 0-2 as in MikkTSpace.
+    obj = tmp_path / "quads.obj"
+    obj.write_text(
+        "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 2 0 0\nv 2 1 0\n"
+        "vt 0 0\nvt 0.2 0\nvt 4 1\nvt 0 1\nvt 1 0\nvt 1 1\nvt 0 0\nvt 0 1\n"
+        "f 1/1 2/2 3/3 4/4\nf 2/7 5/5 6/6 3/8\nf 1/1 2/2 4/4\n")
+    primitive = load_mesh(obj).primitives[0]
+    corners = primitive.positions[primitive.faces]
+    assert corners[:2, :, :2].tolist() == [[[0, 0], [1, 0], [0, 1]], [[1, 0], [1, 1], [0, 1]]]
+    assert corners[2:4, :, :2].tolist() == [[[1, 0], [2, 0], [2, 1]], [[1, 0], [2, 1], [1, 1]]]
+    assert corners[4, :, :2].tolist() == [[0, 0], [1, 0], [0, 1]]  # triangles are kept as written
+    ply = tmp_path / "quad.ply"
+    ply.write_text("ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\n"
+                   "property float s\nproperty float t\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n"
+                   "0 0 0 0 0\n1 0 0 0.2 0\n1 1 0 4 1\n0 1 0 0 1\n4 0 1 2 3\n")
+    assert load_mesh(ply).primitives[0].faces.tolist() == [[0, 1, 3], [1, 2, 3]]

@@ -347,8 +347,6 @@ def test_signed_zero_changes_nothing(method):
     np.testing.assert_array_equal(signed, base)
 
 
-@pytest.mark.xfail(strict=True, reason="ingest fans polygons from corner 0; MikkTSpace splits a quad along its "
-                                       "shorter UV diagonal, so quad input differs from the bakers (issue 3 report)")
 def test_obj_quads_are_split_along_the_shorter_uv_diagonal(tmp_path):
     # Case 12: the quad's UV diagonal 1-3 is the shorter one (0-2 is 4x longer in u).
     from tangentbake.ingest import load

@@ -150,7 +150,7 @@ def _read_trimesh(path: str, fmt: str):
                 raise InputError(path, "UV indices (vt) are out of range or missing on some faces")
             label = None if name in (path, os.path.basename(path), "geometry") else name
             meshes.append((label, kwargs.get("vertices"), kwargs.get("faces"), kwargs.get("vertex_normals"), uv))
-        return meshes
+        return _resplit_obj_quads(path, meshes)
 
     if "vertices" not in result or "faces" not in result or result.get("faces") is None:
         return []
@@ -207,8 +207,40 @@ def _read_pymeshlab(path: str, fmt: str):
     return meshes
 
 
-def _triangulate(path: str, faces) -> np.ndarray:
-    """(m, 3) int64 faces; polygons are fanned from their first corner."""
+def _quad_uses_13(a, b, c, d, uv, positions) -> np.ndarray:
+    """For quads (a, b, c, d): True where MikkTSpace's rule picks the 1-3 diagonal.
+
+    MikkTSpace splits a quad along its shorter UV diagonal, ties going to the shorter position
+    diagonal and then to 0-2; baking from the same split keeps tangents equal to a MikkTSpace
+    baker's on quad meshes.
+    """
+    def length2(values, i, j):
+        delta = values[i] - values[j]
+        return np.einsum("ij,ij->i", delta, delta)
+
+    use_13 = np.zeros(len(a), dtype=bool)
+    undecided = np.ones(len(a), dtype=bool)
+    for values in (uv, positions):
+        if values is None:
+            continue
+        ac, bd = length2(values, a, c), length2(values, b, d)
+        use_13 |= undecided & (bd < ac)
+        undecided &= bd == ac
+    return use_13
+
+
+def _split_quads(quads: np.ndarray, uv, positions) -> np.ndarray:
+    """(q, 4) quads to (2q, 3) triangles, each quad's two triangles together."""
+    a, b, c, d = quads.T
+    use_13 = _quad_uses_13(a, b, c, d, uv, positions)
+    first = np.where(use_13[:, None], np.stack([a, b, d], axis=1), np.stack([a, b, c], axis=1))
+    second = np.where(use_13[:, None], np.stack([b, c, d], axis=1), np.stack([a, c, d], axis=1))
+    return np.stack([first, second], axis=1).reshape(-1, 3)
+
+
+def _triangulate(path: str, faces, uv=None, positions=None) -> np.ndarray:
+    """(m, 3) int64 faces: quads split along the shorter UV diagonal, larger polygons fanned
+    from their first corner."""
     try:
         faces = np.asarray(faces, dtype=np.int64)
     except (ValueError, TypeError):
@@ -222,14 +254,86 @@ def _triangulate(path: str, faces) -> np.ndarray:
         polygon = np.repeat(np.arange(len(rows)), sizes - 2)
         step = np.arange(len(polygon)) - np.repeat(np.cumsum(sizes - 2) - (sizes - 2), sizes - 2)
         first = flat[starts[polygon]]
-        return np.column_stack([first, flat[starts[polygon] + step + 1], flat[starts[polygon] + step + 2]])
+        triangles = np.column_stack([first, flat[starts[polygon] + step + 1], flat[starts[polygon] + step + 2]])
+        quad = sizes == 4
+        if quad.any() and uv is not None:
+            rows_of_quads = np.flatnonzero(np.repeat(quad, sizes - 2))
+            quads = flat[starts[quad][:, None] + np.arange(4)]
+            triangles[rows_of_quads] = _split_quads(quads, uv, positions)
+        return triangles
     if faces.ndim != 2 or faces.shape[1] < 3:
         raise InputError(path, "faces with fewer than 3 corners cannot be triangulated")
     if faces.shape[1] == 3:
         return faces
+    if faces.shape[1] == 4:
+        return _split_quads(faces, uv, positions)
     fan = [faces[:, [0, j, j + 1]] for j in range(1, faces.shape[1] - 1)]
     # Interleave so each polygon's triangles stay together, in polygon order.
     return np.stack(fan, axis=1).reshape(-1, 3)
+
+
+def _obj_face_sizes(data: bytes):
+    """Corner count of every face line of an OBJ text, in file order, and the o/g chunk of each.
+
+    Whole-array over the bytes: token starts counted per line with one cumulative sum.
+    """
+    text = np.frombuffer(data, dtype=np.uint8)
+    if len(text) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    newline = np.flatnonzero(text == 10)
+    starts = np.concatenate([[0], newline + 1])
+    ends = np.concatenate([newline, [len(text)]])
+    keep = starts < len(text) - 1
+    starts, ends = starts[keep], ends[keep]
+    space = (text == 32) | (text == 9) | (text == 13) | (text == 10)
+    first, second = text[starts], space[starts + 1]
+    is_face = (first == ord("f")) & second
+    is_chunk = ((first == ord("o")) | (first == ord("g"))) & second
+    token_start = ~space & np.concatenate([[True], space[:-1]])
+    count = np.concatenate([[0], np.cumsum(token_start)])
+    tokens = count[ends] - count[starts]
+    return tokens[is_face] - 1, np.cumsum(is_chunk)[is_face]
+
+
+def _resplit_obj_quads(path: str, geometries: list) -> list:
+    """Re-split the quads trimesh's OBJ parser cut along 0-2 by MikkTSpace's diagonal rule.
+
+    trimesh turns each quad line into (a, b, c), (c, d, a) in file order. The face lines are
+    counted from the text and matched to the parsed geometries; where anything does not match
+    exactly (continued lines, comments on face lines, chunks merged by name) the file's split
+    is kept as trimesh made it.
+    """
+    with open(path, "rb") as handle:
+        sizes, chunks = _obj_face_sizes(handle.read())
+    if not (sizes == 4).any():
+        return geometries
+    if (sizes < 3).any():
+        return geometries
+    groups = [sizes[chunks == chunk] for chunk in np.unique(chunks)]
+    with_faces = [g for g in geometries if g[2] is not None and len(g[2])]
+    if len(groups) != len(with_faces):
+        return geometries
+    out = []
+    group_iter = iter(groups)
+    for name, vertices, faces, normals, uv in geometries:
+        if faces is None or len(faces) == 0:
+            out.append((name, vertices, faces, normals, uv))
+            continue
+        group = next(group_iter)
+        faces = np.asarray(faces, dtype=np.int64)
+        if int((group - 2).sum()) != len(faces) or uv is None:
+            return geometries
+        offset = np.cumsum(group - 2) - (group - 2)
+        at = offset[group == 4]
+        t0, t1 = faces[at], faces[at + 1]
+        if not ((t1[:, 0] == t0[:, 2]) & (t1[:, 2] == t0[:, 0])).all():
+            return geometries
+        quads = np.column_stack([t0, t1[:, 1]])
+        faces = faces.copy()
+        pairs = _split_quads(quads, np.asarray(uv, dtype=np.float64), np.asarray(vertices, dtype=np.float64)).reshape(-1, 2, 3)
+        faces[at], faces[at + 1] = pairs[:, 0], pairs[:, 1]
+        out.append((name, vertices, faces, normals, uv))
+    return out
 
 
 def _primitive(path, index, several, name, vertices, faces, normals, uv) -> Primitive:
@@ -238,7 +342,7 @@ def _primitive(path, index, several, name, vertices, faces, normals, uv) -> Prim
         # Name the mesh only where the file has several.
         raise InputError(path, f"{label}: no triangles" if several else "no triangles")
     vertices = np.asarray(vertices, dtype=np.float64)
-    faces = _triangulate(path, faces)
+    faces = _triangulate(path, faces, None if uv is None else np.asarray(uv, dtype=np.float64), vertices)
     if vertices.ndim != 2 or vertices.shape[1] != 3:
         raise InputError(path, f"{label}: positions are not 3D")
     if faces.min() < 0 or faces.max() >= len(vertices):
