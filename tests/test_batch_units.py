@@ -370,6 +370,12 @@ def test_prune_keeps_a_texture_another_gltf_output_still_uses(tmp_path):
     assert batch(src, "-o", out, "--format", "gltf", "-q").exit_code == 0
     texture = out / "food/Avocado_normal.png"
     assert texture.is_file()
+    # Both copy the shared textures; neither may then look modified to the next runs.
+    for _ in range(2):
+        assert batch(src, "-o", out, "--format", "gltf", "-q").with_status("skipped") == ["food/Avocado.gltf", "food/Avocado2.gltf"]
+    (src / "food/Avocado2.gltf").write_text((src / "food/Avocado2.gltf").read_text() + " ")
+    assert batch(src, "-o", out, "--format", "gltf", "-q").with_status("ok") == ["food/Avocado2.gltf"]
+    assert batch(src, "-o", out, "--format", "gltf", "-q").summary["tasks"] == 0
     (src / "food/Avocado2.gltf").unlink()
     pruned = batch(src, "-o", out, "--format", "gltf", "--prune", "-q")
     assert pruned.with_status("pruned") == ["food/Avocado2.gltf"]

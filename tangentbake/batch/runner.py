@@ -113,14 +113,27 @@ def options_hash(flat: dict, batch: BatchOptions, validate_settings) -> str:
 
 
 def _outputs_intact(out_root: Path, outputs: dict) -> bool:
-    for relative, expected in outputs.items():
+    """Every recorded output exists with its recorded size (and mtime, where one is recorded)."""
+    for relative, (size, mtime_ns) in outputs.items():
         try:
             stat = os.stat(out_root / relative)
         except OSError:
             return False
-        if [stat.st_size, stat.st_mtime_ns] != expected:
+        if stat.st_size != size or (mtime_ns is not None and stat.st_mtime_ns != mtime_ns):
             return False
     return True
+
+
+def _output_stats(out_root: Path, output: str, files: list[str]) -> dict:
+    """{file: [size, mtime_ns]} for what a bake wrote. Textures copied beside a .gltf get no mtime:
+    two .gltf in one folder share them and each bake copies them again, so an mtime would make
+    the other .gltf look modified on every run, for ever."""
+    own = {output, str(Path(output).with_suffix(".bin").as_posix())}
+    stats = {}
+    for name in files:
+        stat = os.stat(out_root / name)
+        stats[name] = [stat.st_size, stat.st_mtime_ns if name in own else None]
+    return stats
 
 
 def _clean_leftovers(out_root: Path) -> int:
@@ -422,10 +435,7 @@ class BatchRunner:
             self._fail_now(relative, output, manifest, result["error"], result, planned)
             return
         summary = result["summary"]
-        outputs = {}
-        for name in result["files"]:
-            stat = os.stat(self.output / name)
-            outputs[name] = [stat.st_size, stat.st_mtime_ns]
+        outputs = _output_stats(self.output, output, result["files"])
         old = manifest.entries.get(relative)
         manifest.set(relative, {
             "status": "ok",
