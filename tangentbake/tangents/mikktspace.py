@@ -109,43 +109,51 @@ def _weld(positions, normals, uvs) -> np.ndarray:
     return welded
 
 
-def _adjacency(wv: np.ndarray, active: np.ndarray, n_keys: int) -> np.ndarray:
-    """(m, 3) neighbour across edge k (corner k -> k+1), -1 where none; only active triangles.
+def _adjacency(wv: np.ndarray, active: np.ndarray, n_keys: int) -> tuple[np.ndarray, np.ndarray]:
+    """Neighbour across edge k (corner k -> k+1) and the neighbour's slot of that edge.
 
+    Returns two (m, 3) int64 arrays (-1 where there is none); only active triangles take part.
     Directed edge (a, b) pairs with a reversed (b, a) of another triangle. One stable sort by
     (undirected edge, direction) puts each edge's forward copies, then its backward copies, in
     face order; the k-th forward pairs with the k-th backward (non-manifold edges included).
     """
     m = len(wv)
     neighbour = np.full((m, 3), -1, dtype=np.int64)
+    partner_slot = np.full((m, 3), -1, dtype=np.int64)
     faces = np.flatnonzero(active)
     if len(faces) == 0:
-        return neighbour
+        return neighbour, partner_slot
     a = wv[faces].ravel()
     b = wv[faces][:, [1, 2, 0]].ravel()
-    backward = a > b
-    key = (np.minimum(a, b) * n_keys + np.maximum(a, b)) * 2 + backward
+    key = np.minimum(a, b) * n_keys + np.maximum(a, b)
+    key *= 2
+    key += a > b
+    del a, b
     order = np.argsort(key, kind="stable")
     sorted_key = key[order]
+    del key
     canonical = sorted_key >> 1
     starts_here = np.ones(len(order), dtype=bool)
     starts_here[1:] = canonical[1:] != canonical[:-1]
+    del canonical
     group = np.cumsum(starts_here) - 1
     group_start = np.flatnonzero(starts_here)
     forward_count = np.bincount(group, weights=(sorted_key & 1) == 0, minlength=len(group_start)).astype(np.int64)
+    del sorted_key
     group_size = np.diff(np.append(group_start, len(order)))
     rank = np.arange(len(order)) - group_start[group]
-    is_forward = rank < forward_count[group]
+    forward = forward_count[group]
+    is_forward = rank < forward
     # partner of a forward entry of rank r: backward entry of rank r, and vice versa
-    partner_rank = np.where(is_forward, forward_count[group] + rank, rank - forward_count[group])
-    has_partner = np.where(is_forward, partner_rank < group_size[group], partner_rank < forward_count[group])
-    partner = order[np.where(has_partner, group_start[group] + partner_rank, 0)]
+    partner_rank = np.where(is_forward, forward + rank, rank - forward)
+    has_partner = np.where(is_forward, partner_rank < group_size[group], partner_rank < forward)
+    partner = order[np.where(has_partner, group_start[group] + partner_rank, 0)][has_partner]
     source = order[has_partner]
-    partner = partner[has_partner]
-    edge_face = np.repeat(faces, 3)
-    edge_slot = np.tile(np.arange(3), len(faces))
-    neighbour[edge_face[source], edge_slot[source]] = edge_face[partner]
-    return neighbour
+    del order, group, rank, forward, is_forward, partner_rank, has_partner
+    # entries are in face-major order: entry e is face faces[e // 3], slot e % 3
+    neighbour[faces[source // 3], source % 3] = faces[partner // 3]
+    partner_slot[faces[source // 3], source % 3] = partner % 3
+    return neighbour, partner_slot
 
 
 def _unit_if_nonzero(v: np.ndarray) -> np.ndarray:
@@ -154,11 +162,28 @@ def _unit_if_nonzero(v: np.ndarray) -> np.ndarray:
     return v / np.where(length > FLT_MIN, length, 1.0)[..., None]
 
 
+def _columns(values: np.ndarray) -> list[np.ndarray]:
+    return [np.ascontiguousarray(values[:, k]) for k in range(values.shape[1])]
+
+
+def _project_unit_columns(v, n):
+    """Component lists: v projected off unit n, then the reference's normalize-if-nonzero."""
+    along = v[0] * n[0] + v[1] * n[1] + v[2] * n[2]
+    out = [v[k] - n[k] * along for k in range(3)]
+    length = np.sqrt(out[0] * out[0] + out[1] * out[1] + out[2] * out[2])
+    scale = 1.0 / np.where(length > FLT_MIN, length, 1.0)
+    return [c * scale for c in out]
+
+
 def mikktspace_frames(positions, normals, uvs, faces) -> MikkResult:
     """MikkTSpace tangents for a triangle mesh (see the module notes).
 
     positions : (n, 3) float64; normals : (n, 3) float64 unit; uvs : (n, 2) float64 glTF
     convention; faces : (m, 3) int64.
+
+    Memory: one corner-sized float array per component at a time and per-group (not per-corner)
+    sums; on 1M triangles the first version kept about 35 arrays of 72 MB alive and spent more
+    time faulting them in than computing.
     """
     from scipy import sparse
     from scipy.sparse import csgraph
@@ -172,147 +197,159 @@ def mikktspace_frames(positions, normals, uvs, faces) -> MikkResult:
     mikk_uv = np.stack([uvs[:, 0], -uvs[:, 1]], axis=1)
     welded_vertex = _weld(positions, normals, mikk_uv)
     wv = welded_vertex[faces]  # (m, 3)
+    corner = _columns(faces)
+    pc = _columns(positions)
+    tc = _columns(mikk_uv)
 
-    p = positions[faces]
-    t = mikk_uv[faces]
-    degenerate = (
-        (p[:, 0] == p[:, 1]).all(axis=1) | (p[:, 0] == p[:, 2]).all(axis=1) | (p[:, 1] == p[:, 2]).all(axis=1)
-    ) | ~np.isfinite(p).all(axis=(1, 2))
+    # --- per-triangle: degeneracy, orientation, unit tangent direction, group-with-any ---
+    p = [[c.take(corner[k]) for c in pc] for k in range(3)]  # p[corner][axis], (m,) each
+    same01 = (p[0][0] == p[1][0]) & (p[0][1] == p[1][1]) & (p[0][2] == p[1][2])
+    same02 = (p[0][0] == p[2][0]) & (p[0][1] == p[2][1]) & (p[0][2] == p[2][2])
+    same12 = (p[1][0] == p[2][0]) & (p[1][1] == p[2][1]) & (p[1][2] == p[2][2])
+    finite_p = np.isfinite(p[0][0] + p[0][1] + p[0][2] + p[1][0] + p[1][1] + p[1][2] + p[2][0] + p[2][1] + p[2][2])
+    degenerate = same01 | same02 | same12 | ~finite_p
+    del same01, same02, same12, finite_p
     good = ~degenerate
-
-    d1 = p[:, 1] - p[:, 0]
-    d2 = p[:, 2] - p[:, 0]
-    t21 = t[:, 1] - t[:, 0]
-    t31 = t[:, 2] - t[:, 0]
-    det = t21[:, 0] * t31[:, 1] - t21[:, 1] * t31[:, 0]
-    v_os = t31[:, 1, None] * d1 - t21[:, 1, None] * d2
-    v_ot = -t31[:, 0, None] * d1 + t21[:, 0, None] * d2
+    d1 = [p[1][k] - p[0][k] for k in range(3)]
+    d2 = [p[2][k] - p[0][k] for k in range(3)]
+    t0 = [c.take(corner[0]) for c in tc]
+    t21 = [c.take(corner[1]) - t0[k] for k, c in enumerate(tc)]
+    t31 = [c.take(corner[2]) - t0[k] for k, c in enumerate(tc)]
+    del t0
+    det = t21[0] * t31[1] - t21[1] * t31[0]
+    v_os = [t31[1] * d1[k] - t21[1] * d2[k] for k in range(3)]
+    v_ot = [-t31[0] * d1[k] + t21[0] * d2[k] for k in range(3)]
+    del d1, d2, t21, t31
     orient_preserving = det > 0.0
-    sign = np.where(orient_preserving, 1.0, -1.0)
     area = np.abs(det)
-    len_os = np.sqrt(_dot(v_os, v_os))
-    len_ot = np.sqrt(_dot(v_ot, v_ot))
     nonzero_area = area > FLT_MIN
+    len_os = np.sqrt(v_os[0] * v_os[0] + v_os[1] * v_os[1] + v_os[2] * v_os[2])
+    len_ot = np.sqrt(v_ot[0] * v_ot[0] + v_ot[1] * v_ot[1] + v_ot[2] * v_ot[2])
+    del v_ot
     with np.errstate(divide="ignore", invalid="ignore"):
-        tangent_dir = np.where((len_os > FLT_MIN)[:, None], v_os * (sign / np.where(len_os > 0, len_os, 1.0))[:, None], v_os)
-        mag_s = np.where(nonzero_area, len_os / np.where(nonzero_area, area, 1.0), 0.0)
-        mag_t = np.where(nonzero_area, len_ot / np.where(nonzero_area, area, 1.0), 0.0)
-    group_with_any = ~(nonzero_area & (mag_s > FLT_MIN) & (mag_t > FLT_MIN)) | ~np.isfinite(tangent_dir).all(axis=1)
-    tangent_dir = np.where(np.isfinite(tangent_dir), tangent_dir, 0.0)
+        scale = np.where(len_os > FLT_MIN, np.where(orient_preserving, 1.0, -1.0) / np.where(len_os > 0, len_os, 1.0), 1.0)
+        tangent_dir = [c * scale for c in v_os]
+        safe_area = np.where(nonzero_area, area, 1.0)
+        mag_s = np.where(nonzero_area, len_os / safe_area, 0.0)
+        mag_t = np.where(nonzero_area, len_ot / safe_area, 0.0)
+    del v_os, scale, len_os, len_ot, safe_area, area
+    finite_t = np.isfinite(tangent_dir[0] + tangent_dir[1] + tangent_dir[2])
+    group_with_any = ~(nonzero_area & (mag_s > FLT_MIN) & (mag_t > FLT_MIN)) | ~finite_t
+    del mag_s, mag_t
+    for c in tangent_dir:
+        c[~finite_t] = 0.0
+    del finite_t, det
 
-    neighbour = _adjacency(wv, good, n)
-
-    # Corner links: corner (f, i) reaches the neighbours across the two edges that touch it,
-    # edge i (i -> i+1) and edge i-1 (i-1 -> i), at the corner with the same welded vertex.
-    f_idx = np.repeat(np.arange(m), 3)
-    i_idx = np.tile(np.arange(3), m)
-    link_from = []
-    link_to = []
-    for edge_of_corner in (i_idx, (i_idx + 2) % 3):
-        g = neighbour[f_idx, edge_of_corner]
-        has = g >= 0
-        src = np.flatnonzero(has)
-        gg = g[has]
-        vertex = wv[f_idx[has], i_idx[has]]
-        match = wv[gg] == vertex[:, None]
-        j = np.argmax(match, axis=1)
-        ok = match[np.arange(len(gg)), j]
-        link_from.append(src[ok])
-        link_to.append(3 * gg[ok] + j[ok])
-    link_from = np.concatenate(link_from)
-    link_to = np.concatenate(link_to)
+    # --- adjacency and the corner graph ---
+    neighbour, partner_slot = _adjacency(wv, good, n)
+    # Corner (f, i) and the neighbour g across edge i (i -> i+1) share the vertex at the start
+    # of that edge, which is the end of g's matching edge k: corner (k + 1) % 3 of g. The link
+    # through edge i - 1 is the same link seen from the other triangle, so edge i covers all.
+    has = neighbour.ravel() >= 0
+    link_from = np.flatnonzero(has)
+    link_to = 3 * neighbour.ravel()[has] + (partner_slot.ravel()[has] + 1) % 3
+    del neighbour, partner_slot, has
+    face_from = link_from // 3
+    face_to = link_to // 3
 
     orientation = np.where(group_with_any, 0, np.where(orient_preserving, 1, -1)).astype(np.int8)
     orientation[degenerate] = 0
     seeds = ~group_with_any & good  # triangles whose corners can start a group
     corner_seed = np.repeat(seeds, 3)
-    corner_index = np.arange(corners)
-    group = np.full(corners, -1, dtype=np.int64)
     for _ in range(64):
-        face_from = link_from // 3
-        face_to = link_to // 3
         active = (orientation[face_from] != 0) & (orientation[face_from] == orientation[face_to])
-        graph = sparse.coo_matrix((np.ones(int(active.sum()), dtype=np.int8), (link_from[active], link_to[active])), shape=(corners, corners))
-        _, labels = csgraph.connected_components(graph, directed=False)
-        # A component is a group only if one of its corners can seed; its creation order in the
-        # reference is its smallest seeding corner.
-        big = np.iinfo(np.int64).max
-        seed_of = np.full(corners, big, dtype=np.int64)
-        seeding = corner_index[corner_seed]
-        seeded_labels, first = np.unique(labels[seeding], return_index=True)
-        seed_of[seeded_labels] = seeding[first]  # corners ascend, so the first is the smallest
-        corner_group_seed = seed_of[labels]
-        in_group = (corner_group_seed != big) & (orientation[f_idx] != 0)
-        group = np.where(in_group, corner_group_seed, -1)
-        # Unoriented group-with-anything triangles adopt the orientation of the earliest group
-        # that reaches any of their corners.
-        pending = (orientation[face_from] == 0) & group_with_any[face_from] & good[face_from] & (group[link_to] >= 0)
+        rows = link_from[active].astype(np.int32)
+        cols = link_to[active].astype(np.int32)
+        graph = sparse.csr_array((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(corners, corners))
+        del rows, cols, active
+        components, labels = csgraph.connected_components(graph, directed=False)
+        del graph
+        # A component is a group only if one of its corners can seed.
+        seeded = np.bincount(labels[corner_seed], minlength=components) > 0
+        in_group = seeded[labels] & (np.repeat(orientation, 3) != 0)
+        pending = (orientation[face_from] == 0) & group_with_any[face_from] & good[face_from] & in_group[link_to]
         if not pending.any():
             break
+        # Unoriented group-with-anything triangles adopt the orientation of the earliest group
+        # that reaches any of their corners; the reference creates groups in the order of their
+        # smallest seeding corner.
+        seed_corner = np.flatnonzero(corner_seed)
+        seed_labels, first = np.unique(labels[seed_corner], return_index=True)
+        seed_of = np.full(components, np.iinfo(np.int64).max, dtype=np.int64)
+        seed_of[seed_labels] = seed_corner[first]
         faces_pending = face_from[pending]
-        seed_pending = group[link_to[pending]]
+        seed_pending = seed_of[labels[link_to[pending]]]
         order = np.lexsort((seed_pending, faces_pending))
         first = np.ones(len(order), dtype=bool)
         first[1:] = faces_pending[order][1:] != faces_pending[order][:-1]
         chosen = order[first]
         orientation[faces_pending[chosen]] = orientation[link_to[pending][chosen] // 3]
+    del link_from, link_to, face_from, face_to
+    group = np.where(in_group, labels, -1)
+    del labels, in_group
 
-    # Evaluate each group: projected unit tangent directions weighted by projected corner angles.
-    # Computed on the (m, 3) corner layout with a zero weight where a corner does not contribute:
-    # cheaper than compressing to the contributing corners with fancy indexing.
-    n_corner = normals[faces]  # (m, 3, 3)
-    contributes = ((group >= 0) & ~group_with_any[f_idx] & good[f_idx]).reshape(m, 3)
-    vos = np.broadcast_to(tangent_dir[:, None, :], (m, 3, 3))
-    vos = _unit_if_nonzero(vos - n_corner * _dot(n_corner, vos)[..., None])
-    v1 = p[:, [2, 0, 1]] - p  # to the previous corner
-    v2 = p[:, [1, 2, 0]] - p  # to the next corner
-    v1 = _unit_if_nonzero(v1 - n_corner * _dot(n_corner, v1)[..., None])
-    v2 = _unit_if_nonzero(v2 - n_corner * _dot(n_corner, v2)[..., None])
-    weight = np.where(contributes, np.arccos(np.clip(_dot(v1, v2), -1.0, 1.0)), 0.0).ravel()
-    # Group labels are their seed corner's index, so they index a corners-long table directly.
-    target = np.where(contributes.ravel(), group, 0)
-    vos = vos.reshape(-1, 3)
-    summed = np.zeros((corners, 3))
-    for axis in range(3):
-        summed[:, axis] = np.bincount(target, weights=weight * vos[:, axis], minlength=corners)
+    # --- evaluate each group: unit directions projected on N, weighted by projected angles ---
+    nc = _columns(normals)
+    summed = np.zeros((components, 3))
+    group_normal = np.zeros((components, 3))
+    contributes_face = ~group_with_any & good
+    for k in range(3):
+        g = group[k::3]
+        n_k = [c.take(corner[k]) for c in nc]
+        vos = _project_unit_columns(tangent_dir, n_k)
+        here, nxt, prv = p[k], p[(k + 1) % 3], p[(k + 2) % 3]
+        v1 = _project_unit_columns([prv[a] - here[a] for a in range(3)], n_k)
+        v2 = _project_unit_columns([nxt[a] - here[a] for a in range(3)], n_k)
+        weight = np.arccos(np.clip(v1[0] * v2[0] + v1[1] * v2[1] + v1[2] * v2[2], -1.0, 1.0))
+        del v1, v2
+        use = contributes_face & (g >= 0)
+        weight[~use] = 0.0
+        target = np.where(use, g, 0)
+        for a in range(3):
+            summed[:, a] += np.bincount(target, weights=weight * vos[a], minlength=components)
+        # every corner of a group has the same welded vertex, so the same normal
+        assigned_k = g >= 0
+        group_normal[g[assigned_k]] = np.stack([c[assigned_k] for c in n_k], axis=1)
+        del vos, weight, target, use, n_k, g
+    del p, tangent_dir
     summed = _unit_if_nonzero(summed)
-    n_corner = n_corner.reshape(-1, 3)
+    # One Gram-Schmidt against N per group: a sum is orthogonal to N only up to rounding
+    # relative to its length, large when N is within ~1e-11 rad of dP/du (normal-parallel
+    # sweep: |T.N| reached 1e-5 without it).
+    along = _dot(group_normal, summed)
+    summed -= group_normal * along[:, None]
+    group_zero = ~(np.sqrt(_dot(summed, summed)) > 1e-12)
+    summed = _unit_if_nonzero(summed)
 
+    assigned = group >= 0
+    corner_w = np.where(assigned, np.repeat(orientation, 3).astype(np.float64), -1.0)
     corner_t = np.zeros((corners, 3))
     corner_t[:, 0] = 1.0  # the reference's initial value, kept where no group reaches
-    corner_w = np.full(corners, -1.0)
-    assigned = group >= 0
-    idx_assigned = np.flatnonzero(assigned)
-    # groups without any contributing corner keep a zero sum, as in the reference
-    corner_t[idx_assigned] = summed[group[idx_assigned]]
-    corner_w[idx_assigned] = orientation[f_idx[idx_assigned]].astype(np.float64)
+    corner_t[assigned] = summed[group[assigned]]
+    zero = np.zeros(corners, dtype=bool)
+    zero[assigned] = group_zero[group[assigned]]
 
-    # Degenerate epilogue: copy the first good corner with the same welded index.
     flat_wv = wv.ravel()
-    good_corners = np.flatnonzero(np.repeat(good, 3))
-    bad_corners = np.flatnonzero(np.repeat(degenerate, 3))
-    copied = np.zeros(corners, dtype=bool)
-    if len(bad_corners) and len(good_corners):
-        keys, first = np.unique(flat_wv[good_corners], return_index=True)
-        source_of = good_corners[first]
-        pos = np.searchsorted(keys, flat_wv[bad_corners])
-        hit = pos < len(keys)
-        hit[hit] = keys[pos[hit]] == flat_wv[bad_corners][hit]
-        dst = bad_corners[hit]
-        src = source_of[pos[hit]]
-        corner_t[dst] = corner_t[src]
-        corner_w[dst] = corner_w[src]
-        assigned_src = assigned[src]
-        assigned[dst] = assigned_src
-        copied[dst] = True
+    if degenerate.any():
+        # Degenerate epilogue: copy the first good corner with the same welded index.
+        good_corners = np.flatnonzero(np.repeat(good, 3))
+        bad_corners = np.flatnonzero(np.repeat(degenerate, 3))
+        if len(good_corners):
+            keys, first = np.unique(flat_wv[good_corners], return_index=True)
+            source_of = good_corners[first]
+            pos = np.minimum(np.searchsorted(keys, flat_wv[bad_corners]), len(keys) - 1)
+            hit = keys[pos] == flat_wv[bad_corners]
+            dst = bad_corners[hit]
+            src = source_of[pos[hit]]
+            corner_t[dst] = corner_t[src]
+            corner_w[dst] = corner_w[src]
+            zero[dst] = zero[src]
+            assigned[dst] = assigned[src]
+            group[dst] = group[src]
 
     # --- repairs: what glTF cannot carry ---
-    length = np.sqrt(_dot(corner_t, corner_t))
-    zero = length <= 1e-12
     default = ~assigned
-    # orthogonal-to-N check catches default (1,0,0) frames parallel or oblique to N
-    valid = ~zero & ~default & np.isfinite(corner_t).all(axis=1)
-
+    valid = ~zero & ~default
     w_tri = corner_w.reshape(m, 3)
     valid_tri = valid.reshape(m, 3)
     plus = (valid_tri & (w_tri > 0)).sum(axis=1)
@@ -329,51 +366,45 @@ def mikktspace_frames(positions, normals, uvs, faces) -> MikkResult:
         face_w[none_valid] = fw
     corner_face_w = np.repeat(face_w, 3)
     mixed = corner_w != corner_face_w
-    corner_w = corner_face_w.copy()
-    # a valid corner whose w had to change keeps its direction (it came from a neighbour)
-    needs = ~valid
-    if needs.any():
+    corner_w = corner_face_w
+    needs = np.flatnonzero(~valid)
+    if len(needs):
         # same welded vertex, same w, valid: the first such corner
-        key_valid = flat_wv[valid] * 2 + (corner_w[valid] > 0)
+        valid_corners = np.flatnonzero(valid)
+        key_valid = flat_wv[valid_corners] * 2 + (corner_w[valid_corners] > 0)
         keys, first = np.unique(key_valid, return_index=True)
-        src_pool = np.flatnonzero(valid)[first]
-        want = np.flatnonzero(needs)
-        k = flat_wv[want] * 2 + (corner_w[want] > 0)
-        pos = np.searchsorted(keys, k)
-        hit = pos < len(keys)
-        hit[hit] = keys[pos[hit]] == k[hit]
-        replacement = np.zeros((len(want), 3))
-        replacement[hit] = corner_t[src_pool[pos[hit]]]
+        src_pool = valid_corners[first]
+        k = flat_wv[needs] * 2 + (corner_w[needs] > 0)
+        hit = np.zeros(len(needs), dtype=bool)
+        replacement = np.zeros((len(needs), 3))
+        if len(keys):
+            pos = np.minimum(np.searchsorted(keys, k), len(keys) - 1)
+            hit = keys[pos] == k
+            replacement[hit] = corner_t[src_pool[pos[hit]]]
         # else: a valid corner of the same triangle
-        rest = ~hit
-        if rest.any():
-            tri = want[rest] // 3
+        rest = np.flatnonzero(~hit)
+        if len(rest):
+            tri = needs[rest] // 3
             vt = valid_tri[tri]
-            has = vt.any(axis=1)
+            has_valid = vt.any(axis=1)
             pick = 3 * tri + np.argmax(vt, axis=1)
-            replacement[np.flatnonzero(rest)[has]] = corner_t[pick[has]]
-            hit[np.flatnonzero(rest)[has]] = True
-        nn = n_corner[want]
-        projected = replacement - nn * np.einsum("ij,ij->i", nn, replacement)[:, None]
-        plen = np.sqrt(np.einsum("ij,ij->i", projected, projected))
+            replacement[rest[has_valid]] = corner_t[pick[has_valid]]
+            hit[rest[has_valid]] = True
+        nn = normals[faces.ravel()[needs]]
+        projected = replacement - nn * _dot(nn, replacement)[:, None]
+        plen = np.sqrt(_dot(projected, projected))
         ok = hit & (plen > 1e-6)
         out = fallback_tangents(nn)
         out[ok] = projected[ok] / plen[ok, None]
-        corner_t[want] = out
-    # One last Gram-Schmidt against N, then renormalize exactly: a group sum is orthogonal to N
-    # only up to rounding relative to its length, which is large when N is within ~1e-11 rad of
-    # dP/du (normal-parallel sweep: |T.N| reached 1e-5); this moves no corner by more than that.
-    # In place, one component at a time: a (corners, 3) temporary costs more here (first-touch
-    # page faults in the CLI process) than the projection itself. Every corner is unit and
-    # orthogonal to its own normal up to rounding at this point, so nothing can collapse.
-    along = _dot(n_corner, corner_t)
-    for axis in range(3):
-        corner_t[:, axis] -= n_corner[:, axis] * along
-    corner_t /= np.sqrt(_dot(corner_t, corner_t))[:, None]
+        corner_t[needs] = out
     repaired = ~valid | mixed
     corner_tangents = np.concatenate([corner_t, corner_w[:, None]], axis=1).reshape(m, 3, 4)
+    del corner_t
 
-    tangents, out_faces, vertex_map = _reindex(faces, corner_tangents, normals)
+    # Output vertices: corners of one input vertex share a vertex when they share a group (and
+    # so a frame); a repaired corner is its own class.
+    frame_class = np.where(repaired, components + np.arange(corners), group)
+    tangents, out_faces, vertex_map = _reindex(faces, frame_class, corner_tangents, normals)
     counts = {
         "degenerate_triangles": int(np.count_nonzero(degenerate)),
         "group_with_any_triangles": int(np.count_nonzero(group_with_any & good)),
@@ -393,13 +424,14 @@ def mikktspace_frames(positions, normals, uvs, faces) -> MikkResult:
     )
 
 
-def _reindex(faces: np.ndarray, corner_tangents: np.ndarray, normals: np.ndarray):
-    """Share output vertices between corners of one input vertex with bit-identical frames."""
+def _reindex(faces: np.ndarray, frame_class: np.ndarray, corner_tangents: np.ndarray, normals: np.ndarray):
+    """One output vertex per (input vertex, frame class) met; the first keeps the input's index."""
     n = len(normals)
     flat = faces.ravel()
-    frames = corner_tangents.reshape(-1, 4) + 0.0
-    rows = np.concatenate([flat[:, None].view(np.float64), frames], axis=1)  # index bits as a column
-    first, inverse = _row_classes(rows)
+    key = flat * (int(frame_class.max(initial=0)) + 1) + frame_class
+    _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+    del key
+    inverse = inverse.ravel()
     class_vertex = flat[first]
     # Of the classes of one vertex, the one met first in corner order keeps the vertex's index;
     # the others are appended in the order they are first met.
@@ -414,8 +446,8 @@ def _reindex(faces: np.ndarray, corner_tangents: np.ndarray, normals: np.ndarray
     vertex_map = np.concatenate([np.arange(n, dtype=np.int64), class_vertex[extra]])
     tangents = np.zeros((len(vertex_map), 4))
     referenced = np.zeros(len(vertex_map), dtype=bool)
-    referenced[new_faces.ravel()] = True
-    tangents[new_faces.ravel()] = frames
+    referenced[out_index] = True
+    tangents[out_index] = corner_tangents.reshape(-1, 4)[first]
     # vertices no triangle uses still need a valid frame in the file
     tangents[~referenced, :3] = fallback_tangents(normals[vertex_map[~referenced]])
     tangents[~referenced, 3] = 1.0
