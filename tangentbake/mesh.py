@@ -67,13 +67,16 @@ class Primitive:
         Attributes not given in ``changes`` are gathered through ``vertex_map``.
         """
         vertex_map = np.asarray(vertex_map, dtype=np.int64)
+        # An identity map (no vertex moved) shares the arrays: the model is immutable, so a
+        # gather would only copy them.
+        identity = len(vertex_map) == self.vertex_count and bool((vertex_map == np.arange(len(vertex_map))).all())
         gathered = {}
         for name in ("positions", "normals", "uvs", "tangents"):
             if name in changes:
                 continue
             value = getattr(self, name)
-            gathered[name] = None if value is None else value[vertex_map]
-        gathered["source_vertex"] = self.source_vertex[vertex_map]
+            gathered[name] = None if value is None else (value if identity else value[vertex_map])
+        gathered["source_vertex"] = self.source_vertex if identity else self.source_vertex[vertex_map]
         gathered.update(changes)
         return replace(self, faces=faces, **gathered)
 

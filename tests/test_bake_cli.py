@@ -301,10 +301,11 @@ def test_bad_output_extension(tmp_path):
 def test_failed_write_leaves_no_partial_file(tmp_path, monkeypatch):
     from tangentbake.gltf import writer
 
-    def explode(tree, binary):
+    def explode(handle, *args):
+        handle.write(b"glTF partial")
         raise OSError("disk full")
 
-    monkeypatch.setattr(writer, "_glb_bytes", explode)
+    monkeypatch.setattr(writer, "_write_glb", explode)
     with pytest.raises(OSError):
         CliRunner().invoke(main, ["bake", str(FIXTURES / MODELS["Cube"]), "-o", str(tmp_path / "out.glb")], catch_exceptions=False)
     assert _folder_listing(tmp_path) == []

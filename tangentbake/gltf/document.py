@@ -122,19 +122,20 @@ def _split_glb(path: Path, data: bytes) -> tuple[bytes, bytes | None]:
         raise InputError(path, f"truncated GLB (header says {length} bytes, file has {len(data)})")
     offset = 12
     chunks = []
+    view = memoryview(data)  # chunk slices share the file's bytes instead of copying them
     while offset + 8 <= length:
         chunk_length, chunk_type = struct.unpack_from("<II", data, offset)
         start = offset + 8
         if start + chunk_length > length:
             raise InputError(path, "truncated GLB (a chunk runs past the end of the file)")
-        chunks.append((chunk_type, data[start : start + chunk_length]))
+        chunks.append((chunk_type, view[start : start + chunk_length]))
         offset = start + chunk_length
     if not chunks or chunks[0][0] != CHUNK_JSON:
         raise InputError(path, "corrupt GLB (the first chunk is not JSON)")
     if len(chunks[0][1]) > MAX_JSON_BYTES:
         raise InputError(path, "GLB JSON chunk is absurdly large")
     binary = next((chunk for kind, chunk in chunks[1:] if kind == CHUNK_BIN), None)
-    return chunks[0][1], binary
+    return bytes(chunks[0][1]), binary
 
 
 def resolve_uri(document: GltfDocument, uri: str, what: str) -> Path:

@@ -231,8 +231,12 @@ def _collect_garbage(builder: _Builder) -> None:
             del tree[key]
 
 
-def _layout(builder: _Builder) -> bytes:
-    """Lay every buffer view into one buffer, 4-byte aligned, and point the views at it."""
+def _layout(builder: _Builder) -> tuple[list, int]:
+    """Lay every buffer view into one buffer, 4-byte aligned, and point the views at it.
+
+    Returns the pieces in order (views are not copied: the file is written piece by piece) and
+    the buffer's length.
+    """
     parts = []
     offset = 0
     for view, data in zip(builder.json.get("bufferViews", []), builder.views):
@@ -245,9 +249,14 @@ def _layout(builder: _Builder) -> bytes:
         view["byteLength"] = len(data)
         if view["byteOffset"] == 0:
             view.pop("byteOffset")
-        parts.append(bytes(data))
+        parts.append(data)
         offset += len(data)
-    return b"".join(parts)
+    return parts, offset
+
+
+def _write_parts(handle, parts) -> None:
+    for part in parts:
+        handle.write(part)
 
 
 def _atomic_write(path: Path, write, stack: ExitStack) -> Path:
@@ -290,7 +299,7 @@ def write_asset(asset: Asset, primitives: list[Primitive], out_path, changed: li
     document: GltfDocument | None = asset.gltf
     if document is not None:
         tree = copy.deepcopy(document.json)
-        views = [bytes(buffer_view_bytes(document, i)) for i in range(len(document.list("bufferViews")))]
+        views = [buffer_view_bytes(document, i) for i in range(len(document.list("bufferViews")))]
         builder = _Builder(tree, views)
         for primitive, change in zip(primitives, changed):
             if not any(change.values()):
@@ -331,11 +340,11 @@ def write_asset(asset: Asset, primitives: list[Primitive], out_path, changed: li
             if destination != source.resolve() and source.is_file():
                 copies.append((source, destination))
 
-    binary = _layout(builder)
+    parts, binary_length = _layout(builder)
     tree.pop("buffers", None)
     bin_path = out_path.with_suffix(".bin")
-    if binary:
-        buffer = {"byteLength": len(binary)}
+    if binary_length:
+        buffer = {"byteLength": binary_length}
         if kind == ".gltf":
             buffer["uri"] = urllib.parse.quote(bin_path.name)
         tree["buffers"] = [buffer]
@@ -344,12 +353,11 @@ def write_asset(asset: Asset, primitives: list[Primitive], out_path, changed: li
     with ExitStack() as stack:
         staged: list[tuple[Path, Path]] = []
         if kind == ".glb":
-            payload = _glb_bytes(tree, binary)
-            staged.append((_atomic_write(out_path, lambda h: h.write(payload), stack), out_path))
+            staged.append((_atomic_write(out_path, lambda h: _write_glb(h, tree, parts, binary_length), stack), out_path))
         else:
             text = json.dumps(tree, indent=2, ensure_ascii=False).encode("utf-8")
-            if binary:
-                staged.append((_atomic_write(bin_path, lambda h: h.write(binary), stack), bin_path))
+            if binary_length:
+                staged.append((_atomic_write(bin_path, lambda h: _write_parts(h, parts), stack), bin_path))
             for source, destination in copies:
                 destination.parent.mkdir(parents=True, exist_ok=True)
                 staged.append((_atomic_write(destination, lambda h, s=source: shutil.copyfileobj(open(s, "rb"), h), stack), destination))
@@ -361,11 +369,16 @@ def write_asset(asset: Asset, primitives: list[Primitive], out_path, changed: li
     return written
 
 
-def _glb_bytes(tree: dict, binary: bytes) -> bytes:
+def _write_glb(handle, tree: dict, parts: list, binary_length: int) -> None:
+    """GLB 2.0: header, JSON chunk padded with spaces, BIN chunk padded with zeros."""
     text = json.dumps(tree, separators=(",", ":"), ensure_ascii=False).encode("utf-8")
     text += b" " * ((-len(text)) % 4)
-    chunks = struct.pack("<II", len(text), 0x4E4F534A) + text
-    if binary:
-        padded = binary + b"\0" * ((-len(binary)) % 4)
-        chunks += struct.pack("<II", len(padded), 0x004E4942) + padded
-    return struct.pack("<III", 0x46546C67, 2, 12 + len(chunks)) + chunks
+    padding = (-binary_length) % 4
+    total = 12 + 8 + len(text) + (8 + binary_length + padding if binary_length else 0)
+    handle.write(struct.pack("<III", 0x46546C67, 2, total))
+    handle.write(struct.pack("<II", len(text), 0x4E4F534A))
+    handle.write(text)
+    if binary_length:
+        handle.write(struct.pack("<II", binary_length + padding, 0x004E4942))
+        _write_parts(handle, parts)
+        handle.write(b"\0" * padding)

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..arrays import dot as _dot
 from ..arrays import scatter_add as _scatter_add
 
 # Upper bound on corner pairs held in memory at once by the crease pass (~100 MB of temporaries).
@@ -86,15 +87,24 @@ def _face_geometry(positions: np.ndarray, faces: np.ndarray):
 
 def _normalize_rows(vectors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Unit rows and a mask of rows that could not be normalized (zero or non-finite)."""
-    # Dividing by the largest component first keeps tiny vectors from underflowing to zero.
-    scale = np.max(np.abs(vectors), axis=1)
-    bad = ~(np.isfinite(scale) & (scale > 0.0))
-    safe = np.where(bad, 1.0, scale)
-    scaled = vectors / safe[:, None]
-    length = np.sqrt(np.einsum("ij,ij->i", scaled, scaled))
-    length[bad] = 1.0
-    out = scaled / length[:, None]
-    out[bad] = 0.0
+    length2 = _dot(vectors, vectors)
+    # Most rows are near unit: one division. Rows whose squared length under- or overflows
+    # take the careful path (divide by the largest component first).
+    easy = (length2 > 1e-200) & (length2 < 1e200)
+    out = vectors / np.sqrt(np.where(easy, length2, 1.0))[:, None]
+    bad = np.zeros(len(vectors), dtype=bool)
+    hard = np.flatnonzero(~easy)
+    if len(hard):
+        rows = vectors[hard]
+        scale = np.max(np.abs(rows), axis=1)
+        unusable = ~(np.isfinite(scale) & (scale > 0.0))
+        scaled = rows / np.where(unusable, 1.0, scale)[:, None]
+        length = np.sqrt(_dot(scaled, scaled))
+        length[unusable] = 1.0
+        fixed = scaled / length[:, None]
+        fixed[unusable] = 0.0
+        out[hard] = fixed
+        bad[hard] = unusable
     return out, bad
 
 

@@ -94,6 +94,8 @@ def _triangle_handedness(frames: TriangleFrames, faces: np.ndarray, n: int) -> n
 
 def _split_by_handedness(faces: np.ndarray, w: np.ndarray, n: int):
     """Give vertices used with both handednesses one copy for the w = -1 triangles."""
+    if (w > 0).all() or (w < 0).all():
+        return faces, np.arange(n, dtype=np.int64), 0  # one handedness: nothing to split
     corner_w = np.repeat(w, 3)
     flat = faces.ravel()
     positive = np.bincount(flat[corner_w > 0], minlength=n) > 0
@@ -154,7 +156,7 @@ def vertex_frames(positions, normals, faces, frames: TriangleFrames, weight: str
     w = _triangle_handedness(frames, faces, n)
     out_faces, vertex_map, split = _split_by_handedness(faces, w, n)
     k = len(vertex_map)
-    out_normals = normals[vertex_map]
+    out_normals = normals if k == n else normals[vertex_map]  # no split: the same vertices
 
     if weight == "angle":
         corner_weight = frames.corner_angle if frames.corner_angle is not None else corner_angles(positions, faces)
