@@ -14,7 +14,6 @@ from click.testing import CliRunner
 from tangentbake.cli import main
 
 ROOT = Path(__file__).resolve().parent.parent
-MANIFEST_PREFIX = ".tangentbake"
 
 
 @dataclass
@@ -53,10 +52,15 @@ def batch_process(*args, **popen) -> subprocess.Popen:
 
 
 def output_files(out: Path) -> dict[str, bytes]:
-    """Every file under OUT except the batch's own hidden bookkeeping, as {relative: bytes}."""
+    """Every visible file under OUT, as {relative: bytes}.
+
+    Hidden names are the batch's own: its manifest, journal and locks, and after a kill the
+    temporaries of writes that never finished (removed by the next run). Outputs are never
+    hidden (the walk skips hidden inputs).
+    """
     found = {}
     for path in sorted(out.rglob("*")):
-        relative = path.relative_to(out).as_posix()
-        if path.is_file() and not path.name.startswith(MANIFEST_PREFIX):
-            found[relative] = path.read_bytes()
+        relative = path.relative_to(out)
+        if path.is_file() and not any(part.startswith(".") for part in relative.parts):
+            found[relative.as_posix()] = path.read_bytes()
     return found

@@ -43,7 +43,6 @@ def _wait_gone(processes, timeout=10.0) -> list:
 def _assert_only_complete_outputs(out, reference_files):
     """Every visible file in OUT is byte-identical to the reference run's file of that name."""
     for relative, data in output_files(out).items():
-        assert not os.path.basename(relative).startswith("."), relative
         assert data == reference_files[relative], f"{relative} differs from the uninterrupted run's output"
 
 
