@@ -384,3 +384,19 @@ def test_prune_keeps_a_texture_another_gltf_output_still_uses(tmp_path):
     (src / "food/Avocado.gltf").unlink()
     batch(src, "-o", out, "--format", "gltf", "--prune", "-q")
     assert not (out / "food").exists()  # the last user gone: textures and the empty folder too
+
+
+def test_unwritable_output_folder_is_a_usage_error(tmp_path):
+    import os
+
+    if os.geteuid() == 0:
+        # root writes anywhere; a path under a regular file can never be a folder
+        (tmp_path / "file").write_text("x")
+        out = tmp_path / "file" / "out"
+    else:  # pragma: no cover - CI runs as root
+        (tmp_path / "locked").mkdir(mode=0o500)
+        out = tmp_path / "locked" / "out"
+    (tmp_path / "src").mkdir()
+    result = _cli(tmp_path / "src", "-o", out)
+    assert result.exit_code == 2
+    assert result.stderr.startswith(f"tangentbake: error: {out}: cannot write to the output folder (")

@@ -21,13 +21,14 @@ import hashlib
 import json
 import os
 import shutil
+import tempfile
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from .. import __version__
-from ..errors import OptionsError
+from ..errors import OptionsError, OutputError
 from .config import BatchConfig, OptionsResolver, flat_options
 from .manifest import Manifest, other_manifest_outputs
 from .progress import Progress
@@ -205,7 +206,12 @@ class BatchRunner:
             raise OptionsError(f"{self.output}: the output folder must differ from the source folder")
         if self.output.exists() and not self.output.is_dir():
             raise OptionsError(f"{self.output}: the output exists and is not a folder")
-        self.output.mkdir(parents=True, exist_ok=True)
+        try:
+            self.output.mkdir(parents=True, exist_ok=True)
+            probe = tempfile.NamedTemporaryFile(dir=self.output, prefix=".tangentbake-probe.", suffix=".tmp")
+            probe.close()
+        except OSError as error:
+            raise OutputError(f"{self.output}: cannot write to the output folder ({error.strerror or error})") from None
 
     def _record(self, record: dict) -> None:
         self.records.append(record)
