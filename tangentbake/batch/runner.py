@@ -219,6 +219,15 @@ class BatchRunner:
         self.emit(record)
 
     def run(self) -> BatchResult:
+        try:
+            return self._run()
+        except OSError as error:
+            # The file system failed under us (disk full, folder removed): one line, not a
+            # traceback. The manifest is still one the next run trusts.
+            where = error.filename or self.output
+            raise OutputError(f"{where}: batch stopped: {error.strerror or error}") from None
+
+    def _run(self) -> BatchResult:
         started = time.perf_counter()
         self._check_folders()
         # The default include matches extensions in any case (MODEL.OBJ from a Windows tree);
