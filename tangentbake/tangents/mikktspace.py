@@ -46,6 +46,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..arrays import classes
 from ..arrays import dot as _dot
 from .vertex import fallback_tangents
 
@@ -89,8 +90,7 @@ def _row_classes(rows: np.ndarray):
         digest ^= digest >> np.uint64(31)
     digest *= _MIX[0]
     digest ^= digest >> np.uint64(29)
-    _, first, inverse = np.unique(digest, return_index=True, return_inverse=True)
-    inverse = inverse.ravel()
+    first, inverse = classes(digest)
     if not np.array_equal(bits, bits[first[inverse]]):
         void = bits.view(np.dtype((np.void, 8 * bits.shape[1])))[:, 0]
         _, first, inverse = np.unique(void, return_index=True, return_inverse=True)
@@ -109,51 +109,66 @@ def _weld(positions, normals, uvs) -> np.ndarray:
     return welded
 
 
-def _adjacency(wv: np.ndarray, active: np.ndarray, n_keys: int) -> tuple[np.ndarray, np.ndarray]:
-    """Neighbour across edge k (corner k -> k+1) and the neighbour's slot of that edge.
+def _adjacency(wv: np.ndarray, active: np.ndarray, n_keys: int) -> np.ndarray:
+    """The partner of every directed edge: (3m,) int64 entry 3g + k of the edge of triangle g
+    that edge 3f + i (corner i -> i+1 of f) is glued to, -1 where none.
 
-    Returns two (m, 3) int64 arrays (-1 where there is none); only active triangles take part.
-    Directed edge (a, b) pairs with a reversed (b, a) of another triangle. One stable sort by
+    Directed edge (a, b) pairs with a reversed (b, a) of another active triangle. Sorting by
     (undirected edge, direction) puts each edge's forward copies, then its backward copies, in
     face order; the k-th forward pairs with the k-th backward (non-manifold edges included).
     """
     m = len(wv)
-    neighbour = np.full((m, 3), -1, dtype=np.int64)
-    partner_slot = np.full((m, 3), -1, dtype=np.int64)
+    partner_of = np.full(3 * m, -1, dtype=np.int64)
     faces = np.flatnonzero(active)
     if len(faces) == 0:
-        return neighbour, partner_slot
-    a = wv[faces].ravel()
-    b = wv[faces][:, [1, 2, 0]].ravel()
+        return partner_of
+    every = len(faces) == m
+    a = (wv if every else wv[faces]).ravel()
+    b = (wv if every else wv[faces])[:, [1, 2, 0]].ravel()
     key = np.minimum(a, b) * n_keys + np.maximum(a, b)
     key *= 2
     key += a > b
     del a, b
-    order = np.argsort(key, kind="stable")
+    # Keys are unique on manifold meshes (each directed edge once), so an unstable sort gives
+    # the same order as a stable one at a third of the cost; only a mesh with a repeated
+    # directed edge needs the stable sort that keeps its copies in face order.
+    order = np.argsort(key)
     sorted_key = key[order]
+    repeated = (sorted_key[1:] == sorted_key[:-1]).any()
+    if repeated:
+        order = np.argsort(key, kind="stable")
+        sorted_key = key[order]
     del key
     canonical = sorted_key >> 1
-    starts_here = np.ones(len(order), dtype=bool)
-    starts_here[1:] = canonical[1:] != canonical[:-1]
-    del canonical
-    group = np.cumsum(starts_here) - 1
-    group_start = np.flatnonzero(starts_here)
-    forward_count = np.bincount(group, weights=(sorted_key & 1) == 0, minlength=len(group_start)).astype(np.int64)
-    del sorted_key
-    group_size = np.diff(np.append(group_start, len(order)))
-    rank = np.arange(len(order)) - group_start[group]
-    forward = forward_count[group]
-    is_forward = rank < forward
-    # partner of a forward entry of rank r: backward entry of rank r, and vice versa
-    partner_rank = np.where(is_forward, forward + rank, rank - forward)
-    has_partner = np.where(is_forward, partner_rank < group_size[group], partner_rank < forward)
-    partner = order[np.where(has_partner, group_start[group] + partner_rank, 0)][has_partner]
-    source = order[has_partner]
-    del order, group, rank, forward, is_forward, partner_rank, has_partner
-    # entries are in face-major order: entry e is face faces[e // 3], slot e % 3
-    neighbour[faces[source // 3], source % 3] = faces[partner // 3]
-    partner_slot[faces[source // 3], source % 3] = partner % 3
-    return neighbour, partner_slot
+    same = canonical[1:] == canonical[:-1]
+    if not repeated and not (same[1:] & same[:-1]).any():
+        # Every undirected edge has at most one forward and one backward copy (a manifold or
+        # boundary edge): partners are neighbours in the sorted order.
+        pair = np.flatnonzero(same)
+        source = np.concatenate([order[pair], order[pair + 1]])
+        partner = np.concatenate([order[pair + 1], order[pair]])
+    else:
+        starts_here = np.ones(len(order), dtype=bool)
+        starts_here[1:] = ~same
+        group = np.cumsum(starts_here) - 1
+        group_start = np.flatnonzero(starts_here)
+        forward_count = np.bincount(group, weights=(sorted_key & 1) == 0, minlength=len(group_start)).astype(np.int64)
+        group_size = np.diff(np.append(group_start, len(order)))
+        rank = np.arange(len(order)) - group_start[group]
+        forward = forward_count[group]
+        is_forward = rank < forward
+        # partner of a forward entry of rank r: backward entry of rank r, and vice versa
+        partner_rank = np.where(is_forward, forward + rank, rank - forward)
+        has_partner = np.where(is_forward, partner_rank < group_size[group], partner_rank < forward)
+        partner = order[np.where(has_partner, group_start[group] + partner_rank, 0)][has_partner]
+        source = order[has_partner]
+    del order, sorted_key, canonical, same
+    if every:
+        partner_of[source] = partner
+    else:
+        # entries index the active faces: entry e is face faces[e // 3], slot e % 3
+        partner_of[3 * faces[source // 3] + source % 3] = 3 * faces[partner // 3] + partner % 3
+    return partner_of
 
 
 def _unit_if_nonzero(v: np.ndarray) -> np.ndarray:
@@ -241,14 +256,14 @@ def mikktspace_frames(positions, normals, uvs, faces) -> MikkResult:
     del finite_t, det
 
     # --- adjacency and the corner graph ---
-    neighbour, partner_slot = _adjacency(wv, good, n)
+    partner = _adjacency(wv, good, n)
     # Corner (f, i) and the neighbour g across edge i (i -> i+1) share the vertex at the start
     # of that edge, which is the end of g's matching edge k: corner (k + 1) % 3 of g. The link
     # through edge i - 1 is the same link seen from the other triangle, so edge i covers all.
-    has = neighbour.ravel() >= 0
-    link_from = np.flatnonzero(has)
-    link_to = 3 * neighbour.ravel()[has] + (partner_slot.ravel()[has] + 1) % 3
-    del neighbour, partner_slot, has
+    link_from = np.flatnonzero(partner >= 0)
+    link_to = partner[link_from]
+    link_to += np.where(link_to % 3 == 2, -2, 1)  # entry 3g + k -> corner 3g + (k + 1) % 3
+    del partner
     face_from = link_from // 3
     face_to = link_to // 3
 
@@ -291,7 +306,6 @@ def mikktspace_frames(positions, normals, uvs, faces) -> MikkResult:
     # --- evaluate each group: unit directions projected on N, weighted by projected angles ---
     nc = _columns(normals)
     summed = np.zeros((components, 3))
-    group_normal = np.zeros((components, 3))
     contributes_face = ~group_with_any & good
     for k in range(3):
         g = group[k::3]
@@ -307,11 +321,15 @@ def mikktspace_frames(positions, normals, uvs, faces) -> MikkResult:
         target = np.where(use, g, 0)
         for a in range(3):
             summed[:, a] += np.bincount(target, weights=weight * vos[a], minlength=components)
-        # every corner of a group has the same welded vertex, so the same normal
-        assigned_k = g >= 0
-        group_normal[g[assigned_k]] = np.stack([c[assigned_k] for c in n_k], axis=1)
         del vos, weight, target, use, n_k, g
     del p, tangent_dir
+    # Every corner of a group has the same welded vertex, so the same normal: any member will
+    # do as the group's representative (repeated-index assignment keeps one of them).
+    member = np.flatnonzero(group >= 0)
+    representative = np.zeros(components, dtype=np.int64)
+    representative[group[member]] = member
+    group_normal = normals[faces.ravel()[representative]]
+    del member, representative
     summed = _unit_if_nonzero(summed)
     # One Gram-Schmidt against N per group: a sum is orthogonal to N only up to rounding
     # relative to its length, large when N is within ~1e-11 rad of dP/du (normal-parallel
@@ -323,11 +341,15 @@ def mikktspace_frames(positions, normals, uvs, faces) -> MikkResult:
 
     assigned = group >= 0
     corner_w = np.where(assigned, np.repeat(orientation, 3).astype(np.float64), -1.0)
-    corner_t = np.zeros((corners, 3))
-    corner_t[:, 0] = 1.0  # the reference's initial value, kept where no group reaches
-    corner_t[assigned] = summed[group[assigned]]
-    zero = np.zeros(corners, dtype=bool)
-    zero[assigned] = group_zero[group[assigned]]
+    if assigned.all():
+        corner_t = summed.take(group, axis=0)
+        zero = group_zero.take(group)
+    else:
+        corner_t = np.zeros((corners, 3))
+        corner_t[:, 0] = 1.0  # the reference's initial value, kept where no group reaches
+        corner_t[assigned] = summed[group[assigned]]
+        zero = np.zeros(corners, dtype=bool)
+        zero[assigned] = group_zero[group[assigned]]
 
     flat_wv = wv.ravel()
     if degenerate.any():
@@ -428,10 +450,21 @@ def _reindex(faces: np.ndarray, frame_class: np.ndarray, corner_tangents: np.nda
     """One output vertex per (input vertex, frame class) met; the first keeps the input's index."""
     n = len(normals)
     flat = faces.ravel()
+    # Fast path: every vertex's corners in one class (no seam to split). A vertex is uniform
+    # exactly when each of its corners equals the mean class of its corners (sums of class
+    # numbers below 2**53 are exact in float64).
+    count = np.bincount(flat, minlength=n)
+    mean = np.bincount(flat, weights=frame_class, minlength=n) / np.maximum(count, 1)
+    if (frame_class == mean[flat]).all():
+        tangents = np.zeros((n, 4))
+        tangents[flat] = corner_tangents.reshape(-1, 4)  # equal values for equal classes
+        unused = count == 0
+        tangents[unused, :3] = fallback_tangents(normals[unused])
+        tangents[unused, 3] = 1.0
+        return tangents, faces, np.arange(n, dtype=np.int64)
     key = flat * (int(frame_class.max(initial=0)) + 1) + frame_class
-    _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+    first, inverse = classes(key)
     del key
-    inverse = inverse.ravel()
     class_vertex = flat[first]
     # Of the classes of one vertex, the one met first in corner order keeps the vertex's index;
     # the others are appended in the order they are first met.
