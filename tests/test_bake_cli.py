@@ -253,6 +253,8 @@ BAD_INPUTS = {
                      "buffer 0 URI 'file:///etc/passwd' is not a relative path (only data: and relative URIs are allowed)"),
     "missing buffer file": ("lost.gltf", lambda: json.dumps(_triangle_gltf(uri="lost.bin")), "buffer 0 file 'lost.bin' not found"),
     "not gltf 2": ("old.gltf", '{"asset": {"version": "1.0"}}', "not a glTF 2.0 asset (asset.version is 1.0)"),
+    "truncated binary stl": ("cut.stl", b"\0" * 80 + (10).to_bytes(4, "little") + b"\0" * 100,
+                             "truncated binary STL (header says 10 triangles, 584 bytes; file has 184)"),
     "huge ply header": ("huge.ply", "ply\nformat binary_little_endian 1.0\nelement vertex 1000000000000\nproperty float x\nproperty float y\nproperty float z\nend_header\n",
                         "header claims 1000000000000 vertex elements but the file has only 127 bytes"),
 }

@@ -96,6 +96,9 @@ def _check_header_counts(path: str, fmt: str, size: int) -> None:
     Every vertex or face takes at least one byte, so a count above the file size is a lie (or
     an attack); catching it here avoids the parser allocating for it.
     """
+    if fmt == "stl":
+        _check_binary_stl(path, size)
+        return
     if fmt not in ("ply", "off"):
         return
     with open(path, "rb") as handle:
@@ -120,6 +123,24 @@ def _check_header_counts(path: str, fmt: str, size: int) -> None:
             raise InputError(path, f"header has a bad {name} count {raw.decode('ascii', 'replace')!r}") from None
         if count < 0 or count > size:
             raise InputError(path, f"header claims {count} {name} elements but the file has only {size} bytes")
+
+
+def _check_binary_stl(path: str, size: int) -> None:
+    """A binary STL is an 80-byte header, a uint32 triangle count and 50 bytes per triangle.
+
+    A file that is not ASCII STL ("solid" followed by "facet" lines) must have exactly that size;
+    catching a wrong size here names the problem instead of letting the ASCII fallback fail.
+    """
+    with open(path, "rb") as handle:
+        head = handle.read(512)
+    if head.lstrip().lower().startswith(b"solid") and b"facet" in head.lower():
+        return  # ASCII STL
+    if size < 84:
+        raise InputError(path, f"truncated binary STL ({size} bytes, shorter than its 84-byte header)")
+    count = int.from_bytes(head[80:84], "little")
+    expected = 84 + 50 * count
+    if size < expected:
+        raise InputError(path, f"truncated binary STL (header says {count} triangles, {expected} bytes; file has {size})")
 
 
 def _read_trimesh(path: str, fmt: str):
