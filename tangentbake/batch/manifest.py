@@ -180,7 +180,8 @@ class Manifest:
 
     def compact(self) -> None:
         tree = {"format": FORMAT, "format_version": FORMAT_VERSION, "entries": dict(sorted(self.entries.items()))}
-        write_atomic(self.path, json.dumps(tree, indent=1, ensure_ascii=False).encode("utf-8"))
+        # One line: json.dumps with an indent runs the pure-Python encoder, 10x slower on big trees.
+        write_atomic(self.path, json.dumps(tree, separators=(",", ":"), ensure_ascii=False).encode("utf-8"))
         if self._journal_fd is None:
             self._journal_fd = os.open(self.journal_path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
         os.ftruncate(self._journal_fd, 0)
