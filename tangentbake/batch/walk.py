@@ -28,7 +28,7 @@ from pathlib import Path, PurePosixPath
 from ..errors import OptionsError
 
 # Every format ingest reads (ingest.load dispatches glTF itself and the rest to load_mesh).
-from ..ingest.load import FORMATS as _MESH_FORMATS
+from ..formats import FORMATS as _MESH_FORMATS
 
 INPUT_FORMATS = ("gltf", "glb") + tuple(_MESH_FORMATS)
 DEFAULT_INCLUDE = tuple(f"*.{extension}" for extension in INPUT_FORMATS)

@@ -31,10 +31,7 @@ import numpy as np
 from ..errors import InputError
 from ..mesh import Asset, Primitive
 
-TRIMESH_FORMATS = ("obj", "ply", "stl", "off")
-# pymeshlab's mesh readers (its point-cloud-only readers are left out: no triangles to bake).
-PYMESHLAB_FORMATS = ("3ds", "bre", "ctm", "dae", "fbx", "ptx", "tri", "vmi", "wrl", "x3d", "x3dv")
-FORMATS = TRIMESH_FORMATS + PYMESHLAB_FORMATS
+from ..formats import FORMATS, PYMESHLAB_FORMATS, TRIMESH_FORMATS  # noqa: F401 (re-exported)
 
 # Bytes of a PLY/OFF file read to check the header's element counts before parsing.
 _HEADER_BYTES = 65536
