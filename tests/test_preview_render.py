@@ -233,3 +233,22 @@ def test_json_reports_losses_recoveries_and_exr(tmp_path):
     assert summary["device"]["recoveries"] == 1 and summary["device"]["live_resources_at_exit"] == 0
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cube.exr", "cube.png"]
     assert {"load", "scene", "render", "write", "total"} <= set(summary["timings"])
+
+
+def test_lighting_weights_are_options(tmp_path):
+    # ka = 1, kd = ks = 0 on an untextured mesh (white base): every covered pixel is exactly 1.0.
+    import OpenImageIO as oiio
+
+    spot = FIXTURES / "Spot" / "spot_triangulated.obj"
+    out = tmp_path / "ambient.png"
+    result = CliRunner().invoke(main, ["preview", str(spot), "-o", str(out), "--size", "48",
+                                       "--ka", "1", "--kd", "0", "--ks", "0", "--encode", "linear", "-q"])
+    assert result.exit_code == 0, result.stderr
+    ambient = oiio.ImageInput.open(str(out)).read_image("uint8")
+    covered = ambient.max(axis=2) > 0
+    assert covered.sum() > 300
+    assert (ambient[covered] == 255).all()
+    plain = tmp_path / "plain.png"
+    CliRunner().invoke(main, ["preview", str(spot), "-o", str(plain), "--size", "48", "--encode", "linear", "-q"])
+    shaded = oiio.ImageInput.open(str(plain)).read_image("uint8")
+    assert (shaded.max(axis=2) > 0).sum() == covered.sum() and (shaded[covered] < 255).any()

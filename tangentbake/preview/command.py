@@ -54,6 +54,11 @@ def _default_text(name: str) -> str:
 @click.option("--fov", type=float, default=default(PreviewOptions, "fov"), show_default=True, help="Vertical field of view, degrees.")
 @click.option("--view", default=_default_text("view"), show_default=True, help="Direction from the model's centre to the eye.")
 @click.option("--light", default=_default_text("light"), show_default=True, help="Direction towards the light.")
+@click.option("--ka", type=float, default=default(PreviewOptions, "ka"), show_default=True, help="Ambient weight.")
+@click.option("--kd", type=float, default=default(PreviewOptions, "kd"), show_default=True, help="Diffuse (Lambert) weight.")
+@click.option("--ks", type=float, default=default(PreviewOptions, "ks"), show_default=True, help="Specular (Blinn-Phong) weight.")
+@click.option("--shininess", type=float, default=default(PreviewOptions, "shininess"), show_default=True,
+              help="Blinn-Phong exponent.")
 @click.option("--mode", type=click.Choice(MODES), default=default(PreviewOptions, "mode"), show_default=True,
               help="Shaded, or a debug view.")
 @click.option("--cull", type=click.Choice(CULL_MODES), default=default(PreviewOptions, "cull"), show_default=True,
@@ -79,7 +84,7 @@ def _default_text(name: str) -> str:
               help="Screen tile of one draw call, pixels.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary (device losses, recoveries, draw calls, timings) as JSON.")
 @click.option("-q", "--quiet", is_flag=True, help="No summary on stderr.")
-def preview(input, output, normal_map, green, size, fov, view, light, mode, cull, encode, exr, shadows, shadow_size, tangents,
+def preview(input, output, normal_map, green, size, fov, view, light, ka, kd, ks, shininess, mode, cull, encode, exr, shadows, shadow_size, tangents,
             method, verify, tolerance, lose_device, max_losses, tile, as_json, quiet):
     """Render INPUT with normal-mapped shading to a PNG; --verify checks its tangents by rendering.
 
@@ -99,7 +104,8 @@ def preview(input, output, normal_map, green, size, fov, view, light, mode, cull
 
     try:
         options = PreviewOptions(
-            size=_size(size), fov=fov, view=_vector(view, "--view"), light=_vector(light, "--light"), mode=mode,
+            size=_size(size), fov=fov, view=_vector(view, "--view"), light=_vector(light, "--light"),
+            ka=ka, kd=kd, ks=ks, shininess=shininess, mode=mode,
             cull=cull, encode=encode, exr=exr, shadows=shadows, shadow_size=shadow_size, tile=tile, green=green, tangents=tangents,
             method=method, tolerance=tolerance, max_losses=max_losses,
         )

@@ -349,7 +349,7 @@ def _prepare(primitive: Primitive, needs_tangents: bool, tangent_source: str, me
             current = ingest.prepare(current.with_(tangents=None), IngestOptions())
             current = bake_tangents(current, TangentOptions(method=method))
         elif current.normals is None:
-            normals, faces, vertex_map = ingest.vertex_normals(current.positions, current.faces, IngestOptions().crease)
+            normals, faces, vertex_map = ingest.vertex_normals(current.positions, current.faces, IngestOptions().crease_for(current.key is not None))
             current = current.remap(vertex_map, faces, normals=normals)
     except InputError as error:
         if error.path is None:
