@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import platform
 import sys
 from pathlib import Path
@@ -54,17 +53,10 @@ def fixture_models(root: Path) -> list[str]:
 
 
 def _machine() -> str:
-    cpu = "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    import numpy
+    from .machine import facts
 
-    return f"{os.cpu_count()} cores ({cpu}), {platform.system()}, Python {platform.python_version()}, numpy {numpy.__version__}"
+    f = facts()
+    return f"{f['nproc']} cores ({f['cpu']}), {platform.system()}, Python {f['python']}, numpy {f['numpy']}"
 
 
 def _commit() -> str:

@@ -34,7 +34,7 @@ import numpy as np
 from .. import __version__
 from ..errors import OutputError
 from ..mesh import Asset, Primitive
-from .document import COMPONENT_DTYPES, TYPE_SIZES, GltfDocument, buffer_view_bytes, quantize, read_accessor, resolve_uri
+from .document import COMPONENT_DTYPES, GltfDocument, buffer_view_bytes, quantize, read_accessor, resolve_uri
 
 FLOAT, UNSIGNED_SHORT, UNSIGNED_INT = 5126, 5123, 5125
 ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER = 34962, 34963

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import InputError, OptionsError
+from ..errors import InputError
 from ..mesh import Asset, Primitive
 from .shading import CLAMP_TO_EDGE, MIRRORED_REPEAT, REPEAT
 

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..arrays import cross, dot, scatter_add
+from ..arrays import cross, dot
 from .triangle import TriangleFrames, corner_angles, triangle_areas
 
 CANCEL_EPSILON = 1e-6  # |sum| below this fraction of the summed weights counts as cancelled

@@ -31,13 +31,11 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import shutil
 import statistics
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
@@ -97,19 +95,10 @@ def _loadavg() -> list[float] | None:
 
 
 def machine() -> dict:
-    import numpy
+    from tangentbake.bench.machine import facts
 
-    cpu = platform.processor()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
     commit = subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
-    return {"nproc": os.cpu_count(), "cpu": cpu, "os": f"{platform.system()} {platform.release()}",
-            "python": platform.python_version(), "numpy": numpy.__version__, "commit": commit}
+    return {**facts(), "commit": commit}
 
 
 def series(src: Path, work: Path, label: str, repeats: int, env: dict) -> dict:

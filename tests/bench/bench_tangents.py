@@ -31,7 +31,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import shutil
 import statistics
 import struct
@@ -202,16 +201,9 @@ def _version(command) -> str:
 
 
 def machine() -> dict:
-    import numpy
+    from tangentbake.bench.machine import facts
 
-    cpu = "unknown"
-    try:
-        cpu = next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
-                   if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-    return {"nproc": os.cpu_count(), "cpu": cpu, "os": f"{platform.system()} {platform.release()}",
-            "python": platform.python_version(), "numpy": numpy.__version__, "load_average": os.getloadavg()}
+    return {**facts(), "load_average": os.getloadavg()}
 
 
 def main(argv=None) -> int:
