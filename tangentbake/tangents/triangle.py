@@ -75,6 +75,9 @@ def _columns(values: np.ndarray) -> list[np.ndarray]:
     return [np.ascontiguousarray(values[:, k]) for k in range(values.shape[1])]
 
 
+CHUNK = 1 << 16  # triangles per block: a block's ~40 temporaries (0.5 MB each) stay in cache
+
+
 def triangle_frames(positions, uvs, normals, faces, method: str = "exact") -> TriangleFrames:
     """Unit tangent (and for ``seed`` bitangent) directions, handedness and degeneracy per triangle.
 
@@ -83,12 +86,43 @@ def triangle_frames(positions, uvs, normals, faces, method: str = "exact") -> Tr
     normals : (n, 3) float64, unit
     faces : (m, 3) int64
     method : "exact" or "seed"
+
+    Triangles are independent, so large meshes are cut into blocks of CHUNK triangles, each
+    block's arithmetic runs on cache-sized arrays, and the blocks run on all cores (numpy
+    releases the GIL inside each operation). Results do not depend on the block size.
     """
     if method not in ("exact", "seed"):
         raise ValueError(f"triangle_frames: unknown method {method!r}")
-    corner = _columns(faces)
     p = _columns(positions)
     t = _columns(uvs)
+    n = _columns(normals)
+    m = len(faces)
+    if m <= CHUNK:
+        return _block_frames(p, t, n, faces, method)
+    import os
+    from concurrent.futures import ThreadPoolExecutor
+
+    starts = range(0, m, CHUNK)
+    with ThreadPoolExecutor(max_workers=max(1, min(os.cpu_count() or 1, 8))) as pool:
+        blocks = list(pool.map(lambda start: _block_frames(p, t, n, faces[start:start + CHUNK], method), starts))
+    if method == "seed":
+        tangent = np.concatenate([b.tangent for b in blocks])
+        bitangent = np.concatenate([b.bitangent for b in blocks])
+    else:
+        # keep the (m, 3) view over a (3, m) array: the vertex stage reads whole columns
+        tangent = np.concatenate([b.tangent.T for b in blocks], axis=1).T
+        bitangent = None
+    return TriangleFrames(
+        tangent=tangent,
+        bitangent=bitangent,
+        **{name: np.concatenate([getattr(b, name) for b in blocks])
+           for name in ("handedness", "degenerate", "uv_degenerate", "position_degenerate", "corner_angle", "area")},
+    )
+
+
+def _block_frames(p, t, n, faces, method) -> TriangleFrames:
+    """triangle_frames for one block of faces; p, t, n are the vertex attribute columns."""
+    corner = _columns(faces)
     # Edges e1 = p1 - p0, e2 = p2 - p0 and UV edges d1, d2, one component at a time.
     e1 = [c.take(corner[1]) - c.take(corner[0]) for c in p]
     e2 = [c.take(corner[2]) - c.take(corner[0]) for c in p]
@@ -142,7 +176,6 @@ def triangle_frames(positions, uvs, normals, faces, method: str = "exact") -> Tr
     length = np.sqrt(dot3(tangent, tangent))
     tangent /= np.where(length > 0.0, length, 1.0)
 
-    n = _columns(normals)
     face_normal = [c.take(corner[0]) + c.take(corner[1]) + c.take(corner[2]) for c in n]
     handedness = -det_sign * np.sign(dot3(face_normal, normal))
     bitangent = None

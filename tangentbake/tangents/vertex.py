@@ -167,29 +167,45 @@ def vertex_frames(positions, normals, faces, frames: TriangleFrames, weight: str
         corner_weight = np.ones(faces.shape, dtype=np.float64)
     else:
         raise ValueError(f"vertex_frames: unknown weight {weight!r}")
-    corner_weight = np.where(frames.degenerate[:, None], 0.0, corner_weight)
+    if frames.degenerate.any():
+        corner_weight = np.where(frames.degenerate[:, None], 0.0, corner_weight)
 
     # Sum the weighted unit directions, then orthogonalize once per vertex (DESIGN.md: accumulate,
     # Gram-Schmidt, normalize). A triangle whose tangent is parallel to a vertex normal adds
     # only along N there, which the projection removes.
     flat = out_faces.ravel()
-    summed = np.zeros((k, 3), dtype=np.float64)
-    for axis in range(3):
-        summed[:, axis] = np.bincount(flat, weights=(frames.tangent[:, axis, None] * corner_weight).ravel(), minlength=k)
-    total_weight = np.bincount(flat, weights=corner_weight.ravel(), minlength=k)
+
+    def accumulate(axis):
+        # One scatter-add per component; np.bincount releases the GIL, so they run in threads.
+        values = corner_weight if axis == 3 else frames.tangent[:, axis, None] * corner_weight
+        return np.bincount(flat, weights=values.ravel(), minlength=k)
+
+    if len(flat) > 3 * (1 << 16):
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=2) as pool:
+            columns = list(pool.map(accumulate, range(4)))
+    else:
+        columns = [accumulate(axis) for axis in range(4)]
+    summed = np.stack(columns[:3], axis=1)
+    total_weight = columns[3]
 
     tangent, length = _project_unit(summed, out_normals)
     valid = (total_weight > 0.0) & (length > CANCEL_EPSILON * total_weight)
-    referenced = np.bincount(flat, minlength=k) > 0
-    inherited = _inherit(tangent, valid, out_normals, out_faces, referenced)
+    inherited = fallback = 0
+    if not valid.all():
+        referenced = np.bincount(flat, minlength=k) > 0
+        inherited = _inherit(tangent, valid, out_normals, out_faces, referenced)
+        missing = ~valid
+        tangent[missing] = fallback_tangents(out_normals[missing])
+        fallback = int(np.count_nonzero(missing & referenced))
 
-    missing = ~valid
-    tangent[missing] = fallback_tangents(out_normals[missing])
-    fallback = int(np.count_nonzero(missing & referenced))
-
-    handedness = np.ones(k, dtype=np.float64)
-    handedness[flat] = np.repeat(w, 3)
-    tangents = np.concatenate([tangent, handedness[:, None]], axis=1)
+    tangents = np.ones((k, 4), dtype=np.float64)
+    tangents[:, :3] = tangent
+    if not (w > 0).all():
+        handedness = tangents[:, 3]
+        for column in range(3):  # a vertex's triangles all have its w (vertices were split by w)
+            handedness[out_faces[:, column]] = w
     return VertexFrames(
         tangents=tangents,
         faces=out_faces,
