@@ -69,3 +69,31 @@ def classes(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     inverse = np.zeros(len(keys), dtype=np.int64)
     inverse[order] = np.cumsum(starts) - 1
     return first, inverse
+
+
+def parallel_map(function, items, workers: int | None = None) -> list:
+    """[function(item) for item in items], on threads where that helps.
+
+    numpy releases the GIL inside large operations, so array kernels on independent blocks run
+    on all cores. Where no thread can be started (a process under an address-space limit, for
+    one: each thread reserves a stack) the remaining items run on the calling thread.
+    """
+    import os
+    from concurrent.futures import ThreadPoolExecutor
+
+    items = list(items)
+    workers = min(workers or os.cpu_count() or 1, len(items))
+    if workers <= 1:
+        return [function(item) for item in items]
+    pool = ThreadPoolExecutor(max_workers=workers)
+    futures = []
+    try:
+        for item in items:
+            futures.append(pool.submit(function, item))
+    except RuntimeError:  # "can't start new thread"
+        pass
+    finally:
+        pool.shutdown(wait=True)
+    results = [future.result() for future in futures]
+    results += [function(item) for item in items[len(futures):]]
+    return results

@@ -23,7 +23,7 @@ def reference_edge_defect_corners(positions, normals, uvs, faces):
     """Corners at the ends of the edges the reference may fail to pair.
 
     The reference sorts edges by their lower welded index and then sub-sorts each run by the
-    higher index, but its loop never sub-sorts the last run (anchors report 1.2, known defects;
+    higher index, but its loop never sub-sorts the last run (tangent anchors report (docs/research/tangent-anchors.md) 1.2, known defects;
     mmikk/MikkTSpace issue #5), so it can miss the adjacency across those edges. We pair them;
     corners touching them are excluded from the comparison.
     """

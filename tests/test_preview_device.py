@@ -1,4 +1,4 @@
-"""The emulated device and the render loop's recovery (issue 5 acceptance, device half)."""
+"""The emulated device and the render loop's recovery."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Rasterizer, shading, verify and the preview command (issue 5 acceptance, render half)."""
+"""Rasterizer, shading, verify and the preview command."""
 
 from __future__ import annotations
 

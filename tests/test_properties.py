@@ -1,4 +1,4 @@
-"""Property tests (hypothesis) of all three tangent methods, and the anchors report's section 7.
+"""Property tests (hypothesis) of all three tangent methods, and the tangent anchors report (docs/research/tangent-anchors.md)'s section 7.
 
 Every property runs for exact, seed and mikktspace. Meshes are drawn from five families (torus,
 UV sphere, plane with a random affine UV map, random convex hull with random UVs, u-mirrored

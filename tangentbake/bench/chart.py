@@ -115,8 +115,8 @@ def stability(results: list[dict], path: str) -> None:
             if bad:
                 axis.scatter(*zip(*bad), marker="x", color="black", s=30, zorder=5)
         axis.axhline(1.0, color="grey", linestyle="--", linewidth=0.8)
-        if result.get("issue_range"):
-            low, high = sorted(result["issue_range"])
+        if result.get("required_range"):
+            low, high = sorted(result["required_range"])
             axis.axvspan(low, high, color="grey", alpha=0.08)
         axis.set_xscale("log")
         axis.set_yscale("log")
@@ -130,7 +130,7 @@ def stability(results: list[dict], path: str) -> None:
         axis.tick_params(labelsize=7)
     handles, labels = axes[0].get_legend_handles_labels()
     figure.legend(handles, labels, loc="lower right", fontsize=8)
-    figure.suptitle("Stability sweeps: error against degeneracy (dashed: 1 deg; shaded: issue range; x: invalid output)",
+    figure.suptitle("Stability sweeps: error against degeneracy (dashed: 1 deg; shaded: required range; x: invalid output)",
                     fontsize=10)
     figure.tight_layout()
     figure.savefig(path, dpi=110)

@@ -141,7 +141,7 @@ Regenerate everything in this part of the page, and both charts, with
 measurements for any sizes or meshes. Angle to the analytic tangent (∂P/∂u projected off N) at every output
 vertex with a defined ∂P/∂u; w is checked against the analytic glTF w (0 mismatches in every row).
 Speed: the tangent stage alone (`bake_tangents`), fastest of 3 runs, code at commit {data['commit']}, on
-{data['machine']}; other sessions shared the machine, so treat speeds as ±30%.
+{data['machine']}; other jobs shared the machine, so treat speeds as ±30%.
 
 {generated_table(data['generated'])}
 
@@ -168,7 +168,7 @@ how far a method's tangents are from the MikkTSpace basis its normal maps were b
 towards degeneracy, where the largest error passes 1°; in brackets the first value where the output
 stops being finite, unit, orthogonal to N or w-valid (none of that is written to a file: the pipeline's
 output check refuses it). "never": not within the swept range
-(shaded in the chart; the issue's ranges are inside).
+(shaded in the chart; the required ranges are inside).
 
 {breaking_table(data['sweeps'])}
 

@@ -22,7 +22,7 @@ Why these meshes:
   exactly, so any error is numerical or a threshold firing. The 30 degree rotation keeps the
   truth away from the axes, where fallback frames would be right by accident.
 * ``uv-det-neighbour``: a six-triangle fan with healthy UVs in which one triangle's UV corner is
-  squashed to relative determinant s (anchors report D4, section 7 case 5): how far the shared
+  squashed to relative determinant s (tangent anchors report (docs/research/tangent-anchors.md) D4, section 7 case 5): how far the shared
   vertices swing. Its private corner has no meaningful truth and is only contract-checked.
 * ``sliver``: a 4x4 plane (uv = R(30) xy) with one extra triangle on its border whose apex
   approaches the border edge: aspect ratio (edge / height) s. Its UVs follow the same affine
@@ -31,7 +31,7 @@ Why these meshes:
   N and dP/du being s radians; the truth, dP/du projected off N, is computed in closed form
   (t sin s - z cos s) because the numerical projection itself loses digits as s -> 0.
 * ``position-scale`` / ``uv-scale``: a torus with five zero-UV-area triangles, positions or UVs
-  multiplied by s (1e-30 .. 1e30; the issue's 1e-6 .. 1e6 is inside): nothing may change.
+  multiplied by s (1e-30 .. 1e30; the required 1e-6 .. 1e6 is inside): nothing may change.
 * ``float32-offset``: the torus moved to (s, s, s) and stored in float32 (as a glTF file would
   store it), then given to the kernels in float64 as ingest does; compared with the float64 mesh
   at the origin.
@@ -83,7 +83,7 @@ class Sweep:
     values: tuple
     build: object  # value -> Case
     clean: float | None = None  # the value whose output is the reference, for relative sweeps
-    issue_range: tuple | None = None  # the range the issue asks about, for the report
+    required_range: tuple | None = None  # the range the specification asks about, for the report
 
     def case(self, value) -> Case:
         return self.build(value)
@@ -180,17 +180,17 @@ def _decades(first: float, last: float, per_decade: int = 1) -> tuple:
 
 
 SWEEPS = {
-    "uv-det": Sweep("uv-det", "relative UV determinant", _decades(1e-2, 1e-16, 2), _uv_det, issue_range=(1e-2, 1e-12)),
+    "uv-det": Sweep("uv-det", "relative UV determinant", _decades(1e-2, 1e-16, 2), _uv_det, required_range=(1e-2, 1e-12)),
     "uv-det-neighbour": Sweep("uv-det-neighbour", "relative UV determinant of one fan triangle", _decades(1e-1, 1e-16, 1),
-                              _uv_det_neighbour, issue_range=(1e-2, 1e-12)),
+                              _uv_det_neighbour, required_range=(1e-2, 1e-12)),
     "sliver": Sweep("sliver", "sliver aspect ratio (edge / height)", _decades(1e1, 1e17, 2), _sliver),
     "normal-parallel": Sweep("normal-parallel", "angle between N and dP/du (radians)", (math.pi / 2,) + _decades(1.0, 1e-15, 1),
                              _normal_parallel),
     "position-scale": Sweep("position-scale", "position scale factor",
                             (1.0,) + tuple(v for e in range(3, 40, 3) for v in (10.0 ** -e, 10.0 ** e)), _position_scale,
-                            clean=1.0, issue_range=(1e-6, 1e6)),
+                            clean=1.0, required_range=(1e-6, 1e6)),
     "uv-scale": Sweep("uv-scale", "UV scale factor", (1.0,) + tuple(v for e in range(3, 40, 3) for v in (10.0 ** -e, 10.0 ** e)),
-                      _uv_scale, clean=1.0, issue_range=(1e-6, 1e6)),
+                      _uv_scale, clean=1.0, required_range=(1e-6, 1e6)),
     "float32-offset": Sweep("float32-offset", "offset of a 1.4 m torus stored in float32", (0.0,) + _decades(1.0, 1e7, 2),
                             _float32_offset, clean=0.0),
 }
@@ -232,7 +232,7 @@ def _first(values, flags):
 def run_sweep(sweep: Sweep, configurations) -> dict:
     """Errors and contract per configuration and value, with the breaking points."""
     result = {"sweep": sweep.name, "parameter": sweep.parameter, "values": list(sweep.values),
-              "issue_range": list(sweep.issue_range) if sweep.issue_range else None, "configurations": {}}
+              "required_range": list(sweep.required_range) if sweep.required_range else None, "configurations": {}}
     cases = [sweep.case(v) for v in sweep.values]
     for configuration in configurations:
         reference = None

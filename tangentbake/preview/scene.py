@@ -1,7 +1,7 @@
 """The preview scene: options, camera, and the draw list (world-space primitives with materials).
 
 Every default below is an option so renders are reproducible and comparable between runs and
-machines (issue 5, "The scene"). World space is the glTF scene with node transforms applied
+machines. World space is the glTF scene with node transforms applied
 (object space for other formats). The camera is placed so the bounding sphere (centre = the
 bounding-box centre c, radius R = max |p − c|) fills the vertical field of view and lies
 entirely between the near and far planes; the rasterizer relies on that (no near clipping).

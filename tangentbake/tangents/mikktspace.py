@@ -1,6 +1,6 @@
 """MikkTSpace-compatible tangents, whole-array.
 
-Reproduces Morten Mikkelsen's reference (``mikktspace.c``, as described in the anchors report
+Reproduces Morten Mikkelsen's reference (``mikktspace.c``, as described in the tangent anchors report (docs/research/tangent-anchors.md)
 section 1.2) for triangle meshes, with glTF's w convention: the reference is defined on v-up
 texture coordinates, so it runs on (u, -v) (the same as (u, 1 - v): only UV differences and
 equality enter) and its sign is the glTF w (DESIGN.md).

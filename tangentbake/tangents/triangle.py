@@ -9,7 +9,7 @@ For a triangle with corners p0, p1, p2 and UVs (u, v):
 
 Degeneracy is decided by scale-relative tests so that uniformly scaling positions or UVs never
 changes a decision (DirectXMesh's absolute |det| <= 1e-4 makes a 200x200 grid reverse its frames;
-see the anchors report, D5):
+see the tangent anchors report (docs/research/tangent-anchors.md), D5):
 
 * UV-degenerate: |det| <= UV_EPSILON * |uv_e1| * |uv_e2| (the sine of the UV corner angle is ~0,
   including zero-length UV edges);
@@ -24,7 +24,7 @@ triangle's corner normals, so w is one value per triangle by construction.
 
 The ``seed`` variant reproduces the 2011 tutorial this project started from: it normalizes both
 position edges and both UV edges before solving (wrong for anisotropic or sheared UVs: 20.18 deg
-on the anchors report's section 6 triangle) and falls back to T = (1, 0, 0), B = (0, 0, 1) when
+on the tangent anchors report (docs/research/tangent-anchors.md)'s section 6 triangle) and falls back to T = (1, 0, 0), B = (0, 0, 1) when
 |det| < 1e-6 of the normalized edges.
 """
 
@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..arrays import cross, dot, norm, unit
+from ..arrays import cross, dot, norm, parallel_map, unit
 
 UV_EPSILON = 1e-9
 POSITION_EPSILON = 1e-9
@@ -99,12 +99,7 @@ def triangle_frames(positions, uvs, normals, faces, method: str = "exact") -> Tr
     m = len(faces)
     if m <= CHUNK:
         return _block_frames(p, t, n, faces, method)
-    import os
-    from concurrent.futures import ThreadPoolExecutor
-
-    starts = range(0, m, CHUNK)
-    with ThreadPoolExecutor(max_workers=max(1, min(os.cpu_count() or 1, 8))) as pool:
-        blocks = list(pool.map(lambda start: _block_frames(p, t, n, faces[start:start + CHUNK], method), starts))
+    blocks = parallel_map(lambda start: _block_frames(p, t, n, faces[start:start + CHUNK], method), range(0, m, CHUNK))
     if method == "seed":
         tangent = np.concatenate([b.tangent for b in blocks])
         bitangent = np.concatenate([b.bitangent for b in blocks])

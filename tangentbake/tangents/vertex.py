@@ -11,7 +11,7 @@ Order of work, all whole-array:
    without seams has exactly the input's vertex layout.
 3. Each corner contributes the triangle's unit tangent direction times its weight (corner angle
    by default). Unit directions, not dP/du itself: a triangle with a nearly collapsed UV has a
-   huge |dP/du| and would dominate the sum (anchors report, D4); with unit directions its say is
+   huge |dP/du| and would dominate the sum (tangent anchors report (docs/research/tangent-anchors.md), D4); with unit directions its say is
    bounded by its corner angle.
 4. The sum is orthogonalized against N (Gram-Schmidt) and normalized.
 5. A vertex with no usable contribution (only degenerate triangles, or contributions that cancel)
@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..arrays import cross, dot
+from ..arrays import cross, dot, parallel_map
 from .triangle import TriangleFrames, corner_angles, triangle_areas
 
 CANCEL_EPSILON = 1e-6  # |sum| below this fraction of the summed weights counts as cancelled
@@ -180,13 +180,7 @@ def vertex_frames(positions, normals, faces, frames: TriangleFrames, weight: str
         values = corner_weight if axis == 3 else frames.tangent[:, axis, None] * corner_weight
         return np.bincount(flat, weights=values.ravel(), minlength=k)
 
-    if len(flat) > 3 * (1 << 16):
-        from concurrent.futures import ThreadPoolExecutor
-
-        with ThreadPoolExecutor(max_workers=2) as pool:
-            columns = list(pool.map(accumulate, range(4)))
-    else:
-        columns = [accumulate(axis) for axis in range(4)]
+    columns = parallel_map(accumulate, range(4), workers=2 if len(flat) > 3 * (1 << 16) else 1)
     summed = np.stack(columns[:3], axis=1)
     total_weight = columns[3]
 
