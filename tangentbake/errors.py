@@ -36,6 +36,12 @@ class OutputError(TangentbakeError):
     """The output cannot be written (bad extension, unwritable folder)."""
 
 
+class InternalError(TangentbakeError):
+    """A check of our own output failed, or a worker died: a bug; nothing is written."""
+
+    exit_code = 3
+
+
 class MissingDependency(TangentbakeError):
     """An optional dependency needed for the requested feature is not installed."""
 

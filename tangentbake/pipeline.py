@@ -16,19 +16,13 @@ import numpy as np
 
 from . import ingest
 from .arrays import dot
-from .errors import InputError, TangentbakeError
+from .errors import InputError, InternalError, TangentbakeError  # noqa: F401 (InternalError re-exported)
 from .gltf.writer import write_asset
 from .mesh import Primitive
 from .options import BakeOptions
 from .tangents import bake_tangents
 
 UNIT_TOLERANCE = 1e-6
-
-
-class InternalError(TangentbakeError):
-    """A result failed the output checks: a bug, never written to disk."""
-
-    exit_code = 3
 
 
 def check_tangents(primitive: Primitive) -> None:

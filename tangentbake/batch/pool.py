@@ -31,7 +31,7 @@ from collections import deque
 from multiprocessing.connection import Connection, wait
 from pathlib import Path
 
-from ..pipeline import InternalError
+from ..errors import InternalError
 from .worker import error_record
 
 START_TIMEOUT = 120.0  # seconds a new worker may take to import everything
