@@ -174,8 +174,12 @@ def test_a_killed_zygote_costs_only_the_files_in_flight(small_tree, tmp_path):
     stdout, stderr = process.communicate(timeout=120)
     records, summary = parse("".join(head) + stdout)
     crashed = [r for r in records if r["status"] == "failed" and r["error"]["code"] == "crash"]
-    # At most the files running at that moment (one per worker) fail; the queued ones are re-sent.
-    assert 1 <= len(crashed) <= 2, [r["error"] for r in crashed]
+    # Only files running in a worker of the killed zygote fail: one per worker, and on a loaded
+    # machine also a re-sent file already running in a worker that the dying zygote had just
+    # forked; never more than the workers' queues could hold. The rest are re-sent and succeed.
+    from tangentbake.batch.pool import PREFETCH_SHORT
+
+    assert 1 <= len(crashed) <= 2 * PREFETCH_SHORT, [r["error"] for r in crashed]
     assert all("died with the zygote process that forked it, which was killed by SIGKILL" in r["error"]["message"] for r in crashed)
     assert summary["ok"] == len(info["good"]) - len(crashed)
     _assert_only_complete_outputs(out, output_files(reference))
