@@ -35,6 +35,18 @@ def _descendants(pid: int) -> list[psutil.Process]:
         return []
 
 
+def _grandchildren(pid: int) -> list[psutil.Process]:
+    """Descendants that are not direct children (a process may exit while we look at it)."""
+    found = []
+    for process in _descendants(pid):
+        try:
+            if process.ppid() != pid:
+                found.append(process)
+        except psutil.NoSuchProcess:
+            pass
+    return found
+
+
 def _wait_gone(processes, timeout=10.0) -> list:
     _, alive = psutil.wait_procs(processes, timeout=timeout)
     return alive
@@ -121,16 +133,16 @@ def test_a_file_past_the_timeout_fails_alone_and_is_retried_next_time(tmp_path):
 
 
 def test_a_worker_that_dies_is_that_files_failure(tmp_path):
-    src = _big_tree(tmp_path, 2_000_000)
+    src = _big_tree(tmp_path, 4_000_000)
     process = batch_process(src, "-o", tmp_path / "out", "--jobs", 1, "-q")
     deadline = time.monotonic() + 30
     workers = []
     while time.monotonic() < deadline and not workers:
         # batch -> zygote -> worker: the worker is a grandchild.
-        workers = [p for p in _descendants(process.pid) if p.ppid() != process.pid]
+        workers = _grandchildren(process.pid)
         time.sleep(0.05)
     assert workers, "no worker process appeared"
-    time.sleep(0.3)  # well inside the big file's bake (several seconds)
+    time.sleep(0.3)  # well inside the big file's load and bake (about 2 s for 4M triangles)
     workers[0].send_signal(signal.SIGKILL)
     stdout, stderr = process.communicate(timeout=120)
     records, summary = parse(stdout)
