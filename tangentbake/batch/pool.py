@@ -34,6 +34,10 @@ from pathlib import Path
 from ..errors import InternalError
 from .worker import error_record
 
+class ZygoteGone(InternalError):
+    """The zygote died (killed, out of memory) while we asked it for a worker."""
+
+
 START_TIMEOUT = 120.0  # seconds a new worker may take to import everything
 STOP_GRACE = 2.0  # seconds between SIGTERM (clean up temporary files) and SIGKILL
 MAX_START_FAILURES = 3
@@ -131,7 +135,7 @@ class Zygote:
         except OSError:
             ours.close()
             stderr.close()
-            raise InternalError(f"batch: the worker process died: {self.stderr_tail()}") from None
+            raise ZygoteGone(f"batch: the worker process died: {self.stderr_tail()}") from None
         finally:
             theirs.close()
         while True:
@@ -139,7 +143,7 @@ class Zygote:
             if message is None:
                 ours.close()
                 stderr.close()
-                raise InternalError(f"batch: the worker process died: {self.stderr_tail()}")
+                raise ZygoteGone(f"batch: the worker process died: {self.stderr_tail()}")
             if message[0] == "spawned":
                 return ForkedWorker(message[1], Connection(ours.detach()), stderr, self)
 
@@ -218,7 +222,10 @@ class ForkedWorker:
         self.queue.append(task)
         self.sent += 1
         self.state = "busy"
-        self.connection.send(task)
+        try:
+            self.connection.send(task)
+        except (BrokenPipeError, ConnectionResetError):
+            pass  # it died (with its zygote, say): the EOF we read next reports it, queue included
 
     def receive(self):
         """The next message, or None when the worker has died (EOF)."""
@@ -292,12 +299,19 @@ class LocalPool:
             self.zygote = Zygote(self.max_memory)
 
     def _spawn(self) -> ForkedWorker:
-        if self.zygote is None:
-            self.zygote = Zygote(self.max_memory)
-        self.workers_started += 1
-        worker = self.zygote.spawn()
-        worker.max_memory = self.max_memory
-        return worker
+        while True:
+            if self.zygote is None:
+                self.zygote = Zygote(self.max_memory)
+            try:
+                worker = self.zygote.spawn()
+            except ZygoteGone:
+                # Its death may reach us through a worker's EOF before the zygote's own socket
+                # says so: count it (a zygote that keeps dying is an error) and start a new one.
+                self._zygote_died()
+                continue
+            self.workers_started += 1
+            worker.max_memory = self.max_memory
+            return worker
 
     def _zygote_died(self) -> None:
         """The zygote was killed (OOM killer, a stray signal): its workers die with it and show
