@@ -79,7 +79,7 @@ def parse_size(text: str) -> int:
     return int(value)
 
 
-def _row(mesh, triangles, configuration, best, median, stats, baked) -> dict:
+def _row(mesh, triangles, configuration, best, median, stats, vertices_out: int) -> dict:
     row = {
         "mesh": mesh,
         "triangles": int(triangles),
@@ -89,7 +89,7 @@ def _row(mesh, triangles, configuration, best, median, stats, baked) -> dict:
         "seconds": best,
         "median_seconds": median,
         "mtri_per_s": triangles / best / 1e6 if best > 0 else float("inf"),
-        "vertices_out": baked.vertex_count,
+        "vertices_out": int(vertices_out),
     }
     row.update(stats)
     return row
@@ -110,7 +110,7 @@ def run_generated(configurations: list[Configuration], sizes=DEFAULT_SIZES, fami
                 stats = summarize(angle)
                 stats["w_mismatch"] = int(np.count_nonzero(~w_ok))
                 stats["valid"] = contract(baked.tangents, baked.normals, baked.faces)["valid"]
-                row = _row(family, primitive.face_count, configuration, best, median, stats, baked)
+                row = _row(family, primitive.face_count, configuration, best, median, stats, baked.vertex_count)
                 row["reference"] = "analytic"
                 rows.append(row)
                 if progress:
@@ -158,19 +158,8 @@ def run_meshes(paths, configurations: list[Configuration], repeats: int = 3, pro
             stats = summarize(np.concatenate(angles) if angles else np.zeros(0))
             stats["w_mismatch"] = w_mismatch
             stats["valid"] = valid
-            row = {
-                "mesh": str(path),
-                "triangles": triangles,
-                "method": configuration.method,
-                "weight": None if configuration.method == "mikktspace" else configuration.weight,
-                "configuration": configuration.label,
-                "seconds": best,
-                "median_seconds": median,
-                "mtri_per_s": triangles / best / 1e6 if best > 0 else float("inf"),
-                "vertices_out": vertices,
-                "reference": "mikktspace",
-            }
-            row.update(stats)
+            row = _row(str(path), triangles, configuration, best, median, stats, vertices)
+            row["reference"] = "mikktspace"
             rows.append(row)
             if progress:
                 progress(row)

@@ -38,22 +38,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]
 
-# Runs one command and reports its wall time and resource usage as JSON on stdout. It is run
-# as a fresh interpreter per measurement: RUSAGE_CHILDREN accumulates over every child a
-# process has waited for, so reusing one parent would let an earlier, bigger run mask a
-# later peak.
-_MEASURE = r"""
-import json, resource, subprocess, sys, time
-out, err = open(sys.argv[1], "wb"), open(sys.argv[2], "wb")
-start = time.perf_counter()
-code = subprocess.call(sys.argv[3:], stdout=out, stderr=err)
-wall = time.perf_counter() - start
-usage = resource.getrusage(resource.RUSAGE_CHILDREN)
-# ru_maxrss is KiB on Linux and bytes on macOS
-scale = 1 if sys.platform == "darwin" else 1024
-print(json.dumps({"code": code, "wall_s": wall, "user_s": usage.ru_utime, "sys_s": usage.ru_stime,
-                  "max_rss_bytes": usage.ru_maxrss * scale}))
-"""
+from measure import MEASURE_CHILD as _MEASURE  # noqa: E402 (the bench folder is on sys.path when run as a script)
 
 
 def _glb_json(path: Path) -> dict:

@@ -44,17 +44,7 @@ HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]
 BYTES_PER_TRIANGLE = 36
 
-_MEASURE = r"""
-import json, resource, subprocess, sys, time
-out, err = open(sys.argv[1], "wb"), open(sys.argv[2], "wb")
-start = time.perf_counter()
-code = subprocess.call(sys.argv[3:], stdout=out, stderr=err)
-wall = time.perf_counter() - start
-usage = resource.getrusage(resource.RUSAGE_CHILDREN)
-scale = 1 if sys.platform == "darwin" else 1024
-print(json.dumps({"code": code, "wall_s": wall, "user_s": usage.ru_utime, "sys_s": usage.ru_stime,
-                  "max_rss_bytes": usage.ru_maxrss * scale}))
-"""
+from measure import MEASURE_CHILD as _MEASURE  # noqa: E402 (the bench folder is on sys.path when run as a script)
 
 # Runs inside the bpy interpreter. Reads the GLB written by write_input: one primitive,
 # POSITION / NORMAL / TEXCOORD_0 float accessors and uint32 indices in one binary chunk.
