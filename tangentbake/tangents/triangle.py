@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..arrays import cross, dot, norm, parallel_map, unit
+from . import native
 
 UV_EPSILON = 1e-9
 POSITION_EPSILON = 1e-9
@@ -87,12 +88,19 @@ def triangle_frames(positions, uvs, normals, faces, method: str = "exact") -> Tr
     faces : (m, 3) int64
     method : "exact" or "seed"
 
-    Triangles are independent, so large meshes are cut into blocks of CHUNK triangles, each
-    block's arithmetic runs on cache-sized arrays, and the blocks run on all cores (numpy
-    releases the GIL inside each operation). Results do not depend on the block size.
+    ``exact`` runs the compiled kernel (native.py) when it is built. The numpy version cuts
+    large meshes into blocks of CHUNK triangles, each block's arithmetic runs on cache-sized
+    arrays, and the blocks run on all cores (numpy releases the GIL inside each operation).
+    Results do not depend on the block size.
     """
     if method not in ("exact", "seed"):
         raise ValueError(f"triangle_frames: unknown method {method!r}")
+    if method == "exact" and native.available():
+        tangent, handedness, uv_degenerate, position_degenerate, angle, area = native.exact_triangles(
+            positions, uvs, normals, faces)
+        return TriangleFrames(tangent=tangent, bitangent=None, handedness=handedness,
+                              degenerate=uv_degenerate | position_degenerate, uv_degenerate=uv_degenerate,
+                              position_degenerate=position_degenerate, corner_angle=angle, area=area)
     p = _columns(positions)
     t = _columns(uvs)
     n = _columns(normals)

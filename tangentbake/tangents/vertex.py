@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..arrays import cross, dot, parallel_map
+from . import native
 from .triangle import TriangleFrames, corner_angles, triangle_areas
 
 CANCEL_EPSILON = 1e-6  # |sum| below this fraction of the summed weights counts as cancelled
@@ -167,25 +168,29 @@ def vertex_frames(positions, normals, faces, frames: TriangleFrames, weight: str
         corner_weight = np.ones(faces.shape, dtype=np.float64)
     else:
         raise ValueError(f"vertex_frames: unknown weight {weight!r}")
-    if frames.degenerate.any():
-        corner_weight = np.where(frames.degenerate[:, None], 0.0, corner_weight)
 
     # Sum the weighted unit directions, then orthogonalize once per vertex (DESIGN.md: accumulate,
     # Gram-Schmidt, normalize). A triangle whose tangent is parallel to a vertex normal adds
     # only along N there, which the projection removes.
     flat = out_faces.ravel()
+    compiled = native.available()
+    if compiled:
+        tangents, valid = native.accumulate_and_project(out_faces, frames.tangent, corner_weight, frames.degenerate,
+                                                        out_normals, CANCEL_EPSILON)
+        tangent = tangents[:, :3]  # filled in place below where invalid
+    else:
+        if frames.degenerate.any():
+            corner_weight = np.where(frames.degenerate[:, None], 0.0, corner_weight)
 
-    def accumulate(axis):
-        # One scatter-add per component; np.bincount releases the GIL, so they run in threads.
-        values = corner_weight if axis == 3 else frames.tangent[:, axis, None] * corner_weight
-        return np.bincount(flat, weights=values.ravel(), minlength=k)
+        def accumulate(axis):
+            # One scatter-add per component; np.bincount releases the GIL, so they run in threads.
+            values = corner_weight if axis == 3 else frames.tangent[:, axis, None] * corner_weight
+            return np.bincount(flat, weights=values.ravel(), minlength=k)
 
-    columns = parallel_map(accumulate, range(4), workers=2 if len(flat) > 3 * (1 << 16) else 1)
-    summed = np.stack(columns[:3], axis=1)
-    total_weight = columns[3]
-
-    tangent, length = _project_unit(summed, out_normals)
-    valid = (total_weight > 0.0) & (length > CANCEL_EPSILON * total_weight)
+        columns = parallel_map(accumulate, range(4), workers=2 if len(flat) > 3 * (1 << 16) else 1)
+        tangent, length = _project_unit(np.stack(columns[:3], axis=1), out_normals)
+        total_weight = columns[3]
+        valid = (total_weight > 0.0) & (length > CANCEL_EPSILON * total_weight)
     inherited = fallback = 0
     if not valid.all():
         referenced = np.bincount(flat, minlength=k) > 0
@@ -194,8 +199,9 @@ def vertex_frames(positions, normals, faces, frames: TriangleFrames, weight: str
         tangent[missing] = fallback_tangents(out_normals[missing])
         fallback = int(np.count_nonzero(missing & referenced))
 
-    tangents = np.ones((k, 4), dtype=np.float64)
-    tangents[:, :3] = tangent
+    if not compiled:
+        tangents = np.ones((k, 4), dtype=np.float64)
+        tangents[:, :3] = tangent
     if not (w > 0).all():
         handedness = tangents[:, 3]
         for column in range(3):  # a vertex's triangles all have its w (vertices were split by w)

@@ -1,0 +1,20 @@
+"""Build configuration for the compiled kernels; everything else is in pyproject.toml.
+
+The extension is optional: where no C compiler is available the package installs without it
+and the exact method runs its numpy version (tangentbake.tangents.native.available() says which).
+Contraction into fused multiply-adds is turned off so the compiled kernels round the way the
+numpy expressions they replace do.
+"""
+
+from setuptools import Extension, setup
+
+setup(
+    ext_modules=[
+        Extension(
+            "tangentbake._native",
+            sources=["tangentbake/_native.c"],
+            extra_compile_args=["-O2", "-ffp-contract=off", "-fno-math-errno"],
+            optional=True,
+        )
+    ]
+)

@@ -1,0 +1,276 @@
+/*
+ * Fused kernels for the exact tangent method (tangentbake.tangents.native wraps them).
+ *
+ * Each function is one pass over its triangles or vertices doing what the numpy version in
+ * tangents/triangle.py and tangents/vertex.py does in about a hundred whole-array passes. The
+ * arithmetic is written in the same order as the numpy expressions, term by term, and the module
+ * is compiled without floating-point contraction, so both paths give bit-identical results (the
+ * corner angles' atan2 is left to numpy's vectorized routine, which the numpy version uses too).
+ *
+ * Arrays arrive as buffers (the Python side makes them C-contiguous with the right dtype) and
+ * every length is checked here; a vertex index outside [0, n) is an error, never a read out of
+ * bounds. The GIL is released while a kernel runs, so the triangle kernel can run on disjoint
+ * ranges in several threads.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <stdint.h>
+
+#define UV_EPSILON 1e-9
+#define POSITION_EPSILON 1e-9
+
+static double sign_of(double x)
+{
+    /* np.sign: -1, 0 or +1, and NaN for NaN */
+    if (x > 0.0) return 1.0;
+    if (x < 0.0) return -1.0;
+    return x; /* 0.0, -0.0 or NaN */
+}
+
+static int check_length(Py_buffer *b, Py_ssize_t items, Py_ssize_t itemsize, const char *name)
+{
+    if (b->len != items * itemsize) {
+        PyErr_Format(PyExc_ValueError, "_native: %s has %zd bytes, expected %zd", name, b->len, items * itemsize);
+        return 0;
+    }
+    return 1;
+}
+
+/*
+ * exact_triangles(positions, uvs, normals, faces, n, start, stop,
+ *                 tangent, handedness, uv_degenerate, position_degenerate, angle, area)
+ *
+ * positions (n, 3) f64, uvs (n, 2) f64, normals (n, 3) f64, faces (m, 3) i64; outputs for the
+ * triangles [start, stop): tangent (m, 3) f64, handedness (m,) f64, the two degeneracy flags
+ * (m,) u8, and the arguments of the corner angles atan2(area, angle): angle (m, 3) f64 gets the
+ * three x, area (m,) f64 twice the triangle area (both 0 where the triangle is not finite).
+ * Returns None; raises on a bad index.
+ */
+static PyObject *exact_triangles(PyObject *self, PyObject *args)
+{
+    Py_buffer bp, bt, bn, bf, btan, bw, buv, bpos, bang, barea;
+    Py_ssize_t n, start, stop;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*nnnw*w*w*w*w*w*", &bp, &bt, &bn, &bf, &n, &start, &stop,
+                          &btan, &bw, &buv, &bpos, &bang, &barea))
+        return NULL;
+    PyObject *result = NULL;
+    Py_ssize_t m = bf.len / (3 * (Py_ssize_t)sizeof(int64_t));
+    if (!check_length(&bp, 3 * n, sizeof(double), "positions") || !check_length(&bt, 2 * n, sizeof(double), "uvs") ||
+        !check_length(&bn, 3 * n, sizeof(double), "normals") || !check_length(&bf, 3 * m, sizeof(int64_t), "faces") ||
+        !check_length(&btan, 3 * m, sizeof(double), "tangent") || !check_length(&bw, m, sizeof(double), "handedness") ||
+        !check_length(&buv, m, 1, "uv_degenerate") || !check_length(&bpos, m, 1, "position_degenerate") ||
+        !check_length(&bang, 3 * m, sizeof(double), "angle") || !check_length(&barea, m, sizeof(double), "area"))
+        goto done;
+    if (start < 0 || stop > m || start > stop) {
+        PyErr_SetString(PyExc_ValueError, "_native: triangle range out of bounds");
+        goto done;
+    }
+    const double *P = bp.buf, *T = bt.buf, *N = bn.buf;
+    const int64_t *F = bf.buf;
+    double *tan = btan.buf, *hand = bw.buf, *ang = bang.buf, *area = barea.buf;
+    uint8_t *uvdeg = buv.buf, *posdeg = bpos.buf;
+    Py_ssize_t bad = -1;
+
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t i = start; i < stop; i++) {
+        int64_t i0 = F[3 * i], i1 = F[3 * i + 1], i2 = F[3 * i + 2];
+        if (i0 < 0 || i0 >= n || i1 < 0 || i1 >= n || i2 < 0 || i2 >= n) {
+            bad = i;
+            break;
+        }
+        const double *p0 = P + 3 * i0, *p1 = P + 3 * i1, *p2 = P + 3 * i2;
+        const double *t0 = T + 2 * i0, *t1 = T + 2 * i1, *t2 = T + 2 * i2;
+        double e1x = p1[0] - p0[0], e1y = p1[1] - p0[1], e1z = p1[2] - p0[2];
+        double e2x = p2[0] - p0[0], e2y = p2[1] - p0[1], e2z = p2[2] - p0[2];
+        double d1u = t1[0] - t0[0], d1v = t1[1] - t0[1];
+        double d2u = t2[0] - t0[0], d2v = t2[1] - t0[1];
+
+        double nx = e1y * e2z - e1z * e2y, ny = e1z * e2x - e1x * e2z, nz = e1x * e2y - e1y * e2x;
+        double nl2 = nx * nx + ny * ny + nz * nz;
+        double e1l2 = e1x * e1x + e1y * e1y + e1z * e1z;
+        double e2l2 = e2x * e2x + e2y * e2y + e2z * e2z;
+        double det = d1u * d2v - d2u * d1v;
+        int finite = isfinite(nl2) && isfinite(det);
+        int pdeg = !(nl2 > POSITION_EPSILON * POSITION_EPSILON * e1l2 * e2l2);
+
+        double twice_area = sqrt(nl2);
+        double e1de2 = e1x * e2x + e1y * e2y + e1z * e2z;
+        /* the corner angles are atan2(twice_area, x) for these three x; the caller runs numpy's
+         * vectorized atan2 over them (several times faster than libm's, and the same rounding
+         * as the numpy version) */
+        double a0 = e1de2, a1 = e1l2 - e1de2, a2 = e2l2 - e1de2;
+
+        double uvl2 = (d1u * d1u + d1v * d1v) * (d2u * d2u + d2v * d2v);
+        int udeg = !(det * det > UV_EPSILON * UV_EPSILON * uvl2);
+        udeg |= !finite;
+        pdeg |= !finite;
+
+        double s = sign_of(det);
+        double a = d2v * s, b = d1v * s;
+        double tx = e1x * a - e2x * b, ty = e1y * a - e2y * b, tz = e1z * a - e2z * b;
+        double length = sqrt(tx * tx + ty * ty + tz * tz);
+        double divisor = length > 0.0 ? length : 1.0;
+        tx /= divisor;
+        ty /= divisor;
+        tz /= divisor;
+        if (udeg || pdeg) tx = ty = tz = 0.0;
+
+        const double *n0 = N + 3 * i0, *n1 = N + 3 * i1, *n2 = N + 3 * i2;
+        double fx = n0[0] + n1[0] + n2[0], fy = n0[1] + n1[1] + n2[1], fz = n0[2] + n1[2] + n2[2];
+        double w = -s * sign_of(fx * nx + fy * ny + fz * nz);
+        if (w == 0.0) w = 1.0;
+
+        tan[3 * i] = tx;
+        tan[3 * i + 1] = ty;
+        tan[3 * i + 2] = tz;
+        hand[i] = w;
+        uvdeg[i] = (uint8_t)udeg;
+        posdeg[i] = (uint8_t)pdeg;
+        if (!finite) a0 = a1 = a2 = twice_area = 0.0; /* atan2(0, 0) = 0: no angle, no area */
+        ang[3 * i] = a0;
+        ang[3 * i + 1] = a1;
+        ang[3 * i + 2] = a2;
+        area[i] = twice_area;
+    }
+    Py_END_ALLOW_THREADS
+
+    if (bad >= 0) {
+        PyErr_Format(PyExc_IndexError, "_native: triangle %zd has a vertex index outside [0, %zd)", bad, n);
+        goto done;
+    }
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    PyBuffer_Release(&bp);
+    PyBuffer_Release(&bt);
+    PyBuffer_Release(&bn);
+    PyBuffer_Release(&bf);
+    PyBuffer_Release(&btan);
+    PyBuffer_Release(&bw);
+    PyBuffer_Release(&buv);
+    PyBuffer_Release(&bpos);
+    PyBuffer_Release(&bang);
+    PyBuffer_Release(&barea);
+    return result;
+}
+
+/*
+ * accumulate(faces, tangent, weight, degenerate, summed)
+ *
+ * faces (m, 3) i64 into k vertices, tangent (m, 3) f64 unit directions, weight (m, 3) f64 corner
+ * weights, degenerate (m,) u8 (weight 0 where set), summed (k, 4) f64 zeroed by the caller:
+ * summed[v, :3] += tangent * weight and summed[v, 3] += weight over every corner of v, corners
+ * in face order (the order np.bincount adds them in).
+ */
+static PyObject *accumulate(PyObject *self, PyObject *args)
+{
+    Py_buffer bf, btan, bwt, bdeg, bsum;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*w*", &bf, &btan, &bwt, &bdeg, &bsum))
+        return NULL;
+    PyObject *result = NULL;
+    Py_ssize_t m = bf.len / (3 * (Py_ssize_t)sizeof(int64_t));
+    Py_ssize_t k = bsum.len / (4 * (Py_ssize_t)sizeof(double));
+    if (!check_length(&bf, 3 * m, sizeof(int64_t), "faces") || !check_length(&btan, 3 * m, sizeof(double), "tangent") ||
+        !check_length(&bwt, 3 * m, sizeof(double), "weight") || !check_length(&bdeg, m, 1, "degenerate") ||
+        !check_length(&bsum, 4 * k, sizeof(double), "summed"))
+        goto done;
+    const int64_t *F = bf.buf;
+    const double *tan = btan.buf, *W = bwt.buf;
+    const uint8_t *deg = bdeg.buf;
+    double *S = bsum.buf;
+    Py_ssize_t bad = -1;
+
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t i = 0; i < m && bad < 0; i++) {
+        double tx = tan[3 * i], ty = tan[3 * i + 1], tz = tan[3 * i + 2];
+        for (int c = 0; c < 3; c++) {
+            int64_t v = F[3 * i + c];
+            if (v < 0 || v >= k) {
+                bad = i;
+                break;
+            }
+            double w = deg[i] ? 0.0 : W[3 * i + c];
+            double *s = S + 4 * v;
+            s[0] += tx * w;
+            s[1] += ty * w;
+            s[2] += tz * w;
+            s[3] += w;
+        }
+    }
+    Py_END_ALLOW_THREADS
+
+    if (bad >= 0) {
+        PyErr_Format(PyExc_IndexError, "_native: triangle %zd has a vertex index outside [0, %zd)", bad, k);
+        goto done;
+    }
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    PyBuffer_Release(&bf);
+    PyBuffer_Release(&btan);
+    PyBuffer_Release(&bwt);
+    PyBuffer_Release(&bdeg);
+    PyBuffer_Release(&bsum);
+    return result;
+}
+
+/*
+ * project(summed, normals, cancel_epsilon, tangents, valid) -> number of invalid vertices
+ *
+ * summed (k, 4) f64 from accumulate, normals (k, 3) f64 unit; writes tangents (k, 4) f64:
+ * xyz = the sum made orthogonal to N (Gram-Schmidt) and unit, w = 1; valid (k,) u8 where the
+ * summed weight is positive and the projected length exceeds cancel_epsilon times it.
+ */
+static PyObject *project(PyObject *self, PyObject *args)
+{
+    Py_buffer bsum, bn, bout, bvalid;
+    double cancel;
+    if (!PyArg_ParseTuple(args, "y*y*dw*w*", &bsum, &bn, &cancel, &bout, &bvalid))
+        return NULL;
+    PyObject *result = NULL;
+    Py_ssize_t k = bsum.len / (4 * (Py_ssize_t)sizeof(double));
+    if (!check_length(&bsum, 4 * k, sizeof(double), "summed") || !check_length(&bn, 3 * k, sizeof(double), "normals") ||
+        !check_length(&bout, 4 * k, sizeof(double), "tangents") || !check_length(&bvalid, k, 1, "valid"))
+        goto done;
+    const double *S = bsum.buf, *N = bn.buf;
+    double *out = bout.buf;
+    uint8_t *valid = bvalid.buf;
+    Py_ssize_t invalid = 0;
+
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t j = 0; j < k; j++) {
+        const double *s = S + 4 * j, *nv = N + 3 * j;
+        double d = s[0] * nv[0] + s[1] * nv[1] + s[2] * nv[2];
+        double px = s[0] - nv[0] * d, py = s[1] - nv[1] * d, pz = s[2] - nv[2] * d;
+        double length = sqrt(px * px + py * py + pz * pz);
+        double divisor = length > 0.0 ? length : 1.0;
+        out[4 * j] = px / divisor;
+        out[4 * j + 1] = py / divisor;
+        out[4 * j + 2] = pz / divisor;
+        out[4 * j + 3] = 1.0;
+        int ok = s[3] > 0.0 && length > cancel * s[3];
+        valid[j] = (uint8_t)ok;
+        invalid += !ok;
+    }
+    Py_END_ALLOW_THREADS
+
+    result = PyLong_FromSsize_t(invalid);
+done:
+    PyBuffer_Release(&bsum);
+    PyBuffer_Release(&bn);
+    PyBuffer_Release(&bout);
+    PyBuffer_Release(&bvalid);
+    return result;
+}
+
+static PyMethodDef methods[] = {
+    {"exact_triangles", exact_triangles, METH_VARARGS, "Per-triangle frames of the exact method for a range of triangles."},
+    {"accumulate", accumulate, METH_VARARGS, "Scatter-add weighted corner tangents and weights into vertices."},
+    {"project", project, METH_VARARGS, "Orthogonalize summed tangents against normals and normalize."},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_native", "Fused kernels for the exact tangent method.", -1, methods};
+
+PyMODINIT_FUNC PyInit__native(void) { return PyModule_Create(&module); }

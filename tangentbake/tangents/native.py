@@ -1,0 +1,80 @@
+"""The compiled kernels of the exact method (tangentbake/_native.c), behind numpy-shaped calls.
+
+The exact method has two implementations of its per-triangle frames and of its per-vertex sum
+and projection: whole-array numpy (triangle.py, vertex.py) and one fused C pass each (here).
+They make the same decisions with the same arithmetic in the same order, so their results are
+bit-identical (tests/test_native.py holds them to that). The C
+version is used when the extension was built, which ``pip install`` does wherever a C compiler
+is present; TANGENTBAKE_NATIVE=0 in the environment selects the numpy version.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from ..arrays import parallel_map
+
+try:
+    from .. import _native
+except ImportError:  # installed without a C compiler
+    _native = None
+
+MIN_BLOCK = 1 << 16  # triangles per thread below which one thread is faster
+
+
+def available() -> bool:
+    """True when the compiled kernels are built and not turned off by TANGENTBAKE_NATIVE=0."""
+    return _native is not None and os.environ.get("TANGENTBAKE_NATIVE", "1") != "0"
+
+
+def _c(array: np.ndarray, dtype) -> np.ndarray:
+    return np.ascontiguousarray(array, dtype=dtype)
+
+
+def exact_triangles(positions, uvs, normals, faces):
+    """The exact method's per-triangle arrays, as triangle.triangle_frames documents them.
+
+    Returns (tangent (m, 3), handedness (m,), uv_degenerate (m,) bool, position_degenerate
+    (m,) bool, corner_angle (m, 3), area (m,)). Large meshes are cut into one range per core;
+    the kernel releases the GIL.
+    """
+    positions, uvs, normals = _c(positions, np.float64), _c(uvs, np.float64), _c(normals, np.float64)
+    faces = _c(faces, np.int64)
+    n, m = len(positions), len(faces)
+    tangent = np.zeros((m, 3))
+    handedness = np.zeros(m)
+    uv_degenerate = np.zeros(m, dtype=np.uint8)
+    position_degenerate = np.zeros(m, dtype=np.uint8)
+    angle = np.zeros((m, 3))
+    area = np.zeros(m)
+
+    def run(bounds):
+        start, stop = bounds
+        _native.exact_triangles(positions, uvs, normals, faces, n, start, stop,
+                                tangent, handedness, uv_degenerate, position_degenerate, angle, area)
+        # the kernel leaves atan2's arguments: x in angle, twice the area in area
+        np.arctan2(area[start:stop, None], angle[start:stop], out=angle[start:stop])
+        area[start:stop] *= 0.5
+
+    workers = max(1, min(os.cpu_count() or 1, m // MIN_BLOCK))
+    edges = np.linspace(0, m, workers + 1).astype(np.int64)
+    parallel_map(run, zip(edges[:-1].tolist(), edges[1:].tolist()), workers=workers)
+    return tangent, handedness, uv_degenerate.view(bool), position_degenerate.view(bool), angle, area
+
+
+def accumulate_and_project(faces, tangent, corner_weight, degenerate, normals, cancel_epsilon):
+    """Per-vertex unit tangents: the weighted corner sum, orthogonalized against N and normalized.
+
+    faces (m, 3) into k = len(normals) vertices; corner_weight (m, 3); degenerate (m,) bool
+    (those triangles add nothing). Returns (tangents (k, 4) with w = 1, valid (k,) bool).
+    """
+    k = len(normals)
+    summed = np.zeros((k, 4))
+    _native.accumulate(_c(faces, np.int64), _c(tangent, np.float64), _c(corner_weight, np.float64),
+                       _c(degenerate, np.uint8), summed)
+    tangents = np.zeros((k, 4))
+    valid = np.zeros(k, dtype=np.uint8)
+    _native.project(summed, _c(normals, np.float64), float(cancel_epsilon), tangents, valid)
+    return tangents, valid.view(bool)

@@ -1,0 +1,101 @@
+"""The compiled kernels of the exact method against its numpy version: bit-identical results."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from test_properties import meshes
+from tangentbake import generate
+from tangentbake.options import TangentOptions
+from tangentbake.tangents import bake_tangents, native, triangle_frames, vertex_frames
+
+FIELDS = ("tangent", "handedness", "degenerate", "uv_degenerate", "position_degenerate", "corner_angle", "area")
+
+
+def _both(monkeypatch, function):
+    """function() with the numpy version, then with the compiled one."""
+    monkeypatch.setenv("TANGENTBAKE_NATIVE", "0")
+    assert not native.available()
+    plain = function()
+    monkeypatch.setenv("TANGENTBAKE_NATIVE", "1")
+    assert native.available()
+    return plain, function()
+
+
+def _assert_identical(plain, compiled):
+    """Same values bit for bit (NaN where NaN), same shapes and dtypes."""
+    plain, compiled = np.asarray(plain), np.asarray(compiled)
+    assert plain.shape == compiled.shape and plain.dtype == compiled.dtype
+    np.testing.assert_array_equal(np.ascontiguousarray(plain).view(np.uint8),
+                                  np.ascontiguousarray(compiled).view(np.uint8))
+
+
+def test_the_extension_is_built():
+    # pip install builds it wherever a C compiler exists, as on every supported setup; a silent
+    # build failure would otherwise leave the slower version in use unnoticed.
+    assert native._native is not None
+
+
+def _compare(monkeypatch, primitive, weight="angle"):
+    args = (primitive.positions, primitive.uvs, primitive.normals, primitive.faces)
+    plain, compiled = _both(monkeypatch, lambda: triangle_frames(*args, method="exact"))
+    for name in FIELDS:
+        _assert_identical(getattr(plain, name), getattr(compiled, name))
+    a, b = _both(monkeypatch, lambda: vertex_frames(primitive.positions, primitive.normals, primitive.faces,
+                                                    plain, weight))
+    _assert_identical(a.tangents, b.tangents)
+    _assert_identical(a.faces, b.faces)
+    _assert_identical(a.vertex_map, b.vertex_map)
+    assert (a.split_vertices, a.inherited_vertices, a.fallback_vertices) == \
+        (b.split_vertices, b.inherited_vertices, b.fallback_vertices)
+    return b
+
+
+@pytest.mark.parametrize("weight", ["angle", "area", "uniform"])
+def test_large_sphere_identical_across_threads(monkeypatch, weight):
+    # 300k triangles: the compiled kernel runs on several ranges (one per core), the numpy one
+    # on 65,536-triangle blocks; neither split may change a bit.
+    primitive, _ = generate.sphere_mesh(300_000)
+    _compare(monkeypatch, primitive, weight)
+
+
+def test_mirrored_degenerate_and_nonfinite_triangles_identical(monkeypatch):
+    primitive, _ = generate.mirrored_strip(6, symmetric=False)
+    positions, uvs = primitive.positions.copy(), primitive.uvs.copy()
+    faces = primitive.faces
+    uvs[faces[0]] = uvs[faces[0][0]]                 # zero UV area
+    positions[faces[1][1]] = positions[faces[1][0]]   # coincident corners
+    positions[faces[3][0], 2] = np.nan                # NaN position
+    uvs[faces[5][2], 0] = np.inf                      # inf UV
+    result = _compare(monkeypatch, primitive.with_(positions=positions, uvs=uvs))
+    assert result.split_vertices > 0
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(primitive=meshes(broken=True), weight=st.sampled_from(["angle", "area", "uniform"]))
+def test_random_broken_meshes_identical(monkeypatch, primitive, weight):
+    _compare(monkeypatch, primitive, weight)
+
+
+def test_bake_identical_end_to_end(monkeypatch):
+    primitive, _ = generate.torus(40, 24)
+    a, b = _both(monkeypatch, lambda: bake_tangents(primitive, TangentOptions(method="exact")))
+    _assert_identical(a.tangents, b.tangents)
+    assert a.stats == b.stats
+
+
+def test_kernels_reject_out_of_range_indices_and_wrong_lengths():
+    positions = np.zeros((3, 3))
+    uvs = np.zeros((3, 2))
+    with pytest.raises(IndexError, match="triangle 1 has a vertex index outside"):
+        native.exact_triangles(positions, uvs, positions, np.array([[0, 1, 2], [0, 1, 3]]))
+    with pytest.raises(IndexError, match="outside"):
+        native.exact_triangles(positions, uvs, positions, np.array([[0, -1, 2]]))
+    with pytest.raises(IndexError, match="triangle 0 has a vertex index outside"):
+        native.accumulate_and_project(np.array([[0, 1, 3]]), np.zeros((1, 3)), np.ones((1, 3)),
+                                      np.zeros(1, dtype=bool), positions, 1e-6)
+    with pytest.raises(ValueError, match="uvs has 32 bytes, expected 48"):
+        native.exact_triangles(positions, uvs[:2], positions, np.array([[0, 1, 2]]))
