@@ -66,6 +66,10 @@ def test_jobs_1_gives_byte_identical_outputs(tree):
     run = batch(tree.src, "-o", out1, "--jobs", 1, "-q")
     assert run.exit_code == 1 and run.summary["ok"] == N_GOOD
     assert output_files(out1) == output_files(tree.out)
+    summary = run.summary
+    assert 0 < summary["first_result_seconds"] < summary["seconds"]
+    # every task came back after the first one, within the run
+    assert summary["steady_files_per_second"] * (summary["seconds"] - summary["first_result_seconds"]) >= summary["tasks"] - 1
 
 
 def test_second_run_skips_everything_and_does_no_mesh_work(tree):
@@ -75,6 +79,7 @@ def test_second_run_skips_everything_and_does_no_mesh_work(tree):
     assert run.with_status("failed") == sorted(tree.bad)
     assert all(r["cached"] for r in run.records if r["status"] == "failed")
     assert run.summary["tasks"] == 0 and run.summary["workers_started"] == 0
+    assert run.summary["first_result_seconds"] is None and run.summary["steady_files_per_second"] is None
 
 
 def test_editing_one_file_redoes_exactly_that_one(tree):

@@ -194,6 +194,7 @@ class BatchRunner:
         self.records: list[dict] = []
         self.counts = {"ok": 0, "failed": 0, "skipped": 0, "orphaned": 0, "pruned": 0}
         self.completed = 0  # tasks that came back from a worker
+        self.first_result = self.last_result = None  # perf_counter() of the first and last of them
 
     # ------------------------------------------------------------------ planning
 
@@ -219,6 +220,7 @@ class BatchRunner:
         self.emit(record)
 
     def run(self) -> BatchResult:
+        self.pool = None
         try:
             return self._run()
         except OSError as error:
@@ -226,17 +228,24 @@ class BatchRunner:
             # traceback. The manifest is still one the next run trusts.
             where = error.filename or self.output
             raise OutputError(f"{where}: batch stopped: {error.strerror or error}") from None
+        finally:
+            if self.pool is not None:  # started early, then the walk or the manifest failed
+                self.pool.close()
 
     def _run(self) -> BatchResult:
         started = time.perf_counter()
         self._check_folders()
+        shard = self.options.shard
+        if not self.options.scheduler and (self.options.force or not Manifest(self.output, shard).path.exists()):
+            # A first run (or --force) has work for certain: start the zygote's imports (about
+            # 0.45 s, the largest part of a small tree's start-up) before walking the tree.
+            self._start_pool()
         # The default include matches extensions in any case (MODEL.OBJ from a Windows tree);
         # globs given by the user are case-sensitive, as paths are.
         include = GlobSet(self.options.include, "--include glob", ignore_case=tuple(self.options.include) == DEFAULT_INCLUDE)
         exclude = GlobSet(self.options.exclude, "--exclude glob")
         skip_dir = self.output if self.source in self.output.parents else None
         walked = walk(self.source, include, exclude, skip_dir)
-        shard = self.options.shard
         mine = [r for r in walked if shard is None or shard_of(r, shard[1]) == shard[0]]
         out_of = {relative: output_path(relative, self.options.format) for relative in mine}
 
@@ -254,15 +263,10 @@ class BatchRunner:
             fcntl.flock(presence, fcntl.LOCK_SH)
             for warning in manifest.warnings:
                 self._message(f"tangentbake: warning: {warning}")
-            self.pool = None
-            if not self.options.scheduler and (self.options.force or any(r not in manifest.entries for r in mine)):
-                # Some file is new: there will be work, so the zygote's imports (about 0.5 s)
-                # can run on another core while we hash.
-                from .pool import LocalPool
-
-                self.pool = LocalPool(self._jobs(), self.options.timeout, self.options.max_memory,
-                                      self.options.max_tasks_per_child)
-                self.pool.prestart()
+            if self.pool is None and not self.options.scheduler and any(r not in manifest.entries for r in mine):
+                # Some file is new: there will be work, so the zygote's imports can run on
+                # another core while we hash.
+                self._start_pool()
             try:
                 tasks, plan = self._plan(mine, out_of, manifest)
                 planned_at = time.perf_counter()
@@ -295,12 +299,22 @@ class BatchRunner:
             "run_seconds": round(run_seconds, 3),
             # Files baked (or failed in a worker) per second of the run phase.
             "files_per_second": round(self.completed / run_seconds, 2) if self.completed and run_seconds > 0 else None,
+            # Start-up (imports of the worker processes, planning) and the rate once running.
+            "first_result_seconds": round(self.first_result - started, 3) if self.first_result else None,
+            "steady_files_per_second": (round((self.completed - 1) / (self.last_result - self.first_result), 2)
+                                        if self.completed > 1 and self.last_result > self.first_result else None),
             "peak_worker_rss_mb": max((r.get("peak_rss_mb") or 0 for r in self.records), default=0) or None,
             "leftovers_removed": leftovers,
             "tool_version": __version__,
         }
         summary["exit_code"] = 130 if interrupted else (1 if self.counts["failed"] else 0)
         return BatchResult(records=self.records, summary=summary)
+
+    def _start_pool(self) -> None:
+        from .pool import LocalPool
+
+        self.pool = LocalPool(self._jobs(), self.options.timeout, self.options.max_memory, self.options.max_tasks_per_child)
+        self.pool.prestart()
 
     def _jobs(self) -> int:
         return self.options.jobs or default_jobs()
@@ -383,6 +397,9 @@ class BatchRunner:
             self.progress.started = time.monotonic()
 
         def on_result(task, result):
+            now = time.perf_counter()
+            self.first_result = self.first_result or now
+            self.last_result = now
             self._finish(task, result, plan[task["relative"]], manifest)
 
         tick = self.progress.tick if self.progress is not None else (lambda: None)

@@ -54,8 +54,12 @@ print(json.dumps({"code": code, "wall_s": wall, "cpu_s": usage.ru_utime + usage.
 """
 
 
-def _environment(without_fsync: Path | None) -> dict:
+def _environment(without_fsync: Path | None, bytecode: Path) -> dict:
     env = dict(os.environ)
+    # Compiled bytecode, as an installed package has it: with PYTHONDONTWRITEBYTECODE set (some
+    # CI environments do) every process would compile tangentbake's modules again.
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
+    env["PYTHONPYCACHEPREFIX"] = str(bytecode)
     paths = [str(REPO)] + ([str(without_fsync)] if without_fsync else [])
     env["PYTHONPATH"] = os.pathsep.join(paths + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
     return env
@@ -76,6 +80,7 @@ def run_batch(src: Path, out: Path, jobs: int, env: dict) -> dict:
     result.update(
         tasks=summary["tasks"], ok=summary["ok"], failed=summary["failed"], skipped=summary["skipped"],
         run_s=summary["run_seconds"], workers_started=summary["workers_started"],
+        first_result_s=summary["first_result_seconds"], steady_files_per_s=summary["steady_files_per_second"],
         worker_peak_mb=max((r.get("peak_rss_mb") or 0 for r in records), default=0),
         files_per_s=summary["tasks"] / result["wall_s"] if summary["tasks"] else None,
     )
@@ -119,11 +124,14 @@ def series(src: Path, work: Path, label: str, repeats: int, env: dict) -> dict:
         result[f"jobs{jobs}"] = {
             "wall_s": _median(runs[jobs], "wall_s"), "files_per_s": _median(runs[jobs], "files_per_s"),
             "cpu_s": _median(runs[jobs], "cpu_s"), "worker_peak_mb": max(r["worker_peak_mb"] for r in runs[jobs]),
+            "first_result_s": _median(runs[jobs], "first_result_s"),
+            "steady_files_per_s": _median(runs[jobs], "steady_files_per_s"),
             "max_process_rss_mb": max(r["max_rss_bytes"] for r in runs[jobs]) / 2**20,
             "workers_started": runs[jobs][0]["workers_started"], "tasks": runs[jobs][0]["tasks"],
             "runs_wall_s": [round(r["wall_s"], 3) for r in runs[jobs]],
         }
     result["speedup"] = result["jobs2"]["files_per_s"] / result["jobs1"]["files_per_s"]
+    result["steady_speedup"] = result["jobs2"]["steady_files_per_s"] / result["jobs1"]["steady_files_per_s"]
     # No-change re-run on a finished output folder.
     again = [run_batch(src, work / f"{label}-j2-0", 2, env) for _ in range(repeats)]
     if any(r["tasks"] for r in again):
@@ -155,24 +163,28 @@ def main(argv=None) -> int:
         results = {"machine": machine(), "files": len(info["good"]), "broken": len(info["bad"]), "detail": args.detail,
                    "loadavg_before": _loadavg()}
         print(f"tree: {len(info['good'])} good + {len(info['bad'])} broken files", file=sys.stderr)
-        results["local"] = series(src, work, "local", args.repeats, _environment(None))
+        bytecode = work / "bytecode"
+        results["local"] = series(src, work, "local", args.repeats, _environment(None, bytecode))
         if args.without_fsync:
             stub = work / "without-fsync"
             stub.mkdir()
             (stub / "sitecustomize.py").write_text("import os\nos.fsync = lambda fd: None\n")
-            results["without_fsync"] = series(src, work, "nofsync", args.repeats, _environment(stub))
+            results["without_fsync"] = series(src, work, "nofsync", args.repeats, _environment(stub, bytecode))
         results["loadavg_after"] = _loadavg()
     finally:
         if not args.keep:
             shutil.rmtree(work, ignore_errors=True)
 
-    print(f"\n{'':16}{'jobs 1':>12}{'jobs 2':>12}{'speedup':>10}{'no-change':>12}{'worker peak':>13}")
+    print(f"\n{'':16}{'jobs 1':>12}{'jobs 2':>12}{'speedup':>10}{'no-change':>12}{'worker peak':>13}"
+          f"{'first result':>14}{'steady j1':>12}{'steady j2':>12}{'speedup':>9}")
     for label in ("local", "without_fsync"):
         if label not in results:
             continue
         r = results[label]
         print(f"{label:16}{r['jobs1']['files_per_s']:>9.1f} f/s{r['jobs2']['files_per_s']:>9.1f} f/s"
-              f"{r['speedup']:>9.2f}×{r['no_change']['wall_s']:>10.2f} s{r['jobs2']['worker_peak_mb']:>10.1f} MB")
+              f"{r['speedup']:>9.2f}×{r['no_change']['wall_s']:>10.2f} s{r['jobs2']['worker_peak_mb']:>10.1f} MB"
+              f"{r['jobs1']['first_result_s']:>12.2f} s{r['jobs1']['steady_files_per_s']:>8.1f} f/s"
+              f"{r['jobs2']['steady_files_per_s']:>8.1f} f/s{r['steady_speedup']:>8.2f}×")
     print(f"load average before {results['loadavg_before']}, after {results['loadavg_after']}")
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))

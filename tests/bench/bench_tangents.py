@@ -21,7 +21,7 @@ peak RSS of one run never mixes with another's. Runs alternate between peers; th
 ``--repeats`` is reported, after one untimed warm-up each.
 
 Part 2, in process: the exact method's compute alone (bake_tangents on the in-memory sphere,
-fastest of 5) against the memory-bandwidth floor of 36 bytes read and written per triangle,
+fastest of 5, with the compiled kernels and with the numpy version) against the memory-bandwidth floor of 36 bytes read and written per triangle,
 using this machine's copy bandwidth measured in the same run with numpy (a 256 MiB copy: each
 byte copied is one byte read and one written, so traffic = 2 x size / time).
 """
@@ -167,20 +167,42 @@ def copy_bandwidth(size_bytes: int = 256 * 2**20, repeats: int = 5) -> float:
 
 
 def exact_compute(triangles: int, repeats: int = 5) -> dict:
-    """bake_tangents(method='exact') alone on an in-memory sphere, fastest of ``repeats``."""
+    """bake_tangents(method='exact') alone on an in-memory sphere, fastest of ``repeats``.
+
+    Measured with the compiled kernels (what an install with a C compiler runs) and with the
+    numpy version (TANGENTBAKE_NATIVE=0), alternating; the two outputs must be bit-identical.
+    """
+    import numpy as np
+
     from tangentbake._malloc import keep_freed_memory
     from tangentbake.generate import sphere_mesh
     from tangentbake.options import TangentOptions
-    from tangentbake.tangents import bake_tangents
+    from tangentbake.tangents import bake_tangents, native
 
     keep_freed_memory()  # as the CLI does: freed temporaries stay in the heap between runs
     primitive, _ = sphere_mesh(triangles)
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        bake_tangents(primitive, TangentOptions(method="exact"))
-        times.append(time.perf_counter() - start)
-    return {"triangles": primitive.face_count, "best_s": min(times), "median_s": statistics.median(times)}
+    variants = {"compiled": "1", "numpy": "0"} if native._native is not None else {"numpy": "0"}
+    times = {name: [] for name in variants}
+    outputs = {}
+    saved = os.environ.get("TANGENTBAKE_NATIVE")
+    try:
+        for _ in range(repeats):
+            for name, flag in variants.items():
+                os.environ["TANGENTBAKE_NATIVE"] = flag
+                start = time.perf_counter()
+                outputs[name] = bake_tangents(primitive, TangentOptions(method="exact"))
+                times[name].append(time.perf_counter() - start)
+    finally:
+        os.environ.pop("TANGENTBAKE_NATIVE", None)
+        if saved is not None:
+            os.environ["TANGENTBAKE_NATIVE"] = saved
+    if len(outputs) == 2 and not np.array_equal(outputs["compiled"].tangents, outputs["numpy"].tangents):
+        raise SystemExit("bench: the compiled and numpy exact kernels disagree")
+    best = next(iter(variants))
+    result = {"triangles": primitive.face_count, "kernel": best, "best_s": min(times[best]),
+              "median_s": statistics.median(times[best])}
+    result["variants"] = {name: {"best_s": min(t), "median_s": statistics.median(t)} for name, t in times.items()}
+    return result
 
 
 def _version(command) -> str:
@@ -282,9 +304,15 @@ def main(argv=None) -> int:
         floor = BYTES_PER_TRIANGLE * compute["triangles"] / bandwidth
         report["exact_compute"] = dict(compute, copy_bandwidth_gb_s=bandwidth / 1e9, floor_s=floor,
                                        ratio_to_floor=compute["best_s"] / floor)
-        print(f"\nexact compute alone: {compute['best_s']:.3f} s (median {compute['median_s']:.3f}); copy bandwidth "
-              f"{bandwidth / 1e9:.1f} GB/s read+write -> floor {floor * 1e3:.1f} ms; ratio {compute['best_s'] / floor:.0f}x "
+        for name, variant in compute["variants"].items():
+            variant["ratio_to_floor"] = variant["best_s"] / floor
+        print(f"\nexact compute alone ({compute['kernel']} kernels): {compute['best_s']:.3f} s (median "
+              f"{compute['median_s']:.3f}); copy bandwidth {bandwidth / 1e9:.1f} GB/s read+write -> floor "
+              f"{floor * 1e3:.1f} ms; ratio {compute['best_s'] / floor:.0f}x "
               f"(target <= 50x: {'met' if compute['best_s'] / floor <= 50 else 'NOT met'})")
+        for name, variant in compute["variants"].items():
+            print(f"  {name}: best {variant['best_s']:.3f} s, median {variant['median_s']:.3f} s, "
+                  f"{variant['ratio_to_floor']:.0f}x the floor")
     report["load_average_after"] = os.getloadavg()
     if args.json:
         args.json.write_text(json.dumps(report, indent=2) + "\n")
