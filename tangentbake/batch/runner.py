@@ -129,10 +129,12 @@ def _output_stats(out_root: Path, output: str, files: list[str]) -> dict:
     """{file: [size, mtime_ns]} for what a bake wrote. Textures copied beside a .gltf get no mtime:
     two .gltf in one folder share them and each bake copies them again, so an mtime would make
     the other .gltf look modified on every run, for ever."""
-    own = {output, str(Path(output).with_suffix(".bin").as_posix())}
+    # Plain strings: this runs in the parent once per file, where pathlib was a quarter of it.
+    own = {output, os.path.splitext(output)[0] + ".bin"}
+    root = os.fspath(out_root)
     stats = {}
     for name in files:
-        stat = os.stat(out_root / name)
+        stat = os.stat(os.path.join(root, name))
         stats[name] = [stat.st_size, stat.st_mtime_ns if name in own else None]
     return stats
 
@@ -378,7 +380,8 @@ class BatchRunner:
                               "output": out_of[relative], "files": sorted(entry.get("outputs", {})), "error": None,
                               "options": flat, "counts": entry.get("counts"), "timings": None, "input_hash": input_hash})
                 continue
-            plan[relative] = {"reason": reason, "input_hash": input_hash, "inputs": inputs, "options_hash": key, "flat": flat}
+            plan[relative] = {"reason": reason, "input_hash": input_hash, "inputs": inputs, "options_hash": key, "flat": flat,
+                              "output": out_of[relative]}
             tasks.append({
                 "relative": relative,
                 "source": str(self.source / relative),
@@ -462,7 +465,7 @@ class BatchRunner:
     def _finish(self, task, result, planned, manifest) -> None:
         self.completed += 1
         relative = task["relative"]
-        output = Path(task["output"]).relative_to(self.output).as_posix()
+        output = planned["output"]
         if result["status"] != "ok":
             self._fail_now(relative, output, manifest, result["error"], result, planned)
             return
