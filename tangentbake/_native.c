@@ -264,7 +264,76 @@ done:
     return result;
 }
 
+/*
+ * components(nodes, rows, cols, labels) -> number of components
+ *
+ * Connected components of the undirected graph on `nodes` nodes with edges rows[e] - cols[e]
+ * (i64 each): labels (nodes,) i64 gets each node's component, numbered in the order of the
+ * components' smallest nodes, which is scipy.sparse.csgraph.connected_components' numbering.
+ * Union-find: every root is the smallest node of its set (the larger root is attached to the
+ * smaller), with path halving.
+ */
+static int64_t find_root(int64_t *parent, int64_t x)
+{
+    while (parent[x] != x) {
+        parent[x] = parent[parent[x]];
+        x = parent[x];
+    }
+    return x;
+}
+
+static PyObject *components(PyObject *self, PyObject *args)
+{
+    Py_buffer br, bc, bl;
+    Py_ssize_t nodes;
+    if (!PyArg_ParseTuple(args, "ny*y*w*", &nodes, &br, &bc, &bl))
+        return NULL;
+    PyObject *result = NULL;
+    Py_ssize_t edges = br.len / (Py_ssize_t)sizeof(int64_t);
+    if (!check_length(&br, edges, sizeof(int64_t), "rows") || !check_length(&bc, edges, sizeof(int64_t), "cols") ||
+        !check_length(&bl, nodes, sizeof(int64_t), "labels"))
+        goto done;
+    const int64_t *R = br.buf, *C = bc.buf;
+    int64_t *label = bl.buf; /* used as the parent array first */
+    Py_ssize_t bad = -1, count = 0;
+
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t i = 0; i < nodes; i++) label[i] = i;
+    for (Py_ssize_t e = 0; e < edges; e++) {
+        int64_t a = R[e], b = C[e];
+        if (a < 0 || a >= nodes || b < 0 || b >= nodes) {
+            bad = e;
+            break;
+        }
+        a = find_root(label, a);
+        b = find_root(label, b);
+        if (a < b) label[b] = a;
+        else if (b < a) label[a] = b;
+    }
+    if (bad < 0) {
+        /* Every parent is smaller than its child (roots are their set's minimum, and halving
+         * only moves a node to an ancestor), so in increasing order a node's parent already
+         * holds its component number: a root takes the next number, any other node its
+         * parent's. */
+        for (Py_ssize_t i = 0; i < nodes; i++)
+            label[i] = label[i] == i ? count++ : label[label[i]];
+    }
+    Py_END_ALLOW_THREADS
+
+    if (bad >= 0) {
+        PyErr_Format(PyExc_IndexError, "_native: edge %zd joins a node outside [0, %zd)", bad, nodes);
+        goto done;
+    }
+    result = PyLong_FromSsize_t(count);
+done:
+    PyBuffer_Release(&br);
+    PyBuffer_Release(&bc);
+    PyBuffer_Release(&bl);
+    return result;
+}
+
 static PyMethodDef methods[] = {
+    {"components", components, METH_VARARGS, "Connected components of an undirected graph (union-find)."},
     {"exact_triangles", exact_triangles, METH_VARARGS, "Per-triangle frames of the exact method for a range of triangles."},
     {"accumulate", accumulate, METH_VARARGS, "Scatter-add weighted corner tangents and weights into vertices."},
     {"project", project, METH_VARARGS, "Orthogonalize summed tangents against normals and normalize."},

@@ -99,3 +99,39 @@ def test_kernels_reject_out_of_range_indices_and_wrong_lengths():
                                       np.zeros(1, dtype=bool), positions, 1e-6)
     with pytest.raises(ValueError, match="uvs has 32 bytes, expected 48"):
         native.exact_triangles(positions, uvs[:2], positions, np.array([[0, 1, 2]]))
+
+
+def test_components_number_like_scipy():
+    from scipy.sparse import csgraph, csr_array
+
+    rng = np.random.default_rng(7)
+    for _ in range(100):
+        nodes = int(rng.integers(1, 400))
+        edges = int(rng.integers(0, 2 * nodes))
+        rows, cols = rng.integers(0, nodes, edges), rng.integers(0, nodes, edges)
+        graph = csr_array((np.ones(edges, dtype=np.int8), (rows, cols)), shape=(nodes, nodes))
+        count, labels = csgraph.connected_components(graph, directed=False)
+        got_count, got_labels = native.components(nodes, rows, cols)
+        assert got_count == count
+        np.testing.assert_array_equal(got_labels, labels)
+    # a long chain given leaf-first (deep trees for the union-find) and no edges at all
+    chain = np.arange(100_000)
+    assert native.components(100_001, chain[::-1] + 1, chain[::-1])[0] == 1
+    count, labels = native.components(5, np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
+    assert count == 5 and labels.tolist() == [0, 1, 2, 3, 4]
+    with pytest.raises(IndexError, match="edge 1 joins a node outside"):
+        native.components(3, np.array([0, 1]), np.array([1, 3]))
+
+
+@pytest.mark.parametrize("name", ["sphere", "u_mirrored_sphere", "zero_uv_torus", "random_hull_1", "Avocado", "Spot",
+                                  "NormalTangentTest"])
+def test_mikktspace_identical_with_either_components(monkeypatch, name):
+    from mikk_cases import CASES, build
+    from tangentbake.tangents import mikktspace_frames
+
+    assert name in CASES
+    positions, normals, uvs, faces = build(name)
+    a, b = _both(monkeypatch, lambda: mikktspace_frames(positions, normals, uvs, faces))
+    for field in ("corner_tangents", "reference_valid", "tangents", "faces", "vertex_map"):
+        _assert_identical(getattr(a, field), getattr(b, field))
+    assert a.counts == b.counts

@@ -15,8 +15,9 @@ The reference walks triangles one by one; here every step is an array operation:
 3. adjacency: directed edges between welded indices matched with their reverse (non-manifold
    edges pair the k-th occurrence of (a, b) with the k-th occurrence of (b, a), in face order);
 4. groups: corners around one welded vertex connected through adjacent triangles of the same
-   orientation, found as connected components of a corner graph (scipy.sparse.csgraph) instead
-   of the reference's recursive flood fill. "Group with anything" triangles get their orientation
+   orientation, found as connected components of a corner graph (a compiled union-find, or
+   scipy.sparse.csgraph where the extension is not built) instead of the reference's recursive
+   flood fill. "Group with anything" triangles get their orientation
    from the earliest-created adjacent group (the one with the smallest seed corner), iterated to
    a fixed point; the reference's visiting order inside chains of such triangles at mirror seams
    is not reproduced exactly (its own "only existing order dependency");
@@ -48,6 +49,7 @@ import numpy as np
 
 from ..arrays import classes
 from ..arrays import dot as _dot
+from . import native
 from .vertex import fallback_tangents
 
 FLT_MIN = float(np.finfo(np.float32).tiny)
@@ -190,6 +192,21 @@ def _project_unit_columns(v, n):
     return [c * scale for c in out]
 
 
+def _components(nodes: int, rows: np.ndarray, cols: np.ndarray):
+    """(count, labels) of the undirected corner graph: the compiled union-find where it is
+    built, else scipy's csgraph (imported only then: 0.2 s of every run). Both number the
+    components by their smallest corner, so the results are the same."""
+    if native.available():
+        return native.components(nodes, rows, cols)
+    from scipy import sparse
+    from scipy.sparse import csgraph
+
+    graph = sparse.csr_array((np.ones(len(rows), dtype=np.int8), (rows.astype(np.int32), cols.astype(np.int32))),
+                             shape=(nodes, nodes))
+    count, labels = csgraph.connected_components(graph, directed=False)
+    return count, labels.astype(np.int64)
+
+
 def mikktspace_frames(positions, normals, uvs, faces) -> MikkResult:
     """MikkTSpace tangents for a triangle mesh (see the module notes).
 
@@ -200,9 +217,6 @@ def mikktspace_frames(positions, normals, uvs, faces) -> MikkResult:
     sums; on 1M triangles the first version kept about 35 arrays of 72 MB alive and spent more
     time faulting them in than computing.
     """
-    from scipy import sparse
-    from scipy.sparse import csgraph
-
     n = len(positions)
     m = len(faces)
     corners = 3 * m
@@ -273,12 +287,8 @@ def mikktspace_frames(positions, normals, uvs, faces) -> MikkResult:
     corner_seed = np.repeat(seeds, 3)
     for _ in range(64):
         active = (orientation[face_from] != 0) & (orientation[face_from] == orientation[face_to])
-        rows = link_from[active].astype(np.int32)
-        cols = link_to[active].astype(np.int32)
-        graph = sparse.csr_array((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(corners, corners))
-        del rows, cols, active
-        components, labels = csgraph.connected_components(graph, directed=False)
-        del graph
+        components, labels = _components(corners, link_from[active], link_to[active])
+        del active
         # A component is a group only if one of its corners can seed.
         seeded = np.bincount(labels[corner_seed], minlength=components) > 0
         in_group = seeded[labels] & (np.repeat(orientation, 3) != 0)

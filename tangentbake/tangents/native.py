@@ -78,3 +78,12 @@ def accumulate_and_project(faces, tangent, corner_weight, degenerate, normals, c
     valid = np.zeros(k, dtype=np.uint8)
     _native.project(summed, _c(normals, np.float64), float(cancel_epsilon), tangents, valid)
     return tangents, valid.view(bool)
+
+
+def components(nodes: int, rows, cols) -> tuple[int, np.ndarray]:
+    """Connected components of the undirected graph with edges rows[e] - cols[e] on ``nodes``
+    nodes: (count, labels), numbered as scipy.sparse.csgraph.connected_components numbers them
+    (in the order of each component's smallest node)."""
+    labels = np.zeros(nodes, dtype=np.int64)
+    count = _native.components(int(nodes), _c(rows, np.int64), _c(cols, np.int64), labels)
+    return count, labels
