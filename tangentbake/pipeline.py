@@ -52,8 +52,11 @@ def _normals_changed(original: Primitive, prepared: Primitive) -> bool:
     return bool(np.max(np.abs(before - prepared.normals), initial=0.0) > UNIT_TOLERANCE)
 
 
-def bake_file(input_path, output_path, options: BakeOptions = BakeOptions()) -> dict:
-    """Bake tangents into ``input_path`` and write glTF to ``output_path``; returns the summary."""
+def bake_file(input_path, output_path, options: BakeOptions = BakeOptions(), durable: bool = True) -> dict:
+    """Bake tangents into ``input_path`` and write glTF to ``output_path``; returns the summary.
+
+    ``durable=False`` skips the fsync of each written file (still written atomically), for a
+    caller that flushes many outputs at once, as the batch runner does."""
     timings = {"load": 0.0, "prepare": 0.0, "tangents": 0.0, "write": 0.0}
     started = time.perf_counter()
     asset = ingest.load(input_path)
@@ -98,7 +101,7 @@ def bake_file(input_path, output_path, options: BakeOptions = BakeOptions()) -> 
         reports.append(report)
 
     mark = time.perf_counter()
-    written = write_asset(asset, processed, output_path, changes)
+    written = write_asset(asset, processed, output_path, changes, durable=durable)
     timings["write"] = time.perf_counter() - mark
     timings["total"] = time.perf_counter() - started
 

@@ -400,3 +400,61 @@ def test_unwritable_output_folder_is_a_usage_error(tmp_path):
     result = _cli(tmp_path / "src", "-o", out)
     assert result.exit_code == 2
     assert result.stderr.startswith(f"tangentbake: error: {out}: cannot write to the output folder (")
+
+
+# --- durability: one flush per batch instead of an fsync per output ----------------------------
+
+
+def _count_fsyncs(monkeypatch):
+    import os as os_module
+
+    calls = []
+    real = os_module.fsync
+
+    def counting(fd):
+        calls.append(fd)
+        real(fd)
+
+    monkeypatch.setattr(os_module, "fsync", counting)
+    return calls
+
+
+def test_bake_fsyncs_every_file_it_writes(tmp_path, monkeypatch):
+    from tangentbake.pipeline import bake_file
+
+    primitive, _ = generate.torus(12, 8)
+    write_obj(tmp_path / "t.obj", primitive)
+    calls = _count_fsyncs(monkeypatch)
+    summary = bake_file(tmp_path / "t.obj", tmp_path / "t.gltf")
+    assert len(summary["files"]) == 2 and len(calls) == 2  # .gltf and .bin
+    calls.clear()
+    summary = bake_file(tmp_path / "t.obj", tmp_path / "u.gltf", durable=False)
+    assert len(summary["files"]) == 2 and calls == []
+    assert_valid_gltf(tmp_path / "u.gltf")
+
+
+def test_a_local_batch_flushes_the_output_once_before_compacting(tmp_path, monkeypatch):
+    import tangentbake.batch.runner as runner
+
+    src = tmp_path / "src"
+    src.mkdir()
+    for index in range(3):
+        write_obj(src / f"m{index}.obj", generate.torus(8 + index, 6)[0])
+    events = []
+    monkeypatch.setattr(runner, "sync_filesystem", lambda folder: events.append(("sync", Path(folder))))
+    compact = Manifest.compact
+    monkeypatch.setattr(Manifest, "compact", lambda self: (events.append(("compact", None)), compact(self))[1])
+    import tangentbake.batch.pool as pool
+
+    sent = []
+    real_run = pool.LocalPool.run
+    monkeypatch.setattr(pool.LocalPool, "run", lambda self, tasks, *a, **k: (sent.extend(tasks), real_run(self, tasks, *a, **k))[1])
+    run = batch(src, "-o", tmp_path / "out", "-q", "--jobs", 1)
+    assert run.exit_code == 0 and run.summary["ok"] == 3
+    assert len(sent) == 3 and not any(task["durable"] for task in sent)  # workers skip the per-file fsync
+    # opening compacts the old state; after the work: one flush of OUT, then the compaction
+    assert events == [("compact", None), ("sync", (tmp_path / "out").resolve()), ("compact", None)]
+    events.clear()
+    assert batch(src, "-o", tmp_path / "out", "-q").summary["tasks"] == 0
+    assert ("sync", (tmp_path / "out").resolve()) not in events  # nothing written, nothing to flush
+

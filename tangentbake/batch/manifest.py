@@ -29,6 +29,7 @@ import fcntl
 import hashlib
 import json
 import os
+import sys
 import tempfile
 from pathlib import Path
 
@@ -74,6 +75,28 @@ def write_atomic(path: Path, data: bytes) -> None:
             os.close(folder)
     except OSError:
         pass  # some file systems refuse to fsync a folder; the rename is still atomic
+
+
+def sync_filesystem(folder: Path) -> None:
+    """Flush every written file of the file system holding ``folder`` to disk (Linux syncfs;
+    elsewhere sync). One call after a batch replaces an fsync per output: on a tree of small
+    files those fsyncs were 40 % of a worker's time and serialize between workers."""
+    try:
+        descriptor = os.open(folder, os.O_RDONLY)
+    except OSError:
+        os.sync()
+        return
+    try:
+        if sys.platform.startswith("linux"):
+            import ctypes
+
+            if ctypes.CDLL(None, use_errno=True).syncfs(descriptor) == 0:
+                return
+        os.sync()
+    except (OSError, AttributeError):
+        os.sync()
+    finally:
+        os.close(descriptor)
 
 
 class Manifest:

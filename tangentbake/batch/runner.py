@@ -9,6 +9,10 @@ Order of effects for one file, chosen so that a kill at any moment is safe:
 2. the parent stats the outputs and appends the manifest entry to the journal;
 3. the record goes to stdout / the report.
 A kill between 1 and 2 leaves a correct output without an entry (it is redone, identically).
+Durability across a power loss: local workers do not fsync each output; the parent flushes the
+output file system once (syncfs) before it compacts the manifest. A journal entry whose output
+did not reach the disk (a power loss mid-run can leave a renamed file empty) fails the next run's
+size check and is redone; the compacted manifest never names an output that is not on disk.
 A failed file leaves no output: the worker never renames a failed stage into place, and the
 parent removes outputs of an earlier, now stale, success (a file that was fine before and fails
 after an edit must not leave the old version looking current).
@@ -30,7 +34,7 @@ from pathlib import Path
 from .. import __version__
 from ..errors import OptionsError, OutputError
 from .config import BatchConfig, OptionsResolver, flat_options
-from .manifest import Manifest, other_manifest_outputs
+from .manifest import Manifest, other_manifest_outputs, sync_filesystem
 from .progress import Progress
 from .walk import DEFAULT_INCLUDE, OUTPUT_FORMATS, GlobSet, output_path, shard_of, walk
 from .worker import STAGE_PREFIX, error_record
@@ -280,6 +284,8 @@ class BatchRunner:
             interrupted = unfinished > 0 or self.should_stop()
             if not interrupted:
                 self._orphans(set(walked), manifest)
+            if tasks:
+                sync_filesystem(self.output)  # outputs on disk before the manifest says so
             manifest.compact()
         finally:
             os.close(presence)
@@ -389,6 +395,10 @@ class BatchRunner:
                 "out_root": str(self.output),
                 "options": options,
                 "validate": self.validate_settings,
+                # Local workers skip the fsync of each output; the whole folder is flushed once
+                # before the manifest is compacted (_run). Cluster workers write on other
+                # machines, where our flush cannot reach, so they fsync every file.
+                "durable": bool(self.options.scheduler),
             })
         return tasks, plan
 

@@ -92,12 +92,12 @@ def run_task(task: dict) -> dict:
             output.unlink(missing_ok=True)
         if task.get("validate") is None:
             # The writer renames each file into place itself (main file last).
-            summary = bake_file(task["source"], output, task["options"])
+            summary = bake_file(task["source"], output, task["options"], durable=task.get("durable", True))
             placed = [Path(p).resolve() for p in summary["files"]]
         else:
             # Resolved, because the writer resolves the paths of the images it copies.
             stage = Path(tempfile.mkdtemp(prefix=STAGE_PREFIX, dir=output.parent)).resolve()
-            summary = bake_file(task["source"], stage / output.name, task["options"])
+            summary = bake_file(task["source"], stage / output.name, task["options"], durable=task.get("durable", True))
             staged = [Path(p).resolve() for p in summary["files"]]
             from .validation import validate_output
 

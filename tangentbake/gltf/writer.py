@@ -259,8 +259,11 @@ def _write_parts(handle, parts) -> None:
         handle.write(part)
 
 
-def _atomic_write(path: Path, write, stack: ExitStack) -> Path:
-    """Write a file through ``write(handle)`` to a temporary name beside ``path``; return it."""
+def _atomic_write(path: Path, write, stack: ExitStack, durable: bool = True) -> Path:
+    """Write a file through ``write(handle)`` to a temporary name beside ``path``; return it.
+
+    ``durable``: fsync before it is renamed into place. The batch runner turns this off and
+    flushes the whole output folder once instead (batch/manifest.py, sync_filesystem)."""
     handle = tempfile.NamedTemporaryFile(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp", delete=False)
     temporary = Path(handle.name)
     stack.callback(lambda: temporary.unlink(missing_ok=True))
@@ -269,7 +272,8 @@ def _atomic_write(path: Path, write, stack: ExitStack) -> Path:
         handle.flush()
         # NamedTemporaryFile creates 0600; give the output the mode a plain open() would.
         os.fchmod(handle.fileno(), 0o666 & ~_umask())
-        os.fsync(handle.fileno())
+        if durable:
+            os.fsync(handle.fileno())
     return temporary
 
 
@@ -283,8 +287,12 @@ def _fresh_tree() -> dict:
     return {"asset": {"version": "2.0", "generator": f"tangentbake {__version__}"}}
 
 
-def write_asset(asset: Asset, primitives: list[Primitive], out_path, changed: list[dict]) -> list[Path]:
+def write_asset(asset: Asset, primitives: list[Primitive], out_path, changed: list[dict], durable: bool = True) -> list[Path]:
     """Write ``primitives`` (the processed primitives of ``asset``) to ``out_path``.
+
+    Every file is written to a temporary name and renamed into place (atomic whatever
+    happens); with ``durable`` each is also fsynced before its rename (on disk across a power
+    loss when this returns).
 
     changed[i] says which fields of primitives[i] differ from the source and must be written
     ('normals', 'uvs', 'tangents', 'faces'); a primitive with nothing changed is left as it was.
@@ -353,15 +361,15 @@ def write_asset(asset: Asset, primitives: list[Primitive], out_path, changed: li
     with ExitStack() as stack:
         staged: list[tuple[Path, Path]] = []
         if kind == ".glb":
-            staged.append((_atomic_write(out_path, lambda h: _write_glb(h, tree, parts, binary_length), stack), out_path))
+            staged.append((_atomic_write(out_path, lambda h: _write_glb(h, tree, parts, binary_length), stack, durable), out_path))
         else:
             text = json.dumps(tree, indent=2, ensure_ascii=False).encode("utf-8")
             if binary_length:
-                staged.append((_atomic_write(bin_path, lambda h: _write_parts(h, parts), stack), bin_path))
+                staged.append((_atomic_write(bin_path, lambda h: _write_parts(h, parts), stack, durable), bin_path))
             for source, destination in copies:
                 destination.parent.mkdir(parents=True, exist_ok=True)
-                staged.append((_atomic_write(destination, lambda h, s=source: shutil.copyfileobj(open(s, "rb"), h), stack), destination))
-            staged.append((_atomic_write(out_path, lambda h: h.write(text), stack), out_path))
+                staged.append((_atomic_write(destination, lambda h, s=source: shutil.copyfileobj(open(s, "rb"), h), stack, durable), destination))
+            staged.append((_atomic_write(out_path, lambda h: h.write(text), stack, durable), out_path))
         # The main file is renamed last: until it appears, nothing points at the new sidecars.
         for temporary, final in staged:
             os.replace(temporary, final)
