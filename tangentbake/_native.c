@@ -332,7 +332,156 @@ done:
     return result;
 }
 
+/*
+ * The MikkTSpace evaluation (tangents/mikktspace.py, "evaluate each group"), in two passes
+ * around numpy's vectorized arccos:
+ *
+ * mikk_cosines(positions, normals, faces, cosines): for corner k of triangle f, the edges to the
+ * previous and the next corner projected on the corner's normal plane and made unit (if not
+ * tiny), and their dot product clipped to [-1, 1] into cosines[k * m + f] ((3, m) f64).
+ *
+ * mikk_sums(normals, faces, tangent_dir, weights, group, use, summed): per corner slot k, the
+ * triangle's unit tangent direction projected the same way, times its weight, summed into its
+ * group in triangle order (what np.bincount does), and the three slot sums added to summed
+ * ((groups, 3) f64, zeroed by the caller) in slot order. Corners of triangles without use or
+ * without a group (< 0) add nothing.
+ */
+#define FLT_MIN_F64 1.1754943508222875e-38
+
+static void project_unit(const double *v, const double *nv, double *out)
+{
+    double along = v[0] * nv[0] + v[1] * nv[1] + v[2] * nv[2];
+    double x = v[0] - nv[0] * along, y = v[1] - nv[1] * along, z = v[2] - nv[2] * along;
+    double length = sqrt(x * x + y * y + z * z);
+    double scale = 1.0 / (length > FLT_MIN_F64 ? length : 1.0);
+    out[0] = x * scale;
+    out[1] = y * scale;
+    out[2] = z * scale;
+}
+
+static PyObject *mikk_cosines(PyObject *self, PyObject *args)
+{
+    Py_buffer bp, bn, bf, bc;
+    if (!PyArg_ParseTuple(args, "y*y*y*w*", &bp, &bn, &bf, &bc))
+        return NULL;
+    PyObject *result = NULL;
+    Py_ssize_t n = bp.len / (3 * (Py_ssize_t)sizeof(double));
+    Py_ssize_t m = bf.len / (3 * (Py_ssize_t)sizeof(int64_t));
+    if (!check_length(&bp, 3 * n, sizeof(double), "positions") || !check_length(&bn, 3 * n, sizeof(double), "normals") ||
+        !check_length(&bf, 3 * m, sizeof(int64_t), "faces") || !check_length(&bc, 3 * m, sizeof(double), "cosines"))
+        goto done;
+    const double *P = bp.buf, *N = bn.buf;
+    const int64_t *F = bf.buf;
+    double *cosines = bc.buf;
+    Py_ssize_t bad = -1;
+
+    Py_BEGIN_ALLOW_THREADS
+    for (int k = 0; k < 3 && bad < 0; k++) {
+        int next = (k + 1) % 3, previous = (k + 2) % 3;
+        for (Py_ssize_t f = 0; f < m; f++) {
+            int64_t here = F[3 * f + k], after = F[3 * f + next], before = F[3 * f + previous];
+            if (here < 0 || here >= n || after < 0 || after >= n || before < 0 || before >= n) {
+                bad = f;
+                break;
+            }
+            const double *ph = P + 3 * here, *pn = P + 3 * after, *pp = P + 3 * before, *nv = N + 3 * here;
+            double e_previous[3] = {pp[0] - ph[0], pp[1] - ph[1], pp[2] - ph[2]};
+            double e_next[3] = {pn[0] - ph[0], pn[1] - ph[1], pn[2] - ph[2]};
+            double v1[3], v2[3];
+            project_unit(e_previous, nv, v1);
+            project_unit(e_next, nv, v2);
+            double c = v1[0] * v2[0] + v1[1] * v2[1] + v1[2] * v2[2];
+            cosines[k * m + f] = c < -1.0 ? -1.0 : (c > 1.0 ? 1.0 : c); /* NaN stays NaN, as np.clip */
+        }
+    }
+    Py_END_ALLOW_THREADS
+
+    if (bad >= 0) {
+        PyErr_Format(PyExc_IndexError, "_native: triangle %zd has a vertex index outside [0, %zd)", bad, n);
+        goto done;
+    }
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    PyBuffer_Release(&bp);
+    PyBuffer_Release(&bn);
+    PyBuffer_Release(&bf);
+    PyBuffer_Release(&bc);
+    return result;
+}
+
+static PyObject *mikk_sums(PyObject *self, PyObject *args)
+{
+    Py_buffer bn, bf, bt, bw, bg, bu, bs;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*y*y*w*", &bn, &bf, &bt, &bw, &bg, &bu, &bs))
+        return NULL;
+    PyObject *result = NULL;
+    double *partial = NULL;
+    Py_ssize_t n = bn.len / (3 * (Py_ssize_t)sizeof(double));
+    Py_ssize_t m = bf.len / (3 * (Py_ssize_t)sizeof(int64_t));
+    Py_ssize_t groups = bs.len / (3 * (Py_ssize_t)sizeof(double));
+    if (!check_length(&bn, 3 * n, sizeof(double), "normals") || !check_length(&bf, 3 * m, sizeof(int64_t), "faces") ||
+        !check_length(&bt, 3 * m, sizeof(double), "tangent_dir") || !check_length(&bw, 3 * m, sizeof(double), "weights") ||
+        !check_length(&bg, 3 * m, sizeof(int64_t), "group") || !check_length(&bu, m, 1, "use") ||
+        !check_length(&bs, 3 * groups, sizeof(double), "summed"))
+        goto done;
+    partial = PyMem_RawCalloc(groups > 0 ? 3 * (size_t)groups : 1, sizeof(double));
+    if (partial == NULL) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    const double *N = bn.buf, *tangent = bt.buf, *W = bw.buf;
+    const int64_t *F = bf.buf, *G = bg.buf;
+    const uint8_t *use = bu.buf;
+    double *summed = bs.buf;
+    Py_ssize_t bad = -1;
+
+    Py_BEGIN_ALLOW_THREADS
+    for (int k = 0; k < 3 && bad < 0; k++) {
+        for (Py_ssize_t f = 0; f < m; f++) {
+            int64_t g = G[3 * f + k];
+            if (!use[f] || g < 0) continue;
+            int64_t vertex = F[3 * f + k];
+            if (g >= groups || vertex < 0 || vertex >= n) {
+                bad = f;
+                break;
+            }
+            double vos[3];
+            project_unit(tangent + 3 * f, N + 3 * vertex, vos);
+            double w = W[k * m + f];
+            double *s = partial + 3 * g;
+            s[0] += w * vos[0];
+            s[1] += w * vos[1];
+            s[2] += w * vos[2];
+        }
+        for (Py_ssize_t i = 0; i < 3 * groups; i++) {
+            summed[i] += partial[i];
+            partial[i] = 0.0;
+        }
+    }
+    Py_END_ALLOW_THREADS
+
+    if (bad >= 0) {
+        PyErr_Format(PyExc_IndexError, "_native: triangle %zd has a vertex or group index out of range", bad);
+        goto done;
+    }
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    PyMem_RawFree(partial);
+    PyBuffer_Release(&bn);
+    PyBuffer_Release(&bf);
+    PyBuffer_Release(&bt);
+    PyBuffer_Release(&bw);
+    PyBuffer_Release(&bg);
+    PyBuffer_Release(&bu);
+    PyBuffer_Release(&bs);
+    return result;
+}
+
 static PyMethodDef methods[] = {
+    {"mikk_cosines", mikk_cosines, METH_VARARGS, "Clipped cosines of the projected corner angles (MikkTSpace)."},
+    {"mikk_sums", mikk_sums, METH_VARARGS, "Per-group sums of weighted projected tangent directions (MikkTSpace)."},
     {"components", components, METH_VARARGS, "Connected components of an undirected graph (union-find)."},
     {"exact_triangles", exact_triangles, METH_VARARGS, "Per-triangle frames of the exact method for a range of triangles."},
     {"accumulate", accumulate, METH_VARARGS, "Scatter-add weighted corner tangents and weights into vertices."},

@@ -192,6 +192,30 @@ def _project_unit_columns(v, n):
     return [c * scale for c in out]
 
 
+def _group_sums(p, corner, normals, tangent_dir, group, contributes_face, components) -> np.ndarray:
+    """(components, 3): per group, the sum over its corners of the triangle's unit tangent
+    direction projected on the corner normal's plane, weighted by the angle between the corner's
+    projected edges (numpy version of native.mikk_group_sums; the same bits)."""
+    nc = _columns(normals)
+    summed = np.zeros((components, 3))
+    for k in range(3):
+        g = group[k::3]
+        n_k = [c.take(corner[k]) for c in nc]
+        vos = _project_unit_columns(tangent_dir, n_k)
+        here, nxt, prv = p[k], p[(k + 1) % 3], p[(k + 2) % 3]
+        v1 = _project_unit_columns([prv[a] - here[a] for a in range(3)], n_k)
+        v2 = _project_unit_columns([nxt[a] - here[a] for a in range(3)], n_k)
+        weight = np.arccos(np.clip(v1[0] * v2[0] + v1[1] * v2[1] + v1[2] * v2[2], -1.0, 1.0))
+        del v1, v2
+        use = contributes_face & (g >= 0)
+        weight[~use] = 0.0
+        target = np.where(use, g, 0)
+        for a in range(3):
+            summed[:, a] += np.bincount(target, weights=weight * vos[a], minlength=components)
+        del vos, weight, target, use, n_k, g
+    return summed
+
+
 def _components(nodes: int, rows: np.ndarray, cols: np.ndarray):
     """(count, labels) of the undirected corner graph: the compiled union-find where it is
     built, else scipy's csgraph (imported only then: 0.2 s of every run). Both number the
@@ -314,24 +338,12 @@ def mikktspace_frames(positions, normals, uvs, faces) -> MikkResult:
     del labels, in_group
 
     # --- evaluate each group: unit directions projected on N, weighted by projected angles ---
-    nc = _columns(normals)
-    summed = np.zeros((components, 3))
     contributes_face = ~group_with_any & good
-    for k in range(3):
-        g = group[k::3]
-        n_k = [c.take(corner[k]) for c in nc]
-        vos = _project_unit_columns(tangent_dir, n_k)
-        here, nxt, prv = p[k], p[(k + 1) % 3], p[(k + 2) % 3]
-        v1 = _project_unit_columns([prv[a] - here[a] for a in range(3)], n_k)
-        v2 = _project_unit_columns([nxt[a] - here[a] for a in range(3)], n_k)
-        weight = np.arccos(np.clip(v1[0] * v2[0] + v1[1] * v2[1] + v1[2] * v2[2], -1.0, 1.0))
-        del v1, v2
-        use = contributes_face & (g >= 0)
-        weight[~use] = 0.0
-        target = np.where(use, g, 0)
-        for a in range(3):
-            summed[:, a] += np.bincount(target, weights=weight * vos[a], minlength=components)
-        del vos, weight, target, use, n_k, g
+    if native.available():
+        summed = native.mikk_group_sums(positions, normals, faces, np.stack(tangent_dir, axis=1), group,
+                                        contributes_face, components)
+    else:
+        summed = _group_sums(p, corner, normals, tangent_dir, group, contributes_face, components)
     del p, tangent_dir
     # Every corner of a group has the same welded vertex, so the same normal: any member will
     # do as the group's representative (repeated-index assignment keeps one of them).

@@ -87,3 +87,19 @@ def components(nodes: int, rows, cols) -> tuple[int, np.ndarray]:
     labels = np.zeros(nodes, dtype=np.int64)
     count = _native.components(int(nodes), _c(rows, np.int64), _c(cols, np.int64), labels)
     return count, labels
+
+
+def mikk_group_sums(positions, normals, faces, tangent_dir, group, contributes, groups: int) -> np.ndarray:
+    """mikktspace._group_sums in two compiled passes around numpy's arccos (so the corner
+    weights round as the numpy version's do): (groups, 3) weighted sums of the projected unit
+    tangent directions. tangent_dir (m, 3); group (3m,) per corner, < 0 for none; contributes
+    (m,) bool, the triangles that add to their groups."""
+    positions, normals = _c(positions, np.float64), _c(normals, np.float64)
+    faces = _c(faces, np.int64)
+    cosines = np.zeros((3, len(faces)))
+    _native.mikk_cosines(positions, normals, faces, cosines)
+    np.arccos(cosines, out=cosines)
+    summed = np.zeros((groups, 3))
+    _native.mikk_sums(normals, faces, _c(tangent_dir, np.float64), cosines, _c(group, np.int64),
+                      _c(contributes, np.uint8), summed)
+    return summed
