@@ -479,7 +479,99 @@ done:
     return result;
 }
 
+/*
+ * mikk_triangles(positions, uvs, faces, start, stop, tangent_dir, flags): the per-triangle terms
+ * of tangents/mikktspace.py for triangles [start, stop), on MikkTSpace's v-up UVs: the unit
+ * tangent direction (m, 3) f64 (0 where not finite) and flags (m,) u8 with bit 1 degenerate
+ * (two equal positions or a non-finite one), 2 orientation-preserving (UV determinant > 0),
+ * 4 nonzero UV area (> FLT_MIN), 8 "groups with anything".
+ */
+static PyObject *mikk_triangles(PyObject *self, PyObject *args)
+{
+    Py_buffer bp, bt, bf, btan, bflag;
+    Py_ssize_t start, stop;
+    if (!PyArg_ParseTuple(args, "y*y*y*nnw*w*", &bp, &bt, &bf, &start, &stop, &btan, &bflag))
+        return NULL;
+    PyObject *result = NULL;
+    Py_ssize_t n = bp.len / (3 * (Py_ssize_t)sizeof(double));
+    Py_ssize_t m = bf.len / (3 * (Py_ssize_t)sizeof(int64_t));
+    if (!check_length(&bp, 3 * n, sizeof(double), "positions") || !check_length(&bt, 2 * n, sizeof(double), "uvs") ||
+        !check_length(&bf, 3 * m, sizeof(int64_t), "faces") || !check_length(&btan, 3 * m, sizeof(double), "tangent_dir") ||
+        !check_length(&bflag, m, 1, "flags"))
+        goto done;
+    if (start < 0 || stop > m || start > stop) {
+        PyErr_SetString(PyExc_ValueError, "_native: triangle range out of bounds");
+        goto done;
+    }
+    const double *P = bp.buf, *T = bt.buf;
+    const int64_t *F = bf.buf;
+    double *tan = btan.buf;
+    uint8_t *flags = bflag.buf;
+    Py_ssize_t bad = -1;
+
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t f = start; f < stop; f++) {
+        int64_t i0 = F[3 * f], i1 = F[3 * f + 1], i2 = F[3 * f + 2];
+        if (i0 < 0 || i0 >= n || i1 < 0 || i1 >= n || i2 < 0 || i2 >= n) {
+            bad = f;
+            break;
+        }
+        const double *p0 = P + 3 * i0, *p1 = P + 3 * i1, *p2 = P + 3 * i2;
+        int same01 = p0[0] == p1[0] && p0[1] == p1[1] && p0[2] == p1[2];
+        int same02 = p0[0] == p2[0] && p0[1] == p2[1] && p0[2] == p2[2];
+        int same12 = p1[0] == p2[0] && p1[1] == p2[1] && p1[2] == p2[2];
+        /* the numpy version's test: the sum of the nine coordinates, left to right */
+        double total = p0[0] + p0[1] + p0[2] + p1[0] + p1[1] + p1[2] + p2[0] + p2[1] + p2[2];
+        int degenerate = same01 || same02 || same12 || !isfinite(total);
+
+        double d1[3] = {p1[0] - p0[0], p1[1] - p0[1], p1[2] - p0[2]};
+        double d2[3] = {p2[0] - p0[0], p2[1] - p0[1], p2[2] - p0[2]};
+        const double *t0 = T + 2 * i0, *t1 = T + 2 * i1, *t2 = T + 2 * i2;
+        double t21u = t1[0] - t0[0], t21v = t1[1] - t0[1];
+        double t31u = t2[0] - t0[0], t31v = t2[1] - t0[1];
+        double det = t21u * t31v - t21v * t31u;
+        double os[3], ot[3];
+        for (int k = 0; k < 3; k++) {
+            os[k] = t31v * d1[k] - t21v * d2[k];
+            ot[k] = -t31u * d1[k] + t21u * d2[k];
+        }
+        int preserving = det > 0.0;
+        double area = fabs(det);
+        int nonzero_area = area > FLT_MIN_F64;
+        double len_os = sqrt(os[0] * os[0] + os[1] * os[1] + os[2] * os[2]);
+        double len_ot = sqrt(ot[0] * ot[0] + ot[1] * ot[1] + ot[2] * ot[2]);
+        double scale = len_os > FLT_MIN_F64 ? (preserving ? 1.0 : -1.0) / (len_os > 0.0 ? len_os : 1.0) : 1.0;
+        double td[3] = {os[0] * scale, os[1] * scale, os[2] * scale};
+        double safe_area = nonzero_area ? area : 1.0;
+        double mag_s = nonzero_area ? len_os / safe_area : 0.0;
+        double mag_t = nonzero_area ? len_ot / safe_area : 0.0;
+        int finite_t = isfinite(td[0] + td[1] + td[2]);
+        int with_any = !(nonzero_area && mag_s > FLT_MIN_F64 && mag_t > FLT_MIN_F64) || !finite_t;
+        if (!finite_t) td[0] = td[1] = td[2] = 0.0;
+        tan[3 * f] = td[0];
+        tan[3 * f + 1] = td[1];
+        tan[3 * f + 2] = td[2];
+        flags[f] = (uint8_t)(degenerate | (preserving << 1) | (nonzero_area << 2) | (with_any << 3));
+    }
+    Py_END_ALLOW_THREADS
+
+    if (bad >= 0) {
+        PyErr_Format(PyExc_IndexError, "_native: triangle %zd has a vertex index outside [0, %zd)", bad, n);
+        goto done;
+    }
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    PyBuffer_Release(&bp);
+    PyBuffer_Release(&bt);
+    PyBuffer_Release(&bf);
+    PyBuffer_Release(&btan);
+    PyBuffer_Release(&bflag);
+    return result;
+}
+
 static PyMethodDef methods[] = {
+    {"mikk_triangles", mikk_triangles, METH_VARARGS, "Per-triangle terms of MikkTSpace (degeneracy, orientation, direction)."},
     {"mikk_cosines", mikk_cosines, METH_VARARGS, "Clipped cosines of the projected corner angles (MikkTSpace)."},
     {"mikk_sums", mikk_sums, METH_VARARGS, "Per-group sums of weighted projected tangent directions (MikkTSpace)."},
     {"components", components, METH_VARARGS, "Connected components of an undirected graph (union-find)."},

@@ -192,6 +192,52 @@ def _project_unit_columns(v, n):
     return [c * scale for c in out]
 
 
+def _triangle_terms(positions, mikk_uv, corner):
+    """Per triangle: degenerate (two equal positions or a non-finite one), the unit tangent
+    direction (component list, 0 where not finite), orientation-preserving (UV determinant > 0),
+    nonzero UV area and "groups with anything"; also the corner positions p[corner][axis] (numpy
+    version of native.mikk_triangles; the same bits)."""
+    pc = _columns(positions)
+    tc = _columns(mikk_uv)
+    p = [[c.take(corner[k]) for c in pc] for k in range(3)]  # p[corner][axis], (m,) each
+    same01 = (p[0][0] == p[1][0]) & (p[0][1] == p[1][1]) & (p[0][2] == p[1][2])
+    same02 = (p[0][0] == p[2][0]) & (p[0][1] == p[2][1]) & (p[0][2] == p[2][2])
+    same12 = (p[1][0] == p[2][0]) & (p[1][1] == p[2][1]) & (p[1][2] == p[2][2])
+    finite_p = np.isfinite(p[0][0] + p[0][1] + p[0][2] + p[1][0] + p[1][1] + p[1][2] + p[2][0] + p[2][1] + p[2][2])
+    degenerate = same01 | same02 | same12 | ~finite_p
+    del same01, same02, same12, finite_p
+    d1 = [p[1][k] - p[0][k] for k in range(3)]
+    d2 = [p[2][k] - p[0][k] for k in range(3)]
+    t0 = [c.take(corner[0]) for c in tc]
+    t21 = [c.take(corner[1]) - t0[k] for k, c in enumerate(tc)]
+    t31 = [c.take(corner[2]) - t0[k] for k, c in enumerate(tc)]
+    del t0
+    det = t21[0] * t31[1] - t21[1] * t31[0]
+    v_os = [t31[1] * d1[k] - t21[1] * d2[k] for k in range(3)]
+    v_ot = [-t31[0] * d1[k] + t21[0] * d2[k] for k in range(3)]
+    del d1, d2, t21, t31
+    orient_preserving = det > 0.0
+    area = np.abs(det)
+    nonzero_area = area > FLT_MIN
+    len_os = np.sqrt(v_os[0] * v_os[0] + v_os[1] * v_os[1] + v_os[2] * v_os[2])
+    len_ot = np.sqrt(v_ot[0] * v_ot[0] + v_ot[1] * v_ot[1] + v_ot[2] * v_ot[2])
+    del v_ot
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where(len_os > FLT_MIN, np.where(orient_preserving, 1.0, -1.0) / np.where(len_os > 0, len_os, 1.0), 1.0)
+        tangent_dir = [c * scale for c in v_os]
+        safe_area = np.where(nonzero_area, area, 1.0)
+        mag_s = np.where(nonzero_area, len_os / safe_area, 0.0)
+        mag_t = np.where(nonzero_area, len_ot / safe_area, 0.0)
+    del v_os, scale, len_os, len_ot, safe_area, area
+    finite_t = np.isfinite(tangent_dir[0] + tangent_dir[1] + tangent_dir[2])
+    group_with_any = ~(nonzero_area & (mag_s > FLT_MIN) & (mag_t > FLT_MIN)) | ~finite_t
+    del mag_s, mag_t
+    for c in tangent_dir:
+        c[~finite_t] = 0.0
+    del finite_t, det
+    return p, tangent_dir, degenerate, orient_preserving, nonzero_area, group_with_any
+
+
 def _group_sums(p, corner, normals, tangent_dir, group, contributes_face, components) -> np.ndarray:
     """(components, 3): per group, the sum over its corners of the triangle's unit tangent
     direction projected on the corner normal's plane, weighted by the angle between the corner's
@@ -251,47 +297,17 @@ def mikktspace_frames(positions, normals, uvs, faces) -> MikkResult:
     welded_vertex = _weld(positions, normals, mikk_uv)
     wv = welded_vertex[faces]  # (m, 3)
     corner = _columns(faces)
-    pc = _columns(positions)
-    tc = _columns(mikk_uv)
+    compiled = native.available()
 
     # --- per-triangle: degeneracy, orientation, unit tangent direction, group-with-any ---
-    p = [[c.take(corner[k]) for c in pc] for k in range(3)]  # p[corner][axis], (m,) each
-    same01 = (p[0][0] == p[1][0]) & (p[0][1] == p[1][1]) & (p[0][2] == p[1][2])
-    same02 = (p[0][0] == p[2][0]) & (p[0][1] == p[2][1]) & (p[0][2] == p[2][2])
-    same12 = (p[1][0] == p[2][0]) & (p[1][1] == p[2][1]) & (p[1][2] == p[2][2])
-    finite_p = np.isfinite(p[0][0] + p[0][1] + p[0][2] + p[1][0] + p[1][1] + p[1][2] + p[2][0] + p[2][1] + p[2][2])
-    degenerate = same01 | same02 | same12 | ~finite_p
-    del same01, same02, same12, finite_p
+    if compiled:
+        p = None  # only the numpy evaluation needs the corner positions
+        tangent_dir, degenerate, orient_preserving, nonzero_area, group_with_any = native.mikk_triangles(
+            positions, mikk_uv, faces)
+    else:
+        p, tangent_dir, degenerate, orient_preserving, nonzero_area, group_with_any = _triangle_terms(
+            positions, mikk_uv, corner)
     good = ~degenerate
-    d1 = [p[1][k] - p[0][k] for k in range(3)]
-    d2 = [p[2][k] - p[0][k] for k in range(3)]
-    t0 = [c.take(corner[0]) for c in tc]
-    t21 = [c.take(corner[1]) - t0[k] for k, c in enumerate(tc)]
-    t31 = [c.take(corner[2]) - t0[k] for k, c in enumerate(tc)]
-    del t0
-    det = t21[0] * t31[1] - t21[1] * t31[0]
-    v_os = [t31[1] * d1[k] - t21[1] * d2[k] for k in range(3)]
-    v_ot = [-t31[0] * d1[k] + t21[0] * d2[k] for k in range(3)]
-    del d1, d2, t21, t31
-    orient_preserving = det > 0.0
-    area = np.abs(det)
-    nonzero_area = area > FLT_MIN
-    len_os = np.sqrt(v_os[0] * v_os[0] + v_os[1] * v_os[1] + v_os[2] * v_os[2])
-    len_ot = np.sqrt(v_ot[0] * v_ot[0] + v_ot[1] * v_ot[1] + v_ot[2] * v_ot[2])
-    del v_ot
-    with np.errstate(divide="ignore", invalid="ignore"):
-        scale = np.where(len_os > FLT_MIN, np.where(orient_preserving, 1.0, -1.0) / np.where(len_os > 0, len_os, 1.0), 1.0)
-        tangent_dir = [c * scale for c in v_os]
-        safe_area = np.where(nonzero_area, area, 1.0)
-        mag_s = np.where(nonzero_area, len_os / safe_area, 0.0)
-        mag_t = np.where(nonzero_area, len_ot / safe_area, 0.0)
-    del v_os, scale, len_os, len_ot, safe_area, area
-    finite_t = np.isfinite(tangent_dir[0] + tangent_dir[1] + tangent_dir[2])
-    group_with_any = ~(nonzero_area & (mag_s > FLT_MIN) & (mag_t > FLT_MIN)) | ~finite_t
-    del mag_s, mag_t
-    for c in tangent_dir:
-        c[~finite_t] = 0.0
-    del finite_t, det
 
     # --- adjacency and the corner graph ---
     partner = _adjacency(wv, good, n)
@@ -339,8 +355,8 @@ def mikktspace_frames(positions, normals, uvs, faces) -> MikkResult:
 
     # --- evaluate each group: unit directions projected on N, weighted by projected angles ---
     contributes_face = ~group_with_any & good
-    if native.available():
-        summed = native.mikk_group_sums(positions, normals, faces, np.stack(tangent_dir, axis=1), group,
+    if compiled:
+        summed = native.mikk_group_sums(positions, normals, faces, tangent_dir, group,
                                         contributes_face, components)
     else:
         summed = _group_sums(p, corner, normals, tangent_dir, group, contributes_face, components)

@@ -103,3 +103,21 @@ def mikk_group_sums(positions, normals, faces, tangent_dir, group, contributes, 
     _native.mikk_sums(normals, faces, _c(tangent_dir, np.float64), cosines, _c(group, np.int64),
                       _c(contributes, np.uint8), summed)
     return summed
+
+
+def mikk_triangles(positions, mikk_uv, faces):
+    """mikktspace._triangle_terms compiled: (tangent_dir (m, 3), degenerate, orient_preserving,
+    nonzero_area, group_with_any), the four (m,) bool. One range per core."""
+    positions, mikk_uv, faces = _c(positions, np.float64), _c(mikk_uv, np.float64), _c(faces, np.int64)
+    m = len(faces)
+    tangent_dir = np.zeros((m, 3))
+    flags = np.zeros(m, dtype=np.uint8)
+
+    def run(bounds):
+        _native.mikk_triangles(positions, mikk_uv, faces, bounds[0], bounds[1], tangent_dir, flags)
+
+    workers = max(1, min(os.cpu_count() or 1, m // MIN_BLOCK))
+    edges = np.linspace(0, m, workers + 1).astype(np.int64)
+    parallel_map(run, zip(edges[:-1].tolist(), edges[1:].tolist()), workers=workers)
+    return (tangent_dir, (flags & 1).astype(bool), (flags & 2).astype(bool), (flags & 4).astype(bool),
+            (flags & 8).astype(bool))
