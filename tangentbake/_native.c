@@ -16,6 +16,8 @@
 #include <Python.h>
 #include <math.h>
 #include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
 
 #define UV_EPSILON 1e-9
 #define POSITION_EPSILON 1e-9
@@ -570,7 +572,235 @@ done:
     return result;
 }
 
+/*
+ * mikk_weld(positions, normals, uvs, welded): welded (n,) i64 gets, for each vertex, the lowest
+ * index of the vertices whose position, normal and UV are bitwise equal to its own after
+ * -0 is folded into +0; a vertex with a non-finite value is its own class. An open-addressing
+ * hash table over the 8 values, probed in vertex order, so a class's first member is its lowest.
+ */
+static uint64_t mix64(uint64_t x)
+{
+    x ^= x >> 33;
+    x *= 0xff51afd7ed558ccdULL;
+    x ^= x >> 33;
+    x *= 0xc4ceb9fe1a85ec53ULL;
+    x ^= x >> 33;
+    return x;
+}
+
+static void weld_row(const double *P, const double *N, const double *T, int64_t i, double *row)
+{
+    for (int k = 0; k < 3; k++) {
+        row[k] = P[3 * i + k] + 0.0; /* -0.0 + 0.0 == +0.0 */
+        row[3 + k] = N[3 * i + k] + 0.0;
+    }
+    row[6] = T[2 * i] + 0.0;
+    row[7] = T[2 * i + 1] + 0.0;
+}
+
+static PyObject *mikk_weld(PyObject *self, PyObject *args)
+{
+    Py_buffer bp, bn, bt, bw;
+    if (!PyArg_ParseTuple(args, "y*y*y*w*", &bp, &bn, &bt, &bw))
+        return NULL;
+    PyObject *result = NULL;
+    int64_t *table = NULL;
+    Py_ssize_t n = bp.len / (3 * (Py_ssize_t)sizeof(double));
+    if (!check_length(&bp, 3 * n, sizeof(double), "positions") || !check_length(&bn, 3 * n, sizeof(double), "normals") ||
+        !check_length(&bt, 2 * n, sizeof(double), "uvs") || !check_length(&bw, n, sizeof(int64_t), "welded"))
+        goto done;
+    size_t capacity = 16;
+    while (capacity < 2 * (size_t)n) capacity <<= 1;
+    table = PyMem_RawMalloc(capacity * sizeof(int64_t));
+    if (table == NULL) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    const double *P = bp.buf, *N = bn.buf, *T = bt.buf;
+    int64_t *welded = bw.buf;
+
+    Py_BEGIN_ALLOW_THREADS
+    for (size_t slot = 0; slot < capacity; slot++) table[slot] = -1;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        double row[8];
+        weld_row(P, N, T, i, row);
+        int finite = 1;
+        uint64_t hash = 0x9e3779b97f4a7c15ULL;
+        for (int k = 0; k < 8; k++) {
+            finite &= isfinite(row[k]) != 0;
+            uint64_t bits;
+            memcpy(&bits, &row[k], sizeof bits);
+            hash = mix64(hash ^ (bits + 0x9e3779b97f4a7c15ULL * (uint64_t)(k + 1)));
+        }
+        welded[i] = i;
+        if (!finite) continue;
+        size_t slot = hash & (capacity - 1);
+        while (table[slot] >= 0) {
+            double other[8];
+            weld_row(P, N, T, table[slot], other);
+            if (memcmp(row, other, sizeof row) == 0) {
+                welded[i] = table[slot];
+                break;
+            }
+            slot = (slot + 1) & (capacity - 1);
+        }
+        if (table[slot] < 0) table[slot] = i;
+    }
+    Py_END_ALLOW_THREADS
+
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    PyMem_RawFree(table);
+    PyBuffer_Release(&bp);
+    PyBuffer_Release(&bn);
+    PyBuffer_Release(&bt);
+    PyBuffer_Release(&bw);
+    return result;
+}
+
+/*
+ * mikk_adjacency(wv, active, n_keys, partner_of): the partner of every directed edge, as
+ * mikktspace._adjacency defines it. wv (m, 3) i64 welded corner indices in [0, n_keys), active
+ * (m,) u8, partner_of (3m,) i64 prefilled with -1 by the caller. Entry 3f + i is the edge from
+ * corner i to corner i + 1 of an active triangle f; it is "forward" when its start index is not
+ * above its end. Of one undirected edge, the k-th forward entry (in entry order) is glued to the
+ * k-th backward one. Entries are bucketed by their smaller index (a counting sort, stable), and
+ * each bucket is sorted by (larger index, direction, entry).
+ */
+typedef struct {
+    int64_t hi;
+    int64_t backward;
+    int64_t entry;
+} EdgeEntry;
+
+static int edge_less(const EdgeEntry *a, const EdgeEntry *b)
+{
+    if (a->hi != b->hi) return a->hi < b->hi;
+    if (a->backward != b->backward) return a->backward < b->backward;
+    return a->entry < b->entry;
+}
+
+static int edge_compare(const void *x, const void *y)
+{
+    const EdgeEntry *a = x, *b = y;
+    return edge_less(a, b) ? -1 : (edge_less(b, a) ? 1 : 0);
+}
+
+static PyObject *mikk_adjacency(PyObject *self, PyObject *args)
+{
+    Py_buffer bwv, bact, bpart;
+    Py_ssize_t n_keys;
+    if (!PyArg_ParseTuple(args, "y*y*nw*", &bwv, &bact, &n_keys, &bpart))
+        return NULL;
+    PyObject *result = NULL;
+    int64_t *start = NULL, *order = NULL;
+    EdgeEntry *bucket = NULL;
+    Py_ssize_t m = bwv.len / (3 * (Py_ssize_t)sizeof(int64_t));
+    if (!check_length(&bwv, 3 * m, sizeof(int64_t), "wv") || !check_length(&bact, m, 1, "active") ||
+        !check_length(&bpart, 3 * m, sizeof(int64_t), "partner_of"))
+        goto done;
+    start = PyMem_RawCalloc((size_t)n_keys + 1, sizeof(int64_t));
+    order = PyMem_RawMalloc((3 * (size_t)m + 1) * sizeof(int64_t));
+    if (start == NULL || order == NULL) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    const int64_t *W = bwv.buf;
+    const uint8_t *active = bact.buf;
+    int64_t *partner = bpart.buf;
+    Py_ssize_t bad = -1, largest = 0;
+    int no_memory = 0;
+
+    Py_BEGIN_ALLOW_THREADS
+    /* count entries per smaller index, then lay the buckets out in entry order */
+    for (Py_ssize_t f = 0; f < m && bad < 0; f++) {
+        if (!active[f]) continue;
+        for (int i = 0; i < 3; i++) {
+            int64_t a = W[3 * f + i], b = W[3 * f + (i + 1) % 3];
+            if (a < 0 || a >= n_keys || b < 0 || b >= n_keys) {
+                bad = f;
+                break;
+            }
+            start[(a < b ? a : b) + 1]++;
+        }
+    }
+    if (bad < 0) {
+        for (Py_ssize_t k = 0; k < n_keys; k++) {
+            if (start[k + 1] > largest) largest = start[k + 1];
+            start[k + 1] += start[k];
+        }
+        for (Py_ssize_t f = 0; f < m; f++) {
+            if (!active[f]) continue;
+            for (int i = 0; i < 3; i++) {
+                int64_t a = W[3 * f + i], b = W[3 * f + (i + 1) % 3];
+                order[start[a < b ? a : b]++] = 3 * f + i; /* start[k] now ends bucket k */
+            }
+        }
+        bucket = malloc((size_t)(largest > 0 ? largest : 1) * sizeof(EdgeEntry));
+        no_memory = bucket == NULL;
+    }
+    if (bad < 0 && !no_memory) {
+        int64_t begin = 0;
+        for (Py_ssize_t k = 0; k < n_keys; k++) {
+            int64_t end = start[k], size = end - begin;
+            for (int64_t j = 0; j < size; j++) {
+                int64_t e = order[begin + j];
+                int64_t a = W[e], b = W[3 * (e / 3) + (e % 3 + 1) % 3];
+                EdgeEntry item = {a < b ? b : a, a > b, e};
+                /* insertion sort for the usual few entries, qsort below for large buckets */
+                int64_t slot = j;
+                if (size <= 32)
+                    while (slot > 0 && edge_less(&item, &bucket[slot - 1])) {
+                        bucket[slot] = bucket[slot - 1];
+                        slot--;
+                    }
+                bucket[slot] = item;
+            }
+            if (size > 32) qsort(bucket, (size_t)size, sizeof(EdgeEntry), edge_compare);
+            /* runs of one larger index: forward entries, then backward ones, each in entry order */
+            for (int64_t j = 0; j < size;) {
+                int64_t run_end = j, forward = 0;
+                while (run_end < size && bucket[run_end].hi == bucket[j].hi) {
+                    forward += !bucket[run_end].backward;
+                    run_end++;
+                }
+                int64_t backward = run_end - j - forward;
+                for (int64_t r = 0; r < forward && r < backward; r++) {
+                    int64_t x = bucket[j + r].entry, y = bucket[j + forward + r].entry;
+                    partner[x] = y;
+                    partner[y] = x;
+                }
+                j = run_end;
+            }
+            begin = end;
+        }
+    }
+    Py_END_ALLOW_THREADS
+
+    if (bad >= 0) {
+        PyErr_Format(PyExc_IndexError, "_native: triangle %zd has a welded index outside [0, %zd)", bad, n_keys);
+        goto done;
+    }
+    if (no_memory) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    free(bucket);
+    PyMem_RawFree(start);
+    PyMem_RawFree(order);
+    PyBuffer_Release(&bwv);
+    PyBuffer_Release(&bact);
+    PyBuffer_Release(&bpart);
+    return result;
+}
+
 static PyMethodDef methods[] = {
+    {"mikk_weld", mikk_weld, METH_VARARGS, "Welded index per vertex (bitwise-equal position, normal, UV)."},
+    {"mikk_adjacency", mikk_adjacency, METH_VARARGS, "Partner of every directed edge (MikkTSpace adjacency)."},
     {"mikk_triangles", mikk_triangles, METH_VARARGS, "Per-triangle terms of MikkTSpace (degeneracy, orientation, direction)."},
     {"mikk_cosines", mikk_cosines, METH_VARARGS, "Clipped cosines of the projected corner angles (MikkTSpace)."},
     {"mikk_sums", mikk_sums, METH_VARARGS, "Per-group sums of weighted projected tangent directions (MikkTSpace)."},

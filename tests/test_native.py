@@ -135,3 +135,46 @@ def test_mikktspace_identical_with_either_components(monkeypatch, name):
     for field in ("corner_tangents", "reference_valid", "tangents", "faces", "vertex_map"):
         _assert_identical(getattr(a, field), getattr(b, field))
     assert a.counts == b.counts
+
+
+def test_weld_classes_equal_the_numpy_weld():
+    from tangentbake.tangents.mikktspace import _weld
+
+    rng = np.random.default_rng(3)
+    for _ in range(30):
+        n = int(rng.integers(1, 300))
+        # few distinct values, so many rows repeat; signed zeros, NaN and inf mixed in
+        values = np.array([0.0, -0.0, 1.0, -1.0, 0.5, np.nan, np.inf])
+        pick = lambda k: values[rng.choice(len(values), size=(n, k), p=[.3, .3, .15, .1, .13, .01, .01])]
+        positions, normals, uvs = pick(3), pick(3), pick(2)
+        _assert_identical(_weld(positions, normals, uvs), native.mikk_weld(positions, normals, uvs))
+    # 200k distinct rows and their copies: the hash table's probing at scale
+    positions = rng.normal(size=(100_000, 3))
+    positions = np.concatenate([positions, positions])
+    normals = np.tile([0.0, 0.0, 1.0], (200_000, 1))
+    uvs = np.zeros((200_000, 2))
+    welded = native.mikk_weld(positions, normals, uvs)
+    np.testing.assert_array_equal(welded, np.concatenate([np.arange(100_000)] * 2))
+
+
+def test_adjacency_equals_the_numpy_adjacency_on_non_manifold_input():
+    from tangentbake.tangents.mikktspace import _adjacency
+
+    rng = np.random.default_rng(4)
+    for _ in range(60):
+        keys = int(rng.integers(2, 12))  # few vertices: repeated and non-manifold edges abound
+        m = int(rng.integers(1, 80))
+        wv = rng.integers(0, keys, size=(m, 3))
+        active = rng.random(m) < 0.8
+        _assert_identical(_adjacency(wv, active, keys), native.mikk_adjacency(wv, active, keys))
+    # a fan of 300 triangles around vertex 0 (a bucket far above the insertion-sort size),
+    # closed, with one edge repeated to make it non-manifold
+    ring = np.arange(1, 301)
+    wv = np.stack([np.zeros(300, dtype=np.int64), ring, np.roll(ring, -1)], axis=1)
+    wv = np.concatenate([wv, wv[:2, ::-1], wv[5:6]])
+    active = np.ones(len(wv), dtype=bool)
+    expected = _adjacency(wv, active, 301)
+    assert (expected >= 0).sum() > 600
+    _assert_identical(expected, native.mikk_adjacency(wv, active, 301))
+    with pytest.raises(IndexError, match="welded index outside"):
+        native.mikk_adjacency(np.array([[0, 1, 5]]), np.ones(1, dtype=bool), 3)

@@ -294,10 +294,10 @@ def mikktspace_frames(positions, normals, uvs, faces) -> MikkResult:
     # and equality matter), but exact, where 1 - v loses the low digits of small v values
     # (the uv-det sweep passed 1 deg at relative determinant 3e-14 with 1 - v).
     mikk_uv = np.stack([uvs[:, 0], -uvs[:, 1]], axis=1)
-    welded_vertex = _weld(positions, normals, mikk_uv)
+    compiled = native.available()
+    welded_vertex = native.mikk_weld(positions, normals, mikk_uv) if compiled else _weld(positions, normals, mikk_uv)
     wv = welded_vertex[faces]  # (m, 3)
     corner = _columns(faces)
-    compiled = native.available()
 
     # --- per-triangle: degeneracy, orientation, unit tangent direction, group-with-any ---
     if compiled:
@@ -310,7 +310,7 @@ def mikktspace_frames(positions, normals, uvs, faces) -> MikkResult:
     good = ~degenerate
 
     # --- adjacency and the corner graph ---
-    partner = _adjacency(wv, good, n)
+    partner = native.mikk_adjacency(wv, good, n) if compiled else _adjacency(wv, good, n)
     # Corner (f, i) and the neighbour g across edge i (i -> i+1) share the vertex at the start
     # of that edge, which is the end of g's matching edge k: corner (k + 1) % 3 of g. The link
     # through edge i - 1 is the same link seen from the other triangle, so edge i covers all.

@@ -121,3 +121,17 @@ def mikk_triangles(positions, mikk_uv, faces):
     parallel_map(run, zip(edges[:-1].tolist(), edges[1:].tolist()), workers=workers)
     return (tangent_dir, (flags & 1).astype(bool), (flags & 2).astype(bool), (flags & 4).astype(bool),
             (flags & 8).astype(bool))
+
+
+def mikk_weld(positions, normals, mikk_uv) -> np.ndarray:
+    """mikktspace._weld compiled: per vertex the lowest index of its bitwise-equal class."""
+    welded = np.zeros(len(positions), dtype=np.int64)
+    _native.mikk_weld(_c(positions, np.float64), _c(normals, np.float64), _c(mikk_uv, np.float64), welded)
+    return welded
+
+
+def mikk_adjacency(wv, active, n_keys: int) -> np.ndarray:
+    """mikktspace._adjacency compiled: (3m,) partner entry of every directed edge, -1 if none."""
+    partner_of = np.full(3 * len(wv), -1, dtype=np.int64)
+    _native.mikk_adjacency(_c(wv, np.int64), _c(active, np.uint8), int(n_keys), partner_of)
+    return partner_of
