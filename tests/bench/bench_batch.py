@@ -12,7 +12,10 @@ triangles per generated mesh (D = 8: 500-9,600, most of them 1,500-9,600), close
 assets. Each measurement is a whole `python -m tangentbake batch` process into a fresh output
 folder, start-up included, because that is what a build script pays.
 --jobs 1 and --jobs 2 runs alternate, so drift on the machine (other load) hits both alike; the
-median of the repeats is reported.
+median of the repeats is reported. Besides the whole-process rates it prints the steady rates
+(first result to last, from the batch summary) and the whole-process speedup a perfect 2× on
+everything after the first result would give ("2x bound"): the start-up before the first result
+(the workers' imports) is the same whatever --jobs is.
 
 Every run happens in its own fresh measuring child (as in bench_bake.py), so
 getrusage(RUSAGE_CHILDREN).ru_maxrss there is the largest single process of that one batch
@@ -132,6 +135,10 @@ def series(src: Path, work: Path, label: str, repeats: int, env: dict) -> dict:
         }
     result["speedup"] = result["jobs2"]["files_per_s"] / result["jobs1"]["files_per_s"]
     result["steady_speedup"] = result["jobs2"]["steady_files_per_s"] / result["jobs1"]["steady_files_per_s"]
+    # Amdahl: the start-up before the first result does not shrink with --jobs; even a perfect
+    # 2x on the rest would give this whole-process speedup.
+    one = result["jobs1"]
+    result["perfect_scaling_bound"] = one["wall_s"] / (one["first_result_s"] + (one["wall_s"] - one["first_result_s"]) / 2)
     # No-change re-run on a finished output folder.
     again = [run_batch(src, work / f"{label}-j2-0", 2, env) for _ in range(repeats)]
     if any(r["tasks"] for r in again):
@@ -176,7 +183,7 @@ def main(argv=None) -> int:
             shutil.rmtree(work, ignore_errors=True)
 
     print(f"\n{'':16}{'jobs 1':>12}{'jobs 2':>12}{'speedup':>10}{'no-change':>12}{'worker peak':>13}"
-          f"{'first result':>14}{'steady j1':>12}{'steady j2':>12}{'speedup':>9}")
+          f"{'first result':>14}{'steady j1':>12}{'steady j2':>12}{'speedup':>9}{'2x bound':>10}")
     for label in ("local", "without_fsync"):
         if label not in results:
             continue
@@ -184,7 +191,8 @@ def main(argv=None) -> int:
         print(f"{label:16}{r['jobs1']['files_per_s']:>9.1f} f/s{r['jobs2']['files_per_s']:>9.1f} f/s"
               f"{r['speedup']:>9.2f}×{r['no_change']['wall_s']:>10.2f} s{r['jobs2']['worker_peak_mb']:>10.1f} MB"
               f"{r['jobs1']['first_result_s']:>12.2f} s{r['jobs1']['steady_files_per_s']:>8.1f} f/s"
-              f"{r['jobs2']['steady_files_per_s']:>8.1f} f/s{r['steady_speedup']:>8.2f}×")
+              f"{r['jobs2']['steady_files_per_s']:>8.1f} f/s{r['steady_speedup']:>8.2f}×"
+              f"{r['perfect_scaling_bound']:>9.2f}×")
     print(f"load average before {results['loadavg_before']}, after {results['loadavg_after']}")
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))
