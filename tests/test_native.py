@@ -70,8 +70,15 @@ def test_mirrored_degenerate_and_nonfinite_triangles_identical(monkeypatch):
     positions[faces[1][1]] = positions[faces[1][0]]   # coincident corners
     positions[faces[3][0], 2] = np.nan                # NaN position
     uvs[faces[5][2], 0] = np.inf                      # inf UV
-    result = _compare(monkeypatch, primitive.with_(positions=positions, uvs=uvs))
+    broken = primitive.with_(positions=positions, uvs=uvs)
+    result = _compare(monkeypatch, broken)
     assert result.split_vertices > 0
+    from tangentbake.tangents import mikktspace_frames
+
+    a, b = _both(monkeypatch, lambda: mikktspace_frames(broken.positions, broken.normals, broken.uvs, broken.faces))
+    for field in ("corner_tangents", "reference_valid", "tangents", "faces", "vertex_map"):
+        _assert_identical(getattr(a, field), getattr(b, field))
+    assert a.counts == b.counts and a.counts["degenerate_triangles"] >= 2
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -178,3 +185,15 @@ def test_adjacency_equals_the_numpy_adjacency_on_non_manifold_input():
     _assert_identical(expected, native.mikk_adjacency(wv, active, 301))
     with pytest.raises(IndexError, match="welded index outside"):
         native.mikk_adjacency(np.array([[0, 1, 5]]), np.ones(1, dtype=bool), 3)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(primitive=meshes(broken=True))
+def test_mikktspace_identical_on_random_broken_meshes(monkeypatch, primitive):
+    from tangentbake.tangents import mikktspace_frames
+
+    args = (primitive.positions, primitive.normals, primitive.uvs, primitive.faces)
+    a, b = _both(monkeypatch, lambda: mikktspace_frames(*args))
+    for field in ("corner_tangents", "reference_valid", "tangents", "faces", "vertex_map"):
+        _assert_identical(getattr(a, field), getattr(b, field))
+    assert a.counts == b.counts
