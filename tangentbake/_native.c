@@ -24,10 +24,10 @@
 
 static double sign_of(double x)
 {
-    /* np.sign: -1, 0 or +1, and NaN for NaN */
+    /* np.sign: -1, +0 or +1 (np.sign(-0.0) is +0.0), and NaN for NaN */
     if (x > 0.0) return 1.0;
     if (x < 0.0) return -1.0;
-    return x; /* 0.0, -0.0 or NaN */
+    return x == 0.0 ? 0.0 : x;
 }
 
 static int check_length(Py_buffer *b, Py_ssize_t items, Py_ssize_t itemsize, const char *name)
@@ -40,7 +40,7 @@ static int check_length(Py_buffer *b, Py_ssize_t items, Py_ssize_t itemsize, con
 }
 
 /*
- * exact_triangles(positions, uvs, normals, faces, n, start, stop,
+ * exact_triangles(positions, uvs, normals, faces, start, stop,
  *                 tangent, handedness, uv_degenerate, position_degenerate, angle, area)
  *
  * positions (n, 3) f64, uvs (n, 2) f64, normals (n, 3) f64, faces (m, 3) i64; outputs for the
@@ -52,11 +52,12 @@ static int check_length(Py_buffer *b, Py_ssize_t items, Py_ssize_t itemsize, con
 static PyObject *exact_triangles(PyObject *self, PyObject *args)
 {
     Py_buffer bp, bt, bn, bf, btan, bw, buv, bpos, bang, barea;
-    Py_ssize_t n, start, stop;
-    if (!PyArg_ParseTuple(args, "y*y*y*y*nnnw*w*w*w*w*w*", &bp, &bt, &bn, &bf, &n, &start, &stop,
+    Py_ssize_t start, stop;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*nnw*w*w*w*w*w*", &bp, &bt, &bn, &bf, &start, &stop,
                           &btan, &bw, &buv, &bpos, &bang, &barea))
         return NULL;
     PyObject *result = NULL;
+    Py_ssize_t n = bp.len / (3 * (Py_ssize_t)sizeof(double));
     Py_ssize_t m = bf.len / (3 * (Py_ssize_t)sizeof(int64_t));
     if (!check_length(&bp, 3 * n, sizeof(double), "positions") || !check_length(&bt, 2 * n, sizeof(double), "uvs") ||
         !check_length(&bn, 3 * n, sizeof(double), "normals") || !check_length(&bf, 3 * m, sizeof(int64_t), "faces") ||
@@ -121,7 +122,7 @@ static PyObject *exact_triangles(PyObject *self, PyObject *args)
         const double *n0 = N + 3 * i0, *n1 = N + 3 * i1, *n2 = N + 3 * i2;
         double fx = n0[0] + n1[0] + n2[0], fy = n0[1] + n1[1] + n2[1], fz = n0[2] + n1[2] + n2[2];
         double w = -s * sign_of(fx * nx + fy * ny + fz * nz);
-        if (w == 0.0) w = 1.0;
+        if (!(fabs(w) > 0.0)) w = 1.0; /* undecidable (0) or not finite (NaN): +1 */
 
         tan[3 * i] = tx;
         tan[3 * i + 1] = ty;
@@ -292,6 +293,10 @@ static PyObject *components(PyObject *self, PyObject *args)
         return NULL;
     PyObject *result = NULL;
     Py_ssize_t edges = br.len / (Py_ssize_t)sizeof(int64_t);
+    if (nodes < 0 || nodes > PY_SSIZE_T_MAX / (Py_ssize_t)sizeof(int64_t)) {
+        PyErr_SetString(PyExc_ValueError, "_native: node count out of range");
+        goto done;
+    }
     if (!check_length(&br, edges, sizeof(int64_t), "rows") || !check_length(&bc, edges, sizeof(int64_t), "cols") ||
         !check_length(&bl, nodes, sizeof(int64_t), "labels"))
         goto done;

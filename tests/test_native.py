@@ -197,3 +197,37 @@ def test_mikktspace_identical_on_random_broken_meshes(monkeypatch, primitive):
     for field in ("corner_tangents", "reference_valid", "tangents", "faces", "vertex_map"):
         _assert_identical(getattr(a, field), getattr(b, field))
     assert a.counts == b.counts
+
+
+def test_an_unused_corner_with_a_non_finite_direction_reaches_no_group(monkeypatch):
+    # The second triangle is degenerate (two equal positions) and its corner normal so large
+    # that its projected direction overflows to NaN: it must not touch the first group's sum.
+    from tangentbake.tangents import mikktspace_frames
+
+    positions = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [5, 0, 0], [5, 0, 0], [5, 1, 0]])
+    normals = np.tile([0.0, 0.0, 1.0], (6, 1))
+    normals[5] = (0.0, 1e300, 1e300)
+    uvs = np.array([[0.0, 0], [1, 0], [0, 1], [0, 0], [1, 1], [0, 1]])
+    faces = np.array([[0, 1, 2], [3, 4, 5]])
+    with np.errstate(all="ignore"):
+        a, b = _both(monkeypatch, lambda: mikktspace_frames(positions, normals, uvs, faces))
+    for field in ("corner_tangents", "reference_valid", "tangents", "faces", "vertex_map"):
+        _assert_identical(getattr(a, field), getattr(b, field))
+    assert a.reference_valid[0].all()  # the good triangle keeps the reference's frame
+    np.testing.assert_array_equal(a.corner_tangents[0], [[1.0, 0.0, 0.0, -1.0]] * 3)
+
+
+def test_handedness_is_plus_one_where_it_is_not_finite(monkeypatch):
+    # NaN UV and NaN normal: the determinant and N . (e1 x e2) are NaN; 17 copies put one in
+    # numpy's SIMD tail, where the sign of a NaN used to differ between the two versions.
+    positions = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    uvs = np.array([[0.0, 0], [1, 0], [0, np.nan]])
+    normals = np.array([[0.0, 0, 1], [np.nan] * 3, [0, 0, 1]])
+    faces = np.tile([0, 1, 2], (17, 1))
+    with np.errstate(all="ignore"):
+        a, b = _both(monkeypatch, lambda: triangle_frames(positions, uvs, normals, faces))
+    assert (a.handedness == 1.0).all() and a.degenerate.all()
+    for name in FIELDS:
+        _assert_identical(getattr(a, name), getattr(b, name))
+    with pytest.raises(ValueError, match="node count out of range"):
+        native._native.components(2**61 + 1, np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(1, np.int64))

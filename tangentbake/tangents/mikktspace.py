@@ -253,11 +253,12 @@ def _group_sums(p, corner, normals, tangent_dir, group, contributes_face, compon
         v2 = _project_unit_columns([nxt[a] - here[a] for a in range(3)], n_k)
         weight = np.arccos(np.clip(v1[0] * v2[0] + v1[1] * v2[1] + v1[2] * v2[2], -1.0, 1.0))
         del v1, v2
+        # only used corners: another corner's direction may not be finite (a NaN normal through
+        # the API), and weight 0 times NaN would still reach a group
         use = contributes_face & (g >= 0)
-        weight[~use] = 0.0
-        target = np.where(use, g, 0)
+        target, weight = g[use], weight[use]
         for a in range(3):
-            summed[:, a] += np.bincount(target, weights=weight * vos[a], minlength=components)
+            summed[:, a] += np.bincount(target, weights=weight * vos[a][use], minlength=components)
         del vos, weight, target, use, n_k, g
     return summed
 

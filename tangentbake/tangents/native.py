@@ -42,7 +42,7 @@ def exact_triangles(positions, uvs, normals, faces):
     """
     positions, uvs, normals = _c(positions, np.float64), _c(uvs, np.float64), _c(normals, np.float64)
     faces = _c(faces, np.int64)
-    n, m = len(positions), len(faces)
+    m = len(faces)
     tangent = np.zeros((m, 3))
     handedness = np.zeros(m)
     uv_degenerate = np.zeros(m, dtype=np.uint8)
@@ -52,7 +52,7 @@ def exact_triangles(positions, uvs, normals, faces):
 
     def run(bounds):
         start, stop = bounds
-        _native.exact_triangles(positions, uvs, normals, faces, n, start, stop,
+        _native.exact_triangles(positions, uvs, normals, faces, start, stop,
                                 tangent, handedness, uv_degenerate, position_degenerate, angle, area)
         # the kernel leaves atan2's arguments: x in angle, twice the area in area
         np.arctan2(area[start:stop, None], angle[start:stop], out=angle[start:stop])
@@ -133,5 +133,8 @@ def mikk_weld(positions, normals, mikk_uv) -> np.ndarray:
 def mikk_adjacency(wv, active, n_keys: int) -> np.ndarray:
     """mikktspace._adjacency compiled: (3m,) partner entry of every directed edge, -1 if none."""
     partner_of = np.full(3 * len(wv), -1, dtype=np.int64)
-    _native.mikk_adjacency(_c(wv, np.int64), _c(active, np.uint8), int(n_keys), partner_of)
+    # A private copy: the kernel validates the indices in a first pass and uses them in later
+    # ones, without the GIL; nobody else may change them in between.
+    wv = np.array(wv, dtype=np.int64, order="C", copy=True)
+    _native.mikk_adjacency(wv, _c(active, np.uint8), int(n_keys), partner_of)
     return partner_of

@@ -49,7 +49,7 @@ class TriangleFrames:
     tangent : (m, 3) float64, unit direction of dP/du (zero on degenerate triangles)
     bitangent : (m, 3) float64 unit direction of dP/dv for ``seed`` (its handedness test needs
         it), None for ``exact``
-    handedness : (m,) float64, the glTF w of the triangle, +1 or -1 (+1 where undecidable)
+    handedness : (m,) float64, the glTF w of the triangle, +1 or -1 (+1 where undecidable or not finite)
     degenerate : (m,) bool, True where the triangle gets no weight
     uv_degenerate, position_degenerate : (m,) bool, the two reasons, for reporting
     corner_angle : (m, 3) float64 interior corner angles in radians (0 where not finite)
@@ -198,7 +198,7 @@ def _block_frames(p, t, n, faces, method) -> TriangleFrames:
         degenerate = uv_degenerate | position_degenerate
         tangent[:, degenerate] = 0.0
         tangent = tangent.T  # (m, 3) view whose columns stay contiguous for the vertex stage
-    handedness[handedness == 0.0] = 1.0
+    handedness[~(np.abs(handedness) > 0.0)] = 1.0  # undecidable (0) or not finite (NaN): +1
     angle[~finite] = 0.0
     return TriangleFrames(
         tangent=tangent,
