@@ -39,6 +39,15 @@ static int check_length(Py_buffer *b, Py_ssize_t items, Py_ssize_t itemsize, con
     return 1;
 }
 
+/* The result of a kernel that checked vertex indices: None, or the IndexError naming the first
+ * triangle with an index outside [0, limit). */
+static PyObject *none_unless_bad_index(Py_ssize_t bad, Py_ssize_t limit)
+{
+    if (bad >= 0)
+        return PyErr_Format(PyExc_IndexError, "_native: triangle %zd has a vertex index outside [0, %zd)", bad, limit);
+    Py_RETURN_NONE;
+}
+
 /*
  * exact_triangles(positions, uvs, normals, faces, start, stop,
  *                 tangent, handedness, uv_degenerate, position_degenerate, angle, area)
@@ -138,12 +147,7 @@ static PyObject *exact_triangles(PyObject *self, PyObject *args)
     }
     Py_END_ALLOW_THREADS
 
-    if (bad >= 0) {
-        PyErr_Format(PyExc_IndexError, "_native: triangle %zd has a vertex index outside [0, %zd)", bad, n);
-        goto done;
-    }
-    result = Py_None;
-    Py_INCREF(result);
+    result = none_unless_bad_index(bad, n);
 done:
     PyBuffer_Release(&bp);
     PyBuffer_Release(&bt);
@@ -203,12 +207,7 @@ static PyObject *accumulate(PyObject *self, PyObject *args)
     }
     Py_END_ALLOW_THREADS
 
-    if (bad >= 0) {
-        PyErr_Format(PyExc_IndexError, "_native: triangle %zd has a vertex index outside [0, %zd)", bad, k);
-        goto done;
-    }
-    result = Py_None;
-    Py_INCREF(result);
+    result = none_unless_bad_index(bad, k);
 done:
     PyBuffer_Release(&bf);
     PyBuffer_Release(&btan);
@@ -403,12 +402,7 @@ static PyObject *mikk_cosines(PyObject *self, PyObject *args)
     }
     Py_END_ALLOW_THREADS
 
-    if (bad >= 0) {
-        PyErr_Format(PyExc_IndexError, "_native: triangle %zd has a vertex index outside [0, %zd)", bad, n);
-        goto done;
-    }
-    result = Py_None;
-    Py_INCREF(result);
+    result = none_unless_bad_index(bad, n);
 done:
     PyBuffer_Release(&bp);
     PyBuffer_Release(&bn);
@@ -562,12 +556,7 @@ static PyObject *mikk_triangles(PyObject *self, PyObject *args)
     }
     Py_END_ALLOW_THREADS
 
-    if (bad >= 0) {
-        PyErr_Format(PyExc_IndexError, "_native: triangle %zd has a vertex index outside [0, %zd)", bad, n);
-        goto done;
-    }
-    result = Py_None;
-    Py_INCREF(result);
+    result = none_unless_bad_index(bad, n);
 done:
     PyBuffer_Release(&bp);
     PyBuffer_Release(&bt);

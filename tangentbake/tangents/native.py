@@ -33,6 +33,14 @@ def _c(array: np.ndarray, dtype) -> np.ndarray:
     return np.ascontiguousarray(array, dtype=dtype)
 
 
+def _on_ranges(run, m: int) -> None:
+    """run(start, stop) over [0, m) cut into one range per core (at least MIN_BLOCK triangles
+    each), in threads: the kernels release the GIL and write disjoint rows."""
+    workers = max(1, min(os.cpu_count() or 1, m // MIN_BLOCK))
+    edges = np.linspace(0, m, workers + 1).astype(np.int64).tolist()
+    parallel_map(lambda bounds: run(*bounds), zip(edges[:-1], edges[1:]), workers=workers)
+
+
 def exact_triangles(positions, uvs, normals, faces):
     """The exact method's per-triangle arrays, as triangle.triangle_frames documents them.
 
@@ -50,17 +58,14 @@ def exact_triangles(positions, uvs, normals, faces):
     angle = np.zeros((m, 3))
     area = np.zeros(m)
 
-    def run(bounds):
-        start, stop = bounds
+    def run(start, stop):
         _native.exact_triangles(positions, uvs, normals, faces, start, stop,
                                 tangent, handedness, uv_degenerate, position_degenerate, angle, area)
         # the kernel leaves atan2's arguments: x in angle, twice the area in area
         np.arctan2(area[start:stop, None], angle[start:stop], out=angle[start:stop])
         area[start:stop] *= 0.5
 
-    workers = max(1, min(os.cpu_count() or 1, m // MIN_BLOCK))
-    edges = np.linspace(0, m, workers + 1).astype(np.int64)
-    parallel_map(run, zip(edges[:-1].tolist(), edges[1:].tolist()), workers=workers)
+    _on_ranges(run, m)
     return tangent, handedness, uv_degenerate.view(bool), position_degenerate.view(bool), angle, area
 
 
@@ -113,12 +118,10 @@ def mikk_triangles(positions, mikk_uv, faces):
     tangent_dir = np.zeros((m, 3))
     flags = np.zeros(m, dtype=np.uint8)
 
-    def run(bounds):
-        _native.mikk_triangles(positions, mikk_uv, faces, bounds[0], bounds[1], tangent_dir, flags)
+    def run(start, stop):
+        _native.mikk_triangles(positions, mikk_uv, faces, start, stop, tangent_dir, flags)
 
-    workers = max(1, min(os.cpu_count() or 1, m // MIN_BLOCK))
-    edges = np.linspace(0, m, workers + 1).astype(np.int64)
-    parallel_map(run, zip(edges[:-1].tolist(), edges[1:].tolist()), workers=workers)
+    _on_ranges(run, m)
     return (tangent_dir, (flags & 1).astype(bool), (flags & 2).astype(bool), (flags & 4).astype(bool),
             (flags & 8).astype(bool))
 
