@@ -4,8 +4,10 @@
  * Each function is one pass over its triangles or vertices doing what the numpy version in
  * tangents/triangle.py and tangents/vertex.py does in about a hundred whole-array passes. The
  * arithmetic is written in the same order as the numpy expressions, term by term, and the module
- * is compiled without floating-point contraction, so both paths give bit-identical results (the
- * corner angles' atan2 is left to numpy's vectorized routine, which the numpy version uses too).
+ * is compiled without floating-point contraction, so both paths give bit-identical results. The
+ * corner angles come from det_atan2 and det_acos below, twins of tangentbake/fpmath.py's atan2 and
+ * acos (basic operations only, never libm or numpy's CPU-dispatched kernels), so the angles too
+ * are the same bits on every machine and in both paths.
  *
  * Arrays arrive as buffers (the Python side makes them C-contiguous with the right dtype) and
  * every length is checked here; a vertex index outside [0, n) is an error, never a read out of
@@ -28,6 +30,47 @@ static double sign_of(double x)
     if (x > 0.0) return 1.0;
     if (x < 0.0) return -1.0;
     return x == 0.0 ? 0.0 : x;
+}
+
+/* atan(k / 4), k = 0..4, and the Taylor coefficients of (atan(u) - u) / u^3 in u^2: the same
+ * constants, in the same order, as tangentbake/fpmath.py. */
+static const double ATAN_QUARTERS[5] = {0.0, 0.24497866312686414, 0.4636476090008061, 0.6435011087932844,
+                                        0.7853981633974483};
+#define FP_PI 3.141592653589793
+#define FP_HALF_PI 1.5707963267948966
+
+/* fpmath.atan2: reduce to t = min/max in [0, 1], subtract the nearest k/4 through the addition
+ * formula (|u| <= 1/8), eight Taylor terms, then undo the swap and the quadrant. */
+static double det_atan2(double y, double x)
+{
+    if (isnan(x) || isnan(y)) return NAN;
+    double ax = fabs(x), ay = fabs(y);
+    int swap = ay > ax;
+    double hi = swap ? ay : ax, lo = swap ? ax : ay;
+    double t = hi == 0.0 ? 0.0 : (isinf(lo) ? 1.0 : lo / hi);
+    int k = (t >= 0.125) + (t >= 0.375) + (t >= 0.625) + (t >= 0.875);
+    double c = k * 0.25;
+    double u = (t - c) / (1.0 + t * c);
+    double z = u * u;
+    double p = 1.0 / 17.0;
+    p = p * z + -1.0 / 15.0;
+    p = p * z + 1.0 / 13.0;
+    p = p * z + -1.0 / 11.0;
+    p = p * z + 1.0 / 9.0;
+    p = p * z + -1.0 / 7.0;
+    p = p * z + 1.0 / 5.0;
+    p = p * z + -1.0 / 3.0;
+    double r = ATAN_QUARTERS[k] + (u + u * (z * p));
+    if (swap) r = FP_HALF_PI - r;
+    if (signbit(x)) r = FP_PI - r;
+    if (signbit(y)) r = -r;
+    return r;
+}
+
+/* fpmath.acos: atan2(sqrt((1 - c)(1 + c)), c). */
+static double det_acos(double c)
+{
+    return det_atan2(sqrt((1.0 - c) * (1.0 + c)), c);
 }
 
 static int check_length(Py_buffer *b, Py_ssize_t items, Py_ssize_t itemsize, const char *name)
@@ -54,8 +97,8 @@ static PyObject *none_unless_bad_index(Py_ssize_t bad, Py_ssize_t limit)
  *
  * positions (n, 3) f64, uvs (n, 2) f64, normals (n, 3) f64, faces (m, 3) i64; outputs for the
  * triangles [start, stop): tangent (m, 3) f64, handedness (m,) f64, the two degeneracy flags
- * (m,) u8, and the arguments of the corner angles atan2(area, angle): angle (m, 3) f64 gets the
- * three x, area (m,) f64 twice the triangle area (both 0 where the triangle is not finite).
+ * (m,) u8, the corner angles angle (m, 3) f64 and the triangle area area (m,) f64 (both 0 where
+ * the triangle is not finite).
  * Returns None; raises on a bad index.
  */
 static PyObject *exact_triangles(PyObject *self, PyObject *args)
@@ -108,9 +151,7 @@ static PyObject *exact_triangles(PyObject *self, PyObject *args)
 
         double twice_area = sqrt(nl2);
         double e1de2 = e1x * e2x + e1y * e2y + e1z * e2z;
-        /* the corner angles are atan2(twice_area, x) for these three x; the caller runs numpy's
-         * vectorized atan2 over them (several times faster than libm's, and the same rounding
-         * as the numpy version) */
+        /* the corner angles are atan2(twice_area, x) for these three x */
         double a0 = e1de2, a1 = e1l2 - e1de2, a2 = e2l2 - e1de2;
 
         double uvl2 = (d1u * d1u + d1v * d1v) * (d2u * d2u + d2v * d2v);
@@ -139,11 +180,15 @@ static PyObject *exact_triangles(PyObject *self, PyObject *args)
         hand[i] = w;
         uvdeg[i] = (uint8_t)udeg;
         posdeg[i] = (uint8_t)pdeg;
-        if (!finite) a0 = a1 = a2 = twice_area = 0.0; /* atan2(0, 0) = 0: no angle, no area */
-        ang[3 * i] = a0;
-        ang[3 * i + 1] = a1;
-        ang[3 * i + 2] = a2;
-        area[i] = twice_area;
+        if (finite) {
+            ang[3 * i] = det_atan2(twice_area, a0);
+            ang[3 * i + 1] = det_atan2(twice_area, a1);
+            ang[3 * i + 2] = det_atan2(twice_area, a2);
+            area[i] = 0.5 * twice_area;
+        } else { /* no angle, no area */
+            ang[3 * i] = ang[3 * i + 1] = ang[3 * i + 2] = 0.0;
+            area[i] = 0.0;
+        }
     }
     Py_END_ALLOW_THREADS
 
@@ -339,12 +384,12 @@ done:
 }
 
 /*
- * The MikkTSpace evaluation (tangents/mikktspace.py, "evaluate each group"), in two passes
- * around numpy's vectorized arccos:
+ * The MikkTSpace evaluation (tangents/mikktspace.py, "evaluate each group"), in two passes:
  *
- * mikk_cosines(positions, normals, faces, cosines): for corner k of triangle f, the edges to the
+ * mikk_angles(positions, normals, faces, angles): for corner k of triangle f, the edges to the
  * previous and the next corner projected on the corner's normal plane and made unit (if not
- * tiny), and their dot product clipped to [-1, 1] into cosines[k * m + f] ((3, m) f64).
+ * tiny), and the arccos of their dot product clipped to [-1, 1] into angles[k * m + f] ((3, m)
+ * f64).
  *
  * mikk_sums(normals, faces, tangent_dir, weights, group, use, summed): per corner slot k, the
  * triangle's unit tangent direction projected the same way, times its weight, summed into its
@@ -365,7 +410,7 @@ static void project_unit(const double *v, const double *nv, double *out)
     out[2] = z * scale;
 }
 
-static PyObject *mikk_cosines(PyObject *self, PyObject *args)
+static PyObject *mikk_angles(PyObject *self, PyObject *args)
 {
     Py_buffer bp, bn, bf, bc;
     if (!PyArg_ParseTuple(args, "y*y*y*w*", &bp, &bn, &bf, &bc))
@@ -374,11 +419,11 @@ static PyObject *mikk_cosines(PyObject *self, PyObject *args)
     Py_ssize_t n = bp.len / (3 * (Py_ssize_t)sizeof(double));
     Py_ssize_t m = bf.len / (3 * (Py_ssize_t)sizeof(int64_t));
     if (!check_length(&bp, 3 * n, sizeof(double), "positions") || !check_length(&bn, 3 * n, sizeof(double), "normals") ||
-        !check_length(&bf, 3 * m, sizeof(int64_t), "faces") || !check_length(&bc, 3 * m, sizeof(double), "cosines"))
+        !check_length(&bf, 3 * m, sizeof(int64_t), "faces") || !check_length(&bc, 3 * m, sizeof(double), "angles"))
         goto done;
     const double *P = bp.buf, *N = bn.buf;
     const int64_t *F = bf.buf;
-    double *cosines = bc.buf;
+    double *angles = bc.buf;
     Py_ssize_t bad = -1;
 
     Py_BEGIN_ALLOW_THREADS
@@ -397,7 +442,7 @@ static PyObject *mikk_cosines(PyObject *self, PyObject *args)
             project_unit(e_previous, nv, v1);
             project_unit(e_next, nv, v2);
             double c = v1[0] * v2[0] + v1[1] * v2[1] + v1[2] * v2[2];
-            cosines[k * m + f] = c < -1.0 ? -1.0 : (c > 1.0 ? 1.0 : c); /* NaN stays NaN, as np.clip */
+            angles[k * m + f] = det_acos(c < -1.0 ? -1.0 : (c > 1.0 ? 1.0 : c)); /* NaN stays NaN, as np.clip */
         }
     }
     Py_END_ALLOW_THREADS
@@ -792,11 +837,57 @@ done:
     return result;
 }
 
+/* atan2_array(y, x, out) and acos_array(c, out): det_atan2 and det_acos over f64 arrays of one
+ * length, for the tests that hold them to fpmath.atan2 and fpmath.acos bit for bit. */
+static PyObject *atan2_array(PyObject *self, PyObject *args)
+{
+    Py_buffer by, bx, bo;
+    if (!PyArg_ParseTuple(args, "y*y*w*", &by, &bx, &bo))
+        return NULL;
+    PyObject *result = NULL;
+    Py_ssize_t n = bo.len / (Py_ssize_t)sizeof(double);
+    if (!check_length(&by, n, sizeof(double), "y") || !check_length(&bx, n, sizeof(double), "x") ||
+        !check_length(&bo, n, sizeof(double), "out"))
+        goto done;
+    const double *y = by.buf, *x = bx.buf;
+    double *out = bo.buf;
+    for (Py_ssize_t i = 0; i < n; i++) out[i] = det_atan2(y[i], x[i]);
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    PyBuffer_Release(&by);
+    PyBuffer_Release(&bx);
+    PyBuffer_Release(&bo);
+    return result;
+}
+
+static PyObject *acos_array(PyObject *self, PyObject *args)
+{
+    Py_buffer bc, bo;
+    if (!PyArg_ParseTuple(args, "y*w*", &bc, &bo))
+        return NULL;
+    PyObject *result = NULL;
+    Py_ssize_t n = bo.len / (Py_ssize_t)sizeof(double);
+    if (!check_length(&bc, n, sizeof(double), "c") || !check_length(&bo, n, sizeof(double), "out"))
+        goto done;
+    const double *c = bc.buf;
+    double *out = bo.buf;
+    for (Py_ssize_t i = 0; i < n; i++) out[i] = det_acos(c[i]);
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    PyBuffer_Release(&bc);
+    PyBuffer_Release(&bo);
+    return result;
+}
+
 static PyMethodDef methods[] = {
+    {"atan2_array", atan2_array, METH_VARARGS, "det_atan2 over arrays (fpmath.atan2's twin)."},
+    {"acos_array", acos_array, METH_VARARGS, "det_acos over arrays (fpmath.acos's twin)."},
     {"mikk_weld", mikk_weld, METH_VARARGS, "Welded index per vertex (bitwise-equal position, normal, UV)."},
     {"mikk_adjacency", mikk_adjacency, METH_VARARGS, "Partner of every directed edge (MikkTSpace adjacency)."},
     {"mikk_triangles", mikk_triangles, METH_VARARGS, "Per-triangle terms of MikkTSpace (degeneracy, orientation, direction)."},
-    {"mikk_cosines", mikk_cosines, METH_VARARGS, "Clipped cosines of the projected corner angles (MikkTSpace)."},
+    {"mikk_angles", mikk_angles, METH_VARARGS, "Projected corner angles (MikkTSpace's weights)."},
     {"mikk_sums", mikk_sums, METH_VARARGS, "Per-group sums of weighted projected tangent directions (MikkTSpace)."},
     {"components", components, METH_VARARGS, "Connected components of an undirected graph (union-find)."},
     {"exact_triangles", exact_triangles, METH_VARARGS, "Per-triangle frames of the exact method for a range of triangles."},

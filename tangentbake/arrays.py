@@ -30,6 +30,45 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
+def apply(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """points @ matrix.T for (n, k) points and a small (j, k) matrix, summed term by term in
+    index order. numpy's ``@`` goes to BLAS, whose kernels (and their use of fused multiply-adds)
+    depend on the processor; this gives the same bits everywhere."""
+    matrix = np.asarray(matrix, dtype=np.float64)
+    points = np.asarray(points, dtype=np.float64)
+    out = np.zeros(points.shape[:-1] + (matrix.shape[0],), dtype=np.float64)
+    for row in range(matrix.shape[0]):
+        total = points[..., 0] * matrix[row, 0]
+        for column in range(1, matrix.shape[1]):
+            total = total + points[..., column] * matrix[row, column]
+        out[..., row] = total
+    return out
+
+
+def matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a @ b for small matrices, in the fixed order of :func:`apply`."""
+    return apply(a, np.asarray(b, dtype=np.float64).T).T
+
+
+def det3(m: np.ndarray) -> float:
+    """Determinant of a 3×3 matrix by cofactors of the first row."""
+    m = np.asarray(m, dtype=np.float64)
+    return float(m[0, 0] * (m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1])
+                 - m[0, 1] * (m[1, 0] * m[2, 2] - m[1, 2] * m[2, 0])
+                 + m[0, 2] * (m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0]))
+
+
+def inverse3(m: np.ndarray) -> np.ndarray:
+    """Inverse of a non-singular 3×3 matrix: the adjugate over the determinant."""
+    m = np.asarray(m, dtype=np.float64)
+    adjugate = np.array([
+        [m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1], m[0, 2] * m[2, 1] - m[0, 1] * m[2, 2], m[0, 1] * m[1, 2] - m[0, 2] * m[1, 1]],
+        [m[1, 2] * m[2, 0] - m[1, 0] * m[2, 2], m[0, 0] * m[2, 2] - m[0, 2] * m[2, 0], m[0, 2] * m[1, 0] - m[0, 0] * m[1, 2]],
+        [m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0], m[0, 1] * m[2, 0] - m[0, 0] * m[2, 1], m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]],
+    ])
+    return adjugate / det3(m)
+
+
 def norm(v: np.ndarray) -> np.ndarray:
     return np.sqrt(dot(v, v))
 

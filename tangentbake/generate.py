@@ -32,6 +32,8 @@ import math
 
 import numpy as np
 
+from . import fpmath
+from .arrays import apply, cross, dot
 from .errors import OptionsError
 from .mesh import Primitive
 
@@ -92,7 +94,7 @@ def _grid_faces(n_cols: int, n_rows: int, *, offset: int = 0, forward: bool) -> 
 
 def _handedness(normal: np.ndarray, dpdu: np.ndarray, dpdv: np.ndarray) -> np.ndarray:
     """glTF w per vertex: −sign(dot(cross(N, ∂P/∂u), ∂P/∂v)) (see the module docstring)."""
-    triple = np.einsum("ij,ij->i", np.cross(normal, dpdu), dpdv)
+    triple = dot(cross(normal, dpdu), dpdv)
     return np.where(triple < 0.0, 1.0, -1.0)
 
 
@@ -154,8 +156,8 @@ def uv_sphere(n_lon: int, n_lat: int, radius: float = 1.0):
 
     phi = TWO_PI * u
     theta = math.pi * v
-    sin_phi, cos_phi = np.sin(phi), np.cos(phi)
-    sin_theta, cos_theta = np.sin(theta), np.cos(theta)
+    sin_phi, cos_phi = fpmath.sin(phi), fpmath.cos(phi)
+    sin_theta, cos_theta = fpmath.sin(theta), fpmath.cos(theta)
     # sin(π) is 1.2e-16, not 0: pin the poles exactly so they sit on the axis.
     sin_theta[:n_lon] = 0.0
     sin_theta[-n_lon:] = 0.0
@@ -214,7 +216,7 @@ def torus(n_major: int, n_minor: int, R: float = 1.0, r: float = 0.35):
     u, v = uu.ravel(), vv.ravel()
     alpha = TWO_PI * u
     beta = -TWO_PI * v
-    sa, ca, sb, cb = np.sin(alpha), np.cos(alpha), np.sin(beta), np.cos(beta)
+    sa, ca, sb, cb = fpmath.sin(alpha), fpmath.cos(alpha), fpmath.sin(beta), fpmath.cos(beta)
     ring = R + r * cb
 
     positions = np.stack([ring * sa, r * sb, ring * ca], axis=1)
@@ -252,7 +254,7 @@ def plane(nx: int, ny: int, uv_matrix=((1.0, 0.0), (0.0, 1.0)), size: float = 1.
     if matrix.shape != (2, 2) or not np.all(np.isfinite(matrix)):
         raise OptionsError(f"generate: uv_matrix must be a finite 2×2 matrix, got {uv_matrix!r}")
     # Scale-relative singularity test, so tiny-but-fine UV scales are accepted.
-    det = float(np.linalg.det(matrix))
+    det = float(matrix[0, 0] * matrix[1, 1] - matrix[0, 1] * matrix[1, 0])
     if abs(det) <= 1e-12 * float(np.abs(matrix).max()) ** 2:
         raise OptionsError(f"generate: uv_matrix is singular (det {det:g}); UVs would be degenerate")
 
@@ -262,8 +264,8 @@ def plane(nx: int, ny: int, uv_matrix=((1.0, 0.0), (0.0, 1.0)), size: float = 1.
     positions = np.concatenate([xy, np.zeros((n, 1))], axis=1)
     normals = np.zeros((n, 3))
     normals[:, 2] = 1.0
-    uvs = xy @ matrix.T
-    inverse = np.linalg.inv(matrix)
+    uvs = apply(matrix, xy)
+    inverse = np.array([[matrix[1, 1], -matrix[0, 1]], [-matrix[1, 0], matrix[0, 0]]]) / det
     dpdu = np.zeros((n, 3))
     dpdu[:, :2] = inverse[:, 0]
     dpdv = np.zeros((n, 3))
@@ -303,7 +305,7 @@ def cylinder(n_around: int, n_height: int, radius: float = 1.0, height: float = 
     ii, jj = np.meshgrid(np.arange(n_around + 1) / n_around, np.arange(n_height + 1) / n_height)
     s, t = ii.ravel(), jj.ravel()  # grid fractions: around, top to bottom
     phi = TWO_PI * s
-    sp, cp = np.sin(phi), np.cos(phi)
+    sp, cp = fpmath.sin(phi), fpmath.cos(phi)
     zeros = np.zeros_like(s)
 
     positions = np.stack([radius * sp, height * (0.5 - t), radius * cp], axis=1)

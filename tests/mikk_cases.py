@@ -10,6 +10,7 @@ import numpy as np
 
 from helpers import FIXTURES
 from tangentbake import generate
+from tangentbake.arrays import cross, dot, unit
 
 
 def _f32(*arrays):
@@ -17,7 +18,7 @@ def _f32(*arrays):
 
 
 def _unit(v):
-    return v / np.linalg.norm(v, axis=1, keepdims=True)
+    return unit(v)
 
 
 def _generated(name):
@@ -42,10 +43,12 @@ def _generated(name):
 
         seed = int(name.rsplit("_", 1)[1])
         rng = np.random.default_rng(seed)
-        points = _unit(rng.normal(size=(400, 3)))
+        # points inside the unit ball (uniform draws only: exact on every machine), on the sphere
+        cube = rng.uniform(-1.0, 1.0, size=(4000, 3))
+        points = _unit(cube[(dot(cube, cube) <= 1.0) & (dot(cube, cube) > 1e-4)][:400])
         faces = ConvexHull(points).simplices.astype(np.int64)
-        normal = np.cross(points[faces[:, 1]] - points[faces[:, 0]], points[faces[:, 2]] - points[faces[:, 0]])
-        outward = np.einsum("ij,ij->i", normal, points[faces].mean(axis=1)) > 0
+        normal = cross(points[faces[:, 1]] - points[faces[:, 0]], points[faces[:, 2]] - points[faces[:, 0]])
+        outward = dot(normal, points[faces[:, 0]] + points[faces[:, 1]] + points[faces[:, 2]]) > 0
         faces[~outward] = faces[~outward][:, ::-1]
         uvs = rng.uniform(size=(400, 2))  # random UVs: mirrored and stretched triangles everywhere
         positions, normals, uvs = _f32(points, points, uvs)

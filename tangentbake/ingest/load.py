@@ -167,7 +167,8 @@ def _read_trimesh(path: str, fmt: str):
             if uv is None and text_has_vt:
                 raise InputError(path, "UV indices (vt) are out of range or missing on some faces")
             label = None if name in (path, os.path.basename(path), "geometry") else name
-            meshes.append((label, kwargs.get("vertices"), kwargs.get("faces"), kwargs.get("vertex_normals"), uv))
+            meshes.append(_canonical_obj_order(label, kwargs.get("vertices"), kwargs.get("faces"),
+                                               kwargs.get("vertex_normals"), uv))
         return _resplit_obj_quads(path, meshes)
 
     if "vertices" not in result or "faces" not in result or result.get("faces") is None:
@@ -175,9 +176,45 @@ def _read_trimesh(path: str, fmt: str):
     vertices = np.asarray(result["vertices"], dtype=np.float64)
     faces = result["faces"]
     if fmt == "stl":
-        vertices, inverse = np.unique(vertices, axis=0, return_inverse=True)
+        # weld on the bits (np.unique on float rows may keep -0.0 or +0.0 of an equal pair,
+        # depending on the sort numpy dispatches); the first use of each position is kept
+        keys = np.ascontiguousarray(vertices).view(np.dtype((np.void, vertices.itemsize * 3))).ravel()
+        _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+        vertices = vertices[first]
         faces = inverse.reshape(-1, 3)
     return [(None, vertices, faces, result.get("vertex_normals"), _uv_of(result))]
+
+
+def _canonical_obj_order(label, vertices, faces, normals, uv):
+    """The OBJ mesh with its split vertices in an order that does not depend on the CPU.
+
+    trimesh orders the distinct (v, vt, vn) corners by their ``v`` index with numpy's default
+    (unstable) argsort, and which of several corners sharing one ``v`` comes first depends on the
+    sort kernel numpy dispatches for the processor (AVX-512, AVX2 or none). Corners of one ``v``
+    have bitwise-equal positions and sit next to each other, so within each run of equal positions
+    they are put in the order of their first use by a face, which every machine agrees on.
+    """
+    if vertices is None or faces is None or len(vertices) < 2:
+        return label, vertices, faces, normals, uv
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    n = len(vertices)
+    if faces.size and (faces.min() < 0 or faces.max() >= n):
+        return label, vertices, faces, normals, uv  # refused later with its own message
+    bits = np.ascontiguousarray(vertices).view(np.uint64)
+    run = np.concatenate([[0], np.cumsum(np.any(bits[1:] != bits[:-1], axis=1))])
+    first_use = np.full(n, faces.size, dtype=np.int64)
+    np.minimum.at(first_use, faces.reshape(-1), np.arange(faces.size, dtype=np.int64))
+    order = np.lexsort((first_use, run))
+    if np.array_equal(order, np.arange(n)):
+        return label, vertices, faces, normals, uv
+    remap = np.zeros(n, dtype=np.int64)
+    remap[order] = np.arange(n, dtype=np.int64)
+
+    def gathered(values):
+        return None if values is None or len(values) != n else np.asarray(values)[order]
+
+    return label, vertices[order], remap[faces], gathered(normals), gathered(uv)
 
 
 def _obj_declares_uvs(path: str) -> bool:

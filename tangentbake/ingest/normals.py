@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import fpmath
 from ..arrays import dot as _dot
 from ..arrays import scatter_add as _scatter_add
 
@@ -65,7 +66,7 @@ def _face_geometry(positions: np.ndarray, faces: np.ndarray):
         ],
         axis=1,
     )
-    double_area = np.sqrt(np.einsum("ij,ij->i", cross, cross))
+    double_area = np.sqrt(_dot(cross, cross))
 
     def dot(a, b):
         return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
@@ -78,9 +79,9 @@ def _face_geometry(positions: np.ndarray, faces: np.ndarray):
     # |cross| is twice the area whichever corner the two edges start from, so one norm serves
     # all three angles; only the dot products differ.
     angles = np.zeros((len(faces), 3), dtype=np.float64)
-    angles[:, 0] = np.arctan2(double_area, dot(e01, e02))
-    angles[:, 1] = np.arctan2(double_area, -dot(e01, e12))
-    angles[:, 2] = np.arctan2(double_area, dot(e02, e12))
+    angles[:, 0] = fpmath.atan2(double_area, dot(e01, e02))
+    angles[:, 1] = fpmath.atan2(double_area, -dot(e01, e12))
+    angles[:, 2] = fpmath.atan2(double_area, dot(e02, e12))
     angles[~usable] = 0.0
     return face_normals, usable, angles
 
@@ -170,7 +171,7 @@ def _pair_sums(s_normal, s_weighted, s_usable, corner_start, corner_degree, cos_
         # Offset of each pair inside its corner's run: 0 .. degree-1.
         run_start = np.repeat(np.cumsum(count) - count, count)
         other = corner_start[local] + (np.arange(len(local), dtype=np.int64) - run_start)
-        dots = np.einsum("ij,ij->i", s_normal[local], s_normal[other])
+        dots = _dot(s_normal[local], s_normal[other])
         # A corner always includes its own face, even where rounding puts dot(n, n) below cos(0).
         keep = ((dots >= cos_crease) | (other == local)) & s_usable[other]
         # bincount adds pairs in order, so corners with the same face set get identical bits.
@@ -212,8 +213,8 @@ def vertex_normals(positions, faces, crease_degrees: float = 60.0):
     # every pair lies within the crease (triangle inequality on the sphere), so all corners
     # there get the plain smooth sum and the vertex is not split. On smooth or mildly curved
     # meshes this is nearly every vertex; only the others pay for pairwise comparisons.
-    half = np.cos(np.radians(float(crease_degrees)) / 2.0)
-    corner_dot = np.einsum("ij,ij->i", np.repeat(face_normals, 3, axis=0), normals[corner_vertex])
+    half = float(fpmath.cos(fpmath.radians(float(crease_degrees)) / 2.0))
+    corner_dot = _dot(np.repeat(face_normals, 3, axis=0), normals[corner_vertex])
     failing = corner_usable & (corner_dot < half)
     complex_vertex = bad | (np.bincount(corner_vertex[failing], minlength=n) > 0)
     # Vertices without any usable face are handled by the fallback, never split.
@@ -241,7 +242,7 @@ def vertex_normals(positions, faces, crease_degrees: float = 60.0):
     corner_degree = np.diff(np.append(group_starts, count))[group_of]
 
     c_normals, c_bad = _normalize_rows(
-        _pair_sums(s_normal, s_weighted, s_usable, corner_start, corner_degree, np.cos(np.radians(float(crease_degrees))))
+        _pair_sums(s_normal, s_weighted, s_usable, corner_start, corner_degree, float(fpmath.cos(fpmath.radians(float(crease_degrees)))))
     )
     # A usable corner whose sum cancelled takes its own face normal.
     own = c_bad & s_usable

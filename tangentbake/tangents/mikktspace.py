@@ -47,6 +47,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import fpmath
 from ..arrays import classes
 from ..arrays import dot as _dot
 from . import native
@@ -251,7 +252,7 @@ def _group_sums(p, corner, normals, tangent_dir, group, contributes_face, compon
         here, nxt, prv = p[k], p[(k + 1) % 3], p[(k + 2) % 3]
         v1 = _project_unit_columns([prv[a] - here[a] for a in range(3)], n_k)
         v2 = _project_unit_columns([nxt[a] - here[a] for a in range(3)], n_k)
-        weight = np.arccos(np.clip(v1[0] * v2[0] + v1[1] * v2[1] + v1[2] * v2[2], -1.0, 1.0))
+        weight = fpmath.acos(np.clip(v1[0] * v2[0] + v1[1] * v2[1] + v1[2] * v2[2], -1.0, 1.0))
         del v1, v2
         # only used corners: another corner's direction may not be finite (a NaN normal through
         # the API), and weight 0 times NaN would still reach a group

@@ -61,9 +61,6 @@ def exact_triangles(positions, uvs, normals, faces):
     def run(start, stop):
         _native.exact_triangles(positions, uvs, normals, faces, start, stop,
                                 tangent, handedness, uv_degenerate, position_degenerate, angle, area)
-        # the kernel leaves atan2's arguments: x in angle, twice the area in area
-        np.arctan2(area[start:stop, None], angle[start:stop], out=angle[start:stop])
-        area[start:stop] *= 0.5
 
     _on_ranges(run, m)
     return tangent, handedness, uv_degenerate.view(bool), position_degenerate.view(bool), angle, area
@@ -95,17 +92,16 @@ def components(nodes: int, rows, cols) -> tuple[int, np.ndarray]:
 
 
 def mikk_group_sums(positions, normals, faces, tangent_dir, group, contributes, groups: int) -> np.ndarray:
-    """mikktspace._group_sums in two compiled passes around numpy's arccos (so the corner
-    weights round as the numpy version's do): (groups, 3) weighted sums of the projected unit
-    tangent directions. tangent_dir (m, 3); group (3m,) per corner, < 0 for none; contributes
-    (m,) bool, the triangles that add to their groups."""
+    """mikktspace._group_sums in two compiled passes (the corner weights by fpmath.acos's C
+    twin): (groups, 3) weighted sums of the projected unit tangent directions. tangent_dir
+    (m, 3); group (3m,) per corner, < 0 for none; contributes (m,) bool, the triangles that add
+    to their groups."""
     positions, normals = _c(positions, np.float64), _c(normals, np.float64)
     faces = _c(faces, np.int64)
-    cosines = np.zeros((3, len(faces)))
-    _native.mikk_cosines(positions, normals, faces, cosines)
-    np.arccos(cosines, out=cosines)
+    angles = np.zeros((3, len(faces)))
+    _native.mikk_angles(positions, normals, faces, angles)
     summed = np.zeros((groups, 3))
-    _native.mikk_sums(normals, faces, _c(tangent_dir, np.float64), cosines, _c(group, np.int64),
+    _native.mikk_sums(normals, faces, _c(tangent_dir, np.float64), angles, _c(group, np.int64),
                       _c(contributes, np.uint8), summed)
     return summed
 

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import fpmath
 from ..arrays import cross, dot, norm, parallel_map, unit
 from . import native
 
@@ -151,9 +152,9 @@ def _block_frames(p, t, n, faces, method) -> TriangleFrames:
     twice_area = np.sqrt(normal_length2)
     e1_dot_e2 = dot3(e1, e2)
     angle = np.stack([
-        np.arctan2(twice_area, e1_dot_e2),
-        np.arctan2(twice_area, e1_length2 - e1_dot_e2),  # (p0 - p1).(p2 - p1)
-        np.arctan2(twice_area, e2_length2 - e1_dot_e2),  # (p0 - p2).(p1 - p2)
+        fpmath.atan2(twice_area, e1_dot_e2),
+        fpmath.atan2(twice_area, e1_length2 - e1_dot_e2),  # (p0 - p1).(p2 - p1)
+        fpmath.atan2(twice_area, e2_length2 - e1_dot_e2),  # (p0 - p2).(p1 - p2)
     ], axis=1)
 
     if method == "seed":
@@ -219,8 +220,8 @@ def corner_angles(positions, faces) -> np.ndarray:
     e2 = positions[faces[:, 2]] - p0
     twice_area = norm(cross(e1, e2))
     e1_dot_e2 = dot(e1, e2)
-    return np.stack([np.arctan2(twice_area, e1_dot_e2), np.arctan2(twice_area, dot(e1, e1) - e1_dot_e2),
-                     np.arctan2(twice_area, dot(e2, e2) - e1_dot_e2)], axis=1)
+    return np.stack([fpmath.atan2(twice_area, e1_dot_e2), fpmath.atan2(twice_area, dot(e1, e1) - e1_dot_e2),
+                     fpmath.atan2(twice_area, dot(e2, e2) - e1_dot_e2)], axis=1)
 
 
 def triangle_areas(positions, faces) -> np.ndarray:

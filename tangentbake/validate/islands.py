@@ -247,7 +247,7 @@ def build_islands(meshes: list[MeshUV], width: int, height: int, thresholds) -> 
     r = np.concatenate([x for x, _ in ratios])
     wgt = np.concatenate([y for _, y in ratios])
     if len(r):
-        order = np.argsort(r)
+        order = np.argsort(r, kind="stable")  # ties in face order, whatever sort numpy dispatches
         cumulative = np.cumsum(wgt[order])
         result.stretch_ratio_p95 = float(r[order][min(len(r) - 1, int(np.searchsorted(cumulative, 0.95 * cumulative[-1])))])
     big = [e["density"] for e in result.islands if total_world > 0 and e["world_area"] >= MIN_AREA_SHARE * total_world and e["density"] > 0]

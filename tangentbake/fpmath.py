@@ -1,0 +1,202 @@
+"""Elementary functions from correctly rounded operations only, so their bits never depend on the CPU.
+
+numpy's ``arctan2``, ``arccos``, ``sin``, ``exp``, ``power`` and the rest run vectorized kernels
+chosen at run time for the processor (SSE, AVX2, AVX-512), and glibc's scalar ``libm`` picks
+FMA variants the same way; their last bits differ between those kernels. tangentbake promises the
+same output bytes on every machine (docs/reproducibility.md), so every value that reaches an
+output is computed here instead, from + - * / and sqrt (which IEEE 754 rounds correctly
+everywhere), ``floor``/``rint``/``frexp``/``ldexp`` (exact), comparisons and selections, in a fixed
+order. The compiled kernels (tangentbake/_native.c) hold a C twin of ``atan2`` and ``acos`` with
+the same operations in the same order, compiled without contraction into fused multiply-adds, so
+both give the same bits (tests/test_fpmath.py).
+
+Accuracy: within a few units in the last place of the correctly rounded result over the domains
+the project uses (tests/test_fpmath.py measures it against 50-digit references); the functions
+are written for clarity of their reduction steps, not for speed, except ``atan2`` and ``acos``,
+which run in the tangent kernels.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+PI = 3.141592653589793
+HALF_PI = 1.5707963267948966
+DEGREES = 57.29577951308232  # 180 / pi, rounded
+RADIANS = 0.017453292519943295  # pi / 180, rounded
+
+# atan(k / 4) for k = 0..4, rounded: the reduction of atan2 subtracts the nearest of these points.
+ATAN_QUARTERS = np.array([0.0, 0.24497866312686414, 0.4636476090008061, 0.6435011087932844, 0.7853981633974483])
+# Taylor coefficients of (atan(u) - u) / u**3 in z = u**2, highest first; |u| <= 1/8 after the
+# reduction, so the first omitted term (z**9 / 19) is below 3e-18 relative.
+ATAN_POLY = (1.0 / 17.0, -1.0 / 15.0, 1.0 / 13.0, -1.0 / 11.0, 1.0 / 9.0, -1.0 / 7.0, 1.0 / 5.0, -1.0 / 3.0)
+
+# Cody-Waite splits: the high parts carry 32 significant bits, so k * HIGH is exact for |k| < 2**21.
+HALF_PI_HIGH, HALF_PI_LOW = 1.5707963267341256, 6.077100506506192e-11
+TWO_OVER_PI = 0.6366197723675814
+LN2_HIGH, LN2_LOW = 0.6931471803691238, 1.9082149292705877e-10
+INV_LN2 = 1.4426950408889634
+SQRT_HALF = 0.7071067811865476
+
+
+def _array(x) -> np.ndarray:
+    return np.asarray(x, dtype=np.float64)
+
+
+def _quiet(function):
+    """Special values (0/0 in a reduction, NaN through a polynomial) are handled by explicit
+    selections, so numpy's floating-point warnings along the way say nothing."""
+    import functools
+
+    @functools.wraps(function)
+    def wrapped(*args):
+        with np.errstate(all="ignore"):
+            return function(*args)
+
+    return wrapped
+
+
+@_quiet
+def atan2(y, x) -> np.ndarray:
+    """The angle of (x, y) in [-pi, pi], as np.arctan2 defines it (signed zeros, infinities and
+    NaN included), from basic operations only."""
+    y, x = np.broadcast_arrays(_array(y), _array(x))
+    ax, ay = np.abs(x), np.abs(y)
+    swap = ay > ax
+    hi = np.where(swap, ay, ax)
+    lo = np.where(swap, ax, ay)
+    t = lo / hi
+    t = np.where(hi == 0.0, 0.0, t)  # both zero
+    t = np.where(np.isinf(lo), 1.0, t)  # both infinite
+    k = (t >= 0.125).astype(np.intp) + (t >= 0.375) + (t >= 0.625) + (t >= 0.875)
+    c = k * 0.25
+    u = (t - c) / (1.0 + t * c)
+    z = u * u
+    p = np.full_like(z, ATAN_POLY[0])
+    for coefficient in ATAN_POLY[1:]:
+        p = p * z + coefficient
+    r = ATAN_QUARTERS[k] + (u + u * (z * p))
+    r = np.where(swap, HALF_PI - r, r)
+    r = np.where(np.signbit(x), PI - r, r)
+    r = np.where(np.signbit(y), -r, r)
+    return np.where(np.isnan(x) | np.isnan(y), np.nan, r)
+
+
+@_quiet
+def acos(c) -> np.ndarray:
+    """arccos on [-1, 1] (NaN outside), as atan2(sqrt((1 - c)(1 + c)), c)."""
+    c = _array(c)
+    with np.errstate(invalid="ignore"):
+        s = np.sqrt((1.0 - c) * (1.0 + c))
+    return atan2(s, c)
+
+
+@_quiet
+def asin(s) -> np.ndarray:
+    """arcsin on [-1, 1] (NaN outside), as atan2(s, sqrt((1 - s)(1 + s)))."""
+    s = _array(s)
+    with np.errstate(invalid="ignore"):
+        c = np.sqrt((1.0 - s) * (1.0 + s))
+    return atan2(s, c)
+
+
+# Taylor coefficients 1/(2n+1)! and 1/(2n)!, highest first, for |r| <= pi/4.
+_SIN_POLY = tuple((-1.0) ** n / float(np.prod(np.arange(1, 2 * n + 2, dtype=np.float64))) for n in range(9, 0, -1))
+_COS_POLY = tuple((-1.0) ** n / float(np.prod(np.arange(1, 2 * n + 1, dtype=np.float64))) for n in range(9, 0, -1))
+
+
+def _quadrant(x: np.ndarray):
+    """(r, q): x = r + q * pi/2 with |r| <= pi/4 (for |x| < 2**21 * pi/2), q in 0..3."""
+    k = np.rint(np.where(np.isfinite(x), x, 0.0) * TWO_OVER_PI)
+    r = (x - k * HALF_PI_HIGH) - k * HALF_PI_LOW
+    q = np.mod(k, 4.0).astype(np.intp)
+    return r, q
+
+
+def _sin_cos_reduced(r: np.ndarray):
+    z = r * r
+    s = np.full_like(z, _SIN_POLY[0])
+    c = np.full_like(z, _COS_POLY[0])
+    for a, b in zip(_SIN_POLY[1:], _COS_POLY[1:]):
+        s = s * z + a
+        c = c * z + b
+    return r + r * (z * s), 1.0 + z * c
+
+
+@_quiet
+def sin(x) -> np.ndarray:
+    """sine for |x| below about 3e6 (the reduction's exact range); NaN for inf and NaN."""
+    x = _array(x)
+    r, q = _quadrant(x)
+    s, c = _sin_cos_reduced(r)
+    out = np.choose(q, [s, c, -s, -c])
+    return np.where(np.isfinite(x), out, np.nan)
+
+
+@_quiet
+def cos(x) -> np.ndarray:
+    """cosine for |x| below about 3e6; NaN for inf and NaN."""
+    x = _array(x)
+    r, q = _quadrant(x)
+    s, c = _sin_cos_reduced(r)
+    out = np.choose(q, [c, -s, -c, s])
+    return np.where(np.isfinite(x), out, np.nan)
+
+
+# 1/n! for n = 14..1, highest first: |r| <= ln2/2 after the reduction.
+_EXP_POLY = tuple(1.0 / float(np.prod(np.arange(1, n + 1, dtype=np.float64))) for n in range(14, 0, -1))
+# 1/(2n+1) for n = 11..1: log(m) = 2 s (1 + z/3 + z**2/5 + ...), s = (m-1)/(m+1), |s| <= 0.172.
+_LOG_POLY = tuple(1.0 / (2 * n + 1) for n in range(11, 0, -1))
+
+
+@_quiet
+def exp(x) -> np.ndarray:
+    """e**x for finite x (inf for overflow, 0 for underflow below the normal range)."""
+    x = _array(x)
+    with np.errstate(over="ignore", invalid="ignore"):
+        k = np.rint(np.clip(x, -1100.0, 1100.0) * INV_LN2)
+        r = (x - k * LN2_HIGH) - k * LN2_LOW
+        p = np.full_like(r, _EXP_POLY[0])
+        for coefficient in _EXP_POLY[1:]:
+            p = p * r + coefficient
+        out = np.ldexp(1.0 + r * p, k.astype(np.int64).clip(-2000, 2000))
+    out = np.where(x > 709.782712893384, np.inf, out)
+    out = np.where(x < -708.0, 0.0, out)
+    return np.where(np.isnan(x), np.nan, out)
+
+
+@_quiet
+def log(x) -> np.ndarray:
+    """natural logarithm for positive finite x; -inf at 0, NaN below 0 and for NaN, inf at inf."""
+    x = _array(x)
+    m, e = np.frexp(x)
+    small = m < SQRT_HALF
+    m = np.where(small, m * 2.0, m)
+    e = (e - small).astype(np.float64)
+    s = (m - 1.0) / (m + 1.0)
+    z = s * s
+    p = np.full_like(z, _LOG_POLY[0])
+    for coefficient in _LOG_POLY[1:]:
+        p = p * z + coefficient
+    log_m = 2.0 * s + 2.0 * s * (z * p)
+    out = e * LN2_HIGH + (e * LN2_LOW + log_m)
+    out = np.where(x == 0.0, -np.inf, out)
+    out = np.where(x == np.inf, np.inf, out)
+    return np.where((x < 0.0) | np.isnan(x), np.nan, out)
+
+
+@_quiet
+def power(base, exponent) -> np.ndarray:
+    """base**exponent for base >= 0 (0**e = 0 for e > 0), as exp(e * log(base))."""
+    base = _array(base)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = exp(np.float64(exponent) * log(np.where(base > 0.0, base, 1.0)))
+    return np.where(base > 0.0, out, np.where(base == 0.0, 0.0, np.nan))
+
+
+def degrees(x) -> np.ndarray:
+    return _array(x) * DEGREES
+
+
+def radians(x) -> np.ndarray:
+    return _array(x) * RADIANS
