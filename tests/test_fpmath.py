@@ -32,6 +32,7 @@ def _atan2_inputs():
 def test_atan2_within_3_ulp_of_numpy():
     y, x = _atan2_inputs()
     assert _ulps(fpmath.atan2(y, x), np.arctan2(y, x)) <= 3
+    assert _ulps(fpmath.atan2_numpy(y, x), np.arctan2(y, x)) <= 3
 
 
 def test_inverse_cosine_and_sine_within_3_ulp():
@@ -64,8 +65,9 @@ SPECIAL = [0.0, -0.0, 1.0, -1.0, np.inf, -np.inf, np.nan, 5e-324, 1e308]
 
 def test_special_values_as_numpy():
     y, x = np.meshgrid(SPECIAL, SPECIAL)
-    np.testing.assert_array_equal(fpmath.atan2(y, x), np.arctan2(y, x))
-    np.testing.assert_array_equal(np.signbit(fpmath.atan2(y, x)), np.signbit(np.arctan2(y, x)))
+    for atan2 in (fpmath.atan2, fpmath.atan2_numpy):
+        np.testing.assert_array_equal(atan2(y, x), np.arctan2(y, x))
+        np.testing.assert_array_equal(np.signbit(atan2(y, x)), np.signbit(np.arctan2(y, x)))
     c = np.array([-1.0, 1.0, 0.0, np.nan, 2.0])
     with np.errstate(invalid="ignore"):
         np.testing.assert_array_equal(fpmath.acos(c), np.arccos(c))
@@ -84,11 +86,11 @@ def test_c_twins_give_the_same_bits():
     x = np.concatenate([x, np.tile(SPECIAL, len(SPECIAL))])
     out = np.zeros_like(y)
     native._native.atan2_array(y, x, out)
-    assert out.tobytes() == fpmath.atan2(y, x).tobytes()
+    assert out.tobytes() == fpmath.atan2_numpy(y, x).tobytes()
     c = np.concatenate([_uniform(100_000, -1, 1), [-1.0, 1.0, 0.0, -0.0, np.nan]])
     out = np.zeros_like(c)
     native._native.acos_array(c, out)
-    assert out.tobytes() == fpmath.acos(c).tobytes()
+    assert out.tobytes() == fpmath.acos_numpy(c).tobytes()
 
 
 def _digest(*arrays) -> str:

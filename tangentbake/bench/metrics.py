@@ -12,6 +12,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import fpmath
+from ..arrays import cross as _cross
+from ..arrays import dot as _dot
+from ..arrays import norm as _norm
 from ..options import METHODS, WEIGHTS, TangentOptions
 
 UNIT_TOLERANCE = 1e-6
@@ -59,12 +63,12 @@ def angle_degrees(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
     with np.errstate(invalid="ignore", over="ignore"):
-        cross = np.cross(a, b)
-        sine = np.sqrt(np.einsum("ij,ij->i", cross, cross))
-        cosine = np.einsum("ij,ij->i", a, b)
-        angle = np.degrees(np.arctan2(sine, cosine))
+        normal = _cross(a, b)
+        sine = np.sqrt(_dot(normal, normal))
+        cosine = _dot(a, b)
+        angle = fpmath.degrees(fpmath.atan2(sine, cosine))
         bad = ~(np.isfinite(a).all(axis=1) & np.isfinite(b).all(axis=1))
-        bad |= ~(np.einsum("ij,ij->i", a, a) > 0.0) | ~(np.einsum("ij,ij->i", b, b) > 0.0)
+        bad |= ~(_dot(a, a) > 0.0) | ~(_dot(b, b) > 0.0)
     angle[bad] = np.nan
     return angle
 
@@ -72,8 +76,8 @@ def angle_degrees(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def project_unit(vectors: np.ndarray, normals: np.ndarray) -> np.ndarray:
     """Rows of vectors with their component along the (unit) normals removed, normalized."""
     with np.errstate(invalid="ignore", divide="ignore"):
-        projected = vectors - normals * np.einsum("ij,ij->i", vectors, normals)[:, None]
-        return projected / np.linalg.norm(projected, axis=1, keepdims=True)
+        projected = vectors - normals * _dot(vectors, normals)[:, None]
+        return projected / _norm(projected)[:, None]
 
 
 def summarize(errors: np.ndarray) -> dict:
@@ -108,10 +112,10 @@ def contract(tangents: np.ndarray, normals: np.ndarray, faces: np.ndarray) -> di
     with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
         xyz = t[:, :3]
         finite = bool(np.isfinite(t).all())
-        length = np.sqrt(np.einsum("ij,ij->i", xyz, xyz))
+        length = np.sqrt(_dot(xyz, xyz))
         unit_deviation = np.abs(length - 1.0)
-        n = normals / np.linalg.norm(normals, axis=1, keepdims=True)
-        cosine = np.abs(np.einsum("ij,ij->i", xyz, n)) / np.where(length > 0, length, 1.0)
+        n = normals / _norm(normals)[:, None]
+        cosine = np.abs(_dot(xyz, n)) / np.where(length > 0, length, 1.0)
     worst_unit = float(np.nanmax(unit_deviation, initial=0.0)) if np.isfinite(unit_deviation).any() else float("inf")
     worst_cos = float(np.nanmax(cosine, initial=0.0)) if np.isfinite(cosine).any() else float("inf")
     unit = bool(np.all(unit_deviation < UNIT_TOLERANCE))

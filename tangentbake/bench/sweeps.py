@@ -47,6 +47,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import fpmath
+from ..arrays import apply, matmul
 from ..generate import torus
 from ..mesh import Primitive
 from ..tangents import bake_tangents
@@ -54,9 +56,9 @@ from .metrics import Configuration, angle_degrees, contract
 
 ERROR_LIMIT_DEGREES = 1.0
 ALPHA = math.radians(30.0)
-_ROT = np.array([[math.cos(ALPHA), -math.sin(ALPHA)], [math.sin(ALPHA), math.cos(ALPHA)]])
+_ROT = np.array([[float(fpmath.cos(ALPHA)), -float(fpmath.sin(ALPHA))], [float(fpmath.sin(ALPHA)), float(fpmath.cos(ALPHA))]])
 # dP/du of uv = D R(alpha) xy for any diagonal D with D[0, 0] = 1: first column of R(-alpha) D^-1
-_PLANE_TANGENT = np.array([math.cos(ALPHA), -math.sin(ALPHA), 0.0])
+_PLANE_TANGENT = np.array([float(fpmath.cos(ALPHA)), -float(fpmath.sin(ALPHA)), 0.0])
 
 
 @dataclass(frozen=True)
@@ -109,18 +111,19 @@ def _flat(xy, uvs, faces, expected, normal=(0.0, 0.0, 1.0), measured=None):
 
 def _uv_det(s):
     xy, faces = _grid(8, 8)
-    uvs = xy @ (np.diag([1.0, s]) @ _ROT).T
+    uvs = apply(matmul(np.diag([1.0, s]), _ROT), xy)
     return _flat(xy, uvs, faces, _PLANE_TANGENT)
 
 
 def _uv_det_neighbour(s):
-    angles = np.radians(60.0 * np.arange(6))
-    ring = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    angles = fpmath.radians(60.0 * np.arange(6))
+    ring = np.stack([fpmath.cos(angles), fpmath.sin(angles)], axis=1)
     xy = np.concatenate([[[0.0, 0.0]], ring, ring[1:2]])  # vertex 7 = vertex 2's position, own UV
-    uvs = xy @ _ROT.T
+    uvs = apply(_ROT, xy)
     d1 = uvs[1] - uvs[0]
-    theta = math.asin(s)  # relative determinant |d1 x d2| / (|d1| |d2|) = sin(theta) = s
-    uvs[7] = uvs[0] + 0.5 * np.array([[math.cos(theta), -math.sin(theta)], [math.sin(theta), math.cos(theta)]]) @ d1
+    theta = float(fpmath.asin(s))  # relative determinant |d1 x d2| / (|d1| |d2|) = sin(theta) = s
+    c, si = float(fpmath.cos(theta)), float(fpmath.sin(theta))
+    uvs[7] = uvs[0] + 0.5 * apply(np.array([[c, -si], [si, c]]), d1[None])[0]
     faces = np.array([[0, 1, 7], [0, 2, 3], [0, 3, 4], [0, 4, 5], [0, 5, 6], [0, 6, 1]], dtype=np.int64)
     measured = np.ones(8, dtype=bool)
     measured[7] = False
@@ -133,15 +136,15 @@ def _sliver(aspect):
     apex = np.array([[0.375, -0.25 / aspect]])
     xy = np.concatenate([xy, apex])
     faces = np.concatenate([faces, [[a, len(xy) - 1, b]]])
-    return _flat(xy, xy @ _ROT.T, faces, _PLANE_TANGENT)
+    return _flat(xy, apply(_ROT, xy), faces, _PLANE_TANGENT)
 
 
 def _normal_parallel(s):
     xy, faces = _grid(4, 4)
-    uvs = xy @ _ROT.T
+    uvs = apply(_ROT, xy)
     z = np.array([0.0, 0.0, 1.0])
-    normal = _PLANE_TANGENT * math.cos(s) + z * math.sin(s)
-    expected = _PLANE_TANGENT * math.sin(s) - z * math.cos(s)  # dP/du projected off N, normalized
+    normal = _PLANE_TANGENT * float(fpmath.cos(s)) + z * float(fpmath.sin(s))
+    expected = _PLANE_TANGENT * float(fpmath.sin(s)) - z * float(fpmath.cos(s))  # dP/du projected off N, normalized
     case = _flat(xy, uvs, faces, expected, normal=normal)
     return case
 
@@ -175,8 +178,20 @@ def _float32_offset(offset):
 
 
 def _decades(first: float, last: float, per_decade: int = 1) -> tuple:
-    count = int(round(abs(math.log10(last) - math.log10(first)) * per_decade)) + 1
-    return tuple(float(v) for v in np.logspace(math.log10(first), math.log10(last), count))
+    """first .. last (powers of ten) in per_decade steps per decade: exact powers of ten where the
+    exponent is whole, fpmath.power between them (np.logspace's power is CPU-dependent)."""
+    lo, hi = (int(f"{v:e}".split("e")[1]) for v in (first, last))
+    steps = abs(hi - lo) * per_decade
+    direction = 1 if hi >= lo else -1
+    values = []
+    for i in range(steps + 1):
+        whole, part = divmod(i, per_decade)
+        exponent = lo + direction * whole
+        if part == 0:
+            values.append(float(f"1e{exponent}"))
+        else:
+            values.append(float(fpmath.power(10.0, exponent + direction * part / per_decade)))
+    return tuple(values)
 
 
 SWEEPS = {

@@ -28,6 +28,7 @@ import re
 
 import numpy as np
 
+from ..arrays import dot as _dot
 from ..errors import InputError
 from ..mesh import Asset, Primitive
 
@@ -271,7 +272,7 @@ def _quad_uses_13(a, b, c, d, uv, positions) -> np.ndarray:
     """
     def length2(values, i, j):
         delta = values[i] - values[j]
-        return np.einsum("ij,ij->i", delta, delta)
+        return _dot(delta, delta)
 
     use_13 = np.zeros(len(a), dtype=bool)
     undecided = np.ones(len(a), dtype=bool)

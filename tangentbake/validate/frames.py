@@ -17,6 +17,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import fpmath
+from ..arrays import cross as _cross
+from ..arrays import dot as _dot
 from ..mesh import Primitive
 from ..options import TangentOptions
 from ..tangents import bake_tangents, triangle_frames
@@ -28,7 +31,7 @@ EXAMPLES = 10
 
 
 def _norm(v: np.ndarray) -> np.ndarray:
-    return np.sqrt(np.einsum("ij,ij->i", v, v))
+    return np.sqrt(_dot(v, v))
 
 
 def _examples(mask: np.ndarray) -> list[int]:
@@ -106,7 +109,7 @@ def check_tangent_data(primitive: Primitive, options, *, tangent_component: str 
     t_length = _norm(np.where(t_finite[:, None], xyz, 0.0))
     usable = t_finite & n_finite & (t_length > 0) & (n_length > 0) & referenced
     cosine = np.zeros(len(xyz))
-    cosine[usable] = np.einsum("ij,ij->i", xyz[usable], unit_normals[usable]) / t_length[usable]
+    cosine[usable] = _dot(xyz[usable], unit_normals[usable]) / t_length[usable]
     ortho_limit = max(t.orthogonal_tolerance, 2 * BYTE_UNIT_ERROR if "BYTE" in (tangent_component, normal_component) else 0.0)
     skew = np.abs(cosine) > ortho_limit
     stats["max_abs_tangent_dot_normal"] = float(np.abs(cosine).max()) if len(cosine) else 0.0
@@ -152,9 +155,9 @@ def check_tangent_data(primitive: Primitive, options, *, tangent_component: str 
         a = fresh.tangents[:, :3]
         b = np.where(t_finite[:, None], xyz, 0.0)[source]
         bl = _norm(b)
-        cos = np.einsum("ij,ij->i", a, b) / np.where(bl > 0, bl, 1.0)
-        sin = _norm(np.cross(a, b)) / np.where(bl > 0, bl, 1.0)
-        angle = np.degrees(np.arctan2(sin, cos))
+        cos = _dot(a, b) / np.where(bl > 0, bl, 1.0)
+        sin = _norm(_cross(a, b)) / np.where(bl > 0, bl, 1.0)
+        angle = fpmath.degrees(fpmath.atan2(sin, cos))
         angle = np.where(bl > 0, angle, 180.0)
         best = np.full(primitive.vertex_count, np.inf)
         np.minimum.at(best, source, angle)

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..arrays import dot as _dot
 GL, DX, INCONCLUSIVE = "gl", "dx", "inconclusive"
 MIN_BLOCKS = 64  # a mip with fewer usable 2x2 blocks has no score
 FFT_MAX_SIZE = 512  # the integration check runs on the first mip no larger than this
@@ -67,7 +68,7 @@ def slopes(normals: np.ndarray, valid: np.ndarray, min_z: float):
     normals : (h, w, 3) float64 ; valid : (h, w) bool. Returns gx, gr (h, w) and ok (h, w).
     """
     nz = normals[..., 2]
-    length = np.sqrt(np.einsum("...i,...i->...", normals, normals))
+    length = np.sqrt(_dot(normals, normals))
     # min_z is a cosine (tilt below ~73 deg): compare nz with min_z * |n| so mip 0 needs no normalization.
     ok = valid & (nz > min_z * length)
     inverse = np.divide(1.0, nz, out=np.zeros_like(nz), where=ok)
@@ -117,7 +118,7 @@ def downsample(normals: np.ndarray, valid: np.ndarray):
     summed = n[0::2, 0::2] + n[1::2, 0::2] + n[0::2, 1::2] + n[1::2, 1::2]
     v = valid[:h, :w]
     ok = v[0::2, 0::2] & v[1::2, 0::2] & v[0::2, 1::2] & v[1::2, 1::2]
-    length = np.sqrt(np.einsum("...i,...i->...", summed, summed))
+    length = np.sqrt(_dot(summed, summed))
     ok &= length > 0.0
     summed /= np.where(ok, length, 1.0)[..., None]
     return summed, ok

@@ -25,6 +25,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .. import fpmath
+from ..arrays import cross as _cross
+from ..arrays import dot as _dot
+from ..arrays import norm as _norm
 CHUNK = 1 << 22  # covered texels generated per rasterization chunk
 TILE_SLACK = 1e-3  # UV spans up to 1 + this still count as one tile (atlases overhang slightly)
 MIN_ISLAND_TEXELS = 16  # islands smaller than this get no padding verdict
@@ -160,13 +164,13 @@ def _triangle_metrics(positions, uvs, faces, width, height):
     t = uvs[faces] * np.array([width, height], dtype=np.float64)
     e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
     d1, d2 = t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]
-    cross = np.cross(e1, e2)
-    world = 0.5 * np.linalg.norm(cross, axis=1)
+    cross = _cross(e1, e2)
+    world = 0.5 * _norm(cross)
     uv_area = 0.5 * np.abs(d1[:, 0] * d2[:, 1] - d2[:, 0] * d1[:, 1])
     # Local 2-D frame of the triangle: e1 along x; then J = D E^-1 maps surface to texels.
-    l1 = np.linalg.norm(e1, axis=1)
+    l1 = _norm(e1)
     safe_l1 = np.where(l1 > 0, l1, 1.0)
-    x2 = np.einsum("ij,ij->i", e2, e1) / safe_l1
+    x2 = _dot(e2, e1) / safe_l1
     y2 = 2.0 * world / safe_l1
     good = (world > 0) & (uv_area > 0) & (y2 > 0)
     det = np.where(good, l1 * y2, 1.0)
@@ -286,11 +290,11 @@ def _padding(n: np.ndarray, finite: np.ndarray, islands: IslandMap, thresholds):
         return np.full(len(islands.islands), need), None, need, 0
     distance, (iy, ix) = ndimage.distance_transform_edt(~inside, return_indices=True)
     background = ~inside
-    length = np.sqrt(np.einsum("...i,...i->...", n, n))
+    length = np.sqrt(_dot(n, n))
     unit = n / np.where(length > 0, length, 1.0)[..., None]
     nearest = unit[iy[background], ix[background]]
-    cosine = np.einsum("ij,ij->i", unit[background], nearest)
-    padded = (cosine >= math.cos(math.radians(thresholds.padding_degrees))) & finite[background]
+    cosine = _dot(unit[background], nearest)
+    padded = (cosine >= float(fpmath.cos(fpmath.radians(thresholds.padding_degrees)))) & finite[background]
     owner = labels[iy[background], ix[background]]
     band = np.rint(distance[background]).astype(np.int64)
     near = (band >= 1) & (band <= need)

@@ -26,6 +26,8 @@ import math
 
 import numpy as np
 
+from .. import fpmath
+from ..arrays import dot as _dot
 from .findings import ERROR, Finding, finding
 from .green import DX, GL, INCONCLUSIVE, downsample, green_convention
 from .image import MapImage
@@ -53,12 +55,12 @@ def unit_tolerance(image: MapImage, levels: float) -> float:
 
 def srgb_encode(c: np.ndarray) -> np.ndarray:
     c = np.clip(c, 0.0, 1.0)
-    return np.where(c <= 0.0031308, 12.92 * c, 1.055 * np.power(c, 1.0 / 2.4) - 0.055)
+    return np.where(c <= 0.0031308, 12.92 * c, 1.055 * fpmath.power(c, 1.0 / 2.4) - 0.055)
 
 
 def srgb_decode(c: np.ndarray) -> np.ndarray:
     c = np.clip(c, 0.0, 1.0)
-    return np.where(c <= 0.04045, c / 12.92, np.power((c + 0.055) / 1.055, 2.4))
+    return np.where(c <= 0.04045, c / 12.92, fpmath.power((c + 0.055) / 1.055, 2.4))
 
 
 def decode(pixels: np.ndarray, *, signed: bool, two_channel: bool) -> np.ndarray:
@@ -75,7 +77,7 @@ def decode(pixels: np.ndarray, *, signed: bool, two_channel: bool) -> np.ndarray
 
 
 def _lengths(n: np.ndarray) -> np.ndarray:
-    return np.sqrt(np.einsum("...i,...i->...", n, n))
+    return np.sqrt(_dot(n, n))
 
 
 def _percent(x: float) -> str:
@@ -299,7 +301,7 @@ def check_normal_map(image: MapImage, options: ValidateOptions = ValidateOptions
     safe = np.where(length > 0, length, 1.0)
     tilt_sine = np.sqrt(n[..., 0] ** 2 + n[..., 1] ** 2) / safe
     k = int(0.99 * (texels - 1))
-    p99_tilt = float(np.degrees(np.arcsin(min(1.0, float(np.partition(tilt_sine[mask], k)[k])))))
+    p99_tilt = float(fpmath.degrees(fpmath.asin(min(1.0, float(np.partition(tilt_sine[mask], k)[k])))))
     stats["p99_tilt_degrees"] = round(p99_tilt, 3)
     verdict = None
     if p99_tilt < t.flat_max_degrees:
@@ -365,8 +367,8 @@ def _check_mips(out: _Collector, image: MapImage, signed: bool, two_channel: boo
         eh, ew = min(h, expected.shape[0]), min(w, expected.shape[1])
         expected, ok = expected[:eh, :ew], ok[:eh, :ew]
         got = current[:eh, :ew] / np.where(length[:eh, :ew] > 0, length[:eh, :ew], 1.0)[..., None]
-        cosine = np.clip(np.einsum("...i,...i->...", got, expected), -1.0, 1.0)
-        angle = np.degrees(np.arccos(cosine[ok]))
+        cosine = np.clip(_dot(got, expected), -1.0, 1.0)
+        angle = fpmath.degrees(fpmath.acos(cosine[ok]))
         median_angle = float(np.median(angle)) if angle.size else 0.0
         report = {"level": level, "width": w, "height": h, "unit_fraction": round(unit_fraction, 4), "median_degrees": round(median_angle, 3)}
         reports.append(report)

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import fpmath
 from ..errors import InputError, TangentbakeError
 from ..mesh import Primitive
 from .findings import FileReport, Report, finding
@@ -98,7 +99,7 @@ def _uv_transform(texture_info: dict):
     ox, oy = (transform.get("offset") or [0.0, 0.0])[:2]
     sx, sy = (transform.get("scale") or [1.0, 1.0])[:2]
     r = float(transform.get("rotation", 0.0))
-    c, s = np.cos(r), np.sin(r)
+    c, s = float(fpmath.cos(r)), float(fpmath.sin(r))
 
     def apply(uv):
         u, v = uv[:, 0] * sx, uv[:, 1] * sy
