@@ -31,6 +31,9 @@ class Primitive:
     key : (mesh index, primitive index) in the source glTF, or None for other formats
     texcoord : which TEXCOORD_n set ``uvs`` came from (glTF), or None
     indexed : False for a glTF primitive without indices (vertices are never shared)
+    weld_normals : (n, 3) float64 or None, the supplied normals before ingest normalized them
+        (repaired rows take the repaired normal); MikkTSpace mode welds on these, as the
+        reference welds on the values it is given. None where normals were computed.
     """
 
     positions: np.ndarray
@@ -44,6 +47,7 @@ class Primitive:
     texcoord: int | None = None
     indexed: bool = True
     stats: dict = field(default_factory=dict)
+    weld_normals: np.ndarray | None = None
 
     def __post_init__(self):
         if self.source_vertex is None:
@@ -71,7 +75,7 @@ class Primitive:
         # gather would only copy them.
         identity = len(vertex_map) == self.vertex_count and bool((vertex_map == np.arange(len(vertex_map))).all())
         gathered = {}
-        for name in ("positions", "normals", "uvs", "tangents"):
+        for name in ("positions", "normals", "uvs", "tangents", "weld_normals"):
             if name in changes:
                 continue
             value = getattr(self, name)

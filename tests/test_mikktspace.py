@@ -10,6 +10,7 @@ import pytest
 
 from helpers import FIXTURES, angle_degrees
 from mikk_cases import CASES, build
+from mikk_reference import reference_corner_tangents
 from tangentbake.mesh import Primitive
 from tangentbake.options import TangentOptions
 from tangentbake.tangents import bake_tangents
@@ -133,3 +134,41 @@ def test_face_permutation_changes_nothing():
     order = np.random.default_rng(3).permutation(len(faces))
     permuted = mikktspace_frames(positions, normals, uvs, faces[order])
     np.testing.assert_allclose(permuted.corner_tangents, base.corner_tangents[order], atol=1e-12)
+
+
+def _fan_with_near_equal_normals():
+    """Four triangles around the origin whose centre vertex is stored twice, with the same
+    position and UV and normals (0, 0, 1) and (0, 0, 0.99999994): equal once normalized,
+    different as given. UVs bend, so every triangle has its own tangent direction."""
+    xy = np.array([[0, 0], [0, 0], [1, -1], [1, 1], [-1, 1], [-1, -1]], dtype=np.float64)
+    positions = np.concatenate([xy, np.zeros((6, 1))], axis=1)
+    normals = np.tile([0.0, 0.0, 1.0], (6, 1))
+    normals[1, 2] = float(np.nextafter(np.float32(1.0), np.float32(0.0)))
+    uvs = np.stack([0.5 + 0.3 * xy[:, 0] + 0.1 * xy[:, 1] ** 2, 0.5 - 0.3 * xy[:, 1] + 0.12 * xy[:, 0] ** 2], axis=1)
+    faces = np.array([[0, 2, 3], [0, 3, 4], [1, 4, 5], [1, 5, 2]], dtype=np.int64)
+    return _f32_all(positions, normals, uvs) + (faces,)
+
+
+def _f32_all(*arrays):
+    return tuple(np.asarray(a, dtype=np.float32).astype(np.float64) for a in arrays)
+
+
+def test_weld_uses_the_normals_as_given():
+    """The reference welds on the values it is handed: the two centre copies stay apart (two
+    groups, two frames), and so they do in a bake, which normalizes normals only after welding."""
+    from tangentbake import ingest
+    from tangentbake.options import IngestOptions
+
+    positions, normals, uvs, faces = _fan_with_near_equal_normals()
+    reference = reference_corner_tangents(positions, normals, uvs, faces)
+    prepared = ingest.prepare(Primitive(positions=positions, faces=faces, normals=normals, uvs=uvs), IngestOptions())
+    np.testing.assert_array_equal(prepared.normals[1], [0.0, 0.0, 1.0])  # equal once normalized
+    baked = bake_tangents(prepared, TangentOptions(method="mikktspace"))
+    ours = baked.tangents[baked.faces]  # (m, 3, 4) per corner
+    angle = angle_degrees(ours.reshape(-1, 4)[:, :3], reference.reshape(-1, 4)[:, :3])
+    assert angle.max() <= 0.01
+    # the two centre copies really differ in the reference (else this test could not fail)
+    assert angle_degrees(reference[0, 0:1, :3], reference[2, 0:1, :3])[0] > 1.0
+    # welding on the normalized values would merge them into one frame
+    merged = mikktspace_frames(positions, prepared.normals, uvs, faces)
+    assert angle_degrees(merged.corner_tangents[0, 0:1, :3], merged.corner_tangents[2, 0:1, :3])[0] < 1e-9

@@ -54,8 +54,13 @@ def prepare(primitive: Primitive, options: IngestOptions = IngestOptions()) -> P
         stats["normals_computed"] = True
         stats["normals_repaired"] = 0
     else:
-        normals, count = repair_normals(current.normals, current.positions, current.faces)
-        current = current.with_(normals=normals)
+        import numpy as np
+
+        given = np.asarray(current.normals, dtype=np.float64)
+        normals, count = repair_normals(given, current.positions, current.faces)
+        usable = np.isfinite(given).all(axis=1) & (np.abs(given).max(axis=1, initial=0.0) > 0.0)
+        weld = given if bool(usable.all()) else np.where(usable[:, None], given, normals)
+        current = current.with_(normals=normals, weld_normals=weld)
         stats["normals_computed"] = False
         stats["normals_repaired"] = count
 

@@ -24,7 +24,8 @@ def bake_tangents(primitive: Primitive, options: TangentOptions = TangentOptions
         raise ValueError("bake_tangents: the primitive needs normals and UVs (run ingest.prepare first)")
     stats = dict(primitive.stats)
     if options.method == "mikktspace":
-        mikk = mikktspace_frames(primitive.positions, primitive.normals, primitive.uvs, primitive.faces)
+        mikk = mikktspace_frames(primitive.positions, primitive.normals, primitive.uvs, primitive.faces,
+                                 weld_normals=primitive.weld_normals)
         counts = mikk.counts
         stats.update(
             split_vertices=counts["split_vertices"],

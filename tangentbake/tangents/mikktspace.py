@@ -8,7 +8,8 @@ equality enter) and its sign is the glTF w (DESIGN.md).
 The reference walks triangles one by one; here every step is an array operation:
 
 1. weld: corners with bitwise-equal position, normal and UV (after folding -0 into +0, as float
-   ``==`` does) share one welded index;
+   ``==`` does) share one welded index; the normals compared are the file's own, before
+   tangentbake normalizes them (``Primitive.weld_normals``), as the reference sees them;
 2. a triangle with two exactly equal positions is *degenerate*; one whose UV determinant or
    tangent magnitudes are not above FLT_MIN "groups with anything" (contributes nothing and
    takes the orientation of the first group that reaches it);
@@ -279,11 +280,14 @@ def _components(nodes: int, rows: np.ndarray, cols: np.ndarray):
     return count, labels.astype(np.int64)
 
 
-def mikktspace_frames(positions, normals, uvs, faces) -> MikkResult:
+def mikktspace_frames(positions, normals, uvs, faces, weld_normals=None) -> MikkResult:
     """MikkTSpace tangents for a triangle mesh (see the module notes).
 
     positions : (n, 3) float64; normals : (n, 3) float64 unit; uvs : (n, 2) float64 glTF
-    convention; faces : (m, 3) int64.
+    convention; faces : (m, 3) int64; weld_normals : (n, 3) float64 or None, the normals as the
+    file gave them, before they were normalized. The reference welds on the values it is handed,
+    so normals that differ only in their last bits (0.99999994 and 1.0) stay apart there and
+    here; None welds on ``normals``.
 
     Memory: one corner-sized float array per component at a time and per-group (not per-corner)
     sums; on 1M triangles the first version kept about 35 arrays of 72 MB alive and spent more
@@ -297,7 +301,8 @@ def mikktspace_frames(positions, normals, uvs, faces) -> MikkResult:
     # (the uv-det sweep passed 1 deg at relative determinant 3e-14 with 1 - v).
     mikk_uv = np.stack([uvs[:, 0], -uvs[:, 1]], axis=1)
     compiled = native.available()
-    welded_vertex = native.mikk_weld(positions, normals, mikk_uv) if compiled else _weld(positions, normals, mikk_uv)
+    weld_by = normals if weld_normals is None else weld_normals
+    welded_vertex = native.mikk_weld(positions, weld_by, mikk_uv) if compiled else _weld(positions, weld_by, mikk_uv)
     wv = welded_vertex[faces]  # (m, 3)
     corner = _columns(faces)
 
