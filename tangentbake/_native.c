@@ -93,20 +93,24 @@ static PyObject *none_unless_bad_index(Py_ssize_t bad, Py_ssize_t limit)
 
 /*
  * exact_triangles(positions, uvs, normals, faces, start, stop,
- *                 tangent, handedness, uv_degenerate, position_degenerate, angle, area)
+ *                 tangent, handedness, uv_degenerate, position_degenerate, angle, area,
+ *                 conditioning, full_weight_ratio)
  *
  * positions (n, 3) f64, uvs (n, 2) f64, normals (n, 3) f64, faces (m, 3) i64; outputs for the
  * triangles [start, stop): tangent (m, 3) f64, handedness (m,) f64, the two degeneracy flags
  * (m,) u8, the corner angles angle (m, 3) f64 and the triangle area area (m,) f64 (both 0 where
- * the triangle is not finite).
+ * the triangle is not finite), and conditioning (m,) f64: min(1, q / full_weight_ratio), q the
+ * ratio of the smaller to the larger singular value of the triangle's UV-to-3D map (0 where the
+ * triangle is degenerate or not finite; triangle.py documents the formula).
  * Returns None; raises on a bad index.
  */
 static PyObject *exact_triangles(PyObject *self, PyObject *args)
 {
-    Py_buffer bp, bt, bn, bf, btan, bw, buv, bpos, bang, barea;
+    Py_buffer bp, bt, bn, bf, btan, bw, buv, bpos, bang, barea, bcond;
     Py_ssize_t start, stop;
-    if (!PyArg_ParseTuple(args, "y*y*y*y*nnw*w*w*w*w*w*", &bp, &bt, &bn, &bf, &start, &stop,
-                          &btan, &bw, &buv, &bpos, &bang, &barea))
+    double full_weight_ratio;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*nnw*w*w*w*w*w*w*d", &bp, &bt, &bn, &bf, &start, &stop,
+                          &btan, &bw, &buv, &bpos, &bang, &barea, &bcond, &full_weight_ratio))
         return NULL;
     PyObject *result = NULL;
     Py_ssize_t n = bp.len / (3 * (Py_ssize_t)sizeof(double));
@@ -115,7 +119,8 @@ static PyObject *exact_triangles(PyObject *self, PyObject *args)
         !check_length(&bn, 3 * n, sizeof(double), "normals") || !check_length(&bf, 3 * m, sizeof(int64_t), "faces") ||
         !check_length(&btan, 3 * m, sizeof(double), "tangent") || !check_length(&bw, m, sizeof(double), "handedness") ||
         !check_length(&buv, m, 1, "uv_degenerate") || !check_length(&bpos, m, 1, "position_degenerate") ||
-        !check_length(&bang, 3 * m, sizeof(double), "angle") || !check_length(&barea, m, sizeof(double), "area"))
+        !check_length(&bang, 3 * m, sizeof(double), "angle") || !check_length(&barea, m, sizeof(double), "area") ||
+        !check_length(&bcond, m, sizeof(double), "conditioning"))
         goto done;
     if (start < 0 || stop > m || start > stop) {
         PyErr_SetString(PyExc_ValueError, "_native: triangle range out of bounds");
@@ -123,7 +128,7 @@ static PyObject *exact_triangles(PyObject *self, PyObject *args)
     }
     const double *P = bp.buf, *T = bt.buf, *N = bn.buf;
     const int64_t *F = bf.buf;
-    double *tan = btan.buf, *hand = bw.buf, *ang = bang.buf, *area = barea.buf;
+    double *tan = btan.buf, *hand = bw.buf, *ang = bang.buf, *area = barea.buf, *cond = bcond.buf;
     uint8_t *uvdeg = buv.buf, *posdeg = bpos.buf;
     Py_ssize_t bad = -1;
 
@@ -162,12 +167,23 @@ static PyObject *exact_triangles(PyObject *self, PyObject *args)
         double s = sign_of(det);
         double a = d2v * s, b = d1v * s;
         double tx = e1x * a - e2x * b, ty = e1y * a - e2y * b, tz = e1z * a - e2z * b;
-        double length = sqrt(tx * tx + ty * ty + tz * tz);
+        double tl2 = tx * tx + ty * ty + tz * tz;
+        double length = sqrt(tl2);
+        /* dP/dv times |det|, for the conditioning of the UV map */
+        double bx = (d1u * e2x - d2u * e1x) * s, by = (d1u * e2y - d2u * e1y) * s, bz = (d1u * e2z - d2u * e1z) * s;
+        double b2 = bx * bx + by * by + bz * bz;
+        double denominator = tl2 + b2;
+        double ratio = denominator > 0.0 ? fabs(det) * twice_area / denominator : 0.0;
+        double q = 2.0 * ratio / (1.0 + sqrt(fmax(0.0, 1.0 - 4.0 * ratio * ratio)));
+        double conditioning = q / full_weight_ratio < 1.0 ? q / full_weight_ratio : 1.0;
         double divisor = length > 0.0 ? length : 1.0;
         tx /= divisor;
         ty /= divisor;
         tz /= divisor;
-        if (udeg || pdeg) tx = ty = tz = 0.0;
+        if (udeg || pdeg) {
+            tx = ty = tz = 0.0;
+            conditioning = 0.0;
+        }
 
         const double *n0 = N + 3 * i0, *n1 = N + 3 * i1, *n2 = N + 3 * i2;
         double fx = n0[0] + n1[0] + n2[0], fy = n0[1] + n1[1] + n2[1], fz = n0[2] + n1[2] + n2[2];
@@ -178,6 +194,7 @@ static PyObject *exact_triangles(PyObject *self, PyObject *args)
         tan[3 * i + 1] = ty;
         tan[3 * i + 2] = tz;
         hand[i] = w;
+        cond[i] = conditioning;
         uvdeg[i] = (uint8_t)udeg;
         posdeg[i] = (uint8_t)pdeg;
         if (finite) {
@@ -204,6 +221,7 @@ done:
     PyBuffer_Release(&bpos);
     PyBuffer_Release(&bang);
     PyBuffer_Release(&barea);
+    PyBuffer_Release(&bcond);
     return result;
 }
 

@@ -98,14 +98,14 @@ def test_kernels_reject_out_of_range_indices_and_wrong_lengths():
     positions = np.zeros((3, 3))
     uvs = np.zeros((3, 2))
     with pytest.raises(IndexError, match="triangle 1 has a vertex index outside"):
-        native.exact_triangles(positions, uvs, positions, np.array([[0, 1, 2], [0, 1, 3]]))
+        native.exact_triangles(positions, uvs, positions, np.array([[0, 1, 2], [0, 1, 3]]), 0.25)
     with pytest.raises(IndexError, match="outside"):
-        native.exact_triangles(positions, uvs, positions, np.array([[0, -1, 2]]))
+        native.exact_triangles(positions, uvs, positions, np.array([[0, -1, 2]]), 0.25)
     with pytest.raises(IndexError, match="triangle 0 has a vertex index outside"):
         native.accumulate_and_project(np.array([[0, 1, 3]]), np.zeros((1, 3)), np.ones((1, 3)),
                                       np.zeros(1, dtype=bool), positions, 1e-6)
     with pytest.raises(ValueError, match="uvs has 32 bytes, expected 48"):
-        native.exact_triangles(positions, uvs[:2], positions, np.array([[0, 1, 2]]))
+        native.exact_triangles(positions, uvs[:2], positions, np.array([[0, 1, 2]]), 0.25)
 
 
 def test_components_number_like_scipy():

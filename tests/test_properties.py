@@ -268,8 +268,21 @@ def test_near_zero_det_neighbour_cannot_dominate(method):
         angle = angle_degrees(_corners(baked).reshape(-1, 4)[keep, :3], case.expected[case.faces].reshape(-1, 3)[keep])
         swings.append(angle.max())
     assert max(swings) < 45.0, swings
-    if method != "seed":
+    if method == "mikktspace":
         assert max(swings) - min(swings) < 0.01, swings
+    if method == "exact":
+        # its weight falls with its UV conditioning (triangle.FULL_WEIGHT_RATIO): the pull fades
+        assert max(swings) < 0.05, swings
+        assert all(a > b for a, b in zip(swings, swings[1:]) if a > 1e-9), swings
+
+
+@pytest.mark.parametrize("s", [1e-2, 1e-3, 1e-6, 1e-12])
+def test_exact_near_degenerate_fan_triangle_moves_its_neighbours_at_most_5_degrees(s):
+    case = SWEEPS["uv-det-neighbour"].case(s)
+    baked = _bake(Primitive(positions=case.positions, faces=case.faces, normals=case.normals, uvs=case.uvs), "exact")
+    keep = case.measured[case.faces].ravel()
+    angle = angle_degrees(_corners(baked).reshape(-1, 4)[keep, :3], case.expected[case.faces].reshape(-1, 3)[keep])
+    assert angle.max() <= 5.0
 
 
 @methods

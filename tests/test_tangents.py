@@ -11,6 +11,7 @@ from tangentbake.gltf.reader import read_gltf
 from tangentbake.mesh import Primitive
 from tangentbake.options import TangentOptions
 from tangentbake.tangents import bake_tangents, triangle_frames
+from tangentbake.tangents.triangle import FULL_WEIGHT_RATIO
 from tangentbake.tangents.vertex import fallback_tangents
 
 Z = (0.0, 0.0, 1.0)
@@ -188,10 +189,27 @@ def test_two_triangle_fan_averages_unit_directions(weight):
     primitive = _flat(positions, [[0, 1, 2], [0, 2, 3]], uvs)
     frames = triangle_frames(primitive.positions, primitive.uvs, primitive.normals, primitive.faces)
     np.testing.assert_allclose(frames.tangent, [[1, 0, 0], np.array([10, 5, 0]) / np.sqrt(125)], atol=1e-15)
+    # The second triangle's UV map is squashed about 10:1 (singular-value ratio q = 0.080, below
+    # FULL_WEIGHT_RATIO = 0.1), so its weight is scaled by q / 0.1; with full weight both would
+    # give MikkTSpace's 13.28 degrees.
+    q = [_singular_value_ratio(primitive, f) for f in range(2)]
+    assert q[0] == pytest.approx(1.0) and q[1] == pytest.approx(0.0799, abs=1e-4)
+    np.testing.assert_allclose(frames.conditioning, [1.0, q[1] / FULL_WEIGHT_RATIO], rtol=1e-12)
     baked = bake_tangents(primitive, TangentOptions(weight=weight))
     angle = np.degrees(np.arctan2(baked.tangents[0, 1], baked.tangents[0, 0]))
-    assert angle == pytest.approx(np.degrees(np.arctan2(5, 10)) / 2, abs=1e-9)
-    assert round(angle, 2) == 13.28
+    expected = frames.tangent[0] + frames.conditioning[1] * frames.tangent[1]  # equal angle/area shares
+    assert angle == pytest.approx(np.degrees(np.arctan2(expected[1], expected[0])), abs=1e-9)
+    assert round(angle, 2) == 11.77
+
+
+def _singular_value_ratio(primitive, f):
+    """smaller / larger singular value of triangle f's UV-to-3D map, by SVD."""
+    p = primitive.positions[primitive.faces[f]]
+    t = primitive.uvs[primitive.faces[f]]
+    e = np.stack([p[1] - p[0], p[2] - p[0]], axis=1)  # (3, 2)
+    d = np.stack([t[1] - t[0], t[2] - t[0]], axis=1)  # (2, 2)
+    s = np.linalg.svd(e @ np.linalg.inv(d), compute_uv=False)
+    return s[1] / s[0]
 
 
 @pytest.mark.parametrize("path", ["AnisotropyRotationTest/AnisotropyRotationTest.glb", "Avocado/Avocado.gltf"])

@@ -41,11 +41,11 @@ def _on_ranges(run, m: int) -> None:
     parallel_map(lambda bounds: run(*bounds), zip(edges[:-1], edges[1:]), workers=workers)
 
 
-def exact_triangles(positions, uvs, normals, faces):
+def exact_triangles(positions, uvs, normals, faces, full_weight_ratio: float):
     """The exact method's per-triangle arrays, as triangle.triangle_frames documents them.
 
     Returns (tangent (m, 3), handedness (m,), uv_degenerate (m,) bool, position_degenerate
-    (m,) bool, corner_angle (m, 3), area (m,)). Large meshes are cut into one range per core;
+    (m,) bool, corner_angle (m, 3), area (m,), conditioning (m,)). Large meshes are cut into one range per core;
     the kernel releases the GIL.
     """
     positions, uvs, normals = _c(positions, np.float64), _c(uvs, np.float64), _c(normals, np.float64)
@@ -57,13 +57,16 @@ def exact_triangles(positions, uvs, normals, faces):
     position_degenerate = np.zeros(m, dtype=np.uint8)
     angle = np.zeros((m, 3))
     area = np.zeros(m)
+    conditioning = np.zeros(m)
 
     def run(start, stop):
         _native.exact_triangles(positions, uvs, normals, faces, start, stop,
-                                tangent, handedness, uv_degenerate, position_degenerate, angle, area)
+                                tangent, handedness, uv_degenerate, position_degenerate, angle, area,
+                                conditioning, float(full_weight_ratio))
 
     _on_ranges(run, m)
-    return tangent, handedness, uv_degenerate.view(bool), position_degenerate.view(bool), angle, area
+    return (tangent, handedness, uv_degenerate.view(bool), position_degenerate.view(bool), angle, area,
+            conditioning)
 
 
 def accumulate_and_project(faces, tangent, corner_weight, degenerate, normals, cancel_epsilon):

@@ -41,6 +41,10 @@ from . import native
 UV_EPSILON = 1e-9
 POSITION_EPSILON = 1e-9
 SEED_DET_EPSILON = 1e-6
+# A triangle's weight is scaled by min(1, q / FULL_WEIGHT_RATIO), q = smaller / larger singular
+# value of its UV-to-3D map: a UV triangle squashed much flatter than its 3D triangle has an
+# ill-conditioned tangent direction and no longer pulls its neighbours' frames (docs/conventions.md).
+FULL_WEIGHT_RATIO = 0.1
 
 
 @dataclass(frozen=True)
@@ -65,6 +69,7 @@ class TriangleFrames:
     position_degenerate: np.ndarray
     corner_angle: np.ndarray | None = None
     area: np.ndarray | None = None
+    conditioning: np.ndarray | None = None
 
 
 def _columns(values: np.ndarray) -> list[np.ndarray]:
@@ -97,11 +102,12 @@ def triangle_frames(positions, uvs, normals, faces, method: str = "exact") -> Tr
     if method not in ("exact", "seed"):
         raise ValueError(f"triangle_frames: unknown method {method!r}")
     if method == "exact" and native.available():
-        tangent, handedness, uv_degenerate, position_degenerate, angle, area = native.exact_triangles(
-            positions, uvs, normals, faces)
+        tangent, handedness, uv_degenerate, position_degenerate, angle, area, conditioning = native.exact_triangles(
+            positions, uvs, normals, faces, FULL_WEIGHT_RATIO)
         return TriangleFrames(tangent=tangent, bitangent=None, handedness=handedness,
                               degenerate=uv_degenerate | position_degenerate, uv_degenerate=uv_degenerate,
-                              position_degenerate=position_degenerate, corner_angle=angle, area=area)
+                              position_degenerate=position_degenerate, corner_angle=angle, area=area,
+                              conditioning=conditioning)
     p = _columns(positions)
     t = _columns(uvs)
     n = _columns(normals)
@@ -121,6 +127,7 @@ def triangle_frames(positions, uvs, normals, faces, method: str = "exact") -> Tr
         bitangent=bitangent,
         **{name: np.concatenate([getattr(b, name) for b in blocks])
            for name in ("handedness", "degenerate", "uv_degenerate", "position_degenerate", "corner_angle", "area")},
+        conditioning=None if method == "seed" else np.concatenate([b.conditioning for b in blocks]),
     )
 
 
@@ -177,7 +184,19 @@ def _block_frames(p, t, n, faces, method) -> TriangleFrames:
     a = d2[1] * det_sign
     b = d1[1] * det_sign
     tangent = np.stack([e1[k] * a - e2[k] * b for k in range(3)])  # (3, m)
-    length = np.sqrt(dot3(tangent, tangent))
+    t2 = dot3(tangent, tangent)
+    length = np.sqrt(t2)
+    conditioning = None
+    if method != "seed":
+        # q = smaller / larger singular value of the UV-to-3D map [dP/du dP/dv]: with T, B its
+        # columns times |det|, q / (1 + q^2) = |T x B| / (|T|^2 + |B|^2) = |det| |e1 x e2| / (...)
+        bit = [(d1[0] * e2[k] - d2[0] * e1[k]) * det_sign for k in range(3)]
+        denominator = t2 + dot3(bit, bit)
+        del bit
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ratio = np.where(denominator > 0.0, np.abs(det) * twice_area / np.where(denominator > 0.0, denominator, 1.0), 0.0)
+        q = 2.0 * ratio / (1.0 + np.sqrt(np.maximum(0.0, 1.0 - 4.0 * ratio * ratio)))
+        conditioning = np.minimum(q / FULL_WEIGHT_RATIO, 1.0)
     tangent /= np.where(length > 0.0, length, 1.0)
 
     face_normal = [c.take(corner[0]) + c.take(corner[1]) + c.take(corner[2]) for c in n]
@@ -198,6 +217,7 @@ def _block_frames(p, t, n, faces, method) -> TriangleFrames:
     else:
         degenerate = uv_degenerate | position_degenerate
         tangent[:, degenerate] = 0.0
+        conditioning[degenerate] = 0.0
         tangent = tangent.T  # (m, 3) view whose columns stay contiguous for the vertex stage
     handedness[~(np.abs(handedness) > 0.0)] = 1.0  # undecidable (0) or not finite (NaN): +1
     angle[~finite] = 0.0
@@ -210,6 +230,7 @@ def _block_frames(p, t, n, faces, method) -> TriangleFrames:
         position_degenerate=position_degenerate,
         corner_angle=angle,
         area=0.5 * np.where(finite, twice_area, 0.0),
+        conditioning=conditioning,
     )
 
 

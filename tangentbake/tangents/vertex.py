@@ -168,6 +168,9 @@ def vertex_frames(positions, normals, faces, frames: TriangleFrames, weight: str
         corner_weight = np.ones(faces.shape, dtype=np.float64)
     else:
         raise ValueError(f"vertex_frames: unknown weight {weight!r}")
+    if frames.conditioning is not None:
+        # triangles whose UV map is ill-conditioned count for less (triangle.FULL_WEIGHT_RATIO)
+        corner_weight = corner_weight * frames.conditioning[:, None]
 
     # Sum the weighted unit directions, then orthogonalize once per vertex (DESIGN.md: accumulate,
     # Gram-Schmidt, normalize). A triangle whose tangent is parallel to a vertex normal adds
