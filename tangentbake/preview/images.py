@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import fpmath
 from ..errors import InputError, OutputError
 
 MIME_SUFFIX = {"image/png": ".png", "image/jpeg": ".jpg", "image/webp": ".webp", "image/ktx2": ".ktx2"}
@@ -84,13 +85,18 @@ def _first_line(text: str) -> str:
 
 
 def srgb_to_linear(c: np.ndarray) -> np.ndarray:
-    """The standard sRGB transfer function (IEC 61966-2-1), decoding."""
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    """The standard sRGB transfer function (IEC 61966-2-1), decoding.
+
+    The power is fpmath's, not numpy's: numpy's ``power`` kernel depends on the processor, and
+    a decoded texel that differs in its last bit can round to another 8-bit step."""
+    c = np.asarray(c, dtype=np.float64)
+    return np.where(c <= 0.04045, c / 12.92, fpmath.power((c + 0.055) / 1.055, 2.4))
 
 
 def linear_to_srgb(c: np.ndarray) -> np.ndarray:
-    """The standard sRGB transfer function, encoding; c in [0, 1]."""
-    return np.where(c <= 0.0031308, 12.92 * c, 1.055 * np.power(c, 1.0 / 2.4) - 0.055)
+    """The standard sRGB transfer function, encoding; c in [0, 1] (fpmath's power, as above)."""
+    c = np.asarray(c, dtype=np.float64)
+    return np.where(c <= 0.0031308, 12.92 * c, 1.055 * fpmath.power(c, 1.0 / 2.4) - 0.055)
 
 
 def encode_8bit(c: np.ndarray, srgb: bool) -> np.ndarray:

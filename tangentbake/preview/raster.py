@@ -313,6 +313,10 @@ def _no_fragments(candidates: int = 0) -> Fragments:
 
 
 def interpolate(values: np.ndarray, faces: np.ndarray, fragments: Fragments) -> np.ndarray:
-    """Per-fragment attribute: values (n, c) at the triangle's corners, weighted."""
+    """Per-fragment attribute: values (n, c) at the triangle's corners, weighted.
+
+    Summed corner by corner in a fixed order (not np.einsum, whose kernels depend on the
+    processor), as shading.interpolate_all does."""
     corners = faces[fragments.triangle]
-    return np.einsum("ij,ijk->ik", fragments.weights, values[corners])
+    weights = fragments.weights
+    return weights[:, 0, None] * values[corners[:, 0]] + weights[:, 1, None] * values[corners[:, 1]] + weights[:, 2, None] * values[corners[:, 2]]

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .. import arrays
 from ..errors import DeviceError
 from .device import Device, FaultSchedule, HResult, Pool, PresentParams
 from .raster import tile_grid
@@ -69,7 +70,8 @@ class Renderer:
         self.device = device or Device(self.params, faults)
         self.normals_target = normals_target
         self.camera = make_camera(scene.centre, scene.radius, options)
-        self.light = np.asarray(options.light, dtype=np.float64) / np.linalg.norm(options.light)
+        light = np.asarray(options.light, dtype=np.float64)
+        self.light = light / arrays.norm(light)  # not np.linalg.norm: on a vector that is BLAS's dot
         self.light_view_projection = light_camera(scene.centre, scene.radius, self.light)
         self.normal_function = normal_function
         self._default: dict = {}

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import arrays, fpmath
 from ..errors import InputError, OutputError
 from .device import FaultSchedule
 from .scene import TEXTURE_DTYPE, PreviewOptions, build_scene, reference_method
@@ -27,8 +28,10 @@ def probe_normal_map(size: int = 256) -> np.ndarray:
     Returns (size, size, 3) float64 in [0, 1], unquantized."""
     u = (np.arange(size) + 0.5) / size
     uu, vv = np.meshgrid(u, u)
-    t = np.stack([0.35 + 0.15 * np.sin(2 * math.pi * 4 * uu), 0.35 + 0.15 * np.cos(2 * math.pi * 4 * vv), np.ones_like(uu)], axis=2)
-    t /= np.linalg.norm(t, axis=2, keepdims=True)
+    # fpmath and arrays rather than np.sin/np.cos/np.linalg.norm: the map reaches the --verify
+    # numbers, which must not depend on the processor's vector kernels.
+    t = np.stack([0.35 + 0.15 * fpmath.sin(2 * math.pi * 4 * uu), 0.35 + 0.15 * fpmath.cos(2 * math.pi * 4 * vv), np.ones_like(uu)], axis=2)
+    t /= arrays.norm(t)[..., None]
     return 0.5 * (t + 1.0)
 
 
@@ -36,7 +39,7 @@ def verify_frames(test, reference, tolerance: float) -> dict:
     """Per-pixel angle (degrees) between two renders' shading normals, over pixels both cover."""
     covered = test.covered & reference.covered
     a, b = test.normal[covered], reference.normal[covered]
-    angle = np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), np.einsum("ij,ij->i", a, b)))
+    angle = fpmath.degrees(fpmath.atan2(arrays.norm(arrays.cross(a, b)), arrays.dot(a, b)))
     image = np.zeros(test.covered.shape)
     image[covered] = angle
     if len(angle) == 0:

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .. import arrays, fpmath
 from ..errors import InputError
 from ..mesh import Asset, Primitive
 from .shading import CLAMP_TO_EDGE, MIRRORED_REPEAT, REPEAT
@@ -33,18 +34,24 @@ class Camera:
     distance: float
 
 
+# Every product below goes through tangentbake.arrays and every sine through tangentbake.fpmath:
+# numpy's ``@`` and np.linalg call BLAS/LAPACK, and np.sin or glibc's math.sin pick kernels by
+# processor, so the camera (and with it every pixel edge) would otherwise move in its last bits
+# from one machine to the next.
+
+
 def _unit(v) -> np.ndarray:
     v = np.asarray(v, dtype=np.float64)
-    return v / np.linalg.norm(v)
+    return v / arrays.norm(v)
 
 
 def _look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray) -> np.ndarray:
     forward = _unit(target - eye)
-    side = _unit(np.cross(forward, up))
-    true_up = np.cross(side, forward)
+    side = _unit(arrays.cross(forward, up))
+    true_up = arrays.cross(side, forward)
     view = np.eye(4)
     view[0, :3], view[1, :3], view[2, :3] = side, true_up, -forward
-    view[:3, 3] = -view[:3, :3] @ eye
+    view[:3, 3] = -arrays.apply(view[:3, :3], eye)
     return view
 
 
@@ -62,21 +69,22 @@ def bounding_sphere(points: np.ndarray) -> tuple[np.ndarray, float]:
 def make_camera(centre: np.ndarray, radius: float, options: PreviewOptions) -> Camera:
     """Perspective camera per the issue: distance R / sin(fov/2), near = max(dist − 1.01R, 1e-4R),
     far = dist + 1.01R, D3D-style depth in [0, 1]."""
-    half = math.radians(options.fov) / 2.0
-    distance = radius / math.sin(half)
+    half = float(fpmath.radians(options.fov)) / 2.0
+    sin_half, cos_half = float(fpmath.sin(half)), float(fpmath.cos(half))
+    distance = radius / sin_half
     direction = _unit(options.view)
     eye = centre + distance * direction
     near = max(distance - 1.01 * radius, 1e-4 * radius)
     far = distance + 1.01 * radius
     width, height = options.size
-    f = 1.0 / math.tan(half)
+    f = cos_half / sin_half  # 1 / tan(fov / 2)
     projection = np.zeros((4, 4))
     projection[0, 0] = f * height / width
     projection[1, 1] = f
     projection[2, 2] = far / (near - far)
     projection[2, 3] = near * far / (near - far)
     projection[3, 2] = -1.0
-    return Camera(eye=eye, view_projection=projection @ _look_at(eye, centre, _up_for(direction)),
+    return Camera(eye=eye, view_projection=arrays.matmul(projection, _look_at(eye, centre, _up_for(direction))),
                   near=near, far=far, distance=distance)
 
 
@@ -91,7 +99,7 @@ def light_camera(centre: np.ndarray, radius: float, light) -> np.ndarray:
     projection[2, 2] = -1.0 / (far - near)
     projection[2, 3] = -near / (far - near)
     projection[3, 3] = 1.0
-    return projection @ _look_at(eye, centre, _up_for(direction))
+    return arrays.matmul(projection, _look_at(eye, centre, _up_for(direction)))
 
 
 # --------------------------------------------------------------------------- scene graph
@@ -187,7 +195,7 @@ def mesh_instances(document) -> list[tuple[int, np.ndarray]]:
             raise document.fail(f"node {index} does not exist")
         if index in path:
             raise document.fail(f"the node hierarchy has a cycle through node {index}")
-        world = parent @ node_matrix(document, index)
+        world = arrays.matmul(parent, node_matrix(document, index))
         node = nodes[index]
         if isinstance(node.get("mesh"), int):
             instances.append((node["mesh"], world))
@@ -209,16 +217,17 @@ def transform_item(primitive: Primitive, matrix: np.ndarray) -> dict:
                 attributes[key] = getattr(primitive, name)
         return attributes, False
     linear = matrix[:3, :3]
-    attributes = {"position": primitive.positions @ linear.T + matrix[:3, 3]}
-    det = float(np.linalg.det(linear))
+    attributes = {"position": arrays.apply(linear, primitive.positions) + matrix[:3, 3]}
+    det = arrays.det3(linear)
     if det == 0.0 or not math.isfinite(det):
         raise InputError(None, f"{primitive.name}: its node transform is singular")
     if primitive.normals is not None:
-        normal = primitive.normals @ np.linalg.inv(linear)
-        attributes["normal"] = normal / np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-300)
+        # n' = n · M⁻¹, i.e. the rows of n through M⁻ᵀ.
+        normal = arrays.apply(arrays.inverse3(linear).T, primitive.normals)
+        attributes["normal"] = normal / np.maximum(arrays.norm(normal), 1e-300)[:, None]
     if primitive.tangents is not None:
-        tangent = primitive.tangents[:, :3] @ linear.T
-        tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-300)
+        tangent = arrays.apply(linear, primitive.tangents[:, :3])
+        tangent /= np.maximum(arrays.norm(tangent), 1e-300)[:, None]
         attributes["tangent"] = np.concatenate([tangent, primitive.tangents[:, 3:4] * math.copysign(1.0, det)], axis=1)
     if primitive.uvs is not None:
         attributes["uv"] = primitive.uvs
@@ -246,8 +255,9 @@ def _texture_transform(info: dict) -> np.ndarray | None:
     sx, sy = transform.get("scale", [1.0, 1.0])
     r = float(transform.get("rotation", 0.0))
     translation = np.array([[1.0, 0.0, ox], [0.0, 1.0, oy], [0.0, 0.0, 1.0]])
-    rotation = np.array([[math.cos(r), math.sin(r), 0.0], [-math.sin(r), math.cos(r), 0.0], [0.0, 0.0, 1.0]])
-    return translation @ rotation @ np.diag([sx, sy, 1.0])
+    cos_r, sin_r = float(fpmath.cos(r)), float(fpmath.sin(r))
+    rotation = np.array([[cos_r, sin_r, 0.0], [-sin_r, cos_r, 0.0], [0.0, 0.0, 1.0]])
+    return arrays.matmul(arrays.matmul(translation, rotation), np.diag([sx, sy, 1.0]))
 
 
 class _TextureLoader:
@@ -333,7 +343,7 @@ def _extra_uvs(document, primitive_json: dict, texcoord: int, source_vertex: np.
 
 
 def _apply_uv_transform(uv: np.ndarray, matrix: np.ndarray | None) -> np.ndarray:
-    return uv if matrix is None else uv @ matrix[:2, :2].T + matrix[:2, 2]
+    return uv if matrix is None else arrays.apply(matrix[:2, :2], uv) + matrix[:2, 2]
 
 
 def _prepare(primitive: Primitive, needs_tangents: bool, tangent_source: str, method: str, path) -> Primitive:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import arrays, fpmath
 from .raster import Fragments
 
 # glTF sampler wrap modes (KHR constants).
@@ -103,7 +104,9 @@ def blinn_phong(base: np.ndarray, n: np.ndarray, position: np.ndarray, eye: np.n
     view = _unit(eye - position)
     view += light
     half = _unit(view)
-    specular = np.where(n_dot_l > 0.0, np.maximum(_dot(n, half), 0.0) ** shininess, 0.0)
+    # fpmath's power, not numpy's (whose kernel depends on the processor); x**0 is 1 for every x.
+    highlight = fpmath.power(np.maximum(_dot(n, half), 0.0), shininess) if shininess != 0.0 else np.ones(len(n))
+    specular = np.where(n_dot_l > 0.0, highlight, 0.0)
     diffuse = np.maximum(n_dot_l, 0.0)
     if lit is not None:
         diffuse = np.where(lit, diffuse, 0.0)
@@ -115,8 +118,9 @@ def shadow_lit(position: np.ndarray, light_view_projection: np.ndarray, shadow_m
     """True where ``position`` (k, 3) is not behind the shadow map's nearest surface (point
     sampling, constant depth bias: enough for a preview, no filtering)."""
     size_y, size_x = shadow_map.shape
-    clip = position @ light_view_projection[:3, :3].T + light_view_projection[:3, 3]
-    w = position @ light_view_projection[3, :3] + light_view_projection[3, 3]
+    # arrays.apply/dot, not ``@``: BLAS's kernels (and their fused multiply-adds) vary by processor.
+    clip = arrays.apply(light_view_projection[:3, :3], position) + light_view_projection[:3, 3]
+    w = arrays.dot(position, light_view_projection[3, :3]) + light_view_projection[3, 3]
     x = (clip[:, 0] / w + 1.0) * (0.5 * size_x)
     y = (1.0 - clip[:, 1] / w) * (0.5 * size_y)
     z = clip[:, 2] / w
