@@ -1,7 +1,13 @@
 """The meshes MikkTSpace agreement is measured on, built deterministically.
 
 Each case returns (positions, normals, uvs, faces) as float64 values that are exactly
-representable in float32 (the reference reads float32), UVs in the glTF convention.
+representable in float32 (the reference reads float32), UVs in the glTF convention. The normals
+are as a file gives them (not renormalized): the reference welds on them, and so does a bake
+(tangentbake normalizes them afterwards; the tests pass both, as the pipeline does).
+
+Real models whose input takes long to build (the bunny needs an unwrap) are stored with their
+golden: fixtures/golden/mikktspace/<name>.npz holds the input arrays next to the reference's
+output.
 """
 
 from __future__ import annotations
@@ -60,9 +66,6 @@ def _generated(name):
 
 
 def _asset(name):
-    from tangentbake import ingest
-    from tangentbake.options import IngestOptions
-
     path = {
         "NormalTangentTest": "NormalTangentTest/NormalTangentTest.glb",
         "Avocado": "Avocado/Avocado.gltf",
@@ -72,15 +75,36 @@ def _asset(name):
         "Spot": "Spot/spot_triangulated.obj",
     }[name.split(":")[0]]
     index = int(name.split(":")[1]) if ":" in name else 0
-    primitive = ingest.prepare(ingest.load(FIXTURES / path).primitives[index], IngestOptions(unwrap="never"))
-    positions, normals, uvs = _f32(primitive.positions, primitive.normals, primitive.uvs)
-    return positions, _unit(normals), uvs, primitive.faces
+    return prepared_input(FIXTURES / path, index, "never")
+
+
+def prepared_input(path, index, unwrap):
+    """(positions, normals as given, uvs, faces) of primitive ``index`` after ingest.prepare."""
+    from tangentbake import ingest
+    from tangentbake.options import IngestOptions
+
+    primitive = ingest.prepare(ingest.load(path).primitives[index], IngestOptions(unwrap=unwrap))
+    given = primitive.normals if primitive.weld_normals is None else primitive.weld_normals
+    positions, normals, uvs = _f32(primitive.positions, given, primitive.uvs)
+    return positions, normals, uvs, primitive.faces
+
+
+STORED_SOURCES = {"StanfordBunny": ("StanfordBunny/stanford-bunny.obj", 0, "auto")}
+
+
+def _stored(name):
+    data = np.load(FIXTURES / "golden" / "mikktspace" / f"{name}.npz")
+    return (data["positions"].astype(np.float64), data["normals"].astype(np.float64),
+            data["uvs"].astype(np.float64), data["faces"].astype(np.int64))
 
 
 GENERATED = ["sphere", "torus", "u_mirrored_sphere", "zero_uv_torus", "random_hull_1", "random_hull_2", "random_hull_3"]
 ASSETS = ["NormalTangentTest", "Avocado", "Cube", "BoxWithSpaces", "AnisotropyRotationTest:0", "AnisotropyRotationTest:5", "Spot"]
-CASES = GENERATED + ASSETS
+STORED = list(STORED_SOURCES)
+CASES = GENERATED + ASSETS + STORED
 
 
 def build(name):
+    if name in STORED:
+        return _stored(name)
     return _generated(name) if name in GENERATED else _asset(name)

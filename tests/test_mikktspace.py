@@ -10,6 +10,7 @@ import pytest
 
 from helpers import FIXTURES, angle_degrees
 from mikk_cases import CASES, build
+from tangentbake.arrays import unit
 from mikk_reference import reference_corner_tangents
 from tangentbake.mesh import Primitive
 from tangentbake.options import TangentOptions
@@ -44,7 +45,8 @@ def test_agrees_with_the_reference(name):
     golden = np.load(GOLDEN / f"{name.replace(':', '_')}.npz")
     assert str(golden["digest"]) == digest(positions, normals, uvs, faces), "input changed: rerun make_mikk_goldens.py"
     reference = golden["corner_tangents"].astype(np.float64)
-    result = mikktspace_frames(positions, normals, uvs, faces)
+    # as the pipeline hands them over: unit normals to compute with, the given ones to weld on
+    result = mikktspace_frames(positions, unit(normals), uvs, faces, weld_normals=normals)
     compared = result.reference_valid & ~reference_edge_defect_corners(positions, normals, uvs, faces)
     assert np.count_nonzero(~compared) <= max(0.05 * compared.size, 6)
     angle = angle_degrees(result.corner_tangents[compared][:, :3], reference[compared][:, :3])

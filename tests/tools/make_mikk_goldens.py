@@ -1,6 +1,6 @@
 """Regenerate fixtures/golden/mikktspace/*.npz from the MikkTSpace reference (npm `mikktspace`).
 
-Run from the project root after `npm ci`:  python tests/tools/make_mikk_goldens.py
+Run from the project root after `npm ci`:  python tests/tools/make_mikk_goldens.py [CASE ...]
 Each file holds the reference's per-corner tangents (float32, glTF w) for one case of
 tests/mikk_cases.py and a digest of the input it was computed from. Tolerance used by the tests:
 per-corner angle p99 <= 0.01 deg and max <= 0.1 deg outside documented invalid-output corners.
@@ -17,7 +17,7 @@ import numpy as np
 TESTS = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(TESTS))
 
-from mikk_cases import CASES, build  # noqa: E402
+from mikk_cases import CASES, FIXTURES, STORED_SOURCES, build, prepared_input  # noqa: E402
 from mikk_reference import reference_corner_tangents  # noqa: E402
 
 GOLDEN = TESTS.parent / "fixtures" / "golden" / "mikktspace"
@@ -32,11 +32,21 @@ def digest(positions, normals, uvs, faces) -> str:
 
 def main():
     GOLDEN.mkdir(parents=True, exist_ok=True)
+    only = set(sys.argv[1:])
     for name in CASES:
-        positions, normals, uvs, faces = build(name)
-        corners = reference_corner_tangents(positions, normals, uvs, faces).astype(np.float32)
+        if only and name not in only:
+            continue
         target = GOLDEN / f"{name.replace(':', '_')}.npz"
-        np.savez_compressed(target, corner_tangents=corners, digest=np.array(digest(positions, normals, uvs, faces)))
+        stored = {}
+        if name in STORED_SOURCES:  # slow to build (unwrap): the input is stored with the golden
+            path, index, unwrap = STORED_SOURCES[name]
+            positions, normals, uvs, faces = prepared_input(FIXTURES / path, index, unwrap)
+            stored = dict(positions=positions.astype(np.float32), normals=normals.astype(np.float32),
+                          uvs=uvs.astype(np.float32), faces=faces.astype(np.int32))
+        else:
+            positions, normals, uvs, faces = build(name)
+        corners = reference_corner_tangents(positions, normals, uvs, faces).astype(np.float32)
+        np.savez_compressed(target, corner_tangents=corners, digest=np.array(digest(positions, normals, uvs, faces)), **stored)
         print(f"{target.name}: {len(faces)} triangles")
 
 
