@@ -9,8 +9,8 @@ Each case is rendered three times, in subprocesses (the switches are read at imp
   run is then just a repeat;
 * with the numpy versions of the compiled kernels (TANGENTBAKE_NATIVE=0).
 
-The PNG (and the --verify heat map) must be byte-identical, the linear float image (--exr,
-compared pixel by pixel: OpenEXR stamps the file with the time of writing) too, and so must the
+The PNG, the --verify heat map and the linear float image (--exr; the writer leaves out the
+time stamp OpenImageIO would put in its header) must be byte-identical, and so must the
 --json summary once its wall-clock timings are removed. The float image and the summary's
 --verify statistics keep far more bits than the 8-bit PNG, so a last-bit difference anywhere in
 the camera, the transforms or the shading shows there.
@@ -99,7 +99,7 @@ def _render(folder: Path, source: Path, extra: list, switches: dict) -> dict:
     summary = json.loads(result.stdout)
     summary.pop("timings")
     summary["device"].pop("timings")
-    files = {name: (folder / name).read_bytes() for name in ("out.png", "out-heat.png") if (folder / name).exists()}
+    files = {name: (folder / name).read_bytes() for name in ("out.png", "out-heat.png", "out.exr") if (folder / name).exists()}
     exr = read_image(folder / "out.exr") if (folder / "out.exr").exists() else None
     return {"summary": summary, "files": files, "exr": exr}
 
@@ -120,7 +120,7 @@ def test_preview_bytes_do_not_depend_on_the_cpu(tmp_path, transformed, case):
     want = runs["plain"]
     assert want["files"]["out.png"][:8] == b"\x89PNG\r\n\x1a\n"
     if "--verify" in extra:
-        assert set(want["files"]) == {"out.png", "out-heat.png"} and "verify" in want["summary"]
+        assert {"out.png", "out-heat.png"} <= set(want["files"]) and "verify" in want["summary"]
     for name, got in runs.items():
         assert got["summary"] == want["summary"], name
         assert set(got["files"]) == set(want["files"]), name

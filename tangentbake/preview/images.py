@@ -131,7 +131,11 @@ class AtomicOutputs:
                 channels = 1 if pixels.ndim == 2 else pixels.shape[2]
                 kind = "uint8" if pixels.dtype == np.uint8 else "float"
                 out = oiio.ImageOutput.create(temporary)
-                if out is None or not out.open(temporary, oiio.ImageSpec(width, height, channels, kind)):
+                spec = oiio.ImageSpec(width, height, channels, kind)
+                # OpenImageIO stamps EXR headers with the current time; an empty DateTime writes
+                # none, so the same render gives the same bytes (docs/reproducibility.md)
+                spec.attribute("DateTime", "")
+                if out is None or not out.open(temporary, spec):
                     raise OutputError(f"{path}: cannot write ({_first_line(oiio.geterror())})")
                 ok = out.write_image(np.ascontiguousarray(pixels if kind == "uint8" else pixels.astype(np.float32)))
                 out.close()
