@@ -19,8 +19,14 @@ from .cli_options import bake_options, build_bake_options
 CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
 
 
+def one_line(text: str) -> str:
+    """text on one line: control characters (a newline in a crafted file name or URI) are shown
+    escaped, so no input can split an error message or forge another line on stderr."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(text))
+
+
 def _fail(error: TangentbakeError):
-    click.echo(f"tangentbake: error: {error}", err=True)
+    click.echo(f"tangentbake: error: {one_line(error)}", err=True)
     sys.exit(error.exit_code)
 
 
@@ -37,6 +43,47 @@ class _LazyGroup(click.Group):
         "preview": ("tangentbake.preview.command", "preview"),
         "validate": ("tangentbake.validate.command", "validate"),
     }
+
+    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
+        """click's main, with every way out on one line: usage errors (a folder given as the
+        input, an unknown option) as ``tangentbake: error: ...`` with exit 2 instead of click's
+        three-line usage block, and an unexpected exception (a bug) as one line with exit 3
+        (TANGENTBAKE_TRACEBACK=1 shows the traceback)."""
+        if not standalone_mode:
+            return super().main(args, prog_name, complete_var, standalone_mode, **extra)
+        try:
+            code = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        except click.exceptions.ClickException as error:
+            if type(error).__name__ == "NoArgsIsHelpError":  # a bare `tangentbake`: the help
+                click.echo(error.format_message(), err=True)
+                sys.exit(error.exit_code)
+            message = error.format_message()
+            ctx = getattr(error, "ctx", None)
+            if ctx is not None and isinstance(error, click.UsageError):
+                message += f" (see '{ctx.command_path} --help')"
+            click.echo(f"tangentbake: error: {one_line(message)}", err=True)
+            sys.exit(error.exit_code)
+        except click.exceptions.Abort:
+            click.echo("tangentbake: aborted", err=True)
+            sys.exit(130)
+        except KeyboardInterrupt:
+            click.echo("tangentbake: interrupted", err=True)
+            sys.exit(130)
+        except TangentbakeError as error:
+            _fail(error)
+        except OSError as error:  # the file system refused (disk full, permissions): not a bug
+            where = f"{error.filename}: " if error.filename else ""
+            click.echo(f"tangentbake: error: {one_line(where)}{one_line(error.strerror or error)}", err=True)
+            sys.exit(2)
+        except Exception as error:  # a bug: still one line, never a traceback in a build log
+            import os
+
+            if os.environ.get("TANGENTBAKE_TRACEBACK") == "1":
+                raise
+            click.echo(f"tangentbake: internal error (a bug; please report it): {type(error).__name__}: "
+                       f"{one_line(error)}", err=True)
+            sys.exit(3)
+        sys.exit(code if isinstance(code, int) else 0)
 
     def list_commands(self, ctx):
         return sorted(set(super().list_commands(ctx)) | set(self.LAZY))

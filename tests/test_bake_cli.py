@@ -308,8 +308,10 @@ def test_failed_write_leaves_no_partial_file(tmp_path, monkeypatch):
         raise OSError("disk full")
 
     monkeypatch.setattr(writer, "_write_glb", explode)
-    with pytest.raises(OSError):
-        CliRunner().invoke(main, ["bake", str(FIXTURES / MODELS["Cube"]), "-o", str(tmp_path / "out.glb")], catch_exceptions=False)
+    result = CliRunner().invoke(main, ["bake", str(FIXTURES / MODELS["Cube"]), "-o", str(tmp_path / "out.glb")])
+    assert result.exit_code == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("tangentbake: error:") and "disk full" in lines[0]
     assert _folder_listing(tmp_path) == []
 
 

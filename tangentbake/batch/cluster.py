@@ -54,8 +54,10 @@ def _import_distributed():
     return distributed
 
 
-def run_on_cluster(address: str, tasks: list[dict], options, on_result, should_stop, on_tick) -> tuple[int, int]:
-    """Submit every task to the scheduler at ``address``; returns (tasks not finished, workers started)."""
+def check_scheduler(address: str):
+    """The distributed module, once ``address`` is well-formed and (for tcp://) accepts a
+    connection; an OptionsError or MissingDependency otherwise. Called before the batch creates
+    anything in its output folder, so a bad --scheduler leaves nothing behind."""
     distributed = _import_distributed()
     if not address.startswith(("tcp://", "tls://", "inproc://", "ws://", "wss://", "ucx://")):
         raise OptionsError(f"--scheduler {address}: expected an address like tcp://HOST:PORT")
@@ -66,6 +68,12 @@ def run_on_cluster(address: str, tasks: list[dict], options, on_result, should_s
             socket.create_connection((host.strip("[]"), int(port)), timeout=10).close()
         except (OSError, ValueError) as error:
             raise OptionsError(f"--scheduler {address}: cannot connect to the Dask scheduler ({error})") from None
+    return distributed
+
+
+def run_on_cluster(address: str, tasks: list[dict], options, on_result, should_stop, on_tick) -> tuple[int, int]:
+    """Submit every task to the scheduler at ``address``; returns (tasks not finished, workers started)."""
+    distributed = check_scheduler(address)
     try:
         client = distributed.Client(address, timeout="20s", set_as_default=False)
     except (OSError, TimeoutError) as error:

@@ -213,6 +213,10 @@ class BatchRunner:
             raise OptionsError(f"{self.output}: the output folder must differ from the source folder")
         if self.output.exists() and not self.output.is_dir():
             raise OptionsError(f"{self.output}: the output exists and is not a folder")
+        if self.options.scheduler:
+            from .cluster import check_scheduler
+
+            check_scheduler(self.options.scheduler)  # before anything is created in OUT
         try:
             self.output.mkdir(parents=True, exist_ok=True)
             probe = tempfile.NamedTemporaryFile(dir=self.output, prefix=".tangentbake-probe.", suffix=".tmp")

@@ -21,6 +21,7 @@ import numpy as np
 
 from .. import fpmath
 from ..errors import InputError, OutputError
+from ..files import plain_file_mode
 
 MIME_SUFFIX = {"image/png": ".png", "image/jpeg": ".jpg", "image/webp": ".webp", "image/ktx2": ".ktx2"}
 
@@ -141,7 +142,9 @@ class AtomicOutputs:
                 out.close()
                 if not ok:
                     raise OutputError(f"{path}: cannot write ({_first_line(out.geterror())})")
+            mode = plain_file_mode()
             for (path, _), temporary in zip(self._pending, temporaries):
+                os.chmod(temporary, mode)  # mkstemp made it 0600; outputs get the user's umask
                 os.replace(temporary, path)
             temporaries = []
         except OSError as error:
