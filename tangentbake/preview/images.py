@@ -22,6 +22,7 @@ import numpy as np
 from .. import fpmath
 from ..errors import InputError, OutputError
 from ..files import plain_file_mode
+from ..quiet import native_output
 
 MIME_SUFFIX = {"image/png": ".png", "image/jpeg": ".jpg", "image/webp": ".webp", "image/ktx2": ".ktx2"}
 
@@ -30,6 +31,11 @@ def _oiio():
     import OpenImageIO
 
     return OpenImageIO
+
+
+# Images larger than this are refused before any pixel is decoded (a PNG can declare 100000 x
+# 100000 in a few bytes): 16384 x 16384, the largest texture GPUs take.
+MAX_PIXELS = 16384 * 16384
 
 
 def read_image(path, label: str | None = None, dtype=np.float64, srgb: bool = False) -> np.ndarray:
@@ -42,20 +48,25 @@ def read_image(path, label: str | None = None, dtype=np.float64, srgb: bool = Fa
     """
     oiio = _oiio()
     name = label or os.fspath(path)
-    image = oiio.ImageInput.open(os.fspath(path))
-    if image is None:
-        raise InputError(name, f"cannot read image ({_first_line(oiio.geterror()) or 'unknown format'})")
-    try:
-        spec = image.spec()
-        native = {oiio.UINT8: ("uint8", 255), oiio.UINT16: ("uint16", 65535)}.get(spec.format.basetype)
-        if native is not None:
-            pixels = image.read_image(0, 0, 0, spec.nchannels, native[0])
-        else:
-            pixels = image.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
-        if pixels is None:
-            raise InputError(name, f"cannot decode image ({_first_line(image.geterror())})")
-    finally:
-        image.close()
+    with native_output():  # libpng prints its errors on stderr; we report them on one line
+        image = oiio.ImageInput.open(os.fspath(path))
+        if image is None:
+            raise InputError(name, f"cannot read image ({_first_line(oiio.geterror()) or 'unknown format'})")
+        try:
+            spec = image.spec()
+            pixels_declared = int(spec.width) * int(spec.height)
+            if spec.width <= 0 or spec.height <= 0 or pixels_declared > MAX_PIXELS or spec.nchannels > 64:
+                raise InputError(name, f"image declares {spec.width}x{spec.height} pixels, {spec.nchannels} channels "
+                                       f"(more than the {MAX_PIXELS:,}-pixel limit, or none): refused before decoding")
+            native = {oiio.UINT8: ("uint8", 255), oiio.UINT16: ("uint16", 65535)}.get(spec.format.basetype)
+            if native is not None:
+                pixels = image.read_image(0, 0, 0, spec.nchannels, native[0])
+            else:
+                pixels = image.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
+            if pixels is None:
+                raise InputError(name, f"cannot decode image ({_first_line(image.geterror())})")
+        finally:
+            image.close()
     pixels = np.asarray(pixels).reshape(spec.height, spec.width, spec.nchannels)
     if native is not None:
         levels = np.arange(native[1] + 1, dtype=np.float64) / float(native[1])
@@ -136,10 +147,11 @@ class AtomicOutputs:
                 # OpenImageIO stamps EXR headers with the current time; an empty DateTime writes
                 # none, so the same render gives the same bytes (docs/reproducibility.md)
                 spec.attribute("DateTime", "")
-                if out is None or not out.open(temporary, spec):
-                    raise OutputError(f"{path}: cannot write ({_first_line(oiio.geterror())})")
-                ok = out.write_image(np.ascontiguousarray(pixels if kind == "uint8" else pixels.astype(np.float32)))
-                out.close()
+                with native_output():
+                    if out is None or not out.open(temporary, spec):
+                        raise OutputError(f"{path}: cannot write ({_first_line(oiio.geterror())})")
+                    ok = out.write_image(np.ascontiguousarray(pixels if kind == "uint8" else pixels.astype(np.float32)))
+                    out.close()
                 if not ok:
                     raise OutputError(f"{path}: cannot write ({_first_line(out.geterror())})")
             mode = plain_file_mode()
