@@ -22,6 +22,7 @@ import numpy as np
 from .. import fpmath
 from ..errors import InputError, OutputError
 from ..files import plain_file_mode
+from ..gltf.material import linear_to_srgb, srgb_to_linear  # noqa: F401 (re-exported)
 from ..quiet import native_output
 
 MIME_SUFFIX = {"image/png": ".png", "image/jpeg": ".jpg", "image/webp": ".webp", "image/ktx2": ".ktx2"}
@@ -94,21 +95,6 @@ def read_image_bytes(data: bytes, mime: str | None, label: str, dtype=np.float64
 
 def _first_line(text: str) -> str:
     return (text or "").strip().splitlines()[0] if (text or "").strip() else ""
-
-
-def srgb_to_linear(c: np.ndarray) -> np.ndarray:
-    """The standard sRGB transfer function (IEC 61966-2-1), decoding.
-
-    The power is fpmath's, not numpy's: numpy's ``power`` kernel depends on the processor, and
-    a decoded texel that differs in its last bit can round to another 8-bit step."""
-    c = np.asarray(c, dtype=np.float64)
-    return np.where(c <= 0.04045, c / 12.92, fpmath.power((c + 0.055) / 1.055, 2.4))
-
-
-def linear_to_srgb(c: np.ndarray) -> np.ndarray:
-    """The standard sRGB transfer function, encoding; c in [0, 1] (fpmath's power, as above)."""
-    c = np.asarray(c, dtype=np.float64)
-    return np.where(c <= 0.0031308, 12.92 * c, 1.055 * fpmath.power(c, 1.0 / 2.4) - 0.055)
 
 
 def encode_8bit(c: np.ndarray, srgb: bool) -> np.ndarray:

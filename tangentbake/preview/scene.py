@@ -16,6 +16,8 @@ import numpy as np
 
 from .. import arrays, fpmath
 from ..errors import InputError
+from ..gltf.material import apply_uv_transform, texture_sources, uv_transform
+from ..gltf.material import texcoord as texcoord_of
 from ..mesh import Asset, Primitive
 from .shading import CLAMP_TO_EDGE, MIRRORED_REPEAT, REPEAT
 
@@ -246,20 +248,6 @@ WRAPS = (REPEAT, CLAMP_TO_EDGE, MIRRORED_REPEAT)
 TEXTURE_DTYPE = np.float32
 
 
-def _texture_transform(info: dict) -> np.ndarray | None:
-    """KHR_texture_transform as a 3×3 matrix on (u, v, 1): T·R·S, per the extension's spec."""
-    transform = info.get("extensions", {}).get("KHR_texture_transform")
-    if not isinstance(transform, dict):
-        return None
-    ox, oy = transform.get("offset", [0.0, 0.0])
-    sx, sy = transform.get("scale", [1.0, 1.0])
-    r = float(transform.get("rotation", 0.0))
-    translation = np.array([[1.0, 0.0, ox], [0.0, 1.0, oy], [0.0, 0.0, 1.0]])
-    cos_r, sin_r = float(fpmath.cos(r)), float(fpmath.sin(r))
-    rotation = np.array([[cos_r, sin_r, 0.0], [-sin_r, cos_r, 0.0], [0.0, 0.0, 1.0]])
-    return arrays.matmul(arrays.matmul(translation, rotation), np.diag([sx, sy, 1.0]))
-
-
 class _TextureLoader:
     """Reads each glTF image once (file, data: URI or GLB buffer view) into Scene.images."""
 
@@ -276,15 +264,11 @@ class _TextureLoader:
         if not 0 <= info["index"] < len(textures):
             raise document.fail(f"{what} names texture {info['index']}, which does not exist")
         texture = textures[info["index"]]
-        source = texture.get("source")
-        if source is None:  # only an extension image (webp, basisu): use the one we can read
-            for extension in texture.get("extensions", {}).values():
-                if isinstance(extension, dict) and isinstance(extension.get("source"), int):
-                    source = extension["source"]
-                    break
+        sources = texture_sources(document, info["index"])  # core source first, then extensions'
         images = document.list("images")
-        if not (isinstance(source, int) and 0 <= source < len(images)):
+        if not sources:
             raise document.fail(f"{what}: texture {info['index']} has no image")
+        source = sources[0][0]
         wrap = (REPEAT, REPEAT)
         sampler_index = texture.get("sampler")
         samplers = document.list("samplers")
@@ -296,7 +280,7 @@ class _TextureLoader:
         key = (source, srgb)
         if key not in self.images:
             self.images[key] = self._read(images[source], source, srgb, what)
-        return key, wrap, int(info.get("texCoord", 0)), _texture_transform(info)
+        return key, wrap, texcoord_of(info), uv_transform(info)
 
     def _read(self, image: dict, index: int, srgb: bool, what: str) -> np.ndarray:
         from ..gltf.document import buffer_view_bytes, decode_data_uri, resolve_uri
@@ -340,10 +324,6 @@ def _extra_uvs(document, primitive_json: dict, texcoord: int, source_vertex: np.
     if key not in attributes:
         raise document.fail(f"{name}: the material samples {key}, which the primitive does not have")
     return read_accessor(document, attributes[key])[source_vertex]
-
-
-def _apply_uv_transform(uv: np.ndarray, matrix: np.ndarray | None) -> np.ndarray:
-    return uv if matrix is None else arrays.apply(matrix[:2, :2], uv) + matrix[:2, 2]
 
 
 def _prepare(primitive: Primitive, needs_tangents: bool, tangent_source: str, method: str, path) -> Primitive:
@@ -431,7 +411,7 @@ def build_scene(asset: Asset, options: PreviewOptions, normal_map=None, tangent_
             material.normal_image, material.normal_wrap = key, wrap
             material.normal_scale = float(material_json["normalTexture"].get("scale", 1.0))
             if "uv" in attributes:
-                attributes["uv"] = _apply_uv_transform(attributes["uv"], uv_matrix)
+                attributes["uv"] = apply_uv_transform(attributes["uv"], uv_matrix)
         elif normal_map is not None:
             material.normal_image = "override-normal"
         elif fallback_normal_map is not None:
@@ -441,10 +421,10 @@ def build_scene(asset: Asset, options: PreviewOptions, normal_map=None, tangent_
             material.base_image, material.base_wrap = key, wrap
             if texcoord != (prepared.texcoord or 0) or (normal is not None and normal[3] is not None):
                 uvs = _extra_uvs(document, primitive_json, texcoord, prepared.source_vertex, primitive.name)
-                attributes["uv_base"] = _apply_uv_transform(uvs, uv_matrix)
+                attributes["uv_base"] = apply_uv_transform(uvs, uv_matrix)
                 material.base_uv = "uv_base"
             elif uv_matrix is not None and "uv" in attributes:
-                attributes["uv_base"] = _apply_uv_transform(attributes["uv"], uv_matrix)
+                attributes["uv_base"] = apply_uv_transform(attributes["uv"], uv_matrix)
                 material.base_uv = "uv_base"
         if has_normal_map and "uv" not in attributes:
             raise InputError(asset.path, f"{primitive.name} has a normal map but no UVs")
