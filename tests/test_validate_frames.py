@@ -128,3 +128,57 @@ def test_mirrored_strip_split_vertices_are_matched_to_their_copy():
     supplied = primitive.with_(tangents=np.concatenate([dpdu, truth["w"][:, None]], axis=1))
     findings, stats = check_tangent_data(supplied, ValidateOptions(compare=("exact",)))
     assert "TANGENT_SIGN_MISMATCH" not in codes(findings)
+
+
+@pytest.fixture(scope="module")
+def partly_clockwise():
+    """The torus with every 20th triangle wound the other way about its (unchanged) normals:
+    29 of 576 triangles (5 %), where the glTF rule and MikkTSpace's rule give opposite w."""
+    primitive, _ = generate.torus(24, 12)
+    faces = primitive.faces.copy()
+    flipped = np.arange(0, len(faces), 20)
+    faces[flipped] = faces[flipped][:, [0, 2, 1]]
+    return primitive.with_(faces=faces), flipped
+
+
+@pytest.mark.parametrize("method, rule, other", [("exact", "exact", "mikktspace"), ("mikktspace", "mikktspace", "exact")])
+def test_fresh_bake_passes_under_the_rule_it_follows(partly_clockwise, method, rule, other):
+    # Regression: a fresh `bake --method mikktspace` failed TANGENT_SIGN_MISMATCH when more than
+    # 1 % of its triangles wound clockwise about their normals (the check knew only the glTF rule).
+    primitive, flipped = partly_clockwise
+    baked = bake_tangents(primitive, TangentOptions(method=method))
+    findings, stats = check_tangent_data(baked, ValidateOptions(compare=()))
+    assert codes(findings) == ["TANGENT_SIGN_RULE"]
+    assert findings[0].severity == "info" and f"{len(flipped)} triangles wound clockwise" in findings[0].message
+    assert stats["sign_rule"] == rule and stats["clockwise_triangles"] == len(flipped)
+    assert stats["sign_agreement"] == stats[f"sign_agreement_{rule}"] == 1.0
+    assert stats[f"sign_agreement_{other}"] == round(1 - len(flipped) / len(primitive.faces), 6)
+
+
+@pytest.mark.parametrize("method", ["exact", "mikktspace"])
+def test_negated_w_fails_under_both_rules(partly_clockwise, method):
+    primitive, flipped = partly_clockwise
+    baked = bake_tangents(primitive, TangentOptions(method=method))
+    t = baked.tangents.copy()
+    t[:, 3] *= -1
+    findings, stats = check_tangent_data(with_tangents(baked, t), ValidateOptions(compare=()))
+    assert codes(findings) == ["TANGENT_SIGN_MISMATCH"]
+    # The negation agrees with the other rule exactly on the clockwise triangles: 5 %, far from 99 %.
+    assert max(stats["sign_agreement_exact"], stats["sign_agreement_mikktspace"]) == round(len(flipped) / len(primitive.faces), 6)
+    assert stats["sign_agreement"] < 0.99
+
+
+def test_w_mixing_the_rules_is_judged_against_the_closer_one(partly_clockwise):
+    # A file following neither rule consistently (exact on two thirds of the clockwise triangles,
+    # MikkTSpace on a third of them) is not accepted triangle by triangle.
+    primitive, flipped = partly_clockwise
+    corners = primitive.faces.ravel()
+    # Every triangle on its own three vertices, so w can change per triangle.
+    unwelded = primitive.with_(positions=primitive.positions[corners], normals=primitive.normals[corners],
+                               uvs=primitive.uvs[corners], faces=np.arange(len(corners)).reshape(-1, 3))
+    baked = bake_tangents(unwelded, TangentOptions(method="exact"))
+    t = baked.tangents.copy()
+    t[baked.faces[flipped[:10]].ravel(), 3] *= -1
+    findings, stats = check_tangent_data(with_tangents(baked, t), ValidateOptions(compare=()))
+    assert codes(findings) == ["TANGENT_SIGN_MISMATCH"]
+    assert stats["sign_rule"] == "exact" and stats["sign_agreement"] == round(1 - len(flipped[:10]) / len(primitive.faces), 6)

@@ -3,8 +3,12 @@
 Per primitive, whole-array: finite; unit length (two levels: the Khronos validator's 0.00674,
 an error, and float precision 1e-4, a warning; normalized-BYTE data is judged only against its
 quantization); w exactly +-1; T perpendicular to N; w constant per triangle; w equal to the UV
-handedness by the glTF rule w = -sign(dot(cross(N, dP/du), dP/dv)) on non-degenerate
-triangles (tangents.triangle_frames computes exactly that); and agreement with tangents computed
+handedness on non-degenerate triangles, by the rule the data follows: the glTF rule
+w = -sign(dot(cross(N, dP/du), dP/dv)) (tangents.triangle_frames computes exactly that), or
+MikkTSpace's sign of the UV determinant alone, which every MikkTSpace baker writes and which
+differs from it on triangles wound clockwise about their normals (docs/conventions.md); the rule
+with more agreeing triangles among those is the one the data follows, and it is reported; and
+agreement with tangents computed
 fresh by every method in ValidateOptions.compare (from tangentbake.options.METHODS), as the
 fraction of vertices whose direction is off by more than 1 and 10 degrees.
 
@@ -28,6 +32,53 @@ from .findings import Finding, finding
 BYTE_UNIT_ERROR = 0.00674  # |1 - |v|| of signed 8-bit quantization, the validator's bound
 SHORT_UNIT_ERROR = 1e-4  # signed 16-bit quantization stays well inside float precision's 1e-4 here
 EXAMPLES = 10
+
+
+# The two w rules a correct file can follow (docs/conventions.md, "UV origin and the tangent w
+# sign"). They agree on triangles wound counter-clockwise about their normals and differ on the
+# others, where a MikkTSpace baker (and ``bake --method mikktspace``) writes the sign of the UV
+# determinant alone.
+RULE_NAMES = {
+    "exact": "glTF rule w = -sign(dot(cross(N, dP/du), dP/dv))",
+    "mikktspace": "MikkTSpace rule w = sign of the UV determinant",
+}
+
+
+def _other(rule: str) -> str:
+    return "mikktspace" if rule == "exact" else "exact"
+
+
+def sign_rules(uvs: np.ndarray, faces: np.ndarray, exact: np.ndarray) -> dict[str, np.ndarray]:
+    """Per triangle the w each rule gives: ``exact`` as given (the tangent stage's handedness),
+    ``mikktspace`` +1 where the glTF-UV determinant is negative (positive on MikkTSpace's v-up
+    coordinates (u, -v), the same products negated), else -1."""
+    corner = uvs[faces]
+    d1 = corner[:, 1] - corner[:, 0]
+    d2 = corner[:, 2] - corner[:, 0]
+    det = d1[:, 0] * d2[:, 1] - d2[:, 0] * d1[:, 1]
+    return {"exact": exact, "mikktspace": np.where(det < 0.0, 1.0, -1.0)}
+
+
+def _followed_rule(triangle_w: np.ndarray, rules: dict, decidable: np.ndarray):
+    """Which w rule the data follows, judged on the decidable triangles where the rules differ.
+
+    Returns (rule: "exact" | "mikktspace" | "either", agreement with it, mismatch mask,
+    decidable count, {rule: agreement}, triangles where the rules differ). "either" when no
+    decidable triangle tells the rules apart; on a tie the glTF (exact) rule is taken.
+    """
+    n_decidable = int(decidable.sum())
+    matches = {name: decidable & (triangle_w == w) for name, w in rules.items()}
+    per_rule = {name: (int(m.sum()) / n_decidable if n_decidable else 1.0) for name, m in matches.items()}
+    clockwise = int(np.count_nonzero(decidable & (rules["exact"] != rules["mikktspace"])))
+    if not clockwise:
+        followed = "either"
+        chosen = matches["exact"]
+    else:
+        followed = "mikktspace" if per_rule["mikktspace"] > per_rule["exact"] else "exact"
+        chosen = matches[followed]
+    mismatch = decidable & ~chosen
+    agreement = per_rule["exact" if followed == "either" else followed]
+    return followed, agreement, mismatch, n_decidable, per_rule, clockwise
 
 
 def _norm(v: np.ndarray) -> np.ndarray:
@@ -131,16 +182,29 @@ def check_tangent_data(primitive: Primitive, options, *, tangent_component: str 
     frames = triangle_frames(primitive.positions, primitive.uvs, np.where(n_finite[:, None], unit_normals, 0.0), faces, "exact")
     decidable = ~frames.degenerate & ~varies & np.isfinite(corner_w).all(axis=1)
     triangle_w = np.sign(corner_w[:, 0])
-    mismatch = decidable & (triangle_w != frames.handedness)
-    n_decidable = int(decidable.sum())
-    agreement = 1.0 - (int(mismatch.sum()) / n_decidable) if n_decidable else 1.0
+    rules = sign_rules(primitive.uvs, faces, frames.handedness)
+    followed, agreement, mismatch, n_decidable, per_rule, clockwise = _followed_rule(triangle_w, rules, decidable)
+    stats["sign_rule"] = followed
     stats["sign_agreement"] = round(agreement, 6)
+    stats["sign_agreement_exact"] = round(per_rule["exact"], 6)
+    stats["sign_agreement_mikktspace"] = round(per_rule["mikktspace"], 6)
+    stats["clockwise_triangles"] = clockwise
     stats["degenerate_uv_triangles"] = int(np.count_nonzero(frames.uv_degenerate))
     if n_decidable and agreement < t.sign_min_agreement:
-        out.append(finding("TANGENT_SIGN_MISMATCH", f"w disagrees with the UV handedness (glTF rule w = -sign(dot(cross(N, dP/du), dP/dv))) on "
-                           f"{int(mismatch.sum())} of {n_decidable} triangles ({_pct(1 - agreement)}; need {_pct(t.sign_min_agreement)} to agree): "
+        if followed == "either":
+            rule = f"the {RULE_NAMES['exact']} (no triangle here winds clockwise about its normal, so MikkTSpace's rule gives the same w)"
+        else:
+            other = _other(followed)
+            rule = f"the w rule the data follows best, the {RULE_NAMES[followed]} (the {RULE_NAMES[other]} fits {_pct(per_rule[other])})"
+        out.append(finding("TANGENT_SIGN_MISMATCH", f"w disagrees with the UV handedness on {int(mismatch.sum())} of {n_decidable} triangles "
+                           f"({_pct(1 - agreement)}; need {_pct(t.sign_min_agreement)} to agree) under {rule}: "
                            "the tangents were made for v-up UVs or their sign was dropped; negate w or re-bake",
                            triangles=_examples(mismatch), pointer=tangent_pointer, **where))
+    elif followed != "either":
+        other = _other(followed)
+        out.append(finding("TANGENT_SIGN_RULE", f"w follows the {RULE_NAMES[followed]} ({_pct(agreement)} of {n_decidable} triangles agree); "
+                           f"on the {clockwise} triangles wound clockwise about their normals it differs from the {RULE_NAMES[other]} "
+                           f"({_pct(per_rule[other])} agree)", pointer=tangent_pointer, **where))
     if frames.uv_degenerate.any():
         out.append(finding("UV_DEGENERATE_TRIANGLES", f"{int(frames.uv_degenerate.sum())} of {len(faces)} triangles have zero UV area "
                            "(no tangent direction of their own)", triangles=_examples(frames.uv_degenerate), **where))
