@@ -39,8 +39,11 @@ def test_line_has_stage_fraction_and_time_left_and_is_erased():
     bar.advance()  # within the redraw interval: not redrawn
     assert stream.getvalue().count("\r\x1b[K") == 1
     clock.now += 120.0
-    bar.set(3.5)
-    assert stream.getvalue().endswith("tangentbake: unwrap:  87.5%, about 0:18 left")
+    bar.set(3.5)  # 122.05 s for 87.5%: 17.4 s left
+    assert stream.getvalue().endswith("tangentbake: unwrap:  87.5%, about 17s left")
+    clock.now += 0.2
+    bar.set(1.0)  # set() may go back: 122.25 s for 25%, 366.75 s left
+    assert stream.getvalue().endswith("tangentbake: unwrap:  25.0%, about 6:07 left")
     bar.close()
     assert stream.getvalue().endswith("\r\x1b[K")
 
