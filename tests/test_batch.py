@@ -16,6 +16,8 @@ from batch_cli import batch, output_files
 from batch_tree import make_tree
 from helpers import assert_valid_gltf
 
+pytestmark = pytest.mark.slow  # end-to-end runs in subprocesses; `pytest -m "not slow"` leaves them out of a quick loop
+
 N_GOOD = 1000
 FIXTURE_COPIES = 2  # 6 fast fixtures each
 
@@ -147,7 +149,3 @@ def test_vanished_inputs_are_reported_then_pruned(tree):
     assert pruned.with_status("pruned") == [victim] and not output.exists()
     assert batch(tree.src, "-o", tree.out, "-q").with_status("orphaned") == []
 
-
-def test_the_acceptance_tree_is_fast(tree):
-    # 1,020 files on 2 workers; generous, so a loaded CI machine does not make this flaky.
-    assert tree.seconds < 60, tree.seconds

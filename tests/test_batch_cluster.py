@@ -8,6 +8,8 @@ import pytest
 from batch_cli import batch, output_files
 from batch_tree import make_tree
 
+pytestmark = pytest.mark.slow  # end-to-end runs in subprocesses; `pytest -m "not slow"` leaves them out of a quick loop
+
 
 @pytest.fixture(scope="module")
 def cluster():

@@ -14,6 +14,8 @@ from batch_cli import batch, batch_process, output_files, parse
 from batch_tree import make_tree, write_glb
 from tangentbake import generate
 
+pytestmark = pytest.mark.slow  # end-to-end runs in subprocesses; `pytest -m "not slow"` leaves them out of a quick loop
+
 
 @pytest.fixture(scope="module")
 def small_tree(tmp_path_factory):
@@ -142,7 +144,10 @@ def test_a_worker_that_dies_is_that_files_failure(tmp_path):
         workers = _grandchildren(process.pid)
         time.sleep(0.05)
     assert workers, "no worker process appeared"
-    time.sleep(0.3)  # well inside the big file's load and bake (about 2 s for 4M triangles)
+    # Kill it once it is busy with the big file (about 2 s of work for 4M triangles): when it
+    # has used some CPU time of its own, not after a guessed delay.
+    while time.monotonic() < deadline and sum(workers[0].cpu_times()[:2]) < 0.3:
+        time.sleep(0.02)
     workers[0].send_signal(signal.SIGKILL)
     stdout, stderr = process.communicate(timeout=120)
     records, summary = parse(stdout)

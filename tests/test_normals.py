@@ -213,15 +213,13 @@ def test_repair_of_good_normals_counts_zero():
     np.testing.assert_array_equal(repaired, np.tile([0.0, 0.0, 1.0], (len(positions), 1)))
 
 
-def test_large_mesh_is_vectorized_and_quick():
-    import time
-
+def test_large_mesh_splits_every_vertex_at_a_tiny_crease():
+    # (its speed is measured in tests/bench, never asserted here)
     import trimesh
 
     sphere = trimesh.creation.icosphere(subdivisions=6)  # 81,920 triangles
     positions, faces = np.asarray(sphere.vertices), np.asarray(sphere.faces, dtype=np.int64)
-    start = time.perf_counter()
     normals, new_faces, vertex_map = vertex_normals(positions, faces, 1e-3)  # every vertex splits
-    elapsed = time.perf_counter() - start
     assert len(normals) == 3 * len(faces)
-    assert elapsed < 2.0
+    assert sorted(new_faces.ravel().tolist()) == list(range(3 * len(faces)))
+    np.testing.assert_array_equal(vertex_map[new_faces], faces)

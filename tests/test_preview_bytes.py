@@ -32,6 +32,8 @@ import pytest
 from helpers import FIXTURES, ROOT
 from tangentbake.preview.images import read_image
 
+pytestmark = pytest.mark.slow  # end-to-end runs in subprocesses; `pytest -m "not slow"` leaves them out of a quick loop
+
 ENVIRONMENTS = {
     "plain": {},
     "narrow-cpu": {

@@ -21,6 +21,8 @@ import pytest
 from helpers import FIXTURES
 from tangentbake import generate
 
+pytestmark = pytest.mark.slow  # end-to-end runs in subprocesses; `pytest -m "not slow"` leaves them out of a quick loop
+
 
 def simd_off_value() -> str:
     """The NPY_DISABLE_CPU_FEATURES value that turns off every dispatched SIMD level above the
