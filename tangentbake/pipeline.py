@@ -25,8 +25,8 @@ from .tangents import bake_tangents
 UNIT_TOLERANCE = 1e-6
 
 
-def check_tangents(primitive: Primitive) -> None:
-    """Refuse to write tangents that break the output contract (DESIGN.md, Output TANGENT)."""
+def tangent_problems(primitive: Primitive) -> list[str]:
+    """How ``primitive.tangents`` breaks the output contract (docs/conventions.md, Output TANGENT)."""
     t = primitive.tangents
     problems = []
     if not np.isfinite(t).all():
@@ -41,6 +41,12 @@ def check_tangents(primitive: Primitive) -> None:
     w0 = w.take(faces[:, 0])
     if not ((w0 == w.take(faces[:, 1])) & (w0 == w.take(faces[:, 2]))).all():
         problems.append("w differs inside a triangle")
+    return problems
+
+
+def check_tangents(primitive: Primitive) -> None:
+    """Refuse to write tangents that break the output contract (docs/conventions.md, Output TANGENT)."""
+    problems = tangent_problems(primitive)
     if problems:
         raise InternalError(f"tangents: {primitive.name}: {', '.join(problems)} — this is a bug, please report it")
 
@@ -65,7 +71,9 @@ def bake_file(input_path, output_path, options: BakeOptions = BakeOptions(), dur
     processed, changes, reports = [], [], []
     for primitive in asset.primitives:
         report = {"name": primitive.name, "vertices_in": primitive.vertex_count, "triangles": primitive.face_count}
-        if primitive.tangents is not None and not options.overwrite:
+        # A TANGENT from the input is kept only if it meets the contract a baked one does.
+        rebake = None if primitive.tangents is None or options.overwrite else tangent_problems(primitive)
+        if rebake == []:
             processed.append(primitive)
             changes.append({})
             report.update(status="kept", vertices_out=primitive.vertex_count)
@@ -86,6 +94,8 @@ def bake_file(input_path, output_path, options: BakeOptions = BakeOptions(), dur
         stats = baked.stats
         processed.append(baked)
         changes.append({"tangents": True, "normals": _normals_changed(primitive, prepared), "uvs": bool(stats.get("unwrapped"))})
+        if rebake:
+            report["rebaked"] = "the input TANGENT had " + ", ".join(rebake)
         report.update(
             status="baked",
             vertices_out=baked.vertex_count,
@@ -96,6 +106,7 @@ def bake_file(input_path, output_path, options: BakeOptions = BakeOptions(), dur
             normals="computed" if stats.get("normals_computed") else "supplied",
             repaired_normals=int(stats.get("normals_repaired", 0)),
             unwrapped=bool(stats.get("unwrapped")),
+            unwrap_reason=stats.get("unwrap_reason"),
             mikktspace_repaired_corners=int(stats.get("mikktspace_repaired_corners", 0)),
         )
         reports.append(report)

@@ -263,7 +263,8 @@ def test_prepare_repairs_supplied_normals_and_unwraps_when_asked():
     normals = np.array([[0, 0, 5.0], [0, 0, 0], [np.nan, 0, 0], [0, 0, 1.0]])
     source = _square(normals=normals, stats={"loaded": True})
     prepared = prepare(source, IngestOptions(unwrap="auto"))
-    assert prepared.stats == {"loaded": True, "normals_computed": False, "normals_repaired": 2, "unwrapped": True}
+    assert prepared.stats == {"loaded": True, "normals_computed": False, "normals_repaired": 2, "unwrapped": True,
+                              "unwrap_reason": "no-uvs"}
     assert source.stats == {"loaded": True}
     np.testing.assert_array_equal(prepared.normals, np.tile([0.0, 0.0, 1.0], (prepared.vertex_count, 1)))
     assert prepared.uvs.shape == (prepared.vertex_count, 2)
@@ -274,7 +275,7 @@ def test_prepare_repairs_supplied_normals_and_unwraps_when_asked():
     np.testing.assert_array_equal(kept.uvs, uvs)
     assert kept.stats["unwrapped"] is False
     redone = prepare(_square(uvs=uvs), IngestOptions(unwrap="always"))
-    assert redone.stats["unwrapped"] is True
+    assert redone.stats["unwrapped"] is True and redone.stats["unwrap_reason"] == "unwrap-always"
 
 
 def test_prepare_crease_splits_compose_source_vertex():

@@ -39,14 +39,25 @@ def prepare(primitive: Primitive, options: IngestOptions = IngestOptions()) -> P
     Normals: computed with ``vertex_normals(crease)`` when missing (flat for glTF by default) (``stats['normals_computed']``),
     otherwise repaired (``stats['normals_repaired']`` = how many were replaced). UVs: kept;
     unwrapped with xatlas when missing and ``unwrap='auto'``, or always with ``'always'``
-    (``stats['unwrapped']``); missing with ``'never'`` is an :class:`InputError` (path None:
-    the caller knows the file).
+    (``stats['unwrapped']``, and ``stats['unwrap_reason']``: ``'no-uvs'``, ``'uvs-identical'``
+    where the loader found one UV at every vertex and dropped them (``stats['uvs_ignored']``),
+    or ``'unwrap-always'``); missing with ``'never'`` is an :class:`InputError` (path None:
+    the caller knows the file), and so are non-finite UVs that would be kept.
     """
     stats = dict(primitive.stats)
     current = primitive
-    needs_unwrap = options.unwrap == "always" or (current.uvs is None and options.unwrap == "auto")
+    ignored = stats.pop("uvs_ignored", None)
     if current.uvs is None and options.unwrap == "never":
+        if ignored == "identical":
+            raise InputError(None, f"{current.name} has no usable UVs (the same UV at every vertex); run with --unwrap auto")
         raise InputError(None, f"{current.name} has no UVs; run with --unwrap auto")
+    if options.unwrap == "always":
+        reason = "unwrap-always"
+    elif current.uvs is None:
+        reason = "uvs-identical" if ignored == "identical" else "no-uvs"
+    else:
+        reason = None
+        _check_uvs(current)
 
     if current.normals is None:
         normals, faces, vertex_map = vertex_normals(current.positions, current.faces, options.crease_for(current.key is not None))
@@ -64,11 +75,22 @@ def prepare(primitive: Primitive, options: IngestOptions = IngestOptions()) -> P
         stats["normals_computed"] = False
         stats["normals_repaired"] = count
 
-    if needs_unwrap:
+    if reason is not None:
         uvs, faces, vertex_map = unwrap(current.positions, current.faces)
         # Discard old UVs (if any) instead of gathering them, so 'always' really replaces them.
         current = current.remap(vertex_map, faces, uvs=uvs)
         stats["unwrapped"] = True
+        stats["unwrap_reason"] = reason
     else:
         stats["unwrapped"] = False
     return current.with_(stats=stats)
+
+
+def _check_uvs(primitive: Primitive) -> None:
+    """UVs kept for baking must be finite (every loader checks; this guards the stage itself)."""
+    import numpy as np
+
+    bad = ~np.isfinite(primitive.uvs).all(axis=1)
+    if bad.any():
+        raise InputError(None, f"{primitive.name}: non-finite UVs in {int(bad.sum())} vertices; "
+                               "run with --unwrap always to replace them")

@@ -34,6 +34,9 @@ from ..mesh import Asset, Primitive
 
 from ..formats import FORMATS, PYMESHLAB_FORMATS, TRIMESH_FORMATS  # noqa: F401 (re-exported)
 
+# The largest finite float32: positions and UVs are written as float32.
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+
 # Bytes of a PLY/OFF file read to check the header's element counts before parsing.
 _HEADER_BYTES = 65536
 
@@ -229,37 +232,97 @@ def _uv_of(kwargs: dict):
     return None if uv is None else np.asarray(uv, dtype=np.float64)
 
 
-def _read_pymeshlab(path: str, fmt: str):
+# Seconds a pymeshlab read may take before its process is stopped (see _read_pymeshlab).
+PYMESHLAB_TIMEOUT = 60.0
+PYMESHLAB_TIMEOUT_VARIABLE = "TANGENTBAKE_PYMESHLAB_TIMEOUT"
+_CHILD = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_meshlab_child.py")
+
+
+def pymeshlab_timeout() -> float:
+    """The time limit of one pymeshlab read: TANGENTBAKE_PYMESHLAB_TIMEOUT seconds, default 60."""
+    raw = os.environ.get(PYMESHLAB_TIMEOUT_VARIABLE, "").strip()
+    if not raw:
+        return PYMESHLAB_TIMEOUT
     try:
-        import pymeshlab
-    except ImportError as error:
+        value = float(raw)
+    except ValueError:
+        value = float("nan")
+    if not (0.0 < value < 1e9):
+        from ..errors import OptionsError
+
+        raise OptionsError(f"{PYMESHLAB_TIMEOUT_VARIABLE} must be a positive number of seconds, got {raw!r}")
+    return value
+
+
+def _read_pymeshlab(path: str, fmt: str):
+    """pymeshlab's reader in a child process (``_meshlab_child.py``), with a time limit.
+
+    MeshLab's importers are native code: a damaged file can crash the process or hang it, and
+    some print on standard output, which would break ``--json``. The child's output is captured
+    and dropped; a crash (signal) or time-out is an InputError for this file.
+    """
+    import importlib.util
+    import pickle
+    import signal
+    import subprocess
+    import sys
+    import tempfile
+
+    if importlib.util.find_spec("pymeshlab") is None:
         from ..errors import MissingDependency
 
-        raise MissingDependency("pymeshlab", f"reading .{fmt} files") from error
-    meshset = pymeshlab.MeshSet()
-    try:
-        meshset.load_new_mesh(path)
-    except Exception as error:  # MeshLab raises PyMeshLabException with multi-line text
-        raise InputError(path, f"cannot parse {fmt.upper()}: {_one_line(error)}") from None
+        raise MissingDependency("pymeshlab", f"reading .{fmt} files")
+    timeout = pymeshlab_timeout()
+    command = [sys.executable, _CHILD, os.path.abspath(path), repr(timeout), str(os.getpid())]
+    with tempfile.TemporaryFile() as stderr:
+        try:
+            child = subprocess.run(command, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=stderr,
+                                   timeout=timeout, check=False)
+        except subprocess.TimeoutExpired:
+            raise InputError(path, f"pymeshlab timed out after {timeout:g} s reading this file "
+                                   f"(the limit is {PYMESHLAB_TIMEOUT_VARIABLE})") from None
+        except OSError as error:
+            raise InputError(path, f"cannot start the pymeshlab reader: {_one_line(error)}") from None
+        if child.returncode < 0:
+            number = -child.returncode
+            try:
+                name = f", {signal.Signals(number).name}"
+            except ValueError:
+                name = ""
+            raise InputError(path, f"pymeshlab crashed reading this file (signal {number}{name})")
+        try:
+            payload = pickle.loads(child.stdout)
+        except Exception:
+            stderr.seek(max(0, stderr.seek(0, 2) - 4096))
+            tail = stderr.read().decode("utf-8", "replace").strip().splitlines()
+            detail = tail[-1].strip()[:160] if tail else "no output"
+            raise InputError(path, f"pymeshlab's reader failed (exit {child.returncode}): {detail}") from None
+    if payload[0] == "error":
+        _, kind, text = payload
+        raise InputError(path, f"cannot parse {fmt.upper()}: {kind}: {text}" if text else f"cannot parse {fmt.upper()}: {kind}")
     meshes = []
-    for layer in range(meshset.mesh_number()):
-        mesh = meshset.mesh(layer)
-        vertices = np.asarray(mesh.vertex_matrix(), dtype=np.float64)
-        faces = np.asarray(mesh.face_matrix(), dtype=np.int64)
-        uv = None
-        if len(faces) and mesh.has_wedge_tex_coord():
+    for name, vertices, faces, wedge_uv, vertex_uv in payload[1]:
+        uv = vertex_uv
+        if faces.size and (faces.min() < 0 or faces.max() >= len(vertices)):
+            raise InputError(path, "face indices out of range")
+        if wedge_uv is not None and len(wedge_uv) == faces.size:
             # MeshLab keeps UVs per corner; split positions into one vertex per (vertex, uv).
-            corner_uv = np.asarray(mesh.wedge_tex_coord_matrix(), dtype=np.float64).reshape(-1, 2)
-            keys = np.column_stack([faces.reshape(-1).astype(np.float64), corner_uv])
+            # (+ 0.0 makes -0.0 and 0.0 one key, so which one survives never depends on the sort.)
+            keys = np.column_stack([faces.reshape(-1).astype(np.float64), wedge_uv + 0.0])
             unique, inverse = np.unique(keys, axis=0, return_inverse=True)
             vertices = vertices[unique[:, 0].astype(np.int64)]
             uv = unique[:, 1:]
             faces = inverse.reshape(-1, 3)
-        elif len(faces) and mesh.has_vertex_tex_coord():
-            uv = np.asarray(mesh.vertex_tex_coord_matrix(), dtype=np.float64)
-        label = getattr(mesh, "label", None)
-        name = label() if callable(label) else None
-        meshes.append((name or None, vertices, faces, None, uv))
+        elif len(faces):
+            # Unreferenced vertices are dropped, as for OBJ: a damaged file's count can reach
+            # past its data, and nothing refers to them.
+            used = np.unique(faces)
+            if len(used) < len(vertices):
+                remap = np.zeros(len(vertices), dtype=np.int64)
+                remap[used] = np.arange(len(used), dtype=np.int64)
+                vertices, faces = vertices[used], remap[faces]
+                uv = None if uv is None or len(uv) != len(remap) else uv[used]
+        meshes.append((name, vertices, faces, None, uv))
     return meshes
 
 
@@ -406,11 +469,16 @@ def _primitive(path, index, several, name, vertices, faces, normals, uv) -> Prim
     bad = ~np.isfinite(vertices).all(axis=1)
     if bad.any():
         raise InputError(path, f"{label}: non-finite positions in {int(bad.sum())} vertices")
+    # glTF stores float32: a larger value would be written as infinity.
+    bad = np.abs(vertices).max(axis=1) > FLOAT32_MAX
+    if bad.any():
+        raise InputError(path, f"{label}: positions beyond float32's range (|x| > 3.4e38) in {int(bad.sum())} vertices")
     if normals is not None:
         normals = np.asarray(normals, dtype=np.float64)
         if normals.shape != vertices.shape:
             raise InputError(path, f"{label}: {len(normals)} normals for {len(vertices)} vertices")
     uvs = None
+    stats = {}
     if uv is not None:
         uv = np.asarray(uv, dtype=np.float64)
         if uv.shape != (len(vertices), 2):
@@ -418,6 +486,14 @@ def _primitive(path, index, several, name, vertices, faces, normals, uv) -> Prim
         bad = ~np.isfinite(uv).all(axis=1)
         if bad.any():
             raise InputError(path, f"{label}: non-finite UVs in {int(bad.sum())} vertices")
-        # OBJ, PLY and MeshLab put v = 0 at the image bottom; glTF at the top.
-        uvs = np.column_stack([uv[:, 0], 1.0 - uv[:, 1]])
-    return Primitive(positions=vertices, faces=faces, normals=normals, uvs=uvs, name=label)
+        bad = np.abs(uv).max(axis=1) > FLOAT32_MAX
+        if bad.any():
+            raise InputError(path, f"{label}: UVs beyond float32's range (|x| > 3.4e38) in {int(bad.sum())} vertices")
+        if (uv == uv[0]).all():
+            # One UV everywhere (COLLADA and 3DS without texture coordinates come out of MeshLab
+            # as all (0, 0) or all (0.5, 0.5)): no triangle has a UV area, so these are no UVs.
+            stats["uvs_ignored"] = "identical"
+        else:
+            # OBJ, PLY and MeshLab put v = 0 at the image bottom; glTF at the top.
+            uvs = np.column_stack([uv[:, 0], 1.0 - uv[:, 1]])
+    return Primitive(positions=vertices, faces=faces, normals=normals, uvs=uvs, name=label, stats=stats)

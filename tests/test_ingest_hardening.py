@@ -1,0 +1,326 @@
+"""Non-glTF ingest against damaged and hostile files: pymeshlab isolated in a child process,
+UVs that are no UVs, PLY triangle strips, garbage in OBJ/PLY/STL/OFF, xatlas on bad geometry.
+
+Every user-facing case goes through `tangentbake bake` and checks the exit code, the one error
+line naming the file, nothing at the output path on failure, and a valid glTF on success.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import struct
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from helpers import ROOT, assert_valid_gltf
+from tangentbake import generate
+from tangentbake.cli import main
+from tangentbake.errors import InputError
+from tangentbake.gltf.reader import read_gltf
+from tangentbake.ingest import load, prepare
+from tangentbake.ingest.unwrap import unwrap
+from tangentbake.options import IngestOptions
+
+
+def run(*args, env=None):
+    return CliRunner().invoke(main, ["bake", *map(str, args)], catch_exceptions=False, env=env)
+
+
+def assert_fails(tmp_path, source, problem, *args, env=None):
+    """`bake SOURCE` exits 2 with exactly one line naming SOURCE and PROBLEM, and writes nothing."""
+    out = tmp_path / "out" / "model.glb"
+    out.parent.mkdir(exist_ok=True)
+    result = run(source, "-o", out, *args, env=env)
+    if isinstance(problem, re.Pattern):
+        assert result.exit_code == 2 and problem.fullmatch(result.stderr.removeprefix(f"tangentbake: error: {source}: "))
+    else:
+        assert (result.exit_code, result.stderr) == (2, f"tangentbake: error: {source}: {problem}\n")
+    assert result.stdout == ""
+    assert list(out.parent.iterdir()) == []
+
+
+def bake_json(tmp_path, source, *args, env=None):
+    """`bake SOURCE --json` succeeds; returns the summary (stdout must be nothing but JSON)."""
+    out = tmp_path / "baked.glb"
+    result = run(source, "-o", out, "--json", "-q", *args, env=env)
+    assert result.exit_code == 0, result.stderr
+    summary = json.loads(result.stdout)
+    assert_valid_gltf(out)
+    for primitive in read_gltf(out).primitives:
+        assert np.isfinite(primitive.uvs).all() and primitive.uvs.min() >= 0 and primitive.uvs.max() <= 1
+    return summary
+
+
+def _torus():
+    primitive = generate.torus(16, 8)[0]
+    return primitive.positions, primitive.faces
+
+
+# --- 1. pymeshlab in a child process ------------------------------------------------------------
+
+
+def _collada(path: Path, positions, faces, uv_zero: bool) -> Path:
+    """A minimal valid COLLADA 1.4.1 file; with ``uv_zero`` every corner gets the texcoord (0, 0),
+    as exporters write for a mesh without UVs."""
+    position_text = " ".join(repr(float(x)) for x in np.asarray(positions).ravel())
+    corners = np.asarray(faces).ravel()
+    if uv_zero:
+        p = " ".join(f"{int(i)} 0" for i in corners)
+        texcoord_source = ('<source id="map"><float_array id="map-array" count="2">0 0</float_array>'
+                           '<technique_common><accessor source="#map-array" count="1" stride="2">'
+                           '<param name="S" type="float"/><param name="T" type="float"/></accessor>'
+                           '</technique_common></source>')
+        texcoord_input = '<input semantic="TEXCOORD" source="#map" offset="1" set="0"/>'
+    else:
+        p = " ".join(str(int(i)) for i in corners)
+        texcoord_source = texcoord_input = ""
+    path.write_text(f"""<?xml version="1.0" encoding="utf-8"?>
+<COLLADA xmlns="http://www.collada.org/2005/11/COLLADASchema" version="1.4.1">
+  <asset><unit name="meter" meter="1"/><up_axis>Y_UP</up_axis></asset>
+  <library_geometries><geometry id="shape" name="shape"><mesh>
+    <source id="positions"><float_array id="positions-array" count="{np.size(positions)}">{position_text}</float_array>
+      <technique_common><accessor source="#positions-array" count="{len(positions)}" stride="3">
+        <param name="X" type="float"/><param name="Y" type="float"/><param name="Z" type="float"/>
+      </accessor></technique_common></source>
+    {texcoord_source}
+    <vertices id="vertices"><input semantic="POSITION" source="#positions"/></vertices>
+    <triangles count="{len(faces)}"><input semantic="VERTEX" source="#vertices" offset="0"/>{texcoord_input}<p>{p}</p></triangles>
+  </mesh></geometry></library_geometries>
+  <library_visual_scenes><visual_scene id="scene"><node id="node"><instance_geometry url="#shape"/></node></visual_scene></library_visual_scenes>
+  <scene><instance_visual_scene url="#scene"/></scene>
+</COLLADA>
+""")
+    return path
+
+
+def _crashing_3ds(path: Path) -> Path:
+    """A 3DS whose face list claims 1,000 faces but holds 2: MeshLab's importer reads past its
+    buffer and the process gets SIGSEGV."""
+    pymeshlab = pytest.importorskip("pymeshlab")
+    meshset = pymeshlab.MeshSet()
+    square = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], dtype=np.float64)
+    meshset.add_mesh(pymeshlab.Mesh(vertex_matrix=square, face_matrix=np.array([[0, 1, 2], [0, 2, 3]], dtype=np.int32)))
+    meshset.save_current_mesh(str(path))
+    data = bytearray(path.read_bytes())
+    at = data.find(b"\x20\x41")  # chunk 0x4120, the face list: id, uint32 length, uint16 count
+    assert at > 0 and struct.unpack_from("<H", data, at + 6)[0] == 2
+    struct.pack_into("<H", data, at + 6, 1000)
+    path.write_bytes(bytes(data))
+    return path
+
+
+def test_a_3ds_that_crashes_pymeshlab_is_one_line_and_no_output(tmp_path):
+    source = _crashing_3ds(tmp_path / "damaged.3ds")
+    assert_fails(tmp_path, source, "pymeshlab crashed reading this file (signal 11, SIGSEGV)")
+
+
+def test_pymeshlab_time_limit_comes_from_the_environment(tmp_path):
+    positions, faces = _torus()
+    source = _collada(tmp_path / "torus.dae", positions, faces, uv_zero=False)
+    # No interpreter starts in a millisecond: the limit is always hit.
+    assert_fails(tmp_path, source, "pymeshlab timed out after 0.001 s reading this file "
+                                   "(the limit is TANGENTBAKE_PYMESHLAB_TIMEOUT)",
+                 env={"TANGENTBAKE_PYMESHLAB_TIMEOUT": "0.001"})
+    out = tmp_path / "x.glb"
+    result = run(source, "-o", out, env={"TANGENTBAKE_PYMESHLAB_TIMEOUT": "soon"})
+    assert (result.exit_code, result.stderr) == (
+        2, "tangentbake: error: TANGENTBAKE_PYMESHLAB_TIMEOUT must be a positive number of seconds, got 'soon'\n")
+    assert not out.exists()
+
+
+_NOISY_PYMESHLAB = '''
+import os, signal, sys
+import numpy as np
+
+MODE = os.environ["FAKE_PYMESHLAB_MODE"]
+
+
+class Mesh:
+    def vertex_matrix(self):
+        return np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [9, 9, 9]], dtype=np.float64)
+
+    def face_matrix(self):
+        return np.array([[0, 1, 2]], dtype=np.int32)
+
+    def has_wedge_tex_coord(self):
+        return False
+
+    def has_vertex_tex_coord(self):
+        return False
+
+    def label(self):
+        return "fake"
+
+
+class MeshSet:
+    def load_new_mesh(self, path):
+        os.write(1, b"importer says hello on standard output\\n")  # as native code does
+        print("and from Python too")
+        os.write(2, b"and on standard error\\n")
+        if MODE == "crash":
+            os.kill(os.getpid(), signal.SIGABRT)
+        if MODE == "exit":
+            sys.stderr.write("MemoryError: out of memory\\n")
+            os._exit(1)
+        if MODE == "raise":
+            raise RuntimeError("File is corrupted\\nsecond line")
+
+    def mesh_number(self):
+        return 1
+
+    def mesh(self, index):
+        return Mesh()
+'''
+
+
+@pytest.mark.parametrize("mode, problem", [
+    ("ok", None),
+    ("crash", "pymeshlab crashed reading this file (signal 6, SIGABRT)"),
+    ("exit", "pymeshlab's reader failed (exit 1): MemoryError: out of memory"),
+    ("raise", "cannot parse DAE: RuntimeError: File is corrupted"),
+])
+def test_what_the_reader_prints_never_reaches_our_stdout(tmp_path, mode, problem):
+    # A stand-in pymeshlab, found first on PYTHONPATH by the child only (the parent never
+    # imports pymeshlab), prints on both streams the way MeshLab's importers do.
+    fake = tmp_path / "fake"
+    fake.mkdir()
+    (fake / "pymeshlab.py").write_text(_NOISY_PYMESHLAB)
+    source = tmp_path / "scene.dae"
+    source.write_text("<COLLADA/>")
+    env = {"PYTHONPATH": str(fake), "FAKE_PYMESHLAB_MODE": mode}
+    if problem is not None:
+        assert_fails(tmp_path, source, problem, env=env)
+        return
+    summary = bake_json(tmp_path, source, env=env)
+    # The unreferenced fourth vertex (a damaged count's overreach) is dropped.
+    assert summary["primitives"][0]["name"] == "mesh 0 'fake'"
+    assert summary["totals"]["vertices_in"] == 3 and summary["totals"]["triangles"] == 1
+
+
+def test_json_stdout_is_clean_for_a_real_collada_file_and_pymeshlab_stays_out_of_the_process(tmp_path):
+    positions, faces = _torus()
+    source = _collada(tmp_path / "torus.dae", positions, faces, uv_zero=False)
+    summary = bake_json(tmp_path, source)
+    assert summary["totals"]["triangles"] == len(faces) and summary["totals"]["vertices_in"] == len(positions)
+    assert summary["primitives"][0]["unwrap_reason"] == "no-uvs"
+    script = ("import sys; from tangentbake.ingest import load; asset = load(sys.argv[1]); "
+              "print(asset.primitives[0].face_count, 'pymeshlab' in sys.modules)")
+    child = subprocess.run([sys.executable, "-c", script, str(source)], cwd=ROOT, capture_output=True, text=True, check=True)
+    assert child.stdout == f"{len(faces)} False\n"
+
+
+# --- 2. UVs that are no UVs -----------------------------------------------------------------------
+
+
+def test_collada_with_one_uv_everywhere_is_unwrapped_and_says_why(tmp_path):
+    positions, faces = _torus()
+    source = _collada(tmp_path / "torus.dae", positions, faces, uv_zero=True)
+    summary = bake_json(tmp_path, source)
+    (report,) = summary["primitives"]
+    assert report["unwrapped"] is True and report["unwrap_reason"] == "uvs-identical"
+    assert report["degenerate_triangles"] == 0 and report["fallback_frames"] == 0
+    assert_fails(tmp_path, source, "mesh 0 'torus.dae' has no usable UVs (the same UV at every vertex); "
+                                   "run with --unwrap auto", "--unwrap", "never")
+
+
+@pytest.mark.parametrize("value", ["0 0", "0.5 0.5", "0.25 0.75"])
+def test_obj_whose_uvs_are_all_one_point_counts_as_without_uvs(tmp_path, value):
+    path = tmp_path / "flat.obj"
+    path.write_text(f"v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nvt {value}\nf 1/1 2/1 3/1\nf 1/1 3/1 4/1\n")
+    (primitive,) = load(path).primitives
+    assert primitive.uvs is None and primitive.stats == {"uvs_ignored": "identical"}
+    prepared = prepare(primitive, IngestOptions())
+    assert prepared.stats["unwrap_reason"] == "uvs-identical" and "uvs_ignored" not in prepared.stats
+    assert np.isfinite(prepared.uvs).all()
+    # Two distinct UVs are UVs (kept, even if every triangle is degenerate in them).
+    path.write_text("v 0 0 0\nv 1 0 0\nv 1 1 0\nvt 0 0\nvt 1 1\nf 1/1 2/1 3/2\n")
+    assert load(path).primitives[0].uvs is not None
+
+
+def test_prepare_refuses_non_finite_uvs_it_would_keep():
+    from tangentbake.mesh import Primitive
+
+    square = Primitive(positions=np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0.0]]), faces=np.array([[0, 1, 2]]),
+                       uvs=np.array([[0, 0], [np.nan, 0], [1, 1.0]]), name="mesh 0")
+    with pytest.raises(InputError) as info:
+        prepare(square, IngestOptions())
+    assert str(info.value) == "mesh 0: non-finite UVs in 1 vertices; run with --unwrap always to replace them"
+    assert np.isfinite(prepare(square, IngestOptions(unwrap="always")).uvs).all()
+
+
+# --- 5. xatlas on bad geometry --------------------------------------------------------------------
+
+
+def _assert_contract(positions, faces):
+    uvs, new_faces, vertex_map = unwrap(positions, faces)
+    np.testing.assert_array_equal(vertex_map[new_faces], faces)
+    assert np.isfinite(uvs).all() and uvs.min() >= 0.0 and uvs.max() <= 1.0
+    assert uvs.shape == (len(vertex_map), 2)
+    again = unwrap(positions, faces)
+    for a, b in zip((uvs, new_faces, vertex_map), again):
+        np.testing.assert_array_equal(a, b)
+    return uvs, new_faces, vertex_map
+
+
+def test_unwrap_leaves_zero_area_triangles_out_and_keeps_their_place():
+    positions, faces = _torus()
+    n = len(positions)
+    # a coincident copy of vertex 0, a repeated index, three collinear points on the x axis and
+    # an isolated triangle of coincident corners that nothing else uses (all inside the torus's
+    # bounding box, so the normalization xatlas sees is the same)
+    line = [[0.0, 0, 0], [0.25, 0, 0], [0.5, 0, 0]]
+    extra_positions = np.vstack([positions, positions[:1], line, np.full((3, 3), 0.2)])
+    extra_faces = np.vstack([faces, [[0, n, 1], [2, 2, 3], [n + 1, n + 2, n + 3], [n + 4, n + 5, n + 6]]])
+    uvs, new_faces, vertex_map = _assert_contract(extra_positions, extra_faces)
+    alone = unwrap(positions, faces)
+    # the good triangles get exactly the atlas they get alone; the left-out ones reuse its vertices
+    np.testing.assert_array_equal(uvs[new_faces[: len(faces)]], alone[0][alone[1]])
+    def first_made_from(vertex):
+        return np.flatnonzero(alone[2] == vertex)[0]
+
+    np.testing.assert_array_equal(uvs[new_faces[len(faces) + 1]], alone[0][[first_made_from(2), first_made_from(2), first_made_from(3)]])
+    np.testing.assert_array_equal(uvs[new_faces[len(faces)]][[0, 2]], alone[0][[first_made_from(0), first_made_from(1)]])
+    # corners xatlas made nothing for (the copy of vertex 0, the line, the isolated triangle)
+    # are new vertices at (0, 0), after the atlas's
+    np.testing.assert_array_equal(uvs[new_faces[len(faces)]][1], [0.0, 0.0])
+    np.testing.assert_array_equal(uvs[new_faces[-2:]], np.zeros((2, 3, 2)))
+    np.testing.assert_array_equal(vertex_map, np.concatenate([alone[2], np.arange(n, n + 7)]))
+
+
+@pytest.mark.parametrize("positions, faces, problem", [
+    (np.zeros((3, 3)), [[0, 1, 2]], "unwrap: all 1 triangles have zero area (coincident or collinear corners); "
+                                    "there is nothing to unwrap"),
+    ([[0, 0, 0], [1, 0, 0], [2, 0, 0], [0, 0, 0]], [[0, 1, 2], [0, 3, 1]],
+     "unwrap: all 2 triangles have zero area (coincident or collinear corners); there is nothing to unwrap"),
+    ([[0, 0, 0], [np.nan, 0, 0], [0, 1, 0]], [[0, 1, 2]], "unwrap: non-finite positions"),
+])
+def test_unwrap_refuses_what_it_cannot_lay_out(positions, faces, problem):
+    with pytest.raises(InputError) as info:
+        unwrap(np.asarray(positions, dtype=np.float64), np.asarray(faces))
+    assert str(info.value) == problem
+
+
+def test_unwrap_of_a_mesh_whose_scale_collapses_in_float32_fails_instead_of_nan(tmp_path):
+    # One vertex 1e9 away from a unit torus: normalized to float32, the torus's vertices merge and
+    # xatlas answers NaN for every UV; the bake refuses instead of writing them.
+    positions, faces = _torus()
+    positions = positions.copy()
+    positions[5] = [1e9, 0, 0]
+    source = tmp_path / "outlier.obj"
+    source.write_text("".join(f"v {x!r} {y!r} {z!r}\n" for x, y, z in positions.tolist())
+                      + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in faces))
+    assert_fails(tmp_path, source, re.compile(r"unwrap: xatlas returned non-finite UVs for (\d+) of \1 vertices "
+                                              r"\(the mesh's triangles differ too much in size for float32\?\)\n"))
+
+
+def test_bake_of_an_obj_of_only_coincident_corners_is_refused(tmp_path):
+    source = tmp_path / "point.obj"
+    source.write_text("v 1 1 1\nv 1 1 1\nv 1 1 1\nf 1 2 3\n")
+    assert_fails(tmp_path, source, "unwrap: all 1 triangles have zero area (coincident or collinear corners); "
+                                   "there is nothing to unwrap")
