@@ -9,6 +9,18 @@ from __future__ import annotations
 
 import os
 
+# Characters that would break the one-line message (str.splitlines splits on several besides
+# \n), terminal controls, and lone surrogates (undecodable file names), which stderr cannot
+# encode: written as repr-like escapes instead.
+_ESCAPES = {code: f"\\x{code:02x}" for code in (*range(0x20), *range(0x7F, 0xA0))}
+_ESCAPES.update({ord("\n"): "\\n", ord("\r"): "\\r", ord("\t"): "\\t", 0x2028: "\\u2028", 0x2029: "\\u2029"})
+_ESCAPES.update({code: f"\\u{code:04x}" for code in range(0xD800, 0xE000)})
+
+
+def one_line(text: str) -> str:
+    """``text`` with control characters, line separators and lone surrogates escaped."""
+    return text.translate(_ESCAPES)
+
 
 class TangentbakeError(Exception):
     """Base class of every error tangentbake raises on purpose."""
@@ -19,13 +31,14 @@ class TangentbakeError(Exception):
 class InputError(TangentbakeError):
     """An input file is missing, unreadable, corrupt or holds data we refuse to process.
 
-    ``str(error)`` is ``"<path>: <problem>"``.
+    ``str(error)`` is ``"<path>: <problem>"``, always one line: control characters in either
+    part (a file name or URI holding a newline) are escaped by :func:`one_line`.
     """
 
     def __init__(self, path: str | os.PathLike | None, problem: str):
         self.path = None if path is None else os.fspath(path)
         self.problem = problem
-        super().__init__(problem if self.path is None else f"{self.path}: {problem}")
+        super().__init__(one_line(problem if self.path is None else f"{self.path}: {problem}"))
 
 
 class OptionsError(TangentbakeError):
