@@ -324,3 +324,153 @@ def test_bake_of_an_obj_of_only_coincident_corners_is_refused(tmp_path):
     source.write_text("v 1 1 1\nv 1 1 1\nv 1 1 1\nf 1 2 3\n")
     assert_fails(tmp_path, source, "unwrap: all 1 triangles have zero area (coincident or collinear corners); "
                                    "there is nothing to unwrap")
+
+
+# --- 3. PLY triangle strips, and the PLY reader's other cases --------------------------------------
+
+
+def _ply(fmt: str, vertices, elements) -> bytes:
+    """A PLY file: float x y z vertices and list elements given as (name, count type, index type,
+    rows); each row a list of ints."""
+    header = [f"ply\nformat {fmt} 1.0\ncomment made by the test\nelement vertex {len(vertices)}\n",
+              "property float x\nproperty float y\nproperty float z\n"]
+    for name, count_type, index_type, rows in elements:
+        header.append(f"element {name} {len(rows)}\nproperty list {count_type} {index_type} vertex_indices\n")
+    header.append("end_header\n")
+    codes = {"uchar": "B", "int": "i", "uint": "I", "ushort": "H"}
+    if fmt == "ascii":
+        body = "".join(" ".join(repr(float(x)) for x in v) + "\n" for v in np.asarray(vertices).tolist())
+        for _, _, _, rows in elements:
+            body += "".join(f"{len(row)} " + " ".join(map(str, row)) + "\n" for row in rows)
+        return ("".join(header) + body).encode()
+    body = np.asarray(vertices, dtype="<f4").tobytes()
+    for _, count_type, index_type, rows in elements:
+        body += b"".join(struct.pack(f"<{codes[count_type]}{len(row)}{codes[index_type]}", len(row), *row) for row in rows)
+    return "".join(header).encode() + body
+
+
+def _grid(nx: int, ny: int):
+    """(nx + 1) x (ny + 1) grid vertices in z = 0, vertex (i, j) at index j * (nx + 1) + i."""
+    i, j = np.meshgrid(np.arange(nx + 1), np.arange(ny + 1))
+    return np.column_stack([i.ravel(), j.ravel(), np.zeros(i.size)]).astype(np.float64)
+
+
+def _bands(nx: int, ny: int):
+    """One strip per band of cells: (i, j + 1), (i, j) for i = 0..nx; every triangle faces +z."""
+    return [[k for i in range(nx + 1) for k in ((j + 1) * (nx + 1) + i, j * (nx + 1) + i)] for j in range(ny)]
+
+
+def _grid_triangles(nx: int, ny: int) -> set:
+    v = lambda i, j: j * (nx + 1) + i  # noqa: E731
+    cells = [(i, j) for i in range(nx) for j in range(ny)]
+    return ({tuple(sorted((v(i, j + 1), v(i, j), v(i + 1, j + 1)))) for i, j in cells}
+            | {tuple(sorted((v(i + 1, j + 1), v(i, j), v(i + 1, j)))) for i, j in cells})
+
+
+def _assert_grid(primitive, nx, ny):
+    faces, positions = primitive.faces, primitive.positions
+    assert {tuple(sorted(t)) for t in faces.tolist()} == _grid_triangles(nx, ny)
+    assert len(faces) == 2 * nx * ny
+    e1 = positions[faces[:, 1]] - positions[faces[:, 0]]
+    e2 = positions[faces[:, 2]] - positions[faces[:, 0]]
+    np.testing.assert_array_equal(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0], 1.0)  # all wound +z
+
+
+@pytest.mark.parametrize("fmt", ["ascii", "binary_little_endian"])
+@pytest.mark.parametrize("layout", ["restarts", "rows", "degenerate joins"])
+def test_ply_triangle_strips_are_read(tmp_path, fmt, layout):
+    nx, ny = 5, 3
+    bands = _bands(nx, ny)
+    if layout == "restarts":  # one strip, -1 between bands (Stanford's scanned meshes)
+        rows = [sum((band + [-1] for band in bands), [])[:-1]]
+    elif layout == "rows":  # one row per band
+        rows = bands
+    else:  # one strip, bands joined by repeating the last and the next first vertex
+        rows = [sum((band + [band[-1], bands[k + 1][0]] if k + 1 < len(bands) else band for k, band in enumerate(bands)), [])]
+    path = tmp_path / "strips.ply"
+    path.write_bytes(_ply(fmt, _grid(nx, ny), [("tristrips", "int", "int", rows)]))
+    (primitive,) = load(path).primitives
+    _assert_grid(primitive, nx, ny)
+
+
+def test_ply_strips_bake_through_the_cli(tmp_path):
+    nx, ny = 6, 4
+    path = tmp_path / "scan.ply"
+    rows = [sum((band + [-1] for band in _bands(nx, ny)), [])[:-1]]
+    path.write_bytes(_ply("binary_little_endian", _grid(nx, ny) * [1, 1, 0] + [0, 0, 1], [("tristrips", "int", "int", rows)]))
+    summary = bake_json(tmp_path, path)
+    assert summary["totals"]["triangles"] == 2 * nx * ny and summary["totals"]["degenerate_triangles"] == 0
+
+
+def test_binary_ply_mixing_triangles_and_quads(tmp_path):
+    vertices = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [2, 0, 0]], dtype=np.float64)
+    rows = [[0, 1, 2, 3], [1, 4, 2], [0, 1, 2, 3]]
+    path = tmp_path / "mixed.ply"
+    path.write_bytes(_ply("binary_little_endian", vertices, [("face", "uchar", "int", rows)]))
+    (primitive,) = load(path).primitives
+    # no UVs: quads fan from their first corner, polygons stay in file order
+    assert primitive.faces.tolist() == [[0, 1, 2], [0, 2, 3], [1, 4, 2], [0, 1, 2], [0, 2, 3]]
+
+
+def test_ply_uvs_per_face_corner_split_the_vertices_they_differ_at(tmp_path):
+    # MeshLab writes UVs per corner as a texcoord list on each face: vertex 0 and 2 of the square
+    # have a different UV in each triangle (a seam), so they are split, 1 and 3 are not.
+    path = tmp_path / "wedge.ply"
+    path.write_text(
+        "ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\n"
+        "element face 2\nproperty list uchar int vertex_indices\nproperty list uchar float texcoord\nend_header\n"
+        "0 0 0\n1 0 0\n1 1 0\n0 1 0\n"
+        "3 0 1 2 6 0 0 0.5 0 0.5 0.5\n3 0 2 3 6 0.6 0 1 0.5 0.6 0.5\n")
+    (primitive,) = load(path).primitives
+    assert primitive.vertex_count == 6
+    corner_uv = primitive.uvs[primitive.faces]
+    expected = np.array([[[0, 0], [0.5, 0], [0.5, 0.5]], [[0.6, 0], [1, 0.5], [0.6, 0.5]]])
+    expected[..., 1] = 1.0 - expected[..., 1]
+    np.testing.assert_allclose(corner_uv, expected, rtol=0, atol=1e-7)
+    np.testing.assert_array_equal(primitive.positions[primitive.faces],
+                                  np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 0, 0], [1, 1, 0], [0, 1, 0.0]]).reshape(2, 3, 3))
+
+
+_SQUARE = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], dtype=np.float64)
+_TWO = [("face", "uchar", "int", [[0, 1, 2], [0, 2, 3]])]
+
+
+def _bad_plys():
+    binary = _ply("binary_little_endian", _SQUARE, _TWO)
+    ascii_ = _ply("ascii", _SQUARE, _TWO)
+    header_end = binary.index(b"end_header\n") + len(b"end_header\n")
+    return {
+        "truncated binary": (binary[:-3], "truncated binary PLY in element 'face'"),
+        "trailing bytes": (binary + b"\x00\x01", "binary PLY has 2 bytes after the elements its header declares"),
+        "list past the end": (binary[:-13] + struct.pack("<B3i", 200, 0, 2, 3),
+                              "truncated binary PLY in element 'face'"),
+        "ascii missing a face": (ascii_[: ascii_.rindex(b"3 0 2 3")], "the ASCII PLY body has 5 rows but its header declares 6"),
+        "ascii short row": (ascii_.replace(b"3 0 2 3", b"3 0 2"), "an ASCII PLY row of element 'face' is shorter than its list count says"),
+        "ascii long row": (ascii_.replace(b"3 0 2 3", b"3 0 2 3 1"), "an ASCII PLY row of element 'face' has more values than its properties"),
+        "ascii word": (ascii_.replace(b"3 0 2 3", b"3 0 two 3"), "an ASCII PLY row holds something that is not a number"),
+        "ascii fraction": (ascii_.replace(b"3 0 2 3", b"3 0 2.5 3"), "a vertex index of element 'face' is not an integer"),
+        "no end_header": (binary[: binary.index(b"end_header")], "the PLY header has no end_header line"),
+        "unknown type": (binary.replace(b"property float y", b"property flaot y"), "unknown PLY property type 'flaot'"),
+        "property first": (b"ply\nformat ascii 1.0\nproperty float x\n" + ascii_[len(b"ply\nformat ascii 1.0\n"):],
+                           "the PLY header has a property before any element"),
+        "unknown format": (binary.replace(b"binary_little_endian", b"binary_middle_endian"), "unknown PLY format 'binary_middle_endian 1.0'"),
+        "no vertex": (b"ply\nformat ascii 1.0\nelement point 1\nproperty float x\nend_header\n0\n",
+                      "the PLY file has no vertex element with x, y and z"),
+        "index out of range": (_ply("binary_little_endian", _SQUARE, [("face", "uchar", "int", [[0, 1, 9]])]), "face indices out of range"),
+        "negative index": (_ply("binary_little_endian", _SQUARE, [("face", "uchar", "int", [[0, -1, 2]])]), "face indices out of range"),
+        "two-corner face": (_ply("ascii", _SQUARE, [("face", "uchar", "int", [[0, 1]])]),
+                            "faces with fewer than 3 corners cannot be triangulated"),
+        "2^40 vertices": (binary.replace(b"element vertex 4", b"element vertex 1099511627776"),
+                          f"header claims 1099511627776 vertex elements but the file has only {len(binary) + 12} bytes"),
+        "face count past the data": (binary.replace(b"element face 2", b"element face 9"),
+                                     "truncated binary PLY in element 'face'"),
+        "header is the whole file": (binary[:header_end], "truncated binary PLY: element 'vertex' needs at least 48 bytes, 0 are left"),
+    }
+
+
+@pytest.mark.parametrize("case", list(_bad_plys()))
+def test_bad_ply_is_one_line_and_no_output(tmp_path, case):
+    content, problem = _bad_plys()[case]
+    source = tmp_path / "bad.ply"
+    source.write_bytes(content)
+    assert_fails(tmp_path, source, problem)

@@ -23,8 +23,11 @@ wrong shape. From the raw arguments we see exactly what the file supplied. Other
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import os
 import re
+import warnings
 
 import numpy as np
 
@@ -71,9 +74,7 @@ def load_mesh(path) -> Asset:
         except IndexError:
             raise InputError(path, "face indices out of range") from None
         except Exception as error:  # any parser failure on corrupt bytes: report, never a traceback
-            if "outside the range" in str(error):  # trimesh's OFF reader checks indices itself
-                raise InputError(path, "face indices out of range") from None
-            raise InputError(path, f"cannot parse {fmt.upper()}: {_one_line(error)}") from None
+            raise InputError(path, _parse_problem(fmt, error)) from None
     else:
         meshes = _read_pymeshlab(path, fmt)
 
@@ -82,6 +83,18 @@ def load_mesh(path) -> Asset:
     if not primitives:
         raise InputError(path, "no triangles")
     return Asset(path=path, primitives=primitives, gltf=None, format=fmt)
+
+
+def _parse_problem(fmt: str, error: Exception) -> str:
+    """What a parser's exception means for the user's file, on one line."""
+    text = str(error)
+    if "outside the range" in text:  # trimesh's OFF reader checks indices itself
+        return "face indices out of range"
+    if isinstance(error, ImportError):  # trimesh's text decoder guessing an encoding
+        return f"cannot parse {fmt.upper()}: the file is not text in any encoding trimesh reads"
+    if fmt == "obj" and "could not be read to its end" in text:
+        return "cannot parse OBJ: a v, vt, vn or f line holds something that is not a number"
+    return f"cannot parse {fmt.upper()}: {_one_line(error)}"
 
 
 def _one_line(error: Exception) -> str:
@@ -129,32 +142,39 @@ def _check_header_counts(path: str, fmt: str, size: int) -> None:
 def _check_binary_stl(path: str, size: int) -> None:
     """A binary STL is an 80-byte header, a uint32 triangle count and 50 bytes per triangle.
 
-    A file that is not ASCII STL ("solid" followed by "facet" lines) must have exactly that size;
-    catching a wrong size here names the problem instead of letting the ASCII fallback fail.
+    A file of exactly that size is binary, whatever its header says (many begin with "solid");
+    otherwise it must be ASCII text beginning with "solid". A binary file whose count does not
+    match its size is refused with both numbers: reading fewer triangles than the file holds,
+    or inventing the rest, would both be a silently wrong mesh.
     """
     with open(path, "rb") as handle:
         head = handle.read(512)
-    if head.lstrip().lower().startswith(b"solid") and b"facet" in head.lower():
+    count = int.from_bytes(head[80:84], "little") if size >= 84 else None
+    if count is not None and size == 84 + 50 * count:
+        return  # binary
+    if head.lstrip().lower().startswith(b"solid") and b"\0" not in head:
         return  # ASCII STL
-    if size < 84:
+    if count is None:
         raise InputError(path, f"truncated binary STL ({size} bytes, shorter than its 84-byte header)")
-    count = int.from_bytes(head[80:84], "little")
     expected = 84 + 50 * count
     if size < expected:
         raise InputError(path, f"truncated binary STL (header says {count} triangles, {expected} bytes; file has {size})")
+    raise InputError(path, f"binary STL header says {count} triangles ({expected} bytes) but the file has {size} bytes")
 
 
 def _read_trimesh(path: str, fmt: str):
     """[(name or None, vertices, faces, normals or None, uv or None)] from trimesh's parsers."""
-    from trimesh.exchange import obj, off, ply, stl
+    from trimesh.exchange import obj, off, stl
 
-    with open(path, "rb") as handle:
+    if fmt == "ply":
+        return _read_ply(path)
+    if fmt == "obj":
+        _check_obj_indices(path)
+    with open(path, "rb") as handle, _quiet_trimesh():
         if fmt == "obj":
             result = obj.load_obj(
                 handle, skip_materials=True, maintain_order=False, split_objects=True, split_groups=True
             )
-        elif fmt == "ply":
-            result = ply.load_ply(handle, fix_texture=False)
         elif fmt == "stl":
             result = stl.load_stl(handle)
         else:
@@ -219,6 +239,63 @@ def _canonical_obj_order(label, vertices, faces, normals, uv):
         return None if values is None or len(values) != n else np.asarray(values)[order]
 
     return label, vertices[order], remap[faces], gathered(normals), gathered(uv)
+
+
+@contextlib.contextmanager
+def _quiet_trimesh():
+    """trimesh logs tracebacks of what it recovers from (its STL reader's ASCII fallback) and numpy
+    warns on bad casts of corrupt data: neither may reach the user's stderr, where an error is
+    one line."""
+    logger = logging.getLogger("trimesh")
+    disabled = logger.disabled
+    logger.disabled = True
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            with np.errstate(all="ignore"):
+                yield
+    finally:
+        logger.disabled = disabled
+
+
+def _check_obj_indices(path: str) -> None:
+    """Refuse an index of 0 (or -0) in a face line: OBJ counts from 1 (and from -1 backwards), and
+    trimesh would silently take it for the last vertex.
+
+    Whole-array over the bytes: tokens are the runs between whitespace and '/', and a token is
+    zero when every character after an optional sign is '0'.
+    """
+    with open(path, "rb") as handle:
+        text = np.frombuffer(handle.read(), dtype=np.uint8)
+    if len(text) < 3:
+        return
+    newline = text == 10
+    line = np.concatenate([[0], np.cumsum(newline[:-1])])
+    starts = np.concatenate([[0], np.flatnonzero(newline) + 1])
+    starts = starts[starts < len(text) - 1]
+    face_line = np.zeros(len(starts) + 1, dtype=bool)
+    face_line[: len(starts)] = (text[starts] == ord("f")) & ((text[starts + 1] == 32) | (text[starts + 1] == 9))
+    if not face_line.any():
+        return
+    delimiter = (text == 32) | (text == 9) | (text == 13) | newline | (text == ord("/"))
+    before = np.concatenate([[True], delimiter[:-1]])
+    after = np.concatenate([delimiter[1:], [True]])
+    sign = ((text == ord("-")) | (text == ord("+"))) & before
+    # a token of zeros: its first zero follows a delimiter or a sign, its last one a delimiter,
+    # and no other character lies between them
+    zero = text == ord("0")
+    first = zero & (before | np.concatenate([[False], sign[:-1]]))
+    last = zero & after
+    other = np.concatenate([[0], np.cumsum(~zero & ~delimiter)])
+    first_at, last_at = np.flatnonzero(first), np.flatnonzero(last)
+    # pair each last zero with the nearest first zero at or before it
+    pair = np.searchsorted(first_at, last_at, side="right") - 1
+    ok = pair >= 0
+    first_at, last_at = first_at[pair[ok]], last_at[ok]
+    whole = (other[last_at + 1] - other[first_at]) == 0
+    hits = last_at[whole & face_line[line[last_at]]]
+    if len(hits):
+        raise InputError(path, f"face index 0 on line {int(line[hits[0]]) + 1} (OBJ indices start at 1)")
 
 
 def _obj_declares_uvs(path: str) -> bool:
@@ -307,12 +384,8 @@ def _read_pymeshlab(path: str, fmt: str):
             raise InputError(path, "face indices out of range")
         if wedge_uv is not None and len(wedge_uv) == faces.size:
             # MeshLab keeps UVs per corner; split positions into one vertex per (vertex, uv).
-            # (+ 0.0 makes -0.0 and 0.0 one key, so which one survives never depends on the sort.)
-            keys = np.column_stack([faces.reshape(-1).astype(np.float64), wedge_uv + 0.0])
-            unique, inverse = np.unique(keys, axis=0, return_inverse=True)
-            vertices = vertices[unique[:, 0].astype(np.int64)]
-            uv = unique[:, 1:]
-            faces = inverse.reshape(-1, 3)
+            source, corners, uv = _split_by_corner_uv(faces.reshape(-1), wedge_uv)
+            vertices, faces = vertices[source], corners.reshape(-1, 3)
         elif len(faces):
             # Unreferenced vertices are dropped, as for OBJ: a damaged file's count can reach
             # past its data, and nothing refers to them.
@@ -369,17 +442,7 @@ def _triangulate(path: str, faces, uv=None, positions=None) -> np.ndarray:
         if sizes.min() < 3:
             raise InputError(path, "faces with fewer than 3 corners cannot be triangulated") from None
         flat = np.concatenate([np.asarray(row, dtype=np.int64) for row in rows])
-        starts = np.cumsum(sizes) - sizes
-        polygon = np.repeat(np.arange(len(rows)), sizes - 2)
-        step = np.arange(len(polygon)) - np.repeat(np.cumsum(sizes - 2) - (sizes - 2), sizes - 2)
-        first = flat[starts[polygon]]
-        triangles = np.column_stack([first, flat[starts[polygon] + step + 1], flat[starts[polygon] + step + 2]])
-        quad = sizes == 4
-        if quad.any() and uv is not None:
-            rows_of_quads = np.flatnonzero(np.repeat(quad, sizes - 2))
-            quads = flat[starts[quad][:, None] + np.arange(4)]
-            triangles[rows_of_quads] = _split_quads(quads, uv, positions)
-        return triangles
+        return _triangulate_polygons(flat, sizes, uv, positions)
     if faces.ndim != 2 or faces.shape[1] < 3:
         raise InputError(path, "faces with fewer than 3 corners cannot be triangulated")
     if faces.shape[1] == 3:
@@ -389,6 +452,58 @@ def _triangulate(path: str, faces, uv=None, positions=None) -> np.ndarray:
     fan = [faces[:, [0, j, j + 1]] for j in range(1, faces.shape[1] - 1)]
     # Interleave so each polygon's triangles stay together, in polygon order.
     return np.stack(fan, axis=1).reshape(-1, 3)
+
+
+def _triangulate_polygons(flat: np.ndarray, sizes: np.ndarray, uv=None, positions=None) -> np.ndarray:
+    """Polygons given as one flat index array and their sizes (all >= 3) to (m, 3) triangles, in
+    polygon order: quads split by MikkTSpace's diagonal rule where there are UVs, larger
+    polygons fanned from their first corner."""
+    flat = np.asarray(flat, dtype=np.int64)
+    sizes = np.asarray(sizes, dtype=np.int64)
+    starts = np.cumsum(sizes) - sizes
+    polygon = np.repeat(np.arange(len(sizes)), sizes - 2)
+    step = np.arange(len(polygon)) - np.repeat(np.cumsum(sizes - 2) - (sizes - 2), sizes - 2)
+    first = flat[starts[polygon]]
+    triangles = np.column_stack([first, flat[starts[polygon] + step + 1], flat[starts[polygon] + step + 2]])
+    quad = sizes == 4
+    if quad.any() and uv is not None:
+        rows_of_quads = np.flatnonzero(np.repeat(quad, sizes - 2))
+        quads = flat[starts[quad][:, None] + np.arange(4)]
+        triangles[rows_of_quads] = _split_quads(quads, uv, positions)
+    return triangles
+
+
+def _split_by_corner_uv(corners: np.ndarray, corner_uv: np.ndarray):
+    """UVs given per face corner to one vertex per distinct (vertex, UV): (source vertex of each
+    new vertex, corners re-indexed, uv).
+
+    ``+ 0.0`` makes -0.0 and 0.0 one key, so which of them survives never depends on the sort."""
+    keys = np.column_stack([corners.astype(np.float64), corner_uv + 0.0])
+    unique, inverse = np.unique(keys, axis=0, return_inverse=True)
+    return unique[:, 0].astype(np.int64), inverse.reshape(-1), unique[:, 1:]
+
+
+def _read_ply(path: str):
+    """[(None, vertices, triangles, normals or None, uv or None)] through ``ply.read_ply``."""
+    from .ply import PlyError, read_ply
+
+    with open(path, "rb") as handle:
+        data = handle.read()
+    try:
+        vertices, flat, sizes, normals, uv, corner_uv = read_ply(data)
+    except PlyError as error:
+        raise InputError(path, str(error)) from None
+    if len(sizes) == 0:
+        return []
+    if sizes.min() < 3:
+        raise InputError(path, "faces with fewer than 3 corners cannot be triangulated")
+    if flat.min() < 0 or flat.max() >= len(vertices):
+        raise InputError(path, "face indices out of range")
+    if corner_uv is not None:
+        source, flat, uv = _split_by_corner_uv(flat, corner_uv)
+        vertices = vertices[source]
+        normals = None if normals is None else normals[source]
+    return [(None, vertices, _triangulate_polygons(flat, sizes, uv, vertices), normals, uv)]
 
 
 def _obj_face_sizes(data: bytes):
