@@ -40,6 +40,7 @@ class _LazyGroup(click.Group):
     LAZY = {
         "batch": ("tangentbake.batch.command", "batch"),
         "bench": ("tangentbake.bench.command", "bench"),
+        "convert": ("tangentbake.convert.command", "convert"),
         "preview": ("tangentbake.preview.command", "preview"),
         "validate": ("tangentbake.validate.command", "validate"),
     }

@@ -106,7 +106,10 @@ def encode_8bit(c: np.ndarray, srgb: bool) -> np.ndarray:
 
 
 class AtomicOutputs:
-    """Collect (path, pixels) pairs, write each to a temporary file beside it, rename all at the end."""
+    """Collect (path, pixels) pairs, write each to a temporary file beside it, rename all at the end.
+
+    pixels : (h, w) or (h, w, c); uint8 and uint16 are written as they are, anything else as float32.
+    """
 
     def __init__(self):
         self._pending: list[tuple[Path, np.ndarray]] = []
@@ -127,16 +130,20 @@ class AtomicOutputs:
                 temporaries.append(temporary)
                 height, width = pixels.shape[:2]
                 channels = 1 if pixels.ndim == 2 else pixels.shape[2]
-                kind = "uint8" if pixels.dtype == np.uint8 else "float"
+                kind = {np.dtype(np.uint8): "uint8", np.dtype(np.uint16): "uint16"}.get(pixels.dtype, "float")
                 out = oiio.ImageOutput.create(temporary)
                 spec = oiio.ImageSpec(width, height, channels, kind)
+                if channels in (2, 4):
+                    # the last channel is data (alpha, or Y of a two-channel normal map): written as
+                    # given, never used to un-premultiply the others
+                    spec.attribute("oiio:UnassociatedAlpha", 1)
                 # OpenImageIO stamps EXR headers with the current time; an empty DateTime writes
                 # none, so the same render gives the same bytes (docs/reproducibility.md)
                 spec.attribute("DateTime", "")
                 with native_output():
                     if out is None or not out.open(temporary, spec):
                         raise OutputError(f"{path}: cannot write ({_first_line(oiio.geterror())})")
-                    ok = out.write_image(np.ascontiguousarray(pixels if kind == "uint8" else pixels.astype(np.float32)))
+                    ok = out.write_image(np.ascontiguousarray(pixels if kind != "float" else pixels.astype(np.float32)))
                     out.close()
                 if not ok:
                     raise OutputError(f"{path}: cannot write ({_first_line(out.geterror())})")

@@ -1,0 +1,32 @@
+"""The convert stage: fix and re-express tangent-space normal maps (docs/convert.md).
+
+Library entry points:
+
+* :func:`convert_map` (``run.py``): what ``tangentbake convert`` runs: green convention, sRGB
+  damage, renormalization, channels and bit depth, and with a mesh the change of basis between
+  tangent and object space or between two tangent bases, with dilation.
+* :class:`ConvertOptions` (``options.py``).
+* :func:`bake_asset` (``mesh.py``): a mesh file's primitives with normals, UVs and tangents.
+* :func:`rasterize` (``raster.py``): texel centres in UV triangles with barycentric weights.
+"""
+
+_EXPORTS = {
+    "convert_map": "run",
+    "ConvertOptions": "options",
+    "bake_asset": "mesh",
+    "rasterize": "raster",
+}
+
+__all__ = list(_EXPORTS)
+
+
+def __getattr__(name):
+    # Imported on first use: the CLI imports convert.command to build --help, and that must not
+    # import numpy.
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'tangentbake.convert' has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+    globals()[name] = value
+    return value

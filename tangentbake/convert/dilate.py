@@ -1,0 +1,64 @@
+"""Dilation: fill texels beyond the UV islands' borders from the texels inside them.
+
+Each pass, every texel not yet covered that has a covered neighbour (4: left, right, up, down;
+8: the diagonals too; no wrap at the image border) takes the mean of its covered neighbours'
+vectors, renormalized (a normal map's texel is a unit vector; where the mean is zero, the first
+covered neighbour in the fixed order below), and counts as covered for the next pass. N passes
+fill N texels beyond a border (a diamond with 4 neighbours, a square with 8). Only + − × ÷ and
+sqrt, in a fixed neighbour order: deterministic, the same bits on every CPU.
+
+Each pass works on the frontier only (found with a boolean dilation of the covered mask), so the
+cost follows the islands' perimeter, not the image's area.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+OFFSETS = {
+    4: ((0, -1), (0, 1), (-1, 0), (1, 0)),
+    8: ((0, -1), (0, 1), (-1, 0), (1, 0), (-1, -1), (-1, 1), (1, -1), (1, 1)),
+}
+
+
+def dilate(vectors: np.ndarray, covered: np.ndarray, passes: int, neighbours: int = 8) -> np.ndarray:
+    """Dilate in place. vectors : (3, h·w) float64; covered : (h, w) bool (updated).
+    Returns (h, w) bool: the texels filled."""
+    from scipy import ndimage
+
+    height, width = covered.shape
+    offsets = OFFSETS[neighbours]
+    structure = np.zeros((3, 3), dtype=bool)
+    structure[1, 1] = True
+    for dy, dx in offsets:
+        structure[1 + dy, 1 + dx] = True
+    filled = np.zeros_like(covered)
+    flat_covered = covered.reshape(-1)
+    for _ in range(passes):
+        frontier = ndimage.binary_dilation(covered, structure=structure) & ~covered
+        index = np.flatnonzero(frontier)
+        if len(index) == 0:
+            break
+        row, column = index // width, index % width
+        total = np.zeros((3, len(index)), dtype=np.float64)
+        count = np.zeros(len(index), dtype=np.int64)
+        first = np.full(len(index), -1, dtype=np.int64)
+        for dy, dx in offsets:
+            r, c = row + dy, column + dx
+            inside = (r >= 0) & (r < height) & (c >= 0) & (c < width)
+            neighbour = np.where(inside, r * width + c, 0)
+            use = inside & flat_covered[neighbour]
+            for k in range(3):
+                total[k] += np.where(use, vectors[k, neighbour], 0.0)
+            count += use
+            first = np.where((first < 0) & use, neighbour, first)
+        mean = total / count
+        length = np.sqrt(mean[0] * mean[0] + mean[1] * mean[1] + mean[2] * mean[2])
+        zero = ~(length > 0.0)
+        mean /= np.where(zero, 1.0, length)
+        if zero.any():
+            mean[:, zero] = vectors[:, first[zero]]
+        vectors[:, index] = mean
+        flat_covered[index] = True
+        filled.reshape(-1)[index] = True
+    return filled

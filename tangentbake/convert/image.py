@@ -1,0 +1,183 @@
+"""Normal-map files for ``convert``: the stored codes and their bit depth in, codes out.
+
+Reading keeps what :func:`tangentbake.preview.images.read_image` throws away: the component type
+(8-bit, 16-bit, float) and the codes themselves, so an image-only conversion of integer data is
+exact (a green flip of code c gives max − c, bit for bit), and the output keeps the input's depth
+by default. Like ``tangentbake/validate/image.py`` it asks OpenImageIO for the raw code values
+(never a colour conversion: a normal map is linear data) and keeps alpha unassociated, so a
+two-channel map stored grey + alpha keeps its X.
+
+Writing goes through :class:`tangentbake.preview.images.AtomicOutputs` (temporary file beside
+the target, renamed when complete): an error never leaves a partial or half-converted file.
+Integer codes are c = rint(clip(value, 0, 1) · (2^bits − 1)), rint rounding half to even, the
+same bits on every CPU.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError, OptionsError, OutputError
+from ..quiet import native_output
+
+MAX_PIXELS = 16384 * 16384  # the largest texture GPUs take; larger is refused before decoding
+MAX_CODE = {"8": 255, "16": 65535}
+DTYPE = {"8": np.uint8, "16": np.uint16, "float": np.float32}
+# Output formats by extension, and the depths each can hold (the first is the default for input
+# of a depth the format cannot hold).
+OUTPUT_FORMATS = {".png": ("8", "16"), ".exr": ("float",), ".tif": ("8", "16", "float"), ".tiff": ("8", "16", "float")}
+
+
+@dataclass
+class SourceMap:
+    """A normal-map image as stored.
+
+    codes : (h·w, k) uint8, uint16 or float32, k = 2 (R, G), 3 (RGB) or 4 (RGBA), rows from the
+        image top
+    depth : "8", "16" or "float" (half and float files are read as float32, losslessly)
+    signed : float data with values below 0: stored as the vector n = c, not c = (n + 1) / 2
+    """
+
+    path: str
+    width: int
+    height: int
+    channels: int
+    depth: str
+    codes: np.ndarray
+    file_format: str
+    signed: bool = False
+
+    @property
+    def layout(self) -> str:
+        return {2: "rg", 3: "rgb", 4: "rgba"}[self.channels]
+
+    def describe(self) -> dict:
+        return {"width": self.width, "height": self.height, "channels": self.layout, "depth": self.depth,
+                "format": self.file_format, "encoding": "signed" if self.signed else "unorm"}
+
+
+def _oiio():
+    import OpenImageIO
+
+    return OpenImageIO
+
+
+def _first_line(text: str) -> str:
+    lines = (text or "").strip().splitlines()
+    return lines[0] if lines else ""
+
+
+def read_source(path) -> SourceMap:
+    """The normal map at ``path`` (InputError, one line, for anything convert cannot take)."""
+    name = os.fspath(path)
+    target = Path(name)
+    if not target.exists():
+        raise InputError(name, "image file not found")
+    if target.is_dir():
+        raise InputError(name, "is a directory, not an image")
+    oiio = _oiio()
+    config = oiio.ImageSpec()
+    config.attribute("oiio:UnassociatedAlpha", 1)
+    with native_output():  # libpng prints its errors on stderr; they become one line here
+        image = oiio.ImageInput.open(name, config)
+        if image is None:
+            raise InputError(name, f"cannot read image ({_first_line(oiio.geterror()) or 'unknown format'})")
+        try:
+            spec = image.spec()
+            width, height, channels = int(spec.width), int(spec.height), int(spec.nchannels)
+            if width <= 0 or height <= 0 or width * height > MAX_PIXELS:
+                raise InputError(name, f"image declares {width}x{height} pixels (more than the {MAX_PIXELS:,}-pixel limit, "
+                                       "or none): refused before decoding")
+            if channels < 2:
+                raise InputError(name, "single-channel image: a height or mask map, not a normal map")
+            if channels > 4:
+                raise InputError(name, f"{channels}-channel image: convert reads RG, RGB and RGBA normal maps")
+            basetype = str(spec.format)
+            if basetype == "uint8":
+                depth, request = "8", "uint8"
+            elif basetype == "uint16":
+                depth, request = "16", "uint16"
+            elif basetype in ("half", "float"):
+                depth, request = "float", "float"
+            else:
+                raise InputError(name, f"{basetype} pixels: convert reads 8- and 16-bit unsigned integer and float images")
+            file_format = str(image.format_name())
+            pixels = image.read_image(0, 0, 0, channels, request)
+            if pixels is None:
+                raise InputError(name, f"cannot decode image ({_first_line(image.geterror()) or 'corrupt data'})")
+        finally:
+            image.close()
+    codes = np.ascontiguousarray(np.asarray(pixels).reshape(height * width, channels))
+    signed = False
+    if depth == "float":
+        codes = codes.astype(np.float32, copy=False)
+        if not np.isfinite(codes).all():
+            raise InputError(name, "image holds NaN or infinite values")
+        signed = bool(float(codes[:, : min(3, channels)].min()) < -1e-3)
+    return SourceMap(name, width, height, channels, depth, codes, file_format, signed)
+
+
+def check_output_path(path) -> None:
+    """Refuse an output format convert cannot write (OutputError), before any work."""
+    suffix = Path(os.fspath(path)).suffix.lower()
+    if suffix not in OUTPUT_FORMATS:
+        raise OutputError(f"{os.fspath(path)}: cannot write '{suffix or 'no extension'}' files: the output must be "
+                          f"{', '.join(OUTPUT_FORMATS)}")
+
+
+def output_depth(path, source: SourceMap, depth: str | None) -> str:
+    """The depth the output at ``path`` gets: ``depth`` when given, else the input's; refused
+    (before any work) where the format cannot hold it."""
+    check_output_path(path)
+    suffix = Path(os.fspath(path)).suffix.lower()
+    allowed = OUTPUT_FORMATS[suffix]
+    if depth is not None:
+        if depth not in allowed:
+            raise OptionsError(f"--depth {depth}: {suffix} files hold {' or '.join(d + '-bit' if d != 'float' else d for d in allowed)} data")
+        return depth
+    if source.depth in allowed:
+        return source.depth
+    if suffix == ".exr":
+        return "float"
+    raise OptionsError(f"the input is {source.depth} data, which {suffix} files cannot hold: pass --depth "
+                       f"{' or --depth '.join(allowed)}")
+
+
+def encode(vectors: np.ndarray, depth: str, signed: bool = False) -> np.ndarray:
+    """Codes of (k, j) vector components in [-1, 1]: (v + 1) / 2 quantized to ``depth`` (integer
+    depths), as float32 (float), or the vector itself (float, ``signed``)."""
+    if depth == "float":
+        return (vectors if signed else (vectors + 1.0) * 0.5).astype(np.float32)
+    top = float(MAX_CODE[depth])
+    c = (vectors + 1.0) * 0.5
+    np.clip(c, 0.0, 1.0, out=c)
+    c *= top
+    return np.rint(c, out=c).astype(DTYPE[depth])
+
+
+def convert_alpha(alpha: np.ndarray, source_depth: str, depth: str) -> np.ndarray:
+    """The alpha channel carried to another depth (unchanged when the depth is the same)."""
+    if source_depth == depth:
+        return alpha
+    value = alpha.astype(np.float64)
+    if source_depth != "float":
+        value /= float(MAX_CODE[source_depth])
+    if depth == "float":
+        return value.astype(np.float32)
+    top = float(MAX_CODE[depth])
+    np.clip(value, 0.0, 1.0, out=value)
+    value *= top
+    return np.rint(value, out=value).astype(DTYPE[depth])
+
+
+def write_output(path, pixels: np.ndarray) -> list[str]:
+    """Write (h, w, k) uint8 / uint16 / float32 pixels atomically; returns the files written."""
+    from ..preview.images import AtomicOutputs
+
+    outputs = AtomicOutputs()
+    outputs.add(path, pixels)
+    return outputs.commit()
