@@ -2,7 +2,9 @@
 walker use these lists before any mesh library is loaded)."""
 
 GLTF_FORMATS = ("gltf", "glb")
-TRIMESH_FORMATS = ("obj", "ply", "stl", "off")
-# pymeshlab's mesh readers (its point-cloud-only readers are left out: no triangles to bake).
+# Read in this process (OBJ and STL through trimesh's parsers, PLY and OFF by tangentbake.ingest).
+IN_PROCESS_FORMATS = ("obj", "ply", "stl", "off")
+TRIMESH_FORMATS = IN_PROCESS_FORMATS  # the former name, kept for callers
+# pymeshlab's mesh readers, run in a child process (its point-cloud-only readers are left out: no triangles to bake).
 PYMESHLAB_FORMATS = ("3ds", "bre", "ctm", "dae", "fbx", "ptx", "tri", "vmi", "wrl", "x3d", "x3dv")
-FORMATS = TRIMESH_FORMATS + PYMESHLAB_FORMATS
+FORMATS = IN_PROCESS_FORMATS + PYMESHLAB_FORMATS

@@ -474,3 +474,110 @@ def test_bad_ply_is_one_line_and_no_output(tmp_path, case):
     source = tmp_path / "bad.ply"
     source.write_bytes(content)
     assert_fails(tmp_path, source, problem)
+
+
+# --- 4. garbage in OBJ, STL and OFF ----------------------------------------------------------------
+
+_QUAD_OBJ = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\n"
+
+
+@pytest.mark.parametrize("name, content, problem", [
+    ("zero.obj", _QUAD_OBJ + "f 1 2 3\nf 0 1 2\n", "face index 0 on line 6 (OBJ indices start at 1)"),
+    ("zero_vt.obj", _QUAD_OBJ + "vt 0 0\nvt 1 1\nf 1/1 2/0 3/2\n", "face index 0 on line 7 (OBJ indices start at 1)"),
+    ("minus_zero.obj", _QUAD_OBJ + "f\t-0 1 2\r\n", "face index 0 on line 5 (OBJ indices start at 1)"),
+    ("behind.obj", _QUAD_OBJ + "f -5 -3 -2\n", "face indices out of range"),
+    ("behind_interleaved.obj", _QUAD_OBJ + "f -4 -3 -2\nv 2 0 0\nf -6 -2 -1\n",
+     "face index -6 on line 7 points before the first v line"),
+    ("huge.obj", _QUAD_OBJ + "f 1 2 99999999999999999999\n", "face indices out of range"),
+    ("word.obj", _QUAD_OBJ + "f 1 two 3\n", "cannot parse OBJ: a v, vt, vn or f line holds something that is not a number"),
+    ("far.obj", "v 1e39 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", "mesh 0: positions beyond float32's range (|x| > 3.4e38) in 1 vertices"),
+    ("far_uv.obj", _QUAD_OBJ + "vt 0 0\nvt 1e300 0\nvt 1 1\nf 1/1 2/2 3/3\n",
+     "mesh 0: UVs beyond float32's range (|x| > 3.4e38) in 1 vertices"),
+])
+def test_bad_obj_is_one_line_and_no_output(tmp_path, name, content, problem):
+    source = tmp_path / name
+    source.write_bytes(content.encode())
+    assert_fails(tmp_path, source, problem)
+
+
+def test_obj_negative_indices_count_back_from_the_vertices_before_the_face(tmp_path):
+    # Two objects written one after the other, each with relative faces (as exporters do): -1 is
+    # the last v line *above* the face, not the file's last one.
+    source = tmp_path / "objects.obj"
+    source.write_text("o a\nv 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nf -3/-3 -2/-2 -1/-1\n"
+                      "o b\nv 5 0 0\nv 6 0 0\nv 5 1 0\nvt 0.5 0.5\nvt 1 0.5\nvt 0.5 1\nf -3/-3 -2/-2 -1/-1\n")
+    first, second = load(source).primitives
+    np.testing.assert_array_equal(first.positions[first.faces[0]], [[0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    np.testing.assert_array_equal(second.positions[second.faces[0]], [[5, 0, 0], [6, 0, 0], [5, 1, 0]])
+    np.testing.assert_array_equal(second.uvs[second.faces[0]], [[0.5, 0.5], [1, 0.5], [0.5, 0]])
+    summary = bake_json(tmp_path, source)
+    assert summary["totals"]["degenerate_triangles"] == 0
+
+
+def test_obj_negative_indices_are_relative_and_n_gons_are_fanned(tmp_path):
+    source = tmp_path / "relative.obj"
+    source.write_text(_QUAD_OBJ + "f -4 -3 -2\nf -4 -2 -1\nv 0.5 1.5 0\nf 1 2 3 5 4\n# a comment\nfrobnicate 1 2\n")
+    # (before the fix, -4 after the fifth v line was read as the file's fourth-from-last vertex)
+    (primitive,) = load(source).primitives
+    corners = primitive.positions[primitive.faces][..., :2].tolist()
+    assert corners == [[[0, 0], [1, 0], [1, 1]], [[0, 0], [1, 1], [0, 1]],
+                       [[0, 0], [1, 0], [1, 1]], [[0, 0], [1, 1], [0.5, 1.5]], [[0, 0], [0.5, 1.5], [0, 1]]]
+    bake_json(tmp_path, source)
+
+
+def _binary_stl(triangles: int, records: int) -> bytes:
+    record = struct.pack("<12fH", 0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 1, 0, 0)
+    return b"\0" * 80 + struct.pack("<I", triangles) + record * records
+
+
+@pytest.mark.parametrize("content, problem", [
+    (_binary_stl(2**31, 1), "truncated binary STL (header says 2147483648 triangles, 107374182484 bytes; file has 134)"),
+    (_binary_stl(0, 3), "binary STL header says 0 triangles (84 bytes) but the file has 234 bytes"),
+    (_binary_stl(1, 3), "binary STL header says 1 triangles (134 bytes) but the file has 234 bytes"),
+    (_binary_stl(3, 3)[:-7], "truncated binary STL (header says 3 triangles, 234 bytes; file has 227)"),
+    (b"solid empty\nendsolid empty\n", "no triangles"),
+])
+def test_bad_stl_is_one_line_and_no_output(tmp_path, content, problem):
+    source = tmp_path / "bad.stl"
+    source.write_bytes(content)
+    assert_fails(tmp_path, source, problem)
+
+
+def test_binary_stl_whose_header_begins_with_solid_is_binary(tmp_path):
+    source = tmp_path / "solid.stl"
+    source.write_bytes(b"solid facet" + _binary_stl(2, 2)[11:])
+    (primitive,) = load(source).primitives
+    assert primitive.face_count == 2 and primitive.vertex_count == 3
+
+
+_QUAD_OFF = "OFF\n4 2 0\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n3 0 1 2\n3 0 2 3\n"
+
+
+@pytest.mark.parametrize("content, problem", [
+    (_QUAD_OFF.replace("4 2 0", "4 3 0"), "the OFF file has 6 rows after its counts but they declare 4 vertices and 3 faces"),
+    (_QUAD_OFF + "3 0 1 3\n", "the OFF file has 7 rows after its counts but they declare 4 vertices and 2 faces"),
+    (_QUAD_OFF.replace("3 0 2 3", "9 0 2 3"), "an OFF face row has fewer corners than its count says"),
+    (_QUAD_OFF.replace("3 0 2 3", "3 0 2 3 1 1 1 1 1"), "an OFF face row has more values than its corner count and a colour"),
+    (_QUAD_OFF.replace("1 1 0", "1 one 0"), "an OFF row holds something that is not a number"),
+    (_QUAD_OFF.replace("1 1 0", "1 1"), "an OFF vertex row has fewer than 3 coordinates"),
+    (_QUAD_OFF.replace("3 0 2 3", "3 0 2 -1"), "face indices out of range"),
+    (_QUAD_OFF.replace("3 0 2 3", "3 0 2 1.5"), "an OFF vertex index is not an integer"),
+    (_QUAD_OFF.replace("3 0 2 3", "2 0 2"), "faces with fewer than 3 corners cannot be triangulated"),
+    ("OFF BINARY\n" + "\0" * 40, "binary OFF files are not supported"),
+    ("OFF\n999999 1 0\n", f"header claims 999999 vertex elements but the file has only {len('OFF 999999 1 0 ')} bytes"),
+    ("OFF\n3 0 0\n0 0 0\n1 0 0\n0 1 0\n", "no triangles"),
+    ("PLY\n", "not an OFF file (it does not start with OFF)"),
+])
+def test_bad_off_is_one_line_and_no_output(tmp_path, content, problem):
+    source = tmp_path / "bad.off"
+    source.write_bytes(content.encode())
+    assert_fails(tmp_path, source, problem)
+
+
+def test_off_with_comments_colours_and_n_gons(tmp_path):
+    source = tmp_path / "ngon.off"
+    source.write_text("# made by hand\nCOFF 5 2 0\n0 0 0 255 0 0 255\n1 0 0 255 0 0 255\n1 1 0 0 255 0 255\n"
+                      "0 1 0 0 0 255 255 # top left\n0.5 1.5 0 9 9 9 9\n5 0 1 2 4 3 0.5 0.5 0.5\n3 0 1 2\n")
+    (primitive,) = load(source).primitives
+    assert primitive.faces.tolist() == [[0, 1, 2], [0, 2, 4], [0, 4, 3], [0, 1, 2]]
+    np.testing.assert_array_equal(primitive.positions[4], [0.5, 1.5, 0])

@@ -1,24 +1,38 @@
 """Read non-glTF mesh files into an :class:`~tangentbake.mesh.Asset`.
 
-OBJ, PLY, STL and OFF go through trimesh's format parsers directly
+OBJ and STL go through trimesh's format parsers directly
 (``trimesh.exchange.<format>.load_<format>``), which return the raw constructor arguments. That
 is deliberate: a ``trimesh.Trimesh`` computes normals lazily, so after ``trimesh.load`` one
 cannot tell file normals from invented ones, and its setters silently drop attributes of the
-wrong shape. From the raw arguments we see exactly what the file supplied. Other choices:
+wrong shape. From the raw arguments we see exactly what the file supplied. PLY and OFF have
+strict readers of their own (``ply.py``, ``off.py``: trimesh's took short files for whole ones
+and could not read triangle strips, binary PLY mixing polygon sizes, or OFF n-gons). Other choices:
 
 - OBJ: ``maintain_order=False``. trimesh's "maintain order" keeps one UV per position (the
   median ``vt`` index), which welds UV seams shut; the default splits every distinct
   (v, vt, vn) corner triple, which is what the file means. Materials are skipped, so textures
   are never decoded and Pillow is not needed. Objects and groups become separate primitives,
   in file order. Unreferenced ``v`` lines are dropped (trimesh does; nothing refers to them).
+  Negative indices count back from the last vertex, as the format says; an index of 0 is
+  refused with its line (trimesh would take it for the last vertex).
 - STL stores a triangle soup; exact duplicate positions are welded so normals can be smoothed
-  across triangles (there is nothing else to weld by).
-- Formats trimesh lacks (COLLADA, 3DS, FBX, VRML/X3D, CTM, PTX, ...) go through pymeshlab,
-  imported lazily. MeshLab fills in vertex normals itself on load, so file normals cannot be
-  told from computed ones: these primitives always report ``normals=None`` and get normals
-  computed by tangentbake, the same way every time.
-- UVs are converted to the glTF convention on the way in: (u, 1 − v).
-- Anything a parser throws is caught here and becomes a one-line :class:`InputError`.
+  across triangles (there is nothing else to weld by). A binary STL must be exactly as long as
+  its triangle count says.
+- Formats trimesh lacks (COLLADA, 3DS, FBX, VRML/X3D, CTM, PTX, ...) go through pymeshlab, in a
+  child process (``_meshlab_child.py``) with a time limit: ``TANGENTBAKE_PYMESHLAB_TIMEOUT``
+  seconds, default 60. MeshLab's importers are native code that a damaged file can crash or
+  hang, and some print on standard output; the child's output is captured and dropped, and a
+  crash or time-out is an :class:`InputError` for that file. pymeshlab is never imported into
+  this process, so other formats pay nothing for it. MeshLab fills in vertex normals itself on
+  load, so file normals cannot be told from computed ones: these primitives always report
+  ``normals=None`` and get normals computed by tangentbake, the same way every time.
+  Unreferenced vertices are dropped (a damaged count can reach past the data).
+- UVs are converted to the glTF convention on the way in: (u, 1 − v). One UV at every vertex
+  (MeshLab's COLLADA and 3DS readers give all (0, 0) or all (0.5, 0.5) where a file has no
+  usable texture coordinates) is no UVs: the primitive is unwrapped, and its stats say why.
+- Positions and UVs must be finite and within float32's range (glTF stores float32).
+- Anything a parser throws is caught here and becomes a one-line :class:`InputError`; trimesh's
+  logged tracebacks and numpy's warnings are kept off stderr.
 """
 
 from __future__ import annotations
@@ -35,7 +49,7 @@ from ..arrays import dot as _dot
 from ..errors import InputError
 from ..mesh import Asset, Primitive
 
-from ..formats import FORMATS, PYMESHLAB_FORMATS, TRIMESH_FORMATS  # noqa: F401 (re-exported)
+from ..formats import FORMATS, IN_PROCESS_FORMATS, PYMESHLAB_FORMATS, TRIMESH_FORMATS  # noqa: F401 (re-exported)
 
 # The largest finite float32: positions and UVs are written as float32.
 FLOAT32_MAX = float(np.finfo(np.float32).max)
@@ -65,7 +79,7 @@ def load_mesh(path) -> Asset:
     if size == 0:
         raise InputError(path, "file is empty")
 
-    if fmt in TRIMESH_FORMATS:
+    if fmt in IN_PROCESS_FORMATS:
         _check_header_counts(path, fmt, size)
         try:
             meshes = _read_trimesh(path, fmt)
@@ -163,22 +177,24 @@ def _check_binary_stl(path: str, size: int) -> None:
 
 
 def _read_trimesh(path: str, fmt: str):
-    """[(name or None, vertices, faces, normals or None, uv or None)] from trimesh's parsers."""
-    from trimesh.exchange import obj, off, stl
+    """[(name or None, vertices, faces, normals or None, uv or None)] from trimesh's parsers (OBJ,
+    STL) or ours (PLY, OFF)."""
+    from trimesh.exchange import obj, stl
 
     if fmt == "ply":
         return _read_ply(path)
-    if fmt == "obj":
-        _check_obj_indices(path)
-    with open(path, "rb") as handle, _quiet_trimesh():
+    if fmt == "off":
+        return _read_off(path)
+    import io
+
+    data = _obj_text(path) if fmt == "obj" else None
+    with open(path, "rb") if data is None else io.BytesIO(data) as handle, _quiet_trimesh():
         if fmt == "obj":
             result = obj.load_obj(
                 handle, skip_materials=True, maintain_order=False, split_objects=True, split_groups=True
             )
-        elif fmt == "stl":
-            result = stl.load_stl(handle)
         else:
-            result = off.load_off(handle)
+            result = stl.load_stl(handle)
 
     if fmt == "obj":
         if "geometry" not in result:
@@ -258,44 +274,99 @@ def _quiet_trimesh():
         logger.disabled = disabled
 
 
-def _check_obj_indices(path: str) -> None:
-    """Refuse an index of 0 (or -0) in a face line: OBJ counts from 1 (and from -1 backwards), and
-    trimesh would silently take it for the last vertex.
+def _obj_text(path: str) -> bytes:
+    """The OBJ file's bytes, checked and with relative indices made absolute where trimesh would
+    read them wrong.
+
+    An index of 0 (or -0) in a face line is refused: OBJ counts from 1, and trimesh would take it
+    for the last vertex. A negative index counts back from the last v (vt, vn) line *before* the
+    face; trimesh counts back from the file's last one, which is the same only when no such line
+    follows. Where one does, the face lines are rewritten with absolute indices.
 
     Whole-array over the bytes: tokens are the runs between whitespace and '/', and a token is
     zero when every character after an optional sign is '0'.
     """
     with open(path, "rb") as handle:
-        text = np.frombuffer(handle.read(), dtype=np.uint8)
+        data = handle.read()
+    _check_obj_zero_indices(path, data)
+    return _absolute_obj_indices(path, data)
+
+
+def _face_line_positions(text: np.ndarray, positions: np.ndarray):
+    """(positions that lie on face lines, their 0-based line numbers)."""
+    newline = np.flatnonzero(text == 10)
+    line = np.searchsorted(newline, positions)
+    start = np.concatenate([[0], newline + 1])[line]
+    second = np.minimum(start + 1, len(text) - 1)
+    face = (text[start] == ord("f")) & ((text[second] == 32) | (text[second] == 9)) & (start + 1 < len(text))
+    return positions[face], line[face]
+
+
+def _check_obj_zero_indices(path: str, data: bytes) -> None:
+    text = np.frombuffer(data, dtype=np.uint8)
     if len(text) < 3:
         return
-    newline = text == 10
-    line = np.concatenate([[0], np.cumsum(newline[:-1])])
-    starts = np.concatenate([[0], np.flatnonzero(newline) + 1])
-    starts = starts[starts < len(text) - 1]
-    face_line = np.zeros(len(starts) + 1, dtype=bool)
-    face_line[: len(starts)] = (text[starts] == ord("f")) & ((text[starts + 1] == 32) | (text[starts + 1] == 9))
-    if not face_line.any():
-        return
-    delimiter = (text == 32) | (text == 9) | (text == 13) | newline | (text == ord("/"))
-    before = np.concatenate([[True], delimiter[:-1]])
-    after = np.concatenate([delimiter[1:], [True]])
-    sign = ((text == ord("-")) | (text == ord("+"))) & before
-    # a token of zeros: its first zero follows a delimiter or a sign, its last one a delimiter,
-    # and no other character lies between them
-    zero = text == ord("0")
-    first = zero & (before | np.concatenate([[False], sign[:-1]]))
-    last = zero & after
-    other = np.concatenate([[0], np.cumsum(~zero & ~delimiter)])
-    first_at, last_at = np.flatnonzero(first), np.flatnonzero(last)
-    # pair each last zero with the nearest first zero at or before it
-    pair = np.searchsorted(first_at, last_at, side="right") - 1
-    ok = pair >= 0
-    first_at, last_at = first_at[pair[ok]], last_at[ok]
-    whole = (other[last_at + 1] - other[first_at]) == 0
-    hits = last_at[whole & face_line[line[last_at]]]
-    if len(hits):
-        raise InputError(path, f"face index 0 on line {int(line[hits[0]]) + 1} (OBJ indices start at 1)")
+    delimiter = (text == 32) | (text == 9) | (text == 13) | (text == 10) | (text == ord("/"))
+    sign = (text == ord("-")) | (text == ord("+"))
+    # the first zero of a token: after a delimiter, or after a sign that follows one
+    zero = np.flatnonzero(text[1:] == ord("0")) + 1
+    after_sign = (zero >= 2) & sign[zero - 1] & delimiter[np.maximum(zero - 2, 0)]
+    zero = zero[delimiter[zero - 1] | after_sign]
+    zero, line = _face_line_positions(text, zero)
+    # the token is zero if only zeros follow up to the next delimiter (or the end)
+    at = zero + 1
+    whole = np.zeros(len(zero), dtype=bool)
+    open_ = np.ones(len(zero), dtype=bool)
+    while open_.any():
+        inside = open_ & (at < len(text))
+        ended = open_ & ~inside
+        whole |= ended
+        open_ &= inside
+        char = text[np.minimum(at, len(text) - 1)]
+        whole |= open_ & delimiter[np.minimum(at, len(text) - 1)]
+        open_ &= char == ord("0")
+        at += 1
+    if whole.any():
+        raise InputError(path, f"face index 0 on line {int(line[whole][0]) + 1} (OBJ indices start at 1)")
+
+
+_OBJ_ELEMENT = re.compile(rb"(?m)^v[tn]?[ \t]")
+_KINDS = {b"v": 0, b"vt": 1, b"vn": 2}
+
+
+def _absolute_obj_indices(path: str, data: bytes) -> bytes:
+    """``data`` with every negative face index made absolute, when some v/vt/vn line follows a
+    face that uses one (otherwise trimesh's reading is already right and ``data`` is returned).
+
+    This rewrite runs line by line in Python: it is only needed for files that interleave
+    elements and relative faces, and it is linear in the file."""
+    text = np.frombuffer(data, dtype=np.uint8)
+    minus, _ = _face_line_positions(text, np.flatnonzero(text == ord("-")))
+    if not len(minus) or _OBJ_ELEMENT.search(data, int(minus[0])) is None:
+        return data
+    counts = [0, 0, 0]
+    lines = data.split(b"\n")
+    for number, line in enumerate(lines):
+        words = line.split(None, 1)
+        if not words:
+            continue
+        kind = _KINDS.get(words[0])
+        if kind is not None:
+            counts[kind] += 1
+        elif words[0] == b"f" and b"-" in line:
+            corners = []
+            for corner in line.split()[1:]:
+                parts = corner.split(b"/")
+                for k, part in enumerate(parts[:3]):
+                    if part[:1] == b"-" and part[1:].isdigit():
+                        absolute = counts[k] + 1 + int(part)
+                        if absolute < 1:
+                            raise InputError(path, f"face index {int(part)} on line {number + 1} points before the first "
+                                                   f"{(b'v', b'vt', b'vn')[k].decode()} line")
+                        parts[k] = b"%d" % absolute
+                corners.append(b"/".join(parts))
+            lines[number] = b"f " + b" ".join(corners)
+    return b"\n".join(lines)
 
 
 def _obj_declares_uvs(path: str) -> bool:
@@ -504,6 +575,25 @@ def _read_ply(path: str):
         vertices = vertices[source]
         normals = None if normals is None else normals[source]
     return [(None, vertices, _triangulate_polygons(flat, sizes, uv, vertices), normals, uv)]
+
+
+def _read_off(path: str):
+    """[(None, vertices, triangles, None, None)] through ``off.read_off``."""
+    from .off import OffError, read_off
+
+    with open(path, "rb") as handle:
+        data = handle.read()
+    try:
+        vertices, flat, sizes = read_off(data)
+    except OffError as error:
+        raise InputError(path, str(error)) from None
+    if len(sizes) == 0:
+        return []
+    if sizes.min() < 3:
+        raise InputError(path, "faces with fewer than 3 corners cannot be triangulated")
+    if flat.min() < 0 or flat.max() >= len(vertices):
+        raise InputError(path, "face indices out of range")
+    return [(None, vertices, _triangulate_polygons(flat, sizes), None, None)]
 
 
 def _obj_face_sizes(data: bytes):
