@@ -10,12 +10,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import InputError, one_line
 from ..mesh import Asset, Primitive
 from .document import GltfDocument, read_accessor, read_document
 
 TRIANGLES, TRIANGLE_STRIP, TRIANGLE_FAN = 4, 5, 6
+INDEX_TYPES = (5121, 5123, 5125)
 MAX_VERTICES = 1 << 31
+MAX_NAME = 100
 
 
 def read_gltf(path) -> Asset:
@@ -51,6 +53,9 @@ def normal_texcoord(document: GltfDocument, primitive: dict) -> int:
 def primitive_faces(document: GltfDocument, primitive: dict, vertex_count: int, name: str) -> np.ndarray:
     """(m, 3) int64 triangle list of a triangle, strip or fan primitive, range-checked."""
     if "indices" in primitive:
+        accessor = document.list("accessors")[primitive["indices"]]
+        if accessor["componentType"] not in INDEX_TYPES or accessor["type"] != "SCALAR" or accessor.get("normalized"):
+            raise document.fail(f"{name}: the indices accessor must hold unsigned byte, short or int scalars")
         indices = read_accessor(document, primitive["indices"], normalize=False)
         if indices.ndim != 1:
             raise document.fail(f"{name}: indices accessor is not SCALAR")
@@ -79,7 +84,9 @@ def primitive_faces(document: GltfDocument, primitive: dict, vertex_count: int, 
 def _read_primitive(document: GltfDocument, mesh_index: int, mesh: dict, primitive_index: int, primitive: dict) -> Primitive:
     label = f"mesh {mesh_index}"
     if mesh.get("name"):
-        label += f" '{mesh['name']}'"
+        # The label reaches reports and summary lines: one line, bounded.
+        shown = one_line(str(mesh["name"]))
+        label += f" '{shown[:MAX_NAME] + '...' if len(shown) > MAX_NAME else shown}'"
     name = f"{label} primitive {primitive_index}"
     attributes = primitive.get("attributes", {})
     if "POSITION" not in attributes:
@@ -91,6 +98,7 @@ def _read_primitive(document: GltfDocument, mesh_index: int, mesh: dict, primiti
     bad = ~np.isfinite(positions).all(axis=1)
     if bad.any():
         raise document.fail(f"{name}: non-finite positions in {int(bad.sum())} vertices")
+    _check_counts(document, primitive, n, name)
     faces = primitive_faces(document, primitive, n, name)
     if len(faces) == 0:
         raise document.fail(f"{name}: no triangles")
@@ -120,6 +128,17 @@ def _read_primitive(document: GltfDocument, mesh_index: int, mesh: dict, primiti
         texcoord=texcoord,
         indexed="indices" in primitive,
     )
+
+
+def _check_counts(document: GltfDocument, primitive: dict, n: int, name: str) -> None:
+    """Every attribute and morph target holds one value per vertex (glTF 3.7.2.1); the writer
+    gathers each of them through the new vertex order."""
+    accessors = document.list("accessors")
+    groups = [("", primitive["attributes"])] + [(f"morph target {k} ", t) for k, t in enumerate(primitive.get("targets", []))]
+    for prefix, attributes in groups:
+        for semantic, index in attributes.items():
+            if accessors[index]["count"] != n:
+                raise document.fail(f"{name}: {prefix}{semantic} has {accessors[index]['count']} values for {n} vertices")
 
 
 def _attribute(document: GltfDocument, index, name: str, semantic: str, width: int, count: int | None = None) -> np.ndarray:

@@ -12,14 +12,19 @@ Two entry points share one assembler:
   mesh per primitive).
 
 All buffer data ends up in one buffer: the GLB's BIN chunk, or ``<name>.bin`` beside a .gltf.
-For GLB, external images are embedded as buffer views; for .gltf they are copied beside the
-output when it is written to another folder. Every file is written to a temporary name in the
-destination folder and renamed into place, so a failure never leaves a partial file.
+For GLB, external and data: URI images are embedded as buffer views; for .gltf they are copied
+beside the output when it is written to another folder, under their relative path as
+:func:`~tangentbake.gltf.document.uri_relative_path` normalizes it, and only if every folder on
+the way (symlinks resolved) stays inside the output folder. Every file is written to a
+temporary name in the destination folder and renamed into place, so a failure never leaves a
+partial file; a file system refusal (read-only folder, name too long, disk full) is one
+:class:`OutputError`. Floats that do not fit float32 are refused rather than written as inf.
 """
 
 from __future__ import annotations
 
 import copy
+import errno
 import json
 import os
 import shutil
@@ -32,9 +37,10 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
-from ..errors import OutputError
+from ..errors import InputError, InternalError, OutputError, one_line
 from ..mesh import Asset, Primitive
-from .document import COMPONENT_DTYPES, GltfDocument, buffer_view_bytes, quantize, read_accessor, resolve_uri
+from .document import (COMPONENT_DTYPES, GltfDocument, buffer_view_bytes, decode_data_uri, inside, quantize, read_accessor,
+                       read_file_bytes, resolve_uri, uri_relative_path)
 
 FLOAT, UNSIGNED_SHORT, UNSIGNED_INT = 5126, 5123, 5125
 ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER = 34962, 34963
@@ -50,15 +56,18 @@ ACCESSOR_SAFE_EXTENSIONS = {
     "KHR_lights_punctual", "KHR_mesh_quantization", "EXT_mesh_gpu_instancing", "KHR_xmp_json_ld",
     "KHR_animation_pointer", "KHR_node_visibility", "EXT_lights_image_based",
 }
-MIME_TYPES = {".png": "image/png", ".jpg": "image/jpeg", ".jpeg": "image/jpeg", ".webp": "image/webp", ".ktx2": "image/ktx2", ".avif": "image/avif"}
+# Extensions whose buffer view references we know (the accessor-safe ones hold none).
+VIEW_SAFE_EXTENSIONS = ACCESSOR_SAFE_EXTENSIONS | {"KHR_draco_mesh_compression"}
+MAX_TEMP_STEM = 64  # of the output name in its temporary name, so any name the system allows works
 
 
 class _Builder:
     """Collects the output JSON and the byte blobs of its buffer views."""
 
-    def __init__(self, tree: dict, views: list[bytes]):
+    def __init__(self, tree: dict, views: list[bytes], source_path):
         self.json = tree
         self.views = views  # bytes of bufferViews[i], same order as json['bufferViews']
+        self.source_path = source_path  # the input, named by errors about its values
 
     def add_view(self, data: bytes, target: int | None = None, stride: int | None = None) -> int:
         view = {"buffer": 0, "byteLength": len(data)}
@@ -71,13 +80,22 @@ class _Builder:
         return len(self.views) - 1
 
     def add_accessor(self, values: np.ndarray, component_type: int, *, normalized: bool = False,
-                     target: int | None = ARRAY_BUFFER, minmax: bool = False, type_name: str | None = None) -> int:
-        """Store values (count, k) or (count,) as a new tightly packed accessor."""
+                     target: int | None = ARRAY_BUFFER, minmax: bool = False, type_name: str | None = None,
+                     what: str = "an accessor") -> int:
+        """Store values (count, k) or (count,) as a new tightly packed accessor.
+
+        Finite floats that overflow float32 are an InputError naming ``what``, never an inf."""
         values = np.asarray(values)
         width = 1 if values.ndim == 1 else values.shape[1]
         dtype = COMPONENT_DTYPES[component_type]
         if dtype.kind == "f":
-            stored = values.astype(dtype)
+            with np.errstate(over="ignore", invalid="ignore"):
+                stored = values.astype(dtype)
+            overflow = ~np.isfinite(stored) & np.isfinite(values)
+            if overflow.any():
+                largest = float(np.max(np.abs(values[overflow])))
+                raise InputError(self.source_path, f"{what} holds {int(np.count_nonzero(overflow))} values beyond the float32 "
+                                                   f"range (largest magnitude {largest:.6g}); glTF stores them as float32")
         elif normalized and values.dtype.kind == "f":
             stored = quantize(values, dtype)
         else:
@@ -110,14 +128,14 @@ def _indices_type(vertex_count: int) -> int:
     return UNSIGNED_SHORT if vertex_count <= 65535 else UNSIGNED_INT
 
 
-def _regather(builder: _Builder, document: GltfDocument, accessor_index: int, source_vertex: np.ndarray) -> int:
+def _regather(builder: _Builder, document: GltfDocument, accessor_index: int, source_vertex: np.ndarray, what: str) -> int:
     """A new accessor holding accessor ``accessor_index`` gathered through source_vertex, same encoding."""
     original = document.json["accessors"][accessor_index]
     values = read_accessor(document, accessor_index, normalize=False)
     gathered = values[source_vertex]
     return builder.add_accessor(
         gathered, original["componentType"], normalized=bool(original.get("normalized")),
-        minmax="min" in original or "max" in original, type_name=original["type"],
+        minmax="min" in original or "max" in original, type_name=original["type"], what=what,
     )
 
 
@@ -146,14 +164,14 @@ def _patch_primitive(builder: _Builder, document: GltfDocument | None, target: d
         if value is None:
             continue
         if document is None or changed.get(field) or semantic not in source:
-            attributes[semantic] = builder.add_accessor(value, FLOAT, minmax=semantic == "POSITION")
+            attributes[semantic] = builder.add_accessor(value, FLOAT, minmax=semantic == "POSITION", what=f"{primitive.name} {semantic}")
     if not identity and document is not None:
         for semantic, index in source.items():
             if attributes[semantic] == index:
-                attributes[semantic] = _regather(builder, document, index, primitive.source_vertex)
-        for morph in target.get("targets", []) or []:
+                attributes[semantic] = _regather(builder, document, index, primitive.source_vertex, f"{primitive.name} {semantic}")
+        for k, morph in enumerate(target.get("targets", []) or []):
             for semantic, index in list(morph.items()):
-                morph[semantic] = _regather(builder, document, index, primitive.source_vertex)
+                morph[semantic] = _regather(builder, document, index, primitive.source_vertex, f"{primitive.name} morph target {k} {semantic}")
         # A compressed copy of the old vertex layout would now disagree with the accessors.
         extensions = target.get("extensions", {})
         extensions.pop("KHR_draco_mesh_compression", None)
@@ -193,20 +211,29 @@ def _accessor_references(tree: dict):
             yield instancing["attributes"], key
 
 
-def _view_references(node, path=()):
-    """Yield (container, key) for every 'bufferView' index anywhere in the JSON tree."""
-    if isinstance(node, dict):
-        for key, value in node.items():
-            if key == "bufferView" and isinstance(value, int):
-                yield node, key
-            else:
-                yield from _view_references(value)
-    elif isinstance(node, list):
-        for value in node:
-            yield from _view_references(value)
+def _view_references(tree: dict):
+    """Yield (container, key) for every buffer view reference of the core and the known extensions
+    (the structure check in document.py made each an index of an existing view)."""
+    for accessor in tree.get("accessors", []):
+        if "bufferView" in accessor:
+            yield accessor, "bufferView"
+        sparse = accessor.get("sparse")
+        if sparse:
+            yield sparse["indices"], "bufferView"
+            yield sparse["values"], "bufferView"
+    for image in tree.get("images", []):
+        if "bufferView" in image:
+            yield image, "bufferView"
+    for mesh in tree.get("meshes", []):
+        for primitive in mesh.get("primitives", []):
+            draco = primitive.get("extensions", {}).get("KHR_draco_mesh_compression")
+            if draco is not None:
+                yield draco, "bufferView"
 
 
 def _collect_garbage(builder: _Builder) -> None:
+    """Drop accessors and buffer views nothing uses and renumber the rest, but only when every
+    extension in use is one whose references we know (else an unknown one could lose its data)."""
     tree = builder.json
     used = set(tree.get("extensionsUsed", []) or [])
     accessors = tree.get("accessors", [])
@@ -218,8 +245,8 @@ def _collect_garbage(builder: _Builder) -> None:
         for container, key in refs:
             container[key] = renumber[container[key]]
     views = tree.get("bufferViews", [])
-    if views:
-        refs = list(_view_references({k: v for k, v in tree.items() if k != "bufferViews"}))
+    if views and used <= VIEW_SAFE_EXTENSIONS:
+        refs = list(_view_references(tree))
         keep = sorted({container[key] for container, key in refs})
         renumber = {old: new for new, old in enumerate(keep)}
         tree["bufferViews"] = [views[i] for i in keep]
@@ -259,21 +286,36 @@ def _write_parts(handle, parts) -> None:
         handle.write(part)
 
 
+def _output_failure(path, error: OSError) -> OutputError:
+    reason = error.strerror or str(error)
+    if error.errno == errno.ENAMETOOLONG:
+        reason = "the file name is longer than the file system allows"
+    return OutputError(one_line(f"{path}: cannot write ({reason})"))
+
+
 def _atomic_write(path: Path, write, stack: ExitStack, durable: bool = True) -> Path:
     """Write a file through ``write(handle)`` to a temporary name beside ``path``; return it.
 
+    The temporary file is removed when ``stack`` closes unless it was renamed into place; any
+    OSError is an :class:`OutputError` naming ``path``.
     ``durable``: fsync before it is renamed into place. The batch runner turns this off and
     flushes the whole output folder once instead (batch/manifest.py, sync_filesystem)."""
-    handle = tempfile.NamedTemporaryFile(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp", delete=False)
+    try:
+        handle = tempfile.NamedTemporaryFile(dir=path.parent, prefix=f".{path.name[:MAX_TEMP_STEM]}.", suffix=".tmp", delete=False)
+    except OSError as error:
+        raise _output_failure(path, error) from None
     temporary = Path(handle.name)
     stack.callback(lambda: temporary.unlink(missing_ok=True))
-    with handle:
-        write(handle)
-        handle.flush()
-        # NamedTemporaryFile creates 0600; give the output the mode a plain open() would.
-        os.fchmod(handle.fileno(), 0o666 & ~_umask())
-        if durable:
-            os.fsync(handle.fileno())
+    try:
+        with handle:
+            write(handle)
+            handle.flush()
+            # NamedTemporaryFile creates 0600; give the output the mode a plain open() would.
+            os.fchmod(handle.fileno(), 0o666 & ~_umask())
+            if durable:
+                os.fsync(handle.fileno())
+    except OSError as error:
+        raise _output_failure(path, error) from None
     return temporary
 
 
@@ -285,6 +327,128 @@ def _umask() -> int:
 
 def _fresh_tree() -> dict:
     return {"asset": {"version": "2.0", "generator": f"tangentbake {__version__}"}}
+
+
+def _name_fits(path: Path) -> None:
+    """Refuse a name the output folder's file system cannot hold, before anything is written."""
+    try:
+        limit = os.pathconf(path.parent, "PC_NAME_MAX")
+    except (OSError, ValueError):
+        return
+    if limit and len(os.fsencode(path.name)) > limit:
+        raise OutputError(one_line(f"{path}: cannot write (the file name is {len(os.fsencode(path.name))} bytes; "
+                                   f"the file system allows {limit})"))
+
+
+def image_mime(data: bytes) -> str | None:
+    """The MIME type of image bytes whose header is complete, by signature; None for anything else
+    (the Khronos validator parses the same headers: a PNG's IHDR, a JPEG's frame marker)."""
+    if data.startswith(b"\x89PNG\r\n\x1a\n"):
+        return "image/png" if len(data) >= 33 and data[12:16] == b"IHDR" else None
+    if data.startswith(b"\xff\xd8"):
+        return "image/jpeg" if _jpeg_has_frame(data) else None
+    if data[:4] == b"RIFF" and data[8:12] == b"WEBP":
+        return "image/webp" if data[12:16] in (b"VP8 ", b"VP8L", b"VP8X") else None
+    if data.startswith(b"\xabKTX 20\xbb\r\n\x1a\n"):
+        return "image/ktx2" if len(data) >= 80 else None
+    if data[4:8] == b"ftyp" and data[8:12] in (b"avif", b"avis"):
+        return "image/avif"
+    if data.startswith(b"DDS ") and len(data) >= 128:
+        return "image/vnd-ms.dds"
+    return None
+
+
+def _jpeg_has_frame(data: bytes) -> bool:
+    """A JPEG's markers, walked from SOI, reach a start-of-frame (SOF0..SOF15 but DHT/JPG/DAC)."""
+    offset = 2
+    while offset + 4 <= len(data):
+        if data[offset] != 0xFF:
+            return False
+        marker = data[offset + 1]
+        if marker == 0xFF:  # fill byte
+            offset += 1
+            continue
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+            return offset + 9 < len(data)
+        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
+            offset += 2
+            continue
+        if marker in (0xD9, 0xDA):  # end of image, start of scan: no frame header before them
+            return False
+        offset += 2 + int.from_bytes(data[offset + 2 : offset + 4], "big")
+    return False
+
+
+def _copy_destination(out_dir: str, relative: str, uri: str, out_path: Path) -> tuple[Path, list[Path]]:
+    """Where a .gltf output's copy of the image at ``relative`` goes, and the folders to create.
+
+    Every folder on the way that exists is resolved (symlinks followed) and must lie inside the
+    output folder; the rest are created under the resolved one."""
+    target = os.path.join(out_dir, *relative.split("/"))
+    missing: list[str] = []
+    probe = os.path.dirname(target)
+    while True:
+        try:
+            real = os.path.realpath(probe, strict=True)
+            break
+        except FileNotFoundError:
+            missing.append(os.path.basename(probe))
+            probe = os.path.dirname(probe)
+        except OSError as error:
+            loop = " (a symlink loop)" if error.errno == errno.ELOOP else ""
+            raise OutputError(one_line(f"{out_path}: cannot copy image '{uri}': a folder on its way cannot be resolved{loop}")) from None
+    if not os.path.isdir(real) or not inside(real, out_dir):
+        raise OutputError(one_line(f"{out_path}: image URI '{uri}' would be copied outside the output folder (through a symlink)"))
+    folders = []
+    for name in reversed(missing):
+        real = os.path.join(real, name)
+        folders.append(Path(real))
+    return Path(real) / os.path.basename(target), folders
+
+
+def _place_images(builder: _Builder, document: GltfDocument | None, kind: str, out_path: Path, finals: set) -> list[tuple[Path, Path, list[Path]]]:
+    """Embed (GLB) or plan the copies (.gltf) of the document's images: (source, destination, folders)."""
+    copies: list[tuple[Path, Path, list[Path]]] = []
+    if document is None:
+        return copies
+    out_dir = os.path.realpath(out_path.parent)
+    planned: set[str] = set()
+    for index, image in enumerate(builder.json.get("images", [])):
+        uri = image.get("uri")
+        if uri is None:
+            continue
+        what = f"image {index}"
+        if uri.startswith("data:"):
+            if kind == ".glb":  # a data: URI inside a GLB is legal but the validator warns: embed it
+                _embed(builder, document, image, decode_data_uri(document, uri, what), f"{what} (a data: URI)")
+            continue
+        source = resolve_uri(document, uri, what)
+        if kind == ".glb":
+            if not source.is_file():
+                raise InputError(document.path, f"{what} file '{source.name}' not found, cannot embed it in the GLB")
+            _embed(builder, document, image, read_file_bytes(document, source, what), f"{what} file '{source.name}'")
+            continue
+        destination, folders = _copy_destination(out_dir, uri_relative_path(document, uri, what), uri, out_path)
+        if str(destination) in finals:
+            raise OutputError(one_line(f"{out_path}: image URI '{uri}' names a file the output itself writes"))
+        if str(destination) in planned or not source.is_file():
+            continue  # the same file again; a missing image stays missing, as in the input
+        if destination.exists() and os.path.samefile(destination, source):
+            continue
+        planned.add(str(destination))
+        copies.append((source, destination, folders))
+    return copies
+
+
+def _embed(builder: _Builder, document: GltfDocument, image: dict, data: bytes, what: str) -> None:
+    """Move an image's bytes into a buffer view of the GLB, refusing bytes that are no image."""
+    mime = image_mime(data)
+    if mime is None:
+        raise InputError(document.path, f"{what} holds no complete PNG, JPEG, WebP, KTX2, AVIF or DDS header "
+                                        f"({len(data)} bytes); cannot embed it in the GLB")
+    del image["uri"]
+    image["bufferView"] = builder.add_view(data)
+    image.setdefault("mimeType", mime)
 
 
 def write_asset(asset: Asset, primitives: list[Primitive], out_path, changed: list[dict], durable: bool = True) -> list[Path]:
@@ -301,21 +465,28 @@ def write_asset(asset: Asset, primitives: list[Primitive], out_path, changed: li
     out_path = Path(out_path)
     kind = out_path.suffix.lower()
     if kind not in (".glb", ".gltf"):
-        raise OutputError(f"{out_path}: the output must end in .glb or .gltf")
-    if not out_path.parent.is_dir():
-        raise OutputError(f"{out_path}: the output folder does not exist")
+        raise OutputError(one_line(f"{out_path}: the output must end in .glb or .gltf"))
+    try:
+        folder_ok = out_path.parent.is_dir()
+    except (OSError, ValueError):
+        folder_ok = False
+    if not folder_ok:
+        raise OutputError(one_line(f"{out_path}: the output folder does not exist"))
+    bin_path = out_path.with_suffix(".bin")
+    for path in (out_path, bin_path):
+        _name_fits(path)
     document: GltfDocument | None = asset.gltf
     if document is not None:
         tree = copy.deepcopy(document.json)
         views = [buffer_view_bytes(document, i) for i in range(len(document.list("bufferViews")))]
-        builder = _Builder(tree, views)
+        builder = _Builder(tree, views, asset.path)
         for primitive, change in zip(primitives, changed):
             if not any(change.values()):
                 continue
             mesh, index = primitive.key
             _patch_primitive(builder, document, tree["meshes"][mesh]["primitives"][index], primitive, change)
     else:
-        builder = _Builder(_fresh_tree(), [])
+        builder = _Builder(_fresh_tree(), [], asset.path)
         tree = builder.json
         tree["scene"] = 0
         tree["scenes"] = [{"nodes": list(range(len(primitives)))}]
@@ -328,29 +499,12 @@ def write_asset(asset: Asset, primitives: list[Primitive], out_path, changed: li
             tree["nodes"].append({"name": label, "mesh": i})
             _patch_primitive(builder, None, target, primitive, {"faces": True, "normals": True, "uvs": True, "tangents": True})
     _collect_garbage(builder)
-
-    copies: list[tuple[Path, Path]] = []
-    images = tree.get("images", [])
-    for image in images:
-        uri = image.get("uri")
-        if document is None or uri is None or uri.startswith("data:"):
-            continue
-        source = resolve_uri(document, uri, "image")
-        if kind == ".glb":
-            if not source.is_file():
-                raise OutputError(f"{source}: image file not found, cannot embed it in the GLB")
-            del image["uri"]
-            image["bufferView"] = builder.add_view(source.read_bytes())
-            image.setdefault("mimeType", MIME_TYPES.get(source.suffix.lower(), "image/png"))
-        else:
-            relative = urllib.parse.unquote(urllib.parse.urlsplit(uri).path)
-            destination = (out_path.parent / relative).resolve()
-            if destination != source.resolve() and source.is_file():
-                copies.append((source, destination))
+    out_real = os.path.join(os.path.realpath(out_path.parent), out_path.name)
+    finals = {out_real, os.path.join(os.path.dirname(out_real), bin_path.name)}
+    copies = _place_images(builder, document, kind, out_path, finals)
 
     parts, binary_length = _layout(builder)
     tree.pop("buffers", None)
-    bin_path = out_path.with_suffix(".bin")
     if binary_length:
         buffer = {"byteLength": binary_length}
         if kind == ".gltf":
@@ -358,28 +512,81 @@ def write_asset(asset: Asset, primitives: list[Primitive], out_path, changed: li
         tree["buffers"] = [buffer]
 
     written = []
+    created: list[Path] = []
+    committed = False
+
+    def remove_created_folders():
+        # Folders made for image copies go again if anything failed (last made, first removed).
+        if not committed:
+            for folder in reversed(created):
+                if _is_empty(folder):
+                    folder.rmdir()
+
     with ExitStack() as stack:
+        stack.callback(remove_created_folders)
         staged: list[tuple[Path, Path]] = []
         if kind == ".glb":
             staged.append((_atomic_write(out_path, lambda h: _write_glb(h, tree, parts, binary_length), stack, durable), out_path))
         else:
-            text = json.dumps(tree, indent=2, ensure_ascii=False).encode("utf-8")
+            text = _json_bytes(tree, indent=2)
             if binary_length:
                 staged.append((_atomic_write(bin_path, lambda h: _write_parts(h, parts), stack, durable), bin_path))
-            for source, destination in copies:
-                destination.parent.mkdir(parents=True, exist_ok=True)
-                staged.append((_atomic_write(destination, lambda h, s=source: shutil.copyfileobj(open(s, "rb"), h), stack, durable), destination))
+            for source, destination, folders in copies:
+                for folder in folders:
+                    if not folder.is_dir():
+                        try:
+                            folder.mkdir()
+                        except OSError as error:
+                            raise _output_failure(folder, error) from None
+                        created.append(folder)
+                staged.append((_atomic_write(destination, lambda h, s=source: _copy_from(document, s, h), stack, durable), destination))
             staged.append((_atomic_write(out_path, lambda h: h.write(text), stack, durable), out_path))
+        for _, final in staged:
+            if final.is_dir():  # checked before the first rename, so a refusal leaves nothing
+                raise OutputError(one_line(f"{final}: cannot write (a folder of that name exists)"))
         # The main file is renamed last: until it appears, nothing points at the new sidecars.
         for temporary, final in staged:
-            os.replace(temporary, final)
+            try:
+                os.replace(temporary, final)
+            except OSError as error:
+                raise _output_failure(final, error) from None
             written.append(final)
+        committed = True
     return written
+
+
+def _is_empty(folder: Path) -> bool:
+    try:
+        return folder.is_dir() and not any(folder.iterdir())
+    except OSError:
+        return False
+
+
+def _copy_from(document: GltfDocument, source: Path, handle) -> None:
+    try:
+        reader = open(source, "rb")
+    except OSError as error:
+        raise InputError(document.path, f"image file '{source.name}' cannot be read ({error.strerror or error})") from None
+    with reader:
+        shutil.copyfileobj(reader, handle)
+
+
+def _json_bytes(tree: dict, **options) -> bytes:
+    try:
+        text = json.dumps(tree, ensure_ascii=False, allow_nan=False, **options)
+    except ValueError:  # the reader refuses non-finite numbers and add_accessor overflow: a bug
+        raise InternalError("glTF writer: a non-finite number reached the JSON — this is a bug, please report it") from None
+    try:
+        return text.encode("utf-8")
+    except UnicodeEncodeError:
+        # A string held an escaped lone surrogate ("\\ud800"), legal JSON but not UTF-8: keep
+        # the escapes as the input had them.
+        return json.dumps(tree, ensure_ascii=True, allow_nan=False, **options).encode("ascii")
 
 
 def _write_glb(handle, tree: dict, parts: list, binary_length: int) -> None:
     """GLB 2.0: header, JSON chunk padded with spaces, BIN chunk padded with zeros."""
-    text = json.dumps(tree, separators=(",", ":"), ensure_ascii=False).encode("utf-8")
+    text = _json_bytes(tree, separators=(",", ":"))
     text += b" " * ((-len(text)) % 4)
     padding = (-binary_length) % 4
     total = 12 + 8 + len(text) + (8 + binary_length + padding if binary_length else 0)
