@@ -581,3 +581,17 @@ def test_off_with_comments_colours_and_n_gons(tmp_path):
     (primitive,) = load(source).primitives
     assert primitive.faces.tolist() == [[0, 1, 2], [0, 2, 4], [0, 4, 3], [0, 1, 2]]
     np.testing.assert_array_equal(primitive.positions[4], [0.5, 1.5, 0])
+
+
+def test_what_trimesh_logs_on_a_damaged_stl_stays_off_stderr(tmp_path):
+    # An ASCII STL whose facet normal is not a number: trimesh tries it as binary, falls back to
+    # ASCII, and logs a traceback for the normals it drops; the bake (which never uses facet
+    # normals) succeeds with nothing on stderr.
+    source = tmp_path / "normal.stl"
+    facets = ("facet normal 0 0 x\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nvertex 0 1 0\nendloop\nendfacet\n"
+              "facet normal 0 0 1\nouter loop\nvertex 1 0 0\nvertex 1 1 0\nvertex 0 1 0\nendloop\nendfacet\n")
+    source.write_text("solid damaged\n" + facets + "endsolid damaged\n")
+    out = tmp_path / "out.glb"
+    result = run(source, "-o", out, "-q")
+    assert (result.exit_code, result.stderr, result.stdout) == (0, "", "")
+    assert_valid_gltf(out)

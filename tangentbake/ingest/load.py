@@ -262,16 +262,19 @@ def _quiet_trimesh():
     """trimesh logs tracebacks of what it recovers from (its STL reader's ASCII fallback) and numpy
     warns on bad casts of corrupt data: neither may reach the user's stderr, where an error is
     one line."""
-    logger = logging.getLogger("trimesh")
-    disabled = logger.disabled
-    logger.disabled = True
+    names = ["trimesh"] + [name for name in list(logging.Logger.manager.loggerDict) if name.startswith("trimesh.")]
+    loggers = [logging.getLogger(name) for name in names]
+    disabled = [logger.disabled for logger in loggers]
+    for logger in loggers:
+        logger.disabled = True
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             with np.errstate(all="ignore"):
                 yield
     finally:
-        logger.disabled = disabled
+        for logger, was in zip(loggers, disabled):
+            logger.disabled = was
 
 
 def _obj_text(path: str) -> bytes:

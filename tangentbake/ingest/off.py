@@ -43,7 +43,9 @@ def read_off(data: bytes):
         raise OffError("an OFF row holds something that is not a number") from None
     if len(values) != int(starts.sum()):
         raise OffError("cannot split the OFF file into numbers")
-    _, row_start = np.unique(token_line, return_index=True)
+    # token_line never decreases: a row starts where it changes
+    row_start = (np.flatnonzero(np.concatenate([[True], token_line[1:] != token_line[:-1]]))
+                 if len(token_line) else np.zeros(0, dtype=np.int64))
     row_end = np.concatenate([row_start[1:], [len(values)]])
     if len(row_start) == 0:
         raise OffError("the OFF file has no vertex and face counts")

@@ -117,7 +117,9 @@ def _ascii_rows(data: bytes, body: int, elements):
     if len(values) != tokens:
         raise PlyError("cannot split the ASCII PLY body into numbers")
     # rows are the lines that hold tokens
-    line_ids, first = np.unique(token_line, return_index=True)
+    # token_line never decreases: a row starts where it changes
+    first = np.flatnonzero(np.concatenate([[True], token_line[1:] != token_line[:-1]])) if tokens else np.zeros(0, np.int64)
+    line_ids = first
     row_start = first
     row_end = np.concatenate([first[1:], [tokens]])
     declared = sum(count for _, count, _ in elements)
