@@ -30,7 +30,7 @@ from ..options import METHODS
 from . import image as io
 from .options import ConvertOptions
 from .raster import Rasterization, rasterize
-from .space import CornerFrames, normalize, to_object, to_tangent
+from .space import Basis, corner_attributes, frame, normalize, to_object, to_tangent
 
 UV_MATCH = 1e-5  # corner UVs of a --from-tangents mesh may differ by this much (float32 storage, OBJ text)
 GREEN_NAMES = {"gl": "opengl", "dx": "directx"}
@@ -78,8 +78,8 @@ class MeshSide:
         self.sampled_uvs = sampled_uvs  # per primitive, (n, 2): the UVs the map is sampled at
         self.uv_triangles = np.concatenate([uv[p.faces] for p, uv in zip(primitives, sampled_uvs)])
         self.reports = reports
-        self.target: CornerFrames | None = None
-        self.source: CornerFrames | None = None
+        self.target: Basis | None = None
+        self.source: Basis | None = None
 
 
 def _normal_texture(asset, primitive):
@@ -153,11 +153,9 @@ def load_mesh_side(options: ConvertOptions, image_path: str) -> MeshSide:
                         **({"source_tangents": source[i].stats.get("tangent_source")} if source is not None else {})})
     side = MeshSide(str(options.mesh), [primitives[i] for i in chosen], sampled, reports)
     if options.to_space == "tangent":
-        side.target = CornerFrames.of(side.primitives)
+        side.target = Basis.of(side.primitives)
     if options.from_space == "tangent":
-        side.source = CornerFrames.of([source[i] for i in chosen]) if source is not None else side.target
-        if options.to_space == "object" and source is None:
-            side.source = CornerFrames.of(side.primitives)
+        side.source = Basis.of([source[i] for i in chosen]) if source is not None else Basis.of(side.primitives)
     return side
 
 
@@ -218,6 +216,60 @@ def detect_green(vectors: np.ndarray, source: io.SourceMap, side: MeshSide | Non
 # --------------------------------------------------------------------------- the conversion
 
 
+def _change_basis(vectors, covered, texels, triangles, values, source, target) -> int:
+    """Move texels from the input basis to the output basis (in place); ``source`` / ``target``
+    are (Basis, slot) or None for object space. Returns how many texels have no usable frame
+    (left as they were, and not covered)."""
+    v = np.empty((3, len(texels)), dtype=np.float64)
+    for c in range(3):
+        np.take(vectors[c], texels, out=v[c])
+    if source is not None:
+        basis, slot = source
+        v = to_object(*frame(values, slot), basis.w[triangles], v)
+    bad = None
+    if target is not None:
+        basis, slot = target
+        v, bad = to_tangent(*frame(values, slot), basis.w[triangles], v)
+    v, zero = normalize(v)
+    bad = zero if bad is None else bad | zero
+    singular = int(np.count_nonzero(bad))
+    if singular:
+        texels, v = texels[~bad], v[:, ~bad]
+    for c in range(3):
+        vectors[c][texels] = v[c]
+    covered[texels] = True
+    return singular
+
+
+def _pipelined(function, items, ahead: int = 4) -> list:
+    """[function(item) for item in items] with the calls on a worker thread while the next items
+    are produced on this one (numpy releases the GIL inside its loops). The calls must not
+    depend on each other; they finish in any order, so each writes only its own texels. Where no
+    thread can be started, everything runs here."""
+    from collections import deque
+    from concurrent.futures import ThreadPoolExecutor
+
+    results = []
+    try:
+        pool = ThreadPoolExecutor(max_workers=1)
+    except RuntimeError:  # pragma: no cover - no threads at all
+        return [function(item) for item in items]
+    pending = deque()
+    try:
+        for item in items:
+            try:
+                pending.append(pool.submit(function, item))
+            except RuntimeError:  # "can't start new thread": run it here
+                results.append(function(item))
+            while len(pending) > ahead:
+                results.append(pending.popleft().result())
+        while pending:
+            results.append(pending.popleft().result())
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+    return results
+
+
 def convert_map(input_path, output_path, options: ConvertOptions = ConvertOptions()) -> dict:
     """Convert the normal map ``input_path`` as ``options`` say and write ``output_path``.
 
@@ -272,23 +324,22 @@ def convert_map(input_path, output_path, options: ConvertOptions = ConvertOption
         mark = time.perf_counter()
         raster = Rasterization(source.width, source.height)
         flat_covered = covered.reshape(-1)
-        for part in rasterize(side.uv_triangles, source.width, source.height, raster):
-            if options.changes_space:
-                texels = part.texels
-                v = vectors[:, texels]
-                if side.source is not None:
-                    v = to_object(side.source, part.triangles, part.weights, v)
-                bad = None
-                if side.target is not None:
-                    v, bad = to_tangent(side.target, part.triangles, part.weights, v)
-                v, zero = normalize(v)
-                bad = zero if bad is None else bad | zero
-                if bad.any():
-                    counts["singular"] += int(np.count_nonzero(bad))
-                    texels, v = texels[~bad], v[:, ~bad]
-                vectors[:, texels] = v
-                flat_covered[texels] = True
-            else:
+        bases = [b for b in (side.source, side.target) if b is not None] if options.changes_space else []
+        attributes, slots = corner_attributes(bases) if bases else (None, [])
+        ends = {}
+        if side.source is not None and options.changes_space:
+            ends["source"] = (side.source, slots[0])
+        if side.target is not None and options.changes_space:
+            ends["target"] = (side.target, slots[-1])
+        chunks = rasterize(side.uv_triangles, source.width, source.height, raster, attributes)
+        if options.changes_space:
+            def change(part):
+                return _change_basis(vectors, flat_covered, part.texels, part.triangles, part.values,
+                                     ends.get("source"), ends.get("target"))
+
+            counts["singular"] += sum(_pipelined(change, chunks))
+        else:
+            for part in chunks:
                 flat_covered[part.texels] = True
         counts["covered"] = int(np.count_nonzero(covered))
         timings["convert"] = time.perf_counter() - mark

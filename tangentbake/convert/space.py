@@ -9,8 +9,9 @@ and
     object -> tangent:  (x, y, z) = normalize([T B N]^-1 · n)
 
 The interpolated frame is not orthonormal, so the inverse is the true inverse (rows
-cross(B, N), cross(N, T), cross(T, B) over det = T · cross(B, N)), not the transpose: reading the
-result back through the same frame gives n again. Everything is component-wise + − × ÷ and sqrt,
+cross(B, N), cross(N, T), cross(T, B) over det = T · cross(B, N), in the closed form
+:func:`to_tangent` gives), not the transpose: reading the result back through the same frame
+gives n again. Everything is component-wise + − × ÷ and sqrt,
 the same bits on every CPU (docs/reproducibility.md).
 """
 
@@ -22,44 +23,52 @@ import numpy as np
 
 from ..mesh import Primitive
 
-# A frame whose |det| is below this fraction of |T| |B| |N| has no usable inverse.
-SINGULAR = 1e-9
+# A frame whose |N x T|^2 is below this fraction of |N|^2 |T|^2 (sin of the angle between N and T
+# below 1e-6) has no usable inverse.
+SINGULAR = 1e-12
 
 
 @dataclass
-class CornerFrames:
-    """Corner normals and tangents of triangles, component-major for whole-array gathers.
+class Basis:
+    """The corner normals and tangents of triangles: what a texel's frame is interpolated from.
 
-    normal[c][k], tangent[c][k] : (m,) float64, component c of corner k of each triangle
+    normals, tangents : (m, 3, 3) float64, [triangle, corner, xyz]
     w : (m,) float64, ±1 per triangle
     """
 
-    normal: list[list[np.ndarray]]
-    tangent: list[list[np.ndarray]]
+    normals: np.ndarray
+    tangents: np.ndarray
     w: np.ndarray
 
     @classmethod
-    def of(cls, primitives: list[Primitive]) -> "CornerFrames":
+    def of(cls, primitives: list[Primitive]) -> "Basis":
         """The frames of ``primitives``' triangles, in order (triangle indices run on across them)."""
-        faces = [p.faces for p in primitives]
-        normal = [[np.concatenate([p.normals[f[:, k], c] for p, f in zip(primitives, faces)]) for k in range(3)] for c in range(3)]
-        tangent = [[np.concatenate([p.tangents[f[:, k], c] for p, f in zip(primitives, faces)]) for k in range(3)] for c in range(3)]
-        w = np.concatenate([p.tangents[f[:, 0], 3] for p, f in zip(primitives, faces)])
-        return cls(normal, tangent, np.where(w < 0.0, -1.0, 1.0))
+        normals = np.concatenate([p.normals[p.faces] for p in primitives])
+        tangents = np.concatenate([p.tangents[p.faces, :3] for p in primitives])
+        w = np.concatenate([p.tangents[p.faces[:, 0], 3] for p in primitives])
+        return cls(normals, tangents, np.where(w < 0.0, -1.0, 1.0))
 
-    def at(self, triangles: np.ndarray, weights: np.ndarray):
-        """(T, B, N) at texels: each a tuple of three (k,) arrays."""
-        w0, w1, w2 = weights[0], weights[1], weights[2]
 
-        def interpolate(corners):
-            return tuple(corners[c][0][triangles] * w0 + corners[c][1][triangles] * w1 + corners[c][2][triangles] * w2
-                         for c in range(3))
+def corner_attributes(bases: list[Basis]) -> tuple[np.ndarray, list[tuple[int, int]]]:
+    """The corner values of several bases stacked for one interpolation, (m, 3, j), and per basis
+    the rows (normal, tangent) its N and T start at; bases with equal normals share theirs."""
+    columns, slots = [], []
+    for basis in bases:
+        normal = next((slot[0] for other, slot in zip(bases, slots) if np.array_equal(other.normals, basis.normals)), None)
+        if normal is None:
+            normal = 3 * len(columns)
+            columns.append(basis.normals)
+        tangent = 3 * len(columns)
+        columns.append(basis.tangents)
+        slots.append((normal, tangent))
+    return np.concatenate(columns, axis=2), slots
 
-        n = interpolate(self.normal)
-        t = interpolate(self.tangent)
-        sign = self.w[triangles]
-        b = tuple(sign * x for x in _cross(n, t))
-        return t, b, n
+
+def frame(values: np.ndarray, slot: tuple[int, int]):
+    """(T, N) at texels from interpolated corner values (j, k): each a tuple of three (k,) arrays."""
+    n = (values[slot[0]], values[slot[0] + 1], values[slot[0] + 2])
+    t = (values[slot[1]], values[slot[1] + 1], values[slot[1] + 2])
+    return t, n
 
 
 def _cross(a, b):
@@ -70,28 +79,39 @@ def _dot(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
-def to_object(frames: CornerFrames, triangles, weights, v: np.ndarray) -> np.ndarray:
-    """Tangent-space vectors v (3, k) to (unnormalized) object space: x·T + y·B + z·N."""
-    t, b, n = frames.at(triangles, weights)
+def to_object(t, n, w: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Tangent-space vectors v (3, k) to (unnormalized) object space: x·T + y·B + z·N with
+    B = w · cross(N, T), w per texel."""
+    c = _cross(n, t)
+    y = w * v[1]
     out = np.empty_like(v)
-    for c in range(3):
-        out[c] = v[0] * t[c] + v[1] * b[c] + v[2] * n[c]
+    for i in range(3):
+        out[i] = v[0] * t[i] + y * c[i] + v[2] * n[i]
     return out
 
 
-def to_tangent(frames: CornerFrames, triangles, weights, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Object-space vectors v (3, k) to tangent space through the inverse of [T B N];
-    (unnormalized result, singular (k,) bool: frames with no usable inverse)."""
-    t, b, n = frames.at(triangles, weights)
-    r0, r1, r2 = _cross(b, n), _cross(n, t), _cross(t, b)
-    det = _dot(t, r0)
-    scale = np.sqrt(_dot(t, t) * _dot(b, b) * _dot(n, n))
-    singular = ~(np.abs(det) > SINGULAR * scale)
-    safe = np.where(singular, 1.0, det)
+def to_tangent(t, n, w: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Object-space vectors v (3, k) to tangent space through the inverse of [T B N]; (result
+    up to a positive scale, singular (k,) bool: frames with no usable inverse).
+
+    With B = w · cross(N, T) = w · C the inverse has a closed form: its rows are cross(B, N) =
+    w (|N|² T − (N·T) N), cross(N, T) = C and cross(T, B) = w (|T|² N − (N·T) T), over
+    det = w |C|². w² = 1, so up to the positive factor 1 / |C|² the result is
+
+        (|N|² (T·v) − (N·T)(N·v),  w (C·v),  |T|² (N·v) − (N·T)(T·v)),
+
+    the exact inverse's direction (the interpolated frame is not orthonormal: the transpose would
+    not invert it) with about half the operations. Singular: N and T (nearly) parallel,
+    |C|² ≤ 1e-12 |N|² |T|², or either zero.
+    """
+    c = _cross(n, t)
+    nn, tt, nt = _dot(n, n), _dot(t, t), _dot(n, t)
+    tv, nv = _dot(t, v), _dot(n, v)
+    singular = ~(_dot(c, c) > SINGULAR * nn * tt)
     out = np.empty_like(v)
-    out[0] = _dot(r0, v) / safe
-    out[1] = _dot(r1, v) / safe
-    out[2] = _dot(r2, v) / safe
+    out[0] = nn * tv - nt * nv
+    out[1] = w * _dot(c, v)
+    out[2] = tt * nv - nt * tv
     return out, singular
 
 
