@@ -4,7 +4,8 @@ A case passes when the command ended with exit 0, 1 or 2 — never a traceback, 
 a signal or a hang — and:
 
 * exit 2 is one line on stderr, ``tangentbake: error: ...``, naming the input (or the option);
-* after a failure (exit 1 or 2) nothing is left in the output folder;
+* after a failure (exit 2, or exit 1 of bake) nothing is left in the output folder (exit 1 of
+  ``preview --verify`` and of ``batch`` is a result that comes with its outputs);
 * with ``--json``, stdout is one JSON document;
 * nothing outside the output folder was created or changed, and no output holds the bytes of the
   secret files planted beside the asset folder;
@@ -138,7 +139,10 @@ def judge(case: Case, work: Path, before: dict, result: dict) -> list[str]:
         if len(lines) != 1 or not lines[0].startswith("tangentbake: error: ") or not _names_the_file(lines[0], case):
             failures.append("error-format")
     out = work / "out"
-    if code != 0 and out.exists() and any(out.iterdir()):
+    # Exit 1 is a result, not a failure, for preview --verify (the images show where the
+    # tangents are off) and batch (the good files are baked); for bake it leaves nothing.
+    result_with_outputs = code == 1 and case.args[0] in ("preview", "batch")
+    if code not in (0, None) and not result_with_outputs and out.exists() and any(out.iterdir()):
         failures.append("partial-output")
     if "--json" in case.args and code in (0, 1):
         try:
