@@ -155,6 +155,8 @@ def bake(input, output, method, weight, crease, unwrap, overwrite, as_json, quie
         for report in summary["primitives"]:
             if report["status"] == "kept":
                 click.echo(f"  kept existing TANGENT: {report['name']} (use --overwrite to replace)", err=True)
+            elif report.get("rebaked"):
+                click.echo(f"  re-baked TANGENT: {one_line(report['name'])} ({one_line(report['rebaked'])})", err=True)
 
 
 if __name__ == "__main__":  # pragma: no cover

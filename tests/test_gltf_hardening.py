@@ -959,3 +959,11 @@ def test_mesh_names_with_newlines_stay_on_one_line_in_reports(tmp_path, out):
     assert result.exit_code == 0, result.stderr
     assert json.loads(result.stdout)["primitives"][0]["name"] == "mesh 0 'evil\\nname' primitive 0"
     assert len(result.stderr.splitlines()) == 1
+
+
+def test_a_rebaked_tangent_is_said_on_stderr(tmp_path, out):
+    source = write_json(tmp_path / "in" / "tangents.gltf", embedded_tree(tangents=np.tile([2.0, 0, 0, 1], (4, 1))))
+    result = bake(source, "-o", out / "model.glb")
+    assert result.exit_code == 0, result.stderr
+    lines = [line for line in result.stderr.splitlines() if "re-baked TANGENT" in line]
+    assert len(lines) == 1 and "4 non-unit tangents" in lines[0]
