@@ -14,15 +14,16 @@ import click
 
 from . import __version__
 from .errors import TangentbakeError
+from .errors import one_line as _one_line
 from .cli_options import bake_options, build_bake_options
 
 CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
 
 
-def one_line(text: str) -> str:
-    """text on one line: control characters (a newline in a crafted file name or URI) are shown
+def one_line(text) -> str:
+    """str(text) on one line (errors.one_line): a newline in a crafted file name or URI is shown
     escaped, so no input can split an error message or forge another line on stderr."""
-    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(text))
+    return _one_line(str(text))
 
 
 def _fail(error: TangentbakeError):
