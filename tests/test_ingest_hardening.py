@@ -209,10 +209,15 @@ def test_json_stdout_is_clean_for_a_real_collada_file_and_pymeshlab_stays_out_of
     summary = bake_json(tmp_path, source)
     assert summary["totals"]["triangles"] == len(faces) and summary["totals"]["vertices_in"] == len(positions)
     assert summary["primitives"][0]["unwrap_reason"] == "no-uvs"
-    script = ("import sys; from tangentbake.ingest import load; asset = load(sys.argv[1]); "
-              "print(asset.primitives[0].face_count, 'pymeshlab' in sys.modules)")
-    child = subprocess.run([sys.executable, "-c", script, str(source)], cwd=ROOT, capture_output=True, text=True, check=True)
-    assert child.stdout == f"{len(faces)} False\n"
+    # pymeshlab is never imported here; nor is trimesh for PLY and OFF, which have their own readers
+    ply = tmp_path / "torus.ply"
+    ply.write_bytes(_ply("binary_little_endian", positions, [("face", "uchar", "int", faces.tolist())]))
+    script = ("import sys; from tangentbake.ingest import load; asset = load(sys.argv[1]); ply = load(sys.argv[2]); "
+              "print(asset.primitives[0].face_count, ply.primitives[0].face_count, 'pymeshlab' in sys.modules, "
+              "'trimesh' in sys.modules)")
+    child = subprocess.run([sys.executable, "-c", script, str(source), str(ply)], cwd=ROOT, capture_output=True,
+                           text=True, check=True)
+    assert child.stdout == f"{len(faces)} {len(faces)} False False\n"
 
 
 # --- 2. UVs that are no UVs -----------------------------------------------------------------------

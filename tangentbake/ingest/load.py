@@ -179,13 +179,13 @@ def _check_binary_stl(path: str, size: int) -> None:
 def _read_trimesh(path: str, fmt: str):
     """[(name or None, vertices, faces, normals or None, uv or None)] from trimesh's parsers (OBJ,
     STL) or ours (PLY, OFF)."""
-    from trimesh.exchange import obj, stl
-
     if fmt == "ply":
         return _read_ply(path)
     if fmt == "off":
         return _read_off(path)
     import io
+
+    from trimesh.exchange import obj, stl
 
     data = _obj_text(path) if fmt == "obj" else None
     with open(path, "rb") if data is None else io.BytesIO(data) as handle, _quiet_trimesh():
