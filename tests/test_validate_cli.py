@@ -138,9 +138,21 @@ def test_text_report_is_grouped_by_file(tmp_path):
 
 
 def test_strict_makes_warnings_fail(tmp_path):
-    path = F.write_image(tmp_path / "ridges.png", F.encode(F.normals_from_height(F.ridges(256))))
+    n = F.normals_from_height(F.bumps(256))
+    n[:1, :128, 2] *= -1  # 0.2 % of texels point into the surface: NORMALMAP_NEGATIVE_Z, a warning
+    path = F.write_image(tmp_path / "few.png", F.encode(n))
     assert invoke("-q", path).exit_code == 0
     assert invoke("-q", "--strict", path).exit_code == 1
+
+
+def test_an_undecided_green_convention_does_not_fail_strict(tmp_path):
+    # One-directional relief cannot tell green's sign: "inconclusive" is an info, so even
+    # --strict passes a map whose only finding it is.
+    path = F.write_image(tmp_path / "ridges.png", F.encode(F.normals_from_height(F.ridges(256))))
+    result = invoke("--json", "--strict", path)
+    assert result.exit_code == 0
+    findings = json.loads(result.stdout)["files"][0]["findings"]
+    assert [(f["code"], f["severity"]) for f in findings] == [("NORMALMAP_GREEN_INCONCLUSIVE", "info")]
 
 
 def test_unreadable_inputs_exit_2_and_the_rest_is_still_checked(tmp_path):

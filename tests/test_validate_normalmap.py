@@ -73,7 +73,7 @@ def test_one_directional_and_separable_patterns_are_inconclusive(tmp_path, field
         findings, stats = check(path)
         assert stats["green"]["verdict"] == "inconclusive"
         assert codes(findings) == ["NORMALMAP_GREEN_INCONCLUSIVE"]
-        assert findings[0].severity == "warning"
+        assert findings[0].severity == "info"
 
 
 @pytest.mark.parametrize("kind, code", [
@@ -236,3 +236,165 @@ def test_thresholds_change_decisions(tmp_path, bumps_normals):
     path = F.write_image(tmp_path / "few.png", F.encode(n))
     findings, _ = check(path, thresholds=Thresholds(negative_z_max_fraction=0.01))
     assert "NORMALMAP_NEGATIVE_Z" not in codes(findings)
+
+
+# --- the green decision rule: no verdict unless all evidence agrees, clearly ------------------
+
+_Y, _X = np.mgrid[0:SIZE, 0:SIZE].astype(np.float64)
+
+
+def _slopes(h):
+    dr, dx = np.gradient(h)
+    return dx, dr
+
+
+def _map(sx, sr):
+    """8-bit OpenGL-convention codes of the slope field (dh/dx, dh/drow) = (sx, sr)."""
+    n = np.stack([-sx, sr, np.ones_like(sx)], axis=-1)
+    return F.encode(n / np.linalg.norm(n, axis=-1, keepdims=True))
+
+
+def _egg(amplitude, period):
+    return amplitude * np.sin(2 * np.pi * _X / period + 0.5) * np.sin(2 * np.pi * _Y / period + 0.5)
+
+
+def _rotational(amplitude, period):
+    """A slope field with curl and no gradient part: dh/dx varies with the row only, dh/drow with
+    the column only. No height explains it under either green hypothesis."""
+    return amplitude * np.sin(2 * np.pi * _Y / period), amplitude * np.sin(2 * np.pi * _X / period + 1.0)
+
+
+def _green_only(findings):
+    return [(f.code, f.severity) for f in findings if f.code.startswith("NORMALMAP_GREEN")]
+
+
+def test_mips_disagreeing_in_sign_are_inconclusive_not_flipped(tmp_path):
+    # Fine DirectX relief (period 6 texels) over coarse OpenGL bumps: mips 0-2 say DirectX, mip 3
+    # (where the fine relief is filtered away) says OpenGL. The previous rule ignored a mip below
+    # 0.3 and called the map flipped (an error); a mip counts from 0.1 now.
+    fine_x, fine_r = _slopes(_egg(0.5, 6))
+    coarse_x, coarse_r = _slopes(F.bumps(SIZE, count=10, seed=1) * 0.22)
+    findings, stats = check(F.write_image(tmp_path / "mixed.png", _map(fine_x + coarse_x, -fine_r + coarse_r)))
+    green = stats["green"]
+    scores = green["mip_scores"]
+    assert min(scores) < -0.9 and 0.1 <= max(scores) < 0.3  # every other piece of evidence is clear:
+    assert abs(green["median_score"]) > 0.9 and green["tiles_agreeing"] == green["tiles_voting"] > 0
+    assert green["residual_dx"] < 0.1 * green["residual_gl"]
+    assert green["verdict"] == "inconclusive" and green["reason"].startswith("mip levels disagree in sign")
+    assert _green_only(findings) == [("NORMALMAP_GREEN_INCONCLUSIVE", "info")]
+    assert codes(findings, "error") == []
+
+
+def test_integration_without_a_clear_preference_is_inconclusive(tmp_path):
+    # Fine DirectX relief, a large rotational field (unexplained under both hypotheses) and a
+    # separable relief (explained under both): the curl score says DirectX on every mip and tile,
+    # but the integration leaves 74.5 % against 73.7 %, no preference (the reported real case:
+    # 76.0 % against 75.3 %).
+    fine_x, fine_r = _slopes(_egg(0.1, 8))
+    rot_x, rot_r = _rotational(0.5, SIZE / 2)
+    sep_x, sep_r = _slopes(F.separable(SIZE, periods=3, depth=4))
+    findings, stats = check(F.write_image(tmp_path / "unclear.png", _map(fine_x + rot_x + sep_x, -fine_r + rot_r + sep_r)))
+    green = stats["green"]
+    assert green["median_score"] < -0.15 and all(s < 0.1 for s in green["mip_scores"])
+    assert green["tiles_agreeing"] == green["tiles_voting"] > 0
+    assert 0.6 < green["residual_dx"] < green["residual_gl"] < 1.02 * green["residual_dx"]
+    assert green["verdict"] == "inconclusive" and green["reason"].startswith("the integration shows no clear preference")
+    assert _green_only(findings) == [("NORMALMAP_GREEN_INCONCLUSIVE", "info")]
+    assert codes(findings, "error") == []
+
+
+def _quad_islands():
+    from tangentbake.validate import MeshUV, build_islands
+
+    rects = [(0.04, 0.04, 0.46, 0.46), (0.54, 0.04, 0.96, 0.46), (0.04, 0.54, 0.46, 0.96), (0.54, 0.54, 0.96, 0.96)]
+    positions, uvs, faces = F.island_quads(rects)
+    return build_islands([MeshUV("quads", positions, uvs, faces)], SIZE, SIZE, Thresholds())
+
+
+def test_islands_do_not_overrule_mips_that_disagree(tmp_path):
+    # Weak global median (mips 0-1 say DirectX, 2-3 OpenGL), every island votes DirectX at mip 0.
+    # The previous rule let the islands decide whenever the median was weak, whatever else
+    # disagreed, and called the map flipped; the documented rule says inconclusive.
+    fine_x, fine_r = _slopes(_egg(0.2, 4.5))
+    coarse_x, coarse_r = _slopes(F.bumps(SIZE, count=10, seed=1) * 0.2)
+    image = read_map(F.write_image(tmp_path / "islands.png", _map(fine_x + coarse_x, -fine_r + coarse_r)))
+    findings, stats = check_normal_map(image, ValidateOptions(), islands=_quad_islands())
+    green = stats["green"]
+    assert abs(green["median_score"]) < 0.15 and min(green["mip_scores"]) < -0.9 and max(green["mip_scores"]) > 0.9
+    assert stats["islands"]["green_votes"] == {"gl": 0, "dx": 4}
+    assert green["verdict"] == "inconclusive" and green["reason"].startswith("mip levels disagree in sign")
+    assert _green_only(findings) == [("NORMALMAP_GREEN_INCONCLUSIVE", "info")]
+    assert codes(findings, "error") == []
+
+
+@pytest.mark.parametrize("convention", ["gl", "dx"])
+def test_islands_decide_when_the_evidence_is_only_weak(tmp_path, convention):
+    # Fine relief that only mip 0 sees (mips 1-3 score ~0.05, same side): the median is weak, but
+    # nothing disagrees, so the unanimous islands decide, both ways (a flipped map is still caught).
+    sign = 1.0 if convention == "gl" else -1.0
+    fine_x, fine_r = _slopes(_egg(0.2, 4))
+    rot_x, rot_r = _rotational(0.3, 64)
+    image = read_map(F.write_image(tmp_path / "weak.png", _map(fine_x + rot_x, sign * fine_r + rot_r)))
+    findings, stats = check_normal_map(image, ValidateOptions(), islands=_quad_islands())
+    green = stats["green"]
+    assert abs(green["median_score"]) < 0.15 and sign * green["mip_scores"][0] > 0.9
+    assert green["verdict"] == convention and green["reason"] == "island vote (4 of 4 decisive islands)"
+    expected = ("NORMALMAP_GREEN_CONVENTION", "info") if convention == "gl" else ("NORMALMAP_GREEN_FLIPPED", "error")
+    assert _green_only(findings) == [expected]
+
+
+# --- tangent or object space ------------------------------------------------------------------
+
+def bevel_map(size=SIZE, tile=64, steep=3, ramp=4, seed=7):
+    """Unit normals of raised flat tiles with steep bevels (OpenGL): the outer `steep` texels of
+    each tile edge at 90-96 deg from +Z, the next `ramp` texels from 88 down to 55 deg. Like the
+    real Khronos map once called object-space: ~18 % of texels with z <= 0, mean z ~0.68."""
+    y, x = np.mgrid[0:size, 0:size]
+    u, v = x % tile, y % tile
+    distances = np.stack([u, tile - 1 - u, v, tile - 1 - v])  # to the left, right, top, bottom edge
+    edge, dist = distances.argmin(axis=0), distances.min(axis=0)
+    rng = np.random.default_rng(seed)
+    theta = np.zeros((size, size))
+    outer, inner = dist < steep, (dist >= steep) & (dist < steep + ramp)
+    theta[outer] = np.radians(90.0 + 6.0 * rng.random(np.count_nonzero(outer)))
+    theta[inner] = np.radians(88.0 - 33.0 * (dist[inner] - steep + rng.random(np.count_nonzero(inner))) / ramp)
+    outward = np.array([(-1.0, 0.0), (1.0, 0.0), (0.0, 1.0), (0.0, -1.0)])[edge]  # (x, y up)
+    s = np.sin(theta)
+    return np.stack([outward[..., 0] * s, outward[..., 1] * s, np.cos(theta)], axis=-1)
+
+
+def test_mostly_flat_map_with_steep_bevels_is_tangent_space(tmp_path):
+    # Regression: 18 % of texels with z <= 0 made this NORMALMAP_OBJECT_SPACE (an error).
+    codes8 = F.encode(bevel_map())
+    n = 2.0 * codes8.astype(np.float64) / 255.0 - 1.0
+    z = n[..., 2] / np.linalg.norm(n, axis=-1)
+    assert 0.17 < np.mean(n[..., 2] <= 0) < 0.19 and 0.66 < np.mean(z) < 0.70  # the real map's numbers
+    findings, stats = check(F.write_image(tmp_path / "bevels.png", codes8))
+    assert codes(findings, "error") == []
+    assert "NORMALMAP_OBJECT_SPACE" not in codes(findings) and "NORMALMAP_NEGATIVE_Z" in codes(findings, "warning")
+    assert stats["z"]["into_surface_fraction"] == 0.0 and stats["z"]["mean_tilt_degrees"] < 1.0
+
+
+def test_object_space_signatures(tmp_path):
+    # A one-sided object facing +X (no texel points into the surface; its mean normal lies down).
+    rng = np.random.default_rng(3)
+    n = np.stack([np.ones((SIZE, SIZE)), rng.uniform(-0.2, 0.2, (SIZE, SIZE)), rng.uniform(-0.2, 0.2, (SIZE, SIZE))], axis=-1)
+    findings, stats = check(F.write_image(tmp_path / "facing_x.png", F.encode(n / np.linalg.norm(n, axis=-1, keepdims=True))))
+    assert codes(findings, "error") == ["NORMALMAP_OBJECT_SPACE"]
+    assert stats["z"]["into_surface_fraction"] == 0.0 and stats["z"]["mean_tilt_degrees"] > 80
+    # The bevelled map with its back half facing -Z, as a closed object's map has: 5 % of texels
+    # pointing clearly into the surface is object space, however strong the +Z mode.
+    n = bevel_map()
+    n[: SIZE // 20, :, 2] = -np.abs(n[: SIZE // 20, :, 2]) - 0.5
+    findings, stats = check(F.write_image(tmp_path / "back.png", F.encode(n / np.linalg.norm(n, axis=-1, keepdims=True))))
+    assert codes(findings, "error") == ["NORMALMAP_OBJECT_SPACE"] and stats["z"]["into_surface_fraction"] > 0.04
+
+
+def test_background_that_is_not_a_normal_does_not_make_object_space(tmp_path, bumps_codes):
+    # A correct map on a black background (0, 0, 0 decodes to (-1, -1, -1), length 1.7): the
+    # background says nothing about the space; the unit texels are tangent space.
+    codes8 = bumps_codes.copy()
+    codes8[:, : SIZE // 2] = 0
+    findings, stats = check(F.write_image(tmp_path / "black.png", codes8))
+    assert "NORMALMAP_OBJECT_SPACE" not in codes(findings)
+    assert stats["z"]["nonpositive_fraction"] == 0.5 and stats["z"]["plausible_fraction"] == 0.5

@@ -31,7 +31,7 @@ CODES: dict[str, tuple[str, str]] = {
     "NORMALMAP_NEGATIVE_Z": (WARNING, "texels point into the surface (z <= 0)"),
     "NORMALMAP_OBJECT_SPACE": (ERROR, "an object- or world-space map where a tangent-space map is required"),
     "NORMALMAP_GREEN_FLIPPED": (ERROR, "the green channel follows the other convention than the one declared (OpenGL for glTF)"),
-    "NORMALMAP_GREEN_INCONCLUSIVE": (WARNING, "the green convention cannot be decided from the pixels (weak, one-directional or separable relief)"),
+    "NORMALMAP_GREEN_INCONCLUSIVE": (INFO, "the green convention cannot be decided from the pixels (weak, one-directional or separable relief)"),
     "NORMALMAP_GREEN_CONVENTION": (INFO, "the green convention found, with its evidence; it agrees with the declared one"),
     "NORMALMAP_FLAT": (INFO, "the map is flat (every texel within a degree of +Z): a placeholder, and no evidence for the green check"),
     "NORMALMAP_EFFECTIVELY_8BIT": (WARNING, "a 16-bit file holds only 8-bit data (every value a multiple of 257 or 256)"),

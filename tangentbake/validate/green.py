@@ -14,11 +14,14 @@ the failure modes are |s| ~ 0 (one-directional or separable relief, h = f(x) + g
 cross derivative: "inconclusive") and content that is not height-like (baked atlases carry
 low-poly shading compensation and seams; their tile votes still decide, §3.2 measurements).
 
-Decision rule (§3.2): a verdict only when the median score over mips 0..3 (box-filtered and
-renormalized here, whatever mips the file stores) is at least 0.15 from 0, no two mips disagree
-beyond +-0.3, and at least 80 % of the 128^2 tiles with |s| > 0.2 agree; otherwise
-"inconclusive", never a guess. A Frankot-Chellappa least-squares integration under both
-hypotheses is reported beside it: the fraction of gradient energy each leaves unexplained.
+Decision rule (§3.2, tightened; ``decide``): a verdict only when every piece of evidence points
+the same way, clearly: the mips scoring at least 0.1 from 0 are all on one side, the median
+score over mips 0..3 (box-filtered and renormalized here, whatever mips the file stores) is at
+least 0.15 from 0, at least 80 % of the 128^2 tiles with |s| > 0.2 agree, and a Frankot-Chellappa
+least-squares integration under both hypotheses leaves at least 10 % less gradient energy
+unexplained on the verdict's side; otherwise "inconclusive", never a guess. With a mesh, when
+weakness of the median is the only thing missing, a clear majority of the decisive UV islands on
+the evidence's side decides.
 
 Alternatives considered: google/audit-normalmap's per-block least-squares fit a*part_x = b*part_y
 gives the same sign with a scale estimate, but needs a per-block solve; the curvature ("bumps
@@ -230,27 +233,7 @@ def green_convention(normals: np.ndarray, valid: np.ndarray, thresholds, labels:
     if not residual_done:
         residual_gl, residual_dx = integration_residuals(level_n, level_v, t.green_min_z)
 
-    weak = False
-    if median is None:
-        verdict, reason = INCONCLUSIVE, "too few usable texels"
-    else:
-        conflict = any(s > t.green_mip_conflict for s in scored) and any(s < -t.green_mip_conflict for s in scored)
-        side = 1.0 if median > 0 else -1.0
-        if tile_scores is not None:
-            strong = np.abs(tile_scores) > t.green_tile_min_score
-            tiles_voting = int(np.count_nonzero(strong))
-            tiles_agreeing = int(np.count_nonzero(strong & (np.sign(tile_scores) == side)))
-        if abs(median) < t.green_min_score:
-            weak = True
-            verdict, reason = INCONCLUSIVE, f"weak evidence (|median score| {abs(median):.3f} < {t.green_min_score})"
-        elif conflict:
-            verdict, reason = INCONCLUSIVE, f"mip levels disagree (scores beyond +-{t.green_mip_conflict} on both sides)"
-        elif tiles_voting and tiles_agreeing < t.green_tile_agreement * tiles_voting:
-            verdict, reason = INCONCLUSIVE, f"tiles disagree ({tiles_agreeing} of {tiles_voting} voting tiles agree)"
-        else:
-            verdict, reason = (GL if side > 0 else DX), "curl score"
-
-    result = GreenVerdict(verdict, reason, mip_scores, median, tiles_voting, tiles_agreeing, residual_gl, residual_dx)
+    result = GreenVerdict(INCONCLUSIVE, "too few usable texels", mip_scores, median, tiles_voting, tiles_agreeing, residual_gl, residual_dx)
     if island_sums is not None:
         s_ab, s_aa, s_bb, count = island_sums
         energy = s_aa + s_bb
@@ -263,12 +246,72 @@ def green_convention(normals: np.ndarray, valid: np.ndarray, thresholds, labels:
             "gl": np.flatnonzero(decisive & (scores > 0)),
             "dx": np.flatnonzero(decisive & (scores < 0)),
         }
-        # Baked atlases score weakly as a whole but their islands are near-unanimous (§3.2:
-        # Lantern 214/214 tiles); when the evidence is only weak (not contradictory across mips
-        # or tiles, the multi-scale safety), a clear island majority decides.
-        n_gl, n_dx = len(result.islands["gl"]), len(result.islands["dx"])
-        voters = n_gl + n_dx
-        if weak and voters >= 3 and max(n_gl, n_dx) >= t.island_min_agreement * voters:
-            result.verdict = GL if n_gl > n_dx else DX
-            result.reason = f"island vote ({max(n_gl, n_dx)} of {voters} decisive islands)"
+    if median is None:
+        return result
+    # Tiles are counted on the side of the evidence (for the report, the median's when the mips
+    # do not give one).
+    side = evidence_side(scored, t.green_mip_conflict) or (1.0 if median > 0 else -1.0)
+    if tile_scores is not None:
+        strong = np.abs(tile_scores) > t.green_tile_min_score
+        result.tiles_voting = tiles_voting = int(np.count_nonzero(strong))
+        result.tiles_agreeing = tiles_agreeing = int(np.count_nonzero(strong & (np.sign(tile_scores) == side)))
+    result.verdict, result.reason = decide(scored, median, tiles_voting, tiles_agreeing, residual_gl, residual_dx,
+                                           result.islands, t)
     return result
+
+
+def _name(side: float) -> str:
+    return "OpenGL" if side > 0 else "DirectX"
+
+
+def evidence_side(scored: list[float], floor: float) -> float:
+    """+1 (OpenGL) or -1 (DirectX): the sign of the mips whose score counts (|s| >= floor),
+    0.0 when none counts or they count for both sides. Not the median's sign: where most mips
+    hold nothing (scores ~0.005 either way), that sign is noise."""
+    positive = any(s >= floor for s in scored)
+    negative = any(s <= -floor for s in scored)
+    return 1.0 if positive and not negative else -1.0 if negative and not positive else 0.0
+
+
+def decide(scored: list[float], median: float, tiles_voting: int, tiles_agreeing: int, residual_gl, residual_dx,
+           islands: dict, t) -> tuple[str, str]:
+    """(verdict, reason) by the decision rule of docs/validate.md: every piece of evidence that
+    exists must point the same way, clearly; anything else is INCONCLUSIVE, never a guess.
+
+    1. The mips agree: a mip counts for a side when |s| >= green_mip_conflict; no verdict when
+       mips count for both sides, or none counts. The side is the one the counting mips are on.
+    2. At least green_tile_agreement of the voting tiles (|s| > green_tile_min_score) on the side
+       (``tiles_agreeing`` counted against that side).
+    3. The integration, where it ran, must clearly prefer the side: the side's unexplained
+       gradient energy at most (1 - green_fit_margin) times the other's.
+    4. |median| >= green_min_score; where 1-3 hold and only this fails, a majority of at least
+       island_min_agreement of >= 3 decisive islands on the side decides instead.
+    """
+    floor = t.green_mip_conflict
+    side = evidence_side(scored, floor)
+    if any(s >= floor for s in scored) and any(s <= -floor for s in scored):
+        return INCONCLUSIVE, f"mip levels disagree in sign (a mip counts for a side from |s| >= {floor:g})"
+    if side == 0.0:
+        return INCONCLUSIVE, f"weak evidence (no mip scores |s| >= {floor:g})"
+    if tiles_voting and tiles_agreeing < t.green_tile_agreement * tiles_voting:
+        return INCONCLUSIVE, f"tiles disagree ({tiles_agreeing} of {tiles_voting} voting tiles agree)"
+    if residual_gl is not None and residual_dx is not None:
+        own, other = (residual_gl, residual_dx) if side > 0 else (residual_dx, residual_gl)
+        if not own <= (1.0 - t.green_fit_margin) * other:
+            prefers = "no clear preference" if own <= other else f"a preference for {_name(-side)}"
+            return INCONCLUSIVE, (f"the integration shows {prefers} (a verdict needs {100 * t.green_fit_margin:g}% less "
+                                  "unexplained gradient on its side)")
+    if abs(median) >= t.green_min_score:
+        # |median| >= green_min_score > floor puts the median on the counting mips' side.
+        return (GL if side > 0 else DX), "curl score"
+    reason = f"weak evidence (|median score| {abs(median):.3f} < {t.green_min_score})"
+    # Baked atlases score weakly as a whole but their islands are near-unanimous (§3.2:
+    # Lantern 214/214 tiles): when weakness is the only thing missing, a clear island majority on
+    # the evidence's side decides.
+    if islands:
+        n_gl, n_dx = len(islands["gl"]), len(islands["dx"])
+        voters = n_gl + n_dx
+        own = n_gl if side > 0 else n_dx
+        if voters >= 3 and own >= t.island_min_agreement * voters:
+            return (GL if side > 0 else DX), f"island vote ({own} of {voters} decisive islands)"
+    return INCONCLUSIVE, reason

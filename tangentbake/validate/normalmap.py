@@ -63,6 +63,27 @@ def srgb_decode(c: np.ndarray) -> np.ndarray:
     return np.where(c <= 0.04045, c / 12.92, fpmath.power((c + 0.055) / 1.055, 2.4))
 
 
+def code_scale(image: MapImage) -> int | None:
+    """The integer c = code / scale was divided by (read_map's _to_unit), or None for float data."""
+    if image.kind == "uint8" or image.widened == "x256":
+        return 255
+    if image.kind == "uint16":
+        return 65535
+    return None
+
+
+def transfer(c: np.ndarray, curve, scale: int | None) -> np.ndarray:
+    """curve(c), elementwise. Integer data has at most scale + 1 distinct values c = k / scale, so
+    the curve is evaluated once per code and looked up: the same bits as evaluating it on every
+    texel (k / scale is the same division read_map made), at a fraction of the cost."""
+    if scale is None:
+        return curve(c)
+    table = curve(np.arange(scale + 1, dtype=np.float64) / float(scale))
+    codes = np.rint(c * float(scale)).astype(np.int64)
+    np.clip(codes, 0, scale, out=codes)
+    return table[codes]
+
+
 def decode(pixels: np.ndarray, *, signed: bool, two_channel: bool) -> np.ndarray:
     """(h, w, 3) float64 normals from stored values (c in [0, 1], or signed vectors).
 
@@ -93,8 +114,9 @@ def _sample(flat_index: np.ndarray) -> np.ndarray:
     return flat_index[::step]
 
 
-def _hypotheses(c: np.ndarray, tol_standard: float) -> dict[str, np.ndarray]:
-    """| |n| - 1 | per sampled texel under each decoding hypothesis; c is (k, 3) codes in [0, 1]."""
+def _hypotheses(c: np.ndarray, tol_standard: float, scale: int | None = None) -> dict[str, np.ndarray]:
+    """| |n| - 1 | per sampled texel under each decoding hypothesis; c is (k, 3) codes in [0, 1]
+    (integer codes / ``scale``, see transfer)."""
     def dev(n):
         return np.abs(_lengths(n) - 1.0)
 
@@ -102,9 +124,9 @@ def _hypotheses(c: np.ndarray, tol_standard: float) -> dict[str, np.ndarray]:
         "standard": dev(2.0 * c - 1.0),
         "z_zero": dev(np.stack([2.0 * c[:, 0] - 1.0, 2.0 * c[:, 1] - 1.0, c[:, 2]], axis=1)),
         # The stored map was decoded (linearized) as if sRGB: re-encode to recover it.
-        "gamma_decoded": dev(2.0 * srgb_encode(c) - 1.0),
+        "gamma_decoded": dev(2.0 * transfer(c, srgb_encode, scale) - 1.0),
         # The stored map was encoded with the sRGB curve: decode to recover it.
-        "gamma_encoded": dev(2.0 * srgb_decode(c) - 1.0),
+        "gamma_encoded": dev(2.0 * transfer(c, srgb_decode, scale) - 1.0),
     }
 
 
@@ -211,7 +233,7 @@ def check_normal_map(image: MapImage, options: ValidateOptions = ValidateOptions
     if not signed and not two_channel:
         flat_index = np.flatnonzero(mask.ravel())
         sampled = data.reshape(-1, data.shape[-1])[_sample(flat_index), :3]
-        devs = _hypotheses(sampled, tol)
+        devs = _hypotheses(sampled, tol, code_scale(image))
         stack = np.stack(list(devs.values()))
         informative = (stack.max(axis=0) - stack.min(axis=0)) > 2.0 * HYPOTHESIS_TOLERANCE
         fits = {}
@@ -244,9 +266,9 @@ def check_normal_map(image: MapImage, options: ValidateOptions = ValidateOptions
     elif decoding == "z_zero":
         n = np.concatenate([2.0 * data[..., :2] - 1.0, data[..., 2:3]], axis=-1)
     elif decoding == "gamma_decoded":
-        n = 2.0 * srgb_encode(data[..., :3]) - 1.0
+        n = 2.0 * transfer(data[..., :3], srgb_encode, code_scale(image)) - 1.0
     else:
-        n = 2.0 * srgb_decode(data[..., :3]) - 1.0
+        n = 2.0 * transfer(data[..., :3], srgb_decode, code_scale(image)) - 1.0
 
     # --- 3. unit length, z, object space, clipping ---------------------------------------
     length = _lengths(n)
@@ -275,18 +297,24 @@ def check_normal_map(image: MapImage, options: ValidateOptions = ValidateOptions
     nz = n[..., 2]
     nonpositive = (nz <= 0.0) & mask
     z_fraction = float(np.count_nonzero(nonpositive)) / texels
-    mean_z = float(np.mean((nz / np.where(length > 0, length, 1.0))[mask]))
+    safe_length = np.where(length > 0, length, 1.0)
+    mean_z = float(np.mean((nz / safe_length)[mask]))
     stats["z"] = {"nonpositive_fraction": round(z_fraction, 6), "mean": round(mean_z, 4)}
     object_space = False
     if not two_channel and decoding in ("standard", "gamma_decoded", "gamma_encoded"):
-        if z_fraction > t.object_space_z_fraction or mean_z < t.object_space_mean_z:
+        space = _space_evidence(n, safe_length, mask, deviation, t)
+        stats["z"].update({k: v for k, v in space.items() if k not in ("into", "into_degrees")})
+        into, lean = space["into_surface_fraction"], space["mean_tilt_degrees"]
+        facts = (f"{_percent(into)} of texels point more than {space['into_degrees']:.0f} deg into the surface (z < -{t.object_space_depth:g}; "
+                 f"limit {_percent(t.object_space_z_fraction)}), the mean normal has z {space['mean_normal_z']:.2f} and leans {lean:.0f} deg from +Z")
+        if into > t.object_space_z_fraction or (space["mean_normal_z"] < t.object_space_mean_z and lean > t.object_space_mean_tilt):
             object_space = True
-            out.add("NORMALMAP_OBJECT_SPACE", f"not a tangent-space map: {_percent(z_fraction)} of texels have z <= 0 (limit {_percent(t.object_space_z_fraction)}) "
-                    f"and mean z is {mean_z:.2f} (tangent-space maps: > {t.object_space_mean_z}); an object/world-space map, or a broken decode",
-                    region=_bbox(nonpositive))
+            out.add("NORMALMAP_OBJECT_SPACE", f"not a tangent-space map: {facts} (a tangent-space map points out of its surface, "
+                    f"its mean normal along +Z); an object/world-space map, or a broken decode", region=_bbox(space["into"]))
         elif z_fraction > t.negative_z_max_fraction:
             out.add("NORMALMAP_NEGATIVE_Z", f"{_percent(z_fraction)} of texels have z <= 0 (blue <= 127; limit {_percent(t.negative_z_max_fraction)}): "
-                    "they point into the surface", region=_bbox(nonpositive))
+                    f"they point into the surface or lie on its horizon ({_percent(into)} more than {space['into_degrees']:.0f} deg into it)",
+                    region=_bbox(nonpositive))
     if not image.is_float and not signed and not object_space:
         eps = 0.5 / (2**image.effective_bits - 1)
         rg = data[..., :2]
@@ -322,6 +350,39 @@ def check_normal_map(image: MapImage, options: ValidateOptions = ValidateOptions
     if len(image.levels) > 1:
         stats["mips"] = _check_mips(out, image, signed, two_channel, decoding, tol, t)
     return out.findings, stats
+
+
+PLAUSIBLE_LENGTH = 0.25  # | |n| - 1 | up to this is a normal at all (black or white backgrounds are not)
+
+
+def _space_evidence(n: np.ndarray, length: np.ndarray, mask: np.ndarray, deviation: np.ndarray, t) -> dict:
+    """Tangent or object space, from the texels that decode to roughly unit vectors.
+
+    A tangent-space map describes a surface seen from outside: its normals point out of the
+    surface (z > 0; steep bevels reach the horizon, z ~ 0, but not far below it) and their mean
+    is along +Z (slopes average out). An object-space map has the object's directions: a closed
+    object points a large share of its texels down (z < -object_space_depth), and a one-sided
+    object facing elsewhere has a mean normal leaning far from +Z. Texels far from unit length
+    (black or white backgrounds, fill colours) say nothing about either and are left out.
+    """
+    plausible = mask & (deviation <= PLAUSIBLE_LENGTH)
+    if np.count_nonzero(plausible) < 64:
+        plausible = mask
+    count = int(np.count_nonzero(plausible))
+    unit_z = n[..., 2] / length
+    into = (unit_z < -t.object_space_depth) & plausible
+    mean = [float(np.sum((n[..., k] / length)[plausible])) / count for k in range(3)]
+    horizontal = math.sqrt(mean[0] * mean[0] + mean[1] * mean[1])
+    lean = float(fpmath.degrees(fpmath.atan2(np.array([horizontal]), np.array([mean[2]])))[0])
+    into_degrees = 90.0 + float(fpmath.degrees(fpmath.asin(np.array([min(1.0, t.object_space_depth)])))[0])
+    return {
+        "into": into,
+        "into_degrees": into_degrees,
+        "into_surface_fraction": round(float(np.count_nonzero(into)) / count, 6),
+        "mean_normal_z": round(mean[2], 4),
+        "mean_tilt_degrees": round(lean, 3),
+        "plausible_fraction": round(count / max(1, int(np.count_nonzero(mask))), 6),
+    }
 
 
 def _green_findings(out: _Collector, verdict, options: ValidateOptions, declared: str):

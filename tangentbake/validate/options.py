@@ -39,9 +39,15 @@ class Thresholds:
     negative_z_max_fraction: float = 0.001
     """NORMALMAP_NEGATIVE_Z when more texels than this have z <= 0."""
     object_space_z_fraction: float = 0.01
-    """NORMALMAP_OBJECT_SPACE when more texels than this have z <= 0 ..."""
+    """NORMALMAP_OBJECT_SPACE when more texels (of those near unit length) than this point
+    clearly into the surface, z < -object_space_depth ..."""
+    object_space_depth: float = 0.25
+    """... (z below minus this: more than asin(0.25) = 14.5 deg below the horizon, where no
+    bevel of a tangent-space bake reaches) ..."""
     object_space_mean_z: float = 0.5
-    """... or the mean z is below this."""
+    """... or when the mean normal has z below this and leans from +Z by more than ..."""
+    object_space_mean_tilt: float = 30.0
+    """... this many degrees."""
     gamma_min_gain: float = 0.5
     """A gamma or encoding-family hypothesis wins when, on the sampled texels where the
     hypotheses disagree, it makes at least this fraction more of them unit length (within 0.03)
@@ -66,8 +72,12 @@ class Thresholds:
     """Tiles (and islands) with |s| above this vote."""
     green_tile_agreement: float = 0.8
     """A verdict needs this fraction of the voting tiles on its side."""
-    green_mip_conflict: float = 0.3
-    """No verdict when two mips score beyond +this and -this."""
+    green_mip_conflict: float = 0.1
+    """A mip counts for a side when its score is at least this far from 0; no verdict when mips
+    count for both sides."""
+    green_fit_margin: float = 0.1
+    """A verdict needs the integration (where it runs) to leave at most (1 - this) times the
+    gradient energy unexplained on its side that it leaves on the other."""
     green_mips: int = 4
     """How many mip levels (from 0) the score is computed on."""
     # --- image with a mesh: islands (§3.2, §3.4, §3.5) ---
@@ -114,12 +124,14 @@ class Thresholds:
                 raise OptionsError(f"threshold {f.name} must be an integer, got {value}")
             if value < 0:
                 raise OptionsError(f"threshold {f.name} must not be negative, got {value}")
-            if (f.name.endswith("_fraction") or f.name.endswith("_agreement") or f.name in ("gamma_min_fit", "gamma_min_gain")) and value > 1:
+            if (f.name.endswith("_fraction") or f.name.endswith("_agreement") or f.name in ("gamma_min_fit", "gamma_min_gain", "green_fit_margin", "object_space_depth", "object_space_mean_z")) and value > 1:
                 raise OptionsError(f"threshold {f.name} is a fraction and must be at most 1, got {value}")
         if self.green_tile_size < 8:
             raise OptionsError(f"threshold green_tile_size must be at least 8 texels, got {self.green_tile_size}")
         if not 1 <= self.green_mips <= 12:
             raise OptionsError(f"threshold green_mips must be between 1 and 12, got {self.green_mips}")
+        if self.object_space_mean_tilt > 90:
+            raise OptionsError(f"threshold object_space_mean_tilt is an angle from +Z and must be at most 90 degrees, got {self.object_space_mean_tilt}")
         if self.stretch_ratio < 1 or self.density_max_spread < 1:
             raise OptionsError("thresholds stretch_ratio and density_max_spread are ratios and must be at least 1")
 
