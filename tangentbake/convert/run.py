@@ -241,35 +241,6 @@ def _change_basis(vectors, covered, texels, triangles, values, source, target) -
     return singular
 
 
-def _pipelined(function, items, ahead: int = 4) -> list:
-    """[function(item) for item in items] with the calls on a worker thread while the next items
-    are produced on this one (numpy releases the GIL inside its loops). The calls must not
-    depend on each other; they finish in any order, so each writes only its own texels. Where no
-    thread can be started, everything runs here."""
-    from collections import deque
-    from concurrent.futures import ThreadPoolExecutor
-
-    results = []
-    try:
-        pool = ThreadPoolExecutor(max_workers=1)
-    except RuntimeError:  # pragma: no cover - no threads at all
-        return [function(item) for item in items]
-    pending = deque()
-    try:
-        for item in items:
-            try:
-                pending.append(pool.submit(function, item))
-            except RuntimeError:  # "can't start new thread": run it here
-                results.append(function(item))
-            while len(pending) > ahead:
-                results.append(pending.popleft().result())
-        while pending:
-            results.append(pending.popleft().result())
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
-    return results
-
-
 def convert_map(input_path, output_path, options: ConvertOptions = ConvertOptions()) -> dict:
     """Convert the normal map ``input_path`` as ``options`` say and write ``output_path``.
 
@@ -331,15 +302,11 @@ def convert_map(input_path, output_path, options: ConvertOptions = ConvertOption
             ends["source"] = (side.source, slots[0])
         if side.target is not None and options.changes_space:
             ends["target"] = (side.target, slots[-1])
-        chunks = rasterize(side.uv_triangles, source.width, source.height, raster, attributes)
-        if options.changes_space:
-            def change(part):
-                return _change_basis(vectors, flat_covered, part.texels, part.triangles, part.values,
-                                     ends.get("source"), ends.get("target"))
-
-            counts["singular"] += sum(_pipelined(change, chunks))
-        else:
-            for part in chunks:
+        for part in rasterize(side.uv_triangles, source.width, source.height, raster, attributes):
+            if options.changes_space:
+                counts["singular"] += _change_basis(vectors, flat_covered, part.texels, part.triangles, part.values,
+                                                    ends.get("source"), ends.get("target"))
+            else:
                 flat_covered[part.texels] = True
         counts["covered"] = int(np.count_nonzero(covered))
         timings["convert"] = time.perf_counter() - mark
