@@ -107,6 +107,7 @@ def bake_file(input_path, output_path, options: BakeOptions = BakeOptions(), dur
             repaired_normals=int(stats.get("normals_repaired", 0)),
             unwrapped=bool(stats.get("unwrapped")),
             unwrap_reason=stats.get("unwrap_reason"),
+            **({"atlas": stats["atlas"]} if stats.get("atlas") else {}),
             mikktspace_repaired_corners=int(stats.get("mikktspace_repaired_corners", 0)),
         )
         reports.append(report)

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from helpers import FIXTURES
 from tangentbake.errors import MissingDependency
 from tangentbake.ingest import load
 from tangentbake.ingest.unwrap import unwrap
@@ -44,11 +45,15 @@ def test_contract_on_a_sphere():
     assert np.all(np.abs(area) > 0)
 
 
-def test_orientation_matches_the_xatlas_chart_image():
+def test_orientation_matches_the_xatlas_chart_image(monkeypatch):
     # The glTF convention puts v = 0 at the image top (row 0). xatlas's own chart image must have
     # a chart pixel under every face centroid at row = v·height; this pins "no flip needed".
     import xatlas
 
+    import importlib
+
+    unwrap_module = importlib.import_module("tangentbake.ingest.unwrap")  # the module, not the function
+    monkeypatch.setattr(unwrap_module, "PART_TRIANGLES", 10**9)  # one mesh, as charted below
     positions, faces = _sphere()
     uvs, new_faces, _ = unwrap(positions, faces)
     atlas = xatlas.Atlas()
@@ -119,3 +124,42 @@ def test_missing_xatlas_is_a_missing_dependency(monkeypatch):
         unwrap(positions, faces)
     assert info.value.package == "xatlas"
     assert str(info.value) == "UV unwrapping needs the package 'xatlas' — pip install xatlas"
+
+
+def _covered_twice(uvs, faces, size=1024):
+    """Texel centres of a size² grid that lie inside more than one UV triangle (strictly)."""
+    t = uvs[faces] * size  # (m, 3, 2) in texels
+    lo = np.floor(t.min(axis=1) - 0.5).astype(np.int64).clip(0, size - 1)
+    hi = np.ceil(t.max(axis=1) - 0.5).astype(np.int64).clip(0, size - 1)
+    w, h = hi[:, 0] - lo[:, 0] + 1, hi[:, 1] - lo[:, 1] + 1
+    count = w * h
+    tri = np.repeat(np.arange(len(faces)), count)
+    offset = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
+    x = lo[tri, 0] + offset % w[tri]
+    y = lo[tri, 1] + offset // w[tri]
+    px, py = x + 0.5, y + 0.5
+    a, b, c = t[tri, 0], t[tri, 1], t[tri, 2]
+
+    def edge(p, q):
+        return (q[:, 0] - p[:, 0]) * (py - p[:, 1]) - (q[:, 1] - p[:, 1]) * (px - p[:, 0])
+
+    e0, e1, e2 = edge(a, b), edge(b, c), edge(c, a)
+    inside = ((e0 > 0) & (e1 > 0) & (e2 > 0)) | ((e0 < 0) & (e1 < 0) & (e2 < 0))
+    hits = np.bincount((y * size + x)[inside], minlength=size * size)
+    return int(np.count_nonzero(hits > 1)), int(np.count_nonzero(hits))
+
+
+def test_bunny_atlas_quality_and_no_overlap():
+    """The scan without UVs: partitions charted on their own, packed together — utilization
+    >= 0.45, area stretch <= 1.15, no two triangles over one texel, UVs in [0, 1]."""
+    from tangentbake import ingest
+
+    primitive = ingest.load(FIXTURES / "StanfordBunny" / "stanford-bunny.obj").primitives[0]
+    report = {}
+    uvs, new_faces, vertex_map = unwrap(primitive.positions, primitive.faces, report=report)
+    assert report["partitions"] > 1 and report["charts"] >= report["partitions"]
+    assert report["utilization"] >= 0.45 and report["stretch"] <= 1.15, report
+    assert uvs.min() >= 0.0 and uvs.max() <= 1.0
+    np.testing.assert_array_equal(vertex_map[new_faces], primitive.faces)
+    overlapping, covered = _covered_twice(uvs, new_faces)
+    assert covered > 0.4 * 1024 * 1024 and overlapping == 0

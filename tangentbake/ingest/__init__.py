@@ -76,7 +76,9 @@ def prepare(primitive: Primitive, options: IngestOptions = IngestOptions()) -> P
         stats["normals_repaired"] = count
 
     if reason is not None:
-        uvs, faces, vertex_map = unwrap(current.positions, current.faces)
+        atlas = {}
+        uvs, faces, vertex_map = unwrap(current.positions, current.faces, report=atlas)
+        stats["atlas"] = atlas
         # Discard old UVs (if any) instead of gathering them, so 'always' really replaces them.
         current = current.remap(vertex_map, faces, uvs=uvs)
         stats["unwrapped"] = True
