@@ -58,6 +58,83 @@ def _normals_changed(original: Primitive, prepared: Primitive) -> bool:
     return bool(np.max(np.abs(before - prepared.normals), initial=0.0) > UNIT_TOLERANCE)
 
 
+def _named(path, error: InputError) -> InputError:
+    """An InputError from a stage (which does not know the file) with the file's path."""
+    return InputError(path, error.problem) if error.path is None else error
+
+
+def with_normals(primitive: Primitive, path) -> Primitive:
+    """``primitive`` with normals: its own, or computed (crease as ``prepare`` would) where it has
+    none; no UV or tangent work. For stages that draw without tangents (preview)."""
+    if primitive.normals is not None:
+        return primitive
+    from .options import IngestOptions
+
+    try:
+        normals, faces, vertex_map = ingest.vertex_normals(primitive.positions, primitive.faces,
+                                                           IngestOptions().crease_for(primitive.key is not None))
+    except InputError as error:
+        raise _named(path, error) from None
+    return primitive.remap(vertex_map, faces, normals=normals)
+
+
+def bake_primitive(primitive: Primitive, options: BakeOptions, path, timings: dict | None = None):
+    """One primitive through prepare -> tangents -> check, the way every command bakes.
+
+    Returns (primitive, change, report): the primitive with tangents (or the input's own, kept
+    when they meet the output contract and ``options.overwrite`` is off), what the writer must
+    write anew ({} for kept), and the summary's record of it. ``timings`` (optional) accumulates
+    "prepare" and "tangents" seconds. Errors name ``path``."""
+    report = {"name": primitive.name, "vertices_in": primitive.vertex_count, "triangles": primitive.face_count}
+    # A TANGENT from the input is kept only if it meets the contract a baked one does.
+    rebake = None if primitive.tangents is None or options.overwrite else tangent_problems(primitive)
+    if rebake == []:
+        report.update(status="kept", vertices_out=primitive.vertex_count)
+        return primitive, {}, report
+    timings = {} if timings is None else timings
+    mark = time.perf_counter()
+    try:
+        prepared = ingest.prepare(primitive, options.ingest)
+    except InputError as error:
+        raise _named(path, error) from None
+    timings["prepare"] = timings.get("prepare", 0.0) + time.perf_counter() - mark
+    mark = time.perf_counter()
+    baked = bake_tangents(prepared, options.tangents)
+    check_tangents(baked)
+    timings["tangents"] = timings.get("tangents", 0.0) + time.perf_counter() - mark
+    stats = baked.stats
+    change = {"tangents": True, "normals": _normals_changed(primitive, prepared), "uvs": bool(stats.get("unwrapped"))}
+    if rebake:
+        report["rebaked"] = "the input TANGENT had " + ", ".join(rebake)
+    report.update(
+        status="baked",
+        vertices_out=baked.vertex_count,
+        split_vertices=stats["split_vertices"],
+        degenerate_triangles=stats["degenerate_triangles"],
+        inherited_vertices=stats["inherited_vertices"],
+        fallback_frames=stats["fallback_vertices"],
+        normals="computed" if stats.get("normals_computed") else "supplied",
+        repaired_normals=int(stats.get("normals_repaired", 0)),
+        unwrapped=bool(stats.get("unwrapped")),
+        unwrap_reason=stats.get("unwrap_reason"),
+        **({"atlas": stats["atlas"]} if stats.get("atlas") else {}),
+        mikktspace_repaired_corners=int(stats.get("mikktspace_repaired_corners", 0)),
+    )
+    return baked, change, report
+
+
+def bake_asset(asset, options: BakeOptions = BakeOptions(), timings: dict | None = None):
+    """Every primitive of a loaded asset through :func:`bake_primitive`: (primitives, changes,
+    reports), in the asset's order."""
+    processed, changes, reports = [], [], []
+    for primitive in asset.primitives:
+        baked, change, report = bake_primitive(primitive, options, asset.path, timings)
+        processed.append(baked)
+        changes.append(change)
+        reports.append(report)
+    return processed, changes, reports
+
+
 def bake_file(input_path, output_path, options: BakeOptions = BakeOptions(), durable: bool = True) -> dict:
     """Bake tangents into ``input_path`` and write glTF to ``output_path``; returns the summary.
 
@@ -67,50 +144,7 @@ def bake_file(input_path, output_path, options: BakeOptions = BakeOptions(), dur
     started = time.perf_counter()
     asset = ingest.load(input_path)
     timings["load"] = time.perf_counter() - started
-
-    processed, changes, reports = [], [], []
-    for primitive in asset.primitives:
-        report = {"name": primitive.name, "vertices_in": primitive.vertex_count, "triangles": primitive.face_count}
-        # A TANGENT from the input is kept only if it meets the contract a baked one does.
-        rebake = None if primitive.tangents is None or options.overwrite else tangent_problems(primitive)
-        if rebake == []:
-            processed.append(primitive)
-            changes.append({})
-            report.update(status="kept", vertices_out=primitive.vertex_count)
-            reports.append(report)
-            continue
-        mark = time.perf_counter()
-        try:
-            prepared = ingest.prepare(primitive, options.ingest)
-        except InputError as error:
-            if error.path is None:
-                raise InputError(asset.path, error.problem) from None
-            raise
-        timings["prepare"] += time.perf_counter() - mark
-        mark = time.perf_counter()
-        baked = bake_tangents(prepared, options.tangents)
-        check_tangents(baked)
-        timings["tangents"] += time.perf_counter() - mark
-        stats = baked.stats
-        processed.append(baked)
-        changes.append({"tangents": True, "normals": _normals_changed(primitive, prepared), "uvs": bool(stats.get("unwrapped"))})
-        if rebake:
-            report["rebaked"] = "the input TANGENT had " + ", ".join(rebake)
-        report.update(
-            status="baked",
-            vertices_out=baked.vertex_count,
-            split_vertices=stats["split_vertices"],
-            degenerate_triangles=stats["degenerate_triangles"],
-            inherited_vertices=stats["inherited_vertices"],
-            fallback_frames=stats["fallback_vertices"],
-            normals="computed" if stats.get("normals_computed") else "supplied",
-            repaired_normals=int(stats.get("normals_repaired", 0)),
-            unwrapped=bool(stats.get("unwrapped")),
-            unwrap_reason=stats.get("unwrap_reason"),
-            **({"atlas": stats["atlas"]} if stats.get("atlas") else {}),
-            mikktspace_repaired_corners=int(stats.get("mikktspace_repaired_corners", 0)),
-        )
-        reports.append(report)
+    processed, changes, reports = bake_asset(asset, options, timings)
 
     mark = time.perf_counter()
     written = write_asset(asset, processed, output_path, changes, durable=durable)

@@ -327,25 +327,15 @@ def _extra_uvs(document, primitive_json: dict, texcoord: int, source_vertex: np.
 
 
 def _prepare(primitive: Primitive, needs_tangents: bool, tangent_source: str, method: str, path) -> Primitive:
-    """Normals (computed where missing) and, when needed, tangents (baked where missing or asked)."""
-    from .. import ingest
-    from ..options import IngestOptions, TangentOptions
-    from ..tangents import bake_tangents
+    """Normals (computed where missing) and, when needed, tangents (baked where missing or asked),
+    through the pipeline, as bake would make them."""
+    from .. import pipeline
+    from ..options import BakeOptions, TangentOptions
 
-    bake = needs_tangents and (tangent_source == "bake" or primitive.tangents is None)
-    current = primitive
-    try:
-        if bake:
-            current = ingest.prepare(current.with_(tangents=None), IngestOptions())
-            current = bake_tangents(current, TangentOptions(method=method))
-        elif current.normals is None:
-            normals, faces, vertex_map = ingest.vertex_normals(current.positions, current.faces, IngestOptions().crease_for(current.key is not None))
-            current = current.remap(vertex_map, faces, normals=normals)
-    except InputError as error:
-        if error.path is None:
-            raise InputError(path, error.problem) from None
-        raise
-    return current
+    if needs_tangents and (tangent_source == "bake" or primitive.tangents is None):
+        baked, _, _ = pipeline.bake_primitive(primitive.with_(tangents=None), BakeOptions(tangents=TangentOptions(method=method)), path)
+        return baked
+    return pipeline.with_normals(primitive, path)
 
 
 def build_scene(asset: Asset, options: PreviewOptions, normal_map=None, tangent_source: str | None = None,
