@@ -7,7 +7,8 @@ covered neighbour in the fixed order below), and counts as covered for the next 
 fill N texels beyond a border (a diamond with 4 neighbours, a square with 8). Only + − × ÷ and
 sqrt, in a fixed neighbour order: deterministic, the same bits on every CPU.
 
-Each pass works on the frontier only (found with a boolean dilation of the covered mask), so the
+Each pass works on the frontier only (the first found with a boolean dilation of the covered
+mask, the next ones among the neighbours of the texels just filled), so after the first pass the
 cost follows the islands' perimeter, not the image's area.
 """
 
@@ -34,15 +35,16 @@ def dilate(vectors: np.ndarray, covered: np.ndarray, passes: int, neighbours: in
         structure[1 + dy, 1 + dx] = True
     filled = np.zeros_like(covered)
     flat_covered = covered.reshape(-1)
-    for _ in range(passes):
-        frontier = ndimage.binary_dilation(covered, structure=structure) & ~covered
-        index = np.flatnonzero(frontier)
+    flat_filled = filled.reshape(-1)
+    index = np.flatnonzero(ndimage.binary_dilation(covered, structure=structure) & ~covered)
+    for done in range(passes):
         if len(index) == 0:
             break
         row, column = index // width, index % width
         total = np.zeros((3, len(index)), dtype=np.float64)
         count = np.zeros(len(index), dtype=np.int64)
         first = np.full(len(index), -1, dtype=np.int64)
+        near = []
         for dy, dx in offsets:
             r, c = row + dy, column + dx
             inside = (r >= 0) & (r < height) & (c >= 0) & (c < width)
@@ -52,6 +54,7 @@ def dilate(vectors: np.ndarray, covered: np.ndarray, passes: int, neighbours: in
                 total[k] += np.where(use, vectors[k, neighbour], 0.0)
             count += use
             first = np.where((first < 0) & use, neighbour, first)
+            near.append(neighbour[inside & ~use])
         mean = total / count
         length = np.sqrt(mean[0] * mean[0] + mean[1] * mean[1] + mean[2] * mean[2])
         zero = ~(length > 0.0)
@@ -60,5 +63,10 @@ def dilate(vectors: np.ndarray, covered: np.ndarray, passes: int, neighbours: in
             mean[:, zero] = vectors[:, first[zero]]
         vectors[:, index] = mean
         flat_covered[index] = True
-        filled.reshape(-1)[index] = True
+        flat_filled[index] = True
+        if done + 1 < passes:
+            # The next frontier: the uncovered neighbours of what was just filled (every other
+            # uncovered texel next to the covered ones was in this frontier and is now filled).
+            candidates = np.unique(np.concatenate(near))
+            index = candidates[~flat_covered[candidates]]
     return filled
