@@ -14,34 +14,19 @@ from pathlib import Path
 
 import numpy as np
 
-from . import ingest
-from .arrays import dot
+from . import contract, ingest
 from .errors import InputError, InternalError, TangentbakeError  # noqa: F401 (InternalError re-exported)
 from .gltf.writer import write_asset
 from .mesh import Primitive
 from .options import BakeOptions
 from .tangents import bake_tangents
 
-UNIT_TOLERANCE = 1e-6
+UNIT_TOLERANCE = contract.UNIT_TOLERANCE
 
 
 def tangent_problems(primitive: Primitive) -> list[str]:
-    """How ``primitive.tangents`` breaks the output contract (docs/conventions.md, Output TANGENT)."""
-    t = primitive.tangents
-    problems = []
-    if not np.isfinite(t).all():
-        problems.append("non-finite values")
-    off_unit = np.abs(np.sqrt(dot(t[:, :3], t[:, :3])) - 1.0) >= UNIT_TOLERANCE
-    if off_unit.any():
-        problems.append(f"{int(np.count_nonzero(off_unit))} non-unit tangents")
-    w = np.ascontiguousarray(t[:, 3])
-    if not ((w == 1.0) | (w == -1.0)).all():
-        problems.append("w not +-1")
-    faces = primitive.faces
-    w0 = w.take(faces[:, 0])
-    if not ((w0 == w.take(faces[:, 1])) & (w0 == w.take(faces[:, 2]))).all():
-        problems.append("w differs inside a triangle")
-    return problems
+    """How ``primitive.tangents`` breaks the output contract (tangentbake/contract.py)."""
+    return contract.problems(primitive.tangents, primitive.faces)
 
 
 def check_tangents(primitive: Primitive) -> None:

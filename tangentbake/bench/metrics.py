@@ -12,14 +12,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..contract import ORTHOGONAL_TOLERANCE, UNIT_TOLERANCE, measure as contract  # noqa: F401 (re-exported)
+
 from .. import fpmath
 from ..arrays import cross as _cross
 from ..arrays import dot as _dot
 from ..arrays import norm as _norm
 from ..options import METHODS, WEIGHTS, TangentOptions
 
-UNIT_TOLERANCE = 1e-6
-ORTHOGONAL_TOLERANCE = 1e-6
 
 
 @dataclass(frozen=True)
@@ -100,37 +100,3 @@ def summarize(errors: np.ndarray) -> dict:
     }
 
 
-def contract(tangents: np.ndarray, normals: np.ndarray, faces: np.ndarray) -> dict:
-    """Which parts of the output contract hold for per-vertex glTF tangents (k, 4).
-
-    normals : (k, 3) the normals of the same vertices (normalized here, so a kernel fed
-        non-unit normals is judged against the direction it was given)
-    Returns booleans ``finite``, ``unit``, ``orthogonal``, ``w_sign``, ``w_constant`` and their
-    conjunction ``valid``, plus the worst unit and orthogonality deviations.
-    """
-    t = np.asarray(tangents, dtype=np.float64)
-    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-        xyz = t[:, :3]
-        finite = bool(np.isfinite(t).all())
-        length = np.sqrt(_dot(xyz, xyz))
-        unit_deviation = np.abs(length - 1.0)
-        n = normals / _norm(normals)[:, None]
-        cosine = np.abs(_dot(xyz, n)) / np.where(length > 0, length, 1.0)
-    worst_unit = float(np.nanmax(unit_deviation, initial=0.0)) if np.isfinite(unit_deviation).any() else float("inf")
-    worst_cos = float(np.nanmax(cosine, initial=0.0)) if np.isfinite(cosine).any() else float("inf")
-    unit = bool(np.all(unit_deviation < UNIT_TOLERANCE))
-    orthogonal = bool(np.all(cosine < ORTHOGONAL_TOLERANCE))
-    w = t[:, 3]
-    w_sign = bool(np.isin(w, (-1.0, 1.0)).all())
-    corner_w = w[faces]
-    w_constant = bool((corner_w == corner_w[:, :1]).all())
-    return {
-        "finite": finite,
-        "unit": unit,
-        "orthogonal": orthogonal,
-        "w_sign": w_sign,
-        "w_constant": w_constant,
-        "valid": finite and unit and orthogonal and w_sign and w_constant,
-        "worst_unit_deviation": worst_unit,
-        "worst_normal_cosine": worst_cos,
-    }
