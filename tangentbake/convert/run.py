@@ -358,7 +358,7 @@ def convert_map(input_path, output_path, options: ConvertOptions = ConvertOption
     }
     if side is not None:
         summary["mesh"] = side.path
-        summary["method"] = _target_name(side) if options.to_space == "tangent" else None
+        summary["method"] = _target_name(side)
         summary["primitives"] = side.reports
         summary["raster"] = {"triangles": raster.triangles, "degenerate_uv_triangles": raster.degenerate,
                              "tiled_triangles": raster.tiled, "contested_claims": raster.contested}
