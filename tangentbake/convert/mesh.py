@@ -16,6 +16,7 @@ from ..pipeline import check_tangents
 from ..tangents import bake_tangents
 
 
+# Belongs in tangentbake/pipeline.py (the bake pipeline without the writer); it will be moved there.
 def bake_asset(path, method: str | None = None, *, unwrap: str = "never", asset: Asset | None = None) -> list[Primitive]:
     """Every primitive of the mesh file ``path``, prepared, with tangents.
 
