@@ -120,6 +120,39 @@ def bake_asset(asset, options: BakeOptions = BakeOptions(), timings: dict | None
     return processed, changes, reports
 
 
+def framed_primitives(asset, method: str | None = None, unwrap: str = "never") -> list[Primitive]:
+    """Every primitive of a loaded asset with normals, UVs and tangents, for the stages that read
+    maps through the tangents (convert): the pipeline without the writer.
+
+    method : None keeps a primitive's own TANGENT (it must meet the output contract: an
+        InputError naming the fix otherwise, since re-baking would silently change the basis
+        the map was made for) and bakes the default method where there is none; a method name
+        bakes every primitive with it. unwrap : ingest's unwrap mode (``never``: a primitive
+        without UVs is an InputError, as a map only means something on its own UVs).
+    Each primitive's ``stats['tangent_source']`` is ``file`` or the method baked; triangle order
+    is kept by every stage."""
+    from .options import IngestOptions, TangentOptions
+
+    result = []
+    for primitive in asset.primitives:
+        if method is None and primitive.tangents is not None:
+            try:
+                prepared = ingest.prepare(primitive, IngestOptions(unwrap=unwrap))
+            except InputError as error:
+                raise _named(asset.path, error) from None
+            if tangent_problems(prepared):
+                raise InputError(asset.path, f"{prepared.name}: its TANGENT is not usable as stored (it must be finite, "
+                                             "unit length, w = +-1 and one w per triangle); pass --method exact or "
+                                             "--method mikktspace to bake new tangents")
+            result.append(prepared.with_(stats={**prepared.stats, "tangent_source": "file"}))
+            continue
+        chosen = method or TangentOptions().method
+        options = BakeOptions(ingest=IngestOptions(unwrap=unwrap), tangents=TangentOptions(method=chosen), overwrite=True)
+        baked, _, _ = bake_primitive(primitive.with_(tangents=None), options, asset.path)
+        result.append(baked.with_(stats={**baked.stats, "tangent_source": chosen}))
+    return result
+
+
 def bake_file(input_path, output_path, options: BakeOptions = BakeOptions(), durable: bool = True) -> dict:
     """Bake tangents into ``input_path`` and write glTF to ``output_path``; returns the summary.
 
