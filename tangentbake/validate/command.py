@@ -14,7 +14,7 @@ import click
 
 from ..errors import OptionsError
 from ..options import METHODS
-from .options import COMPARE_METHODS, CONVENTIONS, ValidateOptions, Thresholds
+from .options import COMPARE_METHODS, CONVENTIONS, DEFAULT_MAX_PIXELS as _DEFAULT_MAX_PIXELS, ValidateOptions, Thresholds
 
 CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
 _DEFAULTS = ValidateOptions()
@@ -42,10 +42,13 @@ def _parse_thresholds(pairs: tuple[str, ...]) -> dict:
 @click.option("--no-mesh-checks", is_flag=True, help="Skip the island checks (padding, per-island votes, density, stretch).")
 @click.option("-t", "--threshold", "thresholds", multiple=True, metavar="NAME=VALUE",
               help="Set a threshold (repeatable), e.g. -t unit_min_fraction=0.995; docs/validate.md lists them.")
+@click.option("--max-pixels", type=click.IntRange(min=1), default=_DEFAULT_MAX_PIXELS, show_default=True, metavar="N",
+              help="Images declaring more pixels (width x height) are refused from their header, before any decoding "
+                   "(default 16384 x 16384).")
 @click.option("--strict", is_flag=True, default=_DEFAULTS.strict, help="Warnings fail the run too (exit 1).")
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON (schema tangentbake.validate/1) on stdout.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress on stderr; the text report leaves out info findings.")
-def validate(inputs, convention, normal_map, compare, no_compare, no_mesh_checks, thresholds, strict, as_json, quiet):
+def validate(inputs, convention, normal_map, compare, no_compare, no_mesh_checks, thresholds, max_pixels, strict, as_json, quiet):
     """Validate normal maps and tangent data in INPUTS (images, glTF/GLB assets, meshes).
 
     Images are checked alone; a glTF is checked as a whole (each material's normalTexture with
@@ -72,6 +75,7 @@ def validate(inputs, convention, normal_map, compare, no_compare, no_mesh_checks
             compare=() if no_compare else (tuple(compare) or COMPARE_METHODS),
             mesh_checks=not no_mesh_checks,
             thresholds=Thresholds().with_values(_parse_thresholds(thresholds)),
+            max_pixels=max_pixels,
         )
     except OptionsError as error:
         click.echo(f"tangentbake: error: {error}", err=True)

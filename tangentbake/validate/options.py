@@ -18,6 +18,7 @@ from ..errors import OptionsError
 from ..options import METHODS
 
 CONVENTIONS = ("gl", "dx")
+DEFAULT_MAX_PIXELS = 1 << 28  # 268,435,456 = 16384 x 16384 (validate/image.py refuses larger images)
 CONVENTION_NAMES = {"gl": "OpenGL (+Y up)", "dx": "DirectX (Y down)"}
 
 # The tangent methods a fresh comparison runs by default: every method the tangent stage offers
@@ -164,6 +165,8 @@ class ValidateOptions:
         tangent stage except the tutorial's ``seed``).
     mesh_checks: run the with-mesh image checks (islands, padding, votes, density, stretch).
     thresholds: every number a finding is decided by.
+    max_pixels: images declaring more pixels (width x height, every mip level's first) are input
+        errors, refused from their header before any pixel is decoded (default 16384 x 16384).
     """
 
     convention: str = "gl"
@@ -171,8 +174,11 @@ class ValidateOptions:
     compare: tuple[str, ...] = COMPARE_METHODS
     mesh_checks: bool = True
     thresholds: Thresholds = field(default_factory=Thresholds)
+    max_pixels: int = DEFAULT_MAX_PIXELS
 
     def __post_init__(self):
+        if isinstance(self.max_pixels, bool) or not isinstance(self.max_pixels, int) or self.max_pixels < 1:
+            raise OptionsError(f"--max-pixels must be a positive whole number, got {self.max_pixels!r}")
         if self.convention not in CONVENTIONS:
             raise OptionsError(f"unknown convention {self.convention!r}; choose gl or dx")
         unknown = [m for m in self.compare if m not in METHODS]
@@ -187,4 +193,5 @@ class ValidateOptions:
             "compare": list(self.compare),
             "mesh_checks": self.mesh_checks,
             "thresholds": self.thresholds.as_dict(),
+            "max_pixels": self.max_pixels,
         }

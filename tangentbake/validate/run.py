@@ -22,7 +22,7 @@ from .. import fpmath
 from ..errors import InputError, TangentbakeError
 from ..mesh import Primitive
 from .findings import FileReport, Report, finding
-from .image import IMAGE_SUFFIXES, UNREADABLE_MIME, read_map, read_map_bytes
+from .image import IMAGE_SUFFIXES, UNREADABLE_MIME, check_ktx2, read_ktx2_head, read_map, read_map_bytes, sniff_suffix
 from .islands import MeshUV, build_islands
 from .normalmap import check_normal_map
 from .options import ValidateOptions
@@ -64,7 +64,15 @@ def validate_file(path, options: ValidateOptions = ValidateOptions(), *, normal_
 
 
 def _validate_image(report: FileReport, path: Path, options: ValidateOptions, islands=None, in_gltf=False, where=None):
-    image = read_map(path)
+    if path.suffix.lower() == ".ktx2":
+        if not path.is_file():
+            raise InputError(path, "image file not found")
+        facts = check_ktx2(*read_ktx2_head(path, str(path), path), str(path), path, options.max_pixels)
+        report.findings.append(finding("NORMALMAP_UNSUPPORTED_FORMAT", f"{UNREADABLE_MIME['image/ktx2']} images cannot be decoded here, so this "
+                                       f"{facts['width']} x {facts['height']} map was not checked; validate the source PNG instead", image=str(path)))
+        report.images.append({"image": str(path), **facts})
+        return
+    image = read_map(path, max_pixels=options.max_pixels)
     found, stats = check_normal_map(image, options, in_gltf=in_gltf, islands=islands, where=where or {"image": str(path)})
     report.findings.extend(found)
     report.images.append({"image": str(path), **stats})
@@ -215,16 +223,28 @@ def _validate_gltf_image(report: FileReport, document, image_index: int, image_u
         label, mime, data, target = _image_label(document, image_index)
         hinted = next((m for _, _, m in image_users if m), None)
         mime = mime or hinted
+        if data is not None and sniff_suffix(data) == ".ktx2":
+            mime = "image/ktx2"
         if mime in UNREADABLE_MIME:
-            report.findings.append(finding("NORMALMAP_UNSUPPORTED_FORMAT", f"{UNREADABLE_MIME[mime]} normal maps cannot be decoded here, so this map was not checked; "
-                                           "validate the source PNG instead", pointer=pointer, image=label))
+            # Not decodable, but still a file that must exist and hold what it says.
+            if data is None:
+                if not target.is_file():
+                    raise InputError(document.path, f"{pointer}: image file '{label}' not found")
+                data, size = read_ktx2_head(target, label, document.path)
+            else:
+                size = len(data)
+            facts = check_ktx2(data, size, label, document.path, options.max_pixels)
+            report.findings.append(finding("NORMALMAP_UNSUPPORTED_FORMAT", f"{UNREADABLE_MIME[mime]} normal maps cannot be decoded here, so this "
+                                           f"{facts['width']} x {facts['height']} map was not checked; validate the source PNG instead",
+                                           pointer=pointer, image=label))
+            report.images.append({"image": label, "pointer": pointer, "used_by": [p.name for p, _, _ in image_users], **facts})
             return
         if data is not None:
-            image = read_map_bytes(data, label, document.path, mime)
+            image = read_map_bytes(data, label, document.path, mime, max_pixels=options.max_pixels)
         else:
             if not target.is_file():
                 raise InputError(document.path, f"{pointer}: image file '{label}' not found")
-            image = read_map(target, name=label, report_path=document.path)
+            image = read_map(target, name=label, report_path=document.path, max_pixels=options.max_pixels)
     except InputError as error:
         report.input_errors.append(str(error))
         return
@@ -270,7 +290,7 @@ def _validate_mesh(report: FileReport, path: Path, options: ValidateOptions, nor
         elif normal_map is not None:
             report.findings.append(finding("MESH_NO_UVS", "a normal map was given but this primitive has no UVs to sample it with", primitive=primitive.name))
     if normal_map is not None:
-        image = read_map(normal_map)
+        image = read_map(normal_map, max_pixels=options.max_pixels)
         islands = build_islands(meshes, image.width, image.height, options.thresholds) if meshes and options.mesh_checks else None
         found, stats = check_normal_map(image, options, in_gltf=False, islands=islands, where={"image": str(normal_map)})
         report.findings.extend(found)
