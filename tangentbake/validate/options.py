@@ -4,9 +4,11 @@ Every threshold has a documented default (docs/validate.md lists each with the f
 drives). The CLI reads its defaults from here and sets any of them with
 ``--threshold NAME=VALUE``, so the command line and the library cannot drift.
 
-The defaults come from the research notes (shared/reference/normalmap-validation.md, §3 and §7)
+The defaults come from the research notes (docs/research/normalmap-validation.md, §3 and §7)
 and from measurements on the Khronos sample assets in fixtures/; where the notes give a rule
-("z <= 0 on < 0.1 %", "median |s| >= 0.15 over mips 0-3") the number here is that rule.
+("z <= 0 on < 0.1 %", "median |s| >= 0.15 over mips 0-3") the number here is that rule. The
+object-space and green-convention rules go further than the notes' so that correct real maps get
+no error (docs/validate.md, "How the image checks decide", items 4 and 5).
 """
 
 from __future__ import annotations
@@ -22,8 +24,8 @@ DEFAULT_MAX_PIXELS = 1 << 28  # 268,435,456 = 16384 x 16384 (validate/image.py r
 CONVENTION_NAMES = {"gl": "OpenGL (+Y up)", "dx": "DirectX (Y down)"}
 
 # The tangent methods a fresh comparison runs by default: every method the tangent stage offers
-# except ``seed``, the tutorial variant kept only to show how wrong it is (DESIGN.md). Taken from
-# tangentbake.options.METHODS so a new method (mikktspace) joins without an edit here.
+# except ``seed``, the tutorial variant kept only to show how wrong it is (tangentbake/options.py).
+# Taken from tangentbake.options.METHODS so a new method (mikktspace) joins without an edit here.
 COMPARE_METHODS = tuple(m for m in METHODS if m != "seed")
 
 
