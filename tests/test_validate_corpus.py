@@ -274,7 +274,8 @@ def test_synthetic_sphere_object_space_map_is_caught(tmp_path):
 
 def bunny_obj(folder: Path) -> Path:
     """The Stanford bunny with the UVs of its stored xatlas unwrap (golden/mikktspace), as an
-    OBJ: baking the fixture itself unwraps it first, which takes a minute."""
+    OBJ: the fixture itself has no UVs, and unwrapping it twice here would cost more than the
+    rest of this test (the unwrap has its own tests)."""
     stored = np.load(FIXTURES / "golden" / "mikktspace" / "StanfordBunny.npz")
     lines = [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in stored["positions"].tolist()]
     lines += [f"vt {u:.9g} {1.0 - v:.9g}" for u, v in stored["uvs"].tolist()]
