@@ -31,7 +31,7 @@ from tangentbake.gltf.reader import read_gltf
 from tangentbake.options import BakeOptions, TangentOptions
 from tangentbake.pipeline import bake_file
 from tangentbake.tangents import bake_tangents
-from tangentbake.validate import ValidateOptions, validate_file
+from tangentbake.validate import validate_file
 from tangentbake.validate import run as validate_run
 from tangentbake.validate.islands import rasterize
 
@@ -200,7 +200,7 @@ def real_maps(tmp_path_factory):
 
 @pytest.mark.parametrize("name", sorted(GLTFS))
 def test_real_map_alone_has_no_error(real_maps, name):
-    path, codes = real_maps[name]
+    path, _ = real_maps[name]
     report = validate_file(path)
     assert errors(report) == [], [f.message for f in report.findings if f.severity == "error"]
     assert green_verdicts(report) == (["gl"] if name in TWO_D else ["inconclusive"])

@@ -32,7 +32,7 @@ def invoke(*args):
 
 def run_cli(*args):
     """The real process, so what native code prints on file descriptor 2 is seen too."""
-    return subprocess.run([sys.executable, "-m", "tangentbake", "validate", *map(str, args)], capture_output=True, text=True)
+    return subprocess.run([sys.executable, "-m", "tangentbake", "validate", *map(str, args)], capture_output=True, text=True, check=False)
 
 
 # --- a small PNG writer, for the layouts OpenImageIO does not write ----------------------------

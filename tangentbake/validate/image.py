@@ -261,7 +261,8 @@ def read_map(path, name: str | None = None, report_path=None, max_pixels: int = 
             # The binding's own failures on bytes it could not make sense of.
             problem = f"cannot decode it ({type(error).__name__}: {str(error).strip() or 'no detail'})"
     if problem is not None:
-        if problem.endswith("()") or problem.endswith("(unknown format)") or problem.endswith("(corrupt data)"):
+        if problem.endswith(("(unknown format)", "(corrupt data)")):
+            # OpenImageIO had no words for it: what the decoder printed, if anything, says more.
             detail = _first_line(printed.text)
             if detail:
                 problem = problem[: problem.rindex("(")] + f"({detail})"
