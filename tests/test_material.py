@@ -112,3 +112,12 @@ def test_srgb_transfer_round_trips_and_matches_the_standard():
     np.testing.assert_allclose(srgb_to_linear(linear_to_srgb(c)), c, atol=1e-12)
     # IEC 61966-2-1 reference points
     np.testing.assert_allclose(srgb_to_linear(np.array([0.0, 0.04045, 0.5, 1.0])), [0.0, 0.04045 / 12.92, 0.21404114048223255, 1.0], rtol=1e-12)
+
+
+def test_validate_maps_uvs_through_the_same_transform():
+    from tangentbake.validate.run import _uv_transform
+
+    info = {"extensions": {"KHR_texture_transform": {"offset": [0.1, 0.2], "rotation": 0.39269908169872414, "scale": [1.5, 0.5]}}}
+    uv = np.random.default_rng(5).uniform(0, 1, (50, 2))
+    np.testing.assert_array_equal(_uv_transform(info)(uv), apply_uv_transform(uv, uv_transform(info)))
+    assert _uv_transform({}) is None

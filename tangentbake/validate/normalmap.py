@@ -27,6 +27,7 @@ import math
 import numpy as np
 
 from .. import fpmath
+from ..gltf.material import linear_to_srgb, srgb_to_linear
 from ..arrays import dot as _dot
 from .findings import ERROR, Finding, finding
 from .green import DX, GL, INCONCLUSIVE, downsample, green_convention
@@ -53,14 +54,9 @@ def unit_tolerance(image: MapImage, levels: float) -> float:
     return levels * math.sqrt(3.0) * step
 
 
-def srgb_encode(c: np.ndarray) -> np.ndarray:
-    c = np.clip(c, 0.0, 1.0)
-    return np.where(c <= 0.0031308, 12.92 * c, 1.055 * fpmath.power(c, 1.0 / 2.4) - 0.055)
-
-
-def srgb_decode(c: np.ndarray) -> np.ndarray:
-    c = np.clip(c, 0.0, 1.0)
-    return np.where(c <= 0.04045, c / 12.92, fpmath.power((c + 0.055) / 1.055, 2.4))
+# The sRGB transfer, one implementation (gltf/material.py): encode linear, decode encoded.
+srgb_encode = linear_to_srgb
+srgb_decode = srgb_to_linear
 
 
 def code_scale(image: MapImage) -> int | None:

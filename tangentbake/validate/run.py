@@ -16,9 +16,8 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-import numpy as np
 
-from .. import fpmath
+from ..gltf.material import apply_uv_transform, texture_sources, uv_transform
 from ..errors import InputError, TangentbakeError
 from ..mesh import Primitive
 from .findings import FileReport, Report, finding
@@ -80,40 +79,10 @@ def _validate_image(report: FileReport, path: Path, options: ValidateOptions, is
 
 # --- glTF ---------------------------------------------------------------------------------------
 
-def _texture_source(document, texture_index):
-    """(image index, mime hint) a texture samples, preferring extension sources renderers use."""
-    textures = document.list("textures")
-    if not (isinstance(texture_index, int) and 0 <= texture_index < len(textures)):
-        return None, None
-    texture = textures[texture_index]
-    extensions = texture.get("extensions", {}) or {}
-    for name, mime in (("KHR_texture_basisu", "image/ktx2"), ("EXT_texture_webp", "image/webp"), ("EXT_texture_avif", "image/avif")):
-        if name in extensions and isinstance(extensions[name].get("source"), int):
-            return extensions[name]["source"], mime
-    source = texture.get("source")
-    return (source, None) if isinstance(source, int) else (None, None)
-
-
 def _uv_transform(texture_info: dict):
-    """KHR_texture_transform as a function of (n, 2) UVs (identity without the extension).
-
-    The extension's reference GLSL is translation * rotation * scale with
-    rotation = mat3(cos, sin, 0, -sin, cos, 0, 0, 0, 1) (column-major), i.e.
-    u' = ox + cos*sx*u - sin*sy*v, v' = oy + sin*sx*u + cos*sy*v.
-    """
-    transform = (texture_info.get("extensions") or {}).get("KHR_texture_transform")
-    if not isinstance(transform, dict):
-        return None
-    ox, oy = (transform.get("offset") or [0.0, 0.0])[:2]
-    sx, sy = (transform.get("scale") or [1.0, 1.0])[:2]
-    r = float(transform.get("rotation", 0.0))
-    c, s = float(fpmath.cos(r)), float(fpmath.sin(r))
-
-    def apply(uv):
-        u, v = uv[:, 0] * sx, uv[:, 1] * sy
-        return np.stack([ox + c * u - s * v, oy + s * u + c * v], axis=1)
-
-    return apply
+    """KHR_texture_transform (gltf/material.py) as a function of (n, 2) UVs, or None."""
+    matrix = uv_transform(texture_info)
+    return None if matrix is None else (lambda uv: apply_uv_transform(uv, matrix))
 
 
 def _component(document, primitive_json: dict, semantic: str) -> str:
@@ -186,8 +155,9 @@ def _validate_gltf(report: FileReport, path: Path, options: ValidateOptions):
             if primitive.tangents is None:
                 report.findings.append(finding("TANGENT_MISSING", "normal-mapped but no TANGENT: renderers generate MikkTSpace tangents, which may not match "
                                                "the baker's; run `tangentbake bake`", pointer=f"{pointer}/attributes", **where))
-            source, mime = _texture_source(document, normal_texture.get("index"))
-            if source is not None:
+            # every image the texture can show (its PNG/JPEG and the extension images renderers
+            # that support them use instead): each must be a correct map
+            for source, mime, _ in texture_sources(document, normal_texture.get("index")):
                 users.setdefault(source, []).append((primitive, _uv_transform(normal_texture), mime))
         elif needs_tangents and primitive.tangents is None:
             report.findings.append(finding("TANGENT_SPACE_MISSING", "the material needs a tangent space (anisotropy or a clearcoat normal map) "
