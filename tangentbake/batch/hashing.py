@@ -22,7 +22,6 @@ import json
 import os
 import struct
 import time
-import urllib.parse
 
 CHUNK = 1 << 20
 RACY_NS = 2_000_000_000  # coarser than any file system's mtime granularity we expect (FAT: 2 s)
@@ -70,18 +69,18 @@ def dependencies(source_root: str, relative: str) -> list[str]:
         items = tree.get(key)
         if isinstance(items, list):
             uris.extend(item.get("uri") for item in items if isinstance(item, dict))
+    from ..gltf.uris import UriRefused, relative_uri_path  # the reader's own URI rule (no numpy)
+
     folder = os.path.dirname(relative)
     found = set()
     for uri in uris:
-        if not isinstance(uri, str) or uri.startswith("data:"):
+        if isinstance(uri, str) and uri.startswith("data:"):
             continue
-        parsed = urllib.parse.urlsplit(uri)
-        if parsed.scheme or parsed.netloc:
-            continue  # the reader refuses these; the bake reports it
-        target = os.path.normpath(os.path.join(folder, urllib.parse.unquote(parsed.path))).replace(os.sep, "/")
-        if target.startswith("../") or target == ".." or os.path.isabs(target):
-            continue  # outside the tree: refused by the reader too
-        found.add(target)
+        try:
+            path = relative_uri_path(uri)
+        except UriRefused:
+            continue  # the reader refuses it too; the bake reports it
+        found.add(f"{folder}/{path}" if folder else path)
     found.discard(relative)
     return sorted(found)
 

@@ -53,6 +53,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from .uris import MAX_URI_IN_MESSAGE, UriRefused, describe, relative_uri_path, shown as _shown  # noqa: F401 (re-exported)
 
 GLB_MAGIC = 0x46546C67  # b"glTF"
 CHUNK_JSON = 0x4E4F534A
@@ -62,7 +63,6 @@ MAX_JSON_DEPTH = 64  # real assets nest about 8 levels; extras a few more
 MAX_INT_DIGITS = 309  # anything longer is beyond every double, and Python refuses 4300+ digits
 MAX_SYNTHETIC_BYTES = 256 * 1024 * 1024  # one accessor without a buffer view, as stored
 MAX_SYNTHETIC_TOTAL = 1024 * 1024 * 1024  # all of them
-MAX_URI_IN_MESSAGE = 200
 
 COMPONENT_DTYPES = {
     5120: np.dtype("i1"),
@@ -84,8 +84,6 @@ TOP_LEVEL_ARRAYS = {
     "samplers": "sampler", "scenes": "scene", "skins": "skin", "textures": "texture",
 }
 # Control characters are not allowed in a URI (a resolver would silently drop tabs and newlines).
-_URI_CONTROL = re.compile(r"[\x00-\x1f\x7f]")
-_WINDOWS_DRIVE = re.compile(r"^[A-Za-z]:")
 
 
 @dataclass
@@ -291,26 +289,6 @@ def _deep_pointer(text: str) -> str:
                 frames[-1][1] = token[1:-1]
             frames[-1][2] = False
     return "".join("/" + pointer_token(frame[1]) for frame in frames)
-
-
-def describe(value) -> str:
-    """A JSON value as a message names it: 'a string', 'the number 1.5', 'true', ..."""
-    if value is True or value is False:
-        return "true" if value else "false"
-    if value is None:
-        return "null"
-    if isinstance(value, str):
-        return "a string"
-    if isinstance(value, list):
-        return "an array"
-    if isinstance(value, dict):
-        return "an object"
-    if isinstance(value, float):
-        return f"the number {value!r}"
-    if isinstance(value, int):
-        text = str(value)
-        return f"the integer {text}" if len(text) <= 24 else f"an integer with {len(text)} digits"
-    return type(value).__name__
 
 
 # --- structure ----------------------------------------------------------------------------------
@@ -617,41 +595,12 @@ def check_structure(document: GltfDocument) -> None:
 
 # --- URIs ---------------------------------------------------------------------------------------
 
-def _shown(uri: str) -> str:
-    return uri if len(uri) <= MAX_URI_IN_MESSAGE else uri[:MAX_URI_IN_MESSAGE] + "..."
-
-
 def uri_relative_path(document: GltfDocument, uri, what: str) -> str:
-    """The relative file path a (non-data:) URI names: percent-decoded, '\\' as '/', dot segments
-    removed; refused if it is not a plain relative path inside the asset's folder."""
-    if not isinstance(uri, str):
-        raise document.fail(f"{what} URI is {describe(uri)}, not a string")
-    if _URI_CONTROL.search(uri):
-        raise document.fail(f"{what} URI '{_shown(uri)}' holds control characters")
+    """:func:`relative_uri_path`, refusals as the document's InputError naming ``what``."""
     try:
-        parsed = urllib.parse.urlsplit(uri)
-    except ValueError:
-        parsed = None
-    if parsed is None or parsed.scheme or parsed.netloc:
-        raise document.fail(f"{what} URI '{_shown(uri)}' is not a relative path (only data: and relative URIs are allowed)")
-    relative = urllib.parse.unquote(parsed.path)
-    if "\0" in relative:
-        raise document.fail(f"{what} URI '{_shown(uri)}' holds a NUL byte")
-    relative = relative.replace("\\", "/")
-    outside = document.fail(f"{what} URI '{_shown(uri)}' points outside the asset's folder")
-    if not relative or relative.startswith("/") or _WINDOWS_DRIVE.match(relative):
-        raise outside
-    parts: list[str] = []
-    for part in relative.split("/"):
-        if part == "..":
-            if not parts:
-                raise outside
-            parts.pop()
-        elif part not in ("", "."):
-            parts.append(part)
-    if not parts:
-        raise outside
-    return "/".join(parts)
+        return relative_uri_path(uri)
+    except UriRefused as refused:
+        raise document.fail(f"{what} {refused}") from None
 
 
 def real_path(path: str, on_loop) -> str:
