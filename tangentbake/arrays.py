@@ -53,19 +53,23 @@ def matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def det3(m: np.ndarray) -> float:
     """Determinant of a 3×3 matrix by cofactors of the first row."""
     m = np.asarray(m, dtype=np.float64)
-    return float(m[0, 0] * (m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1])
-                 - m[0, 1] * (m[1, 0] * m[2, 2] - m[1, 2] * m[2, 0])
-                 + m[0, 2] * (m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0]))
+    return float(
+        m[0, 0] * (m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1])
+        - m[0, 1] * (m[1, 0] * m[2, 2] - m[1, 2] * m[2, 0])
+        + m[0, 2] * (m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0])
+    )
 
 
 def inverse3(m: np.ndarray) -> np.ndarray:
     """Inverse of a non-singular 3×3 matrix: the adjugate over the determinant."""
     m = np.asarray(m, dtype=np.float64)
-    adjugate = np.array([
-        [m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1], m[0, 2] * m[2, 1] - m[0, 1] * m[2, 2], m[0, 1] * m[1, 2] - m[0, 2] * m[1, 1]],
-        [m[1, 2] * m[2, 0] - m[1, 0] * m[2, 2], m[0, 0] * m[2, 2] - m[0, 2] * m[2, 0], m[0, 2] * m[1, 0] - m[0, 0] * m[1, 2]],
-        [m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0], m[0, 1] * m[2, 0] - m[0, 0] * m[2, 1], m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]],
-    ])
+    adjugate = np.array(
+        [
+            [m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1], m[0, 2] * m[2, 1] - m[0, 1] * m[2, 2], m[0, 1] * m[1, 2] - m[0, 2] * m[1, 1]],
+            [m[1, 2] * m[2, 0] - m[1, 0] * m[2, 2], m[0, 0] * m[2, 2] - m[0, 2] * m[2, 0], m[0, 2] * m[1, 0] - m[0, 0] * m[1, 2]],
+            [m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0], m[0, 1] * m[2, 0] - m[0, 0] * m[2, 1], m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]],
+        ]
+    )
     return adjugate / det3(m)
 
 
@@ -134,5 +138,5 @@ def parallel_map(function, items, workers: int | None = None) -> list:
     finally:
         pool.shutdown(wait=True)
     results = [future.result() for future in futures]
-    results += [function(item) for item in items[len(futures):]]
+    results += [function(item) for item in items[len(futures) :]]
     return results

@@ -13,9 +13,9 @@ import sys
 import click
 
 from . import __version__
+from .cli_options import bake_options, build_bake_options
 from .errors import TangentbakeError
 from .errors import one_line as _one_line
-from .cli_options import bake_options, build_bake_options
 
 CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
 
@@ -82,8 +82,9 @@ class _LazyGroup(click.Group):
 
             if os.environ.get("TANGENTBAKE_TRACEBACK") == "1":
                 raise
-            click.echo(f"tangentbake: internal error (a bug; please report it): {type(error).__name__}: "
-                       f"{one_line(error)}", err=True)
+            click.echo(
+                f"tangentbake: internal error (a bug; please report it): {type(error).__name__}: {one_line(error)}", err=True
+            )
             sys.exit(3)
         sys.exit(code if isinstance(code, int) else 0)
 
@@ -117,8 +118,13 @@ def main():
 
 @main.command(context_settings=CONTEXT)
 @click.argument("input", type=click.Path(dir_okay=False, path_type=str))
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=str),
-              help="Output file: .glb, or .gltf (writes a .bin beside it).")
+@click.option(
+    "-o",
+    "--output",
+    required=True,
+    type=click.Path(dir_okay=False, path_type=str),
+    help="Output file: .glb, or .gltf (writes a .bin beside it).",
+)
 @bake_options
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
 @click.option("-q", "--quiet", is_flag=True, help="No summary on stderr.")

@@ -14,17 +14,40 @@ from .options import METHODS, UNWRAP_MODES, WEIGHTS, BakeOptions, IngestOptions,
 BAKE_OPTION_NAMES = ("method", "weight", "crease", "unwrap", "overwrite")
 
 _BAKE_OPTIONS = (
-    click.option("--method", type=click.Choice(METHODS), default=default(TangentOptions, "method"), show_default=True,
-                 help="Tangent method: exact edge/UV-determinant, mikktspace (matches MikkTSpace bakers), or the original tutorial's seed variant."),
-    click.option("--weight", type=click.Choice(WEIGHTS), default=default(TangentOptions, "weight"), show_default=True,
-                 help="Per-vertex accumulation weight of each incident triangle."),
-    click.option("--crease", type=click.FloatRange(0, 180), default=default(IngestOptions, "crease"),
-                 help="When normals are computed: faces meeting at more than this angle (degrees) keep hard "
-                      "edges. Default: 60, and 0 (flat) for glTF, whose spec shades primitives without normals flat."),
-    click.option("--unwrap", type=click.Choice(UNWRAP_MODES), default=default(IngestOptions, "unwrap"), show_default=True,
-                 help="UV unwrapping with xatlas: auto (only primitives without UVs), always, never."),
-    click.option("--overwrite", is_flag=True, default=default(BakeOptions, "overwrite"),
-                 help="Replace TANGENT data already in the input (kept by default)."),
+    click.option(
+        "--method",
+        type=click.Choice(METHODS),
+        default=default(TangentOptions, "method"),
+        show_default=True,
+        help="Tangent method: exact edge/UV-determinant, mikktspace (matches MikkTSpace bakers), or the original tutorial's seed variant.",
+    ),
+    click.option(
+        "--weight",
+        type=click.Choice(WEIGHTS),
+        default=default(TangentOptions, "weight"),
+        show_default=True,
+        help="Per-vertex accumulation weight of each incident triangle.",
+    ),
+    click.option(
+        "--crease",
+        type=click.FloatRange(0, 180),
+        default=default(IngestOptions, "crease"),
+        help="When normals are computed: faces meeting at more than this angle (degrees) keep hard "
+        "edges. Default: 60, and 0 (flat) for glTF, whose spec shades primitives without normals flat.",
+    ),
+    click.option(
+        "--unwrap",
+        type=click.Choice(UNWRAP_MODES),
+        default=default(IngestOptions, "unwrap"),
+        show_default=True,
+        help="UV unwrapping with xatlas: auto (only primitives without UVs), always, never.",
+    ),
+    click.option(
+        "--overwrite",
+        is_flag=True,
+        default=default(BakeOptions, "overwrite"),
+        help="Replace TANGENT data already in the input (kept by default).",
+    ),
 )
 
 

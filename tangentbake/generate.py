@@ -276,8 +276,7 @@ def plane(nx: int, ny: int, uv_matrix=((1.0, 0.0), (0.0, 1.0)), size: float = 1.
     return _result("plane", positions, faces, normals, uvs, dpdu, dpdv)
 
 
-def cylinder(n_around: int, n_height: int, radius: float = 1.0, height: float = 2.0,
-             u_scale: float = 1.0, v_scale: float = 1.0):
+def cylinder(n_around: int, n_height: int, radius: float = 1.0, height: float = 2.0, u_scale: float = 1.0, v_scale: float = 1.0):
     """An open cylinder around +Y (no caps), seam duplicated, with stretched UVs.
 
     Parameterization: φ = 2π·u/u_scale, y = height/2 − height·v/v_scale, so u runs over
@@ -374,8 +373,9 @@ def mirrored_strip(n: int = 4, symmetric: bool = False):
     face_dpdu = np.zeros((len(faces), 3))
     face_dpdu[:, 0] = face_side
 
-    return _result("mirrored_strip", positions, faces, normals, uvs, dpdu, dpdv, undefined,
-                   face_dpdu=face_dpdu, face_w=face_side.copy())
+    return _result(
+        "mirrored_strip", positions, faces, normals, uvs, dpdu, dpdv, undefined, face_dpdu=face_dpdu, face_w=face_side.copy()
+    )
 
 
 def sphere_mesh(target_triangles: int, radius: float = 1.0):

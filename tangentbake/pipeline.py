@@ -56,8 +56,9 @@ def with_normals(primitive: Primitive, path) -> Primitive:
     from .options import IngestOptions
 
     try:
-        normals, faces, vertex_map = ingest.vertex_normals(primitive.positions, primitive.faces,
-                                                           IngestOptions().crease_for(primitive.key is not None))
+        normals, faces, vertex_map = ingest.vertex_normals(
+            primitive.positions, primitive.faces, IngestOptions().crease_for(primitive.key is not None)
+        )
     except InputError as error:
         raise _named(path, error) from None
     return primitive.remap(vertex_map, faces, normals=normals)
@@ -141,9 +142,12 @@ def framed_primitives(asset, method: str | None = None, unwrap: str = "never") -
             except InputError as error:
                 raise _named(asset.path, error) from None
             if tangent_problems(prepared):
-                raise InputError(asset.path, f"{prepared.name}: its TANGENT is not usable as stored (it must be finite, "
-                                             "unit length, w = +-1 and one w per triangle); pass --method exact or "
-                                             "--method mikktspace to bake new tangents")
+                raise InputError(
+                    asset.path,
+                    f"{prepared.name}: its TANGENT is not usable as stored (it must be finite, "
+                    "unit length, w = +-1 and one w per triangle); pass --method exact or "
+                    "--method mikktspace to bake new tangents",
+                )
             result.append(prepared.with_(stats={**prepared.stats, "tangent_source": "file"}))
             continue
         chosen = method or TangentOptions().method
@@ -178,8 +182,14 @@ def bake_file(input_path, output_path, options: BakeOptions = BakeOptions(), dur
         "vertices_out": sum(r["vertices_out"] for r in reports),
         "triangles": sum(r["triangles"] for r in reports),
     }
-    for key in ("split_vertices", "degenerate_triangles", "inherited_vertices", "fallback_frames", "repaired_normals",
-                "mikktspace_repaired_corners"):
+    for key in (
+        "split_vertices",
+        "degenerate_triangles",
+        "inherited_vertices",
+        "fallback_frames",
+        "repaired_normals",
+        "mikktspace_repaired_corners",
+    ):
         totals[key] = sum(r[key] for r in baked_reports)
     totals["unwrapped_primitives"] = sum(1 for r in baked_reports if r["unwrapped"])
     totals["computed_normals_primitives"] = sum(1 for r in baked_reports if r["normals"] == "computed")

@@ -47,8 +47,14 @@ def batch_process(*args, **popen) -> subprocess.Popen:
     """Start `python -m tangentbake batch ARGS` as its own process (for signals and kill -9)."""
     env = dict(os.environ)
     env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-    return subprocess.Popen([sys.executable, "-m", "tangentbake", "batch", *map(str, args)], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **popen)
+    return subprocess.Popen(
+        [sys.executable, "-m", "tangentbake", "batch", *map(str, args)],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        **popen,
+    )
 
 
 def output_files(out: Path) -> dict[str, bytes]:

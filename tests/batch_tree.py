@@ -12,8 +12,8 @@ import struct
 from pathlib import Path
 
 import numpy as np
-
 from helpers import FIXTURES
+
 from tangentbake import generate
 
 # Fixtures that bake in milliseconds (the Stanford bunny needs a 20 s unwrap: left out).
@@ -104,20 +104,35 @@ def gltf_tree(primitive, binary_length: int, uri: str | None = None) -> tuple[di
         offset += len(padded)
     n = primitive.vertex_count
     accessors = [
-        {"bufferView": 0, "componentType": 5126, "count": n, "type": "VEC3",
-         "min": positions.min(axis=0).tolist(), "max": positions.max(axis=0).tolist()},
+        {
+            "bufferView": 0,
+            "componentType": 5126,
+            "count": n,
+            "type": "VEC3",
+            "min": positions.min(axis=0).tolist(),
+            "max": positions.max(axis=0).tolist(),
+        },
         {"bufferView": 1, "componentType": 5126, "count": n, "type": "VEC3"},
         {"bufferView": 2, "componentType": 5126, "count": n, "type": "VEC2"},
-        {"bufferView": 3, "componentType": 5123 if indices.dtype == np.dtype("<u2") else 5125, "count": int(indices.size), "type": "SCALAR"},
+        {
+            "bufferView": 3,
+            "componentType": 5123 if indices.dtype == np.dtype("<u2") else 5125,
+            "count": int(indices.size),
+            "type": "SCALAR",
+        },
     ]
     buffer = {"byteLength": len(data)}
     if uri is not None:
         buffer["uri"] = uri
     tree = {
         "asset": {"version": "2.0", "generator": "tangentbake tests"},
-        "scene": 0, "scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0}],
+        "scene": 0,
+        "scenes": [{"nodes": [0]}],
+        "nodes": [{"mesh": 0}],
         "meshes": [{"primitives": [{"attributes": {"POSITION": 0, "NORMAL": 1, "TEXCOORD_0": 2}, "indices": 3}]}],
-        "accessors": accessors, "bufferViews": views, "buffers": [buffer],
+        "accessors": accessors,
+        "bufferViews": views,
+        "buffers": [buffer],
     }
     return tree, data
 
@@ -165,17 +180,22 @@ def write_bad(root: Path) -> dict[str, str]:
         "broken/empty_stl.stl": b"",
         "broken/bad_json.gltf": b'{"asset": {"version": "2.0"}, "meshes": [',
         "broken/missing_bin.gltf": json.dumps({**tree, "buffers": [{"byteLength": len(data), "uri": "nowhere.bin"}]}),
-        "broken/draco.gltf": json.dumps({**tree, "extensionsRequired": ["KHR_draco_mesh_compression"],
-                                         "extensionsUsed": ["KHR_draco_mesh_compression"]}),
+        "broken/draco.gltf": json.dumps(
+            {**tree, "extensionsRequired": ["KHR_draco_mesh_compression"], "extensionsUsed": ["KHR_draco_mesh_compression"]}
+        ),
         "broken/gltf_1.gltf": json.dumps({"asset": {"version": "1.0"}}),
-        "broken/points_only.glb": glb_bytes({**tree, "meshes": [{"primitives": [{"attributes": {"POSITION": 0}, "mode": 0}]}]}, data),
+        "broken/points_only.glb": glb_bytes(
+            {**tree, "meshes": [{"primitives": [{"attributes": {"POSITION": 0}, "mode": 0}]}]}, data
+        ),
         "broken/no_faces.obj": "v 0 0 0\nv 1 0 0\nv 0 1 0\n",
         "broken/ply_lies.ply": "ply\nformat ascii 1.0\nelement vertex 1000\nproperty float x\nproperty float y\n"
-                               "property float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n",
+        "property float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n",
         "broken/garbage_off.off": b"OFF\nnot numbers here\n",
         "broken/truncated.stl": b"\0" * 80 + struct.pack("<I", 500) + b"\0" * 100,
         "broken/outside_uri.gltf": json.dumps({**tree, "buffers": [{"byteLength": len(data), "uri": "../../../etc/passwd"}]}),
-        "broken/bad_accessor.glb": glb_bytes({**tree, "accessors": [{**tree["accessors"][0], "count": 10**6}] + tree["accessors"][1:]}, data),
+        "broken/bad_accessor.glb": glb_bytes(
+            {**tree, "accessors": [{**tree["accessors"][0], "count": 10**6}] + tree["accessors"][1:]}, data
+        ),
         "broken/bad_index.obj": "v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nf 1/1 2/1 9/1\n",
     }
     for relative, content in files.items():

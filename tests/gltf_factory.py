@@ -16,6 +16,7 @@ import numpy as np
 
 from tangentbake import generate
 
+
 def write_flat_normal_png(path: Path, size: int = 4) -> None:
     """A size x size PNG of the flat tangent-space normal (128, 128, 255)."""
     import OpenImageIO as oiio
@@ -52,7 +53,9 @@ def kitchen_sink(folder: Path, name: str = "sink.gltf") -> Path:
     accessors = []
 
     def accessor(view, component, count, kind, offset=0, **extra):
-        accessors.append({"bufferView": view, "byteOffset": offset, "componentType": component, "count": count, "type": kind, **extra})
+        accessors.append(
+            {"bufferView": view, "byteOffset": offset, "componentType": component, "count": count, "type": kind, **extra}
+        )
         return len(accessors) - 1
 
     positions = primitive.positions.astype(np.float32)
@@ -74,11 +77,20 @@ def kitchen_sink(folder: Path, name: str = "sink.gltf") -> Path:
     # Sparse morph target: two vertices move up in z (one of them on the seam).
     moved = np.array([1, 2], dtype="<u2")
     deltas = np.array([[0, 0, 0.25], [0, 0, 0.5]], dtype="<f4")
-    accessors.append({
-        "componentType": 5126, "count": n, "type": "VEC3", "min": [0.0, 0.0, 0.0], "max": [0.0, 0.0, 0.5],
-        "sparse": {"count": 2, "indices": {"bufferView": blob.view(moved.tobytes()), "componentType": 5123},
-                   "values": {"bufferView": blob.view(deltas.tobytes())}},
-    })
+    accessors.append(
+        {
+            "componentType": 5126,
+            "count": n,
+            "type": "VEC3",
+            "min": [0.0, 0.0, 0.0],
+            "max": [0.0, 0.0, 0.5],
+            "sparse": {
+                "count": 2,
+                "indices": {"bufferView": blob.view(moved.tobytes()), "componentType": 5123},
+                "values": {"bufferView": blob.view(deltas.tobytes())},
+            },
+        }
+    )
     a_morph = len(accessors) - 1
     inverse_bind = np.eye(4, dtype="<f4").T.ravel()
     a_ibm = accessor(blob.view(inverse_bind.tobytes()), 5126, 1, "MAT4")
@@ -104,29 +116,46 @@ def kitchen_sink(folder: Path, name: str = "sink.gltf") -> Path:
             {"name": "joint", "translation": [0.0, 0.0, 0.0]},
         ],
         "skins": [{"joints": [1], "inverseBindMatrices": a_ibm}],
-        "meshes": [{
-            "name": "strip",
-            "weights": [0.0],
-            "primitives": [{
-                "attributes": {"POSITION": a_position, "NORMAL": a_normal, "TEXCOORD_0": a_uv, "COLOR_0": a_color,
-                               "JOINTS_0": a_joints, "WEIGHTS_0": a_weights},
-                "indices": a_indices,
-                "material": 0,
-                "targets": [{"POSITION": a_morph}],
-                "extras": {"primitive": "extra"},
-            }],
-        }],
-        "materials": [{
-            "name": "mat",
-            "normalTexture": {"index": 0, "scale": 0.8},
-            "emissiveFactor": [1.0, 1.0, 1.0],
-            "extensions": {"KHR_materials_emissive_strength": {"emissiveStrength": 2.0}},
-        }],
+        "meshes": [
+            {
+                "name": "strip",
+                "weights": [0.0],
+                "primitives": [
+                    {
+                        "attributes": {
+                            "POSITION": a_position,
+                            "NORMAL": a_normal,
+                            "TEXCOORD_0": a_uv,
+                            "COLOR_0": a_color,
+                            "JOINTS_0": a_joints,
+                            "WEIGHTS_0": a_weights,
+                        },
+                        "indices": a_indices,
+                        "material": 0,
+                        "targets": [{"POSITION": a_morph}],
+                        "extras": {"primitive": "extra"},
+                    }
+                ],
+            }
+        ],
+        "materials": [
+            {
+                "name": "mat",
+                "normalTexture": {"index": 0, "scale": 0.8},
+                "emissiveFactor": [1.0, 1.0, 1.0],
+                "extensions": {"KHR_materials_emissive_strength": {"emissiveStrength": 2.0}},
+            }
+        ],
         "textures": [{"source": 0, "sampler": 0}],
         "samplers": [{"magFilter": 9729, "minFilter": 9987, "wrapS": 33648, "wrapT": 33071}],
         "images": [{"uri": "flat%20normal.png"}],
-        "animations": [{"name": "move", "samplers": [{"input": a_times, "output": a_moves, "interpolation": "LINEAR"}],
-                        "channels": [{"sampler": 0, "target": {"node": 1, "path": "translation"}}]}],
+        "animations": [
+            {
+                "name": "move",
+                "samplers": [{"input": a_times, "output": a_moves, "interpolation": "LINEAR"}],
+                "channels": [{"sampler": 0, "target": {"node": 1, "path": "translation"}}],
+            }
+        ],
         "accessors": accessors,
         "bufferViews": blob.views,
         "buffers": [{"uri": bin_name, "byteLength": len(blob.data)}],

@@ -13,8 +13,8 @@ output.
 from __future__ import annotations
 
 import numpy as np
-
 from helpers import FIXTURES
+
 from tangentbake import generate
 from tangentbake.arrays import cross, dot, unit
 
@@ -94,8 +94,12 @@ STORED_SOURCES = {"StanfordBunny": ("StanfordBunny/stanford-bunny.obj", 0, "auto
 
 def _stored(name):
     data = np.load(FIXTURES / "golden" / "mikktspace" / f"{name}.npz")
-    return (data["positions"].astype(np.float64), data["normals"].astype(np.float64),
-            data["uvs"].astype(np.float64), data["faces"].astype(np.int64))
+    return (
+        data["positions"].astype(np.float64),
+        data["normals"].astype(np.float64),
+        data["uvs"].astype(np.float64),
+        data["faces"].astype(np.int64),
+    )
 
 
 GENERATED = ["sphere", "torus", "u_mirrored_sphere", "zero_uv_torus", "random_hull_1", "random_hull_2", "random_hull_3"]

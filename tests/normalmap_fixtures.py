@@ -20,16 +20,20 @@ from pathlib import Path
 
 import numpy as np
 
-
 # --- height fields ----------------------------------------------------------------------------
+
 
 def bumps(size: int = 512, count: int = 60, seed: int = 1) -> np.ndarray:
     """Random Gaussian bumps and dents on a periodic square (wrapped distances)."""
     rng = np.random.default_rng(seed)
     y, x = np.mgrid[0:size, 0:size].astype(np.float64)
     h = np.zeros((size, size))
-    for cx, cy, radius, sign in zip(rng.uniform(0, size, count), rng.uniform(0, size, count),
-                                    rng.uniform(size / 40, size / 10, count), rng.choice([-1.0, 1.0], count)):
+    for cx, cy, radius, sign in zip(
+        rng.uniform(0, size, count),
+        rng.uniform(0, size, count),
+        rng.uniform(size / 40, size / 10, count),
+        rng.choice([-1.0, 1.0], count),
+    ):
         dx = (x - cx + size / 2) % size - size / 2
         dy = (y - cy + size / 2) % size - size / 2
         h += sign * radius * 0.6 * np.exp(-(dx * dx + dy * dy) / (2 * radius * radius))
@@ -55,7 +59,9 @@ def egg_crate(size: int = 512, periods: int = 8, depth: float = 6.0) -> np.ndarr
     return depth * np.sin(t)[None, :] * np.sin(t)[:, None]
 
 
-def bricks(size: int = 512, angle_degrees: float = 0.0, brick=(64.0, 32.0), mortar: float = 4.0, depth: float = 3.0) -> np.ndarray:
+def bricks(
+    size: int = 512, angle_degrees: float = 0.0, brick=(64.0, 32.0), mortar: float = 4.0, depth: float = 3.0
+) -> np.ndarray:
     """Raised bricks with bevelled mortar grooves, optionally rotated."""
     y, x = np.mgrid[0:size, 0:size].astype(np.float64)
     a = np.radians(angle_degrees)
@@ -91,6 +97,7 @@ HEIGHT_FIELDS = {
 
 
 # --- rendering and encoding -----------------------------------------------------------------
+
 
 def normals_from_height(h: np.ndarray, convention: str = "gl") -> np.ndarray:
     """(h, w, 3) unit tangent-space normals of a height field (height in texel units)."""
@@ -144,6 +151,7 @@ def object_space_map(size: int = 512) -> np.ndarray:
 
 # --- files ------------------------------------------------------------------------------------
 
+
 def write_image(path: Path, codes: np.ndarray, **attributes) -> Path:
     """Write codes (uint8/uint16, (h, w, k)) with OpenImageIO; attributes go onto the spec."""
     import OpenImageIO as oiio
@@ -178,7 +186,15 @@ def mip_chain(n: np.ndarray, levels: int | None = None, renormalize: bool = True
     return chain
 
 
-_DDSD_CAPS, _DDSD_HEIGHT, _DDSD_WIDTH, _DDSD_PITCH, _DDSD_PIXELFORMAT, _DDSD_MIPMAPCOUNT, _DDSD_LINEARSIZE = 0x1, 0x2, 0x4, 0x8, 0x1000, 0x20000, 0x80000
+_DDSD_CAPS, _DDSD_HEIGHT, _DDSD_WIDTH, _DDSD_PITCH, _DDSD_PIXELFORMAT, _DDSD_MIPMAPCOUNT, _DDSD_LINEARSIZE = (
+    0x1,
+    0x2,
+    0x4,
+    0x8,
+    0x1000,
+    0x20000,
+    0x80000,
+)
 _DDPF_ALPHAPIXELS, _DDPF_FOURCC, _DDPF_RGB = 0x1, 0x4, 0x40
 _DDSCAPS_COMPLEX, _DDSCAPS_TEXTURE, _DDSCAPS_MIPMAP = 0x8, 0x1000, 0x400000
 
@@ -197,7 +213,9 @@ def _dds_header(width: int, height: int, mips: int, pixel_format: bytes, first_s
 
 def write_dds_bgra(path: Path, levels: list[np.ndarray]) -> Path:
     """Uncompressed 32-bit DDS (B8G8R8A8, alpha = 255) with the given uint8 (h, w, 3) mip levels."""
-    pixel_format = struct.pack("<II4sIIIII", 32, _DDPF_RGB | _DDPF_ALPHAPIXELS, b"\0\0\0\0", 32, 0x00FF0000, 0x0000FF00, 0x000000FF, 0xFF000000)
+    pixel_format = struct.pack(
+        "<II4sIIIII", 32, _DDPF_RGB | _DDPF_ALPHAPIXELS, b"\0\0\0\0", 32, 0x00FF0000, 0x0000FF00, 0x000000FF, 0xFF000000
+    )
     body = b""
     for level in levels:
         h, w = level.shape[:2]
@@ -248,6 +266,7 @@ def write_dds_bc5(path: Path, levels: list[np.ndarray]) -> Path:
 
 # --- meshes with UV islands -----------------------------------------------------------------
 
+
 def island_quads(rects, world_sizes=None):
     """Square quads in z = 0, one per UV rectangle (u0, v0, u1, v1); each quad is its own island.
 
@@ -285,7 +304,7 @@ def island_map(size: int, rects, conventions, height=None, padding: int = 0, bac
             ya, xa = y0 - padding, x0 - padding
             yb, xb = ya + block.shape[0], xa + block.shape[1]
             cy0, cx0 = max(ya, 0), max(xa, 0)
-            out[cy0:min(yb, size), cx0:min(xb, size)] = block[cy0 - ya:min(yb, size) - ya, cx0 - xa:min(xb, size) - xa]
+            out[cy0 : min(yb, size), cx0 : min(xb, size)] = block[cy0 - ya : min(yb, size) - ya, cx0 - xa : min(xb, size) - xa]
         else:
             out[y0:y1, x0:x1] = block
     # Island texels themselves always win over a neighbour's padding.
@@ -326,11 +345,14 @@ def write_gltf(folder: Path, name: str, positions, uvs, faces, image: Path | Non
     (folder / f"{name}.bin").write_bytes(binary)
     tree = {
         "asset": {"version": "2.0", "generator": "tangentbake tests"},
-        "scene": 0, "scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0}],
+        "scene": 0,
+        "scenes": [{"nodes": [0]}],
+        "nodes": [{"mesh": 0}],
         "meshes": [{"primitives": [{"attributes": attributes, "indices": indices, "material": 0}]}],
         "materials": [{"normalTexture": {"index": 0}} if image is not None else {}],
         "buffers": [{"uri": f"{name}.bin", "byteLength": len(binary)}],
-        "bufferViews": views, "accessors": accessors,
+        "bufferViews": views,
+        "accessors": accessors,
     }
     if image is not None:
         tree["textures"] = [{"source": 0}]
@@ -347,10 +369,10 @@ def glb_image_bytes(path: Path, image_index: int) -> bytes:
 
     data = Path(path).read_bytes()
     json_length = struct.unpack_from("<I", data, 12)[0]
-    tree = json.loads(data[20:20 + json_length])
+    tree = json.loads(data[20 : 20 + json_length])
     offset = 20 + json_length
     bin_length = struct.unpack_from("<I", data, offset)[0]
-    binary = data[offset + 8: offset + 8 + bin_length]
+    binary = data[offset + 8 : offset + 8 + bin_length]
     view = tree["bufferViews"][tree["images"][image_index]["bufferView"]]
     start = view.get("byteOffset", 0)
-    return binary[start:start + view["byteLength"]]
+    return binary[start : start + view["byteLength"]]

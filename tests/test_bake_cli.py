@@ -4,16 +4,15 @@ from __future__ import annotations
 
 import base64
 import json
-import shutil
 import struct
 from pathlib import Path
 
 import numpy as np
 import pytest
 from click.testing import CliRunner
-
 from gltf_factory import kitchen_sink
 from helpers import FIXTURES, angle_degrees, assert_valid_gltf
+
 from tangentbake import __version__, generate
 from tangentbake.cli import main
 from tangentbake.gltf.document import read_accessor, read_document
@@ -110,10 +109,14 @@ def test_analytic_torus_from_obj_matches_its_analytic_tangents(tmp_path):
     from scipy.spatial import cKDTree
 
     distance, source_index = cKDTree(np.concatenate([primitive.positions, primitive.uvs], axis=1)).query(
-        np.concatenate([baked.positions, baked.uvs], axis=1))
+        np.concatenate([baked.positions, baked.uvs], axis=1)
+    )
     assert distance.max() < 1e-6
     expected = truth["dpdu"][source_index]
-    error = angle_degrees(baked.tangents[:, :3], expected - truth["normal"][source_index] * np.einsum("ij,ij->i", expected, truth["normal"][source_index])[:, None])
+    error = angle_degrees(
+        baked.tangents[:, :3],
+        expected - truth["normal"][source_index] * np.einsum("ij,ij->i", expected, truth["normal"][source_index])[:, None],
+    )
     assert error.mean() < 0.06 and error.max() < 3.0
     np.testing.assert_array_equal(baked.tangents[:, 3], truth["w"][source_index])
 
@@ -161,7 +164,9 @@ def test_tangents_follow_the_uv_set_the_normal_texture_names(tmp_path):
     data = base64.b64encode(uv1.tobytes()).decode()
     tree["buffers"].append({"uri": f"data:application/octet-stream;base64,{data}", "byteLength": uv1.nbytes})
     tree["bufferViews"].append({"buffer": 1, "byteLength": uv1.nbytes, "target": 34962})
-    tree["accessors"].append({"bufferView": len(tree["bufferViews"]) - 1, "componentType": 5126, "count": len(uv1), "type": "VEC2"})
+    tree["accessors"].append(
+        {"bufferView": len(tree["bufferViews"]) - 1, "componentType": 5126, "count": len(uv1), "type": "VEC2"}
+    )
     primitive["attributes"]["TEXCOORD_1"] = len(tree["accessors"]) - 1
     tree["materials"][0]["normalTexture"]["texCoord"] = 1
     source.write_text(json.dumps(tree))
@@ -197,6 +202,7 @@ def test_help_and_version():
 
 # --- bad input: one line naming the file and the problem, exit 2, nothing written ---------------
 
+
 def _bad(tmp_path, name: str, content: bytes | str | None):
     path = tmp_path / "in" / name
     path.parent.mkdir(exist_ok=True)
@@ -219,10 +225,19 @@ def _triangle_gltf(index_values=(0, 1, 2), position_values=None, uri=None) -> di
     return {
         "asset": {"version": "2.0"},
         "buffers": [buffer],
-        "bufferViews": [{"buffer": 0, "byteLength": positions.nbytes}, {"buffer": 0, "byteOffset": positions.nbytes, "byteLength": indices.nbytes}],
+        "bufferViews": [
+            {"buffer": 0, "byteLength": positions.nbytes},
+            {"buffer": 0, "byteOffset": positions.nbytes, "byteLength": indices.nbytes},
+        ],
         "accessors": [
-            {"bufferView": 0, "componentType": 5126, "count": len(positions), "type": "VEC3",
-             "min": np.nan_to_num(positions.min(0)).tolist(), "max": np.nan_to_num(positions.max(0)).tolist()},
+            {
+                "bufferView": 0,
+                "componentType": 5126,
+                "count": len(positions),
+                "type": "VEC3",
+                "min": np.nan_to_num(positions.min(0)).tolist(),
+                "max": np.nan_to_num(positions.max(0)).tolist(),
+            },
             {"bufferView": 1, "componentType": 5123, "count": len(indices), "type": "SCALAR"},
         ],
         "meshes": [{"primitives": [{"attributes": {"POSITION": 0}, "indices": 1}]}],
@@ -233,30 +248,70 @@ BAD_INPUTS = {
     "missing file": ("nothing.obj", None, "file not found"),
     "unknown extension": ("model.xyz", "v 0 0 0\n", "unsupported format '.xyz'"),
     "empty file": ("empty.obj", "", "file is empty"),
-    "truncated glb": ("cut.glb", lambda: (FIXTURES / MODELS["NormalTangentTest"]).read_bytes()[:5000],
-                      "truncated GLB (header says {glb_length} bytes, file has 5000)"),
+    "truncated glb": (
+        "cut.glb",
+        lambda: (FIXTURES / MODELS["NormalTangentTest"]).read_bytes()[:5000],
+        "truncated GLB (header says {glb_length} bytes, file has 5000)",
+    ),
     "corrupt glb magic": ("bad.glb", b"glTX" + b"\0" * 40, "not a GLB file (bad magic bytes)"),
-    "corrupt gltf json": ("bad.gltf", '{"asset": {"version": "2.0"', "corrupt glTF JSON (Expecting ',' delimiter: line 1 column 28 (char 27))"),
+    "corrupt gltf json": (
+        "bad.gltf",
+        '{"asset": {"version": "2.0"',
+        "corrupt glTF JSON (Expecting ',' delimiter: line 1 column 28 (char 27))",
+    ),
     "empty mesh": ("empty.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\n", "no triangles"),
-    "nan positions": ("nan.obj", "v 0 0 0\nv nan 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nf 1/1 2/2 3/3\n", "mesh 0: non-finite positions in 1 vertices"),
-    "nan uvs": ("nanuv.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt inf 0\nvt 0 1\nf 1/1 2/2 3/3\n", "mesh 0: non-finite UVs in 1 vertices"),
+    "nan positions": (
+        "nan.obj",
+        "v 0 0 0\nv nan 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nf 1/1 2/2 3/3\n",
+        "mesh 0: non-finite positions in 1 vertices",
+    ),
+    "nan uvs": (
+        "nanuv.obj",
+        "v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt inf 0\nvt 0 1\nf 1/1 2/2 3/3\n",
+        "mesh 0: non-finite UVs in 1 vertices",
+    ),
     "indices out of range (obj)": ("range.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 7\n", "face indices out of range"),
-    "indices out of range (gltf)": ("range.glb", lambda: _glb_with(_triangle_gltf(index_values=(0, 1, 9))),
-                                    "mesh 0 primitive 0: 1 indices out of range (the primitive has 3 vertices)"),
-    "partial triangle (gltf)": ("partial.glb", lambda: _glb_with(_triangle_gltf(index_values=(0, 1, 2, 0))),
-                                "mesh 0 primitive 0: 4 indices is not a multiple of 3 for a triangle list"),
-    "nan positions (gltf)": ("nan.glb", lambda: _glb_with(_triangle_gltf(position_values=[[0, 0, 0], [np.nan, 0, 0], [0, 1, 0]])),
-                             "mesh 0 primitive 0: non-finite positions in 1 vertices"),
-    "uri outside folder": ("escape.gltf", lambda: json.dumps(_triangle_gltf(uri="../secret.bin")),
-                           "buffer 0 URI '../secret.bin' points outside the asset's folder"),
-    "absolute uri": ("absolute.gltf", lambda: json.dumps(_triangle_gltf(uri="file:///etc/passwd")),
-                     "buffer 0 URI 'file:///etc/passwd' is not a relative path (only data: and relative URIs are allowed)"),
-    "missing buffer file": ("lost.gltf", lambda: json.dumps(_triangle_gltf(uri="lost.bin")), "buffer 0 file 'lost.bin' not found"),
+    "indices out of range (gltf)": (
+        "range.glb",
+        lambda: _glb_with(_triangle_gltf(index_values=(0, 1, 9))),
+        "mesh 0 primitive 0: 1 indices out of range (the primitive has 3 vertices)",
+    ),
+    "partial triangle (gltf)": (
+        "partial.glb",
+        lambda: _glb_with(_triangle_gltf(index_values=(0, 1, 2, 0))),
+        "mesh 0 primitive 0: 4 indices is not a multiple of 3 for a triangle list",
+    ),
+    "nan positions (gltf)": (
+        "nan.glb",
+        lambda: _glb_with(_triangle_gltf(position_values=[[0, 0, 0], [np.nan, 0, 0], [0, 1, 0]])),
+        "mesh 0 primitive 0: non-finite positions in 1 vertices",
+    ),
+    "uri outside folder": (
+        "escape.gltf",
+        lambda: json.dumps(_triangle_gltf(uri="../secret.bin")),
+        "buffer 0 URI '../secret.bin' points outside the asset's folder",
+    ),
+    "absolute uri": (
+        "absolute.gltf",
+        lambda: json.dumps(_triangle_gltf(uri="file:///etc/passwd")),
+        "buffer 0 URI 'file:///etc/passwd' is not a relative path (only data: and relative URIs are allowed)",
+    ),
+    "missing buffer file": (
+        "lost.gltf",
+        lambda: json.dumps(_triangle_gltf(uri="lost.bin")),
+        "buffer 0 file 'lost.bin' not found",
+    ),
     "not gltf 2": ("old.gltf", '{"asset": {"version": "1.0"}}', "not a glTF 2.0 asset (asset.version is 1.0)"),
-    "truncated binary stl": ("cut.stl", b"\0" * 80 + (10).to_bytes(4, "little") + b"\0" * 100,
-                             "truncated binary STL (header says 10 triangles, 584 bytes; file has 184)"),
-    "huge ply header": ("huge.ply", "ply\nformat binary_little_endian 1.0\nelement vertex 1000000000000\nproperty float x\nproperty float y\nproperty float z\nend_header\n",
-                        "header claims 1000000000000 vertex elements but the file has only 127 bytes"),
+    "truncated binary stl": (
+        "cut.stl",
+        b"\0" * 80 + (10).to_bytes(4, "little") + b"\0" * 100,
+        "truncated binary STL (header says 10 triangles, 584 bytes; file has 184)",
+    ),
+    "huge ply header": (
+        "huge.ply",
+        "ply\nformat binary_little_endian 1.0\nelement vertex 1000000000000\nproperty float x\nproperty float y\nproperty float z\nend_header\n",
+        "header claims 1000000000000 vertex elements but the file has only 127 bytes",
+    ),
 }
 
 
@@ -283,10 +338,13 @@ def test_unwrap_never_on_a_mesh_without_uvs(tmp_path):
     assert not (tmp_path / "out.glb").exists()
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--crease", "200"], "Invalid value for '--crease'"),
-    (["--method", "lengyel"], "Invalid value for '--method'"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--crease", "200"], "Invalid value for '--crease'"),
+        (["--method", "lengyel"], "Invalid value for '--method'"),
+    ],
+)
 def test_bad_options_are_usage_errors(tmp_path, args, message):
     result = run("bake", FIXTURES / MODELS["Cube"], "-o", tmp_path / "out.glb", *args)
     assert result.exit_code == 2 and message in result.stderr
@@ -322,7 +380,9 @@ def test_gltf_output_in_another_folder_copies_images(tmp_path):
     assert_valid_gltf(out)
     for image in ("Normal Map.png", "glTF Logo With Spaces.png", "Roughness Metallic.png"):
         assert (out.parent / image).read_bytes() == (FIXTURES / "BoxWithSpaces" / image).read_bytes()
-    assert _folder_listing(out.parent) == sorted(["box.gltf", "box.bin", "Normal Map.png", "glTF Logo With Spaces.png", "Roughness Metallic.png"])
+    assert _folder_listing(out.parent) == sorted(
+        ["box.gltf", "box.bin", "Normal Map.png", "glTF Logo With Spaces.png", "Roughness Metallic.png"]
+    )
 
 
 @pytest.mark.parametrize("extension", ["dae", "3ds", "x3d", "wrl"])
@@ -352,25 +412,43 @@ def test_gltf_without_normals_gets_flat_normals_as_its_spec_says(tmp_path):
     tree = {
         "asset": {"version": "2.0"},
         "buffers": [{"byteLength": len(blob), "uri": "data:application/octet-stream;base64," + base64.b64encode(blob).decode()}],
-        "bufferViews": [{"buffer": 0, "byteLength": positions.nbytes}, {"buffer": 0, "byteOffset": positions.nbytes, "byteLength": uvs.nbytes},
-                        {"buffer": 0, "byteOffset": positions.nbytes + uvs.nbytes, "byteLength": faces.nbytes}],
-        "accessors": [{"bufferView": 0, "componentType": 5126, "count": 5, "type": "VEC3", "min": positions.min(0).tolist(), "max": positions.max(0).tolist()},
-                      {"bufferView": 1, "componentType": 5126, "count": 5, "type": "VEC2"},
-                      {"bufferView": 2, "componentType": 5123, "count": 12, "type": "SCALAR"}],
+        "bufferViews": [
+            {"buffer": 0, "byteLength": positions.nbytes},
+            {"buffer": 0, "byteOffset": positions.nbytes, "byteLength": uvs.nbytes},
+            {"buffer": 0, "byteOffset": positions.nbytes + uvs.nbytes, "byteLength": faces.nbytes},
+        ],
+        "accessors": [
+            {
+                "bufferView": 0,
+                "componentType": 5126,
+                "count": 5,
+                "type": "VEC3",
+                "min": positions.min(0).tolist(),
+                "max": positions.max(0).tolist(),
+            },
+            {"bufferView": 1, "componentType": 5126, "count": 5, "type": "VEC2"},
+            {"bufferView": 2, "componentType": 5123, "count": 12, "type": "SCALAR"},
+        ],
         "meshes": [{"primitives": [{"attributes": {"POSITION": 0, "TEXCOORD_0": 1}, "indices": 2}]}],
     }
     source = tmp_path / "pyramid.gltf"
     source.write_text(json.dumps(tree))
     bake(source, "-o", tmp_path / "flat.glb", "-q")
     flat = read_gltf(tmp_path / "flat.glb").primitives[0]
-    face_normals = np.cross(flat.positions[flat.faces[:, 1]] - flat.positions[flat.faces[:, 0]], flat.positions[flat.faces[:, 2]] - flat.positions[flat.faces[:, 0]])
+    face_normals = np.cross(
+        flat.positions[flat.faces[:, 1]] - flat.positions[flat.faces[:, 0]],
+        flat.positions[flat.faces[:, 2]] - flat.positions[flat.faces[:, 0]],
+    )
     face_normals /= np.linalg.norm(face_normals, axis=1, keepdims=True)
     np.testing.assert_allclose(flat.normals[flat.faces], np.repeat(face_normals[:, None], 3, axis=1), atol=1e-6)
     assert flat.vertex_count == 12
     # The same mesh as OBJ (no flat-shading rule) is smoothed below the 60 degree crease.
     obj = tmp_path / "pyramid.obj"
-    obj.write_text("".join(f"v {x} {y} {z}\n" for x, y, z in positions) + "".join(f"vt {u} {1 - v}\n" for u, v in uvs)
-                   + "".join(f"f {a + 1}/{a + 1} {b + 1}/{b + 1} {c + 1}/{c + 1}\n" for a, b, c in faces))
+    obj.write_text(
+        "".join(f"v {x} {y} {z}\n" for x, y, z in positions)
+        + "".join(f"vt {u} {1 - v}\n" for u, v in uvs)
+        + "".join(f"f {a + 1}/{a + 1} {b + 1}/{b + 1} {c + 1}/{c + 1}\n" for a, b, c in faces)
+    )
     bake(obj, "-o", tmp_path / "smooth.glb", "-q")
     assert read_gltf(tmp_path / "smooth.glb").primitives[0].vertex_count == 5
     # An explicit --crease applies to glTF too.
@@ -378,10 +456,13 @@ def test_gltf_without_normals_gets_flat_normals_as_its_spec_says(tmp_path):
     assert read_gltf(tmp_path / "smooth2.glb").primitives[0].vertex_count == 5
 
 
-@pytest.mark.parametrize("mode, indices, expected", [
-    (5, (0, 1, 2, 3), [[0, 1, 2], [2, 1, 3]]),  # strip: odd triangles swap to keep the winding
-    (6, (0, 1, 3, 2), [[0, 1, 3], [0, 3, 2]]),  # fan around the first index
-])
+@pytest.mark.parametrize(
+    "mode, indices, expected",
+    [
+        (5, (0, 1, 2, 3), [[0, 1, 2], [2, 1, 3]]),  # strip: odd triangles swap to keep the winding
+        (6, (0, 1, 3, 2), [[0, 1, 3], [0, 3, 2]]),  # fan around the first index
+    ],
+)
 def test_strips_and_fans_become_triangle_lists(tmp_path, mode, indices, expected):
     tree = _triangle_gltf(index_values=indices, position_values=[[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]])
     tree["meshes"][0]["primitives"][0]["mode"] = mode
@@ -393,4 +474,6 @@ def test_strips_and_fans_become_triangle_lists(tmp_path, mode, indices, expected
     written = read_document(out).json["meshes"][0]["primitives"][0]
     assert "mode" not in written  # a plain triangle list now
     baked = read_gltf(out).primitives[0]
-    np.testing.assert_allclose(baked.positions[baked.faces], np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], float)[np.array(expected)], atol=0)
+    np.testing.assert_allclose(
+        baked.positions[baked.faces], np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], float)[np.array(expected)], atol=0
+    )

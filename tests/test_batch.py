@@ -11,7 +11,6 @@ import time
 from types import SimpleNamespace
 
 import pytest
-
 from batch_cli import batch, output_files
 from batch_tree import make_tree
 from helpers import assert_valid_gltf
@@ -31,8 +30,9 @@ def tree(tmp_path_factory):
     out = root / "out"
     started = time.perf_counter()
     first = batch(src, "-o", out, "--jobs", 2)
-    return SimpleNamespace(root=root, src=src, out=out, good=info["good"], bad=info["bad"], first=first,
-                           seconds=time.perf_counter() - started)
+    return SimpleNamespace(
+        root=root, src=src, out=out, good=info["good"], bad=info["bad"], first=first, seconds=time.perf_counter() - started
+    )
 
 
 def test_first_run_reports_every_file_with_its_code(tree):
@@ -148,4 +148,3 @@ def test_vanished_inputs_are_reported_then_pruned(tree):
     pruned = batch(tree.src, "-o", tree.out, "-q", "--prune")
     assert pruned.with_status("pruned") == [victim] and not output.exists()
     assert batch(tree.src, "-o", tree.out, "-q").with_status("orphaned") == []
-

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import distributed  # the 'cluster' extra; the 'test' extra includes it, so CI runs these
 import pytest
-
 from batch_cli import batch, output_files
 from batch_tree import make_tree
 
@@ -13,8 +12,9 @@ pytestmark = pytest.mark.slow  # end-to-end runs in subprocesses; `pytest -m "no
 
 @pytest.fixture(scope="module")
 def cluster():
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                  dashboard_address=None) as local:
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+    ) as local:
         yield local.scheduler_address
 
 
@@ -39,8 +39,9 @@ def test_dask_run_equals_the_local_run(cluster, tmp_path):
 
 
 def test_dask_timeout_is_that_files_failure(cluster, tmp_path):
-    from tangentbake import generate
     from batch_tree import write_glb
+
+    from tangentbake import generate
 
     src = tmp_path / "src"
     src.mkdir()

@@ -9,9 +9,9 @@ import time
 
 import psutil
 import pytest
-
 from batch_cli import batch, batch_process, output_files, parse
 from batch_tree import make_tree, write_glb
+
 from tangentbake import generate
 
 pytestmark = pytest.mark.slow  # end-to-end runs in subprocesses; `pytest -m "not slow"` leaves them out of a quick loop
@@ -197,7 +197,9 @@ def test_a_killed_zygote_costs_only_the_files_in_flight(small_tree, tmp_path):
     from tangentbake.batch.pool import PREFETCH_SHORT
 
     assert 1 <= len(crashed) <= 2 * PREFETCH_SHORT, [r["error"] for r in crashed]
-    assert all("died with the zygote process that forked it, which was killed by SIGKILL" in r["error"]["message"] for r in crashed)
+    assert all(
+        "died with the zygote process that forked it, which was killed by SIGKILL" in r["error"]["message"] for r in crashed
+    )
     assert summary["ok"] == len(info["good"]) - len(crashed)
     _assert_only_complete_outputs(out, output_files(reference))
     run = batch(src, "-o", out, "-q")

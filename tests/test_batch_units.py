@@ -8,11 +8,11 @@ import shutil
 from pathlib import Path
 
 import pytest
-from click.testing import CliRunner
-
 from batch_cli import batch, output_files
 from batch_tree import make_tree, write_glb, write_obj
+from click.testing import CliRunner
 from helpers import FIXTURES, assert_valid_gltf
+
 from tangentbake import generate
 from tangentbake.batch.command import parse_size
 from tangentbake.batch.hashing import dependencies, fingerprint
@@ -32,19 +32,22 @@ def _cli(*args):
 # --- globs and shards -------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("pattern, path, expected", [
-    ("characters/**", "characters/hero/body.obj", True),
-    ("characters/**", "props/characters/x.obj", False),
-    ("*.obj", "a/b/c.obj", True),
-    ("*.obj", "a/b/c.objx", False),
-    ("**/wip/**", "x/wip/y.glb", True),
-    ("**/wip/**", "x/wipe/y.glb", False),
-    ("props/*.obj", "props/a.obj", True),
-    ("props/*.obj", "props/sub/a.obj", False),
-    ("[!x]*.ply", "y.ply", True),
-    ("[!x]*.ply", "x.ply", False),
-    ("a?.glb", "ab.glb", True),
-])
+@pytest.mark.parametrize(
+    "pattern, path, expected",
+    [
+        ("characters/**", "characters/hero/body.obj", True),
+        ("characters/**", "props/characters/x.obj", False),
+        ("*.obj", "a/b/c.obj", True),
+        ("*.obj", "a/b/c.objx", False),
+        ("**/wip/**", "x/wip/y.glb", True),
+        ("**/wip/**", "x/wipe/y.glb", False),
+        ("props/*.obj", "props/a.obj", True),
+        ("props/*.obj", "props/sub/a.obj", False),
+        ("[!x]*.ply", "y.ply", True),
+        ("[!x]*.ply", "x.ply", False),
+        ("a?.glb", "ab.glb", True),
+    ],
+)
 def test_globs(pattern, path, expected):
     assert GlobSet([pattern]).match(path) is expected
 
@@ -86,11 +89,14 @@ def test_shard_runs_cover_the_tree_exactly_once(tmp_path):
     assert again.summary["tasks"] == 0 and again.with_status("skipped")
 
 
-@pytest.mark.parametrize("text, message", [
-    ("3", "--shard must look like K/N (e.g. 2/8), got '3'"),
-    ("0/4", "--shard 0/4: K must be between 1 and N (shards are numbered from 1)"),
-    ("5/4", "--shard 5/4: K must be between 1 and N (shards are numbered from 1)"),
-])
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("3", "--shard must look like K/N (e.g. 2/8), got '3'"),
+        ("0/4", "--shard 0/4: K must be between 1 and N (shards are numbered from 1)"),
+        ("5/4", "--shard 5/4: K must be between 1 and N (shards are numbered from 1)"),
+    ],
+)
 def test_bad_shard_is_a_usage_error(tmp_path, text, message):
     (tmp_path / "src").mkdir()
     result = _cli(tmp_path / "src", "-o", tmp_path / "out", "--shard", text)
@@ -117,7 +123,13 @@ def test_config_defaults_and_per_glob_overrides(tmp_path):
     src = _config_tree(tmp_path, '[bake]\ncrease = 30\n\n[overrides]\n"characters/**" = { weight = "area" }\n')
     run = batch(src, "-o", tmp_path / "out", "-q")
     options = {r["path"]: r["options"] for r in run.records}
-    assert options["characters/hero/body.obj"] == {"method": "exact", "weight": "area", "crease": 30.0, "unwrap": "auto", "overwrite": False}
+    assert options["characters/hero/body.obj"] == {
+        "method": "exact",
+        "weight": "area",
+        "crease": 30.0,
+        "unwrap": "auto",
+        "overwrite": False,
+    }
     assert options["props/crate.obj"]["weight"] == "angle" and options["props/crate.obj"]["crease"] == 30.0
     # The command line beats [bake]; the per-glob override still beats the command line.
     cli = batch(src, "-o", tmp_path / "out2", "-q", "--weight", "uniform", "--crease", 45)
@@ -139,15 +151,18 @@ def test_config_batch_table_and_explicit_config_file(tmp_path):
     assert run.with_status("ok") == ["characters/hero/body.obj"]
 
 
-@pytest.mark.parametrize("config, problem", [
-    ("[bake]\nwieght = 'area'\n", "unknown key 'bake.wieght' (known: crease, method, overwrite, unwrap, weight)"),
-    ("[bake]\ncrease = 'sharp'\n", "'bake.crease' must be int or float, got 'sharp'"),
-    ("[bake]\ncrease = 200\n", "[bake]: --crease must be between 0 and 180 degrees, got 200"),
-    ('[overrides]\n"a/**" = { method = "magic" }\n', 'overrides."a/**": unknown tangent method'),
-    ("[bach]\n", "unknown table 'bach' (known: batch, bake, overrides)"),
-    ("[batch\n", "invalid TOML"),
-    ("[batch]\njobs = true\n", "'batch.jobs' must be int, got True"),
-])
+@pytest.mark.parametrize(
+    "config, problem",
+    [
+        ("[bake]\nwieght = 'area'\n", "unknown key 'bake.wieght' (known: crease, method, overwrite, unwrap, weight)"),
+        ("[bake]\ncrease = 'sharp'\n", "'bake.crease' must be int or float, got 'sharp'"),
+        ("[bake]\ncrease = 200\n", "[bake]: --crease must be between 0 and 180 degrees, got 200"),
+        ('[overrides]\n"a/**" = { method = "magic" }\n', 'overrides."a/**": unknown tangent method'),
+        ("[bach]\n", "unknown table 'bach' (known: batch, bake, overrides)"),
+        ("[batch\n", "invalid TOML"),
+        ("[batch]\njobs = true\n", "'batch.jobs' must be int, got True"),
+    ],
+)
 def test_bad_config_is_a_usage_error_naming_the_file_and_key(tmp_path, config, problem):
     src = _config_tree(tmp_path, config)
     result = _cli(src, "-o", tmp_path / "out")
@@ -162,7 +177,11 @@ def test_bad_config_is_a_usage_error_naming_the_file_and_key(tmp_path, config, p
 def test_gltf_dependencies_include_buffers_and_images_with_percent_escapes(tmp_path):
     shutil.copytree(FIXTURES / "BoxWithSpaces", tmp_path / "box")
     assert dependencies(str(tmp_path), "box/Box With Spaces.gltf") == [
-        "box/Box With Spaces.bin", "box/Normal Map.png", "box/Roughness Metallic.png", "box/glTF Logo With Spaces.png"]
+        "box/Box With Spaces.bin",
+        "box/Normal Map.png",
+        "box/Roughness Metallic.png",
+        "box/glTF Logo With Spaces.png",
+    ]
     first, inputs = fingerprint(str(tmp_path), "box/Box With Spaces.gltf", None)
     assert list(inputs)[0] == "box/Box With Spaces.gltf" and len(inputs) == 5
     (tmp_path / "box/Normal Map.png").write_bytes(b"changed")
@@ -233,9 +252,16 @@ def test_gltf_output_copies_textures_and_passes_the_validator(tmp_path):
     run = batch(src, "-o", tmp_path / "out", "--format", "gltf", "--overwrite", "-q")
     assert run.exit_code == 0
     files = run.by_path()["food/Avocado/Avocado.gltf"]["files"]
-    assert sorted(files) == ["food/Avocado/Avocado.bin", "food/Avocado/Avocado.gltf", "food/Avocado/Avocado_baseColor.png",
-                             "food/Avocado/Avocado_normal.png", "food/Avocado/Avocado_roughnessMetallic.png"]
-    assert (tmp_path / "out/food/Avocado/Avocado_normal.png").read_bytes() == (src / "food/Avocado/Avocado_normal.png").read_bytes()
+    assert sorted(files) == [
+        "food/Avocado/Avocado.bin",
+        "food/Avocado/Avocado.gltf",
+        "food/Avocado/Avocado_baseColor.png",
+        "food/Avocado/Avocado_normal.png",
+        "food/Avocado/Avocado_roughnessMetallic.png",
+    ]
+    assert (tmp_path / "out/food/Avocado/Avocado_normal.png").read_bytes() == (
+        src / "food/Avocado/Avocado_normal.png"
+    ).read_bytes()
     assert_valid_gltf(tmp_path / "out/food/Avocado/Avocado.gltf", tmp_path / "out/box/Box With Spaces.gltf")
 
 
@@ -265,7 +291,8 @@ def test_two_inputs_with_one_output_both_fail(tmp_path):
     run = batch(src, "-o", tmp_path / "out", "-q")
     assert run.with_status("failed") == ["rock.glb", "rock.obj"]
     assert run.by_path()["rock.obj"]["error"]["message"] == (
-        f"{src / 'rock.obj'}: its output rock.glb is also the output of rock.glb; rename one of them or --exclude it")
+        f"{src / 'rock.obj'}: its output rock.glb is also the output of rock.glb; rename one of them or --exclude it"
+    )
     assert output_files(tmp_path / "out") == {}
 
 
@@ -310,8 +337,21 @@ def test_report_file_is_sorted_ndjson_with_the_summary_last(tmp_path):
 def test_help_has_an_example_and_the_command_is_documented():
     result = CliRunner().invoke(main, ["batch", "--help"])
     assert result.exit_code == 0 and "Example:" in result.output and "tangentbake batch assets/" in result.output
-    for option in ("--include", "--exclude", "--jobs", "--timeout", "--max-memory", "--shard", "--scheduler", "--report",
-                   "--prune", "--force", "--validate", "--weight", "--config"):
+    for option in (
+        "--include",
+        "--exclude",
+        "--jobs",
+        "--timeout",
+        "--max-memory",
+        "--shard",
+        "--scheduler",
+        "--report",
+        "--prune",
+        "--force",
+        "--validate",
+        "--weight",
+        "--config",
+    ):
         assert option in result.output
     text = (DOCS / "batch.md").read_text()
     for option in ("--include", "--max-memory", "--shard", "--scheduler", "--report", "tangentbake.toml", "manifest"):
@@ -329,7 +369,9 @@ def test_bake_and_batch_share_the_bake_options():
 # --- small helpers ------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("text, value", [("512M", 512 << 20), ("2G", 2 << 30), ("1.5GiB", 3 << 29), ("1000", 1000), ("64k", 64 << 10)])
+@pytest.mark.parametrize(
+    "text, value", [("512M", 512 << 20), ("2G", 2 << 30), ("1.5GiB", 3 << 29), ("1000", 1000), ("64k", 64 << 10)]
+)
 def test_parse_size(text, value):
     assert parse_size(text) == value
 
@@ -359,7 +401,9 @@ def test_progress_line_on_a_terminal_and_in_a_log():
     for _ in range(3):
         progress.advance()
     progress.close()
-    assert "\r" not in log.getvalue() and log.getvalue().strip().splitlines()[-1].startswith("batch [") and "3/3" in log.getvalue()
+    assert (
+        "\r" not in log.getvalue() and log.getvalue().strip().splitlines()[-1].startswith("batch [") and "3/3" in log.getvalue()
+    )
 
 
 def test_prune_keeps_a_texture_another_gltf_output_still_uses(tmp_path):
@@ -372,7 +416,10 @@ def test_prune_keeps_a_texture_another_gltf_output_still_uses(tmp_path):
     assert texture.is_file()
     # Both copy the shared textures; neither may then look modified to the next runs.
     for _ in range(2):
-        assert batch(src, "-o", out, "--format", "gltf", "-q").with_status("skipped") == ["food/Avocado.gltf", "food/Avocado2.gltf"]
+        assert batch(src, "-o", out, "--format", "gltf", "-q").with_status("skipped") == [
+            "food/Avocado.gltf",
+            "food/Avocado2.gltf",
+        ]
     (src / "food/Avocado2.gltf").write_text((src / "food/Avocado2.gltf").read_text() + " ")
     assert batch(src, "-o", out, "--format", "gltf", "-q").with_status("ok") == ["food/Avocado2.gltf"]
     assert batch(src, "-o", out, "--format", "gltf", "-q").summary["tasks"] == 0
@@ -448,7 +495,9 @@ def test_a_local_batch_flushes_the_output_once_before_compacting(tmp_path, monke
 
     sent = []
     real_run = pool.LocalPool.run
-    monkeypatch.setattr(pool.LocalPool, "run", lambda self, tasks, *a, **k: (sent.extend(tasks), real_run(self, tasks, *a, **k))[1])
+    monkeypatch.setattr(
+        pool.LocalPool, "run", lambda self, tasks, *a, **k: (sent.extend(tasks), real_run(self, tasks, *a, **k))[1]
+    )
     run = batch(src, "-o", tmp_path / "out", "-q", "--jobs", 1)
     assert run.exit_code == 0 and run.summary["ok"] == 3
     assert len(sent) == 3 and not any(task["durable"] for task in sent)  # workers skip the per-file fsync
@@ -457,4 +506,3 @@ def test_a_local_batch_flushes_the_output_once_before_compacting(tmp_path, monke
     events.clear()
     assert batch(src, "-o", tmp_path / "out", "-q").summary["tasks"] == 0
     assert ("sync", (tmp_path / "out").resolve()) not in events  # nothing written, nothing to flush
-

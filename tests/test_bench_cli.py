@@ -8,8 +8,8 @@ import json
 import numpy as np
 import pytest
 from click.testing import CliRunner
-
 from helpers import FIXTURES
+
 from tangentbake.bench.metrics import CONFIGURATIONS, Configuration, contract, summarize
 from tangentbake.bench.suite import FAMILIES, parse_size, run_generated
 from tangentbake.bench.sweeps import SWEEPS, run_sweep
@@ -33,7 +33,9 @@ def test_generated_json_rows_cover_every_configuration():
     result = _run(*SMALL, "--json", "-q")
     assert result.exit_code == 0, result.output
     rows = json.loads(result.stdout)["rows"]
-    assert {(r["mesh"], r["configuration"]) for r in rows} == {(f, c.label) for f in ("torus", "plane-shear") for c in CONFIGURATIONS}
+    assert {(r["mesh"], r["configuration"]) for r in rows} == {
+        (f, c.label) for f in ("torus", "plane-shear") for c in CONFIGURATIONS
+    }
     by = {(r["mesh"], r["configuration"]): r for r in rows}
     # the analytic truth decides: exact is exact on an affine plane, seed is not (anchors section 6)
     assert by["plane-shear", "exact/angle"]["max"] < 1e-9
@@ -43,8 +45,19 @@ def test_generated_json_rows_cover_every_configuration():
 
 def test_user_meshes_are_compared_with_mikktspace(tmp_path):
     chart = tmp_path / "sa.png"
-    result = _run(str(FIXTURES / "Cube" / "Cube.gltf"), "--methods", "exact,mikktspace", "--weights", "angle",
-                  "--repeats", "1", "--chart", str(chart), "--json", "-q")
+    result = _run(
+        str(FIXTURES / "Cube" / "Cube.gltf"),
+        "--methods",
+        "exact,mikktspace",
+        "--weights",
+        "angle",
+        "--repeats",
+        "1",
+        "--chart",
+        str(chart),
+        "--json",
+        "-q",
+    )
     assert result.exit_code == 0, result.output
     rows = json.loads(result.stdout)["rows"]
     assert [r["configuration"] for r in rows] == ["exact/angle", "mikktspace"]
@@ -59,14 +72,17 @@ def test_table_on_stdout_without_json():
     assert "exact/angle" in result.stdout
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--methods", "exact,fast"], "tangentbake: error: --methods: unknown 'fast'; choose from exact,seed,mikktspace"),
-    (["--weights", "cotan"], "tangentbake: error: --weights: unknown 'cotan'; choose from angle,area,uniform"),
-    (["--sizes", "lots"], "tangentbake: error: bench: a size is a triangle count such as 10k, 100k or 1M, got 'lots'"),
-    (["--families", "teapot"], "tangentbake: error: --families: unknown 'teapot'; choose from " + ",".join(FAMILIES)),
-    (["missing.glb"], "tangentbake: error: missing.glb: file not found"),
-    (["--chart", "out.jpg"], "tangentbake: error: out.jpg: chart format must be one of .png, .svg, .pdf"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--methods", "exact,fast"], "tangentbake: error: --methods: unknown 'fast'; choose from exact,seed,mikktspace"),
+        (["--weights", "cotan"], "tangentbake: error: --weights: unknown 'cotan'; choose from angle,area,uniform"),
+        (["--sizes", "lots"], "tangentbake: error: bench: a size is a triangle count such as 10k, 100k or 1M, got 'lots'"),
+        (["--families", "teapot"], "tangentbake: error: --families: unknown 'teapot'; choose from " + ",".join(FAMILIES)),
+        (["missing.glb"], "tangentbake: error: missing.glb: file not found"),
+        (["--chart", "out.jpg"], "tangentbake: error: out.jpg: chart format must be one of .png, .svg, .pdf"),
+    ],
+)
 def test_bad_options_are_one_line_exit_2(args, message):
     result = _run(*args)
     assert result.exit_code == 2
@@ -86,7 +102,8 @@ def test_chart_without_matplotlib_is_a_missing_dependency(monkeypatch, tmp_path)
     result = _run(*SMALL, "--chart", str(tmp_path / "c.png"))
     assert result.exit_code == 2
     assert result.stderr.strip().splitlines() == [
-        "tangentbake: error: bench --chart needs the package 'matplotlib' — pip install 'tangentbake[chart]'"]
+        "tangentbake: error: bench --chart needs the package 'matplotlib' — pip install 'tangentbake[chart]'"
+    ]
     assert not (tmp_path / "c.png").exists()
 
 

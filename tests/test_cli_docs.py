@@ -7,8 +7,8 @@ import sys
 
 import pytest
 from click.testing import CliRunner
-
 from helpers import ROOT
+
 from tangentbake.cli import main
 
 COMMANDS = sorted(main.list_commands(None))
@@ -31,9 +31,11 @@ def test_help_has_an_example_and_a_docs_page(command):
 def test_group_help_imports_no_heavy_module():
     # Build scripts call the tool thousands of times; --help and argument errors must not pay
     # for numpy, scipy or the mesh libraries.
-    code = ("import sys; from tangentbake.cli import main\n"
-            "try:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
-            "heavy = [m for m in ('numpy', 'scipy', 'trimesh', 'OpenImageIO', 'pymeshlab', 'xatlas', 'matplotlib') if m in sys.modules]\n"
-            "print('heavy:' + ','.join(heavy))")
+    code = (
+        "import sys; from tangentbake.cli import main\n"
+        "try:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
+        "heavy = [m for m in ('numpy', 'scipy', 'trimesh', 'OpenImageIO', 'pymeshlab', 'xatlas', 'matplotlib') if m in sys.modules]\n"
+        "print('heavy:' + ','.join(heavy))"
+    )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert result.stdout.strip().splitlines()[-1] == "heavy:"

@@ -8,15 +8,15 @@ import subprocess
 import sys
 
 import pytest
-
 from helpers import FIXTURES
 
 SPOT = FIXTURES / "Spot" / "spot_triangulated.obj"
 
 
 def run(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "tangentbake", *map(str, args)], capture_output=True, text=True,
-                          timeout=300, cwd=cwd)
+    return subprocess.run(
+        [sys.executable, "-m", "tangentbake", *map(str, args)], capture_output=True, text=True, timeout=300, cwd=cwd
+    )
 
 
 def one_error_line(result) -> str:

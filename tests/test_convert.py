@@ -10,16 +10,15 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import struct
 import subprocess
 import sys
 
 import numpy as np
 import pytest
-from scipy import ndimage
-
 from helpers import FIXTURES
 from normalmap_fixtures import bumps, damage, encode, normals_from_height, ridges, write_image
+from scipy import ndimage
+
 from tangentbake import generate
 from tangentbake.convert import ConvertOptions, convert_map
 from tangentbake.convert.image import read_source
@@ -55,8 +54,9 @@ def errors_in(path, **kwargs) -> list[str]:
 
 
 def run_cli(*args, env=None, cwd=None):
-    return subprocess.run([sys.executable, "-m", "tangentbake", *map(str, args)], capture_output=True, text=True,
-                          timeout=300, env=env, cwd=cwd)
+    return subprocess.run(
+        [sys.executable, "-m", "tangentbake", *map(str, args)], capture_output=True, text=True, timeout=300, env=env, cwd=cwd
+    )
 
 
 def gl_map(size=256, seed=1) -> np.ndarray:
@@ -203,8 +203,10 @@ def test_rasterizer_matches_a_brute_force_point_in_triangle_test_and_its_weights
         for sx in (-1, 0, 1):
             for sy in (-1, 0, 1):
                 px, py = cx.ravel() - sx, cy.ravel() - sy
-                d = [(tri[(k + 1) % 3, 0] - tri[k, 0]) * (py - tri[k, 1]) - (tri[(k + 1) % 3, 1] - tri[k, 1]) * (px - tri[k, 0])
-                     for k in range(3)]
+                d = [
+                    (tri[(k + 1) % 3, 0] - tri[k, 0]) * (py - tri[k, 1]) - (tri[(k + 1) % 3, 1] - tri[k, 1]) * (px - tri[k, 0])
+                    for k in range(3)
+                ]
                 inside = ((d[0] >= 0) & (d[1] >= 0) & (d[2] >= 0)) | ((d[0] <= 0) & (d[1] <= 0) & (d[2] <= 0))
                 expected[inside] = t
     assert np.array_equal(seen, expected)
@@ -276,8 +278,9 @@ def to_object(tmp_path, image, method, name):
 def test_a_map_made_for_seed_tangents_rebased_onto_mikktspace_gives_the_same_object_space_normals(tmp_path):
     size = 512
     write_image(tmp_path / "seed.png", encode(normals_from_height(bumps(size, seed=3)), 8))
-    summary = convert_map(tmp_path / "seed.png", tmp_path / "mikk.png",
-                          ConvertOptions(mesh=str(SPOT), from_tangents="seed", method="mikktspace"))
+    summary = convert_map(
+        tmp_path / "seed.png", tmp_path / "mikk.png", ConvertOptions(mesh=str(SPOT), from_tangents="seed", method="mikktspace")
+    )
     assert summary["operations"] == ["rebase seed tangents -> mikktspace tangents"]
     assert summary["primitives"][0]["tangents"] == "mikktspace" and summary["primitives"][0]["source_tangents"] == "seed"
     inner = inner_texels(SPOT, size)
@@ -318,9 +321,14 @@ def test_rebasing_from_a_mesh_file_carrying_the_source_tangents_equals_naming_th
     asset = Asset(path=str(SPOT), primitives=primitives)
     write_asset(asset, primitives, tmp_path / "spot_seed.glb", [{"tangents": True, "normals": True, "uvs": True}])
     write_image(tmp_path / "seed.png", encode(normals_from_height(bumps(256, seed=8)), 8))
-    convert_map(tmp_path / "seed.png", tmp_path / "by_name.png", ConvertOptions(mesh=str(SPOT), from_tangents="seed", method="mikktspace"))
-    summary = convert_map(tmp_path / "seed.png", tmp_path / "by_file.png",
-                          ConvertOptions(mesh=str(SPOT), from_tangents=str(tmp_path / "spot_seed.glb"), method="mikktspace"))
+    convert_map(
+        tmp_path / "seed.png", tmp_path / "by_name.png", ConvertOptions(mesh=str(SPOT), from_tangents="seed", method="mikktspace")
+    )
+    summary = convert_map(
+        tmp_path / "seed.png",
+        tmp_path / "by_file.png",
+        ConvertOptions(mesh=str(SPOT), from_tangents=str(tmp_path / "spot_seed.glb"), method="mikktspace"),
+    )
     assert summary["primitives"][0]["source_tangents"] == "file"
     # the file holds the seed tangents in float32: at most a step apart, nearly always equal
     a, b = codes(tmp_path / "by_name.png").astype(np.int64), codes(tmp_path / "by_file.png").astype(np.int64)
@@ -354,8 +362,11 @@ def test_dilation_fills_the_border_with_the_renormalized_mean_of_covered_neighbo
             for x in range(size):
                 if done[y, x]:
                     continue
-                near = [(y + dy, x + dx) for dy, dx in ((0, -1), (0, 1), (-1, 0), (1, 0))
-                        if 0 <= y + dy < size and 0 <= x + dx < size and done[y + dy, x + dx]]
+                near = [
+                    (y + dy, x + dx)
+                    for dy, dx in ((0, -1), (0, 1), (-1, 0), (1, 0))
+                    if 0 <= y + dy < size and 0 <= x + dx < size and done[y + dy, x + dx]
+                ]
                 if near:
                     mean = np.mean([expected[p] for p in near], axis=0)
                     expected[y, x] = mean / np.linalg.norm(mean)
@@ -380,8 +391,14 @@ def write_plane_gltf(folder, image_name, transform):
     tangents = np.tile([0.0, 1.0, 0.0, 1.0], (4, 1)).astype("<f4")  # T = +y, so B = cross(N, T) = -x
     indices = primitive.faces.astype("<u2").reshape(-1)
     blob, views, accessors = b"", [], []
-    for array, kind, component in ((positions, "VEC3", 5126), (normals, "VEC3", 5126), (uv0, "VEC2", 5126),
-                                   (uv1, "VEC2", 5126), (tangents, "VEC4", 5126), (indices, "SCALAR", 5123)):
+    for array, kind, component in (
+        (positions, "VEC3", 5126),
+        (normals, "VEC3", 5126),
+        (uv0, "VEC2", 5126),
+        (uv1, "VEC2", 5126),
+        (tangents, "VEC4", 5126),
+        (indices, "SCALAR", 5123),
+    ):
         data = array.tobytes()
         views.append({"buffer": 0, "byteOffset": len(blob), "byteLength": len(data)})
         accessor = {"bufferView": len(views) - 1, "componentType": component, "count": int(len(array)), "type": kind}
@@ -391,13 +408,28 @@ def write_plane_gltf(folder, image_name, transform):
         blob += data + b"\0" * (-len(data) % 4)
     (folder / "plane.bin").write_bytes(blob)
     tree = {
-        "asset": {"version": "2.0"}, "extensionsUsed": ["KHR_texture_transform"],
-        "buffers": [{"uri": "plane.bin", "byteLength": len(blob)}], "bufferViews": views, "accessors": accessors,
-        "images": [{"uri": image_name}], "textures": [{"source": 0}],
+        "asset": {"version": "2.0"},
+        "extensionsUsed": ["KHR_texture_transform"],
+        "buffers": [{"uri": "plane.bin", "byteLength": len(blob)}],
+        "bufferViews": views,
+        "accessors": accessors,
+        "images": [{"uri": image_name}],
+        "textures": [{"source": 0}],
         "materials": [{"normalTexture": {"index": 0, "texCoord": 1, "extensions": {"KHR_texture_transform": transform}}}],
-        "meshes": [{"primitives": [{"attributes": {"POSITION": 0, "NORMAL": 1, "TEXCOORD_0": 2, "TEXCOORD_1": 3, "TANGENT": 4},
-                                    "indices": 5, "material": 0}]}],
-        "nodes": [{"mesh": 0}], "scenes": [{"nodes": [0]}], "scene": 0,
+        "meshes": [
+            {
+                "primitives": [
+                    {
+                        "attributes": {"POSITION": 0, "NORMAL": 1, "TEXCOORD_0": 2, "TEXCOORD_1": 3, "TANGENT": 4},
+                        "indices": 5,
+                        "material": 0,
+                    }
+                ]
+            }
+        ],
+        "nodes": [{"mesh": 0}],
+        "scenes": [{"nodes": [0]}],
+        "scene": 0,
     }
     (folder / "plane.gltf").write_text(json.dumps(tree))
     return folder / "plane.gltf"
@@ -413,7 +445,7 @@ def test_a_gltf_map_is_converted_where_its_texture_transform_samples_it_on_its_o
     changed = (out != original).any(axis=-1)
     # u' = 0.5 + 0.5 u, v' = 0.5 v: the top-right quadrant, all of it, nothing else
     quadrant = np.zeros((size, size), dtype=bool)
-    quadrant[: size // 2, size // 2:] = True
+    quadrant[: size // 2, size // 2 :] = True
     assert np.array_equal(changed, quadrant)
     assert summary["texels"]["covered"] == quadrant.sum()
     # x T + y B + z N with T = +y, B = cross(+z, +y) = -x, N = +z
@@ -452,16 +484,26 @@ def test_bad_inputs_are_one_line_exit_2_and_write_nothing(tmp_path):
     out.parent.mkdir()
     cases = {
         "missing map": (["convert", tmp_path / "nope.png", "-o", out], "nope.png: image file not found"),
-        "missing mesh": (["convert", tmp_path / "map.png", "-o", out, "--mesh", tmp_path / "nope.obj", "--from", "object"],
-                         "nope.obj: file not found"),
-        "no uvs": (["convert", tmp_path / "map.png", "-o", out, "--mesh", tmp_path / "cube.obj", "--to", "object",
-                    "--unwrap", "never"], "has no UVs"),
-        "other triangles": (["convert", tmp_path / "map.png", "-o", out, "--mesh", tmp_path / "a.glb",
-                             "--from-tangents", tmp_path / "b.glb"], "triangles"),
-        "no such method or file": (["convert", tmp_path / "map.png", "-o", out, "--mesh", tmp_path / "a.glb",
-                                    "--from-tangents", "mikk"], "neither a tangent method"),
-        "contradiction": (["convert", tmp_path / "map.png", "-o", out, "--mesh", tmp_path / "a.glb", "--from", "object",
-                           "--to", "object"], "nothing to convert"),
+        "missing mesh": (
+            ["convert", tmp_path / "map.png", "-o", out, "--mesh", tmp_path / "nope.obj", "--from", "object"],
+            "nope.obj: file not found",
+        ),
+        "no uvs": (
+            ["convert", tmp_path / "map.png", "-o", out, "--mesh", tmp_path / "cube.obj", "--to", "object", "--unwrap", "never"],
+            "has no UVs",
+        ),
+        "other triangles": (
+            ["convert", tmp_path / "map.png", "-o", out, "--mesh", tmp_path / "a.glb", "--from-tangents", tmp_path / "b.glb"],
+            "triangles",
+        ),
+        "no such method or file": (
+            ["convert", tmp_path / "map.png", "-o", out, "--mesh", tmp_path / "a.glb", "--from-tangents", "mikk"],
+            "neither a tangent method",
+        ),
+        "contradiction": (
+            ["convert", tmp_path / "map.png", "-o", out, "--mesh", tmp_path / "a.glb", "--from", "object", "--to", "object"],
+            "nothing to convert",
+        ),
         "no mesh": (["convert", tmp_path / "map.png", "-o", out, "--from", "object"], "needs --mesh"),
         "bad format": (["convert", tmp_path / "map.png", "-o", tmp_path / "out" / "x.jpg"], "cannot write '.jpg'"),
         "float to png": (["convert", tmp_path / "map.png", "-o", out, "--depth", "float"], "--depth float"),
@@ -477,8 +519,9 @@ def test_bad_inputs_are_one_line_exit_2_and_write_nothing(tmp_path):
 
 def test_json_is_the_only_thing_on_stdout_and_quiet_is_silent(tmp_path):
     write_image(tmp_path / "dx.png", flip_green(encode(gl_map(64, seed=2), 8), 8))
-    result = run_cli("convert", tmp_path / "dx.png", "-o", tmp_path / "gl.png", "--from-green", "directx", "--green", "opengl",
-                     "--json", "-q")
+    result = run_cli(
+        "convert", tmp_path / "dx.png", "-o", tmp_path / "gl.png", "--from-green", "directx", "--green", "opengl", "--json", "-q"
+    )
     assert result.returncode == 0 and result.stderr == ""
     summary = json.loads(result.stdout)
     assert summary["texels"] == {"total": 4096, "covered": 4096, "dilated": 0, "kept": 0, "singular": 0}
@@ -508,14 +551,34 @@ def simd_off_value() -> str:
 @pytest.mark.slow
 def test_mesh_conversions_are_byte_identical_across_simd_levels_and_kernels(tmp_path):
     write_image(tmp_path / "seed.png", encode(normals_from_height(bumps(256, seed=11)), 8))
-    settings = {"installed": {}, "simd-off": {"NPY_DISABLE_CPU_FEATURES": simd_off_value()}, "numpy-kernels": {"TANGENTBAKE_NATIVE": "0"}}
+    settings = {
+        "installed": {},
+        "simd-off": {"NPY_DISABLE_CPU_FEATURES": simd_off_value()},
+        "numpy-kernels": {"TANGENTBAKE_NATIVE": "0"},
+    }
     digests, reports = {}, {}
     for name, extra in settings.items():
         env = {k: v for k, v in os.environ.items() if k not in ("NPY_DISABLE_CPU_FEATURES", "TANGENTBAKE_NATIVE")}
         env.update(extra)
         out = tmp_path / f"{name}.png"
-        result = run_cli("convert", tmp_path / "seed.png", "-o", out, "--mesh", SPOT, "--from-tangents", "seed",
-                         "--method", "mikktspace", "--dilate", "4", "--renormalize", "--json", "-q", env=env)
+        result = run_cli(
+            "convert",
+            tmp_path / "seed.png",
+            "-o",
+            out,
+            "--mesh",
+            SPOT,
+            "--from-tangents",
+            "seed",
+            "--method",
+            "mikktspace",
+            "--dilate",
+            "4",
+            "--renormalize",
+            "--json",
+            "-q",
+            env=env,
+        )
         assert result.returncode == 0, result.stderr
         report = json.loads(result.stdout)
         for key in ("output", "files", "timings"):

@@ -43,9 +43,14 @@ def test_inverse_cosine_and_sine_within_3_ulp():
     assert _ulps(fpmath.acos(near_one), np.arccos(near_one)) <= 3
 
 
-@pytest.mark.parametrize("name, low, high, limit", [
-    ("sin", -1000, 1000, 2), ("cos", -1000, 1000, 2), ("exp", -700, 700, 2),
-])
+@pytest.mark.parametrize(
+    "name, low, high, limit",
+    [
+        ("sin", -1000, 1000, 2),
+        ("cos", -1000, 1000, 2),
+        ("exp", -700, 700, 2),
+    ],
+)
 def test_periodic_and_exponential_within_2_ulp(name, low, high, limit):
     x = _uniform(200_000, low, high)
     assert _ulps(getattr(fpmath, name)(x), getattr(np, name)(x)) <= limit
@@ -71,8 +76,7 @@ def test_special_values_as_numpy():
     c = np.array([-1.0, 1.0, 0.0, np.nan, 2.0])
     with np.errstate(invalid="ignore"):
         np.testing.assert_array_equal(fpmath.acos(c), np.arccos(c))
-    np.testing.assert_array_equal(fpmath.exp([0.0, 800.0, -800.0, np.nan, -np.inf]),
-                                  [1.0, np.inf, 0.0, np.nan, 0.0])
+    np.testing.assert_array_equal(fpmath.exp([0.0, 800.0, -800.0, np.nan, -np.inf]), [1.0, np.inf, 0.0, np.nan, 0.0])
     np.testing.assert_array_equal(fpmath.log([0.0, 1.0, -1.0, np.inf, np.nan]), [-np.inf, 0.0, np.nan, np.inf, np.nan])
     np.testing.assert_array_equal(fpmath.cos([np.inf, np.nan, 0.0]), [np.nan, np.nan, 1.0])
     assert float(fpmath.power(0.0, 2.4)) == 0.0 and np.isnan(fpmath.power(-1.0, 2.4))
@@ -108,8 +112,16 @@ def test_bits_do_not_depend_on_the_machine():
     t = _uniform(50_000, -10, 10)
     p = _uniform(50_000, 0, 1)
     assert _digest(y, x, c, t, p) == INPUT_DIGEST  # the inputs themselves are exact
-    got = _digest(fpmath.atan2(y, x), fpmath.acos(c), fpmath.asin(c), fpmath.sin(t), fpmath.cos(t),
-                  fpmath.exp(t), fpmath.log(p), fpmath.power(p, 1 / 2.4))
+    got = _digest(
+        fpmath.atan2(y, x),
+        fpmath.acos(c),
+        fpmath.asin(c),
+        fpmath.sin(t),
+        fpmath.cos(t),
+        fpmath.exp(t),
+        fpmath.log(p),
+        fpmath.power(p, 1 / 2.4),
+    )
     assert got == OUTPUT_DIGEST
 
 

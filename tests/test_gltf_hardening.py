@@ -11,7 +11,6 @@ field the reader and writer follow has something to point at.
 from __future__ import annotations
 
 import base64
-import copy
 import json
 import os
 import shutil
@@ -22,9 +21,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
-
 from gltf_factory import write_flat_normal_png
 from helpers import ROOT, validate_gltf
+
 from tangentbake.cli import main
 from tangentbake.errors import InputError
 from tangentbake.gltf.document import read_accessor, read_document
@@ -40,13 +39,21 @@ QUAD_TANGENTS = np.tile(np.array([1, 0, 0, 1], dtype="<f4"), (4, 1))
 
 # --- building assets ----------------------------------------------------------------------------
 
+
 def _blob(tangents=None, positions=QUAD_POSITIONS):
     """The quad's buffer and its buffer views/accessors (accessor numbers: 0 POSITION, 1 NORMAL,
     2 TEXCOORD_0, 3 indices, 4 instance translations, 5 animation times, 6 animation values,
     7 inverse bind matrices, 8 TANGENT if given)."""
-    pieces = [positions, QUAD_NORMALS, QUAD_UVS, QUAD_INDICES,
-              np.array([[0, 0, 0], [2, 0, 0]], dtype="<f4"), np.array([0.0, 1.0], dtype="<f4"),
-              np.array([[0, 0, 0], [0, 1, 0]], dtype="<f4"), np.eye(4, dtype="<f4")]
+    pieces = [
+        positions,
+        QUAD_NORMALS,
+        QUAD_UVS,
+        QUAD_INDICES,
+        np.array([[0, 0, 0], [2, 0, 0]], dtype="<f4"),
+        np.array([0.0, 1.0], dtype="<f4"),
+        np.array([[0, 0, 0], [0, 1, 0]], dtype="<f4"),
+        np.eye(4, dtype="<f4"),
+    ]
     if tangents is not None:
         pieces.append(np.asarray(tangents, dtype="<f4"))
     data, views = bytearray(), []
@@ -58,8 +65,14 @@ def _blob(tangents=None, positions=QUAD_POSITIONS):
     for i in (0, 1, 2):
         views[i]["target"] = 34962
     accessors = [
-        {"bufferView": 0, "componentType": 5126, "count": 4, "type": "VEC3",
-         "min": positions.min(0).tolist(), "max": positions.max(0).tolist()},
+        {
+            "bufferView": 0,
+            "componentType": 5126,
+            "count": 4,
+            "type": "VEC3",
+            "min": positions.min(0).tolist(),
+            "max": positions.max(0).tolist(),
+        },
         {"bufferView": 1, "componentType": 5126, "count": 4, "type": "VEC3"},
         {"bufferView": 2, "componentType": 5126, "count": 4, "type": "VEC2"},
         {"bufferView": 3, "componentType": 5123, "count": 6, "type": "SCALAR"},
@@ -88,24 +101,35 @@ def quad_tree(buffer_uri: str, byte_length: int, views, accessors, image_uri: st
             {"name": "joint", "translation": [0.0, 0.0, 0.0]},
         ],
         "meshes": [{"name": "quad", "primitives": [{"attributes": attributes, "indices": 3, "material": 0}]}],
-        "materials": [{
-            "normalTexture": {"index": 0, "extensions": {"KHR_texture_transform": {"offset": [0.0, 0.0], "texCoord": 0}}},
-            "extensions": {"KHR_materials_clearcoat": {"clearcoatFactor": 1.0, "clearcoatNormalTexture": {"index": 0}}},
-        }],
+        "materials": [
+            {
+                "normalTexture": {"index": 0, "extensions": {"KHR_texture_transform": {"offset": [0.0, 0.0], "texCoord": 0}}},
+                "extensions": {"KHR_materials_clearcoat": {"clearcoatFactor": 1.0, "clearcoatNormalTexture": {"index": 0}}},
+            }
+        ],
         "textures": [{"source": 0, "sampler": 0}],
         "samplers": [{"magFilter": 9729, "minFilter": 9729}],
         "images": [{"uri": image_uri}],
         "skins": [{"joints": [1], "inverseBindMatrices": 7}],
-        "animations": [{"samplers": [{"input": 5, "output": 6}],
-                        "channels": [{"sampler": 0, "target": {"node": 1, "path": "translation"}}]}],
+        "animations": [
+            {"samplers": [{"input": 5, "output": 6}], "channels": [{"sampler": 0, "target": {"node": 1, "path": "translation"}}]}
+        ],
         "accessors": accessors,
         "bufferViews": views,
         "buffers": [{"uri": buffer_uri, "byteLength": byte_length}],
     }
 
 
-def make_asset(folder: Path, name: str = "model.gltf", *, buffer_uri: str = "quad.bin", image_uri: str = "normal.png",
-               tangents=None, positions=QUAD_POSITIONS, edit=None) -> Path:
+def make_asset(
+    folder: Path,
+    name: str = "model.gltf",
+    *,
+    buffer_uri: str = "quad.bin",
+    image_uri: str = "normal.png",
+    tangents=None,
+    positions=QUAD_POSITIONS,
+    edit=None,
+) -> Path:
     """Write the quad asset (its .bin and PNG too) into ``folder``; ``edit(tree)`` may change it."""
     folder.mkdir(parents=True, exist_ok=True)
     data, views, accessors = _blob(tangents, positions)
@@ -141,6 +165,7 @@ def write_json(path: Path, tree: dict | str) -> Path:
 
 # --- running and judging ------------------------------------------------------------------------
 
+
 def bake(*args):
     return CliRunner().invoke(main, ["bake", *map(str, args)])
 
@@ -157,9 +182,9 @@ def assert_refused(result, source: Path, out_folder: Path, problem: str, before:
     assert len(lines) == 1 and result.stderr.endswith("\n"), result.stderr
     prefix = f"tangentbake: error: {source}: "
     assert lines[0].startswith(prefix), (lines[0], prefix)
-    assert problem in lines[0][len(prefix):], (lines[0], problem)
+    assert problem in lines[0][len(prefix) :], (lines[0], problem)
     assert listing(out_folder) == (before or []), listing(out_folder)
-    return lines[0][len(prefix):]
+    return lines[0][len(prefix) :]
 
 
 def issues(report: dict) -> set[str]:
@@ -184,6 +209,7 @@ def out(tmp_path):
 
 
 # --- 1. URIs: nothing outside the asset's folder is read, nothing outside OUT is written ---------
+
 
 @pytest.fixture
 def planted(tmp_path):
@@ -294,7 +320,9 @@ def test_symlink_then_dot_dots_cannot_place_a_gltf_copy_outside_out(planted, out
 def test_a_symlink_loop_is_one_line(planted, out, role):
     key = "buffer_uri" if role == "buffer" else "image_uri"
     source = make_asset(planted / "asset", "loop.gltf", **{key: "loop/quad.bin"})
-    assert_refused(bake(source, "-o", out / "model.gltf"), source, out, f"{role} 0 URI 'loop/quad.bin' goes through a symlink loop")
+    assert_refused(
+        bake(source, "-o", out / "model.gltf"), source, out, f"{role} 0 URI 'loop/quad.bin' goes through a symlink loop"
+    )
 
 
 def test_a_symlink_in_out_that_leaves_it_is_not_written_through(tmp_path, out):
@@ -307,8 +335,10 @@ def test_a_symlink_in_out_that_leaves_it_is_not_written_through(tmp_path, out):
     os.symlink(elsewhere, out / "tex")
     result = bake(source, "-o", out / "model.gltf")
     assert result.exit_code == 2, result.stderr
-    assert result.stderr == (f"tangentbake: error: {out / 'model.gltf'}: image URI 'tex/normal.png' would be copied "
-                             f"outside the output folder (through a symlink)\n")
+    assert result.stderr == (
+        f"tangentbake: error: {out / 'model.gltf'}: image URI 'tex/normal.png' would be copied "
+        f"outside the output folder (through a symlink)\n"
+    )
     assert listing(elsewhere) == [] and listing(out) == ["tex"]
     # A loop there is one line too, and a folder the copy needs is made (and kept) only on success.
     (out / "tex").unlink()
@@ -326,7 +356,12 @@ def test_an_image_uri_naming_the_outputs_own_file_is_refused(tmp_path, out):
     asset = tmp_path / "asset"
     source = make_asset(asset, image_uri="model.bin")
     shutil.copy(asset / "normal.png", asset / "model.bin")
-    assert_refused(bake(source, "-o", out / "model.gltf"), out / "model.gltf", out, "image URI 'model.bin' names a file the output itself writes")
+    assert_refused(
+        bake(source, "-o", out / "model.gltf"),
+        out / "model.gltf",
+        out,
+        "image URI 'model.bin' names a file the output itself writes",
+    )
 
 
 def test_folders_made_for_image_copies_go_again_when_the_write_fails(tmp_path, out, monkeypatch):
@@ -351,18 +386,25 @@ def test_folders_made_for_image_copies_go_again_when_the_write_fails(tmp_path, o
 
 # --- 2./3. byteStride, offsets, counts and declared sizes ----------------------------------------
 
-@pytest.mark.parametrize("stride, problem", [
-    (-65536, "/bufferViews/0/byteStride: -65536 is out of range (must be between 4 and 252)"),
-    (-16777216, "/bufferViews/0/byteStride: -16777216 is out of range (must be between 4 and 252)"),
-    (0, "/bufferViews/0/byteStride: 0 is out of range (must be between 4 and 252)"),
-    (2, "/bufferViews/0/byteStride: 2 is out of range"),
-    (256, "/bufferViews/0/byteStride: 256 is out of range"),
-    (8, "/accessors/0: byteStride 8 of buffer view 0 does not fit its 12-byte elements"),
-    (14, "/accessors/0: byteStride 14 of buffer view 0 does not fit its 12-byte elements (it must be at least that and a multiple of 4)"),
-    (12.0, "/bufferViews/0/byteStride: expected an integer, got the number 12.0"),
-    ("12", "/bufferViews/0/byteStride: expected an integer, got a string"),
-    (True, "/bufferViews/0/byteStride: expected an integer, got true"),
-])
+
+@pytest.mark.parametrize(
+    "stride, problem",
+    [
+        (-65536, "/bufferViews/0/byteStride: -65536 is out of range (must be between 4 and 252)"),
+        (-16777216, "/bufferViews/0/byteStride: -16777216 is out of range (must be between 4 and 252)"),
+        (0, "/bufferViews/0/byteStride: 0 is out of range (must be between 4 and 252)"),
+        (2, "/bufferViews/0/byteStride: 2 is out of range"),
+        (256, "/bufferViews/0/byteStride: 256 is out of range"),
+        (8, "/accessors/0: byteStride 8 of buffer view 0 does not fit its 12-byte elements"),
+        (
+            14,
+            "/accessors/0: byteStride 14 of buffer view 0 does not fit its 12-byte elements (it must be at least that and a multiple of 4)",
+        ),
+        (12.0, "/bufferViews/0/byteStride: expected an integer, got the number 12.0"),
+        ("12", "/bufferViews/0/byteStride: expected an integer, got a string"),
+        (True, "/bufferViews/0/byteStride: expected an integer, got true"),
+    ],
+)
 def test_bad_byte_stride_is_refused_before_any_read(tmp_path, out, stride, problem):
     tree = embedded_tree()
     tree["bufferViews"][0]["byteStride"] = stride
@@ -402,19 +444,38 @@ def _set(tree, pointer: str, value):
 
 
 LAYOUTS = {
-    "offset past the view": ([("/accessors/0/byteOffset", 4)], "/accessors/0: 4 elements from byte 4 with stride 12 need 52 bytes; buffer view 0 has 48"),
-    "count past the view": ([("/accessors/0/count", 5)], "/accessors/0: 5 elements from byte 0 with stride 12 need 60 bytes; buffer view 0 has 48"),
-    "2^31 elements in a view": ([("/accessors/0/count", 2 ** 31)], "/accessors/0: 2147483648 elements from byte 0 with stride 12 need 25769803776 bytes"),
-    "view past the buffer": ([("/bufferViews/0/byteLength", 10 ** 12)], "/bufferViews/0: bytes 0..1000000000000 run past the end of buffer 0"),
-    "view offset past the buffer": ([("/bufferViews/3/byteOffset", 2 ** 40)], "/bufferViews/3: bytes 1099511627776..1099511627788 run past the end of buffer 0"),
+    "offset past the view": (
+        [("/accessors/0/byteOffset", 4)],
+        "/accessors/0: 4 elements from byte 4 with stride 12 need 52 bytes; buffer view 0 has 48",
+    ),
+    "count past the view": (
+        [("/accessors/0/count", 5)],
+        "/accessors/0: 5 elements from byte 0 with stride 12 need 60 bytes; buffer view 0 has 48",
+    ),
+    "2^31 elements in a view": (
+        [("/accessors/0/count", 2**31)],
+        "/accessors/0: 2147483648 elements from byte 0 with stride 12 need 25769803776 bytes",
+    ),
+    "view past the buffer": (
+        [("/bufferViews/0/byteLength", 10**12)],
+        "/bufferViews/0: bytes 0..1000000000000 run past the end of buffer 0",
+    ),
+    "view offset past the buffer": (
+        [("/bufferViews/3/byteOffset", 2**40)],
+        "/bufferViews/3: bytes 1099511627776..1099511627788 run past the end of buffer 0",
+    ),
     "negative offset": ([("/accessors/0/byteOffset", -12)], "/accessors/0/byteOffset: -12 is out of range (must be at least 0)"),
-    "buffer longer than its data": ([("/buffers/0/byteLength", 10 ** 9)], "buffer 0 is truncated"),
+    "buffer longer than its data": ([("/buffers/0/byteLength", 10**9)], "buffer 0 is truncated"),
     # The validator cannot check misaligned data (its min/max); the writer lays views out
     # aligned, which would show a mismatch the input's report never had.
-    "misaligned accessor": ([("/accessors/1/byteOffset", 2), ("/accessors/1/count", 3)],
-                            "/accessors/1: starts at byte 50 of its buffer, not a multiple of its 4-byte components (glTF 3.6.2.4)"),
-    "misaligned view": ([("/bufferViews/1/byteOffset", 49), ("/bufferViews/1/byteLength", 44)],
-                        "/accessors/1: starts at byte 49 of its buffer, not a multiple of its 4-byte components"),
+    "misaligned accessor": (
+        [("/accessors/1/byteOffset", 2), ("/accessors/1/count", 3)],
+        "/accessors/1: starts at byte 50 of its buffer, not a multiple of its 4-byte components (glTF 3.6.2.4)",
+    ),
+    "misaligned view": (
+        [("/bufferViews/1/byteOffset", 49), ("/bufferViews/1/byteLength", 44)],
+        "/accessors/1: starts at byte 49 of its buffer, not a multiple of its 4-byte components",
+    ),
 }
 
 
@@ -439,12 +500,23 @@ def _sparse_positions(tree, count: int, indices, values, index_type: int = 5125,
     values_at = len(data)
     data += values.tobytes()
     tree["buffers"][0] = {"uri": data_uri(data), "byteLength": len(data)}
-    tree["bufferViews"] += [{"buffer": 0, "byteOffset": start, "byteLength": indices.nbytes},
-                            {"buffer": 0, "byteOffset": values_at, "byteLength": values.nbytes}]
+    tree["bufferViews"] += [
+        {"buffer": 0, "byteOffset": start, "byteLength": indices.nbytes},
+        {"buffer": 0, "byteOffset": values_at, "byteLength": values.nbytes},
+    ]
     n = len(tree["bufferViews"])
-    tree["accessors"][0] = {"componentType": 5126, "count": accessor_count, "type": "VEC3", "min": [0, 0, 0], "max": [1, 1, 0],
-                            "sparse": {"count": count, "indices": {"bufferView": n - 2, "componentType": index_type},
-                                       "values": {"bufferView": n - 1}}}
+    tree["accessors"][0] = {
+        "componentType": 5126,
+        "count": accessor_count,
+        "type": "VEC3",
+        "min": [0, 0, 0],
+        "max": [1, 1, 0],
+        "sparse": {
+            "count": count,
+            "indices": {"bufferView": n - 2, "componentType": index_type},
+            "values": {"bufferView": n - 1},
+        },
+    }
 
 
 def test_a_sparse_accessor_without_a_view_is_read(tmp_path, out):
@@ -464,32 +536,58 @@ def _zeros(tree, index: int, count: int) -> None:
 
 
 SIZES = {
-    "2^31 elements of zeros": (lambda t: _zeros(t, 0, 2 ** 31),
-                               "/accessors/0: 2147483648 VEC3 elements without a bufferView (24 GiB of zeros) is more than tangentbake accepts (256 MiB)"),
-    "2^31 MAT4 of zeros": (lambda t: _zeros(t, 7, 2 ** 31),
-                           "/accessors/7: 2147483648 MAT4 elements without a bufferView (128 GiB of zeros)"),
-    "many accessors of zeros": (lambda t: t["accessors"].extend({"componentType": 5126, "count": 2 ** 24, "type": "VEC3"} for _ in range(6)),
-                                "/accessors/13: accessors without a bufferView add up to more than tangentbake accepts (1 GiB)"),
-    "sparse count of 2^31": (lambda t: _sparse_positions(t, 2 ** 31, [1], [[1, 0, 0]], accessor_count=2 ** 31),
-                             "/accessors/0: 2147483648 VEC3 elements without a bufferView"),
-    "sparse count above the accessor's": (lambda t: _sparse_positions(t, 5, [0, 1, 2, 3, 4], np.zeros((5, 3))),
-                                          "/accessors/0/sparse/count: 5 sparse values for an accessor of 4"),
-    "sparse values past their view": (lambda t: _sparse_positions(t, 3, [1, 2, 3], np.zeros((2, 3))),
-                                      "/accessors/0/sparse/values: 3 elements from byte 0 run past the end of buffer view"),
-    "sparse indices past their view": (lambda t: _sparse_positions(t, 3, [1, 2], np.zeros((3, 3))),
-                                       "/accessors/0/sparse/indices: 3 elements from byte 0 run past the end of buffer view"),
-    "sparse index out of range": (lambda t: _sparse_positions(t, 2, [1, 4], np.zeros((2, 3))),
-                                  "/accessors/0/sparse/indices: sparse indices are out of range (the accessor has 4 elements)"),
-    "sparse index far out of range": (lambda t: _sparse_positions(t, 2, [1, 2 ** 32 - 1], np.zeros((2, 3))),
-                                      "/accessors/0/sparse/indices: sparse indices are out of range"),
-    "sparse indices decreasing": (lambda t: _sparse_positions(t, 2, [2, 1], np.zeros((2, 3))),
-                                  "/accessors/0/sparse/indices: sparse indices are not strictly increasing"),
-    "sparse indices repeated": (lambda t: _sparse_positions(t, 2, [1, 1], np.zeros((2, 3))),
-                                "/accessors/0/sparse/indices: sparse indices are not strictly increasing"),
-    "sparse values misaligned": (lambda t: _sparse_positions(t, 1, [1], np.zeros((1, 3))) or _set(t, "/accessors/0/sparse/values/byteOffset", 2),
-                                 "/accessors/0/sparse/values: starts at byte"),
-    "sparse signed indices": (lambda t: _sparse_positions(t, 1, [1], np.zeros((1, 3))) or _set(t, "/accessors/0/sparse/indices/componentType", 5122),
-                              "/accessors/0/sparse/indices/componentType: 5122 is not one of 5121, 5123, 5125"),
+    "2^31 elements of zeros": (
+        lambda t: _zeros(t, 0, 2**31),
+        "/accessors/0: 2147483648 VEC3 elements without a bufferView (24 GiB of zeros) is more than tangentbake accepts (256 MiB)",
+    ),
+    "2^31 MAT4 of zeros": (
+        lambda t: _zeros(t, 7, 2**31),
+        "/accessors/7: 2147483648 MAT4 elements without a bufferView (128 GiB of zeros)",
+    ),
+    "many accessors of zeros": (
+        lambda t: t["accessors"].extend({"componentType": 5126, "count": 2**24, "type": "VEC3"} for _ in range(6)),
+        "/accessors/13: accessors without a bufferView add up to more than tangentbake accepts (1 GiB)",
+    ),
+    "sparse count of 2^31": (
+        lambda t: _sparse_positions(t, 2**31, [1], [[1, 0, 0]], accessor_count=2**31),
+        "/accessors/0: 2147483648 VEC3 elements without a bufferView",
+    ),
+    "sparse count above the accessor's": (
+        lambda t: _sparse_positions(t, 5, [0, 1, 2, 3, 4], np.zeros((5, 3))),
+        "/accessors/0/sparse/count: 5 sparse values for an accessor of 4",
+    ),
+    "sparse values past their view": (
+        lambda t: _sparse_positions(t, 3, [1, 2, 3], np.zeros((2, 3))),
+        "/accessors/0/sparse/values: 3 elements from byte 0 run past the end of buffer view",
+    ),
+    "sparse indices past their view": (
+        lambda t: _sparse_positions(t, 3, [1, 2], np.zeros((3, 3))),
+        "/accessors/0/sparse/indices: 3 elements from byte 0 run past the end of buffer view",
+    ),
+    "sparse index out of range": (
+        lambda t: _sparse_positions(t, 2, [1, 4], np.zeros((2, 3))),
+        "/accessors/0/sparse/indices: sparse indices are out of range (the accessor has 4 elements)",
+    ),
+    "sparse index far out of range": (
+        lambda t: _sparse_positions(t, 2, [1, 2**32 - 1], np.zeros((2, 3))),
+        "/accessors/0/sparse/indices: sparse indices are out of range",
+    ),
+    "sparse indices decreasing": (
+        lambda t: _sparse_positions(t, 2, [2, 1], np.zeros((2, 3))),
+        "/accessors/0/sparse/indices: sparse indices are not strictly increasing",
+    ),
+    "sparse indices repeated": (
+        lambda t: _sparse_positions(t, 2, [1, 1], np.zeros((2, 3))),
+        "/accessors/0/sparse/indices: sparse indices are not strictly increasing",
+    ),
+    "sparse values misaligned": (
+        lambda t: _sparse_positions(t, 1, [1], np.zeros((1, 3))) or _set(t, "/accessors/0/sparse/values/byteOffset", 2),
+        "/accessors/0/sparse/values: starts at byte",
+    ),
+    "sparse signed indices": (
+        lambda t: _sparse_positions(t, 1, [1], np.zeros((1, 3))) or _set(t, "/accessors/0/sparse/indices/componentType", 5122),
+        "/accessors/0/sparse/indices/componentType: 5122 is not one of 5121, 5123, 5125",
+    ),
 }
 
 
@@ -504,6 +602,7 @@ def test_declared_sizes_are_checked_before_allocating(tmp_path, out, case):
 
 # --- 4. JSON hostility --------------------------------------------------------------------------
 
+
 def _json_text(extras: str) -> str:
     """The embedded quad's JSON with '"extras": <extras>' spliced in as raw text."""
     text = json.dumps(embedded_tree())
@@ -512,16 +611,25 @@ def _json_text(extras: str) -> str:
 
 JSON_TEXTS = {
     "5000-digit integer": (_json_text('{"id": ' + "7" * 5000 + "}"), "/extras/id: an integer with 5000 digits is out of range"),
-    "5000-digit negative integer": (_json_text("[-" + "7" * 5000 + "]"), "/extras/0: an integer with 5000 digits is out of range"),
-    "5000-digit count": (json.dumps(embedded_tree()).replace('"count": 6', '"count": ' + "6" * 5000),
-                         "/accessors/3/count: an integer with 5000 digits is out of range"),
+    "5000-digit negative integer": (
+        _json_text("[-" + "7" * 5000 + "]"),
+        "/extras/0: an integer with 5000 digits is out of range",
+    ),
+    "5000-digit count": (
+        json.dumps(embedded_tree()).replace('"count": 6', '"count": ' + "6" * 5000),
+        "/accessors/3/count: an integer with 5000 digits is out of range",
+    ),
     "1e999": (_json_text('{"x": [1.0, 1e999]}'), "/extras/x/1: the number 1e999 is out of range"),
     "NaN": (_json_text('{"x": NaN}'), "/extras/x: NaN is not a JSON number"),
     "-Infinity": (_json_text('[{"x": -Infinity}]'), "/extras/0/x: -Infinity is not a JSON number"),
-    "1500-deep arrays": (_json_text('{"deep": ' + "[" * 1500 + "]" * 1500 + "}"),
-                         "/extras/deep" + "/0" * 63 + ": nested more than 64 levels deep"),
-    "1500-deep objects": (_json_text('{"a~b/c": ' + '{"k": ' * 1500 + "1" + "}" * 1500 + "}"),
-                          "/extras/a~0b~1c" + "/k" * 63 + ": nested more than 64 levels deep"),
+    "1500-deep arrays": (
+        _json_text('{"deep": ' + "[" * 1500 + "]" * 1500 + "}"),
+        "/extras/deep" + "/0" * 63 + ": nested more than 64 levels deep",
+    ),
+    "1500-deep objects": (
+        _json_text('{"a~b/c": ' + '{"k": ' * 1500 + "1" + "}" * 1500 + "}"),
+        "/extras/a~0b~1c" + "/k" * 63 + ": nested more than 64 levels deep",
+    ),
     "100-deep arrays": (_json_text("[" * 100 + "]" * 100), "/extras" + "/0" * 64 + ": nested more than 64 levels deep"),
     "top level not an object": ("[1, 2]", "corrupt glTF JSON (the top level is not an object)"),
 }
@@ -565,7 +673,7 @@ MUTATIONS = [
     ("/meshes/0/primitives/0/attributes/POSITION", None, "expected an index, got null"),
     ("/meshes/0/primitives/0/attributes/POSITION", 99, "accessor 99 does not exist (the asset has 8)"),
     ("/meshes/0/primitives/0/attributes/POSITION", -1, "accessor -1 does not exist"),
-    ("/meshes/0/primitives/0/attributes/COLOR_0", 2 ** 70, "accessor 1180591620717411303424 does not exist"),
+    ("/meshes/0/primitives/0/attributes/COLOR_0", 2**70, "accessor 1180591620717411303424 does not exist"),
     ("/meshes/0/primitives/0/attributes", [0, 1], "expected an object, got an array"),
     ("/meshes/0/primitives/0/indices", 1.0, "expected an index, got the number 1.0"),
     ("/meshes/0/primitives/0/material", 1, "material 1 does not exist (the asset has 1)"),
@@ -619,7 +727,11 @@ MUTATIONS = [
     ("/materials/0/extensions/KHR_materials_clearcoat/clearcoatTexture", {"index": 0.5}, "expected an index, got the number 0.5"),
     ("/materials/0/extensions/KHR_materials_anisotropy", {"anisotropyTexture": {"index": 3}}, "texture 3 does not exist"),
     ("/materials/0/extensions/KHR_materials_sheen", {"sheenColorTexture": {}}, "the required property 'index' is missing"),
-    ("/materials/0/pbrMetallicRoughness", {"baseColorTexture": {"index": 0, "texCoord": "0"}}, "expected an integer, got a string"),
+    (
+        "/materials/0/pbrMetallicRoughness",
+        {"baseColorTexture": {"index": 0, "texCoord": "0"}},
+        "expected an integer, got a string",
+    ),
     ("/nodes/0/extensions/EXT_mesh_gpu_instancing/attributes/TRANSLATION", 42, "accessor 42 does not exist"),
     ("/nodes/0/extensions/EXT_mesh_gpu_instancing/attributes/TRANSLATION", "4", "expected an index, got a string"),
     ("/nodes/0/extensions/EXT_mesh_gpu_instancing/attributes", [4], "expected an object, got an array"),
@@ -671,12 +783,22 @@ def test_the_node_hierarchy_must_be_a_forest(tmp_path, out):
 
 
 REQUIRED = [
-    ("/accessors/0", "count"), ("/accessors/0", "componentType"), ("/accessors/0", "type"),
-    ("/bufferViews/0", "buffer"), ("/bufferViews/0", "byteLength"), ("/buffers/0", "byteLength"),
-    ("/meshes/0", "primitives"), ("/meshes/0/primitives/0", "attributes"), ("/materials/0/normalTexture", "index"),
-    ("/skins/0", "joints"), ("/animations/0", "samplers"), ("/animations/0", "channels"),
-    ("/animations/0/channels/0", "target"), ("/animations/0/channels/0/target", "path"),
-    ("/animations/0/samplers/0", "input"), ("", "asset"),
+    ("/accessors/0", "count"),
+    ("/accessors/0", "componentType"),
+    ("/accessors/0", "type"),
+    ("/bufferViews/0", "buffer"),
+    ("/bufferViews/0", "byteLength"),
+    ("/buffers/0", "byteLength"),
+    ("/meshes/0", "primitives"),
+    ("/meshes/0/primitives/0", "attributes"),
+    ("/materials/0/normalTexture", "index"),
+    ("/skins/0", "joints"),
+    ("/animations/0", "samplers"),
+    ("/animations/0", "channels"),
+    ("/animations/0/channels/0", "target"),
+    ("/animations/0/channels/0/target", "path"),
+    ("/animations/0/samplers/0", "input"),
+    ("", "asset"),
 ]
 
 
@@ -701,7 +823,9 @@ def test_reader_refuses_attributes_the_writer_could_not_regather(tmp_path, out):
     tree["accessors"].append({"bufferView": 4, "componentType": 5126, "count": 2, "type": "VEC3"})
     tree["meshes"][0]["primitives"][0]["attributes"]["COLOR_0"] = 8
     source = write_json(tmp_path / "in" / "short.gltf", tree)
-    assert_refused(bake(source, "-o", out / "model.glb"), source, out, "mesh 0 'quad' primitive 0: COLOR_0 has 2 values for 4 vertices")
+    assert_refused(
+        bake(source, "-o", out / "model.glb"), source, out, "mesh 0 'quad' primitive 0: COLOR_0 has 2 values for 4 vertices"
+    )
     tree = embedded_tree()
     tree["meshes"][0]["primitives"][0]["targets"] = [{"POSITION": 4}]
     source = write_json(tmp_path / "in" / "short.gltf", tree)
@@ -710,7 +834,9 @@ def test_reader_refuses_attributes_the_writer_could_not_regather(tmp_path, out):
     tree = embedded_tree()
     tree["meshes"][0]["primitives"][0]["indices"] = 5
     source = write_json(tmp_path / "in" / "float.gltf", tree)
-    assert_refused(bake(source, "-o", out / "model.glb"), source, out, "the indices accessor must hold unsigned byte, short or int scalars")
+    assert_refused(
+        bake(source, "-o", out / "model.glb"), source, out, "the indices accessor must hold unsigned byte, short or int scalars"
+    )
 
 
 def test_the_writer_survives_what_the_reader_accepts(tmp_path, out):
@@ -734,11 +860,18 @@ def test_the_writer_survives_what_the_reader_accepts(tmp_path, out):
     # With an extension whose references are unknown, views and accessors keep their numbers.
     assert written.json["nodes"][1]["extensions"] == unknown["nodes"][1]["extensions"]
     assert bytes(read_accessor(written, 4).astype("<f4").tobytes()) == np.array([[0, 0, 0], [2, 0, 0]], "<f4").tobytes()
-    assert_no_new_issues([(source, out / "extras.glb"), (source, out / "extras.gltf"),
-                          (unknown_source, out / "unknown.glb"), (unknown_source, out / "unknown.gltf")])
+    assert_no_new_issues(
+        [
+            (source, out / "extras.glb"),
+            (source, out / "extras.gltf"),
+            (unknown_source, out / "unknown.glb"),
+            (unknown_source, out / "unknown.gltf"),
+        ]
+    )
 
 
 # --- 5. no silent junk on write ------------------------------------------------------------------
+
 
 def _obj(path: Path, x: str) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -764,15 +897,25 @@ def test_the_writer_refuses_floats_that_overflow_float32_whoever_calls_it(tmp_pa
 
     positions = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], dtype=np.float64)
     tangents = np.tile([1.0, 0, 0, 1], (3, 1))
-    for field, value, semantic in (("positions", positions * [[1e39, 1, 1]], "POSITION"),
-                                   ("uvs", np.array([[0, 0], [-4e38, 0], [0, 1]]), "TEXCOORD_0")):
-        primitive = Primitive(positions=positions, faces=np.array([[0, 1, 2]]), normals=np.tile([0.0, 0, 1], (3, 1)),
-                              uvs=positions[:, :2], tangents=tangents, name="mesh 0").with_(**{field: value})
+    for field, value, semantic in (
+        ("positions", positions * [[1e39, 1, 1]], "POSITION"),
+        ("uvs", np.array([[0, 0], [-4e38, 0], [0, 1]]), "TEXCOORD_0"),
+    ):
+        primitive = Primitive(
+            positions=positions,
+            faces=np.array([[0, 1, 2]]),
+            normals=np.tile([0.0, 0, 1], (3, 1)),
+            uvs=positions[:, :2],
+            tangents=tangents,
+            name="mesh 0",
+        ).with_(**{field: value})
         with pytest.raises(InputError) as caught:
             write_asset(Asset(path="in.obj", primitives=[primitive]), [primitive], out / "model.glb", [{}])
         largest = "1e+39" if semantic == "POSITION" else "4e+38"
-        assert str(caught.value) == (f"in.obj: mesh 0 {semantic} holds 1 values beyond the float32 range (largest magnitude "
-                                     f"{largest}); glTF stores them as float32")
+        assert str(caught.value) == (
+            f"in.obj: mesh 0 {semantic} holds 1 values beyond the float32 range (largest magnitude "
+            f"{largest}); glTF stores them as float32"
+        )
         assert listing(out) == []
 
 
@@ -824,8 +967,12 @@ def test_embedded_images_get_the_mime_type_of_their_bytes(tmp_path, out):
 def test_bytes_that_are_no_image_are_not_embedded_in_a_glb(tmp_path, out, payload):
     tree = embedded_tree(image_uri=data_uri(payload, "image/png"))
     source = write_json(tmp_path / "in" / "junk.gltf", tree)
-    assert_refused(bake(source, "-o", out / "model.glb"), source, out,
-                   f"image 0 (a data: URI) holds no complete PNG, JPEG, WebP, KTX2, AVIF or DDS header ({len(payload)} bytes); cannot embed it in the GLB")
+    assert_refused(
+        bake(source, "-o", out / "model.glb"),
+        source,
+        out,
+        f"image 0 (a data: URI) holds no complete PNG, JPEG, WebP, KTX2, AVIF or DDS header ({len(payload)} bytes); cannot embed it in the GLB",
+    )
     (source.parent / "junk.png").write_bytes(payload)
     source = write_json(tmp_path / "in" / "junkfile.gltf", embedded_tree(image_uri="junk.png"))
     assert_refused(bake(source, "-o", out / "model.glb"), source, out, "image 0 file 'junk.png' holds no complete PNG")
@@ -835,14 +982,21 @@ def test_bytes_that_are_no_image_are_not_embedded_in_a_glb(tmp_path, out, payloa
     assert (out / "junk.png").read_bytes() == payload
 
 
-@pytest.mark.parametrize("case, tangents, reason", [
-    ("non-unit", np.tile([2.0, 0, 0, 1], (4, 1)), "4 non-unit tangents"),
-    ("slightly off unit", np.tile([1.0 + 1e-4, 0, 0, 1], (4, 1)), "4 non-unit tangents"),
-    ("zero", np.tile([0.0, 0, 0, 1], (4, 1)), "4 non-unit tangents"),
-    ("nan", np.array([[1, 0, 0, 1], [np.nan, 0, 0, 1], [1, 0, 0, 1], [1, 0, 0, 1]]), "non-finite values"),
-    ("w not +-1", np.tile([1.0, 0, 0, 0.5], (4, 1)), "w not +-1"),
-    ("w differs inside a triangle", np.array([[1, 0, 0, 1], [1, 0, 0, -1], [1, 0, 0, 1], [1, 0, 0, 1]]), "w differs inside a triangle"),
-])
+@pytest.mark.parametrize(
+    "case, tangents, reason",
+    [
+        ("non-unit", np.tile([2.0, 0, 0, 1], (4, 1)), "4 non-unit tangents"),
+        ("slightly off unit", np.tile([1.0 + 1e-4, 0, 0, 1], (4, 1)), "4 non-unit tangents"),
+        ("zero", np.tile([0.0, 0, 0, 1], (4, 1)), "4 non-unit tangents"),
+        ("nan", np.array([[1, 0, 0, 1], [np.nan, 0, 0, 1], [1, 0, 0, 1], [1, 0, 0, 1]]), "non-finite values"),
+        ("w not +-1", np.tile([1.0, 0, 0, 0.5], (4, 1)), "w not +-1"),
+        (
+            "w differs inside a triangle",
+            np.array([[1, 0, 0, 1], [1, 0, 0, -1], [1, 0, 0, 1], [1, 0, 0, 1]]),
+            "w differs inside a triangle",
+        ),
+    ],
+)
 def test_a_kept_tangent_that_breaks_the_output_contract_is_rebaked(tmp_path, out, case, tangents, reason):
     tree = embedded_tree(tangents=tangents)
     source = write_json(tmp_path / "in" / "tangents.gltf", tree)
@@ -871,6 +1025,7 @@ def test_a_tangent_that_meets_the_contract_is_kept_byte_for_byte(tmp_path, out):
 
 # --- 6. output names and folders ----------------------------------------------------------------
 
+
 def test_an_output_name_too_long_for_the_file_system(tmp_path, out):
     source = make_asset(tmp_path / "asset")
     limit = os.pathconf(out, "PC_NAME_MAX")
@@ -878,8 +1033,9 @@ def test_an_output_name_too_long_for_the_file_system(tmp_path, out):
         target = out / ("n" * (limit + 1 - len(suffix)) + suffix)
         result = bake(source, "-o", target)
         assert result.exit_code == 2, result.stderr
-        assert result.stderr == (f"tangentbake: error: {target}: cannot write (the file name is {limit + 1} bytes; "
-                                 f"the file system allows {limit})\n")
+        assert result.stderr == (
+            f"tangentbake: error: {target}: cannot write (the file name is {limit + 1} bytes; the file system allows {limit})\n"
+        )
         assert listing(out) == []
 
 
@@ -897,7 +1053,10 @@ def test_a_folder_where_a_sidecar_goes_leaves_nothing_behind(tmp_path, out):
     source = make_asset(tmp_path / "asset")
     (out / "model.bin").mkdir()
     result = bake(source, "-o", out / "model.gltf")
-    assert result.exit_code == 2 and result.stderr == f"tangentbake: error: {out / 'model.bin'}: cannot write (a folder of that name exists)\n"
+    assert (
+        result.exit_code == 2
+        and result.stderr == f"tangentbake: error: {out / 'model.bin'}: cannot write (a folder of that name exists)\n"
+    )
     assert listing(out) == ["model.bin"]
 
 
@@ -934,10 +1093,15 @@ def test_outputs_get_the_users_umask(tmp_path, out):
     finally:
         os.umask(previous)
     assert result.exit_code == 0, result.stderr
-    assert {p.name: p.stat().st_mode & 0o777 for p in out.iterdir()} == {"model.gltf": 0o640, "model.bin": 0o640, "normal.png": 0o640}
+    assert {p.name: p.stat().st_mode & 0o777 for p in out.iterdir()} == {
+        "model.gltf": 0o640,
+        "model.bin": 0o640,
+        "normal.png": 0o640,
+    }
 
 
 # --- 7. control characters never split the one-line error ----------------------------------------
+
 
 def test_control_characters_in_file_names_and_uris_stay_on_one_line(tmp_path, out):
     folder = tmp_path / "in\nside"

@@ -7,9 +7,9 @@ import json
 
 import numpy as np
 import pytest
-
 from gltf_factory import kitchen_sink
 from helpers import FIXTURES, assert_valid_gltf
+
 from tangentbake.gltf.document import read_accessor, read_document
 from tangentbake.gltf.reader import read_gltf
 from tangentbake.gltf.writer import write_asset
@@ -18,7 +18,9 @@ from tangentbake.tangents import bake_tangents
 
 def _bake_all(path, out):
     asset = read_gltf(path)
-    baked = [bake_tangents(p.with_(normals=p.normals / np.linalg.norm(p.normals, axis=1, keepdims=True))) for p in asset.primitives]
+    baked = [
+        bake_tangents(p.with_(normals=p.normals / np.linalg.norm(p.normals, axis=1, keepdims=True))) for p in asset.primitives
+    ]
     files = write_asset(asset, baked, out, [{"tangents": True}] * len(baked))
     return asset, baked, files
 
@@ -74,14 +76,19 @@ def test_everything_but_geometry_survives_unchanged(tmp_path, suffix):
     after = read_document(out).json
     geometry = ("accessors", "bufferViews", "buffers", "meshes", "images", "skins", "animations")
     assert _without(after, *geometry) == _without(before, *geometry)
+
     # Meshes, skins and animations differ only in accessor numbers.
-    strip = lambda m: {k: v for k, v in m.items() if k not in ("attributes", "indices", "targets")}
+    def strip(m):
+        return {k: v for k, v in m.items() if k not in ("attributes", "indices", "targets")}
+
     assert [strip(p) for p in after["meshes"][0]["primitives"]] == [strip(p) for p in before["meshes"][0]["primitives"]]
     assert after["meshes"][0]["weights"] == before["meshes"][0]["weights"]
     assert after["animations"][0]["channels"] == before["animations"][0]["channels"]
     document = read_document(out)
-    for old, new in [(before["skins"][0]["inverseBindMatrices"], after["skins"][0]["inverseBindMatrices"]),
-                     (before["animations"][0]["samplers"][0]["output"], after["animations"][0]["samplers"][0]["output"])]:
+    for old, new in [
+        (before["skins"][0]["inverseBindMatrices"], after["skins"][0]["inverseBindMatrices"]),
+        (before["animations"][0]["samplers"][0]["output"], after["animations"][0]["samplers"][0]["output"]),
+    ]:
         np.testing.assert_array_equal(read_accessor(document, new), read_accessor(read_document(source), old))
     if suffix == ".glb":
         image = after["images"][0]
@@ -93,10 +100,16 @@ def test_everything_but_geometry_survives_unchanged(tmp_path, suffix):
     assert len(after["accessors"]) == len(before["accessors"]) + 1
 
 
-@pytest.mark.parametrize("path", [
-    "NormalTangentTest/NormalTangentTest.glb", "AnisotropyRotationTest/AnisotropyRotationTest.glb",
-    "Avocado/Avocado.gltf", "BoxWithSpaces/Box With Spaces.gltf", "Cube/Cube.gltf",
-])
+@pytest.mark.parametrize(
+    "path",
+    [
+        "NormalTangentTest/NormalTangentTest.glb",
+        "AnisotropyRotationTest/AnisotropyRotationTest.glb",
+        "Avocado/Avocado.gltf",
+        "BoxWithSpaces/Box With Spaces.gltf",
+        "Cube/Cube.gltf",
+    ],
+)
 def test_fixture_outputs_pass_the_validator(tmp_path, path):
     outputs = []
     for suffix in (".glb", ".gltf"):

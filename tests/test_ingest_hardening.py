@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
-
 from helpers import ROOT, assert_valid_gltf
+
 from tangentbake import generate
 from tangentbake.cli import main
 from tangentbake.errors import InputError
@@ -72,10 +72,12 @@ def _collada(path: Path, positions, faces, uv_zero: bool) -> Path:
     corners = np.asarray(faces).ravel()
     if uv_zero:
         p = " ".join(f"{int(i)} 0" for i in corners)
-        texcoord_source = ('<source id="map"><float_array id="map-array" count="2">0 0</float_array>'
-                           '<technique_common><accessor source="#map-array" count="1" stride="2">'
-                           '<param name="S" type="float"/><param name="T" type="float"/></accessor>'
-                           '</technique_common></source>')
+        texcoord_source = (
+            '<source id="map"><float_array id="map-array" count="2">0 0</float_array>'
+            '<technique_common><accessor source="#map-array" count="1" stride="2">'
+            '<param name="S" type="float"/><param name="T" type="float"/></accessor>'
+            "</technique_common></source>"
+        )
         texcoord_input = '<input semantic="TEXCOORD" source="#map" offset="1" set="0"/>'
     else:
         p = " ".join(str(int(i)) for i in corners)
@@ -124,17 +126,22 @@ def test_pymeshlab_time_limit_comes_from_the_environment(tmp_path):
     positions, faces = _torus()
     source = _collada(tmp_path / "torus.dae", positions, faces, uv_zero=False)
     # No interpreter starts in a millisecond: the limit is always hit.
-    assert_fails(tmp_path, source, "pymeshlab timed out after 0.001 s reading this file "
-                                   "(the limit is TANGENTBAKE_PYMESHLAB_TIMEOUT)",
-                 env={"TANGENTBAKE_PYMESHLAB_TIMEOUT": "0.001"})
+    assert_fails(
+        tmp_path,
+        source,
+        "pymeshlab timed out after 0.001 s reading this file (the limit is TANGENTBAKE_PYMESHLAB_TIMEOUT)",
+        env={"TANGENTBAKE_PYMESHLAB_TIMEOUT": "0.001"},
+    )
     out = tmp_path / "x.glb"
     result = run(source, "-o", out, env={"TANGENTBAKE_PYMESHLAB_TIMEOUT": "soon"})
     assert (result.exit_code, result.stderr) == (
-        2, "tangentbake: error: TANGENTBAKE_PYMESHLAB_TIMEOUT must be a positive number of seconds, got 'soon'\n")
+        2,
+        "tangentbake: error: TANGENTBAKE_PYMESHLAB_TIMEOUT must be a positive number of seconds, got 'soon'\n",
+    )
     assert not out.exists()
 
 
-_NOISY_PYMESHLAB = '''
+_NOISY_PYMESHLAB = """
 import os, signal, sys
 import numpy as np
 
@@ -176,15 +183,18 @@ class MeshSet:
 
     def mesh(self, index):
         return Mesh()
-'''
+"""
 
 
-@pytest.mark.parametrize("mode, problem", [
-    ("ok", None),
-    ("crash", "pymeshlab crashed reading this file (signal 6, SIGABRT)"),
-    ("exit", "pymeshlab's reader failed (exit 1): MemoryError: out of memory"),
-    ("raise", "cannot parse DAE: RuntimeError: File is corrupted"),
-])
+@pytest.mark.parametrize(
+    "mode, problem",
+    [
+        ("ok", None),
+        ("crash", "pymeshlab crashed reading this file (signal 6, SIGABRT)"),
+        ("exit", "pymeshlab's reader failed (exit 1): MemoryError: out of memory"),
+        ("raise", "cannot parse DAE: RuntimeError: File is corrupted"),
+    ],
+)
 def test_what_the_reader_prints_never_reaches_our_stdout(tmp_path, mode, problem):
     # A stand-in pymeshlab, found first on PYTHONPATH by the child only (the parent never
     # imports pymeshlab), prints on both streams the way MeshLab's importers do.
@@ -212,11 +222,14 @@ def test_json_stdout_is_clean_for_a_real_collada_file_and_pymeshlab_stays_out_of
     # pymeshlab is never imported here; nor is trimesh for PLY and OFF, which have their own readers
     ply = tmp_path / "torus.ply"
     ply.write_bytes(_ply("binary_little_endian", positions, [("face", "uchar", "int", faces.tolist())]))
-    script = ("import sys; from tangentbake.ingest import load; asset = load(sys.argv[1]); ply = load(sys.argv[2]); "
-              "print(asset.primitives[0].face_count, ply.primitives[0].face_count, 'pymeshlab' in sys.modules, "
-              "'trimesh' in sys.modules)")
-    child = subprocess.run([sys.executable, "-c", script, str(source), str(ply)], cwd=ROOT, capture_output=True,
-                           text=True, check=True)
+    script = (
+        "import sys; from tangentbake.ingest import load; asset = load(sys.argv[1]); ply = load(sys.argv[2]); "
+        "print(asset.primitives[0].face_count, ply.primitives[0].face_count, 'pymeshlab' in sys.modules, "
+        "'trimesh' in sys.modules)"
+    )
+    child = subprocess.run(
+        [sys.executable, "-c", script, str(source), str(ply)], cwd=ROOT, capture_output=True, text=True, check=True
+    )
     assert child.stdout == f"{len(faces)} {len(faces)} False False\n"
 
 
@@ -230,8 +243,13 @@ def test_collada_with_one_uv_everywhere_is_unwrapped_and_says_why(tmp_path):
     (report,) = summary["primitives"]
     assert report["unwrapped"] is True and report["unwrap_reason"] == "uvs-identical"
     assert report["degenerate_triangles"] == 0 and report["fallback_frames"] == 0
-    assert_fails(tmp_path, source, "mesh 0 'torus.dae' has no usable UVs (the same UV at every vertex); "
-                                   "run with --unwrap auto", "--unwrap", "never")
+    assert_fails(
+        tmp_path,
+        source,
+        "mesh 0 'torus.dae' has no usable UVs (the same UV at every vertex); run with --unwrap auto",
+        "--unwrap",
+        "never",
+    )
 
 
 @pytest.mark.parametrize("value", ["0 0", "0.5 0.5", "0.25 0.75"])
@@ -251,8 +269,12 @@ def test_obj_whose_uvs_are_all_one_point_counts_as_without_uvs(tmp_path, value):
 def test_prepare_refuses_non_finite_uvs_it_would_keep():
     from tangentbake.mesh import Primitive
 
-    square = Primitive(positions=np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0.0]]), faces=np.array([[0, 1, 2]]),
-                       uvs=np.array([[0, 0], [np.nan, 0], [1, 1.0]]), name="mesh 0")
+    square = Primitive(
+        positions=np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0.0]]),
+        faces=np.array([[0, 1, 2]]),
+        uvs=np.array([[0, 0], [np.nan, 0], [1, 1.0]]),
+        name="mesh 0",
+    )
     with pytest.raises(InputError) as info:
         prepare(square, IngestOptions())
     assert str(info.value) == "mesh 0: non-finite UVs in 1 vertices; run with --unwrap always to replace them"
@@ -286,10 +308,13 @@ def test_unwrap_leaves_zero_area_triangles_out_and_keeps_their_place():
     alone = unwrap(positions, faces)
     # the good triangles get exactly the atlas they get alone; the left-out ones reuse its vertices
     np.testing.assert_array_equal(uvs[new_faces[: len(faces)]], alone[0][alone[1]])
+
     def first_made_from(vertex):
         return np.flatnonzero(alone[2] == vertex)[0]
 
-    np.testing.assert_array_equal(uvs[new_faces[len(faces) + 1]], alone[0][[first_made_from(2), first_made_from(2), first_made_from(3)]])
+    np.testing.assert_array_equal(
+        uvs[new_faces[len(faces) + 1]], alone[0][[first_made_from(2), first_made_from(2), first_made_from(3)]]
+    )
     np.testing.assert_array_equal(uvs[new_faces[len(faces)]][[0, 2]], alone[0][[first_made_from(0), first_made_from(1)]])
     # corners xatlas made nothing for (the copy of vertex 0, the line, the isolated triangle)
     # are new vertices at (0, 0), after the atlas's
@@ -298,13 +323,22 @@ def test_unwrap_leaves_zero_area_triangles_out_and_keeps_their_place():
     np.testing.assert_array_equal(vertex_map, np.concatenate([alone[2], np.arange(n, n + 7)]))
 
 
-@pytest.mark.parametrize("positions, faces, problem", [
-    (np.zeros((3, 3)), [[0, 1, 2]], "unwrap: all 1 triangles have zero area (coincident or collinear corners); "
-                                    "there is nothing to unwrap"),
-    ([[0, 0, 0], [1, 0, 0], [2, 0, 0], [0, 0, 0]], [[0, 1, 2], [0, 3, 1]],
-     "unwrap: all 2 triangles have zero area (coincident or collinear corners); there is nothing to unwrap"),
-    ([[0, 0, 0], [np.nan, 0, 0], [0, 1, 0]], [[0, 1, 2]], "unwrap: non-finite positions"),
-])
+@pytest.mark.parametrize(
+    "positions, faces, problem",
+    [
+        (
+            np.zeros((3, 3)),
+            [[0, 1, 2]],
+            "unwrap: all 1 triangles have zero area (coincident or collinear corners); there is nothing to unwrap",
+        ),
+        (
+            [[0, 0, 0], [1, 0, 0], [2, 0, 0], [0, 0, 0]],
+            [[0, 1, 2], [0, 3, 1]],
+            "unwrap: all 2 triangles have zero area (coincident or collinear corners); there is nothing to unwrap",
+        ),
+        ([[0, 0, 0], [np.nan, 0, 0], [0, 1, 0]], [[0, 1, 2]], "unwrap: non-finite positions"),
+    ],
+)
 def test_unwrap_refuses_what_it_cannot_lay_out(positions, faces, problem):
     with pytest.raises(InputError) as info:
         unwrap(np.asarray(positions, dtype=np.float64), np.asarray(faces))
@@ -318,17 +352,26 @@ def test_unwrap_of_a_mesh_whose_scale_collapses_in_float32_fails_instead_of_nan(
     positions = positions.copy()
     positions[5] = [1e9, 0, 0]
     source = tmp_path / "outlier.obj"
-    source.write_text("".join(f"v {x!r} {y!r} {z!r}\n" for x, y, z in positions.tolist())
-                      + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in faces))
-    assert_fails(tmp_path, source, re.compile(r"unwrap: xatlas returned non-finite UVs for (\d+) of \1 vertices "
-                                              r"\(the mesh's triangles differ too much in size for float32\?\)\n"))
+    source.write_text(
+        "".join(f"v {x!r} {y!r} {z!r}\n" for x, y, z in positions.tolist())
+        + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in faces)
+    )
+    assert_fails(
+        tmp_path,
+        source,
+        re.compile(
+            r"unwrap: xatlas returned non-finite UVs for (\d+) of \1 vertices "
+            r"\(the mesh's triangles differ too much in size for float32\?\)\n"
+        ),
+    )
 
 
 def test_bake_of_an_obj_of_only_coincident_corners_is_refused(tmp_path):
     source = tmp_path / "point.obj"
     source.write_text("v 1 1 1\nv 1 1 1\nv 1 1 1\nf 1 2 3\n")
-    assert_fails(tmp_path, source, "unwrap: all 1 triangles have zero area (coincident or collinear corners); "
-                                   "there is nothing to unwrap")
+    assert_fails(
+        tmp_path, source, "unwrap: all 1 triangles have zero area (coincident or collinear corners); there is nothing to unwrap"
+    )
 
 
 # --- 3. PLY triangle strips, and the PLY reader's other cases --------------------------------------
@@ -337,8 +380,10 @@ def test_bake_of_an_obj_of_only_coincident_corners_is_refused(tmp_path):
 def _ply(fmt: str, vertices, elements) -> bytes:
     """A PLY file: float x y z vertices and list elements given as (name, count type, index type,
     rows); each row a list of ints."""
-    header = [f"ply\nformat {fmt} 1.0\ncomment made by the test\nelement vertex {len(vertices)}\n",
-              "property float x\nproperty float y\nproperty float z\n"]
+    header = [
+        f"ply\nformat {fmt} 1.0\ncomment made by the test\nelement vertex {len(vertices)}\n",
+        "property float x\nproperty float y\nproperty float z\n",
+    ]
     for name, count_type, index_type, rows in elements:
         header.append(f"element {name} {len(rows)}\nproperty list {count_type} {index_type} vertex_indices\n")
     header.append("end_header\n")
@@ -368,8 +413,9 @@ def _bands(nx: int, ny: int):
 def _grid_triangles(nx: int, ny: int) -> set:
     v = lambda i, j: j * (nx + 1) + i  # noqa: E731
     cells = [(i, j) for i in range(nx) for j in range(ny)]
-    return ({tuple(sorted((v(i, j + 1), v(i, j), v(i + 1, j + 1)))) for i, j in cells}
-            | {tuple(sorted((v(i + 1, j + 1), v(i, j), v(i + 1, j)))) for i, j in cells})
+    return {tuple(sorted((v(i, j + 1), v(i, j), v(i + 1, j + 1)))) for i, j in cells} | {
+        tuple(sorted((v(i + 1, j + 1), v(i, j), v(i + 1, j)))) for i, j in cells
+    }
 
 
 def _assert_grid(primitive, nx, ny):
@@ -425,15 +471,18 @@ def test_ply_uvs_per_face_corner_split_the_vertices_they_differ_at(tmp_path):
         "ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\n"
         "element face 2\nproperty list uchar int vertex_indices\nproperty list uchar float texcoord\nend_header\n"
         "0 0 0\n1 0 0\n1 1 0\n0 1 0\n"
-        "3 0 1 2 6 0 0 0.5 0 0.5 0.5\n3 0 2 3 6 0.6 0 1 0.5 0.6 0.5\n")
+        "3 0 1 2 6 0 0 0.5 0 0.5 0.5\n3 0 2 3 6 0.6 0 1 0.5 0.6 0.5\n"
+    )
     (primitive,) = load(path).primitives
     assert primitive.vertex_count == 6
     corner_uv = primitive.uvs[primitive.faces]
     expected = np.array([[[0, 0], [0.5, 0], [0.5, 0.5]], [[0.6, 0], [1, 0.5], [0.6, 0.5]]])
     expected[..., 1] = 1.0 - expected[..., 1]
     np.testing.assert_allclose(corner_uv, expected, rtol=0, atol=1e-7)
-    np.testing.assert_array_equal(primitive.positions[primitive.faces],
-                                  np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 0, 0], [1, 1, 0], [0, 1, 0.0]]).reshape(2, 3, 3))
+    np.testing.assert_array_equal(
+        primitive.positions[primitive.faces],
+        np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 0, 0], [1, 1, 0], [0, 1, 0.0]]).reshape(2, 3, 3),
+    )
 
 
 _SQUARE = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], dtype=np.float64)
@@ -447,29 +496,56 @@ def _bad_plys():
     return {
         "truncated binary": (binary[:-3], "truncated binary PLY in element 'face'"),
         "trailing bytes": (binary + b"\x00\x01", "binary PLY has 2 bytes after the elements its header declares"),
-        "list past the end": (binary[:-13] + struct.pack("<B3i", 200, 0, 2, 3),
-                              "truncated binary PLY in element 'face'"),
+        "list past the end": (binary[:-13] + struct.pack("<B3i", 200, 0, 2, 3), "truncated binary PLY in element 'face'"),
         "ascii missing a face": (ascii_[: ascii_.rindex(b"3 0 2 3")], "the ASCII PLY body has 5 rows but its header declares 6"),
-        "ascii short row": (ascii_.replace(b"3 0 2 3", b"3 0 2"), "an ASCII PLY row of element 'face' is shorter than its list count says"),
-        "ascii long row": (ascii_.replace(b"3 0 2 3", b"3 0 2 3 1"), "an ASCII PLY row of element 'face' has more values than its properties"),
+        "ascii short row": (
+            ascii_.replace(b"3 0 2 3", b"3 0 2"),
+            "an ASCII PLY row of element 'face' is shorter than its list count says",
+        ),
+        "ascii long row": (
+            ascii_.replace(b"3 0 2 3", b"3 0 2 3 1"),
+            "an ASCII PLY row of element 'face' has more values than its properties",
+        ),
         "ascii word": (ascii_.replace(b"3 0 2 3", b"3 0 two 3"), "an ASCII PLY row holds something that is not a number"),
         "ascii fraction": (ascii_.replace(b"3 0 2 3", b"3 0 2.5 3"), "a vertex index of element 'face' is not an integer"),
         "no end_header": (binary[: binary.index(b"end_header")], "the PLY header has no end_header line"),
         "unknown type": (binary.replace(b"property float y", b"property flaot y"), "unknown PLY property type 'flaot'"),
-        "property first": (b"ply\nformat ascii 1.0\nproperty float x\n" + ascii_[len(b"ply\nformat ascii 1.0\n"):],
-                           "the PLY header has a property before any element"),
-        "unknown format": (binary.replace(b"binary_little_endian", b"binary_middle_endian"), "unknown PLY format 'binary_middle_endian 1.0'"),
-        "no vertex": (b"ply\nformat ascii 1.0\nelement point 1\nproperty float x\nend_header\n0\n",
-                      "the PLY file has no vertex element with x, y and z"),
-        "index out of range": (_ply("binary_little_endian", _SQUARE, [("face", "uchar", "int", [[0, 1, 9]])]), "face indices out of range"),
-        "negative index": (_ply("binary_little_endian", _SQUARE, [("face", "uchar", "int", [[0, -1, 2]])]), "face indices out of range"),
-        "two-corner face": (_ply("ascii", _SQUARE, [("face", "uchar", "int", [[0, 1]])]),
-                            "faces with fewer than 3 corners cannot be triangulated"),
-        "2^40 vertices": (binary.replace(b"element vertex 4", b"element vertex 1099511627776"),
-                          f"header claims 1099511627776 vertex elements but the file has only {len(binary) + 12} bytes"),
-        "face count past the data": (binary.replace(b"element face 2", b"element face 9"),
-                                     "truncated binary PLY in element 'face'"),
-        "header is the whole file": (binary[:header_end], "truncated binary PLY: element 'vertex' needs at least 48 bytes, 0 are left"),
+        "property first": (
+            b"ply\nformat ascii 1.0\nproperty float x\n" + ascii_[len(b"ply\nformat ascii 1.0\n") :],
+            "the PLY header has a property before any element",
+        ),
+        "unknown format": (
+            binary.replace(b"binary_little_endian", b"binary_middle_endian"),
+            "unknown PLY format 'binary_middle_endian 1.0'",
+        ),
+        "no vertex": (
+            b"ply\nformat ascii 1.0\nelement point 1\nproperty float x\nend_header\n0\n",
+            "the PLY file has no vertex element with x, y and z",
+        ),
+        "index out of range": (
+            _ply("binary_little_endian", _SQUARE, [("face", "uchar", "int", [[0, 1, 9]])]),
+            "face indices out of range",
+        ),
+        "negative index": (
+            _ply("binary_little_endian", _SQUARE, [("face", "uchar", "int", [[0, -1, 2]])]),
+            "face indices out of range",
+        ),
+        "two-corner face": (
+            _ply("ascii", _SQUARE, [("face", "uchar", "int", [[0, 1]])]),
+            "faces with fewer than 3 corners cannot be triangulated",
+        ),
+        "2^40 vertices": (
+            binary.replace(b"element vertex 4", b"element vertex 1099511627776"),
+            f"header claims 1099511627776 vertex elements but the file has only {len(binary) + 12} bytes",
+        ),
+        "face count past the data": (
+            binary.replace(b"element face 2", b"element face 9"),
+            "truncated binary PLY in element 'face'",
+        ),
+        "header is the whole file": (
+            binary[:header_end],
+            "truncated binary PLY: element 'vertex' needs at least 48 bytes, 0 are left",
+        ),
     }
 
 
@@ -486,19 +562,32 @@ def test_bad_ply_is_one_line_and_no_output(tmp_path, case):
 _QUAD_OBJ = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\n"
 
 
-@pytest.mark.parametrize("name, content, problem", [
-    ("zero.obj", _QUAD_OBJ + "f 1 2 3\nf 0 1 2\n", "face index 0 on line 6 (OBJ indices start at 1)"),
-    ("zero_vt.obj", _QUAD_OBJ + "vt 0 0\nvt 1 1\nf 1/1 2/0 3/2\n", "face index 0 on line 7 (OBJ indices start at 1)"),
-    ("minus_zero.obj", _QUAD_OBJ + "f\t-0 1 2\r\n", "face index 0 on line 5 (OBJ indices start at 1)"),
-    ("behind.obj", _QUAD_OBJ + "f -5 -3 -2\n", "face indices out of range"),
-    ("behind_interleaved.obj", _QUAD_OBJ + "f -4 -3 -2\nv 2 0 0\nf -6 -2 -1\n",
-     "face index -6 on line 7 points before the first v line"),
-    ("huge.obj", _QUAD_OBJ + "f 1 2 99999999999999999999\n", "face indices out of range"),
-    ("word.obj", _QUAD_OBJ + "f 1 two 3\n", "cannot parse OBJ: a v, vt, vn or f line holds something that is not a number"),
-    ("far.obj", "v 1e39 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", "mesh 0: positions beyond float32's range (|x| > 3.4e38) in 1 vertices"),
-    ("far_uv.obj", _QUAD_OBJ + "vt 0 0\nvt 1e300 0\nvt 1 1\nf 1/1 2/2 3/3\n",
-     "mesh 0: UVs beyond float32's range (|x| > 3.4e38) in 1 vertices"),
-])
+@pytest.mark.parametrize(
+    "name, content, problem",
+    [
+        ("zero.obj", _QUAD_OBJ + "f 1 2 3\nf 0 1 2\n", "face index 0 on line 6 (OBJ indices start at 1)"),
+        ("zero_vt.obj", _QUAD_OBJ + "vt 0 0\nvt 1 1\nf 1/1 2/0 3/2\n", "face index 0 on line 7 (OBJ indices start at 1)"),
+        ("minus_zero.obj", _QUAD_OBJ + "f\t-0 1 2\r\n", "face index 0 on line 5 (OBJ indices start at 1)"),
+        ("behind.obj", _QUAD_OBJ + "f -5 -3 -2\n", "face indices out of range"),
+        (
+            "behind_interleaved.obj",
+            _QUAD_OBJ + "f -4 -3 -2\nv 2 0 0\nf -6 -2 -1\n",
+            "face index -6 on line 7 points before the first v line",
+        ),
+        ("huge.obj", _QUAD_OBJ + "f 1 2 99999999999999999999\n", "face indices out of range"),
+        ("word.obj", _QUAD_OBJ + "f 1 two 3\n", "cannot parse OBJ: a v, vt, vn or f line holds something that is not a number"),
+        (
+            "far.obj",
+            "v 1e39 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n",
+            "mesh 0: positions beyond float32's range (|x| > 3.4e38) in 1 vertices",
+        ),
+        (
+            "far_uv.obj",
+            _QUAD_OBJ + "vt 0 0\nvt 1e300 0\nvt 1 1\nf 1/1 2/2 3/3\n",
+            "mesh 0: UVs beyond float32's range (|x| > 3.4e38) in 1 vertices",
+        ),
+    ],
+)
 def test_bad_obj_is_one_line_and_no_output(tmp_path, name, content, problem):
     source = tmp_path / name
     source.write_bytes(content.encode())
@@ -509,8 +598,10 @@ def test_obj_negative_indices_count_back_from_the_vertices_before_the_face(tmp_p
     # Two objects written one after the other, each with relative faces (as exporters do): -1 is
     # the last v line *above* the face, not the file's last one.
     source = tmp_path / "objects.obj"
-    source.write_text("o a\nv 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nf -3/-3 -2/-2 -1/-1\n"
-                      "o b\nv 5 0 0\nv 6 0 0\nv 5 1 0\nvt 0.5 0.5\nvt 1 0.5\nvt 0.5 1\nf -3/-3 -2/-2 -1/-1\n")
+    source.write_text(
+        "o a\nv 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nf -3/-3 -2/-2 -1/-1\n"
+        "o b\nv 5 0 0\nv 6 0 0\nv 5 1 0\nvt 0.5 0.5\nvt 1 0.5\nvt 0.5 1\nf -3/-3 -2/-2 -1/-1\n"
+    )
     first, second = load(source).primitives
     np.testing.assert_array_equal(first.positions[first.faces[0]], [[0, 0, 0], [1, 0, 0], [0, 1, 0]])
     np.testing.assert_array_equal(second.positions[second.faces[0]], [[5, 0, 0], [6, 0, 0], [5, 1, 0]])
@@ -525,8 +616,13 @@ def test_obj_negative_indices_are_relative_and_n_gons_are_fanned(tmp_path):
     # (before the fix, -4 after the fifth v line was read as the file's fourth-from-last vertex)
     (primitive,) = load(source).primitives
     corners = primitive.positions[primitive.faces][..., :2].tolist()
-    assert corners == [[[0, 0], [1, 0], [1, 1]], [[0, 0], [1, 1], [0, 1]],
-                       [[0, 0], [1, 0], [1, 1]], [[0, 0], [1, 1], [0.5, 1.5]], [[0, 0], [0.5, 1.5], [0, 1]]]
+    assert corners == [
+        [[0, 0], [1, 0], [1, 1]],
+        [[0, 0], [1, 1], [0, 1]],
+        [[0, 0], [1, 0], [1, 1]],
+        [[0, 0], [1, 1], [0.5, 1.5]],
+        [[0, 0], [0.5, 1.5], [0, 1]],
+    ]
     bake_json(tmp_path, source)
 
 
@@ -535,13 +631,16 @@ def _binary_stl(triangles: int, records: int) -> bytes:
     return b"\0" * 80 + struct.pack("<I", triangles) + record * records
 
 
-@pytest.mark.parametrize("content, problem", [
-    (_binary_stl(2**31, 1), "truncated binary STL (header says 2147483648 triangles, 107374182484 bytes; file has 134)"),
-    (_binary_stl(0, 3), "binary STL header says 0 triangles (84 bytes) but the file has 234 bytes"),
-    (_binary_stl(1, 3), "binary STL header says 1 triangles (134 bytes) but the file has 234 bytes"),
-    (_binary_stl(3, 3)[:-7], "truncated binary STL (header says 3 triangles, 234 bytes; file has 227)"),
-    (b"solid empty\nendsolid empty\n", "no triangles"),
-])
+@pytest.mark.parametrize(
+    "content, problem",
+    [
+        (_binary_stl(2**31, 1), "truncated binary STL (header says 2147483648 triangles, 107374182484 bytes; file has 134)"),
+        (_binary_stl(0, 3), "binary STL header says 0 triangles (84 bytes) but the file has 234 bytes"),
+        (_binary_stl(1, 3), "binary STL header says 1 triangles (134 bytes) but the file has 234 bytes"),
+        (_binary_stl(3, 3)[:-7], "truncated binary STL (header says 3 triangles, 234 bytes; file has 227)"),
+        (b"solid empty\nendsolid empty\n", "no triangles"),
+    ],
+)
 def test_bad_stl_is_one_line_and_no_output(tmp_path, content, problem):
     source = tmp_path / "bad.stl"
     source.write_bytes(content)
@@ -558,21 +657,24 @@ def test_binary_stl_whose_header_begins_with_solid_is_binary(tmp_path):
 _QUAD_OFF = "OFF\n4 2 0\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n3 0 1 2\n3 0 2 3\n"
 
 
-@pytest.mark.parametrize("content, problem", [
-    (_QUAD_OFF.replace("4 2 0", "4 3 0"), "the OFF file has 6 rows after its counts but they declare 4 vertices and 3 faces"),
-    (_QUAD_OFF + "3 0 1 3\n", "the OFF file has 7 rows after its counts but they declare 4 vertices and 2 faces"),
-    (_QUAD_OFF.replace("3 0 2 3", "9 0 2 3"), "an OFF face row has fewer corners than its count says"),
-    (_QUAD_OFF.replace("3 0 2 3", "3 0 2 3 1 1 1 1 1"), "an OFF face row has more values than its corner count and a colour"),
-    (_QUAD_OFF.replace("1 1 0", "1 one 0"), "an OFF row holds something that is not a number"),
-    (_QUAD_OFF.replace("1 1 0", "1 1"), "an OFF vertex row has fewer than 3 coordinates"),
-    (_QUAD_OFF.replace("3 0 2 3", "3 0 2 -1"), "face indices out of range"),
-    (_QUAD_OFF.replace("3 0 2 3", "3 0 2 1.5"), "an OFF vertex index is not an integer"),
-    (_QUAD_OFF.replace("3 0 2 3", "2 0 2"), "faces with fewer than 3 corners cannot be triangulated"),
-    ("OFF BINARY\n" + "\0" * 40, "binary OFF files are not supported"),
-    ("OFF\n999999 1 0\n", f"header claims 999999 vertex elements but the file has only {len('OFF 999999 1 0 ')} bytes"),
-    ("OFF\n3 0 0\n0 0 0\n1 0 0\n0 1 0\n", "no triangles"),
-    ("PLY\n", "not an OFF file (it does not start with OFF)"),
-])
+@pytest.mark.parametrize(
+    "content, problem",
+    [
+        (_QUAD_OFF.replace("4 2 0", "4 3 0"), "the OFF file has 6 rows after its counts but they declare 4 vertices and 3 faces"),
+        (_QUAD_OFF + "3 0 1 3\n", "the OFF file has 7 rows after its counts but they declare 4 vertices and 2 faces"),
+        (_QUAD_OFF.replace("3 0 2 3", "9 0 2 3"), "an OFF face row has fewer corners than its count says"),
+        (_QUAD_OFF.replace("3 0 2 3", "3 0 2 3 1 1 1 1 1"), "an OFF face row has more values than its corner count and a colour"),
+        (_QUAD_OFF.replace("1 1 0", "1 one 0"), "an OFF row holds something that is not a number"),
+        (_QUAD_OFF.replace("1 1 0", "1 1"), "an OFF vertex row has fewer than 3 coordinates"),
+        (_QUAD_OFF.replace("3 0 2 3", "3 0 2 -1"), "face indices out of range"),
+        (_QUAD_OFF.replace("3 0 2 3", "3 0 2 1.5"), "an OFF vertex index is not an integer"),
+        (_QUAD_OFF.replace("3 0 2 3", "2 0 2"), "faces with fewer than 3 corners cannot be triangulated"),
+        ("OFF BINARY\n" + "\0" * 40, "binary OFF files are not supported"),
+        ("OFF\n999999 1 0\n", f"header claims 999999 vertex elements but the file has only {len('OFF 999999 1 0 ')} bytes"),
+        ("OFF\n3 0 0\n0 0 0\n1 0 0\n0 1 0\n", "no triangles"),
+        ("PLY\n", "not an OFF file (it does not start with OFF)"),
+    ],
+)
 def test_bad_off_is_one_line_and_no_output(tmp_path, content, problem):
     source = tmp_path / "bad.off"
     source.write_bytes(content.encode())
@@ -581,8 +683,10 @@ def test_bad_off_is_one_line_and_no_output(tmp_path, content, problem):
 
 def test_off_with_comments_colours_and_n_gons(tmp_path):
     source = tmp_path / "ngon.off"
-    source.write_text("# made by hand\nCOFF 5 2 0\n0 0 0 255 0 0 255\n1 0 0 255 0 0 255\n1 1 0 0 255 0 255\n"
-                      "0 1 0 0 0 255 255 # top left\n0.5 1.5 0 9 9 9 9\n5 0 1 2 4 3 0.5 0.5 0.5\n3 0 1 2\n")
+    source.write_text(
+        "# made by hand\nCOFF 5 2 0\n0 0 0 255 0 0 255\n1 0 0 255 0 0 255\n1 1 0 0 255 0 255\n"
+        "0 1 0 0 0 255 255 # top left\n0.5 1.5 0 9 9 9 9\n5 0 1 2 4 3 0.5 0.5 0.5\n3 0 1 2\n"
+    )
     (primitive,) = load(source).primitives
     assert primitive.faces.tolist() == [[0, 1, 2], [0, 2, 4], [0, 4, 3], [0, 1, 2]]
     np.testing.assert_array_equal(primitive.positions[4], [0.5, 1.5, 0])
@@ -593,8 +697,10 @@ def test_what_trimesh_logs_on_a_damaged_stl_stays_off_stderr(tmp_path):
     # ASCII, and logs a traceback for the normals it drops; the bake (which never uses facet
     # normals) succeeds with nothing on stderr.
     source = tmp_path / "normal.stl"
-    facets = ("facet normal 0 0 x\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nvertex 0 1 0\nendloop\nendfacet\n"
-              "facet normal 0 0 1\nouter loop\nvertex 1 0 0\nvertex 1 1 0\nvertex 0 1 0\nendloop\nendfacet\n")
+    facets = (
+        "facet normal 0 0 x\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nvertex 0 1 0\nendloop\nendfacet\n"
+        "facet normal 0 0 1\nouter loop\nvertex 1 0 0\nvertex 1 1 0\nvertex 0 1 0\nendloop\nendfacet\n"
+    )
     source.write_text("solid damaged\n" + facets + "endsolid damaged\n")
     out = tmp_path / "out.glb"
     result = run(source, "-o", out, "-q")

@@ -181,11 +181,19 @@ def test_gltf_is_dispatched_to_the_gltf_reader(tmp_path, monkeypatch):
         ("zero.obj", "", "file is empty"),
         ("nan.obj", "v 0 0 0\nv nan 0 0\nv 1 1 0\nv inf 1 0\nf 1 2 3\nf 1 3 4\n", "mesh 0: non-finite positions in 2 vertices"),
         ("range.obj", "v 0 0 0\nv 1 0 0\nv 1 1 0\nf 1 2 9\n", "face indices out of range"),
-        ("uvrange.obj", "v 0 0 0\nv 1 0 0\nv 1 1 0\nvt 0 0\nf 1/1 2/5 3/1\n", "UV indices (vt) are out of range or missing on some faces"),
+        (
+            "uvrange.obj",
+            "v 0 0 0\nv 1 0 0\nv 1 1 0\nvt 0 0\nf 1/1 2/5 3/1\n",
+            "UV indices (vt) are out of range or missing on some faces",
+        ),
         ("nanuv.obj", "v 0 0 0\nv 1 0 0\nv 1 1 0\nvt 0 nan\nvt 0 0\nf 1/1 2/2 3/2\n", "mesh 0: non-finite UVs in 1 vertices"),
         ("line.obj", "v 0 0 0\nv 1 0 0\nv 1 1 0\nf 1 2\n", "faces with fewer than 3 corners cannot be triangulated"),
         ("range.off", "OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 7\n", "face indices out of range"),
-        ("noface.ply", "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0 0\n", "no triangles"),
+        (
+            "noface.ply",
+            "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0 0\n",
+            "no triangles",
+        ),
         (
             "huge.ply",
             "ply\nformat binary_little_endian 1.0\nelement vertex 1000000000000\nproperty float x\n"
@@ -263,8 +271,13 @@ def test_prepare_repairs_supplied_normals_and_unwraps_when_asked():
     normals = np.array([[0, 0, 5.0], [0, 0, 0], [np.nan, 0, 0], [0, 0, 1.0]])
     source = _square(normals=normals, stats={"loaded": True})
     prepared = prepare(source, IngestOptions(unwrap="auto"))
-    assert prepared.stats == {"loaded": True, "normals_computed": False, "normals_repaired": 2, "unwrapped": True,
-                              "unwrap_reason": "no-uvs"}
+    assert prepared.stats == {
+        "loaded": True,
+        "normals_computed": False,
+        "normals_repaired": 2,
+        "unwrapped": True,
+        "unwrap_reason": "no-uvs",
+    }
     assert source.stats == {"loaded": True}
     np.testing.assert_array_equal(prepared.normals, np.tile([0.0, 0.0, 1.0], (prepared.vertex_count, 1)))
     assert prepared.uvs.shape == (prepared.vertex_count, 2)
@@ -296,14 +309,17 @@ def test_quads_split_like_mikktspace_in_obj_and_ply(tmp_path):
     obj.write_text(
         "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 2 0 0\nv 2 1 0\n"
         "vt 0 0\nvt 0.2 0\nvt 4 1\nvt 0 1\nvt 1 0\nvt 1 1\nvt 0 0\nvt 0 1\n"
-        "f 1/1 2/2 3/3 4/4\nf 2/7 5/5 6/6 3/8\nf 1/1 2/2 4/4\n")
+        "f 1/1 2/2 3/3 4/4\nf 2/7 5/5 6/6 3/8\nf 1/1 2/2 4/4\n"
+    )
     primitive = load_mesh(obj).primitives[0]
     corners = primitive.positions[primitive.faces]
     assert corners[:2, :, :2].tolist() == [[[0, 0], [1, 0], [0, 1]], [[1, 0], [1, 1], [0, 1]]]
     assert corners[2:4, :, :2].tolist() == [[[1, 0], [2, 0], [2, 1]], [[1, 0], [2, 1], [1, 1]]]
     assert corners[4, :, :2].tolist() == [[0, 0], [1, 0], [0, 1]]  # triangles are kept as written
     ply = tmp_path / "quad.ply"
-    ply.write_text("ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\n"
-                   "property float s\nproperty float t\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n"
-                   "0 0 0 0 0\n1 0 0 0.2 0\n1 1 0 4 1\n0 1 0 0 1\n4 0 1 2 3\n")
+    ply.write_text(
+        "ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\n"
+        "property float s\nproperty float t\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n"
+        "0 0 0 0 0\n1 0 0 0.2 0\n1 1 0 4 1\n0 1 0 0 1\n4 0 1 2 3\n"
+    )
     assert load_mesh(ply).primitives[0].faces.tolist() == [[0, 1, 3], [1, 2, 3]]

@@ -7,11 +7,10 @@ import json
 
 import numpy as np
 import pytest
-
 from helpers import FIXTURES
+
 from tangentbake import ingest
-from tangentbake.gltf.material import (apply_uv_transform, linear_to_srgb, srgb_to_linear, texcoord, texture_sources,
-                                       uv_transform)
+from tangentbake.gltf.material import apply_uv_transform, linear_to_srgb, srgb_to_linear, texcoord, texture_sources, uv_transform
 
 TTT = FIXTURES / "TextureTransformTest" / "TextureTransformTest.gltf"
 
@@ -34,11 +33,14 @@ def _uv_of_position(positions, uvs, position):
     return np.array([position[0], position[1], 1.0]) @ coefficients
 
 
-@pytest.mark.parametrize("quad, correct, wrong", [
-    ("Rotation", "Rotation - Correct", ["Rotation - Error", "Rotation - Not Supported"]),
-    ("Scale", "Scale - Correct", ["Scale - Not Supported"]),
-    ("All", "All - Correct", []),
-])
+@pytest.mark.parametrize(
+    "quad, correct, wrong",
+    [
+        ("Rotation", "Rotation - Correct", ["Rotation - Error", "Rotation - Not Supported"]),
+        ("Scale", "Scale - Correct", ["Scale - Not Supported"]),
+        ("All", "All - Correct", []),
+    ],
+)
 def test_texture_transform_points_the_arrow_at_the_green_marker(quad, correct, wrong):
     """Khronos TextureTransformTest: without a transform the arrow's tip sits at the 'not
     supported' marker; with the quad's transform applied correctly it must land on the green
@@ -98,11 +100,22 @@ class _Tree:
 
 
 def test_texture_sources_core_first_then_extensions(tmp_path):
-    tree = {"asset": {"version": "2.0"}, "images": [{"uri": "a.png"}, {"uri": "b.ktx2"}, {"uri": "c.webp"}],
-            "textures": [{"source": 0, "extensions": {"KHR_texture_basisu": {"source": 1}, "EXT_texture_webp": {"source": 2}}},
-                         {"extensions": {"EXT_texture_webp": {"source": 2}}}, {"source": 7}, {"source": "0"}]}
+    tree = {
+        "asset": {"version": "2.0"},
+        "images": [{"uri": "a.png"}, {"uri": "b.ktx2"}, {"uri": "c.webp"}],
+        "textures": [
+            {"source": 0, "extensions": {"KHR_texture_basisu": {"source": 1}, "EXT_texture_webp": {"source": 2}}},
+            {"extensions": {"EXT_texture_webp": {"source": 2}}},
+            {"source": 7},
+            {"source": "0"},
+        ],
+    }
     document = _Tree(tree)
-    assert texture_sources(document, 0) == [(0, None, None), (1, "image/ktx2", "KHR_texture_basisu"), (2, "image/webp", "EXT_texture_webp")]
+    assert texture_sources(document, 0) == [
+        (0, None, None),
+        (1, "image/ktx2", "KHR_texture_basisu"),
+        (2, "image/webp", "EXT_texture_webp"),
+    ]
     assert texture_sources(document, 1) == [(2, "image/webp", "EXT_texture_webp")]
     assert texture_sources(document, 2) == [] and texture_sources(document, 3) == [] and texture_sources(document, 9) == []
 
@@ -111,7 +124,9 @@ def test_srgb_transfer_round_trips_and_matches_the_standard():
     c = np.linspace(0.0, 1.0, 1001)
     np.testing.assert_allclose(srgb_to_linear(linear_to_srgb(c)), c, atol=1e-12)
     # IEC 61966-2-1 reference points
-    np.testing.assert_allclose(srgb_to_linear(np.array([0.0, 0.04045, 0.5, 1.0])), [0.0, 0.04045 / 12.92, 0.21404114048223255, 1.0], rtol=1e-12)
+    np.testing.assert_allclose(
+        srgb_to_linear(np.array([0.0, 0.04045, 0.5, 1.0])), [0.0, 0.04045 / 12.92, 0.21404114048223255, 1.0], rtol=1e-12
+    )
 
 
 def test_validate_maps_uvs_through_the_same_transform():

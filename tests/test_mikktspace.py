@@ -7,11 +7,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from helpers import FIXTURES, angle_degrees
+from helpers import angle_degrees
 from mikk_cases import CASES, build
-from tangentbake.arrays import unit
 from mikk_reference import reference_corner_tangents
+
+from tangentbake.arrays import unit
 from tangentbake.mesh import Primitive
 from tangentbake.options import TangentOptions
 from tangentbake.tangents import bake_tangents
@@ -69,7 +69,12 @@ def test_agrees_with_the_reference(name):
 
 def _tri(positions, faces, uvs, normal=(0.0, 0.0, 1.0)):
     positions = np.asarray(positions, dtype=np.float64)
-    return (positions, np.tile(np.asarray(normal, float), (len(positions), 1)), np.asarray(uvs, float), np.asarray(faces, np.int64))
+    return (
+        positions,
+        np.tile(np.asarray(normal, float), (len(positions), 1)),
+        np.asarray(uvs, float),
+        np.asarray(faces, np.int64),
+    )
 
 
 def test_unit_triangle_identity_uv():
@@ -101,8 +106,11 @@ def test_fan_split_by_a_uv_seam_at_the_other_endpoint_stays_separate():
 
 def test_signed_zero_welds():
     # Anchors report 7.11: -0.0 and +0.0 on a mirror plane weld like float ==.
-    positions, normals, uvs, faces = _tri([[0, 0, 0], [1, 0, 0], [0, 1, 0], [-0.0, 0, 0], [0, -1, 0]],
-                                          [[0, 1, 2], [3, 4, 1]], [[0, 0], [1, 0], [0, 1], [0, 0], [0, -1]])
+    positions, normals, uvs, faces = _tri(
+        [[0, 0, 0], [1, 0, 0], [0, 1, 0], [-0.0, 0, 0], [0, -1, 0]],
+        [[0, 1, 2], [3, 4, 1]],
+        [[0, 0], [1, 0], [0, 1], [0, 0], [0, -1]],
+    )
     welded = _weld(positions, normals, uvs)
     assert welded[3] == welded[0]
 
@@ -112,8 +120,12 @@ def test_sliver_and_zero_uv_corners_are_repaired_and_counted():
     # some of its corners; we write valid frames and count them.
     positions = [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [2, 0, 0]]
     uvs = [[0, 1], [1, 1], [1, 0], [0, 0], [2, 1]]
-    primitive = Primitive(*(np.asarray(a, float) for a in (positions,)), faces=np.array([[0, 1, 2], [0, 2, 3], [0, 4, 1]]),
-                          normals=np.tile([0.0, 0.0, 1.0], (5, 1)), uvs=np.asarray(uvs, float))
+    primitive = Primitive(
+        *(np.asarray(a, float) for a in (positions,)),
+        faces=np.array([[0, 1, 2], [0, 2, 3], [0, 4, 1]]),
+        normals=np.tile([0.0, 0.0, 1.0], (5, 1)),
+        uvs=np.asarray(uvs, float),
+    )
     baked = bake_tangents(primitive, TangentOptions(method="mikktspace"))
     assert baked.stats["mikktspace_repaired_corners"] >= 1
     t = baked.tangents

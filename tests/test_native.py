@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
 from test_properties import meshes
+
 from tangentbake import generate
 from tangentbake.options import TangentOptions
 from tangentbake.tangents import bake_tangents, native, triangle_frames, vertex_frames
@@ -29,8 +29,7 @@ def _assert_identical(plain, compiled):
     """Same values bit for bit (NaN where NaN), same shapes and dtypes."""
     plain, compiled = np.asarray(plain), np.asarray(compiled)
     assert plain.shape == compiled.shape and plain.dtype == compiled.dtype
-    np.testing.assert_array_equal(np.ascontiguousarray(plain).view(np.uint8),
-                                  np.ascontiguousarray(compiled).view(np.uint8))
+    np.testing.assert_array_equal(np.ascontiguousarray(plain).view(np.uint8), np.ascontiguousarray(compiled).view(np.uint8))
 
 
 def test_the_extension_is_built():
@@ -44,13 +43,15 @@ def _compare(monkeypatch, primitive, weight="angle"):
     plain, compiled = _both(monkeypatch, lambda: triangle_frames(*args, method="exact"))
     for name in FIELDS:
         _assert_identical(getattr(plain, name), getattr(compiled, name))
-    a, b = _both(monkeypatch, lambda: vertex_frames(primitive.positions, primitive.normals, primitive.faces,
-                                                    plain, weight))
+    a, b = _both(monkeypatch, lambda: vertex_frames(primitive.positions, primitive.normals, primitive.faces, plain, weight))
     _assert_identical(a.tangents, b.tangents)
     _assert_identical(a.faces, b.faces)
     _assert_identical(a.vertex_map, b.vertex_map)
-    assert (a.split_vertices, a.inherited_vertices, a.fallback_vertices) == \
-        (b.split_vertices, b.inherited_vertices, b.fallback_vertices)
+    assert (a.split_vertices, a.inherited_vertices, a.fallback_vertices) == (
+        b.split_vertices,
+        b.inherited_vertices,
+        b.fallback_vertices,
+    )
     return b
 
 
@@ -66,10 +67,10 @@ def test_mirrored_degenerate_and_nonfinite_triangles_identical(monkeypatch):
     primitive, _ = generate.mirrored_strip(6, symmetric=False)
     positions, uvs = primitive.positions.copy(), primitive.uvs.copy()
     faces = primitive.faces
-    uvs[faces[0]] = uvs[faces[0][0]]                 # zero UV area
-    positions[faces[1][1]] = positions[faces[1][0]]   # coincident corners
-    positions[faces[3][0], 2] = np.nan                # NaN position
-    uvs[faces[5][2], 0] = np.inf                      # inf UV
+    uvs[faces[0]] = uvs[faces[0][0]]  # zero UV area
+    positions[faces[1][1]] = positions[faces[1][0]]  # coincident corners
+    positions[faces[3][0], 2] = np.nan  # NaN position
+    uvs[faces[5][2], 0] = np.inf  # inf UV
     broken = primitive.with_(positions=positions, uvs=uvs)
     result = _compare(monkeypatch, broken)
     assert result.split_vertices > 0
@@ -102,8 +103,9 @@ def test_kernels_reject_out_of_range_indices_and_wrong_lengths():
     with pytest.raises(IndexError, match="outside"):
         native.exact_triangles(positions, uvs, positions, np.array([[0, -1, 2]]), 0.25)
     with pytest.raises(IndexError, match="triangle 0 has a vertex index outside"):
-        native.accumulate_and_project(np.array([[0, 1, 3]]), np.zeros((1, 3)), np.ones((1, 3)),
-                                      np.zeros(1, dtype=bool), positions, 1e-6)
+        native.accumulate_and_project(
+            np.array([[0, 1, 3]]), np.zeros((1, 3)), np.ones((1, 3)), np.zeros(1, dtype=bool), positions, 1e-6
+        )
     with pytest.raises(ValueError, match="uvs has 32 bytes, expected 48"):
         native.exact_triangles(positions, uvs[:2], positions, np.array([[0, 1, 2]]), 0.25)
 
@@ -130,10 +132,12 @@ def test_components_number_like_scipy():
         native.components(3, np.array([0, 1]), np.array([1, 3]))
 
 
-@pytest.mark.parametrize("name", ["sphere", "u_mirrored_sphere", "zero_uv_torus", "random_hull_1", "Avocado", "Spot",
-                                  "NormalTangentTest"])
+@pytest.mark.parametrize(
+    "name", ["sphere", "u_mirrored_sphere", "zero_uv_torus", "random_hull_1", "Avocado", "Spot", "NormalTangentTest"]
+)
 def test_mikktspace_identical_with_either_components(monkeypatch, name):
     from mikk_cases import CASES, build
+
     from tangentbake.tangents import mikktspace_frames
 
     assert name in CASES
@@ -152,7 +156,10 @@ def test_weld_classes_equal_the_numpy_weld():
         n = int(rng.integers(1, 300))
         # few distinct values, so many rows repeat; signed zeros, NaN and inf mixed in
         values = np.array([0.0, -0.0, 1.0, -1.0, 0.5, np.nan, np.inf])
-        pick = lambda k: values[rng.choice(len(values), size=(n, k), p=[.3, .3, .15, .1, .13, .01, .01])]
+
+        def pick(k):
+            return values[rng.choice(len(values), size=(n, k), p=[0.3, 0.3, 0.15, 0.1, 0.13, 0.01, 0.01])]
+
         positions, normals, uvs = pick(3), pick(3), pick(2)
         _assert_identical(_weld(positions, normals, uvs), native.mikk_weld(positions, normals, uvs))
     # 200k distinct rows and their copies: the hash table's probing at scale

@@ -12,9 +12,7 @@ from tangentbake.ingest.normals import repair_normals, vertex_normals
 
 def _cube():
     """Axis-aligned cube [-1, 1]^3, 8 shared vertices, 12 outward counter-clockwise triangles."""
-    positions = np.array(
-        [[x, y, z] for x in (-1.0, 1.0) for y in (-1.0, 1.0) for z in (-1.0, 1.0)], dtype=np.float64
-    )
+    positions = np.array([[x, y, z] for x in (-1.0, 1.0) for y in (-1.0, 1.0) for z in (-1.0, 1.0)], dtype=np.float64)
     index = {tuple(p): i for i, p in enumerate(positions)}
     faces = []
     for axis in range(3):
@@ -106,9 +104,7 @@ def test_corner_angle_weighting_by_hand():
     # Vertex 0 is shared by a triangle in z = 0 with a 90° corner there and a triangle in x = 0
     # with a 45° corner there. Angle weighting gives π/2·(0,0,1) + π/4·(1,0,0), normalized
     # (1, 0, 2)/√5. Both areas are 1/2, so area or uniform weighting would give (1, 0, 1)/√2.
-    positions = np.array(
-        [[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 1, 1], [0, 0, 1]], dtype=np.float64
-    )
+    positions = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 1, 1], [0, 0, 1]], dtype=np.float64)
     faces = np.array([[0, 1, 2], [0, 2, 3]], dtype=np.int64)
     # Face 0 normal +Z; face 1 (0,0,0),(0,1,0),(0,1,1): normal +X, corner angle at 0 is 45°.
     normals, _, _ = vertex_normals(positions, faces, 180.0)
@@ -131,9 +127,7 @@ def test_crease_is_per_corner_not_transitive():
         return [0.0, math.cos(t), math.sin(t)]
 
     # Three triangles on the shared edge 0-1, each tilted differently.
-    positions = np.array(
-        [[0, 0, 0], [1, 0, 0]] + [tilted(d) for d in (0, 40, 80)], dtype=np.float64
-    )
+    positions = np.array([[0, 0, 0], [1, 0, 0]] + [tilted(d) for d in (0, 40, 80)], dtype=np.float64)
     faces = np.array([[0, 1, 2], [0, 1, 3], [0, 1, 4]], dtype=np.int64)
     normals, new_faces, _ = vertex_normals(positions, faces, 50.0)
     expected = _reference(positions, faces, 50.0)
@@ -161,9 +155,7 @@ def test_matches_bruteforce_reference_on_a_random_closed_mesh(crease):
 
 
 def test_degenerate_faces_and_isolated_vertices_get_deterministic_normals():
-    positions = np.array(
-        [[0, 0, 0], [1, 0, 0], [0, 1, 0], [2, 0, 0], [5, 5, 5], [7, 7, 7], [8, 8, 8]], dtype=np.float64
-    )
+    positions = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [2, 0, 0], [5, 5, 5], [7, 7, 7], [8, 8, 8]], dtype=np.float64)
     # Face 1 is collinear (zero area) and touches vertex 3 only through itself; face 2 repeats
     # a vertex. Vertex 4 is used by no face.
     faces = np.array([[0, 1, 2], [0, 1, 3], [5, 5, 6]], dtype=np.int64)

@@ -28,8 +28,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from helpers import FIXTURES, ROOT
+
 from tangentbake.preview.images import read_image
 
 pytestmark = pytest.mark.slow  # end-to-end runs in subprocesses; `pytest -m "not slow"` leaves them out of a quick loop
@@ -61,16 +61,25 @@ def transformed_avocado(folder: Path) -> Path:
     x, y, z, w = 0.2, -0.3, 0.1, 0.9
     norm = (x * x + y * y + z * z + w * w) ** 0.5
     tree["nodes"] = [
-        {"name": "parent", "children": [1, 2], "translation": [0.01, -0.02, 0.005],
-         "rotation": [x / norm, y / norm, z / norm, w / norm], "scale": [-1.3, 0.8, 1.1]},
+        {
+            "name": "parent",
+            "children": [1, 2],
+            "translation": [0.01, -0.02, 0.005],
+            "rotation": [x / norm, y / norm, z / norm, w / norm],
+            "scale": [-1.3, 0.8, 1.1],
+        },
         avocado,
-        {"name": "copy", "mesh": 0, "matrix": [0.9, 0.1, 0.0, 0.0, -0.1, 0.9, 0.2, 0.0, 0.0, -0.2, 0.95, 0.0,
-                                               0.04, 0.01, -0.03, 1.0]},
+        {
+            "name": "copy",
+            "mesh": 0,
+            "matrix": [0.9, 0.1, 0.0, 0.0, -0.1, 0.9, 0.2, 0.0, 0.0, -0.2, 0.95, 0.0, 0.04, 0.01, -0.03, 1.0],
+        },
     ]
     tree["scenes"] = [{"nodes": [0]}]
     material = tree["materials"][0]
     material["pbrMetallicRoughness"]["baseColorTexture"]["extensions"] = {
-        "KHR_texture_transform": {"offset": [0.1, -0.05], "rotation": 0.3, "scale": [1.2, 0.9]}}
+        "KHR_texture_transform": {"offset": [0.1, -0.05], "rotation": 0.3, "scale": [1.2, 0.9]}
+    }
     material["normalTexture"]["extensions"] = {"KHR_texture_transform": {"rotation": -0.2, "scale": [1.1, 1.1]}}
     tree["extensionsUsed"] = ["KHR_texture_transform"]
     path = folder / "transformed.gltf"
@@ -116,8 +125,9 @@ def test_preview_bytes_do_not_depend_on_the_cpu(tmp_path, transformed, case):
     source, extra = CASES[case]
     source = transformed if source == "transformed" else FIXTURES / source
     with ThreadPoolExecutor(max_workers=len(ENVIRONMENTS)) as pool:
-        futures = {name: pool.submit(_render, tmp_path / name, source, extra, switches)
-                   for name, switches in ENVIRONMENTS.items()}
+        futures = {
+            name: pool.submit(_render, tmp_path / name, source, extra, switches) for name, switches in ENVIRONMENTS.items()
+        }
         runs = {name: future.result() for name, future in futures.items()}
     want = runs["plain"]
     assert want["files"]["out.png"][:8] == b"\x89PNG\r\n\x1a\n"

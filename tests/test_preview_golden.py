@@ -6,8 +6,8 @@ import sys
 
 import numpy as np
 import pytest
-
 from helpers import ROOT
+
 from tangentbake.preview.images import read_image
 
 sys.path.insert(0, str(ROOT / "tests" / "tools"))

@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 from click.testing import CliRunner
-
 from helpers import FIXTURES
+
 from tangentbake import generate
 from tangentbake.cli import main
 from tangentbake.gltf.writer import write_asset
@@ -35,7 +35,9 @@ def _draw(positions, faces, width=16, height=16, tile=8):
     for ty in range(bins.tiles_y):
         for tx in range(bins.tiles_x):
             rect = (tx * tile, ty * tile, min(width, tx * tile + tile), min(height, ty * tile + tile))
-            fragments = raster.rasterize_tile(screen, faces, setup, bins.triangles(ty * bins.tiles_x + tx), rect, depth[rect[1]:rect[3], rect[0]:rect[2]])
+            fragments = raster.rasterize_tile(
+                screen, faces, setup, bins.triangles(ty * bins.tiles_x + tx), rect, depth[rect[1] : rect[3], rect[0] : rect[2]]
+            )
             owner[fragments.row + rect[1], fragments.col + rect[0]] = fragments.triangle
     return depth, owner
 
@@ -129,8 +131,12 @@ def _strip_file(folder, flip_right_half: bool):
         right = np.unique(baked.faces[centroid_x > 0])
         tangents[right, 3] *= -1.0
     path = folder / ("flipped.glb" if flip_right_half else "strip.glb")
-    write_asset(Asset(path="strip", primitives=[baked]), [baked.with_(tangents=tangents)], path,
-                [{"tangents": True, "normals": True, "uvs": True}])
+    write_asset(
+        Asset(path="strip", primitives=[baked]),
+        [baked.with_(tangents=tangents)],
+        path,
+        [{"tangents": True, "normals": True, "uvs": True}],
+    )
     return path
 
 
@@ -138,8 +144,10 @@ def _strip_file(folder, flip_right_half: bool):
 def test_verify_fails_a_w_flipped_half_and_passes_the_correct_one(tmp_path, flip):
     path = _strip_file(tmp_path, flip)
     out = tmp_path / "strip.png"
-    result = CliRunner().invoke(main, ["preview", str(path), "-o", str(out), "--verify", "--json", "-q",
-                                       "--size", "64", "--view", "0,0,1", "--tile", "32"])
+    result = CliRunner().invoke(
+        main,
+        ["preview", str(path), "-o", str(out), "--verify", "--json", "-q", "--size", "64", "--view", "0,0,1", "--tile", "32"],
+    )
     summary = json.loads(result.stdout)
     verify = summary["verify"]
     assert verify["probe_map"]  # no normal map in the file: the probe map is used
@@ -200,12 +208,15 @@ def test_help_has_an_example():
     assert result.exit_code == 0 and "Example:" in result.output
 
 
-@pytest.mark.parametrize("args, message", [
-    (["missing.glb"], "missing.glb: file not found"),
-    (["{cube}", "--lose-device", "sometimes"], "--lose-device: cannot read 'sometimes'"),
-    (["{cube}", "--fov", "179"], "--fov must be in (0, 170] degrees"),
-    (["{cube}", "--normal-map", "nope.png"], "nope.png: file not found"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["missing.glb"], "missing.glb: file not found"),
+        (["{cube}", "--lose-device", "sometimes"], "--lose-device: cannot read 'sometimes'"),
+        (["{cube}", "--fov", "179"], "--fov must be in (0, 170] degrees"),
+        (["{cube}", "--normal-map", "nope.png"], "nope.png: file not found"),
+    ],
+)
 def test_bad_input_is_one_line_exit_2_and_no_output(tmp_path, args, message):
     out = tmp_path / "out.png"
     args = [a.replace("{cube}", str(FIXTURES / "Cube/Cube.gltf")) for a in args]
@@ -225,8 +236,24 @@ def test_output_must_be_png(tmp_path):
 
 def test_json_reports_losses_recoveries_and_exr(tmp_path):
     out = tmp_path / "cube.png"
-    result = CliRunner().invoke(main, ["preview", str(FIXTURES / "Cube/Cube.gltf"), "-o", str(out), "--size", "32",
-                                       "--tile", "16", "--lose-device", "at:6", "--exr", "--json", "-q"])
+    result = CliRunner().invoke(
+        main,
+        [
+            "preview",
+            str(FIXTURES / "Cube/Cube.gltf"),
+            "-o",
+            str(out),
+            "--size",
+            "32",
+            "--tile",
+            "16",
+            "--lose-device",
+            "at:6",
+            "--exr",
+            "--json",
+            "-q",
+        ],
+    )
     assert result.exit_code == 0, result.output
     summary = json.loads(result.stdout)
     assert summary["device"]["losses"] == [{"call": 6, "during": "draw_indexed"}]
@@ -241,8 +268,10 @@ def test_lighting_weights_are_options(tmp_path):
 
     spot = FIXTURES / "Spot" / "spot_triangulated.obj"
     out = tmp_path / "ambient.png"
-    result = CliRunner().invoke(main, ["preview", str(spot), "-o", str(out), "--size", "48",
-                                       "--ka", "1", "--kd", "0", "--ks", "0", "--encode", "linear", "-q"])
+    result = CliRunner().invoke(
+        main,
+        ["preview", str(spot), "-o", str(out), "--size", "48", "--ka", "1", "--kd", "0", "--ks", "0", "--encode", "linear", "-q"],
+    )
     assert result.exit_code == 0, result.stderr
     ambient = oiio.ImageInput.open(str(out)).read_image("uint8")
     covered = ambient.max(axis=2) > 0

@@ -30,23 +30,21 @@ Section 7 cases of ../shared/reference/tangent-anchors.md and where each is test
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from tangentbake import generate
-from tangentbake.bench.metrics import angle_degrees, contract
+from tangentbake.bench.metrics import Configuration, angle_degrees, contract
 from tangentbake.bench.sweeps import SWEEPS, nonfinite_table
-from tangentbake.bench.metrics import Configuration
 from tangentbake.mesh import Primitive
 from tangentbake.options import METHODS, TangentOptions
 from tangentbake.tangents import bake_tangents
 
-PROPERTY = settings(deadline=None, derandomize=True, max_examples=300,
-                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+PROPERTY = settings(
+    deadline=None, derandomize=True, max_examples=300, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much]
+)
 FLOAT_NOISE = 1e-9  # on unit vectors; every kernel is float64 throughout
 
 
@@ -129,11 +127,13 @@ def rotations(draw):
     q = np.array(draw(st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4)))
     assume(np.linalg.norm(q) > 0.1)
     w, x, y, z = q / np.linalg.norm(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 @methods
@@ -209,8 +209,12 @@ def test_output_contract_holds_on_broken_meshes(method, primitive):
 
 def _flat(positions, faces, uvs, normal=(0.0, 0.0, 1.0)):
     positions = np.asarray(positions, dtype=np.float64)
-    return Primitive(positions=positions, faces=np.asarray(faces, dtype=np.int64),
-                     normals=np.tile(np.asarray(normal, float), (len(positions), 1)), uvs=np.asarray(uvs, dtype=np.float64))
+    return Primitive(
+        positions=positions,
+        faces=np.asarray(faces, dtype=np.int64),
+        normals=np.tile(np.asarray(normal, float), (len(positions), 1)),
+        uvs=np.asarray(uvs, dtype=np.float64),
+    )
 
 
 QUAD = [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]]
@@ -365,8 +369,7 @@ def test_obj_quads_are_split_along_the_shorter_uv_diagonal(tmp_path):
     from tangentbake.ingest import load
 
     path = tmp_path / "quad.obj"
-    path.write_text("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nvt 0 0\nvt 0.2 0\nvt 4 1\nvt 0 1\nvn 0 0 1\n"
-                    "f 1/1/1 2/2/1 3/3/1 4/4/1\n")
+    path.write_text("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nvt 0 0\nvt 0.2 0\nvt 4 1\nvt 0 1\nvn 0 0 1\nf 1/1/1 2/2/1 3/3/1 4/4/1\n")
     faces = load(path).primitives[0].faces
     diagonal = {tuple(sorted(set(faces[0]) & set(faces[1])))}
     assert diagonal == {(1, 3)}

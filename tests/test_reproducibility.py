@@ -17,8 +17,8 @@ import sys
 
 import numpy as np
 import pytest
-
 from helpers import FIXTURES
+
 from tangentbake import generate
 
 pytestmark = pytest.mark.slow  # end-to-end runs in subprocesses; `pytest -m "not slow"` leaves them out of a quick loop
@@ -45,8 +45,9 @@ SETTINGS = {
 def _run(args, extra_env, cwd):
     env = {k: v for k, v in os.environ.items() if k not in ("NPY_DISABLE_CPU_FEATURES", "TANGENTBAKE_NATIVE")}
     env.update(extra_env)
-    done = subprocess.run([sys.executable, "-m", "tangentbake", *map(str, args)], env=env, cwd=cwd,
-                          capture_output=True, text=True, timeout=600)
+    done = subprocess.run(
+        [sys.executable, "-m", "tangentbake", *map(str, args)], env=env, cwd=cwd, capture_output=True, text=True, timeout=600
+    )
     assert done.returncode in (0, 1), done.stderr
     return done.stdout
 
@@ -135,8 +136,10 @@ def test_the_simd_setting_reaches_numpy():
     """The variable is spelled so this numpy honours it: with it set, no dispatched level above
     the baseline is active in a child process."""
     env = dict(os.environ, **SETTINGS["simd-off"])
-    code = ("from numpy._core._multiarray_umath import __cpu_dispatch__ as d, __cpu_features__ as f;"
-            "print(sum(bool(f.get(x)) for x in d))")
+    code = (
+        "from numpy._core._multiarray_umath import __cpu_dispatch__ as d, __cpu_features__ as f;"
+        "print(sum(bool(f.get(x)) for x in d))"
+    )
     done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == "0"

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from helpers import FIXTURES, angle_degrees, project_unit
+
 from tangentbake import generate
 from tangentbake.gltf.reader import read_gltf
 from tangentbake.mesh import Primitive
@@ -20,8 +20,9 @@ Z = (0.0, 0.0, 1.0)
 def _flat(positions, faces, uvs, normal=Z):
     positions = np.asarray(positions, dtype=np.float64)
     normals = np.tile(np.asarray(normal, dtype=np.float64), (len(positions), 1))
-    return Primitive(positions=positions, faces=np.asarray(faces, dtype=np.int64), normals=normals,
-                     uvs=np.asarray(uvs, dtype=np.float64))
+    return Primitive(
+        positions=positions, faces=np.asarray(faces, dtype=np.int64), normals=normals, uvs=np.asarray(uvs, dtype=np.float64)
+    )
 
 
 def _check_contract(baked: Primitive):
@@ -67,10 +68,13 @@ def _accuracy(primitive, truth, options=TangentOptions()):
     return error.mean(), error.max()
 
 
-@pytest.mark.parametrize("make, sizes", [
-    (generate.uv_sphere, [(16, 8), (32, 16), (64, 32), (128, 64)]),
-    (generate.torus, [(16, 8), (32, 16), (64, 32), (128, 64)]),
-])
+@pytest.mark.parametrize(
+    "make, sizes",
+    [
+        (generate.uv_sphere, [(16, 8), (32, 16), (64, 32), (128, 64)]),
+        (generate.torus, [(16, 8), (32, 16), (64, 32), (128, 64)]),
+    ],
+)
 def test_error_to_analytic_tangent_falls_with_resolution(make, sizes):
     errors = [_accuracy(*make(*size)) for size in sizes]
     means = [e[0] for e in errors]
@@ -113,10 +117,17 @@ def test_mirrored_strip_splits_seam_and_is_right_on_both_sides(symmetric):
 
 
 def test_zero_uv_area_coincident_and_sliver_triangles():
-    positions = [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0],  # good quad
-                 [2, 0, 0], [2, 1, 0],  # zero-UV-area triangle 1-4-5
-                 [0.5, 0.5, 0], [0.5, 0.5, 0],  # coincident pair
-                 [3, 0, 0]]  # sliver 4-8 collinear with 1
+    positions = [
+        [0, 0, 0],
+        [1, 0, 0],
+        [1, 1, 0],
+        [0, 1, 0],  # good quad
+        [2, 0, 0],
+        [2, 1, 0],  # zero-UV-area triangle 1-4-5
+        [0.5, 0.5, 0],
+        [0.5, 0.5, 0],  # coincident pair
+        [3, 0, 0],
+    ]  # sliver 4-8 collinear with 1
     uvs = [[0, 0], [1, 0], [1, 1], [0, 1], [1, 0], [1, 0], [0.5, 0.5], [0.5, 0.6], [3, 0]]
     faces = [[0, 1, 2], [0, 2, 3], [1, 4, 5], [6, 7, 2], [1, 4, 8]]
     primitive = _flat(positions, faces, uvs)
@@ -222,7 +233,9 @@ def test_recomputed_tangents_agree_with_supplied_ones(path):
         normals = primitive.normals / np.linalg.norm(primitive.normals, axis=1, keepdims=True)
         baked = bake_tangents(primitive.with_(normals=normals))
         supplied = primitive.tangents[baked.source_vertex]
-        cos = np.einsum("ij,ij->i", baked.tangents[:, :3], supplied[:, :3] / np.linalg.norm(supplied[:, :3], axis=1, keepdims=True))
+        cos = np.einsum(
+            "ij,ij->i", baked.tangents[:, :3], supplied[:, :3] / np.linalg.norm(supplied[:, :3], axis=1, keepdims=True)
+        )
         agree = (baked.tangents[:, 3] == np.sign(supplied[:, 3])) & (cos > 0.99)
         assert agree.mean() >= 0.99, (primitive.name, agree.mean())
         checked += 1

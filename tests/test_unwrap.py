@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from helpers import FIXTURES
+
 from tangentbake.errors import MissingDependency
 from tangentbake.ingest import load
 from tangentbake.ingest.unwrap import unwrap
@@ -48,9 +48,9 @@ def test_contract_on_a_sphere():
 def test_orientation_matches_the_xatlas_chart_image(monkeypatch):
     # The glTF convention puts v = 0 at the image top (row 0). xatlas's own chart image must have
     # a chart pixel under every face centroid at row = v·height; this pins "no flip needed".
-    import xatlas
-
     import importlib
+
+    import xatlas
 
     unwrap_module = importlib.import_module("tangentbake.ingest.unwrap")  # the module, not the function
     monkeypatch.setattr(unwrap_module, "PART_TRIANGLES", 10**9)  # one mesh, as charted below
@@ -95,9 +95,7 @@ sys.stdout.write(h.hexdigest())
 
 def test_spot_is_byte_identical_across_processes():
     runs = [
-        subprocess.run(
-            [sys.executable, "-c", _SCRIPT, str(SPOT)], cwd=ROOT, capture_output=True, text=True, check=True
-        ).stdout
+        subprocess.run([sys.executable, "-c", _SCRIPT, str(SPOT)], cwd=ROOT, capture_output=True, text=True, check=True).stdout
         for _ in range(2)
     ]
     primitive = load(SPOT).primitives[0]

@@ -7,18 +7,21 @@ import re
 import shutil
 from pathlib import Path
 
+import normalmap_fixtures as F
 import numpy as np
 import pytest
 from click.testing import CliRunner
-
-import normalmap_fixtures as F
 from helpers import FIXTURES
+
 from tangentbake.cli import main
 from tangentbake.validate import CODES, JSON_SCHEMA, SCHEMA
 
 DOCS = Path(__file__).resolve().parent.parent / "docs" / "validate.md"
-GOOD = [FIXTURES / "NormalTangentTest" / "NormalTangentTest.glb", FIXTURES / "Avocado" / "Avocado.gltf",
-        FIXTURES / "BoxWithSpaces" / "Box With Spaces.gltf"]
+GOOD = [
+    FIXTURES / "NormalTangentTest" / "NormalTangentTest.glb",
+    FIXTURES / "Avocado" / "Avocado.gltf",
+    FIXTURES / "BoxWithSpaces" / "Box With Spaces.gltf",
+]
 
 
 def invoke(*args):
@@ -177,15 +180,24 @@ def test_missing_image_of_a_gltf_is_an_input_error(tmp_path):
         shutil.copy(FIXTURES / "BoxWithSpaces" / name, tmp_path / name)
     result = invoke("-q", tmp_path / "Box With Spaces.gltf")
     assert result.exit_code == 2
-    assert result.stderr.strip() == f"tangentbake: error: {tmp_path / 'Box With Spaces.gltf'}: /images/0: image file 'Normal Map.png' not found"
+    assert (
+        result.stderr.strip()
+        == f"tangentbake: error: {tmp_path / 'Box With Spaces.gltf'}: /images/0: image file 'Normal Map.png' not found"
+    )
 
 
-@pytest.mark.parametrize("args, message", [
-    (["-t", "unit_min_fraction=2"], "tangentbake: error: threshold unit_min_fraction is a fraction and must be at most 1, got 2.0"),
-    (["-t", "no_such=1"], "tangentbake: error: unknown threshold 'no_such'; see docs/validate.md for the list"),
-    (["-t", "padding_px"], "tangentbake: error: --threshold expects NAME=VALUE, got 'padding_px'"),
-    (["--compare", "exact", "--no-compare"], "tangentbake: error: --compare and --no-compare contradict each other"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (
+            ["-t", "unit_min_fraction=2"],
+            "tangentbake: error: threshold unit_min_fraction is a fraction and must be at most 1, got 2.0",
+        ),
+        (["-t", "no_such=1"], "tangentbake: error: unknown threshold 'no_such'; see docs/validate.md for the list"),
+        (["-t", "padding_px"], "tangentbake: error: --threshold expects NAME=VALUE, got 'padding_px'"),
+        (["--compare", "exact", "--no-compare"], "tangentbake: error: --compare and --no-compare contradict each other"),
+    ],
+)
 def test_usage_errors_exit_2_with_one_line(tmp_path, args, message):
     path = F.write_image(tmp_path / "m.png", F.encode(F.normals_from_height(F.bumps(64))))
     result = invoke(*args, path)

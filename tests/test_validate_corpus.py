@@ -22,17 +22,17 @@ import struct
 from dataclasses import replace
 from pathlib import Path
 
+import normalmap_fixtures as F
 import numpy as np
 import pytest
-
-import normalmap_fixtures as F
 from helpers import FIXTURES
+
 from tangentbake.gltf.reader import read_gltf
 from tangentbake.options import BakeOptions, TangentOptions
 from tangentbake.pipeline import bake_file
 from tangentbake.tangents import bake_tangents
-from tangentbake.validate import validate_file
 from tangentbake.validate import run as validate_run
+from tangentbake.validate import validate_file
 from tangentbake.validate.islands import rasterize
 
 REDUCED = 512
@@ -49,6 +49,7 @@ TWO_D = ("Avocado", "BoxWithSpaces", "NormalTangentTest")
 
 # --- reading the assets ourselves (not through the code under test) ------------------------------
 
+
 def gltf_parts(path: Path):
     """(JSON tree, BIN chunk or None) of a .gltf or .glb."""
     data = path.read_bytes()
@@ -57,7 +58,7 @@ def gltf_parts(path: Path):
     offset, tree, binary = 12, None, None
     while offset < len(data):
         length, kind = struct.unpack_from("<II", data, offset)
-        chunk = data[offset + 8: offset + 8 + length]
+        chunk = data[offset + 8 : offset + 8 + length]
         if kind == 0x4E4F534A:
             tree = json.loads(chunk)
         elif kind == 0x004E4942:
@@ -81,7 +82,7 @@ def normal_image(path: Path) -> tuple[int, bytes, str | None]:
         return index, (path.parent / name).read_bytes(), name
     view = tree["bufferViews"][image["bufferView"]]
     start = view.get("byteOffset", 0)
-    return index, binary[start:start + view["byteLength"]], None
+    return index, binary[start : start + view["byteLength"]], None
 
 
 def glb_with_image(source: Path, index: int, png: bytes, target: Path) -> Path:
@@ -184,6 +185,7 @@ def green_verdicts(report) -> list[str]:
 
 # --- the real maps ---------------------------------------------------------------------------
 
+
 @pytest.fixture(scope="module")
 def real_maps(tmp_path_factory):
     """{asset: (path of the map as a file, its 8-bit codes)}; embedded maps written out."""
@@ -217,18 +219,22 @@ def test_real_gltf_as_a_whole_has_no_error(name):
 
 # --- known-bad maps made from each real one ----------------------------------------------------
 
+
 @pytest.fixture(scope="module")
 def reduced_maps(real_maps):
     return {name: reduce(codes, REDUCED) for name, (_, codes) in real_maps.items()}
 
 
 @pytest.mark.parametrize("name", sorted(GLTFS))
-@pytest.mark.parametrize("damage, code", [
-    (None, None),
-    ("green_flipped", "NORMALMAP_GREEN_FLIPPED"),
-    ("srgb_encoded", "NORMALMAP_GAMMA_ENCODED"),
-    ("srgb_decoded", "NORMALMAP_GAMMA_DECODED"),
-])
+@pytest.mark.parametrize(
+    "damage, code",
+    [
+        (None, None),
+        ("green_flipped", "NORMALMAP_GREEN_FLIPPED"),
+        ("srgb_encoded", "NORMALMAP_GAMMA_ENCODED"),
+        ("srgb_decoded", "NORMALMAP_GAMMA_DECODED"),
+    ],
+)
 def test_damaged_copies_are_caught(tmp_path, reduced_maps, name, damage, code):
     codes = reduced_maps[name] if damage is None else F.damage(reduced_maps[name], damage)
     report = validate_file(F.write_image(tmp_path / f"{name}-{damage}.png", codes))
@@ -252,7 +258,11 @@ def test_map_converted_to_object_space_is_caught(tmp_path, reduced_maps, name):
         folder = tmp_path / kind
         folder.mkdir()
         png = png_bytes(codes, folder, "map.png")
-        copy_ = glb_with_image(asset, index, png, folder / asset.name) if file_name is None else gltf_with_image(asset, file_name, png, folder)
+        copy_ = (
+            glb_with_image(asset, index, png, folder / asset.name)
+            if file_name is None
+            else gltf_with_image(asset, file_name, png, folder)
+        )
         report = validate_file(copy_)
         if kind == "tangent":
             # The reduced map in the asset's place: still correct, so what follows is the conversion's doing.
@@ -271,6 +281,7 @@ def test_synthetic_sphere_object_space_map_is_caught(tmp_path):
 
 
 # --- the tool's own fresh output ---------------------------------------------------------------
+
 
 def bunny_obj(folder: Path) -> Path:
     """The Stanford bunny with the UVs of its stored xatlas unwrap (golden/mikktspace), as an
@@ -291,8 +302,16 @@ MESH_FIXTURES = sorted(p for pattern in ("*/*.gltf", "*/*.glb", "*/*.obj") for p
 
 def test_every_mesh_fixture_is_in_the_bake_list():
     names = {p.name for p in MESH_FIXTURES}
-    assert {"Avocado.gltf", "Box With Spaces.gltf", "Cube.gltf", "NormalTangentTest.glb", "AnisotropyRotationTest.glb",
-            "TextureTransformTest.gltf", "spot_triangulated.obj", "stanford-bunny.obj"} <= names
+    assert {
+        "Avocado.gltf",
+        "Box With Spaces.gltf",
+        "Cube.gltf",
+        "NormalTangentTest.glb",
+        "AnisotropyRotationTest.glb",
+        "TextureTransformTest.gltf",
+        "spot_triangulated.obj",
+        "stanford-bunny.obj",
+    } <= names
 
 
 @pytest.fixture(scope="module", autouse=True)

@@ -59,12 +59,15 @@ def test_invalid_sign_and_varying_sign(torus):
     assert "TANGENT_SIGN_VARIES_IN_TRIANGLE" in codes(findings, "error")
 
 
-@pytest.mark.parametrize("scale, expected", [
-    (1.0 + 5e-5, []),
-    (1.0 + 5e-4, ["TANGENT_UNIT_IMPRECISE"]),
-    (1.01, ["TANGENT_NOT_UNIT"]),
-    (0.0, ["TANGENT_NOT_UNIT"]),
-])
+@pytest.mark.parametrize(
+    "scale, expected",
+    [
+        (1.0 + 5e-5, []),
+        (1.0 + 5e-4, ["TANGENT_UNIT_IMPRECISE"]),
+        (1.01, ["TANGENT_NOT_UNIT"]),
+        (0.0, ["TANGENT_NOT_UNIT"]),
+    ],
+)
 def test_unit_length_levels(torus, scale, expected):
     t = torus.tangents.copy()
     t[7, :3] *= scale
@@ -174,8 +177,12 @@ def test_w_mixing_the_rules_is_judged_against_the_closer_one(partly_clockwise):
     primitive, flipped = partly_clockwise
     corners = primitive.faces.ravel()
     # Every triangle on its own three vertices, so w can change per triangle.
-    unwelded = primitive.with_(positions=primitive.positions[corners], normals=primitive.normals[corners],
-                               uvs=primitive.uvs[corners], faces=np.arange(len(corners)).reshape(-1, 3))
+    unwelded = primitive.with_(
+        positions=primitive.positions[corners],
+        normals=primitive.normals[corners],
+        uvs=primitive.uvs[corners],
+        faces=np.arange(len(corners)).reshape(-1, 3),
+    )
     baked = bake_tangents(unwelded, TangentOptions(method="exact"))
     t = baked.tangents.copy()
     t[baked.faces[flipped[:10]].ravel(), 3] *= -1

@@ -12,12 +12,12 @@ import sys
 import zlib
 from pathlib import Path
 
+import normalmap_fixtures as F
 import numpy as np
 import pytest
 from click.testing import CliRunner
-
-import normalmap_fixtures as F
 from helpers import FIXTURES
+
 from tangentbake.cli import main
 from tangentbake.validate import Report, ValidateOptions, read_map, validate_file
 from tangentbake.validate import image as image_module
@@ -32,10 +32,13 @@ def invoke(*args):
 
 def run_cli(*args):
     """The real process, so what native code prints on file descriptor 2 is seen too."""
-    return subprocess.run([sys.executable, "-m", "tangentbake", "validate", *map(str, args)], capture_output=True, text=True, check=False)
+    return subprocess.run(
+        [sys.executable, "-m", "tangentbake", "validate", *map(str, args)], capture_output=True, text=True, check=False
+    )
 
 
 # --- a small PNG writer, for the layouts OpenImageIO does not write ----------------------------
+
 
 def _chunk(kind: bytes, data: bytes) -> bytes:
     return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
@@ -60,9 +63,11 @@ def bomb(width: int = 100_000, height: int = 100_000) -> bytes:
 
 # --- sizes before pixels ----------------------------------------------------------------------
 
+
 @pytest.fixture
 def no_decoding(monkeypatch):
     """Any attempt to decode pixels fails the test."""
+
     def refuse(*args, **kwargs):
         raise AssertionError("pixels were decoded")
 
@@ -76,7 +81,8 @@ def test_decompression_bomb_is_refused_from_its_header(tmp_path, no_decoding):
     report = validate_file(path)
     assert report.input_errors == [
         f"{path}: image declares 100000 x 100000 = 10,000,000,000 pixels, more than --max-pixels 268,435,456 "
-        "(a corrupt or malicious header, or a map far larger than any renderer samples); nothing was decoded"]
+        "(a corrupt or malicious header, or a map far larger than any renderer samples); nothing was decoded"
+    ]
     assert Report([report]).exit_code == 2
 
 
@@ -96,8 +102,10 @@ def test_bomb_inside_a_gltf_and_as_a_dds(tmp_path, no_decoding):
     dds = tmp_path / "bomb.dds"
     dds.write_bytes(b"DDS " + struct.pack("<IIII", 124, 0x1007, 65536, 65536) + bytes(112))
     report = validate_file(dds)
-    assert report.input_errors == [f"{dds}: image declares 65536 x 65536 = 4,294,967,296 pixels, more than --max-pixels 268,435,456 "
-                                   "(a corrupt or malicious header, or a map far larger than any renderer samples); nothing was decoded"]
+    assert report.input_errors == [
+        f"{dds}: image declares 65536 x 65536 = 4,294,967,296 pixels, more than --max-pixels 268,435,456 "
+        "(a corrupt or malicious header, or a map far larger than any renderer samples); nothing was decoded"
+    ]
 
 
 def test_bomb_through_the_command_line(tmp_path):
@@ -105,9 +113,11 @@ def test_bomb_through_the_command_line(tmp_path):
     path.write_bytes(bomb())
     result = run_cli("-q", path)
     assert result.returncode == 2
-    assert result.stderr.splitlines() == [f"tangentbake: error: {path}: image declares 100000 x 100000 = 10,000,000,000 pixels, "
-                                          "more than --max-pixels 268,435,456 (a corrupt or malicious header, or a map far larger "
-                                          "than any renderer samples); nothing was decoded"]
+    assert result.stderr.splitlines() == [
+        f"tangentbake: error: {path}: image declares 100000 x 100000 = 10,000,000,000 pixels, "
+        "more than --max-pixels 268,435,456 (a corrupt or malicious header, or a map far larger "
+        "than any renderer samples); nothing was decoded"
+    ]
 
 
 @pytest.mark.parametrize("suffix", [".png", ".tif", ".exr"])
@@ -116,8 +126,10 @@ def test_max_pixels_option(tmp_path, suffix):
     path = F.write_image(tmp_path / f"map{suffix}", n.astype(np.float32) if suffix == ".exr" else F.encode(n))
     result = invoke("-q", "--max-pixels", 4095, path)
     assert result.exit_code == 2
-    assert result.stderr.strip() == (f"tangentbake: error: {path}: image declares 64 x 64 = 4,096 pixels, more than --max-pixels 4,095 "
-                                     "(a corrupt or malicious header, or a map far larger than any renderer samples); nothing was decoded")
+    assert result.stderr.strip() == (
+        f"tangentbake: error: {path}: image declares 64 x 64 = 4,096 pixels, more than --max-pixels 4,095 "
+        "(a corrupt or malicious header, or a map far larger than any renderer samples); nothing was decoded"
+    )
     result = invoke("--json", "--max-pixels", 4096, path)
     assert result.exit_code == 0 and json.loads(result.stdout)["options"]["max_pixels"] == 4096
 
@@ -129,6 +141,7 @@ def test_max_pixels_default_and_usage():
 
 
 # --- broken files: one line each ---------------------------------------------------------------
+
 
 def _broken_files(folder: Path) -> dict[str, Path]:
     good = (FIXTURES / "TextureTransformTest" / "UV.png").read_bytes()
@@ -218,7 +231,9 @@ def test_palette_png_is_checked_as_its_colours(tmp_path, bits):
 def test_palette_with_transparency_is_rgba(tmp_path):
     index = _indices()
     path = tmp_path / "palette.png"
-    path.write_bytes(png(64, 64, rows_of(index), colour=3, extra=_chunk(b"PLTE", PALETTE.tobytes()) + _chunk(b"tRNS", bytes([255, 200]))))
+    path.write_bytes(
+        png(64, 64, rows_of(index), colour=3, extra=_chunk(b"PLTE", PALETTE.tobytes()) + _chunk(b"tRNS", bytes([255, 200])))
+    )
     a, b = _same_check(F.write_image(tmp_path / "rgb.png", PALETTE[index]), path, extra_b=["NORMALMAP_HAS_ALPHA"])
     assert b.alpha and np.array_equal(a.levels[0], b.levels[0][..., :3])
 
@@ -273,6 +288,7 @@ def test_grey_is_an_input_error(tmp_path, bits):
 
 # --- a seeded mutation loop ----------------------------------------------------------------------
 
+
 def _mutate(data: bytes, rng) -> bytes:
     data = bytearray(data)
     kind = rng.integers(4)
@@ -285,7 +301,7 @@ def _mutate(data: bytes, rng) -> bytes:
         data[rng.integers(8, min(40, len(data)))] = rng.integers(256)
     else:  # four random bytes anywhere
         at = rng.integers(len(data))
-        data[at:at + 4] = rng.bytes(4)
+        data[at : at + 4] = rng.bytes(4)
     return bytes(data)
 
 

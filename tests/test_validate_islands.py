@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
+import normalmap_fixtures as F
 import numpy as np
 import pytest
 
-import normalmap_fixtures as F
 from tangentbake.validate import MeshUV, Thresholds, ValidateOptions, build_islands, check_normal_map, read_map
 from tangentbake.validate.islands import rasterize, required_padding
 
@@ -41,7 +41,9 @@ def test_rasterizer_matches_brute_force_including_wrap():
         lo, hi = np.floor(p.min(axis=0)).astype(int), np.ceil(p.max(axis=0)).astype(int)
         for y in range(lo[1], hi[1] + 1):
             for x in range(lo[0], hi[0] + 1):
-                e = [(p[b, 0] - p[a, 0]) * (y - p[a, 1]) - (p[b, 1] - p[a, 1]) * (x - p[a, 0]) for a, b in ((0, 1), (1, 2), (2, 0))]
+                e = [
+                    (p[b, 0] - p[a, 0]) * (y - p[a, 1]) - (p[b, 1] - p[a, 1]) * (x - p[a, 0]) for a, b in ((0, 1), (1, 2), (2, 0))
+                ]
                 if area != 0 and all(v * np.sign(area) >= 0 for v in e):
                     expected.add(((y % h) * w + x % w, t))
     assert got == expected
@@ -96,8 +98,9 @@ def test_texel_density_spread_and_stretch(tmp_path):
     rects = [(0.05, 0.05, 0.45, 0.45), (0.55, 0.05, 0.95, 0.45), (0.05, 0.55, 0.95, 0.65)]
     islands = islands_for(rects, world_sizes=[1.0, 3.0, 1.0])
     # The stretched strip is 1 of 11 area units: 9 %, so lower the 10 % default to see it.
-    findings, stats = run(tmp_path, F.island_map(SIZE, rects, ["gl"] * 3, padding=4), islands,
-                          thresholds=Thresholds(stretch_max_fraction=0.05))
+    findings, stats = run(
+        tmp_path, F.island_map(SIZE, rects, ["gl"] * 3, padding=4), islands, thresholds=Thresholds(stretch_max_fraction=0.05)
+    )
     assert "UV_TEXEL_DENSITY_SPREAD" in codes(findings, "info")
     assert "UV_STRETCH" in codes(findings, "warning")
     densities = [e["density"] for e in stats["islands"]["islands"]]

@@ -6,10 +6,10 @@ measured the same detectors at 512^2 (§3.2). Every file is generated into tmp_p
 
 from __future__ import annotations
 
+import normalmap_fixtures as F
 import numpy as np
 import pytest
 
-import normalmap_fixtures as F
 from tangentbake.validate import Thresholds, ValidateOptions, check_normal_map, read_map
 from tangentbake.validate.green import green_convention
 from tangentbake.validate.normalmap import decode
@@ -76,11 +76,14 @@ def test_one_directional_and_separable_patterns_are_inconclusive(tmp_path, field
         assert findings[0].severity == "info"
 
 
-@pytest.mark.parametrize("kind, code", [
-    ("srgb_encoded", "NORMALMAP_GAMMA_ENCODED"),
-    ("srgb_decoded", "NORMALMAP_GAMMA_DECODED"),
-    ("z_zero", "NORMALMAP_Z_ZERO_ENCODING"),
-])
+@pytest.mark.parametrize(
+    "kind, code",
+    [
+        ("srgb_encoded", "NORMALMAP_GAMMA_ENCODED"),
+        ("srgb_decoded", "NORMALMAP_GAMMA_DECODED"),
+        ("z_zero", "NORMALMAP_Z_ZERO_ENCODING"),
+    ],
+)
 def test_encoding_damage_is_named(tmp_path, bumps_codes, bumps_normals, kind, code):
     path = F.write_image(tmp_path / f"{kind}.png", F.damage(bumps_codes, kind, bumps_normals))
     findings, stats = check(path)
@@ -344,6 +347,7 @@ def test_islands_decide_when_the_evidence_is_only_weak(tmp_path, convention):
 
 
 # --- tangent or object space ------------------------------------------------------------------
+
 
 def bevel_map(size=SIZE, tile=64, steep=3, ramp=4, seed=7):
     """Unit normals of raised flat tiles with steep bevels (OpenGL): the outer `steep` texels of

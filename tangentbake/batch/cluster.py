@@ -63,7 +63,7 @@ def check_scheduler(address: str):
         raise OptionsError(f"--scheduler {address}: expected an address like tcp://HOST:PORT")
     if address.startswith("tcp://"):
         # A refused connection is known at once; distributed would keep retrying for its timeout.
-        host, _, port = address[len("tcp://"):].rpartition(":")
+        host, _, port = address[len("tcp://") :].rpartition(":")
         try:
             socket.create_connection((host.strip("[]"), int(port)), timeout=10).close()
         except (OSError, ValueError) as error:
@@ -84,8 +84,13 @@ def run_on_cluster(address: str, tasks: list[dict], options, on_result, should_s
         futures = {}
         for index, task in enumerate(tasks):
             future = client.submit(
-                _cluster_task, task, options.timeout, options.max_memory, options.max_tasks_per_child,
-                key=f"tangentbake-batch-{token}-{index}", pure=False,
+                _cluster_task,
+                task,
+                options.timeout,
+                options.max_memory,
+                options.max_tasks_per_child,
+                key=f"tangentbake-batch-{token}-{index}",
+                pure=False,
                 # A task is one file: retrying a file whose worker died would only kill another.
                 retries=0,
             )
@@ -105,10 +110,20 @@ def run_on_cluster(address: str, tasks: list[dict], options, on_result, should_s
                     result = future.result()
                     workers_started += result.pop("workers_started", 0)
                 except Exception as error:  # noqa: BLE001 - a Dask-side failure is this file's failure
-                    result = {"status": "failed", "summary": None, "files": [], "validation": None, "seconds": None,
-                              "peak_rss_mb": None, "recycle": False,
-                              "error": error_record("crash", f"{task['source']}: the Dask task failed: "
-                                                    f"{type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}")}
+                    result = {
+                        "status": "failed",
+                        "summary": None,
+                        "files": [],
+                        "validation": None,
+                        "seconds": None,
+                        "peak_rss_mb": None,
+                        "recycle": False,
+                        "error": error_record(
+                            "crash",
+                            f"{task['source']}: the Dask task failed: "
+                            f"{type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}",
+                        ),
+                    }
                 on_result(task, result)
             on_tick()
         if pending:

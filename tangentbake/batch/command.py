@@ -68,35 +68,94 @@ class _Interrupts:
 
 @click.command(context_settings=CONTEXT)
 @click.argument("src_dir", type=click.Path(file_okay=False, path_type=str))
-@click.option("-o", "--output", "out_dir", required=True, type=click.Path(file_okay=False, path_type=str),
-              help="Output folder; mirrors SRC_DIR's tree.")
+@click.option(
+    "-o",
+    "--output",
+    "out_dir",
+    required=True,
+    type=click.Path(file_okay=False, path_type=str),
+    help="Output folder; mirrors SRC_DIR's tree.",
+)
 @bake_options
-@click.option("--include", multiple=True, metavar="GLOB",
-              help="Only files matching (repeatable; default: every format bake reads). '**' spans folders.")
+@click.option(
+    "--include",
+    multiple=True,
+    metavar="GLOB",
+    help="Only files matching (repeatable; default: every format bake reads). '**' spans folders.",
+)
 @click.option("--exclude", multiple=True, metavar="GLOB", help="Skip files matching (repeatable).")
-@click.option("--format", "fmt", type=click.Choice(OUTPUT_FORMATS), default=default(BatchOptions, "format"), show_default=True,
-              help="Output format: glb, or gltf (.gltf + .bin, textures copied beside).")
+@click.option(
+    "--format",
+    "fmt",
+    type=click.Choice(OUTPUT_FORMATS),
+    default=default(BatchOptions, "format"),
+    show_default=True,
+    help="Output format: glb, or gltf (.gltf + .bin, textures copied beside).",
+)
 @click.option("--validate", is_flag=True, help="Also validate each output and its normal maps; errors fail the file.")
-@click.option("-j", "--jobs", type=click.IntRange(0), default=default(BatchOptions, "jobs"),
-              help="Worker processes [default: one per CPU].")
-@click.option("--timeout", type=click.FloatRange(0, min_open=True), metavar="SECONDS",
-              help="Fail a file that takes longer (its worker is stopped) [default: no limit].")
+@click.option(
+    "-j", "--jobs", type=click.IntRange(0), default=default(BatchOptions, "jobs"), help="Worker processes [default: one per CPU]."
+)
+@click.option(
+    "--timeout",
+    type=click.FloatRange(0, min_open=True),
+    metavar="SECONDS",
+    help="Fail a file that takes longer (its worker is stopped) [default: no limit].",
+)
 @click.option("--max-memory", metavar="SIZE", help="Address-space limit per worker, e.g. 4G; a file over it fails.")
-@click.option("--max-tasks-per-child", type=click.IntRange(1), default=default(BatchOptions, "max_tasks_per_child"),
-              show_default=True, help="Replace each worker after this many files.")
+@click.option(
+    "--max-tasks-per-child",
+    type=click.IntRange(1),
+    default=default(BatchOptions, "max_tasks_per_child"),
+    show_default=True,
+    help="Replace each worker after this many files.",
+)
 @click.option("--force", is_flag=True, help="Redo unchanged files too.")
 @click.option("--prune", is_flag=True, help="Delete outputs whose input vanished (otherwise only reported).")
 @click.option("--rehash", is_flag=True, help="Hash every input, even those whose size and mtime are unchanged.")
 @click.option("--shard", metavar="K/N", help="Only shard K of N (1-based, stable by path hash), for CI matrices.")
-@click.option("--config", "config_path", type=click.Path(dir_okay=False, path_type=str),
-              help=f"Configuration file [default: SRC_DIR/{CONFIG_NAME} if present].")
+@click.option(
+    "--config",
+    "config_path",
+    type=click.Path(dir_okay=False, path_type=str),
+    help=f"Configuration file [default: SRC_DIR/{CONFIG_NAME} if present].",
+)
 @click.option("--scheduler", metavar="tcp://HOST:PORT", help="Run the files on this Dask distributed scheduler.")
-@click.option("--report", "report_path", type=click.Path(dir_okay=False, path_type=str), metavar="FILE.json",
-              help="Write the NDJSON records here (sorted by path) instead of to stdout.")
+@click.option(
+    "--report",
+    "report_path",
+    type=click.Path(dir_okay=False, path_type=str),
+    metavar="FILE.json",
+    help="Write the NDJSON records here (sorted by path) instead of to stdout.",
+)
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar, failure lines or summary on stderr.")
 @click.pass_context
-def batch(ctx, src_dir, out_dir, method, weight, crease, unwrap, overwrite, include, exclude, fmt, validate, jobs,
-          timeout, max_memory, max_tasks_per_child, force, prune, rehash, shard, config_path, scheduler, report_path, quiet):
+def batch(
+    ctx,
+    src_dir,
+    out_dir,
+    method,
+    weight,
+    crease,
+    unwrap,
+    overwrite,
+    include,
+    exclude,
+    fmt,
+    validate,
+    jobs,
+    timeout,
+    max_memory,
+    max_tasks_per_child,
+    force,
+    prune,
+    rehash,
+    shard,
+    config_path,
+    scheduler,
+    report_path,
+    quiet,
+):
     """Bake every mesh under SRC_DIR into OUT_DIR, in parallel and incrementally.
 
     Mirrors the tree (same relative paths, .glb or .gltf). Writes one NDJSON record per file
@@ -118,20 +177,44 @@ def batch(ctx, src_dir, out_dir, method, weight, crease, unwrap, overwrite, incl
             config_file = None
         config = load_config(config_file)
         settings = dict(config.batch)
-        cli = {"include": tuple(include), "exclude": tuple(exclude), "format": fmt, "validate": validate, "jobs": jobs,
-               "timeout": timeout, "max_memory": max_memory, "max_tasks_per_child": max_tasks_per_child}
-        params = {"include": "include", "exclude": "exclude", "format": "fmt", "validate": "validate", "jobs": "jobs",
-                  "timeout": "timeout", "max_memory": "max_memory", "max_tasks_per_child": "max_tasks_per_child"}
+        cli = {
+            "include": tuple(include),
+            "exclude": tuple(exclude),
+            "format": fmt,
+            "validate": validate,
+            "jobs": jobs,
+            "timeout": timeout,
+            "max_memory": max_memory,
+            "max_tasks_per_child": max_tasks_per_child,
+        }
+        params = {
+            "include": "include",
+            "exclude": "exclude",
+            "format": "fmt",
+            "validate": "validate",
+            "jobs": "jobs",
+            "timeout": "timeout",
+            "max_memory": "max_memory",
+            "max_tasks_per_child": "max_tasks_per_child",
+        }
         for key, param in params.items():
             if _given(ctx, param) or key not in settings:
                 settings[key] = cli[key]
         if not settings["include"]:
             settings["include"] = default(BatchOptions, "include")
         options = BatchOptions(
-            include=tuple(settings["include"]), exclude=tuple(settings["exclude"]), format=settings["format"],
-            jobs=int(settings["jobs"]) or default_jobs(), timeout=settings["timeout"],
-            max_memory=parse_size(settings["max_memory"]), max_tasks_per_child=int(settings["max_tasks_per_child"]),
-            validate=bool(settings["validate"]), force=force, prune=prune, rehash=rehash, shard=parse_shard(shard),
+            include=tuple(settings["include"]),
+            exclude=tuple(settings["exclude"]),
+            format=settings["format"],
+            jobs=int(settings["jobs"]) or default_jobs(),
+            timeout=settings["timeout"],
+            max_memory=parse_size(settings["max_memory"]),
+            max_tasks_per_child=int(settings["max_tasks_per_child"]),
+            validate=bool(settings["validate"]),
+            force=force,
+            prune=prune,
+            rehash=rehash,
+            shard=parse_shard(shard),
             scheduler=scheduler,
         )
         values = {"method": method, "weight": weight, "crease": crease, "unwrap": unwrap, "overwrite": overwrite}
@@ -162,8 +245,17 @@ def batch(ctx, src_dir, out_dir, method, weight, crease, unwrap, overwrite, incl
 
     with _Interrupts() as interrupts:
         try:
-            result = run_batch(src_dir, out_dir, options, base, config, validate_settings=validate_settings,
-                               emit=emit, progress=progress, should_stop=interrupts)
+            result = run_batch(
+                src_dir,
+                out_dir,
+                options,
+                base,
+                config,
+                validate_settings=validate_settings,
+                emit=emit,
+                progress=progress,
+                should_stop=interrupts,
+            )
         except TangentbakeError as error:
             progress.close()
             _fail(error)

@@ -49,8 +49,14 @@ CONFIG_NAME = "tangentbake.toml"
 # Expected Python types of each key (bool is checked before int: True is an int in Python).
 BAKE_TYPES = {"method": (str,), "weight": (str,), "crease": (int, float), "unwrap": (str,), "overwrite": (bool,)}
 BATCH_TYPES = {
-    "include": (list,), "exclude": (list,), "format": (str,), "jobs": (int,), "timeout": (int, float),
-    "max_memory": (str, int), "max_tasks_per_child": (int,), "validate": (bool,),
+    "include": (list,),
+    "exclude": (list,),
+    "format": (str,),
+    "jobs": (int,),
+    "timeout": (int, float),
+    "max_memory": (str, int),
+    "max_tasks_per_child": (int,),
+    "validate": (bool,),
 }
 
 
@@ -111,12 +117,12 @@ def load_config(path: Path | None) -> BatchConfig:
     bake = _check(path, "bake", tree.get("bake", {}), BAKE_TYPES)
     overrides_table = tree.get("overrides", {})
     if not isinstance(overrides_table, dict):
-        raise OptionsError(f"{path}: [overrides] must be a table of \"glob\" = {{ option = value }}")
+        raise OptionsError(f'{path}: [overrides] must be a table of "glob" = {{ option = value }}')
     overrides = []
     for glob, values in overrides_table.items():
         where = f'overrides."{glob}"'
         if not isinstance(values, dict):
-            raise OptionsError(f"{path}: {where} must be an inline table such as {{ weight = \"area\" }}")
+            raise OptionsError(f'{path}: {where} must be an inline table such as {{ weight = "area" }}')
         values = _check(path, where, values, BAKE_TYPES)
         overrides.append((glob, GlobSet([glob], what=f"{path}: override glob"), values))
     config = BatchConfig(path=path, batch=batch, bake=bake, overrides=tuple(overrides))

@@ -123,8 +123,10 @@ class Manifest:
         except BlockingIOError:
             os.close(self._lock_fd)
             self._lock_fd = None
-            raise OutputError(f"{self.out_dir}: another tangentbake batch is writing this folder "
-                              f"(it holds {self.lock_path.name}); wait for it or use another output folder") from None
+            raise OutputError(
+                f"{self.out_dir}: another tangentbake batch is writing this folder "
+                f"(it holds {self.lock_path.name}); wait for it or use another output folder"
+            ) from None
         self._load()
         self.compact()
         return self
@@ -164,7 +166,9 @@ class Manifest:
             try:
                 data = self.journal_path.read_bytes()
             except OSError as error:
-                self.warnings.append(f"{self.journal_path}: unreadable journal ({error.strerror}); files it recorded will be redone")
+                self.warnings.append(
+                    f"{self.journal_path}: unreadable journal ({error.strerror}); files it recorded will be redone"
+                )
                 data = b""
             for line in data.split(b"\n"):
                 self._replay(line)

@@ -34,6 +34,7 @@ from pathlib import Path
 from ..errors import InternalError
 from .worker import error_record
 
+
 class ZygoteGone(InternalError):
     """The zygote died (killed, out of memory) while we asked it for a worker."""
 
@@ -52,8 +53,12 @@ SHORT_TASK = 0.05
 # floating-point reductions (hence the output bytes) the same whatever --jobs is. A fixed hash
 # seed keeps any set/dict-of-str iteration order the same in every worker.
 WORKER_ENVIRONMENT = {
-    "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
-    "VECLIB_MAXIMUM_THREADS": "1", "NUMEXPR_NUM_THREADS": "1", "PYTHONHASHSEED": "0",
+    "OMP_NUM_THREADS": "1",
+    "OPENBLAS_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+    "VECLIB_MAXIMUM_THREADS": "1",
+    "NUMEXPR_NUM_THREADS": "1",
+    "PYTHONHASHSEED": "0",
 }
 
 
@@ -82,8 +87,11 @@ class Zygote:
         try:
             self.process = subprocess.Popen(
                 [sys.executable, "-m", "tangentbake.batch.worker", str(child.fileno()), str(os.getpid()), str(max_memory)],
-                pass_fds=(child.fileno(),), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                stderr=self.stderr, env=env or worker_environment(),
+                pass_fds=(child.fileno(),),
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.DEVNULL,
+                stderr=self.stderr,
+                env=env or worker_environment(),
             )
         finally:
             child.close()
@@ -238,8 +246,9 @@ class ForkedWorker:
         status = self.zygote.exit_status(self.pid, 5.0)
         zygote_code = self.zygote.process.poll()
         if status is None and zygote_code is not None:
-            how = ("died with the zygote process that forked it, which "
-                   + (f"was killed by {_signal_name(-zygote_code)}" if zygote_code < 0 else f"exited with status {zygote_code}"))
+            how = "died with the zygote process that forked it, which " + (
+                f"was killed by {_signal_name(-zygote_code)}" if zygote_code < 0 else f"exited with status {zygote_code}"
+            )
         elif status is None:
             how = "ended (exit status unknown)"
         else:
@@ -331,8 +340,13 @@ class LocalPool:
     def _refill(self, worker: ForkedWorker, pending: list, should_stop) -> None:
         """Keep tasks queued on a worker (see PREFETCH_SHORT), within its max_tasks_per_child."""
         depth = PREFETCH_SHORT if worker.last_seconds is not None and worker.last_seconds < SHORT_TASK else 1
-        while (pending and not should_stop() and not worker.retiring and len(worker.queue) < depth
-               and worker.sent < self.max_tasks_per_child):
+        while (
+            pending
+            and not should_stop()
+            and not worker.retiring
+            and len(worker.queue) < depth
+            and worker.sent < self.max_tasks_per_child
+        ):
             worker.send(pending.pop())
 
     def run(self, tasks, on_result, should_stop=lambda: False, on_tick=lambda: None) -> int:
@@ -368,11 +382,21 @@ class LocalPool:
                         worker.queue.clear()
                         worker.stop(force=True)
                         gone.append(worker)
-                        on_result(task, _failure("timeout", f"{task['source']}: took longer than --timeout "
-                                                 f"{self.timeout:g} s; its worker was stopped", seconds))
+                        on_result(
+                            task,
+                            _failure(
+                                "timeout",
+                                f"{task['source']}: took longer than --timeout {self.timeout:g} s; its worker was stopped",
+                                seconds,
+                            ),
+                        )
                     elif worker.state == "starting" and now - worker.since > START_TIMEOUT:
                         raise InternalError(f"batch: a worker process did not start within {START_TIMEOUT:g} s")
-                    elif not worker.queue and worker.state != "starting" and (worker.retiring or worker.sent >= self.max_tasks_per_child):
+                    elif (
+                        not worker.queue
+                        and worker.state != "starting"
+                        and (worker.retiring or worker.sent >= self.max_tasks_per_child)
+                    ):
                         worker.stop()  # recycled: a fresh fork takes its place
                         gone.append(worker)
                     elif worker.state in ("idle", "starting") and not pending:
@@ -410,7 +434,9 @@ class LocalPool:
                 if self._start_failures >= MAX_START_FAILURES:
                     raise InternalError(f"batch: worker processes die before they start (the last {reason})")
             else:
-                on_result(task, _failure("crash", f"{task['source']}: the worker process {reason}", time.monotonic() - worker.since))
+                on_result(
+                    task, _failure("crash", f"{task['source']}: the worker process {reason}", time.monotonic() - worker.since)
+                )
             return True
         kind, payload = message
         if kind == "ready":
@@ -431,8 +457,16 @@ class LocalPool:
 
 
 def _failure(code: str, message: str, seconds: float) -> dict:
-    return {"status": "failed", "error": error_record(code, message), "summary": None, "files": [], "validation": None,
-            "seconds": round(seconds, 6), "peak_rss_mb": None, "recycle": False}
+    return {
+        "status": "failed",
+        "error": error_record(code, message),
+        "summary": None,
+        "files": [],
+        "validation": None,
+        "seconds": round(seconds, 6),
+        "peak_rss_mb": None,
+        "recycle": False,
+    }
 
 
 class IsolatedRunner:
@@ -479,8 +513,9 @@ class IsolatedRunner:
                 worker.queue.clear()
                 worker.stop(force=True)
                 self.worker = None
-                return _failure("timeout", f"{task['source']}: took longer than --timeout {pool.timeout:g} s; "
-                                "its worker was stopped", seconds)
+                return _failure(
+                    "timeout", f"{task['source']}: took longer than --timeout {pool.timeout:g} s; its worker was stopped", seconds
+                )
         return results[0]
 
     def close(self) -> None:

@@ -41,8 +41,7 @@ class Progress:
         width = 24
         filled = int(width * self.done / self.total) if self.total else width
         bar = "#" * filled + "." * (width - filled)
-        return (f"{self.label} [{bar}] {self.done}/{self.total}  {self.failed} failed  "
-                f"{rate:.1f} files/s  ETA {eta}")
+        return f"{self.label} [{bar}] {self.done}/{self.total}  {self.failed} failed  {rate:.1f} files/s  ETA {eta}"
 
     def advance(self, failed: bool = False) -> None:
         self.done += 1

@@ -186,9 +186,18 @@ def _remove_outputs(out_root: Path, outputs, claimed: set) -> list[str]:
 
 
 class BatchRunner:
-    def __init__(self, source, output, options: BatchOptions, base_bake: dict, config: BatchConfig = BatchConfig(),
-                 validate_settings=None, emit=lambda record: None, progress: Progress | None = None,
-                 should_stop=lambda: False):
+    def __init__(
+        self,
+        source,
+        output,
+        options: BatchOptions,
+        base_bake: dict,
+        config: BatchConfig = BatchConfig(),
+        validate_settings=None,
+        emit=lambda record: None,
+        progress: Progress | None = None,
+        should_stop=lambda: False,
+    ):
         self.source = Path(source).resolve()
         self.output = Path(output).resolve()
         self.options = options
@@ -313,8 +322,11 @@ class BatchRunner:
             "files_per_second": round(self.completed / run_seconds, 2) if self.completed and run_seconds > 0 else None,
             # Start-up (imports of the worker processes, planning) and the rate once running.
             "first_result_seconds": round(self.first_result - started, 3) if self.first_result else None,
-            "steady_files_per_second": (round((self.completed - 1) / (self.last_result - self.first_result), 2)
-                                        if self.completed > 1 and self.last_result > self.first_result else None),
+            "steady_files_per_second": (
+                round((self.completed - 1) / (self.last_result - self.first_result), 2)
+                if self.completed > 1 and self.last_result > self.first_result
+                else None
+            ),
             "peak_worker_rss_mb": max((r.get("peak_rss_mb") or 0 for r in self.records), default=0) or None,
             "leftovers_removed": leftovers,
             "tool_version": __version__,
@@ -357,9 +369,17 @@ class BatchRunner:
         for relative in mine:
             if relative in colliding:
                 others = [r for r in by_output[out_of[relative]] if r != relative]
-                self._fail_now(relative, out_of[relative], manifest, error_record(
-                    "collision", f"{self.source / relative}: its output {out_of[relative]} is also the output of "
-                    f"{', '.join(others)}; rename one of them or --exclude it", 2))
+                self._fail_now(
+                    relative,
+                    out_of[relative],
+                    manifest,
+                    error_record(
+                        "collision",
+                        f"{self.source / relative}: its output {out_of[relative]} is also the output of "
+                        f"{', '.join(others)}; rename one of them or --exclude it",
+                        2,
+                    ),
+                )
                 continue
             options = self.resolver.options_for(relative)
             flat = flat_options(options)
@@ -378,32 +398,67 @@ class BatchRunner:
                 reason = "forced"
             elif entry.get("status") == "failed":
                 # Same bytes, same options, same tool: the same failure, without redoing it.
-                self._record({"type": "file", "path": relative, "status": "failed", "reason": "unchanged", "cached": True,
-                              "output": out_of[relative], "files": [], "error": entry["error"], "options": flat,
-                              "counts": None, "timings": None, "input_hash": input_hash})
-                self._message(f"tangentbake: {entry['error']['code']}: {entry['error']['message']} (unchanged since the last run)")
+                self._record(
+                    {
+                        "type": "file",
+                        "path": relative,
+                        "status": "failed",
+                        "reason": "unchanged",
+                        "cached": True,
+                        "output": out_of[relative],
+                        "files": [],
+                        "error": entry["error"],
+                        "options": flat,
+                        "counts": None,
+                        "timings": None,
+                        "input_hash": input_hash,
+                    }
+                )
+                self._message(
+                    f"tangentbake: {entry['error']['code']}: {entry['error']['message']} (unchanged since the last run)"
+                )
                 continue
             else:
                 if entry.get("inputs") != inputs:
                     manifest.set(relative, {**entry, "inputs": inputs})  # refreshed stats only
-                self._record({"type": "file", "path": relative, "status": "skipped", "reason": "unchanged",
-                              "output": out_of[relative], "files": sorted(entry.get("outputs", {})), "error": None,
-                              "options": flat, "counts": entry.get("counts"), "timings": None, "input_hash": input_hash})
+                self._record(
+                    {
+                        "type": "file",
+                        "path": relative,
+                        "status": "skipped",
+                        "reason": "unchanged",
+                        "output": out_of[relative],
+                        "files": sorted(entry.get("outputs", {})),
+                        "error": None,
+                        "options": flat,
+                        "counts": entry.get("counts"),
+                        "timings": None,
+                        "input_hash": input_hash,
+                    }
+                )
                 continue
-            plan[relative] = {"reason": reason, "input_hash": input_hash, "inputs": inputs, "options_hash": key, "flat": flat,
-                              "output": out_of[relative]}
-            tasks.append({
-                "relative": relative,
-                "source": str(self.source / relative),
-                "output": str(self.output / out_of[relative]),
-                "out_root": str(self.output),
-                "options": options,
-                "validate": self.validate_settings,
-                # Local workers skip the fsync of each output; the whole folder is flushed once
-                # before the manifest is compacted (_run). Cluster workers write on other
-                # machines, where our flush cannot reach, so they fsync every file.
-                "durable": bool(self.options.scheduler),
-            })
+            plan[relative] = {
+                "reason": reason,
+                "input_hash": input_hash,
+                "inputs": inputs,
+                "options_hash": key,
+                "flat": flat,
+                "output": out_of[relative],
+            }
+            tasks.append(
+                {
+                    "relative": relative,
+                    "source": str(self.source / relative),
+                    "output": str(self.output / out_of[relative]),
+                    "out_root": str(self.output),
+                    "options": options,
+                    "validate": self.validate_settings,
+                    # Local workers skip the fsync of each output; the whole folder is flushed once
+                    # before the manifest is compacted (_run). Cluster workers write on other
+                    # machines, where our flush cannot reach, so they fsync every file.
+                    "durable": bool(self.options.scheduler),
+                }
+            )
         return tasks, plan
 
     # ------------------------------------------------------------------ running
@@ -426,13 +481,15 @@ class BatchRunner:
         if self.options.scheduler:
             from .cluster import run_on_cluster
 
-            unfinished, self.workers_started = run_on_cluster(self.options.scheduler, tasks, self.options, on_result,
-                                                              self.should_stop, tick)
+            unfinished, self.workers_started = run_on_cluster(
+                self.options.scheduler, tasks, self.options, on_result, self.should_stop, tick
+            )
             return unfinished
         from .pool import LocalPool
 
-        pool = self.pool or LocalPool(self._jobs(), self.options.timeout, self.options.max_memory,
-                                      self.options.max_tasks_per_child)
+        pool = self.pool or LocalPool(
+            self._jobs(), self.options.timeout, self.options.max_memory, self.options.max_tasks_per_child
+        )
         unfinished = pool.run(tasks, on_result, self.should_stop, tick)
         self.workers_started = pool.workers_started
         return unfinished
@@ -447,23 +504,45 @@ class BatchRunner:
     def _fail_now(self, relative, output, manifest, error, result=None, planned=None):
         entry = manifest.entries.get(relative)
         removed = []
-        still_current = (entry is not None and entry.get("status", "ok") == "ok" and planned is not None
-                         and entry.get("input_hash") == planned["input_hash"]
-                         and entry.get("options_hash") == planned["options_hash"]
-                         and _outputs_intact(self.output, entry.get("outputs", {})))
+        still_current = (
+            entry is not None
+            and entry.get("status", "ok") == "ok"
+            and planned is not None
+            and entry.get("input_hash") == planned["input_hash"]
+            and entry.get("options_hash") == planned["options_hash"]
+            and _outputs_intact(self.output, entry.get("outputs", {}))
+        )
         if entry is not None and not still_current:
             # The old output was made from other bytes or options: it must not look current.
             manifest.delete(relative)
             removed = _remove_outputs(self.output, entry.get("outputs", {}), self._claimed(manifest, relative))
         if planned is not None and not still_current and error["code"] in CACHED_FAILURES:
-            manifest.set(relative, {
-                "status": "failed", "input_hash": planned["input_hash"], "options_hash": planned["options_hash"],
-                "tool_version": __version__, "inputs": planned["inputs"], "outputs": {}, "options": planned["flat"],
-                "error": error,
-            })
-        record = {"type": "file", "path": relative, "status": "failed", "reason": planned["reason"] if planned else None,
-                  "output": output, "files": [], "error": error, "options": planned["flat"] if planned else None,
-                  "counts": None, "timings": None, "input_hash": planned["input_hash"] if planned else None}
+            manifest.set(
+                relative,
+                {
+                    "status": "failed",
+                    "input_hash": planned["input_hash"],
+                    "options_hash": planned["options_hash"],
+                    "tool_version": __version__,
+                    "inputs": planned["inputs"],
+                    "outputs": {},
+                    "options": planned["flat"],
+                    "error": error,
+                },
+            )
+        record = {
+            "type": "file",
+            "path": relative,
+            "status": "failed",
+            "reason": planned["reason"] if planned else None,
+            "output": output,
+            "files": [],
+            "error": error,
+            "options": planned["flat"] if planned else None,
+            "counts": None,
+            "timings": None,
+            "input_hash": planned["input_hash"] if planned else None,
+        }
         if result is not None:
             record["timings"] = {"wall": result.get("seconds")}
             record["peak_rss_mb"] = result.get("peak_rss_mb")
@@ -486,16 +565,19 @@ class BatchRunner:
         summary = result["summary"]
         outputs = _output_stats(self.output, output, result["files"])
         old = manifest.entries.get(relative)
-        manifest.set(relative, {
-            "status": "ok",
-            "input_hash": planned["input_hash"],
-            "options_hash": planned["options_hash"],
-            "tool_version": __version__,
-            "inputs": planned["inputs"],
-            "outputs": outputs,
-            "options": planned["flat"],
-            "counts": summary["totals"],
-        })
+        manifest.set(
+            relative,
+            {
+                "status": "ok",
+                "input_hash": planned["input_hash"],
+                "options_hash": planned["options_hash"],
+                "tool_version": __version__,
+                "inputs": planned["inputs"],
+                "outputs": outputs,
+                "options": planned["flat"],
+                "counts": summary["totals"],
+            },
+        )
         if old is not None:
             # Outputs the old version had and the new one does not (e.g. a texture it no longer uses).
             stale = set(old.get("outputs", {})) - set(outputs)
@@ -503,9 +585,20 @@ class BatchRunner:
                 _remove_outputs(self.output, sorted(stale), self._claimed(manifest, ""))
         timings = dict(summary["timings"])
         timings["wall"] = result["seconds"]
-        record = {"type": "file", "path": relative, "status": "ok", "reason": planned["reason"], "output": output,
-                  "files": result["files"], "error": None, "options": planned["flat"], "counts": summary["totals"],
-                  "timings": timings, "input_hash": planned["input_hash"], "peak_rss_mb": result.get("peak_rss_mb")}
+        record = {
+            "type": "file",
+            "path": relative,
+            "status": "ok",
+            "reason": planned["reason"],
+            "output": output,
+            "files": result["files"],
+            "error": None,
+            "options": planned["flat"],
+            "counts": summary["totals"],
+            "timings": timings,
+            "input_hash": planned["input_hash"],
+            "peak_rss_mb": result.get("peak_rss_mb"),
+        }
         if result.get("validation") is not None:
             record["validation"] = result["validation"]
         kept = [p["name"] for p in summary["primitives"] if p["status"] == "kept"]
@@ -527,15 +620,34 @@ class BatchRunner:
             if self.options.prune:
                 manifest.delete(relative)
                 removed = _remove_outputs(self.output, files, self._claimed(manifest, relative))
-                self._record({"type": "file", "path": relative, "status": "pruned", "reason": "input vanished",
-                              "output": None, "files": removed, "error": None})
+                self._record(
+                    {
+                        "type": "file",
+                        "path": relative,
+                        "status": "pruned",
+                        "reason": "input vanished",
+                        "output": None,
+                        "files": removed,
+                        "error": None,
+                    }
+                )
             else:
-                self._record({"type": "file", "path": relative, "status": "orphaned", "reason": "input vanished",
-                              "output": None, "files": files, "error": None})
+                self._record(
+                    {
+                        "type": "file",
+                        "path": relative,
+                        "status": "orphaned",
+                        "reason": "input vanished",
+                        "output": None,
+                        "files": files,
+                        "error": None,
+                    }
+                )
 
 
-def run_batch(source, output, options: BatchOptions = BatchOptions(), bake=None, config: BatchConfig = BatchConfig(),
-              **kwargs) -> BatchResult:
+def run_batch(
+    source, output, options: BatchOptions = BatchOptions(), bake=None, config: BatchConfig = BatchConfig(), **kwargs
+) -> BatchResult:
     """Library entry point: bake every matching file of ``source`` into ``output``.
 
     bake: a flat dict of bake option names (method, weight, crease, unwrap, overwrite) or a

@@ -114,7 +114,9 @@ def run_task(task: dict) -> dict:
     except MemoryError:
         # The heap may be fragmented or half-freed: replace this process before the next file.
         result["recycle"] = True
-        result["error"] = error_record("memory", f"{task['source']}: out of memory (the worker's --max-memory limit or the machine's)")
+        result["error"] = error_record(
+            "memory", f"{task['source']}: out of memory (the worker's --max-memory limit or the machine's)"
+        )
     except _ValidationFailed as error:
         result["error"] = error_record("validation", str(error), 1)
     except TangentbakeError as error:
@@ -124,8 +126,11 @@ def run_task(task: dict) -> dict:
         result["error"] = error_record(_code_of(error), message, getattr(error, "exit_code", 1))
     except Exception as error:  # noqa: BLE001 - one file's bug must not end the batch; reported as internal
         result["error"] = error_record(
-            "internal", f"{task['source']}: internal error {type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}"
-            " — this is a bug, please report it", 3)
+            "internal",
+            f"{task['source']}: internal error {type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}"
+            " — this is a bug, please report it",
+            3,
+        )
     finally:
         if stage is not None:
             shutil.rmtree(stage, ignore_errors=True)

@@ -10,8 +10,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..mesh import Primitive
-from ..tangents import bake_tangents
 from ..options import TangentOptions
+from ..tangents import bake_tangents
 from .metrics import Configuration, angle_degrees, contract, summarize
 
 

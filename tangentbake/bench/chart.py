@@ -73,16 +73,25 @@ def speed_accuracy(rows: list[dict], path: str, title: str | None = None) -> Non
             xs = [row["mtri_per_s"] for row in points]
             ys = [_floor(row["mean"], ERROR_FLOOR) for row in points]
             first = points[0]
-            axis.plot(xs, [y if y is not None else math.nan for y in ys], marker=MARKERS[first["method"]],
-                      color=COLOURS[first["method"]], linestyle=STYLES[first["weight"]], label=label, linewidth=1,
-                      markersize=5, alpha=0.8)
+            axis.plot(
+                xs,
+                [y if y is not None else math.nan for y in ys],
+                marker=MARKERS[first["method"]],
+                color=COLOURS[first["method"]],
+                linestyle=STYLES[first["weight"]],
+                label=label,
+                linewidth=1,
+                markersize=5,
+                alpha=0.8,
+            )
         axis.set_xscale("log")
         axis.set_yscale("log")
         _plain_ticks(axis)
         axis.set_title(mesh if len(mesh) < 40 else "..." + mesh[-37:], fontsize=9)
         axis.set_xlabel("speed, M triangles / s (faster ->)", fontsize=8)
-        axis.set_ylabel("mean angle to " + ("analytic tangent" if reference == "analytic" else "mikktspace") + ", deg",
-                        fontsize=8)
+        axis.set_ylabel(
+            "mean angle to " + ("analytic tangent" if reference == "analytic" else "mikktspace") + ", deg", fontsize=8
+        )
         axis.grid(True, which="both", alpha=0.3)
         axis.tick_params(labelsize=7)
     handles, labels = axes[0].get_legend_handles_labels()
@@ -109,8 +118,17 @@ def stability(results: list[dict], path: str) -> None:
             method = label.split("/")[0]
             weight = label.split("/")[1] if "/" in label else None
             ys = [min(max(data["errors"][i], STABILITY_FLOOR), 180.0) for i in keep]
-            axis.plot(xs, ys, marker=MARKERS[method], color=COLOURS[method], linestyle=STYLES[weight], label=label,
-                      linewidth=1, markersize=3, alpha=0.8)
+            axis.plot(
+                xs,
+                ys,
+                marker=MARKERS[method],
+                color=COLOURS[method],
+                linestyle=STYLES[weight],
+                label=label,
+                linewidth=1,
+                markersize=3,
+                alpha=0.8,
+            )
             bad = [(x, y) for x, y, i in zip(xs, ys, keep) if not data["valid"][i]]
             if bad:
                 axis.scatter(*zip(*bad), marker="x", color="black", s=30, zorder=5)
@@ -130,8 +148,9 @@ def stability(results: list[dict], path: str) -> None:
         axis.tick_params(labelsize=7)
     handles, labels = axes[0].get_legend_handles_labels()
     figure.legend(handles, labels, loc="lower right", fontsize=8)
-    figure.suptitle("Stability sweeps: error against degeneracy (dashed: 1 deg; shaded: required range; x: invalid output)",
-                    fontsize=10)
+    figure.suptitle(
+        "Stability sweeps: error against degeneracy (dashed: 1 deg; shaded: required range; x: invalid output)", fontsize=10
+    )
     figure.tight_layout()
     figure.savefig(path, dpi=110)
     pyplot.close(figure)

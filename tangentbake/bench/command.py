@@ -65,14 +65,35 @@ def table(rows: list[dict]) -> str:
 @click.command(context_settings=CONTEXT)
 @click.argument("meshes", nargs=-1, type=click.Path(dir_okay=False, path_type=str))
 @click.option("--methods", default=",".join(METHODS), show_default=True, help="Comma-separated methods to measure.")
-@click.option("--weights", default=",".join(WEIGHTS), show_default=True,
-              help="Comma-separated weights for exact and seed (mikktspace has its own).")
-@click.option("--sizes", default="10k,100k", show_default=True,
-              help="Generated mesh sizes in triangles when no MESH is given; add 1M for the large set (about a minute more on 2 cores).")
-@click.option("--families", default=None, help="Generated families to use (default all): sphere,torus,plane-aniso,plane-shear,cylinder-stretch.")
-@click.option("--repeats", type=click.IntRange(1, 100), default=3, show_default=True,
-              help="Timed runs per mesh and method, fastest reported (1M-triangle meshes run once).")
-@click.option("--chart", type=click.Path(dir_okay=False, path_type=str), help="Write a speed-against-accuracy chart (.png, .svg, .pdf; needs matplotlib).")
+@click.option(
+    "--weights",
+    default=",".join(WEIGHTS),
+    show_default=True,
+    help="Comma-separated weights for exact and seed (mikktspace has its own).",
+)
+@click.option(
+    "--sizes",
+    default="10k,100k",
+    show_default=True,
+    help="Generated mesh sizes in triangles when no MESH is given; add 1M for the large set (about a minute more on 2 cores).",
+)
+@click.option(
+    "--families",
+    default=None,
+    help="Generated families to use (default all): sphere,torus,plane-aniso,plane-shear,cylinder-stretch.",
+)
+@click.option(
+    "--repeats",
+    type=click.IntRange(1, 100),
+    default=3,
+    show_default=True,
+    help="Timed runs per mesh and method, fastest reported (1M-triangle meshes run once).",
+)
+@click.option(
+    "--chart",
+    type=click.Path(dir_okay=False, path_type=str),
+    help="Write a speed-against-accuracy chart (.png, .svg, .pdf; needs matplotlib).",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print the rows as JSON on stdout (the table goes to stderr).")
 @click.option("-q", "--quiet", is_flag=True, help="No progress or table on stderr.")
 def bench(meshes, methods, weights, sizes, families, repeats, chart, as_json, quiet):
@@ -119,8 +140,11 @@ def bench(meshes, methods, weights, sizes, families, repeats, chart, as_json, qu
 
         def progress(row):
             if not quiet:
-                click.echo(f"  {row['mesh']} {row['triangles']:,} {row['configuration']}: {row['seconds'] * 1e3:.1f} ms, "
-                           f"p99 {_format(row['p99'])}°", err=True)
+                click.echo(
+                    f"  {row['mesh']} {row['triangles']:,} {row['configuration']}: {row['seconds'] * 1e3:.1f} ms, "
+                    f"p99 {_format(row['p99'])}°",
+                    err=True,
+                )
 
         if meshes:
             rows = run_meshes(meshes, chosen, repeats, progress)

@@ -23,5 +23,10 @@ def facts() -> dict:
     """Cores, CPU, OS, Python and numpy versions."""
     import numpy
 
-    return {"nproc": os.cpu_count(), "cpu": cpu_model(), "os": f"{platform.system()} {platform.release()}",
-            "python": platform.python_version(), "numpy": numpy.__version__}
+    return {
+        "nproc": os.cpu_count(),
+        "cpu": cpu_model(),
+        "os": f"{platform.system()} {platform.release()}",
+        "python": platform.python_version(),
+        "numpy": numpy.__version__,
+    }

@@ -12,14 +12,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..contract import ORTHOGONAL_TOLERANCE, UNIT_TOLERANCE, measure as contract  # noqa: F401 (re-exported)
-
 from .. import fpmath
 from ..arrays import cross as _cross
 from ..arrays import dot as _dot
 from ..arrays import norm as _norm
+from ..contract import ORTHOGONAL_TOLERANCE, UNIT_TOLERANCE  # noqa: F401 (re-exported)
 from ..options import METHODS, WEIGHTS, TangentOptions
-
 
 
 @dataclass(frozen=True)
@@ -98,5 +96,3 @@ def summarize(errors: np.ndarray) -> dict:
         "p99": float(np.percentile(finite, 99)),
         "max": float("inf") if nonfinite else float(finite.max()),
     }
-
-

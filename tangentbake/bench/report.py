@@ -75,8 +75,11 @@ def _commit() -> str:
 
 def generated_table(rows) -> str:
     sizes = sorted({r["triangles_target"] for r in rows})
-    head = "| mesh | configuration | " + " | ".join(f"{s // 1000}k mean / p99 / max" for s in sizes) + \
-           f" | Mtri/s at {sizes[-1] // 1000}k |"
+    head = (
+        "| mesh | configuration | "
+        + " | ".join(f"{s // 1000}k mean / p99 / max" for s in sizes)
+        + f" | Mtri/s at {sizes[-1] // 1000}k |"
+    )
     lines = [head, "|" + "---|" * (3 + len(sizes))]
     for family in dict.fromkeys(r["mesh"] for r in rows):
         for label in dict.fromkeys(r["configuration"] for r in rows):
@@ -99,8 +102,10 @@ def agreement_table(rows) -> str:
     for r in rows:
         if r["method"] == "mikktspace":
             continue  # the reference itself
-        lines.append(f"| {Path(r['mesh']).name} | {r['triangles']:,} | {r['configuration']} | {_fmt(r['mean'])}° | "
-                     f"{_fmt(r['p99'])}° | {_fmt(r['max'])}° | {r['w_mismatch']:,} |")
+        lines.append(
+            f"| {Path(r['mesh']).name} | {r['triangles']:,} | {r['configuration']} | {_fmt(r['mean'])}° | "
+            f"{_fmt(r['p99'])}° | {_fmt(r['max'])}° | {r['w_mismatch']:,} |"
+        )
     return "\n".join(lines)
 
 
@@ -112,8 +117,16 @@ def breaking_table(sweeps) -> str:
         cells = []
         for label in labels:
             b = result["configurations"][label]["breaking"]
-            broken = [name for key, name in (("not_finite", "finite"), ("not_unit", "unit"), ("not_orthogonal", "orthogonal"),
-                                             ("w_invalid", "w")) if b[key] is not None]
+            broken = [
+                name
+                for key, name in (
+                    ("not_finite", "finite"),
+                    ("not_unit", "unit"),
+                    ("not_orthogonal", "orthogonal"),
+                    ("w_invalid", "w"),
+                )
+                if b[key] is not None
+            ]
             validity = "; ".join(f"not {name} at {_value(b['not_' + name if name != 'w' else 'w_invalid'])}" for name in broken)
             cells.append(f"{_value(b['error_over_1deg'])}" + (f" ({validity})" if validity else ""))
         lines.append(f"| {result['sweep']} ({result['parameter']}) | " + " | ".join(cells) + " |")
@@ -121,12 +134,16 @@ def breaking_table(sweeps) -> str:
 
 
 def nonfinite_summary(rows) -> str:
-    lines = ["| input | configuration | raised | output finite / unit / orthogonal / w valid | non-finite corners | other corners changed > 1° |",
-             "|---|---|---|---|---|---|"]
+    lines = [
+        "| input | configuration | raised | output finite / unit / orthogonal / w valid | non-finite corners | other corners changed > 1° |",
+        "|---|---|---|---|---|---|",
+    ]
     for r in rows:
         flags = " / ".join("yes" if r[k] else "no" for k in ("finite", "unit", "orthogonal", "w_valid"))
-        lines.append(f"| {r['value']} in {r['attribute']} | {r['configuration']} | {r['raised'] or 'no'} | {flags} | "
-                     f"{r['nonfinite_corners']} | {r['spread_corners']} |")
+        lines.append(
+            f"| {r['value']} in {r['attribute']} | {r['configuration']} | {r['raised'] or 'no'} | {flags} | "
+            f"{r['nonfinite_corners']} | {r['spread_corners']} |"
+        )
     return "\n".join(lines)
 
 
@@ -137,17 +154,17 @@ def render(data) -> str:
 
 Regenerate everything in this part of the page, and both charts, with
 `python -m tangentbake.bench.report docs` from the project root (about
-{max(1, round(data['seconds'] / 60))} min on the machine below); `tangentbake bench` prints the same
+{max(1, round(data["seconds"] / 60))} min on the machine below); `tangentbake bench` prints the same
 measurements for any sizes or meshes. Angle to the analytic tangent (∂P/∂u projected off N) at every output
 vertex with a defined ∂P/∂u; w is checked against the analytic glTF w (0 mismatches in every row).
-Speed: the tangent stage alone (`bake_tangents`), fastest of 3 runs, code at commit {data['commit']}, on
-{data['machine']}; other jobs shared the machine, so treat speeds as ±30%.
+Speed: the tangent stage alone (`bake_tangents`), fastest of 3 runs, code at commit {data["commit"]}, on
+{data["machine"]}; other jobs shared the machine, so treat speeds as ±30%.
 
-{generated_table(data['generated'])}
+{generated_table(data["generated"])}
 
 `exact` hits affine UV maps (planes, the cylinder) to float precision whatever the weight, and converges on
-curved meshes; on the sphere the weight matters for the mean (angle {_fmt(_pick(data, 'sphere', 'exact/angle', 'mean'))}°,
-area {_fmt(_pick(data, 'sphere', 'exact/area', 'mean'))}° at the largest size): the pole caps' thin triangles
+curved meshes; on the sphere the weight matters for the mean (angle {_fmt(_pick(data, "sphere", "exact/angle", "mean"))}°,
+area {_fmt(_pick(data, "sphere", "exact/area", "mean"))}° at the largest size): the pole caps' thin triangles
 pull area- and count-weighted sums. `mikktspace` equals `exact/angle` on these meshes (both average unit
 directions by corner angle) at a fraction of its speed, because welding and grouping cost more than the
 frames. `seed` does not converge anywhere the UV map is not a similarity.
@@ -160,7 +177,7 @@ Per corner (both methods keep triangle order), after ingest as `tangentbake bake
 computed where missing, the bunny unwrapped with xatlas). This is what a user's asset shows:
 how far a method's tangents are from the MikkTSpace basis its normal maps were baked in.
 
-{agreement_table(data['models'])}
+{agreement_table(data["models"])}
 
 ## Stability: where each method breaks
 
@@ -170,7 +187,7 @@ stops being finite, unit, orthogonal to N or w-valid (none of that is written to
 output check refuses it). "never": not within the swept range
 (shaded in the chart; the required ranges are inside).
 
-{breaking_table(data['sweeps'])}
+{breaking_table(data["sweeps"])}
 
 ![stability sweeps](img/stability.png)
 
@@ -178,7 +195,7 @@ NaN and inf given to the kernels directly (one value in the first component of o
 a 24×12 torus; the CLI rejects non-finite positions and UVs as input errors, and `ingest.prepare`
 replaces non-finite normals before any kernel sees them):
 
-{nonfinite_summary(data['nonfinite'])}
+{nonfinite_summary(data["nonfinite"])}
 
 {END}"""
 
@@ -231,8 +248,15 @@ def main(argv=None) -> int:
     models = run_meshes(fixture_models(args.fixtures), list(CONFIGURATIONS), repeats=1, progress=note)
     sweeps = run_sweeps(list(CONFIGURATIONS))
     nonfinite = nonfinite_table(list(CONFIGURATIONS))
-    data = {"machine": _machine(), "commit": _commit(), "generated": generated, "models": models, "sweeps": sweeps, "nonfinite": nonfinite,
-            "seconds": time.perf_counter() - started}
+    data = {
+        "machine": _machine(),
+        "commit": _commit(),
+        "generated": generated,
+        "models": models,
+        "sweeps": sweeps,
+        "nonfinite": nonfinite,
+        "seconds": time.perf_counter() - started,
+    }
 
     images = args.docs / "img"
     images.mkdir(exist_ok=True)
@@ -250,7 +274,9 @@ def main(argv=None) -> int:
     else:
         text = text.rstrip("\n") + "\n\n" + block + "\n"
     page.write_text(text)
-    print(f"wrote {page}, {images / 'speed-accuracy.png'}, {images / 'stability.png'} in {data['seconds']:.0f} s", file=sys.stderr)
+    print(
+        f"wrote {page}, {images / 'speed-accuracy.png'}, {images / 'stability.png'} in {data['seconds']:.0f} s", file=sys.stderr
+    )
     return 0
 
 

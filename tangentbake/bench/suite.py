@@ -95,8 +95,9 @@ def _row(mesh, triangles, configuration, best, median, stats, vertices_out: int)
     return row
 
 
-def run_generated(configurations: list[Configuration], sizes=DEFAULT_SIZES, families=None, repeats: int = 3,
-                  progress=None) -> list[dict]:
+def run_generated(
+    configurations: list[Configuration], sizes=DEFAULT_SIZES, families=None, repeats: int = 3, progress=None
+) -> list[dict]:
     """One row per (family, size, configuration): time, accuracy against truth, contract."""
     warm_up(configurations)
     rows = []
@@ -124,8 +125,8 @@ def run_meshes(paths, configurations: list[Configuration], repeats: int = 3, pro
     Files are read and prepared as ``tangentbake bake`` does (computed normals where missing,
     UVs unwrapped where missing); the errors of all primitives of a file are pooled.
     """
-    from ..ingest import load, prepare
     from ..errors import InputError
+    from ..ingest import load, prepare
     from ..options import IngestOptions, TangentOptions
     from ..tangents import bake_tangents
 

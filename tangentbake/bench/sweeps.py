@@ -196,18 +196,36 @@ def _decades(first: float, last: float, per_decade: int = 1) -> tuple:
 
 SWEEPS = {
     "uv-det": Sweep("uv-det", "relative UV determinant", _decades(1e-2, 1e-16, 2), _uv_det, required_range=(1e-2, 1e-12)),
-    "uv-det-neighbour": Sweep("uv-det-neighbour", "relative UV determinant of one fan triangle", _decades(1e-1, 1e-16, 1),
-                              _uv_det_neighbour, required_range=(1e-2, 1e-12)),
+    "uv-det-neighbour": Sweep(
+        "uv-det-neighbour",
+        "relative UV determinant of one fan triangle",
+        _decades(1e-1, 1e-16, 1),
+        _uv_det_neighbour,
+        required_range=(1e-2, 1e-12),
+    ),
     "sliver": Sweep("sliver", "sliver aspect ratio (edge / height)", _decades(1e1, 1e17, 2), _sliver),
-    "normal-parallel": Sweep("normal-parallel", "angle between N and dP/du (radians)", (math.pi / 2,) + _decades(1.0, 1e-15, 1),
-                             _normal_parallel),
-    "position-scale": Sweep("position-scale", "position scale factor",
-                            (1.0,) + tuple(v for e in range(3, 40, 3) for v in (10.0 ** -e, 10.0 ** e)), _position_scale,
-                            clean=1.0, required_range=(1e-6, 1e6)),
-    "uv-scale": Sweep("uv-scale", "UV scale factor", (1.0,) + tuple(v for e in range(3, 40, 3) for v in (10.0 ** -e, 10.0 ** e)),
-                      _uv_scale, clean=1.0, required_range=(1e-6, 1e6)),
-    "float32-offset": Sweep("float32-offset", "offset of a 1.4 m torus stored in float32", (0.0,) + _decades(1.0, 1e7, 2),
-                            _float32_offset, clean=0.0),
+    "normal-parallel": Sweep(
+        "normal-parallel", "angle between N and dP/du (radians)", (math.pi / 2,) + _decades(1.0, 1e-15, 1), _normal_parallel
+    ),
+    "position-scale": Sweep(
+        "position-scale",
+        "position scale factor",
+        (1.0,) + tuple(v for e in range(3, 40, 3) for v in (10.0**-e, 10.0**e)),
+        _position_scale,
+        clean=1.0,
+        required_range=(1e-6, 1e6),
+    ),
+    "uv-scale": Sweep(
+        "uv-scale",
+        "UV scale factor",
+        (1.0,) + tuple(v for e in range(3, 40, 3) for v in (10.0**-e, 10.0**e)),
+        _uv_scale,
+        clean=1.0,
+        required_range=(1e-6, 1e6),
+    ),
+    "float32-offset": Sweep(
+        "float32-offset", "offset of a 1.4 m torus stored in float32", (0.0,) + _decades(1.0, 1e7, 2), _float32_offset, clean=0.0
+    ),
 }
 
 
@@ -246,8 +264,13 @@ def _first(values, flags):
 
 def run_sweep(sweep: Sweep, configurations) -> dict:
     """Errors and contract per configuration and value, with the breaking points."""
-    result = {"sweep": sweep.name, "parameter": sweep.parameter, "values": list(sweep.values),
-              "required_range": list(sweep.required_range) if sweep.required_range else None, "configurations": {}}
+    result = {
+        "sweep": sweep.name,
+        "parameter": sweep.parameter,
+        "values": list(sweep.values),
+        "required_range": list(sweep.required_range) if sweep.required_range else None,
+        "configurations": {},
+    }
     cases = [sweep.case(v) for v in sweep.values]
     for configuration in configurations:
         reference = None
@@ -307,15 +330,26 @@ def nonfinite_table(configurations) -> list[dict]:
         touches = (primitive.faces == vertex).any(axis=1)
         for attribute in ("positions", "normals", "uvs"):
             for label, value in NONFINITE_VALUES.items():
-                arrays = {"positions": primitive.positions.copy(), "normals": primitive.normals.copy(), "uvs": primitive.uvs.copy()}
+                arrays = {
+                    "positions": primitive.positions.copy(),
+                    "normals": primitive.normals.copy(),
+                    "uvs": primitive.uvs.copy(),
+                }
                 arrays[attribute][vertex, 0] = value
                 case = Case(arrays["positions"], arrays["normals"], arrays["uvs"], primitive.faces, None, None)
                 row = {"configuration": configuration.label, "attribute": attribute, "value": label}
                 try:
                     baked = _bake(case, configuration)
                 except Exception as error:  # noqa: BLE001 - recorded, as the sweep asks
-                    row.update(raised=f"{type(error).__name__}: {error}", finite=False, unit=False, orthogonal=False,
-                               w_valid=False, nonfinite_corners=None, spread_corners=None)
+                    row.update(
+                        raised=f"{type(error).__name__}: {error}",
+                        finite=False,
+                        unit=False,
+                        orthogonal=False,
+                        w_valid=False,
+                        nonfinite_corners=None,
+                        spread_corners=None,
+                    )
                     rows.append(row)
                     continue
                 corners = baked.tangents[baked.faces]
@@ -327,8 +361,15 @@ def nonfinite_table(configurations) -> list[dict]:
                 bad = ~np.isfinite(corners).all(axis=2)
                 angle = angle_degrees(corners.reshape(-1, 4)[:, :3], clean_corners.reshape(-1, 4)[:, :3]).reshape(-1, 3)
                 changed = ~(angle <= ERROR_LIMIT_DEGREES) | (corners[..., 3] != clean_corners[..., 3])
-                row.update(raised=None, finite=checks["finite"], unit=checks["unit"], orthogonal=ortho,
-                           w_valid=checks["w_sign"] and checks["w_constant"], nonfinite_corners=int(bad.sum()),
-                           spread_corners=int(changed[~touches].sum()), touching_corners_changed=int(changed[touches].sum()))
+                row.update(
+                    raised=None,
+                    finite=checks["finite"],
+                    unit=checks["unit"],
+                    orthogonal=ortho,
+                    w_valid=checks["w_sign"] and checks["w_constant"],
+                    nonfinite_corners=int(bad.sum()),
+                    spread_corners=int(changed[~touches].sum()),
+                    touching_corners_changed=int(changed[touches].sum()),
+                )
                 rows.append(row)
     return rows

@@ -56,8 +56,14 @@ class SourceMap:
         return {2: "rg", 3: "rgb", 4: "rgba"}[self.channels]
 
     def describe(self) -> dict:
-        return {"width": self.width, "height": self.height, "channels": self.layout, "depth": self.depth,
-                "format": self.file_format, "encoding": "signed" if self.signed else "unorm"}
+        return {
+            "width": self.width,
+            "height": self.height,
+            "channels": self.layout,
+            "depth": self.depth,
+            "format": self.file_format,
+            "encoding": "signed" if self.signed else "unorm",
+        }
 
 
 def _oiio():
@@ -90,8 +96,11 @@ def read_source(path) -> SourceMap:
             spec = image.spec()
             width, height, channels = int(spec.width), int(spec.height), int(spec.nchannels)
             if width <= 0 or height <= 0 or width * height > MAX_PIXELS:
-                raise InputError(name, f"image declares {width}x{height} pixels (more than the {MAX_PIXELS:,}-pixel limit, "
-                                       "or none): refused before decoding")
+                raise InputError(
+                    name,
+                    f"image declares {width}x{height} pixels (more than the {MAX_PIXELS:,}-pixel limit, "
+                    "or none): refused before decoding",
+                )
             if channels < 2:
                 raise InputError(name, "single-channel image: a height or mask map, not a normal map")
             if channels > 4:
@@ -125,8 +134,9 @@ def check_output_path(path) -> None:
     """Refuse an output format convert cannot write (OutputError), before any work."""
     suffix = Path(os.fspath(path)).suffix.lower()
     if suffix not in OUTPUT_FORMATS:
-        raise OutputError(f"{os.fspath(path)}: cannot write '{suffix or 'no extension'}' files: the output must be "
-                          f"{', '.join(OUTPUT_FORMATS)}")
+        raise OutputError(
+            f"{os.fspath(path)}: cannot write '{suffix or 'no extension'}' files: the output must be {', '.join(OUTPUT_FORMATS)}"
+        )
 
 
 def output_depth(path, source: SourceMap, depth: str | None) -> str:
@@ -137,14 +147,17 @@ def output_depth(path, source: SourceMap, depth: str | None) -> str:
     allowed = OUTPUT_FORMATS[suffix]
     if depth is not None:
         if depth not in allowed:
-            raise OptionsError(f"--depth {depth}: {suffix} files hold {' or '.join(d + '-bit' if d != 'float' else d for d in allowed)} data")
+            raise OptionsError(
+                f"--depth {depth}: {suffix} files hold {' or '.join(d + '-bit' if d != 'float' else d for d in allowed)} data"
+            )
         return depth
     if source.depth in allowed:
         return source.depth
     if suffix == ".exr":
         return "float"
-    raise OptionsError(f"the input is {source.depth} data, which {suffix} files cannot hold: pass --depth "
-                       f"{' or --depth '.join(allowed)}")
+    raise OptionsError(
+        f"the input is {source.depth} data, which {suffix} files cannot hold: pass --depth {' or --depth '.join(allowed)}"
+    )
 
 
 def encode(vectors: np.ndarray, depth: str, signed: bool = False) -> np.ndarray:

@@ -86,16 +86,26 @@ class ConvertOptions:
         if self.linearize and self.delinearize:
             raise OptionsError("--linearize and --delinearize undo opposite damage: pass one of them")
         if self.mesh is None:
-            needs = [flag for flag, used in (("--from object", self.from_space == "object"), ("--to object", self.to_space == "object"),
-                                             ("--from-tangents", self.from_tangents is not None), ("--method", self.method is not None),
-                                             ("--dilate", self.dilate > 0)) if used]
+            needs = [
+                flag
+                for flag, used in (
+                    ("--from object", self.from_space == "object"),
+                    ("--to object", self.to_space == "object"),
+                    ("--from-tangents", self.from_tangents is not None),
+                    ("--method", self.method is not None),
+                    ("--dilate", self.dilate > 0),
+                )
+                if used
+            ]
             if needs:
                 raise OptionsError(f"{needs[0]} needs --mesh (the mesh whose UVs the map is laid out on)")
         if self.from_space == "object" and self.to_space == "object":
             raise OptionsError("--from object --to object: both sides are object space, nothing to convert")
         if self.from_space == "object":
             if self.from_tangents is not None:
-                raise OptionsError("--from-tangents names the tangents a tangent-space input was made for; the input is object space (--from object)")
+                raise OptionsError(
+                    "--from-tangents names the tangents a tangent-space input was made for; the input is object space (--from object)"
+                )
             if self.from_green is not None:
                 raise OptionsError("--from-green applies to tangent-space input; the input is object space (--from object)")
         if self.to_space == "object":
@@ -104,10 +114,14 @@ class ConvertOptions:
             if self.channels == "rg":
                 raise OptionsError("--channels rg drops Z, which an object-space map needs (its sign varies)")
             if self.method is not None and self.from_tangents is not None:
-                raise OptionsError("--to object with --from-tangents reads the input through --from-tangents; --method has nothing to bake")
+                raise OptionsError(
+                    "--to object with --from-tangents reads the input through --from-tangents; --method has nothing to bake"
+                )
         if self.method is not None and self.from_space == "tangent" and self.to_space == "tangent" and self.from_tangents is None:
-            raise OptionsError("--method names the tangents the output is made for, but without --from-tangents (the ones the input "
-                               "was made for) or --from/--to object there is no change of basis")
+            raise OptionsError(
+                "--method names the tangents the output is made for, but without --from-tangents (the ones the input "
+                "was made for) or --from/--to object there is no change of basis"
+            )
 
     @property
     def input_green(self) -> str | None:
@@ -125,9 +139,19 @@ class ConvertOptions:
 
     def as_dict(self) -> dict:
         return {
-            "green": self.green, "from_green": self.from_green, "renormalize": self.renormalize,
-            "linearize": self.linearize, "delinearize": self.delinearize, "channels": self.channels,
-            "depth": self.depth, "mesh": self.mesh, "from": self.from_space, "to": self.to_space,
-            "from_tangents": self.from_tangents, "method": self.method, "unwrap": self.unwrap,
-            "dilate": self.dilate, "dilate_neighbours": self.dilate_neighbours,
+            "green": self.green,
+            "from_green": self.from_green,
+            "renormalize": self.renormalize,
+            "linearize": self.linearize,
+            "delinearize": self.delinearize,
+            "channels": self.channels,
+            "depth": self.depth,
+            "mesh": self.mesh,
+            "from": self.from_space,
+            "to": self.to_space,
+            "from_tangents": self.from_tangents,
+            "method": self.method,
+            "unwrap": self.unwrap,
+            "dilate": self.dilate,
+            "dilate_neighbours": self.dilate_neighbours,
         }

@@ -88,8 +88,15 @@ def texel_coordinates(uv_triangles: np.ndarray, width: int, height: int) -> tupl
 _IDENTITY = np.eye(3)
 
 
-def rasterize(uv_triangles: np.ndarray, width: int, height: int, stats: Rasterization | None = None,
-              attributes: np.ndarray | None = None, pairs: int = PAIRS, texels: int = TEXELS):
+def rasterize(
+    uv_triangles: np.ndarray,
+    width: int,
+    height: int,
+    stats: Rasterization | None = None,
+    attributes: np.ndarray | None = None,
+    pairs: int = PAIRS,
+    texels: int = TEXELS,
+):
     """Yield :class:`TexelChunk` s covering every texel centre inside some triangle, once each.
 
     uv_triangles : (m, 3, 2) float64 glTF UVs (already through any KHR_texture_transform)
@@ -155,6 +162,7 @@ def rasterize(uv_triangles: np.ndarray, width: int, height: int, stats: Rasteriz
         r = rows[start:stop]
         total = int(r.sum())
         if total:
+
             def spread(values):  # per-triangle values, one per (triangle, row) pair
                 return np.repeat(values[..., start:stop], r, axis=-1)
 
@@ -176,8 +184,14 @@ def rasterize(uv_triangles: np.ndarray, width: int, height: int, stats: Rasteriz
             w1 = dx0 * spread(w1_x) + dy0 * spread(w1_y)
             w2 = dx0 * spread(w2_x) + dy0 * spread(w2_y)
             first = spread(a0) + spread(d1) * w1 + spread(d2) * w2
-            pair = _Pairs(triangle=spread(keep), lo=lo.astype(np.int64), count=count,
-                          row_base=(qy.astype(np.int64) % height) * width, first=first, step=spread(slope))
+            pair = _Pairs(
+                triangle=spread(keep),
+                lo=lo.astype(np.int64),
+                count=count,
+                row_base=(qy.astype(np.int64) % height) * width,
+                first=first,
+                step=spread(slope),
+            )
             yield from _texels(pair, owner, m, width, texels, stats)
         start = stop
 
@@ -204,6 +218,7 @@ def _texels(pair: _Pairs, owner, unclaimed, width, chunk, stats):
         c = pair.count[start:stop]
         total = int(c.sum())
         if total:
+
             def spread(values):  # per-pair values, one per texel
                 return np.repeat(values[..., start:stop], c, axis=-1)
 

@@ -42,7 +42,7 @@ def decode(source: io.SourceMap, options: ConvertOptions) -> np.ndarray:
 
     curve = srgb_to_linear if options.linearize else linear_to_srgb if options.delinearize else None
     k = min(source.channels, 3)
-    vectors = np.empty((3, source.width * source.height), dtype=np.float64)
+    vectors = np.zeros((3, source.width * source.height), dtype=np.float64)
     if source.depth == "float":
         for c in range(k):
             value = source.codes[:, c].astype(np.float64)
@@ -148,9 +148,16 @@ def load_mesh_side(options: ConvertOptions, image_path: str) -> MeshSide:
         p, info = primitives[i], infos[i]
         matrix = uv_transform(info) if info is not None else None
         sampled.append(apply_uv_transform(p.uvs, matrix))
-        reports.append({"name": p.name, "triangles": p.face_count, "tangents": p.stats.get("tangent_source"),
-                        "texcoord": p.texcoord, "uv_transform": matrix is not None,
-                        **({"source_tangents": source[i].stats.get("tangent_source")} if source is not None else {})})
+        reports.append(
+            {
+                "name": p.name,
+                "triangles": p.face_count,
+                "tangents": p.stats.get("tangent_source"),
+                "texcoord": p.texcoord,
+                "uv_transform": matrix is not None,
+                **({"source_tangents": source[i].stats.get("tangent_source")} if source is not None else {}),
+            }
+        )
     side = MeshSide(str(options.mesh), [primitives[i] for i in chosen], sampled, reports)
     if options.to_space == "tangent":
         side.target = Basis.of(side.primitives)
@@ -169,20 +176,32 @@ def _source_mesh(path: str, options: ConvertOptions, primitives: list) -> list:
     asset = ingest.load(path)
     for primitive in asset.primitives:
         if primitive.tangents is None:
-            raise InputError(path, f"{primitive.name} has no TANGENT: --from-tangents needs the tangents the map was made "
-                                   f"for (or name the method: {', '.join(METHODS)})")
+            raise InputError(
+                path,
+                f"{primitive.name} has no TANGENT: --from-tangents needs the tangents the map was made "
+                f"for (or name the method: {', '.join(METHODS)})",
+            )
     source = bake_asset(path, None, unwrap=options.unwrap, asset=asset)
     if len(source) != len(primitives):
-        raise InputError(path, f"has {len(source)} primitive(s) but {options.mesh} has {len(primitives)}: --from-tangents "
-                               "needs a mesh with the same triangles and UVs")
+        raise InputError(
+            path,
+            f"has {len(source)} primitive(s) but {options.mesh} has {len(primitives)}: --from-tangents "
+            "needs a mesh with the same triangles and UVs",
+        )
     for theirs, ours in zip(source, primitives):
         if theirs.face_count != ours.face_count:
-            raise InputError(path, f"{theirs.name} has {theirs.face_count} triangles but {options.mesh}'s {ours.name} has "
-                                   f"{ours.face_count}: --from-tangents needs a mesh with the same triangles and UVs")
+            raise InputError(
+                path,
+                f"{theirs.name} has {theirs.face_count} triangles but {options.mesh}'s {ours.name} has "
+                f"{ours.face_count}: --from-tangents needs a mesh with the same triangles and UVs",
+            )
         difference = float(np.max(np.abs(theirs.uvs[theirs.faces] - ours.uvs[ours.faces]), initial=0.0))
         if not difference <= UV_MATCH:
-            raise InputError(path, f"{theirs.name}: its UVs differ from {options.mesh}'s by up to {difference:.3g} (more than "
-                                   f"{UV_MATCH:g}): --from-tangents needs a mesh with the same triangles and UVs")
+            raise InputError(
+                path,
+                f"{theirs.name}: its UVs differ from {options.mesh}'s by up to {difference:.3g} (more than "
+                f"{UV_MATCH:g}): --from-tangents needs a mesh with the same triangles and UVs",
+            )
     return source
 
 
@@ -208,9 +227,13 @@ def detect_green(vectors: np.ndarray, source: io.SourceMap, side: MeshSide | Non
             labels = islands.labels
     normals = np.stack([vectors[0].reshape(h, w), vectors[1].reshape(h, w), vectors[2].reshape(h, w)], axis=-1)
     verdict = green_convention(normals, valid, thresholds, labels)
-    return {"verdict": verdict.verdict, "reason": verdict.reason,
-            "median_score": None if verdict.median_score is None else round(verdict.median_score, 4),
-            "tiles_voting": verdict.tiles_voting, "tiles_agreeing": verdict.tiles_agreeing}
+    return {
+        "verdict": verdict.verdict,
+        "reason": verdict.reason,
+        "median_score": None if verdict.median_score is None else round(verdict.median_score, 4),
+        "tiles_voting": verdict.tiles_voting,
+        "tiles_agreeing": verdict.tiles_agreeing,
+    }
 
 
 # --------------------------------------------------------------------------- the conversion
@@ -220,7 +243,7 @@ def _change_basis(vectors, covered, texels, triangles, values, source, target) -
     """Move texels from the input basis to the output basis (in place); ``source`` / ``target``
     are (Basis, slot) or None for object space. Returns how many texels have no usable frame
     (left as they were, and not covered)."""
-    v = np.empty((3, len(texels)), dtype=np.float64)
+    v = np.zeros((3, len(texels)), dtype=np.float64)
     for c in range(3):
         np.take(vectors[c], texels, out=v[c])
     if source is not None:
@@ -256,7 +279,9 @@ def convert_map(input_path, output_path, options: ConvertOptions = ConvertOption
     source = io.read_source(input_path)
     depth = io.output_depth(output_path, source, options.depth)
     if source.signed and (options.linearize or options.delinearize):
-        raise OptionsError(f"{input_path}: signed float data has no sRGB encoding to undo (--linearize / --delinearize apply to 0..1 data)")
+        raise OptionsError(
+            f"{input_path}: signed float data has no sRGB encoding to undo (--linearize / --delinearize apply to 0..1 data)"
+        )
     channels = options.channels or ("rg" if source.channels == 2 else "rgb")
     mark = time.perf_counter()
     vectors = decode(source, options)
@@ -278,8 +303,10 @@ def convert_map(input_path, output_path, options: ConvertOptions = ConvertOption
         timings["green"] = time.perf_counter() - mark
         green["detected"] = detected
         if detected["verdict"] not in GREEN_NAMES:
-            raise InputError(input_path, f"cannot tell the green convention ({detected['reason']}); "
-                                         "pass --from-green opengl or --from-green directx")
+            raise InputError(
+                input_path,
+                f"cannot tell the green convention ({detected['reason']}); pass --from-green opengl or --from-green directx",
+            )
         input_green = GREEN_NAMES[detected["verdict"]]
     green["from"] = input_green
     if input_green == "directx":
@@ -304,8 +331,9 @@ def convert_map(input_path, output_path, options: ConvertOptions = ConvertOption
             ends["target"] = (side.target, slots[-1])
         for part in rasterize(side.uv_triangles, source.width, source.height, raster, attributes):
             if options.changes_space:
-                counts["singular"] += _change_basis(vectors, flat_covered, part.texels, part.triangles, part.values,
-                                                    ends.get("source"), ends.get("target"))
+                counts["singular"] += _change_basis(
+                    vectors, flat_covered, part.texels, part.triangles, part.values, ends.get("source"), ends.get("target")
+                )
             else:
                 flat_covered[part.texels] = True
         counts["covered"] = int(np.count_nonzero(covered))
@@ -345,9 +373,14 @@ def convert_map(input_path, output_path, options: ConvertOptions = ConvertOption
         "files": written,
         "operations": operations,
         "input_format": source.describe(),
-        "output_format": {"width": source.width, "height": source.height, "channels": out_layout,
-                          "depth": depth, "format": Path(output_path).suffix.lower().lstrip("."),
-                          "encoding": "signed" if (depth == "float" and source.signed) else "unorm"},
+        "output_format": {
+            "width": source.width,
+            "height": source.height,
+            "channels": out_layout,
+            "depth": depth,
+            "format": Path(output_path).suffix.lower().lstrip("."),
+            "encoding": "signed" if (depth == "float" and source.signed) else "unorm",
+        },
         "green": green,
         "space": {"from": options.from_space, "to": options.to_space},
         "texels": counts,
@@ -360,8 +393,12 @@ def convert_map(input_path, output_path, options: ConvertOptions = ConvertOption
         summary["mesh"] = side.path
         summary["method"] = _target_name(side)
         summary["primitives"] = side.reports
-        summary["raster"] = {"triangles": raster.triangles, "degenerate_uv_triangles": raster.degenerate,
-                             "tiled_triangles": raster.tiled, "contested_claims": raster.contested}
+        summary["raster"] = {
+            "triangles": raster.triangles,
+            "degenerate_uv_triangles": raster.degenerate,
+            "tiled_triangles": raster.tiled,
+            "contested_claims": raster.contested,
+        }
     return summary
 
 
@@ -404,7 +441,7 @@ def _encode(vectors: np.ndarray, source: io.SourceMap, depth: str, channels: str
     k = (2 if channels == "rg" else 3) + (1 if keep_alpha else 0)
     signed = depth == "float" and source.signed
     dtype = io.DTYPE[depth]
-    pixels = np.empty((vectors.shape[1], k), dtype=dtype)
+    pixels = np.zeros((vectors.shape[1], k), dtype=dtype)
     for c in range(2 if channels == "rg" else 3):
         pixels[:, c] = io.encode(vectors[c], depth, signed)
     if keep_alpha:

@@ -53,7 +53,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from .uris import MAX_URI_IN_MESSAGE, UriRefused, describe, relative_uri_path, shown as _shown  # noqa: F401 (re-exported)
+from .uris import MAX_URI_IN_MESSAGE, UriRefused, describe, relative_uri_path  # noqa: F401 (re-exported)
+from .uris import shown as _shown
 
 GLB_MAGIC = 0x46546C67  # b"glTF"
 CHUNK_JSON = 0x4E4F534A
@@ -79,9 +80,19 @@ VIEW_TARGETS = (34962, 34963)
 # Decompression extensions whose data we cannot read; their primitives have no plain accessors.
 UNSUPPORTED_REQUIRED = {"KHR_draco_mesh_compression", "EXT_meshopt_compression", "KHR_meshopt_compression"}
 TOP_LEVEL_ARRAYS = {
-    "accessors": "accessor", "animations": "animation", "buffers": "buffer", "bufferViews": "buffer view",
-    "cameras": "camera", "images": "image", "materials": "material", "meshes": "mesh", "nodes": "node",
-    "samplers": "sampler", "scenes": "scene", "skins": "skin", "textures": "texture",
+    "accessors": "accessor",
+    "animations": "animation",
+    "buffers": "buffer",
+    "bufferViews": "buffer view",
+    "cameras": "camera",
+    "images": "image",
+    "materials": "material",
+    "meshes": "mesh",
+    "nodes": "node",
+    "samplers": "sampler",
+    "scenes": "scene",
+    "skins": "skin",
+    "textures": "texture",
 }
 # Control characters are not allowed in a URI (a resolver would silently drop tabs and newlines).
 
@@ -194,6 +205,7 @@ def _split_glb(path: Path, data: bytes) -> tuple[bytes, bytes | None]:
 
 # --- JSON ---------------------------------------------------------------------------------------
 
+
 class _Refused:
     """Stands in for a JSON number we refuse, so the check below can name its JSON pointer."""
 
@@ -292,6 +304,7 @@ def _deep_pointer(text: str) -> str:
 
 
 # --- structure ----------------------------------------------------------------------------------
+
 
 class _Structure:
     """The core schema checks, each naming the JSON pointer of what it refuses."""
@@ -511,14 +524,18 @@ class _Structure:
                 self.attribute_map(target, f"{where}/targets/{k}")
             draco = self.extension(primitive, where, "KHR_draco_mesh_compression")
             if draco is not None:
-                self.get(draco, f"{where}/extensions/KHR_draco_mesh_compression", "bufferView", self.ref, "bufferViews", required=True)
+                self.get(
+                    draco, f"{where}/extensions/KHR_draco_mesh_compression", "bufferView", self.ref, "bufferViews", required=True
+                )
             mapping = self.extension(primitive, where, "KHR_materials_variants")
             if mapping is not None:
                 base = f"{where}/extensions/KHR_materials_variants"
                 for k, entry in enumerate(self.get(mapping, base, "mappings", self.array, required=True)):
                     self.object(entry, f"{base}/mappings/{k}")
                     self.get(entry, f"{base}/mappings/{k}", "material", self.ref, "materials", required=True)
-                    self.get(entry, f"{base}/mappings/{k}", "variants", self.refs, "variant", self.sizes["variant"], required=True)
+                    self.get(
+                        entry, f"{base}/mappings/{k}", "variants", self.refs, "variant", self.sizes["variant"], required=True
+                    )
 
     def _accessor(self, accessor: dict, pointer: str) -> None:
         self.get(accessor, pointer, "bufferView", self.ref, "bufferViews")
@@ -594,6 +611,7 @@ def check_structure(document: GltfDocument) -> None:
 
 
 # --- URIs ---------------------------------------------------------------------------------------
+
 
 def uri_relative_path(document: GltfDocument, uri, what: str) -> str:
     """:func:`relative_uri_path`, refusals as the document's InputError naming ``what``."""
@@ -683,6 +701,7 @@ def _read_buffer(document: GltfDocument, index: int, buffer: dict, binary_chunk)
 
 # --- layouts ------------------------------------------------------------------------------------
 
+
 def element_size(component_type: int, type_name: str) -> int:
     """Bytes of one element; matrix columns of 1- and 2-byte components are padded to 4 bytes."""
     size = COMPONENT_DTYPES[component_type].itemsize
@@ -701,8 +720,10 @@ def _view_span(document: GltfDocument, index: int) -> tuple[int, int, int]:
     view = views[index]
     buffer_index, start, length = view["buffer"], view.get("byteOffset", 0), view["byteLength"]
     if start + length > len(document.buffers[buffer_index]):
-        raise document.fail(f"/bufferViews/{index}: bytes {start}..{start + length} run past the end of "
-                            f"buffer {buffer_index} ({len(document.buffers[buffer_index])} bytes)")
+        raise document.fail(
+            f"/bufferViews/{index}: bytes {start}..{start + length} run past the end of "
+            f"buffer {buffer_index} ({len(document.buffers[buffer_index])} bytes)"
+        )
     return buffer_index, start, length
 
 
@@ -739,24 +760,32 @@ def _accessor_layout(document: GltfDocument, index: int) -> _Layout:
         if offset:
             raise document.fail(f"{pointer}: byteOffset without a bufferView")
         if count * element > MAX_SYNTHETIC_BYTES:
-            raise document.fail(f"{pointer}: {count} {accessor['type']} elements without a bufferView ({_size(count * element)} "
-                                f"of zeros) is more than tangentbake accepts ({_size(MAX_SYNTHETIC_BYTES)})")
+            raise document.fail(
+                f"{pointer}: {count} {accessor['type']} elements without a bufferView ({_size(count * element)} "
+                f"of zeros) is more than tangentbake accepts ({_size(MAX_SYNTHETIC_BYTES)})"
+            )
         return _Layout(dtype, width, element, count, None, 0, element)
     view_index = accessor["bufferView"]
     _, view_start, view_length = _view_span(document, view_index)
     if offset % dtype.itemsize or (view_start + offset) % dtype.itemsize:
-        raise document.fail(f"{pointer}: starts at byte {view_start + offset} of its buffer, not a multiple of its "
-                            f"{dtype.itemsize}-byte components (glTF 3.6.2.4)")
+        raise document.fail(
+            f"{pointer}: starts at byte {view_start + offset} of its buffer, not a multiple of its "
+            f"{dtype.itemsize}-byte components (glTF 3.6.2.4)"
+        )
     stride = document.list("bufferViews")[view_index].get("byteStride")
     if stride is None:
         stride = element
     elif stride < element or stride % dtype.itemsize:
-        raise document.fail(f"{pointer}: byteStride {stride} of buffer view {view_index} does not fit its "
-                            f"{element}-byte elements (it must be at least that and a multiple of {dtype.itemsize})")
+        raise document.fail(
+            f"{pointer}: byteStride {stride} of buffer view {view_index} does not fit its "
+            f"{element}-byte elements (it must be at least that and a multiple of {dtype.itemsize})"
+        )
     end = offset + stride * (count - 1) + element if count else offset
     if end > view_length:
-        raise document.fail(f"{pointer}: {count} elements from byte {offset} with stride {stride} need {end} bytes; "
-                            f"buffer view {view_index} has {view_length}")
+        raise document.fail(
+            f"{pointer}: {count} elements from byte {offset} with stride {stride} need {end} bytes; "
+            f"buffer view {view_index} has {view_length}"
+        )
     return _Layout(dtype, width, element, count, view_index, offset, stride)
 
 
@@ -767,12 +796,16 @@ def _size(n: int) -> str:
     return f"{n} bytes"
 
 
-def _packed(document: GltfDocument, view_index: int, offset: int, count: int, dtype: np.dtype, width: int, pointer: str) -> np.ndarray:
+def _packed(
+    document: GltfDocument, view_index: int, offset: int, count: int, dtype: np.dtype, width: int, pointer: str
+) -> np.ndarray:
     """``count`` tightly packed elements of ``width`` ``dtype`` values from a buffer view."""
     _, view_start, _ = _view_span(document, view_index)
     if (view_start + offset) % dtype.itemsize:
-        raise document.fail(f"{pointer}: starts at byte {view_start + offset} of its buffer, not a multiple of its "
-                            f"{dtype.itemsize}-byte components (glTF 3.6.2.4)")
+        raise document.fail(
+            f"{pointer}: starts at byte {view_start + offset} of its buffer, not a multiple of its "
+            f"{dtype.itemsize}-byte components (glTF 3.6.2.4)"
+        )
     raw = buffer_view_bytes(document, view_index)
     if offset + count * width * dtype.itemsize > len(raw):
         raise document.fail(f"{pointer}: {count} elements from byte {offset} run past the end of buffer view {view_index}")
@@ -789,15 +822,24 @@ def _sparse(document: GltfDocument, index: int, layout: _Layout) -> tuple[np.nda
     if count > layout.count:
         raise document.fail(f"{pointer}/count: {count} sparse values for an accessor of {layout.count}")
     info = sparse["indices"]
-    positions = _packed(document, info["bufferView"], info.get("byteOffset", 0), count, COMPONENT_DTYPES[info["componentType"]], 1,
-                        f"{pointer}/indices")[:, 0].astype(np.int64)
+    positions = _packed(
+        document,
+        info["bufferView"],
+        info.get("byteOffset", 0),
+        count,
+        COMPONENT_DTYPES[info["componentType"]],
+        1,
+        f"{pointer}/indices",
+    )[:, 0].astype(np.int64)
     if int(positions[-1]) >= layout.count or (count > 1 and not bool((positions[1:] > positions[:-1]).all())):
         bad = "out of range" if int(positions.max()) >= layout.count else "not strictly increasing"
         raise document.fail(f"{pointer}/indices: sparse indices are {bad} (the accessor has {layout.count} elements)")
     if layout.width * layout.dtype.itemsize != layout.element:
         raise document.fail(f"/accessors/{index}: sparse small-component matrices are not supported")
     values = sparse["values"]
-    replacement = _packed(document, values["bufferView"], values.get("byteOffset", 0), count, layout.dtype, layout.width, f"{pointer}/values")
+    replacement = _packed(
+        document, values["bufferView"], values.get("byteOffset", 0), count, layout.dtype, layout.width, f"{pointer}/values"
+    )
     return positions, replacement
 
 
@@ -811,8 +853,10 @@ def check_layouts(document: GltfDocument) -> None:
         if layout.view is None:
             synthetic += layout.count * layout.element
             if synthetic > MAX_SYNTHETIC_TOTAL:
-                raise document.fail(f"/accessors/{index}: accessors without a bufferView add up to more than "
-                                    f"tangentbake accepts ({_size(MAX_SYNTHETIC_TOTAL)})")
+                raise document.fail(
+                    f"/accessors/{index}: accessors without a bufferView add up to more than "
+                    f"tangentbake accepts ({_size(MAX_SYNTHETIC_TOTAL)})"
+                )
         _sparse(document, index, layout)
 
 
@@ -838,7 +882,9 @@ def read_accessor(document: GltfDocument, index: int, *, normalize: bool = True)
         else:
             span = layout.stride * (count - 1) + layout.element
             rows = np.frombuffer(raw, dtype=np.uint8, count=span, offset=layout.offset)
-            rows = np.lib.stride_tricks.as_strided(rows, shape=(count, layout.element), strides=(layout.stride, 1), writeable=False)
+            rows = np.lib.stride_tricks.as_strided(
+                rows, shape=(count, layout.element), strides=(layout.stride, 1), writeable=False
+            )
             values = np.ascontiguousarray(rows).view(dtype).reshape(count, width)
     sparse = _sparse(document, index, layout)
     if sparse is not None:

@@ -55,8 +55,12 @@ def texture_sources(document, texture_index) -> list[tuple[int, str | None, str 
     return found
 
 
-EXTENSION_MIME = {"KHR_texture_basisu": "image/ktx2", "EXT_texture_webp": "image/webp", "MSFT_texture_dds": "image/vnd-ms.dds",
-                  "EXT_texture_avif": "image/avif"}
+EXTENSION_MIME = {
+    "KHR_texture_basisu": "image/ktx2",
+    "EXT_texture_webp": "image/webp",
+    "MSFT_texture_dds": "image/vnd-ms.dds",
+    "EXT_texture_avif": "image/avif",
+}
 
 
 def texcoord(info) -> int:
@@ -71,7 +75,11 @@ def texcoord(info) -> int:
 
 
 def _pair(value, default):
-    if isinstance(value, (list, tuple)) and len(value) >= 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value[:2]):
+    if (
+        isinstance(value, (list, tuple))
+        and len(value) >= 2
+        and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value[:2])
+    ):
         return float(value[0]), float(value[1])
     return default
 

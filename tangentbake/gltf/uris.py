@@ -36,7 +36,6 @@ def describe(value) -> str:
     return type(value).__name__
 
 
-
 def shown(uri: str) -> str:
     return uri if len(uri) <= MAX_URI_IN_MESSAGE else uri[:MAX_URI_IN_MESSAGE] + "..."
 

@@ -39,22 +39,49 @@ import numpy as np
 from .. import __version__
 from ..errors import InputError, InternalError, OutputError, one_line
 from ..mesh import Asset, Primitive
-from .document import (COMPONENT_DTYPES, GltfDocument, buffer_view_bytes, decode_data_uri, inside, quantize, read_accessor,
-                       read_file_bytes, resolve_uri, uri_relative_path)
+from .document import (
+    COMPONENT_DTYPES,
+    GltfDocument,
+    buffer_view_bytes,
+    decode_data_uri,
+    inside,
+    quantize,
+    read_accessor,
+    read_file_bytes,
+    resolve_uri,
+    uri_relative_path,
+)
 
 FLOAT, UNSIGNED_SHORT, UNSIGNED_INT = 5126, 5123, 5125
 ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER = 34962, 34963
 TYPE_OF_WIDTH = {1: "SCALAR", 2: "VEC2", 3: "VEC3", 4: "VEC4"}
 # Extensions that hold no accessor indices of their own (or whose references we rewrite).
 ACCESSOR_SAFE_EXTENSIONS = {
-    "KHR_materials_anisotropy", "KHR_materials_clearcoat", "KHR_materials_dispersion",
-    "KHR_materials_emissive_strength", "KHR_materials_ior", "KHR_materials_iridescence",
-    "KHR_materials_sheen", "KHR_materials_specular", "KHR_materials_transmission",
-    "KHR_materials_unlit", "KHR_materials_variants", "KHR_materials_volume",
-    "KHR_materials_pbrSpecularGlossiness", "KHR_materials_diffuse_transmission",
-    "KHR_texture_transform", "KHR_texture_basisu", "EXT_texture_webp", "EXT_texture_avif",
-    "KHR_lights_punctual", "KHR_mesh_quantization", "EXT_mesh_gpu_instancing", "KHR_xmp_json_ld",
-    "KHR_animation_pointer", "KHR_node_visibility", "EXT_lights_image_based",
+    "KHR_materials_anisotropy",
+    "KHR_materials_clearcoat",
+    "KHR_materials_dispersion",
+    "KHR_materials_emissive_strength",
+    "KHR_materials_ior",
+    "KHR_materials_iridescence",
+    "KHR_materials_sheen",
+    "KHR_materials_specular",
+    "KHR_materials_transmission",
+    "KHR_materials_unlit",
+    "KHR_materials_variants",
+    "KHR_materials_volume",
+    "KHR_materials_pbrSpecularGlossiness",
+    "KHR_materials_diffuse_transmission",
+    "KHR_texture_transform",
+    "KHR_texture_basisu",
+    "EXT_texture_webp",
+    "EXT_texture_avif",
+    "KHR_lights_punctual",
+    "KHR_mesh_quantization",
+    "EXT_mesh_gpu_instancing",
+    "KHR_xmp_json_ld",
+    "KHR_animation_pointer",
+    "KHR_node_visibility",
+    "EXT_lights_image_based",
 }
 # Extensions whose buffer view references we know (the accessor-safe ones hold none).
 VIEW_SAFE_EXTENSIONS = ACCESSOR_SAFE_EXTENSIONS | {"KHR_draco_mesh_compression"}
@@ -79,9 +106,17 @@ class _Builder:
         self.views.append(data)
         return len(self.views) - 1
 
-    def add_accessor(self, values: np.ndarray, component_type: int, *, normalized: bool = False,
-                     target: int | None = ARRAY_BUFFER, minmax: bool = False, type_name: str | None = None,
-                     what: str = "an accessor") -> int:
+    def add_accessor(
+        self,
+        values: np.ndarray,
+        component_type: int,
+        *,
+        normalized: bool = False,
+        target: int | None = ARRAY_BUFFER,
+        minmax: bool = False,
+        type_name: str | None = None,
+        what: str = "an accessor",
+    ) -> int:
         """Store values (count, k) or (count,) as a new tightly packed accessor.
 
         Finite floats that overflow float32 are an InputError naming ``what``, never an inf."""
@@ -94,8 +129,11 @@ class _Builder:
             overflow = ~np.isfinite(stored) & np.isfinite(values)
             if overflow.any():
                 largest = float(np.max(np.abs(values[overflow])))
-                raise InputError(self.source_path, f"{what} holds {int(np.count_nonzero(overflow))} values beyond the float32 "
-                                                   f"range (largest magnitude {largest:.6g}); glTF stores them as float32")
+                raise InputError(
+                    self.source_path,
+                    f"{what} holds {int(np.count_nonzero(overflow))} values beyond the float32 "
+                    f"range (largest magnitude {largest:.6g}); glTF stores them as float32",
+                )
         elif normalized and values.dtype.kind == "f":
             stored = quantize(values, dtype)
         else:
@@ -112,8 +150,12 @@ class _Builder:
         else:
             data = np.ascontiguousarray(stored).tobytes()
         view = self.add_view(data, target, stride)
-        accessor = {"bufferView": view, "componentType": component_type, "count": int(len(stored)),
-                    "type": type_name or TYPE_OF_WIDTH[width]}
+        accessor = {
+            "bufferView": view,
+            "componentType": component_type,
+            "count": int(len(stored)),
+            "type": type_name or TYPE_OF_WIDTH[width],
+        }
         if normalized:
             accessor["normalized"] = True
         if minmax:
@@ -134,8 +176,12 @@ def _regather(builder: _Builder, document: GltfDocument, accessor_index: int, so
     values = read_accessor(document, accessor_index, normalize=False)
     gathered = values[source_vertex]
     return builder.add_accessor(
-        gathered, original["componentType"], normalized=bool(original.get("normalized")),
-        minmax="min" in original or "max" in original, type_name=original["type"], what=what,
+        gathered,
+        original["componentType"],
+        normalized=bool(original.get("normalized")),
+        minmax="min" in original or "max" in original,
+        type_name=original["type"],
+        what=what,
     )
 
 
@@ -164,14 +210,20 @@ def _patch_primitive(builder: _Builder, document: GltfDocument | None, target: d
         if value is None:
             continue
         if document is None or changed.get(field) or semantic not in source:
-            attributes[semantic] = builder.add_accessor(value, FLOAT, minmax=semantic == "POSITION", what=f"{primitive.name} {semantic}")
+            attributes[semantic] = builder.add_accessor(
+                value, FLOAT, minmax=semantic == "POSITION", what=f"{primitive.name} {semantic}"
+            )
     if not identity and document is not None:
         for semantic, index in source.items():
             if attributes[semantic] == index:
-                attributes[semantic] = _regather(builder, document, index, primitive.source_vertex, f"{primitive.name} {semantic}")
+                attributes[semantic] = _regather(
+                    builder, document, index, primitive.source_vertex, f"{primitive.name} {semantic}"
+                )
         for k, morph in enumerate(target.get("targets", []) or []):
             for semantic, index in list(morph.items()):
-                morph[semantic] = _regather(builder, document, index, primitive.source_vertex, f"{primitive.name} morph target {k} {semantic}")
+                morph[semantic] = _regather(
+                    builder, document, index, primitive.source_vertex, f"{primitive.name} morph target {k} {semantic}"
+                )
         # A compressed copy of the old vertex layout would now disagree with the accessors.
         extensions = target.get("extensions", {})
         extensions.pop("KHR_draco_mesh_compression", None)
@@ -301,7 +353,9 @@ def _atomic_write(path: Path, write, stack: ExitStack, durable: bool = True) -> 
     ``durable``: fsync before it is renamed into place. The batch runner turns this off and
     flushes the whole output folder once instead (batch/manifest.py, sync_filesystem)."""
     try:
-        handle = tempfile.NamedTemporaryFile(dir=path.parent, prefix=f".{path.name[:MAX_TEMP_STEM]}.", suffix=".tmp", delete=False)
+        handle = tempfile.NamedTemporaryFile(
+            dir=path.parent, prefix=f".{path.name[:MAX_TEMP_STEM]}.", suffix=".tmp", delete=False
+        )
     except OSError as error:
         raise _output_failure(path, error) from None
     temporary = Path(handle.name)
@@ -336,8 +390,11 @@ def _name_fits(path: Path) -> None:
     except (OSError, ValueError):
         return
     if limit and len(os.fsencode(path.name)) > limit:
-        raise OutputError(one_line(f"{path}: cannot write (the file name is {len(os.fsencode(path.name))} bytes; "
-                                   f"the file system allows {limit})"))
+        raise OutputError(
+            one_line(
+                f"{path}: cannot write (the file name is {len(os.fsencode(path.name))} bytes; the file system allows {limit})"
+            )
+        )
 
 
 def image_mime(data: bytes) -> str | None:
@@ -396,9 +453,13 @@ def _copy_destination(out_dir: str, relative: str, uri: str, out_path: Path) -> 
             probe = os.path.dirname(probe)
         except OSError as error:
             loop = " (a symlink loop)" if error.errno == errno.ELOOP else ""
-            raise OutputError(one_line(f"{out_path}: cannot copy image '{uri}': a folder on its way cannot be resolved{loop}")) from None
+            raise OutputError(
+                one_line(f"{out_path}: cannot copy image '{uri}': a folder on its way cannot be resolved{loop}")
+            ) from None
     if not os.path.isdir(real) or not inside(real, out_dir):
-        raise OutputError(one_line(f"{out_path}: image URI '{uri}' would be copied outside the output folder (through a symlink)"))
+        raise OutputError(
+            one_line(f"{out_path}: image URI '{uri}' would be copied outside the output folder (through a symlink)")
+        )
     folders = []
     for name in reversed(missing):
         real = os.path.join(real, name)
@@ -406,7 +467,9 @@ def _copy_destination(out_dir: str, relative: str, uri: str, out_path: Path) -> 
     return Path(real) / os.path.basename(target), folders
 
 
-def _place_images(builder: _Builder, document: GltfDocument | None, kind: str, out_path: Path, finals: set) -> list[tuple[Path, Path, list[Path]]]:
+def _place_images(
+    builder: _Builder, document: GltfDocument | None, kind: str, out_path: Path, finals: set
+) -> list[tuple[Path, Path, list[Path]]]:
     """Embed (GLB) or plan the copies (.gltf) of the document's images: (source, destination, folders)."""
     copies: list[tuple[Path, Path, list[Path]]] = []
     if document is None:
@@ -444,8 +507,10 @@ def _embed(builder: _Builder, document: GltfDocument, image: dict, data: bytes, 
     """Move an image's bytes into a buffer view of the GLB, refusing bytes that are no image."""
     mime = image_mime(data)
     if mime is None:
-        raise InputError(document.path, f"{what} holds no complete PNG, JPEG, WebP, KTX2, AVIF or DDS header "
-                                        f"({len(data)} bytes); cannot embed it in the GLB")
+        raise InputError(
+            document.path,
+            f"{what} holds no complete PNG, JPEG, WebP, KTX2, AVIF or DDS header ({len(data)} bytes); cannot embed it in the GLB",
+        )
     del image["uri"]
     image["bufferView"] = builder.add_view(data)
     image.setdefault("mimeType", mime)
@@ -526,7 +591,9 @@ def write_asset(asset: Asset, primitives: list[Primitive], out_path, changed: li
         stack.callback(remove_created_folders)
         staged: list[tuple[Path, Path]] = []
         if kind == ".glb":
-            staged.append((_atomic_write(out_path, lambda h: _write_glb(h, tree, parts, binary_length), stack, durable), out_path))
+            staged.append(
+                (_atomic_write(out_path, lambda h: _write_glb(h, tree, parts, binary_length), stack, durable), out_path)
+            )
         else:
             text = _json_bytes(tree, indent=2)
             if binary_length:
@@ -539,7 +606,9 @@ def write_asset(asset: Asset, primitives: list[Primitive], out_path, changed: li
                         except OSError as error:
                             raise _output_failure(folder, error) from None
                         created.append(folder)
-                staged.append((_atomic_write(destination, lambda h, s=source: _copy_from(document, s, h), stack, durable), destination))
+                staged.append(
+                    (_atomic_write(destination, lambda h, s=source: _copy_from(document, s, h), stack, durable), destination)
+                )
             staged.append((_atomic_write(out_path, lambda h: h.write(text), stack, durable), out_path))
         for _, final in staged:
             if final.is_dir():  # checked before the first rename, so a refusal leaves nothing

@@ -94,5 +94,6 @@ def _check_uvs(primitive: Primitive) -> None:
 
     bad = ~np.isfinite(primitive.uvs).all(axis=1)
     if bad.any():
-        raise InputError(None, f"{primitive.name}: non-finite UVs in {int(bad.sum())} vertices; "
-                               "run with --unwrap always to replace them")
+        raise InputError(
+            None, f"{primitive.name}: non-finite UVs in {int(bad.sum())} vertices; run with --unwrap always to replace them"
+        )

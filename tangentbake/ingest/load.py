@@ -47,9 +47,8 @@ import numpy as np
 
 from ..arrays import dot as _dot
 from ..errors import InputError
-from ..mesh import Asset, Primitive
-
 from ..formats import FORMATS, IN_PROCESS_FORMATS, PYMESHLAB_FORMATS, TRIMESH_FORMATS  # noqa: F401 (re-exported)
+from ..mesh import Asset, Primitive
 
 # The largest finite float32: positions and UVs are written as float32.
 FLOAT32_MAX = float(np.finfo(np.float32).max)
@@ -190,9 +189,7 @@ def _read_trimesh(path: str, fmt: str):
     data = _obj_text(path) if fmt == "obj" else None
     with open(path, "rb") if data is None else io.BytesIO(data) as handle, _quiet_trimesh():
         if fmt == "obj":
-            result = obj.load_obj(
-                handle, skip_materials=True, maintain_order=False, split_objects=True, split_groups=True
-            )
+            result = obj.load_obj(handle, skip_materials=True, maintain_order=False, split_objects=True, split_groups=True)
         else:
             result = stl.load_stl(handle)
 
@@ -207,8 +204,9 @@ def _read_trimesh(path: str, fmt: str):
             if uv is None and text_has_vt:
                 raise InputError(path, "UV indices (vt) are out of range or missing on some faces")
             label = None if name in (path, os.path.basename(path), "geometry") else name
-            meshes.append(_canonical_obj_order(label, kwargs.get("vertices"), kwargs.get("faces"),
-                                               kwargs.get("vertex_normals"), uv))
+            meshes.append(
+                _canonical_obj_order(label, kwargs.get("vertices"), kwargs.get("faces"), kwargs.get("vertex_normals"), uv)
+            )
         return _resplit_obj_quads(path, meshes)
 
     if "vertices" not in result or "faces" not in result or result.get("faces") is None:
@@ -364,8 +362,11 @@ def _absolute_obj_indices(path: str, data: bytes) -> bytes:
                     if part[:1] == b"-" and part[1:].isdigit():
                         absolute = counts[k] + 1 + int(part)
                         if absolute < 1:
-                            raise InputError(path, f"face index {int(part)} on line {number + 1} points before the first "
-                                                   f"{(b'v', b'vt', b'vn')[k].decode()} line")
+                            raise InputError(
+                                path,
+                                f"face index {int(part)} on line {number + 1} points before the first "
+                                f"{(b'v', b'vt', b'vn')[k].decode()} line",
+                            )
                         parts[k] = b"%d" % absolute
                 corners.append(b"/".join(parts))
             lines[number] = b"f " + b" ".join(corners)
@@ -427,11 +428,13 @@ def _read_pymeshlab(path: str, fmt: str):
     command = [sys.executable, _CHILD, os.path.abspath(path), repr(timeout), str(os.getpid())]
     with tempfile.TemporaryFile() as stderr:
         try:
-            child = subprocess.run(command, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=stderr,
-                                   timeout=timeout, check=False)
+            child = subprocess.run(
+                command, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=stderr, timeout=timeout, check=False
+            )
         except subprocess.TimeoutExpired:
-            raise InputError(path, f"pymeshlab timed out after {timeout:g} s reading this file "
-                                   f"(the limit is {PYMESHLAB_TIMEOUT_VARIABLE})") from None
+            raise InputError(
+                path, f"pymeshlab timed out after {timeout:g} s reading this file (the limit is {PYMESHLAB_TIMEOUT_VARIABLE})"
+            ) from None
         except OSError as error:
             raise InputError(path, f"cannot start the pymeshlab reader: {_one_line(error)}") from None
         if child.returncode < 0:
@@ -480,6 +483,7 @@ def _quad_uses_13(a, b, c, d, uv, positions) -> np.ndarray:
     diagonal and then to 0-2; baking from the same split keeps tangents equal to a MikkTSpace
     baker's on quad meshes.
     """
+
     def length2(values, i, j):
         delta = values[i] - values[j]
         return _dot(delta, delta)

@@ -242,7 +242,9 @@ def vertex_normals(positions, faces, crease_degrees: float = 60.0):
     corner_degree = np.diff(np.append(group_starts, count))[group_of]
 
     c_normals, c_bad = _normalize_rows(
-        _pair_sums(s_normal, s_weighted, s_usable, corner_start, corner_degree, float(fpmath.cos(fpmath.radians(float(crease_degrees)))))
+        _pair_sums(
+            s_normal, s_weighted, s_usable, corner_start, corner_degree, float(fpmath.cos(fpmath.radians(float(crease_degrees))))
+        )
     )
     # A usable corner whose sum cancelled takes its own face normal.
     own = c_bad & s_usable

@@ -28,7 +28,7 @@ def read_off(data: bytes):
         raise OffError("not an OFF file (it does not start with OFF)")
     if keyword.group(4) or keyword.group(5):
         raise OffError("4D and nD OFF files are not supported")
-    rest = text[keyword.end():]
+    rest = text[keyword.end() :]
     if rest.split(b"\n", 1)[0].strip().upper().startswith(b"BINARY"):
         raise OffError("binary OFF files are not supported")
     codes = np.frombuffer(rest, dtype=np.uint8)
@@ -44,27 +44,32 @@ def read_off(data: bytes):
     if len(values) != int(starts.sum()):
         raise OffError("cannot split the OFF file into numbers")
     # token_line never decreases: a row starts where it changes
-    row_start = (np.flatnonzero(np.concatenate([[True], token_line[1:] != token_line[:-1]]))
-                 if len(token_line) else np.zeros(0, dtype=np.int64))
+    row_start = (
+        np.flatnonzero(np.concatenate([[True], token_line[1:] != token_line[:-1]]))
+        if len(token_line)
+        else np.zeros(0, dtype=np.int64)
+    )
     row_end = np.concatenate([row_start[1:], [len(values)]])
     if len(row_start) == 0:
         raise OffError("the OFF file has no vertex and face counts")
-    counts = values[row_start[0]:row_end[0]]
-    if len(counts) < 2 or not (np.isfinite(counts[:2]).all() and (counts[:2] >= 0).all()
-                               and (np.floor(counts[:2]) == counts[:2]).all()):
+    counts = values[row_start[0] : row_end[0]]
+    if len(counts) < 2 or not (
+        np.isfinite(counts[:2]).all() and (counts[:2] >= 0).all() and (np.floor(counts[:2]) == counts[:2]).all()
+    ):
         raise OffError("the OFF counts line is not 'vertices faces [edges]'")
     n_vertices, n_faces = int(counts[0]), int(counts[1])
     rows = len(row_start) - 1
     if rows != n_vertices + n_faces:
-        raise OffError(f"the OFF file has {rows} rows after its counts but they declare "
-                       f"{n_vertices} vertices and {n_faces} faces")
-    vertex_start = row_start[1:1 + n_vertices]
-    vertex_end = row_end[1:1 + n_vertices]
+        raise OffError(
+            f"the OFF file has {rows} rows after its counts but they declare {n_vertices} vertices and {n_faces} faces"
+        )
+    vertex_start = row_start[1 : 1 + n_vertices]
+    vertex_end = row_end[1 : 1 + n_vertices]
     if ((vertex_end - vertex_start) < 3).any():
         raise OffError("an OFF vertex row has fewer than 3 coordinates")
     vertices = values[vertex_start[:, None] + np.arange(3)]
-    face_start = row_start[1 + n_vertices:]
-    face_end = row_end[1 + n_vertices:]
+    face_start = row_start[1 + n_vertices :]
+    face_end = row_end[1 + n_vertices :]
     sizes = values[face_start]
     if not (np.isfinite(sizes).all() and (sizes >= 0).all() and (np.floor(sizes) == sizes).all()):
         raise OffError("an OFF face row does not start with its corner count")

@@ -27,11 +27,25 @@ import struct
 import numpy as np
 
 _TYPES = {
-    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
-    "short": "i2", "int16": "i2", "ushort": "u2", "uint16": "u2",
-    "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
-    "int64": "i8", "uint64": "u8", "float16": "f2",
+    "char": "i1",
+    "int8": "i1",
+    "uchar": "u1",
+    "uint8": "u1",
+    "short": "i2",
+    "int16": "i2",
+    "ushort": "u2",
+    "uint16": "u2",
+    "int": "i4",
+    "int32": "i4",
+    "uint": "u4",
+    "uint32": "u4",
+    "float": "f4",
+    "float32": "f4",
+    "double": "f8",
+    "float64": "f8",
+    "int64": "i8",
+    "uint64": "u8",
+    "float16": "f2",
 }
 _UV_NAMES = (("s", "t"), ("u", "v"), ("texture_u", "texture_v"), ("texture_s", "texture_t"))
 _INDEX_NAMES = ("vertex_indices", "vertex_index")
@@ -127,7 +141,7 @@ def _ascii_rows(data: bytes, body: int, elements):
         raise PlyError(f"the ASCII PLY body has {len(line_ids)} rows but its header declares {declared}")
     out, at = [], 0
     for _, count, _ in elements:
-        out.append((row_start[at:at + count], row_end[at:at + count]))
+        out.append((row_start[at : at + count], row_end[at : at + count]))
         at += count
     return values, out
 
@@ -147,8 +161,9 @@ def _binary_rows(data: bytes, body: int, elements, endian: str):
         lists = [p for p in properties if p.count_dtype is not None]
         minimum = scalar_size + sum(np.dtype(p.count_dtype).itemsize for p in lists)
         if count * minimum > len(data) - at:
-            raise PlyError(f"truncated binary PLY: element '{name}' needs at least {count * minimum} bytes, "
-                           f"{len(data) - at} are left")
+            raise PlyError(
+                f"truncated binary PLY: element '{name}' needs at least {count * minimum} bytes, {len(data) - at} are left"
+            )
         if not lists:
             out.append((at + scalar_size * np.arange(count, dtype=np.int64), []))
             at += scalar_size * count
@@ -342,14 +357,18 @@ def read_ply(data: bytes):
             raise PlyError(f"PLY element '{name}' has no properties")
     if fmt == "ascii":
         values, rows = _ascii_rows(data, body, elements)
-        columns = {name: _columns_ascii(values, starts, ends, properties, name)
-                   for (name, _, properties), (starts, ends) in zip(elements, rows)}
+        columns = {
+            name: _columns_ascii(values, starts, ends, properties, name)
+            for (name, _, properties), (starts, ends) in zip(elements, rows)
+        }
     else:
         endian = "<" if fmt == "binary_little_endian" else ">"
         rows = _binary_rows(data, body, elements, endian)
         buffer = np.frombuffer(data, dtype=np.uint8)
-        columns = {name: _columns_binary(buffer, starts, lengths, properties, endian)
-                   for (name, _, properties), (starts, lengths) in zip(elements, rows)}
+        columns = {
+            name: _columns_binary(buffer, starts, lengths, properties, endian)
+            for (name, _, properties), (starts, lengths) in zip(elements, rows)
+        }
 
     vertex = columns.get("vertex", {})
     if not all(axis in vertex and not isinstance(vertex[axis], tuple) for axis in "xyz"):

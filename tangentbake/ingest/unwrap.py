@@ -89,6 +89,8 @@ def partition(points: np.ndarray, faces: np.ndarray, limit: int | None = None) -
     for number, members in enumerate(finished):
         part[members] = number
     return part
+
+
 # How far outside [0, 1] a UV may come back before it counts as a broken atlas (float32 rounding).
 _UV_SLACK = 1e-6
 
@@ -136,8 +138,10 @@ def unwrap(positions, faces, report: dict | None = None):
     # get UVs afterwards; a mesh with nothing else is refused.
     flat = _zero_area(scaled, faces)
     if flat.all():
-        raise InputError(None, f"unwrap: all {len(faces)} triangles have zero area (coincident or collinear "
-                               "corners); there is nothing to unwrap")
+        raise InputError(
+            None,
+            f"unwrap: all {len(faces)} triangles have zero area (coincident or collinear corners); there is nothing to unwrap",
+        )
     good = faces[~flat]
 
     part = partition(scaled, good)
@@ -155,8 +159,8 @@ def unwrap(positions, faces, report: dict | None = None):
     face_start = np.concatenate([[0], np.cumsum(counts)])
     atlas = xatlas.Atlas()
     for k in range(parts):
-        vertices = unique_keys[vertex_start[k]:vertex_start[k + 1]] - k * n
-        atlas.add_mesh(scaled[vertices], (local[face_start[k]:face_start[k + 1]] - vertex_start[k]).astype(np.uint32))
+        vertices = unique_keys[vertex_start[k] : vertex_start[k + 1]] - k * n
+        atlas.add_mesh(scaled[vertices], (local[face_start[k] : face_start[k + 1]] - vertex_start[k]).astype(np.uint32))
     chart_options = xatlas.ChartOptions()
     pack_options = xatlas.PackOptions()
     pack_options.resolution = atlas_resolution(len(good))
@@ -178,16 +182,24 @@ def unwrap(positions, faces, report: dict | None = None):
     good_faces[by_part] = np.concatenate(part_faces) if part_faces else good_faces
     if report is not None:
         report.update(charts=int(atlas.chart_count), partitions=parts, resolution=int(pack_options.resolution))
-    if (len(good_faces) != len(good) or len(uvs) != len(vertex_map) or good_faces.size == 0
-            or good_faces.min() < 0 or good_faces.max() >= len(vertex_map)
-            or not np.array_equal(vertex_map[good_faces], good)):
+    if (
+        len(good_faces) != len(good)
+        or len(uvs) != len(vertex_map)
+        or good_faces.size == 0
+        or good_faces.min() < 0
+        or good_faces.max() >= len(vertex_map)
+        or not np.array_equal(vertex_map[good_faces], good)
+    ):
         # The contract (same triangle order, vertex_map into the input) is what every later
         # stage relies on; refuse rather than hand on a reordered mesh.
         raise InputError(None, "unwrap: xatlas returned the triangles in a different order; please report this mesh")
     bad = ~np.isfinite(uvs).all(axis=1)
     if bad.any():
-        raise InputError(None, f"unwrap: xatlas returned non-finite UVs for {int(bad.sum())} of {len(uvs)} vertices "
-                               "(the mesh's triangles differ too much in size for float32?)")
+        raise InputError(
+            None,
+            f"unwrap: xatlas returned non-finite UVs for {int(bad.sum())} of {len(uvs)} vertices "
+            "(the mesh's triangles differ too much in size for float32?)",
+        )
     # float32 normalization can land a hair outside [0, 1]; more than that is a broken atlas.
     if uvs.min() < -_UV_SLACK or uvs.max() > 1.0 + _UV_SLACK:
         raise InputError(None, f"unwrap: xatlas returned UVs outside [0, 1] (from {uvs.min():.6g} to {uvs.max():.6g})")
@@ -240,7 +252,12 @@ def _zero_area(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
     p = points.astype(np.float64)
     a, b, c = p[faces[:, 0]], p[faces[:, 1]], p[faces[:, 2]]
     e1, e2 = b - a, c - a
-    cross = np.stack([e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1],
-                      e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2],
-                      e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]], axis=1)
+    cross = np.stack(
+        [
+            e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1],
+            e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2],
+            e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0],
+        ],
+        axis=1,
+    )
     return ~(cross != 0.0).any(axis=1)

@@ -102,7 +102,9 @@ class FaultSchedule:
                 p = -1.0
             if 0.0 <= p < 1.0:
                 return cls("random", p=p, seed=int(m.group(2)), _rng=random.Random(int(m.group(2))))
-        raise OptionsError(f"--lose-device: cannot read {spec!r}; use at:N[,M...] or every:K (N, K >= 1) or random:P:SEED (0 <= P < 1)")
+        raise OptionsError(
+            f"--lose-device: cannot read {spec!r}; use at:N[,M...] or every:K (N, K >= 1) or random:P:SEED (0 <= P < 1)"
+        )
 
     def strikes(self, index: int) -> bool:
         if self.kind == "at":
@@ -116,7 +118,11 @@ class FaultSchedule:
         return False
 
     def __str__(self) -> str:
-        return {"at": "at:" + ",".join(map(str, self.indices)), "every": f"every:{self.n}", "random": f"random:{self.p}:{self.seed}"}.get(self.kind, "none")
+        return {
+            "at": "at:" + ",".join(map(str, self.indices)),
+            "every": f"every:{self.n}",
+            "random": f"random:{self.p}:{self.seed}",
+        }.get(self.kind, "none")
 
 
 # --------------------------------------------------------------------------- resources
@@ -430,8 +436,14 @@ class Device:
             return HResult.INVALIDCALL
         self.stats.draw_calls += 1
         constants = effect.constants()
-        if (not self._in_scene or self._depth is None or constants is None or vertices.resident is None
-                or indices.resident is None or (constants["technique"] != "depth" and 0 not in self._targets)):
+        if (
+            not self._in_scene
+            or self._depth is None
+            or constants is None
+            or vertices.resident is None
+            or indices.resident is None
+            or (constants["technique"] != "depth" and 0 not in self._targets)
+        ):
             return HResult.INVALIDCALL
         width, height = self._depth.width, self._depth.height
         key = (id(vertices), id(indices), constants["transform_key"])
@@ -450,8 +462,10 @@ class Device:
         self.stats.fragments += len(fragments.row)
         if constants["technique"] == "depth" or len(fragments.row) == 0:
             return HResult.OK
-        textures = {name: texture.resident if isinstance(texture, ManagedResource) else texture.data
-                    for name, texture in effect.textures().items()}
+        textures = {
+            name: texture.resident if isinstance(texture, ManagedResource) else texture.data
+            for name, texture in effect.textures().items()
+        }
         if any(value is None for value in textures.values()):
             return HResult.INVALIDCALL
         outputs = effect.shade(fragments, vertices.resident, indices.resident, textures, setup.front)

@@ -19,7 +19,6 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import fpmath
 from ..errors import InputError, OutputError
 from ..files import plain_file_mode
 from ..gltf.material import linear_to_srgb, srgb_to_linear  # noqa: F401 (re-exported)
@@ -57,8 +56,11 @@ def read_image(path, label: str | None = None, dtype=np.float64, srgb: bool = Fa
             spec = image.spec()
             pixels_declared = int(spec.width) * int(spec.height)
             if spec.width <= 0 or spec.height <= 0 or pixels_declared > MAX_PIXELS or spec.nchannels > 64:
-                raise InputError(name, f"image declares {spec.width}x{spec.height} pixels, {spec.nchannels} channels "
-                                       f"(more than the {MAX_PIXELS:,}-pixel limit, or none): refused before decoding")
+                raise InputError(
+                    name,
+                    f"image declares {spec.width}x{spec.height} pixels, {spec.nchannels} channels "
+                    f"(more than the {MAX_PIXELS:,}-pixel limit, or none): refused before decoding",
+                )
             native = {oiio.UINT8: ("uint8", 255), oiio.UINT16: ("uint16", 65535)}.get(spec.format.basetype)
             if native is not None:
                 pixels = image.read_image(0, 0, 0, spec.nchannels, native[0])
@@ -83,7 +85,9 @@ def read_image(path, label: str | None = None, dtype=np.float64, srgb: bool = Fa
 
 def read_image_bytes(data: bytes, mime: str | None, label: str, dtype=np.float64, srgb: bool = False) -> np.ndarray:
     """An embedded image (GLB buffer view or data: URI)."""
-    suffix = MIME_SUFFIX.get(mime or "", ".png" if data[:8] == b"\x89PNG\r\n\x1a\n" else ".jpg" if data[:2] == b"\xff\xd8" else ".bin")
+    suffix = MIME_SUFFIX.get(
+        mime or "", ".png" if data[:8] == b"\x89PNG\r\n\x1a\n" else ".jpg" if data[:2] == b"\xff\xd8" else ".bin"
+    )
     handle, temporary = tempfile.mkstemp(prefix="tangentbake-image-", suffix=suffix)
     try:
         with os.fdopen(handle, "wb") as out:

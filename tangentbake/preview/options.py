@@ -79,8 +79,14 @@ class PreviewOptions:
             value = float(getattr(self, name))
             if not (math.isfinite(value) and value >= 0.0):
                 raise OptionsError(f"--{name} must be a finite number >= 0, got {value}")
-        for name, allowed in (("mode", MODES), ("cull", CULL_MODES), ("encode", ENCODINGS), ("green", GREEN),
-                              ("tangents", TANGENT_SOURCES), ("method", METHODS)):
+        for name, allowed in (
+            ("mode", MODES),
+            ("cull", CULL_MODES),
+            ("encode", ENCODINGS),
+            ("green", GREEN),
+            ("tangents", TANGENT_SOURCES),
+            ("method", METHODS),
+        ):
             if getattr(self, name) not in allowed:
                 raise OptionsError(f"--{name}: unknown value {getattr(self, name)!r}; choose one of {', '.join(allowed)}")
         if not (1 <= int(self.tile) <= 4096):

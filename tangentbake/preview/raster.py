@@ -87,7 +87,10 @@ def transform_vertices(positions: np.ndarray, view_projection: np.ndarray, width
     """positions : (n, 3) float64 world space; view_projection : (4, 4) (column vectors)."""
     # Column by column: a (n, 3) @ (3, 4) matmul measured slower than these fused axpy's.
     px, py, pz = positions[:, 0], positions[:, 1], positions[:, 2]
-    rows = [view_projection[r, 0] * px + view_projection[r, 1] * py + view_projection[r, 2] * pz + view_projection[r, 3] for r in range(4)]
+    rows = [
+        view_projection[r, 0] * px + view_projection[r, 1] * py + view_projection[r, 2] * pz + view_projection[r, 3]
+        for r in range(4)
+    ]
     clip = np.stack(rows[:3], axis=1)
     w = rows[3]
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -98,7 +101,9 @@ def transform_vertices(positions: np.ndarray, view_projection: np.ndarray, width
     return ScreenVertices(x=x, y=y, z=z, inv_w=inv_w)
 
 
-def setup_triangles(vertices: ScreenVertices, faces: np.ndarray, width: int, height: int, cull_back: bool = False) -> TriangleSetup:
+def setup_triangles(
+    vertices: ScreenVertices, faces: np.ndarray, width: int, height: int, cull_back: bool = False
+) -> TriangleSetup:
     """Edge functions, depth planes and pixel boxes of every triangle that can produce a fragment.
 
     Dropped: triangles with a vertex behind the eye (counted), zero-area triangles, triangles
@@ -130,8 +135,12 @@ def setup_triangles(vertices: ScreenVertices, faces: np.ndarray, width: int, hei
     # Pixels whose centre lies in the box: ceil(min − ½) .. floor(max − ½), clipped to the
     # screen. In place, because at a million triangles every temporary is 8 MB of fresh pages.
     bounds = []
-    for a, b, c, pick, to_pixel, limit in ((x0, x1, x2, np.minimum, np.ceil, 0.0), (x0, x1, x2, np.maximum, np.floor, width - 1.0),
-                                           (y0, y1, y2, np.minimum, np.ceil, 0.0), (y0, y1, y2, np.maximum, np.floor, height - 1.0)):
+    for a, b, c, pick, to_pixel, limit in (
+        (x0, x1, x2, np.minimum, np.ceil, 0.0),
+        (x0, x1, x2, np.maximum, np.floor, width - 1.0),
+        (y0, y1, y2, np.minimum, np.ceil, 0.0),
+        (y0, y1, y2, np.maximum, np.floor, height - 1.0),
+    ):
         bound = pick(a, b)
         pick(bound, c, out=bound)
         bound -= 0.5
@@ -178,8 +187,16 @@ def setup_triangles(vertices: ScreenVertices, faces: np.ndarray, width: int, hei
         plane += edges[1, coefficient] * z[1]
         plane += edges[2, coefficient] * z[2]
         plane *= inv_area
-    return TriangleSetup(index=index, front=front, edges=edges, depth=depth, inv_w=inv_w, box=box,
-                         culled=culled, behind_eye=int(np.count_nonzero(behind)))
+    return TriangleSetup(
+        index=index,
+        front=front,
+        edges=edges,
+        depth=depth,
+        inv_w=inv_w,
+        box=box,
+        culled=culled,
+        behind_eye=int(np.count_nonzero(behind)),
+    )
 
 
 @dataclass(frozen=True)
@@ -193,7 +210,7 @@ class TileBins:
     start: np.ndarray
 
     def triangles(self, tile: int) -> np.ndarray:
-        return self.order[self.start[tile]:self.start[tile + 1]]
+        return self.order[self.start[tile] : self.start[tile + 1]]
 
 
 def tile_grid(width: int, height: int, tile_size: int) -> tuple[int, int]:
@@ -233,8 +250,14 @@ class Fragments:
     candidates: int
 
 
-def rasterize_tile(vertices: ScreenVertices, faces: np.ndarray, setup: TriangleSetup, triangles: np.ndarray,
-                   rect: tuple[int, int, int, int], depth: np.ndarray) -> Fragments:
+def rasterize_tile(
+    vertices: ScreenVertices,
+    faces: np.ndarray,
+    setup: TriangleSetup,
+    triangles: np.ndarray,
+    rect: tuple[int, int, int, int],
+    depth: np.ndarray,
+) -> Fragments:
     """Rasterize ``triangles`` (positions in ``setup``) into the tile ``rect`` = (x0, y0, x1, y1).
 
     ``depth`` : (y1 − y0, x1 − x0) float64, the tile's depth buffer, updated in place.
@@ -303,8 +326,14 @@ def rasterize_tile(vertices: ScreenVertices, faces: np.ndarray, setup: TriangleS
     inv_w = setup.inv_w
     weights = np.stack([e0[win] * inv_w[0][positions], e1[win] * inv_w[1][positions], e2[win] * inv_w[2][positions]], axis=1)
     weights /= (weights[:, 0] + weights[:, 1] + weights[:, 2])[:, None]
-    return Fragments(row=pixel // tile_width, col=pixel % tile_width, triangle=setup.index[positions],
-                     weights=weights, depth=z, candidates=total)
+    return Fragments(
+        row=pixel // tile_width,
+        col=pixel % tile_width,
+        triangle=setup.index[positions],
+        weights=weights,
+        depth=z,
+        candidates=total,
+    )
 
 
 def _no_fragments(candidates: int = 0) -> Fragments:
@@ -319,4 +348,8 @@ def interpolate(values: np.ndarray, faces: np.ndarray, fragments: Fragments) -> 
     processor), as shading.interpolate_all does."""
     corners = faces[fragments.triangle]
     weights = fragments.weights
-    return weights[:, 0, None] * values[corners[:, 0]] + weights[:, 1, None] * values[corners[:, 1]] + weights[:, 2, None] * values[corners[:, 2]]
+    return (
+        weights[:, 0, None] * values[corners[:, 0]]
+        + weights[:, 1, None] * values[corners[:, 1]]
+        + weights[:, 2, None] * values[corners[:, 2]]
+    )

@@ -54,15 +54,25 @@ class Frame:
 
 def _tiles(width: int, height: int, size: int) -> list[tuple[int, int, int, int]]:
     tiles_x, tiles_y = tile_grid(width, height, size)
-    return [(tx * size, ty * size, min((tx + 1) * size, width), min((ty + 1) * size, height))
-            for ty in range(tiles_y) for tx in range(tiles_x)]
+    return [
+        (tx * size, ty * size, min((tx + 1) * size, width), min((ty + 1) * size, height))
+        for ty in range(tiles_y)
+        for tx in range(tiles_x)
+    ]
 
 
 class Renderer:
     """Renders one :class:`Scene` on its own device. ``device`` may be passed in (tests)."""
 
-    def __init__(self, scene: Scene, options: PreviewOptions, faults: FaultSchedule = FaultSchedule(),
-                 normals_target: bool = False, device: Device | None = None, normal_function=None):
+    def __init__(
+        self,
+        scene: Scene,
+        options: PreviewOptions,
+        faults: FaultSchedule = FaultSchedule(),
+        normals_target: bool = False,
+        device: Device | None = None,
+        normal_function=None,
+    ):
         self.scene = scene
         self.options = options
         width, height = options.size
@@ -90,25 +100,41 @@ class Renderer:
             self._managed += [vertices, indices]
             self._buffers.append((vertices, indices))
         self._textures = {}
-        used = {key for item in self.scene.items for key in (item.material.base_image, item.material.normal_image) if key is not None}
+        used = {
+            key for item in self.scene.items for key in (item.material.base_image, item.material.normal_image) if key is not None
+        }
         for key in sorted(used, key=repr):
             self._textures[key] = device.create_texture(self.scene.images[key], f"texture {key!r}")
             self._managed.append(self._textures[key])
         o = self.options
-        self.effect = Effect(device, {
-            "technique": o.mode, "view_projection": self.camera.view_projection, "eye": self.camera.eye,
-            "light": self.light, "ka": o.ka, "kd": o.kd, "ks": o.ks, "shininess": o.shininess,
-            "cull_back": o.cull == "back", "tile_size": o.tile, "green_down": o.green == "directx",
-            "light_view_projection": self.light_view_projection, "shadow_bias": SHADOW_BIAS,
-            "normal_function": self.normal_function,
-        })
+        self.effect = Effect(
+            device,
+            {
+                "technique": o.mode,
+                "view_projection": self.camera.view_projection,
+                "eye": self.camera.eye,
+                "light": self.light,
+                "ka": o.ka,
+                "kd": o.kd,
+                "ks": o.ks,
+                "shininess": o.shininess,
+                "cull_back": o.cull == "back",
+                "tile_size": o.tile,
+                "green_down": o.green == "directx",
+                "light_view_projection": self.light_view_projection,
+                "shadow_bias": SHADOW_BIAS,
+                "normal_function": self.normal_function,
+            },
+        )
 
     def _create_default(self) -> bool:
         """Step 5 (and start-up): the DEFAULT resources this frame needs. False if the device
         was lost while creating them (those already made stay listed, for step 1)."""
         width, height = self.options.size
-        wanted = [("color", lambda: self.device.create_render_target(width, height, 3, "back buffer")),
-                  ("depth", lambda: self.device.create_depth_surface(width, height, "depth"))]
+        wanted = [
+            ("color", lambda: self.device.create_render_target(width, height, 3, "back buffer")),
+            ("depth", lambda: self.device.create_depth_surface(width, height, "depth")),
+        ]
         if self.normals_target:
             wanted.append(("normal", lambda: self.device.create_render_target(width, height, 3, "shading normals")))
         if self.options.shadows:
@@ -141,9 +167,9 @@ class Renderer:
 
     def _recover(self) -> None:
         """D3D9 order; returns early (back to the doorbell) if the device is lost again."""
-        self._release_default()                      # 1
-        self.effect.on_lost_device()                 # 2
-        result = self.device.reset(self.params)      # 3
+        self._release_default()  # 1
+        self.effect.on_lost_device()  # 2
+        result = self.device.reset(self.params)  # 3
         if result is HResult.DEVICELOST:
             return
         if result is not HResult.OK:
@@ -151,10 +177,11 @@ class Renderer:
             names = ", ".join(repr(r) for r in alive[:5]) + (" ..." if len(alive) > 5 else "")
             raise DeviceError(
                 f"preview device: reset failed with {result.value}: {len(alive)} DEFAULT-pool resource(s) still "
-                f"alive ({names}); every DEFAULT resource must be released before reset")
-        if self.effect.on_reset_device() is not HResult.OK:   # 4
+                f"alive ({names}); every DEFAULT resource must be released before reset"
+            )
+        if self.effect.on_reset_device() is not HResult.OK:  # 4
             return
-        if self._create_default():                   # 5
+        if self._create_default():  # 5
             self.recoveries += 1
 
     # ---- one frame
@@ -187,8 +214,14 @@ class Renderer:
         tiles = _tiles(width, height, o.tile)
         for item, (vertices, indices) in zip(self.scene.items, self._buffers):
             m = item.material
-            effect.set(base_factor=m.base_factor, base_wrap=m.base_wrap, base_uv=m.base_uv, normal_wrap=m.normal_wrap,
-                       normal_scale=m.normal_scale, double_sided=m.double_sided)
+            effect.set(
+                base_factor=m.base_factor,
+                base_wrap=m.base_wrap,
+                base_uv=m.base_uv,
+                normal_wrap=m.normal_wrap,
+                normal_scale=m.normal_scale,
+                double_sided=m.double_sided,
+            )
             effect.set_textures(base=self._textures.get(m.base_image), normal=self._textures.get(m.normal_image))
             for rect in tiles:
                 if device.draw_indexed(vertices, indices, effect, rect) is not HResult.OK:
@@ -213,7 +246,9 @@ class Renderer:
     def _check_ok_failure(self) -> None:
         # A call that failed on a device the doorbell calls OK is a renderer bug, not a loss.
         if self.device.test_cooperative_level() is HResult.OK:
-            raise DeviceError("preview device: a call failed with D3DERR_INVALIDCALL on a working device — this is a bug, please report it")
+            raise DeviceError(
+                "preview device: a call failed with D3DERR_INVALIDCALL on a working device — this is a bug, please report it"
+            )
 
     # ---- the loop
 
@@ -238,7 +273,8 @@ class Renderer:
                     raise DeviceError(
                         f"preview device: lost {len(device.stats.losses)} times without completing a frame "
                         f"(schedule {device.faults}; a frame needs about {self._calls_per_frame()} device calls) "
-                        f"— use a sparser --lose-device schedule or raise --max-losses")
+                        f"— use a sparser --lose-device schedule or raise --max-losses"
+                    )
                 result = device.test_cooperative_level()
                 if result is HResult.DEVICELOST:
                     polls += 1
@@ -257,21 +293,28 @@ class Renderer:
             self._release_all()
         color, normal, covered = frame
         stats = device.stats
-        return Frame(color=color, normal=normal, covered=covered, stats={
-            "calls": stats.calls,
-            "failed_calls": stats.failed_calls,
-            "draw_calls": stats.draw_calls,
-            "losses": [{"call": index, "during": name} for index, name in stats.losses],
-            "recoveries": self.recoveries,
-            "resets": stats.resets,
-            "failed_resets": stats.failed_resets,
-            "fragments": stats.fragments,
-            "live_resources_at_exit": device.live_count(),
-            "timings": {k: round(v, 6) for k, v in self.timings.items()},
-        })
+        return Frame(
+            color=color,
+            normal=normal,
+            covered=covered,
+            stats={
+                "calls": stats.calls,
+                "failed_calls": stats.failed_calls,
+                "draw_calls": stats.draw_calls,
+                "losses": [{"call": index, "during": name} for index, name in stats.losses],
+                "recoveries": self.recoveries,
+                "resets": stats.resets,
+                "failed_resets": stats.failed_resets,
+                "fragments": stats.fragments,
+                "live_resources_at_exit": device.live_count(),
+                "timings": {k: round(v, 6) for k, v in self.timings.items()},
+            },
+        )
 
     def _has_default(self) -> bool:
-        needed = {"color", "depth"} | ({"normal"} if self.normals_target else set()) | ({"shadow"} if self.options.shadows else set())
+        needed = (
+            {"color", "depth"} | ({"normal"} if self.normals_target else set()) | ({"shadow"} if self.options.shadows else set())
+        )
         return needed <= set(self._default)
 
     def _calls_per_frame(self) -> int:

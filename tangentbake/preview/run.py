@@ -30,7 +30,9 @@ def probe_normal_map(size: int = 256) -> np.ndarray:
     uu, vv = np.meshgrid(u, u)
     # fpmath and arrays rather than np.sin/np.cos/np.linalg.norm: the map reaches the --verify
     # numbers, which must not depend on the processor's vector kernels.
-    t = np.stack([0.35 + 0.15 * fpmath.sin(2 * math.pi * 4 * uu), 0.35 + 0.15 * fpmath.cos(2 * math.pi * 4 * vv), np.ones_like(uu)], axis=2)
+    t = np.stack(
+        [0.35 + 0.15 * fpmath.sin(2 * math.pi * 4 * uu), 0.35 + 0.15 * fpmath.cos(2 * math.pi * 4 * vv), np.ones_like(uu)], axis=2
+    )
     t /= arrays.norm(t)[..., None]
     return 0.5 * (t + 1.0)
 
@@ -45,8 +47,12 @@ def verify_frames(test, reference, tolerance: float) -> dict:
     if len(angle) == 0:
         stats = {"pixels": 0, "mean": 0.0, "p99": 0.0, "max": 0.0}
     else:
-        stats = {"pixels": int(len(angle)), "mean": float(angle.mean()), "p99": float(np.percentile(angle, 99)),
-                 "max": float(angle.max())}
+        stats = {
+            "pixels": int(len(angle)),
+            "mean": float(angle.mean()),
+            "p99": float(np.percentile(angle, 99)),
+            "max": float(angle.max()),
+        }
     stats["coverage_mismatch"] = int(np.count_nonzero(test.covered != reference.covered))
     stats["tolerance"] = float(tolerance)
     stats["passed"] = bool(stats["p99"] <= tolerance)
@@ -78,8 +84,14 @@ def _outputs(output: Path, options: PreviewOptions, verify: bool) -> dict:
     return paths
 
 
-def render_preview(input_path, output_path, options: PreviewOptions = PreviewOptions(), normal_map=None,
-                   lose_device: str | None = None, verify: bool = False) -> dict:
+def render_preview(
+    input_path,
+    output_path,
+    options: PreviewOptions = PreviewOptions(),
+    normal_map=None,
+    lose_device: str | None = None,
+    verify: bool = False,
+) -> dict:
     """Render ``input_path`` to ``output_path`` (PNG); returns the summary (JSON-ready).
 
     normal_map: path of an image that replaces every material's normal texture.
@@ -108,8 +120,7 @@ def render_preview(input_path, output_path, options: PreviewOptions = PreviewOpt
     mark = time.perf_counter()
     images: dict = {}
     fallback = probe_normal_map() if verify else None
-    scene = build_scene(asset, options, normal_map=override, force_tangents=verify, images=images,
-                        fallback_normal_map=fallback)
+    scene = build_scene(asset, options, normal_map=override, force_tangents=verify, images=images, fallback_normal_map=fallback)
     timings["scene"] = time.perf_counter() - mark
 
     mark = time.perf_counter()
@@ -137,8 +148,16 @@ def render_preview(input_path, output_path, options: PreviewOptions = PreviewOpt
     if verify:
         mark = time.perf_counter()
         method = reference_method()
-        reference_scene = build_scene(asset, options, normal_map=override, tangent_source="bake", method=method,
-                                      force_tangents=True, images=images, fallback_normal_map=fallback)
+        reference_scene = build_scene(
+            asset,
+            options,
+            normal_map=override,
+            tangent_source="bake",
+            method=method,
+            force_tangents=True,
+            images=images,
+            fallback_normal_map=fallback,
+        )
         reference = render_scene(reference_scene, options, FaultSchedule.parse(lose_device), normals_target=True)
         stats, angle, covered = verify_frames(frame, reference, options.tolerance)
         stats["reference_method"] = method

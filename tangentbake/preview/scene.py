@@ -19,10 +19,8 @@ from ..errors import InputError
 from ..gltf.material import apply_uv_transform, texture_sources, uv_transform
 from ..gltf.material import texcoord as texcoord_of
 from ..mesh import Asset, Primitive
-from .shading import CLAMP_TO_EDGE, MIRRORED_REPEAT, REPEAT
-
 from .options import CULL_MODES, ENCODINGS, GREEN, MAX_FOV, TANGENT_SOURCES, PreviewOptions, reference_method  # noqa: F401
-
+from .shading import CLAMP_TO_EDGE, MIRRORED_REPEAT, REPEAT
 
 # --------------------------------------------------------------------------- camera
 
@@ -86,8 +84,13 @@ def make_camera(centre: np.ndarray, radius: float, options: PreviewOptions) -> C
     projection[2, 2] = far / (near - far)
     projection[2, 3] = near * far / (near - far)
     projection[3, 2] = -1.0
-    return Camera(eye=eye, view_projection=arrays.matmul(projection, _look_at(eye, centre, _up_for(direction))),
-                  near=near, far=far, distance=distance)
+    return Camera(
+        eye=eye,
+        view_projection=arrays.matmul(projection, _look_at(eye, centre, _up_for(direction))),
+        near=near,
+        far=far,
+        distance=distance,
+    )
 
 
 def light_camera(centre: np.ndarray, radius: float, light) -> np.ndarray:
@@ -160,11 +163,13 @@ def node_matrix(document, index: int) -> np.ndarray:
     if norm == 0.0:
         raise document.fail(f"nodes[{index}].rotation is a zero quaternion")
     x, y, z, w = x / norm, y / norm, z / norm, w / norm
-    rotation = np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    rotation = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
     matrix = np.eye(4)
     matrix[:3, :3] = rotation * s[None, :]
     matrix[:3, 3] = t
@@ -333,14 +338,23 @@ def _prepare(primitive: Primitive, needs_tangents: bool, tangent_source: str, me
     from ..options import BakeOptions, TangentOptions
 
     if needs_tangents and (tangent_source == "bake" or primitive.tangents is None):
-        baked, _, _ = pipeline.bake_primitive(primitive.with_(tangents=None), BakeOptions(tangents=TangentOptions(method=method)), path)
+        baked, _, _ = pipeline.bake_primitive(
+            primitive.with_(tangents=None), BakeOptions(tangents=TangentOptions(method=method)), path
+        )
         return baked
     return pipeline.with_normals(primitive, path)
 
 
-def build_scene(asset: Asset, options: PreviewOptions, normal_map=None, tangent_source: str | None = None,
-                method: str | None = None, force_tangents: bool = False, images: dict | None = None,
-                fallback_normal_map=None) -> Scene:
+def build_scene(
+    asset: Asset,
+    options: PreviewOptions,
+    normal_map=None,
+    tangent_source: str | None = None,
+    method: str | None = None,
+    force_tangents: bool = False,
+    images: dict | None = None,
+    fallback_normal_map=None,
+) -> Scene:
     """World-space draw list of ``asset``.
 
     normal_map : (h, w, 3) float64 in [0, 1], replacing every material's normal texture.
@@ -387,7 +401,11 @@ def build_scene(asset: Asset, options: PreviewOptions, normal_map=None, tangent_
         material.base_factor = tuple(float(c) for c in factor[:3])
         material.double_sided = bool(material_json.get("doubleSided", False))
         base = loader.texture(pbr.get("baseColorTexture"), True, f"{primitive.name} baseColorTexture") if loader else None
-        normal = loader.texture(material_json.get("normalTexture"), False, f"{primitive.name} normalTexture") if loader and normal_map is None else None
+        normal = (
+            loader.texture(material_json.get("normalTexture"), False, f"{primitive.name} normalTexture")
+            if loader and normal_map is None
+            else None
+        )
         has_normal_map = normal is not None or normal_map is not None or fallback_normal_map is not None
         needs_tangents = has_normal_map or tangent_modes or force_tangents
         cache_key = id(primitive)

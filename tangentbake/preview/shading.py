@@ -79,8 +79,9 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return np.divide(v, length, out=np.zeros(v.shape), where=length > 0.0)
 
 
-def perturbed_normal(normal: np.ndarray, tangent: np.ndarray, texel: np.ndarray, scale: float = 1.0,
-                     green_down: bool = False) -> np.ndarray:
+def perturbed_normal(
+    normal: np.ndarray, tangent: np.ndarray, texel: np.ndarray, scale: float = 1.0, green_down: bool = False
+) -> np.ndarray:
     """The MikkTSpace pixel rule. normal : (k, 3) interpolated N; tangent : (k, 4) interpolated
     T.xyz and w; texel : (k, 3) normal-map values in [0, 1]. Returns unit (k, 3)."""
     t = 2.0 * texel[:, :3] - 1.0
@@ -96,8 +97,18 @@ def perturbed_normal(normal: np.ndarray, tangent: np.ndarray, texel: np.ndarray,
     return _unit(bitangent)
 
 
-def blinn_phong(base: np.ndarray, n: np.ndarray, position: np.ndarray, eye: np.ndarray, light: np.ndarray,
-                ka: float, kd: float, ks: float, shininess: float, lit: np.ndarray | None = None) -> np.ndarray:
+def blinn_phong(
+    base: np.ndarray,
+    n: np.ndarray,
+    position: np.ndarray,
+    eye: np.ndarray,
+    light: np.ndarray,
+    ka: float,
+    kd: float,
+    ks: float,
+    shininess: float,
+    lit: np.ndarray | None = None,
+) -> np.ndarray:
     """c = base·(ka + kd·max(n·L, 0)) + ks·(n·L > 0 ? max(n·H, 0)^shininess : 0), white light of
     intensity 1; ``lit`` (k,) bool drops the direct terms where the shadow map says so."""
     n_dot_l = n[:, 0] * light[0] + n[:, 1] * light[1] + n[:, 2] * light[2]
@@ -162,8 +173,9 @@ def pack_attributes(attributes: dict) -> tuple[dict, np.ndarray]:
     return layout, packed
 
 
-def shade_fragments(fragments: Fragments, attributes: dict, faces: np.ndarray, textures: dict, constants: dict,
-                    front: np.ndarray) -> dict:
+def shade_fragments(
+    fragments: Fragments, attributes: dict, faces: np.ndarray, textures: dict, constants: dict, front: np.ndarray
+) -> dict:
     """Colour (k, 3) linear and shading normal (k, 3) unit, per fragment.
 
     attributes: ``position``, ``normal`` (n, 3), optional ``tangent`` (n, 4) and ``uv`` (n, 2).
@@ -197,8 +209,18 @@ def shade_fragments(fragments: Fragments, attributes: dict, faces: np.ndarray, t
         lit = None
         if "shadow" in textures:
             lit = shadow_lit(position, constants["light_view_projection"], textures["shadow"], constants["shadow_bias"])
-        color = blinn_phong(base, n, position, constants["eye"], constants["light"], constants["ka"],
-                            constants["kd"], constants["ks"], constants["shininess"], lit)
+        color = blinn_phong(
+            base,
+            n,
+            position,
+            constants["eye"],
+            constants["light"],
+            constants["ka"],
+            constants["kd"],
+            constants["ks"],
+            constants["shininess"],
+            lit,
+        )
     elif mode == "normals":
         color = 0.5 + 0.5 * n
     elif mode in ("tangents", "bitangents"):

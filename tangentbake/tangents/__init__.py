@@ -6,11 +6,19 @@ import numpy as np
 
 from ..mesh import Primitive
 from ..options import TangentOptions
-from .triangle import TriangleFrames, triangle_frames
 from .mikktspace import MikkResult, mikktspace_frames
+from .triangle import TriangleFrames, triangle_frames
 from .vertex import VertexFrames, vertex_frames
 
-__all__ = ["bake_tangents", "triangle_frames", "vertex_frames", "mikktspace_frames", "TriangleFrames", "VertexFrames", "MikkResult"]
+__all__ = [
+    "bake_tangents",
+    "triangle_frames",
+    "vertex_frames",
+    "mikktspace_frames",
+    "TriangleFrames",
+    "VertexFrames",
+    "MikkResult",
+]
 
 
 def bake_tangents(primitive: Primitive, options: TangentOptions = TangentOptions()) -> Primitive:
@@ -24,8 +32,9 @@ def bake_tangents(primitive: Primitive, options: TangentOptions = TangentOptions
         raise ValueError("bake_tangents: the primitive needs normals and UVs (run ingest.prepare first)")
     stats = dict(primitive.stats)
     if options.method == "mikktspace":
-        mikk = mikktspace_frames(primitive.positions, primitive.normals, primitive.uvs, primitive.faces,
-                                 weld_normals=primitive.weld_normals)
+        mikk = mikktspace_frames(
+            primitive.positions, primitive.normals, primitive.uvs, primitive.faces, weld_normals=primitive.weld_normals
+        )
         counts = mikk.counts
         stats.update(
             split_vertices=counts["split_vertices"],

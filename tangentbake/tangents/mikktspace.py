@@ -76,8 +76,19 @@ class MikkResult:
     counts: dict
 
 
-_MIX = np.array([0x9E3779B97F4A7C15, 0xC2B2AE3D27D4EB4F, 0x165667B19E3779F9, 0xD6E8FEB86659FD93,
-                 0xFF51AFD7ED558CCD, 0xC4CEB9FE1A85EC53, 0x94D049BB133111EB, 0xBF58476D1CE4E5B9], dtype=np.uint64)
+_MIX = np.array(
+    [
+        0x9E3779B97F4A7C15,
+        0xC2B2AE3D27D4EB4F,
+        0x165667B19E3779F9,
+        0xD6E8FEB86659FD93,
+        0xFF51AFD7ED558CCD,
+        0xC4CEB9FE1A85EC53,
+        0x94D049BB133111EB,
+        0xBF58476D1CE4E5B9,
+    ],
+    dtype=np.uint64,
+)
 
 
 def _row_classes(rows: np.ndarray):
@@ -274,8 +285,9 @@ def _components(nodes: int, rows: np.ndarray, cols: np.ndarray):
     from scipy import sparse
     from scipy.sparse import csgraph
 
-    graph = sparse.csr_array((np.ones(len(rows), dtype=np.int8), (rows.astype(np.int32), cols.astype(np.int32))),
-                             shape=(nodes, nodes))
+    graph = sparse.csr_array(
+        (np.ones(len(rows), dtype=np.int8), (rows.astype(np.int32), cols.astype(np.int32))), shape=(nodes, nodes)
+    )
     count, labels = csgraph.connected_components(graph, directed=False)
     return count, labels.astype(np.int64)
 
@@ -310,10 +322,10 @@ def mikktspace_frames(positions, normals, uvs, faces, weld_normals=None) -> Mikk
     if compiled:
         p = None  # only the numpy evaluation needs the corner positions
         tangent_dir, degenerate, orient_preserving, nonzero_area, group_with_any = native.mikk_triangles(
-            positions, mikk_uv, faces)
+            positions, mikk_uv, faces
+        )
     else:
-        p, tangent_dir, degenerate, orient_preserving, nonzero_area, group_with_any = _triangle_terms(
-            positions, mikk_uv, corner)
+        p, tangent_dir, degenerate, orient_preserving, nonzero_area, group_with_any = _triangle_terms(positions, mikk_uv, corner)
     good = ~degenerate
 
     # --- adjacency and the corner graph ---
@@ -363,8 +375,7 @@ def mikktspace_frames(positions, normals, uvs, faces, weld_normals=None) -> Mikk
     # --- evaluate each group: unit directions projected on N, weighted by projected angles ---
     contributes_face = ~group_with_any & good
     if compiled:
-        summed = native.mikk_group_sums(positions, normals, faces, tangent_dir, group,
-                                        contributes_face, components)
+        summed = native.mikk_group_sums(positions, normals, faces, tangent_dir, group, contributes_face, components)
     else:
         summed = _group_sums(p, corner, normals, tangent_dir, group, contributes_face, components)
     del p, tangent_dir

@@ -60,13 +60,25 @@ def exact_triangles(positions, uvs, normals, faces, full_weight_ratio: float):
     conditioning = np.zeros(m)
 
     def run(start, stop):
-        _native.exact_triangles(positions, uvs, normals, faces, start, stop,
-                                tangent, handedness, uv_degenerate, position_degenerate, angle, area,
-                                conditioning, float(full_weight_ratio))
+        _native.exact_triangles(
+            positions,
+            uvs,
+            normals,
+            faces,
+            start,
+            stop,
+            tangent,
+            handedness,
+            uv_degenerate,
+            position_degenerate,
+            angle,
+            area,
+            conditioning,
+            float(full_weight_ratio),
+        )
 
     _on_ranges(run, m)
-    return (tangent, handedness, uv_degenerate.view(bool), position_degenerate.view(bool), angle, area,
-            conditioning)
+    return (tangent, handedness, uv_degenerate.view(bool), position_degenerate.view(bool), angle, area, conditioning)
 
 
 def accumulate_and_project(faces, tangent, corner_weight, degenerate, normals, cancel_epsilon):
@@ -77,8 +89,9 @@ def accumulate_and_project(faces, tangent, corner_weight, degenerate, normals, c
     """
     k = len(normals)
     summed = np.zeros((k, 4))
-    _native.accumulate(_c(faces, np.int64), _c(tangent, np.float64), _c(corner_weight, np.float64),
-                       _c(degenerate, np.uint8), summed)
+    _native.accumulate(
+        _c(faces, np.int64), _c(tangent, np.float64), _c(corner_weight, np.float64), _c(degenerate, np.uint8), summed
+    )
     tangents = np.zeros((k, 4))
     valid = np.zeros(k, dtype=np.uint8)
     _native.project(summed, _c(normals, np.float64), float(cancel_epsilon), tangents, valid)
@@ -104,8 +117,7 @@ def mikk_group_sums(positions, normals, faces, tangent_dir, group, contributes, 
     angles = np.zeros((3, len(faces)))
     _native.mikk_angles(positions, normals, faces, angles)
     summed = np.zeros((groups, 3))
-    _native.mikk_sums(normals, faces, _c(tangent_dir, np.float64), angles, _c(group, np.int64),
-                      _c(contributes, np.uint8), summed)
+    _native.mikk_sums(normals, faces, _c(tangent_dir, np.float64), angles, _c(group, np.int64), _c(contributes, np.uint8), summed)
     return summed
 
 
@@ -121,8 +133,7 @@ def mikk_triangles(positions, mikk_uv, faces):
         _native.mikk_triangles(positions, mikk_uv, faces, start, stop, tangent_dir, flags)
 
     _on_ranges(run, m)
-    return (tangent_dir, (flags & 1).astype(bool), (flags & 2).astype(bool), (flags & 4).astype(bool),
-            (flags & 8).astype(bool))
+    return (tangent_dir, (flags & 1).astype(bool), (flags & 2).astype(bool), (flags & 4).astype(bool), (flags & 8).astype(bool))
 
 
 def mikk_weld(positions, normals, mikk_uv) -> np.ndarray:

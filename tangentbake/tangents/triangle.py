@@ -103,18 +103,26 @@ def triangle_frames(positions, uvs, normals, faces, method: str = "exact") -> Tr
         raise ValueError(f"triangle_frames: unknown method {method!r}")
     if method == "exact" and native.available():
         tangent, handedness, uv_degenerate, position_degenerate, angle, area, conditioning = native.exact_triangles(
-            positions, uvs, normals, faces, FULL_WEIGHT_RATIO)
-        return TriangleFrames(tangent=tangent, bitangent=None, handedness=handedness,
-                              degenerate=uv_degenerate | position_degenerate, uv_degenerate=uv_degenerate,
-                              position_degenerate=position_degenerate, corner_angle=angle, area=area,
-                              conditioning=conditioning)
+            positions, uvs, normals, faces, FULL_WEIGHT_RATIO
+        )
+        return TriangleFrames(
+            tangent=tangent,
+            bitangent=None,
+            handedness=handedness,
+            degenerate=uv_degenerate | position_degenerate,
+            uv_degenerate=uv_degenerate,
+            position_degenerate=position_degenerate,
+            corner_angle=angle,
+            area=area,
+            conditioning=conditioning,
+        )
     p = _columns(positions)
     t = _columns(uvs)
     n = _columns(normals)
     m = len(faces)
     if m <= CHUNK:
         return _block_frames(p, t, n, faces, method)
-    blocks = parallel_map(lambda start: _block_frames(p, t, n, faces[start:start + CHUNK], method), range(0, m, CHUNK))
+    blocks = parallel_map(lambda start: _block_frames(p, t, n, faces[start : start + CHUNK], method), range(0, m, CHUNK))
     if method == "seed":
         tangent = np.concatenate([b.tangent for b in blocks])
         bitangent = np.concatenate([b.bitangent for b in blocks])
@@ -125,8 +133,10 @@ def triangle_frames(positions, uvs, normals, faces, method: str = "exact") -> Tr
     return TriangleFrames(
         tangent=tangent,
         bitangent=bitangent,
-        **{name: np.concatenate([getattr(b, name) for b in blocks])
-           for name in ("handedness", "degenerate", "uv_degenerate", "position_degenerate", "corner_angle", "area")},
+        **{
+            name: np.concatenate([getattr(b, name) for b in blocks])
+            for name in ("handedness", "degenerate", "uv_degenerate", "position_degenerate", "corner_angle", "area")
+        },
         conditioning=None if method == "seed" else np.concatenate([b.conditioning for b in blocks]),
     )
 
@@ -158,11 +168,14 @@ def _block_frames(p, t, n, faces, method) -> TriangleFrames:
     # accurate near 0 and pi, and needs no normalized edges).
     twice_area = np.sqrt(normal_length2)
     e1_dot_e2 = dot3(e1, e2)
-    angle = np.stack([
-        fpmath.atan2(twice_area, e1_dot_e2),
-        fpmath.atan2(twice_area, e1_length2 - e1_dot_e2),  # (p0 - p1).(p2 - p1)
-        fpmath.atan2(twice_area, e2_length2 - e1_dot_e2),  # (p0 - p2).(p1 - p2)
-    ], axis=1)
+    angle = np.stack(
+        [
+            fpmath.atan2(twice_area, e1_dot_e2),
+            fpmath.atan2(twice_area, e1_length2 - e1_dot_e2),  # (p0 - p1).(p2 - p1)
+            fpmath.atan2(twice_area, e2_length2 - e1_dot_e2),  # (p0 - p2).(p1 - p2)
+        ],
+        axis=1,
+    )
 
     if method == "seed":
         # The tutorial's variant: normalize the edges first. Kept faithfully for comparison.
@@ -241,8 +254,14 @@ def corner_angles(positions, faces) -> np.ndarray:
     e2 = positions[faces[:, 2]] - p0
     twice_area = norm(cross(e1, e2))
     e1_dot_e2 = dot(e1, e2)
-    return np.stack([fpmath.atan2(twice_area, e1_dot_e2), fpmath.atan2(twice_area, dot(e1, e1) - e1_dot_e2),
-                     fpmath.atan2(twice_area, dot(e2, e2) - e1_dot_e2)], axis=1)
+    return np.stack(
+        [
+            fpmath.atan2(twice_area, e1_dot_e2),
+            fpmath.atan2(twice_area, dot(e1, e1) - e1_dot_e2),
+            fpmath.atan2(twice_area, dot(e2, e2) - e1_dot_e2),
+        ],
+        axis=1,
+    )
 
 
 def triangle_areas(positions, faces) -> np.ndarray:

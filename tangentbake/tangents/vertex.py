@@ -178,8 +178,9 @@ def vertex_frames(positions, normals, faces, frames: TriangleFrames, weight: str
     flat = out_faces.ravel()
     compiled = native.available()
     if compiled:
-        tangents, valid = native.accumulate_and_project(out_faces, frames.tangent, corner_weight, frames.degenerate,
-                                                        out_normals, CANCEL_EPSILON)
+        tangents, valid = native.accumulate_and_project(
+            out_faces, frames.tangent, corner_weight, frames.degenerate, out_normals, CANCEL_EPSILON
+        )
         tangent = tangents[:, :3]  # filled in place below where invalid
     else:
         if frames.degenerate.any():

@@ -30,9 +30,24 @@ _EXPORTS = {
 }
 
 __all__ = [
-    "CODES", "JSON_SCHEMA", "SCHEMA", "FileReport", "Finding", "Report", "check_tangent_data", "MapImage", "read_map",
-    "IslandMap", "MeshUV", "build_islands", "check_normal_map", "COMPARE_METHODS", "Thresholds", "ValidateOptions",
-    "validate_file", "validate_paths",
+    "CODES",
+    "JSON_SCHEMA",
+    "SCHEMA",
+    "FileReport",
+    "Finding",
+    "Report",
+    "check_tangent_data",
+    "MapImage",
+    "read_map",
+    "IslandMap",
+    "MeshUV",
+    "build_islands",
+    "check_normal_map",
+    "COMPARE_METHODS",
+    "Thresholds",
+    "ValidateOptions",
+    "validate_file",
+    "validate_paths",
 ]
 
 

@@ -14,7 +14,8 @@ import click
 
 from ..errors import OptionsError
 from ..options import METHODS
-from .options import COMPARE_METHODS, CONVENTIONS, DEFAULT_MAX_PIXELS as _DEFAULT_MAX_PIXELS, ValidateOptions, Thresholds
+from .options import COMPARE_METHODS, CONVENTIONS, Thresholds, ValidateOptions
+from .options import DEFAULT_MAX_PIXELS as _DEFAULT_MAX_PIXELS
 
 CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
 _DEFAULTS = ValidateOptions()
@@ -32,19 +33,45 @@ def _parse_thresholds(pairs: tuple[str, ...]) -> dict:
 
 @click.command(context_settings=CONTEXT)
 @click.argument("inputs", nargs=-1, required=True, type=click.Path(dir_okay=False, path_type=str))
-@click.option("--convention", type=click.Choice(CONVENTIONS), default=_DEFAULTS.convention, show_default=True,
-              help="Green convention maps must follow: gl (OpenGL, +Y up, required by glTF) or dx (DirectX).")
-@click.option("--normal-map", type=click.Path(dir_okay=False, path_type=str), default=None,
-              help="A normal map to check against a non-glTF mesh's UVs (a glTF names its own).")
-@click.option("--compare", "compare", multiple=True, type=click.Choice(METHODS),
-              help=f"Tangent method to compare supplied tangents with (repeatable; default: {', '.join(COMPARE_METHODS)}).")
+@click.option(
+    "--convention",
+    type=click.Choice(CONVENTIONS),
+    default=_DEFAULTS.convention,
+    show_default=True,
+    help="Green convention maps must follow: gl (OpenGL, +Y up, required by glTF) or dx (DirectX).",
+)
+@click.option(
+    "--normal-map",
+    type=click.Path(dir_okay=False, path_type=str),
+    default=None,
+    help="A normal map to check against a non-glTF mesh's UVs (a glTF names its own).",
+)
+@click.option(
+    "--compare",
+    "compare",
+    multiple=True,
+    type=click.Choice(METHODS),
+    help=f"Tangent method to compare supplied tangents with (repeatable; default: {', '.join(COMPARE_METHODS)}).",
+)
 @click.option("--no-compare", is_flag=True, help="Skip the comparison with freshly computed tangents.")
 @click.option("--no-mesh-checks", is_flag=True, help="Skip the island checks (padding, per-island votes, density, stretch).")
-@click.option("-t", "--threshold", "thresholds", multiple=True, metavar="NAME=VALUE",
-              help="Set a threshold (repeatable), e.g. -t unit_min_fraction=0.995; docs/validate.md lists them.")
-@click.option("--max-pixels", type=click.IntRange(min=1), default=_DEFAULT_MAX_PIXELS, show_default=True, metavar="N",
-              help="Images declaring more pixels (width x height) are refused from their header, before any decoding "
-                   "(default 16384 x 16384).")
+@click.option(
+    "-t",
+    "--threshold",
+    "thresholds",
+    multiple=True,
+    metavar="NAME=VALUE",
+    help="Set a threshold (repeatable), e.g. -t unit_min_fraction=0.995; docs/validate.md lists them.",
+)
+@click.option(
+    "--max-pixels",
+    type=click.IntRange(min=1),
+    default=_DEFAULT_MAX_PIXELS,
+    show_default=True,
+    metavar="N",
+    help="Images declaring more pixels (width x height) are refused from their header, before any decoding "
+    "(default 16384 x 16384).",
+)
 @click.option("--strict", is_flag=True, default=_DEFAULTS.strict, help="Warnings fail the run too (exit 1).")
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON (schema tangentbake.validate/1) on stdout.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress on stderr; the text report leaves out info findings.")
@@ -68,7 +95,9 @@ def validate(inputs, convention, normal_map, compare, no_compare, no_mesh_checks
         if compare and no_compare:
             raise OptionsError("--compare and --no-compare contradict each other")
         if normal_map and any(p.lower().endswith((".gltf", ".glb")) for p in inputs):
-            raise OptionsError("--normal-map applies to meshes without materials (OBJ, PLY, ...); a glTF names its own normal maps")
+            raise OptionsError(
+                "--normal-map applies to meshes without materials (OBJ, PLY, ...); a glTF names its own normal maps"
+            )
         options = ValidateOptions(
             convention=convention,
             strict=strict,

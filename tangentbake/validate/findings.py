@@ -24,22 +24,40 @@ SEVERITIES = (ERROR, WARNING, INFO)
 CODES: dict[str, tuple[str, str]] = {
     # --- normal-map image ---
     "NORMALMAP_NOT_UNIT": (WARNING, "too few texels decode to unit length within the bit depth's quantization"),
-    "NORMALMAP_GAMMA_DECODED": (ERROR, "the map went through an sRGB-to-linear decode (treated as colour): flat texels near (54, 54, 255)"),
-    "NORMALMAP_GAMMA_ENCODED": (ERROR, "the map went through a linear-to-sRGB encode (saved gamma-corrected): flat texels near (187, 187, 255)"),
+    "NORMALMAP_GAMMA_DECODED": (
+        ERROR,
+        "the map went through an sRGB-to-linear decode (treated as colour): flat texels near (54, 54, 255)",
+    ),
+    "NORMALMAP_GAMMA_ENCODED": (
+        ERROR,
+        "the map went through a linear-to-sRGB encode (saved gamma-corrected): flat texels near (187, 187, 255)",
+    ),
     "NORMALMAP_Z_ZERO_ENCODING": (ERROR, "blue stores z = b instead of glTF's z = 2b - 1"),
     "NORMALMAP_XY_ONLY": (ERROR, "blue is constant at or below mid-grey: the map holds only X and Y, which glTF cannot read"),
     "NORMALMAP_NEGATIVE_Z": (WARNING, "texels point into the surface (z <= 0)"),
     "NORMALMAP_OBJECT_SPACE": (ERROR, "an object- or world-space map where a tangent-space map is required"),
     "NORMALMAP_GREEN_FLIPPED": (ERROR, "the green channel follows the other convention than the one declared (OpenGL for glTF)"),
-    "NORMALMAP_GREEN_INCONCLUSIVE": (INFO, "the green convention cannot be decided from the pixels (weak, one-directional or separable relief)"),
+    "NORMALMAP_GREEN_INCONCLUSIVE": (
+        INFO,
+        "the green convention cannot be decided from the pixels (weak, one-directional or separable relief)",
+    ),
     "NORMALMAP_GREEN_CONVENTION": (INFO, "the green convention found, with its evidence; it agrees with the declared one"),
-    "NORMALMAP_FLAT": (INFO, "the map is flat (every texel within a degree of +Z): a placeholder, and no evidence for the green check"),
+    "NORMALMAP_FLAT": (
+        INFO,
+        "the map is flat (every texel within a degree of +Z): a placeholder, and no evidence for the green check",
+    ),
     "NORMALMAP_EFFECTIVELY_8BIT": (WARNING, "a 16-bit file holds only 8-bit data (every value a multiple of 257 or 256)"),
     "NORMALMAP_HAS_ALPHA": (WARNING, "the map has an alpha channel (glTF: SHOULD NOT; ignored by renderers)"),
-    "NORMALMAP_TWO_CHANNEL": (INFO, "a two-channel (X, Y) map; Z was reconstructed as sqrt(1 - x^2 - y^2) (error when a glTF uses it: glTF needs RGB)"),
+    "NORMALMAP_TWO_CHANNEL": (
+        INFO,
+        "a two-channel (X, Y) map; Z was reconstructed as sqrt(1 - x^2 - y^2) (error when a glTF uses it: glTF needs RGB)",
+    ),
     "NORMALMAP_SIGNED_FLOAT": (INFO, "a float map holding signed vectors (values below 0), decoded as n = c instead of 2c - 1"),
     "NORMALMAP_LOSSY": (WARNING, "a lossy file format or block compression that breaks unit length (JPEG, BC1-BC3)"),
-    "NORMALMAP_ICC_PROFILE": (WARNING, "the file embeds an ICC profile; normal maps are linear data and glTF readers must ignore it"),
+    "NORMALMAP_ICC_PROFILE": (
+        WARNING,
+        "the file embeds an ICC profile; normal maps are linear data and glTF readers must ignore it",
+    ),
     "NORMALMAP_CLIPPED": (WARNING, "texels with R or G clipped at 0 or full scale"),
     "NORMALMAP_NOT_FINITE": (ERROR, "NaN or infinite values in a float map"),
     "NORMALMAP_MIP_NOT_NORMALIZED": (WARNING, "a stored mip level is not renormalized (too few unit-length texels)"),
@@ -48,32 +66,62 @@ CODES: dict[str, tuple[str, str]] = {
     "NORMALMAP_UNSUPPORTED_FORMAT": (WARNING, "the image format cannot be read here (KTX2/Basis), so the map was not checked"),
     "NORMALMAP_NPOT": (INFO, "width or height is not a power of two (no full mip chain on some platforms)"),
     # --- normal-map image with its mesh ---
-    "NORMALMAP_ISLANDS_MIXED_GREEN": (ERROR, "UV islands vote for different green conventions: mixed handedness, or a bake that ignored the tangent sign"),
+    "NORMALMAP_ISLANDS_MIXED_GREEN": (
+        ERROR,
+        "UV islands vote for different green conventions: mixed handedness, or a bake that ignored the tangent sign",
+    ),
     "NORMALMAP_PADDING_SHORT": (WARNING, "islands have less edge padding than the map size needs (Polycount table)"),
     "NORMALMAP_UNUSED_TEXELS": (INFO, "most of the map lies outside every UV island"),
     "NORMALMAP_ISLANDS_OVERLAP": (INFO, "UV islands overlap (intended for mirrored or stacked parts, a bug otherwise)"),
     "UV_TEXEL_DENSITY_SPREAD": (INFO, "texel density differs widely between islands"),
-    "UV_STRETCH": (WARNING, "a large part of the surface has strongly anisotropic UVs (distorts the normal map, weakens the green check)"),
+    "UV_STRETCH": (
+        WARNING,
+        "a large part of the surface has strongly anisotropic UVs (distorts the normal map, weakens the green check)",
+    ),
     "UV_TILED": (INFO, "UVs repeat the map (span more than one tile), so island checks were skipped"),
     "UV_DEGENERATE_TRIANGLES": (INFO, "triangles with zero UV area (no tangent direction; they take their neighbours' frames)"),
     "MESH_NO_UVS": (ERROR, "a normal map is to be used but the mesh has no UVs"),
     # --- tangent and normal data ---
     "TANGENT_NOT_FINITE": (ERROR, "NaN or infinite TANGENT values"),
-    "TANGENT_NOT_UNIT": (ERROR, "TANGENT xyz not unit length beyond the Khronos validator's limit (0.00674); zero tangents included"),
-    "TANGENT_UNIT_IMPRECISE": (WARNING, "TANGENT xyz off unit length by more than float precision allows (1e-4) but within the validator's limit"),
+    "TANGENT_NOT_UNIT": (
+        ERROR,
+        "TANGENT xyz not unit length beyond the Khronos validator's limit (0.00674); zero tangents included",
+    ),
+    "TANGENT_UNIT_IMPRECISE": (
+        WARNING,
+        "TANGENT xyz off unit length by more than float precision allows (1e-4) but within the validator's limit",
+    ),
     "TANGENT_INVALID_SIGN": (ERROR, "TANGENT w is not exactly +1 or -1"),
     "TANGENT_NOT_ORTHOGONAL": (WARNING, "TANGENT xyz is not perpendicular to NORMAL"),
-    "TANGENT_SIGN_VARIES_IN_TRIANGLE": (ERROR, "the corners of a triangle have different w (the tangent space is undefined there)"),
-    "TANGENT_SIGN_MISMATCH": (ERROR, "w disagrees with the UV handedness under both w rules: the glTF rule w = -sign(dot(cross(N, dP/du), dP/dv)) and MikkTSpace's sign of the UV determinant"),
-    "TANGENT_SIGN_RULE": (INFO, "which w rule the data follows (glTF's exact rule or MikkTSpace's) where the two differ: on triangles wound clockwise about their normals"),
+    "TANGENT_SIGN_VARIES_IN_TRIANGLE": (
+        ERROR,
+        "the corners of a triangle have different w (the tangent space is undefined there)",
+    ),
+    "TANGENT_SIGN_MISMATCH": (
+        ERROR,
+        "w disagrees with the UV handedness under both w rules: the glTF rule w = -sign(dot(cross(N, dP/du), dP/dv)) and MikkTSpace's sign of the UV determinant",
+    ),
+    "TANGENT_SIGN_RULE": (
+        INFO,
+        "which w rule the data follows (glTF's exact rule or MikkTSpace's) where the two differ: on triangles wound clockwise about their normals",
+    ),
     "TANGENT_METHOD_DISAGREES": (WARNING, "supplied tangents differ from freshly computed ones on many vertices"),
     "TANGENT_METHOD_AGREES": (INFO, "how closely supplied tangents match freshly computed ones"),
-    "TANGENT_MISSING": (WARNING, "a material with a normalTexture but no TANGENT: renderers generate tangents, which may not match the bake"),
+    "TANGENT_MISSING": (
+        WARNING,
+        "a material with a normalTexture but no TANGENT: renderers generate tangents, which may not match the bake",
+    ),
     "TANGENT_UNUSED": (INFO, "TANGENT present but no material texture uses it"),
     "TANGENT_WITHOUT_NORMAL": (WARNING, "TANGENT without NORMAL: glTF says to ignore the tangents and use flat normals"),
-    "TANGENT_SPACE_MISSING": (ERROR, "a material needs a tangent space (anisotropy, clearcoat normal) but there is no TANGENT and no normalTexture to generate it from"),
+    "TANGENT_SPACE_MISSING": (
+        ERROR,
+        "a material needs a tangent space (anisotropy, clearcoat normal) but there is no TANGENT and no normalTexture to generate it from",
+    ),
     "TEXCOORD_MISSING": (ERROR, "normalTexture.texCoord names a TEXCOORD set the primitive does not have"),
-    "TEXCOORD_SET_CONFLICT": (WARNING, "textures that need the tangent frame use different texCoord sets (one TANGENT per primitive)"),
+    "TEXCOORD_SET_CONFLICT": (
+        WARNING,
+        "textures that need the tangent frame use different texCoord sets (one TANGENT per primitive)",
+    ),
     "NORMAL_NOT_FINITE": (ERROR, "NaN or infinite NORMAL values"),
     "NORMAL_NOT_UNIT": (ERROR, "NORMAL not unit length beyond the Khronos validator's limit (0.00674)"),
     "NORMAL_UNIT_IMPRECISE": (WARNING, "NORMAL off unit length by more than float precision allows (1e-4)"),
@@ -213,7 +261,9 @@ class Report:
                     continue
                 where = _where(f.location)
                 lines.append(f"  {f.severity:<7} {f.code}: {f.message}{where}")
-            lines.append(f"  -> {counts[ERROR]} error(s), {counts[WARNING]} warning(s), {counts[INFO]} info ({file.seconds:.2f} s)")
+            lines.append(
+                f"  -> {counts[ERROR]} error(s), {counts[WARNING]} warning(s), {counts[INFO]} info ({file.seconds:.2f} s)"
+            )
         counts = self.counts()
         unreadable = sum(1 for f in self.files if f.input_errors)
         lines.append(

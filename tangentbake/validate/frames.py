@@ -98,8 +98,15 @@ def _unit_checks(values, kind: str, component: str, t, where: dict, out: list[Fi
     finite = np.isfinite(values).all(axis=1)
     if not finite.all():
         bad = ~finite
-        out.append(finding(f"{kind}_NOT_FINITE", f"{int(bad.sum())} of {len(values)} {kind} values are NaN or infinite",
-                           vertices=_examples(bad), pointer=pointer, **where))
+        out.append(
+            finding(
+                f"{kind}_NOT_FINITE",
+                f"{int(bad.sum())} of {len(values)} {kind} values are NaN or infinite",
+                vertices=_examples(bad),
+                pointer=pointer,
+                **where,
+            )
+        )
     length = _norm(np.where(finite[:, None], values, 0.0))
     deviation = np.where(finite, np.abs(length - 1.0), 0.0)
     error_limit = max(t.vector_unit_error, BYTE_UNIT_ERROR if component == "BYTE" else 0.0)
@@ -107,19 +114,39 @@ def _unit_checks(values, kind: str, component: str, t, where: dict, out: list[Fi
     errors = deviation > error_limit
     if errors.any():
         zero = int(np.count_nonzero(finite & (length == 0.0)))
-        out.append(finding(f"{kind}_NOT_UNIT", f"{int(errors.sum())} of {len(values)} {kind} vectors are off unit length by more than {error_limit} "
-                           f"(worst |v| = {length[np.argmax(deviation)]:.4g}{f'; {zero} zero vectors' if zero else ''})",
-                           vertices=_examples(errors), pointer=pointer, **where))
+        out.append(
+            finding(
+                f"{kind}_NOT_UNIT",
+                f"{int(errors.sum())} of {len(values)} {kind} vectors are off unit length by more than {error_limit} "
+                f"(worst |v| = {length[np.argmax(deviation)]:.4g}{f'; {zero} zero vectors' if zero else ''})",
+                vertices=_examples(errors),
+                pointer=pointer,
+                **where,
+            )
+        )
     warns = (deviation > warn_limit) & ~errors
     if warns.any():
-        out.append(finding(f"{kind}_UNIT_IMPRECISE", f"{int(warns.sum())} of {len(values)} {kind} vectors are off unit length by more than {warn_limit:g} "
-                           f"(worst {deviation[warns].max():.3g}); renormalize in float64 before writing",
-                           vertices=_examples(warns), pointer=pointer, **where))
+        out.append(
+            finding(
+                f"{kind}_UNIT_IMPRECISE",
+                f"{int(warns.sum())} of {len(values)} {kind} vectors are off unit length by more than {warn_limit:g} "
+                f"(worst {deviation[warns].max():.3g}); renormalize in float64 before writing",
+                vertices=_examples(warns),
+                pointer=pointer,
+                **where,
+            )
+        )
     return finite
 
 
-def check_tangent_data(primitive: Primitive, options, *, tangent_component: str = "FLOAT", normal_component: str = "FLOAT",
-                       pointer: str | None = None) -> tuple[list[Finding], dict]:
+def check_tangent_data(
+    primitive: Primitive,
+    options,
+    *,
+    tangent_component: str = "FLOAT",
+    normal_component: str = "FLOAT",
+    pointer: str | None = None,
+) -> tuple[list[Finding], dict]:
     """Every tangent-data check on one primitive with TANGENT (and NORMAL, UVs of its normal map).
 
     tangent_component / normal_component : the accessors' component types ("FLOAT", "SHORT", "BYTE")
@@ -143,13 +170,26 @@ def check_tangent_data(primitive: Primitive, options, *, tangent_component: str 
     if not sign_ok.all():
         bad = ~sign_ok
         values = np.unique(w[bad & np.isfinite(w)])[:5]
-        out.append(finding("TANGENT_INVALID_SIGN", f"{int(bad.sum())} of {len(w)} TANGENT w values are not exactly +1 or -1 "
-                           f"(e.g. {', '.join(f'{v:.6g}' for v in values) or 'NaN'}); store sign(w)",
-                           vertices=_examples(bad), pointer=tangent_pointer, **where))
+        out.append(
+            finding(
+                "TANGENT_INVALID_SIGN",
+                f"{int(bad.sum())} of {len(w)} TANGENT w values are not exactly +1 or -1 "
+                f"(e.g. {', '.join(f'{v:.6g}' for v in values) or 'NaN'}); store sign(w)",
+                vertices=_examples(bad),
+                pointer=tangent_pointer,
+                **where,
+            )
+        )
 
     if primitive.normals is None:
-        out.append(finding("TANGENT_WITHOUT_NORMAL", "TANGENT without NORMAL: glTF renderers must use flat normals and ignore these tangents",
-                           pointer=tangent_pointer, **where))
+        out.append(
+            finding(
+                "TANGENT_WITHOUT_NORMAL",
+                "TANGENT without NORMAL: glTF renderers must use flat normals and ignore these tangents",
+                pointer=tangent_pointer,
+                **where,
+            )
+        )
         return out, stats
     normals = primitive.normals
     n_finite = _unit_checks(normals, "NORMAL", normal_component, t, where, out, normal_pointer)
@@ -165,17 +205,31 @@ def check_tangent_data(primitive: Primitive, options, *, tangent_component: str 
     skew = np.abs(cosine) > ortho_limit
     stats["max_abs_tangent_dot_normal"] = float(np.abs(cosine).max()) if len(cosine) else 0.0
     if skew.any():
-        out.append(finding("TANGENT_NOT_ORTHOGONAL", f"{int(skew.sum())} of {int(usable.sum())} tangents are not perpendicular to their normal "
-                           f"(|T.N| up to {np.abs(cosine).max():.3g}, limit {ortho_limit:g}); Gram-Schmidt them against N",
-                           vertices=_examples(skew), pointer=tangent_pointer, **where))
+        out.append(
+            finding(
+                "TANGENT_NOT_ORTHOGONAL",
+                f"{int(skew.sum())} of {int(usable.sum())} tangents are not perpendicular to their normal "
+                f"(|T.N| up to {np.abs(cosine).max():.3g}, limit {ortho_limit:g}); Gram-Schmidt them against N",
+                vertices=_examples(skew),
+                pointer=tangent_pointer,
+                **where,
+            )
+        )
 
     corner_w = w[faces]
     varies = ~((corner_w == corner_w[:, :1]).all(axis=1))
     stats["triangles"] = int(len(faces))
     if varies.any():
-        out.append(finding("TANGENT_SIGN_VARIES_IN_TRIANGLE", f"{int(varies.sum())} of {len(faces)} triangles have corners with different w: "
-                           "the tangent space is undefined there; split their vertices", triangles=_examples(varies),
-                           pointer=tangent_pointer, **where))
+        out.append(
+            finding(
+                "TANGENT_SIGN_VARIES_IN_TRIANGLE",
+                f"{int(varies.sum())} of {len(faces)} triangles have corners with different w: "
+                "the tangent space is undefined there; split their vertices",
+                triangles=_examples(varies),
+                pointer=tangent_pointer,
+                **where,
+            )
+        )
 
     if primitive.uvs is None:
         return out, stats
@@ -196,22 +250,46 @@ def check_tangent_data(primitive: Primitive, options, *, tangent_component: str 
         else:
             other = _other(followed)
             rule = f"the w rule the data follows best, the {RULE_NAMES[followed]} (the {RULE_NAMES[other]} fits {_pct(per_rule[other])})"
-        out.append(finding("TANGENT_SIGN_MISMATCH", f"w disagrees with the UV handedness on {int(mismatch.sum())} of {n_decidable} triangles "
-                           f"({_pct(1 - agreement)}; need {_pct(t.sign_min_agreement)} to agree) under {rule}: "
-                           "the tangents were made for v-up UVs or their sign was dropped; negate w or re-bake",
-                           triangles=_examples(mismatch), pointer=tangent_pointer, **where))
+        out.append(
+            finding(
+                "TANGENT_SIGN_MISMATCH",
+                f"w disagrees with the UV handedness on {int(mismatch.sum())} of {n_decidable} triangles "
+                f"({_pct(1 - agreement)}; need {_pct(t.sign_min_agreement)} to agree) under {rule}: "
+                "the tangents were made for v-up UVs or their sign was dropped; negate w or re-bake",
+                triangles=_examples(mismatch),
+                pointer=tangent_pointer,
+                **where,
+            )
+        )
     elif followed != "either":
         other = _other(followed)
-        out.append(finding("TANGENT_SIGN_RULE", f"w follows the {RULE_NAMES[followed]} ({_pct(agreement)} of {n_decidable} triangles agree); "
-                           f"on the {clockwise} triangles wound clockwise about their normals it differs from the {RULE_NAMES[other]} "
-                           f"({_pct(per_rule[other])} agree)", pointer=tangent_pointer, **where))
+        out.append(
+            finding(
+                "TANGENT_SIGN_RULE",
+                f"w follows the {RULE_NAMES[followed]} ({_pct(agreement)} of {n_decidable} triangles agree); "
+                f"on the {clockwise} triangles wound clockwise about their normals it differs from the {RULE_NAMES[other]} "
+                f"({_pct(per_rule[other])} agree)",
+                pointer=tangent_pointer,
+                **where,
+            )
+        )
     if frames.uv_degenerate.any():
-        out.append(finding("UV_DEGENERATE_TRIANGLES", f"{int(frames.uv_degenerate.sum())} of {len(faces)} triangles have zero UV area "
-                           "(no tangent direction of their own)", triangles=_examples(frames.uv_degenerate), **where))
+        out.append(
+            finding(
+                "UV_DEGENERATE_TRIANGLES",
+                f"{int(frames.uv_degenerate.sum())} of {len(faces)} triangles have zero UV area "
+                "(no tangent direction of their own)",
+                triangles=_examples(frames.uv_degenerate),
+                **where,
+            )
+        )
 
     stats["agreement"] = {}
-    base = primitive.with_(normals=np.where((n_length > 0)[:, None], unit_normals, np.array([0.0, 0.0, 1.0])), tangents=None,
-                           source_vertex=np.arange(primitive.vertex_count, dtype=np.int64))
+    base = primitive.with_(
+        normals=np.where((n_length > 0)[:, None], unit_normals, np.array([0.0, 0.0, 1.0])),
+        tangents=None,
+        source_vertex=np.arange(primitive.vertex_count, dtype=np.int64),
+    )
     for method in options.compare:
         fresh = bake_tangents(base, TangentOptions(method=method))
         # Angle of every fresh copy to the supplied tangent of its source vertex; keep the closest.
@@ -232,14 +310,27 @@ def check_tangent_data(primitive: Primitive, options, *, tangent_component: str 
         over1 = float(np.count_nonzero(best[compared] > 1.0)) / count
         over10 = float(np.count_nonzero(best[compared] > t.agreement_degrees)) / count
         median = float(np.median(best[compared]))
-        stats["agreement"][method] = {"vertices": count, "over_1_degree": round(over1, 6), f"over_{t.agreement_degrees:g}_degrees": round(over10, 6),
-                                      "median_degrees": round(median, 4)}
-        text = (f"vs freshly computed '{method}' tangents: {_pct(over1)} of {count} vertices differ by more than 1 deg, "
-                f"{_pct(over10)} by more than {t.agreement_degrees:g} deg (median {median:.2f} deg)")
+        stats["agreement"][method] = {
+            "vertices": count,
+            "over_1_degree": round(over1, 6),
+            f"over_{t.agreement_degrees:g}_degrees": round(over10, 6),
+            "median_degrees": round(median, 4),
+        }
+        text = (
+            f"vs freshly computed '{method}' tangents: {_pct(over1)} of {count} vertices differ by more than 1 deg, "
+            f"{_pct(over10)} by more than {t.agreement_degrees:g} deg (median {median:.2f} deg)"
+        )
         if over10 > t.agreement_max_fraction:
             worst = compared & (best > t.agreement_degrees)
-            out.append(finding("TANGENT_METHOD_DISAGREES", f"{text}; limit {_pct(t.agreement_max_fraction)}: a baker using '{method}' tangents "
-                               "will not match these", vertices=_examples(worst), pointer=tangent_pointer, **where))
+            out.append(
+                finding(
+                    "TANGENT_METHOD_DISAGREES",
+                    f"{text}; limit {_pct(t.agreement_max_fraction)}: a baker using '{method}' tangents will not match these",
+                    vertices=_examples(worst),
+                    pointer=tangent_pointer,
+                    **where,
+                )
+            )
         else:
             out.append(finding("TANGENT_METHOD_AGREES", text, pointer=tangent_pointer, **where))
     return out, stats

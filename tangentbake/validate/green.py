@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..arrays import dot as _dot
+
 GL, DX, INCONCLUSIVE = "gl", "dx", "inconclusive"
 MIN_BLOCKS = 64  # a mip with fewer usable 2x2 blocks has no score
 FFT_MAX_SIZE = 512  # the integration check runs on the first mip no larger than this
@@ -233,7 +234,9 @@ def green_convention(normals: np.ndarray, valid: np.ndarray, thresholds, labels:
     if not residual_done:
         residual_gl, residual_dx = integration_residuals(level_n, level_v, t.green_min_z)
 
-    result = GreenVerdict(INCONCLUSIVE, "too few usable texels", mip_scores, median, tiles_voting, tiles_agreeing, residual_gl, residual_dx)
+    result = GreenVerdict(
+        INCONCLUSIVE, "too few usable texels", mip_scores, median, tiles_voting, tiles_agreeing, residual_gl, residual_dx
+    )
     if island_sums is not None:
         s_ab, s_aa, s_bb, count = island_sums
         energy = s_aa + s_bb
@@ -255,8 +258,9 @@ def green_convention(normals: np.ndarray, valid: np.ndarray, thresholds, labels:
         strong = np.abs(tile_scores) > t.green_tile_min_score
         result.tiles_voting = tiles_voting = int(np.count_nonzero(strong))
         result.tiles_agreeing = tiles_agreeing = int(np.count_nonzero(strong & (np.sign(tile_scores) == side)))
-    result.verdict, result.reason = decide(scored, median, tiles_voting, tiles_agreeing, residual_gl, residual_dx,
-                                           result.islands, t)
+    result.verdict, result.reason = decide(
+        scored, median, tiles_voting, tiles_agreeing, residual_gl, residual_dx, result.islands, t
+    )
     return result
 
 
@@ -273,8 +277,9 @@ def evidence_side(scored: list[float], floor: float) -> float:
     return 1.0 if positive and not negative else -1.0 if negative and not positive else 0.0
 
 
-def decide(scored: list[float], median: float, tiles_voting: int, tiles_agreeing: int, residual_gl, residual_dx,
-           islands: dict, t) -> tuple[str, str]:
+def decide(
+    scored: list[float], median: float, tiles_voting: int, tiles_agreeing: int, residual_gl, residual_dx, islands: dict, t
+) -> tuple[str, str]:
     """(verdict, reason) by the decision rule of docs/validate.md: every piece of evidence that
     exists must point the same way, clearly; anything else is INCONCLUSIVE, never a guess.
 
@@ -299,8 +304,10 @@ def decide(scored: list[float], median: float, tiles_voting: int, tiles_agreeing
         own, other = (residual_gl, residual_dx) if side > 0 else (residual_dx, residual_gl)
         if not own <= (1.0 - t.green_fit_margin) * other:
             prefers = "no clear preference" if own <= other else f"a preference for {_name(-side)}"
-            return INCONCLUSIVE, (f"the integration shows {prefers} (a verdict needs {100 * t.green_fit_margin:g}% less "
-                                  "unexplained gradient on its side)")
+            return INCONCLUSIVE, (
+                f"the integration shows {prefers} (a verdict needs {100 * t.green_fit_margin:g}% less "
+                "unexplained gradient on its side)"
+            )
     if abs(median) >= t.green_min_score:
         # |median| >= green_min_score > floor puts the median on the counting mips' side.
         return (GL if side > 0 else DX), "curl score"

@@ -24,7 +24,23 @@ import numpy as np
 from ..errors import InputError, MissingDependency
 from .options import DEFAULT_MAX_PIXELS  # 268,435,456 = 16384 x 16384 (validate --max-pixels)
 
-IMAGE_SUFFIXES = (".png", ".tga", ".tif", ".tiff", ".exr", ".jpg", ".jpeg", ".webp", ".dds", ".bmp", ".psd", ".hdr", ".jxl", ".jp2", ".ktx2")
+IMAGE_SUFFIXES = (
+    ".png",
+    ".tga",
+    ".tif",
+    ".tiff",
+    ".exr",
+    ".jpg",
+    ".jpeg",
+    ".webp",
+    ".dds",
+    ".bmp",
+    ".psd",
+    ".hdr",
+    ".jxl",
+    ".jp2",
+    ".ktx2",
+)
 # Formats OpenImageIO cannot read; a glTF that uses one gets NORMALMAP_UNSUPPORTED_FORMAT.
 UNREADABLE_MIME = {"image/ktx2": "KTX2 (KHR_texture_basisu)"}
 LOSSY_FORMATS = {"jpeg", "jpeg2000"}
@@ -116,11 +132,15 @@ def sniff_suffix(data: bytes) -> str | None:
     return None
 
 
-def read_map_bytes(data: bytes, name: str, report_path, mime: str | None = None, max_pixels: int = DEFAULT_MAX_PIXELS) -> MapImage:
+def read_map_bytes(
+    data: bytes, name: str, report_path, mime: str | None = None, max_pixels: int = DEFAULT_MAX_PIXELS
+) -> MapImage:
     """Read an embedded image. ``report_path`` is the file errors are attributed to (the glTF)."""
     suffix = sniff_suffix(data)
     if suffix is None:
-        raise InputError(report_path, f"{name}: not a PNG, JPEG, WebP or DDS image (unrecognized bytes{', declared ' + mime if mime else ''})")
+        raise InputError(
+            report_path, f"{name}: not a PNG, JPEG, WebP or DDS image (unrecognized bytes{', declared ' + mime if mime else ''})"
+        )
     _check_declared_size(data[:HEADER_BYTES], name, report_path, max_pixels, "")
     folder = tempfile.mkdtemp(prefix="tangentbake-validate-")
     temp = Path(folder) / f"image{suffix}"
@@ -149,7 +169,7 @@ def ktx2_facts(data: bytes, file_size: int) -> dict:
         raise ValueError("not a KTX2 file (its identifier is missing)")
     if len(data) < KTX2_HEADER:
         raise ValueError(f"truncated KTX2 header ({len(data)} of {KTX2_HEADER} bytes)")
-    fields = [int.from_bytes(data[o:o + 4], "little") for o in range(12, 48, 4)]
+    fields = [int.from_bytes(data[o : o + 4], "little") for o in range(12, 48, 4)]
     _, _, width, height, depth, _, faces, levels, _ = fields
     dfd_offset, dfd_length = int.from_bytes(data[48:52], "little"), int.from_bytes(data[52:56], "little")
     if width < 1:
@@ -166,7 +186,7 @@ def ktx2_facts(data: bytes, file_size: int) -> dict:
         raise ValueError("its data format descriptor lies past the end of the file")
     for level in range(levels):
         at = KTX2_HEADER + KTX2_LEVEL * level
-        offset, length = int.from_bytes(data[at:at + 8], "little"), int.from_bytes(data[at + 8:at + 16], "little")
+        offset, length = int.from_bytes(data[at : at + 8], "little"), int.from_bytes(data[at + 8 : at + 16], "little")
         if offset + length > file_size:
             raise ValueError(f"mip level {level} lies past the end of the file (truncated?)")
     return {"width": width, "height": max(1, height), "depth": max(1, depth), "mip_levels": levels, "format": "ktx2"}
@@ -209,8 +229,10 @@ def _too_large(width: int, height: int, depth: int, max_pixels: int) -> bool:
 
 
 def _size_problem(width: int, height: int, max_pixels: int, what: str = "declares") -> str:
-    return (f"image {what} {width} x {height} = {width * height:,} pixels, more than --max-pixels {max_pixels:,} "
-            "(a corrupt or malicious header, or a map far larger than any renderer samples); nothing was decoded")
+    return (
+        f"image {what} {width} x {height} = {width * height:,} pixels, more than --max-pixels {max_pixels:,} "
+        "(a corrupt or malicious header, or a map far larger than any renderer samples); nothing was decoded"
+    )
 
 
 def _check_declared_size(header: bytes, name: str, report_path, max_pixels: int, prefix: str) -> None:

@@ -29,6 +29,7 @@ from .. import fpmath
 from ..arrays import cross as _cross
 from ..arrays import dot as _dot
 from ..arrays import norm as _norm
+
 CHUNK = 1 << 22  # covered texels generated per rasterization chunk
 TILE_SLACK = 1e-3  # UV spans up to 1 + this still count as one tile (atlases overhang slightly)
 MIN_ISLAND_TEXELS = 16  # islands smaller than this get no padding verdict
@@ -222,14 +223,18 @@ def build_islands(meshes: list[MeshUV], width: int, height: int, thresholds) -> 
         ratios.append((ratio[good], world[good]))
         for local in range(k):
             density = math.sqrt(island_uv[local] / island_world[local]) if island_world[local] > 0 else 0.0
-            result.islands.append({
-                "id": next_id + local,
-                "primitive": index,
-                "triangles": int(island_triangles[local]),
-                "density": density,
-                "stretched_fraction": float(island_stretched[local] / island_world[local]) if island_world[local] > 0 else 0.0,
-                "world_area": float(island_world[local]),
-            })
+            result.islands.append(
+                {
+                    "id": next_id + local,
+                    "primitive": index,
+                    "triangles": int(island_triangles[local]),
+                    "density": density,
+                    "stretched_fraction": float(island_stretched[local] / island_world[local])
+                    if island_world[local] > 0
+                    else 0.0,
+                    "world_area": float(island_world[local]),
+                }
+            )
         all_texels.append(texels)
         all_islands.append(island_of_face[owner] + next_id)
         next_id += k
@@ -254,7 +259,11 @@ def build_islands(meshes: list[MeshUV], width: int, height: int, thresholds) -> 
         order = np.argsort(r, kind="stable")  # ties in face order, whatever sort numpy dispatches
         cumulative = np.cumsum(wgt[order])
         result.stretch_ratio_p95 = float(r[order][min(len(r) - 1, int(np.searchsorted(cumulative, 0.95 * cumulative[-1])))])
-    big = [e["density"] for e in result.islands if total_world > 0 and e["world_area"] >= MIN_AREA_SHARE * total_world and e["density"] > 0]
+    big = [
+        e["density"]
+        for e in result.islands
+        if total_world > 0 and e["world_area"] >= MIN_AREA_SHARE * total_world and e["density"] > 0
+    ]
     result.density_spread = max(big) / min(big) if big else 1.0
     return result
 
@@ -337,7 +346,11 @@ def island_findings(out, n: np.ndarray, finite: np.ndarray, islands: IslandMap, 
         "degenerate_triangles": islands.degenerate_triangles,
     }
     for name in islands.tiled:
-        out.add("UV_TILED", f"{name}: UVs span more than one tile (the texture repeats), so its island checks were skipped", primitive=name)
+        out.add(
+            "UV_TILED",
+            f"{name}: UVs span more than one tile (the texture repeats), so its island checks were skipped",
+            primitive=name,
+        )
     if not islands.usable:
         return stats
     texels = islands.labels.size
@@ -345,11 +358,17 @@ def island_findings(out, n: np.ndarray, finite: np.ndarray, islands: IslandMap, 
     stats["used_fraction"] = round(used / texels, 6)
     stats["overlap_texels"] = islands.overlap_texels
     if used / texels < t.used_min_fraction:
-        out.add("NORMALMAP_UNUSED_TEXELS", f"islands cover {used / texels:.1%} of the map (info below {t.used_min_fraction:.0%}); "
-                f"{texels - used} texels lie outside every island")
+        out.add(
+            "NORMALMAP_UNUSED_TEXELS",
+            f"islands cover {used / texels:.1%} of the map (info below {t.used_min_fraction:.0%}); "
+            f"{texels - used} texels lie outside every island",
+        )
     if used and islands.overlap_texels > 0.01 * used:
-        out.add("NORMALMAP_ISLANDS_OVERLAP", f"{islands.overlap_texels} texels ({islands.overlap_texels / used:.1%} of island texels) are covered by more than one island "
-                "(fine for mirrored or stacked parts that share texture, a bug otherwise)")
+        out.add(
+            "NORMALMAP_ISLANDS_OVERLAP",
+            f"{islands.overlap_texels} texels ({islands.overlap_texels / used:.1%} of island texels) are covered by more than one island "
+            "(fine for mirrored or stacked parts that share texture, a bug otherwise)",
+        )
 
     # Green vote per island.
     if verdict is not None and verdict.islands:
@@ -368,10 +387,12 @@ def island_findings(out, n: np.ndarray, finite: np.ndarray, islands: IslandMap, 
             majority_name = "DirectX" if minority is gl else "OpenGL"
             if len(gl) == len(dx):
                 minority_name, majority_name = "OpenGL", "DirectX"
-            out.add("NORMALMAP_ISLANDS_MIXED_GREEN",
-                    f"{len(majority)} decisive island(s) vote {majority_name} but {len(minority)} vote {minority_name} "
-                    f"(scores {', '.join(f'{scores[i]:+.2f}' for i in minority[:5])}): mixed handedness, or those islands were baked without the tangent sign",
-                    islands=[int(i) for i in minority])
+            out.add(
+                "NORMALMAP_ISLANDS_MIXED_GREEN",
+                f"{len(majority)} decisive island(s) vote {majority_name} but {len(minority)} vote {minority_name} "
+                f"(scores {', '.join(f'{scores[i]:+.2f}' for i in minority[:5])}): mixed handedness, or those islands were baked without the tangent sign",
+                islands=[int(i) for i in minority],
+            )
 
     # Padding.
     achieved, bleed_from, need, unpadded = _padding(n, finite, islands, t)
@@ -380,13 +401,21 @@ def island_findings(out, n: np.ndarray, finite: np.ndarray, islands: IslandMap, 
         entry["padding_px"] = int(min(achieved[entry["id"]], need))
         if entry["texels"] >= MIN_ISLAND_TEXELS and achieved[entry["id"]] < need:
             short.append(entry)
-    stats["padding"] = {"required_px": need, "short_islands": len(short), "unpadded_texels": unpadded, "bleed_from_mip": bleed_from}
+    stats["padding"] = {
+        "required_px": need,
+        "short_islands": len(short),
+        "unpadded_texels": unpadded,
+        "bleed_from_mip": bleed_from,
+    }
     if short:
         worst = min(e["padding_px"] for e in short)
         bleed = f"; background bleeds into islands from mip {bleed_from}" if bleed_from else ""
-        out.add("NORMALMAP_PADDING_SHORT", f"{len(short)} of {len(islands.islands)} islands have less than {need} px of edge padding "
-                f"(Polycount table for {max(islands.width, islands.height)} px; worst {worst} px){bleed}; dilate the bake",
-                islands=[e["id"] for e in short])
+        out.add(
+            "NORMALMAP_PADDING_SHORT",
+            f"{len(short)} of {len(islands.islands)} islands have less than {need} px of edge padding "
+            f"(Polycount table for {max(islands.width, islands.height)} px; worst {worst} px){bleed}; dilate the bake",
+            islands=[e["id"] for e in short],
+        )
 
     # Texel density and stretch.
     stats["density_spread"] = round(islands.density_spread, 4)
@@ -395,13 +424,25 @@ def island_findings(out, n: np.ndarray, finite: np.ndarray, islands: IslandMap, 
     if islands.density_spread > t.density_max_spread:
         dens = [e for e in islands.islands if e["density"] > 0]
         hi = max(dens, key=lambda e: e["density"])
-        lo = min((e for e in dens if e["world_area"] >= MIN_AREA_SHARE * sum(x["world_area"] for x in dens)), key=lambda e: e["density"], default=hi)
-        out.add("UV_TEXEL_DENSITY_SPREAD", f"texel density spans {islands.density_spread:.1f}x between islands (info above {t.density_max_spread}x): "
-                f"island {hi['id']} {hi['density']:.3g} px/unit, island {lo['id']} {lo['density']:.3g} px/unit", islands=[hi["id"], lo["id"]])
+        lo = min(
+            (e for e in dens if e["world_area"] >= MIN_AREA_SHARE * sum(x["world_area"] for x in dens)),
+            key=lambda e: e["density"],
+            default=hi,
+        )
+        out.add(
+            "UV_TEXEL_DENSITY_SPREAD",
+            f"texel density spans {islands.density_spread:.1f}x between islands (info above {t.density_max_spread}x): "
+            f"island {hi['id']} {hi['density']:.3g} px/unit, island {lo['id']} {lo['density']:.3g} px/unit",
+            islands=[hi["id"], lo["id"]],
+        )
     if islands.stretched_fraction > t.stretch_max_fraction:
         worst = sorted(islands.islands, key=lambda e: -e["stretched_fraction"] * e["world_area"])[:10]
-        out.add("UV_STRETCH", f"{islands.stretched_fraction:.1%} of the surface area has UV stretch above {t.stretch_ratio}:1 (limit {t.stretch_max_fraction:.0%}; "
-                f"95th percentile {islands.stretch_ratio_p95:.1f}:1)", islands=[e["id"] for e in worst if e["stretched_fraction"] > 0])
+        out.add(
+            "UV_STRETCH",
+            f"{islands.stretched_fraction:.1%} of the surface area has UV stretch above {t.stretch_ratio}:1 (limit {t.stretch_max_fraction:.0%}; "
+            f"95th percentile {islands.stretch_ratio_p95:.1f}:1)",
+            islands=[e["id"] for e in worst if e["stretched_fraction"] > 0],
+        )
     for entry in islands.islands:
         entry["density"] = round(entry["density"], 6)
         entry["stretched_fraction"] = round(entry["stretched_fraction"], 6)

@@ -27,8 +27,8 @@ import math
 import numpy as np
 
 from .. import fpmath
-from ..gltf.material import linear_to_srgb, srgb_to_linear
 from ..arrays import dot as _dot
+from ..gltf.material import linear_to_srgb, srgb_to_linear
 from .findings import ERROR, Finding, finding
 from .green import DX, GL, INCONCLUSIVE, downsample, green_convention
 from .image import MapImage
@@ -113,6 +113,7 @@ def _sample(flat_index: np.ndarray) -> np.ndarray:
 def _hypotheses(c: np.ndarray, tol_standard: float, scale: int | None = None) -> dict[str, np.ndarray]:
     """| |n| - 1 | per sampled texel under each decoding hypothesis; c is (k, 3) codes in [0, 1]
     (integer codes / ``scale``, see transfer)."""
+
     def dev(n):
         return np.abs(_lengths(n) - 1.0)
 
@@ -154,8 +155,14 @@ class _Collector:
         self.findings.append(finding(code, message, severity, **merged))
 
 
-def check_normal_map(image: MapImage, options: ValidateOptions = ValidateOptions(), *, in_gltf: bool = False,
-                     islands=None, where: dict | None = None) -> tuple[list[Finding], dict]:
+def check_normal_map(
+    image: MapImage,
+    options: ValidateOptions = ValidateOptions(),
+    *,
+    in_gltf: bool = False,
+    islands=None,
+    where: dict | None = None,
+) -> tuple[list[Finding], dict]:
     """Every image check on one normal map; returns (findings, statistics for the report).
 
     in_gltf : the map is a glTF normalTexture (glTF's rules apply: RGB, no alpha)
@@ -174,7 +181,9 @@ def check_normal_map(image: MapImage, options: ValidateOptions = ValidateOptions
     finite = np.isfinite(data).all(axis=-1)
     if not finite.all():
         bad = int(np.count_nonzero(~finite))
-        out.add("NORMALMAP_NOT_FINITE", f"{bad} texels ({_percent(bad / finite.size)}) hold NaN or infinity", region=_bbox(~finite))
+        out.add(
+            "NORMALMAP_NOT_FINITE", f"{bad} texels ({_percent(bad / finite.size)}) hold NaN or infinity", region=_bbox(~finite)
+        )
         data = np.where(finite[..., None], data, 0.0)
     signed = image.is_float and float(np.min(data[..., : min(3, data.shape[-1])])) < -1e-3
     if signed:
@@ -182,30 +191,55 @@ def check_normal_map(image: MapImage, options: ValidateOptions = ValidateOptions
     two_channel = image.two_channel
     if image.alpha:
         a = data[..., 3]
-        alpha_note = f"constant {a.flat[0]:.3g}" if float(a.max() - a.min()) == 0.0 else f"varying {float(a.min()):.3g}..{float(a.max()):.3g}"
-        out.add("NORMALMAP_HAS_ALPHA", f"{image.channel_names and ''.join(image.channel_names) or 'RGBA'} image with an alpha channel ({alpha_note}); glTF normal maps SHOULD be RGB")
+        alpha_note = (
+            f"constant {a.flat[0]:.3g}"
+            if float(a.max() - a.min()) == 0.0
+            else f"varying {float(a.min()):.3g}..{float(a.max()):.3g}"
+        )
+        out.add(
+            "NORMALMAP_HAS_ALPHA",
+            f"{image.channel_names and ''.join(image.channel_names) or 'RGBA'} image with an alpha channel ({alpha_note}); glTF normal maps SHOULD be RGB",
+        )
     blue_constant = None
     if not two_channel and not signed:
         b = data[..., 2]
         if float(b.max() - b.min()) < 0.5 / 255.0:
             blue_constant = float(b.flat[0])
             if blue_constant <= 0.5 + 0.5 / 255.0:
-                out.add("NORMALMAP_XY_ONLY", f"blue is {round(blue_constant * 255)} on every texel (z = {2 * blue_constant - 1:+.3f}): X and Y only; "
-                        "store z = sqrt(1 - x^2 - y^2) in blue (glTF needs RGB)")
+                out.add(
+                    "NORMALMAP_XY_ONLY",
+                    f"blue is {round(blue_constant * 255)} on every texel (z = {2 * blue_constant - 1:+.3f}): X and Y only; "
+                    "store z = sqrt(1 - x^2 - y^2) in blue (glTF needs RGB)",
+                )
                 two_channel = True
     if image.two_channel:
-        out.add("NORMALMAP_TWO_CHANNEL",
-                f"two-channel ({''.join(image.channel_names)}) {image.file_format.upper()} map: Z reconstructed as sqrt(1 - x^2 - y^2)"
-                + ("; a glTF normalTexture must be RGB: expand it before export" if in_gltf else ""),
-                severity=ERROR if in_gltf else None)
+        out.add(
+            "NORMALMAP_TWO_CHANNEL",
+            f"two-channel ({''.join(image.channel_names)}) {image.file_format.upper()} map: Z reconstructed as sqrt(1 - x^2 - y^2)"
+            + ("; a glTF normalTexture must be RGB: expand it before export" if in_gltf else ""),
+            severity=ERROR if in_gltf else None,
+        )
     if image.widened:
-        out.add("NORMALMAP_EFFECTIVELY_8BIT", f"16-bit file holds 8-bit data (every value {'a multiple of 257' if image.widened == 'x257' else 'shifted left by 8 bits'}): "
-                "judged with the 8-bit tolerance; re-export from the 16-bit source or save as 8-bit")
+        out.add(
+            "NORMALMAP_EFFECTIVELY_8BIT",
+            f"16-bit file holds 8-bit data (every value {'a multiple of 257' if image.widened == 'x257' else 'shifted left by 8 bits'}): "
+            "judged with the 8-bit tolerance; re-export from the 16-bit source or save as 8-bit",
+        )
     if image.lossy:
-        what = image.compression if image.compression.upper() in ("DXT1", "DXT3", "DXT5", "BC1", "BC2", "BC3") else image.file_format.upper()
-        out.add("NORMALMAP_LOSSY", f"{what} compression is lossy for normal maps (unit length and fine relief suffer); use PNG, or BC5 on the GPU")
+        what = (
+            image.compression
+            if image.compression.upper() in ("DXT1", "DXT3", "DXT5", "BC1", "BC2", "BC3")
+            else image.file_format.upper()
+        )
+        out.add(
+            "NORMALMAP_LOSSY",
+            f"{what} compression is lossy for normal maps (unit length and fine relief suffer); use PNG, or BC5 on the GPU",
+        )
     if image.icc_profile:
-        out.add("NORMALMAP_ICC_PROFILE", "the file embeds an ICC profile: normal maps are linear data; strip it (glTF-Validator warns, readers must ignore it)")
+        out.add(
+            "NORMALMAP_ICC_PROFILE",
+            "the file embeds an ICC profile: normal maps are linear data; strip it (glTF-Validator warns, readers must ignore it)",
+        )
     if (w & (w - 1)) or (h & (h - 1)):
         out.add("NORMALMAP_NPOT", f"{w} x {h} is not a power of two")
 
@@ -244,17 +278,28 @@ def check_normal_map(image: MapImage, options: ValidateOptions = ValidateOptions
         stats["informative_fraction"] = round(float(np.mean(informative)), 4)
         stats["median_length"] = round(float(np.median(standard_length)), 4)
         stats["mode_rgb8"] = [r, g, b]
-        evidence = (f"median |n| {np.median(standard_length):.3f}, most common (R, G) = ({r}, {g}) with B = {b}; "
-                    f"undoing it makes {_percent(fits.get(decoding, 0))} of the disagreeing texels unit length vs {_percent(fits.get('standard', 0))} as stored")
+        evidence = (
+            f"median |n| {np.median(standard_length):.3f}, most common (R, G) = ({r}, {g}) with B = {b}; "
+            f"undoing it makes {_percent(fits.get(decoding, 0))} of the disagreeing texels unit length vs {_percent(fits.get('standard', 0))} as stored"
+        )
         if decoding == "gamma_decoded":
-            out.add("NORMALMAP_GAMMA_DECODED", f"the map was decoded from sRGB to linear (read as a colour image): {evidence}; "
-                    "re-export it as linear/non-colour data")
+            out.add(
+                "NORMALMAP_GAMMA_DECODED",
+                f"the map was decoded from sRGB to linear (read as a colour image): {evidence}; "
+                "re-export it as linear/non-colour data",
+            )
         elif decoding == "gamma_encoded":
-            out.add("NORMALMAP_GAMMA_ENCODED", f"the map was encoded with the sRGB curve (saved gamma-corrected): {evidence}; "
-                    "re-export it as linear/non-colour data")
+            out.add(
+                "NORMALMAP_GAMMA_ENCODED",
+                f"the map was encoded with the sRGB curve (saved gamma-corrected): {evidence}; "
+                "re-export it as linear/non-colour data",
+            )
         elif decoding == "z_zero":
-            out.add("NORMALMAP_Z_ZERO_ENCODING", f"blue stores z = b (0..1) instead of z = 2b - 1: {_percent(fits['z_zero'])} of the disagreeing texels are unit "
-                    f"length as z = b vs {_percent(fits['standard'])} as glTF decodes them; re-encode blue as (z + 1) / 2")
+            out.add(
+                "NORMALMAP_Z_ZERO_ENCODING",
+                f"blue stores z = b (0..1) instead of z = 2b - 1: {_percent(fits['z_zero'])} of the disagreeing texels are unit "
+                f"length as z = b vs {_percent(fits['standard'])} as glTF decodes them; re-encode blue as (z + 1) / 2",
+            )
     stats["decoding"] = decoding
 
     if decoding == "standard":
@@ -286,9 +331,13 @@ def check_normal_map(image: MapImage, options: ValidateOptions = ValidateOptions
             note = " ((x, y) outside the unit disc)"
         elif image.lossy:
             note = " (expected after lossy compression)"
-        out.add("NORMALMAP_NOT_UNIT", f"{_percent(unit_fraction)} of {scope} are unit length within {tol:.2g} "
-                f"({image.effective_bits if not image.is_float else image.kind}-bit quantization; need {_percent(t.unit_min_fraction)}); "
-                f"95th percentile | |n| - 1 | = {stats['unit']['p95_deviation']:.3g}{note}", region=_bbox(mask & ~unit_ok))
+        out.add(
+            "NORMALMAP_NOT_UNIT",
+            f"{_percent(unit_fraction)} of {scope} are unit length within {tol:.2g} "
+            f"({image.effective_bits if not image.is_float else image.kind}-bit quantization; need {_percent(t.unit_min_fraction)}); "
+            f"95th percentile | |n| - 1 | = {stats['unit']['p95_deviation']:.3g}{note}",
+            region=_bbox(mask & ~unit_ok),
+        )
 
     nz = n[..., 2]
     nonpositive = (nz <= 0.0) & mask
@@ -301,16 +350,27 @@ def check_normal_map(image: MapImage, options: ValidateOptions = ValidateOptions
         space = _space_evidence(n, safe_length, mask, deviation, t)
         stats["z"].update({k: v for k, v in space.items() if k not in ("into", "into_degrees")})
         into, lean = space["into_surface_fraction"], space["mean_tilt_degrees"]
-        facts = (f"{_percent(into)} of texels point more than {space['into_degrees']:.0f} deg into the surface (z < -{t.object_space_depth:g}; "
-                 f"limit {_percent(t.object_space_z_fraction)}), the mean normal has z {space['mean_normal_z']:.2f} and leans {lean:.0f} deg from +Z")
-        if into > t.object_space_z_fraction or (space["mean_normal_z"] < t.object_space_mean_z and lean > t.object_space_mean_tilt):
+        facts = (
+            f"{_percent(into)} of texels point more than {space['into_degrees']:.0f} deg into the surface (z < -{t.object_space_depth:g}; "
+            f"limit {_percent(t.object_space_z_fraction)}), the mean normal has z {space['mean_normal_z']:.2f} and leans {lean:.0f} deg from +Z"
+        )
+        if into > t.object_space_z_fraction or (
+            space["mean_normal_z"] < t.object_space_mean_z and lean > t.object_space_mean_tilt
+        ):
             object_space = True
-            out.add("NORMALMAP_OBJECT_SPACE", f"not a tangent-space map: {facts} (a tangent-space map points out of its surface, "
-                    f"its mean normal along +Z); an object/world-space map, or a broken decode", region=_bbox(space["into"]))
+            out.add(
+                "NORMALMAP_OBJECT_SPACE",
+                f"not a tangent-space map: {facts} (a tangent-space map points out of its surface, "
+                f"its mean normal along +Z); an object/world-space map, or a broken decode",
+                region=_bbox(space["into"]),
+            )
         elif z_fraction > t.negative_z_max_fraction:
-            out.add("NORMALMAP_NEGATIVE_Z", f"{_percent(z_fraction)} of texels have z <= 0 (blue <= 127; limit {_percent(t.negative_z_max_fraction)}): "
-                    f"they point into the surface or lie on its horizon ({_percent(into)} more than {space['into_degrees']:.0f} deg into it)",
-                    region=_bbox(nonpositive))
+            out.add(
+                "NORMALMAP_NEGATIVE_Z",
+                f"{_percent(z_fraction)} of texels have z <= 0 (blue <= 127; limit {_percent(t.negative_z_max_fraction)}): "
+                f"they point into the surface or lie on its horizon ({_percent(into)} more than {space['into_degrees']:.0f} deg into it)",
+                region=_bbox(nonpositive),
+            )
     if not image.is_float and not signed and not object_space:
         eps = 0.5 / (2**image.effective_bits - 1)
         rg = data[..., :2]
@@ -318,8 +378,12 @@ def check_normal_map(image: MapImage, options: ValidateOptions = ValidateOptions
         clipped_fraction = float(np.count_nonzero(clipped)) / texels
         stats["clipped_fraction"] = round(clipped_fraction, 6)
         if clipped_fraction > t.clipped_max_fraction:
-            out.add("NORMALMAP_CLIPPED", f"{_percent(clipped_fraction)} of texels have R or G at 0 or full scale (limit {_percent(t.clipped_max_fraction)}): "
-                    "slopes were clipped", region=_bbox(clipped))
+            out.add(
+                "NORMALMAP_CLIPPED",
+                f"{_percent(clipped_fraction)} of texels have R or G at 0 or full scale (limit {_percent(t.clipped_max_fraction)}): "
+                "slopes were clipped",
+                region=_bbox(clipped),
+            )
 
     # --- 4. flat maps, green convention, islands ------------------------------------------
     safe = np.where(length > 0, length, 1.0)
@@ -329,7 +393,10 @@ def check_normal_map(image: MapImage, options: ValidateOptions = ValidateOptions
     stats["p99_tilt_degrees"] = round(p99_tilt, 3)
     verdict = None
     if p99_tilt < t.flat_max_degrees:
-        out.add("NORMALMAP_FLAT", f"99% of texels tilt less than {p99_tilt:.2f} deg from +Z: a flat (placeholder) map; the green convention cannot be checked")
+        out.add(
+            "NORMALMAP_FLAT",
+            f"99% of texels tilt less than {p99_tilt:.2f} deg from +Z: a flat (placeholder) map; the green convention cannot be checked",
+        )
     elif not object_space:
         labels = islands.labels if islands is not None and islands.usable else None
         verdict = green_convention(n, green_mask, t, labels=np.where(green_mask, labels, -1) if labels is not None else None)
@@ -391,17 +458,23 @@ def _green_findings(out: _Collector, verdict, options: ValidateOptions, declared
     if verdict.reason.startswith("island vote"):
         evidence += f"; decided by {verdict.reason}"
     if verdict.verdict == INCONCLUSIVE:
-        out.add("NORMALMAP_GREEN_INCONCLUSIVE", f"green convention undecided ({verdict.reason}): {evidence}; check it by eye against {declared}")
+        out.add(
+            "NORMALMAP_GREEN_INCONCLUSIVE",
+            f"green convention undecided ({verdict.reason}): {evidence}; check it by eye against {declared}",
+        )
         return
     found = CONVENTION_NAMES[verdict.verdict]
     if verdict.verdict != options.convention:
-        out.add("NORMALMAP_GREEN_FLIPPED", f"green channel is {found} but {declared} is required: {evidence}; flip green (g -> 1 - g)")
+        out.add(
+            "NORMALMAP_GREEN_FLIPPED", f"green channel is {found} but {declared} is required: {evidence}; flip green (g -> 1 - g)"
+        )
     else:
         out.add("NORMALMAP_GREEN_CONVENTION", f"green channel is {found}, as required: {evidence}")
 
 
 def _check_mips(out: _Collector, image: MapImage, signed: bool, two_channel: bool, decoding: str, tol: float, t) -> list[dict]:
     """Stored mip levels: unit length, agreement with the renormalized box filter of the level above."""
+
     def normals(level):
         n = decode(image.levels[level], signed=signed, two_channel=two_channel)
         if decoding == "z_zero":
@@ -427,7 +500,13 @@ def _check_mips(out: _Collector, image: MapImage, signed: bool, two_channel: boo
         cosine = np.clip(_dot(got, expected), -1.0, 1.0)
         angle = fpmath.degrees(fpmath.acos(cosine[ok]))
         median_angle = float(np.median(angle)) if angle.size else 0.0
-        report = {"level": level, "width": w, "height": h, "unit_fraction": round(unit_fraction, 4), "median_degrees": round(median_angle, 3)}
+        report = {
+            "level": level,
+            "width": w,
+            "height": h,
+            "unit_fraction": round(unit_fraction, 4),
+            "median_degrees": round(median_angle, 3),
+        }
         reports.append(report)
         # A flipped channel shows as anti-correlation with the level above, where there is relief.
         for axis, channel in ((1, "green"), (0, "red")):
@@ -437,11 +516,19 @@ def _check_mips(out: _Collector, image: MapImage, signed: bool, two_channel: boo
                 correlation = float(np.sum(a * b)) / energy
                 report[f"{channel}_correlation"] = round(correlation, 4)
                 if correlation < -0.5:
-                    out.add("NORMALMAP_MIP_FLIPPED", f"mip {level} has {channel} flipped relative to mip {level - 1} (correlation {correlation:+.2f}): "
-                            "its mips were generated from a different source; regenerate them", mip=level)
+                    out.add(
+                        "NORMALMAP_MIP_FLIPPED",
+                        f"mip {level} has {channel} flipped relative to mip {level - 1} (correlation {correlation:+.2f}): "
+                        "its mips were generated from a different source; regenerate them",
+                        mip=level,
+                    )
         if median_angle > t.mip_max_degrees:
-            out.add("NORMALMAP_MIP_INCONSISTENT", f"mip {level} differs from the renormalized box filter of mip {level - 1} by a median {median_angle:.1f} deg "
-                    f"(limit {t.mip_max_degrees} deg): generated in gamma space, from other data, or not filtered", mip=level)
+            out.add(
+                "NORMALMAP_MIP_INCONSISTENT",
+                f"mip {level} differs from the renormalized box filter of mip {level - 1} by a median {median_angle:.1f} deg "
+                f"(limit {t.mip_max_degrees} deg): generated in gamma space, from other data, or not filtered",
+                mip=level,
+            )
         if unit_fraction < t.unit_min_fraction and not image.lossy:
             not_normalized.append((level, unit_fraction))
             if not (np.max(length) <= 1.0 + tol):
@@ -454,10 +541,17 @@ def _check_mips(out: _Collector, image: MapImage, signed: bool, two_channel: boo
         if shortened and monotone:
             # Averaging unit normals shortens them; a chain that only ever shrinks is what a plain
             # box filter gives, and what Toksvig-style specular anti-aliasing wants on purpose.
-            note = (" (shortened, never longer than 1 and shrinking with level: mean |n| "
-                    + " -> ".join(f"{x:.3f}" for x in mean_lengths[: len(reports) + 1]) + "; fine only if the shader expects Toksvig-style mips)")
-        out.add("NORMALMAP_MIP_NOT_NORMALIZED", f"mips {levels} are not renormalized (need {_percent(t.unit_min_fraction)} unit within {tol:.2g}){note}; "
-                "renormalize each level after filtering", mip=not_normalized[0][0])
+            note = (
+                " (shortened, never longer than 1 and shrinking with level: mean |n| "
+                + " -> ".join(f"{x:.3f}" for x in mean_lengths[: len(reports) + 1])
+                + "; fine only if the shader expects Toksvig-style mips)"
+            )
+        out.add(
+            "NORMALMAP_MIP_NOT_NORMALIZED",
+            f"mips {levels} are not renormalized (need {_percent(t.unit_min_fraction)} unit within {tol:.2g}){note}; "
+            "renormalize each level after filtering",
+            mip=not_normalized[0][0],
+        )
     return reports
 
 

@@ -127,14 +127,20 @@ class Thresholds:
                 raise OptionsError(f"threshold {f.name} must be an integer, got {value}")
             if value < 0:
                 raise OptionsError(f"threshold {f.name} must not be negative, got {value}")
-            if (f.name.endswith("_fraction") or f.name.endswith("_agreement") or f.name in ("gamma_min_fit", "gamma_min_gain", "green_fit_margin", "object_space_depth", "object_space_mean_z")) and value > 1:
+            if (
+                f.name.endswith("_fraction")
+                or f.name.endswith("_agreement")
+                or f.name in ("gamma_min_fit", "gamma_min_gain", "green_fit_margin", "object_space_depth", "object_space_mean_z")
+            ) and value > 1:
                 raise OptionsError(f"threshold {f.name} is a fraction and must be at most 1, got {value}")
         if self.green_tile_size < 8:
             raise OptionsError(f"threshold green_tile_size must be at least 8 texels, got {self.green_tile_size}")
         if not 1 <= self.green_mips <= 12:
             raise OptionsError(f"threshold green_mips must be between 1 and 12, got {self.green_mips}")
         if self.object_space_mean_tilt > 90:
-            raise OptionsError(f"threshold object_space_mean_tilt is an angle from +Z and must be at most 90 degrees, got {self.object_space_mean_tilt}")
+            raise OptionsError(
+                f"threshold object_space_mean_tilt is an angle from +Z and must be at most 90 degrees, got {self.object_space_mean_tilt}"
+            )
         if self.stretch_ratio < 1 or self.density_max_spread < 1:
             raise OptionsError("thresholds stretch_ratio and density_max_spread are ratios and must be at least 1")
 

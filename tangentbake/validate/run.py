@@ -16,9 +16,8 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-
-from ..gltf.material import apply_uv_transform, texture_sources, uv_transform
 from ..errors import InputError, TangentbakeError
+from ..gltf.material import apply_uv_transform, texture_sources, uv_transform
 from ..mesh import Primitive
 from .findings import FileReport, Report, finding
 from .image import IMAGE_SUFFIXES, UNREADABLE_MIME, check_ktx2, read_ktx2_head, read_map, read_map_bytes, sniff_suffix
@@ -67,8 +66,14 @@ def _validate_image(report: FileReport, path: Path, options: ValidateOptions, is
         if not path.is_file():
             raise InputError(path, "image file not found")
         facts = check_ktx2(*read_ktx2_head(path, str(path), path), str(path), path, options.max_pixels)
-        report.findings.append(finding("NORMALMAP_UNSUPPORTED_FORMAT", f"{UNREADABLE_MIME['image/ktx2']} images cannot be decoded here, so this "
-                                       f"{facts['width']} x {facts['height']} map was not checked; validate the source PNG instead", image=str(path)))
+        report.findings.append(
+            finding(
+                "NORMALMAP_UNSUPPORTED_FORMAT",
+                f"{UNREADABLE_MIME['image/ktx2']} images cannot be decoded here, so this "
+                f"{facts['width']} x {facts['height']} map was not checked; validate the source PNG instead",
+                image=str(path),
+            )
+        )
         report.images.append({"image": str(path), **facts})
         return
     image = read_map(path, max_pixels=options.max_pixels)
@@ -78,6 +83,7 @@ def _validate_image(report: FileReport, path: Path, options: ValidateOptions, is
 
 
 # --- glTF ---------------------------------------------------------------------------------------
+
 
 def _uv_transform(texture_info: dict):
     """KHR_texture_transform (gltf/material.py) as a function of (n, 2) UVs, or None."""
@@ -141,36 +147,77 @@ def _validate_gltf(report: FileReport, path: Path, options: ValidateOptions):
         clearcoat_normal = (extensions.get("KHR_materials_clearcoat") or {}).get("clearcoatNormalTexture")
         needs_tangents = normal_texture is not None or anisotropy is not None or isinstance(clearcoat_normal, dict)
         where = {"primitive": primitive.name}
-        entry = {"name": primitive.name, "pointer": pointer, "vertices": primitive.vertex_count, "triangles": primitive.face_count,
-                 "material": material_index if isinstance(material_index, int) else None, "tangents": primitive.tangents is not None,
-                 "texcoord": None}
+        entry = {
+            "name": primitive.name,
+            "pointer": pointer,
+            "vertices": primitive.vertex_count,
+            "triangles": primitive.face_count,
+            "material": material_index if isinstance(material_index, int) else None,
+            "tangents": primitive.tangents is not None,
+            "texcoord": None,
+        }
         material_pointer = f"/materials/{material_index}"
         texcoord = None
         if normal_texture is not None:
             texcoord = normal_texcoord(document, primitive_json)
             entry["texcoord"] = texcoord
             if f"TEXCOORD_{texcoord}" not in attributes:
-                report.findings.append(finding("TEXCOORD_MISSING", f"the material's normalTexture samples TEXCOORD_{texcoord}, which this primitive does not have",
-                                               pointer=f"{material_pointer}/normalTexture", **where))
+                report.findings.append(
+                    finding(
+                        "TEXCOORD_MISSING",
+                        f"the material's normalTexture samples TEXCOORD_{texcoord}, which this primitive does not have",
+                        pointer=f"{material_pointer}/normalTexture",
+                        **where,
+                    )
+                )
             if primitive.tangents is None:
-                report.findings.append(finding("TANGENT_MISSING", "normal-mapped but no TANGENT: renderers generate MikkTSpace tangents, which may not match "
-                                               "the baker's; run `tangentbake bake`", pointer=f"{pointer}/attributes", **where))
+                report.findings.append(
+                    finding(
+                        "TANGENT_MISSING",
+                        "normal-mapped but no TANGENT: renderers generate MikkTSpace tangents, which may not match "
+                        "the baker's; run `tangentbake bake`",
+                        pointer=f"{pointer}/attributes",
+                        **where,
+                    )
+                )
             # every image the texture can show (its PNG/JPEG and the extension images renderers
             # that support them use instead): each must be a correct map
             for source, mime, _ in texture_sources(document, normal_texture.get("index")):
                 users.setdefault(source, []).append((primitive, _uv_transform(normal_texture), mime))
         elif needs_tangents and primitive.tangents is None:
-            report.findings.append(finding("TANGENT_SPACE_MISSING", "the material needs a tangent space (anisotropy or a clearcoat normal map) "
-                                           "but there is no TANGENT and no normalTexture to generate one from", pointer=f"{pointer}/attributes", **where))
-        for label, info in (("KHR_materials_clearcoat.clearcoatNormalTexture", clearcoat_normal),
-                            ("KHR_materials_anisotropy.anisotropyTexture", (anisotropy or {}).get("anisotropyTexture"))):
+            report.findings.append(
+                finding(
+                    "TANGENT_SPACE_MISSING",
+                    "the material needs a tangent space (anisotropy or a clearcoat normal map) "
+                    "but there is no TANGENT and no normalTexture to generate one from",
+                    pointer=f"{pointer}/attributes",
+                    **where,
+                )
+            )
+        for label, info in (
+            ("KHR_materials_clearcoat.clearcoatNormalTexture", clearcoat_normal),
+            ("KHR_materials_anisotropy.anisotropyTexture", (anisotropy or {}).get("anisotropyTexture")),
+        ):
             if isinstance(info, dict) and normal_texture is not None and info.get("texCoord", 0) != texcoord:
-                report.findings.append(finding("TEXCOORD_SET_CONFLICT", f"{label} samples TEXCOORD_{info.get('texCoord', 0)} but normalTexture samples "
-                                               f"TEXCOORD_{texcoord}; one TANGENT can follow only one of them", pointer=material_pointer, **where))
+                report.findings.append(
+                    finding(
+                        "TEXCOORD_SET_CONFLICT",
+                        f"{label} samples TEXCOORD_{info.get('texCoord', 0)} but normalTexture samples "
+                        f"TEXCOORD_{texcoord}; one TANGENT can follow only one of them",
+                        pointer=material_pointer,
+                        **where,
+                    )
+                )
         if primitive.tangents is not None:
             if not needs_tangents:
-                report.findings.append(finding("TANGENT_UNUSED", "TANGENT present but the material uses no normal, anisotropy or clearcoat-normal texture",
-                                               pointer=f"{pointer}/attributes/TANGENT", **where))
+                report.findings.append(
+                    finding(
+                        "TANGENT_UNUSED",
+                        "TANGENT present but the material uses no normal, anisotropy or clearcoat-normal texture",
+                        pointer=f"{pointer}/attributes/TANGENT",
+                        **where,
+                    )
+                )
             found, stats = _tangent_checks(primitive, options, document, primitive_json, pointer)
             report.findings.extend(found)
             entry.update(stats)
@@ -183,8 +230,13 @@ def _validate_gltf(report: FileReport, path: Path, options: ValidateOptions):
 def _tangent_checks(primitive: Primitive, options, document, primitive_json, pointer):
     from .frames import check_tangent_data
 
-    return check_tangent_data(primitive, options, tangent_component=_component(document, primitive_json, "TANGENT"),
-                              normal_component=_component(document, primitive_json, "NORMAL"), pointer=pointer)
+    return check_tangent_data(
+        primitive,
+        options,
+        tangent_component=_component(document, primitive_json, "TANGENT"),
+        normal_component=_component(document, primitive_json, "NORMAL"),
+        pointer=pointer,
+    )
 
 
 def _validate_gltf_image(report: FileReport, document, image_index: int, image_users: list, options: ValidateOptions):
@@ -204,9 +256,15 @@ def _validate_gltf_image(report: FileReport, document, image_index: int, image_u
             else:
                 size = len(data)
             facts = check_ktx2(data, size, label, document.path, options.max_pixels)
-            report.findings.append(finding("NORMALMAP_UNSUPPORTED_FORMAT", f"{UNREADABLE_MIME[mime]} normal maps cannot be decoded here, so this "
-                                           f"{facts['width']} x {facts['height']} map was not checked; validate the source PNG instead",
-                                           pointer=pointer, image=label))
+            report.findings.append(
+                finding(
+                    "NORMALMAP_UNSUPPORTED_FORMAT",
+                    f"{UNREADABLE_MIME[mime]} normal maps cannot be decoded here, so this "
+                    f"{facts['width']} x {facts['height']} map was not checked; validate the source PNG instead",
+                    pointer=pointer,
+                    image=label,
+                )
+            )
             report.images.append({"image": label, "pointer": pointer, "used_by": [p.name for p, _, _ in image_users], **facts})
             return
         if data is not None:
@@ -235,6 +293,7 @@ def _validate_gltf_image(report: FileReport, document, image_index: int, image_u
 
 # --- other meshes -------------------------------------------------------------------------------
 
+
 def _validate_mesh(report: FileReport, path: Path, options: ValidateOptions, normal_map):
     from .. import ingest
 
@@ -248,8 +307,12 @@ def _validate_mesh(report: FileReport, path: Path, options: ValidateOptions, nor
 
     meshes = []
     for primitive in asset.primitives:
-        entry = {"name": primitive.name, "vertices": primitive.vertex_count, "triangles": primitive.face_count,
-                 "tangents": primitive.tangents is not None}
+        entry = {
+            "name": primitive.name,
+            "vertices": primitive.vertex_count,
+            "triangles": primitive.face_count,
+            "tangents": primitive.tangents is not None,
+        }
         if primitive.tangents is not None:
             found, stats = check_tangent_data(primitive, options)
             report.findings.extend(found)
@@ -258,7 +321,13 @@ def _validate_mesh(report: FileReport, path: Path, options: ValidateOptions, nor
         if primitive.uvs is not None:
             meshes.append(MeshUV(primitive.name, primitive.positions, primitive.uvs, primitive.faces))
         elif normal_map is not None:
-            report.findings.append(finding("MESH_NO_UVS", "a normal map was given but this primitive has no UVs to sample it with", primitive=primitive.name))
+            report.findings.append(
+                finding(
+                    "MESH_NO_UVS",
+                    "a normal map was given but this primitive has no UVs to sample it with",
+                    primitive=primitive.name,
+                )
+            )
     if normal_map is not None:
         image = read_map(normal_map, max_pixels=options.max_pixels)
         islands = build_islands(meshes, image.width, image.height, options.thresholds) if meshes and options.mesh_checks else None

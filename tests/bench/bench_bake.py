@@ -68,13 +68,16 @@ def write_input(path: Path, target_triangles: int) -> dict:
     # trimesh keeps UVs v-up (OpenGL) and flips v when it writes glTF; ours are already glTF.
     uv_v_up = np.column_stack([prim.uvs[:, 0], 1.0 - prim.uvs[:, 1]])
     mesh = trimesh.Trimesh(
-        prim.positions, prim.faces, vertex_normals=prim.normals,
-        visual=trimesh.visual.TextureVisuals(uv=uv_v_up), process=False, validate=False,
+        prim.positions,
+        prim.faces,
+        vertex_normals=prim.normals,
+        visual=trimesh.visual.TextureVisuals(uv=uv_v_up),
+        process=False,
+        validate=False,
     )
     path.write_bytes(mesh.export(file_type="glb", include_normals=True))
     attributes = _attributes(path)
-    if len(attributes) != 1 or not {"POSITION", "NORMAL", "TEXCOORD_0"} <= set(attributes[0]) \
-            or "TANGENT" in attributes[0]:
+    if len(attributes) != 1 or not {"POSITION", "NORMAL", "TEXCOORD_0"} <= set(attributes[0]) or "TANGENT" in attributes[0]:
         raise SystemExit(f"bench: the input GLB has the wrong attributes: {attributes}")
     return {"triangles": prim.face_count, "vertices": prim.vertex_count, "bytes": path.stat().st_size}
 
@@ -99,7 +102,10 @@ def measure(command: list[str], log_dir: Path, label: str, env: dict) -> dict:
     out, err = log_dir / f"{label}.stdout", log_dir / f"{label}.stderr"
     result = subprocess.run(
         [sys.executable, "-c", _MEASURE, str(out), str(err), *command],
-        capture_output=True, text=True, env=env, check=True,
+        capture_output=True,
+        text=True,
+        env=env,
+        check=True,
     )
     sample = json.loads(result.stdout)
     if sample["code"] != 0:
@@ -187,8 +193,11 @@ def main(argv=None) -> int:
         source = work / "sphere.glb"
         start = time.perf_counter()
         counts = write_input(source, args.triangles)
-        print(f"input: {counts['triangles']:,} triangles, {counts['vertices']:,} vertices, "
-              f"{counts['bytes'] / 1e6:.1f} MB ({time.perf_counter() - start:.1f} s to generate)", file=sys.stderr)
+        print(
+            f"input: {counts['triangles']:,} triangles, {counts['vertices']:,} vertices, "
+            f"{counts['bytes'] / 1e6:.1f} MB ({time.perf_counter() - start:.1f} s to generate)",
+            file=sys.stderr,
+        )
 
         # The checkout under test wins over any installed copy.
         env = dict(os.environ)
@@ -212,8 +221,9 @@ def main(argv=None) -> int:
                 sample = measure(build(source, out), work, name, env)
                 output_vertices[name] = check_output(out, name, counts["vertices"])
                 tag = "run" if timed else "warm-up"
-                print(f"  {tag} {name:15s} {sample['wall_s']:7.2f} s  {sample['max_rss_bytes'] / 2**20:7.0f} MiB",
-                      file=sys.stderr)
+                print(
+                    f"  {tag} {name:15s} {sample['wall_s']:7.2f} s  {sample['max_rss_bytes'] / 2**20:7.0f} MiB", file=sys.stderr
+                )
                 if timed:
                     samples[name].append(sample)
         if args.keep:
@@ -224,8 +234,11 @@ def main(argv=None) -> int:
         code_after = code_state()
         if code_after != code_before:
             # A benchmark of code that changed under it is not one measurement: say so loudly.
-            print(f"bench: WARNING the tangentbake code changed during the run "
-                  f"({code_before} -> {code_after}); rerun for clean numbers", file=sys.stderr)
+            print(
+                f"bench: WARNING the tangentbake code changed during the run "
+                f"({code_before} -> {code_after}); rerun for clean numbers",
+                file=sys.stderr,
+            )
         summary = {}
         for name, runs in samples.items():
             walls = [run["wall_s"] for run in runs]
@@ -253,18 +266,26 @@ def main(argv=None) -> int:
             }
 
         print()
-        print(f"Bake: {counts['triangles']:,}-triangle UV sphere GLB, whole process, "
-              f"median of {args.repeats} (peak RSS = max over runs)")
-        print(f"{'peer':16s} {'median s':>9s} {'min s':>7s} {'max s':>7s} {'user s':>7s} {'sys s':>7s} "
-              f"{'peak MiB':>9s} {'verts out':>10s}")
+        print(
+            f"Bake: {counts['triangles']:,}-triangle UV sphere GLB, whole process, "
+            f"median of {args.repeats} (peak RSS = max over runs)"
+        )
+        print(
+            f"{'peer':16s} {'median s':>9s} {'min s':>7s} {'max s':>7s} {'user s':>7s} {'sys s':>7s} "
+            f"{'peak MiB':>9s} {'verts out':>10s}"
+        )
         for name, row in summary.items():
-            print(f"{name:16s} {row['median_s']:9.2f} {row['min_s']:7.2f} {row['max_s']:7.2f} "
-                  f"{row['median_user_s']:7.2f} {row['median_sys_s']:7.2f} {row['peak_rss_mib']:9.0f} {row['output_vertices']:10,d}")
+            print(
+                f"{name:16s} {row['median_s']:9.2f} {row['min_s']:7.2f} {row['max_s']:7.2f} "
+                f"{row['median_user_s']:7.2f} {row['median_sys_s']:7.2f} {row['peak_rss_mib']:9.0f} {row['output_vertices']:10,d}"
+            )
         if ratios:
             time_ratio = ratios["time_gltf_transform_over_tangentbake"]
             memory_ratio = ratios["memory_gltf_transform_over_tangentbake"]
-            print(f"ratio gltf-transform / tangentbake: time {time_ratio:.2f}x, peak memory {memory_ratio:.2f}x, "
-                  f"CPU time {ratios['cpu_gltf_transform_over_tangentbake']:.2f}x")
+            print(
+                f"ratio gltf-transform / tangentbake: time {time_ratio:.2f}x, peak memory {memory_ratio:.2f}x, "
+                f"CPU time {ratios['cpu_gltf_transform_over_tangentbake']:.2f}x"
+            )
             print(f"target (time >= 8x, memory > 1x): {'met' if time_ratio >= 8 and memory_ratio > 1 else 'NOT met'}")
 
         if args.json:

@@ -70,8 +70,20 @@ def _environment(without_fsync: Path | None, bytecode: Path) -> dict:
 
 def run_batch(src: Path, out: Path, jobs: int, env: dict) -> dict:
     report = out.parent / f"{out.name}.report.json"
-    command = [sys.executable, "-m", "tangentbake", "batch", str(src), "-o", str(out), "--jobs", str(jobs), "-q",
-               "--report", str(report)]
+    command = [
+        sys.executable,
+        "-m",
+        "tangentbake",
+        "batch",
+        str(src),
+        "-o",
+        str(out),
+        "--jobs",
+        str(jobs),
+        "-q",
+        "--report",
+        str(report),
+    ]
     measured = subprocess.run([sys.executable, "-c", _MEASURE, *command], env=env, capture_output=True, text=True, check=True)
     result = json.loads(measured.stdout)
     if not report.is_file():
@@ -81,9 +93,14 @@ def run_batch(src: Path, out: Path, jobs: int, env: dict) -> dict:
     if result["code"] != summary["exit_code"]:
         raise RuntimeError(f"exit code {result['code']} but the summary says {summary['exit_code']}")
     result.update(
-        tasks=summary["tasks"], ok=summary["ok"], failed=summary["failed"], skipped=summary["skipped"],
-        run_s=summary["run_seconds"], workers_started=summary["workers_started"],
-        first_result_s=summary["first_result_seconds"], steady_files_per_s=summary["steady_files_per_second"],
+        tasks=summary["tasks"],
+        ok=summary["ok"],
+        failed=summary["failed"],
+        skipped=summary["skipped"],
+        run_s=summary["run_seconds"],
+        workers_started=summary["workers_started"],
+        first_result_s=summary["first_result_seconds"],
+        steady_files_per_s=summary["steady_files_per_second"],
         worker_peak_mb=max((r.get("peak_rss_mb") or 0 for r in records), default=0),
         files_per_s=summary["tasks"] / result["wall_s"] if summary["tasks"] else None,
     )
@@ -125,12 +142,15 @@ def series(src: Path, work: Path, label: str, repeats: int, env: dict) -> dict:
     result = {}
     for jobs in (1, 2):
         result[f"jobs{jobs}"] = {
-            "wall_s": _median(runs[jobs], "wall_s"), "files_per_s": _median(runs[jobs], "files_per_s"),
-            "cpu_s": _median(runs[jobs], "cpu_s"), "worker_peak_mb": max(r["worker_peak_mb"] for r in runs[jobs]),
+            "wall_s": _median(runs[jobs], "wall_s"),
+            "files_per_s": _median(runs[jobs], "files_per_s"),
+            "cpu_s": _median(runs[jobs], "cpu_s"),
+            "worker_peak_mb": max(r["worker_peak_mb"] for r in runs[jobs]),
             "first_result_s": _median(runs[jobs], "first_result_s"),
             "steady_files_per_s": _median(runs[jobs], "steady_files_per_s"),
             "max_process_rss_mb": max(r["max_rss_bytes"] for r in runs[jobs]) / 2**20,
-            "workers_started": runs[jobs][0]["workers_started"], "tasks": runs[jobs][0]["tasks"],
+            "workers_started": runs[jobs][0]["workers_started"],
+            "tasks": runs[jobs][0]["tasks"],
             "runs_wall_s": [round(r["wall_s"], 3) for r in runs[jobs]],
         }
     result["speedup"] = result["jobs2"]["files_per_s"] / result["jobs1"]["files_per_s"]
@@ -152,8 +172,9 @@ def main(argv=None) -> int:
     parser.add_argument("--files", type=int, default=1000, help="good assets in the tree (plus 20 broken)")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--without-fsync", action="store_true", help="also measure with os.fsync stubbed out")
-    parser.add_argument("--detail", type=int, default=1,
-                        help="mesh resolution factor (detail² as many triangles; 1 = the acceptance tree)")
+    parser.add_argument(
+        "--detail", type=int, default=1, help="mesh resolution factor (detail² as many triangles; 1 = the acceptance tree)"
+    )
     parser.add_argument("--json", type=Path, help="write every number here")
     parser.add_argument("--keep", type=Path, help="build the tree and outputs here and keep them")
     args = parser.parse_args(argv)
@@ -167,8 +188,13 @@ def main(argv=None) -> int:
     try:
         src = work / "src"
         info = make_tree(src, args.files - 12, fixture_copies=2, detail=args.detail)
-        results = {"machine": machine(), "files": len(info["good"]), "broken": len(info["bad"]), "detail": args.detail,
-                   "loadavg_before": _loadavg()}
+        results = {
+            "machine": machine(),
+            "files": len(info["good"]),
+            "broken": len(info["bad"]),
+            "detail": args.detail,
+            "loadavg_before": _loadavg(),
+        }
         print(f"tree: {len(info['good'])} good + {len(info['bad'])} broken files", file=sys.stderr)
         bytecode = work / "bytecode"
         results["local"] = series(src, work, "local", args.repeats, _environment(None, bytecode))
@@ -182,17 +208,21 @@ def main(argv=None) -> int:
         if not args.keep:
             shutil.rmtree(work, ignore_errors=True)
 
-    print(f"\n{'':16}{'jobs 1':>12}{'jobs 2':>12}{'speedup':>10}{'no-change':>12}{'worker peak':>13}"
-          f"{'first result':>14}{'steady j1':>12}{'steady j2':>12}{'speedup':>9}{'2x bound':>10}")
+    print(
+        f"\n{'':16}{'jobs 1':>12}{'jobs 2':>12}{'speedup':>10}{'no-change':>12}{'worker peak':>13}"
+        f"{'first result':>14}{'steady j1':>12}{'steady j2':>12}{'speedup':>9}{'2x bound':>10}"
+    )
     for label in ("local", "without_fsync"):
         if label not in results:
             continue
         r = results[label]
-        print(f"{label:16}{r['jobs1']['files_per_s']:>9.1f} f/s{r['jobs2']['files_per_s']:>9.1f} f/s"
-              f"{r['speedup']:>9.2f}×{r['no_change']['wall_s']:>10.2f} s{r['jobs2']['worker_peak_mb']:>10.1f} MB"
-              f"{r['jobs1']['first_result_s']:>12.2f} s{r['jobs1']['steady_files_per_s']:>8.1f} f/s"
-              f"{r['jobs2']['steady_files_per_s']:>8.1f} f/s{r['steady_speedup']:>8.2f}×"
-              f"{r['perfect_scaling_bound']:>9.2f}×")
+        print(
+            f"{label:16}{r['jobs1']['files_per_s']:>9.1f} f/s{r['jobs2']['files_per_s']:>9.1f} f/s"
+            f"{r['speedup']:>9.2f}×{r['no_change']['wall_s']:>10.2f} s{r['jobs2']['worker_peak_mb']:>10.1f} MB"
+            f"{r['jobs1']['first_result_s']:>12.2f} s{r['jobs1']['steady_files_per_s']:>8.1f} f/s"
+            f"{r['jobs2']['steady_files_per_s']:>8.1f} f/s{r['steady_speedup']:>8.2f}×"
+            f"{r['perfect_scaling_bound']:>9.2f}×"
+        )
     print(f"load average before {results['loadavg_before']}, after {results['loadavg_after']}")
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))

@@ -184,8 +184,20 @@ def main() -> None:
         triangles, size = (int(x) for x in case.split(":"))
         glb, png = write_inputs(folder, triangles)
         ours_png, peer_png = folder / f"ours-{triangles}.png", folder / f"llvmpipe-{triangles}.png"
-        ours = [sys.executable, "-m", "tangentbake", "preview", str(glb), "--normal-map", str(png), "-o", str(ours_png),
-                "--size", str(size), "-q"]
+        ours = [
+            sys.executable,
+            "-m",
+            "tangentbake",
+            "preview",
+            str(glb),
+            "--normal-map",
+            str(png),
+            "-o",
+            str(ours_png),
+            "--size",
+            str(size),
+            "-q",
+        ]
         peer = [sys.executable, str(peer_script), str(glb), str(png), str(peer_png), str(size), str(REPO)]
         timed(ours, env), timed(peer, env)  # warm-up: file cache, shader cache, bytecode
         times = {"tangentbake": [], "llvmpipe": []}
@@ -193,11 +205,19 @@ def main() -> None:
             times["tangentbake"].append(timed(ours, env))
             times["llvmpipe"].append(timed(peer, env))
         median = {k: statistics.median(v) for k, v in times.items()}
-        row = {"triangles": triangles, "size": size, "median_s": median, "runs_s": times,
-               "ratio": median["tangentbake"] / median["llvmpipe"], "agreement": agreement(ours_png, peer_png)}
+        row = {
+            "triangles": triangles,
+            "size": size,
+            "median_s": median,
+            "runs_s": times,
+            "ratio": median["tangentbake"] / median["llvmpipe"],
+            "agreement": agreement(ours_png, peer_png),
+        }
         results.append(row)
-        print(f"{triangles:>9} tris {size}²: tangentbake {median['tangentbake']:.2f} s, llvmpipe {median['llvmpipe']:.2f} s, "
-              f"ratio {row['ratio']:.2f}x (target <= 3), agreement {100 * row['agreement']:.2f}% within 2 steps (target >= 99%)")
+        print(
+            f"{triangles:>9} tris {size}²: tangentbake {median['tangentbake']:.2f} s, llvmpipe {median['llvmpipe']:.2f} s, "
+            f"ratio {row['ratio']:.2f}x (target <= 3), agreement {100 * row['agreement']:.2f}% within 2 steps (target >= 99%)"
+        )
     if args.json:
         machine = {"platform": platform.platform(), "python": platform.python_version(), "cpus": os.cpu_count()}
         args.json.write_text(json.dumps({"machine": machine, "results": results}, indent=2))

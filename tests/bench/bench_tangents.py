@@ -115,8 +115,14 @@ def write_input(path: Path, target_triangles: int) -> dict:
     from tangentbake.generate import sphere_mesh
 
     prim, _ = sphere_mesh(target_triangles, radius=1.5)  # not 1: positions and normals must differ
-    mesh = trimesh.Trimesh(prim.positions, prim.faces, vertex_normals=prim.normals, process=False, validate=False,
-                           visual=trimesh.visual.TextureVisuals(uv=np.column_stack([prim.uvs[:, 0], 1.0 - prim.uvs[:, 1]])))
+    mesh = trimesh.Trimesh(
+        prim.positions,
+        prim.faces,
+        vertex_normals=prim.normals,
+        process=False,
+        validate=False,
+        visual=trimesh.visual.TextureVisuals(uv=np.column_stack([prim.uvs[:, 0], 1.0 - prim.uvs[:, 1]])),
+    )
     path.write_bytes(mesh.export(file_type="glb", include_normals=True))
     attributes = _glb_json(path)["meshes"][0]["primitives"][0]["attributes"]
     if not {"POSITION", "NORMAL", "TEXCOORD_0"} <= set(attributes) or "TANGENT" in attributes:
@@ -126,8 +132,9 @@ def write_input(path: Path, target_triangles: int) -> dict:
 
 def measure(command, log_dir: Path, label: str, env: dict) -> dict:
     out, err = log_dir / f"{label}.stdout", log_dir / f"{label}.stderr"
-    result = subprocess.run([sys.executable, "-c", _MEASURE, str(out), str(err), *command],
-                            capture_output=True, text=True, env=env, check=True)
+    result = subprocess.run(
+        [sys.executable, "-c", _MEASURE, str(out), str(err), *command], capture_output=True, text=True, env=env, check=True
+    )
     sample = json.loads(result.stdout)
     if sample["code"] != 0:
         tail = err.read_text(errors="replace").strip().splitlines()[-5:]
@@ -199,8 +206,12 @@ def exact_compute(triangles: int, repeats: int = 5) -> dict:
     if len(outputs) == 2 and not np.array_equal(outputs["compiled"].tangents, outputs["numpy"].tangents):
         raise SystemExit("bench: the compiled and numpy exact kernels disagree")
     best = next(iter(variants))
-    result = {"triangles": primitive.face_count, "kernel": best, "best_s": min(times[best]),
-              "median_s": statistics.median(times[best])}
+    result = {
+        "triangles": primitive.face_count,
+        "kernel": best,
+        "best_s": min(times[best]),
+        "median_s": statistics.median(times[best]),
+    }
     result["variants"] = {name: {"best_s": min(t), "median_s": statistics.median(t)} for name, t in times.items()}
     return result
 
@@ -262,16 +273,23 @@ def main(argv=None) -> int:
                 sample = measure(build(source, out), work, name.replace(" ", "-"), env)
                 check_output(out, name, counts["triangles"])
                 timed = round_index >= args.warmup
-                print(f"  {'run' if timed else 'warm-up'} {name:24s} {sample['wall_s']:6.2f} s "
-                      f"{sample['max_rss_bytes'] / 2**20:6.0f} MiB", file=sys.stderr)
+                print(
+                    f"  {'run' if timed else 'warm-up'} {name:24s} {sample['wall_s']:6.2f} s "
+                    f"{sample['max_rss_bytes'] / 2**20:6.0f} MiB",
+                    file=sys.stderr,
+                )
                 if timed:
                     samples[name].append(sample)
         results = {}
         for name, runs in samples.items():
-            row = {"median_s": statistics.median(r["wall_s"] for r in runs), "min_s": min(r["wall_s"] for r in runs),
-                   "runs_s": [r["wall_s"] for r in runs], "peak_rss_mib": max(r["max_rss_bytes"] for r in runs) / 2**20,
-                   "median_user_s": statistics.median(r["user_s"] for r in runs),
-                   "median_sys_s": statistics.median(r["sys_s"] for r in runs)}
+            row = {
+                "median_s": statistics.median(r["wall_s"] for r in runs),
+                "min_s": min(r["wall_s"] for r in runs),
+                "runs_s": [r["wall_s"] for r in runs],
+                "peak_rss_mib": max(r["max_rss_bytes"] for r in runs) / 2**20,
+                "median_user_s": statistics.median(r["user_s"] for r in runs),
+                "median_sys_s": statistics.median(r["sys_s"] for r in runs),
+            }
             if name == "blender":
                 inner = [json.loads(r["stdout"].strip().splitlines()[-1]) for r in runs]
                 row["inner"] = {k: statistics.median(i[k] for i in inner) for k in inner[0] if k != "version"}
@@ -279,20 +297,34 @@ def main(argv=None) -> int:
             results[name] = row
         report["whole_process"] = results
         ours = results["tangentbake mikktspace"]
-        ratios = {f"time_{name}_over_tangentbake": r["median_s"] / ours["median_s"] for name, r in results.items() if name != "tangentbake mikktspace"}
-        ratios.update({f"memory_{name}_over_tangentbake": r["peak_rss_mib"] / ours["peak_rss_mib"]
-                       for name, r in results.items() if name != "tangentbake mikktspace"})
+        ratios = {
+            f"time_{name}_over_tangentbake": r["median_s"] / ours["median_s"]
+            for name, r in results.items()
+            if name != "tangentbake mikktspace"
+        }
+        ratios.update(
+            {
+                f"memory_{name}_over_tangentbake": r["peak_rss_mib"] / ours["peak_rss_mib"]
+                for name, r in results.items()
+                if name != "tangentbake mikktspace"
+            }
+        )
         report["ratios"] = ratios
 
         print(f"\nWhole process, {counts['triangles']:,}-triangle sphere, median of {args.repeats}:")
         for name, r in results.items():
-            extra = f"  (calc_tangents alone {r['inner']['calc_tangents_s']:.2f} s, import bpy {r['inner']['import_bpy_s']:.2f} s)" \
-                if "inner" in r else ""
+            extra = (
+                f"  (calc_tangents alone {r['inner']['calc_tangents_s']:.2f} s, import bpy {r['inner']['import_bpy_s']:.2f} s)"
+                if "inner" in r
+                else ""
+            )
             print(f"  {name:24s} {r['median_s']:6.2f} s  peak {r['peak_rss_mib']:6.0f} MiB{extra}")
         for key, value in ratios.items():
             print(f"  {key}: {value:.2f}x")
         if "time_gltf-transform_over_tangentbake" in ratios:
-            print(f"  target time >= 3x gltf-transform: {'met' if ratios['time_gltf-transform_over_tangentbake'] >= 3 else 'NOT met'}")
+            print(
+                f"  target time >= 3x gltf-transform: {'met' if ratios['time_gltf-transform_over_tangentbake'] >= 3 else 'NOT met'}"
+            )
         if "time_blender_over_tangentbake" in ratios:
             print(f"  aim time >= 2x Blender: {'met' if ratios['time_blender_over_tangentbake'] >= 2 else 'NOT met'}")
     finally:
@@ -302,17 +334,22 @@ def main(argv=None) -> int:
         bandwidth = copy_bandwidth()
         compute = exact_compute(args.triangles)
         floor = BYTES_PER_TRIANGLE * compute["triangles"] / bandwidth
-        report["exact_compute"] = dict(compute, copy_bandwidth_gb_s=bandwidth / 1e9, floor_s=floor,
-                                       ratio_to_floor=compute["best_s"] / floor)
+        report["exact_compute"] = dict(
+            compute, copy_bandwidth_gb_s=bandwidth / 1e9, floor_s=floor, ratio_to_floor=compute["best_s"] / floor
+        )
         for name, variant in compute["variants"].items():
             variant["ratio_to_floor"] = variant["best_s"] / floor
-        print(f"\nexact compute alone ({compute['kernel']} kernels): {compute['best_s']:.3f} s (median "
-              f"{compute['median_s']:.3f}); copy bandwidth {bandwidth / 1e9:.1f} GB/s read+write -> floor "
-              f"{floor * 1e3:.1f} ms; ratio {compute['best_s'] / floor:.0f}x "
-              f"(target <= 50x: {'met' if compute['best_s'] / floor <= 50 else 'NOT met'})")
+        print(
+            f"\nexact compute alone ({compute['kernel']} kernels): {compute['best_s']:.3f} s (median "
+            f"{compute['median_s']:.3f}); copy bandwidth {bandwidth / 1e9:.1f} GB/s read+write -> floor "
+            f"{floor * 1e3:.1f} ms; ratio {compute['best_s'] / floor:.0f}x "
+            f"(target <= 50x: {'met' if compute['best_s'] / floor <= 50 else 'NOT met'})"
+        )
         for name, variant in compute["variants"].items():
-            print(f"  {name}: best {variant['best_s']:.3f} s, median {variant['median_s']:.3f} s, "
-                  f"{variant['ratio_to_floor']:.0f}x the floor")
+            print(
+                f"  {name}: best {variant['best_s']:.3f} s, median {variant['median_s']:.3f} s, "
+                f"{variant['ratio_to_floor']:.0f}x the floor"
+            )
     report["load_average_after"] = os.getloadavg()
     if args.json:
         args.json.write_text(json.dumps(report, indent=2) + "\n")

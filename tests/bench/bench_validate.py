@@ -34,6 +34,7 @@ REPO = HERE.parents[1]
 sys.path[:0] = [str(REPO), str(REPO / "tests")]
 
 import normalmap_fixtures as F  # noqa: E402
+
 from tangentbake.validate import ValidateOptions, validate_file  # noqa: E402
 
 RECTS = [(0.02, 0.02, 0.48, 0.48), (0.52, 0.02, 0.98, 0.48), (0.02, 0.52, 0.48, 0.98), (0.52, 0.52, 0.98, 0.98)]
@@ -97,8 +98,10 @@ def main(argv=None) -> int:
             results.append(bench(size, args.repeats, Path(folder)))
     print(f"{'size':>6} {'image (s)':>10} {'image+mesh (s)':>15} {'process (s)':>12}   median of {args.repeats}")
     for r in results:
-        print(f"{r['size']:>6} {statistics.median(r['image_s']):>10.2f} {statistics.median(r['image_mesh_s']):>15.2f} "
-              f"{statistics.median(r['process_s']):>12.2f}")
+        print(
+            f"{r['size']:>6} {statistics.median(r['image_s']):>10.2f} {statistics.median(r['image_mesh_s']):>15.2f} "
+            f"{statistics.median(r['process_s']):>12.2f}"
+        )
     if args.json:
         args.json.write_text(json.dumps({"machine": _machine(), "results": results}, indent=2))
     print(json.dumps(_machine()))

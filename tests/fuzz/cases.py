@@ -52,6 +52,7 @@ class Case:
 
 # ----------------------------------------------------------------------------- base assets
 
+
 class Bases:
     """The small valid inputs every mutation starts from, built once per run."""
 
@@ -111,15 +112,28 @@ def _torus_glb() -> bytes:
     views = [{"buffer": 0, "byteOffset": int(offsets[k]), "byteLength": len(blobs[k])} for k in range(4)]
     views[3]["target"] = 34963
     accessors = [
-        {"bufferView": 0, "componentType": 5126, "count": len(p), "type": "VEC3",
-         "min": p.min(axis=0).tolist(), "max": p.max(axis=0).tolist()},
+        {
+            "bufferView": 0,
+            "componentType": 5126,
+            "count": len(p),
+            "type": "VEC3",
+            "min": p.min(axis=0).tolist(),
+            "max": p.max(axis=0).tolist(),
+        },
         {"bufferView": 1, "componentType": 5126, "count": len(n), "type": "VEC3"},
         {"bufferView": 2, "componentType": 5126, "count": len(t), "type": "VEC2"},
         {"bufferView": 3, "componentType": 5123, "count": len(i), "type": "SCALAR"},
     ]
-    tree = {"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0}],
-            "meshes": [{"primitives": [{"attributes": {"POSITION": 0, "NORMAL": 1, "TEXCOORD_0": 2}, "indices": 3}]}],
-            "accessors": accessors, "bufferViews": views, "buffers": [{"byteLength": int(offsets[-1])}]}
+    tree = {
+        "asset": {"version": "2.0"},
+        "scene": 0,
+        "scenes": [{"nodes": [0]}],
+        "nodes": [{"mesh": 0}],
+        "meshes": [{"primitives": [{"attributes": {"POSITION": 0, "NORMAL": 1, "TEXCOORD_0": 2}, "indices": 3}]}],
+        "accessors": accessors,
+        "bufferViews": views,
+        "buffers": [{"byteLength": int(offsets[-1])}],
+    }
     return _glb(tree, b"".join(blobs))
 
 
@@ -180,8 +194,11 @@ def _normal_maps() -> dict:
         "map_grey_alpha.png": _png(np.stack([rgb8[..., 0], rgb8[..., 1]], axis=2)),
     }
     palette_index = (rgb8[..., 0] // 32) * 8 + rgb8[..., 1] // 32
-    palette = bytes(np.stack([np.repeat(np.arange(8) * 32 + 16, 8), np.tile(np.arange(8) * 32 + 16, 8),
-                              np.full(64, 250)], axis=1).astype(np.uint8).ravel())
+    palette = bytes(
+        np.stack([np.repeat(np.arange(8) * 32 + 16, 8), np.tile(np.arange(8) * 32 + 16, 8), np.full(64, 250)], axis=1)
+        .astype(np.uint8)
+        .ravel()
+    )
     maps["map_palette.png"] = _png(palette_index.astype(np.uint8), color_type=3, palette=palette)
     return maps
 
@@ -221,7 +238,26 @@ def _delete(node, path):
         parent.pop(path[-1])
 
 
-WRONG_VALUES = ["x", "", [], [1, 2], {}, {"a": 1}, 1.5, 1.0, -1, -2147483649, 2 ** 31, 2 ** 40, 2 ** 63, True, None, 0, 1e308, "__HUGE__"]
+WRONG_VALUES = [
+    "x",
+    "",
+    [],
+    [1, 2],
+    {},
+    {"a": 1},
+    1.5,
+    1.0,
+    -1,
+    -2147483649,
+    2**31,
+    2**40,
+    2**63,
+    True,
+    None,
+    0,
+    1e308,
+    "__HUGE__",
+]
 
 
 def mutate_json(tree: dict, rng: random.Random) -> tuple[dict, str, str | None]:
@@ -243,7 +279,7 @@ def mutate_json(tree: dict, rng: random.Random) -> tuple[dict, str, str | None]:
     views = tree.get("bufferViews", [])
     if kind == "count" and accessors:
         a = rng.randrange(len(accessors))
-        value = rng.choice([0, 1, 2 ** 31, 2 ** 31 - 1, 2 ** 40, 10 ** 12, accessors[a].get("count", 1) + 1])
+        value = rng.choice([0, 1, 2**31, 2**31 - 1, 2**40, 10**12, accessors[a].get("count", 1) + 1])
         accessors[a]["count"] = value
         if rng.random() < 0.3:
             accessors[a].pop("bufferView", None)
@@ -252,39 +288,47 @@ def mutate_json(tree: dict, rng: random.Random) -> tuple[dict, str, str | None]:
         target = rng.choice([("accessors", accessors), ("bufferViews", views)])
         if target[1]:
             k = rng.randrange(len(target[1]))
-            value = rng.choice([-4, 1, 3, 2 ** 31, 2 ** 62, 10 ** 9])
+            value = rng.choice([-4, 1, 3, 2**31, 2**62, 10**9])
             target[1][k]["byteOffset"] = value
             return tree, f"{target[0]} {k} byteOffset {value}", None
     if kind == "stride" and views:
         k = rng.randrange(len(views))
-        value = rng.choice([-65536, -16777216, -12, 0, 1, 3, 253, 2 ** 31, 4])
+        value = rng.choice([-65536, -16777216, -12, 0, 1, 3, 253, 2**31, 4])
         views[k]["byteStride"] = value
         return tree, f"bufferView {k} byteStride {value}", None
     if kind == "sparse" and accessors:
         a = rng.randrange(len(accessors))
-        count = rng.choice([1, 3, 2 ** 31])
-        accessors[a]["sparse"] = {"count": count,
-                                  "indices": {"bufferView": rng.randrange(max(1, len(views))), "componentType": rng.choice([5121, 5123, 5125, 5126]),
-                                              "byteOffset": rng.choice([0, 4, 2 ** 31])},
-                                  "values": {"bufferView": rng.randrange(max(1, len(views))), "byteOffset": rng.choice([0, 8])}}
+        count = rng.choice([1, 3, 2**31])
+        accessors[a]["sparse"] = {
+            "count": count,
+            "indices": {
+                "bufferView": rng.randrange(max(1, len(views))),
+                "componentType": rng.choice([5121, 5123, 5125, 5126]),
+                "byteOffset": rng.choice([0, 4, 2**31]),
+            },
+            "values": {"bufferView": rng.randrange(max(1, len(views))), "byteOffset": rng.choice([0, 8])},
+        }
         return tree, f"accessor {a} sparse count {count}", None
     meshes = tree.get("meshes", [])
     if kind in ("index", "mode", "reference") and meshes:
         primitive = rng.choice(meshes)["primitives"][0] if meshes[0].get("primitives") else {}
         if kind == "index" and "indices" in primitive:
-            primitive["indices"] = rng.choice([len(accessors), -1, 2 ** 40, 0])
+            primitive["indices"] = rng.choice([len(accessors), -1, 2**40, 0])
             return tree, f"indices -> {primitive['indices']}", None
         if kind == "mode":
             primitive["mode"] = rng.choice([5, 6, 0, 1, 7, -1])
             if rng.random() < 0.5 and "indices" in primitive and primitive["indices"] < len(accessors):
-                accessors[primitive["indices"]]["count"] = max(0, accessors[primitive["indices"]].get("count", 3) - rng.choice([1, 2]))
+                accessors[primitive["indices"]]["count"] = max(
+                    0, accessors[primitive["indices"]].get("count", 3) - rng.choice([1, 2])
+                )
             return tree, f"mode {primitive['mode']}", None
         attributes = primitive.get("attributes", {})
         name = rng.choice(sorted(attributes) + ["TANGENT", "TEXCOORD_1", "COLOR_0"])
         attributes[name] = rng.choice([len(accessors), len(accessors) + 5, -3, 0])
         if rng.random() < 0.3:
             tree.setdefault("nodes", [{}])[0].setdefault("extensions", {})["EXT_mesh_gpu_instancing"] = {
-                "attributes": {"TRANSLATION": rng.choice([len(accessors) + 2, 0, -1, "x"])}}
+                "attributes": {"TRANSLATION": rng.choice([len(accessors) + 2, 0, -1, "x"])}
+            }
             tree.setdefault("extensionsUsed", []).append("EXT_mesh_gpu_instancing")
         return tree, f"attribute {name} -> {attributes[name]}", None
     if kind == "deep":
@@ -306,9 +350,9 @@ def dump_json(tree: dict, raw: str | None) -> bytes:
 
 def _split_glb(data: bytes) -> tuple[dict, bytes]:
     length = struct.unpack_from("<I", data, 12)[0]
-    tree = json.loads(data[20:20 + length])
-    rest = data[20 + length:]
-    binary = rest[8:8 + struct.unpack_from("<I", rest, 0)[0]] if len(rest) >= 8 else b""
+    tree = json.loads(data[20 : 20 + length])
+    rest = data[20 + length :]
+    binary = rest[8 : 8 + struct.unpack_from("<I", rest, 0)[0]] if len(rest) >= 8 else b""
     return tree, binary
 
 
@@ -338,7 +382,9 @@ def _command_for_mesh(rng: random.Random, source: str) -> tuple[list, str | None
         return _bake_args(rng, source)
     if roll < 0.86:
         return ["validate", source, "--json"], None
-    return ["preview", source, "-o", "out/p.png", "--size", "48x32", "-q"] + (["--verify"] if rng.random() < 0.3 else []), "out/p.png"
+    return ["preview", source, "-o", "out/p.png", "--size", "48x32", "-q"] + (
+        ["--verify"] if rng.random() < 0.3 else []
+    ), "out/p.png"
 
 
 def case_gltf_json(bases: Bases, seed: int) -> Case:
@@ -378,7 +424,7 @@ def case_payload(bases: Bases, seed: int) -> Case:
     targets = _float_accessors(tree)
     kind = rng.choice(["nan", "inf", "1e38", "zero-normals", "zero-uv", "equal-positions", "random-bytes", "indices"])
     k, offset, count, width = rng.choice(targets)
-    values = np.frombuffer(bytes(data[offset:offset + 4 * count * width]), dtype="<f4").reshape(count, width).copy()
+    values = np.frombuffer(bytes(data[offset : offset + 4 * count * width]), dtype="<f4").reshape(count, width).copy()
     if kind in ("nan", "inf", "1e38"):
         rows = rng.sample(range(count), min(count, rng.choice([1, 3, count])))
         values[rows, rng.randrange(width)] = {"nan": np.nan, "inf": np.inf, "1e38": 3e38}[kind]
@@ -391,14 +437,14 @@ def case_payload(bases: Bases, seed: int) -> Case:
     elif kind == "equal-positions":
         values[:] = values[0]
     if kind in ("nan", "inf", "1e38", "zero-normals", "zero-uv", "equal-positions"):
-        data[offset:offset + values.nbytes] = values.astype("<f4").tobytes()
+        data[offset : offset + values.nbytes] = values.astype("<f4").tobytes()
         what = f"accessor {k}: {kind}"
     elif kind == "indices":
         idx = [a for a in tree["accessors"] if a.get("type") == "SCALAR" and "bufferView" in a]
         if idx:
             view = tree["bufferViews"][idx[0]["bufferView"]]
             position = view.get("byteOffset", 0) + 2 * rng.randrange(max(1, idx[0]["count"]))
-            data[position:position + 2] = struct.pack("<H", rng.choice([65535, 60000, 0]))
+            data[position : position + 2] = struct.pack("<H", rng.choice([65535, 60000, 0]))
         what = "an index out of range"
     else:
         for _ in range(rng.choice([1, 8, 64])):
@@ -411,11 +457,34 @@ def case_payload(bases: Bases, seed: int) -> Case:
 
 
 URI_SPELLINGS = [
-    "../secret.bin", "..%2Fsecret.bin", "%2e%2e/secret.bin", "..\\secret.bin", "sub/../../secret.bin",
-    "./../secret.bin", "/etc/hostname", "file:///etc/hostname", "file:../secret.bin", "http://127.0.0.1:1/x.bin",
-    "HTTPS://127.0.0.1:1/x.bin", "data:application/octet-stream;base64,!!!!", "data:;base64,AAA", "data:application/gltf-buffer,plain",
-    "data:image/png;base64,iVBORw0KGgo=", "a\u0000b.bin", "link/secret.bin", "deep/link/../../secret.bin", "loop/x.bin",
-    "", " ", "%", "%zz.bin", "C:\\Windows\\x.bin", "//server/share/x.bin", "~/x.bin", "Box%20With%20Spaces.bin", "missing.bin",
+    "../secret.bin",
+    "..%2Fsecret.bin",
+    "%2e%2e/secret.bin",
+    "..\\secret.bin",
+    "sub/../../secret.bin",
+    "./../secret.bin",
+    "/etc/hostname",
+    "file:///etc/hostname",
+    "file:../secret.bin",
+    "http://127.0.0.1:1/x.bin",
+    "HTTPS://127.0.0.1:1/x.bin",
+    "data:application/octet-stream;base64,!!!!",
+    "data:;base64,AAA",
+    "data:application/gltf-buffer,plain",
+    "data:image/png;base64,iVBORw0KGgo=",
+    "a\u0000b.bin",
+    "link/secret.bin",
+    "deep/link/../../secret.bin",
+    "loop/x.bin",
+    "",
+    " ",
+    "%",
+    "%zz.bin",
+    "C:\\Windows\\x.bin",
+    "//server/share/x.bin",
+    "~/x.bin",
+    "Box%20With%20Spaces.bin",
+    "missing.bin",
 ]
 
 
@@ -450,16 +519,36 @@ def _mutate_text_lines(text: str, rng: random.Random) -> tuple[str, str]:
     kind = rng.choice(["garbage", "delete", "index", "truncate", "ngon", "number", "duplicate"])
     k = rng.randrange(len(lines))
     if kind == "garbage":
-        lines.insert(k, rng.choice(["f", "v 1 2", "f 1/2/3/4", "vt nan nan", "v nan inf 1", "\x00\xff", "f a b c", "v 1e400 0 0", "element vertex 3", "3 0 1", "end_header", "facet normal"]))
+        lines.insert(
+            k,
+            rng.choice(
+                [
+                    "f",
+                    "v 1 2",
+                    "f 1/2/3/4",
+                    "vt nan nan",
+                    "v nan inf 1",
+                    "\x00\xff",
+                    "f a b c",
+                    "v 1e400 0 0",
+                    "element vertex 3",
+                    "3 0 1",
+                    "end_header",
+                    "facet normal",
+                ]
+            ),
+        )
     elif kind == "delete":
         lines.pop(k)
     elif kind == "index":
         words = lines[k].split(" ")
         if len(words) > 1:
-            words[rng.randrange(1, len(words))] = rng.choice(["0", "-1", "-999999", "999999999", "4294967296", "1.5", "-0", "99999999999999999999"])
+            words[rng.randrange(1, len(words))] = rng.choice(
+                ["0", "-1", "-999999", "999999999", "4294967296", "1.5", "-0", "99999999999999999999"]
+            )
             lines[k] = " ".join(words)
     elif kind == "truncate":
-        return text[:rng.randrange(len(text))], "truncated"
+        return text[: rng.randrange(len(text))], "truncated"
     elif kind == "ngon":
         lines.insert(k, "f " + " ".join(str(rng.randrange(1, 40)) for _ in range(rng.choice([4, 5, 9, 2, 1]))))
     elif kind == "number":
@@ -476,16 +565,18 @@ def _mutate_binary(data: bytes, rng: random.Random, name: str) -> tuple[bytes, s
     data = bytearray(data)
     kind = rng.choice(["truncate", "flip", "count"])
     if kind == "truncate":
-        return bytes(data[:rng.randrange(len(data))]), "truncated"
+        return bytes(data[: rng.randrange(len(data))]), "truncated"
     if kind == "count" and name.endswith(".stl"):
-        data[80:84] = struct.pack("<I", rng.choice([0, 1, 2 ** 31, 2 ** 32 - 1, 5]))
+        data[80:84] = struct.pack("<I", rng.choice([0, 1, 2**31, 2**32 - 1, 5]))
         return bytes(data), "STL triangle count"
     if kind == "count" and name.endswith(".ply"):
         header_end = data.find(b"end_header")
         header = bytes(data[:header_end]).decode("ascii", "replace")
         count = rng.choice(["0", "1099511627776", "4294967295", "-1", "7"])
         element = rng.choice(["vertex", "face"])
-        header = "\n".join((f"element {element} {count}" if line.startswith(f"element {element} ") else line) for line in header.split("\n"))
+        header = "\n".join(
+            (f"element {element} {count}" if line.startswith(f"element {element} ") else line) for line in header.split("\n")
+        )
         return header.encode() + bytes(data[header_end:]), f"PLY {element} count {count}"
     for _ in range(rng.choice([1, 4, 32])):
         position = rng.randrange(len(data))
@@ -518,7 +609,7 @@ def _png_chunks(data: bytes) -> list:
     chunks, position = [], 8
     while position + 8 <= len(data):
         length = struct.unpack_from(">I", data, position)[0]
-        chunks.append((position, length, data[position + 4:position + 8]))
+        chunks.append((position, length, data[position + 4 : position + 8]))
         position += 12 + length
     return chunks
 
@@ -530,12 +621,12 @@ def case_image(bases: Bases, seed: int) -> Case:
     kind = rng.choice(["as-is", "truncate", "crc", "bomb", "flip", "garbage"])
     what = kind
     if kind == "truncate":
-        data = data[:rng.randrange(8, len(data))]
+        data = data[: rng.randrange(8, len(data))]
     elif kind == "crc":
         position, length, _ = rng.choice(_png_chunks(bytes(data)))
         data[position + 8 + length] ^= 0xFF
     elif kind == "bomb":
-        width, height = rng.choice([(100000, 100000), (2 ** 31 - 1, 1), (65536, 65536), (1, 2 ** 31 - 1)])
+        width, height = rng.choice([(100000, 100000), (2**31 - 1, 1), (65536, 65536), (1, 2**31 - 1)])
         ihdr = bytearray(data[16:29])
         ihdr[0:8] = struct.pack(">II", width, height)
         data[16:29] = ihdr
@@ -547,8 +638,14 @@ def case_image(bases: Bases, seed: int) -> Case:
             data[position] = rng.randrange(256)
     elif kind == "garbage":
         suffix = rng.choice([".exr", ".dds", ".tif", ".ktx2", ".png", ".jpg"])
-        magic = {".exr": b"\x76\x2f\x31\x01", ".dds": b"DDS |", ".tif": b"II*\x00", ".ktx2": b"\xabKTX 20\xbb\r\n\x1a\n",
-                 ".png": b"\x89PNG\r\n\x1a\n", ".jpg": b"\xff\xd8\xff"}[suffix]
+        magic = {
+            ".exr": b"\x76\x2f\x31\x01",
+            ".dds": b"DDS |",
+            ".tif": b"II*\x00",
+            ".ktx2": b"\xabKTX 20\xbb\r\n\x1a\n",
+            ".png": b"\x89PNG\r\n\x1a\n",
+            ".jpg": b"\xff\xd8\xff",
+        }[suffix]
         data = bytearray(magic + bytes(rng.randrange(256) for _ in range(rng.choice([0, 16, 300]))))
         name = "garbage" + suffix
         what = f"garbage {suffix}"
@@ -564,14 +661,26 @@ def case_image(bases: Bases, seed: int) -> Case:
 
 
 OPTION_VALUES = {
-    "bake": [("--method", ["nonsense", "", "EXACT"]), ("--weight", ["x", "1"]), ("--crease", ["-5", "nan", "1e400", "abc", "inf", "361"]),
-             ("--unwrap", ["maybe", ""])],
+    "bake": [
+        ("--method", ["nonsense", "", "EXACT"]),
+        ("--weight", ["x", "1"]),
+        ("--crease", ["-5", "nan", "1e400", "abc", "inf", "361"]),
+        ("--unwrap", ["maybe", ""]),
+    ],
     "validate": [("--convention", ["q", ""]), ("--compare", ["nope"]), ("--max-pixels", ["-1", "0", "abc", "1e99"])],
-    "preview": [("--size", ["0x0", "100000x100000", "abc", "-5", "1x", "99999999"]), ("--mode", ["nonsense"]),
-                ("--light", ["nan,0,1", "0,0,0", "a,b,c"]), ("--shadow-size", ["-1", "0", "99999999"]),
-                ("--lose-device", ["every:0", "every:-1", "zzz"])],
-    "batch": [("--jobs", ["0", "-1", "1e9", "x"]), ("--scheduler", ["bad", "tcp://127.0.0.1:1"]), ("--timeout", ["-1", "0", "abc"]),
-              ("--max-memory", ["1KB", "-1", "zz"])],
+    "preview": [
+        ("--size", ["0x0", "100000x100000", "abc", "-5", "1x", "99999999"]),
+        ("--mode", ["nonsense"]),
+        ("--light", ["nan,0,1", "0,0,0", "a,b,c"]),
+        ("--shadow-size", ["-1", "0", "99999999"]),
+        ("--lose-device", ["every:0", "every:-1", "zzz"]),
+    ],
+    "batch": [
+        ("--jobs", ["0", "-1", "1e9", "x"]),
+        ("--scheduler", ["bad", "tcp://127.0.0.1:1"]),
+        ("--timeout", ["-1", "0", "abc"]),
+        ("--max-memory", ["1KB", "-1", "zz"]),
+    ],
 }
 
 
@@ -591,11 +700,19 @@ def case_options(bases: Bases, seed: int) -> Case:
     else:
         files = {"src/torus.obj": bases.meshes["torus.obj"]}
         args, output, main = ["batch", "src", "-o", "out/tree", "-q", option, value], None, "src"
-    return Case("options", seed, f"{command} {option} {value!r}", files=files, args=args, input=main, output=output, option=option)
+    return Case(
+        "options", seed, f"{command} {option} {value!r}", files=files, args=args, input=main, output=output, option=option
+    )
 
 
-MAKERS = {"gltf-json": case_gltf_json, "payload": case_payload, "uri": case_uri, "mesh-text": case_mesh_text,
-          "image": case_image, "options": case_options}
+MAKERS = {
+    "gltf-json": case_gltf_json,
+    "payload": case_payload,
+    "uri": case_uri,
+    "mesh-text": case_mesh_text,
+    "image": case_image,
+    "options": case_options,
+}
 
 
 def make_cases(bases: Bases, count: int, seed: int = 0) -> list[Case]:

@@ -28,11 +28,21 @@ from collections import Counter, defaultdict
 from pathlib import Path
 
 import numpy as np
-
 from cases import SECRET, Case
 
-ESCAPING = {"../secret.bin", "..%2Fsecret.bin", "%2e%2e/secret.bin", "..\\secret.bin", "sub/../../secret.bin", "./../secret.bin",
-            "/etc/hostname", "file:///etc/hostname", "file:../secret.bin", "link/secret.bin", "deep/link/../../secret.bin"}
+ESCAPING = {
+    "../secret.bin",
+    "..%2Fsecret.bin",
+    "%2e%2e/secret.bin",
+    "..\\secret.bin",
+    "sub/../../secret.bin",
+    "./../secret.bin",
+    "/etc/hostname",
+    "file:///etc/hostname",
+    "file:../secret.bin",
+    "link/secret.bin",
+    "deep/link/../../secret.bin",
+}
 
 
 class Worker:
@@ -48,8 +58,14 @@ class Worker:
         env = dict(os.environ, FUZZ_RESULT_FD=str(write_fd), FUZZ_MEMORY_LIMIT=str(self.memory_limit))
         root = Path(__file__).resolve().parents[2]
         env["PYTHONPATH"] = os.pathsep.join([str(root)] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
-        self.process = subprocess.Popen([sys.executable, str(Path(__file__).with_name("worker.py"))], stdin=subprocess.PIPE,
-                                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, pass_fds=(write_fd,), env=env)
+        self.process = subprocess.Popen(
+            [sys.executable, str(Path(__file__).with_name("worker.py"))],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            pass_fds=(write_fd,),
+            env=env,
+        )
         os.close(write_fd)
         self.results = os.fdopen(read_fd, "r")
         self.started += 1
@@ -210,8 +226,9 @@ def check_outputs(pending: list, report: dict) -> None:
             item["record"]["detail"] = [f"unreadable: {error}"[:200]]
 
 
-def run_cases(cases: list[Case], root: Path, timeout: float = 30.0, memory_limit: int = 6 << 30, keep: bool = False,
-              progress=None) -> dict:
+def run_cases(
+    cases: list[Case], root: Path, timeout: float = 30.0, memory_limit: int = 6 << 30, keep: bool = False, progress=None
+) -> dict:
     """Run every case; returns {"records": [...], "counts": {family: Counter}, "failures": [...]}."""
     worker = Worker(memory_limit)
     records, pending = [], []
@@ -222,16 +239,30 @@ def run_cases(cases: list[Case], root: Path, timeout: float = 30.0, memory_limit
             before = _snapshot(folder, work / "out")
             result = worker.run(work, [str(a) for a in case.args], timeout)
             failures = judge(case, work, before, result)
-            record = {"family": case.family, "seed": case.seed, "what": case.name, "args": case.args, "exit": result["exit"],
-                      "failures": failures, "stderr": result["stderr"][-400:], "escaped": result["escaped"]}
+            record = {
+                "family": case.family,
+                "seed": case.seed,
+                "what": case.name,
+                "args": case.args,
+                "exit": result["exit"],
+                "failures": failures,
+                "stderr": result["stderr"][-400:],
+                "escaped": result["escaped"],
+            }
             records.append(record)
             output = work / case.output if case.output else None
             if result["exit"] == 0 and case.args[0] == "bake" and output is not None:
                 if not output.exists():
                     failures.append("partial-output")
                 else:
-                    pending.append({"output": str(output), "input": str(work / case.input), "record": record,
-                                    "input_is_gltf": case.input.lower().endswith((".gltf", ".glb"))})
+                    pending.append(
+                        {
+                            "output": str(output),
+                            "input": str(work / case.input),
+                            "record": record,
+                            "input_is_gltf": case.input.lower().endswith((".gltf", ".glb")),
+                        }
+                    )
             if len(pending) >= 50:
                 check_outputs(pending, {})
                 pending = []
@@ -249,5 +280,4 @@ def run_cases(cases: list[Case], root: Path, timeout: float = 30.0, memory_limit
         family[f"exit {record['exit']}"] += 1
         for failure in set(record["failures"]):
             family[failure] += 1
-    return {"records": records, "counts": counts, "failures": [r for r in records if r["failures"]],
-            "workers": worker.started}
+    return {"records": records, "counts": counts, "failures": [r for r in records if r["failures"]], "workers": worker.started}

@@ -22,13 +22,23 @@ from harness import run_cases  # noqa: E402
 
 BEGIN = "<!-- begin: fuzz counts (python tests/fuzz/run.py --markdown docs/reliability.md) -->"
 END = "<!-- end: fuzz counts -->"
-CLASSES = ["traceback", "internal", "memory", "signal", "timeout", "error-format", "partial-output", "json-stdout", "escape",
-           "invalid-output", "contract"]
+CLASSES = [
+    "traceback",
+    "internal",
+    "memory",
+    "signal",
+    "timeout",
+    "error-format",
+    "partial-output",
+    "json-stdout",
+    "escape",
+    "invalid-output",
+    "contract",
+]
 
 
 def table(result: dict, cases: int, seed: int, seconds: float) -> str:
-    rows = ["| family | cases | exit 0 | exit 1 | exit 2 | " + " | ".join(CLASSES) + " |",
-            "|---" * (5 + len(CLASSES)) + "|"]
+    rows = ["| family | cases | exit 0 | exit 1 | exit 2 | " + " | ".join(CLASSES) + " |", "|---" * (5 + len(CLASSES)) + "|"]
     total = {}
     for family in FAMILIES:
         c = result["counts"].get(family, {})
@@ -36,7 +46,9 @@ def table(result: dict, cases: int, seed: int, seconds: float) -> str:
         total = {i: total.get(i, 0) + v for i, v in enumerate(values)}
         rows.append(f"| {family} | " + " | ".join(f"{v:,}" for v in values) + " |")
     rows.append("| **all** | " + " | ".join(f"**{total[i]:,}**" for i in range(len(total))) + " |")
-    return "\n".join(rows) + f"\n\n{cases:,} cases, seed {seed}, {seconds:.0f} s, {result['workers']} worker process(es) started.\n"
+    return (
+        "\n".join(rows) + f"\n\n{cases:,} cases, seed {seed}, {seconds:.0f} s, {result['workers']} worker process(es) started.\n"
+    )
 
 
 def main(argv=None) -> int:
@@ -61,8 +73,10 @@ def main(argv=None) -> int:
     text = table(result, args.cases, args.seed, time.perf_counter() - started)
     print(text)
     for record in result["failures"]:
-        print(f"FAIL {record['family']} seed {record['seed']}: {', '.join(record['failures'])}: {record['what']}\n"
-              f"     {' '.join(map(str, record['args']))}\n     {(record['escaped'] or record['stderr']).strip()[-300:]}")
+        print(
+            f"FAIL {record['family']} seed {record['seed']}: {', '.join(record['failures'])}: {record['what']}\n"
+            f"     {' '.join(map(str, record['args']))}\n     {(record['escaped'] or record['stderr']).strip()[-300:]}"
+        )
     if args.markdown:
         page = args.markdown.read_text()
         if BEGIN in page and END in page:

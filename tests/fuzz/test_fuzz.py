@@ -9,7 +9,6 @@ The long run (10,000 cases) is `python tests/fuzz/run.py`; its counts are in doc
 from __future__ import annotations
 
 import pytest
-
 from cases import FAMILIES, Bases, make_cases
 from harness import run_cases
 
@@ -23,8 +22,11 @@ def test_short_fuzz_run_finds_nothing(tmp_path):
     cases = make_cases(bases, CASES, seed=1000)
     result = run_cases(cases, tmp_path / "cases", timeout=60.0)
     assert {family: result["counts"][family]["cases"] for family in FAMILIES} == {f: CASES // len(FAMILIES) for f in FAMILIES}
-    failures = [f"{r['family']} seed {r['seed']}: {', '.join(r['failures'])}: {r['what']} | "
-                f"{' '.join(map(str, r['args']))} | {(r['escaped'] or r['stderr']).strip()[-200:]}" for r in result["failures"]]
+    failures = [
+        f"{r['family']} seed {r['seed']}: {', '.join(r['failures'])}: {r['what']} | "
+        f"{' '.join(map(str, r['args']))} | {(r['escaped'] or r['stderr']).strip()[-200:]}"
+        for r in result["failures"]
+    ]
     assert failures == []
     # the run exercised both sides: refusals and successful bakes that were validated
     assert sum(c["exit 2"] for c in result["counts"].values()) > 0

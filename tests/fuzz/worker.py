@@ -56,8 +56,17 @@ def main() -> None:
             os.chdir(home)
         out.seek(0)
         err.seek(0)
-        results.write(json.dumps({"exit": code, "stdout": out.read().decode("utf-8", "replace")[:200_000],
-                                  "stderr": err.read().decode("utf-8", "replace")[:20_000], "escaped": escaped}) + "\n")
+        results.write(
+            json.dumps(
+                {
+                    "exit": code,
+                    "stdout": out.read().decode("utf-8", "replace")[:200_000],
+                    "stderr": err.read().decode("utf-8", "replace")[:20_000],
+                    "escaped": escaped,
+                }
+            )
+            + "\n"
+        )
         out.close()
         err.close()
 

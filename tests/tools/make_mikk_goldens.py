@@ -41,8 +41,12 @@ def main():
         if name in STORED_SOURCES:  # slow to build (unwrap): the input is stored with the golden
             path, index, unwrap = STORED_SOURCES[name]
             positions, normals, uvs, faces = prepared_input(FIXTURES / path, index, unwrap)
-            stored = dict(positions=positions.astype(np.float32), normals=normals.astype(np.float32),
-                          uvs=uvs.astype(np.float32), faces=faces.astype(np.int32))
+            stored = dict(
+                positions=positions.astype(np.float32),
+                normals=normals.astype(np.float32),
+                uvs=uvs.astype(np.float32),
+                faces=faces.astype(np.int32),
+            )
         else:
             positions, normals, uvs, faces = build(name)
         corners = reference_corner_tangents(positions, normals, uvs, faces).astype(np.float32)
