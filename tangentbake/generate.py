@@ -17,7 +17,7 @@ downward) and int64 faces wound counter-clockwise seen from the side the normal 
     vertices where ∂P/∂u has no single value (sphere poles, a shared mirror seam); accuracy
     metrics should leave them out.
 
-The glTF sign rule is the one pinned in DESIGN.md: glTF normal maps are "+Y up" while stored v
+The glTF sign rule is the one pinned in docs/conventions.md: glTF normal maps are "+Y up" while stored v
 grows downward, so the bitangent B = w·cross(N, T) has to point toward *decreasing* v, which is
 −∂P/∂v; hence the minus sign. A texture that reads the right way round from the front (u to the
 right, v downward on screen) gives w = +1.

@@ -1,7 +1,7 @@
 """Run the MikkTSpace reference (npm `mikktspace`) on a mesh: per-corner glTF tangents.
 
 The reference expects v-up texture coordinates; it is fed (u, 1 - v) of the glTF UVs, so its
-sign is the glTF w directly (DESIGN.md). Inputs are cast to float32, as the reference reads them.
+sign is the glTF w directly (docs/conventions.md). Inputs are cast to float32, as the reference reads them.
 """
 
 from __future__ import annotations

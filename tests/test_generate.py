@@ -71,7 +71,7 @@ def finite_differences(param, uv):
 
 
 def gltf_w(normal, dpdu, dpdv):
-    """DESIGN.md: w = −sign(dot(cross(N, ∂P/∂u), ∂P/∂v)), ∂P/∂v w.r.t. stored (v-down) v."""
+    """docs/conventions.md: w = −sign(dot(cross(N, ∂P/∂u), ∂P/∂v)), ∂P/∂v w.r.t. stored (v-down) v."""
     return -np.sign(np.einsum("ij,ij->i", np.cross(normal, dpdu), dpdv))
 
 
@@ -160,7 +160,7 @@ def test_faces_are_counter_clockwise_about_the_normal(label, make):
 
 @pytest.mark.parametrize("label, make", ALL_CASES, ids=ids(ALL_CASES))
 def test_per_triangle_uv_orientation_agrees_with_vertex_w(label, make):
-    # The edge/determinant frame of DESIGN.md, computed here from the mesh alone.
+    # The edge/determinant frame of docs/conventions.md, computed here from the mesh alone.
     prim, truth = make()
     p, t = prim.positions[prim.faces], prim.uvs[prim.faces]
     e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
@@ -428,6 +428,6 @@ def test_bad_arguments_raise_options_error(call):
 
 
 def test_tiny_but_valid_uv_scale_is_not_called_singular():
-    # scale-relative tolerance (DESIGN.md): a uniformly tiny UV map is still a fine map
+    # scale-relative tolerance (docs/conventions.md): a uniformly tiny UV map is still a fine map
     _, truth = generate.plane(1, 1, ((1e-9, 0), (0, 1e-9)))
     np.testing.assert_allclose(truth["dpdu"][0], [1e9, 0, 0])

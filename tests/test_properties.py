@@ -7,7 +7,7 @@ collinear corners). Settings: derandomize=True so CI sees the same examples ever
 deadline=None (timing on a shared 2-core machine is noise), example counts sized to keep the
 file under a minute.
 
-Section 7 cases of ../shared/reference/tangent-anchors.md and where each is tested:
+Section 7 cases of docs/research/tangent-anchors.md and where each is tested:
 
 | #  | case                                             | tests                                                                                        |
 |----|--------------------------------------------------|----------------------------------------------------------------------------------------------|

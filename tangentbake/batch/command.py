@@ -167,7 +167,7 @@ def batch(
     Example:
       tangentbake batch assets/ -o build/assets --jobs 8 --report build/bake.json
       tangentbake batch assets/ -o out --include 'characters/**' --weight area --shard 2/4
-      tangentbake batch /shared/assets -o /shared/out --scheduler tcp://10.0.0.5:8786
+      tangentbake batch /mnt/assets -o /mnt/out --scheduler tcp://10.0.0.5:8786
     """
     from ..cli import _fail
 

@@ -158,7 +158,7 @@ class Resource:
 class Surface(Resource):
     """A DEFAULT-pool 2-D surface: colour render target (h, w, c) or depth (h, w), float64.
 
-    Colour and depth are float64 like everything else inside (DESIGN.md "Precision"); at 1024²
+    Colour and depth are float64 like everything else inside (docs/conventions.md, "Precision"); at 1024²
     the colour target is 25 MB, small next to the fragment lists.
     """
 

@@ -244,7 +244,7 @@ def transform_item(primitive: Primitive, matrix: np.ndarray) -> dict:
 # --------------------------------------------------------------------------- building the draw list
 
 WRAPS = (REPEAT, CLAMP_TO_EDGE, MIRRORED_REPEAT)
-# Texels are stored in float32, the one exception to "float64 inside" (DESIGN.md): a 2048² RGB
+# Texels are stored in float32, the one exception to "float64 inside" (docs/conventions.md, Precision): a 2048² RGB
 # map is 50 MB instead of 100 MB, and sampling widens to float64 before any arithmetic. The
 # rounding (relative 6e-8) is far below one 8-bit step (4e-3). Measured: 16 renders at 256²
 # (Cube in four views, AnisotropyRotationTest, Avocado's base colour and normal textures,

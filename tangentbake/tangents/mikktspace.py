@@ -3,7 +3,7 @@
 Reproduces Morten Mikkelsen's reference (``mikktspace.c``, as described in the tangent anchors report (docs/research/tangent-anchors.md)
 section 1.2) for triangle meshes, with glTF's w convention: the reference is defined on v-up
 texture coordinates, so it runs on (u, -v) (the same as (u, 1 - v): only UV differences and
-equality enter) and its sign is the glTF w (DESIGN.md).
+equality enter) and its sign is the glTF w (docs/conventions.md).
 
 The reference walks triangles one by one; here every step is an array operation:
 

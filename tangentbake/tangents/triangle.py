@@ -17,7 +17,7 @@ see the tangent anchors report (docs/research/tangent-anchors.md), D5):
 
 A degenerate triangle gets no say in any vertex frame (its weight is 0); see vertex.py.
 
-Handedness uses the glTF rule (DESIGN.md): with stored glTF UVs (v down) the bitangent
+Handedness uses the glTF rule (docs/conventions.md): with stored glTF UVs (v down) the bitangent
 B = w * cross(N, T) must point toward decreasing v, so w = -sign(N . (T x B)). Since
 T x B = (e1 x e2) / det, that is w = -sign(det) * sign(N . (e1 x e2)), where N is the sum of the
 triangle's corner normals, so w is one value per triangle by construction.

@@ -21,7 +21,7 @@ Order of work, all whole-array:
 
 The scatter-add of corners into vertices is one np.bincount per component (see arrays.py).
 Projecting each corner's contribution onto its vertex normal before summing (as MikkTSpace does)
-was the first version. Summing first and projecting once per vertex (DESIGN.md's order) costs
+was the first version. Summing first and projecting once per vertex (the order docs/conventions.md gives) costs
 0.05 s instead of 0.21 s on 1M triangles; the two agree within 2e-6 deg on analytic meshes and
 differ where normals are far from the face planes (mean 0.05 deg, max 3.3 deg on Avocado), where
 the summed form agrees better with Avocado's shipped tangents (99.75% of vertices within
@@ -172,7 +172,7 @@ def vertex_frames(positions, normals, faces, frames: TriangleFrames, weight: str
         # triangles whose UV map is ill-conditioned count for less (triangle.FULL_WEIGHT_RATIO)
         corner_weight = corner_weight * frames.conditioning[:, None]
 
-    # Sum the weighted unit directions, then orthogonalize once per vertex (DESIGN.md: accumulate,
+    # Sum the weighted unit directions, then orthogonalize once per vertex (docs/conventions.md: accumulate,
     # Gram-Schmidt, normalize). A triangle whose tangent is parallel to a vertex normal adds
     # only along N there, which the projection removes.
     flat = out_faces.ravel()
