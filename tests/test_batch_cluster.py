@@ -45,13 +45,14 @@ def test_dask_timeout_is_that_files_failure(cluster, tmp_path):
 
     src = tmp_path / "src"
     src.mkdir()
-    big, _ = generate.sphere_mesh(600_000)
+    # Far from both files' times on a loaded machine: seconds for the big one, hundredths for the small.
+    big, _ = generate.sphere_mesh(1_500_000)
     write_glb(src / "big.glb", big)
     small, _ = generate.torus(8, 6)
     write_glb(src / "small.glb", small)
-    run = batch(src, "-o", tmp_path / "out", "--scheduler", cluster, "--timeout", 0.05, "-q")
+    run = batch(src, "-o", tmp_path / "out", "--scheduler", cluster, "--timeout", 0.5, "--method", "mikktspace", "-q")
     assert run.by_path()["big.glb"]["error"]["code"] == "timeout"
-    assert run.by_path()["small.glb"]["status"] == "ok"
+    assert run.by_path()["small.glb"]["status"] == "ok", run.by_path()["small.glb"]
     assert run.exit_code == 1
 
 

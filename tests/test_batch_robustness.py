@@ -121,16 +121,18 @@ def _big_tree(root, triangles=600_000):
 
 
 def test_a_file_past_the_timeout_fails_alone_and_is_retried_next_time(tmp_path):
-    src = _big_tree(tmp_path)
-    run = batch(src, "-o", tmp_path / "out", "--jobs", 1, "--timeout", 0.05, "-q")
+    # A margin both ways on a loaded machine: the big file (1.5M triangles, MikkTSpace) takes
+    # seconds, a small one a few hundredths; the time-out sits far from both.
+    src = _big_tree(tmp_path, 1_500_000)
+    run = batch(src, "-o", tmp_path / "out", "--jobs", 1, "--timeout", 0.5, "--method", "mikktspace", "-q")
     record = run.by_path()["a_big.glb"]
     assert record["status"] == "failed" and record["error"]["code"] == "timeout"
-    assert record["error"]["message"] == f"{src / 'a_big.glb'}: took longer than --timeout 0.05 s; its worker was stopped"
-    assert run.with_status("ok") == ["small/t0.glb", "small/t1.glb", "small/t2.glb"]
+    assert record["error"]["message"] == f"{src / 'a_big.glb'}: took longer than --timeout 0.5 s; its worker was stopped"
+    assert run.with_status("ok") == ["small/t0.glb", "small/t1.glb", "small/t2.glb"], [r.get("error") for r in run.records]
     assert run.exit_code == 1 and not (tmp_path / "out" / "a_big.glb").exists()
     assert [p.name for p in (tmp_path / "out").iterdir() if p.name.endswith(".tmp")] == []
     # A timeout depends on the machine, so it is not remembered: the next run tries again.
-    again = batch(src, "-o", tmp_path / "out", "--jobs", 1, "--timeout", 120, "-q")
+    again = batch(src, "-o", tmp_path / "out", "--jobs", 1, "--timeout", 120, "--method", "mikktspace", "-q")
     assert again.with_status("ok") == ["a_big.glb"] and again.exit_code == 0
 
 

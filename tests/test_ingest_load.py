@@ -271,13 +271,15 @@ def test_prepare_repairs_supplied_normals_and_unwraps_when_asked():
     normals = np.array([[0, 0, 5.0], [0, 0, 0], [np.nan, 0, 0], [0, 0, 1.0]])
     source = _square(normals=normals, stats={"loaded": True})
     prepared = prepare(source, IngestOptions(unwrap="auto"))
-    assert prepared.stats == {
+    atlas = prepared.stats["atlas"]
+    assert {k: v for k, v in prepared.stats.items() if k != "atlas"} == {
         "loaded": True,
         "normals_computed": False,
         "normals_repaired": 2,
         "unwrapped": True,
         "unwrap_reason": "no-uvs",
     }
+    assert (atlas["charts"], atlas["partitions"], atlas["stretch"]) == (1, 1, 1.0) and 0 < atlas["utilization"] <= 1
     assert source.stats == {"loaded": True}
     np.testing.assert_array_equal(prepared.normals, np.tile([0.0, 0.0, 1.0], (prepared.vertex_count, 1)))
     assert prepared.uvs.shape == (prepared.vertex_count, 2)
