@@ -126,6 +126,7 @@ print(json.dumps({"import_bpy_s": imported - start, "read_s": read - imported, "
 
 # ---------------------------------------------------------------------------------------- inputs
 
+
 def _weld(positions: np.ndarray, faces: np.ndarray, digits: int = 9):
     """Merge vertices whose positions agree to ``digits`` decimals (a generator's seam copies)."""
     _, first, inverse = np.unique(np.round(positions, digits), axis=0, return_index=True, return_inverse=True)
@@ -143,12 +144,12 @@ def make_mesh(name: str):
         from tangentbake.generate import torus
 
         primitive, _ = torus(250, 200)
-        positions, faces = _weld(np.asarray(primitive.positions, dtype=np.float64),
-                                 np.asarray(primitive.faces, dtype=np.int64))
+        positions, faces = _weld(np.asarray(primitive.positions, dtype=np.float64), np.asarray(primitive.faces, dtype=np.int64))
         return positions, faces, "tangentbake.generate.torus(250, 200), seam vertices welded"
     bunny = trimesh.load(BUNNY, process=False, force="mesh")
-    mesh = trimesh.Trimesh(np.asarray(bunny.vertices, dtype=np.float64), np.asarray(bunny.faces, dtype=np.int64),
-                           process=False, validate=False)
+    mesh = trimesh.Trimesh(
+        np.asarray(bunny.vertices, dtype=np.float64), np.asarray(bunny.faces, dtype=np.int64), process=False, validate=False
+    )
     how = "fixtures/StanfordBunny/stanford-bunny.obj"
     for _ in range({"bunny": 0, "bunny4": 1, "bunny16": 2}[name]):
         mesh = mesh.subdivide()
@@ -182,10 +183,19 @@ def make_inputs(work: Path, names) -> dict:
         obj, glb = work / f"{name}.obj", work / f"{name}.glb"
         write_obj(obj, positions, faces)
         write_glb(glb, positions, faces)
-        inputs[name] = {"obj": obj, "glb": glb, "triangles": len(faces), "vertices": len(positions), "made": how,
-                        "obj_bytes": obj.stat().st_size}
-        print(f"input {name}: {len(faces):,} triangles, {len(positions):,} vertices ({how}; "
-              f"{time.perf_counter() - start:.1f} s to write)", file=sys.stderr)
+        inputs[name] = {
+            "obj": obj,
+            "glb": glb,
+            "triangles": len(faces),
+            "vertices": len(positions),
+            "made": how,
+            "obj_bytes": obj.stat().st_size,
+        }
+        print(
+            f"input {name}: {len(faces):,} triangles, {len(positions):,} vertices ({how}; "
+            f"{time.perf_counter() - start:.1f} s to write)",
+            file=sys.stderr,
+        )
     return inputs
 
 
@@ -201,11 +211,11 @@ def _glb(path: Path):
     length, kind = struct.unpack_from("<II", data, 12)
     if magic != b"glTF" or kind != 0x4E4F534A:
         raise SystemExit(f"bench: {path.name} is not a GLB")
-    doc = json.loads(data[20:20 + length])
+    doc = json.loads(data[20 : 20 + length])
     binary = b""
     if len(data) > 20 + length:
         binary_length, _ = struct.unpack_from("<II", data, 20 + length)
-        binary = data[28 + length:28 + length + binary_length]
+        binary = data[28 + length : 28 + length + binary_length]
     return doc, binary
 
 
@@ -238,8 +248,7 @@ def corners_from_glb(path: Path):
                 raise SystemExit(f"bench: {path.name} has a primitive without TEXCOORD_0")
             p = _accessor(doc, binary, attributes["POSITION"])
             t = _accessor(doc, binary, attributes["TEXCOORD_0"])
-            index = (_accessor(doc, binary, primitive["indices"]).ravel() if "indices" in primitive
-                     else np.arange(len(p)))
+            index = _accessor(doc, binary, primitive["indices"]).ravel() if "indices" in primitive else np.arange(len(p))
             positions.append(p[index].reshape(-1, 3, 3))
             uvs.append(t[index].reshape(-1, 3, 2))
     return np.concatenate(positions), np.concatenate(uvs)
@@ -253,8 +262,13 @@ def corners_from_npz(path: Path):
         loops = np.arange(len(vertex)).reshape(-1, 3)
     else:
         starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-        loops = np.concatenate([np.stack([np.full(k - 2, s), s + np.arange(1, k - 1), s + np.arange(2, k)], axis=1)
-                                for s, k in zip(starts, sizes) if k >= 3])
+        loops = np.concatenate(
+            [
+                np.stack([np.full(k - 2, s), s + np.arange(1, k - 1), s + np.arange(2, k)], axis=1)
+                for s, k in zip(starts, sizes)
+                if k >= 3
+            ]
+        )
     return co[vertex[loops]], uv[loops]
 
 
@@ -270,6 +284,7 @@ def uv_hash(uvs: np.ndarray) -> str:
 
 # --------------------------------------------------------------------------------------- quality
 
+
 def charts(positions: np.ndarray, uvs: np.ndarray):
     """(count, (m,) chart of each triangle): connected components of triangles joined where they
     share a UV vertex (position and UV equal bit for bit; -0.0 taken as 0.0)."""
@@ -277,8 +292,13 @@ def charts(positions: np.ndarray, uvs: np.ndarray):
     from scipy.sparse.csgraph import connected_components
 
     m = len(positions)
-    key = np.concatenate([(positions.reshape(-1, 3).astype(np.float32) + np.float32(0)).view(np.uint32),
-                          (uvs.reshape(-1, 2).astype(np.float32) + np.float32(0)).view(np.uint32)], axis=1)
+    key = np.concatenate(
+        [
+            (positions.reshape(-1, 3).astype(np.float32) + np.float32(0)).view(np.uint32),
+            (uvs.reshape(-1, 2).astype(np.float32) + np.float32(0)).view(np.uint32),
+        ],
+        axis=1,
+    )
     key = np.ascontiguousarray(key).view(np.dtype((np.void, key.shape[1] * 4))).ravel()
     _, inverse = np.unique(key, return_inverse=True)
     corner = inverse.reshape(m, 3)
@@ -325,9 +345,11 @@ def covered_twice(uvs: np.ndarray, size: int, chart: np.ndarray, chunk_texels: i
         pairs.append(texel * (int(chart.max()) + 1) + chart[start:stop][tri[inside]])
         start = stop
     distinct = np.unique(np.concatenate(pairs)) // (int(chart.max()) + 1) if pairs else np.zeros(0, dtype=np.int64)
-    return {"texels_covered_twice": int(np.count_nonzero(hits > 1)),
-            "texels_in_two_charts": int(np.count_nonzero(np.bincount(distinct, minlength=size * size) > 1)),
-            "texels_covered": int(np.count_nonzero(hits))}
+    return {
+        "texels_covered_twice": int(np.count_nonzero(hits > 1)),
+        "texels_in_two_charts": int(np.count_nonzero(np.bincount(distinct, minlength=size * size) > 1)),
+        "texels_covered": int(np.count_nonzero(hits)),
+    }
 
 
 def quality(positions: np.ndarray, uvs: np.ndarray, rasters) -> dict:
@@ -363,12 +385,19 @@ def quality(positions: np.ndarray, uvs: np.ndarray, rasters) -> dict:
 
 # ------------------------------------------------------------------------------------ measuring
 
+
 def measure(command, log_dir: Path, label: str, env: dict, timeout: float | None, cwd: Path | None = None) -> dict:
     if timeout and shutil.which("timeout"):
         command = ["timeout", "--kill-after=10", f"{timeout:g}", *command]
     out, err = log_dir / f"{label}.stdout", log_dir / f"{label}.stderr"
-    result = subprocess.run([sys.executable, "-c", _MEASURE, str(out), str(err), *command],
-                            capture_output=True, text=True, env=env, check=True, cwd=cwd)
+    result = subprocess.run(
+        [sys.executable, "-c", _MEASURE, str(out), str(err), *command],
+        capture_output=True,
+        text=True,
+        env=env,
+        check=True,
+        cwd=cwd,
+    )
     sample = json.loads(result.stdout)
     sample["stdout"] = out.read_text(errors="replace")
     sample["stderr_tail"] = err.read_text(errors="replace").strip().splitlines()[-5:]
@@ -388,8 +417,9 @@ def code_state() -> dict:
     """The commit measured, and whether the tangentbake package had local edits."""
     commit = _version(["git", "-C", str(REPO), "rev-parse", "HEAD"])
     try:
-        status = subprocess.run(["git", "-C", str(REPO), "status", "--porcelain", "--", "tangentbake"],
-                                capture_output=True, text=True, timeout=60).stdout.strip()
+        status = subprocess.run(
+            ["git", "-C", str(REPO), "status", "--porcelain", "--", "tangentbake"], capture_output=True, text=True, timeout=60
+        ).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         status = "unknown"
     return {"commit": commit, "tangentbake_modified": status != ""}
@@ -400,8 +430,7 @@ def machine(gltf_transform: Path | None) -> dict:
 
     report = dict(facts())
     try:
-        kib = next(line.split()[1] for line in Path("/proc/meminfo").read_text().splitlines()
-                   if line.startswith("MemTotal"))
+        kib = next(line.split()[1] for line in Path("/proc/meminfo").read_text().splitlines() if line.startswith("MemTotal"))
         report["ram_gib"] = round(int(kib) / 2**20, 1)
     except (OSError, StopIteration):
         pass
@@ -427,16 +456,22 @@ def _load() -> float:
 
 # ------------------------------------------------------------------------------------------ main
 
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--inputs", nargs="+", choices=INPUTS, default=list(INPUTS),
-                        help="meshes to measure, smallest first (default: all)")
+    parser.add_argument(
+        "--inputs", nargs="+", choices=INPUTS, default=list(INPUTS), help="meshes to measure, smallest first (default: all)"
+    )
     parser.add_argument("--repeats", type=int, default=3, help="timed runs per peer and input; the median is reported")
     parser.add_argument("--warmup", type=int, default=0, help="untimed runs per peer and input first")
     parser.add_argument("--timeout", type=float, default=600.0, help="seconds after which a run is stopped")
     parser.add_argument("--blender-python", help="an interpreter with bpy (PyPI `bpy`); Blender is skipped without it")
-    parser.add_argument("--blender-margin", type=float, default=4 / 1024,
-                        help="smart_project island_margin, margin method FRACTION (default 4/1024)")
+    parser.add_argument(
+        "--blender-margin",
+        type=float,
+        default=4 / 1024,
+        help="smart_project island_margin, margin method FRACTION (default 4/1024)",
+    )
     parser.add_argument("--baseline", type=Path, help="another tangentbake source tree to time as a peer")
     parser.add_argument("--skip", action="append", default=[], choices=["tangentbake", "blender", "gltf-transform"])
     parser.add_argument("--raster", type=int, nargs="+", default=[1024], help="overlap grid sizes (default 1024)")
@@ -457,21 +492,33 @@ def main(argv=None) -> int:
     peers = {}
     skipped = {}
     if "tangentbake" not in args.skip:
-        peers["tangentbake"] = (lambda obj, glb, out: tangentbake + ["bake", str(obj), "-o", str(out), "--json"],
-                                ".glb", env, None)
+        peers["tangentbake"] = (
+            lambda obj, glb, out: tangentbake + ["bake", str(obj), "-o", str(out), "--json"],
+            ".glb",
+            env,
+            None,
+        )
     if args.baseline:
         baseline_env = dict(os.environ)
-        baseline_env["PYTHONPATH"] = os.pathsep.join([str(args.baseline.resolve()),
-                                                      *filter(None, [os.environ.get("PYTHONPATH")])])
+        baseline_env["PYTHONPATH"] = os.pathsep.join(
+            [str(args.baseline.resolve()), *filter(None, [os.environ.get("PYTHONPATH")])]
+        )
         peers["tangentbake baseline"] = (
             lambda obj, glb, out: [sys.executable, "-m", "tangentbake", "bake", str(obj), "-o", str(out), "--json"],
-            ".glb", baseline_env, args.baseline.resolve())  # cwd: `-m` puts it first on sys.path
+            ".glb",
+            baseline_env,
+            args.baseline.resolve(),
+        )  # cwd: `-m` puts it first on sys.path
     if "blender" not in args.skip:
         if args.blender_python:
             blender_script = work / "blender_unwrap.py"
             blender_script.write_text(_BLENDER)
-            peers["blender"] = (lambda obj, glb, out: [args.blender_python, str(blender_script), str(obj), str(out),
-                                                       repr(args.blender_margin)], ".npz", env, None)
+            peers["blender"] = (
+                lambda obj, glb, out: [args.blender_python, str(blender_script), str(obj), str(out), repr(args.blender_margin)],
+                ".npz",
+                env,
+                None,
+            )
         else:
             skipped["blender"] = "no --blender-python given"
     gltf_transform = HERE / "node_modules" / ".bin" / "gltf-transform"
@@ -481,20 +528,36 @@ def main(argv=None) -> int:
         else:
             probe = subprocess.run([str(gltf_transform), "unwrap", "--help"], capture_output=True, text=True)
             if probe.returncode != 0:
-                skipped["gltf-transform"] = "`gltf-transform unwrap` does not run here: " + \
-                    (probe.stderr.strip().splitlines() or ["?"])[-1]
+                skipped["gltf-transform"] = (
+                    "`gltf-transform unwrap` does not run here: " + (probe.stderr.strip().splitlines() or ["?"])[-1]
+                )
             else:
-                peers["gltf-transform"] = (lambda obj, glb, out: [str(gltf_transform), "unwrap", str(glb), str(out)],
-                                           ".glb", env, None)
+                peers["gltf-transform"] = (
+                    lambda obj, glb, out: [str(gltf_transform), "unwrap", str(glb), str(out)],
+                    ".glb",
+                    env,
+                    None,
+                )
     for name, reason in skipped.items():
         print(f"bench: {name} left out: {reason}", file=sys.stderr)
 
-    report = {"benchmark": "unwrap", "machine": machine(gltf_transform if gltf_transform.exists() else None),
-              "code": code_state(), "repeats": args.repeats, "warmup": args.warmup, "timeout_s": args.timeout,
-              "blender_margin": args.blender_margin, "raster": args.raster, "skipped": skipped,
-              "commands": {name: " ".join(Path(part).name for part in build(Path("IN.obj"), Path("IN.glb"), Path("OUT" + suffix)))
-                           for name, (build, suffix, _, _) in peers.items()},
-              "inputs": {}, "load_average": {"start": _load()}}
+    report = {
+        "benchmark": "unwrap",
+        "machine": machine(gltf_transform if gltf_transform.exists() else None),
+        "code": code_state(),
+        "repeats": args.repeats,
+        "warmup": args.warmup,
+        "timeout_s": args.timeout,
+        "blender_margin": args.blender_margin,
+        "raster": args.raster,
+        "skipped": skipped,
+        "commands": {
+            name: " ".join(Path(part).name for part in build(Path("IN.obj"), Path("IN.glb"), Path("OUT" + suffix)))
+            for name, (build, suffix, _, _) in peers.items()
+        },
+        "inputs": {},
+        "load_average": {"start": _load()},
+    }
     dropped = {}  # peer -> reason it is not run on this input and larger ones
     try:
         inputs = make_inputs(work, order)
@@ -518,8 +581,11 @@ def main(argv=None) -> int:
                     out.unlink(missing_ok=True)
                     sample = measure(build(spec["obj"], spec["glb"], out), work, label, peer_env, args.timeout, cwd)
                     if sample["code"] != 0:
-                        what = (f"timed out (> {args.timeout:g} s)" if sample["timed_out"]
-                                else f"exited {sample['code']}: " + " | ".join(sample["stderr_tail"]))
+                        what = (
+                            f"timed out (> {args.timeout:g} s)"
+                            if sample["timed_out"]
+                            else f"exited {sample['code']}: " + " | ".join(sample["stderr_tail"])
+                        )
                         print(f"  {peer:22s} {what}", file=sys.stderr)
                         row["peers"][peer] = {"failed": what, "wall_s_at_stop": sample["wall_s"]}
                         dropped[peer] = f"{what} on {name}"
@@ -534,25 +600,33 @@ def main(argv=None) -> int:
                     if args.keep:
                         args.keep.mkdir(parents=True, exist_ok=True)
                         shutil.copy2(out, args.keep / out.name)
-                    print(f"  {'run' if timed else 'warm-up':7s} {peer:22s} {sample['wall_s']:8.2f} s "
-                          f"{sample['max_rss_bytes'] / 2**20:7.0f} MiB  (load {_load()})", file=sys.stderr)
+                    print(
+                        f"  {'run' if timed else 'warm-up':7s} {peer:22s} {sample['wall_s']:8.2f} s "
+                        f"{sample['max_rss_bytes'] / 2**20:7.0f} MiB  (load {_load()})",
+                        file=sys.stderr,
+                    )
                     if timed:
                         samples[peer].append(sample)
             for peer in active:
                 runs = samples[peer]
                 walls = [r["wall_s"] for r in runs]
                 entry = row["peers"][peer]
-                entry.update(median_s=statistics.median(walls), min_s=min(walls), max_s=max(walls), runs_s=walls,
-                             median_user_s=statistics.median(r["user_s"] for r in runs),
-                             median_sys_s=statistics.median(r["sys_s"] for r in runs),
-                             peak_rss_mib=max(r["max_rss_bytes"] for r in runs) / 2**20,
-                             deterministic=len(set(hashes[peer])) == 1, uv_hashes=sorted(set(hashes[peer])))
+                entry.update(
+                    median_s=statistics.median(walls),
+                    min_s=min(walls),
+                    max_s=max(walls),
+                    runs_s=walls,
+                    median_user_s=statistics.median(r["user_s"] for r in runs),
+                    median_sys_s=statistics.median(r["sys_s"] for r in runs),
+                    peak_rss_mib=max(r["max_rss_bytes"] for r in runs) / 2**20,
+                    deterministic=len(set(hashes[peer])) == 1,
+                    uv_hashes=sorted(set(hashes[peer])),
+                )
                 entry["quality"]["triangles_match_input"] = entry["quality"]["triangles"] == m
                 if peer.startswith("tangentbake"):
                     summaries = [json.loads(r["stdout"]) for r in runs]
                     entry["own_atlas"] = summaries[0]["primitives"][0].get("atlas")
-                    entry["stage_s"] = {k: statistics.median(s["timings"][k] for s in summaries)
-                                        for k in summaries[0]["timings"]}
+                    entry["stage_s"] = {k: statistics.median(s["timings"][k] for s in summaries) for k in summaries[0]["timings"]}
                 if peer == "blender":
                     inner = [json.loads(r["stdout"].strip().splitlines()[-1]) for r in runs]
                     entry["inner_s"] = {k: statistics.median(i[k] for i in inner) for k in inner[0] if k != "version"}
@@ -565,15 +639,20 @@ def main(argv=None) -> int:
                     if peer != "tangentbake" and "median_s" in entry:
                         ratios[f"tangentbake_over_{peer.replace(' ', '_')}"] = ours["median_s"] / entry["median_s"]
                     elif peer != "tangentbake" and "wall_s_at_stop" in entry:
-                        ratios[f"tangentbake_over_{peer.replace(' ', '_')}"] = f"< {ours['median_s'] / entry['wall_s_at_stop']:.3g}"
+                        ratios[f"tangentbake_over_{peer.replace(' ', '_')}"] = (
+                            f"< {ours['median_s'] / entry['wall_s_at_stop']:.3g}"
+                        )
                 row["ratios"] = ratios
             report["inputs"][name] = row
     finally:
         report["load_average"]["end"] = _load()
         report["code_after"] = code_state()
         if report["code_after"] != report["code"]:
-            print(f"bench: WARNING the tangentbake code changed during the run ({report['code']} -> "
-                  f"{report['code_after']}); rerun for clean numbers", file=sys.stderr)
+            print(
+                f"bench: WARNING the tangentbake code changed during the run ({report['code']} -> "
+                f"{report['code_after']}); rerun for clean numbers",
+                file=sys.stderr,
+            )
         if args.keep:
             args.keep.mkdir(parents=True, exist_ok=True)
             for path in list(work.glob("*.obj")) + list(work.glob("*.glb")):
@@ -595,34 +674,44 @@ def _overlap(counts: dict) -> str:
 
 def print_report(report: dict) -> None:
     m = report["machine"]
-    print(f"\nMachine: {m.get('nproc')} cores, {m.get('cpu')}, {m.get('ram_gib', '?')} GiB, {m.get('os')}, "
-          f"Python {m.get('python')}, numpy {m.get('numpy')}, xatlas {m.get('xatlas', '?')}, node {m.get('node')}, "
-          f"gltf-transform {m.get('gltf_transform', '-')}, bpy {m.get('bpy', '-')}")
+    print(
+        f"\nMachine: {m.get('nproc')} cores, {m.get('cpu')}, {m.get('ram_gib', '?')} GiB, {m.get('os')}, "
+        f"Python {m.get('python')}, numpy {m.get('numpy')}, xatlas {m.get('xatlas', '?')}, node {m.get('node')}, "
+        f"gltf-transform {m.get('gltf_transform', '-')}, bpy {m.get('bpy', '-')}"
+    )
     code = report["code"]
-    print(f"Code: {code['commit'][:10]}{' (tangentbake/ modified)' if code['tangentbake_modified'] else ''}; "
-          f"median of {report['repeats']}, timeout {report['timeout_s']:g} s, overlap grid {report['raster']}; "
-          f"load average {report['load_average']['start']} -> {report['load_average']['end']}")
+    print(
+        f"Code: {code['commit'][:10]}{' (tangentbake/ modified)' if code['tangentbake_modified'] else ''}; "
+        f"median of {report['repeats']}, timeout {report['timeout_s']:g} s, overlap grid {report['raster']}; "
+        f"load average {report['load_average']['start']} -> {report['load_average']['end']}"
+    )
     for name, why in report["skipped"].items():
         print(f"left out: {name} ({why})")
     size = str(report["raster"][0])
     for name, row in report["inputs"].items():
         print(f"\n{name}: {row['triangles']:,} triangles ({row['made']}), load {row['load_start']} -> {row['load_end']}")
-        print(f"  {'peer':22s} {'median s':>9s} {'min-max s':>13s} {'user s':>7s} {'peak MiB':>8s} "
-              f"{'charts':>7s} {'util':>6s} {'stretch':>7s} {'collapsed':>9s} {'in [0,1]':>8s} "
-              f"{'overlap@' + size:>13s} {'determ.':>7s}")
+        print(
+            f"  {'peer':22s} {'median s':>9s} {'min-max s':>13s} {'user s':>7s} {'peak MiB':>8s} "
+            f"{'charts':>7s} {'util':>6s} {'stretch':>7s} {'collapsed':>9s} {'in [0,1]':>8s} "
+            f"{'overlap@' + size:>13s} {'determ.':>7s}"
+        )
         for peer, entry in row["peers"].items():
             if "median_s" not in entry:
                 print(f"  {peer:22s} {entry.get('failed') or 'not run: ' + entry.get('not_run', '?')}")
                 continue
             q = entry["quality"]
-            print(f"  {peer:22s} {entry['median_s']:9.2f} {entry['min_s']:6.2f}-{entry['max_s']:<6.2f} "
-                  f"{entry['median_user_s']:7.2f} {entry['peak_rss_mib']:8.0f} {q['charts']:7d} {q['utilization']:6.3f} "
-                  f"{q['stretch']:7.3f} {q['collapsed_triangles']:9d} {'yes' if q['uv_in_unit_square'] else 'NO':>8s} "
-                  f"{_overlap(q['overlap'][size]):>13s} {'yes' if entry['deterministic'] else 'NO':>7s}")
+            print(
+                f"  {peer:22s} {entry['median_s']:9.2f} {entry['min_s']:6.2f}-{entry['max_s']:<6.2f} "
+                f"{entry['median_user_s']:7.2f} {entry['peak_rss_mib']:8.0f} {q['charts']:7d} {q['utilization']:6.3f} "
+                f"{q['stretch']:7.3f} {q['collapsed_triangles']:9d} {'yes' if q['uv_in_unit_square'] else 'NO':>8s} "
+                f"{_overlap(q['overlap'][size]):>13s} {'yes' if entry['deterministic'] else 'NO':>7s}"
+            )
             if "inner_s" in entry:
                 inner = entry["inner_s"]
-                print(f"  {'':22s} (inside: import bpy {inner['import_bpy_s']:.2f} s, OBJ import {inner['read_s']:.2f} s, "
-                      f"smart_project {inner['smart_project_s']:.2f} s, write {inner['fetch_write_s']:.2f} s)")
+                print(
+                    f"  {'':22s} (inside: import bpy {inner['import_bpy_s']:.2f} s, OBJ import {inner['read_s']:.2f} s, "
+                    f"smart_project {inner['smart_project_s']:.2f} s, write {inner['fetch_write_s']:.2f} s)"
+                )
             if "stage_s" in entry:
                 stages = ", ".join(f"{k} {v:.2f} s" for k, v in entry["stage_s"].items())
                 print(f"  {'':22s} (inside: {stages}; own report {entry.get('own_atlas')})")
@@ -636,18 +725,22 @@ def print_report(report: dict) -> None:
                 print(f"  time tangentbake / {peer}: {value:.2f}x ({peer} / tangentbake: {1 / value:.2f}x)")
         blender = row["peers"].get("blender", {})
         if "stage_s" in row["peers"].get("tangentbake", {}) and "inner_s" in blender:
-            print(f"  in process: tangentbake prepare (normals + unwrap) {row['peers']['tangentbake']['stage_s']['prepare']:.2f} s, "
-                  f"Blender smart_project {blender['inner_s']['smart_project_s']:.2f} s")
+            print(
+                f"  in process: tangentbake prepare (normals + unwrap) {row['peers']['tangentbake']['stage_s']['prepare']:.2f} s, "
+                f"Blender smart_project {blender['inner_s']['smart_project_s']:.2f} s"
+            )
         ours = row["peers"].get("tangentbake", {})
         if "median_s" in ours:
             q = ours["quality"]
             apart = all(o["texels_in_two_charts"] == 0 for o in q["overlap"].values())
             twice = ", ".join(f"{o['texels_covered_twice']} at {k}²" for k, o in q["overlap"].items())
-            verdicts = [f"utilization >= 0.45: {'met' if q['utilization'] >= 0.45 else 'NOT met'}",
-                        f"stretch <= 1.15: {'met' if q['stretch'] <= 1.15 else 'NOT met'}",
-                        f"no overlapping charts: {'met' if apart else 'NOT met'} (texels covered twice: {twice})",
-                        f"UVs in [0, 1]: {'met' if q['uv_in_unit_square'] else 'NOT met'}",
-                        f"deterministic: {'met' if ours['deterministic'] else 'NOT met'}"]
+            verdicts = [
+                f"utilization >= 0.45: {'met' if q['utilization'] >= 0.45 else 'NOT met'}",
+                f"stretch <= 1.15: {'met' if q['stretch'] <= 1.15 else 'NOT met'}",
+                f"no overlapping charts: {'met' if apart else 'NOT met'} (texels covered twice: {twice})",
+                f"UVs in [0, 1]: {'met' if q['uv_in_unit_square'] else 'NOT met'}",
+                f"deterministic: {'met' if ours['deterministic'] else 'NOT met'}",
+            ]
             ratio = row.get("ratios", {}).get("tangentbake_over_blender")
             if isinstance(ratio, float):
                 verdicts.append(f"within 5x of Blender: {'met' if ratio <= 5 else 'NOT met'} ({ratio:.2f}x)")
@@ -657,15 +750,21 @@ def print_report(report: dict) -> None:
                 verdicts.append(f">= 10x faster than the baseline: {'met' if speedup >= 10 else 'NOT met'} ({speedup:.1f}x)")
             elif "wall_s_at_stop" in base:
                 speedup = base["wall_s_at_stop"] / ours["median_s"]
-                verdicts.append(f">= 10x faster than the baseline: {'met' if speedup >= 10 else 'at least'} "
-                                f"(> {speedup:.1f}x, the baseline was stopped)")
+                verdicts.append(
+                    f">= 10x faster than the baseline: {'met' if speedup >= 10 else 'at least'} "
+                    f"(> {speedup:.1f}x, the baseline was stopped)"
+                )
             if row["triangles"] >= 1_000_000:
                 verdicts.append(f"<= 60 s: {'met' if ours['median_s'] <= 60 else 'NOT met'}")
             print(f"  {row['triangles'] / ours['median_s'] / 1e3:.1f}k triangles/s whole process; " + "; ".join(verdicts))
     rows = [(name, row) for name, row in report["inputs"].items() if "median_s" in row["peers"].get("tangentbake", {})]
     if len(rows) > 1:
-        print("\nScaling, tangentbake whole process: " + ", ".join(
-            f"{name} {row['peers']['tangentbake']['median_s'] / row['triangles'] * 1e6:.1f} µs/triangle" for name, row in rows))
+        print(
+            "\nScaling, tangentbake whole process: "
+            + ", ".join(
+                f"{name} {row['peers']['tangentbake']['median_s'] / row['triangles'] * 1e6:.1f} µs/triangle" for name, row in rows
+            )
+        )
 
 
 if __name__ == "__main__":
