@@ -268,6 +268,9 @@ def _quiet_trimesh():
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
+            # numpy before 2.3 warns and returns a partial array where a token is not a number
+            # (later versions raise): an error on every version, so the message is the same
+            warnings.filterwarnings("error", message=".*could not be read to its end", category=DeprecationWarning)
             with np.errstate(all="ignore"):
                 yield
     finally:

@@ -13,6 +13,8 @@ import re
 
 import numpy as np
 
+from .ply import _numbers
+
 _KEYWORD = re.compile(rb"^\s*(ST)?(C)?(N)?(4)?(n)?OFF(?=\s|$)")
 
 
@@ -38,8 +40,8 @@ def read_off(data: bytes):
     starts = ~space & np.concatenate([[True], space[:-1]])
     token_line = np.cumsum(codes == 10)[starts]
     try:
-        values = np.fromstring(rest.decode("ascii"), sep=" ") if starts.any() else np.zeros(0)
-    except ValueError:
+        values = _numbers(rest.decode("ascii")) if starts.any() else np.zeros(0)
+    except (ValueError, DeprecationWarning):
         raise OffError("an OFF row holds something that is not a number") from None
     if len(values) != int(starts.sum()):
         raise OffError("cannot split the OFF file into numbers")

@@ -115,6 +115,16 @@ def _parse_header(data: bytes):
 # --- rows: ASCII ------------------------------------------------------------------------------------
 
 
+def _numbers(text: str) -> np.ndarray:
+    """The whitespace-separated numbers of ``text``; a token that is not one raises on every numpy
+    version (before 2.3 np.fromstring only warns and stops there)."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("error", message=".*could not be read to its end", category=DeprecationWarning)
+        return np.fromstring(text, sep=" ")
+
+
 def _ascii_rows(data: bytes, body: int, elements):
     """(values float64, per element: (row token starts, row token ends)) from the text body."""
     text = np.frombuffer(data, dtype=np.uint8, offset=body)
@@ -125,8 +135,8 @@ def _ascii_rows(data: bytes, body: int, elements):
     token_line = np.cumsum(text == 10)[starts]  # line number of every token
     tokens = int(starts.sum())
     try:
-        values = np.fromstring(data[body:].decode("ascii"), sep=" ") if tokens else np.zeros(0)
-    except ValueError:
+        values = _numbers(data[body:].decode("ascii")) if tokens else np.zeros(0)
+    except (ValueError, DeprecationWarning):
         raise PlyError("an ASCII PLY row holds something that is not a number") from None
     if len(values) != tokens:
         raise PlyError("cannot split the ASCII PLY body into numbers")
