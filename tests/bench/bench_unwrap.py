@@ -667,6 +667,12 @@ def main(argv=None) -> int:
     return 0
 
 
+def _valid(q: dict) -> bool:
+    """An atlas is an unwrap only if (nearly) all of the surface has UV area: more than 1 % of
+    the 3D area on zero-area UV triangles is a failed unwrap, whatever its other numbers."""
+    return q["collapsed_area_share"] <= 0.01
+
+
 def _overlap(counts: dict) -> str:
     """'texels covered twice / of them in two charts'."""
     return f"{counts['texels_covered_twice']}/{counts['texels_in_two_charts']}"
@@ -710,19 +716,27 @@ def print_report(report: dict) -> None:
                 inner = entry["inner_s"]
                 print(
                     f"  {'':22s} (inside: import bpy {inner['import_bpy_s']:.2f} s, OBJ import {inner['read_s']:.2f} s, "
-                    f"smart_project {inner['smart_project_s']:.2f} s, write {inner['fetch_write_s']:.2f} s)"
+                    f"edit mode {inner['edit_mode_s']:.2f} s, smart_project {inner['smart_project_s']:.2f} s, "
+                    f"write {inner['fetch_write_s']:.2f} s)"
                 )
             if "stage_s" in entry:
                 stages = ", ".join(f"{k} {v:.2f} s" for k, v in entry["stage_s"].items())
                 print(f"  {'':22s} (inside: {stages}; own report {entry.get('own_atlas')})")
+            if not _valid(q):
+                print(
+                    f"  {'':22s} INVALID: {q['collapsed_area_share']:.1%} of the 3D area has no UV area "
+                    f"({q['collapsed_triangles']:,} triangles); its time is not that of an unwrap"
+                )
             if not q["triangles_match_input"]:
                 print(f"  {'':22s} NOTE: {q['triangles']:,} triangles out, {row['triangles']:,} in")
         for key, value in row.get("ratios", {}).items():
             peer = key.split("_over_", 1)[1].replace("_", " ")
+            quality_of = row["peers"][peer].get("quality")
+            invalid = "" if quality_of is None or _valid(quality_of) else f"; {peer}'s output is INVALID"
             if isinstance(value, str):
                 print(f"  time tangentbake / {peer}: {value}x ({peer} stopped)")
             else:
-                print(f"  time tangentbake / {peer}: {value:.2f}x ({peer} / tangentbake: {1 / value:.2f}x)")
+                print(f"  time tangentbake / {peer}: {value:.2f}x ({peer} / tangentbake: {1 / value:.2f}x{invalid})")
         blender = row["peers"].get("blender", {})
         if "stage_s" in row["peers"].get("tangentbake", {}) and "inner_s" in blender:
             print(
@@ -735,6 +749,7 @@ def print_report(report: dict) -> None:
             apart = all(o["texels_in_two_charts"] == 0 for o in q["overlap"].values())
             twice = ", ".join(f"{o['texels_covered_twice']} at {k}²" for k, o in q["overlap"].items())
             verdicts = [
+                f"valid (<= 1 % of the area collapsed): {'met' if _valid(q) else 'NOT met'}",
                 f"utilization >= 0.45: {'met' if q['utilization'] >= 0.45 else 'NOT met'}",
                 f"stretch <= 1.15: {'met' if q['stretch'] <= 1.15 else 'NOT met'}",
                 f"no overlapping charts: {'met' if apart else 'NOT met'} (texels covered twice: {twice})",
