@@ -213,6 +213,22 @@ class ManagedResource(Resource):
         self.uploads += 1
 
 
+def pack_attributes(attributes: dict) -> tuple[dict, np.ndarray]:
+    """(layout name -> column slice, (n, total columns) float64): the attributes side by side, the
+    interleaved layout of a vertex buffer (VertexData); shading.interpolate_all packs a plain dict
+    the same way."""
+    layout, start = {}, 0
+    for name, value in attributes.items():
+        width = 1 if value.ndim == 1 else value.shape[1]
+        layout[name] = slice(start, start + width)
+        start += width
+    n = len(next(iter(attributes.values()))) if attributes else 0
+    packed = np.zeros((n, start))
+    for name, value in attributes.items():
+        packed[:, layout[name]] = value.reshape(n, -1)
+    return layout, packed
+
+
 class VertexData(dict):
     """The resident copy of a vertex buffer: name -> (n, c) view, all views into ``packed``,
     one (n, Σc) float64 array (an interleaved vertex layout, as a driver would lay it out),
@@ -220,8 +236,6 @@ class VertexData(dict):
     three rows of ``packed`` instead of one gather per attribute (shading.interpolate_all)."""
 
     def __init__(self, attributes: dict):
-        from .shading import pack_attributes
-
         self.layout, packed = pack_attributes(attributes)
         packed.flags.writeable = False
         self.packed = packed

@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import arrays, fpmath
+from .device import HResult, pack_attributes
 from .raster import Fragments
 
 # glTF sampler wrap modes (KHR constants).
@@ -159,20 +160,6 @@ def interpolate_all(attributes: dict, faces: np.ndarray, fragments: Fragments) -
     return {name: out[:, columns] for name, columns in layout.items()}
 
 
-def pack_attributes(attributes: dict) -> tuple[dict, np.ndarray]:
-    """(layout name -> column slice, (n, total columns) float64): the attributes side by side."""
-    layout, start = {}, 0
-    for name, value in attributes.items():
-        width = 1 if value.ndim == 1 else value.shape[1]
-        layout[name] = slice(start, start + width)
-        start += width
-    n = len(next(iter(attributes.values()))) if attributes else 0
-    packed = np.zeros((n, start))
-    for name, value in attributes.items():
-        packed[:, layout[name]] = value.reshape(n, -1)
-    return layout, packed
-
-
 def shade_fragments(
     fragments: Fragments, attributes: dict, faces: np.ndarray, textures: dict, constants: dict, front: np.ndarray
 ) -> dict:
@@ -261,8 +248,6 @@ class Effect:
         self.set()
 
     def on_reset_device(self):
-        from .device import HResult
-
         if self._table is not None:
             return HResult.OK
         result, table = self.device.create_constant_table(self.params, "effect constants")
