@@ -5,6 +5,10 @@ GLTF_FORMATS = ("gltf", "glb")
 # Read in this process (OBJ and STL through trimesh's parsers, PLY and OFF by tangentbake.ingest).
 IN_PROCESS_FORMATS = ("obj", "ply", "stl", "off")
 TRIMESH_FORMATS = IN_PROCESS_FORMATS  # the former name, kept for callers
+# Scene formats read with their nodes, materials and every attribute (FBX through ufbx, USD through usd-core).
+FBX_FORMATS = ("fbx",)
+USD_FORMATS = ("usd", "usda", "usdc", "usdz")
+SCENE_FORMATS = FBX_FORMATS + USD_FORMATS
 # pymeshlab's mesh readers, run in a child process (its point-cloud-only readers are left out: no triangles to bake).
-PYMESHLAB_FORMATS = ("3ds", "bre", "ctm", "dae", "fbx", "ptx", "tri", "vmi", "wrl", "x3d", "x3dv")
-FORMATS = IN_PROCESS_FORMATS + PYMESHLAB_FORMATS
+PYMESHLAB_FORMATS = ("3ds", "bre", "ctm", "dae", "ptx", "tri", "vmi", "wrl", "x3d", "x3dv")
+FORMATS = IN_PROCESS_FORMATS + FBX_FORMATS + PYMESHLAB_FORMATS

@@ -85,6 +85,41 @@ class Primitive:
         return replace(self, faces=faces, **gathered)
 
 
+@dataclass(frozen=True)
+class SceneMaterial:
+    """A material of a non-glTF file: its name and the normal-map image it names, if that image
+    lies inside the input's folder (``normal_texture``: its path relative to that folder, '/'
+    separated; ``normal_texcoord``: the TEXCOORD_n set the map samples)."""
+
+    name: str
+    normal_texture: str | None = None
+    normal_texcoord: int = 0
+
+
+@dataclass(frozen=True)
+class SceneNode:
+    """A node of a non-glTF scene: ``matrix`` is its 4x4 transform to the glTF scene's space
+    (column vectors, metres, +Y up; None for identity); ``mesh`` indexes ``Scene.meshes``."""
+
+    name: str
+    matrix: np.ndarray | None
+    mesh: int
+
+
+@dataclass
+class Scene:
+    """Where the primitives of a non-glTF file (FBX, USD) sit: meshes (name, primitive indices),
+    the nodes that place them, the materials, each primitive's material (or None), and each
+    primitive's further attributes as loaded (``{"TEXCOORD_1": (n, 2) array}``), which the writer
+    gathers through ``Primitive.source_vertex``."""
+
+    meshes: list[tuple[str, list[int]]]
+    nodes: list[SceneNode]
+    materials: list[SceneMaterial]
+    primitive_material: list[int | None]
+    attributes: list[dict]
+
+
 @dataclass
 class Asset:
     """What ingest returns: the primitives of one file, and the source glTF document if any."""
@@ -93,3 +128,4 @@ class Asset:
     primitives: list[Primitive]
     gltf: object | None = None  # tangentbake.gltf.document.GltfDocument for glTF/GLB input
     format: str = ""
+    scene: Scene | None = None  # nodes, meshes and materials of an FBX or USD input

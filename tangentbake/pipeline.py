@@ -74,8 +74,9 @@ def bake_primitive(primitive: Primitive, options: BakeOptions, path, timings: di
     report = {"name": primitive.name, "vertices_in": primitive.vertex_count, "triangles": primitive.face_count}
     # A TANGENT from the input is kept only if it meets the contract a baked one does.
     rebake = None if primitive.tangents is None or options.overwrite else tangent_problems(primitive)
+    lost = list(primitive.stats.get("lost", ()))  # what the reader could not keep (FBX, USD, pymeshlab)
     if rebake == []:
-        report.update(status="kept", vertices_out=primitive.vertex_count)
+        report.update(status="kept", vertices_out=primitive.vertex_count, **({"lost": lost} if lost else {}))
         return primitive, {}, report
     timings = {} if timings is None else timings
     mark = time.perf_counter()
@@ -105,6 +106,7 @@ def bake_primitive(primitive: Primitive, options: BakeOptions, path, timings: di
         unwrap_reason=stats.get("unwrap_reason"),
         **({"atlas": stats["atlas"]} if stats.get("atlas") else {}),
         mikktspace_repaired_corners=int(stats.get("mikktspace_repaired_corners", 0)),
+        **({"lost": lost} if lost else {}),
     )
     return baked, change, report
 

@@ -9,7 +9,8 @@ Two entry points share one assembler:
   rest renumbered, but only when every extension in use is one whose accessor references we know;
   otherwise they are kept (the validator reports them as information, not as a problem).
 * the same function builds a fresh document for meshes from other formats (one node and one
-  mesh per primitive).
+  mesh per primitive; FBX and USD scenes keep their nodes, meshes and materials,
+  ``gltf/scene.py``).
 
 All buffer data ends up in one buffer: the GLB's BIN chunk, or ``<name>.bin`` beside a .gltf.
 For GLB, external and data: URI images are embedded as buffer views; for .gltf they are copied
@@ -541,6 +542,7 @@ def write_asset(asset: Asset, primitives: list[Primitive], out_path, changed: li
     for path in (out_path, bin_path):
         _name_fits(path)
     document: GltfDocument | None = asset.gltf
+    scene_copies: list = []  # images of an FBX or USD scene to copy beside a .gltf
     if document is not None:
         tree = copy.deepcopy(document.json)
         views = [buffer_view_bytes(document, i) for i in range(len(document.list("bufferViews")))]
@@ -553,20 +555,27 @@ def write_asset(asset: Asset, primitives: list[Primitive], out_path, changed: li
     else:
         builder = _Builder(_fresh_tree(), [], asset.path)
         tree = builder.json
-        tree["scene"] = 0
-        tree["scenes"] = [{"nodes": list(range(len(primitives)))}]
-        tree["nodes"] = []
-        tree["meshes"] = []
-        for i, primitive in enumerate(primitives):
-            label = primitive.name
-            target: dict = {"attributes": {}}
-            tree["meshes"].append({"name": label, "primitives": [target]})
-            tree["nodes"].append({"name": label, "mesh": i})
-            _patch_primitive(builder, None, target, primitive, {"faces": True, "normals": True, "uvs": True, "tangents": True})
+        if asset.scene is not None:  # FBX and USD: their nodes, meshes and materials
+            from .scene import add_scene
+
+            scene_copies = add_scene(builder, asset, primitives, kind, out_path)
+        else:  # one node and one mesh per primitive
+            tree["scene"] = 0
+            tree["scenes"] = [{"nodes": list(range(len(primitives)))}]
+            tree["nodes"] = []
+            tree["meshes"] = []
+            for i, primitive in enumerate(primitives):
+                label = primitive.name
+                target: dict = {"attributes": {}}
+                tree["meshes"].append({"name": label, "primitives": [target]})
+                tree["nodes"].append({"name": label, "mesh": i})
+                _patch_primitive(
+                    builder, None, target, primitive, {"faces": True, "normals": True, "uvs": True, "tangents": True}
+                )
     _collect_garbage(builder)
     out_real = os.path.join(os.path.realpath(out_path.parent), out_path.name)
     finals = {out_real, os.path.join(os.path.dirname(out_real), bin_path.name)}
-    copies = _place_images(builder, document, kind, out_path, finals)
+    copies = _place_images(builder, document, kind, out_path, finals) + scene_copies
 
     parts, binary_length = _layout(builder)
     tree.pop("buffers", None)
@@ -607,7 +616,7 @@ def write_asset(asset: Asset, primitives: list[Primitive], out_path, changed: li
                             raise _output_failure(folder, error) from None
                         created.append(folder)
                 staged.append(
-                    (_atomic_write(destination, lambda h, s=source: _copy_from(document, s, h), stack, durable), destination)
+                    (_atomic_write(destination, lambda h, s=source: _copy_from(asset.path, s, h), stack, durable), destination)
                 )
             staged.append((_atomic_write(out_path, lambda h: h.write(text), stack, durable), out_path))
         for _, final in staged:
@@ -631,11 +640,11 @@ def _is_empty(folder: Path) -> bool:
         return False
 
 
-def _copy_from(document: GltfDocument, source: Path, handle) -> None:
+def _copy_from(source_path, source: Path, handle) -> None:
     try:
         reader = open(source, "rb")
     except OSError as error:
-        raise InputError(document.path, f"image file '{source.name}' cannot be read ({error.strerror or error})") from None
+        raise InputError(source_path, f"image file '{source.name}' cannot be read ({error.strerror or error})") from None
     with reader:
         shutil.copyfileobj(reader, handle)
 

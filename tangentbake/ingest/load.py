@@ -18,8 +18,10 @@ and could not read triangle strips, binary PLY mixing polygon sizes, or OFF n-go
 - STL stores a triangle soup; exact duplicate positions are welded so normals can be smoothed
   across triangles (there is nothing else to weld by). A binary STL must be exactly as long as
   its triangle count says.
-- Formats trimesh lacks (COLLADA, 3DS, FBX, VRML/X3D, CTM, PTX, ...) go through pymeshlab, in a
-  child process (``_meshlab_child.py``) with a time limit: ``TANGENTBAKE_PYMESHLAB_TIMEOUT``
+- FBX and USD go to their scene readers (``fbx.py``, ``usd.py``), which keep normals, every UV
+  set, stored tangents, materials and node transforms.
+- Formats trimesh lacks (COLLADA, 3DS, VRML/X3D, CTM, PTX, ...) go through pymeshlab, in a
+  child process (``_reader_child.py``) with a time limit: ``TANGENTBAKE_PYMESHLAB_TIMEOUT``
   seconds, default 60. MeshLab's importers are native code that a damaged file can crash or
   hang, and some print on standard output; the child's output is captured and dropped, and a
   crash or time-out is an :class:`InputError` for that file. pymeshlab is never imported into
@@ -47,7 +49,14 @@ import numpy as np
 
 from ..arrays import dot as _dot
 from ..errors import InputError
-from ..formats import FORMATS, IN_PROCESS_FORMATS, PYMESHLAB_FORMATS, TRIMESH_FORMATS  # noqa: F401 (re-exported)
+from ..formats import (  # noqa: F401 (re-exported)
+    FBX_FORMATS,
+    FORMATS,
+    IN_PROCESS_FORMATS,
+    PYMESHLAB_FORMATS,
+    TRIMESH_FORMATS,
+    USD_FORMATS,
+)
 from ..mesh import Asset, Primitive
 
 # The largest finite float32: positions and UVs are written as float32.
@@ -78,6 +87,10 @@ def load_mesh(path) -> Asset:
     if size == 0:
         raise InputError(path, "file is empty")
 
+    if fmt in FBX_FORMATS:
+        from .fbx import read_fbx
+
+        return read_fbx(path)
     if fmt in IN_PROCESS_FORMATS:
         _check_header_counts(path, fmt, size)
         try:
@@ -387,15 +400,17 @@ def _uv_of(kwargs: dict):
     return None if uv is None else np.asarray(uv, dtype=np.float64)
 
 
-# Seconds a pymeshlab read may take before its process is stopped (see _read_pymeshlab).
+# Seconds a pymeshlab (or ufbx) read may take before its process is stopped (see run_reader).
 PYMESHLAB_TIMEOUT = 60.0
 PYMESHLAB_TIMEOUT_VARIABLE = "TANGENTBAKE_PYMESHLAB_TIMEOUT"
-_CHILD = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_meshlab_child.py")
+FBX_TIMEOUT_VARIABLE = "TANGENTBAKE_FBX_TIMEOUT"
+_CHILD = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_reader_child.py")
 
 
-def pymeshlab_timeout() -> float:
-    """The time limit of one pymeshlab read: TANGENTBAKE_PYMESHLAB_TIMEOUT seconds, default 60."""
-    raw = os.environ.get(PYMESHLAB_TIMEOUT_VARIABLE, "").strip()
+def pymeshlab_timeout(variable: str = PYMESHLAB_TIMEOUT_VARIABLE) -> float:
+    """The time limit of one read in a child process: ``variable`` (TANGENTBAKE_PYMESHLAB_TIMEOUT,
+    or TANGENTBAKE_FBX_TIMEOUT for ufbx) seconds, default 60."""
+    raw = os.environ.get(variable, "").strip()
     if not raw:
         return PYMESHLAB_TIMEOUT
     try:
@@ -405,30 +420,27 @@ def pymeshlab_timeout() -> float:
     if not (0.0 < value < 1e9):
         from ..errors import OptionsError
 
-        raise OptionsError(f"{PYMESHLAB_TIMEOUT_VARIABLE} must be a positive number of seconds, got {raw!r}")
+        raise OptionsError(f"{variable} must be a positive number of seconds, got {raw!r}")
     return value
 
 
-def _read_pymeshlab(path: str, fmt: str):
-    """pymeshlab's reader in a child process (``_meshlab_child.py``), with a time limit.
+def run_reader(path: str, reader: str, variable: str):
+    """Run ``_reader_child.py READER FILE ...`` (reader: "pymeshlab" or "ufbx") with the time limit
+    ``variable`` names; returns the child's pickled payload.
 
-    MeshLab's importers are native code: a damaged file can crash the process or hang it, and
-    some print on standard output, which would break ``--json``. The child's output is captured
-    and dropped; a crash (signal) or time-out is an InputError for this file.
+    Both libraries are native code: a damaged file can crash the process or hang it (and ufbx's
+    Python wrappers crash when the garbage collector meets them), and MeshLab prints on standard
+    output, which would break ``--json``. The child's output is captured and dropped; a crash
+    (signal) or time-out is an InputError for this file.
     """
-    import importlib.util
     import pickle
     import signal
     import subprocess
     import sys
     import tempfile
 
-    if importlib.util.find_spec("pymeshlab") is None:
-        from ..errors import MissingDependency
-
-        raise MissingDependency("pymeshlab", f"reading .{fmt} files")
-    timeout = pymeshlab_timeout()
-    command = [sys.executable, _CHILD, os.path.abspath(path), repr(timeout), str(os.getpid())]
+    timeout = pymeshlab_timeout(variable)
+    command = [sys.executable, _CHILD, reader, os.path.abspath(path), repr(timeout), str(os.getpid())]
     with tempfile.TemporaryFile() as stderr:
         try:
             child = subprocess.run(
@@ -436,24 +448,35 @@ def _read_pymeshlab(path: str, fmt: str):
             )
         except subprocess.TimeoutExpired:
             raise InputError(
-                path, f"pymeshlab timed out after {timeout:g} s reading this file (the limit is {PYMESHLAB_TIMEOUT_VARIABLE})"
+                path, f"{reader} timed out after {timeout:g} s reading this file (the limit is {variable})"
             ) from None
         except OSError as error:
-            raise InputError(path, f"cannot start the pymeshlab reader: {_one_line(error)}") from None
+            raise InputError(path, f"cannot start the {reader} reader: {_one_line(error)}") from None
         if child.returncode < 0:
             number = -child.returncode
             try:
                 name = f", {signal.Signals(number).name}"
             except ValueError:
                 name = ""
-            raise InputError(path, f"pymeshlab crashed reading this file (signal {number}{name})")
+            raise InputError(path, f"{reader} crashed reading this file (signal {number}{name})")
         try:
-            payload = pickle.loads(child.stdout)
+            return pickle.loads(child.stdout)
         except Exception:
             stderr.seek(max(0, stderr.seek(0, 2) - 4096))
             tail = stderr.read().decode("utf-8", "replace").strip().splitlines()
             detail = tail[-1].strip()[:160] if tail else "no output"
-            raise InputError(path, f"pymeshlab's reader failed (exit {child.returncode}): {detail}") from None
+            raise InputError(path, f"{reader}'s reader failed (exit {child.returncode}): {detail}") from None
+
+
+def _read_pymeshlab(path: str, fmt: str):
+    """pymeshlab's reader in a child process (``_reader_child.py``, see :func:`run_reader`)."""
+    import importlib.util
+
+    if importlib.util.find_spec("pymeshlab") is None:
+        from ..errors import MissingDependency
+
+        raise MissingDependency("pymeshlab", f"reading .{fmt} files")
+    payload = run_reader(path, "pymeshlab", PYMESHLAB_TIMEOUT_VARIABLE)
     if payload[0] == "error":
         _, kind, text = payload
         raise InputError(path, f"cannot parse {fmt.upper()}: {kind}: {text}" if text else f"cannot parse {fmt.upper()}: {kind}")

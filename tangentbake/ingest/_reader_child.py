@@ -1,0 +1,220 @@
+"""The child process that reads one file with pymeshlab or ufbx (run as a script by ``load.py``).
+
+MeshLab's importers run native code that can crash the process (a damaged 3DS with a face
+count past its data is a SIGSEGV), loop forever, or print on standard output; ufbx's Python
+wrappers crash the process when the garbage collector traverses them or when one outlives its
+scene. So both run here, in a process of their own:
+``python _reader_child.py READER FILE TIMEOUT PARENT_PID`` with READER ``pymeshlab`` or ``ufbx``.
+The result is a pickle written to the file descriptor that was standard output when the process
+started; before the library is imported that descriptor is moved aside and standard output is
+pointed at standard error, which the parent captures and never forwards. The process ends with
+``os._exit`` once the pickle is written, so no library object is torn down.
+
+The pickle is ``("ok", data)`` or ``("error", exception class name, first line of its message)``.
+pymeshlab's data: ``[(label, vertices, faces, wedge_uv or None, vertex_uv or None), ...]``;
+ufbx's: see :func:`read_ufbx`. Only the standard library, numpy and the reader's library are
+imported: this file runs as a script, outside the package.
+"""
+
+import os
+import pickle
+import signal
+import sys
+
+
+def _die_with_parent(parent: int) -> None:
+    """Linux: get SIGKILL when the parent dies (a batch worker stopped for its time-out)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+    if os.getppid() != parent:
+        os._exit(1)
+
+
+def _limit_output() -> None:
+    """A reader that prints forever must not fill the disk the parent captures stderr on."""
+    try:
+        import resource
+
+        limit = 16 << 20
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+    except (ImportError, ValueError, OSError):
+        pass
+
+
+def read_pymeshlab(path: str):
+    import numpy as np
+    import pymeshlab
+
+    meshset = pymeshlab.MeshSet()
+    try:
+        meshset.load_new_mesh(path)
+    except Exception as error:  # MeshLab raises PyMeshLabException with multi-line text
+        return _error(error)
+    meshes = []
+    for layer in range(meshset.mesh_number()):
+        mesh = meshset.mesh(layer)
+        faces = np.asarray(mesh.face_matrix(), dtype=np.int64)
+        wedge = vertex_uv = None
+        if len(faces) and mesh.has_wedge_tex_coord():
+            wedge = np.asarray(mesh.wedge_tex_coord_matrix(), dtype=np.float64).reshape(-1, 2)
+        elif len(faces) and mesh.has_vertex_tex_coord():
+            vertex_uv = np.asarray(mesh.vertex_tex_coord_matrix(), dtype=np.float64)
+        label = getattr(mesh, "label", None)
+        name = label() if callable(label) else None
+        meshes.append((name or None, np.asarray(mesh.vertex_matrix(), dtype=np.float64), faces, wedge, vertex_uv))
+    return ("ok", meshes)
+
+
+def _error(error: Exception):
+    lines = str(error).strip().splitlines()
+    return ("error", type(error).__name__, lines[0][:160] if lines else "")
+
+
+def read_ufbx(path: str):
+    """``("ok", {"meshes": {key: mesh}, "materials": {id: material}, "nodes": [node]})``.
+
+    The scene is converted to +Y up, right-handed, metres in its root transform only, so vertex
+    data is as stored and each node's ``matrix`` (4x4, column vectors) is geometry-to-world.
+    Lists are indexed, never iterated (the bindings' iterators are unreliable); every value is
+    copied into numpy or plain Python before the next wrapper is made."""
+    import gc
+
+    gc.disable()  # the collector crashes on ufbx wrappers
+    import ufbx
+
+    try:
+        scene = ufbx.load_file(
+            path,
+            target_axes=ufbx.axes_right_handed_y_up,
+            target_unit_meters=1.0,
+            space_conversion=ufbx.SpaceConversion.TRANSFORM_ROOT,
+            load_external_files=False,
+            ignore_animation=True,
+            ignore_embedded=True,
+        )
+    except Exception as error:
+        return _error(error)
+    # Never freed or collected: the scene's teardown touches wrappers that are already gone (a
+    # crash), so it lives until os._exit ends the process.
+    _KEPT.append(scene)
+    try:
+        return ("ok", _ufbx_scene(scene))
+    except (ValueError, TypeError, IndexError, AttributeError, OverflowError) as error:
+        return _error(error)
+
+
+def _per_corner(attribute, count: int):
+    """A ufbx vertex attribute as one float64 row per corner, or None where the file has none."""
+    import numpy as np
+
+    if not attribute.exists:
+        return None
+    values = np.array(attribute.values, dtype=np.float64)
+    indices = np.array(attribute.indices, dtype=np.int64)
+    if len(indices) != count or (len(indices) and (indices.min() < 0 or indices.max() >= len(values))):
+        raise ValueError("attribute indices do not match the mesh's corners")
+    return values.reshape(len(values), -1)[indices]
+
+
+def _texture(material_map):
+    texture = material_map.texture
+    if texture is None:
+        return None
+    return (texture.relative_filename, texture.absolute_filename, texture.filename, texture.uv_set)
+
+
+def _ufbx_scene(scene) -> dict:
+    import numpy as np
+
+    meshes: dict = {}
+    materials: dict = {}
+    nodes = []
+    all_nodes = scene.nodes
+    for n in range(len(all_nodes)):
+        node = all_nodes[n]
+        mesh = node.mesh
+        if mesh is None:
+            continue
+        slot_list = node.materials if len(node.materials) else mesh.materials
+        slots = []
+        for k in range(len(slot_list)):
+            material = slot_list[k]
+            key = int(material.element_id)
+            if key not in materials:
+                normal = _texture(material.fbx.normal_map) or _texture(material.pbr.normal_map)
+                materials[key] = {"name": material.name, "normal": normal}
+            slots.append(key)
+        mesh_key = (int(mesh.element_id), tuple(slots))
+        if mesh_key not in meshes:
+            meshes[mesh_key] = _ufbx_mesh(mesh, slots)
+        columns = np.array(node.geometry_to_world, dtype=np.float64)  # 4 columns of 3
+        matrix = np.eye(4)
+        matrix[:3, :3] = columns[:3].T
+        matrix[:3, 3] = columns[3]
+        nodes.append({"name": node.name, "matrix": matrix, "mesh": mesh_key})
+    return {"meshes": meshes, "materials": materials, "nodes": nodes}
+
+
+def _ufbx_mesh(mesh, slots: list) -> dict:
+    import numpy as np
+
+    faces = np.array(mesh.faces, dtype=np.int64).reshape(-1, 2)
+    begin, sizes = faces[:, 0], faces[:, 1]
+    total = int(mesh.num_indices)
+    # corners in face order (ufbx lays them out so already; this makes sure)
+    order = np.repeat(begin, sizes) + (np.arange(int(sizes.sum())) - np.repeat(np.cumsum(sizes) - sizes, sizes))
+    if len(order) and (order.min() < 0 or order.max() >= total):
+        raise ValueError("face corners outside the mesh's index range")
+    uv_sets, frames = [], []
+    sets = mesh.uv_sets
+    for k in range(len(sets)):
+        uv_set = sets[k]
+        uv = _per_corner(uv_set.vertex_uv, total)
+        if uv is None:
+            continue
+        uv_sets.append((uv_set.name, uv[:, :2]))
+        frames.append((_per_corner(uv_set.vertex_tangent, total), _per_corner(uv_set.vertex_bitangent, total)))
+    face_material = np.array(mesh.face_material, dtype=np.int64) if len(mesh.face_material) else np.zeros(len(faces), np.int64)
+    return {
+        "name": mesh.name,
+        "order": order,
+        "sizes": sizes,
+        "positions": _per_corner(mesh.vertex_position, total),
+        "normals": None if mesh.generated_normals else _per_corner(mesh.vertex_normal, total),
+        "uv_sets": uv_sets,
+        "frames": frames,
+        "face_material": face_material,
+        "slots": slots,
+        "colour_sets": len(mesh.color_sets),
+        "skinned": len(mesh.skin_deformers) > 0,
+        "blend_shapes": len(mesh.blend_deformers) > 0,
+    }
+
+
+_KEPT: list = []  # objects that must not be torn down before the process ends
+READERS = {"pymeshlab": read_pymeshlab, "ufbx": read_ufbx}
+
+
+def main() -> None:
+    reader, path, timeout, parent = sys.argv[1], sys.argv[2], float(sys.argv[3]), int(sys.argv[4])
+    result = os.fdopen(os.dup(1), "wb")
+    os.dup2(2, 1)
+    sys.stdout = sys.stderr
+    _die_with_parent(parent)
+    _limit_output()
+    if hasattr(signal, "alarm"):
+        signal.alarm(int(timeout) + 5)  # a backstop: the parent stops us at `timeout`
+    payload = READERS[reader](path)
+    pickle.dump(payload, result, protocol=pickle.HIGHEST_PROTOCOL)
+    result.close()
+    sys.stderr.flush()
+    os._exit(0)
+
+
+if __name__ == "__main__":
+    sys.path.pop(0)  # this folder: nothing here may shadow numpy's or the reader's imports
+    main()

@@ -1,0 +1,250 @@
+"""Primitives from per-corner mesh data, for the scene formats (FBX, USD).
+
+FBX and USD store attributes per face corner (or per point, per face, once) with polygons of any
+size. Their readers expand every attribute to one value per corner and hand a
+:class:`CornerMesh` here, which triangulates the polygons as the OBJ/PLY loaders do
+(``load._triangulate_polygons``: quads along MikkTSpace's diagonal, larger polygons fanned),
+splits the triangles by material into primitives, and welds each primitive's corners into
+indexed vertices: corners whose position, normal, every UV set and tangent are bit-equal become
+one vertex, numbered in order of first use, so the same file always gives the same layout.
+
+Texture references of materials are resolved here too (:func:`texture_inside`): a normal map is
+kept only if its file lies inside the input's folder (symlinks resolved) and holds an image glTF
+can reference; otherwise the material loses it and every primitive using it says so in its
+``lost`` list.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import InputError
+from ..mesh import Asset, Primitive, SceneMaterial
+from .load import FLOAT32_MAX, _triangulate_polygons
+
+
+@dataclass
+class CornerMesh:
+    """One mesh of a scene file, every attribute given per face corner.
+
+    positions : (c, 3) float64; normals : (c, 3) float64 or None
+    uv_sets : [(name, (c, 2) float64 in the glTF convention, v down)]
+    bake_set : which of ``uv_sets`` tangents are baked against (written as its TEXCOORD_n)
+    tangents : (c, 4) float64 or None (the file's own, for ``bake_set``, w = ±1 by glTF's rule)
+    face_sizes : (f,) corners of each polygon; the corners of polygon i follow polygon i - 1's
+    face_material : (f,) int64 slot of each polygon in ``materials`` (-1: none)
+    materials : indices into the scene's material list, one per slot
+    lost : what the file holds that the reader could not keep (for the summary)
+    """
+
+    name: str
+    positions: np.ndarray
+    normals: np.ndarray | None
+    uv_sets: list
+    bake_set: int
+    tangents: np.ndarray | None
+    face_sizes: np.ndarray
+    face_material: np.ndarray
+    materials: list[int | None]
+    lost: list[str] = field(default_factory=list)
+
+
+def check_values(path, label: str, what: str, values: np.ndarray | None) -> None:
+    """Positions and UVs must be finite and fit float32 (glTF stores float32)."""
+    if values is None or not len(values):
+        return
+    bad = ~np.isfinite(values).all(axis=1)
+    if bad.any():
+        raise InputError(path, f"{label}: non-finite {what} in {int(bad.sum())} corners")
+    bad = np.abs(values).max(axis=1) > FLOAT32_MAX
+    if bad.any():
+        raise InputError(path, f"{label}: {what} beyond float32's range (|x| > 3.4e38) in {int(bad.sum())} corners")
+
+
+def weld(columns: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Corners whose rows are bit-equal in every column become one vertex.
+
+    Returns (first corner of each vertex, vertex of each corner); vertices are numbered in order
+    of their first corner, so the result depends only on the data."""
+    table = np.ascontiguousarray(np.column_stack([np.asarray(c, dtype=np.float64) for c in columns]))
+    keys = table.view(np.dtype((np.void, table.itemsize * table.shape[1]))).ravel()
+    _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    order = np.argsort(first, kind="stable")
+    rank = np.zeros(len(first), dtype=np.int64)
+    rank[order] = np.arange(len(first), dtype=np.int64)
+    return first[order], rank[inverse.reshape(-1)]
+
+
+def tangent_sign(normals: np.ndarray, tangents: np.ndarray, bitangents: np.ndarray) -> np.ndarray:
+    """glTF handedness of stored frames: w = sign(dot(cross(N, T), B)), +1 where it is 0.
+
+    The file's bitangent points up the image (increasing v with v up), which is the direction
+    glTF's B = w · cross(N, T) points with v down (docs/conventions.md)."""
+    from ..arrays import cross, dot
+
+    side = dot(cross(normals, tangents), bitangents)
+    return np.where(side < 0.0, -1.0, 1.0)
+
+
+def primitives_of(path, mesh_index: int, mesh: CornerMesh, several: bool):
+    """The primitives of one mesh: [(Primitive, scene material or None, {"TEXCOORD_k": uv})].
+
+    Polygons with fewer than 3 corners (FBX line and point faces) are left out and counted in
+    ``lost``. One primitive per material slot that has triangles, in slot order."""
+    label = f"mesh {mesh_index}" if not mesh.name else f"mesh {mesh_index} '{mesh.name}'"
+    sizes = np.asarray(mesh.face_sizes, dtype=np.int64)
+    corners = int(sizes.sum())
+    if corners != len(mesh.positions):
+        raise InputError(path, f"{label}: its faces name {corners} corners but it has {len(mesh.positions)}")
+    check_values(path, label, "positions", mesh.positions)
+    bake_uv = None
+    for name, uv in mesh.uv_sets:
+        check_values(path, label, f"UVs of set '{name}'", uv)
+    if mesh.uv_sets:
+        bake_uv = mesh.uv_sets[mesh.bake_set][1]
+    lost = list(mesh.lost)
+    polygon = sizes >= 3
+    if not polygon.all():
+        lost.append(f"{int((~polygon).sum())} faces with fewer than 3 corners (lines, points)")
+    # the corners of the polygons kept, in order (each polygon's corners follow the previous one's)
+    flat = np.flatnonzero(np.repeat(polygon, sizes))
+    if polygon.any():
+        triangles = _triangulate_polygons(flat, sizes[polygon], bake_uv, mesh.positions)
+    else:
+        triangles = np.zeros((0, 3), np.int64)
+    triangle_slot = np.repeat(np.asarray(mesh.face_material, dtype=np.int64)[polygon], sizes[polygon] - 2)
+
+    columns = [mesh.positions]
+    if mesh.normals is not None:
+        columns.append(mesh.normals)
+    columns += [uv for _, uv in mesh.uv_sets]
+    if mesh.tangents is not None:
+        columns.append(mesh.tangents)
+
+    slots = np.unique(triangle_slot)
+    result = []
+    for k, slot in enumerate(slots):
+        chosen = triangles[triangle_slot == slot]
+        used = chosen.reshape(-1)
+        first, vertex = weld([c[used] for c in columns])
+        source = used[first]
+        name = label if len(slots) == 1 else f"{label} primitive {k}"
+        stats = {"lost": lost} if lost else {}
+        primitive = Primitive(
+            positions=mesh.positions[source],
+            faces=vertex.reshape(-1, 3),
+            normals=None if mesh.normals is None else mesh.normals[source],
+            uvs=None if bake_uv is None else bake_uv[source],
+            tangents=None if mesh.tangents is None else mesh.tangents[source],
+            name=name,
+            texcoord=mesh.bake_set if mesh.uv_sets else None,
+            stats=stats,
+        )
+        # every other UV set keeps its number (the baked one is written as TEXCOORD_<bake_set>)
+        extra = {f"TEXCOORD_{i}": uv[source] for i, (_, uv) in enumerate(mesh.uv_sets) if i != mesh.bake_set}
+        material = mesh.materials[slot] if 0 <= slot < len(mesh.materials) else None
+        result.append((primitive, material, extra))
+    if not result and not several:
+        raise InputError(path, "no triangles")
+    return result
+
+
+def texture_inside(input_path, reference: str | None, candidates=()) -> tuple[str | None, str | None]:
+    """Resolve a material's texture file: (path relative to the input's folder, None) when it is
+    an image inside that folder, else (None, why it was not kept).
+
+    ``reference`` is the path the file stores (relative to the input's folder, or absolute);
+    ``candidates`` are further spellings to try (FBX keeps a relative and an absolute one).
+    '\\' separators are read as '/'."""
+    from ..gltf.writer import image_mime
+
+    folder = os.path.realpath(os.path.dirname(os.path.abspath(os.fspath(input_path))))
+    spellings = [s for s in (reference, *candidates) if s]
+    if not spellings:
+        return None, None
+    shown = spellings[0]
+    for spelling in spellings:
+        if "\0" in spelling:
+            continue
+        text = spelling.replace("\\", "/")
+        target = text if os.path.isabs(text) else os.path.join(folder, *text.split("/"))
+        try:
+            real = os.path.realpath(target, strict=True)
+        except (OSError, ValueError):
+            continue
+        if not os.path.isfile(real):
+            continue
+        if os.path.commonpath([folder, real]) != folder:
+            return None, f"normal map '{shown}' (outside the input's folder)"
+        try:
+            with open(real, "rb") as handle:
+                head = handle.read(1 << 20)
+        except OSError:
+            return None, f"normal map '{shown}' (cannot be read)"
+        if image_mime(head) is None:
+            return None, f"normal map '{shown}' (not a PNG, JPEG, WebP, KTX2, AVIF or DDS image)"
+        return os.path.relpath(real, folder).replace(os.sep, "/"), None
+    return None, f"normal map '{shown}' (file not found)"
+
+
+def scene_material(input_path, name: str, reference: str | None, candidates=(), texcoord: int = 0):
+    """(SceneMaterial, what was lost or None) for a material and its normal-map reference."""
+    relative, problem = texture_inside(input_path, reference, candidates)
+    return SceneMaterial(name=name, normal_texture=relative, normal_texcoord=texcoord), problem
+
+
+def build_scene(path, fmt: str, meshes: dict, nodes: list, materials: list) -> Asset:
+    """The Asset of a scene file.
+
+    meshes : {key: CornerMesh}; nodes : [(name, 4x4 matrix or None, mesh key)], in file order;
+    materials : [(name, normal-map reference or None, further spellings of it)], indexed by
+    ``CornerMesh.materials``. Meshes are numbered in the order nodes first draw them; a mesh
+    without triangles (and its nodes) is left out, and a file without any is an InputError."""
+    from ..mesh import Scene, SceneNode
+
+    texcoords: dict[int, int] = {}
+    for mesh in meshes.values():
+        for slot in mesh.materials:
+            if slot is not None:
+                texcoords.setdefault(slot, mesh.bake_set)
+    resolved = []
+    for k, (name, reference, candidates) in enumerate(materials):
+        material, problem = scene_material(path, name, reference, candidates, texcoords.get(k, 0))
+        resolved.append((material, problem))
+
+    order = []
+    for _, _, key in nodes:
+        if key in meshes and key not in order:
+            order.append(key)
+    several = len(order) > 1
+    primitives, primitive_material, attributes, scene_meshes, mesh_of = [], [], [], [], {}
+    for key in order:
+        mesh = meshes[key]
+        made = primitives_of(path, len(scene_meshes), mesh, several)
+        if not made:
+            continue
+        indices = []
+        for primitive, material, extra in made:
+            problem = None if material is None else resolved[material][1]
+            if problem is not None:
+                primitive = primitive.with_(stats={**primitive.stats, "lost": [*primitive.stats.get("lost", []), problem]})
+            indices.append(len(primitives))
+            primitives.append(primitive)
+            primitive_material.append(material)
+            attributes.append(extra)
+        mesh_of[key] = len(scene_meshes)
+        scene_meshes.append((mesh.name, indices))
+    if not primitives:
+        raise InputError(path, "no triangles")
+    scene_nodes = [SceneNode(name=name, matrix=matrix, mesh=mesh_of[key]) for name, matrix, key in nodes if key in mesh_of]
+    scene = Scene(
+        meshes=scene_meshes,
+        nodes=scene_nodes,
+        materials=[material for material, _ in resolved],
+        primitive_material=primitive_material,
+        attributes=attributes,
+    )
+    return Asset(path=os.fspath(path), primitives=primitives, gltf=None, format=fmt, scene=scene)
