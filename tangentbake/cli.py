@@ -7,28 +7,29 @@ summaries to stderr.
 
 from __future__ import annotations
 
-import json
 import sys
 
 import click
 
 from . import __version__
-from .cli_options import bake_options, build_bake_options
+from .cli_options import (
+    CONTEXT,
+    bake_options,
+    build_bake_options,
+    fail,
+    json_option,
+    output_option,
+    print_summary,
+    quiet_option,
+)
 from .errors import TangentbakeError
 from .errors import one_line as _one_line
-
-CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
 
 
 def one_line(text) -> str:
     """str(text) on one line (errors.one_line): a newline in a crafted file name or URI is shown
     escaped, so no input can split an error message or forge another line on stderr."""
     return _one_line(str(text))
-
-
-def _fail(error: TangentbakeError):
-    click.echo(f"tangentbake: error: {one_line(error)}", err=True)
-    sys.exit(error.exit_code)
 
 
 class _LazyGroup(click.Group):
@@ -71,8 +72,8 @@ class _LazyGroup(click.Group):
         except KeyboardInterrupt:
             click.echo("tangentbake: interrupted", err=True)
             sys.exit(130)
-        except TangentbakeError as error:
-            _fail(error)
+        except TangentbakeError as error:  # every command's library errors end here
+            fail(error)
         except OSError as error:  # the file system refused (disk full, permissions): not a bug
             where = f"{error.filename}: " if error.filename else ""
             click.echo(f"tangentbake: error: {one_line(where)}{one_line(error.strerror or error)}", err=True)
@@ -118,16 +119,10 @@ def main():
 
 @main.command(context_settings=CONTEXT)
 @click.argument("input", type=click.Path(dir_okay=False, path_type=str))
-@click.option(
-    "-o",
-    "--output",
-    required=True,
-    type=click.Path(dir_okay=False, path_type=str),
-    help="Output file: .glb, or .gltf (writes a .bin beside it).",
-)
+@output_option("Output file: .glb, or .gltf (writes a .bin beside it).")
 @bake_options
-@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
-@click.option("-q", "--quiet", is_flag=True, help="No summary on stderr.")
+@json_option()
+@quiet_option()
 def bake(input, output, method, weight, crease, unwrap, overwrite, as_json, quiet):
     """Bake tangents into INPUT and write a glTF 2.0 file with TANGENT.
 
@@ -142,28 +137,25 @@ def bake(input, output, method, weight, crease, unwrap, overwrite, as_json, quie
     """
     from .pipeline import bake_file
 
-    try:
-        options = build_bake_options(method, weight, crease, unwrap, overwrite)
-        summary = bake_file(input, output, options)
-    except TangentbakeError as error:
-        _fail(error)
-    if as_json:
-        click.echo(json.dumps(summary, indent=2))
-    if not quiet:
-        t = summary["totals"]
-        click.echo(
-            f"{summary['output']}: {t['baked_primitives']} primitive(s) baked, {t['kept_primitives']} kept; "
-            f"{t['vertices_in']} -> {t['vertices_out']} vertices ({t['split_vertices']} split), "
-            f"{t['degenerate_triangles']} degenerate triangles, {t['fallback_frames']} fallback frames, "
-            f"{t['repaired_normals']} repaired normals, {t['unwrapped_primitives']} unwrapped; "
-            f"{summary['timings']['total']:.3f} s",
-            err=True,
-        )
-        for report in summary["primitives"]:
-            if report["status"] == "kept":
-                click.echo(f"  kept existing TANGENT: {report['name']} (use --overwrite to replace)", err=True)
-            elif report.get("rebaked"):
-                click.echo(f"  re-baked TANGENT: {one_line(report['name'])} ({one_line(report['rebaked'])})", err=True)
+    options = build_bake_options(method, weight, crease, unwrap, overwrite)
+    summary = bake_file(input, output, options)
+    print_summary(summary, as_json, quiet, _bake_lines)
+
+
+def _bake_lines(summary: dict):
+    t = summary["totals"]
+    yield (
+        f"{summary['output']}: {t['baked_primitives']} primitive(s) baked, {t['kept_primitives']} kept; "
+        f"{t['vertices_in']} -> {t['vertices_out']} vertices ({t['split_vertices']} split), "
+        f"{t['degenerate_triangles']} degenerate triangles, {t['fallback_frames']} fallback frames, "
+        f"{t['repaired_normals']} repaired normals, {t['unwrapped_primitives']} unwrapped; "
+        f"{summary['timings']['total']:.3f} s"
+    )
+    for report in summary["primitives"]:
+        if report["status"] == "kept":
+            yield f"  kept existing TANGENT: {report['name']} (use --overwrite to replace)"
+        elif report.get("rebaked"):
+            yield f"  re-baked TANGENT: {one_line(report['name'])} ({one_line(report['rebaked'])})"
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -14,11 +14,18 @@ from click.testing import CliRunner
 from helpers import FIXTURES, assert_valid_gltf
 
 from tangentbake import generate
-from tangentbake.batch.command import parse_size
+from tangentbake.batch.config import (
+    BatchConfig,
+    OptionsResolver,
+    config_file,
+    library_defaults,
+    merge_options,
+    parse_size,
+)
 from tangentbake.batch.hashing import dependencies, fingerprint
 from tangentbake.batch.manifest import Manifest
 from tangentbake.batch.progress import Progress
-from tangentbake.batch.walk import GlobSet, parse_shard, shard_of
+from tangentbake.batch.walk import DEFAULT_INCLUDE, GlobSet, parse_shard, shard_of
 from tangentbake.cli import main
 from tangentbake.errors import OptionsError, OutputError
 
@@ -169,6 +176,82 @@ def test_bad_config_is_a_usage_error_naming_the_file_and_key(tmp_path, config, p
     assert result.exit_code == 2
     assert result.stderr.startswith(f"tangentbake: error: {src / 'tangentbake.toml'}: ") and problem in result.stderr
     assert not (tmp_path / "out").exists()  # nothing was done
+
+
+def _cli_values(**given):
+    """Every [batch] key and bake option with the command line's defaults, some replaced."""
+    values = {
+        "include": (),
+        "exclude": (),
+        "format": "glb",
+        "validate": False,
+        "jobs": 0,
+        "timeout": None,
+        "max_memory": None,
+        "max_tasks_per_child": 250,
+        "method": "exact",
+        "weight": "angle",
+        "crease": None,
+        "unwrap": "auto",
+        "overwrite": False,
+    }
+    values.update(given)
+    return values
+
+
+def test_merge_options_precedence_without_a_file():
+    merged = merge_options(_cli_values(weight="area", max_memory="2G"), {"weight", "max_memory"}, None)
+    assert merged.config == BatchConfig()
+    assert merged.bake == {**library_defaults(), "weight": "area"}
+    assert merged.batch == {
+        "include": DEFAULT_INCLUDE,  # nothing given: every format ingest reads
+        "exclude": (),
+        "format": "glb",
+        "validate": False,
+        "jobs": 0,
+        "timeout": None,
+        "max_memory": 2 << 30,
+        "max_tasks_per_child": 250,
+    }
+
+
+def test_merge_options_file_beats_defaults_and_the_command_line_beats_the_file(tmp_path):
+    path = tmp_path / "tangentbake.toml"
+    path.write_text(
+        '[batch]\ninclude = ["a/**"]\njobs = 3\nmax_memory = "1G"\nvalidate = true\n'
+        '[bake]\nweight = "uniform"\ncrease = 30\n[overrides]\n"b/**" = { crease = 10 }\n'
+    )
+    # not given on the command line: the file's values
+    merged = merge_options(_cli_values(), set(), path)
+    assert merged.batch["include"] == ("a/**",) and merged.batch["jobs"] == 3
+    assert merged.batch["max_memory"] == 1 << 30 and merged.batch["validate"] is True
+    assert merged.bake == {**library_defaults(), "weight": "uniform", "crease": 30}
+    assert merged.config.path == path and [glob for glob, _, _ in merged.config.overrides] == ["b/**"]
+    # given: the command line's, even where it equals a default
+    merged = merge_options(_cli_values(jobs=0, weight="angle", crease=45.0), {"jobs", "weight", "crease"}, path)
+    assert merged.batch["jobs"] == 0 and merged.batch["include"] == ("a/**",)
+    assert merged.bake["weight"] == "angle" and merged.bake["crease"] == 45.0
+    # the [overrides] still beat the command line per file
+    resolver = OptionsResolver(merged.config, merged.bake)
+    assert resolver.options_for("b/x.obj").ingest.crease == 10 and resolver.options_for("c/x.obj").ingest.crease == 45
+
+
+def test_merge_options_refuses_bad_values_and_missing_keys(tmp_path):
+    with pytest.raises(OptionsError, match="--max-memory must be a size"):
+        merge_options(_cli_values(max_memory="lots"), {"max_memory"}, None)
+    with pytest.raises(OptionsError, match="configuration file not found"):
+        merge_options(_cli_values(), set(), tmp_path / "missing.toml")
+    values = _cli_values()
+    del values["timeout"]
+    with pytest.raises(ValueError, match="no command-line value for timeout"):
+        merge_options(values, set(), None)
+
+
+def test_config_file_is_the_given_one_else_the_trees_own(tmp_path):
+    assert config_file(tmp_path, None) is None
+    (tmp_path / "tangentbake.toml").write_text("")
+    assert config_file(tmp_path, None) == tmp_path / "tangentbake.toml"
+    assert config_file(tmp_path, str(tmp_path / "other.toml")) == tmp_path / "other.toml"
 
 
 # --- hashing and the manifest -----------------------------------------------------------------

@@ -46,7 +46,9 @@ def _cluster_task(task: dict, timeout, max_memory: int, max_tasks_per_child: int
     return result
 
 
-def _import_distributed():
+def import_distributed():
+    """The ``distributed`` module, or MissingDependency naming the ``cluster`` extra (the batch
+    command calls this before any work, so a missing extra is a usage error)."""
     try:
         import distributed
     except ImportError:
@@ -58,7 +60,7 @@ def check_scheduler(address: str):
     """The distributed module, once ``address`` is well-formed and (for tcp://) accepts a
     connection; an OptionsError or MissingDependency otherwise. Called before the batch creates
     anything in its output folder, so a bad --scheduler leaves nothing behind."""
-    distributed = _import_distributed()
+    distributed = import_distributed()
     if not address.startswith(("tcp://", "tls://", "inproc://", "ws://", "wss://", "ucx://")):
         raise OptionsError(f"--scheduler {address}: expected an address like tcp://HOST:PORT")
     if address.startswith("tcp://"):

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import re
 import signal
 import sys
 from pathlib import Path
@@ -11,28 +10,15 @@ from pathlib import Path
 import click
 from click.core import ParameterSource
 
-from ..cli_options import BAKE_OPTION_NAMES, bake_options
+from ..cli_options import BAKE_OPTION_NAMES, CONTEXT, bake_options, choice_option, fail, output_option, quiet_option
 from ..errors import OptionsError, TangentbakeError
 from ..options import default
-from .config import CONFIG_NAME, library_defaults, load_config
+from .config import BATCH_TYPES, CONFIG_NAME, config_file, merge_options
 from .runner import BatchOptions, default_jobs, run_batch
 from .walk import OUTPUT_FORMATS, parse_shard
 
-CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
-_SIZE = re.compile(r"\s*(\d+(?:\.\d+)?)\s*([kmgt]?)(i?b)?\s*", re.IGNORECASE)
-
-
-def parse_size(text) -> int:
-    """'512M', '2G', '1.5GiB' or a plain number of bytes; binary multiples (1G = 2**30)."""
-    if text is None:
-        return 0
-    if isinstance(text, int):
-        return text
-    match = _SIZE.fullmatch(str(text))
-    if not match:
-        raise OptionsError(f"--max-memory must be a size such as 512M or 4G, got {text!r}")
-    number, unit = float(match.group(1)), match.group(2).lower()
-    return int(number * (1 << (10 * " kmgt".index(unit or " "))))
+# click parameter of each [batch] key, where the names differ
+_PARAMETER = {"format": "fmt"}
 
 
 def _given(ctx: click.Context, name: str) -> bool:
@@ -68,14 +54,7 @@ class _Interrupts:
 
 @click.command(context_settings=CONTEXT)
 @click.argument("src_dir", type=click.Path(file_okay=False, path_type=str))
-@click.option(
-    "-o",
-    "--output",
-    "out_dir",
-    required=True,
-    type=click.Path(file_okay=False, path_type=str),
-    help="Output folder; mirrors SRC_DIR's tree.",
-)
+@output_option("Output folder; mirrors SRC_DIR's tree.", folder=True, dest="out_dir")
 @bake_options
 @click.option(
     "--include",
@@ -84,13 +63,12 @@ class _Interrupts:
     help="Only files matching (repeatable; default: every format bake reads). '**' spans folders.",
 )
 @click.option("--exclude", multiple=True, metavar="GLOB", help="Skip files matching (repeatable).")
-@click.option(
+@choice_option(
     "--format",
-    "fmt",
-    type=click.Choice(OUTPUT_FORMATS),
-    default=default(BatchOptions, "format"),
-    show_default=True,
-    help="Output format: glb, or gltf (.gltf + .bin, textures copied beside).",
+    OUTPUT_FORMATS,
+    default(BatchOptions, "format"),
+    "Output format: glb, or gltf (.gltf + .bin, textures copied beside).",
+    dest="fmt",
 )
 @click.option("--validate", is_flag=True, help="Also validate each output and its normal maps; errors fail the file.")
 @click.option(
@@ -128,7 +106,7 @@ class _Interrupts:
     metavar="FILE.json",
     help="Write the NDJSON records here (sorted by path) instead of to stdout.",
 )
-@click.option("-q", "--quiet", is_flag=True, help="No progress bar, failure lines or summary on stderr.")
+@quiet_option("No progress bar, failure lines or summary on stderr.")
 @click.pass_context
 def batch(
     ctx,
@@ -169,69 +147,28 @@ def batch(
       tangentbake batch assets/ -o out --include 'characters/**' --weight area --shard 2/4
       tangentbake batch /mnt/assets -o /mnt/out --scheduler tcp://10.0.0.5:8786
     """
-    from ..cli import _fail
+    cli = {key: ctx.params[_PARAMETER.get(key, key)] for key in (*BATCH_TYPES, *BAKE_OPTION_NAMES)}
+    given = {key for key in cli if _given(ctx, _PARAMETER.get(key, key))}
+    merged = merge_options(cli, given, config_file(src_dir, config_path))
+    options = BatchOptions(
+        **{**merged.batch, "jobs": merged.batch["jobs"] or default_jobs()},
+        force=force,
+        prune=prune,
+        rehash=rehash,
+        shard=parse_shard(shard),
+        scheduler=scheduler,
+    )
+    validate_settings = None
+    if options.validate:
+        from .validation import validate_settings as check
 
-    try:
-        config_file = Path(config_path) if config_path else Path(src_dir) / CONFIG_NAME
-        if not config_path and not config_file.is_file():
-            config_file = None
-        config = load_config(config_file)
-        settings = dict(config.batch)
-        cli = {
-            "include": tuple(include),
-            "exclude": tuple(exclude),
-            "format": fmt,
-            "validate": validate,
-            "jobs": jobs,
-            "timeout": timeout,
-            "max_memory": max_memory,
-            "max_tasks_per_child": max_tasks_per_child,
-        }
-        params = {
-            "include": "include",
-            "exclude": "exclude",
-            "format": "fmt",
-            "validate": "validate",
-            "jobs": "jobs",
-            "timeout": "timeout",
-            "max_memory": "max_memory",
-            "max_tasks_per_child": "max_tasks_per_child",
-        }
-        for key, param in params.items():
-            if _given(ctx, param) or key not in settings:
-                settings[key] = cli[key]
-        if not settings["include"]:
-            settings["include"] = default(BatchOptions, "include")
-        options = BatchOptions(
-            include=tuple(settings["include"]),
-            exclude=tuple(settings["exclude"]),
-            format=settings["format"],
-            jobs=int(settings["jobs"]) or default_jobs(),
-            timeout=settings["timeout"],
-            max_memory=parse_size(settings["max_memory"]),
-            max_tasks_per_child=int(settings["max_tasks_per_child"]),
-            validate=bool(settings["validate"]),
-            force=force,
-            prune=prune,
-            rehash=rehash,
-            shard=parse_shard(shard),
-            scheduler=scheduler,
-        )
-        values = {"method": method, "weight": weight, "crease": crease, "unwrap": unwrap, "overwrite": overwrite}
-        base = {**library_defaults(), **config.bake, **{k: values[k] for k in BAKE_OPTION_NAMES if _given(ctx, k)}}
-        validate_settings = None
-        if options.validate:
-            from .validation import validate_settings as check
+        validate_settings = check()
+    if scheduler:
+        from .cluster import import_distributed
 
-            validate_settings = check()
-        if scheduler:
-            from .cluster import _import_distributed
-
-            _import_distributed()  # a missing extra is a usage error before any work
-        if report_path and not Path(report_path).resolve().parent.is_dir():
-            raise OptionsError(f"{report_path}: the report's folder does not exist")
-    except TangentbakeError as error:
-        _fail(error)
+        import_distributed()  # a missing extra is a usage error before any work
+    if report_path and not Path(report_path).resolve().parent.is_dir():
+        raise OptionsError(f"{report_path}: the report's folder does not exist")
 
     from .progress import Progress
 
@@ -249,8 +186,8 @@ def batch(
                 src_dir,
                 out_dir,
                 options,
-                base,
-                config,
+                merged.bake,
+                merged.config,
                 validate_settings=validate_settings,
                 emit=emit,
                 progress=progress,
@@ -258,7 +195,7 @@ def batch(
             )
         except TangentbakeError as error:
             progress.close()
-            _fail(error)
+            fail(error)
     progress.close()
     summary = result.summary
     if interrupts.signal is not None:

@@ -27,7 +27,8 @@ come last because they are the most specific statement about a file: a build scr
 keys, a command-line option beats the file.
 
 Every key is checked when the file is read, before any work: an unknown key or a bad value is
-an error naming the file and the key, never ignored.
+an error naming the file and the key, never ignored. ``merge_options`` applies these rules to
+the command line's values (the batch command only parses and calls it).
 """
 
 from __future__ import annotations
@@ -36,15 +37,18 @@ try:
     import tomllib
 except ModuleNotFoundError:  # Python 3.10: the same parser, as a package
     import tomli as tomllib
+import re
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..cli_options import build_bake_options
 from ..errors import OptionsError, TangentbakeError
 from ..options import BakeOptions
-from .walk import GlobSet
+from .walk import DEFAULT_INCLUDE, GlobSet
 
 CONFIG_NAME = "tangentbake.toml"
+_SIZE = re.compile(r"\s*(\d+(?:\.\d+)?)\s*([kmgt]?)(i?b)?\s*", re.IGNORECASE)
 
 # Expected Python types of each key (bool is checked before int: True is an int in Python).
 BAKE_TYPES = {"method": (str,), "weight": (str,), "crease": (int, float), "unwrap": (str,), "overwrite": (bool,)}
@@ -169,3 +173,65 @@ def flat_options(options: BakeOptions) -> dict:
         "unwrap": options.ingest.unwrap,
         "overwrite": bool(options.overwrite),
     }
+
+
+def parse_size(text) -> int:
+    """'512M', '2G', '1.5GiB' or a plain number of bytes; binary multiples (1G = 2**30)."""
+    if text is None:
+        return 0
+    if isinstance(text, int):
+        return text
+    match = _SIZE.fullmatch(str(text))
+    if not match:
+        raise OptionsError(f"--max-memory must be a size such as 512M or 4G, got {text!r}")
+    number, unit = float(match.group(1)), match.group(2).lower()
+    return int(number * (1 << (10 * " kmgt".index(unit or " "))))
+
+
+def config_file(src_dir, config_path) -> Path | None:
+    """The configuration a run reads: ``--config`` (which must exist), else SRC_DIR/tangentbake.toml
+    when there is one, else None."""
+    if config_path:
+        return Path(config_path)
+    found = Path(src_dir) / CONFIG_NAME
+    return found if found.is_file() else None
+
+
+@dataclass(frozen=True)
+class MergedOptions:
+    """What a batch run is given once the command line and the configuration file are merged.
+
+    config : the parsed file (its [overrides] still apply per file, OptionsResolver)
+    batch : every [batch] key (BATCH_TYPES), typed: the command line's value where it was given,
+        else the file's, else the command line's default; ``include`` empty means every format
+        ingest reads, ``max_memory`` is in bytes, ``jobs`` 0 means one per CPU
+    bake : the flat bake options every file starts from: defaults < [bake] < the command line
+    """
+
+    config: BatchConfig
+    batch: dict
+    bake: dict
+
+
+def merge_options(cli: dict, given: Iterable[str], path: Path | None) -> MergedOptions:
+    """Merge the command line's values with the configuration file at ``path`` (None: none).
+
+    cli : every [batch] key (BATCH_TYPES) and every bake option (the names build_bake_options
+        takes) with the command line's value, a default where the option was not given
+    given : the keys of ``cli`` given on the command line (they beat the file)
+    Raises OptionsError for a bad file or value (naming the file and the key).
+    """
+    given = set(given)
+    missing = sorted(set(BATCH_TYPES) - set(cli))
+    if missing:
+        raise ValueError(f"merge_options: no command-line value for {', '.join(missing)}")
+    config = load_config(path)
+    batch = {key: cli[key] if key in given or key not in config.batch else config.batch[key] for key in BATCH_TYPES}
+    batch["include"] = tuple(batch["include"]) or DEFAULT_INCLUDE
+    batch["exclude"] = tuple(batch["exclude"])
+    batch["jobs"] = int(batch["jobs"])
+    batch["max_memory"] = parse_size(batch["max_memory"])
+    batch["max_tasks_per_child"] = int(batch["max_tasks_per_child"])
+    batch["validate"] = bool(batch["validate"])
+    bake = {**library_defaults(), **config.bake, **{key: cli[key] for key in cli if key in given and key not in BATCH_TYPES}}
+    return MergedOptions(config=config, batch=batch, bake=bake)

@@ -4,20 +4,14 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 
 import click
 
-from ..errors import InputError, OptionsError, OutputError, TangentbakeError
+from ..cli_options import CONTEXT, json_option, quiet_option
+from ..errors import InputError, OptionsError, OutputError
 from ..options import METHODS, WEIGHTS
 
-CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
 CHART_FORMATS = (".png", ".svg", ".pdf")
-
-
-def _fail(error: TangentbakeError):
-    click.echo(f"tangentbake: error: {error}", err=True)
-    sys.exit(error.exit_code)
 
 
 def _choices(text: str, allowed, option: str) -> list[str]:
@@ -94,8 +88,8 @@ def table(rows: list[dict]) -> str:
     type=click.Path(dir_okay=False, path_type=str),
     help="Write a speed-against-accuracy chart (.png, .svg, .pdf; needs matplotlib).",
 )
-@click.option("--json", "as_json", is_flag=True, help="Print the rows as JSON on stdout (the table goes to stderr).")
-@click.option("-q", "--quiet", is_flag=True, help="No progress or table on stderr.")
+@json_option("Print the rows as JSON on stdout (the table goes to stderr).")
+@quiet_option("No progress or table on stderr.")
 def bench(meshes, methods, weights, sizes, families, repeats, chart, as_json, quiet):
     """Time every tangent method and measure its accuracy, to pick one for your assets.
 
@@ -114,51 +108,48 @@ def bench(meshes, methods, weights, sizes, families, repeats, chart, as_json, qu
     from .metrics import configurations
     from .suite import FAMILIES, parse_size, run_generated, run_meshes
 
-    try:
-        # every option and file is checked before any work starts
-        chosen = configurations(_choices(methods, METHODS, "--methods"), _choices(weights, WEIGHTS, "--weights"))
-        size_list = [parse_size(part) for part in sizes.split(",") if part.strip()]
-        if not size_list:
-            raise OptionsError("--sizes: give at least one size, e.g. 10k")
-        family_list = _choices(families, tuple(FAMILIES), "--families") if families else None
-        if meshes and (families or sizes != "10k,100k"):
-            raise OptionsError("--sizes and --families apply to generated meshes; leave them out when MESH files are given")
-        for path in meshes:
-            if not os.path.exists(path):
-                raise InputError(path, "file not found")
-            if os.path.isdir(path):
-                raise InputError(path, "is a directory, not a mesh file")
-        if chart:
-            if os.path.splitext(chart)[1].lower() not in CHART_FORMATS:
-                raise OutputError(f"{chart}: chart format must be one of {', '.join(CHART_FORMATS)}")
-            folder = os.path.dirname(os.path.abspath(chart))
-            if not os.path.isdir(folder):
-                raise OutputError(f"{chart}: folder {folder} does not exist")
-            from .chart import require_matplotlib
+    # every option and file is checked before any work starts
+    chosen = configurations(_choices(methods, METHODS, "--methods"), _choices(weights, WEIGHTS, "--weights"))
+    size_list = [parse_size(part) for part in sizes.split(",") if part.strip()]
+    if not size_list:
+        raise OptionsError("--sizes: give at least one size, e.g. 10k")
+    family_list = _choices(families, tuple(FAMILIES), "--families") if families else None
+    if meshes and (families or sizes != "10k,100k"):
+        raise OptionsError("--sizes and --families apply to generated meshes; leave them out when MESH files are given")
+    for path in meshes:
+        if not os.path.exists(path):
+            raise InputError(path, "file not found")
+        if os.path.isdir(path):
+            raise InputError(path, "is a directory, not a mesh file")
+    if chart:
+        if os.path.splitext(chart)[1].lower() not in CHART_FORMATS:
+            raise OutputError(f"{chart}: chart format must be one of {', '.join(CHART_FORMATS)}")
+        folder = os.path.dirname(os.path.abspath(chart))
+        if not os.path.isdir(folder):
+            raise OutputError(f"{chart}: folder {folder} does not exist")
+        from .chart import require_matplotlib
 
-            require_matplotlib()
+        require_matplotlib()
 
-        def progress(row):
-            if not quiet:
-                click.echo(
-                    f"  {row['mesh']} {row['triangles']:,} {row['configuration']}: {row['seconds'] * 1e3:.1f} ms, "
-                    f"p99 {_format(row['p99'])}°",
-                    err=True,
-                )
+    def progress(row):
+        if not quiet:
+            click.echo(
+                f"  {row['mesh']} {row['triangles']:,} {row['configuration']}: {row['seconds'] * 1e3:.1f} ms, "
+                f"p99 {_format(row['p99'])}°",
+                err=True,
+            )
 
-        if meshes:
-            rows = run_meshes(meshes, chosen, repeats, progress)
-        else:
-            rows = run_generated(chosen, size_list, family_list, repeats, progress)
-        if chart:
-            from .chart import speed_accuracy
+    if meshes:
+        rows = run_meshes(meshes, chosen, repeats, progress)
+    else:
+        rows = run_generated(chosen, size_list, family_list, repeats, progress)
+    if chart:
+        from .chart import speed_accuracy
 
-            try:
-                speed_accuracy(rows, chart)
-            except OSError as error:
-                raise OutputError(f"{chart}: cannot write the chart: {error.strerror or error}") from None
-    except TangentbakeError as error:
-        _fail(error)
+        try:
+            speed_accuracy(rows, chart)
+        except OSError as error:
+            raise OutputError(f"{chart}: cannot write the chart: {error.strerror or error}") from None
 
     if as_json:
         click.echo(json.dumps({"rows": _json_safe(rows), "chart": chart}, indent=2))

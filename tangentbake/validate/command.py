@@ -12,13 +12,11 @@ import sys
 
 import click
 
+from ..cli_options import CONTEXT, file_option, green_option, json_option, quiet_option
 from ..errors import OptionsError
 from ..options import METHODS
-from .options import COMPARE_METHODS, CONVENTIONS, Thresholds, ValidateOptions
+from .options import COMPARE_METHODS, Thresholds, ValidateOptions
 from .options import DEFAULT_MAX_PIXELS as _DEFAULT_MAX_PIXELS
-
-CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
-_DEFAULTS = ValidateOptions()
 
 
 def _parse_thresholds(pairs: tuple[str, ...]) -> dict:
@@ -33,19 +31,12 @@ def _parse_thresholds(pairs: tuple[str, ...]) -> dict:
 
 @click.command(context_settings=CONTEXT)
 @click.argument("inputs", nargs=-1, required=True, type=click.Path(dir_okay=False, path_type=str))
-@click.option(
+@green_option(
     "--convention",
-    type=click.Choice(CONVENTIONS),
-    default=_DEFAULTS.convention,
-    show_default=True,
-    help="Green convention maps must follow: gl (OpenGL, +Y up, required by glTF) or dx (DirectX).",
+    "Green convention maps must follow: opengl (+Y up, required by glTF) or directx (Y down); gl and dx are accepted too.",
+    default="opengl",
 )
-@click.option(
-    "--normal-map",
-    type=click.Path(dir_okay=False, path_type=str),
-    default=None,
-    help="A normal map to check against a non-glTF mesh's UVs (a glTF names its own).",
-)
+@file_option("--normal-map", "A normal map to check against a non-glTF mesh's UVs (a glTF names its own).")
 @click.option(
     "--compare",
     "compare",
@@ -72,9 +63,9 @@ def _parse_thresholds(pairs: tuple[str, ...]) -> dict:
     help="Images declaring more pixels (width x height) are refused from their header, before any decoding "
     "(default 16384 x 16384).",
 )
-@click.option("--strict", is_flag=True, default=_DEFAULTS.strict, help="Warnings fail the run too (exit 1).")
-@click.option("--json", "as_json", is_flag=True, help="Print the report as JSON (schema tangentbake.validate/1) on stdout.")
-@click.option("-q", "--quiet", is_flag=True, help="No progress on stderr; the text report leaves out info findings.")
+@click.option("--strict", is_flag=True, default=ValidateOptions().strict, help="Warnings fail the run too (exit 1).")
+@json_option("Print the report as JSON (schema tangentbake.validate/1) on stdout.")
+@quiet_option("No progress on stderr; the text report leaves out info findings.")
 def validate(inputs, convention, normal_map, compare, no_compare, no_mesh_checks, thresholds, max_pixels, strict, as_json, quiet):
     """Validate normal maps and tangent data in INPUTS (images, glTF/GLB assets, meshes).
 
@@ -86,29 +77,24 @@ def validate(inputs, convention, normal_map, compare, no_compare, no_mesh_checks
     \b
     Example:
       tangentbake validate model.glb
-      tangentbake validate textures/*_normal.png --convention dx --json > report.json
+      tangentbake validate textures/*_normal.png --convention directx --json > report.json
       tangentbake validate body.obj --normal-map body_normal.png -t padding_px=8 --strict
     """
     from .run import validate_paths
 
-    try:
-        if compare and no_compare:
-            raise OptionsError("--compare and --no-compare contradict each other")
-        if normal_map and any(p.lower().endswith((".gltf", ".glb")) for p in inputs):
-            raise OptionsError(
-                "--normal-map applies to meshes without materials (OBJ, PLY, ...); a glTF names its own normal maps"
-            )
-        options = ValidateOptions(
-            convention=convention,
-            strict=strict,
-            compare=() if no_compare else (tuple(compare) or COMPARE_METHODS),
-            mesh_checks=not no_mesh_checks,
-            thresholds=Thresholds().with_values(_parse_thresholds(thresholds)),
-            max_pixels=max_pixels,
-        )
-    except OptionsError as error:
-        click.echo(f"tangentbake: error: {error}", err=True)
-        sys.exit(2)
+    # every option is checked before any file is read
+    if compare and no_compare:
+        raise OptionsError("--compare and --no-compare contradict each other")
+    if normal_map and any(p.lower().endswith((".gltf", ".glb")) for p in inputs):
+        raise OptionsError("--normal-map applies to meshes without materials (OBJ, PLY, ...); a glTF names its own normal maps")
+    options = ValidateOptions(
+        convention=convention,
+        strict=strict,
+        compare=() if no_compare else (tuple(compare) or COMPARE_METHODS),
+        mesh_checks=not no_mesh_checks,
+        thresholds=Thresholds().with_values(_parse_thresholds(thresholds)),
+        max_pixels=max_pixels,
+    )
 
     def progress(path):
         if not quiet and not as_json:

@@ -20,6 +20,10 @@ from ..errors import OptionsError
 from ..options import METHODS
 
 CONVENTIONS = ("gl", "dx")
+# The command line spells the green convention opengl|directx (tangentbake/cli_options.py, gl and
+# dx accepted as aliases); the options, the report and green.py's verdicts use the short codes,
+# and ValidateOptions takes either spelling.
+CONVENTION_CODES = {"opengl": "gl", "directx": "dx"}
 DEFAULT_MAX_PIXELS = 1 << 28  # 268,435,456 = 16384 x 16384 (validate/image.py refuses larger images)
 CONVENTION_NAMES = {"gl": "OpenGL (+Y up)", "dx": "DirectX (Y down)"}
 
@@ -167,7 +171,7 @@ class ValidateOptions:
     """What ``validate`` checks and how.
 
     convention: the green convention normal maps must follow: ``gl`` (OpenGL, +Y up, what glTF
-        requires) or ``dx`` (DirectX, Y down).
+        requires) or ``dx`` (DirectX, Y down); ``opengl`` and ``directx`` are read as those.
     strict: warnings fail the run too (exit code 1).
     compare: tangent methods to compare supplied tangents with (default: every method of the
         tangent stage except the tutorial's ``seed``).
@@ -187,8 +191,9 @@ class ValidateOptions:
     def __post_init__(self):
         if isinstance(self.max_pixels, bool) or not isinstance(self.max_pixels, int) or self.max_pixels < 1:
             raise OptionsError(f"--max-pixels must be a positive whole number, got {self.max_pixels!r}")
+        object.__setattr__(self, "convention", CONVENTION_CODES.get(self.convention, self.convention))
         if self.convention not in CONVENTIONS:
-            raise OptionsError(f"unknown convention {self.convention!r}; choose gl or dx")
+            raise OptionsError(f"unknown convention {self.convention!r}; choose opengl or directx")
         unknown = [m for m in self.compare if m not in METHODS]
         if unknown:
             raise OptionsError(f"unknown tangent method {unknown[0]!r} for --compare; choose from {', '.join(METHODS)}")
