@@ -13,6 +13,7 @@ from .errors import OptionsError
 METHODS = ("exact", "seed", "mikktspace")
 WEIGHTS = ("angle", "area", "uniform")
 UNWRAP_MODES = ("auto", "always", "never")
+COMPRESS_MODES = ("keep", "none", "draco", "meshopt")
 
 
 @dataclass(frozen=True)
@@ -70,11 +71,23 @@ class BakeOptions:
     """Everything ``bake`` needs: ingest, tangents and write.
 
     overwrite: replace TANGENT data already present in a glTF (otherwise it is kept).
+    compress: geometry compression of the output: ``keep`` (the input's: Draco or meshopt glTF
+        stays so, everything else is written plain), ``none`` (plain float and integer
+        accessors), ``draco`` (KHR_draco_mesh_compression) or ``meshopt``
+        (EXT_meshopt_compression); docs/bake.md#compression.
+    morph_tangents: morph targets that move positions or normals get TANGENT deltas (the
+        tangents of the morphed shape, baked the same way, minus the base tangents).
     """
 
     ingest: IngestOptions = IngestOptions()
     tangents: TangentOptions = TangentOptions()
     overwrite: bool = False
+    compress: str = "keep"
+    morph_tangents: bool = True
+
+    def __post_init__(self):
+        if self.compress not in COMPRESS_MODES:
+            raise OptionsError(f"unknown compression {self.compress!r}; choose one of {', '.join(COMPRESS_MODES)}")
 
 
 def default(cls, name: str):

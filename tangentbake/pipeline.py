@@ -171,7 +171,7 @@ def bake_file(input_path, output_path, options: BakeOptions = BakeOptions(), dur
     processed, changes, reports = bake_asset(asset, options, timings)
 
     mark = time.perf_counter()
-    written = write_asset(asset, processed, output_path, changes, durable=durable)
+    written = write_asset(asset, processed, output_path, changes, durable=durable, compress=options.compress)
     timings["write"] = time.perf_counter() - mark
     timings["total"] = time.perf_counter() - started
 

@@ -40,3 +40,13 @@ def angle_degrees(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def project_unit(v: np.ndarray, n: np.ndarray) -> np.ndarray:
     p = v - n * np.einsum("ij,ij->i", v, n)[:, None]
     return p / np.linalg.norm(p, axis=1, keepdims=True)
+
+
+GLTF_TRANSFORM = ROOT / "node_modules" / ".bin" / "gltf-transform"
+
+
+def gltf_transform(*args) -> None:
+    """Run glTF-Transform's command line (npm @gltf-transform/cli, installed by `npm ci`)."""
+    if shutil.which("node") is None or not GLTF_TRANSFORM.is_file():
+        raise RuntimeError("glTF-Transform is not installed: run `npm ci` in the project root")
+    subprocess.run([str(GLTF_TRANSFORM), *map(str, args)], capture_output=True, text=True, check=True, timeout=300)

@@ -53,6 +53,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from . import compression
 from .uris import MAX_URI_IN_MESSAGE, UriRefused, describe, relative_uri_path  # noqa: F401 (re-exported)
 from .uris import shown as _shown
 
@@ -77,8 +78,6 @@ TYPE_SIZES = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9
 SPARSE_INDEX_TYPES = (5121, 5123, 5125)
 PRIMITIVE_MODES = range(7)
 VIEW_TARGETS = (34962, 34963)
-# Decompression extensions whose data we cannot read; their primitives have no plain accessors.
-UNSUPPORTED_REQUIRED = {"KHR_draco_mesh_compression", "EXT_meshopt_compression", "KHR_meshopt_compression"}
 TOP_LEVEL_ARRAYS = {
     "accessors": "accessor",
     "animations": "animation",
@@ -105,6 +104,10 @@ class GltfDocument:
     json: dict
     buffers: list[bytes] = field(default_factory=list)
     is_glb: bool = False
+    # Compressed data, decoded once on reading (tangentbake/gltf/compression.py): the bytes of
+    # meshopt views and the values of accessors a Draco primitive names.
+    decoded_views: dict = field(default_factory=dict)
+    decoded_accessors: dict = field(default_factory=dict)
 
     @property
     def base_dir(self) -> Path:
@@ -155,17 +158,19 @@ def read_document(path) -> GltfDocument:
         raise InputError(path, f"not a glTF 2.0 asset (asset.version is {version or 'missing'})")
     document = GltfDocument(path=path, json=tree, is_glb=is_glb)
     check_structure(document)
-    required = set(tree.get("extensionsRequired", []))
-    blocked = sorted(required & UNSUPPORTED_REQUIRED)
-    if blocked:
-        raise InputError(path, f"requires {blocked[0]}, which tangentbake cannot decode — decompress the asset first")
     for index, image in enumerate(document.list("images")):
         # Refused here (no file is touched yet) rather than when an image is first used.
         if "uri" in image and not image["uri"].startswith("data:"):
             uri_relative_path(document, image["uri"], f"image {index}")
     for index, buffer in enumerate(document.list("buffers")):
         document.buffers.append(_read_buffer(document, index, buffer, binary_chunk))
+    for index in range(len(document.list("bufferViews"))):
+        _view_span(document, index)
+    document.decoded_views = compression.decode_meshopt_views(document)
     check_layouts(document)
+    document.decoded_accessors = compression.decode_draco_primitives(
+        document, buffer_view_bytes, lambda accessor: (COMPONENT_DTYPES[accessor["componentType"]], TYPE_SIZES[accessor["type"]])
+    )
     return document
 
 
@@ -444,9 +449,24 @@ class _Structure:
             self.get(view, pointer, "byteLength", self.integer, required=True)
             self.get(view, pointer, "byteStride", self.integer, 4, 252)
             self.get(view, pointer, "target", self.choice, VIEW_TARGETS)
+            for name in compression.MESHOPT_EXTENSIONS:
+                meshopt = self.extension(view, pointer, name)
+                if meshopt is not None:
+                    where = f"{pointer}/extensions/{name}"
+                    self.get(meshopt, where, "buffer", self.ref, "buffers", required=True)
+                    self.get(meshopt, where, "byteOffset", self.integer)
+                    self.get(meshopt, where, "byteLength", self.integer, required=True)
+                    self.get(meshopt, where, "byteStride", self.integer, 1, required=True)
+                    self.get(meshopt, where, "count", self.integer, required=True)
+                    self.get(meshopt, where, "mode", self.choice, compression.MESHOPT_MODES, required=True)
+                    self.get(meshopt, where, "filter", self.choice, compression.MESHOPT_FILTERS)
         for i, buffer in enumerate(tree.get("buffers", [])):
             self.get(buffer, f"/buffers/{i}", "byteLength", self.integer, required=True)
             self.get(buffer, f"/buffers/{i}", "uri", self.string)
+            for name in compression.MESHOPT_EXTENSIONS:
+                meshopt = self.extension(buffer, f"/buffers/{i}", name)
+                if meshopt is not None:
+                    self.get(meshopt, f"/buffers/{i}/extensions/{name}", "fallback", self.boolean)
         for i, image in enumerate(tree.get("images", [])):
             pointer = f"/images/{i}"
             self.get(image, pointer, "uri", self.string)
@@ -524,9 +544,10 @@ class _Structure:
                 self.attribute_map(target, f"{where}/targets/{k}")
             draco = self.extension(primitive, where, "KHR_draco_mesh_compression")
             if draco is not None:
-                self.get(
-                    draco, f"{where}/extensions/KHR_draco_mesh_compression", "bufferView", self.ref, "bufferViews", required=True
-                )
+                base = f"{where}/extensions/KHR_draco_mesh_compression"
+                self.get(draco, base, "bufferView", self.ref, "bufferViews", required=True)
+                for key, uid in self.get(draco, base, "attributes", self.object, required=True).items():
+                    self.integer(uid, f"{base}/attributes/{pointer_token(key)}")
             mapping = self.extension(primitive, where, "KHR_materials_variants")
             if mapping is not None:
                 base = f"{where}/extensions/KHR_materials_variants"
@@ -676,6 +697,8 @@ def _read_buffer(document: GltfDocument, index: int, buffer: dict, binary_chunk)
     what = f"buffer {index}"
     length = buffer["byteLength"]
     uri = buffer.get("uri")
+    if compression.is_fallback_buffer(buffer):
+        return b""  # never read: its views are served from their decoded meshopt data
     if uri is None:
         if not document.is_glb or index != 0 or binary_chunk is None:
             raise document.fail(f"{what} has no uri and there is no GLB binary chunk")
@@ -719,17 +742,28 @@ def _view_span(document: GltfDocument, index: int) -> tuple[int, int, int]:
         raise document.fail(f"buffer view {index} does not exist")
     view = views[index]
     buffer_index, start, length = view["buffer"], view.get("byteOffset", 0), view["byteLength"]
-    if start + length > len(document.buffers[buffer_index]):
+    buffer = document.json["buffers"][buffer_index]
+    fallback = compression.is_fallback_buffer(buffer)
+    size = buffer["byteLength"] if fallback else len(document.buffers[buffer_index])
+    if start + length > size:
         raise document.fail(
-            f"/bufferViews/{index}: bytes {start}..{start + length} run past the end of "
-            f"buffer {buffer_index} ({len(document.buffers[buffer_index])} bytes)"
+            f"/bufferViews/{index}: bytes {start}..{start + length} run past the end of buffer {buffer_index} ({size} bytes)"
         )
+    if compression.meshopt_extension(view)[0]:
+        compression.check_meshopt_view(document, index, view)
+    elif fallback:
+        raise document.fail(f"/bufferViews/{index}: lies in fallback buffer {buffer_index} but is not meshopt-compressed")
     return buffer_index, start, length
 
 
 def buffer_view_bytes(document: GltfDocument, index: int) -> memoryview:
     """The bytes of buffer view ``index`` (bounds-checked)."""
     buffer_index, start, length = _view_span(document, index)
+    decoded = document.decoded_views.get(index)
+    if decoded is not None:
+        return memoryview(decoded)
+    if compression.meshopt_extension(document.list("bufferViews")[index])[0]:
+        raise document.fail(f"buffer view {index} is read before its meshopt data is decoded")
     return memoryview(document.buffers[buffer_index])[start : start + length]
 
 
@@ -871,7 +905,10 @@ def read_accessor(document: GltfDocument, index: int, *, normalize: bool = True)
     dtype, width, count = layout.dtype, layout.width, layout.count
     if layout.width * dtype.itemsize != layout.element:
         raise document.fail(f"/accessors/{index}: small-component matrices are not supported")
-    if layout.view is None:
+    decoded = document.decoded_accessors.get(index)
+    if decoded is not None:
+        values = decoded.reshape(count, width).copy()
+    elif layout.view is None:
         values = np.zeros((count, width), dtype=dtype)
     elif count == 0:
         values = np.zeros((0, width), dtype=dtype)

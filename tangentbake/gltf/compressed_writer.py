@@ -1,0 +1,392 @@
+"""Compressed glTF written: the writer's steps for KHR_draco_mesh_compression and
+EXT_meshopt_compression (tangentbake/gltf/writer.py calls them in this order).
+
+1. :func:`decompress` — the output document starts as plain glTF: every Draco primitive's
+   decoded accessors get plain buffer views and its extension goes, and every meshopt view holds
+   its decoded bytes. Two exceptions keep the input's compressed bytes untouched: a Draco
+   primitive the bake did not change when the output is Draco too, and (remembered in
+   ``builder.origins``) every meshopt view, whose stream is reused in step 4 when the output is
+   meshopt and the view was not rewritten.
+2. the writer patches the baked primitives (plain accessors).
+3. :func:`encode_draco_primitives` — ``draco``: each triangle-list primitive is encoded again
+   with DracoPy, POSITION (14 bits), NORMAL (10 bits) and TEXCOORD_0 (12 bits) quantized by
+   Draco, TANGENT, other TEXCOORD sets and COLOR as unquantized float32 generic attributes
+   (never coarser than NORMAL); the attributes it cannot carry (JOINTS, WEIGHTS, custom ones)
+   and morph targets stay plain accessors, which makes the encoder keep the vertex order.
+   Accessor counts and POSITION bounds come from a decode of the written stream.
+4. :func:`encode_meshopt_views` — ``meshopt``: every buffer view that only vertex attributes use
+   is an ATTRIBUTES stream, every view of triangle-list indices a TRIANGLES stream (other index
+   views INDICES), losslessly: attributes keep their component types, TANGENT is float32.
+   Views nothing but images, animations or skins use stay plain.
+
+:func:`update_extensions` keeps extensionsUsed/extensionsRequired true: the compression written
+is required (no uncompressed fallback data is written), one not written is dropped, and
+KHR_mesh_quantization stays only while an accessor needs it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import compression
+from .document import COMPONENT_DTYPES, TYPE_SIZES, GltfDocument, element_size
+
+FLOAT = 5126
+ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER = 34962, 34963
+# Attributes core glTF allows only as FLOAT; others as normalized unsigned bytes/shorts too.
+FLOAT_ONLY = ("POSITION", "NORMAL", "TANGENT")
+
+
+def input_compression(document: GltfDocument | None) -> tuple[str, str]:
+    """(mode, meshopt extension name) the input uses: 'draco', 'meshopt' or 'none'."""
+    if document is None:
+        return "none", compression.MESHOPT_EXTENSIONS[0]
+    for mesh in document.list("meshes"):
+        for primitive in mesh.get("primitives", []):
+            if compression.DRACO in (primitive.get("extensions") or {}):
+                return "draco", compression.MESHOPT_EXTENSIONS[0]
+    for view in document.list("bufferViews"):
+        name, _ = compression.meshopt_extension(view)
+        if name:
+            return "meshopt", name
+    return "none", compression.MESHOPT_EXTENSIONS[0]
+
+
+def output_compression(document: GltfDocument | None, compress: str) -> tuple[str, str]:
+    """(mode, meshopt extension name) to write for ``--compress``; the encoders it needs are
+    imported here, so a missing optional package is an error before any work."""
+    found, name = input_compression(document)
+    mode = found if compress == "keep" else compress
+    if mode == "meshopt":
+        compression.import_meshoptimizer()
+    elif mode == "draco":
+        compression.import_draco()
+    return mode, (name if found == "meshopt" else compression.MESHOPT_EXTENSIONS[0])
+
+
+# --- step 1 -------------------------------------------------------------------------------------
+
+
+def decompress(builder, document: GltfDocument, keep_draco: bool, touched: set) -> None:
+    tree = builder.json
+    done: set[int] = set()
+    for m, mesh in enumerate(tree.get("meshes", [])):
+        for p, primitive in enumerate(mesh.get("primitives", [])):
+            extensions = primitive.get("extensions") or {}
+            if compression.DRACO not in extensions:
+                continue
+            if keep_draco and (m, p) not in touched:
+                continue
+            named = [primitive["attributes"][semantic] for semantic in extensions[compression.DRACO]["attributes"]]
+            for index in named:
+                _materialize(builder, document, index, ARRAY_BUFFER, done)
+            if "indices" in primitive:
+                _materialize(builder, document, primitive["indices"], ELEMENT_ARRAY_BUFFER, done)
+            del extensions[compression.DRACO]
+            if not extensions:
+                primitive.pop("extensions", None)
+    for index, view in enumerate(tree.get("bufferViews", [])):
+        name, extension = compression.meshopt_extension(view)
+        if name is None:
+            continue
+        start, length = extension.get("byteOffset", 0), extension["byteLength"]
+        stream = bytes(memoryview(document.buffers[extension["buffer"]])[start : start + length])
+        kept = {k: v for k, v in extension.items() if k not in ("buffer", "byteOffset", "byteLength")}
+        builder.origins[index] = (name, kept, stream)
+        del view["extensions"][name]
+        if not view["extensions"]:
+            del view["extensions"]
+        view["buffer"] = 0
+
+
+def _materialize(builder, document: GltfDocument, index: int, target: int, done: set) -> None:
+    """Give accessor ``index`` (decoded from Draco) a plain buffer view holding its values."""
+    accessor = builder.json["accessors"][index]
+    values = document.decoded_accessors.get(index)
+    if values is None or index in done:
+        return
+    done.add(index)
+    data = np.ascontiguousarray(values)
+    element = data.dtype.itemsize * (data.shape[1] if data.ndim == 2 else 1)
+    stride = None
+    raw = data.view(np.uint8).reshape(len(data), element)
+    if target == ARRAY_BUFFER and element % 4:
+        stride = element + (-element) % 4
+        padded = np.zeros((len(data), stride), dtype=np.uint8)
+        padded[:, :element] = raw
+        raw = padded
+    accessor["bufferView"] = builder.add_view(raw.tobytes(), target, stride)
+    accessor.pop("byteOffset", None)
+    accessor.pop("sparse", None)
+    if ("min" in accessor or "max" in accessor) and len(data):
+        # An encoder's bounds are of the values before quantization; the validator checks the
+        # decoded ones.
+        kind = float if data.dtype.kind == "f" else int
+        rows = data.reshape(len(data), -1)
+        accessor["min"] = [kind(x) for x in rows.min(axis=0)]
+        accessor["max"] = [kind(x) for x in rows.max(axis=0)]
+
+
+# --- reading the output's own accessors ----------------------------------------------------------
+
+
+def builder_values(builder, index: int, normalize: bool) -> np.ndarray | None:
+    """Accessor ``index`` of the output as (count, components) (float64 when ``normalize`` and
+    it is normalized or float), or None when it has no plain buffer view."""
+    accessor = builder.json["accessors"][index]
+    if "bufferView" not in accessor or "sparse" in accessor:
+        return None
+    dtype = COMPONENT_DTYPES[accessor["componentType"]]
+    width = TYPE_SIZES[accessor["type"]]
+    element = element_size(accessor["componentType"], accessor["type"])
+    view = builder.json["bufferViews"][accessor["bufferView"]]
+    stride = view.get("byteStride", element)
+    count = accessor["count"]
+    raw = np.frombuffer(builder.views[accessor["bufferView"]], dtype=np.uint8)
+    offset = accessor.get("byteOffset", 0)
+    rows = np.lib.stride_tricks.as_strided(raw[offset:], shape=(count, element), strides=(stride, 1), writeable=False)
+    values = np.ascontiguousarray(rows).view(dtype).reshape(count, width)
+    if not normalize:
+        return values
+    if dtype.kind == "f":
+        return values.astype(np.float64)
+    if accessor.get("normalized"):
+        info = np.iinfo(dtype)
+        return np.maximum(values.astype(np.float64) / info.max, -1.0)
+    return values.astype(np.float64)
+
+
+# --- step 3 -------------------------------------------------------------------------------------
+
+
+def encode_draco_primitives(builder) -> None:
+    tree = builder.json
+    for mesh in tree.get("meshes", []):
+        for primitive in mesh.get("primitives", []):
+            if compression.DRACO in (primitive.get("extensions") or {}) or primitive.get("mode", 4) != 4:
+                continue
+            _encode_draco_primitive(builder, primitive)
+
+
+def _encode_draco_primitive(builder, primitive: dict) -> None:
+    attributes = primitive["attributes"]
+    if "POSITION" not in attributes:
+        return
+    values = {semantic: builder_values(builder, index, normalize=True) for semantic, index in attributes.items()}
+    positions = values["POSITION"]
+    if positions is None:
+        return
+    n = len(positions)
+    if "indices" in primitive:
+        indices = builder_values(builder, primitive["indices"], normalize=False)
+        if indices is None:
+            return
+        faces = indices.reshape(-1, 3).astype(np.int64)
+    else:
+        faces = np.arange(n, dtype=np.int64).reshape(-1, 3)
+    if len(faces) == 0:
+        return
+    encoded: dict[str, tuple[str, int | None]] = {}  # semantic -> ('normal'|'texcoord'|'generic', uid)
+    generic = {}
+    uid = 0
+    for semantic in sorted(attributes):
+        value = values[semantic]
+        if semantic == "POSITION" or value is None:
+            continue
+        if semantic == "NORMAL":
+            encoded[semantic] = ("normal", None)
+        elif semantic == "TEXCOORD_0":
+            encoded[semantic] = ("texcoord", None)
+        elif semantic == "TANGENT" or semantic.startswith(("TEXCOORD_", "COLOR_")):
+            generic[uid] = value
+            encoded[semantic] = ("generic", uid)
+            uid += 1
+    plain = [s for s in attributes if s != "POSITION" and s not in encoded]
+    preserve_order = bool(plain or primitive.get("targets"))
+    data, decoded = compression.encode_draco(
+        builder.source_path,
+        positions,
+        faces,
+        values["NORMAL"] if "NORMAL" in encoded else None,
+        values["TEXCOORD_0"] if "TEXCOORD_0" in encoded else None,
+        generic,
+        preserve_order,
+    )
+    by_type = {}
+    for attribute in decoded.attributes:
+        by_type.setdefault(attribute["attribute_type"], attribute)
+    count = len(np.asarray(decoded.points))
+    decoded_faces = np.asarray(decoded.faces).reshape(-1)
+    ids = {"POSITION": by_type[0]["unique_id"]}
+    for semantic, (kind, chosen) in encoded.items():
+        ids[semantic] = {"normal": by_type.get(1, {}).get("unique_id"), "texcoord": by_type.get(3, {}).get("unique_id")}.get(
+            kind, chosen
+        )
+    accessors = builder.json["accessors"]
+    for semantic, uid in ids.items():
+        old = accessors[attributes[semantic]]
+        accessor = {"componentType": FLOAT, "count": count, "type": old["type"]}
+        if semantic == "POSITION":
+            points = np.asarray(decoded.points, dtype=np.float32).reshape(count, 3)
+            accessor["min"] = [float(x) for x in points.min(axis=0)]
+            accessor["max"] = [float(x) for x in points.max(axis=0)]
+        accessors.append(accessor)
+        attributes[semantic] = len(accessors) - 1
+    index_type = 5123 if count <= 65535 else 5125
+    accessors.append({"componentType": index_type, "count": int(len(decoded_faces)), "type": "SCALAR"})
+    primitive["indices"] = len(accessors) - 1
+    view = builder.add_view(data)
+    primitive.setdefault("extensions", {})[compression.DRACO] = {"bufferView": view, "attributes": ids}
+
+
+# --- step 4 -------------------------------------------------------------------------------------
+
+
+def encode_meshopt_views(builder, name: str) -> None:
+    meshopt = compression.import_meshoptimizer()
+    tree = builder.json
+    views = tree.get("bufferViews", [])
+    accessors = tree.get("accessors", [])
+    roles: dict[int, set] = {}
+    users: dict[int, list] = {}
+
+    def use(accessor_index: int, role: str) -> None:
+        accessor = accessors[accessor_index]
+        if "bufferView" not in accessor:
+            return
+        roles.setdefault(accessor["bufferView"], set()).add("other" if "sparse" in accessor else role)
+        users.setdefault(accessor["bufferView"], []).append(accessor)
+
+    for mesh in tree.get("meshes", []):
+        for primitive in mesh.get("primitives", []):
+            if compression.DRACO in (primitive.get("extensions") or {}):
+                continue
+            for index in primitive.get("attributes", {}).values():
+                use(index, "vertex")
+            for target in primitive.get("targets", []) or []:
+                for index in target.values():
+                    use(index, "vertex")
+            if "indices" in primitive:
+                use(primitive["indices"], "triangles" if primitive.get("mode", 4) == 4 else "indices")
+    for accessor in accessors:  # sparse views and accessors nothing above reached
+        for key in ("indices", "values"):
+            if "sparse" in accessor:
+                roles.setdefault(accessor["sparse"][key]["bufferView"], set()).add("other")
+    referenced = {a["bufferView"] for a in accessors if "bufferView" in a}
+    for index in range(len(views)):
+        if index in referenced and index not in users:
+            roles.setdefault(index, set()).add("other")
+    for image in tree.get("images", []):
+        if "bufferView" in image:
+            roles.setdefault(image["bufferView"], set()).add("other")
+    for mesh in tree.get("meshes", []):
+        for primitive in mesh.get("primitives", []):
+            draco = (primitive.get("extensions") or {}).get(compression.DRACO)
+            if draco is not None:
+                roles.setdefault(draco["bufferView"], set()).add("other")
+
+    for index, view in enumerate(views):
+        role = roles.get(index, {"other"})
+        data = builder.views[index]
+        if len(role) != 1 or "other" in role or not len(data):
+            continue
+        (role,) = role
+        origin = builder.origins[index]
+        if origin is not None and origin[0] == name:
+            _, extension, stream = origin
+            builder.compressed[index] = (name, dict(extension), stream)
+            if extension.get("mode") == "ATTRIBUTES":
+                view["byteStride"] = extension["byteStride"]
+            continue
+        if role == "vertex":
+            stride = _vertex_stride(view, users[index], len(data))
+            if stride is None:
+                continue
+            builder.compressed[index] = (
+                name,
+                {"byteStride": stride, "mode": "ATTRIBUTES", "count": len(data) // stride},
+                compression.encode_meshopt_vertices(meshopt, bytes(data), stride),
+            )
+            if "byteStride" in view or len(users[index]) == 1:
+                view["byteStride"] = stride
+            view["target"] = ARRAY_BUFFER
+        else:
+            sizes = {COMPONENT_DTYPES[a["componentType"]].itemsize for a in users[index]}
+            if len(sizes) != 1 or "byteStride" in view:
+                continue
+            (stride,) = sizes
+            if stride not in (2, 4) or len(data) % stride:
+                continue
+            count = len(data) // stride
+            mode = "TRIANGLES"
+            if role != "triangles" or count % 3 or any(a.get("byteOffset", 0) % (3 * stride) for a in users[index]):
+                mode = "INDICES"
+            builder.compressed[index] = (
+                name,
+                {"byteStride": stride, "mode": mode, "count": count},
+                compression.encode_meshopt_indices(meshopt, bytes(data), stride, mode),
+            )
+            view["target"] = ELEMENT_ARRAY_BUFFER
+
+
+def _vertex_stride(view: dict, users: list, length: int) -> int | None:
+    """The element stride of an ATTRIBUTES stream over a vertex view (None: leave it plain)."""
+    stride = view.get("byteStride")
+    if stride is None:
+        sizes = {element_size(a["componentType"], a["type"]) for a in users}
+        stride = sizes.pop() if len(sizes) == 1 and len(users) == 1 else 4
+    if stride % 4 or stride > 256 or length % stride:
+        return None
+    return stride
+
+
+# --- extensions ---------------------------------------------------------------------------------
+
+
+def update_extensions(builder, mode: str, meshopt_name: str) -> None:
+    tree = builder.json
+    used = [e for e in tree.get("extensionsUsed", []) or [] if e not in compression.MESHOPT_EXTENSIONS]
+    required = [e for e in tree.get("extensionsRequired", []) or [] if e not in compression.MESHOPT_EXTENSIONS]
+    has_draco = any(
+        compression.DRACO in (primitive.get("extensions") or {})
+        for mesh in tree.get("meshes", [])
+        for primitive in mesh.get("primitives", [])
+    )
+    if not has_draco:
+        used = [e for e in used if e != compression.DRACO]
+        required = [e for e in required if e != compression.DRACO]
+    else:
+        for names in (used, required):
+            if compression.DRACO not in names:
+                names.append(compression.DRACO)
+    if mode == "meshopt":
+        for names in (used, required):
+            names.append(meshopt_name)
+    if compression.QUANTIZATION in used and not needs_quantization(tree):
+        used = [e for e in used if e != compression.QUANTIZATION]
+        required = [e for e in required if e != compression.QUANTIZATION]
+    for key, names in (("extensionsUsed", used), ("extensionsRequired", required)):
+        if names:
+            tree[key] = names
+        else:
+            tree.pop(key, None)
+
+
+def needs_quantization(tree: dict) -> bool:
+    """Whether a mesh attribute or morph target accessor uses a component type only
+    KHR_mesh_quantization allows."""
+    accessors = tree.get("accessors", [])
+    for mesh in tree.get("meshes", []):
+        for primitive in mesh.get("primitives", []):
+            groups = [(primitive.get("attributes", {}), False)] + [(t, True) for t in primitive.get("targets", []) or []]
+            for attributes, is_target in groups:
+                for semantic, index in attributes.items():
+                    accessor = accessors[index]
+                    kind = accessor["componentType"]
+                    if kind == FLOAT:
+                        continue
+                    if is_target or semantic in FLOAT_ONLY:
+                        return True
+                    if semantic.startswith("TEXCOORD_") and (kind in (5120, 5122) or not accessor.get("normalized")):
+                        return True
+    return False

@@ -1,0 +1,298 @@
+"""Draco (KHR_draco_mesh_compression) and meshopt (EXT_meshopt_compression) glTF, read and written.
+
+The compressed inputs are made at test time from two fixtures (Avocado, Cube) with glTF-Transform
+(`gltf-transform draco|meshopt`), and glTF-Transform's own decode of each (`gltf-transform copy`,
+which writes it uncompressed) is the reference tangentbake's decode is held to.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import struct
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from helpers import FIXTURES, assert_valid_gltf, gltf_transform
+from scipy.spatial import cKDTree
+
+from tangentbake import ingest
+from tangentbake.cli import main
+from tangentbake.gltf.document import read_accessor, read_document
+from tangentbake.gltf.reader import read_gltf
+from tangentbake.options import BakeOptions, TangentOptions
+from tangentbake.pipeline import bake_asset, bake_file
+
+SOURCES = {"Avocado": FIXTURES / "Avocado" / "Avocado.gltf", "Cube": FIXTURES / "Cube" / "Cube.gltf"}
+EXTENSION = {"draco": "KHR_draco_mesh_compression", "meshopt": "EXT_meshopt_compression"}
+CASES = [(name, kind) for name in SOURCES for kind in ("draco", "meshopt")]
+IDS = [f"{name}-{kind}" for name, kind in CASES]
+
+
+@pytest.fixture(scope="module")
+def compressed(tmp_path_factory):
+    """{(fixture, kind): (compressed GLB, glTF-Transform's uncompressed copy of it)}."""
+    folder = tmp_path_factory.mktemp("compressed")
+    made = {}
+    for name, kind in CASES:
+        packed, copy = folder / f"{name}_{kind}.glb", folder / f"{name}_{kind}_copy.glb"
+        gltf_transform(kind, SOURCES[name], packed)
+        gltf_transform("copy", packed, copy)
+        made[(name, kind)] = (packed, copy)
+    return made
+
+
+def _json(path) -> dict:
+    data = path.read_bytes()
+    length = struct.unpack_from("<I", data, 12)[0]
+    return json.loads(data[20 : 20 + length])
+
+
+def _primitive_accessors(document):
+    primitive = document.json["meshes"][0]["primitives"][0]
+    return {"indices": primitive["indices"], **primitive["attributes"]}
+
+
+def _bake(source, out, method="exact", compress="none"):
+    bake_file(source, out, BakeOptions(tangents=TangentOptions(method=method), overwrite=True, compress=compress))
+    return read_gltf(out).primitives[0]
+
+
+@pytest.mark.parametrize("case", CASES, ids=IDS)
+def test_decode_equals_gltf_transform(compressed, case):
+    packed, copy = compressed[case]
+    ours, theirs = read_document(packed), read_document(copy)
+    assert EXTENSION[case[1]] in ours.json["extensionsRequired"]
+    assert EXTENSION[case[1]] not in theirs.json.get("extensionsUsed", [])
+    mine, reference = _primitive_accessors(ours), _primitive_accessors(theirs)
+    assert set(mine) == set(reference) >= {"indices", "POSITION", "NORMAL", "TEXCOORD_0", "TANGENT"}
+    for semantic in mine:
+        a = read_accessor(ours, mine[semantic], normalize=False)
+        b = read_accessor(theirs, reference[semantic], normalize=False)
+        assert a.shape == b.shape and a.dtype == b.dtype, semantic
+        if case[1] == "meshopt" and semantic in ("NORMAL", "TANGENT"):
+            # OCTAHEDRAL-filtered int8: this meshoptimizer build and glTF-Transform's (1.2) round
+            # a few values differently, by exactly one step (Avocado: 5 of 406 normals, 3 of 406
+            # tangents; Cube: none).
+            assert int(np.abs(a - b).max()) <= 1, semantic
+            assert np.count_nonzero((a != b).any(axis=1)) <= 0.02 * len(a), semantic
+        else:
+            assert np.array_equal(a, b), semantic
+
+
+def _baked(path, method):
+    asset = ingest.load(path)
+    primitives, _, _ = bake_asset(asset, BakeOptions(tangents=TangentOptions(method=method), overwrite=True))
+    return asset, primitives[0]
+
+
+@pytest.mark.parametrize("method", ["exact", "mikktspace"])
+@pytest.mark.parametrize("case", CASES, ids=IDS)
+def test_bake_equals_bake_of_decoded_copy(compressed, case, method):
+    packed, copy = compressed[case]
+    asset, ours = _baked(packed, method)
+    reference_asset, reference = _baked(copy, method)
+    assert np.array_equal(ours.faces, reference.faces)
+    assert np.array_equal(ours.source_vertex, reference.source_vertex)
+    differ = (ours.tangents != reference.tangents).any(axis=1)
+    if case[1] == "draco":
+        assert not differ.any()
+    else:
+        # Only at vertices whose normal the two decoders rounded one int8 step apart.
+        moved = (asset.primitives[0].normals != reference_asset.primitives[0].normals).any(axis=1)
+        assert not (differ & ~moved[ours.source_vertex]).any()
+        assert np.count_nonzero(differ) <= np.count_nonzero(moved)
+
+
+def _match_tangents(compressed_primitive, plain_primitive, step: float):
+    """Every vertex of ``compressed_primitive`` has a vertex of ``plain_primitive`` within the
+    position quantization ``step`` whose TANGENT is the same float32 value."""
+    tree = cKDTree(plain_primitive.positions)
+    near = tree.query_ball_point(compressed_primitive.positions, r=step)
+    for row, candidates in enumerate(near):
+        assert candidates, row
+        best = min(np.abs(plain_primitive.tangents[c] - compressed_primitive.tangents[row]).max() for c in candidates)
+        assert best <= 1e-7, (row, best)
+
+
+@pytest.mark.parametrize("case", CASES, ids=IDS)
+def test_keep_writes_the_same_compression(compressed, case, tmp_path):
+    packed, _ = compressed[case]
+    out = tmp_path / "kept.glb"
+    kept = _bake(packed, out, compress="keep")
+    assert_valid_gltf(out)
+    tree = _json(out)
+    extension = EXTENSION[case[1]]
+    assert extension in tree["extensionsRequired"] and extension in tree["extensionsUsed"]
+    plain = _bake(packed, tmp_path / "plain.glb", compress="none")
+    if case[1] == "meshopt":
+        # Lossless: attributes keep their encoding and TANGENT is float32.
+        assert np.array_equal(kept.tangents, plain.tangents)
+        assert np.array_equal(kept.positions, plain.positions)
+        # The views the bake did not touch are the input's compressed bytes, copied.
+        source = _json(packed)
+        streams = {json.dumps(v["extensions"][extension], sort_keys=True) for v in source["bufferViews"] if "extensions" in v}
+        written = [v["extensions"][extension] for v in tree["bufferViews"] if "extensions" in v]
+        assert tree["buffers"][1]["extensions"][extension] == {"fallback": True}
+        assert len(written) >= len(streams)
+    else:
+        extent = np.ptp(plain.positions, axis=0).max()
+        _match_tangents(kept, plain, step=extent / (1 << 14))
+    # glTF-Transform decodes the written file to the geometry tangentbake reads from it.
+    copy = tmp_path / "kept_copy.glb"
+    gltf_transform("copy", out, copy)
+    reference = read_gltf(copy).primitives[0]
+    assert np.array_equal(kept.faces, reference.faces)
+    assert np.array_equal(kept.positions, reference.positions)
+    assert np.array_equal(kept.tangents, reference.tangents)
+
+
+@pytest.mark.parametrize("target", ["none", "draco", "meshopt"])
+@pytest.mark.parametrize("case", CASES, ids=IDS)
+def test_compress_conversions(compressed, case, target, tmp_path):
+    packed, _ = compressed[case]
+    out = tmp_path / f"{target}.glb"
+    baked = _bake(packed, out, compress=target)
+    assert_valid_gltf(out)
+    tree = _json(out)
+    for kind, extension in EXTENSION.items():
+        present = kind == target
+        assert (extension in tree.get("extensionsUsed", [])) is present
+        assert (extension in tree.get("extensionsRequired", [])) is present
+    primitive = tree["meshes"][0]["primitives"][0]
+    if target == "none":
+        assert all("bufferView" in accessor for accessor in tree["accessors"])
+        assert len(tree["buffers"]) == 1
+    elif target == "draco":
+        assert "KHR_draco_mesh_compression" in primitive["extensions"]
+        assert set(primitive["extensions"]["KHR_draco_mesh_compression"]["attributes"]) == set(primitive["attributes"])
+    else:
+        views = {tree["accessors"][i]["bufferView"] for i in [primitive["indices"], *primitive["attributes"].values()]}
+        assert all("EXT_meshopt_compression" in tree["bufferViews"][v]["extensions"] for v in views)
+    plain = _bake(packed, tmp_path / "plain.glb", compress="none")
+    if target == "draco":
+        _match_tangents(baked, plain, step=np.ptp(plain.positions, axis=0).max() / (1 << 14))
+    else:
+        assert np.array_equal(baked.tangents, plain.tangents)
+    copy = tmp_path / "copy.glb"
+    gltf_transform("copy", out, copy)
+    reference = read_gltf(copy).primitives[0]
+    assert np.array_equal(baked.faces, reference.faces) and np.array_equal(baked.tangents, reference.tangents)
+
+
+def test_plain_input_to_draco_and_meshopt_and_back(tmp_path):
+    """A plain glTF written compressed, then the compressed output baked back to plain."""
+    for target in ("draco", "meshopt"):
+        out = tmp_path / f"{target}.glb"
+        bake_file(SOURCES["Cube"], out, BakeOptions(compress=target, overwrite=True))
+        assert_valid_gltf(out)
+        assert EXTENSION[target] in _json(out)["extensionsRequired"]
+        back = tmp_path / f"{target}_plain.glb"
+        bake_file(out, back, BakeOptions(compress="none"))
+        assert_valid_gltf(back)
+        assert "extensionsRequired" not in _json(back)
+
+
+@pytest.mark.parametrize("case", CASES, ids=IDS)
+def test_validate_preview_and_batch_read_compressed_files(compressed, case, tmp_path):
+    packed, _ = compressed[case]
+    runner = CliRunner()
+    result = runner.invoke(main, ["validate", str(packed), "--json"])
+    assert result.exit_code in (0, 1), result.output
+    report = json.loads(result.stdout)
+    assert "error: " not in result.output.split("\n")[0]
+    assert report
+    result = runner.invoke(main, ["preview", str(packed), "-o", str(tmp_path / "p.png"), "--size", "64"])
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "p.png").stat().st_size > 0
+    source = tmp_path / "src"
+    source.mkdir()
+    shutil.copy(packed, source / packed.name)
+    result = runner.invoke(main, ["batch", str(source), "-o", str(tmp_path / "out"), "--jobs", "1", "-q"])
+    assert result.exit_code == 0, result.output
+    written = tmp_path / "out" / packed.name
+    assert_valid_gltf(written)
+    assert EXTENSION[case[1]] in _json(written)["extensionsRequired"]
+
+
+def _compressed_span(tree: dict, kind: str) -> tuple[int, int, dict]:
+    """(offset in the BIN chunk, length, JSON object holding byteLength) of the largest
+    compressed stream: the Draco view, or the meshopt stream of the index buffer."""
+    if kind == "draco":
+        view = tree["bufferViews"][tree["meshes"][0]["primitives"][0]["extensions"]["KHR_draco_mesh_compression"]["bufferView"]]
+        return view.get("byteOffset", 0), view["byteLength"], view
+    primitive = tree["meshes"][0]["primitives"][0]
+    view = tree["bufferViews"][tree["accessors"][primitive["attributes"]["POSITION"]]["bufferView"]]
+    stream = view["extensions"]["EXT_meshopt_compression"]
+    return stream.get("byteOffset", 0), stream["byteLength"], stream
+
+
+def _run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "tangentbake", *map(str, args)], capture_output=True, text=True, timeout=300)
+
+
+@pytest.mark.parametrize("damage", ["truncated", "flipped"])
+@pytest.mark.parametrize("case", [c for c in CASES if c[0] == "Cube"], ids=[i for i in IDS if i.startswith("Cube")])
+def test_corrupt_compressed_data_is_one_line(compressed, case, damage, tmp_path):
+    packed, _ = compressed[case]
+    data = bytearray(packed.read_bytes())
+    json_length = struct.unpack_from("<I", data, 12)[0]
+    tree = json.loads(data[20 : 20 + json_length])
+    start, length, holder = _compressed_span(tree, case[1])
+    binary = 20 + json_length + 8
+    if damage == "truncated":
+        holder["byteLength"] = length // 2
+        text = json.dumps(tree).encode()
+        text += b" " * ((-len(text)) % 4)
+        body = bytes(data[20 + json_length :])
+        data = bytearray(struct.pack("<III", 0x46546C67, 2, 20 + len(text) + len(body)))
+        data += struct.pack("<II", len(text), 0x4E4F534A) + text + body
+    else:
+        for offset in range(binary + start, binary + start + length):
+            data[offset] ^= 0xFF
+    bad = tmp_path / f"bad {damage}.glb"
+    bad.write_bytes(bytes(data))
+    out = tmp_path / "out.glb"
+    done = _run_cli("bake", bad, "-o", out)
+    assert done.returncode == 2, done.stderr
+    lines = done.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"tangentbake: error: {bad}: "), done.stderr
+    assert "Traceback" not in done.stderr and not out.exists()
+    done = _run_cli("validate", bad)
+    errors = [line for line in done.stderr.splitlines() if "error" in line]
+    assert done.returncode == 2 and errors == [lines[0]], done.stderr
+
+
+def test_missing_meshoptimizer_names_the_extra(compressed, tmp_path):
+    packed, _ = compressed[("Cube", "meshopt")]
+    code = "import sys; sys.modules['meshoptimizer'] = None; from tangentbake.cli import main; main()"
+    done = subprocess.run(
+        [sys.executable, "-c", code, "bake", str(packed), "-o", str(tmp_path / "o.glb")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 2
+    assert done.stderr.splitlines() == [
+        "tangentbake: error: reading or writing EXT_meshopt_compression needs the package 'meshoptimizer' — "
+        "pip install 'tangentbake[meshopt]'"
+    ]
+    assert not (tmp_path / "o.glb").exists()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", [("Avocado", "draco"), ("Avocado", "meshopt")], ids=["draco", "meshopt"])
+def test_compressed_bakes_are_the_same_bytes_everywhere(compressed, case, tmp_path):
+    from test_reproducibility import SETTINGS, _digest, _run
+
+    packed, _ = compressed[case]
+    digests = set()
+    for name, env in SETTINGS.items():
+        for run in range(2 if name == "installed" else 1):
+            out = tmp_path / f"{name}{run}.glb"
+            _run(["bake", packed, "-o", out, "--overwrite", "--method", "mikktspace"], env, tmp_path)
+            digests.add(_digest(out))
+    assert len(digests) == 1
