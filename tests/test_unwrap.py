@@ -56,12 +56,14 @@ def test_orientation_matches_the_xatlas_chart_image(monkeypatch):
     monkeypatch.setattr(unwrap_module, "PART_TRIANGLES", 10**9)  # one mesh, as charted below
     positions, faces = _sphere()
     uvs, new_faces, _ = unwrap(positions, faces)
-    atlas = xatlas.Atlas()
+    # The same two xatlas steps unwrap takes (chart, then pack the charts as a UV mesh), the
+    # pack with xatlas's chart image.
     scaled = positions - (positions.max(axis=0) + positions.min(axis=0)) / 2
-    atlas.add_mesh((scaled / np.max(np.ptp(positions, axis=0))).astype(np.float32), faces.astype(np.uint32))
-    pack = xatlas.PackOptions()
-    pack.resolution, pack.padding, pack.create_image = 1024, 4, True
-    atlas.generate(xatlas.ChartOptions(), pack)
+    scaled = (scaled / np.max(np.ptp(positions, axis=0))).astype(np.float32)
+    [(_, chart_faces, chart_uvs)], _ = unwrap_module.chart_chunk([(scaled, faces.astype(np.uint32))])
+    area = unwrap_module._surface_area(scaled, faces)
+    atlas = unwrap_module.pack(chart_uvs, chart_faces, 1024, area, create_image=True)
+    assert isinstance(atlas, xatlas.Atlas)
     image = np.asarray(atlas.chart_image)
     height, width = image.shape[:2]
     assert np.array_equal(np.asarray(atlas[0][2], dtype=np.float64).clip(0, 1), uvs)
@@ -161,3 +163,58 @@ def test_bunny_atlas_quality_and_no_overlap():
     np.testing.assert_array_equal(vertex_map[new_faces], primitive.faces)
     overlapping, covered = _covered_twice(uvs, new_faces)
     assert covered > 0.4 * 1024 * 1024 and overlapping == 0
+
+
+def _reference_partition(points, faces, limit):
+    """The definition, one part at a time: split at the median of the centroids along the
+    longest axis (lower n // 2 first, equal coordinates in face order), number by first face."""
+    centroids = (points[faces[:, 0]].astype(np.float64) + points[faces[:, 1]] + points[faces[:, 2]]) / 3.0
+    pending, finished = [np.arange(len(faces))], []
+    while pending:
+        members = pending.pop()
+        if len(members) <= limit:
+            finished.append(members)
+            continue
+        c = centroids[members]
+        axis = int(np.argmax(c.max(axis=0) - c.min(axis=0)))
+        order = members[np.lexsort((members, c[:, axis]))]
+        pending += [order[: len(order) // 2], order[len(order) // 2 :]]
+    part = np.zeros(len(faces), dtype=np.int64)
+    for number, members in enumerate(sorted(finished, key=lambda members: members.min())):
+        part[members] = number
+    return part
+
+
+@pytest.mark.parametrize("limit", [1, 7, 100, 1000])
+def test_partition_is_the_recursive_median_split(limit):
+    from tangentbake.generate import torus
+    from tangentbake.ingest.unwrap import partition
+
+    # A grid torus has many equal centroid coordinates (the tie rule matters); a shuffled bunny
+    # slice has none and an irregular layout.
+    grid, _ = torus(60, 40)
+    bunny = load(FIXTURES / "StanfordBunny" / "stanford-bunny.obj").primitives[0]
+    shuffled = bunny.faces[np.random.default_rng(7).permutation(len(bunny.faces))[:9000]]
+    for points, faces in ((grid.positions.astype(np.float32), grid.faces), (bunny.positions.astype(np.float32), shuffled)):
+        got = partition(points, faces, limit)
+        np.testing.assert_array_equal(got, _reference_partition(points, faces, limit))
+        sizes = np.bincount(got)
+        assert sizes.max() <= limit and (limit == 1 or sizes.min() > limit // 2)
+
+
+def test_one_and_two_workers_give_the_same_atlas():
+    """Chunks of partitions are charted in worker processes: the atlas may not depend on how
+    many (the work is cut into the same chunks, and packed once)."""
+    from tangentbake.generate import torus
+    from tangentbake.ingest.unwrap import CHUNK_PARTS, PART_TRIANGLES
+
+    primitive, _ = torus(120, 100)  # 24,000 triangles: 32 partitions of 750 in four chunks
+    assert len(primitive.faces) > 2 * CHUNK_PARTS * PART_TRIANGLES
+    one, two = {}, {}
+    first = unwrap(primitive.positions, primitive.faces, report=one, workers=1)
+    second = unwrap(primitive.positions, primitive.faces, report=two, workers=2)
+    for x, y in zip(first, second):
+        assert x.dtype == y.dtype
+        np.testing.assert_array_equal(x, y)
+    assert one == two and one["partitions"] == 32
+    assert one["utilization"] >= 0.45 and one["stretch"] <= 1.15, one

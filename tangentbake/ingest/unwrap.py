@@ -22,10 +22,19 @@ Choices and what was measured (xatlas 0.0.11, 2-core machine):
   (13k triangles 1.8 s, 70k 27 s, 100k 60 s as one mesh) and no chart option (``max_cost``,
   ``max_iterations``) changed that. So the triangles are cut into compact spatial partitions of
   at most :data:`PART_TRIANGLES` (recursive median splits of the face centroids along the longest
-  axis) and each partition is given to the same atlas as a mesh of its own: xatlas charts the
-  meshes independently, on all cores, and packs every chart together. Partition borders become
-  chart borders (more seams); measured on the bunny: one mesh 48 charts, utilization 0.54,
-  stretch 1.08; partitions of 1,000 triangles 289 charts, 0.47 and 1.03, about 18× faster.
+  axis, all parts of one depth at once) and each partition is charted as a mesh of its own.
+  Partition borders become chart borders (more seams); measured on the bunny: one mesh 48
+  charts, utilization 0.54, stretch 1.08; partitions of 1,000 triangles 289 charts, 0.47 and
+  1.03, about 18× faster.
+- Charting on all cores. Groups of :data:`CHUNK_PARTS` partitions are charted in one xatlas
+  atlas each (:func:`chart_chunk`), the groups spread over worker processes (xatlas's own
+  threads left a 2-core machine half idle, and its Python binding holds the GIL); each chart
+  comes back at the scale of its 3D surface and all of them are packed once, as one UV mesh
+  (:func:`pack`), at the texels per unit xatlas would estimate for the 3D meshes. The groups
+  are fixed by partition number, not by worker count, so the atlas is the same bytes with 1 or
+  N workers (tested). Charting uses ``max_iterations = 0`` (one pass of chart growing, no
+  re-seeding): 40 % less charting time for the same stretch (bunny 1.031 → 1.032, torus
+  1.022 either way), with more charts on the scan (289 → 382).
 - Atlas size grows with the mesh (:func:`atlas_resolution`), so the 4-texel gaps between many
   charts do not eat the atlas: 1024 texels up to 150k triangles, then 2048, 4096 above 600k.
 - Quality is measured on every unwrap (``report``): chart count, utilization (the fraction of
@@ -44,15 +53,26 @@ Choices and what was measured (xatlas 0.0.11, 2-core machine):
 
 from __future__ import annotations
 
+import math
+import os
+
 import numpy as np
 
-from ..errors import InputError, MissingDependency
+from ..errors import InputError, InternalError, MissingDependency
 
 # Packing target in texels and the gap kept between charts (see the module note).
 _RESOLUTION = 1024
 _PADDING = 4
 # Triangles per partition charted on its own (see the module note).
 PART_TRIANGLES = 1000
+# Partitions charted together in one xatlas atlas: one task of the process pool. Fixed, so the
+# work is cut the same way whatever the number of workers (and the output with it).
+CHUNK_PARTS = 8
+# Texels per partition in a chunk's own layout: enough that xatlas's packer never rounds a chart
+# (at 64 texels per partition it grew small charts and merged some, raising the stretch).
+_CHUNK_TEXELS = 4096
+# xatlas's own estimate of the texels per unit for a given atlas size assumes 75 % coverage.
+_FILL = 0.75
 
 
 def atlas_resolution(triangles: int) -> int:
@@ -65,43 +85,188 @@ def atlas_resolution(triangles: int) -> int:
 def partition(points: np.ndarray, faces: np.ndarray, limit: int | None = None) -> np.ndarray:
     """(m,) int64 partition number of each triangle: recursive median splits of the centroids
     along the longest axis of each part's bounding box, until a part has at most ``limit``
-    triangles (default :data:`PART_TRIANGLES`). Deterministic (stable sorts), and the parts are
-    numbered in a fixed order."""
+    triangles (default :data:`PART_TRIANGLES`); a part of n triangles splits into the n // 2 with
+    the lowest centroid coordinates and the rest (equal coordinates in face order). Parts are
+    numbered by their first triangle.
+
+    All parts of one depth split at once: every triangle's rank along each axis comes from one
+    stable sort per axis, and a stable sort of the part numbers (small integers) then lists each
+    part's triangles in axis order. The ranks are unique, so the result is the same on every
+    machine whatever sort numpy dispatches."""
     limit = PART_TRIANGLES if limit is None else limit
     m = len(faces)
-    part = np.zeros(m, dtype=np.int64)
     if m <= limit:
-        return part
-    centroids = (points[faces[:, 0]].astype(np.float64) + points[faces[:, 1]] + points[faces[:, 2]]) / 3.0
-    pending = [np.arange(m, dtype=np.int64)]
-    finished = []
-    while pending:
-        members = pending.pop()
-        if len(members) <= limit:
-            finished.append(members)
-            continue
-        c = centroids[members]
-        axis = int(np.argmax(c.max(axis=0) - c.min(axis=0)))
-        order = members[np.argsort(c[:, axis], kind="stable")]
-        half = len(order) // 2
-        pending += [order[half:], order[:half]]
-    finished.sort(key=lambda members: int(members.min()))
-    for number, members in enumerate(finished):
-        part[members] = number
-    return part
+        return np.zeros(m, dtype=np.int64)
+    p = np.asarray(points, dtype=np.float64)
+    centroids = (p[faces[:, 0]] + p[faces[:, 1]] + p[faces[:, 2]]) / 3.0
+    columns = [np.ascontiguousarray(centroids[:, axis]) for axis in range(3)]
+    by_axis = [np.argsort(column, kind="stable") for column in columns]
+    label = np.zeros(m, dtype=np.int64)  # the part of each triangle still to be split
+    done = np.zeros(m, dtype=bool)  # in a part of at most `limit` triangles
+    final = np.zeros(m, dtype=np.int64)
+    finished, parts = 0, 1
+    while True:
+        size = np.bincount(label[~done], minlength=parts)
+        small = size <= limit
+        newly = ~done & small[label]
+        final[newly] = (np.cumsum(small) - 1 + finished)[label[newly]]
+        finished += int(small.sum())
+        done |= newly
+        if done.all():
+            break
+        active = ~small
+        label = np.where(done, 0, (np.cumsum(active) - 1)[label])
+        size = size[active]
+        parts = len(size)
+        end = np.cumsum(size)
+        start = end - size
+        # Each open part's triangles in the order of each axis: a stable sort of the part numbers
+        # (16-bit where they fit, which numpy sorts by radix).
+        key_type = np.uint16 if parts <= 1 << 16 else np.int64
+        grouped = []
+        for axis in range(3):
+            members = by_axis[axis][~done[by_axis[axis]]]
+            grouped.append(members[np.argsort(label[members].astype(key_type), kind="stable")])
+        extent = np.stack([columns[axis][grouped[axis][end - 1]] - columns[axis][grouped[axis][start]] for axis in range(3)], 1)
+        axis_of = np.argmax(extent, axis=1)  # the longest axis of each part (the first of equal ones)
+        upper = np.zeros(m, dtype=bool)
+        for axis in range(3):
+            members = grouped[axis]
+            part_of = label[members]
+            position = np.arange(len(members)) - start[part_of]
+            chosen = axis_of[part_of] == axis
+            upper[members[chosen]] = position[chosen] >= size[part_of[chosen]] // 2
+        label = np.where(done, 0, 2 * label + upper)
+        parts *= 2
+    first = np.full(finished, m, dtype=np.int64)
+    np.minimum.at(first, final, np.arange(m, dtype=np.int64))
+    number = np.zeros(finished, dtype=np.int64)
+    number[np.argsort(first)] = np.arange(finished, dtype=np.int64)
+    return number[final]
 
 
 # How far outside [0, 1] a UV may come back before it counts as a broken atlas (float32 rounding).
 _UV_SLACK = 1e-6
 
 
-def unwrap(positions, faces, report: dict | None = None):
+def _surface_area(points: np.ndarray, faces: np.ndarray) -> float:
+    """Total area of the triangles, summed exactly (math.fsum), so it does not depend on the
+    order numpy's reductions take on a processor."""
+    p = points.astype(np.float64)
+    a, b, c = p[faces[:, 0]], p[faces[:, 1]], p[faces[:, 2]]
+    e1, e2 = b - a, c - a
+    x = e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1]
+    y = e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2]
+    z = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    return math.fsum((0.5 * np.sqrt(x * x + y * y + z * z)).tolist())
+
+
+def chart_chunk(meshes: list) -> tuple[list, int]:
+    """Chart partitions with xatlas, each as a mesh of its own in one atlas.
+
+    meshes: [(positions (v, 3) float32, faces (f, 3) uint32)]. Returns ([(vertex_map (k,)
+    int64 into that mesh's positions, faces (f, 3) int64 into the k chart vertices, uvs (k, 2)
+    float64)], charts): the UVs of each chart at the scale of its 3D surface (a UV area of 1 is
+    a 3D area of 1), its place in this atlas irrelevant, for the joint pack. Runs in a worker
+    process; a function of its argument only."""
+    import xatlas
+
+    area = math.fsum(_surface_area(points.astype(np.float64), faces.astype(np.int64)) for points, faces in meshes)
+    atlas = xatlas.Atlas()
+    for points, faces in meshes:
+        atlas.add_mesh(points, faces)
+    chart_options = xatlas.ChartOptions()
+    # One pass of chart growing, no re-seeding iterations: 40 % less charting time, same
+    # stretch, more charts on scans (see the module note).
+    chart_options.max_iterations = 0
+    pack_options = xatlas.PackOptions()
+    pack_options.resolution = 0
+    pack_options.texels_per_unit = math.sqrt(_CHUNK_TEXELS * len(meshes) / area) if area > 0 else 1.0
+    pack_options.padding = 1
+    pack_options.bilinear = False
+    pack_options.rotate_charts = False
+    pack_options.rotate_charts_to_axis = False
+    atlas.generate(chart_options, pack_options)
+    # xatlas returns UVs divided by the atlas size; times the size over texels per unit is the
+    # chart at its 3D scale (xatlas scales every chart to its surface area before packing).
+    scale = np.array([atlas.width, atlas.height], dtype=np.float64) / float(atlas.texels_per_unit)
+    result = []
+    for index in range(len(meshes)):
+        mesh_map, mesh_faces, mesh_uvs = atlas[index]
+        result.append(
+            (
+                np.asarray(mesh_map, dtype=np.int64),
+                np.asarray(mesh_faces, dtype=np.int64).reshape(-1, 3),
+                np.asarray(mesh_uvs, dtype=np.float64).reshape(-1, 2) * scale,
+            )
+        )
+    return result, int(atlas.chart_count)
+
+
+def pack(uvs: np.ndarray, faces: np.ndarray, resolution: int, area: float, create_image: bool = False):
+    """The xatlas atlas of charts given as one UV mesh (chart_chunk's UVs, charts sharing no
+    vertex), packed with 4 texels between charts at the texels per unit xatlas itself estimates
+    for ``resolution`` from the 3D ``area`` (so the layout is the one packing the 3D meshes
+    would give); the atlas grows past ``resolution`` where the charts need it."""
+    import xatlas
+
+    atlas = xatlas.Atlas()
+    atlas.add_uv_mesh(np.ascontiguousarray(uvs, dtype=np.float32), np.ascontiguousarray(faces, dtype=np.uint32))
+    pack_options = xatlas.PackOptions()
+    pack_options.resolution = 0
+    pack_options.texels_per_unit = math.sqrt(resolution * resolution * _FILL / area)
+    pack_options.padding = _PADDING
+    pack_options.create_image = create_image
+    atlas.generate(xatlas.ChartOptions(), pack_options)
+    return atlas
+
+
+def usable_cpus() -> int:
+    """The CPUs this process may run on."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def _chart_all(chunks: list, workers: int, advance) -> list:
+    """chart_chunk of every chunk, in chunk order: in this process, or on ``workers`` processes
+    (forked where the platform has fork). ``advance(triangles)`` after each chunk is done."""
+    workers = min(workers, len(chunks))
+    if workers <= 1:
+        results = []
+        for chunk in chunks:
+            results.append(chart_chunk(chunk))
+            advance(sum(len(faces) for _, faces in chunk))
+        return results
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
+
+    methods = multiprocessing.get_all_start_methods()
+    context = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
+    results = [None] * len(chunks)
+    try:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+            futures = {pool.submit(chart_chunk, chunk): index for index, chunk in enumerate(chunks)}
+            for future in as_completed(futures):
+                index = futures[future]
+                results[index] = future.result()
+                advance(sum(len(faces) for _, faces in chunks[index]))
+    except BrokenProcessPool as error:
+        raise InternalError(f"unwrap: a charting worker process died ({error})") from None
+    return results
+
+
+def unwrap(positions, faces, report: dict | None = None, workers: int | None = None):
     """Generate a UV atlas.
 
     Parameters
     ----------
     positions : (n, 3) float
     faces : (m, 3) int
+    workers : processes that chart partitions at the same time (default: every usable CPU);
+        the atlas is the same for any number.
 
     Returns
     -------
@@ -113,9 +278,10 @@ def unwrap(positions, faces, report: dict | None = None):
     utilization, stretch (see the module note).
     """
     try:
-        import xatlas
+        import xatlas  # noqa: F401 (fail here, before any worker starts)
     except ImportError as error:
         raise MissingDependency("xatlas", "UV unwrapping") from error
+    from .. import progress
 
     positions = np.asarray(positions, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
@@ -144,46 +310,60 @@ def unwrap(positions, faces, report: dict | None = None):
         )
     good = faces[~flat]
 
-    part = partition(scaled, good)
-    parts = int(part.max()) + 1
-    # Faces grouped by partition (stable: face order inside each), and each partition's vertices
-    # numbered locally in one pass: key = partition * n + vertex.
-    by_part = np.argsort(part, kind="stable")
-    counts = np.bincount(part, minlength=parts)
-    n = len(positions)
-    keys = part[by_part, None] * n + good[by_part]
-    unique_keys, local = np.unique(keys, return_inverse=True)
-    local = local.reshape(-1, 3)
-    vertex_part = unique_keys // n
-    vertex_start = np.searchsorted(vertex_part, np.arange(parts + 1))
-    face_start = np.concatenate([[0], np.cumsum(counts)])
-    atlas = xatlas.Atlas()
-    for k in range(parts):
-        vertices = unique_keys[vertex_start[k] : vertex_start[k + 1]] - k * n
-        atlas.add_mesh(scaled[vertices], (local[face_start[k] : face_start[k + 1]] - vertex_start[k]).astype(np.uint32))
-    chart_options = xatlas.ChartOptions()
-    pack_options = xatlas.PackOptions()
-    pack_options.resolution = atlas_resolution(len(good))
-    pack_options.padding = _PADDING
-    atlas.generate(chart_options, pack_options)
+    # Charting is most of the time; the joint pack, which cannot report progress, about a fifth.
+    with progress.task("unwrap", total=1.25 * len(good)) as bar:
+        part = partition(scaled, good)
+        parts = int(part.max()) + 1
+        # Faces grouped by partition (stable: face order inside each), and each partition's
+        # vertices numbered locally in one pass: key = partition * n + vertex.
+        by_part = np.argsort(part, kind="stable")
+        counts = np.bincount(part, minlength=parts)
+        n = len(positions)
+        keys = part[by_part, None] * n + good[by_part]
+        unique_keys, local = np.unique(keys, return_inverse=True)
+        local = local.reshape(-1, 3)
+        vertex_part = unique_keys // n
+        vertex_start = np.searchsorted(vertex_part, np.arange(parts + 1))
+        face_start = np.concatenate([[0], np.cumsum(counts)])
+        meshes = []
+        for k in range(parts):
+            vertices = unique_keys[vertex_start[k] : vertex_start[k + 1]] - k * n
+            meshes.append(
+                (
+                    np.ascontiguousarray(scaled[vertices]),
+                    (local[face_start[k] : face_start[k + 1]] - vertex_start[k]).astype(np.uint32),
+                )
+            )
+        chunks = [meshes[k : k + CHUNK_PARTS] for k in range(0, parts, CHUNK_PARTS)]
+        charted = _chart_all(chunks, usable_cpus() if workers is None else int(workers), bar.advance)
 
-    maps, part_faces, part_uvs = [], [], []
-    offset = 0
-    for k in range(parts):
-        mesh_map, mesh_faces, mesh_uvs = atlas[k]
-        mesh_map = np.asarray(mesh_map, dtype=np.int64)
-        maps.append(unique_keys[vertex_start[k] + mesh_map] - k * n if len(mesh_map) else mesh_map)
-        part_faces.append(np.asarray(mesh_faces, dtype=np.int64).reshape(-1, 3) + offset)
-        part_uvs.append(np.asarray(mesh_uvs, dtype=np.float64).reshape(-1, 2))
-        offset += len(mesh_map)
-    vertex_map = np.concatenate(maps)
-    uvs = np.concatenate(part_uvs)
+        # One UV mesh of every chart at its 3D scale, packed once: the atlas xatlas would have
+        # made of all partitions together, with the charting spread over processes.
+        maps, chart_faces, chart_uvs = [], [], []
+        offset = 0
+        for k, (mesh_map, mesh_faces, mesh_uvs) in enumerate(item for result, _ in charted for item in result):
+            maps.append(unique_keys[vertex_start[k] + mesh_map] - k * n if len(mesh_map) else mesh_map)
+            chart_faces.append(mesh_faces + offset)
+            chart_uvs.append(mesh_uvs)
+            offset += len(mesh_map)
+        chart_vertex = np.concatenate(maps)
+        joined_faces = np.concatenate(chart_faces)
+        resolution = atlas_resolution(len(good))
+        atlas = pack(np.concatenate(chart_uvs), joined_faces, resolution, _surface_area(scaled, good))
+        bar.advance(0.25 * len(good))
+    mesh_map, mesh_faces, mesh_uvs = atlas[0]
+    vertex_map = chart_vertex[np.asarray(mesh_map, dtype=np.int64)]
+    uvs = np.asarray(mesh_uvs, dtype=np.float64).reshape(-1, 2)
     good_faces = np.zeros_like(good)
-    good_faces[by_part] = np.concatenate(part_faces) if part_faces else good_faces
+    packed_faces = np.asarray(mesh_faces, dtype=np.int64).reshape(-1, 3)
+    if len(packed_faces) == len(good):
+        good_faces[by_part] = packed_faces
     if report is not None:
-        report.update(charts=int(atlas.chart_count), partitions=parts, resolution=int(pack_options.resolution))
+        report.update(charts=int(atlas.chart_count), partitions=parts, resolution=resolution)
+    if int(atlas.atlas_count) != 1:
+        raise InputError(None, f"unwrap: xatlas packed the charts into {int(atlas.atlas_count)} atlases instead of one")
     if (
-        len(good_faces) != len(good)
+        len(packed_faces) != len(good)
         or len(uvs) != len(vertex_map)
         or good_faces.size == 0
         or good_faces.min() < 0
