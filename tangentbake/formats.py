@@ -11,4 +11,4 @@ USD_FORMATS = ("usd", "usda", "usdc", "usdz")
 SCENE_FORMATS = FBX_FORMATS + USD_FORMATS
 # pymeshlab's mesh readers, run in a child process (its point-cloud-only readers are left out: no triangles to bake).
 PYMESHLAB_FORMATS = ("3ds", "bre", "ctm", "dae", "ptx", "tri", "vmi", "wrl", "x3d", "x3dv")
-FORMATS = IN_PROCESS_FORMATS + FBX_FORMATS + PYMESHLAB_FORMATS
+FORMATS = IN_PROCESS_FORMATS + SCENE_FORMATS + PYMESHLAB_FORMATS

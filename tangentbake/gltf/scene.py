@@ -23,11 +23,22 @@ from ..mesh import Asset, Primitive
 FLOAT = 5126
 
 
-def add_scene(builder, asset: Asset, primitives: list[Primitive], kind: str, out_path: Path) -> list:
+def add_scene(
+    builder,
+    asset: Asset,
+    primitives: list[Primitive],
+    kind: str,
+    out_path: Path,
+    *,
+    patch_primitive,
+    copy_destination,
+    image_mime,
+) -> list:
     """Fill ``builder.json`` with the asset's scene; returns the image copies to make, as
-    ``(source, destination, folders)`` (empty for GLB, where images are embedded)."""
-    from .writer import _copy_destination, _patch_primitive, image_mime
+    ``(source, destination, folders)`` (empty for GLB, where images are embedded).
 
+    The writer passes its own primitive patcher, image-copy planner and image sniffer (this
+    module is the writer's helper and does not import it back)."""
     scene = asset.scene
     tree = builder.json
     folder = os.path.dirname(os.path.abspath(asset.path))
@@ -54,7 +65,7 @@ def add_scene(builder, asset: Asset, primitives: list[Primitive], kind: str, out
             image["mimeType"] = mime
         else:
             uri = urllib.parse.quote(relative)
-            destination, folders = _copy_destination(out_dir, relative, uri, out_path)
+            destination, folders = copy_destination(out_dir, relative, uri, out_path)
             if str(destination) in finals:
                 raise OutputError(one_line(f"{out_path}: image '{relative}' names a file the output itself writes"))
             image["uri"] = uri
@@ -84,7 +95,7 @@ def add_scene(builder, asset: Asset, primitives: list[Primitive], kind: str, out
         for i in indices:
             primitive = primitives[i]
             target: dict = {"attributes": {}}
-            _patch_primitive(builder, None, target, primitive, {"faces": True, "normals": True, "uvs": True, "tangents": True})
+            patch_primitive(builder, None, target, primitive, {"faces": True, "normals": True, "uvs": True, "tangents": True})
             for semantic, values in scene.attributes[i].items():
                 target["attributes"][semantic] = builder.add_accessor(
                     np.asarray(values)[primitive.source_vertex], FLOAT, what=f"{primitive.name} {semantic}"

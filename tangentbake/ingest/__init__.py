@@ -11,9 +11,10 @@ from __future__ import annotations
 import os
 
 from ..errors import InputError
+from ..formats import FBX_FORMATS, USD_FORMATS
 from ..mesh import Asset, Primitive
 from ..options import IngestOptions
-from .load import load_mesh
+from .load import check_mesh_file, load_mesh
 from .normals import repair_normals, vertex_normals
 from .unwrap import unwrap
 
@@ -23,13 +24,24 @@ GLTF_FORMATS = ("gltf", "glb")
 
 
 def load(path) -> Asset:
-    """Read any supported file: glTF/GLB through the glTF reader, the rest through load_mesh."""
+    """Read any supported file: glTF/GLB through the glTF reader, FBX through ``fbx.py`` (ufbx),
+    USD through ``usd.py`` (usd-core), the rest through load_mesh."""
     extension = os.path.splitext(os.fspath(path))[1].lower()
     if extension[1:] in GLTF_FORMATS:
         # Imported here so the glTF package loads only for glTF input.
         from ..gltf.reader import read_gltf
 
         return read_gltf(path)
+    if extension[1:] in FBX_FORMATS + USD_FORMATS:
+        path = os.fspath(path)
+        check_mesh_file(path)
+        if extension[1:] in FBX_FORMATS:
+            from .fbx import read_fbx
+
+            return read_fbx(path)
+        from .usd import read_usd
+
+        return read_usd(path)
     return load_mesh(path)
 
 

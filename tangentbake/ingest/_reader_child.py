@@ -4,7 +4,8 @@ MeshLab's importers run native code that can crash the process (a damaged 3DS wi
 count past its data is a SIGSEGV), loop forever, or print on standard output; ufbx's Python
 wrappers crash the process when the garbage collector traverses them or when one outlives its
 scene. So both run here, in a process of their own:
-``python _reader_child.py READER FILE TIMEOUT PARENT_PID`` with READER ``pymeshlab`` or ``ufbx``.
+``python _reader_child.py READER FILE TIMEOUT PARENT_PID`` with READER ``pymeshlab``, ``ufbx``
+or ``usd`` (usd-core's native readers are not trusted with damaged files either).
 The result is a pickle written to the file descriptor that was standard output when the process
 started; before the library is imported that descriptor is moved aside and standard output is
 pointed at standard error, which the parent captures and never forwards. The process ends with
@@ -195,8 +196,143 @@ def _ufbx_mesh(mesh, slots: list) -> dict:
     }
 
 
+def read_usd(path: str):
+    """``("ok", {"up": "Y" or "Z", "meters": float, "meshes": [mesh], "materials": {path: material}})``.
+
+    Every UsdGeomMesh prim of the stage (instance proxies included; guides, proxies and
+    invisible prims left out) at its earliest time sample (the default value where it has
+    none), with its world matrix from UsdGeom.XformCache (row vectors, as USD stores them).
+    Primvars are returned as stored (values, indices, interpolation); usd.py expands them."""
+    import numpy as np
+    from pxr import Sdf, Usd, UsdGeom, UsdShade
+
+    try:
+        stage = Usd.Stage.Open(path)
+    except Exception as error:  # pxr.Tf.ErrorException, with the reader's multi-line report
+        return _error(error)
+    if stage is None:
+        return ("error", "UsdError", "the stage cannot be opened")
+    _KEPT.append(stage)
+    time = Usd.TimeCode.EarliestTime()
+    cache = UsdGeom.XformCache(time)
+    texcoord_types = {
+        Sdf.ValueTypeNames.TexCoord2fArray,
+        Sdf.ValueTypeNames.TexCoord2dArray,
+        Sdf.ValueTypeNames.TexCoord2hArray,
+        Sdf.ValueTypeNames.Float2Array,
+        Sdf.ValueTypeNames.Double2Array,
+    }
+
+    def array(value, width=None):
+        if value is None:
+            return None
+        result = np.array(value, dtype=np.float64) if width else np.array(value, dtype=np.int64)
+        return result.reshape(-1, width) if width else result.reshape(-1)
+
+    def primvar(pv, width):
+        if not pv or not pv.HasValue():
+            return None
+        indices = pv.GetIndices(time) if pv.IsIndexed() else None
+        return {
+            "values": array(pv.Get(time), width),
+            "indices": None if indices is None else array(indices),
+            "interpolation": str(pv.GetInterpolation()),
+        }
+
+    def bound(prim):
+        material, _ = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()
+        return str(material.GetPath()) if material else None
+
+    materials: dict = {}
+
+    def describe(material_path):
+        if material_path is None or material_path in materials:
+            return
+        material = UsdShade.Material(stage.GetPrimAtPath(material_path))
+        entry = {"name": material.GetPrim().GetName(), "normal": None, "varname": None, "packaged": False}
+        surface = material.ComputeSurfaceSource()[0]
+        normal = surface.GetInput("normal") if surface else None
+        sources = normal.GetConnectedSources()[0] if normal else []
+        for source in sources:
+            texture = UsdShade.Shader(source.source.GetPrim())
+            file_input = texture.GetInput("file")
+            asset = file_input.Get(time) if file_input else None
+            if asset is None:
+                continue
+            entry["normal"] = (asset.path, asset.resolvedPath)
+            entry["packaged"] = "[" in (asset.resolvedPath or "")
+            st = texture.GetInput("st")
+            readers = st.GetConnectedSources()[0] if st else []
+            for reader in readers:
+                varname = UsdShade.Shader(reader.source.GetPrim()).GetInput("varname")
+                value = varname.Get(time) if varname else None
+                if value:
+                    entry["varname"] = str(value)
+            break
+        materials[material_path] = entry
+
+    meshes = []
+    for prim in stage.Traverse(Usd.TraverseInstanceProxies()):
+        if not prim.IsA(UsdGeom.Mesh):
+            continue
+        imageable = UsdGeom.Imageable(prim)
+        if imageable.ComputeVisibility(time) == UsdGeom.Tokens.invisible:
+            continue
+        if imageable.ComputePurpose() in (UsdGeom.Tokens.guide, UsdGeom.Tokens.proxy):
+            continue
+        mesh = UsdGeom.Mesh(prim)
+        api = UsdGeom.PrimvarsAPI(prim)
+        normals = primvar(api.GetPrimvar("normals"), 3)
+        if normals is None and mesh.GetNormalsAttr().HasValue():
+            normals = {
+                "values": array(mesh.GetNormalsAttr().Get(time), 3),
+                "indices": None,
+                "interpolation": str(mesh.GetNormalsInterpolation()),
+            }
+        uv_sets = []
+        for pv in api.GetPrimvars():
+            if pv.GetTypeName() in texcoord_types and pv.GetPrimvarName() != "normals":
+                data = primvar(pv, 2)
+                if data is not None:
+                    uv_sets.append((str(pv.GetPrimvarName()), data))
+        subsets = []
+        for subset in UsdGeom.Subset.GetAllGeomSubsets(mesh):
+            if subset.GetElementTypeAttr().Get() != UsdGeom.Tokens.face:
+                continue
+            if subset.GetFamilyNameAttr().Get() not in ("materialBind", "", None):
+                continue
+            subsets.append((array(subset.GetIndicesAttr().Get(time)), bound(subset.GetPrim())))
+        material = bound(prim)
+        for path_ in [material] + [m for _, m in subsets]:
+            describe(path_)
+        meshes.append(
+            {
+                "path": str(prim.GetPath()),
+                "name": prim.GetName(),
+                "points": array(mesh.GetPointsAttr().Get(time), 3),
+                "counts": array(mesh.GetFaceVertexCountsAttr().Get(time)),
+                "indices": array(mesh.GetFaceVertexIndicesAttr().Get(time)),
+                "normals": normals,
+                "uv_sets": uv_sets,
+                "subsets": subsets,
+                "material": material,
+                "world": np.array(cache.GetLocalToWorldTransform(prim), dtype=np.float64).reshape(4, 4),
+                "left_handed": mesh.GetOrientationAttr().Get(time) == UsdGeom.Tokens.leftHanded,
+            }
+        )
+    return (
+        "ok",
+        {
+            "up": str(UsdGeom.GetStageUpAxis(stage)),
+            "meters": float(UsdGeom.GetStageMetersPerUnit(stage)),
+            "meshes": meshes,
+            "materials": materials,
+        },
+    )
+
+
 _KEPT: list = []  # objects that must not be torn down before the process ends
-READERS = {"pymeshlab": read_pymeshlab, "ufbx": read_ufbx}
+READERS = {"pymeshlab": read_pymeshlab, "ufbx": read_ufbx, "usd": read_usd}
 
 
 def main() -> None:

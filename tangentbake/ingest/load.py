@@ -18,8 +18,9 @@ and could not read triangle strips, binary PLY mixing polygon sizes, or OFF n-go
 - STL stores a triangle soup; exact duplicate positions are welded so normals can be smoothed
   across triangles (there is nothing else to weld by). A binary STL must be exactly as long as
   its triangle count says.
-- FBX and USD go to their scene readers (``fbx.py``, ``usd.py``), which keep normals, every UV
-  set, stored tangents, materials and node transforms.
+- FBX and USD are not read here: ``ingest.load`` sends them to their scene readers (``fbx.py``,
+  ``usd.py``, which keep normals, every UV set, stored tangents, materials and node
+  transforms, and use this module's triangulation and reader child).
 - Formats trimesh lacks (COLLADA, 3DS, VRML/X3D, CTM, PTX, ...) go through pymeshlab, in a
   child process (``_reader_child.py``) with a time limit: ``TANGENTBAKE_PYMESHLAB_TIMEOUT``
   seconds, default 60. MeshLab's importers are native code that a damaged file can crash or
@@ -50,12 +51,11 @@ import numpy as np
 from ..arrays import dot as _dot
 from ..errors import InputError
 from ..formats import (  # noqa: F401 (re-exported)
-    FBX_FORMATS,
     FORMATS,
     IN_PROCESS_FORMATS,
     PYMESHLAB_FORMATS,
+    SCENE_FORMATS,
     TRIMESH_FORMATS,
-    USD_FORMATS,
 )
 from ..mesh import Asset, Primitive
 
@@ -74,23 +74,9 @@ def load_mesh(path) -> Asset:
     none; ``uvs`` is None when it has none, and otherwise in the glTF convention.
     """
     path = os.fspath(path)
-    extension = os.path.splitext(path)[1].lower()
-    fmt = extension[1:]
-    if not os.path.exists(path):
-        raise InputError(path, "file not found")
-    if os.path.isdir(path):
-        raise InputError(path, "is a directory, not a mesh file")
-    if fmt not in FORMATS:
-        shown = extension if extension else "(no extension)"
-        raise InputError(path, f"unsupported format '{shown}'")
-    size = os.path.getsize(path)
-    if size == 0:
-        raise InputError(path, "file is empty")
-
-    if fmt in FBX_FORMATS:
-        from .fbx import read_fbx
-
-        return read_fbx(path)
+    fmt, size = check_mesh_file(path)
+    if fmt in SCENE_FORMATS:  # their readers build on this module: ingest.load dispatches them
+        raise InputError(path, f".{fmt} files are read by tangentbake.ingest.load, not load_mesh")
     if fmt in IN_PROCESS_FORMATS:
         _check_header_counts(path, fmt, size)
         try:
@@ -109,6 +95,24 @@ def load_mesh(path) -> Asset:
     if not primitives:
         raise InputError(path, "no triangles")
     return Asset(path=path, primitives=primitives, gltf=None, format=fmt)
+
+
+def check_mesh_file(path: str) -> tuple[str, int]:
+    """(format, size) of a mesh file that exists, is a file, is not empty and has a readable
+    extension; an InputError otherwise."""
+    extension = os.path.splitext(path)[1].lower()
+    fmt = extension[1:]
+    if not os.path.exists(path):
+        raise InputError(path, "file not found")
+    if os.path.isdir(path):
+        raise InputError(path, "is a directory, not a mesh file")
+    if fmt not in FORMATS:
+        shown = extension if extension else "(no extension)"
+        raise InputError(path, f"unsupported format '{shown}'")
+    size = os.path.getsize(path)
+    if size == 0:
+        raise InputError(path, "file is empty")
+    return fmt, size
 
 
 def _parse_problem(fmt: str, error: Exception) -> str:

@@ -200,8 +200,8 @@ def build_scene(path, fmt: str, meshes: dict, nodes: list, materials: list) -> A
     """The Asset of a scene file.
 
     meshes : {key: CornerMesh}; nodes : [(name, 4x4 matrix or None, mesh key)], in file order;
-    materials : [(name, normal-map reference or None, further spellings of it)], indexed by
-    ``CornerMesh.materials``. Meshes are numbered in the order nodes first draw them; a mesh
+    materials : [(name, normal-map reference or None, further spellings of it[, why the reader
+    could not keep it])], indexed by ``CornerMesh.materials``. Meshes are numbered in the order nodes first draw them; a mesh
     without triangles (and its nodes) is left out, and a file without any is an InputError."""
     from ..mesh import Scene, SceneNode
 
@@ -211,9 +211,9 @@ def build_scene(path, fmt: str, meshes: dict, nodes: list, materials: list) -> A
             if slot is not None:
                 texcoords.setdefault(slot, mesh.bake_set)
     resolved = []
-    for k, (name, reference, candidates) in enumerate(materials):
+    for k, (name, reference, candidates, *known) in enumerate(materials):
         material, problem = scene_material(path, name, reference, candidates, texcoords.get(k, 0))
-        resolved.append((material, problem))
+        resolved.append((material, known[0] if known else problem))
 
     order = []
     for _, _, key in nodes:

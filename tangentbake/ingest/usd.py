@@ -1,0 +1,171 @@
+"""Read USD (.usd, .usda, .usdc, .usdz) with usd-core (``pxr``, the ``usd`` extra).
+
+Every UsdGeomMesh prim (instance proxies included; guides, proxies and invisible prims left
+out) at the stage's earliest time sample: points, faceVertexCounts/Indices (polygons
+triangulated as OBJ's are), ``primvars:normals`` or else ``normals`` and every texCoord2 /
+float2 primvar, indexed or not, with their interpolation (vertex, varying, faceVarying, uniform,
+constant) expanded to one value per corner; one primitive per material-binding GeomSubset (faces
+in none keep the mesh's own material); the material's normal map (UsdPreviewSurface
+``inputs:normal`` connected to a UsdUVTexture's ``inputs:file``, the UV set its primvar reader
+names). ``orientation = "leftHanded"`` reverses every polygon's corners (glTF's front faces are
+counter-clockwise). Each mesh becomes a glTF node whose matrix is the prim's world transform
+from UsdGeom.XformCache (USD's row vectors, transposed), then the stage's upAxis (Z up is turned
+to glTF's Y up: (x, y, z) -> (x, z, -y)) and metersPerUnit (scaled to metres).
+
+Reported as lost: normals or UVs whose value count does not fit their interpolation (normals
+are then computed), normal maps inside a .usdz package or outside the input's folder. USD
+stores no tangents that glTF could use, so tangents are always baked.
+
+usd-core runs in the reader child (``_reader_child.py``), like ufbx: its native readers are not
+trusted with damaged files, and what they print stays off stdout and stderr.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+
+import numpy as np
+
+from ..arrays import matmul
+from ..errors import InputError, MissingDependency
+from ..mesh import Asset
+from .scene import CornerMesh, build_scene
+
+USD_TIMEOUT_VARIABLE = "TANGENTBAKE_USD_TIMEOUT"
+# glTF is +Y up: a Z-up stage's (x, y, z) is glTF's (x, z, -y)
+Z_UP_TO_Y_UP = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, -1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+
+
+def read_usd(path) -> Asset:
+    """A USD stage as an Asset with a :class:`~tangentbake.mesh.Scene`; every failure is one
+    :class:`InputError`, a missing usd-core a :class:`MissingDependency` naming the extra."""
+    from .load import run_reader
+
+    path = os.fspath(path)
+    if importlib.util.find_spec("pxr") is None:
+        raise MissingDependency("usd-core", "reading USD files", extra="usd")
+    payload = run_reader(path, "usd", USD_TIMEOUT_VARIABLE)
+    if payload[0] == "error":
+        _, kind, text = payload
+        raise InputError(path, f"cannot parse USD: {text}" if text else f"cannot parse USD: {kind}")
+    return _asset(path, payload[1])
+
+
+def per_corner(data: dict | None, counts: np.ndarray, indices: np.ndarray, points: int):
+    """A primvar as one row per face corner, or (None, why not) where its count does not fit its
+    interpolation."""
+    if data is None:
+        return None, None
+    values = data["values"]
+    if data["indices"] is not None:
+        index = data["indices"]
+        if len(index) and (index.min() < 0 or index.max() >= len(values)):
+            return None, "indices outside its values"
+        values = values[index]
+    interpolation = data["interpolation"]
+    expected = {
+        "vertex": points,
+        "varying": points,
+        "faceVarying": len(indices),
+        "uniform": len(counts),
+        "constant": 1,
+    }.get(interpolation)
+    if expected is None:
+        return None, f"interpolation '{interpolation}' is not one USD defines"
+    if len(values) < expected or (interpolation != "constant" and len(values) != expected):
+        return None, f"{len(values)} values for {interpolation} interpolation, which needs {expected}"
+    if interpolation in ("vertex", "varying"):
+        return values[indices], None
+    if interpolation == "uniform":
+        return np.repeat(values, counts, axis=0), None
+    if interpolation == "constant":
+        return np.repeat(values[:1], len(indices), axis=0), None
+    return values, None
+
+
+def _asset(path: str, data: dict) -> Asset:
+    material_paths = list(data["materials"])
+    material_index = {p: i for i, p in enumerate(material_paths)}
+    convert = np.diag([data["meters"], data["meters"], data["meters"], 1.0])
+    if data["up"] == "Z":
+        convert = matmul(convert, Z_UP_TO_Y_UP)
+    if not (np.isfinite(data["meters"]) and data["meters"] > 0.0):
+        raise InputError(path, f"metersPerUnit is {data['meters']!r}, not a positive number")
+
+    meshes, nodes = {}, []
+    for key, raw in enumerate(data["meshes"]):
+        label = f"prim {raw['path']}"
+        points, counts, indices = raw["points"], raw["counts"], raw["indices"]
+        if points is None or counts is None or indices is None:
+            continue  # a mesh prim with no geometry authored: nothing to bake
+        if len(counts) and counts.min() < 0:
+            raise InputError(path, f"{label}: negative faceVertexCounts")
+        if int(counts.sum()) != len(indices):
+            raise InputError(
+                path, f"{label}: faceVertexCounts add up to {int(counts.sum())}, faceVertexIndices has {len(indices)}"
+            )
+        if len(indices) and (indices.min() < 0 or indices.max() >= len(points)):
+            raise InputError(path, f"{label}: faceVertexIndices outside its {len(points)} points")
+        order = np.arange(len(indices))
+        if raw["left_handed"]:
+            # reverse each polygon's corners after its first: clockwise fronts become counter-clockwise
+            starts = np.repeat(np.cumsum(counts) - counts, counts)
+            local = order - starts
+            order = starts + np.where(local == 0, 0, np.repeat(counts, counts) - local)
+        corners = indices[order]
+        lost = []
+        normals, problem = per_corner(raw["normals"], counts, indices, len(points))
+        if problem:
+            lost.append(f"normals ({problem}; computed)")
+        normals = None if normals is None else normals[order]
+
+        materials = [raw["material"]] + [m for _, m in raw["subsets"]]
+        slot = np.zeros(len(counts), dtype=np.int64)
+        for k, (faces, _) in enumerate(raw["subsets"]):
+            if len(faces) and (faces.min() < 0 or faces.max() >= len(counts)):
+                raise InputError(path, f"{label}: a GeomSubset names faces outside its {len(counts)} faces")
+            slot[faces] = k + 1
+
+        uv_sets = []
+        for name, primvar in sorted(raw["uv_sets"], key=lambda item: (item[0] != "st", item[0])):
+            uv, problem = per_corner(primvar, counts, indices, len(points))
+            if problem:
+                lost.append(f"UV set '{name}' ({problem})")
+                continue
+            uv = uv[order]
+            uv_sets.append((name, np.column_stack([uv[:, 0], 1.0 - uv[:, 1]])))
+        names = [name for name, _ in uv_sets]
+        bake_set = 0
+        for material_path in materials:
+            entry = data["materials"].get(material_path) if material_path else None
+            if entry and entry["normal"] and entry["varname"] in names:
+                bake_set = names.index(entry["varname"])
+                break
+        meshes[key] = CornerMesh(
+            name=raw["name"],
+            positions=points[corners],
+            normals=normals,
+            uv_sets=uv_sets,
+            bake_set=bake_set,
+            tangents=None,
+            face_sizes=counts,
+            face_material=slot,
+            materials=[None if m is None else material_index[m] for m in materials],
+            lost=lost,
+        )
+        world = np.asarray(raw["world"], dtype=np.float64).T  # USD multiplies row vectors
+        nodes.append((raw["path"], matmul(convert, world), key))
+
+    material_list = []
+    for material_path in material_paths:
+        entry = data["materials"][material_path]
+        if entry["normal"] is None:
+            material_list.append((entry["name"], None, ()))
+            continue
+        authored, resolved = entry["normal"]
+        if entry["packaged"]:
+            material_list.append((entry["name"], None, (), f"normal map '{authored}' (inside the .usdz package)"))
+        else:
+            material_list.append((entry["name"], authored, (resolved,)))
+    return build_scene(path, "usd", meshes, nodes, material_list)
