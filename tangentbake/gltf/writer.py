@@ -40,6 +40,7 @@ import numpy as np
 from .. import __version__
 from ..errors import InputError, InternalError, OutputError, one_line
 from ..mesh import Asset, Primitive
+from . import compressed_writer, compression
 from .document import (
     COMPONENT_DTYPES,
     GltfDocument,
@@ -83,9 +84,13 @@ ACCESSOR_SAFE_EXTENSIONS = {
     "KHR_animation_pointer",
     "KHR_node_visibility",
     "EXT_lights_image_based",
+    compression.DRACO,
+    *compression.MESHOPT_EXTENSIONS,
 }
-# Extensions whose buffer view references we know (the accessor-safe ones hold none).
-VIEW_SAFE_EXTENSIONS = ACCESSOR_SAFE_EXTENSIONS | {"KHR_draco_mesh_compression"}
+# Extensions whose buffer view references we know (the accessor-safe ones hold none but Draco's,
+# which _view_references follows; meshopt's reference buffers, which the layout rewrites).
+VIEW_SAFE_EXTENSIONS = ACCESSOR_SAFE_EXTENSIONS
+COMPRESSION_EXTENSIONS = (compression.DRACO, *compression.MESHOPT_EXTENSIONS)
 MAX_TEMP_STEM = 64  # of the output name in its temporary name, so any name the system allows works
 
 
@@ -96,6 +101,10 @@ class _Builder:
         self.json = tree
         self.views = views  # bytes of bufferViews[i], same order as json['bufferViews']
         self.source_path = source_path  # the input, named by errors about its values
+        # Per view: (meshopt extension name, its object, compressed bytes) of an input view kept
+        # unchanged, else None; and the stream a view is written as (its extension object, bytes).
+        self.origins: list = [None] * len(views)
+        self.compressed: list = [None] * len(views)
 
     def add_view(self, data: bytes, target: int | None = None, stride: int | None = None) -> int:
         view = {"buffer": 0, "byteLength": len(data)}
@@ -105,6 +114,8 @@ class _Builder:
             view["target"] = target
         self.json.setdefault("bufferViews", []).append(view)
         self.views.append(data)
+        self.origins.append(None)
+        self.compressed.append(None)
         return len(self.views) - 1
 
     def add_accessor(
@@ -304,6 +315,8 @@ def _collect_garbage(builder: _Builder) -> None:
         renumber = {old: new for new, old in enumerate(keep)}
         tree["bufferViews"] = [views[i] for i in keep]
         builder.views = [builder.views[i] for i in keep]
+        builder.origins = [builder.origins[i] for i in keep]
+        builder.compressed = [builder.compressed[i] for i in keep]
         for container, key in refs:
             container[key] = renumber[container[key]]
     for key in ("accessors", "bufferViews"):
@@ -311,27 +324,42 @@ def _collect_garbage(builder: _Builder) -> None:
             del tree[key]
 
 
-def _layout(builder: _Builder) -> tuple[list, int]:
-    """Lay every buffer view into one buffer, 4-byte aligned, and point the views at it.
+def _layout(builder: _Builder) -> tuple[list, int, int]:
+    """Lay every buffer view into one buffer, 4-byte aligned, and point the views at it; a
+    meshopt-compressed view gets its stream in that buffer and its uncompressed address in the
+    fallback buffer (buffer 1, which holds no data).
 
-    Returns the pieces in order (views are not copied: the file is written piece by piece) and
-    the buffer's length.
+    Returns the pieces in order (views are not copied: the file is written piece by piece), the
+    buffer's length and the fallback buffer's.
     """
     parts = []
     offset = 0
-    for view, data in zip(builder.json.get("bufferViews", []), builder.views):
+    fallback = 0
+    for view, data, stream in zip(builder.json.get("bufferViews", []), builder.views, builder.compressed):
         pad = (-offset) % 4
         if pad:
             parts.append(b"\0" * pad)
             offset += pad
-        view["buffer"] = 0
-        view["byteOffset"] = offset
-        view["byteLength"] = len(data)
+        if stream is None:
+            view["buffer"] = 0
+            view["byteOffset"] = offset
+            view["byteLength"] = len(data)
+            parts.append(data)
+            offset += len(data)
+        else:
+            name, extension, encoded = stream
+            fallback += (-fallback) % 4
+            view["buffer"] = 1
+            view["byteOffset"] = fallback
+            view["byteLength"] = len(data)
+            fallback += len(data)
+            extension = {"buffer": 0, "byteOffset": offset, "byteLength": len(encoded), **extension}
+            view.setdefault("extensions", {})[name] = extension
+            parts.append(encoded)
+            offset += len(encoded)
         if view["byteOffset"] == 0:
             view.pop("byteOffset")
-        parts.append(data)
-        offset += len(data)
-    return parts, offset
+    return parts, offset, fallback
 
 
 def _write_parts(handle, parts) -> None:
@@ -517,7 +545,9 @@ def _embed(builder: _Builder, document: GltfDocument, image: dict, data: bytes, 
     image.setdefault("mimeType", mime)
 
 
-def write_asset(asset: Asset, primitives: list[Primitive], out_path, changed: list[dict], durable: bool = True) -> list[Path]:
+def write_asset(
+    asset: Asset, primitives: list[Primitive], out_path, changed: list[dict], durable: bool = True, compress: str = "keep"
+) -> list[Path]:
     """Write ``primitives`` (the processed primitives of ``asset``) to ``out_path``.
 
     Every file is written to a temporary name and renamed into place (atomic whatever
@@ -526,7 +556,8 @@ def write_asset(asset: Asset, primitives: list[Primitive], out_path, changed: li
 
     changed[i] says which fields of primitives[i] differ from the source and must be written
     ('normals', 'uvs', 'tangents', 'faces'); a primitive with nothing changed is left as it was.
-    Returns the files written.
+    compress: ``keep`` (the input's geometry compression), ``none``, ``draco`` or ``meshopt``
+    (tangentbake/gltf/compressed_writer.py). Returns the files written.
     """
     out_path = Path(out_path)
     kind = out_path.suffix.lower()
@@ -543,10 +574,13 @@ def write_asset(asset: Asset, primitives: list[Primitive], out_path, changed: li
         _name_fits(path)
     document: GltfDocument | None = asset.gltf
     scene_copies: list = []  # images of an FBX or USD scene to copy beside a .gltf
+    mode, meshopt_name = compressed_writer.output_compression(document, compress)
     if document is not None:
         tree = copy.deepcopy(document.json)
         views = [buffer_view_bytes(document, i) for i in range(len(document.list("bufferViews")))]
         builder = _Builder(tree, views, asset.path)
+        touched = {primitive.key for primitive, change in zip(primitives, changed) if any(change.values())}
+        compressed_writer.decompress(builder, document, keep_draco=mode == "draco", touched=touched)
         for primitive, change in zip(primitives, changed):
             if not any(change.values()):
                 continue
@@ -581,18 +615,26 @@ def write_asset(asset: Asset, primitives: list[Primitive], out_path, changed: li
                 _patch_primitive(
                     builder, None, target, primitive, {"faces": True, "normals": True, "uvs": True, "tangents": True}
                 )
+    if mode == "draco":
+        compressed_writer.encode_draco_primitives(builder)
+    compressed_writer.update_extensions(builder, mode, meshopt_name)
     _collect_garbage(builder)
+    if mode == "meshopt":
+        compressed_writer.encode_meshopt_views(builder, meshopt_name)
     out_real = os.path.join(os.path.realpath(out_path.parent), out_path.name)
     finals = {out_real, os.path.join(os.path.dirname(out_real), bin_path.name)}
     copies = _place_images(builder, document, kind, out_path, finals) + scene_copies
 
-    parts, binary_length = _layout(builder)
+    parts, binary_length, fallback_length = _layout(builder)
     tree.pop("buffers", None)
-    if binary_length:
+    if binary_length or fallback_length:
         buffer = {"byteLength": binary_length}
-        if kind == ".gltf":
+        if kind == ".gltf" and binary_length:
             buffer["uri"] = urllib.parse.quote(bin_path.name)
         tree["buffers"] = [buffer]
+        if fallback_length:
+            name = next(stream[0] for stream in builder.compressed if stream is not None)
+            tree["buffers"].append({"byteLength": fallback_length, "extensions": {name: {"fallback": True}}})
 
     written = []
     created: list[Path] = []
@@ -625,7 +667,15 @@ def write_asset(asset: Asset, primitives: list[Primitive], out_path, changed: li
                             raise _output_failure(folder, error) from None
                         created.append(folder)
                 staged.append(
-                    (_atomic_write(destination, lambda h, s=source: _copy_from(asset.path, s, h), stack, durable), destination)
+                    (
+                        _atomic_write(
+                            destination,
+                            lambda h, s=source: _copy_from(asset.path, s, h),
+                            stack,
+                            durable,
+                        ),
+                        destination,
+                    )
                 )
             staged.append((_atomic_write(out_path, lambda h: h.write(text), stack, durable), out_path))
         for _, final in staged:
