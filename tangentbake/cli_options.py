@@ -10,6 +10,8 @@ cannot drift apart. Importing this module costs click only (``tangentbake --help
 
 from __future__ import annotations
 
+import functools
+import inspect
 import json
 import sys
 from typing import NoReturn
@@ -17,7 +19,7 @@ from typing import NoReturn
 import click
 
 from .errors import TangentbakeError, one_line
-from .options import METHODS, UNWRAP_MODES, WEIGHTS, BakeOptions, IngestOptions, TangentOptions, default
+from .options import COMPRESS_MODES, METHODS, UNWRAP_MODES, WEIGHTS, BakeOptions, IngestOptions, TangentOptions, default
 
 # --- shared by every command -------------------------------------------------------------------
 
@@ -129,22 +131,60 @@ _BAKE_OPTIONS = (
         default=default(BakeOptions, "overwrite"),
         help="Replace TANGENT data already in the input (kept by default).",
     ),
+    choice_option(
+        "--compress",
+        COMPRESS_MODES,
+        default(BakeOptions, "compress"),
+        "Geometry compression of the output: keep the input's (Draco or meshopt), none, draco "
+        "(KHR_draco_mesh_compression) or meshopt (EXT_meshopt_compression).",
+    ),
+    click.option(
+        "--morph-tangents/--no-morph-tangents",
+        default=default(BakeOptions, "morph_tangents"),
+        show_default=True,
+        help="Give morph targets that move positions or normals TANGENT deltas.",
+    ),
 )
+# Bake options a command may leave out of its parameters: the decorator keeps them for
+# build_bake_options in the click context instead (batch's per-file options are built there too).
+WRITE_OPTION_NAMES = ("compress", "morph_tangents")
 
 
 def bake_options(command):
     """Add --method, --weight, --crease, --unwrap and --overwrite to a click command."""
     # click lists options in the order their decorators appear top to bottom, i.e. the reverse
     # of the order they are applied in.
+    accepted = inspect.signature(command).parameters
+    stashed = tuple(name for name in WRITE_OPTION_NAMES if name not in accepted)
+    if stashed:
+        callback = command
+
+        @functools.wraps(callback)
+        def command(*args, **kwargs):
+            meta = click.get_current_context().meta
+            for name in stashed:
+                meta[f"tangentbake.{name}"] = kwargs.pop(name)
+            return callback(*args, **kwargs)
+
     for option in reversed(_BAKE_OPTIONS):
         command = option(command)
     return command
 
 
-def build_bake_options(method, weight, crease, unwrap, overwrite) -> BakeOptions:
-    """The BakeOptions the decorated parameters describe (raises OptionsError when out of range)."""
+def build_bake_options(method, weight, crease, unwrap, overwrite, compress=None, morph_tangents=None) -> BakeOptions:
+    """The BakeOptions the decorated parameters describe (raises OptionsError when out of range).
+    ``compress`` and ``morph_tangents`` left None come from the running command's options, else
+    their defaults."""
+    context = click.get_current_context(silent=True)
+    meta = context.meta if context is not None else {}
+    if compress is None:
+        compress = meta.get("tangentbake.compress", default(BakeOptions, "compress"))
+    if morph_tangents is None:
+        morph_tangents = meta.get("tangentbake.morph_tangents", default(BakeOptions, "morph_tangents"))
     return BakeOptions(
         ingest=IngestOptions(crease=crease, unwrap=unwrap),
         tangents=TangentOptions(method=method, weight=weight),
         overwrite=overwrite,
+        compress=compress,
+        morph_tangents=bool(morph_tangents),
     )

@@ -296,3 +296,22 @@ def test_compressed_bakes_are_the_same_bytes_everywhere(compressed, case, tmp_pa
             _run(["bake", packed, "-o", out, "--overwrite", "--method", "mikktspace"], env, tmp_path)
             digests.add(_digest(out))
     assert len(digests) == 1
+
+
+def test_compress_option_on_bake_and_batch(compressed, tmp_path):
+    packed, _ = compressed[("Cube", "draco")]
+    runner = CliRunner()
+    result = runner.invoke(main, ["bake", str(packed), "-o", str(tmp_path / "m.glb"), "--compress", "meshopt", "-q"])
+    assert result.exit_code == 0, result.output
+    assert _json(tmp_path / "m.glb")["extensionsRequired"] == ["EXT_meshopt_compression"]
+    result = runner.invoke(main, ["bake", str(packed), "-o", str(tmp_path / "k.glb"), "-q"])
+    assert result.exit_code == 0, result.output
+    assert _json(tmp_path / "k.glb")["extensionsRequired"] == ["KHR_draco_mesh_compression"]
+    source = tmp_path / "src"
+    source.mkdir()
+    shutil.copy(packed, source / "cube.glb")
+    result = runner.invoke(main, ["batch", str(source), "-o", str(tmp_path / "out"), "--compress", "none", "-q"])
+    assert result.exit_code == 0, result.output
+    assert "extensionsRequired" not in _json(tmp_path / "out" / "cube.glb")
+    result = runner.invoke(main, ["bake", str(packed), "-o", str(tmp_path / "x.glb"), "--compress", "zstd"])
+    assert result.exit_code == 2 and not (tmp_path / "x.glb").exists()
