@@ -34,6 +34,11 @@ class Primitive:
     weld_normals : (n, 3) float64 or None, the supplied normals before ingest normalized them
         (repaired rows take the repaired normal); MikkTSpace mode welds on these, as the
         reference welds on the values it is given. None where normals were computed.
+    morph_targets : glTF morph targets, one dict per target of float64 deltas over the vertices
+        as loaded ({"POSITION": (n0, 3), "NORMAL": (n0, 3)}, only the ones the target has; index
+        them through ``source_vertex``)
+    morph_tangents : after a bake, one (n, 3) float64 TANGENT delta per morph target in this
+        primitive's vertex layout, or None for a target that gets none
     """
 
     positions: np.ndarray
@@ -48,6 +53,8 @@ class Primitive:
     indexed: bool = True
     stats: dict = field(default_factory=dict)
     weld_normals: np.ndarray | None = None
+    morph_targets: tuple = ()
+    morph_tangents: tuple = ()
 
     def __post_init__(self):
         if self.source_vertex is None:

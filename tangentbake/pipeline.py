@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import contract, ingest
+from . import arrays, contract, ingest
 from .errors import InputError, InternalError, TangentbakeError  # noqa: F401 (InternalError re-exported)
 from .gltf.writer import write_asset
 from .mesh import Primitive
@@ -88,6 +88,9 @@ def bake_primitive(primitive: Primitive, options: BakeOptions, path, timings: di
     mark = time.perf_counter()
     baked = bake_tangents(prepared, options.tangents)
     check_tangents(baked)
+    morphs = morph_tangents(prepared, baked, options) if options.morph_tangents else ()
+    if any(delta is not None for delta in morphs):
+        baked = baked.with_(morph_tangents=morphs)
     timings["tangents"] = timings.get("tangents", 0.0) + time.perf_counter() - mark
     stats = baked.stats
     change = {"tangents": True, "normals": _normals_changed(primitive, prepared), "uvs": bool(stats.get("unwrapped"))}
@@ -106,9 +109,40 @@ def bake_primitive(primitive: Primitive, options: BakeOptions, path, timings: di
         unwrap_reason=stats.get("unwrap_reason"),
         **({"atlas": stats["atlas"]} if stats.get("atlas") else {}),
         mikktspace_repaired_corners=int(stats.get("mikktspace_repaired_corners", 0)),
+        **({"morph_tangents": sum(delta is not None for delta in morphs)} if primitive.morph_targets else {}),
         **({"lost": lost} if lost else {}),
     )
     return baked, change, report
+
+
+def morph_tangents(prepared: Primitive, baked: Primitive, options: BakeOptions) -> tuple:
+    """TANGENT deltas (xyz, as Blender's glTF exporter writes them) of each morph target of
+    ``prepared`` that carries NORMAL and moves positions or normals: the target's shape (its
+    deltas added to the supplied positions and normals, the normals renormalized as the reader
+    would) baked with the same method on the prepared vertices, taken corner by corner onto
+    ``baked``'s vertices (the base's seam splitting), minus the base tangents. None for the
+    other targets."""
+    deltas = []
+    supplied = prepared.weld_normals
+    for target in prepared.morph_targets:
+        moved_position, moved_normal = target.get("POSITION"), target.get("NORMAL")
+        moves = any(delta is not None and bool(np.any(delta)) for delta in (moved_position, moved_normal))
+        if moved_normal is None or supplied is None or not moves:
+            deltas.append(None)
+            continue
+        source = prepared.source_vertex
+        positions = prepared.positions if moved_position is None else prepared.positions + moved_position[source]
+        raw = supplied + moved_normal[source]
+        length = arrays.norm(raw)
+        usable = length > 0.0
+        normals = np.where(usable[:, None], raw / np.where(usable, length, 1.0)[:, None], prepared.normals)
+        shape = bake_tangents(
+            prepared.with_(positions=positions, normals=normals, weld_normals=raw, tangents=None), options.tangents
+        )
+        tangents = baked.tangents[:, :3].copy()
+        tangents[baked.faces.ravel()] = shape.tangents[shape.faces.ravel(), :3]
+        deltas.append(tangents - baked.tangents[:, :3])
+    return tuple(deltas)
 
 
 def bake_asset(asset, options: BakeOptions = BakeOptions(), timings: dict | None = None):

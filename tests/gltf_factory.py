@@ -172,3 +172,49 @@ def glb_from_gltf_json(tree: dict, binary: bytes) -> bytes:
     binary = binary + b"\0" * ((-len(binary)) % 4)
     body = struct.pack("<II", len(text), 0x4E4F534A) + text + struct.pack("<II", len(binary), 0x004E4942) + binary
     return struct.pack("<III", 0x46546C67, 2, 12 + len(body)) + body
+
+
+def morph_glb(path: Path, positions, normals, uvs, faces, targets=()) -> Path:
+    """A GLB of one indexed primitive (float POSITION, NORMAL, TEXCOORD_0) with morph targets,
+    each a dict of float deltas {"POSITION": (n, 3), "NORMAL": (n, 3)}; the mesh's default
+    weights are 0."""
+    blob = _Blob()
+    accessors = []
+
+    def add(values, component, kind, target=34962, bounds=False):
+        values = np.ascontiguousarray(values, dtype="<f4" if component == 5126 else "<u2")
+        accessor = {"bufferView": blob.view(values.tobytes(), target), "componentType": component}
+        accessor.update(count=len(values), type=kind)
+        if bounds:
+            accessor.update(min=values.min(axis=0).tolist(), max=values.max(axis=0).tolist())
+        accessors.append(accessor)
+        return len(accessors) - 1
+
+    attributes = {
+        "POSITION": add(positions, 5126, "VEC3", bounds=True),
+        "NORMAL": add(normals, 5126, "VEC3"),
+        "TEXCOORD_0": add(uvs, 5126, "VEC2"),
+    }
+    indices = add(np.asarray(faces).ravel(), 5123, "SCALAR", target=34963)
+    primitive = {"attributes": attributes, "indices": indices}
+    if targets:
+        # The validator wants bounds on POSITION deltas.
+        primitive["targets"] = [
+            {semantic: add(values, 5126, "VEC3", bounds=semantic == "POSITION") for semantic, values in target.items()}
+            for target in targets
+        ]
+    mesh = {"primitives": [primitive]}
+    if targets:
+        mesh["weights"] = [0.0] * len(targets)
+    tree = {
+        "asset": {"version": "2.0"},
+        "scene": 0,
+        "scenes": [{"nodes": [0]}],
+        "nodes": [{"mesh": 0}],
+        "meshes": [mesh],
+        "accessors": accessors,
+        "bufferViews": blob.views,
+        "buffers": [{"byteLength": len(blob.data)}],
+    }
+    path.write_bytes(glb_from_gltf_json(tree, bytes(blob.data)))
+    return path

@@ -117,6 +117,17 @@ def _read_primitive(document: GltfDocument, mesh_index: int, mesh: dict, primiti
     tangents = None
     if "TANGENT" in attributes:
         tangents = _attribute(document, attributes["TANGENT"], name, "TANGENT", 4, n)
+    morph_targets = []
+    for k, target in enumerate(primitive.get("targets", []) or []):
+        deltas = {}
+        for semantic in ("POSITION", "NORMAL"):
+            if semantic in target:
+                values = _attribute(document, target[semantic], name, f"morph target {k} {semantic}", 3, n)
+                bad = ~np.isfinite(values).all(axis=1)
+                if bad.any():
+                    raise document.fail(f"{name}: non-finite morph target {k} {semantic} in {int(bad.sum())} vertices")
+                deltas[semantic] = values
+        morph_targets.append(deltas)
     return Primitive(
         positions=positions,
         faces=faces,
@@ -127,6 +138,7 @@ def _read_primitive(document: GltfDocument, mesh_index: int, mesh: dict, primiti
         key=(mesh_index, primitive_index),
         texcoord=texcoord,
         indexed="indices" in primitive,
+        morph_targets=tuple(morph_targets),
     )
 
 

@@ -236,6 +236,16 @@ def _patch_primitive(builder: _Builder, document: GltfDocument | None, target: d
                 morph[semantic] = _regather(
                     builder, document, index, primitive.source_vertex, f"{primitive.name} morph target {k} {semantic}"
                 )
+    if document is not None and changed.get("tangents"):
+        # New base tangents: each target's TANGENT delta is the bake's, or none (an old delta
+        # would be relative to tangents that are gone).
+        for k, morph in enumerate(target.get("targets", []) or []):
+            delta = primitive.morph_tangents[k] if k < len(primitive.morph_tangents) else None
+            if delta is not None:
+                morph["TANGENT"] = builder.add_accessor(delta, FLOAT, what=f"{primitive.name} morph target {k} TANGENT")
+            else:
+                morph.pop("TANGENT", None)
+    if not identity and document is not None:
         # A compressed copy of the old vertex layout would now disagree with the accessors.
         extensions = target.get("extensions", {})
         extensions.pop("KHR_draco_mesh_compression", None)
