@@ -325,3 +325,105 @@ def test_quads_split_like_mikktspace_in_obj_and_ply(tmp_path):
         "0 0 0 0 0\n1 0 0 0.2 0\n1 1 0 4 1\n0 1 0 0 1\n4 0 1 2 3\n"
     )
     assert load_mesh(ply).primitives[0].faces.tolist() == [[0, 1, 3], [1, 2, 3]]
+
+
+# --- the plain-OBJ reader (v and triangle f lines only) against trimesh's ------------------------
+
+_PLAIN_OBJS = {
+    "comments, blank lines, no final newline": "# header\n\nv 0 0 0\nv 1 0 0\n# between\nv 0 1 0\n\nf 1 2 3",
+    "CRLF and tabs": "v 0 0 0\r\nv 1\t0 0\r\nv 0\t1\t0\r\nv 1 1 0\r\nf 1 2 3\r\nf 2\t4 3\r\n",
+    "numbers in every spelling": "v 1e-3 -2.5E+2 +0.5\nv .5 5. -0\nv 1.000000000000000111 3 -7e30\nf 1 2 3\n",
+    "unreferenced and late vertices": "v 9 9 9\nv 0 0 0\nf 2 3 4\nv 1 0 0\nv 0 1 0\nv 8 8 8\nf +2 4 3\n",
+    "equal positions split in use order": "v 0 0 0\nv 1 0 0\nv 1 0 0\nv 0 1 0\nf 1 3 4\nf 1 2 4\n",
+    "utf-8 comment": "# Ünïcode ✓\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n",
+}
+
+_NOT_PLAIN_OBJS = {
+    "quad": "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3 4\n",
+    "slashes": "v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nf 1/1 2/1 3/1\n",
+    "normal": "v 0 0 0\nv 1 0 0\nv 0 1 0\nvn 0 0 1\nf 1//1 2//1 3//1\n",
+    "negative index": "v 0 0 0\nv 1 0 0\nv 0 1 0\nf -3 -2 -1\n",
+    "object": "o a\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n",
+    "group": "v 0 0 0\nv 1 0 0\nv 0 1 0\ng b\nf 1 2 3\n",
+    "smoothing": "v 0 0 0\nv 1 0 0\nv 0 1 0\ns 1\nf 1 2 3\n",
+    "vertex colour": "v 0 0 0 1 0 0\nv 1 0 0 1 0 0\nv 0 1 0 1 0 0\nf 1 2 3\n",
+    "tab after the letter": "v 0 0 0\nv\t1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 3\n",
+    "indented": "v 0 0 0\n v 1 0 0\nv 0 1 0\nf 1 2 3\n",
+    "comment after data": "v 0 0 0\nv 1 0 0 # x\nv 0 1 0\nf 1 2 3\n",
+    "continued line": "v 0 0 0\nv 1 0 \\\n0\nv 0 1 0\nf 1 2 3\n",
+    "usemtl in a comment": "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 3\n# usemtl x\nf 2 4 3\n",
+    "lone carriage return": "v 0 0 0\rv 1 0 0\nv 0 1 0\nf 1 2 3\n",
+    "minus e": "v 0 0 0\nv 1-e2 0 0\nv 0 1 0\nf 1 2 3\n",
+    "float index": "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2.0 3\n",
+    "points only": "v 0 0 0\nv 1 0 0\n",
+}
+
+
+def _through_trimesh(monkeypatch, path):
+    import importlib
+
+    load_module = importlib.import_module("tangentbake.ingest.load")  # the module, not ingest.load
+    with monkeypatch.context() as patch:
+        patch.setattr(load_module, "_read_plain_obj", lambda path: None)
+        try:
+            return load_mesh(path)
+        except InputError as error:
+            return error
+
+
+def _outcome(path):
+    try:
+        return load_mesh(path)
+    except InputError as error:
+        return error
+
+
+def _same(a, b):
+    if isinstance(a, InputError) or isinstance(b, InputError):
+        assert type(a) is type(b) and str(a) == str(b)
+        return
+    assert len(a.primitives) == len(b.primitives)
+    for p, q in zip(a.primitives, b.primitives):
+        assert p.name == q.name
+        for x, y in ((p.normals, q.normals), (p.uvs, q.uvs)):
+            assert (x is None) == (y is None)
+            if x is not None:
+                np.testing.assert_array_equal(x, y)
+        assert p.positions.dtype == q.positions.dtype and p.faces.dtype == q.faces.dtype
+        np.testing.assert_array_equal(p.positions.view(np.uint64), q.positions.view(np.uint64))  # bit for bit
+        np.testing.assert_array_equal(p.faces, q.faces)
+
+
+@pytest.mark.parametrize("case", sorted(_PLAIN_OBJS))
+def test_plain_obj_reads_as_trimesh_does(tmp_path, monkeypatch, case):
+    from tangentbake.ingest.obj_plain import read_plain_obj
+
+    path = tmp_path / "plain.obj"
+    path.write_bytes(_PLAIN_OBJS[case].encode())
+    assert read_plain_obj(path.read_bytes()) is not None  # the fast reader takes it
+    _same(load_mesh(path), _through_trimesh(monkeypatch, path))
+
+
+@pytest.mark.parametrize("case", sorted(_NOT_PLAIN_OBJS))
+def test_other_objs_are_left_to_trimesh(tmp_path, monkeypatch, case):
+    from tangentbake.ingest.obj_plain import read_plain_obj
+
+    path = tmp_path / "other.obj"
+    path.write_bytes(_NOT_PLAIN_OBJS[case].encode())
+    assert read_plain_obj(path.read_bytes()) is None
+    _same(_outcome(path), _through_trimesh(monkeypatch, path))
+
+
+def test_plain_obj_fixture_and_errors_match_trimesh(tmp_path, monkeypatch):
+    from tangentbake.ingest.obj_plain import read_plain_obj
+
+    assert read_plain_obj(BUNNY.read_bytes()) is not None
+    _same(load_mesh(BUNNY), _through_trimesh(monkeypatch, BUNNY))
+    assert read_plain_obj(SPOT.read_bytes()) is None  # vt and vn: trimesh's
+    for name, text in (("range.obj", "v 0 0 0\nv 1 0 0\nv 1 1 0\nf 1 2 9\n"), ("zero.obj", "v 0 0 0\nv 1 0 0\nf 1 2 0\n")):
+        path = tmp_path / name
+        path.write_text(text)
+        _same(_error(path), _through_trimesh(monkeypatch, path))
+    non_utf8 = tmp_path / "latin1.obj"
+    non_utf8.write_bytes(b"# caf\xe9\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    assert read_plain_obj(non_utf8.read_bytes()) is None

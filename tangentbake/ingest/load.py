@@ -4,7 +4,9 @@ OBJ and STL go through trimesh's format parsers directly
 (``trimesh.exchange.<format>.load_<format>``), which return the raw constructor arguments. That
 is deliberate: a ``trimesh.Trimesh`` computes normals lazily, so after ``trimesh.load`` one
 cannot tell file normals from invented ones, and its setters silently drop attributes of the
-wrong shape. From the raw arguments we see exactly what the file supplied. PLY and OFF have
+wrong shape. From the raw arguments we see exactly what the file supplied. An OBJ of nothing but
+``v`` and triangle ``f`` lines (most scans) is read by ``obj_plain.py`` instead, with the same
+result and without importing trimesh (0.5 s) or its slower parse. PLY and OFF have
 strict readers of their own (``ply.py``, ``off.py``: trimesh's took short files for whole ones
 and could not read triangle strips, binary PLY mixing polygon sizes, or OFF n-gons). Other choices:
 
@@ -201,6 +203,10 @@ def _read_trimesh(path: str, fmt: str):
         return _read_off(path)
     import io
 
+    if fmt == "obj":
+        plain = _read_plain_obj(path)
+        if plain is not None:
+            return plain
     from trimesh.exchange import obj, stl
 
     data = _obj_text(path) if fmt == "obj" else None
@@ -238,6 +244,18 @@ def _read_trimesh(path: str, fmt: str):
         vertices = vertices[first]
         faces = inverse.reshape(-1, 3)
     return [(None, vertices, faces, result.get("vertex_normals"), _uv_of(result))]
+
+
+def _read_plain_obj(path: str):
+    """[(None, vertices, faces, None, None)] of an OBJ of only v and triangle f lines, as trimesh
+    would give them (``obj_plain.py``); None for any other OBJ."""
+    from .obj_plain import read_plain_obj
+
+    with open(path, "rb") as handle:
+        plain = read_plain_obj(handle.read())
+    if plain is None:
+        return None
+    return [_canonical_obj_order(None, *plain, None, None)]
 
 
 def _canonical_obj_order(label, vertices, faces, normals, uv):

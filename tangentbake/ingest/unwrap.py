@@ -189,7 +189,8 @@ def chart_chunk(meshes: list) -> tuple[list, int]:
     atlas.generate(chart_options, pack_options)
     # xatlas returns UVs divided by the atlas size; times the size over texels per unit is the
     # chart at its 3D scale (xatlas scales every chart to its surface area before packing).
-    scale = np.array([atlas.width, atlas.height], dtype=np.float64) / float(atlas.texels_per_unit)
+    with np.errstate(invalid="ignore", divide="ignore"):  # an atlas of nothing: NaN, refused later
+        scale = np.array([atlas.width, atlas.height], dtype=np.float64) / float(atlas.texels_per_unit)
     result = []
     for index in range(len(meshes)):
         mesh_map, mesh_faces, mesh_uvs = atlas[index]
@@ -348,8 +349,10 @@ def unwrap(positions, faces, report: dict | None = None, workers: int | None = N
             offset += len(mesh_map)
         chart_vertex = np.concatenate(maps)
         joined_faces = np.concatenate(chart_faces)
+        chart_uvs = np.concatenate(chart_uvs)
+        _check_finite(chart_uvs)
         resolution = atlas_resolution(len(good))
-        atlas = pack(np.concatenate(chart_uvs), joined_faces, resolution, _surface_area(scaled, good))
+        atlas = pack(chart_uvs, joined_faces, resolution, _surface_area(scaled, good))
         bar.advance(0.25 * len(good))
     mesh_map, mesh_faces, mesh_uvs = atlas[0]
     vertex_map = chart_vertex[np.asarray(mesh_map, dtype=np.int64)]
@@ -373,13 +376,7 @@ def unwrap(positions, faces, report: dict | None = None, workers: int | None = N
         # The contract (same triangle order, vertex_map into the input) is what every later
         # stage relies on; refuse rather than hand on a reordered mesh.
         raise InputError(None, "unwrap: xatlas returned the triangles in a different order; please report this mesh")
-    bad = ~np.isfinite(uvs).all(axis=1)
-    if bad.any():
-        raise InputError(
-            None,
-            f"unwrap: xatlas returned non-finite UVs for {int(bad.sum())} of {len(uvs)} vertices "
-            "(the mesh's triangles differ too much in size for float32?)",
-        )
+    _check_finite(uvs)
     # float32 normalization can land a hair outside [0, 1]; more than that is a broken atlas.
     if uvs.min() < -_UV_SLACK or uvs.max() > 1.0 + _UV_SLACK:
         raise InputError(None, f"unwrap: xatlas returned UVs outside [0, 1] (from {uvs.min():.6g} to {uvs.max():.6g})")
@@ -403,6 +400,17 @@ def unwrap(positions, faces, report: dict | None = None, workers: int | None = N
     if report is not None:
         report.update(atlas_quality(positions[vertex_map], uvs, new_faces))
     return uvs, new_faces, vertex_map
+
+
+def _check_finite(uvs: np.ndarray) -> None:
+    """xatlas answers NaN where float32 cannot tell the corners of a triangle apart: refused."""
+    bad = ~np.isfinite(uvs).all(axis=1)
+    if bad.any():
+        raise InputError(
+            None,
+            f"unwrap: xatlas returned non-finite UVs for {int(bad.sum())} of {len(uvs)} vertices "
+            "(the mesh's triangles differ too much in size for float32?)",
+        )
 
 
 def atlas_quality(points: np.ndarray, uvs: np.ndarray, faces: np.ndarray) -> dict:
