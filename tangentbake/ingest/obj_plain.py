@@ -18,14 +18,12 @@ anything else trimesh's text handling would rewrite (``+e``/``-e``).
 
 from __future__ import annotations
 
-import re
 import warnings
 
 import numpy as np
 
 # Every byte a plain file may hold outside its comment lines.
 _DATA_BYTES = b"0123456789.eE+-vf \t\r\n"
-_COMMENT = re.compile(rb"(?m)^#[^\n]*")
 
 
 def read_plain_obj(data: bytes):
@@ -40,7 +38,9 @@ def read_plain_obj(data: bytes):
         except UnicodeDecodeError:
             return None
     if b"#" in data:
-        data = _COMMENT.sub(b"", data)
+        data = _without_comments(data)
+        if data is None:
+            return None
     if data.translate(None, _DATA_BYTES) or b"-e" in data or b"+e" in data:
         return None
     if b"\r" in data:
@@ -64,11 +64,11 @@ def read_plain_obj(data: bytes):
     # 'v' and 'f' only as the first letter of their lines (never inside a number)
     if data.count(b"v") != int(is_v.sum()) or data.count(b"f") != int(is_f.sum()):
         return None
-    # every line holds exactly four tokens: its letter and three values
+    # every line holds exactly four tokens, its letter and three values: as every line begins
+    # with a token, that is four tokens for each line and every fourth one a line's start
     space = (text == 32) | (text == 9) | (text == 10)
     token_start = np.flatnonzero(~space & np.concatenate([[True], space[:-1]]))
-    tokens = np.searchsorted(token_start, ends) - np.searchsorted(token_start, starts)
-    if not (tokens == 4).all():
+    if len(token_start) != 4 * len(starts) or not np.array_equal(token_start[::4], starts):
         return None
     values = data.translate(bytes.maketrans(b"vf", b"  "))
     v_text = _lines_of(values, starts, ends, is_v)
@@ -90,6 +90,23 @@ def read_plain_obj(data: bytes):
     renumber = np.zeros(len(vertices), dtype=np.int64)
     renumber[used] = np.arange(int(used.sum()), dtype=np.int64)
     return vertices[used], renumber[faces]
+
+
+def _without_comments(data: bytes, most: int = 10_000):
+    """``data`` with its comment lines emptied (their newline kept), or None if a ``#`` is not
+    at the start of a line or there are more than ``most`` comments (left to trimesh)."""
+    pieces, position = [], 0
+    while True:
+        at = data.find(b"#", position)
+        if at < 0:
+            break
+        if (at > 0 and data[at - 1] != 10) or len(pieces) >= most:
+            return None
+        pieces.append(data[position:at])
+        end = data.find(b"\n", at)
+        position = len(data) if end < 0 else end
+    pieces.append(data[position:])
+    return b"".join(pieces)
 
 
 def _lines_of(data: bytes, starts: np.ndarray, ends: np.ndarray, chosen: np.ndarray) -> bytes:
