@@ -174,10 +174,10 @@ def glb_from_gltf_json(tree: dict, binary: bytes) -> bytes:
     return struct.pack("<III", 0x46546C67, 2, 12 + len(body)) + body
 
 
-def morph_glb(path: Path, positions, normals, uvs, faces, targets=()) -> Path:
-    """A GLB of one indexed primitive (float POSITION, NORMAL, TEXCOORD_0) with morph targets,
-    each a dict of float deltas {"POSITION": (n, 3), "NORMAL": (n, 3)}; the mesh's default
-    weights are 0."""
+def morph_glb(path: Path, positions, normals, uvs, faces, targets=(), extra=None) -> Path:
+    """A GLB of one indexed primitive (float POSITION, NORMAL, TEXCOORD_0, and the float
+    attributes of ``extra``, {semantic: (n, k)}) with morph targets, each a dict of float deltas
+    {"POSITION": (n, 3), "NORMAL": (n, 3)}; the mesh's default weights are 0."""
     blob = _Blob()
     accessors = []
 
@@ -195,6 +195,8 @@ def morph_glb(path: Path, positions, normals, uvs, faces, targets=()) -> Path:
         "NORMAL": add(normals, 5126, "VEC3"),
         "TEXCOORD_0": add(uvs, 5126, "VEC2"),
     }
+    for semantic, values in (extra or {}).items():
+        attributes[semantic] = add(values, 5126, f"VEC{np.shape(values)[1]}")
     indices = add(np.asarray(faces).ravel(), 5123, "SCALAR", target=34963)
     primitive = {"attributes": attributes, "indices": indices}
     if targets:

@@ -16,11 +16,13 @@ import sys
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from gltf_factory import morph_glb
 from helpers import FIXTURES, assert_valid_gltf, gltf_transform
 from scipy.spatial import cKDTree
 
-from tangentbake import ingest
+from tangentbake import generate, ingest
 from tangentbake.cli import main
+from tangentbake.errors import InputError
 from tangentbake.gltf.document import read_accessor, read_document
 from tangentbake.gltf.reader import read_gltf
 from tangentbake.options import BakeOptions, TangentOptions
@@ -315,3 +317,115 @@ def test_compress_option_on_bake_and_batch(compressed, tmp_path):
     assert "extensionsRequired" not in _json(tmp_path / "out" / "cube.glb")
     result = runner.invoke(main, ["bake", str(packed), "-o", str(tmp_path / "x.glb"), "--compress", "zstd"])
     assert result.exit_code == 2 and not (tmp_path / "x.glb").exists()
+
+
+def test_draco_attributes_are_read_by_unique_id(tmp_path):
+    """TEXCOORD_1 and TANGENT are generic Draco attributes: read by the ids the extension names."""
+    primitive, _ = generate.uv_sphere(12, 8)
+    n = primitive.vertex_count
+    second = np.stack([primitive.uvs[:, 1], primitive.uvs[:, 0]], axis=1) * 0.5 + 0.25
+    tangents = np.zeros((n, 4))
+    tangents[:, 0], tangents[:, 3] = 1.0, -1.0
+    source = morph_glb(
+        tmp_path / "two_uvs.glb",
+        primitive.positions,
+        primitive.normals,
+        primitive.uvs,
+        primitive.faces,
+        extra={"TEXCOORD_1": second, "TANGENT": tangents},
+    )
+    packed, copy = tmp_path / "draco.glb", tmp_path / "copy.glb"
+    gltf_transform("draco", source, packed)
+    gltf_transform("copy", packed, copy)
+    ours, theirs = read_document(packed), read_document(copy)
+    mapping = ours.json["meshes"][0]["primitives"][0]["extensions"]["KHR_draco_mesh_compression"]["attributes"]
+    assert {"TEXCOORD_1", "TANGENT"} <= set(mapping)
+    mine, reference = _primitive_accessors(ours), _primitive_accessors(theirs)
+    for semantic in ("indices", "POSITION", "NORMAL", "TEXCOORD_0", "TEXCOORD_1", "TANGENT"):
+        a = read_accessor(ours, mine[semantic], normalize=False)
+        assert np.array_equal(a, read_accessor(theirs, reference[semantic], normalize=False)), semantic
+    # The bake samples the set the normal map names: re-encoded, TEXCOORD_1 survives.
+    out = tmp_path / "out.glb"
+    bake_file(packed, out, BakeOptions(overwrite=True))
+    assert_valid_gltf(out)
+    written = read_document(out)
+    attributes = _primitive_accessors(written)
+    assert "TEXCOORD_1" in written.json["meshes"][0]["primitives"][0]["extensions"]["KHR_draco_mesh_compression"]["attributes"]
+    # Draco reorders the vertices; TEXCOORD_1 is stored unquantized, so the same values.
+    rows = np.unique(read_accessor(written, attributes["TEXCOORD_1"]), axis=0)
+    assert np.array_equal(rows, np.unique(read_accessor(theirs, reference["TEXCOORD_1"]), axis=0))
+
+
+def _canonical(faces: np.ndarray) -> np.ndarray:
+    """Each triangle rotated to start at its smallest index (its winding kept)."""
+    start = np.argmin(faces, axis=1)
+    order = (start[:, None] + np.arange(3)) % 3
+    return np.take_along_axis(faces, order, axis=1)
+
+
+def test_quantized_plain_input_keeps_its_node_transform(tmp_path):
+    """KHR_mesh_quantization without compression: integer POSITION/NORMAL/TANGENT/TEXCOORD read
+    through the accessor rules, baked in the quantized space, the node's dequantizing transform
+    kept; the same tangents as from glTF-Transform's dequantized copy."""
+    quantized, dequantized = tmp_path / "q.glb", tmp_path / "dq.glb"
+    gltf_transform("quantize", SOURCES["Avocado"], quantized)
+    gltf_transform("dequantize", quantized, dequantized)
+    tree = _json(quantized)
+    position = tree["accessors"][tree["meshes"][0]["primitives"][0]["attributes"]["POSITION"]]
+    assert position["componentType"] != 5126 and "KHR_mesh_quantization" in tree["extensionsRequired"]
+    for compress in ("keep", "meshopt"):
+        out = tmp_path / f"{compress}.glb"
+        baked = _bake(quantized, out, compress=compress)
+        assert_valid_gltf(out)
+        written = _json(out)
+        assert written["nodes"] == tree["nodes"]
+        assert "KHR_mesh_quantization" in written["extensionsRequired"]
+        reference = _bake(dequantized, tmp_path / "reference.glb")
+        # meshopt's TRIANGLES codec may start a triangle at another corner (same winding).
+        assert np.array_equal(_canonical(baked.faces), _canonical(reference.faces))
+        assert np.allclose(baked.positions, reference.positions, atol=1e-6)
+        assert np.abs(baked.tangents - reference.tangents).max() < 1e-4
+
+
+@pytest.mark.parametrize("target", ["draco", "meshopt"])
+def test_compressed_gltf_output_with_a_bin(compressed, target, tmp_path):
+    packed, _ = compressed[("Cube", "draco")]
+    out = tmp_path / "cube.gltf"
+    bake_file(packed, out, BakeOptions(compress=target, overwrite=True))
+    assert_valid_gltf(out)
+    tree = json.loads(out.read_text())
+    assert tree["buffers"][0]["uri"] == "cube.bin" and EXTENSION[target] in tree["extensionsRequired"]
+    if target == "meshopt":
+        assert "uri" not in tree["buffers"][1]
+
+
+MESHOPT_DAMAGE = [
+    ("mode", "SPIRAL", "'SPIRAL' is not one of"),
+    ("byteStride", 6, "is not a multiple of 4"),
+    ("count", 7, "do not fill the view's"),
+    ("filter", "OCTAHEDRAL", "is only allowed in mode ATTRIBUTES"),
+    ("buffer", 1, "is a fallback buffer and holds no data"),
+    ("byteLength", 10**9, "run past the end of buffer 0"),
+]
+
+
+@pytest.mark.parametrize("key,value,message", MESHOPT_DAMAGE, ids=[d[0] for d in MESHOPT_DAMAGE])
+def test_meshopt_parameters_are_checked(compressed, key, value, message, tmp_path):
+    packed, _ = compressed[("Cube", "meshopt")]
+    data = packed.read_bytes()
+    length = struct.unpack_from("<I", data, 12)[0]
+    tree = json.loads(data[20 : 20 + length])
+    primitive = tree["meshes"][0]["primitives"][0]
+    accessor = primitive["indices"] if key == "filter" else primitive["attributes"]["TEXCOORD_0"]
+    view = tree["bufferViews"][tree["accessors"][accessor]["bufferView"]]
+    view["extensions"]["EXT_meshopt_compression"][key] = value
+    text = json.dumps(tree).encode()
+    text += b" " * ((-len(text)) % 4)
+    body = data[20 + length :]
+    bad = tmp_path / "bad.glb"
+    bad.write_bytes(
+        struct.pack("<III", 0x46546C67, 2, 20 + len(text) + len(body)) + struct.pack("<II", len(text), 0x4E4F534A) + text + body
+    )
+    with pytest.raises(InputError) as error:
+        read_document(bad)
+    assert message in str(error.value) and str(bad) in str(error.value)

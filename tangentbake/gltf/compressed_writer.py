@@ -17,7 +17,8 @@ EXT_meshopt_compression (tangentbake/gltf/writer.py calls them in this order).
 4. :func:`encode_meshopt_views` — ``meshopt``: every buffer view that only vertex attributes use
    is an ATTRIBUTES stream, every view of triangle-list indices a TRIANGLES stream (other index
    views INDICES), losslessly: attributes keep their component types, TANGENT is float32.
-   Views nothing but images, animations or skins use stay plain.
+   Views nothing but images, animations or skins use stay plain, unless they were meshopt
+   streams in the input: every input stream is copied unchanged.
 
 :func:`update_extensions` keeps extensionsUsed/extensionsRequired true: the compression written
 is required (no uncompressed fallback data is written), one not written is dropped, and
@@ -286,18 +287,17 @@ def encode_meshopt_views(builder, name: str) -> None:
                 roles.setdefault(draco["bufferView"], set()).add("other")
 
     for index, view in enumerate(views):
+        origin = builder.origins[index]
+        if origin is not None and origin[0] == name:
+            # An input view is never rewritten: its stream (vertex, index, animation or any
+            # other data) is copied as it was.
+            builder.compressed[index] = (name, dict(origin[1]), origin[2])
+            continue
         role = roles.get(index, {"other"})
         data = builder.views[index]
         if len(role) != 1 or "other" in role or not len(data):
             continue
         (role,) = role
-        origin = builder.origins[index]
-        if origin is not None and origin[0] == name:
-            _, extension, stream = origin
-            builder.compressed[index] = (name, dict(extension), stream)
-            if extension.get("mode") == "ATTRIBUTES":
-                view["byteStride"] = extension["byteStride"]
-            continue
         if role == "vertex":
             stride = _vertex_stride(view, users[index], len(data))
             if stride is None:
