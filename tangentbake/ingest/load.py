@@ -96,6 +96,9 @@ def load_mesh(path) -> Asset:
     primitives = [_primitive(path, index, several, *mesh) for index, mesh in enumerate(meshes)]
     if not primitives:
         raise InputError(path, "no triangles")
+    if fmt in PYMESHLAB_FORMATS:
+        lost = meshlab_losses(path, fmt)
+        primitives = [p.with_(stats={**p.stats, "lost": lost}) for p in primitives]
     return Asset(path=path, primitives=primitives, gltf=None, format=fmt)
 
 
@@ -488,6 +491,30 @@ def run_reader(path: str, reader: str, variable: str):
             tail = stderr.read().decode("utf-8", "replace").strip().splitlines()
             detail = tail[-1].strip()[:160] if tail else "no output"
             raise InputError(path, f"{reader}'s reader failed (exit {child.returncode}): {detail}") from None
+
+
+def meshlab_losses(path: str, fmt: str) -> list[str]:
+    """What MeshLab's readers drop, for the summary's ``lost``: a file's own normals always
+    (MeshLab fills in its own on load, so tangentbake computes them), and UV sets after the first
+    and tangents. For COLLADA the file's inputs are counted (``<input semantic=...>``); for the
+    other formats the losses are named as possible."""
+    if fmt != "dae":
+        return [
+            "the file's normals, if any (MeshLab's reader replaces them; computed)",
+            "UV sets after the first and tangents, if any (MeshLab's reader keeps neither)",
+        ]
+    with open(path, "rb") as handle:
+        text = handle.read()
+    inputs = re.findall(rb"<input\b[^>]*\bsemantic\s*=\s*[\"']([A-Z]+)[\"'][^>]*>", text)
+    sets = set(re.findall(rb"<input\b[^>]*\bsemantic\s*=\s*[\"']TEXCOORD[\"'][^>]*\bset\s*=\s*[\"'](\d+)", text))
+    lost = []
+    if b"NORMAL" in inputs:
+        lost.append("normals (MeshLab's reader replaces the file's own; computed)")
+    if len(sets) > 1:
+        lost.append(f"{len(sets) - 1} UV sets after the first (MeshLab's reader keeps one)")
+    if b"TEXTANGENT" in inputs or b"TEXBINORMAL" in inputs:
+        lost.append("tangents and bitangents (MeshLab's reader drops them)")
+    return lost
 
 
 def _read_pymeshlab(path: str, fmt: str):

@@ -1,0 +1,202 @@
+"""FBX input through ufbx: what the file holds is kept (normals with their hard edges, every UV
+set, stored tangents, materials with their normal maps, nodes with their transforms), and a
+MikkTSpace bake of a Blender FBX export equals the bake of the glTF it was exported from.
+
+The fixtures are Blender 5.3 exports of the glTF fixtures (tests/tools/make_fbx_usd_fixtures.py,
+fixtures/README.md); the glTF originals and the construction of AvocadoScene are the references.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from scene_checks import (
+    AVOCADO_GLTF,
+    CUBE_GLTF,
+    FIXTURES,
+    assert_fails,
+    assert_same_tangents,
+    bake,
+    mesh_worlds,
+    world_corners,
+)
+
+from tangentbake.gltf.reader import read_gltf
+from tangentbake.ingest import load
+
+AVOCADO_FBX = FIXTURES / "FbxUsd" / "Avocado.fbx"
+AVOCADO_TANGENTS_FBX = FIXTURES / "FbxUsd" / "Avocado_tangents.fbx"
+SCENE_FBX = FIXTURES / "FbxUsd" / "AvocadoScene.fbx"
+CUBE_FBX = FIXTURES / "FbxUsd" / "Cube.fbx"
+
+
+@pytest.mark.parametrize(("source", "reference"), [(AVOCADO_FBX, AVOCADO_GLTF), (CUBE_FBX, CUBE_GLTF)], ids=["Avocado", "Cube"])
+def test_mikktspace_bake_of_the_fbx_equals_the_bake_of_its_gltf(tmp_path, source, reference):
+    summary = bake(source, tmp_path / "fbx.glb", "--method", "mikktspace", "--overwrite")
+    bake(reference, tmp_path / "gltf.glb", "--method", "mikktspace", "--overwrite")
+    (baked,), (expected,) = world_corners(tmp_path / "fbx.glb"), world_corners(tmp_path / "gltf.glb")
+    # p99 <= 0.01 degrees; max 0.1: Blender's importer moved one Avocado normal by 8e-4
+    assert_same_tangents(baked, expected)
+    report = summary["primitives"][0]
+    assert report["normals"] == "supplied" and summary["totals"]["computed_normals_primitives"] == 0
+    assert report["unwrapped"] is False and "lost" not in report
+
+
+def test_hard_edges_stay_hard(tmp_path):
+    """Every corner of the Cube keeps the normal of its own face (pymeshlab gave one smoothed
+    normal per position)."""
+    bake(CUBE_FBX, tmp_path / "cube.glb", "--method", "mikktspace")
+    (corners,) = world_corners(tmp_path / "cube.glb")
+    p = corners["positions"].reshape(-1, 3, 3)
+    face = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    face /= np.linalg.norm(face, axis=1, keepdims=True)
+    np.testing.assert_allclose(corners["normals"].reshape(-1, 3, 3), np.repeat(face[:, None], 3, axis=1), atol=1e-6)
+    # 8 positions, each with the 3 normals of the faces that meet there
+    keys = np.round(corners["positions"] / np.ptp(corners["positions"]), 6)
+    _, position = np.unique(keys, axis=0, return_inverse=True)
+    assert position.max() == 7
+    for k in range(8):
+        assert len(np.unique(np.round(corners["normals"][position.reshape(-1) == k], 3) + 0.0, axis=0)) == 3
+
+
+# Tangents, bitangents and normals per corner of the first mesh's first UV set, read with ufbx's
+# own API in a child process (its wrappers must not meet the garbage collector).
+_UFBX_FRAMES = (
+    "import gc, os, sys, numpy as np; gc.disable(); import ufbx\n"
+    "s = ufbx.load_file(sys.argv[1]); m = s.meshes[0]; u = m.uv_sets[0]\n"
+    "c = lambda a: np.array(a.values)[np.array(a.indices)]\n"
+    "np.savez(sys.argv[2], t=c(u.vertex_tangent), b=c(u.vertex_bitangent), n=c(m.vertex_normal))\n"
+    "os._exit(0)\n"
+)
+
+
+def test_tangents_stored_in_the_fbx_are_kept_bit_exact(tmp_path):
+    frames = tmp_path / "frames.npz"
+    subprocess.run([sys.executable, "-c", _UFBX_FRAMES, str(AVOCADO_TANGENTS_FBX), str(frames)], check=True, timeout=120)
+    stored = np.load(frames)
+    summary = bake(AVOCADO_TANGENTS_FBX, tmp_path / "kept.glb")
+    assert summary["primitives"][0]["status"] == "kept" and summary["totals"]["kept_primitives"] == 1
+    primitive = read_gltf(tmp_path / "kept.glb").primitives[0]
+    corners = primitive.faces.reshape(-1)
+    # the file's corners in face order are the output's triangle corners in order (all triangles)
+    assert len(corners) == len(stored["t"])
+    np.testing.assert_array_equal(primitive.tangents[corners, :3], stored["t"].astype(np.float32).astype(np.float64))
+    # w by glTF's rule B = w cross(N, T), from the file's own bitangent
+    side = np.einsum("ij,ij->i", np.cross(stored["n"], stored["t"]), stored["b"])
+    np.testing.assert_array_equal(primitive.tangents[corners, 3], np.where(side < 0, -1.0, 1.0))
+    assert (primitive.tangents[corners, 3] == -1).any() or (side > 0).all()
+    # --overwrite bakes new ones: Blender's MikkTSpace and ours agree
+    bake(AVOCADO_TANGENTS_FBX, tmp_path / "new.glb", "--method", "mikktspace", "--overwrite")
+    new = read_gltf(tmp_path / "new.glb").primitives[0]
+    assert not np.array_equal(new.tangents[new.faces.reshape(-1), :3], primitive.tangents[corners, :3])
+
+
+def test_several_meshes_keep_their_nodes_materials_and_uv_sets(tmp_path):
+    """AvocadoScene: a quad cube (0.04 wide, two materials on alternate faces) at (0.1, 0, 0)
+    turned 0.5 rad about Blender's Z, and as its child Avocado 0.08 up with a second UV set
+    (u and v swapped) -- as tests/tools/make_fbx_usd_fixtures.py built it."""
+    out = tmp_path / "scene.glb"
+    summary = bake(SCENE_FBX, out)
+    tree = read_gltf(out).gltf.json
+    assert [m["name"] for m in tree["meshes"]] == ["QuadCube", "Avocado"]
+    assert sorted(n["name"] for n in tree["nodes"]) == ["Avocado", "QuadCube"]
+    cube, avocado = tree["meshes"]
+    assert [tree["materials"][p["material"]]["name"] for p in cube["primitives"]] == ["Red", "Blue"]
+    assert [p["triangles"] for p in summary["primitives"][:2]] == [6, 6]  # 3 quads each
+    assert set(avocado["primitives"][0]["attributes"]) == {"POSITION", "NORMAL", "TANGENT", "TEXCOORD_0", "TEXCOORD_1"}
+    material = tree["materials"][avocado["primitives"][0]["material"]]
+    image = tree["images"][tree["textures"][material["normalTexture"]["index"]]["source"]]
+    view = tree["bufferViews"][image["bufferView"]]
+    assert image["mimeType"] == "image/png" and view["byteLength"] == (FIXTURES / "FbxUsd" / "Avocado_normal.png").stat().st_size
+
+    worlds = mesh_worlds(tree)
+    blender_to_gltf = np.array([[1.0, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0], [0, 0, 0, 1]])
+    turn = np.eye(4)
+    turn[:2, :2] = [[np.cos(0.5), -np.sin(0.5)], [np.sin(0.5), np.cos(0.5)]]
+    turn[:3, 3] = [0.1, 0.0, 0.0]
+    up = np.eye(4)
+    up[2, 3] = 0.08
+    # the cube's corners are (+-0.02, +-0.02, +-0.02) in Blender, then turned and moved
+    expected_cube = (
+        blender_to_gltf @ turn @ np.array([[x, y, z, 1] for x in (-0.02, 0.02) for y in (-0.02, 0.02) for z in (-0.02, 0.02)]).T
+    )
+    for primitive in read_gltf(out).primitives[:2]:
+        world = (worlds[0][0] @ np.column_stack([primitive.positions, np.ones(primitive.vertex_count)]).T).T[:, :3]
+        distance = np.abs(world[:, None, :] - expected_cube.T[None, :, :3]).max(axis=2).min(axis=1)
+        assert distance.max() < 1e-7
+    # Avocado: its glTF node (180 degrees about Y), under the cube's transform and the lift
+    source = read_gltf(AVOCADO_GLTF)
+    local = np.eye(4)
+    local[:3, :3] = np.diag([-1.0, 1.0, -1.0])
+    expected = blender_to_gltf @ turn @ up @ np.linalg.inv(blender_to_gltf) @ local
+    baked = read_gltf(out).primitives[2]
+    got = baked.positions[baked.faces.reshape(-1)] @ worlds[1][0][:3, :3].T + worlds[1][0][:3, 3]
+    want = source.primitives[0].positions[source.primitives[0].faces.reshape(-1)] @ expected[:3, :3].T + expected[:3, 3]
+    np.testing.assert_allclose(got, want, atol=1e-8)
+    # TEXCOORD_1 is TEXCOORD_0 with u and v swapped (in Blender's v-up convention)
+    asset = load(SCENE_FBX)
+    uv0, uv1 = asset.primitives[2].uvs, asset.scene.attributes[2]["TEXCOORD_1"]
+    np.testing.assert_allclose(uv1, np.column_stack([1.0 - uv0[:, 1], 1.0 - uv0[:, 0]]), atol=1e-6)
+
+
+def test_gltf_output_copies_the_normal_map_beside_it(tmp_path):
+    out = tmp_path / "deep" / "avocado.gltf"
+    out.parent.mkdir()
+    bake(AVOCADO_FBX, out)
+    tree = json.loads(out.read_text())
+    assert tree["images"] == [{"uri": "Avocado_normal.png"}]
+    assert (out.parent / "Avocado_normal.png").read_bytes() == (FIXTURES / "FbxUsd" / "Avocado_normal.png").read_bytes()
+    assert tree["materials"][0]["normalTexture"] == {"index": 0}
+
+
+def test_a_normal_map_that_is_not_there_is_reported_as_lost(tmp_path):
+    alone = tmp_path / "Avocado.fbx"
+    alone.write_bytes(AVOCADO_FBX.read_bytes())
+    summary = bake(alone, tmp_path / "out.glb")
+    assert summary["primitives"][0]["lost"] == ["normal map 'Avocado_normal.png' (file not found)"]
+    tree = read_gltf(tmp_path / "out.glb").gltf.json
+    assert "normalTexture" not in tree["materials"][0] and "images" not in tree
+
+
+def test_damaged_fbx_is_one_line_and_no_output(tmp_path):
+    data = AVOCADO_FBX.read_bytes()
+    truncated = tmp_path / "truncated.fbx"
+    truncated.write_bytes(data[: len(data) // 3])
+    assert_fails(tmp_path, truncated, "cannot parse FBX: ")
+    garbage = tmp_path / "garbage.fbx"
+    garbage.write_bytes(bytes(range(256)) * 64)
+    assert_fails(tmp_path, garbage, "cannot parse FBX: ")
+    nothing = tmp_path / "empty.fbx"
+    nothing.write_bytes(b"")
+    assert_fails(tmp_path, nothing, "file is empty")
+
+
+def test_fbx_time_limit_comes_from_the_environment(tmp_path):
+    from scene_checks import run
+
+    out = tmp_path / "out.glb"
+    # No interpreter starts in a millisecond: the limit is always hit.
+    result = run(AVOCADO_FBX, "-o", out, env={"TANGENTBAKE_FBX_TIMEOUT": "0.001"})
+    assert result.exit_code == 2
+    assert result.stderr == (
+        f"tangentbake: error: {AVOCADO_FBX}: ufbx timed out after 0.001 s reading this file (the limit is TANGENTBAKE_FBX_TIMEOUT)\n"
+    )
+    assert not out.exists()
+
+
+def test_corners_equal_to_the_bit_become_one_vertex():
+    """Avocado.fbx welds to the glTF's 406 vertices; with stored tangents, the vertices are
+    exactly the distinct (position, normal, UV, tangent) rows of the file's corners."""
+    assert load(AVOCADO_FBX).primitives[0].vertex_count == read_gltf(AVOCADO_GLTF).primitives[0].vertex_count == 406
+    primitive = load(AVOCADO_TANGENTS_FBX).primitives[0]
+    corners = primitive.faces.reshape(-1)
+    rows = np.hstack([primitive.positions, primitive.normals, primitive.uvs, primitive.tangents])[corners]
+    assert primitive.vertex_count == len(np.unique(rows, axis=0)) > 406
+    # numbered in order of first use
+    first = np.full(primitive.vertex_count, len(corners))
+    np.minimum.at(first, corners, np.arange(len(corners)))
+    assert (np.diff(first) > 0).all()
