@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..arrays import dot as _dot
+from .bands import ExactSum, KeyedSum, TileSum, bound_exponent, map_bands
 
 GL, DX, INCONCLUSIVE = "gl", "dx", "inconclusive"
 MIN_BLOCKS = 64  # a mip with fewer usable 2x2 blocks has no score
@@ -91,20 +92,13 @@ def cross_derivatives(gx: np.ndarray, gr: np.ndarray, ok: np.ndarray):
 
 
 def _clip_limit(values: np.ndarray) -> float:
+    """The 99th-percentile magnitude of ``values`` (a copy the caller gives up: selected in place)."""
     if values.size == 0:
         return 0.0
-    magnitude = np.abs(values)
+    magnitude = np.abs(values, out=values)
     k = int(0.99 * (magnitude.size - 1))
-    return float(np.partition(magnitude, k)[k])
-
-
-def clipped_products(a: np.ndarray, b: np.ndarray, block_ok: np.ndarray):
-    """A*B, A^2, B^2 per block after clipping |A|, |B| at their 99th percentile; 0 off the mask."""
-    limit_a = _clip_limit(a[block_ok])
-    limit_b = _clip_limit(b[block_ok])
-    a = np.where(block_ok, np.clip(a, -limit_a, limit_a), 0.0)
-    b = np.where(block_ok, np.clip(b, -limit_b, limit_b), 0.0)
-    return a * b, a * a, b * b
+    magnitude.partition(k)
+    return float(magnitude[k])
 
 
 def _score(ab: float, aa: float, bb: float) -> float | None:
@@ -126,15 +120,6 @@ def downsample(normals: np.ndarray, valid: np.ndarray):
     ok &= length > 0.0
     summed /= np.where(ok, length, 1.0)[..., None]
     return summed, ok
-
-
-def _tile_sums(values: np.ndarray, tile: int) -> np.ndarray:
-    """Sum of (h, w) values over tile x tile squares (partial tiles at the edges included)."""
-    h, w = values.shape
-    th, tw = -(-h // tile), -(-w // tile)
-    padded = np.zeros((th * tile, tw * tile), dtype=np.float64)
-    padded[:h, :w] = values
-    return padded.reshape(th, tile, tw, tile).sum(axis=(1, 3))
 
 
 def integration_residuals(normals: np.ndarray, valid: np.ndarray, min_z: float):
@@ -170,6 +155,110 @@ def integration_residuals(normals: np.ndarray, valid: np.ndarray, min_z: float):
     return results[0], results[1]
 
 
+class ArraySource:
+    """Bands of a level held as whole arrays: (normals rows, valid rows)."""
+
+    def __init__(self, normals: np.ndarray, valid: np.ndarray):
+        self.normals, self.valid = normals, valid
+        self.shape = normals.shape[:2]
+
+    def __call__(self, y0: int, y1: int):
+        return self.normals[y0:y1], self.valid[y0:y1]
+
+    def whole(self):
+        return self.normals, self.valid
+
+
+@dataclass
+class _LevelScore:
+    score: float | None
+    tile_scores: np.ndarray | None = None
+    island_sums: tuple | None = None
+
+
+def _level_blocks(source, min_z: float, want_next: bool):
+    """Pass 1 over a level in row bands: A, B and the usable blocks (whole-level arrays, the clip
+    limits are order statistics over all of them), and the next mip (box-filtered, renormalized)
+    when ``want_next``. Each block row needs the texel row below it: a band reads one row more."""
+    h, w = source.shape
+    a = np.zeros((max(0, h - 1), max(0, w - 1)))
+    b = np.zeros_like(a)
+    block_ok = np.zeros(a.shape, dtype=bool)
+    nh, nw = h // 2, w // 2
+    following = (np.zeros((nh, nw, 3)), np.zeros((nh, nw), dtype=bool)) if want_next else None
+
+    def band(y0, y1):
+        n, v = source(y0, min(h, y1 + 1))
+        rows = min(y1, h - 1) - y0
+        if rows > 0:
+            gx, gr, ok = slopes(n, v, min_z)
+            ba, bb, bo = cross_derivatives(gx, gr, ok)
+            a[y0 : y0 + rows], b[y0 : y0 + rows], block_ok[y0 : y0 + rows] = ba[:rows], bb[:rows], bo[:rows]
+        down = min(y1, 2 * nh) - y0
+        if following is not None and down > 0:
+            following[0][y0 // 2 : (y0 + down) // 2], following[1][y0 // 2 : (y0 + down) // 2] = downsample(n[:down], v[:down])
+
+    map_bands(band, h, w)
+    return a, b, block_ok, following
+
+
+def _level_score(a, b, block_ok, tile: int | None, labels: np.ndarray | None) -> _LevelScore:
+    """Pass 2: clipped products summed exactly (bands.py) over the level, per tile and per
+    island when asked (level 0)."""
+    if np.count_nonzero(block_ok) < MIN_BLOCKS:
+        return _LevelScore(None)
+    limit_a, limit_b = _clip_limit(a[block_ok]), _clip_limit(b[block_ok])
+    exponent = bound_exponent(max(limit_a, limit_b) ** 2)
+    h, w = a.shape
+    if tile:
+        sums = [TileSum((h, w), tile, exponent) for _ in range(3)]
+        count = TileSum((h, w), tile, 1)
+    else:
+        sums = [ExactSum(exponent) for _ in range(3)]
+    islands = None
+    if labels is not None:
+        k = int(labels.max()) + 1 if labels.size else 0
+        islands = [KeyedSum(k, exponent) for _ in range(3)]
+        island_blocks = np.zeros(k, dtype=np.int64)
+
+    def band(y0, y1):
+        ok = block_ok[y0:y1]
+        ca = np.where(ok, np.clip(a[y0:y1], -limit_a, limit_a), 0.0)
+        cb = np.where(ok, np.clip(b[y0:y1], -limit_b, limit_b), 0.0)
+        products = (ca * cb, ca * ca, cb * cb)
+        partial = [x.partial(y0, v) if tile else x.partial(v) for x, v in zip(sums, products)]
+        if tile:
+            partial.append(count.partial(y0, ok.astype(np.float64)))
+        if islands is not None:
+            island = labels[y0:y1, :-1]
+            use = ok & (island >= 0)
+            ids = island[use]
+            partial += [keyed.partial(ids, v[use]) for keyed, v in zip(islands, products)]
+            partial.append(np.bincount(ids, minlength=len(island_blocks)))
+        return partial
+
+    for partial in map_bands(band, h, w):
+        for x, p in zip(sums, partial):
+            x.merge(p)
+        rest = partial[3:]
+        if tile:
+            count.merge(rest[0])
+            rest = rest[1:]
+        if islands is not None:
+            for keyed, p in zip(islands, rest):
+                keyed.merge(p)
+            island_blocks += rest[3]
+    result = _LevelScore(_score(*(x.total if tile else x.value for x in sums)))
+    if tile:
+        s_ab, s_aa, s_bb = (x.value for x in sums)
+        energy = s_aa + s_bb
+        with np.errstate(invalid="ignore", divide="ignore"):
+            result.tile_scores = np.where((energy > 0) & (count.value >= 0.25 * tile * tile), 2.0 * s_ab / energy, 0.0)
+    if islands is not None:
+        result.island_sums = (islands[0].value, islands[1].value, islands[2].value, island_blocks)
+    return result
+
+
 def green_convention(normals: np.ndarray, valid: np.ndarray, thresholds, labels: np.ndarray | None = None) -> GreenVerdict:
     """Decide the green convention of a decoded tangent-space map.
 
@@ -178,61 +267,49 @@ def green_convention(normals: np.ndarray, valid: np.ndarray, thresholds, labels:
     thresholds : validate.options.Thresholds
     labels : (h, w) int island id per texel (-1 outside) for the per-island vote, or None
     """
-    t = thresholds
     # The slopes -nx/nz and ny/nz do not depend on |n|, so mip 0 is used as decoded (saves two
     # full-size passes); only the box-filtered mips are renormalized.
-    unit = normals
-    valid = valid & (normals[..., 2] != 0.0)
+    return green_from_source(ArraySource(normals, valid & (normals[..., 2] != 0.0)), thresholds, labels)
+
+
+def green_from_source(source, thresholds, labels: np.ndarray | None = None) -> GreenVerdict:
+    """green_convention on a level-0 source: ``source(y0, y1)`` gives (normals, valid) rows
+    (valid already excluding nz == 0), ``source.shape`` is (h, w), ``source.whole()`` both whole.
+    Levels are walked in row bands (bands.py): the verdict does not depend on the band height."""
+    t = thresholds
     residual_gl = residual_dx = None
     residual_done = False
-
     mip_scores: list[float | None] = []
     tiles_voting = tiles_agreeing = 0
     tile_scores = None
     island_sums = None
-    level_n, level_v = unit, valid
+    level_source = source
+    last = following = None
     for level in range(t.green_mips):
         if level:
-            if min(level_n.shape[:2]) < 4:
+            if min(level_source.shape) < 4:
                 break
-            level_n, level_v = downsample(level_n, level_v)
-        if not residual_done and max(level_n.shape[:2]) <= FFT_MAX_SIZE:
+            level_source = ArraySource(*following)
+        h, w = level_source.shape
+        if not residual_done and max(h, w) <= FFT_MAX_SIZE:
             # Reuse the mip chain for the integration check instead of filtering mip 0 again.
-            residual_gl, residual_dx = integration_residuals(level_n, level_v, t.green_min_z)
+            residual_gl, residual_dx = integration_residuals(*level_source.whole(), t.green_min_z)
             residual_done = True
-        gx, gr, ok = slopes(level_n, level_v, t.green_min_z)
-        a, b, block_ok = cross_derivatives(gx, gr, ok)
-        del gx, gr
-        if np.count_nonzero(block_ok) < MIN_BLOCKS:
-            mip_scores.append(None)
-            continue
-        ab, aa, bb = clipped_products(a, b, block_ok)
-        del a, b
-        mip_scores.append(_score(float(ab.sum()), float(aa.sum()), float(bb.sum())))
+        want_next = level + 1 < t.green_mips and min(h, w) >= 4
+        a, b, block_ok, following = _level_blocks(level_source, t.green_min_z, want_next)
+        last = level_source
+        scored_level = _level_score(
+            a, b, block_ok, int(t.green_tile_size) if level == 0 else None, labels if level == 0 else None
+        )
+        del a, b, block_ok
+        mip_scores.append(scored_level.score)
         if level == 0:
-            tile = int(t.green_tile_size)
-            s_ab, s_aa, s_bb = (_tile_sums(x, tile) for x in (ab, aa, bb))
-            count = _tile_sums(block_ok.astype(np.float64), tile)
-            energy = s_aa + s_bb
-            with np.errstate(invalid="ignore", divide="ignore"):
-                tile_scores = np.where((energy > 0) & (count >= 0.25 * tile * tile), 2.0 * s_ab / energy, 0.0)
-            if labels is not None:
-                island = labels[:-1, :-1]
-                use = block_ok & (island >= 0)
-                ids = island[use]
-                k = int(labels.max()) + 1 if labels.size else 0
-                island_sums = (
-                    np.bincount(ids, weights=ab[use], minlength=k),
-                    np.bincount(ids, weights=aa[use], minlength=k),
-                    np.bincount(ids, weights=bb[use], minlength=k),
-                    np.bincount(ids, minlength=k),
-                )
-        del ab, aa, bb
+            tile_scores, island_sums = scored_level.tile_scores, scored_level.island_sums
 
     scored = [s for s in mip_scores if s is not None]
     median = float(np.median(scored)) if scored else None
     if not residual_done:
-        residual_gl, residual_dx = integration_residuals(level_n, level_v, t.green_min_z)
+        residual_gl, residual_dx = integration_residuals(*last.whole(), t.green_min_z)
 
     result = GreenVerdict(
         INCONCLUSIVE, "too few usable texels", mip_scores, median, tiles_voting, tiles_agreeing, residual_gl, residual_dx

@@ -51,8 +51,10 @@ LOSSY_COMPRESSION = {"DXT1", "DXT2", "DXT3", "DXT4", "DXT5", "BC1", "BC2", "BC3"
 class MapImage:
     """One normal-map image, every stored mip level.
 
-    levels : list of (h, w, k) float64, k = 2..4 channels (R, G[, B][, A]); unsigned integer
-        data as c in [0, 1], float data as stored
+    raw : list of (h, w, k) arrays as stored, k = 2..4 channels (R, G[, B][, A]): uint8 or
+        uint16 codes, float32 for half and float data (exact for both)
+    levels : the same as float64 (computed on each access; the checks take row bands with
+        ``band`` instead): unsigned integer data as c in [0, 1], float data as stored
     kind : "uint8", "uint16", "half", "float" (the stored component type; other integer widths
         are converted to uint16)
     bits : stored bits per channel (8, 16, 16, 32)
@@ -66,7 +68,7 @@ class MapImage:
     name : how messages name the image (a path, or "images[2] (embedded PNG)")
     """
 
-    levels: list[np.ndarray]
+    raw: list[np.ndarray]
     kind: str
     bits: int
     effective_bits: int
@@ -81,11 +83,23 @@ class MapImage:
 
     @property
     def width(self) -> int:
-        return int(self.levels[0].shape[1])
+        return int(self.raw[0].shape[1])
 
     @property
     def height(self) -> int:
-        return int(self.levels[0].shape[0])
+        return int(self.raw[0].shape[0])
+
+    @property
+    def levels(self) -> list[np.ndarray]:
+        return [self.level(i) for i in range(len(self.raw))]
+
+    def level(self, index: int) -> np.ndarray:
+        """Mip ``index`` as float64 (h, w, k)."""
+        return _to_unit(self.raw[index], self.kind, self.widened)
+
+    def band(self, y0: int, y1: int, level: int = 0) -> np.ndarray:
+        """Rows y0..y1 of a mip as float64: the same values as ``level(level)[y0:y1]``."""
+        return _to_unit(self.raw[level][y0:y1], self.kind, self.widened)
 
     @property
     def is_float(self) -> bool:
@@ -105,7 +119,7 @@ class MapImage:
             "effective_bits": self.effective_bits,
             "format": self.file_format,
             "compression": self.compression,
-            "mip_levels": len(self.levels),
+            "mip_levels": len(self.raw),
         }
 
 
@@ -297,9 +311,8 @@ def read_map(path, name: str | None = None, report_path=None, max_pixels: int = 
         widened = _widened_8bit(levels[0])
         if widened:
             effective = 8
-    decoded = [_to_unit(p, kind, widened) for p in levels]
     return MapImage(
-        levels=decoded,
+        raw=levels,
         kind=kind,
         bits=bits,
         effective_bits=effective,

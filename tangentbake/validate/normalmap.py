@@ -29,8 +29,9 @@ import numpy as np
 from .. import fpmath
 from ..arrays import dot as _dot
 from ..gltf.material import linear_to_srgb, srgb_to_linear
+from .bands import BBox, ExactSum, Gathered, bands, map_bands
 from .findings import ERROR, Finding, finding
-from .green import DX, GL, INCONCLUSIVE, downsample, green_convention
+from .green import DX, GL, INCONCLUSIVE, downsample, green_from_source
 from .image import MapImage
 from .options import CONVENTION_NAMES, ValidateOptions
 
@@ -105,11 +106,6 @@ def _percent(x: float) -> str:
     return f"{100 * x:.1f}%" if x < 0.995 or x == 1 else f"{100 * x:.2f}%"
 
 
-def _sample(flat_index: np.ndarray) -> np.ndarray:
-    step = max(1, len(flat_index) // SAMPLE)
-    return flat_index[::step]
-
-
 def _hypotheses(c: np.ndarray, tol_standard: float, scale: int | None = None) -> dict[str, np.ndarray]:
     """| |n| - 1 | per sampled texel under each decoding hypothesis; c is (k, 3) codes in [0, 1]
     (integer codes / ``scale``, see transfer)."""
@@ -136,14 +132,6 @@ def _rg_mode(c: np.ndarray) -> tuple[int, int, int]:
     return mode // 256, mode % 256, blue
 
 
-def _bbox(mask: np.ndarray) -> list[int] | None:
-    rows = np.flatnonzero(mask.any(axis=1))
-    cols = np.flatnonzero(mask.any(axis=0))
-    if len(rows) == 0:
-        return None
-    return [int(cols[0]), int(rows[0]), int(cols[-1]) + 1, int(rows[-1]) + 1]
-
-
 class _Collector:
     def __init__(self, where: dict):
         self.where = where
@@ -155,6 +143,51 @@ class _Collector:
         self.findings.append(finding(code, message, severity, **merged))
 
 
+class _Map:
+    """One map's state while its checks run: the image, the texel masks and what earlier steps
+    decided (signed data, two channels, the decoding), and the findings and statistics so far.
+    Texel work goes through row bands (bands.py), never a full-size float array of mip 0."""
+
+    def __init__(self, image: MapImage, options: ValidateOptions, in_gltf: bool, islands, where: dict | None, progress):
+        self.image, self.options, self.t = image, options, options.thresholds
+        self.in_gltf, self.islands = in_gltf, islands
+        self.out = _Collector(dict(where or {"image": image.name}))
+        self.stats: dict = dict(image.describe())
+        self.h, self.w = image.height, image.width
+        self.declared = CONVENTION_NAMES[options.convention]
+        self.progress = progress or (lambda stage, fraction: None)
+        self.any_nonfinite = False
+        self.finite = np.ones((self.h, self.w), dtype=bool)
+        self.signed = self.two_channel = False
+        self.blue_constant = None
+        self.decoding = "standard"
+        self.tol = unit_tolerance(image, self.t.unit_levels)
+
+    def bands(self, stage: str):
+        """(y0, y1) over mip 0, reporting the fraction done of ``stage``."""
+        for y0, y1 in bands(self.h, self.w):
+            yield y0, y1
+            self.progress(stage, y1 / self.h)
+
+    def data(self, y0: int, y1: int) -> np.ndarray:
+        """Stored values of rows y0..y1 (c in [0, 1] or float), non-finite texels as 0."""
+        data = self.image.band(y0, y1)
+        if self.any_nonfinite:
+            data = np.where(self.finite[y0:y1, :, None], data, 0.0)
+        return data
+
+    def normals(self, y0: int, y1: int, data: np.ndarray | None = None) -> np.ndarray:
+        # ``data`` given: those stored values (any shape (..., k)) instead of rows y0..y1
+        """Rows y0..y1 decoded with the decoding step 2 chose."""
+        data = self.data(y0, y1) if data is None else data
+        if self.decoding == "standard":
+            return decode(data, signed=self.signed, two_channel=self.two_channel)
+        if self.decoding == "z_zero":
+            return np.concatenate([2.0 * data[..., :2] - 1.0, data[..., 2:3]], axis=-1)
+        curve = srgb_encode if self.decoding == "gamma_decoded" else srgb_decode
+        return 2.0 * transfer(data[..., :3], curve, code_scale(self.image)) - 1.0
+
+
 def check_normal_map(
     image: MapImage,
     options: ValidateOptions = ValidateOptions(),
@@ -162,62 +195,93 @@ def check_normal_map(
     in_gltf: bool = False,
     islands=None,
     where: dict | None = None,
+    progress=None,
 ) -> tuple[list[Finding], dict]:
     """Every image check on one normal map; returns (findings, statistics for the report).
 
     in_gltf : the map is a glTF normalTexture (glTF's rules apply: RGB, no alpha)
     islands : an islands.IslandMap rasterized at this image's size, or None
     where : location fields every finding carries (image name, JSON pointer)
+    progress : called as progress(stage, fraction) while the texel passes run, or None
     """
-    t = options.thresholds
-    out = _Collector(dict(where or {"image": image.name}))
-    stats: dict = dict(image.describe())
-    pixels = image.levels[0]
-    h, w = pixels.shape[:2]
-    declared = CONVENTION_NAMES[options.convention]
+    m = _Map(image, options, in_gltf, islands, where, progress)
+    _check_layout(m)
+    texels = _texel_masks(m)
+    m.stats["texels_checked"] = texels
+    if texels == 0:
+        m.stats["decoding"] = "none"
+        return m.out.findings, m.stats
+    _check_encoding(m)
+    object_space = _check_texels(m)
+    _check_relief(m, object_space)
+    if len(image.raw) > 1:
+        m.stats["mips"] = _check_mips(m.out, image, m.signed, m.two_channel, m.decoding, m.tol, m.t)
+    return m.out.findings, m.stats
 
-    # --- 1. layout -------------------------------------------------------------------------
-    data = pixels
-    finite = np.isfinite(data).all(axis=-1)
-    if not finite.all():
-        bad = int(np.count_nonzero(~finite))
+
+def _check_layout(m: _Map) -> None:
+    """Step 1: non-finite values, signed float data, alpha, constant blue, two channels, 8-bit data
+    in 16 bits, lossy sources, ICC profiles, NPOT: one pass over the stored values."""
+    image, out = m.image, m.out
+    channels = image.raw[0].shape[-1]
+    bad, bad_box = 0, BBox(m.w)
+    low = np.inf
+    alpha = blue = None  # [first texel, min, max]
+    for y0, y1 in m.bands("layout"):
+        data = image.band(y0, y1)
+        if image.is_float:
+            finite = np.isfinite(data).all(axis=-1)
+            if not finite.all():
+                m.finite[y0:y1] = finite
+                bad += int(np.count_nonzero(~finite))
+                bad_box.add(y0, ~finite)
+                data = np.where(finite[..., None], data, 0.0)
+            low = min(low, float(np.min(data[..., : min(3, channels)])))
+        for index, extremes in ((3, "alpha"), (2, "blue")):
+            if channels > index:
+                values = data[..., index]
+                seen = alpha if extremes == "alpha" else blue
+                if seen is None:
+                    seen = [float(values.flat[0]), float(values.min()), float(values.max())]
+                else:
+                    seen[1], seen[2] = min(seen[1], float(values.min())), max(seen[2], float(values.max()))
+                if extremes == "alpha":
+                    alpha = seen
+                else:
+                    blue = seen
+    if bad:
+        m.any_nonfinite = True
         out.add(
-            "NORMALMAP_NOT_FINITE", f"{bad} texels ({_percent(bad / finite.size)}) hold NaN or infinity", region=_bbox(~finite)
+            "NORMALMAP_NOT_FINITE", f"{bad} texels ({_percent(bad / m.finite.size)}) hold NaN or infinity", region=bad_box.value
         )
-        data = np.where(finite[..., None], data, 0.0)
-    signed = image.is_float and float(np.min(data[..., : min(3, data.shape[-1])])) < -1e-3
-    if signed:
+    m.signed = image.is_float and low < -1e-3
+    if m.signed:
         out.add("NORMALMAP_SIGNED_FLOAT", f"{image.kind} data with values below 0: decoded as signed vectors n = c (not 2c - 1)")
-    two_channel = image.two_channel
+    m.two_channel = image.two_channel
     if image.alpha:
-        a = data[..., 3]
-        alpha_note = (
-            f"constant {a.flat[0]:.3g}"
-            if float(a.max() - a.min()) == 0.0
-            else f"varying {float(a.min()):.3g}..{float(a.max()):.3g}"
-        )
+        first, a_min, a_max = alpha
+        alpha_note = f"constant {first:.3g}" if float(a_max - a_min) == 0.0 else f"varying {a_min:.3g}..{a_max:.3g}"
         out.add(
             "NORMALMAP_HAS_ALPHA",
             f"{image.channel_names and ''.join(image.channel_names) or 'RGBA'} image with an alpha channel ({alpha_note}); glTF normal maps SHOULD be RGB",
         )
-    blue_constant = None
-    if not two_channel and not signed:
-        b = data[..., 2]
-        if float(b.max() - b.min()) < 0.5 / 255.0:
-            blue_constant = float(b.flat[0])
-            if blue_constant <= 0.5 + 0.5 / 255.0:
+    if not m.two_channel and not m.signed:
+        first, b_min, b_max = blue
+        if float(b_max - b_min) < 0.5 / 255.0:
+            m.blue_constant = first
+            if m.blue_constant <= 0.5 + 0.5 / 255.0:
                 out.add(
                     "NORMALMAP_XY_ONLY",
-                    f"blue is {round(blue_constant * 255)} on every texel (z = {2 * blue_constant - 1:+.3f}): X and Y only; "
+                    f"blue is {round(m.blue_constant * 255)} on every texel (z = {2 * m.blue_constant - 1:+.3f}): X and Y only; "
                     "store z = sqrt(1 - x^2 - y^2) in blue (glTF needs RGB)",
                 )
-                two_channel = True
+                m.two_channel = True
     if image.two_channel:
         out.add(
             "NORMALMAP_TWO_CHANNEL",
             f"two-channel ({''.join(image.channel_names)}) {image.file_format.upper()} map: Z reconstructed as sqrt(1 - x^2 - y^2)"
-            + ("; a glTF normalTexture must be RGB: expand it before export" if in_gltf else ""),
-            severity=ERROR if in_gltf else None,
+            + ("; a glTF normalTexture must be RGB: expand it before export" if m.in_gltf else ""),
+            severity=ERROR if m.in_gltf else None,
         )
     if image.widened:
         out.add(
@@ -240,157 +304,409 @@ def check_normal_map(
             "NORMALMAP_ICC_PROFILE",
             "the file embeds an ICC profile: normal maps are linear data; strip it (glTF-Validator warns, readers must ignore it)",
         )
-    if (w & (w - 1)) or (h & (h - 1)):
-        out.add("NORMALMAP_NPOT", f"{w} x {h} is not a power of two")
+    if (m.w & (m.w - 1)) or (m.h & (m.h - 1)):
+        out.add("NORMALMAP_NPOT", f"{m.w} x {m.h} is not a power of two")
 
-    # --- texel mask: island texels with a mesh --------------------------------------------
-    mask = finite.copy()
-    green_mask = finite.copy()
-    if islands is not None and islands.usable:
-        inside = islands.labels >= 0
+
+def _texel_masks(m: _Map) -> int:
+    """The texels the statistics use (finite, inside the islands with a mesh) and those the green
+    check uses (finite, island interiors); returns how many the statistics use."""
+    m.mask = m.finite.copy()
+    m.green_mask = m.finite.copy()
+    if m.islands is not None and m.islands.usable:
+        inside = m.islands.labels >= 0
         if np.count_nonzero(inside) >= 64:
-            mask &= inside
-            green_mask &= islands.interior
-    texels = int(np.count_nonzero(mask))
-    stats["texels_checked"] = texels
-    if texels == 0:
-        stats["decoding"] = "none"
-        return out.findings, stats
+            m.mask &= inside
+            m.green_mask &= m.islands.interior
+    return int(np.count_nonzero(m.mask))
 
-    # --- 2. encoding family and gamma ------------------------------------------------------
-    tol = unit_tolerance(image, t.unit_levels)
+
+def _sampled_texels(m: _Map, count: int) -> np.ndarray:
+    """Codes (k, 3) of every step-th texel of the mask in row-major order, step = count // SAMPLE."""
+    step = max(1, count // SAMPLE)
+    picked, seen = [], 0
+    for y0, y1 in m.bands("sampling"):
+        local = np.flatnonzero(m.mask[y0:y1].ravel())
+        first = (-seen) % step
+        if first < len(local):
+            data = m.data(y0, y1)
+            picked.append(data.reshape(-1, data.shape[-1])[local[first::step], :3])
+        seen += len(local)
+    return np.concatenate(picked) if picked else np.zeros((0, 3))
+
+
+def _check_encoding(m: _Map) -> None:
+    """Step 2: the encoding family and gamma damage, as competing hypotheses on a sample."""
+    if m.signed or m.two_channel:
+        m.stats["decoding"] = m.decoding
+        return
+    t, out, stats = m.t, m.out, m.stats
+    sampled = _sampled_texels(m, m.stats["texels_checked"])
+    devs = _hypotheses(sampled, m.tol, code_scale(m.image))
+    stack = np.stack(list(devs.values()))
+    informative = (stack.max(axis=0) - stack.min(axis=0)) > 2.0 * HYPOTHESIS_TOLERANCE
+    fits = {}
     decoding = "standard"
-    if not signed and not two_channel:
-        flat_index = np.flatnonzero(mask.ravel())
-        sampled = data.reshape(-1, data.shape[-1])[_sample(flat_index), :3]
-        devs = _hypotheses(sampled, tol, code_scale(image))
-        stack = np.stack(list(devs.values()))
-        informative = (stack.max(axis=0) - stack.min(axis=0)) > 2.0 * HYPOTHESIS_TOLERANCE
-        fits = {}
-        if np.count_nonzero(informative) >= MIN_INFORMATIVE * len(sampled):
-            fits = {name: float(np.mean(d[informative] <= HYPOTHESIS_TOLERANCE)) for name, d in devs.items()}
-            best = max(fits, key=fits.get)
-            if best != "standard" and fits[best] >= t.gamma_min_fit and fits[best] - fits["standard"] >= t.gamma_min_gain:
-                decoding = best
-        standard_length = _lengths(2.0 * sampled - 1.0)
-        r, g, b = _rg_mode(sampled)
-        stats["hypotheses"] = {name: round(v, 4) for name, v in fits.items()}
-        stats["informative_fraction"] = round(float(np.mean(informative)), 4)
-        stats["median_length"] = round(float(np.median(standard_length)), 4)
-        stats["mode_rgb8"] = [r, g, b]
-        evidence = (
-            f"median |n| {np.median(standard_length):.3f}, most common (R, G) = ({r}, {g}) with B = {b}; "
-            f"undoing it makes {_percent(fits.get(decoding, 0))} of the disagreeing texels unit length vs {_percent(fits.get('standard', 0))} as stored"
+    if np.count_nonzero(informative) >= MIN_INFORMATIVE * len(sampled):
+        fits = {name: float(np.mean(d[informative] <= HYPOTHESIS_TOLERANCE)) for name, d in devs.items()}
+        best = max(fits, key=fits.get)
+        if best != "standard" and fits[best] >= t.gamma_min_fit and fits[best] - fits["standard"] >= t.gamma_min_gain:
+            decoding = best
+    standard_length = _lengths(2.0 * sampled - 1.0)
+    r, g, b = _rg_mode(sampled)
+    stats["hypotheses"] = {name: round(v, 4) for name, v in fits.items()}
+    stats["informative_fraction"] = round(float(np.mean(informative)), 4)
+    stats["median_length"] = round(float(np.median(standard_length)), 4)
+    stats["mode_rgb8"] = [r, g, b]
+    evidence = (
+        f"median |n| {np.median(standard_length):.3f}, most common (R, G) = ({r}, {g}) with B = {b}; "
+        f"undoing it makes {_percent(fits.get(decoding, 0))} of the disagreeing texels unit length vs {_percent(fits.get('standard', 0))} as stored"
+    )
+    if decoding == "gamma_decoded":
+        out.add(
+            "NORMALMAP_GAMMA_DECODED",
+            f"the map was decoded from sRGB to linear (read as a colour image): {evidence}; "
+            "re-export it as linear/non-colour data",
         )
-        if decoding == "gamma_decoded":
-            out.add(
-                "NORMALMAP_GAMMA_DECODED",
-                f"the map was decoded from sRGB to linear (read as a colour image): {evidence}; "
-                "re-export it as linear/non-colour data",
-            )
-        elif decoding == "gamma_encoded":
-            out.add(
-                "NORMALMAP_GAMMA_ENCODED",
-                f"the map was encoded with the sRGB curve (saved gamma-corrected): {evidence}; "
-                "re-export it as linear/non-colour data",
-            )
-        elif decoding == "z_zero":
-            out.add(
-                "NORMALMAP_Z_ZERO_ENCODING",
-                f"blue stores z = b (0..1) instead of z = 2b - 1: {_percent(fits['z_zero'])} of the disagreeing texels are unit "
-                f"length as z = b vs {_percent(fits['standard'])} as glTF decodes them; re-encode blue as (z + 1) / 2",
-            )
+    elif decoding == "gamma_encoded":
+        out.add(
+            "NORMALMAP_GAMMA_ENCODED",
+            f"the map was encoded with the sRGB curve (saved gamma-corrected): {evidence}; "
+            "re-export it as linear/non-colour data",
+        )
+    elif decoding == "z_zero":
+        out.add(
+            "NORMALMAP_Z_ZERO_ENCODING",
+            f"blue stores z = b (0..1) instead of z = 2b - 1: {_percent(fits['z_zero'])} of the disagreeing texels are unit "
+            f"length as z = b vs {_percent(fits['standard'])} as glTF decodes them; re-encode blue as (z + 1) / 2",
+        )
+    m.decoding = decoding
     stats["decoding"] = decoding
 
-    if decoding == "standard":
-        n = decode(data, signed=signed, two_channel=two_channel)
-    elif decoding == "z_zero":
-        n = np.concatenate([2.0 * data[..., :2] - 1.0, data[..., 2:3]], axis=-1)
-    elif decoding == "gamma_decoded":
-        n = 2.0 * transfer(data[..., :3], srgb_encode, code_scale(image)) - 1.0
-    else:
-        n = 2.0 * transfer(data[..., :3], srgb_decode, code_scale(image)) - 1.0
 
-    # --- 3. unit length, z, object space, clipping ---------------------------------------
+PLAUSIBLE_LENGTH = 0.25  # | |n| - 1 | up to this is a normal at all (black or white backgrounds are not)
+
+
+class _TexelStats:
+    """Step 3's accumulators over the bands of mip 0."""
+
+    def __init__(self, m: _Map, texels: int):
+        self.unit = self.nonpositive = self.clipped = 0
+        self.not_unit_box, self.nonpositive_box, self.clipped_box = BBox(m.w), BBox(m.w), BBox(m.w)
+        self.z_sum = ExactSum()
+        self.deviation = Gathered(texels)
+        self.tilt = Gathered(texels)
+
+
+class _SpaceStats:
+    """Tangent or object space, from the texels that decode to roughly unit vectors (step 3)."""
+
+    def __init__(self, m: _Map):
+        self.count = self.into = 0
+        self.into_box = BBox(m.w)
+        self.sums = [ExactSum(), ExactSum(), ExactSum()]
+
+    def add(self, y0, n, length, plausible, depth):
+        """A tangent-space map describes a surface seen from outside: its normals point out of the
+        surface (z > 0; steep bevels reach the horizon, z ~ 0, but not far below it) and their mean
+        is along +Z (slopes average out). An object-space map has the object's directions: a
+        closed object points a large share of its texels down (z < -object_space_depth), and a
+        one-sided object facing elsewhere has a mean normal leaning far from +Z. Texels far from
+        unit length (black or white backgrounds, fill colours) say nothing about either."""
+        self.count += int(np.count_nonzero(plausible))
+        into = ((n[..., 2] / length) < -depth) & plausible
+        self.into += int(np.count_nonzero(into))
+        self.into_box.add(y0, into)
+        for k in range(3):
+            self.sums[k].add((n[..., k] / length)[plausible])
+
+    def evidence(self, texels: int, t) -> dict:
+        mean = [s.value / self.count for s in self.sums]
+        horizontal = math.sqrt(mean[0] * mean[0] + mean[1] * mean[1])
+        lean = float(fpmath.degrees(fpmath.atan2(np.array([horizontal]), np.array([mean[2]])))[0])
+        into_degrees = 90.0 + float(fpmath.degrees(fpmath.asin(np.array([min(1.0, t.object_space_depth)])))[0])
+        return {
+            "into_box": self.into_box,
+            "into_degrees": into_degrees,
+            "into_surface_fraction": round(float(self.into) / self.count, 6),
+            "mean_normal_z": round(mean[2], 4) + 0.0,
+            "mean_tilt_degrees": round(lean, 3),
+            "plausible_fraction": round(self.count / max(1, texels), 6),
+        }
+
+
+def _space_pass(m: _Map, everything: bool) -> _SpaceStats:
+    """The space statistics over every masked texel (when fewer than 64 are plausible)."""
+    space = _SpaceStats(m)
+    for y0, y1 in m.bands("texels"):
+        n = m.normals(y0, y1)
+        length = _lengths(n)
+        length = np.where(length > 0, length, 1.0)
+        mask = m.mask[y0:y1]
+        space.add(
+            y0, n, length, mask if everything else mask & (np.abs(length - 1.0) <= PLAUSIBLE_LENGTH), m.t.object_space_depth
+        )
+    return space
+
+
+def _texels_by_band(m: _Map, texels: int, with_space: bool, with_clipping: bool):
+    """Step 3's statistics, band by band over mip 0 (any data)."""
+    t = m.t
+    acc = _TexelStats(m, texels)
+    space = _SpaceStats(m) if with_space else None
+    eps = 0.5 / (2**m.image.effective_bits - 1)
+    for y0, y1 in m.bands("texels"):
+        data = m.data(y0, y1)
+        n = m.normals(y0, y1, data)
+        mask = m.mask[y0:y1]
+        length = _lengths(n)
+        deviation = np.abs(length - 1.0)
+        unit_ok = deviation <= m.tol
+        acc.unit += int(np.count_nonzero(unit_ok & mask))
+        acc.not_unit_box.add(y0, mask & ~unit_ok)
+        acc.deviation.add(deviation[mask])
+        nz = n[..., 2]
+        nonpositive = (nz <= 0.0) & mask
+        acc.nonpositive += int(np.count_nonzero(nonpositive))
+        acc.nonpositive_box.add(y0, nonpositive)
+        safe = np.where(length > 0, length, 1.0)
+        acc.z_sum.add((nz / safe)[mask])
+        if space is not None:
+            space.add(y0, n, safe, mask & (deviation <= PLAUSIBLE_LENGTH), t.object_space_depth)
+        if with_clipping:
+            rg = data[..., :2]
+            clipped = ((rg <= eps) | (rg >= 1.0 - eps)).any(axis=-1) & mask
+            acc.clipped += int(np.count_nonzero(clipped))
+            acc.clipped_box.add(y0, clipped)
+        acc.tilt.add((np.sqrt(n[..., 0] ** 2 + n[..., 1] ** 2) / safe)[mask])
+    return acc, space
+
+
+CODE_KEYS = 1 << 24  # 8-bit (R, G, B) codes
+
+
+def _code_keys(m: _Map):
+    """Per-texel integer keys of 8-bit code values (R, G, B, or R, G for two-channel maps), when
+    every statistic of step 3 is a function of them: 8-bit data, or 8-bit data widened to 16
+    bits (its c = k / 255 is the same float as v / 65535 for v = 257 k). None otherwise."""
+    image = m.image
+    if not (image.kind == "uint8" or image.widened) or m.signed:
+        return None
+    raw = image.raw[0]
+    channels = 2 if m.two_channel else 3
+    keys = np.zeros(raw.shape[:2], dtype=np.int32)
+
+    def band(y0, y1):
+        codes = raw[y0:y1, :, :channels]
+        if image.kind == "uint16":
+            codes = codes >> 8 if image.widened == "x256" else codes // 257
+        codes = codes.astype(np.int32)
+        row = keys[y0:y1]
+        for k in range(channels):
+            row <<= 8
+            row |= codes[..., k]
+
+    map_bands(band, m.h, m.w)
+    return keys
+
+
+class _Lazy:
+    """A bounding box computed only when a finding asks for it."""
+
+    def __init__(self, compute):
+        self.compute = compute
+
+    @property
+    def value(self):
+        return self.compute()
+
+
+class _Weighted:
+    """Distinct values with how many texels have each: order statistics of the texel multiset."""
+
+    def __init__(self, values: np.ndarray, weights: np.ndarray):
+        order = np.argsort(values, kind="stable")
+        self.values, self.weights = values[order], weights[order]
+
+    def kth(self, k: int) -> float:
+        return float(self.values[np.searchsorted(np.cumsum(self.weights), k, side="right")])
+
+    def percentile(self, q: float) -> float:
+        return float(np.percentile(np.repeat(self.values, self.weights), q, overwrite_input=True))
+
+
+def _texels_by_code(m: _Map, keys: np.ndarray, texels: int, with_space: bool, with_clipping: bool):
+    """Step 3's statistics from the histogram of the code values: each distinct code is decoded
+    once, with the same arithmetic as a texel of it, and counted as many times as texels have it
+    (sums through the same integer parts, so the same bits as the band pass)."""
+    t = m.t
+    masked = keys.reshape(-1) if m.mask.all() else keys[m.mask]
+    counts = np.bincount(masked, minlength=CODE_KEYS if not m.two_channel else 1 << 16)
+    del masked
+    distinct = np.flatnonzero(counts)
+    weights = counts[distinct]
+    del counts
+    channels = 2 if m.two_channel else 3
+    codes = np.stack([(distinct >> (8 * (channels - 1 - k))) & 255 for k in range(channels)], axis=-1)
+    data = codes.astype(np.float64) / 255.0
+    if channels == 2:
+        data = np.concatenate([data, np.zeros((len(data), 1))], axis=-1)
+    n = m.normals(0, 0, data)
     length = _lengths(n)
     deviation = np.abs(length - 1.0)
-    unit_ok = deviation <= tol
-    unit_fraction = float(np.count_nonzero(unit_ok & mask)) / texels
+    unit_ok = deviation <= m.tol
+    nz = n[..., 2]
+    nonpositive = nz <= 0.0
+    safe = np.where(length > 0, length, 1.0)
+
+    def box(where):
+        def compute():
+            table = np.zeros(CODE_KEYS, dtype=bool)
+            table[distinct[where]] = True
+            found = BBox(m.w)
+            for y0, y1 in bands(m.h, m.w):
+                found.add(y0, table[keys[y0:y1]] & m.mask[y0:y1])
+            return found.value
+
+        return _Lazy(compute)
+
+    acc = _TexelStats.__new__(_TexelStats)
+    acc.unit = int(weights[unit_ok].sum())
+    acc.not_unit_box = box(~unit_ok)
+    acc.deviation = _Weighted(deviation, weights)
+    acc.nonpositive = int(weights[nonpositive].sum())
+    acc.nonpositive_box = box(nonpositive)
+    acc.z_sum = ExactSum()
+    acc.z_sum.add(nz / safe, weights)
+    acc.clipped = 0
+    if with_clipping:
+        eps = 0.5 / (2**m.image.effective_bits - 1)
+        rg = data[..., :2]
+        clipped = ((rg <= eps) | (rg >= 1.0 - eps)).any(axis=-1)
+        acc.clipped = int(weights[clipped].sum())
+        acc.clipped_box = box(clipped)
+    acc.tilt = _Weighted(np.sqrt(n[..., 0] ** 2 + n[..., 1] ** 2) / safe, weights)
+    space = None
+    if with_space:
+        plausible = deviation <= PLAUSIBLE_LENGTH
+        if int(weights[plausible].sum()) < 64:
+            plausible = np.ones(len(distinct), dtype=bool)
+        space = _SpaceStats(m)
+        into = ((nz / safe) < -t.object_space_depth) & plausible
+        space.count = int(weights[plausible].sum())
+        space.into = int(weights[into].sum())
+        space.into_box = box(into)
+        for k in range(3):
+            space.sums[k].add((n[..., k] / safe)[plausible], weights[plausible])
+    return acc, space
+
+
+def _check_texels(m: _Map) -> bool:
+    """Step 3: unit length, z <= 0, tangent or object space, clipping, the tilt percentile, in one
+    pass over mip 0; returns whether the map is object-space."""
+    t, out, stats, image = m.t, m.out, m.stats, m.image
+    texels = stats["texels_checked"]
+    with_space = not m.two_channel and m.decoding in ("standard", "gamma_decoded", "gamma_encoded")
+    with_clipping = not image.is_float and not m.signed
+    codes = _code_keys(m)
+    if codes is not None:
+        acc, space = _texels_by_code(m, codes, texels, with_space, with_clipping)
+    else:
+        acc, space = _texels_by_band(m, texels, with_space, with_clipping)
+        if space is not None and space.count < 64:
+            space = _space_pass(m, everything=True)
+
+    unit_fraction = float(acc.unit) / texels
     stats["unit"] = {
-        "tolerance": tol,
+        "tolerance": m.tol,
         "fraction": round(unit_fraction, 6),
-        "p95_deviation": float(np.percentile(deviation[mask], 95)),
-        "decoding": decoding,
+        "p95_deviation": acc.deviation.percentile(95),
+        "decoding": m.decoding,
     }
-    if decoding == "standard" and unit_fraction < t.unit_min_fraction:
-        scope = "island texels" if texels < mask.size else "texels"
+    del acc.deviation
+    if m.decoding == "standard" and unit_fraction < t.unit_min_fraction:
+        scope = "island texels" if texels < m.mask.size else "texels"
         note = ""
-        if blue_constant is not None and blue_constant >= 1.0 - 0.5 / 255.0:
+        if m.blue_constant is not None and m.blue_constant >= 1.0 - 0.5 / 255.0:
             note = " (blue is full scale on every texel: (x, y) were stored without a renormalized z; renderers normalize, but the tilt is not what a unit-length bake gives)"
-        elif two_channel:
+        elif m.two_channel:
             note = " ((x, y) outside the unit disc)"
         elif image.lossy:
             note = " (expected after lossy compression)"
         out.add(
             "NORMALMAP_NOT_UNIT",
-            f"{_percent(unit_fraction)} of {scope} are unit length within {tol:.2g} "
+            f"{_percent(unit_fraction)} of {scope} are unit length within {m.tol:.2g} "
             f"({image.effective_bits if not image.is_float else image.kind}-bit quantization; need {_percent(t.unit_min_fraction)}); "
             f"95th percentile | |n| - 1 | = {stats['unit']['p95_deviation']:.3g}{note}",
-            region=_bbox(mask & ~unit_ok),
+            region=acc.not_unit_box.value,
         )
 
-    nz = n[..., 2]
-    nonpositive = (nz <= 0.0) & mask
-    z_fraction = float(np.count_nonzero(nonpositive)) / texels
-    safe_length = np.where(length > 0, length, 1.0)
-    mean_z = float(np.mean((nz / safe_length)[mask]))
-    stats["z"] = {"nonpositive_fraction": round(z_fraction, 6), "mean": round(mean_z, 4)}
+    z_fraction = float(acc.nonpositive) / texels
+    # + 0.0: a mean that rounds to zero is reported as 0.0, never -0.0
+    stats["z"] = {"nonpositive_fraction": round(z_fraction, 6), "mean": round(acc.z_sum.value / texels, 4) + 0.0}
     object_space = False
-    if not two_channel and decoding in ("standard", "gamma_decoded", "gamma_encoded"):
-        space = _space_evidence(n, safe_length, mask, deviation, t)
-        stats["z"].update({k: v for k, v in space.items() if k not in ("into", "into_degrees")})
-        into, lean = space["into_surface_fraction"], space["mean_tilt_degrees"]
+    if space is not None:
+        evidence = space.evidence(texels, t)
+        stats["z"].update({k: v for k, v in evidence.items() if k not in ("into_box", "into_degrees")})
+        into, lean = evidence["into_surface_fraction"], evidence["mean_tilt_degrees"]
         facts = (
-            f"{_percent(into)} of texels point more than {space['into_degrees']:.0f} deg into the surface (z < -{t.object_space_depth:g}; "
-            f"limit {_percent(t.object_space_z_fraction)}), the mean normal has z {space['mean_normal_z']:.2f} and leans {lean:.0f} deg from +Z"
+            f"{_percent(into)} of texels point more than {evidence['into_degrees']:.0f} deg into the surface (z < -{t.object_space_depth:g}; "
+            f"limit {_percent(t.object_space_z_fraction)}), the mean normal has z {evidence['mean_normal_z']:.2f} and leans {lean:.0f} deg from +Z"
         )
         if into > t.object_space_z_fraction or (
-            space["mean_normal_z"] < t.object_space_mean_z and lean > t.object_space_mean_tilt
+            evidence["mean_normal_z"] < t.object_space_mean_z and lean > t.object_space_mean_tilt
         ):
             object_space = True
             out.add(
                 "NORMALMAP_OBJECT_SPACE",
                 f"not a tangent-space map: {facts} (a tangent-space map points out of its surface, "
                 f"its mean normal along +Z); an object/world-space map, or a broken decode",
-                region=_bbox(space["into"]),
+                region=evidence["into_box"].value,
             )
         elif z_fraction > t.negative_z_max_fraction:
             out.add(
                 "NORMALMAP_NEGATIVE_Z",
                 f"{_percent(z_fraction)} of texels have z <= 0 (blue <= 127; limit {_percent(t.negative_z_max_fraction)}): "
-                f"they point into the surface or lie on its horizon ({_percent(into)} more than {space['into_degrees']:.0f} deg into it)",
-                region=_bbox(nonpositive),
+                f"they point into the surface or lie on its horizon ({_percent(into)} more than {evidence['into_degrees']:.0f} deg into it)",
+                region=acc.nonpositive_box.value,
             )
-    if not image.is_float and not signed and not object_space:
-        eps = 0.5 / (2**image.effective_bits - 1)
-        rg = data[..., :2]
-        clipped = ((rg <= eps) | (rg >= 1.0 - eps)).any(axis=-1) & mask
-        clipped_fraction = float(np.count_nonzero(clipped)) / texels
+    if with_clipping and not object_space:
+        clipped_fraction = float(acc.clipped) / texels
         stats["clipped_fraction"] = round(clipped_fraction, 6)
         if clipped_fraction > t.clipped_max_fraction:
             out.add(
                 "NORMALMAP_CLIPPED",
                 f"{_percent(clipped_fraction)} of texels have R or G at 0 or full scale (limit {_percent(t.clipped_max_fraction)}): "
                 "slopes were clipped",
-                region=_bbox(clipped),
+                region=acc.clipped_box.value,
             )
 
-    # --- 4. flat maps, green convention, islands ------------------------------------------
-    safe = np.where(length > 0, length, 1.0)
-    tilt_sine = np.sqrt(n[..., 0] ** 2 + n[..., 1] ** 2) / safe
     k = int(0.99 * (texels - 1))
-    p99_tilt = float(fpmath.degrees(fpmath.asin(min(1.0, float(np.partition(tilt_sine[mask], k)[k])))))
+    p99_tilt = float(fpmath.degrees(fpmath.asin(min(1.0, acc.tilt.kth(k)))))
     stats["p99_tilt_degrees"] = round(p99_tilt, 3)
+    return object_space
+
+
+class _GreenSource:
+    """Level 0 of the green check, decoded band by band (green.green_from_source)."""
+
+    def __init__(self, m: _Map):
+        self.m = m
+        self.shape = (m.h, m.w)
+
+    def __call__(self, y0: int, y1: int):
+        n = self.m.normals(y0, y1)
+        self.m.progress("green convention", y1 / self.m.h)
+        return n, self.m.green_mask[y0:y1] & (n[..., 2] != 0.0)
+
+    def whole(self):
+        return self(0, self.m.h)
+
+
+def _check_relief(m: _Map, object_space: bool) -> None:
+    """Step 4: a flat map, else the green convention (green.py); then the island checks."""
+    t, out, stats = m.t, m.out, m.stats
+    p99_tilt = stats["p99_tilt_degrees"]
     verdict = None
     if p99_tilt < t.flat_max_degrees:
         out.add(
@@ -398,54 +714,16 @@ def check_normal_map(
             f"99% of texels tilt less than {p99_tilt:.2f} deg from +Z: a flat (placeholder) map; the green convention cannot be checked",
         )
     elif not object_space:
+        islands = m.islands
         labels = islands.labels if islands is not None and islands.usable else None
-        verdict = green_convention(n, green_mask, t, labels=np.where(green_mask, labels, -1) if labels is not None else None)
+        verdict = green_from_source(_GreenSource(m), t, labels=np.where(m.green_mask, labels, -1) if labels is not None else None)
         stats["green"] = verdict.as_dict()
-        _green_findings(out, verdict, options, declared)
+        _green_findings(out, verdict, m.options, m.declared)
 
-    if islands is not None:
+    if m.islands is not None:
         from .islands import island_findings
 
-        island_stats = island_findings(out, n, finite, islands, verdict, image, options)
-        stats["islands"] = island_stats
-
-    # --- 5. stored mips ---------------------------------------------------------------------
-    if len(image.levels) > 1:
-        stats["mips"] = _check_mips(out, image, signed, two_channel, decoding, tol, t)
-    return out.findings, stats
-
-
-PLAUSIBLE_LENGTH = 0.25  # | |n| - 1 | up to this is a normal at all (black or white backgrounds are not)
-
-
-def _space_evidence(n: np.ndarray, length: np.ndarray, mask: np.ndarray, deviation: np.ndarray, t) -> dict:
-    """Tangent or object space, from the texels that decode to roughly unit vectors.
-
-    A tangent-space map describes a surface seen from outside: its normals point out of the
-    surface (z > 0; steep bevels reach the horizon, z ~ 0, but not far below it) and their mean
-    is along +Z (slopes average out). An object-space map has the object's directions: a closed
-    object points a large share of its texels down (z < -object_space_depth), and a one-sided
-    object facing elsewhere has a mean normal leaning far from +Z. Texels far from unit length
-    (black or white backgrounds, fill colours) say nothing about either and are left out.
-    """
-    plausible = mask & (deviation <= PLAUSIBLE_LENGTH)
-    if np.count_nonzero(plausible) < 64:
-        plausible = mask
-    count = int(np.count_nonzero(plausible))
-    unit_z = n[..., 2] / length
-    into = (unit_z < -t.object_space_depth) & plausible
-    mean = [float(np.sum((n[..., k] / length)[plausible])) / count for k in range(3)]
-    horizontal = math.sqrt(mean[0] * mean[0] + mean[1] * mean[1])
-    lean = float(fpmath.degrees(fpmath.atan2(np.array([horizontal]), np.array([mean[2]])))[0])
-    into_degrees = 90.0 + float(fpmath.degrees(fpmath.asin(np.array([min(1.0, t.object_space_depth)])))[0])
-    return {
-        "into": into,
-        "into_degrees": into_degrees,
-        "into_surface_fraction": round(float(np.count_nonzero(into)) / count, 6),
-        "mean_normal_z": round(mean[2], 4),
-        "mean_tilt_degrees": round(lean, 3),
-        "plausible_fraction": round(count / max(1, int(np.count_nonzero(mask))), 6),
-    }
+        stats["islands"] = island_findings(out, m.normals(0, m.h), m.finite, m.islands, verdict, m.image, m.options)
 
 
 def _green_findings(out: _Collector, verdict, options: ValidateOptions, declared: str):
@@ -476,16 +754,16 @@ def _check_mips(out: _Collector, image: MapImage, signed: bool, two_channel: boo
     """Stored mip levels: unit length, agreement with the renormalized box filter of the level above."""
 
     def normals(level):
-        n = decode(image.levels[level], signed=signed, two_channel=two_channel)
+        n = decode(image.level(level), signed=signed, two_channel=two_channel)
         if decoding == "z_zero":
-            n[..., 2] = image.levels[level][..., 2]
+            n[..., 2] = image.level(level)[..., 2]
         return np.where(np.isfinite(n), n, 0.0)
 
     reports = []
     previous = normals(0)
     mean_lengths = [float(np.mean(_lengths(previous)))]
     not_normalized, shortened = [], True
-    for level in range(1, len(image.levels)):
+    for level in range(1, len(image.raw)):
         current = normals(level)
         h, w = current.shape[:2]
         if min(h, w) < 4:

@@ -1,0 +1,133 @@
+"""validate walks maps in row bands: the report must not depend on how the rows are cut.
+
+* Exact sums (validate/bands.py): the same bits whatever order and grouping the values come in.
+* The whole report of a map (8-bit, 16-bit, float with NaN, two-channel, odd sizes, with a
+  mesh's islands) is identical with the default bands, with bands of 2 rows, and in one band
+  (the whole map at once), and identical whether step 3 goes through the histogram of 8-bit
+  codes or texel by texel.
+* An 8192 x 8192 map validates, and says the same as the 1024 x 1024 tile it repeats.
+"""
+
+from __future__ import annotations
+
+import math
+
+import normalmap_fixtures as F
+import numpy as np
+import pytest
+
+from tangentbake.validate import ValidateOptions, validate_file
+from tangentbake.validate import bands as B
+from tangentbake.validate import normalmap as N
+
+
+def test_exact_sum_does_not_depend_on_grouping():
+    rng = np.random.default_rng(3)
+    values = np.concatenate([rng.normal(size=50_000), rng.normal(size=1000) * 1e-9, [0.75, -0.75, 1e-30]])
+    rng.shuffle(values)
+    results = set()
+    for cuts in ([], [1], [7, 300, 40_000], list(range(0, len(values), 997))):
+        total = B.ExactSum(B.bound_exponent(np.abs(values).max()))
+        for part in np.split(values, cuts):
+            total.add(part)
+        results.add(total.value)
+    shuffled = B.ExactSum(B.bound_exponent(np.abs(values).max()))
+    shuffled.add(values[::-1].copy())
+    results.add(shuffled.value)
+    assert len(results) == 1
+    # and it is the sum: within the 2^-52-of-the-bound rounding of each value
+    (value,) = results
+    assert abs(value - math.fsum(values)) <= len(values) * 2.0 ** (B.bound_exponent(np.abs(values).max()) - 53)
+
+
+def test_weighted_and_keyed_sums_agree_with_plain_sums():
+    rng = np.random.default_rng(4)
+    values = rng.normal(size=2000)
+    weights = rng.integers(1, 50, size=2000)
+    plain, weighted = B.ExactSum(4), B.ExactSum(4)
+    plain.add(np.repeat(values, weights))
+    weighted.add(values, weights)
+    assert plain.value == weighted.value
+    keys = rng.integers(0, 7, size=2000)
+    keyed = B.KeyedSum(7, 4)
+    keyed.add(keys[:900], values[:900])
+    keyed.add(keys[900:], values[900:])
+    for key in range(7):
+        one = B.ExactSum(4)
+        one.add(values[keys == key])
+        assert keyed.value[key] == one.value
+    grid = rng.normal(size=(37, 29))
+    tiles = B.TileSum(grid.shape, 8, 4)
+    for y0 in range(0, 37, 6):
+        tiles.add(y0, grid[y0 : y0 + 6])
+    for ty in range(5):
+        for tx in range(4):
+            one = B.ExactSum(4)
+            one.add(grid[8 * ty : 8 * ty + 8, 8 * tx : 8 * tx + 8])
+            assert tiles.value[ty, tx] == one.value
+    whole = B.ExactSum(4)
+    whole.add(grid)
+    assert tiles.total == whole.value
+
+
+def _maps(folder):
+    """Maps that take every path of the checks, with sizes that do not divide into bands."""
+    n = F.normals_from_height(F.bumps(256, count=25, seed=8)[:203, :157])
+    maps = {
+        "8bit": F.write_image(folder / "a.png", F.encode(n)),
+        "16bit": F.write_image(folder / "b.png", F.encode(n, bits=16)),
+        "widened": F.write_image(folder / "c.png", F.encode(n).astype(np.uint16) * 257),
+        "two_channel": F.write_image(folder / "d.png", F.encode(n)[..., :2]),
+        "gamma": F.write_image(folder / "e.png", F.damage(F.encode(n), "srgb_decoded")),
+        "object_space": F.write_image(folder / "f.png", F.encode(F.object_space_map(130)[:, :97])),
+    }
+    floats = n.astype(np.float32) * 2.0 - 1.0  # signed float data
+    floats[5:9, 11:14] = np.nan
+    maps["float"] = F.write_image(folder / "g.exr", floats)
+    rects = [(0.05, 0.05, 0.45, 0.45), (0.55, 0.05, 0.95, 0.45), (0.05, 0.55, 0.45, 0.95), (0.55, 0.55, 0.95, 0.95)]
+    positions, uvs, faces = F.island_quads(rects)
+    image = F.write_image(folder / "islands.png", F.island_map(256, rects, ["gl", "gl", "dx", "gl"], padding=3))
+    maps["gltf"] = F.write_gltf(folder, "quads", positions, uvs, faces, image)
+    return maps
+
+
+def _report(path) -> dict:
+    files = validate_file(path, ValidateOptions(compare=())).as_dict()
+    files.pop("seconds")
+    return files
+
+
+def test_report_does_not_depend_on_the_bands(tmp_path, monkeypatch):
+    maps = _maps(tmp_path)
+    default = {name: _report(path) for name, path in maps.items()}
+    assert all(r["status"] == "checked" for r in default.values()), default
+    assert default["gltf"]["images"][0]["islands"]["green_votes"] == {"gl": 3, "dx": 1}
+    assert any(f["code"] == "NORMALMAP_NOT_FINITE" for f in default["float"]["findings"])
+    assert any(f["code"] == "NORMALMAP_GAMMA_DECODED" for f in default["gamma"]["findings"])
+    assert any(f["code"] == "NORMALMAP_OBJECT_SPACE" for f in default["object_space"]["findings"])
+    for rows in (2, 4096):
+        monkeypatch.setattr(B, "BAND_ROWS", rows)
+        for name, path in maps.items():
+            assert _report(path) == default[name], (rows, name)
+    monkeypatch.setattr(B, "BAND_ROWS", None)
+    monkeypatch.setattr(N, "_code_keys", lambda m: None)  # step 3 texel by texel, never by code
+    for name, path in maps.items():
+        assert _report(path) == default[name], ("by texel", name)
+
+
+@pytest.mark.slow
+def test_an_8192_map_validates_and_matches_its_tile(tmp_path):
+    tile = F.encode(F.normals_from_height(F.fractal(1024, seed=7)))
+    small = _report(F.write_image(tmp_path / "tile.png", tile))
+    # 64 copies of a periodic tile: every fraction and mean of the texels is the tile's.
+    big = _report(F.write_image(tmp_path / "big.tif", np.tile(tile, (8, 8, 1)), compression="none"))
+    assert big["status"] == "checked" and big["counts"]["error"] == 0, big
+    stats, reference = big["images"][0], small["images"][0]
+    assert (stats["width"], stats["height"], stats["texels_checked"]) == (8192, 8192, 8192 * 8192)
+    assert stats["green"]["verdict"] == reference["green"]["verdict"] == "gl"
+    assert stats["unit"]["fraction"] == reference["unit"]["fraction"]
+    assert stats["z"] == reference["z"]
+    assert stats["clipped_fraction"] == reference["clipped_fraction"]
+    # an order statistic: the rank 0.99 (n - 1) of 64 n texels falls on the tile's rank or the next
+    assert abs(stats["p99_tilt_degrees"] - reference["p99_tilt_degrees"]) < 0.05
+    assert sorted(f["code"] for f in big["findings"]) == sorted(f["code"] for f in small["findings"])
