@@ -1,7 +1,7 @@
 """Build configuration for the compiled kernels; everything else is in pyproject.toml.
 
 The extension is optional: where no C compiler is available the package installs without it
-and the exact method runs its numpy version (tangentbake.tangents.native.available() says which).
+and every kernel runs its numpy twin (tangentbake.kernels.available() says which).
 Contraction into fused multiply-adds is turned off so the compiled kernels round the way the
 numpy expressions they replace do.
 """

@@ -1,5 +1,6 @@
 /*
- * Fused kernels for the exact tangent method (tangentbake.tangents.native wraps them).
+ * Fused kernels for the tangent methods (tangentbake.tangents.native and tangentbake.fpmath wrap
+ * them; tangentbake/kernels.py chooses between them and their numpy twins).
  *
  * Each function is one pass over its triangles or vertices doing what the numpy version in
  * tangents/triangle.py and tangents/vertex.py does in about a hundred whole-array passes. The
@@ -13,6 +14,9 @@
  * every length is checked here; a vertex index outside [0, n) is an error, never a read out of
  * bounds. The GIL is released while a kernel runs, so the triangle kernel can run on disjoint
  * ranges in several threads.
+ *
+ * No tuned number lives here: the degeneracy epsilons, FLT_MIN and fpmath's atan table arrive as
+ * arguments from their one definition in Python.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -20,9 +24,6 @@
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
-
-#define UV_EPSILON 1e-9
-#define POSITION_EPSILON 1e-9
 
 static double sign_of(double x)
 {
@@ -32,16 +33,38 @@ static double sign_of(double x)
     return x == 0.0 ? 0.0 : x;
 }
 
-/* atan(k / 4), k = 0..4, and the Taylor coefficients of (atan(u) - u) / u^3 in u^2: the same
- * constants, in the same order, as tangentbake/fpmath.py. */
-static const double ATAN_QUARTERS[5] = {0.0, 0.24497866312686414, 0.4636476090008061, 0.6435011087932844,
-                                        0.7853981633974483};
-#define FP_PI 3.141592653589793
-#define FP_HALF_PI 1.5707963267948966
+/* fpmath.ATAN_TABLE, as every kernel that takes angles receives it: atan(k / 4) for k = 0..4, pi,
+ * pi / 2, then the Taylor coefficients of (atan(u) - u) / u^3 in u^2, highest first. */
+#define ATAN_MAX_TERMS 32
+typedef struct {
+    double quarters[5];
+    double pi, half_pi;
+    int terms;
+    double poly[ATAN_MAX_TERMS];
+} AtanTable;
+
+/* Copy the table out of its buffer (before the GIL is released); 0 with a ValueError if its
+ * length is not 7 + 1..ATAN_MAX_TERMS doubles. */
+static int read_atan_table(Py_buffer *b, AtanTable *table)
+{
+    Py_ssize_t count = b->len / (Py_ssize_t)sizeof(double);
+    if (b->len % (Py_ssize_t)sizeof(double) != 0 || count < 8 || count > 7 + ATAN_MAX_TERMS) {
+        PyErr_Format(PyExc_ValueError, "_native: the atan table has %zd bytes, expected 7 + 1..%d doubles", b->len,
+                     ATAN_MAX_TERMS);
+        return 0;
+    }
+    const double *values = b->buf;
+    memcpy(table->quarters, values, 5 * sizeof(double));
+    table->pi = values[5];
+    table->half_pi = values[6];
+    table->terms = (int)(count - 7);
+    memcpy(table->poly, values + 7, (size_t)table->terms * sizeof(double));
+    return 1;
+}
 
 /* fpmath.atan2: reduce to t = min/max in [0, 1], subtract the nearest k/4 through the addition
- * formula (|u| <= 1/8), eight Taylor terms, then undo the swap and the quadrant. */
-static double det_atan2(double y, double x)
+ * formula (|u| <= 1/8), the Taylor terms, then undo the swap and the quadrant. */
+static double det_atan2(const AtanTable *a, double y, double x)
 {
     if (isnan(x) || isnan(y)) return NAN;
     double ax = fabs(x), ay = fabs(y);
@@ -52,25 +75,19 @@ static double det_atan2(double y, double x)
     double c = k * 0.25;
     double u = (t - c) / (1.0 + t * c);
     double z = u * u;
-    double p = 1.0 / 17.0;
-    p = p * z + -1.0 / 15.0;
-    p = p * z + 1.0 / 13.0;
-    p = p * z + -1.0 / 11.0;
-    p = p * z + 1.0 / 9.0;
-    p = p * z + -1.0 / 7.0;
-    p = p * z + 1.0 / 5.0;
-    p = p * z + -1.0 / 3.0;
-    double r = ATAN_QUARTERS[k] + (u + u * (z * p));
-    if (swap) r = FP_HALF_PI - r;
-    if (signbit(x)) r = FP_PI - r;
+    double p = a->poly[0];
+    for (int i = 1; i < a->terms; i++) p = p * z + a->poly[i];
+    double r = a->quarters[k] + (u + u * (z * p));
+    if (swap) r = a->half_pi - r;
+    if (signbit(x)) r = a->pi - r;
     if (signbit(y)) r = -r;
     return r;
 }
 
 /* fpmath.acos: atan2(sqrt((1 - c)(1 + c)), c). */
-static double det_acos(double c)
+static double det_acos(const AtanTable *a, double c)
 {
-    return det_atan2(sqrt((1.0 - c) * (1.0 + c)), c);
+    return det_atan2(a, sqrt((1.0 - c) * (1.0 + c)), c);
 }
 
 static int check_length(Py_buffer *b, Py_ssize_t items, Py_ssize_t itemsize, const char *name)
@@ -94,25 +111,28 @@ static PyObject *none_unless_bad_index(Py_ssize_t bad, Py_ssize_t limit)
 /*
  * exact_triangles(positions, uvs, normals, faces, start, stop,
  *                 tangent, handedness, uv_degenerate, position_degenerate, angle, area,
- *                 conditioning, full_weight_ratio)
+ *                 conditioning, full_weight_ratio, uv_epsilon, position_epsilon, atan_table)
  *
  * positions (n, 3) f64, uvs (n, 2) f64, normals (n, 3) f64, faces (m, 3) i64; outputs for the
  * triangles [start, stop): tangent (m, 3) f64, handedness (m,) f64, the two degeneracy flags
  * (m,) u8, the corner angles angle (m, 3) f64 and the triangle area area (m,) f64 (both 0 where
  * the triangle is not finite), and conditioning (m,) f64: min(1, q / full_weight_ratio), q the
  * ratio of the smaller to the larger singular value of the triangle's UV-to-3D map (0 where the
- * triangle is degenerate or not finite; triangle.py documents the formula).
+ * triangle is degenerate or not finite; triangle.py documents the formula). uv_epsilon and
+ * position_epsilon are triangle.py's degeneracy tests, atan_table fpmath.ATAN_TABLE.
  * Returns None; raises on a bad index.
  */
 static PyObject *exact_triangles(PyObject *self, PyObject *args)
 {
-    Py_buffer bp, bt, bn, bf, btan, bw, buv, bpos, bang, barea, bcond;
+    Py_buffer bp, bt, bn, bf, btan, bw, buv, bpos, bang, barea, bcond, batan;
     Py_ssize_t start, stop;
-    double full_weight_ratio;
-    if (!PyArg_ParseTuple(args, "y*y*y*y*nnw*w*w*w*w*w*w*d", &bp, &bt, &bn, &bf, &start, &stop,
-                          &btan, &bw, &buv, &bpos, &bang, &barea, &bcond, &full_weight_ratio))
+    double full_weight_ratio, uv_epsilon, position_epsilon;
+    AtanTable atan_table;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*nnw*w*w*w*w*w*w*dddy*", &bp, &bt, &bn, &bf, &start, &stop, &btan, &bw, &buv,
+                          &bpos, &bang, &barea, &bcond, &full_weight_ratio, &uv_epsilon, &position_epsilon, &batan))
         return NULL;
     PyObject *result = NULL;
+    if (!read_atan_table(&batan, &atan_table)) goto done;
     Py_ssize_t n = bp.len / (3 * (Py_ssize_t)sizeof(double));
     Py_ssize_t m = bf.len / (3 * (Py_ssize_t)sizeof(int64_t));
     if (!check_length(&bp, 3 * n, sizeof(double), "positions") || !check_length(&bt, 2 * n, sizeof(double), "uvs") ||
@@ -152,7 +172,7 @@ static PyObject *exact_triangles(PyObject *self, PyObject *args)
         double e2l2 = e2x * e2x + e2y * e2y + e2z * e2z;
         double det = d1u * d2v - d2u * d1v;
         int finite = isfinite(nl2) && isfinite(det);
-        int pdeg = !(nl2 > POSITION_EPSILON * POSITION_EPSILON * e1l2 * e2l2);
+        int pdeg = !(nl2 > position_epsilon * position_epsilon * e1l2 * e2l2);
 
         double twice_area = sqrt(nl2);
         double e1de2 = e1x * e2x + e1y * e2y + e1z * e2z;
@@ -160,7 +180,7 @@ static PyObject *exact_triangles(PyObject *self, PyObject *args)
         double a0 = e1de2, a1 = e1l2 - e1de2, a2 = e2l2 - e1de2;
 
         double uvl2 = (d1u * d1u + d1v * d1v) * (d2u * d2u + d2v * d2v);
-        int udeg = !(det * det > UV_EPSILON * UV_EPSILON * uvl2);
+        int udeg = !(det * det > uv_epsilon * uv_epsilon * uvl2);
         udeg |= !finite;
         pdeg |= !finite;
 
@@ -198,9 +218,9 @@ static PyObject *exact_triangles(PyObject *self, PyObject *args)
         uvdeg[i] = (uint8_t)udeg;
         posdeg[i] = (uint8_t)pdeg;
         if (finite) {
-            ang[3 * i] = det_atan2(twice_area, a0);
-            ang[3 * i + 1] = det_atan2(twice_area, a1);
-            ang[3 * i + 2] = det_atan2(twice_area, a2);
+            ang[3 * i] = det_atan2(&atan_table, twice_area, a0);
+            ang[3 * i + 1] = det_atan2(&atan_table, twice_area, a1);
+            ang[3 * i + 2] = det_atan2(&atan_table, twice_area, a2);
             area[i] = 0.5 * twice_area;
         } else { /* no angle, no area */
             ang[3 * i] = ang[3 * i + 1] = ang[3 * i + 2] = 0.0;
@@ -222,6 +242,7 @@ done:
     PyBuffer_Release(&bang);
     PyBuffer_Release(&barea);
     PyBuffer_Release(&bcond);
+    PyBuffer_Release(&batan);
     return result;
 }
 
@@ -404,25 +425,23 @@ done:
 /*
  * The MikkTSpace evaluation (tangents/mikktspace.py, "evaluate each group"), in two passes:
  *
- * mikk_angles(positions, normals, faces, angles): for corner k of triangle f, the edges to the
- * previous and the next corner projected on the corner's normal plane and made unit (if not
- * tiny), and the arccos of their dot product clipped to [-1, 1] into angles[k * m + f] ((3, m)
- * f64).
+ * mikk_angles(positions, normals, faces, angles, flt_min, atan_table): for corner k of triangle
+ * f, the edges to the previous and the next corner projected on the corner's normal plane and
+ * made unit (if longer than flt_min), and the arccos of their dot product clipped to [-1, 1] into
+ * angles[k * m + f] ((3, m) f64).
  *
- * mikk_sums(normals, faces, tangent_dir, weights, group, use, summed): per corner slot k, the
+ * mikk_sums(normals, faces, tangent_dir, weights, group, use, summed, flt_min): per corner slot k, the
  * triangle's unit tangent direction projected the same way, times its weight, summed into its
  * group in triangle order (what np.bincount does), and the three slot sums added to summed
  * ((groups, 3) f64, zeroed by the caller) in slot order. Corners of triangles without use or
  * without a group (< 0) add nothing.
  */
-#define FLT_MIN_F64 1.1754943508222875e-38
-
-static void project_unit(const double *v, const double *nv, double *out)
+static void project_unit(const double *v, const double *nv, double flt_min, double *out)
 {
     double along = v[0] * nv[0] + v[1] * nv[1] + v[2] * nv[2];
     double x = v[0] - nv[0] * along, y = v[1] - nv[1] * along, z = v[2] - nv[2] * along;
     double length = sqrt(x * x + y * y + z * z);
-    double scale = 1.0 / (length > FLT_MIN_F64 ? length : 1.0);
+    double scale = 1.0 / (length > flt_min ? length : 1.0);
     out[0] = x * scale;
     out[1] = y * scale;
     out[2] = z * scale;
@@ -430,10 +449,13 @@ static void project_unit(const double *v, const double *nv, double *out)
 
 static PyObject *mikk_angles(PyObject *self, PyObject *args)
 {
-    Py_buffer bp, bn, bf, bc;
-    if (!PyArg_ParseTuple(args, "y*y*y*w*", &bp, &bn, &bf, &bc))
+    Py_buffer bp, bn, bf, bc, batan;
+    double flt_min;
+    AtanTable atan_table;
+    if (!PyArg_ParseTuple(args, "y*y*y*w*dy*", &bp, &bn, &bf, &bc, &flt_min, &batan))
         return NULL;
     PyObject *result = NULL;
+    if (!read_atan_table(&batan, &atan_table)) goto done;
     Py_ssize_t n = bp.len / (3 * (Py_ssize_t)sizeof(double));
     Py_ssize_t m = bf.len / (3 * (Py_ssize_t)sizeof(int64_t));
     if (!check_length(&bp, 3 * n, sizeof(double), "positions") || !check_length(&bn, 3 * n, sizeof(double), "normals") ||
@@ -457,10 +479,11 @@ static PyObject *mikk_angles(PyObject *self, PyObject *args)
             double e_previous[3] = {pp[0] - ph[0], pp[1] - ph[1], pp[2] - ph[2]};
             double e_next[3] = {pn[0] - ph[0], pn[1] - ph[1], pn[2] - ph[2]};
             double v1[3], v2[3];
-            project_unit(e_previous, nv, v1);
-            project_unit(e_next, nv, v2);
+            project_unit(e_previous, nv, flt_min, v1);
+            project_unit(e_next, nv, flt_min, v2);
             double c = v1[0] * v2[0] + v1[1] * v2[1] + v1[2] * v2[2];
-            angles[k * m + f] = det_acos(c < -1.0 ? -1.0 : (c > 1.0 ? 1.0 : c)); /* NaN stays NaN, as np.clip */
+            /* NaN stays NaN, as np.clip */
+            angles[k * m + f] = det_acos(&atan_table, c < -1.0 ? -1.0 : (c > 1.0 ? 1.0 : c));
         }
     }
     Py_END_ALLOW_THREADS
@@ -471,13 +494,15 @@ done:
     PyBuffer_Release(&bn);
     PyBuffer_Release(&bf);
     PyBuffer_Release(&bc);
+    PyBuffer_Release(&batan);
     return result;
 }
 
 static PyObject *mikk_sums(PyObject *self, PyObject *args)
 {
     Py_buffer bn, bf, bt, bw, bg, bu, bs;
-    if (!PyArg_ParseTuple(args, "y*y*y*y*y*y*w*", &bn, &bf, &bt, &bw, &bg, &bu, &bs))
+    double flt_min;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*y*y*w*d", &bn, &bf, &bt, &bw, &bg, &bu, &bs, &flt_min))
         return NULL;
     PyObject *result = NULL;
     double *partial = NULL;
@@ -511,7 +536,7 @@ static PyObject *mikk_sums(PyObject *self, PyObject *args)
                 break;
             }
             double vos[3];
-            project_unit(tangent + 3 * f, N + 3 * vertex, vos);
+            project_unit(tangent + 3 * f, N + 3 * vertex, flt_min, vos);
             double w = W[k * m + f];
             double *s = partial + 3 * g;
             s[0] += w * vos[0];
@@ -544,17 +569,18 @@ done:
 }
 
 /*
- * mikk_triangles(positions, uvs, faces, start, stop, tangent_dir, flags): the per-triangle terms
+ * mikk_triangles(positions, uvs, faces, start, stop, tangent_dir, flags, flt_min): the per-triangle terms
  * of tangents/mikktspace.py for triangles [start, stop), on MikkTSpace's v-up UVs: the unit
  * tangent direction (m, 3) f64 (0 where not finite) and flags (m,) u8 with bit 1 degenerate
  * (two equal positions or a non-finite one), 2 orientation-preserving (UV determinant > 0),
- * 4 nonzero UV area (> FLT_MIN), 8 "groups with anything".
+ * 4 nonzero UV area (> flt_min), 8 "groups with anything".
  */
 static PyObject *mikk_triangles(PyObject *self, PyObject *args)
 {
     Py_buffer bp, bt, bf, btan, bflag;
     Py_ssize_t start, stop;
-    if (!PyArg_ParseTuple(args, "y*y*y*nnw*w*", &bp, &bt, &bf, &start, &stop, &btan, &bflag))
+    double flt_min;
+    if (!PyArg_ParseTuple(args, "y*y*y*nnw*w*d", &bp, &bt, &bf, &start, &stop, &btan, &bflag, &flt_min))
         return NULL;
     PyObject *result = NULL;
     Py_ssize_t n = bp.len / (3 * (Py_ssize_t)sizeof(double));
@@ -601,16 +627,16 @@ static PyObject *mikk_triangles(PyObject *self, PyObject *args)
         }
         int preserving = det > 0.0;
         double area = fabs(det);
-        int nonzero_area = area > FLT_MIN_F64;
+        int nonzero_area = area > flt_min;
         double len_os = sqrt(os[0] * os[0] + os[1] * os[1] + os[2] * os[2]);
         double len_ot = sqrt(ot[0] * ot[0] + ot[1] * ot[1] + ot[2] * ot[2]);
-        double scale = len_os > FLT_MIN_F64 ? (preserving ? 1.0 : -1.0) / (len_os > 0.0 ? len_os : 1.0) : 1.0;
+        double scale = len_os > flt_min ? (preserving ? 1.0 : -1.0) / (len_os > 0.0 ? len_os : 1.0) : 1.0;
         double td[3] = {os[0] * scale, os[1] * scale, os[2] * scale};
         double safe_area = nonzero_area ? area : 1.0;
         double mag_s = nonzero_area ? len_os / safe_area : 0.0;
         double mag_t = nonzero_area ? len_ot / safe_area : 0.0;
         int finite_t = isfinite(td[0] + td[1] + td[2]);
-        int with_any = !(nonzero_area && mag_s > FLT_MIN_F64 && mag_t > FLT_MIN_F64) || !finite_t;
+        int with_any = !(nonzero_area && mag_s > flt_min && mag_t > flt_min) || !finite_t;
         if (!finite_t) td[0] = td[1] = td[2] = 0.0;
         tan[3 * f] = td[0];
         tan[3 * f + 1] = td[1];
@@ -855,47 +881,53 @@ done:
     return result;
 }
 
-/* atan2_array(y, x, out) and acos_array(c, out): det_atan2 and det_acos over f64 arrays of one
- * length, for the tests that hold them to fpmath.atan2 and fpmath.acos bit for bit. */
+/* atan2_array(y, x, out, atan_table) and acos_array(c, out, atan_table): det_atan2 and det_acos
+ * over f64 arrays of one length (fpmath.atan2 and fpmath.acos on large arrays). */
 static PyObject *atan2_array(PyObject *self, PyObject *args)
 {
-    Py_buffer by, bx, bo;
-    if (!PyArg_ParseTuple(args, "y*y*w*", &by, &bx, &bo))
+    Py_buffer by, bx, bo, batan;
+    AtanTable atan_table;
+    if (!PyArg_ParseTuple(args, "y*y*w*y*", &by, &bx, &bo, &batan))
         return NULL;
     PyObject *result = NULL;
+    if (!read_atan_table(&batan, &atan_table)) goto done;
     Py_ssize_t n = bo.len / (Py_ssize_t)sizeof(double);
     if (!check_length(&by, n, sizeof(double), "y") || !check_length(&bx, n, sizeof(double), "x") ||
         !check_length(&bo, n, sizeof(double), "out"))
         goto done;
     const double *y = by.buf, *x = bx.buf;
     double *out = bo.buf;
-    for (Py_ssize_t i = 0; i < n; i++) out[i] = det_atan2(y[i], x[i]);
+    for (Py_ssize_t i = 0; i < n; i++) out[i] = det_atan2(&atan_table, y[i], x[i]);
     result = Py_None;
     Py_INCREF(result);
 done:
     PyBuffer_Release(&by);
     PyBuffer_Release(&bx);
     PyBuffer_Release(&bo);
+    PyBuffer_Release(&batan);
     return result;
 }
 
 static PyObject *acos_array(PyObject *self, PyObject *args)
 {
-    Py_buffer bc, bo;
-    if (!PyArg_ParseTuple(args, "y*w*", &bc, &bo))
+    Py_buffer bc, bo, batan;
+    AtanTable atan_table;
+    if (!PyArg_ParseTuple(args, "y*w*y*", &bc, &bo, &batan))
         return NULL;
     PyObject *result = NULL;
+    if (!read_atan_table(&batan, &atan_table)) goto done;
     Py_ssize_t n = bo.len / (Py_ssize_t)sizeof(double);
     if (!check_length(&bc, n, sizeof(double), "c") || !check_length(&bo, n, sizeof(double), "out"))
         goto done;
     const double *c = bc.buf;
     double *out = bo.buf;
-    for (Py_ssize_t i = 0; i < n; i++) out[i] = det_acos(c[i]);
+    for (Py_ssize_t i = 0; i < n; i++) out[i] = det_acos(&atan_table, c[i]);
     result = Py_None;
     Py_INCREF(result);
 done:
     PyBuffer_Release(&bc);
     PyBuffer_Release(&bo);
+    PyBuffer_Release(&batan);
     return result;
 }
 
@@ -914,6 +946,6 @@ static PyMethodDef methods[] = {
     {NULL, NULL, 0, NULL},
 };
 
-static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_native", "Fused kernels for the exact tangent method.", -1, methods};
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_native", "Fused kernels for the tangent methods.", -1, methods};
 
 PyMODINIT_FUNC PyInit__native(void) { return PyModule_Create(&module); }

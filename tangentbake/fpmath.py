@@ -8,7 +8,8 @@ output is computed here instead, from + - * / and sqrt (which IEEE 754 rounds co
 everywhere), ``floor``/``rint``/``frexp``/``ldexp`` (exact), comparisons and selections, in a fixed
 order. The compiled kernels (tangentbake/_native.c) hold a C twin of ``atan2`` and ``acos`` with
 the same operations in the same order, compiled without contraction into fused multiply-adds, so
-both give the same bits (tests/test_fpmath.py).
+both give the same bits (tests/test_fpmath.py); the C code gets its constants from ATAN_TABLE
+here, and tangentbake/kernels.py chooses which version runs.
 
 Accuracy: within a few units in the last place of the correctly rounded result over the domains
 the project uses (tests/test_fpmath.py measures it against 50-digit references); the functions
@@ -20,6 +21,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import kernels
+
 PI = 3.141592653589793
 HALF_PI = 1.5707963267948966
 DEGREES = 57.29577951308232  # 180 / pi, rounded
@@ -30,6 +33,10 @@ ATAN_QUARTERS = np.array([0.0, 0.24497866312686414, 0.4636476090008061, 0.643501
 # Taylor coefficients of (atan(u) - u) / u**3 in z = u**2, highest first; |u| <= 1/8 after the
 # reduction, so the first omitted term (z**9 / 19) is below 3e-18 relative.
 ATAN_POLY = (1.0 / 17.0, -1.0 / 15.0, 1.0 / 13.0, -1.0 / 11.0, 1.0 / 9.0, -1.0 / 7.0, 1.0 / 5.0, -1.0 / 3.0)
+# What the C twins of atan2 and acos are given (the layout _native.c reads): the five reduction
+# points, pi, pi / 2, then the polynomial; nothing of it is written again in C.
+ATAN_TABLE = np.array([*ATAN_QUARTERS, PI, HALF_PI, *ATAN_POLY])
+ATAN_TABLE.flags.writeable = False
 
 # Cody-Waite splits: the high parts carry 32 significant bits, so k * HIGH is exact for |k| < 2**21.
 HALF_PI_HIGH, HALF_PI_LOW = 1.5707963267341256, 6.077100506506192e-11
@@ -56,49 +63,34 @@ def _quiet(function):
     return wrapped
 
 
-def _compiled():
-    """The C twins where the extension is built and TANGENTBAKE_NATIVE=0 does not turn it off
-    (same bits as the numpy versions, about 20x faster on large arrays)."""
-    import os
-
-    if os.environ.get("TANGENTBAKE_NATIVE", "1") == "0":
-        return None
-    try:
-        from . import _native
-    except ImportError:  # installed without a C compiler
-        return None
-    return _native
-
-
 _C_MIN = 1024  # elements below which the numpy version is as fast
 
 
+def _large(*arrays) -> bool:
+    return np.broadcast(*arrays).size >= _C_MIN
+
+
+def _atan2_compiled(y, x) -> np.ndarray:
+    """atan2 through det_atan2 in _native.c."""
+    y, x = np.broadcast_arrays(_array(y), _array(x))
+    out = np.zeros(y.shape)
+    kernels.native().atan2_array(np.ascontiguousarray(y), np.ascontiguousarray(x), out, ATAN_TABLE)
+    return out
+
+
+def _acos_compiled(c) -> np.ndarray:
+    """acos through det_acos in _native.c."""
+    c = _array(c)
+    out = np.zeros(c.shape)
+    kernels.native().acos_array(np.ascontiguousarray(c), out, ATAN_TABLE)
+    return out
+
+
+@kernels.twin(_atan2_compiled, when=_large)
+@_quiet
 def atan2(y, x) -> np.ndarray:
     """The angle of (x, y) in [-pi, pi], as np.arctan2 defines it (signed zeros, infinities and
-    NaN included), from basic operations only."""
-    y, x = np.broadcast_arrays(_array(y), _array(x))
-    compiled = _compiled() if y.size >= _C_MIN else None
-    if compiled is None:
-        return atan2_numpy(y, x)
-    out = np.zeros(y.shape)
-    compiled.atan2_array(np.ascontiguousarray(y), np.ascontiguousarray(x), out)
-    return out
-
-
-def acos(c) -> np.ndarray:
-    """arccos on [-1, 1] (NaN outside), as atan2(sqrt((1 - c)(1 + c)), c)."""
-    c = _array(c)
-    compiled = _compiled() if c.size >= _C_MIN else None
-    if compiled is None:
-        return acos_numpy(c)
-    out = np.zeros(c.shape)
-    compiled.acos_array(np.ascontiguousarray(c), out)
-    return out
-
-
-@_quiet
-def atan2_numpy(y, x) -> np.ndarray:
-    """atan2 in numpy (the twin of det_atan2 in _native.c)."""
+    NaN included), from basic operations only; on large arrays det_atan2 in _native.c, its twin."""
     y, x = np.broadcast_arrays(_array(y), _array(x))
     ax, ay = np.abs(x), np.abs(y)
     swap = ay > ax
@@ -121,12 +113,18 @@ def atan2_numpy(y, x) -> np.ndarray:
     return np.where(np.isnan(x) | np.isnan(y), np.nan, r)
 
 
+@kernels.twin(_acos_compiled, when=_large)
 @_quiet
-def acos_numpy(c) -> np.ndarray:
-    """acos in numpy (the twin of det_acos in _native.c)."""
+def acos(c) -> np.ndarray:
+    """arccos on [-1, 1] (NaN outside), as atan2(sqrt((1 - c)(1 + c)), c); on large arrays
+    det_acos in _native.c, its twin."""
     c = _array(c)
     s = np.sqrt((1.0 - c) * (1.0 + c))
-    return atan2_numpy(s, c)
+    return atan2.numpy(s, c)
+
+
+atan2_numpy = atan2.numpy  # the numpy versions, whatever the environment
+acos_numpy = acos.numpy
 
 
 @_quiet

@@ -88,13 +88,9 @@ def test_c_twins_give_the_same_bits():
     y, x = _atan2_inputs()
     y = np.concatenate([y, np.repeat(SPECIAL, len(SPECIAL))])
     x = np.concatenate([x, np.tile(SPECIAL, len(SPECIAL))])
-    out = np.zeros_like(y)
-    native._native.atan2_array(y, x, out)
-    assert out.tobytes() == fpmath.atan2_numpy(y, x).tobytes()
+    assert fpmath.atan2.compiled(y, x).tobytes() == fpmath.atan2_numpy(y, x).tobytes()
     c = np.concatenate([_uniform(100_000, -1, 1), [-1.0, 1.0, 0.0, -0.0, np.nan]])
-    out = np.zeros_like(c)
-    native._native.acos_array(c, out)
-    assert out.tobytes() == fpmath.acos_numpy(c).tobytes()
+    assert fpmath.acos.compiled(c).tobytes() == fpmath.acos_numpy(c).tobytes()
 
 
 def _digest(*arrays) -> str:

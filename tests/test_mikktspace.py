@@ -15,7 +15,7 @@ from tangentbake.arrays import unit
 from tangentbake.mesh import Primitive
 from tangentbake.options import TangentOptions
 from tangentbake.tangents import bake_tangents
-from tangentbake.tangents.mikktspace import _weld, mikktspace_frames
+from tangentbake.tangents.mikktspace import mikktspace_frames, weld
 
 sys.path.insert(0, str(Path(__file__).resolve().parent / "tools"))
 from make_mikk_goldens import GOLDEN, digest  # noqa: E402
@@ -29,7 +29,7 @@ def reference_edge_defect_corners(positions, normals, uvs, faces):
     mmikk/MikkTSpace issue #5), so it can miss the adjacency across those edges. We pair them;
     corners touching them are excluded from the comparison.
     """
-    welded = _weld(positions, normals, np.stack([uvs[:, 0], 1.0 - uvs[:, 1]], axis=1))[faces]
+    welded = weld.numpy(positions, normals, np.stack([uvs[:, 0], 1.0 - uvs[:, 1]], axis=1))[faces]
     representative = np.full(len(positions), np.iinfo(np.int64).max)
     np.minimum.at(representative, welded.ravel(), np.arange(welded.size))
     rep = representative[welded]
@@ -111,7 +111,7 @@ def test_signed_zero_welds():
         [[0, 1, 2], [3, 4, 1]],
         [[0, 0], [1, 0], [0, 1], [0, 0], [0, -1]],
     )
-    welded = _weld(positions, normals, uvs)
+    welded = weld.numpy(positions, normals, uvs)
     assert welded[3] == welded[0]
 
 

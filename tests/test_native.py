@@ -1,4 +1,5 @@
-"""The compiled kernels of the exact method against its numpy version: bit-identical results."""
+"""The compiled kernels against their numpy twins: bit-identical results, the same signatures, and
+every constant the C code uses given to it from Python."""
 
 from __future__ import annotations
 
@@ -8,9 +9,12 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from test_properties import meshes
 
-from tangentbake import generate
+from tangentbake import fpmath, generate, kernels
 from tangentbake.options import TangentOptions
-from tangentbake.tangents import bake_tangents, native, triangle_frames, vertex_frames
+from tangentbake.tangents import bake_tangents, mikktspace, native, triangle, triangle_frames, vertex, vertex_frames
+from tangentbake.tangents.mikktspace import adjacency, weld
+
+EPSILONS = (triangle.UV_EPSILON, triangle.POSITION_EPSILON, triangle.FULL_WEIGHT_RATIO)
 
 FIELDS = ("tangent", "handedness", "degenerate", "uv_degenerate", "position_degenerate", "corner_angle", "area")
 
@@ -99,15 +103,15 @@ def test_kernels_reject_out_of_range_indices_and_wrong_lengths():
     positions = np.zeros((3, 3))
     uvs = np.zeros((3, 2))
     with pytest.raises(IndexError, match="triangle 1 has a vertex index outside"):
-        native.exact_triangles(positions, uvs, positions, np.array([[0, 1, 2], [0, 1, 3]]), 0.25)
+        native.exact_triangles(positions, uvs, positions, np.array([[0, 1, 2], [0, 1, 3]]), *EPSILONS)
     with pytest.raises(IndexError, match="outside"):
-        native.exact_triangles(positions, uvs, positions, np.array([[0, -1, 2]]), 0.25)
+        native.exact_triangles(positions, uvs, positions, np.array([[0, -1, 2]]), *EPSILONS)
     with pytest.raises(IndexError, match="triangle 0 has a vertex index outside"):
         native.accumulate_and_project(
             np.array([[0, 1, 3]]), np.zeros((1, 3)), np.ones((1, 3)), np.zeros(1, dtype=bool), positions, 1e-6
         )
     with pytest.raises(ValueError, match="uvs has 32 bytes, expected 48"):
-        native.exact_triangles(positions, uvs[:2], positions, np.array([[0, 1, 2]]), 0.25)
+        native.exact_triangles(positions, uvs[:2], positions, np.array([[0, 1, 2]]), *EPSILONS)
 
 
 def test_components_number_like_scipy():
@@ -149,8 +153,6 @@ def test_mikktspace_identical_with_either_components(monkeypatch, name):
 
 
 def test_weld_classes_equal_the_numpy_weld():
-    from tangentbake.tangents.mikktspace import _weld
-
     rng = np.random.default_rng(3)
     for _ in range(30):
         n = int(rng.integers(1, 300))
@@ -161,7 +163,7 @@ def test_weld_classes_equal_the_numpy_weld():
             return values[rng.choice(len(values), size=(n, k), p=[0.3, 0.3, 0.15, 0.1, 0.13, 0.01, 0.01])]
 
         positions, normals, uvs = pick(3), pick(3), pick(2)
-        _assert_identical(_weld(positions, normals, uvs), native.mikk_weld(positions, normals, uvs))
+        _assert_identical(weld.numpy(positions, normals, uvs), native.mikk_weld(positions, normals, uvs))
     # 200k distinct rows and their copies: the hash table's probing at scale
     positions = rng.normal(size=(100_000, 3))
     positions = np.concatenate([positions, positions])
@@ -172,22 +174,20 @@ def test_weld_classes_equal_the_numpy_weld():
 
 
 def test_adjacency_equals_the_numpy_adjacency_on_non_manifold_input():
-    from tangentbake.tangents.mikktspace import _adjacency
-
     rng = np.random.default_rng(4)
     for _ in range(60):
         keys = int(rng.integers(2, 12))  # few vertices: repeated and non-manifold edges abound
         m = int(rng.integers(1, 80))
         wv = rng.integers(0, keys, size=(m, 3))
         active = rng.random(m) < 0.8
-        _assert_identical(_adjacency(wv, active, keys), native.mikk_adjacency(wv, active, keys))
+        _assert_identical(adjacency.numpy(wv, active, keys), native.mikk_adjacency(wv, active, keys))
     # a fan of 300 triangles around vertex 0 (a bucket far above the insertion-sort size),
     # closed, with one edge repeated to make it non-manifold
     ring = np.arange(1, 301)
     wv = np.stack([np.zeros(300, dtype=np.int64), ring, np.roll(ring, -1)], axis=1)
     wv = np.concatenate([wv, wv[:2, ::-1], wv[5:6]])
     active = np.ones(len(wv), dtype=bool)
-    expected = _adjacency(wv, active, 301)
+    expected = adjacency.numpy(wv, active, 301)
     assert (expected >= 0).sum() > 600
     _assert_identical(expected, native.mikk_adjacency(wv, active, 301))
     with pytest.raises(IndexError, match="welded index outside"):
@@ -238,3 +238,100 @@ def test_handedness_is_plus_one_where_it_is_not_finite(monkeypatch):
         _assert_identical(getattr(a, name), getattr(b, name))
     with pytest.raises(ValueError, match="node count out of range"):
         native._native.components(2**61 + 1, np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(1, np.int64))
+
+
+TWINS = {
+    "tangentbake.fpmath.atan2": fpmath.atan2,
+    "tangentbake.fpmath.acos": fpmath.acos,
+    "tangentbake.tangents.triangle.exact_triangles": triangle.exact_triangles,
+    "tangentbake.tangents.vertex.accumulate_and_project": vertex.accumulate_and_project,
+    "tangentbake.tangents.mikktspace.weld": mikktspace.weld,
+    "tangentbake.tangents.mikktspace.adjacency": mikktspace.adjacency,
+    "tangentbake.tangents.mikktspace.triangle_terms": mikktspace.triangle_terms,
+    "tangentbake.tangents.mikktspace.group_sums": mikktspace.group_sums,
+    "tangentbake.tangents.mikktspace.components": mikktspace.components,
+}
+
+
+def test_every_compiled_kernel_has_a_numpy_twin_with_its_signature():
+    import inspect
+
+    assert kernels.TWINS == TWINS
+    for name, kernel in TWINS.items():
+        numpy_parameters = list(inspect.signature(kernel.numpy).parameters)
+        assert list(inspect.signature(kernel.compiled).parameters) == numpy_parameters, name
+    # nothing else decides: no module but kernels.py reads the switch or imports _native itself
+    from pathlib import Path
+
+    package = Path(kernels.__file__).parent
+    for path in package.rglob("*.py"):
+        text = path.read_text(encoding="utf-8")
+        if path.name != "kernels.py":
+            assert 'TANGENTBAKE_NATIVE"' not in text and "import _native" not in text, path
+            assert "native.available()" not in text and "kernels.available()" not in text, path
+
+
+def test_the_switch_is_read_at_every_call(monkeypatch):
+    calls = []
+    kernel = kernels.twin(lambda x: calls.append("compiled") or x)(lambda x: calls.append("numpy") or x)
+    try:
+        monkeypatch.setenv("TANGENTBAKE_NATIVE", "0")
+        kernel(1)
+        monkeypatch.setenv("TANGENTBAKE_NATIVE", "1")
+        kernel(2)
+    finally:
+        del kernels.TWINS[next(name for name, value in kernels.TWINS.items() if value is kernel)]
+    assert calls == ["numpy", "compiled"]
+
+
+def test_the_c_code_holds_no_epsilon_of_its_own():
+    import re
+    from pathlib import Path
+
+    source = (Path(kernels.__file__).parent / "_native.c").read_text(encoding="utf-8")
+    code = re.sub(r"/\*.*?\*/", "", source, flags=re.S)
+    floats = re.findall(r"(?<![\w.])\d+(?:\.\d*)?[eE][-+]?\d+", code)  # 1e-9, FLT_MIN, ... (not hex)
+    assert floats == [] and "0x9e3779b97f4a7c15ULL" in code
+    assert "1.0 / 17.0" not in code and "0.7853981633974483" not in code  # atan's table too
+
+
+def test_the_epsilons_the_python_caller_passes_rule_both_versions():
+    # A coarse UV epsilon makes sheared-UV triangles degenerate: both versions see the same
+    # argument and agree bit for bit, and the argument really changes the result.
+    primitive, _ = generate.sphere_mesh(2_000)
+    rng = np.random.default_rng(11)
+    uvs = primitive.uvs + rng.normal(scale=0.02, size=primitive.uvs.shape)
+    args = (primitive.positions, uvs, primitive.normals, primitive.faces)
+    coarse = (0.3, 0.2, 0.5)
+    plain = triangle.exact_triangles.numpy(*args, *coarse)
+    compiled = triangle.exact_triangles.compiled(*args, *coarse)
+    for a, b in zip(plain, compiled):
+        _assert_identical(a, b)
+    default = triangle.exact_triangles.compiled(*args, *EPSILONS)
+    assert plain[2].sum() > default[2].sum() and plain[3].sum() > default[3].sum()
+    assert not np.array_equal(plain[6], default[6])
+    # mikktspace's FLT_MIN likewise: a large one makes every triangle "group with anything"
+    mikk_uv = np.stack([uvs[:, 0], -uvs[:, 1]], axis=1)
+    large = 1e3
+    a = mikktspace.triangle_terms.numpy(primitive.positions, mikk_uv, primitive.faces, large)
+    b = mikktspace.triangle_terms.compiled(primitive.positions, mikk_uv, primitive.faces, large)
+    for x, y in zip(a, b):
+        _assert_identical(x, y)
+    assert (
+        a[4].all()
+        and not mikktspace.triangle_terms.compiled(primitive.positions, mikk_uv, primitive.faces, mikktspace.FLT_MIN)[4].all()
+    )
+
+
+def test_the_compiled_atan2_reads_its_table_from_python():
+    y = np.linspace(-2.0, 2.0, 4001)
+    x = np.full_like(y, -0.5)
+    out = np.zeros_like(y)
+    kernels.native().atan2_array(y, x, out, fpmath.ATAN_TABLE)
+    assert out.tobytes() == fpmath.atan2_numpy(y, x).tobytes()
+    table = fpmath.ATAN_TABLE.copy()
+    table[5] = 3.0  # another "pi": every angle with x < 0 moves by the difference
+    kernels.native().atan2_array(y, x, out, table)
+    np.testing.assert_allclose(np.abs(out - fpmath.atan2_numpy(y, x)), fpmath.PI - 3.0, rtol=1e-9)
+    with pytest.raises(ValueError, match="atan table"):
+        kernels.native().atan2_array(y, x, out, table[:7])

@@ -48,7 +48,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import fpmath
+from .. import fpmath, kernels
 from ..arrays import classes
 from ..arrays import dot as _dot
 from . import native
@@ -113,8 +113,10 @@ def _row_classes(rows: np.ndarray):
     return first, inverse
 
 
-def _weld(positions, normals, uvs) -> np.ndarray:
-    """Welded index per vertex: equal for vertices whose position, normal and UV compare equal."""
+@kernels.twin(native.mikk_weld)
+def weld(positions, normals, uvs) -> np.ndarray:
+    """Welded index per vertex: equal for vertices whose position, normal and UV compare equal
+    (the lowest vertex index of each class; numpy version of native.mikk_weld)."""
     data = np.concatenate([positions, normals, uvs], axis=1) + 0.0  # -0.0 + 0.0 == +0.0
     first, inverse = _row_classes(data)
     welded = first[inverse].astype(np.int64)  # the lowest vertex index of each class
@@ -124,9 +126,11 @@ def _weld(positions, normals, uvs) -> np.ndarray:
     return welded
 
 
-def _adjacency(wv: np.ndarray, active: np.ndarray, n_keys: int) -> np.ndarray:
+@kernels.twin(native.mikk_adjacency)
+def adjacency(wv: np.ndarray, active: np.ndarray, n_keys: int) -> np.ndarray:
     """The partner of every directed edge: (3m,) int64 entry 3g + k of the edge of triangle g
-    that edge 3f + i (corner i -> i+1 of f) is glued to, -1 where none.
+    that edge 3f + i (corner i -> i+1 of f) is glued to, -1 where none (numpy version of
+    native.mikk_adjacency).
 
     Directed edge (a, b) pairs with a reversed (b, a) of another active triangle. Sorting by
     (undirected edge, direction) puts each edge's forward copies, then its backward copies, in
@@ -196,23 +200,30 @@ def _columns(values: np.ndarray) -> list[np.ndarray]:
     return [np.ascontiguousarray(values[:, k]) for k in range(values.shape[1])]
 
 
-def _project_unit_columns(v, n):
+def _project_unit_columns(v, n, flt_min):
     """Component lists: v projected off unit n, then the reference's normalize-if-nonzero."""
     along = v[0] * n[0] + v[1] * n[1] + v[2] * n[2]
     out = [v[k] - n[k] * along for k in range(3)]
     length = np.sqrt(out[0] * out[0] + out[1] * out[1] + out[2] * out[2])
-    scale = 1.0 / np.where(length > FLT_MIN, length, 1.0)
+    scale = 1.0 / np.where(length > flt_min, length, 1.0)
     return [c * scale for c in out]
 
 
-def _triangle_terms(positions, mikk_uv, corner):
-    """Per triangle: degenerate (two equal positions or a non-finite one), the unit tangent
-    direction (component list, 0 where not finite), orientation-preserving (UV determinant > 0),
-    nonzero UV area and "groups with anything"; also the corner positions p[corner][axis] (numpy
-    version of native.mikk_triangles; the same bits)."""
+def _corner_positions(positions, corner):
+    """p[corner][axis], (m,) each."""
     pc = _columns(positions)
+    return [[c.take(corner[k]) for c in pc] for k in range(3)]
+
+
+@kernels.twin(native.mikk_triangles)
+def triangle_terms(positions, mikk_uv, faces, flt_min):
+    """Per triangle: the unit tangent direction ((m, 3), 0 where not finite), degenerate (two
+    equal positions or a non-finite one), orientation-preserving (UV determinant > 0), nonzero
+    UV area (> flt_min) and "groups with anything" ((m,) bool each; numpy version of
+    native.mikk_triangles, the same bits)."""
+    corner = _columns(faces)
     tc = _columns(mikk_uv)
-    p = [[c.take(corner[k]) for c in pc] for k in range(3)]  # p[corner][axis], (m,) each
+    p = _corner_positions(positions, corner)
     same01 = (p[0][0] == p[1][0]) & (p[0][1] == p[1][1]) & (p[0][2] == p[1][2])
     same02 = (p[0][0] == p[2][0]) & (p[0][1] == p[2][1]) & (p[0][2] == p[2][2])
     same12 = (p[1][0] == p[2][0]) & (p[1][1] == p[2][1]) & (p[1][2] == p[2][2])
@@ -231,39 +242,45 @@ def _triangle_terms(positions, mikk_uv, corner):
     del d1, d2, t21, t31
     orient_preserving = det > 0.0
     area = np.abs(det)
-    nonzero_area = area > FLT_MIN
+    nonzero_area = area > flt_min
     len_os = np.sqrt(v_os[0] * v_os[0] + v_os[1] * v_os[1] + v_os[2] * v_os[2])
     len_ot = np.sqrt(v_ot[0] * v_ot[0] + v_ot[1] * v_ot[1] + v_ot[2] * v_ot[2])
     del v_ot
     with np.errstate(divide="ignore", invalid="ignore"):
-        scale = np.where(len_os > FLT_MIN, np.where(orient_preserving, 1.0, -1.0) / np.where(len_os > 0, len_os, 1.0), 1.0)
+        scale = np.where(len_os > flt_min, np.where(orient_preserving, 1.0, -1.0) / np.where(len_os > 0, len_os, 1.0), 1.0)
         tangent_dir = [c * scale for c in v_os]
         safe_area = np.where(nonzero_area, area, 1.0)
         mag_s = np.where(nonzero_area, len_os / safe_area, 0.0)
         mag_t = np.where(nonzero_area, len_ot / safe_area, 0.0)
     del v_os, scale, len_os, len_ot, safe_area, area
     finite_t = np.isfinite(tangent_dir[0] + tangent_dir[1] + tangent_dir[2])
-    group_with_any = ~(nonzero_area & (mag_s > FLT_MIN) & (mag_t > FLT_MIN)) | ~finite_t
+    group_with_any = ~(nonzero_area & (mag_s > flt_min) & (mag_t > flt_min)) | ~finite_t
     del mag_s, mag_t
     for c in tangent_dir:
         c[~finite_t] = 0.0
     del finite_t, det
-    return p, tangent_dir, degenerate, orient_preserving, nonzero_area, group_with_any
+    return np.stack(tangent_dir, axis=1), degenerate, orient_preserving, nonzero_area, group_with_any
 
 
-def _group_sums(p, corner, normals, tangent_dir, group, contributes_face, components) -> np.ndarray:
-    """(components, 3): per group, the sum over its corners of the triangle's unit tangent
+@kernels.twin(native.mikk_group_sums)
+def group_sums(positions, normals, faces, tangent_dir, group, contributes_face, groups, flt_min) -> np.ndarray:
+    """(groups, 3): per group, the sum over its corners of the triangle's unit tangent
     direction projected on the corner normal's plane, weighted by the angle between the corner's
-    projected edges (numpy version of native.mikk_group_sums; the same bits)."""
+    projected edges (numpy version of native.mikk_group_sums; the same bits). tangent_dir (m, 3);
+    group (3m,) per corner, < 0 for none; contributes_face (m,) bool, the triangles that add to
+    their groups."""
+    corner = _columns(faces)
+    p = _corner_positions(positions, corner)
+    tangent_dir = _columns(tangent_dir)
     nc = _columns(normals)
-    summed = np.zeros((components, 3))
+    summed = np.zeros((groups, 3))
     for k in range(3):
         g = group[k::3]
         n_k = [c.take(corner[k]) for c in nc]
-        vos = _project_unit_columns(tangent_dir, n_k)
+        vos = _project_unit_columns(tangent_dir, n_k, flt_min)
         here, nxt, prv = p[k], p[(k + 1) % 3], p[(k + 2) % 3]
-        v1 = _project_unit_columns([prv[a] - here[a] for a in range(3)], n_k)
-        v2 = _project_unit_columns([nxt[a] - here[a] for a in range(3)], n_k)
+        v1 = _project_unit_columns([prv[a] - here[a] for a in range(3)], n_k, flt_min)
+        v2 = _project_unit_columns([nxt[a] - here[a] for a in range(3)], n_k, flt_min)
         weight = fpmath.acos(np.clip(v1[0] * v2[0] + v1[1] * v2[1] + v1[2] * v2[2], -1.0, 1.0))
         del v1, v2
         # only used corners: another corner's direction may not be finite (a NaN normal through
@@ -271,17 +288,16 @@ def _group_sums(p, corner, normals, tangent_dir, group, contributes_face, compon
         use = contributes_face & (g >= 0)
         target, weight = g[use], weight[use]
         for a in range(3):
-            summed[:, a] += np.bincount(target, weights=weight * vos[a][use], minlength=components)
+            summed[:, a] += np.bincount(target, weights=weight * vos[a][use], minlength=groups)
         del vos, weight, target, use, n_k, g
     return summed
 
 
-def _components(nodes: int, rows: np.ndarray, cols: np.ndarray):
-    """(count, labels) of the undirected corner graph: the compiled union-find where it is
-    built, else scipy's csgraph (imported only then: 0.2 s of every run). Both number the
+@kernels.twin(native.components)
+def components(nodes: int, rows: np.ndarray, cols: np.ndarray):
+    """(count, labels) of the undirected corner graph: scipy's csgraph (imported only here: 0.2 s
+    of every run), or its compiled twin, a union-find (native.components). Both number the
     components by their smallest corner, so the results are the same."""
-    if native.available():
-        return native.components(nodes, rows, cols)
     from scipy import sparse
     from scipy.sparse import csgraph
 
@@ -312,24 +328,15 @@ def mikktspace_frames(positions, normals, uvs, faces, weld_normals=None) -> Mikk
     # and equality matter), but exact, where 1 - v loses the low digits of small v values
     # (the uv-det sweep passed 1 deg at relative determinant 3e-14 with 1 - v).
     mikk_uv = np.stack([uvs[:, 0], -uvs[:, 1]], axis=1)
-    compiled = native.available()
     weld_by = normals if weld_normals is None else weld_normals
-    welded_vertex = native.mikk_weld(positions, weld_by, mikk_uv) if compiled else _weld(positions, weld_by, mikk_uv)
-    wv = welded_vertex[faces]  # (m, 3)
-    corner = _columns(faces)
+    wv = weld(positions, weld_by, mikk_uv)[faces]  # (m, 3)
 
     # --- per-triangle: degeneracy, orientation, unit tangent direction, group-with-any ---
-    if compiled:
-        p = None  # only the numpy evaluation needs the corner positions
-        tangent_dir, degenerate, orient_preserving, nonzero_area, group_with_any = native.mikk_triangles(
-            positions, mikk_uv, faces
-        )
-    else:
-        p, tangent_dir, degenerate, orient_preserving, nonzero_area, group_with_any = _triangle_terms(positions, mikk_uv, corner)
+    tangent_dir, degenerate, orient_preserving, nonzero_area, group_with_any = triangle_terms(positions, mikk_uv, faces, FLT_MIN)
     good = ~degenerate
 
     # --- adjacency and the corner graph ---
-    partner = native.mikk_adjacency(wv, good, n) if compiled else _adjacency(wv, good, n)
+    partner = adjacency(wv, good, n)
     # Corner (f, i) and the neighbour g across edge i (i -> i+1) share the vertex at the start
     # of that edge, which is the end of g's matching edge k: corner (k + 1) % 3 of g. The link
     # through edge i - 1 is the same link seen from the other triangle, so edge i covers all.
@@ -346,10 +353,10 @@ def mikktspace_frames(positions, normals, uvs, faces, weld_normals=None) -> Mikk
     corner_seed = np.repeat(seeds, 3)
     for _ in range(64):
         active = (orientation[face_from] != 0) & (orientation[face_from] == orientation[face_to])
-        components, labels = _components(corners, link_from[active], link_to[active])
+        groups, labels = components(corners, link_from[active], link_to[active])
         del active
         # A component is a group only if one of its corners can seed.
-        seeded = np.bincount(labels[corner_seed], minlength=components) > 0
+        seeded = np.bincount(labels[corner_seed], minlength=groups) > 0
         in_group = seeded[labels] & (np.repeat(orientation, 3) != 0)
         pending = (orientation[face_from] == 0) & group_with_any[face_from] & good[face_from] & in_group[link_to]
         if not pending.any():
@@ -359,7 +366,7 @@ def mikktspace_frames(positions, normals, uvs, faces, weld_normals=None) -> Mikk
         # smallest seeding corner.
         seed_corner = np.flatnonzero(corner_seed)
         seed_labels, first = np.unique(labels[seed_corner], return_index=True)
-        seed_of = np.full(components, np.iinfo(np.int64).max, dtype=np.int64)
+        seed_of = np.full(groups, np.iinfo(np.int64).max, dtype=np.int64)
         seed_of[seed_labels] = seed_corner[first]
         faces_pending = face_from[pending]
         seed_pending = seed_of[labels[link_to[pending]]]
@@ -374,15 +381,12 @@ def mikktspace_frames(positions, normals, uvs, faces, weld_normals=None) -> Mikk
 
     # --- evaluate each group: unit directions projected on N, weighted by projected angles ---
     contributes_face = ~group_with_any & good
-    if compiled:
-        summed = native.mikk_group_sums(positions, normals, faces, tangent_dir, group, contributes_face, components)
-    else:
-        summed = _group_sums(p, corner, normals, tangent_dir, group, contributes_face, components)
-    del p, tangent_dir
+    summed = group_sums(positions, normals, faces, tangent_dir, group, contributes_face, groups, FLT_MIN)
+    del tangent_dir
     # Every corner of a group has the same welded vertex, so the same normal: any member will
     # do as the group's representative (repeated-index assignment keeps one of them).
     member = np.flatnonzero(group >= 0)
-    representative = np.zeros(components, dtype=np.int64)
+    representative = np.zeros(groups, dtype=np.int64)
     representative[group[member]] = member
     group_normal = normals[faces.ravel()[representative]]
     del member, representative
@@ -481,7 +485,7 @@ def mikktspace_frames(positions, normals, uvs, faces, weld_normals=None) -> Mikk
 
     # Output vertices: corners of one input vertex share a vertex when they share a group (and
     # so a frame); a repaired corner is its own class.
-    frame_class = np.where(repaired, components + np.arange(corners), group)
+    frame_class = np.where(repaired, groups + np.arange(corners), group)
     tangents, out_faces, vertex_map = _reindex(faces, frame_class, corner_tangents, normals)
     counts = {
         "degenerate_triangles": int(np.count_nonzero(degenerate)),

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import fpmath
+from .. import fpmath, kernels
 from ..arrays import cross, dot, norm, parallel_map, unit
 from . import native
 
@@ -94,35 +94,58 @@ def triangle_frames(positions, uvs, normals, faces, method: str = "exact") -> Tr
     faces : (m, 3) int64
     method : "exact" or "seed"
 
-    ``exact`` runs the compiled kernel (native.py) when it is built. The numpy version cuts
-    large meshes into blocks of CHUNK triangles, each block's arithmetic runs on cache-sized
-    arrays, and the blocks run on all cores (numpy releases the GIL inside each operation).
-    Results do not depend on the block size.
+    ``exact`` runs exact_triangles (compiled where it is built, see kernels.py). The numpy
+    version cuts large meshes into blocks of CHUNK triangles, each block's arithmetic runs on
+    cache-sized arrays, and the blocks run on all cores (numpy releases the GIL inside each
+    operation). Results do not depend on the block size.
     """
     if method not in ("exact", "seed"):
         raise ValueError(f"triangle_frames: unknown method {method!r}")
-    if method == "exact" and native.available():
-        tangent, handedness, uv_degenerate, position_degenerate, angle, area, conditioning = native.exact_triangles(
-            positions, uvs, normals, faces, FULL_WEIGHT_RATIO
-        )
-        return TriangleFrames(
-            tangent=tangent,
-            bitangent=None,
-            handedness=handedness,
-            degenerate=uv_degenerate | position_degenerate,
-            uv_degenerate=uv_degenerate,
-            position_degenerate=position_degenerate,
-            corner_angle=angle,
-            area=area,
-            conditioning=conditioning,
-        )
+    if method == "seed":
+        return _blocked_frames(positions, uvs, normals, faces, "seed", UV_EPSILON, POSITION_EPSILON, FULL_WEIGHT_RATIO)
+    tangent, handedness, uv_degenerate, position_degenerate, angle, area, conditioning = exact_triangles(
+        positions, uvs, normals, faces, UV_EPSILON, POSITION_EPSILON, FULL_WEIGHT_RATIO
+    )
+    return TriangleFrames(
+        tangent=tangent,
+        bitangent=None,
+        handedness=handedness,
+        degenerate=uv_degenerate | position_degenerate,
+        uv_degenerate=uv_degenerate,
+        position_degenerate=position_degenerate,
+        corner_angle=angle,
+        area=area,
+        conditioning=conditioning,
+    )
+
+
+@kernels.twin(native.exact_triangles)
+def exact_triangles(positions, uvs, normals, faces, uv_epsilon, position_epsilon, full_weight_ratio):
+    """The exact method's per-triangle arrays: (tangent (m, 3), handedness (m,), uv_degenerate
+    (m,) bool, position_degenerate (m,) bool, corner_angle (m, 3), area (m,), conditioning (m,)),
+    as TriangleFrames documents them (numpy version; native.exact_triangles is its twin)."""
+    frames = _blocked_frames(positions, uvs, normals, faces, "exact", uv_epsilon, position_epsilon, full_weight_ratio)
+    return (
+        frames.tangent,
+        frames.handedness,
+        frames.uv_degenerate,
+        frames.position_degenerate,
+        frames.corner_angle,
+        frames.area,
+        frames.conditioning,
+    )
+
+
+def _blocked_frames(positions, uvs, normals, faces, method, uv_epsilon, position_epsilon, full_weight_ratio):
+    """The numpy frames of either method, in blocks of CHUNK triangles on all cores."""
     p = _columns(positions)
     t = _columns(uvs)
     n = _columns(normals)
     m = len(faces)
+    limits = (uv_epsilon, position_epsilon, full_weight_ratio)
     if m <= CHUNK:
-        return _block_frames(p, t, n, faces, method)
-    blocks = parallel_map(lambda start: _block_frames(p, t, n, faces[start : start + CHUNK], method), range(0, m, CHUNK))
+        return _block_frames(p, t, n, faces, method, *limits)
+    blocks = parallel_map(lambda start: _block_frames(p, t, n, faces[start : start + CHUNK], method, *limits), range(0, m, CHUNK))
     if method == "seed":
         tangent = np.concatenate([b.tangent for b in blocks])
         bitangent = np.concatenate([b.bitangent for b in blocks])
@@ -141,7 +164,7 @@ def triangle_frames(positions, uvs, normals, faces, method: str = "exact") -> Tr
     )
 
 
-def _block_frames(p, t, n, faces, method) -> TriangleFrames:
+def _block_frames(p, t, n, faces, method, uv_epsilon, position_epsilon, full_weight_ratio) -> TriangleFrames:
     """triangle_frames for one block of faces; p, t, n are the vertex attribute columns."""
     corner = _columns(faces)
     # Edges e1 = p1 - p0, e2 = p2 - p0 and UV edges d1, d2, one component at a time.
@@ -162,7 +185,7 @@ def _block_frames(p, t, n, faces, method) -> TriangleFrames:
     # determinant (inf * 0 and inf - inf are NaN), so two checks cover all twelve inputs.
     finite = np.isfinite(normal_length2) & np.isfinite(det)
     # Squared form of |e1 x e2| > eps |e1| |e2|: no square roots for the decision.
-    position_degenerate = ~(normal_length2 > POSITION_EPSILON**2 * e1_length2 * e2_length2)
+    position_degenerate = ~(normal_length2 > position_epsilon**2 * e1_length2 * e2_length2)
 
     # Corner angles from the shared |e1 x e2| and each corner's edge dot product (atan2 is
     # accurate near 0 and pi, and needs no normalized edges).
@@ -187,7 +210,7 @@ def _block_frames(p, t, n, faces, method) -> TriangleFrames:
         uv_degenerate = ~(np.abs(det) >= SEED_DET_EPSILON)
     else:
         uv_length2 = (d1[0] * d1[0] + d1[1] * d1[1]) * (d2[0] * d2[0] + d2[1] * d2[1])
-        uv_degenerate = ~(det * det > UV_EPSILON**2 * uv_length2)
+        uv_degenerate = ~(det * det > uv_epsilon**2 * uv_length2)
     uv_degenerate |= ~finite
     position_degenerate |= ~finite
 
@@ -209,7 +232,7 @@ def _block_frames(p, t, n, faces, method) -> TriangleFrames:
         with np.errstate(invalid="ignore", divide="ignore"):
             ratio = np.where(denominator > 0.0, np.abs(det) * twice_area / np.where(denominator > 0.0, denominator, 1.0), 0.0)
         q = 2.0 * ratio / (1.0 + np.sqrt(np.maximum(0.0, 1.0 - 4.0 * ratio * ratio)))
-        conditioning = np.minimum(q / FULL_WEIGHT_RATIO, 1.0)
+        conditioning = np.minimum(q / full_weight_ratio, 1.0)
     tangent /= np.where(length > 0.0, length, 1.0)
 
     face_normal = [c.take(corner[0]) + c.take(corner[1]) + c.take(corner[2]) for c in n]

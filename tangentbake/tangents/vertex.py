@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import kernels
 from ..arrays import cross, dot, parallel_map
 from . import native
 from .triangle import TriangleFrames, corner_angles, triangle_areas
@@ -113,6 +114,34 @@ def _split_by_handedness(faces: np.ndarray, w: np.ndarray, n: int):
     return new_flat.reshape(-1, 3), vertex_map, len(both)
 
 
+@kernels.twin(native.accumulate_and_project)
+def accumulate_and_project(faces, tangent, corner_weight, degenerate, normals, cancel_epsilon):
+    """Per-vertex unit tangents: the weighted corner sum, orthogonalized against N and normalized
+    (numpy version; native.accumulate_and_project is its twin).
+
+    faces (m, 3) into k = len(normals) vertices; tangent (m, 3) unit directions; corner_weight
+    (m, 3); degenerate (m,) bool (those triangles add nothing). Returns (tangents (k, 4) with
+    w = 1, valid (k,) bool: a positive summed weight and a projected length above cancel_epsilon
+    times it).
+    """
+    k = len(normals)
+    flat = faces.ravel()
+    if degenerate.any():
+        corner_weight = np.where(degenerate[:, None], 0.0, corner_weight)
+
+    def accumulate(axis):
+        # One scatter-add per component; np.bincount releases the GIL, so they run in threads.
+        values = corner_weight if axis == 3 else tangent[:, axis, None] * corner_weight
+        return np.bincount(flat, weights=values.ravel(), minlength=k)
+
+    columns = parallel_map(accumulate, range(4), workers=2 if len(flat) > 3 * (1 << 16) else 1)
+    unit, length = _project_unit(np.stack(columns[:3], axis=1), normals)
+    total_weight = columns[3]
+    tangents = np.ones((k, 4), dtype=np.float64)
+    tangents[:, :3] = unit
+    return tangents, (total_weight > 0.0) & (length > cancel_epsilon * total_weight)
+
+
 def _inherit(tangent: np.ndarray, valid: np.ndarray, normals: np.ndarray, faces: np.ndarray, referenced: np.ndarray):
     """Fill invalid referenced vertices from valid neighbours across edges; returns count filled."""
     todo = referenced & ~valid
@@ -175,26 +204,11 @@ def vertex_frames(positions, normals, faces, frames: TriangleFrames, weight: str
     # Sum the weighted unit directions, then orthogonalize once per vertex (docs/conventions.md: accumulate,
     # Gram-Schmidt, normalize). A triangle whose tangent is parallel to a vertex normal adds
     # only along N there, which the projection removes.
+    tangents, valid = accumulate_and_project(
+        out_faces, frames.tangent, corner_weight, frames.degenerate, out_normals, CANCEL_EPSILON
+    )
+    tangent = tangents[:, :3]  # filled in place below where invalid
     flat = out_faces.ravel()
-    compiled = native.available()
-    if compiled:
-        tangents, valid = native.accumulate_and_project(
-            out_faces, frames.tangent, corner_weight, frames.degenerate, out_normals, CANCEL_EPSILON
-        )
-        tangent = tangents[:, :3]  # filled in place below where invalid
-    else:
-        if frames.degenerate.any():
-            corner_weight = np.where(frames.degenerate[:, None], 0.0, corner_weight)
-
-        def accumulate(axis):
-            # One scatter-add per component; np.bincount releases the GIL, so they run in threads.
-            values = corner_weight if axis == 3 else frames.tangent[:, axis, None] * corner_weight
-            return np.bincount(flat, weights=values.ravel(), minlength=k)
-
-        columns = parallel_map(accumulate, range(4), workers=2 if len(flat) > 3 * (1 << 16) else 1)
-        tangent, length = _project_unit(np.stack(columns[:3], axis=1), out_normals)
-        total_weight = columns[3]
-        valid = (total_weight > 0.0) & (length > CANCEL_EPSILON * total_weight)
     inherited = fallback = 0
     if not valid.all():
         referenced = np.bincount(flat, minlength=k) > 0
@@ -203,9 +217,6 @@ def vertex_frames(positions, normals, faces, frames: TriangleFrames, weight: str
         tangent[missing] = fallback_tangents(out_normals[missing])
         fallback = int(np.count_nonzero(missing & referenced))
 
-    if not compiled:
-        tangents = np.ones((k, 4), dtype=np.float64)
-        tangents[:, :3] = tangent
     if not (w > 0).all():
         handedness = tangents[:, 3]
         for column in range(3):  # a vertex's triangles all have its w (vertices were split by w)
