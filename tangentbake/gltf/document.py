@@ -18,7 +18,11 @@ JSON pointer of the offending value):
   buffer views, buffers, images, textures, samplers, materials (every ``*Texture`` textureInfo,
   in the core and in KHR_materials_* extensions, and its KHR_texture_transform), skins,
   animations, EXT_mesh_gpu_instancing, KHR_lights_punctual, KHR_materials_variants,
-  KHR_draco_mesh_compression.
+  KHR_draco_mesh_compression (bufferView, attributes), EXT_meshopt_compression (each view's
+  stream parameters, the fallback buffer flag).
+* compressed geometry (tangentbake/gltf/compression.py): meshopt views are decoded after the
+  layouts of the views are checked and before any accessor is read; Draco primitives after the
+  accessor layouts, into values that :func:`read_accessor` returns for their accessors.
 * buffer and image URIs (:func:`uri_relative_path`, :func:`resolve_uri`): data: URIs (base64) or
   relative paths. The path is percent-decoded, backslashes read as separators and dot segments
   removed as a URI resolver does (so ``link/../..`` is ``..`` whatever ``link`` is); what is
