@@ -18,6 +18,7 @@ from scipy.spatial import cKDTree
 
 from tangentbake.cli import main
 from tangentbake.gltf.reader import read_gltf
+from tangentbake.ingest import load
 
 FIXTURES = ROOT / "fixtures"
 AVOCADO_GLTF = FIXTURES / "Avocado" / "Avocado.gltf"
@@ -147,3 +148,49 @@ def assert_same_tangents(baked: dict, reference: dict, p99_degrees: float = 0.01
     assert measured["p99"] <= p99_degrees and measured["max"] <= max_degrees, measured
     np.testing.assert_array_equal(baked["w"], reference["w"][index])
     return measured
+
+
+def assert_avocado_scene(source, out) -> None:
+    """AvocadoScene: a quad cube (0.04 wide, two materials on alternate faces) at (0.1, 0, 0)
+    turned 0.5 rad about Blender's Z, and as its child Avocado 0.08 up with a second UV set
+    (u and v swapped) -- as tests/tools/make_fbx_usd_fixtures.py built it."""
+    summary = bake(source, out)
+    tree = read_gltf(out).gltf.json
+    assert [m["name"] for m in tree["meshes"]] == ["QuadCube", "Avocado"]
+    cube, avocado = tree["meshes"]
+    assert [tree["materials"][p["material"]]["name"] for p in cube["primitives"]] == ["Red", "Blue"]
+    assert [p["triangles"] for p in summary["primitives"][:2]] == [6, 6]  # 3 quads each
+    assert set(avocado["primitives"][0]["attributes"]) == {"POSITION", "NORMAL", "TANGENT", "TEXCOORD_0", "TEXCOORD_1"}
+    material = tree["materials"][avocado["primitives"][0]["material"]]
+    image = tree["images"][tree["textures"][material["normalTexture"]["index"]]["source"]]
+    view = tree["bufferViews"][image["bufferView"]]
+    assert image["mimeType"] == "image/png" and view["byteLength"] == (FIXTURES / "FbxUsd" / "Avocado_normal.png").stat().st_size
+
+    worlds = mesh_worlds(tree)
+    blender_to_gltf = np.array([[1.0, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0], [0, 0, 0, 1]])
+    turn = np.eye(4)
+    turn[:2, :2] = [[np.cos(0.5), -np.sin(0.5)], [np.sin(0.5), np.cos(0.5)]]
+    turn[:3, 3] = [0.1, 0.0, 0.0]
+    up = np.eye(4)
+    up[2, 3] = 0.08
+    # the cube's corners are (+-0.02, +-0.02, +-0.02) in Blender, then turned and moved
+    expected_cube = (
+        blender_to_gltf @ turn @ np.array([[x, y, z, 1] for x in (-0.02, 0.02) for y in (-0.02, 0.02) for z in (-0.02, 0.02)]).T
+    )
+    for primitive in read_gltf(out).primitives[:2]:
+        world = (worlds[0][0] @ np.column_stack([primitive.positions, np.ones(primitive.vertex_count)]).T).T[:, :3]
+        distance = np.abs(world[:, None, :] - expected_cube.T[None, :, :3]).max(axis=2).min(axis=1)
+        assert distance.max() < 1e-7
+    # Avocado: its glTF node (180 degrees about Y), under the cube's transform and the lift
+    original = read_gltf(AVOCADO_GLTF)
+    local = np.eye(4)
+    local[:3, :3] = np.diag([-1.0, 1.0, -1.0])
+    expected = blender_to_gltf @ turn @ up @ np.linalg.inv(blender_to_gltf) @ local
+    baked = read_gltf(out).primitives[2]
+    got = baked.positions[baked.faces.reshape(-1)] @ worlds[1][0][:3, :3].T + worlds[1][0][:3, 3]
+    want = original.primitives[0].positions[original.primitives[0].faces.reshape(-1)] @ expected[:3, :3].T + expected[:3, 3]
+    np.testing.assert_allclose(got, want, atol=1e-8)
+    # TEXCOORD_1 is TEXCOORD_0 with u and v swapped (in Blender's v-up convention)
+    asset = load(source)
+    uv0, uv1 = asset.primitives[2].uvs, asset.scene.attributes[2]["TEXCOORD_1"]
+    np.testing.assert_allclose(uv1, np.column_stack([1.0 - uv0[:, 1], 1.0 - uv0[:, 0]]), atol=1e-6)

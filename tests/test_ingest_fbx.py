@@ -18,10 +18,10 @@ from scene_checks import (
     AVOCADO_GLTF,
     CUBE_GLTF,
     FIXTURES,
+    assert_avocado_scene,
     assert_fails,
     assert_same_tangents,
     bake,
-    mesh_worlds,
     world_corners,
 )
 
@@ -96,51 +96,9 @@ def test_tangents_stored_in_the_fbx_are_kept_bit_exact(tmp_path):
 
 
 def test_several_meshes_keep_their_nodes_materials_and_uv_sets(tmp_path):
-    """AvocadoScene: a quad cube (0.04 wide, two materials on alternate faces) at (0.1, 0, 0)
-    turned 0.5 rad about Blender's Z, and as its child Avocado 0.08 up with a second UV set
-    (u and v swapped) -- as tests/tools/make_fbx_usd_fixtures.py built it."""
     out = tmp_path / "scene.glb"
-    summary = bake(SCENE_FBX, out)
-    tree = read_gltf(out).gltf.json
-    assert [m["name"] for m in tree["meshes"]] == ["QuadCube", "Avocado"]
-    assert sorted(n["name"] for n in tree["nodes"]) == ["Avocado", "QuadCube"]
-    cube, avocado = tree["meshes"]
-    assert [tree["materials"][p["material"]]["name"] for p in cube["primitives"]] == ["Red", "Blue"]
-    assert [p["triangles"] for p in summary["primitives"][:2]] == [6, 6]  # 3 quads each
-    assert set(avocado["primitives"][0]["attributes"]) == {"POSITION", "NORMAL", "TANGENT", "TEXCOORD_0", "TEXCOORD_1"}
-    material = tree["materials"][avocado["primitives"][0]["material"]]
-    image = tree["images"][tree["textures"][material["normalTexture"]["index"]]["source"]]
-    view = tree["bufferViews"][image["bufferView"]]
-    assert image["mimeType"] == "image/png" and view["byteLength"] == (FIXTURES / "FbxUsd" / "Avocado_normal.png").stat().st_size
-
-    worlds = mesh_worlds(tree)
-    blender_to_gltf = np.array([[1.0, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0], [0, 0, 0, 1]])
-    turn = np.eye(4)
-    turn[:2, :2] = [[np.cos(0.5), -np.sin(0.5)], [np.sin(0.5), np.cos(0.5)]]
-    turn[:3, 3] = [0.1, 0.0, 0.0]
-    up = np.eye(4)
-    up[2, 3] = 0.08
-    # the cube's corners are (+-0.02, +-0.02, +-0.02) in Blender, then turned and moved
-    expected_cube = (
-        blender_to_gltf @ turn @ np.array([[x, y, z, 1] for x in (-0.02, 0.02) for y in (-0.02, 0.02) for z in (-0.02, 0.02)]).T
-    )
-    for primitive in read_gltf(out).primitives[:2]:
-        world = (worlds[0][0] @ np.column_stack([primitive.positions, np.ones(primitive.vertex_count)]).T).T[:, :3]
-        distance = np.abs(world[:, None, :] - expected_cube.T[None, :, :3]).max(axis=2).min(axis=1)
-        assert distance.max() < 1e-7
-    # Avocado: its glTF node (180 degrees about Y), under the cube's transform and the lift
-    source = read_gltf(AVOCADO_GLTF)
-    local = np.eye(4)
-    local[:3, :3] = np.diag([-1.0, 1.0, -1.0])
-    expected = blender_to_gltf @ turn @ up @ np.linalg.inv(blender_to_gltf) @ local
-    baked = read_gltf(out).primitives[2]
-    got = baked.positions[baked.faces.reshape(-1)] @ worlds[1][0][:3, :3].T + worlds[1][0][:3, 3]
-    want = source.primitives[0].positions[source.primitives[0].faces.reshape(-1)] @ expected[:3, :3].T + expected[:3, 3]
-    np.testing.assert_allclose(got, want, atol=1e-8)
-    # TEXCOORD_1 is TEXCOORD_0 with u and v swapped (in Blender's v-up convention)
-    asset = load(SCENE_FBX)
-    uv0, uv1 = asset.primitives[2].uvs, asset.scene.attributes[2]["TEXCOORD_1"]
-    np.testing.assert_allclose(uv1, np.column_stack([1.0 - uv0[:, 1], 1.0 - uv0[:, 0]]), atol=1e-6)
+    assert_avocado_scene(SCENE_FBX, out)
+    assert sorted(n["name"] for n in read_gltf(out).gltf.json["nodes"]) == ["Avocado", "QuadCube"]
 
 
 def test_gltf_output_copies_the_normal_map_beside_it(tmp_path):

@@ -1,0 +1,178 @@
+"""USD input through usd-core: every UsdGeomMesh with its normals and UV primvars in every
+interpolation, GeomSubsets as primitives with their materials, world transforms, the stage's up
+axis and units, and left-handed orientation.
+
+The Blender exports in fixtures/FbxUsd/ are checked against their glTF originals; the
+interpolations, units, axes and orientation against small stages written here with pxr.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scene_checks import (
+    AVOCADO_GLTF,
+    CUBE_GLTF,
+    FIXTURES,
+    assert_avocado_scene,
+    assert_fails,
+    assert_same_tangents,
+    bake,
+    mesh_worlds,
+    run,
+    world_corners,
+)
+
+from tangentbake.gltf.reader import read_gltf
+
+AVOCADO_USD = FIXTURES / "FbxUsd" / "Avocado.usdc"
+SCENE_USD = FIXTURES / "FbxUsd" / "AvocadoScene.usdc"
+CUBE_USD = FIXTURES / "FbxUsd" / "Cube.usda"
+
+
+@pytest.mark.parametrize(("source", "reference"), [(AVOCADO_USD, AVOCADO_GLTF), (CUBE_USD, CUBE_GLTF)], ids=["Avocado", "Cube"])
+def test_mikktspace_bake_of_the_usd_equals_the_bake_of_its_gltf(tmp_path, source, reference):
+    """Same tolerance as FBX (p99 0.01 degrees): Blender writes the glTF's float32 values to USD
+    unchanged, so only the Z-up stage's axis swap lies between the two."""
+    summary = bake(source, tmp_path / "usd.glb", "--method", "mikktspace")
+    bake(reference, tmp_path / "gltf.glb", "--method", "mikktspace", "--overwrite")
+    (baked,), (expected,) = world_corners(tmp_path / "usd.glb"), world_corners(tmp_path / "gltf.glb")
+    assert_same_tangents(baked, expected)
+    report = summary["primitives"][0]
+    assert report["normals"] == "supplied" and "lost" not in report
+
+
+def test_several_meshes_keep_their_nodes_materials_and_uv_sets(tmp_path):
+    out = tmp_path / "scene.glb"
+    assert_avocado_scene(SCENE_USD, out)
+    assert sorted(n["name"] for n in read_gltf(out).gltf.json["nodes"]) == [
+        "/root/QuadCube/Avocado/Avocado",
+        "/root/QuadCube/QuadCube",
+    ]
+
+
+def _stage(path, *, up="Z", meters=0.01, orientation="leftHanded", normals="uniform", translate=(0.0, 0.0, 100.0)):
+    """A unit square (as a quad) and a pentagon beside it, in the stage's units, under an Xform
+    moved by ``translate``; ``st`` indexed face-varying, ``uv2`` per point; normals as asked."""
+    from pxr import Gf, Sdf, Usd, UsdGeom
+
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z if up == "Z" else UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, meters)
+    xform = UsdGeom.Xform.Define(stage, "/World")
+    xform.AddTranslateOp().Set(Gf.Vec3d(*translate))
+    mesh = UsdGeom.Mesh.Define(stage, "/World/Shapes")
+    points = [(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0), (2, 0, 0), (3, 0, 0), (3.3, 1, 0), (2.5, 1.6, 0), (1.7, 1, 0)]
+    mesh.GetPointsAttr().Set([Gf.Vec3f(*p) for p in points])
+    mesh.GetFaceVertexCountsAttr().Set([4, 5])
+    square, pentagon = [0, 1, 2, 3], [4, 5, 6, 7, 8]
+    if orientation == "leftHanded":  # the same faces listed clockwise about +Z
+        square, pentagon = square[::-1], pentagon[::-1]
+    mesh.GetFaceVertexIndicesAttr().Set(square + pentagon)
+    mesh.GetOrientationAttr().Set(orientation)
+    api = UsdGeom.PrimvarsAPI(mesh.GetPrim())
+    faces = square + pentagon
+    st = api.CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying)
+    st.Set([Gf.Vec2f(p[0] / 4.0, p[1] / 2.0) for p in points])  # one value per point, indexed per corner
+    st.SetIndices(faces)
+    uv2 = api.CreatePrimvar("uv2", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.vertex)
+    uv2.Set([Gf.Vec2f(p[1] / 2.0, p[0] / 4.0) for p in points])
+    if normals == "uniform":
+        api.CreatePrimvar("normals", Sdf.ValueTypeNames.Normal3fArray, UsdGeom.Tokens.uniform).Set([(0, 0, 1), (0, 0, 1)])
+    elif normals == "constant":
+        mesh.GetNormalsAttr().Set([(0, 0, 1)])
+        mesh.SetNormalsInterpolation(UsdGeom.Tokens.constant)
+    elif normals == "short":  # vertex interpolation with too few values
+        mesh.GetNormalsAttr().Set([(0, 0, 1)] * 3)
+        mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+    stage.GetRootLayer().Save()
+    return points
+
+
+@pytest.mark.parametrize("orientation", ["leftHanded", "rightHanded"])
+@pytest.mark.parametrize("normals", ["uniform", "constant"])
+def test_units_axes_orientation_and_interpolations(tmp_path, orientation, normals):
+    source = tmp_path / "shapes.usda"
+    points = np.array(_stage(source, orientation=orientation, normals=normals), dtype=np.float64)
+    out = tmp_path / "shapes.glb"
+    summary = bake(source, out)
+    (report,) = summary["primitives"]
+    assert report["normals"] == "supplied" and report["triangles"] == 2 + 3 and "lost" not in report
+    asset = read_gltf(out)
+    (world,) = mesh_worlds(asset.gltf.json)[0]
+    primitive = asset.primitives[0]
+    corners = primitive.faces.reshape(-1)
+    positions = primitive.positions @ world[:3, :3].T + world[:3, 3]
+    # centimetres, Z up, moved 100 up: glTF (x, z, -y) / 100 + (0, 1, 0)
+    expected = np.column_stack([points[:, 0], points[:, 2], -points[:, 1]]) / 100.0 + [0.0, 1.0, 0.0]
+    distance = np.abs(positions[:, None, :] - expected[None]).max(axis=2)
+    assert distance.min(axis=1).max() < 1e-9
+    point = distance.argmin(axis=1)
+    # every triangle is counter-clockwise about its normal (+Z in USD, +Y in glTF)
+    p = positions[primitive.faces]
+    up = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    assert (up[:, 1] > 0).all() and np.allclose(up[:, [0, 2]], 0.0)
+    normals_world = primitive.normals @ np.linalg.inv(world[:3, :3])
+    np.testing.assert_allclose(
+        normals_world / np.linalg.norm(normals_world, axis=1, keepdims=True), [[0, 1, 0]] * len(positions), atol=1e-12
+    )
+    # st and uv2, v flipped to glTF's convention
+    np.testing.assert_allclose(primitive.uvs, np.column_stack([points[point, 0] / 4, 1 - points[point, 1] / 2]), atol=1e-7)
+    tree = asset.gltf.json
+    uv2 = read_gltf(out).gltf  # the second set as written
+    from tangentbake.gltf.document import read_accessor
+
+    second = read_accessor(uv2, tree["meshes"][0]["primitives"][0]["attributes"]["TEXCOORD_1"])
+    np.testing.assert_allclose(second, np.column_stack([points[point, 1] / 2, 1 - points[point, 0] / 4]), atol=1e-7)
+    assert len(np.unique(corners)) == primitive.vertex_count
+
+
+def test_normals_that_do_not_fit_their_interpolation_are_reported_and_computed(tmp_path):
+    source = tmp_path / "short.usda"
+    _stage(source, normals="short", orientation="rightHanded")
+    (report,) = bake(source, tmp_path / "out.glb")["primitives"]
+    assert report["normals"] == "computed"
+    assert report["lost"] == ["normals (3 values for vertex interpolation, which needs 9; computed)"]
+
+
+def test_y_up_metres_stage_is_placed_as_it_is(tmp_path):
+    source = tmp_path / "y.usda"
+    _stage(source, up="Y", meters=1.0, orientation="rightHanded", translate=(1.0, 2.0, 3.0))
+    tree = read_gltf(bake(source, tmp_path / "y.glb") and tmp_path / "y.glb").gltf.json
+    (world,) = mesh_worlds(tree)[0]
+    np.testing.assert_array_equal(world, [[1, 0, 0, 1], [0, 1, 0, 2], [0, 0, 1, 3], [0, 0, 0, 1]])
+
+
+def test_damaged_usd_is_one_line_and_no_output(tmp_path):
+    text = tmp_path / "broken.usda"
+    text.write_text('#usda 1.0\ndef Mesh "m" {\n    point3f[] points = [(0, 0, 0), (1, 0\n')
+    assert_fails(tmp_path, text, "cannot parse USD: ")
+    binary = tmp_path / "broken.usdc"
+    binary.write_bytes(AVOCADO_USD.read_bytes()[:5000])
+    assert_fails(tmp_path, binary, "cannot parse USD: ")
+    garbage = tmp_path / "garbage.usd"
+    garbage.write_bytes(bytes(range(256)) * 16)
+    assert_fails(tmp_path, garbage, "cannot parse USD: ")
+
+
+def test_usd_faces_outside_the_points_are_one_line(tmp_path):
+    source = tmp_path / "bad.usda"
+    source.write_text(
+        '#usda 1.0\ndef Mesh "m" {\n    point3f[] points = [(0, 0, 0), (1, 0, 0), (0, 1, 0)]\n'
+        "    int[] faceVertexCounts = [3]\n    int[] faceVertexIndices = [0, 1, 7]\n}\n"
+    )
+    assert_fails(tmp_path, source, "prim /m: faceVertexIndices outside its 3 points")
+
+
+def test_without_usd_core_the_error_names_the_extra(tmp_path, monkeypatch):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *args: None if name == "pxr" else real(name, *args))
+    out = tmp_path / "out.glb"
+    result = run(CUBE_USD, "-o", out)
+    assert result.exit_code == 2
+    assert result.stderr == (
+        "tangentbake: error: reading USD files needs the package 'usd-core' — pip install 'tangentbake[usd]'\n"
+    )
+    assert result.stdout == "" and not out.exists()
