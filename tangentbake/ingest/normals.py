@@ -204,11 +204,29 @@ def vertex_normals(positions, faces, crease_degrees: float = 60.0):
     if crease_degrees >= 180.0 or m == 0:
         return _smooth(positions, faces), faces.copy(), identity
 
+    # 1. the smooth normals, and the vertices where some pair of faces may exceed the crease
     face_normals, usable, weighted, vertex_sums = _smooth_parts(positions, faces)
+    normals, complex_vertex = _smooth_or_complex(faces, face_normals, usable, vertex_sums, crease_degrees)
+    out_faces = faces.copy()
+    corner_vertex = faces.reshape(-1)
+    complex_corners = np.flatnonzero(complex_vertex[corner_vertex])
+    if len(complex_corners) == 0:
+        return normals, out_faces, identity
+    # 2. per corner of those vertices, the sum of the faces within the crease of its own
+    order, s_vertex, c_normals = _crease_corner_normals(
+        complex_corners, corner_vertex, face_normals, weighted, np.repeat(usable, 3), crease_degrees
+    )
+    # 3. one output vertex per (vertex, distinct normal)
+    return _split_by_normal(normals, out_faces, order, s_vertex, c_normals)
+
+
+def _smooth_or_complex(faces, face_normals, usable, vertex_sums, crease_degrees):
+    """(smooth unit normals (n, 3), complex (n,) bool): the vertices whose fan may hold a pair of
+    faces beyond the crease; vertices without a usable face get their fallback normal here."""
+    n = len(vertex_sums)
     normals, bad = _normalize_rows(vertex_sums)
     corner_vertex = faces.reshape(-1)
     corner_usable = np.repeat(usable, 3)
-
     # Fast path: if every face normal at a vertex lies within crease/2 of the smooth normal,
     # every pair lies within the crease (triangle inequality on the sphere), so all corners
     # there get the plain smooth sum and the vertex is not split. On smooth or mildly curved
@@ -221,13 +239,13 @@ def vertex_normals(positions, faces, crease_degrees: float = 60.0):
     has_usable = np.bincount(corner_vertex[corner_usable], minlength=n) > 0
     complex_vertex &= has_usable
     _fallback_vertices(normals, bad & ~has_usable, faces, face_normals, usable)
+    return normals, complex_vertex
 
-    out_faces = faces.copy()
-    complex_corners = np.flatnonzero(complex_vertex[corner_vertex])
-    if len(complex_corners) == 0:
-        return normals, out_faces, identity
 
-    # Sort the complex corners by vertex (stable: by face within a vertex).
+def _crease_corner_normals(complex_corners, corner_vertex, face_normals, weighted, corner_usable, crease_degrees):
+    """(order, vertex, normal): the complex corners sorted by vertex (stable: by face within a
+    vertex), and each one's unit normal from the faces at its vertex within the crease of its
+    own face."""
     order = complex_corners[np.argsort(corner_vertex[complex_corners], kind="stable")]
     s_vertex = corner_vertex[order]
     s_normal = face_normals[order // 3]
@@ -254,8 +272,16 @@ def vertex_normals(positions, faces, crease_degrees: float = 60.0):
     usable_index = np.where(s_usable, np.arange(count), count)
     first_usable = np.minimum.reduceat(usable_index, group_starts)[group_of]
     c_normals[~s_usable] = c_normals[first_usable[~s_usable]]
+    return order, s_vertex, c_normals
 
-    # Split: one output vertex per (vertex, distinct normal). Exact comparison is intended.
+
+def _split_by_normal(normals, out_faces, order, s_vertex, c_normals):
+    """(normals (k, 3), faces, vertex_map): one output vertex per (vertex, distinct corner
+    normal); per vertex the class used first keeps the vertex index, the rest are appended.
+    ``out_faces`` is re-indexed in place."""
+    n = len(normals)
+    count = len(order)
+    # Exact comparison is intended: equal face sets add the same values in the same order.
     key_order = np.lexsort((c_normals[:, 2], c_normals[:, 1], c_normals[:, 0], s_vertex))
     k_vertex = s_vertex[key_order]
     k_normal = c_normals[key_order]
@@ -268,7 +294,6 @@ def vertex_normals(positions, faces, crease_degrees: float = 60.0):
     corner_id = order[key_order]  # original corner index (3 * face + k)
     class_first_corner = np.minimum.reduceat(corner_id, class_starts)
 
-    # Per vertex, the class used first keeps the vertex index; the rest are appended.
     by_use = np.lexsort((class_first_corner, class_vertex))
     primary = np.ones(len(by_use), dtype=bool)
     primary[1:] = class_vertex[by_use][1:] != class_vertex[by_use][:-1]
@@ -280,7 +305,7 @@ def vertex_normals(positions, faces, crease_degrees: float = 60.0):
     out_normals = np.zeros((n + len(extras), 3), dtype=np.float64)
     out_normals[:n] = normals
     out_normals[class_index] = class_normal
-    vertex_map = np.concatenate([identity, class_vertex[extras]])
+    vertex_map = np.concatenate([np.arange(n, dtype=np.int64), class_vertex[extras]])
     out_faces.reshape(-1)[corner_id] = class_index[class_of_sorted]
     return out_normals, out_faces, vertex_map
 

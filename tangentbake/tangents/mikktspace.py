@@ -309,7 +309,8 @@ def components(nodes: int, rows: np.ndarray, cols: np.ndarray):
 
 
 def mikktspace_frames(positions, normals, uvs, faces, weld_normals=None) -> MikkResult:
-    """MikkTSpace tangents for a triangle mesh (see the module notes).
+    """MikkTSpace tangents for a triangle mesh (see the module notes; each numbered step there
+    is one function below).
 
     positions : (n, 3) float64; normals : (n, 3) float64 unit; uvs : (n, 2) float64 glTF
     convention; faces : (m, 3) int64; weld_normals : (n, 3) float64 or None, the normals as the
@@ -323,19 +324,67 @@ def mikktspace_frames(positions, normals, uvs, faces, weld_normals=None) -> Mikk
     """
     n = len(positions)
     m = len(faces)
-    corners = 3 * m
     # The reference wants v up. -v instead of 1 - v: the same orientation (only UV differences
     # and equality matter), but exact, where 1 - v loses the low digits of small v values
     # (the uv-det sweep passed 1 deg at relative determinant 3e-14 with 1 - v).
     mikk_uv = np.stack([uvs[:, 0], -uvs[:, 1]], axis=1)
+    # 1. weld
     weld_by = normals if weld_normals is None else weld_normals
     wv = weld(positions, weld_by, mikk_uv)[faces]  # (m, 3)
-
-    # --- per-triangle: degeneracy, orientation, unit tangent direction, group-with-any ---
+    # 2. per-triangle: degeneracy, orientation, unit tangent direction, group-with-any
     tangent_dir, degenerate, orient_preserving, nonzero_area, group_with_any = triangle_terms(positions, mikk_uv, faces, FLT_MIN)
     good = ~degenerate
+    # 3. adjacency, as links between corners around one welded vertex
+    link_from, link_to = _corner_links(wv, good, n)
+    # 4. groups: connected components of same-orientation links
+    group, orientation, groups = _orientation_groups(link_from, link_to, degenerate, orient_preserving, group_with_any)
+    del link_from, link_to
+    # 5. evaluate each group: unit directions projected on N, weighted by projected angles
+    summed, group_zero = _group_frames(positions, normals, faces, tangent_dir, group, ~group_with_any & good, groups)
+    del tangent_dir
+    corner_t, corner_w, zero, assigned = _corner_frames(group, orientation, summed, group_zero)
+    # 6. degenerate triangles copy the first good corner with the same welded index
+    flat_wv = wv.ravel()
+    if degenerate.any():
+        _copy_to_degenerate(flat_wv, good, degenerate, corner_t, corner_w, zero, assigned, group)
+    # repairs: what glTF cannot carry
+    default = ~assigned
+    valid = ~zero & ~default
+    face_w = _triangle_w(wv, corner_w, valid, orient_preserving, nonzero_area, n)
+    corner_face_w = np.repeat(face_w, 3)
+    mixed = corner_w != corner_face_w
+    corner_w = corner_face_w
+    _repair_invalid_corners(corner_t, corner_w, valid, flat_wv, normals, faces)
+    repaired = ~valid | mixed
+    corner_tangents = np.concatenate([corner_t, corner_w[:, None]], axis=1).reshape(m, 3, 4)
+    del corner_t
 
-    # --- adjacency and the corner graph ---
+    # Output vertices: corners of one input vertex share a vertex when they share a group (and
+    # so a frame); a repaired corner is its own class.
+    frame_class = np.where(repaired, groups + np.arange(3 * m), group)
+    tangents, out_faces, vertex_map = _reindex(faces, frame_class, corner_tangents, normals)
+    counts = {
+        "degenerate_triangles": int(np.count_nonzero(degenerate)),
+        "group_with_any_triangles": int(np.count_nonzero(group_with_any & good)),
+        "repaired_zero_corners": int(np.count_nonzero(zero & assigned)),
+        "repaired_default_corners": int(np.count_nonzero(default)),
+        "repaired_mixed_w_corners": int(np.count_nonzero(mixed & valid)),
+        "repaired_corners": int(np.count_nonzero(repaired)),
+        "split_vertices": int(len(vertex_map) - n),
+    }
+    return MikkResult(
+        corner_tangents=corner_tangents,
+        reference_valid=(~repaired).reshape(m, 3),
+        tangents=tangents,
+        faces=out_faces,
+        vertex_map=vertex_map,
+        counts=counts,
+    )
+
+
+def _corner_links(wv: np.ndarray, good: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Step 3: (link_from, link_to), pairs of corners 3f + i that share a welded vertex across an
+    edge between two good triangles (each link once)."""
     partner = adjacency(wv, good, n)
     # Corner (f, i) and the neighbour g across edge i (i -> i+1) share the vertex at the start
     # of that edge, which is the end of g's matching edge k: corner (k + 1) % 3 of g. The link
@@ -343,10 +392,18 @@ def mikktspace_frames(positions, normals, uvs, faces, weld_normals=None) -> Mikk
     link_from = np.flatnonzero(partner >= 0)
     link_to = partner[link_from]
     link_to += np.where(link_to % 3 == 2, -2, 1)  # entry 3g + k -> corner 3g + (k + 1) % 3
-    del partner
+    return link_from, link_to
+
+
+def _orientation_groups(link_from, link_to, degenerate, orient_preserving, group_with_any):
+    """Step 4: (group (3m,) per corner, -1 where none; orientation (m,) int8 +1, -1 or 0;
+    number of components). Corners linked through triangles of the same orientation form a
+    component, a group when one of its corners can seed; "group with anything" triangles take
+    the orientation of the earliest group that reaches them, to a fixed point."""
+    corners = 3 * len(degenerate)
+    good = ~degenerate
     face_from = link_from // 3
     face_to = link_to // 3
-
     orientation = np.where(group_with_any, 0, np.where(orient_preserving, 1, -1)).astype(np.int8)
     orientation[degenerate] = 0
     seeds = ~group_with_any & good  # triangles whose corners can start a group
@@ -375,14 +432,12 @@ def mikktspace_frames(positions, normals, uvs, faces, weld_normals=None) -> Mikk
         first[1:] = faces_pending[order][1:] != faces_pending[order][:-1]
         chosen = order[first]
         orientation[faces_pending[chosen]] = orientation[link_to[pending][chosen] // 3]
-    del link_from, link_to, face_from, face_to
-    group = np.where(in_group, labels, -1)
-    del labels, in_group
+    return np.where(in_group, labels, -1), orientation, groups
 
-    # --- evaluate each group: unit directions projected on N, weighted by projected angles ---
-    contributes_face = ~group_with_any & good
+
+def _group_frames(positions, normals, faces, tangent_dir, group, contributes_face, groups):
+    """Step 5: (unit frame (groups, 3) per group, zero (groups,) bool where its sum vanished)."""
     summed = group_sums(positions, normals, faces, tangent_dir, group, contributes_face, groups, FLT_MIN)
-    del tangent_dir
     # Every corner of a group has the same welded vertex, so the same normal: any member will
     # do as the group's representative (repeated-index assignment keeps one of them).
     member = np.flatnonzero(group >= 0)
@@ -397,41 +452,49 @@ def mikktspace_frames(positions, normals, uvs, faces, weld_normals=None) -> Mikk
     along = _dot(group_normal, summed)
     summed -= group_normal * along[:, None]
     group_zero = ~(np.sqrt(_dot(summed, summed)) > 1e-12)
-    summed = _unit_if_nonzero(summed)
+    return _unit_if_nonzero(summed), group_zero
 
+
+def _corner_frames(group, orientation, summed, group_zero):
+    """Each corner's frame from its group: (corner_t (3m, 3), corner_w (3m,), zero (3m,) bool,
+    assigned (3m,) bool); a corner no group reaches keeps the reference's initial (1, 0, 0), -1."""
+    corners = len(group)
     assigned = group >= 0
     corner_w = np.where(assigned, np.repeat(orientation, 3).astype(np.float64), -1.0)
     if assigned.all():
-        corner_t = summed.take(group, axis=0)
-        zero = group_zero.take(group)
-    else:
-        corner_t = np.zeros((corners, 3))
-        corner_t[:, 0] = 1.0  # the reference's initial value, kept where no group reaches
-        corner_t[assigned] = summed[group[assigned]]
-        zero = np.zeros(corners, dtype=bool)
-        zero[assigned] = group_zero[group[assigned]]
+        return summed.take(group, axis=0), corner_w, group_zero.take(group), assigned
+    corner_t = np.zeros((corners, 3))
+    corner_t[:, 0] = 1.0  # the reference's initial value, kept where no group reaches
+    corner_t[assigned] = summed[group[assigned]]
+    zero = np.zeros(corners, dtype=bool)
+    zero[assigned] = group_zero[group[assigned]]
+    return corner_t, corner_w, zero, assigned
 
-    flat_wv = wv.ravel()
-    if degenerate.any():
-        # Degenerate epilogue: copy the first good corner with the same welded index.
-        good_corners = np.flatnonzero(np.repeat(good, 3))
-        bad_corners = np.flatnonzero(np.repeat(degenerate, 3))
-        if len(good_corners):
-            keys, first = np.unique(flat_wv[good_corners], return_index=True)
-            source_of = good_corners[first]
-            pos = np.minimum(np.searchsorted(keys, flat_wv[bad_corners]), len(keys) - 1)
-            hit = keys[pos] == flat_wv[bad_corners]
-            dst = bad_corners[hit]
-            src = source_of[pos[hit]]
-            corner_t[dst] = corner_t[src]
-            corner_w[dst] = corner_w[src]
-            zero[dst] = zero[src]
-            assigned[dst] = assigned[src]
-            group[dst] = group[src]
 
-    # --- repairs: what glTF cannot carry ---
-    default = ~assigned
-    valid = ~zero & ~default
+def _copy_to_degenerate(flat_wv, good, degenerate, corner_t, corner_w, zero, assigned, group) -> None:
+    """Step 6, in place: each corner of a degenerate triangle copies the first good corner with
+    the same welded index (frame, w and the flags that go with it)."""
+    good_corners = np.flatnonzero(np.repeat(good, 3))
+    bad_corners = np.flatnonzero(np.repeat(degenerate, 3))
+    if not len(good_corners):
+        return
+    keys, first = np.unique(flat_wv[good_corners], return_index=True)
+    source_of = good_corners[first]
+    pos = np.minimum(np.searchsorted(keys, flat_wv[bad_corners]), len(keys) - 1)
+    hit = keys[pos] == flat_wv[bad_corners]
+    dst = bad_corners[hit]
+    src = source_of[pos[hit]]
+    corner_t[dst] = corner_t[src]
+    corner_w[dst] = corner_w[src]
+    zero[dst] = zero[src]
+    assigned[dst] = assigned[src]
+    group[dst] = group[src]
+
+
+def _triangle_w(wv, corner_w, valid, orient_preserving, nonzero_area, n) -> np.ndarray:
+    """One w per triangle: the majority of its valid corners; where none is valid, the vote of
+    its welded vertices' valid corners, else its own orientation (else +1)."""
+    m = len(wv)
     w_tri = corner_w.reshape(m, 3)
     valid_tri = valid.reshape(m, 3)
     plus = (valid_tri & (w_tri > 0)).sum(axis=1)
@@ -439,6 +502,7 @@ def mikktspace_frames(positions, normals, uvs, faces, weld_normals=None) -> Mikk
     face_w = np.where(plus >= minus, 1.0, -1.0)
     none_valid = (plus + minus) == 0
     if none_valid.any():
+        flat_wv = wv.ravel()
         votes = np.bincount(flat_wv[valid], weights=corner_w[valid], minlength=n)
         score = votes[wv[none_valid]].sum(axis=1)
         fw = np.where(score < 0.0, -1.0, 1.0)
@@ -446,64 +510,45 @@ def mikktspace_frames(positions, normals, uvs, faces, weld_normals=None) -> Mikk
         own = np.where(orient_preserving[none_valid], 1.0, -1.0)
         fw = np.where(score == 0.0, np.where(nonzero_area[none_valid], own, 1.0), fw)
         face_w[none_valid] = fw
-    corner_face_w = np.repeat(face_w, 3)
-    mixed = corner_w != corner_face_w
-    corner_w = corner_face_w
-    needs = np.flatnonzero(~valid)
-    if len(needs):
-        # same welded vertex, same w, valid: the first such corner
-        valid_corners = np.flatnonzero(valid)
-        key_valid = flat_wv[valid_corners] * 2 + (corner_w[valid_corners] > 0)
-        keys, first = np.unique(key_valid, return_index=True)
-        src_pool = valid_corners[first]
-        k = flat_wv[needs] * 2 + (corner_w[needs] > 0)
-        hit = np.zeros(len(needs), dtype=bool)
-        replacement = np.zeros((len(needs), 3))
-        if len(keys):
-            pos = np.minimum(np.searchsorted(keys, k), len(keys) - 1)
-            hit = keys[pos] == k
-            replacement[hit] = corner_t[src_pool[pos[hit]]]
-        # else: a valid corner of the same triangle
-        rest = np.flatnonzero(~hit)
-        if len(rest):
-            tri = needs[rest] // 3
-            vt = valid_tri[tri]
-            has_valid = vt.any(axis=1)
-            pick = 3 * tri + np.argmax(vt, axis=1)
-            replacement[rest[has_valid]] = corner_t[pick[has_valid]]
-            hit[rest[has_valid]] = True
-        nn = normals[faces.ravel()[needs]]
-        projected = replacement - nn * _dot(nn, replacement)[:, None]
-        plen = np.sqrt(_dot(projected, projected))
-        ok = hit & (plen > 1e-6)
-        out = fallback_tangents(nn)
-        out[ok] = projected[ok] / plen[ok, None]
-        corner_t[needs] = out
-    repaired = ~valid | mixed
-    corner_tangents = np.concatenate([corner_t, corner_w[:, None]], axis=1).reshape(m, 3, 4)
-    del corner_t
+    return face_w
 
-    # Output vertices: corners of one input vertex share a vertex when they share a group (and
-    # so a frame); a repaired corner is its own class.
-    frame_class = np.where(repaired, groups + np.arange(corners), group)
-    tangents, out_faces, vertex_map = _reindex(faces, frame_class, corner_tangents, normals)
-    counts = {
-        "degenerate_triangles": int(np.count_nonzero(degenerate)),
-        "group_with_any_triangles": int(np.count_nonzero(group_with_any & good)),
-        "repaired_zero_corners": int(np.count_nonzero(zero & assigned)),
-        "repaired_default_corners": int(np.count_nonzero(default)),
-        "repaired_mixed_w_corners": int(np.count_nonzero(mixed & valid)),
-        "repaired_corners": int(np.count_nonzero(repaired)),
-        "split_vertices": int(len(vertex_map) - n),
-    }
-    return MikkResult(
-        corner_tangents=corner_tangents,
-        reference_valid=(~repaired).reshape(m, 3),
-        tangents=tangents,
-        faces=out_faces,
-        vertex_map=vertex_map,
-        counts=counts,
-    )
+
+def _repair_invalid_corners(corner_t, corner_w, valid, flat_wv, normals, faces) -> None:
+    """In place: every invalid corner (zero or never assigned) takes the frame of the first valid
+    corner with the same welded vertex and w, else of a valid corner of its own triangle,
+    projected on its normal; else the deterministic fallback."""
+    needs = np.flatnonzero(~valid)
+    if not len(needs):
+        return
+    valid_tri = valid.reshape(-1, 3)
+    # same welded vertex, same w, valid: the first such corner
+    valid_corners = np.flatnonzero(valid)
+    key_valid = flat_wv[valid_corners] * 2 + (corner_w[valid_corners] > 0)
+    keys, first = np.unique(key_valid, return_index=True)
+    src_pool = valid_corners[first]
+    k = flat_wv[needs] * 2 + (corner_w[needs] > 0)
+    hit = np.zeros(len(needs), dtype=bool)
+    replacement = np.zeros((len(needs), 3))
+    if len(keys):
+        pos = np.minimum(np.searchsorted(keys, k), len(keys) - 1)
+        hit = keys[pos] == k
+        replacement[hit] = corner_t[src_pool[pos[hit]]]
+    # else: a valid corner of the same triangle
+    rest = np.flatnonzero(~hit)
+    if len(rest):
+        tri = needs[rest] // 3
+        vt = valid_tri[tri]
+        has_valid = vt.any(axis=1)
+        pick = 3 * tri + np.argmax(vt, axis=1)
+        replacement[rest[has_valid]] = corner_t[pick[has_valid]]
+        hit[rest[has_valid]] = True
+    nn = normals[faces.ravel()[needs]]
+    projected = replacement - nn * _dot(nn, replacement)[:, None]
+    plen = np.sqrt(_dot(projected, projected))
+    ok = hit & (plen > 1e-6)
+    out = fallback_tangents(nn)
+    out[ok] = projected[ok] / plen[ok, None]
+    corner_t[needs] = out
 
 
 def _reindex(faces: np.ndarray, frame_class: np.ndarray, corner_tangents: np.ndarray, normals: np.ndarray):

@@ -164,48 +164,25 @@ def _blocked_frames(positions, uvs, normals, faces, method, uv_epsilon, position
     )
 
 
+def _dot3(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
 def _block_frames(p, t, n, faces, method, uv_epsilon, position_epsilon, full_weight_ratio) -> TriangleFrames:
     """triangle_frames for one block of faces; p, t, n are the vertex attribute columns."""
     corner = _columns(faces)
-    # Edges e1 = p1 - p0, e2 = p2 - p0 and UV edges d1, d2, one component at a time.
+    # 1. edges e1 = p1 - p0, e2 = p2 - p0 and UV edges d1, d2, one component at a time
     e1 = [c.take(corner[1]) - c.take(corner[0]) for c in p]
     e2 = [c.take(corner[2]) - c.take(corner[0]) for c in p]
     d1 = [c.take(corner[1]) - c.take(corner[0]) for c in t]
     d2 = [c.take(corner[2]) - c.take(corner[0]) for c in t]
-
-    def dot3(a, b):
-        return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-
-    normal = [e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2], e1[0] * e2[1] - e1[1] * e2[0]]
-    normal_length2 = dot3(normal, normal)
-    e1_length2 = dot3(e1, e1)
-    e2_length2 = dot3(e2, e2)
     det = d1[0] * d2[1] - d2[0] * d1[1]
-    # A NaN or inf anywhere in a triangle's positions or UVs reaches its cross product or its
-    # determinant (inf * 0 and inf - inf are NaN), so two checks cover all twelve inputs.
-    finite = np.isfinite(normal_length2) & np.isfinite(det)
-    # Squared form of |e1 x e2| > eps |e1| |e2|: no square roots for the decision.
-    position_degenerate = ~(normal_length2 > position_epsilon**2 * e1_length2 * e2_length2)
-
-    # Corner angles from the shared |e1 x e2| and each corner's edge dot product (atan2 is
-    # accurate near 0 and pi, and needs no normalized edges).
-    twice_area = np.sqrt(normal_length2)
-    e1_dot_e2 = dot3(e1, e2)
-    angle = np.stack(
-        [
-            fpmath.atan2(twice_area, e1_dot_e2),
-            fpmath.atan2(twice_area, e1_length2 - e1_dot_e2),  # (p0 - p1).(p2 - p1)
-            fpmath.atan2(twice_area, e2_length2 - e1_dot_e2),  # (p0 - p2).(p1 - p2)
-        ],
-        axis=1,
-    )
-
+    # 2. the 3D side: face normal, its length, position degeneracy, corner angles
+    normal, twice_area, finite, position_degenerate, angle = _triangle_geometry(e1, e2, det, position_epsilon)
+    # 3. UV degeneracy
     if method == "seed":
         # The tutorial's variant: normalize the edges first. Kept faithfully for comparison.
-        e1 = list(unit(np.stack(e1, axis=1)).T)
-        e2 = list(unit(np.stack(e2, axis=1)).T)
-        d1 = list(unit(np.stack(d1, axis=1)).T)
-        d2 = list(unit(np.stack(d2, axis=1)).T)
+        e1, e2, d1, d2 = (list(unit(np.stack(v, axis=1)).T) for v in (e1, e2, d1, d2))
         det = d1[0] * d2[1] - d2[0] * d1[1]
         uv_degenerate = ~(np.abs(det) >= SEED_DET_EPSILON)
     else:
@@ -213,42 +190,17 @@ def _block_frames(p, t, n, faces, method, uv_epsilon, position_epsilon, full_wei
         uv_degenerate = ~(det * det > uv_epsilon**2 * uv_length2)
     uv_degenerate |= ~finite
     position_degenerate |= ~finite
-
-    # T = (dv2 e1 - dv1 e2) / det; only its direction is kept, so multiply by sign(det) instead
-    # of dividing (and a tiny det can no longer overflow).
+    # 4. the unit tangent direction (and for exact the UV map's conditioning)
     det_sign = np.sign(det)
-    a = d2[1] * det_sign
-    b = d1[1] * det_sign
-    tangent = np.stack([e1[k] * a - e2[k] * b for k in range(3)])  # (3, m)
-    t2 = dot3(tangent, tangent)
-    length = np.sqrt(t2)
-    conditioning = None
-    if method != "seed":
-        # q = smaller / larger singular value of the UV-to-3D map [dP/du dP/dv]: with T, B its
-        # columns times |det|, q / (1 + q^2) = |T x B| / (|T|^2 + |B|^2) = |det| |e1 x e2| / (...)
-        bit = [(d1[0] * e2[k] - d2[0] * e1[k]) * det_sign for k in range(3)]
-        denominator = t2 + dot3(bit, bit)
-        del bit
-        with np.errstate(invalid="ignore", divide="ignore"):
-            ratio = np.where(denominator > 0.0, np.abs(det) * twice_area / np.where(denominator > 0.0, denominator, 1.0), 0.0)
-        q = 2.0 * ratio / (1.0 + np.sqrt(np.maximum(0.0, 1.0 - 4.0 * ratio * ratio)))
-        conditioning = np.minimum(q / full_weight_ratio, 1.0)
-    tangent /= np.where(length > 0.0, length, 1.0)
-
+    tangent, conditioning = _tangent_direction(
+        e1, e2, d1, d2, det, det_sign, twice_area, None if method == "seed" else full_weight_ratio
+    )
+    # 5. handedness by the glTF rule
     face_normal = [c.take(corner[0]) + c.take(corner[1]) + c.take(corner[2]) for c in n]
-    handedness = -det_sign * np.sign(dot3(face_normal, normal))
+    handedness = -det_sign * np.sign(_dot3(face_normal, normal))
     bitangent = None
     if method == "seed":
-        bitangent = np.stack([(d1[0] * e2[k] - d2[0] * e1[k]) * det_sign for k in range(3)])
-        bitangent = unit(bitangent.T)
-        tangent = tangent.T.copy()
-        # Degenerate seed triangles still contribute the tutorial's fixed frame; its handedness
-        # is then decided from that frame exactly as the tutorial does (B against N x T).
-        tangent[uv_degenerate] = (1.0, 0.0, 0.0)
-        bitangent[uv_degenerate] = (0.0, 0.0, 1.0)
-        n_unit = unit(np.stack(face_normal, axis=1)[uv_degenerate])
-        seed_sign = np.sign(dot(cross(n_unit, tangent[uv_degenerate]), bitangent[uv_degenerate]))
-        handedness[uv_degenerate] = -seed_sign
+        tangent, bitangent = _seed_frames(tangent, e1, e2, d1, d2, det_sign, face_normal, uv_degenerate, handedness)
         degenerate = position_degenerate
     else:
         degenerate = uv_degenerate | position_degenerate
@@ -268,6 +220,72 @@ def _block_frames(p, t, n, faces, method, uv_epsilon, position_epsilon, full_wei
         area=0.5 * np.where(finite, twice_area, 0.0),
         conditioning=conditioning,
     )
+
+
+def _triangle_geometry(e1, e2, det, position_epsilon):
+    """(normal e1 x e2 as components, |e1 x e2|, finite, position_degenerate, corner angles (m, 3))."""
+    normal = [e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2], e1[0] * e2[1] - e1[1] * e2[0]]
+    normal_length2 = _dot3(normal, normal)
+    e1_length2 = _dot3(e1, e1)
+    e2_length2 = _dot3(e2, e2)
+    # A NaN or inf anywhere in a triangle's positions or UVs reaches its cross product or its
+    # determinant (inf * 0 and inf - inf are NaN), so two checks cover all twelve inputs.
+    finite = np.isfinite(normal_length2) & np.isfinite(det)
+    # Squared form of |e1 x e2| > eps |e1| |e2|: no square roots for the decision.
+    position_degenerate = ~(normal_length2 > position_epsilon**2 * e1_length2 * e2_length2)
+    # Corner angles from the shared |e1 x e2| and each corner's edge dot product (atan2 is
+    # accurate near 0 and pi, and needs no normalized edges).
+    twice_area = np.sqrt(normal_length2)
+    e1_dot_e2 = _dot3(e1, e2)
+    angle = np.stack(
+        [
+            fpmath.atan2(twice_area, e1_dot_e2),
+            fpmath.atan2(twice_area, e1_length2 - e1_dot_e2),  # (p0 - p1).(p2 - p1)
+            fpmath.atan2(twice_area, e2_length2 - e1_dot_e2),  # (p0 - p2).(p1 - p2)
+        ],
+        axis=1,
+    )
+    return normal, twice_area, finite, position_degenerate, angle
+
+
+def _tangent_direction(e1, e2, d1, d2, det, det_sign, twice_area, full_weight_ratio):
+    """(unit tangent (3, m), conditioning (m,) or None when full_weight_ratio is None)."""
+    # T = (dv2 e1 - dv1 e2) / det; only its direction is kept, so multiply by sign(det) instead
+    # of dividing (and a tiny det can no longer overflow).
+    a = d2[1] * det_sign
+    b = d1[1] * det_sign
+    tangent = np.stack([e1[k] * a - e2[k] * b for k in range(3)])  # (3, m)
+    t2 = _dot3(tangent, tangent)
+    length = np.sqrt(t2)
+    conditioning = None
+    if full_weight_ratio is not None:
+        # q = smaller / larger singular value of the UV-to-3D map [dP/du dP/dv]: with T, B its
+        # columns times |det|, q / (1 + q^2) = |T x B| / (|T|^2 + |B|^2) = |det| |e1 x e2| / (...)
+        bit = [(d1[0] * e2[k] - d2[0] * e1[k]) * det_sign for k in range(3)]
+        denominator = t2 + _dot3(bit, bit)
+        del bit
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ratio = np.where(denominator > 0.0, np.abs(det) * twice_area / np.where(denominator > 0.0, denominator, 1.0), 0.0)
+        q = 2.0 * ratio / (1.0 + np.sqrt(np.maximum(0.0, 1.0 - 4.0 * ratio * ratio)))
+        conditioning = np.minimum(q / full_weight_ratio, 1.0)
+    tangent /= np.where(length > 0.0, length, 1.0)
+    return tangent, conditioning
+
+
+def _seed_frames(tangent, e1, e2, d1, d2, det_sign, face_normal, uv_degenerate, handedness):
+    """The seed variant's (m, 3) tangent and bitangent; its degenerate triangles get the
+    tutorial's fixed frame and, in ``handedness`` (in place), the sign the tutorial gives it."""
+    bitangent = np.stack([(d1[0] * e2[k] - d2[0] * e1[k]) * det_sign for k in range(3)])
+    bitangent = unit(bitangent.T)
+    tangent = tangent.T.copy()
+    # Degenerate seed triangles still contribute the tutorial's fixed frame; its handedness
+    # is then decided from that frame exactly as the tutorial does (B against N x T).
+    tangent[uv_degenerate] = (1.0, 0.0, 0.0)
+    bitangent[uv_degenerate] = (0.0, 0.0, 1.0)
+    n_unit = unit(np.stack(face_normal, axis=1)[uv_degenerate])
+    seed_sign = np.sign(dot(cross(n_unit, tangent[uv_degenerate]), bitangent[uv_degenerate]))
+    handedness[uv_degenerate] = -seed_sign
+    return tangent, bitangent
 
 
 def corner_angles(positions, faces) -> np.ndarray:
