@@ -135,9 +135,11 @@ def bake(input, output, method, weight, crease, unwrap, overwrite, as_json, quie
       tangentbake bake fixtures/Spot/spot_triangulated.obj -o spot.glb
       tangentbake bake scene.gltf -o baked/scene.gltf --overwrite --json
     """
+    from . import progress
     from .pipeline import bake_file
 
     options = build_bake_options(method, weight, crease, unwrap, overwrite)
+    progress.enable(quiet=quiet)  # a line on a terminal's stderr only
     summary = bake_file(input, output, options)
     print_summary(summary, as_json, quiet, _bake_lines)
 

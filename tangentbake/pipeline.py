@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import arrays, contract, ingest
+from . import arrays, contract, ingest, progress
 from .errors import InputError, InternalError, TangentbakeError  # noqa: F401 (InternalError re-exported)
 from .gltf.writer import write_asset
 from .mesh import Primitive
@@ -80,11 +80,13 @@ def bake_primitive(primitive: Primitive, options: BakeOptions, path, timings: di
         return primitive, {}, report
     timings = {} if timings is None else timings
     mark = time.perf_counter()
+    progress.update("bake", step="normals")  # then the unwrap's own line, if it unwraps
     try:
         prepared = ingest.prepare(primitive, options.ingest)
     except InputError as error:
         raise _named(path, error) from None
     timings["prepare"] = timings.get("prepare", 0.0) + time.perf_counter() - mark
+    progress.update("bake", step="tangents", advance=_prepare_work(primitive, options))
     mark = time.perf_counter()
     baked = bake_tangents(prepared, options.tangents)
     check_tangents(baked)
@@ -92,6 +94,7 @@ def bake_primitive(primitive: Primitive, options: BakeOptions, path, timings: di
     if any(delta is not None for delta in morphs):
         baked = baked.with_(morph_tangents=morphs)
     timings["tangents"] = timings.get("tangents", 0.0) + time.perf_counter() - mark
+    progress.update("bake", advance=primitive.face_count)
     stats = baked.stats
     change = {"tangents": True, "normals": _normals_changed(primitive, prepared), "uvs": bool(stats.get("unwrapped"))}
     if rebake:
@@ -193,17 +196,35 @@ def framed_primitives(asset, method: str | None = None, unwrap: str = "never") -
     return result
 
 
+def _prepare_work(primitive: Primitive, options: BakeOptions) -> float:
+    """Progress units of a primitive's prepare stage: its triangles, 16 times over where it is
+    unwrapped (per triangle, the unwrap costs about 16 times the load or the tangents)."""
+    unwraps = primitive.uvs is None or options.ingest.unwrap == "always"
+    return primitive.face_count * (16.0 if unwraps else 1.0)
+
+
 def bake_file(input_path, output_path, options: BakeOptions = BakeOptions(), durable: bool = True) -> dict:
     """Bake tangents into ``input_path`` and write glTF to ``output_path``; returns the summary.
 
     ``durable=False`` skips the fsync of each written file (still written atomically), for a
-    caller that flushes many outputs at once, as the batch runner does."""
+    caller that flushes many outputs at once, as the batch runner does. The stages report to a
+    ``bake`` progress line (tangentbake/progress.py; drawn only where the CLI enabled it)."""
+    with progress.task("bake", total=1.0) as bar:
+        bar.step = "load"
+        return _bake_file(input_path, output_path, options, durable)
+
+
+def _bake_file(input_path, output_path, options: BakeOptions, durable: bool) -> dict:
     timings = {"load": 0.0, "prepare": 0.0, "tangents": 0.0, "write": 0.0}
     started = time.perf_counter()
     asset = ingest.load(input_path)
     timings["load"] = time.perf_counter() - started
+    triangles = sum(primitive.face_count for primitive in asset.primitives)
+    work = sum(_prepare_work(primitive, options) + primitive.face_count for primitive in asset.primitives)
+    progress.update("bake", total=1.5 * triangles + work, advance=triangles)  # load done; write last
     processed, changes, reports = bake_asset(asset, options, timings)
 
+    progress.update("bake", step="write")
     mark = time.perf_counter()
     written = write_asset(asset, processed, output_path, changes, durable=durable, compress=options.compress)
     timings["write"] = time.perf_counter() - mark

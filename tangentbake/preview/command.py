@@ -170,6 +170,9 @@ def preview(
         tolerance=tolerance,
         max_losses=max_losses,
     )
+    from .. import progress
+
+    progress.enable(quiet=quiet)  # a line on a terminal's stderr only
     summary = render_preview(input, output, options, normal_map=normal_map, lose_device=lose_device, verify=verify)
     print_summary(summary, as_json, quiet, _summary_lines)
     if "verify" in summary and not summary["verify"]["passed"]:

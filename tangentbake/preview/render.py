@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .. import arrays
+from .. import arrays, progress
 from ..errors import DeviceError
 from .device import Device, FaultSchedule, HResult, Pool, PresentParams
 from .raster import tile_grid
@@ -203,6 +203,7 @@ class Renderer:
                 for vertices, indices in self._buffers:
                     if device.draw_indexed(vertices, indices, effect, rect) is not HResult.OK:
                         return None
+                    progress.update("preview", advance=1)
         device.set_render_target(0, self._default["color"])
         device.set_render_target(1, self._default.get("normal"))
         device.set_depth_surface(self._default["depth"])
@@ -226,6 +227,7 @@ class Renderer:
             for rect in tiles:
                 if device.draw_indexed(vertices, indices, effect, rect) is not HResult.OK:
                     return None
+                progress.update("preview", advance=1)
         if device.end_scene() is not HResult.OK:
             return None
         result, color = device.get_render_target_data(self._default["color"])
@@ -263,7 +265,8 @@ class Renderer:
             while True:
                 if ready:
                     mark = time.perf_counter()
-                    frame = self._draw_frame()
+                    with progress.task("preview", total=self._calls_per_frame()):  # a draw call per tile
+                        frame = self._draw_frame()
                     self.timings["frames"] += time.perf_counter() - mark
                     if frame is not None:
                         break
