@@ -34,7 +34,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..arrays import dot as _dot
 from .bands import ExactSum, KeyedSum, TileSum, bound_exponent, map_bands
 
 GL, DX, INCONCLUSIVE = "gl", "dx", "inconclusive"
@@ -67,19 +66,29 @@ class GreenVerdict:
         }
 
 
-def slopes(normals: np.ndarray, valid: np.ndarray, min_z: float):
+def planes(normals) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(x, y, z) component planes of (h, w, 3) normals (views), or the planes as given."""
+    if isinstance(normals, np.ndarray):
+        return normals[..., 0], normals[..., 1], normals[..., 2]
+    return tuple(normals)
+
+
+def slopes(normals, valid: np.ndarray, min_z: float):
     """gx = -nx/nz and gr = +ny/nz (OpenGL hypothesis, rows down), zero where unusable.
 
-    normals : (h, w, 3) float64 ; valid : (h, w) bool. Returns gx, gr (h, w) and ok (h, w).
+    normals : (h, w, 3) float64 or its three component planes (each (h, w)); valid : (h, w)
+    bool. Returns gx, gr (h, w) and ok (h, w).
     """
-    nz = normals[..., 2]
-    length = np.sqrt(_dot(normals, normals))
+    nx, ny, nz = planes(normals)
+    length = nx * nx + ny * ny
+    length += nz * nz
+    np.sqrt(length, out=length)
     # min_z is a cosine (tilt below ~73 deg): compare nz with min_z * |n| so mip 0 needs no normalization.
     ok = valid & (nz > min_z * length)
     inverse = np.divide(1.0, nz, out=np.zeros_like(nz), where=ok)
-    gx = normals[..., 0] * inverse
+    gx = nx * inverse
     np.negative(gx, out=gx)
-    gr = normals[..., 1] * inverse
+    gr = ny * inverse
     return gx, gr, ok
 
 
@@ -111,15 +120,27 @@ def _score(ab: float, aa: float, bb: float) -> float | None:
 def downsample(normals: np.ndarray, valid: np.ndarray):
     """One mip down: box filter of the valid normals, renormalized; a texel is valid only when
     all four of its sources are (so island borders do not leak into the next level)."""
-    h, w = normals.shape[0] // 2 * 2, normals.shape[1] // 2 * 2
-    n = np.where(valid[:h, :w, None], normals[:h, :w], 0.0)
-    summed = n[0::2, 0::2] + n[1::2, 0::2] + n[0::2, 1::2] + n[1::2, 1::2]
+    down, ok = downsample_planes(planes(normals), valid)
+    return np.stack(down, axis=-1), ok
+
+
+def downsample_planes(normals, valid: np.ndarray):
+    """downsample on component planes: ((x, y, z) planes of the next level, valid)."""
+    h, w = valid.shape[0] // 2 * 2, valid.shape[1] // 2 * 2
     v = valid[:h, :w]
+    summed = []
+    for component in normals:
+        c = np.where(v, component[:h, :w], 0.0)
+        summed.append(c[0::2, 0::2] + c[1::2, 0::2] + c[0::2, 1::2] + c[1::2, 1::2])
     ok = v[0::2, 0::2] & v[1::2, 0::2] & v[0::2, 1::2] & v[1::2, 1::2]
-    length = np.sqrt(_dot(summed, summed))
+    length = summed[0] * summed[0] + summed[1] * summed[1]
+    length += summed[2] * summed[2]
+    np.sqrt(length, out=length)
     ok &= length > 0.0
-    summed /= np.where(ok, length, 1.0)[..., None]
-    return summed, ok
+    divisor = np.where(ok, length, 1.0)
+    for component in summed:
+        component /= divisor
+    return tuple(summed), ok
 
 
 def integration_residuals(normals: np.ndarray, valid: np.ndarray, min_z: float):
@@ -128,9 +149,9 @@ def integration_residuals(normals: np.ndarray, valid: np.ndarray, min_z: float):
     Runs on the first mip no larger than FFT_MAX_SIZE (the answer is a global ratio; full
     resolution adds cost, not information). Returns (residual_gl, residual_dx) in [0, 1] or None.
     """
-    n, v = normals, valid
-    while max(n.shape[:2]) > FFT_MAX_SIZE:
-        n, v = downsample(n, v)
+    n, v = planes(normals), valid
+    while max(v.shape) > FFT_MAX_SIZE:
+        n, v = downsample_planes(n, v)
     gx, gr, ok = slopes(n, v, min_z)
     if np.count_nonzero(ok) < MIN_BLOCKS:
         return None, None
@@ -156,14 +177,14 @@ def integration_residuals(normals: np.ndarray, valid: np.ndarray, min_z: float):
 
 
 class ArraySource:
-    """Bands of a level held as whole arrays: (normals rows, valid rows)."""
+    """Bands of a level held as whole arrays: (component planes rows, valid rows)."""
 
-    def __init__(self, normals: np.ndarray, valid: np.ndarray):
-        self.normals, self.valid = normals, valid
-        self.shape = normals.shape[:2]
+    def __init__(self, normals, valid: np.ndarray):
+        self.normals, self.valid = planes(normals), valid
+        self.shape = valid.shape
 
     def __call__(self, y0: int, y1: int):
-        return self.normals[y0:y1], self.valid[y0:y1]
+        return tuple(c[y0:y1] for c in self.normals), self.valid[y0:y1]
 
     def whole(self):
         return self.normals, self.valid
@@ -185,7 +206,7 @@ def _level_blocks(source, min_z: float, want_next: bool):
     b = np.zeros_like(a)
     block_ok = np.zeros(a.shape, dtype=bool)
     nh, nw = h // 2, w // 2
-    following = (np.zeros((nh, nw, 3)), np.zeros((nh, nw), dtype=bool)) if want_next else None
+    following = (tuple(np.zeros((nh, nw)) for _ in range(3)), np.zeros((nh, nw), dtype=bool)) if want_next else None
 
     def band(y0, y1):
         n, v = source(y0, min(h, y1 + 1))
@@ -196,7 +217,10 @@ def _level_blocks(source, min_z: float, want_next: bool):
             a[y0 : y0 + rows], b[y0 : y0 + rows], block_ok[y0 : y0 + rows] = ba[:rows], bb[:rows], bo[:rows]
         down = min(y1, 2 * nh) - y0
         if following is not None and down > 0:
-            following[0][y0 // 2 : (y0 + down) // 2], following[1][y0 // 2 : (y0 + down) // 2] = downsample(n[:down], v[:down])
+            rows_down = slice(y0 // 2, (y0 + down) // 2)
+            down_n, following[1][rows_down] = downsample_planes([c[:down] for c in n], v[:down])
+            for target, component in zip(following[0], down_n):
+                target[rows_down] = component
 
     map_bands(band, h, w)
     return a, b, block_ok, following
@@ -273,8 +297,9 @@ def green_convention(normals: np.ndarray, valid: np.ndarray, thresholds, labels:
 
 
 def green_from_source(source, thresholds, labels: np.ndarray | None = None) -> GreenVerdict:
-    """green_convention on a level-0 source: ``source(y0, y1)`` gives (normals, valid) rows
-    (valid already excluding nz == 0), ``source.shape`` is (h, w), ``source.whole()`` both whole.
+    """green_convention on a level-0 source: ``source(y0, y1)`` gives ((x, y, z) planes, valid)
+    of those rows (valid already excluding nz == 0), ``source.shape`` is (h, w), ``source.whole()``
+    both for every row.
     Levels are walked in row bands (bands.py): the verdict does not depend on the band height."""
     t = thresholds
     residual_gl = residual_dx = None

@@ -688,16 +688,41 @@ def _check_texels(m: _Map) -> bool:
 
 
 class _GreenSource:
-    """Level 0 of the green check, decoded band by band (green.green_from_source)."""
+    """Level 0 of the green check as component planes, band by band (green.green_from_source).
+
+    8-bit data (and 8-bit data widened to 16 bits) is decoded per channel through a table of
+    the 256 codes, made by the same decoding as every other texel, so the planes hold the same
+    values at a fraction of the cost."""
 
     def __init__(self, m: _Map):
         self.m = m
         self.shape = (m.h, m.w)
+        self.tables = None
+        image = m.image
+        if (image.kind == "uint8" or image.widened) and not m.signed:
+            codes = np.arange(256, dtype=np.float64) / 255.0
+            self.tables = m.normals(0, 0, np.stack([codes, codes, codes], axis=-1))
+
+    def planes(self, y0: int, y1: int):
+        m = self.m
+        if self.tables is None:
+            n = m.normals(y0, y1)
+            return n[..., 0], n[..., 1], n[..., 2]
+        raw = m.image.raw[0][y0:y1]
+        channels = 2 if m.two_channel else 3
+        codes = [raw[..., k] for k in range(channels)]
+        if m.image.kind == "uint16":
+            codes = [c >> 8 if m.image.widened == "x256" else c // 257 for c in codes]
+        planes = [self.tables[:, k][c] for k, c in enumerate(codes)]
+        if m.two_channel:  # decode's z = sqrt(max(0, 1 - x^2 - y^2)), on the planes
+            x, y = planes
+            planes.append(np.sqrt(np.maximum(0.0, 1.0 - x**2 - y**2)))
+        return tuple(planes)
 
     def __call__(self, y0: int, y1: int):
-        n = self.m.normals(y0, y1)
+        n = self.planes(y0, y1)
         self.m.progress("green convention", y1 / self.m.h)
-        return n, self.m.green_mask[y0:y1] & (n[..., 2] != 0.0)
+        return n, self.m.green_mask[y0:y1] & (n[2] != 0.0)
 
     def whole(self):
         return self(0, self.m.h)

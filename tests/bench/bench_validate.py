@@ -1,19 +1,25 @@
-"""Validate benchmark: time `tangentbake validate` on 2048^2 and 4096^2 normal maps.
+"""Validate benchmark: `tangentbake validate` of big normal maps against reading them with OpenImageIO.
 
 Run on demand (pytest does not collect it; see conftest.py):
 
-    python tests/bench/bench_validate.py [--sizes 2048 4096] [--repeats 3] [--json out.json]
+    python tests/bench/bench_validate.py [--sizes 2048 4096 8192] [--repeats 3] [--json out.json]
+                                         [--keep DIR]
 
-For each size it generates an 8-bit PNG of a fractal height field (tests/normalmap_fixtures.py)
-and a glTF of four quads whose UV islands cover the map with 16 px dilation padding, then times
+For each size it writes an 8-bit RGB PNG of a periodic fractal height field in the OpenGL
+convention (tests/normalmap_fixtures.py: fractal, normals_from_height, encode), then measures,
+each in its own fresh measuring child (measure.py: wall time, user/system CPU, peak RSS of
+exactly one process tree), alternating between the peers after one untimed warm-up each:
 
-* ``image``: the whole image check in-process (read + checks), median of the repeats;
-* ``image+mesh``: the glTF with the map as its normalTexture (island rasterization, padding,
-  per-island votes on top), median of the repeats;
-* ``process``: one whole ``python -m tangentbake validate MAP.png`` process (start-up included,
-  what a build script pays per file).
+* ``validate``: ``python -m tangentbake validate -q MAP.png``, the whole process (start-up,
+  read, every image check), what a build script pays per map;
+* ``oiio read``: ``python -c`` opening the same PNG with OpenImageIO's ImageInput and reading
+  all of it as uint8 (``read_image``), also a whole process with the same interpreter: the floor
+  any tool that looks at every pixel pays.
 
-Every run's verdict is checked (GL, no errors), so a broken run can never be timed as a fast one.
+Every validate run must exit 0 with the OpenGL verdict and no error (checked on a --json run
+after the timed ones), so a broken run can never be timed as a fast one. The ratios printed are
+validate / oiio read for median wall time and for peak RSS (target: time <= 3x at 4096^2, peak
+under 1 GiB).
 """
 
 from __future__ import annotations
@@ -26,18 +32,22 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]
-sys.path[:0] = [str(REPO), str(REPO / "tests")]
+sys.path[:0] = [str(REPO), str(REPO / "tests"), str(HERE)]
 
-import normalmap_fixtures as F  # noqa: E402
+from measure import MEASURE_CHILD  # noqa: E402
 
-from tangentbake.validate import ValidateOptions, validate_file  # noqa: E402
-
-RECTS = [(0.02, 0.02, 0.48, 0.48), (0.52, 0.02, 0.98, 0.48), (0.02, 0.52, 0.48, 0.98), (0.52, 0.52, 0.98, 0.98)]
+OIIO_READ = (
+    "import sys, OpenImageIO as oiio\n"
+    "image = oiio.ImageInput.open(sys.argv[1])\n"
+    "spec = image.spec()\n"
+    "pixels = image.read_image(0, 0, 0, spec.nchannels, 'uint8')\n"
+    "image.close()\n"
+    "assert pixels is not None and pixels.size == spec.width * spec.height * spec.nchannels\n"
+)
 
 
 def _machine() -> dict:
@@ -46,65 +56,104 @@ def _machine() -> dict:
     return {"cpu": cpu_model(), "cores": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform()}
 
 
-def _timed(function, repeats: int) -> list[float]:
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        function()
-        times.append(time.perf_counter() - start)
-    return times
+def _environment() -> dict:
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env.pop("PYTHONDONTWRITEBYTECODE", None)  # both peers from compiled bytecode
+    return env
+
+
+def _measure(command: list[str], folder: Path) -> dict:
+    out, err = folder / "child.out", folder / "child.err"
+    result = subprocess.run(
+        [sys.executable, "-c", MEASURE_CHILD, str(out), str(err), *command],
+        capture_output=True,
+        text=True,
+        env=_environment(),
+        check=True,
+    )
+    measured = json.loads(result.stdout)
+    if measured["code"] != 0:
+        raise SystemExit(f"{' '.join(command)} exited {measured['code']}: {err.read_text()[-2000:]}")
+    return measured
+
+
+def make_map(size: int, folder: Path) -> Path:
+    import normalmap_fixtures as F
+
+    path = folder / f"fractal{size}.png"
+    if not path.exists():
+        F.write_image(path, F.encode(F.normals_from_height(F.fractal(size, seed=7))))
+    return path
+
+
+def _check(path: Path, folder: Path) -> dict:
+    result = subprocess.run(
+        [sys.executable, "-m", "tangentbake", "validate", "--json", str(path)],
+        capture_output=True,
+        text=True,
+        env=_environment(),
+    )
+    report = json.loads(result.stdout)
+    image = report["files"][0]["images"][0]
+    assert result.returncode == 0 and report["summary"]["errors"] == 0, result.stderr
+    assert image["green"]["verdict"] == "gl", image["green"]
+    return {"verdict": image["green"]["verdict"], "findings": [f["code"] for f in report["files"][0]["findings"]]}
 
 
 def bench(size: int, repeats: int, folder: Path) -> dict:
-    n = F.normals_from_height(F.fractal(size, seed=7))
-    image = F.write_image(folder / f"map{size}.png", F.encode(n))
-    positions, uvs, faces = F.island_quads(RECTS)
-    island_image = F.write_image(folder / f"islands{size}.png", F.island_map(size, RECTS, ["gl"] * 4, padding=16))
-    asset = F.write_gltf(folder, f"quads{size}", positions, uvs, faces, island_image)
-    options = ValidateOptions(compare=())
-
-    def image_only():
-        report = validate_file(image, options)
-        assert report.counts()["error"] == 0 and report.images[0]["green"]["verdict"] == "gl", report.findings
-
-    def with_mesh():
-        report = validate_file(asset, options)
-        assert report.counts()["error"] == 0 and report.images[0]["green"]["verdict"] == "gl", report.findings
-
-    image_only()  # warm-up: imports, allocator
-    result = {"size": size, "image_s": _timed(image_only, repeats), "image_mesh_s": _timed(with_mesh, repeats)}
-    command = [sys.executable, "-m", "tangentbake", "validate", "-q", str(image)]
-    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    process = []
+    path = make_map(size, folder)
+    peers = {
+        "validate": [sys.executable, "-m", "tangentbake", "validate", "-q", str(path)],
+        "oiio read": [sys.executable, "-c", OIIO_READ, str(path)],
+    }
+    runs = {name: [] for name in peers}
+    for name, command in peers.items():
+        _measure(command, folder)  # warm-up: page cache, bytecode
     for _ in range(repeats):
-        start = time.perf_counter()
-        code = subprocess.call(command, stdout=subprocess.DEVNULL, env=env)
-        process.append(time.perf_counter() - start)
-        assert code == 0, code
-    result["process_s"] = process
-    result["command"] = "python -m tangentbake validate -q MAP.png"
+        for name, command in peers.items():
+            runs[name].append(_measure(command, folder))
+    result = {"size": size, "file_bytes": path.stat().st_size, "check": _check(path, folder), "runs": runs}
+    for name, measured in runs.items():
+        result[name] = {
+            "wall_s": statistics.median(r["wall_s"] for r in measured),
+            "cpu_s": statistics.median(r["user_s"] + r["sys_s"] for r in measured),
+            "max_rss_mib": max(r["max_rss_bytes"] for r in measured) / 2**20,
+        }
+    result["time_ratio"] = result["validate"]["wall_s"] / result["oiio read"]["wall_s"]
+    result["cpu_ratio"] = result["validate"]["cpu_s"] / result["oiio read"]["cpu_s"]
+    result["rss_ratio"] = result["validate"]["max_rss_mib"] / result["oiio read"]["max_rss_mib"]
     return result
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sizes", type=int, nargs="+", default=[2048, 4096])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[2048, 4096, 8192])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--keep", type=Path, default=None, help="write (and reuse) the maps here")
     args = parser.parse_args(argv)
+    load = [os.getloadavg()[0]]
     results = []
-    with tempfile.TemporaryDirectory(prefix="tangentbake-bench-validate-") as folder:
+    with tempfile.TemporaryDirectory(prefix="tangentbake-bench-validate-") as scratch:
+        folder = args.keep or Path(scratch)
+        folder.mkdir(parents=True, exist_ok=True)
         for size in args.sizes:
-            results.append(bench(size, args.repeats, Path(folder)))
-    print(f"{'size':>6} {'image (s)':>10} {'image+mesh (s)':>15} {'process (s)':>12}   median of {args.repeats}")
+            results.append(bench(size, args.repeats, folder))
+            load.append(os.getloadavg()[0])
+    print(f"median of {args.repeats}, whole processes; load average {min(load):.1f}-{max(load):.1f}")
+    print(
+        f"{'size':>6} {'validate s':>11} {'oiio read s':>12} {'ratio':>6} {'cpu ratio':>9} {'validate MiB':>13} {'oiio MiB':>9}"
+    )
     for r in results:
+        v, o = r["validate"], r["oiio read"]
         print(
-            f"{r['size']:>6} {statistics.median(r['image_s']):>10.2f} {statistics.median(r['image_mesh_s']):>15.2f} "
-            f"{statistics.median(r['process_s']):>12.2f}"
+            f"{r['size']:>6} {v['wall_s']:>11.2f} {o['wall_s']:>12.2f} {r['time_ratio']:>5.2f}x {r['cpu_ratio']:>8.2f}x "
+            f"{v['max_rss_mib']:>13.0f} {o['max_rss_mib']:>9.0f}"
         )
+    machine = _machine()
+    print(json.dumps(machine))
     if args.json:
-        args.json.write_text(json.dumps({"machine": _machine(), "results": results}, indent=2))
-    print(json.dumps(_machine()))
+        args.json.write_text(json.dumps({"machine": machine, "load_average": load, "results": results}, indent=2))
     return 0
 
 
