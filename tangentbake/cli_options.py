@@ -100,7 +100,7 @@ def green_option(name: str, help: str, *, default=None, extra: tuple[str, ...] =
 # --- the bake options (bake and batch) ----------------------------------------------------------
 
 # Parameter names the decorator adds, in the order they appear in --help.
-BAKE_OPTION_NAMES = ("method", "weight", "crease", "unwrap", "overwrite")
+BAKE_OPTION_NAMES = ("method", "weight", "crease", "unwrap", "overwrite", "compress", "morph_tangents")
 
 _BAKE_OPTIONS = (
     choice_option(

@@ -51,7 +51,15 @@ CONFIG_NAME = "tangentbake.toml"
 _SIZE = re.compile(r"\s*(\d+(?:\.\d+)?)\s*([kmgt]?)(i?b)?\s*", re.IGNORECASE)
 
 # Expected Python types of each key (bool is checked before int: True is an int in Python).
-BAKE_TYPES = {"method": (str,), "weight": (str,), "crease": (int, float), "unwrap": (str,), "overwrite": (bool,)}
+BAKE_TYPES = {
+    "method": (str,),
+    "weight": (str,),
+    "crease": (int, float),
+    "unwrap": (str,),
+    "overwrite": (bool,),
+    "compress": (str,),
+    "morph_tangents": (bool,),
+}
 BATCH_TYPES = {
     "include": (list,),
     "exclude": (list,),
@@ -172,6 +180,8 @@ def flat_options(options: BakeOptions) -> dict:
         "crease": None if options.ingest.crease is None else float(options.ingest.crease),
         "unwrap": options.ingest.unwrap,
         "overwrite": bool(options.overwrite),
+        "compress": options.compress,
+        "morph_tangents": bool(options.morph_tangents),
     }
 
 
