@@ -226,3 +226,49 @@ def test_every_code_is_documented():
     text = DOCS.read_text(encoding="utf-8")
     for code, (severity, _) in CODES.items():
         assert re.search(rf"\| `{code}` \| {severity} \|", text), code
+
+
+# --- the progress line (tangentbake/progress.py) ------------------------------------------------
+
+_PROGRESS = re.compile(
+    r"tangentbake: validate \((read|layout|sampling|texels|green convention)\): +\d+\.\d%(, about (\d+s|\d+:\d\d) left)?"
+)
+
+
+def _progress_pieces(stderr: str):
+    """(progress lines drawn, each after an erase; stderr with them cut out)."""
+    drawn, rest = [], []
+    for i, piece in enumerate(stderr.split("\r\x1b[K")):
+        match = _PROGRESS.match(piece) if i else None
+        if match:
+            drawn.append(match.group(0))
+            piece = piece[match.end() :]
+        rest.append(piece)
+    return drawn, "".join(rest)
+
+
+def test_progress_line_on_a_terminal_only(tmp_path):
+    from test_progress import _run  # the CLI on a pseudo-terminal, line drawn from the start
+
+    path = F.write_image(tmp_path / "map.png", F.encode(F.normals_from_height(F.bumps(512, count=30, seed=2))))
+    out, err, code = _run(["validate", path], tmp_path, terminal=True)
+    drawn, rest = _progress_pieces(err)
+    assert code == 0 and drawn and drawn[0] == "tangentbake: validate (read):   0.0%", err
+    # the stages appear in order, the fraction never goes back, and the line is erased before the report
+    stages = [_PROGRESS.match(line).group(1) for line in drawn]
+    order = ["read", "layout", "sampling", "texels", "green convention"]
+    assert [order.index(s) for s in stages] == sorted(order.index(s) for s in stages)
+    fractions = [float(re.search(r"(\d+\.\d)%", line).group(1)) for line in drawn]
+    assert fractions == sorted(fractions)
+    assert err.endswith("\r\x1b[K")  # erased: nothing of it left on the terminal
+    piped_out, piped_err, piped_code = _run(["validate", path], tmp_path, terminal=False)
+    assert "\x1b" not in piped_err and piped_code == 0
+
+    def timeless(text):
+        return re.sub(r"\(\d+\.\d+ s\)", "(s)", text)
+
+    assert rest.replace("\r", "") == piped_err and timeless(out) == timeless(piped_out)
+    for quiet in (["-q"], ["--json"]):
+        out, err, code = _run(["validate", *quiet, path], tmp_path, terminal=True)
+        assert code == 0 and "\x1b" not in err and "tangentbake: validate" not in err, (quiet, err)
+    assert json.loads(out)["summary"]["exit_code"] == 0

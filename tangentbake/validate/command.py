@@ -100,6 +100,9 @@ def validate(inputs, convention, normal_map, compare, no_compare, no_mesh_checks
         if not quiet and not as_json:
             click.echo(f"validating {path}", err=True)
 
+    from .. import progress as progress_line
+
+    progress_line.enable(quiet=quiet or as_json)  # a line for big maps, on a terminal's stderr only
     report = validate_paths(inputs, options, normal_map=normal_map, progress=progress)
     for file in report.files:
         for problem in file.input_errors:

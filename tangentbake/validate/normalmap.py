@@ -505,6 +505,7 @@ def _code_keys(m: _Map):
         for k in range(channels):
             row <<= 8
             row |= codes[..., k]
+        m.progress("texels", y1 / m.h)
 
     map_bands(band, m.h, m.w)
     return keys

@@ -13,6 +13,7 @@ its file entry and the run goes on with the next input; the run then exits 2.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from pathlib import Path
 
@@ -76,10 +77,50 @@ def _validate_image(report: FileReport, path: Path, options: ValidateOptions, is
         )
         report.images.append({"image": str(path), **facts})
         return
-    image = read_map(path, max_pixels=options.max_pixels)
-    found, stats = check_normal_map(image, options, in_gltf=in_gltf, islands=islands, where=where or {"image": str(path)})
+    with map_progress() as progress:
+        progress("read", 0.0)
+        image = read_map(path, max_pixels=options.max_pixels)
+        found, stats = check_normal_map(
+            image, options, in_gltf=in_gltf, islands=islands, where=where or {"image": str(path)}, progress=progress
+        )
     report.findings.extend(found)
     report.images.append({"image": str(path), **stats})
+
+
+# Where each stage of one map's checks starts on its progress line, and its share of the work
+# (measured on 4096^2 8-bit maps; the read is one call, shown with its elapsed time).
+PROGRESS_STAGES = {
+    "read": (0.0, 0.2),
+    "layout": (0.2, 0.05),
+    "sampling": (0.25, 0.05),
+    "texels": (0.3, 0.15),
+    "green convention": (0.45, 0.55),
+}
+
+
+@contextlib.contextmanager
+def map_progress():
+    """A ``validate`` progress line for one map (tangentbake/progress.py: drawn only when the
+    command enabled it, on a terminal), and the ``progress(stage, fraction)`` callback the
+    checks report to; thread-safe, and it never moves back."""
+    import threading
+
+    from .. import progress
+
+    with progress.task("validate", total=1.0) as bar:
+        state = {"at": 0.0}
+        guard = threading.Lock()
+
+        def report(stage: str, fraction: float) -> None:
+            start, share = PROGRESS_STAGES[stage]
+            at = start + share * min(1.0, max(0.0, fraction))
+            with guard:
+                if at >= state["at"]:
+                    state["at"] = at
+                    bar.step = stage
+                    bar.set(at)
+
+        yield report
 
 
 # --- glTF ---------------------------------------------------------------------------------------
@@ -286,7 +327,10 @@ def _validate_gltf_image(report: FileReport, document, image_index: int, image_u
             meshes.append(MeshUV(primitive.name, primitive.positions, uvs, primitive.faces))
         if meshes:
             islands = build_islands(meshes, image.width, image.height, options.thresholds)
-    found, stats = check_normal_map(image, options, in_gltf=True, islands=islands, where={"image": label, "pointer": pointer})
+    with map_progress() as progress:
+        found, stats = check_normal_map(
+            image, options, in_gltf=True, islands=islands, where={"image": label, "pointer": pointer}, progress=progress
+        )
     report.findings.extend(found)
     report.images.append({"image": label, "pointer": pointer, "used_by": [p.name for p, _, _ in image_users], **stats})
 
@@ -331,6 +375,9 @@ def _validate_mesh(report: FileReport, path: Path, options: ValidateOptions, nor
     if normal_map is not None:
         image = read_map(normal_map, max_pixels=options.max_pixels)
         islands = build_islands(meshes, image.width, image.height, options.thresholds) if meshes and options.mesh_checks else None
-        found, stats = check_normal_map(image, options, in_gltf=False, islands=islands, where={"image": str(normal_map)})
+        with map_progress() as progress:
+            found, stats = check_normal_map(
+                image, options, in_gltf=False, islands=islands, where={"image": str(normal_map)}, progress=progress
+            )
         report.findings.extend(found)
         report.images.append({"image": str(normal_map), "used_by": [m.name for m in meshes], **stats})
