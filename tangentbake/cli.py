@@ -126,9 +126,11 @@ def main():
 def bake(input, output, method, weight, crease, unwrap, overwrite, as_json, quiet):
     """Bake tangents into INPUT and write a glTF 2.0 file with TANGENT.
 
-    INPUT is any mesh: glTF/GLB (everything else in the asset is kept), OBJ, PLY, STL, OFF, or
-    a format pymeshlab reads (COLLADA, 3DS, X3D/VRML, ...). Missing normals are computed,
-    missing UVs unwrapped.
+    INPUT is any mesh: glTF/GLB (everything else in the asset is kept, Draco and meshopt
+    included), FBX and USD (.usd/.usda/.usdc/.usdz: normals, UV sets, stored tangents,
+    materials and nodes kept), OBJ, PLY, STL, OFF, or a format pymeshlab reads (COLLADA, 3DS,
+    X3D/VRML, ...; what it drops is listed as lost). Missing normals are computed, missing UVs
+    unwrapped.
 
     \b
     Example:
