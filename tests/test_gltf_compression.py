@@ -429,3 +429,23 @@ def test_meshopt_parameters_are_checked(compressed, key, value, message, tmp_pat
     with pytest.raises(InputError) as error:
         read_document(bad)
     assert message in str(error.value) and str(bad) in str(error.value)
+
+
+def _draco_view_bytes(path) -> bytes:
+    data = path.read_bytes()
+    tree = _json(path)
+    start, length, _ = _compressed_span(tree, "draco")
+    binary = 20 + struct.unpack_from("<I", data, 12)[0] + 8
+    return data[binary + start : binary + start + length]
+
+
+def test_an_untouched_draco_primitive_keeps_its_bytes(tmp_path):
+    # tangentbake's own Draco output stores TANGENT unquantized, so it meets the contract and is kept.
+    packed = tmp_path / "packed.glb"
+    bake_file(SOURCES["Cube"], packed, BakeOptions(compress="draco", overwrite=True))
+    out = tmp_path / "out.glb"
+    summary = bake_file(packed, out, BakeOptions())
+    assert summary["primitives"][0]["status"] == "kept"
+    assert_valid_gltf(out)
+    assert _draco_view_bytes(out) == _draco_view_bytes(packed)
+    assert _json(out)["extensionsRequired"] == ["KHR_draco_mesh_compression"]
