@@ -12,9 +12,12 @@ Choices and what was measured (xatlas 0.0.11, 2-core machine):
   stage gives them w = −1 and splits the seam vertices by handedness. Flipping them afterwards
   was not done: xatlas packs charts by their rasterized footprint, so a mirrored chart may
   overlap its neighbours.
-- Packing for baking: a fixed 1024-texel target with 4 texels of padding between charts, so a
-  baker's dilation at 1K (and 2 texels at 512) does not bleed one chart into another; bilinear
-  (the default) reserves a texel around each chart for filtering.
+- Packing for baking: charts are laid out at the texel density xatlas itself estimates for a
+  1024-texel atlas (2048 or 4096 for large meshes, below), with 4 texels of padding between
+  charts. That estimate assumes 75 % coverage; at the ≈ 0.49 reached, the atlas grows to about
+  1,270-1,300 texels, so the gap is about 3.2 texels of a 1024² bake (1.6 at 512²): a baker's
+  dilation of 1-2 texels per chart at 1K does not bleed one chart into another. xatlas's
+  ``bilinear`` (a texel reserved around each chart) and 90° chart turns are off (see :func:`pack`).
 - Precision and scale. xatlas takes float32; positions are centred and divided by their extent
   first so large world coordinates keep their digits and uniform scaling or translating the
   mesh gives the same UVs.
@@ -217,6 +220,12 @@ def pack(uvs: np.ndarray, faces: np.ndarray, resolution: int, area: float, creat
     pack_options.resolution = 0
     pack_options.texels_per_unit = math.sqrt(resolution * resolution * _FILL / area)
     pack_options.padding = _PADDING
+    # Neither the texel bilinear filtering reads around a chart (the 4 texels of padding are
+    # wider) nor 90° turns of charts (rotate_charts_to_axis already lays each along its hull):
+    # together they were half of the pack's time (1.1M triangles: 6.2 s -> 3.4 s) and cost no
+    # utilization (0.468 -> 0.474).
+    pack_options.bilinear = False
+    pack_options.rotate_charts = False
     pack_options.create_image = create_image
     atlas.generate(xatlas.ChartOptions(), pack_options)
     return atlas
