@@ -449,3 +449,25 @@ def test_an_untouched_draco_primitive_keeps_its_bytes(tmp_path):
     assert_valid_gltf(out)
     assert _draco_view_bytes(out) == _draco_view_bytes(packed)
     assert _json(out)["extensionsRequired"] == ["KHR_draco_mesh_compression"]
+
+
+def test_a_meshopt_claim_no_stream_can_hold_is_refused_before_decoding(compressed, tmp_path):
+    packed, _ = compressed[("Cube", "meshopt")]
+    data = packed.read_bytes()
+    length = struct.unpack_from("<I", data, 12)[0]
+    tree = json.loads(data[20 : 20 + length])
+    primitive = tree["meshes"][0]["primitives"][0]
+    view = tree["bufferViews"][tree["accessors"][primitive["attributes"]["TEXCOORD_0"]]["bufferView"]]
+    stream = view["extensions"]["EXT_meshopt_compression"]
+    stream["count"] = 1 << 27  # 1 GiB of 8-byte UVs from a few hundred bytes
+    view["byteLength"] = stream["count"] * stream["byteStride"]
+    tree["buffers"][1]["byteLength"] = view.get("byteOffset", 0) + view["byteLength"]
+    text = json.dumps(tree).encode()
+    text += b" " * ((-len(text)) % 4)
+    body = data[20 + length :]
+    bad = tmp_path / "bad.glb"
+    bad.write_bytes(
+        struct.pack("<III", 0x46546C67, 2, 20 + len(text) + len(body)) + struct.pack("<II", len(text), 0x4E4F534A) + text + body
+    )
+    with pytest.raises(InputError, match=f"{1 << 30} bytes claimed from a stream of {stream['byteLength']} bytes"):
+        read_document(bad)

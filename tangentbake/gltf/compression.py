@@ -33,6 +33,7 @@ MESHOPT_FILTERS = ("NONE", "OCTAHEDRAL", "QUATERNION", "EXPONENTIAL")
 # All decoded meshopt views of one document together (the fallback buffer's byteLength is only a
 # claim until the bytes are decoded).
 MAX_DECODED_BYTES = 4 << 30
+MAX_RATIO = 256  # decoded bytes per stream byte accepted
 
 
 def meshopt_extension(view: dict) -> tuple[str, dict] | tuple[None, None]:
@@ -92,6 +93,10 @@ def check_meshopt_view(document, index: int, view: dict) -> None:
         raise document.fail(f"{where}: {count} elements of {stride} bytes do not fill the view's {view['byteLength']} bytes")
     source = extension["buffer"]
     start, length = extension.get("byteOffset", 0), extension["byteLength"]
+    if count * stride > MAX_RATIO * length + 4096:
+        # No meshopt stream expands that much (the vertex codec's densest blocks are 64:1), so
+        # the claim is refused before its output is allocated.
+        raise document.fail(f"{where}: {count * stride} bytes claimed from a stream of {length} bytes")
     if is_fallback_buffer(document.json["buffers"][source]):
         raise document.fail(f"{where}/buffer: buffer {source} is a fallback buffer and holds no data")
     if start + length > len(document.buffers[source]):
