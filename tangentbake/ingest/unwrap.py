@@ -61,6 +61,7 @@ import os
 
 import numpy as np
 
+from ..arrays import classes
 from ..errors import InputError, InternalError, MissingDependency
 
 # Packing target in texels and the gap kept between charts (see the module note).
@@ -153,15 +154,16 @@ _UV_SLACK = 1e-6
 
 
 def _surface_area(points: np.ndarray, faces: np.ndarray) -> float:
-    """Total area of the triangles, summed exactly (math.fsum), so it does not depend on the
-    order numpy's reductions take on a processor."""
+    """Total area of the triangles, summed in index order (a cumulative sum is sequential on
+    every processor, where the order of numpy's sum depends on its SIMD kernels)."""
     p = points.astype(np.float64)
     a, b, c = p[faces[:, 0]], p[faces[:, 1]], p[faces[:, 2]]
     e1, e2 = b - a, c - a
     x = e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1]
     y = e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2]
     z = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
-    return math.fsum((0.5 * np.sqrt(x * x + y * y + z * z)).tolist())
+    area = np.cumsum(0.5 * np.sqrt(x * x + y * y + z * z))
+    return float(area[-1]) if len(area) else 0.0
 
 
 def chart_chunk(meshes: list) -> tuple[list, int]:
@@ -174,7 +176,9 @@ def chart_chunk(meshes: list) -> tuple[list, int]:
     process; a function of its argument only."""
     import xatlas
 
-    area = math.fsum(_surface_area(points.astype(np.float64), faces.astype(np.int64)) for points, faces in meshes)
+    area = 0.0
+    for points, faces in meshes:
+        area += _surface_area(points, faces.astype(np.int64))
     atlas = xatlas.Atlas()
     for points, faces in meshes:
         atlas.add_mesh(points, faces)
@@ -304,7 +308,9 @@ def unwrap(positions, faces, report: dict | None = None, workers: int | None = N
     if not np.isfinite(positions).all():
         raise InputError(None, "unwrap: non-finite positions")
 
-    used = positions[np.unique(faces)]
+    referenced = np.zeros(len(positions), dtype=bool)
+    referenced[faces] = True
+    used = positions[referenced]
     low, high = used.min(axis=0), used.max(axis=0)
     extent = float(np.max(high - low))
     scaled = ((positions - (low + high) / 2.0) / (extent if extent > 0 else 1.0)).astype(np.float32)
@@ -330,7 +336,8 @@ def unwrap(positions, faces, report: dict | None = None, workers: int | None = N
         counts = np.bincount(part, minlength=parts)
         n = len(positions)
         keys = part[by_part, None] * n + good[by_part]
-        unique_keys, local = np.unique(keys, return_inverse=True)
+        first, local = classes(keys.ravel())  # np.unique's answer, 3-6x faster (arrays.classes)
+        unique_keys = keys.ravel()[first]
         local = local.reshape(-1, 3)
         vertex_part = unique_keys // n
         vertex_start = np.searchsorted(vertex_part, np.arange(parts + 1))
