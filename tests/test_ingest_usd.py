@@ -176,3 +176,42 @@ def test_without_usd_core_the_error_names_the_extra(tmp_path, monkeypatch):
         "tangentbake: error: reading USD files needs the package 'usd-core' — pip install 'tangentbake[usd]'\n"
     )
     assert result.stdout == "" and not out.exists()
+
+
+@pytest.mark.parametrize("mirror", [1.0, -1.0], ids=["sheared", "sheared-and-mirrored"])
+def test_a_sheared_world_transform_is_applied_to_the_vertices(tmp_path, mirror):
+    """A non-uniform scale above a rotation shears: no glTF node matrix can hold that, so the
+    vertices carry it (normals by the inverse transpose), and a mirror also reverses the winding
+    so front faces stay in front."""
+    from pxr import Gf, Usd, UsdGeom
+
+    source = tmp_path / "sheared.usda"
+    stage = Usd.Stage.CreateNew(str(source))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)  # unauthored, USD means centimetres
+    parent = UsdGeom.Xform.Define(stage, "/Parent")
+    parent.AddScaleOp().Set(Gf.Vec3f(2.0 * mirror, 1.0, 1.0))
+    child = UsdGeom.Xform.Define(stage, "/Parent/Child")
+    child.AddRotateZOp().Set(30.0)
+    mesh = UsdGeom.Mesh.Define(stage, "/Parent/Child/Square")
+    mesh.GetPointsAttr().Set([(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0)])
+    mesh.GetFaceVertexCountsAttr().Set([4])
+    mesh.GetFaceVertexIndicesAttr().Set([0, 1, 2, 3])
+    mesh.GetNormalsAttr().Set([(0, 0, 1)])
+    mesh.SetNormalsInterpolation(UsdGeom.Tokens.constant)
+    stage.GetRootLayer().Save()
+    out = tmp_path / "sheared.glb"
+    bake(source, out)  # validator-clean: no non-TRS matrix written
+    asset = read_gltf(out)
+    assert "matrix" not in asset.gltf.json["nodes"][0]
+    primitive = asset.primitives[0]
+    angle = np.radians(30.0)
+    rotate = np.array([[np.cos(angle), -np.sin(angle), 0], [np.sin(angle), np.cos(angle), 0], [0, 0, 1]])
+    world = np.diag([2.0 * mirror, 1.0, 1.0]) @ rotate
+    square = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], dtype=np.float64) @ world.T
+    distance = np.abs(primitive.positions[:, None, :] - square[None]).max(axis=2)
+    assert distance.min(axis=1).max() < 1e-6 and primitive.vertex_count == 4
+    # the normal stays +Z (the square lies in z = 0), and every triangle winds counter-clockwise about it
+    np.testing.assert_allclose(primitive.normals, [[0, 0, 1]] * 4, atol=1e-12)
+    p = primitive.positions[primitive.faces]
+    assert (np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])[:, 2] > 0).all()

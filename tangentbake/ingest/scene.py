@@ -196,6 +196,50 @@ def scene_material(input_path, name: str, reference: str | None, candidates=(), 
     return SceneMaterial(name=name, normal_texture=relative, normal_texcoord=texcoord), problem
 
 
+def is_trs(matrix: np.ndarray) -> bool:
+    """Whether a 4x4 matrix is a translation, rotation and scale (what a glTF node's ``matrix``
+    must be): last row (0, 0, 0, 1), columns of the linear part orthogonal (relative 1e-6)."""
+    from ..arrays import dot
+
+    if not np.array_equal(matrix[3], [0.0, 0.0, 0.0, 1.0]) or not np.isfinite(matrix).all():
+        return False
+    columns = [matrix[:3, k] for k in range(3)]
+    lengths = [float(np.sqrt(dot(c, c))) for c in columns]
+    if min(lengths) == 0.0:
+        return False
+    return all(abs(float(dot(columns[i], columns[j]))) <= 1e-6 * lengths[i] * lengths[j] for i, j in ((0, 1), (0, 2), (1, 2)))
+
+
+def reversed_corners(sizes: np.ndarray) -> np.ndarray:
+    """The corner order that reverses every polygon's winding (its first corner stays first)."""
+    sizes = np.asarray(sizes, dtype=np.int64)
+    starts = np.repeat(np.cumsum(sizes) - sizes, sizes)
+    local = np.arange(int(sizes.sum())) - starts
+    return starts + np.where(local == 0, 0, np.repeat(sizes, sizes) - local)
+
+
+def transformed(mesh: CornerMesh, matrix: np.ndarray) -> CornerMesh:
+    """``mesh`` with a node's (sheared) matrix applied to its vertex data: positions by the
+    matrix, normals by the inverse transpose, tangent directions by the linear part, w flipped
+    where it mirrors; all renormalized."""
+    from dataclasses import replace
+
+    from ..arrays import apply, det3, inverse3, unit
+
+    linear = np.asarray(matrix[:3, :3], dtype=np.float64)
+    mirrored = det3(linear) < 0.0
+    # a mirror turns front faces into back faces: reverse the winding to keep them in front
+    order = reversed_corners(mesh.face_sizes) if mirrored else np.arange(len(mesh.positions))
+    positions = apply(linear, mesh.positions[order]) + matrix[:3, 3]
+    normals = None if mesh.normals is None else unit(apply(inverse3(linear).T, mesh.normals[order]))
+    tangents = None
+    if mesh.tangents is not None:
+        directions = unit(apply(linear, mesh.tangents[order, :3]))
+        tangents = np.column_stack([directions, -mesh.tangents[order, 3] if mirrored else mesh.tangents[order, 3]])
+    uv_sets = [(name, uv[order]) for name, uv in mesh.uv_sets]
+    return replace(mesh, positions=positions, normals=normals, tangents=tangents, uv_sets=uv_sets)
+
+
 def build_scene(path, fmt: str, meshes: dict, nodes: list, materials: list) -> Asset:
     """The Asset of a scene file.
 
@@ -215,6 +259,16 @@ def build_scene(path, fmt: str, meshes: dict, nodes: list, materials: list) -> A
         material, problem = scene_material(path, name, reference, candidates, texcoords.get(k, 0))
         resolved.append((material, known[0] if known else problem))
 
+    # A node whose matrix glTF cannot hold (shear from a non-uniform scale above a rotation) gets
+    # its own copy of the mesh with the matrix applied to the vertices, and no matrix.
+    meshes = dict(meshes)
+    placed = []
+    for k, (name, matrix, key) in enumerate(nodes):
+        if matrix is not None and key in meshes and not is_trs(matrix):
+            meshes[("baked", k)] = transformed(meshes[key], matrix)
+            name, matrix, key = name, None, ("baked", k)
+        placed.append((name, matrix, key))
+    nodes = placed
     order = []
     for _, _, key in nodes:
         if key in meshes and key not in order:

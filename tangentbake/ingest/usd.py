@@ -30,7 +30,7 @@ import numpy as np
 from ..arrays import matmul
 from ..errors import InputError, MissingDependency
 from ..mesh import Asset
-from .scene import CornerMesh, build_scene
+from .scene import CornerMesh, build_scene, reversed_corners
 
 USD_TIMEOUT_VARIABLE = "TANGENTBAKE_USD_TIMEOUT"
 # glTF is +Y up: a Z-up stage's (x, y, z) is glTF's (x, z, -y)
@@ -107,12 +107,8 @@ def _asset(path: str, data: dict) -> Asset:
             )
         if len(indices) and (indices.min() < 0 or indices.max() >= len(points)):
             raise InputError(path, f"{label}: faceVertexIndices outside its {len(points)} points")
-        order = np.arange(len(indices))
-        if raw["left_handed"]:
-            # reverse each polygon's corners after its first: clockwise fronts become counter-clockwise
-            starts = np.repeat(np.cumsum(counts) - counts, counts)
-            local = order - starts
-            order = starts + np.where(local == 0, 0, np.repeat(counts, counts) - local)
+        # left-handed: clockwise fronts become counter-clockwise
+        order = reversed_corners(counts) if raw["left_handed"] else np.arange(len(indices))
         corners = indices[order]
         lost = []
         normals, problem = per_corner(raw["normals"], counts, indices, len(points))
