@@ -21,13 +21,27 @@ PACKAGE = Path(__file__).resolve().parent.parent / "tangentbake"
 NOT_IMPORTABLE = {"tangentbake.__main__"}
 
 # One interpreter per module would take half a minute; a parent that has imported nothing of
-# tangentbake forks one child per module instead, and each child starts from that clean state.
+# tangentbake forks one child per module instead (one per core at a time), and each child starts
+# from that clean state.
 _DRIVER = r"""
 import importlib, json, os, subprocess, sys, traceback
 
 failures = {}
-for name in sys.argv[1:]:
-    if hasattr(os, "fork"):
+names = sys.argv[1:]
+if hasattr(os, "fork"):
+    running = {}  # pid -> (module, read end of its pipe)
+
+    def reap():
+        pid, status = os.wait()
+        name, read = running.pop(pid)
+        with os.fdopen(read, "rb") as pipe:
+            message = pipe.read().decode()
+        if status != 0:
+            failures[name] = message or f"exit status {status}"
+
+    for name in names:
+        if len(running) >= (os.cpu_count() or 1):
+            reap()
         read, write = os.pipe()
         pid = os.fork()
         if pid == 0:
@@ -36,16 +50,15 @@ for name in sys.argv[1:]:
             try:
                 importlib.import_module(name)
             except BaseException:
-                os.write(write, traceback.format_exc().encode())
+                os.write(write, traceback.format_exc()[-8000:].encode())  # fits the pipe's buffer
                 code = 1
             os._exit(code)
         os.close(write)
-        with os.fdopen(read, "rb") as pipe:
-            message = pipe.read().decode()
-        _, status = os.waitpid(pid, 0)
-        if status != 0:
-            failures[name] = message or f"exit status {status}"
-    else:
+        running[pid] = (name, read)
+    while running:
+        reap()
+else:
+    for name in names:
         result = subprocess.run([sys.executable, "-c", f"import {name}"], capture_output=True, text=True)
         if result.returncode != 0:
             failures[name] = result.stderr
@@ -70,6 +83,14 @@ def test_every_module_imports_alone_in_a_fresh_interpreter():
     assert result.returncode == 0, result.stderr
     failures = json.loads(result.stdout.strip().splitlines()[-1])
     assert failures == {}, "\n\n".join(f"{name}:\n{message}" for name, message in failures.items())
+
+
+def test_the_driver_reports_a_module_that_fails_to_import():
+    names = ["tangentbake.errors", "tangentbake.no_such_module"]
+    result = subprocess.run([sys.executable, "-c", _DRIVER, *names], capture_output=True, text=True, timeout=120)
+    failures = json.loads(result.stdout.strip().splitlines()[-1])
+    assert list(failures) == ["tangentbake.no_such_module"]
+    assert "ModuleNotFoundError: No module named 'tangentbake.no_such_module'" in failures["tangentbake.no_such_module"]
 
 
 def _imported(module: str, path: Path, modules: dict) -> set[str]:
