@@ -20,7 +20,7 @@ from helpers import FIXTURES
 
 from tangentbake.cli import main
 from tangentbake.validate import Report, ValidateOptions, read_map, validate_file
-from tangentbake.validate import image as image_module
+from tangentbake import images as image_module
 from tangentbake.validate.options import DEFAULT_MAX_PIXELS
 
 SMALL_PNGS = sorted((FIXTURES / "TextureTransformTest").glob("*.png")) + [FIXTURES / "Cube" / "Cube_MetallicRoughness.png"]

@@ -1,11 +1,11 @@
 """Normal-map files for ``convert``: the stored codes and their bit depth in, codes out.
 
-Reading keeps what :func:`tangentbake.preview.images.read_image` throws away: the component type
-(8-bit, 16-bit, float) and the codes themselves, so an image-only conversion of integer data is
-exact (a green flip of code c gives max − c, bit for bit), and the output keeps the input's depth
-by default. Like ``tangentbake/validate/image.py`` it asks OpenImageIO for the raw code values
-(never a colour conversion: a normal map is linear data) and keeps alpha unassociated, so a
-two-channel map stored grey + alpha keeps its X.
+Reading goes through tangentbake/images.py (the one reader: size checks before decoding,
+one-line errors) and keeps what :func:`tangentbake.preview.images.read_image` throws away: the
+component type (8-bit, 16-bit, float) and the codes themselves, so an image-only conversion of
+integer data is exact (a green flip of code c gives max − c, bit for bit), and the output keeps
+the input's depth by default. The raw code values are read (never a colour conversion: a normal
+map is linear data) with alpha unassociated, so a two-channel map stored grey + alpha keeps its X.
 
 Writing goes through :class:`tangentbake.preview.images.AtomicOutputs` (temporary file beside
 the target, renamed when complete): an error never leaves a partial or half-converted file.
@@ -22,9 +22,9 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError, OptionsError, OutputError
-from ..quiet import native_output
+from ..images import DEFAULT_MAX_PIXELS, read_stored
 
-MAX_PIXELS = 16384 * 16384  # the largest texture GPUs take; larger is refused before decoding
+MAX_PIXELS = DEFAULT_MAX_PIXELS  # 16384 x 16384, the largest texture GPUs take; larger is refused before decoding
 MAX_CODE = {"8": 255, "16": 65535}
 DTYPE = {"8": np.uint8, "16": np.uint16, "float": np.float32}
 # Output formats by extension, and the depths each can hold (the first is the default for input
@@ -66,68 +66,30 @@ class SourceMap:
         }
 
 
-def _oiio():
-    import OpenImageIO
-
-    return OpenImageIO
-
-
-def _first_line(text: str) -> str:
-    lines = (text or "").strip().splitlines()
-    return lines[0] if lines else ""
+def _convertible(channels: int, stored_type: str) -> str | None:
+    """What convert refuses before decoding (images.read_stored's ``accept``)."""
+    if channels > 4:
+        return f"{channels}-channel image: convert reads RG, RGB and RGBA normal maps"
+    if stored_type not in ("uint8", "uint16", "half", "float"):
+        return f"{stored_type} pixels: convert reads 8- and 16-bit unsigned integer and float images"
+    return None
 
 
 def read_source(path) -> SourceMap:
     """The normal map at ``path`` (InputError, one line, for anything convert cannot take)."""
     name = os.fspath(path)
-    target = Path(name)
-    if not target.exists():
-        raise InputError(name, "image file not found")
-    if target.is_dir():
-        raise InputError(name, "is a directory, not an image")
-    oiio = _oiio()
-    config = oiio.ImageSpec()
-    config.attribute("oiio:UnassociatedAlpha", 1)
-    with native_output():  # libpng prints its errors on stderr; they become one line here
-        image = oiio.ImageInput.open(name, config)
-        if image is None:
-            raise InputError(name, f"cannot read image ({_first_line(oiio.geterror()) or 'unknown format'})")
-        try:
-            spec = image.spec()
-            width, height, channels = int(spec.width), int(spec.height), int(spec.nchannels)
-            if width <= 0 or height <= 0 or width * height > MAX_PIXELS:
-                raise InputError(
-                    name,
-                    f"image declares {width}x{height} pixels (more than the {MAX_PIXELS:,}-pixel limit, "
-                    "or none): refused before decoding",
-                )
-            if channels < 2:
-                raise InputError(name, "single-channel image: a height or mask map, not a normal map")
-            if channels > 4:
-                raise InputError(name, f"{channels}-channel image: convert reads RG, RGB and RGBA normal maps")
-            basetype = str(spec.format)
-            if basetype == "uint8":
-                depth, request = "8", "uint8"
-            elif basetype == "uint16":
-                depth, request = "16", "uint16"
-            elif basetype in ("half", "float"):
-                depth, request = "float", "float"
-            else:
-                raise InputError(name, f"{basetype} pixels: convert reads 8- and 16-bit unsigned integer and float images")
-            file_format = str(image.format_name())
-            pixels = image.read_image(0, 0, 0, channels, request)
-            if pixels is None:
-                raise InputError(name, f"cannot decode image ({_first_line(image.geterror()) or 'corrupt data'})")
-        finally:
-            image.close()
-    codes = np.ascontiguousarray(np.asarray(pixels).reshape(height * width, channels))
+    stored = read_stored(name, name, name, MAX_PIXELS, accept=_convertible)
+    pixels = stored.levels[0]
+    height, width, channels = pixels.shape
+    depth = {"uint8": "8", "uint16": "16"}.get(stored.kind, "float")
+    codes = np.ascontiguousarray(pixels.reshape(height * width, channels))
     signed = False
     if depth == "float":
         codes = codes.astype(np.float32, copy=False)
         if not np.isfinite(codes).all():
             raise InputError(name, "image holds NaN or infinite values")
         signed = bool(float(codes[:, : min(3, channels)].min()) < -1e-3)
-    return SourceMap(name, width, height, channels, depth, codes, file_format, signed)
+    return SourceMap(name, width, height, channels, depth, codes, stored.file_format, signed)
 
 
 def check_output_path(path) -> None:

@@ -1,10 +1,10 @@
-"""Image files for the preview, through OpenImageIO (imported here only, so --help stays fast).
+"""Image files for the preview, read through tangentbake/images.py (the one reader: size checks
+before decoding, one-line errors, embedded images through a temporary file).
 
-Reading: any format OpenImageIO reads; 8- and 16-bit integer images are decoded in float64 as
-value / (2^bits − 1) (exactly what a GPU's UNORM sampler does), then stored as the caller asks
-(float64 by default; the preview's textures are float32, see scene.TEXTURE_DTYPE). Images
-embedded in a GLB buffer view or a data: URI are written to a temporary file first, because
-the Python binding reads from files; the file is removed before returning.
+Reading: any format OpenImageIO reads; 8- and 16-bit integer images (and other integer widths,
+read as 16-bit) are decoded in float64 as value / (2^bits − 1) (exactly what a GPU's UNORM
+sampler does), then stored as the caller asks (float64 by default; the preview's textures are
+float32, see scene.TEXTURE_DTYPE); half and float images as stored, non-finite values refused.
 
 Writing is atomic: every output of a run is first written to a temporary file next to its
 target, and only when all of them are complete are they renamed into place, so an error never
@@ -22,20 +22,23 @@ import numpy as np
 from ..errors import InputError, OutputError
 from ..files import plain_file_mode
 from ..gltf.material import linear_to_srgb, srgb_to_linear  # noqa: F401 (re-exported)
+from ..images import DEFAULT_MAX_PIXELS, read_stored, read_stored_bytes
+from ..images import first_line as _first_line
+from ..images import oiio as _oiio
 from ..quiet import native_output
-
-MIME_SUFFIX = {"image/png": ".png", "image/jpeg": ".jpg", "image/webp": ".webp", "image/ktx2": ".ktx2"}
-
-
-def _oiio():
-    import OpenImageIO
-
-    return OpenImageIO
-
 
 # Images larger than this are refused before any pixel is decoded (a PNG can declare 100000 x
 # 100000 in a few bytes): 16384 x 16384, the largest texture GPUs take.
-MAX_PIXELS = 16384 * 16384
+MAX_PIXELS = DEFAULT_MAX_PIXELS
+
+
+def _at_most_64_channels(channels: int, _stored_type: str) -> str | None:
+    return f"image declares {channels} channels (more than 64): refused before decoding" if channels > 64 else None
+
+
+# Colour as OpenImageIO decodes it by default (colour premultiplied by alpha), every channel,
+# one channel allowed (grey textures).
+_POLICY = {"min_channels": 1, "max_channels": 64, "accept": _at_most_64_channels, "unassociated_alpha": False}
 
 
 def read_image(path, label: str | None = None, dtype=np.float64, srgb: bool = False) -> np.ndarray:
@@ -46,33 +49,20 @@ def read_image(path, label: str | None = None, dtype=np.float64, srgb: bool = Fa
     so a float32 texture holds the float64 decode correctly rounded, and no float64 copy of
     the image is ever made.
     """
-    oiio = _oiio()
     name = label or os.fspath(path)
-    with native_output():  # libpng prints its errors on stderr; we report them on one line
-        image = oiio.ImageInput.open(os.fspath(path))
-        if image is None:
-            raise InputError(name, f"cannot read image ({_first_line(oiio.geterror()) or 'unknown format'})")
-        try:
-            spec = image.spec()
-            pixels_declared = int(spec.width) * int(spec.height)
-            if spec.width <= 0 or spec.height <= 0 or pixels_declared > MAX_PIXELS or spec.nchannels > 64:
-                raise InputError(
-                    name,
-                    f"image declares {spec.width}x{spec.height} pixels, {spec.nchannels} channels "
-                    f"(more than the {MAX_PIXELS:,}-pixel limit, or none): refused before decoding",
-                )
-            native = {oiio.UINT8: ("uint8", 255), oiio.UINT16: ("uint16", 65535)}.get(spec.format.basetype)
-            if native is not None:
-                pixels = image.read_image(0, 0, 0, spec.nchannels, native[0])
-            else:
-                pixels = image.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
-            if pixels is None:
-                raise InputError(name, f"cannot decode image ({_first_line(image.geterror())})")
-        finally:
-            image.close()
-    pixels = np.asarray(pixels).reshape(spec.height, spec.width, spec.nchannels)
-    if native is not None:
-        levels = np.arange(native[1] + 1, dtype=np.float64) / float(native[1])
+    return _decoded(read_stored(path, name, name, MAX_PIXELS, **_POLICY), name, dtype, srgb)
+
+
+def read_image_bytes(data: bytes, mime: str | None, label: str, dtype=np.float64, srgb: bool = False) -> np.ndarray:
+    """An embedded image (GLB buffer view or data: URI)."""
+    return _decoded(read_stored_bytes(data, label, label, mime, MAX_PIXELS, **_POLICY), label, dtype, srgb)
+
+
+def _decoded(stored, name: str, dtype, srgb: bool) -> np.ndarray:
+    pixels = stored.levels[0]
+    top = {"uint8": 255, "uint16": 65535}.get(stored.kind)
+    if top is not None:
+        levels = np.arange(top + 1, dtype=np.float64) / float(top)
         if srgb:
             levels = srgb_to_linear(levels)
         return levels.astype(dtype)[pixels]
@@ -81,24 +71,6 @@ def read_image(path, label: str | None = None, dtype=np.float64, srgb: bool = Fa
     if srgb:
         return srgb_to_linear(pixels.astype(np.float64)).astype(dtype)
     return pixels.astype(dtype)
-
-
-def read_image_bytes(data: bytes, mime: str | None, label: str, dtype=np.float64, srgb: bool = False) -> np.ndarray:
-    """An embedded image (GLB buffer view or data: URI)."""
-    suffix = MIME_SUFFIX.get(
-        mime or "", ".png" if data[:8] == b"\x89PNG\r\n\x1a\n" else ".jpg" if data[:2] == b"\xff\xd8" else ".bin"
-    )
-    handle, temporary = tempfile.mkstemp(prefix="tangentbake-image-", suffix=suffix)
-    try:
-        with os.fdopen(handle, "wb") as out:
-            out.write(data)
-        return read_image(temporary, label, dtype, srgb)
-    finally:
-        os.unlink(temporary)
-
-
-def _first_line(text: str) -> str:
-    return (text or "").strip().splitlines()[0] if (text or "").strip() else ""
 
 
 def encode_8bit(c: np.ndarray, srgb: bool) -> np.ndarray:

@@ -1,0 +1,339 @@
+"""The one reader of image files, through OpenImageIO (imported here only, lazily, so
+``tangentbake --help`` stays fast): validate, preview and convert all read through it.
+
+What every command gets from it:
+
+* the size a file declares checked against a pixel limit (``--max-pixels`` in validate, 16384^2
+  elsewhere) before any pixel is decoded: PNG and DDS sizes from their first bytes, every other
+  format's from OpenImageIO's header read, KTX2's from its header and level index;
+* the stored values, never a colour conversion (a PNG always reports an sRGB colour space, but a
+  normal map is linear data): 8- and 16-bit codes as uint8/uint16, half and float data as
+  float32 (both exactly), other integer widths as uint16; alpha kept unassociated unless the
+  caller asks for OpenImageIO's default (premultiplied colour);
+* every failure as one ``InputError`` line naming the file and the problem, with what the
+  decoders print themselves (libpng's "libpng error: ...") captured (tangentbake/quiet.py) and
+  used as the detail when OpenImageIO has none; OpenImageIO missing is a ``MissingDependency``;
+* embedded images (GLB buffer views, data: URIs) through a private temporary file, removed
+  before returning (the Python binding reads files only).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError, MissingDependency
+
+DEFAULT_MAX_PIXELS = 1 << 28  # 268,435,456 = 16384 x 16384, the largest texture GPUs take
+
+
+@dataclass
+class StoredImage:
+    """An image file's pixels as stored.
+
+    levels : (h, w, k) arrays, level 0 first (every stored mip level when asked for): uint8,
+        uint16 or float32
+    kind : "uint8", "uint16", "half" or "float" (the stored component type; other integer widths
+        are read as uint16, double as float)
+    bits : stored bits per channel (8, 16, 16, 32)
+    channels : channels read (the file's, or its first ``max_channels``)
+    file_format : OpenImageIO's format name ("png", "dds", "jpeg", ...)
+    compression : OpenImageIO's "compression" attribute ("BC5", "DXT1", "zip", ...) or ""
+    """
+
+    levels: list[np.ndarray]
+    kind: str
+    bits: int
+    channels: int
+    channel_names: tuple[str, ...] = field(default_factory=tuple)
+    file_format: str = ""
+    compression: str = ""
+    icc_profile: bool = False
+    stored_type: str = ""
+
+
+def oiio():
+    """The OpenImageIO module (MissingDependency when it is not installed)."""
+    try:
+        import OpenImageIO
+    except ImportError:  # pragma: no cover - a dependency of the package
+        raise MissingDependency("OpenImageIO", "reading images") from None
+    return OpenImageIO
+
+
+def sniff_suffix(data: bytes) -> str | None:
+    """The file suffix for image bytes, from their magic numbers (None when unknown)."""
+    if data[:8] == b"\x89PNG\r\n\x1a\n":
+        return ".png"
+    if data[:3] == b"\xff\xd8\xff":
+        return ".jpg"
+    if data[:4] == b"RIFF" and data[8:12] == b"WEBP":
+        return ".webp"
+    if data[:4] == b"DDS ":
+        return ".dds"
+    if data[:12] == b"\xabKTX 20\xbb\r\n\x1a\n":
+        return ".ktx2"
+    return None
+
+
+HEADER_BYTES = 32  # enough for a PNG's IHDR and a DDS header's height and width
+KTX2_MAGIC = b"\xabKTX 20\xbb\r\n\x1a\n"
+KTX2_HEADER = 80  # identifier, 9 UInt32 fields, then the index (4 UInt32, 2 UInt64)
+KTX2_LEVEL = 24  # byteOffset, byteLength, uncompressedByteLength (UInt64 each)
+
+
+def ktx2_facts(data: bytes, file_size: int) -> dict:
+    """Width, height and levels of a KTX2 file from its header and level index (KTX 2.0
+    specification, section 3); raises ValueError with the problem when they are inconsistent.
+    ``data`` must hold at least the header and the level index; ``file_size`` is the whole size."""
+    if data[:12] != KTX2_MAGIC:
+        raise ValueError("not a KTX2 file (its identifier is missing)")
+    if len(data) < KTX2_HEADER:
+        raise ValueError(f"truncated KTX2 header ({len(data)} of {KTX2_HEADER} bytes)")
+    fields = [int.from_bytes(data[o : o + 4], "little") for o in range(12, 48, 4)]
+    _, _, width, height, depth, _, faces, levels, _ = fields
+    dfd_offset, dfd_length = int.from_bytes(data[48:52], "little"), int.from_bytes(data[52:56], "little")
+    if width < 1:
+        raise ValueError(f"KTX2 header declares width {width}")
+    if faces not in (1, 6):
+        raise ValueError(f"KTX2 header declares {faces} faces (1 or 6 allowed)")
+    levels = max(1, levels)
+    if levels > MAX_LEVELS:
+        raise ValueError(f"KTX2 header declares {levels} mip levels")
+    end = KTX2_HEADER + KTX2_LEVEL * levels
+    if len(data) < end or file_size < end:
+        raise ValueError(f"truncated KTX2 level index ({min(len(data), file_size)} of {end} bytes)")
+    if dfd_offset + dfd_length > file_size:
+        raise ValueError("its data format descriptor lies past the end of the file")
+    for level in range(levels):
+        at = KTX2_HEADER + KTX2_LEVEL * level
+        offset, length = int.from_bytes(data[at : at + 8], "little"), int.from_bytes(data[at + 8 : at + 16], "little")
+        if offset + length > file_size:
+            raise ValueError(f"mip level {level} lies past the end of the file (truncated?)")
+    return {"width": width, "height": max(1, height), "depth": max(1, depth), "mip_levels": levels, "format": "ktx2"}
+
+
+def check_ktx2(data: bytes, file_size: int, name: str, report_path, max_pixels: int) -> dict:
+    """ktx2_facts as InputErrors (one line naming the file), the size against ``max_pixels``."""
+    prefix = "" if name == str(report_path) else f"{name}: "
+    try:
+        facts = ktx2_facts(data, file_size)
+    except ValueError as error:
+        raise InputError(report_path, f"{prefix}{error}") from None
+    if _too_large(facts["width"], facts["height"], facts["depth"], max_pixels):
+        raise InputError(report_path, f"{prefix}{_size_problem(facts['width'], facts['height'], max_pixels)}")
+    return facts
+
+
+def read_ktx2_head(path: Path, name: str, report_path) -> tuple[bytes, int]:
+    """The header and level index of a KTX2 file (never its pixel data), and its size."""
+    prefix = "" if name == str(report_path) else f"{name}: "
+    try:
+        with open(path, "rb") as handle:
+            return handle.read(KTX2_HEADER + KTX2_LEVEL * MAX_LEVELS), os.fstat(handle.fileno()).st_size
+    except OSError as error:
+        raise InputError(report_path, f"{prefix}cannot read the file ({error.strerror or error})") from None
+
+
+def declared_size(header: bytes) -> tuple[int, int] | None:
+    """(width, height) a PNG or DDS header declares, read from its bytes before any decoder runs
+    (OpenImageIO's own checks come later and word their errors differently), else None."""
+    if header[:8] == b"\x89PNG\r\n\x1a\n" and header[12:16] == b"IHDR" and len(header) >= 24:
+        return int.from_bytes(header[16:20], "big"), int.from_bytes(header[20:24], "big")
+    if header[:4] == b"DDS " and len(header) >= 20:
+        return int.from_bytes(header[16:20], "little"), int.from_bytes(header[12:16], "little")
+    return None
+
+
+def _too_large(width: int, height: int, depth: int, max_pixels: int) -> bool:
+    return width * height * max(1, depth) > max_pixels
+
+
+def _size_problem(width: int, height: int, max_pixels: int, what: str = "declares") -> str:
+    return (
+        f"image {what} {width} x {height} = {width * height:,} pixels, more than --max-pixels {max_pixels:,} "
+        "(a corrupt or malicious header, or a map far larger than any renderer samples); nothing was decoded"
+    )
+
+
+def _check_declared_size(header: bytes, name: str, report_path, max_pixels: int, prefix: str) -> None:
+    size = declared_size(header)
+    if size is not None and _too_large(size[0], size[1], 1, max_pixels):
+        raise InputError(report_path, f"{prefix}{_size_problem(size[0], size[1], max_pixels)}")
+
+
+MAX_LEVELS = 32  # more mip levels than any image up to 2^31 texels a side can have
+
+
+def read_stored(
+    path,
+    name: str | None = None,
+    report_path=None,
+    max_pixels: int = DEFAULT_MAX_PIXELS,
+    *,
+    mips: bool = False,
+    min_channels: int = 2,
+    max_channels: int = 4,
+    accept=None,
+    unassociated_alpha: bool = True,
+) -> StoredImage:
+    """The pixels of the image at ``path`` (every mip level with ``mips``, else level 0).
+
+    Errors are InputErrors against ``report_path`` (default: the path), worded
+    "<name>: <problem>" when ``name`` is not the report path itself (an image of a glTF).
+    min_channels : fewer channels is an error (2: "a height or mask map, not a normal map")
+    max_channels : more channels are cut to the first ``max_channels`` (R, G, B, A in
+        OpenImageIO's order)
+    accept : called with (channels, stored type) before any pixel is decoded; returns a problem
+        (the file is refused with it) or None
+    """
+    path = Path(path)
+    report_path = path if report_path is None else report_path
+    name = name or str(path)
+    prefix = "" if name == str(report_path) else f"{name}: "
+    if not path.exists():
+        raise InputError(report_path, f"{prefix}image file not found")
+    if path.is_dir():
+        raise InputError(report_path, f"{prefix}is a directory, not an image")
+    try:
+        with open(path, "rb") as handle:
+            header = handle.read(HEADER_BYTES)
+    except OSError as error:
+        raise InputError(report_path, f"{prefix}cannot read the file ({error.strerror or error})") from None
+    if not header:
+        raise InputError(report_path, f"{prefix}file is empty")
+    _check_declared_size(header, name, report_path, max_pixels, prefix)
+    module = oiio()
+    from .quiet import native_output
+
+    problem = None
+    policy = (mips, min_channels, max_channels, accept, unassociated_alpha)
+    with native_output() as printed:
+        try:
+            stored = _read_levels(module, path, max_pixels, *policy)
+        except _Refused as refused:
+            problem = str(refused)
+        except MemoryError:
+            problem = "not enough memory to decode it"
+        except (RuntimeError, ValueError, TypeError, OverflowError, SystemError) as error:
+            # The binding's own failures on bytes it could not make sense of.
+            problem = f"cannot decode it ({type(error).__name__}: {str(error).strip() or 'no detail'})"
+    if problem is not None:
+        if problem.endswith(("(unknown format)", "(corrupt data)")):
+            # OpenImageIO had no words for it: what the decoder printed, if anything, says more.
+            detail = first_line(printed.text)
+            if detail:
+                problem = problem[: problem.rindex("(")] + f"({detail})"
+        raise InputError(report_path, f"{prefix}{first_line(problem)}")
+    return stored
+
+
+def read_stored_bytes(
+    data: bytes, name: str, report_path, mime: str | None = None, max_pixels: int = DEFAULT_MAX_PIXELS, **policy
+):
+    """read_stored for an embedded image; ``report_path`` is the file errors are attributed to
+    (the glTF)."""
+    suffix = sniff_suffix(data)
+    if suffix is None:
+        raise InputError(
+            report_path, f"{name}: not a PNG, JPEG, WebP or DDS image (unrecognized bytes{', declared ' + mime if mime else ''})"
+        )
+    _check_declared_size(data[:HEADER_BYTES], name, report_path, max_pixels, "")
+    folder = tempfile.mkdtemp(prefix="tangentbake-image-")
+    temp = Path(folder) / f"image{suffix}"
+    try:
+        temp.write_bytes(data)
+        return read_stored(temp, name=name, report_path=report_path, max_pixels=max_pixels, **policy)
+    finally:
+        try:
+            temp.unlink()
+        except FileNotFoundError:
+            pass
+        os.rmdir(folder)
+
+
+class _Refused(Exception):
+    """A problem with the file found while reading it (the message, without the file's name)."""
+
+
+def first_line(text: str) -> str:
+    lines = [line.strip() for line in str(text or "").strip().splitlines() if line.strip()]
+    return lines[0] if lines else ""
+
+
+def _oiio_problem(oiio, image=None, default: str = "unknown format") -> str:
+    text = (image.geterror() if image is not None else "") or oiio.geterror()
+    return first_line(text) or default
+
+
+def _read_levels(oiio, path: Path, max_pixels: int, mips, min_channels, max_channels, accept, unassociated_alpha):
+    """The stored pixel levels and facts of the file; raises _Refused with the problem."""
+    config = oiio.ImageSpec()
+    if unassociated_alpha:
+        # Unassociated alpha must stay unassociated: by default OpenImageIO premultiplies colour
+        # by alpha on read, which would scale a grey+alpha two-channel map's X by its Y.
+        config.attribute("oiio:UnassociatedAlpha", 1)
+    image = oiio.ImageInput.open(str(path), config)
+    if image is None:
+        raise _Refused(f"cannot read image ({_oiio_problem(oiio)})")
+    try:
+        spec = image.spec()
+        file_format = image.format_name()
+        channels = int(spec.nchannels)
+        width, height, depth = int(spec.width), int(spec.height), int(spec.depth)
+        if width < 1 or height < 1:
+            raise _Refused(f"image declares {width} x {height} pixels: nothing to check")
+        if _too_large(width, height, depth, max_pixels):
+            raise _Refused(_size_problem(width, height * max(1, depth), max_pixels))
+        if depth > 1:
+            raise _Refused(f"a volume (3-D) image of depth {depth}, not a normal map")
+        if channels < min_channels:
+            raise _Refused("single-channel image: a height or mask map, not a normal map")
+        basetype = str(spec.format)
+        if accept is not None:
+            problem = accept(channels, basetype)
+            if problem:
+                raise _Refused(problem)
+        # A 2-channel PNG is stored grey+alpha (OpenImageIO names it Y, A) but a two-channel
+        # normal map written that way holds X, Y: read both as data, never as alpha. More than
+        # max_channels (EXR layers): the first ones, R, G, B, A in OpenImageIO's order.
+        channels = min(channels, max_channels)
+        names = tuple(spec.channelnames)[:channels]
+        if basetype in ("uint8",):
+            kind, bits, request = "uint8", 8, "uint8"
+        elif basetype == "half":
+            kind, bits, request = "half", 16, "float"
+        elif basetype in ("float", "double"):
+            kind, bits, request = "float", 32, "float"
+        else:
+            kind, bits, request = "uint16", 16, "uint16"
+        compression = str(spec.getattribute("compression") or "")
+        icc = spec.getattribute("ICCProfile") is not None
+        levels = []
+        level = 0
+        while level < (MAX_LEVELS if mips else 1):
+            if level and not image.seek_subimage(0, level):
+                break
+            level_spec = image.spec()
+            lw, lh = int(level_spec.width), int(level_spec.height)
+            if lw < 1 or lh < 1 or lw > width or lh > height or int(level_spec.nchannels) < channels:
+                if level == 0:
+                    raise _Refused(f"image declares {lw} x {lh} pixels at mip level 0: nothing to check")
+                break  # a corrupt mip chain ends here; the levels read so far are checked
+            pixels = image.read_image(0, level, 0, channels, request)
+            if pixels is None:
+                raise _Refused(f"cannot decode mip level {level} ({_oiio_problem(oiio, image, 'corrupt data')})")
+            pixels = np.asarray(pixels)
+            if pixels.size != lh * lw * channels:
+                raise _Refused(f"cannot decode mip level {level} (got {pixels.size} values for {lw} x {lh} x {channels})")
+            levels.append(pixels.reshape(lh, lw, channels))
+            level += 1
+            if lw <= 1 and lh <= 1:
+                break
+    finally:
+        image.close()
+    return StoredImage(levels, kind, bits, channels, names, file_format, compression, icc, basetype)
