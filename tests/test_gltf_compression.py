@@ -166,8 +166,14 @@ def test_compress_conversions(compressed, case, target, tmp_path):
         assert (extension in tree.get("extensionsRequired", [])) is present
     primitive = tree["meshes"][0]["primitives"][0]
     if target == "none":
+        # Plain float accessors: quantized attributes dequantized, the same geometry.
         assert all("bufferView" in accessor for accessor in tree["accessors"])
-        assert len(tree["buffers"]) == 1
+        assert len(tree["buffers"]) == 1 and "extensionsUsed" not in tree
+        assert all(tree["accessors"][i]["componentType"] == 5126 for i in primitive["attributes"].values())
+        assert tree["nodes"] == _json(packed)["nodes"]
+        source = read_gltf(packed).primitives[0]
+        assert np.abs(baked.positions - source.positions).max() <= 1e-7 * np.abs(source.positions).max()
+        assert np.abs(baked.uvs - source.uvs).max() <= 1e-7
     elif target == "draco":
         assert "KHR_draco_mesh_compression" in primitive["extensions"]
         assert set(primitive["extensions"]["KHR_draco_mesh_compression"]["attributes"]) == set(primitive["attributes"])

@@ -7,7 +7,8 @@ EXT_meshopt_compression (tangentbake/gltf/writer.py calls them in this order).
    primitive the bake did not change when the output is Draco too, and (remembered in
    ``builder.origins``) every meshopt view, whose stream is reused in step 4 when the output is
    meshopt and the view was not rewritten.
-2. the writer patches the baked primitives (plain accessors).
+2. the writer patches the baked primitives (plain accessors); with ``--compress none``,
+   :func:`dequantize` then turns quantized attributes into FLOAT ones.
 3. :func:`encode_draco_primitives` — ``draco``: each triangle-list primitive is encoded again
    with DracoPy, POSITION (14 bits), NORMAL (10 bits) and TEXCOORD_0 (12 bits) quantized by
    Draco, TANGENT, other TEXCOORD sets and COLOR as unquantized float32 generic attributes
@@ -155,6 +156,42 @@ def builder_values(builder, index: int, normalize: bool) -> np.ndarray | None:
         info = np.iinfo(dtype)
         return np.maximum(values.astype(np.float64) / info.max, -1.0)
     return values.astype(np.float64)
+
+
+# --- --compress none: plain float attributes -----------------------------------------------------
+
+
+def dequantize(builder) -> None:
+    """Every integer POSITION, NORMAL, TANGENT, TEXCOORD and morph target accessor becomes FLOAT
+    (COLOR, JOINTS and WEIGHTS keep their core types; normalized integers are mapped as the
+    accessor rules say, NORMAL and
+    TANGENT xyz renormalized, POSITION bounds recomputed); the node transforms stay as they are,
+    so the geometry is the same. Sparse accessors are left as stored."""
+    tree = builder.json
+    accessors = tree.get("accessors", [])
+    converted: dict[int, int] = {}
+    for mesh in tree.get("meshes", []):
+        for primitive in mesh.get("primitives", []):
+            if compression.DRACO in (primitive.get("extensions") or {}):
+                continue
+            groups = [(primitive.get("attributes", {}), False)] + [(t, True) for t in primitive.get("targets", []) or []]
+            for attributes, is_target in groups:
+                for semantic, index in list(attributes.items()):
+                    geometry = is_target or semantic in FLOAT_ONLY or semantic.startswith("TEXCOORD_")
+                    if not geometry or accessors[index]["componentType"] == FLOAT:
+                        continue
+                    if index not in converted:
+                        values = builder_values(builder, index, normalize=True)
+                        if values is None:
+                            continue
+                        if semantic in ("NORMAL", "TANGENT") and not is_target:
+                            length = np.sqrt(values[:, 0] ** 2 + values[:, 1] ** 2 + values[:, 2] ** 2)
+                            values = values.copy()
+                            values[:, :3] /= np.where(length > 0.0, length, 1.0)[:, None]
+                        converted[index] = builder.add_accessor(
+                            values, FLOAT, minmax=semantic == "POSITION", what=f"accessor {index} ({semantic})"
+                        )
+                    attributes[semantic] = converted[index]
 
 
 # --- step 3 -------------------------------------------------------------------------------------
@@ -372,6 +409,16 @@ def update_extensions(builder, mode: str, meshopt_name: str) -> None:
             tree.pop(key, None)
 
 
+def _needs_quantization(accessor: dict, semantic: str, is_target: bool) -> bool:
+    """Whether an attribute (or morph target) accessor's type is one only KHR_mesh_quantization allows."""
+    kind = accessor["componentType"]
+    if kind == FLOAT:
+        return False
+    if is_target or semantic in FLOAT_ONLY:
+        return True
+    return semantic.startswith("TEXCOORD_") and (kind in (5120, 5122) or not accessor.get("normalized"))
+
+
 def needs_quantization(tree: dict) -> bool:
     """Whether a mesh attribute or morph target accessor uses a component type only
     KHR_mesh_quantization allows."""
@@ -381,12 +428,6 @@ def needs_quantization(tree: dict) -> bool:
             groups = [(primitive.get("attributes", {}), False)] + [(t, True) for t in primitive.get("targets", []) or []]
             for attributes, is_target in groups:
                 for semantic, index in attributes.items():
-                    accessor = accessors[index]
-                    kind = accessor["componentType"]
-                    if kind == FLOAT:
-                        continue
-                    if is_target or semantic in FLOAT_ONLY:
-                        return True
-                    if semantic.startswith("TEXCOORD_") and (kind in (5120, 5122) or not accessor.get("normalized")):
+                    if _needs_quantization(accessors[index], semantic, is_target):
                         return True
     return False

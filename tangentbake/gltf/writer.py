@@ -625,6 +625,8 @@ def write_asset(
                 _patch_primitive(
                     builder, None, target, primitive, {"faces": True, "normals": True, "uvs": True, "tangents": True}
                 )
+    if compress == "none":
+        compressed_writer.dequantize(builder)
     if mode == "draco":
         compressed_writer.encode_draco_primitives(builder)
     compressed_writer.update_extensions(builder, mode, meshopt_name)
