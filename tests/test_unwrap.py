@@ -208,7 +208,7 @@ def test_one_and_two_workers_give_the_same_atlas():
     from tangentbake.generate import torus
     from tangentbake.ingest.unwrap import CHUNK_PARTS, PART_TRIANGLES
 
-    primitive, _ = torus(120, 100)  # 24,000 triangles: 32 partitions of 750 in four chunks
+    primitive, _ = torus(120, 100)  # 24,000 triangles: 32 partitions of 750 in eight chunks
     assert len(primitive.faces) > 2 * CHUNK_PARTS * PART_TRIANGLES
     one, two = {}, {}
     first = unwrap(primitive.positions, primitive.faces, report=one, workers=1)

@@ -58,6 +58,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 
 import numpy as np
 
@@ -71,7 +72,7 @@ _PADDING = 4
 PART_TRIANGLES = 1000
 # Partitions charted together in one xatlas atlas: one task of the process pool. Fixed, so the
 # work is cut the same way whatever the number of workers (and the output with it).
-CHUNK_PARTS = 8
+CHUNK_PARTS = 4
 # Texels per partition in a chunk's own layout: enough that xatlas's packer never rounds a chart
 # (at 64 texels per partition it grew small charts and merged some, raising the stretch).
 _CHUNK_TEXELS = 4096
@@ -235,6 +236,21 @@ def pack(uvs: np.ndarray, faces: np.ndarray, resolution: int, area: float, creat
     return atlas
 
 
+def _worker_start(parent: int) -> None:
+    """A charting worker dies with the process that started it (Linux), so a bake stopped by a
+    signal (a batch's time limit) leaves no worker behind."""
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+            import signal
+
+            ctypes.CDLL(None).prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent:
+        os._exit(0)
+
+
 def usable_cpus() -> int:
     """The CPUs this process may run on."""
     try:
@@ -261,7 +277,7 @@ def _chart_all(chunks: list, workers: int, advance) -> list:
     context = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
     results = [None] * len(chunks)
     try:
-        with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+        with ProcessPoolExecutor(workers, context, _worker_start, (os.getpid(),)) as pool:
             futures = {pool.submit(chart_chunk, chunk): index for index, chunk in enumerate(chunks)}
             for future in as_completed(futures):
                 index = futures[future]
