@@ -325,10 +325,13 @@ def shared_image_checks():
     cache = {}
     real = validate_run.check_normal_map
 
-    def check(image, options, *, in_gltf=False, islands=None, where=None):
+    def check(image, options, *, in_gltf=False, islands=None, where=None, progress=None):
         key = hashlib.sha256(pickle.dumps((replace(image, name=""), options, in_gltf, islands))).digest()
         if key not in cache:
-            cache[key] = (dict(where or {}), real(image, options, in_gltf=in_gltf, islands=islands, where=where))
+            cache[key] = (
+                dict(where or {}),
+                real(image, options, in_gltf=in_gltf, islands=islands, where=where, progress=progress),
+            )
         first, (findings, stats) = cache[key]
         moved = []
         for f in findings:

@@ -139,6 +139,21 @@ def _unit_checks(values, kind: str, component: str, t, where: dict, out: list[Fi
     return finite
 
 
+class _Report:
+    """Findings of one primitive, each located at the primitive (and its TANGENT accessor)."""
+
+    def __init__(self, primitive: Primitive, pointer: str | None):
+        self.findings: list[Finding] = []
+        self.where = {"primitive": primitive.name}
+        self.tangent_pointer = f"{pointer}/attributes/TANGENT" if pointer else None
+        self.normal_pointer = f"{pointer}/attributes/NORMAL" if pointer else None
+
+    def add(self, code: str, message: str, at_tangent: bool = True, **location) -> None:
+        if at_tangent:
+            location["pointer"] = self.tangent_pointer
+        self.findings.append(finding(code, message, **location, **self.where))
+
+
 def check_tangent_data(
     primitive: Primitive,
     options,
@@ -151,52 +166,62 @@ def check_tangent_data(
 
     tangent_component / normal_component : the accessors' component types ("FLOAT", "SHORT", "BYTE")
     pointer : JSON pointer of the primitive in its glTF, e.g. "/meshes/0/primitives/0"
+
+    Steps: 1. finite, unit length and w of TANGENT; 2. NORMAL's own checks (or the finding that
+    there is none); 3. T perpendicular to N; 4. one w per triangle; 5. w against the UV
+    handedness (the w rule, degenerate UV triangles); 6. agreement with freshly computed tangents.
     """
     t = options.thresholds
-    out: list[Finding] = []
-    where = {"primitive": primitive.name}
-    tangent_pointer = f"{pointer}/attributes/TANGENT" if pointer else None
-    normal_pointer = f"{pointer}/attributes/NORMAL" if pointer else None
+    report = _Report(primitive, pointer)
     stats: dict = {"tangents": True}
-    tangents = primitive.tangents
-    faces = primitive.faces
-    xyz, w = tangents[:, :3], tangents[:, 3]
-    referenced = np.zeros(len(tangents), dtype=bool)
-    referenced[faces.ravel()] = True
+    xyz = primitive.tangents[:, :3]
+    referenced = np.zeros(len(xyz), dtype=bool)
+    referenced[primitive.faces.ravel()] = True
 
-    t_finite = _unit_checks(xyz, "TANGENT", tangent_component, t, where, out, tangent_pointer)
+    t_finite = _check_tangent_values(report, primitive, tangent_component, t)
+    if primitive.normals is None:
+        report.add(
+            "TANGENT_WITHOUT_NORMAL", "TANGENT without NORMAL: glTF renderers must use flat normals and ignore these tangents"
+        )
+        return report.findings, stats
+    n_finite = _unit_checks(
+        primitive.normals, "NORMAL", normal_component, t, report.where, report.findings, report.normal_pointer
+    )
+    n_length = _norm(np.where(n_finite[:, None], primitive.normals, 0.0))
+    unit_normals = np.where((n_length > 0)[:, None], primitive.normals / np.where(n_length > 0, n_length, 1.0)[:, None], 0.0)
+    _check_orthogonal(
+        report, stats, xyz, t_finite, n_finite, n_length, unit_normals, referenced, tangent_component, normal_component, t
+    )
+    varies = _check_one_sign_per_triangle(report, stats, primitive)
+    if primitive.uvs is None:
+        return report.findings, stats
+    _check_sign_rule(report, stats, primitive, n_finite, unit_normals, varies, t)
+    _check_method_agreement(report, stats, primitive, options, t_finite, n_length, unit_normals, referenced)
+    return report.findings, stats
+
+
+def _check_tangent_values(report: _Report, primitive: Primitive, component: str, t) -> np.ndarray:
+    """Step 1: TANGENT xyz finite and unit, w exactly +1 or -1; returns the finite vertices."""
+    xyz, w = primitive.tangents[:, :3], primitive.tangents[:, 3]
+    t_finite = _unit_checks(xyz, "TANGENT", component, t, report.where, report.findings, report.tangent_pointer)
     t_finite &= np.isfinite(w)
     sign_ok = (w == 1.0) | (w == -1.0)
     if not sign_ok.all():
         bad = ~sign_ok
         values = np.unique(w[bad & np.isfinite(w)])[:5]
-        out.append(
-            finding(
-                "TANGENT_INVALID_SIGN",
-                f"{int(bad.sum())} of {len(w)} TANGENT w values are not exactly +1 or -1 "
-                f"(e.g. {', '.join(f'{v:.6g}' for v in values) or 'NaN'}); store sign(w)",
-                vertices=_examples(bad),
-                pointer=tangent_pointer,
-                **where,
-            )
+        report.add(
+            "TANGENT_INVALID_SIGN",
+            f"{int(bad.sum())} of {len(w)} TANGENT w values are not exactly +1 or -1 "
+            f"(e.g. {', '.join(f'{v:.6g}' for v in values) or 'NaN'}); store sign(w)",
+            vertices=_examples(bad),
         )
+    return t_finite
 
-    if primitive.normals is None:
-        out.append(
-            finding(
-                "TANGENT_WITHOUT_NORMAL",
-                "TANGENT without NORMAL: glTF renderers must use flat normals and ignore these tangents",
-                pointer=tangent_pointer,
-                **where,
-            )
-        )
-        return out, stats
-    normals = primitive.normals
-    n_finite = _unit_checks(normals, "NORMAL", normal_component, t, where, out, normal_pointer)
-    n_length = _norm(np.where(n_finite[:, None], normals, 0.0))
-    unit_normals = np.where((n_length > 0)[:, None], normals / np.where(n_length > 0, n_length, 1.0)[:, None], 0.0)
 
-    # T . N with both normalized, so this is the cosine of their angle, not a length effect.
+def _check_orthogonal(
+    report: _Report, stats, xyz, t_finite, n_finite, n_length, unit_normals, referenced, tangent_component, normal_component, t
+) -> None:
+    """Step 3: T . N with both normalized, so the cosine of their angle, not a length effect."""
     t_length = _norm(np.where(t_finite[:, None], xyz, 0.0))
     usable = t_finite & n_finite & (t_length > 0) & (n_length > 0) & referenced
     cosine = np.zeros(len(xyz))
@@ -205,34 +230,35 @@ def check_tangent_data(
     skew = np.abs(cosine) > ortho_limit
     stats["max_abs_tangent_dot_normal"] = float(np.abs(cosine).max()) if len(cosine) else 0.0
     if skew.any():
-        out.append(
-            finding(
-                "TANGENT_NOT_ORTHOGONAL",
-                f"{int(skew.sum())} of {int(usable.sum())} tangents are not perpendicular to their normal "
-                f"(|T.N| up to {np.abs(cosine).max():.3g}, limit {ortho_limit:g}); Gram-Schmidt them against N",
-                vertices=_examples(skew),
-                pointer=tangent_pointer,
-                **where,
-            )
+        report.add(
+            "TANGENT_NOT_ORTHOGONAL",
+            f"{int(skew.sum())} of {int(usable.sum())} tangents are not perpendicular to their normal "
+            f"(|T.N| up to {np.abs(cosine).max():.3g}, limit {ortho_limit:g}); Gram-Schmidt them against N",
+            vertices=_examples(skew),
         )
 
-    corner_w = w[faces]
+
+def _check_one_sign_per_triangle(report: _Report, stats, primitive: Primitive) -> np.ndarray:
+    """Step 4: the corners of a triangle share one w; returns the triangles where they do not."""
+    faces = primitive.faces
+    corner_w = primitive.tangents[:, 3][faces]
     varies = ~((corner_w == corner_w[:, :1]).all(axis=1))
     stats["triangles"] = int(len(faces))
     if varies.any():
-        out.append(
-            finding(
-                "TANGENT_SIGN_VARIES_IN_TRIANGLE",
-                f"{int(varies.sum())} of {len(faces)} triangles have corners with different w: "
-                "the tangent space is undefined there; split their vertices",
-                triangles=_examples(varies),
-                pointer=tangent_pointer,
-                **where,
-            )
+        report.add(
+            "TANGENT_SIGN_VARIES_IN_TRIANGLE",
+            f"{int(varies.sum())} of {len(faces)} triangles have corners with different w: "
+            "the tangent space is undefined there; split their vertices",
+            triangles=_examples(varies),
         )
+    return varies
 
-    if primitive.uvs is None:
-        return out, stats
+
+def _check_sign_rule(report: _Report, stats, primitive: Primitive, n_finite, unit_normals, varies, t) -> None:
+    """Step 5: w against the UV handedness under the rule the data follows best (docs/validate.md,
+    "The tangent w rule"), and the triangles with zero UV area."""
+    faces = primitive.faces
+    corner_w = primitive.tangents[:, 3][faces]
     frames = triangle_frames(primitive.positions, primitive.uvs, np.where(n_finite[:, None], unit_normals, 0.0), faces, "exact")
     decidable = ~frames.degenerate & ~varies & np.isfinite(corner_w).all(axis=1)
     triangle_w = np.sign(corner_w[:, 0])
@@ -250,40 +276,36 @@ def check_tangent_data(
         else:
             other = _other(followed)
             rule = f"the w rule the data follows best, the {RULE_NAMES[followed]} (the {RULE_NAMES[other]} fits {_pct(per_rule[other])})"
-        out.append(
-            finding(
-                "TANGENT_SIGN_MISMATCH",
-                f"w disagrees with the UV handedness on {int(mismatch.sum())} of {n_decidable} triangles "
-                f"({_pct(1 - agreement)}; need {_pct(t.sign_min_agreement)} to agree) under {rule}: "
-                "the tangents were made for v-up UVs or their sign was dropped; negate w or re-bake",
-                triangles=_examples(mismatch),
-                pointer=tangent_pointer,
-                **where,
-            )
+        report.add(
+            "TANGENT_SIGN_MISMATCH",
+            f"w disagrees with the UV handedness on {int(mismatch.sum())} of {n_decidable} triangles "
+            f"({_pct(1 - agreement)}; need {_pct(t.sign_min_agreement)} to agree) under {rule}: "
+            "the tangents were made for v-up UVs or their sign was dropped; negate w or re-bake",
+            triangles=_examples(mismatch),
         )
     elif followed != "either":
         other = _other(followed)
-        out.append(
-            finding(
-                "TANGENT_SIGN_RULE",
-                f"w follows the {RULE_NAMES[followed]} ({_pct(agreement)} of {n_decidable} triangles agree); "
-                f"on the {clockwise} triangles wound clockwise about their normals it differs from the {RULE_NAMES[other]} "
-                f"({_pct(per_rule[other])} agree)",
-                pointer=tangent_pointer,
-                **where,
-            )
+        report.add(
+            "TANGENT_SIGN_RULE",
+            f"w follows the {RULE_NAMES[followed]} ({_pct(agreement)} of {n_decidable} triangles agree); "
+            f"on the {clockwise} triangles wound clockwise about their normals it differs from the {RULE_NAMES[other]} "
+            f"({_pct(per_rule[other])} agree)",
         )
     if frames.uv_degenerate.any():
-        out.append(
-            finding(
-                "UV_DEGENERATE_TRIANGLES",
-                f"{int(frames.uv_degenerate.sum())} of {len(faces)} triangles have zero UV area "
-                "(no tangent direction of their own)",
-                triangles=_examples(frames.uv_degenerate),
-                **where,
-            )
+        report.add(
+            "UV_DEGENERATE_TRIANGLES",
+            f"{int(frames.uv_degenerate.sum())} of {len(faces)} triangles have zero UV area (no tangent direction of their own)",
+            at_tangent=False,
+            triangles=_examples(frames.uv_degenerate),
         )
 
+
+def _check_method_agreement(
+    report: _Report, stats, primitive: Primitive, options, t_finite, n_length, unit_normals, referenced
+) -> None:
+    """Step 6: the angle of every supplied tangent to freshly computed ones, per method."""
+    t = options.thresholds
+    xyz = primitive.tangents[:, :3]
     stats["agreement"] = {}
     base = primitive.with_(
         normals=np.where((n_length > 0)[:, None], unit_normals, np.array([0.0, 0.0, 1.0])),
@@ -322,18 +344,13 @@ def check_tangent_data(
         )
         if over10 > t.agreement_max_fraction:
             worst = compared & (best > t.agreement_degrees)
-            out.append(
-                finding(
-                    "TANGENT_METHOD_DISAGREES",
-                    f"{text}; limit {_pct(t.agreement_max_fraction)}: a baker using '{method}' tangents will not match these",
-                    vertices=_examples(worst),
-                    pointer=tangent_pointer,
-                    **where,
-                )
+            report.add(
+                "TANGENT_METHOD_DISAGREES",
+                f"{text}; limit {_pct(t.agreement_max_fraction)}: a baker using '{method}' tangents will not match these",
+                vertices=_examples(worst),
             )
         else:
-            out.append(finding("TANGENT_METHOD_AGREES", text, pointer=tangent_pointer, **where))
-    return out, stats
+            report.add("TANGENT_METHOD_AGREES", text)
 
 
 __all__ = ["check_tangent_data"]

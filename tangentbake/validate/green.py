@@ -299,27 +299,51 @@ def green_convention(normals: np.ndarray, valid: np.ndarray, thresholds, labels:
 def green_from_source(source, thresholds, labels: np.ndarray | None = None) -> GreenVerdict:
     """green_convention on a level-0 source: ``source(y0, y1)`` gives ((x, y, z) planes, valid)
     of those rows (valid already excluding nz == 0), ``source.shape`` is (h, w), ``source.whole()``
-    both for every row.
-    Levels are walked in row bands (bands.py): the verdict does not depend on the band height."""
+    both for every row. Levels are walked in row bands (bands.py): the verdict does not depend
+    on the band height.
+
+    Steps: 1. the curl score per mip (tiles and islands at mip 0) and the integration check;
+    2. the per-island vote; 3. the tile vote on the evidence's side; 4. the decision rule."""
     t = thresholds
-    residual_gl = residual_dx = None
-    residual_done = False
+    mip_scores, tile_scores, island_sums, residual_gl, residual_dx = _scores(source, t, labels)
+    scored = [s for s in mip_scores if s is not None]
+    median = float(np.median(scored)) if scored else None
+    result = GreenVerdict(INCONCLUSIVE, "too few usable texels", mip_scores, median, 0, 0, residual_gl, residual_dx)
+    if island_sums is not None:
+        result.islands = _island_votes(island_sums, t)
+    if median is None:
+        return result
+    # Tiles are counted on the side of the evidence (for the report, the median's when the mips
+    # do not give one).
+    side = evidence_side(scored, t.green_mip_conflict) or (1.0 if median > 0 else -1.0)
+    if tile_scores is not None:
+        strong = np.abs(tile_scores) > t.green_tile_min_score
+        result.tiles_voting = int(np.count_nonzero(strong))
+        result.tiles_agreeing = int(np.count_nonzero(strong & (np.sign(tile_scores) == side)))
+    result.verdict, result.reason = decide(
+        scored, median, result.tiles_voting, result.tiles_agreeing, residual_gl, residual_dx, result.islands, t
+    )
+    return result
+
+
+def _scores(source, t, labels):
+    """Step 1: (score per mip, tile scores and island sums of mip 0, residual_gl, residual_dx).
+
+    Mips 1.. are box-filtered from the level above while it is walked; the integration check
+    runs on the first level no larger than FFT_MAX_SIZE (or filters the last one down to it)."""
+    residuals = None
     mip_scores: list[float | None] = []
-    tiles_voting = tiles_agreeing = 0
-    tile_scores = None
-    island_sums = None
-    level_source = source
-    last = following = None
+    tile_scores = island_sums = None
+    level_source, last, following = source, None, None
     for level in range(t.green_mips):
         if level:
             if min(level_source.shape) < 4:
                 break
             level_source = ArraySource(*following)
         h, w = level_source.shape
-        if not residual_done and max(h, w) <= FFT_MAX_SIZE:
+        if residuals is None and max(h, w) <= FFT_MAX_SIZE:
             # Reuse the mip chain for the integration check instead of filtering mip 0 again.
-            residual_gl, residual_dx = integration_residuals(*level_source.whole(), t.green_min_z)
-            residual_done = True
+            residuals = integration_residuals(*level_source.whole(), t.green_min_z)
         want_next = level + 1 < t.green_mips and min(h, w) >= 4
         a, b, block_ok, following = _level_blocks(level_source, t.green_min_z, want_next)
         last = level_source
@@ -330,40 +354,24 @@ def green_from_source(source, thresholds, labels: np.ndarray | None = None) -> G
         mip_scores.append(scored_level.score)
         if level == 0:
             tile_scores, island_sums = scored_level.tile_scores, scored_level.island_sums
+    if residuals is None:
+        residuals = integration_residuals(*last.whole(), t.green_min_z)
+    return mip_scores, tile_scores, island_sums, residuals[0], residuals[1]
 
-    scored = [s for s in mip_scores if s is not None]
-    median = float(np.median(scored)) if scored else None
-    if not residual_done:
-        residual_gl, residual_dx = integration_residuals(*last.whole(), t.green_min_z)
 
-    result = GreenVerdict(
-        INCONCLUSIVE, "too few usable texels", mip_scores, median, tiles_voting, tiles_agreeing, residual_gl, residual_dx
-    )
-    if island_sums is not None:
-        s_ab, s_aa, s_bb, count = island_sums
-        energy = s_aa + s_bb
-        with np.errstate(invalid="ignore", divide="ignore"):
-            scores = np.where(energy > 0, 2.0 * s_ab / energy, 0.0)
-        decisive = (count >= t.island_min_blocks) & (np.abs(scores) > t.green_tile_min_score)
-        result.islands = {
-            "scores": scores,
-            "blocks": count,
-            "gl": np.flatnonzero(decisive & (scores > 0)),
-            "dx": np.flatnonzero(decisive & (scores < 0)),
-        }
-    if median is None:
-        return result
-    # Tiles are counted on the side of the evidence (for the report, the median's when the mips
-    # do not give one).
-    side = evidence_side(scored, t.green_mip_conflict) or (1.0 if median > 0 else -1.0)
-    if tile_scores is not None:
-        strong = np.abs(tile_scores) > t.green_tile_min_score
-        result.tiles_voting = tiles_voting = int(np.count_nonzero(strong))
-        result.tiles_agreeing = tiles_agreeing = int(np.count_nonzero(strong & (np.sign(tile_scores) == side)))
-    result.verdict, result.reason = decide(
-        scored, median, tiles_voting, tiles_agreeing, residual_gl, residual_dx, result.islands, t
-    )
-    return result
+def _island_votes(island_sums, t) -> dict:
+    """Step 2: each island's score, and the decisive islands on each side."""
+    s_ab, s_aa, s_bb, count = island_sums
+    energy = s_aa + s_bb
+    with np.errstate(invalid="ignore", divide="ignore"):
+        scores = np.where(energy > 0, 2.0 * s_ab / energy, 0.0)
+    decisive = (count >= t.island_min_blocks) & (np.abs(scores) > t.green_tile_min_score)
+    return {
+        "scores": scores,
+        "blocks": count,
+        "gl": np.flatnonzero(decisive & (scores > 0)),
+        "dx": np.flatnonzero(decisive & (scores < 0)),
+    }
 
 
 def _name(side: float) -> str:
