@@ -260,6 +260,15 @@ def test_every_compiled_kernel_has_a_numpy_twin_with_its_signature():
     for name, kernel in TWINS.items():
         numpy_parameters = list(inspect.signature(kernel.numpy).parameters)
         assert list(inspect.signature(kernel.compiled).parameters) == numpy_parameters, name
+    # every compiled wrapper in native.py is one of them (none called around the switch)
+    import types
+
+    wrappers = {
+        value
+        for name, value in vars(native).items()
+        if isinstance(value, types.FunctionType) and value.__module__ == native.__name__ and not name.startswith("_")
+    }
+    assert wrappers == {kernel.compiled for kernel in TWINS.values()} - {fpmath.atan2.compiled, fpmath.acos.compiled}
     # nothing else decides: no module but kernels.py reads the switch or imports _native itself
     from pathlib import Path
 
