@@ -163,7 +163,10 @@ def test_config_batch_table_and_explicit_config_file(tmp_path):
 @pytest.mark.parametrize(
     "config, problem",
     [
-        ("[bake]\nwieght = 'area'\n", "unknown key 'bake.wieght' (known: compress, crease, method, morph_tangents, overwrite, unwrap, weight)"),
+        (
+            "[bake]\nwieght = 'area'\n",
+            "unknown key 'bake.wieght' (known: compress, crease, method, morph_tangents, overwrite, unwrap, weight)",
+        ),
         ("[bake]\ncrease = 'sharp'\n", "'bake.crease' must be int or float, got 'sharp'"),
         ("[bake]\ncrease = 200\n", "[bake]: --crease must be between 0 and 180 degrees, got 200"),
         ('[overrides]\n"a/**" = { method = "magic" }\n', 'overrides."a/**": unknown tangent method'),
