@@ -22,9 +22,15 @@ NOT_IMPORTABLE = {"tangentbake.__main__"}
 
 # One interpreter per module would take half a minute; a parent that has imported nothing of
 # tangentbake forks one child per module instead (one per core at a time), and each child starts
-# from that clean state.
+# from that clean state. The parent imports numpy first, which nearly every module needs: it is
+# not ours, so sharing it hides no import-order bug of tangentbake's, and it cuts the test from
+# about 24 s to 6 s.
 _DRIVER = r"""
 import importlib, json, os, subprocess, sys, traceback
+
+import numpy  # noqa: F401
+
+assert not [name for name in sys.modules if name.split(".")[0] == "tangentbake"]
 
 failures = {}
 names = sys.argv[1:]
