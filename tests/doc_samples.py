@@ -161,7 +161,9 @@ def generate(name: str, folder: Path) -> str:
 
 def _mask(value):
     if isinstance(value, dict):
-        return {key: ("<varies>" if key in VOLATILE_KEYS else _mask(item)) for key, item in value.items()}
+        # dropped rather than blanked: batch leaves a file's stat out while it is younger than
+        # its racy-time window, so even the key's presence varies
+        return {key: _mask(item) for key, item in value.items() if key not in VOLATILE_KEYS}
     if isinstance(value, list):
         return [_mask(item) for item in value]
     return value
