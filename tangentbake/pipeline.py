@@ -40,6 +40,10 @@ def _normals_changed(original: Primitive, prepared: Primitive) -> bool:
     if original.normals is None:
         return True
     before = original.normals[prepared.source_vertex]
+    if original.stats.get("quantized_normals"):
+        # Integer normals are unit only to their quantization step: renormalizing them changes
+        # nothing a renderer sees, and the file's encoding (and its compressed stream) is kept.
+        before = arrays.unit(before)
     return bool(np.max(np.abs(before - prepared.normals), initial=0.0) > UNIT_TOLERANCE)
 
 

@@ -109,6 +109,65 @@ def test_bake_equals_bake_of_decoded_copy(compressed, case, method):
         assert np.count_nonzero(differ) <= np.count_nonzero(moved)
 
 
+# The largest angle between a unit vector and its meshopt OCTAHEDRAL-filtered copy, in degrees,
+# with margin: measured 1.18 (8 bits) and 0.0046 (16 bits) over 20,000 random directions
+# (test_octahedral_filter_round_trips_through_meshoptimizer).
+OCTAHEDRAL_ERROR = {8: 1.5, 16: 0.01}
+
+
+def _angles(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Degrees between the xyz of rows of a and b."""
+    a, b = a[:, :3] / np.linalg.norm(a[:, :3], axis=1, keepdims=True), b[:, :3] / np.linalg.norm(b[:, :3], axis=1, keepdims=True)
+    return np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), (a * b).sum(axis=1)))
+
+
+def _stream_bytes(path, semantic: str) -> bytes:
+    """The compressed meshopt stream of the view of the first primitive's ``semantic``."""
+    data = path.read_bytes()
+    tree = _json(path)
+    accessor = tree["accessors"][tree["meshes"][0]["primitives"][0]["attributes"][semantic]]
+    stream = tree["bufferViews"][accessor["bufferView"]]["extensions"]["EXT_meshopt_compression"]
+    binary = 20 + struct.unpack_from("<I", data, 12)[0] + 8
+    start = binary + stream.get("byteOffset", 0)
+    return data[start : start + stream["byteLength"]]
+
+
+@pytest.mark.parametrize("bits", [8, 16])
+def test_octahedral_filter_round_trips_through_meshoptimizer(bits):
+    """tangentbake's OCTAHEDRAL encoder, decoded by meshoptimizer's own filter decoder."""
+    import meshoptimizer
+
+    from tangentbake.gltf.compressed_writer import octahedral
+
+    rng = np.random.default_rng(7)
+    directions = rng.normal(size=(20000, 3))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    # The axes and the octahedron's folds are where the map is most distorted.
+    directions[:6] = np.concatenate([np.eye(3), -np.eye(3)])
+    w = np.where(rng.random(len(directions)) < 0.5, -1.0, 1.0)
+    stored = octahedral(np.concatenate([directions, w[:, None]], axis=1), bits)
+    raw = stored.view(np.uint8).reshape(len(stored), -1)
+    dtype, one = (np.int8, 127) if bits == 8 else (np.int16, 32767)
+    decoded = np.ascontiguousarray(meshoptimizer.decode_filter_oct(raw, len(raw), raw.shape[1])).view(dtype)
+    decoded = decoded.reshape(-1, 4).astype(np.float64) / one
+    assert _angles(decoded, directions).max() <= OCTAHEDRAL_ERROR[bits]
+    assert np.array_equal(decoded[:6, :3], np.concatenate([np.eye(3), -np.eye(3)]))
+    assert np.array_equal(decoded[:, 3], w)
+
+
+def _same_decode(ours: np.ndarray, theirs: np.ndarray, tree: dict, semantic: str) -> None:
+    """tangentbake's and glTF-Transform's decode of one attribute of the same file: identical,
+    but for an OCTAHEDRAL-filtered int8 one, where the two decoder versions round a few values
+    one step apart (see test_decode_equals_gltf_transform)."""
+    accessor = tree["accessors"][tree["meshes"][0]["primitives"][0]["attributes"][semantic]]
+    extension = tree["bufferViews"][accessor.get("bufferView", 0)].get("extensions", {}).get("EXT_meshopt_compression", {})
+    if extension.get("filter") == "OCTAHEDRAL" and accessor["componentType"] == 5120:
+        assert np.abs(ours - theirs).max() <= 1 / 127 + 1e-12
+        assert np.count_nonzero((ours != theirs).any(axis=1)) <= 0.02 * len(ours)
+    else:
+        assert np.array_equal(ours, theirs)
+
+
 def _match_tangents(compressed_primitive, plain_primitive, step: float):
     """Every vertex of ``compressed_primitive`` has a vertex of ``plain_primitive`` within the
     position quantization ``step`` whose TANGENT is the same float32 value."""
@@ -131,15 +190,20 @@ def test_keep_writes_the_same_compression(compressed, case, tmp_path):
     assert extension in tree["extensionsRequired"] and extension in tree["extensionsUsed"]
     plain = _bake(packed, tmp_path / "plain.glb", compress="none")
     if case[1] == "meshopt":
-        # Lossless: attributes keep their encoding and TANGENT is float32.
-        assert np.array_equal(kept.tangents, plain.tangents)
-        assert np.array_equal(kept.positions, plain.positions)
-        # The views the bake did not touch are the input's compressed bytes, copied.
-        source = _json(packed)
-        streams = {json.dumps(v["extensions"][extension], sort_keys=True) for v in source["bufferViews"] if "extensions" in v}
-        written = [v["extensions"][extension] for v in tree["bufferViews"] if "extensions" in v]
+        assert np.array_equal(kept.positions, read_gltf(packed).primitives[0].positions)
+        # NORMAL is int8 (OCTAHEDRAL): the new TANGENT has NORMAL's type through the same filter,
+        # so it is the float bake within int8 octahedral precision (OCTAHEDRAL_ERROR), w exact.
+        attributes = tree["meshes"][0]["primitives"][0]["attributes"]
+        normal, tangent = (tree["accessors"][attributes[s]] for s in ("NORMAL", "TANGENT"))
+        assert tangent["componentType"] == normal["componentType"] == 5120 and tangent["normalized"]
+        assert tree["bufferViews"][tangent["bufferView"]]["extensions"][extension]["filter"] == "OCTAHEDRAL"
+        assert _angles(kept.tangents, plain.tangents).max() <= OCTAHEDRAL_ERROR[8]
+        assert np.array_equal(kept.tangents[:, 3], plain.tangents[:, 3])
+        # The streams of the views the bake did not touch (POSITION, NORMAL, TEXCOORD_0) are the
+        # input's compressed bytes, copied.
+        for semantic in ("POSITION", "NORMAL", "TEXCOORD_0"):
+            assert _stream_bytes(out, semantic) == _stream_bytes(packed, semantic), semantic
         assert tree["buffers"][1]["extensions"][extension] == {"fallback": True}
-        assert len(written) >= len(streams)
     else:
         extent = np.ptp(plain.positions, axis=0).max()
         _match_tangents(kept, plain, step=extent / (1 << 14))
@@ -149,7 +213,7 @@ def test_keep_writes_the_same_compression(compressed, case, tmp_path):
     reference = read_gltf(copy).primitives[0]
     assert np.array_equal(kept.faces, reference.faces)
     assert np.array_equal(kept.positions, reference.positions)
-    assert np.array_equal(kept.tangents, reference.tangents)
+    _same_decode(kept.tangents, reference.tangents, tree, "TANGENT")
 
 
 @pytest.mark.parametrize("target", ["none", "draco", "meshopt"])
@@ -181,14 +245,24 @@ def test_compress_conversions(compressed, case, target, tmp_path):
         views = {tree["accessors"][i]["bufferView"] for i in [primitive["indices"], *primitive["attributes"].values()]}
         assert all("EXT_meshopt_compression" in tree["bufferViews"][v]["extensions"] for v in views)
     plain = _bake(packed, tmp_path / "plain.glb", compress="none")
+    tangent = tree["accessors"][primitive["attributes"]["TANGENT"]]
     if target == "draco":
         _match_tangents(baked, plain, step=np.ptp(plain.positions, axis=0).max() / (1 << 14))
+    elif tangent["componentType"] != 5126:
+        # meshopt beside a quantized NORMAL: TANGENT in NORMAL's type, OCTAHEDRAL-filtered.
+        assert (
+            target == "meshopt"
+            and tangent["componentType"] == tree["accessors"][primitive["attributes"]["NORMAL"]]["componentType"]
+        )
+        assert _angles(baked.tangents, plain.tangents).max() <= OCTAHEDRAL_ERROR[8 if tangent["componentType"] == 5120 else 16]
+        assert np.array_equal(baked.tangents[:, 3], plain.tangents[:, 3])
     else:
         assert np.array_equal(baked.tangents, plain.tangents)
     copy = tmp_path / "copy.glb"
     gltf_transform("copy", out, copy)
     reference = read_gltf(copy).primitives[0]
-    assert np.array_equal(baked.faces, reference.faces) and np.array_equal(baked.tangents, reference.tangents)
+    assert np.array_equal(baked.faces, reference.faces)
+    _same_decode(baked.tangents, reference.tangents, tree, "TANGENT")
 
 
 def test_plain_input_to_draco_and_meshopt_and_back(tmp_path):

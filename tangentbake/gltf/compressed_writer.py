@@ -17,7 +17,9 @@ EXT_meshopt_compression (tangentbake/gltf/writer.py calls them in this order).
    Accessor counts and POSITION bounds come from a decode of the written stream.
 4. :func:`encode_meshopt_views` — ``meshopt``: every buffer view that only vertex attributes use
    is an ATTRIBUTES stream, every view of triangle-list indices a TRIANGLES stream (other index
-   views INDICES), losslessly: attributes keep their component types, TANGENT is float32.
+   views INDICES), losslessly for the attributes the bake did not write; a new TANGENT is float32,
+   or, where NORMAL is a normalized int8/int16 (KHR_mesh_quantization), the same type through
+   the OCTAHEDRAL filter.
    Views nothing but images, animations or skins use stay plain, unless they were meshopt
    streams in the input: every input stream is copied unchanged.
 
@@ -280,9 +282,65 @@ def _encode_draco_primitive(builder, primitive: dict) -> None:
 # --- step 4 -------------------------------------------------------------------------------------
 
 
+def octahedral(values: np.ndarray, bits: int) -> np.ndarray:
+    """Unit xyz + w rows (float) in the meshopt OCTAHEDRAL filter's stored form: x and y of the
+    octahedral map and the filter's one K = 2^(bits-1) - 1 as signed ``bits``-bit integers,
+    w scaled to the same K (so ±1 stays exactly ±1 after decoding)."""
+    one = (1 << (bits - 1)) - 1
+    x, y, z = values[:, 0], values[:, 1], values[:, 2]
+    l1 = np.abs(x) + np.abs(y) + np.abs(z)
+    scale = np.where(l1 > 0.0, 1.0 / np.where(l1 > 0.0, l1, 1.0), 0.0)
+    u, v = x * scale, y * scale
+    folded = z < 0.0
+    u, v = (
+        np.where(folded, (1.0 - np.abs(v)) * np.where(u >= 0.0, 1.0, -1.0), u),
+        np.where(folded, (1.0 - np.abs(u)) * np.where(v >= 0.0, 1.0, -1.0), v),
+    )
+    stored = np.zeros((len(values), 4), dtype=np.int8 if bits == 8 else "<i2")
+    stored[:, 0] = np.round(u * one)
+    stored[:, 1] = np.round(v * one)
+    stored[:, 2] = one
+    stored[:, 3] = np.round(np.clip(values[:, 3], -1.0, 1.0) * one)
+    return stored
+
+
+def _filtered_tangents(builder) -> set:
+    """Where a primitive's NORMAL is stored as normalized int8 or int16 (KHR_mesh_quantization),
+    its new float TANGENT gets the same component type through the OCTAHEDRAL filter (never
+    coarser than NORMAL); returns the views to encode with that filter."""
+    tree = builder.json
+    accessors = tree.get("accessors", [])
+    filtered = set()
+    for mesh in tree.get("meshes", []):
+        for primitive in mesh.get("primitives", []):
+            attributes = primitive.get("attributes", {})
+            if compression.DRACO in (primitive.get("extensions") or {}) or "TANGENT" not in attributes:
+                continue
+            normal = accessors[attributes["NORMAL"]] if "NORMAL" in attributes else None
+            tangent = accessors[attributes["TANGENT"]]
+            if normal is None or normal["componentType"] not in (5120, 5122) or not normal.get("normalized"):
+                continue
+            view = tangent.get("bufferView")
+            users = [a for a in accessors if a.get("bufferView") == view]
+            if tangent["componentType"] != FLOAT or view is None or builder.origins[view] is not None or len(users) != 1:
+                continue
+            values = builder_values(builder, attributes["TANGENT"], normalize=True)
+            if values is None or "sparse" in tangent:
+                continue
+            bits = 8 if normal["componentType"] == 5120 else 16
+            builder.views[view] = octahedral(values, bits).tobytes()
+            tangent["componentType"] = normal["componentType"]
+            tangent["normalized"] = True
+            tangent.pop("byteOffset", None)
+            tree["bufferViews"][view]["byteStride"] = 4 if bits == 8 else 8
+            filtered.add(view)
+    return filtered
+
+
 def encode_meshopt_views(builder, name: str) -> None:
     meshopt = compression.import_meshoptimizer()
     tree = builder.json
+    filtered = _filtered_tangents(builder)
     views = tree.get("bufferViews", [])
     accessors = tree.get("accessors", [])
     roles: dict[int, set] = {}
@@ -339,11 +397,10 @@ def encode_meshopt_views(builder, name: str) -> None:
             stride = _vertex_stride(view, users[index], len(data))
             if stride is None:
                 continue
-            builder.compressed[index] = (
-                name,
-                {"byteStride": stride, "mode": "ATTRIBUTES", "count": len(data) // stride},
-                compression.encode_meshopt_vertices(meshopt, bytes(data), stride),
-            )
+            extension = {"byteStride": stride, "mode": "ATTRIBUTES", "count": len(data) // stride}
+            if index in filtered:
+                extension["filter"] = "OCTAHEDRAL"
+            builder.compressed[index] = (name, extension, compression.encode_meshopt_vertices(meshopt, bytes(data), stride))
             if "byteStride" in view or len(users[index]) == 1:
                 view["byteStride"] = stride
             view["target"] = ARRAY_BUFFER

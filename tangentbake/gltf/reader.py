@@ -139,7 +139,12 @@ def _read_primitive(document: GltfDocument, mesh_index: int, mesh: dict, primiti
         texcoord=texcoord,
         indexed="indices" in primitive,
         morph_targets=tuple(morph_targets),
+        stats={"quantized_normals": True} if normals is not None and _is_integer(document, attributes["NORMAL"]) else {},
     )
+
+
+def _is_integer(document: GltfDocument, index: int) -> bool:
+    return document.list("accessors")[index]["componentType"] != 5126
 
 
 def _check_counts(document: GltfDocument, primitive: dict, n: int, name: str) -> None:
