@@ -158,3 +158,21 @@ def test_corners_equal_to_the_bit_become_one_vertex():
     first = np.full(primitive.vertex_count, len(corners))
     np.minimum.at(first, corners, np.arange(len(corners)))
     assert (np.diff(first) > 0).all()
+
+
+def test_weld_is_bit_equality_in_first_use_order():
+    """The weld against a plain definition: rows equal as bytes (so -0.0 and 0.0 differ), vertices
+    numbered by their first corner."""
+    from tangentbake.ingest.scene import weld
+
+    rng = np.random.default_rng(7)
+    values = rng.integers(0, 6, (4000, 5)).astype(np.float64) * 0.25
+    values[rng.random(4000) < 0.1, 0] = -0.0
+    columns = [values[:, :3], values[:, 3:]]
+    first, vertex = weld(columns)
+    rows = [row.tobytes() for row in np.ascontiguousarray(values)]
+    seen: dict[bytes, int] = {}
+    expected = [seen.setdefault(row, len(seen)) for row in rows]
+    np.testing.assert_array_equal(vertex, expected)
+    np.testing.assert_array_equal(first, [rows.index(row) for row in seen])
+    assert len(seen) < 4000 and any(row[:8] == np.float64(-0.0).tobytes() for row in seen)

@@ -85,8 +85,6 @@ def _asset(path: str, data: dict) -> Asset:
             else:
                 tangent, bitangent = tangent[order], bitangent[order]
                 tangents = np.column_stack([tangent, tangent_sign(normals, tangent, bitangent)])
-        if raw["normals"] is None:
-            lost.append("normals (the file has none; computed)")
         corner_meshes[key] = CornerMesh(
             name=raw["name"],
             positions=raw["positions"][order],
