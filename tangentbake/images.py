@@ -169,6 +169,76 @@ def _check_declared_size(header: bytes, name: str, report_path, max_pixels: int,
 MAX_LEVELS = 32  # more mip levels than any image up to 2^31 texels a side can have
 
 
+# --- KTX2 (KHR_texture_basisu) through opengl_basisu -----------------------------------------
+
+
+class Undecodable(InputError):
+    """A sound file this installation cannot decode (``reason`` says why): KTX2 without the
+    Basis Universal transcoder, or a KTX2 whose payload is not a Basis Universal codec. validate
+    reports such a map as not checked; commands that need its pixels fail with this line."""
+
+    def __init__(self, path, problem: str, reason: str, facts: dict):
+        super().__init__(path, problem)
+        self.reason, self.facts = reason, facts
+
+
+KTX2_EXTRA = "the ktx2 extra (opengl_basisu, x86_64 only) is not installed"
+LOSSY_KTX2 = {"ETC1S"}  # Basis Universal codecs that break normal maps (UASTC is near lossless)
+
+
+def ktx2_decoder():
+    """The opengl_basisu module, or None where the ktx2 extra is not installed."""
+    try:
+        import opengl_basisu
+    except ImportError:
+        return None
+    return opengl_basisu
+
+
+def ktx2_available() -> bool:
+    """Whether KTX2 images can be decoded here (without importing the decoder)."""
+    import importlib.util
+
+    return importlib.util.find_spec("opengl_basisu") is not None
+
+
+def _read_ktx2(path: Path, name: str, report_path, max_pixels: int, mips: bool, min_channels: int, max_channels: int):
+    """A KTX2 file's Basis Universal payload transcoded to RGBA8 (RGB when it has no alpha),
+    every level with ``mips``; the header and level index are checked (and the size against
+    ``max_pixels``) before anything is decoded."""
+    prefix = "" if name == str(report_path) else f"{name}: "
+    try:
+        data = path.read_bytes()
+    except OSError as error:
+        raise InputError(report_path, f"{prefix}cannot read the file ({error.strerror or error})") from None
+    facts = check_ktx2(data, len(data), name, report_path, max_pixels)
+    decoder = ktx2_decoder()
+    if decoder is None:
+        raise Undecodable(report_path, f"{prefix}cannot decode KTX2: {KTX2_EXTRA}", KTX2_EXTRA, facts)
+    try:
+        texture = decoder.open(data)
+        if texture.faces != 1 or texture.layers != 1 or texture.is_video:
+            raise _Refused(f"a KTX2 {'cube map' if texture.faces != 1 else 'array or video'}, not a normal map")
+        codec = decoder.Codec(texture.codec).name
+        channels = 4 if texture.has_alpha else 3
+        if channels < min_channels:
+            raise _Refused("single-channel image: a height or mask map, not a normal map")
+        channels = min(channels, max_channels)
+        levels = []
+        for level in range(texture.levels if mips else 1):
+            pixels = np.asarray(texture.transcode("rgba8", level=level).data)
+            levels.append(np.ascontiguousarray(pixels[..., :channels]))
+    except decoder.UnsupportedError as error:
+        reason = f"its payload is not one this decoder reads ({first_line(str(error))})"
+        raise Undecodable(report_path, f"{prefix}cannot decode KTX2: {reason}", reason, facts) from None
+    except _Refused as refused:
+        raise InputError(report_path, f"{prefix}{refused}") from None
+    except (decoder.BasisuError, RuntimeError, ValueError, MemoryError) as error:
+        raise InputError(report_path, f"{prefix}cannot decode it ({first_line(str(error)) or type(error).__name__})") from None
+    names = ("R", "G", "B", "A")[:channels]
+    return StoredImage(levels, "uint8", 8, channels, names, "ktx2", codec.split("_")[0], False, "uint8")
+
+
 def read_stored(
     path,
     name: str | None = None,
@@ -207,6 +277,8 @@ def read_stored(
     if not header:
         raise InputError(report_path, f"{prefix}file is empty")
     _check_declared_size(header, name, report_path, max_pixels, prefix)
+    if header[:12] == KTX2_MAGIC:
+        return _read_ktx2(path, name, report_path, max_pixels, mips, min_channels, max_channels)
     module = oiio()
     from .quiet import native_output
 

@@ -99,7 +99,7 @@ class _Tree:
         return self.tree.get(name, [])
 
 
-def test_texture_sources_core_first_then_extensions(tmp_path):
+def test_texture_sources_core_first_then_extensions(tmp_path, monkeypatch):
     tree = {
         "asset": {"version": "2.0"},
         "images": [{"uri": "a.png"}, {"uri": "b.ktx2"}, {"uri": "c.webp"}],
@@ -111,6 +111,15 @@ def test_texture_sources_core_first_then_extensions(tmp_path):
         ],
     }
     document = _Tree(tree)
+    # KTX2 decodes here (the ktx2 extra is in the test extra): its image first
+    assert texture_sources(document, 0) == [
+        (1, "image/ktx2", "KHR_texture_basisu"),
+        (0, None, None),
+        (2, "image/webp", "EXT_texture_webp"),
+    ]
+    import tangentbake.images
+
+    monkeypatch.setattr(tangentbake.images, "ktx2_available", lambda: False)
     assert texture_sources(document, 0) == [
         (0, None, None),
         (1, "image/ktx2", "KHR_texture_basisu"),

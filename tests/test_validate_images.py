@@ -18,9 +18,9 @@ import pytest
 from click.testing import CliRunner
 from helpers import FIXTURES
 
+from tangentbake import images as image_module
 from tangentbake.cli import main
 from tangentbake.validate import Report, ValidateOptions, read_map, validate_file
-from tangentbake import images as image_module
 from tangentbake.validate.options import DEFAULT_MAX_PIXELS
 
 SMALL_PNGS = sorted((FIXTURES / "TextureTransformTest").glob("*.png")) + [FIXTURES / "Cube" / "Cube_MetallicRoughness.png"]
@@ -189,7 +189,7 @@ def test_broken_files_are_one_line_input_errors(tmp_path):
 
 
 def test_a_sound_ktx2_is_reported_not_checked(tmp_path):
-    # Header, level index and data of a 64 x 64 one-level file (contents never decoded).
+    # Header, level index and data of a 64 x 64 one-level uncompressed file.
     header = image_module.KTX2_MAGIC + struct.pack("<9I", 37, 1, 64, 64, 0, 0, 1, 1, 0)
     index = struct.pack("<IIIIQQ", 104, 4, 0, 0, 0, 0) + struct.pack("<QQQ", 108, 64 * 64 * 4, 64 * 64 * 4)
     path = tmp_path / "map.ktx2"
@@ -197,6 +197,8 @@ def test_a_sound_ktx2_is_reported_not_checked(tmp_path):
     report = validate_file(path)
     assert report.input_errors == []
     assert [(f.code, f.severity) for f in report.findings] == [("NORMALMAP_UNSUPPORTED_FORMAT", "warning")]
+    # vkFormat 37 (R8G8B8A8_UNORM): a sound file, but no Basis Universal payload to transcode
+    assert "its payload is not one this decoder reads" in report.findings[0].message
     assert report.images[0]["width"] == 64 and report.images[0]["height"] == 64
     assert validate_file(path, ValidateOptions(max_pixels=4095)).input_errors[0].startswith(f"{path}: image declares 64 x 64")
 

@@ -2,8 +2,9 @@
 
 * :func:`texture_sources`: the images a texture can show — its core ``source`` (PNG/JPEG, which
   every viewer decodes) first, then the images of extensions (KHR_texture_basisu,
-  EXT_texture_webp, ...) in the order the texture lists them. A stage that draws takes the first
-  it can decode; a stage that checks maps checks them all.
+  EXT_texture_webp, ...) in the order the texture lists them; where KTX2 can be decoded here
+  (the ``ktx2`` extra, tangentbake/images.py), the KHR_texture_basisu image first. A stage that
+  draws takes the first; a stage that checks maps checks them all.
 * :func:`texcoord`: the TEXCOORD set a textureInfo samples (KHR_texture_transform's ``texCoord``
   overrides the textureInfo's).
 * :func:`uv_transform` / :func:`apply_uv_transform`: KHR_texture_transform,
@@ -52,7 +53,17 @@ def texture_sources(document, texture_index) -> list[tuple[int, str | None, str 
     for name, extension in _extensions(texture).items():
         if isinstance(extension, dict):
             add(extension.get("source"), EXTENSION_MIME.get(name), name)
+    if len(found) > 1 and _ktx2_decodable():
+        # where KTX2 decodes here, the KHR_texture_basisu image comes first: the one a renderer
+        # that supports the extension shows
+        found.sort(key=lambda entry: entry[2] != "KHR_texture_basisu")
     return found
+
+
+def _ktx2_decodable() -> bool:
+    from ..images import ktx2_available
+
+    return ktx2_available()
 
 
 EXTENSION_MIME = {

@@ -15,7 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..images import (  # noqa: F401 (check_ktx2, read_ktx2_head, sniff_suffix: validate's names for them)
+from ..images import (  # noqa: F401 (check_ktx2, read_ktx2_head, sniff_suffix, Undecodable: validate's names for them)
+    LOSSY_KTX2,
+    Undecodable,
     check_ktx2,
     read_ktx2_head,
     read_stored,
@@ -41,10 +43,11 @@ IMAGE_SUFFIXES = (
     ".jp2",
     ".ktx2",
 )
-# Formats OpenImageIO cannot read; a glTF that uses one gets NORMALMAP_UNSUPPORTED_FORMAT.
+# Formats OpenImageIO cannot read: KTX2 is decoded through opengl_basisu (images.py) where the
+# ktx2 extra is installed, and reported as NORMALMAP_UNSUPPORTED_FORMAT (not checked) elsewhere.
 UNREADABLE_MIME = {"image/ktx2": "KTX2 (KHR_texture_basisu)"}
 LOSSY_FORMATS = {"jpeg", "jpeg2000"}
-LOSSY_COMPRESSION = {"DXT1", "DXT2", "DXT3", "DXT4", "DXT5", "BC1", "BC2", "BC3"}
+LOSSY_COMPRESSION = {"DXT1", "DXT2", "DXT3", "DXT4", "DXT5", "BC1", "BC2", "BC3", *LOSSY_KTX2}
 
 
 @dataclass

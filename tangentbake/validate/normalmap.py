@@ -36,6 +36,7 @@ from .image import MapImage
 from .options import CONVENTION_NAMES, ValidateOptions
 
 SAMPLE = 1 << 20
+UASTC_LEVELS = 3.0  # unit-length tolerance of a UASTC-coded map, in 8-bit steps (unit_tolerance)
 HYPOTHESIS_TOLERANCE = 0.03  # |1 - |n|| a hypothesis must reach; loose because undoing a gamma curve amplifies quantization
 MIN_INFORMATIVE = 0.01  # fewer disagreeing texels than this fraction of the sample: the map cannot tell the hypotheses apart
 
@@ -46,6 +47,11 @@ def unit_tolerance(image: MapImage, levels: float) -> float:
     Per channel the rounding error of c is half a step, 2c - 1 doubles it, three channels add
     up to sqrt(3) of it: sqrt(3) / (2**bits - 1) (8-bit: 0.0068, the validator's vertex limit too).
     """
+    if image.compression == "UASTC":
+        # A KTX2 decoded from UASTC LDR 4x4 blocks: the codec's error, not 8-bit rounding, bounds
+        # |n|. Measured on fixtures/KTX2 (tests/tools/make_ktx2_fixture.py, quality 100): 96.4%
+        # of texels within one 8-bit step, 99.6% within three.
+        levels *= UASTC_LEVELS
     if image.kind == "half":
         step = 2.0**-11
     elif image.kind == "float":
@@ -292,7 +298,7 @@ def _check_layout(m: _Map) -> None:
     if image.lossy:
         what = (
             image.compression
-            if image.compression.upper() in ("DXT1", "DXT3", "DXT5", "BC1", "BC2", "BC3")
+            if image.compression.upper() in ("DXT1", "DXT3", "DXT5", "BC1", "BC2", "BC3", "ETC1S")
             else image.file_format.upper()
         )
         out.add(

@@ -21,7 +21,16 @@ from ..errors import InputError, TangentbakeError
 from ..gltf.material import apply_uv_transform, texture_sources, uv_transform
 from ..mesh import Primitive
 from .findings import FileReport, Report, finding
-from .image import IMAGE_SUFFIXES, UNREADABLE_MIME, check_ktx2, read_ktx2_head, read_map, read_map_bytes, sniff_suffix
+from .image import (
+    IMAGE_SUFFIXES,
+    UNREADABLE_MIME,
+    Undecodable,
+    check_ktx2,
+    read_ktx2_head,
+    read_map,
+    read_map_bytes,
+    sniff_suffix,
+)
 from .islands import MeshUV, build_islands
 from .normalmap import check_normal_map
 from .options import ValidateOptions
@@ -66,25 +75,33 @@ def _validate_image(report: FileReport, path: Path, options: ValidateOptions, is
     if path.suffix.lower() == ".ktx2":
         if not path.is_file():
             raise InputError(path, "image file not found")
-        facts = check_ktx2(*read_ktx2_head(path, str(path), path), str(path), path, options.max_pixels)
-        report.findings.append(
-            finding(
-                "NORMALMAP_UNSUPPORTED_FORMAT",
-                f"{UNREADABLE_MIME['image/ktx2']} images cannot be decoded here, so this "
-                f"{facts['width']} x {facts['height']} map was not checked; validate the source PNG instead",
-                image=str(path),
-            )
-        )
-        report.images.append({"image": str(path), **facts})
-        return
+        check_ktx2(*read_ktx2_head(path, str(path), path), str(path), path, options.max_pixels)
     with map_progress() as progress:
         progress("read", 0.0)
-        image = read_map(path, max_pixels=options.max_pixels)
+        try:
+            image = read_map(path, max_pixels=options.max_pixels)
+        except Undecodable as undecodable:
+            _not_checked(report, undecodable, f"{UNREADABLE_MIME['image/ktx2']} images", {"image": str(path)}, image=str(path))
+            return
         found, stats = check_normal_map(
             image, options, in_gltf=in_gltf, islands=islands, where=where or {"image": str(path)}, progress=progress
         )
     report.findings.extend(found)
     report.images.append({"image": str(path), **stats})
+
+
+def _not_checked(report: FileReport, undecodable, what: str, entry: dict, **location) -> None:
+    """NORMALMAP_UNSUPPORTED_FORMAT for a sound map this installation cannot decode."""
+    facts = undecodable.facts
+    report.findings.append(
+        finding(
+            "NORMALMAP_UNSUPPORTED_FORMAT",
+            f"{what} cannot be decoded here ({undecodable.reason}), so this "
+            f"{facts['width']} x {facts['height']} map was not checked; validate the source PNG instead",
+            **location,
+        )
+    )
+    report.images.append({**entry, **facts})
 
 
 # Where each stage of one map's checks starts on its progress line, and its share of the work
@@ -289,31 +306,28 @@ def _validate_gltf_image(report: FileReport, document, image_index: int, image_u
         if data is not None and sniff_suffix(data) == ".ktx2":
             mime = "image/ktx2"
         if mime in UNREADABLE_MIME:
-            # Not decodable, but still a file that must exist and hold what it says.
+            # The header and level index first: a file that must exist and hold what it says,
+            # whether or not its payload can be decoded here.
             if data is None:
                 if not target.is_file():
                     raise InputError(document.path, f"{pointer}: image file '{label}' not found")
-                data, size = read_ktx2_head(target, label, document.path)
+                head, size = read_ktx2_head(target, label, document.path)
             else:
-                size = len(data)
-            facts = check_ktx2(data, size, label, document.path, options.max_pixels)
-            report.findings.append(
-                finding(
-                    "NORMALMAP_UNSUPPORTED_FORMAT",
-                    f"{UNREADABLE_MIME[mime]} normal maps cannot be decoded here, so this "
-                    f"{facts['width']} x {facts['height']} map was not checked; validate the source PNG instead",
-                    pointer=pointer,
-                    image=label,
-                )
+                head, size = data, len(data)
+            check_ktx2(head, size, label, document.path, options.max_pixels)
+        try:
+            if data is not None:
+                image = read_map_bytes(data, label, document.path, mime, max_pixels=options.max_pixels)
+            else:
+                if not target.is_file():
+                    raise InputError(document.path, f"{pointer}: image file '{label}' not found")
+                image = read_map(target, name=label, report_path=document.path, max_pixels=options.max_pixels)
+        except Undecodable as undecodable:
+            entry = {"image": label, "pointer": pointer, "used_by": [p.name for p, _, _ in image_users]}
+            _not_checked(
+                report, undecodable, UNREADABLE_MIME[mime or "image/ktx2"] + " normal maps", entry, pointer=pointer, image=label
             )
-            report.images.append({"image": label, "pointer": pointer, "used_by": [p.name for p, _, _ in image_users], **facts})
             return
-        if data is not None:
-            image = read_map_bytes(data, label, document.path, mime, max_pixels=options.max_pixels)
-        else:
-            if not target.is_file():
-                raise InputError(document.path, f"{pointer}: image file '{label}' not found")
-            image = read_map(target, name=label, report_path=document.path, max_pixels=options.max_pixels)
     except InputError as error:
         report.input_errors.append(str(error))
         return
