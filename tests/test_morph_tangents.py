@@ -110,3 +110,24 @@ def test_morph_tangents_with_compression(tmp_path, compress):
         tb = b.json["meshes"][0]["primitives"][0]["targets"][k]["TANGENT"]
         # Draco keeps the vertex order of a primitive with morph targets (they stay plain).
         assert np.array_equal(read_accessor(a, ta), read_accessor(b, tb))
+
+
+@pytest.mark.parametrize("kind", ["draco", "meshopt"])
+def test_compressed_input_with_morph_targets(tmp_path, kind):
+    """glTF-Transform's Draco/meshopt copy of a morphing mesh (quantized targets for meshopt)."""
+    from helpers import gltf_transform
+
+    p, normals, uvs, faces, _, targets = _strip()
+    source = morph_glb(tmp_path / "morph.glb", p, normals, uvs, faces, targets)
+    packed = tmp_path / f"{kind}.glb"
+    gltf_transform(kind, source, packed)
+    for compress in ("keep", "none"):
+        out = tmp_path / f"{compress}.glb"
+        summary = bake_file(packed, out, BakeOptions(compress=compress))
+        assert_valid_gltf(out)
+        assert summary["primitives"][0]["morph_tangents"] == 2
+        document = read_document(out)
+        primitive = document.json["meshes"][0]["primitives"][0]
+        count = document.json["accessors"][primitive["attributes"]["POSITION"]]["count"]
+        for target in primitive["targets"]:
+            assert read_accessor(document, target["TANGENT"]).shape == (count, 3)
