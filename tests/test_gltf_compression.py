@@ -47,6 +47,17 @@ def compressed(tmp_path_factory):
     return made
 
 
+def _with_json(source, tree: dict, path):
+    """``source`` (a GLB) with its JSON chunk replaced by ``tree``, written to ``path``."""
+    data = source.read_bytes()
+    body = data[20 + struct.unpack_from("<I", data, 12)[0] :]
+    text = json.dumps(tree).encode()
+    text += b" " * ((-len(text)) % 4)
+    header = struct.pack("<III", 0x46546C67, 2, 20 + len(text) + len(body)) + struct.pack("<II", len(text), 0x4E4F534A)
+    path.write_bytes(header + text + body)
+    return path
+
+
 def _json(path) -> dict:
     data = path.read_bytes()
     length = struct.unpack_from("<I", data, 12)[0]
@@ -325,18 +336,14 @@ def test_corrupt_compressed_data_is_one_line(compressed, case, damage, tmp_path)
     tree = json.loads(data[20 : 20 + json_length])
     start, length, holder = _compressed_span(tree, case[1])
     binary = 20 + json_length + 8
+    bad = tmp_path / f"bad {damage}.glb"
     if damage == "truncated":
         holder["byteLength"] = length // 2
-        text = json.dumps(tree).encode()
-        text += b" " * ((-len(text)) % 4)
-        body = bytes(data[20 + json_length :])
-        data = bytearray(struct.pack("<III", 0x46546C67, 2, 20 + len(text) + len(body)))
-        data += struct.pack("<II", len(text), 0x4E4F534A) + text + body
+        _with_json(packed, tree, bad)
     else:
         for offset in range(binary + start, binary + start + length):
             data[offset] ^= 0xFF
-    bad = tmp_path / f"bad {damage}.glb"
-    bad.write_bytes(bytes(data))
+        bad.write_bytes(bytes(data))
     out = tmp_path / "out.glb"
     done = _run_cli("bake", bad, "-o", out)
     assert done.returncode == 2, done.stderr
@@ -499,13 +506,7 @@ def test_meshopt_parameters_are_checked(compressed, key, value, message, tmp_pat
     accessor = primitive["indices"] if key == "filter" else primitive["attributes"]["TEXCOORD_0"]
     view = tree["bufferViews"][tree["accessors"][accessor]["bufferView"]]
     view["extensions"]["EXT_meshopt_compression"][key] = value
-    text = json.dumps(tree).encode()
-    text += b" " * ((-len(text)) % 4)
-    body = data[20 + length :]
-    bad = tmp_path / "bad.glb"
-    bad.write_bytes(
-        struct.pack("<III", 0x46546C67, 2, 20 + len(text) + len(body)) + struct.pack("<II", len(text), 0x4E4F534A) + text + body
-    )
+    bad = _with_json(packed, tree, tmp_path / "bad.glb")
     with pytest.raises(InputError) as error:
         read_document(bad)
     assert message in str(error.value) and str(bad) in str(error.value)
@@ -542,12 +543,40 @@ def test_a_meshopt_claim_no_stream_can_hold_is_refused_before_decoding(compresse
     stream["count"] = 1 << 27  # 1 GiB of 8-byte UVs from a few hundred bytes
     view["byteLength"] = stream["count"] * stream["byteStride"]
     tree["buffers"][1]["byteLength"] = view.get("byteOffset", 0) + view["byteLength"]
-    text = json.dumps(tree).encode()
-    text += b" " * ((-len(text)) % 4)
-    body = data[20 + length :]
-    bad = tmp_path / "bad.glb"
-    bad.write_bytes(
-        struct.pack("<III", 0x46546C67, 2, 20 + len(text) + len(body)) + struct.pack("<II", len(text), 0x4E4F534A) + text + body
-    )
+    bad = _with_json(packed, tree, tmp_path / "bad.glb")
     with pytest.raises(InputError, match=f"{1 << 30} bytes claimed from a stream of {stream['byteLength']} bytes"):
         read_document(bad)
+
+
+def _draco_json_damage(tree: dict, kind: str) -> None:
+    primitive = tree["meshes"][0]["primitives"][0]
+    extension = primitive["extensions"]["KHR_draco_mesh_compression"]
+    if kind == "unique-id":
+        extension["attributes"]["NORMAL"] = 99
+    elif kind == "count":
+        tree["accessors"][primitive["attributes"]["NORMAL"]]["count"] += 1
+    elif kind == "indices":
+        tree["accessors"][primitive["indices"]]["count"] -= 3
+    elif kind == "unknown-semantic":
+        extension["attributes"]["TEXCOORD_5"] = 0
+
+
+DRACO_DAMAGE = {
+    "unique-id": "the KHR_draco_mesh_compression data has no attribute with unique id 99 (NORMAL)",
+    "count": "NORMAL decodes to",
+    "indices": "the KHR_draco_mesh_compression data decodes to",
+    "unknown-semantic": "names TEXCOORD_5, which the primitive's attributes do not",
+}
+
+
+@pytest.mark.parametrize("kind", DRACO_DAMAGE)
+def test_draco_json_is_checked_against_the_decoded_data(compressed, kind, tmp_path):
+    packed, _ = compressed[("Cube", "draco")]
+    data = packed.read_bytes()
+    length = struct.unpack_from("<I", data, 12)[0]
+    tree = json.loads(data[20 : 20 + length])
+    _draco_json_damage(tree, kind)
+    bad = _with_json(packed, tree, tmp_path / "bad.glb")
+    with pytest.raises(InputError) as error:
+        read_document(bad)
+    assert DRACO_DAMAGE[kind] in str(error.value) and str(bad) in str(error.value)
