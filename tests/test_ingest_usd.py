@@ -215,3 +215,46 @@ def test_a_sheared_world_transform_is_applied_to_the_vertices(tmp_path, mirror):
     np.testing.assert_allclose(primitive.normals, [[0, 0, 1]] * 4, atol=1e-12)
     p = primitive.positions[primitive.faces]
     assert (np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])[:, 2] > 0).all()
+
+
+def test_world_matrices_are_composed_from_the_ops_as_usd_composes_them(tmp_path):
+    """Every xformOp type, inverse (pivot) ops and resetXformStack, against UsdGeom.XformCache.
+    tangentbake composes them itself, with fpmath's sine and cosine, so the node matrices do not
+    depend on the machine's libm."""
+    from pxr import Gf, Usd, UsdGeom
+
+    from tangentbake.ingest.usd import world_matrix
+
+    source = tmp_path / "ops.usda"
+    stage = Usd.Stage.CreateNew(str(source))
+    top = UsdGeom.Xform.Define(stage, "/Top")
+    top.AddTranslateOp().Set(Gf.Vec3d(1.0, -2.0, 0.5))
+    top.AddRotateZYXOp().Set(Gf.Vec3f(10.0, 20.0, 30.0))
+    top.AddScaleOp().Set(Gf.Vec3f(1.0, 2.0, 0.5))
+    middle = UsdGeom.Xform.Define(stage, "/Top/Middle")
+    pivot = middle.AddTranslateOp(opSuffix="pivot")
+    pivot.Set(Gf.Vec3d(0.3, 0.2, 0.1))
+    # double precision: a float quaternion is unit only to float precision, and USD uses it as unit
+    middle.AddOrientOp(precision=UsdGeom.XformOp.PrecisionDouble).Set(Gf.Quatd(0.9, 0.1, 0.3, -0.2).GetNormalized())
+    middle.AddRotateXOp().Set(-45.0)
+    middle.AddTranslateXOp().Set(0.25)
+    middle.AddScaleYOp().Set(3.0)
+    middle.AddTranslateOp(opSuffix="pivot", isInverseOp=True)
+    reset = UsdGeom.Xform.Define(stage, "/Top/Middle/Reset")
+    reset.SetResetXformStack(True)
+    reset.AddTransformOp().Set(Gf.Matrix4d(2, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 5, 6, 7, 1))
+    for parent in ("/Top/Middle", "/Top/Middle/Reset"):
+        mesh = UsdGeom.Mesh.Define(stage, parent + "/Tri")
+        mesh.AddRotateYXZOp().Set(Gf.Vec3f(5.0, 15.0, 25.0))
+        mesh.GetPointsAttr().Set([(0, 0, 0), (1, 0, 0), (0, 1, 0)])
+        mesh.GetFaceVertexCountsAttr().Set([3])
+        mesh.GetFaceVertexIndicesAttr().Set([0, 1, 2])
+    stage.GetRootLayer().Save()
+    from tangentbake.ingest.load import run_reader
+
+    _, data = run_reader(str(source), "usd", "TANGENTBAKE_USD_TIMEOUT")
+    cache = UsdGeom.XformCache(Usd.TimeCode.EarliestTime())
+    for mesh in data["meshes"]:
+        expected = np.array(cache.GetLocalToWorldTransform(stage.GetPrimAtPath(mesh["path"]))).T
+        np.testing.assert_allclose(world_matrix(mesh["xforms"]), expected, rtol=0, atol=1e-12)
+    assert len(data["meshes"]) == 2

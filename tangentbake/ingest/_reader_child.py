@@ -243,6 +243,30 @@ def read_usd(path: str):
         material, _ = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()
         return str(material.GetPath()) if material else None
 
+    def xform_chain(prim):
+        """[(op name, value, inverse)] per Xformable from the prim up, each with whether it
+        resets the transform stack; usd.py composes them (XformCache's matrix is kept too)."""
+        chain = []
+        while prim and prim.GetPath() != Sdf.Path.absoluteRootPath:
+            xformable = UsdGeom.Xformable(prim)
+            if xformable:
+                ops = []
+                for op in xformable.GetOrderedXformOps():
+                    value = op.Get(time)
+                    if value is None:
+                        continue
+                    name = str(UsdGeom.XformOp.GetOpTypeToken(op.GetOpType()))
+                    if name == "orient":
+                        value = [value.GetReal(), *value.GetImaginary()]
+                    elif name == "transform":
+                        value = np.array(value, dtype=np.float64).reshape(4, 4)
+                    elif not isinstance(value, (int, float)):
+                        value = list(value)
+                    ops.append((name, np.asarray(value, dtype=np.float64), bool(op.IsInverseOp())))
+                chain.append((ops, bool(xformable.GetResetXformStack())))
+            prim = prim.GetParent()
+        return chain
+
     materials: dict = {}
 
     def describe(material_path):
@@ -317,6 +341,7 @@ def read_usd(path: str):
                 "subsets": subsets,
                 "material": material,
                 "world": np.array(cache.GetLocalToWorldTransform(prim), dtype=np.float64).reshape(4, 4),
+                "xforms": xform_chain(prim),
                 "left_handed": mesh.GetOrientationAttr().Get(time) == UsdGeom.Tokens.leftHanded,
             }
         )

@@ -9,7 +9,8 @@ in none keep the mesh's own material); the material's normal map (UsdPreviewSurf
 ``inputs:normal`` connected to a UsdUVTexture's ``inputs:file``, the UV set its primvar reader
 names). ``orientation = "leftHanded"`` reverses every polygon's corners (glTF's front faces are
 counter-clockwise). Each mesh becomes a glTF node whose matrix is the prim's world transform
-from UsdGeom.XformCache (USD's row vectors, transposed), then the stage's upAxis (Z up is turned
+composed here from its xformOps with fpmath (UsdGeom.XformCache's where an op cannot be
+composed), then the stage's upAxis (Z up is turned
 to glTF's Y up: (x, y, z) -> (x, z, -y)) and metersPerUnit (scaled to metres).
 
 Reported as lost: normals or UVs whose value count does not fit their interpolation (normals
@@ -27,7 +28,8 @@ import os
 
 import numpy as np
 
-from ..arrays import matmul
+from .. import fpmath
+from ..arrays import apply, det3, inverse3, matmul
 from ..errors import InputError, MissingDependency
 from ..mesh import Asset
 from .scene import CornerMesh, build_scene, reversed_corners
@@ -82,6 +84,87 @@ def per_corner(data: dict | None, counts: np.ndarray, indices: np.ndarray, point
     if interpolation == "constant":
         return np.repeat(values[:1], len(indices), axis=0), None
     return values, None
+
+
+_AXES = {"X": 0, "Y": 1, "Z": 2}
+
+
+def _rotation(axis: str, degrees) -> np.ndarray:
+    """The 4x4 rotation about one axis (column vectors), sine and cosine from fpmath."""
+    angle = fpmath.radians(np.float64(degrees))
+    sine, cosine = float(fpmath.sin(angle)), float(fpmath.cos(angle))
+    i, j = (_AXES[axis] + 1) % 3, (_AXES[axis] + 2) % 3  # cyclic, so Y's sine signs come out right
+    matrix = np.eye(4)
+    matrix[i, i], matrix[i, j], matrix[j, i], matrix[j, j] = cosine, -sine, sine, cosine
+    return matrix
+
+
+def op_matrix(name: str, value: np.ndarray) -> np.ndarray | None:
+    """One UsdGeomXformOp as a 4x4 matrix for column vectors; None for an op type USD does not
+    define."""
+    matrix = np.eye(4)
+    if name == "translate":
+        matrix[:3, 3] = value
+    elif name.startswith("translate") and name[9:] in _AXES:
+        matrix[_AXES[name[9:]], 3] = float(value)
+    elif name == "scale":
+        matrix[:3, :3] = np.diag(value)
+    elif name.startswith("scale") and name[5:] in _AXES:
+        matrix[_AXES[name[5:]], _AXES[name[5:]]] = float(value)
+    elif name.startswith("rotate") and len(name) == 7 and name[6] in _AXES:
+        matrix = _rotation(name[6], float(value))
+    elif name.startswith("rotate") and len(name) == 9 and sorted(name[6:]) == ["X", "Y", "Z"]:
+        # rotateXYZ turns about X first: the column-vector product is Rz Ry Rx
+        angles = dict(zip("XYZ", np.asarray(value, dtype=np.float64)))
+        for axis in name[6:]:
+            matrix = matmul(_rotation(axis, angles[axis]), matrix)
+    elif name == "orient":
+        w, x, y, z = (float(v) for v in value)
+        length = x * x + y * y + z * z + w * w
+        if not length > 0.0:
+            return None
+        s = 2.0 / length
+        matrix[:3, :3] = [
+            [1 - s * (y * y + z * z), s * (x * y - z * w), s * (x * z + y * w)],
+            [s * (x * y + z * w), 1 - s * (x * x + z * z), s * (y * z - x * w)],
+            [s * (x * z - y * w), s * (y * z + x * w), 1 - s * (x * x + y * y)],
+        ]
+    elif name == "transform":
+        matrix = np.asarray(value, dtype=np.float64).reshape(4, 4).T  # USD stores row vectors
+    else:
+        return None
+    return matrix
+
+
+def _inverse(matrix: np.ndarray) -> np.ndarray:
+    """Inverse of an affine 4x4 matrix (last row 0 0 0 1)."""
+    result = np.eye(4)
+    result[:3, :3] = inverse3(matrix[:3, :3])
+    result[:3, 3] = -apply(result[:3, :3], matrix[:3, 3][None])[0]
+    return result
+
+
+def world_matrix(chain: list) -> np.ndarray | None:
+    """A prim's local-to-world matrix (column vectors) from its Xformables' ops, prim first in
+    ``chain``: each local matrix is the product of its ops in xformOpOrder, inverse ops inverted;
+    a resetXformStack drops everything above it. None where an op cannot be composed (the caller
+    keeps XformCache's matrix)."""
+    world = np.eye(4)
+    for ops, resets in chain:
+        local = np.eye(4)
+        for name, value, inverse in ops:
+            matrix = op_matrix(name, value)
+            if matrix is None or not np.isfinite(matrix).all():
+                return None
+            if inverse:
+                if not abs(det3(matrix[:3, :3])) > 0.0:
+                    return None
+                matrix = _inverse(matrix)
+            local = matmul(local, matrix)
+        world = matmul(local, world)
+        if resets:
+            break
+    return world
 
 
 def _asset(path: str, data: dict) -> Asset:
@@ -150,7 +233,11 @@ def _asset(path: str, data: dict) -> Asset:
             materials=[None if m is None else material_index[m] for m in materials],
             lost=lost,
         )
-        world = np.asarray(raw["world"], dtype=np.float64).T  # USD multiplies row vectors
+        # composed here with fpmath's sine and cosine, so the matrix is the same on every machine;
+        # XformCache's (USD multiplies row vectors) where an op cannot be composed
+        world = world_matrix(raw["xforms"])
+        if world is None:
+            world = np.asarray(raw["world"], dtype=np.float64).T
         nodes.append((raw["path"], matmul(convert, world), key))
 
     material_list = []
