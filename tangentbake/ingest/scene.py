@@ -121,6 +121,8 @@ def primitives_of(path, mesh_index: int, mesh: CornerMesh, several: bool):
     corners = int(sizes.sum())
     if corners != len(mesh.positions):
         raise InputError(path, f"{label}: its faces name {corners} corners but it has {len(mesh.positions)}")
+    if len(mesh.face_material) != len(sizes):
+        raise InputError(path, f"{label}: {len(mesh.face_material)} face materials for {len(sizes)} faces")
     check_values(path, label, "positions", mesh.positions)
     bake_uv = None
     for name, uv in mesh.uv_sets:
