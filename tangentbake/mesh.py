@@ -101,6 +101,7 @@ class SceneMaterial:
     name: str
     normal_texture: str | None = None
     normal_texcoord: int = 0
+    normal_image: bytes | None = None  # the map's bytes where it lives inside the file (a .usdz)
 
 
 @dataclass(frozen=True)

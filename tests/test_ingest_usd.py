@@ -258,3 +258,28 @@ def test_world_matrices_are_composed_from_the_ops_as_usd_composes_them(tmp_path)
         expected = np.array(cache.GetLocalToWorldTransform(stage.GetPrimAtPath(mesh["path"]))).T
         np.testing.assert_allclose(world_matrix(mesh["xforms"]), expected, rtol=0, atol=1e-12)
     assert len(data["meshes"]) == 2
+
+
+def test_a_normal_map_inside_a_usdz_is_embedded(tmp_path):
+    import base64
+    import json
+    import shutil
+
+    from pxr import Sdf, UsdUtils
+
+    for name in ("Avocado.usdc", "Avocado_normal.png"):
+        shutil.copy(FIXTURES / "FbxUsd" / name, tmp_path / name)
+    package = tmp_path / "Avocado.usdz"
+    UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(tmp_path / "Avocado.usdc")), str(package))
+    (tmp_path / "Avocado_normal.png").unlink()  # only the copy inside the package is left
+    png = (FIXTURES / "FbxUsd" / "Avocado_normal.png").read_bytes()
+    summary = bake(package, tmp_path / "out.glb")
+    assert "lost" not in summary["primitives"][0]
+    tree = read_gltf(tmp_path / "out.glb").gltf
+    (image,) = tree.json["images"]
+    from tangentbake.gltf.document import buffer_view_bytes
+
+    assert buffer_view_bytes(tree, image["bufferView"]) == png
+    bake(package, tmp_path / "out.gltf")
+    (image,) = json.loads((tmp_path / "out.gltf").read_text())["images"]
+    assert base64.b64decode(image["uri"].removeprefix("data:image/png;base64,")) == png

@@ -76,13 +76,32 @@ def add_scene(
         images[relative] = len(tree["textures"]) - 1
         return images[relative]
 
+    def embedded(data: bytes) -> int:
+        """An image the input file itself held (a .usdz's): a buffer view of a GLB, a data: URI
+        of a .gltf (there is no file to copy)."""
+        import base64
+
+        mime = image_mime(data)
+        if mime is None:
+            raise InputError(asset.path, "an image inside the file holds no complete image header")
+        if kind == ".glb":
+            image = {"bufferView": builder.add_view(data), "mimeType": mime}
+        else:
+            image = {"uri": f"data:{mime};base64,{base64.b64encode(data).decode('ascii')}"}
+        tree.setdefault("images", []).append(image)
+        tree.setdefault("textures", []).append({"source": len(tree["images"]) - 1})
+        return len(tree["textures"]) - 1
+
     used = sorted({m for m in scene.primitive_material if m is not None})
     material_index = {}
     for m in used:
         material = scene.materials[m]
         entry: dict = {"name": material.name} if material.name else {}
-        if material.normal_texture is not None:
-            reference = {"index": image_of(material.normal_texture)}
+        if material.normal_texture is not None or material.normal_image is not None:
+            if material.normal_image is not None:
+                reference = {"index": embedded(material.normal_image)}
+            else:
+                reference = {"index": image_of(material.normal_texture)}
             if material.normal_texcoord:
                 reference["texCoord"] = material.normal_texcoord
             entry["normalTexture"] = reference

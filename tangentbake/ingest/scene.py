@@ -269,7 +269,8 @@ def build_scene(path, fmt: str, meshes: dict, nodes: list, materials: list) -> A
 
     meshes : {key: CornerMesh}; nodes : [(name, 4x4 matrix or None, mesh key)], in file order;
     materials : [(name, normal-map reference or None, further spellings of it[, why the reader
-    could not keep it])], indexed by ``CornerMesh.materials``. Meshes are numbered in the order nodes first draw them; a mesh
+    could not keep it[, the image's bytes when the file holds them]])], indexed by
+    ``CornerMesh.materials``. Meshes are numbered in the order nodes first draw them; a mesh
     without triangles (and its nodes) is left out, and a file without any is an InputError."""
     from ..mesh import Scene, SceneNode
 
@@ -281,6 +282,8 @@ def build_scene(path, fmt: str, meshes: dict, nodes: list, materials: list) -> A
     resolved = []
     for k, (name, reference, candidates, *known) in enumerate(materials):
         material, problem = scene_material(path, name, reference, candidates, texcoords.get(k, 0))
+        if len(known) > 1 and known[1] is not None:  # the image's bytes, from inside the file
+            material = SceneMaterial(name=name, normal_texcoord=texcoords.get(k, 0), normal_image=known[1])
         resolved.append((material, known[0] if known else problem))
 
     # A node whose matrix glTF cannot hold (shear from a non-uniform scale above a rotation) gets

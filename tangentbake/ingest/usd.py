@@ -14,7 +14,8 @@ composed), then the stage's upAxis (Z up is turned
 to glTF's Y up: (x, y, z) -> (x, z, -y)) and metersPerUnit (scaled to metres).
 
 Reported as lost: normals or UVs whose value count does not fit their interpolation (normals
-are then computed), normal maps inside a .usdz package or outside the input's folder. USD
+are then computed), normal maps outside the input's folder (a map inside the input .usdz is
+read from the package and embedded). USD
 stores no tangents that glTF could use, so tangents are always baked.
 
 usd-core runs in the reader child (``_reader_child.py``), like ufbx: its native readers are not
@@ -167,6 +168,31 @@ def world_matrix(chain: list) -> np.ndarray | None:
     return world
 
 
+def packaged_image(path: str, authored: str, resolved: str) -> tuple[bytes | None, str | None]:
+    """(bytes, None) of a normal map stored inside the input .usdz (resolved as
+    ``package.usdz[inner/path.png]``), or (None, why not)."""
+    import zipfile
+
+    from ..gltf.writer import image_mime
+
+    shown = f"normal map '{authored}' (inside the .usdz package"
+    outer, _, inner = (resolved or "").partition("[")
+    inner = inner[:-1] if inner.endswith("]") else ""
+    if not inner or "[" in inner or os.path.realpath(outer) != os.path.realpath(path):
+        return None, f"{shown}, in a nested package)"
+    try:
+        with zipfile.ZipFile(path) as package:
+            info = package.getinfo(inner)
+            if info.file_size > 1 << 30:
+                return None, f"{shown}, larger than 1 GiB)"
+            data = package.read(info)
+    except (KeyError, OSError, zipfile.BadZipFile, NotImplementedError, RuntimeError, ValueError):
+        return None, f"{shown}, cannot be read from it)"
+    if image_mime(data) is None:
+        return None, f"{shown}, not a PNG, JPEG, WebP, KTX2, AVIF or DDS image)"
+    return data, None
+
+
 def _asset(path: str, data: dict) -> Asset:
     material_paths = list(data["materials"])
     material_index = {p: i for i, p in enumerate(material_paths)}
@@ -248,7 +274,8 @@ def _asset(path: str, data: dict) -> Asset:
             continue
         authored, resolved = entry["normal"]
         if entry["packaged"]:
-            material_list.append((entry["name"], None, (), f"normal map '{authored}' (inside the .usdz package)"))
+            data, problem = packaged_image(path, authored, resolved)
+            material_list.append((entry["name"], None, (), problem, data))
         else:
             material_list.append((entry["name"], authored, (resolved,)))
     return build_scene(path, "usd", meshes, nodes, material_list)
