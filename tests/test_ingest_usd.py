@@ -70,6 +70,7 @@ def _stage(path, *, up="Z", meters=0.01, orientation="leftHanded", normals="unif
         square, pentagon = square[::-1], pentagon[::-1]
     mesh.GetFaceVertexIndicesAttr().Set(square + pentagon)
     mesh.GetOrientationAttr().Set(orientation)
+    mesh.GetSubdivisionSchemeAttr().Set(UsdGeom.Tokens.none)  # polygons, as DCC exports write them
     api = UsdGeom.PrimvarsAPI(mesh.GetPrim())
     faces = square + pentagon
     st = api.CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying)
@@ -199,6 +200,7 @@ def test_a_sheared_world_transform_is_applied_to_the_vertices(tmp_path, mirror):
     mesh.GetFaceVertexIndicesAttr().Set([0, 1, 2, 3])
     mesh.GetNormalsAttr().Set([(0, 0, 1)])
     mesh.SetNormalsInterpolation(UsdGeom.Tokens.constant)
+    mesh.GetSubdivisionSchemeAttr().Set(UsdGeom.Tokens.none)
     stage.GetRootLayer().Save()
     out = tmp_path / "sheared.glb"
     bake(source, out)  # validator-clean: no non-TRS matrix written
@@ -283,3 +285,22 @@ def test_a_normal_map_inside_a_usdz_is_embedded(tmp_path):
     bake(package, tmp_path / "out.gltf")
     (image,) = json.loads((tmp_path / "out.gltf").read_text())["images"]
     assert base64.b64decode(image["uri"].removeprefix("data:image/png;base64,")) == png
+
+
+def test_holes_are_left_out_and_a_subdivision_surface_is_reported(tmp_path):
+    """holeIndices drop their faces; USD's default subdivision scheme (catmullClark, unauthored
+    here) means the file describes a smooth surface, of which the control mesh is baked."""
+    source = tmp_path / "holes.usda"
+    source.write_text(
+        '#usda 1.0\n(\n    metersPerUnit = 1\n    upAxis = "Y"\n)\ndef Mesh "m" {\n'
+        "    point3f[] points = [(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0), (2, 0, 0), (2, 1, 0)]\n"
+        "    int[] faceVertexCounts = [4, 4]\n    int[] faceVertexIndices = [0, 1, 2, 3, 1, 4, 5, 2]\n"
+        "    int[] holeIndices = [1]\n"
+        '    texCoord2f[] primvars:st = [(0, 0), (1, 0), (1, 1), (0, 1), (2, 0), (2, 1)] (interpolation = "vertex")\n}\n'
+    )
+    summary = bake(source, tmp_path / "out.glb")
+    (report,) = summary["primitives"]
+    assert report["triangles"] == 2
+    assert report["lost"] == ["subdivision (catmullClark): the control mesh is baked"]
+    primitive = read_gltf(tmp_path / "out.glb").primitives[0]
+    assert primitive.positions[:, 0].max() == 1.0  # the second quad (x up to 2) is the hole

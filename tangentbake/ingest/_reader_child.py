@@ -343,6 +343,8 @@ def read_usd(path: str):
                 "world": np.array(cache.GetLocalToWorldTransform(prim), dtype=np.float64).reshape(4, 4),
                 "xforms": xform_chain(prim),
                 "left_handed": mesh.GetOrientationAttr().Get(time) == UsdGeom.Tokens.leftHanded,
+                "holes": array(mesh.GetHoleIndicesAttr().Get(time)),
+                "subdivision": str(mesh.GetSubdivisionSchemeAttr().Get(time)),
             }
         )
     return (

@@ -2,21 +2,22 @@
 
 Every UsdGeomMesh prim (instance proxies included; guides, proxies and invisible prims left
 out) at the stage's earliest time sample: points, faceVertexCounts/Indices (polygons
-triangulated as OBJ's are), ``primvars:normals`` or else ``normals`` and every texCoord2 /
-float2 primvar, indexed or not, with their interpolation (vertex, varying, faceVarying, uniform,
-constant) expanded to one value per corner; one primitive per material-binding GeomSubset (faces
-in none keep the mesh's own material); the material's normal map (UsdPreviewSurface
-``inputs:normal`` connected to a UsdUVTexture's ``inputs:file``, the UV set its primvar reader
-names). ``orientation = "leftHanded"`` reverses every polygon's corners (glTF's front faces are
-counter-clockwise). Each mesh becomes a glTF node whose matrix is the prim's world transform
-composed here from its xformOps with fpmath (UsdGeom.XformCache's where an op cannot be
-composed), then the stage's upAxis (Z up is turned
+triangulated as OBJ's are; faces in ``holeIndices`` left out), ``primvars:normals`` or else
+``normals`` and every texCoord2 / float2 primvar, indexed or not, with their interpolation
+(vertex, varying, faceVarying, uniform, constant) expanded to one value per corner; one
+primitive per material-binding GeomSubset (faces in none keep the mesh's own material); the
+material's normal map (UsdPreviewSurface ``inputs:normal`` connected to a UsdUVTexture's
+``inputs:file``, the UV set its primvar reader names). ``orientation = "leftHanded"`` reverses
+every polygon's corners (glTF's front faces are counter-clockwise). Each mesh becomes a glTF
+node whose matrix is the prim's world transform composed here from its xformOps with fpmath
+(UsdGeom.XformCache's where an op cannot be composed), then the stage's upAxis (Z up is turned
 to glTF's Y up: (x, y, z) -> (x, z, -y)) and metersPerUnit (scaled to metres).
 
-Reported as lost: normals or UVs whose value count does not fit their interpolation (normals
-are then computed), normal maps outside the input's folder (a map inside the input .usdz is
-read from the package and embedded). USD
-stores no tangents that glTF could use, so tangents are always baked.
+Reported as lost: a subdivision scheme other than none (USD's default is catmullClark; the
+control mesh is baked), normals or UVs whose value count does not fit their interpolation
+(normals are then computed), normal maps outside the input's folder (a map inside the input
+.usdz is read from the package and embedded). USD stores no tangents that glTF could use, so
+tangents are always baked.
 
 usd-core runs in the reader child (``_reader_child.py``), like ufbx: its native readers are not
 trusted with damaged files, and what they print stays off stdout and stderr.
@@ -247,9 +248,22 @@ def _asset(path: str, data: dict) -> Asset:
             if entry and entry["normal"] and entry["varname"] in names:
                 bake_set = names.index(entry["varname"])
                 break
+        if raw.get("subdivision") not in (None, "none", "None"):
+            lost.append(f"subdivision ({raw['subdivision']}): the control mesh is baked")
+        positions = points[corners]
+        holes = raw.get("holes")
+        if holes is not None and len(holes):
+            if holes.min() < 0 or holes.max() >= len(counts):
+                raise InputError(path, f"{label}: holeIndices outside its {len(counts)} faces")
+            kept = np.ones(len(counts), dtype=bool)
+            kept[holes] = False
+            corner_kept = np.repeat(kept, counts)
+            positions, counts, slot = positions[corner_kept], counts[kept], slot[kept]
+            normals = None if normals is None else normals[corner_kept]
+            uv_sets = [(name, uv[corner_kept]) for name, uv in uv_sets]
         meshes[key] = CornerMesh(
             name=raw["name"],
-            positions=points[corners],
+            positions=positions,
             normals=normals,
             uv_sets=uv_sets,
             bake_set=bake_set,
