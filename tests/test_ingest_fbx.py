@@ -189,3 +189,26 @@ def test_a_scene_can_be_written_compressed(tmp_path, compress):
     assert [p.face_count for p in a.primitives] == [p.face_count for p in b.primitives]
     assert b.gltf.json["nodes"] == a.gltf.json["nodes"] and b.gltf.json["materials"] == a.gltf.json["materials"]
     assert "TEXCOORD_1" in b.gltf.json["meshes"][1]["primitives"][0]["attributes"]
+
+
+def test_a_mesh_drawn_by_two_nodes_is_one_glb_mesh_and_two_nodes(tmp_path):
+    """Two nodes drawing the same mesh share one glTF mesh (and its bake)."""
+    from tangentbake.ingest.scene import CornerMesh, build_scene
+
+    square = CornerMesh(
+        name="Square",
+        positions=np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], dtype=np.float64),
+        normals=np.tile([0.0, 0.0, 1.0], (4, 1)),
+        uv_sets=[("st", np.array([[0, 1], [1, 1], [1, 0], [0, 0]], dtype=np.float64))],
+        bake_set=0,
+        tangents=None,
+        face_sizes=np.array([4]),
+        face_material=np.array([0]),
+        materials=[None],
+    )
+    moved = np.eye(4)
+    moved[:3, 3] = [2.0, 0.0, 0.0]
+    asset = build_scene(tmp_path / "x.fbx", "fbx", {"m": square}, [("a", None, "m"), ("b", moved, "m")], [])
+    assert len(asset.primitives) == 1 and asset.scene.meshes == [("Square", [0])]
+    assert [(n.name, n.mesh) for n in asset.scene.nodes] == [("a", 0), ("b", 0)]
+    assert asset.primitives[0].vertex_count == 4 and asset.primitives[0].face_count == 2

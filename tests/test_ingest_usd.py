@@ -304,3 +304,9 @@ def test_holes_are_left_out_and_a_subdivision_surface_is_reported(tmp_path):
     assert report["lost"] == ["subdivision (catmullClark): the control mesh is baked"]
     primitive = read_gltf(tmp_path / "out.glb").primitives[0]
     assert primitive.positions[:, 0].max() == 1.0  # the second quad (x up to 2) is the hole
+
+
+def test_a_stage_without_meshes_is_one_line(tmp_path):
+    source = tmp_path / "empty.usda"
+    source.write_text('#usda 1.0\ndef Xform "nothing" {\n}\n')
+    assert_fails(tmp_path, source, "no triangles")
