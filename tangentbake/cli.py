@@ -123,7 +123,7 @@ def main():
 @bake_options
 @json_option()
 @quiet_option()
-def bake(input, output, method, weight, crease, unwrap, overwrite, as_json, quiet):
+def bake(input, output, method, weight, crease, unwrap, overwrite, compress, morph_tangents, as_json, quiet):
     """Bake tangents into INPUT and write a glTF 2.0 file with TANGENT.
 
     INPUT is any mesh: glTF/GLB (everything else in the asset is kept, Draco and meshopt
@@ -140,7 +140,7 @@ def bake(input, output, method, weight, crease, unwrap, overwrite, as_json, quie
     from . import progress
     from .pipeline import bake_file
 
-    options = build_bake_options(method, weight, crease, unwrap, overwrite)
+    options = build_bake_options(method, weight, crease, unwrap, overwrite, compress, morph_tangents)
     progress.enable(quiet=quiet)  # a line on a terminal's stderr only
     summary = bake_file(input, output, options)
     print_summary(summary, as_json, quiet, _bake_lines)

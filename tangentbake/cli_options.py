@@ -10,8 +10,6 @@ cannot drift apart. Importing this module costs click only (``tangentbake --help
 
 from __future__ import annotations
 
-import functools
-import inspect
 import json
 import sys
 from typing import NoReturn
@@ -145,42 +143,25 @@ _BAKE_OPTIONS = (
         help="Give morph targets that move positions or normals TANGENT deltas.",
     ),
 )
-# Bake options a command may leave out of its parameters: the decorator keeps them for
-# build_bake_options in the click context instead (batch's per-file options are built there too).
-WRITE_OPTION_NAMES = ("compress", "morph_tangents")
 
 
 def bake_options(command):
-    """Add --method, --weight, --crease, --unwrap and --overwrite to a click command."""
+    """Add the bake options (BAKE_OPTION_NAMES, as parameters of the same names) to a click
+    command."""
     # click lists options in the order their decorators appear top to bottom, i.e. the reverse
     # of the order they are applied in.
-    accepted = inspect.signature(command).parameters
-    stashed = tuple(name for name in WRITE_OPTION_NAMES if name not in accepted)
-    if stashed:
-        callback = command
-
-        @functools.wraps(callback)
-        def command(*args, **kwargs):
-            meta = click.get_current_context().meta
-            for name in stashed:
-                meta[f"tangentbake.{name}"] = kwargs.pop(name)
-            return callback(*args, **kwargs)
-
     for option in reversed(_BAKE_OPTIONS):
         command = option(command)
     return command
 
 
 def build_bake_options(method, weight, crease, unwrap, overwrite, compress=None, morph_tangents=None) -> BakeOptions:
-    """The BakeOptions the decorated parameters describe (raises OptionsError when out of range).
-    ``compress`` and ``morph_tangents`` left None come from the running command's options, else
-    their defaults."""
-    context = click.get_current_context(silent=True)
-    meta = context.meta if context is not None else {}
+    """The BakeOptions the decorated parameters describe (raises OptionsError when out of range);
+    ``compress`` and ``morph_tangents`` left None take their defaults."""
     if compress is None:
-        compress = meta.get("tangentbake.compress", default(BakeOptions, "compress"))
+        compress = default(BakeOptions, "compress")
     if morph_tangents is None:
-        morph_tangents = meta.get("tangentbake.morph_tangents", default(BakeOptions, "morph_tangents"))
+        morph_tangents = default(BakeOptions, "morph_tangents")
     return BakeOptions(
         ingest=IngestOptions(crease=crease, unwrap=unwrap),
         tangents=TangentOptions(method=method, weight=weight),

@@ -117,6 +117,8 @@ def batch(
     crease,
     unwrap,
     overwrite,
+    compress,
+    morph_tangents,
     include,
     exclude,
     fmt,
