@@ -110,16 +110,26 @@ class TileSum:
     def partial(self, y0: int, values: np.ndarray):
         """Per-tile integer part sums of rows y0.. of the grid (full width, zeros where nothing is
         to be added), to ``merge`` later."""
-        rows = values.shape[0]
-        padded = np.zeros((rows, self.tw * self.tile))
-        starts = np.arange(y0 - y0 % self.tile, y0 + rows, self.tile)
+        starts = np.arange(y0 - y0 % self.tile, y0 + values.shape[0], self.tile)
         cuts = np.maximum(starts - y0, 0)
-        sums = []
-        for part in _parts(values, self.exponent):
-            padded[:, : self.w] = part
-            segments = padded.reshape(rows, self.tw, self.tile).sum(axis=2)
-            sums.append(np.add.reduceat(segments, cuts, axis=0).astype(np.int64))  # integer-valued: exact
-        return starts // self.tile, sums
+        return starts // self.tile, [self._segments(part, cuts).astype(np.int64) for part in _parts(values, self.exponent)]
+
+    def counts(self, y0: int, mask: np.ndarray):
+        """Per-tile counts of the true entries of rows y0.. (merged like ``partial``'s sums)."""
+        starts = np.arange(y0 - y0 % self.tile, y0 + mask.shape[0], self.tile)
+        cuts = np.maximum(starts - y0, 0)
+        count = self._segments(mask.astype(np.int64), cuts)
+        return starts // self.tile, [count, np.zeros_like(count)]
+
+    def _segments(self, part: np.ndarray, cuts: np.ndarray) -> np.ndarray:
+        """Sums of ``part`` over each tile row segment: whole tiles by reshaping, the partial tile
+        at the right edge on its own (integer-valued: exact in any order)."""
+        rows, whole = part.shape[0], (self.w // self.tile) * self.tile
+        segments = np.zeros((rows, self.tw), dtype=part.dtype)
+        segments[:, : self.w // self.tile] = part[:, :whole].reshape(rows, -1, self.tile).sum(axis=2)
+        if whole < self.w:
+            segments[:, -1] = part[:, whole:].sum(axis=1)
+        return np.add.reduceat(segments, cuts, axis=0)
 
     def merge(self, partial) -> None:
         tile_rows, sums = partial

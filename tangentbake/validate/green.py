@@ -236,7 +236,7 @@ def _level_score(a, b, block_ok, tile: int | None, labels: np.ndarray | None) ->
     h, w = a.shape
     if tile:
         sums = [TileSum((h, w), tile, exponent) for _ in range(3)]
-        count = TileSum((h, w), tile, 1)
+        count = TileSum((h, w), tile, 1)  # block counts per tile (TileSum.counts: in parts[0])
     else:
         sums = [ExactSum(exponent) for _ in range(3)]
     islands = None
@@ -252,7 +252,7 @@ def _level_score(a, b, block_ok, tile: int | None, labels: np.ndarray | None) ->
         products = (ca * cb, ca * ca, cb * cb)
         partial = [x.partial(y0, v) if tile else x.partial(v) for x, v in zip(sums, products)]
         if tile:
-            partial.append(count.partial(y0, ok.astype(np.float64)))
+            partial.append(count.counts(y0, ok))
         if islands is not None:
             island = labels[y0:y1, :-1]
             use = ok & (island >= 0)
@@ -277,7 +277,7 @@ def _level_score(a, b, block_ok, tile: int | None, labels: np.ndarray | None) ->
         s_ab, s_aa, s_bb = (x.value for x in sums)
         energy = s_aa + s_bb
         with np.errstate(invalid="ignore", divide="ignore"):
-            result.tile_scores = np.where((energy > 0) & (count.value >= 0.25 * tile * tile), 2.0 * s_ab / energy, 0.0)
+            result.tile_scores = np.where((energy > 0) & (count.parts[0] >= 0.25 * tile * tile), 2.0 * s_ab / energy, 0.0)
     if islands is not None:
         result.island_sums = (islands[0].value, islands[1].value, islands[2].value, island_blocks)
     return result

@@ -98,11 +98,11 @@ class MapImage:
 
     def level(self, index: int) -> np.ndarray:
         """Mip ``index`` as float64 (h, w, k)."""
-        return _to_unit(self.raw[index], self.kind, self.widened)
+        return to_unit(self.raw[index], self.kind, self.widened)
 
     def band(self, y0: int, y1: int, level: int = 0) -> np.ndarray:
         """Rows y0..y1 of a mip as float64: the same values as ``level(level)[y0:y1]``."""
-        return _to_unit(self.raw[level][y0:y1], self.kind, self.widened)
+        return to_unit(self.raw[level][y0:y1], self.kind, self.widened)
 
     @property
     def is_float(self) -> bool:
@@ -177,7 +177,7 @@ def _widened_8bit(pixels: np.ndarray) -> str | None:
     return None
 
 
-def _to_unit(pixels: np.ndarray, kind: str, widened: str | None) -> np.ndarray:
+def to_unit(pixels: np.ndarray, kind: str, widened: str | None) -> np.ndarray:
     """Code values as float64: integers to c in [0, 1] (8-bit data in 16 bits to its 8-bit c)."""
     if kind == "uint8":
         return pixels.astype(np.float64) / 255.0

@@ -32,7 +32,7 @@ from ..gltf.material import linear_to_srgb, srgb_to_linear
 from .bands import BBox, ExactSum, Gathered, bands, map_bands
 from .findings import ERROR, Finding, finding
 from .green import DX, GL, INCONCLUSIVE, downsample, green_from_source
-from .image import MapImage
+from .image import MapImage, to_unit
 from .options import CONVENTION_NAMES, ValidateOptions
 
 SAMPLE = 1 << 20
@@ -67,7 +67,7 @@ srgb_decode = srgb_to_linear
 
 
 def code_scale(image: MapImage) -> int | None:
-    """The integer c = code / scale was divided by (read_map's _to_unit), or None for float data."""
+    """The integer c = code / scale was divided by (read_map's to_unit), or None for float data."""
     if image.kind == "uint8" or image.widened == "x256":
         return 255
     if image.kind == "uint16":
@@ -335,8 +335,13 @@ def _sampled_texels(m: _Map, count: int) -> np.ndarray:
         local = np.flatnonzero(m.mask[y0:y1].ravel())
         first = (-seen) % step
         if first < len(local):
-            data = m.data(y0, y1)
-            picked.append(data.reshape(-1, data.shape[-1])[local[first::step], :3])
+            # only the picked texels are converted: the same values m.data gives them
+            index = local[first::step]
+            raw = m.image.raw[0][y0:y1]
+            codes = to_unit(raw.reshape(-1, raw.shape[-1])[index, :3], m.image.kind, m.image.widened)
+            if m.any_nonfinite:
+                codes = np.where(m.finite[y0:y1].reshape(-1)[index, None], codes, 0.0)
+            picked.append(codes)
         seen += len(local)
     return np.concatenate(picked) if picked else np.zeros((0, 3))
 
