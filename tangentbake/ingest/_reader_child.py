@@ -109,7 +109,8 @@ def read_ufbx(path: str):
 
 
 def _per_corner(attribute, count: int):
-    """A ufbx vertex attribute as one float64 row per corner, or None where the file has none."""
+    """A ufbx vertex attribute as (values, index of each corner's value), float64 and int64, or
+    None where the file has none (fbx.py expands it: the pickle carries each value once)."""
     import numpy as np
 
     if not attribute.exists:
@@ -118,7 +119,7 @@ def _per_corner(attribute, count: int):
     indices = np.array(attribute.indices, dtype=np.int64)
     if len(indices) != count or (len(indices) and (indices.min() < 0 or indices.max() >= len(values))):
         raise ValueError("attribute indices do not match the mesh's corners")
-    return values.reshape(len(values), -1)[indices]
+    return values.reshape(len(values), -1), indices
 
 
 def _texture(material_map):
@@ -177,7 +178,7 @@ def _ufbx_mesh(mesh, slots: list) -> dict:
         uv = _per_corner(uv_set.vertex_uv, total)
         if uv is None:
             continue
-        uv_sets.append((uv_set.name, uv[:, :2]))
+        uv_sets.append((uv_set.name, (uv[0][:, :2], uv[1])))
         frames.append((_per_corner(uv_set.vertex_tangent, total), _per_corner(uv_set.vertex_bitangent, total)))
     face_material = np.array(mesh.face_material, dtype=np.int64) if len(mesh.face_material) else np.zeros(len(faces), np.int64)
     return {

@@ -52,9 +52,15 @@ def _asset(path: str, data: dict) -> Asset:
     corner_meshes = {}
     for key, raw in data["meshes"].items():
         order = raw["order"]
+
+        def corners(attribute):
+            """An attribute's value at each corner, corners in face order."""
+            values, indices = attribute
+            return values[indices[order]]
+
         if raw["positions"] is None:
             raise InputError(path, f"mesh '{raw['name']}' has no vertex positions")
-        normals = None if raw["normals"] is None else raw["normals"][order]
+        normals = None if raw["normals"] is None else corners(raw["normals"])
         # the UV set the normal map samples (by name), else the first
         names = [name for name, _ in raw["uv_sets"]]
         bake_set = 0
@@ -63,7 +69,10 @@ def _asset(path: str, data: dict) -> Asset:
             if normal is not None and normal[3] in names:
                 bake_set = names.index(normal[3])
                 break
-        uv_sets = [(name, np.column_stack([uv[order, 0], 1.0 - uv[order, 1]])) for name, uv in raw["uv_sets"]]
+        uv_sets = []
+        for name, attribute in raw["uv_sets"]:
+            uv = corners(attribute)
+            uv_sets.append((name, np.column_stack([uv[:, 0], 1.0 - uv[:, 1]])))
         lost = []
         if raw["colour_sets"]:
             lost.append(f"vertex colours ({raw['colour_sets']} sets)")
@@ -83,11 +92,11 @@ def _asset(path: str, data: dict) -> Asset:
                     f"tangents of UV set '{name}' (no {'bitangents' if normals is not None else 'normals'} to give their handedness)"
                 )
             else:
-                tangent, bitangent = tangent[order], bitangent[order]
+                tangent, bitangent = corners(tangent), corners(bitangent)
                 tangents = np.column_stack([tangent, tangent_sign(normals, tangent, bitangent)])
         corner_meshes[key] = CornerMesh(
             name=raw["name"],
-            positions=raw["positions"][order],
+            positions=corners(raw["positions"]),
             normals=normals,
             uv_sets=uv_sets,
             bake_set=bake_set,
