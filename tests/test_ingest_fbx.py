@@ -212,3 +212,21 @@ def test_a_mesh_drawn_by_two_nodes_is_one_glb_mesh_and_two_nodes(tmp_path):
     assert len(asset.primitives) == 1 and asset.scene.meshes == [("Square", [0])]
     assert [(n.name, n.mesh) for n in asset.scene.nodes] == [("a", 0), ("b", 0)]
     assert asset.primitives[0].vertex_count == 4 and asset.primitives[0].face_count == 2
+
+
+def test_ngons_are_triangulated_and_a_mesh_without_uvs_is_unwrapped(tmp_path):
+    """Prism.fbx: a pentagonal prism (radius 0.05, height 0.1, axis Blender's Z) with two
+    five-sided caps and no UVs."""
+    out = tmp_path / "prism.glb"
+    (report,) = bake(FIXTURES / "FbxUsd" / "Prism.fbx", out)["primitives"]
+    assert report["triangles"] == 2 * 3 + 5 * 2 and report["normals"] == "supplied"
+    assert report["unwrapped"] is True and report["unwrap_reason"] == "no-uvs"
+    (corners,) = world_corners(out)
+    p = corners["positions"].reshape(-1, 3, 3)
+    normals = corners["normals"].reshape(-1, 3, 3)[:, 0]
+    area = np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1) / 2
+    cap = np.abs(normals[:, 1]) > 0.999  # Blender's Z is glTF's Y
+    pentagon = 2.5 * 0.05**2 * np.sin(np.radians(72.0))
+    assert cap.sum() == 6
+    np.testing.assert_allclose(area[cap].sum(), 2 * pentagon, rtol=1e-6)
+    np.testing.assert_allclose(area[~cap].sum(), 5 * 0.1 * 2 * 0.05 * np.sin(np.radians(36.0)), rtol=1e-6)

@@ -3,7 +3,7 @@
 Run with a Python that has Blender's ``bpy`` module (``pip install bpy``; Blender 5.3 made the
 committed files), from anywhere:
 
-    python tests/tools/make_fbx_usd_fixtures.py
+    python tests/tools/make_fbx_usd_fixtures.py [FILE NAME ...]   (default: all of them)
 
 They get a folder of their own (a batch over fixtures/Avocado must not find three inputs with
 one output name), with Avocado's normal map scaled to 256 x 256 beside them so the files name
@@ -15,6 +15,7 @@ an image inside their folder. It writes, in fixtures/FbxUsd/:
   (``use_tspace``), for the keep-bit-exact test.
 * ``Avocado.usdc``: Avocado as binary USD (face-varying normals, indexed st, Z up).
 * ``Cube.fbx``, ``Cube.usda``: the Khronos Cube (hard edges, mirrored UVs).
+* ``Prism.fbx``: a pentagonal prism of our own (n-gon caps, hard edges) without UVs.
 * ``AvocadoScene.fbx`` and ``.usdc``: two meshes under transformed nodes: a quad cube of our own
   (two materials on alternate faces, rotated and moved) and, as its child, Avocado moved and
   given a second UV set ("UVSwapped", u and v swapped).
@@ -124,6 +125,17 @@ def scene_with_two_meshes() -> None:
     cube.rotation_euler = (0.0, 0.0, 0.5)
 
 
+def prism_without_uvs() -> None:
+    """A pentagonal prism of our own (two five-sided n-gon caps, five quads, hard edges), its UV
+    layer removed."""
+    reset()
+    bpy.ops.mesh.primitive_cylinder_add(vertices=5, radius=0.05, depth=0.1)
+    prism = bpy.context.active_object
+    prism.name = prism.data.name = "Prism"
+    while prism.data.uv_layers:
+        prism.data.uv_layers.remove(prism.data.uv_layers[0])
+
+
 def clean(path: Path, folders: list[str]) -> None:
     """Fail if a path of this machine ended up in the file."""
     data = path.read_bytes()
@@ -134,8 +146,10 @@ def clean(path: Path, folders: list[str]) -> None:
 
 def main() -> None:
     OUT.mkdir(exist_ok=True)
-    small_normal_map()
-    made = [OUT / NORMAL_MAP]
+    made = []
+    if len(sys.argv) == 1 or NORMAL_MAP in sys.argv[1:]:
+        small_normal_map()
+        made.append(OUT / NORMAL_MAP)
     with tempfile.TemporaryDirectory() as scratch:
         work = Path(scratch)
         jobs = [
@@ -149,7 +163,10 @@ def main() -> None:
             ("Cube.usda", lambda p: (reset(), import_gltf(FIXTURES / "Cube" / "Cube.gltf"), export_usd(p))),
             ("AvocadoScene.fbx", lambda p: (scene_with_two_meshes(), export_fbx(p, False))),
             ("AvocadoScene.usdc", lambda p: (scene_with_two_meshes(), export_usd(p))),
+            ("Prism.fbx", lambda p: (prism_without_uvs(), export_fbx(p, False))),
         ]
+        wanted = set(sys.argv[1:])  # file names to remake (default: all)
+        jobs = [job for job in jobs if not wanted or job[0] in wanted]
         for name, job in jobs:
             target = OUT / name
             job(target)
