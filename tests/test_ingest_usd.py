@@ -310,3 +310,16 @@ def test_a_stage_without_meshes_is_one_line(tmp_path):
     source = tmp_path / "empty.usda"
     source.write_text('#usda 1.0\ndef Xform "nothing" {\n}\n')
     assert_fails(tmp_path, source, "no triangles")
+
+
+@pytest.mark.parametrize("source", [SCENE_USD, FIXTURES / "FbxUsd" / "AvocadoScene.fbx"], ids=["usd", "fbx"])
+def test_same_bytes_without_the_compiled_kernels_and_numpy_simd(tmp_path, source):
+    import os
+    import subprocess
+    import sys
+
+    bake(source, tmp_path / "here.glb")
+    env = {**os.environ, "TANGENTBAKE_NATIVE": "0", "NPY_DISABLE_CPU_FEATURES": "X86_V3 X86_V4"}
+    command = [sys.executable, "-m", "tangentbake", "bake", str(source), "-o", str(tmp_path / "there.glb"), "-q"]
+    subprocess.run(command, env=env, check=True, capture_output=True, timeout=300)
+    assert (tmp_path / "here.glb").read_bytes() == (tmp_path / "there.glb").read_bytes()
