@@ -230,3 +230,17 @@ def test_ngons_are_triangulated_and_a_mesh_without_uvs_is_unwrapped(tmp_path):
     assert cap.sum() == 6
     np.testing.assert_allclose(area[cap].sum(), 2 * pentagon, rtol=1e-6)
     np.testing.assert_allclose(area[~cap].sum(), 5 * 0.1 * 2 * 0.05 * np.sin(np.radians(36.0)), rtol=1e-6)
+
+
+def test_a_normal_map_embedded_in_the_fbx_is_used_where_no_file_is_beside_it(tmp_path):
+    alone = tmp_path / "Avocado_embedded.fbx"
+    alone.write_bytes((FIXTURES / "FbxUsd" / "Avocado_embedded.fbx").read_bytes())
+    png = (FIXTURES / "FbxUsd" / "Avocado_normal.png").read_bytes()
+    summary = bake(alone, tmp_path / "out.glb")
+    assert "lost" not in summary["primitives"][0]
+    from tangentbake.gltf.document import buffer_view_bytes
+
+    document = read_gltf(tmp_path / "out.glb").gltf
+    (image,) = document.json["images"]
+    assert buffer_view_bytes(document, image["bufferView"]) == png
+    assert document.json["materials"][0]["normalTexture"] == {"index": 0}

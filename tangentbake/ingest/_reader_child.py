@@ -95,7 +95,7 @@ def read_ufbx(path: str):
             space_conversion=ufbx.SpaceConversion.TRANSFORM_ROOT,
             load_external_files=False,
             ignore_animation=True,
-            ignore_embedded=True,
+            ignore_embedded=False,  # a normal map embedded in the file is used where no file is found
         )
     except Exception as error:
         return _error(error)
@@ -126,7 +126,8 @@ def _texture(material_map):
     texture = material_map.texture
     if texture is None:
         return None
-    return (texture.relative_filename, texture.absolute_filename, texture.filename, texture.uv_set)
+    content = texture.content  # the image's bytes where the FBX embeds it (empty otherwise)
+    return (texture.relative_filename, texture.absolute_filename, texture.filename, texture.uv_set, bytes(content or b""))
 
 
 def _ufbx_scene(scene) -> dict:

@@ -9,8 +9,8 @@ right-handed) and to metres in the root transform only (``SpaceConversion.TRANSF
 vertex data stays as stored and each node's matrix carries the conversion.
 
 Reported as lost (the summary's ``lost``): vertex colours, skin weights, blend shapes, tangents of
-UV sets other than the normal map's, and normal maps outside the input's folder. Animation is
-not read.
+UV sets other than the normal map's, and normal maps outside the input's folder (a normal map
+the FBX embeds is used where no file is found beside it). Animation is not read.
 
 ufbx's Python wrappers point into the scene's memory and crash the process when touched after
 the scene is freed, and when the garbage collector traverses them. So the file is read in a
@@ -27,8 +27,9 @@ import os
 import numpy as np
 
 from ..errors import InputError, MissingDependency
+from ..gltf.writer import image_mime
 from ..mesh import Asset
-from .scene import CornerMesh, build_scene, tangent_sign
+from .scene import CornerMesh, build_scene, tangent_sign, texture_inside
 
 
 def read_fbx(path) -> Asset:
@@ -109,7 +110,11 @@ def _asset(path: str, data: dict) -> Asset:
     materials = []
     for key in material_keys:
         entry = data["materials"][key]
-        references = entry["normal"] or (None, None, None, None)
-        materials.append((entry["name"], references[0], references[1:3]))
+        relative, absolute, resolved, _, content = entry["normal"] or (None, None, None, None, b"")
+        if content and texture_inside(path, relative, (absolute, resolved))[0] is None and image_mime(content):
+            # no such file beside the FBX, but the FBX embeds the image: use its bytes
+            materials.append((entry["name"], None, (), None, content))
+        else:
+            materials.append((entry["name"], relative, (absolute, resolved)))
     nodes = [(node["name"], node["matrix"], node["mesh"]) for node in data["nodes"]]
     return build_scene(path, "fbx", corner_meshes, nodes, materials)

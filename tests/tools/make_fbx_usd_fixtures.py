@@ -15,6 +15,8 @@ an image inside their folder. It writes, in fixtures/FbxUsd/:
   (``use_tspace``), for the keep-bit-exact test.
 * ``Avocado.usdc``: Avocado as binary USD (face-varying normals, indexed st, Z up).
 * ``Cube.fbx``, ``Cube.usda``: the Khronos Cube (hard edges, mirrored UVs).
+* ``Avocado_embedded.fbx``: Avocado with its (small) normal map embedded in the FBX
+  (``embed_textures``; the other images are dropped first).
 * ``Prism.fbx``: a pentagonal prism of our own (n-gon caps, hard edges) without UVs.
 * ``AvocadoScene.fbx`` and ``.usdc``: two meshes under transformed nodes: a quad cube of our own
   (two materials on alternate faces, rotated and moved) and, as its child, Avocado moved and
@@ -65,12 +67,12 @@ def import_gltf(path: Path) -> list:
     return [o for o in bpy.context.scene.objects if o.type == "MESH" and o not in before]
 
 
-def export_fbx(path: Path, tangents: bool) -> None:
+def export_fbx(path: Path, tangents: bool, embed: bool = False) -> None:
     """Blender stores the path it exports to (DocumentUrl): export into a scratch folder and
     overwrite that path, in place and at the same length, with a relative spelling of the name."""
     scratch = Path(tempfile.mkdtemp())
     exported = scratch / path.name
-    _export_fbx(exported, tangents)
+    _export_fbx(exported, tangents, embed)
     folder = (str(scratch) + "/").encode()  # the file's own path and every texture's absolute one
     relative = b"./" * (len(folder) // 2) + b"/" * (len(folder) % 2)
     data = exported.read_bytes().replace(folder, relative)
@@ -79,13 +81,13 @@ def export_fbx(path: Path, tangents: bool) -> None:
     scratch.rmdir()
 
 
-def _export_fbx(path: Path, tangents: bool) -> None:
+def _export_fbx(path: Path, tangents: bool, embed: bool) -> None:
     bpy.ops.export_scene.fbx(
         filepath=str(path),
         use_tspace=tangents,
         mesh_smooth_type="OFF",
-        path_mode="STRIP",
-        embed_textures=False,
+        path_mode="COPY" if embed else "STRIP",
+        embed_textures=embed,
         axis_forward="-Z",
         axis_up="Y",
         bake_anim=False,
@@ -123,6 +125,13 @@ def scene_with_two_meshes() -> None:
     avocado.location = (0.0, 0.0, 0.08)
     cube.location = (0.1, 0.0, 0.0)
     cube.rotation_euler = (0.0, 0.0, 0.5)
+
+
+def only_the_normal_map() -> None:
+    """Drop every image but the normal map (the embedded fixture must stay small)."""
+    for image in list(bpy.data.images):
+        if image.name != NORMAL_MAP:
+            bpy.data.images.remove(image)
 
 
 def prism_without_uvs() -> None:
@@ -164,6 +173,15 @@ def main() -> None:
             ("AvocadoScene.fbx", lambda p: (scene_with_two_meshes(), export_fbx(p, False))),
             ("AvocadoScene.usdc", lambda p: (scene_with_two_meshes(), export_usd(p))),
             ("Prism.fbx", lambda p: (prism_without_uvs(), export_fbx(p, False))),
+            (
+                "Avocado_embedded.fbx",
+                lambda p: (
+                    reset(),
+                    import_gltf(FIXTURES / "Avocado" / "Avocado.gltf"),
+                    only_the_normal_map(),
+                    export_fbx(p, False, embed=True),
+                ),
+            ),
         ]
         wanted = set(sys.argv[1:])  # file names to remake (default: all)
         jobs = [job for job in jobs if not wanted or job[0] in wanted]
