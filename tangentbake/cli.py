@@ -160,6 +160,8 @@ def _bake_lines(summary: dict):
             yield f"  kept existing TANGENT: {report['name']} (use --overwrite to replace)"
         elif report.get("rebaked"):
             yield f"  re-baked TANGENT: {one_line(report['name'])} ({one_line(report['rebaked'])})"
+        for item in report.get("lost") or ():  # what the reader could not keep (docs/bake.md, Input)
+            yield f"  lost: {one_line(report['name'])}: {one_line(item)}"
 
 
 if __name__ == "__main__":  # pragma: no cover

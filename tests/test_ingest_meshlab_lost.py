@@ -74,3 +74,22 @@ def test_collada_with_nothing_to_lose_reports_nothing(tmp_path):
     source = _collada(tmp_path / "quad.dae", normals=False, uv_sets=1, tangents=False)
     (report,) = bake(source, tmp_path / "quad.glb")["primitives"]
     assert "lost" not in report
+
+
+def test_the_losses_are_said_on_stderr_and_stay_out_of_json_stdout(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    source = _collada(tmp_path / "quad.dae", normals=True, uv_sets=2, tangents=True)
+    command = [sys.executable, "-m", "tangentbake.cli", "bake", str(source), "-o", str(tmp_path / "quad.glb"), "--json"]
+    result = subprocess.run(command, capture_output=True, text=True, check=True)
+    lost = [line for line in result.stderr.splitlines() if line.startswith("  lost: ")]
+    assert lost == [
+        f"  lost: {json.loads(result.stdout)['primitives'][0]['name']}: {item}"
+        for item in (
+            "normals (MeshLab's reader replaces the file's own; computed)",
+            "1 UV sets after the first (MeshLab's reader keeps one)",
+            "tangents and bitangents (MeshLab's reader drops them)",
+        )
+    ]
