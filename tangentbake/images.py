@@ -54,6 +54,7 @@ class StoredImage:
     compression: str = ""
     icc_profile: bool = False
     stored_type: str = ""
+    srgb: bool = False  # the file declares the sRGB transfer function (KTX2's data format descriptor)
 
 
 def oiio():
@@ -236,7 +237,7 @@ def _read_ktx2(path: Path, name: str, report_path, max_pixels: int, mips: bool, 
     except (decoder.BasisuError, RuntimeError, ValueError, MemoryError) as error:
         raise InputError(report_path, f"{prefix}cannot decode it ({first_line(str(error)) or type(error).__name__})") from None
     names = ("R", "G", "B", "A")[:channels]
-    return StoredImage(levels, "uint8", 8, channels, names, "ktx2", codec.split("_")[0], False, "uint8")
+    return StoredImage(levels, "uint8", 8, channels, names, "ktx2", codec.split("_")[0], False, "uint8", bool(texture.srgb))
 
 
 def read_stored(

@@ -118,3 +118,22 @@ def test_preview_draws_the_ktx2(tmp_path, monkeypatch):
     difference = np.abs(png - both)[covered]
     # the same map up to UASTC's error: close, and not the same bytes
     assert 0 < difference.mean() < 1.0 and difference.max() <= 24
+
+
+def test_a_ktx2_declaring_srgb_is_an_error(tmp_path):
+    # the same file with its data format descriptor's transfer function set to sRGB (KTX 2.0
+    # section 3.10: the basic descriptor block follows dfdTotalSize; transferFunction is its
+    # 11th byte, KHR_DF_TRANSFER_SRGB = 2, linear = 1)
+    data = bytearray(KTX2.read_bytes())
+    transfer = int.from_bytes(data[48:52], "little") + 4 + 10
+    assert data[transfer] == 1  # linear, as made
+    data[transfer] = 2
+    path = tmp_path / "srgb.ktx2"
+    path.write_bytes(bytes(data))
+    options = ValidateOptions(compare=())
+    flagged, plain = validate_file(path, options), validate_file(KTX2, options)
+    assert _codes(flagged) == sorted(_codes(plain) + ["NORMALMAP_SRGB_TRANSFER"])
+    (srgb,) = [f for f in flagged.findings if f.code == "NORMALMAP_SRGB_TRANSFER"]
+    assert srgb.severity == "error" and flagged.counts()["error"] == 1
+    # the texels are checked as stored: every statistic is the linear file's
+    assert flagged.images[0]["green"] == plain.images[0]["green"] and flagged.images[0]["unit"] == plain.images[0]["unit"]

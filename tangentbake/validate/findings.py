@@ -53,7 +53,11 @@ CODES: dict[str, tuple[str, str]] = {
         "a two-channel (X, Y) map; Z was reconstructed as sqrt(1 - x^2 - y^2) (error when a glTF uses it: glTF needs RGB)",
     ),
     "NORMALMAP_SIGNED_FLOAT": (INFO, "a float map holding signed vectors (values below 0), decoded as n = c instead of 2c - 1"),
-    "NORMALMAP_LOSSY": (WARNING, "a lossy file format or block compression that breaks unit length (JPEG, BC1-BC3)"),
+    "NORMALMAP_LOSSY": (WARNING, "a lossy file format or block compression that breaks unit length (JPEG, BC1-BC3, Basis ETC1S)"),
+    "NORMALMAP_SRGB_TRANSFER": (
+        ERROR,
+        "a KTX2 map declares the sRGB transfer function: renderers decode it as colour when sampling it",
+    ),
     "NORMALMAP_ICC_PROFILE": (
         WARNING,
         "the file embeds an ICC profile; normal maps are linear data and glTF readers must ignore it",

@@ -83,6 +83,7 @@ class MapImage:
     icc_profile: bool = False
     name: str = ""
     channel_names: tuple[str, ...] = field(default_factory=tuple)
+    srgb_transfer: bool = False  # a KTX2 declaring the sRGB transfer function
 
     @property
     def width(self) -> int:
@@ -158,6 +159,7 @@ def _map_image(stored, name: str) -> MapImage:
         icc_profile=stored.icc_profile,
         name=name,
         channel_names=stored.channel_names,
+        srgb_transfer=stored.srgb,
     )
 
 

@@ -303,7 +303,15 @@ def _check_layout(m: _Map) -> None:
         )
         out.add(
             "NORMALMAP_LOSSY",
-            f"{what} compression is lossy for normal maps (unit length and fine relief suffer); use PNG, or BC5 on the GPU",
+            f"{what} compression is lossy for normal maps (unit length and fine relief suffer); "
+            + ("use UASTC for KTX2 normal maps" if what == "ETC1S" else "use PNG, or BC5 on the GPU"),
+        )
+    if image.srgb_transfer:
+        out.add(
+            "NORMALMAP_SRGB_TRANSFER",
+            "the KTX2 file declares the sRGB transfer function: a renderer decodes its texels from sRGB when sampling, "
+            "which bends every normal (the damage NORMALMAP_GAMMA_DECODED describes, done by the GPU); "
+            "re-encode it as linear data (the texels were checked as stored)",
         )
     if image.icc_profile:
         out.add(
