@@ -30,8 +30,8 @@ Choices and what was measured (xatlas 0.0.11, 2-core machine):
   charts, utilization 0.54, stretch 1.08; partitions of 1,000 triangles 289 charts, 0.47 and
   1.03, about 18× faster.
 - Charting on all cores. Groups of :data:`CHUNK_PARTS` partitions are charted in one xatlas
-  atlas each (:func:`chart_chunk`), the groups spread over worker processes (xatlas's own
-  threads left a 2-core machine half idle, and its Python binding holds the GIL); each chart
+  atlas each (:func:`chart_chunk`), the groups spread over worker processes (so a primitive of
+  a few partitions, and the Python work between xatlas calls, still use every core); each chart
   comes back at the scale of its 3D surface and all of them are packed once, as one UV mesh
   (:func:`pack`), at the texels per unit xatlas would estimate for the 3D meshes. The groups
   are fixed by partition number, not by worker count, so the atlas is the same bytes with 1 or
