@@ -218,6 +218,27 @@ def bake_file(input_path, output_path, options: BakeOptions = BakeOptions(), dur
         return _bake_file(input_path, output_path, options, durable)
 
 
+def depends_on(asset) -> list[str]:
+    """The files beside the input that its output is made from, relative to the input's folder
+    ('/' separated), sorted: a glTF's external buffers and images, an FBX's or USD's normal maps.
+    batch fingerprints them, so editing one redoes the asset."""
+    found = set()
+    if asset.scene is not None:
+        found.update(m.normal_texture for m in asset.scene.materials if m.normal_texture and m.normal_image is None)
+    elif asset.gltf is not None:
+        from .gltf.uris import UriRefused, relative_uri_path
+
+        for key in ("buffers", "images"):
+            for item in asset.gltf.json.get(key) or ():
+                uri = item.get("uri") if isinstance(item, dict) else None
+                if isinstance(uri, str) and not uri.startswith("data:"):
+                    try:
+                        found.add(relative_uri_path(uri))
+                    except UriRefused:  # the reader refused it already
+                        continue
+    return sorted(found)
+
+
 def _bake_file(input_path, output_path, options: BakeOptions, durable: bool) -> dict:
     timings = {"load": 0.0, "prepare": 0.0, "tangents": 0.0, "write": 0.0}
     started = time.perf_counter()
@@ -258,6 +279,7 @@ def _bake_file(input_path, output_path, options: BakeOptions, durable: bool) -> 
         "input": str(input_path),
         "output": str(output_path),
         "files": [str(Path(p)) for p in written],
+        "depends_on": depends_on(asset),
         "method": options.tangents.method,
         "weight": options.tangents.weight,
         "totals": totals,

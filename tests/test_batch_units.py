@@ -276,6 +276,28 @@ def test_gltf_dependencies_include_buffers_and_images_with_percent_escapes(tmp_p
     assert fingerprint(str(tmp_path), "box/Box With Spaces.gltf", inputs)[0] != first
 
 
+def test_editing_the_normal_map_of_an_fbx_redoes_it(tmp_path):
+    # No parser finds an FBX's texture references before the bake; the bake names them
+    # (depends_on) and the manifest fingerprints them from then on.
+    src = tmp_path / "src" / "food"
+    src.mkdir(parents=True)
+    for name in ("Avocado.fbx", "Avocado_normal.png"):
+        shutil.copy(FIXTURES / "FbxUsd" / name, src / name)
+    out = tmp_path / "out"
+    first = batch(tmp_path / "src", "-o", out, "-q")
+    assert first.with_status("ok") == ["food/Avocado.fbx"]
+    entry = json.loads((out / ".tangentbake-manifest.json").read_text())
+    entries = entry.get("entries", entry)
+    assert sorted(entries["food/Avocado.fbx"]["inputs"]) == ["food/Avocado.fbx", "food/Avocado_normal.png"]
+    assert batch(tmp_path / "src", "-o", out, "-q").with_status("skipped") == ["food/Avocado.fbx"]
+    texture = src / "Avocado_normal.png"
+    texture.write_bytes(texture.read_bytes() + b"\0")  # trailing bytes after IEND: still a PNG
+    again = batch(tmp_path / "src", "-o", out, "-q")
+    assert again.with_status("ok") == ["food/Avocado.fbx"]
+    assert again.by_path()["food/Avocado.fbx"]["reason"] == "input changed"
+    assert batch(tmp_path / "src", "-o", out, "-q").with_status("skipped") == ["food/Avocado.fbx"]
+
+
 def test_journal_survives_a_torn_or_corrupt_tail(tmp_path):
     with Manifest(tmp_path) as manifest:
         manifest.set("a.obj", {"input_hash": "1"})

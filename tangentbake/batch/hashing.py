@@ -3,8 +3,10 @@
 A glTF's output depends on its external buffers (``buffers[].uri``) and images
 (``images[].uri``: embedded in a GLB output, copied beside a .gltf one), so they are part of the
 fingerprint: editing a texture redoes the asset. data: URIs are inside the file already. Other
-formats have no dependencies: ingest skips OBJ materials (see ingest/load.py), so an .mtl file
-cannot change the output.
+formats have no dependencies that can be found before the bake (ingest skips OBJ materials, see
+ingest/load.py, so an .mtl file cannot change the output); an FBX's or USD's normal maps are
+found by its reader, and the bake's summary names them (``depends_on``): add_dependencies puts
+them into the manifest after the bake, so the next run fingerprints them like a glTF's.
 
 Cost, and the stat cache. Hashing reads every byte (blake2b, about 1 GB/s on one core), which
 for a texture-heavy tree of tens of GB would dominate a no-change run. Like git's index, the
@@ -118,15 +120,37 @@ def fingerprint(source_root: str, relative: str, cached_inputs: dict | None, reh
     cached_inputs = cached_inputs or {}
     now_ns = time.time_ns()
     main = _hash_one(source_root, relative, cached_inputs.get(relative), rehash, now_ns)
-    if main is cached_inputs.get(relative) and main is not None:
-        # Unchanged bytes: the dependencies named inside are unchanged too.
+    cached_main = cached_inputs.get(relative)
+    if cached_main is not None and main.get("hash") == cached_main.get("hash") != MISSING:
+        # Unchanged bytes: the dependencies named inside (or found by the last bake) are too.
         names = [name for name in cached_inputs if name != relative]
     else:
         names = dependencies(source_root, relative)
     inputs = {relative: main}
     for name in names:
         inputs[name] = _hash_one(source_root, name, cached_inputs.get(name), rehash, now_ns)
+    return input_digest(relative, inputs), inputs
+
+
+def input_digest(relative: str, inputs: dict) -> str:
+    """The input hash over the file and its dependencies (in name order, so the order they were
+    found in does not matter)."""
     digest = hashlib.blake2b(digest_size=16)
-    for name, entry in inputs.items():
-        digest.update(name.encode("utf-8") + b"\0" + entry["hash"].encode("ascii") + b"\n")
-    return digest.hexdigest(), inputs
+    for name in [relative, *sorted(name for name in inputs if name != relative)]:
+        digest.update(name.encode("utf-8") + b"\0" + inputs[name]["hash"].encode("ascii") + b"\n")
+    return digest.hexdigest()
+
+
+def add_dependencies(source_root: str, relative: str, inputs: dict, used: list[str]) -> tuple[str, dict]:
+    """(input_hash, inputs) with the files a bake reported it read (``used``: relative to the
+    input's folder, the summary's ``depends_on``) added to ``inputs``: the dependencies no
+    parser of the format finds before the bake (an FBX's or USD's normal maps), so the next run
+    redoes the asset when one of them changes."""
+    folder = os.path.dirname(relative)
+    now_ns = time.time_ns()
+    merged = dict(inputs)
+    for name in used:
+        path = f"{folder}/{name}" if folder else name
+        if path not in merged and path != relative:
+            merged[path] = _hash_one(source_root, path, None, False, now_ns)
+    return input_digest(relative, merged), merged

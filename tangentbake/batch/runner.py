@@ -565,6 +565,10 @@ class BatchRunner:
         summary = result["summary"]
         outputs = _output_stats(self.output, output, result["files"])
         old = manifest.entries.get(relative)
+        from .hashing import add_dependencies
+
+        input_hash, inputs = add_dependencies(str(self.source), relative, planned["inputs"], summary.get("depends_on", []))
+        planned = {**planned, "input_hash": input_hash, "inputs": inputs}
         manifest.set(
             relative,
             {
