@@ -218,3 +218,23 @@ def test_one_and_two_workers_give_the_same_atlas():
         np.testing.assert_array_equal(x, y)
     assert one == two and one["partitions"] == 32
     assert one["utilization"] >= 0.45 and one["stretch"] <= 1.15, one
+
+
+def _atlas_digest(workers):
+    from tangentbake.generate import torus
+
+    primitive, _ = torus(120, 100)
+    digest = hashlib.sha256()
+    for array in unwrap(primitive.positions, primitive.faces, workers=workers):
+        digest.update(np.ascontiguousarray(array).tobytes())
+    return digest.hexdigest()
+
+
+def test_unwrap_inside_a_daemonic_worker_charts_in_that_process():
+    """A multiprocessing pool's worker may not start processes: the unwrap charts in place there,
+    with the same result."""
+    import multiprocessing
+
+    with multiprocessing.get_context("fork").Pool(1) as pool:
+        inside = pool.apply(_atlas_digest, (2,))
+    assert inside == _atlas_digest(1)

@@ -262,14 +262,17 @@ def usable_cpus() -> int:
 def _chart_all(chunks: list, workers: int, advance) -> list:
     """chart_chunk of every chunk, in chunk order: in this process, or on ``workers`` processes
     (forked where the platform has fork). ``advance(triangles)`` after each chunk is done."""
+    import multiprocessing
+
     workers = min(workers, len(chunks))
+    if multiprocessing.current_process().daemon:
+        workers = 1  # a daemonic process (a multiprocessing pool's worker) may not start children
     if workers <= 1:
         results = []
         for chunk in chunks:
             results.append(chart_chunk(chunk))
             advance(sum(len(faces) for _, faces in chunk))
         return results
-    import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
     from concurrent.futures.process import BrokenProcessPool
 
