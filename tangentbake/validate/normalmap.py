@@ -129,12 +129,17 @@ def _hypotheses(c: np.ndarray, tol_standard: float, scale: int | None = None) ->
     }
 
 
-def _rg_mode(c: np.ndarray) -> tuple[int, int, int]:
-    """The most common 8-bit (R, G) pair and the median 8-bit blue of the texels that have it."""
+def _rg_mode(c: np.ndarray, weights=None) -> tuple[int, int, int]:
+    """The most common 8-bit (R, G) pair and the median 8-bit blue of the texels that have it
+    (rows of ``c`` counted ``weights`` times when given)."""
     codes = np.clip(np.rint(c * 255.0), 0, 255).astype(np.int64)
     key = codes[:, 0] * 256 + codes[:, 1]
-    mode = int(np.bincount(key, minlength=65536).argmax())
-    blue = int(np.median(codes[key == mode, 2])) if c.shape[1] > 2 else 0
+    counts = np.bincount(key, minlength=65536) if weights is None else np.bincount(key, weights=weights, minlength=65536)
+    mode = int(counts.argmax())
+    if c.shape[1] <= 2:
+        return mode // 256, mode % 256, 0
+    have = key == mode
+    blue = int(_median(codes[have, 2], None if weights is None else weights[have]))
     return mode // 256, mode % 256, blue
 
 
@@ -168,6 +173,7 @@ class _Map:
         self.blue_constant = None
         self.decoding = "standard"
         self.tol = unit_tolerance(image, self.t.unit_levels)
+        self.keys = None  # 8-bit code keys per texel (_code_keys), when step 3 goes by code
 
     def bands(self, stage: str):
         """(y0, y1) over mip 0, reporting the fraction done of ``stage``."""
@@ -217,8 +223,10 @@ def check_normal_map(
     if texels == 0:
         m.stats["decoding"] = "none"
         return m.out.findings, m.stats
+    m.keys = _code_keys(m)
     _check_encoding(m)
     object_space = _check_texels(m)
+    m.keys = None  # step 3 was their last user
     _check_relief(m, object_space)
     if len(image.raw) > 1:
         m.stats["mips"] = _check_mips(m.out, image, m.signed, m.two_channel, m.decoding, m.tol, m.t)
@@ -335,23 +343,61 @@ def _texel_masks(m: _Map) -> int:
     return int(np.count_nonzero(m.mask))
 
 
-def _sampled_texels(m: _Map, count: int) -> np.ndarray:
-    """Codes (k, 3) of every step-th texel of the mask in row-major order, step = count // SAMPLE."""
+def _sample_indices(m: _Map, count: int):
+    """(y0, y1, flat indices in those rows) of every step-th texel of the mask in row-major
+    order, step = count // SAMPLE: the hypotheses' sample."""
     step = max(1, count // SAMPLE)
-    picked, seen = [], 0
+    seen = 0
     for y0, y1 in m.bands("sampling"):
         local = np.flatnonzero(m.mask[y0:y1].ravel())
         first = (-seen) % step
         if first < len(local):
-            # only the picked texels are converted: the same values m.data gives them
-            index = local[first::step]
-            raw = m.image.raw[0][y0:y1]
-            codes = to_unit(raw.reshape(-1, raw.shape[-1])[index, :3], m.image.kind, m.image.widened)
-            if m.any_nonfinite:
-                codes = np.where(m.finite[y0:y1].reshape(-1)[index, None], codes, 0.0)
-            picked.append(codes)
+            yield y0, y1, local[first::step]
         seen += len(local)
-    return np.concatenate(picked) if picked else np.zeros((0, 3))
+
+
+def _sampled_texels(m: _Map, count: int):
+    """The sample as (codes (k, 3) in [0, 1], how many sampled texels have each, or None when
+    each row is one texel). 8-bit data: each distinct (R, G, B) once with its count (the
+    statistics of step 2 are functions of the codes: the same numbers, decoded once per code)."""
+    if m.keys is not None:
+        keys = np.concatenate(
+            [m.keys[y0:y1].reshape(-1)[index] for y0, y1, index in _sample_indices(m, count)] or [np.zeros(0, np.int32)]
+        )
+        counts = np.bincount(keys, minlength=CODE_KEYS)
+        distinct = np.flatnonzero(counts)
+        codes = np.stack([(distinct >> shift) & 255 for shift in (16, 8, 0)], axis=-1)
+        return codes.astype(np.float64) / 255.0, counts[distinct]
+    picked = []
+    for y0, y1, index in _sample_indices(m, count):
+        # only the picked texels are converted: the same values m.data gives them
+        raw = m.image.raw[0][y0:y1]
+        codes = to_unit(raw.reshape(-1, raw.shape[-1])[index, :3], m.image.kind, m.image.widened)
+        if m.any_nonfinite:
+            codes = np.where(m.finite[y0:y1].reshape(-1)[index, None], codes, 0.0)
+        picked.append(codes)
+    return (np.concatenate(picked) if picked else np.zeros((0, 3))), None
+
+
+def _count(where: np.ndarray, weights) -> int:
+    return int(np.count_nonzero(where)) if weights is None else int(weights[where].sum())
+
+
+def _median(values: np.ndarray, weights) -> float:
+    """np.median of the texel multiset (values repeated ``weights`` times): the middle value, or
+    the mean of the two middle ones, as np.median computes it."""
+    if weights is None:
+        return float(np.median(values))
+    order = np.argsort(values, kind="stable")
+    values, ends = values[order], np.cumsum(weights[order])
+    n = int(ends[-1])
+
+    def rank(k):
+        return values[np.searchsorted(ends, k, side="right")]
+
+    if n % 2:
+        return float(rank(n // 2))
+    return float(np.mean(np.array([rank(n // 2 - 1), rank(n // 2)])))
 
 
 def _check_encoding(m: _Map) -> None:
@@ -360,25 +406,30 @@ def _check_encoding(m: _Map) -> None:
         m.stats["decoding"] = m.decoding
         return
     t, out, stats = m.t, m.out, m.stats
-    sampled = _sampled_texels(m, m.stats["texels_checked"])
+    sampled, weights = _sampled_texels(m, m.stats["texels_checked"])
+    total = len(sampled) if weights is None else int(weights.sum())
     devs = _hypotheses(sampled, m.tol, code_scale(m.image))
     stack = np.stack(list(devs.values()))
     informative = (stack.max(axis=0) - stack.min(axis=0)) > 2.0 * HYPOTHESIS_TOLERANCE
     fits = {}
     decoding = "standard"
-    if np.count_nonzero(informative) >= MIN_INFORMATIVE * len(sampled):
-        fits = {name: float(np.mean(d[informative] <= HYPOTHESIS_TOLERANCE)) for name, d in devs.items()}
+    informative_count = _count(informative, weights)
+    if informative_count >= MIN_INFORMATIVE * total:
+        fits = {
+            name: float(_count(informative & (d <= HYPOTHESIS_TOLERANCE), weights)) / informative_count
+            for name, d in devs.items()
+        }
         best = max(fits, key=fits.get)
         if best != "standard" and fits[best] >= t.gamma_min_fit and fits[best] - fits["standard"] >= t.gamma_min_gain:
             decoding = best
-    standard_length = _lengths(2.0 * sampled - 1.0)
-    r, g, b = _rg_mode(sampled)
+    median_length = _median(_lengths(2.0 * sampled - 1.0), weights)
+    r, g, b = _rg_mode(sampled, weights)
     stats["hypotheses"] = {name: round(v, 4) for name, v in fits.items()}
-    stats["informative_fraction"] = round(float(np.mean(informative)), 4)
-    stats["median_length"] = round(float(np.median(standard_length)), 4)
+    stats["informative_fraction"] = round(float(informative_count) / total, 4)
+    stats["median_length"] = round(median_length, 4)
     stats["mode_rgb8"] = [r, g, b]
     evidence = (
-        f"median |n| {np.median(standard_length):.3f}, most common (R, G) = ({r}, {g}) with B = {b}; "
+        f"median |n| {median_length:.3f}, most common (R, G) = ({r}, {g}) with B = {b}; "
         f"undoing it makes {_percent(fits.get(decoding, 0))} of the disagreeing texels unit length vs {_percent(fits.get('standard', 0))} as stored"
     )
     if decoding == "gamma_decoded":
@@ -524,7 +575,7 @@ def _code_keys(m: _Map):
         for k in range(channels):
             row <<= 8
             row |= codes[..., k]
-        m.progress("texels", y1 / m.h)
+        m.progress("sampling", y1 / m.h)
 
     map_bands(band, m.h, m.w)
     return keys
@@ -628,9 +679,8 @@ def _check_texels(m: _Map) -> bool:
     texels = stats["texels_checked"]
     with_space = not m.two_channel and m.decoding in ("standard", "gamma_decoded", "gamma_encoded")
     with_clipping = not image.is_float and not m.signed
-    codes = _code_keys(m)
-    if codes is not None:
-        acc, space = _texels_by_code(m, codes, texels, with_space, with_clipping)
+    if m.keys is not None:
+        acc, space = _texels_by_code(m, m.keys, texels, with_space, with_clipping)
     else:
         acc, space = _texels_by_band(m, texels, with_space, with_clipping)
         if space is not None and space.count < 64:
