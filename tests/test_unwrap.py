@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -238,3 +239,26 @@ def test_unwrap_inside_a_daemonic_worker_charts_in_that_process():
     with multiprocessing.get_context("fork").Pool(1) as pool:
         inside = pool.apply(_atlas_digest, (2,))
     assert inside == _atlas_digest(1)
+
+
+def test_a_surface_collapsed_beside_long_slivers_is_packed(tmp_path):
+    """One vertex of a torus a million units away: normalized to float32 the rest of the surface
+    has next to no area, but the slivers to the far vertex are as long as the mesh. Texels per
+    unit taken from the area alone crashed xatlas's packer (a segfault) and made the charting
+    pack for half a minute. A whole bake in a child, so a crash fails the test."""
+    from tangentbake.generate import torus
+
+    primitive, _ = torus(12, 6)
+    positions = primitive.positions.copy()
+    positions[45] = [0.0, -999999.0, -0.65]
+    source = tmp_path / "far.off"
+    source.write_text(
+        f"OFF\n{len(positions)} {len(primitive.faces)} 0\n"
+        + "".join(f"{x:.10f} {y:.10f} {z:.10f}\n" for x, y, z in positions.tolist())
+        + "".join(f"3 {a} {b} {c}\n" for a, b, c in primitive.faces.tolist())
+    )
+    command = [sys.executable, "-m", "tangentbake", "bake", str(source), "-o", str(tmp_path / "out.glb"), "--json"]
+    done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    atlas = json.loads(done.stdout)["primitives"][0]["atlas"]
+    assert atlas["charts"] >= 1 and 0 < atlas["utilization"] <= 1

@@ -167,6 +167,13 @@ def _surface_area(points: np.ndarray, faces: np.ndarray) -> float:
     return float(area[-1]) if len(area) else 0.0
 
 
+def _longest_edge(points: np.ndarray, faces: np.ndarray) -> float:
+    """The longest edge of the triangles (any dimension: 2D UVs or 3D positions)."""
+    corners = np.asarray(points, dtype=np.float64)[faces]
+    edges = corners - np.roll(corners, 1, axis=1)
+    return float(np.sqrt(np.max(np.sum(edges * edges, axis=2), initial=0.0)))
+
+
 def chart_chunk(meshes: list) -> tuple[list, int]:
     """Chart partitions with xatlas, each as a mesh of its own in one atlas.
 
@@ -189,7 +196,12 @@ def chart_chunk(meshes: list) -> tuple[list, int]:
     chart_options.max_iterations = 0
     pack_options = xatlas.PackOptions()
     pack_options.resolution = 0
-    pack_options.texels_per_unit = math.sqrt(_CHUNK_TEXELS * len(meshes) / area) if area > 0 else 1.0
+    # At most _RESOLUTION texels along the longest 3D edge (charts keep their 3D lengths): it
+    # never binds on a real surface, but a surface collapsed in float32 beside long slivers has
+    # next to no area, and the density from the area alone made xatlas pack for minutes.
+    longest = max(_longest_edge(points, faces.astype(np.int64)) for points, faces in meshes)
+    density = math.sqrt(_CHUNK_TEXELS * len(meshes) / area) if area > 0 else 1.0
+    pack_options.texels_per_unit = min(density, _RESOLUTION / max(longest, 1e-30))
     pack_options.padding = 1
     pack_options.bilinear = False
     pack_options.rotate_charts = False
@@ -223,7 +235,11 @@ def pack(uvs: np.ndarray, faces: np.ndarray, resolution: int, area: float, creat
     atlas.add_uv_mesh(np.ascontiguousarray(uvs, dtype=np.float32), np.ascontiguousarray(faces, dtype=np.uint32))
     pack_options = xatlas.PackOptions()
     pack_options.resolution = 0
-    pack_options.texels_per_unit = math.sqrt(resolution * resolution * _FILL / area)
+    # No triangle longer than the atlas: where the 3D area says nothing about the charts' size
+    # (a surface collapsed in float32 beside long slivers), the density from the area alone made
+    # a chart millions of texels long and xatlas's packer crashed. It never binds otherwise.
+    longest = max(_longest_edge(uvs, np.asarray(faces, dtype=np.int64)), 1e-30)
+    pack_options.texels_per_unit = min(math.sqrt(resolution * resolution * _FILL / area), resolution / longest)
     pack_options.padding = _PADDING
     # Neither the texel bilinear filtering reads around a chart (the 4 texels of padding are
     # wider) nor 90° turns of charts (rotate_charts_to_axis already lays each along its hull):
