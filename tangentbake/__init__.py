@@ -12,30 +12,21 @@ The public API is imported lazily (``tangentbake --help`` must not pay for numpy
 
 __version__ = "0.1.0"
 
+from .lazy import exports as _exports
+
 _EXPORTS = {
-    "load": ("tangentbake.ingest", "load"),
-    "prepare": ("tangentbake.ingest", "prepare"),
-    "bake_tangents": ("tangentbake.tangents", "bake_tangents"),
-    "bake_file": ("tangentbake.pipeline", "bake_file"),
-    "write_asset": ("tangentbake.gltf.writer", "write_asset"),
-    "BakeOptions": ("tangentbake.options", "BakeOptions"),
-    "IngestOptions": ("tangentbake.options", "IngestOptions"),
-    "TangentOptions": ("tangentbake.options", "TangentOptions"),
-    "Primitive": ("tangentbake.mesh", "Primitive"),
-    "Asset": ("tangentbake.mesh", "Asset"),
-    "errors": ("tangentbake.errors", None),
+    "load": ".ingest",
+    "prepare": ".ingest",
+    "bake_tangents": ".tangents",
+    "bake_file": ".pipeline",
+    "write_asset": ".gltf.writer",
+    "BakeOptions": ".options",
+    "IngestOptions": ".options",
+    "TangentOptions": ".options",
+    "Primitive": ".mesh",
+    "Asset": ".mesh",
+    "errors": ".errors:",
 }
 
 __all__ = sorted(_EXPORTS) + ["__version__"]
-
-
-def __getattr__(name):
-    if name not in _EXPORTS:
-        raise AttributeError(f"module 'tangentbake' has no attribute {name!r}")
-    import importlib
-
-    module_name, attribute = _EXPORTS[name]
-    module = importlib.import_module(module_name)
-    value = module if attribute is None else getattr(module, attribute)
-    globals()[name] = value
-    return value
+__getattr__ = _exports(__name__, _EXPORTS)

@@ -7,12 +7,7 @@ The names below are loaded on first use: the worker processes import this packag
 batch.worker alone, and every import there delays the first file of a batch.
 """
 
+from ..lazy import exports as _exports
+
 __all__ = ["BatchOptions", "BatchResult", "run_batch"]
-
-
-def __getattr__(name):
-    if name in __all__:
-        from . import runner
-
-        return getattr(runner, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = _exports(__name__, dict.fromkeys(__all__, ".runner"))

@@ -13,13 +13,7 @@ Kernels only (arrays in, numbers out, no I/O), so tests and the docs report can 
     report.py     regenerates the tables and charts in docs/ (python -m tangentbake.bench.report)
 """
 
+from ..lazy import exports as _exports
+
 __all__ = ["CONFIGURATIONS", "Configuration"]
-
-
-def __getattr__(name):
-    # Imported on first use: the CLI imports bench.command to build --help without numpy.
-    if name in __all__:
-        from . import metrics
-
-        return getattr(metrics, name)
-    raise AttributeError(f"module 'tangentbake.bench' has no attribute {name!r}")
+__getattr__ = _exports(__name__, dict.fromkeys(__all__, ".metrics"))  # the CLI's --help stays without numpy

@@ -10,23 +10,14 @@ Library entry points:
 * :func:`rasterize` (``raster.py``): texel centres in UV triangles with barycentric weights.
 """
 
+from ..lazy import exports as _exports
+
 _EXPORTS = {
-    "convert_map": "run",
-    "ConvertOptions": "options",
-    "bake_asset": "mesh",
-    "rasterize": "raster",
+    "convert_map": ".run",
+    "ConvertOptions": ".options",
+    "bake_asset": ".mesh",
+    "rasterize": ".raster",
 }
 
 __all__ = list(_EXPORTS)
-
-
-def __getattr__(name):
-    # Imported on first use: the CLI imports convert.command to build --help, and that must not
-    # import numpy.
-    if name not in _EXPORTS:
-        raise AttributeError(f"module 'tangentbake.convert' has no attribute {name!r}")
-    import importlib
-
-    value = getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
-    globals()[name] = value
-    return value
+__getattr__ = _exports(__name__, _EXPORTS)  # the CLI imports convert.command for --help, without numpy

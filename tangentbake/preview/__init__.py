@@ -5,12 +5,7 @@
 imports :mod:`tangentbake.preview.command`) does not import numpy.
 """
 
-_RUN_NAMES = ("render_preview", "verify_frames", "probe_normal_map", "heat_map")
+from ..lazy import exports as _exports
 
-
-def __getattr__(name):
-    if name in _RUN_NAMES:
-        from . import run
-
-        return getattr(run, name)
-    raise AttributeError(f"module 'tangentbake.preview' has no attribute {name!r}")
+__all__ = ["render_preview", "verify_frames", "probe_normal_map", "heat_map"]
+__getattr__ = _exports(__name__, dict.fromkeys(__all__, ".run"))

@@ -8,25 +8,27 @@ Library entry points:
 * :func:`read_map`: a normal-map image with its mip levels (OpenImageIO, imported lazily).
 """
 
+from ..lazy import exports as _exports
+
 _EXPORTS = {
-    "CODES": "findings",
-    "JSON_SCHEMA": "findings",
-    "SCHEMA": "findings",
-    "FileReport": "findings",
-    "Finding": "findings",
-    "Report": "findings",
-    "check_tangent_data": "frames",
-    "MapImage": "image",
-    "read_map": "image",
-    "IslandMap": "islands",
-    "MeshUV": "islands",
-    "build_islands": "islands",
-    "check_normal_map": "normalmap",
-    "COMPARE_METHODS": "options",
-    "Thresholds": "options",
-    "ValidateOptions": "options",
-    "validate_file": "run",
-    "validate_paths": "run",
+    "CODES": ".findings",
+    "JSON_SCHEMA": ".findings",
+    "SCHEMA": ".findings",
+    "FileReport": ".findings",
+    "Finding": ".findings",
+    "Report": ".findings",
+    "check_tangent_data": ".frames",
+    "MapImage": ".image",
+    "read_map": ".image",
+    "IslandMap": ".islands",
+    "MeshUV": ".islands",
+    "build_islands": ".islands",
+    "check_normal_map": ".normalmap",
+    "COMPARE_METHODS": ".options",
+    "Thresholds": ".options",
+    "ValidateOptions": ".options",
+    "validate_file": ".run",
+    "validate_paths": ".run",
 }
 
 __all__ = [
@@ -50,14 +52,4 @@ __all__ = [
     "validate_paths",
 ]
 
-
-def __getattr__(name):
-    # Imported on first use: the CLI imports validate.command to build --help, and that must not
-    # import numpy.
-    if name not in _EXPORTS:
-        raise AttributeError(f"module 'tangentbake.validate' has no attribute {name!r}")
-    import importlib
-
-    value = getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
-    globals()[name] = value
-    return value
+__getattr__ = _exports(__name__, _EXPORTS)  # the CLI imports validate.command for --help, without numpy
