@@ -18,6 +18,41 @@ import numpy as np
 
 
 @dataclass(frozen=True)
+class PrimitiveStats:
+    """What the stages found out about one primitive, for the bake summary (docs/bake.md): each
+    stage returns its primitive with ``stats.with_(...)`` of its own fields.
+
+    From the reader: ``lost`` (what it could not keep), ``quantized_normals`` (NORMAL stored as
+    integers), ``uvs_ignored`` (``"identical"``: one UV at every vertex, dropped).
+    From ingest.prepare: ``normals_computed``, ``normals_repaired`` (rows replaced),
+    ``unwrapped``, ``unwrap_reason`` (``"no-uvs"``, ``"uvs-identical"``, ``"unwrap-always"``),
+    ``atlas`` (the unwrap's quality report).
+    From bake_tangents: ``split_vertices``, ``degenerate_triangles``, ``inherited_vertices``,
+    ``fallback_vertices``, ``mikktspace_repaired_corners``.
+    From pipeline.framed_primitives: ``tangent_source`` (``"file"`` or the method baked).
+    """
+
+    lost: tuple[str, ...] = ()
+    quantized_normals: bool = False
+    uvs_ignored: str | None = None
+    normals_computed: bool = False
+    normals_repaired: int = 0
+    unwrapped: bool = False
+    unwrap_reason: str | None = None
+    atlas: dict | None = None
+    split_vertices: int = 0
+    degenerate_triangles: int = 0
+    inherited_vertices: int = 0
+    fallback_vertices: int = 0
+    mikktspace_repaired_corners: int = 0
+    tangent_source: str | None = None
+
+    def with_(self, **changes) -> "PrimitiveStats":
+        """A copy with some fields replaced (unknown names are a TypeError)."""
+        return replace(self, **changes)
+
+
+@dataclass(frozen=True)
 class Primitive:
     """One triangle primitive.
 
@@ -31,6 +66,7 @@ class Primitive:
     key : (mesh index, primitive index) in the source glTF, or None for other formats
     texcoord : which TEXCOORD_n set ``uvs`` came from (glTF), or None
     indexed : False for a glTF primitive without indices (vertices are never shared)
+    stats : PrimitiveStats, what the stages found (for the summary)
     weld_normals : (n, 3) float64 or None, the supplied normals before ingest normalized them
         (repaired rows take the repaired normal); MikkTSpace mode welds on these, as the
         reference welds on the values it is given. None where normals were computed.
@@ -51,7 +87,7 @@ class Primitive:
     key: tuple[int, int] | None = None
     texcoord: int | None = None
     indexed: bool = True
-    stats: dict = field(default_factory=dict)
+    stats: PrimitiveStats = field(default_factory=PrimitiveStats)
     weld_normals: np.ndarray | None = None
     morph_targets: tuple = ()
     morph_tangents: tuple = ()

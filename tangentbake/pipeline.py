@@ -40,7 +40,7 @@ def _normals_changed(original: Primitive, prepared: Primitive) -> bool:
     if original.normals is None:
         return True
     before = original.normals[prepared.source_vertex]
-    if original.stats.get("quantized_normals"):
+    if original.stats.quantized_normals:
         # Integer normals are unit only to their quantization step: renormalizing them changes
         # nothing a renderer sees, and the file's encoding (and its compressed stream) is kept.
         before = arrays.unit(before)
@@ -78,7 +78,7 @@ def bake_primitive(primitive: Primitive, options: BakeOptions, path, timings: di
     report = {"name": primitive.name, "vertices_in": primitive.vertex_count, "triangles": primitive.face_count}
     # A TANGENT from the input is kept only if it meets the contract a baked one does.
     rebake = None if primitive.tangents is None or options.overwrite else tangent_problems(primitive)
-    lost = list(primitive.stats.get("lost", ()))  # what the reader could not keep (FBX, USD, pymeshlab)
+    lost = list(primitive.stats.lost)  # what the reader could not keep (FBX, USD, pymeshlab)
     if rebake == []:
         report.update(status="kept", vertices_out=primitive.vertex_count, **({"lost": lost} if lost else {}))
         return primitive, {}, report
@@ -100,22 +100,22 @@ def bake_primitive(primitive: Primitive, options: BakeOptions, path, timings: di
     timings["tangents"] = timings.get("tangents", 0.0) + time.perf_counter() - mark
     progress.update("bake", advance=primitive.face_count)
     stats = baked.stats
-    change = {"tangents": True, "normals": _normals_changed(primitive, prepared), "uvs": bool(stats.get("unwrapped"))}
+    change = {"tangents": True, "normals": _normals_changed(primitive, prepared), "uvs": stats.unwrapped}
     if rebake:
         report["rebaked"] = "the input TANGENT had " + ", ".join(rebake)
     report.update(
         status="baked",
         vertices_out=baked.vertex_count,
-        split_vertices=stats["split_vertices"],
-        degenerate_triangles=stats["degenerate_triangles"],
-        inherited_vertices=stats["inherited_vertices"],
-        fallback_frames=stats["fallback_vertices"],
-        normals="computed" if stats.get("normals_computed") else "supplied",
-        repaired_normals=int(stats.get("normals_repaired", 0)),
-        unwrapped=bool(stats.get("unwrapped")),
-        unwrap_reason=stats.get("unwrap_reason"),
-        **({"atlas": stats["atlas"]} if stats.get("atlas") else {}),
-        mikktspace_repaired_corners=int(stats.get("mikktspace_repaired_corners", 0)),
+        split_vertices=stats.split_vertices,
+        degenerate_triangles=stats.degenerate_triangles,
+        inherited_vertices=stats.inherited_vertices,
+        fallback_frames=stats.fallback_vertices,
+        normals="computed" if stats.normals_computed else "supplied",
+        repaired_normals=stats.normals_repaired,
+        unwrapped=stats.unwrapped,
+        unwrap_reason=stats.unwrap_reason,
+        **({"atlas": stats.atlas} if stats.atlas else {}),
+        mikktspace_repaired_corners=stats.mikktspace_repaired_corners,
         **({"morph_tangents": sum(delta is not None for delta in morphs)} if primitive.morph_targets else {}),
         **({"lost": lost} if lost else {}),
     )
@@ -173,7 +173,7 @@ def framed_primitives(asset, method: str | None = None, unwrap: str = "never") -
         the map was made for) and bakes the default method where there is none; a method name
         bakes every primitive with it. unwrap : ingest's unwrap mode (``never``: a primitive
         without UVs is an InputError, as a map only means something on its own UVs).
-    Each primitive's ``stats['tangent_source']`` is ``file`` or the method baked; triangle order
+    Each primitive's ``stats.tangent_source`` is ``file`` or the method baked; triangle order
     is kept by every stage."""
     from .options import IngestOptions, TangentOptions
 
@@ -191,12 +191,12 @@ def framed_primitives(asset, method: str | None = None, unwrap: str = "never") -
                     "unit length, w = +-1 and one w per triangle); pass --method exact or "
                     "--method mikktspace to bake new tangents",
                 )
-            result.append(prepared.with_(stats={**prepared.stats, "tangent_source": "file"}))
+            result.append(prepared.with_(stats=prepared.stats.with_(tangent_source="file")))
             continue
         chosen = method or TangentOptions().method
         options = BakeOptions(ingest=IngestOptions(unwrap=unwrap), tangents=TangentOptions(method=chosen), overwrite=True)
         baked, _, _ = bake_primitive(primitive.with_(tangents=None), options, asset.path)
-        result.append(baked.with_(stats={**baked.stats, "tangent_source": chosen}))
+        result.append(baked.with_(stats=baked.stats.with_(tangent_source=chosen)))
     return result
 
 

@@ -38,7 +38,7 @@ def test_split_primitive_carries_every_attribute_and_target(tmp_path, suffix):
     out = tmp_path / "out" / f"sink{suffix}"
     out.parent.mkdir()
     asset, baked, files = _bake_all(source, out)
-    assert baked[0].stats["split_vertices"] == 2
+    assert baked[0].stats.split_vertices == 2
     assert_valid_gltf(out)
 
     before = read_document(source)

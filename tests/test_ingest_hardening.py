@@ -25,6 +25,7 @@ from tangentbake.errors import InputError
 from tangentbake.gltf.reader import read_gltf
 from tangentbake.ingest import load, prepare
 from tangentbake.ingest.unwrap import unwrap
+from tangentbake.mesh import PrimitiveStats
 from tangentbake.options import IngestOptions
 
 
@@ -257,9 +258,9 @@ def test_obj_whose_uvs_are_all_one_point_counts_as_without_uvs(tmp_path, value):
     path = tmp_path / "flat.obj"
     path.write_text(f"v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nvt {value}\nf 1/1 2/1 3/1\nf 1/1 3/1 4/1\n")
     (primitive,) = load(path).primitives
-    assert primitive.uvs is None and primitive.stats == {"uvs_ignored": "identical"}
+    assert primitive.uvs is None and primitive.stats == PrimitiveStats(uvs_ignored="identical")
     prepared = prepare(primitive, IngestOptions())
-    assert prepared.stats["unwrap_reason"] == "uvs-identical" and "uvs_ignored" not in prepared.stats
+    assert prepared.stats.unwrap_reason == "uvs-identical" and prepared.stats.uvs_ignored is None
     assert np.isfinite(prepared.uvs).all()
     # Two distinct UVs are UVs (kept, even if every triangle is degenerate in them).
     path.write_text("v 0 0 0\nv 1 0 0\nv 1 1 0\nvt 0 0\nvt 1 1\nf 1/1 2/1 3/2\n")

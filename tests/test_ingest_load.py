@@ -10,7 +10,7 @@ import pytest
 
 from tangentbake.errors import InputError
 from tangentbake.ingest import load, load_mesh, prepare
-from tangentbake.mesh import Primitive
+from tangentbake.mesh import Primitive, PrimitiveStats
 from tangentbake.options import IngestOptions
 
 FIXTURES = Path(__file__).resolve().parent.parent / "fixtures"
@@ -75,8 +75,8 @@ def test_bunny_has_neither_uvs_nor_normals():
 def test_prepare_spot_computes_normals_and_keeps_uvs():
     primitive = load(SPOT).primitives[0]
     prepared = prepare(primitive, IngestOptions())
-    assert prepared.stats == {"normals_computed": True, "normals_repaired": 0, "unwrapped": False}
-    assert primitive.stats == {} and primitive.normals is None  # input untouched
+    assert prepared.stats == PrimitiveStats(normals_computed=True, normals_repaired=0, unwrapped=False)
+    assert primitive.stats == PrimitiveStats() and primitive.normals is None  # input untouched
     np.testing.assert_allclose(np.linalg.norm(prepared.normals, axis=1), 1.0, rtol=0, atol=1e-15)
     np.testing.assert_array_equal(prepared.positions, primitive.positions[prepared.source_vertex])
     np.testing.assert_array_equal(prepared.uvs, primitive.uvs[prepared.source_vertex])
@@ -99,7 +99,7 @@ def test_obj_objects_and_groups_become_named_primitives_in_file_order(tmp_path):
     np.testing.assert_array_equal(first.normals, np.tile([0.0, 0.0, 2.0], (3, 1)))  # as supplied
     np.testing.assert_array_equal(first.uvs, [[0.0, 1.0], [1.0, 1.0], [1.0, 0.0]])
     prepared = prepare(first, IngestOptions())
-    assert prepared.stats["normals_computed"] is False and prepared.stats["normals_repaired"] == 0
+    assert prepared.stats.normals_computed is False and prepared.stats.normals_repaired == 0
     np.testing.assert_array_equal(prepared.normals, np.tile([0.0, 0.0, 1.0], (3, 1)))
 
 
@@ -269,18 +269,15 @@ def test_prepare_without_uvs_and_unwrap_never_is_an_input_error():
 
 def test_prepare_repairs_supplied_normals_and_unwraps_when_asked():
     normals = np.array([[0, 0, 5.0], [0, 0, 0], [np.nan, 0, 0], [0, 0, 1.0]])
-    source = _square(normals=normals, stats={"loaded": True})
+    loaded = PrimitiveStats(lost=("vertex colours",))  # what the reader said stays
+    source = _square(normals=normals, stats=loaded)
     prepared = prepare(source, IngestOptions(unwrap="auto"))
-    atlas = prepared.stats["atlas"]
-    assert {k: v for k, v in prepared.stats.items() if k != "atlas"} == {
-        "loaded": True,
-        "normals_computed": False,
-        "normals_repaired": 2,
-        "unwrapped": True,
-        "unwrap_reason": "no-uvs",
-    }
+    atlas = prepared.stats.atlas
+    assert prepared.stats == loaded.with_(
+        normals_computed=False, normals_repaired=2, unwrapped=True, unwrap_reason="no-uvs", atlas=atlas
+    )
     assert (atlas["charts"], atlas["partitions"], atlas["stretch"]) == (1, 1, 1.0) and 0 < atlas["utilization"] <= 1
-    assert source.stats == {"loaded": True}
+    assert source.stats == loaded
     np.testing.assert_array_equal(prepared.normals, np.tile([0.0, 0.0, 1.0], (prepared.vertex_count, 1)))
     assert prepared.uvs.shape == (prepared.vertex_count, 2)
     np.testing.assert_array_equal(prepared.positions, source.positions[prepared.source_vertex])
@@ -288,9 +285,9 @@ def test_prepare_repairs_supplied_normals_and_unwraps_when_asked():
     uvs = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], dtype=np.float64)
     kept = prepare(_square(uvs=uvs), IngestOptions(unwrap="auto"))
     np.testing.assert_array_equal(kept.uvs, uvs)
-    assert kept.stats["unwrapped"] is False
+    assert kept.stats.unwrapped is False
     redone = prepare(_square(uvs=uvs), IngestOptions(unwrap="always"))
-    assert redone.stats["unwrapped"] is True and redone.stats["unwrap_reason"] == "unwrap-always"
+    assert redone.stats.unwrapped is True and redone.stats.unwrap_reason == "unwrap-always"
 
 
 def test_prepare_crease_splits_compose_source_vertex():

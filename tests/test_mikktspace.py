@@ -127,7 +127,7 @@ def test_sliver_and_zero_uv_corners_are_repaired_and_counted():
         uvs=np.asarray(uvs, float),
     )
     baked = bake_tangents(primitive, TangentOptions(method="mikktspace"))
-    assert baked.stats["mikktspace_repaired_corners"] >= 1
+    assert baked.stats.mikktspace_repaired_corners >= 1
     t = baked.tangents
     np.testing.assert_allclose(np.linalg.norm(t[:, :3], axis=1), 1.0, atol=1e-12)
     np.testing.assert_allclose(t[:, :3], np.tile([1.0, 0, 0], (len(t), 1)), atol=1e-12)

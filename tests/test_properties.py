@@ -108,7 +108,7 @@ def _corners(baked):
 def _no_fallback(baked):
     # Fallback frames are built from world axes (N x least aligned axis): by design they do not
     # rotate with the mesh, so equivariance is only asked of meshes that need none.
-    return baked.stats.get("fallback_vertices", 0) == 0 and baked.stats.get("mikktspace_repaired_corners", 0) == 0
+    return baked.stats.fallback_vertices == 0 and baked.stats.mikktspace_repaired_corners == 0
 
 
 def _assert_same_corners(a, b, atol=FLOAT_NOISE):
@@ -346,7 +346,7 @@ def test_zero_and_scaled_normals_through_prepare(method):
     tripled = _bake(prepare(primitive.with_(normals=normals3), IngestOptions()), method)
     _assert_same_corners(_corners(tripled), _corners(base), atol=1e-12)
     repaired = _bake(prepare(primitive.with_(normals=zero), IngestOptions()), method)
-    assert repaired.stats["normals_repaired"] == 1
+    assert repaired.stats.normals_repaired == 1
     assert contract(repaired.tangents, repaired.normals, repaired.faces)["valid"]
 
 

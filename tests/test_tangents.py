@@ -105,7 +105,7 @@ def test_mirrored_strip_splits_seam_and_is_right_on_both_sides(symmetric):
     baked = bake_tangents(primitive)
     _check_contract(baked)
     seam = np.flatnonzero(truth["undefined"])
-    assert baked.stats["split_vertices"] == len(seam) == 2
+    assert baked.stats.split_vertices == len(seam) == 2
     assert baked.vertex_count == primitive.vertex_count + 2
     # Every corner carries its own half's tangent exactly: +x, w=+1 left; -x, w=-1 right.
     corners = baked.tangents[baked.faces]  # (m, 3, 4)
@@ -113,7 +113,7 @@ def test_mirrored_strip_splits_seam_and_is_right_on_both_sides(symmetric):
     np.testing.assert_allclose(corners, np.repeat(expected[:, None, :], 3, axis=1), atol=1e-12)
     # The seam copies are the originals' positions with the opposite frame.
     np.testing.assert_array_equal(baked.source_vertex[-2:], seam)
-    assert baked.stats["fallback_vertices"] == 0
+    assert baked.stats.fallback_vertices == 0
 
 
 def test_zero_uv_area_coincident_and_sliver_triangles():
@@ -137,11 +137,11 @@ def test_zero_uv_area_coincident_and_sliver_triangles():
     assert frames.position_degenerate.tolist() == [False, False, False, True, True]
     baked = bake_tangents(primitive)
     _check_contract(baked)
-    assert baked.stats["degenerate_triangles"] == 3
+    assert baked.stats.degenerate_triangles == 3
     # Vertices touched only by degenerate triangles inherit the neighbours' frame (+x, w=-1):
     # nothing falls back, nothing is split.
-    assert baked.stats["fallback_vertices"] == 0 and baked.stats["split_vertices"] == 0
-    assert baked.stats["inherited_vertices"] == 5
+    assert baked.stats.fallback_vertices == 0 and baked.stats.split_vertices == 0
+    assert baked.stats.inherited_vertices == 5
     np.testing.assert_allclose(baked.tangents, np.tile([1.0, 0, 0, -1.0], (9, 1)), atol=1e-12)
 
 
@@ -150,7 +150,7 @@ def test_isolated_degenerate_triangle_gets_deterministic_fallback_orthogonal_to_
     primitive = _flat([[0, 0, 0], [0, 1, 0], [0, 0, 1]], [[0, 1, 2]], [[0.5, 0.5]] * 3, normal=normal)
     baked = bake_tangents(primitive)
     _check_contract(baked)
-    assert baked.stats["fallback_vertices"] == 3
+    assert baked.stats.fallback_vertices == 3
     np.testing.assert_array_equal(baked.tangents[:, :3], fallback_tangents(baked.normals))
     assert abs(baked.tangents[0, :3] @ normal) == 0.0
 
@@ -160,7 +160,7 @@ def test_normal_parallel_to_dpdu_falls_back_cleanly():
     primitive = _flat(QUAD, QUAD_FACES, [p[:2] for p in QUAD], normal=(1, 0, 0))
     baked = bake_tangents(primitive)
     _check_contract(baked)
-    assert baked.stats["fallback_vertices"] == 4
+    assert baked.stats.fallback_vertices == 4
 
 
 def test_seed_variant_reproduces_the_tutorial_error_and_exact_does_not():

@@ -152,10 +152,10 @@ def load_mesh_side(options: ConvertOptions, image_path: str) -> MeshSide:
             {
                 "name": p.name,
                 "triangles": p.face_count,
-                "tangents": p.stats.get("tangent_source"),
+                "tangents": p.stats.tangent_source,
                 "texcoord": p.texcoord,
                 "uv_transform": matrix is not None,
-                **({"source_tangents": source[i].stats.get("tangent_source")} if source is not None else {}),
+                **({"source_tangents": source[i].stats.tangent_source} if source is not None else {}),
             }
         )
     side = MeshSide(str(options.mesh), [primitives[i] for i in chosen], sampled, reports)

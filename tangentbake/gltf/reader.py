@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import InputError, one_line
-from ..mesh import Asset, Primitive
+from ..mesh import Asset, Primitive, PrimitiveStats
 from .document import GltfDocument, read_accessor, read_document
 
 TRIANGLES, TRIANGLE_STRIP, TRIANGLE_FAN = 4, 5, 6
@@ -139,7 +139,7 @@ def _read_primitive(document: GltfDocument, mesh_index: int, mesh: dict, primiti
         texcoord=texcoord,
         indexed="indices" in primitive,
         morph_targets=tuple(morph_targets),
-        stats={"quantized_normals": True} if normals is not None and _is_integer(document, attributes["NORMAL"]) else {},
+        stats=PrimitiveStats(quantized_normals=normals is not None and _is_integer(document, attributes["NORMAL"])),
     )
 
 

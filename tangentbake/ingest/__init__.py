@@ -56,9 +56,9 @@ def prepare(primitive: Primitive, options: IngestOptions = IngestOptions()) -> P
     or ``'unwrap-always'``); missing with ``'never'`` is an :class:`InputError` (path None:
     the caller knows the file), and so are non-finite UVs that would be kept.
     """
-    stats = dict(primitive.stats)
+    stats = {}
     current = primitive
-    ignored = stats.pop("uvs_ignored", None)
+    ignored = primitive.stats.uvs_ignored
     if current.uvs is None and options.unwrap == "never":
         if ignored == "identical":
             raise InputError(None, f"{current.name} has no usable UVs (the same UV at every vertex); run with --unwrap auto")
@@ -97,7 +97,7 @@ def prepare(primitive: Primitive, options: IngestOptions = IngestOptions()) -> P
         stats["unwrap_reason"] = reason
     else:
         stats["unwrapped"] = False
-    return current.with_(stats=stats)
+    return current.with_(stats=primitive.stats.with_(uvs_ignored=None, **stats))
 
 
 def _check_uvs(primitive: Primitive) -> None:

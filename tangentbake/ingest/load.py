@@ -59,7 +59,7 @@ from ..formats import (  # noqa: F401 (re-exported)
     SCENE_FORMATS,
     TRIMESH_FORMATS,
 )
-from ..mesh import Asset, Primitive
+from ..mesh import Asset, Primitive, PrimitiveStats
 
 # The largest finite float32: positions and UVs are written as float32.
 FLOAT32_MAX = float(np.finfo(np.float32).max)
@@ -98,7 +98,7 @@ def load_mesh(path) -> Asset:
         raise InputError(path, "no triangles")
     if fmt in PYMESHLAB_FORMATS:
         lost = meshlab_losses(path, fmt)
-        primitives = [p.with_(stats={**p.stats, "lost": lost}) for p in primitives]
+        primitives = [p.with_(stats=p.stats.with_(lost=(*p.stats.lost, *lost))) for p in primitives]
     return Asset(path=path, primitives=primitives, gltf=None, format=fmt)
 
 
@@ -765,7 +765,7 @@ def _primitive(path, index, several, name, vertices, faces, normals, uv) -> Prim
         if normals.shape != vertices.shape:
             raise InputError(path, f"{label}: {len(normals)} normals for {len(vertices)} vertices")
     uvs = None
-    stats = {}
+    stats = PrimitiveStats()
     if uv is not None:
         uv = np.asarray(uv, dtype=np.float64)
         if uv.shape != (len(vertices), 2):
@@ -779,7 +779,7 @@ def _primitive(path, index, several, name, vertices, faces, normals, uv) -> Prim
         if (uv == uv[0]).all():
             # One UV everywhere (COLLADA and 3DS without texture coordinates come out of MeshLab
             # as all (0, 0) or all (0.5, 0.5)): no triangle has a UV area, so these are no UVs.
-            stats["uvs_ignored"] = "identical"
+            stats = stats.with_(uvs_ignored="identical")
         else:
             # OBJ, PLY and MeshLab put v = 0 at the image bottom; glTF at the top.
             uvs = np.column_stack([uv[:, 0], 1.0 - uv[:, 1]])

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InputError
-from ..mesh import Asset, Primitive, SceneMaterial
+from ..mesh import Asset, Primitive, PrimitiveStats, SceneMaterial
 from .load import FLOAT32_MAX, _triangulate_polygons
 
 
@@ -156,7 +156,7 @@ def primitives_of(path, mesh_index: int, mesh: CornerMesh, several: bool):
         first, vertex = weld([c[used] for c in columns])
         source = used[first]
         name = label if len(slots) == 1 else f"{label} primitive {k}"
-        stats = {"lost": lost} if lost else {}
+        stats = PrimitiveStats(lost=tuple(lost))
         primitive = Primitive(
             positions=mesh.positions[source],
             faces=vertex.reshape(-1, 3),
@@ -311,7 +311,7 @@ def build_scene(path, fmt: str, meshes: dict, nodes: list, materials: list) -> A
         for primitive, material, extra in made:
             problem = None if material is None else resolved[material][1]
             if problem is not None:
-                primitive = primitive.with_(stats={**primitive.stats, "lost": [*primitive.stats.get("lost", []), problem]})
+                primitive = primitive.with_(stats=primitive.stats.with_(lost=(*primitive.stats.lost, problem)))
             indices.append(len(primitives))
             primitives.append(primitive)
             primitive_material.append(material)

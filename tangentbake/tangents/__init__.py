@@ -30,24 +30,22 @@ def bake_tangents(primitive: Primitive, options: TangentOptions = TangentOptions
     """
     if primitive.normals is None or primitive.uvs is None:
         raise ValueError("bake_tangents: the primitive needs normals and UVs (run ingest.prepare first)")
-    stats = dict(primitive.stats)
     if options.method == "mikktspace":
         mikk = mikktspace_frames(
             primitive.positions, primitive.normals, primitive.uvs, primitive.faces, weld_normals=primitive.weld_normals
         )
         counts = mikk.counts
-        stats.update(
+        stats = primitive.stats.with_(
             split_vertices=counts["split_vertices"],
             degenerate_triangles=counts["degenerate_triangles"] + counts["group_with_any_triangles"],
             inherited_vertices=0,
             fallback_vertices=0,
             mikktspace_repaired_corners=counts["repaired_corners"],
-            mikktspace_counts=counts,
         )
         return primitive.remap(mikk.vertex_map, mikk.faces, tangents=mikk.tangents, stats=stats)
     frames = triangle_frames(primitive.positions, primitive.uvs, primitive.normals, primitive.faces, options.method)
     result = vertex_frames(primitive.positions, primitive.normals, primitive.faces, frames, options.weight)
-    stats.update(
+    stats = primitive.stats.with_(
         split_vertices=result.split_vertices,
         degenerate_triangles=int(np.count_nonzero(frames.degenerate)),
         inherited_vertices=result.inherited_vertices,
