@@ -160,7 +160,6 @@ def main() -> None:
         small_normal_map()
         made.append(OUT / NORMAL_MAP)
     with tempfile.TemporaryDirectory() as scratch:
-        work = Path(scratch)
         jobs = [
             ("Avocado.fbx", lambda p: (reset(), import_gltf(FIXTURES / "Avocado" / "Avocado.gltf"), export_fbx(p, False))),
             (
