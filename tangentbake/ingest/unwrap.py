@@ -31,7 +31,8 @@ Choices and what was measured (xatlas 0.0.11, 2-core machine):
   1.03, about 18× faster.
 - Charting on all cores. Groups of :data:`CHUNK_PARTS` partitions are charted in one xatlas
   atlas each (:func:`chart_chunk`), the groups spread over worker processes (so a primitive of
-  a few partitions, and the Python work between xatlas calls, still use every core); each chart
+  a few partitions, and the Python work between xatlas calls, can use every core; opt-in, see
+  :func:`unwrap`'s ``workers``: by default they are charted in this process); each chart
   comes back at the scale of its 3D surface and all of them are packed once, as one UV mesh
   (:func:`pack`), at the texels per unit xatlas would estimate for the 3D meshes. The groups
   are fixed by partition number, not by worker count, so the atlas is the same bytes with 1 or
@@ -267,14 +268,6 @@ def _worker_start(parent: int) -> None:
         os._exit(0)
 
 
-def usable_cpus() -> int:
-    """The CPUs this process may run on."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except (AttributeError, OSError):
-        return max(1, os.cpu_count() or 1)
-
-
 def _chart_all(chunks: list, workers: int, advance) -> list:
     """chart_chunk of every chunk, in chunk order: in this process, or on ``workers`` processes
     (forked where the platform has fork). ``advance(triangles)`` after each chunk is done."""
@@ -314,8 +307,11 @@ def unwrap(positions, faces, report: dict | None = None, workers: int | None = N
     ----------
     positions : (n, 3) float
     faces : (m, 3) int
-    workers : processes that chart partitions at the same time (default: every usable CPU);
-        the atlas is the same for any number.
+    workers : processes that chart partitions at the same time (default 1: in this process,
+        where xatlas runs its own threads); the atlas is the same for any number. Worker
+        processes are opt-in: they measured no faster than xatlas's own threads on 2 cores, and a
+        forked child was seen to hang in xatlas's thread-pool teardown (xatlas.Destroy joining
+        a worker thread that never woke).
 
     Returns
     -------
@@ -387,7 +383,7 @@ def unwrap(positions, faces, report: dict | None = None, workers: int | None = N
                 )
             )
         chunks = [meshes[k : k + CHUNK_PARTS] for k in range(0, parts, CHUNK_PARTS)]
-        charted = _chart_all(chunks, usable_cpus() if workers is None else int(workers), bar.advance)
+        charted = _chart_all(chunks, 1 if workers is None else int(workers), bar.advance)
 
         # One UV mesh of every chart at its 3D scale, packed once: the atlas xatlas would have
         # made of all partitions together, with the charting spread over processes.
