@@ -1,6 +1,7 @@
 /*
- * Fused kernels for the tangent methods (tangentbake.tangents.native and tangentbake.fpmath wrap
- * them; tangentbake/kernels.py chooses between them and their numpy twins).
+ * Fused kernels for the tangent methods and the validator's green check
+ * (tangentbake.tangents.native, tangentbake.validate.native and tangentbake.fpmath wrap them;
+ * tangentbake/kernels.py chooses between them and their numpy twins).
  *
  * Each function is one pass over its triangles or vertices doing what the numpy version in
  * tangents/triangle.py and tangents/vertex.py does in about a hundred whole-array passes. The
@@ -931,6 +932,463 @@ done:
     return result;
 }
 
+/*
+ * The green-convention check's per-block arithmetic (validate/green.py; validate/native.py wraps
+ * these). Same expressions in the same order as the numpy twins, so the same bits.
+ *
+ * green_blocks(nx, ny, nz, valid, rows, width, min_z, a, b, block_ok): texel planes (rows, width)
+ * f64 and valid (rows, width) u8; per texel gx = -nx/nz, gr = ny/nz where usable (valid and
+ * nz > min_z |n|, else 0 times the component), then per 2x2 block (rows - 1, width - 1):
+ * a = (d gx / d row), b = (d gr / d column), block_ok = all four texels usable.
+ */
+static int slope_row(const double *x, const double *y, const double *z, const uint8_t *v, Py_ssize_t width, double min_z,
+                     double *gx, double *gr, uint8_t *ok)
+{
+    for (Py_ssize_t c = 0; c < width; c++) {
+        double length = x[c] * x[c] + y[c] * y[c];
+        length += z[c] * z[c];
+        length = sqrt(length);
+        int usable = v[c] && z[c] > min_z * length;
+        double inverse = usable ? 1.0 / z[c] : 0.0;
+        gx[c] = -(x[c] * inverse);
+        gr[c] = y[c] * inverse;
+        ok[c] = (uint8_t)usable;
+    }
+    return 0;
+}
+
+static PyObject *green_blocks(PyObject *self, PyObject *args)
+{
+    Py_buffer bx, by, bz, bv, ba, bb, bo;
+    Py_ssize_t rows, width;
+    double min_z;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*nndw*w*w*", &bx, &by, &bz, &bv, &rows, &width, &min_z, &ba, &bb, &bo))
+        return NULL;
+    PyObject *result = NULL;
+    double *scratch = NULL;
+    Py_ssize_t br = rows > 1 ? rows - 1 : 0, bw = width > 1 ? width - 1 : 0;
+    if (rows < 0 || width < 0 || !check_length(&bx, rows * width, sizeof(double), "nx") ||
+        !check_length(&by, rows * width, sizeof(double), "ny") || !check_length(&bz, rows * width, sizeof(double), "nz") ||
+        !check_length(&bv, rows * width, 1, "valid") || !check_length(&ba, br * bw, sizeof(double), "a") ||
+        !check_length(&bb, br * bw, sizeof(double), "b") || !check_length(&bo, br * bw, 1, "block_ok"))
+        goto done;
+    scratch = malloc((size_t)(width > 0 ? width : 1) * (4 * sizeof(double) + 2));
+    if (!scratch) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    const double *X = bx.buf, *Y = by.buf, *Z = bz.buf;
+    const uint8_t *V = bv.buf;
+    double *A = ba.buf, *B = bb.buf;
+    uint8_t *O = bo.buf;
+
+    Py_BEGIN_ALLOW_THREADS
+    double *gx[2] = {scratch, scratch + width}, *gr[2] = {scratch + 2 * width, scratch + 3 * width};
+    uint8_t *ok[2] = {(uint8_t *)(scratch + 4 * width), (uint8_t *)(scratch + 4 * width) + width};
+    if (rows > 0) slope_row(X, Y, Z, V, width, min_z, gx[0], gr[0], ok[0]);
+    for (Py_ssize_t r = 0; r + 1 < rows; r++) {
+        int up = r & 1, down = up ^ 1;
+        Py_ssize_t next = (r + 1) * width;
+        slope_row(X + next, Y + next, Z + next, V + next, width, min_z, gx[down], gr[down], ok[down]);
+        double *a = A + r * bw, *b = B + r * bw;
+        uint8_t *o = O + r * bw;
+        const double *x0 = gx[up], *x1 = gx[down], *y0 = gr[up], *y1 = gr[down];
+        const uint8_t *k0 = ok[up], *k1 = ok[down];
+        for (Py_ssize_t c = 0; c < bw; c++) {
+            a[c] = 0.5 * ((x1[c] - x0[c]) + (x1[c + 1] - x0[c + 1]));
+            b[c] = 0.5 * ((y0[c + 1] - y0[c]) + (y1[c + 1] - y1[c]));
+            o[c] = (uint8_t)(k1[c + 1] & k0[c] & k1[c] & k0[c + 1]);
+        }
+    }
+    Py_END_ALLOW_THREADS
+
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    free(scratch);
+    PyBuffer_Release(&bx);
+    PyBuffer_Release(&by);
+    PyBuffer_Release(&bz);
+    PyBuffer_Release(&bv);
+    PyBuffer_Release(&ba);
+    PyBuffer_Release(&bb);
+    PyBuffer_Release(&bo);
+    return result;
+}
+
+/*
+ * green_down(nx, ny, nz, valid, rows, width, out_x, out_y, out_z, out_ok): one mip down, the box
+ * filter of the valid texels of (rows, width) planes (rows even; an odd last column is left out)
+ * renormalized, into (rows / 2, width / 2) planes; out_ok where all four sources are valid and
+ * the sum is not zero (elsewhere the sum as it is).
+ */
+static PyObject *green_down(PyObject *self, PyObject *args)
+{
+    Py_buffer bx, by, bz, bv, ox, oy, oz, oo;
+    Py_ssize_t rows, width;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*nnw*w*w*w*", &bx, &by, &bz, &bv, &rows, &width, &ox, &oy, &oz, &oo))
+        return NULL;
+    PyObject *result = NULL;
+    Py_ssize_t nh = rows / 2, nw = width / 2;
+    if (rows < 0 || width < 0 || !check_length(&bx, rows * width, sizeof(double), "nx") ||
+        !check_length(&by, rows * width, sizeof(double), "ny") || !check_length(&bz, rows * width, sizeof(double), "nz") ||
+        !check_length(&bv, rows * width, 1, "valid") || !check_length(&ox, nh * nw, sizeof(double), "out_x") ||
+        !check_length(&oy, nh * nw, sizeof(double), "out_y") || !check_length(&oz, nh * nw, sizeof(double), "out_z") ||
+        !check_length(&oo, nh * nw, 1, "out_ok"))
+        goto done;
+    const double *in[3] = {bx.buf, by.buf, bz.buf};
+    double *out[3] = {ox.buf, oy.buf, oz.buf};
+    const uint8_t *V = bv.buf;
+    uint8_t *O = oo.buf;
+
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t i = 0; i < nh; i++) {
+        Py_ssize_t top = 2 * i * width, bottom = top + width;
+        for (Py_ssize_t j = 0; j < nw; j++) {
+            Py_ssize_t t0 = top + 2 * j, t1 = t0 + 1, u0 = bottom + 2 * j, u1 = u0 + 1;
+            uint8_t v00 = V[t0], v10 = V[u0], v01 = V[t1], v11 = V[u1];
+            double s[3];
+            for (int k = 0; k < 3; k++) {
+                const double *c = in[k];
+                s[k] = (((v00 ? c[t0] : 0.0) + (v10 ? c[u0] : 0.0)) + (v01 ? c[t1] : 0.0)) + (v11 ? c[u1] : 0.0);
+            }
+            double length = s[0] * s[0] + s[1] * s[1];
+            length += s[2] * s[2];
+            length = sqrt(length);
+            int ok = v00 && v10 && v01 && v11 && length > 0.0;
+            double divisor = ok ? length : 1.0;
+            Py_ssize_t o = i * nw + j;
+            for (int k = 0; k < 3; k++) out[k][o] = s[k] / divisor;
+            O[o] = (uint8_t)ok;
+        }
+    }
+    Py_END_ALLOW_THREADS
+
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    PyBuffer_Release(&bx);
+    PyBuffer_Release(&by);
+    PyBuffer_Release(&bz);
+    PyBuffer_Release(&bv);
+    PyBuffer_Release(&ox);
+    PyBuffer_Release(&oy);
+    PyBuffer_Release(&oz);
+    PyBuffer_Release(&oo);
+    return result;
+}
+
+/*
+ * green_sums(a, b, block_ok, rows, width, limit_a, limit_b, scale, part, tile, y0, labels, keys,
+ *            tiles, islands) -> None
+ *
+ * The exact sums of the clipped products over a band of blocks (rows, width) starting at block
+ * row y0: with ca, cb = a, b clipped to +-limit, each of ca cb, ca^2, cb^2 is split as in
+ * validate/bands.py (x = v * scale, p0 = floor(x), p1 = rint((x - p0) * part)) and the integer
+ * parts are added, with a count of usable blocks: 7 int64 per tile of tile x tile blocks into
+ * tiles (tile rows from y0's, width in tiles; one cell when tile is 0) and, unless keys is -1 (no
+ * labels), per label of labels (rows, width) i64 in [0, keys) into islands (keys, 7); negative
+ * labels are skipped. Raises on a label >= keys.
+ */
+static PyObject *green_sums(PyObject *self, PyObject *args)
+{
+    Py_buffer ba, bb, bo, bl, bt, bi;
+    Py_ssize_t rows, width, tile, y0, keys;
+    double limit_a, limit_b, scale, part;
+    if (!PyArg_ParseTuple(args, "y*y*y*nnddddnny*nw*w*", &ba, &bb, &bo, &rows, &width, &limit_a, &limit_b, &scale, &part,
+                          &tile, &y0, &bl, &keys, &bt, &bi))
+        return NULL;
+    PyObject *result = NULL;
+    Py_ssize_t n = rows * width;
+    int labelled = keys >= 0;
+    Py_ssize_t tw = tile > 0 ? (width + tile - 1) / tile : 1;
+    Py_ssize_t first = tile > 0 ? y0 / tile : 0;
+    Py_ssize_t th = tile > 0 && rows > 0 ? (y0 + rows - 1) / tile - first + 1 : 1;
+    if (rows < 0 || width < 0 || tile < 0 || y0 < 0 || !check_length(&ba, n, sizeof(double), "a") ||
+        !check_length(&bb, n, sizeof(double), "b") || !check_length(&bo, n, 1, "block_ok") ||
+        (labelled && !check_length(&bl, n, sizeof(int64_t), "labels")) ||
+        !check_length(&bt, th * tw * 7, sizeof(int64_t), "tiles") ||
+        !check_length(&bi, (labelled ? keys : 0) * 7, sizeof(int64_t), "islands"))
+        goto done;
+    const double *A = ba.buf, *B = bb.buf;
+    const uint8_t *OK = bo.buf;
+    const int64_t *L = bl.buf;
+    int64_t *T = bt.buf, *I = bi.buf;
+    Py_ssize_t bad = -1;
+
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t r = 0; r < rows && bad < 0; r++) {
+        int64_t *tile_row = T + (tile > 0 ? (y0 + r) / tile - first : 0) * tw * 7;
+        for (Py_ssize_t c = 0; c < width; c++) {
+            Py_ssize_t i = r * width + c;
+            if (!OK[i]) continue;
+            double ca = A[i] < -limit_a ? -limit_a : (A[i] > limit_a ? limit_a : A[i]);
+            double cb = B[i] < -limit_b ? -limit_b : (B[i] > limit_b ? limit_b : B[i]);
+            double products[3] = {ca * cb, ca * ca, cb * cb};
+            int64_t parts[7];
+            for (int k = 0; k < 3; k++) {
+                double x = products[k] * scale;
+                double p0 = floor(x);
+                x -= p0;
+                x *= part;
+                parts[2 * k] = (int64_t)p0;
+                parts[2 * k + 1] = (int64_t)nearbyint(x);
+            }
+            parts[6] = 1;
+            int64_t *cell = tile_row + (tile > 0 ? c / tile : 0) * 7;
+            for (int k = 0; k < 7; k++) cell[k] += parts[k];
+            if (labelled) {
+                int64_t key = L[i];
+                if (key < 0) continue;
+                if (key >= keys) {
+                    bad = i;
+                    break;
+                }
+                for (int k = 0; k < 7; k++) I[key * 7 + k] += parts[k];
+            }
+        }
+    }
+    Py_END_ALLOW_THREADS
+
+    if (bad >= 0)
+        PyErr_Format(PyExc_IndexError, "_native: block %zd has a label outside [0, %zd)", bad, keys);
+    else {
+        result = Py_None;
+        Py_INCREF(result);
+    }
+done:
+    PyBuffer_Release(&ba);
+    PyBuffer_Release(&bb);
+    PyBuffer_Release(&bo);
+    PyBuffer_Release(&bl);
+    PyBuffer_Release(&bt);
+    PyBuffer_Release(&bi);
+    return result;
+}
+
+/*
+ * pack_codes(raw, rows, width, stride, channels, keys): the integer key of each texel's 8-bit code
+ * values, keys[i] = (c0 << 16) | (c1 << 8) | c2 for channels = 3 (c0 << 8 | c1 for 2), from raw
+ * (rows, width, stride) u8 into keys (rows, width) i32 (validate/normalmap.py's pack_codes).
+ *
+ * code_histogram(keys, mask, limit) -> bytes: the distinct keys of keys (n,) i32 (each in [0,
+ * limit)), where mask (n,) u8 is set (every texel when mask is empty), in ascending order, each
+ * with its number of texels: (key, count) pairs of i64. Raises on a key outside.
+ */
+static PyObject *pack_codes(PyObject *self, PyObject *args)
+{
+    Py_buffer braw, bkeys;
+    Py_ssize_t rows, width, stride, channels;
+    if (!PyArg_ParseTuple(args, "y*nnnnw*", &braw, &rows, &width, &stride, &channels, &bkeys))
+        return NULL;
+    PyObject *result = NULL;
+    if (rows < 0 || width < 0 || channels < 1 || channels > 3 || stride < channels) {
+        PyErr_SetString(PyExc_ValueError, "_native: pack_codes needs 1 <= channels <= 3 <= stride");
+        goto done;
+    }
+    if (!check_length(&braw, rows * width * stride, 1, "raw") || !check_length(&bkeys, rows * width, sizeof(int32_t), "keys"))
+        goto done;
+    const uint8_t *raw = braw.buf;
+    int32_t *keys = bkeys.buf;
+
+    Py_BEGIN_ALLOW_THREADS
+    Py_ssize_t n = rows * width;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        const uint8_t *texel = raw + i * stride;
+        int32_t key = 0;
+        for (Py_ssize_t k = 0; k < channels; k++) key = (key << 8) | texel[k];
+        keys[i] = key;
+    }
+    Py_END_ALLOW_THREADS
+
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    PyBuffer_Release(&braw);
+    PyBuffer_Release(&bkeys);
+    return result;
+}
+
+static int key_order(const void *x, const void *y)
+{
+    int32_t a = *(const int32_t *)x, b = *(const int32_t *)y;
+    return (a > b) - (a < b);
+}
+
+static PyObject *code_histogram(PyObject *self, PyObject *args)
+{
+    Py_buffer bkeys, bmask;
+    Py_ssize_t limit;
+    if (!PyArg_ParseTuple(args, "y*y*n", &bkeys, &bmask, &limit))
+        return NULL;
+    PyObject *result = NULL;
+    int64_t *counts = NULL, *pairs = NULL;
+    int32_t *distinct = NULL;
+    Py_ssize_t n = bkeys.len / (Py_ssize_t)sizeof(int32_t);
+    if (!check_length(&bkeys, n, sizeof(int32_t), "keys") || (bmask.len && !check_length(&bmask, n, 1, "mask")))
+        goto done;
+    if (limit < 1 || limit > ((Py_ssize_t)1 << 31)) {
+        PyErr_SetString(PyExc_ValueError, "_native: code_histogram's limit is outside [1, 2^31]");
+        goto done;
+    }
+    /* calloc of this size maps fresh zero pages: only the pages of codes present are touched */
+    counts = calloc((size_t)limit, sizeof(int64_t));
+    Py_ssize_t capacity = 4096, found = 0, bad = -1;
+    distinct = malloc((size_t)capacity * sizeof(int32_t));
+    if (!counts || !distinct) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    const int32_t *keys = bkeys.buf;
+    const uint8_t *mask = bmask.len ? bmask.buf : NULL;
+    int failed = 0;
+
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t i = 0; i < n; i++) {
+        if (mask && !mask[i]) continue;
+        int32_t key = keys[i];
+        if (key < 0 || key >= limit) {
+            bad = i;
+            break;
+        }
+        if (counts[key]++) continue;
+        if (found == capacity) {
+            int32_t *grown = realloc(distinct, (size_t)(2 * capacity) * sizeof(int32_t));
+            if (!grown) {
+                failed = 1;
+                break;
+            }
+            distinct = grown;
+            capacity *= 2;
+        }
+        distinct[found++] = key;
+    }
+    if (!failed && bad < 0) {
+        qsort(distinct, (size_t)found, sizeof(int32_t), key_order);
+        pairs = malloc((size_t)(found ? found : 1) * 2 * sizeof(int64_t));
+        if (!pairs)
+            failed = 1;
+        else
+            for (Py_ssize_t j = 0; j < found; j++) pairs[2 * j] = distinct[j], pairs[2 * j + 1] = counts[distinct[j]];
+    }
+    Py_END_ALLOW_THREADS
+
+    if (failed)
+        PyErr_NoMemory();
+    else if (bad >= 0)
+        PyErr_Format(PyExc_IndexError, "_native: texel %zd has a code key outside [0, %zd)", bad, limit);
+    else
+        result = PyBytes_FromStringAndSize((const char *)pairs, found * 2 * (Py_ssize_t)sizeof(int64_t));
+done:
+    free(counts);
+    free(distinct);
+    free(pairs);
+    PyBuffer_Release(&bkeys);
+    PyBuffer_Release(&bmask);
+    return result;
+}
+
+/*
+ * kth_magnitude(values, ok, k) -> the k-th smallest (0-based) |v| over the values (n,) f64 where
+ * ok (n,) u8 is set (green.py's clip limits, the twin of gathering and np.partition). The bit
+ * patterns of non-negative doubles order like the numbers, so the k-th is found by radix
+ * selection: counts of the top 16 bits, then of the next 16 within the bin holding k, then the
+ * few values left are sorted. Three passes, no copy of the values. Raises unless 0 <= k < the
+ * number of ok values.
+ */
+static uint64_t magnitude_bits(double v)
+{
+    uint64_t bits;
+    double m = fabs(v);
+    memcpy(&bits, &m, sizeof bits);
+    return bits;
+}
+
+static int bits_order(const void *x, const void *y)
+{
+    uint64_t a = *(const uint64_t *)x, b = *(const uint64_t *)y;
+    return (a > b) - (a < b);
+}
+
+/* The bin of `counts` (65536) holding the k-th, with k made relative to that bin. */
+static Py_ssize_t bin_of(const int64_t *counts, int64_t *k)
+{
+    Py_ssize_t bin = 0;
+    while (*k >= counts[bin]) *k -= counts[bin++];
+    return bin;
+}
+
+static PyObject *kth_magnitude(PyObject *self, PyObject *args)
+{
+    Py_buffer bv, bo;
+    long long k_in;
+    if (!PyArg_ParseTuple(args, "y*y*L", &bv, &bo, &k_in))
+        return NULL;
+    PyObject *result = NULL;
+    int64_t *counts = NULL;
+    uint64_t *rest = NULL;
+    Py_ssize_t n = bv.len / (Py_ssize_t)sizeof(double);
+    if (!check_length(&bv, n, sizeof(double), "values") || !check_length(&bo, n, 1, "ok"))
+        goto done;
+    counts = calloc(65536, sizeof(int64_t));
+    if (!counts) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    const double *V = bv.buf;
+    const uint8_t *OK = bo.buf;
+    int64_t total = 0, k = (int64_t)k_in, kept = 0;
+    uint64_t top = 0, middle = 0, found = 0;
+    int failed = 0;
+
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t i = 0; i < n; i++)
+        if (OK[i]) counts[magnitude_bits(V[i]) >> 48]++, total++;
+    if (k < 0 || k >= total)
+        failed = 1;
+    else {
+        top = (uint64_t)bin_of(counts, &k);
+        memset(counts, 0, 65536 * sizeof(int64_t));
+        for (Py_ssize_t i = 0; i < n; i++) {
+            if (!OK[i]) continue;
+            uint64_t bits = magnitude_bits(V[i]);
+            if (bits >> 48 == top) counts[(bits >> 32) & 0xffff]++;
+        }
+        middle = (uint64_t)bin_of(counts, &k);
+        int64_t size = counts[middle];
+        rest = malloc((size_t)size * sizeof(uint64_t));
+        if (!rest)
+            failed = 2;
+        else {
+            uint64_t prefix = (top << 16) | middle;
+            for (Py_ssize_t i = 0; i < n; i++) {
+                if (!OK[i]) continue;
+                uint64_t bits = magnitude_bits(V[i]);
+                if (bits >> 32 == prefix) rest[kept++] = bits;
+            }
+            qsort(rest, (size_t)kept, sizeof(uint64_t), bits_order);
+            found = rest[k];
+        }
+    }
+    Py_END_ALLOW_THREADS
+
+    if (failed == 1)
+        PyErr_Format(PyExc_IndexError, "_native: k = %lld outside [0, %lld)", k_in, (long long)total);
+    else if (failed == 2)
+        PyErr_NoMemory();
+    else {
+        double value;
+        memcpy(&value, &found, sizeof value);
+        result = PyFloat_FromDouble(value);
+    }
+done:
+    free(counts);
+    free(rest);
+    PyBuffer_Release(&bv);
+    PyBuffer_Release(&bo);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"atan2_array", atan2_array, METH_VARARGS, "det_atan2 over arrays (fpmath.atan2's twin)."},
     {"acos_array", acos_array, METH_VARARGS, "det_acos over arrays (fpmath.acos's twin)."},
@@ -943,9 +1401,15 @@ static PyMethodDef methods[] = {
     {"exact_triangles", exact_triangles, METH_VARARGS, "Per-triangle frames of the exact method for a range of triangles."},
     {"accumulate", accumulate, METH_VARARGS, "Scatter-add weighted corner tangents and weights into vertices."},
     {"project", project, METH_VARARGS, "Orthogonalize summed tangents against normals and normalize."},
+    {"green_blocks", green_blocks, METH_VARARGS, "Cross derivatives of the slopes per 2x2 block (the green check)."},
+    {"green_down", green_down, METH_VARARGS, "One renormalized box-filtered mip of normal planes (the green check)."},
+    {"pack_codes", pack_codes, METH_VARARGS, "Integer keys of 8-bit texel codes (the validator's histogram)."},
+    {"code_histogram", code_histogram, METH_VARARGS, "Distinct code keys and their texel counts (the validator's histogram)."},
+    {"kth_magnitude", kth_magnitude, METH_VARARGS, "The k-th smallest magnitude of the selected values (radix selection)."},
+    {"green_sums", green_sums, METH_VARARGS, "Exact sums of clipped block products per tile and island (the green check)."},
     {NULL, NULL, 0, NULL},
 };
 
-static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_native", "Fused kernels for the tangent methods.", -1, methods};
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_native", "Fused kernels for the tangent methods and the green check.", -1, methods};
 
 PyMODINIT_FUNC PyInit__native(void) { return PyModule_Create(&module); }

@@ -13,6 +13,10 @@ from tangentbake import fpmath, generate, kernels
 from tangentbake.options import TangentOptions
 from tangentbake.tangents import bake_tangents, mikktspace, native, triangle, triangle_frames, vertex, vertex_frames
 from tangentbake.tangents.mikktspace import adjacency, weld
+from tangentbake.validate import bands as B
+from tangentbake.validate import green as G
+from tangentbake.validate import native as validate_native
+from tangentbake.validate import normalmap as N
 
 EPSILONS = (triangle.UV_EPSILON, triangle.POSITION_EPSILON, triangle.FULL_WEIGHT_RATIO)
 
@@ -250,6 +254,12 @@ TWINS = {
     "tangentbake.tangents.mikktspace.triangle_terms": mikktspace.triangle_terms,
     "tangentbake.tangents.mikktspace.group_sums": mikktspace.group_sums,
     "tangentbake.tangents.mikktspace.components": mikktspace.components,
+    "tangentbake.validate.green.block_terms": G.block_terms,
+    "tangentbake.validate.green.box_down": G.box_down,
+    "tangentbake.validate.green.kth_magnitude": G.kth_magnitude,
+    "tangentbake.validate.green.clipped_sums": G.clipped_sums,
+    "tangentbake.validate.normalmap.pack_codes": N.pack_codes,
+    "tangentbake.validate.normalmap.code_histogram": N.code_histogram,
 }
 
 
@@ -265,8 +275,9 @@ def test_every_compiled_kernel_has_a_numpy_twin_with_its_signature():
 
     wrappers = {
         value
-        for name, value in vars(native).items()
-        if isinstance(value, types.FunctionType) and value.__module__ == native.__name__ and not name.startswith("_")
+        for module in (native, validate_native)
+        for name, value in vars(module).items()
+        if isinstance(value, types.FunctionType) and value.__module__ == module.__name__ and not name.startswith("_")
     }
     assert wrappers == {kernel.compiled for kernel in TWINS.values()} - {fpmath.atan2.compiled, fpmath.acos.compiled}
     # nothing else decides: no module but kernels.py reads the switch or imports _native itself
@@ -344,3 +355,106 @@ def test_the_compiled_atan2_reads_its_table_from_python():
     np.testing.assert_allclose(np.abs(out - fpmath.atan2_numpy(y, x)), fpmath.PI - 3.0, rtol=1e-9)
     with pytest.raises(ValueError, match="atan table"):
         kernels.native().atan2_array(y, x, out, table[:7])
+
+
+def _planes(rng, rows, width):
+    """Texel planes with what a decoded map can hold: tilted, flat, z <= 0, NaN, and a mask."""
+    n = rng.normal(size=(3, rows, width))
+    n[2] = np.abs(n[2]) * rng.choice([1.0, -1.0, 0.0], size=(rows, width), p=[0.8, 0.1, 0.1])
+    n[0][rng.random((rows, width)) < 0.05] = np.nan
+    return n, rng.random((rows, width)) < 0.9
+
+
+@pytest.mark.parametrize("rows, width", [(2, 2), (3, 5), (17, 33), (64, 129), (1, 7), (0, 4), (9, 1)])
+def test_green_block_kernels_identical(rows, width):
+    rng = np.random.default_rng(rows * 1000 + width)
+    n, valid = _planes(rng, rows, width)
+    blocks, down = [], []
+    for version in ("numpy", "compiled"):
+        a = np.zeros((max(0, rows - 1), max(0, width - 1)))
+        b, ok = np.zeros_like(a), np.zeros(a.shape, dtype=bool)
+        getattr(G.block_terms, version)(*n, valid, 0.3, a, b, ok)
+        blocks.append((a, b, ok))
+        out = [np.zeros((rows // 2, width // 2)) for _ in range(3)] + [np.zeros((rows // 2, width // 2), dtype=bool)]
+        getattr(G.box_down, version)(*n, valid, *out)
+        down.append(out)
+    for x, y in zip(*blocks):
+        _assert_identical(x, y)
+    for x, y in zip(*down):
+        _assert_identical(x, y)
+    if rows > 8 and width > 8:  # and the blocks are the slopes' cross derivatives
+        assert blocks[0][2].any() and not blocks[0][2].all()
+        gx, gr, ok = G.slopes(tuple(n), valid, 0.3)
+        np.testing.assert_array_equal(blocks[0][2], G.cross_derivatives(gx, gr, ok)[2])
+
+
+@pytest.mark.parametrize("tile", [0, 4, 8])
+@pytest.mark.parametrize("y0", [0, 3, 8])
+def test_green_clipped_sums_identical(tile, y0):
+    rng = np.random.default_rng(tile * 10 + y0)
+    for rows, width in [(1, 1), (5, 9), (17, 33), (0, 4)]:
+        a, b = rng.normal(size=(2, rows, width)) * 2.0
+        ok = rng.random((rows, width)) < 0.8
+        labels = rng.integers(-1, 5, size=(rows, width))
+        exponent = B.bound_exponent(1.5**2)
+        for with_labels in (None, labels):
+            plain = G.clipped_sums.numpy(a, b, ok, 1.5, 1.2, exponent, tile, y0, with_labels, 5)
+            compiled = G.clipped_sums.compiled(a, b, ok, 1.5, 1.2, exponent, tile, y0, with_labels, 5)
+            _assert_identical(plain[0], compiled[0])
+            if with_labels is None:
+                assert plain[1] is None and compiled[1] is None
+            else:
+                _assert_identical(plain[1], compiled[1])
+        for version in ("numpy", "compiled"):
+            if rows:
+                outside = labels.copy()
+                outside.flat[-1] = 4
+                with pytest.raises(IndexError):
+                    getattr(G.clipped_sums, version)(a, b, np.ones_like(ok), 1.5, 1.2, exponent, tile, y0, outside, 4)
+
+
+def test_kth_magnitude_identical():
+    rng = np.random.default_rng(5)
+    for n in (1, 2, 10, 1000, 100_000):
+        for kind in ("spread", "rounded", "zeros"):
+            v = rng.normal(size=n) * 10.0 ** rng.integers(-5, 5, size=n)
+            if kind == "rounded":  # many equal magnitudes, of both signs
+                v = np.round(v, 1)
+            if kind == "zeros":
+                v[:] = 0.0
+                v[::2] = -0.0
+            ok = rng.random(n) < 0.7
+            ok[0] = True
+            count = int(ok.sum())
+            for k in {0, count - 1, int(0.99 * (count - 1)), count // 2}:
+                plain, compiled = G.kth_magnitude.numpy(v, ok, k), G.kth_magnitude.compiled(v, ok, k)
+                assert np.float64(plain).tobytes() == np.float64(compiled).tobytes()
+                assert plain == np.sort(np.abs(v[ok]))[k]
+            with pytest.raises(IndexError):
+                G.kth_magnitude.compiled(v, ok, count)
+
+
+def test_code_kernels_identical():
+    rng = np.random.default_rng(6)
+    raw = rng.integers(0, 256, size=(37, 23, 4), dtype=np.uint8)
+    raw[5:9] = raw[0, 0]  # runs of one code
+    for channels in (2, 3):
+        keys = [np.zeros((37, 23), dtype=np.int32) for _ in range(2)]
+        N.pack_codes.numpy(raw, channels, keys[0])
+        N.pack_codes.compiled(raw, channels, keys[1])
+        _assert_identical(*keys)
+        expected = raw[..., 0].astype(np.int32) << 8 | raw[..., 1]
+        if channels == 3:
+            expected = expected << 8 | raw[..., 2]
+        np.testing.assert_array_equal(keys[0], expected)
+        limit = 1 << (8 * channels)
+        for mask in (None, rng.random((37, 23)) < 0.5):
+            plain = N.code_histogram.numpy(keys[0], mask, limit)
+            compiled = N.code_histogram.compiled(keys[0], mask, limit)
+            for x, y in zip(plain, compiled):
+                _assert_identical(x, y)
+            selected = keys[0] if mask is None else keys[0][mask]
+            assert plain[1].sum() == selected.size and set(plain[0].tolist()) == set(selected.reshape(-1).tolist())
+        for version in ("numpy", "compiled"):
+            with pytest.raises(IndexError):
+                getattr(N.code_histogram, version)(keys[0], None, int(keys[0].max()))

@@ -16,8 +16,10 @@ import normalmap_fixtures as F
 import numpy as np
 import pytest
 
+from tangentbake import kernels
 from tangentbake.validate import ValidateOptions, validate_file
 from tangentbake.validate import bands as B
+from tangentbake.validate import green as G
 from tangentbake.validate import normalmap as N
 
 
@@ -40,7 +42,8 @@ def test_exact_sum_does_not_depend_on_grouping():
     assert abs(value - math.fsum(values)) <= len(values) * 2.0 ** (B.bound_exponent(np.abs(values).max()) - 53)
 
 
-def test_weighted_and_keyed_sums_agree_with_plain_sums():
+@pytest.mark.parametrize("version", ["numpy", "compiled"])
+def test_weighted_tile_and_island_sums_agree_with_plain_sums(version, monkeypatch):
     rng = np.random.default_rng(4)
     values = rng.normal(size=2000)
     weights = rng.integers(1, 50, size=2000)
@@ -48,26 +51,50 @@ def test_weighted_and_keyed_sums_agree_with_plain_sums():
     plain.add(np.repeat(values, weights))
     weighted.add(values, weights)
     assert plain.value == weighted.value
-    keys = rng.integers(0, 7, size=2000)
-    keyed = B.KeyedSum(7, 4)
-    keyed.add(keys[:900], values[:900])
-    keyed.add(keys[900:], values[900:])
-    for key in range(7):
-        one = B.ExactSum(4)
-        one.add(values[keys == key])
-        assert keyed.value[key] == one.value
-    grid = rng.normal(size=(37, 29))
-    tiles = B.TileSum(grid.shape, 8, 4)
+    # the green check's per-tile and per-island sums (clipped_sums, fed in bands of 6 rows) are
+    # the ExactSum of the same clipped products over each tile and island
+    if version == "compiled" and not kernels.available():
+        pytest.fail("the compiled kernels are not built")
+    clipped_sums = getattr(G.clipped_sums, version)
+    a, b = rng.normal(size=(2, 37, 29))
+    ok = rng.random((37, 29)) < 0.8
+    labels = rng.integers(-1, 7, size=(37, 29))
+    limit_a, limit_b, exponent = 1.5, 1.2, B.bound_exponent(1.5**2)
+    tiles = np.zeros((5, 4, G.SUMS), dtype=np.int64)
+    islands = np.zeros((7, G.SUMS), dtype=np.int64)
+    whole = np.zeros(G.SUMS, dtype=np.int64)
     for y0 in range(0, 37, 6):
-        tiles.add(y0, grid[y0 : y0 + 6])
-    for ty in range(5):
-        for tx in range(4):
-            one = B.ExactSum(4)
-            one.add(grid[8 * ty : 8 * ty + 8, 8 * tx : 8 * tx + 8])
-            assert tiles.value[ty, tx] == one.value
-    whole = B.ExactSum(4)
-    whole.add(grid)
-    assert tiles.total == whole.value
+        rows = slice(y0, y0 + 6)
+        band_tiles, band_islands = clipped_sums(a[rows], b[rows], ok[rows], limit_a, limit_b, exponent, 8, y0, labels[rows], 7)
+        tiles[y0 // 8 : y0 // 8 + len(band_tiles)] += band_tiles
+        islands += band_islands
+        one, none = clipped_sums(a[rows], b[rows], ok[rows], limit_a, limit_b, exponent, 0, y0, None, 0)
+        assert none is None and one.shape == (1, 1, G.SUMS)
+        whole += one[0, 0]
+    ca, cb = np.clip(a, -limit_a, limit_a), np.clip(b, -limit_b, limit_b)
+    products = (ca * cb, ca * ca, cb * cb)
+
+    def exact(where, k):
+        one = B.ExactSum(exponent)
+        one.add(products[k][where])
+        return one.value
+
+    def rebuilt(parts, k):
+        return float(B.parts_total(float(parts[2 * k]), float(parts[2 * k + 1]), exponent))
+
+    for k in range(3):
+        assert rebuilt(whole, k) == exact(ok, k)
+        for ty in range(5):
+            for tx in range(4):
+                cell = np.zeros_like(ok)
+                cell[8 * ty : 8 * ty + 8, 8 * tx : 8 * tx + 8] = True
+                assert rebuilt(tiles[ty, tx], k) == exact(ok & cell, k)
+        for key in range(7):
+            assert rebuilt(islands[key], k) == exact(ok & (labels == key), k)
+    assert tiles[..., 6].sum() == whole[6] == ok.sum()
+    assert [int(islands[key, 6]) for key in range(7)] == [int((ok & (labels == key)).sum()) for key in range(7)]
+    with pytest.raises(IndexError):
+        clipped_sums(a, b, ok, limit_a, limit_b, exponent, 8, 0, labels, 6)
 
 
 def _maps(folder):

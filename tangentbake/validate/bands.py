@@ -23,7 +23,7 @@ import numpy as np
 BAND_TEXELS = 1 << 18  # texels per band: a float64 channel of it is 2 MiB
 BAND_ROWS: int | None = None  # force a band height (even, >= 2): the tests cut maps into tiny bands
 PART_BITS = 26
-_PART = float(1 << PART_BITS)
+PART = float(1 << PART_BITS)
 
 
 def band_rows(width: int) -> int:
@@ -53,18 +53,24 @@ def bound_exponent(bound: float) -> int:
     return int(exponent) + 1
 
 
-def _parts(values: np.ndarray, exponent: int):
+def part_scale(exponent: int) -> float:
+    """The power of two that maps |v| < 2^exponent into (-2^26, 2^26)."""
+    return float(2.0 ** (PART_BITS - exponent))
+
+
+def parts(values: np.ndarray, exponent: int):
     """Two integer-valued parts p0 + p1 / 2^26 = values * 2^(26 - exponent), to the nearest
     2^-26 (rounded, not truncated: a sum of many values near 0 must not drift one way)."""
-    x = values * float(2.0 ** (PART_BITS - exponent))  # exact: a power of two, |x| < 2^26
+    x = values * part_scale(exponent)  # exact: a power of two, |x| < 2^26
     p0 = np.floor(x)
     x -= p0
-    x *= _PART
+    x *= PART
     return p0, np.rint(x, out=x)
 
 
-def _total(s0, s1, exponent: int):
-    return (s0 + s1 / _PART) * float(2.0 ** (exponent - PART_BITS))
+def parts_total(s0, s1, exponent: int):
+    """The sum rebuilt from the sums s0, s1 of the two parts (floats or float arrays)."""
+    return (s0 + s1 / PART) * float(2.0 ** (exponent - PART_BITS))
 
 
 class ExactSum:
@@ -80,8 +86,8 @@ class ExactSum:
         if not values.size:
             return 0, 0
         if weights is None:
-            return tuple(int(np.sum(part)) for part in _parts(values, self.exponent))  # exact: < 2^53 below 2^27 values
-        return tuple(int(np.sum(part.astype(np.int64) * weights)) for part in _parts(values, self.exponent))
+            return tuple(int(np.sum(part)) for part in parts(values, self.exponent))  # exact: < 2^53 below 2^27 values
+        return tuple(int(np.sum(part.astype(np.int64) * weights)) for part in parts(values, self.exponent))
 
     def merge(self, partial: tuple[int, int]) -> None:
         self.parts[0] += partial[0]
@@ -93,83 +99,7 @@ class ExactSum:
 
     @property
     def value(self) -> float:
-        return float(_total(float(self.parts[0]), float(self.parts[1]), self.exponent))
-
-
-class TileSum:
-    """ExactSum per tile x tile square of a (h, w) grid fed in row bands (partial tiles at the
-    edges included): the integer parts are summed per tile row segment by reshaping, exact in
-    any order, and kept as int64."""
-
-    def __init__(self, shape: tuple[int, int], tile: int, exponent: int):
-        h, w = shape
-        self.tile, self.exponent, self.w = tile, exponent, w
-        self.th, self.tw = -(-h // tile), -(-w // tile)
-        self.parts = [np.zeros((self.th, self.tw), dtype=np.int64) for _ in range(2)]
-
-    def partial(self, y0: int, values: np.ndarray):
-        """Per-tile integer part sums of rows y0.. of the grid (full width, zeros where nothing is
-        to be added), to ``merge`` later."""
-        starts = np.arange(y0 - y0 % self.tile, y0 + values.shape[0], self.tile)
-        cuts = np.maximum(starts - y0, 0)
-        return starts // self.tile, [self._segments(part, cuts).astype(np.int64) for part in _parts(values, self.exponent)]
-
-    def counts(self, y0: int, mask: np.ndarray):
-        """Per-tile counts of the true entries of rows y0.. (merged like ``partial``'s sums)."""
-        starts = np.arange(y0 - y0 % self.tile, y0 + mask.shape[0], self.tile)
-        cuts = np.maximum(starts - y0, 0)
-        count = self._segments(mask.astype(np.int64), cuts)
-        return starts // self.tile, [count, np.zeros_like(count)]
-
-    def _segments(self, part: np.ndarray, cuts: np.ndarray) -> np.ndarray:
-        """Sums of ``part`` over each tile row segment: whole tiles by reshaping, the partial tile
-        at the right edge on its own (integer-valued: exact in any order)."""
-        rows, whole = part.shape[0], (self.w // self.tile) * self.tile
-        segments = np.zeros((rows, self.tw), dtype=part.dtype)
-        segments[:, : self.w // self.tile] = part[:, :whole].reshape(rows, -1, self.tile).sum(axis=2)
-        if whole < self.w:
-            segments[:, -1] = part[:, whole:].sum(axis=1)
-        return np.add.reduceat(segments, cuts, axis=0)
-
-    def merge(self, partial) -> None:
-        tile_rows, sums = partial
-        for target, values in zip(self.parts, sums):
-            target[tile_rows] += values
-
-    def add(self, y0: int, values: np.ndarray) -> None:
-        self.merge(self.partial(y0, values))
-
-    @property
-    def value(self) -> np.ndarray:
-        return _total(self.parts[0].astype(np.float64), self.parts[1].astype(np.float64), self.exponent)
-
-    @property
-    def total(self) -> float:
-        """The sum over every tile: the same value an ExactSum of the same values gives."""
-        return float(_total(float(int(self.parts[0].sum())), float(int(self.parts[1].sum())), self.exponent))
-
-
-class KeyedSum:
-    """ExactSum per integer key (islands): np.bincount of the integer parts, kept as int64."""
-
-    def __init__(self, keys: int, exponent: int = 1):
-        self.exponent = exponent
-        self.parts = [np.zeros(keys, dtype=np.int64), np.zeros(keys, dtype=np.int64)]
-
-    def partial(self, keys: np.ndarray, values: np.ndarray):
-        n = len(self.parts[0])
-        return [np.bincount(keys, weights=part, minlength=n).astype(np.int64) for part in _parts(values, self.exponent)]
-
-    def merge(self, partial) -> None:
-        for target, values in zip(self.parts, partial):
-            target += values
-
-    def add(self, keys: np.ndarray, values: np.ndarray) -> None:
-        self.merge(self.partial(keys, values))
-
-    @property
-    def value(self) -> np.ndarray:
-        return _total(self.parts[0].astype(np.float64), self.parts[1].astype(np.float64), self.exponent)
+        return float(parts_total(float(self.parts[0]), float(self.parts[1]), self.exponent))
 
 
 class BBox:

@@ -34,7 +34,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .bands import ExactSum, KeyedSum, TileSum, bound_exponent, map_bands
+from .. import kernels
+from . import native
+from .bands import bound_exponent, map_bands, parts, parts_total
 
 GL, DX, INCONCLUSIVE = "gl", "dx", "inconclusive"
 MIN_BLOCKS = 64  # a mip with fewer usable 2x2 blocks has no score
@@ -100,14 +102,80 @@ def cross_derivatives(gx: np.ndarray, gr: np.ndarray, ok: np.ndarray):
     return a, b, block_ok
 
 
-def _clip_limit(values: np.ndarray) -> float:
-    """The 99th-percentile magnitude of ``values`` (a copy the caller gives up: selected in place)."""
-    if values.size == 0:
-        return 0.0
-    magnitude = np.abs(values, out=values)
-    k = int(0.99 * (magnitude.size - 1))
+@kernels.twin(native.block_terms)
+def block_terms(nx, ny, nz, valid, min_z, a, b, block_ok) -> None:
+    """slopes then cross_derivatives of r texel rows (planes nx, ny, nz and valid, each (r, w)),
+    written into a, b and block_ok ((r - 1, w - 1) each)."""
+    gx, gr, ok = slopes((nx, ny, nz), valid, min_z)
+    a[...], b[...], block_ok[...] = cross_derivatives(gx, gr, ok)
+
+
+@kernels.twin(native.box_down)
+def box_down(nx, ny, nz, valid, out_x, out_y, out_z, out_ok) -> None:
+    """downsample_planes of (r, w) planes, written into the (r // 2, w // 2) outputs."""
+    down, ok = downsample_planes((nx, ny, nz), valid)
+    out_x[...], out_y[...], out_z[...] = down
+    out_ok[...] = ok
+
+
+SUMS = 7  # per tile and per island: the two integer parts of sum(A B), sum(A^2), sum(B^2), the blocks
+
+
+def _tile_sums(column: np.ndarray, tile: int, y0: int) -> np.ndarray:
+    """Sums of an integer-valued (rows, w) array over each tile x tile square of the band's tile
+    rows (the band starts at block row y0; partial tiles at the edges included), as int64: exact,
+    every partial sum is an integer below 2^53."""
+    rows, w = column.shape
+    whole, tw = (w // tile) * tile, -(-w // tile)
+    if not rows:
+        return np.zeros((1, tw), dtype=np.int64)
+    segments = np.zeros((rows, tw))
+    segments[:, : w // tile] = column[:, :whole].reshape(rows, -1, tile).sum(axis=2)
+    if whole < w:
+        segments[:, -1] = column[:, whole:].sum(axis=1)
+    starts = np.arange(y0 - y0 % tile, y0 + rows, tile)
+    return np.add.reduceat(segments, np.maximum(starts - y0, 0), axis=0).astype(np.int64)
+
+
+@kernels.twin(native.clipped_sums)
+def clipped_sums(a, b, block_ok, limit_a, limit_b, exponent, tile, y0, labels, keys):
+    """Pass 2 on a band of blocks starting at block row y0: A and B clipped at +-limit, and the
+    SUMS integer sums (bands.parts at ``exponent``) of their products over the usable blocks,
+    (tiles, islands): int64 (the band's tile rows, tiles across, SUMS), one cell when ``tile`` is
+    0; and per label in [0, keys) of ``labels`` (the blocks' island ids, -1 outside), (keys, SUMS),
+    or None without labels."""
+    ok = block_ok
+    ca = np.where(ok, np.clip(a, -limit_a, limit_a), 0.0)
+    cb = np.where(ok, np.clip(b, -limit_b, limit_b), 0.0)
+    columns = [part for product in (ca * cb, ca * ca, cb * cb) for part in parts(product, exponent)]
+    columns.append(ok.astype(np.float64))
+    if tile:
+        tiles = np.stack([_tile_sums(column, tile, y0) for column in columns], axis=-1)
+    else:
+        tiles = np.array([int(np.sum(column)) for column in columns], dtype=np.int64).reshape(1, 1, SUMS)
+    if labels is None:
+        return tiles, None
+    use = ok & (labels >= 0)
+    ids = labels[use]
+    if ids.size and int(ids.max()) >= keys:
+        raise IndexError(f"block labels outside [0, {keys})")
+    islands = np.stack([np.bincount(ids, weights=column[use], minlength=keys) for column in columns], axis=-1)
+    return tiles, islands.astype(np.int64).reshape(keys, SUMS)
+
+
+@kernels.twin(native.kth_magnitude)
+def kth_magnitude(values, ok, k) -> float:
+    """The k-th smallest (0-based) |v| of ``values`` where ``ok`` is set."""
+    magnitude = np.abs(values[ok])
     magnitude.partition(k)
     return float(magnitude[k])
+
+
+def _clip_limit(values: np.ndarray, ok: np.ndarray, count: int) -> float:
+    """The 99th-percentile magnitude of the ``count`` values where ``ok`` is set."""
+    if count == 0:
+        return 0.0
+    return kth_magnitude(values, ok, int(0.99 * (count - 1)))
 
 
 def _score(ab: float, aa: float, bb: float) -> float | None:
@@ -212,74 +280,50 @@ def _level_blocks(source, min_z: float, want_next: bool):
         n, v = source(y0, min(h, y1 + 1))
         rows = min(y1, h - 1) - y0
         if rows > 0:
-            gx, gr, ok = slopes(n, v, min_z)
-            ba, bb, bo = cross_derivatives(gx, gr, ok)
-            a[y0 : y0 + rows], b[y0 : y0 + rows], block_ok[y0 : y0 + rows] = ba[:rows], bb[:rows], bo[:rows]
+            rows_of = slice(y0, y0 + rows)
+            block_terms(*(c[: rows + 1] for c in n), v[: rows + 1], min_z, a[rows_of], b[rows_of], block_ok[rows_of])
         down = min(y1, 2 * nh) - y0
         if following is not None and down > 0:
             rows_down = slice(y0 // 2, (y0 + down) // 2)
-            down_n, following[1][rows_down] = downsample_planes([c[:down] for c in n], v[:down])
-            for target, component in zip(following[0], down_n):
-                target[rows_down] = component
+            box_down(*(c[:down] for c in n), v[:down], *(c[rows_down] for c in following[0]), following[1][rows_down])
 
     map_bands(band, h, w)
     return a, b, block_ok, following
 
 
 def _level_score(a, b, block_ok, tile: int | None, labels: np.ndarray | None) -> _LevelScore:
-    """Pass 2: clipped products summed exactly (bands.py) over the level, per tile and per
-    island when asked (level 0)."""
-    if np.count_nonzero(block_ok) < MIN_BLOCKS:
+    """Pass 2: clipped products summed exactly (clipped_sums, bands.py) over the level, per tile
+    and per island when asked (level 0)."""
+    count = np.count_nonzero(block_ok)
+    if count < MIN_BLOCKS:
         return _LevelScore(None)
-    limit_a, limit_b = _clip_limit(a[block_ok]), _clip_limit(b[block_ok])
+    limit_a, limit_b = _clip_limit(a, block_ok, count), _clip_limit(b, block_ok, count)
     exponent = bound_exponent(max(limit_a, limit_b) ** 2)
     h, w = a.shape
-    if tile:
-        sums = [TileSum((h, w), tile, exponent) for _ in range(3)]
-        count = TileSum((h, w), tile, 1)  # block counts per tile (TileSum.counts: in parts[0])
-    else:
-        sums = [ExactSum(exponent) for _ in range(3)]
-    islands = None
-    if labels is not None:
-        k = int(labels.max()) + 1 if labels.size else 0
-        islands = [KeyedSum(k, exponent) for _ in range(3)]
-        island_blocks = np.zeros(k, dtype=np.int64)
+    tile = tile or 0
+    tiles = np.zeros((-(-h // tile), -(-w // tile), SUMS) if tile else (1, 1, SUMS), dtype=np.int64)
+    keys = int(labels.max()) + 1 if labels is not None and labels.size else 0
+    islands = np.zeros((keys, SUMS), dtype=np.int64) if labels is not None else None
 
     def band(y0, y1):
-        ok = block_ok[y0:y1]
-        ca = np.where(ok, np.clip(a[y0:y1], -limit_a, limit_a), 0.0)
-        cb = np.where(ok, np.clip(b[y0:y1], -limit_b, limit_b), 0.0)
-        products = (ca * cb, ca * ca, cb * cb)
-        partial = [x.partial(y0, v) if tile else x.partial(v) for x, v in zip(sums, products)]
-        if tile:
-            partial.append(count.counts(y0, ok))
-        if islands is not None:
-            island = labels[y0:y1, :-1]
-            use = ok & (island >= 0)
-            ids = island[use]
-            partial += [keyed.partial(ids, v[use]) for keyed, v in zip(islands, products)]
-            partial.append(np.bincount(ids, minlength=len(island_blocks)))
-        return partial
+        island = labels[y0:y1, :-1] if labels is not None else None
+        return y0, clipped_sums(a[y0:y1], b[y0:y1], block_ok[y0:y1], limit_a, limit_b, exponent, tile, y0, island, keys)
 
-    for partial in map_bands(band, h, w):
-        for x, p in zip(sums, partial):
-            x.merge(p)
-        rest = partial[3:]
-        if tile:
-            count.merge(rest[0])
-            rest = rest[1:]
+    for y0, (band_tiles, band_islands) in map_bands(band, h, w):
+        first = y0 // tile if tile else 0
+        tiles[first : first + len(band_tiles)] += band_tiles
         if islands is not None:
-            for keyed, p in zip(islands, rest):
-                keyed.merge(p)
-            island_blocks += rest[3]
-    result = _LevelScore(_score(*(x.total if tile else x.value for x in sums)))
+            islands += band_islands
+    total = [int(x) for x in tiles.reshape(-1, SUMS).sum(axis=0)]
+    result = _LevelScore(_score(*(float(parts_total(float(total[k]), float(total[k + 1]), exponent)) for k in (0, 2, 4))))
     if tile:
-        s_ab, s_aa, s_bb = (x.value for x in sums)
+        s_ab, s_aa, s_bb = (parts_total(tiles[..., k].astype(np.float64), tiles[..., k + 1].astype(np.float64), exponent) for k in (0, 2, 4))
         energy = s_aa + s_bb
         with np.errstate(invalid="ignore", divide="ignore"):
-            result.tile_scores = np.where((energy > 0) & (count.parts[0] >= 0.25 * tile * tile), 2.0 * s_ab / energy, 0.0)
+            result.tile_scores = np.where((energy > 0) & (tiles[..., 6] >= 0.25 * tile * tile), 2.0 * s_ab / energy, 0.0)
     if islands is not None:
-        result.island_sums = (islands[0].value, islands[1].value, islands[2].value, island_blocks)
+        sums = [parts_total(islands[:, k].astype(np.float64), islands[:, k + 1].astype(np.float64), exponent) for k in (0, 2, 4)]
+        result.island_sums = (*sums, islands[:, 6])
     return result
 
 

@@ -26,9 +26,10 @@ import math
 
 import numpy as np
 
-from .. import fpmath
+from .. import fpmath, kernels
 from ..arrays import dot as _dot
 from ..gltf.material import linear_to_srgb, srgb_to_linear
+from . import native
 from .bands import BBox, ExactSum, Gathered, bands, map_bands
 from .findings import ERROR, Finding, finding
 from .green import DX, GL, INCONCLUSIVE, downsample, green_from_source
@@ -364,10 +365,9 @@ def _sampled_texels(m: _Map, count: int):
         keys = np.concatenate(
             [m.keys[y0:y1].reshape(-1)[index] for y0, y1, index in _sample_indices(m, count)] or [np.zeros(0, np.int32)]
         )
-        counts = np.bincount(keys, minlength=CODE_KEYS)
-        distinct = np.flatnonzero(counts)
+        distinct, counts = code_histogram(keys, None, CODE_KEYS)
         codes = np.stack([(distinct >> shift) & 255 for shift in (16, 8, 0)], axis=-1)
-        return codes.astype(np.float64) / 255.0, counts[distinct]
+        return codes.astype(np.float64) / 255.0, counts
     picked = []
     for y0, y1, index in _sample_indices(m, count):
         # only the picked texels are converted: the same values m.data gives them
@@ -567,18 +567,40 @@ def _code_keys(m: _Map):
     keys = np.zeros(raw.shape[:2], dtype=np.int32)
 
     def band(y0, y1):
-        codes = raw[y0:y1, :, :channels]
+        codes = raw[y0:y1]
         if image.kind == "uint16":
             codes = codes >> 8 if image.widened == "x256" else codes // 257
-        codes = codes.astype(np.int32)
-        row = keys[y0:y1]
-        for k in range(channels):
-            row <<= 8
-            row |= codes[..., k]
+        pack_codes(codes, channels, keys[y0:y1])
         m.progress("sampling", y1 / m.h)
 
     map_bands(band, m.h, m.w)
     return keys
+
+
+def _uint8_codes(raw, channels, keys) -> bool:
+    return raw.dtype == np.uint8
+
+
+@kernels.twin(native.pack_codes, when=_uint8_codes)
+def pack_codes(raw, channels, keys) -> None:
+    """keys (rows, w) int32 = the first ``channels`` 8-bit code values of each texel of raw
+    (rows, w, c) as one integer, the first channel highest."""
+    keys[...] = 0
+    for k in range(channels):
+        keys <<= 8
+        keys |= raw[..., k].astype(np.int32)
+
+
+@kernels.twin(native.code_histogram)
+def code_histogram(keys, mask, limit):
+    """(distinct, counts): the distinct values of ``keys`` (int32, each in [0, limit)) where
+    ``mask`` is set (every texel when it is None), ascending, and how many texels have each
+    (int64 both)."""
+    selected = keys.reshape(-1) if mask is None else keys[mask]
+    if selected.size and (int(selected.min()) < 0 or int(selected.max()) >= limit):
+        raise IndexError(f"code keys outside [0, {limit})")
+    distinct, counts = np.unique(selected, return_counts=True)
+    return distinct.astype(np.int64), counts.astype(np.int64)
 
 
 class _Lazy:
@@ -611,12 +633,7 @@ def _texels_by_code(m: _Map, keys: np.ndarray, texels: int, with_space: bool, wi
     once, with the same arithmetic as a texel of it, and counted as many times as texels have it
     (sums through the same integer parts, so the same bits as the band pass)."""
     t = m.t
-    masked = keys.reshape(-1) if m.mask.all() else keys[m.mask]
-    counts = np.bincount(masked, minlength=CODE_KEYS if not m.two_channel else 1 << 16)
-    del masked
-    distinct = np.flatnonzero(counts)
-    weights = counts[distinct]
-    del counts
+    distinct, weights = code_histogram(keys, None if m.mask.all() else m.mask, CODE_KEYS if not m.two_channel else 1 << 16)
     channels = 2 if m.two_channel else 3
     codes = np.stack([(distinct >> (8 * (channels - 1 - k))) & 255 for k in range(channels)], axis=-1)
     data = codes.astype(np.float64) / 255.0

@@ -1,0 +1,95 @@
+"""The compiled versions of the green check's block kernels (tangentbake/_native.c): they move
+arrays into and out of the C functions and do nothing else.
+
+Each has exactly the signature and results of its numpy twin in validate/green.py (named in its
+docstring), which is decorated with ``kernels.twin``: tangentbake/kernels.py alone decides which
+one runs, and tests/test_native.py holds every pair to bit equality. The C functions release the
+GIL, so the row bands of bands.map_bands run on every core.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import kernels
+
+_native = kernels.native()  # None where the extension is not built
+
+
+def _c(array: np.ndarray, dtype) -> np.ndarray:
+    return np.ascontiguousarray(array, dtype=dtype)
+
+
+def _bytes(mask: np.ndarray) -> np.ndarray:
+    return _c(mask, np.bool_).view(np.uint8)
+
+
+def _writable(target: np.ndarray, dtype):
+    """(a C-contiguous buffer of ``target``'s shape to write into, then a function that puts it in
+    ``target``): the target itself when it already is one."""
+    if target.dtype == dtype and target.flags.c_contiguous and target.flags.writeable:
+        return target, lambda: None
+    buffer = np.empty(target.shape, dtype=dtype)
+    return buffer, lambda: target.__setitem__(Ellipsis, buffer)
+
+
+def block_terms(nx, ny, nz, valid, min_z, a, b, block_ok):
+    """green.block_terms compiled."""
+    rows, width = valid.shape
+    outs = [_writable(a, np.float64), _writable(b, np.float64), _writable(block_ok, np.bool_)]
+    _native.green_blocks(
+        _c(nx, np.float64), _c(ny, np.float64), _c(nz, np.float64), _bytes(valid), rows, width, float(min_z),
+        outs[0][0], outs[1][0], outs[2][0].view(np.uint8),
+    )  # fmt: skip
+    for _, finish in outs:
+        finish()
+
+
+def box_down(nx, ny, nz, valid, out_x, out_y, out_z, out_ok):
+    """green.box_down compiled."""
+    rows, width = valid.shape
+    rows -= rows % 2
+    planes = [_c(c[:rows], np.float64) for c in (nx, ny, nz)]
+    outs = [_writable(target, np.float64) for target in (out_x, out_y, out_z)] + [_writable(out_ok, np.bool_)]
+    _native.green_down(*planes, _bytes(valid[:rows]), rows, width, *(o[0] for o in outs[:3]), outs[3][0].view(np.uint8))
+    for _, finish in outs:
+        finish()
+
+
+def kth_magnitude(values, ok, k):
+    """green.kth_magnitude compiled."""
+    return _native.kth_magnitude(_c(values, np.float64).reshape(-1), _bytes(ok).reshape(-1), int(k))
+
+
+def clipped_sums(a, b, block_ok, limit_a, limit_b, exponent, tile, y0, labels, keys):
+    """green.clipped_sums compiled."""
+    from .bands import PART, part_scale
+
+    rows, width = block_ok.shape
+    tw, first = (-(-width // tile), y0 // tile) if tile else (1, 0)
+    th = (y0 + rows - 1) // tile - first + 1 if tile and rows else 1
+    tiles = np.zeros((th, tw, 7), dtype=np.int64)
+    islands = np.zeros((keys if labels is not None else 0, 7), dtype=np.int64)
+    _native.green_sums(
+        _c(a, np.float64), _c(b, np.float64), _bytes(block_ok), rows, width, float(limit_a), float(limit_b),
+        part_scale(exponent), PART, int(tile or 0), int(y0),
+        _c(labels, np.int64) if labels is not None else np.zeros(0, np.int64), int(keys) if labels is not None else -1,
+        tiles, islands,
+    )  # fmt: skip
+    return tiles, (islands if labels is not None else None)
+
+
+def pack_codes(raw, channels, keys):
+    """normalmap.pack_codes compiled (uint8 codes; the twin decides, see its ``when``)."""
+    rows, width, stride = raw.shape
+    target, finish = _writable(keys, np.int32)
+    _native.pack_codes(_c(raw, np.uint8), rows, width, stride, int(channels), target)
+    finish()
+
+
+def code_histogram(keys, mask, limit):
+    """normalmap.code_histogram compiled."""
+    mask = _bytes(mask).reshape(-1) if mask is not None else np.zeros(0, np.uint8)
+    pairs = _native.code_histogram(_c(keys, np.int32).reshape(-1), mask, int(limit))
+    pairs = np.frombuffer(pairs, dtype=np.int64).reshape(-1, 2)
+    return pairs[:, 0].copy(), pairs[:, 1].copy()
