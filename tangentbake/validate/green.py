@@ -317,7 +317,9 @@ def _level_score(a, b, block_ok, tile: int | None, labels: np.ndarray | None) ->
     total = [int(x) for x in tiles.reshape(-1, SUMS).sum(axis=0)]
     result = _LevelScore(_score(*(float(parts_total(float(total[k]), float(total[k + 1]), exponent)) for k in (0, 2, 4))))
     if tile:
-        s_ab, s_aa, s_bb = (parts_total(tiles[..., k].astype(np.float64), tiles[..., k + 1].astype(np.float64), exponent) for k in (0, 2, 4))
+        s_ab, s_aa, s_bb = (
+            parts_total(tiles[..., k].astype(np.float64), tiles[..., k + 1].astype(np.float64), exponent) for k in (0, 2, 4)
+        )
         energy = s_aa + s_bb
         with np.errstate(invalid="ignore", divide="ignore"):
             result.tile_scores = np.where((energy > 0) & (tiles[..., 6] >= 0.25 * tile * tile), 2.0 * s_ab / energy, 0.0)

@@ -29,7 +29,7 @@ def _writable(target: np.ndarray, dtype):
     ``target``): the target itself when it already is one."""
     if target.dtype == dtype and target.flags.c_contiguous and target.flags.writeable:
         return target, lambda: None
-    buffer = np.empty(target.shape, dtype=dtype)
+    buffer = np.zeros(target.shape, dtype=dtype)
     return buffer, lambda: target.__setitem__(Ellipsis, buffer)
 
 
