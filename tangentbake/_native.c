@@ -1090,6 +1090,32 @@ done:
  * labels), per label of labels (rows, width) i64 in [0, keys) into islands (keys, 7); negative
  * labels are skipped. Raises on a label >= keys.
  */
+/* floor and round-half-to-even (np.floor, np.rint) of |x| < 2^52 with basic operations only:
+ * the libm calls are not inlined on baseline x86-64 and cost more than the rest of the pass.
+ * Truncation toward zero is exact below 2^63; adding and taking off 2^52 rounds a non-negative
+ * x < 2^52 to the nearest integer, ties to even, in the default rounding mode (x - p0 is in
+ * [0, 1), so the second part is never negative). */
+static inline int64_t floor_small(double x)
+{
+    int64_t t = (int64_t)x;
+    return t - ((double)t > x); /* branch-free: the sign of x is anyone's guess */
+}
+
+static inline int64_t rint_nonnegative(double x)
+{
+    const double big = (double)((int64_t)1 << 52);
+    return (int64_t)((x + big) - big);
+}
+
+/* The two parts of one value (bands.parts): p0 = floor(v scale), p1 = rint((v scale - p0) part). */
+static inline void add_parts(double v, double scale, double part, int64_t *sums)
+{
+    double x = v * scale;
+    int64_t p0 = floor_small(x);
+    sums[0] += p0;
+    sums[1] += rint_nonnegative((x - (double)p0) * part);
+}
+
 static PyObject *green_sums(PyObject *self, PyObject *args)
 {
     Py_buffer ba, bb, bo, bl, bt, bi;
@@ -1117,27 +1143,29 @@ static PyObject *green_sums(PyObject *self, PyObject *args)
     Py_ssize_t bad = -1;
 
     Py_BEGIN_ALLOW_THREADS
+    Py_ssize_t step = tile > 0 ? tile : (width > 0 ? width : 1);
     for (Py_ssize_t r = 0; r < rows && bad < 0; r++) {
-        int64_t *tile_row = T + (tile > 0 ? (y0 + r) / tile - first : 0) * tw * 7;
-        for (Py_ssize_t c = 0; c < width; c++) {
-            Py_ssize_t i = r * width + c;
-            if (!OK[i]) continue;
-            double ca = A[i] < -limit_a ? -limit_a : (A[i] > limit_a ? limit_a : A[i]);
-            double cb = B[i] < -limit_b ? -limit_b : (B[i] > limit_b ? limit_b : B[i]);
-            double products[3] = {ca * cb, ca * ca, cb * cb};
-            int64_t parts[7];
-            for (int k = 0; k < 3; k++) {
-                double x = products[k] * scale;
-                double p0 = floor(x);
-                x -= p0;
-                x *= part;
-                parts[2 * k] = (int64_t)p0;
-                parts[2 * k + 1] = (int64_t)nearbyint(x);
-            }
-            parts[6] = 1;
-            int64_t *cell = tile_row + (tile > 0 ? c / tile : 0) * 7;
-            for (int k = 0; k < 7; k++) cell[k] += parts[k];
-            if (labelled) {
+        int64_t *cell = T + (tile > 0 ? (y0 + r) / tile - first : 0) * tw * 7;
+        for (Py_ssize_t c0 = 0; c0 < width && bad < 0; c0 += step, cell += 7) {
+            /* one tile's segment of the row: summed locally, then added to its cell */
+            Py_ssize_t c1 = c0 + step < width ? c0 + step : width;
+            int64_t sums[7] = {0, 0, 0, 0, 0, 0, 0};
+            for (Py_ssize_t i = r * width + c0; i < r * width + c1; i++) {
+                if (!OK[i]) continue;
+                double ca = A[i] < -limit_a ? -limit_a : (A[i] > limit_a ? limit_a : A[i]);
+                double cb = B[i] < -limit_b ? -limit_b : (B[i] > limit_b ? limit_b : B[i]);
+                if (!labelled) {
+                    add_parts(ca * cb, scale, part, sums);
+                    add_parts(ca * ca, scale, part, sums + 2);
+                    add_parts(cb * cb, scale, part, sums + 4);
+                    sums[6]++;
+                    continue;
+                }
+                int64_t parts[7] = {0, 0, 0, 0, 0, 0, 1};
+                add_parts(ca * cb, scale, part, parts);
+                add_parts(ca * ca, scale, part, parts + 2);
+                add_parts(cb * cb, scale, part, parts + 4);
+                for (int k = 0; k < 7; k++) sums[k] += parts[k];
                 int64_t key = L[i];
                 if (key < 0) continue;
                 if (key >= keys) {
@@ -1146,6 +1174,7 @@ static PyObject *green_sums(PyObject *self, PyObject *args)
                 }
                 for (int k = 0; k < 7; k++) I[key * 7 + k] += parts[k];
             }
+            for (int k = 0; k < 7; k++) cell[k] += sums[k];
         }
     }
     Py_END_ALLOW_THREADS
@@ -1172,7 +1201,7 @@ done:
  * (rows, width, stride) u8 into keys (rows, width) i32 (validate/normalmap.py's pack_codes).
  *
  * code_histogram(keys, mask, limit) -> bytes: the distinct keys of keys (n,) i32 (each in [0,
- * limit)), where mask (n,) u8 is set (every texel when mask is empty), in ascending order, each
+ * limit), limit <= 2^24), where mask (n,) u8 is set (every texel when mask is empty), in ascending order, each
  * with its number of texels: (key, count) pairs of i64. Raises on a key outside.
  */
 static PyObject *pack_codes(PyObject *self, PyObject *args)
@@ -1215,6 +1244,8 @@ static int key_order(const void *x, const void *y)
     return (a > b) - (a < b);
 }
 
+#define CODE_SPACE ((Py_ssize_t)1 << 24) /* three 8-bit channels */
+
 static PyObject *code_histogram(PyObject *self, PyObject *args)
 {
     Py_buffer bkeys, bmask;
@@ -1227,12 +1258,20 @@ static PyObject *code_histogram(PyObject *self, PyObject *args)
     Py_ssize_t n = bkeys.len / (Py_ssize_t)sizeof(int32_t);
     if (!check_length(&bkeys, n, sizeof(int32_t), "keys") || (bmask.len && !check_length(&bmask, n, 1, "mask")))
         goto done;
-    if (limit < 1 || limit > ((Py_ssize_t)1 << 31)) {
-        PyErr_SetString(PyExc_ValueError, "_native: code_histogram's limit is outside [1, 2^31]");
+    if (limit < 1 || limit > CODE_SPACE) {
+        PyErr_SetString(PyExc_ValueError, "_native: code_histogram's limit is outside [1, 2^24]");
         goto done;
     }
-    /* calloc of this size maps fresh zero pages: only the pages of codes present are touched */
-    counts = calloc((size_t)limit, sizeof(int64_t));
+    /* Counted at the Morton index of the key's three bytes, so that near codes (neighbouring
+     * texels) share pages and cache lines; calloc of this size maps fresh zero pages, and only
+     * the pages of codes present are touched. */
+    uint32_t spread[256];
+    for (uint32_t v = 0; v < 256; v++) {
+        uint32_t bits = 0;
+        for (int b = 0; b < 8; b++) bits |= ((v >> b) & 1u) << (3 * b);
+        spread[v] = bits;
+    }
+    counts = calloc((size_t)CODE_SPACE, sizeof(int64_t));
     Py_ssize_t capacity = 4096, found = 0, bad = -1;
     distinct = malloc((size_t)capacity * sizeof(int32_t));
     if (!counts || !distinct) {
@@ -1251,7 +1290,8 @@ static PyObject *code_histogram(PyObject *self, PyObject *args)
             bad = i;
             break;
         }
-        if (counts[key]++) continue;
+        uint32_t at = spread[(key >> 16) & 255] << 2 | spread[(key >> 8) & 255] << 1 | spread[key & 255];
+        if (counts[at]++) continue;
         if (found == capacity) {
             int32_t *grown = realloc(distinct, (size_t)(2 * capacity) * sizeof(int32_t));
             if (!grown) {
@@ -1269,7 +1309,11 @@ static PyObject *code_histogram(PyObject *self, PyObject *args)
         if (!pairs)
             failed = 1;
         else
-            for (Py_ssize_t j = 0; j < found; j++) pairs[2 * j] = distinct[j], pairs[2 * j + 1] = counts[distinct[j]];
+            for (Py_ssize_t j = 0; j < found; j++) {
+                int32_t key = distinct[j];
+                pairs[2 * j] = key;
+                pairs[2 * j + 1] = counts[spread[(key >> 16) & 255] << 2 | spread[(key >> 8) & 255] << 1 | spread[key & 255]];
+            }
     }
     Py_END_ALLOW_THREADS
 
@@ -1389,6 +1433,49 @@ done:
     return result;
 }
 
+/*
+ * decode_codes(raw, rows, width, stride, channels, tables, x, y, z): planes of the decoded normal
+ * of each texel's 8-bit codes, through tables (256, 3) f64 (the decoding of every code, per
+ * channel): out_k[i] = tables[raw[i, k], k] for k < channels, from raw (rows, width, stride) u8
+ * into planes (rows, width) f64 (x, y and, for channels = 3, z).
+ */
+static PyObject *decode_codes(PyObject *self, PyObject *args)
+{
+    Py_buffer braw, btab, bout[3];
+    Py_ssize_t rows, width, stride, channels;
+    if (!PyArg_ParseTuple(args, "y*nnnny*w*w*w*", &braw, &rows, &width, &stride, &channels, &btab, &bout[0], &bout[1], &bout[2]))
+        return NULL;
+    PyObject *result = NULL;
+    Py_ssize_t n = rows * width;
+    if (rows < 0 || width < 0 || channels < 1 || channels > 3 || stride < channels) {
+        PyErr_SetString(PyExc_ValueError, "_native: decode_codes needs 1 <= channels <= 3 <= stride");
+        goto done;
+    }
+    if (!check_length(&braw, n * stride, 1, "raw") || !check_length(&btab, 256 * 3, sizeof(double), "tables") ||
+        !check_length(&bout[0], channels > 0 ? n : 0, sizeof(double), "x") ||
+        !check_length(&bout[1], channels > 1 ? n : 0, sizeof(double), "y") ||
+        !check_length(&bout[2], channels > 2 ? n : 0, sizeof(double), "z"))
+        goto done;
+    const uint8_t *raw = braw.buf;
+    const double *tables = btab.buf;
+
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t k = 0; k < channels; k++) {
+        double *out = bout[k].buf, table[256];
+        for (int code = 0; code < 256; code++) table[code] = tables[3 * code + k];
+        for (Py_ssize_t i = 0; i < n; i++) out[i] = table[raw[i * stride + k]];
+    }
+    Py_END_ALLOW_THREADS
+
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    PyBuffer_Release(&braw);
+    PyBuffer_Release(&btab);
+    for (int k = 0; k < 3; k++) PyBuffer_Release(&bout[k]);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"atan2_array", atan2_array, METH_VARARGS, "det_atan2 over arrays (fpmath.atan2's twin)."},
     {"acos_array", acos_array, METH_VARARGS, "det_acos over arrays (fpmath.acos's twin)."},
@@ -1403,6 +1490,7 @@ static PyMethodDef methods[] = {
     {"project", project, METH_VARARGS, "Orthogonalize summed tangents against normals and normalize."},
     {"green_blocks", green_blocks, METH_VARARGS, "Cross derivatives of the slopes per 2x2 block (the green check)."},
     {"green_down", green_down, METH_VARARGS, "One renormalized box-filtered mip of normal planes (the green check)."},
+    {"decode_codes", decode_codes, METH_VARARGS, "Normal planes of 8-bit texel codes through per-channel tables (the green check)."},
     {"pack_codes", pack_codes, METH_VARARGS, "Integer keys of 8-bit texel codes (the validator's histogram)."},
     {"code_histogram", code_histogram, METH_VARARGS, "Distinct code keys and their texel counts (the validator's histogram)."},
     {"kth_magnitude", kth_magnitude, METH_VARARGS, "The k-th smallest magnitude of the selected values (radix selection)."},

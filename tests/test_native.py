@@ -258,6 +258,7 @@ TWINS = {
     "tangentbake.validate.green.box_down": G.box_down,
     "tangentbake.validate.green.kth_magnitude": G.kth_magnitude,
     "tangentbake.validate.green.clipped_sums": G.clipped_sums,
+    "tangentbake.validate.normalmap.decode_planes": N.decode_planes,
     "tangentbake.validate.normalmap.pack_codes": N.pack_codes,
     "tangentbake.validate.normalmap.code_histogram": N.code_histogram,
 }
@@ -438,7 +439,13 @@ def test_code_kernels_identical():
     rng = np.random.default_rng(6)
     raw = rng.integers(0, 256, size=(37, 23, 4), dtype=np.uint8)
     raw[5:9] = raw[0, 0]  # runs of one code
+    tables = rng.normal(size=(256, 3))
     for channels in (2, 3):
+        planes = N.decode_planes.numpy(raw, tables, channels), N.decode_planes.compiled(raw, tables, channels)
+        assert len(planes[0]) == len(planes[1]) == channels
+        for x, y in zip(*planes):
+            _assert_identical(x, y)
+        np.testing.assert_array_equal(planes[1][channels - 1], tables[raw[..., channels - 1], channels - 1])
         keys = [np.zeros((37, 23), dtype=np.int32) for _ in range(2)]
         N.pack_codes.numpy(raw, channels, keys[0])
         N.pack_codes.compiled(raw, channels, keys[1])

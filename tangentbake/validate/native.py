@@ -79,6 +79,17 @@ def clipped_sums(a, b, block_ok, limit_a, limit_b, exponent, tile, y0, labels, k
     return tiles, (islands if labels is not None else None)
 
 
+def decode_planes(raw, tables, channels):
+    """normalmap.decode_planes compiled (uint8 codes; the twin decides, see its ``when``)."""
+    rows, width, stride = raw.shape
+    planes = [np.zeros((rows, width)) for _ in range(channels)]
+    empty = np.zeros(0)
+    _native.decode_codes(
+        _c(raw, np.uint8), rows, width, stride, int(channels), _c(tables, np.float64), *(planes + [empty] * (3 - channels))
+    )
+    return planes
+
+
 def pack_codes(raw, channels, keys):
     """normalmap.pack_codes compiled (uint8 codes; the twin decides, see its ``when``)."""
     rows, width, stride = raw.shape

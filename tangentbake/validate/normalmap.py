@@ -581,6 +581,13 @@ def _uint8_codes(raw, channels, keys) -> bool:
     return raw.dtype == np.uint8
 
 
+@kernels.twin(native.decode_planes, when=_uint8_codes)
+def decode_planes(raw, tables, channels) -> list:
+    """The first ``channels`` component planes (rows, w) float64 of raw (rows, w, c) codes decoded
+    through ``tables`` (256, 3): plane k is tables[raw[..., k], k]."""
+    return [tables[:, k][raw[..., k]] for k in range(channels)]
+
+
 @kernels.twin(native.pack_codes, when=_uint8_codes)
 def pack_codes(raw, channels, keys) -> None:
     """keys (rows, w) int32 = the first ``channels`` 8-bit code values of each texel of raw
@@ -797,10 +804,9 @@ class _GreenSource:
             return n[..., 0], n[..., 1], n[..., 2]
         raw = m.image.raw[0][y0:y1]
         channels = 2 if m.two_channel else 3
-        codes = [raw[..., k] for k in range(channels)]
         if m.image.kind == "uint16":
-            codes = [c >> 8 if m.image.widened == "x256" else c // 257 for c in codes]
-        planes = [self.tables[:, k][c] for k, c in enumerate(codes)]
+            raw = raw >> 8 if m.image.widened == "x256" else raw // 257
+        planes = decode_planes(raw, self.tables, channels)
         if m.two_channel:  # decode's z = sqrt(max(0, 1 - x^2 - y^2)), on the planes
             x, y = planes
             planes.append(np.sqrt(np.maximum(0.0, 1.0 - x**2 - y**2)))
