@@ -17,6 +17,7 @@ import numpy as np
 from . import arrays, contract, ingest, progress
 from .errors import InputError, InternalError, TangentbakeError  # noqa: F401 (InternalError re-exported)
 from .gltf.writer import write_asset
+from .ingest.unwrap import unwrap_many
 from .mesh import Primitive
 from .options import BakeOptions
 from .tangents import bake_tangents
@@ -68,16 +69,16 @@ def with_normals(primitive: Primitive, path) -> Primitive:
     return primitive.remap(vertex_map, faces, normals=normals)
 
 
-def bake_primitive(primitive: Primitive, options: BakeOptions, path, timings: dict | None = None):
+def bake_primitive(primitive: Primitive, options: BakeOptions, path, timings: dict | None = None, unwrapped=None):
     """One primitive through prepare -> tangents -> check, the way every command bakes.
 
     Returns (primitive, change, report): the primitive with tangents (or the input's own, kept
     when they meet the output contract and ``options.overwrite`` is off), what the writer must
     write anew ({} for kept), and the summary's record of it. ``timings`` (optional) accumulates
-    "prepare" and "tangents" seconds. Errors name ``path``."""
+    "prepare" and "tangents" seconds. Errors name ``path``. ``unwrapped``: the primitive's unwrap
+    made ahead of time (ingest.prepare)."""
     report = {"name": primitive.name, "vertices_in": primitive.vertex_count, "triangles": primitive.face_count}
-    # A TANGENT from the input is kept only if it meets the contract a baked one does.
-    rebake = None if primitive.tangents is None or options.overwrite else tangent_problems(primitive)
+    rebake = _rebake(primitive, options)
     lost = list(primitive.stats.lost)  # what the reader could not keep (FBX, USD, pymeshlab)
     if rebake == []:
         report.update(status="kept", vertices_out=primitive.vertex_count, **({"lost": lost} if lost else {}))
@@ -86,7 +87,7 @@ def bake_primitive(primitive: Primitive, options: BakeOptions, path, timings: di
     mark = time.perf_counter()
     progress.update("bake", step="normals")  # then the unwrap's own line, if it unwraps
     try:
-        prepared = ingest.prepare(primitive, options.ingest)
+        prepared = ingest.prepare(primitive, options.ingest, unwrapped)
     except InputError as error:
         raise _named(path, error) from None
     timings["prepare"] = timings.get("prepare", 0.0) + time.perf_counter() - mark
@@ -152,12 +153,47 @@ def morph_tangents(prepared: Primitive, baked: Primitive, options: BakeOptions) 
     return tuple(deltas)
 
 
+def _rebake(primitive: Primitive, options: BakeOptions):
+    """None where the primitive's tangents are to be baked (it has none, or ``overwrite``), else the
+    problems of its input TANGENT: [] keeps it (it meets the contract a baked one does)."""
+    return None if primitive.tangents is None or options.overwrite else tangent_problems(primitive)
+
+
+def _unwrap_ahead(asset, options: BakeOptions, timings: dict) -> dict:
+    """{primitive index: (positions, faces, unwrap result)} for the primitives the bake will
+    unwrap, all unwrapped at once (ingest.unwrap.unwrap_many: in child processes when there are
+    several and enough triangles); {} when fewer than two need it. A primitive whose normals
+    cannot be made is left to the bake loop, which reports it in order."""
+    sources = {}
+    for index, primitive in enumerate(asset.primitives):
+        if _rebake(primitive, options) == []:
+            continue
+        try:
+            source = ingest.unwrap_source(primitive, options.ingest)
+        except InputError:
+            continue
+        if source is not None:
+            sources[index] = source
+    if len(sources) < 2:
+        return {}
+    mark = time.perf_counter()
+    meshes = list(sources.values())
+    progress.update("bake", step="unwrap")
+    with progress.task("unwrap", total=sum(len(faces) for _, faces in meshes)) as bar:
+        results = unwrap_many(meshes, advance=bar.advance)
+    timings["prepare"] = timings.get("prepare", 0.0) + time.perf_counter() - mark
+    return {index: (*source, result) for (index, source), result in zip(sources.items(), results)}
+
+
 def bake_asset(asset, options: BakeOptions = BakeOptions(), timings: dict | None = None):
     """Every primitive of a loaded asset through :func:`bake_primitive`: (primitives, changes,
-    reports), in the asset's order."""
+    reports), in the asset's order. The primitives to unwrap are unwrapped first, at the same time
+    (:func:`_unwrap_ahead`)."""
     processed, changes, reports = [], [], []
-    for primitive in asset.primitives:
-        baked, change, report = bake_primitive(primitive, options, asset.path, timings)
+    timings = {} if timings is None else timings
+    unwrapped = _unwrap_ahead(asset, options, timings)
+    for index, primitive in enumerate(asset.primitives):
+        baked, change, report = bake_primitive(primitive, options, asset.path, timings, unwrapped.get(index))
         processed.append(baked)
         changes.append(change)
         reports.append(report)

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from helpers import FIXTURES
 
-from tangentbake.errors import MissingDependency
+from tangentbake.errors import InputError, MissingDependency
 from tangentbake.ingest import load
 from tangentbake.ingest.unwrap import unwrap
 
@@ -221,24 +221,58 @@ def test_one_and_two_workers_give_the_same_atlas():
     assert one["utilization"] >= 0.45 and one["stretch"] <= 1.15, one
 
 
-def _atlas_digest(workers):
-    from tangentbake.generate import torus
+def _meshes():
+    """Three meshes to unwrap at once, and one that cannot be (every triangle of zero area)."""
+    from tangentbake.generate import sphere_mesh, torus
 
-    primitive, _ = torus(120, 100)
-    digest = hashlib.sha256()
-    for array in unwrap(primitive.positions, primitive.faces, workers=workers):
-        digest.update(np.ascontiguousarray(array).tobytes())
-    return digest.hexdigest()
+    meshes = [(p.positions, p.faces) for p in (torus(40, 30)[0], sphere_mesh(3000)[0], torus(24, 20)[0])]
+    flat = np.zeros((4, 3))
+    flat[:, 0] = np.arange(4)
+    meshes.insert(2, (flat, np.array([[0, 1, 2], [1, 2, 3]])))
+    return meshes
 
 
-def test_unwrap_inside_a_daemonic_worker_charts_in_that_process():
-    """A multiprocessing pool's worker may not start processes: the unwrap charts in place there,
-    with the same result."""
-    import multiprocessing
+def test_meshes_unwrapped_at_once_in_child_processes_equal_one_by_one(monkeypatch):
+    import importlib
 
-    with multiprocessing.get_context("fork").Pool(1) as pool:
-        inside = pool.apply(_atlas_digest, (2,))
-    assert inside == _atlas_digest(1)
+    U = importlib.import_module("tangentbake.ingest.unwrap")
+    meshes = _meshes()
+    monkeypatch.setattr(U, "MANY_MIN_TRIANGLES", 0)
+    done = []
+    U.set_many_workers(2)
+    try:
+        together = U.unwrap_many(meshes, advance=done.append)
+    finally:
+        U.set_many_workers(None)
+    assert sorted(done) == sorted(len(faces) for _, faces in meshes)
+    U.set_many_workers(1)
+    try:
+        alone = U.unwrap_many(meshes)
+    finally:
+        U.set_many_workers(None)
+    for k, (a, b) in enumerate(zip(together, alone)):
+        if k == 2:  # the flat mesh: the same InputError either way
+            assert isinstance(a, InputError) and isinstance(b, InputError) and str(a) == str(b)
+            assert "zero area" in str(a)
+            continue
+        expected = unwrap(*meshes[k], report=(report := {}))
+        for x, y, z in zip(a[:3], b[:3], expected):
+            assert x.dtype == y.dtype == z.dtype
+            np.testing.assert_array_equal(x, y)
+            np.testing.assert_array_equal(x, z)
+        assert a[3] == b[3] == report and report["charts"] > 0
+
+
+def test_a_child_process_that_dies_is_an_internal_error(monkeypatch):
+    import importlib
+
+    from tangentbake.errors import InternalError
+
+    U = importlib.import_module("tangentbake.ingest.unwrap")
+    monkeypatch.setattr(U, "MANY_MIN_TRIANGLES", 0)
+    monkeypatch.setattr(U, "CHILD", "tangentbake.ingest.no_such_child")
+    with pytest.raises(InternalError, match="a worker process died .*No module named tangentbake.ingest.no_such_child"):
+        U.unwrap_many(_meshes()[:2])
 
 
 def test_a_surface_collapsed_beside_long_slivers_is_packed(tmp_path):
@@ -262,3 +296,39 @@ def test_a_surface_collapsed_beside_long_slivers_is_packed(tmp_path):
     assert done.returncode == 0, done.stderr[-2000:]
     atlas = json.loads(done.stdout)["primitives"][0]["atlas"]
     assert atlas["charts"] >= 1 and 0 < atlas["utilization"] <= 1
+
+
+def test_an_asset_s_primitives_are_unwrapped_at_once_with_the_bytes_of_one_by_one(tmp_path, monkeypatch):
+    """bake_asset unwraps every primitive that needs it ahead of the loop (in child processes when
+    there are several): the same primitives, reports and written file as one by one; a primitive
+    with UVs is not unwrapped, and one that cannot be unwrapped fails the bake as it would alone."""
+    import importlib
+
+    from tangentbake.generate import sphere_mesh, torus
+    from tangentbake.gltf.writer import write_asset
+    from tangentbake.mesh import Asset
+    from tangentbake.options import BakeOptions
+    from tangentbake.pipeline import bake_asset
+
+    U = importlib.import_module("tangentbake.ingest.unwrap")
+    monkeypatch.setattr(U, "MANY_MIN_TRIANGLES", 0)
+    with_uvs = sphere_mesh(800)[0]
+    primitives = [p.with_(uvs=None) for p in (torus(40, 30)[0], sphere_mesh(3000)[0], torus(24, 20)[0])]
+    asset = Asset(path="many.glb", primitives=primitives[:2] + [with_uvs] + primitives[2:])
+    outputs = []
+    for workers in (2, 1):
+        U.set_many_workers(workers)
+        try:
+            baked, changes, reports = bake_asset(asset, BakeOptions())
+        finally:
+            U.set_many_workers(None)
+        assert [r["unwrapped"] for r in reports] == [True, True, False, True]
+        assert all(r["atlas"]["charts"] > 0 for r in reports if r["unwrapped"])
+        out = tmp_path / f"many{workers}.glb"
+        write_asset(asset, baked, out, changes)
+        outputs.append((out.read_bytes(), reports))
+    assert outputs[0] == outputs[1]
+
+    flat = primitives[0].with_(positions=np.zeros_like(primitives[0].positions))
+    with pytest.raises(InputError, match="many.glb: .*zero area"):
+        bake_asset(Asset(path="many.glb", primitives=[primitives[1], flat]), BakeOptions())

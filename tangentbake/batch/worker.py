@@ -175,6 +175,9 @@ def _preload() -> None:
     from .. import pipeline  # noqa: F401
     from .._malloc import keep_freed_memory
     from ..ingest import load as _load  # noqa: F401
+    from ..ingest.unwrap import set_many_workers
+
+    set_many_workers(1)  # a file's primitives are unwrapped here: the batch's workers fill the cores
 
     try:
         from trimesh.exchange import obj, off, ply, stl  # noqa: F401  (ingest imports them lazily)

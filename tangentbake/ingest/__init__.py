@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import os
 
+import numpy as np
+
 from ..errors import InputError
 from ..formats import FBX_FORMATS, USD_FORMATS
 from ..mesh import Asset, Primitive
@@ -18,7 +20,7 @@ from .load import check_mesh_file, load_mesh
 from .normals import repair_normals, vertex_normals
 from .unwrap import unwrap
 
-__all__ = ["load", "load_mesh", "prepare", "repair_normals", "unwrap", "vertex_normals"]
+__all__ = ["load", "load_mesh", "prepare", "repair_normals", "unwrap", "unwrap_source", "vertex_normals"]
 
 GLTF_FORMATS = ("gltf", "glb")
 
@@ -45,7 +47,7 @@ def load(path) -> Asset:
     return load_mesh(path)
 
 
-def prepare(primitive: Primitive, options: IngestOptions = IngestOptions()) -> Primitive:
+def prepare(primitive: Primitive, options: IngestOptions = IngestOptions(), unwrapped=None) -> Primitive:
     """Normals and UVs for one primitive; the input is not modified.
 
     Normals: computed with ``vertex_normals(crease)`` when missing (flat for glTF by default) (``stats['normals_computed']``),
@@ -55,7 +57,43 @@ def prepare(primitive: Primitive, options: IngestOptions = IngestOptions()) -> P
     where the loader found one UV at every vertex and dropped them (``stats['uvs_ignored']``),
     or ``'unwrap-always'``); missing with ``'never'`` is an :class:`InputError` (path None:
     the caller knows the file), and so are non-finite UVs that would be kept.
+
+    ``unwrapped``: what :func:`unwrap_source` and :func:`unwrap.unwrap_many` made for this
+    primitive ahead of time, ``(positions, faces, result)``; used when the positions and faces
+    to unwrap are those, else the unwrap runs here.
     """
+    current, stats, reason = _with_normals(primitive, options)
+    if reason is not None:
+        result = None
+        if unwrapped is not None:
+            positions, faces, result = unwrapped
+            if not (np.array_equal(positions, current.positions) and np.array_equal(faces, current.faces)):
+                result = None
+        if result is None:
+            atlas = {}
+            result = unwrap(current.positions, current.faces, report=atlas) + (atlas,)
+        elif isinstance(result, InputError):
+            raise result
+        uvs, faces, vertex_map, atlas = result
+        stats["atlas"] = atlas
+        # Discard old UVs (if any) instead of gathering them, so 'always' really replaces them.
+        current = current.remap(vertex_map, faces, uvs=uvs)
+        stats["unwrapped"] = True
+        stats["unwrap_reason"] = reason
+    else:
+        stats["unwrapped"] = False
+    return current.with_(stats=primitive.stats.with_(uvs_ignored=None, **stats))
+
+
+def unwrap_source(primitive: Primitive, options: IngestOptions = IngestOptions()):
+    """(positions, faces) :func:`prepare` would unwrap, or None where it keeps the UVs."""
+    current, _, reason = _with_normals(primitive, options)
+    return None if reason is None else (current.positions, current.faces)
+
+
+def _with_normals(primitive: Primitive, options: IngestOptions):
+    """prepare's first steps: (the primitive with normals, their stats, why it is to be unwrapped
+    or None)."""
     stats = {}
     current = primitive
     ignored = primitive.stats.uvs_ignored
@@ -77,8 +115,6 @@ def prepare(primitive: Primitive, options: IngestOptions = IngestOptions()) -> P
         stats["normals_computed"] = True
         stats["normals_repaired"] = 0
     else:
-        import numpy as np
-
         given = np.asarray(current.normals, dtype=np.float64)
         normals, count = repair_normals(given, current.positions, current.faces)
         usable = np.isfinite(given).all(axis=1) & (np.abs(given).max(axis=1, initial=0.0) > 0.0)
@@ -87,17 +123,7 @@ def prepare(primitive: Primitive, options: IngestOptions = IngestOptions()) -> P
         stats["normals_computed"] = False
         stats["normals_repaired"] = count
 
-    if reason is not None:
-        atlas = {}
-        uvs, faces, vertex_map = unwrap(current.positions, current.faces, report=atlas)
-        stats["atlas"] = atlas
-        # Discard old UVs (if any) instead of gathering them, so 'always' really replaces them.
-        current = current.remap(vertex_map, faces, uvs=uvs)
-        stats["unwrapped"] = True
-        stats["unwrap_reason"] = reason
-    else:
-        stats["unwrapped"] = False
-    return current.with_(stats=primitive.stats.with_(uvs_ignored=None, **stats))
+    return current, stats, reason
 
 
 def _check_uvs(primitive: Primitive) -> None:

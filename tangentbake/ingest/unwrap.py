@@ -59,6 +59,8 @@ from __future__ import annotations
 
 import math
 import os
+import pickle
+import struct
 import sys
 
 import numpy as np
@@ -253,50 +255,21 @@ def pack(uvs: np.ndarray, faces: np.ndarray, resolution: int, area: float, creat
     return atlas
 
 
-def _worker_start(parent: int) -> None:
-    """A charting worker dies with the process that started it (Linux), so a bake stopped by a
-    signal (a batch's time limit) leaves no worker behind."""
-    if sys.platform.startswith("linux"):
-        try:
-            import ctypes
-            import signal
-
-            ctypes.CDLL(None).prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
-        except (OSError, AttributeError):
-            pass
-    if os.getppid() != parent:
-        os._exit(0)
-
-
 def _chart_all(chunks: list, workers: int, advance) -> list:
-    """chart_chunk of every chunk, in chunk order: in this process, or on ``workers`` processes
-    (forked where the platform has fork). ``advance(triangles)`` after each chunk is done."""
-    import multiprocessing
-
+    """chart_chunk of every chunk, in chunk order: in this process, or on ``workers`` child
+    processes (_in_children). ``advance(triangles)`` after each chunk is done."""
     workers = min(workers, len(chunks))
-    if multiprocessing.current_process().daemon:
-        workers = 1  # a daemonic process (a multiprocessing pool's worker) may not start children
+    weights = [sum(len(faces) for _, faces in chunk) for chunk in chunks]
     if workers <= 1:
         results = []
-        for chunk in chunks:
+        for chunk, weight in zip(chunks, weights):
             results.append(chart_chunk(chunk))
-            advance(sum(len(faces) for _, faces in chunk))
+            advance(weight)
         return results
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-    from concurrent.futures.process import BrokenProcessPool
-
-    methods = multiprocessing.get_all_start_methods()
-    context = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
-    results = [None] * len(chunks)
-    try:
-        with ProcessPoolExecutor(workers, context, _worker_start, (os.getpid(),)) as pool:
-            futures = {pool.submit(chart_chunk, chunk): index for index, chunk in enumerate(chunks)}
-            for future in as_completed(futures):
-                index = futures[future]
-                results[index] = future.result()
-                advance(sum(len(faces) for _, faces in chunks[index]))
-    except BrokenProcessPool as error:
-        raise InternalError(f"unwrap: a charting worker process died ({error})") from None
+    results = _in_children([("chart", chunk, weight) for chunk, weight in zip(chunks, weights)], workers, advance)
+    for result in results:
+        if isinstance(result, InputError):
+            raise result
     return results
 
 
@@ -309,9 +282,8 @@ def unwrap(positions, faces, report: dict | None = None, workers: int | None = N
     faces : (m, 3) int
     workers : processes that chart partitions at the same time (default 1: in this process,
         where xatlas runs its own threads); the atlas is the same for any number. Worker
-        processes are opt-in: they measured no faster than xatlas's own threads on 2 cores, and a
-        forked child was seen to hang in xatlas's thread-pool teardown (xatlas.Destroy joining
-        a worker thread that never woke).
+        processes (child processes, as for :func:`unwrap_many`) are opt-in: they measured no
+        faster than xatlas's own threads on 2 cores.
 
     Returns
     -------
@@ -447,6 +419,141 @@ def unwrap(positions, faces, report: dict | None = None, workers: int | None = N
     if report is not None:
         report.update(atlas_quality(positions[vertex_map], uvs, new_faces))
     return uvs, new_faces, vertex_map
+
+
+# The primitives of one asset are unwrapped at the same time, in child processes, when they hold
+# at least this many triangles in all: a child's start-up (an interpreter, numpy and xatlas:
+# about 0.3 s) is not worth it for less.
+MANY_MIN_TRIANGLES = 20_000
+# Processes for unwrap_many: None is one per core. A batch worker sets 1 (set_many_workers): its
+# files already keep every core busy.
+MANY_WORKERS: int | None = None
+
+
+def set_many_workers(workers: int | None) -> None:
+    """The number of processes :func:`unwrap_many` uses from now on (None: one per core)."""
+    global MANY_WORKERS
+    MANY_WORKERS = workers
+
+
+def unwrap_many(meshes: list, advance=None) -> list:
+    """[unwrap(positions, faces) of each (positions, faces) of ``meshes``], in order, each as
+    (uvs, faces, vertex_map, report) or the :class:`InputError` it raised (the caller raises it
+    where the serial bake would have).
+
+    With at least two meshes and :data:`MANY_MIN_TRIANGLES` triangles in all, the meshes are
+    unwrapped at the same time in child processes (``_unwrap_child.py``), one per core
+    (:data:`MANY_WORKERS`) and at most one per mesh, the largest first; otherwise one after
+    another here. Not threads: xatlas holds the GIL. Not multiprocessing: a forked child was
+    seen to hang in xatlas's thread-pool teardown, and a spawned one re-runs the caller's main
+    script. A mesh gives the same bytes in a child as here. ``advance(triangles)`` after each."""
+    advance = advance or (lambda triangles: None)
+    workers = min(MANY_WORKERS or os.cpu_count() or 1, len(meshes))
+    if workers <= 1 or sum(len(faces) for _, faces in meshes) < MANY_MIN_TRIANGLES:
+        results = []
+        for positions, faces in meshes:
+            report: dict = {}
+            try:
+                results.append(unwrap(positions, faces, report=report) + (report,))
+            except InputError as error:
+                results.append(error)
+            advance(len(faces))
+        return results
+    return _in_children([("unwrap", mesh, len(mesh[1])) for mesh in meshes], workers, advance)
+
+
+CHILD = "tangentbake.ingest._unwrap_child"  # the module child processes run
+
+HEADER = struct.Struct("<Q")  # the length before each message to or from a child
+
+
+def read_message(stream):
+    """The next pickled message of ``stream``, or None at its end."""
+    header = stream.read(HEADER.size)
+    if len(header) < HEADER.size:
+        return None
+    (size,) = HEADER.unpack(header)
+    data = stream.read(size)
+    if len(data) < size:
+        return None
+    return pickle.loads(data)
+
+
+def write_message(stream, message) -> None:
+    data = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
+    stream.write(HEADER.pack(len(data)) + data)
+    stream.flush()
+
+
+def _in_children(tasks: list, workers: int, advance) -> list:
+    """The answers to ``tasks`` ([(kind, payload, weight)]: "unwrap" (positions, faces) or
+    "chart" a chunk; see _unwrap_child.py) from ``workers`` child processes, in task order, the
+    heaviest handed out first; an InputError a task raised is its answer. Each child is fed by a
+    thread of this process, which waits on pipes without the GIL. ``advance(weight)`` after
+    each task. A child that dies or fails otherwise is an InternalError."""
+    import queue
+    import subprocess
+    import tempfile
+    import threading
+    from pathlib import Path
+
+    pending: queue.SimpleQueue = queue.SimpleQueue()
+    for k in sorted(range(len(tasks)), key=lambda k: -tasks[k][2]):
+        pending.put(k)
+    results: list = [None] * len(tasks)
+    failures: list = []
+    lock = threading.Lock()
+    package_root = str(Path(__file__).resolve().parents[2])
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [package_root, os.environ.get("PYTHONPATH")])))
+    command = [sys.executable, "-m", CHILD, str(os.getpid())]
+
+    def serve():
+        with tempfile.TemporaryFile() as errors:
+            child = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=errors, env=env)
+            try:
+                while not failures:
+                    try:
+                        k = pending.get_nowait()
+                    except queue.Empty:
+                        break
+                    kind, payload, weight = tasks[k]
+                    try:
+                        write_message(child.stdin, (kind, payload))
+                        answer = read_message(child.stdout)
+                    except OSError:  # a broken pipe: the child is gone
+                        answer = None
+                    if answer is None:
+                        child.stdout.close()
+                        code = child.wait()
+                        errors.seek(0)
+                        lines = errors.read().decode("utf-8", "replace").strip().splitlines()
+                        raise InternalError(f"unwrap: a worker process died ({lines[-1] if lines else f'exit status {code}'})")
+                    status, value = answer
+                    if status == "internal":
+                        raise InternalError(f"unwrap: {value}")
+                    results[k] = InputError(None, value) if status == "input" else value
+                    with lock:
+                        advance(weight)
+            except (InternalError, OSError) as error:
+                failures.append(
+                    error if isinstance(error, InternalError) else InternalError(f"unwrap: a worker process failed ({error})")
+                )
+            finally:
+                for stream in (child.stdin, child.stdout):
+                    try:
+                        stream.close()
+                    except OSError:
+                        pass
+                child.wait()
+
+    threads = [threading.Thread(target=serve, daemon=True) for _ in range(min(workers, len(tasks)))]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    if failures:
+        raise failures[0]
+    return results
 
 
 def _check_finite(uvs: np.ndarray) -> None:

@@ -1,0 +1,60 @@
+"""A process that unwraps meshes for :func:`tangentbake.ingest.unwrap.unwrap_many`.
+
+``python -m tangentbake.ingest._unwrap_child PARENT_PID``: reads jobs from standard input and
+answers each on the descriptor that was standard output when it started (standard output itself
+is pointed at standard error first, so nothing a library prints can corrupt an answer). Each
+message is an 8-byte little-endian length and a pickle (unwrap.read_message, write_message): a job is ``("unwrap", (positions,
+faces))`` or ``("chart", chunk)`` (unwrap.chart_chunk), an answer ``("ok", (uvs, faces,
+vertex_map, report))`` or ``("ok", chart_chunk's result)``, ``("input", problem)`` for an
+InputError or ``("internal", text)`` for anything else. End of input ends the process (``os._exit``: nothing of
+xatlas is torn down twice). It dies with its parent (Linux), so a stopped bake leaves none behind.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+
+def _die_with_parent(parent: int) -> None:
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+            import signal
+
+            ctypes.CDLL(None).prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent:
+        os._exit(1)
+
+
+def serve(parent: int) -> None:
+    _die_with_parent(parent)
+    answers = os.fdopen(os.dup(1), "wb")
+    os.dup2(2, 1)
+    from ..errors import InputError
+    from .unwrap import chart_chunk, read_message, unwrap, write_message
+
+    jobs = sys.stdin.buffer
+    while True:
+        job = read_message(jobs)
+        if job is None:
+            answers.close()
+            os._exit(0)
+        kind, payload = job
+        report: dict = {}
+        try:
+            if kind == "chart":
+                answer = ("ok", chart_chunk(payload))
+            else:
+                answer = ("ok", unwrap(*payload, report=report) + (report,))
+        except InputError as error:
+            answer = ("input", error.problem)
+        except Exception as error:  # handed to the parent, which raises it as an InternalError
+            answer = ("internal", f"{type(error).__name__}: {error}")
+        write_message(answers, answer)
+
+
+if __name__ == "__main__":
+    serve(int(sys.argv[1]))
