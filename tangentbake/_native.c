@@ -1245,6 +1245,7 @@ static int key_order(const void *x, const void *y)
 }
 
 #define CODE_SPACE ((Py_ssize_t)1 << 24) /* three 8-bit channels */
+#define CODE_PAGE 4096              /* counts per page: a 16 x 16 x 16 block of codes */
 
 static PyObject *code_histogram(PyObject *self, PyObject *args)
 {
@@ -1253,7 +1254,7 @@ static PyObject *code_histogram(PyObject *self, PyObject *args)
     if (!PyArg_ParseTuple(args, "y*y*n", &bkeys, &bmask, &limit))
         return NULL;
     PyObject *result = NULL;
-    int64_t *counts = NULL, *pairs = NULL;
+    int64_t **pages = NULL, *pairs = NULL;
     int32_t *distinct = NULL;
     Py_ssize_t n = bkeys.len / (Py_ssize_t)sizeof(int32_t);
     if (!check_length(&bkeys, n, sizeof(int32_t), "keys") || (bmask.len && !check_length(&bmask, n, 1, "mask")))
@@ -1263,18 +1264,18 @@ static PyObject *code_histogram(PyObject *self, PyObject *args)
         goto done;
     }
     /* Counted at the Morton index of the key's three bytes, so that near codes (neighbouring
-     * texels) share pages and cache lines; calloc of this size maps fresh zero pages, and only
-     * the pages of codes present are touched. */
+     * texels) share cache lines and pages, in pages of CODE_PAGE counts made when a code of
+     * theirs first appears: memory follows the codes present (a map has thousands, not 2^24). */
     uint32_t spread[256];
     for (uint32_t v = 0; v < 256; v++) {
         uint32_t bits = 0;
         for (int b = 0; b < 8; b++) bits |= ((v >> b) & 1u) << (3 * b);
         spread[v] = bits;
     }
-    counts = calloc((size_t)CODE_SPACE, sizeof(int64_t));
+    pages = calloc((size_t)(CODE_SPACE / CODE_PAGE), sizeof(int64_t *));
     Py_ssize_t capacity = 4096, found = 0, bad = -1;
     distinct = malloc((size_t)capacity * sizeof(int32_t));
-    if (!counts || !distinct) {
+    if (!pages || !distinct) {
         PyErr_NoMemory();
         goto done;
     }
@@ -1291,7 +1292,15 @@ static PyObject *code_histogram(PyObject *self, PyObject *args)
             break;
         }
         uint32_t at = spread[(key >> 16) & 255] << 2 | spread[(key >> 8) & 255] << 1 | spread[key & 255];
-        if (counts[at]++) continue;
+        int64_t *page = pages[at / CODE_PAGE];
+        if (!page) {
+            page = pages[at / CODE_PAGE] = calloc(CODE_PAGE, sizeof(int64_t));
+            if (!page) {
+                failed = 1;
+                break;
+            }
+        }
+        if (page[at % CODE_PAGE]++) continue;
         if (found == capacity) {
             int32_t *grown = realloc(distinct, (size_t)(2 * capacity) * sizeof(int32_t));
             if (!grown) {
@@ -1311,8 +1320,9 @@ static PyObject *code_histogram(PyObject *self, PyObject *args)
         else
             for (Py_ssize_t j = 0; j < found; j++) {
                 int32_t key = distinct[j];
+                uint32_t at = spread[(key >> 16) & 255] << 2 | spread[(key >> 8) & 255] << 1 | spread[key & 255];
                 pairs[2 * j] = key;
-                pairs[2 * j + 1] = counts[spread[(key >> 16) & 255] << 2 | spread[(key >> 8) & 255] << 1 | spread[key & 255]];
+                pairs[2 * j + 1] = pages[at / CODE_PAGE][at % CODE_PAGE];
             }
     }
     Py_END_ALLOW_THREADS
@@ -1324,7 +1334,9 @@ static PyObject *code_histogram(PyObject *self, PyObject *args)
     else
         result = PyBytes_FromStringAndSize((const char *)pairs, found * 2 * (Py_ssize_t)sizeof(int64_t));
 done:
-    free(counts);
+    if (pages)
+        for (Py_ssize_t k = 0; k < CODE_SPACE / CODE_PAGE; k++) free(pages[k]);
+    free(pages);
     free(distinct);
     free(pairs);
     PyBuffer_Release(&bkeys);
