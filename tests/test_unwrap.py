@@ -332,3 +332,20 @@ def test_an_asset_s_primitives_are_unwrapped_at_once_with_the_bytes_of_one_by_on
     flat = primitives[0].with_(positions=np.zeros_like(primitives[0].positions))
     with pytest.raises(InputError, match="many.glb: .*zero area"):
         bake_asset(Asset(path="many.glb", primitives=[primitives[1], flat]), BakeOptions())
+
+
+def test_primitives_with_uvs_are_not_prepared_twice(monkeypatch):
+    """The look-ahead for primitives to unwrap decides from the UVs alone: a primitive that keeps
+    its UVs has its normals checked once, by the bake."""
+    import tangentbake.ingest as ingest
+    from tangentbake.generate import sphere_mesh
+    from tangentbake.mesh import Asset
+    from tangentbake.options import BakeOptions
+    from tangentbake.pipeline import bake_asset
+
+    calls = []
+    repair = ingest.repair_normals
+    monkeypatch.setattr(ingest, "repair_normals", lambda *args: calls.append(1) or repair(*args))
+    primitives = [sphere_mesh(500)[0], sphere_mesh(600)[0]]
+    _, _, reports = bake_asset(Asset(path="two.glb", primitives=primitives), BakeOptions())
+    assert len(calls) == 2 and not any(r["unwrapped"] for r in reports)

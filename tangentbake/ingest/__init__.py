@@ -86,14 +86,17 @@ def prepare(primitive: Primitive, options: IngestOptions = IngestOptions(), unwr
 
 
 def unwrap_source(primitive: Primitive, options: IngestOptions = IngestOptions()):
-    """(positions, faces) :func:`prepare` would unwrap, or None where it keeps the UVs."""
+    """(positions, faces) :func:`prepare` would unwrap, or None where it keeps the UVs (decided
+    before any normal is made)."""
+    if primitive.uvs is not None and options.unwrap != "always":
+        return None
     current, _, reason = _with_normals(primitive, options)
     return None if reason is None else (current.positions, current.faces)
 
 
 def _with_normals(primitive: Primitive, options: IngestOptions):
     """prepare's first steps: (the primitive with normals, their stats, why it is to be unwrapped
-    or None)."""
+    or None: "unwrap-always", else only where it has no UVs)."""
     stats = {}
     current = primitive
     ignored = primitive.stats.uvs_ignored
