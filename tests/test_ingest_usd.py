@@ -46,8 +46,8 @@ def test_several_meshes_keep_their_nodes_materials_and_uv_sets(tmp_path):
     out = tmp_path / "scene.glb"
     assert_avocado_scene(SCENE_USD, out)
     assert sorted(n["name"] for n in read_gltf(out).gltf.json["nodes"]) == [
-        "/root/QuadCube/Avocado/Avocado",
-        "/root/QuadCube/QuadCube",
+        "/Scene/QuadCube/Avocado/Avocado",
+        "/Scene/QuadCube/QuadCube",
     ]
 
 

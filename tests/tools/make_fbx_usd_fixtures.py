@@ -98,6 +98,7 @@ def _export_fbx(path: Path, tangents: bool, embed: bool) -> None:
 def export_usd(path: Path) -> None:
     bpy.ops.wm.usd_export(
         filepath=str(path),
+        root_prim_path="/Scene",  # Blender's default is "/root", which reads like a home folder
         export_textures_mode="PRESERVE",
         relative_paths=True,
         export_mesh_colors=False,
