@@ -742,6 +742,19 @@ def _resplit_obj_quads(path: str, geometries: list) -> list:
     return out
 
 
+def check_values(path, label: str, what: str, values: np.ndarray | None, rows: str = "corners") -> None:
+    """Positions and UVs must be finite and fit float32: glTF stores float32, and a larger value
+    would be written as infinity. ``rows`` names what a row of ``values`` is in the message."""
+    if values is None or not len(values):
+        return
+    bad = ~np.isfinite(values).all(axis=1)
+    if bad.any():
+        raise InputError(path, f"{label}: non-finite {what} in {int(bad.sum())} {rows}")
+    bad = np.abs(values).max(axis=1) > FLOAT32_MAX
+    if bad.any():
+        raise InputError(path, f"{label}: {what} beyond float32's range (|x| > 3.4e38) in {int(bad.sum())} {rows}")
+
+
 def _primitive(path, index, several, name, vertices, faces, normals, uv) -> Primitive:
     label = f"mesh {index}" if not name else f"mesh {index} '{name}'"
     if vertices is None or faces is None or len(faces) == 0:
@@ -753,13 +766,7 @@ def _primitive(path, index, several, name, vertices, faces, normals, uv) -> Prim
         raise InputError(path, f"{label}: positions are not 3D")
     if faces.min() < 0 or faces.max() >= len(vertices):
         raise InputError(path, f"{label}: face indices out of range")
-    bad = ~np.isfinite(vertices).all(axis=1)
-    if bad.any():
-        raise InputError(path, f"{label}: non-finite positions in {int(bad.sum())} vertices")
-    # glTF stores float32: a larger value would be written as infinity.
-    bad = np.abs(vertices).max(axis=1) > FLOAT32_MAX
-    if bad.any():
-        raise InputError(path, f"{label}: positions beyond float32's range (|x| > 3.4e38) in {int(bad.sum())} vertices")
+    check_values(path, label, "positions", vertices, "vertices")
     if normals is not None:
         normals = np.asarray(normals, dtype=np.float64)
         if normals.shape != vertices.shape:

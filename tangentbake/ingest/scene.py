@@ -23,7 +23,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..mesh import Asset, Primitive, PrimitiveStats, SceneMaterial
-from .load import FLOAT32_MAX, _triangulate_polygons
+from .load import _triangulate_polygons, check_values
 
 
 @dataclass
@@ -50,18 +50,6 @@ class CornerMesh:
     face_material: np.ndarray
     materials: list[int | None]
     lost: list[str] = field(default_factory=list)
-
-
-def check_values(path, label: str, what: str, values: np.ndarray | None) -> None:
-    """Positions and UVs must be finite and fit float32 (glTF stores float32)."""
-    if values is None or not len(values):
-        return
-    bad = ~np.isfinite(values).all(axis=1)
-    if bad.any():
-        raise InputError(path, f"{label}: non-finite {what} in {int(bad.sum())} corners")
-    bad = np.abs(values).max(axis=1) > FLOAT32_MAX
-    if bad.any():
-        raise InputError(path, f"{label}: {what} beyond float32's range (|x| > 3.4e38) in {int(bad.sum())} corners")
 
 
 def weld(columns: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
