@@ -138,6 +138,9 @@ class SceneMaterial:
     normal_texture: str | None = None
     normal_texcoord: int = 0
     normal_image: bytes | None = None  # the map's bytes where it lives inside the file (a .usdz)
+    # where the file says its normal map is, inside the input's folder, when no file is there (so
+    # a batch redoes the asset once one appears): relative paths, '/' separated
+    missing_textures: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)

@@ -256,11 +256,14 @@ def bake_file(input_path, output_path, options: BakeOptions = BakeOptions(), dur
 
 def depends_on(asset) -> list[str]:
     """The files beside the input that its output is made from, relative to the input's folder
-    ('/' separated), sorted: a glTF's external buffers and images, an FBX's or USD's normal maps.
-    batch fingerprints them, so editing one redoes the asset."""
+    ('/' separated), sorted: a glTF's external buffers and images, an FBX's or USD's normal maps
+    (also those it names that are missing). batch fingerprints them, so editing one, or adding a
+    missing one, redoes the asset."""
     found = set()
     if asset.scene is not None:
         found.update(m.normal_texture for m in asset.scene.materials if m.normal_texture and m.normal_image is None)
+        # a map the file names but that is not there yet: when it appears, the asset is redone
+        found.update(name for m in asset.scene.materials for name in m.missing_textures)
     elif asset.gltf is not None:
         from .gltf.uris import UriRefused, relative_uri_path
 

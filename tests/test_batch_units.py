@@ -298,6 +298,37 @@ def test_editing_the_normal_map_of_an_fbx_redoes_it(tmp_path):
     assert batch(tmp_path / "src", "-o", out, "-q").with_status("skipped") == ["food/Avocado.fbx"]
 
 
+def _has_normal_map(out: Path) -> bool:
+    from tangentbake.gltf.reader import read_gltf
+
+    (output,) = [p for p in out.rglob("*") if p.suffix in (".glb", ".gltf")]
+    return any("normalTexture" in m for m in read_gltf(output).gltf.json.get("materials", []))
+
+
+def test_adding_the_missing_normal_map_of_an_fbx_redoes_it(tmp_path):
+    # The FBX names Avocado_normal.png, which is not there at the first bake: the bake says it
+    # lost the map, the manifest fingerprints the missing file, and its arrival redoes the asset
+    # and the rebake no longer loses it.
+    src = tmp_path / "src" / "food"
+    src.mkdir(parents=True)
+    shutil.copy(FIXTURES / "FbxUsd" / "Avocado.fbx", src / "Avocado.fbx")
+    out = tmp_path / "out"
+    first = batch(tmp_path / "src", "-o", out, "-q")
+    assert first.with_status("ok") == ["food/Avocado.fbx"]
+    normal_maps = [_has_normal_map(out)]
+    entry = json.loads((out / ".tangentbake-manifest.json").read_text())
+    inputs = entry.get("entries", entry)["food/Avocado.fbx"]["inputs"]
+    assert sorted(inputs) == ["food/Avocado.fbx", "food/Avocado_normal.png"]
+    assert inputs["food/Avocado_normal.png"]["hash"] == "missing"
+    assert batch(tmp_path / "src", "-o", out, "-q").with_status("skipped") == ["food/Avocado.fbx"]
+    shutil.copy(FIXTURES / "FbxUsd" / "Avocado_normal.png", src / "Avocado_normal.png")
+    again = batch(tmp_path / "src", "-o", out, "-q")
+    assert again.with_status("ok") == ["food/Avocado.fbx"]
+    assert again.by_path()["food/Avocado.fbx"]["reason"] == "input changed"
+    assert normal_maps + [_has_normal_map(out)] == [False, True]
+    assert batch(tmp_path / "src", "-o", out, "-q").with_status("skipped") == ["food/Avocado.fbx"]
+
+
 def test_journal_survives_a_torn_or_corrupt_tail(tmp_path):
     with Manifest(tmp_path) as manifest:
         manifest.set("a.obj", {"input_hash": "1"})

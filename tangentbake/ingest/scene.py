@@ -202,10 +202,30 @@ def texture_inside(input_path, reference: str | None, candidates=()) -> tuple[st
     return None, f"normal map '{shown}' (file not found)"
 
 
+def missing_inside(input_path, spellings) -> tuple[str, ...]:
+    """The spellings of a texture path (relative to the input's folder, or absolute) that point
+    inside that folder at nothing, as '/' separated paths relative to it, sorted."""
+    folder = os.path.realpath(os.path.dirname(os.path.abspath(os.fspath(input_path))))
+    found = set()
+    for spelling in spellings:
+        if not spelling or "\0" in spelling:
+            continue
+        text = spelling.replace("\\", "/")
+        target = os.path.normpath(text if os.path.isabs(text) else os.path.join(folder, *text.split("/")))
+        try:
+            inside = os.path.commonpath([folder, target]) == folder and target != folder
+        except ValueError:  # another drive
+            continue
+        if inside and not os.path.lexists(target):
+            found.add(os.path.relpath(target, folder).replace(os.sep, "/"))
+    return tuple(sorted(found))
+
+
 def scene_material(input_path, name: str, reference: str | None, candidates=(), texcoord: int = 0):
     """(SceneMaterial, what was lost or None) for a material and its normal-map reference."""
     relative, problem = texture_inside(input_path, reference, candidates)
-    return SceneMaterial(name=name, normal_texture=relative, normal_texcoord=texcoord), problem
+    missing = missing_inside(input_path, (reference, *candidates)) if relative is None else ()
+    return SceneMaterial(name=name, normal_texture=relative, normal_texcoord=texcoord, missing_textures=missing), problem
 
 
 def is_trs(matrix: np.ndarray) -> bool:
