@@ -580,3 +580,29 @@ def test_draco_json_is_checked_against_the_decoded_data(compressed, kind, tmp_pa
     with pytest.raises(InputError) as error:
         read_document(bad)
     assert DRACO_DAMAGE[kind] in str(error.value) and str(bad) in str(error.value)
+
+
+@pytest.mark.parametrize("name", list(SOURCES))
+def test_khr_meshopt_input_is_read_and_kept(compressed, name, tmp_path):
+    """KHR_meshopt_compression (the ratified name of EXT_meshopt_compression; its decoders take
+    the same v0 streams) is read like EXT, and with --compress keep written back under its own
+    name with every stream copied: the same geometry and tangents as the EXT file's bake,
+    validator-clean."""
+    packed, _ = compressed[(name, "meshopt")]
+    text = json.dumps(_json(packed)).replace("EXT_meshopt_compression", "KHR_meshopt_compression")
+    khr = _with_json(packed, json.loads(text), tmp_path / "khr.glb")
+    outputs = {}
+    for label, source in (("ext", packed), ("khr", khr)):
+        out = tmp_path / f"{label}_out.glb"
+        bake_file(source, out, BakeOptions(overwrite=True, compress="keep"))
+        outputs[label] = out
+    tree = _json(outputs["khr"])
+    assert "KHR_meshopt_compression" in tree["extensionsUsed"] and "EXT_meshopt_compression" not in json.dumps(tree)
+    assert "KHR_meshopt_compression" in tree.get("extensionsRequired", [])
+    ext_views = [v.get("extensions", {}).get("EXT_meshopt_compression") for v in _json(outputs["ext"])["bufferViews"]]
+    khr_views = [v.get("extensions", {}).get("KHR_meshopt_compression") for v in tree["bufferViews"]]
+    assert khr_views == ext_views and any(khr_views)
+    a, b = read_gltf(outputs["ext"]).primitives[0], read_gltf(outputs["khr"]).primitives[0]
+    for field in ("positions", "normals", "uvs", "tangents", "faces"):
+        np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
+    assert_valid_gltf(outputs["khr"])
