@@ -125,27 +125,30 @@ def bake_primitive(primitive: Primitive, options: BakeOptions, path, timings: di
 
 def morph_tangents(prepared: Primitive, baked: Primitive, options: BakeOptions) -> tuple:
     """TANGENT deltas (xyz, as Blender's glTF exporter writes them) of each morph target of
-    ``prepared`` that carries NORMAL and moves positions or normals: the target's shape (its
-    deltas added to the supplied positions and normals, the normals renormalized as the reader
-    would) baked with the same method on the prepared vertices, taken corner by corner onto
+    ``prepared`` that carries NORMAL and moves positions, normals or the UVs the tangents follow:
+    the target's shape (its deltas added to the supplied positions, normals and UVs, the normals
+    renormalized as the reader would) baked with the same method on the prepared vertices, taken corner by corner onto
     ``baked``'s vertices (the base's seam splitting), minus the base tangents. None for the
     other targets."""
     deltas = []
     supplied = prepared.weld_normals
     for target in prepared.morph_targets:
         moved_position, moved_normal = target.get("POSITION"), target.get("NORMAL")
-        moves = any(delta is not None and bool(np.any(delta)) for delta in (moved_position, moved_normal))
+        # UV deltas of the bake's set count only where those UVs are the file's (not unwrapped)
+        moved_uv = None if prepared.stats.unwrapped else target.get("TEXCOORD")
+        moves = any(delta is not None and bool(np.any(delta)) for delta in (moved_position, moved_normal, moved_uv))
         if moved_normal is None or supplied is None or not moves:
             deltas.append(None)
             continue
         source = prepared.source_vertex
         positions = prepared.positions if moved_position is None else prepared.positions + moved_position[source]
+        uvs = prepared.uvs if moved_uv is None else prepared.uvs + moved_uv[source]
         raw = supplied + moved_normal[source]
         length = arrays.norm(raw)
         usable = length > 0.0
         normals = np.where(usable[:, None], raw / np.where(usable, length, 1.0)[:, None], prepared.normals)
         shape = bake_tangents(
-            prepared.with_(positions=positions, normals=normals, weld_normals=raw, tangents=None), options.tangents
+            prepared.with_(positions=positions, normals=normals, uvs=uvs, weld_normals=raw, tangents=None), options.tangents
         )
         tangents = baked.tangents[:, :3].copy()
         tangents[baked.faces.ravel()] = shape.tangents[shape.faces.ravel(), :3]

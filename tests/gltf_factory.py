@@ -177,7 +177,7 @@ def glb_from_gltf_json(tree: dict, binary: bytes) -> bytes:
 def morph_glb(path: Path, positions, normals, uvs, faces, targets=(), extra=None) -> Path:
     """A GLB of one indexed primitive (float POSITION, NORMAL, TEXCOORD_0, and the float
     attributes of ``extra``, {semantic: (n, k)}) with morph targets, each a dict of float deltas
-    {"POSITION": (n, 3), "NORMAL": (n, 3)}; the mesh's default weights are 0."""
+    {"POSITION": (n, 3), "NORMAL": (n, 3), "TEXCOORD_0": (n, 2)}; the mesh's default weights are 0."""
     blob = _Blob()
     accessors = []
 
@@ -202,7 +202,10 @@ def morph_glb(path: Path, positions, normals, uvs, faces, targets=(), extra=None
     if targets:
         # The validator wants bounds on POSITION deltas.
         primitive["targets"] = [
-            {semantic: add(values, 5126, "VEC3", bounds=semantic == "POSITION") for semantic, values in target.items()}
+            {
+                semantic: add(values, 5126, f"VEC{np.shape(values)[1]}", bounds=semantic == "POSITION")
+                for semantic, values in target.items()
+            }
             for target in targets
         ]
     mesh = {"primitives": [primitive]}

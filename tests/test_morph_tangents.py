@@ -131,3 +131,35 @@ def test_compressed_input_with_morph_targets(tmp_path, kind):
         count = document.json["accessors"][primitive["attributes"]["POSITION"]]["count"]
         for target in primitive["targets"]:
             assert read_accessor(document, target["TANGENT"]).shape == (count, 3)
+
+
+@pytest.mark.parametrize("method", ["exact", "mikktspace"])
+def test_a_uv_delta_is_part_of_the_morphed_shape(tmp_path, method):
+    """A target that also moves TEXCOORD_0 (a shear of v along u, which keeps each side's
+    handedness and turns the tangent, the direction of increasing u): its tangents are those of the shape with the moved UVs, and a target that moves
+    only the UVs gets a delta too."""
+    p, normals, uvs, faces, shapes, _ = _strip()
+    sheared = (uvs + np.stack([np.zeros(len(uvs)), 0.3 * uvs[:, 0]], axis=1)).astype(np.float32).astype(np.float64)
+    uvs = uvs.astype(np.float32).astype(np.float64)
+    targets = [
+        {"POSITION": shapes[1][0] - p, "NORMAL": shapes[1][1] - normals, "TEXCOORD_0": sheared - uvs},
+        {"POSITION": np.zeros_like(p), "NORMAL": np.zeros_like(normals), "TEXCOORD_0": sheared - uvs},
+    ]
+    source = morph_glb(tmp_path / "morph.glb", p, normals, uvs, faces, targets)
+    out = tmp_path / "baked.glb"
+    summary = bake_file(source, out, BakeOptions(tangents=TangentOptions(method=method)))
+    assert_valid_gltf(out)
+    assert summary["primitives"][0]["morph_tangents"] == 2
+    document = read_document(out)
+    primitive = document.json["meshes"][0]["primitives"][0]
+    base = read_gltf(out).primitives[0]
+    for k, shape in enumerate([(shapes[1][0], shapes[1][1]), (p, normals)]):
+        target = primitive["targets"][k]
+        assert set(target) == {"POSITION", "NORMAL", "TEXCOORD_0", "TANGENT"}
+        delta = read_accessor(document, target["TANGENT"])
+        alone = morph_glb(tmp_path / f"shape{k}.glb", shape[0], shape[1], sheared, faces)
+        bake_file(alone, tmp_path / f"shape{k}_baked.glb", BakeOptions(tangents=TangentOptions(method=method)))
+        reference = read_gltf(tmp_path / f"shape{k}_baked.glb").primitives[0]
+        assert np.array_equal(reference.faces, base.faces)
+        assert np.abs(base.tangents[:, :3] + delta - reference.tangents[:, :3]).max() < 1e-6
+        assert np.abs(delta).max() > 0.05  # the shear turns the tangents: not trivially zero

@@ -120,12 +120,14 @@ def _read_primitive(document: GltfDocument, mesh_index: int, mesh: dict, primiti
     morph_targets = []
     for k, target in enumerate(primitive.get("targets", []) or []):
         deltas = {}
-        for semantic in ("POSITION", "NORMAL"):
-            if semantic in target:
-                values = _attribute(document, target[semantic], name, f"morph target {k} {semantic}", 3, n)
+        # The deltas the tangents of the morphed shape depend on: positions, normals and the UV
+        # set the tangents follow (kept as "TEXCOORD").
+        for semantic, stored, width in (("POSITION", "POSITION", 3), ("NORMAL", "NORMAL", 3), ("TEXCOORD", key, 2)):
+            if stored in target and (semantic != "TEXCOORD" or uvs is not None):
+                values = _attribute(document, target[stored], name, f"morph target {k} {stored}", width, n)
                 bad = ~np.isfinite(values).all(axis=1)
                 if bad.any():
-                    raise document.fail(f"{name}: non-finite morph target {k} {semantic} in {int(bad.sum())} vertices")
+                    raise document.fail(f"{name}: non-finite morph target {k} {stored} in {int(bad.sum())} vertices")
                 deltas[semantic] = values
         morph_targets.append(deltas)
     return Primitive(
