@@ -271,7 +271,7 @@ def test_a_child_process_that_dies_is_an_internal_error(monkeypatch):
     U = importlib.import_module("tangentbake.ingest.unwrap")
     monkeypatch.setattr(U, "MANY_MIN_TRIANGLES", 0)
     monkeypatch.setattr(U, "CHILD", "tangentbake.ingest.no_such_child")
-    with pytest.raises(InternalError, match="a worker process died .*No module named tangentbake.ingest.no_such_child"):
+    with pytest.raises(InternalError, match="a worker process died .*No module named 'tangentbake.ingest.no_such_child'"):
         U.unwrap_many(_meshes()[:2])
 
 

@@ -1,6 +1,7 @@
 """A process that unwraps meshes for :func:`tangentbake.ingest.unwrap.unwrap_many`.
 
-``python -m tangentbake.ingest._unwrap_child PARENT_PID``: reads jobs from standard input and
+``serve(PARENT_PID)``, started by unwrap._in_children (``python -c``, with the folder holding
+this package first on the path unless it is there already): reads jobs from standard input and
 answers each on the descriptor that was standard output when it started (standard output itself
 is pointed at standard error first, so nothing a library prints can corrupt an answer). Each
 message is an 8-byte little-endian length and a pickle (unwrap.read_message, write_message): a job is ``("unwrap", (positions,
@@ -54,7 +55,3 @@ def serve(parent: int) -> None:
         except Exception as error:  # handed to the parent, which raises it as an InternalError
             answer = ("internal", f"{type(error).__name__}: {error}")
         write_message(answers, answer)
-
-
-if __name__ == "__main__":
-    serve(int(sys.argv[1]))

@@ -503,13 +503,21 @@ def _in_children(tasks: list, workers: int, advance) -> list:
     results: list = [None] * len(tasks)
     failures: list = []
     lock = threading.Lock()
+    # The child imports this very package: its folder goes first on the child's path unless the
+    # child finds it there anyway (an installed package: site-packages must not go before the
+    # standard library).
     package_root = str(Path(__file__).resolve().parents[2])
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [package_root, os.environ.get("PYTHONPATH")])))
-    command = [sys.executable, "-m", CHILD, str(os.getpid())]
+    start = (
+        "import sys\n"
+        "if sys.argv[1] not in sys.path: sys.path.insert(0, sys.argv[1])\n"
+        f"from {CHILD} import serve\n"
+        "serve(int(sys.argv[2]))\n"
+    )
+    command = [sys.executable, "-c", start, package_root, str(os.getpid())]
 
     def serve():
         with tempfile.TemporaryFile() as errors:
-            child = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=errors, env=env)
+            child = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=errors)
             try:
                 while not failures:
                     try:
