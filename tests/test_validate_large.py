@@ -142,6 +142,21 @@ def test_report_does_not_depend_on_the_bands(tmp_path, monkeypatch):
         assert _report(path) == default[name], ("by texel", name)
 
 
+def test_report_is_the_same_with_the_numpy_kernels(tmp_path, monkeypatch):
+    """The compiled passes (validate/native.py) and their numpy twins give the same report."""
+    maps = _maps(tmp_path)
+    monkeypatch.setenv("TANGENTBAKE_NATIVE", "1")
+    assert kernels.available(), "the compiled kernels are not built"
+    compiled = {name: _report(path) for name, path in maps.items()}
+    monkeypatch.setenv("TANGENTBAKE_NATIVE", "0")
+    assert not kernels.available()
+    for name, path in maps.items():
+        assert _report(path) == compiled[name], name
+    # and the reports hold what the passes compute: the green verdict of each tangent-space map
+    codes = {name: {f["code"] for f in report["findings"]} for name, report in compiled.items()}
+    assert all("NORMALMAP_GREEN_CONVENTION" in codes[name] for name in ("8bit", "16bit", "widened", "two_channel"))
+
+
 @pytest.mark.slow
 def test_an_8192_map_validates_and_matches_its_tile(tmp_path):
     tile = F.encode(F.normals_from_height(F.fractal(1024, seed=7)))
