@@ -263,6 +263,28 @@ def test_meshes_unwrapped_at_once_in_child_processes_equal_one_by_one(monkeypatc
         assert a[3] == b[3] == report and report["charts"] > 0
 
 
+def test_where_no_child_process_can_start_the_meshes_are_unwrapped_here(monkeypatch):
+    import importlib
+    import subprocess
+
+    U = importlib.import_module("tangentbake.ingest.unwrap")
+    meshes = _meshes()
+    monkeypatch.setattr(U, "MANY_MIN_TRIANGLES", 0)
+    expected = U.unwrap_many(meshes[:2])
+
+    def refuse(*args, **kwargs):
+        raise OSError(12, "Cannot allocate memory")
+
+    monkeypatch.setattr(subprocess, "Popen", refuse)
+    done = []
+    here = U.unwrap_many(meshes, advance=done.append)
+    assert sorted(done) == sorted(len(faces) for _, faces in meshes)
+    assert isinstance(here[2], InputError)
+    for a, b in zip(here[:2], expected):
+        for x, y in zip(a[:3], b[:3]):
+            np.testing.assert_array_equal(x, y)
+
+
 def test_a_child_process_that_dies_is_an_internal_error(monkeypatch):
     import importlib
 

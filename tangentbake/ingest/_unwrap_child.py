@@ -34,8 +34,7 @@ def serve(parent: int) -> None:
     _die_with_parent(parent)
     answers = os.fdopen(os.dup(1), "wb")
     os.dup2(2, 1)
-    from ..errors import InputError
-    from .unwrap import chart_chunk, read_message, unwrap, write_message
+    from .unwrap import read_message, run_task, write_message
 
     jobs = sys.stdin.buffer
     while True:
@@ -43,15 +42,8 @@ def serve(parent: int) -> None:
         if job is None:
             answers.close()
             os._exit(0)
-        kind, payload = job
-        report: dict = {}
         try:
-            if kind == "chart":
-                answer = ("ok", chart_chunk(payload))
-            else:
-                answer = ("ok", unwrap(*payload, report=report) + (report,))
-        except InputError as error:
-            answer = ("input", error.problem)
+            answer = run_task(*job)
         except Exception as error:  # handed to the parent, which raises it as an InternalError
             answer = ("internal", f"{type(error).__name__}: {error}")
         write_message(answers, answer)

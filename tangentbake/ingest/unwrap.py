@@ -451,13 +451,10 @@ def unwrap_many(meshes: list, advance=None) -> list:
     workers = min(MANY_WORKERS or os.cpu_count() or 1, len(meshes))
     if workers <= 1 or sum(len(faces) for _, faces in meshes) < MANY_MIN_TRIANGLES:
         results = []
-        for positions, faces in meshes:
-            report: dict = {}
-            try:
-                results.append(unwrap(positions, faces, report=report) + (report,))
-            except InputError as error:
-                results.append(error)
-            advance(len(faces))
+        for mesh in meshes:
+            status, value = run_task("unwrap", mesh)
+            results.append(InputError(None, value) if status == "input" else value)
+            advance(len(mesh[1]))
         return results
     return _in_children([("unwrap", mesh, len(mesh[1])) for mesh in meshes], workers, advance)
 
@@ -485,12 +482,25 @@ def write_message(stream, message) -> None:
     stream.flush()
 
 
+def run_task(kind: str, payload):
+    """One task of _in_children, here: ("ok", the result), or ("input", problem) for an
+    InputError (the form a child answers in; InputError itself does not pickle)."""
+    try:
+        if kind == "chart":
+            return "ok", chart_chunk(payload)
+        report: dict = {}
+        return "ok", unwrap(*payload, report=report) + (report,)
+    except InputError as error:
+        return "input", error.problem
+
+
 def _in_children(tasks: list, workers: int, advance) -> list:
     """The answers to ``tasks`` ([(kind, payload, weight)]: "unwrap" (positions, faces) or
     "chart" a chunk; see _unwrap_child.py) from ``workers`` child processes, in task order, the
     heaviest handed out first; an InputError a task raised is its answer. Each child is fed by a
     thread of this process, which waits on pipes without the GIL. ``advance(weight)`` after
-    each task. A child that dies or fails otherwise is an InternalError."""
+    each task. A child that dies or fails otherwise is an InternalError; where no child can be
+    started at all (out of memory or processes), the tasks left run here."""
     import queue
     import subprocess
     import tempfile
@@ -515,18 +525,28 @@ def _in_children(tasks: list, workers: int, advance) -> list:
     )
     command = [sys.executable, "-c", start, package_root, str(os.getpid())]
 
+    def record(k: int, answer) -> None:
+        status, value = answer
+        if status == "internal":
+            raise InternalError(f"unwrap: {value}")
+        results[k] = InputError(None, value) if status == "input" else value
+        with lock:
+            advance(tasks[k][2])
+
     def serve():
         with tempfile.TemporaryFile() as errors:
-            child = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=errors)
+            try:
+                child = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=errors)
+            except OSError:
+                return  # no process to be had: the tasks left run in this process
             try:
                 while not failures:
                     try:
                         k = pending.get_nowait()
                     except queue.Empty:
                         break
-                    kind, payload, weight = tasks[k]
                     try:
-                        write_message(child.stdin, (kind, payload))
+                        write_message(child.stdin, tasks[k][:2])
                         answer = read_message(child.stdout)
                     except OSError:  # a broken pipe: the child is gone
                         answer = None
@@ -536,15 +556,10 @@ def _in_children(tasks: list, workers: int, advance) -> list:
                         errors.seek(0)
                         lines = errors.read().decode("utf-8", "replace").strip().splitlines()
                         raise InternalError(f"unwrap: a worker process died ({lines[-1] if lines else f'exit status {code}'})")
-                    status, value = answer
-                    if status == "internal":
-                        raise InternalError(f"unwrap: {value}")
-                    results[k] = InputError(None, value) if status == "input" else value
-                    with lock:
-                        advance(weight)
-            except (InternalError, OSError) as error:
+                    record(k, answer)
+            except Exception as error:  # raised by the caller's thread, below
                 failures.append(
-                    error if isinstance(error, InternalError) else InternalError(f"unwrap: a worker process failed ({error})")
+                    error if isinstance(error, InternalError) else InternalError(f"unwrap: a worker process failed ({error!r})")
                 )
             finally:
                 for stream in (child.stdin, child.stdout):
@@ -561,7 +576,12 @@ def _in_children(tasks: list, workers: int, advance) -> list:
         thread.join()
     if failures:
         raise failures[0]
-    return results
+    while True:
+        try:
+            k = pending.get_nowait()
+        except queue.Empty:
+            return results
+        record(k, run_task(*tasks[k][:2]))
 
 
 def _check_finite(uvs: np.ndarray) -> None:
