@@ -16,16 +16,24 @@ from .arrays import norm as _norm
 
 UNIT_TOLERANCE = 1e-6
 ORTHOGONAL_TOLERANCE = 1e-6
+# A TANGENT a file stores as normalized integers (KHR_mesh_quantization) is judged at the
+# coarsest precision the extension allows, signed 8 bits: the Khronos validator's unit-length
+# bound for it (rounding each component to a step of 1/127 moves the length by up to about
+# sqrt(3)/2 steps). Tools quantize to fewer bits than they store: glTF-Transform's default is
+# 10 bits in int16, 0.0013 off unit on Avocado.
+QUANTIZED_UNIT_TOLERANCE = 0.00674
 
 
-def problems(tangents: np.ndarray, faces: np.ndarray) -> list[str]:
-    """How per-vertex glTF tangents (k, 4) on ``faces`` break the contract; [] when they keep it."""
+def problems(tangents: np.ndarray, faces: np.ndarray, unit_tolerance: float = UNIT_TOLERANCE) -> list[str]:
+    """How per-vertex glTF tangents (k, 4) on ``faces`` break the contract; [] when they keep it.
+    ``unit_tolerance``: the unit-length bound (QUANTIZED_UNIT_TOLERANCE for a TANGENT read from
+    normalized integers)."""
     t = np.asarray(tangents, dtype=np.float64)
     found = []
     if not np.isfinite(t).all():
         found.append("non-finite values")
     with np.errstate(invalid="ignore", over="ignore"):
-        off_unit = np.abs(np.sqrt(_dot(t[:, :3], t[:, :3])) - 1.0) >= UNIT_TOLERANCE
+        off_unit = np.abs(np.sqrt(_dot(t[:, :3], t[:, :3])) - 1.0) >= unit_tolerance
     off_unit |= ~np.isfinite(t[:, :3]).all(axis=1)
     if off_unit.any():
         found.append(f"{int(np.count_nonzero(off_unit))} non-unit tangents")

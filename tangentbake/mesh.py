@@ -23,7 +23,7 @@ class PrimitiveStats:
     stage returns its primitive with ``stats.with_(...)`` of its own fields.
 
     From the reader: ``lost`` (what it could not keep), ``quantized_normals`` (NORMAL stored as
-    integers), ``uvs_ignored`` (``"identical"``: one UV at every vertex, dropped).
+    integers), ``quantized_tangents`` (TANGENT stored as normalized integers), ``uvs_ignored`` (``"identical"``: one UV at every vertex, dropped).
     From ingest.prepare: ``normals_computed``, ``normals_repaired`` (rows replaced),
     ``unwrapped``, ``unwrap_reason`` (``"no-uvs"``, ``"uvs-identical"``, ``"unwrap-always"``),
     ``atlas`` (the unwrap's quality report).
@@ -34,6 +34,7 @@ class PrimitiveStats:
 
     lost: tuple[str, ...] = ()
     quantized_normals: bool = False
+    quantized_tangents: bool = False
     uvs_ignored: str | None = None
     normals_computed: bool = False
     normals_repaired: int = 0
@@ -71,8 +72,8 @@ class Primitive:
         (repaired rows take the repaired normal); MikkTSpace mode welds on these, as the
         reference welds on the values it is given. None where normals were computed.
     morph_targets : glTF morph targets, one dict per target of float64 deltas over the vertices
-        as loaded ({"POSITION": (n0, 3), "NORMAL": (n0, 3)}, only the ones the target has; index
-        them through ``source_vertex``)
+        as loaded ({"POSITION": (n0, 3), "NORMAL": (n0, 3), "TEXCOORD": (n0, 2)} for the UV set
+        ``uvs`` came from, only the ones the target has; index them through ``source_vertex``)
     morph_tangents : after a bake, one (n, 3) float64 TANGENT delta per morph target in this
         primitive's vertex layout, or None for a target that gets none
     """

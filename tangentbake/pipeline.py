@@ -26,13 +26,17 @@ UNIT_TOLERANCE = contract.UNIT_TOLERANCE
 
 
 def tangent_problems(primitive: Primitive) -> list[str]:
-    """How ``primitive.tangents`` breaks the output contract (tangentbake/contract.py)."""
-    return contract.problems(primitive.tangents, primitive.faces)
+    """How ``primitive.tangents`` breaks the output contract (tangentbake/contract.py), a TANGENT
+    the file stores as normalized integers judged at the 8-bit quantization's unit tolerance."""
+    quantized = primitive.stats.quantized_tangents
+    tolerance = contract.QUANTIZED_UNIT_TOLERANCE if quantized else contract.UNIT_TOLERANCE
+    return contract.problems(primitive.tangents, primitive.faces, tolerance)
 
 
 def check_tangents(primitive: Primitive) -> None:
-    """Refuse to write tangents that break the output contract (docs/conventions.md, Output TANGENT)."""
-    problems = tangent_problems(primitive)
+    """Refuse to write baked tangents that break the output contract (docs/conventions.md, Output
+    TANGENT), at full float precision whatever the input stored."""
+    problems = contract.problems(primitive.tangents, primitive.faces)
     if problems:
         raise InternalError(f"tangents: {primitive.name}: {', '.join(problems)} — this is a bug, please report it")
 

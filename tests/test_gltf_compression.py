@@ -606,3 +606,34 @@ def test_khr_meshopt_input_is_read_and_kept(compressed, name, tmp_path):
     for field in ("positions", "normals", "uvs", "tangents", "faces"):
         np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
     assert_valid_gltf(outputs["khr"])
+
+
+def test_a_quantized_input_tangent_is_kept_when_it_meets_the_contract_at_8_bits(tmp_path):
+    """KHR_mesh_quantization TANGENT (glTF-Transform's quantize: 10 bits in int16, up to 0.0013 off
+    unit): kept as stored without --overwrite, judged at the 8-bit unit bound; the same TANGENT
+    with broken w is re-baked, and --overwrite re-bakes it at full float precision."""
+    baked, quantized = tmp_path / "baked.glb", tmp_path / "q.glb"
+    bake_file(SOURCES["Avocado"], baked, BakeOptions())
+    gltf_transform("quantize", baked, quantized)
+    tree = _json(quantized)
+    index = tree["meshes"][0]["primitives"][0]["attributes"]["TANGENT"]
+    assert tree["accessors"][index]["componentType"] == 5122
+    stored = read_accessor(read_document(quantized), index)
+    assert np.abs(np.linalg.norm(stored[:, :3], axis=1) - 1.0).max() > 1e-4  # not float-unit
+    out = tmp_path / "kept.glb"
+    summary = bake_file(quantized, out, BakeOptions())
+    assert summary["primitives"][0]["status"] == "kept"
+    assert_valid_gltf(out)
+    written = read_document(out)
+    kept = written.json["meshes"][0]["primitives"][0]["attributes"]["TANGENT"]
+    assert written.json["accessors"][kept]["componentType"] == 5122
+    np.testing.assert_array_equal(read_accessor(written, kept), stored)
+
+    broken = json.loads(json.dumps(tree))
+    broken["accessors"][index]["normalized"] = False  # raw int16: nowhere near unit, w = 32767
+    summary = bake_file(_with_json(quantized, broken, tmp_path / "broken.glb"), tmp_path / "b.glb", BakeOptions())
+    assert summary["primitives"][0]["status"] == "baked" and "non-unit" in summary["primitives"][0]["rebaked"]
+    summary = bake_file(quantized, tmp_path / "over.glb", BakeOptions(overwrite=True))
+    assert summary["primitives"][0]["status"] == "baked"
+    tangents = read_gltf(tmp_path / "over.glb").primitives[0].tangents
+    assert np.abs(np.linalg.norm(tangents[:, :3], axis=1) - 1.0).max() < 1e-6

@@ -141,7 +141,10 @@ def _read_primitive(document: GltfDocument, mesh_index: int, mesh: dict, primiti
         texcoord=texcoord,
         indexed="indices" in primitive,
         morph_targets=tuple(morph_targets),
-        stats=PrimitiveStats(quantized_normals=normals is not None and _is_integer(document, attributes["NORMAL"])),
+        stats=PrimitiveStats(
+            quantized_normals=normals is not None and _is_integer(document, attributes["NORMAL"]),
+            quantized_tangents=tangents is not None and _is_integer(document, attributes["TANGENT"]),
+        ),
     )
 
 

@@ -24,12 +24,13 @@ import numpy as np
 from .. import fpmath
 from ..arrays import cross as _cross
 from ..arrays import dot as _dot
+from ..contract import QUANTIZED_UNIT_TOLERANCE
 from ..mesh import Primitive
 from ..options import TangentOptions
 from ..tangents import bake_tangents, triangle_frames
 from .findings import Finding, finding
 
-BYTE_UNIT_ERROR = 0.00674  # |1 - |v|| of signed 8-bit quantization, the validator's bound
+BYTE_UNIT_ERROR = QUANTIZED_UNIT_TOLERANCE  # |1 - |v|| of signed 8-bit quantization, the validator's bound
 SHORT_UNIT_ERROR = 1e-4  # signed 16-bit quantization stays well inside float precision's 1e-4 here
 EXAMPLES = 10
 
