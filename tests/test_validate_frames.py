@@ -8,7 +8,7 @@ import pytest
 from tangentbake import generate
 from tangentbake.options import METHODS, TangentOptions
 from tangentbake.tangents import bake_tangents
-from tangentbake.validate import ValidateOptions, check_tangent_data
+from tangentbake.validate import ValidateOptions, check_tangent_data, frames
 from tangentbake.validate.options import COMPARE_METHODS
 
 
@@ -83,6 +83,37 @@ def test_byte_quantized_tangents_get_their_own_tolerance(torus):
     assert codes(findings) == []
     findings, _ = check_tangent_data(with_tangents(torus, quantized), ValidateOptions(compare=()))
     assert "TANGENT_UNIT_IMPRECISE" in codes(findings)
+
+
+def _short_grid(values: np.ndarray, bits: int) -> np.ndarray:
+    """``values`` quantized to ``bits`` bits and stored as normalized SHORT, as glTF-Transform's
+    quantize does (10 bits by default): the decoded q / 32767 of q = round(round(v s) 32767 / s)."""
+    scale = 2 ** (bits - 1) - 1
+    return np.round(np.round(values * scale) * 32767 / scale) / 32767
+
+
+def test_short_data_on_a_coarser_grid_gets_that_grid_s_tolerance(torus):
+    coarse = torus.tangents.copy()
+    coarse[:, :3] = _short_grid(torus.tangents[:, :3], 10)
+    primitive = with_tangents(torus, coarse)
+    primitive = primitive.with_(normals=_short_grid(torus.normals, 10))
+    options = ValidateOptions(compare=())
+    # judged as float, the 10-bit rounding is off unit and off perpendicular ...
+    as_float = codes(check_tangent_data(primitive, options)[0])
+    assert {"TANGENT_UNIT_IMPRECISE", "NORMAL_UNIT_IMPRECISE", "TANGENT_NOT_ORTHOGONAL"} <= set(as_float)
+    # ... but as SHORT data on that grid it is what the grid allows
+    findings, _ = check_tangent_data(primitive, options, tangent_component="SHORT", normal_component="SHORT")
+    assert codes(findings) == []
+    # a real defect on full 16-bit data is still found
+    fine = torus.tangents.copy()
+    fine[:, :3] = _short_grid(torus.tangents[:, :3] * (1.0 + 5e-4), 16)
+    findings, _ = check_tangent_data(with_tangents(torus, fine), options, tangent_component="SHORT")
+    assert codes(findings) == ["TANGENT_UNIT_IMPRECISE"]
+    # and no grid is taken coarser than 8 bits: 4-bit data is judged as BYTE data would be
+    assert frames.quantization_error(_short_grid(torus.tangents[:, :3], 4), "SHORT") == frames.BYTE_UNIT_ERROR
+    assert frames.quantization_error(_short_grid(torus.tangents[:, :3], 10), "SHORT") == pytest.approx(
+        np.sqrt(3) / 2 / 511, rel=0.02
+    )
 
 
 def test_non_finite_and_non_orthogonal(torus):

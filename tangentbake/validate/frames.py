@@ -32,6 +32,27 @@ from .findings import Finding, finding
 
 BYTE_UNIT_ERROR = QUANTIZED_UNIT_TOLERANCE  # |1 - |v|| of signed 8-bit quantization, the validator's bound
 SHORT_UNIT_ERROR = 1e-4  # signed 16-bit quantization stays well inside float precision's 1e-4 here
+SHORT_ONE = 32767  # a normalized SHORT's value is q / 32767
+
+
+def quantization_error(values: np.ndarray, component: str) -> float:
+    """How far rounding to the stored grid can move a unit vector's length (and its dot product
+    with another unit vector): 0 for FLOAT, BYTE_UNIT_ERROR for BYTE, and for SHORT sqrt(3)/2
+    steps of the grid the values lie on. Tools quantize to fewer bits than a SHORT holds
+    (glTF-Transform's default: 10 bits, every value a multiple of about 64/32767), so the step is
+    read from the data, as the smallest gap between the distinct magnitudes stored, and taken
+    no coarser than 8 bits' (this never allows more than BYTE data does)."""
+    if component == "BYTE":
+        return BYTE_UNIT_ERROR
+    if component != "SHORT":
+        return 0.0
+    stored = values[np.isfinite(values).all(axis=1)]
+    magnitudes = np.unique(np.rint(np.abs(stored) * SHORT_ONE))
+    gaps = np.diff(magnitudes)
+    step = float(gaps.min()) if len(gaps) else 1.0
+    return min(float(np.sqrt(3.0)) * 0.5 * step / SHORT_ONE, BYTE_UNIT_ERROR)
+
+
 EXAMPLES = 10
 
 
@@ -110,8 +131,9 @@ def _unit_checks(values, kind: str, component: str, t, where: dict, out: list[Fi
         )
     length = _norm(np.where(finite[:, None], values, 0.0))
     deviation = np.where(finite, np.abs(length - 1.0), 0.0)
-    error_limit = max(t.vector_unit_error, BYTE_UNIT_ERROR if component == "BYTE" else 0.0)
-    warn_limit = error_limit if component == "BYTE" else t.vector_unit_tolerance
+    rounding = quantization_error(values, component)
+    error_limit = max(t.vector_unit_error, rounding)
+    warn_limit = error_limit if component == "BYTE" else max(t.vector_unit_tolerance, rounding)
     errors = deviation > error_limit
     if errors.any():
         zero = int(np.count_nonzero(finite & (length == 0.0)))
@@ -190,8 +212,20 @@ def check_tangent_data(
     )
     n_length = _norm(np.where(n_finite[:, None], primitive.normals, 0.0))
     unit_normals = np.where((n_length > 0)[:, None], primitive.normals / np.where(n_length > 0, n_length, 1.0)[:, None], 0.0)
+    rounding = quantization_error(xyz, tangent_component) + quantization_error(primitive.normals, normal_component)
     _check_orthogonal(
-        report, stats, xyz, t_finite, n_finite, n_length, unit_normals, referenced, tangent_component, normal_component, t
+        report,
+        stats,
+        xyz,
+        t_finite,
+        n_finite,
+        n_length,
+        unit_normals,
+        referenced,
+        tangent_component,
+        normal_component,
+        rounding,
+        t,
     )
     varies = _check_one_sign_per_triangle(report, stats, primitive)
     if primitive.uvs is None:
@@ -220,14 +254,30 @@ def _check_tangent_values(report: _Report, primitive: Primitive, component: str,
 
 
 def _check_orthogonal(
-    report: _Report, stats, xyz, t_finite, n_finite, n_length, unit_normals, referenced, tangent_component, normal_component, t
+    report: _Report,
+    stats,
+    xyz,
+    t_finite,
+    n_finite,
+    n_length,
+    unit_normals,
+    referenced,
+    tangent_component,
+    normal_component,
+    rounding,
+    t,
 ) -> None:
-    """Step 3: T . N with both normalized, so the cosine of their angle, not a length effect."""
+    """Step 3: T . N with both normalized, so the cosine of their angle, not a length effect.
+    ``rounding``: how far storing both on their grids can move it (quantization_error)."""
     t_length = _norm(np.where(t_finite[:, None], xyz, 0.0))
     usable = t_finite & n_finite & (t_length > 0) & (n_length > 0) & referenced
     cosine = np.zeros(len(xyz))
     cosine[usable] = _dot(xyz[usable], unit_normals[usable]) / t_length[usable]
-    ortho_limit = max(t.orthogonal_tolerance, 2 * BYTE_UNIT_ERROR if "BYTE" in (tangent_component, normal_component) else 0.0)
+    # Rounding both vectors to their grids moves T . N by up to the sum of their errors; BYTE data
+    # keeps its rule of twice the 8-bit bound.
+    ortho_limit = max(
+        t.orthogonal_tolerance, 2 * BYTE_UNIT_ERROR if "BYTE" in (tangent_component, normal_component) else 0.0, rounding
+    )
     skew = np.abs(cosine) > ortho_limit
     stats["max_abs_tangent_dot_normal"] = float(np.abs(cosine).max()) if len(cosine) else 0.0
     if skew.any():
