@@ -777,12 +777,7 @@ def _primitive(path, index, several, name, vertices, faces, normals, uv) -> Prim
         uv = np.asarray(uv, dtype=np.float64)
         if uv.shape != (len(vertices), 2):
             raise InputError(path, f"{label}: {len(uv)} UVs for {len(vertices)} vertices")
-        bad = ~np.isfinite(uv).all(axis=1)
-        if bad.any():
-            raise InputError(path, f"{label}: non-finite UVs in {int(bad.sum())} vertices")
-        bad = np.abs(uv).max(axis=1) > FLOAT32_MAX
-        if bad.any():
-            raise InputError(path, f"{label}: UVs beyond float32's range (|x| > 3.4e38) in {int(bad.sum())} vertices")
+        check_values(path, label, "UVs", uv, "vertices")
         if (uv == uv[0]).all():
             # One UV everywhere (COLLADA and 3DS without texture coordinates come out of MeshLab
             # as all (0, 0) or all (0.5, 0.5)): no triangle has a UV area, so these are no UVs.
