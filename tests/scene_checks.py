@@ -40,6 +40,20 @@ def bake(source, out: Path, *args, env=None) -> dict:
     return summary
 
 
+def assert_embedded_map_used(source, out: Path) -> None:
+    """A bake of ``source`` (whose normal map is only inside the file) loses nothing and writes
+    exactly the fixture's Avocado_normal.png into the GLB ``out`` as the material's normal map."""
+    from tangentbake.gltf.document import buffer_view_bytes
+
+    png = (ROOT / "fixtures" / "FbxUsd" / "Avocado_normal.png").read_bytes()
+    summary = bake(source, out)
+    assert "lost" not in summary["primitives"][0]
+    document = read_gltf(out).gltf
+    (image,) = document.json["images"]
+    assert buffer_view_bytes(document, image["bufferView"]) == png
+    assert document.json["materials"][0]["normalTexture"] == {"index": 0}
+
+
 def assert_fails(tmp_path, source, problem_start: str):
     """`bake SOURCE` exits 2 with one line naming SOURCE and starting with PROBLEM_START; no
     output, nothing on stdout."""

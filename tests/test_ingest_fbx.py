@@ -19,6 +19,7 @@ from scene_checks import (
     CUBE_GLTF,
     FIXTURES,
     assert_avocado_scene,
+    assert_embedded_map_used,
     assert_fails,
     assert_same_tangents,
     bake,
@@ -235,12 +236,4 @@ def test_ngons_are_triangulated_and_a_mesh_without_uvs_is_unwrapped(tmp_path):
 def test_a_normal_map_embedded_in_the_fbx_is_used_where_no_file_is_beside_it(tmp_path):
     alone = tmp_path / "Avocado_embedded.fbx"
     alone.write_bytes((FIXTURES / "FbxUsd" / "Avocado_embedded.fbx").read_bytes())
-    png = (FIXTURES / "FbxUsd" / "Avocado_normal.png").read_bytes()
-    summary = bake(alone, tmp_path / "out.glb")
-    assert "lost" not in summary["primitives"][0]
-    from tangentbake.gltf.document import buffer_view_bytes
-
-    document = read_gltf(tmp_path / "out.glb").gltf
-    (image,) = document.json["images"]
-    assert buffer_view_bytes(document, image["bufferView"]) == png
-    assert document.json["materials"][0]["normalTexture"] == {"index": 0}
+    assert_embedded_map_used(alone, tmp_path / "out.glb")

@@ -15,6 +15,7 @@ from scene_checks import (
     CUBE_GLTF,
     FIXTURES,
     assert_avocado_scene,
+    assert_embedded_map_used,
     assert_fails,
     assert_same_tangents,
     bake,
@@ -274,14 +275,8 @@ def test_a_normal_map_inside_a_usdz_is_embedded(tmp_path):
     package = tmp_path / "Avocado.usdz"
     UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(tmp_path / "Avocado.usdc")), str(package))
     (tmp_path / "Avocado_normal.png").unlink()  # only the copy inside the package is left
+    assert_embedded_map_used(package, tmp_path / "out.glb")
     png = (FIXTURES / "FbxUsd" / "Avocado_normal.png").read_bytes()
-    summary = bake(package, tmp_path / "out.glb")
-    assert "lost" not in summary["primitives"][0]
-    tree = read_gltf(tmp_path / "out.glb").gltf
-    (image,) = tree.json["images"]
-    from tangentbake.gltf.document import buffer_view_bytes
-
-    assert buffer_view_bytes(tree, image["bufferView"]) == png
     bake(package, tmp_path / "out.gltf")
     (image,) = json.loads((tmp_path / "out.gltf").read_text())["images"]
     assert base64.b64decode(image["uri"].removeprefix("data:image/png;base64,")) == png

@@ -115,8 +115,9 @@ def _pct(x: float) -> str:
     return f"{100 * x:.3g}%"
 
 
-def _unit_checks(values, kind: str, component: str, t, where: dict, out: list[Finding], pointer: str | None):
-    """Finite and unit length of (n, 3) vectors; returns the finite mask."""
+def _unit_checks(values, kind: str, component: str, rounding: float, t, where: dict, out: list[Finding], pointer: str | None):
+    """Finite and unit length of (n, 3) vectors stored as ``component`` on a grid whose rounding
+    moves a length by up to ``rounding`` (quantization_error); returns the finite mask."""
     finite = np.isfinite(values).all(axis=1)
     if not finite.all():
         bad = ~finite
@@ -131,7 +132,6 @@ def _unit_checks(values, kind: str, component: str, t, where: dict, out: list[Fi
         )
     length = _norm(np.where(finite[:, None], values, 0.0))
     deviation = np.where(finite, np.abs(length - 1.0), 0.0)
-    rounding = quantization_error(values, component)
     error_limit = max(t.vector_unit_error, rounding)
     warn_limit = error_limit if component == "BYTE" else max(t.vector_unit_tolerance, rounding)
     errors = deviation > error_limit
@@ -201,32 +201,24 @@ def check_tangent_data(
     referenced = np.zeros(len(xyz), dtype=bool)
     referenced[primitive.faces.ravel()] = True
 
-    t_finite = _check_tangent_values(report, primitive, tangent_component, t)
+    t_rounding = quantization_error(xyz, tangent_component)
+    t_finite = _check_tangent_values(report, primitive, tangent_component, t_rounding, t)
     if primitive.normals is None:
         report.add(
             "TANGENT_WITHOUT_NORMAL", "TANGENT without NORMAL: glTF renderers must use flat normals and ignore these tangents"
         )
         return report.findings, stats
+    n_rounding = quantization_error(primitive.normals, normal_component)
     n_finite = _unit_checks(
-        primitive.normals, "NORMAL", normal_component, t, report.where, report.findings, report.normal_pointer
+        primitive.normals, "NORMAL", normal_component, n_rounding, t, report.where, report.findings, report.normal_pointer
     )
     n_length = _norm(np.where(n_finite[:, None], primitive.normals, 0.0))
     unit_normals = np.where((n_length > 0)[:, None], primitive.normals / np.where(n_length > 0, n_length, 1.0)[:, None], 0.0)
-    rounding = quantization_error(xyz, tangent_component) + quantization_error(primitive.normals, normal_component)
-    _check_orthogonal(
-        report,
-        stats,
-        xyz,
-        t_finite,
-        n_finite,
-        n_length,
-        unit_normals,
-        referenced,
-        tangent_component,
-        normal_component,
-        rounding,
-        t,
-    )
+    # Rounding both vectors to their grids moves T . N by up to the sum of their errors; BYTE data
+    # keeps its rule of twice the 8-bit bound.
+    byte = 2 * BYTE_UNIT_ERROR if "BYTE" in (tangent_component, normal_component) else 0.0
+    limit = max(t.orthogonal_tolerance, byte, t_rounding + n_rounding)
+    _check_orthogonal(report, stats, xyz, t_finite, n_finite, n_length, unit_normals, referenced, limit)
     varies = _check_one_sign_per_triangle(report, stats, primitive)
     if primitive.uvs is None:
         return report.findings, stats
@@ -235,10 +227,10 @@ def check_tangent_data(
     return report.findings, stats
 
 
-def _check_tangent_values(report: _Report, primitive: Primitive, component: str, t) -> np.ndarray:
+def _check_tangent_values(report: _Report, primitive: Primitive, component: str, rounding: float, t) -> np.ndarray:
     """Step 1: TANGENT xyz finite and unit, w exactly +1 or -1; returns the finite vertices."""
     xyz, w = primitive.tangents[:, :3], primitive.tangents[:, 3]
-    t_finite = _unit_checks(xyz, "TANGENT", component, t, report.where, report.findings, report.tangent_pointer)
+    t_finite = _unit_checks(xyz, "TANGENT", component, rounding, t, report.where, report.findings, report.tangent_pointer)
     t_finite &= np.isfinite(w)
     sign_ok = (w == 1.0) | (w == -1.0)
     if not sign_ok.all():
@@ -253,38 +245,20 @@ def _check_tangent_values(report: _Report, primitive: Primitive, component: str,
     return t_finite
 
 
-def _check_orthogonal(
-    report: _Report,
-    stats,
-    xyz,
-    t_finite,
-    n_finite,
-    n_length,
-    unit_normals,
-    referenced,
-    tangent_component,
-    normal_component,
-    rounding,
-    t,
-) -> None:
-    """Step 3: T . N with both normalized, so the cosine of their angle, not a length effect.
-    ``rounding``: how far storing both on their grids can move it (quantization_error)."""
+def _check_orthogonal(report: _Report, stats, xyz, t_finite, n_finite, n_length, unit_normals, referenced, limit) -> None:
+    """Step 3: T . N with both normalized, so the cosine of their angle, not a length effect;
+    TANGENT_NOT_ORTHOGONAL above ``limit``."""
     t_length = _norm(np.where(t_finite[:, None], xyz, 0.0))
     usable = t_finite & n_finite & (t_length > 0) & (n_length > 0) & referenced
     cosine = np.zeros(len(xyz))
     cosine[usable] = _dot(xyz[usable], unit_normals[usable]) / t_length[usable]
-    # Rounding both vectors to their grids moves T . N by up to the sum of their errors; BYTE data
-    # keeps its rule of twice the 8-bit bound.
-    ortho_limit = max(
-        t.orthogonal_tolerance, 2 * BYTE_UNIT_ERROR if "BYTE" in (tangent_component, normal_component) else 0.0, rounding
-    )
-    skew = np.abs(cosine) > ortho_limit
+    skew = np.abs(cosine) > limit
     stats["max_abs_tangent_dot_normal"] = float(np.abs(cosine).max()) if len(cosine) else 0.0
     if skew.any():
         report.add(
             "TANGENT_NOT_ORTHOGONAL",
             f"{int(skew.sum())} of {int(usable.sum())} tangents are not perpendicular to their normal "
-            f"(|T.N| up to {np.abs(cosine).max():.3g}, limit {ortho_limit:g}); Gram-Schmidt them against N",
+            f"(|T.N| up to {np.abs(cosine).max():.3g}, limit {limit:g}); Gram-Schmidt them against N",
             vertices=_examples(skew),
         )
 
