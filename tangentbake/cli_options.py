@@ -10,11 +10,15 @@ cannot drift apart. Importing this module costs click only (``tangentbake --help
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import sys
+from pathlib import Path
 from typing import NoReturn
 
 import click
+from click.core import ParameterSource
 
 from .errors import TangentbakeError, one_line
 from .options import COMPRESS_MODES, METHODS, UNWRAP_MODES, WEIGHTS, BakeOptions, IngestOptions, TangentOptions, default
@@ -48,17 +52,144 @@ def print_summary(summary: dict, as_json: bool, quiet: bool, lines) -> None:
             click.echo(line, err=True)
 
 
-class GreenChoice(click.Choice):
+def warn(text: str) -> None:
+    """One warning line on stderr, the way every command prints one."""
+    click.echo(f"tangentbake: warning: {one_line(text)}", err=True)
+
+
+def suggestion(value: str, choices) -> str:
+    """`` (did you mean X?)`` for the choice closest to a mistyped ``value`` (difflib), or ""."""
+    import difflib
+
+    close = difflib.get_close_matches(str(value).lower(), [str(c).lower() for c in choices], n=1, cutoff=0.6)
+    return f" (did you mean {close[0]}?)" if close else ""
+
+
+class Choice(click.Choice):
+    """A choice read case-insensitively (``DX``, ``MikkTSpace``), with ``aliases`` (other
+    spellings of a choice, such as gl for opengl) and, for a mistyped value, the closest choice
+    in the one-line error. The command receives the canonical spelling."""
+
+    def __init__(self, choices, aliases: dict | None = None):
+        super().__init__(tuple(choices), case_sensitive=False)
+        self.aliases = {str(k).casefold(): v for k, v in (aliases or {}).items()}
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, str):
+            value = self.aliases.get(value.casefold(), value)
+        return super().convert(value, param, ctx)
+
+    def get_invalid_choice_message(self, value, ctx) -> str:
+        known = [*map(str, self.choices), *self.aliases]
+        return f"{value!r} is not one of {', '.join(map(str, self.choices))}" + suggestion(value, known)
+
+
+class GreenChoice(Choice):
     """opengl or directx (plus ``extra`` choices such as auto); gl and dx are read as aliases and
     the canonical spelling is what the command receives, so both spellings run the same code."""
 
     def __init__(self, extra: tuple[str, ...] = ()):
-        super().__init__((*GREEN_CONVENTIONS, *extra))
+        super().__init__((*GREEN_CONVENTIONS, *extra), aliases=GREEN_ALIASES)
 
-    def convert(self, value, param, ctx):
-        if isinstance(value, str):
-            value = GREEN_ALIASES.get(value, value)
-        return super().convert(value, param, ctx)
+
+class Option(click.Option):
+    """An option with deprecated spellings: ``aliases`` are (flag, hidden option name) pairs of
+    hidden options (see ``alias``) whose value this option takes, with one warning line naming
+    the new spelling. A repeatable option adds the alias's values to its own; a single value
+    given under both spellings must agree."""
+
+    def __init__(self, *args, aliases=(), **kwargs):
+        super().__init__(*args, **kwargs)
+        self.aliases = tuple(aliases)
+
+    def consume_value(self, ctx, opts):
+        value, source = super().consume_value(ctx, opts)
+        given = source == ParameterSource.COMMANDLINE
+        for flag, name in self.aliases:
+            if name not in opts:
+                continue
+            old = opts[name]
+            if not ctx.resilient_parsing:
+                warn(f"{flag} is deprecated; use {self.opts[-1]}")
+            if self.multiple:
+                value = (*(value if given else ()), *old)
+            elif given and value != old:
+                raise click.BadParameter(f"given as {self.opts[-1]} and as {flag} with different values", ctx=ctx, param=self)
+            else:
+                value = old
+            source, given = ParameterSource.COMMANDLINE, True
+        return value, source
+
+
+def alias(flag: str, of: str, *, is_flag: bool = False, multiple: bool = False):
+    """The hidden option of a deprecated spelling ``flag`` of option ``of`` (whose Option lists
+    ``(flag, alias_name(flag))`` in its ``aliases``)."""
+    kind = {"is_flag": True} if is_flag else {"multiple": multiple, "metavar": "VALUE"}
+    return click.option(flag, alias_name(flag), hidden=True, expose_value=False, help=f"Deprecated: {of}.", **kind)
+
+
+def alias_name(flag: str) -> str:
+    return "deprecated_" + flag.lstrip("-").replace("-", "_")
+
+
+def with_aliases(flags, of: str, *, is_flag: bool = False, multiple: bool = False):
+    """(aliases for Option, decorators adding the hidden options) for deprecated ``flags`` of ``of``."""
+    return tuple((f, alias_name(f)) for f in flags), [alias(f, of, is_flag=is_flag, multiple=multiple) for f in flags]
+
+
+def _stack(decorators, command):
+    for decorator in reversed(decorators):
+        command = decorator(command)
+    return command
+
+
+@contextlib.contextmanager
+def output_folders(*paths):
+    """Create the missing folders of each output path (None skipped), as batch creates OUT_DIR;
+    when the command then fails, the folders it created and left empty are removed again, so a
+    refused input leaves nothing behind."""
+    from .errors import OutputError
+
+    created = []
+    for path in paths:
+        if path is None:
+            continue
+        parent = Path(os.path.abspath(path)).parent
+        missing = []
+        while not parent.exists() and parent != parent.parent:
+            missing.append(parent)
+            parent = parent.parent
+        for folder in reversed(missing):
+            try:
+                folder.mkdir()
+            except FileExistsError:
+                continue
+            except OSError as error:
+                _remove_empty(created)
+                raise OutputError(f"{path}: cannot create the folder {folder}: {error.strerror or error}") from None
+            created.append(folder)
+    try:
+        yield
+    except BaseException:
+        _remove_empty(created)
+        raise
+
+
+def _remove_empty(folders) -> None:
+    for folder in reversed(folders):
+        try:
+            folder.rmdir()
+        except OSError:  # something was written into it: not ours to remove
+            pass
+
+
+def as_given(written, output) -> str:
+    """``written`` (a file an output wrote: the output itself or a file beside it) spelled as
+    the command line spelled ``output``: relative where the output was given relative."""
+    written, given = Path(written), Path(output)
+    if os.path.abspath(written.parent) == os.path.abspath(given.parent):
+        return str(given.parent / written.name)
+    return str(written)
 
 
 def output_option(help: str, *, folder: bool = False, dest: str = "output"):
@@ -83,16 +214,81 @@ def file_option(name: str, help: str, *, dest: str | None = None):
     return click.option(*names, type=click.Path(dir_okay=False, path_type=str), default=None, help=help)
 
 
-def choice_option(name: str, choices, default, help: str, *, dest: str | None = None):
-    """One of ``choices``, its default shown in --help."""
+def choice_option(name: str, choices, default, help: str, *, dest: str | None = None, aliases: dict | None = None):
+    """One of ``choices`` (case-insensitive, ``aliases`` for other spellings), its default shown in --help."""
     names = (name,) if dest is None else (name, dest)
-    return click.option(*names, type=click.Choice(choices), default=default, show_default=True, help=help)
+    return click.option(*names, type=Choice(choices, aliases), default=default, show_default=True, help=help)
 
 
-def green_option(name: str, help: str, *, default=None, extra: tuple[str, ...] = (), dest: str | None = None):
-    """A green-convention option (GreenChoice); its default shown when there is one."""
+def green_option(
+    name: str, help: str, *, default=None, extra: tuple[str, ...] = (), dest: str | None = None, deprecated: tuple[str, ...] = ()
+):
+    """A green-convention option (GreenChoice); its default shown when there is one; ``deprecated``:
+    older spellings of the flag, hidden, each warned about."""
     names = (name,) if dest is None else (name, dest)
-    return click.option(*names, type=GreenChoice(extra), default=default, show_default=default is not None, help=help)
+    aliases, hidden = with_aliases(deprecated, name)
+    option = click.option(
+        *names, cls=Option, aliases=aliases, type=GreenChoice(extra), default=default, show_default=default is not None, help=help
+    )
+    return lambda command: _stack([option, *hidden], command)
+
+
+def method_option(help: str, *, default=None, multiple: bool = False, deprecated: tuple[str, ...] = (), lists: bool = False):
+    """--method: a tangent method (tangentbake.options.METHODS). ``multiple``: repeatable (the
+    parameter is a tuple, () when not given); ``lists``: each value may also be a comma list
+    (bench's earlier --methods). ``deprecated``: older spellings, hidden, each warned about."""
+    aliases, hidden = with_aliases(deprecated, "--method", multiple=multiple)
+    kind = MethodList() if lists else Choice(METHODS)
+    extra = {"callback": _flatten} if lists else {}
+    option = click.option(
+        "--method",
+        cls=Option,
+        aliases=aliases,
+        type=kind,
+        multiple=multiple,
+        default=() if multiple else default,
+        show_default=default is not None and not multiple,
+        help=help,
+        **extra,
+    )
+    return lambda command: _stack([option, *hidden], command)
+
+
+class MethodList(click.ParamType):
+    """A tangent method or a comma list of them (each read as Choice reads one)."""
+
+    name = "method"
+
+    def get_metavar(self, param, ctx):
+        return "[" + "|".join(METHODS) + "][,...]"
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, tuple):
+            return value
+        parts = [part.strip() for part in str(value).split(",") if part.strip()]
+        if not parts:
+            self.fail("an empty list of methods", param, ctx)
+        return tuple(Choice(METHODS).convert(part, param, ctx) for part in parts)
+
+
+def _flatten(ctx, param, value):
+    return tuple(dict.fromkeys(m for group in value for m in (group if isinstance(group, tuple) else (group,))))
+
+
+def unwrap_option(help: str = "", value=None):
+    """--unwrap auto|always|never (UV unwrapping of a mesh without UVs with xatlas), default auto."""
+    return choice_option(
+        "--unwrap",
+        UNWRAP_MODES,
+        default(IngestOptions, "unwrap") if value is None else value,
+        help
+        or "UV unwrapping with xatlas: auto (only meshes without UVs), always (every mesh), never (a mesh without UVs is an error).",
+    )
+
+
+def jobs_option(help: str = "Worker processes [default: one per CPU].", value=0):
+    """-j/--jobs N: how many files run at once (0: one per CPU)."""
+    return click.option("-j", "--jobs", type=click.IntRange(0), default=value, metavar="N", help=help)
 
 
 # --- the bake options (bake and batch) ----------------------------------------------------------
@@ -101,14 +297,16 @@ def green_option(name: str, help: str, *, default=None, extra: tuple[str, ...] =
 BAKE_OPTION_NAMES = ("method", "weight", "crease", "unwrap", "overwrite", "compress", "morph_tangents")
 
 _BAKE_OPTIONS = (
-    choice_option(
-        "--method",
-        METHODS,
-        default(TangentOptions, "method"),
-        "Tangent method: exact edge/UV-determinant, mikktspace (matches MikkTSpace bakers), or the original tutorial's seed variant.",
+    method_option(
+        "Tangent method: mikktspace (what glTF asks for when tangents are absent, and what Blender and "
+        "MikkTSpace bakers use), exact (edge/UV-determinant), or the original tutorial's seed variant.",
+        default=default(TangentOptions, "method"),
     ),
     choice_option(
-        "--weight", WEIGHTS, default(TangentOptions, "weight"), "Per-vertex accumulation weight of each incident triangle."
+        "--weight",
+        WEIGHTS,
+        default(TangentOptions, "weight"),
+        "Per-vertex accumulation weight of each incident triangle (exact, seed).",
     ),
     click.option(
         "--crease",
@@ -117,17 +315,21 @@ _BAKE_OPTIONS = (
         help="When normals are computed: faces meeting at more than this angle (degrees) keep hard "
         "edges. Default: 60, and 0 (flat) for glTF, whose spec shades primitives without normals flat.",
     ),
-    choice_option(
-        "--unwrap",
-        UNWRAP_MODES,
-        default(IngestOptions, "unwrap"),
-        "UV unwrapping with xatlas: auto (only primitives without UVs), always, never.",
-    ),
-    click.option(
-        "--overwrite",
-        is_flag=True,
-        default=default(BakeOptions, "overwrite"),
-        help="Replace TANGENT data already in the input (kept by default).",
+    unwrap_option(),
+    lambda command: _stack(
+        [
+            click.option(
+                "--replace-tangents",
+                "overwrite",
+                cls=Option,
+                aliases=(("--overwrite", alias_name("--overwrite")),),
+                is_flag=True,
+                default=default(BakeOptions, "overwrite"),
+                help="Replace TANGENT data already in the input (kept by default).",
+            ),
+            alias("--overwrite", "--replace-tangents", is_flag=True),
+        ],
+        command,
     ),
     choice_option(
         "--compress",

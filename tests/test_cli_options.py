@@ -82,12 +82,12 @@ def test_the_library_spells_the_green_convention_as_the_command_line_does():
     assert ValidateOptions(convention="opengl") == ValidateOptions()
 
 
-@pytest.mark.parametrize("name, option", [("validate", "--convention"), ("preview", "--green"), ("convert", "--green")])
+@pytest.mark.parametrize("name, option", [("validate", "--green"), ("preview", "--green"), ("convert", "--green")])
 def test_green_options_show_the_canonical_choices_and_take_the_aliases(name, option):
     help_text = " ".join(invoke(name, "--help").stdout.split())
     assert "[opengl|directx" in help_text and "gl and dx are accepted too" in help_text
     result = invoke(name, option, "neither", "x")
-    assert result.exit_code == 2 and "'neither' is not one of 'opengl', 'directx'" in result.stderr
+    assert result.exit_code == 2 and "'neither' is not one of opengl, directx" in result.stderr
 
 
 @pytest.fixture(scope="module")
@@ -109,7 +109,7 @@ def test_both_green_spellings_give_identical_results(tmp_path, dx_map):
     # validate: the same report, bit for bit, and the option matters (opengl flags the map)
     reports = {}
     for spelling in ("dx", "directx", "gl", "opengl"):
-        result = invoke("validate", "--json", "--convention", spelling, dx_map)
+        result = invoke("validate", "--json", "--green", spelling, dx_map)
         reports[spelling] = _without_timings(json.loads(result.stdout))
         assert result.exit_code == (0 if spelling in ("dx", "directx") else 1), result.stderr
     assert reports["dx"] == reports["directx"] and reports["gl"] == reports["opengl"]
@@ -140,7 +140,7 @@ def test_both_green_spellings_give_identical_results(tmp_path, dx_map):
     "args, message",
     [
         (("bake", "missing.obj", "-o", "out.glb"), "missing.obj: file not found"),
-        (("validate", "--compare", "exact", "--no-compare", "x.png"), "--compare and --no-compare contradict each other"),
+        (("validate", "--method", "exact", "--no-compare", "x.png"), "--method and --no-compare contradict each other"),
         (("preview", "missing.obj", "-o", "out.png"), "missing.obj: file not found"),
         (("convert", "missing.png", "-o", "out.png"), "missing.png"),
         (("batch", ".", "-o", "out", "--shard", "3"), "--shard must look like K/N"),

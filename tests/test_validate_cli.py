@@ -137,7 +137,7 @@ def test_text_report_is_grouped_by_file(tmp_path):
     assert lines[0] == str(good) and lines[1].startswith("  info    NORMALMAP_GREEN_CONVENTION: ")
     assert str(bad) in lines and any(line.startswith("  error   NORMALMAP_GAMMA_DECODED: ") for line in lines)
     assert re.fullmatch(r"2 file\(s\): 1 error\(s\), 0 warning\(s\), \d+ info; exit 1", lines[-1])
-    assert "validating" in result.stderr
+    assert "validating" not in result.stderr  # progress lines only on a terminal (test_vocabulary.py)
 
 
 def test_strict_makes_warnings_fail(tmp_path):
@@ -201,7 +201,7 @@ def test_missing_images_of_a_gltf_are_error_findings(tmp_path):
         ),
         (["-t", "no_such=1"], "tangentbake: error: unknown threshold 'no_such'; `tangentbake explain --thresholds` lists them"),
         (["-t", "padding_px"], "tangentbake: error: --threshold expects NAME=VALUE, got 'padding_px'"),
-        (["--compare", "exact", "--no-compare"], "tangentbake: error: --compare and --no-compare contradict each other"),
+        (["--method", "exact", "--no-compare"], "tangentbake: error: --method and --no-compare contradict each other"),
     ],
 )
 def test_usage_errors_exit_2_with_one_line(tmp_path, args, message):
@@ -273,7 +273,8 @@ def test_progress_line_on_a_terminal_only(tmp_path):
     def timeless(text):
         return re.sub(r"\(\d+\.\d+ s\)", "(s)", text)
 
-    assert rest.replace("\r", "") == piped_err and timeless(out) == timeless(piped_out)
+    # "validating X" is a terminal's line only
+    assert rest.replace("\r", "") == f"validating {path}\n" + piped_err and timeless(out) == timeless(piped_out)
     for quiet in (["-q"], ["--json"]):
         out, err, code = _run(["validate", *quiet, path], tmp_path, terminal=True)
         assert code == 0 and "\x1b" not in err and "tangentbake: validate" not in err, (quiet, err)

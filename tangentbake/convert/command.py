@@ -10,7 +10,7 @@ import click
 
 from .. import cli_options as cli
 from ..options import METHODS
-from .options import CHANNELS, DEPTHS, NEIGHBOURS, SPACES, UNWRAP, ConvertOptions
+from .options import CHANNELS, DEPTHS, NEIGHBOURS, SPACES, ConvertOptions
 
 _DEFAULTS = ConvertOptions()
 
@@ -33,11 +33,11 @@ _DEFAULTS = ConvertOptions()
 @click.option("--delinearize", is_flag=True, help="Undo an sRGB decoding applied to a linear map (then renormalize).")
 @click.option(
     "--channels",
-    type=click.Choice(CHANNELS),
+    type=cli.Choice(CHANNELS),
     default=None,
     help="Output channels: rgb, or rg (two-channel, Z dropped). Default: the input's (RGBA keeps alpha).",
 )
-@click.option("--depth", type=click.Choice(DEPTHS), default=None, help="Output bit depth: 8, 16 or float. Default: the input's.")
+@click.option("--depth", type=cli.Choice(DEPTHS), default=None, help="Output bit depth: 8, 16 or float. Default: the input's.")
 @cli.file_option(
     "--mesh",
     "Mesh the map is laid out on (any format bake reads); needed by --from/--to object, --from-tangents and --dilate.",
@@ -51,13 +51,14 @@ _DEFAULTS = ConvertOptions()
     help=f"Tangents the input was made for, when not the mesh's: a method ({', '.join(METHODS)}) or a mesh "
     "file with the same triangles and UVs that carries them.",
 )
-@click.option(
-    "--method",
-    type=click.Choice(METHODS),
-    default=None,
-    help="Bake the mesh's tangents with this method (default: the file's TANGENT, or exact where it has none).",
+@cli.method_option(
+    "Bake the mesh's tangents with this method [default: the file's TANGENT, or mikktspace, bake's default, where it has none]."
 )
-@cli.choice_option("--unwrap", UNWRAP, _DEFAULTS.unwrap, "A mesh without UVs: never (an error) or auto (xatlas, as bake does).")
+@cli.unwrap_option(
+    "A mesh without UVs: auto unwraps it with xatlas as bake does (right for maps made on tangentbake's own unwrap), "
+    "always re-unwraps every mesh, never makes it an error.",
+    value=_DEFAULTS.unwrap,
+)
 @click.option(
     "--dilate",
     type=click.IntRange(0, None),

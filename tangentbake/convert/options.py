@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ..errors import OptionsError
-from ..options import METHODS
+from ..options import METHODS, UNWRAP_MODES
 
 GREEN = ("opengl", "directx")
 FROM_GREEN = ("opengl", "directx", "auto")
@@ -17,7 +17,7 @@ SPACES = ("tangent", "object")
 CHANNELS = ("rgb", "rg")
 DEPTHS = ("8", "16", "float")
 NEIGHBOURS = (4, 8)
-UNWRAP = ("never", "auto")
+UNWRAP = UNWRAP_MODES  # auto, always, never: bake's
 MAX_DILATE = 1024
 
 
@@ -44,9 +44,10 @@ class ConvertOptions:
         them. The output, read through the mesh's tangents, gives the same object-space normals.
     method: bake the mesh's tangents with this method (None: the file's TANGENT, or the default
         method where it has none).
-    unwrap: ``never`` (a mesh without UVs is an error: a map is laid out on given UVs) or
-        ``auto`` (unwrap with xatlas, as ``bake`` does; right only for maps made through
-        tangentbake's own unwrap).
+    unwrap: ``auto`` (the default: a mesh without UVs is unwrapped with xatlas, as ``bake`` does;
+        right for maps made through tangentbake's own unwrap, which gives the same UVs for the
+        same mesh), ``always`` (every mesh re-unwrapped, as ``bake --unwrap always``) or
+        ``never`` (a mesh without UVs is an error: the map is laid out on given UVs only).
     dilate: fill this many texels beyond the UV islands' borders.
     dilate_neighbours: 4 or 8: the neighbours a dilated texel averages.
     """
@@ -63,7 +64,7 @@ class ConvertOptions:
     to_space: str = "tangent"
     from_tangents: str | None = None
     method: str | None = None
-    unwrap: str = "never"
+    unwrap: str = "auto"
     dilate: int = 0
     dilate_neighbours: int = 8
 

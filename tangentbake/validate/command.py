@@ -12,9 +12,8 @@ import sys
 import click
 from click.core import ParameterSource
 
-from ..cli_options import CONTEXT, file_option, green_option, json_option, quiet_option
+from ..cli_options import CONTEXT, file_option, green_option, json_option, method_option, quiet_option
 from ..errors import OptionsError
-from ..options import METHODS
 from ..report.formats import FORMATS
 from ..report.output import (
     check_report_path,
@@ -44,17 +43,17 @@ def _parse_thresholds(pairs: tuple[str, ...]) -> dict:
 @click.command(context_settings=CONTEXT)
 @click.argument("inputs", nargs=-1, required=True, type=click.Path(path_type=str))
 @green_option(
-    "--convention",
+    "--green",
     "Green convention maps must follow: opengl (+Y up, required by glTF) or directx (Y down); gl and dx are accepted too.",
     default="opengl",
+    deprecated=("--convention",),
 )
 @file_option("--normal-map", "A normal map to check against a non-glTF mesh's UVs (a glTF names its own).")
-@click.option(
-    "--compare",
-    "compare",
+@method_option(
+    f"Tangent method to compare supplied tangents with (repeatable; default: {', '.join(COMPARE_METHODS)}, "
+    "what glTF asks clients to compute when tangents are absent).",
     multiple=True,
-    type=click.Choice(METHODS),
-    help=f"Tangent method to compare supplied tangents with (repeatable; default: {', '.join(COMPARE_METHODS)}).",
+    deprecated=("--compare",),
 )
 @click.option("--no-compare", is_flag=True, help="Skip the comparison with freshly computed tangents.")
 @click.option("--no-mesh-checks", is_flag=True, help="Skip the island checks (padding, per-island votes, density, stretch).")
@@ -99,9 +98,9 @@ def _parse_thresholds(pairs: tuple[str, ...]) -> dict:
 def validate(
     ctx,
     inputs,
-    convention,
+    green,
     normal_map,
-    compare,
+    method,
     no_compare,
     no_mesh_checks,
     thresholds,
@@ -131,7 +130,7 @@ def validate(
     \b
     Example:
       tangentbake validate model.glb
-      tangentbake validate textures/*_normal.png --convention directx --json > report.json
+      tangentbake validate textures/*_normal.png --green directx --json > report.json
       tangentbake validate assets/ --output-format sarif --report validate.sarif --ignore NORMALMAP_NPOT
       tangentbake validate body.obj --normal-map body_normal.png -t padding_px=8 --strict
     """
@@ -141,15 +140,15 @@ def validate(
     # every option is checked before any file is read
     fmt = resolve_format(output_format, as_json, "text")
     check_report_path(report_path)
-    if compare and no_compare:
-        raise OptionsError("--compare and --no-compare contradict each other")
+    if method and no_compare:
+        raise OptionsError("--method and --no-compare contradict each other")
     if normal_map and any(p.lower().endswith((".gltf", ".glb")) for p in inputs):
         raise OptionsError("--normal-map applies to meshes without materials (OBJ, PLY, ...); a glTF names its own normal maps")
     config, table = validate_config(config_path)
-    given = ctx.get_parameter_source("convention") not in (ParameterSource.DEFAULT, ParameterSource.DEFAULT_MAP, None)
+    given = ctx.get_parameter_source("green") not in (ParameterSource.DEFAULT, ParameterSource.DEFAULT_MAP, None)
     if not given and "convention" in table:
-        convention = table["convention"]
-    convention = CONVENTION_CODES.get(convention, convention)
+        green = table["convention"]
+    convention = CONVENTION_CODES.get(green, green)
     control = FindingControl.from_table(table, root=None if config is None else config.parent).merged(
         select=split_codes(select),
         ignore=split_codes(ignore),
@@ -159,7 +158,7 @@ def validate(
     options = ValidateOptions(
         convention=convention,
         strict=bool(table.get("strict", False) if strict is None else strict),
-        compare=() if no_compare else (tuple(compare) or COMPARE_METHODS),
+        compare=() if no_compare else (tuple(method) or COMPARE_METHODS),
         mesh_checks=not no_mesh_checks,
         thresholds=Thresholds().with_values({**table.get("thresholds", {}), **_parse_thresholds(thresholds)}),
         max_pixels=max_pixels,
@@ -168,12 +167,14 @@ def validate(
 
     to_stdout = report_path is None
     chatty = not quiet and not (to_stdout and fmt != "text")
+    # "validating X" lines are for a person watching: only on a terminal's stderr, never in a log
+    terminal = sys.stderr.isatty()
     include = tuple(include) or tuple(table.get("include", ()))
     exclude = tuple(exclude) or tuple(table.get("exclude", ()))
     expand_inputs(inputs, include, exclude)  # an empty folder or a bad glob is a usage error before any work
 
     def progress(path):
-        if chatty:
+        if chatty and terminal:
             click.echo(f"validating {path}", err=True)
 
     from .. import progress as progress_line
