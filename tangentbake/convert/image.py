@@ -78,7 +78,10 @@ def _convertible(channels: int, stored_type: str) -> str | None:
 def read_source(path) -> SourceMap:
     """The normal map at ``path`` (InputError, one line, for anything convert cannot take)."""
     name = os.fspath(path)
-    stored = read_stored(name, name, name, MAX_PIXELS, accept=_convertible)
+    return _source(read_stored(name, name, name, MAX_PIXELS, accept=_convertible), name)
+
+
+def _source(stored, name: str) -> SourceMap:
     pixels = stored.levels[0]
     height, width, channels = pixels.shape
     depth = {"uint8": "8", "uint16": "16"}.get(stored.kind, "float")
@@ -90,6 +93,14 @@ def read_source(path) -> SourceMap:
             raise InputError(name, "image holds NaN or infinite values")
         signed = bool(float(codes[:, : min(3, channels)].min()) < -1e-3)
     return SourceMap(name, width, height, channels, depth, codes, stored.file_format, signed)
+
+
+def read_source_bytes(data: bytes, name: str, report_path, mime: str | None = None) -> SourceMap:
+    """An embedded normal map (a glTF image's bytes); errors name ``report_path`` and ``name``."""
+    from ..images import read_stored_bytes
+
+    stored = read_stored_bytes(data, name, report_path, mime, MAX_PIXELS, accept=_convertible)
+    return _source(stored, name)
 
 
 def check_output_path(path) -> None:

@@ -89,6 +89,13 @@ def _normal_texture(asset, primitive):
     return normal_texture_info(asset, primitive)
 
 
+def _samples_image(asset, info, image_index: int) -> bool:
+    """True when the textureInfo's texture shows ``images[image_index]``."""
+    from ..gltf.material import texture_sources
+
+    return any(index == image_index for index, _, _ in texture_sources(asset.gltf, info.get("index")))
+
+
 def _samples_file(asset, info, image_path: str) -> bool:
     """True when the textureInfo's image is the file ``image_path``."""
     from ..gltf.document import resolve_uri
@@ -109,8 +116,10 @@ def _samples_file(asset, info, image_path: str) -> bool:
     return False
 
 
-def load_mesh_side(options: ConvertOptions, image_path: str) -> MeshSide:
-    """Load ``options.mesh`` and the tangents the conversion reads the map through."""
+def load_mesh_side(options: ConvertOptions, image_path: str | None, image_index: int | None = None) -> MeshSide:
+    """Load ``options.mesh`` and the tangents the conversion reads the map through: the
+    primitives whose material samples the file ``image_path`` (or, in the glTF ``options.mesh``
+    itself, its ``images[image_index]``)."""
     from .. import ingest
     from ..gltf.material import apply_uv_transform, uv_transform
     from .mesh import bake_asset
@@ -129,7 +138,12 @@ def load_mesh_side(options: ConvertOptions, image_path: str) -> MeshSide:
 
     # The primitives whose material samples this very file; all of them when none names it.
     infos = [_normal_texture(asset, p) for p in asset.primitives]
-    chosen = [i for i, info in enumerate(infos) if info is not None and _samples_file(asset, info, image_path)]
+    if image_index is not None:
+        chosen = [i for i, info in enumerate(infos) if info is not None and _samples_image(asset, info, image_index)]
+        if not chosen:
+            raise InputError(options.mesh, f"no primitive's normalTexture samples images[{image_index}]")
+    else:
+        chosen = [i for i, info in enumerate(infos) if info is not None and _samples_file(asset, info, image_path)]
     if not chosen:
         chosen = list(range(len(primitives)))
     sampled, reports = [], []
@@ -260,13 +274,39 @@ def convert_map(input_path, output_path, options: ConvertOptions = ConvertOption
     (one line each) before anything is written.
     """
     started = time.perf_counter()
-    timings = {}
     input_path, output_path = os.fspath(input_path), os.fspath(output_path)
     io.check_output_path(output_path)
     if options.mesh is not None and not Path(options.mesh).exists():
         raise InputError(options.mesh, "file not found")
     source = io.read_source(input_path)
+    timings = {"read": time.perf_counter() - started}
     depth = io.output_depth(output_path, source, options.depth)
+    pixels, summary = convert_source(
+        source, options, depth, lambda: load_mesh_side(options, input_path) if options.mesh is not None else None, timings
+    )
+    mark = time.perf_counter()
+    written = io.write_output(output_path, pixels)
+    timings["write"] = timings.get("write", 0.0) + time.perf_counter() - mark
+    timings["total"] = time.perf_counter() - started
+    return {
+        "input": input_path,
+        "output": output_path,
+        "files": written,
+        **summary,
+        "output_format": {**summary["output_format"], "format": Path(output_path).suffix.lower().lstrip(".")},
+        "timings": {k: round(v, 6) for k, v in timings.items()},
+    }
+
+
+def convert_source(
+    source: io.SourceMap, options: ConvertOptions, depth: str, mesh_side, timings: dict
+) -> tuple[np.ndarray, dict]:
+    """The conversion itself, on a map already read: returns the (h, w, k) output codes and the
+    summary's fields about the texels (``operations``, formats, ``green``, ``texels``, ``mesh``,
+    ...; no paths, no timings). ``mesh_side()``: the MeshSide to convert through, or None.
+    ``timings`` gets each step's seconds. Shared by map files (:func:`convert_map`) and the maps
+    of a glTF (tangentbake/convert/gltf_maps.py)."""
+    input_path = source.path
     if source.signed and (options.linearize or options.delinearize):
         raise OptionsError(
             f"{input_path}: signed float data has no sRGB encoding to undo (--linearize / --delinearize apply to 0..1 data)"
@@ -274,13 +314,12 @@ def convert_map(input_path, output_path, options: ConvertOptions = ConvertOption
     channels = options.channels or ("rg" if source.channels == 2 else "rgb")
     mark = time.perf_counter()
     vectors = decode(source, options)
-    timings["read"] = mark - started
     timings["decode"] = time.perf_counter() - mark
 
     side = None
     if options.mesh is not None:
         mark = time.perf_counter()
-        side = load_mesh_side(options, input_path)
+        side = mesh_side()
         timings["mesh"] = time.perf_counter() - mark
 
     # Green: tangent-space vectors are held in OpenGL (+Y up) from here on.
@@ -352,14 +391,9 @@ def convert_map(input_path, output_path, options: ConvertOptions = ConvertOption
     del vectors
     out_layout = {2: "rg", 3: "rgb", 4: "rgba"}[pixels.shape[1]]
     operations = _operations(options, source, side, green, renormalize, depth, out_layout)
-    written = io.write_output(output_path, pixels.reshape(source.height, source.width, -1))
     timings["write"] = time.perf_counter() - mark
-    timings["total"] = time.perf_counter() - started
 
     summary = {
-        "input": input_path,
-        "output": output_path,
-        "files": written,
         "operations": operations,
         "input_format": source.describe(),
         "output_format": {
@@ -367,7 +401,7 @@ def convert_map(input_path, output_path, options: ConvertOptions = ConvertOption
             "height": source.height,
             "channels": out_layout,
             "depth": depth,
-            "format": Path(output_path).suffix.lower().lstrip("."),
+            "format": None,
             "encoding": "signed" if (depth == "float" and source.signed) else "unorm",
         },
         "green": green,
@@ -376,7 +410,6 @@ def convert_map(input_path, output_path, options: ConvertOptions = ConvertOption
         "mesh": None,
         "method": None,
         "from_tangents": options.from_tangents,
-        "timings": {k: round(v, 6) for k, v in timings.items()},
     }
     if side is not None:
         summary["mesh"] = side.path
@@ -388,7 +421,7 @@ def convert_map(input_path, output_path, options: ConvertOptions = ConvertOption
             "tiled_triangles": raster.tiled,
             "contested_claims": raster.contested,
         }
-    return summary
+    return pixels.reshape(source.height, source.width, -1), summary
 
 
 def _operations(options, source, side, green, renormalize, depth, layout) -> list[str]:

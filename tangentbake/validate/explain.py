@@ -5,20 +5,88 @@ The meaning and default severity are the ones in findings.CODES (the single sour
 uses); this module adds, per code, the evidence (what in the file made the check fire, with
 the threshold names ``-t NAME=VALUE`` and the configuration's ``thresholds`` take) and the fix.
 A test checks that every code has both, so a new code cannot ship without them.
+
+Where the tool itself repairs a finding, :data:`FIX_COMMANDS` holds the command that does it, as
+a template; the explanation's fix text and the finding's message (:func:`fix_hint`, filled with
+the map's name and the finding's numbers) are both made from it, so the two cannot drift.
+``validate --fix`` applies the fixes of :data:`AUTOFIX` (tangentbake/validate/fix.py).
 """
 
 from __future__ import annotations
 
+import shlex
+
 from .findings import CODES
 
-_CONVERT = "tangentbake convert MAP -o FIXED.png"
+# code -> the convert options that repair it (the map, -o and its output filled in by fix_command).
+# Placeholders: {found} / {declared} the green conventions, {padding} texels of dilation, {mesh}.
+FIX_OPTIONS: dict[str, str] = {
+    "NORMALMAP_GREEN_FLIPPED": "--from-green {found} --green {declared}",
+    "NORMALMAP_GAMMA_ENCODED": "--linearize",
+    "NORMALMAP_GAMMA_DECODED": "--delinearize",
+    "NORMALMAP_NOT_UNIT": "--renormalize",
+    "NORMALMAP_HAS_ALPHA": "--channels rgb",
+    "NORMALMAP_TWO_CHANNEL": "--channels rgb",
+    "NORMALMAP_SIGNED_FLOAT": "--depth 16",
+    "NORMALMAP_EFFECTIVELY_8BIT": "--depth 8",
+    "NORMALMAP_OBJECT_SPACE": "--mesh {mesh} --from object",
+    "NORMALMAP_PADDING_SHORT": "--mesh {mesh} --dilate {padding}",
+}
+# Codes ``validate --fix`` repairs by itself: the damage is in the pixels alone, and undoing it
+# needs nothing the finding does not say.
+AUTOFIX = ("NORMALMAP_GREEN_FLIPPED", "NORMALMAP_GAMMA_ENCODED", "NORMALMAP_GAMMA_DECODED")
+_PLACEHOLDERS = {"found": "directx", "declared": "opengl", "padding": "16", "mesh": "MESH"}
+
+
+def fix_command(
+    code: str, map: str = "MAP", output: str | None = None, *, image: int | str | None = None, **values
+) -> str | None:
+    """The command that repairs ``code`` on ``map`` (None where the tool has no fix).
+
+    ``image``: the map is ``images[image]`` of the glTF/GLB ``map``: convert rewrites it inside
+    the asset (``--image N``), and the asset is its own mesh (no ``--mesh``). ``values`` fill the
+    template's placeholders (others keep a generic value).
+    """
+    options = FIX_OPTIONS.get(code)
+    if options is None:
+        return None
+    fill = {**_PLACEHOLDERS, **{k: str(v) for k, v in values.items() if v is not None}}
+    if image is not None:
+        options = options.replace("--mesh {mesh} ", "")
+    text = options.format(**fill)
+    target = shlex.quote(map) if map not in ("MAP", "ASSET") else map
+    if image is not None:
+        target += f" --image {image}"
+    if output is None:
+        suffix = "." + map.rsplit(".", 1)[-1].lower() if "." in map else ""
+        keep = suffix in (".png", ".exr", ".tif", ".tiff") and code != "NORMALMAP_SIGNED_FLOAT"
+        output = "FIXED.glb" if image is not None else "FIXED" + (suffix if keep else ".png")
+    return f"tangentbake convert {target} {text} -o {output}"
+
+
+def fix_hint(code: str, where: dict | None = None, lead: str = "fix", **values) -> str:
+    """The end of a finding's message: ``; LEAD: <command>`` for the map ``where`` names (a file
+    path, or a glTF image by its JSON pointer, ``ASSET --image N``); empty without a fix."""
+    where = where or {}
+    pointer = str(where.get("pointer", ""))
+    if pointer.startswith("/images/") and pointer[8:].isdigit():
+        command = fix_command(code, "ASSET", image=int(pointer[8:]), **values)
+    else:
+        command = fix_command(code, str(where.get("image", "MAP")), **values)
+    return f"; {lead}: {command}" if command else ""
+
+
+def _fix(code: str, in_asset: bool = False) -> str:
+    """The fix command with placeholders, for the explanation texts (in a glTF: ``ASSET --image N``)."""
+    return (fix_command(code, "ASSET", image="N") if in_asset else fix_command(code)) or ""
+
 
 # code -> (evidence, fix)
 EXPLANATIONS: dict[str, tuple[str, str]] = {
     "NORMALMAP_NOT_UNIT": (
         "Fewer than unit_min_fraction (0.99) of the texels (the island texels when a mesh is known) decode "
         "to a vector whose length is 1 within the bit depth's quantization (unit_levels steps).",
-        f"Renormalize the map ({_CONVERT} --renormalize); re-export it from the baker without colour "
+        f"Renormalize the map ({_fix('NORMALMAP_NOT_UNIT')}); re-export it from the baker without colour "
         "processing. Renderers normalize, so a map with saturated blue may be acceptable: lower the threshold.",
     ),
     "NORMALMAP_GAMMA_DECODED": (
@@ -26,12 +94,12 @@ EXPLANATIONS: dict[str, tuple[str, str]] = {
         "least gamma_min_fit of them unit length and beats the standard 2c - 1 decoding by gamma_min_gain; "
         "flat texels sit near (54, 54, 255) instead of (128, 128, 255).",
         f"Mark the texture as linear (non-colour) data in the tool that wrote it and re-export, or repair "
-        f"it: {_CONVERT} --delinearize.",
+        f"it: {_fix('NORMALMAP_GAMMA_DECODED')}.",
     ),
     "NORMALMAP_GAMMA_ENCODED": (
         "Undoing a linear-to-sRGB encode makes at least gamma_min_fit of the disagreeing texels unit length "
         "and beats the standard decoding by gamma_min_gain; flat texels sit near (187, 187, 255).",
-        f"Save the map without gamma correction (linear), or repair it: {_CONVERT} --linearize.",
+        f"Save the map without gamma correction (linear), or repair it: {_fix('NORMALMAP_GAMMA_ENCODED')}.",
     ),
     "NORMALMAP_Z_ZERO_ENCODING": (
         "Reading blue as z = b (instead of z = 2b - 1) makes far more texels unit length: blue was written "
@@ -51,7 +119,7 @@ EXPLANATIONS: dict[str, tuple[str, str]] = {
         "Among the texels near unit length, the mean normal leans more than object_space_mean_tilt from +Z "
         "with z below object_space_mean_z, or more than object_space_z_fraction point clearly into the "
         "surface (z < -object_space_depth) where a tangent-space map's never do.",
-        f"Bake a tangent-space map, or convert this one through its mesh: {_CONVERT} --mesh MESH --from object.",
+        f"Bake a tangent-space map, or convert this one through its mesh: {_fix('NORMALMAP_OBJECT_SPACE')}.",
     ),
     "NORMALMAP_INTO_SURFACE": (
         "More than object_space_z_fraction of the texels point clearly into the surface (z < -0.25) while the "
@@ -60,9 +128,9 @@ EXPLANATIONS: dict[str, tuple[str, str]] = {
     ),
     "NORMALMAP_GREEN_FLIPPED": (
         "The curl score s over mips 0-3, the tile vote and the integration all point to the other green "
-        "convention than the declared one (--convention, opengl for glTF), each clearly (green_* thresholds).",
-        f"Flip green: {_CONVERT} --green opengl --from-green directx (or validate with --convention directx "
-        "if the engine wants DirectX maps).",
+        "convention than the declared one (--green, opengl for glTF), each clearly (green_* thresholds).",
+        f"Flip green: {_fix('NORMALMAP_GREEN_FLIPPED')}; in a glTF/GLB: {_fix('NORMALMAP_GREEN_FLIPPED', True)}, or "
+        "tangentbake validate ASSET --fix -o FIXED.glb (or validate with --green directx if the engine wants DirectX maps).",
     ),
     "NORMALMAP_GREEN_INCONCLUSIVE": (
         "The pieces of evidence for the green convention disagree or are weak (mips on both sides, too few "
@@ -81,19 +149,19 @@ EXPLANATIONS: dict[str, tuple[str, str]] = {
     ),
     "NORMALMAP_EFFECTIVELY_8BIT": (
         "Every value of the 16-bit file is a multiple of 257 (or 256): 8-bit data widened.",
-        "Bake or export at 16 bits from the source, or save it as 8-bit and save the space.",
+        f"Bake or export at 16 bits from the source, or save it as 8-bit and save the space: {_fix('NORMALMAP_EFFECTIVELY_8BIT')}.",
     ),
     "NORMALMAP_HAS_ALPHA": (
         "The image has an alpha channel; glTF says a normal map SHOULD NOT and renderers ignore it.",
-        f"Write RGB only: {_CONVERT} --channels rgb.",
+        f"Write RGB only: {_fix('NORMALMAP_HAS_ALPHA')}.",
     ),
     "NORMALMAP_TWO_CHANNEL": (
         "The image has two channels (X, Y); Z was reconstructed as sqrt(1 - x^2 - y^2) for the checks.",
-        f"For glTF write three channels: {_CONVERT} --channels rgb.",
+        f"For glTF write three channels: {_fix('NORMALMAP_TWO_CHANNEL')}.",
     ),
     "NORMALMAP_SIGNED_FLOAT": (
         "A float image holds values below 0: signed vectors, decoded as n = c instead of 2c - 1.",
-        f"Nothing to fix if the engine reads signed float maps; for glTF write an 8- or 16-bit PNG ({_CONVERT} --depth 16).",
+        f"Nothing to fix if the engine reads signed float maps; for glTF write an 8- or 16-bit PNG ({_fix('NORMALMAP_SIGNED_FLOAT')}).",
     ),
     "NORMALMAP_LOSSY": (
         "The file format or its compression is lossy (JPEG, BC1-BC3, Basis ETC1S) and breaks unit length.",
@@ -145,7 +213,8 @@ EXPLANATIONS: dict[str, tuple[str, str]] = {
     "NORMALMAP_PADDING_SHORT": (
         "At some gutter distance up to the required padding (padding_px, 0 = max(2, size/128)), fewer than "
         "padding_min_fraction of an island's gutter texels are within padding_degrees of the island's edge.",
-        f"Dilate the islands: {_CONVERT} --mesh MESH --dilate 16, or bake with more padding.",
+        f"Dilate the islands: {_fix('NORMALMAP_PADDING_SHORT')} (in a glTF the asset is its own mesh: "
+        f"{_fix('NORMALMAP_PADDING_SHORT', True)}), or bake with more padding.",
     ),
     "NORMALMAP_UNUSED_TEXELS": (
         "UV islands cover less than used_min_fraction of the map.",

@@ -360,8 +360,9 @@ def island_findings(out, n: np.ndarray, finite: np.ndarray, islands: IslandMap, 
         out.add(
             "NORMALMAP_PADDING_SHORT",
             f"{len(short)} of {len(islands.islands)} islands have less than {need} px of edge padding "
-            f"(Polycount table for {max(islands.width, islands.height)} px; worst {worst} px){bleed}; dilate the bake",
+            f"(Polycount table for {max(islands.width, islands.height)} px; worst {worst} px){bleed}",
             islands=[e["id"] for e in short],
+            fix={"lead": "dilate the islands", "padding": need},
         )
 
     # Texel density and stretch.

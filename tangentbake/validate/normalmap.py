@@ -150,9 +150,15 @@ class _Collector:
         self.where = where
         self.findings: list[Finding] = []
 
-    def add(self, code: str, message: str, severity: str | None = None, **location):
+    def add(self, code: str, message: str, severity: str | None = None, fix: dict | None = None, **location):
+        """One finding; ``fix`` (values for its template, tangentbake/validate/explain.py) ends the
+        message with the command that repairs it."""
         merged = dict(self.where)
         merged.update(location)
+        if fix is not None:
+            from .explain import fix_hint
+
+            message += fix_hint(code, merged, **fix)
         self.findings.append(finding(code, message, severity, **merged))
 
 
@@ -287,6 +293,7 @@ def _check_layout(m: _Map) -> None:
         out.add(
             "NORMALMAP_HAS_ALPHA",
             f"{image.channel_names and ''.join(image.channel_names) or 'RGBA'} image with an alpha channel ({alpha_note}); glTF normal maps SHOULD be RGB",
+            fix={},
         )
     if not m.two_channel and not m.signed:
         first, b_min, b_max = blue
@@ -305,12 +312,14 @@ def _check_layout(m: _Map) -> None:
             f"two-channel ({''.join(image.channel_names)}) {image.file_format.upper()} map: Z reconstructed as sqrt(1 - x^2 - y^2)"
             + ("; a glTF normalTexture must be RGB: expand it before export" if m.in_gltf else ""),
             severity=ERROR if m.in_gltf else None,
+            fix={"lead": "or expand it"} if m.in_gltf else None,
         )
     if image.widened:
         out.add(
             "NORMALMAP_EFFECTIVELY_8BIT",
             f"16-bit file holds 8-bit data (every value {'a multiple of 257' if image.widened == 'x257' else 'shifted left by 8 bits'}): "
             "judged with the 8-bit tolerance; re-export from the 16-bit source or save as 8-bit",
+            fix={"lead": "to save as 8-bit"},
         )
     if image.lossy:
         what = (
@@ -446,12 +455,14 @@ def _check_encoding(m: _Map) -> None:
             "NORMALMAP_GAMMA_DECODED",
             f"the map was decoded from sRGB to linear (read as a colour image): {evidence}; "
             "re-export it as linear/non-colour data",
+            fix={"lead": "or repair it"},
         )
     elif decoding == "gamma_encoded":
         out.add(
             "NORMALMAP_GAMMA_ENCODED",
             f"the map was encoded with the sRGB curve (saved gamma-corrected): {evidence}; "
             "re-export it as linear/non-colour data",
+            fix={"lead": "or repair it"},
         )
     elif decoding == "z_zero":
         out.add(
@@ -793,6 +804,7 @@ def _check_texels(m: _Map) -> bool:
             f"({image.effective_bits if not image.is_float else image.kind}-bit quantization; need {_percent(t.unit_min_fraction)}); "
             f"95th percentile | |n| - 1 | = {stats['unit']['p95_deviation']:.3g}{note}",
             region=acc.not_unit_box.value,
+            fix={},
         )
 
     z_fraction = float(acc.nonpositive) / texels
@@ -821,6 +833,7 @@ def _check_texels(m: _Map) -> bool:
                 f"not a tangent-space map: {facts} (a tangent-space map points out of its surface, "
                 f"its mean normal along +Z); an object/world-space map, or a broken decode",
                 region=evidence["into_box"].value,
+                fix={"lead": "if it is object space"},
             )
         elif into > t.object_space_z_fraction:
             out.add(
@@ -928,6 +941,9 @@ def _green_labels(m: _Map, labels: np.ndarray | None):
     return np.where(m.green_mask, labels, -1)
 
 
+_OPTION_NAMES = {"gl": "opengl", "dx": "directx"}  # the convention codes as the command line spells them
+
+
 def _green_findings(out: _Collector, verdict, options: ValidateOptions, declared: str):
     scores = ", ".join("-" if s is None else f"{s:+.2f}" for s in verdict.mip_scores)
     evidence = f"curl score s per mip 0..{len(verdict.mip_scores) - 1}: {scores}"
@@ -946,7 +962,13 @@ def _green_findings(out: _Collector, verdict, options: ValidateOptions, declared
     found = CONVENTION_NAMES[verdict.verdict]
     if verdict.verdict != options.convention:
         out.add(
-            "NORMALMAP_GREEN_FLIPPED", f"green channel is {found} but {declared} is required: {evidence}; flip green (g -> 1 - g)"
+            "NORMALMAP_GREEN_FLIPPED",
+            f"green channel is {found} but {declared} is required: {evidence}",
+            fix={
+                "lead": "flip green (g -> 1 - g)",
+                "found": _OPTION_NAMES[verdict.verdict],
+                "declared": _OPTION_NAMES[options.convention],
+            },
         )
     else:
         out.add("NORMALMAP_GREEN_CONVENTION", f"green channel is {found}, as required: {evidence}")
