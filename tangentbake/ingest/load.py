@@ -5,7 +5,8 @@ OBJ and STL go through trimesh's format parsers directly
 is deliberate: a ``trimesh.Trimesh`` computes normals lazily, so after ``trimesh.load`` one
 cannot tell file normals from invented ones, and its setters silently drop attributes of the
 wrong shape. From the raw arguments we see exactly what the file supplied. An OBJ of nothing but
-``v`` and triangle ``f`` lines (most scans) is read by ``obj_plain.py`` instead, with the same
+``v`` and triangle ``f`` lines (most scans), or of ``v``/``vt``/``vn`` and ``f`` lines of one polygon size and
+corner form (most exports without objects or materials), is read by ``obj_plain.py`` instead, with the same
 result and without importing trimesh (0.5 s) or its slower parse. PLY and OFF have
 strict readers of their own (``ply.py``, ``off.py``: trimesh's took short files for whole ones
 and could not read triangle strips, binary PLY mixing polygon sizes, or OFF n-gons). Other choices:
@@ -250,15 +251,21 @@ def _read_trimesh(path: str, fmt: str):
 
 
 def _read_plain_obj(path: str):
-    """[(None, vertices, faces, None, None)] of an OBJ of only v and triangle f lines, as trimesh
-    would give them (``obj_plain.py``); None for any other OBJ."""
-    from .obj_plain import read_plain_obj
+    """[(None, vertices, faces, normals, uv)] of an OBJ of only v and triangle f lines, or of v,
+    vt, vn and f lines of one polygon size and corner form, as trimesh would give them
+    (``obj_plain.py``); None for any other OBJ."""
+    from .obj_plain import read_indexed_obj, read_plain_obj
 
     with open(path, "rb") as handle:
-        plain = read_plain_obj(handle.read())
-    if plain is None:
+        data = handle.read()
+    plain = read_plain_obj(data)
+    if plain is not None:
+        return [_canonical_obj_order(None, *plain, None, None)]
+    indexed = read_indexed_obj(data)
+    if indexed is None:
         return None
-    return [_canonical_obj_order(None, *plain, None, None)]
+    vertices, faces, normals, uv = indexed
+    return [_canonical_obj_order(None, vertices, faces, normals, uv)]
 
 
 def _canonical_obj_order(label, vertices, faces, normals, uv):

@@ -1,4 +1,7 @@
-"""A fast reader for the plainest OBJ files: ``v x y z`` and ``f a b c`` lines and nothing else.
+"""Fast readers for the plainest OBJ files: ``v x y z`` and ``f a b c`` lines and nothing else
+(:func:`read_plain_obj`), and files of ``v``, ``vt``, ``vn`` and ``f`` lines with one polygon size
+and one corner form (:func:`read_indexed_obj`, what exporters write for one object without
+materials; ``tests/test_obj_indexed.py`` compares it with trimesh's reading).
 
 Scans and CAD exports that arrive without UVs are mostly this: positions and triangles. Reading
 them through trimesh costs its import (0.5 s, most of it scipy, which nothing else in a bake of
@@ -116,3 +119,220 @@ def _lines_of(data: bytes, starts: np.ndarray, ends: np.ndarray, chosen: np.ndar
     run_first = index[np.concatenate([[0], breaks])]
     run_last = index[np.concatenate([breaks - 1, [len(index) - 1]])]
     return b" ".join(data[int(a) : int(b)] for a, b in zip(starts[run_first], ends[run_last]))
+
+
+# Every byte an indexed file may hold outside its comment lines.
+_INDEXED_BYTES = b"0123456789.eE+-vtnf/ \t\r\n"
+# Every byte of its face lines (the letter f turned into a space first).
+_FACE_BYTES = b"0123456789-/ \t\n"
+
+
+def read_indexed_obj(data: bytes):
+    """(vertices (n, 3) float64, faces (m, k) int64, normals (n, 3) float64 or None, uv (n, 2)
+    float64 or None) of an OBJ of v, vt, vn and f lines, as trimesh's reader returns them with
+    ``maintain_order=False``; None when ``data`` is outside the subset below (trimesh reads it).
+
+    The subset: what :func:`read_plain_obj` takes, plus ``vt u v`` and ``vn x y z`` lines, faces
+    of any one size k >= 3 (trimesh keeps a file of one polygon size as (m, k) faces; the loader
+    splits them) whose corners all have one form (``v``, ``v/vt``, ``v//vn`` or ``v/vt/vn``), and
+    negative indices. Each distinct (v, vt, vn) corner is one vertex, as trimesh splits them.
+    Vertices come sorted by their ``v`` key (the index as written: trimesh keeps ``-1`` and the
+    last index apart, except in faces of bare ``v`` corners), and corners of one key in the order
+    of their first use; trimesh orders those with an unstable sort, which the loader's canonical
+    order settles the same way for both. A negative index counts back from the last line of its
+    kind before its face where a later v, vt or vn line follows a face with a minus (the loader
+    rewrites such files for trimesh), from the file's last one otherwise. Left to trimesh, where
+    its messages or quirks decide: an index of 0, out of range or before the first line; a face
+    form naming vt or vn that the file lacks; vt lines that no face uses (a UV error there);
+    polygons of mixed sizes; o/g/s/usemtl/mtllib/l lines.
+    """
+    if b"\\" in data or b"usemtl" in data:
+        return None
+    if not data.isascii():
+        try:
+            data.decode("utf-8")
+        except UnicodeDecodeError:
+            return None
+    if b"#" in data:
+        data = _without_comments(data)
+        if data is None:
+            return None
+    if data.translate(None, _INDEXED_BYTES) or b"-e" in data or b"+e" in data:
+        return None
+    if b"\r" in data:
+        if data.count(b"\r") != data.count(b"\r\n"):
+            return None
+        data = data.replace(b"\r\n", b"\n")
+    text = np.frombuffer(data, dtype=np.uint8)
+    if len(text) < 3:
+        return None
+    newline = np.flatnonzero(text == 10)
+    starts = np.concatenate([[0], newline + 1])
+    ends = np.concatenate([newline, [len(text)]])
+    keep = starts < ends
+    starts, ends = starts[keep], ends[keep]
+    last = len(text) - 1
+    first = text[starts]
+    second = text[np.minimum(starts + 1, last)]
+    third = text[np.minimum(starts + 2, last)]
+    has2, has3 = starts + 1 < ends, starts + 2 < ends
+    letter_v = first == ord("v")
+    is_v = letter_v & (second == 32) & has2
+    is_vt = letter_v & (second == ord("t")) & (third == 32) & has3
+    is_vn = letter_v & (second == ord("n")) & (third == 32) & has3
+    is_f = (first == ord("f")) & (second == 32) & has2
+    del first, second, third, letter_v
+    n_v, n_vt, n_vn, n_f = (int(kind.sum()) for kind in (is_v, is_vt, is_vn, is_f))
+    if n_v + n_vt + n_vn + n_f != len(starts) or not n_f or not n_v:
+        return None
+    # the letters only where they name their lines (never inside a number)
+    if data.count(b"v") != n_v + n_vt + n_vn or data.count(b"t") != n_vt or data.count(b"n") != n_vn:
+        return None
+    if data.count(b"f") != n_f:
+        return None
+    # tokens per line: v and vn lines four (the letter and three numbers), vt three, f lines k + 1
+    space = (text == 32) | (text == 9) | (text == 10)
+    token_start = np.flatnonzero(~space & np.concatenate([[True], space[:-1]]))
+    del space
+    first_token = np.searchsorted(token_start, starts)
+    if not np.array_equal(token_start[first_token], starts):
+        return None
+    tokens = np.diff(np.concatenate([first_token, [len(token_start)]]))
+    del token_start, first_token
+    if (tokens[is_v] != 4).any() or (tokens[is_vn] != 4).any() or (tokens[is_vt] != 3).any():
+        return None
+    k = int(tokens[is_f][0]) - 1
+    if k < 3 or (tokens[is_f] != k + 1).any():
+        return None
+    del tokens
+    values = data.translate(bytes.maketrans(b"vtnf", b"    "))
+    face_text = _lines_of(values, starts, ends, is_f)
+    corner = _corner_form(face_text, n_f * k)
+    if corner is None:
+        return None
+    with_vt, with_vn = corner
+    if (with_vt and not n_vt) or (with_vn and not n_vn) or (n_vt and not with_vt):
+        return None  # trimesh's reading of these is a quirk or an error message: its own
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # numpy before 2.3 warns on a partial parse
+            positions = np.fromstring(_lines_of(values, starts, ends, is_v), dtype=np.float64, sep=" ")
+            uv = np.fromstring(_lines_of(values, starts, ends, is_vt), dtype=np.float64, sep=" ") if with_vt else None
+            normals = np.fromstring(_lines_of(values, starts, ends, is_vn), dtype=np.float64, sep=" ") if with_vn else None
+            indices = np.fromstring(face_text.replace(b"/", b" "), dtype=np.int64, sep=" ")
+    except (ValueError, DeprecationWarning):
+        return None
+    del values, face_text
+    fields = 1 + with_vt + with_vn
+    if len(positions) != 3 * n_v or len(indices) != n_f * k * fields:
+        return None
+    if (with_vt and len(uv) != 2 * n_vt) or (with_vn and len(normals) != 3 * n_vn):
+        return None
+    positions = positions.reshape(-1, 3)
+    uv = None if uv is None else uv.reshape(-1, 2)
+    normals = None if normals is None else normals.reshape(-1, 3)
+    indices = indices.reshape(n_f * k, fields)
+    if not indices.all():
+        return None  # an index of 0: refused with its line by the loader's trimesh path
+    counts = (n_v, n_vt, n_vn)
+    kinds = [0] + ([1] if with_vt else []) + ([2] if with_vn else [])
+    negative = indices < 0
+    if negative.any():
+        before = _counts_before_faces(text, starts, is_v, is_vt, is_vn, is_f)
+        if before is not None:
+            # a later element line: each minus counts back from its face's own position
+            per_corner = np.repeat(before, k, axis=0)[:, kinds]
+            indices = np.where(negative, per_corner + 1 + indices, indices)
+            if (indices < 1).any():
+                return None  # before the first line of its kind: the loader names the line
+            negative = None
+    keys = np.where(indices > 0, indices - 1, indices) if negative is not None else indices - 1
+    del indices, negative
+    for column, kind in enumerate(kinds):
+        if keys[:, column].min() < -counts[kind] or keys[:, column].max() >= counts[kind]:
+            return None  # out of range: trimesh's IndexError (v) or its dropped attribute (vt, vn)
+    if fields == 1:
+        # trimesh marks the used positions in a boolean mask: -1 and the last index are one
+        used_key = keys[:, 0] % n_v
+        used = np.zeros(n_v, dtype=bool)
+        used[used_key] = True
+        renumber = np.zeros(n_v, dtype=np.int64)
+        renumber[used] = np.arange(int(used.sum()), dtype=np.int64)
+        return positions[used], renumber[used_key].reshape(n_f, k), None, None
+    # one vertex per distinct (v, vt, vn) key, sorted by the v key, then by first use
+    shifted = keys + np.array([counts[kind] for kind in kinds], dtype=np.int64)
+    spans = [2 * counts[kind] for kind in kinds]
+    if np.prod(np.array(spans, dtype=np.float64)) < 2.0**62:
+        combined = shifted[:, 0]
+        for column in range(1, fields):
+            combined = combined * spans[column] + shifted[:, column]
+        _, first_use, inverse = np.unique(combined, return_index=True, return_inverse=True)
+    else:
+        _, first_use, inverse = np.unique(shifted, axis=0, return_index=True, return_inverse=True)
+    del shifted
+    inverse = inverse.reshape(-1)
+    distinct = keys[first_use]
+    order = np.lexsort((first_use, distinct[:, 0]))
+    distinct = distinct[order]
+    remap = np.zeros(len(order), dtype=np.int64)
+    remap[order] = np.arange(len(order), dtype=np.int64)
+    faces = remap[inverse].reshape(n_f, k)
+    vertices = positions[distinct[:, 0]]
+    uv_out = uv[distinct[:, 1]] if with_vt else None
+    normals_out = normals[distinct[:, fields - 1]] if with_vn else None
+    return vertices, faces, normals_out, uv_out
+
+
+def _corner_form(face_text: bytes, corners: int):
+    """(with vt, with vn) when every corner token of the face lines has one form (``v``,
+    ``v/vt``, ``v//vn`` or ``v/vt/vn``) and holds only digits and leading minus signs; None
+    otherwise."""
+    if face_text.translate(None, _FACE_BYTES):
+        return None
+    text = np.frombuffer(face_text, dtype=np.uint8)
+    space = (text == 32) | (text == 9) | (text == 10)
+    token_start = np.flatnonzero(~space & np.concatenate([[True], space[:-1]]))
+    token_end = np.flatnonzero(~space & np.concatenate([space[1:], [True]]))  # the last byte of each token
+    del space
+    if len(token_start) != corners:
+        return None
+    slash = text == ord("/")
+    if slash[token_start].any() or slash[token_end].any():
+        return None  # an empty first or last field
+    minus = np.flatnonzero(text == ord("-"))
+    if len(minus):
+        before = text[minus - 1] if minus[0] > 0 else None
+        after = text[np.minimum(minus + 1, len(text) - 1)]
+        if before is None or not (((before == 32) | (before == 9) | (before == 10) | (before == 47)).all()):
+            return None
+        if not ((after >= ord("0")) & (after <= ord("9")) & (minus + 1 < len(text))).all():
+            return None
+    at = np.flatnonzero(slash)
+    per_token = np.bincount(np.searchsorted(token_start, at, side="right") - 1, minlength=corners)
+    s = int(per_token[0])
+    if s > 2 or (per_token != s).any():
+        return None
+    if s == 0:
+        return False, False
+    if s == 1:
+        return True, False
+    double = at[:-1][np.diff(at) == 1]
+    per_token = np.bincount(np.searchsorted(token_start, double, side="right") - 1, minlength=corners)
+    d = int(per_token[0])
+    if (per_token != d).any():
+        return None
+    return d == 0, True
+
+
+def _counts_before_faces(text, starts, is_v, is_vt, is_vn, is_f):
+    """(f, 3) counts of v, vt and vn lines before each face line, where some v, vt or vn line
+    follows the first face line that holds a minus sign (the only files whose negative indices
+    trimesh reads differently, see the loader); None otherwise."""
+    element = is_v | is_vt | is_vn
+    line = np.searchsorted(starts, np.flatnonzero(text == ord("-")), side="right") - 1
+    line = line[is_f[line]]
+    if not element[int(line[0]) + 1 :].any():
+        return None
+    face_lines = np.flatnonzero(is_f)
+    counts = np.column_stack([np.cumsum(kind) - kind for kind in (is_v, is_vt, is_vn)])
+    return counts[face_lines]
