@@ -9,7 +9,9 @@ from __future__ import annotations
 import click
 
 from .. import cli_options as cli
+from ..errors import OptionsError
 from ..options import METHODS
+from ..report.output import summary_format_option
 from .options import CHANNELS, DEPTHS, NEIGHBOURS, SPACES, ConvertOptions
 
 _DEFAULTS = ConvertOptions()
@@ -17,7 +19,15 @@ _DEFAULTS = ConvertOptions()
 
 @click.command(context_settings=cli.CONTEXT)
 @click.argument("input", type=click.Path(dir_okay=False, path_type=str))
-@cli.output_option("Output map: .png (8/16-bit), .exr (float) or .tif.")
+@cli.output_option("Output map: .png (8/16-bit), .exr (float) or .tif; for a glTF/GLB INPUT the asset (.gltf or .glb, as INPUT).")
+@click.option(
+    "--image",
+    "images",
+    metavar="N|all-normal-maps",
+    default=None,
+    help="A glTF/GLB INPUT: the images to convert, by index (images[N], comma-separated) or every material's "
+    "normal map; the rest of the asset is kept byte for byte [default: all-normal-maps].",
+)
 @cli.green_option(
     "--green",
     "Green convention of the output: opengl (+Y up, glTF) or directx (Y down); gl and dx are accepted too. Default: the input's.",
@@ -72,11 +82,13 @@ _DEFAULTS = ConvertOptions()
     str(_DEFAULTS.dilate_neighbours),
     "Neighbours a dilated texel averages: 4 or 8.",
 )
+@summary_format_option("tangentbake/schemas/convert-summary.json")
 @cli.json_option()
 @cli.quiet_option()
 def convert(
     input,
     output,
+    images,
     green,
     from_green,
     renormalize,
@@ -92,6 +104,7 @@ def convert(
     unwrap,
     dilate,
     dilate_neighbours,
+    output_format,
     as_json,
     quiet,
 ):
@@ -99,7 +112,9 @@ def convert(
     --mesh between tangent and object space or between two tangent bases.
 
     Nothing is written unless the whole conversion succeeds. Texels no UV triangle covers keep
-    their vector (use --dilate to fill them from the islands).
+    their vector (use --dilate to fill them from the islands). A glTF/GLB INPUT has its maps
+    (--image) converted in place of the asset's images and is written whole to -o, every other
+    byte kept; the asset is its own mesh for --dilate and --from/--to object.
 
     \b
     Example:
@@ -107,9 +122,17 @@ def convert(
       tangentbake convert wall.png -o wall_fixed.png --linearize
       tangentbake convert body_os.png -o body_ts.png --mesh body.glb --from object --dilate 8
       tangentbake convert spot_n.png -o spot_mikk.png --mesh spot.obj --from-tangents seed --method mikktspace
+      tangentbake convert model.glb --image all-normal-maps --from-green directx --green opengl -o model_gl.glb
     """
+    from ..report.output import emit_summary, resolve_format
     from .run import convert_map
 
+    resolve_format(output_format, as_json, "text")  # --json and --output-format agree, before any work
+    in_asset = input.lower().endswith((".gltf", ".glb"))
+    if images is not None and not in_asset:
+        raise OptionsError(f"--image {images}: names images of a glTF/GLB INPUT; {input} is a map file")
+    if in_asset and mesh is None and (from_space == "object" or to_space == "object" or from_tangents or method or dilate):
+        mesh = input  # a glTF's maps are converted through the asset's own primitives
     options = ConvertOptions(
         green=green,
         from_green=from_green,
@@ -127,8 +150,27 @@ def convert(
         dilate=dilate,
         dilate_neighbours=int(dilate_neighbours),
     )
+    if in_asset:
+        from .gltf_maps import ALL_NORMAL_MAPS, convert_gltf_maps, parse_images
+
+        chosen = parse_images(images if images is not None else ALL_NORMAL_MAPS)
+        summary = convert_gltf_maps(input, output, options, chosen)
+        emit_summary(summary, output_format, as_json, quiet, _asset_lines)
+        return
     summary = convert_map(input, output, options)
-    cli.print_summary(summary, as_json, quiet, _summary_lines)
+    emit_summary(summary, output_format, as_json, quiet, _summary_lines)
+
+
+def _asset_lines(summary: dict):
+    for image in summary["images"]:
+        done = "; ".join(image["operations"]) or "no change"
+        yield f"{summary['output']}: {image['label']}: {done} ({image['bytes_before']} -> {image['bytes_after']} bytes)"
+    extra = [f for f in summary["files"][1:]]
+    yield (
+        f"{summary['output']}: written"
+        + (f" with {', '.join(extra)}" if extra else "")
+        + f"; {summary['timings']['total']:.3f} s"
+    )
 
 
 def _summary_lines(summary: dict):

@@ -90,6 +90,29 @@ def _parse_thresholds(pairs: tuple[str, ...]) -> dict:
     help="Configuration file ([validate] table) [default: the first tangentbake.toml, or pyproject.toml with "
     "[tool.tangentbake], in the current folder or above].",
 )
+@click.option(
+    "--fix",
+    is_flag=True,
+    help="Repair what the findings name and the tool can undo from the pixels alone (green flipped, sRGB "
+    "encoded or decoded maps, in map files and in a glTF/GLB's images), write it to --fix-output (or the input with "
+    "--in-place) and report on the fixed file.",
+)
+@click.option(
+    "-o",
+    "--fix-output",
+    type=click.Path(dir_okay=False, path_type=str),
+    metavar="OUT",
+    help="Where --fix writes the fixed file (one input; the same format; a glTF keeps every other byte). Never the input.",
+)
+@click.option("--in-place", is_flag=True, help="With --fix: overwrite each fixed input (atomically) instead of writing -o OUT.")
+@click.option(
+    "--overlay",
+    "overlay_path",
+    type=click.Path(dir_okay=False, path_type=str),
+    metavar="OUT.png",
+    help="Draw the texel regions of the findings over the map (one input; a glTF with several normal maps gets "
+    "OUT.imageN.png for each); colour legend in docs/validate.md.",
+)
 @output_format_option(VALIDATE_FORMATS, default="text")
 @json_option("Print the report as JSON (schema tangentbake.validate/1) on stdout: --output-format json.")
 @report_option("Write the report (in --output-format) to FILE instead of stdout.")
@@ -113,6 +136,10 @@ def validate(
     severity_overrides,
     max_findings,
     config_path,
+    fix,
+    fix_output,
+    in_place,
+    overlay_path,
     output_format,
     as_json,
     report_path,
@@ -133,6 +160,8 @@ def validate(
       tangentbake validate textures/*_normal.png --green directx --json > report.json
       tangentbake validate assets/ --output-format sarif --report validate.sarif --ignore NORMALMAP_NPOT
       tangentbake validate body.obj --normal-map body_normal.png -t padding_px=8 --strict
+      tangentbake validate model.glb --fix -o model_fixed.glb
+      tangentbake validate wall_normal.png --overlay wall_findings.png
     """
     from ..report.control import FindingControl, split_codes, validate_config
     from .options import CONVENTION_CODES
@@ -140,6 +169,16 @@ def validate(
     # every option is checked before any file is read
     fmt = resolve_format(output_format, as_json, "text")
     check_report_path(report_path)
+    if fix:
+        from .fix import check_targets
+
+        check_targets(list(inputs), fix_output, in_place)
+    elif fix_output is not None or in_place:
+        raise OptionsError(f"{'--fix-output' if fix_output is not None else '--in-place'} applies to --fix")
+    if overlay_path is not None:
+        from .overlay import check_overlay_target
+
+        check_overlay_target(list(inputs), overlay_path)
     if method and no_compare:
         raise OptionsError("--method and --no-compare contradict each other")
     if normal_map and any(p.lower().endswith((".gltf", ".glb")) for p in inputs):
@@ -186,6 +225,14 @@ def validate(
     for file in report.files:
         for problem in file.input_errors:
             click.echo(f"tangentbake: error: {problem}", err=True)
+    if overlay_path is not None and report.files and not report.files[0].input_errors:
+        from .overlay import write_overlays
+
+        for written in write_overlays(report.files[0], options, overlay_path, normal_map=normal_map):
+            if not quiet:
+                click.echo(f"overlay: {written}", err=True)
+    if fix:
+        _apply_fixes(report, options, fix_output, in_place, quiet, normal_map, control)
     text = render_report(report, fmt, show_info=not quiet)
     if to_stdout:
         click.echo(text, nl=False)
@@ -194,6 +241,28 @@ def validate(
         if not quiet:
             click.echo(report.text(show_info=False).splitlines()[-1], err=True)
     sys.exit(report.exit_code)
+
+
+def _apply_fixes(report, options, fix_output, in_place: bool, quiet: bool, normal_map, control) -> None:
+    """--fix: each readable input with fixable findings fixed (into -o OUT, or in place), validated
+    again, and the report's entry for it replaced by the fixed file's."""
+    from .fix import fix_file, planned_fixes
+    from .run import validate_paths
+
+    for i, file in enumerate(report.files):
+        if file.input_errors:
+            continue
+        if in_place and not planned_fixes(file, options.convention):
+            continue
+        target = file.path if in_place else fix_output
+        done = fix_file(file, options.convention, target)
+        for entry in done["fixed"]:
+            if not quiet:
+                click.echo(f"fixed {file.path} -> {target}: {entry['image']}: {'; '.join(entry['operations'])}", err=True)
+        if not done["fixed"] and not quiet:
+            click.echo(f"nothing to fix in {file.path}: {target} is a copy", err=True)
+        again = validate_paths([target], options, normal_map=normal_map, control=control)
+        report.files[i] = again.files[0]
 
 
 def render_report(report, fmt: str, show_info: bool = True) -> str:

@@ -1058,3 +1058,34 @@ def _check_mips(out: _Collector, image: MapImage, signed: bool, two_channel: boo
 
 
 __all__ = ["check_normal_map", "decode", "unit_tolerance", "GL", "DX", "INCONCLUSIVE"]
+
+
+def texel_masks(image: MapImage, options: ValidateOptions, islands=None, decoding: str = "standard") -> dict:
+    """(h, w) bool masks of the texels behind each per-texel finding of :func:`check_normal_map`,
+    by the same tests step 3 counts (``validate --overlay`` draws them; tangentbake/validate/overlay.py):
+    ``not_finite``, ``not_unit`` (beyond the quantization's tolerance), ``nonpositive`` (z <= 0),
+    ``into`` (z below -object_space_depth, on texels near unit length), ``clipped`` (R or G at 0
+    or full scale), each within the texels the statistics use (the island texels with a mesh).
+    ``decoding``: the decoding the check chose (its statistics' ``decoding``)."""
+    m = _Map(image, options, False, islands, None, None)
+    _check_layout(m)
+    _texel_masks(m)
+    m.decoding = decoding if decoding in ("standard", "z_zero", "gamma_decoded", "gamma_encoded") else "standard"
+    shape = (m.h, m.w)
+    out = {name: np.zeros(shape, dtype=bool) for name in ("not_unit", "nonpositive", "into", "clipped")}
+    out["not_finite"] = np.zeros(shape, dtype=bool) if m.finite is None else ~m.finite
+    eps = 0.5 / (2**image.effective_bits - 1)
+    for y0, y1 in bands(m.h, m.w):
+        data = m.data(y0, y1)
+        n = m.normals(y0, y1, data)
+        mask = m.rows(m.mask, y0, y1)
+        length = _lengths(n)
+        deviation = np.abs(length - 1.0)
+        out["not_unit"][y0:y1] = mask & ~(deviation <= m.tol)
+        out["nonpositive"][y0:y1] = (n[..., 2] <= 0.0) & mask
+        safe = np.where(length > 0, length, 1.0)
+        out["into"][y0:y1] = (n[..., 2] / safe < -options.thresholds.object_space_depth) & mask & (deviation <= PLAUSIBLE_LENGTH)
+        if not m.signed and not image.is_float:
+            rg = data[..., :2]
+            out["clipped"][y0:y1] = ((rg <= eps) | (rg >= 1.0 - eps)).any(axis=-1) & mask
+    return out
