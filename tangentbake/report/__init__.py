@@ -8,7 +8,15 @@ from __future__ import annotations
 import json
 from importlib import resources
 
-SCHEMAS = ("validate-report", "validate-jsonl", "batch-record", "batch-summary", "batch-report", "bake-summary")
+SCHEMAS = (
+    "validate-report",
+    "validate-jsonl",
+    "batch-record",
+    "batch-summary",
+    "batch-report",
+    "bake-summary",
+    "convert-summary",
+)
 
 
 def schema(name: str) -> dict:
