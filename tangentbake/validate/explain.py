@@ -70,7 +70,9 @@ def fix_hint(code: str, where: dict | None = None, lead: str = "fix", **values) 
     where = where or {}
     pointer = str(where.get("pointer", ""))
     if pointer.startswith("/images/") and pointer[8:].isdigit():
-        command = fix_command(code, "ASSET", image=int(pointer[8:]), **values)
+        # an image in a binary chunk is a GLB's; a file or data URI image, a .gltf's (most often)
+        output = "FIXED.glb" if str(where.get("image", "")).endswith("(embedded)") else "FIXED.gltf"
+        command = fix_command(code, "ASSET", output, image=int(pointer[8:]), **values)
     else:
         command = fix_command(code, str(where.get("image", "MAP")), **values)
     return f"; {lead}: {command}" if command else ""
