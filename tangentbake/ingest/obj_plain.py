@@ -99,32 +99,33 @@ def _without_comments(data: bytes, most: int = 10_000):
     """``data`` with its comment lines emptied (their newline kept), or None if a ``#`` is not
     at the start of a line or there are more than ``most`` comments (left to trimesh)."""
     pieces, position = [], 0
+    view = memoryview(data)  # slices of it are not copies: the join makes the one copy
     while True:
         at = data.find(b"#", position)
         if at < 0:
             break
         if (at > 0 and data[at - 1] != 10) or len(pieces) >= most:
             return None
-        pieces.append(data[position:at])
+        pieces.append(view[position:at])
         end = data.find(b"\n", at)
         position = len(data) if end < 0 else end
-    pieces.append(data[position:])
+    pieces.append(view[position:])
     return b"".join(pieces)
 
 
-def _lines_of(data: bytes, starts: np.ndarray, ends: np.ndarray, chosen: np.ndarray) -> bytes:
-    """The chosen lines of ``data``, joined by spaces: one slice per run of chosen lines."""
+def _lines_of(data: bytes, starts: np.ndarray, ends: np.ndarray, chosen: np.ndarray, between: bytes = b" ") -> bytes:
+    """The chosen lines of ``data``, joined by ``between``: one slice per run of chosen lines."""
     index = np.flatnonzero(chosen)
     breaks = np.flatnonzero(np.diff(index) != 1) + 1
     run_first = index[np.concatenate([[0], breaks])]
     run_last = index[np.concatenate([breaks - 1, [len(index) - 1]])]
-    return b" ".join(data[int(a) : int(b)] for a, b in zip(starts[run_first], ends[run_last]))
+    return between.join(data[int(a) : int(b)] for a, b in zip(starts[run_first], ends[run_last]))
 
 
 # Every byte an indexed file may hold outside its comment lines.
 _INDEXED_BYTES = b"0123456789.eE+-vtnf/ \t\r\n"
-# Every byte of its face lines (the letter f turned into a space first).
-_FACE_BYTES = b"0123456789-/ \t\n"
+# Every byte of its face lines.
+_FACE_BYTES = b"0123456789-/f \t\n"
 
 
 def read_indexed_obj(data: bytes):
@@ -157,18 +158,20 @@ def read_indexed_obj(data: bytes):
         data = _without_comments(data)
         if data is None:
             return None
+    text = np.frombuffer(data, dtype=np.uint8)
+    if len(text) < 3:
+        return None
     if data.translate(None, _INDEXED_BYTES) or b"-e" in data or b"+e" in data:
         return None
     if b"\r" in data:
         if data.count(b"\r") != data.count(b"\r\n"):
             return None
         data = data.replace(b"\r\n", b"\n")
-    text = np.frombuffer(data, dtype=np.uint8)
-    if len(text) < 3:
-        return None
+        text = np.frombuffer(data, dtype=np.uint8)
     newline = np.flatnonzero(text == 10)
     starts = np.concatenate([[0], newline + 1])
     ends = np.concatenate([newline, [len(text)]])
+    del newline
     keep = starts < ends
     starts, ends = starts[keep], ends[keep]
     last = len(text) - 1
@@ -181,48 +184,37 @@ def read_indexed_obj(data: bytes):
     is_vt = letter_v & (second == ord("t")) & (third == 32) & has3
     is_vn = letter_v & (second == ord("n")) & (third == 32) & has3
     is_f = (first == ord("f")) & (second == 32) & has2
-    del first, second, third, letter_v
+    del first, second, third, letter_v, has2, has3
     n_v, n_vt, n_vn, n_f = (int(kind.sum()) for kind in (is_v, is_vt, is_vn, is_f))
     if n_v + n_vt + n_vn + n_f != len(starts) or not n_f or not n_v:
         return None
     # the letters only where they name their lines (never inside a number)
-    if data.count(b"v") != n_v + n_vt + n_vn or data.count(b"t") != n_vt or data.count(b"n") != n_vn:
+    if [data.count(letter) for letter in (b"v", b"t", b"n", b"f")] != [n_v + n_vt + n_vn, n_vt, n_vn, n_f]:
         return None
-    if data.count(b"f") != n_f:
+    # v and vn lines of three numbers, vt lines of two: trimesh takes the first line's count and
+    # reads every line of the kind as one flat array of that many columns (so does this reader)
+    for kind, width in ((is_v, 3), (is_vt, 2), (is_vn, 3)):
+        if kind.any():
+            line = int(np.argmax(kind))
+            if len(data[starts[line] + 2 : ends[line]].split()) != width:
+                return None
+    face_text = _lines_of(data, starts, ends, is_f, b"\n")  # with their letters: each face's first token
+    shape = _corner_form(face_text, n_f)
+    if shape is None:
         return None
-    # tokens per line: v and vn lines four (the letter and three numbers), vt three, f lines k + 1
-    space = (text == 32) | (text == 9) | (text == 10)
-    token_start = np.flatnonzero(~space & np.concatenate([[True], space[:-1]]))
-    del space
-    first_token = np.searchsorted(token_start, starts)
-    if not np.array_equal(token_start[first_token], starts):
-        return None
-    tokens = np.diff(np.concatenate([first_token, [len(token_start)]]))
-    del token_start, first_token
-    if (tokens[is_v] != 4).any() or (tokens[is_vn] != 4).any() or (tokens[is_vt] != 3).any():
-        return None
-    k = int(tokens[is_f][0]) - 1
-    if k < 3 or (tokens[is_f] != k + 1).any():
-        return None
-    del tokens
-    values = data.translate(bytes.maketrans(b"vtnf", b"    "))
-    face_text = _lines_of(values, starts, ends, is_f)
-    corner = _corner_form(face_text, n_f * k)
-    if corner is None:
-        return None
-    with_vt, with_vn = corner
+    k, with_vt, with_vn = shape
     if (with_vt and not n_vt) or (with_vn and not n_vn) or (n_vt and not with_vt):
         return None  # trimesh's reading of these is a quirk or an error message: its own
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("error")  # numpy before 2.3 warns on a partial parse
-            positions = np.fromstring(_lines_of(values, starts, ends, is_v), dtype=np.float64, sep=" ")
-            uv = np.fromstring(_lines_of(values, starts, ends, is_vt), dtype=np.float64, sep=" ") if with_vt else None
-            normals = np.fromstring(_lines_of(values, starts, ends, is_vn), dtype=np.float64, sep=" ") if with_vn else None
-            indices = np.fromstring(face_text.replace(b"/", b" "), dtype=np.int64, sep=" ")
+            positions = np.fromstring(_numbers_of(data, starts, ends, is_v), dtype=np.float64, sep=" ")
+            uv = np.fromstring(_numbers_of(data, starts, ends, is_vt), dtype=np.float64, sep=" ") if with_vt else None
+            normals = np.fromstring(_numbers_of(data, starts, ends, is_vn), dtype=np.float64, sep=" ") if with_vn else None
+            indices = np.fromstring(face_text.translate(bytes.maketrans(b"f/", b"  ")), dtype=np.int64, sep=" ")
     except (ValueError, DeprecationWarning):
         return None
-    del values, face_text
+    del face_text
     fields = 1 + with_vt + with_vn
     if len(positions) != 3 * n_v or len(indices) != n_f * k * fields:
         return None
@@ -260,6 +252,13 @@ def read_indexed_obj(data: bytes):
         renumber[used] = np.arange(int(used.sum()), dtype=np.int64)
         return positions[used], renumber[used_key].reshape(n_f, k), None, None
     # one vertex per distinct (v, vt, vn) key, sorted by the v key, then by first use
+    single = _one_corner_per_v(keys, n_v)
+    if single is not None:
+        distinct, faces = single
+        faces = faces.reshape(n_f, k)
+        uv_out = uv[distinct[:, 1]] if with_vt else None
+        normals_out = normals[distinct[:, fields - 1]] if with_vn else None
+        return positions[distinct[:, 0]], faces, normals_out, uv_out
     shifted = keys + np.array([counts[kind] for kind in kinds], dtype=np.int64)
     spans = [2 * counts[kind] for kind in kinds]
     if np.prod(np.array(spans, dtype=np.float64)) < 2.0**62:
@@ -283,10 +282,39 @@ def read_indexed_obj(data: bytes):
     return vertices, faces, normals_out, uv_out
 
 
-def _corner_form(face_text: bytes, corners: int):
-    """(with vt, with vn) when every corner token of the face lines has one form (``v``,
-    ``v/vt``, ``v//vn`` or ``v/vt/vn``) and holds only digits and leading minus signs; None
-    otherwise."""
+def _numbers_of(data: bytes, starts, ends, chosen) -> bytes:
+    """The chosen v, vt or vn lines with their letters turned into spaces: the numbers alone."""
+    return _lines_of(data, starts, ends, chosen).translate(_NO_LETTERS)
+
+
+_NO_LETTERS = bytes.maketrans(b"vtn", b"   ")
+
+
+def _one_corner_per_v(keys: np.ndarray, n_v: int):
+    """(distinct keys in v order, each corner's vertex) where every v key comes with one vt and
+    vn key wherever it is used (a mesh without seams: the common case, found without a sort);
+    None otherwise."""
+    shifted = keys[:, 0] + n_v  # v keys from -n_v to n_v - 1
+    tables = []
+    for column in range(1, keys.shape[1]):
+        table = np.zeros(2 * n_v, dtype=np.int64)
+        table[shifted] = keys[:, column]
+        if not np.array_equal(table[shifted], keys[:, column]):
+            return None
+        tables.append(table)
+    used = np.zeros(2 * n_v, dtype=bool)
+    used[shifted] = True
+    present = np.flatnonzero(used)
+    renumber = np.zeros(2 * n_v, dtype=np.int64)
+    renumber[present] = np.arange(len(present), dtype=np.int64)
+    distinct = np.column_stack([present - n_v] + [table[present] for table in tables])
+    return distinct, renumber[shifted]
+
+
+def _corner_form(face_text: bytes, faces: int):
+    """(k, with vt, with vn) when every one of the ``faces`` face lines (``face_text``, each line
+    with its letter f) has k >= 3 corners and every corner one form (``v``, ``v/vt``, ``v//vn`` or
+    ``v/vt/vn``) of digits and leading minus signs; None otherwise."""
     if face_text.translate(None, _FACE_BYTES):
         return None
     text = np.frombuffer(face_text, dtype=np.uint8)
@@ -294,7 +322,13 @@ def _corner_form(face_text: bytes, corners: int):
     token_start = np.flatnonzero(~space & np.concatenate([[True], space[:-1]]))
     token_end = np.flatnonzero(~space & np.concatenate([space[1:], [True]]))  # the last byte of each token
     del space
-    if len(token_start) != corners:
+    letter = text[token_start] == ord("f")
+    lines = np.flatnonzero(letter)  # the first token of each face line
+    if len(lines) != faces or lines[0] != 0:
+        return None
+    per_line = np.diff(np.concatenate([lines, [len(token_start)]]))
+    k = int(per_line[0]) - 1
+    if k < 3 or (per_line != k + 1).any():
         return None
     slash = text == ord("/")
     if slash[token_start].any() or slash[token_end].any():
@@ -308,20 +342,27 @@ def _corner_form(face_text: bytes, corners: int):
         if not ((after >= ord("0")) & (after <= ord("9")) & (minus + 1 < len(text))).all():
             return None
     at = np.flatnonzero(slash)
-    per_token = np.bincount(np.searchsorted(token_start, at, side="right") - 1, minlength=corners)
-    s = int(per_token[0])
-    if s > 2 or (per_token != s).any():
+    del slash
+    # s slashes in every corner: the sorted slashes, s at a time, inside the sorted corner tokens
+    corner_start, corner_end = token_start[~letter], token_end[~letter]
+    corners = len(corner_start)
+    if len(at) % corners:
+        return None
+    s = len(at) // corners
+    if s > 2:
         return None
     if s == 0:
-        return False, False
-    if s == 1:
-        return True, False
-    double = at[:-1][np.diff(at) == 1]
-    per_token = np.bincount(np.searchsorted(token_start, double, side="right") - 1, minlength=corners)
-    d = int(per_token[0])
-    if (per_token != d).any():
+        return k, False, False
+    at = at.reshape(corners, s)
+    if not ((corner_start < at[:, 0]).all() and (at[:, -1] < corner_end).all()):
         return None
-    return d == 0, True
+    if s == 1:
+        return k, True, False
+    gap = at[:, 1] - at[:, 0]
+    d = int(gap[0] == 1)
+    if not ((gap == 1) == d).all():
+        return None
+    return k, d == 0, True
 
 
 def _counts_before_faces(text, starts, is_v, is_vt, is_vn, is_f):
