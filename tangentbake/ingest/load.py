@@ -258,7 +258,9 @@ def _read_plain_obj(path: str):
 
     with open(path, "rb") as handle:
         data = handle.read()
-    plain = read_plain_obj(data)
+    # a file with slashes, vt or vn is never plain (or only in its comments, and then both
+    # readers give trimesh's result): the indexed reader's
+    plain = None if b"/" in data or b"vt " in data or b"vn " in data else read_plain_obj(data)
     if plain is not None:
         return [_canonical_obj_order(None, *plain, None, None)]
     indexed = read_indexed_obj(data)
