@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 import urllib.parse
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
@@ -281,3 +282,75 @@ def gitlab(run: Run) -> list[dict]:
                 }
             )
     return issues
+
+
+# --------------------------------------------------------------------------- colour in a terminal
+#
+# validate's and batch's text reports are coloured only for a person at a terminal: when the
+# stream is a terminal and NO_COLOR is unset or empty (https://no-color.org: any non-empty value
+# turns colour off); FORCE_COLOR set to anything but "", "0" or "false" turns it on where the
+# stream is not a terminal (CI logs that render ANSI colour). NO_COLOR wins over FORCE_COLOR.
+# Only the report's own structure is painted (severity words, counts, exit codes), never the
+# text of a message.
+
+ANSI = {"error": "\x1b[31m", "warning": "\x1b[33m", "ok": "\x1b[32m", "info": "\x1b[36m"}
+RESET = "\x1b[0m"
+
+
+def colour_enabled(stream, environ=None) -> bool:
+    """Whether text written to ``stream`` gets colour."""
+    import os
+
+    environ = os.environ if environ is None else environ
+    if environ.get("NO_COLOR", ""):
+        return False
+    force = environ.get("FORCE_COLOR")
+    if force is not None and force.strip().lower() not in ("", "0", "false"):
+        return True
+    try:
+        return bool(stream.isatty())
+    except (AttributeError, ValueError, OSError):
+        return False
+
+
+def paint(text: str, style: str) -> str:
+    return f"{ANSI[style]}{text}{RESET}"
+
+
+_FINDING_LINE = re.compile(r"^(  )(error|warning|info)(\s+)([A-Z][A-Z0-9_]*)(:)")  # validate: "  error   CODE:"
+_UNREADABLE_LINE = re.compile(r"^(  )(unreadable)(\s)")
+_RECORD_LINE = re.compile(r"^(.+?: )(error|warning|info)( )([A-Z][A-Z0-9_]*)(:)")  # batch: "path: error CODE:"
+_FAILED_LINE = re.compile(r"^(.+?: )(failed)(: )")
+_COUNTS_LINE = re.compile(r"^(  -> |\d+ file\(s\): |batch: )")
+_COUNT = re.compile(r"\b(\d+) (error\(s\)|warning\(s\)|unreadable|failed|ok)(?!\w)")
+_EXIT = re.compile(r"\bexit (\d+)$")
+
+
+def colourize(text: str) -> str:
+    """validate's or batch's text report (or batch's summary line) with ANSI colour: errors and
+    failures red, warnings yellow, infos cyan, ok counts and exit 0 green; zero counts plain."""
+    out = []
+    for line in text.split("\n"):
+        found = _FINDING_LINE.match(line) or _RECORD_LINE.match(line)
+        if found:
+            lead, severity, gap, code, colon = found.groups()
+            line = lead + paint(severity, severity) + gap + paint(code, severity) + colon + line[found.end() :]
+        elif _UNREADABLE_LINE.match(line) or _FAILED_LINE.match(line):
+            found = _UNREADABLE_LINE.match(line) or _FAILED_LINE.match(line)
+            lead, word, rest = found.groups()
+            line = lead + paint(word, "error") + rest + line[found.end() :]
+        elif _COUNTS_LINE.match(line):
+            head = _COUNTS_LINE.match(line).group(0)
+            clean = not any(int(m.group(1)) for m in _COUNT.finditer(line[len(head) :]) if m.group(2) != "ok")
+
+            def count(match, clean=clean):
+                n, what = int(match.group(1)), match.group(2)
+                if what == "error(s)" and clean:
+                    return paint(match.group(0), "ok")  # nothing wrong: the first count says so in green
+                style = "ok" if what == "ok" else "warning" if what.startswith("warning") else "error"
+                return paint(match.group(0), style) if n else match.group(0)
+
+            line = head + _COUNT.sub(count, line[len(head) :])
+            line = _EXIT.sub(lambda m: "exit " + paint(m.group(1), "ok" if m.group(1) == "0" else "error"), line)
+        out.append(line)
+    return "\n".join(out)

@@ -234,12 +234,17 @@ def validate(
     if fix:
         _apply_fixes(report, options, fix_output, in_place, quiet, normal_map, control)
     text = render_report(report, fmt, show_info=not quiet)
+    from ..report.formats import colour_enabled, colourize
+
     if to_stdout:
-        click.echo(text, nl=False)
+        # colour for a person at a terminal only (NO_COLOR off, FORCE_COLOR on; report/formats.py)
+        coloured = fmt == "text" and colour_enabled(sys.stdout)
+        click.echo(colourize(text) if coloured else text, nl=False, color=coloured or None)
     else:
         write_report(report_path, text)
         if not quiet:
-            click.echo(report.text(show_info=False).splitlines()[-1], err=True)
+            line, coloured = report.text(show_info=False).splitlines()[-1], colour_enabled(sys.stderr)
+            click.echo(colourize(line) if coloured else line, err=True, color=coloured or None)
     sys.exit(report.exit_code)
 
 
