@@ -89,6 +89,14 @@ def tree(baked, tmp_path):
     return tmp_path
 
 
+def _without_stats(manifest_entries: dict) -> dict:
+    """The entries with the file statuses kept beside the input hashes left out."""
+    return {
+        path: {**entry, "inputs": {name: value["hash"] for name, value in entry["inputs"].items()}}
+        for path, entry in manifest_entries.items()
+    }
+
+
 def _visible(snap: dict) -> dict:
     return {k: v for k, v in snap.items() if not any(part.startswith(".") for part in k.split("/"))}
 
@@ -257,7 +265,11 @@ def test_a_filter_inside_a_shard_keeps_the_shards_other_files(tree):
     assert sorted(r["path"] for r in run.records) == sorted(set(mine) - set(heavy_mine))
     assert run.with_status("pruned") == [] and run.summary["unselected"] == len(heavy_mine)
     assert _visible(snapshot(out)) == before
-    assert entries(out, shard_manifest) == manifest_before
+    # The files left out keep their entries exactly; the selected ones were checked, so only the
+    # statuses recorded beside their hashes may have been settled since (hashing.py).
+    after = entries(out, shard_manifest)
+    assert {p: after[p] for p in heavy_mine} == {p: manifest_before[p] for p in heavy_mine}
+    assert _without_stats(after) == _without_stats(manifest_before)
     again = batch(src, "-o", out, "--shard", "1/2", "-q")
     assert again.summary["tasks"] == 0 and sorted(r["path"] for r in again.records) == mine
 
@@ -388,7 +400,7 @@ def test_an_output_folder_that_cannot_be_prepared_leaves_no_folders_behind(tree,
     def refuse(*args, **kwargs):
         raise PermissionError(13, "Permission denied")
 
-    monkeypatch.setattr(runner_module.tempfile, "NamedTemporaryFile", refuse)
+    monkeypatch.setattr(runner_module, "_probe", refuse)
     result = _cli(tree / "src", "-o", tree / "new" / "deeper" / "out")
     assert result.exit_code == 2
     assert result.stderr.startswith(f"tangentbake: error: {tree / 'new' / 'deeper' / 'out'}: cannot write to the output folder (")

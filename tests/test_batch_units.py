@@ -631,7 +631,13 @@ def test_a_local_batch_flushes_the_output_once_before_compacting(tmp_path, monke
     events = []
     monkeypatch.setattr(runner, "sync_filesystem", lambda folder: events.append(("sync", Path(folder))))
     compact = Manifest.compact
-    monkeypatch.setattr(Manifest, "compact", lambda self: (events.append(("compact", None)), compact(self))[1])
+
+    def recorded_compact(self, force=True):
+        if force or not self._clean:  # the calls that write the manifest
+            events.append(("compact", None))
+        compact(self, force)
+
+    monkeypatch.setattr(Manifest, "compact", recorded_compact)
     import tangentbake.batch.pool as pool
 
     sent = []
@@ -646,4 +652,6 @@ def test_a_local_batch_flushes_the_output_once_before_compacting(tmp_path, monke
     assert events == [("compact", None), ("sync", (tmp_path / "out").resolve()), ("compact", None)]
     events.clear()
     assert batch(src, "-o", tmp_path / "out", "-q").summary["tasks"] == 0
-    assert ("sync", (tmp_path / "out").resolve()) not in events  # nothing written, nothing to flush
+    # nothing baked, nothing to flush; the stats this run settled (the sources are seconds old)
+    # are written once, at the end
+    assert events in ([], [("compact", None)])

@@ -8,13 +8,25 @@ ingest/load.py, so an .mtl file cannot change the output); an FBX's or USD's nor
 found by its reader, and the bake's summary names them (``depends_on``): add_dependencies puts
 them into the manifest after the bake, so the next run fingerprints them like a glTF's.
 
-Cost, and the stat cache. Hashing reads every byte (blake2b, about 1 GB/s on one core), which
+Cost, and the status check. Hashing reads every byte (blake2b, about 1 GB/s on one core), which
 for a texture-heavy tree of tens of GB would dominate a no-change run. Like git's index, the
-manifest keeps (size, mtime_ns, inode) beside each hash and a file whose stat is unchanged is not
-re-read. The "racy" case — a file modified again within the file system's timestamp
-granularity after we hashed it, so its stat looks unchanged — is closed the way git closes it:
-a stat is only recorded when the file's mtime is at least RACY_NS older than the moment it was
-hashed; younger files are simply hashed again next time. ``--rehash`` ignores the cache.
+manifest keeps each file's status beside its hash: [size, mtime_ns, ctime_ns, inode]. A file
+whose status is unchanged is not read again; any difference (a rewrite, a ``touch``, a copy
+with its mtime kept, which gets a new inode and ctime, a rename over it, a chmod) reads it. The
+ctime matters because no program can set it: a file replaced by one of the same size whose mtime
+was set back (``cp -p``, ``tar``, ``rsync -t``) still differs there.
+
+The racy case is a file written again within the file system's timestamp granularity of an
+earlier write that we had already hashed: its status then looks unchanged. git calls such index
+entries "racily clean" and compares their contents whenever their mtime is not older than the
+index file's own. Here a status is *settled* only when both its mtime and its ctime are at least
+RACY_NS older than the run's reference time, taken before any file is stat'ed; only a settled
+status is recorded, so any younger file is read again by the next run (and from then on trusted
+once it has aged). RACY_NS covers the coarsest granularity in use (FAT's 2 s). The reference is
+the earlier of this process's clock and, when the runner passes one, the clock of the file system
+OUT is on (the mtime it just gave the lock file): as with git's index timestamp, a file system
+whose clock lags ours (a network share) cannot make a young file look old. ``--rehash`` ignores
+every recorded status.
 """
 
 from __future__ import annotations
@@ -87,14 +99,39 @@ def dependencies(source_root: str, relative: str) -> list[str]:
     return sorted(found)
 
 
+def status(path: str) -> os.stat_result:
+    """The status of an input file (os.stat; one name, so a test can stand in for a file system)."""
+    return os.stat(path)
+
+
 def _stat_key(stat: os.stat_result) -> list[int]:
-    return [stat.st_size, stat.st_mtime_ns, stat.st_ino]
+    return [stat.st_size, stat.st_mtime_ns, stat.st_ctime_ns, stat.st_ino]
+
+
+def _settled(stat: os.stat_result, reference_ns: int) -> bool:
+    """Whether a later change to the file must change its status: its last write (mtime) and its
+    last status change (ctime) are both older than the reference by more than any granularity."""
+    return max(stat.st_mtime_ns, stat.st_ctime_ns) + RACY_NS < reference_ns
+
+
+def reference_time(clock_file_fd: int | None = None) -> int:
+    """The run's reference time (ns): now, by this process's clock and, with ``clock_file_fd``
+    (a file the run may touch), by the file system's, whichever is earlier. Take it before
+    stat'ing any input."""
+    now = time.time_ns()
+    if clock_file_fd is not None:
+        try:
+            os.utime(clock_file_fd)  # the file system stamps it with its own clock
+            now = min(now, os.fstat(clock_file_fd).st_mtime_ns)
+        except OSError:
+            pass
+    return now
 
 
 def _hash_one(source_root: str, relative: str, cached: dict | None, rehash: bool, now_ns: int) -> dict:
     path = os.path.join(source_root, relative)
     try:
-        stat = os.stat(path)
+        stat = status(path)
     except OSError:
         return {"hash": MISSING}
     key = _stat_key(stat)
@@ -105,20 +142,44 @@ def _hash_one(source_root: str, relative: str, cached: dict | None, rehash: bool
     except OSError:
         return {"hash": MISSING}
     entry = {"hash": value}
-    if now_ns - stat.st_mtime_ns >= RACY_NS:
+    if _settled(stat, now_ns):
         entry["stat"] = key
     return entry
 
 
-def fingerprint(source_root: str, relative: str, cached_inputs: dict | None, rehash: bool = False) -> tuple[str, dict]:
+def unchanged(source_root: str, relative: str, cached_inputs: dict | None) -> tuple[str, dict] | None:
+    """(input_hash, inputs) from the status alone, when every recorded file of the input still has
+    its recorded settled status (no byte read); None when any must be hashed (fingerprint does).
+    Only an input whose main file is unchanged keeps its list of dependencies, so the cached list
+    is the one fingerprint would use."""
+    if not cached_inputs or relative not in cached_inputs:
+        return None
+    join, stat_of = os.path.join, status
+    for name, cached in cached_inputs.items():
+        recorded = cached.get("stat")
+        if recorded is None or cached.get("hash") in (None, MISSING):
+            return None
+        try:
+            stat = stat_of(join(source_root, name))
+        except OSError:
+            return None
+        if [stat.st_size, stat.st_mtime_ns, stat.st_ctime_ns, stat.st_ino] != recorded:
+            return None
+    return input_digest(relative, cached_inputs), cached_inputs
+
+
+def fingerprint(
+    source_root: str, relative: str, cached_inputs: dict | None, rehash: bool = False, reference_ns: int | None = None
+) -> tuple[str, dict]:
     """(input_hash, inputs) for one input file.
 
     inputs maps every file read (the input first, then its dependencies) to
-    ``{"hash": ..., "stat": [size, mtime_ns, inode]}`` (stat only when it may be trusted later).
-    cached_inputs: the same mapping from the manifest, or None.
+    ``{"hash": ..., "stat": [size, mtime_ns, ctime_ns, inode]}`` (stat only when settled, see
+    the module docstring). cached_inputs: the same mapping from the manifest, or None.
+    reference_ns: the run's reference_time() (now, when not given).
     """
     cached_inputs = cached_inputs or {}
-    now_ns = time.time_ns()
+    now_ns = reference_time() if reference_ns is None else reference_ns
     main = _hash_one(source_root, relative, cached_inputs.get(relative), rehash, now_ns)
     cached_main = cached_inputs.get(relative)
     if cached_main is not None and main.get("hash") == cached_main.get("hash") != MISSING:
@@ -147,7 +208,7 @@ def add_dependencies(source_root: str, relative: str, inputs: dict, used: list[s
     parser of the format finds before the bake (an FBX's or USD's normal maps), so the next run
     redoes the asset when one of them changes."""
     folder = os.path.dirname(relative)
-    now_ns = time.time_ns()
+    now_ns = reference_time()
     merged = dict(inputs)
     for name in used:
         path = f"{folder}/{name}" if folder else name
@@ -156,13 +217,15 @@ def add_dependencies(source_root: str, relative: str, inputs: dict, used: list[s
     return input_digest(relative, merged), merged
 
 
-def pair_fingerprint(source_root: str, members: list[str], cached_inputs: dict | None, rehash: bool = False) -> tuple[str, dict]:
+def pair_fingerprint(
+    source_root: str, members: list[str], cached_inputs: dict | None, rehash: bool = False, reference_ns: int | None = None
+) -> tuple[str, dict]:
     """(input_hash, inputs) of a --bake-maps pair: its LOW (``members[0]``), HIGH and cage, each
     with the external files it refers to (a glTF's buffers and images), in one mapping. Editing
     any of them redoes the pair. Each member's references are read from its file on every run
     (a HIGH of another name may have taken its place); the stat cache still spares the bytes."""
     cached_inputs = cached_inputs or {}
-    now_ns = time.time_ns()
+    now_ns = reference_time() if reference_ns is None else reference_ns
     inputs: dict = {}
     for member in members:
         for name in [member, *dependencies(source_root, member)]:

@@ -15,7 +15,10 @@ for an output that is not there. Each line carries a checksum of its JSON; lines
 check out (a torn tail after a power loss) are ignored, which again only causes redoing.
 
 Compaction writes the state to a temporary file, fsyncs it, renames it over the manifest, and
-only then empties the journal. Replaying a journal over a manifest that already contains it
+only then empties the journal. It happens when a run opens the manifest and when it closes it,
+each time only when there is something to fold in (a journal with lines, a manifest that does
+not exist yet or could not be read, changes made by this run): a run that changes nothing
+writes nothing. Replaying a journal over a manifest that already contains it
 gives the same state (every line is an assignment or a deletion of one entry), so a kill between
 the rename and the truncation is harmless.
 
@@ -30,7 +33,6 @@ import hashlib
 import json
 import os
 import sys
-import tempfile
 from pathlib import Path
 
 from ..errors import OutputError
@@ -50,6 +52,8 @@ def _checksum(text: str) -> str:
 
 def write_atomic(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` through a fsynced temporary file and a rename."""
+    import tempfile  # not needed by a run that writes nothing
+
     handle = tempfile.NamedTemporaryFile(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp", delete=False)
     renamed = False
     try:
@@ -112,6 +116,9 @@ class Manifest:
         self.warnings: list[str] = []
         self._lock_fd: int | None = None
         self._journal_fd: int | None = None
+        # Whether the files on disk hold exactly ``entries`` (a loaded manifest, an empty journal,
+        # nothing set since): then compact() has nothing to write.
+        self._clean = False
 
     # ------------------------------------------------------------------ open / close
 
@@ -128,8 +135,14 @@ class Manifest:
                 f"(it holds {self.lock_path.name}); wait for it or use another output folder"
             ) from None
         self._load()
-        self.compact()
+        if not self._clean:
+            self.compact()
         return self
+
+    @property
+    def lock_fd(self) -> int | None:
+        """The descriptor of the lock file while the manifest is open (a file the run may touch)."""
+        return self._lock_fd
 
     def close(self) -> None:
         if self._journal_fd is not None:
@@ -147,6 +160,7 @@ class Manifest:
 
     def _load(self) -> None:
         self.entries = {}
+        loaded = False
         if self.path.exists():
             try:
                 tree = json.loads(self.path.read_bytes().decode("utf-8"))
@@ -158,20 +172,22 @@ class Manifest:
                 if not isinstance(entries, dict):
                     raise ValueError("no entries")
                 self.entries = entries
+                loaded = True
             except (OSError, ValueError, UnicodeDecodeError) as error:
                 # Never trust what we cannot read: start empty, which redoes every file.
                 self.warnings.append(f"{self.path}: unreadable manifest ({error}); every file will be redone")
                 self.entries = {}
-        if self.journal_path.exists():
-            try:
-                data = self.journal_path.read_bytes()
-            except OSError as error:
-                self.warnings.append(
-                    f"{self.journal_path}: unreadable journal ({error.strerror}); files it recorded will be redone"
-                )
-                data = b""
-            for line in data.split(b"\n"):
-                self._replay(line)
+        data = b""
+        try:
+            data = self.journal_path.read_bytes()
+        except FileNotFoundError:
+            pass
+        except OSError as error:
+            self.warnings.append(f"{self.journal_path}: unreadable journal ({error.strerror}); files it recorded will be redone")
+            loaded = False
+        for line in data.split(b"\n"):
+            self._replay(line)
+        self._clean = loaded and not data
 
     def _replay(self, line: bytes) -> None:
         try:
@@ -190,6 +206,7 @@ class Manifest:
     # ------------------------------------------------------------------ changes
 
     def _append(self, change: dict) -> None:
+        self._clean = False
         if self._journal_fd is None:
             self._journal_fd = os.open(self.journal_path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
         body = json.dumps(change, separators=(",", ":"), ensure_ascii=False)
@@ -205,13 +222,18 @@ class Manifest:
             del self.entries[path]
             self._append({"op": "delete", "path": path})
 
-    def compact(self) -> None:
+    def compact(self, force: bool = True) -> None:
+        """Fold the journal into the manifest file; with ``force=False`` only when there is
+        something to fold in (see the module docstring)."""
+        if not force and self._clean:
+            return
         tree = {"format": FORMAT, "format_version": FORMAT_VERSION, "entries": dict(sorted(self.entries.items()))}
         # One line: json.dumps with an indent runs the pure-Python encoder, 10x slower on big trees.
         write_atomic(self.path, json.dumps(tree, separators=(",", ":"), ensure_ascii=False).encode("utf-8"))
         if self._journal_fd is None:
             self._journal_fd = os.open(self.journal_path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
         os.ftruncate(self._journal_fd, 0)
+        self._clean = True
 
 
 def other_manifest_outputs(out_dir: Path, own: Path) -> set[str]:

@@ -24,10 +24,7 @@ import fcntl
 import hashlib
 import json
 import os
-import shutil
-import tempfile
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -37,7 +34,6 @@ from .config import MAP_TYPES, PAIRING_TYPES, BatchConfig, OptionsResolver, _onl
 from .manifest import Manifest, other_manifest_outputs, sync_filesystem
 from .progress import Progress
 from .walk import DEFAULT_INCLUDE, OUTPUT_FORMATS, GlobSet, Presence, output_path, shard_of, walk
-from .worker import STAGE_PREFIX, error_record
 
 # Every batch holds this shared; exclusive means no other batch is writing the folder.
 PRESENCE_LOCK = ".tangentbake-batch.lock"
@@ -77,7 +73,7 @@ class BatchOptions:
     validate: also validate each output and its normal maps; errors fail the file.
     force: redo unchanged files too. prune: delete outputs whose input is gone from SRC (files
         the filters leave out are kept).
-    rehash: hash every input even when its size and mtime are unchanged.
+    rehash: hash every input even when its recorded status (size, mtime, ctime, inode) is unchanged.
     shard: (K, N): only the files in shard K of N (1-based, stable by path hash).
     scheduler: a Dask scheduler address (tcp://HOST:PORT) to run the files on.
     bake_maps: bake each ``NAME_low.*`` / ``NAME_high.*`` pair's normal map (pairs.py,
@@ -130,9 +126,10 @@ def options_hash(flat: dict, batch: BatchOptions, validate_settings) -> str:
 
 def _outputs_intact(out_root: Path, outputs: dict) -> bool:
     """Every recorded output exists with its recorded size (and mtime, where one is recorded)."""
+    root = os.fspath(out_root)
     for relative, (size, mtime_ns) in outputs.items():
         try:
-            stat = os.stat(out_root / relative)
+            stat = os.stat(os.path.join(root, relative))
         except OSError:
             return False
         if stat.st_size != size or (mtime_ns is not None and stat.st_mtime_ns != mtime_ns):
@@ -154,12 +151,24 @@ def _output_stats(out_root: Path, output: str, files: list[str], own: set | None
     return stats
 
 
+def _probe(folder: Path) -> None:
+    """Create and remove a file of our own in ``folder`` (OSError when it cannot be written); a
+    ".*.tmp" name, as the leftovers of a killed run that _clean_leftovers removes."""
+    probe = os.path.join(folder, f".tangentbake-probe.{os.getpid()}.{time.time_ns()}.tmp")
+    os.close(os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600))
+    os.unlink(probe)
+
+
 def _clean_leftovers(out_root: Path) -> int:
     """Remove staging folders and writer temporaries a killed run left in OUT; returns how many."""
+    from .worker import STAGE_PREFIX
+
     removed = 0
     for folder, directories, files in os.walk(out_root):
         for name in list(directories):
             if name.startswith(STAGE_PREFIX):
+                import shutil
+
                 shutil.rmtree(os.path.join(folder, name), ignore_errors=True)
                 directories.remove(name)
                 removed += 1
@@ -253,8 +262,7 @@ class BatchRunner:
             folder = folder.parent
         try:
             self.output.mkdir(parents=True, exist_ok=True)
-            probe = tempfile.NamedTemporaryFile(dir=self.output, prefix=".tangentbake-probe.", suffix=".tmp")
-            probe.close()
+            _probe(self.output)
         except OSError as error:
             for folder in created:  # deepest first; only empty ones go
                 try:
@@ -439,7 +447,7 @@ class BatchRunner:
                 self._orphans(gone, manifest)
             if tasks:
                 sync_filesystem(self.output)  # outputs on disk before the manifest says so
-            manifest.compact()
+            manifest.compact(force=False)  # a run that changed nothing writes nothing
         finally:
             os.close(presence)
             manifest.close()
@@ -506,21 +514,50 @@ class BatchRunner:
                 by_output.setdefault(output, []).append(relative)
         colliding = {r for group in by_output.values() if len(group) > 1 for r in group}
         ambiguous = {r for r, pair in self.pairs.items() if pair.error is not None and r not in colliding}
+        if colliding or ambiguous:
+            from .worker import error_record
+
+        from .hashing import fingerprint as compute
+        from .hashing import pair_fingerprint, reference_time, unchanged
+
+        # Taken before any input is stat'ed: only a status older than this is recorded as settled.
+        reference = reference_time(manifest.lock_fd)
+        source = str(self.source)
+        rehash = self.options.rehash
+
+        def cached_inputs(relative):
+            entry = manifest.entries.get(relative)
+            return entry.get("inputs") if entry else None
 
         def fingerprint(relative):
-            from .hashing import fingerprint as compute
-            from .hashing import pair_fingerprint
-
-            entry = manifest.entries.get(relative)
-            cached = entry.get("inputs") if entry else None
             if relative in self.pairs:
-                return pair_fingerprint(str(self.source), self.pairs[relative].members, cached, self.options.rehash)
-            return compute(str(self.source), relative, cached, self.options.rehash)
+                return pair_fingerprint(source, self.pairs[relative].members, cached_inputs(relative), rehash, reference)
+            return compute(source, relative, cached_inputs(relative), rehash, reference)
 
         candidates = [r for r in mine if r not in colliding and r not in ambiguous]
-        # Hashing is I/O and hashlib releases the GIL on large buffers: a few threads overlap it.
-        with ThreadPoolExecutor(max_workers=8) as pool:
-            prints = dict(zip(candidates, pool.map(fingerprint, candidates)))
+        # The status first: an input whose every file has its recorded settled status is
+        # decided without reading a byte (a no-change run is one stat per file). A pair's
+        # members are found again every run, so pairs always go through pair_fingerprint.
+        prints = {}
+        if not rehash:
+            for relative in candidates:
+                if relative not in self.pairs:
+                    known = unchanged(source, relative, cached_inputs(relative))
+                    if known is not None:
+                        prints[relative] = known
+        rest = [r for r in candidates if r not in prints]
+        if len(rest) > 1:
+            # Hashing is I/O and hashlib releases the GIL on large buffers: a few threads overlap it.
+            from concurrent.futures import ThreadPoolExecutor
+
+            with ThreadPoolExecutor(max_workers=8) as pool:
+                prints.update(zip(rest, pool.map(fingerprint, rest)))
+        else:
+            prints.update((relative, fingerprint(relative)) for relative in rest)
+
+        # flat options and their hash, once per distinct options object (the resolver returns one
+        # object per set of matching overrides)
+        keyed: dict[int, tuple] = {}
 
         tasks, plan = [], {}
         for relative in mine:
@@ -551,8 +588,11 @@ class BatchRunner:
                 continue
             options = options_of[relative]
             if pair is None:
-                flat = flat_options(options)
-                key = options_hash(flat, self.options, self.validate_settings)
+                known = keyed.get(id(options))
+                if known is None or known[0] is not options:
+                    flat = flat_options(options)
+                    known = keyed[id(options)] = (options, flat, options_hash(flat, self.options, self.validate_settings))
+                _, flat, key = known
             else:
                 map_options, flat = self._pair_options(relative, options)
                 # The members' roles and the outputs' names are part of what decides the bytes
@@ -573,6 +613,8 @@ class BatchRunner:
                 reason = "forced"
             elif entry.get("status") == "failed":
                 # Same bytes, same options, same tool: the same failure, without redoing it.
+                if entry.get("inputs") != inputs:
+                    manifest.set(relative, {**entry, "inputs": inputs})  # refreshed stats only
                 self._record(
                     {
                         "type": "file",

@@ -23,7 +23,7 @@ from __future__ import annotations
 import hashlib
 import os
 import re
-from pathlib import Path, PurePosixPath
+from pathlib import Path
 
 from ..errors import OptionsError
 
@@ -195,5 +195,12 @@ def shard_of(relative: str, count: int) -> int:
 
 
 def output_path(relative: str, fmt: str) -> str:
-    """The output's path relative to OUT: the input's, with the output extension."""
-    return str(PurePosixPath(relative).with_suffix("." + fmt))
+    """The output's path relative to OUT: the input's, with the output extension (what
+    ``PurePosixPath(relative).with_suffix("." + fmt)`` gives for the walk's paths, in string
+    operations: pathlib was a fifth of a no-change run's planning)."""
+    folder, slash, name = relative.rpartition("/")
+    dot = name.rfind(".")
+    stem = name[:dot] if 0 < dot < len(name) - 1 else name
+    if not stem:
+        raise ValueError(f"{relative!r} has an empty name")
+    return f"{folder}{slash}{stem}.{fmt}"
