@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import base64
 import json
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -412,3 +413,275 @@ def test_batch_config_strict_fails_the_file(tmp_path):
     (record,) = [json.loads(line) for line in result.stdout.splitlines() if '"path"' in line]
     assert record["status"] == "failed" and "INVALID_URI at /images/1/uri" in json.dumps(record)
     assert record["options"]["strict"] is True
+
+
+# --- kept input faults of the stricter fuzz judge (docs/reliability.md) --------------------------
+# Each mirrors a reproducing fuzz case (named as FAMILY:SEED) on the quad.
+
+
+def _add_view(tree: dict, blob: bytearray, payload: bytes, **extra) -> int:
+    blob.extend(b"\0" * ((-len(blob)) % 4))
+    tree["bufferViews"].append({"buffer": 0, "byteOffset": len(blob), "byteLength": len(payload), **extra})
+    blob.extend(payload)
+    tree["buffers"][0]["byteLength"] = len(blob)
+    return len(tree["bufferViews"]) - 1
+
+
+def _strict_refuses(source: Path, tmp_path: Path, listed: str) -> None:
+    folder = tmp_path / "strict"
+    folder.mkdir()
+    result = bake(source, "-o", folder / "quad.glb", "--strict")
+    assert result.exit_code == 2 and listed in result.stderr
+    assert list(folder.iterdir()) == []
+
+
+def test_a_name_that_is_no_string_is_dropped_and_named(tmp_path):
+    # gltf-json:700 (images/1/name = -2147483649), gltf-json:653 (meshes/0/name = null)
+    tree, blob = quad()
+    tree["images"][1]["name"] = -2147483649
+    tree["meshes"][0]["name"] = None
+    tree["nodes"][0]["name"] = "kept"
+    source = write(tmp_path / "in", tree, blob)
+    assert {("TYPE_MISMATCH", "/images/1/name"), ("TYPE_MISMATCH", "/meshes/0/name")} <= serious(source)
+    out = tmp_path / "out" / "quad.glb"
+    summary = baked(source, out, "--strict")  # warnings only: --strict writes it
+    assert sorted((f["code"], f["severity"], f["pointer"]) for f in summary["carried"]) == [
+        ("TYPE_MISMATCH", "warning", "/images/1/name"),
+        ("TYPE_MISMATCH", "warning", "/meshes/0/name"),
+    ]
+    assert serious(out) == set()
+    written = _split(out)[0]
+    assert "name" not in written["images"][1] and "name" not in written["meshes"][0]
+    assert written["nodes"][0]["name"] == "kept"
+
+
+def test_colours_outside_0_1_are_carried_at_the_attribute(tmp_path):
+    # gltf-json:163 (COLOR_0 pointed at POSITION, whose values leave [0, 1])
+    color = np.full((4, 4), 0.5, dtype="<f4")
+    color[1, 0] = 1.5
+    color[3, 2] = -0.25
+    tree, blob = quad({"COLOR_0": (color, 5126, False)})
+    source = write(tmp_path / "in", tree, blob)
+    pointer = "/meshes/0/primitives/0/attributes/COLOR_0"
+    assert ("ACCESSOR_NON_CLAMPED", pointer) in serious(source)
+    out = tmp_path / "out" / "quad.gltf"
+    summary = baked(source, out)
+    assert [(f["code"], f["severity"], f["pointer"]) for f in summary["carried"]] == [("ACCESSOR_NON_CLAMPED", "error", pointer)]
+    assert "2 colours" in summary["carried"][0]["message"]
+    assert_clean_or_carried(out, summary)
+    _strict_refuses(source, tmp_path, f"ACCESSOR_NON_CLAMPED at {pointer}")
+
+
+def _kept_with_tangents() -> tuple[dict, bytearray]:
+    """The quad with a valid TANGENT: the bake keeps the primitive (and its NORMAL) as it is."""
+    tangents = np.tile(np.array([1, 0, 0, 1], dtype="<f4"), (4, 1))
+    return quad({"TANGENT": (tangents, 5126, False)})
+
+
+def test_non_unit_normals_a_sparse_accessor_substitutes_are_carried(tmp_path):
+    # gltf-json:1093 (a sparse accessor substituting a tiny vector into NORMAL of a kept primitive)
+    tree, blob = _kept_with_tangents()
+    indices = _add_view(tree, blob, np.array([2], dtype="<u2").tobytes())
+    values = _add_view(tree, blob, np.array([0, 0, 2], dtype="<f4").tobytes())
+    tree["accessors"][1]["sparse"] = {
+        "count": 1,
+        "indices": {"bufferView": indices, "componentType": 5123},
+        "values": {"bufferView": values},
+    }
+    source = write(tmp_path / "in", tree, blob)
+    pointer = "/meshes/0/primitives/0/attributes/NORMAL"
+    assert ("ACCESSOR_VECTOR3_NON_UNIT", pointer) in serious(source)
+    out = tmp_path / "out" / "quad.glb"
+    summary = baked(source, out)
+    assert summary["primitives"][0]["status"] == "kept"
+    assert [(f["code"], f["pointer"]) for f in summary["carried"]] == [("ACCESSOR_VECTOR3_NON_UNIT", pointer)]
+    assert_clean_or_carried(out, summary)
+    _strict_refuses(source, tmp_path, f"ACCESSOR_VECTOR3_NON_UNIT at {pointer}")
+
+
+def test_an_accessor_used_as_indices_and_as_an_attribute_gets_a_copy(tmp_path):
+    # gltf-json:947 (COLOR_0 -> the index accessor): the copy ends ACCESSOR_USAGE_OVERRIDE and
+    # BUFFER_VIEW_TARGET_OVERRIDE; what only a change of data could mend stays carried.
+    tree, blob = _kept_with_tangents()  # kept: its indices are not rewritten
+    fan = _add_view(tree, blob, np.array([0, 1, 2, 3], dtype="<u2").tobytes(), target=34963)
+    tree["accessors"].append({"bufferView": fan, "componentType": 5123, "count": 4, "type": "SCALAR"})
+    primitive = tree["meshes"][0]["primitives"][0]
+    primitive.update(indices=len(tree["accessors"]) - 1, mode=6)  # a fan of the quad's 4 corners
+    primitive["attributes"]["COLOR_0"] = primitive["indices"]
+    source = write(tmp_path / "in", tree, blob)
+    attribute = "/meshes/0/primitives/0/attributes/COLOR_0"
+    assert {("ACCESSOR_USAGE_OVERRIDE", "/meshes/0/primitives/0/indices"), ("BUFFER_VIEW_TARGET_OVERRIDE", attribute)} <= serious(
+        source
+    )
+    out = tmp_path / "out" / "quad.glb"
+    summary = baked(source, out)
+    assert summary["primitives"][0]["status"] == "kept"
+    assert assert_clean_or_carried(out, summary) == {
+        ("MESH_PRIMITIVE_ATTRIBUTES_ACCESSOR_INVALID_FORMAT", attribute),
+        ("MESH_PRIMITIVE_ACCESSOR_UNALIGNED", attribute),
+    }
+    written = _split(out)[0]
+    primitive = written["meshes"][0]["primitives"][0]
+    assert primitive["attributes"]["COLOR_0"] != primitive["indices"]
+
+
+def _embedded(tree: dict, blob: bytearray, index: int, data: bytes, **view) -> None:
+    """images[index] stored in a buffer view of the GLB."""
+    tree["images"][index] = {"bufferView": _add_view(tree, blob, data, **view), "mimeType": "image/png"}
+
+
+def test_an_image_buffer_view_loses_its_byte_stride(tmp_path):
+    # batch:122 (bufferView byteStride 4 on an image's view)
+    tree, blob = quad()
+    _embedded(tree, blob, 1, _png_bytes(tmp_path), byteStride=4)
+    source = write(tmp_path / "in", tree, blob, images=("normal.png",), glb=True)
+    assert ("IMAGE_BUFFER_VIEW_WITH_BYTESTRIDE", "/images/1/bufferView") in serious(source)
+    out = tmp_path / "out" / "quad.glb"
+    summary = baked(source, out)
+    assert summary["carried"] == [] and serious(out) == set()
+    written = _split(out)[0]
+    assert "byteStride" not in written["bufferViews"][written["images"][1]["bufferView"]]
+
+
+def test_an_image_view_a_sparse_accessor_reads_too_is_split(tmp_path):
+    # batch:738 (a sparse accessor's values in the view of an embedded image)
+    tree, blob = quad()
+    png = _png_bytes(tmp_path)
+    _embedded(tree, blob, 1, png)
+    view = tree["images"][1]["bufferView"]
+    indices = _add_view(tree, blob, np.array([0], dtype="<u2").tobytes())
+    tree["accessors"][2]["sparse"] = {
+        "count": 1,
+        "indices": {"bufferView": indices, "componentType": 5123},
+        "values": {"bufferView": view},
+    }
+    source = write(tmp_path / "in", tree, blob, images=("normal.png",), glb=True)
+    assert ("BUFFER_VIEW_TARGET_OVERRIDE", "/images/1/bufferView") in serious(source)
+    out = tmp_path / "out" / "quad.glb"
+    summary = baked(source, out, "--overwrite")
+    assert summary["carried"] == [] and serious(out) == set()
+
+
+def test_an_image_with_neither_uri_nor_buffer_view_is_dropped_and_named(tmp_path):
+    # gltf-json:833 (delete images/0/uri), batch:433 (delete images/1/bufferView)
+    tree, blob = quad()
+    tree["images"][1] = {"mimeType": "image/png", "name": "lost"}
+    source = write(tmp_path / "in", tree, blob, images=("normal.png",))
+    assert ("ONE_OF_MISMATCH", "/images/1") in serious(source)
+    for suffix in (".gltf", ".glb"):
+        out = tmp_path / f"out{suffix}" / f"quad{suffix}"
+        summary = baked(source, out)
+        assert [(f["code"], f["severity"], f["pointer"]) for f in summary["carried"]] == [
+            ("ONE_OF_MISMATCH", "warning", "/images/1")
+        ]
+        assert serious(out) == set()
+        written = _split(out)[0] if suffix == ".glb" else json.loads(out.read_text())
+        assert len(written["images"]) == 1 and written["textures"] == [{"source": 0}, {}]
+
+
+def _chunk(kind: bytes, data: bytes) -> bytes:
+    import zlib
+
+    return len(data).to_bytes(4, "big") + kind + data + zlib.crc32(kind + data).to_bytes(4, "big")
+
+
+def _png(*chunks: bytes) -> bytes:
+    import zlib
+
+    header = _chunk(b"IHDR", (4).to_bytes(4, "big") * 2 + bytes([8, 2, 0, 0, 0]))
+    body = _chunk(b"IDAT", zlib.compress(bytes([0] + [128, 128, 255] * 4) * 4))
+    return b"\x89PNG\r\n\x1a\n" + header + b"".join(chunks) + body + _chunk(b"IEND", b"")
+
+
+BROKEN_IMAGES = {
+    # name: (bytes, the validator's code), e.g. payload:841 (random bytes in an embedded PNG)
+    "chunk of the wrong length": (_png(_chunk(b"gAMA", b"\0\0\xb1")), "IMAGE_DATA_INVALID"),
+    "ihdr of the wrong length": (b"\x89PNG\r\n\x1a\n" + _chunk(b"IHDR", b"\0" * 12) + _chunk(b"IEND", b""), "IMAGE_DATA_INVALID"),
+    "no idat": (
+        b"\x89PNG\r\n\x1a\n" + _chunk(b"IHDR", (4).to_bytes(4, "big") * 2 + bytes(5)) + _chunk(b"IEND", b""),
+        "IMAGE_UNEXPECTED_EOS",
+    ),
+    "non-square pixels": (
+        _png(_chunk(b"pHYs", (2835).to_bytes(4, "big") + (1417).to_bytes(4, "big") + b"\x01")),
+        "IMAGE_FEATURES_UNSUPPORTED",
+    ),
+    "custom gamma": (_png(_chunk(b"gAMA", (50000).to_bytes(4, "big"))), "IMAGE_FEATURES_UNSUPPORTED"),
+    "cmyk jpeg": (bytes.fromhex("ffd8ffc0001108000400040401110002110003110004110000ffd9"), "IMAGE_DATA_INVALID"),
+    # (a GLB output refuses to embed it: tangentbake finds no frame header either)
+    "jpeg without a frame": (bytes.fromhex("ffd8ffe000104a46494600010100000100010000ffd9"), "IMAGE_UNEXPECTED_EOS"),
+}
+
+
+@pytest.mark.parametrize(
+    "case, suffix",
+    [
+        (case, suffix)
+        for case in BROKEN_IMAGES
+        for suffix in (".glb", ".gltf")
+        if (case, suffix) != ("jpeg without a frame", ".glb")
+    ],
+)
+def test_an_image_whose_header_the_validator_rejects_is_carried_with_its_code(tmp_path, case, suffix):
+    data, code = BROKEN_IMAGES[case]
+    tree, blob = quad()
+    tree["images"][1] = {"uri": "color.png"}
+    source = write(tmp_path / "in", tree, blob, images=("normal.png",))
+    (source.parent / "color.png").write_bytes(data)
+    assert (code, "/images/1") in serious(source)
+    out = tmp_path / "out" / f"quad{suffix}"
+    summary = baked(source, out)
+    severity = "warning" if code == "IMAGE_FEATURES_UNSUPPORTED" else "error"
+    assert [(f["code"], f["severity"], f["pointer"]) for f in summary["carried"]] == [(code, severity, "/images/1")]
+    assert_clean_or_carried(out, summary)
+
+
+def test_a_png_that_stops_the_validator_is_carried_as_invalid_data(tmp_path):
+    # batch:909: an embedded PNG whose first chunk is no IHDR ("IH<R"), so an IDAT comes first;
+    # the validator's decoder completes twice and stops. The writer names what it means to say.
+    png = bytearray(_png_bytes(tmp_path))
+    png[12:16] = b"IH<R"
+    tree, blob = quad()
+    _embedded(tree, blob, 1, bytes(png))
+    source = write(tmp_path / "in", tree, blob, images=("normal.png",), glb=True)
+    with pytest.raises(subprocess.CalledProcessError) as stopped:
+        validate_gltf(source)
+    assert "Future already completed" in stopped.value.stderr
+    out = tmp_path / "out" / "quad.glb"
+    summary = baked(source, out)
+    assert [(f["code"], f["severity"], f["pointer"]) for f in summary["carried"]] == [
+        ("IMAGE_DATA_INVALID", "error", "/images/1")
+    ]
+    assert "IDAT chunk comes before any IHDR" in summary["carried"][0]["message"]
+    _strict_refuses(source, tmp_path, "IMAGE_DATA_INVALID at /images/1")
+
+
+def test_an_empty_scene_node_list_is_dropped(tmp_path):
+    # gltf-json:14 (delete scenes/0/nodes/0)
+    tree, blob = quad()
+    tree["scenes"][0]["nodes"] = []
+    tree["nodes"][0]["children"] = []
+    source = write(tmp_path / "in", tree, blob)
+    assert ("EMPTY_ENTITY", "/scenes/0/nodes") in serious(source)
+    out = tmp_path / "out" / "quad.glb"
+    summary = baked(source, out)
+    assert summary["carried"] == [] and serious(out) == set()
+    written = _split(out)[0]
+    assert written["scenes"] == [{}] and "children" not in written["nodes"][0]
+
+
+def test_a_property_no_schema_defines_is_kept_and_named(tmp_path):
+    # gltf-json:120 (textures/2 = {"a": 1})
+    tree, blob = quad()
+    tree["textures"][1]["a"] = 1
+    tree["materials"][0]["pbrMetallicRoughness"]["baseColorTexture"]["b~/c"] = True
+    source = write(tmp_path / "in", tree, blob)
+    expected = {
+        ("UNEXPECTED_PROPERTY", "/textures/1/a"),
+        ("UNEXPECTED_PROPERTY", "/materials/0/pbrMetallicRoughness/baseColorTexture/b~0~1c"),
+    }
+    assert expected <= serious(source)
+    out = tmp_path / "out" / "quad.glb"
+    summary = baked(source, out, "--strict")
+    assert {(f["code"], f["severity"], f["pointer"]) for f in summary["carried"]} == {(c, "warning", p) for c, p in expected}
+    assert assert_clean_or_carried(out, summary) == expected
+    assert _split(out)[0]["textures"][1]["a"] == 1

@@ -7,11 +7,18 @@ output unchanged. Before anything is written:
   where they are wrong, and where glTF requires them but they are missing (POSITION, a morph
   target's POSITION, an animation sampler's input); buffer views used for two purposes (vertex
   data, indices, other data such as sparse substitutions) are split into one copy per purpose and
-  their ``target`` made to match; a bufferView image's ``mimeType`` and a data: URI image's media
-  type taken from the bytes;
+  their ``target`` made to match (images are a purpose of their own, and their views lose a
+  ``byteStride``); an accessor used for two purposes gets a copy for the second; a bufferView
+  image's ``mimeType`` and a data: URI image's media type taken from the bytes; empty arrays
+  glTF wants absent rather than empty dropped;
+* what carries nothing a reader can use is dropped and named (a warning): a ``name`` or asset
+  string that is no string, an image with neither a uri nor a bufferView;
 * what cannot is reported as a *carried* finding: the Khronos validator's code, its severity,
   the JSON pointer into the output and one line of explanation (NaN or infinite floats, an
-  attribute stored in a format its semantic does not allow, an image whose bytes are no image);
+  attribute stored in a format its semantic does not allow or laid out off 4-byte boundaries,
+  colours outside [0, 1] and normals or tangents not of unit length in kept attributes, an image
+  whose header the validator rejects, read the way it reads them, properties no core schema
+  defines);
 * images the input names but that are missing are either one error (:func:`missing_images`) or,
   when the caller allows it, dropped (:func:`drop_images`) and reported.
 
@@ -23,15 +30,16 @@ from __future__ import annotations
 
 import base64
 import binascii
+import copy
 
 import numpy as np
 
 from . import compression
-from .document import COMPONENT_DTYPES, TYPE_SIZES
+from .document import COMPONENT_DTYPES, TYPE_SIZES, element_size
 
 ERROR, WARNING = "error", "warning"
 ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER = 34962, 34963
-VERTEX, INDEX, OTHER = "vertex", "index", "other"
+VERTEX, INDEX, OTHER, IMAGE = "vertex", "index", "other", "image"
 TARGET_OF = {VERTEX: ARRAY_BUFFER, INDEX: ELEMENT_ARRAY_BUFFER}
 # Extensions whose textures name an image by "source" (one index each).
 TEXTURE_SOURCE_EXTENSIONS = ("KHR_texture_basisu", "EXT_texture_webp", "EXT_texture_avif", "MSFT_texture_dds")
@@ -76,6 +84,50 @@ def repair_asset_strings(tree: dict, found: list) -> None:
         if key in asset and not isinstance(asset[key], str):
             del asset[key]
             found.append(carried("TYPE_MISMATCH", WARNING, f"/asset/{key}", f"asset.{key} was not a string; dropped"))
+
+
+# Core objects that may hold a ``name`` (glTF 2.0 5.x: every top-level array's items), and the
+# extension arrays whose items may too.
+NAMED_ARRAYS = (
+    "accessors", "animations", "buffers", "bufferViews", "cameras", "images", "materials",
+    "meshes", "nodes", "samplers", "scenes", "skins", "textures",
+)  # fmt: skip
+
+
+def repair_names(tree: dict, found: list) -> None:
+    """A ``name`` must be a string: one that is not names nothing a reader can show, so it is
+    dropped and named (a warning, at the input's pointer: the output is valid without it)."""
+    lights = ((tree.get("extensions") or {}).get("KHR_lights_punctual") or {}).get("lights")
+    variants = ((tree.get("extensions") or {}).get("KHR_materials_variants") or {}).get("variants")
+    groups = [(f"/{key}", tree.get(key)) for key in NAMED_ARRAYS]
+    groups += [("/extensions/KHR_lights_punctual/lights", lights), ("/extensions/KHR_materials_variants/variants", variants)]
+    for base, items in groups:
+        for index, item in enumerate(items if isinstance(items, list) else ()):
+            if isinstance(item, dict) and "name" in item and not isinstance(item["name"], str):
+                del item["name"]
+                found.append(
+                    carried(
+                        "TYPE_MISMATCH", WARNING, f"{base}/{index}/name", f"{base[1:]}[{index}].name was not a string; dropped"
+                    )
+                )
+
+
+def drop_empty_lists(tree: dict) -> None:
+    """An empty array where glTF wants a non-empty one or none (the validator's EMPTY_ENTITY):
+    the property means the same absent, so it is dropped (scene nodes, node children, morph
+    weights and targets, extension lists, top-level arrays)."""
+    for key in list(tree):
+        if key in NAMED_ARRAYS or key in ("extensionsUsed", "extensionsRequired"):
+            if tree[key] == []:
+                del tree[key]
+    owners = [(scene, ("nodes",)) for scene in tree.get("scenes", [])]
+    owners += [(node, ("children", "weights")) for node in tree.get("nodes", [])]
+    owners += [(mesh, ("weights",)) for mesh in tree.get("meshes", [])]
+    owners += [(primitive, ("targets",)) for mesh in tree.get("meshes", []) for primitive in mesh.get("primitives", [])]
+    for owner, keys in owners:
+        for key in keys:
+            if owner.get(key) == []:
+                del owner[key]
 
 
 # --- missing images --------------------------------------------------------------------------
@@ -164,6 +216,7 @@ def repair_data_uri(image: dict, index: int, image_mime, found: list) -> None:
         return
     if header[5:].split(";")[0] != mime:
         image["uri"] = f"data:{mime};base64,{payload}"
+    found.extend(image_findings(data, f"/images/{index}", f"image {index} (a data: URI)"))
 
 
 def check_view_images(builder, image_mime, found: list) -> None:
@@ -174,10 +227,9 @@ def check_view_images(builder, image_mime, found: list) -> None:
             continue
         data = bytes(builder.views[view])
         mime = image_mime(data)
-        if mime is None:
-            found.append(image_problem(data, f"/images/{index}", f"image {index} (in buffer view {view})"))
-        elif image.get("mimeType") != mime:
+        if mime is not None and image.get("mimeType") != mime:
             image["mimeType"] = mime
+        found.extend(image_findings(data, f"/images/{index}", f"image {index} (in buffer view {view})"))
 
 
 # --- buffer view targets ---------------------------------------------------------------------
@@ -219,7 +271,7 @@ def _view_users(tree: dict) -> dict[int, list]:
                 users.setdefault(sparse[key]["bufferView"], []).append((OTHER, sparse[key], "bufferView"))
     for image in tree.get("images", []) or []:
         if "bufferView" in image:
-            users.setdefault(image["bufferView"], []).append((OTHER, image, "bufferView"))
+            users.setdefault(image["bufferView"], []).append((IMAGE, image, "bufferView"))
     for mesh in tree.get("meshes", []):
         for primitive in mesh.get("primitives", []):
             draco = (primitive.get("extensions") or {}).get(compression.DRACO)
@@ -229,15 +281,18 @@ def _view_users(tree: dict) -> dict[int, list]:
 
 
 def split_view_purposes(builder) -> None:
-    """A view used for vertex data, indices and other data at once (the validator's
-    BUFFER_VIEW_TARGET_OVERRIDE) is split: vertex use keeps the view, indices then other data get
-    a copy of its bytes each; a declared ``target`` that contradicts the one use is corrected."""
+    """A view used for vertex data, indices, other data and images at once (the validator's
+    BUFFER_VIEW_TARGET_OVERRIDE) is split: vertex use keeps the view, indices, other data then
+    images get a copy of its bytes each; a declared ``target`` that contradicts the one use is
+    corrected, and an image's view loses its ``byteStride`` (IMAGE_BUFFER_VIEW_WITH_BYTESTRIDE:
+    an image is read as plain bytes, so the stride said nothing)."""
     tree = builder.json
     views = tree.get("bufferViews", [])
     for view_index, uses in sorted(_view_users(tree).items()):
-        purposes = [p for p in (VERTEX, INDEX, OTHER) if any(use[0] == p for use in uses)]
+        purposes = [p for p in (VERTEX, INDEX, OTHER, IMAGE) if any(use[0] == p for use in uses)]
         for purpose in purposes[1:]:
-            copy = {k: v for k, v in views[view_index].items() if k not in ("target", "extensions")}
+            dropped = ("target", "extensions", "byteStride") if purpose == IMAGE else ("target", "extensions")
+            copy = {k: v for k, v in views[view_index].items() if k not in dropped}
             if purpose in TARGET_OF and "target" in views[view_index]:
                 copy["target"] = TARGET_OF[purpose]
             views.append(copy)
@@ -254,6 +309,51 @@ def split_view_purposes(builder) -> None:
                 del view["target"]
             else:
                 view["target"] = wanted
+        if purposes and purposes[0] == IMAGE:
+            view.pop("byteStride", None)
+
+
+def _accessor_uses(tree: dict) -> list[tuple[int, str, dict, str]]:
+    """(accessor, usage, container, key) of every core accessor reference, in the order the
+    validator links them (meshes, skins, animations); usage as the validator's AccessorUsage."""
+    uses = []
+    for mesh in tree.get("meshes", []):
+        for primitive in mesh.get("primitives", []):
+            if compression.DRACO in (primitive.get("extensions") or {}):
+                continue
+            attributes = primitive.get("attributes", {})
+            uses += [(attributes[key], VERTEX, attributes, key) for key in attributes]
+            if "indices" in primitive:
+                uses.append((primitive["indices"], INDEX, primitive, "indices"))
+            for target in primitive.get("targets", []) or []:
+                uses += [(target[key], VERTEX, target, key) for key in target]
+    for skin in tree.get("skins", []):
+        if "inverseBindMatrices" in skin:
+            uses.append((skin["inverseBindMatrices"], "ibm", skin, "inverseBindMatrices"))
+    for animation in tree.get("animations", []):
+        for sampler in animation.get("samplers", []):
+            for key in ("input", "output"):
+                if key in sampler:
+                    uses.append((sampler[key], f"animation {key}", sampler, key))
+    return uses
+
+
+def split_accessor_usages(tree: dict) -> None:
+    """An accessor used for two purposes (vertex data and indices, say: the validator's
+    ACCESSOR_USAGE_OVERRIDE) keeps its first and gets a copy for each other one, pointing at the
+    same bytes (split_view_purposes then gives each purpose its own view)."""
+    accessors = tree.get("accessors", [])
+    first: dict[int, str] = {}
+    copies: dict[tuple[int, str], int] = {}
+    for index, usage, container, key in _accessor_uses(tree):
+        if not isinstance(index, int) or not 0 <= index < len(accessors):
+            continue
+        if first.setdefault(index, usage) == usage:
+            continue
+        if (index, usage) not in copies:
+            accessors.append(copy.deepcopy(accessors[index]))
+            copies[(index, usage)] = len(accessors) - 1
+        container[key] = copies[(index, usage)]
 
 
 # --- accessors -------------------------------------------------------------------------------
@@ -401,3 +501,352 @@ def check_attribute_formats(tree: dict, found: list) -> None:
                             f"{form[0]}, which glTF does not allow for it",
                         )
                     )
+
+
+# The validator's bound on a unit vector's length (its unitLengthThresholdVec3): normals and
+# tangents further from length 1 are ACCESSOR_VECTOR3_NON_UNIT.
+UNIT_LENGTH_THRESHOLD = 0.00674
+
+
+def _valid_format(tree: dict, semantic: str, accessor: dict) -> bool:
+    family = semantic.split("_")[0] if semantic.split("_")[-1].isdigit() else semantic
+    allowed = CORE_FORMATS.get(family, set())
+    if "KHR_mesh_quantization" in (tree.get("extensionsUsed", []) or []):
+        allowed = allowed | QUANTIZED_FORMATS.get(family, set())
+    return (accessor["type"], accessor["componentType"], bool(accessor.get("normalized"))) in allowed
+
+
+def _normalized(values: np.ndarray, accessor: dict) -> np.ndarray:
+    if values.dtype.kind == "f":
+        return values.astype(np.float64)
+    info = np.iinfo(values.dtype)
+    return np.maximum(values.astype(np.float64) / info.max, -1.0)
+
+
+def check_attribute_values(builder, found: list) -> None:
+    """Values a kept attribute holds that its semantic does not allow, which only a change of the
+    data could mend: a float COLOR_0 outside [0, 1] (ACCESSOR_NON_CLAMPED), a NORMAL or TANGENT
+    whose xyz is not of unit length (ACCESSOR_VECTOR3_NON_UNIT), a TANGENT whose w is not 1 or -1
+    (ACCESSOR_INVALID_SIGN). Carried at each attribute that names the accessor, as the
+    validator reports them; NaN is ACCESSOR_INVALID_FLOAT's (repair_accessors)."""
+    tree = builder.json
+    accessors = tree.get("accessors", [])
+    draco = _draco_accessors(tree)
+    cache: dict[int, np.ndarray | None] = {}
+    for m, mesh in enumerate(tree.get("meshes", [])):
+        for p, primitive in enumerate(mesh.get("primitives", [])):
+            for semantic, index in primitive.get("attributes", {}).items():
+                if semantic not in ("COLOR_0", "NORMAL", "TANGENT"):
+                    continue
+                accessor = accessors[index]
+                if not _valid_format(tree, semantic, accessor):
+                    continue  # MESH_PRIMITIVE_ATTRIBUTES_ACCESSOR_INVALID_FORMAT's (check_attribute_formats)
+                if semantic == "COLOR_0" and accessor["componentType"] != 5126:
+                    continue  # normalized integers cannot leave [0, 1]
+                if "bufferView" not in accessor and "sparse" not in accessor:
+                    continue  # zeros the validator does not read
+                if index not in cache:
+                    values = accessor_values(builder, index, draco)
+                    cache[index] = None if values is None else _normalized(values, accessor)
+                values = cache[index]
+                if values is None or not len(values):
+                    continue
+                pointer = f"/meshes/{m}/primitives/{p}/attributes/{semantic}"
+                with np.errstate(invalid="ignore"):
+                    if semantic == "COLOR_0":
+                        bad = int(np.count_nonzero(((values < 0) | (values > 1)).any(axis=1)))
+                        if bad:
+                            found.append(
+                                carried("ACCESSOR_NON_CLAMPED", ERROR, pointer, f"{semantic} holds {bad} colours outside [0, 1]")
+                            )
+                        continue
+                    length = np.sqrt((values[:, :3] ** 2).sum(axis=1))
+                    bad = int(np.count_nonzero(np.abs(length - 1.0) > UNIT_LENGTH_THRESHOLD))
+                    if bad:
+                        found.append(
+                            carried(
+                                "ACCESSOR_VECTOR3_NON_UNIT", ERROR, pointer, f"{semantic} holds {bad} vectors not of unit length"
+                            )
+                        )
+                    if semantic == "TANGENT":
+                        w = values[:, 3]
+                        bad = int(np.count_nonzero(~((w == 1.0) | (w == -1.0))))  # NaN too, as the validator compares
+                        if bad:
+                            found.append(
+                                carried(
+                                    "ACCESSOR_INVALID_SIGN", ERROR, pointer, f"TANGENT holds {bad} w values other than 1 and -1"
+                                )
+                            )
+
+
+def check_attribute_alignment(tree: dict, found: list) -> None:
+    """A vertex attribute that does not start on a 4-byte boundary, or whose elements are not a
+    multiple of 4 bytes in a view without a byteStride (MESH_PRIMITIVE_ACCESSOR_UNALIGNED): a
+    kept input layout, carried."""
+    accessors = tree.get("accessors", [])
+    views = tree.get("bufferViews", [])
+    for m, mesh in enumerate(tree.get("meshes", [])):
+        for p, primitive in enumerate(mesh.get("primitives", [])):
+            if compression.DRACO in (primitive.get("extensions") or {}):
+                continue
+            base = f"/meshes/{m}/primitives/{p}"
+            groups = [(f"{base}/attributes", primitive.get("attributes", {}))]
+            groups += [(f"{base}/targets/{k}", target) for k, target in enumerate(primitive.get("targets", []) or [])]
+            for where, group in groups:
+                for semantic, index in group.items():
+                    accessor = accessors[index]
+                    if "bufferView" not in accessor:
+                        continue
+                    element = element_size(accessor["componentType"], accessor["type"])
+                    strided = "byteStride" in views[accessor["bufferView"]]
+                    if accessor.get("byteOffset", 0) % 4 or (element % 4 and not strided):
+                        found.append(
+                            carried(
+                                "MESH_PRIMITIVE_ACCESSOR_UNALIGNED",
+                                ERROR,
+                                f"{where}/{semantic}",
+                                f"{semantic} is not laid out on 4-byte boundaries ({element}-byte elements)",
+                            )
+                        )
+
+
+# --- image headers ---------------------------------------------------------------------------
+#
+# The Khronos validator reads the header of every PNG, JPEG and WebP image (its image info
+# decoder) and reports what it finds wrong there; the writer keeps an image's bytes as they are,
+# so it reads the same headers the same way to name what the output carries.
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+# PNG chunks whose length the validator checks before it reads them.
+_PNG_CHUNK_LENGTHS = {b"IHDR": 13, b"cHRM": 32, b"sRGB": 1, b"pHYs": 9, b"gAMA": 4}
+_PNG_DEFAULT_CHROMATICITIES = (31270, 32900, 64000, 33000, 30000, 60000, 15000, 6000)
+
+
+def _png_header(data: bytes) -> tuple[str, str] | None:
+    """(code, detail) of what the validator finds in a PNG's chunks up to the first IDAT."""
+    offset = 8
+    header = trns = False
+    primaries = transfer = None  # None, "srgb", "linear" or "custom"
+    square = True
+    while True:
+        if offset + 8 > len(data):
+            return "IMAGE_UNEXPECTED_EOS", "the image ends before its first IDAT chunk"
+        length = int.from_bytes(data[offset : offset + 4], "big")
+        kind = data[offset + 4 : offset + 8]
+        if kind in _PNG_CHUNK_LENGTHS and length != _PNG_CHUNK_LENGTHS[kind]:
+            return "IMAGE_DATA_INVALID", f"its {kind.decode('latin-1')} chunk has length {length}"
+        if kind == b"IDAT":
+            break
+        if kind == b"IHDR":
+            header = True
+        elif kind == b"tRNS":
+            trns = True
+        elif kind == b"iCCP":
+            primaries = transfer = "custom"
+        start, offset = offset + 8, offset + 12 + length
+        if start + length > len(data):
+            return "IMAGE_UNEXPECTED_EOS", f"its {kind.decode('latin-1', 'replace')} chunk runs past the end"
+        body = data[start : start + length]
+        if kind == b"sRGB":
+            primaries = transfer = "srgb"
+        elif kind == b"gAMA" and transfer is None:
+            transfer = {45455: "srgb", 100000: "linear"}.get(int.from_bytes(body, "big"), "custom")
+        elif kind == b"cHRM" and primaries is None:
+            values = tuple(int.from_bytes(body[i : i + 4], "big") for i in range(0, 32, 4))
+            primaries = "srgb" if values == _PNG_DEFAULT_CHROMATICITIES else "custom"
+        elif kind == b"pHYs":
+            square = body[0:4] == body[4:8]
+        if offset > len(data):  # the CRC is missing
+            return "IMAGE_UNEXPECTED_EOS", "the image ends inside a chunk's CRC"
+    del trns
+    if not header:
+        # The validator itself stops on this one (its decoder completes twice); it means to say
+        # "PNG header not found".
+        return "IMAGE_DATA_INVALID", "its first IDAT chunk comes before any IHDR chunk"
+    if "custom" in (primaries, transfer) or not square:
+        return "IMAGE_FEATURES_UNSUPPORTED", "it has colour space information or non-square pixels"
+    return None
+
+
+def _jpeg_header(data: bytes) -> tuple[str, str] | None:
+    """(code, detail) of what the validator finds walking a JPEG's markers to its frame header."""
+    if data[0] != 0xFF:
+        return "IMAGE_DATA_INVALID", "invalid start of file"
+    index, size = 1, len(data)
+    while True:
+        # A marker byte: fill bytes, SOI, EOI, TEM and RSTn have no segment.
+        while index < size and (data[index] in (0xFF, 0xD8, 0xD9, 0x01) or data[index] & 0xF8 == 0xD0):
+            index += 1
+        if index + 3 > size:
+            return "IMAGE_UNEXPECTED_EOS", "the image ends before its frame header"
+        marker = data[index]
+        length = (data[index + 1] << 8) | data[index + 2]
+        if length < 2:
+            return "IMAGE_DATA_INVALID", "a marker segment has a length below 2"
+        frame = (marker & 0xF0 == 0xC0 and marker not in (0xC4, 0xC8, 0xCC)) or marker == 0xDE
+        if frame:
+            if length < 8 or index + 1 + length > size:
+                return "IMAGE_UNEXPECTED_EOS", "the image ends inside its frame header"
+            if data[index + 8] not in (1, 3):
+                return "IMAGE_DATA_INVALID", f"its frame has {data[index + 8]} colour channels"
+            return None
+        index += 1 + length
+        if index > size:
+            return "IMAGE_UNEXPECTED_EOS", "the image ends inside a marker segment"
+
+
+def _webp_header(data: bytes) -> tuple[str, str] | None:
+    if len(data) < 25 or (len(data) < 30 and data[15] != 0x4C):
+        return "IMAGE_UNEXPECTED_EOS", "the image ends inside its header"
+    if data[0:4] != b"RIFF" or data[8:12] != b"WEBP" or data[12:16] not in (b"VP8 ", b"VP8L", b"VP8X"):
+        return "IMAGE_DATA_INVALID", "wrong WebP header"
+    if data[12:16] == b"VP8X" and data[20] & 0x22:
+        return "IMAGE_FEATURES_UNSUPPORTED", "it is animated or has colour space information"
+    return None
+
+
+def image_findings(data: bytes, pointer: str, what: str) -> list[dict]:
+    """What the validator reports of these image bytes, as carried findings (empty for a clean
+    image): the header walk of a PNG, JPEG or WebP; bytes of no format it knows are
+    IMAGE_UNRECOGNIZED_FORMAT, or for the formats it does not read (KTX2, AVIF, DDS) nothing when
+    image_mime recognizes them and image_problem's finding when it does not."""
+    data = bytes(data)
+    problem = None
+    if len(data) >= 14 and data.startswith(_PNG_SIGNATURE):
+        problem = _png_header(data)
+    elif len(data) >= 14 and data.startswith(b"\xff\xd8\xff"):
+        problem = _jpeg_header(data)
+    elif len(data) >= 14 and data[0:4] == b"RIFF" and data[8:14] == b"WEBPVP":
+        problem = _webp_header(data)
+    elif data[:12] == b"\xabKTX 20\xbb\r\n\x1a\n" or data[4:8] == b"ftyp" or data[:4] == b"DDS ":
+        from .writer import image_mime
+
+        return [] if image_mime(data) else [image_problem(data, pointer, what)]
+    else:
+        return [
+            carried("IMAGE_UNRECOGNIZED_FORMAT", WARNING, pointer, f"{what} holds no PNG, JPEG, WebP, KTX2, AVIF or DDS image")
+        ]
+    if problem is None:
+        return []
+    code, detail = problem
+    severity = WARNING if code == "IMAGE_FEATURES_UNSUPPORTED" else ERROR
+    return [carried(code, severity, pointer, f"{what}: {detail}")]
+
+
+# --- properties the core schema does not know ------------------------------------------------
+
+_COMMON = ("extensions", "extras")
+_NAMED = ("name", *_COMMON)
+_INFO = ("index", "texCoord", *_COMMON)
+# The properties of each glTF 2.0 core object (its JSON schema); the validator warns of any other.
+CORE_PROPERTIES = {
+    "root": (
+        "extensionsUsed", "extensionsRequired", "accessors", "animations", "asset", "buffers", "bufferViews",
+        "cameras", "images", "materials", "meshes", "nodes", "samplers", "scene", "scenes", "skins", "textures",
+        *_COMMON,
+    ),
+    "asset": ("copyright", "generator", "version", "minVersion", *_COMMON),
+    "accessor": ("bufferView", "byteOffset", "componentType", "normalized", "count", "type", "max", "min", "sparse", *_NAMED),
+    "sparse": ("count", "indices", "values", *_COMMON),
+    "sparse indices": ("bufferView", "byteOffset", "componentType", *_COMMON),
+    "sparse values": ("bufferView", "byteOffset", *_COMMON),
+    "animation": ("channels", "samplers", *_NAMED),
+    "channel": ("sampler", "target", *_COMMON),
+    "channel target": ("node", "path", *_COMMON),
+    "animation sampler": ("input", "interpolation", "output", *_COMMON),
+    "buffer": ("uri", "byteLength", *_NAMED),
+    "bufferView": ("buffer", "byteOffset", "byteLength", "byteStride", "target", *_NAMED),
+    "camera": ("orthographic", "perspective", "type", *_NAMED),
+    "orthographic": ("xmag", "ymag", "zfar", "znear", *_COMMON),
+    "perspective": ("aspectRatio", "yfov", "zfar", "znear", *_COMMON),
+    "image": ("uri", "mimeType", "bufferView", *_NAMED),
+    "material": (
+        "pbrMetallicRoughness", "normalTexture", "occlusionTexture", "emissiveTexture", "emissiveFactor",
+        "alphaMode", "alphaCutoff", "doubleSided", *_NAMED,
+    ),
+    "pbrMetallicRoughness": (
+        "baseColorFactor", "baseColorTexture", "metallicFactor", "roughnessFactor", "metallicRoughnessTexture", *_COMMON,
+    ),
+    "textureInfo": _INFO,
+    "normalTextureInfo": ("scale", *_INFO),
+    "occlusionTextureInfo": ("strength", *_INFO),
+    "mesh": ("primitives", "weights", *_NAMED),
+    "primitive": ("attributes", "indices", "material", "mode", "targets", *_COMMON),
+    "node": ("camera", "children", "skin", "matrix", "mesh", "rotation", "scale", "translation", "weights", *_NAMED),
+    "sampler": ("magFilter", "minFilter", "wrapS", "wrapT", *_NAMED),
+    "scene": ("nodes", *_NAMED),
+    "skin": ("inverseBindMatrices", "skeleton", "joints", *_NAMED),
+    "texture": ("sampler", "source", *_NAMED),
+}  # fmt: skip
+_ARRAY_KINDS = {
+    "accessors": "accessor", "animations": "animation", "buffers": "buffer", "bufferViews": "bufferView",
+    "cameras": "camera", "images": "image", "materials": "material", "meshes": "mesh", "nodes": "node",
+    "samplers": "sampler", "scenes": "scene", "skins": "skin", "textures": "texture",
+}  # fmt: skip
+
+
+def _core_objects(tree: dict):
+    """(kind, pointer, object) of every core object of the tree (extension and extras content not)."""
+    yield "root", "", tree
+    if isinstance(tree.get("asset"), dict):
+        yield "asset", "/asset", tree["asset"]
+    for key, kind in _ARRAY_KINDS.items():
+        items = tree.get(key)
+        for i, item in enumerate(items if isinstance(items, list) else ()):
+            if not isinstance(item, dict):
+                continue
+            pointer = f"/{key}/{i}"
+            yield kind, pointer, item
+            children = []
+            if kind == "accessor" and isinstance(item.get("sparse"), dict):
+                sparse = item["sparse"]
+                children = [("sparse", "sparse", sparse)]
+                children += [
+                    (f"sparse {part}", f"sparse/{part}", sparse[part]) for part in ("indices", "values") if part in sparse
+                ]
+            elif kind == "animation":
+                for j, channel in enumerate(item.get("channels") or ()):
+                    children.append(("channel", f"channels/{j}", channel))
+                    if isinstance(channel, dict) and "target" in channel:
+                        children.append(("channel target", f"channels/{j}/target", channel["target"]))
+                children += [("animation sampler", f"samplers/{j}", s) for j, s in enumerate(item.get("samplers") or ())]
+            elif kind == "camera":
+                children = [(part, part, item[part]) for part in ("orthographic", "perspective") if part in item]
+            elif kind == "material":
+                pbr = item.get("pbrMetallicRoughness")
+                if isinstance(pbr, dict):
+                    children = [("pbrMetallicRoughness", "pbrMetallicRoughness", pbr)]
+                    children += [
+                        ("textureInfo", f"pbrMetallicRoughness/{part}", pbr[part])
+                        for part in ("baseColorTexture", "metallicRoughnessTexture")
+                        if part in pbr
+                    ]
+                for part, info in (("normalTexture", "normalTextureInfo"), ("occlusionTexture", "occlusionTextureInfo")):
+                    if part in item:
+                        children.append((info, part, item[part]))
+                if "emissiveTexture" in item:
+                    children.append(("textureInfo", "emissiveTexture", item["emissiveTexture"]))
+            elif kind == "mesh":
+                children = [("primitive", f"primitives/{j}", p) for j, p in enumerate(item.get("primitives") or ())]
+            for child_kind, where, child in children:
+                if isinstance(child, dict):
+                    yield child_kind, f"{pointer}/{where}", child
+
+
+def check_unknown_properties(tree: dict, found: list) -> None:
+    """Properties no core schema defines, kept as they are (the writer keeps everything in the
+    asset; a reader ignores them): carried as the validator's UNEXPECTED_PROPERTY warning."""
+    from .document import pointer_token
+
+    for kind, pointer, item in _core_objects(tree):
+        known = CORE_PROPERTIES[kind]
+        for key in item:
+            if key not in known:
+                found.append(
+                    carried(
+                        "UNEXPECTED_PROPERTY",
+                        WARNING,
+                        f"{pointer}/{pointer_token(key)}",
+                        f"{kind} property '{key}' is not glTF's; kept",
+                    )
+                )

@@ -530,7 +530,9 @@ def _place_images(
         what = f"image {index}"
         if uri.startswith("data:"):
             if kind == ".glb":  # a data: URI inside a GLB is legal but the validator warns: embed it
-                _embed(builder, document, image, decode_data_uri(document, uri, what), f"{what} (a data: URI)")
+                data = decode_data_uri(document, uri, what)
+                _embed(builder, document, image, data, f"{what} (a data: URI)")
+                found.extend(repair.image_findings(data, f"/images/{index}", f"{what} (a data: URI)"))
             else:
                 repair.repair_data_uri(image, index, image_mime, found)
             continue
@@ -538,11 +540,12 @@ def _place_images(
         if not source.is_file():  # only with allow_missing where images could not be dropped
             continue
         if kind == ".glb":
-            _embed(builder, document, image, read_file_bytes(document, source, what), f"{what} file '{source.name}'")
+            data = read_file_bytes(document, source, what)
+            _embed(builder, document, image, data, f"{what} file '{source.name}'")
+            found.extend(repair.image_findings(data, f"/images/{index}", f"{what} file '{source.name}'"))
             continue
         data = read_file_bytes(document, source, what)
-        if image_mime(data) is None:
-            found.append(repair.image_problem(data, f"/images/{index}", f"image {index} file '{source.name}'"))
+        found.extend(repair.image_findings(data, f"/images/{index}", f"image {index} file '{source.name}'"))
         destination, folders = _copy_destination(out_dir, uri_relative_path(document, uri, what), uri, out_path)
         if str(destination) in finals:
             raise OutputError(one_line(f"{out_path}: image URI '{uri}' names a file the output itself writes"))
@@ -618,16 +621,20 @@ def _link_normal_map(builder: _Builder, kind: str, out_path: Path, map_path, pri
 def _missing_images(builder: _Builder, document: GltfDocument, kind: str, allow_missing: bool, found: list) -> None:
     """Every image the input names whose file is missing: one InputError naming them all, or with
     ``allow_missing`` dropped from the output (carried GLTF_RESOURCE_MISSING warnings; where an
-    extension could hold image indices they are kept instead in a .gltf, carried as IO_ERROR)."""
+    extension could hold image indices they are kept instead in a .gltf, carried as IO_ERROR).
+    An image with neither a uri nor a bufferView holds nothing: dropped the same way (a carried
+    ONE_OF_MISMATCH warning), or kept and carried as the error it is where images cannot be
+    dropped. Pointers of dropped images are the input's."""
     tree = builder.json
-    missing = repair.missing_images(document, tree.get("images", []) or [], resolve_uri)
-    if not missing:
-        return
-    named = ", ".join(f"image {index} '{urllib.parse.unquote(uri)}'" for index, uri in missing)
+    images = tree.get("images", []) or []
+    missing = repair.missing_images(document, images, resolve_uri)
+    empty = [index for index, image in enumerate(images) if "uri" not in image and "bufferView" not in image]
     droppable = repair.can_drop_images(tree)
-    if not allow_missing or (kind == ".glb" and not droppable):
-        hint = " (--allow-missing writes the output without them)" if droppable else ""
-        raise InputError(document.path, f"{len(missing)} image file(s) it names not found: {named}{hint}")
+    if missing:
+        named = ", ".join(f"image {index} '{urllib.parse.unquote(uri)}'" for index, uri in missing)
+        if not allow_missing or (kind == ".glb" and not droppable):
+            hint = " (--allow-missing writes the output without them)" if droppable else ""
+            raise InputError(document.path, f"{len(missing)} image file(s) it names not found: {named}{hint}")
     for index, uri in missing:
         shown = urllib.parse.unquote(uri)
         if droppable:
@@ -643,8 +650,18 @@ def _missing_images(builder: _Builder, document: GltfDocument, kind: str, allow_
             found.append(
                 repair.carried("IO_ERROR", repair.ERROR, f"/images/{index}/uri", f"image {index} file '{shown}' is missing")
             )
-    if droppable:
-        repair.drop_images(tree, {index for index, _ in missing})
+    for index in empty:
+        if droppable:
+            message = f"the input's image {index} has neither a uri nor a bufferView: dropped (the textures that showed it have no source)"
+            found.append(repair.carried("ONE_OF_MISMATCH", repair.WARNING, f"/images/{index}", message))
+        else:
+            found.append(
+                repair.carried(
+                    "ONE_OF_MISMATCH", repair.ERROR, f"/images/{index}", f"image {index} has neither a uri nor a bufferView"
+                )
+            )
+    if droppable and (missing or empty):
+        repair.drop_images(tree, {index for index, _ in missing} | set(empty))
 
 
 def _refuse_carried_errors(path, found: list) -> None:
@@ -707,6 +724,8 @@ def write_asset(
         views = [buffer_view_bytes(document, i) for i in range(len(document.list("bufferViews")))]
         builder = _Builder(tree, views, asset.path)
         repair.repair_asset_strings(tree, found)
+        repair.repair_names(tree, found)
+        repair.drop_empty_lists(tree)
         _missing_images(builder, document, kind, allow_missing, found)
         touched = {primitive.key for primitive, change in zip(primitives, changed) if any(change.values())}
         compressed_writer.decompress(builder, document, keep_draco=mode == "draco", touched=touched)
@@ -754,9 +773,13 @@ def write_asset(
     compressed_writer.update_extensions(builder, mode, meshopt_name)
     _collect_garbage(builder)
     if document is not None:
+        repair.split_accessor_usages(tree)
         repair.split_view_purposes(builder)
         repair.repair_accessors(builder, found)
         repair.check_attribute_formats(tree, found)
+        repair.check_attribute_values(builder, found)
+        repair.check_attribute_alignment(tree, found)
+        repair.check_unknown_properties(tree, found)
         repair.check_view_images(builder, image_mime, found)
     if mode == "meshopt":
         compressed_writer.encode_meshopt_views(builder, meshopt_name)

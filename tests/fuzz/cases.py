@@ -381,7 +381,7 @@ def _bake_args(rng: random.Random, source: str, output_suffix: str | None = None
     if rng.random() < 0.4:
         args += ["--method", "mikktspace"]
     if rng.random() < 0.3:
-        args.append("--overwrite")
+        args.append("--replace-tangents")
     if rng.random() < 0.3:
         args.append("--json")
     return args, output
@@ -668,7 +668,7 @@ def case_image(bases: Bases, seed: int) -> Case:
     name, data, what = _mutate_image(bases, rng)
     files = {name: bytes(data)}
     if rng.random() < 0.7:
-        args = ["validate", name, "--json"] + rng.choice([[], ["--convention", "dx"], ["--strict"]])
+        args = ["validate", name, "--json"] + rng.choice([[], ["--green", "directx"], ["--strict"]])
         output = None
     else:
         files["torus.obj"] = bases.meshes["torus.obj"]
@@ -684,7 +684,7 @@ OPTION_VALUES = {
         ("--crease", ["-5", "nan", "1e400", "abc", "inf", "361"]),
         ("--unwrap", ["maybe", ""]),
     ],
-    "validate": [("--convention", ["q", ""]), ("--compare", ["nope"]), ("--max-pixels", ["-1", "0", "abc", "1e99"])],
+    "validate": [("--green", ["q", ""]), ("--method", ["nope"]), ("--max-pixels", ["-1", "0", "abc", "1e99"])],
     "preview": [
         ("--size", ["0x0", "100000x100000", "abc", "-5", "1x", "99999999"]),
         ("--mode", ["nonsense"]),
@@ -849,7 +849,7 @@ def case_batch(bases: Bases, seed: int) -> Case:
     if rng.random() < 0.3:
         args += ["--report", "out/report.json"]
     if rng.random() < 0.2:
-        args += ["--method", "mikktspace", "--overwrite"]
+        args += ["--method", "mikktspace", "--replace-tangents"]
     return Case("batch", seed, "; ".join(parts), files=files, args=args, input="src", meta={"timeout": 180.0})
 
 

@@ -13,7 +13,7 @@ a signal or a hang — and:
   not already have, and every TANGENT in it keeps the output contract (finite, unit, w = ±1).
 
 Failure classes: traceback, internal, memory, signal, timeout, error-format, partial-output,
-json-stdout, escape, invalid-output, contract.
+json-stdout, escape, invalid-output, validator-crash, contract.
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ import os
 import re
 import select
 import shutil
+import struct
 import subprocess
 import sys
 from collections import Counter, defaultdict
@@ -533,11 +534,106 @@ def _tangent_contract(path: Path) -> bool:
     return True
 
 
-def check_gltf(pending: list) -> None:
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def crashes_validator(data: bytes) -> bool:
+    """Whether image bytes hit the Khronos validator's own bug: a PNG whose chunks reach an IDAT
+    before any IHDR makes its header decoder report "PNG header not found" and then complete
+    a second time ("Bad state: Future already completed"), which stops the whole run."""
+    if len(data) < 14 or not data.startswith(PNG_SIGNATURE):
+        return False
+    offset = 8
+    while offset + 8 <= len(data):
+        length, kind = struct.unpack_from(">I4s", data, offset)
+        if kind == b"IHDR":
+            return False  # (a wrong IHDR length is reported, not a crash)
+        if kind == b"IDAT":
+            return True
+        offset += 12 + length
+    return False
+
+
+def _images_of(path: Path):
+    """(index, where, bytes) of every image of a glTF output: where is ("view", absolute offset in
+    the file or the .bin, path) , ("file", path) or ("data", None)."""
+    import base64
+    from urllib.parse import unquote
+
+    data = path.read_bytes()
+    if data[:4] == b"glTF":
+        length = struct.unpack_from("<I", data, 12)[0]
+        tree = json.loads(data[20 : 20 + length])
+        binary_start, binary_file = 20 + length + 8, path
+    else:
+        tree = json.loads(data)
+        buffer_uri = (tree.get("buffers") or [{}])[0].get("uri")
+        binary_file = path.parent / unquote(buffer_uri) if buffer_uri else None
+        binary_start = 0
+    views = tree.get("bufferViews", [])
+    for index, image in enumerate(tree.get("images", [])):
+        if "bufferView" in image and binary_file is not None:
+            view = views[image["bufferView"]]
+            start = binary_start + view.get("byteOffset", 0)
+            blob = binary_file.read_bytes()
+            yield index, ("view", start, binary_file), blob[start : start + view["byteLength"]]
+        elif isinstance(image.get("uri"), str) and image["uri"].startswith("data:"):
+            yield index, ("data", None, None), base64.b64decode(image["uri"].partition(",")[2])
+        elif isinstance(image.get("uri"), str):
+            target = path.parent / unquote(image["uri"])
+            if target.is_file():
+                yield index, ("file", 0, target), target.read_bytes()
+
+
+def without_validator_crash(path: Path, scratch: Path) -> Path | None:
+    """A copy of glTF output ``path`` in which every image that crashes the validator
+    (crashes_validator) has its first chunk header replaced by an IHDR of length 0: the same bytes
+    otherwise, and an image the validator then reports as IMAGE_DATA_INVALID at the same pointer,
+    the finding its decoder means to report for such a PNG (ISSUES.md: "Image data is invalid").
+    None when no image crashes it (the crash is something else)."""
+    images = [(index, where) for index, where, data in _images_of(path) if crashes_validator(data)]
+    if not images:
+        return None
+    copy = scratch / path.parent.name
+    shutil.rmtree(copy, ignore_errors=True)
+    shutil.copytree(path.parent, copy, symlinks=True)
+    target = copy / path.name
+    header = struct.pack(">I4s", 0, b"IHDR")
+    data_uris = {}
+    for index, (kind, start, file) in images:
+        if kind == "data":
+            data_uris[index] = True
+            continue
+        patched = copy / os.path.relpath(file, path.parent)
+        blob = bytearray(patched.read_bytes())
+        blob[start + 8 : start + 16] = header
+        patched.write_bytes(bytes(blob))
+    if data_uris:
+        import base64
+
+        tree = json.loads(target.read_bytes())
+        for index in data_uris:
+            image = tree["images"][index]
+            head, _, payload = image["uri"].partition(",")
+            blob = bytearray(base64.b64decode(payload))
+            blob[8:16] = header
+            image["uri"] = head + "," + base64.b64encode(bytes(blob)).decode()
+        target.write_text(json.dumps(tree))
+    return target
+
+
+def check_gltf(pending: list, scratch: Path | None = None) -> None:
     """One Khronos validator run over the pending glTF outputs: every error or warning must be a
-    finding the command named as carried, at the same JSON pointer; and the TANGENT contract."""
+    finding the command named as carried, at the same JSON pointer; and the TANGENT contract.
+
+    A file that stops the validator is validated on its own; if an image of it hits the
+    validator's known PNG bug (crashes_validator), a copy with that image's first chunk header
+    made an empty IHDR is validated instead (without_validator_crash), and the item is marked
+    ``substituted``; any other stop is the class ``validator-crash``."""
     if not pending:
         return
+    import tempfile
+
     from helpers import validate_gltf
 
     paths = [item["path"] for item in pending]
@@ -545,23 +641,37 @@ def check_gltf(pending: list) -> None:
         reports = {r["path"]: r for r in validate_gltf(*paths)}
     except subprocess.CalledProcessError:  # one file stopped the validator: each on its own, to name it
         reports, crashed = {}, {}
-        for path in paths:
-            try:
-                reports.update((r["path"], r) for r in validate_gltf(path))
-            except subprocess.CalledProcessError as error:
-                crashed[path] = (error.stderr or "").strip().splitlines()[-1:] or ["no message"]
+        with tempfile.TemporaryDirectory(dir=scratch) as folder:
+            for number, path in enumerate(paths):
+                try:
+                    reports.update((r["path"], r) for r in validate_gltf(path))
+                    continue
+                except subprocess.CalledProcessError as error:
+                    stopped = (error.stderr or "").strip().splitlines()[-1:] or ["no message"]
+                substitute = without_validator_crash(Path(path), Path(folder) / str(number))
+                if substitute is not None:
+                    try:
+                        (report,) = validate_gltf(substitute)
+                        reports[path] = report
+                        next(item for item in pending if item["path"] == path)["substituted"] = True
+                        continue
+                    except subprocess.CalledProcessError as error:
+                        stopped = (error.stderr or "").strip().splitlines()[-1:] or ["no message"]
+                crashed[path] = stopped
         for item in pending:
             if item["path"] in crashed:
-                item["record"]["failures"].append("invalid-output")
+                item["record"]["failures"].append("validator-crash")
                 item["record"].setdefault("detail", []).append(
                     f"{Path(item['path']).name}: the validator stopped: {crashed[item['path']][0]}"[:200]
                 )
     for item in pending:
         record = item["record"]
+        if item.get("substituted"):
+            record["validator_substituted"] = record.get("validator_substituted", 0) + 1
         report = reports.get(item["path"])
         found = {(m["code"], m.get("pointer") or "") for m in report["messages"] if m["severity"] in (0, 1)} if report else None
         if found is None:
-            uncarried = set() if "invalid-output" in record["failures"] else {("NOT_VALIDATED", "")}
+            uncarried = set() if "validator-crash" in record["failures"] else {("NOT_VALIDATED", "")}
         else:
             uncarried = {f for f in found if f not in item["carried"]}
         if uncarried:
@@ -614,7 +724,7 @@ def run_cases(
             pending += outputs.gltf
             judged.append(folder)
             if len(pending) >= 50 or k == len(cases) - 1:
-                check_gltf(pending)
+                check_gltf(pending, root)
                 pending = []
                 for done in judged if not keep else ():
                     shutil.rmtree(done, ignore_errors=True)
@@ -632,4 +742,6 @@ def run_cases(
         family[f"exit {record['exit']}"] += 1
         for failure in set(record["failures"]):
             family[failure] += 1
+        if record.get("validator_substituted"):
+            family["validator-substituted"] += 1
     return {"records": records, "counts": counts, "failures": [r for r in records if r["failures"]], "workers": worker.started}

@@ -33,6 +33,7 @@ CLASSES = [
     "json-stdout",
     "escape",
     "invalid-output",
+    "validator-crash",
     "invalid-image",
     "stray-output",
     "contract",
@@ -48,8 +49,11 @@ def table(result: dict, cases: int, seed: int, seconds: float) -> str:
         total = {i: total.get(i, 0) + v for i, v in enumerate(values)}
         rows.append(f"| {family} | " + " | ".join(f"{v:,}" for v in values) + " |")
     rows.append("| **all** | " + " | ".join(f"**{total[i]:,}**" for i in range(len(total))) + " |")
+    substituted = sum(c.get("validator-substituted", 0) for c in result["counts"].values())
     return (
-        "\n".join(rows) + f"\n\n{cases:,} cases, seed {seed}, {seconds:.0f} s, {result['workers']} worker process(es) started.\n"
+        "\n".join(rows)
+        + f"\n\n{cases:,} cases, seed {seed}, {seconds:.0f} s, {result['workers']} worker process(es) started; "
+        + f"{substituted:,} case(s) with an output judged through the validator's PNG crash (harness.without_validator_crash).\n"
     )
 
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import struct
+import subprocess
 import zlib
 
 import pytest
@@ -145,3 +146,77 @@ def test_a_stray_file_in_the_output_folder_fails(tmp_path):
     (work / "out" / "left.tmp").write_bytes(SECRET[:4])
     outputs = collect_outputs(case, work, result, {"failures": []})
     assert dict(outputs.problems) == {"stray-output": ["out/left.tmp"]}
+
+
+def test_an_output_that_stops_the_validator_is_judged_through_a_copy_that_does_not(tmp_path):
+    # The validator's own bug (batch:909): a PNG reaching IDAT before any IHDR stops it. The judge
+    # validates a copy whose image starts with an empty IHDR instead, so the validator reports
+    # what it means to (IMAGE_DATA_INVALID at the image) and the rest of the file is judged.
+    from harness import crashes_validator, without_validator_crash
+    from helpers import validate_gltf
+
+    bases = Bases(tmp_path / "bases")
+    case = Case("payload", 0, "", files={"m.glb": bases.torus_glb}, args=["bake", "m.glb", "-o", "out/r.glb", "-q"])
+    case.output = "out/r.glb"
+    work, result, _ = _run_one(tmp_path, case)
+    output = work / "out" / "r.glb"
+    png = _png(4, 4, 3)
+    broken = png[:12] + b"IH<R" + png[16:]
+    assert crashes_validator(broken) and not crashes_validator(png)
+    assert not crashes_validator(png[:8] + struct.pack(">I4s", 3, b"IHDR") + png[16:])  # reported, no crash
+    data = output.read_bytes()
+    length = struct.unpack_from("<I", data, 12)[0]
+    tree = json.loads(data[20 : 20 + length])
+    binary = bytearray(data[20 + length + 8 :])
+    binary += b"\0" * ((-len(binary)) % 4)
+    tree.setdefault("bufferViews", []).append({"buffer": 0, "byteOffset": len(binary), "byteLength": len(broken)})
+    binary += broken + b"\0" * ((-len(broken)) % 4)
+    tree["buffers"][0]["byteLength"] = len(binary)
+    tree["images"] = [{"bufferView": len(tree["bufferViews"]) - 1, "mimeType": "image/png"}]
+    text = json.dumps(tree).encode()
+    text += b" " * ((-len(text)) % 4)
+    body = struct.pack("<II", len(text), 0x4E4F534A) + text + struct.pack("<II", len(binary), 0x004E4942) + bytes(binary)
+    output.write_bytes(struct.pack("<III", 0x46546C67, 2, 12 + len(body)) + body)
+    with pytest.raises(subprocess.CalledProcessError) as stopped:  # the validator stops on the file itself
+        validate_gltf(output)
+    assert "Future already completed" in stopped.value.stderr
+    substitute = without_validator_crash(output, tmp_path / "scratch")
+    assert substitute.stat().st_size == output.stat().st_size
+    (report,) = validate_gltf(substitute)
+    assert {(m["code"], m["pointer"]) for m in report["messages"] if m["severity"] in (0, 1)} == {
+        ("IMAGE_DATA_INVALID", "/images/0")
+    }
+    records = []
+    for stderr in ("", "tangentbake: carried error: out/r.glb: IMAGE_DATA_INVALID at /images/0: planted\n"):
+        record = {"failures": []}
+        outputs = collect_outputs(case, work, dict(result, stderr=stderr), record)
+        check_gltf(outputs.gltf, tmp_path)
+        records.append(record)
+    assert records[0] == {
+        "failures": ["invalid-output"],
+        "detail": ["r.glb: IMAGE_DATA_INVALID at /images/0"],
+        "validator_substituted": 1,
+    }
+    assert records[1] == {"failures": [], "validator_substituted": 1}
+    # any other stop is a class of its own
+    output.write_bytes(output.read_bytes().replace(b"IH<R", b"IHDR"))
+    assert without_validator_crash(output, tmp_path / "scratch2") is None
+
+
+# Every case docs/reliability.md names as found by the stricter judge, fixed since.
+REPRODUCERS = [
+    "gltf-json:700", "batch:70", "gltf-json:653", "gltf-json:1001", "gltf-json:163", "gltf-json:438", "gltf-json:446",
+    "gltf-json:582", "gltf-json:1071", "gltf-json:1093", "gltf-json:947", "batch:122", "gltf-json:833", "batch:433",
+    "payload:841", "batch:686", "batch:738", "gltf-json:14", "gltf-json:120", "batch:909", "batch:14", "batch:23",
+    "batch:72", "batch:834", "batch:704",
+]  # fmt: skip
+
+
+def test_the_reproducing_cases_of_the_long_runs_pass(tmp_path):
+    from cases import MAKERS
+
+    bases = Bases(tmp_path / "bases")
+    cases = [MAKERS[family](bases, int(seed)) for family, seed in (name.split(":") for name in REPRODUCERS)]
+    result = run_cases(cases, tmp_path / "cases", timeout=60.0)
+    assert [f"{r['family']}:{r['seed']} {r['failures']} {r.get('detail')}" for r in result["failures"]] == []
+    assert sum(c["cases"] for c in result["counts"].values()) == len(REPRODUCERS)
