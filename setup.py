@@ -12,7 +12,7 @@ setup(
     ext_modules=[
         Extension(
             "tangentbake._native",
-            sources=["tangentbake/_native.c", "tangentbake/_raycast.c", "tangentbake/_bakemap.c"],
+            sources=["tangentbake/_native.c", "tangentbake/_raycast.c", "tangentbake/_bakemap.c", "tangentbake/_mikk.c"],
             depends=["tangentbake/_native.h"],
             extra_compile_args=["-O2", "-ffp-contract=off", "-fno-math-errno"],
             optional=True,

@@ -7,7 +7,7 @@
  * tangents/triangle.py and tangents/vertex.py does in about a hundred whole-array passes. The
  * arithmetic is written in the same order as the numpy expressions, term by term, and the module
  * is compiled without floating-point contraction, so both paths give bit-identical results. The
- * corner angles come from det_atan2 and det_acos below, twins of tangentbake/fpmath.py's atan2 and
+ * corner angles come from det_atan2 and det_acos (in _native.h), twins of tangentbake/fpmath.py's atan2 and
  * acos (basic operations only, never libm or numpy's CPU-dispatched kernels), so the angles too
  * are the same bits on every machine and in both paths.
  *
@@ -34,63 +34,6 @@ static double sign_of(double x)
     if (x > 0.0) return 1.0;
     if (x < 0.0) return -1.0;
     return x == 0.0 ? 0.0 : x;
-}
-
-/* fpmath.ATAN_TABLE, as every kernel that takes angles receives it: atan(k / 4) for k = 0..4, pi,
- * pi / 2, then the Taylor coefficients of (atan(u) - u) / u^3 in u^2, highest first. */
-#define ATAN_MAX_TERMS 32
-typedef struct {
-    double quarters[5];
-    double pi, half_pi;
-    int terms;
-    double poly[ATAN_MAX_TERMS];
-} AtanTable;
-
-/* Copy the table out of its buffer (before the GIL is released); 0 with a ValueError if its
- * length is not 7 + 1..ATAN_MAX_TERMS doubles. */
-static int read_atan_table(Py_buffer *b, AtanTable *table)
-{
-    Py_ssize_t count = b->len / (Py_ssize_t)sizeof(double);
-    if (b->len % (Py_ssize_t)sizeof(double) != 0 || count < 8 || count > 7 + ATAN_MAX_TERMS) {
-        PyErr_Format(PyExc_ValueError, "_native: the atan table has %zd bytes, expected 7 + 1..%d doubles", b->len,
-                     ATAN_MAX_TERMS);
-        return 0;
-    }
-    const double *values = b->buf;
-    memcpy(table->quarters, values, 5 * sizeof(double));
-    table->pi = values[5];
-    table->half_pi = values[6];
-    table->terms = (int)(count - 7);
-    memcpy(table->poly, values + 7, (size_t)table->terms * sizeof(double));
-    return 1;
-}
-
-/* fpmath.atan2: reduce to t = min/max in [0, 1], subtract the nearest k/4 through the addition
- * formula (|u| <= 1/8), the Taylor terms, then undo the swap and the quadrant. */
-static double det_atan2(const AtanTable *a, double y, double x)
-{
-    if (isnan(x) || isnan(y)) return NAN;
-    double ax = fabs(x), ay = fabs(y);
-    int swap = ay > ax;
-    double hi = swap ? ay : ax, lo = swap ? ax : ay;
-    double t = hi == 0.0 ? 0.0 : (isinf(lo) ? 1.0 : lo / hi);
-    int k = (t >= 0.125) + (t >= 0.375) + (t >= 0.625) + (t >= 0.875);
-    double c = k * 0.25;
-    double u = (t - c) / (1.0 + t * c);
-    double z = u * u;
-    double p = a->poly[0];
-    for (int i = 1; i < a->terms; i++) p = p * z + a->poly[i];
-    double r = a->quarters[k] + (u + u * (z * p));
-    if (swap) r = a->half_pi - r;
-    if (signbit(x)) r = a->pi - r;
-    if (signbit(y)) r = -r;
-    return r;
-}
-
-/* fpmath.acos: atan2(sqrt((1 - c)(1 + c)), c). */
-static double det_acos(const AtanTable *a, double c)
-{
-    return det_atan2(a, sqrt((1.0 - c) * (1.0 + c)), c);
 }
 
 static int check_length(Py_buffer *b, Py_ssize_t items, Py_ssize_t itemsize, const char *name)
@@ -439,17 +382,6 @@ done:
  * ((groups, 3) f64, zeroed by the caller) in slot order. Corners of triangles without use or
  * without a group (< 0) add nothing.
  */
-static void project_unit(const double *v, const double *nv, double flt_min, double *out)
-{
-    double along = v[0] * nv[0] + v[1] * nv[1] + v[2] * nv[2];
-    double x = v[0] - nv[0] * along, y = v[1] - nv[1] * along, z = v[2] - nv[2] * along;
-    double length = sqrt(x * x + y * y + z * z);
-    double scale = 1.0 / (length > flt_min ? length : 1.0);
-    out[0] = x * scale;
-    out[1] = y * scale;
-    out[2] = z * scale;
-}
-
 static PyObject *mikk_angles(PyObject *self, PyObject *args)
 {
     Py_buffer bp, bn, bf, bc, batan;
@@ -661,8 +593,12 @@ done:
 /*
  * mikk_weld(positions, normals, uvs, welded): welded (n,) i64 gets, for each vertex, the lowest
  * index of the vertices whose position, normal and UV are bitwise equal to its own after
- * -0 is folded into +0; a vertex with a non-finite value is its own class. An open-addressing
- * hash table over the 8 values, probed in vertex order, so a class's first member is its lowest.
+ * -0 is folded into +0; a vertex with a non-finite value is its own class.
+ *
+ * Each vertex's 8 values are hashed; the vertices are bucketed by the hash's top bits (a stable
+ * counting sort, so each bucket in vertex order) and each bucket gets its own open-addressing
+ * table, small enough to stay in cache, probed in vertex order, so a class's first member is its
+ * lowest. A slot holds the hash beside the vertex, and only equal hashes compare the values.
  */
 static uint64_t mix64(uint64_t x)
 {
@@ -684,29 +620,43 @@ static void weld_row(const double *P, const double *N, const double *T, int64_t 
     row[7] = T[2 * i + 1] + 0.0;
 }
 
+#define WELD_BUCKET_BITS 8 /* 256 buckets; a 1M-vertex mesh's tables are then 64 KiB each */
+
+typedef struct {
+    uint64_t hash;
+    int64_t vertex;
+} WeldSlot;
+
 static PyObject *mikk_weld(PyObject *self, PyObject *args)
 {
     Py_buffer bp, bn, bt, bw;
     if (!PyArg_ParseTuple(args, "y*y*y*w*", &bp, &bn, &bt, &bw))
         return NULL;
     PyObject *result = NULL;
-    int64_t *table = NULL;
+    uint64_t *hashes = NULL;
+    int64_t *sorted = NULL;
+    WeldSlot *table = NULL;
     Py_ssize_t n = bp.len / (3 * (Py_ssize_t)sizeof(double));
     if (!check_length(&bp, 3 * n, sizeof(double), "positions") || !check_length(&bn, 3 * n, sizeof(double), "normals") ||
         !check_length(&bt, 2 * n, sizeof(double), "uvs") || !check_length(&bw, n, sizeof(int64_t), "welded"))
         goto done;
-    size_t capacity = 16;
-    while (capacity < 2 * (size_t)n) capacity <<= 1;
-    table = PyMem_RawMalloc(capacity * sizeof(int64_t));
-    if (table == NULL) {
+    const int buckets = 1 << WELD_BUCKET_BITS;
+    size_t capacity = 16; /* per bucket: at least twice its share of the vertices */
+    while (capacity * (size_t)buckets < 2 * (size_t)n) capacity <<= 1;
+    hashes = PyMem_RawMalloc(((size_t)n + 1) * sizeof(uint64_t));
+    sorted = PyMem_RawMalloc(((size_t)n + 1) * sizeof(int64_t));
+    table = PyMem_RawMalloc(capacity * sizeof(WeldSlot));
+    if (hashes == NULL || sorted == NULL || table == NULL) {
         PyErr_NoMemory();
         goto done;
     }
     const double *P = bp.buf, *N = bn.buf, *T = bt.buf;
     int64_t *welded = bw.buf;
+    int no_memory = 0;
 
     Py_BEGIN_ALLOW_THREADS
-    for (size_t slot = 0; slot < capacity; slot++) table[slot] = -1;
+    int64_t start[(1 << WELD_BUCKET_BITS) + 1];
+    memset(start, 0, sizeof start);
     for (Py_ssize_t i = 0; i < n; i++) {
         double row[8];
         weld_row(P, N, T, i, row);
@@ -718,25 +668,67 @@ static PyObject *mikk_weld(PyObject *self, PyObject *args)
             memcpy(&bits, &row[k], sizeof bits);
             hash = mix64(hash ^ (bits + 0x9e3779b97f4a7c15ULL * (uint64_t)(k + 1)));
         }
-        welded[i] = i;
-        if (!finite) continue;
-        size_t slot = hash & (capacity - 1);
-        while (table[slot] >= 0) {
-            double other[8];
-            weld_row(P, N, T, table[slot], other);
-            if (memcmp(row, other, sizeof row) == 0) {
-                welded[i] = table[slot];
+        hashes[i] = hash;
+        /* welded[i] < 0 marks a vertex with a non-finite value, in no bucket, until the end */
+        welded[i] = finite ? i : -1;
+        if (finite) start[(hash >> (64 - WELD_BUCKET_BITS)) + 1]++;
+    }
+    for (int b = 0; b < buckets; b++) start[b + 1] += start[b];
+    {
+        int64_t next[1 << WELD_BUCKET_BITS];
+        memcpy(next, start, sizeof next);
+        for (Py_ssize_t i = 0; i < n; i++)
+            if (welded[i] >= 0) sorted[next[hashes[i] >> (64 - WELD_BUCKET_BITS)]++] = i;
+    }
+    for (Py_ssize_t i = 0; i < n; i++)
+        if (welded[i] < 0) welded[i] = i;
+    for (int b = 0; b < buckets && !no_memory; b++) {
+        int64_t size = start[b + 1] - start[b];
+        size_t cap = capacity;
+        while (cap < 2 * (size_t)size) cap <<= 1;
+        if (cap > capacity) { /* an unlucky bucket: a larger table */
+            WeldSlot *larger = PyMem_RawRealloc(table, cap * sizeof(WeldSlot));
+            if (larger == NULL) {
+                no_memory = 1;
                 break;
             }
-            slot = (slot + 1) & (capacity - 1);
+            table = larger;
+            capacity = cap;
         }
-        if (table[slot] < 0) table[slot] = i;
+        for (size_t slot = 0; slot < cap; slot++) table[slot].vertex = -1;
+        for (int64_t j = start[b]; j < start[b + 1]; j++) {
+            int64_t i = sorted[j];
+            uint64_t hash = hashes[i];
+            size_t slot = (size_t)hash & (cap - 1);
+            while (table[slot].vertex >= 0) {
+                if (table[slot].hash == hash) {
+                    double row[8], other[8];
+                    weld_row(P, N, T, i, row);
+                    weld_row(P, N, T, table[slot].vertex, other);
+                    if (memcmp(row, other, sizeof row) == 0) {
+                        welded[i] = table[slot].vertex;
+                        break;
+                    }
+                }
+                slot = (slot + 1) & (cap - 1);
+            }
+            if (table[slot].vertex < 0) {
+                table[slot].vertex = i;
+                table[slot].hash = hash;
+            }
+        }
     }
     Py_END_ALLOW_THREADS
 
+    if (no_memory) {
+        PyErr_NoMemory();
+        goto done;
+    }
     result = Py_None;
     Py_INCREF(result);
 done:
+    PyMem_RawFree(hashes);
+    PyMem_RawFree(sorted);
     PyMem_RawFree(table);
     PyBuffer_Release(&bp);
     PyBuffer_Release(&bn);
@@ -1498,6 +1490,11 @@ static PyMethodDef methods[] = {
     {"mikk_triangles", mikk_triangles, METH_VARARGS, "Per-triangle terms of MikkTSpace (degeneracy, orientation, direction)."},
     {"mikk_angles", mikk_angles, METH_VARARGS, "Projected corner angles (MikkTSpace's weights)."},
     {"mikk_sums", mikk_sums, METH_VARARGS, "Per-group sums of weighted projected tangent directions (MikkTSpace)."},
+    {"mikk_fan_index", mikk_fan_index, METH_VARARGS, "Corners sorted by welded index (MikkTSpace's fans, tangentbake/_mikk.c)."},
+    {"mikk_fan_roots", mikk_fan_roots, METH_VARARGS, "Each corner's group root in a range of fans (tangentbake/_mikk.c)."},
+    {"mikk_fan_labels", mikk_fan_labels, METH_VARARGS, "Group numbers from group roots (tangentbake/_mikk.c)."},
+    {"mikk_corner_weights", mikk_corner_weights, METH_VARARGS, "Projected corner angles of a range of triangles (tangentbake/_mikk.c)."},
+    {"mikk_fan_frames", mikk_fan_frames, METH_VARARGS, "Group frames in a range of fans (tangentbake/_mikk.c)."},
     {"components", components, METH_VARARGS, "Connected components of an undirected graph (union-find)."},
     {"exact_triangles", exact_triangles, METH_VARARGS, "Per-triangle frames of the exact method for a range of triangles."},
     {"accumulate", accumulate, METH_VARARGS, "Scatter-add weighted corner tangents and weights into vertices."},

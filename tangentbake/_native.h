@@ -40,4 +40,85 @@ int raycast_tree(RcTree *tree, const char *caller, const Py_buffer *nodes, const
  * Needs no GIL. */
 int64_t raycast_one(const RcTree *tree, const double *o, const double *d, double t_max, double *t, double *b1, double *b2);
 
+/* Shared by _native.c and _mikk.c (the deterministic angles, and MikkTSpace's projection). */
+#include <math.h>
+#include <string.h>
+
+/* fpmath.ATAN_TABLE, as every kernel that takes angles receives it: atan(k / 4) for k = 0..4, pi,
+ * pi / 2, then the Taylor coefficients of (atan(u) - u) / u^3 in u^2, highest first. */
+#define ATAN_MAX_TERMS 32
+typedef struct {
+    double quarters[5];
+    double pi, half_pi;
+    int terms;
+    double poly[ATAN_MAX_TERMS];
+} AtanTable;
+
+/* Copy the table out of its buffer (before the GIL is released); 0 with a ValueError if its
+ * length is not 7 + 1..ATAN_MAX_TERMS doubles. */
+static inline int read_atan_table(Py_buffer *b, AtanTable *table)
+{
+    Py_ssize_t count = b->len / (Py_ssize_t)sizeof(double);
+    if (b->len % (Py_ssize_t)sizeof(double) != 0 || count < 8 || count > 7 + ATAN_MAX_TERMS) {
+        PyErr_Format(PyExc_ValueError, "_native: the atan table has %zd bytes, expected 7 + 1..%d doubles", b->len,
+                     ATAN_MAX_TERMS);
+        return 0;
+    }
+    const double *values = b->buf;
+    memcpy(table->quarters, values, 5 * sizeof(double));
+    table->pi = values[5];
+    table->half_pi = values[6];
+    table->terms = (int)(count - 7);
+    memcpy(table->poly, values + 7, (size_t)table->terms * sizeof(double));
+    return 1;
+}
+
+/* fpmath.atan2: reduce to t = min/max in [0, 1], subtract the nearest k/4 through the addition
+ * formula (|u| <= 1/8), the Taylor terms, then undo the swap and the quadrant. */
+static inline double det_atan2(const AtanTable *a, double y, double x)
+{
+    if (isnan(x) || isnan(y)) return NAN;
+    double ax = fabs(x), ay = fabs(y);
+    int swap = ay > ax;
+    double hi = swap ? ay : ax, lo = swap ? ax : ay;
+    double t = hi == 0.0 ? 0.0 : (isinf(lo) ? 1.0 : lo / hi);
+    int k = (t >= 0.125) + (t >= 0.375) + (t >= 0.625) + (t >= 0.875);
+    double c = k * 0.25;
+    double u = (t - c) / (1.0 + t * c);
+    double z = u * u;
+    double p = a->poly[0];
+    for (int i = 1; i < a->terms; i++) p = p * z + a->poly[i];
+    double r = a->quarters[k] + (u + u * (z * p));
+    if (swap) r = a->half_pi - r;
+    if (signbit(x)) r = a->pi - r;
+    if (signbit(y)) r = -r;
+    return r;
+}
+
+/* fpmath.acos: atan2(sqrt((1 - c)(1 + c)), c). */
+static inline double det_acos(const AtanTable *a, double c)
+{
+    return det_atan2(a, sqrt((1.0 - c) * (1.0 + c)), c);
+}
+
+/* MikkTSpace's projection (tangents/mikktspace.py, _project_unit_columns): v without its
+ * component along the unit normal nv, made unit if longer than flt_min. */
+static inline void project_unit(const double *v, const double *nv, double flt_min, double *out)
+{
+    double along = v[0] * nv[0] + v[1] * nv[1] + v[2] * nv[2];
+    double x = v[0] - nv[0] * along, y = v[1] - nv[1] * along, z = v[2] - nv[2] * along;
+    double length = sqrt(x * x + y * y + z * z);
+    double scale = 1.0 / (length > flt_min ? length : 1.0);
+    out[0] = x * scale;
+    out[1] = y * scale;
+    out[2] = z * scale;
+}
+
+/* tangentbake/_mikk.c: MikkTSpace's fans (tangents/mikktspace.py, fan_frames compiled). */
+PyObject *mikk_fan_index(PyObject *self, PyObject *args);
+PyObject *mikk_fan_roots(PyObject *self, PyObject *args);
+PyObject *mikk_fan_labels(PyObject *self, PyObject *args);
+PyObject *mikk_fan_frames(PyObject *self, PyObject *args);
+PyObject *mikk_corner_weights(PyObject *self, PyObject *args);
+
 #endif

@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 from test_properties import meshes
 
 from tangentbake import fpmath, generate, kernels
+from tangentbake.arrays import unit
 from tangentbake.bakemap import raycast, shade
 from tangentbake.options import TangentOptions
 from tangentbake.tangents import bake_tangents, mikktspace, native, triangle, triangle_frames, vertex, vertex_frames
@@ -194,6 +195,137 @@ def test_adjacency_equals_the_numpy_adjacency_on_non_manifold_input():
         native.mikk_adjacency(np.array([[0, 1, 5]]), np.ones(1, dtype=bool), 3)
 
 
+def _fan_inputs(positions, normals, uvs, faces):
+    """fan_frames' arguments for a mesh, as mikktspace_frames computes them."""
+    mikk_uv = np.stack([uvs[:, 0], -uvs[:, 1]], axis=1)
+    wv = weld(positions, normals, mikk_uv)[faces]
+    tangent_dir, degenerate, preserving, _, _ = mikktspace.triangle_terms(positions, mikk_uv, faces, mikktspace.FLT_MIN)
+    orientation = np.where(preserving, 1, -1).astype(np.int8)
+    orientation[degenerate] = 0
+    return positions, normals, faces, wv, tangent_dir, orientation, mikktspace.FLT_MIN, mikktspace.VANISHED
+
+
+def _assert_fans_identical(args):
+    """fan_frames' two versions: the same six results, bit for bit; returns the compiled ones."""
+    with np.errstate(all="ignore"):
+        plain = mikktspace.fan_frames.numpy(*args)
+    compiled = mikktspace.fan_frames.compiled(*args)
+    for a, b in zip(plain[:3] + plain[4:5], compiled[:3] + compiled[4:5]):
+        _assert_identical(a, b)
+    assert plain[3] == compiled[3] and plain[5] is compiled[5]
+    return compiled
+
+
+@pytest.mark.parametrize("name", ["sphere", "u_mirrored_sphere", "random_hull_1", "NormalTangentTest", "Avocado", "Spot"])
+def test_fan_frames_identical_on_the_reference_cases(name):
+    from mikk_cases import CASES, build
+
+    assert name in CASES
+    group, frames, zero, groups, vertex_group, uniform = _assert_fans_identical(_fan_inputs(*build(name)))
+    assert groups == len(frames) and (group >= 0).all() and (vertex_group >= 0).all()
+    # the sphere and NormalTangentTest have one orientation and no vertex on a seam of groups;
+    # the others (mirrored or random UVs, real models' seams) have both orientations and seams
+    simple = name in ("sphere", "NormalTangentTest")
+    assert bool((frames[:, 3] < 0).any()) is not simple and bool((frames[:, 3] > 0).all()) is simple
+    assert uniform is simple
+
+
+def test_fan_frames_identical_on_random_non_manifold_degenerate_and_nan_meshes():
+    rng = np.random.default_rng(5)
+    kinds = set()
+    for trial in range(200):
+        n, m = int(rng.integers(3, 40)), int(rng.integers(1, 300))
+        positions = rng.integers(-2, 3, (n, 3)) * 0.5  # few values: repeated positions, degenerate triangles
+        uvs = rng.integers(0, 4, (n, 2)) * 0.25
+        normals = unit(rng.normal(size=(n, 3)))
+        normals[rng.integers(0, n, 3)] = (0.0, 0.0, 1.0)  # equal normals: more vertices weld
+        if trial % 5 == 1:
+            positions[rng.integers(0, n)] = np.nan
+            normals[rng.integers(0, n)] = np.nan
+        faces = rng.integers(0, n, (m, 3))
+        args = _fan_inputs(positions, normals, uvs, faces)
+        group, _, zero, _, _, uniform = _assert_fans_identical(args)
+        kinds |= {("degenerate", bool((args[5] == 0).any())), ("zero", bool(zero.any())), ("uniform", uniform)}
+        kinds.add(("large fan", int(np.bincount(args[3].ravel()).max()) > 32))
+    # every branch was taken: degenerate and good triangles, vanished sums, split and unsplit
+    # vertices, fans paired by direct search and by sorting
+    assert {(k, v) for k in ("degenerate", "zero", "uniform", "large fan") for v in (True, False)} <= kinds
+
+
+def test_fan_frames_pair_large_non_manifold_fans_as_the_adjacency_does():
+    # a cone of 200 triangles around one apex (a 200-corner fan), with a third of them doubled
+    # and a seventh doubled reversed: edges with several forward and backward copies
+    k = 200
+    angle = np.linspace(0.0, 2.0 * np.pi, k, endpoint=False)
+    ring = np.stack([np.cos(angle), np.sin(angle), np.zeros(k)], axis=1)
+    positions = np.concatenate([[[0.0, 0.0, 1.0]], ring])
+    uvs = np.concatenate([[[0.5, 0.5]], 0.5 + 0.5 * ring[:, :2]])
+    normals = unit(positions + (0.0, 0.0, 0.5))
+    faces = np.array([[0, 1 + i, 1 + (i + 1) % k] for i in range(k)])
+    faces = np.concatenate([faces, faces[::3], faces[::7, ::-1]])
+    args = _fan_inputs(positions, normals, uvs, faces)
+    assert np.bincount(args[3].ravel()).max() > 250
+    group, _, _, groups, _, _ = _assert_fans_identical(args)
+    assert len(np.unique(group[faces.ravel() == 0])) > 1  # the apex's corners fall into several groups
+
+
+def test_fan_frames_do_not_depend_on_the_thread_ranges(monkeypatch):
+    primitive, _ = generate.sphere_mesh(20_000)
+    args = _fan_inputs(primitive.positions, primitive.normals, primitive.uvs, primitive.faces)
+    monkeypatch.setattr(native, "MIN_BLOCK", 1 << 30)
+    single = mikktspace.fan_frames.compiled(*args)
+    monkeypatch.setattr(native, "MIN_BLOCK", 1000)
+    monkeypatch.setattr(native.os, "cpu_count", lambda: 7)
+    several = mikktspace.fan_frames.compiled(*args)
+    for a, b in zip(single[:3] + single[4:5], several[:3] + several[4:5]):
+        _assert_identical(a, b)
+    assert single[3] == several[3] and single[5] is several[5] is True
+
+
+def test_corner_weights_wide_and_scalar_identical_to_numpy():
+    # the AVX2 lanes (where the CPU has them) and the scalar loop against numpy's projections and
+    # fpmath.acos, on random triangles with repeated, NaN and infinite positions and NaN normals
+    rng = np.random.default_rng(8)
+    n, m = 50, 1001  # 3003 corners: the wide loop's last group of four is cut short
+    positions = rng.normal(size=(n, 3))
+    positions[:3] = positions[3]
+    positions[4] = np.inf
+    normals = unit(rng.normal(size=(n, 3)))
+    normals[5] = np.nan
+    faces = rng.integers(0, n, (m, 3))
+    corner = mikktspace._columns(faces)
+    p = mikktspace._corner_positions(positions, corner)
+    expected = np.zeros((m, 3))
+    with np.errstate(all="ignore"):
+        for k in range(3):
+            n_k = [c.take(corner[k]) for c in mikktspace._columns(normals)]
+            here, after, before = p[k], p[(k + 1) % 3], p[(k + 2) % 3]
+            v1 = mikktspace._project_unit_columns([before[a] - here[a] for a in range(3)], n_k, mikktspace.FLT_MIN)
+            v2 = mikktspace._project_unit_columns([after[a] - here[a] for a in range(3)], n_k, mikktspace.FLT_MIN)
+            expected[:, k] = fpmath.acos(np.clip(v1[0] * v2[0] + v1[1] * v2[1] + v1[2] * v2[2], -1.0, 1.0))
+    assert np.isnan(expected).any() and np.isfinite(expected).any()
+    for wide in (True, False):
+        weights = np.zeros(3 * m)
+        native._native.mikk_corner_weights(positions, normals, faces, 0, m, weights, mikktspace.FLT_MIN, wide, fpmath.ATAN_TABLE)
+        _assert_identical(expected.ravel(), weights)
+
+
+def test_fan_kernels_reject_out_of_range_indices():
+    positions = np.zeros((3, 3))
+    with pytest.raises(IndexError, match="welded index outside"):
+        native._native.mikk_fan_index(np.array([0, 1, 3]), 3, np.zeros(4, np.int64), np.zeros(3, np.int64))
+    weights = np.zeros(3)
+    with pytest.raises(IndexError, match="triangle 0 has a vertex index outside"):
+        native._native.mikk_corner_weights(
+            positions, positions, np.array([[0, 1, 3]]), 0, 1, weights, 1e-38, True, fpmath.ATAN_TABLE
+        )
+    with pytest.raises(ValueError, match="root after it"):
+        native._native.mikk_fan_labels(np.array([0, 2, 2]))
+    args = _fan_inputs(positions + np.eye(3), np.tile([0.0, 0.0, 1.0], (3, 1)), np.eye(3)[:, :2], np.array([[0, 1, 2]]))
+    with pytest.raises(IndexError, match="vertex index outside"):
+        mikktspace.fan_frames.compiled(*args[:2], np.array([[0, 1, 7]]), *args[3:])
+
+
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(primitive=meshes(broken=True))
 def test_mikktspace_identical_on_random_broken_meshes(monkeypatch, primitive):
@@ -250,6 +382,7 @@ TWINS = {
     "tangentbake.tangents.mikktspace.triangle_terms": mikktspace.triangle_terms,
     "tangentbake.tangents.mikktspace.group_sums": mikktspace.group_sums,
     "tangentbake.tangents.mikktspace.components": mikktspace.components,
+    "tangentbake.tangents.mikktspace.fan_frames": mikktspace.fan_frames,
     "tangentbake.validate.green.block_terms": G.block_terms,
     "tangentbake.validate.green.box_down": G.box_down,
     "tangentbake.validate.green.kth_magnitude": G.kth_magnitude,
@@ -272,6 +405,10 @@ def test_the_c_code_holds_no_epsilon_of_its_own():
     floats = re.findall(r"(?<![\w.])\d+(?:\.\d*)?[eE][-+]?\d+", code)  # 1e-9, FLT_MIN, ... (not hex)
     assert floats == [] and "0x9e3779b97f4a7c15ULL" in code
     assert "1.0 / 17.0" not in code and "0.7853981633974483" not in code  # atan's table too
+    for name in ("_mikk.c", "_native.h"):  # MikkTSpace's fans and the shared atan: FLT_MIN, the vanishing length, the table
+        code = re.sub(r"/\*.*?\*/", "", (Path(kernels.__file__).parent / name).read_text(encoding="utf-8"), flags=re.S)
+        assert re.findall(r"(?<![\w.])\d+(?:\.\d*)?[eE][-+]?\d+", code) == [], name
+        assert "0.7853981633974483" not in code, name
     for name in ("_raycast.c", "_bakemap.c"):  # bake-map's kernels: the paddings and SINGULAR come from Python too
         code = re.sub(r"/\*.*?\*/", "", (Path(kernels.__file__).parent / name).read_text(encoding="utf-8"), flags=re.S)
         assert re.findall(r"(?<![\w.])\d+(?:\.\d*)?[eE][-+]?\d+", code) == [], name

@@ -28,6 +28,12 @@ The reference walks triangles one by one; here every step is an array operation:
    vertex normal's plane, weighted by the corner angle between the projected edges;
 6. degenerate triangles copy the frame of the first good corner with the same welded index.
 
+Where no triangle groups with anything (the usual mesh), every group lies in the fan of one
+welded vertex (its corners) and depends on that fan alone: steps 3 to 5 then run fan by fan
+(``fan_frames``: compiled, on ranges of fans in threads, with the result of the same steps over
+the whole mesh), and where no corner needs a repair or a split either, each vertex takes its
+group's frame directly (``_unsplit``).
+
 The reference's default 180 degree angular threshold only separates exactly opposite projected
 tangents inside a group; that sub-grouping is not reproduced.
 
@@ -57,13 +63,13 @@ from . import native
 from .vertex import fallback_tangents
 
 FLT_MIN = float(np.finfo(np.float32).tiny)
+VANISHED = 1e-12  # a group's sum shorter than this after its Gram-Schmidt step is zero (a repaired corner)
 
 
 @dataclass(frozen=True)
 class MikkResult:
     """Per-corner and re-indexed results.
 
-    corner_tangents : (m, 3, 4) float64, the per-corner frames written (after repairs)
     reference_valid : (m, 3) bool, corners where the output equals the reference's algorithm
         (False where we repaired its invalid output)
     reference_assigned : (m, 3) bool, corners the reference gives a group's frame (False where it
@@ -74,7 +80,6 @@ class MikkResult:
     counts : dict of repaired corners by reason, degenerate / group-with-any triangles, splits
     """
 
-    corner_tangents: np.ndarray
     reference_valid: np.ndarray
     reference_assigned: np.ndarray
     reference_w: np.ndarray
@@ -82,6 +87,12 @@ class MikkResult:
     faces: np.ndarray
     vertex_map: np.ndarray
     counts: dict
+
+    @property
+    def corner_tangents(self) -> np.ndarray:
+        """(m, 3, 4) float64, the per-corner frames written (after repairs): each corner's output
+        vertex's frame, since corners share an output vertex only where their frames are equal."""
+        return self.tangents[self.faces]
 
 
 _MIX = np.array(
@@ -198,10 +209,10 @@ def adjacency(wv: np.ndarray, active: np.ndarray, n_keys: int) -> np.ndarray:
     return partner_of
 
 
-def _unit_if_nonzero(v: np.ndarray) -> np.ndarray:
+def _unit_if_nonzero(v: np.ndarray, flt_min: float = FLT_MIN) -> np.ndarray:
     """The reference's ``if (VNotZero(v)) v = Normalize(v)``: tiny vectors stay as they are."""
     length = np.sqrt(_dot(v, v))
-    return v / np.where(length > FLT_MIN, length, 1.0)[..., None]
+    return v / np.where(length > flt_min, length, 1.0)[..., None]
 
 
 def _columns(values: np.ndarray) -> list[np.ndarray]:
@@ -316,6 +327,39 @@ def components(nodes: int, rows: np.ndarray, cols: np.ndarray):
     return count, labels.astype(np.int64)
 
 
+@kernels.twin(native.mikk_fan_frames)
+def fan_frames(positions, normals, faces, wv, tangent_dir, orientation, flt_min, vanished):
+    """Steps 3 to 5 where no triangle groups with anything: (group (3m,) int64 per corner, -1 on
+    triangles without orientation; frames (groups, 4): per group label the unit frame of
+    ``_group_frames`` and the group's orientation as w (0 for a label no corner holds); zero
+    (groups,) bool as ``_group_frames`` gives it; the number of labels; vertex_group (n,) int64,
+    the group of each vertex's last corner (-2 where no corner uses the vertex); uniform, whether
+    every vertex has all its corners in one group). orientation (m,) int8: +1 or -1 for every good
+    triangle, 0 for the others (their corners are labels of their own, reached by nothing).
+
+    Every group then lies in the fan of one welded vertex and depends on that fan alone, which
+    the compiled version (native.mikk_fan_frames) uses to work fan by fan, in threads; this is
+    the numpy version, the same steps as with group-with-anything triangles, the same bits."""
+    m = len(faces)
+    good = orientation != 0
+    link_from, link_to = _corner_links(wv, good, len(positions))
+    o_from = orientation[link_from // 3]
+    same = o_from == orientation[link_to // 3]
+    groups, labels = components(3 * m, link_from[same], link_to[same])
+    del link_from, link_to, o_from, same
+    seeded = np.repeat(good, 3)
+    group = np.where(seeded, labels, -1)
+    del labels
+    summed, zero = _group_frames(positions, normals, faces, tangent_dir, group, good, groups, flt_min, vanished)
+    frames = np.zeros((groups, 4))
+    frames[:, :3] = summed
+    frames[group[seeded], 3] = np.repeat(orientation, 3)[seeded]
+    flat = faces.ravel()
+    vertex_group = np.full(len(positions), -2, dtype=np.int64)
+    vertex_group[flat] = group
+    return group, frames, zero, groups, vertex_group, bool(np.array_equal(vertex_group[flat], group))
+
+
 def mikktspace_frames(positions, normals, uvs, faces, weld_normals=None) -> MikkResult:
     """MikkTSpace tangents for a triangle mesh (see the module notes; each numbered step there
     is one function below).
@@ -342,14 +386,46 @@ def mikktspace_frames(positions, normals, uvs, faces, weld_normals=None) -> Mikk
     # 2. per-triangle: degeneracy, orientation, unit tangent direction, group-with-any
     tangent_dir, degenerate, orient_preserving, nonzero_area, group_with_any = triangle_terms(positions, mikk_uv, faces, FLT_MIN)
     good = ~degenerate
-    # 3. adjacency, as links between corners around one welded vertex
-    link_from, link_to = _corner_links(wv, good, n)
-    # 4. groups: connected components of same-orientation links
-    group, orientation, groups = _orientation_groups(link_from, link_to, degenerate, orient_preserving, group_with_any)
-    del link_from, link_to
-    # 5. evaluate each group: unit directions projected on N, weighted by projected angles
-    summed, group_zero = _group_frames(positions, normals, faces, tangent_dir, group, ~group_with_any & good, groups)
-    del tangent_dir
+    counts = {
+        "degenerate_triangles": int(np.count_nonzero(degenerate)),
+        "group_with_any_triangles": int(np.count_nonzero(group_with_any & good)),
+    }
+    if not counts["group_with_any_triangles"]:
+        # 3-5 fan by fan: without group-with-anything triangles no orientation is decided by
+        # the order in which groups reach a triangle
+        orientation = np.where(orient_preserving, 1, -1).astype(np.int8)
+        orientation[degenerate] = 0
+        group, frames, group_zero, groups, vertex_group, uniform = fan_frames(
+            positions, normals, faces, wv, tangent_dir, orientation, FLT_MIN, VANISHED
+        )
+        del tangent_dir
+        if uniform and not counts["degenerate_triangles"] and not group_zero.any():
+            # The usual mesh: every corner has a group (no triangle is degenerate), every group
+            # a frame, each vertex one group; nothing is copied, repaired or split, and each
+            # vertex takes its group's frame and w.
+            return _unsplit(frames, vertex_group, normals, faces, orientation, counts)
+        summed = frames[:, :3]
+    else:
+        # 3. adjacency, as links between corners around one welded vertex
+        link_from, link_to = _corner_links(wv, good, n)
+        # 4. groups: connected components of same-orientation links
+        group, orientation, groups = _orientation_groups(link_from, link_to, degenerate, orient_preserving, group_with_any)
+        del link_from, link_to
+        # 5. evaluate each group: unit directions projected on N, weighted by projected angles
+        summed, group_zero = _group_frames(positions, normals, faces, tangent_dir, group, ~group_with_any & good, groups)
+        del tangent_dir
+    if not degenerate.any() and (group >= 0).all() and not group_zero[group].any():
+        # every corner has a group and every group a frame: nothing is copied or repaired,
+        # every triangle's corners share its w, each corner's frame is its group's
+        group_w = np.zeros(groups)
+        group_w[group] = np.repeat(orientation, 3)
+
+        def frames_of(corners):
+            chosen = group[corners]
+            return np.concatenate([summed[chosen], group_w[chosen][:, None]], axis=1)
+
+        tangents, out_faces, vertex_map = _reindex(faces, group, frames_of, normals)
+        return _unrepaired(tangents, out_faces, vertex_map, orientation, counts, n)
     corner_t, corner_w, zero, assigned = _corner_frames(group, orientation, summed, group_zero)
     # 6. degenerate triangles copy the first good corner with the same welded index
     flat_wv = wv.ravel()
@@ -365,24 +441,23 @@ def mikktspace_frames(positions, normals, uvs, faces, weld_normals=None) -> Mikk
     corner_w = corner_face_w
     _repair_invalid_corners(corner_t, corner_w, valid, flat_wv, normals, faces)
     repaired = ~valid | mixed
-    corner_tangents = np.concatenate([corner_t, corner_w[:, None]], axis=1).reshape(m, 3, 4)
-    del corner_t
 
     # Output vertices: corners of one input vertex share a vertex when they share a group (and
     # so a frame); a repaired corner is its own class.
     frame_class = np.where(repaired, groups + np.arange(3 * m), group)
-    tangents, out_faces, vertex_map = _reindex(faces, frame_class, corner_tangents, normals)
-    counts = {
-        "degenerate_triangles": int(np.count_nonzero(degenerate)),
-        "group_with_any_triangles": int(np.count_nonzero(group_with_any & good)),
-        "repaired_zero_corners": int(np.count_nonzero(zero & assigned)),
-        "repaired_default_corners": int(np.count_nonzero(default)),
-        "repaired_mixed_w_corners": int(np.count_nonzero(mixed & valid)),
-        "repaired_corners": int(np.count_nonzero(repaired)),
-        "split_vertices": int(len(vertex_map) - n),
-    }
+
+    def frames_at(corners):
+        return np.concatenate([corner_t[corners], corner_w[corners][:, None]], axis=1)
+
+    tangents, out_faces, vertex_map = _reindex(faces, frame_class, frames_at, normals)
+    counts.update(
+        repaired_zero_corners=int(np.count_nonzero(zero & assigned)),
+        repaired_default_corners=int(np.count_nonzero(default)),
+        repaired_mixed_w_corners=int(np.count_nonzero(mixed & valid)),
+        repaired_corners=int(np.count_nonzero(repaired)),
+        split_vertices=int(len(vertex_map) - n),
+    )
     return MikkResult(
-        corner_tangents=corner_tangents,
         reference_valid=(~repaired).reshape(m, 3),
         reference_assigned=assigned.reshape(m, 3).copy(),
         reference_w=reference_w,
@@ -391,6 +466,36 @@ def mikktspace_frames(positions, normals, uvs, faces, weld_normals=None) -> Mikk
         vertex_map=vertex_map,
         counts=counts,
     )
+
+
+def _unrepaired(tangents, out_faces, vertex_map, orientation, counts, n) -> MikkResult:
+    """The result where every corner kept its group's frame: valid, assigned, w its triangle's."""
+    m = len(orientation)
+    every = np.ones((m, 3), dtype=bool)
+    counts.update(repaired_zero_corners=0, repaired_default_corners=0, repaired_mixed_w_corners=0, repaired_corners=0)
+    counts["split_vertices"] = int(len(vertex_map) - n)
+    return MikkResult(
+        reference_valid=every,
+        reference_assigned=every.copy(),
+        reference_w=np.repeat(orientation, 3).reshape(m, 3),
+        tangents=tangents,
+        faces=out_faces,
+        vertex_map=vertex_map,
+        counts=counts,
+    )
+
+
+def _unsplit(frames, vertex_group, normals, faces, orientation, counts) -> MikkResult:
+    """The result where every corner kept its group's frame and no vertex needs a split: each
+    vertex takes the frame and w of its group, a vertex no triangle uses the fallback frame."""
+    n = len(normals)
+    used = vertex_group >= 0
+    tangents = np.zeros((n, 4))
+    tangents[used] = frames[vertex_group[used]]
+    unused = ~used
+    tangents[unused, :3] = fallback_tangents(normals[unused])
+    tangents[unused, 3] = 1.0
+    return _unrepaired(tangents, faces, np.arange(n, dtype=np.int64), orientation, counts, n)
 
 
 def _corner_links(wv: np.ndarray, good: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -567,9 +672,9 @@ def _first_come(labels, groups, nodes, comp, count, node_face, node_loose, na, n
     orientation[faces] = [face_orient.get(int(f), 0) for f in faces]
 
 
-def _group_frames(positions, normals, faces, tangent_dir, group, contributes_face, groups):
+def _group_frames(positions, normals, faces, tangent_dir, group, contributes_face, groups, flt_min=FLT_MIN, vanished=VANISHED):
     """Step 5: (unit frame (groups, 3) per group, zero (groups,) bool where its sum vanished)."""
-    summed = group_sums(positions, normals, faces, tangent_dir, group, contributes_face, groups, FLT_MIN)
+    summed = group_sums(positions, normals, faces, tangent_dir, group, contributes_face, groups, flt_min)
     # Every corner of a group has the same welded vertex, so the same normal: any member will
     # do as the group's representative (repeated-index assignment keeps one of them).
     member = np.flatnonzero(group >= 0)
@@ -577,14 +682,14 @@ def _group_frames(positions, normals, faces, tangent_dir, group, contributes_fac
     representative[group[member]] = member
     group_normal = normals[faces.ravel()[representative]]
     del member, representative
-    summed = _unit_if_nonzero(summed)
+    summed = _unit_if_nonzero(summed, flt_min)
     # One Gram-Schmidt against N per group: a sum is orthogonal to N only up to rounding
     # relative to its length, large when N is within ~1e-11 rad of dP/du (normal-parallel
     # sweep: |T.N| reached 1e-5 without it).
     along = _dot(group_normal, summed)
     summed -= group_normal * along[:, None]
-    group_zero = ~(np.sqrt(_dot(summed, summed)) > 1e-12)
-    return _unit_if_nonzero(summed), group_zero
+    group_zero = ~(np.sqrt(_dot(summed, summed)) > vanished)
+    return _unit_if_nonzero(summed, flt_min), group_zero
 
 
 def _corner_frames(group, orientation, summed, group_zero):
@@ -683,19 +788,22 @@ def _repair_invalid_corners(corner_t, corner_w, valid, flat_wv, normals, faces) 
     corner_t[needs] = out
 
 
-def _reindex(faces: np.ndarray, frame_class: np.ndarray, corner_tangents: np.ndarray, normals: np.ndarray):
-    """One output vertex per (input vertex, frame class) met; the first keeps the input's index."""
+def _reindex(faces: np.ndarray, frame_class: np.ndarray, frames_at, normals: np.ndarray):
+    """One output vertex per (input vertex, frame class) met; the first keeps the input's index.
+    frames_at(corners) gives the (k, 4) frames of flat corner indices (equal within a class)."""
     n = len(normals)
     flat = faces.ravel()
-    # Fast path: every vertex's corners in one class (no seam to split). A vertex is uniform
-    # exactly when each of its corners equals the mean class of its corners (sums of class
-    # numbers below 2**53 are exact in float64).
-    count = np.bincount(flat, minlength=n)
-    mean = np.bincount(flat, weights=frame_class, minlength=n) / np.maximum(count, 1)
-    if (frame_class == mean[flat]).all():
+    # Fast path: every vertex's corners in one class (no seam to split): the class each vertex
+    # got last is then the class of each of its corners.
+    last = np.zeros(n, dtype=frame_class.dtype)
+    last[flat] = frame_class
+    if np.array_equal(last[flat], frame_class):
+        corner_of = np.full(n, -1, dtype=np.int64)
+        corner_of[flat] = np.arange(len(flat))
+        referenced = corner_of >= 0
         tangents = np.zeros((n, 4))
-        tangents[flat] = corner_tangents.reshape(-1, 4)  # equal values for equal classes
-        unused = count == 0
+        tangents[referenced] = frames_at(corner_of[referenced])
+        unused = ~referenced
         tangents[unused, :3] = fallback_tangents(normals[unused])
         tangents[unused, 3] = 1.0
         return tangents, faces, np.arange(n, dtype=np.int64)
@@ -717,7 +825,7 @@ def _reindex(faces: np.ndarray, frame_class: np.ndarray, corner_tangents: np.nda
     tangents = np.zeros((len(vertex_map), 4))
     referenced = np.zeros(len(vertex_map), dtype=bool)
     referenced[out_index] = True
-    tangents[out_index] = corner_tangents.reshape(-1, 4)[first]
+    tangents[out_index] = frames_at(first)
     # vertices no triangle uses still need a valid frame in the file
     tangents[~referenced, :3] = fallback_tangents(normals[vertex_map[~referenced]])
     tangents[~referenced, 3] = 1.0

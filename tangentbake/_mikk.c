@@ -1,0 +1,653 @@
+/*
+ * MikkTSpace's groups and their frames, fan by fan (tangents/mikktspace.py's fan_frames, its
+ * numpy twin, compiled; tangents/native.py drives these functions).
+ *
+ * A group is a set of corners around one welded vertex joined across shared edges of triangles of
+ * one orientation, so every group lies in the fan of one welded vertex: the corners whose welded
+ * index is that vertex. Where no triangle "groups with anything" (no triangle takes its
+ * orientation from the groups that reach it), a fan's groups depend on that fan alone, and fans
+ * can be worked on in any order, in threads over ranges of welded vertices, with the same result
+ * for any number of threads.
+ *
+ * mikk_fan_index: the corners sorted by welded index (a stable counting sort: each fan's corners
+ *   in corner order, that is in triangle order, as every active triangle has at most one corner
+ *   in a fan: two corners with one welded index have equal positions, a degenerate triangle).
+ * mikk_fan_roots: in each fan, the edge pairing of mikktspace.adjacency seen from the fan's vertex
+ *   v: the k-th corner whose edge leaves v toward a (in triangle order) is glued to the k-th
+ *   corner whose edge comes from a into v (whichever of v and a is smaller: the k-th forward entry
+ *   of an edge pairs with its k-th backward one); a glued pair of corners is linked when both
+ *   triangles have the same orientation (+1 or -1; 0 is no active triangle). Union-find inside the
+ *   fan, each set's root its smallest corner.
+ * mikk_fan_labels: the sets numbered by their smallest corner, over every corner (what
+ *   scipy.sparse.csgraph.connected_components and _native.c's components number).
+ * mikk_fan_frames: per group, the sum over its corners of the triangle's unit tangent direction
+ *   projected on the corner's normal plane, weighted by the angle between the corner's projected
+ *   edges (mikktspace.group_sums: per corner slot, in triangle order, the three slot sums added in
+ *   slot order), made unit, orthogonalized once against the normal of its last corner, and made
+ *   unit again (mikktspace._group_frames), with the flag of a sum that vanished.
+ *
+ * The arithmetic is the numpy version's, term by term, and the module is compiled without
+ * floating-point contraction; the angles are det_acos (_native.h), fpmath.acos's twin. FLT_MIN,
+ * the vanishing length and the atan table arrive as arguments. The GIL is released while a
+ * function runs; every index read is checked.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "_native.h"
+
+#if defined(__x86_64__) || defined(__i386__)
+#include <immintrin.h>
+#define MIKK_WIDE 1
+#endif
+
+#define SMALL_FAN 32 /* fans up to this many corners are paired by direct search, larger ones sorted */
+
+/*
+ * mikk_fan_index(wv, n_keys, start, order) -> the largest fan's size
+ *
+ * wv (3m,) i64 the welded index of every corner, in [0, n_keys); start (n_keys + 1,) i64 and
+ * order (3m,) i64 are filled: fan v's corners are order[start[v]:start[v + 1]], ascending.
+ */
+PyObject *mikk_fan_index(PyObject *self, PyObject *args)
+{
+    Py_buffer bw, bs, bo;
+    Py_ssize_t n_keys;
+    if (!PyArg_ParseTuple(args, "y*nw*w*", &bw, &n_keys, &bs, &bo))
+        return NULL;
+    PyObject *result = NULL;
+    Py_ssize_t corners = bw.len / (Py_ssize_t)sizeof(int64_t);
+    if (n_keys < 0 || !rc_length("mikk_fan_index", &bw, corners, sizeof(int64_t), "wv") ||
+        !rc_length("mikk_fan_index", &bs, n_keys + 1, sizeof(int64_t), "start") ||
+        !rc_length("mikk_fan_index", &bo, corners, sizeof(int64_t), "order"))
+        goto done;
+    const int64_t *W = bw.buf;
+    int64_t *start = bs.buf, *order = bo.buf;
+    Py_ssize_t bad = -1;
+    int64_t largest = 0;
+
+    Py_BEGIN_ALLOW_THREADS
+    memset(start, 0, ((size_t)n_keys + 1) * sizeof(int64_t));
+    for (Py_ssize_t c = 0; c < corners; c++) {
+        int64_t v = W[c];
+        if (v < 0 || v >= n_keys) {
+            bad = c;
+            break;
+        }
+        start[v + 1]++;
+    }
+    if (bad < 0) {
+        for (Py_ssize_t v = 0; v < n_keys; v++) {
+            if (start[v + 1] > largest) largest = start[v + 1];
+            start[v + 1] += start[v];
+        }
+        /* start[v] is the next free slot of fan v, then the end of fan v: shift back after */
+        for (Py_ssize_t c = 0; c < corners; c++) order[start[W[c]]++] = c;
+        for (Py_ssize_t v = n_keys; v > 0; v--) start[v] = start[v - 1];
+        start[0] = 0;
+    }
+    Py_END_ALLOW_THREADS
+
+    if (bad >= 0) {
+        PyErr_Format(PyExc_IndexError, "mikk_fan_index: corner %zd has a welded index outside [0, %zd)", bad, n_keys);
+        goto done;
+    }
+    result = PyLong_FromLongLong(largest);
+done:
+    PyBuffer_Release(&bw);
+    PyBuffer_Release(&bs);
+    PyBuffer_Release(&bo);
+    return result;
+}
+
+/* A fan corner as the pairing of a large fan sorts it: the other end of its edge, whether the
+ * edge leaves the fan's vertex (0) or comes into it (1), and its place in the fan. */
+typedef struct {
+    int64_t other;
+    int64_t incoming;
+    int64_t place;
+} FanEdge;
+
+static int fan_edge_compare(const void *x, const void *y)
+{
+    const FanEdge *a = x, *b = y;
+    if (a->other != b->other) return a->other < b->other ? -1 : 1;
+    if (a->incoming != b->incoming) return a->incoming < b->incoming ? -1 : 1;
+    return (a->place > b->place) - (a->place < b->place);
+}
+
+static int64_t fan_find(int64_t *parent, int64_t x)
+{
+    while (parent[x] != x) {
+        parent[x] = parent[parent[x]];
+        x = parent[x];
+    }
+    return x;
+}
+
+static void fan_union(int64_t *parent, int64_t a, int64_t b)
+{
+    a = fan_find(parent, a);
+    b = fan_find(parent, b);
+    if (a < b) parent[b] = a;
+    else if (b < a) parent[a] = b;
+}
+
+/*
+ * mikk_fan_roots(wv, orient, start, order, v_lo, v_hi, largest, root, local)
+ *
+ * For the fans of welded vertices [v_lo, v_hi): root (3m,) i64 gets each corner's set's smallest
+ * corner, local (3m,) i64 (in order's positions) the set root's place in its fan. orient (m,) i8:
+ * +1 / -1 the orientation of an active triangle, 0 for a triangle without edges (degenerate);
+ * largest the largest fan (mikk_fan_index's result).
+ */
+PyObject *mikk_fan_roots(PyObject *self, PyObject *args)
+{
+    Py_buffer bw, bor, bs, bo, br, bl;
+    Py_ssize_t v_lo, v_hi, largest;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*nnnw*w*", &bw, &bor, &bs, &bo, &v_lo, &v_hi, &largest, &br, &bl))
+        return NULL;
+    PyObject *result = NULL;
+    int64_t *scratch = NULL;
+    FanEdge *edges = NULL;
+    Py_ssize_t corners = bw.len / (Py_ssize_t)sizeof(int64_t);
+    Py_ssize_t m = corners / 3, n_keys = bs.len / (Py_ssize_t)sizeof(int64_t) - 1;
+    if (corners % 3 != 0 || n_keys < 0 || !rc_length("mikk_fan_roots", &bor, m, 1, "orient") ||
+        !rc_length("mikk_fan_roots", &bo, corners, sizeof(int64_t), "order") ||
+        !rc_length("mikk_fan_roots", &br, corners, sizeof(int64_t), "root") ||
+        !rc_length("mikk_fan_roots", &bl, corners, sizeof(int64_t), "local")) {
+        if (!PyErr_Occurred()) PyErr_SetString(PyExc_ValueError, "mikk_fan_roots: wv is not 3 corners per triangle");
+        goto done;
+    }
+    if (v_lo < 0 || v_hi > n_keys || v_lo > v_hi || largest < 0 || largest > corners) {
+        PyErr_SetString(PyExc_ValueError, "mikk_fan_roots: fan range out of bounds");
+        goto done;
+    }
+    size_t d = (size_t)(largest > 0 ? largest : 1);
+    scratch = PyMem_RawMalloc(4 * d * sizeof(int64_t));
+    edges = PyMem_RawMalloc(2 * d * sizeof(FanEdge));
+    if (scratch == NULL || edges == NULL) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    const int64_t *W = bw.buf, *start = bs.buf, *order = bo.buf;
+    const int8_t *orient = bor.buf;
+    int64_t *root = br.buf, *local = bl.buf;
+    int64_t *parent = scratch, *out = scratch + d, *in = scratch + 2 * d, *partner = scratch + 3 * d;
+    int bad = 0;
+
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t v = v_lo; v < v_hi && !bad; v++) {
+        int64_t begin = start[v], size = start[v + 1] - begin;
+        if (begin < 0 || size < 0 || size > largest || begin + size > corners) {
+            bad = 1;
+            break;
+        }
+        const int64_t *fan = order + begin;
+        for (int64_t j = 0; j < size; j++) {
+            int64_t c = fan[j];
+            if (c < 0 || c >= corners) {
+                bad = 1;
+                break;
+            }
+            int64_t f = c / 3, i = c % 3;
+            parent[j] = j;
+            partner[j] = -1;
+            /* an inactive corner leaves no edge and takes none: other ends of -1 match nothing */
+            out[j] = orient[f] ? W[3 * f + (i + 1) % 3] : -1;
+            in[j] = orient[f] ? W[3 * f + (i + 2) % 3] : -1;
+        }
+        if (bad) break;
+        if (size <= SMALL_FAN) {
+            for (int64_t j = 0; j < size; j++) {
+                if (out[j] < 0) continue;
+                int64_t rank = 0;
+                for (int64_t e = 0; e < j; e++) rank += out[e] == out[j];
+                for (int64_t e = 0; e < size; e++)
+                    if (in[e] == out[j] && rank-- == 0) {
+                        partner[j] = e;
+                        break;
+                    }
+            }
+        } else {
+            /* both ends of every active corner's edges, sorted by (other end, incoming, place):
+             * in each run of one other end, the outgoing corners come first, then the incoming
+             * ones, each in place order, and the k-th of the first pairs with the k-th of the second */
+            int64_t count = 0;
+            for (int64_t j = 0; j < size; j++) {
+                if (out[j] < 0) continue;
+                edges[count++] = (FanEdge){out[j], 0, j};
+                edges[count++] = (FanEdge){in[j], 1, j};
+            }
+            qsort(edges, (size_t)count, sizeof(FanEdge), fan_edge_compare);
+            for (int64_t a = 0; a < count;) {
+                int64_t run = a, leaving = 0;
+                while (run < count && edges[run].other == edges[a].other) leaving += !edges[run++].incoming;
+                for (int64_t r = 0; r < leaving && leaving + r < run - a; r++)
+                    partner[edges[a + r].place] = edges[a + leaving + r].place;
+                a = run;
+            }
+        }
+        for (int64_t j = 0; j < size; j++) {
+            int64_t e = partner[j];
+            if (e >= 0 && orient[fan[j] / 3] == orient[fan[e] / 3]) fan_union(parent, j, e);
+        }
+        for (int64_t j = 0; j < size; j++) {
+            int64_t r = fan_find(parent, j);
+            root[fan[j]] = fan[r];
+            local[begin + j] = r;
+        }
+    }
+    Py_END_ALLOW_THREADS
+
+    if (bad) {
+        PyErr_SetString(PyExc_ValueError, "mikk_fan_roots: the fan index does not fit the corners");
+        goto done;
+    }
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    PyMem_RawFree(scratch);
+    PyMem_RawFree(edges);
+    PyBuffer_Release(&bw);
+    PyBuffer_Release(&bor);
+    PyBuffer_Release(&bs);
+    PyBuffer_Release(&bo);
+    PyBuffer_Release(&br);
+    PyBuffer_Release(&bl);
+    return result;
+}
+
+/*
+ * mikk_fan_labels(root) -> the number of sets
+ *
+ * root (3m,) i64, each corner's set's smallest corner (mikk_fan_roots), becomes in place each
+ * corner's set number, the sets numbered in the order of their smallest corners.
+ */
+PyObject *mikk_fan_labels(PyObject *self, PyObject *args)
+{
+    Py_buffer br;
+    if (!PyArg_ParseTuple(args, "w*", &br))
+        return NULL;
+    PyObject *result = NULL;
+    Py_ssize_t corners = br.len / (Py_ssize_t)sizeof(int64_t);
+    if (!rc_length("mikk_fan_labels", &br, corners, sizeof(int64_t), "root"))
+        goto done;
+    int64_t *label = br.buf;
+    Py_ssize_t bad = -1, count = 0;
+
+    Py_BEGIN_ALLOW_THREADS
+    /* a root is its own set's smallest corner, so every other corner's root comes before it and
+     * is already numbered */
+    for (Py_ssize_t c = 0; c < corners; c++) {
+        int64_t r = label[c];
+        if (r < 0 || r > c) {
+            bad = c;
+            break;
+        }
+        label[c] = r == c ? count++ : label[r];
+    }
+    Py_END_ALLOW_THREADS
+
+    if (bad >= 0) {
+        PyErr_Format(PyExc_ValueError, "mikk_fan_labels: corner %zd has a root after it", bad);
+        goto done;
+    }
+    result = PyLong_FromSsize_t(count);
+done:
+    PyBuffer_Release(&br);
+    return result;
+}
+
+/* mikktspace._unit_if_nonzero on one vector: divided by its length where that is above flt_min. */
+static void unit_if_nonzero(double *v, double flt_min)
+{
+    double length = sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
+    double by = length > flt_min ? length : 1.0;
+    v[0] /= by;
+    v[1] /= by;
+    v[2] /= by;
+}
+
+/* mikktspace._group_frames for one group: its sum s made unit, orthogonalized once against the
+ * group's normal nv, then the flag of a vanished sum and the frame made unit. */
+static uint8_t finish_group(double *s, const double *nv, double flt_min, double vanished)
+{
+    unit_if_nonzero(s, flt_min);
+    double along = nv[0] * s[0] + nv[1] * s[1] + nv[2] * s[2];
+    s[0] -= nv[0] * along;
+    s[1] -= nv[1] * along;
+    s[2] -= nv[2] * along;
+    uint8_t zero = !(sqrt(s[0] * s[0] + s[1] * s[1] + s[2] * s[2]) > vanished);
+    unit_if_nonzero(s, flt_min);
+    return zero;
+}
+
+/* The weight of corner k of triangle f: the angle between the edges to the previous and the next
+ * corner, each projected on the corner's normal plane and made unit (mikktspace.group_sums). */
+static double corner_weight(const double *P, const double *N, const int64_t *F, int64_t f, int k, double flt_min,
+                            const AtanTable *atan_table)
+{
+    int64_t here = F[3 * f + k], after = F[3 * f + (k + 1) % 3], before = F[3 * f + (k + 2) % 3];
+    const double *ph = P + 3 * here, *pn = P + 3 * after, *pp = P + 3 * before, *nv = N + 3 * here;
+    double e_previous[3] = {pp[0] - ph[0], pp[1] - ph[1], pp[2] - ph[2]};
+    double e_next[3] = {pn[0] - ph[0], pn[1] - ph[1], pn[2] - ph[2]};
+    double v1[3], v2[3];
+    project_unit(e_previous, nv, flt_min, v1);
+    project_unit(e_next, nv, flt_min, v2);
+    double c = v1[0] * v2[0] + v1[1] * v2[1] + v1[2] * v2[2];
+    /* NaN stays NaN, as np.clip */
+    return det_acos(atan_table, c < -1.0 ? -1.0 : (c > 1.0 ? 1.0 : c));
+}
+
+#ifdef MIKK_WIDE
+/* Four corner weights at once: corner_weight's operations lane by lane (IEEE additions,
+ * multiplications, divisions and square roots round each lane exactly as the scalar ones, and
+ * no lane's result depends on another's), so the same bits. */
+__attribute__((target("avx2"))) static __m256d wide_project_dot(const __m256d e1[3], const __m256d e2[3], const __m256d n[3],
+                                                                 __m256d flt_min)
+{
+    __m256d one = _mm256_set1_pd(1.0), out1[3], out2[3];
+    const __m256d *e[2] = {e1, e2};
+    __m256d *o[2] = {out1, out2};
+    for (int s = 0; s < 2; s++) {
+        const __m256d *v = e[s];
+        __m256d along = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(v[0], n[0]), _mm256_mul_pd(v[1], n[1])), _mm256_mul_pd(v[2], n[2]));
+        __m256d x = _mm256_sub_pd(v[0], _mm256_mul_pd(n[0], along));
+        __m256d y = _mm256_sub_pd(v[1], _mm256_mul_pd(n[1], along));
+        __m256d z = _mm256_sub_pd(v[2], _mm256_mul_pd(n[2], along));
+        __m256d length = _mm256_sqrt_pd(_mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(x, x), _mm256_mul_pd(y, y)), _mm256_mul_pd(z, z)));
+        __m256d by = _mm256_blendv_pd(one, length, _mm256_cmp_pd(length, flt_min, _CMP_GT_OQ));
+        __m256d scale = _mm256_div_pd(one, by);
+        o[s][0] = _mm256_mul_pd(x, scale);
+        o[s][1] = _mm256_mul_pd(y, scale);
+        o[s][2] = _mm256_mul_pd(z, scale);
+    }
+    return _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(out1[0], out2[0]), _mm256_mul_pd(out1[1], out2[1])),
+                         _mm256_mul_pd(out1[2], out2[2]));
+}
+
+/* det_acos (_native.h) on four lanes; x clipped to [-1, 1] or NaN. */
+__attribute__((target("avx2"))) static __m256d wide_acos(const AtanTable *a, __m256d x)
+{
+    __m256d one = _mm256_set1_pd(1.0), zero = _mm256_setzero_pd();
+    __m256d sign = _mm256_set1_pd(-0.0);
+    __m256d y = _mm256_sqrt_pd(_mm256_mul_pd(_mm256_sub_pd(one, x), _mm256_add_pd(one, x)));
+    __m256d ax = _mm256_andnot_pd(sign, x), ay = _mm256_andnot_pd(sign, y);
+    __m256d swap = _mm256_cmp_pd(ay, ax, _CMP_GT_OQ);
+    __m256d hi = _mm256_blendv_pd(ax, ay, swap), lo = _mm256_blendv_pd(ay, ax, swap);
+    __m256d infinite = _mm256_cmp_pd(lo, _mm256_set1_pd(INFINITY), _CMP_EQ_OQ);
+    __m256d t = _mm256_blendv_pd(_mm256_div_pd(lo, hi), one, infinite);
+    t = _mm256_blendv_pd(t, zero, _mm256_cmp_pd(hi, zero, _CMP_EQ_OQ));
+    static const double bounds[4] = {0.125, 0.375, 0.625, 0.875};
+    __m256d c = zero, quarter = _mm256_set1_pd(0.25), q = _mm256_set1_pd(a->quarters[0]);
+    for (int i = 0; i < 4; i++) {
+        __m256d above = _mm256_cmp_pd(t, _mm256_set1_pd(bounds[i]), _CMP_GE_OQ);
+        c = _mm256_add_pd(c, _mm256_and_pd(above, quarter));
+        q = _mm256_blendv_pd(q, _mm256_set1_pd(a->quarters[i + 1]), above);
+    }
+    __m256d u = _mm256_div_pd(_mm256_sub_pd(t, c), _mm256_add_pd(one, _mm256_mul_pd(t, c)));
+    __m256d z = _mm256_mul_pd(u, u);
+    __m256d p = _mm256_set1_pd(a->poly[0]);
+    for (int i = 1; i < a->terms; i++) p = _mm256_add_pd(_mm256_mul_pd(p, z), _mm256_set1_pd(a->poly[i]));
+    __m256d r = _mm256_add_pd(q, _mm256_add_pd(u, _mm256_mul_pd(u, _mm256_mul_pd(z, p))));
+    r = _mm256_blendv_pd(r, _mm256_sub_pd(_mm256_set1_pd(a->half_pi), r), swap);
+    r = _mm256_blendv_pd(r, _mm256_sub_pd(_mm256_set1_pd(a->pi), r), x); /* signbit(x) */
+    r = _mm256_blendv_pd(r, _mm256_xor_pd(r, sign), y);                  /* signbit(y) */
+    return _mm256_blendv_pd(r, _mm256_set1_pd(NAN), _mm256_cmp_pd(x, y, _CMP_UNORD_Q));
+}
+
+/* Corners [first, first + 4): their weights into W, or 0 if an index is outside [0, n). */
+__attribute__((target("avx2"))) static int wide_weights(const double *P, const double *N, const int64_t *F, Py_ssize_t n,
+                                                      int64_t first, double flt_min, const AtanTable *atan_table, double *W)
+{
+    const double *ph[4], *pn[4], *pp[4], *nh[4];
+    for (int lane = 0; lane < 4; lane++) {
+        int64_t c = first + lane, f = c / 3, k = c % 3;
+        int64_t here = F[c], after = F[3 * f + (k + 1) % 3], before = F[3 * f + (k + 2) % 3];
+        if (here < 0 || here >= n || after < 0 || after >= n || before < 0 || before >= n) return 0;
+        ph[lane] = P + 3 * here;
+        pn[lane] = P + 3 * after;
+        pp[lane] = P + 3 * before;
+        nh[lane] = N + 3 * here;
+    }
+    __m256d v1[3], v2[3], n3[3];
+    for (int axis = 0; axis < 3; axis++) {
+        __m256d h = _mm256_set_pd(ph[3][axis], ph[2][axis], ph[1][axis], ph[0][axis]);
+        v1[axis] = _mm256_sub_pd(_mm256_set_pd(pp[3][axis], pp[2][axis], pp[1][axis], pp[0][axis]), h);
+        v2[axis] = _mm256_sub_pd(_mm256_set_pd(pn[3][axis], pn[2][axis], pn[1][axis], pn[0][axis]), h);
+        n3[axis] = _mm256_set_pd(nh[3][axis], nh[2][axis], nh[1][axis], nh[0][axis]);
+    }
+    __m256d cosine = wide_project_dot(v1, v2, n3, _mm256_set1_pd(flt_min));
+    /* clip to [-1, 1], NaN staying NaN */
+    __m256d minus = _mm256_set1_pd(-1.0), plus = _mm256_set1_pd(1.0);
+    cosine = _mm256_blendv_pd(cosine, minus, _mm256_cmp_pd(cosine, minus, _CMP_LT_OQ));
+    cosine = _mm256_blendv_pd(cosine, plus, _mm256_cmp_pd(cosine, plus, _CMP_GT_OQ));
+    _mm256_storeu_pd(W, wide_acos(atan_table, cosine));
+    return 1;
+}
+#endif
+
+/*
+ * mikk_corner_weights(positions, normals, faces, start, stop, weights, flt_min, wide, atan_table)
+ *
+ * weights (3m,) f64 gets the weight of every corner 3f + k of the triangles [start, stop)
+ * (corner_weight); wide: four corners at a time where the CPU has AVX (the same bits).
+ */
+PyObject *mikk_corner_weights(PyObject *self, PyObject *args)
+{
+    Py_buffer bp, bn, bf, bw, batan;
+    Py_ssize_t start, stop;
+    double flt_min;
+    int wide;
+    AtanTable atan_table;
+    if (!PyArg_ParseTuple(args, "y*y*y*nnw*dpy*", &bp, &bn, &bf, &start, &stop, &bw, &flt_min, &wide, &batan))
+        return NULL;
+    PyObject *result = NULL;
+    if (!read_atan_table(&batan, &atan_table)) goto done;
+    Py_ssize_t n = bp.len / (3 * (Py_ssize_t)sizeof(double));
+    Py_ssize_t m = bf.len / (3 * (Py_ssize_t)sizeof(int64_t));
+    const char *name = "mikk_corner_weights";
+    if (!rc_length(name, &bp, 3 * n, sizeof(double), "positions") || !rc_length(name, &bn, 3 * n, sizeof(double), "normals") ||
+        !rc_length(name, &bf, 3 * m, sizeof(int64_t), "faces") || !rc_length(name, &bw, 3 * m, sizeof(double), "weights"))
+        goto done;
+    if (start < 0 || stop > m || start > stop) {
+        PyErr_SetString(PyExc_ValueError, "mikk_corner_weights: triangle range out of bounds");
+        goto done;
+    }
+    const double *P = bp.buf, *N = bn.buf;
+    const int64_t *F = bf.buf;
+    double *W = bw.buf;
+    Py_ssize_t bad = -1;
+#ifdef MIKK_WIDE
+    wide = wide && __builtin_cpu_supports("avx2");
+#else
+    wide = 0;
+#endif
+
+    Py_BEGIN_ALLOW_THREADS
+    int64_t c = 3 * (int64_t)start, end = 3 * (int64_t)stop;
+#ifdef MIKK_WIDE
+    if (wide)
+        for (; c + 4 <= end; c += 4)
+            if (!wide_weights(P, N, F, n, c, flt_min, &atan_table, W + c)) break; /* the scalar loop names it */
+#endif
+    for (; c < end; c++) {
+        int64_t f = c / 3, k = c % 3;
+        int64_t here = F[c], after = F[3 * f + (k + 1) % 3], before = F[3 * f + (k + 2) % 3];
+        if (here < 0 || here >= n || after < 0 || after >= n || before < 0 || before >= n) {
+            bad = f;
+            break;
+        }
+        W[c] = corner_weight(P, N, F, f, (int)k, flt_min, &atan_table);
+    }
+    Py_END_ALLOW_THREADS
+
+    if (bad >= 0) {
+        PyErr_Format(PyExc_IndexError, "mikk_corner_weights: triangle %zd has a vertex index outside [0, %zd)", bad, n);
+        goto done;
+    }
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    PyBuffer_Release(&bp);
+    PyBuffer_Release(&bn);
+    PyBuffer_Release(&bf);
+    PyBuffer_Release(&bw);
+    PyBuffer_Release(&batan);
+    return result;
+}
+
+/*
+ * mikk_fan_frames(normals, faces, tangent_dir, weights, orient, start, order, local, v_lo, v_hi,
+ *                 largest, group, frames, zero, vertex_group, flt_min, vanished) -> uniform
+ *
+ * For the fans of welded vertices [v_lo, v_hi): group (3m,) i64 holds every corner's set number
+ * (mikk_fan_labels); frames (groups, 4) f64 and zero (groups,) u8 get the frame of each set of
+ * active corners and its orientation as w, and for each corner of a triangle without orientation,
+ * whose group becomes -1, the frame of an empty sum (with the normal of the first corner, as the
+ * numpy version's representative 0) and w = 0. vertex_group (n,) i64, prefilled with -2 by the
+ * caller, gets the group of each vertex's last corner; the result is whether every vertex of these
+ * fans has all its corners in one group (a vertex's corners are all in the fan of its welded
+ * index). normals (n, 3) f64, faces (m, 3) i64, tangent_dir (m, 3) f64, weights (3m,) f64 the
+ * corner weights (mikk_corner_weights).
+ */
+PyObject *mikk_fan_frames(PyObject *self, PyObject *args)
+{
+    Py_buffer bn, bf, bt, bw, bor, bs, bo, bl, bg, bfr, bz, bv;
+    Py_ssize_t v_lo, v_hi, largest;
+    double flt_min, vanished;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*y*y*y*y*nnnw*w*w*w*dd", &bn, &bf, &bt, &bw, &bor, &bs, &bo, &bl, &v_lo, &v_hi, &largest,
+                          &bg, &bfr, &bz, &bv, &flt_min, &vanished))
+        return NULL;
+    PyObject *result = NULL;
+    double *sums = NULL;
+    int64_t *last = NULL;
+    Py_ssize_t n = bn.len / (3 * (Py_ssize_t)sizeof(double));
+    Py_ssize_t m = bf.len / (3 * (Py_ssize_t)sizeof(int64_t));
+    Py_ssize_t corners = 3 * m, n_keys = bs.len / (Py_ssize_t)sizeof(int64_t) - 1;
+    Py_ssize_t groups = bz.len;
+    const char *name = "mikk_fan_frames";
+    if (!rc_length(name, &bn, 3 * n, sizeof(double), "normals") || !rc_length(name, &bw, 3 * m, sizeof(double), "weights") ||
+        !rc_length(name, &bf, 3 * m, sizeof(int64_t), "faces") || !rc_length(name, &bt, 3 * m, sizeof(double), "tangent_dir") ||
+        !rc_length(name, &bor, m, 1, "orient") || !rc_length(name, &bo, corners, sizeof(int64_t), "order") ||
+        !rc_length(name, &bl, corners, sizeof(int64_t), "local") || !rc_length(name, &bg, corners, sizeof(int64_t), "group") ||
+        !rc_length(name, &bfr, 4 * groups, sizeof(double), "frames") ||
+        !rc_length(name, &bv, n, sizeof(int64_t), "vertex_group"))
+        goto done;
+    if (n_keys < 0 || v_lo < 0 || v_hi > n_keys || v_lo > v_hi || largest < 0 || largest > corners) {
+        PyErr_SetString(PyExc_ValueError, "mikk_fan_frames: fan range out of bounds");
+        goto done;
+    }
+    size_t d = (size_t)(largest > 0 ? largest : 1);
+    sums = PyMem_RawMalloc(9 * d * sizeof(double));
+    last = PyMem_RawMalloc(d * sizeof(int64_t));
+    if (sums == NULL || last == NULL) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    const double *N = bn.buf, *tangent = bt.buf, *weight = bw.buf;
+    const int64_t *F = bf.buf, *start = bs.buf, *order = bo.buf, *local = bl.buf;
+    const int8_t *orient = bor.buf;
+    int64_t *group = bg.buf;
+    double *frames = bfr.buf;
+    uint8_t *zero = bz.buf;
+    int64_t *vertex_group = bv.buf;
+    int bad = 0, uniform = 1;
+
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t v = v_lo; v < v_hi && !bad; v++) {
+        int64_t begin = start[v], size = start[v + 1] - begin;
+        if (begin < 0 || size < 0 || size > largest || begin + size > corners) {
+            bad = 1;
+            break;
+        }
+        const int64_t *fan = order + begin;
+        /* sums[9 j + 3 k + axis]: the slot-k sum of the set whose root is the fan's j-th corner */
+        for (int64_t j = 0; j < size; j++) {
+            int64_t c = fan[j], r = local[begin + j];
+            if (c < 0 || c >= corners || r < 0 || r > j) {
+                bad = 1;
+                break;
+            }
+            int64_t f = c / 3, k = c % 3, here = F[c];
+            if (here < 0 || here >= n) {
+                bad = 2;
+                break;
+            }
+            if (r == j) {
+                memset(sums + 9 * j, 0, 9 * sizeof(double));
+                last[j] = c;
+            }
+            if (!orient[f]) continue;
+            last[r] = c;
+            double vos[3], w = weight[c];
+            project_unit(tangent + 3 * f, N + 3 * here, flt_min, vos);
+            double *s = sums + 9 * r + 3 * k;
+            s[0] += w * vos[0];
+            s[1] += w * vos[1];
+            s[2] += w * vos[2];
+        }
+        if (bad) break;
+        for (int64_t j = 0; j < size; j++) {
+            if (local[begin + j] != j) continue;
+            int64_t c = fan[j], g = group[c];
+            if (g < 0 || g >= groups) {
+                bad = 3;
+                break;
+            }
+            const double *p = sums + 9 * j;
+            double s[3];
+            const double *nv;
+            if (orient[c / 3]) {
+                for (int a = 0; a < 3; a++) s[a] = ((0.0 + p[a]) + p[3 + a]) + p[6 + a];
+                nv = N + 3 * F[last[j]];
+            } else {
+                s[0] = s[1] = s[2] = 0.0;
+                nv = N + 3 * F[0];
+                group[c] = -1;
+            }
+            zero[g] = finish_group(s, nv, flt_min, vanished);
+            frames[4 * g] = s[0];
+            frames[4 * g + 1] = s[1];
+            frames[4 * g + 2] = s[2];
+            frames[4 * g + 3] = (double)orient[c / 3];
+        }
+        if (bad) break;
+        for (int64_t j = 0; j < size; j++) {
+            int64_t c = fan[j], v = F[c], g = group[c]; /* F[c] checked above */
+            if (vertex_group[v] != -2 && vertex_group[v] != g) uniform = 0;
+            vertex_group[v] = g;
+        }
+    }
+    Py_END_ALLOW_THREADS
+
+    if (bad) {
+        PyErr_SetString(bad == 2 ? PyExc_IndexError : PyExc_ValueError,
+                        bad == 2 ? "mikk_fan_frames: a triangle has a vertex index outside the positions"
+                                 : "mikk_fan_frames: the fan index or the groups do not fit the corners");
+        goto done;
+    }
+    result = PyBool_FromLong(uniform);
+done:
+    PyMem_RawFree(sums);
+    PyMem_RawFree(last);
+    PyBuffer_Release(&bn);
+    PyBuffer_Release(&bw);
+    PyBuffer_Release(&bf);
+    PyBuffer_Release(&bt);
+    PyBuffer_Release(&bor);
+    PyBuffer_Release(&bs);
+    PyBuffer_Release(&bo);
+    PyBuffer_Release(&bl);
+    PyBuffer_Release(&bg);
+    PyBuffer_Release(&bfr);
+    PyBuffer_Release(&bz);
+    PyBuffer_Release(&bv);
+    return result;
+}
+
