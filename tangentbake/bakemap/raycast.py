@@ -159,8 +159,10 @@ def _outward32(boxes: np.ndarray) -> np.ndarray:
     memory the traversal reads; an empty box stays empty)."""
     narrow = boxes.astype(np.float32)
     lo, hi = narrow[:, :3], narrow[:, 3:]
-    lo[:] = np.where(lo.astype(np.float64) > boxes[:, :3], np.nextafter(lo, np.float32(-np.inf)), lo)
-    hi[:] = np.where(hi.astype(np.float64) < boxes[:, 3:], np.nextafter(hi, np.float32(np.inf)), hi)
+    up = lo > boxes[:, :3]  # rounded up (float32 to float64 is exact, so the comparison is too)
+    lo[up] = np.nextafter(lo[up], np.float32(-np.inf))
+    down = hi < boxes[:, 3:]
+    hi[down] = np.nextafter(hi[down], np.float32(np.inf))
     return np.ascontiguousarray(narrow)
 
 
