@@ -292,3 +292,41 @@ def test_convert_dilates_a_glb_map_through_its_own_primitives(assets, tmp_path):
     assert image["mesh"] == str(assets["baked"]) and image["texels"]["dilated"] > 0
     assert image["operations"] == ["dilate 4 (8 neighbours)"]
     assert_valid_gltf(out)
+
+
+def test_a_data_uri_map_is_rewritten_in_its_uri(tmp_path):
+    import base64
+
+    n = F.normals_from_height(F.bumps(64), "dx")
+    png = F.write_image(tmp_path / "normal.png", F.encode(n)).read_bytes()
+    quad = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
+    uvs = np.array([[0, 1], [1, 1], [1, 0], [0, 0]], float)
+    source = F.write_gltf(tmp_path, "quad", quad, uvs, [[0, 1, 2], [0, 2, 3]], tmp_path / "normal.png")
+    tree = json.loads(source.read_text())
+    tree["images"][0] = {"uri": "data:image/png;base64," + base64.b64encode(png).decode()}
+    source.write_text(json.dumps(tree, indent=2))
+    (tmp_path / "normal.png").unlink()
+    out = tmp_path / "fixed.gltf"
+    result = cli("convert", source, "--image", "0", "--from-green", "directx", "--green", "opengl", "-o", out, "--json", "-q")
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.stdout)["files"] == [str(out)]
+    old, new = source.read_text(), out.read_text()
+    uri = json.loads(new)["images"][0]["uri"]
+    assert uri.startswith("data:image/png;base64,")
+    assert new == old.replace(tree["images"][0]["uri"], uri)
+    pixels = read_png(base64.b64decode(uri.split(",", 1)[1]), tmp_path)
+    assert np.array_equal(pixels, F.encode(F.normals_from_height(F.bumps(64), "gl")))
+
+
+def test_an_image_whose_bytes_are_shared_is_refused(assets, tmp_path):
+    text, binary = glb_parts(assets["baked"])
+    tree = json.loads(text)
+    tree["images"][0]["bufferView"] = tree["images"][MAP]["bufferView"]  # two images, one view
+    shared = tmp_path / "shared.glb"
+    shared.write_bytes(glb(json.dumps(tree), binary))
+    result = cli("convert", shared, "--image", str(MAP), "--renormalize", "-o", tmp_path / "out.glb")
+    assert result.exit_code == 2 and result.stderr.strip().splitlines() == [
+        f"tangentbake: error: {shared}: images[{MAP}]'s buffer view {tree['images'][MAP]['bufferView']} is shared with "
+        "/images/0: it cannot be rewritten alone"
+    ]
+    assert not (tmp_path / "out.glb").exists()

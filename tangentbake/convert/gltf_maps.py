@@ -426,6 +426,17 @@ def _move_views(document, spans: _Spans, edits: _Edits, chunks, entries: list[_I
                 start = extension.get("byteOffset", 0)
                 regions.append((start, start + extension["byteLength"], ("bufferViews", index, "extensions", name)))
     moved = sorted(entries, key=lambda e: views[e.view].get("byteOffset", 0))
+    for entry in moved:
+        users = [f"/images/{i}" for i, image in enumerate(document.list("images")) if image.get("bufferView") == entry.view]
+        users += [
+            f"/accessors/{i}" for i, accessor in enumerate(document.list("accessors")) if accessor.get("bufferView") == entry.view
+        ]
+        others = [u for u in users if u != f"/images/{entry.index}"]
+        if others:
+            raise InputError(
+                document.path,
+                f"{entry.label}'s buffer view {entry.view} is shared with {others[0]}: it cannot be rewritten alone",
+            )
     spans_of = {}
     for entry in moved:
         start = views[entry.view].get("byteOffset", 0)
