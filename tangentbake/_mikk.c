@@ -48,56 +48,63 @@
 #define SMALL_FAN 32 /* fans up to this many corners are paired by direct search, larger ones sorted */
 
 /*
- * mikk_fan_index(wv, n_keys, start, order) -> the largest fan's size
+ * mikk_fan_index(faces, welded, start, order) -> the largest fan's size
  *
- * wv (3m,) i64 the welded index of every corner, in [0, n_keys); start (n_keys + 1,) i64 and
- * order (3m,) i64 are filled: fan v's corners are order[start[v]:start[v + 1]], ascending.
+ * faces (3m,) i64 vertex indices in [0, n), welded (n,) i64 each vertex's welded index in
+ * [0, n); start (n + 1,) i64 and order (3m,) i32 are filled: fan v's corners (those whose
+ * vertex has welded index v) are order[start[v]:start[v + 1]], ascending. 3m < 2^31.
  */
 PyObject *mikk_fan_index(PyObject *self, PyObject *args)
 {
-    Py_buffer bw, bs, bo;
-    Py_ssize_t n_keys;
-    if (!PyArg_ParseTuple(args, "y*nw*w*", &bw, &n_keys, &bs, &bo))
+    Py_buffer bf, bw, bs, bo;
+    if (!PyArg_ParseTuple(args, "y*y*w*w*", &bf, &bw, &bs, &bo))
         return NULL;
     PyObject *result = NULL;
-    Py_ssize_t corners = bw.len / (Py_ssize_t)sizeof(int64_t);
-    if (n_keys < 0 || !rc_length("mikk_fan_index", &bw, corners, sizeof(int64_t), "wv") ||
-        !rc_length("mikk_fan_index", &bs, n_keys + 1, sizeof(int64_t), "start") ||
-        !rc_length("mikk_fan_index", &bo, corners, sizeof(int64_t), "order"))
+    Py_ssize_t corners = bf.len / (Py_ssize_t)sizeof(int64_t), n = bw.len / (Py_ssize_t)sizeof(int64_t);
+    const char *name = "mikk_fan_index";
+    if (!rc_length(name, &bf, corners, sizeof(int64_t), "faces") || !rc_length(name, &bw, n, sizeof(int64_t), "welded") ||
+        !rc_length(name, &bs, n + 1, sizeof(int64_t), "start") || !rc_length(name, &bo, corners, sizeof(int32_t), "order"))
         goto done;
-    const int64_t *W = bw.buf;
-    int64_t *start = bs.buf, *order = bo.buf;
+    if (corners > INT32_MAX) {
+        PyErr_SetString(PyExc_ValueError, "mikk_fan_index: more corners than a 32-bit index holds");
+        goto done;
+    }
+    const int64_t *F = bf.buf, *welded = bw.buf;
+    int64_t *start = bs.buf;
+    int32_t *order = bo.buf;
     Py_ssize_t bad = -1;
     int64_t largest = 0;
 
     Py_BEGIN_ALLOW_THREADS
-    memset(start, 0, ((size_t)n_keys + 1) * sizeof(int64_t));
+    memset(start, 0, ((size_t)n + 1) * sizeof(int64_t));
     for (Py_ssize_t c = 0; c < corners; c++) {
-        int64_t v = W[c];
-        if (v < 0 || v >= n_keys) {
+        int64_t vertex = F[c], v = vertex >= 0 && vertex < n ? welded[vertex] : -1;
+        if (v < 0 || v >= n) {
             bad = c;
             break;
         }
         start[v + 1]++;
     }
     if (bad < 0) {
-        for (Py_ssize_t v = 0; v < n_keys; v++) {
+        for (Py_ssize_t v = 0; v < n; v++) {
             if (start[v + 1] > largest) largest = start[v + 1];
             start[v + 1] += start[v];
         }
-        /* start[v] is the next free slot of fan v, then the end of fan v: shift back after */
-        for (Py_ssize_t c = 0; c < corners; c++) order[start[W[c]]++] = c;
-        for (Py_ssize_t v = n_keys; v > 0; v--) start[v] = start[v - 1];
+        /* start[v] is the next free slot of fan v, then the end of fan v: shift back after (the
+         * first pass checked every index read here) */
+        for (Py_ssize_t c = 0; c < corners; c++) order[start[welded[F[c]]]++] = (int32_t)c;
+        for (Py_ssize_t v = n; v > 0; v--) start[v] = start[v - 1];
         start[0] = 0;
     }
     Py_END_ALLOW_THREADS
 
     if (bad >= 0) {
-        PyErr_Format(PyExc_IndexError, "mikk_fan_index: corner %zd has a welded index outside [0, %zd)", bad, n_keys);
+        PyErr_Format(PyExc_IndexError, "mikk_fan_index: triangle %zd has a vertex or welded index outside [0, %zd)", bad / 3, n);
         goto done;
     }
     result = PyLong_FromLongLong(largest);
 done:
+    PyBuffer_Release(&bf);
     PyBuffer_Release(&bw);
     PyBuffer_Release(&bs);
     PyBuffer_Release(&bo);
@@ -138,31 +145,31 @@ static void fan_union(int64_t *parent, int64_t a, int64_t b)
 }
 
 /*
- * mikk_fan_roots(wv, orient, start, order, v_lo, v_hi, largest, root, local)
+ * mikk_fan_roots(faces, welded, orient, start, order, v_lo, v_hi, largest, root, local)
  *
  * For the fans of welded vertices [v_lo, v_hi): root (3m,) i64 gets each corner's set's smallest
- * corner, local (3m,) i64 (in order's positions) the set root's place in its fan. orient (m,) i8:
+ * corner, local (3m,) i32 (in order's positions) the set root's place in its fan. faces, welded,
+ * start and order as mikk_fan_index has them; orient (m,) i8:
  * +1 / -1 the orientation of an active triangle, 0 for a triangle without edges (degenerate);
  * largest the largest fan (mikk_fan_index's result).
  */
 PyObject *mikk_fan_roots(PyObject *self, PyObject *args)
 {
-    Py_buffer bw, bor, bs, bo, br, bl;
+    Py_buffer bf, bw, bor, bs, bo, br, bl;
     Py_ssize_t v_lo, v_hi, largest;
-    if (!PyArg_ParseTuple(args, "y*y*y*y*nnnw*w*", &bw, &bor, &bs, &bo, &v_lo, &v_hi, &largest, &br, &bl))
+    if (!PyArg_ParseTuple(args, "y*y*y*y*y*nnnw*w*", &bf, &bw, &bor, &bs, &bo, &v_lo, &v_hi, &largest, &br, &bl))
         return NULL;
     PyObject *result = NULL;
     int64_t *scratch = NULL;
     FanEdge *edges = NULL;
-    Py_ssize_t corners = bw.len / (Py_ssize_t)sizeof(int64_t);
-    Py_ssize_t m = corners / 3, n_keys = bs.len / (Py_ssize_t)sizeof(int64_t) - 1;
-    if (corners % 3 != 0 || n_keys < 0 || !rc_length("mikk_fan_roots", &bor, m, 1, "orient") ||
-        !rc_length("mikk_fan_roots", &bo, corners, sizeof(int64_t), "order") ||
-        !rc_length("mikk_fan_roots", &br, corners, sizeof(int64_t), "root") ||
-        !rc_length("mikk_fan_roots", &bl, corners, sizeof(int64_t), "local")) {
-        if (!PyErr_Occurred()) PyErr_SetString(PyExc_ValueError, "mikk_fan_roots: wv is not 3 corners per triangle");
+    Py_ssize_t m = bf.len / (3 * (Py_ssize_t)sizeof(int64_t)), corners = 3 * m;
+    Py_ssize_t n = bw.len / (Py_ssize_t)sizeof(int64_t), n_keys = n;
+    const char *name = "mikk_fan_roots";
+    if (!rc_length(name, &bf, corners, sizeof(int64_t), "faces") || !rc_length(name, &bw, n, sizeof(int64_t), "welded") ||
+        !rc_length(name, &bs, n + 1, sizeof(int64_t), "start") || !rc_length(name, &bor, m, 1, "orient") ||
+        !rc_length(name, &bo, corners, sizeof(int32_t), "order") || !rc_length(name, &br, corners, sizeof(int64_t), "root") ||
+        !rc_length(name, &bl, corners, sizeof(int32_t), "local"))
         goto done;
-    }
     if (v_lo < 0 || v_hi > n_keys || v_lo > v_hi || largest < 0 || largest > corners) {
         PyErr_SetString(PyExc_ValueError, "mikk_fan_roots: fan range out of bounds");
         goto done;
@@ -174,9 +181,11 @@ PyObject *mikk_fan_roots(PyObject *self, PyObject *args)
         PyErr_NoMemory();
         goto done;
     }
-    const int64_t *W = bw.buf, *start = bs.buf, *order = bo.buf;
+    const int64_t *F = bf.buf, *welded = bw.buf, *start = bs.buf;
+    const int32_t *order = bo.buf;
     const int8_t *orient = bor.buf;
-    int64_t *root = br.buf, *local = bl.buf;
+    int64_t *root = br.buf;
+    int32_t *local = bl.buf;
     int64_t *parent = scratch, *out = scratch + d, *in = scratch + 2 * d, *partner = scratch + 3 * d;
     int bad = 0;
 
@@ -187,19 +196,23 @@ PyObject *mikk_fan_roots(PyObject *self, PyObject *args)
             bad = 1;
             break;
         }
-        const int64_t *fan = order + begin;
+        const int32_t *fan = order + begin;
         for (int64_t j = 0; j < size; j++) {
             int64_t c = fan[j];
             if (c < 0 || c >= corners) {
                 bad = 1;
                 break;
             }
-            int64_t f = c / 3, i = c % 3;
+            int64_t f = c / 3, i = c % 3, after = F[3 * f + (i + 1) % 3], before = F[3 * f + (i + 2) % 3];
+            if (after < 0 || after >= n || before < 0 || before >= n) {
+                bad = 2;
+                break;
+            }
             parent[j] = j;
             partner[j] = -1;
             /* an inactive corner leaves no edge and takes none: other ends of -1 match nothing */
-            out[j] = orient[f] ? W[3 * f + (i + 1) % 3] : -1;
-            in[j] = orient[f] ? W[3 * f + (i + 2) % 3] : -1;
+            out[j] = orient[f] ? welded[after] : -1;
+            in[j] = orient[f] ? welded[before] : -1;
         }
         if (bad) break;
         if (size <= SMALL_FAN) {
@@ -239,13 +252,15 @@ PyObject *mikk_fan_roots(PyObject *self, PyObject *args)
         for (int64_t j = 0; j < size; j++) {
             int64_t r = fan_find(parent, j);
             root[fan[j]] = fan[r];
-            local[begin + j] = r;
+            local[begin + j] = (int32_t)r;
         }
     }
     Py_END_ALLOW_THREADS
 
     if (bad) {
-        PyErr_SetString(PyExc_ValueError, "mikk_fan_roots: the fan index does not fit the corners");
+        PyErr_SetString(bad == 2 ? PyExc_IndexError : PyExc_ValueError,
+                        bad == 2 ? "mikk_fan_roots: a triangle has a vertex index outside the welded indices"
+                                 : "mikk_fan_roots: the fan index does not fit the corners");
         goto done;
     }
     result = Py_None;
@@ -253,6 +268,7 @@ PyObject *mikk_fan_roots(PyObject *self, PyObject *args)
 done:
     PyMem_RawFree(scratch);
     PyMem_RawFree(edges);
+    PyBuffer_Release(&bf);
     PyBuffer_Release(&bw);
     PyBuffer_Release(&bor);
     PyBuffer_Release(&bs);
@@ -534,8 +550,8 @@ PyObject *mikk_fan_frames(PyObject *self, PyObject *args)
     const char *name = "mikk_fan_frames";
     if (!rc_length(name, &bn, 3 * n, sizeof(double), "normals") || !rc_length(name, &bw, 3 * m, sizeof(double), "weights") ||
         !rc_length(name, &bf, 3 * m, sizeof(int64_t), "faces") || !rc_length(name, &bt, 3 * m, sizeof(double), "tangent_dir") ||
-        !rc_length(name, &bor, m, 1, "orient") || !rc_length(name, &bo, corners, sizeof(int64_t), "order") ||
-        !rc_length(name, &bl, corners, sizeof(int64_t), "local") || !rc_length(name, &bg, corners, sizeof(int64_t), "group") ||
+        !rc_length(name, &bor, m, 1, "orient") || !rc_length(name, &bo, corners, sizeof(int32_t), "order") ||
+        !rc_length(name, &bl, corners, sizeof(int32_t), "local") || !rc_length(name, &bg, corners, sizeof(int64_t), "group") ||
         !rc_length(name, &bfr, 4 * groups, sizeof(double), "frames") ||
         !rc_length(name, &bv, n, sizeof(int64_t), "vertex_group"))
         goto done;
@@ -551,7 +567,8 @@ PyObject *mikk_fan_frames(PyObject *self, PyObject *args)
         goto done;
     }
     const double *N = bn.buf, *tangent = bt.buf, *weight = bw.buf;
-    const int64_t *F = bf.buf, *start = bs.buf, *order = bo.buf, *local = bl.buf;
+    const int64_t *F = bf.buf, *start = bs.buf;
+    const int32_t *order = bo.buf, *local = bl.buf;
     const int8_t *orient = bor.buf;
     int64_t *group = bg.buf;
     double *frames = bfr.buf;
@@ -566,7 +583,7 @@ PyObject *mikk_fan_frames(PyObject *self, PyObject *args)
             bad = 1;
             break;
         }
-        const int64_t *fan = order + begin;
+        const int32_t *fan = order + begin;
         /* sums[9 j + 3 k + axis]: the slot-k sum of the set whose root is the fan's j-th corner */
         for (int64_t j = 0; j < size; j++) {
             int64_t c = fan[j], r = local[begin + j];

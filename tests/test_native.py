@@ -198,11 +198,11 @@ def test_adjacency_equals_the_numpy_adjacency_on_non_manifold_input():
 def _fan_inputs(positions, normals, uvs, faces):
     """fan_frames' arguments for a mesh, as mikktspace_frames computes them."""
     mikk_uv = np.stack([uvs[:, 0], -uvs[:, 1]], axis=1)
-    wv = weld(positions, normals, mikk_uv)[faces]
+    welded = weld(positions, normals, mikk_uv)
     tangent_dir, degenerate, preserving, _, _ = mikktspace.triangle_terms(positions, mikk_uv, faces, mikktspace.FLT_MIN)
     orientation = np.where(preserving, 1, -1).astype(np.int8)
     orientation[degenerate] = 0
-    return positions, normals, faces, wv, tangent_dir, orientation, mikktspace.FLT_MIN, mikktspace.VANISHED
+    return positions, normals, faces, welded, tangent_dir, orientation, mikktspace.FLT_MIN, mikktspace.VANISHED
 
 
 def _assert_fans_identical(args):
@@ -246,7 +246,7 @@ def test_fan_frames_identical_on_random_non_manifold_degenerate_and_nan_meshes()
         args = _fan_inputs(positions, normals, uvs, faces)
         group, _, zero, _, _, uniform = _assert_fans_identical(args)
         kinds |= {("degenerate", bool((args[5] == 0).any())), ("zero", bool(zero.any())), ("uniform", uniform)}
-        kinds.add(("large fan", int(np.bincount(args[3].ravel()).max()) > 32))
+        kinds.add(("large fan", int(np.bincount(args[3][faces].ravel()).max()) > 32))
     # every branch was taken: degenerate and good triangles, vanished sums, split and unsplit
     # vertices, fans paired by direct search and by sorting
     assert {(k, v) for k in ("degenerate", "zero", "uniform", "large fan") for v in (True, False)} <= kinds
@@ -264,7 +264,7 @@ def test_fan_frames_pair_large_non_manifold_fans_as_the_adjacency_does():
     faces = np.array([[0, 1 + i, 1 + (i + 1) % k] for i in range(k)])
     faces = np.concatenate([faces, faces[::3], faces[::7, ::-1]])
     args = _fan_inputs(positions, normals, uvs, faces)
-    assert np.bincount(args[3].ravel()).max() > 250
+    assert np.bincount(args[3][faces].ravel()).max() > 250
     group, _, _, groups, _, _ = _assert_fans_identical(args)
     assert len(np.unique(group[faces.ravel() == 0])) > 1  # the apex's corners fall into several groups
 
@@ -312,8 +312,11 @@ def test_corner_weights_wide_and_scalar_identical_to_numpy():
 
 def test_fan_kernels_reject_out_of_range_indices():
     positions = np.zeros((3, 3))
-    with pytest.raises(IndexError, match="welded index outside"):
-        native._native.mikk_fan_index(np.array([0, 1, 3]), 3, np.zeros(4, np.int64), np.zeros(3, np.int64))
+    start, order = np.zeros(4, np.int64), np.zeros(3, np.int32)
+    with pytest.raises(IndexError, match="triangle 0 has a vertex or welded index outside"):
+        native._native.mikk_fan_index(np.array([0, 1, 3]), np.array([0, 1, 2]), start, order)
+    with pytest.raises(IndexError, match="triangle 0 has a vertex or welded index outside"):
+        native._native.mikk_fan_index(np.array([0, 1, 2]), np.array([0, 1, 5]), start, order)
     weights = np.zeros(3)
     with pytest.raises(IndexError, match="triangle 0 has a vertex index outside"):
         native._native.mikk_corner_weights(
@@ -322,8 +325,15 @@ def test_fan_kernels_reject_out_of_range_indices():
     with pytest.raises(ValueError, match="root after it"):
         native._native.mikk_fan_labels(np.array([0, 2, 2]))
     args = _fan_inputs(positions + np.eye(3), np.tile([0.0, 0.0, 1.0], (3, 1)), np.eye(3)[:, :2], np.array([[0, 1, 2]]))
-    with pytest.raises(IndexError, match="vertex index outside"):
+    with pytest.raises(IndexError, match="triangle 0 has a vertex or welded index outside"):
         mikktspace.fan_frames.compiled(*args[:2], np.array([[0, 1, 7]]), *args[3:])
+    # the later passes check the indices they read too (the faces changed after the index)
+    largest = native._native.mikk_fan_index(np.array([0, 1, 2]), np.arange(3), start, order)
+    root, local = np.zeros(3, np.int64), np.zeros(3, np.int32)
+    with pytest.raises(IndexError, match="outside the welded indices"):
+        native._native.mikk_fan_roots(
+            np.array([0, 1, 7]), np.arange(3), np.ones(1, np.int8), start, order, 0, 3, largest, root, local
+        )
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])

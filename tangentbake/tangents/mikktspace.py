@@ -327,8 +327,8 @@ def components(nodes: int, rows: np.ndarray, cols: np.ndarray):
     return count, labels.astype(np.int64)
 
 
-@kernels.twin(native.mikk_fan_frames)
-def fan_frames(positions, normals, faces, wv, tangent_dir, orientation, flt_min, vanished):
+@kernels.twin(native.mikk_fan_frames, when=lambda positions, normals, faces, *_: 3 * len(faces) < 2**31)
+def fan_frames(positions, normals, faces, welded, tangent_dir, orientation, flt_min, vanished):
     """Steps 3 to 5 where no triangle groups with anything: (group (3m,) int64 per corner, -1 on
     triangles without orientation; frames (groups, 4): per group label the unit frame of
     ``_group_frames`` and the group's orientation as w (0 for a label no corner holds); zero
@@ -342,7 +342,7 @@ def fan_frames(positions, normals, faces, wv, tangent_dir, orientation, flt_min,
     the numpy version, the same steps as with group-with-anything triangles, the same bits."""
     m = len(faces)
     good = orientation != 0
-    link_from, link_to = _corner_links(wv, good, len(positions))
+    link_from, link_to = _corner_links(welded[faces], good, len(positions))
     o_from = orientation[link_from // 3]
     same = o_from == orientation[link_to // 3]
     groups, labels = components(3 * m, link_from[same], link_to[same])
@@ -382,7 +382,7 @@ def mikktspace_frames(positions, normals, uvs, faces, weld_normals=None) -> Mikk
     mikk_uv = np.stack([uvs[:, 0], -uvs[:, 1]], axis=1)
     # 1. weld
     weld_by = normals if weld_normals is None else weld_normals
-    wv = weld(positions, weld_by, mikk_uv)[faces]  # (m, 3)
+    welded = weld(positions, weld_by, mikk_uv)
     # 2. per-triangle: degeneracy, orientation, unit tangent direction, group-with-any
     tangent_dir, degenerate, orient_preserving, nonzero_area, group_with_any = triangle_terms(positions, mikk_uv, faces, FLT_MIN)
     good = ~degenerate
@@ -396,7 +396,7 @@ def mikktspace_frames(positions, normals, uvs, faces, weld_normals=None) -> Mikk
         orientation = np.where(orient_preserving, 1, -1).astype(np.int8)
         orientation[degenerate] = 0
         group, frames, group_zero, groups, vertex_group, uniform = fan_frames(
-            positions, normals, faces, wv, tangent_dir, orientation, FLT_MIN, VANISHED
+            positions, normals, faces, welded, tangent_dir, orientation, FLT_MIN, VANISHED
         )
         del tangent_dir
         if uniform and not counts["degenerate_triangles"] and not group_zero.any():
@@ -407,7 +407,7 @@ def mikktspace_frames(positions, normals, uvs, faces, weld_normals=None) -> Mikk
         summed = frames[:, :3]
     else:
         # 3. adjacency, as links between corners around one welded vertex
-        link_from, link_to = _corner_links(wv, good, n)
+        link_from, link_to = _corner_links(welded[faces], good, n)
         # 4. groups: connected components of same-orientation links
         group, orientation, groups = _orientation_groups(link_from, link_to, degenerate, orient_preserving, group_with_any)
         del link_from, link_to
@@ -428,6 +428,7 @@ def mikktspace_frames(positions, normals, uvs, faces, weld_normals=None) -> Mikk
         return _unrepaired(tangents, out_faces, vertex_map, orientation, counts, n)
     corner_t, corner_w, zero, assigned = _corner_frames(group, orientation, summed, group_zero)
     # 6. degenerate triangles copy the first good corner with the same welded index
+    wv = welded[faces]  # (m, 3)
     flat_wv = wv.ravel()
     if degenerate.any():
         _copy_to_degenerate(flat_wv, good, degenerate, corner_t, corner_w, zero, assigned, group)
