@@ -330,3 +330,24 @@ def test_an_image_whose_bytes_are_shared_is_refused(assets, tmp_path):
         "/images/0: it cannot be rewritten alone"
     ]
     assert not (tmp_path / "out.glb").exists()
+
+
+def test_a_jpeg_map_becomes_a_png_and_its_mime_type_follows(assets, tmp_path):
+    jpeg = F.write_image(tmp_path / "map.jpg", assets["original"]).read_bytes()
+    assert jpeg[:3] == b"\xff\xd8\xff"
+    source = with_image(assets["baked"], MAP, jpeg, tmp_path / "jpeg.glb")
+    text, binary = glb_parts(source)
+    tree = json.loads(text)
+    tree["images"][MAP]["mimeType"] = "image/jpeg"
+    source.write_bytes(glb(json.dumps(tree, indent=1), binary))
+    out = tmp_path / "png.glb"
+    result = cli("convert", source, "--image", str(MAP), "--renormalize", "-o", out, "-q")
+    assert result.exit_code == 0, result.output
+    new_text, new_bin = glb_parts(out)
+    new = json.loads(new_text)
+    assert new["images"][MAP]["mimeType"] == "image/png"
+    assert view_bytes(new, new_bin, new["images"][MAP]["bufferView"])[:8] == b"\x89PNG\r\n\x1a\n"
+    old_text = glb_parts(source)[0]
+    assert old_text.count('"image/jpeg"') == 1
+    assert re.sub(r"\d+", "N", new_text.rstrip()) == re.sub(r"\d+", "N", old_text.replace('"image/jpeg"', '"image/png"').rstrip())
+    assert_valid_gltf(out)
