@@ -26,7 +26,9 @@ Commands, alternating in each repeat so that other load on the machine hits all 
 Every batch run must report ``tasks: 0`` and every file skipped, and the manifest must not be
 rewritten by any timed run (its bytes, mtime and inode are compared), so a run that read or
 redid anything can never be timed as a fast one. Reported: the median wall time of each command,
-and the median over repeats of batch's ratio to each peer in the same repeat. Bytecode is
+and the median over repeats of batch's ratio to each peer in the same repeat; also each command's
+median CPU time (user + system, getrusage of the children), which other load on the machine
+affects much less than the wall time. Bytecode is
 compiled once into a private cache (as an installed package has it), whatever
 PYTHONDONTWRITEBYTECODE says.
 """
@@ -36,6 +38,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import shutil
 import statistics
 import subprocess
@@ -77,10 +80,17 @@ def _environment(bytecode: Path) -> dict:
     return env
 
 
+CPU = []  # (user + system seconds) of each _timed command, in order
+
+
 def _timed(command: list, env: dict, stdout=subprocess.DEVNULL, cwd=None) -> tuple[float, subprocess.CompletedProcess]:
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     done = subprocess.run(command, env=env, stdout=stdout, stderr=subprocess.PIPE, cwd=cwd)
-    return time.perf_counter() - start, done
+    wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    CPU.append(after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime)
+    return wall, done
 
 
 def _manifest_state(out: Path) -> tuple:
@@ -156,6 +166,7 @@ def main(argv=None) -> int:
             "batch --report": (batch + ["-q", "--report", str(report)], None),
         }
         runs = {name: [] for name in commands}
+        cpu = {name: [] for name in commands}
         loads = [os.getloadavg()[0]]
         for repeat in range(args.repeats):
             for name, (command, cwd) in commands.items():
@@ -177,8 +188,10 @@ def main(argv=None) -> int:
                     if name == "stat floor" and int(done.stdout) != len(relatives):
                         raise RuntimeError("the stat floor found an output older than its input")
                 runs[name].append(seconds)
+                cpu[name].append(CPU[-1])
             loads.append(os.getloadavg()[0])
         medians = {name: statistics.median(values) for name, values in runs.items()}
+        cpu_medians = {name: statistics.median(values) for name, values in cpu.items()}
         ratios = {
             f"{b} / {peer}": statistics.median(x / y for x, y in zip(runs[b], runs[peer]))
             for b in ("batch", "batch --report")
@@ -190,6 +203,7 @@ def main(argv=None) -> int:
             "repeats": args.repeats,
             "load_average_1min": {"min": min(loads), "max": max(loads), "median": statistics.median(loads)},
             "median_s": medians,
+            "median_cpu_s": cpu_medians,
             "runs_s": {name: [round(v, 4) for v in values] for name, values in runs.items()},
             "median_ratio": ratios,
         }
@@ -198,8 +212,9 @@ def main(argv=None) -> int:
             shutil.rmtree(work, ignore_errors=True)
 
     print(f"\n{len(relatives)} files, {args.repeats} repeats, load average {min(loads):.2f}-{max(loads):.2f}")
+    print(f"  {'':16} {'wall':>8}    {'cpu':>8}")
     for name, value in medians.items():
-        print(f"  {name:16} {value * 1000:8.1f} ms")
+        print(f"  {name:16} {value * 1000:8.1f} ms {cpu_medians[name] * 1000:8.1f} ms")
     for name, value in ratios.items():
         print(f"  {name:32} {value:6.2f}x")
     if args.json:

@@ -2,10 +2,10 @@
 
 Run on demand (pytest does not collect it; see conftest.py):
 
-    python tests/bench/bench_validate.py [--sizes 2048 4096 8192 16384] [--repeats 3] [--json out.json]
-                                         [--keep DIR]
+    python tests/bench/bench_validate.py [--sizes 2048 4096 8192 16384] [--bits 8 16] [--repeats 3]
+                                         [--json out.json] [--keep DIR]
 
-For each size it writes an 8-bit RGB PNG of a periodic fractal height field in the OpenGL
+For each size (and each --bits: 8, the default, and 16) it writes an RGB PNG of a periodic fractal height field in the OpenGL
 convention (tests/normalmap_fixtures.py: fractal, normals_from_height, encode; above 8192^2 the
 8192^2 map tiled, seamless since the field is periodic: the field's FFT at 16384^2 would need
 over 12 GB), then measures,
@@ -15,13 +15,16 @@ exactly one process tree), alternating between the peers after one untimed warm-
 * ``validate``: ``python -m tangentbake validate -q MAP.png``, the whole process (start-up,
   read, every image check), what a build script pays per map;
 * ``oiio read``: ``python -c`` opening the same PNG with OpenImageIO's ImageInput and reading
-  all of it as uint8 (``read_image``), also a whole process with the same interpreter: the floor
-  any tool that looks at every pixel pays.
+  all of it as stored (``read_image`` as uint8, or uint16 for a 16-bit map), also a whole process
+  with the same interpreter: the floor any tool that looks at every pixel pays;
+* ``oiio float``: the same, reading to float (``read_image(..., 'float')``): what a tool that
+  works on the values rather than the codes pays (the peer of issue #23's target).
 
 Every validate run must exit 0 with the OpenGL verdict and no error (checked on a --json run
 after the timed ones), so a broken run can never be timed as a fast one. The ratios printed are
-validate / oiio read for median wall time and for peak RSS (targets: time <= 3x at 4096^2, peak
-under 1 GiB at 4096^2 and at most 1.5 GiB at 16384^2, 2^28 texels: --max-pixels' default).
+validate / oiio read and validate / oiio float for median wall time and CPU time, and validate /
+oiio read for peak RSS (targets: time <= 1.5x the float read at 4096^2 and 8192^2, peak under
+1 GiB at 4096^2 and at most 1.5 GiB at 16384^2, 2^28 texels: --max-pixels' default).
 """
 
 from __future__ import annotations
@@ -49,7 +52,7 @@ OIIO_READ = (
     "import sys, OpenImageIO as oiio\n"
     "image = oiio.ImageInput.open(sys.argv[1])\n"
     "spec = image.spec()\n"
-    "pixels = image.read_image(0, 0, 0, spec.nchannels, 'uint8')\n"
+    "pixels = image.read_image(0, 0, 0, spec.nchannels, sys.argv[2])\n"
     "image.close()\n"
     "assert pixels is not None and pixels.size == spec.width * spec.height * spec.nchannels\n"
 )
@@ -82,18 +85,18 @@ def _measure(command: list[str], folder: Path) -> dict:
     return measured
 
 
-def make_map(size: int, folder: Path) -> Path:
+def make_map(size: int, folder: Path, bits: int = 8) -> Path:
     import normalmap_fixtures as F
 
-    path = folder / f"fractal{size}.png"
+    path = folder / (f"fractal{size}.png" if bits == 8 else f"fractal{size}_{bits}bit.png")
     if not path.exists():
         if size > TILE and size % TILE == 0:
             from tangentbake.images import read_stored
 
-            tile = read_stored(make_map(TILE, folder)).levels[0]
+            tile = read_stored(make_map(TILE, folder, bits)).levels[0]
             F.write_image(path, np.tile(tile, (size // TILE, size // TILE, 1)))
         else:
-            F.write_image(path, F.encode(F.normals_from_height(F.fractal(size, seed=7))))
+            F.write_image(path, F.encode(F.normals_from_height(F.fractal(size, seed=7)), bits=bits))
     return path
 
 
@@ -111,11 +114,12 @@ def _check(path: Path, folder: Path) -> dict:
     return {"verdict": image["green"]["verdict"], "findings": [f["code"] for f in report["files"][0]["findings"]]}
 
 
-def bench(size: int, repeats: int, folder: Path) -> dict:
-    path = make_map(size, folder)
+def bench(size: int, repeats: int, folder: Path, bits: int = 8) -> dict:
+    path = make_map(size, folder, bits)
     peers = {
         "validate": [sys.executable, "-m", "tangentbake", "validate", "-q", str(path)],
-        "oiio read": [sys.executable, "-c", OIIO_READ, str(path)],
+        "oiio read": [sys.executable, "-c", OIIO_READ, str(path), "uint8" if bits == 8 else "uint16"],
+        "oiio float": [sys.executable, "-c", OIIO_READ, str(path), "float"],
     }
     runs = {name: [] for name in peers}
     for name, command in peers.items():
@@ -123,7 +127,7 @@ def bench(size: int, repeats: int, folder: Path) -> dict:
     for _ in range(repeats):
         for name, command in peers.items():
             runs[name].append(_measure(command, folder))
-    result = {"size": size, "file_bytes": path.stat().st_size, "check": _check(path, folder), "runs": runs}
+    result = {"size": size, "bits": bits, "file_bytes": path.stat().st_size, "check": _check(path, folder), "runs": runs}
     for name, measured in runs.items():
         result[name] = {
             "wall_s": statistics.median(r["wall_s"] for r in measured),
@@ -132,6 +136,13 @@ def bench(size: int, repeats: int, folder: Path) -> dict:
         }
     result["time_ratio"] = result["validate"]["wall_s"] / result["oiio read"]["wall_s"]
     result["cpu_ratio"] = result["validate"]["cpu_s"] / result["oiio read"]["cpu_s"]
+    # the ratio of each repeat's two runs (measured next to each other), then the median
+    result["float_time_ratio"] = statistics.median(
+        v["wall_s"] / f["wall_s"] for v, f in zip(runs["validate"], runs["oiio float"])
+    )
+    result["float_cpu_ratio"] = statistics.median(
+        (v["user_s"] + v["sys_s"]) / (f["user_s"] + f["sys_s"]) for v, f in zip(runs["validate"], runs["oiio float"])
+    )
     result["rss_ratio"] = result["validate"]["max_rss_mib"] / result["oiio read"]["max_rss_mib"]
     return result
 
@@ -139,6 +150,7 @@ def bench(size: int, repeats: int, folder: Path) -> dict:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[2048, 4096, 8192])
+    parser.add_argument("--bits", type=int, nargs="+", default=[8], choices=[8, 16])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--json", type=Path, default=None)
     parser.add_argument("--keep", type=Path, default=None, help="write (and reuse) the maps here")
@@ -149,16 +161,19 @@ def main(argv=None) -> int:
         folder = args.keep or Path(scratch)
         folder.mkdir(parents=True, exist_ok=True)
         for size in args.sizes:
-            results.append(bench(size, args.repeats, folder))
-            load.append(os.getloadavg()[0])
+            for bits in args.bits:
+                results.append(bench(size, args.repeats, folder, bits))
+                load.append(os.getloadavg()[0])
     print(f"median of {args.repeats}, whole processes; load average {min(load):.1f}-{max(load):.1f}")
     print(
-        f"{'size':>6} {'validate s':>11} {'oiio read s':>12} {'ratio':>6} {'cpu ratio':>9} {'validate MiB':>13} {'oiio MiB':>9}"
+        f"{'size':>6} {'bits':>4} {'validate s':>11} {'read s':>7} {'float s':>8} {'ratio':>6} {'cpu ratio':>9} "
+        f"{'/float':>7} {'cpu /float':>10} {'validate MiB':>13} {'oiio MiB':>9}"
     )
     for r in results:
-        v, o = r["validate"], r["oiio read"]
+        v, o, f = r["validate"], r["oiio read"], r["oiio float"]
         print(
-            f"{r['size']:>6} {v['wall_s']:>11.2f} {o['wall_s']:>12.2f} {r['time_ratio']:>5.2f}x {r['cpu_ratio']:>8.2f}x "
+            f"{r['size']:>6} {r['bits']:>4} {v['wall_s']:>11.2f} {o['wall_s']:>7.2f} {f['wall_s']:>8.2f} {r['time_ratio']:>5.2f}x "
+            f"{r['cpu_ratio']:>8.2f}x {r['float_time_ratio']:>6.2f}x {r['float_cpu_ratio']:>9.2f}x "
             f"{v['max_rss_mib']:>13.0f} {o['max_rss_mib']:>9.0f}"
         )
     machine = _machine()
