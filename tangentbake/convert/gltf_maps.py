@@ -86,14 +86,19 @@ def parse_images(value: str) -> str | list[int]:
 
 class _Spans:
     """Where the values of a JSON text are: ``values[pointer] = (start, end)`` (character
-    offsets, end exclusive) for every value down to ``depth`` levels, and ``objects[pointer] =
-    start`` (the offset of its ``{``). The text is known-good JSON (the reader parsed it)."""
+    offsets, end exclusive) for every value down to ``depth`` levels inside the top-level members
+    of :attr:`WANTED`, and ``objects[pointer] = start`` (the offset of its ``{``). The text is
+    known-good JSON (the reader parsed it)."""
 
     _NUMBER = re.compile(r"-?(?:0|[1-9]\d*)(?:\.\d+)?(?:[eE][-+]?\d+)?")
     _WS = re.compile(r"[ \t\n\r]*")
 
+    # top-level members whose insides are looked at; the others are skipped by the C decoder
+    WANTED = ("bufferViews", "buffers", "images")
+
     def __init__(self, text: str, depth: int = 6):
         self.text, self.depth = text, depth
+        self._skip = json.JSONDecoder().raw_decode
         self.values: dict[tuple, tuple[int, int]] = {}
         self.objects: dict[tuple, int] = {}
         end = self._value(self._ws(0), ())
@@ -105,6 +110,8 @@ class _Spans:
     def _value(self, i: int, path: tuple) -> int:
         text = self.text
         begin, c = i, text[i]
+        if len(path) == 1 and path[0] not in self.WANTED:
+            return self._skip(text, i)[1]
         if c == "{":
             if len(path) <= self.depth:
                 self.objects[path] = i
