@@ -14,10 +14,12 @@ import click
 from . import __version__
 from .cli_options import (
     CONTEXT,
+    as_given,
     bake_options,
     build_bake_options,
     fail,
     json_option,
+    output_folders,
     output_option,
     quiet_option,
 )
@@ -101,8 +103,32 @@ class _LazyGroup(click.Group):
 
             module, attribute = self.LAZY[name]
             command = getattr(importlib.import_module(module), attribute)
+            _one_vocabulary(command)
             self.add_command(command, name)
         return command
+
+    def resolve_command(self, ctx, args):
+        """click's, with the closest command named for a mistyped one (``bak``: did you mean bake?)."""
+        name = args[0] if args else ""
+        if name and not name.startswith("-") and self.get_command(ctx, name) is None:
+            from .cli_options import suggestion
+
+            known = self.list_commands(ctx)
+            lowered = name.lower()
+            if lowered in known:  # commands are case-insensitive too, as every choice is
+                return super().resolve_command(ctx, [lowered, *args[1:]])
+            ctx.fail(f"no such command {name!r}; the commands are {', '.join(known)}{suggestion(name, known)}")
+        return super().resolve_command(ctx, args)
+
+
+def _one_vocabulary(command) -> None:
+    """Every choice of ``command`` read as cli_options.Choice reads one (case-insensitive, a
+    "did you mean" for a mistyped value), whichever module declared it."""
+    from .cli_options import Choice
+
+    for param in command.params:
+        if type(param.type) is click.Choice:
+            param.type = Choice(param.type.choices)
 
 
 @click.group(cls=_LazyGroup, context_settings=CONTEXT)
@@ -164,7 +190,7 @@ def bake(
     \b
     Example:
       tangentbake bake fixtures/Spot/spot_triangulated.obj -o spot.glb
-      tangentbake bake scene.gltf -o baked/scene.gltf --overwrite --json
+      tangentbake bake scene.gltf -o baked/scene.gltf --replace-tangents --json
     """
     from . import progress
     from .pipeline import bake_file
@@ -172,10 +198,15 @@ def bake(
 
     options = build_bake_options(method, weight, crease, unwrap, overwrite, compress, morph_tangents, strict, allow_missing)
     progress.enable(quiet=quiet)  # a line on a terminal's stderr only
-    summary = bake_file(input, output, options)
+    with output_folders(output):
+        summary = bake_file(input, output, options)
+    summary["files"] = [as_given(path, output) for path in summary["files"]]  # as the command line named them
     emit_summary(summary, output_format, as_json, quiet, _bake_lines)
     for line in _carried_lines(summary):  # even with -q: the output is not what the validator accepts
         click.echo(line, err=True)
+
+
+_one_vocabulary(bake)
 
 
 def _carried_lines(summary: dict):
@@ -197,7 +228,7 @@ def _bake_lines(summary: dict):
     )
     for report in summary["primitives"]:
         if report["status"] == "kept":
-            yield f"  kept existing TANGENT: {report['name']} (use --overwrite to replace)"
+            yield f"  kept existing TANGENT: {report['name']} (use --replace-tangents to replace)"
         elif report.get("rebaked"):
             yield f"  re-baked TANGENT: {one_line(report['name'])} ({one_line(report['rebaked'])})"
         for item in report.get("lost") or ():  # what the reader could not keep (docs/bake.md, Input)

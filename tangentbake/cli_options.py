@@ -237,11 +237,19 @@ def method_option(help: str, *, default=None, multiple: bool = False, deprecated
     """--method: a tangent method (tangentbake.options.METHODS). ``multiple``: repeatable (the
     parameter is a tuple, () when not given); ``lists``: each value may also be a comma list
     (bench's earlier --methods). ``deprecated``: older spellings, hidden, each warned about."""
-    aliases, hidden = with_aliases(deprecated, "--method", multiple=multiple)
-    kind = MethodList() if lists else Choice(METHODS)
+    return choices_option("--method", METHODS, help, default=default, multiple=multiple, deprecated=deprecated, lists=lists)
+
+
+def choices_option(
+    name: str, choices, help: str, *, default=None, multiple: bool = False, deprecated: tuple[str, ...] = (), lists: bool = False
+):
+    """An option of ``choices`` (Choice), optionally repeatable, each value optionally a comma
+    list (ChoiceList), with deprecated spellings."""
+    aliases, hidden = with_aliases(deprecated, name, multiple=multiple)
+    kind = ChoiceList(choices) if lists else Choice(choices)
     extra = {"callback": _flatten} if lists else {}
     option = click.option(
-        "--method",
+        name,
         cls=Option,
         aliases=aliases,
         type=kind,
@@ -254,25 +262,29 @@ def method_option(help: str, *, default=None, multiple: bool = False, deprecated
     return lambda command: _stack([option, *hidden], command)
 
 
-class MethodList(click.ParamType):
-    """A tangent method or a comma list of them (each read as Choice reads one)."""
+class ChoiceList(click.ParamType):
+    """One of ``choices`` or a comma list of them (each read as Choice reads one)."""
 
-    name = "method"
+    name = "choice"
+
+    def __init__(self, choices):
+        self.choice = Choice(choices)
 
     def get_metavar(self, param, ctx):
-        return "[" + "|".join(METHODS) + "][,...]"
+        return "[" + "|".join(map(str, self.choice.choices)) + "][,...]"
 
     def convert(self, value, param, ctx):
         if isinstance(value, tuple):
             return value
         parts = [part.strip() for part in str(value).split(",") if part.strip()]
         if not parts:
-            self.fail("an empty list of methods", param, ctx)
-        return tuple(Choice(METHODS).convert(part, param, ctx) for part in parts)
+            self.fail("an empty list", param, ctx)
+        return tuple(self.choice.convert(part, param, ctx) for part in parts)
 
 
 def _flatten(ctx, param, value):
-    return tuple(dict.fromkeys(m for group in value for m in (group if isinstance(group, tuple) else (group,))))
+    """The values of a repeatable ChoiceList option, in order, each once."""
+    return tuple(dict.fromkeys(item for group in value for item in (group if isinstance(group, tuple) else (group,))))
 
 
 def unwrap_option(help: str = "", value=None):

@@ -20,15 +20,16 @@ COMPRESS_MODES = ("keep", "none", "draco", "meshopt")
 class TangentOptions:
     """How tangent frames are computed.
 
-    method: ``exact`` (edge/UV-determinant, the default), ``seed`` (the original tutorial's
-        variant that normalizes edges before the determinant; kept for comparison) or
-        ``mikktspace`` (reproduces MikkTSpace, what Substance, Marmoset, xNormal and Blender bake
-        with).
+    method: ``mikktspace`` (the default: reproduces MikkTSpace, which glTF's specification tells
+        clients to use when tangents are absent and which Substance, Marmoset, xNormal and
+        Blender bake with), ``exact`` (edge/UV-determinant: faster, and the analytic tangent on
+        smooth UVs; docs/accuracy.md) or ``seed`` (the original tutorial's variant that
+        normalizes edges before the determinant; kept for comparison).
     weight: per-vertex accumulation weight of each incident triangle: ``angle`` (corner angle),
         ``area`` or ``uniform``. ``mikktspace`` always uses its own projected corner angles.
     """
 
-    method: str = "exact"
+    method: str = "mikktspace"
     weight: str = "angle"
 
     def __post_init__(self):

@@ -50,7 +50,7 @@ def test_every_fixture_model_bakes_to_valid_gltf(tmp_path, method):
         for suffix in (".glb", ".gltf"):
             out = tmp_path / f"{name}-{suffix[1:]}" / f"{name}{suffix}"
             out.parent.mkdir()
-            bake(FIXTURES / relative, "-o", out, "--method", method, "--overwrite", "-q")
+            bake(FIXTURES / relative, "-o", out, "--method", method, "--replace-tangents", "-q")
             outputs.append(out)
     assert_valid_gltf(*outputs)
     for out in outputs:
@@ -146,8 +146,8 @@ def test_existing_tangents_are_kept_unless_overwrite(tmp_path):
     for a, b in zip(before.primitives, after.primitives):
         np.testing.assert_array_equal(a.tangents, b.tangents)
     stderr = run("bake", source, "-o", tmp_path / "kept2.glb").stderr
-    assert "kept existing TANGENT: mesh 0 'Aniso Mesh Tangents Only' primitive 0 (use --overwrite to replace)" in stderr
-    replaced = json.loads(bake(source, "-o", tmp_path / "new.glb", "--json", "--overwrite", "-q").stdout)
+    assert "kept existing TANGENT: mesh 0 'Aniso Mesh Tangents Only' primitive 0 (use --replace-tangents to replace)" in stderr
+    replaced = json.loads(bake(source, "-o", tmp_path / "new.glb", "--json", "--replace-tangents", "-q").stdout)
     assert replaced["totals"]["baked_primitives"] == 6
 
 

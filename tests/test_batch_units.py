@@ -128,7 +128,7 @@ def _config_tree(tmp_path, config: str):
 
 def test_config_defaults_and_per_glob_overrides(tmp_path):
     src = _config_tree(tmp_path, '[bake]\ncrease = 30\n\n[overrides]\n"characters/**" = { weight = "area" }\n')
-    run = batch(src, "-o", tmp_path / "out", "-q")
+    run = batch(src, "-o", tmp_path / "out", "-q", "--method", "exact")
     options = {r["path"]: r["options"] for r in run.records}
     assert options["characters/hero/body.obj"] == {
         "method": "exact",
@@ -141,7 +141,7 @@ def test_config_defaults_and_per_glob_overrides(tmp_path):
     }
     assert options["props/crate.obj"]["weight"] == "angle" and options["props/crate.obj"]["crease"] == 30.0
     # The command line beats [bake]; the per-glob override still beats the command line.
-    cli = batch(src, "-o", tmp_path / "out2", "-q", "--weight", "uniform", "--crease", 45)
+    cli = batch(src, "-o", tmp_path / "out2", "-q", "--weight", "uniform", "--crease", 45, "--method", "exact")
     options = {r["path"]: r["options"] for r in cli.records}
     assert options["props/crate.obj"]["weight"] == "uniform" and options["props/crate.obj"]["crease"] == 45.0
     assert options["characters/hero/body.obj"]["weight"] == "area"
@@ -390,7 +390,7 @@ def test_gltf_output_copies_textures_and_passes_the_validator(tmp_path):
     src = tmp_path / "src"
     shutil.copytree(FIXTURES / "Avocado", src / "food/Avocado")
     shutil.copytree(FIXTURES / "BoxWithSpaces", src / "box")
-    run = batch(src, "-o", tmp_path / "out", "--format", "gltf", "--overwrite", "-q")
+    run = batch(src, "-o", tmp_path / "out", "--format", "gltf", "--replace-tangents", "-q")
     assert run.exit_code == 0
     files = run.by_path()["food/Avocado/Avocado.gltf"]["files"]
     assert sorted(files) == [
@@ -419,7 +419,7 @@ def test_validate_fails_a_file_with_bad_tangents_and_writes_nothing_for_it(tmp_p
     assert sorted(output_files(tmp_path / "out")) == ["torus.glb"]
     assert run.exit_code == 1
     # Re-baked tangents (--overwrite) pass.
-    fixed = batch(src, "-o", tmp_path / "out", "--validate", "--overwrite", "-q")
+    fixed = batch(src, "-o", tmp_path / "out", "--validate", "--replace-tangents", "-q")
     assert fixed.exit_code == 0 and fixed.by_path()["Cube/Cube.gltf"]["validation"]["errors"] == 0
 
 
@@ -502,7 +502,7 @@ def test_help_has_an_example_and_the_command_is_documented():
 def test_bake_and_batch_share_the_bake_options():
     bake = CliRunner().invoke(main, ["bake", "--help"]).output
     batch_help = CliRunner().invoke(main, ["batch", "--help"]).output
-    for option in ("--method", "--weight", "--crease", "--unwrap", "--overwrite"):
+    for option in ("--method", "--weight", "--crease", "--unwrap", "--replace-tangents"):
         line = next(line for line in bake.splitlines() if line.strip().startswith(option))
         assert line in batch_help
 

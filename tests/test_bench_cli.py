@@ -47,9 +47,9 @@ def test_user_meshes_are_compared_with_mikktspace(tmp_path):
     chart = tmp_path / "sa.png"
     result = _run(
         str(FIXTURES / "Cube" / "Cube.gltf"),
-        "--methods",
+        "--method",
         "exact,mikktspace",
-        "--weights",
+        "--weight",
         "angle",
         "--repeats",
         "1",
@@ -66,7 +66,7 @@ def test_user_meshes_are_compared_with_mikktspace(tmp_path):
 
 
 def test_table_on_stdout_without_json():
-    result = _run(*SMALL, "--methods", "exact", "--weights", "angle", "-q")
+    result = _run(*SMALL, "--method", "exact", "--weight", "angle", "-q")
     assert result.exit_code == 0
     assert result.stdout.splitlines()[0].startswith("mesh")
     assert "exact/angle" in result.stdout
@@ -75,8 +75,14 @@ def test_table_on_stdout_without_json():
 @pytest.mark.parametrize(
     "args, message",
     [
-        (["--methods", "exact,fast"], "tangentbake: error: --methods: unknown 'fast'; choose from exact,seed,mikktspace"),
-        (["--weights", "cotan"], "tangentbake: error: --weights: unknown 'cotan'; choose from angle,area,uniform"),
+        (
+            ["--method", "exact,fast"],
+            "tangentbake: error: Invalid value for '--method': 'fast' is not one of exact, seed, mikktspace (see 'main bench --help')",
+        ),
+        (
+            ["--weight", "cotan"],
+            "tangentbake: error: Invalid value for '--weight': 'cotan' is not one of angle, area, uniform (see 'main bench --help')",
+        ),
         (["--sizes", "lots"], "tangentbake: error: bench: a size is a triangle count such as 10k, 100k or 1M, got 'lots'"),
         (["--families", "teapot"], "tangentbake: error: --families: unknown 'teapot'; choose from " + ",".join(FAMILIES)),
         (["missing.glb"], "tangentbake: error: missing.glb: file not found"),

@@ -50,7 +50,7 @@ def test_unknown_option_is_one_line(tmp_path):
 def test_output_that_cannot_be_written_is_one_line(tmp_path):
     blocker = tmp_path / "a-file"
     blocker.write_text("not a folder")
-    for output in (blocker / "out.glb", blocker / "out.gltf", tmp_path / "missing-folder" / "out.glb"):
+    for output in (blocker / "out.glb", blocker / "out.gltf"):  # a missing folder is created (test_vocabulary.py)
         result = run("bake", SPOT, "-o", output, cwd=tmp_path)
         assert result.returncode == 2, result.stderr
         assert str(output.parent) in one_error_line(result)

@@ -144,7 +144,7 @@ def test_both_green_spellings_give_identical_results(tmp_path, dx_map):
         (("preview", "missing.obj", "-o", "out.png"), "missing.obj: file not found"),
         (("convert", "missing.png", "-o", "out.png"), "missing.png"),
         (("batch", ".", "-o", "out", "--shard", "3"), "--shard must look like K/N"),
-        (("bench", "--methods", "nope"), "--methods: unknown 'nope'"),
+        (("bench", "--method", "nope"), "'nope' is not one of exact, seed, mikktspace"),
     ],
 )
 def test_every_command_ends_a_library_error_the_same_way(tmp_path, monkeypatch, args, message):

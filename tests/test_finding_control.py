@@ -91,12 +91,12 @@ def test_a_severity_override_changes_the_exit_code(tree):
 
 
 def test_the_cap_keeps_the_most_severe_and_still_counts(tree):
-    result = validate(tree, "Cube/Cube.gltf", "--json", "--max-findings", "1")
+    result = validate(tree, "Cube/Cube.gltf", "--json", "--max-findings", "1", "--method", "exact", "--method", "mikktspace")
     assert result.exit_code == 1
     file = json.loads(result.stdout)["files"][0]
     assert [f["code"] for f in file["findings"]] == ["TANGENT_SIGN_MISMATCH"]
     assert file["counts"] == {"error": 1, "warning": 0, "info": 3} and file["omitted"] == {"error": 0, "warning": 0, "info": 3}
-    text = validate(tree, "Cube/Cube.gltf", "--max-findings", "1")
+    text = validate(tree, "Cube/Cube.gltf", "--max-findings", "1", "--method", "exact", "--method", "mikktspace")
     assert "3 more finding(s) not shown (max_findings)" in text.stdout
 
 

@@ -382,7 +382,7 @@ def test_compressed_bakes_are_the_same_bytes_everywhere(compressed, case, tmp_pa
     for name, env in SETTINGS.items():
         for run in range(2 if name == "installed" else 1):
             out = tmp_path / f"{name}{run}.glb"
-            _run(["bake", packed, "-o", out, "--overwrite", "--method", "mikktspace"], env, tmp_path)
+            _run(["bake", packed, "-o", out, "--replace-tangents", "--method", "mikktspace"], env, tmp_path)
             digests.add(_digest(out))
     assert len(digests) == 1
 

@@ -852,7 +852,7 @@ def test_the_writer_survives_what_the_reader_accepts(tmp_path, out):
     unknown_source = write_json(tmp_path / "in" / "unknown.gltf", unknown)
     for path, name in ((source, "extras"), (unknown_source, "unknown")):
         for suffix in (".glb", ".gltf"):
-            result = bake(path, "-o", out / f"{name}{suffix}", "--overwrite", "-q")
+            result = bake(path, "-o", out / f"{name}{suffix}", "--replace-tangents", "-q")
             assert result.exit_code == 0, result.stderr
     assert read_document(out / "extras.glb").json["extras"] == tree["extras"]
     assert read_document(out / "extras.gltf").json["meshes"][0]["extras"] == {"bufferView": 2}

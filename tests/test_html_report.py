@@ -134,7 +134,9 @@ def real_report(tmp_path_factory):
     args += ["--html", str(page), "--preview-size", "64", "--report", str(root / "report" / "records.json")]
     done = subprocess.run(args, capture_output=True, text=True)
     assert done.returncode == 1, done.stderr  # two files fail
-    assert "tangentbake: error" not in done.stderr and "Traceback" not in done.stderr
+    failures = [line for line in done.stderr.splitlines() if "tangentbake: error" in line]
+    assert len(failures) == 2 and "Traceback" not in done.stderr  # the two failed files' lines, nothing else
+    assert all(line.split("tangentbake: error: ")[1].startswith(str(src)) for line in failures), failures
     return {"root": root, "page": page, "args": args, "stderr": done.stderr}
 
 
@@ -290,8 +292,8 @@ def test_preview_size_needs_html(tmp_path):
         capture_output=True,
         text=True,
     )
-    assert done.returncode == 2 and "the HTML report's folder does not exist" in done.stderr
-    assert not (tmp_path / "o").exists()
+    # the HTML report's folder is created, as OUT_DIR is
+    assert done.returncode == 0 and (tmp_path / "no" / "r.html").stat().st_size > 0, done.stderr
 
 
 # ------------------------------------------------------------------------------ 1,000 assets

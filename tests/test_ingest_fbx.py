@@ -37,8 +37,8 @@ CUBE_FBX = FIXTURES / "FbxUsd" / "Cube.fbx"
 
 @pytest.mark.parametrize(("source", "reference"), [(AVOCADO_FBX, AVOCADO_GLTF), (CUBE_FBX, CUBE_GLTF)], ids=["Avocado", "Cube"])
 def test_mikktspace_bake_of_the_fbx_equals_the_bake_of_its_gltf(tmp_path, source, reference):
-    summary = bake(source, tmp_path / "fbx.glb", "--method", "mikktspace", "--overwrite")
-    bake(reference, tmp_path / "gltf.glb", "--method", "mikktspace", "--overwrite")
+    summary = bake(source, tmp_path / "fbx.glb", "--method", "mikktspace", "--replace-tangents")
+    bake(reference, tmp_path / "gltf.glb", "--method", "mikktspace", "--replace-tangents")
     (baked,), (expected,) = world_corners(tmp_path / "fbx.glb"), world_corners(tmp_path / "gltf.glb")
     # p99 <= 0.01 degrees; max 0.1: Blender's importer moved one Avocado normal by 8e-4
     assert_same_tangents(baked, expected)
@@ -91,7 +91,7 @@ def test_tangents_stored_in_the_fbx_are_kept_bit_exact(tmp_path):
     np.testing.assert_array_equal(primitive.tangents[corners, 3], np.where(side < 0, -1.0, 1.0))
     assert (primitive.tangents[corners, 3] == -1).any() or (side > 0).all()
     # --overwrite bakes new ones: Blender's MikkTSpace and ours agree
-    bake(AVOCADO_TANGENTS_FBX, tmp_path / "new.glb", "--method", "mikktspace", "--overwrite")
+    bake(AVOCADO_TANGENTS_FBX, tmp_path / "new.glb", "--method", "mikktspace", "--replace-tangents")
     new = read_gltf(tmp_path / "new.glb").primitives[0]
     assert not np.array_equal(new.tangents[new.faces.reshape(-1), :3], primitive.tangents[corners, :3])
 

@@ -36,7 +36,7 @@ def test_mikktspace_bake_of_the_usd_equals_the_bake_of_its_gltf(tmp_path, source
     """Same tolerance as FBX (p99 0.01 degrees): Blender writes the glTF's float32 values to USD
     unchanged, so only the Z-up stage's axis swap lies between the two."""
     summary = bake(source, tmp_path / "usd.glb", "--method", "mikktspace")
-    bake(reference, tmp_path / "gltf.glb", "--method", "mikktspace", "--overwrite")
+    bake(reference, tmp_path / "gltf.glb", "--method", "mikktspace", "--replace-tangents")
     (baked,), (expected,) = world_corners(tmp_path / "usd.glb"), world_corners(tmp_path / "gltf.glb")
     assert_same_tangents(baked, expected)
     report = summary["primitives"][0]

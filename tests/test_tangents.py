@@ -14,6 +14,8 @@ from tangentbake.tangents import bake_tangents, triangle_frames
 from tangentbake.tangents.triangle import FULL_WEIGHT_RATIO
 from tangentbake.tangents.vertex import fallback_tangents
 
+EXACT = TangentOptions(method="exact")  # these tests are about the edge/UV-determinant method
+
 Z = (0.0, 0.0, 1.0)
 
 
@@ -42,24 +44,24 @@ QUAD_FACES = [[0, 1, 2], [0, 2, 3]]
 def test_plane_uv_equals_xy_gives_plus_x_and_gltf_w():
     # Stored glTF v = y: v grows along +y, so "up" in the image (decreasing v) is -y.
     # B = w * cross(N, T) = w * (+y) must point to -y: w = -1.
-    baked = bake_tangents(_flat(QUAD, QUAD_FACES, [p[:2] for p in QUAD]))
+    baked = bake_tangents(_flat(QUAD, QUAD_FACES, [p[:2] for p in QUAD]), EXACT)
     assert baked.tangents.tolist() == [[1.0, 0.0, 0.0, -1.0]] * 4
     # The image-up layout (v = 1 - y, as a v-up tool exports to glTF) gives w = +1.
-    baked = bake_tangents(_flat(QUAD, QUAD_FACES, [[p[0], 1.0 - p[1]] for p in QUAD]))
+    baked = bake_tangents(_flat(QUAD, QUAD_FACES, [[p[0], 1.0 - p[1]] for p in QUAD]), EXACT)
     assert baked.tangents.tolist() == [[1.0, 0.0, 0.0, 1.0]] * 4
 
 
 def test_w_follows_the_normal_not_only_the_determinant():
     # Winding reversed relative to the normal: the glTF rule uses N, so w stays the same
     # while the UV determinant's sign alone (MikkTSpace) would flip.
-    flipped = bake_tangents(_flat(QUAD, [[0, 2, 1], [0, 3, 2]], [p[:2] for p in QUAD]))
+    flipped = bake_tangents(_flat(QUAD, [[0, 2, 1], [0, 3, 2]], [p[:2] for p in QUAD]), EXACT)
     assert flipped.tangents.tolist() == [[1.0, 0.0, 0.0, -1.0]] * 4
     # And a normal pointing the other way flips w (B = w N x T must still point to -y).
-    down = bake_tangents(_flat(QUAD, QUAD_FACES, [p[:2] for p in QUAD], normal=(0, 0, -1)))
+    down = bake_tangents(_flat(QUAD, QUAD_FACES, [p[:2] for p in QUAD], normal=(0, 0, -1)), EXACT)
     assert down.tangents.tolist() == [[1.0, 0.0, 0.0, 1.0]] * 4
 
 
-def _accuracy(primitive, truth, options=TangentOptions()):
+def _accuracy(primitive, truth, options=EXACT):
     baked = bake_tangents(primitive, options)
     keep = ~truth["undefined"][baked.source_vertex]
     expected = project_unit(truth["dpdu"][baked.source_vertex], baked.normals)
@@ -102,7 +104,7 @@ def test_affine_uv_planes_are_exact(matrix):
 @pytest.mark.parametrize("symmetric", [False, True])
 def test_mirrored_strip_splits_seam_and_is_right_on_both_sides(symmetric):
     primitive, truth = generate.mirrored_strip(4, symmetric=symmetric)
-    baked = bake_tangents(primitive)
+    baked = bake_tangents(primitive, EXACT)
     _check_contract(baked)
     seam = np.flatnonzero(truth["undefined"])
     assert baked.stats.split_vertices == len(seam) == 2
@@ -135,7 +137,7 @@ def test_zero_uv_area_coincident_and_sliver_triangles():
     assert frames.degenerate.tolist() == [False, False, True, True, True]
     assert frames.uv_degenerate.tolist() == [False, False, True, False, True]
     assert frames.position_degenerate.tolist() == [False, False, False, True, True]
-    baked = bake_tangents(primitive)
+    baked = bake_tangents(primitive, EXACT)
     _check_contract(baked)
     assert baked.stats.degenerate_triangles == 3
     # Vertices touched only by degenerate triangles inherit the neighbours' frame (+x, w=-1):
@@ -148,7 +150,7 @@ def test_zero_uv_area_coincident_and_sliver_triangles():
 def test_isolated_degenerate_triangle_gets_deterministic_fallback_orthogonal_to_n():
     normal = np.array([1.0, 0.0, 0.0])  # (1,0,0) would be parallel to N: must not be used
     primitive = _flat([[0, 0, 0], [0, 1, 0], [0, 0, 1]], [[0, 1, 2]], [[0.5, 0.5]] * 3, normal=normal)
-    baked = bake_tangents(primitive)
+    baked = bake_tangents(primitive, EXACT)
     _check_contract(baked)
     assert baked.stats.fallback_vertices == 3
     np.testing.assert_array_equal(baked.tangents[:, :3], fallback_tangents(baked.normals))
@@ -158,7 +160,7 @@ def test_isolated_degenerate_triangle_gets_deterministic_fallback_orthogonal_to_
 def test_normal_parallel_to_dpdu_falls_back_cleanly():
     # The triangle's dP/du is +x; the vertex normals are +x too, so dP/du projects to zero.
     primitive = _flat(QUAD, QUAD_FACES, [p[:2] for p in QUAD], normal=(1, 0, 0))
-    baked = bake_tangents(primitive)
+    baked = bake_tangents(primitive, EXACT)
     _check_contract(baked)
     assert baked.stats.fallback_vertices == 4
 
@@ -182,9 +184,9 @@ def test_seed_fallback_frame_for_degenerate_uvs():
 @pytest.mark.parametrize("scale", [1e-6, 1e-3, 1e3, 1e6])
 def test_uniform_scaling_changes_nothing(scale):
     primitive, _ = generate.torus(12, 6)
-    base = bake_tangents(primitive)
-    scaled_positions = bake_tangents(primitive.with_(positions=primitive.positions * scale))
-    scaled_uvs = bake_tangents(primitive.with_(uvs=primitive.uvs * scale))
+    base = bake_tangents(primitive, EXACT)
+    scaled_positions = bake_tangents(primitive.with_(positions=primitive.positions * scale), EXACT)
+    scaled_uvs = bake_tangents(primitive.with_(uvs=primitive.uvs * scale), EXACT)
     for other in (scaled_positions, scaled_uvs):
         np.testing.assert_allclose(other.tangents, base.tangents, atol=1e-9)
         assert other.stats == base.stats
@@ -206,7 +208,7 @@ def test_two_triangle_fan_averages_unit_directions(weight):
     q = [_singular_value_ratio(primitive, f) for f in range(2)]
     assert q[0] == pytest.approx(1.0) and q[1] == pytest.approx(0.0799, abs=1e-4)
     np.testing.assert_allclose(frames.conditioning, [1.0, q[1] / FULL_WEIGHT_RATIO], rtol=1e-12)
-    baked = bake_tangents(primitive, TangentOptions(weight=weight))
+    baked = bake_tangents(primitive, TangentOptions(method="exact", weight=weight))
     angle = np.degrees(np.arctan2(baked.tangents[0, 1], baked.tangents[0, 0]))
     expected = frames.tangent[0] + frames.conditioning[1] * frames.tangent[1]  # equal angle/area shares
     assert angle == pytest.approx(np.degrees(np.arctan2(expected[1], expected[0])), abs=1e-9)
@@ -231,7 +233,7 @@ def test_recomputed_tangents_agree_with_supplied_ones(path):
         if primitive.tangents is None:
             continue
         normals = primitive.normals / np.linalg.norm(primitive.normals, axis=1, keepdims=True)
-        baked = bake_tangents(primitive.with_(normals=normals))
+        baked = bake_tangents(primitive.with_(normals=normals), EXACT)
         supplied = primitive.tangents[baked.source_vertex]
         cos = np.einsum(
             "ij,ij->i", baked.tangents[:, :3], supplied[:, :3] / np.linalg.norm(supplied[:, :3], axis=1, keepdims=True)
@@ -245,13 +247,13 @@ def test_recomputed_tangents_agree_with_supplied_ones(path):
 def test_cube_supplied_w_disagrees_with_the_uv_handedness():
     # The shared README documents it: Cube's w is the opposite of the glTF rule on all 36 corners.
     primitive = read_gltf(FIXTURES / "Cube" / "Cube.gltf").primitives[0]
-    baked = bake_tangents(primitive)
+    baked = bake_tangents(primitive, EXACT)
     assert (baked.tangents[:, 3] == -primitive.tangents[baked.source_vertex, 3]).all()
 
 
 def test_inputs_are_not_mutated():
     primitive, _ = generate.mirrored_strip(2)
     copies = {k: getattr(primitive, k).copy() for k in ("positions", "faces", "normals", "uvs")}
-    bake_tangents(primitive)
+    bake_tangents(primitive, EXACT)
     for key, value in copies.items():
         np.testing.assert_array_equal(getattr(primitive, key), value)

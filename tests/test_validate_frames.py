@@ -27,13 +27,13 @@ def with_tangents(primitive, tangents):
 
 
 def test_compare_methods_come_from_the_tangent_stage():
-    assert COMPARE_METHODS == tuple(m for m in METHODS if m != "seed")
-    assert "exact" in COMPARE_METHODS
+    # by default, what glTF asks a client to compute where tangents are absent (README, the default method)
+    assert COMPARE_METHODS == ("mikktspace",) and set(COMPARE_METHODS) <= set(METHODS)
 
 
 def test_good_tangents_have_no_problems(torus):
-    findings, stats = check_tangent_data(torus, ValidateOptions())
-    assert codes(findings) == ["TANGENT_METHOD_AGREES"] * len(COMPARE_METHODS)
+    findings, stats = check_tangent_data(torus, ValidateOptions(compare=("exact", "mikktspace")))
+    assert codes(findings) == ["TANGENT_METHOD_AGREES"] * 2
     assert stats["sign_agreement"] == 1.0
     assert stats["agreement"]["exact"]["over_1_degree"] == 0.0
 

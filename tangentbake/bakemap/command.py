@@ -9,7 +9,6 @@ from __future__ import annotations
 import click
 
 from .. import cli_options as cli
-from ..options import METHODS, UNWRAP_MODES
 from ..report.output import summary_format_option
 from .options import DEFAULT_DISTANCE, DEPTHS, MAX_PIXELS, SAMPLES, SPACES, BakeMapOptions, parse_size
 
@@ -33,17 +32,14 @@ _DEFAULTS = BakeMapOptions()
     "bounding-box diagonal (2%). Rays start that far outside LOW and look twice as far inward.",
 )
 @cli.file_option("--cage", "A mesh with LOW's triangles and UVs; rays start at its points and run through LOW's.")
-@click.option(
-    "--method",
-    type=click.Choice(METHODS),
-    default=None,
-    help="The tangents the map is baked in (written by --mesh-out). Default: LOW's own TANGENT, else bake's default method.",
+@cli.method_option(
+    "The tangents the map is baked in (written by --mesh-out) [default: LOW's own TANGENT, else mikktspace, bake's default]."
 )
 @cli.choice_option("--samples", [str(n) for n in SAMPLES], str(_DEFAULTS.samples), "Samples per texel (an s x s grid).")
 @cli.choice_option("--space", SPACES, _DEFAULTS.space, "tangent (in LOW's tangent frames) or object space normals.")
 @cli.green_option("--green", "Green convention of the map: opengl (+Y up, glTF) or directx.", default=_DEFAULTS.green)
 @click.option(
-    "--depth", type=click.Choice(DEPTHS), default=None, help="Bit depth: 8, 16 or float. Default: 8 (PNG, TIFF), float (EXR)."
+    "--depth", type=cli.Choice(DEPTHS), default=None, help="Bit depth: 8, 16 or float. Default: 8 (PNG, TIFF), float (EXR)."
 )
 @click.option(
     "--dilate",
@@ -52,11 +48,9 @@ _DEFAULTS = BakeMapOptions()
     show_default=True,
     help="Texels filled beyond the UV islands.",
 )
-@cli.choice_option(
-    "--unwrap",
-    UNWRAP_MODES,
-    _DEFAULTS.unwrap,
-    "LOW without UVs: auto unwraps it (needs --mesh-out), always re-unwraps, never refuses.",
+@cli.unwrap_option(
+    "LOW without UVs: auto unwraps it with xatlas (needs --mesh-out), always re-unwraps, never makes it an error.",
+    value=_DEFAULTS.unwrap,
 )
 @click.option(
     "--crease", type=click.FloatRange(0, 180), default=None, help="LOW's computed normals: hard edges above this angle."
@@ -123,7 +117,8 @@ def bake_map(
         max_pixels=max_pixels,
         mesh_out=mesh_out,
     )
-    summary = run(low, high, output, options)
+    with cli.output_folders(output, mesh_out):
+        summary = run(low, high, output, options)
     emit_summary(summary, output_format, as_json, quiet, _summary_lines)
     for item in summary["carried"]:  # even with -q: the mesh is not what the validator accepts
         click.echo(
@@ -150,4 +145,4 @@ def _summary_lines(summary: dict):
             else ("the map is in the tangents LOW's file stores")
         )
     for warning in summary["warnings"]:
-        yield f"warning: {warning}"
+        yield f"tangentbake: warning: {warning}"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import signal
 import sys
 from pathlib import Path
@@ -14,10 +15,13 @@ from ..bakemap.options import DEFAULT_DISTANCE, SAMPLES, SPACES, BakeMapOptions
 from ..cli_options import (
     BAKE_OPTION_NAMES,
     CONTEXT,
+    Choice,
     bake_options,
     choice_option,
     fail,
     green_option,
+    jobs_option,
+    output_folders,
     output_option,
     quiet_option,
 )
@@ -83,9 +87,7 @@ class _Interrupts:
     dest="fmt",
 )
 @click.option("--validate", is_flag=True, help="Also validate each output and its normal maps; errors fail the file.")
-@click.option(
-    "-j", "--jobs", type=click.IntRange(0), default=default(BatchOptions, "jobs"), help="Worker processes [default: one per CPU]."
-)
+@jobs_option("Worker processes [default: one per CPU].", value=default(BatchOptions, "jobs"))
 @click.option(
     "--timeout",
     type=click.FloatRange(0, min_open=True),
@@ -137,9 +139,7 @@ class _Interrupts:
 @choice_option("--samples", [str(n) for n in SAMPLES], str(_MAP_DEFAULTS.samples), "--bake-maps: samples per texel.")
 @choice_option("--space", SPACES, _MAP_DEFAULTS.space, "--bake-maps: tangent space, or object space (the map alone).")
 @green_option("--green", "--bake-maps: the map's green convention.", default=_MAP_DEFAULTS.green)
-@click.option(
-    "--depth", type=click.Choice(("8", "16")), default=None, help="--bake-maps: bits per channel of the PNG [default: 8]."
-)
+@click.option("--depth", type=Choice(("8", "16")), default=None, help="--bake-maps: bits per channel of the PNG [default: 8].")
 @click.option(
     "--dilate",
     type=click.IntRange(0, 4096),
@@ -231,7 +231,7 @@ def batch(
     Example:
       tangentbake batch assets/ -o build/assets --jobs 8 --report build/bake.json
       tangentbake batch assets/ -o out --include 'characters/**' --weight area --shard 2/4
-      tangentbake batch /mnt/assets -o /mnt/out --scheduler tcp://10.0.0.5:8786
+      tangentbake batch assets/ -o out --scheduler tcp://10.0.0.5:8786
     """
     cli = {key: ctx.params[_PARAMETER.get(key, key)] for key in (*BATCH_TYPES, *BAKE_OPTION_NAMES, *MAP_TYPES, "bake_maps")}
     given = {key for key in cli if _given(ctx, _PARAMETER.get(key, key))}
@@ -262,18 +262,20 @@ def batch(
         from .cluster import import_distributed
 
         import_distributed()  # a missing extra is a usage error before any work
-    if report_path and not Path(report_path).resolve().parent.is_dir():
-        raise OptionsError(f"{report_path}: the report's folder does not exist")
     if html_path is None and _given(ctx, "preview_size"):
         raise OptionsError("--preview-size is an --html option: it needs --html FILE.html")
-    if html_path and not Path(html_path).resolve().parent.is_dir():
-        raise OptionsError(f"{html_path}: the HTML report's folder does not exist")
+    with output_folders(report_path, html_path):  # created as OUT_DIR is (removed again if the run cannot start)
+        _run(src_dir, out_dir, options, merged, validate_settings, report_path, report_format, html_path, preview_size, quiet)
 
+
+def _run(src_dir, out_dir, options, merged, validate_settings, report_path, report_format, html_path, preview_size, quiet):
     from .progress import Progress
 
     progress = Progress(0, sys.stderr, enabled=not quiet)
     if quiet:
         progress.message = lambda text: None
+    else:
+        progress.message = _one_prefix(progress.message)
 
     def emit(record):
         if report_path is None and report_format == "jsonl":  # records stream as files finish
@@ -314,6 +316,24 @@ def batch(
     if not quiet:
         click.echo(_summary_line(summary), err=True)
     sys.exit(summary["exit_code"])
+
+
+_FAILURE = re.compile(r"tangentbake: ([a-z_]+): ")
+
+
+def _one_prefix(message):
+    """``message`` with a file's failure line (``tangentbake: CODE: ...`` from the runner) given
+    the one error prefix every command prints, ``tangentbake: error: ...``, its code kept at
+    the end when it says more than "input"."""
+
+    def write(text: str) -> None:
+        found = _FAILURE.match(text)
+        if found and found.group(1) not in ("error", "warning", "carried"):
+            code = found.group(1)
+            text = f"tangentbake: error: {text[found.end() :]}" + ("" if code == "input" else f" [{code}]")
+        message(text)
+
+    return write
 
 
 def _with_control(settings: dict, config, select, ignore, severity_overrides, max_findings) -> dict:

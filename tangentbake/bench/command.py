@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 
 import click
 
-from ..cli_options import CONTEXT, json_option, quiet_option
+from ..cli_options import CONTEXT, choices_option, json_option, method_option, quiet_option
 from ..errors import InputError, OptionsError, OutputError
 from ..options import METHODS, WEIGHTS
 
@@ -58,12 +59,19 @@ def table(rows: list[dict]) -> str:
 
 @click.command(context_settings=CONTEXT)
 @click.argument("meshes", nargs=-1, type=click.Path(dir_okay=False, path_type=str))
-@click.option("--methods", default=",".join(METHODS), show_default=True, help="Comma-separated methods to measure.")
-@click.option(
-    "--weights",
-    default=",".join(WEIGHTS),
-    show_default=True,
-    help="Comma-separated weights for exact and seed (mikktspace has its own).",
+@method_option(
+    f"Method to measure (repeatable, or a comma list) [default: all: {','.join(METHODS)}].",
+    multiple=True,
+    lists=True,
+    deprecated=("--methods",),
+)
+@choices_option(
+    "--weight",
+    WEIGHTS,
+    f"Weight to measure exact and seed with (repeatable, or a comma list; mikktspace has its own) [default: all: {','.join(WEIGHTS)}].",
+    multiple=True,
+    lists=True,
+    deprecated=("--weights",),
 )
 @click.option(
     "--sizes",
@@ -90,7 +98,7 @@ def table(rows: list[dict]) -> str:
 )
 @json_option("Print the rows as JSON on stdout (the table goes to stderr).")
 @quiet_option("No progress or table on stderr.")
-def bench(meshes, methods, weights, sizes, families, repeats, chart, as_json, quiet):
+def bench(meshes, method, weight, sizes, families, repeats, chart, as_json, quiet):
     """Time every tangent method and measure its accuracy, to pick one for your assets.
 
     Without MESH, bakes generated meshes (UV sphere, torus, planes with anisotropic and sheared
@@ -102,14 +110,14 @@ def bench(meshes, methods, weights, sizes, families, repeats, chart, as_json, qu
     \b
     Example:
       tangentbake bench --chart speed-accuracy.png
-      tangentbake bench --sizes 10k,100k,1M --methods exact,mikktspace --json > bench.json
-      tangentbake bench model.glb other.obj --weights angle
+      tangentbake bench --sizes 10k,100k,1M --method exact,mikktspace --json > bench.json
+      tangentbake bench model.glb other.obj --weight angle
     """
     from .metrics import configurations
     from .suite import FAMILIES, parse_size, run_generated, run_meshes
 
     # every option and file is checked before any work starts
-    chosen = configurations(_choices(methods, METHODS, "--methods"), _choices(weights, WEIGHTS, "--weights"))
+    chosen = configurations(list(method or METHODS), list(weight or WEIGHTS))
     size_list = [parse_size(part) for part in sizes.split(",") if part.strip()]
     if not size_list:
         raise OptionsError("--sizes: give at least one size, e.g. 10k")
@@ -131,8 +139,10 @@ def bench(meshes, methods, weights, sizes, families, repeats, chart, as_json, qu
 
         require_matplotlib()
 
+    terminal = sys.stderr.isatty()  # a row's line as it is measured: for a person watching, never in a log
+
     def progress(row):
-        if not quiet:
+        if not quiet and terminal:
             click.echo(
                 f"  {row['mesh']} {row['triangles']:,} {row['configuration']}: {row['seconds'] * 1e3:.1f} ms, "
                 f"p99 {_format(row['p99'])}°",

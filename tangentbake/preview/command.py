@@ -12,11 +12,13 @@ from ..cli_options import (
     file_option,
     green_option,
     json_option,
+    method_option,
+    output_folders,
     output_option,
     print_summary,
     quiet_option,
 )
-from ..options import METHODS, default
+from ..options import default
 from .options import CULL_MODES, ENCODINGS, MODES, TANGENT_SOURCES, PreviewOptions
 
 
@@ -90,7 +92,7 @@ def _default_text(name: str) -> str:
     default(PreviewOptions, "tangents"),
     "file: the file's TANGENT (baked where missing); bake: always bake with --method.",
 )
-@choice_option("--method", METHODS, default(PreviewOptions, "method"), "Tangent method used when baking.")
+@method_option("Tangent method used when baking.", default=default(PreviewOptions, "method"))
 @click.option("--verify", is_flag=True, help="Compare with reference tangents; exit 1 above --tolerance.")
 @_number(
     "--tolerance",
@@ -150,7 +152,7 @@ def preview(
       tangentbake preview model.glb -o model.png
       tangentbake preview model.glb -o model.png --verify --json
       tangentbake preview model.obj --normal-map bumps.png --mode tangents --size 1024x768 -o t.png
-      tangentbake preview model.glb -o model.png --lose-device every:7
+      tangentbake preview model.glb -o model.png --lose-device at:5,30
     """
     from . import render_preview
 
@@ -179,7 +181,8 @@ def preview(
     from .. import progress
 
     progress.enable(quiet=quiet)  # a line on a terminal's stderr only
-    summary = render_preview(input, output, options, normal_map=normal_map, lose_device=lose_device, verify=verify)
+    with output_folders(output):
+        summary = render_preview(input, output, options, normal_map=normal_map, lose_device=lose_device, verify=verify)
     print_summary(summary, as_json, quiet, _summary_lines)
     if "verify" in summary and not summary["verify"]["passed"]:
         sys.exit(1)

@@ -81,6 +81,11 @@ def encode_8bit(c: np.ndarray, srgb: bool) -> np.ndarray:
     return np.round(255.0 * c).astype(np.uint8)
 
 
+def _hidden(text: str, temporary: str, path) -> str:
+    """``text`` (a library's error) naming ``path`` where it names the temporary file."""
+    return text.replace(temporary, str(path)).replace(os.path.basename(temporary), os.path.basename(str(path)))
+
+
 class AtomicOutputs:
     """Collect (path, pixels) pairs, write each to a temporary file beside it, rename all at the end.
 
@@ -101,6 +106,7 @@ class AtomicOutputs:
     def commit(self) -> list[str]:
         oiio = _oiio()
         temporaries = []
+        path = None
         try:
             for number, (path, pixels) in enumerate(self._pending):
                 if not path.parent.is_dir():
@@ -125,18 +131,19 @@ class AtomicOutputs:
                     spec.attribute(name, value)
                 with native_output():
                     if out is None or not out.open(temporary, spec):
-                        raise OutputError(f"{path}: cannot write ({_first_line(oiio.geterror())})")
+                        raise OutputError(f"{path}: cannot write ({_hidden(_first_line(oiio.geterror()), temporary, path)})")
                     ok = out.write_image(np.ascontiguousarray(pixels if kind != "float" else pixels.astype(np.float32)))
                     out.close()
                 if not ok:
-                    raise OutputError(f"{path}: cannot write ({_first_line(out.geterror())})")
+                    raise OutputError(f"{path}: cannot write ({_hidden(_first_line(out.geterror()), temporary, path)})")
             mode = plain_file_mode()
             for (path, _), temporary in zip(self._pending, temporaries):
                 os.chmod(temporary, mode)  # mkstemp made it 0600; outputs get the user's umask
                 os.replace(temporary, path)
             temporaries = []
         except OSError as error:
-            raise OutputError(f"cannot write output: {error}") from None
+            # the final name, never the temporary's: the user asked for that file
+            raise OutputError(f"{path}: cannot write: {error.strerror or error}") from None
         finally:
             for temporary in temporaries:
                 if os.path.exists(temporary):

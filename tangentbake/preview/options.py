@@ -58,7 +58,7 @@ class PreviewOptions:
     tile: int = 128
     green: str = "opengl"
     tangents: str = "file"
-    method: str = "exact"
+    method: str = "mikktspace"
     tolerance: float = 1.0
     max_losses: int = 64
 

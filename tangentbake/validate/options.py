@@ -27,10 +27,12 @@ CONVENTION_CODES = {"opengl": "gl", "directx": "dx"}
 DEFAULT_MAX_PIXELS = 1 << 28  # 268,435,456 = 16384 x 16384 (validate/image.py refuses larger images)
 CONVENTION_NAMES = {"gl": "OpenGL (+Y up)", "dx": "DirectX (Y down)"}
 
-# The tangent methods a fresh comparison runs by default: every method the tangent stage offers
-# except ``seed``, the tutorial variant kept only to show how wrong it is (tangentbake/options.py).
-# Taken from tangentbake.options.METHODS so a new method (mikktspace) joins without an edit here.
-COMPARE_METHODS = tuple(m for m in METHODS if m != "seed")
+# The tangent method a fresh comparison runs by default: MikkTSpace, the tangents glTF's
+# specification tells a client to compute when a primitive has none and the basis mainstream
+# bakers write a map in, so "agrees" means a renderer shows the map as it was baked. Comparing
+# with exact too (--method exact) is one option away; comparing with it by default flagged
+# correct MikkTSpace data as disagreeing.
+COMPARE_METHODS = ("mikktspace",)
 
 
 @dataclass(frozen=True)
@@ -196,7 +198,7 @@ class ValidateOptions:
             raise OptionsError(f"unknown convention {self.convention!r}; choose opengl or directx")
         unknown = [m for m in self.compare if m not in METHODS]
         if unknown:
-            raise OptionsError(f"unknown tangent method {unknown[0]!r} for --compare; choose from {', '.join(METHODS)}")
+            raise OptionsError(f"unknown tangent method {unknown[0]!r} for --method; choose from {', '.join(METHODS)}")
         object.__setattr__(self, "compare", tuple(dict.fromkeys(self.compare)))
 
     def as_dict(self) -> dict:
