@@ -364,7 +364,7 @@ static double corner_weight(const double *P, const double *N, const int64_t *F, 
 /* Four corner weights at once: corner_weight's operations lane by lane (IEEE additions,
  * multiplications, divisions and square roots round each lane exactly as the scalar ones, and
  * no lane's result depends on another's), so the same bits. */
-__attribute__((target("avx2"))) static __m256d wide_project_dot(const __m256d e1[3], const __m256d e2[3], const __m256d n[3],
+__attribute__((target("avx2"), always_inline)) static inline __m256d wide_project_dot(const __m256d e1[3], const __m256d e2[3], const __m256d n[3],
                                                                  __m256d flt_min)
 {
     __m256d one = _mm256_set1_pd(1.0), out1[3], out2[3];
@@ -387,63 +387,86 @@ __attribute__((target("avx2"))) static __m256d wide_project_dot(const __m256d e1
                          _mm256_mul_pd(out1[2], out2[2]));
 }
 
-/* det_acos (_native.h) on four lanes; x clipped to [-1, 1] or NaN. */
-__attribute__((target("avx2"))) static __m256d wide_acos(const AtanTable *a, __m256d x)
+/* Groups of four corners worked on at once: each is a long chain of dependent divisions, square
+ * roots and the polynomial, and the processor overlaps independent chains. */
+#define WIDE_GROUPS 4
+
+/* det_acos (_native.h) on WIDE_GROUPS groups of four lanes, x[g] clipped to [-1, 1] or NaN, step by step
+ * over the groups (their chains overlap), into out[g]. */
+__attribute__((target("avx2"), always_inline)) static inline void wide_acos(const AtanTable *a, const __m256d *x, __m256d *out)
 {
     __m256d one = _mm256_set1_pd(1.0), zero = _mm256_setzero_pd();
-    __m256d sign = _mm256_set1_pd(-0.0);
-    __m256d y = _mm256_sqrt_pd(_mm256_mul_pd(_mm256_sub_pd(one, x), _mm256_add_pd(one, x)));
-    __m256d ax = _mm256_andnot_pd(sign, x), ay = _mm256_andnot_pd(sign, y);
-    __m256d swap = _mm256_cmp_pd(ay, ax, _CMP_GT_OQ);
-    __m256d hi = _mm256_blendv_pd(ax, ay, swap), lo = _mm256_blendv_pd(ay, ax, swap);
-    __m256d infinite = _mm256_cmp_pd(lo, _mm256_set1_pd(INFINITY), _CMP_EQ_OQ);
-    __m256d t = _mm256_blendv_pd(_mm256_div_pd(lo, hi), one, infinite);
-    t = _mm256_blendv_pd(t, zero, _mm256_cmp_pd(hi, zero, _CMP_EQ_OQ));
+    __m256d sign = _mm256_set1_pd(-0.0), quarter = _mm256_set1_pd(0.25);
     static const double bounds[4] = {0.125, 0.375, 0.625, 0.875};
-    __m256d c = zero, quarter = _mm256_set1_pd(0.25), q = _mm256_set1_pd(a->quarters[0]);
-    for (int i = 0; i < 4; i++) {
-        __m256d above = _mm256_cmp_pd(t, _mm256_set1_pd(bounds[i]), _CMP_GE_OQ);
-        c = _mm256_add_pd(c, _mm256_and_pd(above, quarter));
-        q = _mm256_blendv_pd(q, _mm256_set1_pd(a->quarters[i + 1]), above);
+    enum { G = WIDE_GROUPS };
+    __m256d y[G], swap[G], t[G], c[G], q[G], u[G], z[G], p[G];
+    for (int g = 0; g < G; g++) {
+        y[g] = _mm256_sqrt_pd(_mm256_mul_pd(_mm256_sub_pd(one, x[g]), _mm256_add_pd(one, x[g])));
+        __m256d ax = _mm256_andnot_pd(sign, x[g]), ay = _mm256_andnot_pd(sign, y[g]);
+        swap[g] = _mm256_cmp_pd(ay, ax, _CMP_GT_OQ);
+        __m256d hi = _mm256_blendv_pd(ax, ay, swap[g]), lo = _mm256_blendv_pd(ay, ax, swap[g]);
+        __m256d infinite = _mm256_cmp_pd(lo, _mm256_set1_pd(INFINITY), _CMP_EQ_OQ);
+        t[g] = _mm256_blendv_pd(_mm256_div_pd(lo, hi), one, infinite);
+        t[g] = _mm256_blendv_pd(t[g], zero, _mm256_cmp_pd(hi, zero, _CMP_EQ_OQ));
+        c[g] = zero;
+        q[g] = _mm256_set1_pd(a->quarters[0]);
+        for (int i = 0; i < 4; i++) {
+            __m256d above = _mm256_cmp_pd(t[g], _mm256_set1_pd(bounds[i]), _CMP_GE_OQ);
+            c[g] = _mm256_add_pd(c[g], _mm256_and_pd(above, quarter));
+            q[g] = _mm256_blendv_pd(q[g], _mm256_set1_pd(a->quarters[i + 1]), above);
+        }
+        u[g] = _mm256_div_pd(_mm256_sub_pd(t[g], c[g]), _mm256_add_pd(one, _mm256_mul_pd(t[g], c[g])));
+        z[g] = _mm256_mul_pd(u[g], u[g]);
+        p[g] = _mm256_set1_pd(a->poly[0]);
     }
-    __m256d u = _mm256_div_pd(_mm256_sub_pd(t, c), _mm256_add_pd(one, _mm256_mul_pd(t, c)));
-    __m256d z = _mm256_mul_pd(u, u);
-    __m256d p = _mm256_set1_pd(a->poly[0]);
-    for (int i = 1; i < a->terms; i++) p = _mm256_add_pd(_mm256_mul_pd(p, z), _mm256_set1_pd(a->poly[i]));
-    __m256d r = _mm256_add_pd(q, _mm256_add_pd(u, _mm256_mul_pd(u, _mm256_mul_pd(z, p))));
-    r = _mm256_blendv_pd(r, _mm256_sub_pd(_mm256_set1_pd(a->half_pi), r), swap);
-    r = _mm256_blendv_pd(r, _mm256_sub_pd(_mm256_set1_pd(a->pi), r), x); /* signbit(x) */
-    r = _mm256_blendv_pd(r, _mm256_xor_pd(r, sign), y);                  /* signbit(y) */
-    return _mm256_blendv_pd(r, _mm256_set1_pd(NAN), _mm256_cmp_pd(x, y, _CMP_UNORD_Q));
+    for (int i = 1; i < a->terms; i++) {
+        __m256d coefficient = _mm256_set1_pd(a->poly[i]);
+        for (int g = 0; g < G; g++) p[g] = _mm256_add_pd(_mm256_mul_pd(p[g], z[g]), coefficient);
+    }
+    for (int g = 0; g < G; g++) {
+        __m256d r = _mm256_add_pd(q[g], _mm256_add_pd(u[g], _mm256_mul_pd(u[g], _mm256_mul_pd(z[g], p[g]))));
+        r = _mm256_blendv_pd(r, _mm256_sub_pd(_mm256_set1_pd(a->half_pi), r), swap[g]);
+        r = _mm256_blendv_pd(r, _mm256_sub_pd(_mm256_set1_pd(a->pi), r), x[g]); /* signbit(x) */
+        r = _mm256_blendv_pd(r, _mm256_xor_pd(r, sign), y[g]);                  /* signbit(y) */
+        out[g] = _mm256_blendv_pd(r, _mm256_set1_pd(NAN), _mm256_cmp_pd(x[g], y[g], _CMP_UNORD_Q));
+    }
 }
 
-/* Corners [first, first + 4): their weights into W, or 0 if an index is outside [0, n). */
+/* Corners [first, first + 4 * WIDE_GROUPS): their weights into W, or 0 if an index is outside
+ * [0, n). */
 __attribute__((target("avx2"))) static int wide_weights(const double *P, const double *N, const int64_t *F, Py_ssize_t n,
                                                       int64_t first, double flt_min, const AtanTable *atan_table, double *W)
 {
-    const double *ph[4], *pn[4], *pp[4], *nh[4];
-    for (int lane = 0; lane < 4; lane++) {
-        int64_t c = first + lane, f = c / 3, k = c % 3;
-        int64_t here = F[c], after = F[3 * f + (k + 1) % 3], before = F[3 * f + (k + 2) % 3];
-        if (here < 0 || here >= n || after < 0 || after >= n || before < 0 || before >= n) return 0;
-        ph[lane] = P + 3 * here;
-        pn[lane] = P + 3 * after;
-        pp[lane] = P + 3 * before;
-        nh[lane] = N + 3 * here;
+    __m256d cosine[WIDE_GROUPS];
+    for (int g = 0; g < WIDE_GROUPS; g++) {
+        const double *ph[4], *pn[4], *pp[4], *nh[4];
+        for (int lane = 0; lane < 4; lane++) {
+            int64_t c = first + 4 * g + lane, f = c / 3, k = c % 3;
+            int64_t here = F[c], after = F[3 * f + (k + 1) % 3], before = F[3 * f + (k + 2) % 3];
+            if (here < 0 || here >= n || after < 0 || after >= n || before < 0 || before >= n) return 0;
+            ph[lane] = P + 3 * here;
+            pn[lane] = P + 3 * after;
+            pp[lane] = P + 3 * before;
+            nh[lane] = N + 3 * here;
+        }
+        __m256d v1[3], v2[3], n3[3];
+        for (int axis = 0; axis < 3; axis++) {
+            __m256d h = _mm256_set_pd(ph[3][axis], ph[2][axis], ph[1][axis], ph[0][axis]);
+            v1[axis] = _mm256_sub_pd(_mm256_set_pd(pp[3][axis], pp[2][axis], pp[1][axis], pp[0][axis]), h);
+            v2[axis] = _mm256_sub_pd(_mm256_set_pd(pn[3][axis], pn[2][axis], pn[1][axis], pn[0][axis]), h);
+            n3[axis] = _mm256_set_pd(nh[3][axis], nh[2][axis], nh[1][axis], nh[0][axis]);
+        }
+        cosine[g] = wide_project_dot(v1, v2, n3, _mm256_set1_pd(flt_min));
     }
-    __m256d v1[3], v2[3], n3[3];
-    for (int axis = 0; axis < 3; axis++) {
-        __m256d h = _mm256_set_pd(ph[3][axis], ph[2][axis], ph[1][axis], ph[0][axis]);
-        v1[axis] = _mm256_sub_pd(_mm256_set_pd(pp[3][axis], pp[2][axis], pp[1][axis], pp[0][axis]), h);
-        v2[axis] = _mm256_sub_pd(_mm256_set_pd(pn[3][axis], pn[2][axis], pn[1][axis], pn[0][axis]), h);
-        n3[axis] = _mm256_set_pd(nh[3][axis], nh[2][axis], nh[1][axis], nh[0][axis]);
-    }
-    __m256d cosine = wide_project_dot(v1, v2, n3, _mm256_set1_pd(flt_min));
     /* clip to [-1, 1], NaN staying NaN */
     __m256d minus = _mm256_set1_pd(-1.0), plus = _mm256_set1_pd(1.0);
-    cosine = _mm256_blendv_pd(cosine, minus, _mm256_cmp_pd(cosine, minus, _CMP_LT_OQ));
-    cosine = _mm256_blendv_pd(cosine, plus, _mm256_cmp_pd(cosine, plus, _CMP_GT_OQ));
-    _mm256_storeu_pd(W, wide_acos(atan_table, cosine));
+    for (int g = 0; g < WIDE_GROUPS; g++) {
+        __m256d c = _mm256_blendv_pd(cosine[g], minus, _mm256_cmp_pd(cosine[g], minus, _CMP_LT_OQ));
+        cosine[g] = _mm256_blendv_pd(c, plus, _mm256_cmp_pd(c, plus, _CMP_GT_OQ));
+    }
+    __m256d angle[WIDE_GROUPS];
+    wide_acos(atan_table, cosine, angle);
+    for (int g = 0; g < WIDE_GROUPS; g++) _mm256_storeu_pd(W + 4 * g, angle[g]);
     return 1;
 }
 #endif
@@ -489,7 +512,7 @@ PyObject *mikk_corner_weights(PyObject *self, PyObject *args)
     int64_t c = 3 * (int64_t)start, end = 3 * (int64_t)stop;
 #ifdef MIKK_WIDE
     if (wide)
-        for (; c + 4 <= end; c += 4)
+        for (; c + 4 * WIDE_GROUPS <= end; c += 4 * WIDE_GROUPS)
             if (!wide_weights(P, N, F, n, c, flt_min, &atan_table, W + c)) break; /* the scalar loop names it */
 #endif
     for (; c < end; c++) {
