@@ -79,3 +79,20 @@ def test_a_gltf_padding_hint_dilates_through_the_asset(tmp_path):
     run_hint(message, "dilate the islands", asset, fixed)
     after = findings_of(fixed, "--no-compare")
     assert "NORMALMAP_PADDING_SHORT" not in after, after.get("NORMALMAP_PADDING_SHORT")
+
+
+def test_every_command_explain_names_has_those_options():
+    """A command in an explanation is one the tool runs: each --option after `tangentbake CMD` is
+    in that command's --help (so a renamed option cannot leave a stale fix behind)."""
+    import re
+
+    helps = {}
+    mentioned = 0
+    for code, (_, fix) in EXPLANATIONS.items():
+        for command, rest in re.findall(r"tangentbake (bake-map|bake|convert|validate|preview|batch)\b([^;(),]*)", fix):
+            if command not in helps:
+                helps[command] = cli(command, "--help").output
+            for option in re.findall(r"(?<![\w-])(--[a-z][a-z-]*)", rest):
+                mentioned += 1
+                assert re.search(rf"(?<![\w-]){option}(?![\w-])", helps[command]), (code, command, option)
+    assert mentioned > 20

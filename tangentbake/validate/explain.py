@@ -253,34 +253,34 @@ EXPLANATIONS: dict[str, tuple[str, str]] = {
     ),
     "TANGENT_NOT_FINITE": (
         "TANGENT holds NaN or infinite values.",
-        "Re-bake the tangents: tangentbake bake IN -o OUT --overwrite.",
+        "Re-bake the tangents: tangentbake bake ASSET -o FIXED.glb --replace-tangents.",
     ),
     "TANGENT_NOT_UNIT": (
         "TANGENT xyz is off unit length by more than vector_unit_error (0.00674, the Khronos validator's limit); "
         "zero tangents included.",
-        "Re-bake the tangents: tangentbake bake IN -o OUT --overwrite.",
+        "Re-bake the tangents: tangentbake bake ASSET -o FIXED.glb --replace-tangents.",
     ),
     "TANGENT_UNIT_IMPRECISE": (
         "TANGENT xyz is off unit length by more than vector_unit_tolerance (1e-4; quantized data: its grid's "
         "error) but within the validator's limit.",
-        "Normalize the tangents after any processing that touched them, or re-bake with --overwrite.",
+        "Normalize the tangents after any processing that touched them, or re-bake them (tangentbake bake ASSET -o FIXED.glb --replace-tangents).",
     ),
     "TANGENT_INVALID_SIGN": (
         "TANGENT w is not exactly +1 or -1.",
-        "Re-bake the tangents (--overwrite); w is the bitangent sign and must be +-1.",
+        "Re-bake the tangents (tangentbake bake ASSET -o FIXED.glb --replace-tangents); w is the bitangent sign and must be +-1.",
     ),
     "TANGENT_NOT_ORTHOGONAL": (
         "|T . N| exceeds orthogonal_tolerance on some vertices (quantized data: the grid's error).",
-        "Re-bake the tangents after the normals changed (--overwrite).",
+        "Re-bake the tangents after the normals changed: tangentbake bake ASSET -o FIXED.glb --replace-tangents.",
     ),
     "TANGENT_SIGN_VARIES_IN_TRIANGLE": (
         "The three corners of a triangle carry different w; the tangent space is undefined there.",
-        "Split the vertices on the UV mirror seam (tangentbake bake --overwrite does).",
+        "Split the vertices on the UV mirror seam (tangentbake bake ASSET -o FIXED.glb --replace-tangents does).",
     ),
     "TANGENT_SIGN_MISMATCH": (
         "Fewer than sign_min_agreement of the non-degenerate triangles follow the w rule the data follows best "
         "(glTF's exact rule or MikkTSpace's sign of the UV determinant).",
-        "Re-bake the tangents (--overwrite): w disagrees with the UVs' handedness, so mirrored parts light inside out.",
+        "Re-bake the tangents (tangentbake bake ASSET -o FIXED.glb --replace-tangents): w disagrees with the UVs' handedness, so mirrored parts light inside out.",
     ),
     "TANGENT_SIGN_RULE": (
         "Some triangles wind clockwise about their normals, where the two w rules differ; the finding names "
@@ -290,7 +290,7 @@ EXPLANATIONS: dict[str, tuple[str, str]] = {
     "TANGENT_METHOD_DISAGREES": (
         "More than agreement_max_fraction of the vertices differ by more than agreement_degrees from tangents "
         "freshly computed by every --compare method.",
-        "Bake the map and the mesh tangents with the same method (tangentbake bake --method M --overwrite).",
+        "Bake the map and the mesh tangents with the same method (tangentbake bake ASSET -o FIXED.glb --method M --replace-tangents).",
     ),
     "TANGENT_METHOD_AGREES": (
         "How closely the supplied tangents match freshly computed ones (fractions over 1 and 10 degrees, median).",
@@ -299,7 +299,7 @@ EXPLANATIONS: dict[str, tuple[str, str]] = {
     "TANGENT_MISSING": (
         "A material has a normalTexture but the primitive has no TANGENT: renderers generate MikkTSpace "
         "tangents, which may not match the baker's.",
-        "Write the tangents the map was baked with: tangentbake bake IN -o OUT.",
+        "Write the tangents the map was baked with: tangentbake bake ASSET -o FIXED.glb.",
     ),
     "TANGENT_UNUSED": (
         "TANGENT is present but the material uses no normal, anisotropy or clearcoat-normal texture.",
@@ -312,7 +312,7 @@ EXPLANATIONS: dict[str, tuple[str, str]] = {
     "TANGENT_SPACE_MISSING": (
         "A material needs a tangent space (anisotropy, a clearcoat normal map) but there is no TANGENT and no "
         "normalTexture to generate one from.",
-        "Bake tangents: tangentbake bake IN -o OUT.",
+        "Bake tangents: tangentbake bake ASSET -o FIXED.glb.",
     ),
     "TEXCOORD_MISSING": (
         "normalTexture.texCoord names a TEXCOORD_n set the primitive does not have.",
