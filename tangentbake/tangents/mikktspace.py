@@ -491,11 +491,14 @@ def _unsplit(frames, vertex_group, normals, faces, orientation, counts) -> MikkR
     vertex takes the frame and w of its group, a vertex no triangle uses the fallback frame."""
     n = len(normals)
     used = vertex_group >= 0
-    tangents = np.zeros((n, 4))
-    tangents[used] = frames[vertex_group[used]]
-    unused = ~used
-    tangents[unused, :3] = fallback_tangents(normals[unused])
-    tangents[unused, 3] = 1.0
+    if used.all():
+        tangents = frames.take(vertex_group, axis=0)
+    else:
+        tangents = np.zeros((n, 4))
+        tangents[used] = frames[vertex_group[used]]
+        unused = ~used
+        tangents[unused, :3] = fallback_tangents(normals[unused])
+        tangents[unused, 3] = 1.0
     return _unrepaired(tangents, faces, np.arange(n, dtype=np.int64), orientation, counts, n)
 
 
