@@ -351,3 +351,16 @@ def test_a_jpeg_map_becomes_a_png_and_its_mime_type_follows(assets, tmp_path):
     assert old_text.count('"image/jpeg"') == 1
     assert re.sub(r"\d+", "N", new_text.rstrip()) == re.sub(r"\d+", "N", old_text.replace('"image/jpeg"', '"image/png"').rstrip())
     assert_valid_gltf(out)
+
+
+def test_a_write_error_names_the_output_and_leaves_nothing(assets, tmp_path):
+    from tangentbake.convert.gltf_maps import convert_gltf_maps
+    from tangentbake.convert.options import ConvertOptions
+    from tangentbake.errors import OutputError
+
+    target = tmp_path / "out.glb"
+    target.mkdir()  # the command line refuses a folder; the library's rename onto it fails after the work
+    with pytest.raises(OutputError) as raised:
+        convert_gltf_maps(assets["flipped"], target, ConvertOptions(renormalize=True), [MAP])
+    assert str(raised.value) == f"{target}: cannot write (Is a directory)"
+    assert [p.name for p in tmp_path.iterdir()] == ["out.glb"] and list(target.iterdir()) == []

@@ -499,19 +499,23 @@ def _commit(files: list[tuple[Path, bytes]]) -> list[str]:
     from ..files import plain_file_mode
 
     temporaries = []
+    current = files[0][0]
     try:
         for path, data in files:
+            current = path
             handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
             temporaries.append(temporary)
             with os.fdopen(handle, "wb") as out:
                 out.write(data)
         mode = plain_file_mode()
         for (path, _), temporary in zip(files, temporaries):
+            current = path
             os.chmod(temporary, mode)
             os.replace(temporary, path)
         temporaries = []
     except OSError as error:
-        raise OutputError(f"{files[0][0]}: cannot write ({error.strerror or error})") from None
+        # the output's name, never the temporary's (an OSError's text names the temporary)
+        raise OutputError(f"{current}: cannot write ({error.strerror or type(error).__name__})") from None
     finally:
         for temporary in temporaries:
             if os.path.exists(temporary):
