@@ -80,6 +80,31 @@ def all_blocks() -> list[Block]:
     return [block for path in documents() for block in blocks(path)]
 
 
+# ---------------------------------------------------------------------------------------------
+# The examples of every --help
+
+SCHEDULER = re.compile(r"tcp://[0-9A-Za-z.-]+:[0-9]+")
+
+
+def help_examples() -> list[tuple[str, str]]:
+    """(command, example line) of every line of every --help's "Example:" block (the group's
+    and each command's), in the order the help shows them."""
+    from click.testing import CliRunner
+
+    from tangentbake.cli import main
+
+    found = []
+    for name in ["", *sorted(main.list_commands(None))]:
+        text = CliRunner().invoke(main, [*([name] if name else []), "--help"]).stdout
+        lines = text.splitlines()
+        start = next(i for i, line in enumerate(lines) if line.strip() == "Example:")
+        for line in lines[start + 1 :]:
+            if not line.strip():
+                break
+            found.append((name or "tangentbake", line.strip()))
+    return found
+
+
 def output_paths(command_text: str) -> list[str]:
     """The files an example says it writes: every `-o PATH` / `--output PATH` / `> PATH`
     argument that is a plain word (no shell expansion)."""
@@ -128,6 +153,7 @@ def make_example_folder(folder: Path) -> Path:
     _tangentbake(folder, "convert", str(avocado_map), "-o", "n_rg.png", "--channels", "rg", "-q")
     _tangentbake(folder, "convert", str(avocado_map), "-o", "body_os.png", "--mesh", "body.glb", "--to", "object", "-q")
     shutil.copy(avocado_map, folder / "spot_n.png")
+    shutil.copy(avocado_map, folder / "wall_normal.png")  # validate --overlay's example
     _srgb_damaged(avocado_map, folder / "wall.png")
     # a map that passes --strict on body.obj (the bundled map's texels are not all unit length)
     _tangentbake(folder, "convert", str(avocado_map), "-o", "body_normal.png", "--renormalize", "-q")
@@ -146,7 +172,27 @@ def make_example_folder(folder: Path) -> Path:
     _copy_gltf(avocado / "Avocado.gltf", assets / "food", "Avocado.gltf")
     (folder / "props").mkdir()
     shutil.copy(spot, folder / "props" / "spot.obj")
+
+    # what the --help examples name besides (bench's other.obj, bake-map's LOW and HIGH meshes)
+    shutil.copy(spot, folder / "other.obj")
+    _bake_map_meshes(folder)
     return folder
+
+
+def _bake_map_meshes(folder: Path) -> None:
+    """low.obj (a sphere with UVs), low.glb (it baked), and high.ply / scan.ply (a finer sphere
+    with bumps) for bake-map's examples."""
+    import numpy as np
+    import trimesh
+
+    shutil.copy(FIXTURES / "BakeMap" / "sphere_low.obj", folder / "low.obj")
+    _tangentbake(folder, "bake", "low.obj", "-o", "low.glb", "-q")
+    high = trimesh.creation.icosphere(subdivisions=5)
+    vertices = np.asarray(high.vertices, dtype=np.float64)
+    bumps = 1.0 + 0.05 * vertices[:, 0] * vertices[:, 1]  # relief without a transcendental function
+    high = trimesh.Trimesh(vertices * bumps[:, None], high.faces, process=False)
+    for name in ("high.ply", "scan.ply"):
+        high.export(folder / name)
 
 
 def _srgb_damaged(source: Path, target: Path) -> None:

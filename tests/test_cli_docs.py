@@ -39,3 +39,26 @@ def test_group_help_imports_no_heavy_module():
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert result.stdout.strip().splitlines()[-1] == "heavy:"
+
+
+def test_the_options_table_in_docs_cli_md_is_current():
+    from cli_table import DOC, render
+
+    assert DOC.read_text(encoding="utf-8") == render(), "docs/cli.md is out of date; run `python tests/tools/make_cli_doc.py`"
+
+
+def test_the_options_table_lists_every_option_of_every_command():
+    from cli_table import DOC
+
+    text = DOC.read_text(encoding="utf-8")
+    for name in COMMANDS:
+        command = main.get_command(None, name)
+        section = text.split(f"## `tangentbake {name}`\n", 1)[1].split("\n## ", 1)[0]
+        for option in command.params:
+            if getattr(option, "hidden", False) or option.param_type_name != "option":
+                continue
+            assert f"| `{option.opts[0]}`" in section, (name, option.opts)
+        # a deprecated spelling is named as what it was, never as an option of its own
+        for option in command.params:
+            if getattr(option, "hidden", False):
+                assert f"| `{option.opts[0]}`" not in section and f"(was `{option.opts[0]}`" in section, (name, option.opts)

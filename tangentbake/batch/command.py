@@ -230,7 +230,7 @@ def batch(
     \b
     Example:
       tangentbake batch assets/ -o build/assets --jobs 8 --report build/bake.json
-      tangentbake batch assets/ -o out --include 'characters/**' --weight area --shard 2/4
+      tangentbake batch assets/ -o out --include 'characters/**' --include 'props/**' --weight area --shard 2/2
       tangentbake batch assets/ -o out --scheduler tcp://10.0.0.5:8786
     """
     cli = {key: ctx.params[_PARAMETER.get(key, key)] for key in (*BATCH_TYPES, *BAKE_OPTION_NAMES, *MAP_TYPES, "bake_maps")}
