@@ -36,7 +36,7 @@ def _draw(positions, faces, width=16, height=16, tile=8):
         for tx in range(bins.tiles_x):
             rect = (tx * tile, ty * tile, min(width, tx * tile + tile), min(height, ty * tile + tile))
             fragments = raster.rasterize_tile(
-                screen, faces, setup, bins.triangles(ty * bins.tiles_x + tx), rect, depth[rect[1] : rect[3], rect[0] : rect[2]]
+                setup, bins.triangles(ty * bins.tiles_x + tx), rect, depth[rect[1] : rect[3], rect[0] : rect[2]]
             )
             owner[fragments.row + rect[1], fragments.col + rect[0]] = fragments.triangle
     return depth, owner

@@ -200,7 +200,6 @@ class ManagedResource(Resource):
         self.kind = kind
         self.cpu = cpu
         self.resident = self._upload()
-        self.uploads = 1
 
     def _upload(self):
         return _read_only(self.cpu)
@@ -210,7 +209,6 @@ class ManagedResource(Resource):
 
     def _restore(self):
         self.resident = self._upload()
-        self.uploads += 1
 
 
 def pack_attributes(attributes: dict) -> tuple[dict, np.ndarray]:
@@ -266,9 +264,7 @@ class DeviceStats:
     losses: list = field(default_factory=list)  # (call index, call name)
     resets: int = 0
     failed_resets: int = 0
-    uploads: int = 0
     fragments: int = 0
-    candidates: int = 0
 
 
 class Device:
@@ -285,7 +281,7 @@ class Device:
         self._targets: dict[int, Surface] = {}
         self._depth: Surface | None = None
         self._in_scene = False
-        # Post-transform vertices and tile bins, per (vertex buffer, index buffer, transform):
+        # Triangle setups and tile bins, per (vertex buffer, index buffer, transform):
         # device memory, so it dies with the device like everything else on it.
         self._transformed: dict = {}
 
@@ -353,7 +349,6 @@ class Device:
         self._in_scene = False
         for resource in self._live.values():
             resource._restore()
-            self.stats.uploads += 1
         self.stats.resets += 1
         return HResult.OK
 
@@ -389,17 +384,14 @@ class Device:
 
     def create_vertex_buffer(self, attributes: dict, name: str) -> ManagedResource:
         """MANAGED: works on a lost device too (D3D9 allows it); attributes: name -> (n, k) array."""
-        self.stats.uploads += 1
         return self._register(VertexBuffer(self, name, "vertex buffer", attributes))
 
     def create_index_buffer(self, faces: np.ndarray, name: str) -> ManagedResource:
-        self.stats.uploads += 1
         return self._register(ManagedResource(self, name, "index buffer", np.asarray(faces, dtype=np.int64)))
 
     def create_texture(self, pixels: np.ndarray, name: str) -> ManagedResource:
         """MANAGED: (h, w, c) float32 or float64 texels are kept as they are (no conversion copy;
         the scene stores textures as float32, see scene.TEXTURE_DTYPE)."""
-        self.stats.uploads += 1
         pixels = np.asarray(pixels)
         if pixels.dtype not in (np.float32, np.float64):
             pixels = pixels.astype(np.float64)
@@ -466,13 +458,12 @@ class Device:
             screen = raster.transform_vertices(vertices.resident["position"], constants["view_projection"], width, height)
             setup = raster.setup_triangles(screen, indices.resident, width, height, constants["cull_back"])
             bins = raster.bin_triangles(setup, width, height, constants["tile_size"])
-            cached = self._transformed[key] = (screen, setup, bins)
-        screen, setup, bins = cached
+            cached = self._transformed[key] = (setup, bins)
+        setup, bins = cached
         x0, y0, x1, y1 = rect
         tile = (y0 // bins.tile_size) * bins.tiles_x + x0 // bins.tile_size
         depth_tile = self._depth.data[y0:y1, x0:x1]
-        fragments = raster.rasterize_tile(screen, indices.resident, setup, bins.triangles(tile), rect, depth_tile)
-        self.stats.candidates += fragments.candidates
+        fragments = raster.rasterize_tile(setup, bins.triangles(tile), rect, depth_tile)
         self.stats.fragments += len(fragments.row)
         if constants["technique"] == "depth" or len(fragments.row) == 0:
             return HResult.OK

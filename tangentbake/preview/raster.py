@@ -15,17 +15,11 @@ Pipeline per draw call (one primitive × one screen tile):
    its box touches; most touch one).
 4. ``rasterize_tile``: every (triangle, pixel) candidate in each triangle's box clipped to the tile
    becomes a row of a fragment list (np.repeat over box sizes: no Python loop over triangles or
-   pixels); inside-tests on the three edge functions; then visibility. Visibility is resolved with
-   two scatter-minimum passes (``np.minimum.at``): depth first, then triangle index among the
-   fragments that reached the minimum depth. That gives exactly what a sequential "less" z-test
-   gives (the first triangle drawn wins a depth tie, and an equal depth never replaces what is
-   already in the buffer), with no sort.
-
-Alternatives measured (3 M fragments into a 128² tile, this machine): ``np.lexsort`` by
-(pixel, depth) 0.90 s, a stable ``argsort`` of a packed key 0.49 s, ``np.minimum.at`` on float64
-depth 0.007 s. Dense evaluation of every triangle of a tile at every pixel of the tile was not
-considered past a back-of-envelope estimate: 16 k triangles × 16 k pixels per tile is 250 M edge
-evaluations, against ~60 k candidates from the boxes.
+   pixels); inside-tests on the three edge functions; then visibility, with two scatter-minimum
+   passes (``np.minimum.at``): depth first, then triangle index among the fragments that reached
+   the minimum depth. That gives exactly what a sequential "less" z-test gives (the first
+   triangle drawn wins a depth tie, and an equal depth never replaces what is already in the
+   buffer), with no sort (docs/preview.md, Rasterizer, has the alternatives measured).
 
 Pixel rule: one sample at the pixel centre (x + ½, y + ½); a centre exactly on an edge counts as
 inside for both triangles sharing it (no top-left rule; exact, because the two triangles' edge
@@ -33,10 +27,8 @@ functions there are exact negations of each other): with the strict depth test t
 triangle keeps such a pixel, so the image is still deterministic, and it differs from a GPU's
 fill convention only on pixels whose centre is exactly on an edge.
 
-Near-plane clipping is not implemented because the preview camera never needs it: the camera is
-placed so the bounding sphere lies between the near and far planes (scene.py); the kernel
-nevertheless drops any triangle with a vertex at w <= 0 and counts it, so a caller that breaks
-that promise gets a count, not a wrong image.
+No near-plane clipping: the camera is placed so the bounding sphere lies between the near and
+far planes (scene.py); a triangle with a vertex at w <= 0 is dropped, never drawn wrongly.
 """
 
 from __future__ import annotations
@@ -79,8 +71,6 @@ class TriangleSetup:
     depth: np.ndarray
     inv_w: np.ndarray
     box: np.ndarray
-    culled: int
-    behind_eye: int
 
 
 def transform_vertices(positions: np.ndarray, view_projection: np.ndarray, width: int, height: int) -> ScreenVertices:
@@ -106,7 +96,7 @@ def setup_triangles(
 ) -> TriangleSetup:
     """Edge functions, depth planes and pixel boxes of every triangle that can produce a fragment.
 
-    Dropped: triangles with a vertex behind the eye (counted), zero-area triangles, triangles
+    Dropped: triangles with a vertex behind the eye, zero-area triangles, triangles
     whose box misses the screen or holds no pixel centre, and with ``cull_back`` triangles
     wound clockwise on screen (counter-clockwise in world space, seen from the front, stays
     counter-clockwise in NDC; the screen's y axis points down, which flips the sign of the area
@@ -128,9 +118,7 @@ def setup_triangles(
     keep = np.isfinite(area)
     keep &= area != 0.0
     keep &= ~behind
-    culled = 0
     if cull_back:
-        culled = int(np.count_nonzero(keep & ~front))
         keep &= front
     # Pixels whose centre lies in the box: ceil(min − ½) .. floor(max − ½), clipped to the
     # screen. In place, because at a million triangles every temporary is 8 MB of fresh pages.
@@ -194,8 +182,6 @@ def setup_triangles(
         depth=depth,
         inv_w=inv_w,
         box=box,
-        culled=culled,
-        behind_eye=int(np.count_nonzero(behind)),
     )
 
 
@@ -247,17 +233,9 @@ class Fragments:
     triangle: np.ndarray
     weights: np.ndarray
     depth: np.ndarray
-    candidates: int
 
 
-def rasterize_tile(
-    vertices: ScreenVertices,
-    faces: np.ndarray,
-    setup: TriangleSetup,
-    triangles: np.ndarray,
-    rect: tuple[int, int, int, int],
-    depth: np.ndarray,
-) -> Fragments:
+def rasterize_tile(setup: TriangleSetup, triangles: np.ndarray, rect: tuple[int, int, int, int], depth: np.ndarray) -> Fragments:
     """Rasterize ``triangles`` (positions in ``setup``) into the tile ``rect`` = (x0, y0, x1, y1).
 
     ``depth`` : (y1 − y0, x1 − x0) float64, the tile's depth buffer, updated in place.
@@ -297,7 +275,7 @@ def rasterize_tile(
         inside = e >= 0.0 if inside is None else inside & (e >= 0.0)
     hit = np.flatnonzero(inside)
     if len(hit) == 0:
-        return _no_fragments(total)
+        return _no_fragments()
     which, cx, cy = which[hit], cx[hit], cy[hit]
     e0, e1, e2 = (e[hit] for e in values)
     plane = setup.depth[:, triangles]
@@ -332,24 +310,9 @@ def rasterize_tile(
         triangle=setup.index[positions],
         weights=weights,
         depth=z,
-        candidates=total,
     )
 
 
-def _no_fragments(candidates: int = 0) -> Fragments:
+def _no_fragments() -> Fragments:
     empty = np.zeros(0, dtype=np.int64)
-    return Fragments(row=empty, col=empty, triangle=empty, weights=np.zeros((0, 3)), depth=np.zeros(0), candidates=candidates)
-
-
-def interpolate(values: np.ndarray, faces: np.ndarray, fragments: Fragments) -> np.ndarray:
-    """Per-fragment attribute: values (n, c) at the triangle's corners, weighted.
-
-    Summed corner by corner in a fixed order (not np.einsum, whose kernels depend on the
-    processor), as shading.interpolate_all does."""
-    corners = faces[fragments.triangle]
-    weights = fragments.weights
-    return (
-        weights[:, 0, None] * values[corners[:, 0]]
-        + weights[:, 1, None] * values[corners[:, 1]]
-        + weights[:, 2, None] * values[corners[:, 2]]
-    )
+    return Fragments(row=empty, col=empty, triangle=empty, weights=np.zeros((0, 3)), depth=np.zeros(0))
