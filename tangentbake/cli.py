@@ -71,10 +71,10 @@ class _LazyGroup(click.Group):
             click.echo(f"tangentbake: error: {one_line(message)}", err=True)
             sys.exit(error.exit_code)
         except click.exceptions.Abort:
-            click.echo("tangentbake: aborted", err=True)
+            click.echo("tangentbake: error: aborted", err=True)
             sys.exit(130)
         except KeyboardInterrupt:
-            click.echo("tangentbake: interrupted", err=True)
+            click.echo("tangentbake: error: interrupted", err=True)
             sys.exit(130)
         except TangentbakeError as error:  # every command's library errors end here
             fail(error)
@@ -88,7 +88,8 @@ class _LazyGroup(click.Group):
             if os.environ.get("TANGENTBAKE_TRACEBACK") == "1":
                 raise
             click.echo(
-                f"tangentbake: internal error (a bug; please report it): {type(error).__name__}: {one_line(error)}", err=True
+                f"tangentbake: error: internal error (a bug; please report it): {type(error).__name__}: {one_line(error)}",
+                err=True,
             )
             sys.exit(3)
         sys.exit(code if isinstance(code, int) else 0)

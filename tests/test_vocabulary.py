@@ -246,6 +246,22 @@ def test_a_write_error_names_the_output_not_the_temporary_file(tmp_path, monkeyp
         assert sorted(os.listdir(".")) == ["map.png"]  # the temporary file is gone too
 
 
+def test_a_report_write_error_names_the_report(tmp_path, monkeypatch):
+    from tangentbake.batch import manifest
+
+    monkeypatch.chdir(tmp_path)
+    shutil.copy(AVOCADO_MAP, "map.png")
+
+    def replace(source, target):
+        raise OSError(errno.ENOSPC, "No space left on device", str(source))
+
+    monkeypatch.setattr(manifest.os, "replace", replace)
+    result = invoke("validate", "map.png", "--report", "logs/report.json", "--output-format", "json")
+    assert result.exit_code == 2
+    assert one_line(result) == "tangentbake: error: logs/report.json: cannot write the report: No space left on device"
+    assert sorted(os.listdir(".")) == ["map.png"]  # the folder made for it is gone again
+
+
 def test_bake_names_the_files_it_wrote_as_the_command_line_named_the_output(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     for item in (FIXTURES / "Cube").iterdir():
@@ -277,6 +293,26 @@ def test_batch_failure_lines_carry_the_one_error_prefix(tmp_path):
     assert prefixes <= {"error", "warning"}, result.stderr
 
 
+def test_a_bug_and_an_interruption_end_with_the_one_prefix_too(tmp_path, monkeypatch):
+    import tangentbake.pipeline as pipeline
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(pipeline, "bake_file", broken)
+    result = invoke("bake", SPOT, "-o", tmp_path / "x.glb")
+    assert result.exit_code == 3
+    assert one_line(result) == "tangentbake: error: internal error (a bug; please report it): RuntimeError: boom"
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(pipeline, "bake_file", interrupted)
+    result = invoke("bake", SPOT, "-o", tmp_path / "x.glb")
+    assert result.exit_code == 130 and one_line(result) == "tangentbake: error: aborted"  # click reads Ctrl-C as an abort
+    assert os.listdir(tmp_path) == []
+
+
 # --- output folders -----------------------------------------------------------------------------
 
 
@@ -300,6 +336,16 @@ def test_batch_creates_the_reports_folder(tmp_path):
     assert result.exit_code == 0, result.stderr
     records = [json.loads(line) for line in (tmp_path / "build" / "logs" / "bake.json").read_text().splitlines()]
     assert records[0]["status"] == "ok" and records[-1]["ok"] == 1
+    # validate's --report too
+    shutil.copy(AVOCADO_MAP, tmp_path / "map.png")
+    result = invoke(
+        "validate", tmp_path / "map.png", "--report", tmp_path / "ci" / "validate.json", "--output-format", "json", "-q"
+    )
+    assert result.exit_code == 0 and json.loads((tmp_path / "ci" / "validate.json").read_text())["summary"]["exit_code"] == 0
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    result = invoke("validate", tmp_path / "map.png", "--report", blocker / "r.json")
+    assert result.exit_code == 2 and one_line(result) == f"tangentbake: error: {blocker / 'r.json'}: {blocker} is not a folder"
 
 
 # --- the default method -------------------------------------------------------------------------

@@ -375,9 +375,9 @@ def render_report(fmt: str, records: list, summary: dict) -> str:
 
 
 def _write_report(path: Path, records: list, summary: dict, fmt: str = "jsonl") -> None:
-    from .manifest import write_atomic
+    from ..report.output import write_report
 
-    write_atomic(path.resolve(), render_report(fmt, records, summary).encode("utf-8"))
+    write_report(path, render_report(fmt, records, summary))
 
 
 def _summary_line(s: dict) -> str:

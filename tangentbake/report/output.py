@@ -39,16 +39,32 @@ def report_option(help: str, metavar: str = "FILE"):
 
 
 def check_report_path(report_path) -> None:
-    """Refuse a --report whose folder does not exist, before any work."""
-    if report_path and not Path(report_path).resolve().parent.is_dir():
-        raise OptionsError(f"{report_path}: the report's folder does not exist")
+    """Refuse, before any work, a --report that cannot be a file: one inside a file, or a folder.
+    A missing folder is no error: write_report creates it, as batch creates OUT_DIR."""
+    if not report_path:
+        return
+    path = Path(report_path).resolve()
+    if path.is_dir():
+        raise OptionsError(f"{report_path}: is a folder, not a report file")
+    folder = path.parent
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    if not folder.is_dir():
+        raise OptionsError(f"{report_path}: {folder} is not a folder")
 
 
 def write_report(report_path, text: str) -> None:
-    """``text`` into ``report_path`` atomically (a temporary file renamed into place)."""
+    """``text`` into ``report_path`` atomically (a temporary file renamed into place), its
+    missing folders created; an error names ``report_path``, never the temporary file."""
     from ..batch.manifest import write_atomic
+    from ..cli_options import output_folders
+    from ..errors import OutputError
 
-    write_atomic(Path(report_path).resolve(), text.encode("utf-8"))
+    try:
+        with output_folders(report_path):  # the report's folder, made as batch makes OUT_DIR (gone again on failure)
+            write_atomic(Path(report_path).resolve(), text.encode("utf-8"))
+    except OSError as error:  # named as given, never the temporary file's name
+        raise OutputError(f"{report_path}: cannot write the report: {error.strerror or error}") from None
 
 
 def control_options(command):
