@@ -67,8 +67,8 @@ def bounding_sphere(points: np.ndarray) -> tuple[np.ndarray, float]:
 
 
 def make_camera(centre: np.ndarray, radius: float, options: PreviewOptions) -> Camera:
-    """Perspective camera per the issue: distance R / sin(fov/2), near = max(dist − 1.01R, 1e-4R),
-    far = dist + 1.01R, D3D-style depth in [0, 1]."""
+    """Perspective camera framing the bounding sphere: distance R / sin(fov/2), near =
+    max(dist − 1.01R, 1e-4R), far = dist + 1.01R, D3D-style depth in [0, 1]."""
     half = float(fpmath.radians(options.fov)) / 2.0
     sin_half, cos_half = float(fpmath.sin(half)), float(fpmath.cos(half))
     distance = radius / sin_half
@@ -212,8 +212,8 @@ def mesh_instances(document) -> list[tuple[int, np.ndarray]]:
     return instances
 
 
-def transform_item(primitive: Primitive, matrix: np.ndarray) -> dict:
-    """World-space attributes. Normals go through the inverse transpose; tangents through the
+def transform_item(primitive: Primitive, matrix: np.ndarray) -> tuple[dict, bool]:
+    """(world-space attributes, whether the matrix mirrors). Normals go through the inverse transpose; tangents through the
     matrix; w flips when the matrix mirrors (det < 0): cross(M a, M b) = det(M)·M⁻ᵀ(a × b), so
     the bitangent the file meant, M·B, is w·sign(det)·cross(N', T')."""
     if np.array_equal(matrix, np.eye(4)):
@@ -247,10 +247,8 @@ def transform_item(primitive: Primitive, matrix: np.ndarray) -> dict:
 WRAPS = (REPEAT, CLAMP_TO_EDGE, MIRRORED_REPEAT)
 # Texels are stored in float32, the one exception to "float64 inside" (docs/conventions.md, Precision): a 2048² RGB
 # map is 50 MB instead of 100 MB, and sampling widens to float64 before any arithmetic. The
-# rounding (relative 6e-8) is far below one 8-bit step (4e-3). Measured: 16 renders at 256²
-# (Cube in four views, AnisotropyRotationTest, Avocado's base colour and normal textures,
-# NormalTangentTest in two views; each with and without shadows) came out byte-identical
-# with float32 and with float64 texels, and the golden and self-check tests pass unchanged.
+# rounding (relative 6e-8) is far below one 8-bit step (4e-3); docs/preview.md (Rasterizer)
+# has the renders that came out byte-identical either way.
 TEXTURE_DTYPE = np.float32
 
 
@@ -285,10 +283,10 @@ class _TextureLoader:
                 raise document.fail(f"samplers[{sampler_index}] has an unknown wrap mode {wrap}")
         key = (source, srgb)
         if key not in self.images:
-            self.images[key] = self._read(images[source], source, srgb, what)
+            self.images[key] = self._read(images[source], source, srgb)
         return key, wrap, texcoord_of(info), uv_transform(info)
 
-    def _read(self, image: dict, index: int, srgb: bool, what: str) -> np.ndarray:
+    def _read(self, image: dict, index: int, srgb: bool) -> np.ndarray:
         from ..gltf.document import buffer_view_bytes, decode_data_uri, resolve_uri
         from . import images as io
 
