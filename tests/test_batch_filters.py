@@ -330,7 +330,7 @@ BAD_OPTIONS = {
     "missing-config": ["--config", "{root}/missing.toml"],
     "bad-config-key": ["--config", "{root}/bad.toml"],
     "config-bad-glob": ["--config", "{root}/badglob.toml"],
-    "report-folder": ["--report", "{root}/nowhere/report.json"],
+    "report-folder": ["--report", "{root}/bad.toml/report.json"],  # a missing folder is created; a file is no folder
     "scheduler": ["--scheduler", "http://localhost:1"],
 }
 

@@ -213,7 +213,7 @@ def test_failures_name_the_primitive_and_the_fix(tmp_path, degrees, flip_w, fail
         assert entry["passed"] is not fails
         if fails:
             assert entry["over_10_degrees"] > 0.5
-            assert "TANGENT_METHOD_DISAGREES" in entry["hint"] and "--method mikktspace --overwrite" in entry["hint"]
+            assert "TANGENT_METHOD_DISAGREES" in entry["hint"] and "--method mikktspace --replace-tangents" in entry["hint"]
         else:
             assert "hint" not in entry
 

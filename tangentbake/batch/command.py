@@ -27,7 +27,7 @@ from ..cli_options import (
 )
 from ..errors import OptionsError, TangentbakeError
 from ..options import default
-from ..report.output import control_options, output_format_option, parse_severities, resolve_format
+from ..report.output import check_report_path, control_options, output_format_option, parse_severities, resolve_format
 from .config import BATCH_TYPES, CONFIG_NAME, MAP_TYPES, config_file, merge_options
 from .runner import BatchOptions, default_jobs, run_batch
 from .walk import OUTPUT_FORMATS, parse_shard
@@ -262,6 +262,8 @@ def batch(
         from .cluster import import_distributed
 
         import_distributed()  # a missing extra is a usage error before any work
+    check_report_path(report_path)  # a missing folder is created; one that cannot be is refused before any work
+    check_report_path(html_path)
     if html_path is None and _given(ctx, "preview_size"):
         raise OptionsError("--preview-size is an --html option: it needs --html FILE.html")
     with output_folders(report_path, html_path):  # created as OUT_DIR is (removed again if the run cannot start)

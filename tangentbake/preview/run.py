@@ -201,7 +201,7 @@ def verify_render(asset, options: PreviewOptions, override, lose_device, images:
 
 
 def _hint(judged: str, method: str) -> str:
-    rebake = f"re-bake with `tangentbake bake IN -o OUT --method {method} --overwrite`"
+    rebake = f"re-bake with `tangentbake bake IN -o OUT --method {method} --replace-tangents`"
     if judged == "normal_map":
         return (
             f"the shading through its normal map differs from {method} tangents' by more than the tolerance: the map was "

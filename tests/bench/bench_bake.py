@@ -203,7 +203,9 @@ def main(argv=None) -> int:
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join([str(REPO), *filter(None, [env.get("PYTHONPATH")])])
         peers = {
-            "tangentbake": lambda inp, out: tangentbake_command(args.tangentbake) + ["bake", str(inp), "-o", str(out)],
+            "tangentbake": lambda inp, out: (
+                tangentbake_command(args.tangentbake) + ["bake", str(inp), "-o", str(out), "--method", "exact"]
+            ),
             "gltf-transform": lambda inp, out: gltf_transform_command() + ["tangents", str(inp), str(out)],
         }
         if args.only:

@@ -509,7 +509,7 @@ def main(argv=None) -> int:
     skipped = {}
     if "tangentbake" not in args.skip:
         peers["tangentbake"] = (
-            lambda obj, glb, out: tangentbake + ["bake", str(obj), "-o", str(out), "--json"],
+            lambda obj, glb, out: tangentbake + ["bake", str(obj), "-o", str(out), "--json", "--method", "exact"],
             ".glb",
             env,
             None,
@@ -520,7 +520,18 @@ def main(argv=None) -> int:
             [str(args.baseline.resolve()), *filter(None, [os.environ.get("PYTHONPATH")])]
         )
         peers["tangentbake baseline"] = (
-            lambda obj, glb, out: [sys.executable, "-m", "tangentbake", "bake", str(obj), "-o", str(out), "--json"],
+            lambda obj, glb, out: [
+                sys.executable,
+                "-m",
+                "tangentbake",
+                "bake",
+                str(obj),
+                "-o",
+                str(out),
+                "--json",
+                "--method",
+                "exact",
+            ],
             ".glb",
             baseline_env,
             args.baseline.resolve(),
