@@ -12,8 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..mesh import Primitive
-from ..tangents import bake_tangents
-from .metrics import Configuration, angle_degrees, contract, project_unit, summarize
+from .metrics import angle_degrees, project_unit
 
 
 def vertex_errors(baked: Primitive, truth: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -24,18 +23,3 @@ def vertex_errors(baked: Primitive, truth: dict) -> tuple[np.ndarray, np.ndarray
     angle = angle_degrees(baked.tangents[keep, :3], expected)
     w_ok = baked.tangents[keep, 3] == truth["w"][source[keep]]
     return angle, w_ok
-
-
-def accuracy(primitive: Primitive, truth: dict, configuration: Configuration) -> dict:
-    """Bake with one configuration and measure it: angle stats, w mismatches, output contract."""
-    return accuracy_of(bake_tangents(primitive, configuration.options), truth)
-
-
-def accuracy_of(baked: Primitive, truth: dict) -> dict:
-    """Angle stats, w mismatches and the output contract of an already baked primitive."""
-    angle, w_ok = vertex_errors(baked, truth)
-    result = summarize(angle)
-    result["w_mismatch"] = int(np.count_nonzero(~w_ok))
-    result["contract"] = contract(baked.tangents, baked.normals, baked.faces)
-    result["vertices_out"] = baked.vertex_count
-    return result

@@ -13,7 +13,7 @@ import os
 import numpy as np
 
 from ..errors import InputError
-from ..formats import FBX_FORMATS, USD_FORMATS
+from ..formats import FBX_FORMATS, GLTF_FORMATS, USD_FORMATS
 from ..mesh import Asset, Primitive
 from ..options import IngestOptions
 from .load import check_mesh_file, load_mesh
@@ -21,8 +21,6 @@ from .normals import repair_normals, vertex_normals
 from .unwrap import unwrap
 
 __all__ = ["load", "load_mesh", "prepare", "repair_normals", "unwrap", "unwrap_source", "vertex_normals"]
-
-GLTF_FORMATS = ("gltf", "glb")
 
 
 def load(path) -> Asset:
