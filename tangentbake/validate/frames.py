@@ -1,4 +1,5 @@
-"""Checks on supplied tangent data (and the normals it depends on): research notes §1.5, §7 1-6.
+"""Checks on supplied tangent data (and the normals it depends on): docs/research/normalmap-validation.md,
+sections 1.5 and 7 (items 1-6).
 
 Per primitive, whole-array: finite; unit length (two levels: the Khronos validator's 0.00674,
 an error, and float precision 1e-4, a warning; normalized-BYTE data is judged only against its
@@ -8,9 +9,9 @@ w = -sign(dot(cross(N, dP/du), dP/dv)) (tangents.triangle_frames computes exactl
 MikkTSpace's sign of the UV determinant alone, which every MikkTSpace baker writes and which
 differs from it on triangles wound clockwise about their normals (docs/conventions.md); the rule
 with more agreeing triangles among those is the one the data follows, and it is reported; and
-agreement with tangents computed
-fresh by every method in ValidateOptions.compare (from tangentbake.options.METHODS), as the
-fraction of vertices whose direction is off by more than 1 and 10 degrees.
+agreement with tangents computed fresh by every method in ValidateOptions.compare (from
+tangentbake.options.METHODS), as the fraction of vertices whose direction is off by more than 1
+and 10 degrees.
 
 A fresh bake may split vertices (mirrored seams); each split copy maps back through
 ``source_vertex``, and a supplied vertex is compared with its closest copy, so data that was
@@ -31,7 +32,6 @@ from ..tangents import bake_tangents, triangle_frames
 from .findings import Finding, finding
 
 BYTE_UNIT_ERROR = QUANTIZED_UNIT_TOLERANCE  # |1 - |v|| of signed 8-bit quantization, the validator's bound
-SHORT_UNIT_ERROR = 1e-4  # signed 16-bit quantization stays well inside float precision's 1e-4 here
 SHORT_ONE = 32767  # a normalized SHORT's value is q / 32767
 
 
