@@ -282,6 +282,14 @@ def test_fan_frames_do_not_depend_on_the_thread_ranges(monkeypatch):
     assert single[3] == several[3] and single[5] is several[5] is True
 
 
+def test_fans_above_32_bit_corner_numbers_run_the_numpy_version():
+    # the compiled fans number corners in 32 bits: from 2^31 corners on, fan_frames' twin decides
+    # for the numpy version (a range stands in for faces: only its length is read)
+    below, above = range((2**31 - 1) // 3), range((2**31 - 1) // 3 + 1)
+    assert 3 * len(below) < 2**31 <= 3 * len(above)
+    assert mikktspace._corners_fit_32_bits(None, None, below) and not mikktspace._corners_fit_32_bits(None, None, above)
+
+
 def test_corner_weights_wide_and_scalar_identical_to_numpy():
     # the AVX2 lanes (where the CPU has them) and the scalar loop against numpy's projections and
     # fpmath.acos, on random triangles with repeated, NaN and infinite positions and NaN normals

@@ -327,7 +327,12 @@ def components(nodes: int, rows: np.ndarray, cols: np.ndarray):
     return count, labels.astype(np.int64)
 
 
-@kernels.twin(native.mikk_fan_frames, when=lambda positions, normals, faces, *_: 3 * len(faces) < 2**31)
+def _corners_fit_32_bits(positions, normals, faces, *rest, **named) -> bool:
+    """Whether the compiled fans can number the corners (in 32 bits)."""
+    return 3 * len(faces) < 2**31
+
+
+@kernels.twin(native.mikk_fan_frames, when=_corners_fit_32_bits)
 def fan_frames(positions, normals, faces, welded, tangent_dir, orientation, flt_min, vanished):
     """Steps 3 to 5 where no triangle groups with anything: (group (3m,) int64 per corner, -1 on
     triangles without orientation; frames (groups, 4): per group label the unit frame of
