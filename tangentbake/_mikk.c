@@ -20,11 +20,13 @@
  *   fan, each set's root its smallest corner.
  * mikk_fan_labels: the sets numbered by their smallest corner, over every corner (what
  *   scipy.sparse.csgraph.connected_components and _native.c's components number).
+ * mikk_corner_weights: each corner's weight, the angle between its edges projected on its
+ *   normal's plane, over ranges of triangles (sixteen corners at a time with AVX2).
  * mikk_fan_frames: per group, the sum over its corners of the triangle's unit tangent direction
- *   projected on the corner's normal plane, weighted by the angle between the corner's projected
- *   edges (mikktspace.group_sums: per corner slot, in triangle order, the three slot sums added in
- *   slot order), made unit, orthogonalized once against the normal of its last corner, and made
- *   unit again (mikktspace._group_frames), with the flag of a sum that vanished.
+ *   projected on the corner's normal plane, times the corner's weight (mikktspace.group_sums: per
+ *   corner slot, in triangle order, the three slot sums added in slot order), made unit,
+ *   orthogonalized once against the normal of its last corner, and made unit again
+ *   (mikktspace._group_frames), with the flag of a sum that vanished.
  *
  * The arithmetic is the numpy version's, term by term, and the module is compiled without
  * floating-point contraction; the angles are det_acos (_native.h), fpmath.acos's twin. FLT_MIN,
