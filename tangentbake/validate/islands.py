@@ -1,24 +1,22 @@
-"""UV islands rasterized into a normal map, and the checks that need them (§3.2, §3.4, §3.5).
+"""UV islands rasterized into a normal map, and the checks that need them (docs/research/normalmap-validation.md,
+sections 3.2, 3.4 and 3.5).
 
 The texels are the UV rasterizer's (``tangentbake/uvraster.py``, the one ``convert`` and
 ``bake-map`` use): a texel belongs to an island when its centre lies in one of the island's
-triangles by that module's edge rule (inside, or on an edge the triangle owns: top-left). Where
-islands overlap (primitives stacked on the same UVs, mirrored halves), the texel goes to the
-island of the **highest** triangle index (primitives in order, then faces), as it always has in
-validate's reports; ``convert`` and ``bake-map`` give such a texel to the lowest index instead
-(``uvraster.rasterize``). UVs are glTF's
-(v down), so texel (x, y) has its centre at u = (x + 0.5) / W, v = (y + 0.5) / H. Each triangle
-is assigned the [0, 1) tile of its centroid and its texels wrap, as a REPEAT sampler does; a
-primitive whose UVs span more than one tile (a tiling texture) gets no island checks (UV_TILED).
+triangles by that module's edge rule (inside, or on an edge the triangle owns: top-left). Texel
+centres, not conservative coverage: a texel a triangle only grazes is reached by the bilinear
+footprint anyway, and the padding check covers it. Where islands overlap (primitives stacked on
+the same UVs, mirrored halves), the texel goes to the island of the **highest** triangle index
+(primitives in order, then faces), as it always has in validate's reports; ``convert`` and
+``bake-map`` give such a texel to the lowest index instead (``uvraster.rasterize``). UVs are
+glTF's (v down), so texel (x, y) has its centre at u = (x + 0.5) / W, v = (y + 0.5) / H. Each
+triangle is assigned the [0, 1) tile of its centroid and its texels wrap, as a REPEAT sampler
+does; a primitive whose UVs span more than one tile (a tiling texture) gets no island checks
+(UV_TILED).
 
 Islands are the connected components of triangles sharing an edge whose two ends have the same
 UV coordinates (welded by value, so vertices split for normals or tangents do not cut islands
 apart, and UV seams do).
-
-Alternatives: a per-triangle Python loop (trimesh's and most bakers' approach) is simple but
-costs ~10 us per triangle in Python overhead, 1 s per 100k triangles; conservative rasterization
-would also count texels a triangle only grazes, which the bilinear footprint reaches anyway and
-the padding check covers.
 """
 
 from __future__ import annotations

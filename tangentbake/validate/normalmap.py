@@ -1,4 +1,5 @@
-"""Checks on a tangent-space normal-map image (research notes §3.1-§3.3, §7 items 7-14).
+"""Checks on a tangent-space normal-map image (docs/research/normalmap-validation.md, sections 3.1-3.3
+and 7, items 7-14).
 
 Order of work, all whole-array over the texels (a mesh, when given, restricts the statistics to
 texels inside its UV islands):
@@ -10,8 +11,9 @@ texels inside its UV islands):
    by the fraction of sampled texels it makes unit length, counted only on texels where the
    hypotheses disagree (near-flat texels fit all of them and say nothing). A hypothesis other
    than the standard one is reported only when it explains markedly more texels. This reads the
-   numbers of §2.5 (median |n| 1.28 and flat colour ~54 after an sRGB decode, 1.20 and ~187
-   after an encode) off the pixels instead of hard-coding them, and they go into the message.
+   numbers of that page's section 2.5 (median |n| 1.28 and flat colour ~54 after an sRGB decode,
+   1.20 and ~187 after an encode) off the pixels instead of hard-coding them, and they go into
+   the message.
 3. Unit length within the quantization of the effective bit depth, z <= 0, object space, clipping.
 4. Green convention (green.py), then the with-mesh island checks (islands.py).
 5. Stored mip levels: renormalized, consistent with the level above, not flipped.
@@ -92,7 +94,7 @@ def transfer(c: np.ndarray, curve, scale: int | None) -> np.ndarray:
 def decode(pixels: np.ndarray, *, signed: bool, two_channel: bool) -> np.ndarray:
     """(h, w, 3) float64 normals from stored values (c in [0, 1], or signed vectors).
 
-    Two-channel data gets z = sqrt(max(0, 1 - x^2 - y^2)) (BC5 / RG maps, §2.4).
+    Two-channel data gets z = sqrt(max(0, 1 - x^2 - y^2)) (BC5 / RG maps, docs/research/normalmap-validation.md section 2.4).
     """
     if two_channel:
         xy = pixels[..., :2] if signed else 2.0 * pixels[..., :2] - 1.0
@@ -114,7 +116,7 @@ def _percent(x: float) -> str:
     return f"{100 * x:.1f}%" if x < 0.995 or x == 1 else f"{100 * x:.2f}%"
 
 
-def _hypotheses(c: np.ndarray, tol_standard: float, scale: int | None = None) -> dict[str, np.ndarray]:
+def _hypotheses(c: np.ndarray, scale: int | None = None) -> dict[str, np.ndarray]:
     """| |n| - 1 | per sampled texel under each decoding hypothesis; c is (k, 3) codes in [0, 1]
     (integer codes / ``scale``, see transfer)."""
 
@@ -426,7 +428,7 @@ def _check_encoding(m: _Map) -> None:
     t, out, stats = m.t, m.out, m.stats
     sampled, weights = _sampled_texels(m, m.stats["texels_checked"])
     total = len(sampled) if weights is None else int(weights.sum())
-    devs = _hypotheses(sampled, m.tol, code_scale(m.image))
+    devs = _hypotheses(sampled, code_scale(m.image))
     stack = np.stack(list(devs.values()))
     informative = (stack.max(axis=0) - stack.min(axis=0)) > 2.0 * HYPOTHESIS_TOLERANCE
     fits = {}
