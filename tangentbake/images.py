@@ -166,7 +166,7 @@ def _size_problem(width: int, height: int, max_pixels: int, what: str = "declare
     )
 
 
-def _check_declared_size(header: bytes, name: str, report_path, max_pixels: int, prefix: str) -> None:
+def _check_declared_size(header: bytes, report_path, max_pixels: int, prefix: str) -> None:
     size = declared_size(header)
     if size is not None and _too_large(size[0], size[1], 1, max_pixels):
         raise InputError(report_path, f"{prefix}{_size_problem(size[0], size[1], max_pixels)}")
@@ -398,7 +398,7 @@ def read_stored(
         raise InputError(report_path, f"{prefix}cannot read the file ({error.strerror or error})") from None
     if not header:
         raise InputError(report_path, f"{prefix}file is empty")
-    _check_declared_size(header, name, report_path, max_pixels, prefix)
+    _check_declared_size(header, report_path, max_pixels, prefix)
     if header[:12] == KTX2_MAGIC:
         return _read_ktx2(path, name, report_path, max_pixels, mips, min_channels, max_channels, memory)
     module = oiio()
@@ -436,7 +436,7 @@ def read_stored_bytes(
         raise InputError(
             report_path, f"{name}: not a PNG, JPEG, WebP or DDS image (unrecognized bytes{', declared ' + mime if mime else ''})"
         )
-    _check_declared_size(data[:HEADER_BYTES], name, report_path, max_pixels, "")
+    _check_declared_size(data[:HEADER_BYTES], report_path, max_pixels, "")
     folder = tempfile.mkdtemp(prefix="tangentbake-image-")
     temp = Path(folder) / f"image{suffix}"
     try:
