@@ -8,8 +8,8 @@ For a triangle with corners p0, p1, p2 and UVs (u, v):
     B   = (du1*e2 - du2*e1) / det            (= dP/dv)
 
 Degeneracy is decided by scale-relative tests so that uniformly scaling positions or UVs never
-changes a decision (DirectXMesh's absolute |det| <= 1e-4 makes a 200x200 grid reverse its frames;
-see the tangent anchors report (docs/research/tangent-anchors.md), D5):
+changes a decision (DirectXMesh's absolute |det| <= 1e-4 makes a 200x200 grid reverse its frames:
+docs/research/tangent-anchors.md, D5):
 
 * UV-degenerate: |det| <= UV_EPSILON * |uv_e1| * |uv_e2| (the sine of the UV corner angle is ~0,
   including zero-length UV edges);
@@ -22,10 +22,11 @@ B = w * cross(N, T) must point toward decreasing v, so w = -sign(N . (T x B)). S
 T x B = (e1 x e2) / det, that is w = -sign(det) * sign(N . (e1 x e2)), where N is the sum of the
 triangle's corner normals, so w is one value per triangle by construction.
 
-The ``seed`` variant reproduces the 2011 tutorial this project started from: it normalizes both
-position edges and both UV edges before solving (wrong for anisotropic or sheared UVs: 20.18 deg
-on the tangent anchors report (docs/research/tangent-anchors.md)'s section 6 triangle) and falls back to T = (1, 0, 0), B = (0, 0, 1) when
-|det| < 1e-6 of the normalized edges.
+The ``seed`` variant is the "normalize the edges first" method common in tutorials, kept for
+comparison: it normalizes both position edges and both UV edges before solving (wrong for
+anisotropic or sheared UVs: 20.18 deg on the worked triangle of docs/research/tangent-anchors.md,
+section 6) and falls back to T = (1, 0, 0), B = (0, 0, 1) when |det| < 1e-6 of the normalized
+edges.
 """
 
 from __future__ import annotations
@@ -181,7 +182,7 @@ def _block_frames(p, t, n, faces, method, uv_epsilon, position_epsilon, full_wei
     normal, twice_area, finite, position_degenerate, angle = _triangle_geometry(e1, e2, det, position_epsilon)
     # 3. UV degeneracy
     if method == "seed":
-        # The tutorial's variant: normalize the edges first. Kept faithfully for comparison.
+        # The seed variant: normalize the edges first. Kept faithfully for comparison.
         e1, e2, d1, d2 = (list(unit(np.stack(v, axis=1)).T) for v in (e1, e2, d1, d2))
         det = d1[0] * d2[1] - d2[0] * d1[1]
         uv_degenerate = ~(np.abs(det) >= SEED_DET_EPSILON)
@@ -274,12 +275,12 @@ def _tangent_direction(e1, e2, d1, d2, det, det_sign, twice_area, full_weight_ra
 
 def _seed_frames(tangent, e1, e2, d1, d2, det_sign, face_normal, uv_degenerate, handedness):
     """The seed variant's (m, 3) tangent and bitangent; its degenerate triangles get the
-    tutorial's fixed frame and, in ``handedness`` (in place), the sign the tutorial gives it."""
+    variant's fixed frame and, in ``handedness`` (in place), the sign the variant gives it."""
     bitangent = np.stack([(d1[0] * e2[k] - d2[0] * e1[k]) * det_sign for k in range(3)])
     bitangent = unit(bitangent.T)
     tangent = tangent.T.copy()
-    # Degenerate seed triangles still contribute the tutorial's fixed frame; its handedness
-    # is then decided from that frame exactly as the tutorial does (B against N x T).
+    # Degenerate seed triangles still contribute the fixed frame; its handedness is then
+    # decided from that frame as the variant does (B against N x T).
     tangent[uv_degenerate] = (1.0, 0.0, 0.0)
     bitangent[uv_degenerate] = (0.0, 0.0, 1.0)
     n_unit = unit(np.stack(face_normal, axis=1)[uv_degenerate])

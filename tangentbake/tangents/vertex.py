@@ -11,21 +11,19 @@ Order of work, all whole-array:
    without seams has exactly the input's vertex layout.
 3. Each corner contributes the triangle's unit tangent direction times its weight (corner angle
    by default). Unit directions, not dP/du itself: a triangle with a nearly collapsed UV has a
-   huge |dP/du| and would dominate the sum (tangent anchors report (docs/research/tangent-anchors.md), D4); with unit directions its say is
-   bounded by its corner angle.
+   huge |dP/du| and would dominate the sum (docs/research/tangent-anchors.md, D4); with unit
+   directions its say is bounded by its corner angle.
 4. The sum is orthogonalized against N (Gram-Schmidt) and normalized.
 5. A vertex with no usable contribution (only degenerate triangles, or contributions that cancel)
    inherits from neighbouring vertices across mesh edges, breadth-first, projected onto its own
    normal plane; a vertex that no good frame reaches gets a deterministic fallback frame
    orthogonal to N: N x (the world axis least aligned with N).
 
-The scatter-add of corners into vertices is one np.bincount per component (see arrays.py).
-Projecting each corner's contribution onto its vertex normal before summing (as MikkTSpace does)
-was the first version. Summing first and projecting once per vertex (the order docs/conventions.md gives) costs
-0.05 s instead of 0.21 s on 1M triangles; the two agree within 2e-6 deg on analytic meshes and
-differ where normals are far from the face planes (mean 0.05 deg, max 3.3 deg on Avocado), where
-the summed form agrees better with Avocado's shipped tangents (99.75% of vertices within
-cos 0.99, against 99.51%). Matching a MikkTSpace baker is the mikktspace method's job.
+The scatter-add of corners into vertices is one np.bincount per component (see arrays.py). The
+sum is projected once per vertex (the order docs/conventions.md gives), not corner by corner
+before summing as MikkTSpace does: four times faster, and closer to shipped tangents where the
+two differ (docs/accuracy.md, "Sum, then project"). Matching a MikkTSpace baker is the
+mikktspace method's job.
 """
 
 from __future__ import annotations
