@@ -6,7 +6,6 @@ configuration files they are read from) and the JSON Schemas of the project's ow
 from __future__ import annotations
 
 import json
-from importlib import resources
 
 SCHEMAS = (
     "validate-report",
@@ -23,4 +22,6 @@ def schema(name: str) -> dict:
     """The JSON Schema ``tangentbake/schemas/NAME.json`` shipped with the package."""
     if name not in SCHEMAS:
         raise KeyError(f"no schema {name!r} (known: {', '.join(SCHEMAS)})")
+    from importlib import resources  # lazy: 20 ms of start-up every command paid
+
     return json.loads(resources.files("tangentbake").joinpath("schemas", f"{name}.json").read_text("utf-8"))

@@ -33,7 +33,6 @@ import re
 import urllib.parse
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
-from xml.sax.saxutils import escape, quoteattr
 
 from .. import __version__
 
@@ -129,10 +128,14 @@ def _clean(text) -> str:
 
 
 def _xml_text(text) -> str:
+    from xml.sax.saxutils import escape  # lazy: it imports urllib.request, http.client and email (40 ms)
+
     return escape(_clean(text))
 
 
 def _attr(text) -> str:
+    from xml.sax.saxutils import quoteattr
+
     return quoteattr(_clean(text))
 
 
