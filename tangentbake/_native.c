@@ -369,70 +369,16 @@ done:
 }
 
 /*
- * The MikkTSpace evaluation (tangents/mikktspace.py, "evaluate each group"), in two passes:
- *
- * mikk_angles(positions, normals, faces, angles, flt_min, atan_table): for corner k of triangle
- * f, the edges to the previous and the next corner projected on the corner's normal plane and
- * made unit (if longer than flt_min), and the arccos of their dot product clipped to [-1, 1] into
- * angles[k * m + f] ((3, m) f64).
+ * The MikkTSpace evaluation where triangles group with anything (tangents/mikktspace.py's
+ * group_sums; the corner weights are _mikk.c's mikk_corner_weights):
  *
  * mikk_sums(normals, faces, tangent_dir, weights, group, use, summed, flt_min): per corner slot k, the
- * triangle's unit tangent direction projected the same way, times its weight, summed into its
- * group in triangle order (what np.bincount does), and the three slot sums added to summed
- * ((groups, 3) f64, zeroed by the caller) in slot order. Corners of triangles without use or
- * without a group (< 0) add nothing.
+ * triangle's unit tangent direction projected on the corner's normal plane (made unit if longer
+ * than flt_min), times the corner's weight (weights (3m,), corner 3f + k), summed into its group
+ * in triangle order (what np.bincount does), and the three slot sums added to summed ((groups, 3)
+ * f64, zeroed by the caller) in slot order. Corners of triangles without use or without a group
+ * (< 0) add nothing.
  */
-static PyObject *mikk_angles(PyObject *self, PyObject *args)
-{
-    Py_buffer bp, bn, bf, bc, batan;
-    double flt_min;
-    AtanTable atan_table;
-    if (!PyArg_ParseTuple(args, "y*y*y*w*dy*", &bp, &bn, &bf, &bc, &flt_min, &batan))
-        return NULL;
-    PyObject *result = NULL;
-    if (!read_atan_table(&batan, &atan_table)) goto done;
-    Py_ssize_t n = bp.len / (3 * (Py_ssize_t)sizeof(double));
-    Py_ssize_t m = bf.len / (3 * (Py_ssize_t)sizeof(int64_t));
-    if (!check_length(&bp, 3 * n, sizeof(double), "positions") || !check_length(&bn, 3 * n, sizeof(double), "normals") ||
-        !check_length(&bf, 3 * m, sizeof(int64_t), "faces") || !check_length(&bc, 3 * m, sizeof(double), "angles"))
-        goto done;
-    const double *P = bp.buf, *N = bn.buf;
-    const int64_t *F = bf.buf;
-    double *angles = bc.buf;
-    Py_ssize_t bad = -1;
-
-    Py_BEGIN_ALLOW_THREADS
-    for (int k = 0; k < 3 && bad < 0; k++) {
-        int next = (k + 1) % 3, previous = (k + 2) % 3;
-        for (Py_ssize_t f = 0; f < m; f++) {
-            int64_t here = F[3 * f + k], after = F[3 * f + next], before = F[3 * f + previous];
-            if (here < 0 || here >= n || after < 0 || after >= n || before < 0 || before >= n) {
-                bad = f;
-                break;
-            }
-            const double *ph = P + 3 * here, *pn = P + 3 * after, *pp = P + 3 * before, *nv = N + 3 * here;
-            double e_previous[3] = {pp[0] - ph[0], pp[1] - ph[1], pp[2] - ph[2]};
-            double e_next[3] = {pn[0] - ph[0], pn[1] - ph[1], pn[2] - ph[2]};
-            double v1[3], v2[3];
-            project_unit(e_previous, nv, flt_min, v1);
-            project_unit(e_next, nv, flt_min, v2);
-            double c = v1[0] * v2[0] + v1[1] * v2[1] + v1[2] * v2[2];
-            /* NaN stays NaN, as np.clip */
-            angles[k * m + f] = det_acos(&atan_table, c < -1.0 ? -1.0 : (c > 1.0 ? 1.0 : c));
-        }
-    }
-    Py_END_ALLOW_THREADS
-
-    result = none_unless_bad_index(bad, n);
-done:
-    PyBuffer_Release(&bp);
-    PyBuffer_Release(&bn);
-    PyBuffer_Release(&bf);
-    PyBuffer_Release(&bc);
-    PyBuffer_Release(&batan);
-    return result;
-}
-
 static PyObject *mikk_sums(PyObject *self, PyObject *args)
 {
     Py_buffer bn, bf, bt, bw, bg, bu, bs;
@@ -472,7 +418,7 @@ static PyObject *mikk_sums(PyObject *self, PyObject *args)
             }
             double vos[3];
             project_unit(tangent + 3 * f, N + 3 * vertex, flt_min, vos);
-            double w = W[k * m + f];
+            double w = W[3 * f + k];
             double *s = partial + 3 * g;
             s[0] += w * vos[0];
             s[1] += w * vos[1];
@@ -1488,7 +1434,6 @@ static PyMethodDef methods[] = {
     {"mikk_weld", mikk_weld, METH_VARARGS, "Welded index per vertex (bitwise-equal position, normal, UV)."},
     {"mikk_adjacency", mikk_adjacency, METH_VARARGS, "Partner of every directed edge (MikkTSpace adjacency)."},
     {"mikk_triangles", mikk_triangles, METH_VARARGS, "Per-triangle terms of MikkTSpace (degeneracy, orientation, direction)."},
-    {"mikk_angles", mikk_angles, METH_VARARGS, "Projected corner angles (MikkTSpace's weights)."},
     {"mikk_sums", mikk_sums, METH_VARARGS, "Per-group sums of weighted projected tangent directions (MikkTSpace)."},
     {"mikk_fan_index", mikk_fan_index, METH_VARARGS, "Corners sorted by welded index (MikkTSpace's fans, tangentbake/_mikk.c)."},
     {"mikk_fan_roots", mikk_fan_roots, METH_VARARGS, "Each corner's group root in a range of fans (tangentbake/_mikk.c)."},

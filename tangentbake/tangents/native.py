@@ -99,18 +99,23 @@ def components(nodes: int, rows, cols) -> tuple[int, np.ndarray]:
 
 
 def mikk_group_sums(positions, normals, faces, tangent_dir, group, contributes_face, groups: int, flt_min) -> np.ndarray:
-    """mikktspace.group_sums compiled, in two passes (the corner weights by fpmath.acos's C twin):
-    (groups, 3) weighted sums of the projected unit tangent directions."""
+    """mikktspace.group_sums compiled, in two passes (the corner weights by fpmath.acos's C twin,
+    in threads over ranges of triangles): (groups, 3) weighted sums of the projected unit tangent
+    directions."""
     positions, normals = _c(positions, np.float64), _c(normals, np.float64)
     faces = _c(faces, np.int64)
-    angles = np.zeros((3, len(faces)))
-    _native.mikk_angles(positions, normals, faces, angles, float(flt_min), ATAN_TABLE)
+    weights = np.zeros(3 * len(faces))
+
+    def weigh(lo, hi):  # four corners at a time where the CPU has AVX2 (the same bits)
+        _native.mikk_corner_weights(positions, normals, faces, lo, hi, weights, float(flt_min), True, ATAN_TABLE)
+
+    _on_ranges(weigh, len(faces))
     summed = np.zeros((groups, 3))
     _native.mikk_sums(
         normals,
         faces,
         _c(tangent_dir, np.float64),
-        angles,
+        weights,
         _c(group, np.int64),
         _c(contributes_face, np.uint8),
         summed,
