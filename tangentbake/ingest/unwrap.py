@@ -1,70 +1,12 @@
 """UV unwrapping with xatlas, for meshes that arrive without UVs.
 
-Choices and what was measured (xatlas 0.0.11, 2-core machine):
-
-- Orientation. xatlas lays charts out in texel coordinates whose y is the image row: with
-  ``create_image`` on Spot, 100 % of face centroids land on chart pixels at row = v·height and
-  only 76 % (about the background ratio) at row = (1 − v)·height. So its normalized output is
-  already the glTF convention (v = 0 at the image top) and is returned unflipped.
-- Mirroring. xatlas picks each chart's basis independently: on Spot 40 of 76 charts come out
-  mirrored (negative UV area for counter-clockwise faces), ``fix_winding`` does not change that
-  (it only makes a chart consistent with itself). Mirrored charts are legitimate; the tangent
-  stage gives them w = −1 and splits the seam vertices by handedness. Flipping them afterwards
-  was not done: xatlas packs charts by their rasterized footprint, so a mirrored chart may
-  overlap its neighbours.
-- Packing for baking: charts are laid out at the texel density xatlas itself estimates for a
-  1024-texel atlas (2048 or 4096 for large meshes, below), with 4 texels of padding between
-  charts. That estimate assumes 75 % coverage; at the ≈ 0.49 reached, the atlas grows to about
-  1,270-1,300 texels, so the gap is about 3.2 texels of a 1024² bake (1.6 at 512²): a baker's
-  dilation of 1-2 texels per chart at 1K does not bleed one chart into another. xatlas's
-  ``bilinear`` (a texel reserved around each chart) and 90° chart turns are off (see :func:`pack`).
-- Precision and scale. xatlas takes float32; positions are centred and divided by their extent
-  first so large world coordinates keep their digits and uniform scaling or translating the
-  mesh gives the same UVs.
-- Speed: charts per partition, one joint pack. xatlas's charting grows faster than the mesh
-  (13k triangles 1.8 s, 70k 27 s, 100k 60 s as one mesh) and no chart option (``max_cost``,
-  ``max_iterations``) changed that. So the triangles are cut into compact spatial partitions of
-  at most :data:`PART_TRIANGLES` (recursive median splits of the face centroids along the longest
-  axis, all parts of one depth at once) and each partition is charted as a mesh of its own.
-  Partition borders become chart borders (more seams); measured on the bunny: one mesh 48
-  charts, utilization 0.54, stretch 1.08; partitions of 1,000 triangles 289 charts, 0.47 and
-  1.03, about 18× faster.
-- Charting on all cores. Groups of :data:`CHUNK_PARTS` partitions are charted in one xatlas
-  atlas each (:func:`chart_chunk`), the groups spread over worker processes (so a primitive of
-  a few partitions, and the Python work between xatlas calls, can use every core; opt-in, see
-  :func:`unwrap`'s ``workers``: by default they are charted in this process); each chart
-  comes back at the scale of its 3D surface and all of them are packed once, as one UV mesh
-  (:func:`pack`), at the texels per unit xatlas would estimate for the 3D meshes. The groups
-  are fixed by partition number, not by worker count, so the atlas is the same bytes with 1 or
-  N workers (tested). Charting uses ``max_iterations = 0`` (one pass of chart growing, no
-  re-seeding): 40 % less charting time for the same stretch (bunny 1.031 → 1.032, torus
-  1.022 either way), with more charts on the scan (289 → 382).
-- Overlaps. xatlas leaves a few charts that are not one-to-one in UV (it does not catch every
-  boundary that crosses itself or fan that wraps past a full turn): before this repair the bunny
-  covered 3 texel centres twice at 4096², a 100k torus with vertex noise of a third of an edge
-  156 (tests/test_unwrap.py). After charting, each chunk's charts are screened exactly and
-  whole-array (:func:`suspect_charts`: one winding, no boundary edges meeting, every vertex fan
-  covering its first edge's direction once); only charts that fail are tested triangle by
-  triangle (:func:`overlapping_pairs`, exact orientation signs), and of each overlapping pair one
-  triangle is cut out as a piece of its own, moved away so the joint pack places it apart
-  (:func:`separate_overlaps`). The bunny: 4 of 382 charts screened out, 1 triangle cut; the
-  noisy torus 126 of 3,886, 44 cut; utilization and stretch unchanged to the third digit. The
-  pack's float32 output can still leave corners a rounding error (~1e-4 texel at 1300 texels)
-  inside a neighbour, which no texel centre at 4096² falls in on these meshes.
-- Atlas size grows with the mesh (:func:`atlas_resolution`), so the 4-texel gaps between many
-  charts do not eat the atlas: 1024 texels up to 150k triangles, then 2048, 4096 above 600k.
-- Quality is measured on every unwrap (``report``): chart count, utilization (the fraction of
-  the unit square covered by UV triangles) and area stretch, exp of the area-weighted mean of
-  |log(UV-area share / 3D-area share)| over the triangles (1 is no stretch); ``bake --json``
-  shows them per primitive.
-- Determinism. The same input gives byte-identical output across runs and processes (tested in
-  two subprocesses).
-- Bad geometry. xatlas returns NaN UVs when every triangle it is given has zero area (in the
-  float32 it works in: coincident or collinear corners, or a mesh whose scale collapses once
-  normalized). Zero-area triangles are left out of its input and take the UVs of their vertices
-  afterwards (a new vertex at (0, 0) where none was made); a mesh of nothing else is an
-  :class:`InputError`, and so are non-finite positions and any non-finite or out-of-range UV
-  xatlas still returns: the unwrap never hands on NaN.
+xatlas alone charts large meshes slowly, leaves a few charts that overlap themselves and returns
+NaN on zero-area input, so around it: positions are centred and scaled first (xatlas's float32
+keeps their digits, and scaling or moving the mesh changes nothing); the mesh is cut into compact
+partitions charted in fixed groups (in this process or on workers: the same bytes either way) and
+packed once for baking (4 texels between charts, an atlas that grows with the mesh); charts that
+are not one-to-one in UV are repaired; zero-area triangles are kept out of xatlas's input and
+non-finite output is refused. docs/unwrap.md has each choice and what was measured to make it.
 """
 
 from __future__ import annotations
@@ -80,10 +22,10 @@ import numpy as np
 from ..arrays import classes
 from ..errors import InputError, InternalError, MissingDependency
 
-# Packing target in texels and the gap kept between charts (see the module note).
+# Packing target in texels and the gap kept between charts (docs/unwrap.md, "Packing for baking").
 _RESOLUTION = 1024
 _PADDING = 4
-# Triangles per partition charted on its own (see the module note).
+# Triangles per partition charted on its own (docs/unwrap.md, "Speed").
 PART_TRIANGLES = 1000
 # Partitions charted together in one xatlas atlas: one task of the process pool. Fixed, so the
 # work is cut the same way whatever the number of workers (and the output with it).
@@ -207,7 +149,7 @@ def chart_chunk(meshes: list) -> tuple[list, int]:
         atlas.add_mesh(points, faces)
     chart_options = xatlas.ChartOptions()
     # One pass of chart growing, no re-seeding iterations: 40 % less charting time, same
-    # stretch, more charts on scans (see the module note).
+    # stretch, more charts on scans (docs/unwrap.md, "Charting on all cores").
     chart_options.max_iterations = 0
     pack_options = xatlas.PackOptions()
     pack_options.resolution = 0
@@ -240,7 +182,7 @@ def chart_chunk(meshes: list) -> tuple[list, int]:
             )
         )
     # Triangles that fold over their chart or overlap it elsewhere become charts of their own
-    # (see the module note), tested on the chunk's meshes together (one xatlas atlas: its charts
+    # (docs/unwrap.md, "Overlaps"), tested on the chunk's meshes together (one xatlas atlas: its charts
     # lie apart) in their layout here; the joint pack then lays the pieces apart.
     vertex_base = np.cumsum([0] + [len(item[2]) for item in result])
     all_uvs = np.concatenate([item[2] for item in result])
@@ -331,7 +273,7 @@ def unwrap(positions, faces, report: dict | None = None, workers: int | None = N
     vertex_map : (k,) int64, the input vertex each output vertex was made from
 
     report, when given, receives the atlas quality: charts, partitions, resolution,
-    utilization, stretch (see the module note).
+    utilization, stretch (docs/unwrap.md, "Quality report").
     """
     try:
         import xatlas  # noqa: F401 (fail here, before any worker starts)
