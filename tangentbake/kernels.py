@@ -6,10 +6,9 @@ beside the code that uses it (fpmath.py, tangents/triangle.py, vertex.py, mikkts
 validate/green.py, validate/normalmap.py, bakemap/raycast.py, bakemap/shade.py) and the compiled
 one in fpmath.py, tangents/native.py, validate/native.py or beside its twin in bakemap/, which
 only moves arrays into and out of the C code. ``@twin(compiled)`` on the numpy version makes the
-one function callers use; it runs
-the compiled version when ``available()`` (the extension was built, which ``pip install`` does
-wherever a C compiler is present, and TANGENTBAKE_NATIVE=0 does not turn it off; read at every
-call, so a test can switch it) and the numpy one otherwise. Both give the same bits
+one function callers use; it runs the compiled version when ``available()`` (the extension was
+built, which ``pip install`` does wherever a C compiler is present, and TANGENTBAKE_NATIVE=0 does
+not turn it off; read at every call, so a test can switch it) and the numpy one otherwise. Both give the same bits
 (tests/test_native.py and tests/test_fpmath.py hold every registered pair to that).
 
 The C code holds no tuned number of its own: every epsilon and every coefficient (fpmath's atan
