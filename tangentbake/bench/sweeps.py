@@ -22,8 +22,8 @@ Why these meshes:
   exactly, so any error is numerical or a threshold firing. The 30 degree rotation keeps the
   truth away from the axes, where fallback frames would be right by accident.
 * ``uv-det-neighbour``: a six-triangle fan with healthy UVs in which one triangle's UV corner is
-  squashed to relative determinant s (tangent anchors report (docs/research/tangent-anchors.md) D4, section 7 case 5): how far the shared
-  vertices swing. Its private corner has no meaningful truth and is only contract-checked.
+  squashed to relative determinant s (docs/research/tangent-anchors.md, D4 and section 7 case 5):
+  how far the shared vertices swing. Its private corner has no meaningful truth and is only contract-checked.
 * ``sliver``: a 4x4 plane (uv = R(30) xy) with one extra triangle on its border whose apex
   approaches the border edge: aspect ratio (edge / height) s. Its UVs follow the same affine
   map, so its dP/du is the plane's: error is pure numerical cancellation or thresholds.
