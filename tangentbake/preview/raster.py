@@ -58,7 +58,7 @@ class TriangleSetup:
         e_i is *not* divided by the area: the barycentric is b_i = e_i / (e0 + e1 + e2), and
         the perspective-correct weights need only ratios, so the division is never done. One
         contiguous row per coefficient, because the tile kernel gathers each coefficient on
-        its own (the former (k, 3, 3) layout made every write and gather strided).
+        its own (a (k, 3, 3) layout would make every write and gather strided).
     depth : (3, k) float64, the triangle's depth plane z(px, py) = d0·px + d1·py + d2.
     inv_w : (3, k) float64, 1 / w at the three corners (perspective correction of the winners).
     box : (4, k) int64, inclusive pixel bounds x0, x1, y0, y1 (one row each, as ``edges``).
