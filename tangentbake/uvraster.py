@@ -57,10 +57,6 @@ import numpy as np
 
 PAIRS = 1 << 18  # (triangle, row) pairs per chunk
 TEXELS = 1 << 15  # covered texels per chunk (measured: the per-texel math runs ~1.7x faster than at 1 << 16)
-# Texels: how far outside its triangle rounding can put a covered centre (the crossings are
-# computed to ~1e-16 of the coordinates' size), so the weights lie in [0, 1] up to this over the
-# triangle's size. The edge rule itself has no tolerance.
-EDGE_TOLERANCE = 1e-6
 
 
 @dataclass
