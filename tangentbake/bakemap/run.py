@@ -228,17 +228,19 @@ def _bake_map(low_path, high_path, output_path, options: BakeMapOptions) -> dict
     if not (distance > 0.0 and np.isfinite(distance)):
         raise InputError(low_path, "LOW has no extent to measure --distance against; give an absolute --distance")
 
-    mark = time.perf_counter()
-    bvh = raycast.build(high.positions, high.faces)
-    timings["build"] = time.perf_counter() - mark
-
     width, height = options.size
     s = int(round(options.samples**0.5))
     stats = Rasterization(width * s, height * s)
     texels = width * height
+    # allocated before the tree: in the memory HIGH's reading freed (the CLI keeps freed memory
+    # in its heap), not above it
     sums = np.zeros((3, texels), dtype=np.float64)
     hits_per_texel = np.zeros(texels, dtype=np.uint8)  # counts of at most 16 samples
     samples_per_texel = np.zeros(texels, dtype=np.uint8)
+
+    mark = time.perf_counter()
+    bvh = raycast.build(high.positions, high.faces)
+    timings["build"] = time.perf_counter() - mark
     singular = 0
     progress.update("bake-map", step="rays", total=float(texels))
 
