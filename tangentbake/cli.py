@@ -64,8 +64,10 @@ class _LazyGroup(click.Group):
             if type(error).__name__ == "NoArgsIsHelpError":  # a bare `tangentbake`: the help
                 click.echo(error.format_message(), err=True)
                 sys.exit(error.exit_code)
-            message = error.format_message()
             ctx = getattr(error, "ctx", None)
+            if isinstance(error, click.NoSuchOption) and error.possibilities and ctx is not None:
+                error.possibilities = _current_spellings(ctx.command, error.possibilities)
+            message = error.format_message()
             if ctx is not None and isinstance(error, click.UsageError):
                 message += f" (see '{ctx.command_path} --help')"
             click.echo(f"tangentbake: error: {one_line(message)}", err=True)
@@ -120,6 +122,16 @@ class _LazyGroup(click.Group):
                 return super().resolve_command(ctx, [lowered, *args[1:]])
             ctx.fail(f"no such command {name!r}; the commands are {', '.join(known)}{suggestion(name, known)}")
         return super().resolve_command(ctx, args)
+
+
+def _current_spellings(command, flags) -> list[str]:
+    """``flags`` (click's guesses for a mistyped option) with each deprecated spelling replaced
+    by the option it stands for: --overwrit suggests --replace-tangents, not --overwrite."""
+    current = {}
+    for param in command.params:
+        for flag, _ in getattr(param, "aliases", ()):
+            current[flag] = param.opts[-1]
+    return list(dict.fromkeys(current.get(flag, flag) for flag in flags))
 
 
 def _one_vocabulary(command) -> None:

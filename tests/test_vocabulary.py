@@ -203,6 +203,15 @@ def test_a_mistyped_choice_on_the_command_line_is_one_line_with_the_suggestion(t
     )
 
 
+def test_a_mistyped_option_is_answered_with_the_current_spelling(tmp_path):
+    result = invoke("bake", SPOT, "-o", tmp_path / "x.glb", "--overwrit")
+    assert result.exit_code == 2 and not (tmp_path / "x.glb").exists()
+    assert one_line(result) == (
+        "tangentbake: error: No such option '--overwrit'. Did you mean '--replace-tangents'? (see 'main bake --help')"
+    )
+    assert "'--method'" in one_line(invoke("bench", "--metods", "exact"))
+
+
 def test_green_takes_gl_dx_in_any_case():
     for spelling, canonical in (("DX", "directx"), ("Gl", "opengl"), ("DirectX", "directx"), ("OPENGL", "opengl")):
         assert parsed("validate", "--green", spelling, "x.png")["green"] == canonical
