@@ -129,8 +129,6 @@ def _with_normals(primitive: Primitive, options: IngestOptions):
 
 def _check_uvs(primitive: Primitive) -> None:
     """UVs kept for baking must be finite (every loader checks; this guards the stage itself)."""
-    import numpy as np
-
     bad = ~np.isfinite(primitive.uvs).all(axis=1)
     if bad.any():
         raise InputError(
