@@ -16,7 +16,8 @@ import numpy as np
 from .. import arrays, fpmath
 from ..errors import InputError, OutputError
 from .device import FaultSchedule
-from .scene import TEXTURE_DTYPE, PreviewOptions, build_scene, reference_method
+from .options import reference_method
+from .scene import TEXTURE_DTYPE, PreviewOptions, build_scene
 
 __all__ = [
     "render_preview",

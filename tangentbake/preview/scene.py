@@ -19,7 +19,7 @@ from ..errors import InputError
 from ..gltf.material import apply_uv_transform, texture_sources, uv_transform
 from ..gltf.material import texcoord as texcoord_of
 from ..mesh import Asset, Primitive
-from .options import CULL_MODES, ENCODINGS, GREEN, MAX_FOV, TANGENT_SOURCES, PreviewOptions, reference_method  # noqa: F401
+from .options import PreviewOptions
 from .shading import CLAMP_TO_EDGE, MIRRORED_REPEAT, REPEAT
 
 # --------------------------------------------------------------------------- camera
