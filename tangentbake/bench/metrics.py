@@ -16,8 +16,7 @@ from .. import fpmath
 from ..arrays import cross as _cross
 from ..arrays import dot as _dot
 from ..arrays import norm as _norm
-from ..contract import ORTHOGONAL_TOLERANCE, UNIT_TOLERANCE  # noqa: F401 (re-exported)
-from ..contract import measure as contract  # noqa: F401 (re-exported)
+from ..contract import measure as contract  # noqa: F401 (re-exported: suite.py and agreement.py check through it)
 from ..options import METHODS, WEIGHTS, TangentOptions
 
 

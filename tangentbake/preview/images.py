@@ -21,7 +21,7 @@ import numpy as np
 
 from ..errors import InputError, OutputError
 from ..files import plain_file_mode
-from ..gltf.material import linear_to_srgb, srgb_to_linear  # noqa: F401 (re-exported)
+from ..gltf.material import linear_to_srgb, srgb_to_linear
 from ..images import DEFAULT_MAX_PIXELS, read_stored, read_stored_bytes
 from ..images import first_line as _first_line
 from ..images import oiio as _oiio
