@@ -580,3 +580,18 @@ def test_mesh_conversions_are_byte_identical_across_simd_levels_and_kernels(tmp_
     assert len(set(digests.values())) == 1, digests
     assert reports["installed"] == reports["simd-off"] == reports["numpy-kernels"]
     assert reports["installed"]["texels"]["dilated"] > 0
+
+
+@pytest.mark.parametrize("neighbours", [4, 8])
+def test_the_first_frontier_is_scipys_binary_dilation_of_the_covered_mask(neighbours):
+    from tangentbake.convert.dilate import OFFSETS, _grown
+
+    structure = np.zeros((3, 3), dtype=bool)
+    structure[1, 1] = True
+    for dy, dx in OFFSETS[neighbours]:
+        structure[1 + dy, 1 + dx] = True
+    rng = np.random.default_rng(neighbours)
+    for _ in range(100):
+        height, width = (int(n) for n in rng.integers(1, 30, 2))
+        mask = rng.random((height, width)) < rng.random()
+        assert np.array_equal(_grown(mask, OFFSETS[neighbours]), ndimage.binary_dilation(mask, structure=structure))

@@ -25,18 +25,12 @@ OFFSETS = {
 def dilate(vectors: np.ndarray, covered: np.ndarray, passes: int, neighbours: int = 8) -> np.ndarray:
     """Dilate in place. vectors : (3, h·w) float64; covered : (h, w) bool (updated).
     Returns (h, w) bool: the texels filled."""
-    from scipy import ndimage
-
     height, width = covered.shape
     offsets = OFFSETS[neighbours]
-    structure = np.zeros((3, 3), dtype=bool)
-    structure[1, 1] = True
-    for dy, dx in offsets:
-        structure[1 + dy, 1 + dx] = True
     filled = np.zeros_like(covered)
     flat_covered = covered.reshape(-1)
     flat_filled = filled.reshape(-1)
-    index = np.flatnonzero(ndimage.binary_dilation(covered, structure=structure) & ~covered)
+    index = np.flatnonzero(_grown(covered, offsets) & ~covered)
     for done in range(passes):
         if len(index) == 0:
             break
@@ -70,3 +64,18 @@ def dilate(vectors: np.ndarray, covered: np.ndarray, passes: int, neighbours: in
             candidates = np.unique(np.concatenate(near))
             index = candidates[~flat_covered[candidates]]
     return filled
+
+
+def _grown(mask: np.ndarray, offsets) -> np.ndarray:
+    """The mask with every texel that has a set neighbour at one of ``offsets`` set too (no wrap):
+    a binary dilation by shifted ORs (scipy.ndimage's import alone cost a 2048² bake 0.4 s)."""
+    grown = mask.copy()
+    height, width = mask.shape
+    for dy, dx in offsets:
+        # grown[r, c] |= mask[r + dy, c + dx] where that neighbour is inside the image.
+        rows = slice(max(0, -dy), height - max(0, dy))
+        columns = slice(max(0, -dx), width - max(0, dx))
+        source_rows = slice(max(0, dy), height - max(0, -dy))
+        source_columns = slice(max(0, dx), width - max(0, -dx))
+        grown[rows, columns] |= mask[source_rows, source_columns]
+    return grown
