@@ -4,7 +4,6 @@ walker use these lists before any mesh library is loaded)."""
 GLTF_FORMATS = ("gltf", "glb")
 # Read in this process (OBJ and STL through trimesh's parsers, PLY and OFF by tangentbake.ingest).
 IN_PROCESS_FORMATS = ("obj", "ply", "stl", "off")
-TRIMESH_FORMATS = IN_PROCESS_FORMATS  # the former name, kept for callers
 # Scene formats read with their nodes, materials and every attribute (FBX through ufbx, USD through usd-core).
 FBX_FORMATS = ("fbx",)
 USD_FORMATS = ("usd", "usda", "usdc", "usdz")

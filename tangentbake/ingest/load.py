@@ -58,7 +58,6 @@ from ..formats import (  # noqa: F401 (re-exported)
     IN_PROCESS_FORMATS,
     PYMESHLAB_FORMATS,
     SCENE_FORMATS,
-    TRIMESH_FORMATS,
 )
 from ..mesh import Asset, Primitive, PrimitiveStats
 

@@ -1,4 +1,4 @@
-"""Which way is green? The integrability (curl) test of research notes §3.2.
+"""Which way is green? The integrability (curl) test of docs/research/normalmap-validation.md §3.2.
 
 A tangent-space map of a height field h stores slopes: with image rows r growing downward and
 the OpenGL (+Y up) convention, dh/dx = -nx/nz and dh/dr = +ny/nz. A gradient field has no curl,
@@ -12,9 +12,9 @@ difference of gr = +ny/nz, clip both at their 99th percentile (seams, outliers),
 s is exactly antisymmetric under a green flip, so a map and its flip never get the same verdict;
 the failure modes are |s| ~ 0 (one-directional or separable relief, h = f(x) + g(y) has no
 cross derivative: "inconclusive") and content that is not height-like (baked atlases carry
-low-poly shading compensation and seams; their tile votes still decide, §3.2 measurements).
+low-poly shading compensation and seams; their tile votes still decide, docs/research/normalmap-validation.md §3.2 measurements).
 
-Decision rule (§3.2, tightened; ``decide``): a verdict only when every piece of evidence points
+Decision rule (docs/research/normalmap-validation.md §3.2, tightened; ``decide``): a verdict only when every piece of evidence points
 the same way, clearly: the mips scoring at least 0.1 from 0 are all on one side, the median
 score over mips 0..3 (box-filtered and renormalized here, whatever mips the file stores) is at
 least 0.15 from 0, at least 80 % of the 128^2 tiles with |s| > 0.2 agree, and a Frankot-Chellappa
@@ -588,7 +588,7 @@ def decide(
         # |median| >= green_min_score > floor puts the median on the counting mips' side.
         return (GL if side > 0 else DX), "curl score"
     reason = f"weak evidence (|median score| {abs(median):.3f} < {t.green_min_score})"
-    # Baked atlases score weakly as a whole but their islands are near-unanimous (§3.2:
+    # Baked atlases score weakly as a whole but their islands are near-unanimous (normalmap-validation.md §3.2:
     # Lantern 214/214 tiles): when weakness is the only thing missing, a clear island majority on
     # the evidence's side decides.
     if islands:

@@ -4,7 +4,7 @@ The stored values are kept (uint8/uint16 codes, float32 for half and float data)
 on demand, a band of rows at a time (MapImage.band): integer data becomes c = code / max in
 [0, 1], float data is kept as stored (a float map may hold signed vectors, see normalmap.py).
 No colour conversion is ever applied: a PNG always reports ``oiio:ColorSpace =
-srgb_rec709_scene`` (research notes §2.5), but a normal map's values are linear data, and a
+srgb_rec709_scene`` (docs/research/normalmap-validation.md §2.5), but a normal map's values are linear data, and a
 transfer curve applied on read would manufacture exactly the gamma damage the checks look for.
 """
 
