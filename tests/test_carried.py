@@ -558,7 +558,7 @@ def test_an_image_view_a_sparse_accessor_reads_too_is_split(tmp_path):
     source = write(tmp_path / "in", tree, blob, images=("normal.png",), glb=True)
     assert ("BUFFER_VIEW_TARGET_OVERRIDE", "/images/1/bufferView") in serious(source)
     out = tmp_path / "out" / "quad.glb"
-    summary = baked(source, out, "--overwrite")
+    summary = baked(source, out, "--replace-tangents")
     assert summary["carried"] == [] and serious(out) == set()
 
 
@@ -685,3 +685,111 @@ def test_a_property_no_schema_defines_is_kept_and_named(tmp_path):
     assert {(f["code"], f["severity"], f["pointer"]) for f in summary["carried"]} == {(c, "warning", p) for c, p in expected}
     assert assert_clean_or_carried(out, summary) == expected
     assert _split(out)[0]["textures"][1]["a"] == 1
+
+
+def test_a_material_factor_outside_its_range_is_carried_at_the_value(tmp_path):
+    tree, blob = quad()
+    tree["materials"][0]["emissiveFactor"] = [1.5, 0, -1]
+    tree["materials"][0]["pbrMetallicRoughness"]["roughnessFactor"] = 2
+    source = write(tmp_path / "in", tree, blob)
+    expected = {
+        ("VALUE_NOT_IN_RANGE", "/materials/0/emissiveFactor/0"),
+        ("VALUE_NOT_IN_RANGE", "/materials/0/emissiveFactor/2"),
+        ("VALUE_NOT_IN_RANGE", "/materials/0/pbrMetallicRoughness/roughnessFactor"),
+    }
+    assert expected <= serious(source)
+    out = tmp_path / "out" / "quad.gltf"
+    summary = baked(source, out)
+    assert assert_clean_or_carried(out, summary) == expected
+    assert {f["severity"] for f in summary["carried"]} == {"error"}
+    _strict_refuses(source, tmp_path, "VALUE_NOT_IN_RANGE at /materials/0/emissiveFactor/0")
+
+
+def test_a_texture_set_the_primitive_lacks_is_carried(tmp_path):
+    # materials/0/.../texCoord = 2147483648 (a value of the fuzzer's wrong ones)
+    tree, blob = quad()
+    tree["materials"][0]["pbrMetallicRoughness"]["baseColorTexture"]["texCoord"] = 2147483648
+    source = write(tmp_path / "in", tree, blob)
+    pointer = "/meshes/0/primitives/0/material"
+    assert ("MESH_PRIMITIVE_TOO_FEW_TEXCOORDS", pointer) in serious(source)
+    out = tmp_path / "out" / "quad.glb"
+    summary = baked(source, out)
+    assert assert_clean_or_carried(out, summary) == {("MESH_PRIMITIVE_TOO_FEW_TEXCOORDS", pointer)}
+
+
+def test_a_normal_map_on_a_set_past_a_gap_names_the_gap_it_leaves(tmp_path):
+    # normalTexture.texCoord = 2 on a primitive with only TEXCOORD_0: the bake unwraps into
+    # TEXCOORD_2, so the sets skip 1 (a reader ignores them) and the base colour's set is gone.
+    tree, blob = quad()
+    tree["materials"][0]["normalTexture"]["texCoord"] = 2
+    source = write(tmp_path / "in", tree, blob)
+    out = tmp_path / "out" / "quad.glb"
+    summary = baked(source, out)
+    assert "TEXCOORD_2" in _split(out)[0]["meshes"][0]["primitives"][0]["attributes"]
+    assert assert_clean_or_carried(out, summary) == {
+        ("MESH_PRIMITIVE_INDEXED_SEMANTIC_CONTINUITY", "/meshes/0/primitives/0/attributes"),
+        ("MESH_PRIMITIVE_TOO_FEW_TEXCOORDS", "/meshes/0/primitives/0/material"),
+    }
+
+
+def test_a_byte_offset_without_a_buffer_view_is_dropped(tmp_path):
+    # accessors/N/bufferView deleted: the accessor is zeros, its byteOffset 0 depends on nothing
+    tree, blob = quad({"COLOR_0": (np.ones((4, 4), dtype="<f4"), 5126, False)})
+    color = tree["accessors"][3]
+    del color["bufferView"]
+    color["byteOffset"] = 0
+    source = write(tmp_path / "in", tree, blob)
+    assert ("UNSATISFIED_DEPENDENCY", "/accessors/3/byteOffset") in serious(source)
+    out = tmp_path / "out" / "quad.glb"
+    summary = baked(source, out)
+    assert summary["carried"] == [] and serious(out) == set()
+
+
+def test_a_kept_tangent_without_normal_is_carried(tmp_path):
+    # meshes/0/primitives/0/attributes/NORMAL deleted from a primitive the bake keeps
+    tree, blob = _kept_with_tangents()
+    del tree["meshes"][0]["primitives"][0]["attributes"]["NORMAL"]
+    source = write(tmp_path / "in", tree, blob)
+    pointer = "/meshes/0/primitives/0/attributes/TANGENT"
+    assert ("MESH_PRIMITIVE_TANGENT_WITHOUT_NORMAL", pointer) in serious(source)
+    out = tmp_path / "out" / "quad.gltf"
+    summary = baked(source, out)
+    assert summary["primitives"][0]["status"] == "kept"
+    assert assert_clean_or_carried(out, summary) == {
+        ("MESH_PRIMITIVE_TANGENT_WITHOUT_NORMAL", pointer),
+        ("MESH_PRIMITIVE_GENERATED_TANGENT_SPACE", "/meshes/0/primitives/0/material"),  # its normal map
+    }
+    assert {f["severity"] for f in summary["carried"]} == {"warning"}
+
+
+@pytest.mark.parametrize("suffix", [".gltf", ".glb"])
+def test_a_wrong_declared_image_type_is_set_from_the_bytes(tmp_path, suffix):
+    # images/0/mimeType = "x" (and "") on images named by a uri
+    tree, blob = quad()
+    tree["images"][0]["mimeType"] = "x"
+    tree["images"][1]["mimeType"] = ""
+    source = write(tmp_path / "in", tree, blob)
+    assert {("VALUE_NOT_IN_LIST", "/images/0/mimeType"), ("TEXTURE_INVALID_IMAGE_MIME_TYPE", "/textures/1/source")} <= serious(
+        source
+    )
+    out = tmp_path / "out" / f"quad{suffix}"
+    summary = baked(source, out)
+    assert summary["carried"] == [] and serious(out) == set()
+    written = _split(out)[0] if suffix == ".glb" else json.loads(out.read_text())
+    assert [image["mimeType"] for image in written["images"][:2]] == ["image/png", "image/png"]
+
+
+def test_an_image_in_an_empty_buffer_view_is_dropped_and_named(tmp_path):
+    # bufferViews/N/byteLength = 0 on an embedded image's view
+    tree, blob = quad()
+    _embedded(tree, blob, 1, b"")
+    source = write(tmp_path / "in", tree, blob, images=("normal.png",), glb=True)
+    view = tree["images"][1]["bufferView"]
+    assert ("VALUE_NOT_IN_RANGE", f"/bufferViews/{view}/byteLength") in serious(source)
+    out = tmp_path / "out" / "quad.glb"
+    summary = baked(source, out)
+    assert [(f["code"], f["severity"], f["pointer"]) for f in summary["carried"]] == [
+        ("VALUE_NOT_IN_RANGE", "warning", f"/bufferViews/{view}/byteLength")
+    ]
+    assert serious(out) == set()
+    assert len(_split(out)[0]["images"]) == 1

@@ -216,7 +216,22 @@ def repair_data_uri(image: dict, index: int, image_mime, found: list) -> None:
         return
     if header[5:].split(";")[0] != mime:
         image["uri"] = f"data:{mime};base64,{payload}"
+    repair_declared_mime(image, mime)
     found.extend(image_findings(data, f"/images/{index}", f"image {index} (a data: URI)"))
+
+
+IMAGE_MIME_TYPES = ("image/jpeg", "image/png", "image/webp", "image/ktx2", "image/avif", "image/vnd-ms.dds")
+
+
+def repair_declared_mime(image: dict, mime: str | None) -> None:
+    """A uri image's optional ``mimeType``: set to what its bytes are (``mime``), or, when they
+    are no image it knows and the declared type is none glTF allows, dropped (it said nothing)."""
+    if "mimeType" not in image:
+        return
+    if mime is not None:
+        image["mimeType"] = mime
+    elif image["mimeType"] not in IMAGE_MIME_TYPES:
+        del image["mimeType"]
 
 
 def check_view_images(builder, image_mime, found: list) -> None:
@@ -440,8 +455,12 @@ def _same_bounds(declared, actual: np.ndarray, is_float: bool) -> bool:
 
 
 def repair_accessors(builder, found: list) -> None:
-    """Bounds recomputed where wrong or required and missing; NaN or infinite floats carried."""
+    """Bounds recomputed where wrong or required and missing; NaN or infinite floats carried; a
+    byteOffset (of 0: the reader refuses others) on an accessor without a buffer view dropped."""
     tree = builder.json
+    for accessor in tree.get("accessors", []):
+        if "bufferView" not in accessor:
+            accessor.pop("byteOffset", None)
     required = _bounds_required(tree)
     draco = _draco_accessors(tree)
     for index, accessor in enumerate(tree.get("accessors", [])):
@@ -850,3 +869,142 @@ def check_unknown_properties(tree: dict, found: list) -> None:
                         f"{kind} property '{key}' is not glTF's; kept",
                     )
                 )
+
+
+# --- materials and the sets of attributes they use ---------------------------------------------
+
+# Material factors glTF bounds (glTF 2.0 5.19-5.22): (owner path, key, low, high); arrays bound
+# each element.
+_FACTOR_RANGES = (
+    ((), "emissiveFactor", 0.0, 1.0),
+    ((), "alphaCutoff", 0.0, None),
+    (("pbrMetallicRoughness",), "baseColorFactor", 0.0, 1.0),
+    (("pbrMetallicRoughness",), "metallicFactor", 0.0, 1.0),
+    (("pbrMetallicRoughness",), "roughnessFactor", 0.0, 1.0),
+    (("occlusionTexture",), "strength", 0.0, 1.0),
+)
+
+
+def check_material_values(tree: dict, found: list) -> None:
+    """Material factors outside the range glTF gives them (VALUE_NOT_IN_RANGE), kept as they are
+    (clamping would change the look): carried at each value."""
+    for m, material in enumerate(tree.get("materials", []) or []):
+        for owner_path, key, low, high in _FACTOR_RANGES:
+            owner, pointer = material, f"/materials/{m}"
+            for part in owner_path:
+                owner = owner.get(part) if isinstance(owner, dict) else None
+                pointer += f"/{part}"
+            if not isinstance(owner, dict) or key not in owner:
+                continue
+            value = owner[key]
+            items = (
+                [(f"{pointer}/{key}/{i}", v) for i, v in enumerate(value)]
+                if isinstance(value, list)
+                else [(f"{pointer}/{key}", value)]
+            )
+            for where, number in items:
+                if isinstance(number, (int, float)) and not isinstance(number, bool):
+                    if number < low or (high is not None and number > high):
+                        bounds = f"[{low:g}, {high:g}]" if high is not None else f"at least {low:g}"
+                        found.append(
+                            carried(
+                                "VALUE_NOT_IN_RANGE", ERROR, where, f"{where[1:].replace('/', '.')} = {number:g} is not {bounds}"
+                            )
+                        )
+
+
+_INDEXED_SEMANTICS = ("COLOR", "JOINTS", "TEXCOORD", "WEIGHTS")
+
+
+def _texture_infos(material: dict):
+    """texCoord of every textureInfo of a material (core and KHR_materials_*), a
+    KHR_texture_transform's texCoord taking its place."""
+    infos = [material.get("normalTexture"), material.get("occlusionTexture"), material.get("emissiveTexture")]
+    pbr = material.get("pbrMetallicRoughness")
+    if isinstance(pbr, dict):
+        infos += [pbr.get("baseColorTexture"), pbr.get("metallicRoughnessTexture")]
+    for extension in (material.get("extensions") or {}).values():
+        if isinstance(extension, dict):
+            infos += [value for key, value in extension.items() if key.endswith("Texture")]
+    for info in infos:
+        if isinstance(info, dict):
+            transform = (info.get("extensions") or {}).get("KHR_texture_transform")
+            texcoord = (
+                transform.get("texCoord") if isinstance(transform, dict) and "texCoord" in transform else info.get("texCoord", 0)
+            )
+            if isinstance(texcoord, int) and not isinstance(texcoord, bool):
+                yield texcoord
+
+
+def _needs_tangents(material) -> bool:
+    """Whether a material samples a tangent-space normal map (core or KHR_materials_*)."""
+    if not isinstance(material, dict):
+        return False
+    if "normalTexture" in material:
+        return True
+    extensions = material.get("extensions") or {}
+    anisotropy = extensions.get("KHR_materials_anisotropy")
+    return any(
+        isinstance(extension, dict) and any(key.endswith("NormalTexture") for key in extension)
+        for extension in extensions.values()
+    ) or (isinstance(anisotropy, dict) and "anisotropyTexture" in anisotropy)
+
+
+def check_tangents_have_normals(tree: dict, found: list) -> None:
+    """A kept TANGENT on a primitive without NORMAL (MESH_PRIMITIVE_TANGENT_WITHOUT_NORMAL), and a
+    normal-mapped primitive left without NORMAL or TANGENT (MESH_PRIMITIVE_GENERATED_TANGENT_SPACE):
+    warnings, carried."""
+    materials = tree.get("materials", []) or []
+    for m, mesh in enumerate(tree.get("meshes", [])):
+        for p, primitive in enumerate(mesh.get("primitives", [])):
+            attributes = primitive.get("attributes", {})
+            base = f"/meshes/{m}/primitives/{p}"
+            if "TANGENT" in attributes and "NORMAL" not in attributes:
+                message = "a TANGENT kept without a NORMAL"
+                found.append(carried("MESH_PRIMITIVE_TANGENT_WITHOUT_NORMAL", WARNING, f"{base}/attributes/TANGENT", message))
+            material = primitive.get("material")
+            if isinstance(material, int) and 0 <= material < len(materials) and _needs_tangents(materials[material]):
+                if "TANGENT" not in attributes or "NORMAL" not in attributes:
+                    message = f"material {material} has a normal map, the primitive no {'NORMAL' if 'TANGENT' in attributes else 'TANGENT'}"
+                    found.append(carried("MESH_PRIMITIVE_GENERATED_TANGENT_SPACE", WARNING, f"{base}/material", message))
+
+
+def check_attribute_sets(tree: dict, found: list) -> None:
+    """Indexed attribute sets (TEXCOORD_n, COLOR_n, JOINTS_n, WEIGHTS_n) must start at 0 without
+    gaps (MESH_PRIMITIVE_INDEXED_SEMANTIC_CONTINUITY; a reader ignores such a set), and a
+    material may only use TEXCOORD sets its primitive has (MESH_PRIMITIVE_TOO_FEW_TEXCOORDS):
+    kept input faults, carried."""
+    materials = tree.get("materials", []) or []
+    for m, mesh in enumerate(tree.get("meshes", [])):
+        for p, primitive in enumerate(mesh.get("primitives", [])):
+            base = f"/meshes/{m}/primitives/{p}"
+            counts = {}
+            for family in _INDEXED_SEMANTICS:
+                numbers = []
+                for semantic in primitive.get("attributes", {}):
+                    head, _, tail = semantic.partition("_")
+                    if head == family and tail.isdigit() and (tail == "0" or not tail.startswith("0")):
+                        numbers.append(int(tail))
+                counts[family] = len(numbers)
+                if numbers and max(numbers) + 1 != len(numbers):
+                    counts[family] = 0
+                    found.append(
+                        carried(
+                            "MESH_PRIMITIVE_INDEXED_SEMANTIC_CONTINUITY",
+                            ERROR,
+                            f"{base}/attributes",
+                            f"its {family}_n sets are not numbered 0 to {len(numbers) - 1}",
+                        )
+                    )
+            material = primitive.get("material")
+            if isinstance(material, int) and 0 <= material < len(materials) and isinstance(materials[material], dict):
+                wanted = max(_texture_infos(materials[material]), default=-1)
+                if wanted + 1 > counts["TEXCOORD"]:
+                    found.append(
+                        carried(
+                            "MESH_PRIMITIVE_TOO_FEW_TEXCOORDS",
+                            ERROR,
+                            f"{base}/material",
+                            f"material {material} uses TEXCOORD_{wanted}, which the primitive does not have",
+                        )
+                    )

@@ -545,6 +545,7 @@ def _place_images(
             found.extend(repair.image_findings(data, f"/images/{index}", f"{what} file '{source.name}'"))
             continue
         data = read_file_bytes(document, source, what)
+        repair.repair_declared_mime(image, image_mime(data))
         found.extend(repair.image_findings(data, f"/images/{index}", f"image {index} file '{source.name}'"))
         destination, folders = _copy_destination(out_dir, uri_relative_path(document, uri, what), uri, out_path)
         if str(destination) in finals:
@@ -568,7 +569,7 @@ def _embed(builder: _Builder, document: GltfDocument, image: dict, data: bytes, 
         )
     del image["uri"]
     image["bufferView"] = builder.add_view(data)
-    image.setdefault("mimeType", mime)
+    image["mimeType"] = mime  # required for a buffer view image; a declared one may be wrong
 
 
 def _link_normal_map(builder: _Builder, kind: str, out_path: Path, map_path, primitives: list[Primitive]) -> None:
@@ -628,7 +629,12 @@ def _missing_images(builder: _Builder, document: GltfDocument, kind: str, allow_
     tree = builder.json
     images = tree.get("images", []) or []
     missing = repair.missing_images(document, images, resolve_uri)
-    empty = [index for index, image in enumerate(images) if "uri" not in image and "bufferView" not in image]
+    views = tree.get("bufferViews", [])
+    empty = [
+        index
+        for index, image in enumerate(images)
+        if "uri" not in image and ("bufferView" not in image or views[image["bufferView"]]["byteLength"] == 0)
+    ]
     droppable = repair.can_drop_images(tree)
     if missing:
         named = ", ".join(f"image {index} '{urllib.parse.unquote(uri)}'" for index, uri in missing)
@@ -651,15 +657,16 @@ def _missing_images(builder: _Builder, document: GltfDocument, kind: str, allow_
                 repair.carried("IO_ERROR", repair.ERROR, f"/images/{index}/uri", f"image {index} file '{shown}' is missing")
             )
     for index in empty:
-        if droppable:
-            message = f"the input's image {index} has neither a uri nor a bufferView: dropped (the textures that showed it have no source)"
-            found.append(repair.carried("ONE_OF_MISMATCH", repair.WARNING, f"/images/{index}", message))
+        view = images[index].get("bufferView")
+        if view is None:
+            code, pointer, what = "ONE_OF_MISMATCH", f"/images/{index}", "has neither a uri nor a bufferView"
         else:
-            found.append(
-                repair.carried(
-                    "ONE_OF_MISMATCH", repair.ERROR, f"/images/{index}", f"image {index} has neither a uri nor a bufferView"
-                )
-            )
+            code, pointer, what = "VALUE_NOT_IN_RANGE", f"/bufferViews/{view}/byteLength", f"is an empty buffer view ({view})"
+        if droppable:
+            message = f"the input's image {index} {what}: dropped (the textures that showed it have no source)"
+            found.append(repair.carried(code, repair.WARNING, pointer, message))
+        else:
+            found.append(repair.carried(code, repair.ERROR, pointer, f"image {index} {what}"))
     if droppable and (missing or empty):
         repair.drop_images(tree, {index for index, _ in missing} | set(empty))
 
@@ -780,6 +787,9 @@ def write_asset(
         repair.check_attribute_values(builder, found)
         repair.check_attribute_alignment(tree, found)
         repair.check_unknown_properties(tree, found)
+        repair.check_material_values(tree, found)
+        repair.check_attribute_sets(tree, found)
+        repair.check_tangents_have_normals(tree, found)
         repair.check_view_images(builder, image_mime, found)
     if mode == "meshopt":
         compressed_writer.encode_meshopt_views(builder, meshopt_name)
