@@ -111,7 +111,9 @@ def _parse_thresholds(pairs: tuple[str, ...]) -> dict:
     type=click.Path(dir_okay=False, path_type=str),
     metavar="OUT.png",
     help="Draw the texel regions of the findings over the map (one input; a glTF with several normal maps gets "
-    "OUT.imageN.png for each); colour legend in docs/validate.md.",
+    "OUT.imageN.png for each). Colours: red texels pointing into the surface, orange not unit, yellow clipped, "
+    "magenta not finite, blue the islands voting for the other green, cyan outlines islands short of padding, "
+    "white boxes other findings' regions.",
 )
 @output_format_option(VALIDATE_FORMATS, default="text")
 @json_option("Print the report as JSON (schema tangentbake.validate/1) on stdout: --output-format json.")
