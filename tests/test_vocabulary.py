@@ -335,6 +335,17 @@ def test_bake_creates_the_output_folder_and_removes_it_when_it_fails(tmp_path):
     assert not (tmp_path / "new").exists()  # nothing left behind
 
 
+def test_convert_creates_the_output_folder_and_removes_it_when_it_fails(tmp_path):
+    result = invoke("convert", AVOCADO_MAP, "-o", tmp_path / "fixed" / "deep" / "map.png", "--green", "directx", "-q")
+    assert result.exit_code == 0, result.stderr
+    assert (tmp_path / "fixed" / "deep" / "map.png").stat().st_size > 0
+    broken = tmp_path / "broken.png"
+    broken.write_bytes(b"\x89PNG\r\n\x1a\n not a png")
+    result = invoke("convert", broken, "-o", tmp_path / "new" / "deeper" / "x.png")
+    assert result.exit_code == 2 and one_line(result).startswith("tangentbake: error: ")
+    assert not (tmp_path / "new").exists()  # nothing left behind
+
+
 def test_batch_creates_the_reports_folder(tmp_path):
     src = tmp_path / "src"
     src.mkdir()

@@ -154,10 +154,12 @@ def convert(
         from .gltf_maps import ALL_NORMAL_MAPS, convert_gltf_maps, parse_images
 
         chosen = parse_images(images if images is not None else ALL_NORMAL_MAPS)
-        summary = convert_gltf_maps(input, output, options, chosen)
+        with cli.output_folders(output):  # made as bake makes its output's folder (gone again on failure)
+            summary = convert_gltf_maps(input, output, options, chosen)
         emit_summary(summary, output_format, as_json, quiet, _asset_lines)
         return
-    summary = convert_map(input, output, options)
+    with cli.output_folders(output):
+        summary = convert_map(input, output, options)
     emit_summary(summary, output_format, as_json, quiet, _summary_lines)
 
 
