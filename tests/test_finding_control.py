@@ -129,6 +129,31 @@ def test_config_file_per_path_ignores_thresholds_and_pyproject_discovery(tree, t
     assert result.exit_code == 2 and "unknown key 'validate.ignor'" in result.stderr and str(bad) in result.stderr
 
 
+def test_the_config_names_the_green_convention_green_and_still_reads_convention(tree, tmp_path):
+    flipped = tree / "maps" / "flipped.png"
+    plain = validate(tree, flipped, "--json")
+    assert plain.exit_code == 1 and ("NORMALMAP_GREEN_FLIPPED", "error") in codes_of(plain)[str(flipped)]
+    config = tmp_path / "green.toml"
+    config.write_text('[validate]\ngreen = "directx"\n')
+    as_directx = validate(tree, flipped, "--config", config, "--json")
+    assert as_directx.exit_code == 0 and json.loads(as_directx.stdout)["options"]["convention"] == "dx"
+    assert as_directx.stderr == ""
+    config.write_text('[validate]\nconvention = "dx"\n')
+    old = validate(tree, flipped, "--config", config, "--json")
+    old_report, new_report = json.loads(old.stdout), json.loads(as_directx.stdout)
+    assert (
+        old_report["options"] == new_report["options"]
+        and old_report["files"][0]["findings"] == new_report["files"][0]["findings"]
+    )
+    assert old.stderr == f"tangentbake: warning: {config}: 'validate.convention' is deprecated; use 'validate.green'\n"
+    config.write_text('[validate]\nconvention = "dx"\ngreen = "gl"\n')
+    both = validate(tree, flipped, "--config", config)
+    assert both.exit_code == 2 and "give one of them" in both.stderr and both.stderr.count("\n") == 1
+    # the command line still wins over the file
+    config.write_text('[validate]\ngreen = "directx"\n')
+    assert validate(tree, flipped, "--config", config, "--green", "opengl", "-q").exit_code == 1
+
+
 def test_batch_takes_the_same_control(tmp_path):
     src = tmp_path / "src"
     shutil.copytree(FIXTURES / "Cube", src / "cube")

@@ -354,8 +354,8 @@ def _with_control(settings: dict, config, select, ignore, severity_overrides, ma
         max_findings=max_findings,
     )
     settings = dict(settings)
-    if "convention" in table:
-        settings["convention"] = CONVENTION_CODES.get(table["convention"], table["convention"])
+    if "green" in table:
+        settings["convention"] = CONVENTION_CODES.get(table["green"], table["green"])
     if "thresholds" in table:
         settings["thresholds"] = Thresholds().with_values(table["thresholds"]).as_dict()
     if not control.empty:

@@ -10,7 +10,7 @@ of a ``pyproject.toml``, found as :func:`find_config` says)::
     severity = { NORMALMAP_NOT_UNIT = "error", UV_STRETCH = "info" }
     max_findings = 50                          # per file, the most severe first
     strict = true                              # warnings fail the run (exit 1)
-    convention = "opengl"
+    green = "opengl"                           # the maps' green convention (was: convention)
     thresholds = { padding_px = 8 }
 
     [validate.per_path_ignores]                # glob = [code prefixes]
@@ -50,7 +50,8 @@ VALIDATE_TYPES = {
     "severity": (dict,),
     "max_findings": (int,),
     "strict": (bool,),
-    "convention": (str,),
+    "green": (str,),
+    "convention": (str,),  # the former name of green, read with a deprecation warning
     "thresholds": (dict,),
     "include": (list,),
     "exclude": (list,),
@@ -288,6 +289,13 @@ def check_validate_table(path, table) -> dict:
     """The [validate] table, every key and value checked (OptionsError naming file and key)."""
     if not isinstance(table, dict):
         raise OptionsError(f"{path}: [validate] must be a table")
+    if "convention" in table:
+        if "green" in table:
+            raise OptionsError(f"{path}: 'validate.convention' is the former name of 'validate.green'; give one of them")
+        from ..cli_options import warn
+
+        warn(f"{path}: 'validate.convention' is deprecated; use 'validate.green'")
+        table = {("green" if key == "convention" else key): value for key, value in table.items()}
     for key, value in table.items():
         if key not in VALIDATE_TYPES:
             raise OptionsError(f"{path}: unknown key 'validate.{key}' (known: {', '.join(sorted(VALIDATE_TYPES))})")
@@ -314,10 +322,10 @@ def check_validate_table(path, table) -> dict:
             from ..validate.options import Thresholds
 
             Thresholds().with_values(table["thresholds"])
-        if "convention" in table:
+        if "green" in table:
             from ..validate.options import CONVENTION_CODES, ValidateOptions
 
-            ValidateOptions(convention=CONVENTION_CODES.get(table["convention"], table["convention"]))
+            ValidateOptions(convention=CONVENTION_CODES.get(table["green"], table["green"]))
     except OptionsError as error:
         raise OptionsError(f"{path}: [validate]: {error}") from None
     return dict(table)

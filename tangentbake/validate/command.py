@@ -187,8 +187,8 @@ def validate(
         raise OptionsError("--normal-map applies to meshes without materials (OBJ, PLY, ...); a glTF names its own normal maps")
     config, table = validate_config(config_path)
     given = ctx.get_parameter_source("green") not in (ParameterSource.DEFAULT, ParameterSource.DEFAULT_MAP, None)
-    if not given and "convention" in table:
-        green = table["convention"]
+    if not given and "green" in table:
+        green = table["green"]
     convention = CONVENTION_CODES.get(green, green)
     control = FindingControl.from_table(table, root=None if config is None else config.parent).merged(
         select=split_codes(select),
