@@ -217,6 +217,35 @@ def test_percentile_from_order_statistics_is_numpys():
         assert weighted.percentile(q) == float(np.percentile(np.repeat(distinct, weights), q))
 
 
+def test_median_and_gathered_percentile_are_numpys_bits():
+    """bands.median (green's median mip score, step 2's median length, the mip check's median
+    angle) and Gathered.percentile select with np.partition instead of calling np.median and
+    np.percentile (whose first call imports numpy.ma): the same bits (the median's of signed
+    zeros and NaN too; a Gathered holds values >= +0)."""
+    rng = np.random.default_rng(11)
+    for n in [*range(1, 12), 100, 101, 4096, 4097]:
+        for trial in range(8):
+            values = rng.normal(size=n) * 10.0 ** int(rng.integers(-6, 6))
+            if trial % 3 == 1:
+                values = np.round(values, 1)
+            if trial % 4 == 2:
+                values = np.where(rng.random(n) < 0.5, 0.0, -0.0)  # only signed zeros
+            if trial == 7:
+                values[int(rng.integers(n))] = np.nan
+            expected = np.float64(np.median(values)).tobytes()
+            assert np.float64(B.median(values)).tobytes() == expected, (n, trial)
+            assert np.float64(B.median(list(values))).tobytes() == expected, (n, trial)
+            if trial == 7:
+                continue
+            values = np.abs(values)  # what a Gathered holds: | |n| - 1 | and tilt sines, >= +0
+            for q in (0, 5, 50, 95, 99, 100):
+                gathered = B.Gathered(n + 3)
+                gathered.add(values[: n // 2])
+                gathered.add(values[n // 2 :])
+                got = np.float64(gathered.percentile(q)).tobytes()
+                assert got == np.float64(np.percentile(values, q)).tobytes(), (n, trial, q)
+
+
 def test_big_levels_are_read_in_chunks_with_the_same_values(tmp_path, monkeypatch):
     from tangentbake import images
 

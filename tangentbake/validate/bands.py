@@ -147,7 +147,12 @@ class Gathered:
         return float(view[k])
 
     def percentile(self, q: float) -> float:
-        return float(np.percentile(self.values[: self.size], q, overwrite_input=True))
+        """np.percentile(values, q, overwrite_input=True) of values >= +0 (validate gathers
+        magnitudes): the same bits (percentile below), without np.percentile's numpy.ma import."""
+        view = self.values[: self.size]
+        ranks = percentile_ranks(self.size, q)
+        view.partition(ranks)
+        return percentile(lambda k: float(view[k]), self.size, q)
 
 
 WHOLE_BYTES = 320 << 20  # whole-level arrays the green check may hold per level (bytes); beyond it, it streams
@@ -262,6 +267,25 @@ def percentile(kth, n: int, q: float) -> float:
     gamma = np.float64(virtual - below)
     difference = b - a
     return float(b - difference * (1 - gamma) if gamma >= 0.5 else a + difference * gamma)
+
+
+def median(values) -> float:
+    """np.median of a 1-D sequence of floats, the same bits: the same selection (np.partition
+    at the middle rank or ranks and the last one), the middle value or the mean of the two
+    middle ones ((0 + a + b) / 2, as np.mean computes it), NaN when any value is NaN. np.median's
+    first call imports numpy.ma, about 10 ms of start-up."""
+    chosen = np.array(values, dtype=np.float64).reshape(-1)
+    n = chosen.size
+    if n == 0:
+        return float("nan")
+    middle = n // 2
+    chosen.partition([middle - 1, middle, -1] if n % 2 == 0 else [middle, -1])
+    if np.isnan(chosen[-1]):
+        return float("nan")
+    zero = np.float64(0.0)  # np.mean's sum starts from +0.0 (the median of -0.0 is 0.0)
+    if n % 2:
+        return float(zero + chosen[middle])
+    return float((zero + chosen[middle - 1] + chosen[middle]) / np.float64(2.0))
 
 
 def percentile_ranks(n: int, q: float) -> list[int]:

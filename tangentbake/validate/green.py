@@ -469,7 +469,7 @@ def green_from_source(source, thresholds, labels: np.ndarray | None = None) -> G
     t = thresholds
     mip_scores, tile_scores, island_sums, residual_gl, residual_dx = _scores(source, t, labels)
     scored = [s for s in mip_scores if s is not None]
-    median = float(np.median(scored)) if scored else None
+    median = _bands.median(scored) if scored else None
     result = GreenVerdict(INCONCLUSIVE, "too few usable texels", mip_scores, median, 0, 0, residual_gl, residual_dx)
     if island_sums is not None:
         result.islands = _island_votes(island_sums, t)

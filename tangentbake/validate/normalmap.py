@@ -407,7 +407,7 @@ def _median(values: np.ndarray, weights) -> float:
     """np.median of the texel multiset (values repeated ``weights`` times): the middle value, or
     the mean of the two middle ones, as np.median computes it."""
     if weights is None:
-        return float(np.median(values))
+        return _bands.median(values)
     order = np.argsort(values, kind="stable")
     values, ends = values[order], np.cumsum(weights[order])
     n = int(ends[-1])
@@ -1003,7 +1003,7 @@ def _check_mips(out: _Collector, image: MapImage, signed: bool, two_channel: boo
         got = current[:eh, :ew] / np.where(length[:eh, :ew] > 0, length[:eh, :ew], 1.0)[..., None]
         cosine = np.clip(_dot(got, expected), -1.0, 1.0)
         angle = fpmath.degrees(fpmath.acos(cosine[ok]))
-        median_angle = float(np.median(angle)) if angle.size else 0.0
+        median_angle = _bands.median(angle) if angle.size else 0.0
         report = {
             "level": level,
             "width": w,

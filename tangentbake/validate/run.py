@@ -18,10 +18,10 @@ from __future__ import annotations
 import contextlib
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ..errors import InputError, TangentbakeError
 from ..gltf.material import apply_uv_transform, texture_sources, uv_transform
-from ..mesh import Primitive
 from .findings import FileReport, Report, finding
 from .image import (
     IMAGE_SUFFIXES,
@@ -33,9 +33,11 @@ from .image import (
     read_map_bytes,
     sniff_suffix,
 )
-from .islands import MeshUV, build_islands
 from .normalmap import check_normal_map
 from .options import ValidateOptions
+
+if TYPE_CHECKING:
+    from ..mesh import Primitive
 
 GLTF_SUFFIXES = (".gltf", ".glb")
 COMPONENT_NAMES = {5126: "FLOAT", 5122: "SHORT", 5120: "BYTE", 5123: "UNSIGNED_SHORT", 5121: "UNSIGNED_BYTE"}
@@ -429,6 +431,8 @@ def _validate_gltf_image(report: FileReport, document, image_index: int, image_u
         return
     islands = None
     if options.mesh_checks:
+        from .islands import MeshUV, build_islands  # not imported for a map checked alone
+
         meshes = []
         for primitive, transform, _ in image_users:
             if primitive.uvs is None:
@@ -450,6 +454,7 @@ def _validate_gltf_image(report: FileReport, document, image_index: int, image_u
 
 def _validate_mesh(report: FileReport, path: Path, options: ValidateOptions, normal_map):
     from .. import ingest
+    from .islands import MeshUV, build_islands
 
     if not path.exists():
         raise InputError(path, "file not found")
