@@ -1,4 +1,4 @@
-"""Colour in validate's text report: only on a terminal (a real pty here) or with FORCE_COLOR, never
+"""Colour in validate's and batch's text reports: only on a terminal (a real pty here) or with FORCE_COLOR, never
 with a non-empty NO_COLOR (https://no-color.org), never in a file; the colours sit on the
 report's structure only (stripping them gives the plain text back)."""
 
@@ -138,3 +138,21 @@ def test_colour_enabled_reads_the_environment():
     assert colour_enabled(Pipe(), {"FORCE_COLOR": "1"}) and not colour_enabled(Pipe(), {"FORCE_COLOR": "0"})
     assert not colour_enabled(Pipe(), {"FORCE_COLOR": "1", "NO_COLOR": "x"})
     assert not colour_enabled(object(), {})
+
+
+def test_batch_paints_its_report_and_summary_line_the_same_way(maps, tmp_path):
+    from helpers import FIXTURES
+
+    src = tmp_path / "src"
+    src.mkdir()
+    (src / "spot.obj").write_bytes((FIXTURES / "Spot" / "spot_triangulated.obj").read_bytes())
+    (src / "broken.obj").write_text("v 0 0 0\nf 1 2 3\n")
+    args = ["batch", src, "-o", tmp_path / "out", "-j", "1", "--output-format", "text"]
+    plain = run_piped(args, environment())
+    assert plain.returncode == 1 and not ESCAPE.search(plain.stdout + plain.stderr)
+    forced = run_piped([*args, "--force"], environment(FORCE_COLOR="1"))
+    assert forced.returncode == 1
+    assert f"{RED}failed{RESET}" in forced.stdout and f"{GREEN}1 ok{RESET}" in forced.stderr
+    seconds = re.compile(r"\d+\.\d+ s")
+    assert seconds.sub("", ESCAPE.sub("", forced.stdout)) == seconds.sub("", plain.stdout)
+    assert not ESCAPE.search(run_piped([*args, "--force"], environment(FORCE_COLOR="1", NO_COLOR="1")).stdout)

@@ -308,7 +308,11 @@ def _run(src_dir, out_dir, options, merged, validate_settings, report_path, repo
         if report_format == "jsonl":
             click.echo(json.dumps(summary, separators=(",", ":"), ensure_ascii=False))
         else:
-            click.echo(render_report(report_format, result.records, summary), nl=False)
+            from ..report.formats import colour_enabled, colourize
+
+            text = render_report(report_format, result.records, summary)
+            coloured = report_format == "text" and colour_enabled(sys.stdout)  # a terminal, never with NO_COLOR
+            click.echo(colourize(text) if coloured else text, nl=False, color=coloured or None)
     else:
         _write_report(Path(report_path), result.records, summary, report_format)
     if html_path:
@@ -316,7 +320,10 @@ def _run(src_dir, out_dir, options, merged, validate_settings, report_path, repo
 
         write_batch_html(html_path, result, src_dir, out_dir, options, preview_size, progress.message)
     if not quiet:
-        click.echo(_summary_line(summary), err=True)
+        from ..report.formats import colour_enabled, colourize
+
+        line, coloured = _summary_line(summary), colour_enabled(sys.stderr)
+        click.echo(colourize(line) if coloured else line, err=True, color=coloured or None)
     sys.exit(summary["exit_code"])
 
 
