@@ -317,7 +317,7 @@ class BatchRunner:
 
         bake-map's --method replaces LOW's own TANGENT; without it LOW's valid TANGENT is kept
         and bake's default method bakes the rest. So a pair gets --method M when --method is
-        not the default or --overwrite is given, and no --method otherwise: ``batch --method M``
+        not the default or --replace-tangents is given, and no --method otherwise: ``batch --method M``
         is ``bake-map --method M``, plain ``batch`` is plain ``bake-map``."""
         from ..bakemap.options import BakeMapOptions
 

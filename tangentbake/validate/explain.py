@@ -289,7 +289,7 @@ EXPLANATIONS: dict[str, tuple[str, str]] = {
     ),
     "TANGENT_METHOD_DISAGREES": (
         "More than agreement_max_fraction of the vertices differ by more than agreement_degrees from tangents "
-        "freshly computed by every --compare method.",
+        "freshly computed by every --method compared.",
         "Bake the map and the mesh tangents with the same method (tangentbake bake ASSET -o FIXED.glb --method M --replace-tangents).",
     ),
     "TANGENT_METHOD_AGREES": (
