@@ -114,12 +114,24 @@ class BBox:
         self.first = self.last = None
 
     def add(self, y0: int, mask: np.ndarray) -> None:
+        self.merge(self.partial(y0, mask))
+
+    @staticmethod
+    def partial(y0: int, mask: np.ndarray):
+        """(first row, last row, columns) of the true texels of a band of rows from y0 (None
+        when there are none), to ``merge`` later in band order: bands boxed on threads."""
         rows = np.flatnonzero(mask.any(axis=1))
-        if len(rows):
-            self.columns |= mask.any(axis=0)
+        if not len(rows):
+            return None
+        return y0 + int(rows[0]), y0 + int(rows[-1]), mask.any(axis=0)
+
+    def merge(self, partial) -> None:
+        if partial is not None:
+            first, last, columns = partial
+            self.columns |= columns
             if self.first is None:
-                self.first = y0 + int(rows[0])
-            self.last = y0 + int(rows[-1])
+                self.first = first
+            self.last = last
 
     @property
     def value(self) -> list[int] | None:

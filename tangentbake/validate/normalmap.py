@@ -515,14 +515,29 @@ class _SpaceStats:
         unit length (black or white backgrounds, fill colours) say nothing about either. Texels
         facing away (more than 135 deg from +Z, FACING_AWAY_Z) are counted apart: no clipped slope
         of a tangent-space bake reaches them (see _check_texels)."""
-        self.count += int(np.count_nonzero(plausible))
+        self.merge(self.partial(y0, n, length, plausible, depth))
+
+    def partial(self, y0, n, length, plausible, depth):
+        """add's counts, box and integer part sums of one band, to ``merge`` in band order (the
+        part a band's thread computes)."""
         z = n[..., 2] / length
         into = (z < -depth) & plausible
-        self.into += int(np.count_nonzero(into))
-        self.away += int(np.count_nonzero((z < FACING_AWAY_Z) & plausible))
-        self.into_box.add(y0, into)
-        for k in range(3):
-            self.sums[k].add((n[..., k] / length)[plausible])
+        return (
+            int(np.count_nonzero(plausible)),
+            int(np.count_nonzero(into)),
+            int(np.count_nonzero((z < FACING_AWAY_Z) & plausible)),
+            BBox.partial(y0, into),
+            [self.sums[k].partial((n[..., k] / length)[plausible]) for k in range(3)],
+        )
+
+    def merge(self, partial) -> None:
+        count, into, away, into_box, sums = partial
+        self.count += count
+        self.into += into
+        self.away += away
+        self.into_box.merge(into_box)
+        for total, part in zip(self.sums, sums):
+            total.merge(part)
 
     def evidence(self, texels: int, t) -> dict:
         mean = [s.value / self.count for s in self.sums]
@@ -555,35 +570,60 @@ def _space_pass(m: _Map, everything: bool) -> _SpaceStats:
 
 
 def _texels_by_band(m: _Map, texels: int, with_space: bool, with_clipping: bool):
-    """Step 3's statistics, band by band over mip 0 (any data)."""
+    """Step 3's statistics, band by band over mip 0 (any data): each band's counts, boxes,
+    integer part sums and gathered values on the bands' threads (numpy releases the GIL in its
+    kernels), merged on the calling thread in band order, so the thread count changes no bit."""
     t = m.t
     acc = _TexelStats(m, texels)
     space = _SpaceStats(m) if with_space else None
     eps = 0.5 / (2**m.image.effective_bits - 1)
-    for y0, y1 in m.bands("texels"):
+
+    def band(y0, y1):
         data = m.data(y0, y1)
         n = m.normals(y0, y1, data)
         mask = m.rows(m.mask, y0, y1)
         length = _lengths(n)
         deviation = np.abs(length - 1.0)
         unit_ok = deviation <= m.tol
-        acc.unit += int(np.count_nonzero(unit_ok & mask))
-        acc.not_unit_box.add(y0, mask & ~unit_ok)
-        acc.deviation.add(deviation[mask])
         nz = n[..., 2]
         nonpositive = (nz <= 0.0) & mask
-        acc.nonpositive += int(np.count_nonzero(nonpositive))
-        acc.nonpositive_box.add(y0, nonpositive)
         safe = np.where(length > 0, length, 1.0)
-        acc.z_sum.add((nz / safe)[mask])
-        if space is not None:
-            space.add(y0, n, safe, mask & (deviation <= PLAUSIBLE_LENGTH), t.object_space_depth)
+        found = {
+            "y1": y1,
+            "unit": int(np.count_nonzero(unit_ok & mask)),
+            "not_unit_box": BBox.partial(y0, mask & ~unit_ok),
+            "deviation": deviation[mask],
+            "nonpositive": int(np.count_nonzero(nonpositive)),
+            "nonpositive_box": BBox.partial(y0, nonpositive),
+            "z_sum": acc.z_sum.partial((nz / safe)[mask]),
+            "space": None
+            if space is None
+            else space.partial(y0, n, safe, mask & (deviation <= PLAUSIBLE_LENGTH), t.object_space_depth),
+            "tilt": (np.sqrt(n[..., 0] ** 2 + n[..., 1] ** 2) / safe)[mask],
+        }
         if with_clipping:
             rg = data[..., :2]
             clipped = ((rg <= eps) | (rg >= 1.0 - eps)).any(axis=-1) & mask
-            acc.clipped += int(np.count_nonzero(clipped))
-            acc.clipped_box.add(y0, clipped)
-        acc.tilt.add((np.sqrt(n[..., 0] ** 2 + n[..., 1] ** 2) / safe)[mask])
+            found["clipped"] = int(np.count_nonzero(clipped))
+            found["clipped_box"] = BBox.partial(y0, clipped)
+        return found
+
+    def combine(found):
+        acc.unit += found["unit"]
+        acc.not_unit_box.merge(found["not_unit_box"])
+        acc.deviation.add(found["deviation"])
+        acc.nonpositive += found["nonpositive"]
+        acc.nonpositive_box.merge(found["nonpositive_box"])
+        acc.z_sum.merge(found["z_sum"])
+        if space is not None:
+            space.merge(found["space"])
+        if with_clipping:
+            acc.clipped += found["clipped"]
+            acc.clipped_box.merge(found["clipped_box"])
+        acc.tilt.add(found["tilt"])
+        m.progress("texels", found["y1"] / m.h)
+
+    reduce_bands(band, combine, m.h, m.w)
     return acc, space
 
 
