@@ -655,3 +655,26 @@ def test_a_local_batch_flushes_the_output_once_before_compacting(tmp_path, monke
     # nothing baked, nothing to flush; the stats this run settled (the sources are seconds old)
     # are written once, at the end
     assert events in ([], [("compact", None)])
+
+
+def test_an_atomic_write_that_fails_names_the_file_never_its_temporary_file(tmp_path, monkeypatch):
+    import errno
+
+    from tangentbake.batch import manifest
+    from tangentbake.files import umask
+
+    target = tmp_path / "report.json"
+    target.write_bytes(b"before")
+
+    def failing(fd):
+        raise OSError(errno.EIO, "Input/output error")
+
+    monkeypatch.setattr(manifest.os, "fsync", failing)
+    with pytest.raises(OSError) as caught:
+        manifest.write_atomic(target, b"after")
+    assert caught.value.filename == str(target) and caught.value.errno == errno.EIO
+    assert ".tmp" not in str(caught.value)
+    assert target.read_bytes() == b"before" and sorted(p.name for p in tmp_path.iterdir()) == ["report.json"]
+    monkeypatch.undo()
+    manifest.write_atomic(target, b"after")
+    assert target.read_bytes() == b"after" and target.stat().st_mode & 0o777 == 0o666 & ~umask()

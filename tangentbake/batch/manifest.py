@@ -54,21 +54,26 @@ def write_atomic(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` through a fsynced temporary file and a rename."""
     import tempfile  # not needed by a run that writes nothing
 
-    handle = tempfile.NamedTemporaryFile(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp", delete=False)
+    from ..files import plain_file_mode
+
+    handle = None
     renamed = False
     try:
+        handle = tempfile.NamedTemporaryFile(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp", delete=False)
         with handle:
             handle.write(data)
             handle.flush()
-            # tempfile creates 0600; a manifest or report is an ordinary file of the build.
-            umask = os.umask(0)
-            os.umask(umask)
-            os.fchmod(handle.fileno(), 0o666 & ~umask)
+            # tempfile creates 0600; a manifest or report is an ordinary file of the build (the
+            # umask read without setting it: files.umask says why).
+            os.fchmod(handle.fileno(), plain_file_mode())
             os.fsync(handle.fileno())
         os.replace(handle.name, path)
         renamed = True
+    except OSError as error:
+        # Named as the file being written, never the temporary file beside it.
+        raise OSError(error.errno, error.strerror or str(error), str(path)) from None
     finally:
-        if not renamed:
+        if handle is not None and not renamed:
             Path(handle.name).unlink(missing_ok=True)
     try:
         # Make the rename itself durable (POSIX needs the folder fsynced).
