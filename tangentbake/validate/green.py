@@ -343,7 +343,10 @@ def _level_score(a, b, block_ok, tile: int | None, labels: np.ndarray | None) ->
     count = np.count_nonzero(block_ok)
     if count < MIN_BLOCKS:
         return _LevelScore(None)
-    limit_a, limit_b = _clip_limit(a, block_ok, count), _clip_limit(b, block_ok, count)
+    from ..arrays import parallel_map
+
+    # the two selections at once, one per core (kth_magnitude runs without the GIL)
+    limit_a, limit_b = parallel_map(lambda values: _clip_limit(values, block_ok, count), [a, b])
     return _level_sums(lambda y0, y1: (a[y0:y1], b[y0:y1], block_ok[y0:y1]), a.shape, 1, limit_a, limit_b, tile, labels)
 
 
