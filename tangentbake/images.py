@@ -88,6 +88,47 @@ def sniff_suffix(data: bytes) -> str | None:
 
 HEADER_BYTES = 32  # enough for a PNG's IHDR and a DDS header's height and width
 KTX2_MAGIC = b"\xabKTX 20\xbb\r\n\x1a\n"
+
+
+def image_mime(data: bytes) -> str | None:
+    """The MIME type of image bytes whose header is complete, by signature; None for anything else
+    (the Khronos validator parses the same headers: a PNG's IHDR, a JPEG's frame marker)."""
+    if data.startswith(b"\x89PNG\r\n\x1a\n"):
+        return "image/png" if len(data) >= 33 and data[12:16] == b"IHDR" else None
+    if data.startswith(b"\xff\xd8"):
+        return "image/jpeg" if _jpeg_has_frame(data) else None
+    if data[:4] == b"RIFF" and data[8:12] == b"WEBP":
+        return "image/webp" if data[12:16] in (b"VP8 ", b"VP8L", b"VP8X") else None
+    if data.startswith(b"\xabKTX 20\xbb\r\n\x1a\n"):
+        return "image/ktx2" if len(data) >= 80 else None
+    if data[4:8] == b"ftyp" and data[8:12] in (b"avif", b"avis"):
+        return "image/avif"
+    if data.startswith(b"DDS ") and len(data) >= 128:
+        return "image/vnd-ms.dds"
+    return None
+
+
+def _jpeg_has_frame(data: bytes) -> bool:
+    """A JPEG's markers, walked from SOI, reach a start-of-frame (SOF0..SOF15 but DHT/JPG/DAC)."""
+    offset = 2
+    while offset + 4 <= len(data):
+        if data[offset] != 0xFF:
+            return False
+        marker = data[offset + 1]
+        if marker == 0xFF:  # fill byte
+            offset += 1
+            continue
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+            return offset + 9 < len(data)
+        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
+            offset += 2
+            continue
+        if marker in (0xD9, 0xDA):  # end of image, start of scan: no frame header before them
+            return False
+        offset += 2 + int.from_bytes(data[offset + 2 : offset + 4], "big")
+    return False
+
+
 KTX2_HEADER = 80  # identifier, 9 UInt32 fields, then the index (4 UInt32, 2 UInt64)
 KTX2_LEVEL = 24  # byteOffset, byteLength, uncompressedByteLength (UInt64 each)
 

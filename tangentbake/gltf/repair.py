@@ -34,6 +34,7 @@ import copy
 
 import numpy as np
 
+from ..images import image_mime
 from . import compression
 from .document import COMPONENT_DTYPES, TYPE_SIZES, element_size
 
@@ -738,8 +739,6 @@ def image_findings(data: bytes, pointer: str, what: str) -> list[dict]:
     elif len(data) >= 14 and data[0:4] == b"RIFF" and data[8:14] == b"WEBPVP":
         problem = _webp_header(data)
     elif data[:12] == b"\xabKTX 20\xbb\r\n\x1a\n" or data[4:8] == b"ftyp" or data[:4] == b"DDS ":
-        from .writer import image_mime
-
         return [] if image_mime(data) else [image_problem(data, pointer, what)]
     else:
         return [

@@ -45,6 +45,7 @@ import numpy as np
 
 from .. import __version__
 from ..errors import InputError, InternalError, OutputError, one_line
+from ..images import image_mime
 from ..mesh import Asset, Primitive
 from . import compressed_writer, compression, repair
 from .document import (
@@ -440,45 +441,6 @@ def _name_fits(path: Path) -> None:
                 f"{path}: cannot write (the file name is {len(os.fsencode(path.name))} bytes; the file system allows {limit})"
             )
         )
-
-
-def image_mime(data: bytes) -> str | None:
-    """The MIME type of image bytes whose header is complete, by signature; None for anything else
-    (the Khronos validator parses the same headers: a PNG's IHDR, a JPEG's frame marker)."""
-    if data.startswith(b"\x89PNG\r\n\x1a\n"):
-        return "image/png" if len(data) >= 33 and data[12:16] == b"IHDR" else None
-    if data.startswith(b"\xff\xd8"):
-        return "image/jpeg" if _jpeg_has_frame(data) else None
-    if data[:4] == b"RIFF" and data[8:12] == b"WEBP":
-        return "image/webp" if data[12:16] in (b"VP8 ", b"VP8L", b"VP8X") else None
-    if data.startswith(b"\xabKTX 20\xbb\r\n\x1a\n"):
-        return "image/ktx2" if len(data) >= 80 else None
-    if data[4:8] == b"ftyp" and data[8:12] in (b"avif", b"avis"):
-        return "image/avif"
-    if data.startswith(b"DDS ") and len(data) >= 128:
-        return "image/vnd-ms.dds"
-    return None
-
-
-def _jpeg_has_frame(data: bytes) -> bool:
-    """A JPEG's markers, walked from SOI, reach a start-of-frame (SOF0..SOF15 but DHT/JPG/DAC)."""
-    offset = 2
-    while offset + 4 <= len(data):
-        if data[offset] != 0xFF:
-            return False
-        marker = data[offset + 1]
-        if marker == 0xFF:  # fill byte
-            offset += 1
-            continue
-        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
-            return offset + 9 < len(data)
-        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
-            offset += 2
-            continue
-        if marker in (0xD9, 0xDA):  # end of image, start of scan: no frame header before them
-            return False
-        offset += 2 + int.from_bytes(data[offset + 2 : offset + 4], "big")
-    return False
 
 
 def _copy_destination(out_dir: str, relative: str, uri: str, out_path: Path) -> tuple[Path, list[Path]]:
