@@ -577,6 +577,19 @@ def _texels_by_band(m: _Map, texels: int, with_space: bool, with_clipping: bool)
     acc = _TexelStats(m, texels)
     space = _SpaceStats(m) if with_space else None
     eps = 0.5 / (2**m.image.effective_bits - 1)
+    # Gathered values are written by the bands' threads at their place in band order (the
+    # masked texels of the bands above come first): the same array as adding them in turn.
+    offsets, offset = {}, 0
+    if isinstance(acc.deviation, Gathered):
+        for y0, y1 in bands(m.h, m.w):
+            offsets[y0] = offset
+            offset += (y1 - y0) * m.w if m.mask is None else int(np.count_nonzero(m.mask[y0:y1]))
+
+    def gather(target, y0, values):
+        if y0 in offsets:
+            target.values[offsets[y0] : offsets[y0] + values.size] = values
+            return values.size
+        return values
 
     def band(y0, y1):
         data = m.data(y0, y1)
@@ -592,14 +605,14 @@ def _texels_by_band(m: _Map, texels: int, with_space: bool, with_clipping: bool)
             "y1": y1,
             "unit": int(np.count_nonzero(unit_ok & mask)),
             "not_unit_box": BBox.partial(y0, mask & ~unit_ok),
-            "deviation": deviation[mask],
+            "deviation": gather(acc.deviation, y0, deviation[mask]),
             "nonpositive": int(np.count_nonzero(nonpositive)),
             "nonpositive_box": BBox.partial(y0, nonpositive),
             "z_sum": acc.z_sum.partial((nz / safe)[mask]),
             "space": None
             if space is None
             else space.partial(y0, n, safe, mask & (deviation <= PLAUSIBLE_LENGTH), t.object_space_depth),
-            "tilt": (np.sqrt(n[..., 0] ** 2 + n[..., 1] ** 2) / safe)[mask],
+            "tilt": gather(acc.tilt, y0, (np.sqrt(n[..., 0] ** 2 + n[..., 1] ** 2) / safe)[mask]),
         }
         if with_clipping:
             rg = data[..., :2]
@@ -611,7 +624,11 @@ def _texels_by_band(m: _Map, texels: int, with_space: bool, with_clipping: bool)
     def combine(found):
         acc.unit += found["unit"]
         acc.not_unit_box.merge(found["not_unit_box"])
-        acc.deviation.add(found["deviation"])
+        for target, values in ((acc.deviation, found["deviation"]), (acc.tilt, found["tilt"])):
+            if isinstance(values, int):  # gathered in place
+                target.size += values
+            else:
+                target.add(values)
         acc.nonpositive += found["nonpositive"]
         acc.nonpositive_box.merge(found["nonpositive_box"])
         acc.z_sum.merge(found["z_sum"])
@@ -620,7 +637,6 @@ def _texels_by_band(m: _Map, texels: int, with_space: bool, with_clipping: bool)
         if with_clipping:
             acc.clipped += found["clipped"]
             acc.clipped_box.merge(found["clipped_box"])
-        acc.tilt.add(found["tilt"])
         m.progress("texels", found["y1"] / m.h)
 
     reduce_bands(band, combine, m.h, m.w)
