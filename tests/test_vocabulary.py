@@ -383,3 +383,38 @@ def test_the_default_method_is_mikktspace(tmp_path):
     # validate compares supplied tangents with what glTF asks a renderer to compute: MikkTSpace
     report = json.loads(invoke("validate", tmp_path / "default.glb", "--json").stdout)
     assert report["options"]["compare"] == ["mikktspace"]
+
+
+def _without_timings(value):
+    if isinstance(value, dict):
+        return {k: _without_timings(v) for k, v in value.items() if k not in ("seconds", "timings", "elapsed")}
+    if isinstance(value, list):
+        return [_without_timings(v) for v in value]
+    return value
+
+
+def test_validate_takes_jobs_as_batch_does_and_the_report_does_not_depend_on_them(tmp_path):
+    import normalmap_fixtures as F
+
+    tree = tmp_path / "tree"
+    shutil.copytree(FIXTURES / "Cube", tree / "cube")
+    shutil.copytree(FIXTURES / "Avocado", tree / "avocado")
+    codes = F.encode(F.normals_from_height(F.bumps(64)))
+    (tree / "maps").mkdir()
+    F.write_image(tree / "maps" / "flipped_normal.png", F.damage(codes, "green_flipped"))
+    (tree / "maps" / "broken_normal.png").write_bytes(b"\x89PNG\r\n\x1a\nnot a png")
+    args = ["validate", tree, "--include", "**/*.gltf", "--include", "maps/*.png", "--output-format", "json", "-q"]
+    one = invoke(*args)
+    statuses = [(Path(f["path"]).name, f["status"]) for f in json.loads(one.stdout)["files"]]
+    assert statuses == [
+        ("Avocado.gltf", "checked"),
+        ("Cube.gltf", "checked"),
+        ("broken_normal.png", "unreadable"),
+        ("flipped_normal.png", "checked"),
+    ]
+    assert one.exit_code == 2 and one.stderr.count("\n") == 1  # the unreadable map's one line
+    for jobs in ("2", "0"):
+        many = invoke(*args, "-j", jobs)
+        assert many.exit_code == one.exit_code and many.stderr == one.stderr
+        assert _without_timings(json.loads(many.stdout)) == _without_timings(json.loads(one.stdout))
+    assert invoke(*args, "--jobs", "-1").exit_code == 2

@@ -12,7 +12,7 @@ import sys
 import click
 from click.core import ParameterSource
 
-from ..cli_options import CONTEXT, file_option, green_option, json_option, method_option, quiet_option
+from ..cli_options import CONTEXT, file_option, green_option, jobs_option, json_option, method_option, quiet_option
 from ..errors import OptionsError
 from ..report.formats import FORMATS
 from ..report.output import (
@@ -82,6 +82,11 @@ def _parse_thresholds(pairs: tuple[str, ...]) -> dict:
     help="In a folder INPUT, only files matching (repeatable; default: every mesh format batch bakes). Batch's globs.",
 )
 @click.option("--exclude", multiple=True, metavar="GLOB", help="In a folder INPUT, skip files matching (repeatable).")
+@jobs_option(
+    "Files validated at once, in worker processes (0: one per CPU) [default: 1; a large map already uses every core]. "
+    "The report is the same for any number.",
+    value=1,
+)
 @control_options
 @click.option(
     "--config",
@@ -133,6 +138,7 @@ def validate(
     strict,
     include,
     exclude,
+    jobs,
     select,
     ignore,
     severity_overrides,
@@ -222,7 +228,14 @@ def validate(
 
     progress_line.enable(quiet=not chatty)  # a line for big maps, on a terminal's stderr only
     report = validate_paths(
-        inputs, options, normal_map=normal_map, progress=progress, control=control, include=include, exclude=exclude
+        inputs,
+        options,
+        normal_map=normal_map,
+        progress=progress,
+        control=control,
+        include=include,
+        exclude=exclude,
+        jobs=jobs,
     )
     for file in report.files:
         for problem in file.input_errors:

@@ -44,22 +44,30 @@ COMPONENT_NAMES = {5126: "FLOAT", 5122: "SHORT", 5120: "BYTE", 5123: "UNSIGNED_S
 
 
 def validate_paths(
-    paths, options: ValidateOptions = ValidateOptions(), *, normal_map=None, progress=None, control=None, include=(), exclude=()
+    paths,
+    options: ValidateOptions = ValidateOptions(),
+    *,
+    normal_map=None,
+    progress=None,
+    control=None,
+    include=(),
+    exclude=(),
+    jobs: int = 1,
 ) -> Report:
     """Validate every input; ``normal_map`` pairs one map with non-glTF meshes.
 
     A folder among ``paths`` is walked as batch walks SRC_DIR (:func:`expand_inputs`).
     ``control`` (a report.control.FindingControl) drops ignored codes, overrides severities and
     caps each file's findings before anything is counted, so it decides the exit code too.
+    ``jobs`` files are validated at once in worker processes (0: one per CPU); the reports come
+    back in input order, so the report is the same for any number.
     """
     from ..report.control import FindingControl
 
     control = control or FindingControl()
+    inputs = expand_inputs(paths, include, exclude)
     files = []
-    for path, base in expand_inputs(paths, include, exclude):
-        if progress:
-            progress(str(path))
-        report = validate_file(path, options, normal_map=normal_map)
+    for (path, base), report in zip(inputs, _reports(inputs, options, normal_map, progress, jobs)):
         if not control.empty:
             report.findings, report.omitted = control.apply(report.findings, control.candidate_paths(path, base))
         files.append(report)
@@ -67,6 +75,31 @@ def validate_paths(
     if not control.empty:
         settings["control"] = control.as_dict()
     return Report(files=files, options=settings, strict=options.strict)
+
+
+def _reports(inputs, options, normal_map, progress, jobs: int):
+    """validate_file of each input, in input order: here, or on ``jobs`` worker processes
+    (spawned: a forked child would inherit OpenImageIO's and the kernels' threads mid-flight)."""
+    if jobs == 0:
+        from ..batch.runner import default_jobs
+
+        jobs = default_jobs()
+    jobs = min(jobs, len(inputs))
+    if jobs <= 1:
+        for path, _ in inputs:
+            if progress:
+                progress(str(path))
+            yield validate_file(path, options, normal_map=normal_map)
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = [pool.submit(validate_file, path, options, normal_map=normal_map) for path, _ in inputs]
+        for (path, _), future in zip(inputs, futures):
+            if progress:
+                progress(str(path))
+            yield future.result()
 
 
 def expand_inputs(paths, include=(), exclude=()) -> list[tuple[str, str | None]]:
