@@ -661,6 +661,7 @@ def test_an_atomic_write_that_fails_names_the_file_never_its_temporary_file(tmp_
     import errno
 
     from tangentbake.batch import manifest
+    from tangentbake.errors import OutputError
     from tangentbake.files import umask
 
     target = tmp_path / "report.json"
@@ -670,10 +671,9 @@ def test_an_atomic_write_that_fails_names_the_file_never_its_temporary_file(tmp_
         raise OSError(errno.EIO, "Input/output error")
 
     monkeypatch.setattr(manifest.os, "fsync", failing)
-    with pytest.raises(OSError) as caught:
+    with pytest.raises(OutputError) as caught:
         manifest.write_atomic(target, b"after")
-    assert caught.value.filename == str(target) and caught.value.errno == errno.EIO
-    assert ".tmp" not in str(caught.value)
+    assert str(caught.value) == f"{target}: cannot write (Input/output error)" and caught.value.reason == "Input/output error"
     assert target.read_bytes() == b"before" and sorted(p.name for p in tmp_path.iterdir()) == ["report.json"]
     monkeypatch.undo()
     manifest.write_atomic(target, b"after")

@@ -362,5 +362,5 @@ def test_a_write_error_names_the_output_and_leaves_nothing(assets, tmp_path):
     target.mkdir()  # the command line refuses a folder; the library's rename onto it fails after the work
     with pytest.raises(OutputError) as raised:
         convert_gltf_maps(assets["flipped"], target, ConvertOptions(renormalize=True), [MAP])
-    assert str(raised.value) == f"{target}: cannot write (Is a directory)"
+    assert str(raised.value) == f"{target}: cannot write (a folder of that name exists)"
     assert [p.name for p in tmp_path.iterdir()] == ["out.glb"] and list(target.iterdir()) == []

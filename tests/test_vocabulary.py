@@ -251,7 +251,7 @@ def test_a_write_error_names_the_output_not_the_temporary_file(tmp_path, monkeyp
     ):
         result = invoke(*args)
         assert result.exit_code == 2, result.stderr
-        assert one_line(result) == f"tangentbake: error: {output}: cannot write: No space left on device"
+        assert one_line(result) == f"tangentbake: error: {output}: cannot write (No space left on device)"
         assert sorted(os.listdir(".")) == ["map.png"]  # the temporary file is gone too
 
 

@@ -51,39 +51,14 @@ def _checksum(text: str) -> str:
 
 
 def write_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a fsynced temporary file and a rename."""
-    import tempfile  # not needed by a run that writes nothing
+    """Write ``data`` to ``path`` through a fsynced temporary file and a rename, the folder
+    fsynced after (files.AtomicFiles); a failure is an OutputError naming ``path``."""
+    from ..files import AtomicFiles, sync_folder
 
-    from ..files import plain_file_mode
-
-    handle = None
-    renamed = False
-    try:
-        handle = tempfile.NamedTemporaryFile(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp", delete=False)
-        with handle:
-            handle.write(data)
-            handle.flush()
-            # tempfile creates 0600; a manifest or report is an ordinary file of the build (the
-            # umask read without setting it: files.umask says why).
-            os.fchmod(handle.fileno(), plain_file_mode())
-            os.fsync(handle.fileno())
-        os.replace(handle.name, path)
-        renamed = True
-    except OSError as error:
-        # Named as the file being written, never the temporary file beside it.
-        raise OSError(error.errno, error.strerror or str(error), str(path)) from None
-    finally:
-        if handle is not None and not renamed:
-            Path(handle.name).unlink(missing_ok=True)
-    try:
-        # Make the rename itself durable (POSIX needs the folder fsynced).
-        folder = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(folder)
-        finally:
-            os.close(folder)
-    except OSError:
-        pass  # some file systems refuse to fsync a folder; the rename is still atomic
+    with AtomicFiles(durable=True) as outputs:
+        outputs.stage(path, lambda handle: handle.write(data))
+        outputs.commit()
+    sync_folder(path)
 
 
 def sync_filesystem(folder: Path) -> None:

@@ -495,29 +495,12 @@ def _move_views(document, spans: _Spans, edits: _Edits, chunks, entries: list[_I
 
 
 def _commit(files: list[tuple[Path, bytes]]) -> list[str]:
-    """Write every file through a temporary beside it, renamed only when all are written."""
-    from ..files import plain_file_mode
+    """Write every file through a temporary beside it, renamed only when all are written
+    (files.AtomicFiles: an error names the output, never the temporary)."""
+    from ..files import AtomicFiles
 
-    temporaries = []
-    current = files[0][0]
-    try:
+    with AtomicFiles(durable=False) as outputs:
         for path, data in files:
-            current = path
-            handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-            temporaries.append(temporary)
-            with os.fdopen(handle, "wb") as out:
-                out.write(data)
-        mode = plain_file_mode()
-        for (path, _), temporary in zip(files, temporaries):
-            current = path
-            os.chmod(temporary, mode)
-            os.replace(temporary, path)
-        temporaries = []
-    except OSError as error:
-        # the output's name, never the temporary's (an OSError's text names the temporary)
-        raise OutputError(f"{current}: cannot write ({error.strerror or type(error).__name__})") from None
-    finally:
-        for temporary in temporaries:
-            if os.path.exists(temporary):
-                os.unlink(temporary)
+            outputs.stage(path, lambda handle, data=data: handle.write(data))
+        outputs.commit()
     return [str(path) for path, _ in files]

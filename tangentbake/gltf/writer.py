@@ -36,7 +36,6 @@ import json
 import os
 import shutil
 import struct
-import tempfile
 import urllib.parse
 from contextlib import ExitStack
 from pathlib import Path
@@ -45,6 +44,7 @@ import numpy as np
 
 from .. import __version__
 from ..errors import InputError, InternalError, OutputError, one_line
+from ..files import AtomicFiles, write_failure
 from ..images import image_mime
 from ..mesh import Asset, Primitive
 from . import compressed_writer, compression, repair
@@ -98,7 +98,6 @@ ACCESSOR_SAFE_EXTENSIONS = {
 # which _view_references follows; meshopt's reference buffers, which the layout rewrites).
 VIEW_SAFE_EXTENSIONS = ACCESSOR_SAFE_EXTENSIONS
 COMPRESSION_EXTENSIONS = (compression.DRACO, *compression.MESHOPT_EXTENSIONS)
-MAX_TEMP_STEM = 64  # of the output name in its temporary name, so any name the system allows works
 
 
 class _Builder:
@@ -382,47 +381,6 @@ def _layout(builder: _Builder) -> tuple[list, int, int]:
 def _write_parts(handle, parts) -> None:
     for part in parts:
         handle.write(part)
-
-
-def _output_failure(path, error: OSError) -> OutputError:
-    reason = error.strerror or str(error)
-    if error.errno == errno.ENAMETOOLONG:
-        reason = "the file name is longer than the file system allows"
-    return OutputError(one_line(f"{path}: cannot write ({reason})"))
-
-
-def _atomic_write(path: Path, write, stack: ExitStack, durable: bool = True) -> Path:
-    """Write a file through ``write(handle)`` to a temporary name beside ``path``; return it.
-
-    The temporary file is removed when ``stack`` closes unless it was renamed into place; any
-    OSError is an :class:`OutputError` naming ``path``.
-    ``durable``: fsync before it is renamed into place. The batch runner turns this off and
-    flushes the whole output folder once instead (batch/manifest.py, sync_filesystem)."""
-    try:
-        handle = tempfile.NamedTemporaryFile(
-            dir=path.parent, prefix=f".{path.name[:MAX_TEMP_STEM]}.", suffix=".tmp", delete=False
-        )
-    except OSError as error:
-        raise _output_failure(path, error) from None
-    temporary = Path(handle.name)
-    stack.callback(lambda: temporary.unlink(missing_ok=True))
-    try:
-        with handle:
-            write(handle)
-            handle.flush()
-            # NamedTemporaryFile creates 0600; give the output the mode a plain open() would.
-            os.fchmod(handle.fileno(), 0o666 & ~_umask())
-            if durable:
-                os.fsync(handle.fileno())
-    except OSError as error:
-        raise _output_failure(path, error) from None
-    return temporary
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def _fresh_tree() -> dict:
@@ -772,7 +730,6 @@ def write_asset(
             name = next(stream[0] for stream in builder.compressed if stream is not None)
             tree["buffers"].append({"byteLength": fallback_length, "extensions": {name: {"fallback": True}}})
 
-    written = []
     created: list[Path] = []
     committed = False
 
@@ -785,45 +742,25 @@ def write_asset(
 
     with ExitStack() as stack:
         stack.callback(remove_created_folders)
-        staged: list[tuple[Path, Path]] = []
+        # The main file is staged, so renamed, last: until it appears, nothing points at the new sidecars.
+        outputs = stack.enter_context(AtomicFiles(durable=durable))
         if kind == ".glb":
-            staged.append(
-                (_atomic_write(out_path, lambda h: _write_glb(h, tree, parts, binary_length), stack, durable), out_path)
-            )
+            outputs.stage(out_path, lambda h: _write_glb(h, tree, parts, binary_length))
         else:
             text = _json_bytes(tree, indent=2)
             if binary_length:
-                staged.append((_atomic_write(bin_path, lambda h: _write_parts(h, parts), stack, durable), bin_path))
+                outputs.stage(bin_path, lambda h: _write_parts(h, parts))
             for source, destination, folders in copies:
                 for folder in folders:
                     if not folder.is_dir():
                         try:
                             folder.mkdir()
                         except OSError as error:
-                            raise _output_failure(folder, error) from None
+                            raise write_failure(folder, error) from None
                         created.append(folder)
-                staged.append(
-                    (
-                        _atomic_write(
-                            destination,
-                            lambda h, s=source: _copy_from(asset.path, s, h),
-                            stack,
-                            durable,
-                        ),
-                        destination,
-                    )
-                )
-            staged.append((_atomic_write(out_path, lambda h: h.write(text), stack, durable), out_path))
-        for _, final in staged:
-            if final.is_dir():  # checked before the first rename, so a refusal leaves nothing
-                raise OutputError(one_line(f"{final}: cannot write (a folder of that name exists)"))
-        # The main file is renamed last: until it appears, nothing points at the new sidecars.
-        for temporary, final in staged:
-            try:
-                os.replace(temporary, final)
-            except OSError as error:
-                raise _output_failure(final, error) from None
-            written.append(final)
+                outputs.stage(destination, lambda h, s=source: _copy_from(asset.path, s, h))
+            outputs.stage(out_path, lambda h: h.write(text))
+        written = outputs.commit()
         committed = True
     return written
 

@@ -14,13 +14,11 @@ leaves a partial PNG behind, nor a new PNG beside a stale heat map.
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError, OutputError
-from ..files import plain_file_mode
 from ..gltf.material import linear_to_srgb, srgb_to_linear
 from ..images import DEFAULT_MAX_PIXELS, read_stored, read_stored_bytes
 from ..images import first_line as _first_line
@@ -104,48 +102,46 @@ class AtomicOutputs:
             self._attributes[len(self._pending) - 1] = dict(attributes)
 
     def commit(self) -> list[str]:
+        """Write every queued image (files.AtomicFiles: each to a temporary beside it that keeps
+        its suffix, since OpenImageIO picks the format from it; renamed all at the end; errors
+        name the output, never the temporary)."""
+        from ..files import AtomicFiles
+
         oiio = _oiio()
-        temporaries = []
-        path = None
-        try:
+        with AtomicFiles(durable=False) as outputs:
             for number, (path, pixels) in enumerate(self._pending):
                 if not path.parent.is_dir():
                     raise OutputError(f"{path}: cannot write: folder '{path.parent}' does not exist")
-                # OpenImageIO picks the format from the extension, so the temporary keeps it.
-                handle, temporary = tempfile.mkstemp(prefix=f".{path.stem}-", suffix=path.suffix, dir=path.parent)
-                os.close(handle)
-                temporaries.append(temporary)
-                height, width = pixels.shape[:2]
-                channels = 1 if pixels.ndim == 2 else pixels.shape[2]
-                kind = {np.dtype(np.uint8): "uint8", np.dtype(np.uint16): "uint16"}.get(pixels.dtype, "float")
-                out = oiio.ImageOutput.create(temporary)
-                spec = oiio.ImageSpec(width, height, channels, kind)
-                if channels in (2, 4):
-                    # the last channel is data (alpha, or Y of a two-channel normal map): written as
-                    # given, never used to un-premultiply the others
-                    spec.attribute("oiio:UnassociatedAlpha", 1)
-                # OpenImageIO stamps EXR headers with the current time; an empty DateTime writes
-                # none, so the same render gives the same bytes (docs/reproducibility.md)
-                spec.attribute("DateTime", "")
-                for name, value in self._attributes.get(number, {}).items():
-                    spec.attribute(name, value)
-                with native_output():
-                    if out is None or not out.open(temporary, spec):
-                        raise OutputError(f"{path}: cannot write ({_hidden(_first_line(oiio.geterror()), temporary, path)})")
-                    ok = out.write_image(np.ascontiguousarray(pixels if kind != "float" else pixels.astype(np.float32)))
-                    out.close()
-                if not ok:
-                    raise OutputError(f"{path}: cannot write ({_hidden(_first_line(out.geterror()), temporary, path)})")
-            mode = plain_file_mode()
-            for (path, _), temporary in zip(self._pending, temporaries):
-                os.chmod(temporary, mode)  # mkstemp made it 0600; outputs get the user's umask
-                os.replace(temporary, path)
-            temporaries = []
-        except OSError as error:
-            # the final name, never the temporary's: the user asked for that file
-            raise OutputError(f"{path}: cannot write: {error.strerror or error}") from None
-        finally:
-            for temporary in temporaries:
-                if os.path.exists(temporary):
-                    os.unlink(temporary)
+                attributes = self._attributes.get(number, {})
+                outputs.stage(
+                    path,
+                    lambda temporary, p=path, x=pixels, a=attributes: _write_image(oiio, p, temporary, x, a),
+                    keep_suffix=True,
+                )
+            outputs.commit()
         return [str(path) for path, _ in self._pending]
+
+
+def _write_image(oiio, path, temporary: str, pixels: np.ndarray, attributes: dict) -> None:
+    """``pixels`` into the file ``temporary`` with OpenImageIO; an error names ``path``."""
+    height, width = pixels.shape[:2]
+    channels = 1 if pixels.ndim == 2 else pixels.shape[2]
+    kind = {np.dtype(np.uint8): "uint8", np.dtype(np.uint16): "uint16"}.get(pixels.dtype, "float")
+    out = oiio.ImageOutput.create(temporary)
+    spec = oiio.ImageSpec(width, height, channels, kind)
+    if channels in (2, 4):
+        # the last channel is data (alpha, or Y of a two-channel normal map): written as
+        # given, never used to un-premultiply the others
+        spec.attribute("oiio:UnassociatedAlpha", 1)
+    # OpenImageIO stamps EXR headers with the current time; an empty DateTime writes
+    # none, so the same render gives the same bytes (docs/reproducibility.md)
+    spec.attribute("DateTime", "")
+    for name, value in attributes.items():
+        spec.attribute(name, value)
+    with native_output():
+        if out is None or not out.open(temporary, spec):
+            raise OutputError(f"{path}: cannot write ({_hidden(_first_line(oiio.geterror()), temporary, path)})")
+        ok = out.write_image(np.ascontiguousarray(pixels if kind != "float" else pixels.astype(np.float32)))
+        out.close()
+    if not ok:
+        raise OutputError(f"{path}: cannot write ({_hidden(_first_line(out.geterror()), temporary, path)})")

@@ -23,8 +23,6 @@ from __future__ import annotations
 
 import html
 import json
-import os
-import tempfile
 from pathlib import Path
 from urllib.parse import quote
 
@@ -457,14 +455,11 @@ def write_html(
     to the page, "sizes": {role: [w, h]}, "verify": {"passed", "p99", ...}, "error"}}."""
     path = Path(path)
     data = render_html(records, summary, assets, title).encode("utf-8")
-    descriptor, temporary = tempfile.mkstemp(dir=path.resolve().parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(descriptor, "wb") as handle:
-            handle.write(data)
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
+    from ..files import AtomicFiles
+
+    with AtomicFiles(durable=False) as outputs:
+        outputs.stage(path, lambda handle: handle.write(data))
+        outputs.commit()
     return path
 
 

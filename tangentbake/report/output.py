@@ -62,9 +62,9 @@ def write_report(report_path, text: str) -> None:
 
     try:
         with output_folders(report_path):  # the report's folder, made as batch makes OUT_DIR (gone again on failure)
-            write_atomic(Path(report_path).resolve(), text.encode("utf-8"))
-    except OSError as error:  # named as given, never the temporary file's name
-        raise OutputError(f"{report_path}: cannot write the report: {error.strerror or error}") from None
+            write_atomic(Path(report_path), text.encode("utf-8"))
+    except OutputError as error:  # named as given, never the temporary file's name
+        raise OutputError(f"{report_path}: cannot write the report: {getattr(error, 'reason', error)}") from None
 
 
 def control_options(command):
