@@ -1,5 +1,8 @@
-"""The one reader of image files, through OpenImageIO (imported here only, lazily, so
-``tangentbake --help`` stays fast): validate, preview and convert all read through it.
+"""The one reader and writer of image files, through OpenImageIO (imported here only, lazily, so
+``tangentbake --help`` stays fast): validate, preview, convert and bake-map all read through it,
+and write through :class:`AtomicOutputs` (every image of a run to a temporary file beside it,
+all renamed into place only when every one is complete: an error never leaves a partial PNG
+behind, nor a new PNG beside a stale heat map).
 
 What every command gets from it:
 
@@ -31,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError, MissingDependency
+from .errors import InputError, MissingDependency, OutputError
 
 DEFAULT_MAX_PIXELS = 1 << 28  # 268,435,456 = 16384 x 16384, the largest texture GPUs take
 
@@ -576,3 +579,73 @@ def _read_levels(oiio, path: Path, max_pixels: int, mips, min_channels, max_chan
     finally:
         image.close()
     return StoredImage(levels, kind, bits, channels, names, file_format, compression, icc, basetype)
+
+
+def _hidden(text: str, temporary: str, path) -> str:
+    """``text`` (a library's error) naming ``path`` where it names the temporary file."""
+    return text.replace(temporary, str(path)).replace(os.path.basename(temporary), os.path.basename(str(path)))
+
+
+class AtomicOutputs:
+    """Collect (path, pixels) pairs, write each to a temporary file beside it, rename all at the end.
+
+    pixels : (h, w) or (h, w, c); uint8 and uint16 are written as they are, anything else as float32.
+    """
+
+    def __init__(self):
+        self._pending: list[tuple[Path, np.ndarray]] = []
+        self._attributes: dict = {}
+
+    def add(self, path, pixels: np.ndarray, attributes: dict | None = None) -> None:
+        """Queue ``pixels`` for ``path``; ``attributes``: OpenImageIO output attributes of that
+        file (such as PNG's compression level), none by default."""
+        self._pending.append((Path(path), pixels))
+        if attributes:
+            self._attributes[len(self._pending) - 1] = dict(attributes)
+
+    def commit(self) -> list[str]:
+        """Write every queued image (files.AtomicFiles: each to a temporary beside it that keeps
+        its suffix, since OpenImageIO picks the format from it; renamed all at the end; errors
+        name the output, never the temporary)."""
+        from .files import AtomicFiles
+
+        library = oiio()
+        with AtomicFiles(durable=False) as outputs:
+            for number, (path, pixels) in enumerate(self._pending):
+                if not path.parent.is_dir():
+                    raise OutputError(f"{path}: cannot write: folder '{path.parent}' does not exist")
+                attributes = self._attributes.get(number, {})
+                outputs.stage(
+                    path,
+                    lambda temporary, p=path, x=pixels, a=attributes: _write_image(library, p, temporary, x, a),
+                    keep_suffix=True,
+                )
+            outputs.commit()
+        return [str(path) for path, _ in self._pending]
+
+
+def _write_image(library, path, temporary: str, pixels: np.ndarray, attributes: dict) -> None:
+    """``pixels`` into the file ``temporary`` with OpenImageIO; an error names ``path``."""
+    height, width = pixels.shape[:2]
+    channels = 1 if pixels.ndim == 2 else pixels.shape[2]
+    kind = {np.dtype(np.uint8): "uint8", np.dtype(np.uint16): "uint16"}.get(pixels.dtype, "float")
+    out = library.ImageOutput.create(temporary)
+    spec = library.ImageSpec(width, height, channels, kind)
+    if channels in (2, 4):
+        # the last channel is data (alpha, or Y of a two-channel normal map): written as
+        # given, never used to un-premultiply the others
+        spec.attribute("oiio:UnassociatedAlpha", 1)
+    # OpenImageIO stamps EXR headers with the current time; an empty DateTime writes
+    # none, so the same render gives the same bytes (docs/reproducibility.md)
+    spec.attribute("DateTime", "")
+    for name, value in attributes.items():
+        spec.attribute(name, value)
+    from .quiet import native_output
+
+    with native_output():
+        if out is None or not out.open(temporary, spec):
+            raise OutputError(f"{path}: cannot write ({_hidden(first_line(library.geterror()), temporary, path)})")
+        ok = out.write_image(np.ascontiguousarray(pixels if kind != "float" else pixels.astype(np.float32)))
+        out.close()
+    if not ok:
+        raise OutputError(f"{path}: cannot write ({_hidden(first_line(out.geterror()), temporary, path)})")

@@ -303,13 +303,13 @@ CODES = ("NORMALMAP_NOT_UNIT", "NORMALMAP_PADDING_SHORT", "TANGENT_SIGN_MISMATCH
 
 def synthetic_report(folder: Path, count: int = 1000) -> tuple[Path, list, dict]:
     """A report of ``count`` made-up records, each with three distinct 8x8 thumbnails."""
-    from tangentbake.preview import images as io
+    from tangentbake.images import AtomicOutputs
 
     rng = np.random.default_rng(7)
     files = folder / "big_files"
     files.mkdir(parents=True)
     probe = folder / "probe.png"
-    outputs = io.AtomicOutputs()
+    outputs = AtomicOutputs()
     outputs.add(probe, np.full((8, 8, 3), 128, dtype=np.uint8))
     outputs.commit()
     png = probe.read_bytes()

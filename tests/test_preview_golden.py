@@ -45,8 +45,8 @@ import numpy as np
 import pytest
 from helpers import ROOT
 
+from tangentbake.images import AtomicOutputs
 from tangentbake.preview import render_preview
-from tangentbake.preview.images import AtomicOutputs
 from tangentbake.preview.scene import PreviewOptions
 
 sys.path.insert(0, str(ROOT / "tests" / "tools"))

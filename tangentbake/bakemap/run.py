@@ -409,7 +409,7 @@ def _shade(
 def _write(output_path, pixels, low: Low, options: BakeMapOptions, carried: list) -> list[str]:
     """The map, then (with --mesh-out) LOW with the map as its normalTexture; atomic each, and the
     map removed again if the mesh cannot be written."""
-    from ..preview.images import AtomicOutputs
+    from ..images import AtomicOutputs
 
     outputs = AtomicOutputs()
     outputs.add(output_path, pixels, PNG_SPEED if Path(os.fspath(output_path)).suffix.lower() == ".png" else None)

@@ -52,6 +52,7 @@ def _normal_pixels(path: Path):
 def preview_task(task: dict) -> dict:
     """One asset's preview files (run in a batch worker); never raises for a problem with the file."""
     from ..errors import TangentbakeError
+    from ..images import AtomicOutputs
     from ..preview import images as io
     from ..preview.options import PreviewOptions
     from ..preview.run import render_preview
@@ -84,7 +85,7 @@ def preview_task(task: dict) -> dict:
             }
         pixels = _normal_pixels(drawn)
         if pixels is not None:
-            outputs = io.AtomicOutputs()
+            outputs = AtomicOutputs()
             thumbnail = _thumbnail(pixels, size)
             outputs.add(folder / f"{stem}.normal.png", thumbnail)
             info.setdefault("sizes", {})["normal"] = [int(thumbnail.shape[1]), int(thumbnail.shape[0])]

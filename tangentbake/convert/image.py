@@ -7,7 +7,7 @@ integer data is exact (a green flip of code c gives max − c, bit for bit), and
 the input's depth by default. The raw code values are read (never a colour conversion: a normal
 map is linear data) with alpha unassociated, so a two-channel map stored grey + alpha keeps its X.
 
-Writing goes through :class:`tangentbake.preview.images.AtomicOutputs` (temporary file beside
+Writing goes through :class:`tangentbake.images.AtomicOutputs` (temporary file beside
 the target, renamed when complete): an error never leaves a partial or half-converted file.
 Integer codes are c = rint(clip(value, 0, 1) · (2^bits − 1)), rint rounding half to even, the
 same bits on every CPU.
@@ -162,7 +162,7 @@ def convert_alpha(alpha: np.ndarray, source_depth: str, depth: str) -> np.ndarra
 
 def write_output(path, pixels: np.ndarray) -> list[str]:
     """Write (h, w, k) uint8 / uint16 / float32 pixels atomically; returns the files written."""
-    from ..preview.images import AtomicOutputs
+    from ..images import AtomicOutputs
 
     outputs = AtomicOutputs()
     outputs.add(path, pixels)

@@ -356,6 +356,7 @@ def render_preview(
     verify: also render with reference tangents and compare shading normals.
     """
     from .. import ingest
+    from ..images import AtomicOutputs
     from . import images as io
     from .render import render_scene
 
@@ -395,7 +396,7 @@ def render_preview(
         "lose_device": str(faults),
         "device": frame.stats,
     }
-    outputs = io.AtomicOutputs()
+    outputs = AtomicOutputs()
     debug_view = options.mode != "shaded"
     # Debug views are data (0.5 + 0.5·v, uv, w), written without the sRGB curve so a pixel's
     # value can be read back as the vector it shows.
