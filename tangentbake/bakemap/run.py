@@ -28,6 +28,7 @@ import numpy as np
 
 from .. import progress
 from ..errors import InputError, OptionsError, OutputError
+from ..formats import GLTF_SUFFIXES
 from .options import MISS_WARNING, OUTPUT_FORMATS, OVERLAP_LIMIT, BakeMapOptions, parse_distance
 
 UV_MATCH = 1e-5  # corner UVs of a cage may differ from LOW's by this much (float32 storage, OBJ text)
@@ -70,7 +71,7 @@ def check_output(path, options: BakeMapOptions) -> str:
         raise OutputError(f"{os.fspath(path)}: cannot write: folder '{folder}' does not exist")
     if options.mesh_out is not None:
         out = Path(options.mesh_out)
-        if out.suffix.lower() not in (".glb", ".gltf"):
+        if out.suffix.lower() not in GLTF_SUFFIXES:
             raise OutputError(f"{options.mesh_out}: the mesh output must end in .glb or .gltf")
         if not out.parent.is_dir():
             raise OutputError(f"{options.mesh_out}: the output folder does not exist")

@@ -37,6 +37,8 @@ import os
 import struct
 import time
 
+from ..formats import is_gltf
+
 CHUNK = 1 << 20
 RACY_NS = 2_000_000_000  # coarser than any file system's mtime granularity we expect (FAT: 2 s)
 MISSING = "missing"
@@ -73,7 +75,7 @@ def _gltf_json(path: str) -> dict | None:
 
 def dependencies(source_root: str, relative: str) -> list[str]:
     """External files (relative to the source root, POSIX) a glTF input refers to, sorted."""
-    if not relative.lower().endswith((".gltf", ".glb")):
+    if not is_gltf(relative):
         return []
     tree = _gltf_json(os.path.join(source_root, relative))
     if tree is None:

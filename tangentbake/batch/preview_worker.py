@@ -10,6 +10,8 @@ import os
 import time
 from pathlib import Path
 
+from ..formats import is_gltf
+
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 
 
@@ -32,7 +34,7 @@ def _normal_pixels(path: Path):
 
     if path.suffix.lower() in IMAGE_SUFFIXES:
         return io.read_image(path)
-    if path.suffix.lower() not in (".gltf", ".glb"):
+    if not is_gltf(path):
         return None
     from .. import ingest
     from ..preview.scene import _TextureLoader

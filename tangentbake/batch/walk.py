@@ -29,8 +29,9 @@ from ..errors import OptionsError
 
 # Every format ingest reads (ingest.load dispatches glTF itself and the rest to load_mesh).
 from ..formats import FORMATS as _MESH_FORMATS
+from ..formats import GLTF_FORMATS
 
-INPUT_FORMATS = ("gltf", "glb") + tuple(_MESH_FORMATS)
+INPUT_FORMATS = GLTF_FORMATS + tuple(_MESH_FORMATS)
 DEFAULT_INCLUDE = tuple(f"*.{extension}" for extension in INPUT_FORMATS)
 OUTPUT_FORMATS = ("glb", "gltf")
 

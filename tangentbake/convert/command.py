@@ -10,6 +10,7 @@ import click
 
 from .. import cli_options as cli
 from ..errors import OptionsError
+from ..formats import is_gltf
 from ..options import METHODS
 from ..report.output import summary_format_option
 from .options import CHANNELS, DEPTHS, NEIGHBOURS, SPACES, ConvertOptions
@@ -128,7 +129,7 @@ def convert(
     from .run import convert_map
 
     resolve_format(output_format, as_json, "text")  # --json and --output-format agree, before any work
-    in_asset = input.lower().endswith((".gltf", ".glb"))
+    in_asset = is_gltf(input)
     if images is not None and not in_asset:
         raise OptionsError(f"--image {images}: names images of a glTF/GLB INPUT; {input} is a map file")
     if in_asset and mesh is None and (from_space == "object" or to_space == "object" or from_tangents or method or dilate):

@@ -45,6 +45,7 @@ import numpy as np
 from .. import __version__
 from ..errors import InputError, InternalError, OutputError, one_line
 from ..files import AtomicFiles, write_failure
+from ..formats import GLTF_SUFFIXES
 from ..images import image_mime
 from ..mesh import Asset, Primitive
 from . import compressed_writer, compression, repair
@@ -632,7 +633,7 @@ def write_asset(
     found: list = [] if carried is None else carried
     out_path = Path(out_path)
     kind = out_path.suffix.lower()
-    if kind not in (".glb", ".gltf"):
+    if kind not in GLTF_SUFFIXES:
         raise OutputError(one_line(f"{out_path}: the output must end in .glb or .gltf"))
     try:
         folder_ok = out_path.parent.is_dir()

@@ -14,6 +14,7 @@ from click.core import ParameterSource
 
 from ..cli_options import CONTEXT, file_option, green_option, jobs_option, json_option, method_option, quiet_option
 from ..errors import OptionsError
+from ..formats import is_gltf
 from ..report.formats import FORMATS
 from ..report.output import (
     check_report_path,
@@ -189,7 +190,7 @@ def validate(
         check_overlay_target(list(inputs), overlay_path)
     if method and no_compare:
         raise OptionsError("--method and --no-compare contradict each other")
-    if normal_map and any(p.lower().endswith((".gltf", ".glb")) for p in inputs):
+    if normal_map and any(is_gltf(p) for p in inputs):
         raise OptionsError("--normal-map applies to meshes without materials (OBJ, PLY, ...); a glTF names its own normal maps")
     config, table = validate_config(config_path)
     given = ctx.get_parameter_source("green") not in (ParameterSource.DEFAULT, ParameterSource.DEFAULT_MAP, None)

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ..errors import InputError, TangentbakeError
+from ..formats import GLTF_SUFFIXES
 from ..gltf.material import apply_uv_transform, texture_sources, uv_transform
 from .findings import FileReport, Report, finding
 from .image import (
@@ -39,7 +40,6 @@ from .options import ValidateOptions
 if TYPE_CHECKING:
     from ..mesh import Primitive
 
-GLTF_SUFFIXES = (".gltf", ".glb")
 COMPONENT_NAMES = {5126: "FLOAT", 5122: "SHORT", 5120: "BYTE", 5123: "UNSIGNED_SHORT", 5121: "UNSIGNED_BYTE"}
 
 
