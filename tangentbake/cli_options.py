@@ -20,6 +20,7 @@ from typing import NoReturn
 import click
 from click.core import ParameterSource
 
+from . import green_names
 from .errors import TangentbakeError, one_line
 from .options import COMPRESS_MODES, METHODS, UNWRAP_MODES, WEIGHTS, BakeOptions, IngestOptions, TangentOptions, default
 
@@ -29,8 +30,8 @@ CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
 
 # The green convention of a normal map. opengl/directx is the spelling every command prints and
 # documents (docs/conventions.md says why); gl/dx, validate's earlier spelling, stay accepted.
-GREEN_CONVENTIONS = ("opengl", "directx")
-GREEN_ALIASES = {"gl": "opengl", "dx": "directx"}
+GREEN_CONVENTIONS = green_names.OPTION_SPELLINGS
+GREEN_ALIASES = green_names.ALIASES
 
 
 def fail(error: TangentbakeError) -> NoReturn:

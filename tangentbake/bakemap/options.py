@@ -7,6 +7,7 @@ import math
 import re
 from dataclasses import dataclass
 
+from .. import green_names
 from ..errors import OptionsError
 from ..options import METHODS, UNWRAP_MODES
 
@@ -99,7 +100,7 @@ class BakeMapOptions:
             raise OptionsError(f"--samples {self.samples}: choose one of {', '.join(map(str, SAMPLES))} (an s x s grid)")
         if self.space not in SPACES:
             raise OptionsError(f"--space {self.space!r}: choose one of {', '.join(SPACES)}")
-        if self.green not in ("opengl", "directx"):
+        if self.green not in green_names.OPTION_SPELLINGS:
             raise OptionsError(f"--green {self.green!r}: choose opengl or directx")
         if self.depth is not None and self.depth not in DEPTHS:
             raise OptionsError(f"--depth {self.depth!r}: choose one of {', '.join(DEPTHS)}")

@@ -8,11 +8,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from .. import green_names
 from ..errors import OptionsError
 from ..options import METHODS, UNWRAP_MODES
 
-GREEN = ("opengl", "directx")
-FROM_GREEN = ("opengl", "directx", "auto")
+GREEN = green_names.OPTION_SPELLINGS
+FROM_GREEN = (*green_names.OPTION_SPELLINGS, "auto")
 SPACES = ("tangent", "object")
 CHANNELS = ("rgb", "rg")
 DEPTHS = ("8", "16", "float")

@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import green_names
 from ..errors import InputError, OptionsError, TangentbakeError
 from ..options import METHODS
 from ..uvraster import Rasterization, rasterize
@@ -33,7 +34,7 @@ from .options import ConvertOptions
 from .space import Basis, corner_attributes, frame, normalize, to_object, to_tangent
 
 UV_MATCH = 1e-5  # corner UVs of a --from-tangents mesh may differ by this much (float32 storage, OBJ text)
-GREEN_NAMES = {"gl": "opengl", "dx": "directx"}
+GREEN_NAMES = green_names.ALIASES  # validate's verdict codes -> convert's spellings
 
 
 def decode(source: io.SourceMap, options: ConvertOptions) -> np.ndarray:

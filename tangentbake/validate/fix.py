@@ -18,11 +18,12 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from .. import green_names
 from ..errors import OptionsError
 from .explain import AUTOFIX
 from .findings import FileReport
 
-NAMES = {"gl": "opengl", "dx": "directx"}
+NAMES = green_names.ALIASES
 
 
 def planned_fixes(file: FileReport, convention: str) -> dict:

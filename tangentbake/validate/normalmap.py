@@ -28,7 +28,7 @@ import math
 
 import numpy as np
 
-from .. import fpmath, kernels
+from .. import fpmath, green_names, kernels
 from ..arrays import dot as _dot
 from ..gltf.material import linear_to_srgb, srgb_to_linear
 from . import bands as _bands
@@ -999,7 +999,7 @@ def _green_labels(m: _Map, labels: np.ndarray | None):
     return np.where(m.green_mask, labels, -1)
 
 
-_OPTION_NAMES = {"gl": "opengl", "dx": "directx"}  # the convention codes as the command line spells them
+_OPTION_NAMES = green_names.ALIASES  # the convention codes as the command line spells them
 
 
 def _green_findings(out: _Collector, verdict, options: ValidateOptions, declared: str):

@@ -16,16 +16,16 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, fields, replace
 
+from .. import green_names
 from ..errors import OptionsError
 from ..options import METHODS
 
-CONVENTIONS = ("gl", "dx")
-# The command line spells the green convention opengl|directx (tangentbake/cli_options.py, gl and
-# dx accepted as aliases); the options, the report and green.py's verdicts use the short codes,
-# and ValidateOptions takes either spelling.
-CONVENTION_CODES = {"opengl": "gl", "directx": "dx"}
+# The options, the report and green.py's verdicts use the short codes (tangentbake/green_names.py);
+# ValidateOptions takes either spelling.
+CONVENTIONS = green_names.CODES
+CONVENTION_CODES = green_names.TO_CODE
 DEFAULT_MAX_PIXELS = 1 << 28  # 268,435,456 = 16384 x 16384 (validate/image.py refuses larger images)
-CONVENTION_NAMES = {"gl": "OpenGL (+Y up)", "dx": "DirectX (Y down)"}
+CONVENTION_NAMES = green_names.LABELS
 
 # The tangent method a fresh comparison runs by default: MikkTSpace, the tangents glTF's
 # specification tells a client to compute when a primitive has none and the basis mainstream
