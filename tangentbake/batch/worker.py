@@ -35,6 +35,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from ..children import die_with_parent
+
 STAGE_PREFIX = ".tangentbake-stage."
 
 # Exception class name -> error code in the report (anything else TangentbakeError: its snake name).
@@ -199,20 +201,6 @@ class _ValidationFailed(Exception):
 # workers and replacing crashed ones is nearly free, and the workers share the zygote's pages.
 
 
-def _die_with(parent_pid: int) -> None:
-    """Get SIGTERM when the process that started us dies (Linux); exit if it already has."""
-    if sys.platform.startswith("linux"):
-        try:
-            import ctypes
-
-            libc = ctypes.CDLL(None, use_errno=True)
-            libc.prctl(1, signal.SIGTERM, 0, 0, 0)  # PR_SET_PDEATHSIG = 1
-        except (OSError, AttributeError):
-            pass  # the socket's EOF still ends a worker once its current file is done
-    if os.getppid() != parent_pid:
-        os._exit(0)
-
-
 def _terminate(signum, frame):
     raise SystemExit(128 + signum)
 
@@ -243,7 +231,7 @@ def _worker_main(fd: int, zygote_pid: int, max_memory: int) -> int:
     signal.signal(signal.SIGCHLD, signal.SIG_DFL)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the batch decides what an interrupt means
     signal.signal(signal.SIGTERM, _terminate)  # SystemExit: temporary files are removed on the way out
-    _die_with(zygote_pid)
+    die_with_parent(zygote_pid, signal.SIGTERM, 0)  # elsewhere the socket's EOF ends a worker after its file
     import faulthandler
 
     faulthandler.enable()  # a segfault leaves its traceback in this worker's stderr file
@@ -278,7 +266,7 @@ def zygote(fd: int, parent_pid: int, max_memory: int) -> None:
     import socket
     from multiprocessing.connection import Connection, wait
 
-    _die_with(parent_pid)
+    die_with_parent(parent_pid, signal.SIGTERM, 0)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _preload()
     control = socket.socket(fileno=fd)

@@ -13,26 +13,15 @@ pointed at standard error, which the parent captures and never forwards. The pro
 
 The pickle is ``("ok", data)`` or ``("error", exception class name, first line of its message)``.
 pymeshlab's data: ``[(label, vertices, faces, wedge_uv or None, vertex_uv or None), ...]``;
-ufbx's: see :func:`read_ufbx`. Only the standard library, numpy and the reader's library are
-imported: this file runs as a script, outside the package.
+ufbx's: see :func:`read_ufbx`. Only the standard library, numpy, the reader's library and
+tangentbake/children.py (standard library only; the package's own __init__ is lazy) are
+imported: this file runs as a script, with the folder holding its package put first on the path.
 """
 
 import os
 import pickle
 import signal
 import sys
-
-
-def _die_with_parent(parent: int) -> None:
-    """Linux: get SIGKILL when the parent dies (a batch worker stopped for its time-out)."""
-    try:
-        import ctypes
-
-        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
-    if os.getppid() != parent:
-        os._exit(1)
 
 
 def _limit_output() -> None:
@@ -364,12 +353,22 @@ _KEPT: list = []  # objects that must not be torn down before the process ends
 READERS = {"pymeshlab": read_pymeshlab, "ufbx": read_ufbx, "usd": read_usd}
 
 
+def _children():
+    """tangentbake.children of this file's own package (the script runs outside the package)."""
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    if sys.path[:1] != [root]:
+        sys.path.insert(0, root)
+    from tangentbake import children
+
+    return children
+
+
 def main() -> None:
     reader, path, timeout, parent = sys.argv[1], sys.argv[2], float(sys.argv[3]), int(sys.argv[4])
     result = os.fdopen(os.dup(1), "wb")
     os.dup2(2, 1)
     sys.stdout = sys.stderr
-    _die_with_parent(parent)
+    _children().die_with_parent(parent)  # SIGKILL: a batch worker stopped for its time-out takes its reader along
     _limit_output()
     if hasattr(signal, "alarm"):
         signal.alarm(int(timeout) + 5)  # a backstop: the parent stops us at `timeout`
