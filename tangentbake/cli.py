@@ -16,7 +16,6 @@ from .cli_options import (
     CONTEXT,
     as_given,
     bake_options,
-    build_bake_options,
     fail,
     json_option,
     output_folders,
@@ -25,6 +24,7 @@ from .cli_options import (
 )
 from .errors import TangentbakeError
 from .errors import one_line as _one_line
+from .options import build_bake_options
 from .report.output import summary_format_option
 
 

@@ -21,7 +21,7 @@ import click
 from click.core import ParameterSource
 
 from . import green_names
-from .errors import TangentbakeError, one_line
+from .errors import TangentbakeError, one_line, warn
 from .options import COMPRESS_MODES, METHODS, UNWRAP_MODES, WEIGHTS, BakeOptions, IngestOptions, TangentOptions, default
 
 # --- shared by every command -------------------------------------------------------------------
@@ -51,11 +51,6 @@ def print_summary(summary: dict, as_json: bool, quiet: bool, lines) -> None:
     if not quiet:
         for line in lines(summary):
             click.echo(line, err=True)
-
-
-def warn(text: str) -> None:
-    """One warning line on stderr, the way every command prints one."""
-    click.echo(f"tangentbake: warning: {one_line(text)}", err=True)
 
 
 def suggestion(value: str, choices) -> str:
@@ -368,24 +363,3 @@ def bake_options(command):
     for option in reversed(_BAKE_OPTIONS):
         command = option(command)
     return command
-
-
-def build_bake_options(
-    method, weight, crease, unwrap, overwrite, compress=None, morph_tangents=None, strict=None, allow_missing=None
-) -> BakeOptions:
-    """The BakeOptions the decorated parameters describe (raises OptionsError when out of range);
-    ``compress``, ``morph_tangents``, ``strict`` and ``allow_missing`` left None take their
-    defaults (the last two are bake's own options; batch's configuration file sets ``strict``)."""
-    if compress is None:
-        compress = default(BakeOptions, "compress")
-    if morph_tangents is None:
-        morph_tangents = default(BakeOptions, "morph_tangents")
-    return BakeOptions(
-        ingest=IngestOptions(crease=crease, unwrap=unwrap),
-        tangents=TangentOptions(method=method, weight=weight),
-        overwrite=overwrite,
-        compress=compress,
-        morph_tangents=bool(morph_tangents),
-        strict=bool(default(BakeOptions, "strict") if strict is None else strict),
-        allow_missing=bool(default(BakeOptions, "allow_missing") if allow_missing is None else allow_missing),
-    )

@@ -22,6 +22,14 @@ def one_line(text: str) -> str:
     return text.translate(_ESCAPES)
 
 
+def warn(text: str) -> None:
+    """One warning line on stderr, the way every command prints one."""
+    import sys
+
+    sys.stderr.write(f"tangentbake: warning: {one_line(text)}\n")
+    sys.stderr.flush()
+
+
 class TangentbakeError(Exception):
     """Base class of every error tangentbake raises on purpose."""
 

@@ -104,3 +104,24 @@ def default(cls, name: str):
         if f.name == name:
             return f.default
     raise KeyError(name)
+
+
+def build_bake_options(
+    method, weight, crease, unwrap, overwrite, compress=None, morph_tangents=None, strict=None, allow_missing=None
+) -> BakeOptions:
+    """The BakeOptions the decorated parameters describe (raises OptionsError when out of range);
+    ``compress``, ``morph_tangents``, ``strict`` and ``allow_missing`` left None take their
+    defaults (the last two are bake's own options; batch's configuration file sets ``strict``)."""
+    if compress is None:
+        compress = default(BakeOptions, "compress")
+    if morph_tangents is None:
+        morph_tangents = default(BakeOptions, "morph_tangents")
+    return BakeOptions(
+        ingest=IngestOptions(crease=crease, unwrap=unwrap),
+        tangents=TangentOptions(method=method, weight=weight),
+        overwrite=overwrite,
+        compress=compress,
+        morph_tangents=bool(morph_tangents),
+        strict=bool(default(BakeOptions, "strict") if strict is None else strict),
+        allow_missing=bool(default(BakeOptions, "allow_missing") if allow_missing is None else allow_missing),
+    )

@@ -174,3 +174,18 @@ def test_no_module_imports_one_that_imports_it_back():
     graph = {name: _imported(name, path, modules) for name, path in modules.items()}
     assert "tangentbake.preview.device" in graph["tangentbake.preview.shading"]
     assert _cycles(graph) == []
+
+
+# The command-line layer, and the modules that print a command's output for it.
+CLI_LAYER = {"tangentbake.cli", "tangentbake.cli_options", "tangentbake.__main__", "tangentbake.report.output"}
+
+
+def test_library_code_never_imports_the_command_line_layer():
+    modules = _modules()
+    cli = {name for name in modules if name in CLI_LAYER or name.endswith(".command")}
+    offenders = {
+        name: sorted(_imported(name, path, modules) & cli)
+        for name, path in modules.items()
+        if name not in cli and _imported(name, path, modules) & cli
+    }
+    assert offenders == {}

@@ -56,9 +56,8 @@ from pathlib import Path
 
 from ..bakemap.options import SAMPLES, BakeMapOptions
 from ..bakemap.options import parse_size as parse_map_size
-from ..cli_options import build_bake_options
 from ..errors import OptionsError, TangentbakeError
-from ..options import BakeOptions
+from ..options import BakeOptions, build_bake_options
 from .walk import DEFAULT_INCLUDE, GlobSet
 
 CONFIG_NAME = "tangentbake.toml"

@@ -292,7 +292,7 @@ def check_validate_table(path, table) -> dict:
     if "convention" in table:
         if "green" in table:
             raise OptionsError(f"{path}: 'validate.convention' is the former name of 'validate.green'; give one of them")
-        from ..cli_options import warn
+        from ..errors import warn
 
         warn(f"{path}: 'validate.convention' is deprecated; use 'validate.green'")
         table = {("green" if key == "convention" else key): value for key, value in table.items()}
