@@ -343,10 +343,15 @@ def _level_score(a, b, block_ok, tile: int | None, labels: np.ndarray | None) ->
     count = np.count_nonzero(block_ok)
     if count < MIN_BLOCKS:
         return _LevelScore(None)
+    from .. import kernels
     from ..arrays import parallel_map
 
-    # the two selections at once, one per core (kth_magnitude runs without the GIL)
-    limit_a, limit_b = parallel_map(lambda values: _clip_limit(values, block_ok, count), [a, b])
+    if kernels.available():
+        # the two selections at once, one per core (the compiled kth_magnitude runs without the
+        # GIL and in place); the numpy twin's whole-level temporaries would be held twice
+        limit_a, limit_b = parallel_map(lambda values: _clip_limit(values, block_ok, count), [a, b])
+    else:
+        limit_a, limit_b = _clip_limit(a, block_ok, count), _clip_limit(b, block_ok, count)
     return _level_sums(lambda y0, y1: (a[y0:y1], b[y0:y1], block_ok[y0:y1]), a.shape, 1, limit_a, limit_b, tile, labels)
 
 
