@@ -21,8 +21,8 @@ import click
 from click.core import ParameterSource
 
 from . import green_names
+from .bake.options import COMPRESS_MODES, METHODS, UNWRAP_MODES, WEIGHTS, BakeOptions, IngestOptions, TangentOptions, default
 from .errors import TangentbakeError, one_line, warn
-from .options import COMPRESS_MODES, METHODS, UNWRAP_MODES, WEIGHTS, BakeOptions, IngestOptions, TangentOptions, default
 
 # --- shared by every command -------------------------------------------------------------------
 
@@ -230,7 +230,7 @@ def green_option(
 
 
 def method_option(help: str, *, default=None, multiple: bool = False, deprecated: tuple[str, ...] = (), lists: bool = False):
-    """--method: a tangent method (tangentbake.options.METHODS). ``multiple``: repeatable (the
+    """--method: a tangent method (tangentbake.bake.options.METHODS). ``multiple``: repeatable (the
     parameter is a tuple, () when not given); ``lists``: each value may also be a comma list
     (bench's earlier --methods). ``deprecated``: older spellings, hidden, each warned about."""
     return choices_option("--method", METHODS, help, default=default, multiple=multiple, deprecated=deprecated, lists=lists)

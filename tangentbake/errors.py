@@ -17,9 +17,11 @@ _ESCAPES.update({ord("\n"): "\\n", ord("\r"): "\\r", ord("\t"): "\\t", 0x2028: "
 _ESCAPES.update({code: f"\\u{code:04x}" for code in range(0xD800, 0xE000)})
 
 
-def one_line(text: str) -> str:
-    """``text`` with control characters, line separators and lone surrogates escaped."""
-    return text.translate(_ESCAPES)
+def one_line(text: object) -> str:
+    """``str(text)`` with control characters, line separators and lone surrogates escaped: a
+    newline in a crafted file name or URI is shown escaped, so no input can split an error
+    message or forge another line on stderr."""
+    return str(text).translate(_ESCAPES)
 
 
 def warn(text: str) -> None:

@@ -29,7 +29,7 @@ class PrimitiveStats:
     ``atlas`` (the unwrap's quality report).
     From bake_tangents: ``split_vertices``, ``degenerate_triangles``, ``inherited_vertices``,
     ``fallback_vertices``, ``mikktspace_repaired_corners``.
-    From pipeline.framed_primitives: ``tangent_source`` (``"file"`` or the method baked).
+    From bake.run.framed_primitives: ``tangent_source`` (``"file"`` or the method baked).
     """
 
     lost: tuple[str, ...] = ()

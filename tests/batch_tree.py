@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 from helpers import FIXTURES
 
-from tangentbake import generate
+from tangentbake.bench import generate
 
 # Fixtures that bake in milliseconds (the Stanford bunny needs a 20 s unwrap: left out).
 FAST_FIXTURES = {

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tangentbake import generate
+from tangentbake.bench import generate
 
 
 def write_flat_normal_png(path: Path, size: int = 4) -> None:

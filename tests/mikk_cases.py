@@ -15,8 +15,8 @@ from __future__ import annotations
 import numpy as np
 from helpers import FIXTURES
 
-from tangentbake import generate
 from tangentbake.arrays import cross, dot, unit
+from tangentbake.bench import generate
 
 
 def _f32(*arrays):
@@ -81,7 +81,7 @@ def _asset(name):
 def prepared_input(path, index, unwrap):
     """(positions, normals as given, uvs, faces) of primitive ``index`` after ingest.prepare."""
     from tangentbake import ingest
-    from tangentbake.options import IngestOptions
+    from tangentbake.bake.options import IngestOptions
 
     primitive = ingest.prepare(ingest.load(path).primitives[index], IngestOptions(unwrap=unwrap))
     given = primitive.normals if primitive.weld_normals is None else primitive.weld_normals

@@ -13,7 +13,8 @@ from click.testing import CliRunner
 from gltf_factory import kitchen_sink
 from helpers import FIXTURES, angle_degrees, assert_valid_gltf
 
-from tangentbake import __version__, generate
+from tangentbake import __version__
+from tangentbake.bench import generate
 from tangentbake.cli import main
 from tangentbake.gltf.document import read_accessor, read_document
 from tangentbake.gltf.reader import read_gltf

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from helpers import FIXTURES
 
-from tangentbake import generate
 from tangentbake.bakemap import BakeMapOptions, bake_map
+from tangentbake.bench import generate
 from tangentbake.errors import InputError, OptionsError, OutputError
 from tangentbake.gltf.writer import write_asset
 from tangentbake.ingest import load
@@ -220,7 +220,7 @@ def test_the_mesh_out_carries_the_map_and_the_tangents(sphere, tmp_path):
     assert "TANGENT" in tree["meshes"][0]["primitives"][0]["attributes"]
     assert_valid_gltf(tmp_path / "low.gltf")
     # the tangents written are the ones bake writes with the same method
-    from tangentbake.pipeline import bake_file
+    from tangentbake.bake.run import bake_file
 
     bake_file(BAKEMAP / "sphere_low.obj", tmp_path / "baked.glb", _bake_options("exact"))
     np.testing.assert_array_equal(
@@ -229,7 +229,7 @@ def test_the_mesh_out_carries_the_map_and_the_tangents(sphere, tmp_path):
 
 
 def _bake_options(method):
-    from tangentbake.options import BakeOptions, TangentOptions
+    from tangentbake.bake.options import BakeOptions, TangentOptions
 
     return BakeOptions(tangents=TangentOptions(method=method), overwrite=True, morph_tangents=False)
 

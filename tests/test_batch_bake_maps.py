@@ -13,8 +13,8 @@ from batch_cli import batch, output_files
 from batch_tree import write_glb
 from click.testing import CliRunner
 
-from tangentbake import generate
 from tangentbake.bakemap import BakeMapOptions, bake_map
+from tangentbake.bench import generate
 from tangentbake.cli import main
 
 SIZE = 64

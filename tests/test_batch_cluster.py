@@ -41,7 +41,7 @@ def test_dask_run_equals_the_local_run(cluster, tmp_path):
 def test_dask_timeout_is_that_files_failure(cluster, tmp_path):
     from batch_tree import write_glb
 
-    from tangentbake import generate
+    from tangentbake.bench import generate
 
     src = tmp_path / "src"
     src.mkdir()

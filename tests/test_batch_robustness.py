@@ -12,7 +12,7 @@ import pytest
 from batch_cli import batch, batch_process, output_files, parse
 from batch_tree import make_tree, write_glb
 
-from tangentbake import generate
+from tangentbake.bench import generate
 
 pytestmark = pytest.mark.slow  # end-to-end runs in subprocesses; `pytest -m "not slow"` leaves them out of a quick loop
 

@@ -21,10 +21,10 @@ import pytest
 from batch_cli import batch, output_files
 from batch_tree import write_obj
 
-from tangentbake import generate
 from tangentbake.batch import hashing
 from tangentbake.batch.manifest import Manifest
 from tangentbake.batch.walk import output_path
+from tangentbake.bench import generate
 
 MANIFEST = ".tangentbake-manifest.json"
 JOURNAL = ".tangentbake-manifest.journal"

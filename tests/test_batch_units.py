@@ -13,7 +13,6 @@ from batch_tree import make_tree, write_glb, write_obj
 from click.testing import CliRunner
 from helpers import FIXTURES, assert_valid_gltf
 
-from tangentbake import generate
 from tangentbake.batch.config import (
     BatchConfig,
     OptionsResolver,
@@ -26,6 +25,7 @@ from tangentbake.batch.hashing import dependencies, fingerprint
 from tangentbake.batch.manifest import Manifest
 from tangentbake.batch.progress import Progress
 from tangentbake.batch.walk import DEFAULT_INCLUDE, GlobSet, parse_shard, shard_of
+from tangentbake.bench import generate
 from tangentbake.cli import main
 from tangentbake.errors import OptionsError, OutputError
 
@@ -608,7 +608,7 @@ def _count_fsyncs(monkeypatch):
 
 
 def test_bake_fsyncs_every_file_it_writes(tmp_path, monkeypatch):
-    from tangentbake.pipeline import bake_file
+    from tangentbake.bake.run import bake_file
 
     primitive, _ = generate.torus(12, 8)
     write_obj(tmp_path / "t.obj", primitive)
@@ -662,7 +662,7 @@ def test_an_atomic_write_that_fails_names_the_file_never_its_temporary_file(tmp_
 
     from tangentbake.batch import manifest
     from tangentbake.errors import OutputError
-    from tangentbake.files import umask
+    from tangentbake.io.files import umask
 
     target = tmp_path / "report.json"
     target.write_bytes(b"before")

@@ -1,4 +1,4 @@
-"""tangentbake/children.py: a child process dies with the process that started it (Linux's
+"""tangentbake/io/children.py: a child process dies with the process that started it (Linux's
 PR_SET_PDEATHSIG; the CI machines are Linux)."""
 
 from __future__ import annotations
@@ -11,13 +11,15 @@ import textwrap
 
 
 def test_a_child_whose_parent_is_already_gone_exits_at_once():
-    code = "import sys; from tangentbake.children import die_with_parent; die_with_parent(1, exit_code=7); print('kept running')"
+    code = (
+        "import sys; from tangentbake.io.children import die_with_parent; die_with_parent(1, exit_code=7); print('kept running')"
+    )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert done.returncode == 7 and done.stdout == ""
 
 
 def test_a_living_parent_keeps_its_child():
-    code = "import os; from tangentbake.children import die_with_parent; die_with_parent(os.getppid()); print('alive')"
+    code = "import os; from tangentbake.io.children import die_with_parent; die_with_parent(os.getppid()); print('alive')"
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert done.returncode == 0 and done.stdout == "alive\n"
 
@@ -29,7 +31,7 @@ def test_the_child_gets_the_signal_when_its_parent_is_killed(tmp_path):
         """
         import os, subprocess, sys
         child = subprocess.Popen([sys.executable, "-c",
-            "import os, signal, sys; from tangentbake.children import die_with_parent; "
+            "import os, signal, sys; from tangentbake.io.children import die_with_parent; "
             "die_with_parent(int(sys.argv[1])); os.write(1, b'ready'); os.close(1); signal.pause()", str(os.getpid())],
             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE)
         assert child.stdout.read(5) == b"ready"

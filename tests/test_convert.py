@@ -19,7 +19,7 @@ from helpers import FIXTURES, simd_off_value
 from normalmap_fixtures import bumps, damage, encode, normals_from_height, ridges, write_image
 from scipy import ndimage
 
-from tangentbake import generate
+from tangentbake.bench import generate
 from tangentbake.convert import ConvertOptions, convert_map
 from tangentbake.convert.image import read_source
 from tangentbake.convert.mesh import bake_asset

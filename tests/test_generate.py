@@ -1,7 +1,7 @@
 """Conventions of the analytic test meshes, checked against independent computations.
 
 The parameterizations below are written out again here from the docstrings of
-tangentbake.generate, and the derivatives are taken by central finite differences, so a sign
+tangentbake.bench.generate, and the derivatives are taken by central finite differences, so a sign
 slip in the generator's analytic ∂P/∂u, ∂P/∂v or w cannot be copied into the check.
 """
 
@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from tangentbake import generate
+from tangentbake.bench import generate
 from tangentbake.errors import OptionsError
 
 STEP = 1e-6  # central differences: truncation ~h², rounding ~eps/h, both far under 1e-6

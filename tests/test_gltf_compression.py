@@ -20,13 +20,14 @@ from gltf_factory import morph_glb
 from helpers import FIXTURES, assert_valid_gltf, gltf_transform
 from scipy.spatial import cKDTree
 
-from tangentbake import generate, ingest
+from tangentbake import ingest
+from tangentbake.bake.options import BakeOptions, TangentOptions
+from tangentbake.bake.run import bake_asset, bake_file
+from tangentbake.bench import generate
 from tangentbake.cli import main
 from tangentbake.errors import InputError
 from tangentbake.gltf.document import read_accessor, read_document
 from tangentbake.gltf.reader import read_gltf
-from tangentbake.options import BakeOptions, TangentOptions
-from tangentbake.pipeline import bake_asset, bake_file
 
 SOURCES = {"Avocado": FIXTURES / "Avocado" / "Avocado.gltf", "Cube": FIXTURES / "Cube" / "Cube.gltf"}
 EXTENSION = {"draco": "KHR_draco_mesh_compression", "meshopt": "EXT_meshopt_compression"}

@@ -303,7 +303,7 @@ CODES = ("NORMALMAP_NOT_UNIT", "NORMALMAP_PADDING_SHORT", "TANGENT_SIGN_MISMATCH
 
 def synthetic_report(folder: Path, count: int = 1000) -> tuple[Path, list, dict]:
     """A report of ``count`` made-up records, each with three distinct 8x8 thumbnails."""
-    from tangentbake.images import AtomicOutputs
+    from tangentbake.io.images import AtomicOutputs
 
     rng = np.random.default_rng(7)
     files = folder / "big_files"

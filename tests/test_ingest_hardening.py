@@ -19,14 +19,14 @@ import pytest
 from click.testing import CliRunner
 from helpers import ROOT, assert_valid_gltf
 
-from tangentbake import generate
+from tangentbake.bake.options import IngestOptions
+from tangentbake.bench import generate
 from tangentbake.cli import main
 from tangentbake.errors import InputError
 from tangentbake.gltf.reader import read_gltf
 from tangentbake.ingest import load, prepare
 from tangentbake.ingest.unwrap import unwrap
 from tangentbake.mesh import PrimitiveStats
-from tangentbake.options import IngestOptions
 
 
 def run(*args, env=None):

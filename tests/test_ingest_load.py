@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tangentbake.bake.options import IngestOptions
 from tangentbake.errors import InputError
 from tangentbake.ingest import load, load_mesh, prepare
 from tangentbake.mesh import Primitive, PrimitiveStats
-from tangentbake.options import IngestOptions
 
 FIXTURES = Path(__file__).resolve().parent.parent / "fixtures"
 SPOT = FIXTURES / "Spot" / "spot_triangulated.obj"

@@ -117,9 +117,9 @@ def test_texture_sources_core_first_then_extensions(tmp_path, monkeypatch):
         (0, None, None),
         (2, "image/webp", "EXT_texture_webp"),
     ]
-    import tangentbake.images
+    import tangentbake.io.images
 
-    monkeypatch.setattr(tangentbake.images, "ktx2_available", lambda: False)
+    monkeypatch.setattr(tangentbake.io.images, "ktx2_available", lambda: False)
     assert texture_sources(document, 0) == [
         (0, None, None),
         (1, "image/ktx2", "KHR_texture_basisu"),

@@ -12,8 +12,8 @@ from mikk_cases import CASES, GROUPING, build
 from mikk_reference import reference_corner_tangents
 
 from tangentbake.arrays import unit
+from tangentbake.bake.options import TangentOptions
 from tangentbake.mesh import Primitive
-from tangentbake.options import TangentOptions
 from tangentbake.tangents import bake_tangents
 from tangentbake.tangents.mikktspace import mikktspace_frames, weld
 
@@ -219,7 +219,7 @@ def test_weld_uses_the_normals_as_given():
     """The reference welds on the values it is handed: the two centre copies stay apart (two
     groups, two frames), and so they do in a bake, which normalizes normals only after welding."""
     from tangentbake import ingest
-    from tangentbake.options import IngestOptions
+    from tangentbake.bake.options import IngestOptions
 
     positions, normals, uvs, faces = _fan_with_near_equal_normals()
     reference = reference_corner_tangents(positions, normals, uvs, faces)

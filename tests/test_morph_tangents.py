@@ -11,11 +11,11 @@ import pytest
 from gltf_factory import morph_glb
 from helpers import assert_valid_gltf
 
-from tangentbake import generate
+from tangentbake.bake.options import BakeOptions, TangentOptions
+from tangentbake.bake.run import bake_file
+from tangentbake.bench import generate
 from tangentbake.gltf.document import read_accessor, read_document
 from tangentbake.gltf.reader import read_gltf
-from tangentbake.options import BakeOptions, TangentOptions
-from tangentbake.pipeline import bake_file
 
 
 def _strip():

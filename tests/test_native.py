@@ -9,10 +9,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from test_properties import meshes
 
-from tangentbake import fpmath, generate, kernels
+from tangentbake import fpmath, kernels
 from tangentbake.arrays import unit
+from tangentbake.bake.options import TangentOptions
 from tangentbake.bakemap import raycast, shade
-from tangentbake.options import TangentOptions
+from tangentbake.bench import generate
 from tangentbake.tangents import bake_tangents, mikktspace, native, triangle, triangle_frames, vertex, vertex_frames
 from tangentbake.tangents.mikktspace import adjacency, weld
 from tangentbake.validate import bands as B

@@ -158,7 +158,7 @@ def test_the_bake_map_benchmark_files_are_taken(tmp_path):
     sys.path.insert(0, str(Path(__file__).resolve().parent / "tools"))
     from make_bake_map_references import write_obj
 
-    from tangentbake import generate
+    from tangentbake.bench import generate
 
     low, _ = generate.uv_sphere(16, 8)
     high, _ = generate.bumpy_sphere(1280)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tangentbake import generate
+from tangentbake.bench import generate
 from tangentbake.errors import DeviceError, OptionsError
 from tangentbake.mesh import Asset
 from tangentbake.preview import probe_normal_map

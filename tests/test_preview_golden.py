@@ -45,7 +45,7 @@ import numpy as np
 import pytest
 from helpers import ROOT
 
-from tangentbake.images import AtomicOutputs
+from tangentbake.io.images import AtomicOutputs
 from tangentbake.preview import render_preview
 from tangentbake.preview.scene import PreviewOptions
 

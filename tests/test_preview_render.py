@@ -10,11 +10,11 @@ import pytest
 from click.testing import CliRunner
 from helpers import FIXTURES
 
-from tangentbake import generate
+from tangentbake.bake.options import TangentOptions
+from tangentbake.bench import generate
 from tangentbake.cli import main
 from tangentbake.gltf.writer import write_asset
 from tangentbake.mesh import Asset
-from tangentbake.options import TangentOptions
 from tangentbake.preview import raster
 from tangentbake.preview.images import encode_8bit, read_image
 from tangentbake.preview.render import Renderer

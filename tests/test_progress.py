@@ -1,4 +1,4 @@
-"""tangentbake.progress: a line on a terminal, nothing in a pipe or when quiet; the bake and preview
+"""tangentbake.io.progress: a line on a terminal, nothing in a pipe or when quiet; the bake and preview
 commands on a pseudo-terminal."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from tangentbake import progress
+from tangentbake.io import progress
 
 
 class Terminal(io.StringIO):
@@ -199,7 +199,7 @@ def _lines_and_rest(stderr: str):
 
 @pytest.fixture
 def no_uvs(tmp_path):
-    from tangentbake.generate import torus
+    from tangentbake.bench.generate import torus
 
     mesh, _ = torus(48, 16)  # no UVs in the file: unwrapped
     path = tmp_path / "torus.obj"

@@ -35,11 +35,11 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from tangentbake import generate
+from tangentbake.bake.options import METHODS, TangentOptions
+from tangentbake.bench import generate
 from tangentbake.bench.metrics import Configuration, angle_degrees, contract
 from tangentbake.bench.sweeps import SWEEPS, nonfinite_table
 from tangentbake.mesh import Primitive
-from tangentbake.options import METHODS, TangentOptions
 from tangentbake.tangents import bake_tangents
 
 PROPERTY = settings(
@@ -335,8 +335,8 @@ def test_nonfinite_input_never_crashes_a_kernel():
 def test_zero_and_scaled_normals_through_prepare(method):
     # Case 9: what the pipeline gives the kernels. N and 3N bake the same; a zero normal is
     # repaired by ingest.prepare to the smooth normal, never passed on.
+    from tangentbake.bake.options import IngestOptions
     from tangentbake.ingest import prepare
-    from tangentbake.options import IngestOptions
 
     primitive, _ = generate.torus(12, 6)
     normals3 = primitive.normals * 3.0

@@ -8,8 +8,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tangentbake import generate, kernels
+from tangentbake import kernels
 from tangentbake.bakemap import raycast as R
+from tangentbake.bench import generate
 
 FIELDS = ("triangle", "t", "b1", "b2")
 

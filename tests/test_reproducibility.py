@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from helpers import FIXTURES, simd_off_value
 
-from tangentbake import generate
+from tangentbake.bench import generate
 
 pytestmark = pytest.mark.slow  # end-to-end runs in subprocesses; `pytest -m "not slow"` leaves them out of a quick loop
 

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from helpers import FIXTURES, angle_degrees, project_unit
 
-from tangentbake import generate
+from tangentbake.bake.options import TangentOptions
+from tangentbake.bench import generate
 from tangentbake.gltf.reader import read_gltf
 from tangentbake.mesh import Primitive
-from tangentbake.options import TangentOptions
 from tangentbake.tangents import bake_tangents, triangle_frames
 from tangentbake.tangents.triangle import FULL_WEIGHT_RATIO
 from tangentbake.tangents.vertex import fallback_tangents

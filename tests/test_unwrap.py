@@ -181,7 +181,7 @@ def _noisy_torus():
     """A 100,000-triangle scan-like surface: the welded torus of tests/bench/bench_unwrap.py
     with every vertex moved by seeded noise of about a third of its edges (0.003 units); the
     unwrap before the overlap repair covered 156 texel centres of it twice at 4096²."""
-    from tangentbake.generate import torus
+    from tangentbake.bench.generate import torus
 
     primitive, _ = torus(250, 200)
     positions = np.asarray(primitive.positions, dtype=np.float64)
@@ -295,7 +295,7 @@ def _reference_partition(points, faces, limit):
 
 @pytest.mark.parametrize("limit", [1, 7, 100, 1000])
 def test_partition_is_the_recursive_median_split(limit):
-    from tangentbake.generate import torus
+    from tangentbake.bench.generate import torus
     from tangentbake.ingest.unwrap import partition
 
     # A grid torus has many equal centroid coordinates (the tie rule matters); a shuffled bunny
@@ -313,7 +313,7 @@ def test_partition_is_the_recursive_median_split(limit):
 def test_one_and_two_workers_give_the_same_atlas():
     """Chunks of partitions are charted in worker processes: the atlas may not depend on how
     many (the work is cut into the same chunks, and packed once)."""
-    from tangentbake.generate import torus
+    from tangentbake.bench.generate import torus
     from tangentbake.ingest.unwrap import CHUNK_PARTS, PART_TRIANGLES
 
     primitive, _ = torus(120, 100)  # 24,000 triangles: 32 partitions of 750 in eight chunks
@@ -330,7 +330,7 @@ def test_one_and_two_workers_give_the_same_atlas():
 
 def _meshes():
     """Three meshes to unwrap at once, and one that cannot be (every triangle of zero area)."""
-    from tangentbake.generate import sphere_mesh, torus
+    from tangentbake.bench.generate import sphere_mesh, torus
 
     meshes = [(p.positions, p.faces) for p in (torus(40, 30)[0], sphere_mesh(3000)[0], torus(24, 20)[0])]
     flat = np.zeros((4, 3))
@@ -409,7 +409,7 @@ def test_a_surface_collapsed_beside_long_slivers_is_packed(tmp_path):
     has next to no area, but the slivers to the far vertex are as long as the mesh. Texels per
     unit taken from the area alone crashed xatlas's packer (a segfault) and made the charting
     pack for half a minute. A whole bake in a child, so a crash fails the test."""
-    from tangentbake.generate import torus
+    from tangentbake.bench.generate import torus
 
     primitive, _ = torus(12, 6)
     positions = primitive.positions.copy()
@@ -433,11 +433,11 @@ def test_an_asset_s_primitives_are_unwrapped_at_once_with_the_bytes_of_one_by_on
     with UVs is not unwrapped, and one that cannot be unwrapped fails the bake as it would alone."""
     import importlib
 
-    from tangentbake.generate import sphere_mesh, torus
+    from tangentbake.bake.options import BakeOptions
+    from tangentbake.bake.run import bake_asset
+    from tangentbake.bench.generate import sphere_mesh, torus
     from tangentbake.gltf.writer import write_asset
     from tangentbake.mesh import Asset
-    from tangentbake.options import BakeOptions
-    from tangentbake.pipeline import bake_asset
 
     U = importlib.import_module("tangentbake.ingest.unwrap")
     monkeypatch.setattr(U, "MANY_MIN_TRIANGLES", 0)
@@ -467,10 +467,10 @@ def test_primitives_with_uvs_are_not_prepared_twice(monkeypatch):
     """The look-ahead for primitives to unwrap decides from the UVs alone: a primitive that keeps
     its UVs has its normals checked once, by the bake."""
     import tangentbake.ingest as ingest
-    from tangentbake.generate import sphere_mesh
+    from tangentbake.bake.options import BakeOptions
+    from tangentbake.bake.run import bake_asset
+    from tangentbake.bench.generate import sphere_mesh
     from tangentbake.mesh import Asset
-    from tangentbake.options import BakeOptions
-    from tangentbake.pipeline import bake_asset
 
     calls = []
     repair = ingest.repair_normals

@@ -234,7 +234,7 @@ def test_every_code_is_documented():
         assert re.search(rf"\| `{code}` \| {severity} \|", text), code
 
 
-# --- the progress line (tangentbake/progress.py) ------------------------------------------------
+# --- the progress line (tangentbake/io/progress.py) ------------------------------------------------
 
 _PROGRESS = re.compile(
     r"tangentbake: validate \((read|layout|sampling|texels|green convention)\): +\d+\.\d%(, about (\d+s|\d+:\d\d) left)?"

@@ -27,9 +27,9 @@ import numpy as np
 import pytest
 from helpers import FIXTURES
 
+from tangentbake.bake.options import BakeOptions, TangentOptions
+from tangentbake.bake.run import bake_file
 from tangentbake.gltf.reader import read_gltf
-from tangentbake.options import BakeOptions, TangentOptions
-from tangentbake.pipeline import bake_file
 from tangentbake.tangents import bake_tangents
 from tangentbake.uvraster import claims
 from tangentbake.validate import run as validate_run

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tangentbake import generate
-from tangentbake.options import METHODS, TangentOptions
+from tangentbake.bake.options import METHODS, TangentOptions
+from tangentbake.bench import generate
 from tangentbake.tangents import bake_tangents
 from tangentbake.validate import ValidateOptions, check_tangent_data, frames
 from tangentbake.validate.options import COMPARE_METHODS

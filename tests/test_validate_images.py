@@ -18,8 +18,8 @@ import pytest
 from click.testing import CliRunner
 from helpers import FIXTURES
 
-from tangentbake import images as image_module
 from tangentbake.cli import main
+from tangentbake.io import images as image_module
 from tangentbake.validate import Report, ValidateOptions, read_map, validate_file
 from tangentbake.validate.options import DEFAULT_MAX_PIXELS
 

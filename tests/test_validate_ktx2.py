@@ -16,7 +16,7 @@ import numpy as np
 from click.testing import CliRunner
 from helpers import FIXTURES
 
-import tangentbake.images
+import tangentbake.io.images
 from tangentbake.cli import main
 from tangentbake.preview.images import read_image
 from tangentbake.validate import ValidateOptions, read_map, validate_file
@@ -58,7 +58,7 @@ def test_ktx2_findings_equal_its_source_png():
 
 
 def test_ktx2_without_the_decoder_is_reported_not_checked(monkeypatch):
-    monkeypatch.setattr(tangentbake.images, "ktx2_decoder", lambda: None)
+    monkeypatch.setattr(tangentbake.io.images, "ktx2_decoder", lambda: None)
     report = validate_file(KTX2, ValidateOptions(compare=()))
     assert report.input_errors == []
     assert [(f.code, f.severity) for f in report.findings] == [("NORMALMAP_UNSUPPORTED_FORMAT", "warning")]
@@ -111,7 +111,7 @@ def test_preview_draws_the_ktx2(tmp_path, monkeypatch):
     both = _render(_avocado_with_ktx2(tmp_path / "both"), tmp_path / "both.png")
     alone = _render(_avocado_with_ktx2(tmp_path / "alone", core_png=False), tmp_path / "alone.png")
     assert np.array_equal(both, alone)  # the KTX2 is the source drawn when it decodes
-    monkeypatch.setattr(tangentbake.images, "ktx2_available", lambda: False)
+    monkeypatch.setattr(tangentbake.io.images, "ktx2_available", lambda: False)
     png = _render(tmp_path / "both" / "Avocado.gltf", tmp_path / "png.png")  # now the core PNG is drawn
     covered = png.sum(axis=2) > 0
     assert covered.mean() > 0.1 and np.array_equal(covered, both.sum(axis=2) > 0)

@@ -247,7 +247,7 @@ def test_median_and_gathered_percentile_are_numpys_bits():
 
 
 def test_big_levels_are_read_in_chunks_with_the_same_values(tmp_path, monkeypatch):
-    from tangentbake import images
+    from tangentbake.io import images
 
     maps = _maps(tmp_path)
     whole = {name: images.read_stored(path, mips=True).levels for name, path in maps.items() if name != "gltf"}
@@ -265,7 +265,7 @@ def test_report_does_not_depend_on_streaming(tmp_path, monkeypatch, native):
     mip streamed, the order statistics of 16-bit and float maps selected in passes), selections
     narrowed to a few values (GATHER 5), 6-row bands and levels read a few rows at a time, every
     map's report is the same as with the defaults, with the compiled kernels and their twins."""
-    from tangentbake import images
+    from tangentbake.io import images
 
     if native == "compiled" and not kernels.available():
         pytest.fail("the compiled kernels are not built")

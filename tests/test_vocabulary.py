@@ -18,8 +18,8 @@ from click.testing import CliRunner
 from helpers import FIXTURES
 
 from tangentbake import cli_options
+from tangentbake.bake.options import METHODS, UNWRAP_MODES
 from tangentbake.cli import main
-from tangentbake.options import METHODS, UNWRAP_MODES
 
 SPOT = FIXTURES / "Spot" / "spot_triangulated.obj"
 AVOCADO_MAP = FIXTURES / "Avocado" / "Avocado_normal.png"
@@ -303,7 +303,7 @@ def test_batch_failure_lines_carry_the_one_error_prefix(tmp_path):
 
 
 def test_a_bug_and_an_interruption_end_with_the_one_prefix_too(tmp_path, monkeypatch):
-    import tangentbake.pipeline as pipeline
+    import tangentbake.bake.run as pipeline
 
     def broken(*args, **kwargs):
         raise RuntimeError("boom")

@@ -8,8 +8,8 @@ import re
 from dataclasses import dataclass
 
 from .. import green_names
+from ..bake.options import METHODS, UNWRAP_MODES
 from ..errors import OptionsError
-from ..options import METHODS, UNWRAP_MODES
 
 SPACES = ("tangent", "object")
 DEPTHS = ("8", "16", "float")

@@ -1,6 +1,6 @@
 """What ``bake-map`` does, in order (docs/bake-map.md):
 
-1. LOW through the pipeline exactly as ``bake`` writes it (``pipeline.bake_asset``: normals,
+1. LOW through the pipeline exactly as ``bake`` writes it (``bake.run.bake_asset``: normals,
    UVs, tangents, the output contract), so the map is expressed in the very tangents written to
    ``--mesh-out`` or named in the report; HIGH loaded with its vertex normals (computed as
    preview computes them where it has none); a ``--cage`` checked against LOW.
@@ -26,9 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import progress
 from ..errors import InputError, OptionsError, OutputError
 from ..formats import GLTF_SUFFIXES
+from ..io import progress
 from .options import MISS_WARNING, OUTPUT_FORMATS, OVERLAP_LIMIT, BakeMapOptions, parse_distance
 
 UV_MATCH = 1e-5  # corner UVs of a cage may differ from LOW's by this much (float32 storage, OBJ text)
@@ -88,7 +88,7 @@ def check_output(path, options: BakeMapOptions) -> str:
 
 
 def _bake_options(options: BakeMapOptions):
-    from ..options import BakeOptions, IngestOptions, TangentOptions
+    from ..bake.options import BakeOptions, IngestOptions, TangentOptions
 
     method = options.method or TangentOptions().method
     return BakeOptions(
@@ -102,8 +102,8 @@ def _bake_options(options: BakeMapOptions):
 def load_low(path, options: BakeMapOptions, timings: dict) -> Low:
     """LOW baked as ``bake`` would write it with these options."""
     from .. import ingest
+    from ..bake.run import bake_asset
     from ..gltf.material import apply_uv_transform, normal_texture_info, uv_transform
-    from ..pipeline import bake_asset
 
     mark = time.perf_counter()
     asset = ingest.load(path)
@@ -177,7 +177,7 @@ class High:
 def load_high(path, timings: dict) -> High:
     """HIGH's primitives as one mesh with vertex normals (its own, or computed as preview does)."""
     from .. import ingest
-    from ..pipeline import with_normals
+    from ..bake.run import with_normals
 
     mark = time.perf_counter()
     asset = ingest.load(path)
@@ -410,7 +410,7 @@ def _shade(
 def _write(output_path, pixels, low: Low, options: BakeMapOptions, carried: list) -> list[str]:
     """The map, then (with --mesh-out) LOW with the map as its normalTexture; atomic each, and the
     map removed again if the mesh cannot be written."""
-    from ..images import AtomicOutputs
+    from ..io.images import AtomicOutputs
 
     outputs = AtomicOutputs()
     outputs.add(output_path, pixels, PNG_SPEED if Path(os.fspath(output_path)).suffix.lower() == ".png" else None)

@@ -11,6 +11,7 @@ from pathlib import Path
 import click
 from click.core import ParameterSource
 
+from ..bake.options import default
 from ..bakemap.options import DEFAULT_DISTANCE, SAMPLES, SPACES, BakeMapOptions
 from ..cli_options import (
     BAKE_OPTION_NAMES,
@@ -26,7 +27,6 @@ from ..cli_options import (
     quiet_option,
 )
 from ..errors import OptionsError, TangentbakeError
-from ..options import default
 from ..report.output import check_report_path, control_options, output_format_option, parse_severities, resolve_format
 from .config import BATCH_TYPES, CONFIG_NAME, MAP_TYPES, config_file, merge_options
 from .runner import BatchOptions, default_jobs, run_batch

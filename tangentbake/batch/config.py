@@ -54,10 +54,10 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..bake.options import BakeOptions, build_bake_options
 from ..bakemap.options import SAMPLES, BakeMapOptions
 from ..bakemap.options import parse_size as parse_map_size
 from ..errors import OptionsError, TangentbakeError
-from ..options import BakeOptions, build_bake_options
 from .walk import DEFAULT_INCLUDE, GlobSet
 
 CONFIG_NAME = "tangentbake.toml"

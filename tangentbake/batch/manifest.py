@@ -53,7 +53,7 @@ def _checksum(text: str) -> str:
 def write_atomic(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` through a fsynced temporary file and a rename, the folder
     fsynced after (files.AtomicFiles); a failure is an OutputError naming ``path``."""
-    from ..files import AtomicFiles, sync_folder
+    from ..io.files import AtomicFiles, sync_folder
 
     with AtomicFiles(durable=True) as outputs:
         outputs.stage(path, lambda handle: handle.write(data))

@@ -54,7 +54,7 @@ def _normal_pixels(path: Path):
 def preview_task(task: dict) -> dict:
     """One asset's preview files (run in a batch worker); never raises for a problem with the file."""
     from ..errors import TangentbakeError
-    from ..images import AtomicOutputs
+    from ..io.images import AtomicOutputs
     from ..preview import images as io
     from ..preview.options import PreviewOptions
     from ..preview.run import render_preview

@@ -47,7 +47,7 @@ PAIRING_ERROR = "pairing"  # a LOW with several HIGHs, cages or namesakes: that 
 
 
 def library_method() -> str:
-    from ..options import TangentOptions
+    from ..bake.options import TangentOptions
 
     return TangentOptions().method
 
@@ -924,7 +924,7 @@ def run_batch(
     map_suffix), over the config's [batch.bake_map]. kwargs go to BatchRunner (emit, progress,
     should_stop, validate_settings).
     """
-    from ..options import BakeOptions
+    from ..bake.options import BakeOptions
     from .config import library_defaults
 
     if bake is None:

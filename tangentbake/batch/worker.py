@@ -35,7 +35,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from ..children import die_with_parent
+from ..io.children import die_with_parent
 
 STAGE_PREFIX = ".tangentbake-stage."
 
@@ -112,8 +112,8 @@ def run_task(task: dict) -> dict:
         from .preview_worker import preview_task
 
         return {**preview_task(task), "peak_rss_mb": peak_rss_mb()}
+    from ..bake.run import bake_file
     from ..errors import TangentbakeError
-    from ..pipeline import bake_file
 
     pair = task.get("kind") == "pair"
     started = time.perf_counter()
@@ -208,8 +208,8 @@ def _terminate(signum, frame):
 def _preload() -> None:
     # Import the stages before the first file, so a file's time (and --timeout) never includes
     # start-up and the memory limit never hits an import.
-    from .. import pipeline  # noqa: F401
     from .._malloc import keep_freed_memory
+    from ..bake import run as _bake_run  # noqa: F401
     from ..ingest import load as _load  # noqa: F401
     from ..ingest.unwrap import set_many_workers
 

@@ -3,7 +3,7 @@
 Kernels only (arrays in, numbers out, no I/O), so tests and the docs report can call them:
 
     metrics.py    angle errors and the output-contract checks (finite, unit, orthogonal, w)
-    accuracy.py   error against the analytic truth of tangentbake.generate meshes
+    accuracy.py   error against the analytic truth of tangentbake.bench.generate meshes
     agreement.py  per-corner agreement with --method mikktspace on any mesh
     timing.py     wall time of bake_tangents per method
     sweeps.py     stability sweeps towards degeneracy, and their breaking points

@@ -1,6 +1,6 @@
 """Error of baked tangents against the analytic truth of a generated mesh.
 
-Truth is tangentbake.generate's per-vertex ``dpdu`` projected off the vertex normal (what a
+Truth is tangentbake.bench.generate's per-vertex ``dpdu`` projected off the vertex normal (what a
 perfect per-vertex tangent is), and its glTF ``w``. Every output vertex is compared with the
 truth of the input vertex it came from (``source_vertex``), so vertex splits are measured too;
 vertices whose dP/du has no single value (``truth['undefined']``: sphere poles, a shared mirror

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..bake.options import TangentOptions
 from ..mesh import Primitive
-from ..options import TangentOptions
 from ..tangents import bake_tangents
 from .metrics import Configuration, angle_degrees, contract, summarize
 

@@ -8,9 +8,9 @@ import sys
 
 import click
 
+from ..bake.options import METHODS, WEIGHTS
 from ..cli_options import CONTEXT, choices_option, json_option, method_option, quiet_option
 from ..errors import InputError, OptionsError, OutputError
-from ..options import METHODS, WEIGHTS
 
 CHART_FORMATS = (".png", ".svg", ".pdf")
 

@@ -1,6 +1,6 @@
 """Angle errors and the output-contract checks every measurement uses.
 
-The contract is docs/conventions.md's "Output TANGENT" (tangentbake/contract.py): xyz finite and unit (|1 - |t|| < 1e-6 before the
+The contract is docs/conventions.md's "Output TANGENT" (tangentbake/tangents/contract.py): xyz finite and unit (|1 - |t|| < 1e-6 before the
 cast), orthogonal to N, w exactly +1 or -1 and the same on the three corners of a triangle.
 Orthogonality uses the same 1e-6 (as a cosine): that is the tolerance the writer's checks
 imply for a unit vector stored in float32.
@@ -16,8 +16,8 @@ from .. import fpmath
 from ..arrays import cross as _cross
 from ..arrays import dot as _dot
 from ..arrays import norm as _norm
-from ..contract import measure as contract  # noqa: F401 (re-exported: suite.py and agreement.py check through it)
-from ..options import METHODS, WEIGHTS, TangentOptions
+from ..bake.options import METHODS, WEIGHTS, TangentOptions
+from ..tangents.contract import measure as contract  # noqa: F401 (re-exported: suite.py and agreement.py check through it)
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,6 @@
 """The measurement runs ``tangentbake bench`` prints: generated meshes, or the user's meshes.
 
-Generated set (analytic truth from tangentbake.generate), each family built at a target
+Generated set (analytic truth from tangentbake.bench.generate), each family built at a target
 triangle count so the same set scales from 10k to 1M triangles:
 
     sphere            UV sphere, near-square cells (poles excluded from the statistics)
@@ -20,8 +20,8 @@ import re
 
 import numpy as np
 
-from .. import generate
 from ..errors import OptionsError
+from . import generate
 from .accuracy import vertex_errors
 from .metrics import Configuration, angle_degrees, contract, summarize
 from .timing import timed_bake, warm_up
@@ -125,9 +125,9 @@ def run_meshes(paths, configurations: list[Configuration], repeats: int = 3, pro
     Files are read and prepared as ``tangentbake bake`` does (computed normals where missing,
     UVs unwrapped where missing); the errors of all primitives of a file are pooled.
     """
+    from ..bake.options import IngestOptions, TangentOptions
     from ..errors import InputError
     from ..ingest import load, prepare
-    from ..options import IngestOptions, TangentOptions
     from ..tangents import bake_tangents
 
     warm_up(configurations)

@@ -49,9 +49,9 @@ import numpy as np
 
 from .. import fpmath
 from ..arrays import apply, matmul
-from ..generate import torus
 from ..mesh import Primitive
 from ..tangents import bake_tangents
+from .generate import torus
 from .metrics import Configuration, angle_degrees, contract
 
 ERROR_LIMIT_DEGREES = 1.0

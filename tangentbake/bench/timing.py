@@ -12,9 +12,9 @@ from __future__ import annotations
 import statistics
 import time
 
-from ..generate import torus
 from ..mesh import Primitive
 from ..tangents import bake_tangents
+from .generate import torus
 from .metrics import Configuration
 
 

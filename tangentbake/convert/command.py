@@ -9,9 +9,9 @@ from __future__ import annotations
 import click
 
 from .. import cli_options as cli
+from ..bake.options import METHODS
 from ..errors import OptionsError
 from ..formats import is_gltf
-from ..options import METHODS
 from ..report.output import summary_format_option
 from .options import CHANNELS, DEPTHS, NEIGHBOURS, SPACES, ConvertOptions
 

@@ -225,7 +225,7 @@ def _read_image(document, index: int) -> _Image:
 
 
 def _check_kind(document, entry: _Image) -> None:
-    from ..images import sniff_suffix
+    from ..io.images import sniff_suffix
 
     suffix = sniff_suffix(entry.data)
     if suffix not in REWRITABLE:
@@ -497,7 +497,7 @@ def _move_views(document, spans: _Spans, edits: _Edits, chunks, entries: list[_I
 def _commit(files: list[tuple[Path, bytes]]) -> list[str]:
     """Write every file through a temporary beside it, renamed only when all are written
     (files.AtomicFiles: an error names the output, never the temporary)."""
-    from ..files import AtomicFiles
+    from ..io.files import AtomicFiles
 
     with AtomicFiles(durable=False) as outputs:
         for path, data in files:

@@ -1,13 +1,13 @@
 """Normal-map files for ``convert``: the stored codes and their bit depth in, codes out.
 
-Reading goes through tangentbake/images.py (the one reader: size checks before decoding,
+Reading goes through tangentbake/io/images.py (the one reader: size checks before decoding,
 one-line errors) and keeps what :func:`tangentbake.preview.images.read_image` throws away: the
 component type (8-bit, 16-bit, float) and the codes themselves, so an image-only conversion of
 integer data is exact (a green flip of code c gives max − c, bit for bit), and the output keeps
 the input's depth by default. The raw code values are read (never a colour conversion: a normal
 map is linear data) with alpha unassociated, so a two-channel map stored grey + alpha keeps its X.
 
-Writing goes through :class:`tangentbake.images.AtomicOutputs` (temporary file beside
+Writing goes through :class:`tangentbake.io.images.AtomicOutputs` (temporary file beside
 the target, renamed when complete): an error never leaves a partial or half-converted file.
 Integer codes are c = rint(clip(value, 0, 1) · (2^bits − 1)), rint rounding half to even, the
 same bits on every CPU.
@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError, OptionsError, OutputError
-from ..images import DEFAULT_MAX_PIXELS, read_stored
+from ..io.images import DEFAULT_MAX_PIXELS, read_stored
 
 MAX_PIXELS = DEFAULT_MAX_PIXELS  # 16384 x 16384, the largest texture GPUs take; larger is refused before decoding
 MAX_CODE = {"8": 255, "16": 65535}
@@ -97,7 +97,7 @@ def _source(stored, name: str) -> SourceMap:
 
 def read_source_bytes(data: bytes, name: str, report_path, mime: str | None = None) -> SourceMap:
     """An embedded normal map (a glTF image's bytes); errors name ``report_path`` and ``name``."""
-    from ..images import read_stored_bytes
+    from ..io.images import read_stored_bytes
 
     stored = read_stored_bytes(data, name, report_path, mime, MAX_PIXELS, accept=_convertible)
     return _source(stored, name)
@@ -162,7 +162,7 @@ def convert_alpha(alpha: np.ndarray, source_depth: str, depth: str) -> np.ndarra
 
 def write_output(path, pixels: np.ndarray) -> list[str]:
     """Write (h, w, k) uint8 / uint16 / float32 pixels atomically; returns the files written."""
-    from ..images import AtomicOutputs
+    from ..io.images import AtomicOutputs
 
     outputs = AtomicOutputs()
     outputs.add(path, pixels)

@@ -9,8 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from .. import green_names
+from ..bake.options import METHODS, UNWRAP_MODES
 from ..errors import OptionsError
-from ..options import METHODS, UNWRAP_MODES
 
 GREEN = green_names.OPTION_SPELLINGS
 FROM_GREEN = (*green_names.OPTION_SPELLINGS, "auto")

@@ -26,8 +26,8 @@ from pathlib import Path
 import numpy as np
 
 from .. import green_names
+from ..bake.options import METHODS
 from ..errors import InputError, OptionsError, TangentbakeError
-from ..options import METHODS
 from ..uvraster import Rasterization, rasterize
 from . import image as io
 from .options import ConvertOptions

@@ -3,7 +3,7 @@
 * :func:`texture_sources`: the images a texture can show — its core ``source`` (PNG/JPEG, which
   every viewer decodes) first, then the images of extensions (KHR_texture_basisu,
   EXT_texture_webp, ...) in the order the texture lists them; where KTX2 can be decoded here
-  (the ``ktx2`` extra, tangentbake/images.py), the KHR_texture_basisu image first. A stage that
+  (the ``ktx2`` extra, tangentbake/io/images.py), the KHR_texture_basisu image first. A stage that
   draws takes the first; a stage that checks maps checks them all.
 * :func:`texcoord`: the TEXCOORD set a textureInfo samples (KHR_texture_transform's ``texCoord``
   overrides the textureInfo's).
@@ -62,7 +62,7 @@ def texture_sources(document, texture_index) -> list[tuple[int, str | None, str 
 
 
 def _ktx2_decodable() -> bool:
-    from ..images import ktx2_available
+    from ..io.images import ktx2_available
 
     return ktx2_available()
 

@@ -34,7 +34,7 @@ import copy
 
 import numpy as np
 
-from ..images import image_mime
+from ..io.images import image_mime
 from . import compression
 from .document import COMPONENT_DTYPES, TYPE_SIZES, element_size
 

@@ -44,9 +44,9 @@ import numpy as np
 
 from .. import __version__
 from ..errors import InputError, InternalError, OutputError, one_line
-from ..files import AtomicFiles, write_failure
 from ..formats import GLTF_SUFFIXES
-from ..images import image_mime
+from ..io.files import AtomicFiles, write_failure
+from ..io.images import image_mime
 from ..mesh import Asset, Primitive
 from . import compressed_writer, compression, repair
 from .document import (

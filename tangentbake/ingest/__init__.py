@@ -12,10 +12,10 @@ import os
 
 import numpy as np
 
+from ..bake.options import IngestOptions
 from ..errors import InputError
 from ..formats import FBX_FORMATS, GLTF_FORMATS, USD_FORMATS
 from ..mesh import Asset, Primitive
-from ..options import IngestOptions
 from .load import check_mesh_file, load_mesh
 from .normals import repair_normals, vertex_normals
 from .unwrap import unwrap

@@ -14,7 +14,7 @@ pointed at standard error, which the parent captures and never forwards. The pro
 The pickle is ``("ok", data)`` or ``("error", exception class name, first line of its message)``.
 pymeshlab's data: ``[(label, vertices, faces, wedge_uv or None, vertex_uv or None), ...]``;
 ufbx's: see :func:`read_ufbx`. Only the standard library, numpy, the reader's library and
-tangentbake/children.py (standard library only; the package's own __init__ is lazy) are
+tangentbake/io/children.py (standard library only; the package's own __init__ is lazy) are
 imported: this file runs as a script, with the folder holding its package put first on the path.
 """
 
@@ -354,11 +354,11 @@ READERS = {"pymeshlab": read_pymeshlab, "ufbx": read_ufbx, "usd": read_usd}
 
 
 def _children():
-    """tangentbake.children of this file's own package (the script runs outside the package)."""
+    """tangentbake.io.children of this file's own package (the script runs outside the package)."""
     root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     if sys.path[:1] != [root]:
         sys.path.insert(0, root)
-    from tangentbake import children
+    from tangentbake.io import children
 
     return children
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 import os
 import sys
 
-from ..children import die_with_parent
+from ..io.children import die_with_parent
 
 
 def serve(parent: int) -> None:

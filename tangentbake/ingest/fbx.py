@@ -27,7 +27,7 @@ import os
 import numpy as np
 
 from ..errors import InputError, MissingDependency
-from ..images import image_mime
+from ..io.images import image_mime
 from ..mesh import Asset
 from .scene import CornerMesh, build_scene, tangent_sign, texture_inside
 

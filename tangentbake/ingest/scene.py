@@ -171,7 +171,7 @@ def texture_inside(input_path, reference: str | None, candidates=()) -> tuple[st
     ``reference`` is the path the file stores (relative to the input's folder, or absolute);
     ``candidates`` are further spellings to try (FBX keeps a relative and an absolute one).
     '\\' separators are read as '/'."""
-    from ..images import image_mime
+    from ..io.images import image_mime
 
     folder = os.path.realpath(os.path.dirname(os.path.abspath(os.fspath(input_path))))
     spellings = [s for s in (reference, *candidates) if s]

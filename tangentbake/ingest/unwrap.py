@@ -279,7 +279,7 @@ def unwrap(positions, faces, report: dict | None = None, workers: int | None = N
         import xatlas  # noqa: F401 (fail here, before any worker starts)
     except ImportError as error:
         raise MissingDependency("xatlas", "UV unwrapping") from error
-    from .. import progress
+    from ..io import progress
 
     positions = np.asarray(positions, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)

@@ -174,7 +174,7 @@ def packaged_image(path: str, authored: str, resolved: str) -> tuple[bytes | Non
     ``package.usdz[inner/path.png]``), or (None, why not)."""
     import zipfile
 
-    from ..images import image_mime
+    from ..io.images import image_mime
 
     shown = f"normal map '{authored}' (inside the .usdz package"
     outer, _, inner = (resolved or "").partition("[")

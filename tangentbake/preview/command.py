@@ -6,6 +6,7 @@ import sys
 
 import click
 
+from ..bake.options import default
 from ..cli_options import (
     CONTEXT,
     choice_option,
@@ -18,7 +19,6 @@ from ..cli_options import (
     print_summary,
     quiet_option,
 )
-from ..options import default
 from .options import CULL_MODES, ENCODINGS, MODES, TANGENT_SOURCES, PreviewOptions
 
 
@@ -178,7 +178,7 @@ def preview(
         tolerance=tolerance,
         max_losses=max_losses,
     )
-    from .. import progress
+    from ..io import progress
 
     progress.enable(quiet=quiet)  # a line on a terminal's stderr only
     with output_folders(output):

@@ -1,4 +1,4 @@
-"""Image files for the preview, read through tangentbake/images.py (the one reader: size checks
+"""Image files for the preview, read through tangentbake/io/images.py (the one reader: size checks
 before decoding, one-line errors, embedded images through a temporary file).
 
 Reading: any format OpenImageIO reads; 8- and 16-bit integer images (and other integer widths,
@@ -6,7 +6,7 @@ read as 16-bit) are decoded in float64 as value / (2^bits − 1) (exactly what a
 sampler does), then stored as the caller asks (float64 by default; the preview's textures are
 float32, see scene.TEXTURE_DTYPE); half and float images as stored, non-finite values refused.
 
-Writing goes through tangentbake/images.py's AtomicOutputs, the one image writer.
+Writing goes through tangentbake/io/images.py's AtomicOutputs, the one image writer.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..gltf.material import linear_to_srgb, srgb_to_linear
-from ..images import DEFAULT_MAX_PIXELS, read_stored, read_stored_bytes
+from ..io.images import DEFAULT_MAX_PIXELS, read_stored, read_stored_bytes
 
 # Images larger than this are refused before any pixel is decoded (a PNG can declare 100000 x
 # 100000 in a few bytes): 16384 x 16384, the largest texture GPUs take.

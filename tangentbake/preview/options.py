@@ -34,7 +34,7 @@ class PreviewOptions:
     green: normal-map green convention: ``opengl`` (+Y up, glTF) or ``directx``.
     tangents: ``file`` (the file's TANGENT where present, baked where missing) or ``bake``
         (always bake with ``method``).
-    method: tangent method for baking (tangentbake.options.METHODS).
+    method: tangent method for baking (tangentbake.bake.options.METHODS).
     tolerance: --verify fails when the 99th percentile of the per-pixel angle is above this
         many degrees.
     max_losses: a frame that has not completed after this many device losses is an error
@@ -63,7 +63,7 @@ class PreviewOptions:
     max_losses: int = 64
 
     def __post_init__(self):
-        from ..options import METHODS
+        from ..bake.options import METHODS
 
         width, height = self.size
         if not (1 <= int(width) <= 16384 and 1 <= int(height) <= 16384):
@@ -99,6 +99,6 @@ class PreviewOptions:
 
 def reference_method() -> str:
     """The method --verify compares against: MikkTSpace once it exists, the exact method until then."""
-    from ..options import METHODS
+    from ..bake.options import METHODS
 
     return "mikktspace" if "mikktspace" in METHODS else "exact"

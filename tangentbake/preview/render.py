@@ -28,8 +28,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .. import arrays, progress
+from .. import arrays
 from ..errors import DeviceError
+from ..io import progress
 from .device import Device, FaultSchedule, HResult, Pool, PresentParams
 from .raster import tile_grid
 from .scene import PreviewOptions, Scene, light_camera, make_camera

@@ -356,7 +356,7 @@ def render_preview(
     verify: also render with reference tangents and compare shading normals.
     """
     from .. import ingest
-    from ..images import AtomicOutputs
+    from ..io.images import AtomicOutputs
     from . import images as io
     from .render import render_scene
 

@@ -333,15 +333,15 @@ def _extra_uvs(document, primitive_json: dict, texcoord: int, source_vertex: np.
 def _prepare(primitive: Primitive, needs_tangents: bool, tangent_source: str, method: str, path) -> Primitive:
     """Normals (computed where missing) and, when needed, tangents (baked where missing or asked),
     through the pipeline, as bake would make them."""
-    from .. import pipeline
-    from ..options import BakeOptions, TangentOptions
+    from ..bake import run as bake_run
+    from ..bake.options import BakeOptions, TangentOptions
 
     if needs_tangents and (tangent_source == "bake" or primitive.tangents is None):
-        baked, _, _ = pipeline.bake_primitive(
+        baked, _, _ = bake_run.bake_primitive(
             primitive.with_(tangents=None), BakeOptions(tangents=TangentOptions(method=method)), path
         )
         return baked
-    return pipeline.with_normals(primitive, path)
+    return bake_run.with_normals(primitive, path)
 
 
 def build_scene(

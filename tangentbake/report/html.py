@@ -455,7 +455,7 @@ def write_html(
     to the page, "sizes": {role: [w, h]}, "verify": {"passed", "p99", ...}, "error"}}."""
     path = Path(path)
     data = render_html(records, summary, assets, title).encode("utf-8")
-    from ..files import AtomicFiles
+    from ..io.files import AtomicFiles
 
     with AtomicFiles(durable=False) as outputs:
         outputs.stage(path, lambda handle: handle.write(data))

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..bake.options import TangentOptions
 from ..mesh import Primitive
-from ..options import TangentOptions
 from .mikktspace import MikkResult, mikktspace_frames
 from .triangle import TriangleFrames, triangle_frames
 from .vertex import VertexFrames, vertex_frames

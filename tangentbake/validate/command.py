@@ -13,7 +13,7 @@ import click
 from click.core import ParameterSource
 
 from ..cli_options import CONTEXT, file_option, green_option, jobs_option, json_option, method_option, quiet_option
-from ..errors import OptionsError
+from ..errors import OptionsError, one_line
 from ..formats import is_gltf
 from ..report.formats import FORMATS
 from ..report.output import (
@@ -225,7 +225,7 @@ def validate(
         if chatty and terminal:
             click.echo(f"validating {path}", err=True)
 
-    from .. import progress as progress_line
+    from ..io import progress as progress_line
 
     progress_line.enable(quiet=not chatty)  # a line for big maps, on a terminal's stderr only
     report = validate_paths(
@@ -304,3 +304,46 @@ def render_report(report, fmt: str, show_info: bool = True) -> str:
         records, summary = validate_records(report.as_dict())
         return render_html(records, summary, None, "tangentbake validate report")
     return formats.render(fmt, cases.validate_run(report))
+
+
+@click.command(context_settings=CONTEXT)
+@click.argument("codes", nargs=-1, metavar="CODE...")
+@click.option("--list", "list_codes", is_flag=True, help="List every finding code with its severity and meaning.")
+@click.option("--thresholds", "list_thresholds", is_flag=True, help="List every threshold (-t NAME=VALUE) with its default.")
+def explain(codes, list_codes, list_thresholds):
+    """Explain validate's finding CODEs: meaning, default severity, evidence and fix.
+
+    A CODE may be a prefix (NORMALMAP_GREEN explains every code starting with it), as --select
+    and --ignore read it. Exit 2 for a code that matches none.
+
+    \b
+    Example:
+      tangentbake explain NORMALMAP_GREEN_FLIPPED
+      tangentbake explain --list
+    """
+    from .explain import explain as text_of
+    from .findings import CODES
+
+    if list_thresholds:
+        from dataclasses import fields
+
+        from .options import Thresholds
+
+        defaults = Thresholds()
+        for f in fields(defaults):
+            click.echo(f"{f.name} = {getattr(defaults, f.name)}")
+    if list_codes:
+        for code in sorted(CODES):
+            severity, meaning = CODES[code]
+            click.echo(f"{code:<32} {severity:<8} {meaning}")
+    if not codes and not (list_codes or list_thresholds):
+        raise OptionsError("explain needs a finding CODE (or --list); e.g. tangentbake explain NORMALMAP_GREEN_FLIPPED")
+    chosen = []
+    for code in codes:
+        wanted = code.strip().upper()
+        matched = [wanted] if wanted in CODES else sorted(c for c in CODES if c.startswith(wanted))
+        if not wanted or not matched:
+            raise OptionsError(f"{one_line(code)!r} is not a finding code or a prefix of one (tangentbake explain --list)")
+        chosen.extend(c for c in matched if c not in chosen)
+    if chosen:
+        click.echo("\n\n".join(text_of(code) for code in chosen))

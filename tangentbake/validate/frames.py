@@ -10,7 +10,7 @@ MikkTSpace's sign of the UV determinant alone, which every MikkTSpace baker writ
 differs from it on triangles wound clockwise about their normals (docs/conventions.md); the rule
 with more agreeing triangles among those is the one the data follows, and it is reported; and
 agreement with tangents computed fresh by every method in ValidateOptions.compare (from
-tangentbake.options.METHODS), as the fraction of vertices whose direction is off by more than 1
+tangentbake.bake.options.METHODS), as the fraction of vertices whose direction is off by more than 1
 and 10 degrees.
 
 A fresh bake may split vertices (mirrored seams); each split copy maps back through
@@ -25,10 +25,10 @@ import numpy as np
 from .. import fpmath
 from ..arrays import cross as _cross
 from ..arrays import dot as _dot
-from ..contract import QUANTIZED_UNIT_TOLERANCE
+from ..bake.options import TangentOptions
 from ..mesh import Primitive
-from ..options import TangentOptions
 from ..tangents import bake_tangents, triangle_frames
+from ..tangents.contract import QUANTIZED_UNIT_TOLERANCE
 from .findings import Finding, finding
 
 BYTE_UNIT_ERROR = QUANTIZED_UNIT_TOLERANCE  # |1 - |v|| of signed 8-bit quantization, the validator's bound

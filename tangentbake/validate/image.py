@@ -1,4 +1,4 @@
-"""Normal-map images for validate: every mip level, read through tangentbake/images.py.
+"""Normal-map images for validate: every mip level, read through tangentbake/io/images.py.
 
 The stored values are kept (uint8/uint16 codes, float32 for half and float data) and converted
 on demand, a band of rows at a time (MapImage.band): integer data becomes c = code / max in
@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..images import (  # noqa: F401 (check_ktx2, read_ktx2_head, sniff_suffix, Undecodable: validate's names for them)
+from ..io.images import (  # noqa: F401 (check_ktx2, read_ktx2_head, sniff_suffix, Undecodable: validate's names for them)
     LOSSY_KTX2,
     Undecodable,
     check_ktx2,
@@ -143,7 +143,7 @@ def memory_needed(width: int, height: int, channels: int, item_bytes: int, mips:
     cannot check before decoding it; the mesh's island rasters (glTF) are not counted."""
     import os
 
-    from .. import images
+    from ..io import images
     from . import bands, green
     from .options import Thresholds
 

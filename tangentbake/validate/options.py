@@ -17,8 +17,8 @@ import math
 from dataclasses import dataclass, field, fields, replace
 
 from .. import green_names
+from ..bake.options import METHODS
 from ..errors import OptionsError
-from ..options import METHODS
 
 # The options, the report and green.py's verdicts use the short codes (tangentbake/green_names.py);
 # ValidateOptions takes either spelling.

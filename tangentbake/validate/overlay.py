@@ -183,7 +183,7 @@ def _maps(file, options, normal_map):
 def write_overlays(file, options, path: str, normal_map=None) -> list[str]:
     """Draw the overlay of each map ``file`` (a validate FileReport) checked and write it to
     ``path`` (one map) or ``path`` with ``.imageN`` before its suffix (a glTF's several maps)."""
-    from ..images import AtomicOutputs
+    from ..io.images import AtomicOutputs
 
     maps = list(_maps(file, options, normal_map))
     if not maps:

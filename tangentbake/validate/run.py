@@ -194,12 +194,12 @@ PROGRESS_STAGES = {
 
 @contextlib.contextmanager
 def map_progress():
-    """A ``validate`` progress line for one map (tangentbake/progress.py: drawn only when the
+    """A ``validate`` progress line for one map (tangentbake/io/progress.py: drawn only when the
     command enabled it, on a terminal), and the ``progress(stage, fraction)`` callback the
     checks report to; thread-safe, and it never moves back."""
     import threading
 
-    from .. import progress
+    from ..io import progress
 
     with progress.task("validate", total=1.0) as bar:
         state = {"at": 0.0}

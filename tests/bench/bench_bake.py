@@ -4,7 +4,7 @@ Run on demand (pytest does not collect it):
 
     python tests/bench/bench_bake.py --json bake.json
 
-Both peers get the same GLB in (a UV sphere from tangentbake.generate with NORMAL and
+Both peers get the same GLB in (a UV sphere from tangentbake.bench.generate with NORMAL and
 TEXCOORD_0, no TANGENT) and write a GLB out; each run is a whole process, start-up included,
 because that is what a build script pays per asset. Every run happens inside its own fresh
 measuring child, so getrusage(RUSAGE_CHILDREN) in that child sees exactly one command and the
@@ -62,7 +62,7 @@ def write_input(path: Path, target_triangles: int) -> dict:
     import numpy as np
     import trimesh
 
-    from tangentbake.generate import sphere_mesh
+    from tangentbake.bench.generate import sphere_mesh
 
     prim, _ = sphere_mesh(target_triangles, radius=1.5)
     # trimesh keeps UVs v-up (OpenGL) and flips v when it writes glTF; ours are already glTF.

@@ -5,7 +5,7 @@ Run on demand (pytest does not collect it), from the project root:
     python tests/bench/bench_bake_map.py --blender-python PATH/TO/venv-with-bpy/bin/python --json bake_map.json
     python tests/bench/bench_bake_map.py --only blender ...     # Blender's side alone
 
-Cases (LOW is always ``tangentbake.generate.uv_sphere(64, 32)``, 3,968 triangles):
+Cases (LOW is always ``tangentbake.bench.generate.uv_sphere(64, 32)``, 3,968 triangles):
 
 * ``1.31M``: HIGH = ``generate.bumpy_sphere(1_310_720)`` (1,310,720 triangles), map 4096 × 4096;
 * ``82k``: HIGH = ``generate.bumpy_sphere(81_920)``, map 2048 × 2048.
@@ -64,7 +64,7 @@ PEERS = ("tangentbake", "blender")
 
 def make_inputs(work: Path, names) -> dict:
     sys.path.insert(0, str(REPO))
-    from tangentbake import generate
+    from tangentbake.bench import generate
 
     low, _ = generate.uv_sphere(64, 32)
     low_obj = work / "low.obj"

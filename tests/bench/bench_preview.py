@@ -119,7 +119,7 @@ def write_inputs(folder: Path, triangles: int) -> tuple[Path, Path]:
     import numpy as np
     import OpenImageIO as oiio
 
-    from tangentbake.generate import sphere_mesh
+    from tangentbake.bench.generate import sphere_mesh
     from tangentbake.gltf.writer import write_asset
     from tangentbake.mesh import Asset
     from tangentbake.preview import probe_normal_map

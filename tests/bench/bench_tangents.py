@@ -112,7 +112,7 @@ def write_input(path: Path, target_triangles: int) -> dict:
     import numpy as np
     import trimesh
 
-    from tangentbake.generate import sphere_mesh
+    from tangentbake.bench.generate import sphere_mesh
 
     prim, _ = sphere_mesh(target_triangles, radius=1.5)  # not 1: positions and normals must differ
     mesh = trimesh.Trimesh(
@@ -182,8 +182,8 @@ def exact_compute(triangles: int, repeats: int = 5) -> dict:
     import numpy as np
 
     from tangentbake._malloc import keep_freed_memory
-    from tangentbake.generate import sphere_mesh
-    from tangentbake.options import TangentOptions
+    from tangentbake.bench.generate import sphere_mesh
+    from tangentbake.bake.options import TangentOptions
     from tangentbake.tangents import bake_tangents, native
 
     keep_freed_memory()  # as the CLI does: freed temporaries stay in the heap between runs

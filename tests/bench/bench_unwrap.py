@@ -9,7 +9,7 @@ Inputs (positions and faces only, no UVs, no normals), written once into a tempo
 that every peer reads the same file:
 
 * ``bunny``: fixtures/StanfordBunny/stanford-bunny.obj as trimesh reads it (69,451 triangles);
-* ``torus``: a ring torus from ``tangentbake.generate.torus(250, 200)`` with its duplicated seam
+* ``torus``: a ring torus from ``tangentbake.bench.generate.torus(250, 200)`` with its duplicated seam
   vertices welded, a closed genus-1 surface of exactly 100,000 triangles;
 * ``torus-noisy``: the same torus with every vertex moved by seeded normal noise of 0.003 units
   (about a third of an edge; ``numpy.random.default_rng(1)``), a scan-like 100,000 triangles on
@@ -146,14 +146,14 @@ def make_mesh(name: str):
     import trimesh
 
     if name in ("torus", "torus-noisy"):
-        from tangentbake.generate import torus
+        from tangentbake.bench.generate import torus
 
         primitive, _ = torus(250, 200)
         positions, faces = _weld(np.asarray(primitive.positions, dtype=np.float64), np.asarray(primitive.faces, dtype=np.int64))
         if name == "torus-noisy":
             positions = positions + 0.003 * np.random.default_rng(1).standard_normal(positions.shape)
-            return positions, faces, "tangentbake.generate.torus(250, 200), seam welded, noise 0.003 (default_rng(1))"
-        return positions, faces, "tangentbake.generate.torus(250, 200), seam vertices welded"
+            return positions, faces, "tangentbake.bench.generate.torus(250, 200), seam welded, noise 0.003 (default_rng(1))"
+        return positions, faces, "tangentbake.bench.generate.torus(250, 200), seam vertices welded"
     bunny = trimesh.load(BUNNY, process=False, force="mesh")
     mesh = trimesh.Trimesh(
         np.asarray(bunny.vertices, dtype=np.float64), np.asarray(bunny.faces, dtype=np.int64), process=False, validate=False

@@ -91,7 +91,7 @@ def make_map(size: int, folder: Path, bits: int = 8) -> Path:
     path = folder / (f"fractal{size}.png" if bits == 8 else f"fractal{size}_{bits}bit.png")
     if not path.exists():
         if size > TILE and size % TILE == 0:
-            from tangentbake.images import read_stored
+            from tangentbake.io.images import read_stored
 
             tile = read_stored(make_map(TILE, folder, bits)).levels[0]
             F.write_image(path, np.tile(tile, (size // TILE, size // TILE, 1)))

@@ -101,7 +101,7 @@ def _pack_glb(asset: dict) -> bytes:
 
 def _torus_glb() -> bytes:
     """A 16×8 torus GLB with POSITION, NORMAL, TEXCOORD_0 and indices (float32 / uint16)."""
-    from tangentbake import generate
+    from tangentbake.bench import generate
 
     torus, _ = generate.torus(16, 8)
     p = torus.positions.astype("<f4")
@@ -142,7 +142,7 @@ def _mesh_files() -> dict:
     """name -> bytes: a small generated torus as OBJ (with vt), PLY ascii/binary, STL ascii/binary, OFF."""
     import trimesh
 
-    from tangentbake import generate
+    from tangentbake.bench import generate
 
     torus, _ = generate.torus(12, 6)
     mesh = trimesh.Trimesh(torus.positions, torus.faces, process=False)
@@ -163,7 +163,7 @@ def _high_ply() -> bytes:
     """The HIGH of bake-map cases: a finer torus of the same radii as the OBJ and GLB tori (binary PLY)."""
     import trimesh
 
-    from tangentbake import generate
+    from tangentbake.bench import generate
 
     torus, _ = generate.torus(32, 16)
     return trimesh.exchange.ply.export_ply(trimesh.Trimesh(torus.positions, torus.faces, process=False), encoding="binary")

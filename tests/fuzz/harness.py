@@ -200,7 +200,7 @@ READ_ROOTS = _resolved(ROOT / "tangentbake", ROOT / "tangentbake.egg-info", sys.
 LIST_ONLY = _resolved(ROOT, HERE, SITE)
 # Read and needed, each for a stated reason:
 # * /proc/meminfo, /proc/<pid>/status and /sys/fs/cgroup/memory.*: the memory a decode or bake may
-#   still have (tangentbake/images.py, memory_room), checked before anything big is allocated;
+#   still have (tangentbake/io/images.py, memory_room), checked before anything big is allocated;
 # * /proc/<pid>/stat, /proc/<pid>/cgroup, /proc/stat, /sys/fs/cgroup/cpu*: the CPUs a batch may use
 #   (the Dask client's and psutil's probes, batch --scheduler);
 # * /dev/null: the standard streams of child processes.
@@ -346,7 +346,7 @@ def check_image(path: Path, size=None, channels=None, kinds=None, taller: bool =
     ((width, height); ``taller``: that width and more rows, as preview's heat map with its colour
     scale under it), channel count, stored type; finite, and float values within [-1, 1]."""
     from tangentbake.errors import TangentbakeError
-    from tangentbake.images import read_stored
+    from tangentbake.io.images import read_stored
 
     try:
         stored = read_stored(path, min_channels=1)
@@ -449,7 +449,7 @@ def collect_outputs(case: Case, work: Path, result: dict, record: dict) -> Outpu
 
 
 def _convert_outputs(outputs: Outputs, case: Case, work: Path) -> None:
-    from tangentbake.images import read_stored
+    from tangentbake.io.images import read_stored
 
     args = case.args
     source = read_stored(work / args[1], min_channels=1)

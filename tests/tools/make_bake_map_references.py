@@ -9,8 +9,8 @@ named by ``--blender-python`` or the environment variable TANGENTBAKE_BPY_PYTHON
 
 Cases (fixtures/BakeMap/references.json records every number below):
 
-* ``sphere``: HIGH = ``tangentbake.generate.bumpy_sphere(80_000)`` (81,920 triangles, amplitude 0.03,
-  frequency 10, analytic normals), LOW = ``tangentbake.generate.uv_sphere(64, 32)``. HIGH is not
+* ``sphere``: HIGH = ``tangentbake.bench.generate.bumpy_sphere(80_000)`` (81,920 triangles, amplitude 0.03,
+  frequency 10, analytic normals), LOW = ``tangentbake.bench.generate.uv_sphere(64, 32)``. HIGH is not
   stored: the test regenerates it, and references.json holds the SHA-256 of its arrays (and of the
   OBJ text Blender read) so a changed generator fails loudly. LOW is stored as ``sphere_low.obj``.
 * ``bunny``: HIGH = fixtures/StanfordBunny/stanford-bunny.obj (69,451 triangles), LOW = its pymeshlab
@@ -270,7 +270,7 @@ def make_meshes(work: Path) -> dict:
     sys.path.insert(0, str(REPO))
     import pymeshlab
 
-    from tangentbake import generate
+    from tangentbake.bench import generate
 
     OUT.mkdir(parents=True, exist_ok=True)
     record = {}

@@ -36,10 +36,10 @@ import math
 
 import numpy as np
 
-from . import fpmath
-from .arrays import apply, cross, dot
-from .errors import OptionsError
-from .mesh import Primitive
+from .. import fpmath
+from ..arrays import apply, cross, dot
+from ..errors import OptionsError
+from ..mesh import Primitive
 
 __all__ = [
     "uv_sphere",

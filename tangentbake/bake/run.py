@@ -14,19 +14,20 @@ from pathlib import Path
 
 import numpy as np
 
-from . import arrays, contract, ingest, progress
-from .errors import InputError, InternalError, TangentbakeError  # noqa: F401 (InternalError re-exported)
-from .gltf.writer import write_asset
-from .ingest.unwrap import unwrap_many
-from .mesh import Primitive
+from .. import arrays, ingest
+from ..errors import InputError, InternalError, TangentbakeError  # noqa: F401 (InternalError re-exported)
+from ..gltf.writer import write_asset
+from ..ingest.unwrap import unwrap_many
+from ..io import progress
+from ..mesh import Primitive
+from ..tangents import bake_tangents, contract
 from .options import BakeOptions
-from .tangents import bake_tangents
 
 UNIT_TOLERANCE = contract.UNIT_TOLERANCE
 
 
 def tangent_problems(primitive: Primitive) -> list[str]:
-    """How ``primitive.tangents`` breaks the output contract (tangentbake/contract.py), a TANGENT
+    """How ``primitive.tangents`` breaks the output contract (tangentbake/tangents/contract.py), a TANGENT
     the file stores as normalized integers judged at the 8-bit quantization's unit tolerance."""
     quantized = primitive.stats.quantized_tangents
     tolerance = contract.QUANTIZED_UNIT_TOLERANCE if quantized else contract.UNIT_TOLERANCE
@@ -256,7 +257,7 @@ def bake_file(input_path, output_path, options: BakeOptions = BakeOptions(), dur
 
     ``durable=False`` skips the fsync of each written file (still written atomically), for a
     caller that flushes many outputs at once, as the batch runner does. The stages report to a
-    ``bake`` progress line (tangentbake/progress.py; drawn only where the CLI enabled it)."""
+    ``bake`` progress line (tangentbake/io/progress.py; drawn only where the CLI enabled it)."""
     with progress.task("bake", total=1.0) as bar:
         bar.step = "load"
         return _bake_file(input_path, output_path, options, durable)
@@ -273,7 +274,7 @@ def depends_on(asset) -> list[str]:
         # a map the file names but that is not there yet: when it appears, the asset is redone
         found.update(name for m in asset.scene.materials for name in m.missing_textures)
     elif asset.gltf is not None:
-        from .gltf.uris import UriRefused, relative_uri_path
+        from ..gltf.uris import UriRefused, relative_uri_path
 
         for key in ("buffers", "images"):
             for item in asset.gltf.json.get(key) or ():

@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .arrays import dot as _dot
-from .arrays import norm as _norm
+from ..arrays import dot as _dot
+from ..arrays import norm as _norm
 
 UNIT_TOLERANCE = 1e-6
 ORTHOGONAL_TOLERANCE = 1e-6

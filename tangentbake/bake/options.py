@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
-from .errors import OptionsError
+from ..errors import OptionsError
 
 METHODS = ("exact", "seed", "mikktspace")
 WEIGHTS = ("angle", "area", "uniform")

@@ -19,7 +19,7 @@ What every command gets from it:
   halfway; big levels are decoded in chunks of scanlines into one array (the decoder's own
   whole-image buffer would double the peak);
 * every failure as one ``InputError`` line naming the file and the problem, with what the
-  decoders print themselves (libpng's "libpng error: ...") captured (tangentbake/quiet.py) and
+  decoders print themselves (libpng's "libpng error: ...") captured (tangentbake/io/quiet.py) and
   used as the detail when OpenImageIO has none; OpenImageIO missing is a ``MissingDependency``;
 * embedded images (GLB buffer views, data: URIs) through a private temporary file, removed
   before returning (the Python binding reads files only).
@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError, MissingDependency, OutputError
+from ..errors import InputError, MissingDependency, OutputError
 
 DEFAULT_MAX_PIXELS = 1 << 28  # 268,435,456 = 16384 x 16384, the largest texture GPUs take
 

@@ -36,7 +36,7 @@ def write_failure(path, error: OSError):
     temporary file beside it) and the reason."""
     import errno
 
-    from .errors import OutputError, one_line
+    from ..errors import OutputError, one_line
 
     reason = error.strerror or str(error) or type(error).__name__
     if error.errno == errno.ENAMETOOLONG:

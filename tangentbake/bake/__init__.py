@@ -1,0 +1,1 @@
+"""The bake stage: tangent frames into a mesh, written as glTF."""
