@@ -36,15 +36,6 @@ static double sign_of(double x)
     return x == 0.0 ? 0.0 : x;
 }
 
-static int check_length(Py_buffer *b, Py_ssize_t items, Py_ssize_t itemsize, const char *name)
-{
-    if (b->len != items * itemsize) {
-        PyErr_Format(PyExc_ValueError, "_native: %s has %zd bytes, expected %zd", name, b->len, items * itemsize);
-        return 0;
-    }
-    return 1;
-}
-
 /* The result of a kernel that checked vertex indices: None, or the IndexError naming the first
  * triangle with an index outside [0, limit). */
 static PyObject *none_unless_bad_index(Py_ssize_t bad, Py_ssize_t limit)
@@ -70,32 +61,41 @@ static PyObject *none_unless_bad_index(Py_ssize_t bad, Py_ssize_t limit)
  */
 static PyObject *exact_triangles(PyObject *self, PyObject *args)
 {
-    Py_buffer bp, bt, bn, bf, btan, bw, buv, bpos, bang, barea, bcond, batan;
+    enum { POSITIONS, UVS, NORMALS, FACES, TANGENT, HANDEDNESS, UV_DEGENERATE, POSITION_DEGENERATE, ANGLE, AREA, CONDITIONING,
+           ATAN_TABLE, VIEWS };
+    Py_buffer view[VIEWS];
     Py_ssize_t start, stop;
     double full_weight_ratio, uv_epsilon, position_epsilon;
     AtanTable atan_table;
-    if (!PyArg_ParseTuple(args, "y*y*y*y*nnw*w*w*w*w*w*w*dddy*", &bp, &bt, &bn, &bf, &start, &stop, &btan, &bw, &buv,
-                          &bpos, &bang, &barea, &bcond, &full_weight_ratio, &uv_epsilon, &position_epsilon, &batan))
+    if (!PyArg_ParseTuple(args, "y*y*y*y*nnw*w*w*w*w*w*w*dddy*", &view[POSITIONS], &view[UVS], &view[NORMALS], &view[FACES],
+                          &start, &stop, &view[TANGENT], &view[HANDEDNESS], &view[UV_DEGENERATE], &view[POSITION_DEGENERATE],
+                          &view[ANGLE], &view[AREA], &view[CONDITIONING], &full_weight_ratio, &uv_epsilon, &position_epsilon,
+                          &view[ATAN_TABLE]))
         return NULL;
     PyObject *result = NULL;
-    if (!read_atan_table(&batan, &atan_table)) goto done;
-    Py_ssize_t n = bp.len / (3 * (Py_ssize_t)sizeof(double));
-    Py_ssize_t m = bf.len / (3 * (Py_ssize_t)sizeof(int64_t));
-    if (!check_length(&bp, 3 * n, sizeof(double), "positions") || !check_length(&bt, 2 * n, sizeof(double), "uvs") ||
-        !check_length(&bn, 3 * n, sizeof(double), "normals") || !check_length(&bf, 3 * m, sizeof(int64_t), "faces") ||
-        !check_length(&btan, 3 * m, sizeof(double), "tangent") || !check_length(&bw, m, sizeof(double), "handedness") ||
-        !check_length(&buv, m, 1, "uv_degenerate") || !check_length(&bpos, m, 1, "position_degenerate") ||
-        !check_length(&bang, 3 * m, sizeof(double), "angle") || !check_length(&barea, m, sizeof(double), "area") ||
-        !check_length(&bcond, m, sizeof(double), "conditioning"))
+    if (!read_atan_table(&view[ATAN_TABLE], &atan_table)) goto done;
+    Py_ssize_t n = view[POSITIONS].len / (3 * (Py_ssize_t)sizeof(double));
+    Py_ssize_t m = view[FACES].len / (3 * (Py_ssize_t)sizeof(int64_t));
+    if (!check_length(&view[POSITIONS], 3 * n, sizeof(double), "positions") ||
+        !check_length(&view[UVS], 2 * n, sizeof(double), "uvs") ||
+        !check_length(&view[NORMALS], 3 * n, sizeof(double), "normals") ||
+        !check_length(&view[FACES], 3 * m, sizeof(int64_t), "faces") ||
+        !check_length(&view[TANGENT], 3 * m, sizeof(double), "tangent") ||
+        !check_length(&view[HANDEDNESS], m, sizeof(double), "handedness") ||
+        !check_length(&view[UV_DEGENERATE], m, 1, "uv_degenerate") ||
+        !check_length(&view[POSITION_DEGENERATE], m, 1, "position_degenerate") ||
+        !check_length(&view[ANGLE], 3 * m, sizeof(double), "angle") || !check_length(&view[AREA], m, sizeof(double), "area") ||
+        !check_length(&view[CONDITIONING], m, sizeof(double), "conditioning"))
         goto done;
     if (start < 0 || stop > m || start > stop) {
         PyErr_SetString(PyExc_ValueError, "_native: triangle range out of bounds");
         goto done;
     }
-    const double *P = bp.buf, *T = bt.buf, *N = bn.buf;
-    const int64_t *F = bf.buf;
-    double *tan = btan.buf, *hand = bw.buf, *ang = bang.buf, *area = barea.buf, *cond = bcond.buf;
-    uint8_t *uvdeg = buv.buf, *posdeg = bpos.buf;
+    const double *P = view[POSITIONS].buf, *T = view[UVS].buf, *N = view[NORMALS].buf;
+    const int64_t *F = view[FACES].buf;
+    double *tan = view[TANGENT].buf, *hand = view[HANDEDNESS].buf, *ang = view[ANGLE].buf;
+    double *area = view[AREA].buf, *cond = view[CONDITIONING].buf;
+    uint8_t *uvdeg = view[UV_DEGENERATE].buf, *posdeg = view[POSITION_DEGENERATE].buf;
     Py_ssize_t bad = -1;
 
     Py_BEGIN_ALLOW_THREADS
@@ -177,18 +177,7 @@ static PyObject *exact_triangles(PyObject *self, PyObject *args)
 
     result = none_unless_bad_index(bad, n);
 done:
-    PyBuffer_Release(&bp);
-    PyBuffer_Release(&bt);
-    PyBuffer_Release(&bn);
-    PyBuffer_Release(&bf);
-    PyBuffer_Release(&btan);
-    PyBuffer_Release(&bw);
-    PyBuffer_Release(&buv);
-    PyBuffer_Release(&bpos);
-    PyBuffer_Release(&bang);
-    PyBuffer_Release(&barea);
-    PyBuffer_Release(&bcond);
-    PyBuffer_Release(&batan);
+    release_views(view, VIEWS);
     return result;
 }
 
@@ -202,20 +191,22 @@ done:
  */
 static PyObject *accumulate(PyObject *self, PyObject *args)
 {
-    Py_buffer bf, btan, bwt, bdeg, bsum;
-    if (!PyArg_ParseTuple(args, "y*y*y*y*w*", &bf, &btan, &bwt, &bdeg, &bsum))
+    enum { FACES, TANGENT, WEIGHT, DEGENERATE, SUMMED, VIEWS };
+    Py_buffer view[VIEWS];
+    if (!PyArg_ParseTuple(args, "y*y*y*y*w*", &view[FACES], &view[TANGENT], &view[WEIGHT], &view[DEGENERATE], &view[SUMMED]))
         return NULL;
     PyObject *result = NULL;
-    Py_ssize_t m = bf.len / (3 * (Py_ssize_t)sizeof(int64_t));
-    Py_ssize_t k = bsum.len / (4 * (Py_ssize_t)sizeof(double));
-    if (!check_length(&bf, 3 * m, sizeof(int64_t), "faces") || !check_length(&btan, 3 * m, sizeof(double), "tangent") ||
-        !check_length(&bwt, 3 * m, sizeof(double), "weight") || !check_length(&bdeg, m, 1, "degenerate") ||
-        !check_length(&bsum, 4 * k, sizeof(double), "summed"))
+    Py_ssize_t m = view[FACES].len / (3 * (Py_ssize_t)sizeof(int64_t));
+    Py_ssize_t k = view[SUMMED].len / (4 * (Py_ssize_t)sizeof(double));
+    if (!check_length(&view[FACES], 3 * m, sizeof(int64_t), "faces") ||
+        !check_length(&view[TANGENT], 3 * m, sizeof(double), "tangent") ||
+        !check_length(&view[WEIGHT], 3 * m, sizeof(double), "weight") || !check_length(&view[DEGENERATE], m, 1, "degenerate") ||
+        !check_length(&view[SUMMED], 4 * k, sizeof(double), "summed"))
         goto done;
-    const int64_t *F = bf.buf;
-    const double *tan = btan.buf, *W = bwt.buf;
-    const uint8_t *deg = bdeg.buf;
-    double *S = bsum.buf;
+    const int64_t *F = view[FACES].buf;
+    const double *tan = view[TANGENT].buf, *W = view[WEIGHT].buf;
+    const uint8_t *deg = view[DEGENERATE].buf;
+    double *S = view[SUMMED].buf;
     Py_ssize_t bad = -1;
 
     Py_BEGIN_ALLOW_THREADS
@@ -239,11 +230,7 @@ static PyObject *accumulate(PyObject *self, PyObject *args)
 
     result = none_unless_bad_index(bad, k);
 done:
-    PyBuffer_Release(&bf);
-    PyBuffer_Release(&btan);
-    PyBuffer_Release(&bwt);
-    PyBuffer_Release(&bdeg);
-    PyBuffer_Release(&bsum);
+    release_views(view, VIEWS);
     return result;
 }
 
@@ -256,18 +243,20 @@ done:
  */
 static PyObject *project(PyObject *self, PyObject *args)
 {
-    Py_buffer bsum, bn, bout, bvalid;
+    enum { SUMMED, NORMALS, TANGENTS, VALID, VIEWS };
+    Py_buffer view[VIEWS];
     double cancel;
-    if (!PyArg_ParseTuple(args, "y*y*dw*w*", &bsum, &bn, &cancel, &bout, &bvalid))
+    if (!PyArg_ParseTuple(args, "y*y*dw*w*", &view[SUMMED], &view[NORMALS], &cancel, &view[TANGENTS], &view[VALID]))
         return NULL;
     PyObject *result = NULL;
-    Py_ssize_t k = bsum.len / (4 * (Py_ssize_t)sizeof(double));
-    if (!check_length(&bsum, 4 * k, sizeof(double), "summed") || !check_length(&bn, 3 * k, sizeof(double), "normals") ||
-        !check_length(&bout, 4 * k, sizeof(double), "tangents") || !check_length(&bvalid, k, 1, "valid"))
+    Py_ssize_t k = view[SUMMED].len / (4 * (Py_ssize_t)sizeof(double));
+    if (!check_length(&view[SUMMED], 4 * k, sizeof(double), "summed") ||
+        !check_length(&view[NORMALS], 3 * k, sizeof(double), "normals") ||
+        !check_length(&view[TANGENTS], 4 * k, sizeof(double), "tangents") || !check_length(&view[VALID], k, 1, "valid"))
         goto done;
-    const double *S = bsum.buf, *N = bn.buf;
-    double *out = bout.buf;
-    uint8_t *valid = bvalid.buf;
+    const double *S = view[SUMMED].buf, *N = view[NORMALS].buf;
+    double *out = view[TANGENTS].buf;
+    uint8_t *valid = view[VALID].buf;
     Py_ssize_t invalid = 0;
 
     Py_BEGIN_ALLOW_THREADS
@@ -289,10 +278,7 @@ static PyObject *project(PyObject *self, PyObject *args)
 
     result = PyLong_FromSsize_t(invalid);
 done:
-    PyBuffer_Release(&bsum);
-    PyBuffer_Release(&bn);
-    PyBuffer_Release(&bout);
-    PyBuffer_Release(&bvalid);
+    release_views(view, VIEWS);
     return result;
 }
 
@@ -316,21 +302,23 @@ static int64_t find_root(int64_t *parent, int64_t x)
 
 static PyObject *components(PyObject *self, PyObject *args)
 {
-    Py_buffer br, bc, bl;
+    enum { ROWS, COLS, LABELS, VIEWS };
+    Py_buffer view[VIEWS];
     Py_ssize_t nodes;
-    if (!PyArg_ParseTuple(args, "ny*y*w*", &nodes, &br, &bc, &bl))
+    if (!PyArg_ParseTuple(args, "ny*y*w*", &nodes, &view[ROWS], &view[COLS], &view[LABELS]))
         return NULL;
     PyObject *result = NULL;
-    Py_ssize_t edges = br.len / (Py_ssize_t)sizeof(int64_t);
+    Py_ssize_t edges = view[ROWS].len / (Py_ssize_t)sizeof(int64_t);
     if (nodes < 0 || nodes > PY_SSIZE_T_MAX / (Py_ssize_t)sizeof(int64_t)) {
         PyErr_SetString(PyExc_ValueError, "_native: node count out of range");
         goto done;
     }
-    if (!check_length(&br, edges, sizeof(int64_t), "rows") || !check_length(&bc, edges, sizeof(int64_t), "cols") ||
-        !check_length(&bl, nodes, sizeof(int64_t), "labels"))
+    if (!check_length(&view[ROWS], edges, sizeof(int64_t), "rows") ||
+        !check_length(&view[COLS], edges, sizeof(int64_t), "cols") ||
+        !check_length(&view[LABELS], nodes, sizeof(int64_t), "labels"))
         goto done;
-    const int64_t *R = br.buf, *C = bc.buf;
-    int64_t *label = bl.buf; /* used as the parent array first */
+    const int64_t *R = view[ROWS].buf, *C = view[COLS].buf;
+    int64_t *label = view[LABELS].buf; /* used as the parent array first */
     Py_ssize_t bad = -1, count = 0;
 
     Py_BEGIN_ALLOW_THREADS
@@ -362,9 +350,7 @@ static PyObject *components(PyObject *self, PyObject *args)
     }
     result = PyLong_FromSsize_t(count);
 done:
-    PyBuffer_Release(&br);
-    PyBuffer_Release(&bc);
-    PyBuffer_Release(&bl);
+    release_views(view, VIEWS);
     return result;
 }
 
@@ -381,29 +367,33 @@ done:
  */
 static PyObject *mikk_sums(PyObject *self, PyObject *args)
 {
-    Py_buffer bn, bf, bt, bw, bg, bu, bs;
+    enum { NORMALS, FACES, TANGENT_DIR, WEIGHTS, GROUP, USE_FACE, SUMMED, VIEWS };
+    Py_buffer view[VIEWS];
     double flt_min;
-    if (!PyArg_ParseTuple(args, "y*y*y*y*y*y*w*d", &bn, &bf, &bt, &bw, &bg, &bu, &bs, &flt_min))
+    if (!PyArg_ParseTuple(args, "y*y*y*y*y*y*w*d", &view[NORMALS], &view[FACES], &view[TANGENT_DIR], &view[WEIGHTS], &view[GROUP],
+                          &view[USE_FACE], &view[SUMMED], &flt_min))
         return NULL;
     PyObject *result = NULL;
     double *partial = NULL;
-    Py_ssize_t n = bn.len / (3 * (Py_ssize_t)sizeof(double));
-    Py_ssize_t m = bf.len / (3 * (Py_ssize_t)sizeof(int64_t));
-    Py_ssize_t groups = bs.len / (3 * (Py_ssize_t)sizeof(double));
-    if (!check_length(&bn, 3 * n, sizeof(double), "normals") || !check_length(&bf, 3 * m, sizeof(int64_t), "faces") ||
-        !check_length(&bt, 3 * m, sizeof(double), "tangent_dir") || !check_length(&bw, 3 * m, sizeof(double), "weights") ||
-        !check_length(&bg, 3 * m, sizeof(int64_t), "group") || !check_length(&bu, m, 1, "use") ||
-        !check_length(&bs, 3 * groups, sizeof(double), "summed"))
+    Py_ssize_t n = view[NORMALS].len / (3 * (Py_ssize_t)sizeof(double));
+    Py_ssize_t m = view[FACES].len / (3 * (Py_ssize_t)sizeof(int64_t));
+    Py_ssize_t groups = view[SUMMED].len / (3 * (Py_ssize_t)sizeof(double));
+    if (!check_length(&view[NORMALS], 3 * n, sizeof(double), "normals") ||
+        !check_length(&view[FACES], 3 * m, sizeof(int64_t), "faces") ||
+        !check_length(&view[TANGENT_DIR], 3 * m, sizeof(double), "tangent_dir") ||
+        !check_length(&view[WEIGHTS], 3 * m, sizeof(double), "weights") ||
+        !check_length(&view[GROUP], 3 * m, sizeof(int64_t), "group") || !check_length(&view[USE_FACE], m, 1, "use") ||
+        !check_length(&view[SUMMED], 3 * groups, sizeof(double), "summed"))
         goto done;
     partial = PyMem_RawCalloc(groups > 0 ? 3 * (size_t)groups : 1, sizeof(double));
     if (partial == NULL) {
         PyErr_NoMemory();
         goto done;
     }
-    const double *N = bn.buf, *tangent = bt.buf, *W = bw.buf;
-    const int64_t *F = bf.buf, *G = bg.buf;
-    const uint8_t *use = bu.buf;
-    double *summed = bs.buf;
+    const double *N = view[NORMALS].buf, *tangent = view[TANGENT_DIR].buf, *W = view[WEIGHTS].buf;
+    const int64_t *F = view[FACES].buf, *G = view[GROUP].buf;
+    const uint8_t *use = view[USE_FACE].buf;
+    double *summed = view[SUMMED].buf;
     Py_ssize_t bad = -1;
 
     Py_BEGIN_ALLOW_THREADS
@@ -439,13 +429,7 @@ static PyObject *mikk_sums(PyObject *self, PyObject *args)
     Py_INCREF(result);
 done:
     PyMem_RawFree(partial);
-    PyBuffer_Release(&bn);
-    PyBuffer_Release(&bf);
-    PyBuffer_Release(&bt);
-    PyBuffer_Release(&bw);
-    PyBuffer_Release(&bg);
-    PyBuffer_Release(&bu);
-    PyBuffer_Release(&bs);
+    release_views(view, VIEWS);
     return result;
 }
 
@@ -458,26 +442,28 @@ done:
  */
 static PyObject *mikk_triangles(PyObject *self, PyObject *args)
 {
-    Py_buffer bp, bt, bf, btan, bflag;
+    enum { POSITIONS, UVS, FACES, TANGENT_DIR, FLAGS, VIEWS };
+    Py_buffer view[VIEWS];
     Py_ssize_t start, stop;
     double flt_min;
-    if (!PyArg_ParseTuple(args, "y*y*y*nnw*w*d", &bp, &bt, &bf, &start, &stop, &btan, &bflag, &flt_min))
+    if (!PyArg_ParseTuple(args, "y*y*y*nnw*w*d", &view[POSITIONS], &view[UVS], &view[FACES], &start, &stop, &view[TANGENT_DIR],
+                          &view[FLAGS], &flt_min))
         return NULL;
     PyObject *result = NULL;
-    Py_ssize_t n = bp.len / (3 * (Py_ssize_t)sizeof(double));
-    Py_ssize_t m = bf.len / (3 * (Py_ssize_t)sizeof(int64_t));
-    if (!check_length(&bp, 3 * n, sizeof(double), "positions") || !check_length(&bt, 2 * n, sizeof(double), "uvs") ||
-        !check_length(&bf, 3 * m, sizeof(int64_t), "faces") || !check_length(&btan, 3 * m, sizeof(double), "tangent_dir") ||
-        !check_length(&bflag, m, 1, "flags"))
+    Py_ssize_t n = view[POSITIONS].len / (3 * (Py_ssize_t)sizeof(double));
+    Py_ssize_t m = view[FACES].len / (3 * (Py_ssize_t)sizeof(int64_t));
+    if (!check_length(&view[POSITIONS], 3 * n, sizeof(double), "positions") ||
+        !check_length(&view[UVS], 2 * n, sizeof(double), "uvs") || !check_length(&view[FACES], 3 * m, sizeof(int64_t), "faces") ||
+        !check_length(&view[TANGENT_DIR], 3 * m, sizeof(double), "tangent_dir") || !check_length(&view[FLAGS], m, 1, "flags"))
         goto done;
     if (start < 0 || stop > m || start > stop) {
         PyErr_SetString(PyExc_ValueError, "_native: triangle range out of bounds");
         goto done;
     }
-    const double *P = bp.buf, *T = bt.buf;
-    const int64_t *F = bf.buf;
-    double *tan = btan.buf;
-    uint8_t *flags = bflag.buf;
+    const double *P = view[POSITIONS].buf, *T = view[UVS].buf;
+    const int64_t *F = view[FACES].buf;
+    double *tan = view[TANGENT_DIR].buf;
+    uint8_t *flags = view[FLAGS].buf;
     Py_ssize_t bad = -1;
 
     Py_BEGIN_ALLOW_THREADS
@@ -528,11 +514,7 @@ static PyObject *mikk_triangles(PyObject *self, PyObject *args)
 
     result = none_unless_bad_index(bad, n);
 done:
-    PyBuffer_Release(&bp);
-    PyBuffer_Release(&bt);
-    PyBuffer_Release(&bf);
-    PyBuffer_Release(&btan);
-    PyBuffer_Release(&bflag);
+    release_views(view, VIEWS);
     return result;
 }
 
@@ -575,16 +557,18 @@ typedef struct {
 
 static PyObject *mikk_weld(PyObject *self, PyObject *args)
 {
-    Py_buffer bp, bn, bt, bw;
-    if (!PyArg_ParseTuple(args, "y*y*y*w*", &bp, &bn, &bt, &bw))
+    enum { POSITIONS, NORMALS, UVS, WELDED, VIEWS };
+    Py_buffer view[VIEWS];
+    if (!PyArg_ParseTuple(args, "y*y*y*w*", &view[POSITIONS], &view[NORMALS], &view[UVS], &view[WELDED]))
         return NULL;
     PyObject *result = NULL;
     uint64_t *hashes = NULL;
     int64_t *sorted = NULL;
     WeldSlot *table = NULL;
-    Py_ssize_t n = bp.len / (3 * (Py_ssize_t)sizeof(double));
-    if (!check_length(&bp, 3 * n, sizeof(double), "positions") || !check_length(&bn, 3 * n, sizeof(double), "normals") ||
-        !check_length(&bt, 2 * n, sizeof(double), "uvs") || !check_length(&bw, n, sizeof(int64_t), "welded"))
+    Py_ssize_t n = view[POSITIONS].len / (3 * (Py_ssize_t)sizeof(double));
+    if (!check_length(&view[POSITIONS], 3 * n, sizeof(double), "positions") ||
+        !check_length(&view[NORMALS], 3 * n, sizeof(double), "normals") ||
+        !check_length(&view[UVS], 2 * n, sizeof(double), "uvs") || !check_length(&view[WELDED], n, sizeof(int64_t), "welded"))
         goto done;
     const int buckets = 1 << WELD_BUCKET_BITS;
     size_t capacity = 16; /* per bucket: at least twice its share of the vertices */
@@ -596,8 +580,8 @@ static PyObject *mikk_weld(PyObject *self, PyObject *args)
         PyErr_NoMemory();
         goto done;
     }
-    const double *P = bp.buf, *N = bn.buf, *T = bt.buf;
-    int64_t *welded = bw.buf;
+    const double *P = view[POSITIONS].buf, *N = view[NORMALS].buf, *T = view[UVS].buf;
+    int64_t *welded = view[WELDED].buf;
     int no_memory = 0;
 
     Py_BEGIN_ALLOW_THREADS
@@ -676,10 +660,7 @@ done:
     PyMem_RawFree(hashes);
     PyMem_RawFree(sorted);
     PyMem_RawFree(table);
-    PyBuffer_Release(&bp);
-    PyBuffer_Release(&bn);
-    PyBuffer_Release(&bt);
-    PyBuffer_Release(&bw);
+    release_views(view, VIEWS);
     return result;
 }
 
@@ -713,16 +694,17 @@ static int edge_compare(const void *x, const void *y)
 
 static PyObject *mikk_adjacency(PyObject *self, PyObject *args)
 {
-    Py_buffer bwv, bact, bpart;
+    enum { WV, ACTIVE, PARTNER_OF, VIEWS };
+    Py_buffer view[VIEWS];
     Py_ssize_t n_keys;
-    if (!PyArg_ParseTuple(args, "y*y*nw*", &bwv, &bact, &n_keys, &bpart))
+    if (!PyArg_ParseTuple(args, "y*y*nw*", &view[WV], &view[ACTIVE], &n_keys, &view[PARTNER_OF]))
         return NULL;
     PyObject *result = NULL;
     int64_t *start = NULL, *order = NULL;
     EdgeEntry *bucket = NULL;
-    Py_ssize_t m = bwv.len / (3 * (Py_ssize_t)sizeof(int64_t));
-    if (!check_length(&bwv, 3 * m, sizeof(int64_t), "wv") || !check_length(&bact, m, 1, "active") ||
-        !check_length(&bpart, 3 * m, sizeof(int64_t), "partner_of"))
+    Py_ssize_t m = view[WV].len / (3 * (Py_ssize_t)sizeof(int64_t));
+    if (!check_length(&view[WV], 3 * m, sizeof(int64_t), "wv") || !check_length(&view[ACTIVE], m, 1, "active") ||
+        !check_length(&view[PARTNER_OF], 3 * m, sizeof(int64_t), "partner_of"))
         goto done;
     start = PyMem_RawCalloc((size_t)n_keys + 1, sizeof(int64_t));
     order = PyMem_RawMalloc((3 * (size_t)m + 1) * sizeof(int64_t));
@@ -730,9 +712,9 @@ static PyObject *mikk_adjacency(PyObject *self, PyObject *args)
         PyErr_NoMemory();
         goto done;
     }
-    const int64_t *W = bwv.buf;
-    const uint8_t *active = bact.buf;
-    int64_t *partner = bpart.buf;
+    const int64_t *W = view[WV].buf;
+    const uint8_t *active = view[ACTIVE].buf;
+    int64_t *partner = view[PARTNER_OF].buf;
     Py_ssize_t bad = -1, largest = 0;
     int no_memory = 0;
 
@@ -816,9 +798,7 @@ done:
     free(bucket);
     PyMem_RawFree(start);
     PyMem_RawFree(order);
-    PyBuffer_Release(&bwv);
-    PyBuffer_Release(&bact);
-    PyBuffer_Release(&bpart);
+    release_views(view, VIEWS);
     return result;
 }
 
@@ -826,49 +806,46 @@ done:
  * over f64 arrays of one length (fpmath.atan2 and fpmath.acos on large arrays). */
 static PyObject *atan2_array(PyObject *self, PyObject *args)
 {
-    Py_buffer by, bx, bo, batan;
+    enum { Y, X, OUT, ATAN_TABLE, VIEWS };
+    Py_buffer view[VIEWS];
     AtanTable atan_table;
-    if (!PyArg_ParseTuple(args, "y*y*w*y*", &by, &bx, &bo, &batan))
+    if (!PyArg_ParseTuple(args, "y*y*w*y*", &view[Y], &view[X], &view[OUT], &view[ATAN_TABLE]))
         return NULL;
     PyObject *result = NULL;
-    if (!read_atan_table(&batan, &atan_table)) goto done;
-    Py_ssize_t n = bo.len / (Py_ssize_t)sizeof(double);
-    if (!check_length(&by, n, sizeof(double), "y") || !check_length(&bx, n, sizeof(double), "x") ||
-        !check_length(&bo, n, sizeof(double), "out"))
+    if (!read_atan_table(&view[ATAN_TABLE], &atan_table)) goto done;
+    Py_ssize_t n = view[OUT].len / (Py_ssize_t)sizeof(double);
+    if (!check_length(&view[Y], n, sizeof(double), "y") || !check_length(&view[X], n, sizeof(double), "x") ||
+        !check_length(&view[OUT], n, sizeof(double), "out"))
         goto done;
-    const double *y = by.buf, *x = bx.buf;
-    double *out = bo.buf;
+    const double *y = view[Y].buf, *x = view[X].buf;
+    double *out = view[OUT].buf;
     for (Py_ssize_t i = 0; i < n; i++) out[i] = det_atan2(&atan_table, y[i], x[i]);
     result = Py_None;
     Py_INCREF(result);
 done:
-    PyBuffer_Release(&by);
-    PyBuffer_Release(&bx);
-    PyBuffer_Release(&bo);
-    PyBuffer_Release(&batan);
+    release_views(view, VIEWS);
     return result;
 }
 
 static PyObject *acos_array(PyObject *self, PyObject *args)
 {
-    Py_buffer bc, bo, batan;
+    enum { C, OUT, ATAN_TABLE, VIEWS };
+    Py_buffer view[VIEWS];
     AtanTable atan_table;
-    if (!PyArg_ParseTuple(args, "y*w*y*", &bc, &bo, &batan))
+    if (!PyArg_ParseTuple(args, "y*w*y*", &view[C], &view[OUT], &view[ATAN_TABLE]))
         return NULL;
     PyObject *result = NULL;
-    if (!read_atan_table(&batan, &atan_table)) goto done;
-    Py_ssize_t n = bo.len / (Py_ssize_t)sizeof(double);
-    if (!check_length(&bc, n, sizeof(double), "c") || !check_length(&bo, n, sizeof(double), "out"))
+    if (!read_atan_table(&view[ATAN_TABLE], &atan_table)) goto done;
+    Py_ssize_t n = view[OUT].len / (Py_ssize_t)sizeof(double);
+    if (!check_length(&view[C], n, sizeof(double), "c") || !check_length(&view[OUT], n, sizeof(double), "out"))
         goto done;
-    const double *c = bc.buf;
-    double *out = bo.buf;
+    const double *c = view[C].buf;
+    double *out = view[OUT].buf;
     for (Py_ssize_t i = 0; i < n; i++) out[i] = det_acos(&atan_table, c[i]);
     result = Py_None;
     Py_INCREF(result);
 done:
-    PyBuffer_Release(&bc);
-    PyBuffer_Release(&bo);
-    PyBuffer_Release(&batan);
+    release_views(view, VIEWS);
     return result;
 }
 
@@ -899,28 +876,31 @@ static int slope_row(const double *x, const double *y, const double *z, const ui
 
 static PyObject *green_blocks(PyObject *self, PyObject *args)
 {
-    Py_buffer bx, by, bz, bv, ba, bb, bo;
+    enum { NX, NY, NZ, VALID, TERM_A, TERM_B, BLOCK_OK, VIEWS };
+    Py_buffer view[VIEWS];
     Py_ssize_t rows, width;
     double min_z;
-    if (!PyArg_ParseTuple(args, "y*y*y*y*nndw*w*w*", &bx, &by, &bz, &bv, &rows, &width, &min_z, &ba, &bb, &bo))
+    if (!PyArg_ParseTuple(args, "y*y*y*y*nndw*w*w*", &view[NX], &view[NY], &view[NZ], &view[VALID], &rows, &width, &min_z,
+                          &view[TERM_A], &view[TERM_B], &view[BLOCK_OK]))
         return NULL;
     PyObject *result = NULL;
     double *scratch = NULL;
     Py_ssize_t br = rows > 1 ? rows - 1 : 0, bw = width > 1 ? width - 1 : 0;
-    if (rows < 0 || width < 0 || !check_length(&bx, rows * width, sizeof(double), "nx") ||
-        !check_length(&by, rows * width, sizeof(double), "ny") || !check_length(&bz, rows * width, sizeof(double), "nz") ||
-        !check_length(&bv, rows * width, 1, "valid") || !check_length(&ba, br * bw, sizeof(double), "a") ||
-        !check_length(&bb, br * bw, sizeof(double), "b") || !check_length(&bo, br * bw, 1, "block_ok"))
+    if (rows < 0 || width < 0 || !check_length(&view[NX], rows * width, sizeof(double), "nx") ||
+        !check_length(&view[NY], rows * width, sizeof(double), "ny") ||
+        !check_length(&view[NZ], rows * width, sizeof(double), "nz") || !check_length(&view[VALID], rows * width, 1, "valid") ||
+        !check_length(&view[TERM_A], br * bw, sizeof(double), "a") ||
+        !check_length(&view[TERM_B], br * bw, sizeof(double), "b") || !check_length(&view[BLOCK_OK], br * bw, 1, "block_ok"))
         goto done;
     scratch = malloc((size_t)(width > 0 ? width : 1) * (4 * sizeof(double) + 2));
     if (!scratch) {
         PyErr_NoMemory();
         goto done;
     }
-    const double *X = bx.buf, *Y = by.buf, *Z = bz.buf;
-    const uint8_t *V = bv.buf;
-    double *A = ba.buf, *B = bb.buf;
-    uint8_t *O = bo.buf;
+    const double *X = view[NX].buf, *Y = view[NY].buf, *Z = view[NZ].buf;
+    const uint8_t *V = view[VALID].buf;
+    double *A = view[TERM_A].buf, *B = view[TERM_B].buf;
+    uint8_t *O = view[BLOCK_OK].buf;
 
     Py_BEGIN_ALLOW_THREADS
     double *gx[2] = {scratch, scratch + width}, *gr[2] = {scratch + 2 * width, scratch + 3 * width};
@@ -946,13 +926,7 @@ static PyObject *green_blocks(PyObject *self, PyObject *args)
     Py_INCREF(result);
 done:
     free(scratch);
-    PyBuffer_Release(&bx);
-    PyBuffer_Release(&by);
-    PyBuffer_Release(&bz);
-    PyBuffer_Release(&bv);
-    PyBuffer_Release(&ba);
-    PyBuffer_Release(&bb);
-    PyBuffer_Release(&bo);
+    release_views(view, VIEWS);
     return result;
 }
 
@@ -964,22 +938,25 @@ done:
  */
 static PyObject *green_down(PyObject *self, PyObject *args)
 {
-    Py_buffer bx, by, bz, bv, ox, oy, oz, oo;
+    enum { NX, NY, NZ, VALID, OUT_X, OUT_Y, OUT_Z, OUT_OK, VIEWS };
+    Py_buffer view[VIEWS];
     Py_ssize_t rows, width;
-    if (!PyArg_ParseTuple(args, "y*y*y*y*nnw*w*w*w*", &bx, &by, &bz, &bv, &rows, &width, &ox, &oy, &oz, &oo))
+    if (!PyArg_ParseTuple(args, "y*y*y*y*nnw*w*w*w*", &view[NX], &view[NY], &view[NZ], &view[VALID], &rows, &width, &view[OUT_X],
+                          &view[OUT_Y], &view[OUT_Z], &view[OUT_OK]))
         return NULL;
     PyObject *result = NULL;
     Py_ssize_t nh = rows / 2, nw = width / 2;
-    if (rows < 0 || width < 0 || !check_length(&bx, rows * width, sizeof(double), "nx") ||
-        !check_length(&by, rows * width, sizeof(double), "ny") || !check_length(&bz, rows * width, sizeof(double), "nz") ||
-        !check_length(&bv, rows * width, 1, "valid") || !check_length(&ox, nh * nw, sizeof(double), "out_x") ||
-        !check_length(&oy, nh * nw, sizeof(double), "out_y") || !check_length(&oz, nh * nw, sizeof(double), "out_z") ||
-        !check_length(&oo, nh * nw, 1, "out_ok"))
+    if (rows < 0 || width < 0 || !check_length(&view[NX], rows * width, sizeof(double), "nx") ||
+        !check_length(&view[NY], rows * width, sizeof(double), "ny") ||
+        !check_length(&view[NZ], rows * width, sizeof(double), "nz") || !check_length(&view[VALID], rows * width, 1, "valid") ||
+        !check_length(&view[OUT_X], nh * nw, sizeof(double), "out_x") ||
+        !check_length(&view[OUT_Y], nh * nw, sizeof(double), "out_y") ||
+        !check_length(&view[OUT_Z], nh * nw, sizeof(double), "out_z") || !check_length(&view[OUT_OK], nh * nw, 1, "out_ok"))
         goto done;
-    const double *in[3] = {bx.buf, by.buf, bz.buf};
-    double *out[3] = {ox.buf, oy.buf, oz.buf};
-    const uint8_t *V = bv.buf;
-    uint8_t *O = oo.buf;
+    const double *in[3] = {view[NX].buf, view[NY].buf, view[NZ].buf};
+    double *out[3] = {view[OUT_X].buf, view[OUT_Y].buf, view[OUT_Z].buf};
+    const uint8_t *V = view[VALID].buf;
+    uint8_t *O = view[OUT_OK].buf;
 
     Py_BEGIN_ALLOW_THREADS
     for (Py_ssize_t i = 0; i < nh; i++) {
@@ -1007,14 +984,7 @@ static PyObject *green_down(PyObject *self, PyObject *args)
     result = Py_None;
     Py_INCREF(result);
 done:
-    PyBuffer_Release(&bx);
-    PyBuffer_Release(&by);
-    PyBuffer_Release(&bz);
-    PyBuffer_Release(&bv);
-    PyBuffer_Release(&ox);
-    PyBuffer_Release(&oy);
-    PyBuffer_Release(&oz);
-    PyBuffer_Release(&oo);
+    release_views(view, VIEWS);
     return result;
 }
 
@@ -1058,11 +1028,12 @@ static inline void add_parts(double v, double scale, double part, int64_t *sums)
 
 static PyObject *green_sums(PyObject *self, PyObject *args)
 {
-    Py_buffer ba, bb, bo, bl, bt, bi;
+    enum { TERM_A, TERM_B, BLOCK_OK, LABELS, TILES, ISLANDS, VIEWS };
+    Py_buffer view[VIEWS];
     Py_ssize_t rows, width, tile, y0, keys;
     double limit_a, limit_b, scale, part;
-    if (!PyArg_ParseTuple(args, "y*y*y*nnddddnny*nw*w*", &ba, &bb, &bo, &rows, &width, &limit_a, &limit_b, &scale, &part,
-                          &tile, &y0, &bl, &keys, &bt, &bi))
+    if (!PyArg_ParseTuple(args, "y*y*y*nnddddnny*nw*w*", &view[TERM_A], &view[TERM_B], &view[BLOCK_OK], &rows, &width, &limit_a,
+                          &limit_b, &scale, &part, &tile, &y0, &view[LABELS], &keys, &view[TILES], &view[ISLANDS]))
         return NULL;
     PyObject *result = NULL;
     Py_ssize_t n = rows * width;
@@ -1070,16 +1041,16 @@ static PyObject *green_sums(PyObject *self, PyObject *args)
     Py_ssize_t tw = tile > 0 ? (width + tile - 1) / tile : 1;
     Py_ssize_t first = tile > 0 ? y0 / tile : 0;
     Py_ssize_t th = tile > 0 && rows > 0 ? (y0 + rows - 1) / tile - first + 1 : 1;
-    if (rows < 0 || width < 0 || tile < 0 || y0 < 0 || !check_length(&ba, n, sizeof(double), "a") ||
-        !check_length(&bb, n, sizeof(double), "b") || !check_length(&bo, n, 1, "block_ok") ||
-        (labelled && !check_length(&bl, n, sizeof(int64_t), "labels")) ||
-        !check_length(&bt, th * tw * 7, sizeof(int64_t), "tiles") ||
-        !check_length(&bi, (labelled ? keys : 0) * 7, sizeof(int64_t), "islands"))
+    if (rows < 0 || width < 0 || tile < 0 || y0 < 0 || !check_length(&view[TERM_A], n, sizeof(double), "a") ||
+        !check_length(&view[TERM_B], n, sizeof(double), "b") || !check_length(&view[BLOCK_OK], n, 1, "block_ok") ||
+        (labelled && !check_length(&view[LABELS], n, sizeof(int64_t), "labels")) ||
+        !check_length(&view[TILES], th * tw * 7, sizeof(int64_t), "tiles") ||
+        !check_length(&view[ISLANDS], (labelled ? keys : 0) * 7, sizeof(int64_t), "islands"))
         goto done;
-    const double *A = ba.buf, *B = bb.buf;
-    const uint8_t *OK = bo.buf;
-    const int64_t *L = bl.buf;
-    int64_t *T = bt.buf, *I = bi.buf;
+    const double *A = view[TERM_A].buf, *B = view[TERM_B].buf;
+    const uint8_t *OK = view[BLOCK_OK].buf;
+    const int64_t *L = view[LABELS].buf;
+    int64_t *T = view[TILES].buf, *I = view[ISLANDS].buf;
     Py_ssize_t bad = -1;
 
     Py_BEGIN_ALLOW_THREADS
@@ -1126,12 +1097,7 @@ static PyObject *green_sums(PyObject *self, PyObject *args)
         Py_INCREF(result);
     }
 done:
-    PyBuffer_Release(&ba);
-    PyBuffer_Release(&bb);
-    PyBuffer_Release(&bo);
-    PyBuffer_Release(&bl);
-    PyBuffer_Release(&bt);
-    PyBuffer_Release(&bi);
+    release_views(view, VIEWS);
     return result;
 }
 
@@ -1146,19 +1112,21 @@ done:
  */
 static PyObject *pack_codes(PyObject *self, PyObject *args)
 {
-    Py_buffer braw, bkeys;
+    enum { RAW, KEYS, VIEWS };
+    Py_buffer view[VIEWS];
     Py_ssize_t rows, width, stride, channels;
-    if (!PyArg_ParseTuple(args, "y*nnnnw*", &braw, &rows, &width, &stride, &channels, &bkeys))
+    if (!PyArg_ParseTuple(args, "y*nnnnw*", &view[RAW], &rows, &width, &stride, &channels, &view[KEYS]))
         return NULL;
     PyObject *result = NULL;
     if (rows < 0 || width < 0 || channels < 1 || channels > 3 || stride < channels) {
         PyErr_SetString(PyExc_ValueError, "_native: pack_codes needs 1 <= channels <= 3 <= stride");
         goto done;
     }
-    if (!check_length(&braw, rows * width * stride, 1, "raw") || !check_length(&bkeys, rows * width, sizeof(int32_t), "keys"))
+    if (!check_length(&view[RAW], rows * width * stride, 1, "raw") ||
+        !check_length(&view[KEYS], rows * width, sizeof(int32_t), "keys"))
         goto done;
-    const uint8_t *raw = braw.buf;
-    int32_t *keys = bkeys.buf;
+    const uint8_t *raw = view[RAW].buf;
+    int32_t *keys = view[KEYS].buf;
 
     Py_BEGIN_ALLOW_THREADS
     Py_ssize_t n = rows * width;
@@ -1173,8 +1141,7 @@ static PyObject *pack_codes(PyObject *self, PyObject *args)
     result = Py_None;
     Py_INCREF(result);
 done:
-    PyBuffer_Release(&braw);
-    PyBuffer_Release(&bkeys);
+    release_views(view, VIEWS);
     return result;
 }
 
@@ -1189,15 +1156,16 @@ static int key_order(const void *x, const void *y)
 
 static PyObject *code_histogram(PyObject *self, PyObject *args)
 {
-    Py_buffer bkeys, bmask;
+    enum { KEYS, MASK, VIEWS };
+    Py_buffer view[VIEWS];
     Py_ssize_t limit;
-    if (!PyArg_ParseTuple(args, "y*y*n", &bkeys, &bmask, &limit))
+    if (!PyArg_ParseTuple(args, "y*y*n", &view[KEYS], &view[MASK], &limit))
         return NULL;
     PyObject *result = NULL;
     int64_t **pages = NULL, *pairs = NULL;
     int32_t *distinct = NULL;
-    Py_ssize_t n = bkeys.len / (Py_ssize_t)sizeof(int32_t);
-    if (!check_length(&bkeys, n, sizeof(int32_t), "keys") || (bmask.len && !check_length(&bmask, n, 1, "mask")))
+    Py_ssize_t n = view[KEYS].len / (Py_ssize_t)sizeof(int32_t);
+    if (!check_length(&view[KEYS], n, sizeof(int32_t), "keys") || (view[MASK].len && !check_length(&view[MASK], n, 1, "mask")))
         goto done;
     if (limit < 1 || limit > CODE_SPACE) {
         PyErr_SetString(PyExc_ValueError, "_native: code_histogram's limit is outside [1, 2^24]");
@@ -1219,8 +1187,8 @@ static PyObject *code_histogram(PyObject *self, PyObject *args)
         PyErr_NoMemory();
         goto done;
     }
-    const int32_t *keys = bkeys.buf;
-    const uint8_t *mask = bmask.len ? bmask.buf : NULL;
+    const int32_t *keys = view[KEYS].buf;
+    const uint8_t *mask = view[MASK].len ? view[MASK].buf : NULL;
     int failed = 0;
 
     Py_BEGIN_ALLOW_THREADS
@@ -1279,8 +1247,7 @@ done:
     free(pages);
     free(distinct);
     free(pairs);
-    PyBuffer_Release(&bkeys);
-    PyBuffer_Release(&bmask);
+    release_views(view, VIEWS);
     return result;
 }
 
@@ -1316,23 +1283,24 @@ static Py_ssize_t bin_of(const int64_t *counts, int64_t *k)
 
 static PyObject *kth_magnitude(PyObject *self, PyObject *args)
 {
-    Py_buffer bv, bo;
+    enum { VALUES, VALUE_OK, VIEWS };
+    Py_buffer view[VIEWS];
     long long k_in;
-    if (!PyArg_ParseTuple(args, "y*y*L", &bv, &bo, &k_in))
+    if (!PyArg_ParseTuple(args, "y*y*L", &view[VALUES], &view[VALUE_OK], &k_in))
         return NULL;
     PyObject *result = NULL;
     int64_t *counts = NULL;
     uint64_t *rest = NULL;
-    Py_ssize_t n = bv.len / (Py_ssize_t)sizeof(double);
-    if (!check_length(&bv, n, sizeof(double), "values") || !check_length(&bo, n, 1, "ok"))
+    Py_ssize_t n = view[VALUES].len / (Py_ssize_t)sizeof(double);
+    if (!check_length(&view[VALUES], n, sizeof(double), "values") || !check_length(&view[VALUE_OK], n, 1, "ok"))
         goto done;
     counts = calloc(65536, sizeof(int64_t));
     if (!counts) {
         PyErr_NoMemory();
         goto done;
     }
-    const double *V = bv.buf;
-    const uint8_t *OK = bo.buf;
+    const double *V = view[VALUES].buf;
+    const uint8_t *OK = view[VALUE_OK].buf;
     int64_t total = 0, k = (int64_t)k_in, kept = 0;
     uint64_t top = 0, middle = 0, found = 0;
     int failed = 0;
@@ -1380,8 +1348,7 @@ static PyObject *kth_magnitude(PyObject *self, PyObject *args)
 done:
     free(counts);
     free(rest);
-    PyBuffer_Release(&bv);
-    PyBuffer_Release(&bo);
+    release_views(view, VIEWS);
     return result;
 }
 
@@ -1393,9 +1360,11 @@ done:
  */
 static PyObject *decode_codes(PyObject *self, PyObject *args)
 {
-    Py_buffer braw, btab, bout[3];
+    enum { RAW, TABLES, OUT_X, OUT_Y, OUT_Z, VIEWS }; /* OUT_X + k: channel k's plane */
+    Py_buffer view[VIEWS];
     Py_ssize_t rows, width, stride, channels;
-    if (!PyArg_ParseTuple(args, "y*nnnny*w*w*w*", &braw, &rows, &width, &stride, &channels, &btab, &bout[0], &bout[1], &bout[2]))
+    if (!PyArg_ParseTuple(args, "y*nnnny*w*w*w*", &view[RAW], &rows, &width, &stride, &channels, &view[TABLES], &view[OUT_X],
+                          &view[OUT_Y], &view[OUT_Z]))
         return NULL;
     PyObject *result = NULL;
     Py_ssize_t n = rows * width;
@@ -1403,17 +1372,17 @@ static PyObject *decode_codes(PyObject *self, PyObject *args)
         PyErr_SetString(PyExc_ValueError, "_native: decode_codes needs 1 <= channels <= 3 <= stride");
         goto done;
     }
-    if (!check_length(&braw, n * stride, 1, "raw") || !check_length(&btab, 256 * 3, sizeof(double), "tables") ||
-        !check_length(&bout[0], channels > 0 ? n : 0, sizeof(double), "x") ||
-        !check_length(&bout[1], channels > 1 ? n : 0, sizeof(double), "y") ||
-        !check_length(&bout[2], channels > 2 ? n : 0, sizeof(double), "z"))
+    if (!check_length(&view[RAW], n * stride, 1, "raw") || !check_length(&view[TABLES], 256 * 3, sizeof(double), "tables") ||
+        !check_length(&view[OUT_X], channels > 0 ? n : 0, sizeof(double), "x") ||
+        !check_length(&view[OUT_Y], channels > 1 ? n : 0, sizeof(double), "y") ||
+        !check_length(&view[OUT_Z], channels > 2 ? n : 0, sizeof(double), "z"))
         goto done;
-    const uint8_t *raw = braw.buf;
-    const double *tables = btab.buf;
+    const uint8_t *raw = view[RAW].buf;
+    const double *tables = view[TABLES].buf;
 
     Py_BEGIN_ALLOW_THREADS
     for (Py_ssize_t k = 0; k < channels; k++) {
-        double *out = bout[k].buf, table[256];
+        double *out = view[OUT_X + k].buf, table[256];
         for (int code = 0; code < 256; code++) table[code] = tables[3 * code + k];
         for (Py_ssize_t i = 0; i < n; i++) out[i] = table[raw[i * stride + k]];
     }
@@ -1422,9 +1391,7 @@ static PyObject *decode_codes(PyObject *self, PyObject *args)
     result = Py_None;
     Py_INCREF(result);
 done:
-    PyBuffer_Release(&braw);
-    PyBuffer_Release(&btab);
-    for (int k = 0; k < 3; k++) PyBuffer_Release(&bout[k]);
+    release_views(view, VIEWS);
     return result;
 }
 

@@ -44,6 +44,24 @@ int64_t raycast_one(const RcTree *tree, const double *o, const double *d, double
 #include <math.h>
 #include <string.h>
 
+/* 1, or 0 with a ValueError naming the buffer, when its length is not items * itemsize bytes. */
+static inline int check_length(const Py_buffer *b, Py_ssize_t items, Py_ssize_t itemsize, const char *name)
+{
+    if (b->len != items * itemsize) {
+        PyErr_Format(PyExc_ValueError, "_native: %s has %zd bytes, expected %zd", name, b->len, items * itemsize);
+        return 0;
+    }
+    return 1;
+}
+
+/* The buffers a kernel holds are one array, Py_buffer view[VIEWS], indexed by an enum of their
+ * names ending in VIEWS. PyArg_ParseTuple fills them (and releases what it took if it fails);
+ * from then on the kernel leaves through its one exit, which releases them all here. */
+static inline void release_views(Py_buffer *view, int count)
+{
+    for (int i = 0; i < count; i++) PyBuffer_Release(&view[i]);
+}
+
 /* fpmath.ATAN_TABLE, as every kernel that takes angles receives it: atan(k / 4) for k = 0..4, pi,
  * pi / 2, then the Taylor coefficients of (atan(u) - u) / u^3 in u^2, highest first. */
 #define ATAN_MAX_TERMS 32
