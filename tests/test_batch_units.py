@@ -527,24 +527,52 @@ class _Terminal(io.StringIO):
         return True
 
 
+class _Clock:
+    def __init__(self):
+        self.now = 100.0
+
+    def __call__(self):
+        return self.now
+
+
 def test_progress_line_on_a_terminal_and_in_a_log():
-    terminal = _Terminal()
-    progress = Progress(10, terminal)
+    terminal, clock = _Terminal(), _Clock()
+    progress = Progress(10, terminal, clock=clock)
+    clock.now += 1.0
     progress.advance()
-    progress.advance(failed=True)
+    clock.now += 1.0
+    progress.advance(failed=True)  # 2 of 10 in 2 s: 8 s left
     progress.message("tangentbake: input: x.obj: broken")
     progress.close()
-    text = terminal.getvalue()
-    assert "\r" in text and "tangentbake: input: x.obj: broken\n" in text
-    assert "2/10  1 failed" in text and "files/s  ETA" in text
-    log = io.StringIO()
-    progress = Progress(3, log)
+    line = "batch [####....................] 2/10  1 failed  1.0 files/s, about 8s left"
+    assert terminal.getvalue() == (
+        "\r\x1b[Kbatch [##......................] 1/10  0 failed  1.0 files/s, about 9s left"
+        "\r\x1b[K" + line + "\r\x1b[Ktangentbake: input: x.obj: broken\n\r\x1b[K" + line + "\r\x1b[K" + line + "\n"
+    )
+    log, clock = io.StringIO(), _Clock()
+    progress = Progress(3, log, clock=clock)
     for _ in range(3):
+        clock.now += 4.0  # a line every 10 s, then the last one
         progress.advance()
     progress.close()
-    assert (
-        "\r" not in log.getvalue() and log.getvalue().strip().splitlines()[-1].startswith("batch [") and "3/3" in log.getvalue()
+    assert log.getvalue() == (
+        "batch [########................] 1/3  0 failed  0.2 files/s, about 8s left\n"
+        "batch [########################] 3/3  0 failed  0.2 files/s\n"
     )
+
+
+def test_bake_and_batch_lines_say_the_time_left_the_same_way():
+    from tangentbake.io import progress as line_io
+
+    for elapsed, expected in [(3.0, "about 9s left"), (100.0, "about 5:00 left"), (1500.0, "about 1:15:00 left")]:
+        clock = _Clock()
+        bake = line_io.Task("bake", 4, True, _Terminal(), clock)
+        batch = Progress(4, _Terminal(), clock=clock)
+        clock.now += elapsed
+        bake.set(1)
+        batch.done = 1
+        assert bake.line().endswith(", " + expected) and batch.line().endswith(", " + expected), (bake.line(), batch.line())
+    assert line_io.eta(59.4) == "59s" and line_io.eta(59.6) == "1:00" and line_io.eta(3599.6) == "1:00:00"
 
 
 def test_prune_keeps_a_texture_another_gltf_output_still_uses(tmp_path):

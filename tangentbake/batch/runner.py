@@ -701,7 +701,7 @@ class BatchRunner:
     def _execute(self, tasks, plan, manifest) -> int:
         if self.progress is not None:
             self.progress.total = len(tasks)
-            self.progress.started = time.monotonic()
+            self.progress.started = self.progress.clock()
 
         def on_result(task, result):
             now = time.perf_counter()

@@ -20,6 +20,13 @@ its line and its elapsed time; it writes under the module lock, which is also he
 line appears once the outermost open task has run for :data:`SHOW_AFTER` seconds (the
 environment variable ``TANGENTBAKE_PROGRESS_AFTER`` overrides it; tests set 0) and is erased
 when its task ends, normally or by an exception, before anything else is printed.
+
+This module is the one place progress is drawn and the time left is written: every line (the
+single-file tasks here, batch's per-file line in batch/progress.py) says it with
+:func:`time_left`, ``about 17s left`` under a minute, ``about 6:07 left`` under an hour and
+``about 1:02:03 left`` beyond; nothing while the rate is not known yet or once the work is done.
+On a terminal a line is drawn with :func:`draw` (back to the line's start, cleared, the text) and
+taken away with :func:`erase`.
 """
 
 from __future__ import annotations
@@ -38,6 +45,7 @@ MIN_INTERVAL = 0.1  # seconds between redraws
 SHOW_AFTER = 0.5  # work shorter than this never draws a line
 REDRAW = 1.0  # the ticker redraws a line that has not changed for this long
 AFTER_VARIABLE = "TANGENTBAKE_PROGRESS_AFTER"
+ERASE = "\r\x1b[K"  # back to the start of the line, cleared to its end
 
 
 def enable(quiet: bool = False, stream=None) -> bool:
@@ -61,9 +69,34 @@ def disable() -> None:
     _state["enabled"] = False
 
 
-def _eta(seconds: float) -> str:
+def eta(seconds: float) -> str:
+    """The time left, rounded to the second: ``17s``, ``6:07`` (minutes), ``1:02:03`` (hours)."""
     seconds = int(round(seconds))
-    return f"{seconds // 60}:{seconds % 60:02d}" if seconds >= 60 else f"{seconds}s"
+    hours, rest = divmod(seconds, 3600)
+    minutes, seconds = divmod(rest, 60)
+    if hours:
+        return f"{hours}:{minutes:02d}:{seconds:02d}"
+    return f"{minutes}:{seconds:02d}" if minutes else f"{seconds}s"
+
+
+def time_left(elapsed: float, fraction: float) -> str:
+    """``, about ... left`` for work ``fraction`` done in ``elapsed`` seconds, at the rate so far;
+    empty before any work is done and once all is."""
+    if not 0.0 < fraction < 1.0:
+        return ""
+    return f", about {eta(elapsed * (1.0 - fraction) / fraction)} left"
+
+
+def draw(stream, text: str) -> None:
+    """Redraw the terminal line in place with ``text``."""
+    stream.write(ERASE + text)
+    stream.flush()
+
+
+def erase(stream) -> None:
+    """Clear the terminal line, leaving the cursor at its start."""
+    stream.write(ERASE)
+    stream.flush()
 
 
 class Task:
@@ -90,10 +123,7 @@ class Task:
         fraction = self.done / self.total if self.total > 0 else 1.0
         elapsed = self.clock() - self.started
         name = f"{self.stage} ({self.step})" if self.step else self.stage
-        text = f"tangentbake: {name}: {100.0 * fraction:5.1f}%"
-        if 0.0 < fraction < 1.0:
-            text += f", about {_eta(elapsed * (1.0 - fraction) / fraction)} left"
-        return text
+        return f"tangentbake: {name}: {100.0 * fraction:5.1f}%" + time_left(elapsed, fraction)
 
     def _maybe_draw(self, interval: float = MIN_INTERVAL) -> None:
         if not self.enabled or (self in _open and _open[-1] is not self):
@@ -103,15 +133,13 @@ class Task:
         if now - started < self.after or (self.last_draw is not None and now - self.last_draw < interval):
             return
         self.last_draw = now
-        self.stream.write("\r\x1b[K" + self.line())
-        self.stream.flush()
+        draw(self.stream, self.line())
         self.drawn = True
 
     def close(self) -> None:
         with _lock:
             if self.drawn:
-                self.stream.write("\r\x1b[K")
-                self.stream.flush()
+                erase(self.stream)
                 self.drawn = False
 
 
