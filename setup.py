@@ -12,7 +12,15 @@ setup(
     ext_modules=[
         Extension(
             "tangentbake._native",
-            sources=["tangentbake/_native.c", "tangentbake/_raycast.c", "tangentbake/_bakemap.c", "tangentbake/_mikk.c"],
+            sources=[
+                "tangentbake/_native.c",
+                "tangentbake/_tangents.c",
+                "tangentbake/_mikk.c",
+                "tangentbake/_validate.c",
+                "tangentbake/_fpmath.c",
+                "tangentbake/_raycast.c",
+                "tangentbake/_bakemap.c",
+            ],
             depends=["tangentbake/_native.h"],
             extra_compile_args=["-O2", "-ffp-contract=off", "-fno-math-errno"],
             optional=True,

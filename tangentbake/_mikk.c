@@ -19,7 +19,7 @@
  *   triangles have the same orientation (+1 or -1; 0 is no active triangle). Union-find inside the
  *   fan, each set's root its smallest corner.
  * mikk_fan_labels: the sets numbered by their smallest corner, over every corner (what
- *   scipy.sparse.csgraph.connected_components and _native.c's components number).
+ *   scipy.sparse.csgraph.connected_components and _tangents.c's components number).
  * mikk_corner_weights: each corner's weight, the angle between its edges projected on its
  *   normal's plane, over ranges of triangles (sixteen corners at a time with AVX2).
  * mikk_fan_frames: per group, the sum over its corners of the triangle's unit tangent direction

@@ -1,6 +1,25 @@
 /*
- * The functions of the _native extension defined outside _native.c, for its method table
- * (include after Python.h), and what those files share.
+ * What the files of the _native extension share (include after Python.h): the kernels each one
+ * defines, for the method table in _native.c, and the helpers they have in common.
+ *
+ * The files (in tangentbake/), and the Python modules that call their kernels; every kernel has a
+ * numpy twin with the same bits, registered with tangentbake.kernels.twin and held to them by
+ * tests/test_native.py. setup.py compiles every file with the same flags (no contraction into
+ * fused multiply-adds).
+ *   _native.c    the module itself: its method table
+ *   _tangents.c  tangents/native.py: the exact method's per-triangle frames and per-vertex sums
+ *                (twins triangle.exact_triangles, vertex.accumulate_and_project) and MikkTSpace's
+ *                whole-mesh passes (twins mikktspace.weld, adjacency, triangle_terms, components,
+ *                group_sums)
+ *   _mikk.c      tangents/native.py: MikkTSpace fan by fan (twin mikktspace.fan_frames; its corner
+ *                weights serve mikktspace.group_sums too)
+ *   _validate.c  validate/native.py: the green check (twins green.block_terms, box_down,
+ *                kth_magnitude, clipped_sums) and the normal-map codes (twins
+ *                normalmap.decode_planes, pack_codes, code_histogram)
+ *   _fpmath.c    fpmath.py: atan2 and acos over large arrays (twins fpmath.atan2, acos)
+ *   _raycast.c   bakemap/raycast.py: a BVH's leaf order and its rays' first hits (twins
+ *                raycast.partition, cast)
+ *   _bakemap.c   bakemap/shade.py: the stored vectors of bake-map samples (twin shade.shade)
  */
 #ifndef TANGENTBAKE_NATIVE_H
 #define TANGENTBAKE_NATIVE_H
@@ -40,9 +59,16 @@ int raycast_tree(RcTree *tree, const char *caller, const Py_buffer *nodes, const
  * Needs no GIL. */
 int64_t raycast_one(const RcTree *tree, const double *o, const double *d, double t_max, double *t, double *b1, double *b2);
 
-/* Shared by _native.c and _mikk.c (the deterministic angles, and MikkTSpace's projection). */
 #include <math.h>
 #include <string.h>
+
+/* The kernels of _tangents.c, _validate.c and _fpmath.c: seen by _native.c's method table, not
+ * exported from the module, so that no name of theirs (project, components) meets another's. */
+#if defined(__GNUC__)
+#define NATIVE_INTERNAL __attribute__((visibility("hidden")))
+#else
+#define NATIVE_INTERNAL
+#endif
 
 /* 1, or 0 with a ValueError naming the buffer, when its length is not items * itemsize bytes. */
 static inline int check_length(const Py_buffer *b, Py_ssize_t items, Py_ssize_t itemsize, const char *name)
@@ -62,7 +88,34 @@ static inline void release_views(Py_buffer *view, int count)
     for (int i = 0; i < count; i++) PyBuffer_Release(&view[i]);
 }
 
-/* fpmath.ATAN_TABLE, as every kernel that takes angles receives it: atan(k / 4) for k = 0..4, pi,
+/* tangentbake/_tangents.c: the exact method (tangents/triangle.py, vertex.py) and MikkTSpace's
+ * whole-mesh passes (tangents/mikktspace.py), compiled. */
+NATIVE_INTERNAL PyObject *exact_triangles(PyObject *self, PyObject *args);
+NATIVE_INTERNAL PyObject *accumulate(PyObject *self, PyObject *args);
+NATIVE_INTERNAL PyObject *project(PyObject *self, PyObject *args);
+NATIVE_INTERNAL PyObject *mikk_weld(PyObject *self, PyObject *args);
+NATIVE_INTERNAL PyObject *mikk_adjacency(PyObject *self, PyObject *args);
+NATIVE_INTERNAL PyObject *mikk_triangles(PyObject *self, PyObject *args);
+NATIVE_INTERNAL PyObject *components(PyObject *self, PyObject *args);
+NATIVE_INTERNAL PyObject *mikk_sums(PyObject *self, PyObject *args);
+
+/* tangentbake/_validate.c: the green check (validate/green.py) and the normal-map codes
+ * (validate/normalmap.py), compiled. */
+NATIVE_INTERNAL PyObject *green_blocks(PyObject *self, PyObject *args);
+NATIVE_INTERNAL PyObject *green_down(PyObject *self, PyObject *args);
+NATIVE_INTERNAL PyObject *kth_magnitude(PyObject *self, PyObject *args);
+NATIVE_INTERNAL PyObject *green_sums(PyObject *self, PyObject *args);
+NATIVE_INTERNAL PyObject *decode_codes(PyObject *self, PyObject *args);
+NATIVE_INTERNAL PyObject *pack_codes(PyObject *self, PyObject *args);
+NATIVE_INTERNAL PyObject *code_histogram(PyObject *self, PyObject *args);
+
+/* tangentbake/_fpmath.c: det_atan2 and det_acos below over arrays (fpmath.py). */
+NATIVE_INTERNAL PyObject *atan2_array(PyObject *self, PyObject *args);
+NATIVE_INTERNAL PyObject *acos_array(PyObject *self, PyObject *args);
+
+/* The deterministic angles, shared by _tangents.c, _fpmath.c and _mikk.c.
+ *
+ * fpmath.ATAN_TABLE, as every kernel that takes angles receives it: atan(k / 4) for k = 0..4, pi,
  * pi / 2, then the Taylor coefficients of (atan(u) - u) / u^3 in u^2, highest first. */
 #define ATAN_MAX_TERMS 32
 typedef struct {
@@ -119,8 +172,9 @@ static inline double det_acos(const AtanTable *a, double c)
     return det_atan2(a, sqrt((1.0 - c) * (1.0 + c)), c);
 }
 
-/* MikkTSpace's projection (tangents/mikktspace.py, _project_unit_columns): v without its
- * component along the unit normal nv, made unit if longer than flt_min. */
+/* Shared by _tangents.c and _mikk.c: MikkTSpace's projection (tangents/mikktspace.py,
+ * _project_unit_columns), v without its component along the unit normal nv, made unit if longer
+ * than flt_min. */
 static inline void project_unit(const double *v, const double *nv, double flt_min, double *out)
 {
     double along = v[0] * nv[0] + v[1] * nv[1] + v[2] * nv[2];

@@ -419,19 +419,36 @@ def test_the_c_code_holds_no_epsilon_of_its_own():
     import re
     from pathlib import Path
 
-    source = (Path(kernels.__file__).parent / "_native.c").read_text(encoding="utf-8")
-    code = re.sub(r"/\*.*?\*/", "", source, flags=re.S)
-    floats = re.findall(r"(?<![\w.])\d+(?:\.\d*)?[eE][-+]?\d+", code)  # 1e-9, FLT_MIN, ... (not hex)
-    assert floats == [] and "0x9e3779b97f4a7c15ULL" in code
-    assert "1.0 / 17.0" not in code and "0.7853981633974483" not in code  # atan's table too
-    for name in ("_mikk.c", "_native.h"):  # MikkTSpace's fans and the shared atan: FLT_MIN, the vanishing length, the table
-        code = re.sub(r"/\*.*?\*/", "", (Path(kernels.__file__).parent / name).read_text(encoding="utf-8"), flags=re.S)
-        assert re.findall(r"(?<![\w.])\d+(?:\.\d*)?[eE][-+]?\d+", code) == [], name
-        assert "0.7853981633974483" not in code, name
-    for name in ("_raycast.c", "_bakemap.c"):  # bake-map's kernels: the paddings and SINGULAR come from Python too
-        code = re.sub(r"/\*.*?\*/", "", (Path(kernels.__file__).parent / name).read_text(encoding="utf-8"), flags=re.S)
-        assert re.findall(r"(?<![\w.])\d+(?:\.\d*)?[eE][-+]?\d+", code) == [], name
-        assert "SINGULAR" not in code and "PAD" not in code, name
+    folder = Path(kernels.__file__).parent
+
+    def code(name):  # the file without its comments
+        return re.sub(r"/\*.*?\*/", "", (folder / name).read_text(encoding="utf-8"), flags=re.S)
+
+    def floats(name):  # 1e-9, FLT_MIN, ... (not hex)
+        return re.findall(r"(?<![\w.])\d+(?:\.\d*)?[eE][-+]?\d+", code(name))
+
+    # the tangent epsilons, FLT_MIN, the green check's limits, the vanishing length, atan's table
+    angles = ("_native.c", "_tangents.c", "_validate.c", "_fpmath.c", "_mikk.c", "_native.h")
+    bake_map = ("_raycast.c", "_bakemap.c")  # the paddings and SINGULAR come from Python too
+    assert sorted(path.name for path in folder.glob("_*.[ch]")) == sorted(angles + bake_map)  # no file escapes
+    for name in angles:
+        assert floats(name) == [] and "0.7853981633974483" not in code(name) and "1.0 / 17.0" not in code(name), name
+    assert "0x9e3779b97f4a7c15ULL" in code("_tangents.c")  # the comments are gone, the code is not
+    for name in bake_map:
+        assert floats(name) == [] and "SINGULAR" not in code(name) and "PAD" not in code(name), name
+
+
+def test_setup_compiles_every_c_file_with_the_same_flags():
+    # A file left out of setup.py would leave the extension unbuilt (it is optional), every kernel
+    # on its numpy twin; one Extension means one list of flags for every file.
+    import re
+    from pathlib import Path
+
+    root = Path(kernels.__file__).parent.parent
+    setup = (root / "setup.py").read_text(encoding="utf-8")
+    listed = re.findall(r'"tangentbake/(_\w+\.c)"', setup)
+    assert sorted(listed) == sorted(path.name for path in (root / "tangentbake").glob("*.c"))
+    assert setup.count("Extension(") == 1 and '"-ffp-contract=off"' in setup
 
 
 def test_the_epsilons_the_python_caller_passes_rule_both_versions():

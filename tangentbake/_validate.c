@@ -1,0 +1,567 @@
+/*
+ * The validator's fused passes over normal-map texels (validate/native.py wraps them; _native.h
+ * names their numpy twins):
+ * - the green-convention check (validate/green.py): green_blocks, the cross derivatives of the
+ *   slopes per 2x2 block; green_down, one renormalized mip; kth_magnitude, the clip limits; and
+ *   green_sums, the exact sums of the clipped block products;
+ * - the normal-map codes (validate/normalmap.py): decode_codes, the normal planes of 8-bit codes;
+ *   pack_codes and code_histogram, the codes' integer keys and their texel counts.
+ *
+ * Same expressions in the same order as the numpy twins, so the same bits. The GIL is released
+ * while a kernel runs, so the row bands of validate/bands.py run on every core.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "_native.h"
+
+/* The green-convention check. */
+
+/*
+ * green_blocks(nx, ny, nz, valid, rows, width, min_z, a, b, block_ok): texel planes (rows, width)
+ * f64 and valid (rows, width) u8; per texel gx = -nx/nz, gr = ny/nz where usable (valid and
+ * nz > min_z |n|, else 0 times the component), then per 2x2 block (rows - 1, width - 1):
+ * a = (d gx / d row), b = (d gr / d column), block_ok = all four texels usable.
+ */
+static int slope_row(const double *x, const double *y, const double *z, const uint8_t *v, Py_ssize_t width, double min_z,
+                     double *gx, double *gr, uint8_t *ok)
+{
+    for (Py_ssize_t c = 0; c < width; c++) {
+        double length = x[c] * x[c] + y[c] * y[c];
+        length += z[c] * z[c];
+        length = sqrt(length);
+        int usable = v[c] && z[c] > min_z * length;
+        double inverse = usable ? 1.0 / z[c] : 0.0;
+        gx[c] = -(x[c] * inverse);
+        gr[c] = y[c] * inverse;
+        ok[c] = (uint8_t)usable;
+    }
+    return 0;
+}
+
+PyObject *green_blocks(PyObject *self, PyObject *args)
+{
+    enum { NX, NY, NZ, VALID, TERM_A, TERM_B, BLOCK_OK, VIEWS };
+    Py_buffer view[VIEWS];
+    Py_ssize_t rows, width;
+    double min_z;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*nndw*w*w*", &view[NX], &view[NY], &view[NZ], &view[VALID], &rows, &width, &min_z,
+                          &view[TERM_A], &view[TERM_B], &view[BLOCK_OK]))
+        return NULL;
+    PyObject *result = NULL;
+    double *scratch = NULL;
+    Py_ssize_t br = rows > 1 ? rows - 1 : 0, bw = width > 1 ? width - 1 : 0;
+    if (rows < 0 || width < 0 || !check_length(&view[NX], rows * width, sizeof(double), "nx") ||
+        !check_length(&view[NY], rows * width, sizeof(double), "ny") ||
+        !check_length(&view[NZ], rows * width, sizeof(double), "nz") || !check_length(&view[VALID], rows * width, 1, "valid") ||
+        !check_length(&view[TERM_A], br * bw, sizeof(double), "a") ||
+        !check_length(&view[TERM_B], br * bw, sizeof(double), "b") || !check_length(&view[BLOCK_OK], br * bw, 1, "block_ok"))
+        goto done;
+    scratch = malloc((size_t)(width > 0 ? width : 1) * (4 * sizeof(double) + 2));
+    if (!scratch) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    const double *X = view[NX].buf, *Y = view[NY].buf, *Z = view[NZ].buf;
+    const uint8_t *V = view[VALID].buf;
+    double *A = view[TERM_A].buf, *B = view[TERM_B].buf;
+    uint8_t *O = view[BLOCK_OK].buf;
+
+    Py_BEGIN_ALLOW_THREADS
+    double *gx[2] = {scratch, scratch + width}, *gr[2] = {scratch + 2 * width, scratch + 3 * width};
+    uint8_t *ok[2] = {(uint8_t *)(scratch + 4 * width), (uint8_t *)(scratch + 4 * width) + width};
+    if (rows > 0) slope_row(X, Y, Z, V, width, min_z, gx[0], gr[0], ok[0]);
+    for (Py_ssize_t r = 0; r + 1 < rows; r++) {
+        int up = r & 1, down = up ^ 1;
+        Py_ssize_t next = (r + 1) * width;
+        slope_row(X + next, Y + next, Z + next, V + next, width, min_z, gx[down], gr[down], ok[down]);
+        double *a = A + r * bw, *b = B + r * bw;
+        uint8_t *o = O + r * bw;
+        const double *x0 = gx[up], *x1 = gx[down], *y0 = gr[up], *y1 = gr[down];
+        const uint8_t *k0 = ok[up], *k1 = ok[down];
+        for (Py_ssize_t c = 0; c < bw; c++) {
+            a[c] = 0.5 * ((x1[c] - x0[c]) + (x1[c + 1] - x0[c + 1]));
+            b[c] = 0.5 * ((y0[c + 1] - y0[c]) + (y1[c + 1] - y1[c]));
+            o[c] = (uint8_t)(k1[c + 1] & k0[c] & k1[c] & k0[c + 1]);
+        }
+    }
+    Py_END_ALLOW_THREADS
+
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    free(scratch);
+    release_views(view, VIEWS);
+    return result;
+}
+
+/*
+ * green_down(nx, ny, nz, valid, rows, width, out_x, out_y, out_z, out_ok): one mip down, the box
+ * filter of the valid texels of (rows, width) planes (rows even; an odd last column is left out)
+ * renormalized, into (rows / 2, width / 2) planes; out_ok where all four sources are valid and
+ * the sum is not zero (elsewhere the sum as it is).
+ */
+PyObject *green_down(PyObject *self, PyObject *args)
+{
+    enum { NX, NY, NZ, VALID, OUT_X, OUT_Y, OUT_Z, OUT_OK, VIEWS };
+    Py_buffer view[VIEWS];
+    Py_ssize_t rows, width;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*nnw*w*w*w*", &view[NX], &view[NY], &view[NZ], &view[VALID], &rows, &width, &view[OUT_X],
+                          &view[OUT_Y], &view[OUT_Z], &view[OUT_OK]))
+        return NULL;
+    PyObject *result = NULL;
+    Py_ssize_t nh = rows / 2, nw = width / 2;
+    if (rows < 0 || width < 0 || !check_length(&view[NX], rows * width, sizeof(double), "nx") ||
+        !check_length(&view[NY], rows * width, sizeof(double), "ny") ||
+        !check_length(&view[NZ], rows * width, sizeof(double), "nz") || !check_length(&view[VALID], rows * width, 1, "valid") ||
+        !check_length(&view[OUT_X], nh * nw, sizeof(double), "out_x") ||
+        !check_length(&view[OUT_Y], nh * nw, sizeof(double), "out_y") ||
+        !check_length(&view[OUT_Z], nh * nw, sizeof(double), "out_z") || !check_length(&view[OUT_OK], nh * nw, 1, "out_ok"))
+        goto done;
+    const double *in[3] = {view[NX].buf, view[NY].buf, view[NZ].buf};
+    double *out[3] = {view[OUT_X].buf, view[OUT_Y].buf, view[OUT_Z].buf};
+    const uint8_t *V = view[VALID].buf;
+    uint8_t *O = view[OUT_OK].buf;
+
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t i = 0; i < nh; i++) {
+        Py_ssize_t top = 2 * i * width, bottom = top + width;
+        for (Py_ssize_t j = 0; j < nw; j++) {
+            Py_ssize_t t0 = top + 2 * j, t1 = t0 + 1, u0 = bottom + 2 * j, u1 = u0 + 1;
+            uint8_t v00 = V[t0], v10 = V[u0], v01 = V[t1], v11 = V[u1];
+            double s[3];
+            for (int k = 0; k < 3; k++) {
+                const double *c = in[k];
+                s[k] = (((v00 ? c[t0] : 0.0) + (v10 ? c[u0] : 0.0)) + (v01 ? c[t1] : 0.0)) + (v11 ? c[u1] : 0.0);
+            }
+            double length = s[0] * s[0] + s[1] * s[1];
+            length += s[2] * s[2];
+            length = sqrt(length);
+            int ok = v00 && v10 && v01 && v11 && length > 0.0;
+            double divisor = ok ? length : 1.0;
+            Py_ssize_t o = i * nw + j;
+            for (int k = 0; k < 3; k++) out[k][o] = s[k] / divisor;
+            O[o] = (uint8_t)ok;
+        }
+    }
+    Py_END_ALLOW_THREADS
+
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    release_views(view, VIEWS);
+    return result;
+}
+
+/*
+ * kth_magnitude(values, ok, k) -> the k-th smallest (0-based) |v| over the values (n,) f64 where
+ * ok (n,) u8 is set (green.py's clip limits, the twin of gathering and np.partition). The bit
+ * patterns of non-negative doubles order like the numbers, so the k-th is found by radix
+ * selection: counts of the top 16 bits, then of the next 16 within the bin holding k, then the
+ * few values left are sorted. Three passes, no copy of the values. Raises unless 0 <= k < the
+ * number of ok values.
+ */
+static uint64_t magnitude_bits(double v)
+{
+    uint64_t bits;
+    double m = fabs(v);
+    memcpy(&bits, &m, sizeof bits);
+    return bits;
+}
+
+static int bits_order(const void *x, const void *y)
+{
+    uint64_t a = *(const uint64_t *)x, b = *(const uint64_t *)y;
+    return (a > b) - (a < b);
+}
+
+/* The bin of `counts` (65536) holding the k-th, with k made relative to that bin. */
+static Py_ssize_t bin_of(const int64_t *counts, int64_t *k)
+{
+    Py_ssize_t bin = 0;
+    while (*k >= counts[bin]) *k -= counts[bin++];
+    return bin;
+}
+
+PyObject *kth_magnitude(PyObject *self, PyObject *args)
+{
+    enum { VALUES, VALUE_OK, VIEWS };
+    Py_buffer view[VIEWS];
+    long long k_in;
+    if (!PyArg_ParseTuple(args, "y*y*L", &view[VALUES], &view[VALUE_OK], &k_in))
+        return NULL;
+    PyObject *result = NULL;
+    int64_t *counts = NULL;
+    uint64_t *rest = NULL;
+    Py_ssize_t n = view[VALUES].len / (Py_ssize_t)sizeof(double);
+    if (!check_length(&view[VALUES], n, sizeof(double), "values") || !check_length(&view[VALUE_OK], n, 1, "ok"))
+        goto done;
+    counts = calloc(65536, sizeof(int64_t));
+    if (!counts) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    const double *V = view[VALUES].buf;
+    const uint8_t *OK = view[VALUE_OK].buf;
+    int64_t total = 0, k = (int64_t)k_in, kept = 0;
+    uint64_t top = 0, middle = 0, found = 0;
+    int failed = 0;
+
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t i = 0; i < n; i++)
+        if (OK[i]) counts[magnitude_bits(V[i]) >> 48]++, total++;
+    if (k < 0 || k >= total)
+        failed = 1;
+    else {
+        top = (uint64_t)bin_of(counts, &k);
+        memset(counts, 0, 65536 * sizeof(int64_t));
+        for (Py_ssize_t i = 0; i < n; i++) {
+            if (!OK[i]) continue;
+            uint64_t bits = magnitude_bits(V[i]);
+            if (bits >> 48 == top) counts[(bits >> 32) & 0xffff]++;
+        }
+        middle = (uint64_t)bin_of(counts, &k);
+        int64_t size = counts[middle];
+        rest = malloc((size_t)size * sizeof(uint64_t));
+        if (!rest)
+            failed = 2;
+        else {
+            uint64_t prefix = (top << 16) | middle;
+            for (Py_ssize_t i = 0; i < n; i++) {
+                if (!OK[i]) continue;
+                uint64_t bits = magnitude_bits(V[i]);
+                if (bits >> 32 == prefix) rest[kept++] = bits;
+            }
+            qsort(rest, (size_t)kept, sizeof(uint64_t), bits_order);
+            found = rest[k];
+        }
+    }
+    Py_END_ALLOW_THREADS
+
+    if (failed == 1)
+        PyErr_Format(PyExc_IndexError, "_native: k = %lld outside [0, %lld)", k_in, (long long)total);
+    else if (failed == 2)
+        PyErr_NoMemory();
+    else {
+        double value;
+        memcpy(&value, &found, sizeof value);
+        result = PyFloat_FromDouble(value);
+    }
+done:
+    free(counts);
+    free(rest);
+    release_views(view, VIEWS);
+    return result;
+}
+
+/*
+ * green_sums(a, b, block_ok, rows, width, limit_a, limit_b, scale, part, tile, y0, labels, keys,
+ *            tiles, islands) -> None
+ *
+ * The exact sums of the clipped products over a band of blocks (rows, width) starting at block
+ * row y0: with ca, cb = a, b clipped to +-limit, each of ca cb, ca^2, cb^2 is split as in
+ * validate/bands.py (x = v * scale, p0 = floor(x), p1 = rint((x - p0) * part)) and the integer
+ * parts are added, with a count of usable blocks: 7 int64 per tile of tile x tile blocks into
+ * tiles (tile rows from y0's, width in tiles; one cell when tile is 0) and, unless keys is -1 (no
+ * labels), per label of labels (rows, width) i64 in [0, keys) into islands (keys, 7); negative
+ * labels are skipped. Raises on a label >= keys.
+ */
+/* floor and round-half-to-even (np.floor, np.rint) of |x| < 2^52 with basic operations only:
+ * the libm calls are not inlined on baseline x86-64 and cost more than the rest of the pass.
+ * Truncation toward zero is exact below 2^63; adding and taking off 2^52 rounds a non-negative
+ * x < 2^52 to the nearest integer, ties to even, in the default rounding mode (x - p0 is in
+ * [0, 1), so the second part is never negative). */
+static inline int64_t floor_small(double x)
+{
+    int64_t t = (int64_t)x;
+    return t - ((double)t > x); /* branch-free: the sign of x is anyone's guess */
+}
+
+static inline int64_t rint_nonnegative(double x)
+{
+    const double big = (double)((int64_t)1 << 52);
+    return (int64_t)((x + big) - big);
+}
+
+/* The two parts of one value (bands.parts): p0 = floor(v scale), p1 = rint((v scale - p0) part). */
+static inline void add_parts(double v, double scale, double part, int64_t *sums)
+{
+    double x = v * scale;
+    int64_t p0 = floor_small(x);
+    sums[0] += p0;
+    sums[1] += rint_nonnegative((x - (double)p0) * part);
+}
+
+PyObject *green_sums(PyObject *self, PyObject *args)
+{
+    enum { TERM_A, TERM_B, BLOCK_OK, LABELS, TILES, ISLANDS, VIEWS };
+    Py_buffer view[VIEWS];
+    Py_ssize_t rows, width, tile, y0, keys;
+    double limit_a, limit_b, scale, part;
+    if (!PyArg_ParseTuple(args, "y*y*y*nnddddnny*nw*w*", &view[TERM_A], &view[TERM_B], &view[BLOCK_OK], &rows, &width, &limit_a,
+                          &limit_b, &scale, &part, &tile, &y0, &view[LABELS], &keys, &view[TILES], &view[ISLANDS]))
+        return NULL;
+    PyObject *result = NULL;
+    Py_ssize_t n = rows * width;
+    int labelled = keys >= 0;
+    Py_ssize_t tw = tile > 0 ? (width + tile - 1) / tile : 1;
+    Py_ssize_t first = tile > 0 ? y0 / tile : 0;
+    Py_ssize_t th = tile > 0 && rows > 0 ? (y0 + rows - 1) / tile - first + 1 : 1;
+    if (rows < 0 || width < 0 || tile < 0 || y0 < 0 || !check_length(&view[TERM_A], n, sizeof(double), "a") ||
+        !check_length(&view[TERM_B], n, sizeof(double), "b") || !check_length(&view[BLOCK_OK], n, 1, "block_ok") ||
+        (labelled && !check_length(&view[LABELS], n, sizeof(int64_t), "labels")) ||
+        !check_length(&view[TILES], th * tw * 7, sizeof(int64_t), "tiles") ||
+        !check_length(&view[ISLANDS], (labelled ? keys : 0) * 7, sizeof(int64_t), "islands"))
+        goto done;
+    const double *A = view[TERM_A].buf, *B = view[TERM_B].buf;
+    const uint8_t *OK = view[BLOCK_OK].buf;
+    const int64_t *L = view[LABELS].buf;
+    int64_t *T = view[TILES].buf, *I = view[ISLANDS].buf;
+    Py_ssize_t bad = -1;
+
+    Py_BEGIN_ALLOW_THREADS
+    Py_ssize_t step = tile > 0 ? tile : (width > 0 ? width : 1);
+    for (Py_ssize_t r = 0; r < rows && bad < 0; r++) {
+        int64_t *cell = T + (tile > 0 ? (y0 + r) / tile - first : 0) * tw * 7;
+        for (Py_ssize_t c0 = 0; c0 < width && bad < 0; c0 += step, cell += 7) {
+            /* one tile's segment of the row: summed locally, then added to its cell */
+            Py_ssize_t c1 = c0 + step < width ? c0 + step : width;
+            int64_t sums[7] = {0, 0, 0, 0, 0, 0, 0};
+            for (Py_ssize_t i = r * width + c0; i < r * width + c1; i++) {
+                if (!OK[i]) continue;
+                double ca = A[i] < -limit_a ? -limit_a : (A[i] > limit_a ? limit_a : A[i]);
+                double cb = B[i] < -limit_b ? -limit_b : (B[i] > limit_b ? limit_b : B[i]);
+                if (!labelled) {
+                    add_parts(ca * cb, scale, part, sums);
+                    add_parts(ca * ca, scale, part, sums + 2);
+                    add_parts(cb * cb, scale, part, sums + 4);
+                    sums[6]++;
+                    continue;
+                }
+                int64_t parts[7] = {0, 0, 0, 0, 0, 0, 1};
+                add_parts(ca * cb, scale, part, parts);
+                add_parts(ca * ca, scale, part, parts + 2);
+                add_parts(cb * cb, scale, part, parts + 4);
+                for (int k = 0; k < 7; k++) sums[k] += parts[k];
+                int64_t key = L[i];
+                if (key < 0) continue;
+                if (key >= keys) {
+                    bad = i;
+                    break;
+                }
+                for (int k = 0; k < 7; k++) I[key * 7 + k] += parts[k];
+            }
+            for (int k = 0; k < 7; k++) cell[k] += sums[k];
+        }
+    }
+    Py_END_ALLOW_THREADS
+
+    if (bad >= 0)
+        PyErr_Format(PyExc_IndexError, "_native: block %zd has a label outside [0, %zd)", bad, keys);
+    else {
+        result = Py_None;
+        Py_INCREF(result);
+    }
+done:
+    release_views(view, VIEWS);
+    return result;
+}
+
+/* The normal-map codes. */
+
+/*
+ * decode_codes(raw, rows, width, stride, channels, tables, x, y, z): planes of the decoded normal
+ * of each texel's 8-bit codes, through tables (256, 3) f64 (the decoding of every code, per
+ * channel): out_k[i] = tables[raw[i, k], k] for k < channels, from raw (rows, width, stride) u8
+ * into planes (rows, width) f64 (x, y and, for channels = 3, z).
+ */
+PyObject *decode_codes(PyObject *self, PyObject *args)
+{
+    enum { RAW, TABLES, OUT_X, OUT_Y, OUT_Z, VIEWS }; /* OUT_X + k: channel k's plane */
+    Py_buffer view[VIEWS];
+    Py_ssize_t rows, width, stride, channels;
+    if (!PyArg_ParseTuple(args, "y*nnnny*w*w*w*", &view[RAW], &rows, &width, &stride, &channels, &view[TABLES], &view[OUT_X],
+                          &view[OUT_Y], &view[OUT_Z]))
+        return NULL;
+    PyObject *result = NULL;
+    Py_ssize_t n = rows * width;
+    if (rows < 0 || width < 0 || channels < 1 || channels > 3 || stride < channels) {
+        PyErr_SetString(PyExc_ValueError, "_native: decode_codes needs 1 <= channels <= 3 <= stride");
+        goto done;
+    }
+    if (!check_length(&view[RAW], n * stride, 1, "raw") || !check_length(&view[TABLES], 256 * 3, sizeof(double), "tables") ||
+        !check_length(&view[OUT_X], channels > 0 ? n : 0, sizeof(double), "x") ||
+        !check_length(&view[OUT_Y], channels > 1 ? n : 0, sizeof(double), "y") ||
+        !check_length(&view[OUT_Z], channels > 2 ? n : 0, sizeof(double), "z"))
+        goto done;
+    const uint8_t *raw = view[RAW].buf;
+    const double *tables = view[TABLES].buf;
+
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t k = 0; k < channels; k++) {
+        double *out = view[OUT_X + k].buf, table[256];
+        for (int code = 0; code < 256; code++) table[code] = tables[3 * code + k];
+        for (Py_ssize_t i = 0; i < n; i++) out[i] = table[raw[i * stride + k]];
+    }
+    Py_END_ALLOW_THREADS
+
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    release_views(view, VIEWS);
+    return result;
+}
+
+/*
+ * pack_codes(raw, rows, width, stride, channels, keys): the integer key of each texel's 8-bit code
+ * values, keys[i] = (c0 << 16) | (c1 << 8) | c2 for channels = 3 (c0 << 8 | c1 for 2), from raw
+ * (rows, width, stride) u8 into keys (rows, width) i32 (validate/normalmap.py's pack_codes).
+ *
+ * code_histogram(keys, mask, limit) -> bytes: the distinct keys of keys (n,) i32 (each in [0,
+ * limit), limit <= 2^24), where mask (n,) u8 is set (every texel when mask is empty), in ascending order, each
+ * with its number of texels: (key, count) pairs of i64. Raises on a key outside.
+ */
+PyObject *pack_codes(PyObject *self, PyObject *args)
+{
+    enum { RAW, KEYS, VIEWS };
+    Py_buffer view[VIEWS];
+    Py_ssize_t rows, width, stride, channels;
+    if (!PyArg_ParseTuple(args, "y*nnnnw*", &view[RAW], &rows, &width, &stride, &channels, &view[KEYS]))
+        return NULL;
+    PyObject *result = NULL;
+    if (rows < 0 || width < 0 || channels < 1 || channels > 3 || stride < channels) {
+        PyErr_SetString(PyExc_ValueError, "_native: pack_codes needs 1 <= channels <= 3 <= stride");
+        goto done;
+    }
+    if (!check_length(&view[RAW], rows * width * stride, 1, "raw") ||
+        !check_length(&view[KEYS], rows * width, sizeof(int32_t), "keys"))
+        goto done;
+    const uint8_t *raw = view[RAW].buf;
+    int32_t *keys = view[KEYS].buf;
+
+    Py_BEGIN_ALLOW_THREADS
+    Py_ssize_t n = rows * width;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        const uint8_t *texel = raw + i * stride;
+        int32_t key = 0;
+        for (Py_ssize_t k = 0; k < channels; k++) key = (key << 8) | texel[k];
+        keys[i] = key;
+    }
+    Py_END_ALLOW_THREADS
+
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    release_views(view, VIEWS);
+    return result;
+}
+
+static int key_order(const void *x, const void *y)
+{
+    int32_t a = *(const int32_t *)x, b = *(const int32_t *)y;
+    return (a > b) - (a < b);
+}
+
+#define CODE_SPACE ((Py_ssize_t)1 << 24) /* three 8-bit channels */
+#define CODE_PAGE 4096              /* counts per page: a 16 x 16 x 16 block of codes */
+
+PyObject *code_histogram(PyObject *self, PyObject *args)
+{
+    enum { KEYS, MASK, VIEWS };
+    Py_buffer view[VIEWS];
+    Py_ssize_t limit;
+    if (!PyArg_ParseTuple(args, "y*y*n", &view[KEYS], &view[MASK], &limit))
+        return NULL;
+    PyObject *result = NULL;
+    int64_t **pages = NULL, *pairs = NULL;
+    int32_t *distinct = NULL;
+    Py_ssize_t n = view[KEYS].len / (Py_ssize_t)sizeof(int32_t);
+    if (!check_length(&view[KEYS], n, sizeof(int32_t), "keys") || (view[MASK].len && !check_length(&view[MASK], n, 1, "mask")))
+        goto done;
+    if (limit < 1 || limit > CODE_SPACE) {
+        PyErr_SetString(PyExc_ValueError, "_native: code_histogram's limit is outside [1, 2^24]");
+        goto done;
+    }
+    /* Counted at the Morton index of the key's three bytes, so that near codes (neighbouring
+     * texels) share cache lines and pages, in pages of CODE_PAGE counts made when a code of
+     * theirs first appears: memory follows the codes present (a map has thousands, not 2^24). */
+    uint32_t spread[256];
+    for (uint32_t v = 0; v < 256; v++) {
+        uint32_t bits = 0;
+        for (int b = 0; b < 8; b++) bits |= ((v >> b) & 1u) << (3 * b);
+        spread[v] = bits;
+    }
+    pages = calloc((size_t)(CODE_SPACE / CODE_PAGE), sizeof(int64_t *));
+    Py_ssize_t capacity = 4096, found = 0, bad = -1;
+    distinct = malloc((size_t)capacity * sizeof(int32_t));
+    if (!pages || !distinct) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    const int32_t *keys = view[KEYS].buf;
+    const uint8_t *mask = view[MASK].len ? view[MASK].buf : NULL;
+    int failed = 0;
+
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t i = 0; i < n; i++) {
+        if (mask && !mask[i]) continue;
+        int32_t key = keys[i];
+        if (key < 0 || key >= limit) {
+            bad = i;
+            break;
+        }
+        uint32_t at = spread[(key >> 16) & 255] << 2 | spread[(key >> 8) & 255] << 1 | spread[key & 255];
+        int64_t *page = pages[at / CODE_PAGE];
+        if (!page) {
+            page = pages[at / CODE_PAGE] = calloc(CODE_PAGE, sizeof(int64_t));
+            if (!page) {
+                failed = 1;
+                break;
+            }
+        }
+        if (page[at % CODE_PAGE]++) continue;
+        if (found == capacity) {
+            int32_t *grown = realloc(distinct, (size_t)(2 * capacity) * sizeof(int32_t));
+            if (!grown) {
+                failed = 1;
+                break;
+            }
+            distinct = grown;
+            capacity *= 2;
+        }
+        distinct[found++] = key;
+    }
+    if (!failed && bad < 0) {
+        qsort(distinct, (size_t)found, sizeof(int32_t), key_order);
+        pairs = malloc((size_t)(found ? found : 1) * 2 * sizeof(int64_t));
+        if (!pairs)
+            failed = 1;
+        else
+            for (Py_ssize_t j = 0; j < found; j++) {
+                int32_t key = distinct[j];
+                uint32_t at = spread[(key >> 16) & 255] << 2 | spread[(key >> 8) & 255] << 1 | spread[key & 255];
+                pairs[2 * j] = key;
+                pairs[2 * j + 1] = pages[at / CODE_PAGE][at % CODE_PAGE];
+            }
+    }
+    Py_END_ALLOW_THREADS
+
+    if (failed)
+        PyErr_NoMemory();
+    else if (bad >= 0)
+        PyErr_Format(PyExc_IndexError, "_native: texel %zd has a code key outside [0, %zd)", bad, limit);
+    else
+        result = PyBytes_FromStringAndSize((const char *)pairs, found * 2 * (Py_ssize_t)sizeof(int64_t));
+done:
+    if (pages)
+        for (Py_ssize_t k = 0; k < CODE_SPACE / CODE_PAGE; k++) free(pages[k]);
+    free(pages);
+    free(distinct);
+    free(pairs);
+    release_views(view, VIEWS);
+    return result;
+}
