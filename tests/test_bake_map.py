@@ -262,6 +262,31 @@ def test_same_bytes_with_the_numpy_kernels_and_any_thread_count(sphere, tmp_path
     assert outputs["installed"] == outputs["numpy"]
 
 
+def test_same_bytes_whatever_the_batches_and_without_the_shading_thread(sphere, tmp_path, monkeypatch):
+    """Batches shade in a worker thread while the next is rasterized, one after the other: with
+    four samples a texel's sum depends on the order of its additions, and the map is the same
+    bytes from one batch, from many, and with the batches shaded on the calling thread."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from tangentbake.bakemap import run
+
+    options = BakeMapOptions(size=(96, 96), distance="0.1", samples=4)
+    maps = {}
+    for name, batch, threads in (("one batch", 1 << 30, True), ("many", 4096, True), ("no thread", 4096, False)):
+        monkeypatch.setattr(run, "BATCH", batch)
+        if not threads:
+
+            def refuse(self, *args, **kwargs):
+                raise RuntimeError("can't start new thread")
+
+            monkeypatch.setattr(ThreadPoolExecutor, "submit", refuse)
+        out = tmp_path / f"{name}.png"
+        summary = bake_map(BAKEMAP / "sphere_low.obj", sphere / "high.glb", out, options)
+        maps[name] = (out.read_bytes(), summary["texels"])
+    assert maps["many"] == maps["one batch"]
+    assert maps["no thread"] == maps["one batch"]
+
+
 def test_misses_keep_the_flat_normal_and_are_counted(sphere, tmp_path):
     # a distance shorter than the bumps: some rays end before reaching HIGH
     summary = bake_map(

@@ -32,7 +32,7 @@ from ..io import progress
 from .options import MISS_WARNING, OUTPUT_FORMATS, OVERLAP_LIMIT, BakeMapOptions, parse_distance
 
 UV_MATCH = 1e-5  # corner UVs of a cage may differ from LOW's by this much (float32 storage, OBJ text)
-BATCH = 1 << 20  # samples per ray-casting batch (bounded memory whatever the map's size)
+BATCH = 1 << 19  # samples per ray-casting batch (bounded memory whatever the map's size; two in flight)
 # zlib level 2 with the Up filter: a 4096^2 map in 0.6 s and 3.3 MB, against 2.8 s and 2.0 MB with
 # libpng's defaults (level 6, adaptive filters); measured on a baked map (docs/bake-map.md)
 PNG_SPEED = {"png:compressionLevel": 2, "png:filter": 32}
@@ -248,27 +248,43 @@ def _bake_map(low_path, high_path, output_path, options: BakeMapOptions) -> dict
     mark = time.perf_counter()
     pending: list = []
     pending_count = 0
+    # One batch shades in a worker thread (its kernel on every core, without the GIL) while the
+    # next is rasterized here; batches shade one after the other, in raster order, so the sums
+    # add in the same order as one thread would add them.
+    shading = _Background()
+
+    def collect(result):
+        nonlocal singular
+        count, samples = result
+        singular += count
+        progress.update("bake-map", advance=samples / float(s * s))
 
     def flush():
-        nonlocal singular
         if not pending:
             return
         flat = np.concatenate([part.texels for part in pending])
         triangle = np.concatenate([part.triangles for part in pending])
         values = np.concatenate([part.values for part in pending], axis=1)
         pending.clear()
-        singular += _shade(
-            flat, triangle, values, low, high, bvh, distance, options, width, s, sums, hits_per_texel, samples_per_texel
-        )
-        progress.update("bake-map", advance=len(flat) / float(s * s))
+        shading.wait(collect)
 
-    for part in rasterize(low.uv_triangles, width * s, height * s, stats):  # barycentric weights
-        pending.append(part)
-        pending_count += len(part.texels)
-        if pending_count >= BATCH:
-            flush()
-            pending_count = 0
-    flush()
+        def job():
+            args = (flat, triangle, values, low, high, bvh, distance, options, width, s)
+            return _shade(*args, sums, hits_per_texel, samples_per_texel), len(flat)
+
+        shading.start(job)
+
+    try:
+        for part in rasterize(low.uv_triangles, width * s, height * s, stats):  # barycentric weights
+            pending.append(part)
+            pending_count += len(part.texels)
+            if pending_count >= BATCH:
+                flush()
+                pending_count = 0
+        flush()
+        shading.wait(collect)
+    finally:
+        shading.close()
     timings["rays"] = time.perf_counter() - mark
 
     covered = samples_per_texel > 0
@@ -365,6 +381,38 @@ def _bake_map(low_path, high_path, output_path, options: BakeMapOptions) -> dict
         "carried": carried,
         "timings": {k: round(v, 6) for k, v in timings.items()},
     }
+
+
+class _Background:
+    """One job at a time on a worker thread (or on the calling thread where no thread can be
+    started); wait() hands the finished job's result to a callback, or raises its exception."""
+
+    def __init__(self):
+        self._pool = None
+        self._job = None
+
+    def start(self, job) -> None:
+        from concurrent.futures import Future, ThreadPoolExecutor
+
+        try:
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(max_workers=1)
+            self._job = self._pool.submit(job)
+        except RuntimeError:  # "can't start new thread": run it here
+            self._job = Future()
+            self._job.set_result(job())
+
+    def wait(self, callback) -> None:
+        if self._job is not None:
+            job, self._job = self._job, None
+            callback(job.result())
+
+    def close(self) -> None:
+        """Wait for the running job (its result dropped) and stop the thread."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+        self._job = None
 
 
 def _tangent_source(report: dict, method: str) -> str:
