@@ -145,3 +145,148 @@ def test_validate_maps_uvs_through_the_same_transform():
     uv = np.random.default_rng(5).uniform(0, 1, (50, 2))
     np.testing.assert_array_equal(_uv_transform(info)(uv), apply_uv_transform(uv, uv_transform(info)))
     assert _uv_transform({}) is None
+
+
+# --------------------------------------------------------------------------- the typed view
+
+
+def _quad_gltf(tmp_path, material: dict):
+    """The fixture quad (TEXCOORD_0 and a TEXCOORD_1 copy) with ``material`` as its material 0."""
+    import normalmap_fixtures as F
+
+    positions = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], dtype=float)
+    uvs = positions[:, :2].copy()
+    image = F.write_image(tmp_path / "normal.png", F.encode(F.normals_from_height(F.bumps(64, count=4))))
+    path = F.write_gltf(tmp_path, "quad", positions, uvs, [[0, 1, 2], [0, 2, 3]], image)
+    tree = json.loads(path.read_text())
+    attributes = tree["meshes"][0]["primitives"][0]["attributes"]
+    attributes["TEXCOORD_1"] = attributes["TEXCOORD_0"]
+    tree["materials"] = [material]
+    tree["extensionsUsed"] = ["KHR_texture_transform", "KHR_materials_clearcoat", "KHR_materials_anisotropy"]
+    path.write_text(json.dumps(tree))
+    return path
+
+
+def _conflicts(path):
+    from tangentbake.validate.run import validate_file
+
+    report = validate_file(path)
+    assert not report.input_errors
+    return [f for f in report.findings if f.code == "TEXCOORD_SET_CONFLICT"]
+
+
+def test_texcoord_set_conflict_reads_each_slot_through_the_texture_transform(tmp_path):
+    # the clearcoat normal map's texCoord 1 is overridden back to 0 by its transform, the
+    # anisotropy texture's texCoord 0 moved to 1 by its own: only the anisotropy texture conflicts
+    to = lambda n: {"KHR_texture_transform": {"texCoord": n}}  # noqa: E731
+    material = {
+        "normalTexture": {"index": 0},
+        "extensions": {
+            "KHR_materials_clearcoat": {"clearcoatNormalTexture": {"index": 0, "texCoord": 1, "extensions": to(0)}},
+            "KHR_materials_anisotropy": {"anisotropyTexture": {"index": 0, "texCoord": 0, "extensions": to(1)}},
+        },
+    }
+    found = _conflicts(_quad_gltf(tmp_path, material))
+    assert [f.message for f in found] == [
+        "KHR_materials_anisotropy.anisotropyTexture samples TEXCOORD_1 but normalTexture samples TEXCOORD_0; "
+        "one TANGENT can follow only one of them"
+    ]
+    # the normal map moved to set 1 by its transform: now the clearcoat one (set 0) conflicts
+    material["normalTexture"] = {"index": 0, "extensions": to(1)}
+    found = _conflicts(_quad_gltf(tmp_path, material))
+    assert [f.message.split(" samples ")[0] for f in found] == ["KHR_materials_clearcoat.clearcoatNormalTexture"]
+    assert "TEXCOORD_0 but normalTexture samples TEXCOORD_1" in found[0].message
+
+
+def test_slots_and_material_lookup():
+    from tangentbake.gltf import material as view
+
+    tree = {
+        "materials": [
+            {
+                "normalTexture": {"index": 0},
+                "pbrMetallicRoughness": {"baseColorTexture": {"index": 1}},
+                "extensions": {"KHR_materials_clearcoat": {"clearcoatNormalTexture": {"index": 2}}},
+            },
+            "not a material",
+        ],
+        "textures": [{"source": 0, "sampler": 0}, {"source": 0, "sampler": 5}, {"source": 0}],
+        "samplers": [{"wrapS": 33071}],
+        "images": [{"uri": "a.png"}],
+    }
+    document = _Tree(tree)
+    material = view.material_of(document, {"material": 0})
+    assert material is tree["materials"][0]
+    assert view.material_of(document, {"material": 1}) is None and view.material_of(document, {"material": 2}) is None
+    assert view.material_of(document, {"material": True}) is None and view.material_of(document, {}) is None
+    assert view.texture_info(material, view.NORMAL_SLOT) == {"index": 0}
+    assert view.texture_info(material, "pbrMetallicRoughness.baseColorTexture") == {"index": 1}
+    assert view.texture_info(material, view.CLEARCOAT_NORMAL_SLOT) == {"index": 2}
+    assert view.texture_info(material, view.ANISOTROPY_SLOT) is None and view.texture_info(None, view.NORMAL_SLOT) is None
+    assert view.sampler_of(document, view.texture_of(document, 0)) == (0, {"wrapS": 33071})
+    assert view.sampler_of(document, view.texture_of(document, 1)) == (None, None)
+    assert view.normal_map_images(document) == [0]
+
+
+def test_image_source_bytes_path_and_mime(tmp_path):
+    """bufferView, data URI or file inside the folder; the MIME type from the bytes, the declared
+    one only where the bytes say nothing."""
+    import base64
+
+    from tangentbake.gltf.document import read_document
+    from tangentbake.gltf.material import image_source
+
+    png = (FIXTURES / "TextureTransformTest" / "UV.png").read_bytes()
+    (tmp_path / "map.png").write_bytes(png)
+    (tmp_path / "odd.bin").write_bytes(b"neither")
+    data_uri = "data:image/png;base64," + base64.b64encode(png).decode()
+    tree = {
+        "asset": {"version": "2.0"},
+        "images": [
+            {"uri": "map.png", "mimeType": "image/jpeg"},
+            {"uri": data_uri, "name": "inline"},
+            {"uri": "odd.bin", "mimeType": "image/webp"},
+            {"uri": "data:image/avif;base64,AAAA"},
+        ],
+    }
+    path = tmp_path / "a.gltf"
+    path.write_text(json.dumps(tree))
+    document = read_document(path)
+    file_image = image_source(document, 0)
+    assert file_image.kind == "file" and file_image.path == (tmp_path / "map.png").resolve() and file_image.data is None
+    assert file_image.mime() == "image/png"  # the bytes win over the declared image/jpeg
+    assert file_image.read(document) == png
+    inline = image_source(document, 1)
+    assert (inline.kind, inline.name, inline.data, inline.mime()) == ("data", "inline", png, "image/png")
+    assert image_source(document, 2).mime() == "image/webp"  # the bytes say nothing: the declared type
+    assert image_source(document, 3).mime() == "image/avif"  # a data URI's media type is its declaration
+    with pytest.raises(Exception, match=r"images\[4\] does not exist"):
+        image_source(document, 4)
+
+
+def test_image_source_takes_a_glb_buffer_view():
+    from tangentbake.gltf.material import image_count, image_source, normal_map_images
+
+    asset = ingest.load(FIXTURES / "NormalTangentTest" / "NormalTangentTest.glb")
+    document = asset.gltf
+    assert normal_map_images(document) == [2] and image_count(document) == 3
+    source = image_source(document, 2)
+    assert (source.kind, source.view, source.path, source.mime()) == ("view", 5, None, "image/png")
+    assert source.data[:8] == b"\x89PNG\r\n\x1a\n" and source.read(document) is source.data
+
+
+def test_dependencies_follow_the_uri_rule():
+    from tangentbake.gltf.material import dependencies, external_uris
+
+    tree = {
+        "buffers": [{"uri": "geo%20metry.bin"}, {"uri": "data:application/octet-stream;base64,AA=="}, {"byteLength": 4}],
+        "images": [{"uri": "tex/n.png"}, {"uri": "../outside.png"}, {"bufferView": 0}, {"uri": "tex/n.png"}],
+    }
+    assert external_uris(tree) == [
+        ("buffers", 0, "geo%20metry.bin"),
+        ("images", 0, "tex/n.png"),
+        ("images", 1, "../outside.png"),
+        ("images", 3, "tex/n.png"),
+    ]
+    assert dependencies(tree) == ["geo metry.bin", "tex/n.png"]
+    assert dependencies(None) == [] and dependencies({"images": "x"}) == []

@@ -274,16 +274,9 @@ def depends_on(asset) -> list[str]:
         # a map the file names but that is not there yet: when it appears, the asset is redone
         found.update(name for m in asset.scene.materials for name in m.missing_textures)
     elif asset.gltf is not None:
-        from ..gltf.uris import UriRefused, relative_uri_path
+        from ..gltf.material import dependencies
 
-        for key in ("buffers", "images"):
-            for item in asset.gltf.json.get(key) or ():
-                uri = item.get("uri") if isinstance(item, dict) else None
-                if isinstance(uri, str) and not uri.startswith("data:"):
-                    try:
-                        found.add(relative_uri_path(uri))
-                    except UriRefused:  # the reader refused it already
-                        continue
+        found.update(dependencies(asset.gltf.json))
     return sorted(found)
 
 

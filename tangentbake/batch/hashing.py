@@ -80,23 +80,10 @@ def dependencies(source_root: str, relative: str) -> list[str]:
     tree = _gltf_json(os.path.join(source_root, relative))
     if tree is None:
         return []
-    uris = []
-    for key in ("buffers", "images"):
-        items = tree.get(key)
-        if isinstance(items, list):
-            uris.extend(item.get("uri") for item in items if isinstance(item, dict))
-    from ..gltf.uris import UriRefused, relative_uri_path  # the reader's own URI rule (no numpy)
+    from ..gltf.material import dependencies as named  # the reader's own URI rule (no numpy)
 
     folder = os.path.dirname(relative)
-    found = set()
-    for uri in uris:
-        if isinstance(uri, str) and uri.startswith("data:"):
-            continue
-        try:
-            path = relative_uri_path(uri)
-        except UriRefused:
-            continue  # the reader refuses it too; the bake reports it
-        found.add(f"{folder}/{path}" if folder else path)
+    found = {f"{folder}/{path}" if folder else path for path in named(tree)}
     found.discard(relative)
     return sorted(found)
 

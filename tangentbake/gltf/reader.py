@@ -13,6 +13,7 @@ import numpy as np
 from ..errors import InputError, one_line
 from ..mesh import Asset, Primitive, PrimitiveStats
 from .document import GltfDocument, read_accessor, read_document
+from .material import NORMAL_SLOT, material_of, texcoord, texture_info
 
 TRIANGLES, TRIANGLE_STRIP, TRIANGLE_FAN = 4, 5, 6
 INDEX_TYPES = (5121, 5123, 5125)
@@ -36,18 +37,7 @@ def read_gltf(path) -> Asset:
 
 def normal_texcoord(document: GltfDocument, primitive: dict) -> int:
     """The TEXCOORD set index a primitive's normal map is sampled with (0 without one)."""
-    material_index = primitive.get("material")
-    materials = document.list("materials")
-    if isinstance(material_index, int) and 0 <= material_index < len(materials):
-        normal_texture = materials[material_index].get("normalTexture")
-        if isinstance(normal_texture, dict):
-            texcoord = normal_texture.get("texCoord", 0)
-            # KHR_texture_transform may override the set the texture is sampled with.
-            transform = normal_texture.get("extensions", {}).get("KHR_texture_transform", {})
-            texcoord = transform.get("texCoord", texcoord)
-            if isinstance(texcoord, int) and texcoord >= 0:
-                return texcoord
-    return 0
+    return texcoord(texture_info(material_of(document, primitive), NORMAL_SLOT))
 
 
 def primitive_faces(document: GltfDocument, primitive: dict, vertex_count: int, name: str) -> np.ndarray:
@@ -106,9 +96,9 @@ def _read_primitive(document: GltfDocument, mesh_index: int, mesh: dict, primiti
     normals = None
     if "NORMAL" in attributes:
         normals = _attribute(document, attributes["NORMAL"], name, "NORMAL", 3, n)
-    texcoord = normal_texcoord(document, primitive)
+    uv_set = normal_texcoord(document, primitive)
     uvs = None
-    key = f"TEXCOORD_{texcoord}"
+    key = f"TEXCOORD_{uv_set}"
     if key in attributes:
         uvs = _attribute(document, attributes[key], name, key, 2, n)
         bad = ~np.isfinite(uvs).all(axis=1)
@@ -138,7 +128,7 @@ def _read_primitive(document: GltfDocument, mesh_index: int, mesh: dict, primiti
         tangents=tangents,
         name=name,
         key=(mesh_index, primitive_index),
-        texcoord=texcoord,
+        texcoord=uv_set,
         indexed="indices" in primitive,
         morph_targets=tuple(morph_targets),
         stats=PrimitiveStats(

@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING
 
 from ..errors import InputError, TangentbakeError
 from ..formats import GLTF_SUFFIXES
-from ..gltf.material import apply_uv_transform, texture_sources, uv_transform
+from ..gltf.material import apply_uv_transform, uv_transform
 from .findings import FileReport, Report, finding
 from .image import (
     IMAGE_SUFFIXES,
@@ -234,31 +234,17 @@ def _component(document, primitive_json: dict, semantic: str) -> str:
     return "FLOAT"
 
 
-def _image_label(document, index: int) -> tuple[str, str | None, bytes | None, Path | None]:
-    """(label, mime, embedded bytes or None, file path or None) of images[index]."""
-    from ..gltf.document import buffer_view_bytes, decode_data_uri, resolve_uri
-
-    images = document.list("images")
-    if not (0 <= index < len(images)):
-        raise document.fail(f"images[{index}] does not exist")
-    image = images[index]
-    mime = image.get("mimeType")
-    name = image.get("name")
-    if "bufferView" in image:
-        data = bytes(buffer_view_bytes(document, image["bufferView"]))
-        label = f"images[{index}]" + (f" '{name}'" if name else "") + " (embedded)"
-        return label, mime, data, None
-    uri = image.get("uri")
-    if not isinstance(uri, str):
-        raise document.fail(f"images[{index}] has neither a uri nor a bufferView")
-    if uri.startswith("data:"):
-        label = f"images[{index}]" + (f" '{name}'" if name else "") + " (data URI)"
-        mime = mime or uri[5:].split(";")[0]
-        return label, mime, decode_data_uri(document, uri, f"images[{index}]"), None
-    target = resolve_uri(document, uri, f"images[{index}]")
+def _image_label(document, index: int):
+    """(label, the view's ImageSource) of images[index] (gltf/material.py)."""
     import urllib.parse
 
-    return urllib.parse.unquote(uri), mime, None, target
+    from ..gltf.material import image_source
+
+    source = image_source(document, index)
+    if source.kind == "file":
+        return urllib.parse.unquote(source.uri), source
+    name = f" '{source.name}'" if source.name else ""
+    return f"images[{index}]{name} " + ("(embedded)" if source.kind == "view" else "(data URI)"), source
 
 
 def _missing_resources(path: Path) -> tuple[list, list]:
@@ -266,6 +252,7 @@ def _missing_resources(path: Path) -> tuple[list, list]:
     relative URI whose file is not there. URIs the reader refuses (outside the folder, ...) and
     unreadable files are left to the reader, which reports them as input errors."""
     from ..gltf.document import GltfDocument, check_structure, parse_json, resolve_uri
+    from ..gltf.material import external_uris
 
     try:
         data = path.read_bytes()
@@ -278,14 +265,10 @@ def _missing_resources(path: Path) -> tuple[list, list]:
             return [], []
         document = GltfDocument(path=path, json=tree)
         check_structure(document)
-        found = {}
-        for key in ("buffers", "images"):
-            found[key] = []
-            for index, item in enumerate(document.list(key)):
-                uri = item.get("uri")
-                if isinstance(uri, str) and not uri.startswith("data:"):
-                    if not resolve_uri(document, uri, f"{key[:-1]} {index}").is_file():
-                        found[key].append((index, uri))
+        found = {"buffers": [], "images": []}
+        for key, index, uri in external_uris(document.json):
+            if not resolve_uri(document, uri, f"{key[:-1]} {index}").is_file():
+                found[key].append((index, uri))
     except (InputError, OSError):
         return [], []
     return found["buffers"], found["images"]
@@ -312,108 +295,124 @@ def _report_missing(report: FileReport, path: Path) -> tuple[bool, set]:
 
 
 def _validate_gltf(report: FileReport, path: Path, options: ValidateOptions):
-    from ..gltf.reader import normal_texcoord, read_gltf
+    from ..gltf.reader import read_gltf
 
     buffer_missing, missing_images = _report_missing(report, path)
     if buffer_missing:
         return
     asset = read_gltf(path)
     document = asset.gltf
-    materials = document.list("materials")
     meshes_json = document.list("meshes")
     users: dict[int, list] = {}
     for primitive in asset.primitives:
         mesh_index, primitive_index = primitive.key
         primitive_json = meshes_json[mesh_index]["primitives"][primitive_index]
-        pointer = f"/meshes/{mesh_index}/primitives/{primitive_index}"
-        attributes = primitive_json.get("attributes", {})
-        material_index = primitive_json.get("material")
-        material = materials[material_index] if isinstance(material_index, int) and 0 <= material_index < len(materials) else {}
-        normal_texture = material.get("normalTexture") if isinstance(material.get("normalTexture"), dict) else None
-        extensions = material.get("extensions", {}) or {}
-        anisotropy = extensions.get("KHR_materials_anisotropy")
-        clearcoat_normal = (extensions.get("KHR_materials_clearcoat") or {}).get("clearcoatNormalTexture")
-        needs_tangents = normal_texture is not None or anisotropy is not None or isinstance(clearcoat_normal, dict)
-        where = {"primitive": primitive.name}
-        entry = {
-            "name": primitive.name,
-            "pointer": pointer,
-            "vertices": primitive.vertex_count,
-            "triangles": primitive.face_count,
-            "material": material_index if isinstance(material_index, int) else None,
-            "tangents": primitive.tangents is not None,
-            "texcoord": None,
-        }
-        material_pointer = f"/materials/{material_index}"
-        texcoord = None
-        if normal_texture is not None:
-            texcoord = normal_texcoord(document, primitive_json)
-            entry["texcoord"] = texcoord
-            if f"TEXCOORD_{texcoord}" not in attributes:
-                report.findings.append(
-                    finding(
-                        "TEXCOORD_MISSING",
-                        f"the material's normalTexture samples TEXCOORD_{texcoord}, which this primitive does not have",
-                        pointer=f"{material_pointer}/normalTexture",
-                        **where,
-                    )
-                )
-            if primitive.tangents is None:
-                report.findings.append(
-                    finding(
-                        "TANGENT_MISSING",
-                        "normal-mapped but no TANGENT: renderers generate MikkTSpace tangents, which may not match "
-                        "the baker's; run `tangentbake bake`",
-                        pointer=f"{pointer}/attributes",
-                        **where,
-                    )
-                )
-            # every image the texture can show (its PNG/JPEG and the extension images renderers
-            # that support them use instead): each must be a correct map
-            for source, mime, _ in texture_sources(document, normal_texture.get("index")):
-                users.setdefault(source, []).append((primitive, _uv_transform(normal_texture), mime))
-        elif needs_tangents and primitive.tangents is None:
-            report.findings.append(
-                finding(
-                    "TANGENT_SPACE_MISSING",
-                    "the material needs a tangent space (anisotropy or a clearcoat normal map) "
-                    "but there is no TANGENT and no normalTexture to generate one from",
-                    pointer=f"{pointer}/attributes",
-                    **where,
-                )
-            )
-        for label, info in (
-            ("KHR_materials_clearcoat.clearcoatNormalTexture", clearcoat_normal),
-            ("KHR_materials_anisotropy.anisotropyTexture", (anisotropy or {}).get("anisotropyTexture")),
-        ):
-            if isinstance(info, dict) and normal_texture is not None and info.get("texCoord", 0) != texcoord:
-                report.findings.append(
-                    finding(
-                        "TEXCOORD_SET_CONFLICT",
-                        f"{label} samples TEXCOORD_{info.get('texCoord', 0)} but normalTexture samples "
-                        f"TEXCOORD_{texcoord}; one TANGENT can follow only one of them",
-                        pointer=material_pointer,
-                        **where,
-                    )
-                )
-        if primitive.tangents is not None:
-            if not needs_tangents:
-                report.findings.append(
-                    finding(
-                        "TANGENT_UNUSED",
-                        "TANGENT present but the material uses no normal, anisotropy or clearcoat-normal texture",
-                        pointer=f"{pointer}/attributes/TANGENT",
-                        **where,
-                    )
-                )
-            found, stats = _tangent_checks(primitive, options, document, primitive_json, pointer)
-            report.findings.extend(found)
-            entry.update(stats)
-        report.primitives.append(entry)
-
+        report.primitives.append(_validate_gltf_primitive(report, document, primitive, primitive_json, options, users))
     for image_index in sorted(users):
         if image_index not in missing_images:  # reported above
             _validate_gltf_image(report, document, image_index, users[image_index], options)
+
+
+def _validate_gltf_primitive(report: FileReport, document, primitive, primitive_json: dict, options, users: dict) -> dict:
+    """One primitive's material-linkage and tangent findings; its report entry. Adds the images
+    its normal map shows to ``users`` (image index -> [(primitive, UV transform, implied mime)])."""
+    from ..gltf import material as view
+
+    mesh_index, primitive_index = primitive.key
+    pointer = f"/meshes/{mesh_index}/primitives/{primitive_index}"
+    material_index = view.material_index(primitive_json)
+    material = view.material_of(document, primitive_json)
+    normal_texture = view.texture_info(material, view.NORMAL_SLOT)
+    needs_tangents = (
+        normal_texture is not None
+        or view.material_extension(material, "KHR_materials_anisotropy") is not None
+        or view.texture_info(material, view.CLEARCOAT_NORMAL_SLOT) is not None
+    )
+    where = {"primitive": primitive.name}
+    entry = {
+        "name": primitive.name,
+        "pointer": pointer,
+        "vertices": primitive.vertex_count,
+        "triangles": primitive.face_count,
+        "material": material_index,
+        "tangents": primitive.tangents is not None,
+        "texcoord": None,
+    }
+    material_pointer = f"/materials/{material_index}"
+    if normal_texture is not None:
+        entry["texcoord"] = texcoord = view.texcoord(normal_texture)
+        _normal_texture_findings(report, primitive, primitive_json, texcoord, pointer, material_pointer, where)
+        # every image the texture can show (its PNG/JPEG and the extension images renderers
+        # that support them use instead): each must be a correct map
+        for source, mime, _ in view.texture_sources(document, normal_texture.get("index")):
+            users.setdefault(source, []).append((primitive, _uv_transform(normal_texture), mime))
+        _texcoord_conflicts(report, material, texcoord, material_pointer, where)
+    elif needs_tangents and primitive.tangents is None:
+        report.findings.append(
+            finding(
+                "TANGENT_SPACE_MISSING",
+                "the material needs a tangent space (anisotropy or a clearcoat normal map) "
+                "but there is no TANGENT and no normalTexture to generate one from",
+                pointer=f"{pointer}/attributes",
+                **where,
+            )
+        )
+    if primitive.tangents is not None:
+        if not needs_tangents:
+            report.findings.append(
+                finding(
+                    "TANGENT_UNUSED",
+                    "TANGENT present but the material uses no normal, anisotropy or clearcoat-normal texture",
+                    pointer=f"{pointer}/attributes/TANGENT",
+                    **where,
+                )
+            )
+        found, stats = _tangent_checks(primitive, options, document, primitive_json, pointer)
+        report.findings.extend(found)
+        entry.update(stats)
+    return entry
+
+
+def _normal_texture_findings(report, primitive, primitive_json, texcoord: int, pointer, material_pointer, where) -> None:
+    """TEXCOORD_MISSING and TANGENT_MISSING of a normal-mapped primitive."""
+    if f"TEXCOORD_{texcoord}" not in primitive_json.get("attributes", {}):
+        report.findings.append(
+            finding(
+                "TEXCOORD_MISSING",
+                f"the material's normalTexture samples TEXCOORD_{texcoord}, which this primitive does not have",
+                pointer=f"{material_pointer}/normalTexture",
+                **where,
+            )
+        )
+    if primitive.tangents is None:
+        report.findings.append(
+            finding(
+                "TANGENT_MISSING",
+                "normal-mapped but no TANGENT: renderers generate MikkTSpace tangents, which may not match "
+                "the baker's; run `tangentbake bake`",
+                pointer=f"{pointer}/attributes",
+                **where,
+            )
+        )
+
+
+def _texcoord_conflicts(report, material, texcoord: int, material_pointer: str, where) -> None:
+    """TEXCOORD_SET_CONFLICT for each other tangent-frame slot sampling another UV set than the
+    normalTexture (each slot's set after KHR_texture_transform's texCoord override)."""
+    from ..gltf import material as view
+
+    for slot in (view.CLEARCOAT_NORMAL_SLOT, view.ANISOTROPY_SLOT):
+        info = view.texture_info(material, slot)
+        if info is not None and view.texcoord(info) != texcoord:
+            report.findings.append(
+                finding(
+                    "TEXCOORD_SET_CONFLICT",
+                    f"{slot} samples TEXCOORD_{view.texcoord(info)} but normalTexture samples "
+                    f"TEXCOORD_{texcoord}; one TANGENT can follow only one of them",
+                    pointer=material_pointer,
+                    **where,
+                )
+            )
 
 
 def _tangent_checks(primitive: Primitive, options, document, primitive_json, pointer):
@@ -431,10 +430,11 @@ def _tangent_checks(primitive: Primitive, options, document, primitive_json, poi
 def _validate_gltf_image(report: FileReport, document, image_index: int, image_users: list, options: ValidateOptions):
     pointer = f"/images/{image_index}"
     try:
-        label, mime, data, target = _image_label(document, image_index)
-        hinted = next((m for _, _, m in image_users if m), None)
-        mime = mime or hinted
-        if data is not None and sniff_suffix(data) == ".ktx2":
+        label, source = _image_label(document, image_index)
+        data, target = source.data, source.path
+        # the bytes' type, else the declared one, else the one the texture's extension implies
+        mime = source.mime() or next((m for _, _, m in image_users if m), None)
+        if data is not None and sniff_suffix(data) == ".ktx2":  # a KTX2 too short for image_mime
             mime = "image/ktx2"
         if mime in UNREADABLE_MIME:
             # The header and level index first: a file that must exist and hold what it says,
