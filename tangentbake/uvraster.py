@@ -55,6 +55,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .arrays import finite_rows
+
 PAIRS = 1 << 18  # (triangle, row) pairs per chunk
 TEXELS = 1 << 15  # covered texels per chunk (measured: the per-texel math runs ~1.7x faster than at 1 << 16)
 
@@ -129,8 +131,8 @@ def _spans(uv_triangles, width, height, stats, attributes, pairs, values):
         gx = t[..., 0] * float(width) - 0.5
         gy = t[..., 1] * float(height) - 0.5
         area = (x[:, 1] - x[:, 0]) * (y[:, 2] - y[:, 0]) - (x[:, 2] - x[:, 0]) * (y[:, 1] - y[:, 0])
-        finite = np.isfinite(area) & np.isfinite(x).all(axis=1) & np.isfinite(y).all(axis=1)
-        finite &= np.isfinite(gx).all(axis=1) & np.isfinite(gy).all(axis=1)
+        finite = np.isfinite(area) & finite_rows(x) & finite_rows(y)
+        finite &= finite_rows(gx) & finite_rows(gy)
         tiled = finite & (area != 0.0) & ((x.max(axis=1) - x.min(axis=1) > width) | (y.max(axis=1) - y.min(axis=1) > height))
     usable = finite & (area != 0.0) & ~tiled
     stats.degenerate += int(np.count_nonzero(~finite | (area == 0.0)))

@@ -12,6 +12,7 @@ import os
 
 import numpy as np
 
+from ..arrays import finite_rows
 from ..bake.options import IngestOptions
 from ..errors import InputError
 from ..formats import FBX_FORMATS, GLTF_FORMATS, USD_FORMATS
@@ -118,7 +119,7 @@ def _with_normals(primitive: Primitive, options: IngestOptions):
     else:
         given = np.asarray(current.normals, dtype=np.float64)
         normals, count = repair_normals(given, current.positions, current.faces)
-        usable = np.isfinite(given).all(axis=1) & (np.abs(given).max(axis=1, initial=0.0) > 0.0)
+        usable = finite_rows(given) & _nonzero_rows(given)
         weld = given if bool(usable.all()) else np.where(usable[:, None], given, normals)
         current = current.with_(normals=normals, weld_normals=weld)
         stats["normals_computed"] = False
@@ -127,9 +128,18 @@ def _with_normals(primitive: Primitive, options: IngestOptions):
     return current, stats, reason
 
 
+def _nonzero_rows(values: np.ndarray) -> np.ndarray:
+    """Rows with a component other than zero, by columns (an axis-1 reduce walks them one at a
+    time); a NaN component counts as nonzero here, finite_rows excludes those rows."""
+    rows = values[:, 0] != 0.0
+    for column in range(1, values.shape[1]):
+        rows |= values[:, column] != 0.0
+    return rows
+
+
 def _check_uvs(primitive: Primitive) -> None:
     """UVs kept for baking must be finite (every loader checks; this guards the stage itself)."""
-    bad = ~np.isfinite(primitive.uvs).all(axis=1)
+    bad = ~finite_rows(primitive.uvs)
     if bad.any():
         raise InputError(
             None, f"{primitive.name}: non-finite UVs in {int(bad.sum())} vertices; run with --unwrap always to replace them"

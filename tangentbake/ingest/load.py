@@ -52,6 +52,7 @@ import warnings
 import numpy as np
 
 from ..arrays import dot as _dot
+from ..arrays import finite_rows
 from ..errors import InputError
 from ..formats import (  # noqa: F401 (re-exported)
     FORMATS,
@@ -755,11 +756,12 @@ def check_values(path, label: str, what: str, values: np.ndarray | None, rows: s
     would be written as infinity. ``rows`` names what a row of ``values`` is in the message."""
     if values is None or not len(values):
         return
-    bad = ~np.isfinite(values).all(axis=1)
+    bad = ~finite_rows(values)
     if bad.any():
         raise InputError(path, f"{label}: non-finite {what} in {int(bad.sum())} {rows}")
-    bad = np.abs(values).max(axis=1) > FLOAT32_MAX
-    if bad.any():
+    big = np.abs(values) > FLOAT32_MAX
+    if big.any():
+        bad = big.any(axis=1)
         raise InputError(path, f"{label}: {what} beyond float32's range (|x| > 3.4e38) in {int(bad.sum())} {rows}")
 
 

@@ -19,7 +19,7 @@ import sys
 
 import numpy as np
 
-from ..arrays import classes
+from ..arrays import classes, finite_rows
 from ..errors import InputError, InternalError, MissingDependency
 
 # Packing target in texels and the gap kept between charts (docs/unwrap.md, "Packing for baking").
@@ -567,7 +567,7 @@ def _in_children(tasks: list, workers: int, advance) -> list:
 
 def _check_finite(uvs: np.ndarray) -> None:
     """xatlas answers NaN where float32 cannot tell the corners of a triangle apart: refused."""
-    bad = ~np.isfinite(uvs).all(axis=1)
+    bad = ~finite_rows(uvs)
     if bad.any():
         raise InputError(
             None,

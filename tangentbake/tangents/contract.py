@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..arrays import dot as _dot
+from ..arrays import finite_rows
 from ..arrays import norm as _norm
 
 UNIT_TOLERANCE = 1e-6
@@ -34,7 +35,7 @@ def problems(tangents: np.ndarray, faces: np.ndarray, unit_tolerance: float = UN
         found.append("non-finite values")
     with np.errstate(invalid="ignore", over="ignore"):
         off_unit = np.abs(np.sqrt(_dot(t[:, :3], t[:, :3])) - 1.0) >= unit_tolerance
-    off_unit |= ~np.isfinite(t[:, :3]).all(axis=1)
+    off_unit |= ~finite_rows(t[:, :3])
     if off_unit.any():
         found.append(f"{int(np.count_nonzero(off_unit))} non-unit tangents")
     w = np.ascontiguousarray(t[:, 3])

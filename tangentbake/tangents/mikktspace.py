@@ -57,7 +57,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import fpmath, kernels
-from ..arrays import classes
+from ..arrays import classes, finite_rows
 from ..arrays import dot as _dot
 from . import native
 from .vertex import fallback_tangents
@@ -140,7 +140,7 @@ def weld(positions, normals, uvs) -> np.ndarray:
     first, inverse = _row_classes(data)
     welded = first[inverse].astype(np.int64)  # the lowest vertex index of each class
     # NaN never compares equal: such vertices stay alone.
-    finite = np.isfinite(data).all(axis=1)
+    finite = finite_rows(data)
     welded[~finite] = np.flatnonzero(~finite)
     return welded
 

@@ -1,12 +1,13 @@
-"""arrays.column_bounds: glTF accessor bounds that match numpy's values and decide a zero's sign
-by value alone (never by loop order, which numpy's SIMD levels do not share)."""
+"""arrays' row and column reductions: column_bounds (glTF accessor bounds that match numpy's
+values and decide a zero's sign by value alone, never by loop order, which numpy's SIMD levels
+do not share) and finite_rows (which rows are finite)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from tangentbake.arrays import column_bounds
+from tangentbake.arrays import column_bounds, finite_rows
 
 
 def _bits(a: np.ndarray) -> np.ndarray:
@@ -54,3 +55,18 @@ def test_integer_bounds_are_exact_and_keep_their_type():
 def test_a_one_dimensional_accessor_is_one_column():
     low, high = column_bounds(np.array([2.5, -1.0, 4.0], dtype=np.float32))
     assert low.tolist() == [-1.0] and high.tolist() == [4.0]
+
+
+@pytest.mark.parametrize("k", [1, 2, 3, 4])
+def test_finite_rows_is_isfinite_all_along_the_row(k):
+    rng = np.random.default_rng(k)
+    values = rng.standard_normal((5000, k))
+    assert finite_rows(values).all() and finite_rows(values).shape == (5000,)
+    for bad in (np.nan, np.inf, -np.inf):
+        broken = values.copy()
+        where = rng.random(broken.shape) < 0.01
+        broken[where] = bad
+        expected = np.isfinite(broken).all(axis=1)
+        assert not expected.all()
+        assert np.array_equal(finite_rows(broken), expected)
+    assert np.array_equal(finite_rows(values[:, 0].copy()), np.ones(5000, dtype=bool))  # one column as (n,)
