@@ -363,3 +363,77 @@ def bake_options(command):
     for option in reversed(_BAKE_OPTIONS):
         command = option(command)
     return command
+
+
+# --- options several commands take with the same logic ------------------------------------------
+
+
+def filter_options(include_help: str, exclude_help: str):
+    """--include/--exclude GLOB, repeatable: the folder walk's filters (batch's, and validate's
+    for a folder INPUT), read by the same globbing."""
+    return lambda command: _stack(
+        [
+            click.option("--include", multiple=True, metavar="GLOB", help=include_help),
+            click.option("--exclude", multiple=True, metavar="GLOB", help=exclude_help),
+        ],
+        command,
+    )
+
+
+# Parameter names map_options adds, in the order they appear in --help: the fields of
+# BakeMapOptions the command line sets the same way for bake-map and batch --bake-maps.
+MAP_OPTION_NAMES = ("size", "distance", "samples", "space", "green", "depth", "dilate")
+
+
+def map_options(prefix: str = "", depths=None):
+    """The normal-map options of bake-map (MAP_OPTION_NAMES), defaults from BakeMapOptions; batch
+    gives them with ``prefix`` ("--bake-maps: ") in each help and only the ``depths`` its PNG maps hold."""
+    from .bakemap.options import DEFAULT_DISTANCE, DEPTHS, SAMPLES, SPACES, BakeMapOptions
+
+    defaults = BakeMapOptions()
+    depths = tuple(depths or DEPTHS)
+    depth_help = "Default: 8 (PNG, TIFF), float (EXR)." if "float" in depths else "Default: 8."
+
+    def said(text: str) -> str:  # "--bake-maps: map size, ..." under a prefix
+        return prefix + text[0].lower() + text[1:] if prefix else text
+
+    return lambda command: _stack(
+        [
+            click.option(
+                "--size",
+                default="x".join(map(str, defaults.size)),
+                show_default=True,
+                help=said("Map size, WIDTHxHEIGHT or one number."),
+            ),
+            click.option(
+                "--distance",
+                default=DEFAULT_DISTANCE,
+                show_default=True,
+                help=said(
+                    "How far from LOW the rays look for HIGH: absolute (0.05, LOW's units) or a share of LOW's "
+                    "bounding-box diagonal (2%). Rays start that far outside LOW and look twice as far inward."
+                ),
+            ),
+            choice_option(
+                "--samples", [str(n) for n in SAMPLES], str(defaults.samples), said("Samples per texel (an s x s grid).")
+            ),
+            choice_option("--space", SPACES, defaults.space, said("tangent (in LOW's tangent frames) or object space normals.")),
+            green_option(
+                "--green", said("Green convention of the map: opengl (+Y up, glTF) or directx."), default=defaults.green
+            ),
+            click.option(
+                "--depth",
+                type=Choice(depths),
+                default=None,
+                help=said(f"Bit depth: {', '.join(depths[:-1])} or {depths[-1]}. {depth_help}"),
+            ),
+            click.option(
+                "--dilate",
+                type=click.IntRange(0, 4096),
+                default=defaults.dilate,
+                show_default=True,
+                help=said("Texels filled beyond the UV islands."),
+            ),
+        ],
+        command,
+    )

@@ -561,6 +561,23 @@ def test_progress_line_on_a_terminal_and_in_a_log():
     )
 
 
+def test_every_batch_option_is_read_by_the_command_or_merged_with_the_config():
+    """An option the command neither takes by name nor hands to merge_options would be accepted
+    and ignored: none is."""
+    import inspect
+
+    from tangentbake.batch.command import _PARAMETER
+    from tangentbake.batch.command import batch as command
+    from tangentbake.batch.config import BATCH_TYPES, MAP_TYPES
+    from tangentbake.cli_options import BAKE_OPTION_NAMES
+
+    named = {name for name, p in inspect.signature(command.callback).parameters.items() if p.kind is p.POSITIONAL_OR_KEYWORD}
+    merged = {_PARAMETER.get(key, key) for key in (*BATCH_TYPES, *BAKE_OPTION_NAMES, *MAP_TYPES, "bake_maps")}
+    exposed = {param.name for param in command.params if param.expose_value}
+    assert not named & merged
+    assert exposed == (named | merged) - {"ctx"}
+
+
 def test_bake_and_batch_lines_say_the_time_left_the_same_way():
     from tangentbake.io import progress as line_io
 

@@ -10,7 +10,7 @@ import click
 
 from .. import cli_options as cli
 from ..report.output import summary_format_option
-from .options import DEFAULT_DISTANCE, DEPTHS, MAX_PIXELS, SAMPLES, SPACES, BakeMapOptions, parse_size
+from .options import MAX_PIXELS, BakeMapOptions, parse_size
 
 _DEFAULTS = BakeMapOptions()
 
@@ -21,32 +21,10 @@ _DEFAULTS = BakeMapOptions()
     "--high", required=True, type=click.Path(dir_okay=False, path_type=str), help="The high-poly mesh whose normals are baked."
 )
 @cli.output_option("Output map: .png (8/16-bit), .exr (float) or .tif.")
-@click.option(
-    "--size", default="x".join(map(str, _DEFAULTS.size)), show_default=True, help="Map size, WIDTHxHEIGHT or one number."
-)
-@click.option(
-    "--distance",
-    default=DEFAULT_DISTANCE,
-    show_default=True,
-    help="How far from LOW the rays look for HIGH: absolute (0.05, LOW's units) or a share of LOW's "
-    "bounding-box diagonal (2%). Rays start that far outside LOW and look twice as far inward.",
-)
+@cli.map_options()
 @cli.file_option("--cage", "A mesh with LOW's triangles and UVs; rays start at its points and run through LOW's.")
 @cli.method_option(
     "The tangents the map is baked in (written by --mesh-out) [default: LOW's own TANGENT, else mikktspace, bake's default]."
-)
-@cli.choice_option("--samples", [str(n) for n in SAMPLES], str(_DEFAULTS.samples), "Samples per texel (an s x s grid).")
-@cli.choice_option("--space", SPACES, _DEFAULTS.space, "tangent (in LOW's tangent frames) or object space normals.")
-@cli.green_option("--green", "Green convention of the map: opengl (+Y up, glTF) or directx.", default=_DEFAULTS.green)
-@click.option(
-    "--depth", type=cli.Choice(DEPTHS), default=None, help="Bit depth: 8, 16 or float. Default: 8 (PNG, TIFF), float (EXR)."
-)
-@click.option(
-    "--dilate",
-    type=click.IntRange(0, 4096),
-    default=_DEFAULTS.dilate,
-    show_default=True,
-    help="Texels filled beyond the UV islands.",
 )
 @cli.unwrap_option(
     "LOW without UVs: auto unwraps it with xatlas (needs --mesh-out), always re-unwraps, never makes it an error.",
@@ -71,13 +49,13 @@ def bake_map(
     output,
     size,
     distance,
-    cage,
-    method,
     samples,
     space,
     green,
     depth,
     dilate,
+    cage,
+    method,
     unwrap,
     crease,
     max_pixels,

@@ -12,29 +12,34 @@ import click
 from click.core import ParameterSource
 
 from ..bake.options import default
-from ..bakemap.options import DEFAULT_DISTANCE, SAMPLES, SPACES, BakeMapOptions
 from ..cli_options import (
     BAKE_OPTION_NAMES,
     CONTEXT,
-    Choice,
     bake_options,
     choice_option,
     fail,
-    green_option,
+    filter_options,
     jobs_option,
+    map_options,
     output_folders,
     output_option,
     quiet_option,
 )
 from ..errors import OptionsError, TangentbakeError
-from ..report.output import check_report_path, control_options, output_format_option, parse_severities, resolve_format
+from ..report.output import (
+    check_report_path,
+    control_options,
+    output_format_option,
+    parse_severities,
+    report_option,
+    resolve_format,
+)
 from .config import BATCH_TYPES, CONFIG_NAME, MAP_TYPES, config_file, merge_options
 from .runner import BatchOptions, default_jobs, run_batch
 from .walk import OUTPUT_FORMATS, parse_shard
 
 # click parameter of each [batch] key, where the names differ
 _PARAMETER = {"format": "fmt"}
-_MAP_DEFAULTS = BakeMapOptions()
 
 
 def _given(ctx: click.Context, name: str) -> bool:
@@ -72,13 +77,9 @@ class _Interrupts:
 @click.argument("src_dir", type=click.Path(file_okay=False, path_type=str))
 @output_option("Output folder; mirrors SRC_DIR's tree.", folder=True, dest="out_dir")
 @bake_options
-@click.option(
-    "--include",
-    multiple=True,
-    metavar="GLOB",
-    help="Only files matching (repeatable; default: every format bake reads). '**' spans folders.",
+@filter_options(
+    "Only files matching (repeatable; default: every format bake reads). '**' spans folders.", "Skip files matching (repeatable)."
 )
-@click.option("--exclude", multiple=True, metavar="GLOB", help="Skip files matching (repeatable).")
 @choice_option(
     "--format",
     OUTPUT_FORMATS,
@@ -124,36 +125,8 @@ class _Interrupts:
     help="Bake the normal map of each NAME_high.* onto NAME_low.* (as bake-map --mesh-out): "
     "NAME_normal.png and NAME.glb; the other meshes are baked as usual.",
 )
-@click.option(
-    "--size",
-    default="x".join(map(str, _MAP_DEFAULTS.size)),
-    show_default=True,
-    help="--bake-maps: map size, WIDTHxHEIGHT or one number.",
-)
-@click.option(
-    "--distance",
-    default=DEFAULT_DISTANCE,
-    show_default=True,
-    help="--bake-maps: how far from LOW the rays look for HIGH (0.05, or 2% of LOW's diagonal).",
-)
-@choice_option("--samples", [str(n) for n in SAMPLES], str(_MAP_DEFAULTS.samples), "--bake-maps: samples per texel.")
-@choice_option("--space", SPACES, _MAP_DEFAULTS.space, "--bake-maps: tangent space, or object space (the map alone).")
-@green_option("--green", "--bake-maps: the map's green convention.", default=_MAP_DEFAULTS.green)
-@click.option("--depth", type=Choice(("8", "16")), default=None, help="--bake-maps: bits per channel of the PNG [default: 8].")
-@click.option(
-    "--dilate",
-    type=click.IntRange(0, 4096),
-    default=_MAP_DEFAULTS.dilate,
-    show_default=True,
-    help="--bake-maps: texels filled beyond the UV islands.",
-)
-@click.option(
-    "--report",
-    "report_path",
-    type=click.Path(dir_okay=False, path_type=str),
-    metavar="FILE",
-    help="Write the report (in --output-format; default the NDJSON records, sorted by path) here instead of to stdout.",
-)
+@map_options(prefix="--bake-maps: ", depths=("8", "16"))
+@report_option("Write the report (in --output-format; default the NDJSON records, sorted by path) here instead of to stdout.")
 @output_format_option(
     help="Report format: jsonl (one record a line, the summary last; the default), json, text, junit, sarif, github, gitlab."
 )
@@ -180,35 +153,12 @@ def batch(
     ctx,
     src_dir,
     out_dir,
-    method,
-    weight,
-    crease,
-    unwrap,
-    overwrite,
-    compress,
-    morph_tangents,
-    include,
-    exclude,
-    fmt,
-    validate,
-    jobs,
-    timeout,
-    max_memory,
-    max_tasks_per_child,
     force,
     prune,
     rehash,
     shard,
     config_path,
     scheduler,
-    bake_maps,
-    size,
-    distance,
-    samples,
-    space,
-    green,
-    depth,
-    dilate,
     report_path,
     output_format,
     as_json,
@@ -219,6 +169,7 @@ def batch(
     html_path,
     preview_size,
     quiet,
+    **merged_with_config,
 ):
     """Bake every mesh under SRC_DIR into OUT_DIR, in parallel and incrementally.
 
@@ -233,7 +184,11 @@ def batch(
       tangentbake batch assets/ -o out --include 'characters/**' --include 'props/**' --weight area --shard 2/2
       tangentbake batch assets/ -o out --scheduler tcp://10.0.0.5:8786
     """
-    cli = {key: ctx.params[_PARAMETER.get(key, key)] for key in (*BATCH_TYPES, *BAKE_OPTION_NAMES, *MAP_TYPES, "bake_maps")}
+    # The bake, [batch] and map options are merged with the configuration file (merge_options)
+    # before anything reads them: they arrive in merged_with_config, under their parameter names.
+    cli = {
+        key: merged_with_config[_PARAMETER.get(key, key)] for key in (*BATCH_TYPES, *BAKE_OPTION_NAMES, *MAP_TYPES, "bake_maps")
+    }
     given = {key for key in cli if _given(ctx, _PARAMETER.get(key, key))}
     if "samples" in given:
         cli["samples"] = int(cli["samples"])

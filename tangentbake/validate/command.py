@@ -12,7 +12,16 @@ import sys
 import click
 from click.core import ParameterSource
 
-from ..cli_options import CONTEXT, file_option, green_option, jobs_option, json_option, method_option, quiet_option
+from ..cli_options import (
+    CONTEXT,
+    file_option,
+    filter_options,
+    green_option,
+    jobs_option,
+    json_option,
+    method_option,
+    quiet_option,
+)
 from ..errors import OptionsError, one_line
 from ..formats import is_gltf
 from ..report.formats import FORMATS
@@ -76,13 +85,10 @@ def _parse_thresholds(pairs: tuple[str, ...]) -> dict:
     "(default 16384 x 16384).",
 )
 @click.option("--strict", is_flag=True, default=None, help="Warnings fail the run too (exit 1).")
-@click.option(
-    "--include",
-    multiple=True,
-    metavar="GLOB",
-    help="In a folder INPUT, only files matching (repeatable; default: every mesh format batch bakes). Batch's globs.",
+@filter_options(
+    "In a folder INPUT, only files matching (repeatable; default: every mesh format batch bakes). Batch's globs.",
+    "In a folder INPUT, skip files matching (repeatable).",
 )
-@click.option("--exclude", multiple=True, metavar="GLOB", help="In a folder INPUT, skip files matching (repeatable).")
 @jobs_option(
     "Files validated at once, in worker processes (0: one per CPU) [default: 1; a large map already uses every core]. "
     "The report is the same for any number.",
