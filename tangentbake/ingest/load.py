@@ -468,38 +468,28 @@ def run_reader(path: str, reader: str, variable: str):
     (signal) or time-out is an InputError for this file.
     """
     import pickle
-    import signal
     import subprocess
     import sys
-    import tempfile
+
+    from ..io.children import run_captured, signal_name
 
     timeout = pymeshlab_timeout(variable)
     command = [sys.executable, _CHILD, reader, os.path.abspath(path), repr(timeout), str(os.getpid())]
-    with tempfile.TemporaryFile() as stderr:
-        try:
-            child = subprocess.run(
-                command, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=stderr, timeout=timeout, check=False
-            )
-        except subprocess.TimeoutExpired:
-            raise InputError(
-                path, f"{reader} timed out after {timeout:g} s reading this file (the limit is {variable})"
-            ) from None
-        except OSError as error:
-            raise InputError(path, f"cannot start the {reader} reader: {_one_line(error)}") from None
-        if child.returncode < 0:
-            number = -child.returncode
-            try:
-                name = f", {signal.Signals(number).name}"
-            except ValueError:
-                name = ""
-            raise InputError(path, f"{reader} crashed reading this file (signal {number}{name})")
-        try:
-            return pickle.loads(child.stdout)
-        except Exception:
-            stderr.seek(max(0, stderr.seek(0, 2) - 4096))
-            tail = stderr.read().decode("utf-8", "replace").strip().splitlines()
-            detail = tail[-1].strip()[:160] if tail else "no output"
-            raise InputError(path, f"{reader}'s reader failed (exit {child.returncode}): {detail}") from None
+    try:
+        code, output, detail = run_captured(command, timeout)
+    except subprocess.TimeoutExpired:
+        raise InputError(path, f"{reader} timed out after {timeout:g} s reading this file (the limit is {variable})") from None
+    except OSError as error:
+        raise InputError(path, f"cannot start the {reader} reader: {_one_line(error)}") from None
+    if code < 0:
+        name = signal_name(-code)
+        raise InputError(
+            path, f"{reader} crashed reading this file (signal {-code}{'' if name.startswith('signal') else ', ' + name})"
+        )
+    try:
+        return pickle.loads(output)
+    except Exception:
+        raise InputError(path, f"{reader}'s reader failed (exit {code}): {detail[:160] or 'no output'}") from None
 
 
 def meshlab_losses(path: str, fmt: str) -> list[str]:

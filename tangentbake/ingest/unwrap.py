@@ -21,6 +21,7 @@ import numpy as np
 
 from ..arrays import classes, finite_rows
 from ..errors import InputError, InternalError, MissingDependency
+from ..io.children import last_line
 
 # Packing target in texels and the gap kept between charts (docs/unwrap.md, "Packing for baking").
 _RESOLUTION = 1024
@@ -534,9 +535,7 @@ def _in_children(tasks: list, workers: int, advance) -> list:
                     if answer is None:
                         child.stdout.close()
                         code = child.wait()
-                        errors.seek(0)
-                        lines = errors.read().decode("utf-8", "replace").strip().splitlines()
-                        raise InternalError(f"unwrap: a worker process died ({lines[-1] if lines else f'exit status {code}'})")
+                        raise InternalError(f"unwrap: a worker process died ({last_line(errors) or f'exit status {code}'})")
                     record(k, answer)
             except Exception as error:  # raised by the caller's thread, below
                 failures.append(
