@@ -6,7 +6,7 @@ FMA variants the same way; their last bits differ between those kernels. tangent
 same output bytes on every machine (docs/reproducibility.md), so every value that reaches an
 output is computed here instead, from + - * / and sqrt (which IEEE 754 rounds correctly
 everywhere), ``floor``/``rint``/``frexp``/``ldexp`` (exact), comparisons and selections, in a fixed
-order. The compiled kernels (tangentbake/_native.c) hold a C twin of ``atan2`` and ``acos`` with
+order. The compiled kernels (tangentbake/_native.h) hold a C twin of ``atan2`` and ``acos`` with
 the same operations in the same order, compiled without contraction into fused multiply-adds, so
 both give the same bits (tests/test_fpmath.py); the C code gets its constants from ATAN_TABLE
 here, and tangentbake/kernels.py chooses which version runs.
@@ -38,7 +38,7 @@ ATAN_QUARTERS = np.array([0.0, 0.24497866312686414, 0.4636476090008061, 0.643501
 # Taylor coefficients of (atan(u) - u) / u**3 in z = u**2, highest first; |u| <= 1/8 after the
 # reduction, so the first omitted term (z**9 / 19) is below 3e-18 relative.
 ATAN_POLY = (1.0 / 17.0, -1.0 / 15.0, 1.0 / 13.0, -1.0 / 11.0, 1.0 / 9.0, -1.0 / 7.0, 1.0 / 5.0, -1.0 / 3.0)
-# What the C twins of atan2 and acos are given (the layout _native.c reads): the five reduction
+# What the C twins of atan2 and acos are given (the layout _native.h reads): the five reduction
 # points, pi, pi / 2, then the polynomial; nothing of it is written again in C.
 ATAN_TABLE = np.array([*ATAN_QUARTERS, PI, HALF_PI, *ATAN_POLY])
 ATAN_TABLE.flags.writeable = False
@@ -76,7 +76,7 @@ def _large(*arrays) -> bool:
 
 
 def _atan2_compiled(y, x) -> np.ndarray:
-    """atan2 through det_atan2 in _native.c."""
+    """atan2 through det_atan2 (_native.h) over the array in _fpmath.c."""
     y, x = np.broadcast_arrays(_array(y), _array(x))
     out = np.zeros(y.shape)
     kernels.native().atan2_array(np.ascontiguousarray(y), np.ascontiguousarray(x), out, ATAN_TABLE)
@@ -84,7 +84,7 @@ def _atan2_compiled(y, x) -> np.ndarray:
 
 
 def _acos_compiled(c) -> np.ndarray:
-    """acos through det_acos in _native.c."""
+    """acos through det_acos (_native.h) over the array in _fpmath.c."""
     c = _array(c)
     out = np.zeros(c.shape)
     kernels.native().acos_array(np.ascontiguousarray(c), out, ATAN_TABLE)
@@ -95,7 +95,7 @@ def _acos_compiled(c) -> np.ndarray:
 @_quiet
 def atan2(y, x) -> np.ndarray:
     """The angle of (x, y) in [-pi, pi], as np.arctan2 defines it (signed zeros, infinities and
-    NaN included), from basic operations only; on large arrays det_atan2 in _native.c, its twin.
+    NaN included), from basic operations only; on large arrays det_atan2 in _native.h, its twin.
     Within 3 ulp for every (y, x) (the 3 just above y/x = 1/8, where atan(1/4) + atan(u) cancels)."""
     y, x = np.broadcast_arrays(_array(y), _array(x))
     ax, ay = np.abs(x), np.abs(y)
@@ -123,7 +123,7 @@ def atan2(y, x) -> np.ndarray:
 @_quiet
 def acos(c) -> np.ndarray:
     """arccos on [-1, 1] (NaN outside), as atan2(sqrt((1 - c)(1 + c)), c); on large arrays
-    det_acos in _native.c, its twin. Within atan2's 3 ulp."""
+    det_acos in _native.h, its twin. Within atan2's 3 ulp."""
     c = _array(c)
     s = np.sqrt((1.0 - c) * (1.0 + c))
     return atan2.numpy(s, c)

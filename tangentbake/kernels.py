@@ -1,5 +1,6 @@
-"""The one place that chooses between the compiled kernels (the extension built from
-tangentbake/_native.c, _mikk.c, _raycast.c and _bakemap.c) and their numpy twins.
+"""The one place that chooses between the compiled kernels (the extension built from the C files
+of tangentbake/ that _native.h lists, one per stage, with the modules each serves) and their numpy
+twins.
 
 Every kernel with a compiled version is written twice with the same signature: the numpy version
 beside the code that uses it (fpmath.py, tangents/triangle.py, vertex.py, mikktspace.py,

@@ -1,4 +1,4 @@
-"""The compiled versions of the tangent kernels (tangentbake/_native.c): they move arrays into and
+"""The compiled versions of the tangent kernels (tangentbake/_tangents.c, _mikk.c): they move arrays into and
 out of the C functions and do nothing else.
 
 Each function here has exactly the signature and results of its numpy twin (named in its

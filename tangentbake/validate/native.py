@@ -1,4 +1,4 @@
-"""The compiled versions of the green check's block kernels (tangentbake/_native.c): they move
+"""The compiled versions of the green check's block kernels (tangentbake/_validate.c): they move
 arrays into and out of the C functions and do nothing else.
 
 Each has exactly the signature and results of its numpy twin in validate/green.py (named in its
