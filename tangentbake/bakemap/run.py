@@ -22,16 +22,19 @@ from __future__ import annotations
 import os
 import time
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
+from ..arrays import parallel_map
 from ..errors import InputError, OptionsError, OutputError
 from ..formats import GLTF_SUFFIXES
 from ..io import progress
 from .options import MISS_WARNING, OUTPUT_FORMATS, OVERLAP_LIMIT, BakeMapOptions, parse_distance
 
 UV_MATCH = 1e-5  # corner UVs of a cage may differ from LOW's by this much (float32 storage, OBJ text)
+ENCODE_BLOCK = 1 << 20  # texels per block of the encoding (threads, bounded temporaries)
 BATCH = 1 << 19  # samples per ray-casting batch (bounded memory whatever the map's size; two in flight)
 # zlib level 2 with the Up filter: a 4096^2 map in 0.6 s and 3.3 MB, against 2.8 s and 2.0 MB with
 # libpng's defaults (level 6, adaptive filters); measured on a baked map (docs/bake-map.md)
@@ -322,8 +325,8 @@ def _bake_map(low_path, high_path, output_path, options: BakeMapOptions) -> dict
     if options.green == "directx" and options.space == "tangent":
         vectors[1] = -vectors[1]
     pixels = np.zeros((height * width, 3), dtype=encode(np.zeros((1, 1)), depth).dtype)
-    for i in range(3):
-        pixels[:, i] = encode(vectors[i], depth)
+    blocks = [(a, min(a + ENCODE_BLOCK, texels)) for a in range(0, texels, ENCODE_BLOCK)]
+    parallel_map(partial(_encode_rows, encode, pixels, vectors, depth), blocks)
     pixels = pixels.reshape(height, width, 3)
     del vectors
     timings["encode"] = time.perf_counter() - mark
@@ -381,6 +384,14 @@ def _bake_map(low_path, high_path, output_path, options: BakeMapOptions) -> dict
         "carried": carried,
         "timings": {k: round(v, 6) for k, v in timings.items()},
     }
+
+
+def _encode_rows(encode, pixels, vectors, depth, bounds) -> None:
+    """The codes of texels [start, stop): element by element, so the same in any blocks, on any
+    number of threads."""
+    start, stop = bounds
+    for i in range(3):
+        pixels[start:stop, i] = encode(vectors[i, start:stop], depth)
 
 
 class _Background:
