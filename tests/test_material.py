@@ -290,3 +290,10 @@ def test_dependencies_follow_the_uri_rule():
     ]
     assert dependencies(tree) == ["geo metry.bin", "tex/n.png"]
     assert dependencies(None) == [] and dependencies({"images": "x"}) == []
+
+
+def test_normal_textures_are_opengl_green():
+    from tangentbake import green_names
+    from tangentbake.gltf.material import NORMAL_TEXTURE_GREEN
+
+    assert NORMAL_TEXTURE_GREEN in green_names.OPTION_SPELLINGS and green_names.code(NORMAL_TEXTURE_GREEN) == "gl"

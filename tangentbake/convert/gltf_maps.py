@@ -53,16 +53,10 @@ MESHOPT = ("EXT_meshopt_compression", "KHR_meshopt_compression")
 
 
 def normal_map_images(document) -> list[int]:
-    """Every image a material shows as its normalTexture (each source of the texture: the core
-    image and extension images), in index order."""
-    from ..gltf.material import texture_sources
+    """Every image a material shows as its normalTexture, in index order (gltf/material.py)."""
+    from ..gltf.material import normal_map_images as shown
 
-    found = set()
-    for material in document.list("materials"):
-        info = material.get("normalTexture") if isinstance(material, dict) else None
-        if isinstance(info, dict):
-            found.update(index for index, _, _ in texture_sources(document, info.get("index")))
-    return sorted(found)
+    return shown(document)
 
 
 def parse_images(value: str) -> str | list[int]:
@@ -187,7 +181,8 @@ class _Image:
     label: str
     kind: str  # "view" | "data" | "file"
     data: bytes
-    mime: str | None
+    mime: str | None  # from the bytes, else the declared one (gltf/material.py)
+    declared: str | None  # the image's mimeType (or its data URI's media type)
     view: int | None = None
     target: Path | None = None  # the image file (kind "file")
     new: bytes = b""
@@ -195,33 +190,26 @@ class _Image:
 
 
 def _read_image(document, index: int) -> _Image:
-    from ..gltf.document import buffer_view_bytes, decode_data_uri, read_file_bytes, resolve_uri
+    from ..gltf.material import image_count, image_name, image_source
 
-    images = document.list("images")
-    if not 0 <= index < len(images):
-        raise OptionsError(f"--image {index}: {document.path} has {len(images)} image(s) (images[0..{len(images) - 1}])")
-    image = images[index]
-    name = image.get("name")
-    label = f"images[{index}]" + (f" '{name}'" if isinstance(name, str) and name else "")
-    mime = image.get("mimeType")
-    if "bufferView" in image:
-        view = image["bufferView"]
-        buffer = document.list("bufferViews")[view]["buffer"]
+    count = image_count(document)
+    if not 0 <= index < count:
+        raise OptionsError(f"--image {index}: {document.path} has {count} image(s) (images[0..{count - 1}])")
+    name = image_name(document, index)
+    label = f"images[{index}]" + (f" '{name}'" if name else "")
+    source = image_source(document, index, label)  # bufferView, data URI or a file inside the folder
+    if source.kind == "view":
+        buffer = document.list("bufferViews")[source.view]["buffer"]
         if not (document.is_glb and buffer == 0 and "uri" not in document.list("buffers")[0]):
             raise InputError(
                 document.path,
                 f"{label} is stored in buffer {buffer}'s file: only images in a GLB's binary chunk, in data URIs "
                 "or in image files can be rewritten",
             )
-        return _Image(index, label, "view", bytes(buffer_view_bytes(document, view)), mime, view=view)
-    uri = image.get("uri")
-    if uri.startswith("data:"):
-        mime = mime or uri[5:].split(";")[0].split(",")[0] or None
-        return _Image(index, label, "data", decode_data_uri(document, uri, label), mime)
-    target = resolve_uri(document, uri, label)
-    if not target.is_file():
-        raise InputError(document.path, f"{label}: image file '{urllib.parse.unquote(uri)}' not found")
-    return _Image(index, label, "file", read_file_bytes(document, target, label), mime, target=target)
+    elif source.kind == "file" and not source.path.is_file():
+        raise InputError(document.path, f"{label}: image file '{urllib.parse.unquote(source.uri)}' not found")
+    data = source.read(document, label)
+    return _Image(index, label, source.kind, data, source.mime(), source.declared_mime, view=source.view, target=source.path)
 
 
 def _check_kind(document, entry: _Image) -> None:
@@ -346,7 +334,7 @@ def _rewrite(document, raw: bytes, entries: list[_Image], output: Path) -> list[
     edits = _Edits(text)
     files: list[tuple[Path, bytes]] = []
     for entry in entries:
-        if entry.mime is not None and entry.mime != "image/png" and ("images", entry.index, "mimeType") in spans.values:
+        if entry.declared not in (None, "image/png") and ("images", entry.index, "mimeType") in spans.values:
             edits.replace(spans.values[("images", entry.index, "mimeType")], '"image/png"')
         if entry.kind == "data":
             uri = "data:image/png;base64," + base64.b64encode(entry.new).decode("ascii")
@@ -384,13 +372,13 @@ def _same_dir(a: Path, b: Path) -> bool:
 
 
 def _other_files(document, rewritten: set) -> list[str]:
-    names = []
-    for key in ("buffers", "images"):
-        for index, item in enumerate(document.list(key)):
-            uri = item.get("uri") if isinstance(item, dict) else None
-            if isinstance(uri, str) and not uri.startswith("data:") and not (key == "images" and index in rewritten):
-                names.append(urllib.parse.unquote(uri))
-    return names
+    from ..gltf.material import external_uris
+
+    return [
+        urllib.parse.unquote(uri)
+        for key, index, uri in external_uris(document.json)
+        if not (key == "images" and index in rewritten)
+    ]
 
 
 def _glb_chunks(raw: bytes) -> tuple[str, list[tuple[int, bytes]]]:
@@ -420,6 +408,8 @@ def _glb_bytes(text: str, chunks) -> bytes:
 
 def _move_views(document, spans: _Spans, edits: _Edits, chunks, entries: list[_Image]) -> bytes:
     """The binary chunk with each image's bytes replaced, and the JSON edits that follow."""
+    from ..gltf.material import images_in_view
+
     old = chunks[_bin_index(chunks)][1]
     views = document.list("bufferViews")
     # Every region of buffer 0 something points into: (start, end, pointer of its byteOffset owner).
@@ -434,7 +424,7 @@ def _move_views(document, spans: _Spans, edits: _Edits, chunks, entries: list[_I
                 regions.append((start, start + extension["byteLength"], ("bufferViews", index, "extensions", name)))
     moved = sorted(entries, key=lambda e: views[e.view].get("byteOffset", 0))
     for entry in moved:
-        users = [f"/images/{i}" for i, image in enumerate(document.list("images")) if image.get("bufferView") == entry.view]
+        users = [f"/images/{i}" for i in images_in_view(document, entry.view)]
         users += [
             f"/accessors/{i}" for i, accessor in enumerate(document.list("accessors")) if accessor.get("bufferView") == entry.view
         ]

@@ -99,18 +99,14 @@ def _samples_image(asset, info, image_index: int) -> bool:
 
 def _samples_file(asset, info, image_path: str) -> bool:
     """True when the textureInfo's image is the file ``image_path``."""
-    from ..gltf.document import resolve_uri
+    from ..gltf.material import image_path as file_of
     from ..gltf.material import texture_sources
 
     document = asset.gltf
-    images = document.list("images")
     for index, _, _ in texture_sources(document, info.get("index")):
-        uri = images[index].get("uri") if isinstance(images[index], dict) else None
-        if not isinstance(uri, str) or uri.startswith("data:"):
-            continue
         try:
-            target = resolve_uri(document, uri, f"images[{index}]")
-            if target.is_file() and os.path.samefile(target, image_path):
+            target = file_of(document, index)
+            if target is not None and target.is_file() and os.path.samefile(target, image_path):
                 return True
         except (TangentbakeError, OSError, ValueError):
             continue

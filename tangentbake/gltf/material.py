@@ -27,6 +27,8 @@
   (gltf/document.py's real-path containment). Its MIME type (:meth:`ImageSource.mime`) comes from
   the bytes (io/images.py's ``image_mime``); the declared ``mimeType`` (or the data URI's media
   type) only when the bytes say nothing.
+* :data:`NORMAL_TEXTURE_GREEN`: the green convention of every glTF normalTexture. A material
+  does not name one: the glTF spec fixes tangent-space normal textures to +Y up (OpenGL green).
 * :func:`external_uris` / :func:`dependencies`: the files (buffers and images) a glTF's JSON
   names, for validate's missing-file findings and bake's and batch's dependency lists; they run
   without numpy (batch's parent hashes with them).
@@ -168,9 +170,17 @@ def _is_index(value, count: int) -> bool:
     return isinstance(value, int) and not isinstance(value, bool) and 0 <= value < count
 
 
+def _list(document, key: str) -> list:
+    """A top-level array of a GltfDocument or of a JSON tree (the writer's output), [] without it."""
+    if isinstance(document, dict):
+        entries = document.get(key)
+        return entries if isinstance(entries, list) else []
+    return document.list(key)
+
+
 def _entry(document, key: str, index):
     """``document.json[key][index]`` when it exists and is an object, else None."""
-    entries = document.list(key)
+    entries = _list(document, key)
     return entries[index] if _is_index(index, len(entries)) and isinstance(entries[index], dict) else None
 
 
@@ -187,7 +197,7 @@ def material_of(document, primitive_json) -> dict | None:
 
 def materials(document) -> list[dict]:
     """Every material of the document that is an object, in index order."""
-    return [material for material in document.list("materials") if isinstance(material, dict)]
+    return [material for material in _list(document, "materials") if isinstance(material, dict)]
 
 
 def primitive_material(asset, primitive):
@@ -233,6 +243,11 @@ ANISOTROPY_SLOT = "KHR_materials_anisotropy.anisotropyTexture"
 TANGENT_SLOTS = (NORMAL_SLOT, CLEARCOAT_NORMAL_SLOT, ANISOTROPY_SLOT)
 
 
+# glTF 2.0, material.normalTexture: "The normal vectors use the convention +X is right and +Y is
+# up"; the command line's spelling (tangentbake/green_names.py).
+NORMAL_TEXTURE_GREEN = "opengl"
+
+
 def normal_texture_info(asset, primitive):
     """The normalTexture textureInfo of a glTF primitive's material, or None."""
     return texture_info(primitive_material(asset, primitive), NORMAL_SLOT)
@@ -251,7 +266,29 @@ def sampler_of(document, texture) -> tuple[int | None, dict | None]:
 
 
 def image_count(document) -> int:
-    return len(document.list("images"))
+    return len(_list(document, "images"))
+
+
+def images_of(document) -> list:
+    """The images array itself (the writer edits its output's entries in place; every other
+    reader goes through :func:`image_source`)."""
+    return _list(document, "images")
+
+
+def add_image_texture(tree: dict, image: dict) -> int:
+    """Append ``image`` and a texture showing it to a JSON tree being written; the texture's index."""
+    images = tree.setdefault("images", [])
+    images.append(image)
+    textures = tree.setdefault("textures", [])
+    textures.append({"source": len(images) - 1})
+    return len(textures) - 1
+
+
+def add_material(tree: dict, material: dict) -> int:
+    """Append ``material`` to a JSON tree being written; its index."""
+    materials = tree.setdefault("materials", [])
+    materials.append(material)
+    return len(materials) - 1
 
 
 def normal_map_images(document) -> list[int]:
@@ -349,8 +386,7 @@ def image_path(document, index: int, what: str | None = None) -> Path | None:
 
 def images_in_view(document, view: int) -> list[int]:
     """The indices of the images stored in bufferViews[view]."""
-    images = document.list("images")
-    return [i for i, image in enumerate(images) if isinstance(image, dict) and image.get("bufferView") == view]
+    return [i for i, image in enumerate(_list(document, "images")) if isinstance(image, dict) and image.get("bufferView") == view]
 
 
 def external_uris(tree) -> list[tuple[str, int, str]]:

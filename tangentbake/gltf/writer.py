@@ -31,7 +31,6 @@ with ``allow_missing`` are dropped from the output and reported as carried.
 from __future__ import annotations
 
 import copy
-import errno
 import json
 import os
 import shutil
@@ -49,18 +48,19 @@ from ..io.files import AtomicFiles, write_failure
 from ..io.images import image_mime
 from ..mesh import Asset, Primitive
 from . import compressed_writer, compression, repair
+from . import material as material_view
 from .document import (
     COMPONENT_DTYPES,
     GltfDocument,
     buffer_view_bytes,
     decode_data_uri,
-    inside,
     quantize,
     read_accessor,
     read_file_bytes,
     resolve_uri,
     uri_relative_path,
 )
+from .scene import add_materials, add_nodes, add_primitive_extras, copy_destination
 
 FLOAT, UNSIGNED_SHORT, UNSIGNED_INT = 5126, 5123, 5125
 ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER = 34962, 34963
@@ -302,7 +302,7 @@ def _view_references(tree: dict):
         if sparse:
             yield sparse["indices"], "bufferView"
             yield sparse["values"], "bufferView"
-    for image in tree.get("images", []):
+    for image in material_view.images_of(tree):
         if "bufferView" in image:
             yield image, "bufferView"
     for mesh in tree.get("meshes", []):
@@ -402,37 +402,6 @@ def _name_fits(path: Path) -> None:
         )
 
 
-def _copy_destination(out_dir: str, relative: str, uri: str, out_path: Path) -> tuple[Path, list[Path]]:
-    """Where a .gltf output's copy of the image at ``relative`` goes, and the folders to create.
-
-    Every folder on the way that exists is resolved (symlinks followed) and must lie inside the
-    output folder; the rest are created under the resolved one."""
-    target = os.path.join(out_dir, *relative.split("/"))
-    missing: list[str] = []
-    probe = os.path.dirname(target)
-    while True:
-        try:
-            real = os.path.realpath(probe, strict=True)
-            break
-        except FileNotFoundError:
-            missing.append(os.path.basename(probe))
-            probe = os.path.dirname(probe)
-        except OSError as error:
-            loop = " (a symlink loop)" if error.errno == errno.ELOOP else ""
-            raise OutputError(
-                one_line(f"{out_path}: cannot copy image '{uri}': a folder on its way cannot be resolved{loop}")
-            ) from None
-    if not os.path.isdir(real) or not inside(real, out_dir):
-        raise OutputError(
-            one_line(f"{out_path}: image URI '{uri}' would be copied outside the output folder (through a symlink)")
-        )
-    folders = []
-    for name in reversed(missing):
-        real = os.path.join(real, name)
-        folders.append(Path(real))
-    return Path(real) / os.path.basename(target), folders
-
-
 def _place_images(
     builder: _Builder, document: GltfDocument | None, kind: str, out_path: Path, finals: set, inputs: int, found: list
 ) -> list[tuple[Path, Path, list[Path]]]:
@@ -444,7 +413,7 @@ def _place_images(
         return copies
     out_dir = os.path.realpath(out_path.parent)
     planned: set[str] = set()
-    for index, image in enumerate(builder.json.get("images", [])[:inputs]):
+    for index, image in enumerate(material_view.images_of(builder.json)[:inputs]):
         uri = image.get("uri")
         if uri is None:
             continue
@@ -468,7 +437,7 @@ def _place_images(
         data = read_file_bytes(document, source, what)
         repair.repair_declared_mime(image, image_mime(data))
         found.extend(repair.image_findings(data, f"/images/{index}", f"image {index} file '{source.name}'"))
-        destination, folders = _copy_destination(out_dir, uri_relative_path(document, uri, what), uri, out_path)
+        destination, folders = copy_destination(out_dir, uri_relative_path(document, uri, what), uri, out_path)
         if str(destination) in finals:
             raise OutputError(one_line(f"{out_path}: image URI '{uri}' names a file the output itself writes"))
         if str(destination) in planned:
@@ -510,12 +479,7 @@ def _link_normal_map(builder: _Builder, kind: str, out_path: Path, map_path, pri
     else:
         relative = os.path.relpath(os.path.realpath(map_path), os.path.realpath(out_path.parent))
         image["uri"] = urllib.parse.quote(relative.replace(os.sep, "/"))
-    images = tree.setdefault("images", [])
-    images.append(image)
-    textures = tree.setdefault("textures", [])
-    textures.append({"source": len(images) - 1})
-    texture = len(textures) - 1
-    materials = tree.setdefault("materials", [])
+    texture = material_view.add_image_texture(tree, image)
     texcoords = {}
     for primitive in primitives:
         if primitive.key is not None and primitive.texcoord:
@@ -523,20 +487,19 @@ def _link_normal_map(builder: _Builder, kind: str, out_path: Path, map_path, pri
     created = None
     for mesh_index, mesh in enumerate(tree.get("meshes", [])):
         for index, target in enumerate(mesh.get("primitives", [])):
-            material = target.get("material")
-            if isinstance(material, int) and 0 <= material < len(materials):
-                info = materials[material].get("normalTexture")
-                info = dict(info) if isinstance(info, dict) else {}
+            material = material_view.material_of(tree, target)
+            if material is not None:
+                info = dict(material_view.texture_info(material, material_view.NORMAL_SLOT) or {})
                 info.pop("scale", None)
                 info["index"] = texture
-                materials[material]["normalTexture"] = info
+                material["normalTexture"] = info
                 continue
             if created is None:
-                materials.append({"name": "bake-map", "normalTexture": {"index": texture}})
-                created = len(materials) - 1
+                reference = {"index": texture}
                 texcoord = texcoords.get((mesh_index, index), 0)
                 if texcoord:
-                    materials[created]["normalTexture"]["texCoord"] = texcoord
+                    reference["texCoord"] = texcoord
+                created = material_view.add_material(tree, {"name": "bake-map", "normalTexture": reference})
             target["material"] = created
 
 
@@ -548,7 +511,7 @@ def _missing_images(builder: _Builder, document: GltfDocument, kind: str, allow_
     ONE_OF_MISMATCH warning), or kept and carried as the error it is where images cannot be
     dropped. Pointers of dropped images are the input's."""
     tree = builder.json
-    images = tree.get("images", []) or []
+    images = material_view.images_of(tree)
     missing = repair.missing_images(document, images, resolve_uri)
     views = tree.get("bufferViews", [])
     empty = [
@@ -645,53 +608,14 @@ def write_asset(
     for path in (out_path, bin_path):
         _name_fits(path)
     document: GltfDocument | None = asset.gltf
-    scene_copies: list = []  # images of an FBX or USD scene to copy beside a .gltf
     mode, meshopt_name = compressed_writer.output_compression(document, compress)
     if document is not None:
-        tree = copy.deepcopy(document.json)
-        views = [buffer_view_bytes(document, i) for i in range(len(document.list("bufferViews")))]
-        builder = _Builder(tree, views, asset.path)
-        repair.repair_asset_strings(tree, found)
-        repair.repair_names(tree, found)
-        repair.drop_empty_lists(tree)
-        _missing_images(builder, document, kind, allow_missing, found)
-        touched = {primitive.key for primitive, change in zip(primitives, changed) if any(change.values())}
-        compressed_writer.decompress(builder, document, keep_draco=mode == "draco", touched=touched)
-        for primitive, change in zip(primitives, changed):
-            if not any(change.values()):
-                continue
-            mesh, index = primitive.key
-            _patch_primitive(builder, document, tree["meshes"][mesh]["primitives"][index], primitive, change)
+        builder = _patched_input(asset, primitives, changed, kind, mode, allow_missing, found)
+        scene_copies: list = []
     else:
-        builder = _Builder(_fresh_tree(), [], asset.path)
-        tree = builder.json
-        if asset.scene is not None:  # FBX and USD: their nodes, meshes and materials
-            from .scene import add_scene
-
-            scene_copies = add_scene(
-                builder,
-                asset,
-                primitives,
-                kind,
-                out_path,
-                patch_primitive=_patch_primitive,
-                copy_destination=_copy_destination,
-                image_mime=image_mime,
-            )
-        else:  # one node and one mesh per primitive
-            tree["scene"] = 0
-            tree["scenes"] = [{"nodes": list(range(len(primitives)))}]
-            tree["nodes"] = []
-            tree["meshes"] = []
-            for i, primitive in enumerate(primitives):
-                label = primitive.name
-                target: dict = {"attributes": {}}
-                tree["meshes"].append({"name": label, "primitives": [target]})
-                tree["nodes"].append({"name": label, "mesh": i})
-                _patch_primitive(
-                    builder, None, target, primitive, {"faces": True, "normals": True, "uvs": True, "tangents": True}
-                )
-    input_images = len(tree.get("images", []) or [])
+        builder, scene_copies = _fresh_output(asset, primitives, kind, out_path)
+    tree = builder.json
+    input_images = len(material_view.images_of(tree))
     if normal_map is not None:
         _link_normal_map(builder, kind, out_path, normal_map, primitives)
     if compress == "none":
@@ -701,17 +625,7 @@ def write_asset(
     compressed_writer.update_extensions(builder, mode, meshopt_name)
     _collect_garbage(builder)
     if document is not None:
-        repair.split_accessor_usages(tree)
-        repair.split_view_purposes(builder)
-        repair.repair_accessors(builder, found)
-        repair.check_attribute_formats(tree, found)
-        repair.check_attribute_values(builder, found)
-        repair.check_attribute_alignment(tree, found)
-        repair.check_unknown_properties(tree, found)
-        repair.check_material_values(tree, found)
-        repair.check_attribute_sets(tree, found)
-        repair.check_tangents_have_normals(tree, found)
-        repair.check_view_images(builder, image_mime, found)
+        _repair_output(builder, found)
     if mode == "meshopt":
         compressed_writer.encode_meshopt_views(builder, meshopt_name)
     out_real = os.path.join(os.path.realpath(out_path.parent), out_path.name)
@@ -719,7 +633,86 @@ def write_asset(
     copies = _place_images(builder, document, kind, out_path, finals, input_images, found) + scene_copies
     if strict:
         _refuse_carried_errors(asset.path, found)
+    parts, binary_length = _buffers(builder, kind, bin_path)
+    return _commit(asset, tree, parts, binary_length, copies, kind, out_path, bin_path, durable)
 
+
+def _patched_input(asset: Asset, primitives, changed, kind: str, mode: str, allow_missing: bool, found: list) -> _Builder:
+    """The input's document copied, its damage repaired where it can be, missing images handled,
+    its geometry decompressed where needed and the changed primitives patched in."""
+    document = asset.gltf
+    tree = copy.deepcopy(document.json)
+    views = [buffer_view_bytes(document, i) for i in range(len(document.list("bufferViews")))]
+    builder = _Builder(tree, views, asset.path)
+    repair.repair_asset_strings(tree, found)
+    repair.repair_names(tree, found)
+    repair.drop_empty_lists(tree)
+    _missing_images(builder, document, kind, allow_missing, found)
+    touched = {primitive.key for primitive, change in zip(primitives, changed) if any(change.values())}
+    compressed_writer.decompress(builder, document, keep_draco=mode == "draco", touched=touched)
+    for primitive, change in zip(primitives, changed):
+        if not any(change.values()):
+            continue
+        mesh, index = primitive.key
+        _patch_primitive(builder, document, tree["meshes"][mesh]["primitives"][index], primitive, change)
+    return builder
+
+
+EVERYTHING = {"faces": True, "normals": True, "uvs": True, "tangents": True}
+
+
+def _fresh_output(asset: Asset, primitives, kind: str, out_path: Path) -> tuple[_Builder, list]:
+    """A new document for an input without one: an FBX/USD scene's nodes, meshes and materials
+    (gltf/scene.py), else one node and one mesh per primitive; and the scene's image copies."""
+    builder = _Builder(_fresh_tree(), [], asset.path)
+    tree = builder.json
+    if asset.scene is None:
+        tree["scene"] = 0
+        tree["scenes"] = [{"nodes": list(range(len(primitives)))}]
+        tree["nodes"] = []
+        tree["meshes"] = []
+        for i, primitive in enumerate(primitives):
+            label = primitive.name
+            target: dict = {"attributes": {}}
+            tree["meshes"].append({"name": label, "primitives": [target]})
+            tree["nodes"].append({"name": label, "mesh": i})
+            _patch_primitive(builder, None, target, primitive, EVERYTHING)
+        return builder, []
+    scene = asset.scene
+    material_index, copies = add_materials(builder, asset, kind, out_path)
+    tree["meshes"] = []
+    for name, indices in scene.meshes:
+        targets = []
+        for i in indices:
+            target = {"attributes": {}}
+            _patch_primitive(builder, None, target, primitives[i], EVERYTHING)
+            add_primitive_extras(builder, scene, i, primitives[i], target, material_index)
+            targets.append(target)
+        tree["meshes"].append({"name": name, "primitives": targets} if name else {"primitives": targets})
+    add_nodes(tree, scene)
+    return builder, copies
+
+
+def _repair_output(builder: _Builder, found: list) -> None:
+    """The repairs and checks of an output made from an input document (gltf/repair.py)."""
+    tree = builder.json
+    repair.split_accessor_usages(tree)
+    repair.split_view_purposes(builder)
+    repair.repair_accessors(builder, found)
+    repair.check_attribute_formats(tree, found)
+    repair.check_attribute_values(builder, found)
+    repair.check_attribute_alignment(tree, found)
+    repair.check_unknown_properties(tree, found)
+    repair.check_material_values(tree, found)
+    repair.check_attribute_sets(tree, found)
+    repair.check_tangents_have_normals(tree, found)
+    repair.check_view_images(builder, image_mime, found)
+
+
+def _buffers(builder: _Builder, kind: str, bin_path: Path) -> tuple[list, int]:
+    """The binary parts and their length, with the output's buffers entries (the .bin's URI in a
+    .gltf, a meshopt fallback buffer where the streams need one)."""
+    tree = builder.json
     parts, binary_length, fallback_length = _layout(builder)
     tree.pop("buffers", None)
     if binary_length or fallback_length:
@@ -730,7 +723,14 @@ def write_asset(
         if fallback_length:
             name = next(stream[0] for stream in builder.compressed if stream is not None)
             tree["buffers"].append({"byteLength": fallback_length, "extensions": {name: {"fallback": True}}})
+    return parts, binary_length
 
+
+def _commit(
+    asset: Asset, tree: dict, parts, binary_length: int, copies, kind: str, out_path: Path, bin_path: Path, durable
+) -> list:
+    """Every output file staged and renamed into place (the main file last); folders made for
+    image copies removed again when anything failed."""
     created: list[Path] = []
     committed = False
 

@@ -16,6 +16,7 @@ import numpy as np
 
 from .. import arrays, fpmath
 from ..errors import InputError
+from ..gltf import material as view
 from ..gltf.material import apply_uv_transform, texture_sources, uv_transform
 from ..gltf.material import texcoord as texcoord_of
 from ..mesh import Asset, Primitive
@@ -264,48 +265,36 @@ class _TextureLoader:
         document = self.document
         if not isinstance(info, dict) or not isinstance(info.get("index"), int):
             return None
-        textures = document.list("textures")
-        if not 0 <= info["index"] < len(textures):
+        texture = view.texture_of(document, info["index"])
+        if texture is None:
             raise document.fail(f"{what} names texture {info['index']}, which does not exist")
-        texture = textures[info["index"]]
         sources = texture_sources(document, info["index"])  # core source first, then extensions'
-        images = document.list("images")
         if not sources:
             raise document.fail(f"{what}: texture {info['index']} has no image")
         source = sources[0][0]
         wrap = (REPEAT, REPEAT)
-        sampler_index = texture.get("sampler")
-        samplers = document.list("samplers")
-        if isinstance(sampler_index, int) and 0 <= sampler_index < len(samplers):
-            sampler = samplers[sampler_index]
+        sampler_index, sampler = view.sampler_of(document, texture)
+        if sampler is not None:
             wrap = (sampler.get("wrapS", REPEAT), sampler.get("wrapT", REPEAT))
             if wrap[0] not in WRAPS or wrap[1] not in WRAPS:
                 raise document.fail(f"samplers[{sampler_index}] has an unknown wrap mode {wrap}")
         key = (source, srgb)
         if key not in self.images:
-            self.images[key] = self._read(images[source], source, srgb)
+            self.images[key] = self._read(source, srgb)
         return key, wrap, texcoord_of(info), uv_transform(info)
 
-    def _read(self, image: dict, index: int, srgb: bool) -> np.ndarray:
-        from ..gltf.document import buffer_view_bytes, decode_data_uri, resolve_uri
+    def _read(self, index: int, srgb: bool) -> np.ndarray:
         from . import images as io
 
         document = self.document
         label = f"{document.path} (images[{index}])"
-        uri = image.get("uri")
-        if isinstance(uri, str) and uri.startswith("data:"):
-            mime = uri[5:].split(";")[0].split(",")[0]
-            pixels = io.read_image_bytes(decode_data_uri(document, uri, f"images[{index}]"), mime, label, TEXTURE_DTYPE, srgb)
-        elif isinstance(uri, str):
-            path = resolve_uri(document, uri, f"images[{index}]")
-            if not path.is_file():
-                raise document.fail(f"images[{index}] file '{path.name}' not found")
-            pixels = io.read_image(path, None, TEXTURE_DTYPE, srgb)
-        elif isinstance(image.get("bufferView"), int):
-            data = bytes(buffer_view_bytes(document, image["bufferView"]))
-            pixels = io.read_image_bytes(data, image.get("mimeType"), label, TEXTURE_DTYPE, srgb)
+        source = view.image_source(document, index)  # bufferView, data URI or a file in the folder
+        if source.kind == "file":
+            if not source.path.is_file():
+                raise document.fail(f"images[{index}] file '{source.path.name}' not found")
+            pixels = io.read_image(source.path, None, TEXTURE_DTYPE, srgb)
         else:
-            raise document.fail(f"images[{index}] has neither a uri nor a bufferView")
+            pixels = io.read_image_bytes(source.data, source.mime(), label, TEXTURE_DTYPE, srgb)
         return _texture_pixels(pixels, srgb, label)
 
 
@@ -344,6 +333,56 @@ def _prepare(primitive: Primitive, needs_tangents: bool, tangent_source: str, me
     return bake_run.with_normals(primitive, path)
 
 
+def _instances(asset: Asset, document) -> list:
+    """(primitive, its JSON, world matrix) of every draw: each node of a glTF's default scene that
+    draws a read primitive, or each primitive once at the origin for other formats."""
+    if document is None:
+        return [(primitive, {}, np.eye(4)) for primitive in asset.primitives]
+    by_key = {primitive.key: primitive for primitive in asset.primitives}
+    instances = []
+    meshes = document.list("meshes")
+    for mesh_index, matrix in mesh_instances(document):
+        if not 0 <= mesh_index < len(meshes):
+            raise document.fail(f"a node names mesh {mesh_index}, which does not exist")
+        for primitive_index, primitive_json in enumerate(meshes[mesh_index].get("primitives", [])):
+            primitive = by_key.get((mesh_index, primitive_index))
+            if primitive is not None:
+                instances.append((primitive, primitive_json, matrix))
+    return instances
+
+
+def _material(primitive: Primitive, material_json: dict, loader, own_normal: bool):
+    """(Material with factors, base colour texture, normal texture) of a primitive's material; a
+    texture is :meth:`_TextureLoader.texture`'s tuple or None (no normal texture unless
+    ``own_normal``: a --normal-map replaces it)."""
+    material = Material()
+    pbr = material_json.get("pbrMetallicRoughness", {})
+    factor = pbr.get("baseColorFactor", [1.0, 1.0, 1.0, 1.0])
+    material.base_factor = tuple(float(c) for c in factor[:3])
+    material.double_sided = bool(material_json.get("doubleSided", False))
+    if loader is None:
+        return material, None, None
+    base_info = view.texture_info(material_json, "pbrMetallicRoughness.baseColorTexture")
+    base = loader.texture(base_info, True, f"{primitive.name} baseColorTexture")
+    normal_info = view.texture_info(material_json, view.NORMAL_SLOT)
+    normal = loader.texture(normal_info, False, f"{primitive.name} normalTexture") if own_normal else None
+    return material, base, normal
+
+
+def _bind_base(material: Material, attributes: dict, base, normal, prepared: Primitive, document, primitive_json, name) -> None:
+    """The base colour texture on ``material``, with its own UVs (``uv_base``) when its UV set or
+    transform differs from the normal map's."""
+    key, wrap, texcoord, uv_matrix = base
+    material.base_image, material.base_wrap = key, wrap
+    if texcoord != (prepared.texcoord or 0) or (normal is not None and normal[3] is not None):
+        uvs = _extra_uvs(document, primitive_json, texcoord, prepared.source_vertex, name)
+        attributes["uv_base"] = apply_uv_transform(uvs, uv_matrix)
+        material.base_uv = "uv_base"
+    elif uv_matrix is not None and "uv" in attributes:
+        attributes["uv_base"] = apply_uv_transform(attributes["uv"], uv_matrix)
+        material.base_uv = "uv_base"
+
+
 def build_scene(
     asset: Asset,
     options: PreviewOptions,
@@ -372,39 +411,12 @@ def build_scene(
         images["override-normal"] = np.asarray(normal_map, dtype=TEXTURE_DTYPE)
     if fallback_normal_map is not None:
         images["fallback-normal"] = np.asarray(fallback_normal_map, dtype=TEXTURE_DTYPE)
-    by_key = {primitive.key: primitive for primitive in asset.primitives}
-    if document is not None:
-        instances = []
-        meshes = document.list("meshes")
-        for mesh_index, matrix in mesh_instances(document):
-            if not 0 <= mesh_index < len(meshes):
-                raise document.fail(f"a node names mesh {mesh_index}, which does not exist")
-            for primitive_index, primitive_json in enumerate(meshes[mesh_index].get("primitives", [])):
-                primitive = by_key.get((mesh_index, primitive_index))
-                if primitive is not None:
-                    instances.append((primitive, primitive_json, matrix))
-    else:
-        instances = [(primitive, {}, np.eye(4)) for primitive in asset.primitives]
-
     tangent_modes = options.mode in ("tangents", "bitangents", "handedness")
     items = []
     prepared_cache = {}
-    for primitive, primitive_json, matrix in instances:
-        material = Material()
-        material_json = {}
-        materials = document.list("materials") if document is not None else []
-        if isinstance(primitive_json.get("material"), int) and 0 <= primitive_json["material"] < len(materials):
-            material_json = materials[primitive_json["material"]]
-        pbr = material_json.get("pbrMetallicRoughness", {})
-        factor = pbr.get("baseColorFactor", [1.0, 1.0, 1.0, 1.0])
-        material.base_factor = tuple(float(c) for c in factor[:3])
-        material.double_sided = bool(material_json.get("doubleSided", False))
-        base = loader.texture(pbr.get("baseColorTexture"), True, f"{primitive.name} baseColorTexture") if loader else None
-        normal = (
-            loader.texture(material_json.get("normalTexture"), False, f"{primitive.name} normalTexture")
-            if loader and normal_map is None
-            else None
-        )
+    for primitive, primitive_json, matrix in _instances(asset, document):
+        material_json = view.material_of(document, primitive_json) or {}
+        material, base, normal = _material(primitive, material_json, loader, normal_map is None)
         has_normal_map = normal is not None or normal_map is not None or fallback_normal_map is not None
         needs_tangents = has_normal_map or tangent_modes or force_tangents
         cache_key = id(primitive)
@@ -416,7 +428,7 @@ def build_scene(
         if normal is not None:
             key, wrap, texcoord, uv_matrix = normal
             material.normal_image, material.normal_wrap = key, wrap
-            material.normal_scale = float(material_json["normalTexture"].get("scale", 1.0))
+            material.normal_scale = float(view.texture_info(material_json, view.NORMAL_SLOT).get("scale", 1.0))
             if "uv" in attributes:
                 attributes["uv"] = apply_uv_transform(attributes["uv"], uv_matrix)
         elif normal_map is not None:
@@ -424,15 +436,7 @@ def build_scene(
         elif fallback_normal_map is not None:
             material.normal_image = "fallback-normal"
         if base is not None:
-            key, wrap, texcoord, uv_matrix = base
-            material.base_image, material.base_wrap = key, wrap
-            if texcoord != (prepared.texcoord or 0) or (normal is not None and normal[3] is not None):
-                uvs = _extra_uvs(document, primitive_json, texcoord, prepared.source_vertex, primitive.name)
-                attributes["uv_base"] = apply_uv_transform(uvs, uv_matrix)
-                material.base_uv = "uv_base"
-            elif uv_matrix is not None and "uv" in attributes:
-                attributes["uv_base"] = apply_uv_transform(attributes["uv"], uv_matrix)
-                material.base_uv = "uv_base"
+            _bind_base(material, attributes, base, normal, prepared, document, primitive_json, primitive.name)
         if has_normal_map and "uv" not in attributes:
             raise InputError(asset.path, f"{primitive.name} has a normal map but no UVs")
         items.append(
