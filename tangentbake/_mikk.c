@@ -58,22 +58,25 @@
  */
 PyObject *mikk_fan_index(PyObject *self, PyObject *args)
 {
-    Py_buffer bf, bw, bs, bo;
-    if (!PyArg_ParseTuple(args, "y*y*w*w*", &bf, &bw, &bs, &bo))
+    enum { FACES, WELDED, START, ORDER, VIEWS };
+    Py_buffer view[VIEWS];
+    if (!PyArg_ParseTuple(args, "y*y*w*w*", &view[FACES], &view[WELDED], &view[START], &view[ORDER]))
         return NULL;
     PyObject *result = NULL;
-    Py_ssize_t corners = bf.len / (Py_ssize_t)sizeof(int64_t), n = bw.len / (Py_ssize_t)sizeof(int64_t);
+    Py_ssize_t corners = view[FACES].len / (Py_ssize_t)sizeof(int64_t), n = view[WELDED].len / (Py_ssize_t)sizeof(int64_t);
     const char *name = "mikk_fan_index";
-    if (!rc_length(name, &bf, corners, sizeof(int64_t), "faces") || !rc_length(name, &bw, n, sizeof(int64_t), "welded") ||
-        !rc_length(name, &bs, n + 1, sizeof(int64_t), "start") || !rc_length(name, &bo, corners, sizeof(int32_t), "order"))
+    if (!rc_length(name, &view[FACES], corners, sizeof(int64_t), "faces") ||
+        !rc_length(name, &view[WELDED], n, sizeof(int64_t), "welded") ||
+        !rc_length(name, &view[START], n + 1, sizeof(int64_t), "start") ||
+        !rc_length(name, &view[ORDER], corners, sizeof(int32_t), "order"))
         goto done;
     if (corners > INT32_MAX) {
         PyErr_SetString(PyExc_ValueError, "mikk_fan_index: more corners than a 32-bit index holds");
         goto done;
     }
-    const int64_t *F = bf.buf, *welded = bw.buf;
-    int64_t *start = bs.buf;
-    int32_t *order = bo.buf;
+    const int64_t *F = view[FACES].buf, *welded = view[WELDED].buf;
+    int64_t *start = view[START].buf;
+    int32_t *order = view[ORDER].buf;
     Py_ssize_t bad = -1;
     int64_t largest = 0;
 
@@ -106,10 +109,7 @@ PyObject *mikk_fan_index(PyObject *self, PyObject *args)
     }
     result = PyLong_FromLongLong(largest);
 done:
-    PyBuffer_Release(&bf);
-    PyBuffer_Release(&bw);
-    PyBuffer_Release(&bs);
-    PyBuffer_Release(&bo);
+    release_views(view, VIEWS);
     return result;
 }
 
@@ -157,20 +157,24 @@ static void fan_union(int64_t *parent, int64_t a, int64_t b)
  */
 PyObject *mikk_fan_roots(PyObject *self, PyObject *args)
 {
-    Py_buffer bf, bw, bor, bs, bo, br, bl;
+    enum { FACES, WELDED, ORIENT, START, ORDER, ROOT, LOCAL, VIEWS };
+    Py_buffer view[VIEWS];
     Py_ssize_t v_lo, v_hi, largest;
-    if (!PyArg_ParseTuple(args, "y*y*y*y*y*nnnw*w*", &bf, &bw, &bor, &bs, &bo, &v_lo, &v_hi, &largest, &br, &bl))
+    if (!PyArg_ParseTuple(args, "y*y*y*y*y*nnnw*w*", &view[FACES], &view[WELDED], &view[ORIENT], &view[START], &view[ORDER], &v_lo,
+                          &v_hi, &largest, &view[ROOT], &view[LOCAL]))
         return NULL;
     PyObject *result = NULL;
     int64_t *scratch = NULL;
     FanEdge *edges = NULL;
-    Py_ssize_t m = bf.len / (3 * (Py_ssize_t)sizeof(int64_t)), corners = 3 * m;
-    Py_ssize_t n = bw.len / (Py_ssize_t)sizeof(int64_t), n_keys = n;
+    Py_ssize_t m = view[FACES].len / (3 * (Py_ssize_t)sizeof(int64_t)), corners = 3 * m;
+    Py_ssize_t n = view[WELDED].len / (Py_ssize_t)sizeof(int64_t), n_keys = n;
     const char *name = "mikk_fan_roots";
-    if (!rc_length(name, &bf, corners, sizeof(int64_t), "faces") || !rc_length(name, &bw, n, sizeof(int64_t), "welded") ||
-        !rc_length(name, &bs, n + 1, sizeof(int64_t), "start") || !rc_length(name, &bor, m, 1, "orient") ||
-        !rc_length(name, &bo, corners, sizeof(int32_t), "order") || !rc_length(name, &br, corners, sizeof(int64_t), "root") ||
-        !rc_length(name, &bl, corners, sizeof(int32_t), "local"))
+    if (!rc_length(name, &view[FACES], corners, sizeof(int64_t), "faces") ||
+        !rc_length(name, &view[WELDED], n, sizeof(int64_t), "welded") ||
+        !rc_length(name, &view[START], n + 1, sizeof(int64_t), "start") || !rc_length(name, &view[ORIENT], m, 1, "orient") ||
+        !rc_length(name, &view[ORDER], corners, sizeof(int32_t), "order") ||
+        !rc_length(name, &view[ROOT], corners, sizeof(int64_t), "root") ||
+        !rc_length(name, &view[LOCAL], corners, sizeof(int32_t), "local"))
         goto done;
     if (v_lo < 0 || v_hi > n_keys || v_lo > v_hi || largest < 0 || largest > corners) {
         PyErr_SetString(PyExc_ValueError, "mikk_fan_roots: fan range out of bounds");
@@ -183,11 +187,11 @@ PyObject *mikk_fan_roots(PyObject *self, PyObject *args)
         PyErr_NoMemory();
         goto done;
     }
-    const int64_t *F = bf.buf, *welded = bw.buf, *start = bs.buf;
-    const int32_t *order = bo.buf;
-    const int8_t *orient = bor.buf;
-    int64_t *root = br.buf;
-    int32_t *local = bl.buf;
+    const int64_t *F = view[FACES].buf, *welded = view[WELDED].buf, *start = view[START].buf;
+    const int32_t *order = view[ORDER].buf;
+    const int8_t *orient = view[ORIENT].buf;
+    int64_t *root = view[ROOT].buf;
+    int32_t *local = view[LOCAL].buf;
     int64_t *parent = scratch, *out = scratch + d, *in = scratch + 2 * d, *partner = scratch + 3 * d;
     int bad = 0;
 
@@ -270,13 +274,7 @@ PyObject *mikk_fan_roots(PyObject *self, PyObject *args)
 done:
     PyMem_RawFree(scratch);
     PyMem_RawFree(edges);
-    PyBuffer_Release(&bf);
-    PyBuffer_Release(&bw);
-    PyBuffer_Release(&bor);
-    PyBuffer_Release(&bs);
-    PyBuffer_Release(&bo);
-    PyBuffer_Release(&br);
-    PyBuffer_Release(&bl);
+    release_views(view, VIEWS);
     return result;
 }
 
@@ -288,14 +286,15 @@ done:
  */
 PyObject *mikk_fan_labels(PyObject *self, PyObject *args)
 {
-    Py_buffer br;
-    if (!PyArg_ParseTuple(args, "w*", &br))
+    enum { ROOT, VIEWS };
+    Py_buffer view[VIEWS];
+    if (!PyArg_ParseTuple(args, "w*", &view[ROOT]))
         return NULL;
     PyObject *result = NULL;
-    Py_ssize_t corners = br.len / (Py_ssize_t)sizeof(int64_t);
-    if (!rc_length("mikk_fan_labels", &br, corners, sizeof(int64_t), "root"))
+    Py_ssize_t corners = view[ROOT].len / (Py_ssize_t)sizeof(int64_t);
+    if (!rc_length("mikk_fan_labels", &view[ROOT], corners, sizeof(int64_t), "root"))
         goto done;
-    int64_t *label = br.buf;
+    int64_t *label = view[ROOT].buf;
     Py_ssize_t bad = -1, count = 0;
 
     Py_BEGIN_ALLOW_THREADS
@@ -317,7 +316,7 @@ PyObject *mikk_fan_labels(PyObject *self, PyObject *args)
     }
     result = PyLong_FromSsize_t(count);
 done:
-    PyBuffer_Release(&br);
+    release_views(view, VIEWS);
     return result;
 }
 
@@ -481,28 +480,32 @@ __attribute__((target("avx2"))) static int wide_weights(const double *P, const d
  */
 PyObject *mikk_corner_weights(PyObject *self, PyObject *args)
 {
-    Py_buffer bp, bn, bf, bw, batan;
+    enum { POSITIONS, NORMALS, FACES, WEIGHTS, ATAN_TABLE, VIEWS };
+    Py_buffer view[VIEWS];
     Py_ssize_t start, stop;
     double flt_min;
     int wide;
     AtanTable atan_table;
-    if (!PyArg_ParseTuple(args, "y*y*y*nnw*dpy*", &bp, &bn, &bf, &start, &stop, &bw, &flt_min, &wide, &batan))
+    if (!PyArg_ParseTuple(args, "y*y*y*nnw*dpy*", &view[POSITIONS], &view[NORMALS], &view[FACES], &start, &stop, &view[WEIGHTS],
+                          &flt_min, &wide, &view[ATAN_TABLE]))
         return NULL;
     PyObject *result = NULL;
-    if (!read_atan_table(&batan, &atan_table)) goto done;
-    Py_ssize_t n = bp.len / (3 * (Py_ssize_t)sizeof(double));
-    Py_ssize_t m = bf.len / (3 * (Py_ssize_t)sizeof(int64_t));
+    if (!read_atan_table(&view[ATAN_TABLE], &atan_table)) goto done;
+    Py_ssize_t n = view[POSITIONS].len / (3 * (Py_ssize_t)sizeof(double));
+    Py_ssize_t m = view[FACES].len / (3 * (Py_ssize_t)sizeof(int64_t));
     const char *name = "mikk_corner_weights";
-    if (!rc_length(name, &bp, 3 * n, sizeof(double), "positions") || !rc_length(name, &bn, 3 * n, sizeof(double), "normals") ||
-        !rc_length(name, &bf, 3 * m, sizeof(int64_t), "faces") || !rc_length(name, &bw, 3 * m, sizeof(double), "weights"))
+    if (!rc_length(name, &view[POSITIONS], 3 * n, sizeof(double), "positions") ||
+        !rc_length(name, &view[NORMALS], 3 * n, sizeof(double), "normals") ||
+        !rc_length(name, &view[FACES], 3 * m, sizeof(int64_t), "faces") ||
+        !rc_length(name, &view[WEIGHTS], 3 * m, sizeof(double), "weights"))
         goto done;
     if (start < 0 || stop > m || start > stop) {
         PyErr_SetString(PyExc_ValueError, "mikk_corner_weights: triangle range out of bounds");
         goto done;
     }
-    const double *P = bp.buf, *N = bn.buf;
-    const int64_t *F = bf.buf;
-    double *W = bw.buf;
+    const double *P = view[POSITIONS].buf, *N = view[NORMALS].buf;
+    const int64_t *F = view[FACES].buf;
+    double *W = view[WEIGHTS].buf;
     Py_ssize_t bad = -1;
 #ifdef MIKK_WIDE
     wide = wide && __builtin_cpu_supports("avx2");
@@ -535,11 +538,7 @@ PyObject *mikk_corner_weights(PyObject *self, PyObject *args)
     result = Py_None;
     Py_INCREF(result);
 done:
-    PyBuffer_Release(&bp);
-    PyBuffer_Release(&bn);
-    PyBuffer_Release(&bf);
-    PyBuffer_Release(&bw);
-    PyBuffer_Release(&batan);
+    release_views(view, VIEWS);
     return result;
 }
 
@@ -559,26 +558,31 @@ done:
  */
 PyObject *mikk_fan_frames(PyObject *self, PyObject *args)
 {
-    Py_buffer bn, bf, bt, bw, bor, bs, bo, bl, bg, bfr, bz, bv;
+    enum { NORMALS, FACES, TANGENT_DIR, WEIGHTS, ORIENT, START, ORDER, LOCAL, GROUP, FRAMES, ZERO, VERTEX_GROUP, VIEWS };
+    Py_buffer view[VIEWS];
     Py_ssize_t v_lo, v_hi, largest;
     double flt_min, vanished;
-    if (!PyArg_ParseTuple(args, "y*y*y*y*y*y*y*y*nnnw*w*w*w*dd", &bn, &bf, &bt, &bw, &bor, &bs, &bo, &bl, &v_lo, &v_hi, &largest,
-                          &bg, &bfr, &bz, &bv, &flt_min, &vanished))
+    if (!PyArg_ParseTuple(args, "y*y*y*y*y*y*y*y*nnnw*w*w*w*dd", &view[NORMALS], &view[FACES], &view[TANGENT_DIR], &view[WEIGHTS],
+                          &view[ORIENT], &view[START], &view[ORDER], &view[LOCAL], &v_lo, &v_hi, &largest, &view[GROUP],
+                          &view[FRAMES], &view[ZERO], &view[VERTEX_GROUP], &flt_min, &vanished))
         return NULL;
     PyObject *result = NULL;
     double *sums = NULL;
     int64_t *last = NULL;
-    Py_ssize_t n = bn.len / (3 * (Py_ssize_t)sizeof(double));
-    Py_ssize_t m = bf.len / (3 * (Py_ssize_t)sizeof(int64_t));
-    Py_ssize_t corners = 3 * m, n_keys = bs.len / (Py_ssize_t)sizeof(int64_t) - 1;
-    Py_ssize_t groups = bz.len;
+    Py_ssize_t n = view[NORMALS].len / (3 * (Py_ssize_t)sizeof(double));
+    Py_ssize_t m = view[FACES].len / (3 * (Py_ssize_t)sizeof(int64_t));
+    Py_ssize_t corners = 3 * m, n_keys = view[START].len / (Py_ssize_t)sizeof(int64_t) - 1;
+    Py_ssize_t groups = view[ZERO].len;
     const char *name = "mikk_fan_frames";
-    if (!rc_length(name, &bn, 3 * n, sizeof(double), "normals") || !rc_length(name, &bw, 3 * m, sizeof(double), "weights") ||
-        !rc_length(name, &bf, 3 * m, sizeof(int64_t), "faces") || !rc_length(name, &bt, 3 * m, sizeof(double), "tangent_dir") ||
-        !rc_length(name, &bor, m, 1, "orient") || !rc_length(name, &bo, corners, sizeof(int32_t), "order") ||
-        !rc_length(name, &bl, corners, sizeof(int32_t), "local") || !rc_length(name, &bg, corners, sizeof(int64_t), "group") ||
-        !rc_length(name, &bfr, 4 * groups, sizeof(double), "frames") ||
-        !rc_length(name, &bv, n, sizeof(int64_t), "vertex_group"))
+    if (!rc_length(name, &view[NORMALS], 3 * n, sizeof(double), "normals") ||
+        !rc_length(name, &view[WEIGHTS], 3 * m, sizeof(double), "weights") ||
+        !rc_length(name, &view[FACES], 3 * m, sizeof(int64_t), "faces") ||
+        !rc_length(name, &view[TANGENT_DIR], 3 * m, sizeof(double), "tangent_dir") ||
+        !rc_length(name, &view[ORIENT], m, 1, "orient") || !rc_length(name, &view[ORDER], corners, sizeof(int32_t), "order") ||
+        !rc_length(name, &view[LOCAL], corners, sizeof(int32_t), "local") ||
+        !rc_length(name, &view[GROUP], corners, sizeof(int64_t), "group") ||
+        !rc_length(name, &view[FRAMES], 4 * groups, sizeof(double), "frames") ||
+        !rc_length(name, &view[VERTEX_GROUP], n, sizeof(int64_t), "vertex_group"))
         goto done;
     if (n_keys < 0 || v_lo < 0 || v_hi > n_keys || v_lo > v_hi || largest < 0 || largest > corners) {
         PyErr_SetString(PyExc_ValueError, "mikk_fan_frames: fan range out of bounds");
@@ -591,14 +595,14 @@ PyObject *mikk_fan_frames(PyObject *self, PyObject *args)
         PyErr_NoMemory();
         goto done;
     }
-    const double *N = bn.buf, *tangent = bt.buf, *weight = bw.buf;
-    const int64_t *F = bf.buf, *start = bs.buf;
-    const int32_t *order = bo.buf, *local = bl.buf;
-    const int8_t *orient = bor.buf;
-    int64_t *group = bg.buf;
-    double *frames = bfr.buf;
-    uint8_t *zero = bz.buf;
-    int64_t *vertex_group = bv.buf;
+    const double *N = view[NORMALS].buf, *tangent = view[TANGENT_DIR].buf, *weight = view[WEIGHTS].buf;
+    const int64_t *F = view[FACES].buf, *start = view[START].buf;
+    const int32_t *order = view[ORDER].buf, *local = view[LOCAL].buf;
+    const int8_t *orient = view[ORIENT].buf;
+    int64_t *group = view[GROUP].buf;
+    double *frames = view[FRAMES].buf;
+    uint8_t *zero = view[ZERO].buf;
+    int64_t *vertex_group = view[VERTEX_GROUP].buf;
     int bad = 0, uniform = 1;
 
     Py_BEGIN_ALLOW_THREADS
@@ -678,18 +682,7 @@ PyObject *mikk_fan_frames(PyObject *self, PyObject *args)
 done:
     PyMem_RawFree(sums);
     PyMem_RawFree(last);
-    PyBuffer_Release(&bn);
-    PyBuffer_Release(&bw);
-    PyBuffer_Release(&bf);
-    PyBuffer_Release(&bt);
-    PyBuffer_Release(&bor);
-    PyBuffer_Release(&bs);
-    PyBuffer_Release(&bo);
-    PyBuffer_Release(&bl);
-    PyBuffer_Release(&bg);
-    PyBuffer_Release(&bfr);
-    PyBuffer_Release(&bz);
-    PyBuffer_Release(&bv);
+    release_views(view, VIEWS);
     return result;
 }
 
