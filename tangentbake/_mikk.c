@@ -146,6 +146,47 @@ static void fan_union(int64_t *parent, int64_t a, int64_t b)
     else if (b < a) parent[a] = b;
 }
 
+/* The vertices of corner c (of triangle c / 3): its own, then those of the corners after and
+ * before it in the triangle. */
+static inline void corner_vertices(const int64_t *F, int64_t c, int64_t v[3])
+{
+    int64_t f = c / 3, k = c % 3;
+    v[0] = F[c];
+    v[1] = F[3 * f + (k + 1) % 3];
+    v[2] = F[3 * f + (k + 2) % 3];
+}
+
+/* Whether the count indices at v all lie in [0, n). */
+static inline int all_below(const int64_t *v, int count, Py_ssize_t n)
+{
+    for (int i = 0; i < count; i++)
+        if (v[i] < 0 || v[i] >= n) return 0;
+    return 1;
+}
+
+/* 1, or 0 with a ValueError naming `caller`, unless the fans [v_lo, v_hi) are among n_keys and
+ * the largest fan has at most every corner. */
+static int fan_range_fits(const char *caller, Py_ssize_t n_keys, Py_ssize_t v_lo, Py_ssize_t v_hi, Py_ssize_t largest,
+                          Py_ssize_t corners)
+{
+    if (n_keys < 0 || v_lo < 0 || v_hi > n_keys || v_lo > v_hi || largest < 0 || largest > corners) {
+        PyErr_Format(PyExc_ValueError, "%s: fan range out of bounds", caller);
+        return 0;
+    }
+    return 1;
+}
+
+/* Fan v's corners (mikk_fan_index's order from start[v], *size of them), or NULL if start does
+ * not fit fans of at most largest of the corners. */
+static inline const int32_t *fan_corners(const int64_t *start, const int32_t *order, Py_ssize_t v, Py_ssize_t largest,
+                                         Py_ssize_t corners, int64_t *begin, int64_t *size)
+{
+    *begin = start[v];
+    *size = start[v + 1] - *begin;
+    if (*begin < 0 || *size < 0 || *size > largest || *begin + *size > corners) return NULL;
+    return order + *begin;
+}
+
 /*
  * mikk_fan_roots(faces, welded, orient, start, order, v_lo, v_hi, largest, root, local)
  *
@@ -176,10 +217,7 @@ PyObject *mikk_fan_roots(PyObject *self, PyObject *args)
         !rc_length(name, &view[ROOT], corners, sizeof(int64_t), "root") ||
         !rc_length(name, &view[LOCAL], corners, sizeof(int32_t), "local"))
         goto done;
-    if (v_lo < 0 || v_hi > n_keys || v_lo > v_hi || largest < 0 || largest > corners) {
-        PyErr_SetString(PyExc_ValueError, "mikk_fan_roots: fan range out of bounds");
-        goto done;
-    }
+    if (!fan_range_fits(name, n_keys, v_lo, v_hi, largest, corners)) goto done;
     size_t d = (size_t)(largest > 0 ? largest : 1);
     scratch = PyMem_RawMalloc(4 * d * sizeof(int64_t));
     edges = PyMem_RawMalloc(2 * d * sizeof(FanEdge));
@@ -197,28 +235,29 @@ PyObject *mikk_fan_roots(PyObject *self, PyObject *args)
 
     Py_BEGIN_ALLOW_THREADS
     for (Py_ssize_t v = v_lo; v < v_hi && !bad; v++) {
-        int64_t begin = start[v], size = start[v + 1] - begin;
-        if (begin < 0 || size < 0 || size > largest || begin + size > corners) {
+        int64_t begin, size;
+        const int32_t *fan = fan_corners(start, order, v, largest, corners, &begin, &size);
+        if (fan == NULL) {
             bad = 1;
             break;
         }
-        const int32_t *fan = order + begin;
         for (int64_t j = 0; j < size; j++) {
             int64_t c = fan[j];
             if (c < 0 || c >= corners) {
                 bad = 1;
                 break;
             }
-            int64_t f = c / 3, i = c % 3, after = F[3 * f + (i + 1) % 3], before = F[3 * f + (i + 2) % 3];
-            if (after < 0 || after >= n || before < 0 || before >= n) {
+            int64_t f = c / 3, vertex[3];
+            corner_vertices(F, c, vertex);
+            if (!all_below(vertex + 1, 2, n)) { /* the next and the previous corner's */
                 bad = 2;
                 break;
             }
             parent[j] = j;
             partner[j] = -1;
             /* an inactive corner leaves no edge and takes none: other ends of -1 match nothing */
-            out[j] = orient[f] ? welded[after] : -1;
-            in[j] = orient[f] ? welded[before] : -1;
+            out[j] = orient[f] ? welded[vertex[1]] : -1;
+            in[j] = orient[f] ? welded[vertex[2]] : -1;
         }
         if (bad) break;
         if (size <= SMALL_FAN) {
@@ -344,13 +383,12 @@ static uint8_t finish_group(double *s, const double *nv, double flt_min, double 
     return zero;
 }
 
-/* The weight of corner k of triangle f: the angle between the edges to the previous and the next
- * corner, each projected on the corner's normal plane and made unit (mikktspace.group_sums). */
-static double corner_weight(const double *P, const double *N, const int64_t *F, int64_t f, int k, double flt_min,
-                            const AtanTable *atan_table)
+/* The weight of a corner of vertices v (corner_vertices): the angle between the edges to the
+ * previous and the next corner, each projected on the corner's normal plane and made unit
+ * (mikktspace.group_sums). */
+static double corner_weight(const double *P, const double *N, const int64_t v[3], double flt_min, const AtanTable *atan_table)
 {
-    int64_t here = F[3 * f + k], after = F[3 * f + (k + 1) % 3], before = F[3 * f + (k + 2) % 3];
-    const double *ph = P + 3 * here, *pn = P + 3 * after, *pp = P + 3 * before, *nv = N + 3 * here;
+    const double *ph = P + 3 * v[0], *pn = P + 3 * v[1], *pp = P + 3 * v[2], *nv = N + 3 * v[0];
     double e_previous[3] = {pp[0] - ph[0], pp[1] - ph[1], pp[2] - ph[2]};
     double e_next[3] = {pn[0] - ph[0], pn[1] - ph[1], pn[2] - ph[2]};
     double v1[3], v2[3];
@@ -442,13 +480,13 @@ __attribute__((target("avx2"))) static int wide_weights(const double *P, const d
     for (int g = 0; g < WIDE_GROUPS; g++) {
         const double *ph[4], *pn[4], *pp[4], *nh[4];
         for (int lane = 0; lane < 4; lane++) {
-            int64_t c = first + 4 * g + lane, f = c / 3, k = c % 3;
-            int64_t here = F[c], after = F[3 * f + (k + 1) % 3], before = F[3 * f + (k + 2) % 3];
-            if (here < 0 || here >= n || after < 0 || after >= n || before < 0 || before >= n) return 0;
-            ph[lane] = P + 3 * here;
-            pn[lane] = P + 3 * after;
-            pp[lane] = P + 3 * before;
-            nh[lane] = N + 3 * here;
+            int64_t vertex[3];
+            corner_vertices(F, first + 4 * g + lane, vertex);
+            if (!all_below(vertex, 3, n)) return 0;
+            ph[lane] = P + 3 * vertex[0];
+            pn[lane] = P + 3 * vertex[1];
+            pp[lane] = P + 3 * vertex[2];
+            nh[lane] = N + 3 * vertex[0];
         }
         __m256d v1[3], v2[3], n3[3];
         for (int axis = 0; axis < 3; axis++) {
@@ -521,13 +559,13 @@ PyObject *mikk_corner_weights(PyObject *self, PyObject *args)
             if (!wide_weights(P, N, F, n, c, flt_min, &atan_table, W + c)) break; /* the scalar loop names it */
 #endif
     for (; c < end; c++) {
-        int64_t f = c / 3, k = c % 3;
-        int64_t here = F[c], after = F[3 * f + (k + 1) % 3], before = F[3 * f + (k + 2) % 3];
-        if (here < 0 || here >= n || after < 0 || after >= n || before < 0 || before >= n) {
-            bad = f;
+        int64_t vertex[3];
+        corner_vertices(F, c, vertex);
+        if (!all_below(vertex, 3, n)) {
+            bad = c / 3;
             break;
         }
-        W[c] = corner_weight(P, N, F, f, (int)k, flt_min, &atan_table);
+        W[c] = corner_weight(P, N, vertex, flt_min, &atan_table);
     }
     Py_END_ALLOW_THREADS
 
@@ -584,10 +622,7 @@ PyObject *mikk_fan_frames(PyObject *self, PyObject *args)
         !rc_length(name, &view[FRAMES], 4 * groups, sizeof(double), "frames") ||
         !rc_length(name, &view[VERTEX_GROUP], n, sizeof(int64_t), "vertex_group"))
         goto done;
-    if (n_keys < 0 || v_lo < 0 || v_hi > n_keys || v_lo > v_hi || largest < 0 || largest > corners) {
-        PyErr_SetString(PyExc_ValueError, "mikk_fan_frames: fan range out of bounds");
-        goto done;
-    }
+    if (!fan_range_fits(name, n_keys, v_lo, v_hi, largest, corners)) goto done;
     size_t d = (size_t)(largest > 0 ? largest : 1);
     sums = PyMem_RawMalloc(9 * d * sizeof(double));
     last = PyMem_RawMalloc(d * sizeof(int64_t));
@@ -607,12 +642,12 @@ PyObject *mikk_fan_frames(PyObject *self, PyObject *args)
 
     Py_BEGIN_ALLOW_THREADS
     for (Py_ssize_t v = v_lo; v < v_hi && !bad; v++) {
-        int64_t begin = start[v], size = start[v + 1] - begin;
-        if (begin < 0 || size < 0 || size > largest || begin + size > corners) {
+        int64_t begin, size;
+        const int32_t *fan = fan_corners(start, order, v, largest, corners, &begin, &size);
+        if (fan == NULL) {
             bad = 1;
             break;
         }
-        const int32_t *fan = order + begin;
         /* sums[9 j + 3 k + axis]: the slot-k sum of the set whose root is the fan's j-th corner */
         for (int64_t j = 0; j < size; j++) {
             int64_t c = fan[j], r = local[begin + j];
