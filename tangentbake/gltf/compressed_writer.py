@@ -338,10 +338,34 @@ def _filtered_tangents(builder) -> set:
 
 
 def encode_meshopt_views(builder, name: str) -> None:
+    """Compress with EXT_meshopt_compression (``name``) each view that holds one kind of stream
+    only (vertex attributes, triangle or other indices); a view shared by kinds, or holding
+    anything else, stays plain, and a view the input had compressed is copied as it was."""
     meshopt = compression.import_meshoptimizer()
-    tree = builder.json
     filtered = _filtered_tangents(builder)
-    views = tree.get("bufferViews", [])
+    roles, users = _view_roles(builder.json)
+    for index, view in enumerate(builder.json.get("bufferViews", [])):
+        origin = builder.origins[index]
+        if origin is not None and origin[0] == name:
+            # An input view is never rewritten: its stream (vertex, index, animation or any
+            # other data) is copied as it was.
+            builder.compressed[index] = (name, dict(origin[1]), origin[2])
+            continue
+        role = roles.get(index, {"other"})
+        data = builder.views[index]
+        if len(role) != 1 or "other" in role or not len(data):
+            continue
+        (role,) = role
+        if role == "vertex":
+            _encode_vertex_view(builder, name, meshopt, index, view, users[index], index in filtered)
+        else:
+            _encode_index_view(builder, name, meshopt, index, view, users[index], role)
+
+
+def _view_roles(tree: dict) -> tuple[dict[int, set], dict[int, list]]:
+    """(what each buffer view holds: "vertex", "triangles", "indices" or "other", the accessors
+    over each view a primitive reads). Views of Draco primitives, sparse data, images and
+    accessors no primitive reads are "other"."""
     accessors = tree.get("accessors", [])
     roles: dict[int, set] = {}
     users: dict[int, list] = {}
@@ -364,63 +388,71 @@ def encode_meshopt_views(builder, name: str) -> None:
                     use(index, "vertex")
             if "indices" in primitive:
                 use(primitive["indices"], "triangles" if primitive.get("mode", 4) == 4 else "indices")
+    _mark_other_views(tree, roles, users)
+    return roles, users
+
+
+def _mark_other_views(tree: dict, roles: dict[int, set], users: dict[int, list]) -> None:
+    """Mark "other" the views of sparse data, images and Draco primitives, and those only
+    accessors no primitive reads point at."""
+    accessors = tree.get("accessors", [])
+
+    def other(view: int) -> None:
+        roles.setdefault(view, set()).add("other")
+
     for accessor in accessors:  # sparse views and accessors nothing above reached
         for key in ("indices", "values"):
             if "sparse" in accessor:
-                roles.setdefault(accessor["sparse"][key]["bufferView"], set()).add("other")
+                other(accessor["sparse"][key]["bufferView"])
     referenced = {a["bufferView"] for a in accessors if "bufferView" in a}
-    for index in range(len(views)):
+    for index in range(len(tree.get("bufferViews", []))):
         if index in referenced and index not in users:
-            roles.setdefault(index, set()).add("other")
+            other(index)
     for image in tree.get("images", []):
         if "bufferView" in image:
-            roles.setdefault(image["bufferView"], set()).add("other")
+            other(image["bufferView"])
     for mesh in tree.get("meshes", []):
         for primitive in mesh.get("primitives", []):
             draco = (primitive.get("extensions") or {}).get(compression.DRACO)
             if draco is not None:
-                roles.setdefault(draco["bufferView"], set()).add("other")
+                other(draco["bufferView"])
 
-    for index, view in enumerate(views):
-        origin = builder.origins[index]
-        if origin is not None and origin[0] == name:
-            # An input view is never rewritten: its stream (vertex, index, animation or any
-            # other data) is copied as it was.
-            builder.compressed[index] = (name, dict(origin[1]), origin[2])
-            continue
-        role = roles.get(index, {"other"})
-        data = builder.views[index]
-        if len(role) != 1 or "other" in role or not len(data):
-            continue
-        (role,) = role
-        if role == "vertex":
-            stride = _vertex_stride(view, users[index], len(data))
-            if stride is None:
-                continue
-            extension = {"byteStride": stride, "mode": "ATTRIBUTES", "count": len(data) // stride}
-            if index in filtered:
-                extension["filter"] = "OCTAHEDRAL"
-            builder.compressed[index] = (name, extension, compression.encode_meshopt_vertices(meshopt, bytes(data), stride))
-            if "byteStride" in view or len(users[index]) == 1:
-                view["byteStride"] = stride
-            view["target"] = ARRAY_BUFFER
-        else:
-            sizes = {COMPONENT_DTYPES[a["componentType"]].itemsize for a in users[index]}
-            if len(sizes) != 1 or "byteStride" in view:
-                continue
-            (stride,) = sizes
-            if stride not in (2, 4) or len(data) % stride:
-                continue
-            count = len(data) // stride
-            mode = "TRIANGLES"
-            if role != "triangles" or count % 3 or any(a.get("byteOffset", 0) % (3 * stride) for a in users[index]):
-                mode = "INDICES"
-            builder.compressed[index] = (
-                name,
-                {"byteStride": stride, "mode": mode, "count": count},
-                compression.encode_meshopt_indices(meshopt, bytes(data), stride, mode),
-            )
-            view["target"] = ELEMENT_ARRAY_BUFFER
+
+def _encode_vertex_view(builder, name: str, meshopt, index: int, view: dict, users: list, filtered: bool) -> None:
+    """An ATTRIBUTES stream (OCTAHEDRAL-filtered for quantized tangents), if the view's stride allows one."""
+    data = builder.views[index]
+    stride = _vertex_stride(view, users, len(data))
+    if stride is None:
+        return
+    extension = {"byteStride": stride, "mode": "ATTRIBUTES", "count": len(data) // stride}
+    if filtered:
+        extension["filter"] = "OCTAHEDRAL"
+    builder.compressed[index] = (name, extension, compression.encode_meshopt_vertices(meshopt, bytes(data), stride))
+    if "byteStride" in view or len(users) == 1:
+        view["byteStride"] = stride
+    view["target"] = ARRAY_BUFFER
+
+
+def _encode_index_view(builder, name: str, meshopt, index: int, view: dict, users: list, role: str) -> None:
+    """A TRIANGLES stream where every accessor over the view reads whole triangles, else INDICES;
+    a view of mixed or odd index sizes stays plain."""
+    data = builder.views[index]
+    sizes = {COMPONENT_DTYPES[a["componentType"]].itemsize for a in users}
+    if len(sizes) != 1 or "byteStride" in view:
+        return
+    (stride,) = sizes
+    if stride not in (2, 4) or len(data) % stride:
+        return
+    count = len(data) // stride
+    mode = "TRIANGLES"
+    if role != "triangles" or count % 3 or any(a.get("byteOffset", 0) % (3 * stride) for a in users):
+        mode = "INDICES"
+    builder.compressed[index] = (
+        name,
+        {"byteStride": stride, "mode": mode, "count": count},
+        compression.encode_meshopt_indices(meshopt, bytes(data), stride, mode),
+    )
+    view["target"] = ELEMENT_ARRAY_BUFFER
 
 
 def _vertex_stride(view: dict, users: list, length: int) -> int | None:

@@ -171,7 +171,6 @@ def decode_draco_primitives(document, view_bytes, accessor_format) -> dict[int, 
     view_bytes(document, index): a buffer view's bytes; accessor_format(accessor): its (numpy
     component dtype, components per element)."""
     decoded: dict[int, np.ndarray] = {}
-    accessors = document.list("accessors")
     draco = None
     for mesh_index, mesh in enumerate(document.list("meshes")):
         for primitive_index, primitive in enumerate(mesh.get("primitives", [])):
@@ -183,66 +182,85 @@ def decode_draco_primitives(document, view_bytes, accessor_format) -> dict[int, 
                 raise document.fail(f"{what}: tangentbake reads {DRACO} triangle lists only, not mode {primitive['mode']}")
             if draco is None:
                 draco = import_draco()
-            data = bytes(view_bytes(document, extension["bufferView"]))
-            try:
-                with native_output():
-                    mesh_data = draco.decode(data)
-                    faces = getattr(mesh_data, "faces", None)
-                    values = {
-                        semantic: mesh_data.get_attribute_by_unique_id(uid) for semantic, uid in extension["attributes"].items()
-                    }
-            except Exception as error:  # DracoPy raises its own classes and ValueError/RuntimeError
-                reason = str(error).splitlines()[0][:120] if str(error) else type(error).__name__
-                raise document.fail(f"{what}: corrupt {DRACO} data in buffer view {extension['bufferView']} ({reason})") from None
-            if faces is None:
-                raise document.fail(f"{what}: the {DRACO} data is a point cloud, not a mesh")
-            faces = np.asarray(faces).reshape(-1)
-            results = {}
-            for semantic, attribute in values.items():
-                if semantic not in primitive["attributes"]:
-                    raise document.fail(f"{what}: {DRACO} names {semantic}, which the primitive's attributes do not")
-                if attribute is None:
-                    uid = extension["attributes"][semantic]
-                    raise document.fail(f"{what}: the {DRACO} data has no attribute with unique id {uid} ({semantic})")
-                index = primitive["attributes"][semantic]
-                accessor = accessors[index]
-                dtype, width = accessor_format(accessor)
-                array = np.asarray(attribute["data"])
-                array = array.reshape(len(array), -1) if array.ndim else array.reshape(0, 1)
-                if array.shape != (accessor["count"], width):
-                    raise document.fail(
-                        f"{what}: {semantic} decodes to {array.shape[0]} values of {array.shape[1]} components; "
-                        f"accessor {index} says {accessor['count']} of {width}"
-                    )
-                if (dtype.kind == "f") != (array.dtype.kind == "f"):
-                    raise document.fail(f"{what}: {semantic} decodes to {array.dtype.name} values for a {dtype.name} accessor")
-                if dtype.kind != "f" and array.size and (array.min() < np.iinfo(dtype).min or array.max() > np.iinfo(dtype).max):
-                    raise document.fail(f"{what}: {semantic} decodes to values outside its {dtype.name} accessor's range")
-                results[index] = np.ascontiguousarray(array.astype(dtype))
-            counts = {accessors[i]["count"] for i in results}
-            if len(counts) > 1:
-                raise document.fail(f"{what}: the {DRACO} attributes decode to different vertex counts")
-            vertex_count = counts.pop() if counts else 0
-            if len(faces) and int(faces.max()) >= vertex_count:
-                raise document.fail(f"{what}: the {DRACO} faces name vertices beyond the {vertex_count} decoded")
-            if "indices" in primitive:
-                index = primitive["indices"]
-                accessor = accessors[index]
-                dtype, _ = accessor_format(accessor)
-                if accessor["count"] != len(faces):
-                    raise document.fail(
-                        f"{what}: the {DRACO} data decodes to {len(faces)} indices; accessor {index} says {accessor['count']}"
-                    )
-                if dtype.kind == "f" or (len(faces) and int(faces.max()) > np.iinfo(dtype).max):
-                    raise document.fail(f"{what}: the {DRACO} indices do not fit accessor {index}")
-                results[index] = faces.astype(dtype).reshape(-1, 1)
-            elif not np.array_equal(faces, np.arange(len(faces))):
-                raise document.fail(f"{what}: a {DRACO} primitive without indices decodes to shared vertices")
+            faces, values = _decode_draco(document, what, draco, bytes(view_bytes(document, extension["bufferView"])), extension)
+            results = _draco_accessors(document, what, primitive, faces, values, accessor_format)
             for index, array in results.items():
                 if index in decoded and not np.array_equal(decoded[index], array):
                     raise document.fail(f"accessor {index} is decoded differently by two {DRACO} primitives")
                 decoded[index] = array
     return decoded
+
+
+def _decode_draco(document, what: str, draco, data: bytes, extension: dict):
+    """(the faces, flat; each semantic's decoded attribute or None) of one primitive's Draco data."""
+    try:
+        with native_output():
+            mesh_data = draco.decode(data)
+            faces = getattr(mesh_data, "faces", None)
+            values = {semantic: mesh_data.get_attribute_by_unique_id(uid) for semantic, uid in extension["attributes"].items()}
+    except Exception as error:  # DracoPy raises its own classes and ValueError/RuntimeError
+        reason = str(error).splitlines()[0][:120] if str(error) else type(error).__name__
+        raise document.fail(f"{what}: corrupt {DRACO} data in buffer view {extension['bufferView']} ({reason})") from None
+    if faces is None:
+        raise document.fail(f"{what}: the {DRACO} data is a point cloud, not a mesh")
+    return np.asarray(faces).reshape(-1), values
+
+
+def _draco_accessors(document, what: str, primitive: dict, faces: np.ndarray, values: dict, accessor_format) -> dict:
+    """The values of each accessor of one Draco primitive, checked against what its accessors say."""
+    extension = primitive["extensions"][DRACO]
+    accessors = document.list("accessors")
+    results = {}
+    for semantic, attribute in values.items():
+        if semantic not in primitive["attributes"]:
+            raise document.fail(f"{what}: {DRACO} names {semantic}, which the primitive's attributes do not")
+        if attribute is None:
+            uid = extension["attributes"][semantic]
+            raise document.fail(f"{what}: the {DRACO} data has no attribute with unique id {uid} ({semantic})")
+        index = primitive["attributes"][semantic]
+        results[index] = _draco_attribute(document, what, semantic, attribute, index, accessors[index], accessor_format)
+    counts = {accessors[i]["count"] for i in results}
+    if len(counts) > 1:
+        raise document.fail(f"{what}: the {DRACO} attributes decode to different vertex counts")
+    vertex_count = counts.pop() if counts else 0
+    if len(faces) and int(faces.max()) >= vertex_count:
+        raise document.fail(f"{what}: the {DRACO} faces name vertices beyond the {vertex_count} decoded")
+    if "indices" in primitive:
+        index = primitive["indices"]
+        results[index] = _draco_indices(document, what, faces, index, accessors[index], accessor_format)
+    elif not np.array_equal(faces, np.arange(len(faces))):
+        raise document.fail(f"{what}: a {DRACO} primitive without indices decodes to shared vertices")
+    return results
+
+
+def _draco_attribute(document, what: str, semantic: str, attribute: dict, index: int, accessor: dict, accessor_format):
+    """One decoded attribute in its accessor's component type, refused if its shape, kind or
+    range is not the accessor's."""
+    dtype, width = accessor_format(accessor)
+    array = np.asarray(attribute["data"])
+    array = array.reshape(len(array), -1) if array.ndim else array.reshape(0, 1)
+    if array.shape != (accessor["count"], width):
+        raise document.fail(
+            f"{what}: {semantic} decodes to {array.shape[0]} values of {array.shape[1]} components; "
+            f"accessor {index} says {accessor['count']} of {width}"
+        )
+    if (dtype.kind == "f") != (array.dtype.kind == "f"):
+        raise document.fail(f"{what}: {semantic} decodes to {array.dtype.name} values for a {dtype.name} accessor")
+    if dtype.kind != "f" and array.size and (array.min() < np.iinfo(dtype).min or array.max() > np.iinfo(dtype).max):
+        raise document.fail(f"{what}: {semantic} decodes to values outside its {dtype.name} accessor's range")
+    return np.ascontiguousarray(array.astype(dtype))
+
+
+def _draco_indices(document, what: str, faces: np.ndarray, index: int, accessor: dict, accessor_format) -> np.ndarray:
+    """The decoded faces as the indices accessor's values, refused if they do not fit it."""
+    dtype, _ = accessor_format(accessor)
+    if accessor["count"] != len(faces):
+        raise document.fail(
+            f"{what}: the {DRACO} data decodes to {len(faces)} indices; accessor {index} says {accessor['count']}"
+        )
+    if dtype.kind == "f" or (len(faces) and int(faces.max()) > np.iinfo(dtype).max):
+        raise document.fail(f"{what}: the {DRACO} indices do not fit accessor {index}")
+    return faces.astype(dtype).reshape(-1, 1)
 
 
 # --- encoding -----------------------------------------------------------------------------------

@@ -418,6 +418,41 @@ class _Structure:
 
     def check(self) -> None:
         tree = self.document.json
+        self._top_level(tree)
+        self.get(tree, "", "scene", self.ref, "scenes")
+        for i, scene in enumerate(tree.get("scenes", [])):
+            self.get(scene, f"/scenes/{i}", "nodes", self.refs, "nodes")
+        for i, node in enumerate(tree.get("nodes", [])):
+            self._node(node, f"/nodes/{i}")
+        self._hierarchy(tree.get("nodes", []))
+        for i, mesh in enumerate(tree.get("meshes", [])):
+            self._mesh(mesh, f"/meshes/{i}")
+        for i, accessor in enumerate(tree.get("accessors", [])):
+            self._accessor(accessor, f"/accessors/{i}")
+        for i, view in enumerate(tree.get("bufferViews", [])):
+            self._buffer_view(view, f"/bufferViews/{i}")
+        for i, buffer in enumerate(tree.get("buffers", [])):
+            self._buffer(buffer, f"/buffers/{i}")
+        for i, image in enumerate(tree.get("images", [])):
+            self._image(image, f"/images/{i}")
+        for i, texture in enumerate(tree.get("textures", [])):
+            self._texture(texture, f"/textures/{i}")
+        for i, sampler in enumerate(tree.get("samplers", [])):
+            for key in ("magFilter", "minFilter", "wrapS", "wrapT"):
+                self.get(sampler, f"/samplers/{i}", key, self.integer)
+        for i, material in enumerate(tree.get("materials", [])):
+            self._material(material, f"/materials/{i}")
+        for i, skin in enumerate(tree.get("skins", [])):
+            pointer = f"/skins/{i}"
+            self.get(skin, pointer, "joints", self.refs, "nodes", None, 1, required=True)
+            self.get(skin, pointer, "inverseBindMatrices", self.ref, "accessors")
+            self.get(skin, pointer, "skeleton", self.ref, "nodes")
+        for i, animation in enumerate(tree.get("animations", [])):
+            self._animation(animation, f"/animations/{i}")
+
+    def _top_level(self, tree: dict) -> None:
+        """The asset, the extension lists, every top-level array (and the lights and variants
+        extensions' arrays) as arrays of objects, and their sizes, which every reference is checked against."""
         asset = self.get(tree, "", "asset", self.object, required=True)
         self.get(asset, "/asset", "version", self.string, required=True)
         for key in ("extensionsUsed", "extensionsRequired"):
@@ -436,67 +471,45 @@ class _Structure:
             self.object(variant, f"/extensions/KHR_materials_variants/variants/{i}")
         self.sizes["variant"] = len(variants.get("variants", []))
 
-        self.get(tree, "", "scene", self.ref, "scenes")
-        for i, scene in enumerate(tree.get("scenes", [])):
-            self.get(scene, f"/scenes/{i}", "nodes", self.refs, "nodes")
-        for i, node in enumerate(tree.get("nodes", [])):
-            self._node(node, f"/nodes/{i}")
-        self._hierarchy(tree.get("nodes", []))
-        for i, mesh in enumerate(tree.get("meshes", [])):
-            self._mesh(mesh, f"/meshes/{i}")
-        for i, accessor in enumerate(tree.get("accessors", [])):
-            self._accessor(accessor, f"/accessors/{i}")
-        for i, view in enumerate(tree.get("bufferViews", [])):
-            pointer = f"/bufferViews/{i}"
-            self.get(view, pointer, "buffer", self.ref, "buffers", required=True)
-            self.get(view, pointer, "byteOffset", self.integer)
-            self.get(view, pointer, "byteLength", self.integer, required=True)
-            self.get(view, pointer, "byteStride", self.integer, 4, 252)
-            self.get(view, pointer, "target", self.choice, VIEW_TARGETS)
-            for name in compression.MESHOPT_EXTENSIONS:
-                meshopt = self.extension(view, pointer, name)
-                if meshopt is not None:
-                    where = f"{pointer}/extensions/{name}"
-                    self.get(meshopt, where, "buffer", self.ref, "buffers", required=True)
-                    self.get(meshopt, where, "byteOffset", self.integer)
-                    self.get(meshopt, where, "byteLength", self.integer, required=True)
-                    self.get(meshopt, where, "byteStride", self.integer, 1, required=True)
-                    self.get(meshopt, where, "count", self.integer, required=True)
-                    self.get(meshopt, where, "mode", self.choice, compression.MESHOPT_MODES, required=True)
-                    self.get(meshopt, where, "filter", self.choice, compression.MESHOPT_FILTERS)
-        for i, buffer in enumerate(tree.get("buffers", [])):
-            self.get(buffer, f"/buffers/{i}", "byteLength", self.integer, required=True)
-            self.get(buffer, f"/buffers/{i}", "uri", self.string)
-            for name in compression.MESHOPT_EXTENSIONS:
-                meshopt = self.extension(buffer, f"/buffers/{i}", name)
-                if meshopt is not None:
-                    self.get(meshopt, f"/buffers/{i}/extensions/{name}", "fallback", self.boolean)
-        for i, image in enumerate(tree.get("images", [])):
-            pointer = f"/images/{i}"
-            self.get(image, pointer, "uri", self.string)
-            self.get(image, pointer, "mimeType", self.string)
-            self.get(image, pointer, "bufferView", self.ref, "bufferViews")
-            if "uri" in image and "bufferView" in image:
-                raise self.fail(pointer, "has both a uri and a bufferView")
-        for i, texture in enumerate(tree.get("textures", [])):
-            pointer = f"/textures/{i}"
-            self.get(texture, pointer, "sampler", self.ref, "samplers")
-            self.get(texture, pointer, "source", self.ref, "images")
-            for name, extension in self.extensions(texture, pointer).items():
-                # KHR_texture_basisu, EXT_texture_webp, EXT_texture_avif, ...: another image.
-                self.get(extension, f"{pointer}/extensions/{pointer_token(name)}", "source", self.ref, "images")
-        for i, sampler in enumerate(tree.get("samplers", [])):
-            for key in ("magFilter", "minFilter", "wrapS", "wrapT"):
-                self.get(sampler, f"/samplers/{i}", key, self.integer)
-        for i, material in enumerate(tree.get("materials", [])):
-            self._material(material, f"/materials/{i}")
-        for i, skin in enumerate(tree.get("skins", [])):
-            pointer = f"/skins/{i}"
-            self.get(skin, pointer, "joints", self.refs, "nodes", None, 1, required=True)
-            self.get(skin, pointer, "inverseBindMatrices", self.ref, "accessors")
-            self.get(skin, pointer, "skeleton", self.ref, "nodes")
-        for i, animation in enumerate(tree.get("animations", [])):
-            self._animation(animation, f"/animations/{i}")
+    def _buffer_view(self, view: dict, pointer: str) -> None:
+        self.get(view, pointer, "buffer", self.ref, "buffers", required=True)
+        self.get(view, pointer, "byteOffset", self.integer)
+        self.get(view, pointer, "byteLength", self.integer, required=True)
+        self.get(view, pointer, "byteStride", self.integer, 4, 252)
+        self.get(view, pointer, "target", self.choice, VIEW_TARGETS)
+        for name in compression.MESHOPT_EXTENSIONS:
+            meshopt = self.extension(view, pointer, name)
+            if meshopt is not None:
+                where = f"{pointer}/extensions/{name}"
+                self.get(meshopt, where, "buffer", self.ref, "buffers", required=True)
+                self.get(meshopt, where, "byteOffset", self.integer)
+                self.get(meshopt, where, "byteLength", self.integer, required=True)
+                self.get(meshopt, where, "byteStride", self.integer, 1, required=True)
+                self.get(meshopt, where, "count", self.integer, required=True)
+                self.get(meshopt, where, "mode", self.choice, compression.MESHOPT_MODES, required=True)
+                self.get(meshopt, where, "filter", self.choice, compression.MESHOPT_FILTERS)
+
+    def _buffer(self, buffer: dict, pointer: str) -> None:
+        self.get(buffer, pointer, "byteLength", self.integer, required=True)
+        self.get(buffer, pointer, "uri", self.string)
+        for name in compression.MESHOPT_EXTENSIONS:
+            meshopt = self.extension(buffer, pointer, name)
+            if meshopt is not None:
+                self.get(meshopt, f"{pointer}/extensions/{name}", "fallback", self.boolean)
+
+    def _image(self, image: dict, pointer: str) -> None:
+        self.get(image, pointer, "uri", self.string)
+        self.get(image, pointer, "mimeType", self.string)
+        self.get(image, pointer, "bufferView", self.ref, "bufferViews")
+        if "uri" in image and "bufferView" in image:
+            raise self.fail(pointer, "has both a uri and a bufferView")
+
+    def _texture(self, texture: dict, pointer: str) -> None:
+        self.get(texture, pointer, "sampler", self.ref, "samplers")
+        self.get(texture, pointer, "source", self.ref, "images")
+        for name, extension in self.extensions(texture, pointer).items():
+            # KHR_texture_basisu, EXT_texture_webp, EXT_texture_avif, ...: another image.
+            self.get(extension, f"{pointer}/extensions/{pointer_token(name)}", "source", self.ref, "images")
 
     def _node(self, node: dict, pointer: str) -> None:
         self.get(node, pointer, "camera", self.ref, "cameras")

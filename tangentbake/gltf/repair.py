@@ -255,45 +255,55 @@ def _view_users(tree: dict) -> dict[int, list]:
     """view -> [(purpose, container, key)] for every accessor and image reference to a view."""
     accessors = tree.get("accessors", [])
     users: dict[int, list] = {}
-
-    def accessor_use(index, purpose):
+    for index, purpose in _accessors_read(tree):
         if not isinstance(index, int) or not 0 <= index < len(accessors):
-            return
+            continue
         accessor = accessors[index]
         if "bufferView" in accessor:
             users.setdefault(accessor["bufferView"], []).append((purpose, accessor, "bufferView"))
+    for purpose, container in _direct_view_references(tree):
+        users.setdefault(container["bufferView"], []).append((purpose, container, "bufferView"))
+    return users
 
+
+def _accessors_read(tree: dict):
+    """(accessor index as the file gives it, purpose) for each accessor a primitive (not a Draco
+    one: its accessors have no views), a skin or an animation reads."""
     for mesh in tree.get("meshes", []):
         for primitive in mesh.get("primitives", []):
             if compression.DRACO in (primitive.get("extensions") or {}):
                 continue  # its accessors have no views; its stream is other data
             for index in primitive.get("attributes", {}).values():
-                accessor_use(index, VERTEX)
+                yield index, VERTEX
             for target in primitive.get("targets", []) or []:
                 for index in target.values():
-                    accessor_use(index, VERTEX)
+                    yield index, VERTEX
             if "indices" in primitive:
-                accessor_use(primitive["indices"], INDEX)
+                yield primitive["indices"], INDEX
     for skin in tree.get("skins", []):
-        accessor_use(skin.get("inverseBindMatrices"), OTHER)
+        yield skin.get("inverseBindMatrices"), OTHER
     for animation in tree.get("animations", []):
         for sampler in animation.get("samplers", []):
-            accessor_use(sampler.get("input"), OTHER)
-            accessor_use(sampler.get("output"), OTHER)
-    for accessor in accessors:
+            yield sampler.get("input"), OTHER
+            yield sampler.get("output"), OTHER
+
+
+def _direct_view_references(tree: dict):
+    """(purpose, the object holding "bufferView") for the views named by no accessor: sparse
+    indices and values, images, Draco streams."""
+    for accessor in tree.get("accessors", []):
         sparse = accessor.get("sparse")
         if sparse:
             for key in ("indices", "values"):
-                users.setdefault(sparse[key]["bufferView"], []).append((OTHER, sparse[key], "bufferView"))
+                yield OTHER, sparse[key]
     for image in tree.get("images", []) or []:
         if "bufferView" in image:
-            users.setdefault(image["bufferView"], []).append((IMAGE, image, "bufferView"))
+            yield IMAGE, image
     for mesh in tree.get("meshes", []):
         for primitive in mesh.get("primitives", []):
             draco = (primitive.get("extensions") or {}).get(compression.DRACO)
             if draco is not None:
-                users.setdefault(draco["bufferView"], []).append((OTHER, draco, "bufferView"))
-    return users
+                yield OTHER, draco
 
 
 def split_view_purposes(builder) -> None:

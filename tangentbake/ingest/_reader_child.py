@@ -194,8 +194,7 @@ def read_usd(path: str):
     invisible prims left out) at its earliest time sample (the default value where it has
     none), with its world matrix from UsdGeom.XformCache (row vectors, as USD stores them).
     Primvars are returned as stored (values, indices, interpolation); usd.py expands them."""
-    import numpy as np
-    from pxr import Sdf, Usd, UsdGeom, UsdShade
+    from pxr import Usd, UsdGeom
 
     try:
         stage = Usd.Stage.Open(path)
@@ -204,46 +203,153 @@ def read_usd(path: str):
     if stage is None:
         return ("error", "UsdError", "the stage cannot be opened")
     _KEPT.append(stage)
-    time = Usd.TimeCode.EarliestTime()
-    cache = UsdGeom.XformCache(time)
-    texcoord_types = {
-        Sdf.ValueTypeNames.TexCoord2fArray,
-        Sdf.ValueTypeNames.TexCoord2dArray,
-        Sdf.ValueTypeNames.TexCoord2hArray,
-        Sdf.ValueTypeNames.Float2Array,
-        Sdf.ValueTypeNames.Double2Array,
-    }
+    reader = _UsdReader(stage)
+    meshes = [reader.mesh(prim) for prim in stage.Traverse(Usd.TraverseInstanceProxies()) if reader.renders(prim)]
+    return (
+        "ok",
+        {
+            "up": str(UsdGeom.GetStageUpAxis(stage)),
+            "meters": float(UsdGeom.GetStageMetersPerUnit(stage)),
+            "meshes": meshes,
+            "materials": reader.materials,
+        },
+    )
 
+
+class _UsdReader:
+    """One stage read at its earliest time: each mesh prim as plain arrays, and the materials
+    they are bound to, each described once."""
+
+    def __init__(self, stage):
+        from pxr import Sdf, Usd, UsdGeom
+
+        self.stage = stage
+        self.time = Usd.TimeCode.EarliestTime()
+        self.cache = UsdGeom.XformCache(self.time)
+        self.materials: dict = {}
+        self.texcoord_types = {
+            Sdf.ValueTypeNames.TexCoord2fArray,
+            Sdf.ValueTypeNames.TexCoord2dArray,
+            Sdf.ValueTypeNames.TexCoord2hArray,
+            Sdf.ValueTypeNames.Float2Array,
+            Sdf.ValueTypeNames.Double2Array,
+        }
+
+    @staticmethod
     def array(value, width=None):
+        import numpy as np
+
         if value is None:
             return None
         result = np.array(value, dtype=np.float64) if width else np.array(value, dtype=np.int64)
         return result.reshape(-1, width) if width else result.reshape(-1)
 
-    def primvar(pv, width):
+    def primvar(self, pv, width):
         if not pv or not pv.HasValue():
             return None
-        indices = pv.GetIndices(time) if pv.IsIndexed() else None
+        indices = pv.GetIndices(self.time) if pv.IsIndexed() else None
         return {
-            "values": array(pv.Get(time), width),
-            "indices": None if indices is None else array(indices),
+            "values": self.array(pv.Get(self.time), width),
+            "indices": None if indices is None else self.array(indices),
             "interpolation": str(pv.GetInterpolation()),
         }
 
+    @staticmethod
     def bound(prim):
+        from pxr import UsdShade
+
         material, _ = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()
         return str(material.GetPath()) if material else None
 
-    def xform_chain(prim):
+    def renders(self, prim) -> bool:
+        """A mesh prim that is visible and neither a guide nor a proxy."""
+        from pxr import UsdGeom
+
+        if not prim.IsA(UsdGeom.Mesh):
+            return False
+        imageable = UsdGeom.Imageable(prim)
+        if imageable.ComputeVisibility(self.time) == UsdGeom.Tokens.invisible:
+            return False
+        return imageable.ComputePurpose() not in (UsdGeom.Tokens.guide, UsdGeom.Tokens.proxy)
+
+    def mesh(self, prim) -> dict:
+        import numpy as np
+        from pxr import UsdGeom
+
+        time, array = self.time, self.array
+        mesh = UsdGeom.Mesh(prim)
+        subsets = self.subsets(mesh)
+        material = self.bound(prim)
+        for path_ in [material] + [m for _, m in subsets]:
+            self.describe(path_)
+        return {
+            "path": str(prim.GetPath()),
+            "name": prim.GetName(),
+            "points": array(mesh.GetPointsAttr().Get(time), 3),
+            "counts": array(mesh.GetFaceVertexCountsAttr().Get(time)),
+            "indices": array(mesh.GetFaceVertexIndicesAttr().Get(time)),
+            "normals": self.normals(mesh, prim),
+            "uv_sets": self.uv_sets(prim),
+            "subsets": subsets,
+            "material": material,
+            "world": np.array(self.cache.GetLocalToWorldTransform(prim), dtype=np.float64).reshape(4, 4),
+            "xforms": self.xform_chain(prim),
+            "left_handed": mesh.GetOrientationAttr().Get(time) == UsdGeom.Tokens.leftHanded,
+            "holes": array(mesh.GetHoleIndicesAttr().Get(time)),
+            "subdivision": str(mesh.GetSubdivisionSchemeAttr().Get(time)),
+        }
+
+    def normals(self, mesh, prim):
+        """The normals primvar, else the mesh's normals attribute (never indexed), else None."""
+        from pxr import UsdGeom
+
+        normals = self.primvar(UsdGeom.PrimvarsAPI(prim).GetPrimvar("normals"), 3)
+        if normals is None and mesh.GetNormalsAttr().HasValue():
+            normals = {
+                "values": self.array(mesh.GetNormalsAttr().Get(self.time), 3),
+                "indices": None,
+                "interpolation": str(mesh.GetNormalsInterpolation()),
+            }
+        return normals
+
+    def uv_sets(self, prim) -> list:
+        """(name, primvar) of each texture-coordinate primvar with a value, in the prim's order."""
+        from pxr import UsdGeom
+
+        uv_sets = []
+        for pv in UsdGeom.PrimvarsAPI(prim).GetPrimvars():
+            if pv.GetTypeName() in self.texcoord_types and pv.GetPrimvarName() != "normals":
+                data = self.primvar(pv, 2)
+                if data is not None:
+                    uv_sets.append((str(pv.GetPrimvarName()), data))
+        return uv_sets
+
+    def subsets(self, mesh) -> list:
+        """(face indices, bound material) of each face subset in the materialBind family (or none)."""
+        from pxr import UsdGeom
+
+        subsets = []
+        for subset in UsdGeom.Subset.GetAllGeomSubsets(mesh):
+            if subset.GetElementTypeAttr().Get() != UsdGeom.Tokens.face:
+                continue
+            if subset.GetFamilyNameAttr().Get() not in ("materialBind", "", None):
+                continue
+            subsets.append((self.array(subset.GetIndicesAttr().Get(self.time)), self.bound(subset.GetPrim())))
+        return subsets
+
+    def xform_chain(self, prim):
         """[(op name, value, inverse)] per Xformable from the prim up, each with whether it
         resets the transform stack; usd.py composes them (XformCache's matrix is kept too)."""
+        import numpy as np
+        from pxr import Sdf, UsdGeom
+
         chain = []
         while prim and prim.GetPath() != Sdf.Path.absoluteRootPath:
             xformable = UsdGeom.Xformable(prim)
             if xformable:
                 ops = []
                 for op in xformable.GetOrderedXformOps():
-                    value = op.Get(time)
+                    value = op.Get(self.time)
                     if value is None:
                         continue
                     name = str(UsdGeom.XformOp.GetOpTypeToken(op.GetOpType()))
@@ -258,12 +364,14 @@ def read_usd(path: str):
             prim = prim.GetParent()
         return chain
 
-    materials: dict = {}
+    def describe(self, material_path) -> None:
+        """Record the material's name and its normal map: the file, whether it is inside a
+        package, the UV primvar its reader names."""
+        from pxr import UsdShade
 
-    def describe(material_path):
-        if material_path is None or material_path in materials:
+        if material_path is None or material_path in self.materials:
             return
-        material = UsdShade.Material(stage.GetPrimAtPath(material_path))
+        material = UsdShade.Material(self.stage.GetPrimAtPath(material_path))
         entry = {"name": material.GetPrim().GetName(), "normal": None, "varname": None, "packaged": False}
         surface = material.ComputeSurfaceSource()[0]
         normal = surface.GetInput("normal") if surface else None
@@ -271,7 +379,7 @@ def read_usd(path: str):
         for source in sources:
             texture = UsdShade.Shader(source.source.GetPrim())
             file_input = texture.GetInput("file")
-            asset = file_input.Get(time) if file_input else None
+            asset = file_input.Get(self.time) if file_input else None
             if asset is None:
                 continue
             entry["normal"] = (asset.path, asset.resolvedPath)
@@ -280,73 +388,11 @@ def read_usd(path: str):
             readers = st.GetConnectedSources()[0] if st else []
             for reader in readers:
                 varname = UsdShade.Shader(reader.source.GetPrim()).GetInput("varname")
-                value = varname.Get(time) if varname else None
+                value = varname.Get(self.time) if varname else None
                 if value:
                     entry["varname"] = str(value)
             break
-        materials[material_path] = entry
-
-    meshes = []
-    for prim in stage.Traverse(Usd.TraverseInstanceProxies()):
-        if not prim.IsA(UsdGeom.Mesh):
-            continue
-        imageable = UsdGeom.Imageable(prim)
-        if imageable.ComputeVisibility(time) == UsdGeom.Tokens.invisible:
-            continue
-        if imageable.ComputePurpose() in (UsdGeom.Tokens.guide, UsdGeom.Tokens.proxy):
-            continue
-        mesh = UsdGeom.Mesh(prim)
-        api = UsdGeom.PrimvarsAPI(prim)
-        normals = primvar(api.GetPrimvar("normals"), 3)
-        if normals is None and mesh.GetNormalsAttr().HasValue():
-            normals = {
-                "values": array(mesh.GetNormalsAttr().Get(time), 3),
-                "indices": None,
-                "interpolation": str(mesh.GetNormalsInterpolation()),
-            }
-        uv_sets = []
-        for pv in api.GetPrimvars():
-            if pv.GetTypeName() in texcoord_types and pv.GetPrimvarName() != "normals":
-                data = primvar(pv, 2)
-                if data is not None:
-                    uv_sets.append((str(pv.GetPrimvarName()), data))
-        subsets = []
-        for subset in UsdGeom.Subset.GetAllGeomSubsets(mesh):
-            if subset.GetElementTypeAttr().Get() != UsdGeom.Tokens.face:
-                continue
-            if subset.GetFamilyNameAttr().Get() not in ("materialBind", "", None):
-                continue
-            subsets.append((array(subset.GetIndicesAttr().Get(time)), bound(subset.GetPrim())))
-        material = bound(prim)
-        for path_ in [material] + [m for _, m in subsets]:
-            describe(path_)
-        meshes.append(
-            {
-                "path": str(prim.GetPath()),
-                "name": prim.GetName(),
-                "points": array(mesh.GetPointsAttr().Get(time), 3),
-                "counts": array(mesh.GetFaceVertexCountsAttr().Get(time)),
-                "indices": array(mesh.GetFaceVertexIndicesAttr().Get(time)),
-                "normals": normals,
-                "uv_sets": uv_sets,
-                "subsets": subsets,
-                "material": material,
-                "world": np.array(cache.GetLocalToWorldTransform(prim), dtype=np.float64).reshape(4, 4),
-                "xforms": xform_chain(prim),
-                "left_handed": mesh.GetOrientationAttr().Get(time) == UsdGeom.Tokens.leftHanded,
-                "holes": array(mesh.GetHoleIndicesAttr().Get(time)),
-                "subdivision": str(mesh.GetSubdivisionSchemeAttr().Get(time)),
-            }
-        )
-    return (
-        "ok",
-        {
-            "up": str(UsdGeom.GetStageUpAxis(stage)),
-            "meters": float(UsdGeom.GetStageMetersPerUnit(stage)),
-            "meshes": meshes,
-            "materials": materials,
-        },
-    )
+        self.materials[material_path] = entry
 
 
 _KEPT: list = []  # objects that must not be torn down before the process ends

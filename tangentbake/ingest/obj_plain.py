@@ -147,6 +147,41 @@ def read_indexed_obj(data: bytes):
     form naming vt or vn that the file lacks; vt lines that no face uses (a UV error there);
     polygons of mixed sizes; o/g/s/usemtl/mtllib/l lines.
     """
+    data = _indexed_text(data)
+    if data is None:
+        return None
+    lines = _indexed_lines(data)
+    if lines is None:
+        return None
+    parsed = _parse_indexed(data, lines)
+    if parsed is None:
+        return None
+    positions, uv, normals, indices, k = parsed
+    n_v, n_vt, n_vn, n_f = lines["counts"]
+    with_vt, with_vn = uv is not None, normals is not None
+    kinds = [0] + ([1] if with_vt else []) + ([2] if with_vn else [])
+    keys = _corner_keys(data, lines, indices, kinds, k)
+    del indices
+    if keys is None:
+        return None
+    if len(kinds) == 1:
+        # trimesh marks the used positions in a boolean mask: -1 and the last index are one
+        used_key = keys[:, 0] % n_v
+        used = np.zeros(n_v, dtype=bool)
+        used[used_key] = True
+        renumber = np.zeros(n_v, dtype=np.int64)
+        renumber[used] = np.arange(int(used.sum()), dtype=np.int64)
+        return positions[used], renumber[used_key].reshape(n_f, k), None, None
+    distinct, faces = _split_vertices(keys, [(n_v, n_vt, n_vn)[kind] for kind in kinds])
+    faces = faces.reshape(n_f, k)
+    uv_out = uv[distinct[:, 1]] if with_vt else None
+    normals_out = normals[distinct[:, len(kinds) - 1]] if with_vn else None
+    return positions[distinct[:, 0]], faces, normals_out, uv_out
+
+
+def _indexed_text(data: bytes) -> bytes | None:
+    """``data`` without its comments and with LF line ends, or None where trimesh must read it
+    (continued lines, usemtl, text that is not UTF-8, bytes outside the subset, bare CRs)."""
     if b"\\" in data or b"usemtl" in data:
         return None
     if not data.isascii():
@@ -158,8 +193,7 @@ def read_indexed_obj(data: bytes):
         data = _without_comments(data)
         if data is None:
             return None
-    text = np.frombuffer(data, dtype=np.uint8)
-    if len(text) < 3:
+    if len(data) < 3:
         return None
     if data.translate(None, _INDEXED_BYTES) or b"-e" in data or b"+e" in data:
         return None
@@ -167,7 +201,14 @@ def read_indexed_obj(data: bytes):
         if data.count(b"\r") != data.count(b"\r\n"):
             return None
         data = data.replace(b"\r\n", b"\n")
-        text = np.frombuffer(data, dtype=np.uint8)
+    return data
+
+
+def _indexed_lines(data: bytes) -> dict | None:
+    """Where each non-empty line starts and ends and which of v, vt, vn, f it is, with the count of
+    each; None unless every line is one of them, a letter never stands inside a number, and the
+    first v, vt and vn lines hold 3, 2 and 3 numbers."""
+    text = np.frombuffer(data, dtype=np.uint8)
     newline = np.flatnonzero(text == 10)
     starts = np.concatenate([[0], newline + 1])
     ends = np.concatenate([newline, [len(text)]])
@@ -198,7 +239,15 @@ def read_indexed_obj(data: bytes):
             line = int(np.argmax(kind))
             if len(data[starts[line] + 2 : ends[line]].split()) != width:
                 return None
-    face_text = _lines_of(data, starts, ends, is_f, b"\n")  # with their letters: each face's first token
+    return {"starts": starts, "ends": ends, "v": is_v, "vt": is_vt, "vn": is_vn, "f": is_f, "counts": (n_v, n_vt, n_vn, n_f)}
+
+
+def _parse_indexed(data: bytes, lines: dict):
+    """(positions (n_v, 3), uv (n_vt, 2) or None, normals (n_vn, 3) or None, indices (corners,
+    fields), corners per face); None where the faces' form or the numbers are outside the subset."""
+    starts, ends = lines["starts"], lines["ends"]
+    n_v, n_vt, n_vn, n_f = lines["counts"]
+    face_text = _lines_of(data, starts, ends, lines["f"], b"\n")  # with their letters: each face's first token
     shape = _corner_form(face_text, n_f)
     if shape is None:
         return None
@@ -208,9 +257,9 @@ def read_indexed_obj(data: bytes):
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("error")  # numpy before 2.3 warns on a partial parse
-            positions = np.fromstring(_numbers_of(data, starts, ends, is_v), dtype=np.float64, sep=" ")
-            uv = np.fromstring(_numbers_of(data, starts, ends, is_vt), dtype=np.float64, sep=" ") if with_vt else None
-            normals = np.fromstring(_numbers_of(data, starts, ends, is_vn), dtype=np.float64, sep=" ") if with_vn else None
+            positions = np.fromstring(_numbers_of(data, starts, ends, lines["v"]), dtype=np.float64, sep=" ")
+            uv = np.fromstring(_numbers_of(data, starts, ends, lines["vt"]), dtype=np.float64, sep=" ") if with_vt else None
+            normals = np.fromstring(_numbers_of(data, starts, ends, lines["vn"]), dtype=np.float64, sep=" ") if with_vn else None
             indices = np.fromstring(face_text.translate(bytes.maketrans(b"f/", b"  ")), dtype=np.int64, sep=" ")
     except (ValueError, DeprecationWarning):
         return None
@@ -220,17 +269,22 @@ def read_indexed_obj(data: bytes):
         return None
     if (with_vt and len(uv) != 2 * n_vt) or (with_vn and len(normals) != 3 * n_vn):
         return None
-    positions = positions.reshape(-1, 3)
-    uv = None if uv is None else uv.reshape(-1, 2)
-    normals = None if normals is None else normals.reshape(-1, 3)
     indices = indices.reshape(n_f * k, fields)
     if not indices.all():
         return None  # an index of 0: refused with its line by the loader's trimesh path
-    counts = (n_v, n_vt, n_vn)
-    kinds = [0] + ([1] if with_vt else []) + ([2] if with_vn else [])
+    uv = None if uv is None else uv.reshape(-1, 2)
+    normals = None if normals is None else normals.reshape(-1, 3)
+    return positions.reshape(-1, 3), uv, normals, indices, k
+
+
+def _corner_keys(data: bytes, lines: dict, indices: np.ndarray, kinds: list, k: int):
+    """Each corner's v, vt and vn keys (0-based as written; a minus counted back as trimesh
+    counts it, see read_indexed_obj); None for a key out of range or before the first line."""
+    counts = lines["counts"][:3]
     negative = indices < 0
     if negative.any():
-        before = _counts_before_faces(text, starts, is_v, is_vt, is_vn, is_f)
+        text = np.frombuffer(data, dtype=np.uint8)
+        before = _counts_before_faces(text, lines["starts"], lines["v"], lines["vt"], lines["vn"], lines["f"])
         if before is not None:
             # a later element line: each minus counts back from its face's own position
             per_corner = np.repeat(before, k, axis=0)[:, kinds]
@@ -243,27 +297,20 @@ def read_indexed_obj(data: bytes):
     for column, kind in enumerate(kinds):
         if keys[:, column].min() < -counts[kind] or keys[:, column].max() >= counts[kind]:
             return None  # out of range: trimesh's IndexError (v) or its dropped attribute (vt, vn)
-    if fields == 1:
-        # trimesh marks the used positions in a boolean mask: -1 and the last index are one
-        used_key = keys[:, 0] % n_v
-        used = np.zeros(n_v, dtype=bool)
-        used[used_key] = True
-        renumber = np.zeros(n_v, dtype=np.int64)
-        renumber[used] = np.arange(int(used.sum()), dtype=np.int64)
-        return positions[used], renumber[used_key].reshape(n_f, k), None, None
-    # one vertex per distinct (v, vt, vn) key, sorted by the v key, then by first use
-    single = _one_corner_per_v(keys, n_v)
+    return keys
+
+
+def _split_vertices(keys: np.ndarray, counts: list):
+    """(distinct (v, vt, vn) keys, each corner's vertex): one vertex per distinct key, sorted by
+    the v key, then by first use. ``counts``: how many lines of each key's kind."""
+    single = _one_corner_per_v(keys, counts[0])
     if single is not None:
-        distinct, faces = single
-        faces = faces.reshape(n_f, k)
-        uv_out = uv[distinct[:, 1]] if with_vt else None
-        normals_out = normals[distinct[:, fields - 1]] if with_vn else None
-        return positions[distinct[:, 0]], faces, normals_out, uv_out
-    shifted = keys + np.array([counts[kind] for kind in kinds], dtype=np.int64)
-    spans = [2 * counts[kind] for kind in kinds]
+        return single
+    shifted = keys + np.array(counts, dtype=np.int64)
+    spans = [2 * count for count in counts]
     if np.prod(np.array(spans, dtype=np.float64)) < 2.0**62:
         combined = shifted[:, 0]
-        for column in range(1, fields):
+        for column in range(1, len(counts)):
             combined = combined * spans[column] + shifted[:, column]
         _, first_use, inverse = np.unique(combined, return_index=True, return_inverse=True)
     else:
@@ -275,11 +322,7 @@ def read_indexed_obj(data: bytes):
     distinct = distinct[order]
     remap = np.zeros(len(order), dtype=np.int64)
     remap[order] = np.arange(len(order), dtype=np.int64)
-    faces = remap[inverse].reshape(n_f, k)
-    vertices = positions[distinct[:, 0]]
-    uv_out = uv[distinct[:, 1]] if with_vt else None
-    normals_out = normals[distinct[:, fields - 1]] if with_vn else None
-    return vertices, faces, normals_out, uv_out
+    return distinct, remap[inverse]
 
 
 def _numbers_of(data: bytes, starts, ends, chosen) -> bytes:

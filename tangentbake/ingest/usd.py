@@ -205,74 +205,9 @@ def _asset(path: str, data: dict) -> Asset:
 
     meshes, nodes = {}, []
     for key, raw in enumerate(data["meshes"]):
-        label = f"prim {raw['path']}"
-        points, counts, indices = raw["points"], raw["counts"], raw["indices"]
-        if points is None or counts is None or indices is None:
+        if raw["points"] is None or raw["counts"] is None or raw["indices"] is None:
             continue  # a mesh prim with no geometry authored: nothing to bake
-        if len(counts) and counts.min() < 0:
-            raise InputError(path, f"{label}: negative faceVertexCounts")
-        if int(counts.sum()) != len(indices):
-            raise InputError(
-                path, f"{label}: faceVertexCounts add up to {int(counts.sum())}, faceVertexIndices has {len(indices)}"
-            )
-        if len(indices) and (indices.min() < 0 or indices.max() >= len(points)):
-            raise InputError(path, f"{label}: faceVertexIndices outside its {len(points)} points")
-        # left-handed: clockwise fronts become counter-clockwise
-        order = reversed_corners(counts) if raw["left_handed"] else np.arange(len(indices))
-        corners = indices[order]
-        lost = []
-        normals, problem = per_corner(raw["normals"], counts, indices, len(points))
-        if problem:
-            lost.append(f"normals ({problem}; computed)")
-        normals = None if normals is None else normals[order]
-
-        materials = [raw["material"]] + [m for _, m in raw["subsets"]]
-        slot = np.zeros(len(counts), dtype=np.int64)
-        for k, (faces, _) in enumerate(raw["subsets"]):
-            if len(faces) and (faces.min() < 0 or faces.max() >= len(counts)):
-                raise InputError(path, f"{label}: a GeomSubset names faces outside its {len(counts)} faces")
-            slot[faces] = k + 1
-
-        uv_sets = []
-        for name, primvar in sorted(raw["uv_sets"], key=lambda item: (item[0] != "st", item[0])):
-            uv, problem = per_corner(primvar, counts, indices, len(points))
-            if problem:
-                lost.append(f"UV set '{name}' ({problem})")
-                continue
-            uv = uv[order]
-            uv_sets.append((name, np.column_stack([uv[:, 0], 1.0 - uv[:, 1]])))
-        names = [name for name, _ in uv_sets]
-        bake_set = 0
-        for material_path in materials:
-            entry = data["materials"].get(material_path) if material_path else None
-            if entry and entry["normal"] and entry["varname"] in names:
-                bake_set = names.index(entry["varname"])
-                break
-        if raw.get("subdivision") not in (None, "none", "None"):
-            lost.append(f"subdivision ({raw['subdivision']}): the control mesh is baked")
-        positions = points[corners]
-        holes = raw.get("holes")
-        if holes is not None and len(holes):
-            if holes.min() < 0 or holes.max() >= len(counts):
-                raise InputError(path, f"{label}: holeIndices outside its {len(counts)} faces")
-            kept = np.ones(len(counts), dtype=bool)
-            kept[holes] = False
-            corner_kept = np.repeat(kept, counts)
-            positions, counts, slot = positions[corner_kept], counts[kept], slot[kept]
-            normals = None if normals is None else normals[corner_kept]
-            uv_sets = [(name, uv[corner_kept]) for name, uv in uv_sets]
-        meshes[key] = CornerMesh(
-            name=raw["name"],
-            positions=positions,
-            normals=normals,
-            uv_sets=uv_sets,
-            bake_set=bake_set,
-            tangents=None,
-            face_sizes=counts,
-            face_material=slot,
-            materials=[None if m is None else material_index[m] for m in materials],
-            lost=lost,
-        )
+        meshes[key] = _corner_mesh(path, raw, data["materials"], material_index)
         # composed here with fpmath's sine and cosine, so the matrix is the same on every machine;
         # XformCache's (USD multiplies row vectors) where an op cannot be composed
         world = world_matrix(raw["xforms"])
@@ -288,8 +223,95 @@ def _asset(path: str, data: dict) -> Asset:
             continue
         authored, resolved = entry["normal"]
         if entry["packaged"]:
-            data, problem = packaged_image(path, authored, resolved)
-            material_list.append((entry["name"], None, (), problem, data))
+            image, problem = packaged_image(path, authored, resolved)
+            material_list.append((entry["name"], None, (), problem, image))
         else:
             material_list.append((entry["name"], authored, (resolved,)))
     return build_scene(path, "usd", meshes, nodes, material_list)
+
+
+def _corner_mesh(path: str, raw: dict, described: dict, material_index: dict) -> CornerMesh:
+    """One mesh prim's faces as corners: fronts counter-clockwise, UVs flipped to glTF's v, holes
+    dropped, each face's material slot (0: the prim's, k: its k-th GeomSubset's)."""
+    label = f"prim {raw['path']}"
+    points, counts, indices = raw["points"], raw["counts"], raw["indices"]
+    _check_faces(path, label, points, counts, indices)
+    # left-handed: clockwise fronts become counter-clockwise
+    order = reversed_corners(counts) if raw["left_handed"] else np.arange(len(indices))
+    lost = []
+    normals, problem = per_corner(raw["normals"], counts, indices, len(points))
+    if problem:
+        lost.append(f"normals ({problem}; computed)")
+    normals = None if normals is None else normals[order]
+    materials = [raw["material"]] + [m for _, m in raw["subsets"]]
+    slot = _face_slots(path, label, raw["subsets"], len(counts))
+    uv_sets = _uv_sets(raw["uv_sets"], counts, indices, len(points), order, lost)
+    bake_set = _bake_set(materials, described, [name for name, _ in uv_sets])
+    if raw.get("subdivision") not in (None, "none", "None"):
+        lost.append(f"subdivision ({raw['subdivision']}): the control mesh is baked")
+    positions = points[indices[order]]
+    holes = raw.get("holes")
+    if holes is not None and len(holes):
+        if holes.min() < 0 or holes.max() >= len(counts):
+            raise InputError(path, f"{label}: holeIndices outside its {len(counts)} faces")
+        kept = np.ones(len(counts), dtype=bool)
+        kept[holes] = False
+        corner_kept = np.repeat(kept, counts)
+        positions, counts, slot = positions[corner_kept], counts[kept], slot[kept]
+        normals = None if normals is None else normals[corner_kept]
+        uv_sets = [(name, uv[corner_kept]) for name, uv in uv_sets]
+    return CornerMesh(
+        name=raw["name"],
+        positions=positions,
+        normals=normals,
+        uv_sets=uv_sets,
+        bake_set=bake_set,
+        tangents=None,
+        face_sizes=counts,
+        face_material=slot,
+        materials=[None if m is None else material_index[m] for m in materials],
+        lost=lost,
+    )
+
+
+def _check_faces(path: str, label: str, points, counts, indices) -> None:
+    """Refuse face counts and indices that do not describe faces over the prim's points."""
+    if len(counts) and counts.min() < 0:
+        raise InputError(path, f"{label}: negative faceVertexCounts")
+    if int(counts.sum()) != len(indices):
+        raise InputError(path, f"{label}: faceVertexCounts add up to {int(counts.sum())}, faceVertexIndices has {len(indices)}")
+    if len(indices) and (indices.min() < 0 or indices.max() >= len(points)):
+        raise InputError(path, f"{label}: faceVertexIndices outside its {len(points)} points")
+
+
+def _face_slots(path: str, label: str, subsets: list, face_count: int) -> np.ndarray:
+    """Each face's material slot: k + 1 for the faces of the k-th GeomSubset, 0 for the rest."""
+    slot = np.zeros(face_count, dtype=np.int64)
+    for k, (faces, _) in enumerate(subsets):
+        if len(faces) and (faces.min() < 0 or faces.max() >= face_count):
+            raise InputError(path, f"{label}: a GeomSubset names faces outside its {face_count} faces")
+        slot[faces] = k + 1
+    return slot
+
+
+def _uv_sets(primvars: list, counts, indices, point_count: int, order, lost: list) -> list:
+    """(name, per-corner UVs with v flipped to glTF's) of each UV primvar, "st" first then by
+    name; one that cannot be read per corner is named in ``lost`` and left out."""
+    uv_sets = []
+    for name, primvar in sorted(primvars, key=lambda item: (item[0] != "st", item[0])):
+        uv, problem = per_corner(primvar, counts, indices, point_count)
+        if problem:
+            lost.append(f"UV set '{name}' ({problem})")
+            continue
+        uv = uv[order]
+        uv_sets.append((name, np.column_stack([uv[:, 0], 1.0 - uv[:, 1]])))
+    return uv_sets
+
+
+def _bake_set(materials: list, described: dict, names: list) -> int:
+    """The UV set the first material with a normal map reads it through (its reader's varname), else 0."""
+    for material_path in materials:
+        entry = described.get(material_path) if material_path else None
+        if entry and entry["normal"] and entry["varname"] in names:
+            return names.index(entry["varname"])
+    return 0
