@@ -537,10 +537,7 @@ PyObject *mikk_corner_weights(PyObject *self, PyObject *args)
         !rc_length(name, &view[FACES], 3 * m, sizeof(int64_t), "faces") ||
         !rc_length(name, &view[WEIGHTS], 3 * m, sizeof(double), "weights"))
         goto done;
-    if (start < 0 || stop > m || start > stop) {
-        PyErr_SetString(PyExc_ValueError, "mikk_corner_weights: triangle range out of bounds");
-        goto done;
-    }
+    if (!check_range(name, "triangle", start, stop, m)) goto done;
     const double *P = view[POSITIONS].buf, *N = view[NORMALS].buf;
     const int64_t *F = view[FACES].buf;
     double *W = view[WEIGHTS].buf;

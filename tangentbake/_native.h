@@ -80,6 +80,17 @@ static inline int check_length(const Py_buffer *b, Py_ssize_t items, Py_ssize_t 
     return 1;
 }
 
+/* 1, or 0 with a ValueError "caller: what range out of bounds", unless 0 <= start <= stop <= count
+ * (the range of triangles, samples or rays a call works on). */
+static inline int check_range(const char *caller, const char *what, Py_ssize_t start, Py_ssize_t stop, Py_ssize_t count)
+{
+    if (start < 0 || stop > count || start > stop) {
+        PyErr_Format(PyExc_ValueError, "%s: %s range out of bounds", caller, what);
+        return 0;
+    }
+    return 1;
+}
+
 /* The buffers a kernel holds are one array, Py_buffer view[VIEWS], indexed by an enum of their
  * names ending in VIEWS. PyArg_ParseTuple fills them (and releases what it took if it fails);
  * from then on the kernel leaves through its one exit, which releases them all here. */
