@@ -663,12 +663,7 @@ PyObject *mikk_fan_frames(PyObject *self, PyObject *args)
             }
             if (!orient[f]) continue;
             last[r] = c;
-            double vos[3], w = weight[c];
-            project_unit(tangent + 3 * f, N + 3 * here, flt_min, vos);
-            double *s = sums + 9 * r + 3 * k;
-            s[0] += w * vos[0];
-            s[1] += w * vos[1];
-            s[2] += w * vos[2];
+            add_corner_term(sums + 9 * r + 3 * k, tangent + 3 * f, N + 3 * here, weight[c], flt_min);
         }
         if (bad) break;
         for (int64_t j = 0; j < size; j++) {

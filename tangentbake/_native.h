@@ -197,6 +197,18 @@ static inline void project_unit(const double *v, const double *nv, double flt_mi
     out[2] = z * scale;
 }
 
+/* One corner's term of mikktspace.group_sums, added to the sum s: the triangle's unit tangent
+ * direction projected on the corner's normal plane (project_unit), times the corner's weight w.
+ * _mikk.c's fans add it; _tangents.c's mikk_sums writes the same term out. */
+static inline void add_corner_term(double *s, const double *tangent_dir, const double *nv, double w, double flt_min)
+{
+    double vos[3];
+    project_unit(tangent_dir, nv, flt_min, vos);
+    s[0] += w * vos[0];
+    s[1] += w * vos[1];
+    s[2] += w * vos[2];
+}
+
 /* tangentbake/_mikk.c: MikkTSpace's fans (tangents/mikktspace.py, fan_frames compiled). */
 PyObject *mikk_fan_index(PyObject *self, PyObject *args);
 PyObject *mikk_fan_roots(PyObject *self, PyObject *args);
