@@ -101,3 +101,17 @@ def test_overlapping_islands_and_unused_space(tmp_path):
     islands = build_islands([MeshUV("a", positions, uvs, faces)], SIZE, SIZE, Thresholds())
     findings, _ = run(tmp_path, F.island_map(SIZE, [(0.1, 0.1, 0.5, 0.5)], ["gl"], padding=4), islands)
     assert {"NORMALMAP_ISLANDS_OVERLAP", "NORMALMAP_UNUSED_TEXELS"} <= set(codes(findings, "info"))
+
+
+def test_checking_a_map_leaves_its_islands_as_they_were(tmp_path):
+    import copy
+
+    islands = islands_for(RECTS)
+    before = copy.deepcopy(islands.islands)
+    codes8 = F.island_map(SIZE, RECTS, ["gl", "gl", "dx", "gl"], padding=0)
+    _, first = run(tmp_path, codes8, islands)
+    assert islands.islands == before  # no vote, padding or rounding written into the input
+    reported = first["islands"]["islands"]
+    assert [set(entry) - set(old) for entry, old in zip(reported, before)] == [{"green_score", "green_blocks", "padding_px"}] * 4
+    _, second = run(tmp_path, codes8, islands)  # the same islands checked again: the same report
+    assert second["islands"] == first["islands"]

@@ -522,33 +522,15 @@ def _read_levels(oiio, path: Path, max_pixels: int, mips, min_channels, max_chan
         spec = image.spec()
         file_format = image.format_name()
         channels = int(spec.nchannels)
-        width, height, depth = int(spec.width), int(spec.height), int(spec.depth)
-        if width < 1 or height < 1:
-            raise _Refused(f"image declares {width} x {height} pixels: nothing to check")
-        if _too_large(width, height, depth, max_pixels):
-            raise _Refused(_size_problem(width, height * max(1, depth), max_pixels))
-        if depth > 1:
-            raise _Refused(f"a volume (3-D) image of depth {depth}, not a normal map")
-        if channels < min_channels:
-            raise _Refused("single-channel image: a height or mask map, not a normal map")
+        width, height = int(spec.width), int(spec.height)
         basetype = str(spec.format)
-        if accept is not None:
-            problem = accept(channels, basetype)
-            if problem:
-                raise _Refused(problem)
+        _check_spec(spec, max_pixels, min_channels, accept)
         # A 2-channel PNG is stored grey+alpha (OpenImageIO names it Y, A) but a two-channel
         # normal map written that way holds X, Y: read both as data, never as alpha. More than
         # max_channels (EXR layers): the first ones, R, G, B, A in OpenImageIO's order.
         channels = min(channels, max_channels)
         names = tuple(spec.channelnames)[:channels]
-        if basetype in ("uint8",):
-            kind, bits, request = "uint8", 8, "uint8"
-        elif basetype == "half":
-            kind, bits, request = "half", 16, "float"
-        elif basetype in ("float", "double"):
-            kind, bits, request = "float", 32, "float"
-        else:
-            kind, bits, request = "uint16", 16, "uint16"
+        kind, bits, request = _sample_kind(basetype)
         compression = str(spec.getattribute("compression") or "")
         icc = spec.getattribute("ICCProfile") is not None
         if memory is not None:
@@ -556,29 +538,66 @@ def _read_levels(oiio, path: Path, max_pixels: int, mips, min_channels, max_chan
             if more and not image.seek_subimage(0, 0):
                 raise _Refused(f"cannot read image ({_oiio_problem(oiio, image)})")
             _check_memory(memory, width, height, channels, request, more)
-        levels = []
-        level = 0
-        while level < (MAX_LEVELS if mips else 1):
-            if level and not image.seek_subimage(0, level):
-                break
-            level_spec = image.spec()
-            lw, lh = int(level_spec.width), int(level_spec.height)
-            if lw < 1 or lh < 1 or lw > width or lh > height or int(level_spec.nchannels) < channels:
-                if level == 0:
-                    raise _Refused(f"image declares {lw} x {lh} pixels at mip level 0: nothing to check")
-                break  # a corrupt mip chain ends here; the levels read so far are checked
-            pixels = _read_pixels(image, level, lw, lh, channels, request)
-            if pixels is None:
-                raise _Refused(f"cannot decode mip level {level} ({_oiio_problem(oiio, image, 'corrupt data')})")
-            if pixels.size != lh * lw * channels:
-                raise _Refused(f"cannot decode mip level {level} (got {pixels.size} values for {lw} x {lh} x {channels})")
-            levels.append(pixels.reshape(lh, lw, channels))
-            level += 1
-            if lw <= 1 and lh <= 1:
-                break
+        levels = _read_mip_chain(oiio, image, width, height, channels, request, MAX_LEVELS if mips else 1)
     finally:
         image.close()
     return StoredImage(levels, kind, bits, channels, names, file_format, compression, icc, basetype)
+
+
+def _check_spec(spec, max_pixels: int, min_channels: int, accept) -> None:
+    """Refuse, from the header alone, an image with no pixels, too many, a volume, too few
+    channels, or a type ``accept`` (channels, base type) names a problem with."""
+    channels = int(spec.nchannels)
+    width, height, depth = int(spec.width), int(spec.height), int(spec.depth)
+    if width < 1 or height < 1:
+        raise _Refused(f"image declares {width} x {height} pixels: nothing to check")
+    if _too_large(width, height, depth, max_pixels):
+        raise _Refused(_size_problem(width, height * max(1, depth), max_pixels))
+    if depth > 1:
+        raise _Refused(f"a volume (3-D) image of depth {depth}, not a normal map")
+    if channels < min_channels:
+        raise _Refused("single-channel image: a height or mask map, not a normal map")
+    if accept is not None:
+        problem = accept(channels, str(spec.format))
+        if problem:
+            raise _Refused(problem)
+
+
+def _sample_kind(basetype: str) -> tuple[str, int, str]:
+    """(the kind of sample kept, its bits, the type asked of OpenImageIO) for a stored base type."""
+    if basetype in ("uint8",):
+        return "uint8", 8, "uint8"
+    if basetype == "half":
+        return "half", 16, "float"
+    if basetype in ("float", "double"):
+        return "float", 32, "float"
+    return "uint16", 16, "uint16"
+
+
+def _read_mip_chain(oiio, image, width: int, height: int, channels: int, request: str, most: int) -> list:
+    """Up to ``most`` levels from level 0 down; a corrupt mip chain ends where it stops making
+    sense (the levels read so far are checked), a level 0 without pixels is refused."""
+    levels = []
+    level = 0
+    while level < most:
+        if level and not image.seek_subimage(0, level):
+            break
+        level_spec = image.spec()
+        lw, lh = int(level_spec.width), int(level_spec.height)
+        if lw < 1 or lh < 1 or lw > width or lh > height or int(level_spec.nchannels) < channels:
+            if level == 0:
+                raise _Refused(f"image declares {lw} x {lh} pixels at mip level 0: nothing to check")
+            break  # a corrupt mip chain ends here; the levels read so far are checked
+        pixels = _read_pixels(image, level, lw, lh, channels, request)
+        if pixels is None:
+            raise _Refused(f"cannot decode mip level {level} ({_oiio_problem(oiio, image, 'corrupt data')})")
+        if pixels.size != lh * lw * channels:
+            raise _Refused(f"cannot decode mip level {level} (got {pixels.size} values for {lw} x {lh} x {channels})")
+        levels.append(pixels.reshape(lh, lw, channels))
+        level += 1
+        if lw <= 1 and lh <= 1:
+            break
+    return levels
 
 
 def _hidden(text: str, temporary: str, path) -> str:

@@ -282,7 +282,9 @@ def _padding(n: np.ndarray, finite: np.ndarray, islands: IslandMap, thresholds):
 
 
 def island_findings(out, n: np.ndarray, finite: np.ndarray, islands: IslandMap, verdict, options) -> dict:
-    """Findings that need the mesh: coverage, overlap, green vote per island, padding, density, stretch."""
+    """Findings that need the mesh: coverage, overlap, green vote per island, padding, density,
+    stretch. Adds the findings to ``out`` and returns the islands' statistics; ``islands`` is left
+    as it was (the per-island entries reported are copies with the vote and padding added)."""
     t = options.thresholds
     stats = {
         "count": len(islands.islands),
@@ -298,10 +300,20 @@ def island_findings(out, n: np.ndarray, finite: np.ndarray, islands: IslandMap, 
         )
     if not islands.usable:
         return stats
+    stats.update(_coverage_findings(out, islands, t))
+    entries = [dict(entry) for entry in islands.islands]
+    if verdict is not None and verdict.islands:
+        stats["green_votes"] = _green_vote_findings(out, entries, verdict.islands)
+    stats["padding"] = _padding_findings(out, entries, n, finite, islands, t)
+    stats.update(_density_and_stretch_findings(out, entries, islands, t))
+    stats["islands"] = [_rounded(entry) for entry in entries]
+    return stats
+
+
+def _coverage_findings(out, islands: IslandMap, t) -> dict:
+    """How much of the map the islands use and how much of it more than one island covers."""
     texels = islands.labels.size
     used = int(np.count_nonzero(islands.labels >= 0))
-    stats["used_fraction"] = round(used / texels, 6)
-    stats["overlap_texels"] = islands.overlap_texels
     if used / texels < t.used_min_fraction:
         out.add(
             "NORMALMAP_UNUSED_TEXELS",
@@ -314,61 +326,58 @@ def island_findings(out, n: np.ndarray, finite: np.ndarray, islands: IslandMap, 
             f"{islands.overlap_texels} texels ({islands.overlap_texels / used:.1%} of island texels) are covered by more than one island "
             "(fine for mirrored or stacked parts that share texture, a bug otherwise)",
         )
+    return {"used_fraction": round(used / texels, 6), "overlap_texels": islands.overlap_texels}
 
-    # Green vote per island.
-    if verdict is not None and verdict.islands:
-        votes = verdict.islands
-        scores = votes["scores"]
-        gl, dx = list(votes["gl"]), list(votes["dx"])
-        for entry in islands.islands:
-            i = entry["id"]
-            if i < len(scores):
-                entry["green_score"] = round(float(scores[i]), 4)
-                entry["green_blocks"] = int(votes["blocks"][i])
-        stats["green_votes"] = {"gl": len(gl), "dx": len(dx)}
-        if gl and dx:
-            minority, majority = (gl, dx) if len(gl) < len(dx) else (dx, gl)
-            minority_name = "OpenGL" if minority is gl else "DirectX"
-            majority_name = "DirectX" if minority is gl else "OpenGL"
-            if len(gl) == len(dx):
-                minority_name, majority_name = "OpenGL", "DirectX"
-            out.add(
-                "NORMALMAP_ISLANDS_MIXED_GREEN",
-                f"{len(majority)} decisive island(s) vote {majority_name} but {len(minority)} vote {minority_name} "
-                f"(scores {', '.join(f'{scores[i]:+.2f}' for i in minority[:5])}): mixed handedness, or those islands were baked without the tangent sign",
-                islands=[int(i) for i in minority],
-            )
 
-    # Padding.
+def _green_vote_findings(out, entries: list, votes: dict) -> dict:
+    """Each island's green score into its entry; a finding when decisive islands disagree."""
+    scores = votes["scores"]
+    gl, dx = list(votes["gl"]), list(votes["dx"])
+    for entry in entries:
+        i = entry["id"]
+        if i < len(scores):
+            entry["green_score"] = round(float(scores[i]), 4)
+            entry["green_blocks"] = int(votes["blocks"][i])
+    if gl and dx:
+        minority, majority = (gl, dx) if len(gl) < len(dx) else (dx, gl)
+        minority_name = "OpenGL" if minority is gl else "DirectX"
+        majority_name = "DirectX" if minority is gl else "OpenGL"
+        if len(gl) == len(dx):
+            minority_name, majority_name = "OpenGL", "DirectX"
+        out.add(
+            "NORMALMAP_ISLANDS_MIXED_GREEN",
+            f"{len(majority)} decisive island(s) vote {majority_name} but {len(minority)} vote {minority_name} "
+            f"(scores {', '.join(f'{scores[i]:+.2f}' for i in minority[:5])}): mixed handedness, or those islands were baked without the tangent sign",
+            islands=[int(i) for i in minority],
+        )
+    return {"gl": len(gl), "dx": len(dx)}
+
+
+def _padding_findings(out, entries: list, n: np.ndarray, finite: np.ndarray, islands: IslandMap, t) -> dict:
+    """Each island's edge padding into its entry; a finding for the islands with less than needed."""
     achieved, bleed_from, need, unpadded = _padding(n, finite, islands, t)
     short = []
-    for entry in islands.islands:
+    for entry in entries:
         entry["padding_px"] = int(min(achieved[entry["id"]], need))
         if entry["texels"] >= MIN_ISLAND_TEXELS and achieved[entry["id"]] < need:
             short.append(entry)
-    stats["padding"] = {
-        "required_px": need,
-        "short_islands": len(short),
-        "unpadded_texels": unpadded,
-        "bleed_from_mip": bleed_from,
-    }
     if short:
         worst = min(e["padding_px"] for e in short)
         bleed = f"; background bleeds into islands from mip {bleed_from}" if bleed_from else ""
         out.add(
             "NORMALMAP_PADDING_SHORT",
-            f"{len(short)} of {len(islands.islands)} islands have less than {need} px of edge padding "
+            f"{len(short)} of {len(entries)} islands have less than {need} px of edge padding "
             f"(Polycount table for {max(islands.width, islands.height)} px; worst {worst} px){bleed}",
             islands=[e["id"] for e in short],
             fix={"lead": "dilate the islands", "padding": need},
         )
+    return {"required_px": need, "short_islands": len(short), "unpadded_texels": unpadded, "bleed_from_mip": bleed_from}
 
-    # Texel density and stretch.
-    stats["density_spread"] = round(islands.density_spread, 4)
-    stats["stretched_fraction"] = round(islands.stretched_fraction, 6)
-    stats["stretch_ratio_p95"] = round(islands.stretch_ratio_p95, 4) if math.isfinite(islands.stretch_ratio_p95) else None
+
+def _density_and_stretch_findings(out, entries: list, islands: IslandMap, t) -> dict:
+    """Texel density spread between islands and the share of the surface whose UVs stretch."""
     if islands.density_spread > t.density_max_spread:
-        dens = [e for e in islands.islands if e["density"] > 0]
+        dens = [e for e in entries if e["density"] > 0]
         hi = max(dens, key=lambda e: e["density"])
         lo = min(
             (e for e in dens if e["world_area"] >= MIN_AREA_SHARE * sum(x["world_area"] for x in dens)),
@@ -382,16 +391,24 @@ def island_findings(out, n: np.ndarray, finite: np.ndarray, islands: IslandMap, 
             islands=[hi["id"], lo["id"]],
         )
     if islands.stretched_fraction > t.stretch_max_fraction:
-        worst = sorted(islands.islands, key=lambda e: -e["stretched_fraction"] * e["world_area"])[:10]
+        worst = sorted(entries, key=lambda e: -e["stretched_fraction"] * e["world_area"])[:10]
         out.add(
             "UV_STRETCH",
             f"{islands.stretched_fraction:.1%} of the surface area has UV stretch above {t.stretch_ratio}:1 (limit {t.stretch_max_fraction:.0%}; "
             f"95th percentile {islands.stretch_ratio_p95:.1f}:1)",
             islands=[e["id"] for e in worst if e["stretched_fraction"] > 0],
         )
-    for entry in islands.islands:
-        entry["density"] = round(entry["density"], 6)
-        entry["stretched_fraction"] = round(entry["stretched_fraction"], 6)
-        entry["world_area"] = float(f"{entry['world_area']:.6g}")
-    stats["islands"] = islands.islands
-    return stats
+    p95 = islands.stretch_ratio_p95
+    return {
+        "density_spread": round(islands.density_spread, 4),
+        "stretched_fraction": round(islands.stretched_fraction, 6),
+        "stretch_ratio_p95": round(p95, 4) if math.isfinite(p95) else None,
+    }
+
+
+def _rounded(entry: dict) -> dict:
+    """An island's entry as reported: its measures rounded (in place of the full values)."""
+    entry["density"] = round(entry["density"], 6)
+    entry["stretched_fraction"] = round(entry["stretched_fraction"], 6)
+    entry["world_area"] = float(f"{entry['world_area']:.6g}")
+    return entry

@@ -252,10 +252,29 @@ def _check_layout(m: _Map) -> None:
     """Step 1: non-finite values, signed float data, alpha, constant blue, two channels, 8-bit data
     in 16 bits, lossy sources, ICC profiles, NPOT: one pass over the stored values."""
     image, out = m.image, m.out
+    bad, bad_box, low, alpha, blue = _scan_layout(m)
+    if bad:
+        m.any_nonfinite = True
+        out.add(
+            "NORMALMAP_NOT_FINITE", f"{bad} texels ({_percent(bad / (m.h * m.w))}) hold NaN or infinity", region=bad_box.value
+        )
+    m.signed = image.is_float and low < -1e-3
+    if m.signed:
+        out.add("NORMALMAP_SIGNED_FLOAT", f"{image.kind} data with values below 0: decoded as signed vectors n = c (not 2c - 1)")
+    m.two_channel = image.two_channel
+    _channel_findings(m, alpha, blue)
+    _storage_findings(m)
+
+
+def _scan_layout(m: _Map):
+    """The one pass over the stored values, band by band: (non-finite texels, their box, the
+    lowest X/Y/Z value of float data, [first, min, max] of alpha and of blue or None); marks the
+    non-finite texels in ``m.finite``."""
+    image = m.image
     channels = image.raw[0].shape[-1]
     bad, bad_box = 0, BBox(m.w)
     low = np.inf
-    alpha = blue = None  # [first texel, min, max]
+    seen = {3: None, 2: None}  # alpha, blue: [first texel, min, max]
     for y0, y1 in m.bands("layout"):
         data = image.band(y0, y1)
         if image.is_float:
@@ -268,27 +287,20 @@ def _check_layout(m: _Map) -> None:
                 bad_box.add(y0, ~finite)
                 data = np.where(finite[..., None], data, 0.0)
             low = min(low, float(np.min(data[..., : min(3, channels)])))
-        for index, extremes in ((3, "alpha"), (2, "blue")):
+        for index in (3, 2):
             if channels > index:
                 values = data[..., index]
-                seen = alpha if extremes == "alpha" else blue
-                if seen is None:
-                    seen = [float(values.flat[0]), float(values.min()), float(values.max())]
+                if seen[index] is None:
+                    seen[index] = [float(values.flat[0]), float(values.min()), float(values.max())]
                 else:
-                    seen[1], seen[2] = min(seen[1], float(values.min())), max(seen[2], float(values.max()))
-                if extremes == "alpha":
-                    alpha = seen
-                else:
-                    blue = seen
-    if bad:
-        m.any_nonfinite = True
-        out.add(
-            "NORMALMAP_NOT_FINITE", f"{bad} texels ({_percent(bad / (m.h * m.w))}) hold NaN or infinity", region=bad_box.value
-        )
-    m.signed = image.is_float and low < -1e-3
-    if m.signed:
-        out.add("NORMALMAP_SIGNED_FLOAT", f"{image.kind} data with values below 0: decoded as signed vectors n = c (not 2c - 1)")
-    m.two_channel = image.two_channel
+                    old = seen[index]
+                    old[1], old[2] = min(old[1], float(values.min())), max(old[2], float(values.max()))
+    return bad, bad_box, low, seen[3], seen[2]
+
+
+def _channel_findings(m: _Map, alpha, blue) -> None:
+    """Alpha, a constant blue (X and Y only: read as two channels) and two-channel files."""
+    image, out = m.image, m.out
     if image.alpha:
         first, a_min, a_max = alpha
         alpha_note = f"constant {first:.3g}" if float(a_max - a_min) == 0.0 else f"varying {a_min:.3g}..{a_max:.3g}"
@@ -316,6 +328,12 @@ def _check_layout(m: _Map) -> None:
             severity=ERROR if m.in_gltf else None,
             fix={"lead": "or expand it"} if m.in_gltf else None,
         )
+
+
+def _storage_findings(m: _Map) -> None:
+    """What the file's storage says: 8-bit data in 16 bits, lossy compression, the sRGB
+    transfer, an ICC profile, a size that is not a power of two."""
+    image, out = m.image, m.out
     if image.widened:
         out.add(
             "NORMALMAP_EFFECTIVELY_8BIT",
