@@ -56,6 +56,20 @@ def test_line_has_stage_fraction_and_time_left_and_is_erased():
     assert stream.getvalue().endswith("\r\x1b[K")
 
 
+def test_the_one_time_left_format():
+    assert [progress.eta(s) for s in (0.4, 17.4, 59.5, 367.0, 3599.4, 3600.0, 3723.0)] == [
+        "0s",
+        "17s",
+        "1:00",
+        "6:07",
+        "59:59",
+        "1:00:00",
+        "1:02:03",
+    ]
+    assert progress.time_left(30.0, 0.25) == ", about 1:30 left"
+    assert progress.time_left(30.0, 0.0) == "" and progress.time_left(30.0, 1.0) == ""  # no rate yet; done
+
+
 def test_disabled_task_writes_nothing():
     stream, clock = Terminal(), Clock()
     bar = progress.Task("validate", 10, False, stream, clock)
