@@ -201,8 +201,8 @@ PyObject *mikk_fan_roots(PyObject *self, PyObject *args)
     enum { FACES, WELDED, ORIENT, START, ORDER, ROOT, LOCAL, VIEWS };
     Py_buffer view[VIEWS];
     Py_ssize_t v_lo, v_hi, largest;
-    if (!PyArg_ParseTuple(args, "y*y*y*y*y*nnnw*w*", &view[FACES], &view[WELDED], &view[ORIENT], &view[START], &view[ORDER], &v_lo,
-                          &v_hi, &largest, &view[ROOT], &view[LOCAL]))
+    if (!PyArg_ParseTuple(args, "y*y*y*y*y*nnnw*w*", &view[FACES], &view[WELDED], &view[ORIENT], &view[START], &view[ORDER],
+                          &v_lo, &v_hi, &largest, &view[ROOT], &view[LOCAL]))
         return NULL;
     PyObject *result = NULL;
     int64_t *scratch = NULL;
@@ -514,7 +514,7 @@ __attribute__((target("avx2"))) static int wide_weights(const double *P, const d
  * mikk_corner_weights(positions, normals, faces, start, stop, weights, flt_min, wide, atan_table)
  *
  * weights (3m,) f64 gets the weight of every corner 3f + k of the triangles [start, stop)
- * (corner_weight); wide: four corners at a time where the CPU has AVX (the same bits).
+ * (corner_weight); wide: sixteen corners at a time where the CPU has AVX2 (wide_weights, the same bits).
  */
 PyObject *mikk_corner_weights(PyObject *self, PyObject *args)
 {
