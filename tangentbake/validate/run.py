@@ -234,17 +234,20 @@ def _component(document, primitive_json: dict, semantic: str) -> str:
     return "FLOAT"
 
 
-def _image_label(document, index: int):
-    """(label, the view's ImageSource) of images[index] (gltf/material.py)."""
+def _image_label(document, index: int) -> tuple[str, str | None, bytes | None, Path | None]:
+    """(label, MIME type, embedded bytes or None, file path or None) of images[index], through
+    gltf/material.py (the MIME type from the bytes, else the declared one; validate's overlay
+    reads the maps the same way)."""
     import urllib.parse
 
     from ..gltf.material import image_source
 
     source = image_source(document, index)
     if source.kind == "file":
-        return urllib.parse.unquote(source.uri), source
+        return urllib.parse.unquote(source.uri), source.mime(), None, source.path
     name = f" '{source.name}'" if source.name else ""
-    return f"images[{index}]{name} " + ("(embedded)" if source.kind == "view" else "(data URI)"), source
+    label = f"images[{index}]{name} " + ("(embedded)" if source.kind == "view" else "(data URI)")
+    return label, source.mime(), source.data, None
 
 
 def _missing_resources(path: Path) -> tuple[list, list]:
@@ -401,7 +404,7 @@ def _texcoord_conflicts(report, material, texcoord: int, material_pointer: str, 
     normalTexture (each slot's set after KHR_texture_transform's texCoord override)."""
     from ..gltf import material as view
 
-    for slot in (view.CLEARCOAT_NORMAL_SLOT, view.ANISOTROPY_SLOT):
+    for slot in (slot for slot in view.TANGENT_SLOTS if slot != view.NORMAL_SLOT):
         info = view.texture_info(material, slot)
         if info is not None and view.texcoord(info) != texcoord:
             report.findings.append(
@@ -430,10 +433,9 @@ def _tangent_checks(primitive: Primitive, options, document, primitive_json, poi
 def _validate_gltf_image(report: FileReport, document, image_index: int, image_users: list, options: ValidateOptions):
     pointer = f"/images/{image_index}"
     try:
-        label, source = _image_label(document, image_index)
-        data, target = source.data, source.path
+        label, mime, data, target = _image_label(document, image_index)
         # the bytes' type, else the declared one, else the one the texture's extension implies
-        mime = source.mime() or next((m for _, _, m in image_users if m), None)
+        mime = mime or next((m for _, _, m in image_users if m), None)
         if data is not None and sniff_suffix(data) == ".ktx2":  # a KTX2 too short for image_mime
             mime = "image/ktx2"
         if mime in UNREADABLE_MIME:
