@@ -345,20 +345,30 @@ SNIFF_BYTES = 1 << 16  # enough for image_mime to reach a JPEG's frame marker pa
 def image_name(document, index: int) -> str | None:
     """images[index]'s name when it has a non-empty one."""
     image = _entry(document, "images", index)
-    name = image.get("name") if image is not None else None
+    return _name(image) if image is not None else None
+
+
+def _name(image: dict) -> str | None:
+    name = image.get("name")
     return name if isinstance(name, str) and name else None
 
 
 def image_source(document, index: int, what: str | None = None) -> ImageSource:
     """images[index] as an :class:`ImageSource` (``what`` names it in errors; default
     ``images[index]``). A missing image or one with neither a bufferView nor a uri is an error."""
-    from .document import buffer_view_bytes, decode_data_uri, resolve_uri
-
-    what = what or f"images[{index}]"
     image = _entry(document, "images", index)
     if image is None:
         raise document.fail(f"images[{index}] does not exist")
-    name = image_name(document, index)
+    return entry_source(document, image, index, what)
+
+
+def entry_source(document, image: dict, index: int, what: str | None = None) -> ImageSource:
+    """:func:`image_source` of an image entry ``image`` (the writer's output entries, whose URIs
+    still resolve against the input ``document``)."""
+    from .document import buffer_view_bytes, decode_data_uri, resolve_uri
+
+    what = what or f"images[{index}]"
+    name = _name(image)
     mime = image.get("mimeType") if isinstance(image.get("mimeType"), str) else None
     if isinstance(image.get("bufferView"), int):
         view = image["bufferView"]

@@ -53,10 +53,8 @@ from .document import (
     COMPONENT_DTYPES,
     GltfDocument,
     buffer_view_bytes,
-    decode_data_uri,
     quantize,
     read_accessor,
-    read_file_bytes,
     resolve_uri,
     uri_relative_path,
 )
@@ -418,23 +416,23 @@ def _place_images(
         if uri is None:
             continue
         what = f"image {index}"
-        if uri.startswith("data:"):
-            if kind == ".glb":  # a data: URI inside a GLB is legal but the validator warns: embed it
-                data = decode_data_uri(document, uri, what)
-                _embed(builder, document, image, data, f"{what} (a data: URI)")
-                found.extend(repair.image_findings(data, f"/images/{index}", f"{what} (a data: URI)"))
-            else:
-                repair.repair_data_uri(image, index, image_mime, found)
+        if uri.startswith("data:") and kind != ".glb":
+            repair.repair_data_uri(image, index, image_mime, found)
             continue
-        source = resolve_uri(document, uri, what)
+        entry = material_view.entry_source(document, image, index, what)  # its URI resolves against the input
+        if entry.kind == "data":  # a data: URI inside a GLB is legal but the validator warns: embed it
+            _embed(builder, document, image, entry.data, f"{what} (a data: URI)")
+            found.extend(repair.image_findings(entry.data, f"/images/{index}", f"{what} (a data: URI)"))
+            continue
+        source = entry.path
         if not source.is_file():  # only with allow_missing where images could not be dropped
             continue
         if kind == ".glb":
-            data = read_file_bytes(document, source, what)
+            data = entry.read(document, what)
             _embed(builder, document, image, data, f"{what} file '{source.name}'")
             found.extend(repair.image_findings(data, f"/images/{index}", f"{what} file '{source.name}'"))
             continue
-        data = read_file_bytes(document, source, what)
+        data = entry.read(document, what)
         repair.repair_declared_mime(image, image_mime(data))
         found.extend(repair.image_findings(data, f"/images/{index}", f"image {index} file '{source.name}'"))
         destination, folders = copy_destination(out_dir, uri_relative_path(document, uri, what), uri, out_path)
