@@ -505,8 +505,54 @@ class BatchRunner:
             self.progress.message(text)
 
     def _plan(self, mine, out_of, options_of, manifest):
-        # Two inputs that map to one output (x.obj and x.ply -> x.glb) cannot both be written.
-        # A pair writes its map and its mesh: either may meet another's output.
+        """(the tasks to run, the plan of each: why it runs, its hashes and options); the inputs
+        that cannot run (collisions, ambiguous pairs) fail now, the unchanged ones are recorded."""
+        by_output, colliding, ambiguous = self._collisions(mine, out_of)
+        prints = self._fingerprints([r for r in mine if r not in colliding and r not in ambiguous], manifest)
+        # flat options and their hash, once per distinct options object (the resolver returns one
+        # object per set of matching overrides)
+        keyed: dict[int, tuple] = {}
+        tasks, plan = [], {}
+        for relative in mine:
+            pair = self.pairs.get(relative)
+            if relative in colliding or relative in ambiguous:
+                self._fail_unplannable(relative, pair, out_of, by_output, relative in colliding, manifest)
+                continue
+            options = options_of[relative]
+            map_options = None
+            if pair is None:
+                known = keyed.get(id(options))
+                if known is None or known[0] is not options:
+                    flat = flat_options(options)
+                    known = keyed[id(options)] = (options, flat, options_hash(flat, self.options, self.validate_settings))
+                _, flat, key = known
+            else:
+                map_options, flat = self._pair_options(relative, options)
+                # The members' roles and the outputs' names are part of what decides the bytes
+                # (the .glb embeds the map's name).
+                roles = {"high": pair.high, "cage": pair.cage, "map": pair.map, "mesh": pair.mesh}
+                key = options_hash({**flat, "pair": roles}, self.options, self.validate_settings)
+            input_hash, inputs = prints[relative]
+            entry = manifest.entries.get(relative)
+            reason = self._change(entry, input_hash, key)
+            if reason is None:
+                self._unchanged(relative, entry, inputs, input_hash, flat, out_of[relative], manifest)
+                continue
+            plan[relative] = {
+                "reason": reason,
+                "input_hash": input_hash,
+                "inputs": inputs,
+                "options_hash": key,
+                "flat": flat,
+                "output": out_of[relative],
+            }
+            tasks.append(self._task(relative, pair, options, map_options, out_of[relative]))
+        return tasks, plan
+
+    def _collisions(self, mine, out_of):
+        """(inputs of each output, inputs whose output another input writes too, pairs whose
+        members are ambiguous). Two inputs that map to one output (x.obj and x.ply -> x.glb)
+        cannot both be written; a pair writes its map and its mesh: either may meet another's output."""
         by_output: dict[str, list[str]] = {}
         for relative in mine:
             pair = self.pairs.get(relative)
@@ -514,9 +560,10 @@ class BatchRunner:
                 by_output.setdefault(output, []).append(relative)
         colliding = {r for group in by_output.values() if len(group) > 1 for r in group}
         ambiguous = {r for r, pair in self.pairs.items() if pair.error is not None and r not in colliding}
-        if colliding or ambiguous:
-            from .worker import error_record
+        return by_output, colliding, ambiguous
 
+    def _fingerprints(self, candidates, manifest) -> dict:
+        """(input hash, inputs' stats) of each candidate input."""
         from .hashing import fingerprint as compute
         from .hashing import pair_fingerprint, reference_time, unchanged
 
@@ -534,7 +581,6 @@ class BatchRunner:
                 return pair_fingerprint(source, self.pairs[relative].members, cached_inputs(relative), rehash, reference)
             return compute(source, relative, cached_inputs(relative), rehash, reference)
 
-        candidates = [r for r in mine if r not in colliding and r not in ambiguous]
         # The status first: an input whose every file has its recorded settled status is
         # decided without reading a byte (a no-change run is one stat per file). A pair's
         # members are found again every run, so pairs always go through pair_fingerprint.
@@ -554,147 +600,93 @@ class BatchRunner:
                 prints.update(zip(rest, pool.map(fingerprint, rest)))
         else:
             prints.update((relative, fingerprint(relative)) for relative in rest)
+        return prints
 
-        # flat options and their hash, once per distinct options object (the resolver returns one
-        # object per set of matching overrides)
-        keyed: dict[int, tuple] = {}
+    def _fail_unplannable(self, relative, pair, out_of, by_output, collides: bool, manifest) -> None:
+        """Fail an input whose output another input writes too, or a pair with ambiguous members."""
+        from .worker import error_record
 
-        tasks, plan = [], {}
-        for relative in mine:
-            pair = self.pairs.get(relative)
-            if relative in colliding:
-                mine_out = pair.outputs if pair is not None else [out_of[relative]]
-                shared = next(o for o in mine_out if len(by_output[o]) > 1)
-                others = [r for r in by_output[shared] if r != relative]
-                self._fail_now(
-                    relative,
-                    out_of[relative],
-                    manifest,
-                    error_record(
-                        "collision",
-                        f"{self.source / relative}: its output {shared} is also the output of "
-                        f"{', '.join(others)}; rename one of them or --exclude it",
-                        2,
-                    ),
-                )
-                continue
-            if relative in ambiguous:
-                self._fail_now(
-                    relative,
-                    out_of[relative],
-                    manifest,
-                    error_record(PAIRING_ERROR, f"{self.source / relative}: {pair.error}", 2),
-                )
-                continue
-            options = options_of[relative]
-            if pair is None:
-                known = keyed.get(id(options))
-                if known is None or known[0] is not options:
-                    flat = flat_options(options)
-                    known = keyed[id(options)] = (options, flat, options_hash(flat, self.options, self.validate_settings))
-                _, flat, key = known
-            else:
-                map_options, flat = self._pair_options(relative, options)
-                # The members' roles and the outputs' names are part of what decides the bytes
-                # (the .glb embeds the map's name).
-                roles = {"high": pair.high, "cage": pair.cage, "map": pair.map, "mesh": pair.mesh}
-                key = options_hash({**flat, "pair": roles}, self.options, self.validate_settings)
-            input_hash, inputs = prints[relative]
-            entry = manifest.entries.get(relative)
-            if entry is None:
-                reason = "new"
-            elif entry.get("input_hash") != input_hash:
-                reason = "input changed"
-            elif entry.get("options_hash") != key:
-                reason = "options changed"
-            elif not _outputs_intact(self.output, entry.get("outputs", {})):
-                reason = "output missing or modified"
-            elif self.options.force:
-                reason = "forced"
-            elif entry.get("status") == "failed":
-                # Same bytes, same options, same tool: the same failure, without redoing it.
-                if entry.get("inputs") != inputs:
-                    manifest.set(relative, {**entry, "inputs": inputs})  # refreshed stats only
-                self._record(
-                    {
-                        "type": "file",
-                        "path": relative,
-                        "status": "failed",
-                        "reason": "unchanged",
-                        "cached": True,
-                        "output": out_of[relative],
-                        "files": [],
-                        "error": entry["error"],
-                        "options": flat,
-                        "counts": None,
-                        "timings": None,
-                        "input_hash": input_hash,
-                    }
-                )
-                self._message(
-                    f"tangentbake: {entry['error']['code']}: {entry['error']['message']} (unchanged since the last run)"
-                )
-                continue
-            else:
-                if entry.get("inputs") != inputs:
-                    manifest.set(relative, {**entry, "inputs": inputs})  # refreshed stats only
-                self._record(
-                    {
-                        "type": "file",
-                        "path": relative,
-                        "status": "skipped",
-                        "reason": "unchanged",
-                        "output": out_of[relative],
-                        "files": sorted(entry.get("outputs", {})),
-                        "error": None,
-                        "options": flat,
-                        "counts": entry.get("counts"),
-                        "timings": None,
-                        "input_hash": input_hash,
-                    }
-                )
-                continue
-            plan[relative] = {
-                "reason": reason,
-                "input_hash": input_hash,
-                "inputs": inputs,
-                "options_hash": key,
-                "flat": flat,
-                "output": out_of[relative],
-            }
-            if pair is not None:
-                tasks.append(
-                    {
-                        "kind": "pair",
-                        "relative": relative,
-                        "source": str(self.source / relative),
-                        "high": str(self.source / pair.high),
-                        "output": str(self.output / out_of[relative]),
-                        "map_output": str(self.output / pair.map),
-                        "mesh_output": None if pair.mesh is None else str(self.output / pair.mesh),
-                        "out_root": str(self.output),
-                        "map_options": map_options,
-                        # validate checks a mesh and its maps; an object-space map alone is not one
-                        "validate": self.validate_settings if pair.mesh is not None else None,
-                        "durable": bool(self.options.scheduler),
-                    }
-                )
-                continue
-            tasks.append(
-                {
-                    "relative": relative,
-                    "source": str(self.source / relative),
-                    "output": str(self.output / out_of[relative]),
-                    "out_root": str(self.output),
-                    "options": options,
-                    "validate": self.validate_settings,
-                    # Local workers skip the fsync of each output; the whole folder is flushed once
-                    # before the manifest is compacted (_run). Cluster workers write on other
-                    # machines, where our flush cannot reach, so they fsync every file.
-                    "durable": bool(self.options.scheduler),
-                }
+        if collides:
+            mine_out = pair.outputs if pair is not None else [out_of[relative]]
+            shared = next(o for o in mine_out if len(by_output[o]) > 1)
+            others = [r for r in by_output[shared] if r != relative]
+            error = error_record(
+                "collision",
+                f"{self.source / relative}: its output {shared} is also the output of "
+                f"{', '.join(others)}; rename one of them or --exclude it",
+                2,
             )
-        return tasks, plan
+        else:
+            error = error_record(PAIRING_ERROR, f"{self.source / relative}: {pair.error}", 2)
+        self._fail_now(relative, out_of[relative], manifest, error)
+
+    def _change(self, entry, input_hash, key) -> str | None:
+        """Why an input runs again (its manifest ``entry``, None if new), or None when it need not."""
+        if entry is None:
+            return "new"
+        if entry.get("input_hash") != input_hash:
+            return "input changed"
+        if entry.get("options_hash") != key:
+            return "options changed"
+        if not _outputs_intact(self.output, entry.get("outputs", {})):
+            return "output missing or modified"
+        if self.options.force:
+            return "forced"
+        return None
+
+    def _unchanged(self, relative, entry, inputs, input_hash, flat, output, manifest) -> None:
+        """Record an input that need not run: skipped, or its earlier failure again (same bytes,
+        same options, same tool: the same failure, without redoing it)."""
+        if entry.get("inputs") != inputs:
+            manifest.set(relative, {**entry, "inputs": inputs})  # refreshed stats only
+        failed = entry.get("status") == "failed"
+        record = {"type": "file", "path": relative, "status": "failed" if failed else "skipped", "reason": "unchanged"}
+        if failed:
+            record["cached"] = True
+        record.update(
+            {
+                "output": output,
+                "files": [] if failed else sorted(entry.get("outputs", {})),
+                "error": entry["error"] if failed else None,
+                "options": flat,
+                "counts": None if failed else entry.get("counts"),
+                "timings": None,
+                "input_hash": input_hash,
+            }
+        )
+        self._record(record)
+        if failed:
+            self._message(f"tangentbake: {entry['error']['code']}: {entry['error']['message']} (unchanged since the last run)")
+
+    def _task(self, relative, pair, options, map_options, output) -> dict:
+        """What a worker is handed for one input (worker.run_task)."""
+        if pair is not None:
+            return {
+                "kind": "pair",
+                "relative": relative,
+                "source": str(self.source / relative),
+                "high": str(self.source / pair.high),
+                "output": str(self.output / output),
+                "map_output": str(self.output / pair.map),
+                "mesh_output": None if pair.mesh is None else str(self.output / pair.mesh),
+                "out_root": str(self.output),
+                "map_options": map_options,
+                # validate checks a mesh and its maps; an object-space map alone is not one
+                "validate": self.validate_settings if pair.mesh is not None else None,
+                "durable": bool(self.options.scheduler),
+            }
+        return {
+            "relative": relative,
+            "source": str(self.source / relative),
+            "output": str(self.output / output),
+            "out_root": str(self.output),
+            "options": options,
+            "validate": self.validate_settings,
+            # Local workers skip the fsync of each output; the whole folder is flushed once
+            # before the manifest is compacted (_run). Cluster workers write on other
+            # machines, where our flush cannot reach, so they fsync every file.
+            "durable": bool(self.options.scheduler),
+        }
 
     # ------------------------------------------------------------------ running
 
