@@ -320,3 +320,38 @@ def test_same_bytes_without_the_compiled_kernels_and_numpy_simd(tmp_path, source
     command = [sys.executable, "-m", "tangentbake", "bake", str(source), "-o", str(tmp_path / "there.glb"), "-q"]
     subprocess.run(command, env=env, check=True, capture_output=True, timeout=300)
     assert (tmp_path / "here.glb").read_bytes() == (tmp_path / "there.glb").read_bytes()
+
+
+def test_every_packaged_normal_map_of_a_stage_is_read(tmp_path, monkeypatch):
+    """Two materials with normal maps inside the package: each gets its own image."""
+    from tangentbake.ingest import usd
+
+    monkeypatch.setattr(usd, "packaged_image", lambda path, authored, resolved: (f"image of {authored}".encode(), None))
+    quad = {
+        "path": "/quad",
+        "name": "quad",
+        "points": np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], dtype=np.float64),
+        "counts": np.array([4]),
+        "indices": np.array([0, 1, 2, 3]),
+        "normals": None,
+        "uv_sets": [],
+        "subsets": [],
+        "world": np.eye(4),
+        "xforms": [],
+        "left_handed": False,
+        "holes": None,
+        "subdivision": "none",
+    }
+    materials = {
+        f"/{name}": {"name": name, "normal": (f"{name}.png", f"pack.usdz[{name}.png]"), "varname": None, "packaged": True}
+        for name in ("a", "b")
+    }
+    data = {
+        "up": "Y",
+        "meters": 1.0,
+        "materials": materials,
+        "meshes": [{**quad, "material": "/a"}, {**quad, "path": "/q2", "material": "/b"}],
+    }
+    asset = usd._asset(str(tmp_path / "pack.usdz"), data)
+    images = [material.normal_image for material in asset.scene.materials]
+    assert images == [b"image of a.png", b"image of b.png"]
