@@ -1,4 +1,5 @@
-"""A material's textures, resolved one way for every stage (validate, preview, batch, convert).
+"""The one typed view over a glTF's materials, textures and images, for every stage (validate,
+preview, convert, bake-map, the reader and the writer, bake's and batch's dependency lists).
 
 * :func:`texture_sources`: the images a texture can show — its core ``source`` (PNG/JPEG, which
   every viewer decodes) first, then the images of extensions (KHR_texture_basisu,
@@ -21,12 +22,15 @@
   such as ``KHR_materials_clearcoat.clearcoatNormalTexture``; :data:`TANGENT_SLOTS` are the
   slots that need a tangent frame), :func:`texture_of`, :func:`sampler_of`,
   :func:`normal_map_images`.
-* :func:`image_source`: an image's bytes or file. The spec allows exactly one of ``bufferView``
-  and ``uri`` (the document checker refuses both); the view takes ``bufferView`` when present,
-  else a ``data:`` URI, else a file URI resolved inside the asset's folder
+* :func:`image_source` (:func:`entry_source` for an entry of a tree being written,
+  :func:`image_path` for the file alone): an image's bytes or file. The spec allows exactly one of
+  ``bufferView`` and ``uri`` (the document checker refuses both); the view takes ``bufferView``
+  when present, else a ``data:`` URI, else a file URI resolved inside the asset's folder
   (gltf/document.py's real-path containment). Its MIME type (:meth:`ImageSource.mime`) comes from
   the bytes (io/images.py's ``image_mime``); the declared ``mimeType`` (or the data URI's media
   type) only when the bytes say nothing.
+* For the trees the writer builds: :func:`images_of` (the entries it edits in place),
+  :func:`add_image_texture`, :func:`add_material`; the lookups above take such a tree too.
 * :data:`NORMAL_TEXTURE_GREEN`: the green convention of every glTF normalTexture. A material
   does not name one: the glTF spec fixes tangent-space normal textures to +Y up (OpenGL green).
 * :func:`external_uris` / :func:`dependencies`: the files (buffers and images) a glTF's JSON
@@ -35,7 +39,8 @@
 
 Every stage reads materials, textures and images through these functions; only the document
 checker (gltf/document.py) and the writer's repairs (gltf/repair.py) read that JSON directly,
-since they check the JSON itself.
+since they check the JSON itself (and convert/gltf_maps.py edits the images' text spans in
+place, having read them here).
 """
 
 from __future__ import annotations
