@@ -48,8 +48,6 @@ typedef struct {
     double pad;
 } RcTree;
 
-/* 1, or 0 with a ValueError naming `caller`, when a buffer's length is not count * item bytes. */
-int rc_length(const char *caller, const Py_buffer *b, Py_ssize_t count, Py_ssize_t item, const char *name);
 /* Fill *tree from the Bvh's buffers: 1, or 0 with a ValueError naming `caller` if they do not fit.
  * wide: run the traversal's AVX2 version where the CPU has it (the same bits either way). */
 int raycast_tree(RcTree *tree, const char *caller, const Py_buffer *nodes, const Py_buffer *pairs, const Py_buffer *quads,
@@ -70,14 +68,28 @@ int64_t raycast_one(const RcTree *tree, const double *o, const double *d, double
 #define NATIVE_INTERNAL
 #endif
 
-/* 1, or 0 with a ValueError naming the buffer, when its length is not items * itemsize bytes. */
-static inline int check_length(const Py_buffer *b, Py_ssize_t items, Py_ssize_t itemsize, const char *name)
+/* The one length check: 1, or 0 with a ValueError "caller: name has N bytes, expected M", when a
+ * buffer's length is not items * itemsize bytes. */
+static inline int check_length_of(const char *caller, const Py_buffer *b, Py_ssize_t items, Py_ssize_t itemsize, const char *name)
 {
     if (b->len != items * itemsize) {
-        PyErr_Format(PyExc_ValueError, "_native: %s has %zd bytes, expected %zd", name, b->len, items * itemsize);
+        PyErr_Format(PyExc_ValueError, "%s: %s has %zd bytes, expected %zd", caller, name, b->len, items * itemsize);
         return 0;
     }
     return 1;
+}
+
+/* The same check for the kernels whose messages name the module ("_native: ...": _tangents.c,
+ * _validate.c, _fpmath.c). */
+static inline int check_length(const Py_buffer *b, Py_ssize_t items, Py_ssize_t itemsize, const char *name)
+{
+    return check_length_of("_native", b, items, itemsize, name);
+}
+
+/* The name _mikk.c's kernels call it by: check_length_of itself. */
+static inline int rc_length(const char *caller, const Py_buffer *b, Py_ssize_t count, Py_ssize_t item, const char *name)
+{
+    return check_length_of(caller, b, count, item, name);
 }
 
 /* 1, or 0 with a ValueError "caller: what range out of bounds", unless 0 <= start <= stop <= count

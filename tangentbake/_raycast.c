@@ -38,15 +38,6 @@
 
 #define STACK 128 /* more than any tree of 2^31 leaves needs: at most 3 more entries every two levels */
 
-int rc_length(const char *caller, const Py_buffer *b, Py_ssize_t count, Py_ssize_t item, const char *name)
-{
-    if (b->len != count * item) {
-        PyErr_Format(PyExc_ValueError, "%s: %s has %zd bytes, expected %zd", caller, name, b->len, count * item);
-        return 0;
-    }
-    return 1;
-}
-
 typedef struct {
     int kx, ky, kz;
     double ox, oy, oz; /* the origin in (kx, ky, kz) order */
@@ -175,9 +166,11 @@ int raycast_tree(RcTree *tree, const char *caller, const Py_buffer *bnodes, cons
 {
     Py_ssize_t count = bnodes->len / (6 * (Py_ssize_t)sizeof(float));
     Py_ssize_t kept = bindex->len / (Py_ssize_t)sizeof(int64_t);
-    if (!rc_length(caller, bnodes, 6 * count, sizeof(float), "nodes") || !rc_length(caller, bpairs, 6 * (count - 1), sizeof(float), "pairs") ||
-        !rc_length(caller, bquads, 24 * (leaves / 2 > 0 ? leaves / 2 - 1 : 0), sizeof(float), "quads") ||
-        !rc_length(caller, btri, 9 * kept, sizeof(double), "triangles") || !rc_length(caller, bindex, kept, sizeof(int64_t), "index"))
+    if (!check_length_of(caller, bnodes, 6 * count, sizeof(float), "nodes") ||
+        !check_length_of(caller, bpairs, 6 * (count - 1), sizeof(float), "pairs") ||
+        !check_length_of(caller, bquads, 24 * (leaves / 2 > 0 ? leaves / 2 - 1 : 0), sizeof(float), "quads") ||
+        !check_length_of(caller, btri, 9 * kept, sizeof(double), "triangles") ||
+        !check_length_of(caller, bindex, kept, sizeof(int64_t), "index"))
         return 0;
     /* the tree's shape: leaves a power of two, every node stored, at least one triangle a leaf
      * (or none at all) */
@@ -406,31 +399,34 @@ int64_t raycast_one(const RcTree *tree, const double *o, const double *d, double
 
 PyObject *raycast(PyObject *self, PyObject *args)
 {
-    Py_buffer bnodes, bpairs, bquads, btri, bindex, bo, bd, btmax, bhit, bt, bb1, bb2;
+    enum { NODES, PAIRS, QUADS, TRIANGLES, INDEX, ORIGINS, DIRECTIONS, T_MAX, HIT, HIT_T, HIT_B1, HIT_B2, VIEWS };
+    Py_buffer view[VIEWS];
     Py_ssize_t leaves, start, stop;
     double pad;
     int wide = 1;
     (void)self;
-    if (!PyArg_ParseTuple(args, "y*y*y*y*y*ny*y*y*dw*w*w*w*nn|p", &bnodes, &bpairs, &bquads, &btri, &bindex, &leaves, &bo, &bd, &btmax, &pad,
-                          &bhit, &bt, &bb1, &bb2, &start, &stop, &wide))
+    if (!PyArg_ParseTuple(args, "y*y*y*y*y*ny*y*y*dw*w*w*w*nn|p", &view[NODES], &view[PAIRS], &view[QUADS], &view[TRIANGLES],
+                          &view[INDEX], &leaves, &view[ORIGINS], &view[DIRECTIONS], &view[T_MAX], &pad, &view[HIT], &view[HIT_T],
+                          &view[HIT_B1], &view[HIT_B2], &start, &stop, &wide))
         return NULL;
     PyObject *result = NULL;
     const char *caller = "_native.raycast";
     RcTree tree;
-    Py_ssize_t k = btmax.len / (Py_ssize_t)sizeof(double);
-    if (!raycast_tree(&tree, caller, &bnodes, &bpairs, &bquads, &btri, &bindex, leaves, pad, wide) ||
-        !rc_length(caller, &bo, 3 * k, sizeof(double), "origins") || !rc_length(caller, &bd, 3 * k, sizeof(double), "directions") ||
-        !rc_length(caller, &btmax, k, sizeof(double), "t_max") || !rc_length(caller, &bhit, k, sizeof(int64_t), "triangle") ||
-        !rc_length(caller, &bt, k, sizeof(double), "t") || !rc_length(caller, &bb1, k, sizeof(double), "b1") ||
-        !rc_length(caller, &bb2, k, sizeof(double), "b2"))
+    Py_ssize_t k = view[T_MAX].len / (Py_ssize_t)sizeof(double);
+    if (!raycast_tree(&tree, caller, &view[NODES], &view[PAIRS], &view[QUADS], &view[TRIANGLES], &view[INDEX], leaves, pad,
+                      wide) ||
+        !check_length_of(caller, &view[ORIGINS], 3 * k, sizeof(double), "origins") ||
+        !check_length_of(caller, &view[DIRECTIONS], 3 * k, sizeof(double), "directions") ||
+        !check_length_of(caller, &view[T_MAX], k, sizeof(double), "t_max") ||
+        !check_length_of(caller, &view[HIT], k, sizeof(int64_t), "triangle") ||
+        !check_length_of(caller, &view[HIT_T], k, sizeof(double), "t") ||
+        !check_length_of(caller, &view[HIT_B1], k, sizeof(double), "b1") ||
+        !check_length_of(caller, &view[HIT_B2], k, sizeof(double), "b2"))
         goto done;
-    if (start < 0 || stop > k || start > stop) {
-        PyErr_SetString(PyExc_ValueError, "_native.raycast: ray range out of bounds");
-        goto done;
-    }
-    const double *O = bo.buf, *D = bd.buf, *TM = btmax.buf;
-    int64_t *hit = bhit.buf;
-    double *out_t = bt.buf, *out_b1 = bb1.buf, *out_b2 = bb2.buf;
+    if (!check_range(caller, "ray", start, stop, k)) goto done;
+    const double *O = view[ORIGINS].buf, *D = view[DIRECTIONS].buf, *TM = view[T_MAX].buf;
+    int64_t *hit = view[HIT].buf;
+    double *out_t = view[HIT_T].buf, *out_b1 = view[HIT_B1].buf, *out_b2 = view[HIT_B2].buf;
 
     Py_BEGIN_ALLOW_THREADS
 #if defined(RC_WIDE)
@@ -444,18 +440,7 @@ PyObject *raycast(PyObject *self, PyObject *args)
     result = Py_None;
     Py_INCREF(result);
 done:
-    PyBuffer_Release(&bnodes);
-    PyBuffer_Release(&bpairs);
-    PyBuffer_Release(&bquads);
-    PyBuffer_Release(&btri);
-    PyBuffer_Release(&bindex);
-    PyBuffer_Release(&bo);
-    PyBuffer_Release(&bd);
-    PyBuffer_Release(&btmax);
-    PyBuffer_Release(&bhit);
-    PyBuffer_Release(&bt);
-    PyBuffer_Release(&bb1);
-    PyBuffer_Release(&bb2);
+    release_views(view, VIEWS);
     return result;
 }
 
@@ -527,15 +512,18 @@ static void rc_split(const double *sums, int64_t *p, Py_ssize_t kept, Py_ssize_t
 
 PyObject *raycast_partition(PyObject *self, PyObject *args)
 {
-    Py_buffer bsums, bperm;
+    enum { SUMS, PERM, VIEWS };
+    Py_buffer view[VIEWS];
     Py_ssize_t leaves, first, count;
     int whole;
     (void)self;
-    if (!PyArg_ParseTuple(args, "y*nw*nnp", &bsums, &leaves, &bperm, &first, &count, &whole)) return NULL;
+    if (!PyArg_ParseTuple(args, "y*nw*nnp", &view[SUMS], &leaves, &view[PERM], &first, &count, &whole)) return NULL;
     PyObject *result = NULL;
-    Py_ssize_t kept = bsums.len / (3 * (Py_ssize_t)sizeof(double));
-    if (!rc_length("_native.raycast_partition", &bsums, 3 * kept, sizeof(double), "sums") ||
-        !rc_length("_native.raycast_partition", &bperm, kept, sizeof(int64_t), "perm")) goto done;
+    const char *caller = "_native.raycast_partition";
+    Py_ssize_t kept = view[SUMS].len / (3 * (Py_ssize_t)sizeof(double));
+    if (!check_length_of(caller, &view[SUMS], 3 * kept, sizeof(double), "sums") ||
+        !check_length_of(caller, &view[PERM], kept, sizeof(int64_t), "perm"))
+        goto done;
     if (leaves < 1 || leaves > ((Py_ssize_t)1 << 31) || (leaves & (leaves - 1)) != 0 || kept > ((Py_ssize_t)1 << 31) ||
         (kept < leaves && !(kept == 0 && leaves == 1))) {
         PyErr_SetString(PyExc_ValueError, "_native.raycast_partition: leaves must be a power of two, at most the triangles");
@@ -546,22 +534,21 @@ PyObject *raycast_partition(PyObject *self, PyObject *args)
         PyErr_SetString(PyExc_ValueError, "_native.raycast_partition: not a node of the tree");
         goto done;
     }
-    const int64_t *check = bperm.buf;
+    const int64_t *check = view[PERM].buf;
     Py_ssize_t s = first * kept / leaves, e = (first + count) * kept / leaves;
     for (Py_ssize_t i = s; i < e; i++)
         if (check[i] < 0 || check[i] >= kept) {
             PyErr_SetString(PyExc_IndexError, "_native.raycast_partition: the order holds a triangle outside the sums");
             goto done;
         }
-    const double *sums = bsums.buf;
-    int64_t *p = bperm.buf;
+    const double *sums = view[SUMS].buf;
+    int64_t *p = view[PERM].buf;
     Py_BEGIN_ALLOW_THREADS
     if (kept) rc_split(sums, p, kept, leaves, first, count, whole);
     Py_END_ALLOW_THREADS
     result = Py_None;
     Py_INCREF(result);
 done:
-    PyBuffer_Release(&bsums);
-    PyBuffer_Release(&bperm);
+    release_views(view, VIEWS);
     return result;
 }
