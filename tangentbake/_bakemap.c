@@ -40,42 +40,46 @@ static inline double bm_scale(double *v)
 
 PyObject *bakemap_shade(PyObject *self, PyObject *args)
 {
-    Py_buffer bnodes, bpairs, bquads, btri, bindex, bfaces, bnormals, btriangle, bweights, bcorners, bw, bout, bhit, bsingular;
+    /* NO_FRAME: the samples' singular flags (the Python threshold's name stays out of the code) */
+    enum { NODES, PAIRS, QUADS, TRIANGLES, INDEX, HIGH_FACES, HIGH_NORMALS, TRIANGLE, WEIGHTS, CORNERS, W, OUT, HIT, NO_FRAME,
+           VIEWS };
+    Py_buffer view[VIEWS];
     Py_ssize_t leaves, columns, start, stop;
     double pad, distance, t_max, singular_ratio;
     int cage, tangent_space, wide = 1;
     (void)self;
-    if (!PyArg_ParseTuple(args, "y*y*y*y*y*ndy*y*y*y*y*ny*ddppdw*w*w*nn|p", &bnodes, &bpairs, &bquads, &btri, &bindex, &leaves, &pad,
-                          &bfaces, &bnormals, &btriangle, &bweights, &bcorners, &columns, &bw, &distance, &t_max, &cage,
-                          &tangent_space, &singular_ratio, &bout, &bhit, &bsingular, &start, &stop, &wide))
+    if (!PyArg_ParseTuple(args, "y*y*y*y*y*ndy*y*y*y*y*ny*ddppdw*w*w*nn|p", &view[NODES], &view[PAIRS], &view[QUADS],
+                          &view[TRIANGLES], &view[INDEX], &leaves, &pad, &view[HIGH_FACES], &view[HIGH_NORMALS], &view[TRIANGLE],
+                          &view[WEIGHTS], &view[CORNERS], &columns, &view[W], &distance, &t_max, &cage, &tangent_space,
+                          &singular_ratio, &view[OUT], &view[HIT], &view[NO_FRAME], &start, &stop, &wide))
         return NULL;
     PyObject *result = NULL;
     const char *caller = "_native.bakemap_shade";
     RcTree tree;
-    Py_ssize_t k = btriangle.len / (Py_ssize_t)sizeof(int64_t);
-    Py_ssize_t m = bw.len / (Py_ssize_t)sizeof(double);
-    Py_ssize_t f = bfaces.len / (3 * (Py_ssize_t)sizeof(int64_t));
-    Py_ssize_t nv = bnormals.len / (3 * (Py_ssize_t)sizeof(double));
+    Py_ssize_t k = view[TRIANGLE].len / (Py_ssize_t)sizeof(int64_t);
+    Py_ssize_t m = view[W].len / (Py_ssize_t)sizeof(double);
+    Py_ssize_t f = view[HIGH_FACES].len / (3 * (Py_ssize_t)sizeof(int64_t));
+    Py_ssize_t nv = view[HIGH_NORMALS].len / (3 * (Py_ssize_t)sizeof(double));
     if (columns < (cage ? 12 : 9)) {
         PyErr_Format(PyExc_ValueError, "%s: %zd corner attributes, expected at least %d", caller, columns, cage ? 12 : 9);
         goto done;
     }
-    if (!raycast_tree(&tree, caller, &bnodes, &bpairs, &bquads, &btri, &bindex, leaves, pad, wide) ||
-        !rc_length(caller, &bfaces, 3 * f, sizeof(int64_t), "high_faces") ||
-        !rc_length(caller, &bnormals, 3 * nv, sizeof(double), "high_normals") ||
-        !rc_length(caller, &btriangle, k, sizeof(int64_t), "triangle") || !rc_length(caller, &bweights, 3 * k, sizeof(double), "weights") ||
-        !rc_length(caller, &bcorners, 3 * columns * m, sizeof(double), "corners") || !rc_length(caller, &bw, m, sizeof(double), "w") ||
-        !rc_length(caller, &bout, 3 * k, sizeof(double), "out") || !rc_length(caller, &bhit, k, 1, "hit") ||
-        !rc_length(caller, &bsingular, k, 1, "singular"))
+    if (!raycast_tree(&tree, caller, &view[NODES], &view[PAIRS], &view[QUADS], &view[TRIANGLES], &view[INDEX], leaves, pad,
+                      wide) ||
+        !check_length_of(caller, &view[HIGH_FACES], 3 * f, sizeof(int64_t), "high_faces") ||
+        !check_length_of(caller, &view[HIGH_NORMALS], 3 * nv, sizeof(double), "high_normals") ||
+        !check_length_of(caller, &view[TRIANGLE], k, sizeof(int64_t), "triangle") ||
+        !check_length_of(caller, &view[WEIGHTS], 3 * k, sizeof(double), "weights") ||
+        !check_length_of(caller, &view[CORNERS], 3 * columns * m, sizeof(double), "corners") ||
+        !check_length_of(caller, &view[W], m, sizeof(double), "w") ||
+        !check_length_of(caller, &view[OUT], 3 * k, sizeof(double), "out") ||
+        !check_length_of(caller, &view[HIT], k, 1, "hit") || !check_length_of(caller, &view[NO_FRAME], k, 1, "singular"))
         goto done;
-    if (start < 0 || stop > k || start > stop) {
-        PyErr_Format(PyExc_ValueError, "%s: sample range out of bounds", caller);
-        goto done;
-    }
-    const int64_t *faces = bfaces.buf, *triangle = btriangle.buf;
-    const double *normals = bnormals.buf, *weights = bweights.buf, *corners = bcorners.buf, *w = bw.buf;
-    double *out = bout.buf;
-    char *hit_out = bhit.buf, *singular_out = bsingular.buf;
+    if (!check_range(caller, "sample", start, stop, k)) goto done;
+    const int64_t *faces = view[HIGH_FACES].buf, *triangle = view[TRIANGLE].buf;
+    const double *normals = view[HIGH_NORMALS].buf, *weights = view[WEIGHTS].buf, *corners = view[CORNERS].buf, *w = view[W].buf;
+    double *out = view[OUT].buf;
+    char *hit_out = view[HIT].buf, *singular_out = view[NO_FRAME].buf;
     int bad = 0; /* 1: a LOW triangle out of range, 2: a HIGH face or vertex */
 
     Py_BEGIN_ALLOW_THREADS
@@ -166,19 +170,6 @@ PyObject *bakemap_shade(PyObject *self, PyObject *args)
     result = Py_None;
     Py_INCREF(result);
 done:
-    PyBuffer_Release(&bnodes);
-    PyBuffer_Release(&bpairs);
-    PyBuffer_Release(&bquads);
-    PyBuffer_Release(&btri);
-    PyBuffer_Release(&bindex);
-    PyBuffer_Release(&bfaces);
-    PyBuffer_Release(&bnormals);
-    PyBuffer_Release(&btriangle);
-    PyBuffer_Release(&bweights);
-    PyBuffer_Release(&bcorners);
-    PyBuffer_Release(&bw);
-    PyBuffer_Release(&bout);
-    PyBuffer_Release(&bhit);
-    PyBuffer_Release(&bsingular);
+    release_views(view, VIEWS);
     return result;
 }
