@@ -32,6 +32,7 @@ from multiprocessing.connection import Connection, wait
 from pathlib import Path
 
 from ..errors import InternalError
+from ..io.children import signal_name
 from .worker import error_record
 
 
@@ -69,13 +70,6 @@ def worker_environment() -> dict:
     package_root = str(Path(__file__).resolve().parent.parent.parent)
     env["PYTHONPATH"] = package_root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     return env
-
-
-def _signal_name(number: int) -> str:
-    try:
-        return signal.Signals(number).name
-    except ValueError:
-        return f"signal {number}"
 
 
 class Zygote:
@@ -247,14 +241,14 @@ class ForkedWorker:
         zygote_code = self.zygote.process.poll()
         if status is None and zygote_code is not None:
             how = "died with the zygote process that forked it, which " + (
-                f"was killed by {_signal_name(-zygote_code)}" if zygote_code < 0 else f"exited with status {zygote_code}"
+                f"was killed by {signal_name(-zygote_code)}" if zygote_code < 0 else f"exited with status {zygote_code}"
             )
         elif status is None:
             how = "ended (exit status unknown)"
         else:
             code = os.waitstatus_to_exitcode(status)
             if code < 0:
-                how = f"was killed by {_signal_name(-code)}"
+                how = f"was killed by {signal_name(-code)}"
                 if self.max_memory and -code in (signal.SIGKILL, signal.SIGSEGV, signal.SIGABRT, signal.SIGBUS):
                     how += " (possibly out of memory under --max-memory)"
             else:

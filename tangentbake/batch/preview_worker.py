@@ -37,14 +37,15 @@ def _normal_pixels(path: Path):
     if not is_gltf(path):
         return None
     from .. import ingest
+    from ..gltf.material import NORMAL_SLOT, materials, texture_info
     from ..preview.scene import _TextureLoader
 
     document = ingest.load(path).gltf
     if document is None:
         return None
     images: dict = {}
-    for material in document.list("materials"):
-        info = material.get("normalTexture") if isinstance(material, dict) else None
+    for material in materials(document):
+        info = texture_info(material, NORMAL_SLOT)
         texture = _TextureLoader(document, images).texture(info, False, "normalTexture") if info else None
         if texture is not None:
             return images[texture[0]]

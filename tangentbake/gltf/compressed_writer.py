@@ -32,8 +32,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..arrays import column_bounds
 from . import compression
 from .document import COMPONENT_DTYPES, TYPE_SIZES, GltfDocument, element_size
+from .material import images_of
 
 FLOAT = 5126
 ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER = 34962, 34963
@@ -127,8 +129,9 @@ def _materialize(builder, document: GltfDocument, index: int, target: int, done:
         # decoded ones.
         kind = float if data.dtype.kind == "f" else int
         rows = data.reshape(len(data), -1)
-        accessor["min"] = [kind(x) for x in rows.min(axis=0)]
-        accessor["max"] = [kind(x) for x in rows.max(axis=0)]
+        low, high = column_bounds(rows)
+        accessor["min"] = [kind(x) for x in low]
+        accessor["max"] = [kind(x) for x in high]
 
 
 # --- reading the output's own accessors ----------------------------------------------------------
@@ -268,8 +271,9 @@ def _encode_draco_primitive(builder, primitive: dict) -> None:
         accessor = {"componentType": FLOAT, "count": count, "type": old["type"]}
         if semantic == "POSITION":
             points = np.asarray(decoded.points, dtype=np.float32).reshape(count, 3)
-            accessor["min"] = [float(x) for x in points.min(axis=0)]
-            accessor["max"] = [float(x) for x in points.max(axis=0)]
+            low, high = column_bounds(points)
+            accessor["min"] = [float(x) for x in low]
+            accessor["max"] = [float(x) for x in high]
         accessors.append(accessor)
         attributes[semantic] = len(accessors) - 1
     index_type = 5123 if count <= 65535 else 5125
@@ -408,8 +412,8 @@ def _mark_other_views(tree: dict, roles: dict[int, set], users: dict[int, list])
     for index in range(len(tree.get("bufferViews", []))):
         if index in referenced and index not in users:
             other(index)
-    for image in tree.get("images", []):
-        if "bufferView" in image:
+    for image in images_of(tree):
+        if isinstance(image, dict) and "bufferView" in image:
             other(image["bufferView"])
     for mesh in tree.get("meshes", []):
         for primitive in mesh.get("primitives", []):

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..arrays import finite_rows
 from ..errors import InputError, one_line
 from ..mesh import Asset, Primitive, PrimitiveStats
 from .document import GltfDocument, read_accessor, read_document
@@ -85,7 +86,7 @@ def _read_primitive(document: GltfDocument, mesh_index: int, mesh: dict, primiti
     n = len(positions)
     if n > MAX_VERTICES:
         raise document.fail(f"{name}: absurd vertex count {n}")
-    bad = ~np.isfinite(positions).all(axis=1)
+    bad = ~finite_rows(positions)
     if bad.any():
         raise document.fail(f"{name}: non-finite positions in {int(bad.sum())} vertices")
     _check_counts(document, primitive, n, name)
@@ -101,7 +102,7 @@ def _read_primitive(document: GltfDocument, mesh_index: int, mesh: dict, primiti
     key = f"TEXCOORD_{uv_set}"
     if key in attributes:
         uvs = _attribute(document, attributes[key], name, key, 2, n)
-        bad = ~np.isfinite(uvs).all(axis=1)
+        bad = ~finite_rows(uvs)
         if bad.any():
             raise document.fail(f"{name}: non-finite {key} in {int(bad.sum())} vertices")
     tangents = None
@@ -115,7 +116,7 @@ def _read_primitive(document: GltfDocument, mesh_index: int, mesh: dict, primiti
         for semantic, stored, width in (("POSITION", "POSITION", 3), ("NORMAL", "NORMAL", 3), ("TEXCOORD", key, 2)):
             if stored in target and (semantic != "TEXCOORD" or uvs is not None):
                 values = _attribute(document, target[stored], name, f"morph target {k} {stored}", width, n)
-                bad = ~np.isfinite(values).all(axis=1)
+                bad = ~finite_rows(values)
                 if bad.any():
                     raise document.fail(f"{name}: non-finite morph target {k} {stored} in {int(bad.sum())} vertices")
                 deltas[semantic] = values

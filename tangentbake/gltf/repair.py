@@ -34,6 +34,7 @@ import copy
 
 import numpy as np
 
+from ..arrays import column_bounds
 from ..io.images import image_mime
 from . import compression
 from .document import COMPONENT_DTYPES, TYPE_SIZES, element_size
@@ -497,7 +498,7 @@ def repair_accessors(builder, found: list) -> None:
                 continue  # no true bounds to write
         if not (has_bounds or index in required) or not len(values):
             continue
-        low, high = values.min(axis=0), values.max(axis=0)
+        low, high = column_bounds(values)
         if _same_bounds(accessor.get("min"), low, is_float) and _same_bounds(accessor.get("max"), high, is_float):
             continue
         kind = float if is_float else int
@@ -590,7 +591,9 @@ def check_attribute_values(builder, found: list) -> None:
                                 carried("ACCESSOR_NON_CLAMPED", ERROR, pointer, f"{semantic} holds {bad} colours outside [0, 1]")
                             )
                         continue
-                    length = np.sqrt((values[:, :3] ** 2).sum(axis=1))
+                    length = np.sqrt(
+                        values[:, 0] ** 2 + values[:, 1] ** 2 + values[:, 2] ** 2
+                    )  # by columns: ((x^2 + y^2) + z^2) as the row sum adds them
                     bad = int(np.count_nonzero(np.abs(length - 1.0) > UNIT_LENGTH_THRESHOLD))
                     if bad:
                         found.append(

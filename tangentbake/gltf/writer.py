@@ -42,6 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
+from ..arrays import column_bounds
 from ..errors import InputError, InternalError, OutputError, one_line
 from ..formats import GLTF_SUFFIXES
 from ..io.files import AtomicFiles, write_failure
@@ -177,8 +178,9 @@ class _Builder:
             accessor["normalized"] = True
         if minmax:
             kind = float if dtype.kind == "f" else int
-            accessor["min"] = [kind(x) for x in stored.min(axis=0)] if len(stored) else [0] * width
-            accessor["max"] = [kind(x) for x in stored.max(axis=0)] if len(stored) else [0] * width
+            low, high = column_bounds(stored) if len(stored) else ([0] * width, [0] * width)
+            accessor["min"] = [kind(x) for x in low]
+            accessor["max"] = [kind(x) for x in high]
         self.json.setdefault("accessors", []).append(accessor)
         return len(self.json["accessors"]) - 1
 

@@ -145,7 +145,7 @@ def _maps(file, options, normal_map):
         found = [f for f in file.findings if f.location.get("image") == str(normal_map)]
         yield None, image, islands, found, decoding_of("image", str(normal_map))
         return
-    from ..gltf.material import texture_sources
+    from ..gltf.material import normal_texture_info, texture_sources
     from ..gltf.reader import read_gltf
     from .image import read_map_bytes
     from .run import _image_label, _uv_transform
@@ -153,13 +153,9 @@ def _maps(file, options, normal_map):
     asset = read_gltf(file.path)
     document = asset.gltf
     users: dict[int, list] = {}
-    meshes_json, materials = document.list("meshes"), document.list("materials")
     for primitive in asset.primitives:
-        mesh_index, primitive_index = primitive.key
-        material_index = meshes_json[mesh_index]["primitives"][primitive_index].get("material")
-        material = materials[material_index] if isinstance(material_index, int) and 0 <= material_index < len(materials) else {}
-        info = material.get("normalTexture") if isinstance(material, dict) else None
-        if isinstance(info, dict):
+        info = normal_texture_info(asset, primitive)
+        if info is not None:
             for source, _, _ in texture_sources(document, info.get("index")):
                 users.setdefault(source, []).append((primitive, _uv_transform(info)))
     checked = [int(entry["pointer"].rsplit("/", 1)[1]) for entry in file.images if "pointer" in entry and "width" in entry]
