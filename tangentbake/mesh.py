@@ -177,3 +177,19 @@ class Asset:
     gltf: object | None = None  # tangentbake.gltf.document.GltfDocument for glTF/GLB input
     format: str = ""
     scene: Scene | None = None  # nodes, meshes and materials of an FBX or USD input
+
+
+def triangle_arrays(positions, faces, caller: str) -> tuple[np.ndarray, np.ndarray]:
+    """``positions`` as contiguous (n, 3) float64 and ``faces`` as contiguous (m, 3) int64 indices
+    into them, or a ValueError starting with ``caller``: the arguments every kernel over a
+    triangle mesh checks before it indexes anything (a caller's bug, not bad input: loaders
+    refuse bad files with InputErrors of their own first)."""
+    positions = np.ascontiguousarray(positions, dtype=np.float64)
+    faces = np.ascontiguousarray(faces, dtype=np.int64)
+    if positions.ndim != 2 or positions.shape[1] != 3:
+        raise ValueError(f"{caller}: positions must be (n, 3), got {positions.shape}")
+    if faces.ndim != 2 or faces.shape[1] != 3:
+        raise ValueError(f"{caller}: faces must be (m, 3), got {faces.shape}")
+    if len(faces) and (faces.min() < 0 or faces.max() >= len(positions)):
+        raise ValueError(f"{caller}: a face refers to a vertex outside 0..{len(positions) - 1}")
+    return positions, faces

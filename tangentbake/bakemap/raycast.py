@@ -46,6 +46,7 @@ import numpy as np
 
 from .. import kernels
 from ..arrays import parallel_map
+from ..mesh import triangle_arrays
 
 LEAF = 4  # triangles per leaf
 PAD = 64.0 * 2.0**-53  # relative padding of the boxes and of the rays' origins
@@ -168,15 +169,8 @@ def _outward32(boxes: np.ndarray) -> np.ndarray:
 
 def build(positions: np.ndarray, faces: np.ndarray) -> Bvh:
     """positions (n, 3) float64, faces (m, 3) int64. Deterministic (same tree on every machine)."""
-    positions = np.ascontiguousarray(positions, dtype=np.float64)
-    faces = np.ascontiguousarray(faces, dtype=np.int64)
-    if positions.ndim != 2 or positions.shape[1] != 3:
-        raise ValueError(f"raycast.build: positions must be (n, 3), got {positions.shape}")
-    if faces.ndim != 2 or faces.shape[1] != 3:
-        raise ValueError(f"raycast.build: faces must be (m, 3), got {faces.shape}")
+    positions, faces = triangle_arrays(positions, faces, "raycast.build")
     m = len(faces)
-    if m and (faces.min() < 0 or faces.max() >= len(positions)):
-        raise ValueError(f"raycast.build: a face refers to a vertex outside 0..{len(positions) - 1}")
     columns = positions.T.copy()  # (3, n): every gather below reads and writes contiguous rows
     corner = [[columns[axis].take(faces[:, v]) for axis in range(3)] for v in range(3)]
     kept = np.flatnonzero(_kept(corner))

@@ -33,6 +33,7 @@ import numpy as np
 from .. import fpmath
 from ..arrays import dot as _dot
 from ..arrays import scatter_add as _scatter_add
+from ..mesh import triangle_arrays
 
 # Upper bound on corner pairs held in memory at once by the crease pass (~100 MB of temporaries).
 _PAIR_CHUNK = 2_000_000
@@ -107,18 +108,6 @@ def _normalize_rows(vectors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         out[hard] = fixed
         bad[hard] = unusable
     return out, bad
-
-
-def _check(positions, faces):
-    positions = np.asarray(positions, dtype=np.float64)
-    faces = np.asarray(faces, dtype=np.int64)
-    if positions.ndim != 2 or positions.shape[1] != 3:
-        raise ValueError(f"positions must be (n, 3), got {positions.shape}")
-    if faces.ndim != 2 or faces.shape[1] != 3:
-        raise ValueError(f"faces must be (m, 3), got {faces.shape}")
-    if len(faces) and (faces.min() < 0 or faces.max() >= len(positions)):
-        raise ValueError("face indices out of range")
-    return positions, faces
 
 
 def _smooth_parts(positions: np.ndarray, faces: np.ndarray):
@@ -197,7 +186,7 @@ def vertex_normals(positions, faces, crease_degrees: float = 60.0):
     vertex_map : (k,) int64, source vertex of each output vertex; ``vertex_map[:n]`` is
         ``arange(n)`` (every input vertex keeps its index, split copies are appended)
     """
-    positions, faces = _check(positions, faces)
+    positions, faces = triangle_arrays(positions, faces, "normals")
     n = len(positions)
     m = len(faces)
     identity = np.arange(n, dtype=np.int64)
@@ -325,7 +314,7 @@ def repair_normals(normals, positions, faces):
     repaired_count : int, how many were zero-length, NaN or infinite and were replaced by the
         angle-weighted smooth normal (crease 180) at that vertex
     """
-    positions, faces = _check(positions, faces)
+    positions, faces = triangle_arrays(positions, faces, "normals")
     normals = np.asarray(normals, dtype=np.float64)
     if normals.shape != positions.shape:
         raise ValueError(f"normals must be {positions.shape}, got {normals.shape}")
