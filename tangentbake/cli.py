@@ -14,9 +14,10 @@ import click
 from . import __version__
 from .cli_options import (
     CONTEXT,
+    error_line,
     fail,
 )
-from .errors import TangentbakeError, one_line
+from .errors import TangentbakeError
 
 
 class _LazyGroup(click.Group):
@@ -56,29 +57,26 @@ class _LazyGroup(click.Group):
             message = error.format_message()
             if ctx is not None and isinstance(error, click.UsageError):
                 message += f" (see '{ctx.command_path} --help')"
-            click.echo(f"tangentbake: error: {one_line(message)}", err=True)
+            error_line(message)
             sys.exit(error.exit_code)
         except click.exceptions.Abort:
-            click.echo("tangentbake: error: aborted", err=True)
+            error_line("aborted")
             sys.exit(130)
         except KeyboardInterrupt:
-            click.echo("tangentbake: error: interrupted", err=True)
+            error_line("interrupted")
             sys.exit(130)
         except TangentbakeError as error:  # every command's library errors end here
             fail(error)
         except OSError as error:  # the file system refused (disk full, permissions): not a bug
             where = f"{error.filename}: " if error.filename else ""
-            click.echo(f"tangentbake: error: {one_line(where)}{one_line(error.strerror or error)}", err=True)
+            error_line(f"{where}{error.strerror or error}")
             sys.exit(2)
         except Exception as error:  # a bug: still one line, never a traceback in a build log
             import os
 
             if os.environ.get("TANGENTBAKE_TRACEBACK") == "1":
                 raise
-            click.echo(
-                f"tangentbake: error: internal error (a bug; please report it): {type(error).__name__}: {one_line(error)}",
-                err=True,
-            )
+            error_line(f"internal error (a bug; please report it): {type(error).__name__}: {error}")
             sys.exit(3)
         sys.exit(code if isinstance(code, int) else 0)
 

@@ -34,12 +34,18 @@ GREEN_CONVENTIONS = green_names.OPTION_SPELLINGS
 GREEN_ALIASES = green_names.ALIASES
 
 
+def error_line(message) -> None:
+    """``tangentbake: error: <message>`` as one line on stderr (a newline in a crafted name is
+    shown escaped): the one way every command prints an error, also validate's for each input
+    it could not check while it goes on with the others."""
+    click.echo(f"tangentbake: error: {one_line(message)}", err=True)
+
+
 def fail(error: TangentbakeError) -> NoReturn:
-    """End the command on a library error: ``tangentbake: error: <message>`` as one line on
-    stderr (a newline in a crafted name is shown escaped) and the error's exit code. The click
-    group (cli.py) calls it for every TangentbakeError a command lets through; a command calls
-    it itself only where it must clean up first."""
-    click.echo(f"tangentbake: error: {one_line(str(error))}", err=True)
+    """End the command on a library error: :func:`error_line` and the error's exit code. The
+    click group (cli.py) calls it for every TangentbakeError a command lets through; a command
+    calls it itself only where it must clean up first."""
+    error_line(error)
     sys.exit(error.exit_code)
 
 

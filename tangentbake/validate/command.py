@@ -14,6 +14,7 @@ from click.core import ParameterSource
 
 from ..cli_options import (
     CONTEXT,
+    error_line,
     file_option,
     filter_options,
     green_option,
@@ -246,7 +247,7 @@ def validate(
     )
     for file in report.files:
         for problem in file.input_errors:
-            click.echo(f"tangentbake: error: {problem}", err=True)
+            error_line(problem)
     if overlay_path is not None and report.files and not report.files[0].input_errors:
         from .overlay import write_overlays
 
