@@ -31,11 +31,15 @@ every recorded status.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import struct
 import time
+
+try:  # the very function hashlib.blake2b is, without hashlib loading OpenSSL (5 ms of every batch's start-up)
+    from _blake2 import blake2b
+except ImportError:  # an interpreter without CPython's built-in module
+    from hashlib import blake2b
 
 from ..formats import is_gltf
 
@@ -46,7 +50,7 @@ MISSING = "missing"
 
 def file_digest(path: str) -> str:
     """blake2b-128 of a file's bytes, hex."""
-    digest = hashlib.blake2b(digest_size=16)
+    digest = blake2b(digest_size=16)
     with open(path, "rb") as handle:
         while chunk := handle.read(CHUNK):
             digest.update(chunk)
@@ -185,7 +189,7 @@ def fingerprint(
 def input_digest(relative: str, inputs: dict) -> str:
     """The input hash over the file and its dependencies (in name order, so the order they were
     found in does not matter)."""
-    digest = hashlib.blake2b(digest_size=16)
+    digest = blake2b(digest_size=16)
     for name in [relative, *sorted(name for name in inputs if name != relative)]:
         digest.update(name.encode("utf-8") + b"\0" + inputs[name]["hash"].encode("ascii") + b"\n")
     return digest.hexdigest()

@@ -29,13 +29,13 @@ so CI jobs writing one OUT concurrently never share a file; each locks only its 
 from __future__ import annotations
 
 import fcntl
-import hashlib
 import json
 import os
 import sys
 from pathlib import Path
 
 from ..errors import OutputError
+from .hashing import blake2b
 
 FORMAT = "tangentbake-batch-manifest"
 FORMAT_VERSION = 1
@@ -47,7 +47,7 @@ def manifest_stem(shard: tuple[int, int] | None) -> str:
 
 
 def _checksum(text: str) -> str:
-    return hashlib.blake2b(text.encode("utf-8"), digest_size=8).hexdigest()
+    return blake2b(text.encode("utf-8"), digest_size=8).hexdigest()
 
 
 def write_atomic(path: Path, data: bytes) -> None:

@@ -15,12 +15,12 @@ deterministic, so the same tree gives the same image bytes on every machine.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import re
 from pathlib import Path
 
 from .. import __version__
+from .hashing import blake2b
 
 PREVIEW_FORMAT = 1  # bumped when what a preview task draws changes
 SUFFIXES = (".preview.png", ".preview-heat.png", ".normal.png", ".json")
@@ -61,7 +61,7 @@ def stem_of(record: dict, drawn: Path, size: int, source: Path) -> str:
     if record.get("input_hash") is None:
         stat = drawn.stat()
         key["stat"] = [stat.st_size, stat.st_mtime_ns]
-    digest = hashlib.blake2b(json.dumps(key, sort_keys=True).encode("utf-8"), digest_size=8).hexdigest()
+    digest = blake2b(json.dumps(key, sort_keys=True).encode("utf-8"), digest_size=8).hexdigest()
     safe = _UNSAFE.sub("_", record["path"]).strip("._")[-60:] or "asset"
     return f"{safe}-{digest}"
 

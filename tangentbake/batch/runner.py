@@ -21,7 +21,6 @@ after an edit must not leave the old version looking current).
 from __future__ import annotations
 
 import fcntl
-import hashlib
 import json
 import os
 import time
@@ -31,6 +30,7 @@ from pathlib import Path
 from .. import __version__
 from ..errors import OptionsError, OutputError
 from .config import MAP_TYPES, PAIRING_TYPES, BatchConfig, OptionsResolver, _only, flat_options, map_defaults
+from .hashing import blake2b
 from .manifest import Manifest, other_manifest_outputs, sync_filesystem
 from .progress import Progress
 from .walk import DEFAULT_INCLUDE, OUTPUT_FORMATS, GlobSet, Presence, output_path, shard_of, walk
@@ -121,7 +121,7 @@ class BatchResult:
 def options_hash(flat: dict, batch: BatchOptions, validate_settings) -> str:
     """What, besides the input bytes, decides an output's bytes."""
     key = {"bake": flat, "format": batch.format, "validate": validate_settings, "tool": __version__, "task": TASK_FORMAT}
-    return hashlib.blake2b(json.dumps(key, sort_keys=True).encode("utf-8"), digest_size=16).hexdigest()
+    return blake2b(json.dumps(key, sort_keys=True).encode("utf-8"), digest_size=16).hexdigest()
 
 
 def _outputs_intact(out_root: Path, outputs: dict) -> bool:

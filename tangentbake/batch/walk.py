@@ -20,7 +20,6 @@ our own manifest and temporary files.
 
 from __future__ import annotations
 
-import hashlib
 import os
 import re
 from pathlib import Path
@@ -30,6 +29,7 @@ from ..errors import OptionsError
 # Every format ingest reads (ingest.load dispatches glTF itself and the rest to load_mesh).
 from ..formats import FORMATS as _MESH_FORMATS
 from ..formats import GLTF_FORMATS
+from .hashing import blake2b
 
 INPUT_FORMATS = GLTF_FORMATS + tuple(_MESH_FORMATS)
 DEFAULT_INCLUDE = tuple(f"*.{extension}" for extension in INPUT_FORMATS)
@@ -191,7 +191,7 @@ def parse_shard(text: str | None) -> tuple[int, int] | None:
 def shard_of(relative: str, count: int) -> int:
     """The shard (1..count) a path belongs to: a hash of the path, so it never moves when other
     files are added or removed and is the same on every machine."""
-    digest = hashlib.blake2b(relative.encode("utf-8"), digest_size=8).digest()
+    digest = blake2b(relative.encode("utf-8"), digest_size=8).digest()
     return int.from_bytes(digest, "big") % count + 1
 
 

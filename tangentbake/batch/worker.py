@@ -28,10 +28,8 @@ from __future__ import annotations
 
 import os
 import resource
-import shutil
 import signal
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -112,6 +110,11 @@ def run_task(task: dict) -> dict:
         from .preview_worker import preview_task
 
         return {**preview_task(task), "peak_rss_mb": peak_rss_mb()}
+    # shutil and tempfile here, not at the top: the batch process imports this module for
+    # STAGE_PREFIX and error_record alone, and a no-change re-run never stages a file.
+    import shutil
+    import tempfile
+
     from ..bake.run import bake_file
     from ..errors import TangentbakeError
 

@@ -28,10 +28,6 @@ and plain dicts, so a batch worker can apply a control it received as a dict.
 
 from __future__ import annotations
 
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10: the same parser, as a package
-    import tomli as tomllib
 import os
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
@@ -257,6 +253,11 @@ def _has_tool_table(path: Path) -> bool:
 
 
 def read_toml(path: Path) -> dict:
+    # Imported here: a run without a configuration file (batch's no-change re-run) never parses TOML.
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10: the same parser, as a package
+        import tomli as tomllib
     try:
         with open(path, "rb") as handle:
             return tomllib.load(handle)

@@ -27,7 +27,6 @@ GitLab and GitHub to place them).
 
 from __future__ import annotations
 
-import hashlib
 import json
 import re
 import urllib.parse
@@ -266,6 +265,8 @@ def _repository_path(path: str) -> str:
 
 
 def gitlab(run: Run) -> list[dict]:
+    import hashlib  # here: only GitLab's fingerprints need it (bake's summary would pay 5 ms)
+
     issues = []
     seen: dict[str, int] = {}
     for case in run.cases:
