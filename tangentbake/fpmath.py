@@ -21,7 +21,6 @@ run in the tangent kernels.
 
 from __future__ import annotations
 
-from fractions import Fraction
 from math import comb
 
 import numpy as np
@@ -135,8 +134,9 @@ acos_numpy = acos.numpy
 
 # Taylor coefficients of (asin(w) - w) / w**3 in z = w**2, highest first: (2n)! / (4**n (n!)**2 (2n + 1))
 # for n = 28..1, each rounded once from its exact fraction. |w| <= 1/2, so z <= 1/4 and the first
-# omitted term (below z**28 / 500) is under 3e-20 relative.
-_ASIN_POLY = tuple(float(Fraction(comb(2 * n, n), 4**n * (2 * n + 1))) for n in range(28, 0, -1))
+# omitted term (below z**28 / 500) is under 3e-20 relative. Python's int / int is the exact quotient
+# rounded once (as float(Fraction(a, b)) is, without importing fractions and decimal at start-up).
+_ASIN_POLY = tuple(comb(2 * n, n) / (4**n * (2 * n + 1)) for n in range(28, 0, -1))
 # pi / 2 - HALF_PI, rounded: pi / 2 as the sum of two doubles
 HALF_PI_TAIL = 6.123233995736766e-17
 

@@ -44,7 +44,6 @@ and could not read triangle strips, binary PLY mixing polygon sizes, or OFF n-go
 from __future__ import annotations
 
 import contextlib
-import logging
 import os
 import re
 import warnings
@@ -307,6 +306,8 @@ def _quiet_trimesh():
     """trimesh logs tracebacks of what it recovers from (its STL reader's ASCII fallback) and numpy
     warns on bad casts of corrupt data: neither may reach the user's stderr, where an error is
     one line."""
+    import logging  # here: trimesh is the one reason to touch it, and 5 ms of every bake's start-up
+
     names = ["trimesh"] + [name for name in list(logging.Logger.manager.loggerDict) if name.startswith("trimesh.")]
     loggers = [logging.getLogger(name) for name in names]
     disabled = [logger.disabled for logger in loggers]
