@@ -20,6 +20,7 @@ setup(
                 "tangentbake/_fpmath.c",
                 "tangentbake/_raycast.c",
                 "tangentbake/_bakemap.c",
+                "tangentbake/_objparse.c",
             ],
             depends=["tangentbake/_native.h"],
             extra_compile_args=["-O2", "-ffp-contract=off", "-fno-math-errno"],

@@ -20,6 +20,8 @@
  *   _raycast.c   bakemap/raycast.py: a BVH's leaf order and its rays' first hits (twins
  *                raycast.partition, cast)
  *   _bakemap.c   bakemap/shade.py: the stored vectors of bake-map samples (twin shade.shade)
+ *   _objparse.c  ingest/obj_plain.py: the numbers of a plain OBJ file's v, vt, vn and f lines
+ *                (twin obj_plain.scan_indexed)
  */
 #ifndef TANGENTBAKE_NATIVE_H
 #define TANGENTBAKE_NATIVE_H
@@ -131,6 +133,11 @@ NATIVE_INTERNAL PyObject *green_sums(PyObject *self, PyObject *args);
 NATIVE_INTERNAL PyObject *decode_codes(PyObject *self, PyObject *args);
 NATIVE_INTERNAL PyObject *pack_codes(PyObject *self, PyObject *args);
 NATIVE_INTERNAL PyObject *code_histogram(PyObject *self, PyObject *args);
+
+/* tangentbake/_objparse.c: the text pass of the plain OBJ reader (ingest/obj_plain.py). */
+NATIVE_INTERNAL PyObject *obj_count(PyObject *self, PyObject *args);
+NATIVE_INTERNAL PyObject *obj_fill(PyObject *self, PyObject *args);
+NATIVE_INTERNAL PyObject *obj_slow(PyObject *self, PyObject *args);
 
 /* tangentbake/_fpmath.c: det_atan2 and det_acos below over arrays (fpmath.py). */
 NATIVE_INTERNAL PyObject *atan2_array(PyObject *self, PyObject *args);

@@ -8,6 +8,7 @@ from test_native import TWINS
 
 from tangentbake import fpmath, kernels
 from tangentbake.bakemap import raycast, shade
+from tangentbake.ingest import obj_plain
 from tangentbake.tangents import native
 from tangentbake.validate import native as validate_native
 
@@ -34,6 +35,7 @@ def test_every_compiled_kernel_has_a_numpy_twin_with_its_signature():
         raycast.cast.compiled,
         raycast.partition.compiled,
         shade.shade.compiled,
+        obj_plain.scan_indexed.compiled,
     }  # beside their numpy versions
     assert wrappers == {kernel.compiled for kernel in TWINS.values()} - beside
     # nothing else decides: no module but kernels.py reads the switch or imports _native itself

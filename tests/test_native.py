@@ -14,6 +14,7 @@ from tangentbake.arrays import unit
 from tangentbake.bake.options import TangentOptions
 from tangentbake.bakemap import raycast, shade
 from tangentbake.bench import generate
+from tangentbake.ingest import obj_plain
 from tangentbake.tangents import bake_tangents, mikktspace, native, triangle, triangle_frames, vertex, vertex_frames
 from tangentbake.tangents.mikktspace import adjacency, weld
 from tangentbake.validate import bands as B
@@ -412,6 +413,7 @@ TWINS = {
     "tangentbake.bakemap.raycast.cast": raycast.cast,  # these two have their bit-equality tests in tests/test_raycast.py
     "tangentbake.bakemap.raycast.partition": raycast.partition,
     "tangentbake.bakemap.shade.shade": shade.shade,
+    "tangentbake.ingest.obj_plain.scan_indexed": obj_plain.scan_indexed,  # its bit-equality tests in tests/test_obj_indexed.py
 }
 
 
@@ -430,7 +432,10 @@ def test_the_c_code_holds_no_epsilon_of_its_own():
     # the tangent epsilons, FLT_MIN, the green check's limits, the vanishing length, atan's table
     angles = ("_native.c", "_tangents.c", "_validate.c", "_fpmath.c", "_mikk.c", "_native.h")
     bake_map = ("_raycast.c", "_bakemap.c")  # the paddings and SINGULAR come from Python too
-    assert sorted(path.name for path in folder.glob("_*.[ch]")) == sorted(angles + bake_map)  # no file escapes
+    text = ("_objparse.c",)  # powers of ten built by multiplying, none written out
+    assert sorted(path.name for path in folder.glob("_*.[ch]")) == sorted(angles + bake_map + text)  # no file escapes
+    for name in text:
+        assert floats(name) == [], name
     for name in angles:
         assert floats(name) == [] and "0.7853981633974483" not in code(name) and "1.0 / 17.0" not in code(name), name
     assert "0x9e3779b97f4a7c15ULL" in code("_tangents.c")  # the comments are gone, the code is not

@@ -21,9 +21,12 @@ anything else trimesh's text handling would rewrite (``+e``/``-e``).
 
 from __future__ import annotations
 
+import os
 import warnings
 
 import numpy as np
+
+from .. import kernels
 
 # Every byte a plain file may hold outside its comment lines.
 _DATA_BYTES = b"0123456789.eE+-vf \t\r\n"
@@ -147,20 +150,14 @@ def read_indexed_obj(data: bytes):
     form naming vt or vn that the file lacks; vt lines that no face uses (a UV error there);
     polygons of mixed sizes; o/g/s/usemtl/mtllib/l lines.
     """
-    data = _indexed_text(data)
-    if data is None:
+    scanned = scan_indexed(data)
+    if scanned is None:
         return None
-    lines = _indexed_lines(data)
-    if lines is None:
-        return None
-    parsed = _parse_indexed(data, lines)
-    if parsed is None:
-        return None
-    positions, uv, normals, indices, k = parsed
-    n_v, n_vt, n_vn, n_f = lines["counts"]
+    positions, uv, normals, indices, k, counts, runs = scanned
+    n_v, n_vt, n_vn, n_f = counts
     with_vt, with_vn = uv is not None, normals is not None
     kinds = [0] + ([1] if with_vt else []) + ([2] if with_vn else [])
-    keys = _corner_keys(data, lines, indices, kinds, k)
+    keys = _corner_keys(indices, counts, runs, kinds, k)
     del indices
     if keys is None:
         return None
@@ -177,6 +174,99 @@ def read_indexed_obj(data: bytes):
     uv_out = uv[distinct[:, 1]] if with_vt else None
     normals_out = normals[distinct[:, len(kinds) - 1]] if with_vn else None
     return positions[distinct[:, 0]], faces, normals_out, uv_out
+
+
+# The least bytes a thread's range of the compiled scan holds (below it one range, on one thread).
+_RANGE_BYTES = 1 << 20
+# The corner forms obj_fill numbers 0 to 3: (with vt, with vn).
+_FORMS = ((False, False), (True, False), (False, True), (True, True))
+
+
+def _scan_indexed_compiled(data: bytes):
+    """scan_indexed compiled (tangentbake/_objparse.c): obj_count counts the lines of each range
+    of whole lines (one range per core for large files), obj_fill then parses every number of a
+    range into the rows the counts before it give, both without the GIL, and obj_slow parses
+    what obj_fill leaves to Python's own parser. Anything the compiled grammar does not take (see
+    _objparse.c) gets the numpy version's verdict."""
+    if b"\\" in data or b"usemtl" in data:
+        return None
+    native = kernels.native()
+    parts = max(1, min(os.cpu_count() or 1, len(data) // _RANGE_BYTES))
+    cuts = [0]
+    for part in range(1, parts):
+        cut = data.find(b"\n", len(data) * part // parts, len(data)) + 1
+        if cut > cuts[-1]:
+            cuts.append(cut)
+    if cuts[-1] < len(data) or len(cuts) == 1:
+        cuts.append(len(data))
+    ranges = list(zip(cuts[:-1], cuts[1:]))
+    counted = np.zeros((len(ranges), 7), dtype=np.int64)
+    if not all(_each(lambda i: native.obj_count(data, *ranges[i], counted[i]), len(ranges))):
+        return scan_indexed.numpy(data)
+    forms = {(k, form) for k, form in counted[:, 5:].tolist() if k >= 0}
+    n_v, n_vt, n_vn, n_f = (int(count) for count in counted[:, :4].sum(axis=0))
+    if len(forms) != 1 or int(counted[:, 4].sum()) > 10_000 or not n_v:
+        return scan_indexed.numpy(data)
+    ((k, form),) = forms
+    with_vt, with_vn = _FORMS[form]
+    if (with_vt and not n_vt) or (with_vn and not n_vn) or (n_vt and not with_vt):
+        return scan_indexed.numpy(data)
+    fields = 1 + with_vt + with_vn
+    floats = np.zeros(3 * n_v + 2 * n_vt + 3 * n_vn)
+    indices = np.zeros((n_f * k, fields), dtype=np.int64)
+    totals = np.array([n_v, n_vt, n_vn, n_f], dtype=np.int64)
+    before = np.cumsum(counted[:, :4], axis=0) - counted[:, :4]
+    slow = [np.zeros((3 * v + 2 * vt + 3 * vn, 2), dtype=np.int64) for v, vt, vn in counted[:, :3].tolist()]
+    runs = [np.zeros((f + 1, 4), dtype=np.int64) for f in counted[:, 3].tolist()]
+    done = np.zeros((len(ranges), 6), dtype=np.int64)
+
+    def fill(i):
+        return native.obj_fill(data, *ranges[i], k, form, totals, before[i], floats, indices, slow[i], runs[i], done[i])
+
+    if not all(_each(fill, len(ranges))) or not np.array_equal(done[:, :4], counted[:, :4]):
+        return scan_indexed.numpy(data)
+    for i in range(len(ranges)):
+        if done[i, 4]:
+            native.obj_slow(data, slow[i], int(done[i, 4]), floats)
+    if not indices.all():
+        return None  # an index of 0 (the numpy version's verdict on these numbers)
+    runs = np.concatenate([block[: int(count)] for block, count in zip(runs, done[:, 5].tolist())])
+    # a run cut by a range's start continues the one before it (the same lines before both)
+    new = np.concatenate([[True], (runs[1:, 1:] != runs[:-1, 1:]).any(axis=1)])
+    runs = runs[new] if not new.all() else runs
+    positions = floats[: 3 * n_v].reshape(-1, 3)
+    uv = floats[3 * n_v : 3 * n_v + 2 * n_vt].reshape(-1, 2) if with_vt else None
+    normals = floats[3 * n_v + 2 * n_vt :].reshape(-1, 3) if with_vn else None
+    return positions, uv, normals, indices, k, (n_v, n_vt, n_vn, n_f), runs
+
+
+def _each(function, count: int) -> list:
+    """[function(i) for i in range(count)], on threads when there are several."""
+    if count == 1:
+        return [function(0)]
+    from ..arrays import parallel_map
+
+    return parallel_map(function, range(count))
+
+
+@kernels.twin(_scan_indexed_compiled)
+def scan_indexed(data: bytes):
+    """The numbers of an OBJ of v, vt, vn and f lines, as read_indexed_obj reads them: None when
+    ``data`` is outside its subset, else (positions (n_v, 3), uv (n_vt, 2) or None, normals
+    (n_vn, 3) or None, indices (corners, fields) int64 as written, corners per face k, the counts
+    (n_v, n_vt, n_vn, n_f), runs (r, 4) int64: each run of face lines with no v, vt or vn line
+    between them, its first face and the v, vt and vn lines before it). uv and normals are None
+    where the faces' form does not name them."""
+    data = _indexed_text(data)
+    if data is None:
+        return None
+    lines = _indexed_lines(data)
+    if lines is None:
+        return None
+    parsed = _parse_indexed(data, lines)
+    if parsed is None:
+        return None
+    return (*parsed, lines["counts"], _face_runs(lines))
 
 
 def _indexed_text(data: bytes) -> bytes | None:
@@ -277,25 +367,32 @@ def _parse_indexed(data: bytes, lines: dict):
     return positions.reshape(-1, 3), uv, normals, indices, k
 
 
-def _corner_keys(data: bytes, lines: dict, indices: np.ndarray, kinds: list, k: int):
+def _corner_keys(indices: np.ndarray, counts: tuple, runs: np.ndarray, kinds: list, k: int):
     """Each corner's v, vt and vn keys (0-based as written; a minus counted back as trimesh
-    counts it, see read_indexed_obj); None for a key out of range or before the first line."""
-    counts = lines["counts"][:3]
+    counts it, see read_indexed_obj); None for a key out of range or before the first line.
+    ``runs``: scan_indexed's runs of face lines, the v, vt and vn lines before each."""
+    totals = counts[:3]
     negative = indices < 0
-    if negative.any():
-        text = np.frombuffer(data, dtype=np.uint8)
-        before = _counts_before_faces(text, lines["starts"], lines["v"], lines["vt"], lines["vn"], lines["f"])
-        if before is not None:
+    if not negative.any():
+        keys = indices - 1
+    else:
+        faces = len(indices) // k
+        first = int(np.argmax(negative.reshape(faces, -1).any(axis=1)))  # the first face with a minus
+        run = int(np.searchsorted(runs[:, 0], first, side="right")) - 1
+        if tuple(runs[run, 1:].tolist()) != tuple(totals):
             # a later element line: each minus counts back from its face's own position
+            before = np.repeat(runs[:, 1:], np.diff(np.append(runs[:, 0], faces)), axis=0)
             per_corner = np.repeat(before, k, axis=0)[:, kinds]
             indices = np.where(negative, per_corner + 1 + indices, indices)
             if (indices < 1).any():
                 return None  # before the first line of its kind: the loader names the line
-            negative = None
-    keys = np.where(indices > 0, indices - 1, indices) if negative is not None else indices - 1
+            keys = indices - 1
+        else:
+            keys = np.where(indices > 0, indices - 1, indices)
     del indices, negative
+    low, high = keys.min(axis=0), keys.max(axis=0)
     for column, kind in enumerate(kinds):
-        if keys[:, column].min() < -counts[kind] or keys[:, column].max() >= counts[kind]:
+        if low[column] < -totals[kind] or high[column] >= totals[kind]:
             return None  # out of range: trimesh's IndexError (v) or its dropped attribute (vt, vn)
     return keys
 
@@ -408,15 +505,10 @@ def _corner_form(face_text: bytes, faces: int):
     return k, d == 0, True
 
 
-def _counts_before_faces(text, starts, is_v, is_vt, is_vn, is_f):
-    """(f, 3) counts of v, vt and vn lines before each face line, where some v, vt or vn line
-    follows the first face line that holds a minus sign (the only files whose negative indices
-    trimesh reads differently, see the loader); None otherwise."""
-    element = is_v | is_vt | is_vn
-    line = np.searchsorted(starts, np.flatnonzero(text == ord("-")), side="right") - 1
-    line = line[is_f[line]]
-    if not element[int(line[0]) + 1 :].any():
-        return None
-    face_lines = np.flatnonzero(is_f)
-    counts = np.column_stack([np.cumsum(kind) - kind for kind in (is_v, is_vt, is_vn)])
-    return counts[face_lines]
+def _face_runs(lines: dict) -> np.ndarray:
+    """(runs, 4) int64: for each run of face lines (no v, vt or vn line between them), its first
+    face and the v, vt and vn lines before it."""
+    is_f = lines["f"]
+    first = is_f & ~np.concatenate([[False], is_f[:-1]])
+    before = [np.cumsum(kind, dtype=np.int64) - kind for kind in (is_f, lines["v"], lines["vt"], lines["vn"])]
+    return np.column_stack([column[first] for column in before]).astype(np.int64, copy=False)
