@@ -38,6 +38,71 @@ static inline double bm_scale(double *v)
     return length;
 }
 
+/* A sample's LOW values: the interpolated normal n, tangent t and unit normal. */
+typedef struct {
+    double n[3], t[3], unit_n[3];
+} BmSample;
+
+/* LOW's point, normal and tangent at the weights b0, b1, b2 of the triangle whose corner values
+ * start at `corner`, and the sample's ray (origin, direction). */
+static inline void bm_ray(BmSample *s, const double *corner, Py_ssize_t columns, double b0, double b1, double b2, int cage,
+                          double distance, double *origin, double *direction)
+{
+    double p[3];
+    for (int a = 0; a < 3; a++) {
+        p[a] = bm_lerp(corner, columns, a, b0, b1, b2);
+        s->n[a] = bm_lerp(corner, columns, 3 + a, b0, b1, b2);
+        s->t[a] = bm_lerp(corner, columns, 6 + a, b0, b1, b2);
+        s->unit_n[a] = s->n[a];
+    }
+    bm_scale(s->unit_n);
+    for (int a = 0; a < 3; a++) {
+        if (cage) {
+            origin[a] = bm_lerp(corner, columns, 9 + a, b0, b1, b2);
+            direction[a] = p[a] - origin[a];
+        } else {
+            origin[a] = p[a] + distance * s->unit_n[a];
+            direction[a] = -s->unit_n[a];
+        }
+    }
+}
+
+/* The stored vector of a sample (o0, o1, o2) from HIGH's unit normal `high` where the ray hit:
+ * in object space HIGH's normal (LOW's on a miss); in tangent space HIGH's normal in LOW's
+ * per-pixel frame, (0, 0, 1) on a miss, a singular frame or a zero vector. Returns whether the
+ * frame was singular. */
+static inline int bm_store(const BmSample *s, int hit, const double *high, double w, int tangent_space, double singular_ratio,
+                           double *o0, double *o1, double *o2)
+{
+    if (!tangent_space) {
+        const double *v = hit ? high : s->unit_n;
+        *o0 = v[0];
+        *o1 = v[1];
+        *o2 = v[2];
+        return 0;
+    }
+    *o0 = 0.0;
+    *o1 = 0.0;
+    *o2 = 1.0;
+    if (!hit) return 0;
+    const double *n = s->n, *t = s->t;
+    const double c[3] = {n[1] * t[2] - n[2] * t[1], n[2] * t[0] - n[0] * t[2], n[0] * t[1] - n[1] * t[0]};
+    const double nn = (n[0] * n[0] + n[1] * n[1]) + n[2] * n[2];
+    const double tt = (t[0] * t[0] + t[1] * t[1]) + t[2] * t[2];
+    const double nt = (n[0] * t[0] + n[1] * t[1]) + n[2] * t[2];
+    const double cc = (c[0] * c[0] + c[1] * c[1]) + c[2] * c[2];
+    const double tv = (t[0] * high[0] + t[1] * high[1]) + t[2] * high[2];
+    const double nv = (n[0] * high[0] + n[1] * high[1]) + n[2] * high[2];
+    const double cv = (c[0] * high[0] + c[1] * high[1]) + c[2] * high[2];
+    if (!(cc > singular_ratio * nn * tt)) return 1;
+    double v[3] = {nn * tv - nt * nv, w * cv, tt * nv - nt * tv};
+    if (!(bm_scale(v) > 0.0)) return 0;
+    *o0 = v[0];
+    *o1 = v[1];
+    *o2 = v[2];
+    return 0;
+}
+
 PyObject *bakemap_shade(PyObject *self, PyObject *args)
 {
     /* NO_FRAME: the samples' singular flags (the Python threshold's name stays out of the code) */
@@ -83,81 +148,51 @@ PyObject *bakemap_shade(PyObject *self, PyObject *args)
     int bad = 0; /* 1: a LOW triangle out of range, 2: a HIGH face or vertex */
 
     Py_BEGIN_ALLOW_THREADS
-    for (Py_ssize_t i = start; i < stop; i++) {
-        const int64_t low = triangle[i];
-        if (low < 0 || low >= m) {
-            bad = 1;
-            break;
-        }
-        const double *corner = corners + 3 * columns * low;
-        const double b0 = weights[i], b1 = weights[k + i], b2 = weights[2 * k + i];
-        double p[3], n[3], t[3], unit_n[3], origin[3], direction[3];
-        for (int a = 0; a < 3; a++) {
-            p[a] = bm_lerp(corner, columns, a, b0, b1, b2);
-            n[a] = bm_lerp(corner, columns, 3 + a, b0, b1, b2);
-            t[a] = bm_lerp(corner, columns, 6 + a, b0, b1, b2);
-            unit_n[a] = n[a];
-        }
-        bm_scale(unit_n);
-        for (int a = 0; a < 3; a++) {
-            if (cage) {
-                origin[a] = bm_lerp(corner, columns, 9 + a, b0, b1, b2);
-                direction[a] = p[a] - origin[a];
-            } else {
-                origin[a] = p[a] + distance * unit_n[a];
-                direction[a] = -unit_n[a];
-            }
-        }
-        double hit_t, h1, h2;
-        const int64_t best = raycast_one(&tree, origin, direction, t_max, &hit_t, &h1, &h2);
-        const int hit = best >= 0;
-        double high[3] = {0.0, 0.0, 0.0};
-        if (hit) {
-            if (best >= f) {
-                bad = 2;
+    /* four samples at a time (neighbouring texels: their rays walk the tree together where they
+     * can, raycast_four), the rest one by one; every sample's bits are its own either way */
+    for (Py_ssize_t i = start; i < stop && !bad; i += 4) {
+        const int count = stop - i < 4 ? (int)(stop - i) : 4;
+        BmSample sample[4];
+        double origin[12], direction[12], reach[4] = {t_max, t_max, t_max, t_max}, hit_t[4], h1[4], h2[4];
+        int64_t best[4];
+        for (int j = 0; j < count && !bad; j++) {
+            const int64_t low = triangle[i + j];
+            if (low < 0 || low >= m) {
+                bad = 1;
                 break;
             }
-            const int64_t *face = faces + 3 * best;
-            if (face[0] < 0 || face[0] >= nv || face[1] < 0 || face[1] >= nv || face[2] < 0 || face[2] >= nv) {
-                bad = 2;
-                break;
+            bm_ray(&sample[j], corners + 3 * columns * low, columns, weights[i + j], weights[k + i + j], weights[2 * k + i + j],
+                   cage, distance, origin + 3 * j, direction + 3 * j);
+        }
+        if (bad) break;
+        if (count == 4)
+            raycast_four(&tree, origin, direction, reach, best, hit_t, h1, h2);
+        else
+            for (int j = 0; j < count; j++)
+                best[j] = raycast_one(&tree, origin + 3 * j, direction + 3 * j, t_max, &hit_t[j], &h1[j], &h2[j]);
+        for (int j = 0; j < count; j++) {
+            const Py_ssize_t at = i + j;
+            const int hit = best[j] >= 0;
+            double high[3] = {0.0, 0.0, 0.0};
+            if (hit) {
+                if (best[j] >= f) {
+                    bad = 2;
+                    break;
+                }
+                const int64_t *face = faces + 3 * best[j];
+                if (face[0] < 0 || face[0] >= nv || face[1] < 0 || face[1] >= nv || face[2] < 0 || face[2] >= nv) {
+                    bad = 2;
+                    break;
+                }
+                const double *n0 = normals + 3 * face[0], *n1 = normals + 3 * face[1], *n2 = normals + 3 * face[2];
+                const double b0 = (1.0 - h1[j]) - h2[j];
+                for (int a = 0; a < 3; a++) high[a] = (b0 * n0[a] + h1[j] * n1[a]) + h2[j] * n2[a];
+                bm_scale(high);
             }
-            const double *n0 = normals + 3 * face[0], *n1 = normals + 3 * face[1], *n2 = normals + 3 * face[2];
-            const double h0 = (1.0 - h1) - h2;
-            for (int a = 0; a < 3; a++) high[a] = (h0 * n0[a] + h1 * n1[a]) + h2 * n2[a];
-            bm_scale(high);
+            hit_out[at] = (char)hit;
+            singular_out[at] = (char)bm_store(&sample[j], hit, high, w[triangle[at]], tangent_space, singular_ratio, out + at,
+                                              out + k + at, out + 2 * k + at);
         }
-        hit_out[i] = (char)hit;
-        singular_out[i] = 0;
-        double *o0 = out + i, *o1 = out + k + i, *o2 = out + 2 * k + i;
-        if (!tangent_space) { /* object space: HIGH's normal, or LOW's on a miss */
-            const double *v = hit ? high : unit_n;
-            *o0 = v[0];
-            *o1 = v[1];
-            *o2 = v[2];
-            continue;
-        }
-        *o0 = 0.0; /* a miss, a singular frame or a zero vector: flat */
-        *o1 = 0.0;
-        *o2 = 1.0;
-        if (!hit) continue;
-        const double c[3] = {n[1] * t[2] - n[2] * t[1], n[2] * t[0] - n[0] * t[2], n[0] * t[1] - n[1] * t[0]};
-        const double nn = (n[0] * n[0] + n[1] * n[1]) + n[2] * n[2];
-        const double tt = (t[0] * t[0] + t[1] * t[1]) + t[2] * t[2];
-        const double nt = (n[0] * t[0] + n[1] * t[1]) + n[2] * t[2];
-        const double cc = (c[0] * c[0] + c[1] * c[1]) + c[2] * c[2];
-        const double tv = (t[0] * high[0] + t[1] * high[1]) + t[2] * high[2];
-        const double nv_ = (n[0] * high[0] + n[1] * high[1]) + n[2] * high[2];
-        const double cv = (c[0] * high[0] + c[1] * high[1]) + c[2] * high[2];
-        if (!(cc > singular_ratio * nn * tt)) {
-            singular_out[i] = 1;
-            continue;
-        }
-        double v[3] = {nn * tv - nt * nv_, w[low] * cv, tt * nv_ - nt * tv};
-        if (!(bm_scale(v) > 0.0)) continue;
-        *o0 = v[0];
-        *o1 = v[1];
-        *o2 = v[2];
     }
     Py_END_ALLOW_THREADS
 

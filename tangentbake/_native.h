@@ -20,6 +20,8 @@
  *   _raycast.c   bakemap/raycast.py: a BVH's leaf order and its rays' first hits (twins
  *                raycast.partition, cast)
  *   _bakemap.c   bakemap/shade.py: the stored vectors of bake-map samples (twin shade.shade)
+ *   _uvraster.c  uvraster.py: the texels of the UV rasterizer's spans, claimed and interpolated
+ *                (twin uvraster._texels)
  *   _objparse.c  ingest/obj_plain.py: the numbers of a plain OBJ file's v, vt, vn and f lines
  *                (twin obj_plain.scan_indexed)
  */
@@ -37,6 +39,10 @@ PyObject *raycast_partition(PyObject *self, PyObject *args);
 /* tangentbake/_bakemap.c: the stored vectors of a range of bake-map samples
  * (tangentbake/bakemap/shade.py's shade, compiled). */
 PyObject *bakemap_shade(PyObject *self, PyObject *args);
+
+/* tangentbake/_uvraster.c: the texels of a chunk of the UV rasterizer's spans (tangentbake/uvraster.py's
+ * _texels, compiled). */
+PyObject *uvraster_texels(PyObject *self, PyObject *args);
 
 /* Shared by _raycast.c and _bakemap.c: a bake-map BVH as the traversal reads it (raycast.py's
  * Bvh arrays, checked against the tree's shape by raycast_tree), and one ray's traversal. */
@@ -58,6 +64,11 @@ int raycast_tree(RcTree *tree, const char *caller, const Py_buffer *nodes, const
  * input faces, or -1 for a miss, its t (inf for a miss) and barycentrics b1, b2 (0 for a miss).
  * Needs no GIL. */
 int64_t raycast_one(const RcTree *tree, const double *o, const double *d, double t_max, double *t, double *b1, double *b2);
+/* Four rays' first hits (origins o and directions d, 4 × 3 each), into hit, t, b1 and b2 (4 each),
+ * the same as four raycast_one calls give; where the four share their dominant axis and the signs
+ * of their direction, one walk visits the tree for all of them. Needs no GIL. */
+void raycast_four(const RcTree *tree, const double *o, const double *d, const double *t_max, int64_t *hit, double *t, double *b1,
+                  double *b2);
 
 #include <math.h>
 #include <string.h>

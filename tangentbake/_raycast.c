@@ -201,200 +201,380 @@ int raycast_tree(RcTree *tree, const char *caller, const Py_buffer *bnodes, cons
 
 typedef int (*rc_quad_test)(const float *q, const Ray *r, double limit, double *e);
 
-/* One ray's traversal, with `quad` the grandchildren's test (inlined into each version below). */
-static inline __attribute__((always_inline)) int64_t rc_walk(const RcTree *tree, const double *o, const double *d, double t_max,
-                                                              double *out_t, double *out_b1, double *out_b2, rc_quad_test quad)
+/* A ray's set-up for the walk (its shear, reciprocal and padded origins): 0 for a ray no triangle
+ * can be hit by (a non-finite origin or direction, a zero direction, a NaN t_max). */
+static inline int rc_ray(const RcTree *tree, const double *o, const double *d, double t_max, Ray *r)
 {
-    const float *nodes = tree->nodes, *pairs = tree->pairs, *quads = tree->quads;
+    if (!(isfinite(o[0]) && isfinite(o[1]) && isfinite(o[2]) && isfinite(d[0]) && isfinite(d[1]) && isfinite(d[2]) &&
+          (d[0] != 0.0 || d[1] != 0.0 || d[2] != 0.0) && !isnan(t_max)))
+        return 0;
+    double ad[3] = {fabs(d[0]), fabs(d[1]), fabs(d[2])};
+    int kz = 0;
+    if (ad[1] > ad[kz]) kz = 1;
+    if (ad[2] > ad[kz]) kz = 2;
+    r->kz = kz;
+    r->kx = (kz + 1) % 3;
+    r->ky = (kz + 2) % 3;
+    r->ox = o[r->kx];
+    r->oy = o[r->ky];
+    r->oz = o[r->kz];
+    r->sx = d[r->kx] / d[kz];
+    r->sy = d[r->ky] / d[kz];
+    r->sz = 1.0 / d[kz];
+    double reach = fabs(o[0]);
+    if (fabs(o[1]) > reach) reach = fabs(o[1]);
+    if (fabs(o[2]) > reach) reach = fabs(o[2]);
+    reach = tree->pad * reach;
+    for (int a = 0; a < 3; a++) {
+        r->inv[a] = 1.0 / d[a];
+        int negative = r->inv[a] < 0.0;
+        r->near[a] = negative ? 3 + a : a;
+        r->far[a] = negative ? a : 3 + a;
+        double shift = negative ? -reach : reach;
+        r->onear[a] = o[a] + shift;
+        r->ofar[a] = o[a] - shift;
+#if defined(__SSE2__)
+        r->vinv[a] = _mm_set1_pd(r->inv[a]);
+        r->vnear[a] = _mm_set1_pd(r->onear[a]);
+        r->vfar[a] = _mm_set1_pd(r->ofar[a]);
+#endif
+    }
+    return 1;
+}
+
+/* The best hit of the ray so far, and the reach the walk prunes against (t_max, then the best t). */
+typedef struct {
+    int64_t best;
+    double t, b1, b2, limit;
+} RcBest;
+
+static inline void rc_best_init(RcBest *h, double t_max)
+{
+    h->best = -1;
+    h->t = INFINITY;
+    h->b1 = h->b2 = 0.0;
+    h->limit = t_max;
+}
+
+/* The watertight test of the ray against the triangles of leaf n (the node's index), each
+ * replacing the best only with a smaller t, or an equal t and a lower triangle index. */
+static inline __attribute__((always_inline)) void rc_leaf(const RcTree *tree, const Ray *r, Py_ssize_t n, double t_max, RcBest *h)
+{
     const double *tri = tree->triangles;
     const int64_t *index = tree->index;
-    const Py_ssize_t leaves = tree->leaves, kept = tree->kept, first_leaf = leaves - 1;
-    const int depth_max = tree->depth_max;
-    int64_t best = -1;
-    double best_t = INFINITY, best_b1 = 0.0, best_b2 = 0.0;
-    int valid = isfinite(o[0]) && isfinite(o[1]) && isfinite(o[2]) && isfinite(d[0]) && isfinite(d[1]) && isfinite(d[2]) &&
-                (d[0] != 0.0 || d[1] != 0.0 || d[2] != 0.0) && !isnan(t_max);
-    if (valid) {
-        Ray r;
-        double ad[3] = {fabs(d[0]), fabs(d[1]), fabs(d[2])};
-        int kz = 0;
-        if (ad[1] > ad[kz]) kz = 1;
-        if (ad[2] > ad[kz]) kz = 2;
-        r.kz = kz;
-        r.kx = (kz + 1) % 3;
-        r.ky = (kz + 2) % 3;
-        r.ox = o[r.kx];
-        r.oy = o[r.ky];
-        r.oz = o[r.kz];
-        r.sx = d[r.kx] / d[kz];
-        r.sy = d[r.ky] / d[kz];
-        r.sz = 1.0 / d[kz];
-        double reach = fabs(o[0]);
-        if (fabs(o[1]) > reach) reach = fabs(o[1]);
-        if (fabs(o[2]) > reach) reach = fabs(o[2]);
-        reach = tree->pad * reach;
-        for (int a = 0; a < 3; a++) {
-            r.inv[a] = 1.0 / d[a];
-            int negative = r.inv[a] < 0.0;
-            r.near[a] = negative ? 3 + a : a;
-            r.far[a] = negative ? a : 3 + a;
-            double shift = negative ? -reach : reach;
-            r.onear[a] = o[a] + shift;
-            r.ofar[a] = o[a] - shift;
-#if defined(__SSE2__)
-            r.vinv[a] = _mm_set1_pd(r.inv[a]);
-            r.vnear[a] = _mm_set1_pd(r.onear[a]);
-            r.vfar[a] = _mm_set1_pd(r.ofar[a]);
-#endif
-        }
+    const Py_ssize_t leaf = n - (tree->leaves - 1), kept = tree->kept;
+    /* [leaf·kept // leaves, (leaf + 1)·kept // leaves): leaves is 2^depth_max, so a shift (the
+     * products stay below 2^62) */
+    Py_ssize_t s0 = (Py_ssize_t)(((uint64_t)leaf * (uint64_t)kept) >> tree->depth_max);
+    Py_ssize_t s1 = (Py_ssize_t)(((uint64_t)(leaf + 1) * (uint64_t)kept) >> tree->depth_max);
+    for (Py_ssize_t s = s0; s < s1; s++) {
+        const double *v = tri + 9 * s;
+        double ax = v[r->kx] - r->ox, ay = v[r->ky] - r->oy, az = v[r->kz] - r->oz;
+        double bx = v[3 + r->kx] - r->ox, by = v[3 + r->ky] - r->oy, bz = v[3 + r->kz] - r->oz;
+        double cx = v[6 + r->kx] - r->ox, cy = v[6 + r->ky] - r->oy, cz = v[6 + r->kz] - r->oz;
+        double Ax = ax - r->sx * az, Ay = ay - r->sy * az;
+        double Bx = bx - r->sx * bz, By = by - r->sy * bz;
+        double Cx = cx - r->sx * cz, Cy = cy - r->sy * cz;
+        double u = Cx * By - Cy * Bx;
+        double w_ = Bx * Ay - By * Ax;
+        double v_ = Ax * Cy - Ay * Cx;
+        if (!((u >= 0.0 && v_ >= 0.0 && w_ >= 0.0) || (u <= 0.0 && v_ <= 0.0 && w_ <= 0.0))) continue;
+        double det = (u + v_) + w_;
+        if (!(det != 0.0)) continue;
+        double big_t = (u * (r->sz * az) + v_ * (r->sz * bz)) + w_ * (r->sz * cz);
+        double t = big_t / det + 0.0;
+        if (!(t >= 0.0 && t <= t_max && t < INFINITY)) continue;
+        int64_t id = index[s];
+        if (h->best >= 0 && !(t < h->t || (t == h->t && id < h->best))) continue;
+        h->best = id;
+        h->t = t;
+        h->b1 = v_ / det + 0.0;
+        h->b2 = w_ / det + 0.0;
+        h->limit = t;
+    }
+}
 
-        Py_ssize_t stack[STACK];
-        double stack_t[STACK];
-        int stack_depth[STACK];
-        int top = 0;
-        double entry;
-        double limit = t_max;
-        /* The walk goes on into the nearest child it enters (in registers) and keeps the others
-         * on the stack, farthest deepest; it pops when it reaches a leaf or enters no child. */
-        Py_ssize_t n = 0;
-        int depth = 0;
-        int going = rc_box(nodes, &r, limit, &entry);
-        while (going) {
-            if (depth + 2 <= depth_max) { /* two levels at once: the four grandchildren */
-                double e[4];
-                int in = quad(quads + 24 * n, &r, limit, e);
-                Py_ssize_t g[4];
-                double ge[4];
-                int found = 0;
-                for (int j = 0; j < 4; j++) {
-                    if (!(in >> j & 1)) continue;
-                    /* insert by entry, farthest first */
-                    int at = found++;
-                    while (at > 0 && ge[at - 1] < e[j]) {
-                        g[at] = g[at - 1];
-                        ge[at] = ge[at - 1];
-                        at--;
-                    }
-                    g[at] = 4 * n + 3 + j;
-                    ge[at] = e[j];
+/* One ray's traversal, with `quad` the grandchildren's test (inlined into each version below). */
+static inline __attribute__((always_inline)) void rc_walk(const RcTree *tree, const Ray *rp, double t_max, RcBest *h,
+                                                           rc_quad_test quad)
+{
+    const Ray r = *rp;
+    const float *nodes = tree->nodes, *pairs = tree->pairs, *quads = tree->quads;
+    const int depth_max = tree->depth_max;
+    Py_ssize_t stack[STACK];
+    double stack_t[STACK];
+    int stack_depth[STACK];
+    int top = 0;
+    double entry;
+    RcBest best = *h;
+    /* The walk goes on into the nearest child it enters (in registers) and keeps the others on the
+     * stack, farthest deepest; it pops when it reaches a leaf or enters no child. */
+    Py_ssize_t n = 0;
+    int depth = 0;
+    int going = rc_box(nodes, &r, best.limit, &entry);
+    while (going) {
+        if (depth + 2 <= depth_max) { /* two levels at once: the four grandchildren */
+            double e[4];
+            int in = quad(quads + 24 * n, &r, best.limit, e);
+            Py_ssize_t g[4];
+            double ge[4];
+            int found = 0;
+            for (int j = 0; j < 4; j++) {
+                if (!(in >> j & 1)) continue;
+                /* insert by entry, farthest first */
+                int at = found++;
+                while (at > 0 && ge[at - 1] < e[j]) {
+                    g[at] = g[at - 1];
+                    ge[at] = ge[at - 1];
+                    at--;
                 }
-                if (found) {
-                    for (int j = 0; j < found - 1; j++) {
-                        stack[top] = g[j];
-                        stack_t[top] = ge[j];
-                        stack_depth[top] = depth + 2;
-                        top++;
-                    }
-                    n = g[found - 1];
-                    depth += 2;
-                    continue;
-                }
-            } else if (depth == depth_max) {
-                Py_ssize_t s0 = (n - first_leaf) * kept / leaves, s1 = (n - first_leaf + 1) * kept / leaves;
-                for (Py_ssize_t s = s0; s < s1; s++) {
-                    const double *v = tri + 9 * s;
-                    double ax = v[r.kx] - r.ox, ay = v[r.ky] - r.oy, az = v[r.kz] - r.oz;
-                    double bx = v[3 + r.kx] - r.ox, by = v[3 + r.ky] - r.oy, bz = v[3 + r.kz] - r.oz;
-                    double cx = v[6 + r.kx] - r.ox, cy = v[6 + r.ky] - r.oy, cz = v[6 + r.kz] - r.oz;
-                    double Ax = ax - r.sx * az, Ay = ay - r.sy * az;
-                    double Bx = bx - r.sx * bz, By = by - r.sy * bz;
-                    double Cx = cx - r.sx * cz, Cy = cy - r.sy * cz;
-                    double u = Cx * By - Cy * Bx;
-                    double w_ = Bx * Ay - By * Ax;
-                    double v_ = Ax * Cy - Ay * Cx;
-                    if (!((u >= 0.0 && v_ >= 0.0 && w_ >= 0.0) || (u <= 0.0 && v_ <= 0.0 && w_ <= 0.0))) continue;
-                    double det = (u + v_) + w_;
-                    if (!(det != 0.0)) continue;
-                    double big_t = (u * (r.sz * az) + v_ * (r.sz * bz)) + w_ * (r.sz * cz);
-                    double t = big_t / det + 0.0;
-                    if (!(t >= 0.0 && t <= t_max && t < INFINITY)) continue;
-                    int64_t id = index[s];
-                    if (best >= 0 && !(t < best_t || (t == best_t && id < best))) continue;
-                    best = id;
-                    best_t = t;
-                    best_b1 = v_ / det + 0.0;
-                    best_b2 = w_ / det + 0.0;
-                    limit = t;
-                }
-            } else {
-                Py_ssize_t c0 = 2 * n + 1, c1 = 2 * n + 2;
-                double e2[2];
-                int in = rc_pair(pairs + 12 * n, &r, limit, e2);
-                if (in) {
-                    if (in == 3) { /* the farther kept, the left one nearer on equal entries */
-                        int first = e2[1] < e2[0];
-                        stack[top] = first ? c0 : c1;
-                        stack_t[top] = first ? e2[0] : e2[1];
-                        stack_depth[top] = depth + 1;
-                        top++;
-                        n = first ? c1 : c0;
-                    } else {
-                        n = in == 1 ? c0 : c1;
-                    }
-                    depth++;
-                    continue;
-                }
+                g[at] = 4 * n + 3 + j;
+                ge[at] = e[j];
             }
-            /* the next box on the stack that a hit since has not put beyond reach */
-            going = 0;
-            while (top > 0) {
-                top--;
-                if (stack_t[top] > limit) continue;
-                n = stack[top];
-                depth = stack_depth[top];
-                going = 1;
-                break;
+            if (found) {
+                for (int j = 0; j < found - 1; j++) {
+                    stack[top] = g[j];
+                    stack_t[top] = ge[j];
+                    stack_depth[top] = depth + 2;
+                    top++;
+                }
+                n = g[found - 1];
+                depth += 2;
+                continue;
             }
+        } else if (depth == depth_max) {
+            rc_leaf(tree, &r, n, t_max, &best);
+        } else {
+            Py_ssize_t c0 = 2 * n + 1, c1 = 2 * n + 2;
+            double e2[2];
+            int in = rc_pair(pairs + 12 * n, &r, best.limit, e2);
+            if (in) {
+                if (in == 3) { /* the farther kept, the left one nearer on equal entries */
+                    int first = e2[1] < e2[0];
+                    stack[top] = first ? c0 : c1;
+                    stack_t[top] = first ? e2[0] : e2[1];
+                    stack_depth[top] = depth + 1;
+                    top++;
+                    n = first ? c1 : c0;
+                } else {
+                    n = in == 1 ? c0 : c1;
+                }
+                depth++;
+                continue;
+            }
+        }
+        /* the next box on the stack that a hit since has not put beyond reach */
+        going = 0;
+        while (top > 0) {
+            top--;
+            if (stack_t[top] > best.limit) continue;
+            n = stack[top];
+            depth = stack_depth[top];
+            going = 1;
+            break;
         }
     }
-    *out_t = best >= 0 ? best_t : INFINITY;
-    *out_b1 = best_b1;
-    *out_b2 = best_b2;
-    return best;
+    *h = best;
 }
 
-static int64_t rc_walk_base(const RcTree *tree, const double *o, const double *d, double t_max, double *t, double *b1, double *b2)
+static void rc_walk_base(const RcTree *tree, const Ray *r, double t_max, RcBest *h)
 {
-    return rc_walk(tree, o, d, t_max, t, b1, b2, rc_quad);
+    rc_walk(tree, r, t_max, h, rc_quad);
 }
 
 #if defined(RC_WIDE)
-__attribute__((target("avx2"))) static int64_t rc_walk_wide(const RcTree *tree, const double *o, const double *d, double t_max,
-                                                             double *t, double *b1, double *b2)
+__attribute__((target("avx2"))) static void rc_walk_wide(const RcTree *tree, const Ray *r, double t_max, RcBest *h)
 {
-    return rc_walk(tree, o, d, t_max, t, b1, b2, rc_quad_wide);
+    rc_walk(tree, r, t_max, h, rc_quad_wide);
+}
+
+/* Four rays at once (a packet): where four neighbouring rays (texels side by side) share their
+ * dominant axis and the signs of their direction, one walk visits every node any of them enters,
+ * testing a box against the four in the lanes of one register, and each ray is tested against
+ * the triangles of a leaf only where it entered the leaf's box within its own best t. Every
+ * box on the way to a ray's answer contains that hit, so the ray enters it within its best t
+ * whatever the others do: each ray gets the smallest (t, index) over the triangles it is tested
+ * against, and every triangle it could be answered by is among them. So the answer is the one
+ * ray's walk's, bit for bit (the triangle test is the same code); the packet only shares the
+ * visit. */
+typedef struct {
+    __m256d inv[3], onear[3], ofar[3];
+    int near[3], far[3]; /* the same in every lane */
+} RcPacket;
+
+/* Lanes of the four rays entering a box whose bounds are `stride` floats apart (a constant where
+ * it is inlined). */
+__attribute__((target("avx2"))) static inline __attribute__((always_inline)) int rc_packet_box(const float *q, const int stride,
+                                                                                               const RcPacket *p, __m256d limit,
+                                                                                               __m256d *entry)
+{
+    __m256d tn = _mm256_setzero_pd(), tf = limit;
+    for (int a = 0; a < 3; a++) {
+        __m256d t0 = _mm256_mul_pd(_mm256_sub_pd(_mm256_set1_pd((double)q[stride * p->near[a]]), p->onear[a]), p->inv[a]);
+        __m256d t1 = _mm256_mul_pd(_mm256_sub_pd(_mm256_set1_pd((double)q[stride * p->far[a]]), p->ofar[a]), p->inv[a]);
+        tn = _mm256_max_pd(t0, tn);
+        tf = _mm256_min_pd(t1, tf);
+    }
+    *entry = tn;
+    return _mm256_movemask_pd(_mm256_cmp_pd(tn, tf, _CMP_LE_OQ));
+}
+
+/* The smallest entry among the lanes of `mask`: the order the packet visits a node's children in. */
+__attribute__((target("avx2"))) static inline double rc_packet_key(__m256d entry, int mask)
+{
+    const __m256i lanes = _mm256_set_epi64x(8, 4, 2, 1);
+    __m256i on = _mm256_cmpeq_epi64(_mm256_and_si256(_mm256_set1_epi64x(mask), lanes), lanes);
+    __m256d e = _mm256_blendv_pd(_mm256_set1_pd(INFINITY), entry, _mm256_castsi256_pd(on));
+    __m128d m = _mm_min_pd(_mm256_castpd256_pd128(e), _mm256_extractf128_pd(e, 1));
+    return _mm_cvtsd_f64(_mm_min_sd(m, _mm_unpackhi_pd(m, m)));
+}
+
+#define RC_PACKET_STACK STACK /* up to 3 entries a quad step, 1 a pair step: one ray's walk's bound */
+
+__attribute__((target("avx2"))) static void rc_walk_packet(const RcTree *tree, const Ray *r, const double *t_max, RcBest *h)
+{
+    const float *nodes = tree->nodes, *pairs = tree->pairs, *quads = tree->quads;
+    const int depth_max = tree->depth_max;
+    RcPacket p;
+    for (int a = 0; a < 3; a++) {
+        p.inv[a] = _mm256_set_pd(r[3].inv[a], r[2].inv[a], r[1].inv[a], r[0].inv[a]);
+        p.onear[a] = _mm256_set_pd(r[3].onear[a], r[2].onear[a], r[1].onear[a], r[0].onear[a]);
+        p.ofar[a] = _mm256_set_pd(r[3].ofar[a], r[2].ofar[a], r[1].ofar[a], r[0].ofar[a]);
+        p.near[a] = r[0].near[a];
+        p.far[a] = r[0].far[a];
+    }
+    double limit[4];
+    for (int j = 0; j < 4; j++) limit[j] = h[j].limit;
+    __m256d vlimit = _mm256_loadu_pd(limit);
+    Py_ssize_t stack[RC_PACKET_STACK];
+    __m256d stack_e[RC_PACKET_STACK];
+    int stack_mask[RC_PACKET_STACK], stack_depth[RC_PACKET_STACK];
+    int top = 0;
+    Py_ssize_t n = 0;
+    int depth = 0;
+    __m256d entry;
+    int mask = rc_packet_box(nodes, 1, &p, vlimit, &entry);
+    while (mask) {
+        int children = depth + 2 <= depth_max ? 4 : depth < depth_max ? 2 : 0;
+        if (children) { /* the four grandchildren (two levels at once), or the two children */
+            const float *q = children == 4 ? quads + 24 * n : pairs + 12 * n;
+            Py_ssize_t first = children == 4 ? 4 * n + 3 : 2 * n + 1;
+            Py_ssize_t g[4];
+            double gk[4];
+            int gm[4];
+            __m256d ge[4];
+            int found = 0;
+            for (int j = 0; j < children; j++) {
+                __m256d e;
+                int in = (children == 4 ? rc_packet_box(q + j, 4, &p, vlimit, &e) : rc_packet_box(q + j, 2, &p, vlimit, &e)) & mask;
+                if (!in) continue;
+                double key = rc_packet_key(e, in);
+                int at = found++; /* insert by entry, farthest first */
+                while (at > 0 && gk[at - 1] < key) {
+                    g[at] = g[at - 1];
+                    gk[at] = gk[at - 1];
+                    gm[at] = gm[at - 1];
+                    ge[at] = ge[at - 1];
+                    at--;
+                }
+                g[at] = first + j;
+                gk[at] = key;
+                gm[at] = in;
+                ge[at] = e;
+            }
+            if (found) {
+                for (int j = 0; j < found - 1; j++) {
+                    stack[top] = g[j];
+                    stack_e[top] = ge[j];
+                    stack_mask[top] = gm[j];
+                    stack_depth[top] = depth + children / 2;
+                    top++;
+                }
+                n = g[found - 1];
+                mask = gm[found - 1];
+                depth += children / 2;
+                continue;
+            }
+        } else {
+            for (int j = 0; j < 4; j++)
+                if (mask >> j & 1) rc_leaf(tree, &r[j], n, t_max[j], &h[j]);
+            for (int j = 0; j < 4; j++) limit[j] = h[j].limit;
+            vlimit = _mm256_loadu_pd(limit);
+        }
+        /* the next box on the stack that some ray of it still reaches */
+        mask = 0;
+        while (top > 0) {
+            top--;
+            int in = stack_mask[top] & _mm256_movemask_pd(_mm256_cmp_pd(stack_e[top], vlimit, _CMP_LE_OQ));
+            if (!in) continue;
+            n = stack[top];
+            depth = stack_depth[top];
+            mask = in;
+            break;
+        }
+    }
 }
 #endif
 
-/* Rays [start, stop) of the arrays, each through rc_walk inlined (no call per ray). */
-static inline __attribute__((always_inline)) void rc_range(const RcTree *tree, const double *O, const double *D, const double *TM,
-                                                            int64_t *hit, double *t, double *b1, double *b2, Py_ssize_t start,
-                                                            Py_ssize_t stop, rc_quad_test quad)
+static inline void rc_answer(const RcBest *h, double *t, double *b1, double *b2)
 {
-    for (Py_ssize_t i = start; i < stop; i++) hit[i] = rc_walk(tree, O + 3 * i, D + 3 * i, TM[i], t + i, b1 + i, b2 + i, quad);
+    *t = h->best >= 0 ? h->t : INFINITY;
+    *b1 = h->b1;
+    *b2 = h->b2;
 }
-
-static void rc_range_base(const RcTree *tree, const double *O, const double *D, const double *TM, int64_t *hit, double *t, double *b1,
-                          double *b2, Py_ssize_t start, Py_ssize_t stop)
-{
-    rc_range(tree, O, D, TM, hit, t, b1, b2, start, stop, rc_quad);
-}
-
-#if defined(RC_WIDE)
-__attribute__((target("avx2"))) static void rc_range_wide(const RcTree *tree, const double *O, const double *D, const double *TM,
-                                                          int64_t *hit, double *t, double *b1, double *b2, Py_ssize_t start,
-                                                          Py_ssize_t stop)
-{
-    rc_range(tree, O, D, TM, hit, t, b1, b2, start, stop, rc_quad_wide);
-}
-#endif
 
 int64_t raycast_one(const RcTree *tree, const double *o, const double *d, double t_max, double *t, double *b1, double *b2)
 {
+    RcBest h;
+    Ray r;
+    rc_best_init(&h, t_max);
+    if (rc_ray(tree, o, d, t_max, &r)) {
 #if defined(RC_WIDE)
-    if (tree->wide) return rc_walk_wide(tree, o, d, t_max, t, b1, b2);
+        if (tree->wide)
+            rc_walk_wide(tree, &r, t_max, &h);
+        else
 #endif
-    return rc_walk_base(tree, o, d, t_max, t, b1, b2);
+            rc_walk_base(tree, &r, t_max, &h);
+    }
+    rc_answer(&h, t, b1, b2);
+    return h.best;
+}
+
+void raycast_four(const RcTree *tree, const double *o, const double *d, const double *t_max, int64_t *hit, double *t, double *b1,
+                  double *b2)
+{
+#if defined(RC_WIDE)
+    if (tree->wide) {
+        Ray r[4];
+        RcBest h[4];
+        int together = 1;
+        for (int j = 0; j < 4; j++) {
+            rc_best_init(&h[j], t_max[j]);
+            together &= rc_ray(tree, o + 3 * j, d + 3 * j, t_max[j], &r[j]);
+        }
+        for (int j = 1; j < 4 && together; j++)
+            together = r[j].kz == r[0].kz && r[j].near[0] == r[0].near[0] && r[j].near[1] == r[0].near[1] &&
+                       r[j].near[2] == r[0].near[2];
+        if (together) {
+            rc_walk_packet(tree, r, t_max, h);
+            for (int j = 0; j < 4; j++) {
+                rc_answer(&h[j], t + j, b1 + j, b2 + j);
+                hit[j] = h[j].best;
+            }
+            return;
+        }
+    }
+#endif
+    for (int j = 0; j < 4; j++) hit[j] = raycast_one(tree, o + 3 * j, d + 3 * j, t_max[j], t + j, b1 + j, b2 + j);
+}
+
+/* Rays [start, stop) of the arrays, four at a time where they can go together. */
+static void rc_range(const RcTree *tree, const double *O, const double *D, const double *TM, int64_t *hit, double *t, double *b1,
+                     double *b2, Py_ssize_t start, Py_ssize_t stop)
+{
+    Py_ssize_t i = start;
+    for (; i + 4 <= stop; i += 4) raycast_four(tree, O + 3 * i, D + 3 * i, TM + i, hit + i, t + i, b1 + i, b2 + i);
+    for (; i < stop; i++) hit[i] = raycast_one(tree, O + 3 * i, D + 3 * i, TM[i], t + i, b1 + i, b2 + i);
 }
 
 PyObject *raycast(PyObject *self, PyObject *args)
@@ -429,12 +609,7 @@ PyObject *raycast(PyObject *self, PyObject *args)
     double *out_t = view[HIT_T].buf, *out_b1 = view[HIT_B1].buf, *out_b2 = view[HIT_B2].buf;
 
     Py_BEGIN_ALLOW_THREADS
-#if defined(RC_WIDE)
-    if (tree.wide)
-        rc_range_wide(&tree, O, D, TM, hit, out_t, out_b1, out_b2, start, stop);
-    else
-#endif
-        rc_range_base(&tree, O, D, TM, hit, out_t, out_b1, out_b2, start, stop);
+    rc_range(&tree, O, D, TM, hit, out_t, out_b1, out_b2, start, stop);
     Py_END_ALLOW_THREADS
 
     result = Py_None;

@@ -390,6 +390,58 @@ def test_compiled_and_numpy_give_the_same_bits(monkeypatch):
         monkeypatch.setattr(R, "WIDE", True)
 
 
+def _texel_rays(rng, k, scale):
+    """k bake-like rays four by four as neighbouring texels cast them: each group of four from
+    points a texel (``scale``) apart on a sphere of radius 1.1, toward the centre, nearly
+    parallel; some groups with a lane that differs (another octant, a NaN origin, a zero
+    direction, its own t_max)."""
+    base = rng.normal(size=(k // 4, 1, 3))
+    base /= np.sqrt((base * base).sum(axis=2, keepdims=True))
+    points = base + rng.normal(scale=scale, size=(k // 4, 4, 3))
+    points /= np.sqrt((points * points).sum(axis=2, keepdims=True))
+    origins = (1.1 * points).reshape(-1, 3)
+    directions = -points.reshape(-1, 3) + rng.normal(scale=scale, size=(len(origins), 3))
+    t_max = np.full(len(origins), 0.3)
+    odd = rng.integers(0, 4, size=k // 4) + 4 * np.arange(k // 4)
+    kind = rng.integers(0, 8, size=k // 4)
+    directions[odd[kind == 0]] *= -1.0
+    origins[odd[kind == 1]] = np.nan
+    directions[odd[kind == 2]] = 0.0
+    t_max[odd[kind == 3]] = rng.uniform(0.0, 0.2, size=int((kind == 3).sum()))
+    return origins, directions, t_max
+
+
+@pytest.mark.native
+@pytest.mark.parametrize("scale", [1e-4, 3e-3])
+def test_neighbouring_rays_cast_together_give_each_rays_own_bits(monkeypatch, scale):
+    # four neighbouring rays that share their dominant axis and signs walk the tree together
+    # (raycast_four in tangentbake/_raycast.c): each must still get exactly its own answer, the
+    # numpy version's and the one-ray walk's, bit for bit, also on shared edges and corners
+    rng = np.random.default_rng(9)
+    primitive, _ = generate.bumpy_sphere(20_000)
+    bvh = R.build(primitive.positions, primitive.faces)
+    origins, directions, t_max = _texel_rays(rng, 40_000, scale)
+    monkeypatch.setenv("TANGENTBAKE_NATIVE", "0")
+    plain = R.cast(bvh, origins, directions, t_max)
+    monkeypatch.setenv("TANGENTBAKE_NATIVE", "1")
+    _assert_same(plain, R.cast(bvh, origins, directions, t_max))
+    monkeypatch.setattr(R, "WIDE", False)
+    _assert_same(plain, R.cast(bvh, origins, directions, t_max))
+    monkeypatch.setattr(R, "WIDE", True)
+    assert (plain.triangle >= 0).mean() > 0.8
+    # a grid's shared corners and edges, four parallel rays at a time, with every starting offset
+    positions, faces = _grid(6, rng)
+    grid = R.build(positions, faces)
+    points = np.unique(np.concatenate([positions, 0.5 * (positions[faces[:, 0]] + positions[faces[:, 1]])]), axis=0)
+    d = np.array([0.25, -0.5, -1.0])
+    for shift in range(4):
+        o = (points - 4.0 * d)[shift:]
+        monkeypatch.setenv("TANGENTBAKE_NATIVE", "0")
+        plain = R.cast(grid, o, np.broadcast_to(d, o.shape), np.inf)
+        monkeypatch.setenv("TANGENTBAKE_NATIVE", "1")
+        _assert_same(plain, R.cast(grid, o, np.broadcast_to(d, o.shape), np.inf))
+
+
 @pytest.mark.native
 def test_the_compiled_partition_gives_the_numpy_leaf_order(monkeypatch):
     # the build's one compiled step: ties in every axis (a grid of equal sums, repeated rows),
