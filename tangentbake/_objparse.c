@@ -261,13 +261,16 @@ static inline int op_kind(const char **p, const char *stop)
     return -1;
 }
 
-/* Past the comment line at p (its '#'): at its LF or stop; NULL if a byte of it is not ASCII. */
+/* Past the comment line at p (its '#'): at its LF or stop; NULL if a byte of it is not ASCII, is
+ * a backslash or starts "usemtl" (the reader leaves those files to trimesh, comments and all). */
 static inline const char *op_comment(const char *p, const char *stop)
 {
     const char *end = memchr(p, '\n', (size_t)(stop - p));
     if (!end) end = stop;
-    for (const char *q = p; q < end; q++)
-        if ((unsigned char)*q >= 0x80) return NULL;
+    for (const char *q = p; q < end; q++) {
+        if ((unsigned char)*q >= 0x80 || *q == '\\') return NULL;
+        if (*q == 'u' && end - q >= 6 && memcmp(q, "usemtl", 6) == 0) return NULL;
+    }
     return end;
 }
 
@@ -336,8 +339,10 @@ done:
  * then normals, row by row; indices (f, k * fields of form) i64. slow (floats of the range, 2)
  * i64: (byte offset, float number) of each number left to obj_slow; runs (faces of the range
  * + 1, 4) i64: for each run of face lines (no v, vt or vn line between them; the range's first
- * face starts one) its first face and the v, vt and vn lines before it. done (6,) i64: the range's
- * v, vt, vn and f lines, its slow numbers and its runs. Returns 1, or 0 where a line is outside
+ * face starts one) its first face and the v, vt and vn lines before it. done (13,) i64: the range's
+ * v, vt, vn and f lines, its slow numbers, its runs, its zero indices, then each field's least
+ * and greatest index (INT64_MAX and INT64_MIN where the range has no face or the form fewer
+ * fields). Returns 1, or 0 where a line is outside
  * the grammar, a face is not k corners of the form, or a kind has more lines than totals says:
  * undecided.
  */
@@ -354,7 +359,7 @@ PyObject *obj_fill(PyObject *self, PyObject *args)
     const char *base = op_range("obj_fill", &view[DATA], start, stop);
     if (!base || !check_length_of("obj_fill", &view[TOTALS], 4, sizeof(int64_t), "totals") ||
         !check_length_of("obj_fill", &view[BEFORE], 4, sizeof(int64_t), "before") ||
-        !check_length_of("obj_fill", &view[DONE], 6, sizeof(int64_t), "done"))
+        !check_length_of("obj_fill", &view[DONE], 13, sizeof(int64_t), "done"))
         goto done;
     if (form < 0 || form > 3 || k < 3) {
         PyErr_SetString(PyExc_ValueError, "obj_fill: corner form out of range");
@@ -473,6 +478,20 @@ PyObject *obj_fill(PyObject *self, PyObject *args)
     for (int i = 0; i < 4; i++) out[i] = seen[i] - prior[i];
     out[4] = n_slow;
     out[5] = n_runs;
+    /* the zero indices and each field's least and greatest index, over the range's faces */
+    int64_t zeros = 0, low[3] = {INT64_MAX, INT64_MAX, INT64_MAX}, high[3] = {INT64_MIN, INT64_MIN, INT64_MIN};
+    const int64_t *written = indices + prior[3] * row, *written_end = indices + seen[3] * row;
+    for (const int64_t *x = written; x < written_end; x += fields)
+        for (Py_ssize_t j = 0; j < fields; j++) {
+            zeros += x[j] == 0;
+            if (x[j] < low[j]) low[j] = x[j];
+            if (x[j] > high[j]) high[j] = x[j];
+        }
+    out[6] = zeros;
+    for (int j = 0; j < 3; j++) {
+        out[7 + j] = low[j];
+        out[10 + j] = high[j];
+    }
     Py_END_ALLOW_THREADS
     result = PyLong_FromLong(decided);
 done:

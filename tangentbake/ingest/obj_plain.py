@@ -153,11 +153,11 @@ def read_indexed_obj(data: bytes):
     scanned = scan_indexed(data)
     if scanned is None:
         return None
-    positions, uv, normals, indices, k, counts, runs = scanned
+    positions, uv, normals, indices, k, counts, runs, bounds = scanned
     n_v, n_vt, n_vn, n_f = counts
     with_vt, with_vn = uv is not None, normals is not None
     kinds = [0] + ([1] if with_vt else []) + ([2] if with_vn else [])
-    keys = _corner_keys(indices, counts, runs, kinds, k)
+    keys = _corner_keys(indices, counts, runs, bounds, kinds, k)
     del indices
     if keys is None:
         return None
@@ -188,8 +188,6 @@ def _scan_indexed_compiled(data: bytes):
     range into the rows the counts before it give, both without the GIL, and obj_slow parses
     what obj_fill leaves to Python's own parser. Anything the compiled grammar does not take (see
     _objparse.c) gets the numpy version's verdict."""
-    if b"\\" in data or b"usemtl" in data:
-        return None
     native = kernels.native()
     parts = max(1, min(os.cpu_count() or 1, len(data) // _RANGE_BYTES))
     cuts = [0]
@@ -218,7 +216,7 @@ def _scan_indexed_compiled(data: bytes):
     before = np.cumsum(counted[:, :4], axis=0) - counted[:, :4]
     slow = [np.zeros((3 * v + 2 * vt + 3 * vn, 2), dtype=np.int64) for v, vt, vn in counted[:, :3].tolist()]
     runs = [np.zeros((f + 1, 4), dtype=np.int64) for f in counted[:, 3].tolist()]
-    done = np.zeros((len(ranges), 6), dtype=np.int64)
+    done = np.zeros((len(ranges), 13), dtype=np.int64)
 
     def fill(i):
         return native.obj_fill(data, *ranges[i], k, form, totals, before[i], floats, indices, slow[i], runs[i], done[i])
@@ -228,7 +226,7 @@ def _scan_indexed_compiled(data: bytes):
     for i in range(len(ranges)):
         if done[i, 4]:
             native.obj_slow(data, slow[i], int(done[i, 4]), floats)
-    if not indices.all():
+    if done[:, 6].any():
         return None  # an index of 0 (the numpy version's verdict on these numbers)
     runs = np.concatenate([block[: int(count)] for block, count in zip(runs, done[:, 5].tolist())])
     # a run cut by a range's start continues the one before it (the same lines before both)
@@ -237,7 +235,8 @@ def _scan_indexed_compiled(data: bytes):
     positions = floats[: 3 * n_v].reshape(-1, 3)
     uv = floats[3 * n_v : 3 * n_v + 2 * n_vt].reshape(-1, 2) if with_vt else None
     normals = floats[3 * n_v + 2 * n_vt :].reshape(-1, 3) if with_vn else None
-    return positions, uv, normals, indices, k, (n_v, n_vt, n_vn, n_f), runs
+    bounds = done[:, 7 : 7 + fields].min(axis=0), done[:, 10 : 10 + fields].max(axis=0)
+    return positions, uv, normals, indices, k, (n_v, n_vt, n_vn, n_f), runs, bounds
 
 
 def _each(function, count: int) -> list:
@@ -255,8 +254,9 @@ def scan_indexed(data: bytes):
     ``data`` is outside its subset, else (positions (n_v, 3), uv (n_vt, 2) or None, normals
     (n_vn, 3) or None, indices (corners, fields) int64 as written, corners per face k, the counts
     (n_v, n_vt, n_vn, n_f), runs (r, 4) int64: each run of face lines with no v, vt or vn line
-    between them, its first face and the v, vt and vn lines before it). uv and normals are None
-    where the faces' form does not name them."""
+    between them, its first face and the v, vt and vn lines before it, bounds (each field's least
+    and greatest index as written, two (fields,) int64)). uv and normals are None where the
+    faces' form does not name them."""
     data = _indexed_text(data)
     if data is None:
         return None
@@ -266,7 +266,8 @@ def scan_indexed(data: bytes):
     parsed = _parse_indexed(data, lines)
     if parsed is None:
         return None
-    return (*parsed, lines["counts"], _face_runs(lines))
+    indices = parsed[3]
+    return (*parsed, lines["counts"], _face_runs(lines), (indices.min(axis=0), indices.max(axis=0)))
 
 
 def _indexed_text(data: bytes) -> bytes | None:
@@ -367,15 +368,17 @@ def _parse_indexed(data: bytes, lines: dict):
     return positions.reshape(-1, 3), uv, normals, indices, k
 
 
-def _corner_keys(indices: np.ndarray, counts: tuple, runs: np.ndarray, kinds: list, k: int):
+def _corner_keys(indices: np.ndarray, counts: tuple, runs: np.ndarray, bounds: tuple, kinds: list, k: int):
     """Each corner's v, vt and vn keys (0-based as written; a minus counted back as trimesh
     counts it, see read_indexed_obj); None for a key out of range or before the first line.
-    ``runs``: scan_indexed's runs of face lines, the v, vt and vn lines before each."""
+    ``runs`` and ``bounds``: scan_indexed's runs of face lines and least and greatest indices."""
     totals = counts[:3]
-    negative = indices < 0
-    if not negative.any():
+    low, high = bounds
+    if low.min() > 0:
         keys = indices - 1
+        low, high = low - 1, high - 1
     else:
+        negative = indices < 0
         faces = len(indices) // k
         first = int(np.argmax(negative.reshape(faces, -1).any(axis=1)))  # the first face with a minus
         run = int(np.searchsorted(runs[:, 0], first, side="right")) - 1
@@ -389,8 +392,9 @@ def _corner_keys(indices: np.ndarray, counts: tuple, runs: np.ndarray, kinds: li
             keys = indices - 1
         else:
             keys = np.where(indices > 0, indices - 1, indices)
-    del indices, negative
-    low, high = keys.min(axis=0), keys.max(axis=0)
+        del negative
+        low, high = keys.min(axis=0), keys.max(axis=0)
+    del indices
     for column, kind in enumerate(kinds):
         if low[column] < -totals[kind] or high[column] >= totals[kind]:
             return None  # out of range: trimesh's IndexError (v) or its dropped attribute (vt, vn)
