@@ -43,6 +43,7 @@ class _LazyGroup(click.Group):
         input, an unknown option) as ``tangentbake: error: ...`` with exit 2 instead of click's
         three-line usage block, and an unexpected exception (a bug) as one line with exit 3
         (TANGENTBAKE_TRACEBACK=1 shows the traceback)."""
+        _one_blas_thread()
         if not standalone_mode:
             return super().main(args, prog_name, complete_var, standalone_mode, **extra)
         try:
@@ -106,6 +107,20 @@ class _LazyGroup(click.Group):
                 return super().resolve_command(ctx, [lowered, *args[1:]])
             ctx.fail(f"no such command {name!r}; the commands are {', '.join(known)}{suggestion(name, known)}")
         return super().resolve_command(ctx, args)
+
+
+def _one_blas_thread() -> None:
+    """One OpenBLAS thread in the command-line process, unless the caller chose a number.
+
+    numpy's OpenBLAS starts its thread pool when numpy is imported, and no stage hands it work
+    (the kernels are numpy's own loops and the package's C; preview and the writers keep off
+    BLAS so that no output depends on it): on the 2-core machine of docs/benchmarks.md
+    ("Start-up") the pool cost 50-150 ms of every command's start-up under load. batch's workers
+    already run with one thread (batch/pool.py), and the reader and unwrap children inherit this.
+    """
+    import os
+
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 
 def _current_spellings(command, flags) -> list[str]:
