@@ -12,11 +12,13 @@ from __future__ import annotations
 
 import ast
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parent.parent / "tangentbake"
+FIXTURES = PACKAGE.parent / "fixtures"
 # Runs the command line when imported (python -m tangentbake); cli.py is imported instead.
 NOT_IMPORTABLE = {"tangentbake.__main__"}
 
@@ -189,3 +191,144 @@ def test_library_code_never_imports_the_command_line_layer():
         if name not in cli and _imported(name, path, modules) & cli
     }
     assert offenders == {}
+
+
+# --- what each command imports ------------------------------------------------------------------
+#
+# Every command runs in a fresh interpreter on a small input, in a folder with no configuration
+# file above it, and the modules loaded by the time it exits (its run included, not only its
+# import) must not include any the command has no use for. Each of these cost start-up that a
+# build script calling the tool thousands of times pays every time (docs/benchmarks.md,
+# "Start-up"); each name below says why the command does not need it.
+
+# Pulled in by xml.sax.saxutils (urllib.request, http.client, email, ssl) or importlib.resources
+# (zipfile, the resource readers): only the JUnit/Checkstyle reports escape XML and only a
+# report's JSON Schema is read from the package; no command below writes or reads either.
+_REPORT_ONLY = ("xml.sax", "urllib.request", "http.client", "email", "ssl")
+# Only a configuration file is TOML, and the commands run where there is none.
+_NO_CONFIG = ("tomllib",)
+
+_RUN_COMMAND = r"""
+import atexit, json, runpy, sys
+
+listing = sys.argv[1]
+
+def _dump():
+    with open(listing, "w") as handle:
+        json.dump(sorted(sys.modules), handle)
+
+atexit.register(_dump)
+exec(sys.argv[2])
+sys.argv = ["tangentbake", *sys.argv[3:]]
+runpy.run_module("tangentbake", run_name="__main__")
+"""
+
+
+def _command(tmp_path, *args, prelude: str = "") -> tuple[set[str], str]:
+    """The modules loaded when ``tangentbake ARGS`` exits, after checking that it succeeded,
+    and its stdout (``prelude``: Python run first, in the same process)."""
+    listing = tmp_path / "modules.json"
+    result = subprocess.run(
+        [sys.executable, "-c", _RUN_COMMAND, str(listing), prelude, *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=tmp_path,
+    )
+    assert result.returncode == 0, result.stderr
+    return set(json.loads(listing.read_text())), result.stdout
+
+
+def _loaded_by(tmp_path, *args) -> set[str]:
+    return _command(tmp_path, *args)[0]
+
+
+def _present(modules: set[str], forbidden) -> list[str]:
+    """The forbidden names loaded, as a module or as any submodule of one."""
+    return sorted(name for name in forbidden if any(m == name or m.startswith(name + ".") for m in modules))
+
+
+def test_the_module_check_sees_what_a_command_imports(tmp_path):
+    # the check itself: --version loads click and tangentbake.cli, and a forbidden name matches
+    # its submodules (xml matches xml.sax.saxutils)
+    modules = _loaded_by(tmp_path, "--version")
+    assert {"click", "tangentbake.cli"} <= modules
+    assert _present({"xml.sax.saxutils", "numpy"}, ["xml", "numpy.ma", "numpy"]) == ["numpy", "xml"]
+
+
+def test_help_imports_no_numpy_and_nothing_a_command_would_need(tmp_path):
+    # --help imports every command's module for its line and nothing a command runs with
+    heavy = ("numpy", "scipy", "trimesh", "OpenImageIO", "concurrent.futures", "hashlib", "logging", "importlib.resources")
+    # difflib: only a mistyped command or option is matched against the known ones
+    assert _present(_loaded_by(tmp_path, "--help"), heavy + _REPORT_ONLY + _NO_CONFIG + ("difflib",)) == []
+
+
+def test_bake_of_a_gltf_imports_only_what_the_bake_uses(tmp_path):
+    from tangentbake import kernels
+
+    modules = _loaded_by(tmp_path, "bake", FIXTURES / "Cube" / "Cube.gltf", "-o", tmp_path / "out.glb")
+    assert {"numpy", "tangentbake.bake.run", "tangentbake.gltf.writer"} <= modules
+    unused = (
+        "trimesh",  # glTF goes through the package's own reader
+        "OpenImageIO",  # no image is decoded: Cube's textures are copied as bytes
+        "numpy.ma",  # nothing masked (numpy's unique() imports it when asked for the values alone)
+        "hashlib",  # nothing is hashed (only batch's manifest and GitLab's fingerprints hash)
+        "logging",  # only trimesh's loggers are silenced, and only around trimesh
+        "fractions",  # fpmath's constants are integer quotients, each rounded once
+        "decimal",
+        "importlib.resources",  # the summary is printed, not checked against its schema
+    )
+    # scipy is the numpy twin's union-find; with the compiled kernels it is never needed
+    unused += ("scipy",) if kernels.available() else ()
+    assert _present(modules, unused + _REPORT_ONLY + _NO_CONFIG) == []
+
+
+def test_a_batch_with_nothing_to_do_imports_no_numpy(tmp_path):
+    src, out = tmp_path / "src", tmp_path / "out"
+    src.mkdir()
+    (src / "bunny.glb").write_bytes((FIXTURES / "BakeMap" / "bunny_low.glb").read_bytes())
+    # The bake, which records the input's status as settled at once (the file is seconds old,
+    # younger than the settling margin), so that the next run has nothing to read or redo.
+    _command(tmp_path, "batch", src, "-o", out, "-q", prelude="import tangentbake.batch.hashing as h; h.RACY_NS = 0")
+    modules, records = _command(tmp_path, "batch", src, "-o", out)
+    summary = json.loads(records.splitlines()[-1])
+    assert (summary["tasks"], summary["skipped"]) == (0, 1)  # nothing was read or redone
+    assert {"tangentbake.batch.runner", "tangentbake.batch.manifest"} <= modules
+    unused = (
+        "numpy",  # no file is baked: the decision is one stat per input and output
+        "hashlib",  # the manifest's keys are blake2b from _blake2, without OpenSSL's _hashlib
+        "tempfile",  # nothing is staged
+        "shutil",
+        "importlib.resources",  # the records are written, not checked against their schema
+    )
+    assert _present(modules, unused + _REPORT_ONLY + _NO_CONFIG) == []
+
+
+def test_validate_and_bake_map_import_no_report_or_mesh_library_they_do_not_use(tmp_path):
+    common = _REPORT_ONLY + _NO_CONFIG + ("trimesh", "hashlib")  # PNG and GLB inputs; nothing hashed
+    validated = _loaded_by(tmp_path, "validate", "-q", FIXTURES / "Avocado" / "Avocado_normal.png")
+    assert {"OpenImageIO", "tangentbake.validate.run"} <= validated
+    assert _present(validated, common) == []
+    low = FIXTURES / "BakeMap" / "bunny_low.glb"
+    baked = _loaded_by(tmp_path, "bake-map", low, "--high", low, "-o", tmp_path / "map.png", "--size", "32")
+    assert {"OpenImageIO", "tangentbake.bakemap.run"} <= baked
+    assert _present(baked, common + ("importlib.resources",)) == []
+
+
+def test_the_command_line_runs_numpy_with_one_blas_thread_unless_told_otherwise(tmp_path):
+    # OpenBLAS starts its pool when numpy is imported, and no stage gives it work (cli.py)
+    code = (
+        "import os, sys\n"
+        "from tangentbake.cli import main\n"
+        "try:\n"
+        "    main(['--version'])\n"
+        "except SystemExit:\n"
+        "    pass\n"
+        "print(os.environ.get('OPENBLAS_NUM_THREADS'))\n"
+    )
+    environment = {key: value for key, value in os.environ.items() if key != "OPENBLAS_NUM_THREADS"}
+    for given, expected in ((None, "1"), ("3", "3")):
+        env = environment if given is None else {**environment, "OPENBLAS_NUM_THREADS": given}
+        result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+        assert result.returncode == 0, result.stderr
+        assert result.stdout.splitlines()[-1] == expected
