@@ -265,9 +265,12 @@ def _bake_map(low_path, high_path, output_path, options: BakeMapOptions) -> dict
     def flush():
         if not pending:
             return
-        flat = np.concatenate([part.texels for part in pending])
-        triangle = np.concatenate([part.triangles for part in pending])
-        values = np.concatenate([part.values for part in pending], axis=1)
+        if len(pending) == 1:  # the raster's chunks are batch-sized: mostly one, used as it is
+            flat, triangle, values = pending[0].texels, pending[0].triangles, pending[0].values
+        else:
+            flat = np.concatenate([part.texels for part in pending])
+            triangle = np.concatenate([part.triangles for part in pending])
+            values = np.concatenate([part.values for part in pending], axis=1)
         pending.clear()
         shading.wait(collect)
 
@@ -278,7 +281,7 @@ def _bake_map(low_path, high_path, output_path, options: BakeMapOptions) -> dict
         shading.start(job)
 
     try:
-        for part in rasterize(low.uv_triangles, width * s, height * s, stats):  # barycentric weights
+        for part in rasterize(low.uv_triangles, width * s, height * s, stats, texels=BATCH):  # barycentric weights
             pending.append(part)
             pending_count += len(part.texels)
             if pending_count >= BATCH:

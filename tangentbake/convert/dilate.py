@@ -61,8 +61,13 @@ def dilate(vectors: np.ndarray, covered: np.ndarray, passes: int, neighbours: in
         if done + 1 < passes:
             # The next frontier: the uncovered neighbours of what was just filled (every other
             # uncovered texel next to the covered ones was in this frontier and is now filled).
-            candidates = np.unique(np.concatenate(near))
-            index = candidates[~flat_covered[candidates]]
+            # uncovered neighbours of what was just filled (in ascending order, as np.unique
+            # gives them, from a mask: a tenth of its time)
+            mark = np.zeros(len(flat_covered), dtype=bool)
+            for part in near:
+                mark[part] = True
+            mark &= ~flat_covered
+            index = np.flatnonzero(mark)
     return filled
 
 
