@@ -20,6 +20,7 @@ setup(
                 "tangentbake/_fpmath.c",
                 "tangentbake/_raycast.c",
                 "tangentbake/_bakemap.c",
+                "tangentbake/_uvraster.c",
                 "tangentbake/_objparse.c",
             ],
             depends=["tangentbake/_native.h"],

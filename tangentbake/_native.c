@@ -1,8 +1,8 @@
 /*
  * The _native extension: the method table of the compiled kernels. They live in one file per
- * stage, _tangents.c, _mikk.c, _validate.c, _fpmath.c, _raycast.c, _bakemap.c and _objparse.c;
- * _native.h lists them and the Python modules that call them, and tangentbake/kernels.py chooses between
- * each kernel and its numpy twin.
+ * stage, _tangents.c, _mikk.c, _validate.c, _fpmath.c, _raycast.c, _bakemap.c, _uvraster.c and
+ * _objparse.c; _native.h lists them and the Python modules that call them, and
+ * tangentbake/kernels.py chooses between each kernel and its numpy twin.
  *
  * What every kernel keeps to, so that the two give the same bits: the arithmetic is written in
  * the same order as the numpy expressions, term by term, and setup.py compiles every file
@@ -51,6 +51,8 @@ static PyMethodDef methods[] = {
     {"raycast", raycast, METH_VARARGS, "First hits of a range of rays in a bake-map BVH (tangentbake/_raycast.c)."},
     {"raycast_partition", raycast_partition, METH_VARARGS, "The leaf order of a bake-map BVH's triangles (tangentbake/_raycast.c)."},
     {"bakemap_shade", bakemap_shade, METH_VARARGS, "The stored vectors of a range of bake-map samples (tangentbake/_bakemap.c)."},
+    /* _uvraster.c */
+    {"uvraster_texels", uvraster_texels, METH_VARARGS, "The texels of a chunk of UV raster spans (tangentbake/_uvraster.c)."},
     /* _objparse.c */
     {"obj_count", obj_count, METH_VARARGS, "The kinds of the lines of a range of an OBJ file (tangentbake/_objparse.c)."},
     {"obj_fill", obj_fill, METH_VARARGS, "The numbers of the lines of a range of an OBJ file (tangentbake/_objparse.c)."},

@@ -55,6 +55,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import kernels
 from .arrays import finite_rows
 
 PAIRS = 1 << 18  # (triangle, row) pairs per chunk
@@ -296,6 +297,37 @@ def claims(
             yield flat, np.repeat(pair.triangle[start:stop], c)
 
 
+def _texels_compiled(pair: _Pairs, owner, unclaimed, width, chunk, stats):
+    """_texels compiled (tangentbake/_uvraster.c): the same chunks, each span's texels claimed,
+    indexed and interpolated in one pass."""
+    native = kernels.native()
+    lo, count = np.ascontiguousarray(pair.lo, dtype=np.int64), np.ascontiguousarray(pair.count, dtype=np.int64)
+    row_base = np.ascontiguousarray(pair.row_base, dtype=np.int64)
+    triangle = np.ascontiguousarray(pair.triangle, dtype=np.int64)
+    first = np.ascontiguousarray(pair.first, dtype=np.float64)
+    step = np.ascontiguousarray(pair.step, dtype=np.float64)
+    ends = np.cumsum(count)
+    start = 0
+    while start < len(count):
+        base = int(ends[start - 1]) if start else 0
+        stop = max(int(np.searchsorted(ends, base + chunk, side="right")), start + 1)
+        total = int(ends[stop - 1]) - base
+        if total:
+            flat = np.zeros(total, dtype=np.int64)
+            triangles = np.zeros(total, dtype=np.int64)
+            values = np.zeros((len(first), total))
+            args = (lo, count, row_base, triangle, first, step, owner, unclaimed, width, start, stop)
+            written, contested = native.uvraster_texels(*args, flat, triangles, values)
+            stats.contested += contested
+            if written:
+                if written < total:
+                    flat, triangles, values = flat[:written], triangles[:written], values[:, :written]
+                stats.texels += written
+                yield TexelChunk(flat, triangles, values)
+        start = stop
+
+
+@kernels.twin(_texels_compiled)
 def _texels(pair: _Pairs, owner, unclaimed, width, chunk, stats):
     for start, stop, c, offset, flat in _chunks(pair, width, chunk):
         triangle = np.repeat(pair.triangle[start:stop], c)

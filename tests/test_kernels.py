@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 from test_native import TWINS
 
-from tangentbake import fpmath, kernels
+from tangentbake import fpmath, kernels, uvraster
 from tangentbake.bakemap import raycast, shade
 from tangentbake.ingest import obj_plain
 from tangentbake.tangents import native
@@ -36,6 +36,7 @@ def test_every_compiled_kernel_has_a_numpy_twin_with_its_signature():
         raycast.partition.compiled,
         shade.shade.compiled,
         obj_plain.scan_indexed.compiled,
+        uvraster._texels.compiled,
     }  # beside their numpy versions
     assert wrappers == {kernel.compiled for kernel in TWINS.values()} - beside
     # nothing else decides: no module but kernels.py reads the switch or imports _native itself

@@ -9,7 +9,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from test_properties import meshes
 
-from tangentbake import fpmath, kernels
+from tangentbake import fpmath, kernels, uvraster
 from tangentbake.arrays import unit
 from tangentbake.bake.options import TangentOptions
 from tangentbake.bakemap import raycast, shade
@@ -413,6 +413,7 @@ TWINS = {
     "tangentbake.bakemap.raycast.cast": raycast.cast,  # these two have their bit-equality tests in tests/test_raycast.py
     "tangentbake.bakemap.raycast.partition": raycast.partition,
     "tangentbake.bakemap.shade.shade": shade.shade,
+    "tangentbake.uvraster._texels": uvraster._texels,  # its bit-equality test is in tests/test_uvraster.py
     "tangentbake.ingest.obj_plain.scan_indexed": obj_plain.scan_indexed,  # its bit-equality tests in tests/test_obj_indexed.py
 }
 
@@ -432,9 +433,10 @@ def test_the_c_code_holds_no_epsilon_of_its_own():
     # the tangent epsilons, FLT_MIN, the green check's limits, the vanishing length, atan's table
     angles = ("_native.c", "_tangents.c", "_validate.c", "_fpmath.c", "_mikk.c", "_native.h")
     bake_map = ("_raycast.c", "_bakemap.c")  # the paddings and SINGULAR come from Python too
+    raster = ("_uvraster.c",)  # integers and the attributes only
     text = ("_objparse.c",)  # powers of ten built by multiplying, none written out
-    assert sorted(path.name for path in folder.glob("_*.[ch]")) == sorted(angles + bake_map + text)  # no file escapes
-    for name in text:
+    assert sorted(path.name for path in folder.glob("_*.[ch]")) == sorted(angles + bake_map + text + raster)  # no file escapes
+    for name in text + raster:
         assert floats(name) == [], name
     for name in angles:
         assert floats(name) == [] and "0.7853981633974483" not in code(name) and "1.0 / 17.0" not in code(name), name

@@ -300,3 +300,63 @@ def test_island_masks_are_the_rasterizers_coverage():
     island_of_triangle = np.array([0, 0, 0, 0, 1, 1])
     assert np.array_equal(islands.labels[owner >= 0], island_of_triangle[owner[owner >= 0]])
     assert islands.overlap_texels == 0
+
+
+# --- the compiled per-texel step --------------------------------------------------------------
+
+
+@pytest.mark.native
+@pytest.mark.parametrize("attributes", [False, True])
+def test_the_compiled_texels_are_the_numpy_twins_chunk_for_chunk(monkeypatch, attributes):
+    from tangentbake import kernels
+
+    rng = np.random.default_rng(23)
+    w, h = 97, 61
+    # overlapping random triangles (contested texels), some across the tile border and in other
+    # tiles (spans that wrap), some degenerate or wider than a tile, and a closed atlas
+    random = rng.uniform(0.0, 1.0, (300, 1, 2)) + rng.uniform(-0.25, 0.25, (300, 3, 2))
+    random[::9] += [3.0, -2.0]
+    random[::31, 2] = random[::31, 1]
+    random[::37, 0] += [1.5, 0.0]
+    triangles = np.concatenate([tiling(w, h, 4), random])
+    values = rng.normal(size=(len(triangles), 3, 5)) if attributes else None
+
+    def chunks():
+        stats = Rasterization(w, h)
+        parts = list(rasterize(triangles, w, h, stats, attributes=values, pairs=700, texels=300))
+        return parts, stats
+
+    monkeypatch.setenv("TANGENTBAKE_NATIVE", "0")
+    assert not kernels.available()
+    plain, plain_stats = chunks()
+    monkeypatch.setenv("TANGENTBAKE_NATIVE", "1")
+    assert kernels.available()
+    compiled, compiled_stats = chunks()
+    assert plain_stats == compiled_stats and plain_stats.contested > 0 and plain_stats.tiled > 0
+    assert len(plain) == len(compiled) > 10
+    for a, b in zip(plain, compiled):
+        assert a.texels.dtype == b.texels.dtype and np.array_equal(a.texels, b.texels)
+        assert np.array_equal(a.triangles, b.triangles)
+        assert a.values.shape == b.values.shape
+        assert np.ascontiguousarray(a.values).tobytes() == np.ascontiguousarray(b.values).tobytes()
+
+
+@pytest.mark.native
+def test_the_compiled_texels_refuse_spans_outside_the_map():
+    from tangentbake import kernels
+
+    native = kernels.native()
+    one = np.zeros(1, dtype=np.int64)
+    owner = np.full(16, 5, dtype=np.int64)
+    out = np.zeros(8, dtype=np.int64)
+    values = np.zeros((1, 8))
+    first = np.zeros((1, 1))
+    for count, base in ((5, 0), (3, 14), (-1, 0)):  # wider than the map, past its last row, negative
+        with pytest.raises(ValueError, match="do not fit"):
+            native.uvraster_texels(
+                one, np.array([count]), np.array([base]), one, first, first, owner, 5, 4, 0, 1, out, out.copy(), values
+            )
+    with pytest.raises(ValueError, match="do not fit"):  # more texels than the output holds
+        native.uvraster_texels(
+            one, np.array([4]), one, one, first, first, owner, 5, 4, 0, 1, out[:3], out[:3].copy(), values[:, :3]
+        )
