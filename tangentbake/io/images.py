@@ -63,6 +63,7 @@ class StoredImage:
     icc_profile: bool = False
     stored_type: str = ""
     srgb: bool = False  # the file declares the sRGB transfer function (KTX2's data format descriptor)
+    early: object = None  # what read_stored's ``consume`` returned while level 0 was decoded (None: not run)
 
 
 def oiio():
@@ -218,6 +219,8 @@ def _check_declared_size(header: bytes, report_path, max_pixels: int, prefix: st
 
 MAX_LEVELS = 32  # more mip levels than any image up to 2^31 texels a side can have
 CHUNK_BYTES = 32 << 20  # a level larger than this is decoded this many bytes of scanlines at a time
+STREAM_BYTES = 1 << 20  # a streamed level 0 (read_stored's ``consume``) lands this many bytes of scanlines at a time
+STREAMED_FORMATS = ("png",)  # formats whose level 0 is streamed to a ``consume`` (decoded row by row anyway)
 ITEM_BYTES = {"uint8": 1, "uint16": 2, "float": 4}  # bytes per stored value, by the type read
 
 
@@ -303,17 +306,24 @@ def _check_memory(memory, width: int, height: int, channels: int, request: str, 
         )
 
 
-def _read_pixels(image, level: int, width: int, height: int, channels: int, request: str):
+def _read_pixels(image, level: int, width: int, height: int, channels: int, request: str, arrival=None):
     """Mip ``level`` as a (height, width, channels) array of ``request``, or None when the
     decoder fails; levels larger than CHUNK_BYTES are decoded CHUNK_BYTES of scanlines at a
-    time straight into the one array (read_image would hold a whole copy of its own)."""
+    time straight into the one array (read_image would hold a whole copy of its own). With an
+    ``arrival`` (a streamed level 0, _Arrival) the rows go into its array STREAM_BYTES at a
+    time, each chunk announced as it lands."""
     row_bytes = width * channels * ITEM_BYTES[request]
-    if height * row_bytes <= CHUNK_BYTES:
+    if arrival is None and height * row_bytes <= CHUNK_BYTES:
         pixels = image.read_image(0, level, 0, channels, request)
         return None if pixels is None else np.asarray(pixels)
-    pixels = np.zeros((height, width, channels), dtype=np.float32 if request == "float" else np.dtype(request))
-    step = max(1, CHUNK_BYTES // row_bytes)
+    if arrival is not None:
+        pixels, step = arrival.pixels, max(1, STREAM_BYTES // row_bytes)
+    else:
+        pixels = np.zeros((height, width, channels), dtype=np.float32 if request == "float" else np.dtype(request))
+        step = max(1, CHUNK_BYTES // row_bytes)
     for y0 in range(0, height, step):
+        if arrival is not None and arrival.cancelled:
+            return None
         y1 = min(height, y0 + step)
         rows = image.read_scanlines(0, level, y0, y1, 0, 0, channels, request)
         if rows is None:
@@ -324,6 +334,8 @@ def _read_pixels(image, level: int, width: int, height: int, channels: int, requ
                 f"cannot decode mip level {level} (got {rows.size} values for rows {y0}..{y1} of {width} x {height} x {channels})"
             )
         pixels[y0:y1] = rows.reshape(y1 - y0, width, channels)
+        if arrival is not None:
+            arrival.landed(y1)
     return pixels
 
 
@@ -413,6 +425,7 @@ def read_stored(
     accept=None,
     unassociated_alpha: bool = True,
     memory=None,
+    consume=None,
 ) -> StoredImage:
     """The pixels of the image at ``path`` (every mip level with ``mips``, else level 0).
 
@@ -426,6 +439,12 @@ def read_stored(
     memory : called with (width, height, channels, bytes per stored value, mips) before any
         pixel is decoded; returns the bytes the caller's whole use of the image needs, which must
         fit in memory_room (else the file is refused, naming both), or None: no check
+    consume : called as ``consume(stored, wait)`` while level 0 of a PNG is decoded on another
+        thread: ``stored`` is a StoredImage whose only level is the array being filled and
+        ``wait(rows)`` returns once rows [0, rows) have landed (raising StreamInterrupted when
+        the decoder failed before them; the file's error line is then raised by read_stored as
+        without ``consume``). What it returns is the result's ``early``; it must not keep
+        ``stored``. Any other format is read first, and ``consume`` is not called (early None).
     """
     path = Path(path)
     report_path = path if report_path is None else report_path
@@ -449,10 +468,12 @@ def read_stored(
     from .quiet import native_output
 
     problem = None
-    policy = (mips, min_channels, max_channels, accept, unassociated_alpha, memory)
+    policy = (mips, min_channels, max_channels, accept, unassociated_alpha, memory, consume)
     with native_output() as printed:
         try:
             stored = _read_levels(module, path, max_pixels, *policy)
+        except _ConsumerFailed as failed:
+            raise failed.error from None
         except _Refused as refused:
             problem = str(refused)
         except MemoryError:
@@ -508,7 +529,9 @@ def _oiio_problem(oiio, image=None, default: str = "unknown format") -> str:
     return first_line(text) or default
 
 
-def _read_levels(oiio, path: Path, max_pixels: int, mips, min_channels, max_channels, accept, unassociated_alpha, memory):
+def _read_levels(
+    oiio, path: Path, max_pixels: int, mips, min_channels, max_channels, accept, unassociated_alpha, memory, consume
+):
     """The stored pixel levels and facts of the file; raises _Refused with the problem."""
     config = oiio.ImageSpec()
     if unassociated_alpha:
@@ -538,10 +561,98 @@ def _read_levels(oiio, path: Path, max_pixels: int, mips, min_channels, max_chan
             if more and not image.seek_subimage(0, 0):
                 raise _Refused(f"cannot read image ({_oiio_problem(oiio, image)})")
             _check_memory(memory, width, height, channels, request, more)
-        levels = _read_mip_chain(oiio, image, width, height, channels, request, MAX_LEVELS if mips else 1)
+        facts = (kind, bits, channels, names, file_format, compression, icc, basetype)
+        most = MAX_LEVELS if mips else 1
+        if consume is not None and file_format in STREAMED_FORMATS:
+            levels, early = _streamed_levels(oiio, image, facts, (width, height, request, most), consume)
+        else:
+            levels, early = _read_mip_chain(oiio, image, width, height, channels, request, most), None
     finally:
         image.close()
-    return StoredImage(levels, kind, bits, channels, names, file_format, compression, icc, basetype)
+    return StoredImage(levels, *facts, early=early)
+
+
+class _ConsumerFailed(Exception):
+    """A streamed read's consumer raised ``error`` (never taken for the file's problem)."""
+
+    def __init__(self, error: BaseException):
+        super().__init__(str(error))
+        self.error = error
+
+
+class StreamInterrupted(Exception):
+    """Raised by a streamed read's ``wait`` when the decoder failed before the rows asked for."""
+
+
+class _Arrival:
+    """Level 0 of a streamed read: the array the decoder thread fills in row order, how many rows
+    have landed, and the ``wait`` the consumer blocks on."""
+
+    def __init__(self, pixels: np.ndarray):
+        import threading
+
+        self.pixels = pixels
+        self.rows = 0
+        self.done = self.cancelled = False
+        self._changed = threading.Condition()
+
+    def landed(self, rows: int) -> None:
+        with self._changed:
+            self.rows = rows
+            self._changed.notify_all()
+
+    def finish(self) -> None:
+        with self._changed:
+            self.done = True
+            self._changed.notify_all()
+
+    def wait(self, rows: int) -> None:
+        with self._changed:
+            while self.rows < rows and not self.done:
+                self._changed.wait()
+            if self.rows < rows:
+                raise StreamInterrupted(f"the decoder stopped at row {self.rows}")
+
+
+def _streamed_levels(oiio, image, facts, shape, consume):
+    """(levels, what ``consume`` returned): the mip chain decoded on a thread of its own
+    (OpenImageIO's read_scanlines releases the GIL) while ``consume`` works on the rows of level 0
+    that have landed. The decoder's failure is raised here as without streaming (the consumer's
+    StreamInterrupted is dropped); the consumer's own exception stops the decoder and is raised."""
+    import threading
+
+    kind, bits, channels, names, file_format, compression, icc, basetype = facts
+    width, height, request, most = shape
+    arrival = _Arrival(np.zeros((height, width, channels), dtype=np.float32 if request == "float" else np.dtype(request)))
+    outcome = {}
+
+    def decode():
+        try:
+            outcome["levels"] = _read_mip_chain(oiio, image, width, height, channels, request, most, arrival)
+        except BaseException as error:  # raised on the calling thread below
+            outcome["error"] = error
+        finally:
+            arrival.finish()
+
+    thread = threading.Thread(target=decode, name="tangentbake-decode", daemon=True)
+    try:
+        thread.start()
+    except RuntimeError:  # "can't start new thread": decode first, nothing overlaps
+        return _read_mip_chain(oiio, image, width, height, channels, request, most), None
+    early = None
+    try:
+        early = consume(StoredImage([arrival.pixels], *facts), arrival.wait)
+    except StreamInterrupted:
+        pass
+    except BaseException as error:
+        arrival.cancelled = True
+        thread.join()
+        raise _ConsumerFailed(error) from error
+    finally:
+        thread.join()
+    if "error" in outcome:
+        raise outcome["error"]
+    return outcome["levels"], early
 
 
 def _check_spec(spec, max_pixels: int, min_channels: int, accept) -> None:
@@ -574,9 +685,10 @@ def _sample_kind(basetype: str) -> tuple[str, int, str]:
     return "uint16", 16, "uint16"
 
 
-def _read_mip_chain(oiio, image, width: int, height: int, channels: int, request: str, most: int) -> list:
+def _read_mip_chain(oiio, image, width: int, height: int, channels: int, request: str, most: int, arrival=None) -> list:
     """Up to ``most`` levels from level 0 down; a corrupt mip chain ends where it stops making
-    sense (the levels read so far are checked), a level 0 without pixels is refused."""
+    sense (the levels read so far are checked), a level 0 without pixels is refused. Level 0
+    lands in ``arrival``'s array when given (_streamed_levels)."""
     levels = []
     level = 0
     while level < most:
@@ -588,7 +700,7 @@ def _read_mip_chain(oiio, image, width: int, height: int, channels: int, request
             if level == 0:
                 raise _Refused(f"image declares {lw} x {lh} pixels at mip level 0: nothing to check")
             break  # a corrupt mip chain ends here; the levels read so far are checked
-        pixels = _read_pixels(image, level, lw, lh, channels, request)
+        pixels = _read_pixels(image, level, lw, lh, channels, request, arrival if level == 0 else None)
         if pixels is None:
             raise _Refused(f"cannot decode mip level {level} ({_oiio_problem(oiio, image, 'corrupt data')})")
         if pixels.size != lh * lw * channels:

@@ -311,10 +311,11 @@ class _LevelScore:
     island_sums: tuple | None = None
 
 
-def _level_blocks(source, min_z: float, want_next: bool):
+def _level_blocks(source, min_z: float, want_next: bool, per_band=None):
     """Pass 1 over a level in row bands: A, B and the usable blocks (whole-level arrays, the clip
     limits are order statistics over all of them), and the next mip (box-filtered, renormalized)
-    when ``want_next``. Each block row needs the texel row below it: a band reads one row more."""
+    when ``want_next``. Each block row needs the texel row below it: a band reads one row more.
+    ``per_band(y0, y1)`` is called on each band's thread once its rows were read (level0_pass)."""
     h, w = source.shape
     a = np.zeros((max(0, h - 1), max(0, w - 1)))
     b = np.zeros_like(a)
@@ -324,6 +325,8 @@ def _level_blocks(source, min_z: float, want_next: bool):
 
     def band(y0, y1):
         n, v = source(y0, min(h, y1 + 1))
+        if per_band is not None:
+            per_band(y0, y1)
         rows = min(y1, h - 1) - y0
         if rows > 0:
             rows_of = slice(y0, y0 + rows)
@@ -399,14 +402,10 @@ def _band_blocks(source, min_z: float, y0: int, y1: int):
     return a, b, block_ok, n, v
 
 
-def _streamed_level(source, min_z: float, want_next: bool, tile: int | None, labels):
-    """_level_blocks then _level_score without the level's whole block arrays: pass 1 counts the
-    usable blocks and the top bits of |A| and |B| (and box-filters the next mip when it is
-    kept), the clip limits are selected exactly from the bits (bands.select, a pass or two
-    more), and the sums pass computes the blocks once more. The same score, tiles and island
-    sums as the whole-array passes."""
+def _streamed_first(source, min_z: float, want_next: bool, per_band=None):
+    """Pass 1 of _streamed_level: (the usable blocks, the counts of the top bits of |A| and of
+    |B|, the next mip when ``want_next``); ``per_band`` as in _level_blocks."""
     h, w = source.shape
-    bh, bw = max(0, h - 1), max(0, w - 1)
     cost = getattr(source, "cost", 1)
     nh, nw = h // 2, w // 2
     following = (tuple(np.zeros((nh, nw)) for _ in range(3)), np.zeros((nh, nw), dtype=bool)) if want_next else None
@@ -414,6 +413,8 @@ def _streamed_level(source, min_z: float, want_next: bool, tile: int | None, lab
 
     def first_pass(y0, y1):
         a, b, block_ok, n, v = _band_blocks(source, min_z, y0, y1)
+        if per_band is not None:
+            per_band(y0, y1)
         down = min(y1, 2 * nh) - y0
         if following is not None and down > 0:
             rows_down = slice(y0 // 2, (y0 + down) // 2)
@@ -427,7 +428,19 @@ def _streamed_level(source, min_z: float, want_next: bool, tile: int | None, lab
         state["first"][1] += first_b
 
     reduce_bands(first_pass, add_first, h, w * cost)
-    count = state["count"]
+    return state["count"], state["first"], following
+
+
+def _streamed_level(source, min_z: float, want_next: bool, tile: int | None, labels, first=None):
+    """_level_blocks then _level_score without the level's whole block arrays: pass 1 counts the
+    usable blocks and the top bits of |A| and |B| (and box-filters the next mip when it is
+    kept), the clip limits are selected exactly from the bits (bands.select, a pass or two
+    more), and the sums pass computes the blocks once more. The same score, tiles and island
+    sums as the whole-array passes. ``first``: pass 1's result made already (level0_pass)."""
+    h, w = source.shape
+    bh, bw = max(0, h - 1), max(0, w - 1)
+    cost = getattr(source, "cost", 1)
+    count, firsts, following = first if first is not None else _streamed_first(source, min_z, want_next)
     if count < MIN_BLOCKS:
         return _LevelScore(None), following
 
@@ -439,7 +452,7 @@ def _streamed_level(source, min_z: float, want_next: bool, tile: int | None, lab
         reduce_bands(lambda y0, y1: consume(magnitudes(y0, y1)), combine, bh, bw * cost)
 
     k = int(0.99 * (count - 1))
-    limits = select(walk, [(0, k), (1, k)], state["first"])
+    limits = select(walk, [(0, k), (1, k)], firsts)
 
     def blocks(y0, y1):
         return _band_blocks(source, min_z, y0, y1)[:3]
@@ -460,16 +473,18 @@ def green_convention(normals: np.ndarray, valid: np.ndarray, thresholds, labels:
     return green_from_source(ArraySource(normals, valid & (normals[..., 2] != 0.0)), thresholds, labels)
 
 
-def green_from_source(source, thresholds, labels: np.ndarray | None = None) -> GreenVerdict:
+def green_from_source(source, thresholds, labels: np.ndarray | None = None, level0=None) -> GreenVerdict:
     """green_convention on a level-0 source: ``source(y0, y1)`` gives ((x, y, z) planes, valid)
     of those rows (valid already excluding nz == 0), ``source.shape`` is (h, w), ``source.whole()``
     both for every row. Levels are walked in row bands (bands.py): the verdict does not depend
     on the band height.
 
     Steps: 1. the curl score per mip (tiles and islands at mip 0) and the integration check;
-    2. the per-island vote; 3. the tile vote on the evidence's side; 4. the decision rule."""
+    2. the per-island vote; 3. the tile vote on the evidence's side; 4. the decision rule.
+    ``level0``: level0_pass of the same source values and thresholds, made while the map was
+    read (the same verdict; it is not used when its plan is not this run's)."""
     t = thresholds
-    mip_scores, tile_scores, island_sums, residual_gl, residual_dx = _scores(source, t, labels)
+    mip_scores, tile_scores, island_sums, residual_gl, residual_dx = _scores(source, t, labels, level0)
     scored = [s for s in mip_scores if s is not None]
     median = _bands.median(scored) if scored else None
     result = GreenVerdict(INCONCLUSIVE, "too few usable texels", mip_scores, median, 0, 0, residual_gl, residual_dx)
@@ -490,7 +505,35 @@ def green_from_source(source, thresholds, labels: np.ndarray | None = None) -> G
     return result
 
 
-def _scores(source, t, labels):
+def _level_plan(shape, t) -> tuple[bool, bool]:
+    """(whether a level of ``shape`` keeps its block arrays whole, whether it keeps the next mip)."""
+    h, w = shape
+    more = 1 < t.green_mips and min(h, w) >= 4
+    return _block_bytes((h, w)) <= _bands.WHOLE_BYTES, more and _stored_bytes((h // 2, w // 2)) <= _bands.WHOLE_BYTES
+
+
+@dataclass
+class Level0:
+    """Pass 1 over level 0 made ahead (level0_pass): what it computed and for which plan."""
+
+    plan: tuple
+    result: tuple
+
+
+def level0_pass(source, thresholds, per_band=None) -> Level0:
+    """_scores' first pass over level 0 of ``source`` (the whole level's blocks, or the streamed
+    level's counts), made ahead of the rest of the green check: while the map is still being
+    decoded, ``source`` waiting for its rows. ``per_band(y0, y1)`` runs on each band's thread."""
+    t = thresholds
+    whole, keep_next = _level_plan(source.shape, t)
+    if whole:
+        result = _level_blocks(source, t.green_min_z, keep_next, per_band)
+    else:
+        result = _streamed_first(source, t.green_min_z, keep_next, per_band)
+    return Level0((source.shape, whole, keep_next, t.green_min_z, t.green_mips), result)
+
+
+def _scores(source, t, labels, level0=None):
     """Step 1: (score per mip, tile scores and island sums of mip 0, residual_gl, residual_dx).
 
     Mips 1.. are box-filtered from the level above while it is walked; the integration check
@@ -512,12 +555,18 @@ def _scores(source, t, labels):
         more = level + 1 < t.green_mips and min(h, w) >= 4
         keep_next = more and _stored_bytes((h // 2, w // 2)) <= _bands.WHOLE_BYTES
         tile, level_labels = (int(t.green_tile_size), labels) if level == 0 else (None, None)
-        if _block_bytes((h, w)) <= _bands.WHOLE_BYTES:
-            a, b, block_ok, following = _level_blocks(level_source, t.green_min_z, keep_next)
+        whole = _block_bytes((h, w)) <= _bands.WHOLE_BYTES
+        ahead = None
+        if level == 0 and level0 is not None and level0.plan == ((h, w), whole, keep_next, t.green_min_z, t.green_mips):
+            ahead, level0.result = level0.result, None  # held here only: freed with the level
+        if whole:
+            a, b, block_ok, following = ahead if ahead is not None else _level_blocks(level_source, t.green_min_z, keep_next)
+            del ahead
             scored_level = _level_score(a, b, block_ok, tile, level_labels)
             del a, b, block_ok
         else:  # the level's block arrays would not fit: its passes recompute them band by band
-            scored_level, following = _streamed_level(level_source, t.green_min_z, keep_next, tile, level_labels)
+            scored_level, following = _streamed_level(level_source, t.green_min_z, keep_next, tile, level_labels, ahead)
+            del ahead
         last = level_source
         mip_scores.append(scored_level.score)
         if level == 0:

@@ -84,6 +84,7 @@ class MapImage:
     name: str = ""
     channel_names: tuple[str, ...] = field(default_factory=tuple)
     srgb_transfer: bool = False  # a KTX2 declaring the sRGB transfer function
+    early: object = None  # work done while it was decoded (read_map's ``early``), for check_normal_map
 
     @property
     def width(self) -> int:
@@ -164,15 +165,25 @@ def memory_needed(width: int, height: int, channels: int, item_bytes: int, mips:
     return need + threads * (BAND_WORK + THREAD_RESERVE) + OVERHEAD + images.CHUNK_BYTES
 
 
-def read_map(path, name: str | None = None, report_path=None, max_pixels: int = DEFAULT_MAX_PIXELS) -> MapImage:
+def read_map(path, name: str | None = None, report_path=None, max_pixels: int = DEFAULT_MAX_PIXELS, early=None) -> MapImage:
     """Every mip level of the normal-map image at ``path``.
 
     The size the file declares is checked against ``max_pixels``, and the memory the checks
     need (memory_needed) against what the process can have, before any pixel is decoded;
     every failure is one InputError line naming the file and the problem (images.read_stored).
+    early : called as ``early(image, wait)`` while level 0 is decoded (normalmap.early_checks),
+        with a MapImage of the rows being filled (a 16-bit map taken as 16-bit data) and
+        images.read_stored's ``wait``; what it returns is the map's ``early``.
     """
     path = Path(path)
-    return _map_image(read_stored(path, name, report_path, max_pixels, mips=True, memory=memory_needed), name or str(path))
+    label = name or str(path)
+    consume = None
+    if early is not None:
+
+        def consume(stored, wait):
+            return early(_map_image(stored, label, widened=None), wait)
+
+    return _map_image(read_stored(path, name, report_path, max_pixels, mips=True, memory=memory_needed, consume=consume), label)
 
 
 def read_map_bytes(
@@ -182,8 +193,10 @@ def read_map_bytes(
     return _map_image(read_stored_bytes(data, name, report_path, mime, max_pixels, mips=True, memory=memory_needed), name)
 
 
-def _map_image(stored, name: str) -> MapImage:
-    widened = _widened_8bit(stored.levels[0]) if stored.kind == "uint16" else None
+def _map_image(stored, name: str, widened: str | None | bool = True) -> MapImage:
+    """The MapImage of ``stored``; ``widened`` True: found from level 0 (else as given)."""
+    if widened is True:
+        widened = _widened_8bit(stored.levels[0]) if stored.kind == "uint16" else None
     return MapImage(
         raw=stored.levels,
         kind=stored.kind,
@@ -198,6 +211,7 @@ def _map_image(stored, name: str) -> MapImage:
         name=name,
         channel_names=stored.channel_names,
         srgb_transfer=stored.srgb,
+        early=stored.early,
     )
 
 

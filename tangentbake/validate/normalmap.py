@@ -35,7 +35,7 @@ from . import bands as _bands
 from . import native
 from .bands import BBox, ExactSum, Gathered, Streamed, bands, percentile, reduce_bands
 from .findings import ERROR, Finding, finding
-from .green import DX, GL, INCONCLUSIVE, downsample, green_from_source
+from .green import DX, GL, INCONCLUSIVE, downsample, green_from_source, level0_pass
 from .image import MapImage, to_unit
 from .options import CONVENTION_NAMES, ValidateOptions
 
@@ -185,6 +185,7 @@ class _Map:
         self.decoding = "standard"
         self.tol = unit_tolerance(image, self.t.unit_levels)
         self.keys = None  # the 8-bit code keys (_code_keys), when step 3 goes by code
+        self.early = None  # work done while the map was decoded (early_checks), taken by the steps that use it
 
     def rows(self, mask: np.ndarray | None, y0: int, y1: int) -> np.ndarray:
         """Rows y0..y1 of a texel mask (``mask`` None: every texel)."""
@@ -232,6 +233,7 @@ def check_normal_map(
     progress : called as progress(stage, fraction) while the texel passes run, or None
     """
     m = _Map(image, options, in_gltf, islands, where, progress)
+    m.early, image.early = image.early, None
     _check_layout(m)
     texels = _texel_masks(m)
     m.stats["texels_checked"] = texels
@@ -243,6 +245,7 @@ def check_normal_map(
     object_space = _check_texels(m)
     m.keys = None  # step 3 was their last user
     _check_relief(m, object_space)
+    m.early = None
     if len(image.raw) > 1:
         m.stats["mips"] = _check_mips(m.out, image, m.signed, m.two_channel, m.decoding, m.tol, m.t)
     return m.out.findings, m.stats
@@ -786,7 +789,9 @@ def _texels_by_code(m: _Map, keys: _Codes, texels: int, with_space: bool, with_c
     once, with the same arithmetic as a texel of it, and counted as many times as texels have it
     (sums through the same integer parts, so the same bits as the band pass)."""
     t = m.t
-    distinct, weights = keys.histogram(m.mask, CODE_KEYS if not m.two_channel else 1 << 16)
+    limit = CODE_KEYS if not m.two_channel else 1 << 16
+    early = m.early.take_histogram(m, limit) if m.early is not None else None
+    distinct, weights = early if early is not None else keys.histogram(m.mask, limit)
     channels = 2 if m.two_channel else 3
     codes = np.stack([(distinct >> (8 * (channels - 1 - k))) & 255 for k in range(channels)], axis=-1)
     data = codes.astype(np.float64) / 255.0
@@ -986,6 +991,83 @@ class _GreenSource:
         return self(0, self.m.h)
 
 
+class _Arriving:
+    """A level-0 green source over a map still being decoded: each band waits for its rows."""
+
+    def __init__(self, source: _GreenSource, wait):
+        self.source, self.wait, self.shape = source, wait, source.shape
+
+    def __call__(self, y0: int, y1: int):
+        self.wait(y1)
+        return self.source(y0, y1)
+
+
+class _Early:
+    """What early_checks computed while the map was decoded, on the decisions it assumed
+    (standard decoding, every texel checked, no mesh): the code histogram of every texel (8-bit
+    data) and the green check's first pass over level 0. Each step takes its part only when the
+    run decided the same (the same values, so the same report), and drops it either way."""
+
+    def __init__(self, histogram, green):
+        self.histogram, self.green = histogram, green
+
+    def take_histogram(self, m: _Map, limit: int):
+        found, self.histogram = self.histogram, None
+        if found is None or m.mask is not None or found[0] != limit or found[1] != m.two_channel:
+            return None
+        table = found[2]
+        distinct = np.flatnonzero(table)
+        return distinct.astype(np.int64), table[distinct]
+
+    def take_green(self, m: _Map):
+        found, self.green = self.green, None
+        image = m.image
+        assumed = not m.signed and m.decoding == "standard" and m.green_mask is None and not m.any_nonfinite
+        if found is None or not assumed or (image.kind == "uint16" and image.widened is not None):
+            return None
+        return found
+
+
+def early_checks(options: ValidateOptions = ValidateOptions()):
+    """The ``consume`` of images.read_stored for check_normal_map(options): while level 0 of an
+    8-bit map is decoded, the histogram of its codes and the green check's first pass over it
+    run on the bands' threads as its rows land (a streamed level holds none of its blocks, so
+    16-bit maps too when their level 0 streams); check_normal_map takes them from the image's
+    ``early`` when its own decisions match the assumed ones, else computes them as without."""
+
+    def consume(image: MapImage, wait):
+        try:
+            return _early(image, options, wait)
+        except MemoryError:  # work ahead is optional: the steps make their own, as without it
+            return None
+
+    return consume
+
+
+def _early(image: MapImage, options: ValidateOptions, wait):
+    import threading
+
+    from .green import _level_plan
+
+    m = _Map(image, options, False, None, None, None)
+    m.two_channel = image.two_channel
+    whole, keep_next = _level_plan((m.h, m.w), m.t)
+    if image.kind != "uint8" and (image.kind != "uint16" or whole or keep_next):
+        return None  # 16-bit data: only a streamed level 0 (held whole, its blocks would add to step 3's peak)
+    histogram = per_band = None
+    if image.kind == "uint8":
+        keys, limit, lock = _Codes(m), CODE_KEYS if not m.two_channel else 1 << 16, threading.Lock()
+        histogram = (limit, m.two_channel, np.zeros(limit, dtype=np.int64))
+
+        def per_band(y0, y1):
+            distinct, counts = code_histogram(keys.band(y0, y1), None, limit)
+            with lock:
+                histogram[2][distinct] += counts  # integer counts: the same table in any order
+
+    green = level0_pass(_Arriving(_GreenSource(m), wait), m.t, per_band)
+    return _Early(histogram, green)
+
+
 def _check_relief(m: _Map, object_space: bool) -> None:
     """Step 4: a flat map, else the green convention (green.py); then the island checks."""
     t, out, stats = m.t, m.out, m.stats
@@ -999,7 +1081,8 @@ def _check_relief(m: _Map, object_space: bool) -> None:
     elif not object_space:
         islands = m.islands
         labels = islands.labels if islands is not None and islands.usable else None
-        verdict = green_from_source(_GreenSource(m), t, labels=_green_labels(m, labels))
+        level0 = m.early.take_green(m) if m.early is not None else None
+        verdict = green_from_source(_GreenSource(m), t, labels=_green_labels(m, labels), level0=level0)
         stats["green"] = verdict.as_dict()
         _green_findings(out, verdict, m.options, m.declared)
 

@@ -34,7 +34,7 @@ from .image import (
     read_map_bytes,
     sniff_suffix,
 )
-from .normalmap import check_normal_map
+from .normalmap import check_normal_map, early_checks
 from .options import ValidateOptions
 
 if TYPE_CHECKING:
@@ -156,7 +156,7 @@ def _validate_image(report: FileReport, path: Path, options: ValidateOptions, is
     with map_progress() as progress:
         progress("read", 0.0)
         try:
-            image = read_map(path, max_pixels=options.max_pixels)
+            image = read_map(path, max_pixels=options.max_pixels, early=None if islands is not None else early_checks(options))
         except Undecodable as undecodable:
             _not_checked(report, undecodable, f"{UNREADABLE_MIME['image/ktx2']} images", {"image": str(path)}, image=str(path))
             return
