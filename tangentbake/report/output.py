@@ -8,11 +8,14 @@ from pathlib import Path
 import click
 
 from ..errors import OptionsError
-from .formats import FORMATS
 
 
-def output_format_option(formats=FORMATS, default=None, help: str | None = None):
-    """--output-format FORMAT (``output_format``; None when not given, so --json can stand in)."""
+def output_format_option(formats=None, default=None, help: str | None = None):
+    """--output-format FORMAT (``output_format``; None when not given, so --json can stand in);
+    ``formats`` defaults to every report format (report.formats, imported only then: bake's and
+    bake-map's summaries never need the report writers)."""
+    if formats is None:
+        from .formats import FORMATS as formats
     shown = f" [default: {default}]" if default else ""
     return click.option(
         "--output-format",
