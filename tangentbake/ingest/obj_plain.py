@@ -17,6 +17,10 @@ by exactly three numbers, or ``f `` followed by exactly three positive integers;
 other sizes, negative or zero indices, indented lines, comments after data, line continuations
 (a backslash anywhere), "usemtl" anywhere, comments that are not UTF-8, vertex colours or w, and
 anything else trimesh's text handling would rewrite (``+e``/``-e``).
+
+The indexed reader's text pass, :func:`scan_indexed` (the line checks and every number), has a
+compiled twin in ``tangentbake/_objparse.c`` with the same result bit for bit; it parses ranges of
+lines on every core and hands any text outside its strict grammar to the numpy version.
 """
 
 from __future__ import annotations
