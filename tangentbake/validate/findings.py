@@ -327,4 +327,10 @@ def _schema() -> dict:
     return json.loads(resources.files("tangentbake").joinpath("schemas", "validate-report.json").read_text("utf-8"))
 
 
-JSON_SCHEMA = _schema()
+def __getattr__(name: str):
+    """JSON_SCHEMA, read on first use (importlib.resources and the file cost a validate run that
+    never looks at it about 5 ms)."""
+    if name == "JSON_SCHEMA":
+        globals()["JSON_SCHEMA"] = schema = _schema()
+        return schema
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -278,6 +278,8 @@ def _scan_layout(m: _Map):
     bad, bad_box = 0, BBox(m.w)
     low = np.inf
     seen = {3: None, 2: None}  # alpha, blue: [first texel, min, max]
+    if not image.is_float:
+        return bad, bad_box, low, *_code_extremes(m, channels)
     for y0, y1 in m.bands("layout"):
         data = image.band(y0, y1)
         if image.is_float:
@@ -299,6 +301,31 @@ def _scan_layout(m: _Map):
                     old = seen[index]
                     old[1], old[2] = min(old[1], float(values.min())), max(old[2], float(values.max()))
     return bad, bad_box, low, seen[3], seen[2]
+
+
+def _code_extremes(m: _Map, channels: int):
+    """_scan_layout's [first, min, max] of alpha and of blue (or None) for integer data, from the
+    stored codes: to_unit is non-decreasing in the code, so the extremes of the converted values
+    are the converted extremes, with the same bits, and no band is converted."""
+    image = m.image
+    seen = {3: None, 2: None}
+    for y0, y1 in m.bands("layout"):
+        raw = image.raw[0][y0:y1]
+        for index in (3, 2):
+            if channels > index:
+                values = raw[..., index]
+                low, high = values.min(), values.max()
+                if seen[index] is None:
+                    seen[index] = [values.flat[0], low, high]
+                else:
+                    old = seen[index]
+                    old[1], old[2] = min(old[1], low), max(old[2], high)
+    unit = {}
+    for index, found in seen.items():
+        if found is not None:
+            codes = to_unit(np.array(found, dtype=image.raw[0].dtype), image.kind, image.widened)
+            unit[index] = [float(v) for v in codes]
+    return unit.get(3), unit.get(2)
 
 
 def _channel_findings(m: _Map, alpha, blue) -> None:
@@ -391,8 +418,14 @@ def _sample_indices(m: _Map, count: int):
     step = max(1, count // SAMPLE)
     seen = 0
     for y0, y1 in m.bands("sampling"):
-        local = np.flatnonzero(m.rows(m.mask, y0, y1).ravel())
         first = (-seen) % step
+        if m.mask is None:  # every texel: the same indices without a mask of the band
+            size = (y1 - y0) * m.w
+            if first < size:
+                yield y0, y1, np.arange(first, size, step)
+            seen += size
+            continue
+        local = np.flatnonzero(m.mask[y0:y1].ravel())
         if first < len(local):
             yield y0, y1, local[first::step]
         seen += len(local)
@@ -404,7 +437,7 @@ def _sampled_texels(m: _Map, count: int):
     statistics of step 2 are functions of the codes: the same numbers, decoded once per code)."""
     if m.keys is not None:
         keys = np.concatenate(
-            [m.keys.band(y0, y1).reshape(-1)[index] for y0, y1, index in _sample_indices(m, count)] or [np.zeros(0, np.int32)]
+            [m.keys.picked(y0, y1, index) for y0, y1, index in _sample_indices(m, count)] or [np.zeros(0, np.int32)]
         )
         distinct, counts = code_histogram(keys, None, CODE_KEYS)
         codes = np.stack([(distinct >> shift) & 255 for shift in (16, 8, 0)], axis=-1)
@@ -694,6 +727,16 @@ class _Codes:
         keys = np.zeros(codes.shape[:2], dtype=np.int32)
         pack_codes(codes, self.channels, keys)
         return keys
+
+    def picked(self, y0: int, y1: int, index: np.ndarray) -> np.ndarray:
+        """``band(y0, y1).reshape(-1)[index]``, packing only the texels at ``index``."""
+        raw = self.m.image.raw[0][y0:y1]
+        codes = raw.reshape(-1, raw.shape[-1])[index][None]
+        if self.m.image.kind == "uint16":
+            codes = codes >> 8 if self.m.image.widened == "x256" else codes // 257
+        keys = np.zeros(codes.shape[:2], dtype=np.int32)
+        pack_codes(codes, self.channels, keys)
+        return keys[0]
 
     def histogram(self, mask: np.ndarray | None, limit: int):
         """code_histogram of every key where ``mask`` is set (every texel when None), counted band
