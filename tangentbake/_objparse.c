@@ -162,6 +162,31 @@ static const char *op_number(const char *p, const char *stop, double *value, int
     return p;
 }
 
+/* The value of the first n (1 to 8) digits of the eight bytes at p, all of them digits, and n the
+ * number of digits the eight bytes start with (0 to 8): eight bytes at a time, a field of a face
+ * line being mostly shorter than eight digits. */
+static inline int op_eight(const char *p, uint64_t *value)
+{
+    uint64_t bytes;
+    memcpy(&bytes, p, 8);
+    const uint64_t ones = 0x0101010101010101ULL;
+    /* little-endian order: the first byte is the lowest. A digit's byte ^ '0' is 0..9, every
+     * other byte's is 10 or more, and 10 or more plus 6 reaches 16 (a high nibble); a carry out
+     * of a byte only moves into later bytes, after the first non-digit. */
+    uint64_t x = bytes ^ (ones * '0');
+    uint64_t not_digit = ((x + ones * 6) | x) & (ones * 0xF0);
+    int n = not_digit ? __builtin_ctzll(not_digit) / 8 : 8;
+    if (n == 0) return 0;
+    /* the n digits moved to the top bytes (zeros before them), then pairs, quads and the eight
+     * joined: a byte pair (a, b) as 10 a + b, a pair of pairs as 100 ab + cd, then 10^4 */
+    x <<= 8 * (8 - n);
+    x = (x * (10 * 256 + 1)) >> 8 & 0x00FF00FF00FF00FFULL;
+    x = (x * (100 * 65536 + 1)) >> 16 & 0x0000FFFF0000FFFFULL;
+    x = (x * (10000 * 4294967296ULL + 1)) >> 32;
+    *value = x;
+    return n;
+}
+
 /* One corner index field -?digits (1 to 18 digits) at p: the position after it, or NULL. */
 static inline const char *op_index(const char *p, const char *stop, int64_t *value)
 {
@@ -172,6 +197,19 @@ static inline const char *op_index(const char *p, const char *stop, int64_t *val
     }
     int64_t v = 0;
     int digits = 0;
+#if defined(__GNUC__) && defined(__BYTE_ORDER__) && __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__
+    if (stop - p >= 8) {
+        uint64_t head;
+        digits = op_eight(p, &head);
+        v = (int64_t)head;
+        p += digits;
+        if (digits < 8) {
+            if (!digits) return NULL;
+            *value = negative ? -v : v;
+            return p;
+        }
+    }
+#endif
     while (p < stop && op_digit(*p)) {
         if (++digits > 18) return NULL;
         v = v * 10 + (*p - '0');

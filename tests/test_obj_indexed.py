@@ -502,3 +502,25 @@ def test_the_kernels_check_their_arguments():
         native.obj_slow(data, np.array([[len(data), 0]]), 1, floats)
     with pytest.raises(ValueError, match="obj_slow: count out of bounds"):
         native.obj_slow(data, np.array([[0, 0]]), 2, floats)
+
+
+@pytest.mark.native
+def test_indices_of_every_length_read_as_numpy_reads_them():
+    """Face fields of 1 to 18 digits (the compiled pass reads up to eight at a time), leading
+    zeros, minus signs, at the end of the file without a newline: the numpy version's integers."""
+    rng = np.random.default_rng(31)
+    fields = []
+    for _ in range(60_000):
+        digits = int(rng.integers(1, 19))
+        value = int(rng.integers(1, 10**digits)) if digits < 18 else int(rng.integers(1, 10**18))
+        text = "0" * int(rng.integers(0, 3)) * (rng.random() < 0.1) + str(value)
+        text = text[-18:] if int(text[-18:]) else str(value)  # never more than 18 digits, never zero
+        fields.append(("-" if rng.random() < 0.2 else "") + text)
+    for form, width in (("{}", 1), ("{}/{}", 2), ("{}//{}", 2), ("{}/{}/{}", 3)):
+        count = len(fields) // (3 * width) * 3 * width
+        corners = [form.format(*fields[i : i + width]) for i in range(0, count, width)]
+        faces = "\n".join("f " + " ".join(corners[i : i + 3]) for i in range(0, len(corners), 3))
+        text = _TRI + (_UV if "/" in form and "//" not in form else "") + (_VN if form.count("/") == 2 else "") + faces
+        scanned = _scan_both(text.encode(), decided=True)
+        expected = np.array([int(x) for x in fields[:count]], dtype=np.int64).reshape(-1, width)
+        np.testing.assert_array_equal(scanned[3], expected)
