@@ -311,8 +311,9 @@ def test_validate_and_bake_map_import_no_report_or_mesh_library_they_do_not_use(
     assert _present(validated, common) == []
     low = FIXTURES / "BakeMap" / "bunny_low.glb"
     baked = _loaded_by(tmp_path, "bake-map", low, "--high", low, "-o", tmp_path / "map.png", "--size", "32")
-    assert {"OpenImageIO", "tangentbake.bakemap.run"} <= baked
-    assert _present(baked, common + ("importlib.resources",)) == []
+    assert "tangentbake.bakemap.run" in baked
+    # a PNG map is written by io/png.py: no image library for a mesh in and a PNG out
+    assert _present(baked, common + ("importlib.resources", "OpenImageIO")) == []
 
 
 def test_the_command_line_runs_numpy_with_one_blas_thread_unless_told_otherwise(tmp_path):

@@ -36,9 +36,9 @@ from .options import MISS_WARNING, OUTPUT_FORMATS, OVERLAP_LIMIT, BakeMapOptions
 UV_MATCH = 1e-5  # corner UVs of a cage may differ from LOW's by this much (float32 storage, OBJ text)
 ENCODE_BLOCK = 1 << 20  # texels per block of the encoding (threads, bounded temporaries)
 BATCH = 1 << 19  # samples per ray-casting batch (bounded memory whatever the map's size; two in flight)
-# zlib level 2 with the Up filter: a 4096^2 map in 0.6 s and 3.3 MB, against 2.8 s and 2.0 MB with
-# libpng's defaults (level 6, adaptive filters); measured on a baked map (docs/bake-map.md)
-PNG_SPEED = {"png:compressionLevel": 2, "png:filter": 32}
+# zlib level 2 (with io/png.py's Up filter): a 4096^2 map in 0.6 s and 3.3 MB, against 2.8 s and
+# 2.0 MB with libpng's defaults (level 6, adaptive filters); measured on a baked map (docs/bake-map.md)
+PNG_LEVEL = 2
 
 
 @dataclass
@@ -472,11 +472,20 @@ def _shade(
 def _write(output_path, pixels, low: Low, options: BakeMapOptions, carried: list) -> list[str]:
     """The map, then (with --mesh-out) LOW with the map as its normalTexture; atomic each, and the
     map removed again if the mesh cannot be written."""
-    from ..io.images import AtomicOutputs
+    if Path(os.fspath(output_path)).suffix.lower() == ".png":  # compressed on every core (io/png.py)
+        from ..io import png
+        from ..io.files import AtomicFiles
 
-    outputs = AtomicOutputs()
-    outputs.add(output_path, pixels, PNG_SPEED if Path(os.fspath(output_path)).suffix.lower() == ".png" else None)
-    written = outputs.commit()
+        with AtomicFiles(durable=False) as outputs:
+            outputs.stage(output_path, lambda temporary: png.write(temporary, pixels, PNG_LEVEL), keep_suffix=True)
+            outputs.commit()
+        written = [str(output_path)]
+    else:
+        from ..io.images import AtomicOutputs
+
+        outputs = AtomicOutputs()
+        outputs.add(output_path, pixels)
+        written = outputs.commit()
     if options.mesh_out is None:
         return written
     from ..gltf.writer import write_asset
