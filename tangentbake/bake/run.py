@@ -16,7 +16,6 @@ import numpy as np
 
 from .. import arrays, ingest
 from ..errors import InputError, InternalError, TangentbakeError  # noqa: F401 (InternalError re-exported)
-from ..gltf.writer import write_asset
 from ..ingest.unwrap import unwrap_many
 from ..io import progress
 from ..mesh import Primitive
@@ -293,6 +292,10 @@ def _bake_file(input_path, output_path, options: BakeOptions, durable: bool) -> 
     progress.update("bake", step="write")
     mark = time.perf_counter()
     carried: list[dict] = []  # what the input had wrong that the output still has (gltf/repair.py)
+    # The writer here, not at the top: bake-map, convert and preview use this module's bake_asset
+    # and framed_primitives and never write a glTF through it.
+    from ..gltf.writer import write_asset
+
     written = write_asset(
         asset,
         processed,
