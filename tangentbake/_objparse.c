@@ -52,6 +52,16 @@ static void op_make_tens(void)
     op_tens_ready = 1;
 }
 
+/* Digits read eight bytes at a time where the compiler has the builtins and the bytes load
+ * little-endian; elsewhere one at a time (the same values). */
+#if defined(__GNUC__) && defined(__BYTE_ORDER__) && __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__
+#define OP_EIGHT 1
+#else
+#define OP_EIGHT 0
+#endif
+/* 10^n for n = 0..8, as integers */
+static const uint64_t op_powers[9] = {1, 10, 100, 1000, 10000, 100000, 1000000, 10000000, 100000000};
+
 static inline int op_digit(char c) { return c >= '0' && c <= '9'; }
 static inline int op_blank(char c) { return c == ' ' || c == '\t'; }
 
@@ -83,6 +93,61 @@ static inline int op_skip(const char **p, const char *stop)
     return 0;
 }
 
+#if OP_EIGHT
+/* The value of the first n (1 to 8) digits of the eight bytes at p, all of them digits, and n the
+ * number of digits the eight bytes start with (0 to 8): eight bytes at a time, a field of a face
+ * line being mostly shorter than eight digits. */
+static inline int op_eight(const char *p, uint64_t *value)
+{
+    uint64_t bytes;
+    memcpy(&bytes, p, 8);
+    const uint64_t ones = 0x0101010101010101ULL;
+    /* little-endian order: the first byte is the lowest. A digit's byte ^ '0' is 0..9, every
+     * other byte's is 10 or more, and 10 or more plus 6 reaches 16 (a high nibble); a carry out
+     * of a byte only moves into later bytes, after the first non-digit. */
+    uint64_t x = bytes ^ (ones * '0');
+    uint64_t not_digit = ((x + ones * 6) | x) & (ones * 0xF0);
+    int n = not_digit ? __builtin_ctzll(not_digit) / 8 : 8;
+    if (n == 0) return 0;
+    /* the n digits moved to the top bytes (zeros before them), then pairs, quads and the eight
+     * joined: a byte pair (a, b) as 10 a + b, a pair of pairs as 100 ab + cd, then 10^4 */
+    x <<= 8 * (8 - n);
+    x = (x * (10 * 256 + 1)) >> 8 & 0x00FF00FF00FF00FFULL;
+    x = (x * (100 * 65536 + 1)) >> 16 & 0x0000FFFF0000FFFFULL;
+    x = (x * (10000 * 4294967296ULL + 1)) >> 32;
+    *value = x;
+    return n;
+}
+#endif
+
+/* The digits at *p (moved past them) appended to *w, their count returned; *overflow set where *w
+ * would pass 2^64 - 1 (it is then no longer the digits' value). */
+static inline Py_ssize_t op_digits(const char **p, const char *stop, uint64_t *w, int *overflow)
+{
+    const char *q = *p;
+    uint64_t v = *w;
+#if OP_EIGHT
+    while (stop - q >= 8) {
+        uint64_t chunk;
+        int n = op_eight(q, &chunk);
+        if (!n) break;
+        uint64_t scaled;
+        if (__builtin_mul_overflow(v, op_powers[n], &scaled) || __builtin_add_overflow(scaled, chunk, &v)) *overflow = 1;
+        q += n;
+        if (n < 8) break;
+    }
+#endif
+    for (; q < stop && op_digit(*q); q++) {
+        uint64_t d = (uint64_t)(*q - '0');
+        if (v > (UINT64_MAX - d) / 10) *overflow = 1;
+        v = v * 10 + d;
+    }
+    Py_ssize_t count = q - *p;
+    *p = q;
+    *w = v;
+    return count;
+}
+
 /* One number at p: the position after it, or NULL if it is not one. *value is its double and
  * *slow 0, or *slow 1 where it is not the exact case (obj_slow parses it). */
 static const char *op_number(const char *p, const char *stop, double *value, int *slow)
@@ -93,33 +158,17 @@ static const char *op_number(const char *p, const char *stop, double *value, int
         p++;
     }
     uint64_t w = 0;
-    int significant = 0, digits = 0, too_many = 0;
+    int too_many = 0;
+    Py_ssize_t digits = op_digits(&p, stop, &w, &too_many);
     long scale = 0;
-    while (p < stop && op_digit(*p)) {
-        if (w || *p != '0') {
-            if (significant < 19)
-                w = w * 10 + (uint64_t)(*p - '0');
-            else
-                too_many = 1;
-            significant++;
-        }
-        digits++;
-        p++;
-    }
     if (p < stop && *p == '.') {
         p++;
-        while (p < stop && op_digit(*p)) {
-            if (w || *p != '0') {
-                if (significant < 19)
-                    w = w * 10 + (uint64_t)(*p - '0');
-                else
-                    too_many = 1;
-                significant++;
-            }
-            if (!too_many) scale--;
-            digits++;
-            p++;
-        }
+        Py_ssize_t fraction = op_digits(&p, stop, &w, &too_many);
+        digits += fraction;
+        if (fraction >= 100000)
+            too_many = 1; /* obj_slow's */
+        else
+            scale = -(long)fraction;
     }
     if (!digits) return NULL;
     long exponent = 0;
@@ -162,31 +211,6 @@ static const char *op_number(const char *p, const char *stop, double *value, int
     return p;
 }
 
-/* The value of the first n (1 to 8) digits of the eight bytes at p, all of them digits, and n the
- * number of digits the eight bytes start with (0 to 8): eight bytes at a time, a field of a face
- * line being mostly shorter than eight digits. */
-static inline int op_eight(const char *p, uint64_t *value)
-{
-    uint64_t bytes;
-    memcpy(&bytes, p, 8);
-    const uint64_t ones = 0x0101010101010101ULL;
-    /* little-endian order: the first byte is the lowest. A digit's byte ^ '0' is 0..9, every
-     * other byte's is 10 or more, and 10 or more plus 6 reaches 16 (a high nibble); a carry out
-     * of a byte only moves into later bytes, after the first non-digit. */
-    uint64_t x = bytes ^ (ones * '0');
-    uint64_t not_digit = ((x + ones * 6) | x) & (ones * 0xF0);
-    int n = not_digit ? __builtin_ctzll(not_digit) / 8 : 8;
-    if (n == 0) return 0;
-    /* the n digits moved to the top bytes (zeros before them), then pairs, quads and the eight
-     * joined: a byte pair (a, b) as 10 a + b, a pair of pairs as 100 ab + cd, then 10^4 */
-    x <<= 8 * (8 - n);
-    x = (x * (10 * 256 + 1)) >> 8 & 0x00FF00FF00FF00FFULL;
-    x = (x * (100 * 65536 + 1)) >> 16 & 0x0000FFFF0000FFFFULL;
-    x = (x * (10000 * 4294967296ULL + 1)) >> 32;
-    *value = x;
-    return n;
-}
-
 /* One corner index field -?digits (1 to 18 digits) at p: the position after it, or NULL. */
 static inline const char *op_index(const char *p, const char *stop, int64_t *value)
 {
@@ -197,7 +221,7 @@ static inline const char *op_index(const char *p, const char *stop, int64_t *val
     }
     int64_t v = 0;
     int digits = 0;
-#if defined(__GNUC__) && defined(__BYTE_ORDER__) && __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__
+#if OP_EIGHT
     if (stop - p >= 8) {
         uint64_t head;
         digits = op_eight(p, &head);

@@ -307,6 +307,7 @@ EDGE = {
     "nan": "v nan 0 0\n" + _TRI + "f 1 2 3\n",
     "overflow and underflow": "v 1e309 -1e400 4.9e-325\nv 2.4703282292062328e-324 1e-400 -0e999\n" + _TRI + "f 1 2 3\n",
     "long numbers": "v " + "1" * 300 + " 0." + "0" * 200 + "1 -" + "9" * 40 + "e-30\n" + _TRI + "f 1 2 3\n",
+    "a fraction of 100,000 digits": "v 0." + "0" * 100_000 + "5e99999 1e-99999 0\n" + _TRI + "f 1 2 3\n",
     "index of 18 digits": _TRI + "f 1 2 " + "9" * 18 + "\n",
     "index of 19 digits": _TRI + "f 1 2 " + "9" * 19 + "\n",
     "index with leading zeros": _TRI + "f 001 02 0003\n",
@@ -353,6 +354,8 @@ def test_edge_cases_take_and_leave_what_they_should():
     assert positions[:2].reshape(-1).view(np.uint64).tolist() == np.array(expected).view(np.uint64).tolist()
     long = taken(EDGE["long numbers"].encode())[0][0]
     assert long.tolist() == [float("1" * 300), float("0." + "0" * 200 + "1"), float("-" + "9" * 40 + "e-30")]
+    huge = taken(EDGE["a fraction of 100,000 digits"].encode())[0][0]
+    assert huge.tolist() == [0.05, 0.0, 0.0]
     for case in ("bare CR", "comment with usemtl", "too many comments", "number 1-2", "inf", "empty"):
         assert taken(EDGE[case].encode()) is None, case
     assert taken(EDGE["many comments"].encode()) is not None
