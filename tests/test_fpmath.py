@@ -366,3 +366,12 @@ def _table() -> str:
 
 if __name__ == "__main__":
     print(_table())
+
+
+def test_the_asin_coefficients_are_the_exact_fractions_rounded_once():
+    # fpmath computes them as int / int (no fractions import at start-up): the same doubles
+    from math import comb
+
+    exact = [float(Fraction(comb(2 * n, n), 4**n * (2 * n + 1))) for n in range(28, 0, -1)]
+    assert [c.hex() for c in fpmath._ASIN_POLY] == [c.hex() for c in exact]
+    assert len(set(exact)) == 28 and exact[-1] == 1 / 6
