@@ -306,14 +306,17 @@ def test_a_batch_with_nothing_to_do_imports_no_numpy(tmp_path):
 
 def test_validate_and_bake_map_import_no_report_or_mesh_library_they_do_not_use(tmp_path):
     common = _REPORT_ONLY + _NO_CONFIG + ("trimesh", "hashlib")  # PNG and GLB inputs; nothing hashed
+    # importlib.resources: a report's JSON Schema is read only when a report is checked against it
+    common += ("importlib.resources",)
     validated = _loaded_by(tmp_path, "validate", "-q", FIXTURES / "Avocado" / "Avocado_normal.png")
     assert {"OpenImageIO", "tangentbake.validate.run"} <= validated
     assert _present(validated, common) == []
     low = FIXTURES / "BakeMap" / "bunny_low.glb"
     baked = _loaded_by(tmp_path, "bake-map", low, "--high", low, "-o", tmp_path / "map.png", "--size", "32")
     assert "tangentbake.bakemap.run" in baked
-    # a PNG map is written by io/png.py: no image library for a mesh in and a PNG out
-    assert _present(baked, common + ("importlib.resources", "OpenImageIO")) == []
+    # a PNG map is written by io/png.py: no image library for a mesh in and a PNG out; numpy.ma,
+    # which numpy's unique() of values alone imports: the margin's dilation walks a mask instead
+    assert _present(baked, common + ("OpenImageIO", "numpy.ma")) == []
 
 
 def test_the_command_line_runs_numpy_with_one_blas_thread_unless_told_otherwise(tmp_path):
