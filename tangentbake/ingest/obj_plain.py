@@ -453,9 +453,11 @@ def _one_corner_per_v(keys: np.ndarray, n_v: int):
     used = np.zeros(2 * n_v, dtype=bool)
     used[shifted] = True
     present = np.flatnonzero(used)
+    distinct = np.column_stack([present - n_v] + [table[present] for table in tables])
+    if len(present) == n_v and present[0] == n_v:
+        return distinct, keys[:, 0].copy()  # every v used, by its positive index: its own number
     renumber = np.zeros(2 * n_v, dtype=np.int64)
     renumber[present] = np.arange(len(present), dtype=np.int64)
-    distinct = np.column_stack([present - n_v] + [table[present] for table in tables])
     return distinct, renumber[shifted]
 
 
