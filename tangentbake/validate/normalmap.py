@@ -186,6 +186,7 @@ class _Map:
         self.tol = unit_tolerance(image, self.t.unit_levels)
         self.keys = None  # the 8-bit code keys (_code_keys), when step 3 goes by code
         self.early = None  # work done while the map was decoded (early_checks), taken by the steps that use it
+        self.wait = None  # early_checks' wait for rows of a map still being decoded (images.read_stored)
 
     def rows(self, mask: np.ndarray | None, y0: int, y1: int) -> np.ndarray:
         """Rows y0..y1 of a texel mask (``mask`` None: every texel)."""
@@ -199,6 +200,8 @@ class _Map:
 
     def data(self, y0: int, y1: int) -> np.ndarray:
         """Stored values of rows y0..y1 (c in [0, 1] or float), non-finite texels as 0."""
+        if self.wait is not None:
+            self.wait(y1)
         data = self.image.band(y0, y1)
         if self.any_nonfinite:
             data = np.where(self.finite[y0:y1, :, None], data, 0.0)
@@ -891,6 +894,17 @@ def _texels_by_code(m: _Map, keys: _Codes, texels: int, with_space: bool, with_c
     return acc, space
 
 
+def _order_statistics(acc, k: int) -> tuple[float, float]:
+    """(the 95th percentile of | |n| - 1 |, the k-th smallest tilt sine): two selections in
+    place over values gathered whole, one per thread (np.partition releases the GIL); the same
+    values as one after the other. Streamed selections (bands of their own) run in turn."""
+    if isinstance(acc.deviation, Gathered) and isinstance(acc.tilt, Gathered):
+        from ..arrays import parallel_map
+
+        return tuple(parallel_map(lambda pick: pick(), [lambda: acc.deviation.percentile(95), lambda: acc.tilt.kth(k)]))
+    return acc.deviation.percentile(95), acc.tilt.kth(k)
+
+
 def _check_texels(m: _Map) -> bool:
     """Step 3: unit length, z <= 0, tangent or object space, clipping, the tilt percentile, in one
     pass over mip 0; returns whether the map is object-space."""
@@ -898,18 +912,25 @@ def _check_texels(m: _Map) -> bool:
     texels = stats["texels_checked"]
     with_space = not m.two_channel and m.decoding in ("standard", "gamma_decoded", "gamma_encoded")
     with_clipping = not image.is_float and not m.signed
+    early = m.early.take_texels(m, with_space, with_clipping) if m.early is not None else None
     if m.keys is not None:
         acc, space = _texels_by_code(m, m.keys, texels, with_space, with_clipping)
+    elif early is not None:
+        acc, space = early
+        if space is not None and space.count < 64:
+            space = _space_pass(m, everything=True)
     else:
         acc, space = _texels_by_band(m, texels, with_space, with_clipping)
         if space is not None and space.count < 64:
             space = _space_pass(m, everything=True)
 
+    k = int(0.99 * (texels - 1))
+    p95_deviation, tilt_k = _order_statistics(acc, k)
     unit_fraction = float(acc.unit) / texels
     stats["unit"] = {
         "tolerance": m.tol,
         "fraction": round(unit_fraction, 6),
-        "p95_deviation": acc.deviation.percentile(95),
+        "p95_deviation": p95_deviation,
         "decoding": m.decoding,
     }
     del acc.deviation
@@ -988,8 +1009,7 @@ def _check_texels(m: _Map) -> bool:
                 region=acc.clipped_box.value,
             )
 
-    k = int(0.99 * (texels - 1))
-    p99_tilt = float(fpmath.degrees(fpmath.asin(min(1.0, acc.tilt.kth(k)))))
+    p99_tilt = float(fpmath.degrees(fpmath.asin(min(1.0, tilt_k))))
     stats["p99_tilt_degrees"] = round(p99_tilt, 3)
     return object_space
 
@@ -1048,11 +1068,21 @@ class _Arriving:
 class _Early:
     """What early_checks computed while the map was decoded, on the decisions it assumed
     (standard decoding, every texel checked, no mesh): the code histogram of every texel (8-bit
-    data) and the green check's first pass over level 0. Each step takes its part only when the
-    run decided the same (the same values, so the same report), and drops it either way."""
+    data), step 3's statistics texel by texel (16-bit data) and the green check's first pass over
+    level 0. Each step takes its part only when the run decided the same (the same values, so
+    the same report), and drops it either way."""
 
-    def __init__(self, histogram, green):
-        self.histogram, self.green = histogram, green
+    def __init__(self, histogram, green, texels=None):
+        self.histogram, self.green, self.texels = histogram, green, texels
+
+    def take_texels(self, m: _Map, with_space: bool, with_clipping: bool):
+        found, self.texels = self.texels, None
+        image = m.image
+        if found is None or found[0] != (with_space, with_clipping) or m.mask is not None or m.decoding != "standard":
+            return None
+        if m.signed or m.any_nonfinite or image.widened is not None:
+            return None
+        return found[1]
 
     def take_histogram(self, m: _Map, limit: int):
         found, self.histogram = self.histogram, None
@@ -1095,8 +1125,16 @@ def _early(image: MapImage, options: ValidateOptions, wait):
     m = _Map(image, options, False, None, None, None)
     m.two_channel = image.two_channel
     whole, keep_next = _level_plan((m.h, m.w), m.t)
-    if image.kind != "uint8" and (image.kind != "uint16" or whole or keep_next):
-        return None  # 16-bit data: only a streamed level 0 (held whole, its blocks would add to step 3's peak)
+    if image.kind not in ("uint8", "uint16"):
+        return None
+    texels = None
+    if image.kind == "uint16":  # step 3 texel by texel as the rows land (a widened map drops it)
+        m.wait = wait
+        with_space = not m.two_channel
+        texels = ((with_space, True), _texels_by_band(m, m.h * m.w, with_space, True))
+        m.wait = None
+        if whole or keep_next:  # its blocks held whole would add to step 3's gathered values
+            return _Early(None, None, texels)
     histogram = per_band = None
     if image.kind == "uint8":
         keys, limit, lock = _Codes(m), CODE_KEYS if not m.two_channel else 1 << 16, threading.Lock()
@@ -1108,7 +1146,7 @@ def _early(image: MapImage, options: ValidateOptions, wait):
                 histogram[2][distinct] += counts  # integer counts: the same table in any order
 
     green = level0_pass(_Arriving(_GreenSource(m), wait), m.t, per_band)
-    return _Early(histogram, green)
+    return _Early(histogram, green, texels)
 
 
 def _check_relief(m: _Map, object_space: bool) -> None:
