@@ -4,7 +4,7 @@ The answer for a ray is a pure function of the ray and the triangle set: among e
 triangle test accepts with 0 <= t <= t_max, the one with the smallest t, then the lowest triangle
 index. The bounding volume hierarchy only prunes, and it prunes conservatively, so the order in
 which a traversal meets the triangles cannot change the answer: the compiled version
-(tangentbake/_raycast.c, depth first, one ray at a time, on every core) and the numpy version here
+(tangentbake/_raycast.c, depth first, one ray or four neighbouring ones at a time, on every core) and the numpy version here
 (breadth first over blocks of rays at once) give the same bits, and so does any thread count.
 
 The triangle test is the watertight test of Woop, Benthin and Wald (JCGT 2013): the ray's largest
