@@ -429,6 +429,72 @@ __attribute__((target("avx2"))) static inline double rc_packet_key(__m256d entry
     return _mm_cvtsd_f64(_mm_min_sd(m, _mm_unpackhi_pd(m, m)));
 }
 
+/* The four rays' shear, origin and t_max in lanes, for the triangle test (their axes are one). */
+typedef struct {
+    int kx, ky, kz;
+    __m256d ox, oy, oz, sx, sy, sz, t_max;
+} RcPacketRays;
+
+/* rc_leaf for the four rays at once: the same test, operation for operation, in the lanes of
+ * one register (every lane is the one ray's arithmetic, so the same bits); each triangle a lane
+ * accepts is then weighed against that ray's best as rc_leaf does. A lane whose ray did not
+ * enter the leaf is tested too: a triangle the test accepts is a candidate of that ray's answer
+ * wherever the walk meets it, so the answer cannot change. */
+__attribute__((target("avx2"))) static inline void rc_packet_leaf(const RcTree *tree, const RcPacketRays *q, Py_ssize_t n, RcBest *h)
+{
+    const double *tri = tree->triangles;
+    const int64_t *index = tree->index;
+    const Py_ssize_t leaf = n - (tree->leaves - 1), kept = tree->kept;
+    Py_ssize_t s0 = (Py_ssize_t)(((uint64_t)leaf * (uint64_t)kept) >> tree->depth_max);
+    Py_ssize_t s1 = (Py_ssize_t)(((uint64_t)(leaf + 1) * (uint64_t)kept) >> tree->depth_max);
+    const __m256d zero = _mm256_setzero_pd(), infinity = _mm256_set1_pd(INFINITY);
+    for (Py_ssize_t s = s0; s < s1; s++) {
+        const double *v = tri + 9 * s;
+        __m256d az = _mm256_sub_pd(_mm256_set1_pd(v[q->kz]), q->oz);
+        __m256d bz = _mm256_sub_pd(_mm256_set1_pd(v[3 + q->kz]), q->oz);
+        __m256d cz = _mm256_sub_pd(_mm256_set1_pd(v[6 + q->kz]), q->oz);
+        __m256d Ax = _mm256_sub_pd(_mm256_sub_pd(_mm256_set1_pd(v[q->kx]), q->ox), _mm256_mul_pd(q->sx, az));
+        __m256d Ay = _mm256_sub_pd(_mm256_sub_pd(_mm256_set1_pd(v[q->ky]), q->oy), _mm256_mul_pd(q->sy, az));
+        __m256d Bx = _mm256_sub_pd(_mm256_sub_pd(_mm256_set1_pd(v[3 + q->kx]), q->ox), _mm256_mul_pd(q->sx, bz));
+        __m256d By = _mm256_sub_pd(_mm256_sub_pd(_mm256_set1_pd(v[3 + q->ky]), q->oy), _mm256_mul_pd(q->sy, bz));
+        __m256d Cx = _mm256_sub_pd(_mm256_sub_pd(_mm256_set1_pd(v[6 + q->kx]), q->ox), _mm256_mul_pd(q->sx, cz));
+        __m256d Cy = _mm256_sub_pd(_mm256_sub_pd(_mm256_set1_pd(v[6 + q->ky]), q->oy), _mm256_mul_pd(q->sy, cz));
+        __m256d u = _mm256_sub_pd(_mm256_mul_pd(Cx, By), _mm256_mul_pd(Cy, Bx));
+        __m256d w_ = _mm256_sub_pd(_mm256_mul_pd(Bx, Ay), _mm256_mul_pd(By, Ax));
+        __m256d v_ = _mm256_sub_pd(_mm256_mul_pd(Ax, Cy), _mm256_mul_pd(Ay, Cx));
+        __m256d inside = _mm256_or_pd(
+            _mm256_and_pd(_mm256_and_pd(_mm256_cmp_pd(u, zero, _CMP_GE_OQ), _mm256_cmp_pd(v_, zero, _CMP_GE_OQ)),
+                          _mm256_cmp_pd(w_, zero, _CMP_GE_OQ)),
+            _mm256_and_pd(_mm256_and_pd(_mm256_cmp_pd(u, zero, _CMP_LE_OQ), _mm256_cmp_pd(v_, zero, _CMP_LE_OQ)),
+                          _mm256_cmp_pd(w_, zero, _CMP_LE_OQ)));
+        if (!_mm256_movemask_pd(inside)) continue;
+        __m256d det = _mm256_add_pd(_mm256_add_pd(u, v_), w_);
+        __m256d big_t = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(u, _mm256_mul_pd(q->sz, az)), _mm256_mul_pd(v_, _mm256_mul_pd(q->sz, bz))),
+                                      _mm256_mul_pd(w_, _mm256_mul_pd(q->sz, cz)));
+        __m256d t = _mm256_add_pd(_mm256_div_pd(big_t, det), zero);
+        __m256d ok = _mm256_and_pd(inside, _mm256_cmp_pd(det, zero, _CMP_NEQ_OQ));
+        ok = _mm256_and_pd(ok, _mm256_and_pd(_mm256_cmp_pd(t, zero, _CMP_GE_OQ), _mm256_cmp_pd(t, q->t_max, _CMP_LE_OQ)));
+        ok = _mm256_and_pd(ok, _mm256_cmp_pd(t, infinity, _CMP_LT_OQ));
+        int accepted = _mm256_movemask_pd(ok);
+        if (!accepted) continue;
+        double lane_t[4], lane_b1[4], lane_b2[4];
+        _mm256_storeu_pd(lane_t, t);
+        _mm256_storeu_pd(lane_b1, _mm256_add_pd(_mm256_div_pd(v_, det), zero));
+        _mm256_storeu_pd(lane_b2, _mm256_add_pd(_mm256_div_pd(w_, det), zero));
+        const int64_t id = index[s];
+        for (int j = 0; j < 4; j++) {
+            if (!(accepted >> j & 1)) continue;
+            RcBest *b = &h[j];
+            if (b->best >= 0 && !(lane_t[j] < b->t || (lane_t[j] == b->t && id < b->best))) continue;
+            b->best = id;
+            b->t = lane_t[j];
+            b->b1 = lane_b1[j];
+            b->b2 = lane_b2[j];
+            b->limit = lane_t[j];
+        }
+    }
+}
+
 #define RC_PACKET_STACK STACK /* up to 3 entries a quad step, 1 a pair step: one ray's walk's bound */
 
 __attribute__((target("avx2"))) static void rc_walk_packet(const RcTree *tree, const Ray *r, const double *t_max, RcBest *h)
@@ -443,6 +509,17 @@ __attribute__((target("avx2"))) static void rc_walk_packet(const RcTree *tree, c
         p.near[a] = r[0].near[a];
         p.far[a] = r[0].far[a];
     }
+    RcPacketRays q;
+    q.kx = r[0].kx;
+    q.ky = r[0].ky;
+    q.kz = r[0].kz;
+    q.ox = _mm256_set_pd(r[3].ox, r[2].ox, r[1].ox, r[0].ox);
+    q.oy = _mm256_set_pd(r[3].oy, r[2].oy, r[1].oy, r[0].oy);
+    q.oz = _mm256_set_pd(r[3].oz, r[2].oz, r[1].oz, r[0].oz);
+    q.sx = _mm256_set_pd(r[3].sx, r[2].sx, r[1].sx, r[0].sx);
+    q.sy = _mm256_set_pd(r[3].sy, r[2].sy, r[1].sy, r[0].sy);
+    q.sz = _mm256_set_pd(r[3].sz, r[2].sz, r[1].sz, r[0].sz);
+    q.t_max = _mm256_loadu_pd(t_max);
     double limit[4];
     for (int j = 0; j < 4; j++) limit[j] = h[j].limit;
     __m256d vlimit = _mm256_loadu_pd(limit);
@@ -496,8 +573,7 @@ __attribute__((target("avx2"))) static void rc_walk_packet(const RcTree *tree, c
                 continue;
             }
         } else {
-            for (int j = 0; j < 4; j++)
-                if (mask >> j & 1) rc_leaf(tree, &r[j], n, t_max[j], &h[j]);
+            rc_packet_leaf(tree, &q, n, h);
             for (int j = 0; j < 4; j++) limit[j] = h[j].limit;
             vlimit = _mm256_loadu_pd(limit);
         }
