@@ -270,8 +270,7 @@ def scan_indexed(data: bytes):
     parsed = _parse_indexed(data, lines)
     if parsed is None:
         return None
-    indices = parsed[3]
-    return (*parsed, lines["counts"], _face_runs(lines), (indices.min(axis=0), indices.max(axis=0)))
+    return (*parsed, lines["counts"], _face_runs(lines), _column_bounds(parsed[3]))
 
 
 def _indexed_text(data: bytes) -> bytes | None:
@@ -397,7 +396,7 @@ def _corner_keys(indices: np.ndarray, counts: tuple, runs: np.ndarray, bounds: t
         else:
             keys = np.where(indices > 0, indices - 1, indices)
         del negative
-        low, high = keys.min(axis=0), keys.max(axis=0)
+        low, high = _column_bounds(keys)
     del indices
     for column, kind in enumerate(kinds):
         if low[column] < -totals[kind] or high[column] >= totals[kind]:
@@ -513,6 +512,14 @@ def _corner_form(face_text: bytes, faces: int):
     if not ((gap == 1) == d).all():
         return None
     return k, d == 0, True
+
+
+def _column_bounds(values: np.ndarray) -> tuple:
+    """Each column's least and greatest value, two (columns,) int64 arrays (column by column: a
+    reduction along the rows of a narrow array is many times slower)."""
+    columns = range(values.shape[1])
+    low = np.array([values[:, column].min() for column in columns], dtype=np.int64)
+    return low, np.array([values[:, column].max() for column in columns], dtype=np.int64)
 
 
 def _face_runs(lines: dict) -> np.ndarray:
