@@ -399,14 +399,14 @@ done:
  * every number of the lines of data[start:stop). totals (4,) i64: the file's v, vt, vn, f lines;
  * before (4,) i64: those before the range. floats (3 v + 2 vt + 3 vn,) f64: positions, then uv,
  * then normals, row by row; indices (f, k * fields of form) i64. slow (floats of the range, 2)
- * i64: (byte offset, float number) of each number left to obj_slow; runs (faces of the range
- * + 1, 4) i64: for each run of face lines (no v, vt or vn line between them; the range's first
- * face starts one) its first face and the v, vt and vn lines before it. done (13,) i64: the range's
- * v, vt, vn and f lines, its slow numbers, its runs, its zero indices, then each field's least
- * and greatest index (INT64_MAX and INT64_MIN where the range has no face or the form fewer
- * fields). Returns 1, or 0 where a line is outside
- * the grammar, a face is not k corners of the form, or a kind has more lines than totals says:
- * undecided.
+ * i64: (byte offset, float number) of each number left to obj_slow; runs (r, 4) i64: for each
+ * run of face lines (no v, vt or vn line between them; the range's first face starts one) its
+ * first face and the v, vt and vn lines before it. done (13,) i64: the range's v, vt, vn and f
+ * lines, its slow numbers, its runs, its zero indices, then each field's least and greatest
+ * index (INT64_MAX and INT64_MIN where the range has no face or the form fewer fields). Returns
+ * 1; 0 where a line is outside the grammar, a face is not k corners of the form, or a kind has
+ * more lines than totals says: undecided; 2 where slow or runs has too few rows (at most the
+ * range's numbers and faces + 1 are needed: the caller gives them and calls again).
  */
 PyObject *obj_fill(PyObject *self, PyObject *args)
 {
@@ -455,7 +455,7 @@ PyObject *obj_fill(PyObject *self, PyObject *args)
     Py_ssize_t n_slow = 0, n_runs = 0;
     int after_face = 0;
     const char *p = base + start, *end = base + stop;
-    while (p < end && decided) {
+    while (p < end && decided == 1) {
         char c = *p;
         if (c == '\n') {
             p++;
@@ -485,7 +485,7 @@ PyObject *obj_fill(PyObject *self, PyObject *args)
         if (kind == 3) {
             if (!after_face) {
                 if (n_runs >= run_rows) {
-                    decided = 0;
+                    decided = 2;
                     break;
                 }
                 int64_t *r = runs + 4 * n_runs++;
@@ -523,7 +523,7 @@ PyObject *obj_fill(PyObject *self, PyObject *args)
                 }
                 if (is_slow) {
                     if (n_slow >= slow_rows) {
-                        decided = 0;
+                        decided = 2;
                         break;
                     }
                     slow[2 * n_slow] = token - base;
@@ -532,7 +532,7 @@ PyObject *obj_fill(PyObject *self, PyObject *args)
                 }
                 i++;
             }
-            if (!decided) break;
+            if (decided != 1) break;
             seen[kind]++;
         }
         if (p < end) p++; /* past the LF */

@@ -430,13 +430,14 @@ def test_numbers_read_as_float_reads_them():
 def test_compiled_scan_does_not_depend_on_the_ranges(monkeypatch, form):
     """Many small ranges (cut anywhere between lines: inside runs of faces, of comments, of
     elements) give the numpy result, for generated meshes and for files with faces among the
-    elements."""
+    elements, with room for one slow number and one run of faces or for plenty."""
     import os
 
     rng = np.random.default_rng(50 + len(form))
     monkeypatch.setattr(obj_plain, "_RANGE_BYTES", 40)
     for parts in (1, 2, 3, 7):
         monkeypatch.setattr(os, "cpu_count", lambda parts=parts: parts)
+        monkeypatch.setattr(obj_plain, "_ROOM", 1 if parts % 2 else 4096)  # too little room: asked again with more
         for interleave in (False, True):
             for _ in range(6):
                 text = _generated(rng, form, int(rng.integers(3, 6)), interleave=interleave)

@@ -182,6 +182,9 @@ def read_indexed_obj(data: bytes):
 
 # The least bytes a thread's range of the compiled scan holds (below it one range, on one thread).
 _RANGE_BYTES = 1 << 20
+# The rows of room the compiled scan first gives each range for numbers left to Python's parser
+# and for runs of faces (a range needing more gets all it can need).
+_ROOM = 4096
 # The corner forms obj_fill numbers 0 to 3: (with vt, with vn).
 _FORMS = ((False, False), (True, False), (False, True), (True, True))
 
@@ -218,12 +221,20 @@ def _scan_indexed_compiled(data: bytes):
     indices = np.zeros((n_f * k, fields), dtype=np.int64)
     totals = np.array([n_v, n_vt, n_vn, n_f], dtype=np.int64)
     before = np.cumsum(counted[:, :4], axis=0) - counted[:, :4]
-    slow = [np.zeros((3 * v + 2 * vt + 3 * vn, 2), dtype=np.int64) for v, vt, vn in counted[:, :3].tolist()]
-    runs = [np.zeros((f + 1, 4), dtype=np.int64) for f in counted[:, 3].tolist()]
+    # room for the numbers left to obj_slow and the runs of faces: a little first, all a range can
+    # need if it asks for more
+    slow = [np.zeros((min(_ROOM, 3 * v + 2 * vt + 3 * vn), 2), dtype=np.int64) for v, vt, vn in counted[:, :3].tolist()]
+    runs = [np.zeros((min(_ROOM, f + 1), 4), dtype=np.int64) for f in counted[:, 3].tolist()]
     done = np.zeros((len(ranges), 13), dtype=np.int64)
 
     def fill(i):
-        return native.obj_fill(data, *ranges[i], k, form, totals, before[i], floats, indices, slow[i], runs[i], done[i])
+        decided = native.obj_fill(data, *ranges[i], k, form, totals, before[i], floats, indices, slow[i], runs[i], done[i])
+        if decided == 2:
+            v, vt, vn, f = counted[i, :4].tolist()
+            slow[i] = np.zeros((3 * v + 2 * vt + 3 * vn, 2), dtype=np.int64)
+            runs[i] = np.zeros((f + 1, 4), dtype=np.int64)
+            decided = native.obj_fill(data, *ranges[i], k, form, totals, before[i], floats, indices, slow[i], runs[i], done[i])
+        return decided == 1
 
     if not all(_each(fill, len(ranges))) or not np.array_equal(done[:, :4], counted[:, :4]):
         return scan_indexed.numpy(data)
