@@ -922,9 +922,14 @@ def read_accessor(document: GltfDocument, index: int, *, normalize: bool = True)
     dtype, width, count = layout.dtype, layout.width, layout.count
     if layout.width * dtype.itemsize != layout.element:
         raise document.fail(f"/accessors/{index}: small-component matrices are not supported")
+    # Every branch below ends in astype, which always copies: the values are copied before it only
+    # where the sparse substitution writes into them (a buffer's frombuffer view is read-only).
+    sparse = _sparse(document, index, layout)
     decoded = document.decoded_accessors.get(index)
     if decoded is not None:
-        values = decoded.reshape(count, width).copy()
+        values = decoded.reshape(count, width)
+        if sparse is not None:
+            values = values.copy()
     elif layout.view is None:
         values = np.zeros((count, width), dtype=dtype)
     elif count == 0:
@@ -932,7 +937,9 @@ def read_accessor(document: GltfDocument, index: int, *, normalize: bool = True)
     else:
         raw = buffer_view_bytes(document, layout.view)
         if layout.stride == layout.element:
-            values = np.frombuffer(raw, dtype=dtype, count=count * width, offset=layout.offset).reshape(count, width).copy()
+            values = np.frombuffer(raw, dtype=dtype, count=count * width, offset=layout.offset).reshape(count, width)
+            if sparse is not None:
+                values = values.copy()
         else:
             span = layout.stride * (count - 1) + layout.element
             rows = np.frombuffer(raw, dtype=np.uint8, count=span, offset=layout.offset)
@@ -940,7 +947,6 @@ def read_accessor(document: GltfDocument, index: int, *, normalize: bool = True)
                 rows, shape=(count, layout.element), strides=(layout.stride, 1), writeable=False
             )
             values = np.ascontiguousarray(rows).view(dtype).reshape(count, width)
-    sparse = _sparse(document, index, layout)
     if sparse is not None:
         positions, replacement = sparse
         values[positions] = replacement

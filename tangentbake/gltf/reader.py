@@ -60,7 +60,7 @@ def primitive_faces(document: GltfDocument, primitive: dict, vertex_count: int, 
         if len(indices) % 3:
             what = "indices" if "indices" in primitive else "vertices"
             raise document.fail(f"{name}: {len(indices)} {what} is not a multiple of 3 for a triangle list")
-        return indices.reshape(-1, 3).astype(np.int64)
+        return indices.reshape(-1, 3).astype(np.int64, copy=False)
     count = max(len(indices) - 2, 0)
     k = np.arange(count)
     if mode == TRIANGLE_STRIP:
@@ -160,4 +160,4 @@ def _attribute(document: GltfDocument, index, name: str, semantic: str, width: i
         raise document.fail(f"{name}: {semantic} accessor has the wrong type (expected {width} components)")
     if count is not None and len(values) != count:
         raise document.fail(f"{name}: {semantic} has {len(values)} values for {count} vertices")
-    return values.astype(np.float64)
+    return values.astype(np.float64, copy=False)
