@@ -547,7 +547,11 @@ def _valid_format(tree: dict, semantic: str, accessor: dict) -> bool:
     return (accessor["type"], accessor["componentType"], bool(accessor.get("normalized"))) in allowed
 
 
-def _normalized(values: np.ndarray, accessor: dict) -> np.ndarray:
+def _normalized(values: np.ndarray, column: int) -> np.ndarray:
+    """One column of an accessor's values as float64, normalized integers decoded (each element
+    on its own, so the same numbers as decoding the whole array; a contiguous column is about
+    twice as fast to work on as a strided one of the whole array)."""
+    values = values[:, column]
     if values.dtype.kind == "f":
         return values.astype(np.float64)
     info = np.iinfo(values.dtype)
@@ -577,23 +581,21 @@ def check_attribute_values(builder, found: list) -> None:
                 if "bufferView" not in accessor and "sparse" not in accessor:
                     continue  # zeros the validator does not read
                 if index not in cache:
-                    values = accessor_values(builder, index, draco)
-                    cache[index] = None if values is None else _normalized(values, accessor)
+                    cache[index] = accessor_values(builder, index, draco)
                 values = cache[index]
                 if values is None or not len(values):
                     continue
                 pointer = f"/meshes/{m}/primitives/{p}/attributes/{semantic}"
                 with np.errstate(invalid="ignore"):
-                    if semantic == "COLOR_0":
+                    if semantic == "COLOR_0":  # float32 (above): its comparisons with 0 and 1 are float64's
                         bad = int(np.count_nonzero(((values < 0) | (values > 1)).any(axis=1)))
                         if bad:
                             found.append(
                                 carried("ACCESSOR_NON_CLAMPED", ERROR, pointer, f"{semantic} holds {bad} colours outside [0, 1]")
                             )
                         continue
-                    length = np.sqrt(
-                        values[:, 0] ** 2 + values[:, 1] ** 2 + values[:, 2] ** 2
-                    )  # by columns: ((x^2 + y^2) + z^2) as the row sum adds them
+                    x, y, z = (_normalized(values, k) for k in range(3))
+                    length = np.sqrt(x**2 + y**2 + z**2)  # by columns: ((x^2 + y^2) + z^2) as the row sum adds them
                     bad = int(np.count_nonzero(np.abs(length - 1.0) > UNIT_LENGTH_THRESHOLD))
                     if bad:
                         found.append(
@@ -602,7 +604,7 @@ def check_attribute_values(builder, found: list) -> None:
                             )
                         )
                     if semantic == "TANGENT":
-                        w = values[:, 3]
+                        w = _normalized(values, 3)
                         bad = int(np.count_nonzero(~((w == 1.0) | (w == -1.0))))  # NaN too, as the validator compares
                         if bad:
                             found.append(
