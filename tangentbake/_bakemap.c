@@ -103,107 +103,196 @@ static inline int bm_store(const BmSample *s, int hit, const double *high, doubl
     return 0;
 }
 
-PyObject *bakemap_shade(PyObject *self, PyObject *args)
-{
-    /* NO_FRAME: the samples' singular flags (the Python threshold's name stays out of the code) */
-    enum { NODES, PAIRS, QUADS, TRIANGLES, INDEX, HIGH_FACES, HIGH_NORMALS, TRIANGLE, WEIGHTS, CORNERS, W, OUT, HIT, NO_FRAME,
-           VIEWS };
-    Py_buffer view[VIEWS];
-    Py_ssize_t leaves, columns, start, stop;
-    double pad, distance, t_max, singular_ratio;
-    int cage, tangent_space, wide = 1;
-    (void)self;
-    if (!PyArg_ParseTuple(args, "y*y*y*y*y*ndy*y*y*y*y*ny*ddppdw*w*w*nn|p", &view[NODES], &view[PAIRS], &view[QUADS],
-                          &view[TRIANGLES], &view[INDEX], &leaves, &pad, &view[HIGH_FACES], &view[HIGH_NORMALS], &view[TRIANGLE],
-                          &view[WEIGHTS], &view[CORNERS], &columns, &view[W], &distance, &t_max, &cage, &tangent_space,
-                          &singular_ratio, &view[OUT], &view[HIT], &view[NO_FRAME], &start, &stop, &wide))
-        return NULL;
-    PyObject *result = NULL;
-    const char *caller = "_native.bakemap_shade";
+/* What every sample of a call reads: HIGH's tree, faces and normals, LOW's samples and corners,
+ * and the rules' numbers. */
+typedef struct {
     RcTree tree;
+    const int64_t *faces, *triangle;
+    const double *normals, *weights, *corners, *w;
+    Py_ssize_t k, m, f, nv, columns;
+    double distance, t_max, singular_ratio;
+    int cage, tangent_space;
+} BmJob;
+
+/* Where sample i's results go: its vector to out[a·stride + at] (a = 0, 1, 2) with at = i, or
+ * texel[i] where texel is given; its hit to hit[at]; its singular flag to singular[at], or
+ * counted where singular is NULL; a 1 to samples[at] where samples is given. */
+typedef struct {
+    double *out;
+    Py_ssize_t stride;
+    const int64_t *texel;
+    char *hit, *singular;
+    unsigned char *samples;
+    Py_ssize_t singular_count;
+} BmDest;
+
+/* Samples [start, stop): 0, or 1 for a LOW triangle out of range, 2 for a HIGH face or vertex. */
+static int bm_range(const BmJob *job, BmDest *d, Py_ssize_t start, Py_ssize_t stop)
+{
+    const Py_ssize_t k = job->k, columns = job->columns;
+    /* four samples at a time (neighbouring texels: their rays walk the tree together where they
+     * can, raycast_four), the rest one by one; every sample's bits are its own either way */
+    for (Py_ssize_t i = start; i < stop; i += 4) {
+        const int count = stop - i < 4 ? (int)(stop - i) : 4;
+        BmSample sample[4];
+        const double t_max = job->t_max;
+        double origin[12], direction[12], reach[4] = {t_max, t_max, t_max, t_max}, hit_t[4], h1[4], h2[4];
+        int64_t best[4];
+        for (int j = 0; j < count; j++) {
+            const int64_t low = job->triangle[i + j];
+            if (low < 0 || low >= job->m) return 1;
+            bm_ray(&sample[j], job->corners + 3 * columns * low, columns, job->weights[i + j], job->weights[k + i + j],
+                   job->weights[2 * k + i + j], job->cage, job->distance, origin + 3 * j, direction + 3 * j);
+        }
+        if (count == 4)
+            raycast_four(&job->tree, origin, direction, reach, best, hit_t, h1, h2);
+        else
+            for (int j = 0; j < count; j++)
+                best[j] = raycast_one(&job->tree, origin + 3 * j, direction + 3 * j, t_max, &hit_t[j], &h1[j], &h2[j]);
+        for (int j = 0; j < count; j++) {
+            const Py_ssize_t at = d->texel ? d->texel[i + j] : i + j;
+            const int hit = best[j] >= 0;
+            double high[3] = {0.0, 0.0, 0.0};
+            if (hit) {
+                if (best[j] >= job->f) return 2;
+                const int64_t *face = job->faces + 3 * best[j];
+                const Py_ssize_t nv = job->nv;
+                if (face[0] < 0 || face[0] >= nv || face[1] < 0 || face[1] >= nv || face[2] < 0 || face[2] >= nv) return 2;
+                const double *n0 = job->normals + 3 * face[0], *n1 = job->normals + 3 * face[1], *n2 = job->normals + 3 * face[2];
+                const double b0 = (1.0 - h1[j]) - h2[j];
+                for (int a = 0; a < 3; a++) high[a] = (b0 * n0[a] + h1[j] * n1[a]) + h2[j] * n2[a];
+                bm_scale(high);
+            }
+            d->hit[at] = (char)hit;
+            const int singular = bm_store(&sample[j], hit, high, job->w[job->triangle[i + j]], job->tangent_space,
+                                          job->singular_ratio, d->out + at, d->out + d->stride + at, d->out + 2 * d->stride + at);
+            if (d->singular)
+                d->singular[at] = (char)singular;
+            else
+                d->singular_count += singular;
+            if (d->samples) d->samples[at] = 1;
+        }
+    }
+    return 0;
+}
+
+/* The arguments both kernels begin with, parsed into `view` (NODES to W) and *job; 0 with an
+ * exception set where they do not fit. */
+enum { NODES, PAIRS, QUADS, TRIANGLES, INDEX, HIGH_FACES, HIGH_NORMALS, TRIANGLE, WEIGHTS, CORNERS, W, JOB_VIEWS };
+
+static int bm_job(BmJob *job, const char *caller, Py_buffer *view, Py_ssize_t leaves, double pad, int wide)
+{
     Py_ssize_t k = view[TRIANGLE].len / (Py_ssize_t)sizeof(int64_t);
     Py_ssize_t m = view[W].len / (Py_ssize_t)sizeof(double);
     Py_ssize_t f = view[HIGH_FACES].len / (3 * (Py_ssize_t)sizeof(int64_t));
     Py_ssize_t nv = view[HIGH_NORMALS].len / (3 * (Py_ssize_t)sizeof(double));
-    if (columns < (cage ? 12 : 9)) {
-        PyErr_Format(PyExc_ValueError, "%s: %zd corner attributes, expected at least %d", caller, columns, cage ? 12 : 9);
-        goto done;
+    if (job->columns < (job->cage ? 12 : 9)) {
+        PyErr_Format(PyExc_ValueError, "%s: %zd corner attributes, expected at least %d", caller, job->columns, job->cage ? 12 : 9);
+        return 0;
     }
-    if (!raycast_tree(&tree, caller, &view[NODES], &view[PAIRS], &view[QUADS], &view[TRIANGLES], &view[INDEX], leaves, pad,
+    if (!raycast_tree(&job->tree, caller, &view[NODES], &view[PAIRS], &view[QUADS], &view[TRIANGLES], &view[INDEX], leaves, pad,
                       wide) ||
         !check_length_of(caller, &view[HIGH_FACES], 3 * f, sizeof(int64_t), "high_faces") ||
         !check_length_of(caller, &view[HIGH_NORMALS], 3 * nv, sizeof(double), "high_normals") ||
         !check_length_of(caller, &view[TRIANGLE], k, sizeof(int64_t), "triangle") ||
         !check_length_of(caller, &view[WEIGHTS], 3 * k, sizeof(double), "weights") ||
-        !check_length_of(caller, &view[CORNERS], 3 * columns * m, sizeof(double), "corners") ||
-        !check_length_of(caller, &view[W], m, sizeof(double), "w") ||
-        !check_length_of(caller, &view[OUT], 3 * k, sizeof(double), "out") ||
-        !check_length_of(caller, &view[HIT], k, 1, "hit") || !check_length_of(caller, &view[NO_FRAME], k, 1, "singular"))
-        goto done;
-    if (!check_range(caller, "sample", start, stop, k)) goto done;
-    const int64_t *faces = view[HIGH_FACES].buf, *triangle = view[TRIANGLE].buf;
-    const double *normals = view[HIGH_NORMALS].buf, *weights = view[WEIGHTS].buf, *corners = view[CORNERS].buf, *w = view[W].buf;
-    double *out = view[OUT].buf;
-    char *hit_out = view[HIT].buf, *singular_out = view[NO_FRAME].buf;
-    int bad = 0; /* 1: a LOW triangle out of range, 2: a HIGH face or vertex */
+        !check_length_of(caller, &view[CORNERS], 3 * job->columns * m, sizeof(double), "corners") ||
+        !check_length_of(caller, &view[W], m, sizeof(double), "w"))
+        return 0;
+    job->faces = view[HIGH_FACES].buf;
+    job->triangle = view[TRIANGLE].buf;
+    job->normals = view[HIGH_NORMALS].buf;
+    job->weights = view[WEIGHTS].buf;
+    job->corners = view[CORNERS].buf;
+    job->w = view[W].buf;
+    job->k = k;
+    job->m = m;
+    job->f = f;
+    job->nv = nv;
+    return 1;
+}
 
+static int bm_run(const BmJob *job, BmDest *d, const char *caller, Py_ssize_t start, Py_ssize_t stop)
+{
+    int bad;
     Py_BEGIN_ALLOW_THREADS
-    /* four samples at a time (neighbouring texels: their rays walk the tree together where they
-     * can, raycast_four), the rest one by one; every sample's bits are its own either way */
-    for (Py_ssize_t i = start; i < stop && !bad; i += 4) {
-        const int count = stop - i < 4 ? (int)(stop - i) : 4;
-        BmSample sample[4];
-        double origin[12], direction[12], reach[4] = {t_max, t_max, t_max, t_max}, hit_t[4], h1[4], h2[4];
-        int64_t best[4];
-        for (int j = 0; j < count && !bad; j++) {
-            const int64_t low = triangle[i + j];
-            if (low < 0 || low >= m) {
-                bad = 1;
-                break;
-            }
-            bm_ray(&sample[j], corners + 3 * columns * low, columns, weights[i + j], weights[k + i + j], weights[2 * k + i + j],
-                   cage, distance, origin + 3 * j, direction + 3 * j);
-        }
-        if (bad) break;
-        if (count == 4)
-            raycast_four(&tree, origin, direction, reach, best, hit_t, h1, h2);
-        else
-            for (int j = 0; j < count; j++)
-                best[j] = raycast_one(&tree, origin + 3 * j, direction + 3 * j, t_max, &hit_t[j], &h1[j], &h2[j]);
-        for (int j = 0; j < count; j++) {
-            const Py_ssize_t at = i + j;
-            const int hit = best[j] >= 0;
-            double high[3] = {0.0, 0.0, 0.0};
-            if (hit) {
-                if (best[j] >= f) {
-                    bad = 2;
-                    break;
-                }
-                const int64_t *face = faces + 3 * best[j];
-                if (face[0] < 0 || face[0] >= nv || face[1] < 0 || face[1] >= nv || face[2] < 0 || face[2] >= nv) {
-                    bad = 2;
-                    break;
-                }
-                const double *n0 = normals + 3 * face[0], *n1 = normals + 3 * face[1], *n2 = normals + 3 * face[2];
-                const double b0 = (1.0 - h1[j]) - h2[j];
-                for (int a = 0; a < 3; a++) high[a] = (b0 * n0[a] + h1[j] * n1[a]) + h2[j] * n2[a];
-                bm_scale(high);
-            }
-            hit_out[at] = (char)hit;
-            singular_out[at] = (char)bm_store(&sample[j], hit, high, w[triangle[at]], tangent_space, singular_ratio, out + at,
-                                              out + k + at, out + 2 * k + at);
-        }
-    }
+    bad = bm_range(job, d, start, stop);
     Py_END_ALLOW_THREADS
-
     if (bad) {
         PyErr_Format(PyExc_IndexError, bad == 1 ? "%s: a sample's triangle lies outside LOW's triangles"
                                                 : "%s: a hit's face or vertex lies outside HIGH's arrays",
                      caller);
-        goto done;
+        return 0;
     }
+    return 1;
+}
+
+PyObject *bakemap_shade(PyObject *self, PyObject *args)
+{
+    /* NO_FRAME: the samples' singular flags (the Python threshold's name stays out of the code) */
+    enum { OUT = JOB_VIEWS, HIT, NO_FRAME, VIEWS };
+    Py_buffer view[VIEWS];
+    Py_ssize_t leaves, start, stop;
+    double pad;
+    int wide = 1;
+    BmJob job;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*y*ndy*y*y*y*y*ny*ddppdw*w*w*nn|p", &view[NODES], &view[PAIRS], &view[QUADS],
+                          &view[TRIANGLES], &view[INDEX], &leaves, &pad, &view[HIGH_FACES], &view[HIGH_NORMALS], &view[TRIANGLE],
+                          &view[WEIGHTS], &view[CORNERS], &job.columns, &view[W], &job.distance, &job.t_max, &job.cage,
+                          &job.tangent_space, &job.singular_ratio, &view[OUT], &view[HIT], &view[NO_FRAME], &start, &stop, &wide))
+        return NULL;
+    PyObject *result = NULL;
+    const char *caller = "_native.bakemap_shade";
+    if (!bm_job(&job, caller, view, leaves, pad, wide)) goto done;
+    const Py_ssize_t k = job.k;
+    if (!check_length_of(caller, &view[OUT], 3 * k, sizeof(double), "out") || !check_length_of(caller, &view[HIT], k, 1, "hit") ||
+        !check_length_of(caller, &view[NO_FRAME], k, 1, "singular"))
+        goto done;
+    if (!check_range(caller, "sample", start, stop, k)) goto done;
+    BmDest d = {view[OUT].buf, k, NULL, view[HIT].buf, view[NO_FRAME].buf, NULL, 0};
+    if (!bm_run(&job, &d, caller, start, stop)) goto done;
     result = Py_None;
     Py_INCREF(result);
+done:
+    release_views(view, VIEWS);
+    return result;
+}
+
+PyObject *bakemap_shade_into(PyObject *self, PyObject *args)
+{
+    /* each sample's texel, the (3, texels) sums, the hit and sample counts per texel */
+    enum { TEXEL = JOB_VIEWS, SUMS, HITS, SAMPLES, VIEWS };
+    Py_buffer view[VIEWS];
+    Py_ssize_t leaves, start, stop;
+    double pad;
+    int wide = 1;
+    BmJob job;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*y*ndy*y*y*y*y*ny*ddppdy*w*w*w*nn|p", &view[NODES], &view[PAIRS], &view[QUADS],
+                          &view[TRIANGLES], &view[INDEX], &leaves, &pad, &view[HIGH_FACES], &view[HIGH_NORMALS], &view[TRIANGLE],
+                          &view[WEIGHTS], &view[CORNERS], &job.columns, &view[W], &job.distance, &job.t_max, &job.cage,
+                          &job.tangent_space, &job.singular_ratio, &view[TEXEL], &view[SUMS], &view[HITS], &view[SAMPLES], &start,
+                          &stop, &wide))
+        return NULL;
+    PyObject *result = NULL;
+    const char *caller = "_native.bakemap_shade_into";
+    if (!bm_job(&job, caller, view, leaves, pad, wide)) goto done;
+    const Py_ssize_t k = job.k, texels = view[HITS].len;
+    if (!check_length_of(caller, &view[TEXEL], k, sizeof(int64_t), "texel") ||
+        !check_length_of(caller, &view[SUMS], 3 * texels, sizeof(double), "sums") ||
+        !check_length_of(caller, &view[SAMPLES], texels, 1, "samples"))
+        goto done;
+    if (!check_range(caller, "sample", start, stop, k)) goto done;
+    const int64_t *texel = view[TEXEL].buf;
+    for (Py_ssize_t i = start; i < stop; i++)
+        if (texel[i] < 0 || texel[i] >= texels) {
+            PyErr_Format(PyExc_IndexError, "%s: a sample's texel lies outside the map", caller);
+            goto done;
+        }
+    BmDest d = {view[SUMS].buf, texels, texel, view[HITS].buf, NULL, view[SAMPLES].buf, 0};
+    if (!bm_run(&job, &d, caller, start, stop)) goto done;
+    result = PyLong_FromSsize_t(d.singular_count);
 done:
     release_views(view, VIEWS);
     return result;

@@ -51,6 +51,7 @@ static PyMethodDef methods[] = {
     {"raycast", raycast, METH_VARARGS, "First hits of a range of rays in a bake-map BVH (tangentbake/_raycast.c)."},
     {"raycast_partition", raycast_partition, METH_VARARGS, "The leaf order of a bake-map BVH's triangles (tangentbake/_raycast.c)."},
     {"bakemap_shade", bakemap_shade, METH_VARARGS, "The stored vectors of a range of bake-map samples (tangentbake/_bakemap.c)."},
+    {"bakemap_shade_into", bakemap_shade_into, METH_VARARGS, "The same, written into the texels of the map (tangentbake/_bakemap.c)."},
     /* _uvraster.c */
     {"uvraster_texels", uvraster_texels, METH_VARARGS, "The texels of a chunk of UV raster spans (tangentbake/_uvraster.c)."},
     /* _objparse.c */

@@ -39,6 +39,8 @@ PyObject *raycast_partition(PyObject *self, PyObject *args);
 /* tangentbake/_bakemap.c: the stored vectors of a range of bake-map samples
  * (tangentbake/bakemap/shade.py's shade, compiled). */
 PyObject *bakemap_shade(PyObject *self, PyObject *args);
+/* ... the same, each sample's vector written into its texel of the map's sums (once each). */
+PyObject *bakemap_shade_into(PyObject *self, PyObject *args);
 
 /* tangentbake/_uvraster.c: the texels of a chunk of the UV rasterizer's spans (tangentbake/uvraster.py's
  * _texels, compiled). */

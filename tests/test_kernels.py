@@ -35,6 +35,7 @@ def test_every_compiled_kernel_has_a_numpy_twin_with_its_signature():
         raycast.cast.compiled,
         raycast.partition.compiled,
         shade.shade.compiled,
+        shade.shade_into.compiled,
         obj_plain.scan_indexed.compiled,
         uvraster._texels.compiled,
     }  # beside their numpy versions

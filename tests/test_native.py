@@ -413,6 +413,7 @@ TWINS = {
     "tangentbake.bakemap.raycast.cast": raycast.cast,  # these two have their bit-equality tests in tests/test_raycast.py
     "tangentbake.bakemap.raycast.partition": raycast.partition,
     "tangentbake.bakemap.shade.shade": shade.shade,
+    "tangentbake.bakemap.shade.shade_into": shade.shade_into,
     "tangentbake.uvraster._texels": uvraster._texels,  # its bit-equality test is in tests/test_uvraster.py
     "tangentbake.ingest.obj_plain.scan_indexed": obj_plain.scan_indexed,  # its bit-equality tests in tests/test_obj_indexed.py
 }
@@ -690,6 +691,46 @@ def test_shade_compiled_gives_the_numpy_bits(monkeypatch):
         monkeypatch.setattr(shade.os, "cpu_count", lambda: cores)
         for a, b in zip(expected, shade.shade.compiled(*args)):
             _assert_identical(a, b)
+
+
+@pytest.mark.parametrize("cage,tangent_space", [(False, True), (True, True), (False, False)])
+def test_shade_into_stores_what_shade_gives_into_each_texel_in_both_versions(monkeypatch, cage, tangent_space):
+    rng = np.random.default_rng(14)
+    bvh, faces, normals, triangle, weights, corners, w = _shade_case(rng, k=40_000)
+    corners = corners if cage else corners[:, :, :9]
+    texels = 70_000
+    texel = rng.permutation(texels)[: len(triangle)]  # one sample per texel, in no order
+    args = (bvh, faces, normals, triangle, weights, corners, w, 0.1, cage, tangent_space)
+    out, hit, singular = shade.shade.numpy(*args)
+    results = []
+    for version in (shade.shade_into.numpy, shade.shade_into.compiled):
+        sums = np.full((3, texels), 7.0)  # texels no sample reaches keep what they held
+        hits, samples = np.full(texels, 9, np.uint8), np.zeros(texels, np.uint8)
+        count = version(*args, texel, sums, hits, samples)
+        results.append((count, sums, hits, samples))
+    for count, sums, hits, samples in results:
+        assert count == int(singular.sum()) > (0 if tangent_space else -1)
+        _assert_identical(sums[:, texel], out)
+        np.testing.assert_array_equal(hits[texel], hit.astype(np.uint8))
+        assert (samples[texel] == 1).all() and samples.sum() == len(texel)
+        rest = np.ones(texels, bool)
+        rest[texel] = False
+        assert (sums[:, rest] == 7.0).all() and (hits[rest] == 9).all()
+    for a, b in zip(results[0][1:], results[1][1:]):
+        _assert_identical(a, b)
+    for cores in (1, 3):  # any thread count
+        monkeypatch.setattr(shade.os, "cpu_count", lambda: cores)
+        sums, hits, samples = np.full((3, texels), 7.0), np.zeros(texels, np.uint8), np.zeros(texels, np.uint8)
+        assert shade.shade_into.compiled(*args, texel, sums, hits, samples) == results[0][0]
+        _assert_identical(sums, results[1][1])
+    for bad in (-1, texels):  # a texel outside the map, also from the end
+        wrong = texel.copy()
+        wrong[-1] = bad
+        for version in (shade.shade_into.numpy, shade.shade_into.compiled):
+            with pytest.raises(IndexError, match="texel"):
+                version(*args, wrong, np.zeros((3, texels)), np.zeros(texels, np.uint8), np.zeros(texels, np.uint8))
+    with pytest.raises(ValueError, match="sums must be"):
+        shade.shade_into(*args, texel, np.zeros((3, texels), np.float32), np.zeros(texels, np.uint8), np.zeros(texels, np.uint8))
 
 
 def test_shade_reads_singular_from_python_and_refuses_a_triangle_outside_low(monkeypatch):

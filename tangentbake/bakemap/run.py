@@ -439,8 +439,25 @@ def _shade(
 ) -> int:
     """Shade a batch of samples (shade.py) and add their vectors into their texels' sums; returns
     the samples whose frame has no usable inverse."""
-    from .shade import shade
+    from .shade import shade, shade_into
 
+    if s == 1:  # every texel is one sample, met once in the whole raster: stored straight into it
+        return shade_into(
+            bvh,
+            high.faces,
+            high.normals,
+            triangle,
+            weights,
+            low.corners,
+            low.w,
+            distance,
+            low.cage is not None,
+            options.space == "tangent",
+            flat,
+            sums,
+            hits_per_texel,
+            samples_per_texel,
+        )
     result, hit, singular = shade(
         bvh,
         high.faces,
@@ -453,19 +470,13 @@ def _shade(
         low.cage is not None,
         options.space == "tangent",
     )
-    if s == 1:  # every texel is one sample, met once in the whole raster
-        texel = flat
-        for i in range(3):  # row by row: a third of the time of one 2D scatter
-            sums[i][texel] = result[i]
-        hits_per_texel[texel] = hit
-        samples_per_texel[texel] = 1
-    else:  # the samples of a texel in raster order (a fixed order: the same sums everywhere)
-        y, x = np.divmod(flat, width * s)  # the raster ran s times finer
-        texel = (y // s) * width + x // s
-        for i in range(3):
-            np.add.at(sums[i], texel, result[i])
-        np.add.at(hits_per_texel, texel, hit.astype(np.uint8))
-        np.add.at(samples_per_texel, texel, np.uint8(1))
+    # the samples of a texel in raster order (a fixed order: the same sums everywhere)
+    y, x = np.divmod(flat, width * s)  # the raster ran s times finer
+    texel = (y // s) * width + x // s
+    for i in range(3):
+        np.add.at(sums[i], texel, result[i])
+    np.add.at(hits_per_texel, texel, hit.astype(np.uint8))
+    np.add.at(samples_per_texel, texel, np.uint8(1))
     return int(np.count_nonzero(singular))
 
 

@@ -183,3 +183,115 @@ def shade(
     flat = ~hit | singular | ~(length > 0.0)
     out = np.stack([np.where(flat, 0.0, v[0]), np.where(flat, 0.0, v[1]), np.where(flat, 1.0, v[2])])
     return out, hit, singular & hit
+
+
+def _shade_into_compiled(
+    bvh: raycast.Bvh,
+    high_faces: np.ndarray,
+    high_normals: np.ndarray,
+    triangle: np.ndarray,
+    weights: np.ndarray,
+    corners: np.ndarray,
+    w: np.ndarray,
+    distance: float,
+    cage: bool,
+    tangent_space: bool,
+    texel: np.ndarray,
+    sums: np.ndarray,
+    hits: np.ndarray,
+    samples: np.ndarray,
+) -> int:
+    """shade_into compiled (tangentbake/_bakemap.c): _shade_compiled's samples, each written
+    straight into its texel (texels are distinct, so the threads' blocks never meet)."""
+    _columns(corners, cage)
+    triangle = np.ascontiguousarray(triangle, dtype=np.int64)
+    k = len(triangle)
+    weights = np.ascontiguousarray(weights, dtype=np.float64)
+    if weights.shape != (3, k):
+        raise ValueError(f"shade: weights must be (3, {k}), got {weights.shape}")
+    texel = np.ascontiguousarray(texel, dtype=np.int64)
+    if texel.shape != (k,):
+        raise ValueError(f"shade: texel must be ({k},), got {texel.shape}")
+    _targets(sums, hits, samples)
+    corners = np.ascontiguousarray(corners, dtype=np.float64)
+    w = np.ascontiguousarray(w, dtype=np.float64)
+    high_faces = np.ascontiguousarray(high_faces, dtype=np.int64)
+    high_normals = np.ascontiguousarray(high_normals, dtype=np.float64)
+    distance = 0.0 if cage else float(distance)
+    native = kernels.native()
+
+    def run(bounds):
+        return native.bakemap_shade_into(
+            bvh.nodes,
+            bvh.pairs,
+            bvh.quads,
+            bvh.triangles,
+            bvh.index,
+            bvh.leaves,
+            raycast.PAD,
+            high_faces,
+            high_normals,
+            triangle,
+            weights,
+            corners,
+            corners.shape[2],
+            w,
+            distance,
+            _reach(distance, cage),
+            cage,
+            tangent_space,
+            SINGULAR,
+            texel,
+            sums,
+            hits,
+            samples,
+            *bounds,
+            raycast.WIDE,
+        )
+
+    return sum(parallel_map(run, raycast._blocks(k, raycast.COMPILED_BLOCK), workers=os.cpu_count()))
+
+
+def _targets(sums, hits, samples) -> None:
+    texels = len(hits)
+    if not (
+        sums.dtype == np.float64 and sums.shape == (3, texels) and sums.flags.c_contiguous
+        and hits.dtype == np.uint8 and hits.flags.c_contiguous
+        and samples.dtype == np.uint8 and samples.shape == (texels,) and samples.flags.c_contiguous
+    ):  # fmt: skip
+        raise ValueError("shade: sums must be (3, texels) float64 and hits, samples (texels,) uint8, C-contiguous")
+
+
+@kernels.twin(_shade_into_compiled)
+def shade_into(
+    bvh: raycast.Bvh,
+    high_faces: np.ndarray,
+    high_normals: np.ndarray,
+    triangle: np.ndarray,
+    weights: np.ndarray,
+    corners: np.ndarray,
+    w: np.ndarray,
+    distance: float,
+    cage: bool,
+    tangent_space: bool,
+    texel: np.ndarray,
+    sums: np.ndarray,
+    hits: np.ndarray,
+    samples: np.ndarray,
+) -> int:
+    """:func:`shade`, each sample's vector stored into its texel: ``sums[:, texel]`` (3, texels)
+    float64, ``hits[texel]`` 1 where its ray hit HIGH, ``samples[texel]`` 1 (uint8 each), for
+    samples whose texels are distinct (one sample per texel). Returns the number of samples whose
+    frame has no usable inverse."""
+    _targets(sums, hits, samples)
+    texel = np.asarray(texel)
+    if texel.shape != (len(triangle),):
+        raise ValueError(f"shade: texel must be ({len(triangle)},), got {texel.shape}")
+    if len(texel) and not (texel.min() >= 0 and texel.max() < len(hits)):  # as the compiled version: no index from the end
+        raise IndexError("shade: a sample's texel lies outside the map")
+    result, hit, singular = shade(bvh, high_faces, high_normals, triangle, weights, corners, w, distance, cage, tangent_space)
+    for i in range(3):  # row by row: a third of the time of one 2D scatter
+        sums[i][texel] = result[i]
+    hits[texel] = hit
+    samples[texel] = 1
+    return int(np.count_nonzero(singular))
