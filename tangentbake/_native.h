@@ -19,7 +19,8 @@
  *   _fpmath.c    fpmath.py: atan2 and acos over large arrays (twins fpmath.atan2, acos)
  *   _raycast.c   bakemap/raycast.py: a BVH's leaf order and its rays' first hits (twins
  *                raycast.partition, cast)
- *   _bakemap.c   bakemap/shade.py: the stored vectors of bake-map samples (twin shade.shade)
+ *   _bakemap.c   bakemap/shade.py: the stored vectors of bake-map samples (twins shade.shade,
+ *                shade.shade_into)
  *   _uvraster.c  uvraster.py: the texels of the UV rasterizer's spans, claimed and interpolated
  *                (twin uvraster._texels)
  *   _objparse.c  ingest/obj_plain.py: the numbers of a plain OBJ file's v, vt, vn and f lines
