@@ -80,11 +80,12 @@ def fallback_tangents(normals: np.ndarray) -> np.ndarray:
 
 
 def _triangle_handedness(frames: TriangleFrames, faces: np.ndarray, n: int) -> np.ndarray:
-    """One w per triangle: its own where good, the vote of its vertices' good triangles otherwise."""
-    w = frames.handedness.copy()
+    """One w per triangle: its own where good, the vote of its vertices' good triangles otherwise
+    (frames.handedness itself where every triangle is good: the caller only reads it)."""
     good = ~frames.degenerate
     if good.all():
-        return w
+        return frames.handedness
+    w = frames.handedness.copy()
     votes = np.bincount(faces[good].ravel(), weights=np.repeat(w[good], 3), minlength=n)
     bad = ~good
     score = votes[faces[bad]].sum(axis=1)
