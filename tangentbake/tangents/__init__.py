@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from ..bake.options import TangentOptions
@@ -44,6 +46,12 @@ def bake_tangents(primitive: Primitive, options: TangentOptions = TangentOptions
         )
         return primitive.remap(mikk.vertex_map, mikk.faces, tangents=mikk.tangents, stats=stats)
     frames = triangle_frames(primitive.positions, primitive.uvs, primitive.normals, primitive.faces, options.method)
+    if options.weight == "angle" and frames.corner_angle is not None and frames.conditioning is not None:
+        # The frames are this function's own: their conditioning is folded into the corner angles
+        # in place, the products vertex_frames would otherwise make in a new (m, 3) array, and the
+        # areas the angle weights do not read are let go (40 MB of the 1M-triangle peak).
+        np.multiply(frames.corner_angle, frames.conditioning[:, None], out=frames.corner_angle)
+        frames = replace(frames, conditioning=None, area=None)
     result = vertex_frames(primitive.positions, primitive.normals, primitive.faces, frames, options.weight)
     stats = primitive.stats.with_(
         split_vertices=result.split_vertices,
