@@ -234,6 +234,7 @@ done:
  * summed (k, 4) f64 from accumulate, normals (k, 3) f64 unit; writes tangents (k, 4) f64:
  * xyz = the sum made orthogonal to N (Gram-Schmidt) and unit, w = 1; valid (k,) u8 where the
  * summed weight is positive and the projected length exceeds cancel_epsilon times it.
+ * tangents may be summed itself: each row is read whole before it is written.
  */
 PyObject *project(PyObject *self, PyObject *args)
 {
@@ -256,6 +257,7 @@ PyObject *project(PyObject *self, PyObject *args)
     Py_BEGIN_ALLOW_THREADS
     for (Py_ssize_t j = 0; j < k; j++) {
         const double *s = S + 4 * j, *nv = N + 3 * j;
+        double weight = s[3];
         double d = s[0] * nv[0] + s[1] * nv[1] + s[2] * nv[2];
         double px = s[0] - nv[0] * d, py = s[1] - nv[1] * d, pz = s[2] - nv[2] * d;
         double length = sqrt(px * px + py * py + pz * pz);
@@ -264,7 +266,7 @@ PyObject *project(PyObject *self, PyObject *args)
         out[4 * j + 1] = py / divisor;
         out[4 * j + 2] = pz / divisor;
         out[4 * j + 3] = 1.0;
-        int ok = s[3] > 0.0 && length > cancel * s[3];
+        int ok = weight > 0.0 && length > cancel * weight;
         valid[j] = (uint8_t)ok;
         invalid += !ok;
     }

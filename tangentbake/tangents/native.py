@@ -84,10 +84,9 @@ def accumulate_and_project(faces, tangent, corner_weight, degenerate, normals, c
     _native.accumulate(
         _c(faces, np.int64), _c(tangent, np.float64), _c(corner_weight, np.float64), _c(degenerate, np.uint8), summed
     )
-    tangents = np.zeros((k, 4))
     valid = np.zeros(k, dtype=np.uint8)
-    _native.project(summed, _c(normals, np.float64), float(cancel_epsilon), tangents, valid)
-    return tangents, valid.view(bool)
+    _native.project(summed, _c(normals, np.float64), float(cancel_epsilon), summed, valid)  # in place, row by row
+    return summed, valid.view(bool)
 
 
 def components(nodes: int, rows, cols) -> tuple[int, np.ndarray]:
