@@ -44,7 +44,10 @@ def check_tangents(primitive: Primitive) -> None:
 def _normals_changed(original: Primitive, prepared: Primitive) -> bool:
     if original.normals is None:
         return True
-    before = original.normals[prepared.source_vertex]
+    # The same source_vertex array: every remap since ``original`` kept its vertices (mesh.remap
+    # shares the array then), so vertex i is its vertex i and no gather is needed.
+    same = prepared.source_vertex is original.source_vertex
+    before = original.normals if same else original.normals[prepared.source_vertex]
     if original.stats.quantized_normals:
         # Integer normals are unit only to their quantization step: renormalizing them changes
         # nothing a renderer sees, and the file's encoding (and its compressed stream) is kept.
