@@ -286,7 +286,10 @@ def _canonical_obj_order(label, vertices, faces, normals, uv):
     if faces.size and (faces.min() < 0 or faces.max() >= n):
         return label, vertices, faces, normals, uv  # refused later with its own message
     bits = np.ascontiguousarray(vertices).view(np.uint64)
-    run = np.concatenate([[0], np.cumsum(np.any(bits[1:] != bits[:-1], axis=1))])
+    changes = np.any(bits[1:] != bits[:-1], axis=1)
+    if changes.all():  # every run one vertex (no corner shares a v): the order is already this one
+        return label, vertices, faces, normals, uv
+    run = np.concatenate([[0], np.cumsum(changes)])
     first_use = np.full(n, faces.size, dtype=np.int64)
     np.minimum.at(first_use, faces.reshape(-1), np.arange(faces.size, dtype=np.int64))
     order = np.lexsort((first_use, run))
