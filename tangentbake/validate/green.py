@@ -346,15 +346,10 @@ def _level_score(a, b, block_ok, tile: int | None, labels: np.ndarray | None) ->
     count = np.count_nonzero(block_ok)
     if count < MIN_BLOCKS:
         return _LevelScore(None)
-    # The compiled selections (no copy of the values, the GIL released) one per thread; the numpy
-    # twins one after the other: at once, their whole-level temporaries were held twice (a
-    # 2^26-texel map's peak 994 -> 1,216 MiB without the extension) for no measurable gain.
-    if kernels.available():
-        from ..arrays import parallel_map
-
-        limit_a, limit_b = parallel_map(lambda values: _clip_limit(values, block_ok, count), [a, b])
-    else:
-        limit_a, limit_b = _clip_limit(a, block_ok, count), _clip_limit(b, block_ok, count)
+    # The two selections one after the other, in every install: at once, the numpy twins'
+    # whole-level temporaries were held twice (a 2^26-texel map's peak 994 -> 1,216 MiB without
+    # the extension), and which install runs which way is kernels.py's to decide, not this module's.
+    limit_a, limit_b = _clip_limit(a, block_ok, count), _clip_limit(b, block_ok, count)
     return _level_sums(lambda y0, y1: (a[y0:y1], b[y0:y1], block_ok[y0:y1]), a.shape, 1, limit_a, limit_b, tile, labels)
 
 
