@@ -328,7 +328,7 @@ def test_the_tree_is_a_function_of_the_mesh_and_bad_faces_are_refused():
                 assert (a.nodes[node, :3] <= a.nodes[child, :3]).all() and (a.nodes[node, 3:] >= a.nodes[child, 3:]).all()
     corners = a.triangles.reshape(-1, 3, 3)
     leaf = np.repeat(np.arange(a.leaves), np.diff(np.arange(a.leaves + 1) * len(corners) // a.leaves)) + first_leaf
-    assert np.isin(np.diff(np.arange(a.leaves + 1) * len(corners) // a.leaves), [2, 3, 4]).all()
+    assert np.isin(np.diff(np.arange(a.leaves + 1) * len(corners) // a.leaves), np.arange(R.LEAF // 2, R.LEAF + 1)).all()
     assert (a.nodes[leaf, :3] < corners.min(axis=1)).all() and (a.nodes[leaf, 3:] > corners.max(axis=1)).all()
     with pytest.raises(ValueError, match="vertex outside"):
         R.build(positions, np.array([[0, 1, len(positions)]]))

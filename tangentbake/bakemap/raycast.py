@@ -29,7 +29,7 @@ many orders of magnitude inside it).
 The tree: the kept triangles (finite corners and corner sums, a cross product of the edges that
 is finite and not exactly zero) in a complete binary tree laid out implicitly (node n has children
 2n + 1 and 2n + 2; the leaves, a power of two of them, are the last level, and leaf j holds the
-triangles [j·kept // leaves, (j + 1)·kept // leaves) of the leaf order, 2 to ``LEAF`` of them).
+triangles [j·kept // leaves, (j + 1)·kept // leaves) of the leaf order, ``LEAF`` / 2 to ``LEAF`` of them).
 :func:`partition` makes the leaf order: every node gives its left half of leaves the triangles of
 smallest corner sum on the axis where its triangles' sums spread widest, ties by triangle index.
 Only exact comparisons decide it, so it is the same tree on every machine. The boxes are stored as
@@ -48,7 +48,7 @@ from .. import kernels
 from ..arrays import parallel_map
 from ..mesh import triangle_arrays
 
-LEAF = 4  # triangles per leaf
+LEAF = 8  # triangles per leaf (8 rather than 4: about 5% less time per sample, four rays testing a leaf together)
 PAD = 64.0 * 2.0**-53  # relative padding of the boxes and of the rays' origins
 TINY = 1e-140  # absolute padding of the boxes
 NUMPY_BLOCK = 1 << 14  # rays per block of the breadth-first numpy traversal
