@@ -23,7 +23,8 @@
  * mikk_corner_weights: each corner's weight, the angle between its edges projected on its
  *   normal's plane, over ranges of triangles (sixteen corners at a time with AVX2).
  * mikk_fan_frames: per group, the sum over its corners of the triangle's unit tangent direction
- *   projected on the corner's normal plane, times the corner's weight (mikktspace.group_sums: per
+ *   projected on the corner's normal plane, times the corner's weight (found there, block of fans
+ *   by block of fans, the same values as mikk_corner_weights'; mikktspace.group_sums: per
  *   corner slot, in triangle order, the three slot sums added in slot order), made unit,
  *   orthogonalized once against the normal of its last corner, and made unit again
  *   (mikktspace._group_frames), with the flag of a sum that vanished.
@@ -190,7 +191,7 @@ static inline const int32_t *fan_corners(const int64_t *start, const int32_t *or
 /*
  * mikk_fan_roots(faces, welded, orient, start, order, v_lo, v_hi, largest, root, local)
  *
- * For the fans of welded vertices [v_lo, v_hi): root (3m,) i64 gets each corner's set's smallest
+ * For the fans of welded vertices [v_lo, v_hi): root (3m,) i32 gets each corner's set's smallest
  * corner, local (3m,) i32 (in order's positions) the set root's place in its fan. faces, welded,
  * start and order as mikk_fan_index has them; orient (m,) i8:
  * +1 / -1 the orientation of an active triangle, 0 for a triangle without edges (degenerate);
@@ -214,7 +215,7 @@ PyObject *mikk_fan_roots(PyObject *self, PyObject *args)
         !rc_length(name, &view[WELDED], n, sizeof(int64_t), "welded") ||
         !rc_length(name, &view[START], n + 1, sizeof(int64_t), "start") || !rc_length(name, &view[ORIENT], m, 1, "orient") ||
         !rc_length(name, &view[ORDER], corners, sizeof(int32_t), "order") ||
-        !rc_length(name, &view[ROOT], corners, sizeof(int64_t), "root") ||
+        !rc_length(name, &view[ROOT], corners, sizeof(int32_t), "root") ||
         !rc_length(name, &view[LOCAL], corners, sizeof(int32_t), "local"))
         goto done;
     if (!fan_range_fits(name, n_keys, v_lo, v_hi, largest, corners)) goto done;
@@ -228,7 +229,7 @@ PyObject *mikk_fan_roots(PyObject *self, PyObject *args)
     const int64_t *F = view[FACES].buf, *welded = view[WELDED].buf, *start = view[START].buf;
     const int32_t *order = view[ORDER].buf;
     const int8_t *orient = view[ORIENT].buf;
-    int64_t *root = view[ROOT].buf;
+    int32_t *root = view[ROOT].buf;
     int32_t *local = view[LOCAL].buf;
     int64_t *parent = scratch, *out = scratch + d, *in = scratch + 2 * d, *partner = scratch + 3 * d;
     int bad = 0;
@@ -320,7 +321,7 @@ done:
 /*
  * mikk_fan_labels(root) -> the number of sets
  *
- * root (3m,) i64, each corner's set's smallest corner (mikk_fan_roots), becomes in place each
+ * root (3m,) i32 (fewer than 2^31 corners), each corner's set's smallest corner (mikk_fan_roots), becomes in place each
  * corner's set number, the sets numbered in the order of their smallest corners.
  */
 PyObject *mikk_fan_labels(PyObject *self, PyObject *args)
@@ -330,22 +331,26 @@ PyObject *mikk_fan_labels(PyObject *self, PyObject *args)
     if (!PyArg_ParseTuple(args, "w*", &view[ROOT]))
         return NULL;
     PyObject *result = NULL;
-    Py_ssize_t corners = view[ROOT].len / (Py_ssize_t)sizeof(int64_t);
-    if (!rc_length("mikk_fan_labels", &view[ROOT], corners, sizeof(int64_t), "root"))
+    Py_ssize_t corners = view[ROOT].len / (Py_ssize_t)sizeof(int32_t);
+    if (!rc_length("mikk_fan_labels", &view[ROOT], corners, sizeof(int32_t), "root"))
         goto done;
-    int64_t *label = view[ROOT].buf;
+    if (corners > INT32_MAX) {
+        PyErr_SetString(PyExc_ValueError, "mikk_fan_labels: more corners than a 32-bit index holds");
+        goto done;
+    }
+    int32_t *label = view[ROOT].buf;
     Py_ssize_t bad = -1, count = 0;
 
     Py_BEGIN_ALLOW_THREADS
     /* a root is its own set's smallest corner, so every other corner's root comes before it and
      * is already numbered */
     for (Py_ssize_t c = 0; c < corners; c++) {
-        int64_t r = label[c];
+        int32_t r = label[c];
         if (r < 0 || r > c) {
             bad = c;
             break;
         }
-        label[c] = r == c ? count++ : label[r];
+        label[c] = r == c ? (int32_t)count++ : label[r];
     }
     Py_END_ALLOW_THREADS
 
@@ -471,17 +476,16 @@ __attribute__((target("avx2"), always_inline)) static inline void wide_acos(cons
     }
 }
 
-/* Corners [first, first + 4 * WIDE_GROUPS): their weights into W, or 0 if an index is outside
- * [0, n). */
+/* The corners cs[0 .. 4 * WIDE_GROUPS): their weights into W, or 0 if an index is outside [0, n). */
 __attribute__((target("avx2"))) static int wide_weights(const double *P, const double *N, const int64_t *F, Py_ssize_t n,
-                                                      int64_t first, double flt_min, const AtanTable *atan_table, double *W)
+                                                      const int64_t *cs, double flt_min, const AtanTable *atan_table, double *W)
 {
     __m256d cosine[WIDE_GROUPS];
     for (int g = 0; g < WIDE_GROUPS; g++) {
         const double *ph[4], *pn[4], *pp[4], *nh[4];
         for (int lane = 0; lane < 4; lane++) {
             int64_t vertex[3];
-            corner_vertices(F, first + 4 * g + lane, vertex);
+            corner_vertices(F, cs[4 * g + lane], vertex);
             if (!all_below(vertex, 3, n)) return 0;
             ph[lane] = P + 3 * vertex[0];
             pn[lane] = P + 3 * vertex[1];
@@ -552,8 +556,11 @@ PyObject *mikk_corner_weights(PyObject *self, PyObject *args)
     int64_t c = 3 * (int64_t)start, end = 3 * (int64_t)stop;
 #ifdef MIKK_WIDE
     if (wide)
-        for (; c + 4 * WIDE_GROUPS <= end; c += 4 * WIDE_GROUPS)
-            if (!wide_weights(P, N, F, n, c, flt_min, &atan_table, W + c)) break; /* the scalar loop names it */
+        for (; c + 4 * WIDE_GROUPS <= end; c += 4 * WIDE_GROUPS) {
+            int64_t cs[4 * WIDE_GROUPS];
+            for (int i = 0; i < 4 * WIDE_GROUPS; i++) cs[i] = c + i;
+            if (!wide_weights(P, N, F, n, cs, flt_min, &atan_table, W + c)) break; /* the scalar loop names it */
+        }
 #endif
     for (; c < end; c++) {
         int64_t vertex[3];
@@ -577,125 +584,183 @@ done:
     return result;
 }
 
+/* Corners a block of fans takes its weights for at once (at least its largest fan's). */
+#define WEIGHT_BLOCK 2048
+
+/* The weights of the corners cs[0 .. count) into W (corner_weight; sixteen at a time with wide),
+ * or 0 if a corner or one of its vertices is out of range. */
+static int listed_weights(const double *P, const double *N, const int64_t *F, Py_ssize_t n, Py_ssize_t corners,
+                          const int32_t *cs, int64_t count, double flt_min, int wide, const AtanTable *atan_table, double *W)
+{
+    int64_t i = 0;
+#ifdef MIKK_WIDE
+    if (wide)
+        for (; i + 4 * WIDE_GROUPS <= count; i += 4 * WIDE_GROUPS) {
+            int64_t at[4 * WIDE_GROUPS];
+            for (int l = 0; l < 4 * WIDE_GROUPS; l++) {
+                at[l] = cs[i + l];
+                if (at[l] < 0 || at[l] >= corners) return 0;
+            }
+            if (!wide_weights(P, N, F, n, at, flt_min, atan_table, W + i)) return 0;
+        }
+#else
+    (void)wide;
+#endif
+    for (; i < count; i++) {
+        int64_t c = cs[i], vertex[3];
+        if (c < 0 || c >= corners) return 0;
+        corner_vertices(F, c, vertex);
+        if (!all_below(vertex, 3, n)) return 0;
+        W[i] = corner_weight(P, N, vertex, flt_min, atan_table);
+    }
+    return 1;
+}
+
 /*
- * mikk_fan_frames(normals, faces, tangent_dir, weights, orient, start, order, local, v_lo, v_hi,
- *                 largest, group, frames, zero, vertex_group, flt_min, vanished) -> uniform
+ * mikk_fan_frames(positions, normals, faces, tangent_dir, orient, start, order, local, v_lo, v_hi,
+ *                 largest, group, frames, zero, vertex_group, flt_min, vanished, wide, atan_table)
+ *     -> uniform
  *
- * For the fans of welded vertices [v_lo, v_hi): group (3m,) i64 holds every corner's set number
+ * For the fans of welded vertices [v_lo, v_hi): group (3m,) i32 holds every corner's set number
  * (mikk_fan_labels); frames (groups, 4) f64 and zero (groups,) u8 get the frame of each set of
  * active corners and its orientation as w, and for each corner of a triangle without orientation,
  * whose group becomes -1, the frame of an empty sum (with the normal of the first corner, as the
  * numpy version's representative 0) and w = 0. vertex_group (n,) i64, prefilled with -2 by the
  * caller, gets the group of each vertex's last corner; the result is whether every vertex of these
  * fans has all its corners in one group (a vertex's corners are all in the fan of its welded
- * index). normals (n, 3) f64, faces (m, 3) i64, tangent_dir (m, 3) f64, weights (3m,) f64 the
- * corner weights (mikk_corner_weights).
+ * index). positions and normals (n, 3) f64, faces (m, 3) i64, tangent_dir (m, 3) f64. The corner
+ * weights (corner_weight, mikk_corner_weights' values) are found here, for blocks of consecutive
+ * fans at a time (wide: sixteen corners at once where the CPU has AVX2, the same bits), so no
+ * corner-sized array of them is ever written.
  */
 PyObject *mikk_fan_frames(PyObject *self, PyObject *args)
 {
-    enum { NORMALS, FACES, TANGENT_DIR, WEIGHTS, ORIENT, START, ORDER, LOCAL, GROUP, FRAMES, ZERO, VERTEX_GROUP, VIEWS };
+    enum { POSITIONS, NORMALS, FACES, TANGENT_DIR, ORIENT, START, ORDER, LOCAL, GROUP, FRAMES, ZERO, VERTEX_GROUP, ATAN_TABLE, VIEWS };
     Py_buffer view[VIEWS];
     Py_ssize_t v_lo, v_hi, largest;
     double flt_min, vanished;
-    if (!PyArg_ParseTuple(args, "y*y*y*y*y*y*y*y*nnnw*w*w*w*dd", &view[NORMALS], &view[FACES], &view[TANGENT_DIR], &view[WEIGHTS],
-                          &view[ORIENT], &view[START], &view[ORDER], &view[LOCAL], &v_lo, &v_hi, &largest, &view[GROUP],
-                          &view[FRAMES], &view[ZERO], &view[VERTEX_GROUP], &flt_min, &vanished))
+    int wide;
+    AtanTable atan_table;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*y*y*y*y*nnnw*w*w*w*ddpy*", &view[POSITIONS], &view[NORMALS], &view[FACES],
+                          &view[TANGENT_DIR], &view[ORIENT], &view[START], &view[ORDER], &view[LOCAL], &v_lo, &v_hi, &largest,
+                          &view[GROUP], &view[FRAMES], &view[ZERO], &view[VERTEX_GROUP], &flt_min, &vanished, &wide,
+                          &view[ATAN_TABLE]))
         return NULL;
     PyObject *result = NULL;
-    double *sums = NULL;
+    double *sums = NULL, *block_weight = NULL;
     int64_t *last = NULL;
+    if (!read_atan_table(&view[ATAN_TABLE], &atan_table)) goto done;
     Py_ssize_t n = view[NORMALS].len / (3 * (Py_ssize_t)sizeof(double));
     Py_ssize_t m = view[FACES].len / (3 * (Py_ssize_t)sizeof(int64_t));
     Py_ssize_t corners = 3 * m, n_keys = view[START].len / (Py_ssize_t)sizeof(int64_t) - 1;
     Py_ssize_t groups = view[ZERO].len;
     const char *name = "mikk_fan_frames";
-    if (!rc_length(name, &view[NORMALS], 3 * n, sizeof(double), "normals") ||
-        !rc_length(name, &view[WEIGHTS], 3 * m, sizeof(double), "weights") ||
+    if (!rc_length(name, &view[POSITIONS], 3 * n, sizeof(double), "positions") ||
+        !rc_length(name, &view[NORMALS], 3 * n, sizeof(double), "normals") ||
         !rc_length(name, &view[FACES], 3 * m, sizeof(int64_t), "faces") ||
         !rc_length(name, &view[TANGENT_DIR], 3 * m, sizeof(double), "tangent_dir") ||
         !rc_length(name, &view[ORIENT], m, 1, "orient") || !rc_length(name, &view[ORDER], corners, sizeof(int32_t), "order") ||
         !rc_length(name, &view[LOCAL], corners, sizeof(int32_t), "local") ||
-        !rc_length(name, &view[GROUP], corners, sizeof(int64_t), "group") ||
+        !rc_length(name, &view[GROUP], corners, sizeof(int32_t), "group") ||
         !rc_length(name, &view[FRAMES], 4 * groups, sizeof(double), "frames") ||
         !rc_length(name, &view[VERTEX_GROUP], n, sizeof(int64_t), "vertex_group"))
         goto done;
     if (!fan_range_fits(name, n_keys, v_lo, v_hi, largest, corners)) goto done;
-    size_t d = (size_t)(largest > 0 ? largest : 1);
+    size_t d = (size_t)(largest > 0 ? largest : 1), block = d > WEIGHT_BLOCK ? d : WEIGHT_BLOCK;
     sums = PyMem_RawMalloc(9 * d * sizeof(double));
     last = PyMem_RawMalloc(d * sizeof(int64_t));
-    if (sums == NULL || last == NULL) {
+    block_weight = PyMem_RawMalloc(block * sizeof(double));
+    if (sums == NULL || last == NULL || block_weight == NULL) {
         PyErr_NoMemory();
         goto done;
     }
-    const double *N = view[NORMALS].buf, *tangent = view[TANGENT_DIR].buf, *weight = view[WEIGHTS].buf;
+#ifdef MIKK_WIDE
+    wide = wide && __builtin_cpu_supports("avx2");
+#else
+    wide = 0;
+#endif
+    const double *P = view[POSITIONS].buf, *N = view[NORMALS].buf, *tangent = view[TANGENT_DIR].buf;
     const int64_t *F = view[FACES].buf, *start = view[START].buf;
     const int32_t *order = view[ORDER].buf, *local = view[LOCAL].buf;
     const int8_t *orient = view[ORIENT].buf;
-    int64_t *group = view[GROUP].buf;
+    int32_t *group = view[GROUP].buf;
     double *frames = view[FRAMES].buf;
     uint8_t *zero = view[ZERO].buf;
     int64_t *vertex_group = view[VERTEX_GROUP].buf;
     int bad = 0, uniform = 1;
 
     Py_BEGIN_ALLOW_THREADS
-    for (Py_ssize_t v = v_lo; v < v_hi && !bad; v++) {
-        int64_t begin, size;
-        const int32_t *fan = fan_corners(start, order, v, largest, corners, &begin, &size);
-        if (fan == NULL) {
+    for (Py_ssize_t b = v_lo; b < v_hi && !bad;) {
+        /* the block: fans [b, b_end), as many whole fans as WEIGHT_BLOCK corners hold (one at least) */
+        int64_t b_begin = start[b];
+        Py_ssize_t b_end = b + 1;
+        while (b_end < v_hi && start[b_end + 1] - b_begin <= (int64_t)block) b_end++;
+        int64_t b_count = start[b_end] - b_begin;
+        if (b_begin < 0 || b_count < 0 || b_count > (int64_t)block || b_begin + b_count > corners) {
             bad = 1;
             break;
         }
-        /* sums[9 j + 3 k + axis]: the slot-k sum of the set whose root is the fan's j-th corner */
-        for (int64_t j = 0; j < size; j++) {
-            int64_t c = fan[j], r = local[begin + j];
-            if (c < 0 || c >= corners || r < 0 || r > j) {
+        if (!listed_weights(P, N, F, n, corners, order + b_begin, b_count, flt_min, wide, &atan_table, block_weight)) {
+            bad = 2;
+            break;
+        }
+        for (Py_ssize_t v = b; v < b_end && !bad; v++) {
+            int64_t begin, size;
+            const int32_t *fan = fan_corners(start, order, v, largest, corners, &begin, &size);
+            if (fan == NULL || begin < b_begin || begin + size > b_begin + b_count) {
                 bad = 1;
                 break;
             }
-            int64_t f = c / 3, k = c % 3, here = F[c];
-            if (here < 0 || here >= n) {
-                bad = 2;
-                break;
+            const double *weight = block_weight + (begin - b_begin);
+            /* sums[9 j + 3 k + axis]: the slot-k sum of the set whose root is the fan's j-th corner */
+            for (int64_t j = 0; j < size; j++) {
+                int64_t c = fan[j], r = local[begin + j];
+                if (r < 0 || r > j) { /* c was checked by listed_weights */
+                    bad = 1;
+                    break;
+                }
+                int64_t f = c / 3, k = c % 3, here = F[c];
+                if (r == j) {
+                    memset(sums + 9 * j, 0, 9 * sizeof(double));
+                    last[j] = c;
+                }
+                if (!orient[f]) continue;
+                last[r] = c;
+                add_corner_term(sums + 9 * r + 3 * k, tangent + 3 * f, N + 3 * here, weight[j], flt_min);
             }
-            if (r == j) {
-                memset(sums + 9 * j, 0, 9 * sizeof(double));
-                last[j] = c;
+            if (bad) break;
+            for (int64_t j = 0; j < size; j++) {
+                if (local[begin + j] != j) continue;
+                int64_t c = fan[j], g = group[c];
+                if (g < 0 || g >= groups) {
+                    bad = 3;
+                    break;
+                }
+                const double *p = sums + 9 * j;
+                double s[3];
+                const double *nv;
+                if (orient[c / 3]) {
+                    for (int a = 0; a < 3; a++) s[a] = ((0.0 + p[a]) + p[3 + a]) + p[6 + a];
+                    nv = N + 3 * F[last[j]];
+                } else {
+                    s[0] = s[1] = s[2] = 0.0;
+                    nv = N + 3 * F[0];
+                    group[c] = -1;
+                }
+                zero[g] = finish_group(s, nv, flt_min, vanished);
+                frames[4 * g] = s[0];
+                frames[4 * g + 1] = s[1];
+                frames[4 * g + 2] = s[2];
+                frames[4 * g + 3] = (double)orient[c / 3];
             }
-            if (!orient[f]) continue;
-            last[r] = c;
-            add_corner_term(sums + 9 * r + 3 * k, tangent + 3 * f, N + 3 * here, weight[c], flt_min);
+            if (bad) break;
+            for (int64_t j = 0; j < size; j++) {
+                int64_t c = fan[j], u = F[c], g = group[c]; /* F[c] checked by listed_weights */
+                if (vertex_group[u] != -2 && vertex_group[u] != g) uniform = 0;
+                vertex_group[u] = g;
+            }
         }
-        if (bad) break;
-        for (int64_t j = 0; j < size; j++) {
-            if (local[begin + j] != j) continue;
-            int64_t c = fan[j], g = group[c];
-            if (g < 0 || g >= groups) {
-                bad = 3;
-                break;
-            }
-            const double *p = sums + 9 * j;
-            double s[3];
-            const double *nv;
-            if (orient[c / 3]) {
-                for (int a = 0; a < 3; a++) s[a] = ((0.0 + p[a]) + p[3 + a]) + p[6 + a];
-                nv = N + 3 * F[last[j]];
-            } else {
-                s[0] = s[1] = s[2] = 0.0;
-                nv = N + 3 * F[0];
-                group[c] = -1;
-            }
-            zero[g] = finish_group(s, nv, flt_min, vanished);
-            frames[4 * g] = s[0];
-            frames[4 * g + 1] = s[1];
-            frames[4 * g + 2] = s[2];
-            frames[4 * g + 3] = (double)orient[c / 3];
-        }
-        if (bad) break;
-        for (int64_t j = 0; j < size; j++) {
-            int64_t c = fan[j], v = F[c], g = group[c]; /* F[c] checked above */
-            if (vertex_group[v] != -2 && vertex_group[v] != g) uniform = 0;
-            vertex_group[v] = g;
-        }
+        b = b_end;
     }
     Py_END_ALLOW_THREADS
 
@@ -709,7 +774,7 @@ PyObject *mikk_fan_frames(PyObject *self, PyObject *args)
 done:
     PyMem_RawFree(sums);
     PyMem_RawFree(last);
+    PyMem_RawFree(block_weight);
     release_views(view, VIEWS);
     return result;
 }
-

@@ -333,13 +333,13 @@ def test_fan_kernels_reject_out_of_range_indices():
             positions, positions, np.array([[0, 1, 3]]), 0, 1, weights, 1e-38, True, fpmath.ATAN_TABLE
         )
     with pytest.raises(ValueError, match="root after it"):
-        native._native.mikk_fan_labels(np.array([0, 2, 2]))
+        native._native.mikk_fan_labels(np.array([0, 2, 2], dtype=np.int32))
     args = _fan_inputs(positions + np.eye(3), np.tile([0.0, 0.0, 1.0], (3, 1)), np.eye(3)[:, :2], np.array([[0, 1, 2]]))
     with pytest.raises(IndexError, match="triangle 0 has a vertex or welded index outside"):
         mikktspace.fan_frames.compiled(*args[:2], np.array([[0, 1, 7]]), *args[3:])
     # the later passes check the indices they read too (the faces changed after the index)
     largest = native._native.mikk_fan_index(np.array([0, 1, 2]), np.arange(3), start, order)
-    root, local = np.zeros(3, np.int64), np.zeros(3, np.int32)
+    root, local = np.zeros(3, np.int32), np.zeros(3, np.int32)
     with pytest.raises(IndexError, match="outside the welded indices"):
         native._native.mikk_fan_roots(
             np.array([0, 1, 7]), np.arange(3), np.ones(1, np.int8), start, order, 0, 3, largest, root, local

@@ -334,13 +334,14 @@ def _corners_fit_32_bits(positions, normals, faces, *rest, **named) -> bool:
 
 @kernels.twin(native.mikk_fan_frames, when=_corners_fit_32_bits)
 def fan_frames(positions, normals, faces, welded, tangent_dir, orientation, flt_min, vanished):
-    """Steps 3 to 5 where no triangle groups with anything: (group (3m,) int64 per corner, -1 on
+    """Steps 3 to 5 where no triangle groups with anything: (group (3m,) per corner, -1 on
     triangles without orientation; frames (groups, 4): per group label the unit frame of
     ``_group_frames`` and the group's orientation as w (0 for a label no corner holds); zero
     (groups,) bool as ``_group_frames`` gives it; the number of labels; vertex_group (n,) int64,
     the group of each vertex's last corner (-2 where no corner uses the vertex); uniform, whether
     every vertex has all its corners in one group). orientation (m,) int8: +1 or -1 for every good
-    triangle, 0 for the others (their corners are labels of their own, reached by nothing).
+    triangle, 0 for the others (their corners are labels of their own, reached by nothing). group is
+    int32 where the corners fit in 32 bits (the compiled version's), else int64.
 
     Every group then lies in the fan of one welded vertex and depends on that fan alone, which
     the compiled version (native.mikk_fan_frames) uses to work fan by fan, in threads; this is
@@ -353,7 +354,7 @@ def fan_frames(positions, normals, faces, welded, tangent_dir, orientation, flt_
     groups, labels = components(3 * m, link_from[same], link_to[same])
     del link_from, link_to, o_from, same
     seeded = np.repeat(good, 3)
-    group = np.where(seeded, labels, -1)
+    group = np.where(seeded, labels, -1).astype(np.int32 if 3 * m < 2**31 else np.int64)
     del labels
     summed, zero = _group_frames(positions, normals, faces, tangent_dir, group, good, groups, flt_min, vanished)
     frames = np.zeros((groups, 4))
@@ -390,6 +391,7 @@ def mikktspace_frames(positions, normals, uvs, faces, weld_normals=None) -> Mikk
     welded = weld(positions, weld_by, mikk_uv)
     # 2. per-triangle: degeneracy, orientation, unit tangent direction, group-with-any
     tangent_dir, degenerate, orient_preserving, nonzero_area, group_with_any = triangle_terms(positions, mikk_uv, faces, FLT_MIN)
+    del mikk_uv  # 8 MB of the 1M-triangle peak, which the group stage reaches
     good = ~degenerate
     counts = {
         "degenerate_triangles": int(np.count_nonzero(degenerate)),

@@ -156,12 +156,12 @@ def mikk_adjacency(wv, active, n_keys: int) -> np.ndarray:
 
 
 def mikk_fan_frames(positions, normals, faces, welded, tangent_dir, orientation, flt_min, vanished):
-    """mikktspace.fan_frames compiled (tangentbake/_mikk.c): (group (3m,), frames (groups, 4), zero
+    """mikktspace.fan_frames compiled (tangentbake/_mikk.c): (group (3m,) int32, frames (groups, 4), zero
     (groups,) bool, groups, vertex_group (n,), uniform). The corners are sorted into fans by
-    welded index; the fans' groups, then their frames, are found in threads over ranges of fans
-    holding about the same number of corners, and the corner weights over ranges of triangles
-    (each fan and each corner on its own: the result does not depend on the ranges). Fewer than
-    2^31 corners (fan_frames' numpy version runs above that)."""
+    welded index; the fans' groups, then their frames with the corner weights, are found in
+    threads over ranges of fans holding about the same number of corners (each fan and each
+    corner on its own: the result does not depend on the ranges). Fewer than 2^31 corners
+    (fan_frames' numpy version runs above that)."""
     positions, normals = _c(positions, np.float64), _c(normals, np.float64)
     faces, welded = _c(faces, np.int64), _c(welded, np.int64)
     orientation = _c(orientation, np.int8)
@@ -174,29 +174,24 @@ def mikk_fan_frames(positions, normals, faces, welded, tangent_dir, orientation,
     edges = np.searchsorted(start, np.linspace(0, corners, workers + 1).astype(np.int64)).tolist()
     edges[0], edges[-1] = 0, n
     ranges = list(zip(edges[:-1], edges[1:]))
-    group = np.zeros(corners, dtype=np.int64)
+    group = np.zeros(corners, dtype=np.int32)  # each corner's set's root, then its set's number
     local = np.zeros(corners, dtype=np.int32)  # the place of each set's root in its fan
-    weights = np.zeros(corners)
-
-    def weigh(lo, hi):  # four corners at a time where the CPU has AVX2 (the same bits)
-        _native.mikk_corner_weights(positions, normals, faces, lo, hi, weights, float(flt_min), True, ATAN_TABLE)
 
     def roots(bounds):
         _native.mikk_fan_roots(faces, welded, orientation, start, order, bounds[0], bounds[1], largest, group, local)
 
     parallel_map(roots, ranges, workers)
-    _on_ranges(weigh, len(faces))
     groups = _native.mikk_fan_labels(group)
     frames = np.zeros((groups, 4))
     zero = np.zeros(groups, dtype=np.uint8)
     vertex_group = np.full(n, -2, dtype=np.int64)
 
-    def evaluate(bounds):
+    def evaluate(bounds):  # the corner weights in there, sixteen at a time where the CPU has AVX2 (the same bits)
         return _native.mikk_fan_frames(
+            positions,
             normals,
             faces,
             tangent_dir,
-            weights,
             orientation,
             start,
             order,
@@ -210,6 +205,8 @@ def mikk_fan_frames(positions, normals, faces, welded, tangent_dir, orientation,
             vertex_group,
             float(flt_min),
             float(vanished),
+            True,
+            ATAN_TABLE,
         )
 
     uniform = all(parallel_map(evaluate, ranges, workers))
