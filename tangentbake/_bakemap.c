@@ -126,6 +126,174 @@ typedef struct {
     Py_ssize_t singular_count;
 } BmDest;
 
+#if defined(__GNUC__)
+/* Four samples side by side: the same steps as bm_ray, the hit's normal and bm_store, lane by
+ * lane in the lanes of one vector (GCC's vector extension: AVX2 registers where the CPU has them,
+ * pairs of SSE2 or NEON registers elsewhere). Each lane does its sample's operations in the scalar
+ * code's order, and + − × ÷ and sqrt round the same in a lane as alone, so every sample's bits
+ * are the scalar path's. A division whose result a lane does not keep (a zero length) is done
+ * anyway and dropped: the pick keeps the scalar code's 0. */
+/* (the vectors never cross a call that is not inlined: no ABI to keep) */
+#pragma GCC diagnostic ignored "-Wpsabi"
+typedef double BmV __attribute__((vector_size(32)));
+typedef int64_t BmM __attribute__((vector_size(32)));
+
+#define BM_INLINE static inline __attribute__((always_inline))
+
+BM_INLINE BmV bm_v(double x) { return (BmV){x, x, x, x}; }
+/* where m: a, else b */
+BM_INLINE BmV bm_pick(BmM m, BmV a, BmV b) { return (BmV)((m & (BmM)a) | (~m & (BmM)b)); }
+BM_INLINE BmV bm_sqrt_plain(BmV x) { return (BmV){sqrt(x[0]), sqrt(x[1]), sqrt(x[2]), sqrt(x[3])}; }
+BM_INLINE BmV bm_load(const double *p) { BmV v; memcpy(&v, p, sizeof v); return v; }
+
+/* v / |v| where |v| > 0, else 0 (bm_scale); the length returned */
+#define BM_SCALE(sqrt_of, x, y, z, length)                                    \
+    do {                                                                      \
+        length = sqrt_of(((x) * (x) + (y) * (y)) + (z) * (z));                 \
+        const BmM on_ = length > bm_v(0.0);                                         \
+        (x) = bm_pick(on_, (x) / length, bm_v(0.0));                          \
+        (y) = bm_pick(on_, (y) / length, bm_v(0.0));                          \
+        (z) = bm_pick(on_, (z) / length, bm_v(0.0));                          \
+    } while (0)
+
+/* Samples i .. i + 3: 0, or bm_range's error code. */
+BM_INLINE int bm_four_body(const BmJob *job, BmDest *d, Py_ssize_t i, BmV (*sqrt_of)(BmV))
+{
+    const Py_ssize_t k = job->k, columns = job->columns;
+    const double *corner[4];
+    int64_t low[4];
+    for (int j = 0; j < 4; j++) {
+        low[j] = job->triangle[i + j];
+        if (low[j] < 0 || low[j] >= job->m) return 1;
+        corner[j] = job->corners + 3 * columns * low[j];
+    }
+    const BmV b0 = bm_load(job->weights + i), b1 = bm_load(job->weights + k + i), b2 = bm_load(job->weights + 2 * k + i);
+    const int same = low[0] == low[1] && low[0] == low[2] && low[0] == low[3];
+    BmV value[12];
+    const int attributes = job->cage ? 12 : 9;
+    for (int a = 0; a < attributes; a++) {
+        BmV c0, c1, c2;
+        if (same) {
+            c0 = bm_v(corner[0][a]);
+            c1 = bm_v(corner[0][columns + a]);
+            c2 = bm_v(corner[0][2 * columns + a]);
+        } else {
+            c0 = (BmV){corner[0][a], corner[1][a], corner[2][a], corner[3][a]};
+            c1 = (BmV){corner[0][columns + a], corner[1][columns + a], corner[2][columns + a], corner[3][columns + a]};
+            c2 = (BmV){corner[0][2 * columns + a], corner[1][2 * columns + a], corner[2][2 * columns + a],
+                       corner[3][2 * columns + a]};
+        }
+        value[a] = (b0 * c0 + b1 * c1) + b2 * c2;
+    }
+    const BmV *p = value, *n = value + 3, *t = value + 6;
+    BmV ux = n[0], uy = n[1], uz = n[2], length;
+    BM_SCALE(sqrt_of, ux, uy, uz, length);
+    BmV o[3], dir[3];
+    if (job->cage) {
+        for (int a = 0; a < 3; a++) {
+            o[a] = value[9 + a];
+            dir[a] = p[a] - o[a];
+        }
+    } else {
+        const BmV unit[3] = {ux, uy, uz}, e = bm_v(job->distance);
+        for (int a = 0; a < 3; a++) {
+            o[a] = p[a] + e * unit[a];
+            dir[a] = -unit[a];
+        }
+    }
+    double origin[12], direction[12], hit_t[4], h1[4], h2[4];
+    const double t_max = job->t_max, reach[4] = {t_max, t_max, t_max, t_max};
+    int64_t best[4];
+    for (int j = 0; j < 4; j++)
+        for (int a = 0; a < 3; a++) {
+            origin[3 * j + a] = o[a][j];
+            direction[3 * j + a] = dir[a][j];
+        }
+    raycast_four(&job->tree, origin, direction, reach, best, hit_t, h1, h2);
+
+    /* HIGH's normal at the hits (a miss lane reads zeros and keeps nothing of it) */
+    static const double none[3] = {0.0, 0.0, 0.0};
+    const double *n0[4], *n1[4], *n2[4];
+    for (int j = 0; j < 4; j++) {
+        if (best[j] < 0) {
+            n0[j] = n1[j] = n2[j] = none;
+            continue;
+        }
+        if (best[j] >= job->f) return 2;
+        const int64_t *face = job->faces + 3 * best[j];
+        const Py_ssize_t nv = job->nv;
+        if (face[0] < 0 || face[0] >= nv || face[1] < 0 || face[1] >= nv || face[2] < 0 || face[2] >= nv) return 2;
+        n0[j] = job->normals + 3 * face[0];
+        n1[j] = job->normals + 3 * face[1];
+        n2[j] = job->normals + 3 * face[2];
+    }
+    const BmV g1 = bm_load(h1), g2 = bm_load(h2), g0 = (bm_v(1.0) - g1) - g2;
+    BmV high[3];
+    for (int a = 0; a < 3; a++) {
+        const BmV m0 = {n0[0][a], n0[1][a], n0[2][a], n0[3][a]}, m1 = {n1[0][a], n1[1][a], n1[2][a], n1[3][a]},
+                  m2 = {n2[0][a], n2[1][a], n2[2][a], n2[3][a]};
+        high[a] = (g0 * m0 + g1 * m1) + g2 * m2;
+    }
+    BM_SCALE(sqrt_of, high[0], high[1], high[2], length);
+    const int64_t best_v[4] = {best[0], best[1], best[2], best[3]};
+    BmM hit;
+    memcpy(&hit, best_v, sizeof hit);
+    hit = hit >= (BmM){0, 0, 0, 0};
+
+    BmV out[3];
+    BmM singular = {0, 0, 0, 0};
+    if (!job->tangent_space) {
+        const BmV unit[3] = {ux, uy, uz};
+        for (int a = 0; a < 3; a++) out[a] = bm_pick(hit, high[a], unit[a]);
+    } else {
+        const BmV c[3] = {n[1] * t[2] - n[2] * t[1], n[2] * t[0] - n[0] * t[2], n[0] * t[1] - n[1] * t[0]};
+        const BmV nn = (n[0] * n[0] + n[1] * n[1]) + n[2] * n[2];
+        const BmV tt = (t[0] * t[0] + t[1] * t[1]) + t[2] * t[2];
+        const BmV nt = (n[0] * t[0] + n[1] * t[1]) + n[2] * t[2];
+        const BmV cc = (c[0] * c[0] + c[1] * c[1]) + c[2] * c[2];
+        const BmV tv = (t[0] * high[0] + t[1] * high[1]) + t[2] * high[2];
+        const BmV nv = (n[0] * high[0] + n[1] * high[1]) + n[2] * high[2];
+        const BmV cv = (c[0] * high[0] + c[1] * high[1]) + c[2] * high[2];
+        const BmV w = {job->w[low[0]], job->w[low[1]], job->w[low[2]], job->w[low[3]]};
+        const BmM framed = cc > bm_v(job->singular_ratio) * nn * tt;
+        singular = hit & ~framed;
+        BmV vx = nn * tv - nt * nv, vy = w * cv, vz = tt * nv - nt * tv;
+        BM_SCALE(sqrt_of, vx, vy, vz, length);
+        const BmM keep = hit & framed & (length > bm_v(0.0));
+        out[0] = bm_pick(keep, vx, bm_v(0.0));
+        out[1] = bm_pick(keep, vy, bm_v(0.0));
+        out[2] = bm_pick(keep, vz, bm_v(1.0));
+    }
+    for (int j = 0; j < 4; j++) {
+        const Py_ssize_t at = d->texel ? d->texel[i + j] : i + j;
+        d->hit[at] = (char)(best[j] >= 0);
+        d->out[at] = out[0][j];
+        d->out[d->stride + at] = out[1][j];
+        d->out[2 * d->stride + at] = out[2][j];
+        if (d->singular)
+            d->singular[at] = (char)(singular[j] != 0);
+        else
+            d->singular_count += singular[j] != 0;
+        if (d->samples) d->samples[at] = 1;
+    }
+    return 0;
+}
+
+static int bm_four_plain(const BmJob *job, BmDest *d, Py_ssize_t i) { return bm_four_body(job, d, i, bm_sqrt_plain); }
+
+#if defined(__x86_64__) && !defined(TANGENTBAKE_NO_AVX2)
+#include <immintrin.h>
+__attribute__((target("avx2"))) BM_INLINE BmV bm_sqrt_wide(BmV x) { return (BmV)_mm256_sqrt_pd((__m256d)x); }
+__attribute__((target("avx2"))) static int bm_four_wide(const BmJob *job, BmDest *d, Py_ssize_t i)
+{
+    return bm_four_body(job, d, i, bm_sqrt_wide);
+}
+#define BM_FOUR(job, d, i) ((job)->tree.wide ? bm_four_wide(job, d, i) : bm_four_plain(job, d, i))
+#else
+#define BM_FOUR(job, d, i) bm_four_plain(job, d, i)
+#endif
+#endif
+
 /* Samples [start, stop): 0, or 1 for a LOW triangle out of range, 2 for a HIGH face or vertex. */
 static int bm_range(const BmJob *job, BmDest *d, Py_ssize_t start, Py_ssize_t stop)
 {
@@ -134,6 +302,13 @@ static int bm_range(const BmJob *job, BmDest *d, Py_ssize_t start, Py_ssize_t st
      * can, raycast_four), the rest one by one; every sample's bits are its own either way */
     for (Py_ssize_t i = start; i < stop; i += 4) {
         const int count = stop - i < 4 ? (int)(stop - i) : 4;
+#ifdef BM_FOUR
+        if (count == 4) {
+            const int bad = BM_FOUR(job, d, i);
+            if (bad) return bad;
+            continue;
+        }
+#endif
         BmSample sample[4];
         const double t_max = job->t_max;
         double origin[12], direction[12], reach[4] = {t_max, t_max, t_max, t_max}, hit_t[4], h1[4], h2[4];

@@ -58,7 +58,7 @@ import numpy as np
 from . import kernels
 from .arrays import finite_rows
 
-PAIRS = 1 << 18  # (triangle, row) pairs per chunk
+PAIRS = 1 << 16  # (triangle, row) pairs per chunk (about 14 MiB of temporaries; 1 << 18 took 55 MiB and was no faster)
 TEXELS = 1 << 15  # covered texels per chunk (measured: the per-texel math runs ~1.7x faster than at 1 << 16)
 
 
@@ -202,7 +202,8 @@ def _spans(uv_triangles, width, height, stats, attributes, pairs, values):
 
             gq = spread(row_lo) + (np.arange(total, dtype=np.int64) - np.repeat(np.cumsum(r) - r, r)).astype(np.float64)
             lo, hi = spread(col_lo), spread(col_hi)
-            for px, qx, py, qy, slope, side in spread(edges):
+            for edge in edges:  # one edge's pairs at a time (all three at once: 18 arrays of pairs)
+                px, qx, py, qy, slope, side = spread(edge)
                 # The crossing of the row, from the nearer corner (exact on a corner's row).
                 above, below = gq - py, qy - gq
                 crossing = np.ceil(np.where(above <= below, px + slope * above, qx - slope * below))
