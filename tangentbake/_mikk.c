@@ -476,23 +476,28 @@ __attribute__((target("avx2"), always_inline)) static inline void wide_acos(cons
     }
 }
 
-/* The corners cs[0 .. 4 * WIDE_GROUPS): their weights into W, or 0 if an index is outside [0, n). */
+/* The corners cs[0 .. 4 * WIDE_GROUPS): their weights into W, or 0 if an index is outside [0, n).
+ * With T (tangent_dir, (m, 3)), W gets each corner's term of its group's sum instead (corner_term):
+ * its three components at W[i], W[stride + i] and W[2 stride + i]. */
 __attribute__((target("avx2"))) static int wide_weights(const double *P, const double *N, const int64_t *F, Py_ssize_t n,
-                                                      const int64_t *cs, double flt_min, const AtanTable *atan_table, double *W)
+                                                      const int64_t *cs, double flt_min, const AtanTable *atan_table, double *W,
+                                                      const double *T, int64_t stride)
 {
-    __m256d cosine[WIDE_GROUPS];
+    __m256d cosine[WIDE_GROUPS], normal[WIDE_GROUPS][3];
+    const double *th[WIDE_GROUPS][4];
     for (int g = 0; g < WIDE_GROUPS; g++) {
         const double *ph[4], *pn[4], *pp[4], *nh[4];
         for (int lane = 0; lane < 4; lane++) {
-            int64_t vertex[3];
-            corner_vertices(F, cs[4 * g + lane], vertex);
+            int64_t vertex[3], c = cs[4 * g + lane];
+            corner_vertices(F, c, vertex);
             if (!all_below(vertex, 3, n)) return 0;
             ph[lane] = P + 3 * vertex[0];
             pn[lane] = P + 3 * vertex[1];
             pp[lane] = P + 3 * vertex[2];
             nh[lane] = N + 3 * vertex[0];
+            th[g][lane] = T ? T + 3 * (c / 3) : NULL;
         }
-        __m256d v1[3], v2[3], n3[3];
+        __m256d v1[3], v2[3], *n3 = normal[g];
         for (int axis = 0; axis < 3; axis++) {
             __m256d h = _mm256_set_pd(ph[3][axis], ph[2][axis], ph[1][axis], ph[0][axis]);
             v1[axis] = _mm256_sub_pd(_mm256_set_pd(pp[3][axis], pp[2][axis], pp[1][axis], pp[0][axis]), h);
@@ -509,7 +514,28 @@ __attribute__((target("avx2"))) static int wide_weights(const double *P, const d
     }
     __m256d angle[WIDE_GROUPS];
     wide_acos(atan_table, cosine, angle);
-    for (int g = 0; g < WIDE_GROUPS; g++) _mm256_storeu_pd(W + 4 * g, angle[g]);
+    if (T == NULL) {
+        for (int g = 0; g < WIDE_GROUPS; g++) _mm256_storeu_pd(W + 4 * g, angle[g]);
+        return 1;
+    }
+    /* project_unit of the triangle's tangent direction on the corner's normal plane, times the
+     * weight: add_corner_term's product, lane by lane */
+    __m256d one = _mm256_set1_pd(1.0), tiny = _mm256_set1_pd(flt_min);
+    for (int g = 0; g < WIDE_GROUPS; g++) {
+        const __m256d *nv = normal[g];
+        __m256d v[3];
+        for (int axis = 0; axis < 3; axis++)
+            v[axis] = _mm256_set_pd(th[g][3][axis], th[g][2][axis], th[g][1][axis], th[g][0][axis]);
+        __m256d along = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(v[0], nv[0]), _mm256_mul_pd(v[1], nv[1])), _mm256_mul_pd(v[2], nv[2]));
+        __m256d x = _mm256_sub_pd(v[0], _mm256_mul_pd(nv[0], along));
+        __m256d y = _mm256_sub_pd(v[1], _mm256_mul_pd(nv[1], along));
+        __m256d z = _mm256_sub_pd(v[2], _mm256_mul_pd(nv[2], along));
+        __m256d length = _mm256_sqrt_pd(_mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(x, x), _mm256_mul_pd(y, y)), _mm256_mul_pd(z, z)));
+        __m256d scale = _mm256_div_pd(one, _mm256_blendv_pd(one, length, _mm256_cmp_pd(length, tiny, _CMP_GT_OQ)));
+        _mm256_storeu_pd(W + 4 * g, _mm256_mul_pd(angle[g], _mm256_mul_pd(x, scale)));
+        _mm256_storeu_pd(W + stride + 4 * g, _mm256_mul_pd(angle[g], _mm256_mul_pd(y, scale)));
+        _mm256_storeu_pd(W + 2 * stride + 4 * g, _mm256_mul_pd(angle[g], _mm256_mul_pd(z, scale)));
+    }
     return 1;
 }
 #endif
@@ -559,7 +585,7 @@ PyObject *mikk_corner_weights(PyObject *self, PyObject *args)
         for (; c + 4 * WIDE_GROUPS <= end; c += 4 * WIDE_GROUPS) {
             int64_t cs[4 * WIDE_GROUPS];
             for (int i = 0; i < 4 * WIDE_GROUPS; i++) cs[i] = c + i;
-            if (!wide_weights(P, N, F, n, cs, flt_min, &atan_table, W + c)) break; /* the scalar loop names it */
+            if (!wide_weights(P, N, F, n, cs, flt_min, &atan_table, W + c, NULL, 0)) break; /* the scalar loop names it */
         }
 #endif
     for (; c < end; c++) {
@@ -587,10 +613,13 @@ done:
 /* Corners a block of fans takes its weights for at once (at least its largest fan's). */
 #define WEIGHT_BLOCK 2048
 
-/* The weights of the corners cs[0 .. count) into W (corner_weight; sixteen at a time with wide),
- * or 0 if a corner or one of its vertices is out of range. */
-static int listed_weights(const double *P, const double *N, const int64_t *F, Py_ssize_t n, Py_ssize_t corners,
-                          const int32_t *cs, int64_t count, double flt_min, int wide, const AtanTable *atan_table, double *W)
+/* The terms of the corners cs[0 .. count) (add_corner_term's product of the corner's weight and
+ * its triangle's projected tangent direction T) into W, component a at W[a * stride + i]
+ * (sixteen corners at a time with wide, the same bits), or 0 if a corner or one of its vertices
+ * is out of range. */
+static int listed_terms(const double *P, const double *N, const double *T, const int64_t *F, Py_ssize_t n, Py_ssize_t corners,
+                        const int32_t *cs, int64_t count, double flt_min, int wide, const AtanTable *atan_table, double *W,
+                        int64_t stride)
 {
     int64_t i = 0;
 #ifdef MIKK_WIDE
@@ -601,7 +630,7 @@ static int listed_weights(const double *P, const double *N, const int64_t *F, Py
                 at[l] = cs[i + l];
                 if (at[l] < 0 || at[l] >= corners) return 0;
             }
-            if (!wide_weights(P, N, F, n, at, flt_min, atan_table, W + i)) return 0;
+            if (!wide_weights(P, N, F, n, at, flt_min, atan_table, W + i, T, stride)) return 0;
         }
 #else
     (void)wide;
@@ -611,7 +640,11 @@ static int listed_weights(const double *P, const double *N, const int64_t *F, Py
         if (c < 0 || c >= corners) return 0;
         corner_vertices(F, c, vertex);
         if (!all_below(vertex, 3, n)) return 0;
-        W[i] = corner_weight(P, N, vertex, flt_min, atan_table);
+        double w = corner_weight(P, N, vertex, flt_min, atan_table), vos[3];
+        project_unit(T + 3 * (c / 3), N + 3 * vertex[0], flt_min, vos);
+        W[i] = w * vos[0];
+        W[stride + i] = w * vos[1];
+        W[2 * stride + i] = w * vos[2];
     }
     return 1;
 }
@@ -628,10 +661,11 @@ static int listed_weights(const double *P, const double *N, const int64_t *F, Py
  * numpy version's representative 0) and w = 0. vertex_group (n,) i64, prefilled with -2 by the
  * caller, gets the group of each vertex's last corner; the result is whether every vertex of these
  * fans has all its corners in one group (a vertex's corners are all in the fan of its welded
- * index). positions and normals (n, 3) f64, faces (m, 3) i64, tangent_dir (m, 3) f64. The corner
- * weights (corner_weight, mikk_corner_weights' values) are found here, for blocks of consecutive
- * fans at a time (wide: sixteen corners at once where the CPU has AVX2, the same bits), so no
- * corner-sized array of them is ever written.
+ * index). positions and normals (n, 3) f64, faces (m, 3) i64, tangent_dir (m, 3) f64. Each
+ * corner's term (its weight, corner_weight, mikk_corner_weights' value, times its triangle's
+ * projected tangent direction) is found here, for blocks of consecutive fans at a time (wide:
+ * sixteen corners at once where the CPU has AVX2, the same bits), so no corner-sized array of
+ * weights is ever written; the fans then only add the terms, in their order.
  */
 PyObject *mikk_fan_frames(PyObject *self, PyObject *args)
 {
@@ -669,7 +703,7 @@ PyObject *mikk_fan_frames(PyObject *self, PyObject *args)
     size_t d = (size_t)(largest > 0 ? largest : 1), block = d > WEIGHT_BLOCK ? d : WEIGHT_BLOCK;
     sums = PyMem_RawMalloc(9 * d * sizeof(double));
     last = PyMem_RawMalloc(d * sizeof(int64_t));
-    block_weight = PyMem_RawMalloc(block * sizeof(double));
+    block_weight = PyMem_RawMalloc(3 * block * sizeof(double));
     if (sums == NULL || last == NULL || block_weight == NULL) {
         PyErr_NoMemory();
         goto done;
@@ -700,33 +734,37 @@ PyObject *mikk_fan_frames(PyObject *self, PyObject *args)
             bad = 1;
             break;
         }
-        if (!listed_weights(P, N, F, n, corners, order + b_begin, b_count, flt_min, wide, &atan_table, block_weight)) {
+        if (!listed_terms(P, N, tangent, F, n, corners, order + b_begin, b_count, flt_min, wide, &atan_table, block_weight,
+                          (int64_t)block)) {
             bad = 2;
             break;
         }
         for (Py_ssize_t v = b; v < b_end && !bad; v++) {
             int64_t begin, size;
             const int32_t *fan = fan_corners(start, order, v, largest, corners, &begin, &size);
-            if (fan == NULL || begin < b_begin || begin + size > b_begin + b_count) {
+            if (fan == NULL || begin < b_begin || begin + size > b_begin + b_count) { /* in the block's terms */
                 bad = 1;
                 break;
             }
-            const double *weight = block_weight + (begin - b_begin);
+            const double *term = block_weight + (begin - b_begin); /* x, y, z at 0, block, 2 block */
             /* sums[9 j + 3 k + axis]: the slot-k sum of the set whose root is the fan's j-th corner */
             for (int64_t j = 0; j < size; j++) {
                 int64_t c = fan[j], r = local[begin + j];
-                if (r < 0 || r > j) { /* c was checked by listed_weights */
+                if (r < 0 || r > j) { /* c was checked by listed_terms */
                     bad = 1;
                     break;
                 }
-                int64_t f = c / 3, k = c % 3, here = F[c];
+                int64_t f = c / 3, k = c % 3;
                 if (r == j) {
                     memset(sums + 9 * j, 0, 9 * sizeof(double));
                     last[j] = c;
                 }
                 if (!orient[f]) continue;
                 last[r] = c;
-                add_corner_term(sums + 9 * r + 3 * k, tangent + 3 * f, N + 3 * here, weight[j], flt_min);
+                double *sum = sums + 9 * r + 3 * k;
+                sum[0] += term[j];
+                sum[1] += term[block + j];
+                sum[2] += term[2 * block + j];
             }
             if (bad) break;
             for (int64_t j = 0; j < size; j++) {
@@ -755,7 +793,7 @@ PyObject *mikk_fan_frames(PyObject *self, PyObject *args)
             }
             if (bad) break;
             for (int64_t j = 0; j < size; j++) {
-                int64_t c = fan[j], u = F[c], g = group[c]; /* F[c] checked by listed_weights */
+                int64_t c = fan[j], u = F[c], g = group[c]; /* F[c] checked by listed_terms */
                 if (vertex_group[u] != -2 && vertex_group[u] != g) uniform = 0;
                 vertex_group[u] = g;
             }
