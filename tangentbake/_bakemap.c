@@ -204,11 +204,10 @@ BM_INLINE int bm_four_body(const BmJob *job, BmDest *d, Py_ssize_t i, BmV (*sqrt
     double origin[12], direction[12], hit_t[4], h1[4], h2[4];
     const double t_max = job->t_max, reach[4] = {t_max, t_max, t_max, t_max};
     int64_t best[4];
-    for (int j = 0; j < 4; j++)
-        for (int a = 0; a < 3; a++) {
-            origin[3 * j + a] = o[a][j];
-            direction[3 * j + a] = dir[a][j];
-        }
+    for (int a = 0; a < 3; a++) {
+        memcpy(origin + 4 * a, &o[a], sizeof o[a]);
+        memcpy(direction + 4 * a, &dir[a], sizeof dir[a]);
+    }
     raycast_four(&job->tree, origin, direction, reach, best, hit_t, h1, h2);
 
     /* HIGH's normal at the hits (a miss lane reads zeros and keeps nothing of it) */
@@ -319,9 +318,15 @@ static int bm_range(const BmJob *job, BmDest *d, Py_ssize_t start, Py_ssize_t st
             bm_ray(&sample[j], job->corners + 3 * columns * low, columns, job->weights[i + j], job->weights[k + i + j],
                    job->weights[2 * k + i + j], job->cage, job->distance, origin + 3 * j, direction + 3 * j);
         }
-        if (count == 4)
-            raycast_four(&job->tree, origin, direction, reach, best, hit_t, h1, h2);
-        else
+        if (count == 4) {
+            double o[12], dir[12]; /* lane j of axis a at [4a + j] */
+            for (int j = 0; j < 4; j++)
+                for (int a = 0; a < 3; a++) {
+                    o[4 * a + j] = origin[3 * j + a];
+                    dir[4 * a + j] = direction[3 * j + a];
+                }
+            raycast_four(&job->tree, o, dir, reach, best, hit_t, h1, h2);
+        } else
             for (int j = 0; j < count; j++)
                 best[j] = raycast_one(&job->tree, origin + 3 * j, direction + 3 * j, t_max, &hit_t[j], &h1[j], &h2[j]);
         for (int j = 0; j < count; j++) {

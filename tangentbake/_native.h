@@ -14,7 +14,7 @@
  *   _mikk.c      tangents/native.py: MikkTSpace fan by fan (twin mikktspace.fan_frames; its corner
  *                weights serve mikktspace.group_sums too)
  *   _validate.c  validate/native.py: the green check (twins green.block_terms, box_down,
- *                kth_magnitude, clipped_sums) and the normal-map codes (twins
+ *                code_blocks, kth_magnitude, clipped_sums) and the normal-map codes (twins
  *                normalmap.decode_planes, pack_codes, code_histogram)
  *   _fpmath.c    fpmath.py: atan2 and acos over large arrays (twins fpmath.atan2, acos)
  *   _raycast.c   bakemap/raycast.py: a BVH's leaf order and its rays' first hits (twins
@@ -67,7 +67,7 @@ int raycast_tree(RcTree *tree, const char *caller, const Py_buffer *nodes, const
  * input faces, or -1 for a miss, its t (inf for a miss) and barycentrics b1, b2 (0 for a miss).
  * Needs no GIL. */
 int64_t raycast_one(const RcTree *tree, const double *o, const double *d, double t_max, double *t, double *b1, double *b2);
-/* Four rays' first hits (origins o and directions d, 4 × 3 each), into hit, t, b1 and b2 (4 each),
+/* Four rays' first hits (origins o and directions d, 3 × 4 each: ray j's axis a at [4a + j]), into hit, t, b1 and b2 (4 each),
  * the same as four raycast_one calls give; where the four share their dominant axis and the signs
  * of their direction, one walk visits the tree for all of them. Needs no GIL. */
 void raycast_four(const RcTree *tree, const double *o, const double *d, const double *t_max, int64_t *hit, double *t, double *b1,
@@ -142,6 +142,7 @@ NATIVE_INTERNAL PyObject *mikk_sums(PyObject *self, PyObject *args);
  * (validate/normalmap.py), compiled. */
 NATIVE_INTERNAL PyObject *green_blocks(PyObject *self, PyObject *args);
 NATIVE_INTERNAL PyObject *green_down(PyObject *self, PyObject *args);
+NATIVE_INTERNAL PyObject *green_codes(PyObject *self, PyObject *args);
 NATIVE_INTERNAL PyObject *kth_magnitude(PyObject *self, PyObject *args);
 NATIVE_INTERNAL PyObject *green_sums(PyObject *self, PyObject *args);
 NATIVE_INTERNAL PyObject *decode_codes(PyObject *self, PyObject *args);

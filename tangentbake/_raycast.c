@@ -497,29 +497,77 @@ __attribute__((target("avx2"))) static inline void rc_packet_leaf(const RcTree *
 
 #define RC_PACKET_STACK STACK /* up to 3 entries a quad step, 1 a pair step: one ray's walk's bound */
 
-__attribute__((target("avx2"))) static void rc_walk_packet(const RcTree *tree, const Ray *r, const double *t_max, RcBest *h)
+/* The packet of four rays (o and d: 3 × 4, lane j of axis a at [4a + j]), as rc_ray sets up each
+ * ray, lane by lane the same operations: 1 where all four are rays (finite, a direction, a t_max)
+ * that share their dominant axis and the signs of their direction, else 0. */
+__attribute__((target("avx2"))) static int rc_packet_rays(const RcTree *tree, const double *o, const double *d, const double *t_max,
+                                                          RcPacket *p, RcPacketRays *q)
+{
+    const __m256d zero = _mm256_setzero_pd(), sign = _mm256_set1_pd(-0.0), one = _mm256_set1_pd(1.0);
+    __m256d O[3], D[3], ad[3];
+    __m256d limit = _mm256_loadu_pd(t_max), ok = _mm256_cmp_pd(limit, limit, _CMP_ORD_Q), direction = _mm256_setzero_pd();
+    for (int a = 0; a < 3; a++) {
+        O[a] = _mm256_loadu_pd(o + 4 * a);
+        D[a] = _mm256_loadu_pd(d + 4 * a);
+        /* finite: x - x is 0 (inf - inf and NaN - NaN are NaN) */
+        ok = _mm256_and_pd(ok, _mm256_cmp_pd(_mm256_sub_pd(O[a], O[a]), zero, _CMP_EQ_OQ));
+        ok = _mm256_and_pd(ok, _mm256_cmp_pd(_mm256_sub_pd(D[a], D[a]), zero, _CMP_EQ_OQ));
+        direction = _mm256_or_pd(direction, _mm256_cmp_pd(D[a], zero, _CMP_NEQ_UQ));
+        ad[a] = _mm256_andnot_pd(sign, D[a]);
+    }
+    if (_mm256_movemask_pd(_mm256_and_pd(ok, direction)) != 15) return 0;
+    __m256d over_x = _mm256_cmp_pd(ad[1], ad[0], _CMP_GT_OQ);
+    int y = _mm256_movemask_pd(over_x);
+    int z = _mm256_movemask_pd(_mm256_cmp_pd(ad[2], _mm256_blendv_pd(ad[0], ad[1], over_x), _CMP_GT_OQ));
+    int kz;
+    if (z == 15)
+        kz = 2;
+    else if (z == 0 && (y == 0 || y == 15))
+        kz = y ? 1 : 0;
+    else
+        return 0;
+    __m256d inv[3];
+    int negative[3];
+    for (int a = 0; a < 3; a++) {
+        inv[a] = _mm256_div_pd(one, D[a]);
+        int below = _mm256_movemask_pd(_mm256_cmp_pd(inv[a], zero, _CMP_LT_OQ));
+        if (below != 0 && below != 15) return 0;
+        negative[a] = below == 15;
+    }
+    q->kz = kz;
+    q->kx = (kz + 1) % 3;
+    q->ky = (kz + 2) % 3;
+    q->ox = O[q->kx];
+    q->oy = O[q->ky];
+    q->oz = O[kz];
+    q->sx = _mm256_div_pd(D[q->kx], D[kz]);
+    q->sy = _mm256_div_pd(D[q->ky], D[kz]);
+    q->sz = inv[kz]; /* 1 / d[kz], the same division */
+    q->t_max = limit;
+    __m256d reach = _mm256_andnot_pd(sign, O[0]);
+    for (int a = 1; a < 3; a++) {
+        __m256d f = _mm256_andnot_pd(sign, O[a]);
+        reach = _mm256_blendv_pd(reach, f, _mm256_cmp_pd(f, reach, _CMP_GT_OQ));
+    }
+    reach = _mm256_mul_pd(_mm256_set1_pd(tree->pad), reach);
+    for (int a = 0; a < 3; a++) {
+        __m256d shift = negative[a] ? _mm256_xor_pd(reach, sign) : reach;
+        p->inv[a] = inv[a];
+        p->near[a] = negative[a] ? 3 + a : a;
+        p->far[a] = negative[a] ? a : 3 + a;
+        p->onear[a] = _mm256_add_pd(O[a], shift);
+        p->ofar[a] = _mm256_sub_pd(O[a], shift);
+    }
+    return 1;
+}
+
+__attribute__((target("avx2"))) static void rc_walk_packet(const RcTree *tree, const RcPacket *packet, const RcPacketRays *rays,
+                                                          RcBest *h)
 {
     const float *nodes = tree->nodes, *pairs = tree->pairs, *quads = tree->quads;
     const int depth_max = tree->depth_max;
-    RcPacket p;
-    for (int a = 0; a < 3; a++) {
-        p.inv[a] = _mm256_set_pd(r[3].inv[a], r[2].inv[a], r[1].inv[a], r[0].inv[a]);
-        p.onear[a] = _mm256_set_pd(r[3].onear[a], r[2].onear[a], r[1].onear[a], r[0].onear[a]);
-        p.ofar[a] = _mm256_set_pd(r[3].ofar[a], r[2].ofar[a], r[1].ofar[a], r[0].ofar[a]);
-        p.near[a] = r[0].near[a];
-        p.far[a] = r[0].far[a];
-    }
-    RcPacketRays q;
-    q.kx = r[0].kx;
-    q.ky = r[0].ky;
-    q.kz = r[0].kz;
-    q.ox = _mm256_set_pd(r[3].ox, r[2].ox, r[1].ox, r[0].ox);
-    q.oy = _mm256_set_pd(r[3].oy, r[2].oy, r[1].oy, r[0].oy);
-    q.oz = _mm256_set_pd(r[3].oz, r[2].oz, r[1].oz, r[0].oz);
-    q.sx = _mm256_set_pd(r[3].sx, r[2].sx, r[1].sx, r[0].sx);
-    q.sy = _mm256_set_pd(r[3].sy, r[2].sy, r[1].sy, r[0].sy);
-    q.sz = _mm256_set_pd(r[3].sz, r[2].sz, r[1].sz, r[0].sz);
-    q.t_max = _mm256_loadu_pd(t_max);
+    const RcPacket p = *packet;
+    const RcPacketRays q = *rays;
     double limit[4];
     for (int j = 0; j < 4; j++) limit[j] = h[j].limit;
     __m256d vlimit = _mm256_loadu_pd(limit);
@@ -621,18 +669,12 @@ void raycast_four(const RcTree *tree, const double *o, const double *d, const do
 {
 #if defined(RC_WIDE)
     if (tree->wide) {
-        Ray r[4];
-        RcBest h[4];
-        int together = 1;
-        for (int j = 0; j < 4; j++) {
-            rc_best_init(&h[j], t_max[j]);
-            together &= rc_ray(tree, o + 3 * j, d + 3 * j, t_max[j], &r[j]);
-        }
-        for (int j = 1; j < 4 && together; j++)
-            together = r[j].kz == r[0].kz && r[j].near[0] == r[0].near[0] && r[j].near[1] == r[0].near[1] &&
-                       r[j].near[2] == r[0].near[2];
-        if (together) {
-            rc_walk_packet(tree, r, t_max, h);
+        RcPacket p;
+        RcPacketRays q;
+        if (rc_packet_rays(tree, o, d, t_max, &p, &q)) {
+            RcBest h[4];
+            for (int j = 0; j < 4; j++) rc_best_init(&h[j], t_max[j]);
+            rc_walk_packet(tree, &p, &q, h);
             for (int j = 0; j < 4; j++) {
                 rc_answer(&h[j], t + j, b1 + j, b2 + j);
                 hit[j] = h[j].best;
@@ -641,7 +683,10 @@ void raycast_four(const RcTree *tree, const double *o, const double *d, const do
         }
     }
 #endif
-    for (int j = 0; j < 4; j++) hit[j] = raycast_one(tree, o + 3 * j, d + 3 * j, t_max[j], t + j, b1 + j, b2 + j);
+    for (int j = 0; j < 4; j++) {
+        const double oj[3] = {o[j], o[4 + j], o[8 + j]}, dj[3] = {d[j], d[4 + j], d[8 + j]};
+        hit[j] = raycast_one(tree, oj, dj, t_max[j], t + j, b1 + j, b2 + j);
+    }
 }
 
 /* Rays [start, stop) of the arrays, four at a time where they can go together. */
@@ -649,7 +694,15 @@ static void rc_range(const RcTree *tree, const double *O, const double *D, const
                      double *b2, Py_ssize_t start, Py_ssize_t stop)
 {
     Py_ssize_t i = start;
-    for (; i + 4 <= stop; i += 4) raycast_four(tree, O + 3 * i, D + 3 * i, TM + i, hit + i, t + i, b1 + i, b2 + i);
+    for (; i + 4 <= stop; i += 4) {
+        double o[12], d[12];
+        for (int j = 0; j < 4; j++)
+            for (int a = 0; a < 3; a++) {
+                o[4 * a + j] = O[3 * (i + j) + a];
+                d[4 * a + j] = D[3 * (i + j) + a];
+            }
+        raycast_four(tree, o, d, TM + i, hit + i, t + i, b1 + i, b2 + i);
+    }
     for (; i < stop; i++) hit[i] = raycast_one(tree, O + 3 * i, D + 3 * i, TM[i], t + i, b1 + i, b2 + i);
 }
 
