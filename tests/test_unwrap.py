@@ -110,6 +110,42 @@ def test_spot_is_byte_identical_across_processes():
     np.testing.assert_array_equal(vertex_map[faces], primitive.faces)
 
 
+_MIXED_SCRIPT = """
+import hashlib, json, sys
+import numpy as np
+from tangentbake.bench.generate import torus
+from tangentbake.ingest.unwrap import unwrap
+primitive, _ = torus(120, 100)
+positions = np.asarray(primitive.positions, dtype=np.float64).copy()
+rough = positions[:, 0] > 0.0
+positions[rough] += 0.003 * np.random.default_rng(3).standard_normal((int(rough.sum()), 3))
+report = {}
+digest = hashlib.sha256()
+for a in unwrap(positions, primitive.faces, report=report):
+    digest.update(np.ascontiguousarray(a).tobytes())
+print(json.dumps([digest.hexdigest(), report["projected"], report["partitions"]]))
+"""
+
+
+def test_projected_and_xatlas_charts_are_the_same_bytes_with_simd_off_and_without_the_c_kernels():
+    """A torus half smooth (projected charts), half rough (xatlas): the same atlas installed,
+    with numpy's SIMD dispatch off and with the numpy twins of the compiled kernels."""
+    import os
+
+    from helpers import simd_off_value
+
+    answers = []
+    for extra in ({}, {"NPY_DISABLE_CPU_FEATURES": simd_off_value()}, {"TANGENTBAKE_NATIVE": "0"}):
+        env = {k: v for k, v in os.environ.items() if k not in ("NPY_DISABLE_CPU_FEATURES", "TANGENTBAKE_NATIVE")}
+        env.update(extra)
+        done = subprocess.run(
+            [sys.executable, "-c", _MIXED_SCRIPT], cwd=ROOT, env=env, capture_output=True, text=True, check=True
+        )
+        answers.append(json.loads(done.stdout))
+    assert answers[0] == answers[1] == answers[2], answers
+    assert 1 <= answers[0][1] < answers[0][2]
+
+
 def test_degenerate_triangles_keep_their_place():
     positions = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [2, 0, 0]], dtype=np.float64)
     faces = np.array([[0, 1, 2], [1, 3, 2], [0, 1, 4], [1, 1, 3]], dtype=np.int64)  # collinear, repeated
@@ -177,7 +213,7 @@ def _claimed_twice(uvs, faces, size=4096):
     return stats.contested, stats.texels
 
 
-def _noisy_torus():
+def _noisy_torus(noise=0.003):
     """A 100,000-triangle scan-like surface: the welded torus of tests/bench/bench_unwrap.py
     with every vertex moved by seeded noise of about a third of its edges (0.003 units); the
     unwrap before the overlap repair covered 156 texel centres of it twice at 4096²."""
@@ -190,7 +226,7 @@ def _noisy_torus():
     rank = np.empty_like(order)
     rank[order] = np.arange(len(order))
     positions, faces = positions[first[order]], rank[inverse.ravel()][primitive.faces]
-    return positions + 0.003 * np.random.default_rng(1).standard_normal(positions.shape), faces
+    return positions + noise * np.random.default_rng(1).standard_normal(positions.shape), faces
 
 
 @pytest.mark.parametrize("mesh", ["bunny", "noisy torus"])
@@ -316,16 +352,116 @@ def test_one_and_two_workers_give_the_same_atlas():
     from tangentbake.bench.generate import torus
     from tangentbake.ingest.unwrap import CHUNK_PARTS, PART_TRIANGLES
 
-    primitive, _ = torus(120, 100)  # 24,000 triangles: 32 partitions of 750 in eight chunks
+    primitive, _ = torus(120, 100)  # 24,000 triangles: partitions of 750
     assert len(primitive.faces) > 2 * CHUNK_PARTS * PART_TRIANGLES
+    # Half of it rough (seeded noise of about a third of an edge): xatlas charts its partitions in
+    # several chunks, the smooth rest is projected.
+    positions = np.asarray(primitive.positions, dtype=np.float64).copy()
+    rough = positions[:, 0] > 0.0
+    positions[rough] += 0.003 * np.random.default_rng(3).standard_normal((int(rough.sum()), 3))
     one, two = {}, {}
-    first = unwrap(primitive.positions, primitive.faces, report=one, workers=1)
-    second = unwrap(primitive.positions, primitive.faces, report=two, workers=2)
+    first = unwrap(positions, primitive.faces, report=one, workers=1)
+    second = unwrap(positions, primitive.faces, report=two, workers=2)
     for x, y in zip(first, second):
         assert x.dtype == y.dtype
         np.testing.assert_array_equal(x, y)
-    assert one == two and one["partitions"] == 32
-    assert one["utilization"] >= 0.45 and one["stretch"] <= 1.15, one
+    assert one == two and one["projected"] >= 1 and one["partitions"] - one["projected"] > 2 * CHUNK_PARTS, one
+    assert one["utilization"] >= 0.50 and one["stretch"] <= 1.05, one
+    _, covered = _covered_twice(first[0], first[1])
+    assert _covered_twice(first[0], first[1])[0] == 0 and covered > 0.4 * 1024 * 1024
+
+
+def _reference_planar_partition(points, faces, limit):
+    """partition(planar=True) by its definition, one part at a time: a part stops splitting
+    where it has at most ``limit`` triangles or its projection passes _near_planar alone."""
+    from tangentbake.ingest.unwrap import _near_planar, _unit_normals, cross_rows
+
+    p = points.astype(np.float64)
+    weighted = cross_rows(p, faces)
+    normals, areas = _unit_normals(weighted)
+    centroids = (p[faces[:, 0]] + p[faces[:, 1]] + p[faces[:, 2]]) / 3.0
+    pending, finished = [np.arange(len(faces))], []
+    while pending:
+        members = np.sort(pending.pop())
+        zero = np.zeros(len(members), dtype=np.int64)
+        flat = bool(_near_planar(normals[members], areas[members], weighted[members], zero, 1)[0])
+        if len(members) <= limit or flat:
+            finished.append((members, flat))
+            continue
+        c = centroids[members]
+        axis = int(np.argmax(c.max(axis=0) - c.min(axis=0)))
+        order = members[np.lexsort((members, c[:, axis]))]
+        pending += [order[: len(order) // 2], order[len(order) // 2 :]]
+    part = np.zeros(len(faces), dtype=np.int64)
+    planar = []
+    for number, (members, flat) in enumerate(sorted(finished, key=lambda item: item[0].min())):
+        part[members] = number
+        planar.append(flat)
+    return part, np.array(planar, dtype=bool)
+
+
+@pytest.mark.parametrize("limit", [50, 250])
+def test_planar_partition_is_its_definition(limit):
+    from tangentbake.bench.generate import torus
+    from tangentbake.ingest.unwrap import partition
+
+    grid, _ = torus(120, 100)
+    bunny = load(FIXTURES / "StanfordBunny" / "stanford-bunny.obj").primitives[0]
+    seen = []
+    for points, faces in ((grid.positions.astype(np.float32), grid.faces), (bunny.positions.astype(np.float32), bunny.faces)):
+        got, planar = partition(points, faces, limit, planar=True)
+        want, want_planar = _reference_planar_partition(points, faces, limit)
+        np.testing.assert_array_equal(got, want)
+        np.testing.assert_array_equal(planar, want_planar)
+        seen.append(planar)
+    assert np.concatenate(seen).any() and not np.concatenate(seen).all()
+
+
+def test_a_smooth_surface_is_projected_with_the_atlas_figures():
+    """The 100k-triangle torus of tests/bench/bench_unwrap.py: every partition near-planar, so
+    every chart a projection; utilization >= 0.50, area stretch <= 1.05, no texel centre in two
+    triangles at 1024² nor claimed twice at 4096², UVs in [0, 1], the same bytes twice."""
+    positions, faces = _noisy_torus(noise=0.0)
+    report = {}
+    uvs, new_faces, vertex_map = unwrap(positions, faces, report=report)
+    assert report["projected"] == report["partitions"] > 100, report
+    assert report["utilization"] >= 0.50 and report["stretch"] <= 1.05, report
+    np.testing.assert_array_equal(vertex_map[new_faces], faces)
+    assert uvs.min() >= 0.0 and uvs.max() <= 1.0
+    overlapping, covered = _covered_twice(uvs, new_faces)
+    assert overlapping == 0 and covered > 0.45 * 1024 * 1024
+    contested, _ = _claimed_twice(uvs, new_faces)
+    assert contested == 0
+    again = unwrap(positions, faces)
+    for x, y in zip((uvs, new_faces, vertex_map), again):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_a_projection_that_folds_over_itself_is_cut_apart():
+    """A ramp winding one and a half times round (every normal near vertical: the projection
+    keeps each triangle's winding but covers the plane twice): project_charts cuts it so that no
+    two UV triangles meet, keeps every triangle's corners, and keeps the chart's 3D area."""
+    from tangentbake.ingest.unwrap import _unit_normals, cross_rows, overlapping_pairs, project_charts
+
+    turns, rings = 90, 6
+    angle = np.linspace(0.0, 3.0 * np.pi, turns + 1)
+    radius = np.linspace(1.0, 2.0, rings + 1)
+    a, r = np.meshgrid(angle, radius, indexing="ij")
+    points = np.stack([r * np.cos(a), r * np.sin(a), 0.02 * a], axis=-1).reshape(-1, 3)
+    index = np.arange((turns + 1) * (rings + 1)).reshape(turns + 1, rings + 1)
+    q0, q1, q2, q3 = index[:-1, :-1].ravel(), index[1:, :-1].ravel(), index[1:, 1:].ravel(), index[:-1, 1:].ravel()
+    faces = np.concatenate([np.stack([q0, q1, q2], 1), np.stack([q0, q2, q3], 1)])
+    n = len(points)
+    keys = np.arange(n, dtype=np.int64) + 5 * n  # all one piece (number 5)
+    vertex_map, new_faces, uvs = project_charts(points, keys, faces, n)
+    np.testing.assert_array_equal(vertex_map[new_faces], faces)
+    assert len(overlapping_pairs(uvs, new_faces)) == 0
+    d1, d2 = uvs[new_faces[:, 1]] - uvs[new_faces[:, 0]], uvs[new_faces[:, 2]] - uvs[new_faces[:, 0]]
+    flat = 0.5 * (d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0])
+    assert (flat > 0.0).all()  # every triangle keeps its winding (none mirrored)
+    _, areas = _unit_normals(cross_rows(points, faces))
+    assert abs(flat.sum() / areas.sum() - 1.0) < 1e-12
+    assert len(vertex_map) > n  # something was cut
 
 
 def _meshes():

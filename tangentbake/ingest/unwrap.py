@@ -19,7 +19,7 @@ import sys
 
 import numpy as np
 
-from ..arrays import classes, finite_rows
+from ..arrays import classes, cross, dot, finite_rows
 from ..errors import InputError, InternalError, MissingDependency
 from ..io.children import last_line
 
@@ -45,7 +45,7 @@ def atlas_resolution(triangles: int) -> int:
     return 2 * _RESOLUTION if triangles <= 600_000 else 4 * _RESOLUTION
 
 
-def partition(points: np.ndarray, faces: np.ndarray, limit: int | None = None) -> np.ndarray:
+def partition(points: np.ndarray, faces: np.ndarray, limit: int | None = None, planar: bool = False):
     """(m,) int64 partition number of each triangle: recursive median splits of the centroids
     along the longest axis of each part's bounding box, until a part has at most ``limit``
     triangles (default :data:`PART_TRIANGLES`); a part of n triangles splits into the n // 2 with
@@ -55,12 +55,21 @@ def partition(points: np.ndarray, faces: np.ndarray, limit: int | None = None) -
     All parts of one depth split at once: every triangle's rank along each axis comes from one
     stable sort per axis, and a stable sort of the part numbers (small integers) then lists each
     part's triangles in axis order. The ranks are unique, so the result is the same on every
-    machine whatever sort numpy dispatches."""
+    machine whatever sort numpy dispatches.
+
+    With ``planar``, a part of any size also stops splitting where its projection onto the plane
+    of its mean normal is a chart good enough (:func:`_near_planar`), and the answer is (part,
+    planar: (parts,) bool, whether each part is such a chart)."""
     limit = PART_TRIANGLES if limit is None else limit
     m = len(faces)
-    if m <= limit:
-        return np.zeros(m, dtype=np.int64)
     p = np.asarray(points, dtype=np.float64)
+    if planar:
+        weighted = cross_rows(p, faces)
+        normals, areas = _unit_normals(weighted)
+    if m <= limit and not planar:
+        return np.zeros(m, dtype=np.int64)
+    if m <= limit:
+        return np.zeros(m, dtype=np.int64), _near_planar(normals, areas, weighted, np.zeros(m, dtype=np.int64), 1)
     centroids = (p[faces[:, 0]] + p[faces[:, 1]] + p[faces[:, 2]]) / 3.0
     columns = [np.ascontiguousarray(centroids[:, axis]) for axis in range(3)]
     by_axis = [np.argsort(column, kind="stable") for column in columns]
@@ -68,9 +77,15 @@ def partition(points: np.ndarray, faces: np.ndarray, limit: int | None = None) -
     done = np.zeros(m, dtype=bool)  # in a part of at most `limit` triangles
     final = np.zeros(m, dtype=np.int64)
     finished, parts = 0, 1
+    flags = []
     while True:
         size = np.bincount(label[~done], minlength=parts)
         small = size <= limit
+        if planar:
+            live = ~done
+            flat = _near_planar(normals[live], areas[live], weighted[live], label[live], parts)
+            small |= flat
+            flags.append(flat[small])
         newly = ~done & small[label]
         final[newly] = (np.cumsum(small) - 1 + finished)[label[newly]]
         finished += int(small.sum())
@@ -105,7 +120,151 @@ def partition(points: np.ndarray, faces: np.ndarray, limit: int | None = None) -
     np.minimum.at(first, final, np.arange(m, dtype=np.int64))
     number = np.zeros(finished, dtype=np.int64)
     number[np.argsort(first)] = np.arange(finished, dtype=np.int64)
-    return number[final]
+    if not planar:
+        return number[final]
+    flat = np.zeros(finished, dtype=bool)
+    flat[number] = np.concatenate(flags)
+    return number[final], flat
+
+
+def cross_rows(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(m, 3) float64 cross product of each triangle's edges (twice its area, along its normal)."""
+    a, b, c = points[faces[:, 0]], points[faces[:, 1]], points[faces[:, 2]]
+    return cross(b - a, c - a)
+
+
+def _unit_normals(weighted: np.ndarray):
+    """(m, 3) unit normals (zero where a triangle has no area) and (m,) areas, float64, from
+    :func:`cross_rows`."""
+    length = np.sqrt(dot(weighted, weighted))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        unit = np.where(length[:, None] > 0.0, weighted / length[:, None], 0.0)
+    return unit, 0.5 * length
+
+
+def _mean_normals(weighted: np.ndarray, label: np.ndarray, parts: int) -> np.ndarray:
+    """(parts, 3) unit area-weighted mean normal of each part (zero where it has none): sums in
+    index order (np.bincount), so the same bits on every machine."""
+    mean = np.stack([np.bincount(label, weights=weighted[:, k], minlength=parts) for k in range(3)], axis=1)
+    length = np.sqrt(dot(mean, mean))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(length[:, None] > 0.0, mean / length[:, None], 0.0)
+
+
+# A part is charted by projection onto the plane of its mean normal where every triangle keeps
+# at least PLANAR_COS of its area there (its winding, with a margin) and the chart's own area
+# stretch (the area-weighted mean of |log(projected share / 3D share)|) is at most
+# PLANAR_LOG_STRETCH (exp: 1.062; the atlas, mixed with xatlas charts, stays under 1.05) (docs/unwrap.md, "Projected charts").
+PLANAR_COS = 0.25
+PLANAR_LOG_STRETCH = 0.06
+
+
+def _near_planar(normals: np.ndarray, areas: np.ndarray, weighted: np.ndarray, label: np.ndarray, parts: int) -> np.ndarray:
+    """(parts,) bool: the part's projection onto the plane of its mean normal is a chart within
+    :data:`PLANAR_COS` and :data:`PLANAR_LOG_STRETCH`."""
+    from .. import fpmath
+
+    mean = _mean_normals(weighted, label, parts)
+    cosine = dot(normals, mean[label])
+    lowest = np.full(parts, np.inf)
+    np.minimum.at(lowest, label, cosine)
+    total = np.bincount(label, weights=areas, minlength=parts)
+    projected = np.bincount(label, weights=areas * cosine, minlength=parts)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = np.maximum(cosine, PLANAR_COS) * (total / projected)[label]
+        spread = np.bincount(label, weights=areas * np.abs(fpmath.log(ratio)), minlength=parts) / total
+    return (lowest >= PLANAR_COS) & (spread <= PLANAR_LOG_STRETCH) & (total > 0.0)
+
+
+# Triangles of the smallest part tried as a projected chart (docs/unwrap.md, "Projected charts").
+PLANAR_TRIANGLES = 250
+
+
+def _pieces(points: np.ndarray, faces: np.ndarray):
+    """(piece of each triangle, projected). :func:`partition` with ``planar`` finds the
+    near-planar parts (down to :data:`PLANAR_TRIANGLES` triangles); a partition of
+    :data:`PART_TRIANGLES` made only of such parts is charted by projection, each part a piece,
+    and every other partition by xatlas, whole (its near-planar parts too: fragments of a
+    partition made more, smaller charts and cost utilization, 0.50 -> 0.46 on the bunny).
+    xatlas's pieces come first (in partition order), then the ``projected`` ones (in part
+    order)."""
+    leaf, flat = partition(points, faces, PLANAR_TRIANGLES, planar=True)
+    on_plane = flat[leaf]
+    rest = np.zeros(len(faces), dtype=np.int64)
+    if not on_plane.all():
+        group = partition(points, faces, PART_TRIANGLES)
+        mixed = np.zeros(int(group.max()) + 1, dtype=bool)
+        mixed[group[~on_plane]] = True
+        on_plane &= ~mixed[group]
+        rest = (np.cumsum(mixed) - 1)[group]
+    flat = np.zeros(len(flat), dtype=bool)
+    flat[leaf[on_plane]] = True
+    xatlas_pieces = int(rest[~on_plane].max()) + 1 if not on_plane.all() else 0
+    piece = np.where(on_plane, xatlas_pieces + (np.cumsum(flat) - 1)[leaf], rest)
+    return piece, int(flat.sum())
+
+
+def _plane_basis(normal: np.ndarray):
+    """(k, 3) t and (k, 3) b with (t, b, normal) a right-handed orthonormal basis for each unit
+    normal, continuous except where the normal's z changes sign (Duff et al.'s branchless
+    construction)."""
+    x, y, z = normal[:, 0], normal[:, 1], normal[:, 2]
+    sign = np.where(z >= 0.0, 1.0, -1.0)
+    a = -1.0 / (sign + z)
+    b = x * y * a
+    t = np.stack([1.0 + sign * x * x * a, sign * b, -sign * x], axis=1)
+    u = np.stack([b, sign + y * y * a, -y], axis=1)
+    return t, u
+
+
+def project_charts(points: np.ndarray, keys: np.ndarray, faces: np.ndarray, n: int):
+    """Chart pieces by projection onto the plane of each piece's mean normal.
+
+    keys: the pieces' vertices as piece * n + input vertex, ascending; faces: (f, 3) into keys,
+    grouped by piece. Returns (vertex_map into the input, faces, uvs) as chart_chunk does: each
+    chart scaled to the 3D area of its triangles, laid out apart from the others, and a
+    triangle that overlaps others of its chart (a projection folding over itself) cut out as a
+    piece of its own (docs/unwrap.md, "Overlaps")."""
+    vertex = keys % n
+    vertex_piece = keys // n
+    first = int(vertex_piece[0])
+    vertex_piece = vertex_piece - first
+    pieces = int(vertex_piece[-1]) + 1
+    p = np.asarray(points, dtype=np.float64)
+    face_piece = vertex_piece[faces[:, 0]]
+    weighted = cross_rows(p[vertex], faces)
+    mean = _mean_normals(weighted, face_piece, pieces)
+    t, b = _plane_basis(mean)
+    corner = p[vertex]
+    uvs = np.stack([dot(corner, t[vertex_piece]), dot(corner, b[vertex_piece])], axis=1)
+    # Each chart at the scale of its 3D surface: the same UV area as 3D area.
+    _, areas = _unit_normals(weighted)
+    d1, d2 = uvs[faces[:, 1]] - uvs[faces[:, 0]], uvs[faces[:, 2]] - uvs[faces[:, 0]]
+    flat = 0.5 * (d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0])
+    total = np.bincount(face_piece, weights=areas, minlength=pieces)
+    covered = np.bincount(face_piece, weights=flat, minlength=pieces)
+    scale = np.sqrt(np.where(covered > 0.0, total / np.where(covered > 0.0, covered, 1.0), 1.0))
+    uvs *= scale[vertex_piece, None]
+    # Laid out apart in shelves (rows of charts side by side), for the overlap screen.
+    low = np.full((pieces, 2), np.inf)
+    high = np.full((pieces, 2), -np.inf)
+    for axis in range(2):
+        np.minimum.at(low[:, axis], vertex_piece, uvs[:, axis])
+        np.maximum.at(high[:, axis], vertex_piece, uvs[:, axis])
+    size = high - low
+    gap = float(np.max(size)) * 0.01 + 1e-9
+    width = size[:, 0] + gap
+    row_length = math.sqrt(float(np.cumsum(width * (size[:, 1] + gap))[-1]))
+    start = np.cumsum(width) - width
+    row = np.floor(start / row_length).astype(np.int64)
+    rows = int(row[-1]) + 1
+    row_first = np.searchsorted(row, np.arange(rows))
+    row_height = np.maximum.reduceat(size[:, 1] + gap, row_first)
+    row_y = np.cumsum(row_height) - row_height
+    shift = np.stack([start - start[row_first][row], row_y[row]], axis=1) - low
+    uvs += shift[vertex_piece]
+    uvs, faces, copied, _ = separate_overlaps(uvs, faces, face_piece)
+    return np.concatenate([vertex, vertex[copied]]), faces, uvs
 
 
 # How far outside [0, 1] a UV may come back before it counts as a broken atlas (float32 rounding).
@@ -313,7 +472,7 @@ def unwrap(positions, faces, report: dict | None = None, workers: int | None = N
 
     # Charting is most of the time; the joint pack, which cannot report progress, about a fifth.
     with progress.task("unwrap", total=1.25 * len(good)) as bar:
-        part = partition(scaled, good)
+        part, projected = _pieces(scaled, good)
         parts = int(part.max()) + 1
         # Faces grouped by partition (stable: face order inside each), and each partition's
         # vertices numbered locally in one pass: key = partition * n + vertex.
@@ -328,7 +487,7 @@ def unwrap(positions, faces, report: dict | None = None, workers: int | None = N
         vertex_start = np.searchsorted(vertex_part, np.arange(parts + 1))
         face_start = np.concatenate([[0], np.cumsum(counts)])
         meshes = []
-        for k in range(parts):
+        for k in range(parts - projected):
             vertices = unique_keys[vertex_start[k] : vertex_start[k + 1]] - k * n
             meshes.append(
                 (
@@ -336,7 +495,7 @@ def unwrap(positions, faces, report: dict | None = None, workers: int | None = N
                     (local[face_start[k] : face_start[k + 1]] - vertex_start[k]).astype(np.uint32),
                 )
             )
-        chunks = [meshes[k : k + CHUNK_PARTS] for k in range(0, parts, CHUNK_PARTS)]
+        chunks = [meshes[k : k + CHUNK_PARTS] for k in range(0, len(meshes), CHUNK_PARTS)]
         charted = _chart_all(chunks, 1 if workers is None else int(workers), bar.advance)
 
         # One UV mesh of every chart at its 3D scale, packed once: the atlas xatlas would have
@@ -348,6 +507,15 @@ def unwrap(positions, faces, report: dict | None = None, workers: int | None = N
             chart_faces.append(mesh_faces + offset)
             chart_uvs.append(mesh_uvs)
             offset += len(mesh_map)
+        if projected:
+            k = parts - projected
+            flat_vertex, flat_faces, flat_uvs = project_charts(
+                scaled, unique_keys[vertex_start[k] :], local[face_start[k] :] - vertex_start[k], n
+            )
+            maps.append(flat_vertex)
+            chart_faces.append(flat_faces + offset)
+            chart_uvs.append(flat_uvs)
+            bar.advance(int(face_start[-1] - face_start[k]))
         chart_vertex = np.concatenate(maps)
         joined_faces = np.concatenate(chart_faces)
         chart_uvs = np.concatenate(chart_uvs)
@@ -363,7 +531,7 @@ def unwrap(positions, faces, report: dict | None = None, workers: int | None = N
     if len(packed_faces) == len(good):
         good_faces[by_part] = packed_faces
     if report is not None:
-        report.update(charts=int(atlas.chart_count), partitions=parts, resolution=resolution)
+        report.update(charts=int(atlas.chart_count), partitions=parts, projected=projected, resolution=resolution)
     if int(atlas.atlas_count) != 1:
         raise InputError(None, f"unwrap: xatlas packed the charts into {int(atlas.atlas_count)} atlases instead of one")
     if (
