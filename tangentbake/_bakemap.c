@@ -5,11 +5,19 @@
  * on the thread count.
  *
  * Each sample runs the whole path in one pass: LOW's point, normal and tangent at its barycentric
- * weights, the ray, its first hit on HIGH (raycast_one in tangentbake/_raycast.c, the traversal
+ * weights, the ray, its first hit on HIGH (raycast_four in tangentbake/_raycast.c, the traversal
  * raycast.py's cast runs), HIGH's normal there and that normal in LOW's per-pixel frame. Every
  * expression is shade.py's, operand for operand and in its order, and the module is compiled
  * without floating-point contraction (sqrt and division are correctly rounded), so both versions
  * give the same bits.
+ *
+ * Four samples go side by side, one in each lane of a vector (GCC's and clang's vector extension,
+ * which the build's flags already require: AVX2 registers where the CPU has them, pairs of SSE2
+ * or NEON registers elsewhere). A lane does its sample's operations alone, and + − × ÷ and sqrt
+ * round the same in a lane as in a scalar register, so no sample's bits depend on its
+ * neighbours. A division whose result a lane does not keep (a zero length) is done anyway and
+ * dropped by the pick, which keeps shade.py's 0 there. The last samples of a range, fewer than
+ * four, fill the spare lanes with a copy of the last one, whose results are not stored.
  *
  * A sample's LOW triangle outside LOW's triangles, or a hit whose face or vertex lies outside
  * HIGH's arrays, is an IndexError (as in numpy), never a read out of bounds.
@@ -23,85 +31,6 @@
 #include <stdint.h>
 
 #include "_native.h"
-
-/* (b0·a0 + b1·a1) + b2·a2: attribute a of the sample's three corners (j values apart) */
-static inline double bm_lerp(const double *corner, Py_ssize_t j, int a, double b0, double b1, double b2)
-{
-    return (b0 * corner[a] + b1 * corner[j + a]) + b2 * corner[2 * j + a];
-}
-
-/* v / |v| where |v| > 0, else 0, with |v| = sqrt((x·x + y·y) + z·z); the length returned */
-static inline double bm_scale(double *v)
-{
-    double length = sqrt((v[0] * v[0] + v[1] * v[1]) + v[2] * v[2]);
-    for (int a = 0; a < 3; a++) v[a] = length > 0.0 ? v[a] / length : 0.0;
-    return length;
-}
-
-/* A sample's LOW values: the interpolated normal n, tangent t and unit normal. */
-typedef struct {
-    double n[3], t[3], unit_n[3];
-} BmSample;
-
-/* LOW's point, normal and tangent at the weights b0, b1, b2 of the triangle whose corner values
- * start at `corner`, and the sample's ray (origin, direction). */
-static inline void bm_ray(BmSample *s, const double *corner, Py_ssize_t columns, double b0, double b1, double b2, int cage,
-                          double distance, double *origin, double *direction)
-{
-    double p[3];
-    for (int a = 0; a < 3; a++) {
-        p[a] = bm_lerp(corner, columns, a, b0, b1, b2);
-        s->n[a] = bm_lerp(corner, columns, 3 + a, b0, b1, b2);
-        s->t[a] = bm_lerp(corner, columns, 6 + a, b0, b1, b2);
-        s->unit_n[a] = s->n[a];
-    }
-    bm_scale(s->unit_n);
-    for (int a = 0; a < 3; a++) {
-        if (cage) {
-            origin[a] = bm_lerp(corner, columns, 9 + a, b0, b1, b2);
-            direction[a] = p[a] - origin[a];
-        } else {
-            origin[a] = p[a] + distance * s->unit_n[a];
-            direction[a] = -s->unit_n[a];
-        }
-    }
-}
-
-/* The stored vector of a sample (o0, o1, o2) from HIGH's unit normal `high` where the ray hit:
- * in object space HIGH's normal (LOW's on a miss); in tangent space HIGH's normal in LOW's
- * per-pixel frame, (0, 0, 1) on a miss, a singular frame or a zero vector. Returns whether the
- * frame was singular. */
-static inline int bm_store(const BmSample *s, int hit, const double *high, double w, int tangent_space, double singular_ratio,
-                           double *o0, double *o1, double *o2)
-{
-    if (!tangent_space) {
-        const double *v = hit ? high : s->unit_n;
-        *o0 = v[0];
-        *o1 = v[1];
-        *o2 = v[2];
-        return 0;
-    }
-    *o0 = 0.0;
-    *o1 = 0.0;
-    *o2 = 1.0;
-    if (!hit) return 0;
-    const double *n = s->n, *t = s->t;
-    const double c[3] = {n[1] * t[2] - n[2] * t[1], n[2] * t[0] - n[0] * t[2], n[0] * t[1] - n[1] * t[0]};
-    const double nn = (n[0] * n[0] + n[1] * n[1]) + n[2] * n[2];
-    const double tt = (t[0] * t[0] + t[1] * t[1]) + t[2] * t[2];
-    const double nt = (n[0] * t[0] + n[1] * t[1]) + n[2] * t[2];
-    const double cc = (c[0] * c[0] + c[1] * c[1]) + c[2] * c[2];
-    const double tv = (t[0] * high[0] + t[1] * high[1]) + t[2] * high[2];
-    const double nv = (n[0] * high[0] + n[1] * high[1]) + n[2] * high[2];
-    const double cv = (c[0] * high[0] + c[1] * high[1]) + c[2] * high[2];
-    if (!(cc > singular_ratio * nn * tt)) return 1;
-    double v[3] = {nn * tv - nt * nv, w * cv, tt * nv - nt * tv};
-    if (!(bm_scale(v) > 0.0)) return 0;
-    *o0 = v[0];
-    *o1 = v[1];
-    *o2 = v[2];
-    return 0;
-}
 
 /* What every sample of a call reads: HIGH's tree, faces and normals, LOW's samples and corners,
  * and the rules' numbers. */
@@ -126,13 +55,6 @@ typedef struct {
     Py_ssize_t singular_count;
 } BmDest;
 
-#if defined(__GNUC__)
-/* Four samples side by side: the same steps as bm_ray, the hit's normal and bm_store, lane by
- * lane in the lanes of one vector (GCC's vector extension: AVX2 registers where the CPU has them,
- * pairs of SSE2 or NEON registers elsewhere). Each lane does its sample's operations in the scalar
- * code's order, and + − × ÷ and sqrt round the same in a lane as alone, so every sample's bits
- * are the scalar path's. A division whose result a lane does not keep (a zero length) is done
- * anyway and dropped: the pick keeps the scalar code's 0. */
 /* (the vectors never cross a call that is not inlined: no ABI to keep) */
 #pragma GCC diagnostic ignored "-Wpsabi"
 typedef double BmV __attribute__((vector_size(32)));
@@ -156,18 +78,30 @@ BM_INLINE BmV bm_load(const double *p) { BmV v; memcpy(&v, p, sizeof v); return 
         (z) = bm_pick(on_, (z) / length, bm_v(0.0));                          \
     } while (0)
 
-/* Samples i .. i + 3: 0, or bm_range's error code. */
-BM_INLINE int bm_four_body(const BmJob *job, BmDest *d, Py_ssize_t i, BmV (*sqrt_of)(BmV))
+/* Samples i .. i + count - 1 (count 1 to 4): 0, or bm_range's error code. */
+BM_INLINE int bm_four_body(const BmJob *job, BmDest *d, Py_ssize_t i, int count, BmV (*sqrt_of)(BmV))
 {
     const Py_ssize_t k = job->k, columns = job->columns;
     const double *corner[4];
     int64_t low[4];
+    Py_ssize_t lane[4];
     for (int j = 0; j < 4; j++) {
-        low[j] = job->triangle[i + j];
+        lane[j] = i + (j < count ? j : count - 1);
+        low[j] = job->triangle[lane[j]];
         if (low[j] < 0 || low[j] >= job->m) return 1;
         corner[j] = job->corners + 3 * columns * low[j];
     }
-    const BmV b0 = bm_load(job->weights + i), b1 = bm_load(job->weights + k + i), b2 = bm_load(job->weights + 2 * k + i);
+    const double *weights = job->weights;
+    BmV b0, b1, b2;
+    if (count == 4) {
+        b0 = bm_load(weights + i);
+        b1 = bm_load(weights + k + i);
+        b2 = bm_load(weights + 2 * k + i);
+    } else {
+        b0 = (BmV){weights[lane[0]], weights[lane[1]], weights[lane[2]], weights[lane[3]]};
+        b1 = (BmV){weights[k + lane[0]], weights[k + lane[1]], weights[k + lane[2]], weights[k + lane[3]]};
+        b2 = (BmV){weights[2 * k + lane[0]], weights[2 * k + lane[1]], weights[2 * k + lane[2]], weights[2 * k + lane[3]]};
+    }
     const int same = low[0] == low[1] && low[0] == low[2] && low[0] == low[3];
     BmV value[12];
     const int attributes = job->cage ? 12 : 9;
@@ -263,7 +197,7 @@ BM_INLINE int bm_four_body(const BmJob *job, BmDest *d, Py_ssize_t i, BmV (*sqrt
         out[1] = bm_pick(keep, vy, bm_v(0.0));
         out[2] = bm_pick(keep, vz, bm_v(1.0));
     }
-    for (int j = 0; j < 4; j++) {
+    for (int j = 0; j < count; j++) {
         const Py_ssize_t at = d->texel ? d->texel[i + j] : i + j;
         d->hit[at] = (char)(best[j] >= 0);
         d->out[at] = out[0][j];
@@ -278,80 +212,31 @@ BM_INLINE int bm_four_body(const BmJob *job, BmDest *d, Py_ssize_t i, BmV (*sqrt
     return 0;
 }
 
-static int bm_four_plain(const BmJob *job, BmDest *d, Py_ssize_t i) { return bm_four_body(job, d, i, bm_sqrt_plain); }
+static int bm_four_plain(const BmJob *job, BmDest *d, Py_ssize_t i, int count)
+{
+    return bm_four_body(job, d, i, count, bm_sqrt_plain);
+}
 
 #if defined(__x86_64__) && !defined(TANGENTBAKE_NO_AVX2)
 #include <immintrin.h>
 __attribute__((target("avx2"))) BM_INLINE BmV bm_sqrt_wide(BmV x) { return (BmV)_mm256_sqrt_pd((__m256d)x); }
-__attribute__((target("avx2"))) static int bm_four_wide(const BmJob *job, BmDest *d, Py_ssize_t i)
+__attribute__((target("avx2"))) static int bm_four_wide(const BmJob *job, BmDest *d, Py_ssize_t i, int count)
 {
-    return bm_four_body(job, d, i, bm_sqrt_wide);
+    return bm_four_body(job, d, i, count, bm_sqrt_wide);
 }
-#define BM_FOUR(job, d, i) ((job)->tree.wide ? bm_four_wide(job, d, i) : bm_four_plain(job, d, i))
+#define BM_FOUR(job, d, i, count) ((job)->tree.wide ? bm_four_wide(job, d, i, count) : bm_four_plain(job, d, i, count))
 #else
-#define BM_FOUR(job, d, i) bm_four_plain(job, d, i)
-#endif
+#define BM_FOUR(job, d, i, count) bm_four_plain(job, d, i, count)
 #endif
 
 /* Samples [start, stop): 0, or 1 for a LOW triangle out of range, 2 for a HIGH face or vertex. */
 static int bm_range(const BmJob *job, BmDest *d, Py_ssize_t start, Py_ssize_t stop)
 {
-    const Py_ssize_t k = job->k, columns = job->columns;
     /* four samples at a time (neighbouring texels: their rays walk the tree together where they
-     * can, raycast_four), the rest one by one; every sample's bits are its own either way */
+     * can, raycast_four) */
     for (Py_ssize_t i = start; i < stop; i += 4) {
-        const int count = stop - i < 4 ? (int)(stop - i) : 4;
-#ifdef BM_FOUR
-        if (count == 4) {
-            const int bad = BM_FOUR(job, d, i);
-            if (bad) return bad;
-            continue;
-        }
-#endif
-        BmSample sample[4];
-        const double t_max = job->t_max;
-        double origin[12], direction[12], reach[4] = {t_max, t_max, t_max, t_max}, hit_t[4], h1[4], h2[4];
-        int64_t best[4];
-        for (int j = 0; j < count; j++) {
-            const int64_t low = job->triangle[i + j];
-            if (low < 0 || low >= job->m) return 1;
-            bm_ray(&sample[j], job->corners + 3 * columns * low, columns, job->weights[i + j], job->weights[k + i + j],
-                   job->weights[2 * k + i + j], job->cage, job->distance, origin + 3 * j, direction + 3 * j);
-        }
-        if (count == 4) {
-            double o[12], dir[12]; /* lane j of axis a at [4a + j] */
-            for (int j = 0; j < 4; j++)
-                for (int a = 0; a < 3; a++) {
-                    o[4 * a + j] = origin[3 * j + a];
-                    dir[4 * a + j] = direction[3 * j + a];
-                }
-            raycast_four(&job->tree, o, dir, reach, best, hit_t, h1, h2);
-        } else
-            for (int j = 0; j < count; j++)
-                best[j] = raycast_one(&job->tree, origin + 3 * j, direction + 3 * j, t_max, &hit_t[j], &h1[j], &h2[j]);
-        for (int j = 0; j < count; j++) {
-            const Py_ssize_t at = d->texel ? d->texel[i + j] : i + j;
-            const int hit = best[j] >= 0;
-            double high[3] = {0.0, 0.0, 0.0};
-            if (hit) {
-                if (best[j] >= job->f) return 2;
-                const int64_t *face = job->faces + 3 * best[j];
-                const Py_ssize_t nv = job->nv;
-                if (face[0] < 0 || face[0] >= nv || face[1] < 0 || face[1] >= nv || face[2] < 0 || face[2] >= nv) return 2;
-                const double *n0 = job->normals + 3 * face[0], *n1 = job->normals + 3 * face[1], *n2 = job->normals + 3 * face[2];
-                const double b0 = (1.0 - h1[j]) - h2[j];
-                for (int a = 0; a < 3; a++) high[a] = (b0 * n0[a] + h1[j] * n1[a]) + h2[j] * n2[a];
-                bm_scale(high);
-            }
-            d->hit[at] = (char)hit;
-            const int singular = bm_store(&sample[j], hit, high, job->w[job->triangle[i + j]], job->tangent_space,
-                                          job->singular_ratio, d->out + at, d->out + d->stride + at, d->out + 2 * d->stride + at);
-            if (d->singular)
-                d->singular[at] = (char)singular;
-            else
-                d->singular_count += singular;
-            if (d->samples) d->samples[at] = 1;
-        }
+        const int bad = BM_FOUR(job, d, i, stop - i < 4 ? (int)(stop - i) : 4);
+        if (bad) return bad;
     }
     return 0;
 }
