@@ -189,21 +189,21 @@ static inline const int32_t *fan_corners(const int64_t *start, const int32_t *or
 }
 
 /*
- * mikk_fan_roots(faces, welded, orient, start, order, v_lo, v_hi, largest, root, local)
+ * mikk_fan_roots(faces, welded, orient, start, order, v_lo, v_hi, largest, root)
  *
  * For the fans of welded vertices [v_lo, v_hi): root (3m,) i32 gets each corner's set's smallest
- * corner, local (3m,) i32 (in order's positions) the set root's place in its fan. faces, welded,
+ * corner. faces, welded,
  * start and order as mikk_fan_index has them; orient (m,) i8:
  * +1 / -1 the orientation of an active triangle, 0 for a triangle without edges (degenerate);
  * largest the largest fan (mikk_fan_index's result).
  */
 PyObject *mikk_fan_roots(PyObject *self, PyObject *args)
 {
-    enum { FACES, WELDED, ORIENT, START, ORDER, ROOT, LOCAL, VIEWS };
+    enum { FACES, WELDED, ORIENT, START, ORDER, ROOT, VIEWS };
     Py_buffer view[VIEWS];
     Py_ssize_t v_lo, v_hi, largest;
-    if (!PyArg_ParseTuple(args, "y*y*y*y*y*nnnw*w*", &view[FACES], &view[WELDED], &view[ORIENT], &view[START], &view[ORDER],
-                          &v_lo, &v_hi, &largest, &view[ROOT], &view[LOCAL]))
+    if (!PyArg_ParseTuple(args, "y*y*y*y*y*nnnw*", &view[FACES], &view[WELDED], &view[ORIENT], &view[START], &view[ORDER],
+                          &v_lo, &v_hi, &largest, &view[ROOT]))
         return NULL;
     PyObject *result = NULL;
     int64_t *scratch = NULL;
@@ -215,8 +215,7 @@ PyObject *mikk_fan_roots(PyObject *self, PyObject *args)
         !rc_length(name, &view[WELDED], n, sizeof(int64_t), "welded") ||
         !rc_length(name, &view[START], n + 1, sizeof(int64_t), "start") || !rc_length(name, &view[ORIENT], m, 1, "orient") ||
         !rc_length(name, &view[ORDER], corners, sizeof(int32_t), "order") ||
-        !rc_length(name, &view[ROOT], corners, sizeof(int32_t), "root") ||
-        !rc_length(name, &view[LOCAL], corners, sizeof(int32_t), "local"))
+        !rc_length(name, &view[ROOT], corners, sizeof(int32_t), "root"))
         goto done;
     if (!fan_range_fits(name, n_keys, v_lo, v_hi, largest, corners)) goto done;
     size_t d = (size_t)(largest > 0 ? largest : 1);
@@ -230,7 +229,6 @@ PyObject *mikk_fan_roots(PyObject *self, PyObject *args)
     const int32_t *order = view[ORDER].buf;
     const int8_t *orient = view[ORIENT].buf;
     int32_t *root = view[ROOT].buf;
-    int32_t *local = view[LOCAL].buf;
     int64_t *parent = scratch, *out = scratch + d, *in = scratch + 2 * d, *partner = scratch + 3 * d;
     int bad = 0;
 
@@ -298,7 +296,6 @@ PyObject *mikk_fan_roots(PyObject *self, PyObject *args)
         for (int64_t j = 0; j < size; j++) {
             int64_t r = fan_find(parent, j);
             root[fan[j]] = fan[r];
-            local[begin + j] = (int32_t)r;
         }
     }
     Py_END_ALLOW_THREADS
@@ -650,7 +647,7 @@ static int listed_terms(const double *P, const double *N, const double *T, const
 }
 
 /*
- * mikk_fan_frames(positions, normals, faces, tangent_dir, orient, start, order, local, v_lo, v_hi,
+ * mikk_fan_frames(positions, normals, faces, tangent_dir, orient, start, order, v_lo, v_hi,
  *                 largest, group, frames, zero, vertex_group, flt_min, vanished, wide, atan_table)
  *     -> uniform
  *
@@ -669,14 +666,14 @@ static int listed_terms(const double *P, const double *N, const double *T, const
  */
 PyObject *mikk_fan_frames(PyObject *self, PyObject *args)
 {
-    enum { POSITIONS, NORMALS, FACES, TANGENT_DIR, ORIENT, START, ORDER, LOCAL, GROUP, FRAMES, ZERO, VERTEX_GROUP, ATAN_TABLE, VIEWS };
+    enum { POSITIONS, NORMALS, FACES, TANGENT_DIR, ORIENT, START, ORDER, GROUP, FRAMES, ZERO, VERTEX_GROUP, ATAN_TABLE, VIEWS };
     Py_buffer view[VIEWS];
     Py_ssize_t v_lo, v_hi, largest;
     double flt_min, vanished;
     int wide;
     AtanTable atan_table;
-    if (!PyArg_ParseTuple(args, "y*y*y*y*y*y*y*y*nnnw*w*w*w*ddpy*", &view[POSITIONS], &view[NORMALS], &view[FACES],
-                          &view[TANGENT_DIR], &view[ORIENT], &view[START], &view[ORDER], &view[LOCAL], &v_lo, &v_hi, &largest,
+    if (!PyArg_ParseTuple(args, "y*y*y*y*y*y*y*nnnw*w*w*w*ddpy*", &view[POSITIONS], &view[NORMALS], &view[FACES],
+                          &view[TANGENT_DIR], &view[ORIENT], &view[START], &view[ORDER], &v_lo, &v_hi, &largest,
                           &view[GROUP], &view[FRAMES], &view[ZERO], &view[VERTEX_GROUP], &flt_min, &vanished, &wide,
                           &view[ATAN_TABLE]))
         return NULL;
@@ -694,7 +691,6 @@ PyObject *mikk_fan_frames(PyObject *self, PyObject *args)
         !rc_length(name, &view[FACES], 3 * m, sizeof(int64_t), "faces") ||
         !rc_length(name, &view[TANGENT_DIR], 3 * m, sizeof(double), "tangent_dir") ||
         !rc_length(name, &view[ORIENT], m, 1, "orient") || !rc_length(name, &view[ORDER], corners, sizeof(int32_t), "order") ||
-        !rc_length(name, &view[LOCAL], corners, sizeof(int32_t), "local") ||
         !rc_length(name, &view[GROUP], corners, sizeof(int32_t), "group") ||
         !rc_length(name, &view[FRAMES], 4 * groups, sizeof(double), "frames") ||
         !rc_length(name, &view[VERTEX_GROUP], n, sizeof(int64_t), "vertex_group"))
@@ -702,7 +698,7 @@ PyObject *mikk_fan_frames(PyObject *self, PyObject *args)
     if (!fan_range_fits(name, n_keys, v_lo, v_hi, largest, corners)) goto done;
     size_t d = (size_t)(largest > 0 ? largest : 1), block = d > WEIGHT_BLOCK ? d : WEIGHT_BLOCK;
     sums = PyMem_RawMalloc(9 * d * sizeof(double));
-    last = PyMem_RawMalloc(d * sizeof(int64_t));
+    last = PyMem_RawMalloc(4 * d * sizeof(int64_t));
     block_weight = PyMem_RawMalloc(3 * block * sizeof(double));
     if (sums == NULL || last == NULL || block_weight == NULL) {
         PyErr_NoMemory();
@@ -715,7 +711,9 @@ PyObject *mikk_fan_frames(PyObject *self, PyObject *args)
 #endif
     const double *P = view[POSITIONS].buf, *N = view[NORMALS].buf, *tangent = view[TANGENT_DIR].buf;
     const int64_t *F = view[FACES].buf, *start = view[START].buf;
-    const int32_t *order = view[ORDER].buf, *local = view[LOCAL].buf;
+    const int32_t *order = view[ORDER].buf;
+    /* per fan: each corner's set's root's place, and the (group, place) of the roots met so far */
+    int64_t *place = last + d, *seen = last + 2 * d, *seen_at = last + 3 * d;
     const int8_t *orient = view[ORIENT].buf;
     int32_t *group = view[GROUP].buf;
     double *frames = view[FRAMES].buf;
@@ -747,13 +745,34 @@ PyObject *mikk_fan_frames(PyObject *self, PyObject *args)
                 break;
             }
             const double *term = block_weight + (begin - b_begin); /* x, y, z at 0, block, 2 block */
-            /* sums[9 j + 3 k + axis]: the slot-k sum of the set whose root is the fan's j-th corner */
+            /* sums[9 j + 3 k + axis]: the slot-k sum of the set whose root is the fan's j-th corner.
+             * A set's root is its smallest corner, so its first in the fan (ascending), and sets
+             * are numbered in the order of their roots: a corner whose group is above every group
+             * met before in the fan is a root, the others' root is the one met with their group. */
+            int64_t roots_met = 0;
             for (int64_t j = 0; j < size; j++) {
-                int64_t c = fan[j], r = local[begin + j];
-                if (r < 0 || r > j) { /* c was checked by listed_terms */
+                int64_t c = fan[j], g = group[c], r = -1; /* c was checked by listed_terms */
+                if (g < 0 || g >= groups) {
+                    bad = 3;
+                    break;
+                }
+                if (roots_met == 0 || g > seen[roots_met - 1]) {
+                    seen[roots_met] = g;
+                    seen_at[roots_met++] = r = j;
+                } else {
+                    int64_t lo = 0, hi = roots_met - 1;
+                    while (lo < hi) {
+                        int64_t mid = lo + (hi - lo) / 2;
+                        if (seen[mid] < g) lo = mid + 1;
+                        else hi = mid;
+                    }
+                    if (seen[lo] == g) r = seen_at[lo];
+                }
+                if (r < 0) {
                     bad = 1;
                     break;
                 }
+                place[j] = r;
                 int64_t f = c / 3, k = c % 3;
                 if (r == j) {
                     memset(sums + 9 * j, 0, 9 * sizeof(double));
@@ -768,12 +787,8 @@ PyObject *mikk_fan_frames(PyObject *self, PyObject *args)
             }
             if (bad) break;
             for (int64_t j = 0; j < size; j++) {
-                if (local[begin + j] != j) continue;
-                int64_t c = fan[j], g = group[c];
-                if (g < 0 || g >= groups) {
-                    bad = 3;
-                    break;
-                }
+                if (place[j] != j) continue;
+                int64_t c = fan[j], g = group[c]; /* checked above; -1 is written at roots only, after */
                 const double *p = sums + 9 * j;
                 double s[3];
                 const double *nv;

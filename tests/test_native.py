@@ -339,11 +339,9 @@ def test_fan_kernels_reject_out_of_range_indices():
         mikktspace.fan_frames.compiled(*args[:2], np.array([[0, 1, 7]]), *args[3:])
     # the later passes check the indices they read too (the faces changed after the index)
     largest = native._native.mikk_fan_index(np.array([0, 1, 2]), np.arange(3), start, order)
-    root, local = np.zeros(3, np.int32), np.zeros(3, np.int32)
+    root = np.zeros(3, np.int32)
     with pytest.raises(IndexError, match="outside the welded indices"):
-        native._native.mikk_fan_roots(
-            np.array([0, 1, 7]), np.arange(3), np.ones(1, np.int8), start, order, 0, 3, largest, root, local
-        )
+        native._native.mikk_fan_roots(np.array([0, 1, 7]), np.arange(3), np.ones(1, np.int8), start, order, 0, 3, largest, root)
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])

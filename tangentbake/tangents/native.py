@@ -175,10 +175,9 @@ def mikk_fan_frames(positions, normals, faces, welded, tangent_dir, orientation,
     edges[0], edges[-1] = 0, n
     ranges = list(zip(edges[:-1], edges[1:]))
     group = np.zeros(corners, dtype=np.int32)  # each corner's set's root, then its set's number
-    local = np.zeros(corners, dtype=np.int32)  # the place of each set's root in its fan
 
     def roots(bounds):
-        _native.mikk_fan_roots(faces, welded, orientation, start, order, bounds[0], bounds[1], largest, group, local)
+        _native.mikk_fan_roots(faces, welded, orientation, start, order, bounds[0], bounds[1], largest, group)
 
     parallel_map(roots, ranges, workers)
     groups = _native.mikk_fan_labels(group)
@@ -195,7 +194,6 @@ def mikk_fan_frames(positions, normals, faces, welded, tangent_dir, orientation,
             orientation,
             start,
             order,
-            local,
             bounds[0],
             bounds[1],
             largest,
