@@ -245,6 +245,14 @@ static int bm_range(const BmJob *job, BmDest *d, Py_ssize_t start, Py_ssize_t st
  * exception set where they do not fit. */
 enum { NODES, PAIRS, QUADS, TRIANGLES, INDEX, HIGH_FACES, HIGH_NORMALS, TRIANGLE, WEIGHTS, CORNERS, W, JOB_VIEWS };
 
+/* The format and the targets of those arguments, for PyArg_ParseTuple in a kernel whose locals
+ * are `view`, `leaves`, `pad` and `job`. */
+#define BM_JOB_FORMAT "y*y*y*y*y*ndy*y*y*y*y*ny*ddppd"
+#define BM_JOB_ARGS                                                                                                                \
+    &view[NODES], &view[PAIRS], &view[QUADS], &view[TRIANGLES], &view[INDEX], &leaves, &pad, &view[HIGH_FACES], &view[HIGH_NORMALS], \
+        &view[TRIANGLE], &view[WEIGHTS], &view[CORNERS], &job.columns, &view[W], &job.distance, &job.t_max, &job.cage,               \
+        &job.tangent_space, &job.singular_ratio
+
 static int bm_job(BmJob *job, const char *caller, Py_buffer *view, Py_ssize_t leaves, double pad, int wide)
 {
     Py_ssize_t k = view[TRIANGLE].len / (Py_ssize_t)sizeof(int64_t);
@@ -302,10 +310,7 @@ PyObject *bakemap_shade(PyObject *self, PyObject *args)
     int wide = 1;
     BmJob job;
     (void)self;
-    if (!PyArg_ParseTuple(args, "y*y*y*y*y*ndy*y*y*y*y*ny*ddppdw*w*w*nn|p", &view[NODES], &view[PAIRS], &view[QUADS],
-                          &view[TRIANGLES], &view[INDEX], &leaves, &pad, &view[HIGH_FACES], &view[HIGH_NORMALS], &view[TRIANGLE],
-                          &view[WEIGHTS], &view[CORNERS], &job.columns, &view[W], &job.distance, &job.t_max, &job.cage,
-                          &job.tangent_space, &job.singular_ratio, &view[OUT], &view[HIT], &view[NO_FRAME], &start, &stop, &wide))
+    if (!PyArg_ParseTuple(args, BM_JOB_FORMAT "w*w*w*nn|p", BM_JOB_ARGS, &view[OUT], &view[HIT], &view[NO_FRAME], &start, &stop, &wide))
         return NULL;
     PyObject *result = NULL;
     const char *caller = "_native.bakemap_shade";
@@ -334,11 +339,8 @@ PyObject *bakemap_shade_into(PyObject *self, PyObject *args)
     int wide = 1;
     BmJob job;
     (void)self;
-    if (!PyArg_ParseTuple(args, "y*y*y*y*y*ndy*y*y*y*y*ny*ddppdy*w*w*w*nn|p", &view[NODES], &view[PAIRS], &view[QUADS],
-                          &view[TRIANGLES], &view[INDEX], &leaves, &pad, &view[HIGH_FACES], &view[HIGH_NORMALS], &view[TRIANGLE],
-                          &view[WEIGHTS], &view[CORNERS], &job.columns, &view[W], &job.distance, &job.t_max, &job.cage,
-                          &job.tangent_space, &job.singular_ratio, &view[TEXEL], &view[SUMS], &view[HITS], &view[SAMPLES], &start,
-                          &stop, &wide))
+    if (!PyArg_ParseTuple(args, BM_JOB_FORMAT "y*w*w*w*nn|p", BM_JOB_ARGS, &view[TEXEL], &view[SUMS], &view[HITS], &view[SAMPLES],
+                          &start, &stop, &wide))
         return NULL;
     PyObject *result = NULL;
     const char *caller = "_native.bakemap_shade_into";

@@ -56,6 +56,36 @@ def _columns(corners: np.ndarray, cage: bool) -> None:
         raise ValueError(f"shade: corners must be (m, 3, >= {need}), got {corners.shape}")
 
 
+def _compiled_inputs(bvh, high_faces, high_normals, triangle, weights, corners, w, distance, cage, tangent_space) -> tuple:
+    """The arguments both compiled kernels of tangentbake/_bakemap.c begin with, as they read them,
+    and the number of samples."""
+    _columns(corners, cage)
+    triangle = np.ascontiguousarray(triangle, dtype=np.int64)
+    k = len(triangle)
+    weights = np.ascontiguousarray(weights, dtype=np.float64)
+    if weights.shape != (3, k):
+        raise ValueError(f"shade: weights must be (3, {k}), got {weights.shape}")
+    corners = np.ascontiguousarray(corners, dtype=np.float64)
+    w = np.ascontiguousarray(w, dtype=np.float64)
+    high_faces = np.ascontiguousarray(high_faces, dtype=np.int64)
+    high_normals = np.ascontiguousarray(high_normals, dtype=np.float64)
+    distance = 0.0 if cage else float(distance)
+    tree = (bvh.nodes, bvh.pairs, bvh.quads, bvh.triangles, bvh.index, bvh.leaves, raycast.PAD)
+    rule = (distance, _reach(distance, cage), cage, tangent_space, SINGULAR)
+    return (*tree, high_faces, high_normals, triangle, weights, corners, corners.shape[2], w, *rule), k
+
+
+def _in_blocks(kernel, inputs: tuple, k: int, targets: tuple) -> list:
+    """``kernel`` (a function of tangentbake/_bakemap.c) over blocks of the samples, handed to the
+    threads as raycast.cast's compiled version hands its rays, each call releasing the GIL; every
+    sample is independent, so any thread count gives the same bits. The blocks' results."""
+
+    def run(bounds):
+        return kernel(*inputs, *targets, *bounds, raycast.WIDE)
+
+    return parallel_map(run, raycast._blocks(k, raycast.COMPILED_BLOCK), workers=os.cpu_count())
+
+
 def _shade_compiled(
     bvh: raycast.Bvh,
     high_faces: np.ndarray,
@@ -69,54 +99,12 @@ def _shade_compiled(
     tangent_space: bool,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """shade compiled (tangentbake/_bakemap.c: a sample's whole path in one pass, its ray through
-    the traversal raycast.cast runs): blocks of samples handed to the threads as raycast.cast's
-    compiled version hands its rays, each call releasing the GIL; every sample is independent, so
-    any thread count gives the same bits."""
-    _columns(corners, cage)
-    triangle = np.ascontiguousarray(triangle, dtype=np.int64)
-    k = len(triangle)
-    weights = np.ascontiguousarray(weights, dtype=np.float64)
-    if weights.shape != (3, k):
-        raise ValueError(f"shade: weights must be (3, {k}), got {weights.shape}")
-    corners = np.ascontiguousarray(corners, dtype=np.float64)
-    w = np.ascontiguousarray(w, dtype=np.float64)
-    high_faces = np.ascontiguousarray(high_faces, dtype=np.int64)
-    high_normals = np.ascontiguousarray(high_normals, dtype=np.float64)
+    the traversal raycast.cast runs)."""
+    inputs, k = _compiled_inputs(bvh, high_faces, high_normals, triangle, weights, corners, w, distance, cage, tangent_space)
     out = np.zeros((3, k))
     hit = np.zeros(k, dtype=bool)
     singular = np.zeros(k, dtype=bool)
-    distance = 0.0 if cage else float(distance)
-    native = kernels.native()
-
-    def run(bounds):
-        native.bakemap_shade(
-            bvh.nodes,
-            bvh.pairs,
-            bvh.quads,
-            bvh.triangles,
-            bvh.index,
-            bvh.leaves,
-            raycast.PAD,
-            high_faces,
-            high_normals,
-            triangle,
-            weights,
-            corners,
-            corners.shape[2],
-            w,
-            distance,
-            _reach(distance, cage),
-            cage,
-            tangent_space,
-            SINGULAR,
-            out,
-            hit,
-            singular,
-            *bounds,
-            raycast.WIDE,
-        )
-
-    parallel_map(run, raycast._blocks(k, raycast.COMPILED_BLOCK), workers=os.cpu_count())
+    _in_blocks(kernels.native().bakemap_shade, inputs, k, (out, hit, singular))
     return out, hit, singular
 
 
@@ -203,53 +191,12 @@ def _shade_into_compiled(
 ) -> int:
     """shade_into compiled (tangentbake/_bakemap.c): _shade_compiled's samples, each written
     straight into its texel (texels are distinct, so the threads' blocks never meet)."""
-    _columns(corners, cage)
-    triangle = np.ascontiguousarray(triangle, dtype=np.int64)
-    k = len(triangle)
-    weights = np.ascontiguousarray(weights, dtype=np.float64)
-    if weights.shape != (3, k):
-        raise ValueError(f"shade: weights must be (3, {k}), got {weights.shape}")
+    inputs, k = _compiled_inputs(bvh, high_faces, high_normals, triangle, weights, corners, w, distance, cage, tangent_space)
     texel = np.ascontiguousarray(texel, dtype=np.int64)
     if texel.shape != (k,):
         raise ValueError(f"shade: texel must be ({k},), got {texel.shape}")
     _targets(sums, hits, samples)
-    corners = np.ascontiguousarray(corners, dtype=np.float64)
-    w = np.ascontiguousarray(w, dtype=np.float64)
-    high_faces = np.ascontiguousarray(high_faces, dtype=np.int64)
-    high_normals = np.ascontiguousarray(high_normals, dtype=np.float64)
-    distance = 0.0 if cage else float(distance)
-    native = kernels.native()
-
-    def run(bounds):
-        return native.bakemap_shade_into(
-            bvh.nodes,
-            bvh.pairs,
-            bvh.quads,
-            bvh.triangles,
-            bvh.index,
-            bvh.leaves,
-            raycast.PAD,
-            high_faces,
-            high_normals,
-            triangle,
-            weights,
-            corners,
-            corners.shape[2],
-            w,
-            distance,
-            _reach(distance, cage),
-            cage,
-            tangent_space,
-            SINGULAR,
-            texel,
-            sums,
-            hits,
-            samples,
-            *bounds,
-            raycast.WIDE,
-        )
-
-    return sum(parallel_map(run, raycast._blocks(k, raycast.COMPILED_BLOCK), workers=os.cpu_count()))
+    return sum(_in_blocks(kernels.native().bakemap_shade_into, inputs, k, (texel, sums, hits, samples)))
 
 
 def _targets(sums, hits, samples) -> None:
