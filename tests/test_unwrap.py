@@ -255,6 +255,41 @@ def _tri(*points):
     return np.array(points, dtype=np.float64)
 
 
+def test_orientation_is_exact_on_a_grid_and_off_it():
+    """Near-collinear and exactly collinear triples, on a grid of 2^-30 (settled in float64 by
+    _orientation_on_grid) and off it (the rational fallback): every sign the exact one."""
+    from fractions import Fraction
+
+    from tangentbake.ingest.unwrap import _orientation, _orientation_on_grid
+
+    rng = np.random.default_rng(5)
+    k = 3000
+    p = rng.integers(-(2**23), 2**23, size=(k, 2))
+    d = rng.integers(-(2**11), 2**11, size=(k, 2))
+    r = p + rng.integers(-3, 4, size=k)[:, None] * d + rng.integers(-1, 2, size=(k, 2)) * (rng.random(k) < 0.5)[:, None]
+    grid = [
+        np.ldexp(c.astype(np.float64), -30) for c in (p[:, 0], p[:, 1], p[:, 0] + d[:, 0], p[:, 1] + d[:, 1], r[:, 0], r[:, 1])
+    ]
+    x = rng.random(k)  # off the grid: r on or beside the line through p and q, in float64
+    px, py, qx, qy = rng.random(k), rng.random(k), rng.random(k), rng.random(k)
+    off = [px, py, qx, qy, px + x * (qx - px), py + x * (qy - py)]
+    for coordinates in (grid, off):
+        got = _orientation(*coordinates)
+        want = []
+        for row in zip(*(c.tolist() for c in coordinates)):
+            a, b, c, e, f, g = (Fraction(v) for v in row)
+            exact = (c - a) * (g - b) - (e - b) * (f - a)
+            want.append(float((exact > 0) - (exact < 0)))
+        np.testing.assert_array_equal(got, want)
+    assert (got != 0.0).all()  # off the grid, none exactly on the line
+    grid_signs = _orientation(*grid)
+    assert (grid_signs == 0.0).sum() > k // 10 and (grid_signs != 0.0).sum() > k // 10
+    # On the grid every row is settled without the rational fallback.
+    sign = np.zeros(k)
+    assert not _orientation_on_grid(sign, np.ones(k, dtype=bool), grid).any()
+    np.testing.assert_array_equal(sign, grid_signs)
+
+
 def test_overlapping_pairs_is_exact_on_touching_and_overlapping_triangles():
     from tangentbake.ingest.unwrap import overlapping_pairs
 
@@ -374,7 +409,7 @@ def test_one_and_two_workers_give_the_same_atlas():
 def _reference_planar_partition(points, faces, limit):
     """partition(planar=True) by its definition, one part at a time: a part stops splitting
     where it has at most ``limit`` triangles or its projection passes _near_planar alone."""
-    from tangentbake.ingest.unwrap import _near_planar, _unit_normals, cross_rows
+    from tangentbake.ingest.unwrap import PLANAR_MAX_TRIANGLES, _near_planar, _unit_normals, cross_rows
 
     p = points.astype(np.float64)
     weighted = cross_rows(p, faces)
@@ -384,7 +419,9 @@ def _reference_planar_partition(points, faces, limit):
     while pending:
         members = np.sort(pending.pop())
         zero = np.zeros(len(members), dtype=np.int64)
-        flat = bool(_near_planar(normals[members], areas[members], weighted[members], zero, 1)[0])
+        flat = len(members) <= PLANAR_MAX_TRIANGLES and bool(
+            _near_planar(normals[members], areas[members], weighted[members], zero, 1)[0]
+        )
         if len(members) <= limit or flat:
             finished.append((members, flat))
             continue
@@ -414,6 +451,25 @@ def test_planar_partition_is_its_definition(limit):
         np.testing.assert_array_equal(got, want)
         np.testing.assert_array_equal(planar, want_planar)
         seen.append(planar)
+        # The groups of 4 * limit on the way: the plain partition's, except inside a near-planar
+        # part that stopped above that size (which is one group).
+        again, again_planar, group = partition(points, faces, limit, planar=True, group_limit=4 * limit)
+        np.testing.assert_array_equal(again, got)
+        np.testing.assert_array_equal(again_planar, planar)
+        plain = partition(points, faces, 4 * limit)
+        big = np.bincount(got)[got] > 4 * limit
+        assert not big.any() or planar[got[big]].all()
+        for labels in (group, plain):
+            inside = labels[~big]
+            first = np.full(int(labels.max()) + 1, len(labels))
+            np.minimum.at(first, inside, np.flatnonzero(~big))
+            seen_first = np.unique(inside)
+            assert np.array_equal(np.argsort(first[seen_first], kind="stable"), np.arange(len(seen_first)))
+        np.testing.assert_array_equal(
+            np.unique(group[~big], return_inverse=True)[1], np.unique(plain[~big], return_inverse=True)[1]
+        )
+        for part in np.unique(got[big]):  # each big near-planar part is one group of its own
+            assert len(np.unique(group[got == part])) == 1 and not np.isin(group[got == part], group[got != part]).any()
     assert np.concatenate(seen).any() and not np.concatenate(seen).all()
 
 
@@ -460,7 +516,7 @@ def test_a_projection_that_folds_over_itself_is_cut_apart():
     flat = 0.5 * (d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0])
     assert (flat > 0.0).all()  # every triangle keeps its winding (none mirrored)
     _, areas = _unit_normals(cross_rows(points, faces))
-    assert abs(flat.sum() / areas.sum() - 1.0) < 1e-12
+    assert abs(flat.sum() / areas.sum() - 1.0) < 1e-6  # rounded to a grid of 2^-24 of the layout
     assert len(vertex_map) > n  # something was cut
 
 

@@ -45,7 +45,9 @@ def atlas_resolution(triangles: int) -> int:
     return 2 * _RESOLUTION if triangles <= 600_000 else 4 * _RESOLUTION
 
 
-def partition(points: np.ndarray, faces: np.ndarray, limit: int | None = None, planar: bool = False):
+def partition(
+    points: np.ndarray, faces: np.ndarray, limit: int | None = None, planar: bool = False, group_limit: int | None = None
+):
     """(m,) int64 partition number of each triangle: recursive median splits of the centroids
     along the longest axis of each part's bounding box, until a part has at most ``limit``
     triangles (default :data:`PART_TRIANGLES`); a part of n triangles splits into the n // 2 with
@@ -57,9 +59,12 @@ def partition(points: np.ndarray, faces: np.ndarray, limit: int | None = None, p
     part's triangles in axis order. The ranks are unique, so the result is the same on every
     machine whatever sort numpy dispatches.
 
-    With ``planar``, a part of any size also stops splitting where its projection onto the plane
+    With ``planar``, a part of at most :data:`PLANAR_MAX_TRIANGLES` also stops splitting where its projection onto the plane
     of its mean normal is a chart good enough (:func:`_near_planar`), and the answer is (part,
-    planar: (parts,) bool, whether each part is such a chart)."""
+    planar: (parts,) bool, whether each part is such a chart); with ``group_limit`` too, (part,
+    planar, group): the part of at most ``group_limit`` triangles each triangle was in on the way
+    (the partition of ``partition(points, faces, group_limit)``), or the near-planar part it
+    stopped in above that size, numbered by first triangle."""
     limit = PART_TRIANGLES if limit is None else limit
     m = len(faces)
     p = np.asarray(points, dtype=np.float64)
@@ -69,7 +74,9 @@ def partition(points: np.ndarray, faces: np.ndarray, limit: int | None = None, p
     if m <= limit and not planar:
         return np.zeros(m, dtype=np.int64)
     if m <= limit:
-        return np.zeros(m, dtype=np.int64), _near_planar(normals, areas, weighted, np.zeros(m, dtype=np.int64), 1)
+        zero = np.zeros(m, dtype=np.int64)
+        flat = _near_planar(normals, areas, weighted, zero, 1)
+        return (zero, flat) if group_limit is None else (zero, flat, zero.copy())
     centroids = (p[faces[:, 0]] + p[faces[:, 1]] + p[faces[:, 2]]) / 3.0
     columns = [np.ascontiguousarray(centroids[:, axis]) for axis in range(3)]
     by_axis = [np.argsort(column, kind="stable") for column in columns]
@@ -78,15 +85,24 @@ def partition(points: np.ndarray, faces: np.ndarray, limit: int | None = None, p
     final = np.zeros(m, dtype=np.int64)
     finished, parts = 0, 1
     flags = []
+    if group_limit is not None:
+        group = np.zeros(m, dtype=np.int64)
+        in_group = np.zeros(m, dtype=bool)
+        group_count = 0
     while True:
         size = np.bincount(label[~done], minlength=parts)
         small = size <= limit
         if planar:
-            live = ~done
+            live = ~done & (size <= PLANAR_MAX_TRIANGLES)[label]
             flat = _near_planar(normals[live], areas[live], weighted[live], label[live], parts)
             small |= flat
             flags.append(flat[small])
         newly = ~done & small[label]
+        if group_limit is not None:
+            reach = ~done & ~in_group & (small | (size <= group_limit))[label]
+            group[reach] = group_count + label[reach]
+            in_group |= reach
+            group_count += parts
         final[newly] = (np.cumsum(small) - 1 + finished)[label[newly]]
         finished += int(small.sum())
         done |= newly
@@ -124,7 +140,13 @@ def partition(points: np.ndarray, faces: np.ndarray, limit: int | None = None, p
         return number[final]
     flat = np.zeros(finished, dtype=bool)
     flat[number] = np.concatenate(flags)
-    return number[final], flat
+    if group_limit is None:
+        return number[final], flat
+    first = np.full(group_count, m, dtype=np.int64)
+    np.minimum.at(first, group, np.arange(m, dtype=np.int64))
+    rank = np.zeros(group_count, dtype=np.int64)
+    rank[np.argsort(first)] = np.arange(group_count, dtype=np.int64)  # the groups used first: no two first triangles equal
+    return number[final], flat, rank[group]
 
 
 def cross_rows(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -157,13 +179,14 @@ def _mean_normals(weighted: np.ndarray, label: np.ndarray, parts: int) -> np.nda
 # PLANAR_LOG_STRETCH (exp: 1.062; the atlas, mixed with xatlas charts, stays under 1.05) (docs/unwrap.md, "Projected charts").
 PLANAR_COS = 0.25
 PLANAR_LOG_STRETCH = 0.06
+# Parts larger than this are not tried (split further): on curved meshes they are never
+# near-planar, and testing every depth cost half the partition's time at 1M triangles.
+PLANAR_MAX_TRIANGLES = 16_000
 
 
 def _near_planar(normals: np.ndarray, areas: np.ndarray, weighted: np.ndarray, label: np.ndarray, parts: int) -> np.ndarray:
     """(parts,) bool: the part's projection onto the plane of its mean normal is a chart within
-    :data:`PLANAR_COS` and :data:`PLANAR_LOG_STRETCH`."""
-    from .. import fpmath
-
+    :data:`PLANAR_COS` and :data:`PLANAR_LOG_STRETCH` (a part with no triangle given is not)."""
     mean = _mean_normals(weighted, label, parts)
     cosine = dot(normals, mean[label])
     lowest = np.full(parts, np.inf)
@@ -172,7 +195,9 @@ def _near_planar(normals: np.ndarray, areas: np.ndarray, weighted: np.ndarray, l
     projected = np.bincount(label, weights=areas * cosine, minlength=parts)
     with np.errstate(invalid="ignore", divide="ignore"):
         ratio = np.maximum(cosine, PLANAR_COS) * (total / projected)[label]
-        spread = np.bincount(label, weights=areas * np.abs(fpmath.log(ratio)), minlength=parts) / total
+        # |r - 1/r| / 2 = |sinh(log r)| >= |log r|: a bound on the stretch without a logarithm
+        # (a tenth of the partition's time at 1M triangles), tight near r = 1.
+        spread = np.bincount(label, weights=areas * np.abs(ratio - 1.0 / ratio), minlength=parts) / (2.0 * total)
     return (lowest >= PLANAR_COS) & (spread <= PLANAR_LOG_STRETCH) & (total > 0.0)
 
 
@@ -188,11 +213,10 @@ def _pieces(points: np.ndarray, faces: np.ndarray):
     partition made more, smaller charts and cost utilization, 0.50 -> 0.46 on the bunny).
     xatlas's pieces come first (in partition order), then the ``projected`` ones (in part
     order)."""
-    leaf, flat = partition(points, faces, PLANAR_TRIANGLES, planar=True)
+    leaf, flat, group = partition(points, faces, PLANAR_TRIANGLES, planar=True, group_limit=PART_TRIANGLES)
     on_plane = flat[leaf]
     rest = np.zeros(len(faces), dtype=np.int64)
     if not on_plane.all():
-        group = partition(points, faces, PART_TRIANGLES)
         mixed = np.zeros(int(group.max()) + 1, dtype=bool)
         mixed[group[~on_plane]] = True
         on_plane &= ~mixed[group]
@@ -263,6 +287,10 @@ def project_charts(points: np.ndarray, keys: np.ndarray, faces: np.ndarray, n: i
     row_y = np.cumsum(row_height) - row_height
     shift = np.stack([start - start[row_first][row], row_y[row]], axis=1) - low
     uvs += shift[vertex_piece]
+    # Rounded to a grid of 2^24 steps over the layout (finer than the float32 the pack takes), on
+    # which the overlap screen's orientations are exact in float64 (_orientation_on_grid).
+    step = float(np.ldexp(1.0, int(np.frexp(float(np.max(uvs)) + 1e-300)[1]) - 24))
+    uvs = np.round(uvs / step) * step
     uvs, faces, copied, _ = separate_overlaps(uvs, faces, face_piece)
     return np.concatenate([vertex, vertex[copied]]), faces, uvs
 
@@ -802,6 +830,8 @@ def _orientation(px, py, qx, qy, rx, ry) -> np.ndarray:
     if unsure.any():
         unsure &= ~(((rx == px) & (ry == py)) | ((rx == qx) & (ry == qy)))
         if unsure.any():
+            unsure = _orientation_on_grid(sign, unsure, (px, py, qx, qy, rx, ry))
+        if unsure.any():
             from fractions import Fraction
 
             for k in np.flatnonzero(unsure).tolist():
@@ -809,6 +839,37 @@ def _orientation(px, py, qx, qy, rx, ry) -> np.ndarray:
                 exact = (c - a) * (f - b) - (d - b) * (e - a)
                 sign[k] = float((exact > 0) - (exact < 0))
     return sign
+
+
+# Bits a coordinate may span above its row's lowest set bit for the float64 determinant to be exact.
+_GRID_BITS = 25
+
+
+def _orientation_on_grid(sign: np.ndarray, unsure: np.ndarray, coordinates) -> np.ndarray:
+    """Settle the ``unsure`` orientations whose six coordinates are integers below 2^25 times
+    one power of two (the lowest set bit of any of them): there the differences (below 2^26),
+    the products (below 2^52) and their difference are exact in float64, so is its sign.
+    Projected charts are rounded to such a grid (:func:`project_charts`), and on a mesh of
+    subdivided triangles (exactly collinear midpoints) these were the orientations the
+    rational fallback took one by one. Writes ``sign``; returns those still unsure."""
+    rows = np.flatnonzero(unsure)
+    values = np.stack([np.asarray(c, dtype=np.float64)[rows] for c in coordinates])  # (6, k)
+    mantissa, exponent = np.frexp(values)  # value = mantissa * 2^exponent, 0.5 <= |mantissa| < 1
+    whole = np.abs(mantissa * 2.0**53).astype(np.int64)
+    lowest = whole & -whole  # the lowest set bit of each mantissa (0 for a zero)
+    nonzero = whole != 0
+    low_bit = np.where(nonzero, exponent - 53 + np.frexp(lowest.astype(np.float64))[1] - 1, np.iinfo(np.int32).max)
+    high_bit = np.where(nonzero, exponent, np.iinfo(np.int32).min)
+    low, high = low_bit.min(axis=0), high_bit.max(axis=0)
+    fits = (high - low <= _GRID_BITS) | ~nonzero.any(axis=0)
+    low = np.where(nonzero.any(axis=0), low, 0)
+    scaled = np.ldexp(values, -low[None, :])
+    px, py, qx, qy, rx, ry = scaled
+    det = (qx - px) * (ry - py) - (qy - py) * (rx - px)
+    sign[rows[fits]] = np.sign(det[fits])
+    still = np.zeros_like(unsure)
+    still[rows[~fits]] = True
+    return still
 
 
 def _box_pairs(x: np.ndarray, y: np.ndarray, closed: bool):
