@@ -274,7 +274,9 @@ def rasterize(
     if stats is None:
         stats = Rasterization(width, height)
     unclaimed = len(uv_triangles)
-    owner = np.full(width * height, unclaimed, dtype=np.int64)
+    if unclaimed >= 2**31 - 1:
+        raise ValueError(f"rasterize: {unclaimed} triangles, more than the owner array numbers (2^31 - 2)")
+    owner = np.full(width * height, unclaimed, dtype=np.int32)  # the claiming triangle, or unclaimed
     for pair in _spans(uv_triangles, width, height, stats, attributes, pairs, True):
         yield from _texels(pair, owner, unclaimed, width, texels, stats)
 

@@ -347,7 +347,7 @@ def test_the_compiled_texels_refuse_spans_outside_the_map():
 
     native = kernels.native()
     one = np.zeros(1, dtype=np.int64)
-    owner = np.full(16, 5, dtype=np.int64)
+    owner = np.full(16, 5, dtype=np.int32)
     out = np.zeros(8, dtype=np.int64)
     values = np.zeros((1, 8))
     first = np.zeros((1, 1))
@@ -356,6 +356,14 @@ def test_the_compiled_texels_refuse_spans_outside_the_map():
             native.uvraster_texels(
                 one, np.array([count]), np.array([base]), one, first, first, owner, 5, 4, 0, 1, out, out.copy(), values
             )
+    for triangle in (-1, 5):  # a span's triangle outside the ones the owner array numbers
+        with pytest.raises(ValueError, match="do not fit"):
+            native.uvraster_texels(
+                one, np.array([2]), one, np.array([triangle]), first, first, owner, 5, 4, 0, 1, out, out.copy(), values
+            )
+    with pytest.raises(ValueError, match="more than the int32 owner array numbers"):
+        native.uvraster_texels(one, np.array([2]), one, one, first, first, owner, 2**31, 4, 0, 1, out, out.copy(), values)
+    assert (owner == 5).all()  # nothing claimed by a refused call
     with pytest.raises(ValueError, match="do not fit"):  # more texels than the output holds
         native.uvraster_texels(
             one, np.array([4]), one, one, first, first, owner, 5, 4, 0, 1, out[:3], out[:3].copy(), values[:, :3]

@@ -34,8 +34,8 @@ from ..io import progress
 from .options import MISS_WARNING, OUTPUT_FORMATS, OVERLAP_LIMIT, BakeMapOptions, parse_distance
 
 UV_MATCH = 1e-5  # corner UVs of a cage may differ from LOW's by this much (float32 storage, OBJ text)
-ENCODE_BLOCK = 1 << 20  # texels per block of the encoding (threads, bounded temporaries)
-BATCH = 1 << 19  # samples per ray-casting batch (bounded memory whatever the map's size; two in flight)
+ENCODE_BLOCK = 1 << 18  # texels per block of the encoding (threads, bounded temporaries)
+BATCH = 1 << 18  # samples per ray-casting batch (bounded memory whatever the map's size; two in flight)
 # zlib level 2 (with io/png.py's Up filter): a 4096^2 map in 0.6 s and 3.3 MB, against 2.8 s and
 # 2.0 MB with libpng's defaults (level 6, adaptive filters); measured on a baked map (docs/bake-map.md)
 PNG_LEVEL = 2
