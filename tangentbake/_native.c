@@ -39,6 +39,7 @@ static PyMethodDef methods[] = {
     /* _validate.c */
     {"green_blocks", green_blocks, METH_VARARGS, "Cross derivatives of the slopes per 2x2 block (the green check)."},
     {"green_down", green_down, METH_VARARGS, "One renormalized box-filtered mip of normal planes (the green check)."},
+    {"green_codes", green_codes, METH_VARARGS, "green_blocks and green_down straight from 8-bit texel codes (the green check)."},
     {"kth_magnitude", kth_magnitude, METH_VARARGS, "The k-th smallest magnitude of the selected values (radix selection)."},
     {"green_sums", green_sums, METH_VARARGS, "Exact sums of clipped block products per tile and island (the green check)."},
     {"decode_codes", decode_codes, METH_VARARGS, "Normal planes of 8-bit texel codes through per-channel tables (the green check)."},

@@ -3,7 +3,8 @@
  * names their numpy twins):
  * - the green-convention check (validate/green.py): green_blocks, the cross derivatives of the
  *   slopes per 2x2 block; green_down, one renormalized mip; kth_magnitude, the clip limits; and
- *   green_sums, the exact sums of the clipped block products;
+ *   green_sums, the exact sums of the clipped block products; green_codes, green_blocks and
+ *   green_down straight from 8-bit codes;
  * - the normal-map codes (validate/normalmap.py): decode_codes, the normal planes of 8-bit codes;
  *   pack_codes and code_histogram, the codes' integer keys and their texel counts.
  *
@@ -20,6 +21,15 @@
 #include "_native.h"
 
 /* The green-convention check. */
+
+/* The bits of |v|: non-negative doubles order like their bit patterns. */
+static uint64_t magnitude_bits(double v)
+{
+    uint64_t bits;
+    double m = fabs(v);
+    memcpy(&bits, &m, sizeof bits);
+    return bits;
+}
 
 /*
  * green_blocks(nx, ny, nz, valid, rows, width, min_z, a, b, block_ok): texel planes (rows, width)
@@ -100,6 +110,144 @@ done:
 }
 
 /*
+ * green_codes(raw, rows, width, stride, tables, valid, min_z, a, b, block_ok, down_rows, out_x,
+ *             out_y, out_z, out_ok, top_a, top_b): green_blocks and green_down of the planes of
+ * 8-bit codes without the planes (green.code_blocks, the twin of decode_planes then block_terms
+ * then box_down): texel (i, j) is x = tables[raw[i, j, 0], 0], y = tables[raw[i, j, 1], 1],
+ * z = tables[raw[i, j, 2], 2], from raw (rows, width, stride) u8 and tables (256, 3) f64; it is
+ * valid where valid (rows, width) u8 is set (every texel when valid is empty) and z != 0. The
+ * blocks go into a, b, block_ok (rows - 1, width - 1); the first down_rows rows (even) are box
+ * filtered into out_* (down_rows / 2, width / 2), none when down_rows is 0. Unless top_a and
+ * top_b are empty, the counts of the top 16 bits of |a| and |b| of the usable blocks are added
+ * into them (65536 i64 each: bands.top_counts).
+ *
+ * The per-code values (x * x, 1 / z) are the ones the planes' expressions compute texel by
+ * texel, looked up instead: the same bits.
+ */
+PyObject *green_codes(PyObject *self, PyObject *args)
+{
+    enum { RAW, TABLES, VALID, TERM_A, TERM_B, BLOCK_OK, OUT_X, OUT_Y, OUT_Z, OUT_OK, TOP_A, TOP_B, VIEWS };
+    Py_buffer view[VIEWS];
+    Py_ssize_t rows, width, stride, down_rows;
+    double min_z;
+    if (!PyArg_ParseTuple(args, "y*nnny*y*dw*w*w*nw*w*w*w*w*w*", &view[RAW], &rows, &width, &stride, &view[TABLES], &view[VALID],
+                          &min_z, &view[TERM_A], &view[TERM_B], &view[BLOCK_OK], &down_rows, &view[OUT_X], &view[OUT_Y],
+                          &view[OUT_Z], &view[OUT_OK], &view[TOP_A], &view[TOP_B]))
+        return NULL;
+    PyObject *result = NULL;
+    double *scratch = NULL;
+    Py_ssize_t br = rows > 1 ? rows - 1 : 0, bw = width > 1 ? width - 1 : 0;
+    Py_ssize_t nh = down_rows / 2, nw = width / 2;
+    int counted = view[TOP_A].len > 0 || view[TOP_B].len > 0;
+    if (rows < 0 || width < 0 || stride < 3 || down_rows < 0 || down_rows % 2 || down_rows > rows) {
+        PyErr_SetString(PyExc_ValueError, "_native: green_codes needs 3 <= stride and an even down_rows <= rows");
+        goto done;
+    }
+    if (!check_length(&view[RAW], rows * width * stride, 1, "raw") || !check_length(&view[TABLES], 256 * 3, sizeof(double), "tables") ||
+        (view[VALID].len && !check_length(&view[VALID], rows * width, 1, "valid")) ||
+        !check_length(&view[TERM_A], br * bw, sizeof(double), "a") || !check_length(&view[TERM_B], br * bw, sizeof(double), "b") ||
+        !check_length(&view[BLOCK_OK], br * bw, 1, "block_ok") || !check_length(&view[OUT_X], nh * nw, sizeof(double), "out_x") ||
+        !check_length(&view[OUT_Y], nh * nw, sizeof(double), "out_y") ||
+        !check_length(&view[OUT_Z], nh * nw, sizeof(double), "out_z") || !check_length(&view[OUT_OK], nh * nw, 1, "out_ok") ||
+        (counted && (!check_length(&view[TOP_A], 65536, sizeof(int64_t), "top_a") ||
+                     !check_length(&view[TOP_B], 65536, sizeof(int64_t), "top_b"))))
+        goto done;
+    scratch = malloc((size_t)(width > 0 ? width : 1) * (4 * sizeof(double) + 2));
+    if (!scratch) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    const uint8_t *raw = view[RAW].buf, *V = view[VALID].len ? view[VALID].buf : NULL;
+    const double *tables = view[TABLES].buf;
+    double *A = view[TERM_A].buf, *B = view[TERM_B].buf;
+    uint8_t *O = view[BLOCK_OK].buf;
+    double *out[3] = {view[OUT_X].buf, view[OUT_Y].buf, view[OUT_Z].buf};
+    uint8_t *out_ok = view[OUT_OK].buf;
+    int64_t *top_a = counted ? view[TOP_A].buf : NULL, *top_b = counted ? view[TOP_B].buf : NULL;
+
+    Py_BEGIN_ALLOW_THREADS
+    /* per code: the component (t), its square (sq), 1 / z (inv) and whether z != 0 (nonzero) */
+    double t[3][256], sq[3][256], inv[256];
+    uint8_t nonzero[256];
+    for (int code = 0; code < 256; code++) {
+        for (int k = 0; k < 3; k++) {
+            t[k][code] = tables[3 * code + k];
+            sq[k][code] = t[k][code] * t[k][code];
+        }
+        inv[code] = 1.0 / t[2][code];
+        nonzero[code] = t[2][code] != 0.0;
+    }
+    double *gx[2] = {scratch, scratch + width}, *gr[2] = {scratch + 2 * width, scratch + 3 * width};
+    uint8_t *ok[2] = {(uint8_t *)(scratch + 4 * width), (uint8_t *)(scratch + 4 * width) + width};
+    for (Py_ssize_t r = 0; r < rows; r++) {
+        /* slope_row on the looked-up planes: gx = -(x (1 / z)), gr = y (1 / z) where usable */
+        int now = r & 1;
+        const uint8_t *texel = raw + r * width * stride;
+        const uint8_t *v = V ? V + r * width : NULL;
+        double *sx = gx[now], *sr = gr[now];
+        uint8_t *so = ok[now];
+        for (Py_ssize_t c = 0; c < width; c++, texel += stride) {
+            uint8_t cx = texel[0], cy = texel[1], cz = texel[2];
+            double length = sq[0][cx] + sq[1][cy];
+            length += sq[2][cz];
+            length = sqrt(length);
+            int usable = (!v || v[c]) && nonzero[cz] && t[2][cz] > min_z * length;
+            double inverse = usable ? inv[cz] : 0.0;
+            sx[c] = -(t[0][cx] * inverse);
+            sr[c] = t[1][cy] * inverse;
+            so[c] = (uint8_t)usable;
+        }
+        if (r == 0) continue;
+        int up = now ^ 1;
+        double *a = A + (r - 1) * bw, *b = B + (r - 1) * bw;
+        uint8_t *o = O + (r - 1) * bw;
+        const double *x0 = gx[up], *x1 = gx[now], *y0 = gr[up], *y1 = gr[now];
+        const uint8_t *k0 = ok[up], *k1 = ok[now];
+        for (Py_ssize_t c = 0; c < bw; c++) {
+            a[c] = 0.5 * ((x1[c] - x0[c]) + (x1[c + 1] - x0[c + 1]));
+            b[c] = 0.5 * ((y0[c + 1] - y0[c]) + (y1[c + 1] - y1[c]));
+            o[c] = (uint8_t)(k1[c + 1] & k0[c] & k1[c] & k0[c + 1]);
+        }
+        if (counted)
+            for (Py_ssize_t c = 0; c < bw; c++)
+                if (o[c]) top_a[magnitude_bits(a[c]) >> 48]++, top_b[magnitude_bits(b[c]) >> 48]++;
+    }
+    /* green_down on the looked-up planes */
+    for (Py_ssize_t i = 0; i < nh; i++) {
+        const uint8_t *top = raw + 2 * i * width * stride, *bottom = top + width * stride;
+        const uint8_t *vt = V ? V + 2 * i * width : NULL, *vb = V ? vt + width : NULL;
+        for (Py_ssize_t j = 0; j < nw; j++) {
+            const uint8_t *p[4] = {top + 2 * j * stride, bottom + 2 * j * stride, top + (2 * j + 1) * stride,
+                                   bottom + (2 * j + 1) * stride}; /* the order green_down adds them in */
+            uint8_t use[4] = {!vt || vt[2 * j], !vb || vb[2 * j], !vt || vt[2 * j + 1], !vb || vb[2 * j + 1]};
+            for (int q = 0; q < 4; q++) use[q] = use[q] && nonzero[p[q][2]];
+            double s[3];
+            for (int k = 0; k < 3; k++) {
+                const double *c = t[k];
+                s[k] = (((use[0] ? c[p[0][k]] : 0.0) + (use[1] ? c[p[1][k]] : 0.0)) + (use[2] ? c[p[2][k]] : 0.0)) +
+                       (use[3] ? c[p[3][k]] : 0.0);
+            }
+            double length = s[0] * s[0] + s[1] * s[1];
+            length += s[2] * s[2];
+            length = sqrt(length);
+            int good = use[0] && use[1] && use[2] && use[3] && length > 0.0;
+            double divisor = good ? length : 1.0;
+            Py_ssize_t o = i * nw + j;
+            for (int k = 0; k < 3; k++) out[k][o] = s[k] / divisor;
+            out_ok[o] = (uint8_t)good;
+        }
+    }
+    Py_END_ALLOW_THREADS
+
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    free(scratch);
+    release_views(view, VIEWS);
+    return result;
+}
+
+/*
  * green_down(nx, ny, nz, valid, rows, width, out_x, out_y, out_z, out_ok): one mip down, the box
  * filter of the valid texels of (rows, width) planes (rows even; an odd last column is left out)
  * renormalized, into (rows / 2, width / 2) planes; out_ok where all four sources are valid and
@@ -164,14 +312,13 @@ done:
  * selection: counts of the top 16 bits, then of the next 16 within the bin holding k, then the
  * few values left are sorted. Three passes, no copy of the values. Raises unless 0 <= k < the
  * number of ok values.
+ *
+ * kth_magnitude(values, ok, k, top): the same, given top (65536 i64), the counts of the top 16
+ * bits that a pass computing the values made (green_codes): the first pass is skipped, and the
+ * values of k's bin are copied in one pass and narrowed in the copy (at most 2^23 of them; more
+ * are narrowed over the values, as without top). Raises when k's bin does not hold the number
+ * of values its count says.
  */
-static uint64_t magnitude_bits(double v)
-{
-    uint64_t bits;
-    double m = fabs(v);
-    memcpy(&bits, &m, sizeof bits);
-    return bits;
-}
 
 static int bits_order(const void *x, const void *y)
 {
@@ -189,16 +336,19 @@ static Py_ssize_t bin_of(const int64_t *counts, int64_t *k)
 
 PyObject *kth_magnitude(PyObject *self, PyObject *args)
 {
-    enum { VALUES, VALUE_OK, VIEWS };
+    enum { VALUES, VALUE_OK, TOP, VIEWS };
     Py_buffer view[VIEWS];
     long long k_in;
-    if (!PyArg_ParseTuple(args, "y*y*L", &view[VALUES], &view[VALUE_OK], &k_in))
+    view[TOP].buf = NULL, view[TOP].obj = NULL, view[TOP].len = 0;
+    if (!PyArg_ParseTuple(args, "y*y*L|y*", &view[VALUES], &view[VALUE_OK], &k_in, &view[TOP]))
         return NULL;
     PyObject *result = NULL;
     int64_t *counts = NULL;
-    uint64_t *rest = NULL;
+    uint64_t *rest = NULL, *copied = NULL;
     Py_ssize_t n = view[VALUES].len / (Py_ssize_t)sizeof(double);
-    if (!check_length(&view[VALUES], n, sizeof(double), "values") || !check_length(&view[VALUE_OK], n, 1, "ok"))
+    int given = view[TOP].obj != NULL;
+    if (!check_length(&view[VALUES], n, sizeof(double), "values") || !check_length(&view[VALUE_OK], n, 1, "ok") ||
+        (given && !check_length(&view[TOP], 65536, sizeof(int64_t), "top")))
         goto done;
     counts = calloc(65536, sizeof(int64_t));
     if (!counts) {
@@ -212,12 +362,47 @@ PyObject *kth_magnitude(PyObject *self, PyObject *args)
     int failed = 0;
 
     Py_BEGIN_ALLOW_THREADS
-    for (Py_ssize_t i = 0; i < n; i++)
-        if (OK[i]) counts[magnitude_bits(V[i]) >> 48]++, total++;
+    if (given) {
+        memcpy(counts, view[TOP].buf, 65536 * sizeof(int64_t));
+        for (int bin = 0; bin < 65536; bin++) total += counts[bin];
+    } else
+        for (Py_ssize_t i = 0; i < n; i++)
+            if (OK[i]) counts[magnitude_bits(V[i]) >> 48]++, total++;
     if (k < 0 || k >= total)
         failed = 1;
-    else {
-        top = (uint64_t)bin_of(counts, &k);
+    else if (given && counts[top = (uint64_t)bin_of(counts, &k)] <= ((int64_t)1 << 23)) {
+        /* one pass copies k's bin; the next 16 bits and the rest are narrowed in the copy */
+        int64_t size = counts[top], got = 0;
+        copied = malloc((size_t)(size ? size : 1) * sizeof(uint64_t));
+        if (!copied)
+            failed = 2;
+        else {
+            for (Py_ssize_t i = 0; i < n && got <= size; i++) {
+                if (!OK[i]) continue;
+                uint64_t bits = magnitude_bits(V[i]);
+                if (bits >> 48 == top) {
+                    if (got == size) {
+                        got++;
+                        break;
+                    }
+                    copied[got++] = bits;
+                }
+            }
+            if (got != size)
+                failed = 3;
+            else {
+                memset(counts, 0, 65536 * sizeof(int64_t));
+                for (int64_t i = 0; i < size; i++) counts[(copied[i] >> 32) & 0xffff]++;
+                middle = (uint64_t)bin_of(counts, &k);
+                uint64_t prefix = (top << 16) | middle;
+                for (int64_t i = 0; i < size; i++)
+                    if (copied[i] >> 32 == prefix) copied[kept++] = copied[i];
+                qsort(copied, (size_t)kept, sizeof(uint64_t), bits_order);
+                found = copied[k];
+            }
+        }
+    } else {
+        if (!given) top = (uint64_t)bin_of(counts, &k);
         memset(counts, 0, 65536 * sizeof(int64_t));
         for (Py_ssize_t i = 0; i < n; i++) {
             if (!OK[i]) continue;
@@ -246,6 +431,8 @@ PyObject *kth_magnitude(PyObject *self, PyObject *args)
         PyErr_Format(PyExc_IndexError, "_native: k = %lld outside [0, %lld)", k_in, (long long)total);
     else if (failed == 2)
         PyErr_NoMemory();
+    else if (failed == 3)
+        PyErr_SetString(PyExc_ValueError, "_native: kth_magnitude's top counts are not those of the values");
     else {
         double value;
         memcpy(&value, &found, sizeof value);
@@ -254,7 +441,8 @@ PyObject *kth_magnitude(PyObject *self, PyObject *args)
 done:
     free(counts);
     free(rest);
-    release_views(view, VIEWS);
+    free(copied);
+    release_views(view, given ? VIEWS : VIEWS - 1);
     return result;
 }
 

@@ -403,7 +403,9 @@ TWINS = {
     "tangentbake.tangents.mikktspace.fan_frames": mikktspace.fan_frames,
     "tangentbake.validate.green.block_terms": G.block_terms,
     "tangentbake.validate.green.box_down": G.box_down,
+    "tangentbake.validate.green.code_blocks": G.code_blocks,
     "tangentbake.validate.green.kth_magnitude": G.kth_magnitude,
+    "tangentbake.validate.green.clip_limits": G.clip_limits,
     "tangentbake.validate.green.clipped_sums": G.clipped_sums,
     "tangentbake.validate.normalmap.decode_planes": N.decode_planes,
     "tangentbake.validate.normalmap.pack_codes": N.pack_codes,
@@ -530,6 +532,49 @@ def test_green_block_kernels_identical(rows, width):
         np.testing.assert_array_equal(blocks[0][2], G.cross_derivatives(gx, gr, ok)[2])
 
 
+@pytest.mark.parametrize("rows, width", [(2, 2), (3, 5), (17, 33), (64, 129), (1, 7), (0, 4), (9, 1), (8, 2)])
+def test_green_code_blocks_identical_to_the_planes_kernels(rows, width):
+    """code_blocks (8-bit codes through tables) gives the bits of decode_planes, then block_terms
+    and box_down on the planes, in both versions; its top counts are top_counts' of |A| and |B|."""
+    rng = np.random.default_rng(rows * 100 + width)
+    raw = rng.integers(0, 256, size=(rows, width, 4), dtype=np.uint8)
+    raw[: rows // 2, : width // 2] = raw[0, 0] if rows and width else 0  # a run of one code
+    tables = rng.normal(size=(256, 3))
+    tables[:, 2] = np.abs(tables[:, 2]) * rng.choice([1.0, -1.0, 0.0], size=256, p=[0.8, 0.1, 0.1])
+    for valid in (None, rng.random((rows, width)) < 0.9):
+        for down_rows in sorted({0, rows // 2 * 2, max(0, rows // 2 * 2 - 2)}):
+            results = []
+            for version in ("numpy", "compiled"):
+                a = np.zeros((max(0, rows - 1), max(0, width - 1)))
+                b, ok = np.zeros_like(a), np.zeros(a.shape, dtype=bool)
+                down = [np.zeros((down_rows // 2, width // 2)) for _ in range(3)] + [np.zeros((down_rows // 2, width // 2), bool)]
+                top = [np.ones(1 << B.DIGIT, dtype=np.int64) for _ in range(2)]  # added to
+                getattr(G.code_blocks, version)(raw, tables, valid, 0.3, a, b, ok, down if down_rows else None, top)
+                results.append((a, b, ok, *down, *top))
+            for x, y in zip(*results):
+                _assert_identical(x, y)
+            planes = [tables[raw[..., k], k] for k in range(3)]
+            v = (planes[2] != 0.0) & (True if valid is None else valid)
+            a = np.zeros((max(0, rows - 1), max(0, width - 1)))
+            b, ok = np.zeros_like(a), np.zeros(a.shape, dtype=bool)
+            if rows > 1:
+                G.block_terms.compiled(*planes, v, 0.3, a, b, ok)
+            for x, y in zip(results[1][:3], (a, b, ok)):
+                _assert_identical(x, y)
+            np.testing.assert_array_equal(results[1][-2], 1 + B.top_counts(np.abs(a[ok])))
+            np.testing.assert_array_equal(results[1][-1], 1 + B.top_counts(np.abs(b[ok])))
+            if down_rows:
+                down = [np.zeros((down_rows // 2, width // 2)) for _ in range(3)] + [np.zeros((down_rows // 2, width // 2), bool)]
+                G.box_down.compiled(*(c[:down_rows] for c in planes), v[:down_rows], *down)
+                for x, y in zip(results[1][3:7], down):
+                    _assert_identical(x, y)
+            if rows > 8 and width > 8:
+                assert ok.any() and not ok.all()
+    out = np.zeros((rows // 2 + 1, width // 2))  # one row more than the codes give
+    with pytest.raises(ValueError, match="down_rows"):
+        G.code_blocks.compiled(raw, tables, None, 0.3, a, b, ok, [out, out, out, np.zeros(out.shape, bool)], None)
+
+
 @pytest.mark.parametrize("tile", [0, 4, 8])
 @pytest.mark.parametrize("y0", [0, 3, 8])
 def test_green_clipped_sums_identical(tile, y0):
@@ -574,6 +619,38 @@ def test_kth_magnitude_identical():
                 assert plain == np.sort(np.abs(v[ok]))[k]
             with pytest.raises(IndexError):
                 G.kth_magnitude.compiled(v, ok, count)
+
+
+def test_clip_limits_identical_with_and_without_the_top_counts():
+    """clip_limits: the k-th magnitude of A and of B in both versions, the compiled one given the
+    top counts or not (k's bin copied once, or narrowed over the values when over 2^23 of them
+    share it); counts that are not the values' are refused."""
+    rng = np.random.default_rng(8)
+    for n, kind in [(10, "spread"), (5000, "spread"), (5000, "rounded"), (300_000, "rounded"), ((1 << 23) + 5, "equal")]:
+        a, b = rng.normal(size=(2, n)) * 10.0 ** rng.integers(-3, 3, size=(2, n))
+        if kind == "rounded":
+            a, b = np.round(a, 1), np.round(b, 2)
+        if kind == "equal":  # more than 2^23 values in k's bin
+            a[:], b[:] = 0.5, -0.25
+            a[::3], b[::5] = -1.5, 3.0
+        ok = rng.random(n) < 0.9
+        count = int(ok.sum())
+        top = [B.top_counts(np.abs(v[ok])) for v in (a, b)]
+        for k in {0, count - 1, int(0.99 * (count - 1))}:
+            plain = G.clip_limits.numpy(a, b, ok, k, None)
+            assert plain == (np.sort(np.abs(a[ok]))[k], np.sort(np.abs(b[ok]))[k])
+            for counts in (None, top):
+                compiled = G.clip_limits.compiled(a, b, ok, k, counts)
+                assert np.array(plain).tobytes() == np.array(compiled).tobytes()
+        k = int(0.99 * (count - 1))
+        bin_of_k = int(np.searchsorted(np.cumsum(top[1]), k, side="right"))
+        if n < 1 << 23:  # k's bin counted one value too many
+            wrong = [top[0], top[1].copy()]
+            wrong[1][bin_of_k] += 1
+            with pytest.raises(ValueError, match="top counts"):
+                G.clip_limits.compiled(a, b, ok, k, wrong)
+        with pytest.raises(IndexError):
+            G.clip_limits.compiled(a, b, ok, count, top)
 
 
 def test_code_kernels_identical():

@@ -30,6 +30,7 @@ are likelier than saddles") statistic fails on separable patterns and is only he
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -119,6 +120,32 @@ def box_down(nx, ny, nz, valid, out_x, out_y, out_z, out_ok) -> None:
     out_ok[...] = ok
 
 
+def _uint8_codes(raw, *args) -> bool:
+    return raw.dtype == np.uint8 and raw.shape[-1] >= 3
+
+
+@kernels.twin(native.code_blocks, when=_uint8_codes)
+def code_blocks(raw, tables, valid, min_z, a, b, block_ok, down, top) -> None:
+    """block_terms then box_down of the planes of r texel rows of codes, without the planes: raw
+    (r, w, c) codes (c >= 3) decoded through ``tables`` (256, 3), plane k = tables[raw[..., k], k]
+    (normalmap.decode_planes), each texel used where ``valid`` (r, w) is set (every texel when
+    None) and z != 0. The blocks go into a, b, block_ok ((r - 1, w - 1) each); ``down``: None, or
+    the four (d, w // 2) outputs of box_down of the first 2 d rows; ``top``: None, or two
+    top_counts arrays to which the counts of |a| and |b| over the usable blocks are added."""
+    n = [tables[:, k][raw[..., k]] for k in range(3)]
+    v = n[2] != 0.0
+    if valid is not None:
+        v &= valid
+    if len(raw) > 1:
+        block_terms.numpy(*n, v, min_z, a, b, block_ok)
+    if down is not None:
+        rows = 2 * down[0].shape[0]
+        box_down.numpy(*(c[:rows] for c in n), v[:rows], *down)
+    if top is not None:
+        top[0] += top_counts(np.abs(a[block_ok]))
+        top[1] += top_counts(np.abs(b[block_ok]))
+
+
 SUMS = 7  # per tile and per island: the two integer parts of sum(A B), sum(A^2), sum(B^2), the blocks
 
 
@@ -172,11 +199,12 @@ def kth_magnitude(values, ok, k) -> float:
     return float(magnitude[k])
 
 
-def _clip_limit(values: np.ndarray, ok: np.ndarray, count: int) -> float:
-    """The 99th-percentile magnitude of the ``count`` values where ``ok`` is set."""
-    if count == 0:
-        return 0.0
-    return kth_magnitude(values, ok, int(0.99 * (count - 1)))
+@kernels.twin(native.clip_limits)
+def clip_limits(a, b, ok, k, top) -> tuple[float, float]:
+    """(kth_magnitude of ``a``, of ``b``) where ``ok`` is set, at the same k; ``top``: None, or the
+    two top_counts of |a| and |b| over ``ok`` (code_blocks made them), which spare the compiled
+    selection a pass (the k-th value is the same either way)."""
+    return kth_magnitude.numpy(a, ok, k), kth_magnitude.numpy(b, ok, k)
 
 
 def _score(ab: float, aa: float, bb: float) -> float | None:
@@ -323,33 +351,71 @@ def _level_blocks(source, min_z: float, want_next: bool, per_band=None):
     nh, nw = h // 2, w // 2
     following = (tuple(np.zeros((nh, nw)) for _ in range(3)), np.zeros((nh, nw), dtype=bool)) if want_next else None
 
+    # the top_counts of |A| and |B| where the bands go from codes (code_blocks makes them in
+    # passing), one pair per thread, added up after: integer counts, the same in any order
+    tops, lock, planes = {}, threading.Lock(), []
+
     def band(y0, y1):
-        n, v = source(y0, min(h, y1 + 1))
-        if per_band is not None:
-            per_band(y0, y1)
-        rows = min(y1, h - 1) - y0
-        if rows > 0:
-            rows_of = slice(y0, y0 + rows)
-            block_terms(*(c[: rows + 1] for c in n), v[: rows + 1], min_z, a[rows_of], b[rows_of], block_ok[rows_of])
-        down = min(y1, 2 * nh) - y0
-        if following is not None and down > 0:
-            rows_down = slice(y0 // 2, (y0 + down) // 2)
-            box_down(*(c[:down] for c in n), v[:down], *(c[rows_down] for c in following[0]), following[1][rows_down])
+        rows_of = slice(y0, max(y0, min(y1, h - 1)))
+        thread = threading.get_ident()
+        with lock:
+            top = tops.setdefault(thread, [np.zeros(1 << _bands.DIGIT, dtype=np.int64) for _ in range(2)])
+        if not _band_pass(source, min_z, y0, y1, (a[rows_of], b[rows_of], block_ok[rows_of]), following, per_band, top, False):
+            planes.append(y0)
 
     map_bands(band, h, w * getattr(source, "cost", 1))
-    return a, b, block_ok, following
+    top = None if planes or not tops else [sum(t[i] for t in tops.values()) for i in range(2)]
+    return a, b, block_ok, following, top
 
 
-def _level_score(a, b, block_ok, tile: int | None, labels: np.ndarray | None) -> _LevelScore:
+def _band_pass(source, min_z: float, y0: int, y1: int, blocks, following=None, per_band=None, top=None, counted=True) -> bool:
+    """One band of pass 1 over a level source: A, B and the usable blocks of block rows
+    y0..min(y1, h - 1) (texel rows y0..y1 and the one below) into ``blocks`` (those rows' three
+    arrays) and, with ``following`` (the next mip's planes and valid, whole), the next mip's rows
+    of texel rows y0..y1; ``top``: two top_counts arrays the band's |A| and |B| counts are added
+    to (from planes only when ``counted``); ``per_band`` as in _level_blocks. A source that gives
+    its 8-bit codes (``codes(y0, y1)``: raw, tables, valid, or None) goes from them without planes
+    (code_blocks): the same values. True when it went from codes."""
+    h, w = source.shape
+    rows = max(0, min(y1, h - 1) - y0)
+    down = max(0, min(y1, 2 * (h // 2)) - y0)
+    codes = getattr(source, "codes", None)
+    coded = codes(y0, min(h, y1 + 1)) if codes is not None else None
+    if coded is None:
+        n, v = source(y0, min(h, y1 + 1))
+    if per_band is not None:
+        per_band(y0, y1)
+    targets = None
+    if following is not None and down > 0:
+        rows_down = slice(y0 // 2, (y0 + down) // 2)
+        targets = (*(c[rows_down] for c in following[0]), following[1][rows_down])
+    a, b, block_ok = blocks
+    if coded is not None:
+        raw, tables, valid = coded
+        if rows > 0 or targets is not None:
+            valid = None if valid is None else valid[: rows + 1]
+            code_blocks(raw[: rows + 1], tables, valid, min_z, a, b, block_ok, targets, top)
+        return True
+    if rows > 0:
+        block_terms(*(c[: rows + 1] for c in n), v[: rows + 1], min_z, a, b, block_ok)
+    if targets is not None:
+        box_down(*(c[:down] for c in n), v[:down], *targets)
+    if top is not None and counted:
+        top[0] += top_counts(np.abs(a[block_ok]))
+        top[1] += top_counts(np.abs(b[block_ok]))
+    return False
+
+
+def _level_score(a, b, block_ok, tile: int | None, labels: np.ndarray | None, top=None) -> _LevelScore:
     """Pass 2: clipped products summed exactly (clipped_sums, bands.py) over the level, per tile
-    and per island when asked (level 0)."""
+    and per island when asked (level 0). ``top``: _level_blocks' counts, or None."""
     count = np.count_nonzero(block_ok)
     if count < MIN_BLOCKS:
         return _LevelScore(None)
-    # The two selections one after the other, in every install: at once, the numpy twins'
-    # whole-level temporaries were held twice (a 2^26-texel map's peak 994 -> 1,216 MiB without
-    # the extension), and which install runs which way is kernels.py's to decide, not this module's.
-    limit_a, limit_b = _clip_limit(a, block_ok, count), _clip_limit(b, block_ok, count)
+    # clip_limits: the compiled version runs the two selections at once; the numpy twin one after
+    # the other (at once, its whole-level temporaries were held twice: a 2^26-texel map's peak
+    # 994 -> 1,216 MiB without the extension).
+    limit_a, limit_b = clip_limits(a, b, block_ok, int(0.99 * (count - 1)), top)
     return _level_sums(lambda y0, y1: (a[y0:y1], b[y0:y1], block_ok[y0:y1]), a.shape, 1, limit_a, limit_b, tile, labels)
 
 
@@ -390,17 +456,16 @@ def _level_sums(blocks, shape, cost: int, limit_a: float, limit_b: float, tile: 
     return result
 
 
-def _band_blocks(source, min_z: float, y0: int, y1: int):
+def _band_blocks(source, min_z: float, y0: int, y1: int, following=None, per_band=None, top=None):
     """A, B and the usable blocks of block rows y0..y1 of a level source (texel rows y0..y1 and
-    the one below), and those texel rows: one band of _level_blocks."""
+    the one below): one band of _level_blocks in arrays of its own (_band_pass's other
+    arguments as there)."""
     h, w = source.shape
-    n, v = source(y0, min(h, y1 + 1))
     rows = max(0, min(y1, h - 1) - y0)
     a, b = np.zeros((rows, max(0, w - 1))), np.zeros((rows, max(0, w - 1)))
     block_ok = np.zeros(a.shape, dtype=bool)
-    if rows > 0:
-        block_terms(*(c[: rows + 1] for c in n), v[: rows + 1], min_z, a, b, block_ok)
-    return a, b, block_ok, n, v
+    _band_pass(source, min_z, y0, y1, (a, b, block_ok), following, per_band, top)
+    return a, b, block_ok
 
 
 def _streamed_first(source, min_z: float, want_next: bool, per_band=None):
@@ -413,14 +478,9 @@ def _streamed_first(source, min_z: float, want_next: bool, per_band=None):
     state = {"count": 0, "first": [np.zeros(1 << _bands.DIGIT, dtype=np.int64) for _ in range(2)]}
 
     def first_pass(y0, y1):
-        a, b, block_ok, n, v = _band_blocks(source, min_z, y0, y1)
-        if per_band is not None:
-            per_band(y0, y1)
-        down = min(y1, 2 * nh) - y0
-        if following is not None and down > 0:
-            rows_down = slice(y0 // 2, (y0 + down) // 2)
-            box_down(*(c[:down] for c in n), v[:down], *(c[rows_down] for c in following[0]), following[1][rows_down])
-        return int(np.count_nonzero(block_ok)), top_counts(np.abs(a[block_ok])), top_counts(np.abs(b[block_ok]))
+        top = [np.zeros(1 << _bands.DIGIT, dtype=np.int64) for _ in range(2)]
+        block_ok = _band_blocks(source, min_z, y0, y1, following, per_band, top)[2]
+        return int(np.count_nonzero(block_ok)), top[0], top[1]
 
     def add_first(result):
         count, first_a, first_b = result
@@ -446,7 +506,7 @@ def _streamed_level(source, min_z: float, want_next: bool, tile: int | None, lab
         return _LevelScore(None), following
 
     def magnitudes(y0, y1):
-        a, b, block_ok, _, _ = _band_blocks(source, min_z, y0, min(y1, bh))
+        a, b, block_ok = _band_blocks(source, min_z, y0, min(y1, bh))
         return np.abs(a[block_ok]), np.abs(b[block_ok])
 
     def walk(consume, combine):
@@ -456,7 +516,7 @@ def _streamed_level(source, min_z: float, want_next: bool, tile: int | None, lab
     limits = select(walk, [(0, k), (1, k)], firsts)
 
     def blocks(y0, y1):
-        return _band_blocks(source, min_z, y0, y1)[:3]
+        return _band_blocks(source, min_z, y0, y1)
 
     return _level_sums(blocks, (bh, bw), cost, limits[0, k], limits[1, k], tile, labels), following
 
@@ -561,10 +621,10 @@ def _scores(source, t, labels, level0=None):
         if level == 0 and level0 is not None and level0.plan == ((h, w), whole, keep_next, t.green_min_z, t.green_mips):
             ahead, level0.result = level0.result, None  # held here only: freed with the level
         if whole:
-            a, b, block_ok, following = ahead if ahead is not None else _level_blocks(level_source, t.green_min_z, keep_next)
+            a, b, block_ok, following, top = ahead if ahead is not None else _level_blocks(level_source, t.green_min_z, keep_next)
             del ahead
-            scored_level = _level_score(a, b, block_ok, tile, level_labels)
-            del a, b, block_ok
+            scored_level = _level_score(a, b, block_ok, tile, level_labels, top)
+            del a, b, block_ok, top
         else:  # the level's block arrays would not fit: its passes recompute them band by band
             scored_level, following = _streamed_level(level_source, t.green_min_z, keep_next, tile, level_labels, ahead)
             del ahead

@@ -56,9 +56,63 @@ def box_down(nx, ny, nz, valid, out_x, out_y, out_z, out_ok):
         finish()
 
 
+def code_blocks(raw, tables, valid, min_z, a, b, block_ok, down, top):
+    """green.code_blocks compiled (uint8 codes; the twin decides, see its ``when``)."""
+    rows, width, stride = raw.shape
+    empty_f, empty_b = np.zeros(0), np.zeros(0, np.uint8)
+    outs = [_writable(a, np.float64), _writable(b, np.float64), _writable(block_ok, np.bool_)]
+    down_rows = 2 * down[0].shape[0] if down is not None else 0
+    if down is not None:
+        outs += [_writable(target, np.float64) for target in down[:3]] + [_writable(down[3], np.bool_)]
+    targets = [o[0] for o in outs]
+    counts = [_writable(t, np.int64) for t in top] if top is not None else []
+    _native.green_codes(
+        _c(raw, np.uint8), rows, width, stride, _c(tables, np.float64), _bytes(valid) if valid is not None else empty_b,
+        float(min_z), targets[0], targets[1], targets[2].view(np.uint8), down_rows,
+        *(targets[3:6] if down is not None else [empty_f] * 3), targets[6].view(np.uint8) if down is not None else empty_b,
+        *([c[0] for c in counts] if counts else [np.zeros(0, np.int64)] * 2),
+    )  # fmt: skip
+    for _, finish in outs + counts:
+        finish()
+
+
 def kth_magnitude(values, ok, k):
     """green.kth_magnitude compiled."""
     return _native.kth_magnitude(_c(values, np.float64).reshape(-1), _bytes(ok).reshape(-1), int(k))
+
+
+def clip_limits(a, b, ok, k, top):
+    """green.clip_limits compiled: the two selections at once, the second on a thread of its own
+    (the kernel releases the GIL; it reads the arrays in place), or one after the other where no
+    thread can be started."""
+    import threading
+
+    mask = _bytes(ok).reshape(-1)
+    calls = [
+        (_c(values, np.float64).reshape(-1), mask, int(k)) + (() if top is None else (_c(top[i], np.int64),))
+        for i, values in enumerate((a, b))
+    ]
+    found: list = [None, None]
+
+    def second():
+        try:
+            found[1] = _native.kth_magnitude(*calls[1])
+        except BaseException as error:  # raised on the calling thread below
+            found[1] = error
+
+    helper = threading.Thread(target=second, daemon=True)
+    try:
+        helper.start()
+    except RuntimeError:  # "can't start new thread"
+        helper = None
+    found[0] = _native.kth_magnitude(*calls[0])
+    if helper is None:
+        second()
+    else:
+        helper.join()
+    if isinstance(found[1], BaseException):
+        raise found[1]
+    return found[0], found[1]
 
 
 def clipped_sums(a, b, block_ok, limit_a, limit_b, exponent, tile, y0, labels, keys):

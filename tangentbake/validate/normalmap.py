@@ -1050,6 +1050,18 @@ class _GreenSource:
         self.m.progress("green convention", y1 / self.m.h)
         return n, self.m.rows(self.m.green_mask, y0, y1) & (n[2] != 0.0)
 
+    def codes(self, y0: int, y1: int):
+        """(raw uint8 codes, tables, valid mask or None: every texel) of rows y0..y1 for the
+        green check's code_blocks, or None where the planes are not a lookup of three 8-bit codes."""
+        m = self.m
+        if self.tables is None or m.two_channel:
+            return None
+        raw = m.image.raw[0][y0:y1]
+        if m.image.kind == "uint16":
+            raw = (raw >> 8 if m.image.widened == "x256" else raw // 257).astype(np.uint8)
+        m.progress("green convention", y1 / m.h)
+        return raw, self.tables, None if m.green_mask is None else m.green_mask[y0:y1]
+
     def whole(self):
         return self(0, self.m.h)
 
@@ -1063,6 +1075,10 @@ class _Arriving:
     def __call__(self, y0: int, y1: int):
         self.wait(y1)
         return self.source(y0, y1)
+
+    def codes(self, y0: int, y1: int):
+        self.wait(y1)
+        return self.source.codes(y0, y1)
 
 
 class _Early:

@@ -3,7 +3,7 @@
 Run on demand (pytest does not collect it; see conftest.py):
 
     python tests/bench/bench_validate.py [--sizes 2048 4096 8192 16384] [--bits 8 16] [--repeats 3]
-                                         [--json out.json] [--keep DIR]
+                                         [--json out.json] [--keep DIR] [--against DIR]
 
 For each size (and each --bits: 8, the default, and 16) it writes an RGB PNG of a periodic fractal height field in the OpenGL
 convention (tests/normalmap_fixtures.py: fractal, normals_from_height, encode; above 8192^2 the
@@ -18,7 +18,10 @@ exactly one process tree), alternating between the peers after one untimed warm-
   all of it as stored (``read_image`` as uint8, or uint16 for a 16-bit map), also a whole process
   with the same interpreter: the floor any tool that looks at every pixel pays;
 * ``oiio float``: the same, reading to float (``read_image(..., 'float')``): what a tool that
-  works on the values rather than the codes pays (the peer of issue #23's target).
+  works on the values rather than the codes pays (the peer of issue #23's target);
+* with ``--against DIR`` (a folder holding another version of the tangentbake package, its
+  extension built): ``validate`` run from that code too, in the same rotation, for the ratio of
+  the two codes measured side by side.
 
 Every validate run must exit 0 with the OpenGL verdict and no error (checked on a --json run
 after the timed ones), so a broken run can never be timed as a fast one. The ratios printed are
@@ -64,19 +67,19 @@ def _machine() -> dict:
     return {"cpu": cpu_model(), "cores": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform()}
 
 
-def _environment() -> dict:
-    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+def _environment(code: Path = REPO) -> dict:
+    env = dict(os.environ, PYTHONPATH=str(code) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     env.pop("PYTHONDONTWRITEBYTECODE", None)  # both peers from compiled bytecode
     return env
 
 
-def _measure(command: list[str], folder: Path) -> dict:
+def _measure(command: list[str], folder: Path, code: Path = REPO) -> dict:
     out, err = folder / "child.out", folder / "child.err"
     result = subprocess.run(
         [sys.executable, "-c", MEASURE_CHILD, str(out), str(err), *command],
         capture_output=True,
         text=True,
-        env=_environment(),
+        env=_environment(code),
         check=True,
     )
     measured = json.loads(result.stdout)
@@ -100,12 +103,12 @@ def make_map(size: int, folder: Path, bits: int = 8) -> Path:
     return path
 
 
-def _check(path: Path, folder: Path) -> dict:
+def _check(path: Path, folder: Path, code: Path = REPO) -> dict:
     result = subprocess.run(
         [sys.executable, "-m", "tangentbake", "validate", "--json", str(path)],
         capture_output=True,
         text=True,
-        env=_environment(),
+        env=_environment(code),
     )
     report = json.loads(result.stdout)
     image = report["files"][0]["images"][0]
@@ -114,20 +117,25 @@ def _check(path: Path, folder: Path) -> dict:
     return {"verdict": image["green"]["verdict"], "findings": [f["code"] for f in report["files"][0]["findings"]]}
 
 
-def bench(size: int, repeats: int, folder: Path, bits: int = 8) -> dict:
+def bench(size: int, repeats: int, folder: Path, bits: int = 8, against: Path | None = None) -> dict:
     path = make_map(size, folder, bits)
+    validate = [sys.executable, "-m", "tangentbake", "validate", "-q", str(path)]
     peers = {
-        "validate": [sys.executable, "-m", "tangentbake", "validate", "-q", str(path)],
-        "oiio read": [sys.executable, "-c", OIIO_READ, str(path), "uint8" if bits == 8 else "uint16"],
-        "oiio float": [sys.executable, "-c", OIIO_READ, str(path), "float"],
+        "validate": (validate, REPO),
+        "oiio read": ([sys.executable, "-c", OIIO_READ, str(path), "uint8" if bits == 8 else "uint16"], REPO),
+        "oiio float": ([sys.executable, "-c", OIIO_READ, str(path), "float"], REPO),
     }
+    if against is not None:  # another version of the code, alternating with the others
+        peers["validate against"] = (validate, against)
     runs = {name: [] for name in peers}
-    for name, command in peers.items():
-        _measure(command, folder)  # warm-up: page cache, bytecode
+    for name, (command, code) in peers.items():
+        _measure(command, folder, code)  # warm-up: page cache, bytecode
     for _ in range(repeats):
-        for name, command in peers.items():
-            runs[name].append(_measure(command, folder))
+        for name, (command, code) in peers.items():
+            runs[name].append(_measure(command, folder, code))
     result = {"size": size, "bits": bits, "file_bytes": path.stat().st_size, "check": _check(path, folder), "runs": runs}
+    if against is not None:
+        result["check against"] = _check(path, folder, against)
     for name, measured in runs.items():
         result[name] = {
             "wall_s": statistics.median(r["wall_s"] for r in measured),
@@ -144,6 +152,16 @@ def bench(size: int, repeats: int, folder: Path, bits: int = 8) -> dict:
         (v["user_s"] + v["sys_s"]) / (f["user_s"] + f["sys_s"]) for v, f in zip(runs["validate"], runs["oiio float"])
     )
     result["rss_ratio"] = result["validate"]["max_rss_mib"] / result["oiio read"]["max_rss_mib"]
+    if against is not None:
+        result["against_float_time_ratio"] = statistics.median(
+            v["wall_s"] / f["wall_s"] for v, f in zip(runs["validate against"], runs["oiio float"])
+        )
+        result["against_time_ratio"] = statistics.median(
+            v["wall_s"] / o["wall_s"] for v, o in zip(runs["validate"], runs["validate against"])
+        )
+        result["against_cpu_ratio"] = statistics.median(
+            (v["user_s"] + v["sys_s"]) / (o["user_s"] + o["sys_s"]) for v, o in zip(runs["validate"], runs["validate against"])
+        )
     return result
 
 
@@ -154,6 +172,12 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--json", type=Path, default=None)
     parser.add_argument("--keep", type=Path, default=None, help="write (and reuse) the maps here")
+    parser.add_argument(
+        "--against",
+        type=Path,
+        default=None,
+        help="a folder holding another version of the tangentbake package (built), timed alternately too",
+    )
     args = parser.parse_args(argv)
     load = [os.getloadavg()[0]]
     results = []
@@ -162,7 +186,7 @@ def main(argv=None) -> int:
         folder.mkdir(parents=True, exist_ok=True)
         for size in args.sizes:
             for bits in args.bits:
-                results.append(bench(size, args.repeats, folder, bits))
+                results.append(bench(size, args.repeats, folder, bits, args.against))
                 load.append(os.getloadavg()[0])
     print(f"median of {args.repeats}, whole processes; load average {min(load):.1f}-{max(load):.1f}")
     print(
@@ -176,6 +200,14 @@ def main(argv=None) -> int:
             f"{r['cpu_ratio']:>8.2f}x {r['float_time_ratio']:>6.2f}x {r['float_cpu_ratio']:>9.2f}x "
             f"{v['max_rss_mib']:>13.0f} {o['max_rss_mib']:>9.0f}"
         )
+    for r in results:
+        if "validate against" in r:
+            v, o = r["validate"], r["validate against"]
+            print(
+                f"{r['size']:>6} {r['bits']:>4} against: {o['wall_s']:.2f} s, cpu {o['cpu_s']:.2f} s, {o['max_rss_mib']:.0f} MiB, "
+                f"/float {r['against_float_time_ratio']:.2f}x; this code / against: time {r['against_time_ratio']:.3f}x, "
+                f"cpu {r['against_cpu_ratio']:.3f}x (this code cpu {v['cpu_s']:.2f} s)"
+            )
     machine = _machine()
     print(json.dumps(machine))
     if args.json:
