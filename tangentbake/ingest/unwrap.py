@@ -38,11 +38,12 @@ _CHUNK_TEXELS = 4096
 _FILL = 0.75
 
 
-def atlas_resolution(triangles: int) -> int:
-    """The atlas size in texels the charts are packed into: larger meshes make more charts."""
-    if triangles <= 150_000:
+def atlas_resolution(charts: int) -> int:
+    """The atlas size in texels the charts are packed into: more charts, more texels, so the
+    gaps between them do not eat the atlas (docs/unwrap.md, "Atlas size")."""
+    if charts <= 1_000:
         return _RESOLUTION
-    return 2 * _RESOLUTION if triangles <= 600_000 else 4 * _RESOLUTION
+    return 2 * _RESOLUTION if charts <= 4_000 else 4 * _RESOLUTION
 
 
 def partition(
@@ -548,7 +549,7 @@ def unwrap(positions, faces, report: dict | None = None, workers: int | None = N
         joined_faces = np.concatenate(chart_faces)
         chart_uvs = np.concatenate(chart_uvs)
         _check_finite(chart_uvs)
-        resolution = atlas_resolution(len(good))
+        resolution = atlas_resolution(projected + sum(count for _, count in charted))
         atlas = pack(chart_uvs, joined_faces, resolution, _surface_area(scaled, good))
         bar.advance(0.25 * len(good))
     mesh_map, mesh_faces, mesh_uvs = atlas[0]
