@@ -279,9 +279,9 @@ done:
 }
 
 /*
- * mikk_weld: welded (n,) i64 gets, for each vertex, the lowest index of the vertices whose
- * position, normal and UV are bitwise equal to its own after -0 is folded into +0; a vertex with
- * a non-finite value is its own class.
+ * mikk_weld(positions, normals, uvs, welded): welded (n,) i64 gets, for each vertex, the lowest
+ * index of the vertices whose position, normal and UV are bitwise equal to its own after
+ * -0 is folded into +0; a vertex with a non-finite value is its own class.
  *
  * Each vertex's 8 values are hashed; the vertices are bucketed by the hash's top bits (a stable
  * counting sort, so each bucket in vertex order) and each bucket gets its own open-addressing
@@ -315,90 +315,64 @@ typedef struct {
     int64_t vertex;
 } WeldSlot;
 
-/*
- * mikk_weld(positions, normals, uvs, welded, hashes, finite, phase, lo, hi), in two phases, each
- * on ranges in threads (the GIL released; the ranges' results never depend on one another):
- *
- * phase 0, vertices [lo, hi): hashes (n,) u64 gets each vertex's hash, finite (n,) u8 whether
- *   its 8 values are finite, welded (n,) i64 the vertex itself;
- * phase 1, buckets [lo, hi) of the 2^WELD_BUCKET_BITS (phase 0 done for every vertex): welded
- *   gets, for each finite vertex whose hash falls in these buckets, the lowest vertex with the
- *   same values (itself if none).
- */
 PyObject *mikk_weld(PyObject *self, PyObject *args)
 {
-    enum { POSITIONS, NORMALS, UVS, WELDED, HASHES, FINITE, VIEWS };
+    enum { POSITIONS, NORMALS, UVS, WELDED, VIEWS };
     Py_buffer view[VIEWS];
-    int phase;
-    Py_ssize_t lo, hi;
-    if (!PyArg_ParseTuple(args, "y*y*y*w*w*w*inn", &view[POSITIONS], &view[NORMALS], &view[UVS], &view[WELDED], &view[HASHES],
-                          &view[FINITE], &phase, &lo, &hi))
+    if (!PyArg_ParseTuple(args, "y*y*y*w*", &view[POSITIONS], &view[NORMALS], &view[UVS], &view[WELDED]))
         return NULL;
     PyObject *result = NULL;
+    uint64_t *hashes = NULL;
     int64_t *sorted = NULL;
     WeldSlot *table = NULL;
     Py_ssize_t n = view[POSITIONS].len / (3 * (Py_ssize_t)sizeof(double));
     if (!check_length(&view[POSITIONS], 3 * n, sizeof(double), "positions") ||
         !check_length(&view[NORMALS], 3 * n, sizeof(double), "normals") ||
-        !check_length(&view[UVS], 2 * n, sizeof(double), "uvs") || !check_length(&view[WELDED], n, sizeof(int64_t), "welded") ||
-        !check_length(&view[HASHES], n, sizeof(uint64_t), "hashes") || !check_length(&view[FINITE], n, 1, "finite"))
+        !check_length(&view[UVS], 2 * n, sizeof(double), "uvs") || !check_length(&view[WELDED], n, sizeof(int64_t), "welded"))
         goto done;
     const int buckets = 1 << WELD_BUCKET_BITS;
-    if ((phase != 0 && phase != 1) || lo < 0 || lo > hi || hi > (phase == 0 ? n : buckets)) {
-        PyErr_SetString(PyExc_ValueError, "mikk_weld: phase or range out of bounds");
+    size_t capacity = 16; /* per bucket: at least twice its share of the vertices */
+    while (capacity * (size_t)buckets < 2 * (size_t)n) capacity <<= 1;
+    hashes = PyMem_RawMalloc(((size_t)n + 1) * sizeof(uint64_t));
+    sorted = PyMem_RawMalloc(((size_t)n + 1) * sizeof(int64_t));
+    table = PyMem_RawMalloc(capacity * sizeof(WeldSlot));
+    if (hashes == NULL || sorted == NULL || table == NULL) {
+        PyErr_NoMemory();
         goto done;
     }
     const double *P = view[POSITIONS].buf, *N = view[NORMALS].buf, *T = view[UVS].buf;
     int64_t *welded = view[WELDED].buf;
-    uint64_t *hashes = view[HASHES].buf;
-    uint8_t *finite_row = view[FINITE].buf;
-    if (phase == 0) {
-        Py_BEGIN_ALLOW_THREADS
-        for (Py_ssize_t i = lo; i < hi; i++) {
-            double row[8];
-            weld_row(P, N, T, i, row);
-            int finite = 1;
-            uint64_t hash = 0x9e3779b97f4a7c15ULL;
-            for (int k = 0; k < 8; k++) {
-                finite &= isfinite(row[k]) != 0;
-                uint64_t bits;
-                memcpy(&bits, &row[k], sizeof bits);
-                hash = mix64(hash ^ (bits + 0x9e3779b97f4a7c15ULL * (uint64_t)(k + 1)));
-            }
-            hashes[i] = hash;
-            finite_row[i] = (uint8_t)finite; /* a vertex with a non-finite value is in no bucket */
-            welded[i] = i;
-        }
-        Py_END_ALLOW_THREADS
-        result = Py_None;
-        Py_INCREF(result);
-        goto done;
-    }
-    size_t capacity = 16; /* per bucket: at least twice its share of the vertices */
-    while (capacity * (size_t)buckets < 2 * (size_t)n) capacity <<= 1;
     int no_memory = 0;
 
     Py_BEGIN_ALLOW_THREADS
-    /* these buckets' vertices, bucket by bucket, each in vertex order (a stable counting sort) */
     int64_t start[(1 << WELD_BUCKET_BITS) + 1];
     memset(start, 0, sizeof start);
     for (Py_ssize_t i = 0; i < n; i++) {
-        int64_t b = (int64_t)(hashes[i] >> (64 - WELD_BUCKET_BITS));
-        if (finite_row[i] && b >= lo && b < hi) start[b + 1]++;
+        double row[8];
+        weld_row(P, N, T, i, row);
+        int finite = 1;
+        uint64_t hash = 0x9e3779b97f4a7c15ULL;
+        for (int k = 0; k < 8; k++) {
+            finite &= isfinite(row[k]) != 0;
+            uint64_t bits;
+            memcpy(&bits, &row[k], sizeof bits);
+            hash = mix64(hash ^ (bits + 0x9e3779b97f4a7c15ULL * (uint64_t)(k + 1)));
+        }
+        hashes[i] = hash;
+        /* welded[i] < 0 marks a vertex with a non-finite value, in no bucket, until the end */
+        welded[i] = finite ? i : -1;
+        if (finite) start[(hash >> (64 - WELD_BUCKET_BITS)) + 1]++;
     }
     for (int b = 0; b < buckets; b++) start[b + 1] += start[b];
-    sorted = PyMem_RawMalloc(((size_t)start[buckets] + 1) * sizeof(int64_t));
-    table = PyMem_RawMalloc(capacity * sizeof(WeldSlot));
-    if (sorted == NULL || table == NULL) no_memory = 1;
-    if (!no_memory) {
+    {
         int64_t next[1 << WELD_BUCKET_BITS];
         memcpy(next, start, sizeof next);
-        for (Py_ssize_t i = 0; i < n; i++) {
-            int64_t b = (int64_t)(hashes[i] >> (64 - WELD_BUCKET_BITS));
-            if (finite_row[i] && b >= lo && b < hi) sorted[next[b]++] = i;
-        }
+        for (Py_ssize_t i = 0; i < n; i++)
+            if (welded[i] >= 0) sorted[next[hashes[i] >> (64 - WELD_BUCKET_BITS)]++] = i;
     }
-    for (Py_ssize_t b = lo; b < hi && !no_memory; b++) {
+    for (Py_ssize_t i = 0; i < n; i++)
+        if (welded[i] < 0) welded[i] = i;
+    for (int b = 0; b < buckets && !no_memory; b++) {
         int64_t size = start[b + 1] - start[b];
         size_t cap = capacity;
         while (cap < 2 * (size_t)size) cap <<= 1;
@@ -443,6 +417,7 @@ PyObject *mikk_weld(PyObject *self, PyObject *args)
     result = Py_None;
     Py_INCREF(result);
 done:
+    PyMem_RawFree(hashes);
     PyMem_RawFree(sorted);
     PyMem_RawFree(table);
     release_views(view, VIEWS);

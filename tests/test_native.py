@@ -176,26 +176,6 @@ def test_weld_classes_equal_the_numpy_weld():
     np.testing.assert_array_equal(welded, np.concatenate([np.arange(100_000)] * 2))
 
 
-def test_weld_does_not_depend_on_the_thread_ranges(monkeypatch):
-    rng = np.random.default_rng(11)
-    base = rng.normal(size=(60_000, 3))
-    positions = base[rng.integers(0, len(base), 150_000)]  # many repeated rows, in no order
-    positions[::997] = np.nan
-    normals = np.tile([0.0, -0.0, 1.0], (len(positions), 1))
-    uvs = np.zeros((len(positions), 2))
-    monkeypatch.setattr(native, "MIN_BLOCK", 1 << 30)
-    single = native.mikk_weld(positions, normals, uvs)
-    monkeypatch.setattr(native, "MIN_BLOCK", 1000)
-    monkeypatch.setattr(native.os, "cpu_count", lambda: 7)  # seven vertex ranges, seven bucket ranges
-    _assert_identical(single, native.mikk_weld(positions, normals, uvs))
-    _assert_identical(single, weld.numpy(positions, normals, uvs))
-    nan = np.isnan(positions).any(axis=1)
-    assert len(np.unique(single)) == len(np.unique(positions[~nan], axis=0)) + np.count_nonzero(nan)
-    with pytest.raises(ValueError, match="phase or range out of bounds"):
-        empty = np.zeros(len(positions), np.int64), np.zeros(len(positions), np.uint64), np.zeros(len(positions), np.uint8)
-        native._native.mikk_weld(positions, normals, uvs, *empty, 1, 0, 257)
-
-
 def test_adjacency_equals_the_numpy_adjacency_on_non_manifold_input():
     rng = np.random.default_rng(4)
     for _ in range(60):

@@ -138,30 +138,10 @@ def mikk_triangles(positions, mikk_uv, faces, flt_min):
     return (tangent_dir, (flags & 1).astype(bool), (flags & 2).astype(bool), (flags & 4).astype(bool), (flags & 8).astype(bool))
 
 
-WELD_BUCKETS = 256  # _tangents.c's 2^WELD_BUCKET_BITS
-
-
 def mikk_weld(positions, normals, uvs) -> np.ndarray:
-    """mikktspace.weld compiled: per vertex the lowest index of its bitwise-equal class. The
-    vertices are hashed over ranges of vertices, then the classes found over ranges of hash
-    buckets, in threads (each bucket on its own: the result does not depend on the ranges)."""
-    positions, normals, uvs = _c(positions, np.float64), _c(normals, np.float64), _c(uvs, np.float64)
-    n = len(positions)
-    welded = np.zeros(n, dtype=np.int64)
-    hashes = np.zeros(n, dtype=np.uint64)
-    finite = np.zeros(n, dtype=np.uint8)
-    workers = max(1, min(os.cpu_count() or 1, n // MIN_BLOCK))
-
-    def run(phase, count):
-        edges = np.linspace(0, count, workers + 1).astype(np.int64).tolist()
-        parallel_map(
-            lambda b: _native.mikk_weld(positions, normals, uvs, welded, hashes, finite, phase, b[0], b[1]),
-            zip(edges[:-1], edges[1:]),
-            workers=workers,
-        )
-
-    run(0, n)  # every vertex's hash before any bucket is resolved
-    run(1, WELD_BUCKETS)
+    """mikktspace.weld compiled: per vertex the lowest index of its bitwise-equal class."""
+    welded = np.zeros(len(positions), dtype=np.int64)
+    _native.mikk_weld(_c(positions, np.float64), _c(normals, np.float64), _c(uvs, np.float64), welded)
     return welded
 
 
