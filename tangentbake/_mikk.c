@@ -428,49 +428,13 @@ __attribute__((target("avx2"), always_inline)) static inline __m256d wide_projec
                          _mm256_mul_pd(out1[2], out2[2]));
 }
 
-/* Groups of four corners worked on at once: each is a long chain of dependent divisions, square
- * roots and the polynomial, and the processor overlaps independent chains. */
-#define WIDE_GROUPS 4
-
-/* det_acos (_native.h) on WIDE_GROUPS groups of four lanes, x[g] clipped to [-1, 1] or NaN, step by step
- * over the groups (their chains overlap), into out[g]. */
+/* det_acos (_native.h) on WIDE_GROUPS groups of four lanes, x[g] clipped to [-1, 1] or NaN:
+ * wide_atan2 of sqrt((1 - x)(1 + x)) and x, into out[g]. */
 __attribute__((target("avx2"), always_inline)) static inline void wide_acos(const AtanTable *a, const __m256d *x, __m256d *out)
 {
-    __m256d one = _mm256_set1_pd(1.0), zero = _mm256_setzero_pd();
-    __m256d sign = _mm256_set1_pd(-0.0), quarter = _mm256_set1_pd(0.25);
-    static const double bounds[4] = {0.125, 0.375, 0.625, 0.875};
-    enum { G = WIDE_GROUPS };
-    __m256d y[G], swap[G], t[G], c[G], q[G], u[G], z[G], p[G];
-    for (int g = 0; g < G; g++) {
-        y[g] = _mm256_sqrt_pd(_mm256_mul_pd(_mm256_sub_pd(one, x[g]), _mm256_add_pd(one, x[g])));
-        __m256d ax = _mm256_andnot_pd(sign, x[g]), ay = _mm256_andnot_pd(sign, y[g]);
-        swap[g] = _mm256_cmp_pd(ay, ax, _CMP_GT_OQ);
-        __m256d hi = _mm256_blendv_pd(ax, ay, swap[g]), lo = _mm256_blendv_pd(ay, ax, swap[g]);
-        __m256d infinite = _mm256_cmp_pd(lo, _mm256_set1_pd(INFINITY), _CMP_EQ_OQ);
-        t[g] = _mm256_blendv_pd(_mm256_div_pd(lo, hi), one, infinite);
-        t[g] = _mm256_blendv_pd(t[g], zero, _mm256_cmp_pd(hi, zero, _CMP_EQ_OQ));
-        c[g] = zero;
-        q[g] = _mm256_set1_pd(a->quarters[0]);
-        for (int i = 0; i < 4; i++) {
-            __m256d above = _mm256_cmp_pd(t[g], _mm256_set1_pd(bounds[i]), _CMP_GE_OQ);
-            c[g] = _mm256_add_pd(c[g], _mm256_and_pd(above, quarter));
-            q[g] = _mm256_blendv_pd(q[g], _mm256_set1_pd(a->quarters[i + 1]), above);
-        }
-        u[g] = _mm256_div_pd(_mm256_sub_pd(t[g], c[g]), _mm256_add_pd(one, _mm256_mul_pd(t[g], c[g])));
-        z[g] = _mm256_mul_pd(u[g], u[g]);
-        p[g] = _mm256_set1_pd(a->poly[0]);
-    }
-    for (int i = 1; i < a->terms; i++) {
-        __m256d coefficient = _mm256_set1_pd(a->poly[i]);
-        for (int g = 0; g < G; g++) p[g] = _mm256_add_pd(_mm256_mul_pd(p[g], z[g]), coefficient);
-    }
-    for (int g = 0; g < G; g++) {
-        __m256d r = _mm256_add_pd(q[g], _mm256_add_pd(u[g], _mm256_mul_pd(u[g], _mm256_mul_pd(z[g], p[g]))));
-        r = _mm256_blendv_pd(r, _mm256_sub_pd(_mm256_set1_pd(a->half_pi), r), swap[g]);
-        r = _mm256_blendv_pd(r, _mm256_sub_pd(_mm256_set1_pd(a->pi), r), x[g]); /* signbit(x) */
-        r = _mm256_blendv_pd(r, _mm256_xor_pd(r, sign), y[g]);                  /* signbit(y) */
-        out[g] = _mm256_blendv_pd(r, _mm256_set1_pd(NAN), _mm256_cmp_pd(x[g], y[g], _CMP_UNORD_Q));
-    }
+    __m256d one = _mm256_set1_pd(1.0), y[WIDE_GROUPS];
+    for (int g = 0; g < WIDE_GROUPS; g++) y[g] = _mm256_sqrt_pd(_mm256_mul_pd(_mm256_sub_pd(one, x[g]), _mm256_add_pd(one, x[g])));
+    wide_atan2(a, y, x, out);
 }
 
 /* The corners cs[0 .. 4 * WIDE_GROUPS): their weights into W, or 0 if an index is outside [0, n).

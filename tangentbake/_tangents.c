@@ -9,7 +9,8 @@
  *   corner groups) and mikk_sums (their weighted sums).
  *
  * Each function is one pass over its triangles or vertices doing what its numpy twin does in
- * about a hundred whole-array passes; the corner angles are det_atan2 and det_acos (_native.h).
+ * about a hundred whole-array passes; the corner angles are det_atan2 and det_acos (_native.h),
+ * sixteen at once where the CPU has AVX2 (wide_atan2, the same bits).
  * The GIL is released while a kernel runs, so the triangle kernels can run on disjoint ranges in
  * several threads.
  */
@@ -53,6 +54,28 @@ static PyObject *none_unless_bad_index(Py_ssize_t bad, Py_ssize_t limit)
  * position_epsilon are triangle.py's degeneracy tests, atan_table fpmath.ATAN_TABLE.
  * Returns None; raises on a bad index.
  */
+#define EXACT_BLOCK 64 /* triangles whose corner angles are found together */
+
+#ifdef NATIVE_WIDE
+/* Sixteen corners' angles at once: x at ang (overwritten by the angle), y at y; a corner of a
+ * triangle whose angled flag is 0 keeps its 0 (the first corner is corner `first` of its triangle,
+ * whose flag is angled[0]). */
+__attribute__((target("avx2"))) static void exact_wide_angles(const AtanTable *a, const double *y, double *ang, const uint8_t *angled,
+                                                             int64_t first)
+{
+    __m256d x4[WIDE_GROUPS], y4[WIDE_GROUPS], out[WIDE_GROUPS];
+    for (int g = 0; g < WIDE_GROUPS; g++) {
+        x4[g] = _mm256_loadu_pd(ang + 4 * g);
+        y4[g] = _mm256_loadu_pd(y + 4 * g);
+    }
+    wide_atan2(a, y4, x4, out);
+    double r[4 * WIDE_GROUPS];
+    for (int g = 0; g < WIDE_GROUPS; g++) _mm256_storeu_pd(r + 4 * g, out[g]);
+    for (int k = 0; k < 4 * WIDE_GROUPS; k++)
+        if (angled[(first + k) / 3]) ang[k] = r[k];
+}
+#endif
+
 PyObject *exact_triangles(PyObject *self, PyObject *args)
 {
     enum { POSITIONS, UVS, NORMALS, FACES, TANGENT, HANDEDNESS, UV_DEGENERATE, POSITION_DEGENERATE, ANGLE, AREA, CONDITIONING,
@@ -92,80 +115,106 @@ PyObject *exact_triangles(PyObject *self, PyObject *args)
     uint8_t *uvdeg = view[UV_DEGENERATE].buf, *posdeg = view[POSITION_DEGENERATE].buf;
     Py_ssize_t bad = -1;
 
+#ifdef NATIVE_WIDE
+    int wide = __builtin_cpu_supports("avx2");
+#else
+    int wide = 0;
+#endif
+
     Py_BEGIN_ALLOW_THREADS
-    for (Py_ssize_t i = start; i < stop; i++) {
-        int64_t i0 = F[3 * i], i1 = F[3 * i + 1], i2 = F[3 * i + 2];
-        if (i0 < 0 || i0 >= n || i1 < 0 || i1 >= n || i2 < 0 || i2 >= n) {
-            bad = i;
-            break;
+    /* A block of triangles at a time: the triangles' terms, each finite triangle's corner angles'
+     * atan2 arguments kept (x in ang, y = twice its area beside), then the angles of the block's
+     * corners, sixteen at once where the CPU has AVX2 (wide_atan2, the same bits as det_atan2). */
+    double twice[3 * EXACT_BLOCK];
+    uint8_t angled[EXACT_BLOCK];
+    for (Py_ssize_t block = start; block < stop && bad < 0; block += EXACT_BLOCK) {
+        Py_ssize_t block_end = stop - block < EXACT_BLOCK ? stop : block + EXACT_BLOCK;
+        for (Py_ssize_t i = block; i < block_end; i++) {
+            int64_t i0 = F[3 * i], i1 = F[3 * i + 1], i2 = F[3 * i + 2];
+            if (i0 < 0 || i0 >= n || i1 < 0 || i1 >= n || i2 < 0 || i2 >= n) {
+                bad = i;
+                break;
+            }
+            const double *p0 = P + 3 * i0, *p1 = P + 3 * i1, *p2 = P + 3 * i2;
+            const double *t0 = T + 2 * i0, *t1 = T + 2 * i1, *t2 = T + 2 * i2;
+            double e1x = p1[0] - p0[0], e1y = p1[1] - p0[1], e1z = p1[2] - p0[2];
+            double e2x = p2[0] - p0[0], e2y = p2[1] - p0[1], e2z = p2[2] - p0[2];
+            double d1u = t1[0] - t0[0], d1v = t1[1] - t0[1];
+            double d2u = t2[0] - t0[0], d2v = t2[1] - t0[1];
+
+            double nx = e1y * e2z - e1z * e2y, ny = e1z * e2x - e1x * e2z, nz = e1x * e2y - e1y * e2x;
+            double nl2 = nx * nx + ny * ny + nz * nz;
+            double e1l2 = e1x * e1x + e1y * e1y + e1z * e1z;
+            double e2l2 = e2x * e2x + e2y * e2y + e2z * e2z;
+            double det = d1u * d2v - d2u * d1v;
+            int finite = isfinite(nl2) && isfinite(det);
+            int pdeg = !(nl2 > position_epsilon * position_epsilon * e1l2 * e2l2);
+
+            double twice_area = sqrt(nl2);
+            double e1de2 = e1x * e2x + e1y * e2y + e1z * e2z;
+            /* the corner angles are atan2(twice_area, x) for these three x */
+            double a0 = e1de2, a1 = e1l2 - e1de2, a2 = e2l2 - e1de2;
+
+            double uvl2 = (d1u * d1u + d1v * d1v) * (d2u * d2u + d2v * d2v);
+            int udeg = !(det * det > uv_epsilon * uv_epsilon * uvl2);
+            udeg |= !finite;
+            pdeg |= !finite;
+
+            double s = sign_of(det);
+            double a = d2v * s, b = d1v * s;
+            double tx = e1x * a - e2x * b, ty = e1y * a - e2y * b, tz = e1z * a - e2z * b;
+            double tl2 = tx * tx + ty * ty + tz * tz;
+            double length = sqrt(tl2);
+            /* dP/dv times |det|, for the conditioning of the UV map */
+            double bx = (d1u * e2x - d2u * e1x) * s, by = (d1u * e2y - d2u * e1y) * s, bz = (d1u * e2z - d2u * e1z) * s;
+            double b2 = bx * bx + by * by + bz * bz;
+            double denominator = tl2 + b2;
+            double ratio = denominator > 0.0 ? fabs(det) * twice_area / denominator : 0.0;
+            double q = 2.0 * ratio / (1.0 + sqrt(fmax(0.0, 1.0 - 4.0 * ratio * ratio)));
+            double conditioning = q / full_weight_ratio < 1.0 ? q / full_weight_ratio : 1.0;
+            double divisor = length > 0.0 ? length : 1.0;
+            tx /= divisor;
+            ty /= divisor;
+            tz /= divisor;
+            if (udeg || pdeg) {
+                tx = ty = tz = 0.0;
+                conditioning = 0.0;
+            }
+
+            const double *n0 = N + 3 * i0, *n1 = N + 3 * i1, *n2 = N + 3 * i2;
+            double fx = n0[0] + n1[0] + n2[0], fy = n0[1] + n1[1] + n2[1], fz = n0[2] + n1[2] + n2[2];
+            double w = -s * sign_of(fx * nx + fy * ny + fz * nz);
+            if (!(fabs(w) > 0.0)) w = 1.0; /* undecidable (0) or not finite (NaN): +1 */
+
+            tan[3 * i] = tx;
+            tan[3 * i + 1] = ty;
+            tan[3 * i + 2] = tz;
+            hand[i] = w;
+            cond[i] = conditioning;
+            uvdeg[i] = (uint8_t)udeg;
+            posdeg[i] = (uint8_t)pdeg;
+            angled[i - block] = (uint8_t)finite;
+            if (finite) { /* the corner angles atan2(twice_area, a_k), below */
+                ang[3 * i] = a0;
+                ang[3 * i + 1] = a1;
+                ang[3 * i + 2] = a2;
+                twice[3 * (i - block)] = twice[3 * (i - block) + 1] = twice[3 * (i - block) + 2] = twice_area;
+                area[i] = 0.5 * twice_area;
+            } else { /* no angle, no area */
+                ang[3 * i] = ang[3 * i + 1] = ang[3 * i + 2] = 0.0;
+                twice[3 * (i - block)] = twice[3 * (i - block) + 1] = twice[3 * (i - block) + 2] = 0.0;
+                area[i] = 0.0;
+            }
         }
-        const double *p0 = P + 3 * i0, *p1 = P + 3 * i1, *p2 = P + 3 * i2;
-        const double *t0 = T + 2 * i0, *t1 = T + 2 * i1, *t2 = T + 2 * i2;
-        double e1x = p1[0] - p0[0], e1y = p1[1] - p0[1], e1z = p1[2] - p0[2];
-        double e2x = p2[0] - p0[0], e2y = p2[1] - p0[1], e2z = p2[2] - p0[2];
-        double d1u = t1[0] - t0[0], d1v = t1[1] - t0[1];
-        double d2u = t2[0] - t0[0], d2v = t2[1] - t0[1];
-
-        double nx = e1y * e2z - e1z * e2y, ny = e1z * e2x - e1x * e2z, nz = e1x * e2y - e1y * e2x;
-        double nl2 = nx * nx + ny * ny + nz * nz;
-        double e1l2 = e1x * e1x + e1y * e1y + e1z * e1z;
-        double e2l2 = e2x * e2x + e2y * e2y + e2z * e2z;
-        double det = d1u * d2v - d2u * d1v;
-        int finite = isfinite(nl2) && isfinite(det);
-        int pdeg = !(nl2 > position_epsilon * position_epsilon * e1l2 * e2l2);
-
-        double twice_area = sqrt(nl2);
-        double e1de2 = e1x * e2x + e1y * e2y + e1z * e2z;
-        /* the corner angles are atan2(twice_area, x) for these three x */
-        double a0 = e1de2, a1 = e1l2 - e1de2, a2 = e2l2 - e1de2;
-
-        double uvl2 = (d1u * d1u + d1v * d1v) * (d2u * d2u + d2v * d2v);
-        int udeg = !(det * det > uv_epsilon * uv_epsilon * uvl2);
-        udeg |= !finite;
-        pdeg |= !finite;
-
-        double s = sign_of(det);
-        double a = d2v * s, b = d1v * s;
-        double tx = e1x * a - e2x * b, ty = e1y * a - e2y * b, tz = e1z * a - e2z * b;
-        double tl2 = tx * tx + ty * ty + tz * tz;
-        double length = sqrt(tl2);
-        /* dP/dv times |det|, for the conditioning of the UV map */
-        double bx = (d1u * e2x - d2u * e1x) * s, by = (d1u * e2y - d2u * e1y) * s, bz = (d1u * e2z - d2u * e1z) * s;
-        double b2 = bx * bx + by * by + bz * bz;
-        double denominator = tl2 + b2;
-        double ratio = denominator > 0.0 ? fabs(det) * twice_area / denominator : 0.0;
-        double q = 2.0 * ratio / (1.0 + sqrt(fmax(0.0, 1.0 - 4.0 * ratio * ratio)));
-        double conditioning = q / full_weight_ratio < 1.0 ? q / full_weight_ratio : 1.0;
-        double divisor = length > 0.0 ? length : 1.0;
-        tx /= divisor;
-        ty /= divisor;
-        tz /= divisor;
-        if (udeg || pdeg) {
-            tx = ty = tz = 0.0;
-            conditioning = 0.0;
-        }
-
-        const double *n0 = N + 3 * i0, *n1 = N + 3 * i1, *n2 = N + 3 * i2;
-        double fx = n0[0] + n1[0] + n2[0], fy = n0[1] + n1[1] + n2[1], fz = n0[2] + n1[2] + n2[2];
-        double w = -s * sign_of(fx * nx + fy * ny + fz * nz);
-        if (!(fabs(w) > 0.0)) w = 1.0; /* undecidable (0) or not finite (NaN): +1 */
-
-        tan[3 * i] = tx;
-        tan[3 * i + 1] = ty;
-        tan[3 * i + 2] = tz;
-        hand[i] = w;
-        cond[i] = conditioning;
-        uvdeg[i] = (uint8_t)udeg;
-        posdeg[i] = (uint8_t)pdeg;
-        if (finite) {
-            ang[3 * i] = det_atan2(&atan_table, twice_area, a0);
-            ang[3 * i + 1] = det_atan2(&atan_table, twice_area, a1);
-            ang[3 * i + 2] = det_atan2(&atan_table, twice_area, a2);
-            area[i] = 0.5 * twice_area;
-        } else { /* no angle, no area */
-            ang[3 * i] = ang[3 * i + 1] = ang[3 * i + 2] = 0.0;
-            area[i] = 0.0;
-        }
+        if (bad >= 0) break;
+        int64_t c = 3 * (int64_t)block, end = 3 * (int64_t)block_end;
+#ifdef NATIVE_WIDE
+        if (wide)
+            for (; c + 4 * WIDE_GROUPS <= end; c += 4 * WIDE_GROUPS)
+                exact_wide_angles(&atan_table, twice + (c - 3 * block), ang + c, angled + (c / 3 - block), c % 3);
+#endif
+        for (; c < end; c++)
+            if (angled[c / 3 - block]) ang[c] = det_atan2(&atan_table, twice[c - 3 * block], ang[c]);
     }
     Py_END_ALLOW_THREADS
 
