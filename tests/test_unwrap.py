@@ -493,6 +493,23 @@ def test_a_smooth_surface_is_projected_with_the_atlas_figures():
         np.testing.assert_array_equal(x, y)
 
 
+def test_triangles_of_a_piece_touching_by_a_corner_get_vertices_of_their_own():
+    """Two squares of one piece that meet at one corner (as a median split can leave them): the
+    packer finds charts by shared edges, so each square becomes a chart with its own copy of the
+    corner, and the triangles within a square keep sharing theirs."""
+    from tangentbake.ingest.unwrap import project_charts
+
+    points = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [2, 1, 0], [2, 2, 0], [1, 2, 0]], dtype=np.float64)
+    faces = np.array([[0, 1, 2], [0, 2, 3], [2, 4, 5], [2, 5, 6]], dtype=np.int64)
+    keys = np.arange(len(points), dtype=np.int64)
+    vertex_map, new_faces, uvs = project_charts(points, keys, faces, len(points))
+    np.testing.assert_array_equal(vertex_map[new_faces], faces)
+    first, second = set(new_faces[:2].ravel()), set(new_faces[2:].ravel())
+    assert not first & second and len(first) == 4 and len(second) == 4 and len(vertex_map) == 8
+    d1, d2 = uvs[new_faces[:, 1]] - uvs[new_faces[:, 0]], uvs[new_faces[:, 2]] - uvs[new_faces[:, 0]]
+    np.testing.assert_allclose(0.5 * (d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]), 0.5, rtol=1e-6)
+
+
 def test_a_projection_that_folds_over_itself_is_cut_apart():
     """A ramp winding one and a half times round (every normal near vertical: the projection
     keeps each triangle's winding but covers the plane twice): project_charts cuts it so that no

@@ -1,6 +1,8 @@
-"""UV unwrapping with xatlas, for meshes that arrive without UVs.
+"""UV unwrapping for meshes that arrive without UVs: near-planar parts projected onto their
+plane, the rest charted by xatlas, all packed by xatlas.
 
-xatlas alone charts large meshes slowly, leaves a few charts that overlap themselves and returns
+xatlas alone charts large meshes slowly (so the near-planar parts of the partitions are charted
+by projection instead), leaves a few charts that overlap themselves and returns
 NaN on zero-area input, so around it: positions are centred and scaled first (xatlas's float32
 keeps their digits, and scaling or moving the mesh changes nothing); the mesh is cut into compact
 partitions charted in fixed groups (in this process or on workers: the same bytes either way) and
@@ -270,7 +272,71 @@ def project_charts(points: np.ndarray, keys: np.ndarray, faces: np.ndarray, n: i
     covered = np.bincount(face_piece, weights=flat, minlength=pieces)
     scale = np.sqrt(np.where(covered > 0.0, total / np.where(covered > 0.0, covered, 1.0), 1.0))
     uvs *= scale[vertex_piece, None]
-    # Laid out apart in shelves (rows of charts side by side), for the overlap screen.
+    # Each edge-connected component of a piece its own chart, with vertices of its own: xatlas's
+    # pack finds charts by shared edges, and a vertex shared by two components (a median split
+    # leaves triangles touching by a corner) went with one of them, tearing the other's triangle
+    # across the atlas (1.1M-triangle bunny: 4 triangles, 254 texel centres covered twice).
+    chart = _edge_components(faces)
+    first_vertex, corner_vertex = classes((chart[:, None] * len(vertex) + faces).ravel())
+    old = faces.ravel()[first_vertex]
+    faces = corner_vertex.reshape(-1, 3)
+    vertex, vertex_piece, uvs = vertex[old], vertex_piece[old], uvs[old]
+    vertex_chart = chart[first_vertex // 3]
+    # Laid out and screened in batches of whole pieces (about _SCREEN_TRIANGLES triangles): the
+    # screen's temporaries stay those of a batch (charts lie apart either way, so the same cuts).
+    piece_faces = np.bincount(face_piece, minlength=pieces)
+    batch = (np.cumsum(piece_faces) - piece_faces) // _SCREEN_TRIANGLES
+    bounds = np.concatenate([np.flatnonzero(np.diff(batch)) + 1, [pieces]])
+    vertex_start = np.searchsorted(vertex_piece, np.concatenate([[0], bounds]))
+    face_start = np.searchsorted(face_piece, np.concatenate([[0], bounds]))
+    maps, all_faces, all_uvs = [], [], []
+    offset = 0
+    for k in range(len(bounds)):
+        v0, v1, f0, f1 = vertex_start[k], vertex_start[k + 1], face_start[k], face_start[k + 1]
+        chart0 = vertex_chart[v0]
+        batch_uvs, batch_faces, copied = _lay_out_and_repair(
+            uvs[v0:v1], faces[f0:f1] - v0, chart[f0:f1] - chart0, vertex_chart[v0:v1] - chart0
+        )
+        batch_vertex = vertex[v0:v1]
+        maps.append(np.concatenate([batch_vertex, batch_vertex[copied]]))
+        all_faces.append(batch_faces + offset)
+        all_uvs.append(batch_uvs)
+        offset += len(batch_uvs)
+    return np.concatenate(maps), np.concatenate(all_faces), np.concatenate(all_uvs)
+
+
+def _edge_components(faces: np.ndarray) -> np.ndarray:
+    """(f,) component of each triangle, triangles joined by a shared edge (both corners the same
+    vertices), numbered by their first triangle (scipy's connected components)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    f = len(faces)
+    a = faces.ravel()
+    b = np.roll(faces, -1, axis=1).ravel()
+    key = np.minimum(a, b) * (int(faces.max()) + 1) + np.maximum(a, b)
+    order = np.argsort(key, kind="stable")
+    ordered = key[order]
+    same = np.flatnonzero(ordered[1:] == ordered[:-1])
+    rows, cols = order[same] // 3, order[same + 1] // 3
+    graph = coo_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(f, f))
+    _, labels = connected_components(graph, directed=False)
+    first = np.full(int(labels.max()) + 1, f, dtype=np.int64)
+    np.minimum.at(first, labels, np.arange(f, dtype=np.int64))
+    rank = np.zeros(len(first), dtype=np.int64)
+    rank[np.argsort(first)] = np.arange(len(first), dtype=np.int64)
+    return rank[labels]
+
+
+# Triangles of projected charts screened for overlaps together (project_charts).
+_SCREEN_TRIANGLES = 65_536
+
+
+def _lay_out_and_repair(uvs: np.ndarray, faces: np.ndarray, face_piece: np.ndarray, vertex_piece: np.ndarray):
+    """Projected charts (pieces numbered from 0) laid out apart in shelves (rows of charts side
+    by side), rounded to a grid and repaired where they overlap themselves: (uvs, faces, copied)
+    as :func:`separate_overlaps` gives them."""
+    pieces = int(vertex_piece[-1]) + 1
     low = np.full((pieces, 2), np.inf)
     high = np.full((pieces, 2), -np.inf)
     for axis in range(2):
@@ -287,17 +353,19 @@ def project_charts(points: np.ndarray, keys: np.ndarray, faces: np.ndarray, n: i
     row_height = np.maximum.reduceat(size[:, 1] + gap, row_first)
     row_y = np.cumsum(row_height) - row_height
     shift = np.stack([start - start[row_first][row], row_y[row]], axis=1) - low
-    uvs += shift[vertex_piece]
+    uvs = uvs + shift[vertex_piece]
     # Rounded to a grid of 2^24 steps over the layout (finer than the float32 the pack takes), on
     # which the overlap screen's orientations are exact in float64 (_orientation_on_grid).
     step = float(np.ldexp(1.0, int(np.frexp(float(np.max(uvs)) + 1e-300)[1]) - 24))
     uvs = np.round(uvs / step) * step
     uvs, faces, copied, _ = separate_overlaps(uvs, faces, face_piece)
-    return np.concatenate([vertex, vertex[copied]]), faces, uvs
+    return uvs, faces, copied
 
 
 # How far outside [0, 1] a UV may come back before it counts as a broken atlas (float32 rounding).
 _UV_SLACK = 1e-6
+# The mean UV triangle area the charts are scaled to for the pack (a power of two near it).
+_GROW_AREA = 1e-5
 
 
 def _surface_area(points: np.ndarray, faces: np.ndarray) -> float:
@@ -550,7 +618,15 @@ def unwrap(positions, faces, report: dict | None = None, workers: int | None = N
         chart_uvs = np.concatenate(chart_uvs)
         _check_finite(chart_uvs)
         resolution = atlas_resolution(projected + sum(count for _, count in charted))
-        atlas = pack(chart_uvs, joined_faces, resolution, _surface_area(scaled, good))
+        # xatlas's pack takes a UV triangle of area below float32's epsilon (1.2e-7) for a
+        # degenerate one and leaves its vertices out of every chart (at the atlas corner): the
+        # 1.1M-triangle bunny's projected charts at their 3D scale had such triangles, whose
+        # corners then tore across the atlas (254 texel centres covered twice at 1024²). So the
+        # charts are scaled up by a power of two (exact; the texels per unit scale with it) to a
+        # mean triangle area of about _GROW_AREA. (To a mean of 1, xatlas returned UVs up to 2.8.)
+        area = _surface_area(scaled, good)
+        grow = max(1.0, float(np.ldexp(1.0, int(np.frexp(math.sqrt(_GROW_AREA * len(good) / area))[1])))) if area > 0 else 1.0
+        atlas = pack(chart_uvs * grow, joined_faces, resolution, area * grow * grow)
         bar.advance(0.25 * len(good))
     mesh_map, mesh_faces, mesh_uvs = atlas[0]
     vertex_map = chart_vertex[np.asarray(mesh_map, dtype=np.int64)]
