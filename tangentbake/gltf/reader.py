@@ -50,8 +50,9 @@ def primitive_faces(document: GltfDocument, primitive: dict, vertex_count: int, 
         indices = read_accessor(document, primitive["indices"], normalize=False)
         if indices.ndim != 1:
             raise document.fail(f"{name}: indices accessor is not SCALAR")
-        if len(indices) and (indices.min() < 0 or indices.max() >= vertex_count):
-            bad = int(np.count_nonzero((indices < 0) | (indices >= vertex_count)))
+        # unsigned component types (INDEX_TYPES), so no index is negative: only the top is checked
+        if len(indices) and indices.max() >= vertex_count:
+            bad = int(np.count_nonzero(indices >= vertex_count))
             raise document.fail(f"{name}: {bad} indices out of range (the primitive has {vertex_count} vertices)")
     else:
         indices = np.arange(vertex_count, dtype=np.int64)
