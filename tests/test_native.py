@@ -689,7 +689,8 @@ def _shade_case(rng, k=70_000, m=400):
     """HIGH: a displaced sphere (a few of its vertex normals zero or NaN); LOW: m small random
     triangles around the unit sphere with corner positions, normals, tangents and a cage's points,
     some normals zero, NaN, huge or tiny, some tangents along the normal (singular frames), zero
-    or NaN; k samples on them, their weights inside, on edges and corners, outside, NaN or inf.
+    or NaN; k samples on them (the first half in runs of one triangle, the rest in random order),
+    their weights inside, on edges and corners, outside, NaN or inf.
     k spans several of the compiled version's blocks."""
     high, _ = generate.bumpy_sphere(20_000)
     normals = high.normals.copy()
@@ -716,6 +717,7 @@ def _shade_case(rng, k=70_000, m=400):
     corners = np.concatenate([position, normal, tangent, cage], axis=2)
     w = np.where(rng.random(m) < 0.5, -1.0, 1.0)
     triangle = rng.integers(0, m, size=k)
+    triangle[: k // 2].sort()  # runs of one triangle, as a raster gives them (four samples of one triangle read it once)
     weights = rng.random((3, k))
     weights /= weights.sum(axis=0)
     kind = rng.random(k)
