@@ -4,7 +4,7 @@
  * - the green-convention check (validate/green.py): green_blocks, the cross derivatives of the
  *   slopes per 2x2 block; green_down, one renormalized mip; kth_magnitude, the clip limits; and
  *   green_sums, the exact sums of the clipped block products; green_codes, green_blocks and
- *   green_down straight from 8-bit codes;
+ *   green_down straight from 8- or 16-bit codes;
  * - the normal-map codes (validate/normalmap.py): decode_codes, the normal planes of 8-bit codes;
  *   pack_codes and code_histogram, the codes' integer keys and their texel counts.
  *
@@ -35,7 +35,9 @@ static uint64_t magnitude_bits(double v)
  * green_blocks(nx, ny, nz, valid, rows, width, min_z, a, b, block_ok): texel planes (rows, width)
  * f64 and valid (rows, width) u8; per texel gx = -nx/nz, gr = ny/nz where usable (valid and
  * nz > min_z |n|, else 0 times the component), then per 2x2 block (rows - 1, width - 1):
- * a = (d gx / d row), b = (d gr / d column), block_ok = all four texels usable.
+ * a = (d gx / d row), b = (d gr / d column), block_ok = all four texels usable. With top_a and
+ * top_b (65536 i64 each), the counts of the top 16 bits of |a| and |b| of the usable blocks are
+ * added into them (bands.top_counts), as green_codes does.
  */
 static int slope_row(const double *x, const double *y, const double *z, const uint8_t *v, Py_ssize_t width, double min_z,
                      double *gx, double *gr, uint8_t *ok)
@@ -55,13 +57,16 @@ static int slope_row(const double *x, const double *y, const double *z, const ui
 
 PyObject *green_blocks(PyObject *self, PyObject *args)
 {
-    enum { NX, NY, NZ, VALID, TERM_A, TERM_B, BLOCK_OK, VIEWS };
+    enum { NX, NY, NZ, VALID, TERM_A, TERM_B, BLOCK_OK, TOP_A, TOP_B, VIEWS };
     Py_buffer view[VIEWS];
     Py_ssize_t rows, width;
     double min_z;
-    if (!PyArg_ParseTuple(args, "y*y*y*y*nndw*w*w*", &view[NX], &view[NY], &view[NZ], &view[VALID], &rows, &width, &min_z,
-                          &view[TERM_A], &view[TERM_B], &view[BLOCK_OK]))
+    view[TOP_A].obj = view[TOP_B].obj = NULL;
+    view[TOP_A].len = view[TOP_B].len = 0;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*nndw*w*w*|w*w*", &view[NX], &view[NY], &view[NZ], &view[VALID], &rows, &width, &min_z,
+                          &view[TERM_A], &view[TERM_B], &view[BLOCK_OK], &view[TOP_A], &view[TOP_B]))
         return NULL;
+    int counted = view[TOP_A].obj != NULL;
     PyObject *result = NULL;
     double *scratch = NULL;
     Py_ssize_t br = rows > 1 ? rows - 1 : 0, bw = width > 1 ? width - 1 : 0;
@@ -69,13 +74,16 @@ PyObject *green_blocks(PyObject *self, PyObject *args)
         !check_length(&view[NY], rows * width, sizeof(double), "ny") ||
         !check_length(&view[NZ], rows * width, sizeof(double), "nz") || !check_length(&view[VALID], rows * width, 1, "valid") ||
         !check_length(&view[TERM_A], br * bw, sizeof(double), "a") ||
-        !check_length(&view[TERM_B], br * bw, sizeof(double), "b") || !check_length(&view[BLOCK_OK], br * bw, 1, "block_ok"))
+        !check_length(&view[TERM_B], br * bw, sizeof(double), "b") || !check_length(&view[BLOCK_OK], br * bw, 1, "block_ok") ||
+        (counted && (!check_length(&view[TOP_A], 65536, sizeof(int64_t), "top_a") ||
+                     !check_length(&view[TOP_B], 65536, sizeof(int64_t), "top_b"))))
         goto done;
     scratch = malloc((size_t)(width > 0 ? width : 1) * (4 * sizeof(double) + 2));
     if (!scratch) {
         PyErr_NoMemory();
         goto done;
     }
+    int64_t *top_a = counted ? view[TOP_A].buf : NULL, *top_b = counted ? view[TOP_B].buf : NULL;
     const double *X = view[NX].buf, *Y = view[NY].buf, *Z = view[NZ].buf;
     const uint8_t *V = view[VALID].buf;
     double *A = view[TERM_A].buf, *B = view[TERM_B].buf;
@@ -98,6 +106,9 @@ PyObject *green_blocks(PyObject *self, PyObject *args)
             b[c] = 0.5 * ((y0[c + 1] - y0[c]) + (y1[c + 1] - y1[c]));
             o[c] = (uint8_t)(k1[c + 1] & k0[c] & k1[c] & k0[c + 1]);
         }
+        if (counted)
+            for (Py_ssize_t c = 0; c < bw; c++)
+                if (o[c]) top_a[magnitude_bits(a[c]) >> 48]++, top_b[magnitude_bits(b[c]) >> 48]++;
     }
     Py_END_ALLOW_THREADS
 
@@ -110,16 +121,16 @@ done:
 }
 
 /*
- * green_codes(raw, rows, width, stride, tables, valid, min_z, a, b, block_ok, down_rows, out_x,
- *             out_y, out_z, out_ok, top_a, top_b): green_blocks and green_down of the planes of
- * 8-bit codes without the planes (green.code_blocks, the twin of decode_planes then block_terms
- * then box_down): texel (i, j) is x = tables[raw[i, j, 0], 0], y = tables[raw[i, j, 1], 1],
- * z = tables[raw[i, j, 2], 2], from raw (rows, width, stride) u8 and tables (256, 3) f64; it is
- * valid where valid (rows, width) u8 is set (every texel when valid is empty) and z != 0. The
- * blocks go into a, b, block_ok (rows - 1, width - 1); the first down_rows rows (even) are box
- * filtered into out_* (down_rows / 2, width / 2), none when down_rows is 0. Unless top_a and
- * top_b are empty, the counts of the top 16 bits of |a| and |b| of the usable blocks are added
- * into them (65536 i64 each: bands.top_counts).
+ * green_codes(raw, bits, rows, width, stride, tables, valid, min_z, a, b, block_ok, down_rows,
+ *             out_x, out_y, out_z, out_ok, top_a, top_b): green_blocks and green_down of the
+ * planes of 8- or 16-bit codes (bits) without the planes (green.code_blocks, the twin of
+ * decode_planes then block_terms then box_down): texel (i, j) is x = tables[raw[i, j, 0], 0],
+ * y = tables[raw[i, j, 1], 1], z = tables[raw[i, j, 2], 2], from raw (rows, width, stride) u8 or
+ * u16 and tables (2^bits, 3) f64; it is valid where valid (rows, width) u8 is set (every texel
+ * when valid is empty) and z != 0. The blocks go into a, b, block_ok (rows - 1, width - 1); the
+ * first down_rows rows (even) are box filtered into out_* (down_rows / 2, width / 2), none when
+ * down_rows is 0. Unless top_a and top_b are empty, the counts of the top 16 bits of |a| and |b|
+ * of the usable blocks are added into them (65536 i64 each: bands.top_counts).
  *
  * The per-code values (x * x, 1 / z) are the ones the planes' expressions compute texel by
  * texel, looked up instead: the same bits.
@@ -129,21 +140,24 @@ PyObject *green_codes(PyObject *self, PyObject *args)
     enum { RAW, TABLES, VALID, TERM_A, TERM_B, BLOCK_OK, OUT_X, OUT_Y, OUT_Z, OUT_OK, TOP_A, TOP_B, VIEWS };
     Py_buffer view[VIEWS];
     Py_ssize_t rows, width, stride, down_rows;
+    int bits;
     double min_z;
-    if (!PyArg_ParseTuple(args, "y*nnny*y*dw*w*w*nw*w*w*w*w*w*", &view[RAW], &rows, &width, &stride, &view[TABLES], &view[VALID],
-                          &min_z, &view[TERM_A], &view[TERM_B], &view[BLOCK_OK], &down_rows, &view[OUT_X], &view[OUT_Y],
-                          &view[OUT_Z], &view[OUT_OK], &view[TOP_A], &view[TOP_B]))
+    if (!PyArg_ParseTuple(args, "y*innny*y*dw*w*w*nw*w*w*w*w*w*", &view[RAW], &bits, &rows, &width, &stride, &view[TABLES],
+                          &view[VALID], &min_z, &view[TERM_A], &view[TERM_B], &view[BLOCK_OK], &down_rows, &view[OUT_X],
+                          &view[OUT_Y], &view[OUT_Z], &view[OUT_OK], &view[TOP_A], &view[TOP_B]))
         return NULL;
     PyObject *result = NULL;
-    double *scratch = NULL;
+    double *scratch = NULL, *per_code = NULL;
     Py_ssize_t br = rows > 1 ? rows - 1 : 0, bw = width > 1 ? width - 1 : 0;
     Py_ssize_t nh = down_rows / 2, nw = width / 2;
-    int counted = view[TOP_A].len > 0 || view[TOP_B].len > 0;
-    if (rows < 0 || width < 0 || stride < 3 || down_rows < 0 || down_rows % 2 || down_rows > rows) {
-        PyErr_SetString(PyExc_ValueError, "_native: green_codes needs 3 <= stride and an even down_rows <= rows");
+    int counted = view[TOP_A].len > 0 || view[TOP_B].len > 0, wide = bits == 16;
+    Py_ssize_t codes = wide ? 65536 : 256, item = wide ? 2 : 1;
+    if (rows < 0 || width < 0 || stride < 3 || down_rows < 0 || down_rows % 2 || down_rows > rows || (bits != 8 && bits != 16)) {
+        PyErr_SetString(PyExc_ValueError, "_native: green_codes needs 8- or 16-bit codes, 3 <= stride and an even down_rows <= rows");
         goto done;
     }
-    if (!check_length(&view[RAW], rows * width * stride, 1, "raw") || !check_length(&view[TABLES], 256 * 3, sizeof(double), "tables") ||
+    if (!check_length(&view[RAW], rows * width * stride, item, "raw") ||
+        !check_length(&view[TABLES], codes * 3, sizeof(double), "tables") ||
         (view[VALID].len && !check_length(&view[VALID], rows * width, 1, "valid")) ||
         !check_length(&view[TERM_A], br * bw, sizeof(double), "a") || !check_length(&view[TERM_B], br * bw, sizeof(double), "b") ||
         !check_length(&view[BLOCK_OK], br * bw, 1, "block_ok") || !check_length(&view[OUT_X], nh * nw, sizeof(double), "out_x") ||
@@ -153,11 +167,13 @@ PyObject *green_codes(PyObject *self, PyObject *args)
                      !check_length(&view[TOP_B], 65536, sizeof(int64_t), "top_b"))))
         goto done;
     scratch = malloc((size_t)(width > 0 ? width : 1) * (4 * sizeof(double) + 2));
-    if (!scratch) {
+    per_code = malloc((size_t)codes * (7 * sizeof(double) + 1));
+    if (!scratch || !per_code) {
         PyErr_NoMemory();
         goto done;
     }
-    const uint8_t *raw = view[RAW].buf, *V = view[VALID].len ? view[VALID].buf : NULL;
+    const uint8_t *raw8 = view[RAW].buf, *V = view[VALID].len ? view[VALID].buf : NULL;
+    const uint16_t *raw16 = view[RAW].buf;
     const double *tables = view[TABLES].buf;
     double *A = view[TERM_A].buf, *B = view[TERM_B].buf;
     uint8_t *O = view[BLOCK_OK].buf;
@@ -167,9 +183,10 @@ PyObject *green_codes(PyObject *self, PyObject *args)
 
     Py_BEGIN_ALLOW_THREADS
     /* per code: the component (t), its square (sq), 1 / z (inv) and whether z != 0 (nonzero) */
-    double t[3][256], sq[3][256], inv[256];
-    uint8_t nonzero[256];
-    for (int code = 0; code < 256; code++) {
+    double *t[3] = {per_code, per_code + codes, per_code + 2 * codes};
+    double *sq[3] = {per_code + 3 * codes, per_code + 4 * codes, per_code + 5 * codes}, *inv = per_code + 6 * codes;
+    uint8_t *nonzero = (uint8_t *)(per_code + 7 * codes);
+    for (Py_ssize_t code = 0; code < codes; code++) {
         for (int k = 0; k < 3; k++) {
             t[k][code] = tables[3 * code + k];
             sq[k][code] = t[k][code] * t[k][code];
@@ -177,17 +194,18 @@ PyObject *green_codes(PyObject *self, PyObject *args)
         inv[code] = 1.0 / t[2][code];
         nonzero[code] = t[2][code] != 0.0;
     }
+#define CODE_AT(i) (wide ? (Py_ssize_t)raw16[i] : (Py_ssize_t)raw8[i])
     double *gx[2] = {scratch, scratch + width}, *gr[2] = {scratch + 2 * width, scratch + 3 * width};
     uint8_t *ok[2] = {(uint8_t *)(scratch + 4 * width), (uint8_t *)(scratch + 4 * width) + width};
     for (Py_ssize_t r = 0; r < rows; r++) {
         /* slope_row on the looked-up planes: gx = -(x (1 / z)), gr = y (1 / z) where usable */
         int now = r & 1;
-        const uint8_t *texel = raw + r * width * stride;
+        Py_ssize_t texel = r * width * stride;
         const uint8_t *v = V ? V + r * width : NULL;
         double *sx = gx[now], *sr = gr[now];
         uint8_t *so = ok[now];
         for (Py_ssize_t c = 0; c < width; c++, texel += stride) {
-            uint8_t cx = texel[0], cy = texel[1], cz = texel[2];
+            Py_ssize_t cx = CODE_AT(texel), cy = CODE_AT(texel + 1), cz = CODE_AT(texel + 2);
             double length = sq[0][cx] + sq[1][cy];
             length += sq[2][cz];
             length = sqrt(length);
@@ -214,18 +232,19 @@ PyObject *green_codes(PyObject *self, PyObject *args)
     }
     /* green_down on the looked-up planes */
     for (Py_ssize_t i = 0; i < nh; i++) {
-        const uint8_t *top = raw + 2 * i * width * stride, *bottom = top + width * stride;
+        Py_ssize_t top = 2 * i * width * stride, bottom = top + width * stride;
         const uint8_t *vt = V ? V + 2 * i * width : NULL, *vb = V ? vt + width : NULL;
         for (Py_ssize_t j = 0; j < nw; j++) {
-            const uint8_t *p[4] = {top + 2 * j * stride, bottom + 2 * j * stride, top + (2 * j + 1) * stride,
-                                   bottom + (2 * j + 1) * stride}; /* the order green_down adds them in */
+            Py_ssize_t p[4] = {top + 2 * j * stride, bottom + 2 * j * stride, top + (2 * j + 1) * stride,
+                               bottom + (2 * j + 1) * stride}; /* the order green_down adds them in */
             uint8_t use[4] = {!vt || vt[2 * j], !vb || vb[2 * j], !vt || vt[2 * j + 1], !vb || vb[2 * j + 1]};
-            for (int q = 0; q < 4; q++) use[q] = use[q] && nonzero[p[q][2]];
+            for (int q = 0; q < 4; q++) use[q] = use[q] && nonzero[CODE_AT(p[q] + 2)];
             double s[3];
             for (int k = 0; k < 3; k++) {
                 const double *c = t[k];
-                s[k] = (((use[0] ? c[p[0][k]] : 0.0) + (use[1] ? c[p[1][k]] : 0.0)) + (use[2] ? c[p[2][k]] : 0.0)) +
-                       (use[3] ? c[p[3][k]] : 0.0);
+                s[k] = (((use[0] ? c[CODE_AT(p[0] + k)] : 0.0) + (use[1] ? c[CODE_AT(p[1] + k)] : 0.0)) +
+                        (use[2] ? c[CODE_AT(p[2] + k)] : 0.0)) +
+                       (use[3] ? c[CODE_AT(p[3] + k)] : 0.0);
             }
             double length = s[0] * s[0] + s[1] * s[1];
             length += s[2] * s[2];
@@ -237,12 +256,14 @@ PyObject *green_codes(PyObject *self, PyObject *args)
             out_ok[o] = (uint8_t)good;
         }
     }
+#undef CODE_AT
     Py_END_ALLOW_THREADS
 
     result = Py_None;
     Py_INCREF(result);
 done:
     free(scratch);
+    free(per_code);
     release_views(view, VIEWS);
     return result;
 }

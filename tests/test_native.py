@@ -518,7 +518,13 @@ def test_green_block_kernels_identical(rows, width):
         a = np.zeros((max(0, rows - 1), max(0, width - 1)))
         b, ok = np.zeros_like(a), np.zeros(a.shape, dtype=bool)
         getattr(G.block_terms, version)(*n, valid, 0.3, a, b, ok)
-        blocks.append((a, b, ok))
+        counted = [np.zeros_like(a), np.zeros_like(b), np.zeros_like(ok), [np.ones(1 << B.DIGIT, np.int64) for _ in range(2)]]
+        getattr(G.block_terms, version)(*n, valid, 0.3, *counted)  # and the top counts added
+        for x, y in zip((a, b, ok), counted):
+            _assert_identical(x, y)
+        np.testing.assert_array_equal(counted[3][0], 1 + B.top_counts(np.abs(a[ok])))
+        np.testing.assert_array_equal(counted[3][1], 1 + B.top_counts(np.abs(b[ok])))
+        blocks.append((a, b, ok, *counted[3]))
         out = [np.zeros((rows // 2, width // 2)) for _ in range(3)] + [np.zeros((rows // 2, width // 2), dtype=bool)]
         getattr(G.box_down, version)(*n, valid, *out)
         down.append(out)
@@ -532,15 +538,20 @@ def test_green_block_kernels_identical(rows, width):
         np.testing.assert_array_equal(blocks[0][2], G.cross_derivatives(gx, gr, ok)[2])
 
 
+@pytest.mark.parametrize("bits", [8, 16])
 @pytest.mark.parametrize("rows, width", [(2, 2), (3, 5), (17, 33), (64, 129), (1, 7), (0, 4), (9, 1), (8, 2)])
-def test_green_code_blocks_identical_to_the_planes_kernels(rows, width):
-    """code_blocks (8-bit codes through tables) gives the bits of decode_planes, then block_terms
-    and box_down on the planes, in both versions; its top counts are top_counts' of |A| and |B|."""
-    rng = np.random.default_rng(rows * 100 + width)
-    raw = rng.integers(0, 256, size=(rows, width, 4), dtype=np.uint8)
+def test_green_code_blocks_identical_to_the_planes_kernels(rows, width, bits):
+    """code_blocks (8- or 16-bit codes through tables) gives the bits of decode_planes, then
+    block_terms and box_down on the planes, in both versions; its top counts are top_counts' of
+    |A| and |B|."""
+    rng = np.random.default_rng(rows * 100 + width + bits)
+    codes = 1 << bits
+    raw = rng.integers(0, codes, size=(rows, width, 4)).astype(np.uint8 if bits == 8 else np.uint16)
     raw[: rows // 2, : width // 2] = raw[0, 0] if rows and width else 0  # a run of one code
-    tables = rng.normal(size=(256, 3))
-    tables[:, 2] = np.abs(tables[:, 2]) * rng.choice([1.0, -1.0, 0.0], size=256, p=[0.8, 0.1, 0.1])
+    tables = rng.normal(size=(codes, 3))
+    tables[:, 2] = np.abs(tables[:, 2]) * rng.choice([1.0, -1.0, 0.0], size=codes, p=[0.8, 0.1, 0.1])
+    if bits == 16:
+        raw[-1:, :, 2] = np.flatnonzero(tables[:, 2] == 0.0)[0]  # z = 0 on the last row
     for valid in (None, rng.random((rows, width)) < 0.9):
         for down_rows in sorted({0, rows // 2 * 2, max(0, rows // 2 * 2 - 2)}):
             results = []

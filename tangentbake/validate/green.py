@@ -105,11 +105,15 @@ def cross_derivatives(gx: np.ndarray, gr: np.ndarray, ok: np.ndarray):
 
 
 @kernels.twin(native.block_terms)
-def block_terms(nx, ny, nz, valid, min_z, a, b, block_ok) -> None:
+def block_terms(nx, ny, nz, valid, min_z, a, b, block_ok, top=None) -> None:
     """slopes then cross_derivatives of r texel rows (planes nx, ny, nz and valid, each (r, w)),
-    written into a, b and block_ok ((r - 1, w - 1) each)."""
+    written into a, b and block_ok ((r - 1, w - 1) each); ``top``: None, or two top_counts
+    arrays to which the counts of |a| and |b| over the usable blocks are added."""
     gx, gr, ok = slopes((nx, ny, nz), valid, min_z)
     a[...], b[...], block_ok[...] = cross_derivatives(gx, gr, ok)
+    if top is not None:
+        top[0] += top_counts(np.abs(a[block_ok]))
+        top[1] += top_counts(np.abs(b[block_ok]))
 
 
 @kernels.twin(native.box_down)
@@ -120,15 +124,17 @@ def box_down(nx, ny, nz, valid, out_x, out_y, out_z, out_ok) -> None:
     out_ok[...] = ok
 
 
-def _uint8_codes(raw, *args) -> bool:
-    return raw.dtype == np.uint8 and raw.shape[-1] >= 3
+def _integer_codes(raw, tables, *args) -> bool:
+    return raw.shape[-1] >= 3 and (
+        (raw.dtype == np.uint8 and len(tables) == 1 << 8) or (raw.dtype == np.uint16 and len(tables) == 1 << 16)
+    )
 
 
-@kernels.twin(native.code_blocks, when=_uint8_codes)
+@kernels.twin(native.code_blocks, when=_integer_codes)
 def code_blocks(raw, tables, valid, min_z, a, b, block_ok, down, top) -> None:
     """block_terms then box_down of the planes of r texel rows of codes, without the planes: raw
-    (r, w, c) codes (c >= 3) decoded through ``tables`` (256, 3), plane k = tables[raw[..., k], k]
-    (normalmap.decode_planes), each texel used where ``valid`` (r, w) is set (every texel when
+    (r, w, c) codes (c >= 3, uint8 or uint16) decoded through ``tables`` (256 or 65536, 3), plane
+    k = tables[raw[..., k], k] (normalmap.decode_planes), each texel used where ``valid`` (r, w) is set (every texel when
     None) and z != 0. The blocks go into a, b, block_ok ((r - 1, w - 1) each); ``down``: None, or
     the four (d, w // 2) outputs of box_down of the first 2 d rows; ``top``: None, or two
     top_counts arrays to which the counts of |a| and |b| over the usable blocks are added."""
@@ -202,7 +208,7 @@ def kth_magnitude(values, ok, k) -> float:
 @kernels.twin(native.clip_limits)
 def clip_limits(a, b, ok, k, top) -> tuple[float, float]:
     """(kth_magnitude of ``a``, of ``b``) where ``ok`` is set, at the same k; ``top``: None, or the
-    two top_counts of |a| and |b| over ``ok`` (code_blocks made them), which spare the compiled
+    two top_counts of |a| and |b| over ``ok`` (the block kernels made them), which spare the compiled
     selection a pass (the k-th value is the same either way)."""
     return kth_magnitude.numpy(a, ok, k), kth_magnitude.numpy(b, ok, k)
 
@@ -351,31 +357,28 @@ def _level_blocks(source, min_z: float, want_next: bool, per_band=None):
     nh, nw = h // 2, w // 2
     following = (tuple(np.zeros((nh, nw)) for _ in range(3)), np.zeros((nh, nw), dtype=bool)) if want_next else None
 
-    # the top_counts of |A| and |B| where the bands go from codes (code_blocks makes them in
-    # passing), one pair per thread, added up after: integer counts, the same in any order
-    tops, lock, planes = {}, threading.Lock(), []
+    # the top_counts of |A| and |B| (the block kernels make them in passing), one pair per
+    # thread, added up after: integer counts, the same in any order
+    tops, lock = {}, threading.Lock()
 
     def band(y0, y1):
         rows_of = slice(y0, max(y0, min(y1, h - 1)))
-        thread = threading.get_ident()
         with lock:
-            top = tops.setdefault(thread, [np.zeros(1 << _bands.DIGIT, dtype=np.int64) for _ in range(2)])
-        if not _band_pass(source, min_z, y0, y1, (a[rows_of], b[rows_of], block_ok[rows_of]), following, per_band, top, False):
-            planes.append(y0)
+            top = tops.setdefault(threading.get_ident(), [np.zeros(1 << _bands.DIGIT, dtype=np.int64) for _ in range(2)])
+        _band_pass(source, min_z, y0, y1, (a[rows_of], b[rows_of], block_ok[rows_of]), following, per_band, top)
 
     map_bands(band, h, w * getattr(source, "cost", 1))
-    top = None if planes or not tops else [sum(t[i] for t in tops.values()) for i in range(2)]
+    top = [sum(t[i] for t in tops.values()) for i in range(2)] if tops else None
     return a, b, block_ok, following, top
 
 
-def _band_pass(source, min_z: float, y0: int, y1: int, blocks, following=None, per_band=None, top=None, counted=True) -> bool:
+def _band_pass(source, min_z: float, y0: int, y1: int, blocks, following=None, per_band=None, top=None) -> None:
     """One band of pass 1 over a level source: A, B and the usable blocks of block rows
     y0..min(y1, h - 1) (texel rows y0..y1 and the one below) into ``blocks`` (those rows' three
     arrays) and, with ``following`` (the next mip's planes and valid, whole), the next mip's rows
     of texel rows y0..y1; ``top``: two top_counts arrays the band's |A| and |B| counts are added
-    to (from planes only when ``counted``); ``per_band`` as in _level_blocks. A source that gives
-    its 8-bit codes (``codes(y0, y1)``: raw, tables, valid, or None) goes from them without planes
-    (code_blocks): the same values. True when it went from codes."""
+    to; ``per_band`` as in _level_blocks. A source that gives its 8-bit codes (``codes(y0, y1)``:
+    raw, tables, valid, or None) goes from them without planes (code_blocks): the same values."""
     h, w = source.shape
     rows = max(0, min(y1, h - 1) - y0)
     down = max(0, min(y1, 2 * (h // 2)) - y0)
@@ -395,14 +398,11 @@ def _band_pass(source, min_z: float, y0: int, y1: int, blocks, following=None, p
         if rows > 0 or targets is not None:
             valid = None if valid is None else valid[: rows + 1]
             code_blocks(raw[: rows + 1], tables, valid, min_z, a, b, block_ok, targets, top)
-        return True
+        return
     if rows > 0:
-        block_terms(*(c[: rows + 1] for c in n), v[: rows + 1], min_z, a, b, block_ok)
+        block_terms(*(c[: rows + 1] for c in n), v[: rows + 1], min_z, a, b, block_ok, top)
     if targets is not None:
         box_down(*(c[:down] for c in n), v[:down], *targets)
-    if top is not None and counted:
-        top[0] += top_counts(np.abs(a[block_ok]))
-        top[1] += top_counts(np.abs(b[block_ok]))
     return False
 
 

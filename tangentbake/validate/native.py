@@ -33,15 +33,16 @@ def _writable(target: np.ndarray, dtype):
     return buffer, lambda: target.__setitem__(Ellipsis, buffer)
 
 
-def block_terms(nx, ny, nz, valid, min_z, a, b, block_ok):
+def block_terms(nx, ny, nz, valid, min_z, a, b, block_ok, top=None):
     """green.block_terms compiled."""
     rows, width = valid.shape
     outs = [_writable(a, np.float64), _writable(b, np.float64), _writable(block_ok, np.bool_)]
+    counts = [_writable(t, np.int64) for t in top] if top is not None else []
     _native.green_blocks(
         _c(nx, np.float64), _c(ny, np.float64), _c(nz, np.float64), _bytes(valid), rows, width, float(min_z),
-        outs[0][0], outs[1][0], outs[2][0].view(np.uint8),
+        outs[0][0], outs[1][0], outs[2][0].view(np.uint8), *(c[0] for c in counts),
     )  # fmt: skip
-    for _, finish in outs:
+    for _, finish in outs + counts:
         finish()
 
 
@@ -57,8 +58,9 @@ def box_down(nx, ny, nz, valid, out_x, out_y, out_z, out_ok):
 
 
 def code_blocks(raw, tables, valid, min_z, a, b, block_ok, down, top):
-    """green.code_blocks compiled (uint8 codes; the twin decides, see its ``when``)."""
+    """green.code_blocks compiled (uint8 or uint16 codes; the twin decides, see its ``when``)."""
     rows, width, stride = raw.shape
+    bits = 8 * raw.dtype.itemsize
     empty_f, empty_b = np.zeros(0), np.zeros(0, np.uint8)
     outs = [_writable(a, np.float64), _writable(b, np.float64), _writable(block_ok, np.bool_)]
     down_rows = 2 * down[0].shape[0] if down is not None else 0
@@ -67,7 +69,7 @@ def code_blocks(raw, tables, valid, min_z, a, b, block_ok, down, top):
     targets = [o[0] for o in outs]
     counts = [_writable(t, np.int64) for t in top] if top is not None else []
     _native.green_codes(
-        _c(raw, np.uint8), rows, width, stride, _c(tables, np.float64), _bytes(valid) if valid is not None else empty_b,
+        _c(raw, raw.dtype), bits, rows, width, stride, _c(tables, np.float64), _bytes(valid) if valid is not None else empty_b,
         float(min_z), targets[0], targets[1], targets[2].view(np.uint8), down_rows,
         *(targets[3:6] if down is not None else [empty_f] * 3), targets[6].view(np.uint8) if down is not None else empty_b,
         *([c[0] for c in counts] if counts else [np.zeros(0, np.int64)] * 2),

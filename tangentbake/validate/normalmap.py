@@ -743,22 +743,49 @@ class _Codes:
 
     def histogram(self, mask: np.ndarray | None, limit: int):
         """code_histogram of every key where ``mask`` is set (every texel when None), counted band
-        by band into one table of ``limit`` counts (its pages are made as codes appear)."""
+        by band into one _CodeTable of ``limit`` counts."""
         m = self.m
-        table = np.zeros(limit, dtype=np.int64)
+        table = _CodeTable(limit)
 
         def band(y0, y1):
             found = code_histogram(self.band(y0, y1), None if mask is None else mask[y0:y1], limit)
             m.progress("sampling", y1 / m.h)
             return found
 
-        def combine(found):
-            distinct, counts = found
-            table[distinct] += counts  # distinct within a band: no repeated index
+        reduce_bands(band, lambda found: table.add(*found), m.h, m.w)
+        return table.found()
 
-        reduce_bands(band, combine, m.h, m.w)
-        distinct = np.flatnonzero(table)
-        return distinct.astype(np.int64), table[distinct]
+
+class _CodeTable:
+    """Counts per code key in [0, limit), added band by band (distinct keys within a band), and
+    which pages of the table any count went to: the keys found are read back from those pages
+    only, never the whole table (2^24 counts, 128 MiB, of which a map touches a few percent; the
+    pages it never touched are never faulted in)."""
+
+    PAGE = 512  # counts per page: 4 KiB
+
+    def __init__(self, limit: int):
+        self.counts = np.zeros(limit, dtype=np.int64)
+        self.touched = np.zeros(-(-limit // self.PAGE), dtype=bool)
+
+    def add(self, distinct: np.ndarray, counts: np.ndarray) -> None:
+        self.counts[distinct] += counts  # distinct: no repeated index
+        self.touched[distinct // self.PAGE] = True
+
+    def found(self):
+        """(the keys with a count, ascending; their counts), int64 both."""
+        pages, size = np.flatnonzero(self.touched), self.counts.size
+        padded = np.zeros(len(self.touched) * self.PAGE, dtype=np.int64) if size % self.PAGE else None
+        if padded is not None:  # a table of a size no page divides (none of validate's): read padded
+            padded[:size] = self.counts
+        table = (padded if padded is not None else self.counts).reshape(-1, self.PAGE)
+        keys = []
+        for start in range(0, len(pages), 256):  # 1 MiB of counts copied at a time
+            chosen = pages[start : start + 256]
+            where = np.flatnonzero(table[chosen])
+            keys.append(chosen[where // self.PAGE] * self.PAGE + where % self.PAGE)
+        keys = np.concatenate(keys) if keys else np.zeros(0, dtype=np.int64)
+        return keys.astype(np.int64), self.counts[keys]
 
 
 def _code_keys(m: _Map):
@@ -1024,11 +1051,15 @@ class _GreenSource:
     def __init__(self, m: _Map):
         self.m = m
         self.shape = (m.h, m.w)
-        self.tables = None
+        self.tables = self.wide = None
         image = m.image
         if (image.kind == "uint8" or image.widened) and not m.signed:
             codes = np.arange(256, dtype=np.float64) / 255.0
             self.tables = m.normals(0, 0, np.stack([codes, codes, codes], axis=-1))
+        elif image.kind == "uint16" and not m.signed and not m.two_channel:
+            # 16-bit data: code_blocks looks its 65536 codes up the same way (to_unit's v / 65535)
+            codes = np.arange(1 << 16, dtype=np.float64) / 65535.0
+            self.wide = m.normals(0, 0, np.stack([codes, codes, codes], axis=-1))
 
     def planes(self, y0: int, y1: int):
         m = self.m
@@ -1051,16 +1082,17 @@ class _GreenSource:
         return n, self.m.rows(self.m.green_mask, y0, y1) & (n[2] != 0.0)
 
     def codes(self, y0: int, y1: int):
-        """(raw uint8 codes, tables, valid mask or None: every texel) of rows y0..y1 for the
-        green check's code_blocks, or None where the planes are not a lookup of three 8-bit codes."""
+        """(raw uint8 or uint16 codes, their tables, valid mask or None: every texel) of rows
+        y0..y1 for the green check's code_blocks, or None where the planes are not a lookup of
+        three codes."""
         m = self.m
-        if self.tables is None or m.two_channel:
+        if m.two_channel or (self.tables is None and self.wide is None):
             return None
         raw = m.image.raw[0][y0:y1]
-        if m.image.kind == "uint16":
+        if self.tables is not None and m.image.kind == "uint16":
             raw = (raw >> 8 if m.image.widened == "x256" else raw // 257).astype(np.uint8)
         m.progress("green convention", y1 / m.h)
-        return raw, self.tables, None if m.green_mask is None else m.green_mask[y0:y1]
+        return raw, self.tables if self.tables is not None else self.wide, None if m.green_mask is None else m.green_mask[y0:y1]
 
     def whole(self):
         return self(0, self.m.h)
@@ -1104,9 +1136,7 @@ class _Early:
         found, self.histogram = self.histogram, None
         if found is None or m.mask is not None or found[0] != limit or found[1] != m.two_channel:
             return None
-        table = found[2]
-        distinct = np.flatnonzero(table)
-        return distinct.astype(np.int64), table[distinct]
+        return found[2].found()
 
     def take_green(self, m: _Map):
         found, self.green = self.green, None
@@ -1154,12 +1184,12 @@ def _early(image: MapImage, options: ValidateOptions, wait):
     histogram = per_band = None
     if image.kind == "uint8":
         keys, limit, lock = _Codes(m), CODE_KEYS if not m.two_channel else 1 << 16, threading.Lock()
-        histogram = (limit, m.two_channel, np.zeros(limit, dtype=np.int64))
+        histogram = (limit, m.two_channel, _CodeTable(limit))
 
         def per_band(y0, y1):
-            distinct, counts = code_histogram(keys.band(y0, y1), None, limit)
+            found = code_histogram(keys.band(y0, y1), None, limit)
             with lock:
-                histogram[2][distinct] += counts  # integer counts: the same table in any order
+                histogram[2].add(*found)  # integer counts: the same table in any order
 
     green = level0_pass(_Arriving(_GreenSource(m), wait), m.t, per_band)
     return _Early(histogram, green, texels)
