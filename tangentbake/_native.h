@@ -14,7 +14,7 @@
  *   _mikk.c      tangents/native.py: MikkTSpace fan by fan (twin mikktspace.fan_frames; its corner
  *                weights serve mikktspace.group_sums too)
  *   _validate.c  validate/native.py: the green check (twins green.block_terms, box_down,
- *                code_blocks, kth_magnitude, clipped_sums) and the normal-map codes (twins
+ *                code_blocks, kth_magnitude, clip_limits, clipped_sums) and the normal-map codes (twins
  *                normalmap.decode_planes, pack_codes, code_histogram)
  *   _fpmath.c    fpmath.py: atan2 and acos over large arrays (twins fpmath.atan2, acos)
  *   _raycast.c   bakemap/raycast.py: a BVH's leaf order and its rays' first hits (twins
