@@ -676,7 +676,7 @@ static int key_order(const void *x, const void *y)
 }
 
 #define CODE_SPACE ((Py_ssize_t)1 << 24) /* three 8-bit channels */
-#define CODE_PAGE 4096              /* counts per page: a 16 x 16 x 16 block of codes */
+#define CODE_PAGE 512               /* counts per page: an 8 x 8 x 8 block of codes */
 
 PyObject *code_histogram(PyObject *self, PyObject *args)
 {
