@@ -206,29 +206,23 @@ def _near_planar(normals: np.ndarray, areas: np.ndarray, weighted: np.ndarray, l
 
 # Triangles of the smallest part tried as a projected chart (docs/unwrap.md, "Projected charts").
 PLANAR_TRIANGLES = 250
-# A partition with at most this share of its triangles outside near-planar parts keeps those
-# parts projected and gives xatlas only the rest (docs/unwrap.md, "Projected charts").
-KEEP_SHARE = 0.25
 
 
 def _pieces(points: np.ndarray, faces: np.ndarray):
     """(piece of each triangle, projected). :func:`partition` with ``planar`` finds the
-    near-planar parts (down to :data:`PLANAR_TRIANGLES` triangles); in a partition of
-    :data:`PART_TRIANGLES` with at most :data:`KEEP_SHARE` of its triangles outside such parts,
-    each part is charted by projection, a piece of its own, and the rest of the partition by
-    xatlas; every other partition goes to xatlas whole (its near-planar parts too: giving xatlas
-    every partition's leftovers made more, smaller charts and cost utilization, 0.50 -> 0.46 on
-    the bunny). xatlas's pieces come first (in partition order), then the ``projected`` ones (in
-    part order)."""
+    near-planar parts (down to :data:`PLANAR_TRIANGLES` triangles); a partition of
+    :data:`PART_TRIANGLES` made only of such parts is charted by projection, each part a piece,
+    and every other partition by xatlas, whole (its near-planar parts too: fragments of a
+    partition made more, smaller charts and cost utilization, 0.50 -> 0.46 on the bunny).
+    xatlas's pieces come first (in partition order), then the ``projected`` ones (in part
+    order)."""
     leaf, flat, group = partition(points, faces, PLANAR_TRIANGLES, planar=True, group_limit=PART_TRIANGLES)
     on_plane = flat[leaf]
     rest = np.zeros(len(faces), dtype=np.int64)
     if not on_plane.all():
-        groups = int(group.max()) + 1
-        off_share = np.bincount(group[~on_plane], minlength=groups) / np.bincount(group, minlength=groups)
-        mixed = off_share > 0.0
-        keep_parts = off_share <= KEEP_SHARE
-        on_plane &= ~mixed[group] | keep_parts[group]
+        mixed = np.zeros(int(group.max()) + 1, dtype=bool)
+        mixed[group[~on_plane]] = True
+        on_plane &= ~mixed[group]
         rest = (np.cumsum(mixed) - 1)[group]
     flat = np.zeros(len(flat), dtype=bool)
     flat[leaf[on_plane]] = True
