@@ -31,6 +31,22 @@ static uint64_t magnitude_bits(double v)
     return bits;
 }
 
+/* One row of blocks from the slope rows above (x0, y0, k0) and below (x1, y1, k1): each block's
+ * terms a, b and whether all four corners were usable; with top_a (and top_b) the top 16 bits of
+ * every usable block's |a| and |b| counted too. */
+static void block_row(const double *x0, const double *x1, const double *y0, const double *y1, const uint8_t *k0,
+                      const uint8_t *k1, Py_ssize_t bw, double *a, double *b, uint8_t *o, int64_t *top_a, int64_t *top_b)
+{
+    for (Py_ssize_t c = 0; c < bw; c++) {
+        a[c] = 0.5 * ((x1[c] - x0[c]) + (x1[c + 1] - x0[c + 1]));
+        b[c] = 0.5 * ((y0[c + 1] - y0[c]) + (y1[c + 1] - y1[c]));
+        o[c] = (uint8_t)(k1[c + 1] & k0[c] & k1[c] & k0[c + 1]);
+    }
+    if (top_a)
+        for (Py_ssize_t c = 0; c < bw; c++)
+            if (o[c]) top_a[magnitude_bits(a[c]) >> 48]++, top_b[magnitude_bits(b[c]) >> 48]++;
+}
+
 /*
  * green_blocks(nx, ny, nz, valid, rows, width, min_z, a, b, block_ok): texel planes (rows, width)
  * f64 and valid (rows, width) u8; per texel gx = -nx/nz, gr = ny/nz where usable (valid and
@@ -97,18 +113,7 @@ PyObject *green_blocks(PyObject *self, PyObject *args)
         int up = r & 1, down = up ^ 1;
         Py_ssize_t next = (r + 1) * width;
         slope_row(X + next, Y + next, Z + next, V + next, width, min_z, gx[down], gr[down], ok[down]);
-        double *a = A + r * bw, *b = B + r * bw;
-        uint8_t *o = O + r * bw;
-        const double *x0 = gx[up], *x1 = gx[down], *y0 = gr[up], *y1 = gr[down];
-        const uint8_t *k0 = ok[up], *k1 = ok[down];
-        for (Py_ssize_t c = 0; c < bw; c++) {
-            a[c] = 0.5 * ((x1[c] - x0[c]) + (x1[c + 1] - x0[c + 1]));
-            b[c] = 0.5 * ((y0[c + 1] - y0[c]) + (y1[c + 1] - y1[c]));
-            o[c] = (uint8_t)(k1[c + 1] & k0[c] & k1[c] & k0[c + 1]);
-        }
-        if (counted)
-            for (Py_ssize_t c = 0; c < bw; c++)
-                if (o[c]) top_a[magnitude_bits(a[c]) >> 48]++, top_b[magnitude_bits(b[c]) >> 48]++;
+        block_row(gx[up], gx[down], gr[up], gr[down], ok[up], ok[down], bw, A + r * bw, B + r * bw, O + r * bw, top_a, top_b);
     }
     Py_END_ALLOW_THREADS
 
@@ -217,18 +222,8 @@ PyObject *green_codes(PyObject *self, PyObject *args)
         }
         if (r == 0) continue;
         int up = now ^ 1;
-        double *a = A + (r - 1) * bw, *b = B + (r - 1) * bw;
-        uint8_t *o = O + (r - 1) * bw;
-        const double *x0 = gx[up], *x1 = gx[now], *y0 = gr[up], *y1 = gr[now];
-        const uint8_t *k0 = ok[up], *k1 = ok[now];
-        for (Py_ssize_t c = 0; c < bw; c++) {
-            a[c] = 0.5 * ((x1[c] - x0[c]) + (x1[c + 1] - x0[c + 1]));
-            b[c] = 0.5 * ((y0[c + 1] - y0[c]) + (y1[c + 1] - y1[c]));
-            o[c] = (uint8_t)(k1[c + 1] & k0[c] & k1[c] & k0[c + 1]);
-        }
-        if (counted)
-            for (Py_ssize_t c = 0; c < bw; c++)
-                if (o[c]) top_a[magnitude_bits(a[c]) >> 48]++, top_b[magnitude_bits(b[c]) >> 48]++;
+        block_row(gx[up], gx[now], gr[up], gr[now], ok[up], ok[now], bw, A + (r - 1) * bw, B + (r - 1) * bw, O + (r - 1) * bw,
+                  top_a, top_b);
     }
     /* green_down on the looked-up planes */
     for (Py_ssize_t i = 0; i < nh; i++) {
