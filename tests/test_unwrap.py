@@ -687,3 +687,48 @@ def test_primitives_with_uvs_are_not_prepared_twice(monkeypatch):
     primitives = [sphere_mesh(500)[0], sphere_mesh(600)[0]]
     _, _, reports = bake_asset(Asset(path="two.glb", primitives=primitives), BakeOptions())
     assert len(calls) == 2 and not any(r["unwrapped"] for r in reports)
+
+
+def _components_by_search(faces):
+    """Edge-connected components by breadth-first search, numbered by first triangle."""
+    by_edge = {}
+    for t, face in enumerate(faces.tolist()):
+        for k in range(3):
+            by_edge.setdefault(frozenset((face[k], face[(k + 1) % 3])), []).append(t)
+    label = [-1] * len(faces)
+    count = 0
+    for start in range(len(faces)):
+        if label[start] >= 0:
+            continue
+        label[start], queue = count, [start]
+        while queue:
+            t = queue.pop()
+            face = faces[t].tolist()
+            for k in range(3):
+                for other in by_edge[frozenset((face[k], face[(k + 1) % 3]))]:
+                    if label[other] < 0:
+                        label[other] = count
+                        queue.append(other)
+        count += 1
+    return np.array(label)
+
+
+@pytest.mark.parametrize("vertices", [12, 60, 400])
+def test_edge_components_are_those_of_a_search(vertices):
+    """The whole-array hooking (no scipy) gives the components a breadth-first search gives,
+    numbered by first triangle, on random triangle soups from nearly all joined to nearly all
+    apart, and on the bunny in shuffled triangle order (one long component)."""
+    from tangentbake.ingest.unwrap import _edge_components
+
+    rng = np.random.default_rng(vertices)
+    counts = set()
+    for _ in range(20):
+        faces = rng.integers(0, vertices, size=(int(rng.integers(1, 400)), 3))
+        got = _edge_components(faces)
+        np.testing.assert_array_equal(got, _components_by_search(faces))
+        counts.add(int(got.max()) + 1)
+    assert len(counts) > 1
+    if vertices == 400:
+        bunny = load(FIXTURES / "StanfordBunny" / "stanford-bunny.obj").primitives[0]
+        faces = bunny.faces[rng.permutation(len(bunny.faces))]
+        np.testing.assert_array_equal(_edge_components(faces), _components_by_search(faces))

@@ -307,10 +307,12 @@ def project_charts(points: np.ndarray, keys: np.ndarray, faces: np.ndarray, n: i
 
 def _edge_components(faces: np.ndarray) -> np.ndarray:
     """(f,) component of each triangle, triangles joined by a shared edge (both corners the same
-    vertices), numbered by their first triangle (scipy's connected components)."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
+    vertices), numbered by their first triangle.
 
+    Whole-array label hooking with pointer jumping: every triangle points to a smaller one of
+    its component until each points to the component's first triangle (integers only, so the
+    same answer on every machine; scipy's connected components cost its import, 0.3 s of a
+    bunny's bake)."""
     f = len(faces)
     a = faces.ravel()
     b = np.roll(faces, -1, axis=1).ravel()
@@ -319,13 +321,27 @@ def _edge_components(faces: np.ndarray) -> np.ndarray:
     ordered = key[order]
     same = np.flatnonzero(ordered[1:] == ordered[:-1])
     rows, cols = order[same] // 3, order[same + 1] // 3
-    graph = coo_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(f, f))
-    _, labels = connected_components(graph, directed=False)
-    first = np.full(int(labels.max()) + 1, f, dtype=np.int64)
-    np.minimum.at(first, labels, np.arange(f, dtype=np.int64))
-    rank = np.zeros(len(first), dtype=np.int64)
-    rank[np.argsort(first)] = np.arange(len(first), dtype=np.int64)
-    return rank[labels]
+    parent = np.arange(f, dtype=np.int64)
+    while len(rows):
+        lo = np.minimum(parent[rows], parent[cols])
+        hi = np.maximum(parent[rows], parent[cols])
+        apart = lo != hi
+        if not apart.any():
+            break
+        # Each root met by a smaller one points to the smallest it meets (every label points to a
+        # smaller or equal one, so no cycle), then every triangle jumps to its root.
+        np.minimum.at(parent, hi[apart], lo[apart])
+        while True:
+            grand = parent[parent]
+            if np.array_equal(grand, parent):
+                break
+            parent = grand
+        keep = apart
+        rows, cols = rows[keep], cols[keep]
+    # The roots are the components' first triangles: numbered in that order.
+    root = np.zeros(f, dtype=bool)
+    root[parent] = True
+    return (np.cumsum(root) - 1)[parent]
 
 
 # Triangles of projected charts screened for overlaps together (project_charts).
