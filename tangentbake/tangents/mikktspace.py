@@ -57,7 +57,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import fpmath, kernels
-from ..arrays import classes, finite_rows
+from ..arrays import classes, finite_rows, parallel_map
 from ..arrays import dot as _dot
 from . import native
 from .vertex import fallback_tangents
@@ -386,11 +386,10 @@ def mikktspace_frames(positions, normals, uvs, faces, weld_normals=None) -> Mikk
     # and equality matter), but exact, where 1 - v loses the low digits of small v values
     # (the uv-det sweep passed 1 deg at relative determinant 3e-14 with 1 - v).
     mikk_uv = np.stack([uvs[:, 0], -uvs[:, 1]], axis=1)
-    # 1. weld
+    # 1. weld, 2. per-triangle: degeneracy, orientation, unit tangent direction, group-with-any
     weld_by = normals if weld_normals is None else weld_normals
-    welded = weld(positions, weld_by, mikk_uv)
-    # 2. per-triangle: degeneracy, orientation, unit tangent direction, group-with-any
-    tangent_dir, degenerate, orient_preserving, nonzero_area, group_with_any = triangle_terms(positions, mikk_uv, faces, FLT_MIN)
+    welded, terms = _weld_beside_terms(positions, weld_by, mikk_uv, faces)
+    tangent_dir, degenerate, orient_preserving, nonzero_area, group_with_any = terms
     del mikk_uv  # 8 MB of the 1M-triangle peak, which the group stage reaches
     good = ~degenerate
     counts = {
@@ -474,6 +473,18 @@ def mikktspace_frames(positions, normals, uvs, faces, weld_normals=None) -> Mikk
         vertex_map=vertex_map,
         counts=counts,
     )
+
+
+def _weld_beside_terms(positions, weld_by, mikk_uv, faces):
+    """Steps 1 and 2: (welded, triangle_terms' five arrays). On a mesh large enough for threads the
+    weld (one pass, single-threaded where compiled) runs on a thread of its own beside the
+    triangle terms (one range per core): neither reads what the other writes, so nothing depends
+    on the threads."""
+    if len(faces) < 2 * native.MIN_BLOCK:
+        return weld(positions, weld_by, mikk_uv), triangle_terms(positions, mikk_uv, faces, FLT_MIN)
+    jobs = (lambda: weld(positions, weld_by, mikk_uv), lambda: triangle_terms(positions, mikk_uv, faces, FLT_MIN))
+    welded, terms = parallel_map(lambda job: job(), jobs, workers=2)
+    return welded, terms
 
 
 def _unrepaired(tangents, out_faces, vertex_map, orientation, counts, n) -> MikkResult:
