@@ -6,7 +6,9 @@
  *   the per-vertex sums of the corners and their projection on the normal planes;
  * - MikkTSpace on a whole mesh (tangents/mikktspace.py, where triangles group with anything; fan
  *   by fan it runs in _mikk.c): mikk_weld, mikk_adjacency, mikk_triangles, components (its
- *   corner groups) and mikk_sums (their weighted sums).
+ *   corner groups) and mikk_sums (their weighted sums);
+ * - the output contract (tangents/contract.py): tangent_contract, its tests of every tangent
+ *   and every triangle's w in one pass over each.
  *
  * Each function is one pass over its triangles or vertices doing what its numpy twin does in
  * about a hundred whole-array passes; the corner angles are det_atan2 and det_acos (_native.h),
@@ -843,6 +845,67 @@ PyObject *mikk_sums(PyObject *self, PyObject *args)
     Py_INCREF(result);
 done:
     PyMem_RawFree(partial);
+    release_views(view, VIEWS);
+    return result;
+}
+
+/*
+ * tangent_contract(tangents, faces, unit_tolerance) -> (non_finite, off_unit, w_not_unit, w_differs)
+ *
+ * contract.contract_terms compiled: tangents (k, 4) f64, faces (3m,) i64 indices into them (a
+ * negative one counts from the end, as numpy's take; outside [-k, k) an IndexError). non_finite:
+ * some value is not finite; off_unit: how many rows have a non-finite xyz or
+ * |sqrt(x x + y y + z z) - 1| >= unit_tolerance (the numpy order of operations); w_not_unit: some
+ * w is neither 1 nor -1; w_differs: some triangle's three corners do not have the same w.
+ */
+PyObject *tangent_contract(PyObject *self, PyObject *args)
+{
+    enum { TANGENTS, FACES, VIEWS };
+    Py_buffer view[VIEWS];
+    double tolerance;
+    if (!PyArg_ParseTuple(args, "y*y*d", &view[TANGENTS], &view[FACES], &tolerance)) return NULL;
+    PyObject *result = NULL;
+    Py_ssize_t k = view[TANGENTS].len / (4 * (Py_ssize_t)sizeof(double));
+    Py_ssize_t corners = view[FACES].len / (Py_ssize_t)sizeof(int64_t), m = corners / 3;
+    if (!check_length(&view[TANGENTS], 4 * k, sizeof(double), "tangents") || !check_length(&view[FACES], 3 * m, sizeof(int64_t), "faces"))
+        goto done;
+    const double *T = view[TANGENTS].buf;
+    const int64_t *F = view[FACES].buf;
+    int non_finite = 0, w_not_unit = 0, w_differs = 0;
+    Py_ssize_t off_unit = 0, bad = -1;
+
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t j = 0; j < k; j++) {
+        const double *t = T + 4 * j;
+        int row_finite = isfinite(t[0]) && isfinite(t[1]) && isfinite(t[2]);
+        non_finite |= !row_finite || !isfinite(t[3]);
+        double squared = t[0] * t[0] + t[1] * t[1];
+        squared += t[2] * t[2];
+        off_unit += !row_finite || fabs(sqrt(squared) - 1.0) >= tolerance;
+        w_not_unit |= !(t[3] == 1.0 || t[3] == -1.0);
+    }
+    for (Py_ssize_t f = 0; f < m && bad < 0; f++) {
+        double w[3];
+        for (int i = 0; i < 3; i++) {
+            int64_t v = F[3 * f + i];
+            if (v < 0) v += k;
+            if (v < 0 || v >= k) {
+                bad = 3 * f + i;
+                break;
+            }
+            w[i] = T[4 * v + 3];
+        }
+        if (bad < 0) w_differs |= !(w[0] == w[1] && w[0] == w[2]);
+    }
+    Py_END_ALLOW_THREADS
+
+    if (bad >= 0) {
+        PyErr_Format(PyExc_IndexError, "tangent_contract: index %lld is out of bounds for %zd tangents", (long long)F[bad], k);
+        goto done;
+    }
+    result = Py_BuildValue("(OnOO)", non_finite ? Py_True : Py_False, off_unit, w_not_unit ? Py_True : Py_False,
+                           w_differs ? Py_True : Py_False);
+done:
     release_views(view, VIEWS);
     return result;
 }

@@ -15,7 +15,7 @@ from tangentbake.bake.options import TangentOptions
 from tangentbake.bakemap import raycast, shade
 from tangentbake.bench import generate
 from tangentbake.ingest import obj_plain
-from tangentbake.tangents import bake_tangents, mikktspace, native, triangle, triangle_frames, vertex, vertex_frames
+from tangentbake.tangents import bake_tangents, contract, mikktspace, native, triangle, triangle_frames, vertex, vertex_frames
 from tangentbake.tangents.mikktspace import adjacency, weld
 from tangentbake.validate import bands as B
 from tangentbake.validate import green as G
@@ -174,6 +174,38 @@ def test_weld_classes_equal_the_numpy_weld():
     uvs = np.zeros((200_000, 2))
     welded = native.mikk_weld(positions, normals, uvs)
     np.testing.assert_array_equal(welded, np.concatenate([np.arange(100_000)] * 2))
+
+
+def test_the_contract_terms_equal_the_numpy_terms():
+    # unit rows, rows a little off unit on both sides of the tolerance, non-finite values in xyz
+    # and in w, w other than +-1, triangles whose corners differ in w, negative indices
+    rng = np.random.default_rng(12)
+    seen = []
+    for _ in range(40):
+        k = int(rng.integers(1, 400))
+        t = rng.normal(size=(k, 4))
+        t[:, :3] = unit(t[:, :3]) * (1.0 + rng.choice([0.0, 0.0, 1e-6, -1e-6, 5e-7, 2e-6], size=k))[:, None]
+        t[:, 3] = rng.choice([1.0, -1.0], size=k)
+        spoil = rng.random(k)
+        t[spoil < 0.02, int(rng.integers(0, 4))] = rng.choice([np.nan, np.inf, -np.inf, 1e200])
+        t[(spoil > 0.98), 3] = rng.choice([0.0, -0.0, 0.5, np.nan])
+        faces = rng.integers(-k, k, size=(int(rng.integers(0, 300)), 3))
+        if rng.random() < 0.5:  # the usual case: every triangle's corners share w
+            t[:, 3] = 1.0
+        for tolerance in (contract.UNIT_TOLERANCE, contract.QUANTIZED_UNIT_TOLERANCE):
+            numpy_terms = contract.contract_terms.numpy(t, faces, tolerance)
+            assert native.tangent_contract(t, faces, tolerance) == numpy_terms
+            seen.append(numpy_terms)
+    # every term took both its values in the cases above
+    assert all(len({terms[i] > 0 for terms in seen}) == 2 for i in range(4))
+    t = np.tile([1.0, 0.0, 0.0, 1.0], (3, 1))
+    t[1, 3] = -1.0
+    assert native.tangent_contract(t, np.array([[0, 2, -1]]), 1e-6) == (False, 0, False, False)
+    assert native.tangent_contract(t, np.array([[0, 1, 2]]), 1e-6) == (False, 0, False, True)
+    with pytest.raises(IndexError, match="out of bounds"):
+        native.tangent_contract(t, np.array([[0, 1, 3]]), 1e-6)
+    with pytest.raises(IndexError, match="out of bounds"):
+        contract.contract_terms.numpy(t, np.array([[0, 1, -4]]), 1e-6)
 
 
 def test_adjacency_equals_the_numpy_adjacency_on_non_manifold_input():
@@ -401,6 +433,7 @@ TWINS = {
     "tangentbake.tangents.mikktspace.group_sums": mikktspace.group_sums,
     "tangentbake.tangents.mikktspace.components": mikktspace.components,
     "tangentbake.tangents.mikktspace.fan_frames": mikktspace.fan_frames,
+    "tangentbake.tangents.contract.contract_terms": contract.contract_terms,
     "tangentbake.validate.green.block_terms": G.block_terms,
     "tangentbake.validate.green.box_down": G.box_down,
     "tangentbake.validate.green.code_blocks": G.code_blocks,

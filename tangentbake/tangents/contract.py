@@ -11,9 +11,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import kernels
 from ..arrays import dot as _dot
 from ..arrays import finite_rows
 from ..arrays import norm as _norm
+from . import native
 
 UNIT_TOLERANCE = 1e-6
 ORTHOGONAL_TOLERANCE = 1e-6
@@ -29,22 +31,36 @@ def problems(tangents: np.ndarray, faces: np.ndarray, unit_tolerance: float = UN
     """How per-vertex glTF tangents (k, 4) on ``faces`` break the contract; [] when they keep it.
     ``unit_tolerance``: the unit-length bound (QUANTIZED_UNIT_TOLERANCE for a TANGENT read from
     normalized integers)."""
-    t = np.asarray(tangents, dtype=np.float64)
+    non_finite, off_unit, w_not_unit, w_differs = contract_terms(tangents, faces, unit_tolerance)
     found = []
-    if not np.isfinite(t).all():
+    if non_finite:
         found.append("non-finite values")
+    if off_unit:
+        found.append(f"{off_unit} non-unit tangents")
+    if w_not_unit:
+        found.append("w not +-1")
+    if w_differs:
+        found.append("w differs inside a triangle")
+    return found
+
+
+@kernels.twin(native.tangent_contract)
+def contract_terms(tangents: np.ndarray, faces: np.ndarray, unit_tolerance: float) -> tuple[bool, int, bool, bool]:
+    """What :func:`problems` reports: (non_finite, off_unit, w_not_unit, w_differs): whether some
+    value is not finite; how many rows have a non-finite xyz or a length off 1 by
+    ``unit_tolerance`` or more; whether some w is neither 1 nor -1; whether some triangle's
+    corners differ in w. faces index the rows as numpy's take does (negative from the end)."""
+    t = np.asarray(tangents, dtype=np.float64)
+    non_finite = not np.isfinite(t).all()
     with np.errstate(invalid="ignore", over="ignore"):
         off_unit = np.abs(np.sqrt(_dot(t[:, :3], t[:, :3])) - 1.0) >= unit_tolerance
     off_unit |= ~finite_rows(t[:, :3])
-    if off_unit.any():
-        found.append(f"{int(np.count_nonzero(off_unit))} non-unit tangents")
     w = np.ascontiguousarray(t[:, 3])
-    if not ((w == 1.0) | (w == -1.0)).all():
-        found.append("w not +-1")
+    w_not_unit = not ((w == 1.0) | (w == -1.0)).all()
+    faces = np.asarray(faces)
     w0 = w.take(faces[:, 0])
-    if not ((w0 == w.take(faces[:, 1])) & (w0 == w.take(faces[:, 2]))).all():
-        found.append("w differs inside a triangle")
-    return found
+    w_differs = not ((w0 == w.take(faces[:, 1])) & (w0 == w.take(faces[:, 2]))).all()
+    return non_finite, int(np.count_nonzero(off_unit)), w_not_unit, w_differs
 
 
 def measure(tangents: np.ndarray, normals: np.ndarray, faces: np.ndarray) -> dict:

@@ -89,6 +89,12 @@ def accumulate_and_project(faces, tangent, corner_weight, degenerate, normals, c
     return summed, valid.view(bool)
 
 
+def tangent_contract(tangents, faces, unit_tolerance):
+    """contract.contract_terms compiled (one pass over the tangents, one over the corners):
+    (non_finite, off_unit, w_not_unit, w_differs)."""
+    return _native.tangent_contract(_c(tangents, np.float64), _c(faces, np.int64), float(unit_tolerance))
+
+
 def components(nodes: int, rows, cols) -> tuple[int, np.ndarray]:
     """mikktspace.components compiled (a union-find): (count, labels), numbered as
     scipy.sparse.csgraph.connected_components numbers them (by each component's smallest node)."""
