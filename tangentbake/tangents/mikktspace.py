@@ -57,7 +57,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import fpmath, kernels
-from ..arrays import classes, finite_rows, parallel_map
+from ..arrays import classes, finite_rows
 from ..arrays import dot as _dot
 from . import native
 from .vertex import fallback_tangents
@@ -390,6 +390,7 @@ def mikktspace_frames(positions, normals, uvs, faces, weld_normals=None) -> Mikk
     weld_by = normals if weld_normals is None else weld_normals
     welded, terms = _weld_beside_terms(positions, weld_by, mikk_uv, faces)
     tangent_dir, degenerate, orient_preserving, nonzero_area, group_with_any = terms
+    del terms  # the tuple would keep tangent_dir (24 MB on 1M triangles) past its del below
     del mikk_uv  # 8 MB of the 1M-triangle peak, which the group stage reaches
     good = ~degenerate
     counts = {
@@ -482,9 +483,17 @@ def _weld_beside_terms(positions, weld_by, mikk_uv, faces):
     on the threads."""
     if len(faces) < 2 * native.MIN_BLOCK:
         return weld(positions, weld_by, mikk_uv), triangle_terms(positions, mikk_uv, faces, FLT_MIN)
-    jobs = (lambda: weld(positions, weld_by, mikk_uv), lambda: triangle_terms(positions, mikk_uv, faces, FLT_MIN))
-    welded, terms = parallel_map(lambda job: job(), jobs, workers=2)
-    return welded, terms
+    # The triangle terms' large arrays are made on the calling thread: glibc gives each thread
+    # its own arena, and memory freed into another thread's arena is not reused by this one's.
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        try:
+            welding = pool.submit(weld, positions, weld_by, mikk_uv)
+        except RuntimeError:  # no thread can be started (an address-space limit): one after the other
+            welding = None
+        terms = triangle_terms(positions, mikk_uv, faces, FLT_MIN)
+        return (weld(positions, weld_by, mikk_uv) if welding is None else welding.result()), terms
 
 
 def _unrepaired(tangents, out_faces, vertex_map, orientation, counts, n) -> MikkResult:
