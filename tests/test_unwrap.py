@@ -51,8 +51,6 @@ def test_orientation_matches_the_xatlas_chart_image(monkeypatch):
     # a chart pixel under every face centroid at row = v·height; this pins "no flip needed".
     import importlib
 
-    import xatlas
-
     unwrap_module = importlib.import_module("tangentbake.ingest.unwrap")  # the module, not the function
     monkeypatch.setattr(unwrap_module, "PART_TRIANGLES", 10**9)  # one mesh, as charted below
     positions, faces = _sphere()
@@ -64,8 +62,8 @@ def test_orientation_matches_the_xatlas_chart_image(monkeypatch):
     [(_, chart_faces, chart_uvs)], _ = unwrap_module.chart_chunk([(scaled, faces.astype(np.uint32))])
     area = unwrap_module._surface_area(scaled, faces)
     atlas = unwrap_module.pack(chart_uvs, chart_faces, 1024, area, create_image=True)
-    assert isinstance(atlas, xatlas.Atlas)
-    image = np.asarray(atlas.chart_image)
+    assert isinstance(atlas, unwrap_module.Packed) and atlas.chart_image is not None
+    image = atlas.chart_image
     height, width = image.shape[:2]
     assert np.array_equal(np.asarray(atlas[0][2], dtype=np.float64).clip(0, 1), uvs)
     centroid = uvs[new_faces].mean(axis=1)
@@ -608,7 +606,7 @@ def test_a_child_process_that_dies_is_an_internal_error(monkeypatch):
 
     U = importlib.import_module("tangentbake.ingest.unwrap")
     monkeypatch.setattr(U, "MANY_MIN_TRIANGLES", 0)
-    monkeypatch.setattr(U, "CHILD", "tangentbake.ingest.no_such_child")
+    monkeypatch.setattr(importlib.import_module("tangentbake.ingest.unwrap_workers"), "CHILD", "tangentbake.ingest.no_such_child")
     with pytest.raises(InternalError, match="a worker process died .*No module named 'tangentbake.ingest.no_such_child'"):
         U.unwrap_many(_meshes()[:2])
 

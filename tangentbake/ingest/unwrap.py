@@ -5,7 +5,7 @@ xatlas alone charts large meshes slowly (so the near-planar parts of the partiti
 by projection instead), leaves a few charts that overlap themselves and returns
 NaN on zero-area input, so around it: positions are centred and scaled first (xatlas's float32
 keeps their digits, and scaling or moving the mesh changes nothing); the mesh is cut into compact
-partitions charted in fixed groups (in this process or on workers: the same bytes either way) and
+partitions charted in fixed groups (in one child process or several: the same bytes either way) and
 packed once for baking (4 texels between charts, an atlas that grows with the mesh); charts that
 are not one-to-one in UV are repaired; zero-area triangles are kept out of xatlas's input and
 non-finite output is refused. docs/unwrap.md has each choice and what was measured to make it.
@@ -15,15 +15,12 @@ from __future__ import annotations
 
 import math
 import os
-import pickle
-import struct
-import sys
 
 import numpy as np
 
 from ..arrays import classes, cross, dot, finite_rows
-from ..errors import InputError, InternalError, MissingDependency
-from ..io.children import last_line
+from ..errors import InputError, MissingDependency
+from . import unwrap_workers
 
 # Packing target in texels and the gap kept between charts (docs/unwrap.md, "Packing for baking").
 _RESOLUTION = 1024
@@ -481,8 +478,8 @@ def chart_chunk(meshes: list) -> tuple[list, int]:
     return [item[:3] for item in result], int(atlas.chart_count)
 
 
-def pack(uvs: np.ndarray, faces: np.ndarray, resolution: int, area: float, create_image: bool = False):
-    """The xatlas atlas of charts given as one UV mesh (chart_chunk's UVs, charts sharing no
+def _pack_here(uvs: np.ndarray, faces: np.ndarray, resolution: int, area: float, create_image: bool = False):
+    """The xatlas atlas (as a :class:`Packed`) of charts given as one UV mesh (chart_chunk's UVs, charts sharing no
     vertex), packed with 4 texels between charts at the texels per unit xatlas itself estimates
     for ``resolution`` from the 3D ``area`` (so the layout is the one packing the 3D meshes
     would give); the atlas grows past ``resolution`` where the charts need it."""
@@ -506,21 +503,52 @@ def pack(uvs: np.ndarray, faces: np.ndarray, resolution: int, area: float, creat
     pack_options.rotate_charts = False
     pack_options.create_image = create_image
     atlas.generate(xatlas.ChartOptions(), pack_options)
-    return atlas
+    return Packed(atlas, create_image)
+
+
+class Packed:
+    """What :func:`pack` keeps of an xatlas atlas (it is made in the atlas child and pickled):
+    ``atlas_count``, ``chart_count``, ``width``, ``height``, ``packed[0]`` (vertex map, faces,
+    UVs of the one UV mesh) and, when asked for, ``chart_image``."""
+
+    def __init__(self, atlas, create_image: bool):
+        self.atlas_count = int(atlas.atlas_count)
+        self.chart_count = int(atlas.chart_count)
+        self.width, self.height = int(atlas.width), int(atlas.height)
+        self.mesh = tuple(np.asarray(a).copy() for a in atlas[0])
+        self.chart_image = np.asarray(atlas.chart_image).copy() if create_image else None
+
+    def __getitem__(self, index: int):
+        if index != 0:
+            raise IndexError(index)
+        return self.mesh
+
+
+def pack(uvs: np.ndarray, faces: np.ndarray, resolution: int, area: float, create_image: bool = False) -> Packed:
+    """_pack_here's :class:`Packed` atlas, made in the atlas child (unwrap_workers.call): the
+    xatlas atlas of charts given as one UV mesh, packed with 4 texels between charts."""
+    status, value = unwrap_workers.call("pack", (uvs, faces, resolution, area, create_image))
+    if status == "input":
+        raise InputError(None, value)
+    return value
+
+
 
 
 def _chart_all(chunks: list, workers: int, advance) -> list:
-    """chart_chunk of every chunk, in chunk order: in this process, or on ``workers`` child
-    processes (_in_children). ``advance(triangles)`` after each chunk is done."""
+    """chart_chunk of every chunk, in chunk order: in the atlas child, or on ``workers`` child
+    processes (unwrap_workers). ``advance(triangles)`` after each chunk is done."""
     workers = min(workers, len(chunks))
     weights = [sum(len(faces) for _, faces in chunk) for chunk in chunks]
     if workers <= 1:
         results = []
-        for chunk, weight in zip(chunks, weights):
-            results.append(chart_chunk(chunk))
+        for (status, value), weight in zip(unwrap_workers.call_many([("chart", chunk) for chunk in chunks]), weights):
+            if status == "input":
+                raise InputError(None, value)
+            results.append(value)
             advance(weight)
         return results
-    results = _in_children([("chart", chunk, weight) for chunk, weight in zip(chunks, weights)], workers, advance)
+    results = unwrap_workers.in_children([("chart", chunk, weight) for chunk, weight in zip(chunks, weights)], workers, advance)
     for result in results:
         if isinstance(result, InputError):
             raise result
@@ -534,10 +562,11 @@ def unwrap(positions, faces, report: dict | None = None, workers: int | None = N
     ----------
     positions : (n, 3) float
     faces : (m, 3) int
-    workers : processes that chart partitions at the same time (default 1: in this process,
-        where xatlas runs its own threads); the atlas is the same for any number. Worker
-        processes (child processes, as for :func:`unwrap_many`) are opt-in: they measured no
-        faster than xatlas's own threads on 2 cores.
+    workers : processes that chart partitions at the same time (default 1: the atlas child,
+        where xatlas runs its own threads); the atlas is the same for any number. More worker
+        processes (as for :func:`unwrap_many`) are opt-in: they measured no faster than
+        xatlas's own threads on 2 cores. xatlas never runs in the caller's process
+        (unwrap_workers: a crash inside it is survived).
 
     Returns
     -------
@@ -564,6 +593,7 @@ def unwrap(positions, faces, report: dict | None = None, workers: int | None = N
         raise InputError(None, "unwrap: face indices out of range")
     if not np.isfinite(positions).all():
         raise InputError(None, "unwrap: non-finite positions")
+    unwrap_workers.prestart()  # xatlas's process starts while the partition is made
 
     referenced = np.zeros(len(positions), dtype=bool)
     referenced[faces] = True
@@ -727,130 +757,22 @@ def unwrap_many(meshes: list, advance=None) -> list:
             results.append(InputError(None, value) if status == "input" else value)
             advance(len(mesh[1]))
         return results
-    return _in_children([("unwrap", mesh, len(mesh[1])) for mesh in meshes], workers, advance)
-
-
-CHILD = "tangentbake.ingest._unwrap_child"  # the module child processes run
-
-HEADER = struct.Struct("<Q")  # the length before each message to or from a child
-
-
-def read_message(stream):
-    """The next pickled message of ``stream``, or None at its end."""
-    header = stream.read(HEADER.size)
-    if len(header) < HEADER.size:
-        return None
-    (size,) = HEADER.unpack(header)
-    data = stream.read(size)
-    if len(data) < size:
-        return None
-    return pickle.loads(data)
-
-
-def write_message(stream, message) -> None:
-    data = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
-    stream.write(HEADER.pack(len(data)) + data)
-    stream.flush()
+    return unwrap_workers.in_children([("unwrap", mesh, len(mesh[1])) for mesh in meshes], workers, advance)
 
 
 def run_task(kind: str, payload):
-    """One task of _in_children, here: ("ok", the result), or ("input", problem) for an
-    InputError (the form a child answers in; InputError itself does not pickle)."""
+    """One task of unwrap_workers ("unwrap", "chart" or "pack"), here: ("ok", the result), or
+    ("input", problem) for an InputError (the form a child answers in; InputError itself does
+    not pickle)."""
     try:
         if kind == "chart":
             return "ok", chart_chunk(payload)
+        if kind == "pack":
+            return "ok", _pack_here(*payload)
         report: dict = {}
         return "ok", unwrap(*payload, report=report) + (report,)
     except InputError as error:
         return "input", error.problem
-
-
-def _in_children(tasks: list, workers: int, advance) -> list:
-    """The answers to ``tasks`` ([(kind, payload, weight)]: "unwrap" (positions, faces) or
-    "chart" a chunk; see _unwrap_child.py) from ``workers`` child processes, in task order, the
-    heaviest handed out first; an InputError a task raised is its answer. Each child is fed by a
-    thread of this process, which waits on pipes without the GIL. ``advance(weight)`` after
-    each task. A child that dies or fails otherwise is an InternalError; where no child can be
-    started at all (out of memory or processes), the tasks left run here."""
-    import queue
-    import subprocess
-    import tempfile
-    import threading
-    from pathlib import Path
-
-    pending: queue.SimpleQueue = queue.SimpleQueue()
-    for k in sorted(range(len(tasks)), key=lambda k: -tasks[k][2]):
-        pending.put(k)
-    results: list = [None] * len(tasks)
-    failures: list = []
-    lock = threading.Lock()
-    # The child imports this very package: its folder goes first on the child's path unless the
-    # child finds it there anyway (an installed package: site-packages must not go before the
-    # standard library).
-    package_root = str(Path(__file__).resolve().parents[2])
-    start = (
-        "import sys\n"
-        "if sys.argv[1] not in sys.path: sys.path.insert(0, sys.argv[1])\n"
-        f"from {CHILD} import serve\n"
-        "serve(int(sys.argv[2]))\n"
-    )
-    command = [sys.executable, "-c", start, package_root, str(os.getpid())]
-
-    def record(k: int, answer) -> None:
-        status, value = answer
-        if status == "internal":
-            raise InternalError(f"unwrap: {value}")
-        results[k] = InputError(None, value) if status == "input" else value
-        with lock:
-            advance(tasks[k][2])
-
-    def serve():
-        with tempfile.TemporaryFile() as errors:
-            try:
-                child = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=errors)
-            except OSError:
-                return  # no process to be had: the tasks left run in this process
-            try:
-                while not failures:
-                    try:
-                        k = pending.get_nowait()
-                    except queue.Empty:
-                        break
-                    try:
-                        write_message(child.stdin, tasks[k][:2])
-                        answer = read_message(child.stdout)
-                    except OSError:  # a broken pipe: the child is gone
-                        answer = None
-                    if answer is None:
-                        child.stdout.close()
-                        code = child.wait()
-                        raise InternalError(f"unwrap: a worker process died ({last_line(errors) or f'exit status {code}'})")
-                    record(k, answer)
-            except Exception as error:  # raised by the caller's thread, below
-                failures.append(
-                    error if isinstance(error, InternalError) else InternalError(f"unwrap: a worker process failed ({error!r})")
-                )
-            finally:
-                for stream in (child.stdin, child.stdout):
-                    try:
-                        stream.close()
-                    except OSError:
-                        pass
-                child.wait()
-
-    threads = [threading.Thread(target=serve, daemon=True) for _ in range(min(workers, len(tasks)))]
-    for thread in threads:
-        thread.start()
-    for thread in threads:
-        thread.join()
-    if failures:
-        raise failures[0]
-    while True:
-        try:
-            k = pending.get_nowait()
-        except queue.Empty:
-            return results
-        record(k, run_task(*tasks[k][:2]))
 
 
 def _check_finite(uvs: np.ndarray) -> None:
