@@ -53,6 +53,7 @@ def test_orientation_matches_the_xatlas_chart_image(monkeypatch):
 
     unwrap_module = importlib.import_module("tangentbake.ingest.unwrap")  # the module, not the function
     monkeypatch.setattr(unwrap_module, "PART_TRIANGLES", 10**9)  # one mesh, as charted below
+    monkeypatch.setattr(unwrap_module, "PLANAR_TRIANGLES", 10**9)  # tried as one part: not near-planar, so xatlas's
     positions, faces = _sphere()
     uvs, new_faces, _ = unwrap(positions, faces)
     # The same two xatlas steps unwrap takes (chart, then pack the charts as a UV mesh), the
@@ -116,7 +117,7 @@ from tangentbake.ingest.unwrap import unwrap
 primitive, _ = torus(120, 100)
 positions = np.asarray(primitive.positions, dtype=np.float64).copy()
 rough = positions[:, 0] > 0.0
-positions[rough] += 0.003 * np.random.default_rng(3).standard_normal((int(rough.sum()), 3))
+positions[rough] += 0.005 * np.random.default_rng(3).standard_normal((int(rough.sum()), 3))
 report = {}
 digest = hashlib.sha256()
 for a in unwrap(positions, primitive.faces, report=report):
@@ -141,7 +142,7 @@ def test_projected_and_xatlas_charts_are_the_same_bytes_with_simd_off_and_withou
         )
         answers.append(json.loads(done.stdout))
     assert answers[0] == answers[1] == answers[2], answers
-    assert 1 <= answers[0][1] < answers[0][2]
+    assert 1 <= answers[0][1] < answers[0][2] - 8, answers  # projected pieces, and several xatlas partitions
 
 
 def test_degenerate_triangles_keep_their_place():
@@ -379,11 +380,17 @@ def test_partition_is_the_recursive_median_split(limit):
         assert sizes.max() <= limit and (limit == 1 or sizes.min() > limit // 2)
 
 
-def test_one_and_two_workers_give_the_same_atlas():
+def test_one_and_two_workers_give_the_same_atlas(monkeypatch):
     """Chunks of partitions are charted in worker processes: the atlas may not depend on how
     many (the work is cut into the same chunks, and packed once)."""
+    import importlib
+
     from tangentbake.bench.generate import torus
     from tangentbake.ingest.unwrap import CHUNK_PARTS, PART_TRIANGLES
+
+    # Near-planar parts of at least 250 triangles only (the partition is made in this process):
+    # with the default's smaller ones even the rough half below is mostly projected.
+    monkeypatch.setattr(importlib.import_module("tangentbake.ingest.unwrap"), "PLANAR_TRIANGLES", 250)
 
     primitive, _ = torus(120, 100)  # 24,000 triangles: partitions of 750
     assert len(primitive.faces) > 2 * CHUNK_PARTS * PART_TRIANGLES

@@ -79,9 +79,10 @@ def partition(
         return (zero, flat) if group_limit is None else (zero, flat, zero.copy())
     centroids = (p[faces[:, 0]] + p[faces[:, 1]] + p[faces[:, 2]]) / 3.0
     columns = [np.ascontiguousarray(centroids[:, axis]) for axis in range(3)]
-    by_axis = [np.argsort(column, kind="stable") for column in columns]
-    label = np.zeros(m, dtype=np.int64)  # the part of each triangle still to be split
+    grouped = [np.argsort(column, kind="stable") for column in columns]  # one part: all triangles, in axis order
+    label = np.zeros(m, dtype=np.int64)  # the part of each triangle still to be split (read where alive)
     done = np.zeros(m, dtype=bool)  # in a part of at most `limit` triangles
+    alive = np.arange(m, dtype=np.int64)  # the triangles not done, ascending: each depth works on these only
     final = np.zeros(m, dtype=np.int64)
     finished, parts = 0, 1
     flags = []
@@ -90,47 +91,65 @@ def partition(
         in_group = np.zeros(m, dtype=bool)
         group_count = 0
     while True:
-        size = np.bincount(label[~done], minlength=parts)
+        alive_label = label[alive]
+        size = np.bincount(alive_label, minlength=parts)
         small = size <= limit
         if planar:
-            live = ~done & (size <= PLANAR_MAX_TRIANGLES)[label]
+            live = alive[(size <= PLANAR_MAX_TRIANGLES)[alive_label]]
             flat = _near_planar(normals[live], areas[live], weighted[live], label[live], parts)
             small |= flat
             flags.append(flat[small])
-        newly = ~done & small[label]
+        stops = small[alive_label]
+        newly = alive[stops]
         if group_limit is not None:
-            reach = ~done & ~in_group & (small | (size <= group_limit))[label]
+            reach = alive[~in_group[alive] & (small | (size <= group_limit))[alive_label]]
             group[reach] = group_count + label[reach]
-            in_group |= reach
+            in_group[reach] = True
             group_count += parts
         final[newly] = (np.cumsum(small) - 1 + finished)[label[newly]]
         finished += int(small.sum())
-        done |= newly
-        if done.all():
+        done[newly] = True
+        alive = alive[~stops]
+        if len(alive) == 0:
             break
         active = ~small
-        label = np.where(done, 0, (np.cumsum(active) - 1)[label])
+        label[alive] = (np.cumsum(active) - 1)[alive_label[~stops]]
         size = size[active]
         parts = len(size)
         end = np.cumsum(size)
         start = end - size
-        # Each open part's triangles in the order of each axis: a stable sort of the part numbers
-        # (16-bit where they fit, which numpy sorts by radix).
-        key_type = np.uint16 if parts <= 1 << 16 else np.int64
-        grouped = []
-        for axis in range(3):
-            members = by_axis[axis][~done[by_axis[axis]]]
-            grouped.append(members[np.argsort(label[members].astype(key_type), kind="stable")])
+        # Each open part's triangles in the order of each axis (grouped[axis]: the parts one after
+        # another, each in axis order), the triangles done left out (the renumbering keeps the
+        # parts' order).
+        grouped = [members[~done[members]] for members in grouped]
         extent = np.stack([columns[axis][grouped[axis][end - 1]] - columns[axis][grouped[axis][start]] for axis in range(3)], 1)
         axis_of = np.argmax(extent, axis=1)  # the longest axis of each part (the first of equal ones)
         upper = np.zeros(m, dtype=bool)
+        owners = []
         for axis in range(3):
             members = grouped[axis]
             part_of = label[members]
+            owners.append(part_of)
             position = np.arange(len(members)) - start[part_of]
             chosen = axis_of[part_of] == axis
             upper[members[chosen]] = position[chosen] >= size[part_of[chosen]] // 2
-        label = np.where(done, 0, 2 * label + upper)
+        # The next depth's order of each axis without a sort: in each part its lower half (the
+        # size // 2 triangles of part 2k) then its upper half (part 2k + 1), each in the order it
+        # had, which is the stable sort of the new part numbers.
+        for axis in range(3):
+            members, part_of = grouped[axis], owners[axis]
+            up = upper[members]
+            uppers_before = np.cumsum(up) - up  # in all parts before this one and in this one
+            before_part = uppers_before[start][part_of]
+            place = np.where(
+                up,
+                uppers_before - before_part + (start + size // 2)[part_of],  # after the lower half
+                np.arange(len(members)) - uppers_before + before_part,  # in place but for the uppers before
+            )
+            regrouped = np.empty_like(members)
+            regrouped[place] = members
+            grouped[axis] = regrouped
+        label[alive] = 2 * label[alive] + upper[alive]
         parts *= 2
     first = np.full(finished, m, dtype=np.int64)
     np.minimum.at(first, final, np.arange(m, dtype=np.int64))
@@ -201,8 +220,10 @@ def _near_planar(normals: np.ndarray, areas: np.ndarray, weighted: np.ndarray, l
     return (lowest >= PLANAR_COS) & (spread <= PLANAR_LOG_STRETCH) & (total > 0.0)
 
 
-# Triangles of the smallest part tried as a projected chart (docs/unwrap.md, "Projected charts").
-PLANAR_TRIANGLES = 250
+# Triangles of the smallest part tried as a projected chart (docs/unwrap.md, "Projected charts"):
+# on a rough scan the small parts of a partition are near-planar where its large ones are not
+# (the bunny: 145 of 203 pieces projected at 32, 61 of 129 at 250; utilization 0.508 -> 0.523).
+PLANAR_TRIANGLES = 32
 
 
 def _pieces(points: np.ndarray, faces: np.ndarray):
