@@ -352,7 +352,7 @@ def _level_blocks(source, min_z: float, want_next: bool, per_band=None):
     ``per_band(y0, y1)`` is called on each band's thread once its rows were read (level0_pass)."""
     h, w = source.shape
     a = np.zeros((max(0, h - 1), max(0, w - 1)))
-    b = np.zeros_like(a)
+    b = np.zeros(a.shape)  # calloc: its pages faulted on the bands' threads as they are written, not zero-filled here
     block_ok = np.zeros(a.shape, dtype=bool)
     nh, nw = h // 2, w // 2
     following = (tuple(np.zeros((nh, nw)) for _ in range(3)), np.zeros((nh, nw), dtype=bool)) if want_next else None

@@ -108,6 +108,22 @@ def _lengths(n: np.ndarray) -> np.ndarray:
     return np.sqrt(_dot(n, n))
 
 
+def _clipped(data: np.ndarray, eps: float) -> np.ndarray:
+    """Texels whose R or G is within ``eps`` of 0 or of full scale (a clipped slope), from the
+    stored values (..., >= 2): the four comparisons or-ed in place. The same booleans as
+    ``((rg <= eps) | (rg >= 1 - eps)).any(axis=-1)``, whose reduction over a strided axis of
+    two was the largest part of a 16-bit band's step 3 (10 of 26 ms per 2^18 texels)."""
+    if data.shape[-1] < 2:  # no G: R alone, as the slice of two would give
+        return (data[..., 0] <= eps) | (data[..., 0] >= 1.0 - eps)
+    r, g = data[..., 0], data[..., 1]
+    high = 1.0 - eps
+    clipped = r <= eps
+    clipped |= r >= high
+    clipped |= g <= eps
+    clipped |= g >= high
+    return clipped
+
+
 def _percent(x: float) -> str:
     if x == 0:
         return "0%"
@@ -574,17 +590,19 @@ class _SpaceStats:
         of a tangent-space bake reaches them (see _check_texels)."""
         self.merge(self.partial(y0, n, length, plausible, depth))
 
-    def partial(self, y0, n, length, plausible, depth):
+    def partial(self, y0, n, length, plausible, depth, unit=None):
         """add's counts, box and integer part sums of one band, to ``merge`` in band order (the
-        part a band's thread computes)."""
-        z = n[..., 2] / length
+        part a band's thread computes). ``unit``: ``n / length[..., None]`` when the caller has
+        it already (the same values)."""
+        unit = n / length[..., None] if unit is None else unit
+        z = unit[..., 2]
         into = (z < -depth) & plausible
         return (
             int(np.count_nonzero(plausible)),
             int(np.count_nonzero(into)),
             int(np.count_nonzero((z < FACING_AWAY_Z) & plausible)),
             BBox.partial(y0, into),
-            [self.sums[k].partial((n[..., k] / length)[plausible]) for k in range(3)],
+            [self.sums[k].partial(unit[..., k][plausible]) for k in range(3)],
         )
 
     def merge(self, partial) -> None:
@@ -652,12 +670,17 @@ def _texels_by_band(m: _Map, texels: int, with_space: bool, with_clipping: bool)
         data = m.data(y0, y1)
         n = m.normals(y0, y1, data)
         mask = m.rows(m.mask, y0, y1)
-        length = _lengths(n)
+        # x^2 + y^2 once, for the length (arrays.dot's order: x x + y y, then + z z) and the tilt
+        # (x^2 is x x): the same bits as _lengths and the tilt's own expression
+        xy = n[..., 0] * n[..., 0]
+        xy += n[..., 1] * n[..., 1]
+        length = np.sqrt(xy + n[..., 2] * n[..., 2])
         deviation = np.abs(length - 1.0)
         unit_ok = deviation <= m.tol
         nz = n[..., 2]
         nonpositive = (nz <= 0.0) & mask
         safe = np.where(length > 0, length, 1.0)
+        unit = n / safe[..., None]  # each component over the length once, for z_sum and the space sums
         found = {
             "y1": y1,
             "unit": int(np.count_nonzero(unit_ok & mask)),
@@ -665,15 +688,15 @@ def _texels_by_band(m: _Map, texels: int, with_space: bool, with_clipping: bool)
             "deviation": gather(acc.deviation, y0, deviation[mask]),
             "nonpositive": int(np.count_nonzero(nonpositive)),
             "nonpositive_box": BBox.partial(y0, nonpositive),
-            "z_sum": acc.z_sum.partial((nz / safe)[mask]),
+            "z_sum": acc.z_sum.partial(unit[..., 2][mask]),
             "space": None
             if space is None
-            else space.partial(y0, n, safe, mask & (deviation <= PLAUSIBLE_LENGTH), t.object_space_depth),
-            "tilt": gather(acc.tilt, y0, (np.sqrt(n[..., 0] ** 2 + n[..., 1] ** 2) / safe)[mask]),
+            else space.partial(y0, n, safe, mask & (deviation <= PLAUSIBLE_LENGTH), t.object_space_depth, unit),
+            "tilt": gather(acc.tilt, y0, (np.sqrt(xy, out=xy) / safe)[mask]),
         }
         if with_clipping:
-            rg = data[..., :2]
-            clipped = ((rg <= eps) | (rg >= 1.0 - eps)).any(axis=-1) & mask
+            clipped = _clipped(data, eps)
+            clipped &= mask
             found["clipped"] = int(np.count_nonzero(clipped))
             found["clipped_box"] = BBox.partial(y0, clipped)
         return found
@@ -900,8 +923,7 @@ def _texels_by_code(m: _Map, keys: _Codes, texels: int, with_space: bool, with_c
     acc.clipped = 0
     if with_clipping:
         eps = 0.5 / (2**m.image.effective_bits - 1)
-        rg = data[..., :2]
-        clipped = ((rg <= eps) | (rg >= 1.0 - eps)).any(axis=-1)
+        clipped = _clipped(data, eps)
         acc.clipped = int(weights[clipped].sum())
         acc.clipped_box = box(clipped)
     acc.tilt = _Weighted(np.sqrt(n[..., 0] ** 2 + n[..., 1] ** 2) / safe, weights)
@@ -1372,6 +1394,5 @@ def texel_masks(image: MapImage, options: ValidateOptions, islands=None, decodin
         safe = np.where(length > 0, length, 1.0)
         out["into"][y0:y1] = (n[..., 2] / safe < -options.thresholds.object_space_depth) & mask & (deviation <= PLAUSIBLE_LENGTH)
         if not m.signed and not image.is_float:
-            rg = data[..., :2]
-            out["clipped"][y0:y1] = ((rg <= eps) | (rg >= 1.0 - eps)).any(axis=-1) & mask
+            out["clipped"][y0:y1] = _clipped(data, eps) & mask
     return out
