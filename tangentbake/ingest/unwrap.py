@@ -46,7 +46,12 @@ def atlas_resolution(charts: int) -> int:
 
 
 def partition(
-    points: np.ndarray, faces: np.ndarray, limit: int | None = None, planar: bool = False, group_limit: int | None = None
+    points: np.ndarray,
+    faces: np.ndarray,
+    limit: int | None = None,
+    planar: bool = False,
+    group_limit: int | None = None,
+    weighted: np.ndarray | None = None,
 ):
     """(m,) int64 partition number of each triangle: recursive median splits of the centroids
     along the longest axis of each part's bounding box, until a part has at most ``limit``
@@ -64,12 +69,13 @@ def partition(
     planar: (parts,) bool, whether each part is such a chart); with ``group_limit`` too, (part,
     planar, group): the part of at most ``group_limit`` triangles each triangle was in on the way
     (the partition of ``partition(points, faces, group_limit)``), or the near-planar part it
-    stopped in above that size, numbered by first triangle."""
+    stopped in above that size, numbered by first triangle. ``weighted``: the triangles'
+    :func:`cross_rows` of ``points`` as float64, where the caller has them already."""
     limit = PART_TRIANGLES if limit is None else limit
     m = len(faces)
     p = np.asarray(points, dtype=np.float64)
     if planar:
-        weighted = cross_rows(p, faces)
+        weighted = cross_rows(p, faces) if weighted is None else weighted
         normals, areas = _unit_normals(weighted)
     if m <= limit and not planar:
         return np.zeros(m, dtype=np.int64)
@@ -226,7 +232,7 @@ def _near_planar(normals: np.ndarray, areas: np.ndarray, weighted: np.ndarray, l
 PLANAR_TRIANGLES = 32
 
 
-def _pieces(points: np.ndarray, faces: np.ndarray):
+def _pieces(points: np.ndarray, faces: np.ndarray, weighted: np.ndarray | None = None):
     """(piece of each triangle, projected). :func:`partition` with ``planar`` finds the
     near-planar parts (down to :data:`PLANAR_TRIANGLES` triangles); a partition of
     :data:`PART_TRIANGLES` made only of such parts is charted by projection, each part a piece,
@@ -234,7 +240,7 @@ def _pieces(points: np.ndarray, faces: np.ndarray):
     partition made more, smaller charts and cost utilization, 0.50 -> 0.46 on the bunny).
     xatlas's pieces come first (in partition order), then the ``projected`` ones (in part
     order)."""
-    leaf, flat, group = partition(points, faces, PLANAR_TRIANGLES, planar=True, group_limit=PART_TRIANGLES)
+    leaf, flat, group = partition(points, faces, PLANAR_TRIANGLES, planar=True, group_limit=PART_TRIANGLES, weighted=weighted)
     on_plane = flat[leaf]
     rest = np.zeros(len(faces), dtype=np.int64)
     if not on_plane.all():
@@ -626,7 +632,8 @@ def unwrap(positions, faces, report: dict | None = None, workers: int | None = N
     # xatlas divides by its atlas size: a mesh whose triangles all have zero area (as xatlas sees
     # them, in float32) gets NaN UVs. Such triangles are left out of what xatlas is given and
     # get UVs afterwards; a mesh with nothing else is refused.
-    flat = _zero_area(scaled, faces)
+    weighted = cross_rows(scaled.astype(np.float64), faces)  # the partition's too, for the triangles kept
+    flat = _zero_area(weighted)
     if flat.all():
         raise InputError(
             None,
@@ -636,7 +643,8 @@ def unwrap(positions, faces, report: dict | None = None, workers: int | None = N
 
     # Charting is most of the time; the joint pack, which cannot report progress, about a fifth.
     with progress.task("unwrap", total=1.25 * len(good)) as bar:
-        part, projected = _pieces(scaled, good)
+        part, projected = _pieces(scaled, good, weighted[~flat])
+        del weighted
         parts = int(part.max()) + 1
         # Faces grouped by partition (stable: face order inside each), and each partition's
         # vertices numbered locally in one pass: key = partition * n + vertex.
@@ -828,21 +836,11 @@ def atlas_quality(points: np.ndarray, uvs: np.ndarray, faces: np.ndarray) -> dic
     return {"utilization": round(utilization, 4), "stretch": round(float(fpmath.exp(mean)), 4)}
 
 
-def _zero_area(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
+def _zero_area(weighted: np.ndarray) -> np.ndarray:
     """(m,) bool: triangles whose float32 corners span no area (a repeated or coincident corner,
-    or three collinear ones), computed exactly in float64 from the float32 values."""
-    p = points.astype(np.float64)
-    a, b, c = p[faces[:, 0]], p[faces[:, 1]], p[faces[:, 2]]
-    e1, e2 = b - a, c - a
-    cross = np.stack(
-        [
-            e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1],
-            e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2],
-            e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0],
-        ],
-        axis=1,
-    )
-    return ~(cross != 0.0).any(axis=1)
+    or three collinear ones): their :func:`cross_rows`, computed exactly in float64 from the
+    float32 values, is zero."""
+    return ~((weighted[:, 0] != 0.0) | (weighted[:, 1] != 0.0) | (weighted[:, 2] != 0.0))
 
 
 # ----------------------------------------------------------------------------- folds and overlaps
