@@ -16,7 +16,7 @@ code under test cannot shape its own benchmark input. Its radius is not 1 becaus
 sphere positions and normals are bit-identical and trimesh's exporter then stores them in one
 shared buffer view, which real assets do not do.
 
-gltf-transform is run through tests/bench/node_modules/.bin directly instead of `npx`, which
+gltf-transform is run through tests/bench/node_modules/.bin (or the project root's) directly instead of `npx`, which
 would add npm's own start-up (about 0.3 s) to the peer's time and flatter tangentbake.
 """
 
@@ -92,10 +92,12 @@ def tangentbake_command(override: str | None) -> list[str]:
 
 
 def gltf_transform_command() -> list[str]:
-    binary = HERE / "node_modules" / ".bin" / "gltf-transform"
-    if not binary.exists():
-        raise SystemExit("bench: gltf-transform is not installed — run `npm ci` in tests/bench")
-    return [str(binary)]
+    """tests/bench/node_modules' gltf-transform, else the project root's (as bench_mikk.py)."""
+    for root in (HERE, REPO):
+        binary = root / "node_modules" / ".bin" / "gltf-transform"
+        if binary.exists():
+            return [str(binary)]
+    raise SystemExit("bench: gltf-transform is not installed — run `npm ci` in tests/bench")
 
 
 def measure(command: list[str], log_dir: Path, label: str, env: dict) -> dict:
