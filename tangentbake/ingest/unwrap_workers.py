@@ -260,6 +260,8 @@ def _forked(tasks: list, start: int):
                     if answer is None:
                         break
                     done, attempts = done + 1, 0
+                    if done == len(tasks):
+                        break  # the last answer is given once the copy is gone
                     yield _answer(answer)
         except BaseException:  # an internal error, or the caller stopped: the copy too
             os.kill(pid, 9)
@@ -267,6 +269,7 @@ def _forked(tasks: list, start: int):
             raise
         _, status = os.waitpid(pid, 0)
         if done == len(tasks):
+            yield _answer(answer)
             return
         attempts += 1
         if not os.WIFSIGNALED(status) or attempts == ATTEMPTS:
