@@ -5,6 +5,8 @@
  *   slopes per 2x2 block; green_down, one renormalized mip; kth_magnitude, the clip limits; and
  *   green_sums, the exact sums of the clipped block products; green_codes, green_blocks and
  *   green_down straight from 8- or 16-bit codes;
+ * - step 3's texel statistics (validate/normalmap.py): unit_sums, the exact sums of the unit
+ *   components of a band;
  * - the normal-map codes (validate/normalmap.py): decode_codes, the normal planes of 8-bit codes;
  *   pack_codes and code_histogram, the codes' integer keys and their texel counts.
  *
@@ -570,6 +572,64 @@ PyObject *green_sums(PyObject *self, PyObject *args)
         result = Py_None;
         Py_INCREF(result);
     }
+done:
+    release_views(view, VIEWS);
+    return result;
+}
+
+/*
+ * unit_sums(n, safe, mask, plausible, count, scale, part, out) -> bool
+ *
+ * Step 3's exact sums of the unit components of a band (normalmap.unit_sums): for count texels
+ * of n (count, 3) f64 and their lengths safe (count,) f64, the integer part sums (as add_parts
+ * makes them: x = v scale, p0 = floor(x), p1 = rint((x - p0) part)) of n_z / safe over mask
+ * into out[0..1] and, when plausible (count,) u8 is given (else of length 0), of n_k / safe
+ * over plausible into out[2 + 2 k .. 3 + 2 k]; out (8,) i64 is overwritten. Returns False,
+ * leaving out unspecified, when a value is not finite or |x| >= 2^26 (outside the parts'
+ * bound: the numpy twin decides what such a band gives) or count > 2^27.
+ */
+PyObject *unit_sums(PyObject *self, PyObject *args)
+{
+    enum { N, SAFE, MASK, PLAUSIBLE, OUT, VIEWS };
+    Py_buffer view[VIEWS];
+    Py_ssize_t count;
+    double scale, part;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*nddw*", &view[N], &view[SAFE], &view[MASK], &view[PLAUSIBLE], &count, &scale, &part,
+                          &view[OUT]))
+        return NULL;
+    PyObject *result = NULL;
+    int spaced = view[PLAUSIBLE].len > 0;
+    if (count < 0 || !check_length(&view[N], count * 3, sizeof(double), "n") ||
+        !check_length(&view[SAFE], count, sizeof(double), "safe") || !check_length(&view[MASK], count, 1, "mask") ||
+        (spaced && !check_length(&view[PLAUSIBLE], count, 1, "plausible")) || !check_length(&view[OUT], 8, sizeof(int64_t), "out"))
+        goto done;
+    const double *n = view[N].buf, *safe = view[SAFE].buf;
+    const uint8_t *mask = view[MASK].buf, *plausible = view[PLAUSIBLE].buf;
+    int64_t *out = view[OUT].buf;
+    int ok = count <= ((Py_ssize_t)1 << 27);
+    const double bound = (double)((int64_t)1 << 26);
+
+    Py_BEGIN_ALLOW_THREADS
+    int64_t sums[8] = {0, 0, 0, 0, 0, 0, 0, 0};
+    for (Py_ssize_t i = 0; i < count && ok; i++) {
+        int in_mask = mask[i] != 0, in_space = spaced && plausible[i];
+        if (!in_mask && !in_space) continue;
+        for (int k = in_space ? 0 : 2; k < 3; k++) {
+            double x = (n[3 * i + k] / safe[i]) * scale;
+            if (!(fabs(x) < bound)) { /* also NaN */
+                ok = 0;
+                break;
+            }
+            int64_t p0 = floor_small(x);
+            int64_t p1 = rint_nonnegative((x - (double)p0) * part);
+            if (k == 2 && in_mask) sums[0] += p0, sums[1] += p1;
+            if (in_space) sums[2 + 2 * k] += p0, sums[3 + 2 * k] += p1;
+        }
+    }
+    for (int k = 0; k < 8; k++) out[k] = sums[k];
+    Py_END_ALLOW_THREADS
+
+    result = PyBool_FromLong(ok);
 done:
     release_views(view, VIEWS);
     return result;

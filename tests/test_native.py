@@ -473,6 +473,7 @@ def test_the_c_code_holds_no_epsilon_of_its_own():
     for name in text + raster:
         assert floats(name) == [], name
     for name in angles:
+    "tangentbake.validate.normalmap.unit_sums": N.unit_sums,
         assert floats(name) == [] and "0.7853981633974483" not in code(name) and "1.0 / 17.0" not in code(name), name
     assert "0x9e3779b97f4a7c15ULL" in code("_tangents.c")  # the comments are gone, the code is not
     for name in bake_map:
@@ -759,6 +760,44 @@ def _shade_case(rng, k=70_000, m=400):
     cage[(pick >= 0.2) & (pick < 0.22)] = position[(pick >= 0.2) & (pick < 0.22)]  # a zero direction
     cage[(pick >= 0.22) & (pick < 0.24)] = np.inf
     corners = np.concatenate([position, normal, tangent, cage], axis=2)
+def test_unit_sums_identical():
+    """unit_sums: the same 8 integers from both versions, equal to the ExactSum part sums of the
+    unit components they stand for (zero lengths as 1, empty selections, components near +-1);
+    a NaN or a value past the parts' bound among the selected texels gives what the numpy twin
+    gives (the compiled one hands such a band to it), a NaN outside them changes nothing."""
+    rng = np.random.default_rng(11)
+    for shape in [(0, 5), (1, 1), (7, 13), (64, 257)]:
+        n = rng.uniform(-1.0, 1.0, size=shape + (3,))
+        n.reshape(-1, 3)[::17] = 0.0
+        n.reshape(-1, 3)[1::19] = (0.0, 0.0, -1.0)
+        length = np.sqrt(n[..., 0] * n[..., 0] + n[..., 1] * n[..., 1] + n[..., 2] * n[..., 2])
+        safe = np.where(length > 0, length, 1.0)
+        mask = rng.random(shape) < 0.9
+        for plausible in (None, mask & (rng.random(shape) < 0.7), np.zeros(shape, bool)):
+            plain = N.unit_sums.numpy(n, safe, mask, plausible, 1)
+            compiled = N.unit_sums.compiled(n, safe, mask, plausible, 1)
+            assert plain == compiled and all(type(v) is int for v in compiled) and len(compiled) == 8
+            assert plain[:2] == B.ExactSum().partial((n[..., 2] / safe)[mask])
+            if plausible is not None:
+                for k in range(3):
+                    assert plain[2 + 2 * k : 4 + 2 * k] == B.ExactSum().partial((n[..., k] / safe)[plausible])
+            else:
+                assert plain[2:] == (0,) * 6
+    shape = (9, 11)
+    n = rng.uniform(-1.0, 1.0, size=shape + (3,))
+    safe = np.ones(shape)
+    mask = np.ones(shape, bool)
+    mask[0, 0] = False
+    n[0, 0, 2] = np.nan  # outside the mask: ignored by both
+    assert N.unit_sums.numpy(n, safe, mask, None, 1) == N.unit_sums.compiled(n, safe, mask, None, 1)
+    n[4, 4, 2] = np.nan
+    for version in ("numpy", "compiled"):
+        with pytest.raises(ValueError):
+            getattr(N.unit_sums, version)(n, safe, mask, None, 1)
+    n[4, 4, 2] = 3.0e9  # past 2^26 once scaled: both give the numpy parts
+    assert N.unit_sums.numpy(n, safe, mask, mask, 1) == N.unit_sums.compiled(n, safe, mask, mask, 1)
+
+
     w = np.where(rng.random(m) < 0.5, -1.0, 1.0)
     triangle = rng.integers(0, m, size=k)
     triangle[: k // 2].sort()  # runs of one triangle, as a raster gives them (four samples of one triangle read it once)

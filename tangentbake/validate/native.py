@@ -160,3 +160,22 @@ def code_histogram(keys, mask, limit):
     pairs = _native.code_histogram(_c(keys, np.int32).reshape(-1), mask, int(limit))
     pairs = np.frombuffer(pairs, dtype=np.int64).reshape(-1, 2)
     return pairs[:, 0].copy(), pairs[:, 1].copy()
+
+
+def unit_sums(n, safe, mask, plausible, exponent):
+    """normalmap.unit_sums compiled; a band with a value outside the parts' bound (or not finite)
+    is left to the numpy twin, which decides what it gives."""
+    from .bands import PART, part_scale
+
+    out = np.zeros(8, dtype=np.int64)
+    count = safe.size
+    empty = np.zeros(0, np.uint8)
+    done = _native.unit_sums(
+        _c(n, np.float64).reshape(-1), _c(safe, np.float64).reshape(-1), _bytes(mask).reshape(-1),
+        _bytes(plausible).reshape(-1) if plausible is not None else empty, count, part_scale(exponent), PART, out,
+    )  # fmt: skip
+    if not done:
+        from .normalmap import unit_sums as twin
+
+        return twin.numpy(n, safe, mask, plausible, exponent)
+    return tuple(int(v) for v in out)

@@ -590,19 +590,18 @@ class _SpaceStats:
         of a tangent-space bake reaches them (see _check_texels)."""
         self.merge(self.partial(y0, n, length, plausible, depth))
 
-    def partial(self, y0, n, length, plausible, depth, unit=None):
+    def partial(self, y0, n, length, plausible, depth, z=None, sums=None):
         """add's counts, box and integer part sums of one band, to ``merge`` in band order (the
-        part a band's thread computes). ``unit``: ``n / length[..., None]`` when the caller has
-        it already (the same values)."""
-        unit = n / length[..., None] if unit is None else unit
-        z = unit[..., 2]
+        part a band's thread computes). ``z`` (n_z / length) and ``sums`` (the three part sums,
+        unit_sums') when the caller has them already: the same values."""
+        z = n[..., 2] / length if z is None else z
         into = (z < -depth) & plausible
         return (
             int(np.count_nonzero(plausible)),
             int(np.count_nonzero(into)),
             int(np.count_nonzero((z < FACING_AWAY_Z) & plausible)),
             BBox.partial(y0, into),
-            [self.sums[k].partial(unit[..., k][plausible]) for k in range(3)],
+            sums if sums is not None else [self.sums[k].partial((n[..., k] / length)[plausible]) for k in range(3)],
         )
 
     def merge(self, partial) -> None:
@@ -680,7 +679,9 @@ def _texels_by_band(m: _Map, texels: int, with_space: bool, with_clipping: bool)
         nz = n[..., 2]
         nonpositive = (nz <= 0.0) & mask
         safe = np.where(length > 0, length, 1.0)
-        unit = n / safe[..., None]  # each component over the length once, for z_sum and the space sums
+        plausible = None if space is None else mask & (deviation <= PLAUSIBLE_LENGTH)
+        # z_sum's and the space sums' part sums in one pass (every ExactSum here has exponent 1)
+        sums = unit_sums(n, safe, mask, plausible, acc.z_sum.exponent)
         found = {
             "y1": y1,
             "unit": int(np.count_nonzero(unit_ok & mask)),
@@ -688,10 +689,10 @@ def _texels_by_band(m: _Map, texels: int, with_space: bool, with_clipping: bool)
             "deviation": gather(acc.deviation, y0, deviation[mask]),
             "nonpositive": int(np.count_nonzero(nonpositive)),
             "nonpositive_box": BBox.partial(y0, nonpositive),
-            "z_sum": acc.z_sum.partial(unit[..., 2][mask]),
+            "z_sum": sums[:2],
             "space": None
             if space is None
-            else space.partial(y0, n, safe, mask & (deviation <= PLAUSIBLE_LENGTH), t.object_space_depth, unit),
+            else space.partial(y0, n, safe, plausible, t.object_space_depth, nz / safe, [sums[2:4], sums[4:6], sums[6:]]),
             "tilt": gather(acc.tilt, y0, (np.sqrt(xy, out=xy) / safe)[mask]),
         }
         if with_clipping:
@@ -840,6 +841,17 @@ def pack_codes(raw, channels, keys) -> None:
     for k in range(channels):
         keys <<= 8
         keys |= raw[..., k].astype(np.int32)
+
+
+@kernels.twin(native.unit_sums)
+def unit_sums(n, safe, mask, plausible, exponent) -> tuple:
+    """Step 3's exact sums of a band's unit components (ExactSum.partial's integer part sums):
+    n_z / safe over ``mask``, then n_x / safe, n_y / safe, n_z / safe over ``plausible`` (or
+    three (0, 0) when it is None): 8 ints. n (..., 3) and safe, mask, plausible (...)."""
+    z = ExactSum(exponent).partial((n[..., 2] / safe)[mask])
+    if plausible is None:
+        return (*z, 0, 0, 0, 0, 0, 0)
+    return (*z, *(part for k in range(3) for part in ExactSum(exponent).partial((n[..., k] / safe)[plausible])))
 
 
 @kernels.twin(native.code_histogram)
