@@ -31,6 +31,7 @@ static PyMethodDef methods[] = {
     {"components", components, METH_VARARGS, "Connected components of an undirected graph (union-find)."},
     {"mikk_sums", mikk_sums, METH_VARARGS, "Per-group sums of weighted projected tangent directions (MikkTSpace)."},
     {"tangent_contract", tangent_contract, METH_VARARGS, "The output contract's tests of baked tangents (finite, unit, w)."},
+    {"vector_checks", vector_checks, METH_VARARGS, "Rows of float32 normals or tangents not of unit length, w not +-1."},
     /* _mikk.c */
     {"mikk_fan_index", mikk_fan_index, METH_VARARGS, "Corners sorted by welded index (MikkTSpace's fans, tangentbake/_mikk.c)."},
     {"mikk_fan_roots", mikk_fan_roots, METH_VARARGS, "Each corner's group root in a range of fans (tangentbake/_mikk.c)."},

@@ -10,7 +10,8 @@
  *   _tangents.c  tangents/native.py: the exact method's per-triangle frames and per-vertex sums
  *                (twins triangle.exact_triangles, vertex.accumulate_and_project) and MikkTSpace's
  *                whole-mesh passes (twins mikktspace.weld, adjacency, triangle_terms, components,
- *                group_sums), and the output contract's tests (twin contract.contract_terms)
+ *                group_sums), the output contract's tests (twin contract.contract_terms) and the
+ *                writer's unit-length and w checks (twin gltf.repair.vector_checks)
  *   _mikk.c      tangents/native.py: MikkTSpace fan by fan (twin mikktspace.fan_frames; its corner
  *                weights serve mikktspace.group_sums too)
  *   _validate.c  validate/native.py: the green check (twins green.block_terms, box_down,
@@ -138,6 +139,7 @@ NATIVE_INTERNAL PyObject *mikk_triangles(PyObject *self, PyObject *args);
 NATIVE_INTERNAL PyObject *components(PyObject *self, PyObject *args);
 NATIVE_INTERNAL PyObject *mikk_sums(PyObject *self, PyObject *args);
 NATIVE_INTERNAL PyObject *tangent_contract(PyObject *self, PyObject *args);
+NATIVE_INTERNAL PyObject *vector_checks(PyObject *self, PyObject *args);
 
 /* tangentbake/_validate.c: the green check (validate/green.py) and the normal-map codes
  * (validate/normalmap.py), compiled. */

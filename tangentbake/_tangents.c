@@ -8,7 +8,8 @@
  *   by fan it runs in _mikk.c): mikk_weld, mikk_adjacency, mikk_triangles, components (its
  *   corner groups) and mikk_sums (their weighted sums);
  * - the output contract (tangents/contract.py): tangent_contract, its tests of every tangent
- *   and every triangle's w in one pass over each.
+ *   and every triangle's w in one pass over each; and the writer's check of the float32 NORMAL
+ *   and TANGENT values it stores (gltf/repair.py): vector_checks.
  *
  * Each function is one pass over its triangles or vertices doing what its numpy twin does in
  * about a hundred whole-array passes; the corner angles are det_atan2 and det_acos (_native.h),
@@ -905,6 +906,50 @@ PyObject *tangent_contract(PyObject *self, PyObject *args)
     }
     result = Py_BuildValue("(OnOO)", non_finite ? Py_True : Py_False, off_unit, w_not_unit ? Py_True : Py_False,
                            w_differs ? Py_True : Py_False);
+done:
+    release_views(view, VIEWS);
+    return result;
+}
+
+/*
+ * vector_checks(values, width, threshold) -> (non_unit, bad_w)
+ *
+ * repair.vector_checks compiled, on float32 values (k, width), width 3 or 4 (a NORMAL or a
+ * TANGENT as written): non_unit counts the rows whose xyz, in float64, has
+ * |sqrt((x x + y y) + z z) - 1| > threshold (NaN is not counted: it compares false, as numpy's);
+ * bad_w, with width 4, the rows whose w is neither 1 nor -1 (NaN included).
+ */
+PyObject *vector_checks(PyObject *self, PyObject *args)
+{
+    enum { VALUES, VIEWS };
+    Py_buffer view[VIEWS];
+    Py_ssize_t width;
+    double threshold;
+    if (!PyArg_ParseTuple(args, "y*nd", &view[VALUES], &width, &threshold)) return NULL;
+    PyObject *result = NULL;
+    if (width != 3 && width != 4) {
+        PyErr_SetString(PyExc_ValueError, "vector_checks: width must be 3 or 4");
+        goto done;
+    }
+    Py_ssize_t k = view[VALUES].len / (width * (Py_ssize_t)sizeof(float));
+    if (!check_length(&view[VALUES], width * k, sizeof(float), "values")) goto done;
+    const float *V = view[VALUES].buf;
+    Py_ssize_t non_unit = 0, bad_w = 0;
+
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t j = 0; j < k; j++) {
+        const float *v = V + width * j;
+        double x = v[0], y = v[1], z = v[2];
+        double length = sqrt(x * x + y * y + z * z);
+        non_unit += fabs(length - 1.0) > threshold;
+        if (width == 4) {
+            double w = v[3];
+            bad_w += !(w == 1.0 || w == -1.0);
+        }
+    }
+    Py_END_ALLOW_THREADS
+
+    result = Py_BuildValue("(nn)", non_unit, bad_w);
 done:
     release_views(view, VIEWS);
     return result;

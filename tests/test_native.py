@@ -14,6 +14,7 @@ from tangentbake.arrays import unit
 from tangentbake.bake.options import TangentOptions
 from tangentbake.bakemap import raycast, shade
 from tangentbake.bench import generate
+from tangentbake.gltf import repair
 from tangentbake.ingest import obj_plain
 from tangentbake.tangents import bake_tangents, contract, mikktspace, native, triangle, triangle_frames, vertex, vertex_frames
 from tangentbake.tangents.mikktspace import adjacency, weld
@@ -206,6 +207,34 @@ def test_the_contract_terms_equal_the_numpy_terms():
         native.tangent_contract(t, np.array([[0, 1, 3]]), 1e-6)
     with pytest.raises(IndexError, match="out of bounds"):
         contract.contract_terms.numpy(t, np.array([[0, 1, -4]]), 1e-6)
+
+
+def test_the_writers_vector_checks_equal_the_numpy_checks():
+    # float32 NORMALs and TANGENTs: unit rows, rows just inside and just outside the validator's
+    # bound, NaN and inf in xyz and in w, w other than +-1
+    rng = np.random.default_rng(13)
+    seen = []
+    for _ in range(40):
+        k = int(rng.integers(1, 500))
+        width = int(rng.choice([3, 4]))
+        values = rng.normal(size=(k, width))
+        bound = repair.UNIT_LENGTH_THRESHOLD
+        scale = 1.0 + rng.choice([0.0, 0.0, 0.9 * bound, -0.9 * bound, 1.1 * bound, -1.1 * bound], size=k)
+        if rng.random() < 0.3:  # every row within the bound (the written files' case)
+            scale = 1.0 + rng.choice([0.0, 0.9 * bound, -0.9 * bound], size=k)
+        values[:, :3] = unit(values[:, :3]) * scale[:, None]
+        if width == 4:
+            values[:, 3] = rng.choice([1.0, -1.0], size=k)
+        spoil = rng.random(k) * rng.choice([1.0, 100.0])  # none spoiled in about half the cases
+        values[spoil < 0.02, int(rng.integers(0, width))] = rng.choice([np.nan, np.inf, -np.inf, 0.5, -0.0])
+        values = values.astype(np.float32)
+        checks = repair.vector_checks.numpy(values, bound)
+        assert native.vector_checks(values, bound) == checks
+        seen.append(checks)
+    assert len({checks[0] > 0 for checks in seen}) == 2 and len({checks[1] > 0 for checks in seen}) == 2
+    # a strided view (a column slice) is the same as its copy
+    values = np.tile(np.float32([0.0, 0.0, 1.0, 1.0, 7.0]), (10, 1))
+    assert native.vector_checks(values[:, :4], 0.001) == repair.vector_checks.numpy(values[:, :4], 0.001) == (0, 0)
 
 
 def test_adjacency_equals_the_numpy_adjacency_on_non_manifold_input():
@@ -434,6 +463,7 @@ TWINS = {
     "tangentbake.tangents.mikktspace.components": mikktspace.components,
     "tangentbake.tangents.mikktspace.fan_frames": mikktspace.fan_frames,
     "tangentbake.tangents.contract.contract_terms": contract.contract_terms,
+    "tangentbake.gltf.repair.vector_checks": repair.vector_checks,
     "tangentbake.validate.green.block_terms": G.block_terms,
     "tangentbake.validate.green.box_down": G.box_down,
     "tangentbake.validate.green.code_blocks": G.code_blocks,

@@ -34,8 +34,10 @@ import copy
 
 import numpy as np
 
+from .. import kernels
 from ..arrays import column_bounds
 from ..io.images import image_mime
+from ..tangents import native
 from . import compression
 from .document import COMPONENT_DTYPES, TYPE_SIZES, element_size
 
@@ -594,24 +596,39 @@ def check_attribute_values(builder, found: list) -> None:
                                 carried("ACCESSOR_NON_CLAMPED", ERROR, pointer, f"{semantic} holds {bad} colours outside [0, 1]")
                             )
                         continue
-                    x, y, z = (_normalized(values, k) for k in range(3))
-                    length = np.sqrt(x**2 + y**2 + z**2)  # by columns: ((x^2 + y^2) + z^2) as the row sum adds them
-                    bad = int(np.count_nonzero(np.abs(length - 1.0) > UNIT_LENGTH_THRESHOLD))
+                    bad, bad_w = vector_checks(values, UNIT_LENGTH_THRESHOLD)
                     if bad:
                         found.append(
                             carried(
                                 "ACCESSOR_VECTOR3_NON_UNIT", ERROR, pointer, f"{semantic} holds {bad} vectors not of unit length"
                             )
                         )
-                    if semantic == "TANGENT":
-                        w = _normalized(values, 3)
-                        bad = int(np.count_nonzero(~((w == 1.0) | (w == -1.0))))  # NaN too, as the validator compares
-                        if bad:
-                            found.append(
-                                carried(
-                                    "ACCESSOR_INVALID_SIGN", ERROR, pointer, f"TANGENT holds {bad} w values other than 1 and -1"
-                                )
+                    if bad_w:
+                        found.append(
+                            carried(
+                                "ACCESSOR_INVALID_SIGN", ERROR, pointer, f"TANGENT holds {bad_w} w values other than 1 and -1"
                             )
+                        )
+
+
+def _float32_values(values, threshold) -> bool:
+    return values.dtype == np.float32
+
+
+@kernels.twin(native.vector_checks, when=_float32_values)
+def vector_checks(values: np.ndarray, threshold: float) -> tuple[int, int]:
+    """(non_unit, bad_w) of a NORMAL's or TANGENT's values as stored, (k, 3) or (k, 4): how many
+    rows have an xyz (normalized integers decoded, in float64) whose length is off 1 by more than
+    ``threshold`` (NaN is not), and with a w column how many w are neither 1 nor -1 (NaN is, as the
+    validator compares). The compiled version takes float32 values."""
+    x, y, z = (_normalized(values, k) for k in range(3))
+    with np.errstate(invalid="ignore", over="ignore"):  # NaN and inf: the comparisons decide
+        length = np.sqrt(x**2 + y**2 + z**2)  # by columns: ((x^2 + y^2) + z^2) as the row sum adds them
+        non_unit = int(np.count_nonzero(np.abs(length - 1.0) > threshold))
+    if values.shape[1] < 4:
+        return non_unit, 0
+    w = _normalized(values, 3)
+    return non_unit, int(np.count_nonzero(~((w == 1.0) | (w == -1.0))))
 
 
 def check_attribute_alignment(tree: dict, found: list) -> None:

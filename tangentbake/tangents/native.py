@@ -95,6 +95,12 @@ def tangent_contract(tangents, faces, unit_tolerance):
     return _native.tangent_contract(_c(tangents, np.float64), _c(faces, np.int64), float(unit_tolerance))
 
 
+def vector_checks(values, threshold):
+    """gltf.repair.vector_checks compiled, for float32 values (k, 3) or (k, 4): (non_unit, bad_w)."""
+    values = _c(values, np.float32)
+    return _native.vector_checks(values, int(values.shape[1]), float(threshold))
+
+
 def components(nodes: int, rows, cols) -> tuple[int, np.ndarray]:
     """mikktspace.components compiled (a union-find): (count, labels), numbered as
     scipy.sparse.csgraph.connected_components numbers them (by each component's smallest node)."""
