@@ -560,8 +560,6 @@ def pack(uvs: np.ndarray, faces: np.ndarray, resolution: int, area: float, creat
     return value
 
 
-
-
 def _chart_all(chunks: list, workers: int, advance) -> list:
     """chart_chunk of every chunk, in chunk order: in the atlas child, or on ``workers`` child
     processes (unwrap_workers). ``advance(triangles)`` after each chunk is done."""
