@@ -386,11 +386,11 @@ def mikktspace_frames(positions, normals, uvs, faces, weld_normals=None) -> Mikk
     # and equality matter), but exact, where 1 - v loses the low digits of small v values
     # (the uv-det sweep passed 1 deg at relative determinant 3e-14 with 1 - v).
     mikk_uv = np.stack([uvs[:, 0], -uvs[:, 1]], axis=1)
-    # 1. weld, 2. per-triangle: degeneracy, orientation, unit tangent direction, group-with-any
+    # 1. weld
     weld_by = normals if weld_normals is None else weld_normals
-    welded, terms = _weld_beside_terms(positions, weld_by, mikk_uv, faces)
-    tangent_dir, degenerate, orient_preserving, nonzero_area, group_with_any = terms
-    del terms  # the tuple would keep tangent_dir (24 MB on 1M triangles) past its del below
+    welded = weld(positions, weld_by, mikk_uv)
+    # 2. per-triangle: degeneracy, orientation, unit tangent direction, group-with-any
+    tangent_dir, degenerate, orient_preserving, nonzero_area, group_with_any = triangle_terms(positions, mikk_uv, faces, FLT_MIN)
     del mikk_uv  # 8 MB of the 1M-triangle peak, which the group stage reaches
     good = ~degenerate
     counts = {
@@ -474,26 +474,6 @@ def mikktspace_frames(positions, normals, uvs, faces, weld_normals=None) -> Mikk
         vertex_map=vertex_map,
         counts=counts,
     )
-
-
-def _weld_beside_terms(positions, weld_by, mikk_uv, faces):
-    """Steps 1 and 2: (welded, triangle_terms' five arrays). On a mesh large enough for threads the
-    weld (one pass, single-threaded where compiled) runs on a thread of its own beside the
-    triangle terms (one range per core): neither reads what the other writes, so nothing depends
-    on the threads."""
-    if len(faces) < 2 * native.MIN_BLOCK:
-        return weld(positions, weld_by, mikk_uv), triangle_terms(positions, mikk_uv, faces, FLT_MIN)
-    # The triangle terms' large arrays are made on the calling thread: glibc gives each thread
-    # its own arena, and memory freed into another thread's arena is not reused by this one's.
-    from concurrent.futures import ThreadPoolExecutor
-
-    with ThreadPoolExecutor(max_workers=1) as pool:
-        try:
-            welding = pool.submit(weld, positions, weld_by, mikk_uv)
-        except RuntimeError:  # no thread can be started (an address-space limit): one after the other
-            welding = None
-        terms = triangle_terms(positions, mikk_uv, faces, FLT_MIN)
-        return (weld(positions, weld_by, mikk_uv) if welding is None else welding.result()), terms
 
 
 def _unrepaired(tangents, out_faces, vertex_map, orientation, counts, n) -> MikkResult:
