@@ -2,7 +2,7 @@
 
 The crash is made on purpose: TANGENTBAKE_CHILD_FAULTS names a file holding a count, and a child
 about to run a job while the count is above zero takes one from it and stops itself with
-SIGSEGV (_unwrap_child._fault). Every test ends the atlas child it started, so the next one
+SIGSEGV (unwrap_workers.fault). Every test ends the atlas child it started, so the next one
 starts without the variable."""
 
 from __future__ import annotations

@@ -11,10 +11,7 @@ faces), ``"chart"`` a chunk, ``"pack"`` the joint pack's arguments), an answer r
 anything else. End of input ends the process (``os._exit``: nothing of xatlas is torn down
 twice). It dies with its parent (Linux), so a stopped bake leaves none behind.
 
-``TANGENTBAKE_CHILD_FAULTS``, when set, names a file holding a count: while it is above zero,
-each job takes one from it and the child (or unwrap_workers' forked copy) stops itself with
-SIGSEGV instead of answering (the tests' stand-in for a crash inside xatlas, which the parent
-must survive).
+``TANGENTBAKE_CHILD_FAULTS`` (unwrap_workers.fault) makes a job crash on purpose, for the tests.
 """
 
 from __future__ import annotations
@@ -23,25 +20,6 @@ import os
 import sys
 
 from ..io.children import die_with_parent
-
-
-def fault() -> bool:
-    """True when this job is to crash (TANGENTBAKE_CHILD_FAULTS's count taken down by one)."""
-    path = os.environ.get("TANGENTBAKE_CHILD_FAULTS")
-    if not path:
-        return False
-    import fcntl
-
-    with open(path, "r+") as handle:
-        fcntl.flock(handle, fcntl.LOCK_EX)
-        left = int(handle.read().strip() or 0)
-        if left <= 0:
-            return False
-        handle.seek(0)
-        handle.truncate()
-        handle.write(str(left - 1))
-        handle.flush()
-    return True
 
 
 def serve(parent: int) -> None:
@@ -58,12 +36,8 @@ def serve(parent: int) -> None:
         if job is None:
             answers.close()
             os._exit(0)
-        if fault():
-            import faulthandler
-            import signal
-
-            faulthandler.disable()  # a crash planned by a test need not print a traceback
-            os.kill(os.getpid(), signal.SIGSEGV)
+        if unwrap_workers.fault():
+            unwrap_workers.crash()
         try:
             answer = run_task(*job)
         except Exception as error:  # handed to the parent, which raises it as an InternalError

@@ -554,7 +554,7 @@ class Packed:
 def pack(uvs: np.ndarray, faces: np.ndarray, resolution: int, area: float, create_image: bool = False) -> Packed:
     """_pack_here's :class:`Packed` atlas, made in the atlas child (unwrap_workers.call): the
     xatlas atlas of charts given as one UV mesh, packed with 4 texels between charts."""
-    status, value = unwrap_workers.call("pack", (uvs, faces, resolution, area, create_image))
+    status, value = unwrap_workers.call("pack", (uvs, faces, resolution, area, create_image), run_task)
     if status == "input":
         raise InputError(None, value)
     return value
@@ -567,13 +567,15 @@ def _chart_all(chunks: list, workers: int, advance) -> list:
     weights = [sum(len(faces) for _, faces in chunk) for chunk in chunks]
     if workers <= 1:
         results = []
-        for (status, value), weight in zip(unwrap_workers.call_many([("chart", chunk) for chunk in chunks]), weights):
+        for (status, value), weight in zip(unwrap_workers.call_many([("chart", chunk) for chunk in chunks], run_task), weights):
             if status == "input":
                 raise InputError(None, value)
             results.append(value)
             advance(weight)
         return results
-    results = unwrap_workers.in_children([("chart", chunk, weight) for chunk, weight in zip(chunks, weights)], workers, advance)
+    results = unwrap_workers.in_children(
+        [("chart", chunk, weight) for chunk, weight in zip(chunks, weights)], workers, advance, run_task
+    )
     for result in results:
         if isinstance(result, InputError):
             raise result
@@ -784,7 +786,7 @@ def unwrap_many(meshes: list, advance=None) -> list:
             results.append(InputError(None, value) if status == "input" else value)
             advance(len(mesh[1]))
         return results
-    return unwrap_workers.in_children([("unwrap", mesh, len(mesh[1])) for mesh in meshes], workers, advance)
+    return unwrap_workers.in_children([("unwrap", mesh, len(mesh[1])) for mesh in meshes], workers, advance, run_task)
 
 
 def run_task(kind: str, payload):

@@ -64,10 +64,34 @@ def write_message(stream, message) -> None:
     stream.flush()
 
 
-def _run_here(kind: str, payload):
-    from .unwrap import run_task
+def fault() -> bool:
+    """True when this job is to crash: TANGENTBAKE_CHILD_FAULTS names a file holding a count,
+    and while it is above zero each job of a child takes one from it (the tests' stand-in for a
+    crash inside xatlas, which the parent must survive)."""
+    path = os.environ.get("TANGENTBAKE_CHILD_FAULTS")
+    if not path:
+        return False
+    import fcntl
 
-    return run_task(kind, payload)
+    with open(path, "r+") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        left = int(handle.read().strip() or 0)
+        if left <= 0:
+            return False
+        handle.seek(0)
+        handle.truncate()
+        handle.write(str(left - 1))
+        handle.flush()
+    return True
+
+
+def crash() -> None:
+    """Stop this process with SIGSEGV, as a crash inside xatlas would (after :func:`fault`)."""
+    import faulthandler
+    import signal
+
+    faulthandler.disable()  # a crash planned by a test need not print a traceback
+    os.kill(os.getpid(), signal.SIGSEGV)
 
 
 def _command() -> list[str]:
@@ -178,13 +202,13 @@ class _AtlasChild:
                 except OSError:
                     pass
 
-    def call(self, kind: str, payload):
+    def call(self, kind: str, payload, run):
         with self.lock:
             try:
                 answer, self.child = _ask_until_answered((kind, payload), self._alive(), _Child)
             except OSError:
                 self.child = None
-                return _run_here(kind, payload)  # no process to be had: in this process
+                return run(kind, payload)  # no process to be had: in this process
             except InternalError:
                 self.child = None
                 raise
@@ -207,8 +231,8 @@ def _can_fork() -> bool:
     return sys.platform.startswith("linux") and threading.active_count() == 1
 
 
-def _forked(tasks: list, start: int):
-    """run_task of each (kind, payload) of ``tasks[start:]``, in order, yielded as each is
+def _forked(tasks: list, start: int, run):
+    """run(kind, payload) of each (kind, payload) of ``tasks[start:]``, in order, yielded as each is
     answered, from a forked copy of this process: the payloads are already there (nothing to
     send), the answers come back pickled on a pipe, and the copy ends with ``os._exit`` (nothing
     of xatlas is torn down). One copy for all the tasks: each fork costs the caller a page fault
@@ -231,19 +255,14 @@ def _forked(tasks: list, start: int):
                 os.close(read_end)
                 IN_CHILD = True
                 from ..io.children import die_with_parent
-                from ._unwrap_child import fault
 
                 die_with_parent(parent)
                 with os.fdopen(write_end, "wb") as stream:
                     for kind, payload in tasks[done:]:
                         if fault():
-                            import faulthandler
-                            import signal
-
-                            faulthandler.disable()  # a crash planned by a test need not print a traceback
-                            os.kill(os.getpid(), signal.SIGSEGV)
+                            crash()
                         try:
-                            answer = _run_here(kind, payload)
+                            answer = run(kind, payload)
                         except Exception as error:
                             answer = ("internal", f"{type(error).__name__}: {error}")
                         write_message(stream, answer)
@@ -286,31 +305,31 @@ def prestart() -> None:
         _ATLAS_CHILD.prestart()
 
 
-def call_many(tasks: list):
-    """run_task(kind, payload) (unwrap.run_task: ("ok", result) or ("input", problem)) of each
+def call_many(tasks: list, run):
+    """run(kind, payload) (unwrap.run_task: ("ok", result) or ("input", problem)) of each
     (kind, payload) of ``tasks``, yielded in order as each is answered, away from this process:
     in one forked copy of it where that is safe (Linux, one thread), else in the atlas child; in
     place inside a child process."""
     if IN_CHILD:
         for kind, payload in tasks:
-            yield _run_here(kind, payload)
+            yield run(kind, payload)
         return
     done = 0
     if _can_fork():
         try:
-            for answer in _forked(tasks, 0):
+            for answer in _forked(tasks, 0, run):
                 done += 1
                 yield answer
             return
         except OSError:
             pass  # no process to be had by fork: the rest in the atlas child, or here
     for kind, payload in tasks[done:]:
-        yield _ATLAS_CHILD.call(kind, payload)
+        yield _ATLAS_CHILD.call(kind, payload, run)
 
 
-def call(kind: str, payload):
+def call(kind: str, payload, run):
     """call_many of one task: its answer."""
-    return next(iter(call_many([(kind, payload)])))
+    return next(iter(call_many([(kind, payload)], run)))
 
 
 def close() -> None:
@@ -318,8 +337,9 @@ def close() -> None:
     _ATLAS_CHILD.close()
 
 
-def in_children(tasks: list, workers: int, advance) -> list:
-    """The answers to ``tasks`` ([(kind, payload, weight)]) from ``workers`` child processes, in
+def in_children(tasks: list, workers: int, advance, run) -> list:
+    """The answers to ``tasks`` ([(kind, payload, weight)], for ``run``: unwrap.run_task) from
+    ``workers`` child processes, in
     task order, the heaviest handed out first: run_task's ("ok", value) as the value and
     ("input", problem) as the InputError. Each child is fed by a thread of this process, which
     waits on pipes without the GIL. ``advance(weight)`` after each task. A child that a signal
@@ -378,4 +398,4 @@ def in_children(tasks: list, workers: int, advance) -> list:
             k = pending.get_nowait()
         except queue.Empty:
             return results
-        record(k, _run_here(*tasks[k][:2]))
+        record(k, run(*tasks[k][:2]))
