@@ -480,12 +480,13 @@ def test_planar_partition_is_its_definition(limit):
 
 def test_a_smooth_surface_is_projected_with_the_atlas_figures():
     """The 100k-triangle torus of tests/bench/bench_unwrap.py: every partition near-planar, so
-    every chart a projection; utilization >= 0.50, area stretch <= 1.05, no texel centre in two
+    every chart a projection (neighbouring parts merged: 60 pieces, where the 136 parts of 1,000
+    triangles were each a piece before); utilization >= 0.50, area stretch <= 1.05, no texel centre in two
     triangles at 1024² nor claimed twice at 4096², UVs in [0, 1], the same bytes twice."""
     positions, faces = _noisy_torus(noise=0.0)
     report = {}
     uvs, new_faces, vertex_map = unwrap(positions, faces, report=report)
-    assert report["projected"] == report["partitions"] > 100, report
+    assert report["projected"] == report["partitions"] > 40, report
     assert report["utilization"] >= 0.50 and report["stretch"] <= 1.05, report
     np.testing.assert_array_equal(vertex_map[new_faces], faces)
     assert uvs.min() >= 0.0 and uvs.max() <= 1.0
@@ -737,3 +738,126 @@ def test_edge_components_are_those_of_a_search(vertices):
         bunny = load(FIXTURES / "StanfordBunny" / "stanford-bunny.obj").primitives[0]
         faces = bunny.faces[rng.permutation(len(bunny.faces))]
         np.testing.assert_array_equal(_edge_components(faces), _components_by_search(faces))
+
+
+def _index_sum(values):
+    """The sum in index order, as np.bincount adds."""
+    return float(np.bincount(np.zeros(len(values), dtype=np.int64), weights=values)[0])
+
+
+def _reference_merge(faces, weighted, piece, pieces, rounds, bound, largest):
+    """unwrap._merge_planar by its definition, one piece at a time (loops over pieces and edges)."""
+    import importlib
+
+    unwrap_module = importlib.import_module("tangentbake.ingest.unwrap")
+
+    normals, areas = unwrap_module._unit_normals(weighted)
+    edges = {}
+    for t, face in enumerate(faces.tolist()):
+        for k in range(3):
+            u, v = face[k], face[(k + 1) % 3]
+            edges.setdefault((min(u, v), max(u, v)), []).append(t)
+    refused, passed = set(), set()
+    piece = piece.copy()
+    for _ in range(rounds):
+        members = [np.flatnonzero(piece == k) for k in range(pieces)]
+        shared = {}
+        for triangles in edges.values():
+            for s, t in zip(triangles, triangles[1:]):
+                a, b = sorted((int(piece[s]), int(piece[t])))
+                if a != b:
+                    shared[a, b] = shared.get((a, b), 0) + 1
+        name = {pair: (int(members[pair[0]][0]), int(members[pair[1]][0])) for pair in shared}
+        open_pairs = {
+            pair: w
+            for pair, w in shared.items()
+            if len(members[pair[0]]) + len(members[pair[1]]) <= largest and name[pair] not in refused
+        }
+        if not open_pairs:
+            break
+
+        def best_of(pairs):
+            best = {}
+            for (a, b), w in sorted(pairs.items()):
+                for x, y in ((a, b), (b, a)):
+                    if x not in best or (-w, y) < best[x][0]:
+                        best[x] = ((-w, y), y)
+            return {x: y for x, (_, y) in best.items()}
+
+        best = best_of(open_pairs)
+        passing = {}
+        for a, b in sorted(set(tuple(sorted(pair)) for pair in best.items())):
+            union = np.concatenate([members[a], members[b]])
+            mean = np.array([_index_sum(weighted[members[a], k]) for k in range(3)])
+            mean = mean + np.array([_index_sum(weighted[members[b], k]) for k in range(3)])
+            length = float(np.sqrt(mean @ mean))
+            whole = _index_sum(areas[members[a]]) + _index_sum(areas[members[b]])
+            cosine = normals[union] @ (mean / length)
+            ratio = np.maximum(cosine, 0.25) * (whole / (0.5 * length))
+            spread = _index_sum(areas[union] * np.abs(ratio - 1.0 / ratio)) / (2 * whole)
+            if cosine.min() >= 0.25 and spread <= bound:
+                passed.add(name[a, b])
+            else:
+                refused.add(name[a, b])
+        passing = {pair: w for pair, w in open_pairs.items() if name[pair] in passed}
+        target = np.arange(pieces)
+        changed = set()
+        while passing:
+            best = best_of(passing)
+            mutual = [pair for pair in sorted(passing) if best[pair[0]] == pair[1] and best[pair[1]] == pair[0]]
+            for a, b in mutual:
+                target[b] = a
+                changed.update(name[a, b])
+            done = {k for pair in mutual for k in pair}
+            passing = {pair: w for pair, w in passing.items() if pair[0] not in done and pair[1] not in done}
+        passed = {pair for pair in passed if pair[0] not in changed and pair[1] not in changed}
+        refused = {pair for pair in refused if pair[0] not in changed and pair[1] not in changed}
+        merged = target[piece]
+        firsts = sorted({int(np.flatnonzero(merged == k)[0]) for k in np.unique(merged)})
+        number = {int(merged[f]): i for i, f in enumerate(firsts)}
+        piece = np.array([number[int(k)] for k in merged], dtype=np.int64)
+        pieces = len(firsts)
+    return piece, pieces
+
+
+@pytest.mark.parametrize("bound", [0.02, 0.05])
+def test_merged_pieces_are_the_merge_s_definition(bound, monkeypatch):
+    """Neighbouring near-planar parts merged round by round (each piece proposes the neighbour it
+    shares most edges with, two that propose each other merged where their union passes): the
+    same pieces as a loop over pieces gives, every merged piece near-planar within the bound, and
+    fewer pieces than parts."""
+    import importlib
+
+    unwrap_module = importlib.import_module("tangentbake.ingest.unwrap")
+
+    monkeypatch.setattr(unwrap_module, "MERGE_LOG_STRETCH", bound)
+    positions, faces = _sphere()
+    positions = positions + 0.01 * np.random.default_rng(3).standard_normal(positions.shape)
+    weighted = unwrap_module.cross_rows(positions, faces)
+    leaf = unwrap_module.partition(positions, faces, 16)
+    parts = int(leaf.max()) + 1
+    got, count = unwrap_module._merge_planar(faces, weighted, leaf, parts)
+    want, want_count = _reference_merge(
+        faces, weighted, leaf, parts, unwrap_module.MERGE_ROUNDS, bound, unwrap_module.MERGE_MAX_TRIANGLES
+    )
+    assert count == want_count < parts * 3 // 4
+    np.testing.assert_array_equal(got, want)
+    normals, areas = unwrap_module._unit_normals(weighted)
+    good, spread = unwrap_module._planarity(normals, areas, weighted, got, count)
+    several = np.array([len(np.unique(leaf[got == k])) > 1 for k in range(count)])
+    assert several.any() and good[several].all() and (spread[several] <= bound).all()
+
+
+def test_the_bunny_s_near_planar_parts_merge_into_fewer_charts_with_the_atlas_figures():
+    """The scan: every near-planar part projected (merged with its neighbours), xatlas charting only
+    what they leave of each partition; fewer than 800 charts at a 1024-texel atlas, utilization
+    >= 0.50, area stretch <= 1.05, no texel centre in two triangles at 1024², UVs in [0, 1]."""
+    primitive = load(FIXTURES / "StanfordBunny" / "stanford-bunny.obj").primitives[0]
+    report = {}
+    uvs, new_faces, vertex_map = unwrap(primitive.positions, primitive.faces, report=report)
+    assert report["resolution"] == 1024 and report["charts"] < 800, report
+    assert report["projected"] > report["partitions"] - report["projected"], report
+    assert report["utilization"] >= 0.50 and report["stretch"] <= 1.05, report
+    assert uvs.min() >= 0.0 and uvs.max() <= 1.0
+    overlapping, _ = _covered_twice(uvs, new_faces)
+    assert overlapping == 0

@@ -209,9 +209,9 @@ PLANAR_LOG_STRETCH = 0.06
 PLANAR_MAX_TRIANGLES = 16_000
 
 
-def _near_planar(normals: np.ndarray, areas: np.ndarray, weighted: np.ndarray, label: np.ndarray, parts: int) -> np.ndarray:
-    """(parts,) bool: the part's projection onto the plane of its mean normal is a chart within
-    :data:`PLANAR_COS` and :data:`PLANAR_LOG_STRETCH` (a part with no triangle given is not)."""
+def _planarity(normals: np.ndarray, areas: np.ndarray, weighted: np.ndarray, label: np.ndarray, parts: int):
+    """(parts,) bool of :func:`_near_planar` and (parts,) float64 bound on each part's area
+    stretch (the mean of |r - 1/r| / 2, see there)."""
     mean = _mean_normals(weighted, label, parts)
     cosine = dot(normals, mean[label])
     lowest = np.full(parts, np.inf)
@@ -223,7 +223,13 @@ def _near_planar(normals: np.ndarray, areas: np.ndarray, weighted: np.ndarray, l
         # |r - 1/r| / 2 = |sinh(log r)| >= |log r|: a bound on the stretch without a logarithm
         # (a tenth of the partition's time at 1M triangles), tight near r = 1.
         spread = np.bincount(label, weights=areas * np.abs(ratio - 1.0 / ratio), minlength=parts) / (2.0 * total)
-    return (lowest >= PLANAR_COS) & (spread <= PLANAR_LOG_STRETCH) & (total > 0.0)
+    return (lowest >= PLANAR_COS) & (spread <= PLANAR_LOG_STRETCH) & (total > 0.0), spread
+
+
+def _near_planar(normals: np.ndarray, areas: np.ndarray, weighted: np.ndarray, label: np.ndarray, parts: int) -> np.ndarray:
+    """(parts,) bool: the part's projection onto the plane of its mean normal is a chart within
+    :data:`PLANAR_COS` and :data:`PLANAR_LOG_STRETCH` (a part with no triangle given is not)."""
+    return _planarity(normals, areas, weighted, label, parts)[0]
 
 
 # Triangles of the smallest part tried as a projected chart (docs/unwrap.md, "Projected charts"):
@@ -232,27 +238,171 @@ def _near_planar(normals: np.ndarray, areas: np.ndarray, weighted: np.ndarray, l
 PLANAR_TRIANGLES = 32
 
 
+# Rounds of merging neighbouring near-planar parts into one projected chart (_merge_planar), the
+# stretch bound of a merged piece (the mean of |r - 1/r| / 2, as PLANAR_LOG_STRETCH; at 0.06 the
+# bunny's atlas stretch went past 1.05) and its largest size (docs/unwrap.md, "Projected charts").
+MERGE_ROUNDS = 12
+MERGE_LOG_STRETCH = 0.05
+MERGE_MAX_TRIANGLES = PLANAR_MAX_TRIANGLES
+# What the near-planar parts leave is charted by xatlas in partitions of this many triangles.
+LEFTOVER_TRIANGLES = 2 * PART_TRIANGLES
+
+
+def _triangle_pairs(faces: np.ndarray):
+    """(rows, cols) int64: the pairs of triangles that share an edge (each edge's triangles in
+    face order, one pair per consecutive two)."""
+    a = faces.ravel()
+    b = np.roll(faces, -1, axis=1).ravel()
+    key = np.minimum(a, b) * (int(faces.max()) + 1) + np.maximum(a, b)
+    order = np.argsort(key, kind="stable")
+    ordered = key[order]
+    same = np.flatnonzero(ordered[1:] == ordered[:-1])
+    return order[same] // 3, order[same + 1] // 3
+
+
+def _union_planarity(normals, areas, weighted, piece, pieces, a, b, order, start, count):
+    """(k,) bool: the union of pieces a[k] and b[k] is near-planar as :func:`_near_planar` tests a
+    part, with :data:`MERGE_LOG_STRETCH` for the stretch bound; the union's mean normal and its
+    projected area from the pieces' sums (the projected area of triangles onto a unit m is
+    (sum of their cross products) . m / 2)."""
+    summed = np.stack([np.bincount(piece, weights=weighted[:, k], minlength=pieces) for k in range(3)], axis=1)
+    total = np.bincount(piece, weights=areas, minlength=pieces)
+    union = summed[a] + summed[b]
+    length = np.sqrt(dot(union, union))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.where(length[:, None] > 0.0, union / length[:, None], 0.0)
+    whole = total[a] + total[b]
+    projected = 0.5 * length
+    sizes = count[a] + count[b]
+    pair_of = np.repeat(np.arange(len(a), dtype=np.int64), sizes)
+    bounds = np.cumsum(sizes) - sizes
+    offset = np.arange(len(pair_of), dtype=np.int64) - bounds[pair_of]
+    in_a = count[a][pair_of]
+    members = np.where(offset < in_a, order[start[a][pair_of] + offset], order[start[b][pair_of] + offset - in_a])
+    cosine = dot(normals[members], mean[pair_of])
+    lowest = np.minimum.reduceat(cosine, bounds) if len(a) else np.zeros(0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = np.maximum(cosine, PLANAR_COS) * (whole / projected)[pair_of]
+        spread = np.bincount(pair_of, weights=areas[members] * np.abs(ratio - 1.0 / ratio), minlength=len(a)) / (2.0 * whole)
+    return (lowest >= PLANAR_COS) & (spread <= MERGE_LOG_STRETCH) & (whole > 0.0) & (projected > 0.0)
+
+
+def _merge_planar(faces: np.ndarray, weighted: np.ndarray, piece: np.ndarray, pieces: int):
+    """(piece of each triangle, pieces): neighbouring near-planar pieces merged while their union
+    stays near-planar (:func:`_union_planarity`) and within :data:`MERGE_MAX_TRIANGLES`. Each
+    round every piece proposes the neighbour it shares the most edges with (the lower number of
+    equal ones) of those whose union with it has not failed (while both stay as they are); the
+    proposed unions are tested, and of those that pass, two pieces merge where each is the
+    other's first (most shared edges, then the lower number), then the same among the pairs of
+    pieces not merged, until none is left. Pieces are numbered by their first
+    triangle. Integers and index-order sums only: the same answer on every machine."""
+    if pieces < 2:
+        return piece, pieces
+    normals, areas = _unit_normals(weighted)
+    rows, cols = _triangle_pairs(faces)
+    p, q = piece[rows], piece[cols]
+    lo, hi = np.minimum(p, q), np.maximum(p, q)
+    pair, edges = np.unique((lo * pieces + hi)[lo != hi], return_counts=True)
+    side_a, side_b = pair // pieces, pair % pieces  # neighbouring pieces and the edges they share
+    # Unions tested, named first * len(faces) + second by the pieces' first triangles: those that
+    # failed and those that passed, until one of the two pieces changes.
+    refused = np.zeros(0, dtype=np.int64)
+    passed = np.zeros(0, dtype=np.int64)
+    m = len(piece)
+    for _ in range(MERGE_ROUNDS):
+        count = np.bincount(piece, minlength=pieces)
+        start = np.cumsum(count) - count
+        order = np.argsort(piece, kind="stable")
+        head = order[start]  # each piece's first triangle: a name that survives renumbering
+        a, b, shared = side_a, side_b, edges
+        name = head[a] * m + head[b]
+        keep = (count[a] + count[b] <= MERGE_MAX_TRIANGLES) & ~np.isin(name, refused)
+        a, b, shared, name = a[keep], b[keep], shared[keep], name[keep]
+        if not len(a):
+            break
+        every = np.arange(pieces, dtype=np.int64)
+        chosen = np.zeros(len(a), dtype=bool)
+        chosen[_first_of_each(a, b, shared) % len(a)] = True  # the pairs some piece proposes
+        chosen &= ~np.isin(name, passed)
+        test = np.flatnonzero(chosen)
+        fine = _union_planarity(normals, areas, weighted, piece, pieces, a[test], b[test], order, start, count)
+        refused = np.union1d(refused, name[test[~fine]])
+        passed = np.union1d(passed, name[test[fine]])
+        good = np.isin(name, passed)
+        a, b, shared = a[good], b[good], shared[good]
+        if not len(a):
+            continue
+        # A matching of the passing unions: pairs that are each other's first merge, the pairs of
+        # pieces not yet matched tried again until none is left.
+        matched_a, matched_b = [], []
+        while len(a):
+            best = every.copy()
+            first = _first_of_each(a, b, shared)
+            best[np.concatenate([a, b])[first]] = np.concatenate([b, a])[first]
+            mutual = (best[a] == b) & (best[b] == a)
+            matched_a.append(a[mutual])
+            matched_b.append(b[mutual])
+            taken = np.zeros(pieces, dtype=bool)
+            taken[a[mutual]] = taken[b[mutual]] = True
+            free = ~(taken[a] | taken[b])
+            a, b, shared = a[free], b[free], shared[free]
+        a, b = np.concatenate(matched_a), np.concatenate(matched_b)
+        target = every.copy()
+        target[b] = a
+        changed = np.concatenate([head[a], head[b]])
+        refused = refused[~(np.isin(refused // m, changed) | np.isin(refused % m, changed))]
+        passed = passed[~(np.isin(passed // m, changed) | np.isin(passed % m, changed))]
+        # b > a: the merged piece's first triangle is a's, so the order of the first triangles stays.
+        used = np.ones(pieces, dtype=bool)
+        used[b] = False
+        number = np.cumsum(used) - 1
+        piece = number[target[piece]]
+        pieces = int(used.sum())
+        # The neighbours of the merged pieces: each pair renamed, those now one piece dropped, the
+        # shared edges of pairs now the same summed.
+        p, q = number[target[side_a]], number[target[side_b]]
+        lo, hi = np.minimum(p, q), np.maximum(p, q)
+        apart = lo != hi
+        pair, inverse = np.unique(lo[apart] * pieces + hi[apart], return_inverse=True)
+        edges = np.bincount(inverse, weights=edges[apart], minlength=len(pair)).astype(np.int64)
+        side_a, side_b = pair // pieces, pair % pieces
+    return piece, pieces
+
+
+def _first_of_each(a: np.ndarray, b: np.ndarray, shared: np.ndarray) -> np.ndarray:
+    """Indices into concatenate([a, b]) (pair k as seen from a[k], and k + len(a) from b[k]) of each
+    piece's first pair: the most shared edges, then the lower other piece."""
+    x, y, w = np.concatenate([a, b]), np.concatenate([b, a]), np.concatenate([shared, shared])
+    ranked = np.lexsort((y, -w, x))
+    lead = np.ones(len(ranked), dtype=bool)
+    lead[1:] = x[ranked][1:] != x[ranked][:-1]
+    return ranked[lead]
+
+
 def _pieces(points: np.ndarray, faces: np.ndarray, weighted: np.ndarray | None = None):
     """(piece of each triangle, projected). :func:`partition` with ``planar`` finds the
-    near-planar parts (down to :data:`PLANAR_TRIANGLES` triangles); a partition of
-    :data:`PART_TRIANGLES` made only of such parts is charted by projection, each part a piece,
-    and every other partition by xatlas, whole (its near-planar parts too: fragments of a
-    partition made more, smaller charts and cost utilization, 0.50 -> 0.46 on the bunny).
-    xatlas's pieces come first (in partition order), then the ``projected`` ones (in part
-    order)."""
-    leaf, flat, group = partition(points, faces, PLANAR_TRIANGLES, planar=True, group_limit=PART_TRIANGLES, weighted=weighted)
+    near-planar parts (down to :data:`PLANAR_TRIANGLES` triangles); these are merged with their
+    neighbours while the union stays near-planar (:func:`_merge_planar`) and each merged piece is
+    charted by projection; what they leave of each partition of :data:`LEFTOVER_TRIANGLES` is a
+    piece for xatlas. xatlas's pieces come first (in partition order), then the ``projected``
+    ones (by first triangle)."""
+    if weighted is None:
+        weighted = cross_rows(np.asarray(points, dtype=np.float64), faces)
+    leaf, flat, group = partition(points, faces, PLANAR_TRIANGLES, planar=True, group_limit=LEFTOVER_TRIANGLES, weighted=weighted)
     on_plane = flat[leaf]
     rest = np.zeros(len(faces), dtype=np.int64)
     if not on_plane.all():
         mixed = np.zeros(int(group.max()) + 1, dtype=bool)
         mixed[group[~on_plane]] = True
-        on_plane &= ~mixed[group]
         rest = (np.cumsum(mixed) - 1)[group]
-    flat = np.zeros(len(flat), dtype=bool)
-    flat[leaf[on_plane]] = True
     xatlas_pieces = int(rest[~on_plane].max()) + 1 if not on_plane.all() else 0
-    piece = np.where(on_plane, xatlas_pieces + (np.cumsum(flat) - 1)[leaf], rest)
-    return piece, int(flat.sum())
+    inside = np.flatnonzero(on_plane)
+    used = np.zeros(len(flat), dtype=bool)
+    used[leaf[inside]] = True
+    merged, projected = _merge_planar(faces[inside], weighted[inside], (np.cumsum(used) - 1)[leaf[inside]], int(used.sum()))
+    piece = rest.copy()
+    piece[inside] = xatlas_pieces + merged
+    return piece, projected
 
 
 def _plane_basis(normal: np.ndarray):
