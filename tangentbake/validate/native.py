@@ -174,8 +174,6 @@ def unit_sums(n, safe, mask, plausible, exponent):
         _c(n, np.float64).reshape(-1), _c(safe, np.float64).reshape(-1), _bytes(mask).reshape(-1),
         _bytes(plausible).reshape(-1) if plausible is not None else empty, count, part_scale(exponent), PART, out,
     )  # fmt: skip
-    if not done:
-        from .normalmap import unit_sums as twin
-
-        return twin.numpy(n, safe, mask, plausible, exponent)
+    if not done:  # the twin, found through the registry (normalmap imports this module)
+        return kernels.TWINS["tangentbake.validate.normalmap.unit_sums"].numpy(n, safe, mask, plausible, exponent)
     return tuple(int(v) for v in out)
