@@ -276,10 +276,11 @@ def _union_planarity(normals, areas, weighted, piece, pieces, a, b, order, start
     sizes = count[a] + count[b]
     pair_of = np.repeat(np.arange(len(a), dtype=np.int64), sizes)
     bounds = np.cumsum(sizes) - sizes
-    offset = np.arange(len(pair_of), dtype=np.int64) - bounds[pair_of]
-    in_a = count[a][pair_of]
-    members = np.where(offset < in_a, order[start[a][pair_of] + offset], order[start[b][pair_of] + offset - in_a])
-    cosine = dot(normals[members], mean[pair_of])
+    # Each union's triangles: a's then b's, each run of `order` placed by one repeat.
+    runs = np.stack([count[a], count[b]], axis=1).ravel()
+    run_start = np.stack([start[a], start[b]], axis=1).ravel()
+    members = order[np.repeat(run_start - (np.cumsum(runs) - runs), runs) + np.arange(len(pair_of), dtype=np.int64)]
+    cosine = dot(normals[members], np.repeat(mean, sizes, axis=0))
     lowest = np.minimum.reduceat(cosine, bounds) if len(a) else np.zeros(0)
     with np.errstate(invalid="ignore", divide="ignore"):
         ratio = np.maximum(cosine, PLANAR_COS) * (whole / projected)[pair_of]
