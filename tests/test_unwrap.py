@@ -480,13 +480,12 @@ def test_planar_partition_is_its_definition(limit):
 
 def test_a_smooth_surface_is_projected_with_the_atlas_figures():
     """The 100k-triangle torus of tests/bench/bench_unwrap.py: every partition near-planar, so
-    every chart a projection (neighbouring parts merged: 60 pieces, where the 136 parts of 1,000
-    triangles were each a piece before); utilization >= 0.50, area stretch <= 1.05, no texel centre in two
+    every chart a projection (no partition left to xatlas, so none merged); utilization >= 0.50, area stretch <= 1.05, no texel centre in two
     triangles at 1024² nor claimed twice at 4096², UVs in [0, 1], the same bytes twice."""
     positions, faces = _noisy_torus(noise=0.0)
     report = {}
     uvs, new_faces, vertex_map = unwrap(positions, faces, report=report)
-    assert report["projected"] == report["partitions"] > 40, report
+    assert report["projected"] == report["partitions"] > 100, report
     assert report["utilization"] >= 0.50 and report["stretch"] <= 1.05, report
     np.testing.assert_array_equal(vertex_map[new_faces], faces)
     assert uvs.min() >= 0.0 and uvs.max() <= 1.0

@@ -244,8 +244,11 @@ PLANAR_TRIANGLES = 32
 MERGE_ROUNDS = 12
 MERGE_LOG_STRETCH = 0.05
 MERGE_MAX_TRIANGLES = PLANAR_MAX_TRIANGLES
-# What the near-planar parts leave is charted by xatlas in partitions of this many triangles.
-LEFTOVER_TRIANGLES = 2 * PART_TRIANGLES
+# The share of a mesh's triangles in partitions not made only of near-planar parts above which
+# those parts are merged and projected, xatlas charting only what they leave (_pieces): on the
+# bunny 0.45 (utilization 0.509 -> 0.518 for 0.9 s less CPU); on the 1.1M-triangle bunny 0.10,
+# where the parts are large already and merging them cost more than it saved.
+LEFTOVER_SHARE = 0.25
 
 
 def _triangle_pairs(faces: np.ndarray):
@@ -382,27 +385,38 @@ def _first_of_each(a: np.ndarray, b: np.ndarray, shared: np.ndarray) -> np.ndarr
 
 def _pieces(points: np.ndarray, faces: np.ndarray, weighted: np.ndarray | None = None):
     """(piece of each triangle, projected). :func:`partition` with ``planar`` finds the
-    near-planar parts (down to :data:`PLANAR_TRIANGLES` triangles); these are merged with their
-    neighbours while the union stays near-planar (:func:`_merge_planar`) and each merged piece is
-    charted by projection; what they leave of each partition of :data:`LEFTOVER_TRIANGLES` is a
-    piece for xatlas. xatlas's pieces come first (in partition order), then the ``projected``
-    ones (by first triangle)."""
+    near-planar parts (down to :data:`PLANAR_TRIANGLES` triangles). Where the partitions of
+    :data:`PART_TRIANGLES` that are not made only of such parts hold more than
+    :data:`LEFTOVER_SHARE` of the triangles (a rough scan), every near-planar part is projected,
+    merged with its neighbours while the union stays near-planar (:func:`_merge_planar`), and what
+    they leave of each partition is a piece for xatlas. Otherwise a partition made only of
+    near-planar parts is projected, each part a piece, and every other partition goes to xatlas
+    whole. xatlas's pieces come first (in partition order), then the ``projected`` ones (by first
+    triangle)."""
     if weighted is None:
         weighted = cross_rows(np.asarray(points, dtype=np.float64), faces)
-    leaf, flat, group = partition(points, faces, PLANAR_TRIANGLES, planar=True, group_limit=LEFTOVER_TRIANGLES, weighted=weighted)
+    leaf, flat, group = partition(points, faces, PLANAR_TRIANGLES, planar=True, group_limit=PART_TRIANGLES, weighted=weighted)
     on_plane = flat[leaf]
     rest = np.zeros(len(faces), dtype=np.int64)
+    merge = False
     if not on_plane.all():
         mixed = np.zeros(int(group.max()) + 1, dtype=bool)
         mixed[group[~on_plane]] = True
+        in_mixed = mixed[group]
+        merge = int(in_mixed.sum()) > LEFTOVER_SHARE * len(faces)
+        if not merge:
+            on_plane &= ~in_mixed
         rest = (np.cumsum(mixed) - 1)[group]
     xatlas_pieces = int(rest[~on_plane].max()) + 1 if not on_plane.all() else 0
     inside = np.flatnonzero(on_plane)
     used = np.zeros(len(flat), dtype=bool)
     used[leaf[inside]] = True
-    merged, projected = _merge_planar(faces[inside], weighted[inside], (np.cumsum(used) - 1)[leaf[inside]], int(used.sum()))
+    part = (np.cumsum(used) - 1)[leaf[inside]]
+    projected = int(used.sum())
+    if merge:
+        part, projected = _merge_planar(faces[inside], weighted[inside], part, projected)
     piece = rest.copy()
-    piece[inside] = xatlas_pieces + merged
+    piece[inside] = xatlas_pieces + part
     return piece, projected
 
 
