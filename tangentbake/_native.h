@@ -148,9 +148,9 @@ NATIVE_INTERNAL PyObject *green_down(PyObject *self, PyObject *args);
 NATIVE_INTERNAL PyObject *green_codes(PyObject *self, PyObject *args);
 NATIVE_INTERNAL PyObject *kth_magnitude(PyObject *self, PyObject *args);
 NATIVE_INTERNAL PyObject *green_sums(PyObject *self, PyObject *args);
+NATIVE_INTERNAL PyObject *unit_sums(PyObject *self, PyObject *args);
 NATIVE_INTERNAL PyObject *decode_codes(PyObject *self, PyObject *args);
 NATIVE_INTERNAL PyObject *pack_codes(PyObject *self, PyObject *args);
-NATIVE_INTERNAL PyObject *unit_sums(PyObject *self, PyObject *args);
 NATIVE_INTERNAL PyObject *code_histogram(PyObject *self, PyObject *args);
 
 /* tangentbake/_objparse.c: the text pass of the plain OBJ reader (ingest/obj_plain.py). */

@@ -473,6 +473,7 @@ TWINS = {
     "tangentbake.validate.normalmap.decode_planes": N.decode_planes,
     "tangentbake.validate.normalmap.pack_codes": N.pack_codes,
     "tangentbake.validate.normalmap.code_histogram": N.code_histogram,
+    "tangentbake.validate.normalmap.unit_sums": N.unit_sums,
     "tangentbake.bakemap.raycast.cast": raycast.cast,  # these two have their bit-equality tests in tests/test_raycast.py
     "tangentbake.bakemap.raycast.partition": raycast.partition,
     "tangentbake.bakemap.shade.shade": shade.shade,
@@ -503,7 +504,6 @@ def test_the_c_code_holds_no_epsilon_of_its_own():
     for name in text + raster:
         assert floats(name) == [], name
     for name in angles:
-    "tangentbake.validate.normalmap.unit_sums": N.unit_sums,
         assert floats(name) == [] and "0.7853981633974483" not in code(name) and "1.0 / 17.0" not in code(name), name
     assert "0x9e3779b97f4a7c15ULL" in code("_tangents.c")  # the comments are gone, the code is not
     for name in bake_map:
@@ -760,36 +760,6 @@ def test_code_kernels_identical():
                 getattr(N.code_histogram, version)(keys[0], None, int(keys[0].max()))
 
 
-def _shade_case(rng, k=70_000, m=400):
-    """HIGH: a displaced sphere (a few of its vertex normals zero or NaN); LOW: m small random
-    triangles around the unit sphere with corner positions, normals, tangents and a cage's points,
-    some normals zero, NaN, huge or tiny, some tangents along the normal (singular frames), zero
-    or NaN; k samples on them (the first half in runs of one triangle, the rest in random order),
-    their weights inside, on edges and corners, outside, NaN or inf.
-    k spans several of the compiled version's blocks."""
-    high, _ = generate.bumpy_sphere(20_000)
-    normals = high.normals.copy()
-    normals[rng.random(len(normals)) < 0.02] = 0.0
-    normals[rng.random(len(normals)) < 0.01, 1] = np.nan
-    bvh = raycast.build(high.positions, high.faces)
-    centre = rng.normal(size=(m, 1, 3))
-    centre /= np.linalg.norm(centre, axis=2, keepdims=True)
-    position = centre * (1.0 + rng.uniform(-0.05, 0.05, size=(m, 3, 1))) + rng.normal(scale=0.03, size=(m, 3, 3))
-    normal = centre + rng.normal(scale=0.2, size=(m, 3, 3))
-    tangent = np.cross(normal, rng.normal(size=(m, 3, 3))) + rng.normal(scale=0.05, size=(m, 3, 3))
-    pick = rng.random(m)
-    normal[pick < 0.03] = 0.0
-    normal[(pick >= 0.03) & (pick < 0.05), 0] = np.nan
-    normal[(pick >= 0.05) & (pick < 0.07)] *= 1e200
-    normal[(pick >= 0.07) & (pick < 0.09)] *= 1e-200
-    tangent[(pick >= 0.09) & (pick < 0.15)] = normal[(pick >= 0.09) & (pick < 0.15)] * 3.0  # singular
-    tangent[(pick >= 0.15) & (pick < 0.18)] = 0.0
-    tangent[(pick >= 0.18) & (pick < 0.2), 2] = np.nan
-    with np.errstate(over="ignore"):  # the huge normals' cage points are inf or far away: rays that are misses
-        cage = position + 0.1 * normal / np.maximum(np.linalg.norm(normal, axis=2, keepdims=True), 1e-300)
-    cage[(pick >= 0.2) & (pick < 0.22)] = position[(pick >= 0.2) & (pick < 0.22)]  # a zero direction
-    cage[(pick >= 0.22) & (pick < 0.24)] = np.inf
-    corners = np.concatenate([position, normal, tangent, cage], axis=2)
 def test_unit_sums_identical():
     """unit_sums: the same 8 integers from both versions, equal to the ExactSum part sums of the
     unit components they stand for (zero lengths as 1, empty selections, components near +-1);
@@ -828,6 +798,36 @@ def test_unit_sums_identical():
     assert N.unit_sums.numpy(n, safe, mask, mask, 1) == N.unit_sums.compiled(n, safe, mask, mask, 1)
 
 
+def _shade_case(rng, k=70_000, m=400):
+    """HIGH: a displaced sphere (a few of its vertex normals zero or NaN); LOW: m small random
+    triangles around the unit sphere with corner positions, normals, tangents and a cage's points,
+    some normals zero, NaN, huge or tiny, some tangents along the normal (singular frames), zero
+    or NaN; k samples on them (the first half in runs of one triangle, the rest in random order),
+    their weights inside, on edges and corners, outside, NaN or inf.
+    k spans several of the compiled version's blocks."""
+    high, _ = generate.bumpy_sphere(20_000)
+    normals = high.normals.copy()
+    normals[rng.random(len(normals)) < 0.02] = 0.0
+    normals[rng.random(len(normals)) < 0.01, 1] = np.nan
+    bvh = raycast.build(high.positions, high.faces)
+    centre = rng.normal(size=(m, 1, 3))
+    centre /= np.linalg.norm(centre, axis=2, keepdims=True)
+    position = centre * (1.0 + rng.uniform(-0.05, 0.05, size=(m, 3, 1))) + rng.normal(scale=0.03, size=(m, 3, 3))
+    normal = centre + rng.normal(scale=0.2, size=(m, 3, 3))
+    tangent = np.cross(normal, rng.normal(size=(m, 3, 3))) + rng.normal(scale=0.05, size=(m, 3, 3))
+    pick = rng.random(m)
+    normal[pick < 0.03] = 0.0
+    normal[(pick >= 0.03) & (pick < 0.05), 0] = np.nan
+    normal[(pick >= 0.05) & (pick < 0.07)] *= 1e200
+    normal[(pick >= 0.07) & (pick < 0.09)] *= 1e-200
+    tangent[(pick >= 0.09) & (pick < 0.15)] = normal[(pick >= 0.09) & (pick < 0.15)] * 3.0  # singular
+    tangent[(pick >= 0.15) & (pick < 0.18)] = 0.0
+    tangent[(pick >= 0.18) & (pick < 0.2), 2] = np.nan
+    with np.errstate(over="ignore"):  # the huge normals' cage points are inf or far away: rays that are misses
+        cage = position + 0.1 * normal / np.maximum(np.linalg.norm(normal, axis=2, keepdims=True), 1e-300)
+    cage[(pick >= 0.2) & (pick < 0.22)] = position[(pick >= 0.2) & (pick < 0.22)]  # a zero direction
+    cage[(pick >= 0.22) & (pick < 0.24)] = np.inf
+    corners = np.concatenate([position, normal, tangent, cage], axis=2)
     w = np.where(rng.random(m) < 0.5, -1.0, 1.0)
     triangle = rng.integers(0, m, size=k)
     triangle[: k // 2].sort()  # runs of one triangle, as a raster gives them (four samples of one triangle read it once)
