@@ -725,26 +725,37 @@ def pack(uvs: np.ndarray, faces: np.ndarray, resolution: int, area: float, creat
     return value
 
 
-def _chart_all(chunks: list, workers: int, advance) -> list:
-    """chart_chunk of every chunk, in chunk order: in the atlas child, or on ``workers`` child
-    processes (unwrap_workers). ``advance(triangles)`` after each chunk is done."""
+def _chart_all(chunks: list, workers: int, advance):
+    """A function giving chart_chunk of every chunk, in chunk order: from one forked copy or
+    the atlas child (a copy is at work from this call on, beside whatever the caller does before
+    calling the function), or on ``workers`` child processes (unwrap_workers), when called.
+    ``advance(triangles)`` after each chunk is done."""
     workers = min(workers, len(chunks))
     weights = [sum(len(faces) for _, faces in chunk) for chunk in chunks]
     if workers <= 1:
-        results = []
-        for (status, value), weight in zip(unwrap_workers.call_many([("chart", chunk) for chunk in chunks], run_task), weights):
-            if status == "input":
-                raise InputError(None, value)
-            results.append(value)
-            advance(weight)
+        answers = unwrap_workers.call_many([("chart", chunk) for chunk in chunks], run_task)
+
+        def collect() -> list:
+            results = []
+            for (status, value), weight in zip(answers, weights):
+                if status == "input":
+                    raise InputError(None, value)
+                results.append(value)
+                advance(weight)
+            return results
+
+        return collect
+
+    def in_children() -> list:
+        results = unwrap_workers.in_children(
+            [("chart", chunk, weight) for chunk, weight in zip(chunks, weights)], workers, advance, run_task
+        )
+        for result in results:
+            if isinstance(result, InputError):
+                raise result
         return results
-    results = unwrap_workers.in_children(
-        [("chart", chunk, weight) for chunk, weight in zip(chunks, weights)], workers, advance, run_task
-    )
-    for result in results:
-        if isinstance(result, InputError):
-            raise result
-    return results
+
+    return in_children
 
 
 def unwrap(positions, faces, report: dict | None = None, workers: int | None = None):
@@ -834,6 +845,13 @@ def unwrap(positions, faces, report: dict | None = None, workers: int | None = N
             )
         chunks = [meshes[k : k + CHUNK_PARTS] for k in range(0, len(meshes), CHUNK_PARTS)]
         charted = _chart_all(chunks, 1 if workers is None else int(workers), bar.advance)
+        if projected:  # while xatlas charts the rest (in a forked copy, on the other core)
+            k = parts - projected
+            flat_vertex, flat_faces, flat_uvs = project_charts(
+                scaled, unique_keys[vertex_start[k] :], local[face_start[k] :] - vertex_start[k], n
+            )
+            bar.advance(int(face_start[-1] - face_start[k]))
+        charted = charted()
 
         # One UV mesh of every chart at its 3D scale, packed once: the atlas xatlas would have
         # made of all partitions together, with the charting spread over processes.
@@ -845,14 +863,9 @@ def unwrap(positions, faces, report: dict | None = None, workers: int | None = N
             chart_uvs.append(mesh_uvs)
             offset += len(mesh_map)
         if projected:
-            k = parts - projected
-            flat_vertex, flat_faces, flat_uvs = project_charts(
-                scaled, unique_keys[vertex_start[k] :], local[face_start[k] :] - vertex_start[k], n
-            )
             maps.append(flat_vertex)
             chart_faces.append(flat_faces + offset)
             chart_uvs.append(flat_uvs)
-            bar.advance(int(face_start[-1] - face_start[k]))
         chart_vertex = np.concatenate(maps)
         joined_faces = np.concatenate(chart_faces)
         chart_uvs = np.concatenate(chart_uvs)

@@ -237,11 +237,12 @@ def _forked(tasks: list, start: int, run):
     send), the answers come back pickled on a pipe, and the copy ends with ``os._exit`` (nothing
     of xatlas is torn down). One copy for all the tasks: each fork costs the caller a page fault
     on every page it writes afterwards. A copy that a signal stops is made again for the tasks
-    it had not answered, :data:`ATTEMPTS` runs of a task in all. OSError when no process can be
-    made (the caller goes on from the tasks answered)."""
+    it had not answered, :data:`ATTEMPTS` runs of a task in all. The first item yielded is None,
+    once the first copy is made. OSError when no process can be made (the caller goes on from
+    the tasks answered)."""
     global IN_CHILD
     parent = os.getpid()
-    done, attempts = start, 0
+    done, attempts, first = start, 0, True
     while done < len(tasks):
         read_end, write_end = os.pipe()
         try:
@@ -269,6 +270,9 @@ def _forked(tasks: list, start: int, run):
             finally:
                 os._exit(0)
         os.close(write_end)
+        if first:
+            first = False
+            yield None  # the first copy is at work (call_many's caller goes on meanwhile)
         try:
             with os.fdopen(read_end, "rb") as stream:
                 while done < len(tasks):
@@ -306,23 +310,35 @@ def prestart() -> None:
 
 
 def call_many(tasks: list, run):
-    """run(kind, payload) (unwrap.run_task: ("ok", result) or ("input", problem)) of each
-    (kind, payload) of ``tasks``, yielded in order as each is answered, away from this process:
-    in one forked copy of it where that is safe (Linux, one thread), else in the atlas child; in
-    place inside a child process."""
-    if IN_CHILD:
-        for kind, payload in tasks:
-            yield run(kind, payload)
-        return
-    done = 0
+    """An iterator over run(kind, payload) (unwrap.run_task: ("ok", result) or ("input",
+    problem)) of each (kind, payload) of ``tasks``, in order, each as it is answered, away from
+    this process: in one forked copy of it where that is safe (Linux, one thread), which starts
+    at once, so the caller's own work before its first ``next`` runs beside it; else in the
+    atlas child, each task when its answer is asked for; in place inside a child process."""
+    if IN_CHILD or not tasks:
+        return iter([run(kind, payload) for kind, payload in tasks])
     if _can_fork():
+        reading = _forked(tasks, 0, run)
         try:
-            for answer in _forked(tasks, 0, run):
-                done += 1
-                yield answer
-            return
+            next(reading)  # forked
         except OSError:
-            pass  # no process to be had by fork: the rest in the atlas child, or here
+            pass  # no process to be had by fork: the atlas child, or here
+        else:
+            return _rest_in_atlas_child(reading, tasks, run)
+    return (_ATLAS_CHILD.call(kind, payload, run) for kind, payload in tasks)
+
+
+def _rest_in_atlas_child(reading, tasks: list, run):
+    """The answers of ``reading`` (_forked), then, should a later fork fail, the rest's from the
+    atlas child."""
+    done = 0
+    try:
+        for answer in reading:
+            done += 1
+            yield answer
+        return
+    except OSError:
+        pass
     for kind, payload in tasks[done:]:
         yield _ATLAS_CHILD.call(kind, payload, run)
 
