@@ -47,9 +47,14 @@ def _sphere(rows=24, cols=32, radius=1.0, rough=0.0, seed=0):
 @pytest.fixture(params=["fork", "spawn"])
 def way(request, monkeypatch):
     """Both ways a task leaves the process: a forked copy, and the atlas child (a process of
-    its own, used where forking is not safe)."""
+    its own, used where forking is not safe). The fork is forced: an earlier test of the suite
+    can leave an idle thread behind (Dask's offload thread), which would turn it off."""
     if request.param == "spawn":
         monkeypatch.setattr(W, "_can_fork", lambda: False)
+    else:
+        if not sys.platform.startswith("linux"):
+            pytest.skip("the forked copy is used on Linux only")
+        monkeypatch.setattr(W, "_can_fork", lambda: True)
     W.close()
     yield request.param
     W.close()
@@ -96,6 +101,7 @@ def test_xatlas_never_runs_in_the_calling_process(monkeypatch, way):
 
     monkeypatch.setattr(xatlas, "Atlas", guarded)
     _same(unwrap(positions, faces), expected)
+    assert (W._ATLAS_CHILD.child is None) == (way == "fork")  # the way named is the way taken
 
 
 def test_the_atlas_child_is_started_once_and_kept(monkeypatch):
