@@ -79,13 +79,6 @@ class _LazyGroup(click.Group):
                 raise
             error_line(f"internal error (a bug; please report it): {type(error).__name__}: {error}")
             sys.exit(3)
-        if args is None:  # this process's own command line: it ends here
-            # Everything left is freed by the exit; the collector's last full pass over every
-            # object the command made would only find them alive (25-40 ms of CPU after a
-            # 1M-triangle bake). Not for a caller that runs commands in its own process.
-            import gc
-
-            gc.freeze()
         sys.exit(code if isinstance(code, int) else 0)
 
     def list_commands(self, ctx):

@@ -94,20 +94,3 @@ def test_batch_with_a_bad_scheduler_leaves_nothing(tmp_path, address):
     assert result.returncode == 2
     assert address in one_error_line(result)
     assert listing(tmp_path) == ["src"]
-
-
-def test_only_the_process_s_own_command_line_freezes_the_collector_at_exit(tmp_path):
-    """gc.freeze() before the exit spares a finished command the collector's last pass; a caller
-    that runs commands in its own process (args given) keeps its collector as it was."""
-    import gc
-
-    from tangentbake.cli import main
-
-    before = gc.get_freeze_count()
-    with pytest.raises(SystemExit) as done:
-        main(["bake", str(FIXTURES / "Cube" / "Cube.gltf"), "-o", str(tmp_path / "cube.glb"), "-q"], prog_name="tangentbake")
-    assert done.value.code == 0 and (tmp_path / "cube.glb").stat().st_size > 0
-    assert gc.get_freeze_count() == before
-    probe = "import gc, sys\nfrom tangentbake.cli import main\nsys.argv = ['tangentbake', '--help']\ntry:\n    main()\nexcept SystemExit:\n    print(gc.get_freeze_count())\n"
-    frozen = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
-    assert int(frozen.stdout.strip().splitlines()[-1]) > 0
