@@ -503,13 +503,7 @@ def _edge_components(faces: np.ndarray) -> np.ndarray:
     same answer on every machine; scipy's connected components cost its import, 0.3 s of a
     bunny's bake)."""
     f = len(faces)
-    a = faces.ravel()
-    b = np.roll(faces, -1, axis=1).ravel()
-    key = np.minimum(a, b) * (int(faces.max()) + 1) + np.maximum(a, b)
-    order = np.argsort(key, kind="stable")
-    ordered = key[order]
-    same = np.flatnonzero(ordered[1:] == ordered[:-1])
-    rows, cols = order[same] // 3, order[same + 1] // 3
+    rows, cols = _triangle_pairs(faces)
     parent = np.arange(f, dtype=np.int64)
     while len(rows):
         lo = np.minimum(parent[rows], parent[cols])
