@@ -139,8 +139,12 @@ class _Child:
                 stream.close()
             except OSError:
                 pass
-        code = self.process.wait()
-        return code
+        return self.process.wait()
+
+    def stop(self) -> None:
+        """End it and let go of its captured standard error."""
+        self.end()
+        self.errors.close()
 
     def death(self, code: int) -> str:
         """What a message says of this child's death with exit status ``code``."""
@@ -189,8 +193,7 @@ class _AtlasChild:
 
     def _alive(self) -> _Child | None:
         if self.child is not None and self.child.process.poll() is not None:
-            self.child.end()  # stopped between calls (its starting thread ended, say): not a task's failure
-            self.child.errors.close()
+            self.child.stop()  # stopped between calls (its starting thread ended, say): not a task's failure
             self.child = None
         return self.child
 
@@ -217,8 +220,7 @@ class _AtlasChild:
     def close(self) -> None:
         with self.lock:
             if self.child is not None:
-                self.child.end()
-                self.child.errors.close()
+                self.child.stop()
                 self.child = None
 
 
@@ -399,8 +401,7 @@ def in_children(tasks: list, workers: int, advance, run) -> list:
             )
         finally:
             if child is not None:
-                child.end()
-                child.errors.close()
+                child.stop()
 
     threads = [threading.Thread(target=serve, daemon=True) for _ in range(min(workers, len(tasks)))]
     for thread in threads:
