@@ -393,6 +393,20 @@ def _pieces(points: np.ndarray, faces: np.ndarray, weighted: np.ndarray | None =
     near-planar parts is projected, each part a piece, and every other partition goes to xatlas
     whole. xatlas's pieces come first (in partition order), then the ``projected`` ones (by first
     triangle)."""
+    rest, xatlas_pieces, finish = _pieces_in_two(points, faces, weighted)
+    inside, part, projected = finish()
+    piece = rest.copy()
+    piece[inside] = xatlas_pieces + part
+    return piece, projected
+
+
+def _pieces_in_two(points: np.ndarray, faces: np.ndarray, weighted: np.ndarray | None = None):
+    """:func:`_pieces` in two steps, so that xatlas can chart its pieces while the near-planar
+    ones are merged: (rest, xatlas_pieces, finish). ``rest`` is the piece of each triangle left
+    to xatlas (read where a triangle is not projected), ``xatlas_pieces`` their number, and
+    ``finish()`` gives (inside: the projected triangles, ascending; their pieces numbered from 0;
+    projected), the merge made there. The merge never moves a triangle between xatlas and the
+    projection, so xatlas's pieces are known before it."""
     if weighted is None:
         weighted = cross_rows(np.asarray(points, dtype=np.float64), faces)
     leaf, flat, group = partition(points, faces, PLANAR_TRIANGLES, planar=True, group_limit=PART_TRIANGLES, weighted=weighted)
@@ -409,15 +423,18 @@ def _pieces(points: np.ndarray, faces: np.ndarray, weighted: np.ndarray | None =
         rest = (np.cumsum(mixed) - 1)[group]
     xatlas_pieces = int(rest[~on_plane].max()) + 1 if not on_plane.all() else 0
     inside = np.flatnonzero(on_plane)
-    used = np.zeros(len(flat), dtype=bool)
-    used[leaf[inside]] = True
-    part = (np.cumsum(used) - 1)[leaf[inside]]
-    projected = int(used.sum())
-    if merge:
-        part, projected = _merge_planar(faces[inside], weighted[inside], part, projected)
-    piece = rest.copy()
-    piece[inside] = xatlas_pieces + part
-    return piece, projected
+
+    def finish():
+        used = np.zeros(len(flat), dtype=bool)
+        used[leaf[inside]] = True
+        part = (np.cumsum(used) - 1)[leaf[inside]]
+        projected = int(used.sum())
+        if merge:
+            part, projected = _merge_planar(faces[inside], weighted[inside], part, projected)
+        return inside, part, projected
+
+    rest[inside] = -1  # not xatlas's
+    return rest, xatlas_pieces, finish
 
 
 def _plane_basis(normal: np.ndarray):
@@ -752,6 +769,18 @@ def _chart_all(chunks: list, workers: int, advance):
     return in_children
 
 
+def _local_vertices(piece: np.ndarray, faces: np.ndarray, pieces: int, n: int):
+    """Faces grouped by piece (``piece`` ascending) with each piece's vertices numbered locally,
+    in one pass over key = piece * n + vertex: (keys of the vertices, ascending; faces (f, 3)
+    into them; each piece's first vertex and first face, for ``pieces`` pieces from 0)."""
+    keys = piece[:, None] * n + faces
+    first, local = classes(keys.ravel())  # np.unique's answer, 3-6x faster (arrays.classes)
+    unique_keys = keys.ravel()[first]
+    vertex_start = np.searchsorted(unique_keys // n, np.arange(pieces + 1))
+    face_start = np.searchsorted(piece, np.arange(pieces + 1))
+    return unique_keys, local.reshape(-1, 3), vertex_start, face_start
+
+
 def unwrap(positions, faces, report: dict | None = None, workers: int | None = None):
     """Generate a UV atlas.
 
@@ -813,38 +842,36 @@ def unwrap(positions, faces, report: dict | None = None, workers: int | None = N
 
     # Charting is most of the time; the joint pack, which cannot report progress, about a fifth.
     with progress.task("unwrap", total=1.25 * len(good)) as bar:
-        part, projected = _pieces(scaled, good, weighted[~flat])
+        rest, xatlas_pieces, finish = _pieces_in_two(scaled, good, weighted[~flat])
         del weighted
-        parts = int(part.max()) + 1
-        # Faces grouped by partition (stable: face order inside each), and each partition's
-        # vertices numbered locally in one pass: key = partition * n + vertex.
-        by_part = np.argsort(part, kind="stable")
-        counts = np.bincount(part, minlength=parts)
         n = len(positions)
-        keys = part[by_part, None] * n + good[by_part]
-        first, local = classes(keys.ravel())  # np.unique's answer, 3-6x faster (arrays.classes)
-        unique_keys = keys.ravel()[first]
-        local = local.reshape(-1, 3)
-        vertex_part = unique_keys // n
-        vertex_start = np.searchsorted(vertex_part, np.arange(parts + 1))
-        face_start = np.concatenate([[0], np.cumsum(counts)])
+        # xatlas's faces grouped by piece (stable: face order inside each), and each piece's
+        # vertices numbered locally in one pass: key = piece * n + vertex.
+        to_xatlas = np.flatnonzero(rest >= 0)
+        x_order = to_xatlas[np.argsort(rest[to_xatlas], kind="stable")]
+        x_unique, x_local, x_vertex_start, x_face_start = _local_vertices(rest[x_order], good[x_order], xatlas_pieces, n)
         meshes = []
-        for k in range(parts - projected):
-            vertices = unique_keys[vertex_start[k] : vertex_start[k + 1]] - k * n
+        for k in range(xatlas_pieces):
+            vertices = x_unique[x_vertex_start[k] : x_vertex_start[k + 1]] - k * n
             meshes.append(
                 (
                     np.ascontiguousarray(scaled[vertices]),
-                    (local[face_start[k] : face_start[k + 1]] - vertex_start[k]).astype(np.uint32),
+                    (x_local[x_face_start[k] : x_face_start[k + 1]] - x_vertex_start[k]).astype(np.uint32),
                 )
             )
         chunks = [meshes[k : k + CHUNK_PARTS] for k in range(0, len(meshes), CHUNK_PARTS)]
         charted = _chart_all(chunks, 1 if workers is None else int(workers), bar.advance)
-        if projected:  # while xatlas charts the rest (in a forked copy, on the other core)
-            k = parts - projected
-            flat_vertex, flat_faces, flat_uvs = project_charts(
-                scaled, unique_keys[vertex_start[k] :], local[face_start[k] :] - vertex_start[k], n
-            )
-            bar.advance(int(face_start[-1] - face_start[k]))
+        # While xatlas charts its pieces (in a forked copy, on the other core): the near-planar
+        # pieces merged and projected.
+        inside, part, projected = finish()
+        p_sorted = np.argsort(part, kind="stable")
+        p_order = inside[p_sorted]
+        by_part = np.concatenate([x_order, p_order])
+        parts = xatlas_pieces + projected
+        if projected:
+            p_unique, p_local, _, _ = _local_vertices(xatlas_pieces + part[p_sorted], good[p_order], 0, n)
+            flat_vertex, flat_faces, flat_uvs = project_charts(scaled, p_unique, p_local, n)
+            bar.advance(len(p_order))
         charted = charted()
 
         # One UV mesh of every chart at its 3D scale, packed once: the atlas xatlas would have
@@ -852,7 +879,7 @@ def unwrap(positions, faces, report: dict | None = None, workers: int | None = N
         maps, chart_faces, chart_uvs = [], [], []
         offset = 0
         for k, (mesh_map, mesh_faces, mesh_uvs) in enumerate(item for result, _ in charted for item in result):
-            maps.append(unique_keys[vertex_start[k] + mesh_map] - k * n if len(mesh_map) else mesh_map)
+            maps.append(x_unique[x_vertex_start[k] + mesh_map] - k * n if len(mesh_map) else mesh_map)
             chart_faces.append(mesh_faces + offset)
             chart_uvs.append(mesh_uvs)
             offset += len(mesh_map)
