@@ -147,6 +147,42 @@ static void fan_union(int64_t *parent, int64_t a, int64_t b)
     else if (b < a) parent[a] = b;
 }
 
+/* A fan's edge pairing (mikk_fan_roots): partner[j] (prefilled with -1) gets the fan place of the
+ * corner glued to corner j's outgoing edge, from out[j] / in[j], the other ends of the edges
+ * leaving and entering the fan's vertex (-1 for an inactive corner); edges holds 2 size entries. */
+static void fan_pair(int64_t size, const int64_t *out, const int64_t *in, int64_t *partner, FanEdge *edges)
+{
+    if (size <= SMALL_FAN) {
+        for (int64_t j = 0; j < size; j++) {
+            if (out[j] < 0) continue;
+            int64_t rank = 0;
+            for (int64_t e = 0; e < j; e++) rank += out[e] == out[j];
+            for (int64_t e = 0; e < size; e++)
+                if (in[e] == out[j] && rank-- == 0) {
+                    partner[j] = e;
+                    break;
+                }
+        }
+        return;
+    }
+    /* both ends of every active corner's edges, sorted by (other end, incoming, place): in each run
+     * of one other end, the outgoing corners come first, then the incoming ones, each in place
+     * order, and the k-th of the first pairs with the k-th of the second */
+    int64_t count = 0;
+    for (int64_t j = 0; j < size; j++) {
+        if (out[j] < 0) continue;
+        edges[count++] = (FanEdge){out[j], 0, j};
+        edges[count++] = (FanEdge){in[j], 1, j};
+    }
+    qsort(edges, (size_t)count, sizeof(FanEdge), fan_edge_compare);
+    for (int64_t a = 0; a < count;) {
+        int64_t run = a, leaving = 0;
+        while (run < count && edges[run].other == edges[a].other) leaving += !edges[run++].incoming;
+        for (int64_t r = 0; r < leaving && leaving + r < run - a; r++) partner[edges[a + r].place] = edges[a + leaving + r].place;
+        a = run;
+    }
+}
+
 /* The vertices of corner c (of triangle c / 3): its own, then those of the corners after and
  * before it in the triangle. */
 static inline void corner_vertices(const int64_t *F, int64_t c, int64_t v[3])
@@ -259,36 +295,7 @@ PyObject *mikk_fan_roots(PyObject *self, PyObject *args)
             in[j] = orient[f] ? welded[vertex[2]] : -1;
         }
         if (bad) break;
-        if (size <= SMALL_FAN) {
-            for (int64_t j = 0; j < size; j++) {
-                if (out[j] < 0) continue;
-                int64_t rank = 0;
-                for (int64_t e = 0; e < j; e++) rank += out[e] == out[j];
-                for (int64_t e = 0; e < size; e++)
-                    if (in[e] == out[j] && rank-- == 0) {
-                        partner[j] = e;
-                        break;
-                    }
-            }
-        } else {
-            /* both ends of every active corner's edges, sorted by (other end, incoming, place):
-             * in each run of one other end, the outgoing corners come first, then the incoming
-             * ones, each in place order, and the k-th of the first pairs with the k-th of the second */
-            int64_t count = 0;
-            for (int64_t j = 0; j < size; j++) {
-                if (out[j] < 0) continue;
-                edges[count++] = (FanEdge){out[j], 0, j};
-                edges[count++] = (FanEdge){in[j], 1, j};
-            }
-            qsort(edges, (size_t)count, sizeof(FanEdge), fan_edge_compare);
-            for (int64_t a = 0; a < count;) {
-                int64_t run = a, leaving = 0;
-                while (run < count && edges[run].other == edges[a].other) leaving += !edges[run++].incoming;
-                for (int64_t r = 0; r < leaving && leaving + r < run - a; r++)
-                    partner[edges[a + r].place] = edges[a + leaving + r].place;
-                a = run;
-            }
-        }
+        fan_pair(size, out, in, partner, edges);
         for (int64_t j = 0; j < size; j++) {
             int64_t e = partner[j];
             if (e >= 0 && orient[fan[j] / 3] == orient[fan[e] / 3]) fan_union(parent, j, e);
@@ -791,6 +798,177 @@ PyObject *mikk_fan_frames(PyObject *self, PyObject *args)
 done:
     PyMem_RawFree(sums);
     PyMem_RawFree(last);
+    PyMem_RawFree(block_weight);
+    release_views(view, VIEWS);
+    return result;
+}
+
+/*
+ * mikk_fan_vertex_frames(positions, normals, faces, welded, tangent_dir, orient, start, order, v_lo,
+ *                        v_hi, largest, tangents, vertex_root, flt_min, vanished, wide, atan_table)
+ *     -> (simple, vertices met)
+ *
+ * mikk_fan_roots and mikk_fan_frames in one pass over each fan of welded vertices [v_lo, v_hi),
+ * for the usual mesh: each fan's pairing and union-find, then its sets' sums and frames as
+ * mikk_fan_frames makes them (the same terms added in the same order, the same finish_group),
+ * and each vertex takes its set's frame and w into tangents (n, 4) f64. Only the sets' roots
+ * (places in their fan) are needed for that, not their numbers over the whole mesh, so no
+ * corner-sized array is written. vertex_root (n,) i32, prefilled with -1, gets the root corner of
+ * each vertex met. simple is 0 (and the pass stops) where the numpy version (mikktspace.
+ * fan_vertex_frames) answers None: a triangle without orientation, a vertex with corners in two
+ * sets, a set whose sum vanished. Arguments as mikk_fan_frames has them.
+ */
+PyObject *mikk_fan_vertex_frames(PyObject *self, PyObject *args)
+{
+    enum { POSITIONS, NORMALS, FACES, WELDED, TANGENT_DIR, ORIENT, START, ORDER, TANGENTS, VERTEX_ROOT, ATAN_TABLE, VIEWS };
+    Py_buffer view[VIEWS];
+    Py_ssize_t v_lo, v_hi, largest;
+    double flt_min, vanished;
+    int wide;
+    AtanTable atan_table;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*y*y*y*y*nnnw*w*ddpy*", &view[POSITIONS], &view[NORMALS], &view[FACES], &view[WELDED],
+                          &view[TANGENT_DIR], &view[ORIENT], &view[START], &view[ORDER], &v_lo, &v_hi, &largest,
+                          &view[TANGENTS], &view[VERTEX_ROOT], &flt_min, &vanished, &wide, &view[ATAN_TABLE]))
+        return NULL;
+    PyObject *result = NULL;
+    double *sums = NULL, *block_weight = NULL;
+    int64_t *scratch = NULL;
+    FanEdge *edges = NULL;
+    if (!read_atan_table(&view[ATAN_TABLE], &atan_table)) goto done;
+    Py_ssize_t n = view[NORMALS].len / (3 * (Py_ssize_t)sizeof(double));
+    Py_ssize_t m = view[FACES].len / (3 * (Py_ssize_t)sizeof(int64_t));
+    Py_ssize_t corners = 3 * m, n_keys = view[START].len / (Py_ssize_t)sizeof(int64_t) - 1;
+    const char *name = "mikk_fan_vertex_frames";
+    if (!rc_length(name, &view[POSITIONS], 3 * n, sizeof(double), "positions") ||
+        !rc_length(name, &view[NORMALS], 3 * n, sizeof(double), "normals") ||
+        !rc_length(name, &view[FACES], 3 * m, sizeof(int64_t), "faces") ||
+        !rc_length(name, &view[WELDED], n, sizeof(int64_t), "welded") ||
+        !rc_length(name, &view[TANGENT_DIR], 3 * m, sizeof(double), "tangent_dir") ||
+        !rc_length(name, &view[ORIENT], m, 1, "orient") || !rc_length(name, &view[ORDER], corners, sizeof(int32_t), "order") ||
+        !rc_length(name, &view[TANGENTS], 4 * n, sizeof(double), "tangents") ||
+        !rc_length(name, &view[VERTEX_ROOT], n, sizeof(int32_t), "vertex_root"))
+        goto done;
+    if (n_keys != n) {
+        PyErr_SetString(PyExc_ValueError, "mikk_fan_vertex_frames: start does not fit the welded indices");
+        goto done;
+    }
+    if (!fan_range_fits(name, n_keys, v_lo, v_hi, largest, corners)) goto done;
+    size_t d = (size_t)(largest > 0 ? largest : 1), block = d > WEIGHT_BLOCK ? d : WEIGHT_BLOCK;
+    sums = PyMem_RawMalloc(13 * d * sizeof(double)); /* 9 slot sums and then the frame per root */
+    scratch = PyMem_RawMalloc(6 * d * sizeof(int64_t));
+    edges = PyMem_RawMalloc(2 * d * sizeof(FanEdge));
+    block_weight = PyMem_RawMalloc(3 * block * sizeof(double));
+    if (sums == NULL || scratch == NULL || edges == NULL || block_weight == NULL) {
+        PyErr_NoMemory();
+        goto done;
+    }
+#ifdef MIKK_WIDE
+    wide = wide && __builtin_cpu_supports("avx2");
+#else
+    wide = 0;
+#endif
+    const double *P = view[POSITIONS].buf, *N = view[NORMALS].buf, *tangent = view[TANGENT_DIR].buf;
+    const int64_t *F = view[FACES].buf, *welded = view[WELDED].buf, *start = view[START].buf;
+    const int32_t *order = view[ORDER].buf;
+    const int8_t *orient = view[ORIENT].buf;
+    double *tangents = view[TANGENTS].buf, *frame = sums + 9 * d;
+    int32_t *vertex_root = view[VERTEX_ROOT].buf;
+    int64_t *parent = scratch, *out = scratch + d, *in = scratch + 2 * d, *partner = scratch + 3 * d, *last = scratch + 4 * d;
+    int64_t *root = scratch + 5 * d;
+    int bad = 0, simple = 1;
+    Py_ssize_t met = 0;
+
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t b = v_lo; b < v_hi && !bad && simple;) {
+        /* the block: fans [b, b_end), as many whole fans as WEIGHT_BLOCK corners hold (one at least) */
+        int64_t b_begin = start[b];
+        Py_ssize_t b_end = b + 1;
+        while (b_end < v_hi && start[b_end + 1] - b_begin <= (int64_t)block) b_end++;
+        int64_t b_count = start[b_end] - b_begin;
+        if (b_begin < 0 || b_count < 0 || b_count > (int64_t)block || b_begin + b_count > corners) {
+            bad = 1;
+            break;
+        }
+        if (!listed_terms(P, N, tangent, F, n, corners, order + b_begin, b_count, flt_min, wide, &atan_table, block_weight,
+                          (int64_t)block)) {
+            bad = 2;
+            break;
+        }
+        for (Py_ssize_t v = b; v < b_end; v++) {
+            int64_t begin, size;
+            const int32_t *fan = fan_corners(start, order, v, largest, corners, &begin, &size);
+            if (fan == NULL || begin < b_begin || begin + size > b_begin + b_count) { /* in the block's terms */
+                bad = 1;
+                break;
+            }
+            const double *term = block_weight + (begin - b_begin); /* x, y, z at 0, block, 2 block */
+            for (int64_t j = 0; j < size; j++) {
+                int64_t c = fan[j], vertex[3]; /* c and its vertices were checked by listed_terms */
+                if (!orient[c / 3]) {
+                    simple = 0;
+                    break;
+                }
+                corner_vertices(F, c, vertex);
+                parent[j] = j;
+                partner[j] = -1;
+                out[j] = welded[vertex[1]];
+                in[j] = welded[vertex[2]];
+            }
+            if (!simple) break;
+            fan_pair(size, out, in, partner, edges);
+            for (int64_t j = 0; j < size; j++) {
+                int64_t e = partner[j];
+                if (e >= 0 && orient[fan[j] / 3] == orient[fan[e] / 3]) fan_union(parent, j, e);
+            }
+            /* a set's root is its smallest corner, its first in the fan: the sums as mikk_fan_frames adds them */
+            for (int64_t j = 0; j < size; j++) {
+                int64_t c = fan[j], r = fan_find(parent, j), k = c % 3;
+                root[j] = r;
+                if (r == j) memset(sums + 9 * j, 0, 9 * sizeof(double));
+                last[r] = c;
+                double *sum = sums + 9 * r + 3 * k;
+                sum[0] += term[j];
+                sum[1] += term[block + j];
+                sum[2] += term[2 * block + j];
+            }
+            for (int64_t j = 0; j < size && simple; j++) {
+                if (root[j] != j) continue;
+                const double *p = sums + 9 * j;
+                double *s = frame + 4 * j;
+                for (int a = 0; a < 3; a++) s[a] = ((0.0 + p[a]) + p[3 + a]) + p[6 + a];
+                if (finish_group(s, N + 3 * F[last[j]], flt_min, vanished)) simple = 0;
+                s[3] = (double)orient[fan[j] / 3];
+            }
+            if (!simple) break;
+            for (int64_t j = 0; j < size; j++) {
+                int64_t u = F[fan[j]];
+                int32_t r = fan[root[j]];
+                if (vertex_root[u] < 0) {
+                    vertex_root[u] = r;
+                    memcpy(tangents + 4 * u, frame + 4 * root[j], 4 * sizeof(double));
+                    met++;
+                } else if (vertex_root[u] != r) {
+                    simple = 0;
+                    break;
+                }
+            }
+            if (!simple) break;
+        }
+        b = b_end;
+    }
+    Py_END_ALLOW_THREADS
+
+    if (bad) {
+        PyErr_SetString(bad == 2 ? PyExc_IndexError : PyExc_ValueError,
+                        bad == 2 ? "mikk_fan_vertex_frames: a triangle has a vertex index outside the positions"
+                                 : "mikk_fan_vertex_frames: the fan index does not fit the corners");
+        goto done;
+    }
+    result = Py_BuildValue("(Nn)", PyBool_FromLong(simple), met);
+done:
+    PyMem_RawFree(sums);
+    PyMem_RawFree(scratch);
+    PyMem_RawFree(edges);
     PyMem_RawFree(block_weight);
     release_views(view, VIEWS);
     return result;

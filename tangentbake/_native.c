@@ -38,6 +38,7 @@ static PyMethodDef methods[] = {
     {"mikk_fan_labels", mikk_fan_labels, METH_VARARGS, "Group numbers from group roots (tangentbake/_mikk.c)."},
     {"mikk_corner_weights", mikk_corner_weights, METH_VARARGS, "Projected corner angles of a range of triangles (tangentbake/_mikk.c)."},
     {"mikk_fan_frames", mikk_fan_frames, METH_VARARGS, "Group frames in a range of fans (tangentbake/_mikk.c)."},
+    {"mikk_fan_vertex_frames", mikk_fan_vertex_frames, METH_VARARGS, "Each vertex's group frame in a range of fans, where no vertex is split (tangentbake/_mikk.c)."},
     /* _validate.c */
     {"green_blocks", green_blocks, METH_VARARGS, "Cross derivatives of the slopes per 2x2 block (the green check)."},
     {"green_down", green_down, METH_VARARGS, "One renormalized box-filtered mip of normal planes (the green check)."},

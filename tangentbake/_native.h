@@ -12,7 +12,7 @@
  *                whole-mesh passes (twins mikktspace.weld, adjacency, triangle_terms, components,
  *                group_sums), the output contract's tests (twin contract.contract_terms) and the
  *                writer's unit-length and w checks (twin gltf.repair.vector_checks)
- *   _mikk.c      tangents/native.py: MikkTSpace fan by fan (twin mikktspace.fan_frames; its corner
+ *   _mikk.c      tangents/native.py: MikkTSpace fan by fan (twins mikktspace.fan_frames, fan_vertex_frames; its corner
  *                weights serve mikktspace.group_sums too)
  *   _validate.c  validate/native.py: the green check (twins green.block_terms, box_down,
  *                code_blocks, kth_magnitude, clip_limits, clipped_sums) and the normal-map codes (twins
@@ -304,6 +304,7 @@ PyObject *mikk_fan_index(PyObject *self, PyObject *args);
 PyObject *mikk_fan_roots(PyObject *self, PyObject *args);
 PyObject *mikk_fan_labels(PyObject *self, PyObject *args);
 PyObject *mikk_fan_frames(PyObject *self, PyObject *args);
+PyObject *mikk_fan_vertex_frames(PyObject *self, PyObject *args);
 PyObject *mikk_corner_weights(PyObject *self, PyObject *args);
 
 #endif

@@ -345,6 +345,72 @@ def test_fan_frames_do_not_depend_on_the_thread_ranges(monkeypatch):
     assert single[3] == several[3] and single[5] is several[5] is True
 
 
+def _assert_vertex_frames_identical(args):
+    """fan_vertex_frames' two versions: both None, or the same tangents bit for bit and the same
+    answer to whether every vertex is used; returns the compiled result."""
+    with np.errstate(all="ignore"):
+        plain = mikktspace.fan_vertex_frames.numpy(*args)
+    compiled = mikktspace.fan_vertex_frames.compiled(*args)
+    assert (plain is None) is (compiled is None)
+    if plain is not None:
+        _assert_identical(plain[0], compiled[0])
+        assert plain[1] is compiled[1]
+    return compiled
+
+
+@pytest.mark.parametrize("name", ["sphere", "u_mirrored_sphere", "random_hull_1", "NormalTangentTest", "Avocado", "Spot"])
+def test_fan_vertex_frames_identical_and_the_frames_of_fan_frames(name):
+    from mikk_cases import CASES, build
+
+    assert name in CASES
+    args = _fan_inputs(*build(name))
+    result = _assert_vertex_frames_identical(args)
+    _, frames, _, _, vertex_group, uniform = mikktspace.fan_frames.compiled(*args)
+    # the simple meshes get each vertex's group frame; the seamed ones (a vertex in two groups) None
+    assert (result is not None) is uniform is (name in ("sphere", "NormalTangentTest"))
+    if result is not None:
+        _assert_identical(result[0], frames[vertex_group])
+        assert result[1] is True
+
+
+def test_fan_vertex_frames_identical_on_random_meshes_and_unused_vertices():
+    rng = np.random.default_rng(9)
+    kinds = set()
+    for trial in range(300):
+        n, m = int(rng.integers(3, 40)), int(rng.integers(1, 120))
+        positions = rng.normal(size=(n, 3))
+        if trial % 3 == 0:
+            positions = rng.integers(-2, 3, (n, 3)) * 0.5  # repeated positions: welds, degenerate triangles
+        uvs = rng.normal(size=(n, 2)) if trial % 2 else positions[:, :2] * 0.3  # one orientation where UVs follow xy
+        normals = unit(rng.normal(size=(n, 3))) if trial % 4 else unit(np.tile([0.1, 0.2, 1.0], (n, 1)))
+        if trial % 7 == 3:
+            normals[rng.integers(0, n)] = np.nan
+        faces = rng.integers(0, n - 1, (m, 3))  # the last vertex never used
+        faces = faces[(faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])]
+        if not len(faces):
+            continue
+        result = _assert_vertex_frames_identical(_fan_inputs(positions, normals, uvs, faces))
+        kinds.add("none" if result is None else ("all used" if result[1] else "unused"))
+    assert kinds == {"none", "unused"}  # the reference cases' sphere is the "all used" one
+    # a lone triangle leaves vertex 3 unused: its row is 0, the others their frame
+    positions = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [5, 5, 5]])
+    args = _fan_inputs(positions, np.tile([0.0, 0, 1], (4, 1)), positions[:, :2].copy(), np.array([[0, 1, 2]]))
+    tangents, every_used = _assert_vertex_frames_identical(args)
+    assert every_used is False and (tangents[3] == 0).all() and (tangents[:3] == [1.0, 0, 0, -1]).all()  # glTF v runs down y
+
+
+def test_fan_vertex_frames_do_not_depend_on_the_thread_ranges(monkeypatch):
+    primitive, _ = generate.sphere_mesh(20_000)
+    args = _fan_inputs(primitive.positions, primitive.normals, primitive.uvs, primitive.faces)
+    monkeypatch.setattr(native, "MIN_BLOCK", 1 << 30)
+    single = mikktspace.fan_vertex_frames.compiled(*args)
+    monkeypatch.setattr(native, "MIN_BLOCK", 1000)
+    monkeypatch.setattr(native.os, "cpu_count", lambda: 7)
+    several = mikktspace.fan_vertex_frames.compiled(*args)
+    _assert_identical(single[0], several[0])
+    assert single[1] is several[1] is True
+
+
 def test_fans_above_32_bit_corner_numbers_run_the_numpy_version():
     # the compiled fans number corners in 32 bits: from 2^31 corners on, fan_frames' twin decides
     # for the numpy version (a range stands in for faces: only its length is read)
@@ -462,6 +528,7 @@ TWINS = {
     "tangentbake.tangents.mikktspace.group_sums": mikktspace.group_sums,
     "tangentbake.tangents.mikktspace.components": mikktspace.components,
     "tangentbake.tangents.mikktspace.fan_frames": mikktspace.fan_frames,
+    "tangentbake.tangents.mikktspace.fan_vertex_frames": mikktspace.fan_vertex_frames,
     "tangentbake.tangents.contract.contract_terms": contract.contract_terms,
     "tangentbake.gltf.repair.vector_checks": repair.vector_checks,
     "tangentbake.validate.green.block_terms": G.block_terms,

@@ -366,6 +366,27 @@ def fan_frames(positions, normals, faces, welded, tangent_dir, orientation, flt_
     return group, frames, zero, groups, vertex_group, bool(np.array_equal(vertex_group[flat], group))
 
 
+@kernels.twin(native.mikk_fan_vertex_frames, when=_corners_fit_32_bits)
+def fan_vertex_frames(positions, normals, faces, welded, tangent_dir, orientation, flt_min, vanished):
+    """fan_frames for the usual mesh, where nothing is copied, repaired or split: (tangents (n, 4),
+    every vertex used), each vertex used by a triangle taking its group's frame and w (the rows
+    of the others 0), or None where a triangle has no orientation, a vertex has corners in two
+    groups or a group's sum vanished. The compiled version (native.mikk_fan_vertex_frames) finds
+    each fan's groups and their frames in one pass over the fan, with no group numbering over the
+    mesh; this numpy version is fan_frames' and the same bits."""
+    if not orientation.all():
+        return None
+    _, frames, zero, _, vertex_group, uniform = fan_frames.numpy(
+        positions, normals, faces, welded, tangent_dir, orientation, flt_min, vanished
+    )
+    if not uniform or zero.any():
+        return None
+    used = vertex_group >= 0
+    tangents = np.zeros((len(positions), 4))
+    tangents[used] = frames[vertex_group[used]]
+    return tangents, bool(used.all())
+
+
 def mikktspace_frames(positions, normals, uvs, faces, weld_normals=None) -> MikkResult:
     """MikkTSpace tangents for a triangle mesh (see the module notes; each numbered step there
     is one function below).
@@ -402,6 +423,15 @@ def mikktspace_frames(positions, normals, uvs, faces, weld_normals=None) -> Mikk
         # the order in which groups reach a triangle
         orientation = np.where(orient_preserving, 1, -1).astype(np.int8)
         orientation[degenerate] = 0
+        if not counts["degenerate_triangles"]:
+            # the usual mesh first: each fan's groups and frames at once, each vertex its group's
+            simple = fan_vertex_frames(positions, normals, faces, welded, tangent_dir, orientation, FLT_MIN, VANISHED)
+            if simple is not None:
+                del tangent_dir
+                tangents, every_used = simple
+                if not every_used:
+                    _fallback_unused(tangents, normals, faces)
+                return _unrepaired(tangents, faces, np.arange(n, dtype=np.int64), orientation, counts, n)
         group, frames, group_zero, groups, vertex_group, uniform = fan_frames(
             positions, normals, faces, welded, tangent_dir, orientation, FLT_MIN, VANISHED
         )
@@ -491,6 +521,15 @@ def _unrepaired(tangents, out_faces, vertex_map, orientation, counts, n) -> Mikk
         vertex_map=vertex_map,
         counts=counts,
     )
+
+
+def _fallback_unused(tangents, normals, faces) -> None:
+    """The fallback frame and w = 1 for every vertex no triangle uses (as _unsplit gives them)."""
+    used = np.zeros(len(tangents), dtype=bool)
+    used[faces.ravel()] = True
+    unused = ~used
+    tangents[unused, :3] = fallback_tangents(normals[unused])
+    tangents[unused, 3] = 1.0
 
 
 def _unsplit(frames, vertex_group, normals, faces, orientation, counts) -> MikkResult:

@@ -221,3 +221,50 @@ def mikk_fan_frames(positions, normals, faces, welded, tangent_dir, orientation,
 
     uniform = all(parallel_map(evaluate, ranges, workers))
     return group, frames, zero.view(bool), groups, vertex_group, uniform
+
+
+def mikk_fan_vertex_frames(positions, normals, faces, welded, tangent_dir, orientation, flt_min, vanished):
+    """mikktspace.fan_vertex_frames compiled (tangentbake/_mikk.c): mikk_fan_roots and
+    mikk_fan_frames in one pass over each fan, each vertex taking its group's frame, or None where
+    a vertex would need a split (or a triangle has no orientation, or a group's sum vanished).
+    The same threads over ranges of fans as mikk_fan_frames (each fan on its own: the result does
+    not depend on the ranges). Fewer than 2^31 corners."""
+    positions, normals = _c(positions, np.float64), _c(normals, np.float64)
+    faces, welded = _c(faces, np.int64), _c(welded, np.int64)
+    orientation = _c(orientation, np.int8)
+    tangent_dir = _c(tangent_dir, np.float64)
+    n, corners = len(welded), 3 * len(faces)
+    start = np.zeros(n + 1, dtype=np.int64)
+    order = np.zeros(corners, dtype=np.int32)  # corner numbers, in fan order
+    largest = _native.mikk_fan_index(faces, welded, start, order)
+    workers = max(1, min(os.cpu_count() or 1, len(faces) // MIN_BLOCK))
+    edges = np.searchsorted(start, np.linspace(0, corners, workers + 1).astype(np.int64)).tolist()
+    edges[0], edges[-1] = 0, n
+    tangents = np.zeros((n, 4))
+    vertex_root = np.full(n, -1, dtype=np.int32)
+
+    def evaluate(bounds):
+        return _native.mikk_fan_vertex_frames(
+            positions,
+            normals,
+            faces,
+            welded,
+            tangent_dir,
+            orientation,
+            start,
+            order,
+            bounds[0],
+            bounds[1],
+            largest,
+            tangents,
+            vertex_root,
+            float(flt_min),
+            float(vanished),
+            True,
+            ATAN_TABLE,
+        )
+
+    answers = parallel_map(evaluate, list(zip(edges[:-1], edges[1:])), workers)
+    if not all(simple for simple, _ in answers):
+        return None
+    return tangents, sum(met for _, met in answers) == n
