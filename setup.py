@@ -22,6 +22,7 @@ setup(
                 "tangentbake/_bakemap.c",
                 "tangentbake/_uvraster.c",
                 "tangentbake/_objparse.c",
+                "tangentbake/_unwrap.c",
             ],
             depends=["tangentbake/_native.h"],
             extra_compile_args=["-O2", "-ffp-contract=off", "-fno-math-errno"],

@@ -1,7 +1,7 @@
 /*
  * The _native extension: the method table of the compiled kernels. They live in one file per
- * stage, _tangents.c, _mikk.c, _validate.c, _fpmath.c, _raycast.c, _bakemap.c, _uvraster.c and
- * _objparse.c; _native.h lists them and the Python modules that call them, and
+ * stage, _tangents.c, _mikk.c, _validate.c, _fpmath.c, _raycast.c, _bakemap.c, _uvraster.c,
+ * _objparse.c and _unwrap.c; _native.h lists them and the Python modules that call them, and
  * tangentbake/kernels.py chooses between each kernel and its numpy twin.
  *
  * What every kernel keeps to, so that the two give the same bits: the arithmetic is written in
@@ -59,6 +59,9 @@ static PyMethodDef methods[] = {
     {"bakemap_shade_into", bakemap_shade_into, METH_VARARGS, "The same, written into the texels of the map (tangentbake/_bakemap.c)."},
     /* _uvraster.c */
     {"uvraster_texels", uvraster_texels, METH_VARARGS, "The texels of a chunk of UV raster spans (tangentbake/_uvraster.c)."},
+    /* _unwrap.c */
+    {"unwrap_partition", unwrap_partition, METH_VARARGS, "The unwrap's partition into parts and groups (tangentbake/_unwrap.c)."},
+    {"unwrap_orders", unwrap_orders, METH_VARARGS, "The stable argsort of each row of a float64 array (tangentbake/_unwrap.c)."},
     /* _objparse.c */
     {"obj_count", obj_count, METH_VARARGS, "The kinds of the lines of a range of an OBJ file (tangentbake/_objparse.c)."},
     {"obj_fill", obj_fill, METH_VARARGS, "The numbers of the lines of a range of an OBJ file (tangentbake/_objparse.c)."},

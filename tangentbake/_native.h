@@ -26,6 +26,8 @@
  *                (twin uvraster._texels)
  *   _objparse.c  ingest/obj_plain.py: the numbers of a plain OBJ file's v, vt, vn and f lines
  *                (twin obj_plain.scan_indexed)
+ *   _unwrap.c    ingest/unwrap.py: the partition's axis orders, median splits and near-planar
+ *                tests (twins unwrap._axis_orders, _split_parts)
  */
 #ifndef TANGENTBAKE_NATIVE_H
 #define TANGENTBAKE_NATIVE_H
@@ -47,6 +49,11 @@ PyObject *bakemap_shade_into(PyObject *self, PyObject *args);
 /* tangentbake/_uvraster.c: the texels of a chunk of the UV rasterizer's spans (tangentbake/uvraster.py's
  * _texels, compiled). */
 PyObject *uvraster_texels(PyObject *self, PyObject *args);
+
+/* tangentbake/_unwrap.c: the unwrap's partition (tangentbake/ingest/unwrap.py's _split_parts, compiled). */
+PyObject *unwrap_partition(PyObject *self, PyObject *args);
+/* ... and the stable argsort of its centroid columns (unwrap.py's _axis_orders, compiled). */
+PyObject *unwrap_orders(PyObject *self, PyObject *args);
 
 /* Shared by _raycast.c and _bakemap.c: a bake-map BVH as the traversal reads it (raycast.py's
  * Bvh arrays, checked against the tree's shape by raycast_tree), and one ray's traversal. */

@@ -16,6 +16,7 @@ from tangentbake.bakemap import raycast, shade
 from tangentbake.bench import generate
 from tangentbake.gltf import repair
 from tangentbake.ingest import obj_plain
+from tangentbake.ingest.unwrap import _axis_orders, _split_parts
 from tangentbake.tangents import bake_tangents, contract, mikktspace, native, triangle, triangle_frames, vertex, vertex_frames
 from tangentbake.tangents.mikktspace import adjacency, weld
 from tangentbake.validate import bands as B
@@ -547,6 +548,8 @@ TWINS = {
     "tangentbake.bakemap.shade.shade_into": shade.shade_into,
     "tangentbake.uvraster._texels": uvraster._texels,  # its bit-equality test is in tests/test_uvraster.py
     "tangentbake.ingest.obj_plain.scan_indexed": obj_plain.scan_indexed,  # its bit-equality tests in tests/test_obj_indexed.py
+    "tangentbake.ingest.unwrap._axis_orders": _axis_orders,  # these two have their bit-equality tests in tests/test_unwrap.py
+    "tangentbake.ingest.unwrap._split_parts": _split_parts,
 }
 
 
@@ -567,8 +570,12 @@ def test_the_c_code_holds_no_epsilon_of_its_own():
     bake_map = ("_raycast.c", "_bakemap.c")  # the paddings and SINGULAR come from Python too
     raster = ("_uvraster.c",)  # integers and the attributes only
     text = ("_objparse.c",)  # powers of ten built by multiplying, none written out
-    assert sorted(path.name for path in folder.glob("_*.[ch]")) == sorted(angles + bake_map + text + raster)  # no file escapes
-    for name in text + raster:
+    charts = ("_unwrap.c",)  # the planarity bounds come from Python
+    assert sorted(path.name for path in folder.glob("_*.[ch]")) == sorted(
+        angles + bake_map + text + raster + charts
+    )  # no file escapes
+    assert "0.25" not in code("_unwrap.c") and "0.06" not in code("_unwrap.c")
+    for name in text + raster + charts:
         assert floats(name) == [], name
     for name in angles:
         assert floats(name) == [] and "0.7853981633974483" not in code(name) and "1.0 / 17.0" not in code(name), name

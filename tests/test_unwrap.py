@@ -363,8 +363,10 @@ def _reference_partition(points, faces, limit):
     return part
 
 
+@pytest.mark.parametrize("native", ["1", "0"])  # the compiled splits (tangentbake/_unwrap.c) and their numpy twin
 @pytest.mark.parametrize("limit", [1, 7, 100, 1000])
-def test_partition_is_the_recursive_median_split(limit):
+def test_partition_is_the_recursive_median_split(limit, native, monkeypatch):
+    monkeypatch.setenv("TANGENTBAKE_NATIVE", native)
     from tangentbake.bench.generate import torus
     from tangentbake.ingest.unwrap import partition
 
@@ -442,8 +444,10 @@ def _reference_planar_partition(points, faces, limit):
     return part, np.array(planar, dtype=bool)
 
 
+@pytest.mark.parametrize("native", ["1", "0"])
 @pytest.mark.parametrize("limit", [50, 250])
-def test_planar_partition_is_its_definition(limit):
+def test_planar_partition_is_its_definition(limit, native, monkeypatch):
+    monkeypatch.setenv("TANGENTBAKE_NATIVE", native)
     from tangentbake.bench.generate import torus
     from tangentbake.ingest.unwrap import partition
 
@@ -860,3 +864,104 @@ def test_the_bunny_s_near_planar_parts_merge_into_fewer_charts_with_the_atlas_fi
     assert uvs.min() >= 0.0 and uvs.max() <= 1.0
     overlapping, _ = _covered_twice(uvs, new_faces)
     assert overlapping == 0
+
+
+def _both_versions(kernel, *args):
+    """kernel's numpy twin and compiled version on the same arguments: equal, dtype and bits."""
+    plain, compiled = kernel.numpy(*args), kernel.compiled(*args)
+    if not isinstance(plain, tuple):
+        plain, compiled = (plain,), (compiled,)
+    assert len(plain) == len(compiled)
+    for x, y in zip(plain, compiled):
+        if isinstance(x, np.ndarray):
+            assert x.dtype == y.dtype and x.shape == y.shape
+            np.testing.assert_array_equal(x, y)
+        else:
+            assert x == y and type(x) is type(y)
+    return plain
+
+
+@pytest.mark.native
+def test_the_axis_orders_are_numpy_s_stable_argsort():
+    """_axis_orders compiled (a radix sort) against np.argsort(kind="stable"): ties in index order,
+    -0.0 equal to 0.0, infinities at the ends and every NaN last, in index order."""
+    from tangentbake.ingest.unwrap import _axis_orders
+
+    rng = np.random.default_rng(5)
+    special = np.array([0.0, -0.0, np.inf, -np.inf, np.nan, -np.nan, 1e-310, -1e-310, 5e-324, -5e-324, 1.0, -1.0])
+    columns = np.stack(
+        [
+            rng.standard_normal(5000),
+            rng.integers(-3, 4, 5000).astype(np.float64),  # many equal values
+            rng.choice(special, 5000),
+        ]
+    )
+    orders = _both_versions(_axis_orders, columns)[0]
+    assert [np.array_equal(orders[k], np.argsort(columns[k], kind="stable")) for k in range(3)] == [True] * 3
+    _both_versions(_axis_orders, columns[:1, :1])
+    _both_versions(_axis_orders, np.zeros((3, 0)))
+
+
+@pytest.mark.native
+def test_the_compiled_splits_give_the_numpy_parts_groups_and_flags(monkeypatch):
+    """partition's splits compiled (tangentbake/_unwrap.c, part by part) and their numpy twin
+    (depth by depth): the same parts, near-planar flags and groups once numbered by first
+    triangle, on a grid torus (equal centroids), a shuffled rough bunny and random triangles with
+    repeated and zero-area ones (a NaN-free stand-in for every branch of the planarity test)."""
+    import importlib
+
+    from tangentbake.bench.generate import torus
+
+    unwrap_module = importlib.import_module("tangentbake.ingest.unwrap")
+    grid, _ = torus(120, 100)
+    bunny = load(FIXTURES / "StanfordBunny" / "stanford-bunny.obj").primitives[0]
+    rng = np.random.default_rng(9)
+    shuffled = bunny.faces[rng.permutation(len(bunny.faces))]
+    points = rng.standard_normal((300, 3))
+    points[:10] = 0.0  # zero-area triangles among them
+    loose = rng.integers(0, 300, size=(5000, 3))
+    loose[::7] = loose[0]  # repeated triangles
+    cases = [
+        (np.asarray(grid.positions), grid.faces),
+        (np.asarray(bunny.positions), shuffled),
+        (points, loose),
+    ]
+    flat_parts = 0
+    for positions, faces in cases:
+        p = np.asarray(positions, dtype=np.float32).astype(np.float64)
+        faces = np.asarray(faces, dtype=np.int64)
+        weighted = unwrap_module.cross_rows(p, faces)
+        normals, areas = unwrap_module._unit_normals(weighted)
+        centroids = (p[faces[:, 0]] + p[faces[:, 1]] + p[faces[:, 2]]) / 3.0
+        columns = np.ascontiguousarray(centroids.T)
+        grouped = unwrap_module._axis_orders(columns)
+        for limit, planar, group_limit in ((32, True, 1000), (50, True, -1), (7, False, -1), (1, True, 4)):
+            plain = unwrap_module._split_parts.numpy(columns, grouped, normals, areas, weighted, limit, planar, group_limit)
+            compiled = unwrap_module._split_parts.compiled(columns, grouped, normals, areas, weighted, limit, planar, group_limit)
+            assert plain[1] == compiled[1]  # as many parts (the group numbers' range may differ: numbers, not counts)
+            for k in (0, 3):  # the same classes: numbered by first triangle, equal
+                a, b = plain[k], compiled[k]
+                if k == 3 and group_limit < 0:
+                    assert not a.any() and not b.any()
+                    continue
+                first_a = np.full(int(a.max()) + 1, len(a))
+                np.minimum.at(first_a, a, np.arange(len(a)))
+                first_b = np.full(int(b.max()) + 1, len(b))
+                np.minimum.at(first_b, b, np.arange(len(b)))
+                rank_a, rank_b = np.argsort(np.argsort(first_a)), np.argsort(np.argsort(first_b))
+                np.testing.assert_array_equal(rank_a[a], rank_b[b])
+                if k == 0:
+                    flags_a = np.zeros(len(first_a), dtype=bool)
+                    flags_a[rank_a] = plain[2]
+                    flags_b = np.zeros(len(first_b), dtype=bool)
+                    flags_b[rank_b] = compiled[2]
+                    np.testing.assert_array_equal(flags_a, flags_b)
+                    flat_parts += int(flags_a.sum()) if planar else 0
+        answers = []
+        for native in ("1", "0"):  # and partition itself through the switch: the same arrays
+            monkeypatch.setenv("TANGENTBAKE_NATIVE", native)
+            answers.append(unwrap_module.partition(p, faces, 32, planar=True, group_limit=1000))
+        for x, y in zip(*answers):
+            assert x.dtype == y.dtype
+            np.testing.assert_array_equal(x, y)
+    assert flat_parts > 100  # the planarity test decides many parts

@@ -20,6 +20,7 @@ import numpy as np
 
 from ..arrays import classes, cross, dot, finite_rows
 from ..errors import InputError, MissingDependency
+from ..kernels import native, twin
 from . import unwrap_workers
 
 # Packing target in texels and the gap kept between charts (docs/unwrap.md, "Packing for baking").
@@ -84,18 +85,98 @@ def partition(
         flat = _near_planar(normals, areas, weighted, zero, 1)
         return (zero, flat) if group_limit is None else (zero, flat, zero.copy())
     centroids = (p[faces[:, 0]] + p[faces[:, 1]] + p[faces[:, 2]]) / 3.0
-    columns = [np.ascontiguousarray(centroids[:, axis]) for axis in range(3)]
-    grouped = [np.argsort(column, kind="stable") for column in columns]  # one part: all triangles, in axis order
+    columns = np.ascontiguousarray(centroids.T)
+    grouped = _axis_orders(columns)  # one part: all triangles, in axis order
+    if not planar:
+        normals = weighted = np.zeros((m, 3))
+        areas = np.zeros(m)
+    final, finished, flat_made, group, group_count = _split_parts(
+        columns, grouped, normals, areas, weighted, limit, planar, -1 if group_limit is None else group_limit
+    )
+    first = np.full(finished, m, dtype=np.int64)
+    np.minimum.at(first, final, np.arange(m, dtype=np.int64))
+    number = np.zeros(finished, dtype=np.int64)
+    number[np.argsort(first)] = np.arange(finished, dtype=np.int64)
+    if not planar:
+        return number[final]
+    flat = np.zeros(finished, dtype=bool)
+    flat[number] = flat_made
+    if group_limit is None:
+        return number[final], flat
+    first = np.full(group_count, m, dtype=np.int64)
+    np.minimum.at(first, group, np.arange(m, dtype=np.int64))
+    rank = np.zeros(group_count, dtype=np.int64)
+    rank[np.argsort(first)] = np.arange(group_count, dtype=np.int64)  # the groups used first: no two first triangles equal
+    return number[final], flat, rank[group]
+
+
+def _axis_orders_compiled(columns: np.ndarray) -> np.ndarray:
+    """_axis_orders compiled (tangentbake/_unwrap.c: a radix sort, stable, in numpy's order of doubles)."""
+    columns = np.ascontiguousarray(columns, dtype=np.float64)
+    orders = np.zeros(columns.shape, dtype=np.int64)
+    native().unwrap_orders(columns, len(columns), orders)
+    return orders
+
+
+@twin(_axis_orders_compiled)
+def _axis_orders(columns: np.ndarray) -> np.ndarray:
+    """(k, m) int64: the stable argsort of each row of the (k, m) float64 ``columns``."""
+    return (
+        np.stack([np.argsort(column, kind="stable") for column in columns]) if len(columns) else np.zeros((0, 0), dtype=np.int64)
+    )
+
+
+def _split_parts_compiled(columns, grouped, normals, areas, weighted, limit: int, planar: bool, group_limit: int):
+    """_split_parts compiled (tangentbake/_unwrap.c): the parts made one by one, not depth by
+    depth, so their numbers differ, but the parts and the groups, numbered by first triangle
+    afterwards, are the same."""
+    m = len(columns[0])
+    orders = np.zeros((4, m), dtype=np.int64)
+    for axis in range(3):
+        orders[axis] = grouped[axis]
+    orders[3] = np.arange(m, dtype=np.int64)
+    leaf = np.zeros(m, dtype=np.int64)
+    flat = np.zeros(m, dtype=np.uint8)
+    group = np.zeros(m, dtype=np.int64)
+    leaves, groups = native().unwrap_partition(
+        np.ascontiguousarray(np.stack(columns), dtype=np.float64),
+        orders,
+        np.ascontiguousarray(normals, dtype=np.float64),
+        np.ascontiguousarray(areas, dtype=np.float64),
+        np.ascontiguousarray(weighted, dtype=np.float64),
+        int(limit),
+        bool(planar),
+        int(PLANAR_MAX_TRIANGLES),
+        int(group_limit),
+        float(PLANAR_COS),
+        float(PLANAR_LOG_STRETCH),
+        leaf,
+        flat,
+        group,
+    )
+    return leaf, int(leaves), flat[:leaves].astype(bool), group, int(groups)
+
+
+@twin(_split_parts_compiled)
+def _split_parts(columns, grouped, normals, areas, weighted, limit: int, planar: bool, group_limit: int):
+    """The splits of :func:`partition`, depth by depth, for a mesh of more than ``limit``
+    triangles: (part of each triangle, parts, flat: whether each part stopped as near-planar,
+    group of each triangle (the part of at most ``group_limit`` it was in on the way; -1: none
+    asked for), a bound on the group numbers), parts and groups numbered in the order they were
+    made (group numbers need not all be used). ``columns``: the
+    centroids' x, y, z; ``grouped``: their stable argsorts."""
+    m = len(columns[0])
+    grouped = list(grouped)
     label = np.zeros(m, dtype=np.int64)  # the part of each triangle still to be split (read where alive)
     done = np.zeros(m, dtype=bool)  # in a part of at most `limit` triangles
     alive = np.arange(m, dtype=np.int64)  # the triangles not done, ascending: each depth works on these only
     final = np.zeros(m, dtype=np.int64)
     finished, parts = 0, 1
     flags = []
-    if group_limit is not None:
-        group = np.zeros(m, dtype=np.int64)
+    group = np.zeros(m, dtype=np.int64)
+    group_count = 0
+    if group_limit >= 0:
         in_group = np.zeros(m, dtype=bool)
-        group_count = 0
     while True:
         alive_label = label[alive]
         size = np.bincount(alive_label, minlength=parts)
@@ -107,7 +188,7 @@ def partition(
             flags.append(flat[small])
         stops = small[alive_label]
         newly = alive[stops]
-        if group_limit is not None:
+        if group_limit >= 0:
             reach = alive[~in_group[alive] & (small | (size <= group_limit))[alive_label]]
             group[reach] = group_count + label[reach]
             in_group[reach] = True
@@ -157,21 +238,7 @@ def partition(
             grouped[axis] = regrouped
         label[alive] = 2 * label[alive] + upper[alive]
         parts *= 2
-    first = np.full(finished, m, dtype=np.int64)
-    np.minimum.at(first, final, np.arange(m, dtype=np.int64))
-    number = np.zeros(finished, dtype=np.int64)
-    number[np.argsort(first)] = np.arange(finished, dtype=np.int64)
-    if not planar:
-        return number[final]
-    flat = np.zeros(finished, dtype=bool)
-    flat[number] = np.concatenate(flags)
-    if group_limit is None:
-        return number[final], flat
-    first = np.full(group_count, m, dtype=np.int64)
-    np.minimum.at(first, group, np.arange(m, dtype=np.int64))
-    rank = np.zeros(group_count, dtype=np.int64)
-    rank[np.argsort(first)] = np.arange(group_count, dtype=np.int64)  # the groups used first: no two first triangles equal
-    return number[final], flat, rank[group]
+    return final, finished, np.concatenate(flags) if flags else np.zeros(finished, dtype=bool), group, group_count
 
 
 def cross_rows(points: np.ndarray, faces: np.ndarray) -> np.ndarray:

@@ -1,0 +1,292 @@
+/*
+ * The unwrap's partition, compiled: tangentbake/ingest/unwrap.py's partition (its numpy twin,
+ * and the rules) calls unwrap_partition() below for a mesh of more than `limit` triangles.
+ *
+ * A part is a range [lo, hi) of four orders of its triangles: by centroid x, y and z (each the
+ * stable sort of the whole column, restricted to the part) and by index. A part stops where it
+ * holds at most `limit` triangles or, with `planar`, where it holds at most `planar_max` and its
+ * projection onto the plane of its mean normal is a good chart (near_planar below); otherwise
+ * it splits along the longest axis of its centroids' box (the first of equal ones) into the
+ * size / 2 triangles first in that axis's order and the rest, every order split stably (each
+ * half keeps the order it had), which is what the numpy version's regrouping gives. The numpy
+ * version works depth by depth, this one part by part; the parts are the same, and both are
+ * numbered by their first triangle afterwards (in Python), so the answer is the same.
+ *
+ * near_planar sums over the part's triangles in index order, the products and sums written as
+ * numpy's (arrays.dot: (x x + y y) + z z; np.bincount: a running sum from 0 in index order;
+ * np.maximum propagates NaN), and the module is compiled without floating-point contraction, so
+ * every comparison sees the same bits. The bounds (PLANAR_COS, PLANAR_LOG_STRETCH) arrive from
+ * Python.
+ *
+ * unwrap_orders() is the stable argsort of each centroid column (np.argsort(kind="stable")): a
+ * least-significant-digit radix sort, stable by construction, of each value's bits mapped to an
+ * unsigned key in the order of the values (-0.0 taken as 0.0 and every NaN as one NaN after
+ * +inf, as numpy orders them; equal values keep their index order).
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <stdint.h>
+#include <stdlib.h>
+
+#include "_native.h"
+
+typedef struct {
+    const double *column[3];
+    int64_t *order[4]; /* x, y, z, index */
+    const double *normals, *areas, *weighted;
+    int64_t limit, planar_max, group_limit;
+    int planar;
+    double planar_cos, planar_log_stretch;
+    int64_t *leaf, *group;
+    uint8_t *flat;
+    int64_t *scratch;
+    uint8_t *upper;
+    int64_t leaves, groups;
+} Split;
+
+/* unwrap._planarity's test of one part, its triangles `index` ascending. */
+static int near_planar(const Split *s, const int64_t *index, int64_t count)
+{
+    double mx = 0.0, my = 0.0, mz = 0.0;
+    for (int64_t i = 0; i < count; i++) {
+        const double *w = s->weighted + 3 * index[i];
+        mx += w[0];
+        my += w[1];
+        mz += w[2];
+    }
+    double length = sqrt(mx * mx + my * my + mz * mz);
+    if (length > 0.0) {
+        mx = mx / length;
+        my = my / length;
+        mz = mz / length;
+    } else {
+        mx = my = mz = 0.0;
+    }
+    double lowest = INFINITY, total = 0.0, projected = 0.0;
+    int nan = 0;
+    for (int64_t i = 0; i < count; i++) {
+        const double *n = s->normals + 3 * index[i];
+        double cosine = n[0] * mx + n[1] * my + n[2] * mz;
+        double area = s->areas[index[i]];
+        if (isnan(cosine)) nan = 1;
+        else if (cosine < lowest) lowest = cosine;
+        total += area;
+        projected += area * cosine;
+    }
+    double share = total / projected, spread = 0.0;
+    for (int64_t i = 0; i < count; i++) {
+        const double *n = s->normals + 3 * index[i];
+        double cosine = n[0] * mx + n[1] * my + n[2] * mz;
+        double ratio = (cosine < s->planar_cos ? s->planar_cos : cosine) * share;
+        spread += s->areas[index[i]] * fabs(ratio - 1.0 / ratio);
+    }
+    spread = spread / (2.0 * total);
+    return !nan && lowest >= s->planar_cos && spread <= s->planar_log_stretch && total > 0.0;
+}
+
+/* Order `which` of [lo, hi) stably split: the triangles not marked upper, then the upper ones. */
+static void split_order(Split *s, int which, int64_t lo, int64_t hi)
+{
+    int64_t *order = s->order[which], *scratch = s->scratch;
+    int64_t low = lo, high = 0;
+    for (int64_t i = lo; i < hi; i++) {
+        int64_t t = order[i];
+        if (s->upper[t]) scratch[high++] = t;
+        else order[low++] = t;
+    }
+    memcpy(order + low, scratch, (size_t)high * sizeof(int64_t));
+}
+
+static void split(Split *s, int64_t lo, int64_t hi, int grouped)
+{
+    int64_t size = hi - lo;
+    int small = size <= s->limit, flat = 0;
+    if (s->planar && size <= s->planar_max) {
+        flat = near_planar(s, s->order[3] + lo, size);
+        small |= flat;
+    }
+    if (s->group_limit >= 0 && !grouped && (small || size <= s->group_limit)) {
+        for (int64_t i = lo; i < hi; i++) s->group[s->order[3][i]] = s->groups;
+        s->groups++;
+        grouped = 1;
+    }
+    if (small) {
+        for (int64_t i = lo; i < hi; i++) s->leaf[s->order[3][i]] = s->leaves;
+        s->flat[s->leaves++] = (uint8_t)flat;
+        return;
+    }
+    int axis = 0;
+    double extent[3];
+    for (int a = 0; a < 3; a++) extent[a] = s->column[a][s->order[a][hi - 1]] - s->column[a][s->order[a][lo]];
+    if (extent[1] > extent[axis]) axis = 1;
+    if (extent[2] > extent[axis]) axis = 2;
+    int64_t half = size / 2;
+    for (int64_t i = lo; i < hi; i++) s->upper[s->order[axis][i]] = i - lo >= half;
+    for (int which = 0; which < 4; which++)
+        if (which != axis) split_order(s, which, lo, hi);
+    split(s, lo, lo + half, grouped);
+    split(s, lo + half, hi, grouped);
+}
+
+/* unwrap_partition(columns (3, m) float64, orders (4, m) int64 (written), normals (m, 3),
+ * areas (m,), weighted (m, 3), limit, planar, planar_max, group_limit (-1: none), planar_cos,
+ * planar_log_stretch, leaf (m,) int64 out, flat (m,) uint8 out, group (m,) int64 out) ->
+ * (leaves, groups): each triangle's part and group, numbered in the order they were made. */
+PyObject *unwrap_partition(PyObject *self, PyObject *args)
+{
+    enum { COLUMNS, ORDERS, NORMALS, AREAS, WEIGHTED, LEAF, FLAT, GROUP, VIEWS };
+    Py_buffer view[VIEWS];
+    long long limit, planar_max, group_limit;
+    int planar;
+    double planar_cos, planar_log_stretch;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*w*y*y*y*LpLLddw*w*w*", &view[COLUMNS], &view[ORDERS], &view[NORMALS], &view[AREAS], &view[WEIGHTED],
+                          &limit, &planar, &planar_max, &group_limit, &planar_cos, &planar_log_stretch, &view[LEAF], &view[FLAT],
+                          &view[GROUP]))
+        return NULL;
+    PyObject *result = NULL;
+    const char *caller = "_native.unwrap_partition";
+    Py_ssize_t m = view[AREAS].len / (Py_ssize_t)sizeof(double);
+    if (!check_length_of(caller, &view[COLUMNS], 3 * m, sizeof(double), "columns") ||
+        !check_length_of(caller, &view[ORDERS], 4 * m, sizeof(int64_t), "orders") ||
+        !check_length_of(caller, &view[NORMALS], 3 * m, sizeof(double), "normals") ||
+        !check_length_of(caller, &view[AREAS], m, sizeof(double), "areas") ||
+        !check_length_of(caller, &view[WEIGHTED], 3 * m, sizeof(double), "weighted") ||
+        !check_length_of(caller, &view[LEAF], m, sizeof(int64_t), "leaf") ||
+        !check_length_of(caller, &view[FLAT], m, sizeof(uint8_t), "flat") ||
+        !check_length_of(caller, &view[GROUP], m, sizeof(int64_t), "group"))
+        goto done;
+    if (limit < 1 || m < 1) {
+        PyErr_Format(PyExc_ValueError, "%s: limit %lld for %zd triangles", caller, limit, m);
+        goto done;
+    }
+    int64_t *orders = view[ORDERS].buf;
+    for (Py_ssize_t i = 0; i < 4 * m; i++) {
+        if (orders[i] < 0 || orders[i] >= m) {
+            PyErr_Format(PyExc_ValueError, "%s: an order holds %lld, outside 0..%zd", caller, (long long)orders[i], m - 1);
+            goto done;
+        }
+    }
+    Split s;
+    const double *columns = view[COLUMNS].buf;
+    for (int a = 0; a < 3; a++) s.column[a] = columns + a * m;
+    for (int a = 0; a < 4; a++) s.order[a] = orders + a * m;
+    s.normals = view[NORMALS].buf;
+    s.areas = view[AREAS].buf;
+    s.weighted = view[WEIGHTED].buf;
+    s.limit = limit;
+    s.planar_max = planar_max;
+    s.group_limit = group_limit;
+    s.planar = planar;
+    s.planar_cos = planar_cos;
+    s.planar_log_stretch = planar_log_stretch;
+    s.leaf = view[LEAF].buf;
+    s.flat = view[FLAT].buf;
+    s.group = view[GROUP].buf;
+    s.leaves = s.groups = 0;
+    s.scratch = malloc((size_t)m * sizeof(int64_t));
+    s.upper = malloc((size_t)m);
+    if (s.scratch == NULL || s.upper == NULL) {
+        free(s.scratch);
+        free(s.upper);
+        PyErr_NoMemory();
+        goto done;
+    }
+    Py_BEGIN_ALLOW_THREADS
+    split(&s, 0, m, 0);
+    Py_END_ALLOW_THREADS
+    free(s.scratch);
+    free(s.upper);
+    result = Py_BuildValue("LL", (long long)s.leaves, (long long)s.groups);
+done:
+    release_views(view, VIEWS);
+    return result;
+}
+
+/* The unsigned key of a double in the order numpy sorts doubles. */
+static inline uint64_t order_key(double value)
+{
+    uint64_t bits;
+    if (value == 0.0) value = 0.0;
+    if (isnan(value)) bits = UINT64_C(0x7ff8000000000000);
+    else memcpy(&bits, &value, sizeof bits);
+    return (bits >> 63) ? ~bits : bits | (UINT64_C(1) << 63);
+}
+
+/* unwrap_orders(columns (k, m) float64, orders (k, m) int64 out): the stable argsort of each row. */
+PyObject *unwrap_orders(PyObject *self, PyObject *args)
+{
+    enum { COLUMNS, ORDERS, VIEWS };
+    Py_buffer view[VIEWS];
+    Py_ssize_t rows;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*nw*", &view[COLUMNS], &rows, &view[ORDERS])) return NULL;
+    PyObject *result = NULL;
+    const char *caller = "_native.unwrap_orders";
+    if (rows < 1) {
+        PyErr_Format(PyExc_ValueError, "%s: %zd rows", caller, rows);
+        goto done;
+    }
+    Py_ssize_t m = view[COLUMNS].len / (Py_ssize_t)sizeof(double) / rows;
+    if (!check_length_of(caller, &view[COLUMNS], rows * m, sizeof(double), "columns") ||
+        !check_length_of(caller, &view[ORDERS], rows * m, sizeof(int64_t), "orders"))
+        goto done;
+    if ((uint64_t)m >= UINT32_MAX) {
+        PyErr_Format(PyExc_ValueError, "%s: %zd values, more than the counts hold", caller, m);
+        goto done;
+    }
+    uint64_t *keys = malloc((size_t)(2 * m + 1) * sizeof(uint64_t));
+    int64_t *spare = malloc((size_t)(m + 1) * sizeof(int64_t));
+    uint32_t *count = malloc((size_t)65536 * sizeof(uint32_t));
+    if (keys == NULL || spare == NULL || count == NULL) {
+        free(keys);
+        free(spare);
+        free(count);
+        PyErr_NoMemory();
+        goto done;
+    }
+    const double *columns = view[COLUMNS].buf;
+    int64_t *orders = view[ORDERS].buf;
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t r = 0; r < rows; r++) {
+        const double *column = columns + r * m;
+        uint64_t *key = keys, *key_to = keys + m;
+        int64_t *index = orders + r * m, *index_to = spare;
+        for (Py_ssize_t i = 0; i < m; i++) {
+            key[i] = order_key(column[i]);
+            index[i] = i;
+        }
+        for (int shift = 0; shift < 64; shift += 16) {
+            memset(count, 0, 65536 * sizeof(uint32_t));
+            for (Py_ssize_t i = 0; i < m; i++) count[(key[i] >> shift) & 0xffff]++;
+            if (m && count[(key[0] >> shift) & 0xffff] == (uint32_t)m) continue; /* one digit: the order stays */
+            uint32_t total = 0;
+            for (int d = 0; d < 65536; d++) {
+                uint32_t c = count[d];
+                count[d] = total;
+                total += c;
+            }
+            for (Py_ssize_t i = 0; i < m; i++) {
+                uint32_t at = count[(key[i] >> shift) & 0xffff]++;
+                key_to[at] = key[i];
+                index_to[at] = index[i];
+            }
+            uint64_t *k = key;
+            key = key_to;
+            key_to = k;
+            int64_t *x = index;
+            index = index_to;
+            index_to = x;
+        }
+        if (index != orders + r * m) memcpy(orders + r * m, index, (size_t)m * sizeof(int64_t));
+    }
+    Py_END_ALLOW_THREADS
+    free(keys);
+    free(spare);
+    free(count);
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    release_views(view, VIEWS);
+    return result;
+}
