@@ -27,7 +27,8 @@
  *   _objparse.c  ingest/obj_plain.py: the numbers of a plain OBJ file's v, vt, vn and f lines
  *                (twin obj_plain.scan_indexed)
  *   _unwrap.c    ingest/unwrap.py: the partition's axis orders, median splits and near-planar
- *                tests (twins unwrap._axis_orders, _split_parts)
+ *                tests, and the merge's union tests (twins unwrap._axis_orders, _split_parts,
+ *                _union_planarity)
  */
 #ifndef TANGENTBAKE_NATIVE_H
 #define TANGENTBAKE_NATIVE_H
@@ -54,6 +55,8 @@ PyObject *uvraster_texels(PyObject *self, PyObject *args);
 PyObject *unwrap_partition(PyObject *self, PyObject *args);
 /* ... and the stable argsort of its centroid columns (unwrap.py's _axis_orders, compiled). */
 PyObject *unwrap_orders(PyObject *self, PyObject *args);
+/* ... and the test of the unions of near-planar pieces (unwrap.py's _union_planarity, compiled). */
+PyObject *unwrap_unions(PyObject *self, PyObject *args);
 
 /* Shared by _raycast.c and _bakemap.c: a bake-map BVH as the traversal reads it (raycast.py's
  * Bvh arrays, checked against the tree's shape by raycast_tree), and one ray's traversal. */

@@ -290,3 +290,107 @@ done:
     release_views(view, VIEWS);
     return result;
 }
+
+/* unwrap_unions(normals (m, 3), areas (m,), weighted (m, 3), piece (m,) int64, pieces, a (k,), b (k,),
+ * order (m,), start (pieces,), count (pieces,), planar_cos, bound, passed (k,) uint8 out): unwrap.py's
+ * _union_planarity. Each piece's sums run over its triangles in index order (np.bincount), each
+ * union's over a's triangles then b's in `order` (its repeat and bincount), in the same
+ * operations as the numpy expressions. */
+PyObject *unwrap_unions(PyObject *self, PyObject *args)
+{
+    enum { NORMALS, AREAS, WEIGHTED, PIECE, A, B, ORDER, START, COUNT, PASSED, VIEWS };
+    Py_buffer view[VIEWS];
+    Py_ssize_t pieces;
+    double planar_cos, bound;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*ny*y*y*y*y*ddw*", &view[NORMALS], &view[AREAS], &view[WEIGHTED], &view[PIECE], &pieces, &view[A],
+                          &view[B], &view[ORDER], &view[START], &view[COUNT], &planar_cos, &bound, &view[PASSED]))
+        return NULL;
+    PyObject *result = NULL;
+    const char *caller = "_native.unwrap_unions";
+    Py_ssize_t m = view[AREAS].len / (Py_ssize_t)sizeof(double);
+    Py_ssize_t k = view[A].len / (Py_ssize_t)sizeof(int64_t);
+    if (pieces < 0) {
+        PyErr_Format(PyExc_ValueError, "%s: %zd pieces", caller, pieces);
+        goto done;
+    }
+    if (!check_length_of(caller, &view[NORMALS], 3 * m, sizeof(double), "normals") ||
+        !check_length_of(caller, &view[WEIGHTED], 3 * m, sizeof(double), "weighted") ||
+        !check_length_of(caller, &view[PIECE], m, sizeof(int64_t), "piece") ||
+        !check_length_of(caller, &view[B], k, sizeof(int64_t), "b") ||
+        !check_length_of(caller, &view[ORDER], m, sizeof(int64_t), "order") ||
+        !check_length_of(caller, &view[START], pieces, sizeof(int64_t), "start") ||
+        !check_length_of(caller, &view[COUNT], pieces, sizeof(int64_t), "count") ||
+        !check_length_of(caller, &view[PASSED], k, sizeof(uint8_t), "passed"))
+        goto done;
+    const double *normals = view[NORMALS].buf, *areas = view[AREAS].buf, *weighted = view[WEIGHTED].buf;
+    const int64_t *piece = view[PIECE].buf, *a = view[A].buf, *b = view[B].buf, *order = view[ORDER].buf;
+    const int64_t *start = view[START].buf, *count = view[COUNT].buf;
+    uint8_t *passed = view[PASSED].buf;
+    for (Py_ssize_t t = 0; t < m; t++) {
+        if (piece[t] < 0 || piece[t] >= pieces || order[t] < 0 || order[t] >= m) {
+            PyErr_Format(PyExc_ValueError, "%s: a piece or an order entry out of range", caller);
+            goto done;
+        }
+    }
+    for (Py_ssize_t p = 0; p < pieces; p++) {
+        if (start[p] < 0 || count[p] < 0 || start[p] > m - count[p]) {
+            PyErr_Format(PyExc_ValueError, "%s: piece %zd's run out of range", caller, p);
+            goto done;
+        }
+    }
+    for (Py_ssize_t i = 0; i < k; i++) {
+        if (a[i] < 0 || a[i] >= pieces || b[i] < 0 || b[i] >= pieces) {
+            PyErr_Format(PyExc_ValueError, "%s: a pair's piece out of range", caller);
+            goto done;
+        }
+    }
+    double *sums = calloc((size_t)(4 * pieces + 1), sizeof(double));
+    if (sums == NULL) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    Py_BEGIN_ALLOW_THREADS
+    double *total = sums + 3 * pieces;
+    for (int axis = 0; axis < 3; axis++) /* np.bincount, one column at a time */
+        for (Py_ssize_t t = 0; t < m; t++) sums[3 * piece[t] + axis] += weighted[3 * t + axis];
+    for (Py_ssize_t t = 0; t < m; t++) total[piece[t]] += areas[t];
+    for (Py_ssize_t i = 0; i < k; i++) {
+        const double *sa = sums + 3 * a[i], *sb = sums + 3 * b[i];
+        double ux = sa[0] + sb[0], uy = sa[1] + sb[1], uz = sa[2] + sb[2];
+        double length = sqrt(ux * ux + uy * uy + uz * uz);
+        double mx = 0.0, my = 0.0, mz = 0.0;
+        if (length > 0.0) {
+            mx = ux / length;
+            my = uy / length;
+            mz = uz / length;
+        }
+        double whole = total[a[i]] + total[b[i]];
+        double projected = 0.5 * length;
+        double share = whole / projected;
+        double lowest = INFINITY, spread = 0.0;
+        int nan = 0;
+        const int64_t side[2] = {a[i], b[i]};
+        for (int s = 0; s < 2; s++) {
+            const int64_t *run = order + start[side[s]];
+            for (int64_t j = 0; j < count[side[s]]; j++) {
+                int64_t t = run[j];
+                const double *n = normals + 3 * t;
+                double cosine = n[0] * mx + n[1] * my + n[2] * mz;
+                if (isnan(cosine)) nan = 1;
+                else if (cosine < lowest) lowest = cosine;
+                double ratio = (cosine < planar_cos ? planar_cos : cosine) * share;
+                spread += areas[t] * fabs(ratio - 1.0 / ratio);
+            }
+        }
+        spread = spread / (2.0 * whole);
+        passed[i] = !nan && lowest >= planar_cos && spread <= bound && whole > 0.0 && projected > 0.0;
+    }
+    Py_END_ALLOW_THREADS
+    free(sums);
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    release_views(view, VIEWS);
+    return result;
+}

@@ -823,8 +823,9 @@ def _reference_merge(faces, weighted, piece, pieces, rounds, bound, largest):
     return piece, pieces
 
 
+@pytest.mark.parametrize("native", ["1", "0"])  # the union tests compiled (tangentbake/_unwrap.c) and their numpy twin
 @pytest.mark.parametrize("bound", [0.02, 0.05])
-def test_merged_pieces_are_the_merge_s_definition(bound, monkeypatch):
+def test_merged_pieces_are_the_merge_s_definition(bound, native, monkeypatch):
     """Neighbouring near-planar parts merged round by round (each piece proposes the neighbour it
     shares most edges with, two that propose each other merged where their union passes): the
     same pieces as a loop over pieces gives, every merged piece near-planar within the bound, and
@@ -834,6 +835,7 @@ def test_merged_pieces_are_the_merge_s_definition(bound, monkeypatch):
     unwrap_module = importlib.import_module("tangentbake.ingest.unwrap")
 
     monkeypatch.setattr(unwrap_module, "MERGE_LOG_STRETCH", bound)
+    monkeypatch.setenv("TANGENTBAKE_NATIVE", native)
     positions, faces = _sphere()
     positions = positions + 0.01 * np.random.default_rng(3).standard_normal(positions.shape)
     weighted = unwrap_module.cross_rows(positions, faces)
@@ -965,3 +967,42 @@ def test_the_compiled_splits_give_the_numpy_parts_groups_and_flags(monkeypatch):
             assert x.dtype == y.dtype
             np.testing.assert_array_equal(x, y)
     assert flat_parts > 100  # the planarity test decides many parts
+
+
+@pytest.mark.native
+@pytest.mark.parametrize("bound", [0.0, 0.05, 1.0])
+def test_the_compiled_union_tests_give_the_numpy_answers(bound, monkeypatch):
+    """_union_planarity compiled and its numpy twin: the same answer for every pair of the
+    bunny's near-planar parts that share an edge and for random pairs (most of them far apart,
+    so failing), at a bound that passes none, the merge's, and one that passes most."""
+    import importlib
+
+    unwrap_module = importlib.import_module("tangentbake.ingest.unwrap")
+    monkeypatch.setattr(unwrap_module, "MERGE_LOG_STRETCH", bound)
+    bunny = load(FIXTURES / "StanfordBunny" / "stanford-bunny.obj").primitives[0]
+    points = np.asarray(bunny.positions, dtype=np.float32).astype(np.float64)
+    faces = np.asarray(bunny.faces, dtype=np.int64)
+    leaf, flat = unwrap_module.partition(points, faces, 32, planar=True)
+    weighted = unwrap_module.cross_rows(points, faces)
+    normals, areas = unwrap_module._unit_normals(weighted)
+    pieces = int(leaf.max()) + 1
+    count = np.bincount(leaf, minlength=pieces)
+    start = np.cumsum(count) - count
+    order = np.argsort(leaf, kind="stable")
+    rows, cols = unwrap_module._triangle_pairs(faces)
+    p, q = leaf[rows], leaf[cols]
+    touching = np.unique(np.minimum(p, q)[p != q] * pieces + np.maximum(p, q)[p != q])
+    rng = np.random.default_rng(4)
+    a = np.concatenate([touching // pieces, rng.integers(0, pieces, 500)])
+    b = np.concatenate([touching % pieces, rng.integers(0, pieces, 500)])
+    args = (normals, areas, weighted, leaf, pieces, a, b, order, start, count)
+    plain = unwrap_module._union_planarity.numpy(*args)
+    compiled = unwrap_module._union_planarity.compiled(*args)
+    assert plain.dtype == compiled.dtype == bool
+    np.testing.assert_array_equal(plain, compiled)
+    if bound == 0.0:
+        assert not plain.any()
+    else:
+        assert 0 < plain.sum() < len(plain)
+    empty = np.zeros(0, dtype=np.int64)
+    assert len(unwrap_module._union_planarity.compiled(*args[:5], empty, empty, *args[7:])) == 0

@@ -330,6 +330,28 @@ def _triangle_pairs(faces: np.ndarray):
     return order[same] // 3, order[same + 1] // 3
 
 
+def _union_planarity_compiled(normals, areas, weighted, piece, pieces, a, b, order, start, count):
+    """_union_planarity compiled (tangentbake/_unwrap.c): the same sums in the same order."""
+    passed = np.zeros(len(a), dtype=np.uint8)
+    native().unwrap_unions(
+        np.ascontiguousarray(normals, dtype=np.float64),
+        np.ascontiguousarray(areas, dtype=np.float64),
+        np.ascontiguousarray(weighted, dtype=np.float64),
+        np.ascontiguousarray(piece, dtype=np.int64),
+        int(pieces),
+        np.ascontiguousarray(a, dtype=np.int64),
+        np.ascontiguousarray(b, dtype=np.int64),
+        np.ascontiguousarray(order, dtype=np.int64),
+        np.ascontiguousarray(start, dtype=np.int64),
+        np.ascontiguousarray(count, dtype=np.int64),
+        float(PLANAR_COS),
+        float(MERGE_LOG_STRETCH),
+        passed,
+    )
+    return passed.astype(bool)
+
+
+@twin(_union_planarity_compiled)
 def _union_planarity(normals, areas, weighted, piece, pieces, a, b, order, start, count):
     """(k,) bool: the union of pieces a[k] and b[k] is near-planar as :func:`_near_planar` tests a
     part, with :data:`MERGE_LOG_STRETCH` for the stretch bound; the union's mean normal and its
@@ -383,7 +405,9 @@ def _merge_planar(faces: np.ndarray, weighted: np.ndarray, piece: np.ndarray, pi
     for _ in range(MERGE_ROUNDS):
         count = np.bincount(piece, minlength=pieces)
         start = np.cumsum(count) - count
-        order = np.argsort(piece, kind="stable")
+        # The stable sort of the piece numbers is one answer whatever their type; as 16-bit ones
+        # numpy sorts them by radix (a fifth of the time of int64's on the bunny).
+        order = np.argsort(piece.astype(np.uint16) if pieces <= 1 << 16 else piece, kind="stable")
         head = order[start]  # each piece's first triangle: a name that survives renumbering
         a, b, shared = side_a, side_b, edges
         name = head[a] * m + head[b]
