@@ -80,6 +80,7 @@ def _measure(command: list[str], folder: Path, code: Path = REPO) -> dict:
         capture_output=True,
         text=True,
         env=_environment(code),
+        cwd=folder,  # not the repository: `-m` puts the working folder first on sys.path, before PYTHONPATH
         check=True,
     )
     measured = json.loads(result.stdout)
@@ -104,11 +105,21 @@ def make_map(size: int, folder: Path, bits: int = 8) -> Path:
 
 
 def _check(path: Path, folder: Path, code: Path = REPO) -> dict:
+    where = subprocess.run(
+        [sys.executable, "-c", "import tangentbake; print(tangentbake.__file__)"],
+        capture_output=True,
+        text=True,
+        env=_environment(code),
+        cwd=folder,
+        check=True,
+    ).stdout.strip()
+    assert Path(where).resolve().is_relative_to(Path(code).resolve()), f"{code} timed, but {where} imported"
     result = subprocess.run(
         [sys.executable, "-m", "tangentbake", "validate", "--json", str(path)],
         capture_output=True,
         text=True,
         env=_environment(code),
+        cwd=folder,
     )
     report = json.loads(result.stdout)
     image = report["files"][0]["images"][0]
@@ -182,7 +193,7 @@ def main(argv=None) -> int:
     load = [os.getloadavg()[0]]
     results = []
     with tempfile.TemporaryDirectory(prefix="tangentbake-bench-validate-") as scratch:
-        folder = args.keep or Path(scratch)
+        folder = (args.keep or Path(scratch)).resolve()  # the children run in it
         folder.mkdir(parents=True, exist_ok=True)
         for size in args.sizes:
             for bits in args.bits:
