@@ -1006,3 +1006,23 @@ def test_the_compiled_union_tests_give_the_numpy_answers(bound, monkeypatch):
         assert 0 < plain.sum() < len(plain)
     empty = np.zeros(0, dtype=np.int64)
     assert len(unwrap_module._union_planarity.compiled(*args[:5], empty, empty, *args[7:])) == 0
+
+
+def test_a_half_edge_s_opposite_is_found_as_a_search_finds_it():
+    """_has_opposite (one sort, no search) against a set of the half-edges: random faces with
+    repeated, reversed and degenerate edges (a corner twice), and the bunny's."""
+    from tangentbake.ingest.unwrap import _has_opposite
+
+    rng = np.random.default_rng(12)
+    bunny = load(FIXTURES / "StanfordBunny" / "stanford-bunny.obj").primitives[0]
+    cases = [rng.integers(0, max(2, n // 3), size=(n, 3)) for n in (1, 2, 5, 40, 300) for _ in range(20)]
+    found = set()
+    for faces in cases + [np.asarray(bunny.faces, dtype=np.int64)]:
+        a, b = faces.ravel(), np.roll(faces, -1, axis=1).ravel()
+        edges = set(zip(a.tolist(), b.tolist()))
+        want = np.array([(v, u) in edges for u, v in zip(a.tolist(), b.tolist())], dtype=bool)
+        got = _has_opposite(a, b, int(faces.max()) + 1)
+        np.testing.assert_array_equal(got, want)
+        found.update(want.tolist())
+    assert found == {True, False}
+    assert len(_has_opposite(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), 1)) == 0

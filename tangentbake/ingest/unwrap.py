@@ -1276,6 +1276,32 @@ def overlapping_pairs(uvs: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))] if len(pairs) else pairs.reshape(0, 2)
 
 
+def _has_opposite(a: np.ndarray, b: np.ndarray, k: int) -> np.ndarray:
+    """(h,) bool: some half-edge runs b[h] -> a[h] (vertices below k); true where a[h] == b[h].
+    One sort of the edges, each as its two ends then its direction: a half-edge of direction 0
+    has an opposite where its edge's last entry has direction 1, one of direction 1 where its
+    first has direction 0 (the order of equal keys does not matter)."""
+    h = len(a)
+    if h == 0:
+        return np.zeros(0, dtype=bool)
+    key = (np.minimum(a, b) * k + np.maximum(a, b)) * 2 + (a > b)
+    order = np.argsort(key)
+    ordered = key[order]
+    edge = ordered >> 1
+    index = np.arange(h, dtype=np.int64)
+    new = np.ones(h, dtype=bool)
+    new[1:] = edge[1:] != edge[:-1]
+    last = np.ones(h, dtype=bool)
+    last[:-1] = new[1:]
+    first_of = np.maximum.accumulate(np.where(new, index, 0))
+    last_of = np.minimum.accumulate(np.where(last, index, h)[::-1])[::-1]
+    direction = ordered & 1
+    found = np.where(direction == 0, (ordered[last_of] & 1) == 1, (ordered[first_of] & 1) == 0)
+    inner = np.zeros(h, dtype=bool)
+    inner[order] = found
+    return inner | (a == b)
+
+
 def suspect_charts(uvs: np.ndarray, faces: np.ndarray, chart: np.ndarray) -> np.ndarray:
     """Sorted chart numbers (``chart`` of each triangle) that may not be one-to-one in UV: a
     cheap exact screen, whole-array. A chart passes when its triangles all wind one way, no two
@@ -1293,14 +1319,8 @@ def suspect_charts(uvs: np.ndarray, faces: np.ndarray, chart: np.ndarray) -> np.
     total = np.bincount(chart, weights=sign, minlength=charts)
     bad[chart[(sign != 0.0) & (sign != np.sign(total)[chart])]] = True
     # Half-edges (a -> b) and whether the opposite one exists (an inner edge).
-    k = max(len(uvs), 1)
     a, b = faces.ravel(), np.roll(faces, -1, axis=1).ravel()
-    edge_key = a * k + b
-    order = np.argsort(edge_key)
-    ordered = edge_key[order]
-    twin_key = b * k + a
-    at = np.minimum(np.searchsorted(ordered, twin_key), len(ordered) - 1)
-    inner = ordered[at] == twin_key
+    inner = _has_opposite(a, b, max(len(uvs), 1))
     face_of = np.repeat(np.arange(len(faces)), 3)
     # Boundary edges that meet (a shared endpoint index aside): a crossing, a touch or collinear.
     border = np.flatnonzero(~inner & (sign[face_of] != 0.0))
