@@ -57,3 +57,26 @@ def test_small_and_non_glb_files_are_read_and_an_empty_glb_is_refused(tmp_path, 
         D.read_document(empty)
     assert len(read_gltf(FIXTURES / GLBS[0]).primitives) >= 1
     assert np.frombuffer(D._file_bytes(FIXTURES / GLBS[0])[:4], np.uint8).tobytes() == b"glTF"
+
+
+def test_the_writer_copies_mapped_parts_from_the_file_and_writes_them_where_it_cannot(tmp_path, monkeypatch):
+    import io
+
+    from tangentbake.gltf import writer as W
+
+    monkeypatch.setattr(D, "MAP_AT_LEAST", 0)
+    document = D.read_document(FIXTURES / GLBS[0])
+    chunk = document.buffers[0]
+    parts = [b"head", chunk[5:1000], b"", chunk[:0], chunk[3:], b"tail"]
+    expected = b"".join(bytes(p) for p in parts)
+    assert D.mapped_source(chunk[5:1000])[1] == D.mapped_source(chunk)[1] + 5
+    sent = []
+    real = W._sent
+    monkeypatch.setattr(W, "_sent", lambda *a: sent.append(real(*a)) or sent[-1])
+    with open(tmp_path / "out.bin", "wb") as handle:  # a file: sendfile, then the handle's position after it
+        W._write_parts(handle, parts)
+        assert handle.tell() == len(expected)
+    assert (tmp_path / "out.bin").read_bytes() == expected and sent == [True, True]
+    memory = io.BytesIO()  # no descriptor: written
+    W._write_parts(memory, parts)
+    assert memory.getvalue() == expected and sent[2:] == [False, False]

@@ -47,10 +47,12 @@ import base64
 import errno
 import json
 import math
+import mmap
 import os
 import re
 import struct
 import urllib.parse
+import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -189,23 +191,62 @@ def _short(error: Exception) -> str:
 MAP_AT_LEAST = 1 << 20  # a GLB at least this large is mapped instead of read
 
 
+class MappedFile(mmap.mmap):
+    """A file mapped read-only, with a descriptor of its own (``descriptor``, closed with the
+    mapping) for the writer to copy the views it keeps straight from the file (mapped_source)."""
+
+
 def _file_bytes(path: Path):
     """The file's bytes: a large GLB mapped read-only with its pages mapped at once (MAP_POPULATE:
     the page cache's pages themselves, where reading copies all of them into a new buffer that is
-    faulted in page by page; 28 MB: about 25 ms less), anything else read. Mapping is POSIX only;
+    faulted in page by page; 28 MB: about 17 ms less), anything else read. Mapping is POSIX only;
     where it fails the file is read."""
     with open(path, "rb") as handle:
         size = os.fstat(handle.fileno()).st_size
         if size >= MAP_AT_LEAST and path.suffix.lower() == ".glb" and os.name == "posix":
-            import mmap
-
             try:
-                return mmap.mmap(
+                mapped = MappedFile(
                     handle.fileno(), 0, flags=mmap.MAP_SHARED | getattr(mmap, "MAP_POPULATE", 0), prot=mmap.PROT_READ
                 )
             except (OSError, ValueError):
                 pass
+            else:
+                mapped.descriptor = os.dup(handle.fileno())
+                weakref.finalize(mapped, os.close, mapped.descriptor)
+                return mapped
         return handle.read()
+
+
+def release_mapped_pages(document: GltfDocument) -> None:
+    """Unmap the pages of a mapped GLB (_file_bytes) from this process once its accessors are
+    read: the bytes stay valid (the file's pages stay in the page cache and are mapped again where
+    they are read: the writer's checks release them again, release_mapped, and its copy does not
+    map them, mapped_source), but the process no longer holds the input's size beside the arrays
+    made from it (28 MB of the 1M-triangle bake's peak)."""
+    for buffer in document.buffers:
+        release_mapped(buffer)
+
+
+def release_mapped(view) -> None:
+    """Unmap the pages under ``view`` if it is a view of a mapped file (else nothing)."""
+    source = mapped_source(view)
+    if source is None or not len(view):
+        return
+    first = source[1] // mmap.PAGESIZE * mmap.PAGESIZE
+    view.obj.madvise(mmap.MADV_DONTNEED, first, source[1] + len(view) - first)
+
+
+def mapped_source(view) -> tuple[int, int] | None:
+    """(descriptor, offset in the file) of a view of a mapped file (_file_bytes), else None."""
+    mapped = view.obj if isinstance(view, memoryview) else None
+    if not isinstance(mapped, MappedFile) or mapped.closed:
+        return None
+    return mapped.descriptor, _address(view) - _address(mapped)
+
+
+def _address(buffer) -> int:
+    """Where a buffer's bytes begin in memory (to place a view inside its mapping)."""
+    return np.frombuffer(buffer, dtype=np.uint8).__array_interface__["data"][0]
 
 
 def _split_glb(path: Path, data: bytes) -> tuple[bytes, bytes | None]:

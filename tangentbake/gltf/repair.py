@@ -39,7 +39,7 @@ from ..arrays import column_bounds
 from ..io.images import image_mime
 from ..tangents import native
 from . import compression
-from .document import COMPONENT_DTYPES, TYPE_SIZES, element_size
+from .document import COMPONENT_DTYPES, TYPE_SIZES, element_size, release_mapped
 
 ERROR, WARNING = "error", "warning"
 ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER = 34962, 34963
@@ -485,27 +485,37 @@ def repair_accessors(builder, found: list) -> None:
         values = accessor_values(builder, index, draco)
         if values is None:
             continue
-        if is_float:
-            finite = np.isfinite(values)
-            if not finite.all():
-                bad = int(np.count_nonzero(~finite.all(axis=1)))
-                found.append(
-                    carried(
-                        "ACCESSOR_INVALID_FLOAT",
-                        ERROR,
-                        f"/accessors/{index}",
-                        f"accessor {index} holds NaN or infinite values in {bad} elements",
-                    )
+        try:
+            _repair_bounds(accessor, index, values, has_bounds or index in required, is_float, found)
+        finally:  # an input's mapped pages, read: unmapped again (document.release_mapped_pages)
+            if "bufferView" in accessor:
+                release_mapped(builder.views[accessor["bufferView"]])
+
+
+def _repair_bounds(accessor: dict, index: int, values: np.ndarray, bounded: bool, is_float: bool, found: list) -> None:
+    """repair_accessors for one accessor's values: non-finite floats carried, else its bounds
+    recomputed where ``bounded`` and wrong or missing."""
+    if is_float:
+        finite = np.isfinite(values)
+        if not finite.all():
+            bad = int(np.count_nonzero(~finite.all(axis=1)))
+            found.append(
+                carried(
+                    "ACCESSOR_INVALID_FLOAT",
+                    ERROR,
+                    f"/accessors/{index}",
+                    f"accessor {index} holds NaN or infinite values in {bad} elements",
                 )
-                continue  # no true bounds to write
-        if not (has_bounds or index in required) or not len(values):
-            continue
-        low, high = column_bounds(values)
-        if _same_bounds(accessor.get("min"), low, is_float) and _same_bounds(accessor.get("max"), high, is_float):
-            continue
-        kind = float if is_float else int
-        accessor["min"] = [kind(x) for x in low]
-        accessor["max"] = [kind(x) for x in high]
+            )
+            return  # no true bounds to write
+    if not bounded or not len(values):
+        return
+    low, high = column_bounds(values)
+    if _same_bounds(accessor.get("min"), low, is_float) and _same_bounds(accessor.get("max"), high, is_float):
+        return
+    kind = float if is_float else int
+    accessor["min"] = [kind(x) for x in low]
+    accessor["max"] = [kind(x) for x in high]
 
 
 def check_attribute_formats(tree: dict, found: list) -> None:

@@ -31,6 +31,7 @@ with ``allow_missing`` are dropped from the output and reported as carried.
 from __future__ import annotations
 
 import copy
+import errno
 import json
 import os
 import shutil
@@ -54,6 +55,7 @@ from .document import (
     COMPONENT_DTYPES,
     GltfDocument,
     buffer_view_bytes,
+    mapped_source,
     quantize,
     read_accessor,
     resolve_uri,
@@ -380,8 +382,40 @@ def _layout(builder: _Builder) -> tuple[list, int, int]:
 
 
 def _write_parts(handle, parts) -> None:
+    """Write the parts in order. A part that is the input's own bytes, mapped (document.py's
+    _file_bytes), is copied from the input file by the kernel (sendfile), without mapping its
+    pages into this process again (release_mapped_pages' reason: the input does not count
+    twice beside the output's arrays) or copying them through it; where the kernel cannot, it
+    is written as any other part."""
     for part in parts:
-        handle.write(part)
+        source = mapped_source(part)
+        if source is None or not len(part) or not _sent(handle, part, *source):
+            handle.write(part)
+
+
+def _sent(handle, part, descriptor: int, offset: int) -> bool:
+    """Whether sendfile copied the part's bytes from the input file into ``handle`` at its
+    position (False if it copied nothing: not a file sendfile writes to)."""
+    try:
+        out = handle.fileno()
+    except (OSError, ValueError):  # an in-memory handle
+        return False
+    handle.flush()
+    position, done = handle.tell(), 0
+    while done < len(part):
+        try:
+            sent = os.sendfile(out, descriptor, offset + done, len(part) - done)
+        except OSError as error:
+            if done or error.errno not in (errno.EINVAL, errno.ENOSYS, errno.EOPNOTSUPP, errno.EBADF):
+                raise
+            return False
+        if sent == 0:
+            if done:
+                raise OSError(errno.EIO, "the input ended before its mapped length")
+            return False
+        done += sent
+    handle.seek(position + done)
+    return True
 
 
 def _fresh_tree() -> dict:
