@@ -176,3 +176,50 @@ def parallel_map(function, items, workers: int | None = None) -> list:
     results = [future.result() for future in futures]
     results += [function(item) for item in items[len(futures) :]]
     return results
+
+
+def on_threads(function, items, workers: int | None = None) -> list:
+    """parallel_map without concurrent.futures (whose import, with logging's, is about 8 ms of a
+    command's start-up): [function(item) for item in items] on ``workers`` threads, the calling
+    thread one of them, taking the items in order as each finishes its last; the results in item
+    order, and the first item's exception (in item order) raised once every item has run. Where
+    no thread can be started, the calling thread runs them all. For kernels that release the GIL
+    and write disjoint rows (tangents/native.py)."""
+    import os
+    import threading
+
+    items = list(items)
+    workers = min(workers or os.cpu_count() or 1, len(items))
+    if workers <= 1:
+        return [function(item) for item in items]
+    results: list = [None] * len(items)
+    errors: list = [None] * len(items)
+    order = iter(range(len(items)))
+    lock = threading.Lock()
+
+    def work():
+        while True:
+            with lock:
+                index = next(order, None)
+            if index is None:
+                return
+            try:
+                results[index] = function(items[index])
+            except BaseException as error:  # raised on the calling thread, in item order
+                errors[index] = error
+
+    threads = []
+    for _ in range(workers - 1):
+        thread = threading.Thread(target=work, daemon=True)
+        try:
+            thread.start()
+        except RuntimeError:  # "can't start new thread"
+            break
+        threads.append(thread)
+    work()
+    for thread in threads:
+        thread.join()
+    for error in errors:
+        if error is not None:
+            raise error
+    return results

@@ -257,3 +257,37 @@ def test_inputs_are_not_mutated():
     bake_tangents(primitive, EXACT)
     for key, value in copies.items():
         np.testing.assert_array_equal(getattr(primitive, key), value)
+
+
+def test_on_threads_keeps_item_order_raises_the_first_error_and_runs_without_threads(monkeypatch):
+    import threading
+
+    from tangentbake.arrays import on_threads
+
+    seen = set()
+
+    def square(x):
+        seen.add(threading.get_ident())
+        return x * x
+
+    assert on_threads(square, range(50), workers=3) == [x * x for x in range(50)]
+    # two workers: the calling thread and one more, each holding one of the first two items at once
+    meet = threading.Barrier(2, timeout=30)
+    seen.clear()
+    assert on_threads(lambda x: (x < 2 and meet.wait(), square(x))[1], range(6), workers=2) == [x * x for x in range(6)]
+    assert threading.get_ident() in seen and len(seen) == 2
+    assert on_threads(square, [], workers=4) == [] and on_threads(square, [7], workers=4) == [49]
+
+    def fail(x):
+        if x in (3, 9):
+            raise ValueError(f"item {x}")
+        return x
+
+    with pytest.raises(ValueError, match="item 3"):
+        on_threads(fail, range(12), workers=2)
+
+    def refuse(self):
+        raise RuntimeError("can't start new thread")
+
+    monkeypatch.setattr(threading.Thread, "start", refuse)
+    assert on_threads(square, range(10), workers=4) == [x * x for x in range(10)]

@@ -16,7 +16,7 @@ import os
 import numpy as np
 
 from .. import kernels
-from ..arrays import parallel_map
+from ..arrays import on_threads
 from ..fpmath import ATAN_TABLE
 
 _native = kernels.native()  # None where the extension is not built
@@ -34,7 +34,7 @@ def _on_ranges(run, m: int) -> None:
     each), in threads: the kernels release the GIL and write disjoint rows."""
     workers = max(1, min(os.cpu_count() or 1, m // MIN_BLOCK))
     edges = np.linspace(0, m, workers + 1).astype(np.int64).tolist()
-    parallel_map(lambda bounds: run(*bounds), zip(edges[:-1], edges[1:]), workers=workers)
+    on_threads(lambda bounds: run(*bounds), zip(edges[:-1], edges[1:]), workers=workers)
 
 
 def exact_triangles(positions, uvs, normals, faces, uv_epsilon, position_epsilon, full_weight_ratio):
@@ -191,7 +191,7 @@ def mikk_fan_frames(positions, normals, faces, welded, tangent_dir, orientation,
     def roots(bounds):
         _native.mikk_fan_roots(faces, welded, orientation, start, order, bounds[0], bounds[1], largest, group)
 
-    parallel_map(roots, ranges, workers)
+    on_threads(roots, ranges, workers)
     groups = _native.mikk_fan_labels(group)
     frames = np.zeros((groups, 4))
     zero = np.zeros(groups, dtype=np.uint8)
@@ -219,7 +219,7 @@ def mikk_fan_frames(positions, normals, faces, welded, tangent_dir, orientation,
             ATAN_TABLE,
         )
 
-    uniform = all(parallel_map(evaluate, ranges, workers))
+    uniform = all(on_threads(evaluate, ranges, workers))
     return group, frames, zero.view(bool), groups, vertex_group, uniform
 
 
@@ -264,7 +264,7 @@ def mikk_fan_vertex_frames(positions, normals, faces, welded, tangent_dir, orien
             ATAN_TABLE,
         )
 
-    answers = parallel_map(evaluate, list(zip(edges[:-1], edges[1:])), workers)
+    answers = on_threads(evaluate, list(zip(edges[:-1], edges[1:])), workers)
     if not all(simple for simple, _ in answers):
         return None
     return tangents, sum(met for _, met in answers) == n
