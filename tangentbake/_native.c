@@ -46,6 +46,7 @@ static PyMethodDef methods[] = {
     {"kth_magnitude", kth_magnitude, METH_VARARGS, "The k-th smallest magnitude of the selected values (radix selection)."},
     {"green_sums", green_sums, METH_VARARGS, "Exact sums of clipped block products per tile and island (the green check)."},
     {"unit_sums", unit_sums, METH_VARARGS, "Exact sums of the unit components of a band of texels (validate step 3)."},
+    {"texel_codes", texel_codes, METH_VARARGS, "Step 3's statistics of a band of 16-bit texel codes (validate step 3)."},
     {"decode_codes", decode_codes, METH_VARARGS, "Normal planes of 8-bit texel codes through per-channel tables (the green check)."},
     {"pack_codes", pack_codes, METH_VARARGS, "Integer keys of 8-bit texel codes (the validator's histogram)."},
     {"code_histogram", code_histogram, METH_VARARGS, "Distinct code keys and their texel counts (the validator's histogram)."},

@@ -16,7 +16,8 @@
  *                weights serve mikktspace.group_sums too)
  *   _validate.c  validate/native.py: the green check (twins green.block_terms, box_down,
  *                code_blocks, kth_magnitude, clip_limits, clipped_sums) and the normal-map codes (twins
- *                normalmap.decode_planes, pack_codes, code_histogram, unit_sums)
+ *                normalmap.decode_planes, pack_codes, code_histogram, unit_sums,
+ *                texel_codes)
  *   _fpmath.c    fpmath.py: atan2 and acos over large arrays (twins fpmath.atan2, acos)
  *   _raycast.c   bakemap/raycast.py: a BVH's leaf order and its rays' first hits (twins
  *                raycast.partition, cast)
@@ -159,6 +160,7 @@ NATIVE_INTERNAL PyObject *green_codes(PyObject *self, PyObject *args);
 NATIVE_INTERNAL PyObject *kth_magnitude(PyObject *self, PyObject *args);
 NATIVE_INTERNAL PyObject *green_sums(PyObject *self, PyObject *args);
 NATIVE_INTERNAL PyObject *unit_sums(PyObject *self, PyObject *args);
+NATIVE_INTERNAL PyObject *texel_codes(PyObject *self, PyObject *args);
 NATIVE_INTERNAL PyObject *decode_codes(PyObject *self, PyObject *args);
 NATIVE_INTERNAL PyObject *pack_codes(PyObject *self, PyObject *args);
 NATIVE_INTERNAL PyObject *code_histogram(PyObject *self, PyObject *args);

@@ -6,7 +6,7 @@
  *   green_sums, the exact sums of the clipped block products; green_codes, green_blocks and
  *   green_down straight from 8- or 16-bit codes;
  * - step 3's texel statistics (validate/normalmap.py): unit_sums, the exact sums of the unit
- *   components of a band;
+ *   components of a band; texel_codes, all of step 3 of a band of 16-bit codes;
  * - the normal-map codes (validate/normalmap.py): decode_codes, the normal planes of 8-bit codes;
  *   pack_codes and code_histogram, the codes' integer keys and their texel counts.
  *
@@ -630,6 +630,148 @@ PyObject *unit_sums(PyObject *self, PyObject *args)
     Py_END_ALLOW_THREADS
 
     result = PyBool_FromLong(ok);
+done:
+    release_views(view, VIEWS);
+    return result;
+}
+
+/*
+ * texel_codes(raw, rows, width, stride, table, clip, mask, tol, plausible_length, into_z, away_z,
+ *             scale, part, deviation, tilt, rows_hit, columns_hit, counts, sums) -> bool
+ *
+ * Step 3 of one band of 16-bit codes (normalmap.texel_codes): raw (rows, width, stride) u16 with
+ * stride >= 3; each texel's normal is (table[r], table[g], table[b]) from table (65536,) f64.
+ * Per texel, as the numpy twin: xy = x x + y y, length = sqrt(xy + z z), deviation =
+ * |length - 1|, safe = length where it is > 0 else 1. Over the texels of mask (rows * width u8,
+ * or empty: every texel), in row-major order: deviation and tilt = sqrt(xy) / safe gathered into
+ * deviation and tilt (f64, room for every masked texel); counts[0] the texels with deviation <=
+ * tol, [1] those with z <= 0, [2] those whose clip[r] or clip[g] is set (clip (65536,) u8, or
+ * empty: no clipping test); with plausible_length >= 0, the plausible texels (deviation <=
+ * plausible_length) counted in [3], those with z / safe < into_z in [4] and with z / safe <
+ * away_z in [5]; [6] the texels gathered. Boxes: rows_hit (4, rows) and columns_hit (4, width)
+ * u8 mark the rows and columns holding a texel that is not unit length (0), has z <= 0 (1), is
+ * clipped (2), points into the surface (3). sums (8,) i64 as unit_sums makes them (n_z / safe
+ * over the mask, n_k / safe over the plausible texels). Every output is overwritten. Returns
+ * False, the outputs then unspecified, when a masked texel's component falls outside the parts'
+ * bound (unit_sums; the numpy twin then decides what the band gives).
+ */
+PyObject *texel_codes(PyObject *self, PyObject *args)
+{
+    enum { RAW, TABLE, CLIP, MASK, DEVIATION, TILT, ROWS_HIT, COLUMNS_HIT, COUNTS, SUMS, VIEWS };
+    Py_buffer view[VIEWS];
+    Py_ssize_t rows, width, stride;
+    double tol, plausible_length, into_z, away_z, scale, part;
+    if (!PyArg_ParseTuple(args, "y*nnny*y*y*ddddddw*w*w*w*w*w*", &view[RAW], &rows, &width, &stride, &view[TABLE], &view[CLIP],
+                          &view[MASK], &tol, &plausible_length, &into_z, &away_z, &scale, &part, &view[DEVIATION], &view[TILT],
+                          &view[ROWS_HIT], &view[COLUMNS_HIT], &view[COUNTS], &view[SUMS]))
+        return NULL;
+    PyObject *result = NULL;
+    Py_ssize_t texels = rows * width;
+    int masked = view[MASK].len > 0, clipping = view[CLIP].len > 0, spaced = plausible_length >= 0.0;
+    if (rows < 0 || width < 0 || stride < 3 || !check_length(&view[RAW], texels * stride, 2, "raw") ||
+        !check_length(&view[TABLE], 65536, sizeof(double), "table") || (clipping && !check_length(&view[CLIP], 65536, 1, "clip")) ||
+        (masked && !check_length(&view[MASK], texels, 1, "mask")) || !check_length(&view[ROWS_HIT], 4 * rows, 1, "rows_hit") ||
+        !check_length(&view[COLUMNS_HIT], 4 * width, 1, "columns_hit") || !check_length(&view[COUNTS], 7, sizeof(int64_t), "counts") ||
+        !check_length(&view[SUMS], 8, sizeof(int64_t), "sums"))
+        goto done;
+    Py_ssize_t room = view[DEVIATION].len / (Py_ssize_t)sizeof(double);
+    if (view[TILT].len / (Py_ssize_t)sizeof(double) < room) room = view[TILT].len / (Py_ssize_t)sizeof(double);
+    const uint16_t *raw = view[RAW].buf;
+    const double *table = view[TABLE].buf;
+    const uint8_t *clip = view[CLIP].buf, *mask = view[MASK].buf;
+    double *deviation = view[DEVIATION].buf, *tilt = view[TILT].buf;
+    uint8_t *rows_hit = view[ROWS_HIT].buf, *columns_hit = view[COLUMNS_HIT].buf;
+    int64_t *counts_out = view[COUNTS].buf, *sums_out = view[SUMS].buf;
+    int ok = texels <= ((Py_ssize_t)1 << 27), full = 0;
+    const double bound = (double)((int64_t)1 << 26);
+
+    /* per row: the arithmetic first, in a loop without branches the divider can pipeline, then
+     * the masks, counts, boxes and parts */
+    double *scratch = malloc((size_t)(width > 0 ? width : 1) * 5 * sizeof(double));
+    if (!scratch) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    Py_BEGIN_ALLOW_THREADS
+    int64_t counts[7] = {0, 0, 0, 0, 0, 0, 0}, sums[8] = {0, 0, 0, 0, 0, 0, 0, 0};
+    memset(rows_hit, 0, (size_t)(4 * rows));
+    memset(columns_hit, 0, (size_t)(4 * width));
+    double *dev_row = scratch, *tilt_row = scratch + width, *unit_row = scratch + 2 * width; /* unit: 3 per texel */
+    Py_ssize_t gathered = 0;
+    for (Py_ssize_t row = 0; row < rows && ok && !full; row++) {
+        const uint16_t *line = raw + row * width * stride;
+        const uint8_t *line_mask = masked ? mask + row * width : NULL;
+        for (Py_ssize_t c = 0; c < width; c++) {
+            const uint16_t *code = line + c * stride;
+            double x = table[code[0]], y = table[code[1]], z = table[code[2]];
+            double xy = x * x;
+            xy += y * y;
+            double length = sqrt(xy + z * z);
+            double safe = length > 0 ? length : 1.0;
+            dev_row[c] = fabs(length - 1.0);
+            tilt_row[c] = sqrt(xy) / safe;
+            unit_row[3 * c] = x / safe;
+            unit_row[3 * c + 1] = y / safe;
+            unit_row[3 * c + 2] = z / safe;
+        }
+        /* written out with scalars (no loops over k, no arrays on the stack): the compiler keeps
+         * the counts and sums in registers */
+        uint8_t hit0 = 0, hit1 = 0, hit2 = 0, hit3 = 0;
+        uint8_t *column0 = columns_hit, *column1 = columns_hit + width, *column2 = columns_hit + 2 * width,
+                *column3 = columns_hit + 3 * width;
+        int64_t unit_count = 0, nonpositive = 0, clipped = 0, plausible_count = 0, into = 0, away = 0;
+        int64_t s0 = 0, s1 = 0, s2 = 0, s3 = 0, s4 = 0, s5 = 0, s6 = 0, s7 = 0;
+        for (Py_ssize_t c = 0; c < width; c++) {
+            if (masked && !line_mask[c]) continue;
+            if (gathered >= room) {
+                full = 1;
+                break;
+            }
+            const uint16_t *code = line + c * stride;
+            double dev = dev_row[c];
+            deviation[gathered] = dev;
+            tilt[gathered] = tilt_row[c];
+            gathered++;
+            uint8_t not_unit = !(dev <= tol), down = table[code[2]] <= 0.0;
+            uint8_t cut = clipping ? (uint8_t)(clip[code[0]] | clip[code[1]]) : 0;
+            unit_count += !not_unit;
+            nonpositive += down;
+            clipped += cut;
+            /* the parts of all three components (the x and y ones kept where plausible) */
+            const double *unit = unit_row + 3 * c;
+            double x0 = unit[0] * scale, x1 = unit[1] * scale, x2 = unit[2] * scale;
+            int fine = (fabs(x0) < bound) & (fabs(x1) < bound) & (fabs(x2) < bound); /* also NaN */
+            ok &= fine;
+            if (!fine) break;
+            int64_t a0 = floor_small(x0), a1 = floor_small(x1), a2 = floor_small(x2);
+            int64_t b0 = rint_nonnegative((x0 - (double)a0) * part), b1 = rint_nonnegative((x1 - (double)a1) * part),
+                    b2 = rint_nonnegative((x2 - (double)a2) * part);
+            int plausible = spaced && dev <= plausible_length;
+            int64_t keep = -(int64_t)plausible;
+            s0 += a2, s1 += b2;
+            s2 += a0 & keep, s3 += b0 & keep, s4 += a1 & keep, s5 += b1 & keep, s6 += a2 & keep, s7 += b2 & keep;
+            uint8_t inward = (uint8_t)(plausible & (unit[2] < into_z));
+            plausible_count += plausible;
+            into += inward;
+            away += plausible & (unit[2] < away_z);
+            hit0 |= not_unit, hit1 |= down, hit2 |= cut, hit3 |= inward; /* no branch to mispredict */
+            column0[c] |= not_unit, column1[c] |= down, column2[c] |= cut, column3[c] |= inward;
+        }
+        counts[0] += unit_count, counts[1] += nonpositive, counts[2] += clipped;
+        counts[3] += plausible_count, counts[4] += into, counts[5] += away;
+        sums[0] += s0, sums[1] += s1, sums[2] += s2, sums[3] += s3, sums[4] += s4, sums[5] += s5, sums[6] += s6, sums[7] += s7;
+        rows_hit[row] = hit0, rows_hit[rows + row] = hit1, rows_hit[2 * rows + row] = hit2, rows_hit[3 * rows + row] = hit3;
+    }
+    counts[6] = gathered;
+    for (int k = 0; k < 7; k++) counts_out[k] = counts[k];
+    for (int k = 0; k < 8; k++) sums_out[k] = sums[k];
+    Py_END_ALLOW_THREADS
+    free(scratch);
+
+    if (full)
+        PyErr_SetString(PyExc_ValueError, "_native: texel_codes has no room for every masked texel's values");
+    else
+        result = PyBool_FromLong(ok);
 done:
     release_views(view, VIEWS);
     return result;

@@ -542,6 +542,7 @@ TWINS = {
     "tangentbake.validate.normalmap.pack_codes": N.pack_codes,
     "tangentbake.validate.normalmap.code_histogram": N.code_histogram,
     "tangentbake.validate.normalmap.unit_sums": N.unit_sums,
+    "tangentbake.validate.normalmap.texel_codes": N.texel_codes,
     "tangentbake.bakemap.raycast.cast": raycast.cast,  # these two have their bit-equality tests in tests/test_raycast.py
     "tangentbake.bakemap.raycast.partition": raycast.partition,
     "tangentbake.bakemap.shade.shade": shade.shade,
@@ -833,6 +834,55 @@ def test_code_kernels_identical():
         for version in ("numpy", "compiled"):
             with pytest.raises(IndexError):
                 getattr(N.code_histogram, version)(keys[0], None, int(keys[0].max()))
+
+
+def _same_stats(plain, compiled):
+    """texel_codes' tuples equal, the boxes' column flags bit for bit."""
+    assert len(plain) == len(compiled)
+    for x, y in zip(plain, compiled):
+        if isinstance(x, (tuple, list)):
+            assert type(x) is type(y)
+            _same_stats(x, y)
+        elif isinstance(x, np.ndarray):
+            _assert_identical(x, y)
+        else:
+            assert x == y and type(x) is type(y)
+
+
+def test_texel_codes_identical():
+    """texel_codes: the same counts, boxes, part sums and gathered deviations and tilts from both
+    versions, on bands of near-unit, random and edge codes (0, 32767, 32768, 65535), with and
+    without a mask, the space statistics and the clipping test; z <= 0 and clipped counted as
+    the codes say (code <= 32767; R or G at 0 or 65535)."""
+    rng = np.random.default_rng(23)
+    for rows, width, stride in [(1, 1, 3), (7, 13, 3), (6, 40, 4), (64, 33, 3)]:
+        v = rng.normal(size=(rows, width, 3))
+        v /= np.sqrt((v * v).sum(axis=-1, keepdims=True))
+        raw = np.rint((v * 0.5 + 0.5) * 65535.0).astype(np.uint16)
+        pick = rng.random((rows, width)) < 0.3
+        raw[pick] = rng.integers(0, 65536, size=(int(pick.sum()), 3), dtype=np.uint16)
+        edge = rng.random((rows, width, 3)) < 0.1
+        raw[edge] = rng.choice(np.array([0, 32767, 32768, 65535], dtype=np.uint16), size=int(edge.sum()))
+        if stride == 4:
+            raw = np.concatenate([raw, rng.integers(0, 65536, size=(rows, width, 1), dtype=np.uint16)], axis=-1)
+        eps, tol = 0.5 / 65535, 3 * np.sqrt(3.0) / 65535
+        for mask in (None, rng.random((rows, width)) < 0.6):
+            size = rows * width if mask is None else int(mask.sum())
+            selected = np.ones((rows, width), bool) if mask is None else mask
+            for limits in (None, (N.PLAUSIBLE_LENGTH, 0.5, N.FACING_AWAY_Z)):
+                for with_clipping in (False, True):
+                    args = (raw, 10, mask, eps, tol, limits, with_clipping, 1)
+                    outs = [(np.zeros(size), np.zeros(size)) for _ in range(2)]
+                    plain = N.texel_codes.numpy(*args, *outs[0])
+                    compiled = N.texel_codes.compiled(*args, *outs[1])
+                    _same_stats(plain, compiled)
+                    for x, y in zip(*outs):
+                        _assert_identical(x, y)
+                    assert plain[2] == int(((raw[..., 2] <= 32767) & selected).sum())
+                    rg = raw[..., :2]
+                    clipped = ((rg == 0) | (rg == 65535)).any(axis=-1) & selected
+                    assert plain[4] == (int(clipped.sum()) if with_clipping else 0)
+                    assert (plain[6] is None) == (limits is None)
 
 
 def test_unit_sums_identical():

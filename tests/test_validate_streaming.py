@@ -59,8 +59,8 @@ def test_a_consumer_sees_only_rows_that_have_landed(tmp_path, monkeypatch):
 
 def test_reports_are_the_same_with_and_without_the_work_ahead(tmp_path, monkeypatch):
     maps = _maps(tmp_path)
-    taken = {"green": 0, "histogram": 0}
-    take_green, take_histogram = N._Early.take_green, N._Early.take_histogram
+    taken = {"green": 0, "histogram": 0, "texels": 0}
+    take_green, take_histogram, take_texels = N._Early.take_green, N._Early.take_histogram, N._Early.take_texels
 
     def counted(name, take):
         def run(self, *args):
@@ -72,6 +72,7 @@ def test_reports_are_the_same_with_and_without_the_work_ahead(tmp_path, monkeypa
 
     monkeypatch.setattr(N._Early, "take_green", counted("green", take_green))
     monkeypatch.setattr(N._Early, "take_histogram", counted("histogram", take_histogram))
+    monkeypatch.setattr(N._Early, "take_texels", counted("texels", take_texels))
     monkeypatch.setattr(images, "STREAM_BYTES", 2000)
     settings = [(), (("BAND_ROWS", 2),), (("BAND_ROWS", 6), ("WHOLE_BYTES", 0))]
     for setting in settings:
@@ -83,10 +84,11 @@ def test_reports_are_the_same_with_and_without_the_work_ahead(tmp_path, monkeypa
             for name, path in maps.items():
                 assert _report(path) == ahead[name], (setting, name)
     # The codes' histogram of every 8-bit map (8bit, two_channel, gamma, object_space) in every
-    # setting; the green pass of the 8-bit tangent-space maps (8bit, two_channel: the gamma-damaged
-    # map decodes otherwise, the object-space one has no green check) and, where level 0 streams
-    # (WHOLE_BYTES 0), of the 16-bit map (the widened one is 8-bit data: dropped)
-    assert taken == {"histogram": 4 * len(settings), "green": 2 * len(settings) + 1}
+    # setting; the green pass of the tangent-space maps decoded as standard (8bit, two_channel and
+    # the 16-bit map: the gamma-damaged map decodes otherwise, the object-space one has no green
+    # check, the widened one is 8-bit data: dropped) and step 3 of the 16-bit map (its bands cut
+    # by the green pass: in every setting the same report as reduce_bands' cut)
+    assert taken == {"histogram": 4 * len(settings), "green": 3 * len(settings), "texels": len(settings)}
 
 
 def _broken(folder):

@@ -177,3 +177,63 @@ def unit_sums(n, safe, mask, plausible, exponent):
     if not done:  # the twin, found through the registry (normalmap imports this module)
         return kernels.TWINS["tangentbake.validate.normalmap.unit_sums"].numpy(n, safe, mask, plausible, exponent)
     return tuple(int(v) for v in out)
+
+
+_CODE_TABLES: dict = {}  # eps -> (normal component of every 16-bit code, its clipped flag)
+
+
+def _code_tables(eps: float):
+    """The standard decoding of every 16-bit code (to_unit, then decode: 2 c - 1) and whether it
+    is clipped (normalmap._clipped's comparisons), made by the same expressions as for a texel."""
+    if eps not in _CODE_TABLES:
+        c = np.arange(65536, dtype=np.uint16).astype(np.float64) / 65535.0
+        clip = c <= eps
+        clip |= c >= 1.0 - eps
+        _CODE_TABLES[eps] = (2.0 * c - 1.0, clip.view(np.uint8))
+    return _CODE_TABLES[eps]
+
+
+def _box(y0, rows_hit, columns_hit):
+    """BBox.partial's (first row, last row, columns) from the rows and columns a kernel marked."""
+    rows = np.flatnonzero(rows_hit)
+    if not len(rows):
+        return None
+    return y0 + int(rows[0]), y0 + int(rows[-1]), columns_hit.view(np.bool_)
+
+
+def texel_codes(raw, y0, mask, eps, tol, limits, with_clipping, exponent, deviation, tilt):
+    """normalmap.texel_codes compiled; a band with a part outside the parts' bound is left to the
+    numpy twin, which decides what it gives."""
+    from .bands import PART, part_scale
+
+    rows, width, stride = raw.shape
+    table, clip = _code_tables(float(eps))
+    rows_hit, columns_hit = np.zeros((4, rows), np.uint8), np.zeros((4, width), np.uint8)
+    counts, sums = np.zeros(7, np.int64), np.zeros(8, np.int64)
+    out = [_writable(deviation, np.float64), _writable(tilt, np.float64)]
+    done = _native.texel_codes(
+        _c(raw, np.uint16).reshape(-1), rows, width, stride, table, clip if with_clipping else np.zeros(0, np.uint8),
+        _bytes(mask).reshape(-1) if mask is not None else np.zeros(0, np.uint8), float(tol),
+        float(limits[0]) if limits is not None else -1.0, -float(limits[1]) if limits is not None else 0.0,
+        float(limits[2]) if limits is not None else 0.0,
+        part_scale(exponent), PART, out[0][0].reshape(-1), out[1][0].reshape(-1), rows_hit, columns_hit, counts, sums,
+    )  # fmt: skip
+    if not done or int(counts[6]) != deviation.size:
+        return kernels.TWINS["tangentbake.validate.normalmap.texel_codes"].numpy(
+            raw, y0, mask, eps, tol, limits, with_clipping, exponent, deviation, tilt
+        )
+    for _, finish in out:
+        finish()
+    sums = tuple(int(v) for v in sums)
+    space = None
+    if limits is not None:
+        space = (
+            int(counts[3]),
+            int(counts[4]),
+            int(counts[5]),
+            _box(y0, rows_hit[3], columns_hit[3]),
+            [sums[2:4], sums[4:6], sums[6:]],
+        )
+    boxes = [_box(y0, rows_hit[k], columns_hit[k]) for k in range(3)]
+    clipped = (int(counts[2]), boxes[2]) if with_clipping else (0, None)
+    return (int(counts[0]), boxes[0], int(counts[1]), boxes[1], *clipped, space, sums[:2])

@@ -595,12 +595,11 @@ class _SpaceStats:
         part a band's thread computes). ``z`` (n_z / length) and ``sums`` (the three part sums,
         unit_sums') when the caller has them already: the same values."""
         z = n[..., 2] / length if z is None else z
-        into = (z < -depth) & plausible
-        return (
-            int(np.count_nonzero(plausible)),
-            int(np.count_nonzero(into)),
-            int(np.count_nonzero((z < FACING_AWAY_Z) & plausible)),
-            BBox.partial(y0, into),
+        return _space_partial(
+            y0,
+            z,
+            plausible,
+            depth,
             sums if sums is not None else [self.sums[k].partial((n[..., k] / length)[plausible]) for k in range(3)],
         )
 
@@ -629,6 +628,18 @@ class _SpaceStats:
         }
 
 
+def _space_partial(y0, z, plausible, depth, sums, away=FACING_AWAY_Z):
+    """_SpaceStats.partial's tuple from a band's n_z / |n| (``z``), plausible texels and part sums."""
+    into = (z < -depth) & plausible
+    return (
+        int(np.count_nonzero(plausible)),
+        int(np.count_nonzero(into)),
+        int(np.count_nonzero((z < away) & plausible)),
+        BBox.partial(y0, into),
+        sums,
+    )
+
+
 def _space_pass(m: _Map, everything: bool) -> _SpaceStats:
     """The space statistics over every masked texel (when fewer than 64 are plausible)."""
     space = _SpaceStats(m)
@@ -647,59 +658,79 @@ def _texels_by_band(m: _Map, texels: int, with_space: bool, with_clipping: bool)
     """Step 3's statistics, band by band over mip 0 (any data): each band's counts, boxes,
     integer part sums and gathered values on the bands' threads (numpy releases the GIL in its
     kernels), merged on the calling thread in band order, so the thread count changes no bit."""
+    acc, space, band, combine = _texel_pass(m, texels, with_space, with_clipping)
+    reduce_bands(band, combine, m.h, m.w)
+    return acc, space
+
+
+def _texel_pass(m: _Map, texels: int, with_space: bool, with_clipping: bool):
+    """_texels_by_band's (acc, space, band(y0, y1), combine(band's result)): combine takes the
+    bands' results in band order. Without a mask the bands may be cut anywhere (early_checks
+    runs them beside the green check's first pass, on its bands)."""
     t = m.t
     acc = _TexelStats(m, texels)
     space = _SpaceStats(m) if with_space else None
     eps = 0.5 / (2**m.image.effective_bits - 1)
     # Gathered values are written by the bands' threads at their place in band order (the
     # masked texels of the bands above come first): the same array as adding them in turn.
+    gathered = isinstance(acc.deviation, Gathered) and isinstance(acc.tilt, Gathered)
     offsets, offset = {}, 0
-    if isinstance(acc.deviation, Gathered):
+    if gathered and m.mask is not None:
         for y0, y1 in bands(m.h, m.w):
             offsets[y0] = offset
-            offset += (y1 - y0) * m.w if m.mask is None else int(np.count_nonzero(m.mask[y0:y1]))
+            offset += int(np.count_nonzero(m.mask[y0:y1]))
+
+    def place(y0):
+        """Where the band from y0 writes its gathered values, or None (added in turn instead)."""
+        if not gathered:
+            return None
+        return y0 * m.w if m.mask is None else offsets.get(y0)
 
     def gather(target, y0, values):
-        if y0 in offsets:
-            target.values[offsets[y0] : offsets[y0] + values.size] = values
+        start = place(y0)
+        if start is not None:
+            target.values[start : start + values.size] = values
             return values.size
         return values
 
+    codes = _codes16(m)
+    limits = None if space is None else (PLAUSIBLE_LENGTH, t.object_space_depth, FACING_AWAY_Z)
+
     def band(y0, y1):
-        data = m.data(y0, y1)
-        n = m.normals(y0, y1, data)
-        mask = m.rows(m.mask, y0, y1)
-        # x^2 + y^2 once, for the length (arrays.dot's order: x x + y y, then + z z) and the tilt
-        # (x^2 is x x): the same bits as _lengths and the tilt's own expression
-        xy = n[..., 0] * n[..., 0]
-        xy += n[..., 1] * n[..., 1]
-        length = np.sqrt(xy + n[..., 2] * n[..., 2])
-        deviation = np.abs(length - 1.0)
-        unit_ok = deviation <= m.tol
-        nz = n[..., 2]
-        nonpositive = (nz <= 0.0) & mask
-        safe = np.where(length > 0, length, 1.0)
-        plausible = None if space is None else mask & (deviation <= PLAUSIBLE_LENGTH)
-        # z_sum's and the space sums' part sums in one pass (every ExactSum here has exponent 1)
-        sums = unit_sums(n, safe, mask, plausible, acc.z_sum.exponent)
+        mask = None if m.mask is None else m.mask[y0:y1]
+        start = place(y0) if codes else None
+        if start is not None:  # 16-bit codes, decoded as standard: the whole band in one pass (texel_codes)
+            if m.wait is not None:
+                m.wait(y1)
+            size = (y1 - y0) * m.w if mask is None else int(np.count_nonzero(mask))
+            deviation = acc.deviation.values[start : start + size]
+            tilt = acc.tilt.values[start : start + size]
+            stats = texel_codes(
+                m.image.raw[0][y0:y1], y0, mask, eps, m.tol, limits, with_clipping, acc.z_sum.exponent, deviation, tilt
+            )
+            deviation, tilt = size, size
+        else:
+            data = m.data(y0, y1)
+            n = m.normals(y0, y1, data)
+            stats, deviation, tilt = _band_stats(
+                y0, data, n, m.rows(mask, 0, y1 - y0), eps, m.tol, limits, with_clipping, acc.z_sum.exponent
+            )
+            deviation, tilt = gather(acc.deviation, y0, deviation), gather(acc.tilt, y0, tilt)
+        unit, not_unit_box, nonpositive, nonpositive_box, clipped, clipped_box, space_found, z_sum = stats
         found = {
             "y1": y1,
-            "unit": int(np.count_nonzero(unit_ok & mask)),
-            "not_unit_box": BBox.partial(y0, mask & ~unit_ok),
-            "deviation": gather(acc.deviation, y0, deviation[mask]),
-            "nonpositive": int(np.count_nonzero(nonpositive)),
-            "nonpositive_box": BBox.partial(y0, nonpositive),
-            "z_sum": sums[:2],
-            "space": None
-            if space is None
-            else space.partial(y0, n, safe, plausible, t.object_space_depth, nz / safe, [sums[2:4], sums[4:6], sums[6:]]),
-            "tilt": gather(acc.tilt, y0, (np.sqrt(xy, out=xy) / safe)[mask]),
+            "unit": unit,
+            "not_unit_box": not_unit_box,
+            "deviation": deviation,
+            "nonpositive": nonpositive,
+            "nonpositive_box": nonpositive_box,
+            "z_sum": z_sum,
+            "space": space_found,
+            "tilt": tilt,
         }
         if with_clipping:
-            clipped = _clipped(data, eps)
-            clipped &= mask
-            found["clipped"] = int(np.count_nonzero(clipped))
-            found["clipped_box"] = BBox.partial(y0, clipped)
+            found["clipped"] = clipped
+            found["clipped_box"] = clipped_box
         return found
 
     def combine(found):
@@ -720,8 +751,68 @@ def _texels_by_band(m: _Map, texels: int, with_space: bool, with_clipping: bool)
             acc.clipped_box.merge(found["clipped_box"])
         m.progress("texels", found["y1"] / m.h)
 
-    reduce_bands(band, combine, m.h, m.w)
-    return acc, space
+    return acc, space, band, combine
+
+
+def _band_stats(y0, data, n, mask, eps, tol, limits, with_clipping, exponent):
+    """Step 3 of one band from its stored values ``data`` and normals ``n``: ((unit, not_unit_box,
+    nonpositive, nonpositive_box, clipped, clipped_box, space partial or None, z_sum's parts),
+    deviation of the masked texels, their tilt's sine). ``limits``: (PLAUSIBLE_LENGTH, the object
+    space depth, FACING_AWAY_Z), or None: no space statistics; without ``with_clipping`` clipped
+    is 0 and its box None."""
+    # x^2 + y^2 once, for the length (arrays.dot's order: x x + y y, then + z z) and the tilt
+    # (x^2 is x x): the same bits as _lengths and the tilt's own expression
+    xy = n[..., 0] * n[..., 0]
+    xy += n[..., 1] * n[..., 1]
+    length = np.sqrt(xy + n[..., 2] * n[..., 2])
+    deviation = np.abs(length - 1.0)
+    unit_ok = deviation <= tol
+    nz = n[..., 2]
+    nonpositive = (nz <= 0.0) & mask
+    safe = np.where(length > 0, length, 1.0)
+    plausible = None if limits is None else mask & (deviation <= limits[0])
+    # z_sum's and the space sums' part sums in one pass (every ExactSum here has exponent 1)
+    sums = unit_sums(n, safe, mask, plausible, exponent)
+    space = None
+    if limits is not None:
+        space = _space_partial(y0, nz / safe, plausible, limits[1], [sums[2:4], sums[4:6], sums[6:]], limits[2])
+    clipped, clipped_box = 0, None
+    if with_clipping:
+        where = _clipped(data, eps)
+        where &= mask
+        clipped, clipped_box = int(np.count_nonzero(where)), BBox.partial(y0, where)
+    stats = (
+        int(np.count_nonzero(unit_ok & mask)),
+        BBox.partial(y0, mask & ~unit_ok),
+        int(np.count_nonzero(nonpositive)),
+        BBox.partial(y0, nonpositive),
+        clipped,
+        clipped_box,
+        space,
+        sums[:2],
+    )
+    return stats, deviation[mask], (np.sqrt(xy, out=xy) / safe)[mask]
+
+
+def _codes16(m: _Map) -> bool:
+    """Whether step 3 of the map can go by its 16-bit codes (texel_codes): uint16 data as stored,
+    three channels or more, every texel finite, decoded as standard."""
+    image = m.image
+    if image.kind != "uint16" or image.widened is not None or image.raw[0].shape[-1] < 3:
+        return False
+    return m.decoding == "standard" and not m.signed and not m.two_channel and not m.any_nonfinite
+
+
+@kernels.twin(native.texel_codes)
+def texel_codes(raw, y0, mask, eps, tol, limits, with_clipping, exponent, deviation, tilt):
+    """Step 3 of a band of 16-bit codes raw (rows, width, >= 3) decoded as standard (to_unit,
+    then decode): _band_stats' statistics of the texels of ``mask`` (None: every texel), their
+    deviations and tilts written into ``deviation`` and ``tilt`` (room for exactly those)."""
+    data = to_unit(raw, "uint16", None)
+    n = decode(data, signed=False, two_channel=False)
+    mask = np.ones(raw.shape[:2], dtype=bool) if mask is None else mask
+    stats, deviation[...], tilt[...] = _band_stats(y0, data, n, mask, eps, tol, limits, with_clipping, exponent)
+    return stats
 
 
 def _texel_values(m: _Map, y0: int, y1: int):
@@ -966,6 +1057,39 @@ def _order_statistics(acc, k: int) -> tuple[float, float]:
     return acc.deviation.percentile(95), acc.tilt.kth(k)
 
 
+class _Selection:
+    """_order_statistics(acc, k) on a thread of its own, begun as soon as the values were gathered
+    (early_checks): the same selections on the same values, so the same two numbers."""
+
+    def __init__(self, acc, k: int):
+        import threading
+
+        self.k, self.found = k, None
+        self.thread = None
+        if isinstance(acc.deviation, Gathered) and isinstance(acc.tilt, Gathered):
+            self.thread = threading.Thread(target=self._select, args=(acc,), daemon=True)
+            try:
+                self.thread.start()
+            except RuntimeError:  # "can't start new thread": _check_texels selects them itself
+                self.thread = None
+
+    def _select(self, acc) -> None:
+        try:
+            self.found = _order_statistics(acc, self.k)
+        except MemoryError:  # _check_texels selects them itself (in place: the same values)
+            self.found = None
+
+    def join(self) -> None:
+        if self.thread is not None:
+            self.thread.join()
+            self.thread = None
+
+    def result(self, k: int):
+        """The two numbers for ``k``, or None when they were not selected."""
+        self.join()
+        return self.found if k == self.k else None
+
+
 def _check_texels(m: _Map) -> bool:
     """Step 3: unit length, z <= 0, tangent or object space, clipping, the tilt percentile, in one
     pass over mip 0; returns whether the map is object-space."""
@@ -974,10 +1098,11 @@ def _check_texels(m: _Map) -> bool:
     with_space = not m.two_channel and m.decoding in ("standard", "gamma_decoded", "gamma_encoded")
     with_clipping = not image.is_float and not m.signed
     early = m.early.take_texels(m, with_space, with_clipping) if m.early is not None else None
+    selection = None
     if m.keys is not None:
         acc, space = _texels_by_code(m, m.keys, texels, with_space, with_clipping)
     elif early is not None:
-        acc, space = early
+        acc, space, selection = early
         if space is not None and space.count < 64:
             space = _space_pass(m, everything=True)
     else:
@@ -986,7 +1111,8 @@ def _check_texels(m: _Map) -> bool:
             space = _space_pass(m, everything=True)
 
     k = int(0.99 * (texels - 1))
-    p95_deviation, tilt_k = _order_statistics(acc, k)
+    found = selection.result(k) if selection is not None else None
+    p95_deviation, tilt_k = found if found is not None else _order_statistics(acc, k)
     unit_fraction = float(acc.unit) / texels
     stats["unit"] = {
         "tolerance": m.tol,
@@ -1150,21 +1276,27 @@ class _Arriving:
 class _Early:
     """What early_checks computed while the map was decoded, on the decisions it assumed
     (standard decoding, every texel checked, no mesh): the code histogram of every texel (8-bit
-    data), step 3's statistics texel by texel (16-bit data) and the green check's first pass over
-    level 0. Each step takes its part only when the run decided the same (the same values, so
+    data), step 3's statistics texel by texel and its two selections (16-bit data) and the green
+    check's first pass over level 0. Each step takes its part only when the run decided the same (the same values, so
     the same report), and drops it either way."""
 
     def __init__(self, histogram, green, texels=None):
         self.histogram, self.green, self.texels = histogram, green, texels
 
     def take_texels(self, m: _Map, with_space: bool, with_clipping: bool):
+        """(acc, space, the order statistics' selection begun early or None), or None."""
         found, self.texels = self.texels, None
+        if found is None:
+            return None
+        selection = found[2] if len(found) > 2 else None
+        if selection is not None:
+            selection.join()  # its values are the early ones: never left running beside other work
         image = m.image
-        if found is None or found[0] != (with_space, with_clipping) or m.mask is not None or m.decoding != "standard":
+        if found[0] != (with_space, with_clipping) or m.mask is not None or m.decoding != "standard":
             return None
         if m.signed or m.any_nonfinite or image.widened is not None:
             return None
-        return found[1]
+        return (*found[1], selection)
 
     def take_histogram(self, m: _Map, limit: int):
         found, self.histogram = self.histogram, None
@@ -1182,11 +1314,12 @@ class _Early:
 
 
 def early_checks(options: ValidateOptions = ValidateOptions()):
-    """The ``consume`` of images.read_stored for check_normal_map(options): while level 0 of an
-    8-bit map is decoded, the histogram of its codes and the green check's first pass over it
-    run on the bands' threads as its rows land (a streamed level holds none of its blocks, so
-    16-bit maps too when their level 0 streams); check_normal_map takes them from the image's
-    ``early`` when its own decisions match the assumed ones, else computes them as without."""
+    """The ``consume`` of images.read_stored for check_normal_map(options): while level 0 of a
+    map is decoded, the green check's first pass over it runs on the bands' threads as its rows
+    land, and with it, band by band, the histogram of the codes (8-bit data) or step 3 (16-bit
+    data, whose two selections then begin on a thread of their own); check_normal_map takes them
+    from the image's ``early`` when its own decisions match the assumed ones, else computes them
+    as without."""
 
     def consume(image: MapImage, wait):
         try:
@@ -1200,21 +1333,33 @@ def early_checks(options: ValidateOptions = ValidateOptions()):
 def _early(image: MapImage, options: ValidateOptions, wait):
     import threading
 
-    from .green import _level_plan
-
     m = _Map(image, options, False, None, None, None)
     m.two_channel = image.two_channel
-    whole, keep_next = _level_plan((m.h, m.w), m.t)
     if image.kind not in ("uint8", "uint16"):
         return None
     texels = None
-    if image.kind == "uint16":  # step 3 texel by texel as the rows land (a widened map drops it)
+    if image.kind == "uint16":  # step 3 on the green pass's bands as the rows land (a widened map drops it)
         m.wait = wait
         with_space = not m.two_channel
-        texels = ((with_space, True), _texels_by_band(m, m.h * m.w, with_space, True))
+        acc, space, texel_band, combine = _texel_pass(m, m.h * m.w, with_space, True)
+        waiting, lock = {"next": 0}, threading.Lock()
+
+        def per_band(y0, y1):  # on the green pass's bands (any cut: no mask here)
+            found = texel_band(y0, y1)
+            with lock:  # combined in band order as soon as the bands above are
+                waiting[y0] = (y1, found)
+                while waiting["next"] in waiting:
+                    y1, found = waiting.pop(waiting["next"])
+                    combine(found)
+                    waiting["next"] = y1
+
+        green = level0_pass(_Arriving(_GreenSource(m), wait), m.t, per_band)
         m.wait = None
-        if whole or keep_next:  # its blocks held whole would add to step 3's gathered values
-            return _Early(None, None, texels)
+        if waiting["next"] != m.h:  # not every row was seen (cannot happen): step 3 without it
+            return _Early(None, green, None)
+        # step 3's two selections begin at once, on a thread beside the steps before it
+        texels = ((with_space, True), (acc, space), _Selection(acc, int(0.99 * (m.h * m.w - 1))))
+        return _Early(None, green, texels)
     histogram = per_band = None
     if image.kind == "uint8":
         keys, limit, lock = _Codes(m), CODE_KEYS if not m.two_channel else 1 << 16, threading.Lock()
