@@ -1026,3 +1026,27 @@ def test_a_half_edge_s_opposite_is_found_as_a_search_finds_it():
         found.update(want.tolist())
     assert found == {True, False}
     assert len(_has_opposite(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), 1)) == 0
+
+
+def test_the_quality_report_does_not_depend_on_its_blocks(monkeypatch):
+    """atlas_quality computes the triangles' areas a block at a time: blocks of 7 triangles, of one
+    and of all of them give the same utilization and stretch, which are those of the definition."""
+    import importlib
+
+    unwrap_module = importlib.import_module("tangentbake.ingest.unwrap")
+    rng = np.random.default_rng(8)
+    points, uvs = rng.random((500, 3)), rng.random((500, 2))
+    faces = rng.integers(0, 500, size=(1000, 3))
+    answers = []
+    for block in (7, 1, 10**6):
+        monkeypatch.setattr(unwrap_module, "_QUALITY_BLOCK", block)
+        answers.append(unwrap_module.atlas_quality(points, uvs, faces))
+    assert answers[0] == answers[1] == answers[2]
+    p, t = points[faces], uvs[faces]
+    world = 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
+    e1, e2 = t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]
+    texture = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+    keep = (world > 0) & (texture > 0)
+    ws, ts = world[keep] / world[keep].sum(), texture[keep] / texture[keep].sum()
+    assert answers[0]["utilization"] == pytest.approx(round(float(texture.sum()), 4), abs=1e-4)
+    assert answers[0]["stretch"] == pytest.approx(float(np.exp(np.sum(ws * np.abs(np.log(ts / ws))))), abs=2e-4)
