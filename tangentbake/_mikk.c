@@ -28,6 +28,10 @@
  *   corner slot, in triangle order, the three slot sums added in slot order), made unit,
  *   orthogonalized once against the normal of its last corner, and made unit again
  *   (mikktspace._group_frames), with the flag of a sum that vanished.
+ * mikk_fan_vertex_frames: the usual mesh's roots and frames at once (no group numbers over the
+ *   mesh: a set is known by its root), the frames finished four at a time with AVX2 across the
+ *   fans of a block, each vertex taking its set's frame; where a vertex would need a split, a
+ *   triangle has no orientation or a sum vanished, it says so and the passes above run.
  *
  * The arithmetic is the numpy version's, term by term, and the module is compiled without
  * floating-point contraction; the angles are det_acos (_native.h), fpmath.acos's twin. FLT_MIN,
@@ -803,6 +807,42 @@ done:
     return result;
 }
 
+#ifdef MIKK_WIDE
+/* finish_group on the frames (frame + 4 q, the sum in its first three) of four roots q = qs[0 .. 4),
+ * each with the normal of the vertex of last[q]: finish_group's operations lane by lane (the same
+ * bits); whether a sum vanished in any lane. */
+__attribute__((target("avx2"))) static int wide_finish(double *frame, const int64_t *qs, const double *N, const int64_t *F,
+                                                     const int64_t *last, double flt_min, double vanished)
+{
+    __m256d s[3], nv[3], one = _mm256_set1_pd(1.0), tiny = _mm256_set1_pd(flt_min);
+    const double *nq[4];
+    double *fq[4];
+    for (int lane = 0; lane < 4; lane++) {
+        fq[lane] = frame + 4 * qs[lane];
+        nq[lane] = N + 3 * F[last[qs[lane]]];
+    }
+    for (int a = 0; a < 3; a++) {
+        s[a] = _mm256_set_pd(fq[3][a], fq[2][a], fq[1][a], fq[0][a]);
+        nv[a] = _mm256_set_pd(nq[3][a], nq[2][a], nq[1][a], nq[0][a]);
+    }
+    /* unit_if_nonzero */
+    __m256d length = _mm256_sqrt_pd(_mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(s[0], s[0]), _mm256_mul_pd(s[1], s[1])), _mm256_mul_pd(s[2], s[2])));
+    __m256d by = _mm256_blendv_pd(one, length, _mm256_cmp_pd(length, tiny, _CMP_GT_OQ));
+    for (int a = 0; a < 3; a++) s[a] = _mm256_div_pd(s[a], by);
+    __m256d along = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(nv[0], s[0]), _mm256_mul_pd(nv[1], s[1])), _mm256_mul_pd(nv[2], s[2]));
+    for (int a = 0; a < 3; a++) s[a] = _mm256_sub_pd(s[a], _mm256_mul_pd(nv[a], along));
+    length = _mm256_sqrt_pd(_mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(s[0], s[0]), _mm256_mul_pd(s[1], s[1])), _mm256_mul_pd(s[2], s[2])));
+    int kept = _mm256_movemask_pd(_mm256_cmp_pd(length, _mm256_set1_pd(vanished), _CMP_GT_OQ));
+    /* unit_if_nonzero again: its length is the one just taken (the same operations on the same values) */
+    by = _mm256_blendv_pd(one, length, _mm256_cmp_pd(length, tiny, _CMP_GT_OQ));
+    double out[3][4];
+    for (int a = 0; a < 3; a++) _mm256_storeu_pd(out[a], _mm256_div_pd(s[a], by));
+    for (int lane = 0; lane < 4; lane++)
+        for (int a = 0; a < 3; a++) fq[lane][a] = out[a][lane];
+    return kept != 0xF;
+}
+#endif
+
 /*
  * mikk_fan_vertex_frames(positions, normals, faces, welded, tangent_dir, orient, start, order, v_lo,
  *                        v_hi, largest, tangents, vertex_root, flt_min, vanished, wide, atan_table)
@@ -816,7 +856,9 @@ done:
  * corner-sized array is written. vertex_root (n,) i32, prefilled with -1, gets the root corner of
  * each vertex met. simple is 0 (and the pass stops) where the numpy version (mikktspace.
  * fan_vertex_frames) answers None: a triangle without orientation, a vertex with corners in two
- * sets, a set whose sum vanished. Arguments as mikk_fan_frames has them.
+ * sets, a set whose sum vanished. The frames of a block's sets are finished after its fans' sums,
+ * four at a time where the CPU has AVX2 (wide_finish, the same bits). Arguments as mikk_fan_frames
+ * has them.
  */
 PyObject *mikk_fan_vertex_frames(PyObject *self, PyObject *args)
 {
@@ -854,8 +896,9 @@ PyObject *mikk_fan_vertex_frames(PyObject *self, PyObject *args)
     }
     if (!fan_range_fits(name, n_keys, v_lo, v_hi, largest, corners)) goto done;
     size_t d = (size_t)(largest > 0 ? largest : 1), block = d > WEIGHT_BLOCK ? d : WEIGHT_BLOCK;
-    sums = PyMem_RawMalloc(13 * d * sizeof(double)); /* 9 slot sums and then the frame per root */
-    scratch = PyMem_RawMalloc(6 * d * sizeof(int64_t));
+    /* per block corner q: the 9 slot sums and then the frame of the set whose root is q */
+    sums = PyMem_RawMalloc(13 * block * sizeof(double));
+    scratch = PyMem_RawMalloc((4 * d + 3 * block) * sizeof(int64_t));
     edges = PyMem_RawMalloc(2 * d * sizeof(FanEdge));
     block_weight = PyMem_RawMalloc(3 * block * sizeof(double));
     if (sums == NULL || scratch == NULL || edges == NULL || block_weight == NULL) {
@@ -871,10 +914,11 @@ PyObject *mikk_fan_vertex_frames(PyObject *self, PyObject *args)
     const int64_t *F = view[FACES].buf, *welded = view[WELDED].buf, *start = view[START].buf;
     const int32_t *order = view[ORDER].buf;
     const int8_t *orient = view[ORIENT].buf;
-    double *tangents = view[TANGENTS].buf, *frame = sums + 9 * d;
+    double *tangents = view[TANGENTS].buf, *frame = sums + 9 * block;
     int32_t *vertex_root = view[VERTEX_ROOT].buf;
-    int64_t *parent = scratch, *out = scratch + d, *in = scratch + 2 * d, *partner = scratch + 3 * d, *last = scratch + 4 * d;
-    int64_t *root = scratch + 5 * d;
+    int64_t *parent = scratch, *out = scratch + d, *in = scratch + 2 * d, *partner = scratch + 3 * d;
+    /* per block corner: its set's root (a block corner), the last corner of the set it roots, and the block's roots */
+    int64_t *root = scratch + 4 * d, *last = root + block, *roots = last + block;
     int bad = 0, simple = 1;
     Py_ssize_t met = 0;
 
@@ -894,6 +938,9 @@ PyObject *mikk_fan_vertex_frames(PyObject *self, PyObject *args)
             bad = 2;
             break;
         }
+        const int32_t *fans = order + b_begin; /* the block's corners, fan after fan */
+        const double *term = block_weight; /* x, y, z of block corner q at q, block + q, 2 block + q */
+        int64_t root_count = 0;
         for (Py_ssize_t v = b; v < b_end; v++) {
             int64_t begin, size;
             const int32_t *fan = fan_corners(start, order, v, largest, corners, &begin, &size);
@@ -901,7 +948,7 @@ PyObject *mikk_fan_vertex_frames(PyObject *self, PyObject *args)
                 bad = 1;
                 break;
             }
-            const double *term = block_weight + (begin - b_begin); /* x, y, z at 0, block, 2 block */
+            int64_t at = begin - b_begin; /* the fan's first block corner */
             for (int64_t j = 0; j < size; j++) {
                 int64_t c = fan[j], vertex[3]; /* c and its vertices were checked by listed_terms */
                 if (!orient[c / 3]) {
@@ -922,37 +969,47 @@ PyObject *mikk_fan_vertex_frames(PyObject *self, PyObject *args)
             }
             /* a set's root is its smallest corner, its first in the fan: the sums as mikk_fan_frames adds them */
             for (int64_t j = 0; j < size; j++) {
-                int64_t c = fan[j], r = fan_find(parent, j), k = c % 3;
-                root[j] = r;
-                if (r == j) memset(sums + 9 * j, 0, 9 * sizeof(double));
+                int64_t c = fan[j], r = at + fan_find(parent, j), k = c % 3, q = at + j;
+                root[q] = r;
+                if (r == q) {
+                    memset(sums + 9 * q, 0, 9 * sizeof(double));
+                    roots[root_count++] = q;
+                }
                 last[r] = c;
                 double *sum = sums + 9 * r + 3 * k;
-                sum[0] += term[j];
-                sum[1] += term[block + j];
-                sum[2] += term[2 * block + j];
+                sum[0] += term[q];
+                sum[1] += term[block + q];
+                sum[2] += term[2 * block + q];
             }
-            for (int64_t j = 0; j < size && simple; j++) {
-                if (root[j] != j) continue;
-                const double *p = sums + 9 * j;
-                double *s = frame + 4 * j;
-                for (int a = 0; a < 3; a++) s[a] = ((0.0 + p[a]) + p[3 + a]) + p[6 + a];
-                if (finish_group(s, N + 3 * F[last[j]], flt_min, vanished)) simple = 0;
-                s[3] = (double)orient[fan[j] / 3];
+        }
+        if (bad || !simple) break;
+        /* every root's frame: finish_group, four roots at a time where the CPU has AVX2 (the same bits) */
+        int64_t i = 0;
+        for (int64_t t = 0; t < root_count; t++) {
+            const double *p = sums + 9 * roots[t];
+            double *f = frame + 4 * roots[t];
+            for (int a = 0; a < 3; a++) f[a] = ((0.0 + p[a]) + p[3 + a]) + p[6 + a];
+            f[3] = (double)orient[fans[roots[t]] / 3];
+        }
+#ifdef MIKK_WIDE
+        if (wide)
+            for (; i + 4 <= root_count; i += 4)
+                if (wide_finish(frame, roots + i, N, F, last, flt_min, vanished)) simple = 0;
+#endif
+        for (; i < root_count; i++)
+            if (finish_group(frame + 4 * roots[i], N + 3 * F[last[roots[i]]], flt_min, vanished)) simple = 0;
+        if (!simple) break;
+        for (int64_t q = 0; q < b_count; q++) {
+            int64_t u = F[fans[q]];
+            int32_t r = fans[root[q]];
+            if (vertex_root[u] < 0) {
+                vertex_root[u] = r;
+                memcpy(tangents + 4 * u, frame + 4 * root[q], 4 * sizeof(double));
+                met++;
+            } else if (vertex_root[u] != r) {
+                simple = 0;
+                break;
             }
-            if (!simple) break;
-            for (int64_t j = 0; j < size; j++) {
-                int64_t u = F[fan[j]];
-                int32_t r = fan[root[j]];
-                if (vertex_root[u] < 0) {
-                    vertex_root[u] = r;
-                    memcpy(tangents + 4 * u, frame + 4 * root[j], 4 * sizeof(double));
-                    met++;
-                } else if (vertex_root[u] != r) {
-                    simple = 0;
-                    break;
-                }
-            }
-            if (!simple) break;
         }
         b = b_end;
     }
