@@ -28,8 +28,8 @@
  *   _objparse.c  ingest/obj_plain.py: the numbers of a plain OBJ file's v, vt, vn and f lines
  *                (twin obj_plain.scan_indexed)
  *   _unwrap.c    ingest/unwrap.py: the partition's axis orders, median splits and near-planar
- *                tests, and the merge's union tests (twins unwrap._axis_orders, _split_parts,
- *                _union_planarity)
+ *                tests, the merge's union tests and the projected pieces' components (twins
+ *                unwrap._axis_orders, _split_parts, _union_planarity, _edge_components)
  */
 #ifndef TANGENTBAKE_NATIVE_H
 #define TANGENTBAKE_NATIVE_H
@@ -58,6 +58,8 @@ PyObject *unwrap_partition(PyObject *self, PyObject *args);
 PyObject *unwrap_orders(PyObject *self, PyObject *args);
 /* ... and the test of the unions of near-planar pieces (unwrap.py's _union_planarity, compiled). */
 PyObject *unwrap_unions(PyObject *self, PyObject *args);
+/* ... and the edge-connected components of projected pieces (unwrap.py's _edge_components, compiled). */
+PyObject *unwrap_components(PyObject *self, PyObject *args);
 
 /* Shared by _raycast.c and _bakemap.c: a bake-map BVH as the traversal reads it (raycast.py's
  * Bvh arrays, checked against the tree's shape by raycast_tree), and one ray's traversal. */

@@ -394,3 +394,65 @@ done:
     release_views(view, VIEWS);
     return result;
 }
+
+/* The root of t's set, halving the path on the way (every parent is a smaller or equal triangle). */
+static inline int64_t find_root(int64_t *parent, int64_t t)
+{
+    while (parent[t] != t) {
+        parent[t] = parent[parent[t]];
+        t = parent[t];
+    }
+    return t;
+}
+
+/* unwrap_components(rows (p,) int64, cols (p,) int64, f, component (f,) int64 out) -> components:
+ * unwrap.py's _edge_components after its pairs: triangles joined by the pairs, each set's root its
+ * smallest triangle (a union links the larger root to the smaller), the sets numbered by that
+ * first triangle, which is the one answer whatever the order of the unions. */
+PyObject *unwrap_components(PyObject *self, PyObject *args)
+{
+    enum { ROWS, COLS, COMPONENT, VIEWS };
+    Py_buffer view[VIEWS];
+    Py_ssize_t f;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*y*nw*", &view[ROWS], &view[COLS], &f, &view[COMPONENT])) return NULL;
+    PyObject *result = NULL;
+    const char *caller = "_native.unwrap_components";
+    Py_ssize_t p = view[ROWS].len / (Py_ssize_t)sizeof(int64_t);
+    if (f < 0 || !check_length_of(caller, &view[ROWS], p, sizeof(int64_t), "rows") ||
+        !check_length_of(caller, &view[COLS], p, sizeof(int64_t), "cols") ||
+        !check_length_of(caller, &view[COMPONENT], f, sizeof(int64_t), "component")) {
+        if (f < 0) PyErr_Format(PyExc_ValueError, "%s: %zd triangles", caller, f);
+        goto done;
+    }
+    const int64_t *rows = view[ROWS].buf, *cols = view[COLS].buf;
+    for (Py_ssize_t i = 0; i < p; i++) {
+        if (rows[i] < 0 || rows[i] >= f || cols[i] < 0 || cols[i] >= f) {
+            PyErr_Format(PyExc_ValueError, "%s: a pair's triangle out of range", caller);
+            goto done;
+        }
+    }
+    int64_t *component = view[COMPONENT].buf, count = 0;
+    int64_t *parent = malloc((size_t)(f + 1) * sizeof(int64_t));
+    if (parent == NULL) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t t = 0; t < f; t++) parent[t] = t;
+    for (Py_ssize_t i = 0; i < p; i++) {
+        int64_t x = find_root(parent, rows[i]), y = find_root(parent, cols[i]);
+        if (x < y) parent[y] = x;
+        else if (y < x) parent[x] = y;
+    }
+    /* Every parent is a smaller triangle or the triangle itself (a root), so in ascending order a
+     * root is met before the rest of its set: roots numbered as met, every other triangle taking
+     * its parent's number, given already. */
+    for (Py_ssize_t t = 0; t < f; t++) component[t] = parent[t] == t ? count++ : component[parent[t]];
+    Py_END_ALLOW_THREADS
+    free(parent);
+    result = Py_BuildValue("L", (long long)count);
+done:
+    release_views(view, VIEWS);
+    return result;
+}

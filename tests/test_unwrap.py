@@ -722,13 +722,16 @@ def _components_by_search(faces):
     return np.array(label)
 
 
+@pytest.mark.parametrize("native", ["1", "0"])  # union-find compiled (tangentbake/_unwrap.c) and the numpy hooking
 @pytest.mark.parametrize("vertices", [12, 60, 400])
-def test_edge_components_are_those_of_a_search(vertices):
-    """The whole-array hooking (no scipy) gives the components a breadth-first search gives,
-    numbered by first triangle, on random triangle soups from nearly all joined to nearly all
-    apart, and on the bunny in shuffled triangle order (one long component)."""
+def test_edge_components_are_those_of_a_search(vertices, native, monkeypatch):
+    """The whole-array hooking (no scipy) and its compiled twin give the components a
+    breadth-first search gives, numbered by first triangle, on random triangle soups from nearly
+    all joined to nearly all apart, and on the bunny in shuffled triangle order (one long
+    component)."""
     from tangentbake.ingest.unwrap import _edge_components
 
+    monkeypatch.setenv("TANGENTBAKE_NATIVE", native)
     rng = np.random.default_rng(vertices)
     counts = set()
     for _ in range(20):

@@ -602,6 +602,18 @@ def project_charts(points: np.ndarray, keys: np.ndarray, faces: np.ndarray, n: i
     return np.concatenate(maps), np.concatenate(all_faces), np.concatenate(all_uvs)
 
 
+def _edge_components_compiled(faces: np.ndarray) -> np.ndarray:
+    """_edge_components compiled (tangentbake/_unwrap.c: union-find over the same pairs, each set's
+    root its smallest triangle), the same numbers."""
+    rows, cols = _triangle_pairs(faces)
+    component = np.zeros(len(faces), dtype=np.int64)
+    native().unwrap_components(
+        np.ascontiguousarray(rows, dtype=np.int64), np.ascontiguousarray(cols, dtype=np.int64), len(faces), component
+    )
+    return component
+
+
+@twin(_edge_components_compiled)
 def _edge_components(faces: np.ndarray) -> np.ndarray:
     """(f,) component of each triangle, triangles joined by a shared edge (both corners the same
     vertices), numbered by their first triangle.
