@@ -28,8 +28,9 @@
  *   _objparse.c  ingest/obj_plain.py: the numbers of a plain OBJ file's v, vt, vn and f lines
  *                (twin obj_plain.scan_indexed)
  *   _unwrap.c    ingest/unwrap.py: the partition's axis orders, median splits and near-planar
- *                tests, the merge's union tests and the projected pieces' components (twins
- *                unwrap._axis_orders, _split_parts, _union_planarity, _edge_components)
+ *                tests, the merge's union tests, the projected pieces' components and each
+ *                piece's vertex numbers (twins unwrap._axis_orders, _split_parts,
+ *                _union_planarity, _edge_components, _vertex_keys)
  */
 #ifndef TANGENTBAKE_NATIVE_H
 #define TANGENTBAKE_NATIVE_H
@@ -60,6 +61,8 @@ PyObject *unwrap_orders(PyObject *self, PyObject *args);
 PyObject *unwrap_unions(PyObject *self, PyObject *args);
 /* ... and the edge-connected components of projected pieces (unwrap.py's _edge_components, compiled). */
 PyObject *unwrap_components(PyObject *self, PyObject *args);
+/* ... and each piece's vertices numbered (unwrap.py's _vertex_keys, compiled). */
+PyObject *unwrap_local(PyObject *self, PyObject *args);
 
 /* Shared by _raycast.c and _bakemap.c: a bake-map BVH as the traversal reads it (raycast.py's
  * Bvh arrays, checked against the tree's shape by raycast_tree), and one ray's traversal. */

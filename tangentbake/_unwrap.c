@@ -456,3 +456,80 @@ done:
     release_views(view, VIEWS);
     return result;
 }
+
+static int compare_int64(const void *x, const void *y)
+{
+    int64_t a = *(const int64_t *)x, b = *(const int64_t *)y;
+    return (a > b) - (a < b);
+}
+
+/* unwrap_local(piece (f,) int64 non-decreasing, faces (f, 3) int64 below n, n, keys (3 f,) int64
+ * out, local (f, 3) int64 out) -> vertices: unwrap.py's _local_vertices, each piece's vertices
+ * numbered in ascending order: keys[0..vertices) the distinct piece * n + vertex ascending, local
+ * each corner's place among them (np.unique's answer, one piece at a time). */
+PyObject *unwrap_local(PyObject *self, PyObject *args)
+{
+    enum { PIECE, FACES, KEYS, LOCAL, VIEWS };
+    Py_buffer view[VIEWS];
+    Py_ssize_t n;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*y*nw*w*", &view[PIECE], &view[FACES], &n, &view[KEYS], &view[LOCAL])) return NULL;
+    PyObject *result = NULL;
+    const char *caller = "_native.unwrap_local";
+    Py_ssize_t f = view[PIECE].len / (Py_ssize_t)sizeof(int64_t);
+    if (!check_length_of(caller, &view[FACES], 3 * f, sizeof(int64_t), "faces") ||
+        !check_length_of(caller, &view[KEYS], 3 * f, sizeof(int64_t), "keys") ||
+        !check_length_of(caller, &view[LOCAL], 3 * f, sizeof(int64_t), "local"))
+        goto done;
+    const int64_t *piece = view[PIECE].buf, *faces = view[FACES].buf;
+    if (n < 1) {
+        PyErr_Format(PyExc_ValueError, "%s: %zd vertices", caller, n);
+        goto done;
+    }
+    for (Py_ssize_t i = 0; i < f; i++) {
+        if (piece[i] < 0 || (i && piece[i] < piece[i - 1]) || piece[i] > INT64_MAX / n - 1) {
+            PyErr_Format(PyExc_ValueError, "%s: the pieces are not grouped in ascending order", caller);
+            goto done;
+        }
+    }
+    for (Py_ssize_t i = 0; i < 3 * f; i++) {
+        if (faces[i] < 0 || faces[i] >= n) {
+            PyErr_Format(PyExc_ValueError, "%s: a corner's vertex out of range", caller);
+            goto done;
+        }
+    }
+    int64_t *keys = view[KEYS].buf, *local = view[LOCAL].buf, count = 0;
+    int64_t *stamp = malloc((size_t)n * sizeof(int64_t)), *slot = malloc((size_t)n * sizeof(int64_t));
+    if (stamp == NULL || slot == NULL) {
+        free(stamp);
+        free(slot);
+        PyErr_NoMemory();
+        goto done;
+    }
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t v = 0; v < n; v++) stamp[v] = -1;
+    for (Py_ssize_t lo = 0, run = 0; lo < f; run++) {
+        Py_ssize_t hi = lo;
+        while (hi < f && piece[hi] == piece[lo]) hi++;
+        int64_t start = count;
+        for (Py_ssize_t c = 3 * lo; c < 3 * hi; c++) {
+            int64_t v = faces[c];
+            if (stamp[v] != run) {
+                stamp[v] = run;
+                keys[count++] = v;
+            }
+        }
+        qsort(keys + start, (size_t)(count - start), sizeof(int64_t), compare_int64);
+        for (int64_t i = start; i < count; i++) slot[keys[i]] = i;
+        for (Py_ssize_t c = 3 * lo; c < 3 * hi; c++) local[c] = slot[faces[c]];
+        for (int64_t i = start; i < count; i++) keys[i] += piece[lo] * n;
+        lo = hi;
+    }
+    Py_END_ALLOW_THREADS
+    free(stamp);
+    free(slot);
+    result = Py_BuildValue("L", (long long)count);
+done:
+    release_views(view, VIEWS);
+    return result;
+}

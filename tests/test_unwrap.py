@@ -1053,3 +1053,31 @@ def test_the_quality_report_does_not_depend_on_its_blocks(monkeypatch):
     ws, ts = world[keep] / world[keep].sum(), texture[keep] / texture[keep].sum()
     assert answers[0]["utilization"] == pytest.approx(round(float(texture.sum()), 4), abs=1e-4)
     assert answers[0]["stretch"] == pytest.approx(float(np.exp(np.sum(ws * np.abs(np.log(ts / ws))))), abs=2e-4)
+
+
+@pytest.mark.native
+def test_the_compiled_vertex_numbering_gives_np_unique_s_answer():
+    """_vertex_keys compiled (one piece at a time) and its numpy twin (arrays.classes over all
+    keys): the same keys and corner numbers, which are np.unique's, on random pieces of the
+    bunny, on small soups with repeated corners and on no faces at all."""
+    import importlib
+
+    unwrap_module = importlib.import_module("tangentbake.ingest.unwrap")
+    rng = np.random.default_rng(21)
+    bunny = load(FIXTURES / "StanfordBunny" / "stanford-bunny.obj").primitives[0]
+    faces = np.asarray(bunny.faces, dtype=np.int64)
+    cases = [(np.sort(rng.integers(0, 80, len(faces))), faces, len(bunny.positions))]
+    for _ in range(50):
+        m, n = int(rng.integers(1, 60)), int(rng.integers(1, 20))
+        cases.append((np.sort(rng.integers(0, 6, m)), rng.integers(0, n, (m, 3)), n))
+    cases.append((np.zeros(0, dtype=np.int64), np.zeros((0, 3), dtype=np.int64), 5))
+    for piece, corners, n in cases:
+        plain = unwrap_module._vertex_keys.numpy(piece, corners, n)
+        compiled = unwrap_module._vertex_keys.compiled(piece, corners, n)
+        for x, y in zip(plain, compiled):
+            assert x.dtype == y.dtype and x.shape == y.shape
+            np.testing.assert_array_equal(x, y)
+        keys = (piece[:, None] * n + corners).ravel()
+        unique, inverse = np.unique(keys, return_inverse=True)
+        np.testing.assert_array_equal(compiled[0], unique)
+        np.testing.assert_array_equal(compiled[1].ravel(), inverse.ravel())

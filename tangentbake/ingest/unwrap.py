@@ -872,16 +872,34 @@ def _chart_all(chunks: list, workers: int, advance):
     return in_children
 
 
+def _vertex_keys_compiled(piece: np.ndarray, faces: np.ndarray, n: int):
+    """_vertex_keys compiled (tangentbake/_unwrap.c: one piece at a time, its vertices marked and
+    sorted), the same arrays."""
+    piece = np.ascontiguousarray(piece, dtype=np.int64)
+    faces = np.ascontiguousarray(faces, dtype=np.int64)
+    keys = np.zeros(3 * len(faces), dtype=np.int64)
+    local = np.zeros((len(faces), 3), dtype=np.int64)
+    count = native().unwrap_local(piece, faces, int(n), keys, local) if len(faces) else 0
+    return keys[:count], local
+
+
+@twin(_vertex_keys_compiled)
+def _vertex_keys(piece: np.ndarray, faces: np.ndarray, n: int):
+    """(keys piece * n + vertex of the pieces' vertices, ascending; (f, 3) each corner's place
+    among them) for faces grouped by ``piece`` (ascending), vertices below ``n``."""
+    keys = piece[:, None] * n + faces
+    first, local = classes(keys.ravel())  # np.unique's answer, 3-6x faster (arrays.classes)
+    return keys.ravel()[first], local.reshape(-1, 3)
+
+
 def _local_vertices(piece: np.ndarray, faces: np.ndarray, pieces: int, n: int):
     """Faces grouped by piece (``piece`` ascending) with each piece's vertices numbered locally,
     in one pass over key = piece * n + vertex: (keys of the vertices, ascending; faces (f, 3)
     into them; each piece's first vertex and first face, for ``pieces`` pieces from 0)."""
-    keys = piece[:, None] * n + faces
-    first, local = classes(keys.ravel())  # np.unique's answer, 3-6x faster (arrays.classes)
-    unique_keys = keys.ravel()[first]
+    unique_keys, local = _vertex_keys(piece, faces, n)
     vertex_start = np.searchsorted(unique_keys // n, np.arange(pieces + 1))
     face_start = np.searchsorted(piece, np.arange(pieces + 1))
-    return unique_keys, local.reshape(-1, 3), vertex_start, face_start
+    return unique_keys, local, vertex_start, face_start
 
 
 def unwrap(positions, faces, report: dict | None = None, workers: int | None = None):
