@@ -80,3 +80,20 @@ def test_the_writer_copies_mapped_parts_from_the_file_and_writes_them_where_it_c
     memory = io.BytesIO()  # no descriptor: written
     W._write_parts(memory, parts)
     assert memory.getvalue() == expected and sent[2:] == [False, False]
+
+
+def test_a_kernel_that_cannot_sendfile_gets_the_mapped_parts_written(tmp_path, monkeypatch):
+    import errno
+
+    from tangentbake.gltf import writer as W
+
+    monkeypatch.setattr(D, "MAP_AT_LEAST", 0)
+    chunk = D.read_document(FIXTURES / GLBS[0]).buffers[0]
+
+    def refuse(*args):
+        raise OSError(errno.ENOTSOCK, "Socket operation on non-socket")  # macOS: sendfile only to sockets
+
+    monkeypatch.setattr(W.os, "sendfile", refuse)
+    with open(tmp_path / "out.bin", "wb") as handle:
+        W._write_parts(handle, [b"x", chunk[7:], b"y"])
+    assert (tmp_path / "out.bin").read_bytes() == b"x" + bytes(chunk[7:]) + b"y"

@@ -405,10 +405,10 @@ def _sent(handle, part, descriptor: int, offset: int) -> bool:
     while done < len(part):
         try:
             sent = os.sendfile(out, descriptor, offset + done, len(part) - done)
-        except OSError as error:
-            if done or error.errno not in (errno.EINVAL, errno.ENOSYS, errno.EOPNOTSUPP, errno.EBADF):
+        except OSError:
+            if done:  # part of it copied: a real failure of the output
                 raise
-            return False
+            return False  # a kernel that cannot copy between these two (macOS copies only to sockets)
         if sent == 0:
             if done:
                 raise OSError(errno.EIO, "the input ended before its mapped length")
