@@ -84,11 +84,11 @@ def test_reports_are_the_same_with_and_without_the_work_ahead(tmp_path, monkeypa
             for name, path in maps.items():
                 assert _report(path) == ahead[name], (setting, name)
     # The codes' histogram of every 8-bit map (8bit, two_channel, gamma, object_space) in every
-    # setting; the green pass of the tangent-space maps decoded as standard (8bit, two_channel and
-    # the 16-bit map: the gamma-damaged map decodes otherwise, the object-space one has no green
-    # check, the widened one is 8-bit data: dropped) and step 3 of the 16-bit map (its bands cut
-    # by the green pass: in every setting the same report as reduce_bands' cut)
-    assert taken == {"histogram": 4 * len(settings), "green": 3 * len(settings), "texels": len(settings)}
+    # setting; the green pass of the 8-bit tangent-space maps (8bit, two_channel: the gamma-damaged
+    # map decodes otherwise, the object-space one has no green check) and, where level 0 streams
+    # (WHOLE_BYTES 0), of the 16-bit map, whose step 3 then runs on that pass's bands (the widened
+    # one is 8-bit data: dropped); step 3 of the 16-bit map in every setting
+    assert taken == {"histogram": 4 * len(settings), "green": 2 * len(settings) + 1, "texels": len(settings)}
 
 
 def _broken(folder):

@@ -1314,12 +1314,13 @@ class _Early:
 
 
 def early_checks(options: ValidateOptions = ValidateOptions()):
-    """The ``consume`` of images.read_stored for check_normal_map(options): while level 0 of a
-    map is decoded, the green check's first pass over it runs on the bands' threads as its rows
-    land, and with it, band by band, the histogram of the codes (8-bit data) or step 3 (16-bit
-    data, whose two selections then begin on a thread of their own); check_normal_map takes them
-    from the image's ``early`` when its own decisions match the assumed ones, else computes them
-    as without."""
+    """The ``consume`` of images.read_stored for check_normal_map(options): while level 0 of an
+    8-bit map is decoded, the histogram of its codes and the green check's first pass over it
+    run on the bands' threads as its rows land; of a 16-bit map, step 3 (whose two selections
+    then begin on a thread of their own), with the green check's first pass on the same bands
+    where that pass streams (holding no blocks beside step 3's gathered values); check_normal_map
+    takes them from the image's ``early`` when its own decisions match the assumed ones, else
+    computes them as without."""
 
     def consume(image: MapImage, wait):
         try:
@@ -1333,14 +1334,23 @@ def early_checks(options: ValidateOptions = ValidateOptions()):
 def _early(image: MapImage, options: ValidateOptions, wait):
     import threading
 
+    from .green import _level_plan
+
     m = _Map(image, options, False, None, None, None)
     m.two_channel = image.two_channel
     if image.kind not in ("uint8", "uint16"):
         return None
     texels = None
-    if image.kind == "uint16":  # step 3 on the green pass's bands as the rows land (a widened map drops it)
+    if image.kind == "uint16":  # step 3 as the rows land (a widened map drops it)
         m.wait = wait
         with_space = not m.two_channel
+        k = int(0.99 * (m.h * m.w - 1))
+        if any(_level_plan((m.h, m.w), m.t)):  # blocks held whole would add to step 3's gathered values
+            acc, space = _texels_by_band(m, m.h * m.w, with_space, True)
+            m.wait = None
+            # step 3's two selections begin at once, on a thread beside the steps before it
+            return _Early(None, None, ((with_space, True), (acc, space), _Selection(acc, k)))
+        # a streamed first pass holds no blocks: step 3 on its bands, beside it
         acc, space, texel_band, combine = _texel_pass(m, m.h * m.w, with_space, True)
         waiting, lock = {"next": 0}, threading.Lock()
 
@@ -1357,9 +1367,7 @@ def _early(image: MapImage, options: ValidateOptions, wait):
         m.wait = None
         if waiting["next"] != m.h:  # not every row was seen (cannot happen): step 3 without it
             return _Early(None, green, None)
-        # step 3's two selections begin at once, on a thread beside the steps before it
-        texels = ((with_space, True), (acc, space), _Selection(acc, int(0.99 * (m.h * m.w - 1))))
-        return _Early(None, green, texels)
+        return _Early(None, green, ((with_space, True), (acc, space), _Selection(acc, k)))
     histogram = per_band = None
     if image.kind == "uint8":
         keys, limit, lock = _Codes(m), CODE_KEYS if not m.two_channel else 1 << 16, threading.Lock()
