@@ -423,8 +423,13 @@ def mikktspace_frames(positions, normals, uvs, faces, weld_normals=None) -> Mikk
         # the order in which groups reach a triangle
         orientation = np.where(orient_preserving, 1, -1).astype(np.int8)
         orientation[degenerate] = 0
-        if not counts["degenerate_triangles"]:
-            # the usual mesh first: each fan's groups and frames at once, each vertex its group's
+        one_orientation = m > 0 and bool((orientation == orientation[0]).all())
+        if not counts["degenerate_triangles"] and one_orientation and native.available():
+            # the usual mesh first: each fan's groups and frames at once, each vertex its group's.
+            # The same frames as below (fan_vertex_frames' numpy version is fan_frames' and the
+            # take), so only the compiled one is worth trying (the numpy one would find a seamed
+            # mesh's groups twice), and only where no UV mirroring puts the two orientations
+            # side by side (their vertices are split, and the fans' index would be made twice).
             simple = fan_vertex_frames(positions, normals, faces, welded, tangent_dir, orientation, FLT_MIN, VANISHED)
             if simple is not None:
                 del tangent_dir
