@@ -97,3 +97,45 @@ def test_a_kernel_that_cannot_sendfile_gets_the_mapped_parts_written(tmp_path, m
     with open(tmp_path / "out.bin", "wb") as handle:
         W._write_parts(handle, [b"x", chunk[7:], b"y"])
     assert (tmp_path / "out.bin").read_bytes() == b"x" + bytes(chunk[7:]) + b"y"
+
+
+def _touched(path: Path) -> None:
+    """The file's modification time moved on, its size kept: what an in-place rewrite leaves."""
+    status = path.stat()
+    import os
+
+    os.utime(path, ns=(status.st_atime_ns, status.st_mtime_ns + 1_000_000_000))
+
+
+def test_a_mapped_input_rewritten_in_place_while_read_is_refused(tmp_path, monkeypatch):
+    source = tmp_path / "in.glb"
+    source.write_bytes((FIXTURES / GLBS[0]).read_bytes())
+    monkeypatch.setattr(D, "MAP_AT_LEAST", 0)
+    document = D.read_document(source)
+    D.check_document_unchanged(document)  # untouched: nothing to say
+    _touched(source)
+    with pytest.raises(D.InputError) as caught:
+        D.check_document_unchanged(document)
+    assert str(source) in str(caught.value) and "changed while it was being read" in str(caught.value)
+    monkeypatch.setattr(D, "MAP_AT_LEAST", 1 << 62)  # a read file is the bytes read: nothing to check
+    D.check_document_unchanged(D.read_document(source))
+
+
+def test_a_mapped_input_rewritten_in_place_before_the_write_leaves_no_output(tmp_path, monkeypatch):
+    from tangentbake.bake.run import bake_file
+    from tangentbake.gltf import reader
+
+    source, out = tmp_path / "in.glb", tmp_path / "out.glb"
+    source.write_bytes((FIXTURES / GLBS[0]).read_bytes())
+    monkeypatch.setattr(D, "MAP_AT_LEAST", 0)
+    real = reader.read_gltf
+
+    def read_then_rewritten(path):
+        asset = real(path)
+        _touched(source)  # after the reader's own check: the writer's must find it
+        return asset
+
+    monkeypatch.setattr(reader, "read_gltf", read_then_rewritten)
+    with pytest.raises(D.InputError, match="changed while it was being read"):
+        bake_file(source, out)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["in.glb"]  # no output, no temporary left

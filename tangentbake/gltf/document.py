@@ -193,7 +193,9 @@ MAP_AT_LEAST = 1 << 20  # a GLB at least this large is mapped instead of read
 
 class MappedFile(mmap.mmap):
     """A file mapped read-only, with a descriptor of its own (``descriptor``, closed with the
-    mapping) for the writer to copy the views it keeps straight from the file (mapped_source)."""
+    mapping) for the writer to copy the views it keeps straight from the file (mapped_source),
+    its ``path``, and ``stamp``, the file's size and modification time when it was mapped
+    (check_unchanged)."""
 
 
 def _file_bytes(path: Path):
@@ -213,8 +215,36 @@ def _file_bytes(path: Path):
             else:
                 mapped.descriptor = os.dup(handle.fileno())
                 weakref.finalize(mapped, os.close, mapped.descriptor)
+                mapped.path, mapped.stamp = path, _stamp(os.fstat(mapped.descriptor))
                 return mapped
         return handle.read()
+
+
+def _stamp(status: os.stat_result) -> tuple[int, int]:
+    return status.st_size, status.st_mtime_ns
+
+
+def check_unchanged(mapped) -> None:
+    """InputError when the mapped file was rewritten in place since it was mapped (its size or
+    modification time differ): its pages then hold other bytes than those read, and an output
+    made from both would be wrong without a sign. Checked when the reader is done and before and
+    after the writer uses the mapping, so a rewrite is reported instead of baked. (A file
+    replaced by a rename, the usual way to write one, leaves the mapped one as it was.)"""
+    if not isinstance(mapped, MappedFile) or mapped.closed:
+        return
+    try:
+        now = _stamp(os.fstat(mapped.descriptor))
+    except OSError as error:
+        raise InputError(mapped.path, f"cannot read: {_os_reason(error)}") from None
+    if now != mapped.stamp:
+        raise InputError(mapped.path, "changed while it was being read (rewritten in place during the bake); nothing written")
+
+
+def check_document_unchanged(document: GltfDocument) -> None:
+    """check_unchanged for every buffer of ``document`` that is a view of a mapped file."""
+    for buffer in document.buffers:
+        if isinstance(buffer, memoryview):
+            check_unchanged(buffer.obj)
 
 
 def release_mapped_pages(document: GltfDocument) -> None:

@@ -13,7 +13,7 @@ import numpy as np
 from ..arrays import finite_rows
 from ..errors import InputError, one_line
 from ..mesh import Asset, Primitive, PrimitiveStats
-from .document import GltfDocument, read_accessor, read_document, release_mapped_pages
+from .document import GltfDocument, check_document_unchanged, read_accessor, read_document, release_mapped_pages
 from .material import NORMAL_SLOT, material_of, texcoord, texture_info
 
 TRIANGLES, TRIANGLE_STRIP, TRIANGLE_FAN = 4, 5, 6
@@ -33,6 +33,7 @@ def read_gltf(path) -> Asset:
             primitives.append(_read_primitive(document, mesh_index, mesh, primitive_index, primitive))
     if not primitives:
         raise InputError(document.path, "no triangles (the asset has no triangle primitives)")
+    check_document_unchanged(document)
     release_mapped_pages(document)
     return Asset(path=str(document.path), primitives=primitives, gltf=document, format="glb" if document.is_glb else "gltf")
 

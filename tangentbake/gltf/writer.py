@@ -55,6 +55,7 @@ from .document import (
     COMPONENT_DTYPES,
     GltfDocument,
     buffer_view_bytes,
+    check_unchanged,
     mapped_source,
     quantize,
     read_accessor,
@@ -386,11 +387,16 @@ def _write_parts(handle, parts) -> None:
     _file_bytes), is copied from the input file by the kernel (sendfile), without mapping its
     pages into this process again (release_mapped_pages' reason: the input does not count
     twice beside the output's arrays) or copying them through it; where the kernel cannot, it
-    is written as any other part."""
+    is written as any other part. A mapped input rewritten in place meanwhile is an InputError
+    (document.check_unchanged), checked before and after its bytes are copied."""
     for part in parts:
         source = mapped_source(part)
+        if source is not None:
+            check_unchanged(part.obj)
         if source is None or not len(part) or not _sent(handle, part, *source):
             handle.write(part)
+        if source is not None:
+            check_unchanged(part.obj)
 
 
 def _sent(handle, part, descriptor: int, offset: int) -> bool:
@@ -411,6 +417,7 @@ def _sent(handle, part, descriptor: int, offset: int) -> bool:
             return False  # a kernel that cannot copy between these two (macOS copies only to sockets)
         if sent == 0:
             if done:
+                check_unchanged(part.obj)  # the input made shorter meanwhile: named as such
                 raise OSError(errno.EIO, "the input ended before its mapped length")
             return False
         done += sent
