@@ -424,12 +424,13 @@ def mikktspace_frames(positions, normals, uvs, faces, weld_normals=None) -> Mikk
         orientation = np.where(orient_preserving, 1, -1).astype(np.int8)
         orientation[degenerate] = 0
         one_orientation = m > 0 and bool((orientation == orientation[0]).all())
-        if not counts["degenerate_triangles"] and one_orientation and native.available():
+        if not counts["degenerate_triangles"] and one_orientation:
             # the usual mesh first: each fan's groups and frames at once, each vertex its group's.
             # The same frames as below (fan_vertex_frames' numpy version is fan_frames' and the
-            # take), so only the compiled one is worth trying (the numpy one would find a seamed
-            # mesh's groups twice), and only where no UV mirroring puts the two orientations
-            # side by side (their vertices are split, and the fans' index would be made twice).
+            # take), tried only where no UV mirroring puts the two orientations side by side
+            # (their vertices are split, and the fans' index would be made twice). Where it
+            # answers None (a vertex in two groups) fan_frames runs after it: the numpy twins
+            # then find the groups twice, a cost of installs without the compiled kernels only.
             simple = fan_vertex_frames(positions, normals, faces, welded, tangent_dir, orientation, FLT_MIN, VANISHED)
             if simple is not None:
                 del tangent_dir
