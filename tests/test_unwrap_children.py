@@ -213,3 +213,69 @@ def test_a_bake_survives_a_crash_of_xatlas_with_the_same_bytes(tmp_path):
         assert counts.read_text() == "0"
         outputs.append(out.read_bytes())
     assert outputs[0] == outputs[1]
+
+
+LARGE = 300_000  # bytes of one answer: four of them are more than a pipe holds
+
+
+def _large_answers(done_write: int):
+    """run_task's stand-in for the spool tests: each answer LARGE bytes, and after the last
+    task the copy says so on ``done_write`` (it has written every answer without being read)."""
+
+    def run(kind, payload):
+        answer = ("ok", bytes([payload]) * LARGE)
+        if payload == 3:
+            os.write(done_write, b"!")
+        return answer
+
+    return run
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the forked copy is used on Linux only")
+def test_the_forked_copy_answers_everything_while_the_caller_reads_nothing(monkeypatch):
+    import select
+
+    monkeypatch.setattr(W, "_can_fork", lambda: True)
+    done_read, done_write = os.pipe()
+    try:
+        answers = W.call_many([("big", k) for k in range(4)], _large_answers(done_write))
+        # 1.2 MB of answers, nothing read yet: on a bare pipe the copy would stop at 64 KiB
+        ready, _, _ = select.select([done_read], [], [], 120)
+        assert ready == [done_read] and os.read(done_read, 1) == b"!"
+        assert [value for _, value in answers] == [bytes([k]) * LARGE for k in range(4)]
+    finally:
+        os.close(done_read)
+        os.close(done_write)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the forked copy is used on Linux only")
+@pytest.mark.parametrize("full_after", [0, 1, 3])
+def test_answers_go_on_the_pipe_once_the_spool_takes_no_more(monkeypatch, full_after):
+    monkeypatch.setattr(W, "_can_fork", lambda: True)
+    real, writes = os.pwrite, [0]
+
+    def pwrite(descriptor, data, offset):  # in the copy: the spool full after full_after answers
+        if writes[0] >= full_after:
+            raise OSError(28, "No space left on device")
+        writes[0] += 1
+        return real(descriptor, data, offset)
+
+    monkeypatch.setattr(W.os, "pwrite", pwrite)
+    spooled = []
+    unspool = W._Unspooler.next
+
+    def next_message(self):  # an answer read from the spool moves the caller's place in it
+        start = self.start
+        message = unspool(self)
+        spooled.append(self.start > start)
+        return message
+
+    monkeypatch.setattr(W._Unspooler, "next", next_message)
+    done_read, done_write = os.pipe()
+    try:
+        answers = list(W.call_many([("big", k) for k in range(5)], _large_answers(done_write)))
+    finally:
+        os.close(done_read)
+        os.close(done_write)
+    assert [value for _, value in answers] == [bytes([k]) * LARGE for k in range(5)]
+    assert spooled[:5] == [k < full_after for k in range(5)]

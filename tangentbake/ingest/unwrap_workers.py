@@ -236,8 +236,10 @@ def _can_fork() -> bool:
 def _forked(tasks: list, start: int, run):
     """run(kind, payload) of each (kind, payload) of ``tasks[start:]``, in order, yielded as each is
     answered, from a forked copy of this process: the payloads are already there (nothing to
-    send), the answers come back pickled on a pipe, and the copy ends with ``os._exit`` (nothing
-    of xatlas is torn down). One copy for all the tasks: each fork costs the caller a page fault
+    send), the answers come back pickled in a spool (:func:`_spool`: an anonymous in-memory file,
+    so the copy never waits for the caller to read, as it would once a pipe's 64 KiB are full
+    while the caller works beside it) with each one's length on a pipe once it is whole, and the
+    copy ends with ``os._exit`` (nothing of xatlas is torn down). One copy for all the tasks: each fork costs the caller a page fault
     on every page it writes afterwards. A copy that a signal stops is made again for the tasks
     it had not answered, :data:`ATTEMPTS` runs of a task in all. The first item yielded is None,
     once the first copy is made. OSError when no process can be made (the caller goes on from
@@ -246,12 +248,17 @@ def _forked(tasks: list, start: int, run):
     parent = os.getpid()
     done, attempts, first = start, 0, True
     while done < len(tasks):
-        read_end, write_end = os.pipe()
+        spool = _spool()
+        try:
+            read_end, write_end = os.pipe()
+        except OSError:
+            os.close(spool)
+            raise
         try:
             pid = os.fork()
         except OSError:
-            os.close(read_end)
-            os.close(write_end)
+            for descriptor in (read_end, write_end, spool):
+                os.close(descriptor)
             raise
         if pid == 0:  # the copy: answer, then leave without running anything of the caller's
             try:
@@ -261,6 +268,7 @@ def _forked(tasks: list, start: int, run):
 
                 die_with_parent(parent)
                 with os.fdopen(write_end, "wb") as stream:
+                    spooler = _Spooler(spool, stream)
                     for kind, payload in tasks[done:]:
                         if fault():
                             crash()
@@ -268,18 +276,19 @@ def _forked(tasks: list, start: int, run):
                             answer = run(kind, payload)
                         except Exception as error:
                             answer = ("internal", f"{type(error).__name__}: {error}")
-                        write_message(stream, answer)
+                        spooler.send(answer)
             finally:
                 os._exit(0)
         os.close(write_end)
-        if first:
-            first = False
-            yield None  # the first copy is at work (call_many's caller goes on meanwhile)
         try:
-            with os.fdopen(read_end, "rb") as stream:
+            with os.fdopen(read_end, "rb") as stream, os.fdopen(spool, "rb", buffering=0):
+                if first:
+                    first = False
+                    yield None  # the first copy is at work (call_many's caller goes on meanwhile)
+                unspooler = _Unspooler(spool, stream)
                 while done < len(tasks):
                     try:
-                        answer = read_message(stream)
+                        answer = unspooler.next()
                     except Exception:  # cut short: the copy died while writing
                         answer = None
                     if answer is None:
@@ -302,6 +311,76 @@ def _forked(tasks: list, start: int, run):
                 times = f" ({ATTEMPTS} times in a row)" if attempts == ATTEMPTS else ""
                 raise InternalError(f"unwrap: a worker process died{times} ({signal_name(os.WTERMSIG(status))})")
             raise InternalError(f"unwrap: a worker process died (exit status {os.waitstatus_to_exitcode(status)})")
+
+
+SPOOLED = 1 << 63  # set in a length on the pipe: that message is in the spool, not on the pipe
+
+
+def _spool() -> int:
+    """A descriptor of an empty anonymous file for a forked copy's answers (memory-backed where
+    the kernel offers it, else an unlinked temporary file). The copy and the caller share its
+    file offset, so both read and write it only at offsets of their own (pwrite, pread)."""
+    if hasattr(os, "memfd_create"):
+        try:
+            return os.memfd_create("tangentbake-answers", getattr(os, "MFD_CLOEXEC", 0))
+        except OSError:
+            pass
+    import tempfile
+
+    with tempfile.TemporaryFile() as handle:
+        return os.dup(handle.fileno())
+
+
+class _Spooler:
+    """The copy's side: each answer pickled onto the end of the spool, then its length (with
+    SPOOLED) on the pipe; once the spool takes no more (no memory or disk), every answer after
+    on the pipe itself."""
+
+    def __init__(self, spool: int, stream):
+        self.spool, self.stream, self.end = spool, stream, 0
+
+    def send(self, message) -> None:
+        data = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
+        if self.spool is not None:
+            try:
+                written = 0
+                while written < len(data):
+                    written += os.pwrite(self.spool, memoryview(data)[written:], self.end + written)
+            except OSError:
+                self.spool = None
+            else:
+                self.end += len(data)
+                self.stream.write(HEADER.pack(len(data) | SPOOLED))
+                self.stream.flush()
+                return
+        self.stream.write(HEADER.pack(len(data)) + data)
+        self.stream.flush()
+
+
+class _Unspooler:
+    """The caller's side: the next message a _Spooler sent, or None at the pipe's end."""
+
+    def __init__(self, spool: int, stream):
+        self.spool, self.stream, self.start = spool, stream, 0
+
+    def next(self):
+        header = self.stream.read(HEADER.size)
+        if len(header) < HEADER.size:
+            return None
+        (size,) = HEADER.unpack(header)
+        if not size & SPOOLED:
+            data = self.stream.read(size)
+            return pickle.loads(data) if len(data) == size else None
+        size &= SPOOLED - 1
+        pieces, got = [], 0
+        while got < size:
+            piece = os.pread(self.spool, size - got, self.start + got)
+            if not piece:
+                return None
+            pieces.append(piece)
+            got += len(piece)
+        self.start += size
+        return pickle.loads(b"".join(pieces))
 
 
 def prestart() -> None:
