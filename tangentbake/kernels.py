@@ -5,9 +5,9 @@ twins.
 Every kernel with a compiled version is written twice with the same signature: the numpy version
 beside the code that uses it (fpmath.py, tangents/triangle.py, vertex.py, mikktspace.py,
 contract.py, gltf/repair.py, validate/green.py, validate/normalmap.py, bakemap/raycast.py,
-bakemap/shade.py, uvraster.py, ingest/obj_plain.py) and the compiled one in fpmath.py, tangents/native.py, validate/native.py or
-beside its twin (bakemap/, uvraster.py, ingest/obj_plain.py), which only moves arrays into and out
-of the C code. ``@twin(compiled)`` on the numpy version makes the
+bakemap/shade.py, uvraster.py, ingest/obj_plain.py, ingest/unwrap.py) and the compiled one in fpmath.py,
+tangents/native.py, validate/native.py or beside its twin (bakemap/, uvraster.py, ingest/obj_plain.py,
+ingest/unwrap.py), which only moves arrays into and out of the C code. ``@twin(compiled)`` on the numpy version makes the
 one function callers use; it runs the compiled version when ``available()`` (the extension was
 built, which ``pip install`` does wherever a C compiler is present, and TANGENTBAKE_NATIVE=0 does
 not turn it off; read at every call, so a test can switch it) and the numpy one otherwise. Both give the same bits
