@@ -28,9 +28,10 @@
  *   _objparse.c  ingest/obj_plain.py: the numbers of a plain OBJ file's v, vt, vn and f lines
  *                (twin obj_plain.scan_indexed)
  *   _unwrap.c    ingest/unwrap.py: the partition's axis orders, median splits and near-planar
- *                tests, the merge's union tests, the projected pieces' components and each
- *                piece's vertex numbers (twins unwrap._axis_orders, _split_parts,
- *                _union_planarity, _edge_components, _vertex_keys)
+ *                tests, the merge's union tests, the projected pieces' components, each
+ *                piece's vertex numbers and the overlap screen's opposite half-edges (twins
+ *                unwrap._axis_orders, _split_parts, _union_planarity, _edge_components,
+ *                _vertex_keys, _has_opposite)
  */
 #ifndef TANGENTBAKE_NATIVE_H
 #define TANGENTBAKE_NATIVE_H
@@ -63,6 +64,8 @@ PyObject *unwrap_unions(PyObject *self, PyObject *args);
 PyObject *unwrap_components(PyObject *self, PyObject *args);
 /* ... and each piece's vertices numbered (unwrap.py's _vertex_keys, compiled). */
 PyObject *unwrap_local(PyObject *self, PyObject *args);
+/* ... and whether each half-edge has an opposite one (unwrap.py's _has_opposite, compiled). */
+PyObject *unwrap_opposite(PyObject *self, PyObject *args);
 
 /* Shared by _raycast.c and _bakemap.c: a bake-map BVH as the traversal reads it (raycast.py's
  * Bvh arrays, checked against the tree's shape by raycast_tree), and one ray's traversal. */

@@ -533,3 +533,62 @@ done:
     release_views(view, VIEWS);
     return result;
 }
+
+/*
+ * unwrap_opposite(a, b, k, inner): inner[h] = 1 where some half-edge runs b[h] -> a[h] (or where
+ * a[h] == b[h]), else 0: unwrap.py's _has_opposite, compiled. The half-edges are grouped by their
+ * first vertex (a counting sort over the k vertices); each half-edge looks for its own start
+ * among the ends of the half-edges leaving its end. Integers only: the same flags as the sort.
+ */
+PyObject *unwrap_opposite(PyObject *self, PyObject *args)
+{
+    enum { A, B, INNER, VIEWS };
+    Py_buffer view[VIEWS];
+    Py_ssize_t k;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*y*nw*", &view[A], &view[B], &k, &view[INNER])) return NULL;
+    PyObject *result = NULL;
+    const char *caller = "_native.unwrap_opposite";
+    Py_ssize_t h = view[A].len / (Py_ssize_t)sizeof(int64_t);
+    if (!check_length_of(caller, &view[B], h, sizeof(int64_t), "b") || !check_length_of(caller, &view[INNER], h, 1, "inner"))
+        goto done;
+    const int64_t *a = view[A].buf, *b = view[B].buf;
+    if (k < 1) {
+        PyErr_Format(PyExc_ValueError, "%s: %zd vertices", caller, k);
+        goto done;
+    }
+    for (Py_ssize_t i = 0; i < h; i++) {
+        if (a[i] < 0 || a[i] >= k || b[i] < 0 || b[i] >= k) {
+            PyErr_Format(PyExc_ValueError, "%s: a half-edge's vertex out of range", caller);
+            goto done;
+        }
+    }
+    uint8_t *inner = view[INNER].buf;
+    int64_t *start = calloc((size_t)k + 1, sizeof(int64_t)), *ends = malloc(((size_t)h + 1) * sizeof(int64_t));
+    if (start == NULL || ends == NULL) {
+        free(start);
+        free(ends);
+        PyErr_NoMemory();
+        goto done;
+    }
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t i = 0; i < h; i++) start[a[i] + 1]++;
+    for (Py_ssize_t v = 0; v < k; v++) start[v + 1] += start[v];
+    for (Py_ssize_t i = 0; i < h; i++) ends[start[a[i]]++] = b[i];
+    for (Py_ssize_t v = k; v > 0; v--) start[v] = start[v - 1];
+    start[0] = 0;
+    for (Py_ssize_t i = 0; i < h; i++) {
+        int64_t from = a[i], to = b[i];
+        uint8_t found = from == to;
+        for (int64_t e = start[to]; !found && e < start[to + 1]; e++) found = ends[e] == from;
+        inner[i] = found;
+    }
+    Py_END_ALLOW_THREADS
+    free(start);
+    free(ends);
+    Py_INCREF(Py_None);
+    result = Py_None;
+done:
+    release_views(view, VIEWS);
+    return result;
+}

@@ -16,7 +16,14 @@ from tangentbake.bakemap import raycast, shade
 from tangentbake.bench import generate
 from tangentbake.gltf import repair
 from tangentbake.ingest import obj_plain
-from tangentbake.ingest.unwrap import _axis_orders, _edge_components, _split_parts, _union_planarity, _vertex_keys
+from tangentbake.ingest.unwrap import (
+    _axis_orders,
+    _edge_components,
+    _has_opposite,
+    _split_parts,
+    _union_planarity,
+    _vertex_keys,
+)
 from tangentbake.tangents import bake_tangents, contract, mikktspace, native, triangle, triangle_frames, vertex, vertex_frames
 from tangentbake.tangents.mikktspace import adjacency, weld
 from tangentbake.validate import bands as B
@@ -549,11 +556,12 @@ TWINS = {
     "tangentbake.bakemap.shade.shade_into": shade.shade_into,
     "tangentbake.uvraster._texels": uvraster._texels,  # its bit-equality test is in tests/test_uvraster.py
     "tangentbake.ingest.obj_plain.scan_indexed": obj_plain.scan_indexed,  # its bit-equality tests in tests/test_obj_indexed.py
-    "tangentbake.ingest.unwrap._axis_orders": _axis_orders,  # these five have their bit-equality tests in tests/test_unwrap.py
+    "tangentbake.ingest.unwrap._axis_orders": _axis_orders,  # these six have their bit-equality tests in tests/test_unwrap.py
     "tangentbake.ingest.unwrap._split_parts": _split_parts,
     "tangentbake.ingest.unwrap._union_planarity": _union_planarity,
     "tangentbake.ingest.unwrap._edge_components": _edge_components,
     "tangentbake.ingest.unwrap._vertex_keys": _vertex_keys,
+    "tangentbake.ingest.unwrap._has_opposite": _has_opposite,
 }
 
 

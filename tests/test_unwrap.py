@@ -1011,11 +1011,13 @@ def test_the_compiled_union_tests_give_the_numpy_answers(bound, monkeypatch):
     assert len(unwrap_module._union_planarity.compiled(*args[:5], empty, empty, *args[7:])) == 0
 
 
-def test_a_half_edge_s_opposite_is_found_as_a_search_finds_it():
-    """_has_opposite (one sort, no search) against a set of the half-edges: random faces with
-    repeated, reversed and degenerate edges (a corner twice), and the bunny's."""
+@pytest.mark.parametrize("native", ["1", "0"])  # grouped by first vertex compiled (tangentbake/_unwrap.c) and the numpy sort
+def test_a_half_edge_s_opposite_is_found_as_a_search_finds_it(native, monkeypatch):
+    """_has_opposite (one sort, no search) and its compiled twin against a set of the half-edges:
+    random faces with repeated, reversed and degenerate edges (a corner twice), and the bunny's."""
     from tangentbake.ingest.unwrap import _has_opposite
 
+    monkeypatch.setenv("TANGENTBAKE_NATIVE", native)
     rng = np.random.default_rng(12)
     bunny = load(FIXTURES / "StanfordBunny" / "stanford-bunny.obj").primitives[0]
     cases = [rng.integers(0, max(2, n // 3), size=(n, 3)) for n in (1, 2, 5, 40, 300) for _ in range(20)]

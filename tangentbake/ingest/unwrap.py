@@ -1316,6 +1316,16 @@ def overlapping_pairs(uvs: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))] if len(pairs) else pairs.reshape(0, 2)
 
 
+def _has_opposite_compiled(a: np.ndarray, b: np.ndarray, k: int) -> np.ndarray:
+    """_has_opposite compiled (tangentbake/_unwrap.c: the half-edges grouped by first vertex, each
+    looked for among those leaving its end), the same flags."""
+    inner = np.zeros(len(a), dtype=bool)
+    if len(a):
+        native().unwrap_opposite(np.ascontiguousarray(a, dtype=np.int64), np.ascontiguousarray(b, dtype=np.int64), int(k), inner)
+    return inner
+
+
+@twin(_has_opposite_compiled)
 def _has_opposite(a: np.ndarray, b: np.ndarray, k: int) -> np.ndarray:
     """(h,) bool: some half-edge runs b[h] -> a[h] (vertices below k); true where a[h] == b[h].
     One sort of the edges, each as its two ends then its direction: a half-edge of direction 0
