@@ -29,9 +29,9 @@
  *                (twin obj_plain.scan_indexed)
  *   _unwrap.c    ingest/unwrap.py: the partition's axis orders, median splits and near-planar
  *                tests, the merge's union tests, the projected pieces' components, each
- *                piece's vertex numbers and the overlap screen's opposite half-edges (twins
- *                unwrap._axis_orders, _split_parts, _union_planarity, _edge_components,
- *                _vertex_keys, _has_opposite)
+ *                piece's and chart's vertex numbers and the overlap screen's opposite
+ *                half-edges (twins unwrap._axis_orders, _split_parts, _union_planarity,
+ *                _edge_components, _vertex_keys, _chart_vertices, _has_opposite)
  */
 #ifndef TANGENTBAKE_NATIVE_H
 #define TANGENTBAKE_NATIVE_H
@@ -66,6 +66,8 @@ PyObject *unwrap_components(PyObject *self, PyObject *args);
 PyObject *unwrap_local(PyObject *self, PyObject *args);
 /* ... and whether each half-edge has an opposite one (unwrap.py's _has_opposite, compiled). */
 PyObject *unwrap_opposite(PyObject *self, PyObject *args);
+/* ... and the corners of each chart's vertices (unwrap.py's _chart_vertices, compiled). */
+PyObject *unwrap_classes(PyObject *self, PyObject *args);
 
 /* Shared by _raycast.c and _bakemap.c: a bake-map BVH as the traversal reads it (raycast.py's
  * Bvh arrays, checked against the tree's shape by raycast_tree), and one ray's traversal. */

@@ -592,3 +592,97 @@ done:
     release_views(view, VIEWS);
     return result;
 }
+
+/*
+ * unwrap_classes(chart, faces, n, first, inverse): the classes of the corners' keys
+ * chart[t] * n + faces[t, c] in ascending key order, as arrays.classes gives them for
+ * unwrap.py's _chart_vertices: first[k] the smallest corner (3 t + c) of class k, inverse[3 t + c]
+ * its class; returns the number of classes. The triangles are grouped by chart with a stable
+ * counting sort, and each chart's vertices marked, collected and sorted as unwrap_local does:
+ * corners are visited in ascending position inside a chart, so a vertex's first visit is its
+ * class's smallest corner.
+ */
+PyObject *unwrap_classes(PyObject *self, PyObject *args)
+{
+    enum { CHART, FACES, FIRST, INVERSE, VIEWS };
+    Py_buffer view[VIEWS];
+    Py_ssize_t n;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*y*nw*w*", &view[CHART], &view[FACES], &n, &view[FIRST], &view[INVERSE])) return NULL;
+    PyObject *result = NULL;
+    const char *caller = "_native.unwrap_classes";
+    Py_ssize_t f = view[CHART].len / (Py_ssize_t)sizeof(int64_t);
+    if (!check_length_of(caller, &view[FACES], 3 * f, sizeof(int64_t), "faces") ||
+        !check_length_of(caller, &view[FIRST], 3 * f, sizeof(int64_t), "first") ||
+        !check_length_of(caller, &view[INVERSE], 3 * f, sizeof(int64_t), "inverse"))
+        goto done;
+    const int64_t *chart = view[CHART].buf, *faces = view[FACES].buf;
+    if (n < 1 || f < 1) {
+        PyErr_Format(PyExc_ValueError, "%s: %zd vertices, %zd triangles", caller, n, f);
+        goto done;
+    }
+    for (Py_ssize_t i = 0; i < f; i++) {
+        if (chart[i] < 0 || chart[i] >= f) {
+            PyErr_Format(PyExc_ValueError, "%s: a chart number out of range", caller);
+            goto done;
+        }
+    }
+    for (Py_ssize_t i = 0; i < 3 * f; i++) {
+        if (faces[i] < 0 || faces[i] >= n) {
+            PyErr_Format(PyExc_ValueError, "%s: a corner's vertex out of range", caller);
+            goto done;
+        }
+    }
+    int64_t *first = view[FIRST].buf, *inverse = view[INVERSE].buf, count = 0;
+    int64_t *start = calloc((size_t)f + 1, sizeof(int64_t)), *order = malloc((size_t)f * sizeof(int64_t));
+    int64_t *stamp = malloc((size_t)n * sizeof(int64_t)), *slot = malloc((size_t)n * sizeof(int64_t));
+    int64_t *vertices = malloc(3 * (size_t)f * sizeof(int64_t));
+    if (start == NULL || order == NULL || stamp == NULL || slot == NULL || vertices == NULL) {
+        free(start);
+        free(order);
+        free(stamp);
+        free(slot);
+        free(vertices);
+        PyErr_NoMemory();
+        goto done;
+    }
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t i = 0; i < f; i++) start[chart[i] + 1]++;
+    for (Py_ssize_t c = 0; c < f; c++) start[c + 1] += start[c];
+    for (Py_ssize_t i = 0; i < f; i++) order[start[chart[i]]++] = i;
+    for (Py_ssize_t c = f; c > 0; c--) start[c] = start[c - 1];
+    start[0] = 0;
+    for (Py_ssize_t v = 0; v < n; v++) stamp[v] = -1;
+    for (Py_ssize_t c = 0; c < f; c++) {
+        if (start[c] == start[c + 1]) continue;
+        int64_t begin = count;
+        for (int64_t k = start[c]; k < start[c + 1]; k++) {
+            for (int corner = 0; corner < 3; corner++) {
+                int64_t v = faces[3 * order[k] + corner];
+                if (stamp[v] != c) {
+                    stamp[v] = c;
+                    slot[v] = 3 * order[k] + corner; /* the smallest corner of v in this chart */
+                    vertices[count++] = v;
+                }
+            }
+        }
+        qsort(vertices + begin, (size_t)(count - begin), sizeof(int64_t), compare_int64);
+        for (int64_t k = begin; k < count; k++) {
+            int64_t v = vertices[k];
+            first[k] = slot[v];
+            slot[v] = k;
+        }
+        for (int64_t k = start[c]; k < start[c + 1]; k++)
+            for (int corner = 0; corner < 3; corner++) inverse[3 * order[k] + corner] = slot[faces[3 * order[k] + corner]];
+    }
+    Py_END_ALLOW_THREADS
+    free(start);
+    free(order);
+    free(stamp);
+    free(slot);
+    free(vertices);
+    result = Py_BuildValue("L", (long long)count);
+done:
+    release_views(view, VIEWS);
+    return result;
+}

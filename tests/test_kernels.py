@@ -9,7 +9,15 @@ from test_native import TWINS
 from tangentbake import fpmath, kernels, uvraster
 from tangentbake.bakemap import raycast, shade
 from tangentbake.ingest import obj_plain
-from tangentbake.ingest.unwrap import _axis_orders, _edge_components, _has_opposite, _split_parts, _union_planarity, _vertex_keys
+from tangentbake.ingest.unwrap import (
+    _axis_orders,
+    _chart_vertices,
+    _edge_components,
+    _has_opposite,
+    _split_parts,
+    _union_planarity,
+    _vertex_keys,
+)
 from tangentbake.tangents import native
 from tangentbake.validate import native as validate_native
 
@@ -45,6 +53,7 @@ def test_every_compiled_kernel_has_a_numpy_twin_with_its_signature():
         _edge_components.compiled,
         _vertex_keys.compiled,
         _has_opposite.compiled,
+        _chart_vertices.compiled,
     }  # beside their numpy versions
     assert wrappers == {kernel.compiled for kernel in TWINS.values()} - beside
     # nothing else decides: no module but kernels.py reads the switch or imports _native itself

@@ -1083,3 +1083,35 @@ def test_the_compiled_vertex_numbering_gives_np_unique_s_answer():
         unique, inverse = np.unique(keys, return_inverse=True)
         np.testing.assert_array_equal(compiled[0], unique)
         np.testing.assert_array_equal(compiled[1].ravel(), inverse.ravel())
+
+
+@pytest.mark.native
+def test_the_compiled_chart_vertices_give_the_classes_of_the_keys():
+    """_chart_vertices compiled (triangles grouped by chart, a chart at a time) and its numpy twin
+    (arrays.classes of chart * n + vertex): the same first corners and classes, which are
+    np.unique's, on the bunny's components in shuffled triangle order, on small soups whose
+    charts interleave and share vertices, and on no faces at all."""
+    import importlib
+
+    unwrap_module = importlib.import_module("tangentbake.ingest.unwrap")
+    rng = np.random.default_rng(33)
+    bunny = load(FIXTURES / "StanfordBunny" / "stanford-bunny.obj").primitives[0]
+    faces = np.asarray(bunny.faces, dtype=np.int64)[rng.permutation(len(bunny.faces))]
+    cases = [(unwrap_module._edge_components(faces), faces, len(bunny.positions))]
+    for _ in range(50):
+        m, n = int(rng.integers(1, 60)), int(rng.integers(1, 20))
+        cases.append((rng.integers(0, min(m, 5), m), rng.integers(0, n, (m, 3)), n))
+    cases.append((np.zeros(0, dtype=np.int64), np.zeros((0, 3), dtype=np.int64), 5))
+    shared = 0
+    for chart, corners, n in cases:
+        plain = unwrap_module._chart_vertices.numpy(chart, corners, n)
+        compiled = unwrap_module._chart_vertices.compiled(chart, corners, n)
+        for x, y in zip(plain, compiled):
+            assert x.dtype == y.dtype and x.shape == y.shape
+            np.testing.assert_array_equal(x, y)
+        keys = (chart[:, None] * n + corners).ravel()
+        _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+        np.testing.assert_array_equal(compiled[0], first)
+        np.testing.assert_array_equal(compiled[1], inverse.ravel())
+        shared += len(first) > len(np.unique(corners))
+    assert shared > 10  # vertices in two charts, each a class of its own

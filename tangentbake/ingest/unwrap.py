@@ -574,7 +574,7 @@ def project_charts(points: np.ndarray, keys: np.ndarray, faces: np.ndarray, n: i
     # leaves triangles touching by a corner) went with one of them, tearing the other's triangle
     # across the atlas (1.1M-triangle bunny: 4 triangles, 254 texel centres covered twice).
     chart = _edge_components(faces)
-    first_vertex, corner_vertex = classes((chart[:, None] * len(vertex) + faces).ravel())
+    first_vertex, corner_vertex = _chart_vertices(chart, faces, len(vertex))
     old = faces.ravel()[first_vertex]
     faces = corner_vertex.reshape(-1, 3)
     vertex, vertex_piece, uvs = vertex[old], vertex_piece[old], uvs[old]
@@ -600,6 +600,27 @@ def project_charts(points: np.ndarray, keys: np.ndarray, faces: np.ndarray, n: i
         all_uvs.append(batch_uvs)
         offset += len(batch_uvs)
     return np.concatenate(maps), np.concatenate(all_faces), np.concatenate(all_uvs)
+
+
+def _chart_vertices_compiled(chart: np.ndarray, faces: np.ndarray, n: int):
+    """_chart_vertices compiled (tangentbake/_unwrap.c: the triangles grouped by chart, each chart's
+    vertices marked, collected and sorted), the same arrays."""
+    corners = np.zeros(faces.size, dtype=np.int64)
+    inverse = np.zeros(faces.size, dtype=np.int64)
+    if len(faces) == 0:
+        return corners, inverse
+    count = native().unwrap_classes(
+        np.ascontiguousarray(chart, dtype=np.int64), np.ascontiguousarray(faces, dtype=np.int64), int(n), corners, inverse
+    )
+    return corners[:count].copy(), inverse
+
+
+@twin(_chart_vertices_compiled)
+def _chart_vertices(chart: np.ndarray, faces: np.ndarray, n: int):
+    """(first, inverse): the classes of the corners' keys chart * n + vertex (chart numbers below
+    the number of triangles, vertices below n) in ascending order, as arrays.classes gives them:
+    each chart's vertices of its own."""
+    return classes((chart[:, None] * n + faces).ravel())
 
 
 def _edge_components_compiled(faces: np.ndarray) -> np.ndarray:
