@@ -64,7 +64,7 @@ static PyMethodDef methods[] = {
     {"unwrap_partition", unwrap_partition, METH_VARARGS, "The unwrap's partition into parts and groups (tangentbake/_unwrap.c)."},
     {"unwrap_orders", unwrap_orders, METH_VARARGS, "The stable argsort of each row of a float64 array (tangentbake/_unwrap.c)."},
     {"unwrap_unions", unwrap_unions, METH_VARARGS, "Which unions of near-planar pieces stay near-planar (tangentbake/_unwrap.c)."},
-    {"unwrap_components", unwrap_components, METH_VARARGS, "Components of triangles joined by pairs (tangentbake/_unwrap.c)."},
+    {"unwrap_components", unwrap_components, METH_VARARGS, "Components of triangles joined by shared edges (tangentbake/_unwrap.c)."},
     {"unwrap_local", unwrap_local, METH_VARARGS, "Each piece's vertices numbered in ascending order (tangentbake/_unwrap.c)."},
     {"unwrap_opposite", unwrap_opposite, METH_VARARGS, "Whether each half-edge has an opposite one (tangentbake/_unwrap.c)."},
     {"unwrap_classes", unwrap_classes, METH_VARARGS, "The corners of each chart's vertices (tangentbake/_unwrap.c)."},

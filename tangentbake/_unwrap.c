@@ -405,45 +405,76 @@ static inline int64_t find_root(int64_t *parent, int64_t t)
     return t;
 }
 
-/* unwrap_components(rows (p,) int64, cols (p,) int64, f, component (f,) int64 out) -> components:
- * unwrap.py's _edge_components after its pairs: triangles joined by the pairs, each set's root its
- * smallest triangle (a union links the larger root to the smaller), the sets numbered by that
- * first triangle, which is the one answer whatever the order of the unions. */
+/* unwrap_components(faces (f, 3) int64, n, component (f,) int64 out) -> components: unwrap.py's
+ * _edge_components: triangles joined where they share an edge (the same two corner vertices,
+ * either way round: the pairs _triangle_pairs sorts out), each set's root its smallest triangle
+ * (a union links the larger root to the smaller), the sets numbered by that first triangle, which
+ * is the one answer whatever the order of the unions. The edges are grouped by their lower vertex
+ * with a counting sort; in a group, each edge is joined to the last one before it with the same
+ * upper vertex (marked per vertex), which joins every triangle of an edge in linear time. */
 PyObject *unwrap_components(PyObject *self, PyObject *args)
 {
-    enum { ROWS, COLS, COMPONENT, VIEWS };
+    enum { FACES, COMPONENT, VIEWS };
     Py_buffer view[VIEWS];
-    Py_ssize_t f;
+    Py_ssize_t n;
     (void)self;
-    if (!PyArg_ParseTuple(args, "y*y*nw*", &view[ROWS], &view[COLS], &f, &view[COMPONENT])) return NULL;
+    if (!PyArg_ParseTuple(args, "y*nw*", &view[FACES], &n, &view[COMPONENT])) return NULL;
     PyObject *result = NULL;
     const char *caller = "_native.unwrap_components";
-    Py_ssize_t p = view[ROWS].len / (Py_ssize_t)sizeof(int64_t);
-    if (f < 0 || !check_length_of(caller, &view[ROWS], p, sizeof(int64_t), "rows") ||
-        !check_length_of(caller, &view[COLS], p, sizeof(int64_t), "cols") ||
-        !check_length_of(caller, &view[COMPONENT], f, sizeof(int64_t), "component")) {
-        if (f < 0) PyErr_Format(PyExc_ValueError, "%s: %zd triangles", caller, f);
+    Py_ssize_t f = view[COMPONENT].len / (Py_ssize_t)sizeof(int64_t);
+    if (!check_length_of(caller, &view[FACES], 3 * f, sizeof(int64_t), "faces")) goto done;
+    if (n < 1) {
+        PyErr_Format(PyExc_ValueError, "%s: %zd vertices", caller, n);
         goto done;
     }
-    const int64_t *rows = view[ROWS].buf, *cols = view[COLS].buf;
-    for (Py_ssize_t i = 0; i < p; i++) {
-        if (rows[i] < 0 || rows[i] >= f || cols[i] < 0 || cols[i] >= f) {
-            PyErr_Format(PyExc_ValueError, "%s: a pair's triangle out of range", caller);
+    const int64_t *faces = view[FACES].buf;
+    for (Py_ssize_t i = 0; i < 3 * f; i++) {
+        if (faces[i] < 0 || faces[i] >= n) {
+            PyErr_Format(PyExc_ValueError, "%s: a corner's vertex out of range", caller);
             goto done;
         }
     }
     int64_t *component = view[COMPONENT].buf, count = 0;
-    int64_t *parent = malloc((size_t)(f + 1) * sizeof(int64_t));
-    if (parent == NULL) {
+    int64_t *parent = malloc((size_t)(f + 1) * sizeof(int64_t)), *start = calloc((size_t)n + 1, sizeof(int64_t));
+    int64_t *edge = malloc((3 * (size_t)f + 1) * sizeof(int64_t)), *mark = malloc((size_t)n * sizeof(int64_t));
+    int64_t *owner = malloc((size_t)n * sizeof(int64_t));
+    if (parent == NULL || start == NULL || edge == NULL || mark == NULL || owner == NULL) {
+        free(parent);
+        free(start);
+        free(edge);
+        free(mark);
+        free(owner);
         PyErr_NoMemory();
         goto done;
     }
     Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t h = 0; h < 3 * f; h++) {
+        int64_t a = faces[h], b = faces[h % 3 == 2 ? h - 2 : h + 1];
+        start[(a < b ? a : b) + 1]++;
+    }
+    for (Py_ssize_t v = 0; v < n; v++) start[v + 1] += start[v];
+    for (Py_ssize_t h = 0; h < 3 * f; h++) {
+        int64_t a = faces[h], b = faces[h % 3 == 2 ? h - 2 : h + 1];
+        edge[start[a < b ? a : b]++] = h;
+    }
+    for (Py_ssize_t v = n; v > 0; v--) start[v] = start[v - 1];
+    start[0] = 0;
     for (Py_ssize_t t = 0; t < f; t++) parent[t] = t;
-    for (Py_ssize_t i = 0; i < p; i++) {
-        int64_t x = find_root(parent, rows[i]), y = find_root(parent, cols[i]);
-        if (x < y) parent[y] = x;
-        else if (y < x) parent[x] = y;
+    for (Py_ssize_t v = 0; v < n; v++) mark[v] = -1;
+    for (Py_ssize_t low = 0; low < n; low++) {
+        for (int64_t e = start[low]; e < start[low + 1]; e++) {
+            int64_t h = edge[e], a = faces[h], b = faces[h % 3 == 2 ? h - 2 : h + 1];
+            int64_t high = a < b ? b : a, t = h / 3;
+            if (mark[high] != low) {
+                mark[high] = low;
+                owner[high] = t;
+                continue;
+            }
+            int64_t x = find_root(parent, owner[high]), y = find_root(parent, t);
+            if (x < y) parent[y] = x;
+            else if (y < x) parent[x] = y;
+            owner[high] = t;
+        }
     }
     /* Every parent is a smaller triangle or the triangle itself (a root), so in ascending order a
      * root is met before the rest of its set: roots numbered as met, every other triangle taking
@@ -451,6 +482,10 @@ PyObject *unwrap_components(PyObject *self, PyObject *args)
     for (Py_ssize_t t = 0; t < f; t++) component[t] = parent[t] == t ? count++ : component[parent[t]];
     Py_END_ALLOW_THREADS
     free(parent);
+    free(start);
+    free(edge);
+    free(mark);
+    free(owner);
     result = Py_BuildValue("L", (long long)count);
 done:
     release_views(view, VIEWS);

@@ -624,13 +624,13 @@ def _chart_vertices(chart: np.ndarray, faces: np.ndarray, n: int):
 
 
 def _edge_components_compiled(faces: np.ndarray) -> np.ndarray:
-    """_edge_components compiled (tangentbake/_unwrap.c: union-find over the same pairs, each set's
-    root its smallest triangle), the same numbers."""
-    rows, cols = _triangle_pairs(faces)
+    """_edge_components compiled (tangentbake/_unwrap.c: union-find over the triangles of each
+    edge, found by grouping the edges by lower vertex instead of sorting them, each set's root
+    its smallest triangle), the same numbers."""
     component = np.zeros(len(faces), dtype=np.int64)
-    native().unwrap_components(
-        np.ascontiguousarray(rows, dtype=np.int64), np.ascontiguousarray(cols, dtype=np.int64), len(faces), component
-    )
+    if len(faces):
+        faces = np.ascontiguousarray(faces, dtype=np.int64)
+        native().unwrap_components(faces, int(faces.max()) + 1, component)
     return component
 
 
