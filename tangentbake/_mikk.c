@@ -843,153 +843,6 @@ __attribute__((target("avx2"))) static int wide_finish(double *frame, const int6
 }
 #endif
 
-/* project_unit of the edge from corner c's vertex to its next (slot 1) or previous (slot 2) corner's
- * on the normal plane of c's vertex: its components at out[q], out[stride + q], out[2 stride + q]. */
-static void edge_unit(const double *P, const double *N, const int64_t *F, int64_t c, int slot, double flt_min, double *out,
-                      int64_t stride, int64_t q)
-{
-    int64_t vertex[3], other;
-    corner_vertices(F, c, vertex);
-    other = vertex[slot];
-    const double *ph = P + 3 * vertex[0], *po = P + 3 * other;
-    double e[3] = {po[0] - ph[0], po[1] - ph[1], po[2] - ph[2]}, u[3];
-    project_unit(e, N + 3 * vertex[0], flt_min, u);
-    out[q] = u[0];
-    out[stride + q] = u[1];
-    out[2 * stride + q] = u[2];
-}
-
-#ifdef MIKK_WIDE
-/* edge_unit of the four corners fans[qs[0 .. 4)] at once (project_unit's operations lane by lane, the same bits) */
-__attribute__((target("avx2"))) static void wide_edge_units(const double *P, const double *N, const int64_t *F, const int32_t *fans,
-                                                           const int64_t *qs, int slot, double flt_min, double *out, int64_t stride)
-{
-    const double *ph[4], *po[4], *nh[4];
-    for (int lane = 0; lane < 4; lane++) {
-        int64_t vertex[3];
-        corner_vertices(F, fans[qs[lane]], vertex);
-        ph[lane] = P + 3 * vertex[0];
-        po[lane] = P + 3 * vertex[slot];
-        nh[lane] = N + 3 * vertex[0];
-    }
-    __m256d e[3], n[3], one = _mm256_set1_pd(1.0);
-    for (int axis = 0; axis < 3; axis++) {
-        e[axis] = _mm256_sub_pd(_mm256_set_pd(po[3][axis], po[2][axis], po[1][axis], po[0][axis]),
-                                _mm256_set_pd(ph[3][axis], ph[2][axis], ph[1][axis], ph[0][axis]));
-        n[axis] = _mm256_set_pd(nh[3][axis], nh[2][axis], nh[1][axis], nh[0][axis]);
-    }
-    __m256d along = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(e[0], n[0]), _mm256_mul_pd(e[1], n[1])), _mm256_mul_pd(e[2], n[2]));
-    __m256d x = _mm256_sub_pd(e[0], _mm256_mul_pd(n[0], along));
-    __m256d y = _mm256_sub_pd(e[1], _mm256_mul_pd(n[1], along));
-    __m256d z = _mm256_sub_pd(e[2], _mm256_mul_pd(n[2], along));
-    __m256d length = _mm256_sqrt_pd(_mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(x, x), _mm256_mul_pd(y, y)), _mm256_mul_pd(z, z)));
-    __m256d by = _mm256_blendv_pd(one, length, _mm256_cmp_pd(length, _mm256_set1_pd(flt_min), _CMP_GT_OQ));
-    __m256d scale = _mm256_div_pd(one, by);
-    double o[3][4];
-    _mm256_storeu_pd(o[0], _mm256_mul_pd(x, scale));
-    _mm256_storeu_pd(o[1], _mm256_mul_pd(y, scale));
-    _mm256_storeu_pd(o[2], _mm256_mul_pd(z, scale));
-    for (int lane = 0; lane < 4; lane++)
-        for (int axis = 0; axis < 3; axis++) out[axis * stride + qs[lane]] = o[axis][lane];
-}
-
-/* The angles of sixteen corners from their clipped cosines at W (wide_acos), in place. */
-__attribute__((target("avx2"))) static void wide_angles(const AtanTable *atan_table, double *W)
-{
-    __m256d cosine[WIDE_GROUPS], angle[WIDE_GROUPS];
-    for (int g = 0; g < WIDE_GROUPS; g++) cosine[g] = _mm256_loadu_pd(W + 4 * g);
-    wide_acos(atan_table, cosine, angle);
-    for (int g = 0; g < WIDE_GROUPS; g++) _mm256_storeu_pd(W + 4 * g, angle[g]);
-}
-
-/* The terms of the four block corners [q, q + 4): the weight at W[q] times project_unit of the
- * triangle's tangent direction on the corner's normal plane (wide_weights' last step, the same bits). */
-__attribute__((target("avx2"))) static void wide_terms(const double *N, const double *T, const int64_t *F, const int32_t *fans,
-                                                     int64_t q, double flt_min, double *W, int64_t stride)
-{
-    const double *th[4], *nh[4];
-    for (int lane = 0; lane < 4; lane++) {
-        int64_t c = fans[q + lane];
-        th[lane] = T + 3 * (c / 3);
-        nh[lane] = N + 3 * F[c];
-    }
-    __m256d v[3], nv[3], one = _mm256_set1_pd(1.0), tiny = _mm256_set1_pd(flt_min);
-    for (int axis = 0; axis < 3; axis++) {
-        v[axis] = _mm256_set_pd(th[3][axis], th[2][axis], th[1][axis], th[0][axis]);
-        nv[axis] = _mm256_set_pd(nh[3][axis], nh[2][axis], nh[1][axis], nh[0][axis]);
-    }
-    __m256d along = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(v[0], nv[0]), _mm256_mul_pd(v[1], nv[1])), _mm256_mul_pd(v[2], nv[2]));
-    __m256d x = _mm256_sub_pd(v[0], _mm256_mul_pd(nv[0], along));
-    __m256d y = _mm256_sub_pd(v[1], _mm256_mul_pd(nv[1], along));
-    __m256d z = _mm256_sub_pd(v[2], _mm256_mul_pd(nv[2], along));
-    __m256d length = _mm256_sqrt_pd(_mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(x, x), _mm256_mul_pd(y, y)), _mm256_mul_pd(z, z)));
-    __m256d scale = _mm256_div_pd(one, _mm256_blendv_pd(one, length, _mm256_cmp_pd(length, tiny, _CMP_GT_OQ)));
-    __m256d angle = _mm256_loadu_pd(W + q);
-    _mm256_storeu_pd(W + q, _mm256_mul_pd(angle, _mm256_mul_pd(x, scale)));
-    _mm256_storeu_pd(W + stride + q, _mm256_mul_pd(angle, _mm256_mul_pd(y, scale)));
-    _mm256_storeu_pd(W + 2 * stride + q, _mm256_mul_pd(angle, _mm256_mul_pd(z, scale)));
-}
-#endif
-
-/* listed_terms for a block of fans whose corners' indices were checked, with each corner's edge to
- * its previous corner projected only where no corner of its fan has the same edge as its edge to
- * the next one: shared[q] >= 0 is such a block corner (the same vertex, the same other end, so
- * the same vector on the same normal plane and the same bits). U holds 6 stride doubles (the
- * next and previous edges' units), todo stride indices. */
-static void paired_terms(const double *P, const double *N, const double *T, const int64_t *F, const int32_t *fans, int64_t count,
-                         const int64_t *shared, double flt_min, int wide, const AtanTable *atan_table, double *W, int64_t stride,
-                         double *U, int64_t *todo)
-{
-    double *next = U, *previous = U + 3 * stride;
-    int64_t q = 0, todo_count = 0, t = 0;
-#ifdef MIKK_WIDE
-    if (wide)
-        for (; q + 4 <= count; q += 4) {
-            int64_t qs[4] = {q, q + 1, q + 2, q + 3};
-            wide_edge_units(P, N, F, fans, qs, 1, flt_min, next, stride);
-        }
-#endif
-    for (; q < count; q++) edge_unit(P, N, F, fans[q], 1, flt_min, next, stride, q);
-    for (q = 0; q < count; q++) {
-        int64_t s = shared[q];
-        if (s < 0) {
-            todo[todo_count++] = q;
-            continue;
-        }
-        for (int axis = 0; axis < 3; axis++) previous[axis * stride + q] = next[axis * stride + s];
-    }
-#ifdef MIKK_WIDE
-    if (wide)
-        for (; t + 4 <= todo_count; t += 4) wide_edge_units(P, N, F, fans, todo + t, 2, flt_min, previous, stride);
-#endif
-    for (; t < todo_count; t++) edge_unit(P, N, F, fans[todo[t]], 2, flt_min, previous, stride, todo[t]);
-    /* corner_weight's cosine, clipped to [-1, 1] (NaN staying NaN), then its angle */
-    for (q = 0; q < count; q++) {
-        const double *v1 = previous + q, *v2 = next + q;
-        double c = v1[0] * v2[0] + v1[stride] * v2[stride] + v1[2 * stride] * v2[2 * stride];
-        W[q] = c < -1.0 ? -1.0 : (c > 1.0 ? 1.0 : c);
-    }
-    q = 0;
-#ifdef MIKK_WIDE
-    if (wide)
-        for (; q + 4 * WIDE_GROUPS <= count; q += 4 * WIDE_GROUPS) wide_angles(atan_table, W + q);
-#endif
-    for (; q < count; q++) W[q] = det_acos(atan_table, W[q]);
-    q = 0;
-#ifdef MIKK_WIDE
-    if (wide)
-        for (; q + 4 <= count; q += 4) wide_terms(N, T, F, fans, q, flt_min, W, stride);
-#endif
-    for (; q < count; q++) {
-        int64_t c = fans[q];
-        double w = W[q], vos[3];
-        project_unit(T + 3 * (c / 3), N + 3 * F[c], flt_min, vos);
-        W[q] = w * vos[0];
-        W[stride + q] = w * vos[1];
-        W[2 * stride + q] = w * vos[2];
-    }
-}
-
 /*
  * mikk_fan_vertex_frames(positions, normals, faces, welded, tangent_dir, orient, start, order, v_lo,
  *                        v_hi, largest, tangents, vertex_root, flt_min, vanished, wide, atan_table)
@@ -1045,9 +898,9 @@ PyObject *mikk_fan_vertex_frames(PyObject *self, PyObject *args)
     size_t d = (size_t)(largest > 0 ? largest : 1), block = d > WEIGHT_BLOCK ? d : WEIGHT_BLOCK;
     /* per block corner q: the 9 slot sums and then the frame of the set whose root is q */
     sums = PyMem_RawMalloc(13 * block * sizeof(double));
-    scratch = PyMem_RawMalloc((4 * d + 5 * block) * sizeof(int64_t));
+    scratch = PyMem_RawMalloc((4 * d + 3 * block) * sizeof(int64_t));
     edges = PyMem_RawMalloc(2 * d * sizeof(FanEdge));
-    block_weight = PyMem_RawMalloc(9 * block * sizeof(double)); /* the terms, then the edges' units */
+    block_weight = PyMem_RawMalloc(3 * block * sizeof(double));
     if (sums == NULL || scratch == NULL || edges == NULL || block_weight == NULL) {
         PyErr_NoMemory();
         goto done;
@@ -1066,8 +919,6 @@ PyObject *mikk_fan_vertex_frames(PyObject *self, PyObject *args)
     int64_t *parent = scratch, *out = scratch + d, *in = scratch + 2 * d, *partner = scratch + 3 * d;
     /* per block corner: its set's root (a block corner), the last corner of the set it roots, and the block's roots */
     int64_t *root = scratch + 4 * d, *last = root + block, *roots = last + block;
-    /* per block corner: the block corner whose next edge is its previous one (or -1), and paired_terms' list */
-    int64_t *shared = roots + block, *todo = shared + block;
     int bad = 0, simple = 1;
     Py_ssize_t met = 0;
 
@@ -1082,65 +933,54 @@ PyObject *mikk_fan_vertex_frames(PyObject *self, PyObject *args)
             bad = 1;
             break;
         }
+        if (!listed_terms(P, N, tangent, F, n, corners, order + b_begin, b_count, flt_min, wide, &atan_table, block_weight,
+                          (int64_t)block)) {
+            bad = 2;
+            break;
+        }
         const int32_t *fans = order + b_begin; /* the block's corners, fan after fan */
         const double *term = block_weight; /* x, y, z of block corner q at q, block + q, 2 block + q */
         int64_t root_count = 0;
         for (Py_ssize_t v = b; v < b_end; v++) {
             int64_t begin, size;
             const int32_t *fan = fan_corners(start, order, v, largest, corners, &begin, &size);
-            if (fan == NULL || begin < b_begin || begin + size > b_begin + b_count) { /* in the block's corners */
+            if (fan == NULL || begin < b_begin || begin + size > b_begin + b_count) { /* in the block's terms */
                 bad = 1;
                 break;
             }
             int64_t at = begin - b_begin; /* the fan's first block corner */
             for (int64_t j = 0; j < size; j++) {
-                int64_t c = fan[j], vertex[3];
-                if (c < 0 || c >= corners) {
-                    bad = 2;
-                    break;
-                }
-                corner_vertices(F, c, vertex);
-                if (!all_below(vertex, 3, n)) {
-                    bad = 2;
-                    break;
-                }
+                int64_t c = fan[j], vertex[3]; /* c and its vertices were checked by listed_terms */
                 if (!orient[c / 3]) {
                     simple = 0;
                     break;
                 }
+                corner_vertices(F, c, vertex);
                 parent[j] = j;
                 partner[j] = -1;
                 out[j] = welded[vertex[1]];
                 in[j] = welded[vertex[2]];
-                shared[at + j] = -1;
             }
-            if (bad || !simple) break;
+            if (!simple) break;
             fan_pair(size, out, in, partner, edges);
             for (int64_t j = 0; j < size; j++) {
                 int64_t e = partner[j];
-                if (e < 0) continue;
-                int64_t cj = fan[j], ce = fan[e];
-                if (orient[cj / 3] == orient[ce / 3]) fan_union(parent, j, e);
-                /* e's previous edge is j's next one where both ends are the same vertices, not only welded ones */
-                if (F[cj] == F[ce] && F[3 * (cj / 3) + (cj % 3 + 1) % 3] == F[3 * (ce / 3) + (ce % 3 + 2) % 3]) shared[at + e] = at + j;
+                if (e >= 0 && orient[fan[j] / 3] == orient[fan[e] / 3]) fan_union(parent, j, e);
             }
-            for (int64_t j = 0; j < size; j++) root[at + j] = at + fan_find(parent, j);
-        }
-        if (bad || !simple) break;
-        paired_terms(P, N, tangent, F, fans, b_count, shared, flt_min, wide, &atan_table, block_weight, (int64_t)block,
-                     block_weight + 3 * block, todo);
-        /* a set's root is its smallest corner, its first in the fan: the sums as mikk_fan_frames adds them */
-        for (int64_t q = 0; q < b_count; q++) {
-            int64_t c = fans[q], r = root[q], k = c % 3;
-            if (r == q) {
-                memset(sums + 9 * q, 0, 9 * sizeof(double));
-                roots[root_count++] = q;
+            /* a set's root is its smallest corner, its first in the fan: the sums as mikk_fan_frames adds them */
+            for (int64_t j = 0; j < size; j++) {
+                int64_t c = fan[j], r = at + fan_find(parent, j), k = c % 3, q = at + j;
+                root[q] = r;
+                if (r == q) {
+                    memset(sums + 9 * q, 0, 9 * sizeof(double));
+                    roots[root_count++] = q;
+                }
+                last[r] = c;
+                double *sum = sums + 9 * r + 3 * k;
+                sum[0] += term[q];
+                sum[1] += term[block + q];
+                sum[2] += term[2 * block + q];
             }
-            last[r] = c;
-            double *sum = sums + 9 * r + 3 * k;
-            sum[0] += term[q];
-            sum[1] += term[block + q];
-            sum[2] += term[2 * block + q];
         }
         if (bad || !simple) break;
         /* every root's frame: finish_group, four roots at a time where the CPU has AVX2 (the same bits) */
