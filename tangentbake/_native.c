@@ -68,6 +68,7 @@ static PyMethodDef methods[] = {
     {"unwrap_local", unwrap_local, METH_VARARGS, "Each piece's vertices numbered in ascending order (tangentbake/_unwrap.c)."},
     {"unwrap_opposite", unwrap_opposite, METH_VARARGS, "Whether each half-edge has an opposite one (tangentbake/_unwrap.c)."},
     {"unwrap_classes", unwrap_classes, METH_VARARGS, "The corners of each chart's vertices (tangentbake/_unwrap.c)."},
+    {"unwrap_areas", unwrap_areas, METH_VARARGS, "Each triangle's 3D and UV areas (tangentbake/_unwrap.c)."},
     /* _objparse.c */
     {"obj_count", obj_count, METH_VARARGS, "The kinds of the lines of a range of an OBJ file (tangentbake/_objparse.c)."},
     {"obj_fill", obj_fill, METH_VARARGS, "The numbers of the lines of a range of an OBJ file (tangentbake/_objparse.c)."},

@@ -29,9 +29,10 @@
  *                (twin obj_plain.scan_indexed)
  *   _unwrap.c    ingest/unwrap.py: the partition's axis orders, median splits and near-planar
  *                tests, the merge's union tests, the projected pieces' components, each
- *                piece's and chart's vertex numbers and the overlap screen's opposite
- *                half-edges (twins unwrap._axis_orders, _split_parts, _union_planarity,
- *                _edge_components, _vertex_keys, _chart_vertices, _has_opposite)
+ *                piece's and chart's vertex numbers, the overlap screen's opposite
+ *                half-edges and the quality report's areas (twins unwrap._axis_orders,
+ *                _split_parts, _union_planarity, _edge_components, _vertex_keys,
+ *                _chart_vertices, _has_opposite, _triangle_areas)
  */
 #ifndef TANGENTBAKE_NATIVE_H
 #define TANGENTBAKE_NATIVE_H
@@ -68,6 +69,8 @@ PyObject *unwrap_local(PyObject *self, PyObject *args);
 PyObject *unwrap_opposite(PyObject *self, PyObject *args);
 /* ... and the corners of each chart's vertices (unwrap.py's _chart_vertices, compiled). */
 PyObject *unwrap_classes(PyObject *self, PyObject *args);
+/* ... and each triangle's 3D and UV areas (unwrap.py's _triangle_areas, compiled). */
+PyObject *unwrap_areas(PyObject *self, PyObject *args);
 
 /* Shared by _raycast.c and _bakemap.c: a bake-map BVH as the traversal reads it (raycast.py's
  * Bvh arrays, checked against the tree's shape by raycast_tree), and one ray's traversal. */

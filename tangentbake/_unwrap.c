@@ -721,3 +721,51 @@ done:
     release_views(view, VIEWS);
     return result;
 }
+
+/*
+ * unwrap_areas(points (k, 3) double, uvs (k, 2) double, faces (m, 3) int64, world (m,) out,
+ * texture (m,) out): each triangle's 3D area and UV area, unwrap.py's _triangle_areas (the
+ * quality report's), compiled: the expressions of arrays.cross and arrays.dot ((x x + y y) + z z)
+ * in their order, sqrt correctly rounded, no contraction, so the same bits.
+ */
+PyObject *unwrap_areas(PyObject *self, PyObject *args)
+{
+    enum { POINTS, UVS, FACES, WORLD, TEXTURE, VIEWS };
+    Py_buffer view[VIEWS];
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*y*y*w*w*", &view[POINTS], &view[UVS], &view[FACES], &view[WORLD], &view[TEXTURE])) return NULL;
+    PyObject *result = NULL;
+    const char *caller = "_native.unwrap_areas";
+    Py_ssize_t k = view[POINTS].len / (Py_ssize_t)(3 * sizeof(double)), m = view[WORLD].len / (Py_ssize_t)sizeof(double);
+    if (!check_length_of(caller, &view[POINTS], 3 * k, sizeof(double), "points") ||
+        !check_length_of(caller, &view[UVS], 2 * k, sizeof(double), "uvs") ||
+        !check_length_of(caller, &view[FACES], 3 * m, sizeof(int64_t), "faces") ||
+        !check_length_of(caller, &view[TEXTURE], m, sizeof(double), "texture"))
+        goto done;
+    const double *p = view[POINTS].buf, *u = view[UVS].buf;
+    const int64_t *faces = view[FACES].buf;
+    for (Py_ssize_t i = 0; i < 3 * m; i++) {
+        if (faces[i] < 0 || faces[i] >= k) {
+            PyErr_Format(PyExc_ValueError, "%s: a corner's vertex out of range", caller);
+            goto done;
+        }
+    }
+    double *world = view[WORLD].buf, *texture = view[TEXTURE].buf;
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t t = 0; t < m; t++) {
+        const double *p0 = p + 3 * faces[3 * t], *p1 = p + 3 * faces[3 * t + 1], *p2 = p + 3 * faces[3 * t + 2];
+        double ax = p1[0] - p0[0], ay = p1[1] - p0[1], az = p1[2] - p0[2];
+        double bx = p2[0] - p0[0], by = p2[1] - p0[1], bz = p2[2] - p0[2];
+        double nx = ay * bz - az * by, ny = az * bx - ax * bz, nz = ax * by - ay * bx;
+        world[t] = 0.5 * sqrt((nx * nx + ny * ny) + nz * nz);
+        const double *u0 = u + 2 * faces[3 * t], *u1 = u + 2 * faces[3 * t + 1], *u2 = u + 2 * faces[3 * t + 2];
+        double d1x = u1[0] - u0[0], d1y = u1[1] - u0[1], d2x = u2[0] - u0[0], d2y = u2[1] - u0[1];
+        texture[t] = 0.5 * fabs(d1x * d2y - d1y * d2x);
+    }
+    Py_END_ALLOW_THREADS
+    Py_INCREF(Py_None);
+    result = Py_None;
+done:
+    release_views(view, VIEWS);
+    return result;
+}

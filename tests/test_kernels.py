@@ -15,6 +15,7 @@ from tangentbake.ingest.unwrap import (
     _edge_components,
     _has_opposite,
     _split_parts,
+    _triangle_areas,
     _union_planarity,
     _vertex_keys,
 )
@@ -54,6 +55,7 @@ def test_every_compiled_kernel_has_a_numpy_twin_with_its_signature():
         _vertex_keys.compiled,
         _has_opposite.compiled,
         _chart_vertices.compiled,
+        _triangle_areas.compiled,
     }  # beside their numpy versions
     assert wrappers == {kernel.compiled for kernel in TWINS.values()} - beside
     # nothing else decides: no module but kernels.py reads the switch or imports _native itself

@@ -22,6 +22,7 @@ from tangentbake.ingest.unwrap import (
     _edge_components,
     _has_opposite,
     _split_parts,
+    _triangle_areas,
     _union_planarity,
     _vertex_keys,
 )
@@ -557,13 +558,14 @@ TWINS = {
     "tangentbake.bakemap.shade.shade_into": shade.shade_into,
     "tangentbake.uvraster._texels": uvraster._texels,  # its bit-equality test is in tests/test_uvraster.py
     "tangentbake.ingest.obj_plain.scan_indexed": obj_plain.scan_indexed,  # its bit-equality tests in tests/test_obj_indexed.py
-    "tangentbake.ingest.unwrap._axis_orders": _axis_orders,  # these seven have their bit-equality tests in tests/test_unwrap.py
+    "tangentbake.ingest.unwrap._axis_orders": _axis_orders,  # these eight have their bit-equality tests in tests/test_unwrap.py
     "tangentbake.ingest.unwrap._split_parts": _split_parts,
     "tangentbake.ingest.unwrap._union_planarity": _union_planarity,
     "tangentbake.ingest.unwrap._edge_components": _edge_components,
     "tangentbake.ingest.unwrap._vertex_keys": _vertex_keys,
     "tangentbake.ingest.unwrap._has_opposite": _has_opposite,
     "tangentbake.ingest.unwrap._chart_vertices": _chart_vertices,
+    "tangentbake.ingest.unwrap._triangle_areas": _triangle_areas,
 }
 
 

@@ -1115,3 +1115,30 @@ def test_the_compiled_chart_vertices_give_the_classes_of_the_keys():
         np.testing.assert_array_equal(compiled[1], inverse.ravel())
         shared += len(first) > len(np.unique(corners))
     assert shared > 10  # vertices in two charts, each a class of its own
+
+
+@pytest.mark.native
+def test_the_compiled_triangle_areas_are_the_numpy_twin_s_bits():
+    """_triangle_areas compiled (a triangle at a time) and its numpy twin (blocks of whole
+    arrays): the same bits for the bunny's triangles under random UVs, for soups of random and
+    of huge and tiny coordinates with repeated corners, and for no faces at all."""
+    import importlib
+
+    unwrap_module = importlib.import_module("tangentbake.ingest.unwrap")
+    rng = np.random.default_rng(44)
+    bunny = load(FIXTURES / "StanfordBunny" / "stanford-bunny.obj").primitives[0]
+    points = np.asarray(bunny.positions, dtype=np.float64)
+    cases = [(points, rng.random((len(points), 2)), np.asarray(bunny.faces, dtype=np.int64))]
+    for scale in (1.0, 1e-80, 1e60):
+        cases.append((rng.standard_normal((30, 3)) * scale, rng.standard_normal((30, 2)) * scale, rng.integers(0, 30, (200, 3))))
+    cases.append((points, rng.random((len(points), 2)), np.zeros((0, 3), dtype=np.int64)))
+    for p, u, f in cases:
+        plain = unwrap_module._triangle_areas.numpy(p, u, f)
+        compiled = unwrap_module._triangle_areas.compiled(p, u, f)
+        for x, y in zip(plain, compiled):
+            assert x.dtype == y.dtype == np.float64 and x.shape == y.shape == (len(f),)
+            assert x.tobytes() == y.tobytes()
+    world, texture = unwrap_module._triangle_areas.compiled(*cases[0])
+    assert (world > 0).all() and (texture > 0).all()
+    tiny = unwrap_module._triangle_areas.compiled(*cases[2])[0]
+    assert (tiny > 0).any() and tiny.max() < 1e-150  # squared lengths near and below the subnormal range

@@ -1160,12 +1160,28 @@ def _check_finite(uvs: np.ndarray) -> None:
 _QUALITY_BLOCK = 1 << 15
 
 
-def atlas_quality(points: np.ndarray, uvs: np.ndarray, faces: np.ndarray) -> dict:
-    """utilization (UV area covered, of the unit square) and area stretch (1 = none) of an atlas."""
+def _triangle_areas_compiled(points: np.ndarray, uvs: np.ndarray, faces: np.ndarray):
+    """_triangle_areas compiled (tangentbake/_unwrap.c: a triangle at a time, the same
+    expressions), the same bits."""
+    world, texture = np.zeros(len(faces)), np.zeros(len(faces))
+    if len(faces):
+        native().unwrap_areas(
+            np.ascontiguousarray(points, dtype=np.float64),
+            np.ascontiguousarray(uvs, dtype=np.float64),
+            np.ascontiguousarray(faces, dtype=np.int64),
+            world,
+            texture,
+        )
+    return world, texture
+
+
+@twin(_triangle_areas_compiled)
+def _triangle_areas(points: np.ndarray, uvs: np.ndarray, faces: np.ndarray):
+    """(world, texture): each triangle's 3D area (of (k, 3) float64 points) and UV area (of (k, 2)
+    float64 uvs), a block of triangles at a time (the temporaries stay in cache: the same values,
+    a third less time at 1.1M triangles)."""
     from ..arrays import cross, dot
 
-    # Each triangle's areas, a block of triangles at a time (the temporaries stay in cache: the
-    # same values, a third less time at 1.1M triangles); the sums below over all of them at once.
     m = len(faces)
     world, texture = np.zeros(m), np.zeros(m)
     for s in range(0, m, _QUALITY_BLOCK):
@@ -1175,6 +1191,13 @@ def atlas_quality(points: np.ndarray, uvs: np.ndarray, faces: np.ndarray) -> dic
         world[s : s + _QUALITY_BLOCK] = 0.5 * np.sqrt(dot(normal, normal))
         d1, d2 = uvs[block[:, 1]] - uvs[block[:, 0]], uvs[block[:, 2]] - uvs[block[:, 0]]
         texture[s : s + _QUALITY_BLOCK] = 0.5 * np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0])
+    return world, texture
+
+
+def atlas_quality(points: np.ndarray, uvs: np.ndarray, faces: np.ndarray) -> dict:
+    """utilization (UV area covered, of the unit square) and area stretch (1 = none) of an atlas
+    (each triangle's areas from :func:`_triangle_areas`; the sums over all of them at once)."""
+    world, texture = _triangle_areas(np.asarray(points, dtype=np.float64), np.asarray(uvs, dtype=np.float64), faces)
     utilization = float(np.sum(texture))
     usable = (world > 0.0) & (texture > 0.0)
     if not usable.any():
