@@ -167,6 +167,25 @@ def mikk_adjacency(wv, active, n_keys: int) -> np.ndarray:
     return partner_of
 
 
+def _fans(positions, normals, faces, welded, tangent_dir, orientation):
+    """What both fan kernels start from: their arrays as the C code takes them, the fans' index
+    (start (n + 1,), order (3m,): corner numbers in fan order, largest: the longest fan) and the
+    threads' ranges of fans, each holding about the same number of corners."""
+    positions, normals = _c(positions, np.float64), _c(normals, np.float64)
+    faces, welded = _c(faces, np.int64), _c(welded, np.int64)
+    orientation = _c(orientation, np.int8)
+    tangent_dir = _c(tangent_dir, np.float64)
+    n, corners = len(welded), 3 * len(faces)
+    start = np.zeros(n + 1, dtype=np.int64)
+    order = np.zeros(corners, dtype=np.int32)
+    largest = _native.mikk_fan_index(faces, welded, start, order)
+    workers = max(1, min(os.cpu_count() or 1, len(faces) // MIN_BLOCK))
+    edges = np.searchsorted(start, np.linspace(0, corners, workers + 1).astype(np.int64)).tolist()
+    edges[0], edges[-1] = 0, n
+    ranges = list(zip(edges[:-1], edges[1:]))
+    return positions, normals, faces, welded, tangent_dir, orientation, start, order, largest, workers, ranges
+
+
 def mikk_fan_frames(positions, normals, faces, welded, tangent_dir, orientation, flt_min, vanished):
     """mikktspace.fan_frames compiled (tangentbake/_mikk.c): (group (3m,) int32, frames (groups, 4), zero
     (groups,) bool, groups, vertex_group (n,), uniform). The corners are sorted into fans by
@@ -174,18 +193,10 @@ def mikk_fan_frames(positions, normals, faces, welded, tangent_dir, orientation,
     threads over ranges of fans holding about the same number of corners (each fan and each
     corner on its own: the result does not depend on the ranges). Fewer than 2^31 corners
     (fan_frames' numpy version runs above that)."""
-    positions, normals = _c(positions, np.float64), _c(normals, np.float64)
-    faces, welded = _c(faces, np.int64), _c(welded, np.int64)
-    orientation = _c(orientation, np.int8)
-    tangent_dir = _c(tangent_dir, np.float64)
+    positions, normals, faces, welded, tangent_dir, orientation, start, order, largest, workers, ranges = _fans(
+        positions, normals, faces, welded, tangent_dir, orientation
+    )
     n, corners = len(welded), 3 * len(faces)
-    start = np.zeros(n + 1, dtype=np.int64)
-    order = np.zeros(corners, dtype=np.int32)  # corner numbers, in fan order
-    largest = _native.mikk_fan_index(faces, welded, start, order)
-    workers = max(1, min(os.cpu_count() or 1, len(faces) // MIN_BLOCK))
-    edges = np.searchsorted(start, np.linspace(0, corners, workers + 1).astype(np.int64)).tolist()
-    edges[0], edges[-1] = 0, n
-    ranges = list(zip(edges[:-1], edges[1:]))
     group = np.zeros(corners, dtype=np.int32)  # each corner's set's root, then its set's number
 
     def roots(bounds):
@@ -229,17 +240,10 @@ def mikk_fan_vertex_frames(positions, normals, faces, welded, tangent_dir, orien
     a vertex would need a split (or a triangle has no orientation, or a group's sum vanished).
     The same threads over ranges of fans as mikk_fan_frames (each fan on its own: the result does
     not depend on the ranges). Fewer than 2^31 corners."""
-    positions, normals = _c(positions, np.float64), _c(normals, np.float64)
-    faces, welded = _c(faces, np.int64), _c(welded, np.int64)
-    orientation = _c(orientation, np.int8)
-    tangent_dir = _c(tangent_dir, np.float64)
-    n, corners = len(welded), 3 * len(faces)
-    start = np.zeros(n + 1, dtype=np.int64)
-    order = np.zeros(corners, dtype=np.int32)  # corner numbers, in fan order
-    largest = _native.mikk_fan_index(faces, welded, start, order)
-    workers = max(1, min(os.cpu_count() or 1, len(faces) // MIN_BLOCK))
-    edges = np.searchsorted(start, np.linspace(0, corners, workers + 1).astype(np.int64)).tolist()
-    edges[0], edges[-1] = 0, n
+    positions, normals, faces, welded, tangent_dir, orientation, start, order, largest, workers, ranges = _fans(
+        positions, normals, faces, welded, tangent_dir, orientation
+    )
+    n = len(welded)
     tangents = np.zeros((n, 4))
     vertex_root = np.full(n, -1, dtype=np.int32)
 
@@ -264,7 +268,7 @@ def mikk_fan_vertex_frames(positions, normals, faces, welded, tangent_dir, orien
             ATAN_TABLE,
         )
 
-    answers = on_threads(evaluate, list(zip(edges[:-1], edges[1:])), workers)
+    answers = on_threads(evaluate, ranges, workers)
     if not all(simple for simple, _ in answers):
         return None
     return tangents, sum(met for _, met in answers) == n
