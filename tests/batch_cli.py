@@ -43,9 +43,10 @@ def batch(*args) -> Run:
     return Run(result.exit_code, records, summary, result.stderr)
 
 
-def batch_process(*args, **popen) -> subprocess.Popen:
-    """Start `python -m tangentbake batch ARGS` as its own process (for signals and kill -9)."""
-    env = dict(os.environ)
+def batch_process(*args, env: dict | None = None, **popen) -> subprocess.Popen:
+    """Start `python -m tangentbake batch ARGS` as its own process (for signals and kill -9), in
+    ENV (default: this process's environment)."""
+    env = dict(os.environ if env is None else env)
     env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     return subprocess.Popen(
         [sys.executable, "-m", "tangentbake", "batch", *map(str, args)],

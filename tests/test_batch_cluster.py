@@ -10,10 +10,19 @@ from batch_tree import make_tree
 pytestmark = pytest.mark.slow  # end-to-end runs in subprocesses; `pytest -m "not slow"` leaves them out of a quick loop
 
 
+STALLS = "stalls.glb"  # the one file whose worker stalls until stopped (worker.STALL_VARIABLE)
+
+
 @pytest.fixture(scope="module")
 def cluster():
+    # The Dask workers' environment, which their batch workers inherit, names the file that stalls.
     with distributed.LocalCluster(
-        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+        n_workers=2,
+        threads_per_worker=1,
+        processes=True,
+        host="127.0.0.1",
+        dashboard_address=None,
+        env={"TANGENTBAKE_WORKER_STALL": STALLS},
     ) as local:
         yield local.scheduler_address
 
@@ -45,15 +54,19 @@ def test_dask_timeout_is_that_files_failure(cluster, tmp_path):
 
     src = tmp_path / "src"
     src.mkdir()
-    # Far from both files' times on a loaded machine: seconds for the big one, hundredths for the small.
-    big, _ = generate.sphere_mesh(1_500_000)
-    write_glb(src / "big.glb", big)
-    small, _ = generate.torus(8, 6)
-    write_glb(src / "small.glb", small)
-    run = batch(src, "-o", tmp_path / "out", "--scheduler", cluster, "--timeout", 0.5, "--method", "mikktspace", "-q")
-    assert run.by_path()["big.glb"]["error"]["code"] == "timeout"
+    # STALLS's worker never finishes, on any machine; the small file takes hundredths of a second.
+    mesh, _ = generate.torus(8, 6)
+    write_glb(src / STALLS, mesh)
+    write_glb(src / "small.glb", mesh)
+    run = batch(src, "-o", tmp_path / "out", "--scheduler", cluster, "--timeout", 1, "--method", "mikktspace", "-q")
+    stalled = run.by_path()[STALLS]
+    assert stalled["status"] == "failed" and stalled["error"]["code"] == "timeout"
+    assert stalled["error"]["message"] == f"{src / STALLS}: took longer than --timeout 1 s; its worker was stopped"
     assert run.by_path()["small.glb"]["status"] == "ok", run.by_path()["small.glb"]
-    assert run.exit_code == 1
+    assert run.exit_code == 1 and not (tmp_path / "out" / STALLS).exists()
+    # Without the stall (a local run, whose workers do not inherit the cluster's environment) it bakes.
+    again = batch(src, "-o", tmp_path / "out", "--timeout", 60, "--method", "mikktspace", "-q")
+    assert again.with_status("ok") == [STALLS] and again.exit_code == 0
 
 
 def test_unreachable_scheduler_is_a_usage_error(tmp_path):

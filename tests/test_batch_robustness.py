@@ -120,43 +120,46 @@ def _big_tree(root, triangles=600_000):
     return src
 
 
-def test_a_file_past_the_timeout_fails_alone_and_is_retried_next_time(tmp_path):
-    # A margin both ways on a loaded machine: the big file (1.5M triangles, MikkTSpace) takes
-    # seconds, a small one a few hundredths; the time-out sits far from both.
-    src = _big_tree(tmp_path, 1_500_000)
-    run = batch(src, "-o", tmp_path / "out", "--jobs", 1, "--timeout", 0.5, "--method", "mikktspace", "-q")
+def test_a_file_past_the_timeout_fails_alone_and_is_retried_next_time(tmp_path, monkeypatch):
+    # The big file's worker stalls until stopped (TANGENTBAKE_WORKER_STALL), so it is past any
+    # time-out on any machine; the small files take a few hundredths, far inside it.
+    src = _big_tree(tmp_path, 20_000)
+    monkeypatch.setenv("TANGENTBAKE_WORKER_STALL", "a_big.glb")
+    run = batch(src, "-o", tmp_path / "out", "--jobs", 1, "--timeout", 1, "--method", "mikktspace", "-q")
     record = run.by_path()["a_big.glb"]
     assert record["status"] == "failed" and record["error"]["code"] == "timeout"
-    assert record["error"]["message"] == f"{src / 'a_big.glb'}: took longer than --timeout 0.5 s; its worker was stopped"
+    assert record["error"]["message"] == f"{src / 'a_big.glb'}: took longer than --timeout 1 s; its worker was stopped"
     assert run.with_status("ok") == ["small/t0.glb", "small/t1.glb", "small/t2.glb"], [r.get("error") for r in run.records]
     assert run.exit_code == 1 and not (tmp_path / "out" / "a_big.glb").exists()
+    assert run.summary["workers_started"] >= 2  # the stopped worker was replaced
     assert [p.name for p in (tmp_path / "out").iterdir() if p.name.endswith(".tmp")] == []
     # A timeout depends on the machine, so it is not remembered: the next run tries again.
+    monkeypatch.delenv("TANGENTBAKE_WORKER_STALL")
     again = batch(src, "-o", tmp_path / "out", "--jobs", 1, "--timeout", 120, "--method", "mikktspace", "-q")
     assert again.with_status("ok") == ["a_big.glb"] and again.exit_code == 0
+    assert again.with_status("skipped") == ["small/t0.glb", "small/t1.glb", "small/t2.glb"]
 
 
 def test_a_worker_that_dies_is_that_files_failure(tmp_path):
-    src = _big_tree(tmp_path, 4_000_000)
-    process = batch_process(src, "-o", tmp_path / "out", "--jobs", 1, "-q")
-    deadline = time.monotonic() + 30
-    workers = []
-    while time.monotonic() < deadline and not workers:
-        # batch -> zygote -> worker: the worker is a grandchild.
-        workers = _grandchildren(process.pid)
-        time.sleep(0.05)
-    assert workers, "no worker process appeared"
-    # Kill it once it is busy with the big file (about 2 s of work for 4M triangles): when it
-    # has used some CPU time of its own, not after a guessed delay.
-    while time.monotonic() < deadline and sum(workers[0].cpu_times()[:2]) < 0.3:
+    src = _big_tree(tmp_path, 20_000)
+    marker = tmp_path / "stalled"
+    # The worker holding the big file says so (its pid in MARKER) and waits to be killed.
+    env = {**os.environ, "TANGENTBAKE_WORKER_STALL": f"a_big.glb={marker}"}
+    process = batch_process(src, "-o", tmp_path / "out", "--jobs", 1, "-q", env=env)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not marker.exists() and process.poll() is None:
         time.sleep(0.02)
-    workers[0].send_signal(signal.SIGKILL)
+    assert marker.exists(), "the worker never reached the big file"
+    worker = psutil.Process(int(marker.read_text()))
+    assert worker.pid in [p.pid for p in _grandchildren(process.pid)]  # batch -> zygote -> worker
+    worker.send_signal(signal.SIGKILL)
     stdout, stderr = process.communicate(timeout=120)
     records, summary = parse(stdout)
     by_path = {r["path"]: r for r in records}
     assert by_path["a_big.glb"]["error"]["code"] == "crash"
     assert "the worker process was killed by SIGKILL" in by_path["a_big.glb"]["error"]["message"]
-    assert [r for r in records if r["status"] == "ok"] and summary["ok"] == 3
+    assert sorted(r["path"] for r in records if r["status"] == "ok") == ["small/t0.glb", "small/t1.glb", "small/t2.glb"]
+    assert summary["ok"] == 3
     assert process.returncode == 1 and summary["workers_started"] >= 2
 
 

@@ -85,6 +85,29 @@ def _fsync(paths) -> None:
             os.close(descriptor)
 
 
+STALL_VARIABLE = "TANGENTBAKE_WORKER_STALL"
+
+
+def _stall_if_asked(task: dict) -> None:
+    """Block until stopped when ``TANGENTBAKE_WORKER_STALL`` names this task: the tests' stand-in
+    for a file that takes longer than any --timeout, whatever the machine's speed. The value is
+    the task's relative path, optionally followed by ``=`` and a file this worker creates, holding
+    its pid, once it is stalled (so a test knows, without guessing a delay, that the worker is
+    busy with that file)."""
+    wanted = os.environ.get(STALL_VARIABLE)
+    if not wanted:
+        return
+    relative, _, marker = wanted.partition("=")
+    if task.get("relative") != relative:
+        return
+    if marker:
+        with open(marker + ".part", "w") as handle:
+            handle.write(str(os.getpid()))
+        os.replace(marker + ".part", marker)
+    while True:  # SIGTERM (SystemExit) or SIGKILL ends it
+        signal.pause()
+
+
 def _bake_pair(task: dict, folder: Path) -> tuple[dict, list[Path]]:
     """The pair's ``bake_map`` into ``folder`` (the final one, or a stage): the map, and LOW with
     the map as its normalTexture, under their final names (the .glb embeds the map's name)."""
@@ -125,6 +148,7 @@ def run_task(task: dict) -> dict:
     out_root = Path(task["out_root"])
     stage = None
     try:
+        _stall_if_asked(task)
         output.parent.mkdir(parents=True, exist_ok=True)
         if output.suffix.lower() == ".gltf":
             output.unlink(missing_ok=True)
