@@ -621,6 +621,27 @@ static int listed_terms(const double *P, const double *N, const double *T, const
     return 1;
 }
 
+/* The block of fans that starts at fan b: fans [b, *b_end) (b_end <= v_hi), as many whole fans as
+ * BLOCK corners hold (one at least), their corners order[*b_begin .. *b_begin + *b_count), and
+ * those corners' terms into W (listed_terms, stride BLOCK). 0 when done, 1 if the fan index does
+ * not fit the corners, 2 if a corner's vertex is out of range. */
+static int block_terms(const int64_t *start, const int32_t *order, Py_ssize_t b, Py_ssize_t v_hi, size_t block,
+                       Py_ssize_t corners, const double *P, const double *N, const double *T, const int64_t *F, Py_ssize_t n,
+                       double flt_min, int wide, const AtanTable *atan_table, double *W, Py_ssize_t *b_end, int64_t *b_begin,
+                       int64_t *b_count)
+{
+    int64_t begin = start[b];
+    Py_ssize_t end = b + 1;
+    while (end < v_hi && start[end + 1] - begin <= (int64_t)block) end++;
+    int64_t count = start[end] - begin;
+    *b_end = end;
+    *b_begin = begin;
+    *b_count = count;
+    if (begin < 0 || count < 0 || count > (int64_t)block || begin + count > corners) return 1;
+    if (!listed_terms(P, N, T, F, n, corners, order + begin, count, flt_min, wide, atan_table, W, (int64_t)block)) return 2;
+    return 0;
+}
+
 /*
  * mikk_fan_frames(positions, normals, faces, tangent_dir, orient, start, order, v_lo, v_hi,
  *                 largest, group, frames, zero, vertex_group, flt_min, vanished, wide, atan_table)
@@ -698,20 +719,11 @@ PyObject *mikk_fan_frames(PyObject *self, PyObject *args)
 
     Py_BEGIN_ALLOW_THREADS
     for (Py_ssize_t b = v_lo; b < v_hi && !bad;) {
-        /* the block: fans [b, b_end), as many whole fans as WEIGHT_BLOCK corners hold (one at least) */
-        int64_t b_begin = start[b];
-        Py_ssize_t b_end = b + 1;
-        while (b_end < v_hi && start[b_end + 1] - b_begin <= (int64_t)block) b_end++;
-        int64_t b_count = start[b_end] - b_begin;
-        if (b_begin < 0 || b_count < 0 || b_count > (int64_t)block || b_begin + b_count > corners) {
-            bad = 1;
-            break;
-        }
-        if (!listed_terms(P, N, tangent, F, n, corners, order + b_begin, b_count, flt_min, wide, &atan_table, block_weight,
-                          (int64_t)block)) {
-            bad = 2;
-            break;
-        }
+        Py_ssize_t b_end;
+        int64_t b_begin, b_count;
+        bad = block_terms(start, order, b, v_hi, block, corners, P, N, tangent, F, n, flt_min, wide, &atan_table, block_weight,
+                          &b_end, &b_begin, &b_count);
+        if (bad) break;
         for (Py_ssize_t v = b; v < b_end && !bad; v++) {
             int64_t begin, size;
             const int32_t *fan = fan_corners(start, order, v, largest, corners, &begin, &size);
@@ -924,20 +936,11 @@ PyObject *mikk_fan_vertex_frames(PyObject *self, PyObject *args)
 
     Py_BEGIN_ALLOW_THREADS
     for (Py_ssize_t b = v_lo; b < v_hi && !bad && simple;) {
-        /* the block: fans [b, b_end), as many whole fans as WEIGHT_BLOCK corners hold (one at least) */
-        int64_t b_begin = start[b];
-        Py_ssize_t b_end = b + 1;
-        while (b_end < v_hi && start[b_end + 1] - b_begin <= (int64_t)block) b_end++;
-        int64_t b_count = start[b_end] - b_begin;
-        if (b_begin < 0 || b_count < 0 || b_count > (int64_t)block || b_begin + b_count > corners) {
-            bad = 1;
-            break;
-        }
-        if (!listed_terms(P, N, tangent, F, n, corners, order + b_begin, b_count, flt_min, wide, &atan_table, block_weight,
-                          (int64_t)block)) {
-            bad = 2;
-            break;
-        }
+        Py_ssize_t b_end;
+        int64_t b_begin, b_count;
+        bad = block_terms(start, order, b, v_hi, block, corners, P, N, tangent, F, n, flt_min, wide, &atan_table, block_weight,
+                          &b_end, &b_begin, &b_count);
+        if (bad) break;
         const int32_t *fans = order + b_begin; /* the block's corners, fan after fan */
         const double *term = block_weight; /* x, y, z of block corner q at q, block + q, 2 block + q */
         int64_t root_count = 0;
