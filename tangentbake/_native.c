@@ -50,6 +50,7 @@ static PyMethodDef methods[] = {
     {"decode_codes", decode_codes, METH_VARARGS, "Normal planes of 8-bit texel codes through per-channel tables (the green check)."},
     {"pack_codes", pack_codes, METH_VARARGS, "Integer keys of 8-bit texel codes (the validator's histogram)."},
     {"code_histogram", code_histogram, METH_VARARGS, "Distinct code keys and their texel counts (the validator's histogram)."},
+    {"hypothesis_counts", hypothesis_counts, METH_VARARGS, "Step 2's decoding hypotheses over a sample of integer texel codes (validate step 2)."},
     /* _fpmath.c */
     {"atan2_array", atan2_array, METH_VARARGS, "det_atan2 over arrays (fpmath.atan2's twin)."},
     {"acos_array", acos_array, METH_VARARGS, "det_acos over arrays (fpmath.acos's twin)."},

@@ -17,7 +17,7 @@
  *   _validate.c  validate/native.py: the green check (twins green.block_terms, box_down,
  *                code_blocks, kth_magnitude, clip_limits, clipped_sums) and the normal-map codes (twins
  *                normalmap.decode_planes, pack_codes, code_histogram, unit_sums,
- *                texel_codes)
+ *                texel_codes, hypothesis_counts)
  *   _fpmath.c    fpmath.py: atan2 and acos over large arrays (twins fpmath.atan2, acos)
  *   _raycast.c   bakemap/raycast.py: a BVH's leaf order and its rays' first hits (twins
  *                raycast.partition, cast)
@@ -177,6 +177,7 @@ NATIVE_INTERNAL PyObject *texel_codes(PyObject *self, PyObject *args);
 NATIVE_INTERNAL PyObject *decode_codes(PyObject *self, PyObject *args);
 NATIVE_INTERNAL PyObject *pack_codes(PyObject *self, PyObject *args);
 NATIVE_INTERNAL PyObject *code_histogram(PyObject *self, PyObject *args);
+NATIVE_INTERNAL PyObject *hypothesis_counts(PyObject *self, PyObject *args);
 
 /* tangentbake/_objparse.c: the text pass of the plain OBJ reader (ingest/obj_plain.py). */
 NATIVE_INTERNAL PyObject *obj_count(PyObject *self, PyObject *args);

@@ -971,3 +971,78 @@ done:
     release_views(view, VIEWS);
     return result;
 }
+
+/*
+ * hypothesis_counts(codes, count, weights, tables, entries, tol, spread, lengths, counts)
+ *
+ * Step 2 of the validator (normalmap.hypothesis_counts' twin): for each of COUNT sampled texels,
+ * integer codes (r, g, b) in codes (count * 3) i32, each below ENTRIES, the length of its normal
+ * under each decoding hypothesis from tables (4 * entries) f64 of squared components (standard
+ * 2c - 1, c itself as z_zero's blue, the sRGB-encoded and -decoded 2c - 1): the standard one's
+ * square root into lengths (count) f64, and the texel (weights[i] times when weights (count) i64
+ * is given, else once) counted in counts (5) i64: [0] when informative (the deviations
+ * | |n| - 1 | of the four hypotheses spread by more than SPREAD), [1 + h] when informative and
+ * hypothesis h's deviation is at most TOL. The sums in the numpy twin's order, (x^2 + y^2) + z^2.
+ * IndexError for a code out of range.
+ */
+PyObject *hypothesis_counts(PyObject *self, PyObject *args)
+{
+    enum { CODES, WEIGHTS, TABLES, LENGTHS, COUNTS, VIEWS };
+    Py_buffer view[VIEWS];
+    Py_ssize_t count, entries;
+    double tol, spread;
+    if (!PyArg_ParseTuple(args, "y*ny*y*nddw*w*", &view[CODES], &count, &view[WEIGHTS], &view[TABLES], &entries, &tol, &spread,
+                          &view[LENGTHS], &view[COUNTS]))
+        return NULL;
+    PyObject *result = NULL;
+    int weighted = view[WEIGHTS].len > 0;
+    if (count < 0 || entries < 1 || !check_length(&view[CODES], count * 3, sizeof(int32_t), "codes") ||
+        (weighted && !check_length(&view[WEIGHTS], count, sizeof(int64_t), "weights")) ||
+        !check_length(&view[TABLES], 4 * entries, sizeof(double), "tables") ||
+        !check_length(&view[LENGTHS], count, sizeof(double), "lengths") || !check_length(&view[COUNTS], 5, sizeof(int64_t), "counts"))
+        goto done;
+    const int32_t *codes = view[CODES].buf;
+    const int64_t *weights = view[WEIGHTS].buf;
+    const double *standard = view[TABLES].buf, *unit = standard + entries, *encoded = unit + entries, *decoded = encoded + entries;
+    double *lengths = view[LENGTHS].buf;
+    int64_t *out = view[COUNTS].buf;
+    Py_ssize_t bad = -1;
+
+    Py_BEGIN_ALLOW_THREADS
+    int64_t sums[5] = {0, 0, 0, 0, 0};
+    for (Py_ssize_t i = 0; i < count; i++) {
+        int32_t r = codes[3 * i], g = codes[3 * i + 1], b = codes[3 * i + 2];
+        if (r < 0 || g < 0 || b < 0 || r >= entries || g >= entries || b >= entries) {
+            bad = i;
+            break;
+        }
+        double rg = standard[r] + standard[g];
+        double length = sqrt(rg + standard[b]);
+        double dev[4] = {fabs(length - 1.0), fabs(sqrt(rg + unit[b]) - 1.0),
+                         fabs(sqrt((encoded[r] + encoded[g]) + encoded[b]) - 1.0),
+                         fabs(sqrt((decoded[r] + decoded[g]) + decoded[b]) - 1.0)};
+        lengths[i] = length;
+        double high = dev[0], low = dev[0];
+        for (int h = 1; h < 4; h++) {
+            if (dev[h] > high) high = dev[h];
+            if (dev[h] < low) low = dev[h];
+        }
+        if (!(high - low > spread)) continue;
+        int64_t w = weighted ? weights[i] : 1;
+        sums[0] += w;
+        for (int h = 0; h < 4; h++)
+            if (dev[h] <= tol) sums[1 + h] += w;
+    }
+    for (int k = 0; k < 5; k++) out[k] = sums[k];
+    Py_END_ALLOW_THREADS
+
+    if (bad >= 0) {
+        PyErr_Format(PyExc_IndexError, "_native: hypothesis_counts: texel %zd has a code outside [0, %zd)", bad, entries);
+        goto done;
+    }
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    release_views(view, VIEWS);
+    return result;
+}

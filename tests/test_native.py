@@ -552,6 +552,7 @@ TWINS = {
     "tangentbake.validate.normalmap.code_histogram": N.code_histogram,
     "tangentbake.validate.normalmap.unit_sums": N.unit_sums,
     "tangentbake.validate.normalmap.texel_codes": N.texel_codes,
+    "tangentbake.validate.normalmap.hypothesis_counts": N.hypothesis_counts,
     "tangentbake.bakemap.raycast.cast": raycast.cast,  # these two have their bit-equality tests in tests/test_raycast.py
     "tangentbake.bakemap.raycast.partition": raycast.partition,
     "tangentbake.bakemap.shade.shade": shade.shade,
@@ -848,6 +849,39 @@ def test_code_kernels_identical():
         for version in ("numpy", "compiled"):
             with pytest.raises(IndexError):
                 getattr(N.code_histogram, version)(keys[0], None, int(keys[0].max()))
+
+
+def test_hypothesis_counts_identical_and_equal_to_the_float_decodings():
+    rng = np.random.default_rng(23)
+    for scale in (255, 65535):
+        squares, _ = N._code_tables(scale)
+        codes = rng.integers(0, scale + 1, size=(5001, 3)).astype(np.int32)
+        codes[:40] = [scale // 2, scale // 2, scale]  # the flat normal, and near it
+        codes[40:80, 2] = rng.integers(0, scale // 2, size=40)  # blue below half: z_zero fits better
+        for weights in (None, rng.integers(1, 9, size=len(codes)).astype(np.int64)):
+            lengths = [np.zeros(len(codes)) for _ in range(2)]
+            plain = N.hypothesis_counts.numpy(
+                codes, weights, squares, N.HYPOTHESIS_TOLERANCE, 2 * N.HYPOTHESIS_TOLERANCE, lengths[0]
+            )
+            compiled = N.hypothesis_counts.compiled(
+                codes, weights, squares, N.HYPOTHESIS_TOLERANCE, 2 * N.HYPOTHESIS_TOLERANCE, lengths[1]
+            )
+            assert plain == compiled and plain[0] > 0 and all(0 <= k <= plain[0] for k in plain[1:])
+            _assert_identical(*lengths)
+            # the same numbers as the hypotheses on the decoded values c = k / scale
+            c = codes.astype(np.float64) / float(scale)
+            devs = N._hypotheses(c)
+            stack = np.stack([devs[name] for name in N.HYPOTHESES])
+            informative = (stack.max(axis=0) - stack.min(axis=0)) > 2 * N.HYPOTHESIS_TOLERANCE
+            expected = [N._count(informative, weights)]
+            expected += [N._count(informative & (devs[name] <= N.HYPOTHESIS_TOLERANCE), weights) for name in N.HYPOTHESES]
+            assert plain == expected
+            _assert_identical(lengths[0], N._lengths(2.0 * c - 1.0))
+    wrong = codes.copy()
+    wrong[7, 1] = squares.shape[1]
+    for version in ("numpy", "compiled"):
+        with pytest.raises(IndexError):
+            getattr(N.hypothesis_counts, version)(wrong, None, squares, 0.01, 0.02, np.zeros(len(wrong)))
 
 
 def _same_stats(plain, compiled):

@@ -162,6 +162,18 @@ def code_histogram(keys, mask, limit):
     return pairs[:, 0].copy(), pairs[:, 1].copy()
 
 
+def hypothesis_counts(codes, weights, tables, tol, spread, lengths):
+    """normalmap.hypothesis_counts compiled."""
+    counts = np.zeros(5, dtype=np.int64)
+    target, finish = _writable(lengths, np.float64)
+    _native.hypothesis_counts(
+        _c(codes, np.int32).reshape(-1), len(codes), _c(weights, np.int64) if weights is not None else np.zeros(0, np.int64),
+        _c(tables, np.float64), tables.shape[1], float(tol), float(spread), target, counts,
+    )  # fmt: skip
+    finish()
+    return [int(v) for v in counts]
+
+
 def unit_sums(n, safe, mask, plausible, exponent):
     """normalmap.unit_sums compiled; a band with a value outside the parts' bound (or not finite)
     is left to the numpy twin, which decides what it gives."""

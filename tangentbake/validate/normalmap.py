@@ -132,9 +132,9 @@ def _percent(x: float) -> str:
     return f"{100 * x:.1f}%" if x < 0.995 or x == 1 else f"{100 * x:.2f}%"
 
 
-def _hypotheses(c: np.ndarray, scale: int | None = None) -> dict[str, np.ndarray]:
-    """| |n| - 1 | per sampled texel under each decoding hypothesis; c is (k, 3) codes in [0, 1]
-    (integer codes / ``scale``, see transfer)."""
+def _hypotheses(c: np.ndarray) -> dict[str, np.ndarray]:
+    """| |n| - 1 | per sampled texel under each decoding hypothesis; c is (k, 3) float data
+    (integer codes go through hypothesis_counts)."""
 
     def dev(n):
         return np.abs(_lengths(n) - 1.0)
@@ -143,20 +143,60 @@ def _hypotheses(c: np.ndarray, scale: int | None = None) -> dict[str, np.ndarray
         "standard": dev(2.0 * c - 1.0),
         "z_zero": dev(np.stack([2.0 * c[:, 0] - 1.0, 2.0 * c[:, 1] - 1.0, c[:, 2]], axis=1)),
         # The stored map was decoded (linearized) as if sRGB: re-encode to recover it.
-        "gamma_decoded": dev(2.0 * transfer(c, srgb_encode, scale) - 1.0),
+        "gamma_decoded": dev(2.0 * srgb_encode(c) - 1.0),
         # The stored map was encoded with the sRGB curve: decode to recover it.
-        "gamma_encoded": dev(2.0 * transfer(c, srgb_decode, scale) - 1.0),
+        "gamma_encoded": dev(2.0 * srgb_decode(c) - 1.0),
     }
 
 
-def _rg_mode(c: np.ndarray, weights=None) -> tuple[int, int, int]:
-    """The most common 8-bit (R, G) pair and the median 8-bit blue of the texels that have it
-    (rows of ``c`` counted ``weights`` times when given)."""
-    codes = np.clip(np.rint(c * 255.0), 0, 255).astype(np.int64)
+HYPOTHESES = ("standard", "z_zero", "gamma_decoded", "gamma_encoded")  # step 2's decodings, in this order everywhere
+_CODE_TABLES: dict = {}  # scale -> (the squares of every code under each hypothesis, its 8-bit code)
+
+
+def _code_tables(scale: int) -> tuple[np.ndarray, np.ndarray]:
+    """For every integer code k of data read as c = k / scale (to_unit's division, transfer's
+    tables): the squared components of its normal under each hypothesis, as (4, scale + 1) f64,
+    made by _hypotheses' expressions ((2c - 1)^2; c^2, z_zero's blue; (2 curve(c) - 1)^2 for the
+    sRGB encode, then decode), and its 8-bit code (_rg_mode's rounding of c * 255)."""
+    if scale not in _CODE_TABLES:
+        c = np.arange(scale + 1, dtype=np.float64) / float(scale)
+        standard, encoded, decoded = 2.0 * c - 1.0, 2.0 * srgb_encode(c) - 1.0, 2.0 * srgb_decode(c) - 1.0
+        squares = np.stack([standard * standard, c * c, encoded * encoded, decoded * decoded])
+        _CODE_TABLES[scale] = squares, np.clip(np.rint(c * 255.0), 0, 255).astype(np.int64)
+    return _CODE_TABLES[scale]
+
+
+@kernels.twin(native.hypothesis_counts)
+def hypothesis_counts(codes, weights, tables, tol, spread, lengths):
+    """Step 2 on a sample of integer codes (k, 3) below tables' width, each row counted
+    ``weights`` times (or once): the weighted counts [informative, then of those the ones within
+    ``tol`` under each of HYPOTHESES], a texel being informative when its four deviations
+    | |n| - 1 | spread by more than ``spread``; ``lengths`` (k,) gets each texel's |2c - 1|.
+    The lengths from the squared components of _code_tables, summed as arrays.dot sums."""
+    codes = np.asarray(codes)
+    if codes.size and (codes.min() < 0 or codes.max() >= tables.shape[1]):
+        raise IndexError("hypothesis_counts: a code is outside the tables")
+    r, g, b = codes[:, 0], codes[:, 1], codes[:, 2]
+    devs = []
+    for across, blue in ((0, 0), (0, 1), (2, 2), (3, 3)):
+        total = tables[across][r] + tables[across][g]
+        total += tables[blue][b]
+        length = np.sqrt(total)
+        if not devs:
+            lengths[...] = length
+        devs.append(np.abs(length - 1.0))
+    stack = np.stack(devs)
+    informative = (stack.max(axis=0) - stack.min(axis=0)) > spread
+    return [_count(informative, weights)] + [_count(informative & (d <= tol), weights) for d in devs]
+
+
+def _rg_mode(codes: np.ndarray, weights=None) -> tuple[int, int, int]:
+    """The most common 8-bit (R, G) pair and the median 8-bit blue of the texels that have it,
+    from 8-bit codes (k, channels) (rows counted ``weights`` times when given)."""
     key = codes[:, 0] * 256 + codes[:, 1]
     counts = np.bincount(key, minlength=65536) if weights is None else np.bincount(key, weights=weights, minlength=65536)
     mode = int(counts.argmax())
-    if c.shape[1] <= 2:
+    if codes.shape[1] <= 2:
         return mode // 256, mode % 256, 0
     have = key == mode
     blue = int(_median(codes[have, 2], None if weights is None else weights[have]))
@@ -451,25 +491,32 @@ def _sample_indices(m: _Map, count: int):
 
 
 def _sampled_texels(m: _Map, count: int):
-    """The sample as (codes (k, 3) in [0, 1], how many sampled texels have each, or None when
-    each row is one texel). 8-bit data: each distinct (R, G, B) once with its count (the
-    statistics of step 2 are functions of the codes: the same numbers, decoded once per code)."""
+    """The sample as (values (k, 3), how many sampled texels have each or None when each row is
+    one texel, the scale). Integer data: the codes k of c = k / scale (int32; scale 255 for the
+    8-bit codes, where each distinct (R, G, B) comes once with its count: the statistics of step 2
+    are functions of the codes, the same numbers, decoded once per code; else to_unit's numerators
+    and code_scale). Float data: the values to_unit gives, and scale None."""
     if m.keys is not None:
         keys = np.concatenate(
             [m.keys.picked(y0, y1, index) for y0, y1, index in _sample_indices(m, count)] or [np.zeros(0, np.int32)]
         )
         distinct, counts = code_histogram(keys, None, CODE_KEYS)
-        codes = np.stack([(distinct >> shift) & 255 for shift in (16, 8, 0)], axis=-1)
-        return codes.astype(np.float64) / 255.0, counts
+        return np.stack([(distinct >> shift) & 255 for shift in (16, 8, 0)], axis=-1).astype(np.int32), counts, 255
+    scale = code_scale(m.image) if not m.any_nonfinite else None
+    integer = scale is not None
     picked = []
     for y0, y1, index in _sample_indices(m, count):
         # only the picked texels are converted: the same values m.data gives them
         raw = m.image.raw[0][y0:y1]
-        codes = to_unit(raw.reshape(-1, raw.shape[-1])[index, :3], m.image.kind, m.image.widened)
+        codes = raw.reshape(-1, raw.shape[-1])[index, :3]
+        if integer:
+            picked.append((codes >> 8 if m.image.widened == "x256" else codes).astype(np.int32))
+            continue
+        codes = to_unit(codes, m.image.kind, m.image.widened)
         if m.any_nonfinite:
             codes = np.where(m.finite[y0:y1].reshape(-1)[index, None], codes, 0.0)
         picked.append(codes)
-    return (np.concatenate(picked) if picked else np.zeros((0, 3))), None
+    return (np.concatenate(picked) if picked else np.zeros((0, 3), np.int32 if integer else np.float64)), None, scale
 
 
 def _count(where: np.ndarray, weights) -> int:
@@ -499,24 +546,31 @@ def _check_encoding(m: _Map) -> None:
         m.stats["decoding"] = m.decoding
         return
     t, out, stats = m.t, m.out, m.stats
-    sampled, weights = _sampled_texels(m, m.stats["texels_checked"])
+    sampled, weights, scale = _sampled_texels(m, m.stats["texels_checked"])
     total = len(sampled) if weights is None else int(weights.sum())
-    devs = _hypotheses(sampled, code_scale(m.image))
-    stack = np.stack(list(devs.values()))
-    informative = (stack.max(axis=0) - stack.min(axis=0)) > 2.0 * HYPOTHESIS_TOLERANCE
+    spread = 2.0 * HYPOTHESIS_TOLERANCE
+    if scale is not None:  # integer codes: every hypothesis from per-code tables, in one pass
+        squares, eight_bit = _code_tables(scale)
+        lengths = np.zeros(len(sampled))
+        informative_count, *fitting = hypothesis_counts(sampled, weights, squares, HYPOTHESIS_TOLERANCE, spread, lengths)
+        codes8 = eight_bit[sampled]
+    else:
+        devs = _hypotheses(sampled)
+        stack = np.stack([devs[name] for name in HYPOTHESES])
+        informative = (stack.max(axis=0) - stack.min(axis=0)) > spread
+        informative_count = _count(informative, weights)
+        fitting = [_count(informative & (devs[name] <= HYPOTHESIS_TOLERANCE), weights) for name in HYPOTHESES]
+        lengths = _lengths(2.0 * sampled - 1.0)
+        codes8 = np.clip(np.rint(sampled * 255.0), 0, 255).astype(np.int64)
     fits = {}
     decoding = "standard"
-    informative_count = _count(informative, weights)
     if informative_count >= MIN_INFORMATIVE * total:
-        fits = {
-            name: float(_count(informative & (d <= HYPOTHESIS_TOLERANCE), weights)) / informative_count
-            for name, d in devs.items()
-        }
+        fits = {name: float(k) / informative_count for name, k in zip(HYPOTHESES, fitting)}
         best = max(fits, key=fits.get)
         if best != "standard" and fits[best] >= t.gamma_min_fit and fits[best] - fits["standard"] >= t.gamma_min_gain:
             decoding = best
-    median_length = _median(_lengths(2.0 * sampled - 1.0), weights)
-    r, g, b = _rg_mode(sampled, weights)
+    median_length = _median(lengths, weights)
+    r, g, b = _rg_mode(codes8, weights)
     stats["hypotheses"] = {name: round(v, 4) for name, v in fits.items()}
     stats["informative_fraction"] = round(float(informative_count) / total, 4)
     stats["median_length"] = round(median_length, 4)
