@@ -278,12 +278,17 @@ def test_special_values_as_numpy():
     y, x = np.meshgrid(SPECIAL, SPECIAL)
     for atan2 in (fpmath.atan2, fpmath.atan2_numpy):
         np.testing.assert_array_equal(atan2(y, x), np.arctan2(y, x))
-        np.testing.assert_array_equal(np.signbit(atan2(y, x)), np.signbit(np.arctan2(y, x)))
+        number = ~np.isnan(np.arctan2(y, x))  # the signs of the zeros and infinities; not a NaN's
+        np.testing.assert_array_equal(np.signbit(atan2(y, x))[number], np.signbit(np.arctan2(y, x))[number])
     c = np.array([-1.0, 1.0, 0.0, -0.0, np.nan, 2.0, -2.0, np.inf, -np.inf, 5e-324])
     with np.errstate(invalid="ignore"):
         np.testing.assert_array_equal(fpmath.acos(c), np.arccos(c))
         np.testing.assert_array_equal(fpmath.asin(c), np.arcsin(c))
-        np.testing.assert_array_equal(np.signbit(fpmath.asin(c)), np.signbit(np.arcsin(c)))
+        # the sign of zero as numpy keeps it; a NaN's sign bit is not (numpy's arcsin gives -NaN
+        # or +NaN outside [-1, 1] depending on the CPU's kernel), so it is left out
+        number = ~np.isnan(np.arcsin(c))
+        assert number.sum() == 5  # -1, 1, 0, -0 and 5e-324; 2, -2, inf, -inf and nan are NaN
+        np.testing.assert_array_equal(np.signbit(fpmath.asin(c))[number], np.signbit(np.arcsin(c))[number])
     np.testing.assert_array_equal(fpmath.exp([0.0, 800.0, -800.0, np.nan, -np.inf]), [1.0, np.inf, 0.0, np.nan, 0.0])
     np.testing.assert_array_equal(fpmath.log([0.0, 1.0, -1.0, np.inf, np.nan]), [-np.inf, 0.0, np.nan, np.inf, np.nan])
     np.testing.assert_array_equal(fpmath.cos([np.inf, np.nan, 0.0]), [np.nan, np.nan, 1.0])
