@@ -205,8 +205,16 @@ def test_a_killed_zygote_costs_only_the_files_in_flight(small_tree, tmp_path):
     assert all(
         "died with the zygote process that forked it, which was killed by SIGKILL" in r["error"]["message"] for r in crashed
     )
-    assert summary["ok"] == len(info["good"]) - len(crashed)
+    # A file in flight may be a broken one: it crashes with the rest, and is judged next time.
+    lost = {r["path"] for r in crashed}
+    assert lost <= set(info["good"]) | set(info["bad"])
+    assert summary["ok"] == len(set(info["good"]) - lost)
+    for r in records:
+        if r["path"] in info["bad"] and r["path"] not in lost:
+            assert r["status"] == "failed" and r["error"]["code"] == info["bad"][r["path"]], r
     _assert_only_complete_outputs(out, output_files(reference))
     run = batch(src, "-o", out, "-q")
-    assert sorted(run.with_status("ok")) == sorted(r["path"] for r in crashed)
+    assert sorted(run.with_status("ok")) == sorted(lost & set(info["good"]))
+    again = run.by_path()
+    assert all(again[path]["error"]["code"] == info["bad"][path] for path in lost & set(info["bad"]))
     assert output_files(out) == output_files(reference)
