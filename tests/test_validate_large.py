@@ -97,6 +97,58 @@ def test_weighted_tile_and_island_sums_agree_with_plain_sums(version, monkeypatc
         clipped_sums(a, b, ok, limit_a, limit_b, exponent, 8, 0, labels, 6)
 
 
+def test_reduce_bands_combines_in_order_holds_a_bounded_window_and_raises_the_first_error(monkeypatch):
+    import os
+    import threading
+
+    monkeypatch.setattr(B, "BAND_ROWS", 2)
+    monkeypatch.setattr(B, "REDUCE_BANDS", 4)
+    monkeypatch.setattr(os, "cpu_count", lambda: 3)  # threads on any machine (a 1-core one makes every band itself)
+    height, width = 200, 7
+    expected = list(B.bands(height, width))
+    assert len(expected) > 4 * B.REDUCE_BANDS
+    lock, counts, widest, combined = threading.Lock(), {"made": 0, "combined": 0}, [0], []
+
+    def function(y0, y1):
+        with lock:
+            counts["made"] += 1
+            widest[0] = max(widest[0], counts["made"] - counts["combined"])
+        return y0, y1, threading.get_ident()
+
+    def combine(result):
+        combined.append(result)
+        with lock:
+            counts["combined"] += 1
+
+    before = threading.active_count()
+    B.reduce_bands(function, combine, height, width)
+    assert [r[:2] for r in combined] == expected  # every band once, in band order
+    assert 1 <= widest[0] <= B.REDUCE_BANDS  # never more made than the window past the last combined
+    assert threading.get_ident() not in {r[2] for r in combined}  # made on the threads
+    assert threading.active_count() == before  # none left behind
+
+    def failing(y0, y1):
+        if y0 in (30, 90):
+            raise ValueError(f"band {y0}")
+        return y0
+
+    seen = []
+    with pytest.raises(ValueError, match="band 30"):
+        B.reduce_bands(failing, seen.append, height, width)
+    before_error = [y0 for y0, _ in expected if y0 < 30]
+    assert seen == before_error[: len(seen)]  # bands above the error only, in order (a group may be dropped whole)
+    assert threading.active_count() == before
+
+    # where no thread can be started, the calling thread makes every band, the same results
+    def no_thread(self):
+        raise RuntimeError("can't start new thread")
+
+    monkeypatch.setattr(threading.Thread, "start", no_thread)
+    alone = []
+    B.reduce_bands(function, alone.append, height, width)
+    assert [r[:2] for r in alone] == expected and {r[2] for r in alone} == {threading.get_ident()}
+
+
 def _maps(folder):
     """Maps that take every path of the checks, with sizes that do not divide into bands."""
     n = F.normals_from_height(F.bumps(256, count=25, seed=8)[:203, :157])
