@@ -22,6 +22,11 @@
 
 #include "_native.h"
 
+#if defined(__x86_64__) || defined(__i386__)
+#include <immintrin.h>
+#define VALIDATE_WIDE 1
+#endif
+
 /* The green-convention check. */
 
 /* The bits of |v|: non-negative doubles order like their bit patterns. */
@@ -637,7 +642,7 @@ done:
 
 /*
  * texel_codes(raw, rows, width, stride, table, clip, mask, tol, plausible_length, into_z, away_z,
- *             scale, part, deviation, tilt, rows_hit, columns_hit, counts, sums) -> bool
+ *             scale, part, deviation, tilt, rows_hit, columns_hit, counts, sums, wide) -> bool
  *
  * Step 3 of one band of 16-bit codes (normalmap.texel_codes): raw (rows, width, stride) u16 with
  * stride >= 3; each texel's normal is (table[r], table[g], table[b]) from table (65536,) f64.
@@ -653,18 +658,79 @@ done:
  * clipped (2), points into the surface (3). sums (8,) i64 as unit_sums makes them (n_z / safe
  * over the mask, n_k / safe over the plausible texels). Every output is overwritten. Returns
  * False, the outputs then unspecified, when a masked texel's component falls outside the parts'
- * bound (unit_sums; the numpy twin then decides what the band gives).
+ * bound (unit_sums; the numpy twin then decides what the band gives). wide: each row's arithmetic
+ * four texels at a time where the CPU has AVX2 (texel_row_wide, the same bits).
  */
+/* texel_codes' per-texel arithmetic for the texels [c, c + 1) of a row: deviation, tilt and the
+ * unit vector (3 per texel). */
+static inline void texel_row_scalar(const uint16_t *line, Py_ssize_t c, Py_ssize_t stride, const double *table, double *dev_row,
+                                    double *tilt_row, double *unit_row)
+{
+    const uint16_t *code = line + c * stride;
+    double x = table[code[0]], y = table[code[1]], z = table[code[2]];
+    double xy = x * x;
+    xy += y * y;
+    double length = sqrt(xy + z * z);
+    double safe = length > 0 ? length : 1.0;
+    dev_row[c] = fabs(length - 1.0);
+    tilt_row[c] = sqrt(xy) / safe;
+    unit_row[3 * c] = x / safe;
+    unit_row[3 * c + 1] = y / safe;
+    unit_row[3 * c + 2] = z / safe;
+}
+
+#ifdef VALIDATE_WIDE
+/* texel_row_scalar on the texels [0, width - width % 4) of a row, four at a time: the same
+ * operations lane by lane (IEEE additions, multiplications, divisions and square roots round each
+ * lane exactly as the scalar ones, no lane depends on another, and no FMA is enabled), so the same
+ * bits; the clearing of the sign bit is fabs's. Returns the texels done. */
+__attribute__((target("avx2"))) static Py_ssize_t texel_row_wide(const uint16_t *line, Py_ssize_t width, Py_ssize_t stride,
+                                                                const double *table, double *dev_row, double *tilt_row,
+                                                                double *unit_row)
+{
+    const __m256d one = _mm256_set1_pd(1.0), zero = _mm256_setzero_pd(), sign = _mm256_set1_pd(-0.0);
+    Py_ssize_t c = 0;
+    for (; c + 4 <= width; c += 4) {
+        const uint16_t *t0 = line + c * stride, *t1 = t0 + stride, *t2 = t1 + stride, *t3 = t2 + stride;
+        __m256d x = _mm256_set_pd(table[t3[0]], table[t2[0]], table[t1[0]], table[t0[0]]);
+        __m256d y = _mm256_set_pd(table[t3[1]], table[t2[1]], table[t1[1]], table[t0[1]]);
+        __m256d z = _mm256_set_pd(table[t3[2]], table[t2[2]], table[t1[2]], table[t0[2]]);
+        __m256d xy = _mm256_add_pd(_mm256_mul_pd(x, x), _mm256_mul_pd(y, y));
+        __m256d length = _mm256_sqrt_pd(_mm256_add_pd(xy, _mm256_mul_pd(z, z)));
+        __m256d safe = _mm256_blendv_pd(one, length, _mm256_cmp_pd(length, zero, _CMP_GT_OQ)); /* NaN: 1 */
+        _mm256_storeu_pd(dev_row + c, _mm256_andnot_pd(sign, _mm256_sub_pd(length, one)));
+        _mm256_storeu_pd(tilt_row + c, _mm256_div_pd(_mm256_sqrt_pd(xy), safe));
+        double ux[4], uy[4], uz[4];
+        _mm256_storeu_pd(ux, _mm256_div_pd(x, safe));
+        _mm256_storeu_pd(uy, _mm256_div_pd(y, safe));
+        _mm256_storeu_pd(uz, _mm256_div_pd(z, safe));
+        double *unit = unit_row + 3 * c;
+        for (int lane = 0; lane < 4; lane++) {
+            unit[3 * lane] = ux[lane];
+            unit[3 * lane + 1] = uy[lane];
+            unit[3 * lane + 2] = uz[lane];
+        }
+    }
+    return c;
+}
+#endif
+
 PyObject *texel_codes(PyObject *self, PyObject *args)
 {
     enum { RAW, TABLE, CLIP, MASK, DEVIATION, TILT, ROWS_HIT, COLUMNS_HIT, COUNTS, SUMS, VIEWS };
     Py_buffer view[VIEWS];
     Py_ssize_t rows, width, stride;
     double tol, plausible_length, into_z, away_z, scale, part;
-    if (!PyArg_ParseTuple(args, "y*nnny*y*y*ddddddw*w*w*w*w*w*", &view[RAW], &rows, &width, &stride, &view[TABLE], &view[CLIP],
+    int wide;
+    if (!PyArg_ParseTuple(args, "y*nnny*y*y*ddddddw*w*w*w*w*w*p", &view[RAW], &rows, &width, &stride, &view[TABLE], &view[CLIP],
                           &view[MASK], &tol, &plausible_length, &into_z, &away_z, &scale, &part, &view[DEVIATION], &view[TILT],
-                          &view[ROWS_HIT], &view[COLUMNS_HIT], &view[COUNTS], &view[SUMS]))
+                          &view[ROWS_HIT], &view[COLUMNS_HIT], &view[COUNTS], &view[SUMS], &wide))
         return NULL;
+#ifdef VALIDATE_WIDE
+    wide = wide && __builtin_cpu_supports("avx2");
+#else
+    wide = 0;
+#endif
     PyObject *result = NULL;
     Py_ssize_t texels = rows * width;
     int masked = view[MASK].len > 0, clipping = view[CLIP].len > 0, spaced = plausible_length >= 0.0;
@@ -701,19 +767,11 @@ PyObject *texel_codes(PyObject *self, PyObject *args)
     for (Py_ssize_t row = 0; row < rows && ok && !full; row++) {
         const uint16_t *line = raw + row * width * stride;
         const uint8_t *line_mask = masked ? mask + row * width : NULL;
-        for (Py_ssize_t c = 0; c < width; c++) {
-            const uint16_t *code = line + c * stride;
-            double x = table[code[0]], y = table[code[1]], z = table[code[2]];
-            double xy = x * x;
-            xy += y * y;
-            double length = sqrt(xy + z * z);
-            double safe = length > 0 ? length : 1.0;
-            dev_row[c] = fabs(length - 1.0);
-            tilt_row[c] = sqrt(xy) / safe;
-            unit_row[3 * c] = x / safe;
-            unit_row[3 * c + 1] = y / safe;
-            unit_row[3 * c + 2] = z / safe;
-        }
+        Py_ssize_t c0 = 0;
+#ifdef VALIDATE_WIDE
+        if (wide) c0 = texel_row_wide(line, width, stride, table, dev_row, tilt_row, unit_row);
+#endif
+        for (Py_ssize_t c = c0; c < width; c++) texel_row_scalar(line, c, stride, table, dev_row, tilt_row, unit_row);
         /* written out with scalars (no loops over k, no arrays on the stack): the compiler keeps
          * the counts and sums in registers */
         uint8_t hit0 = 0, hit1 = 0, hit2 = 0, hit3 = 0;

@@ -897,11 +897,16 @@ def _same_stats(plain, compiled):
             assert x == y and type(x) is type(y)
 
 
-def test_texel_codes_identical():
+@pytest.mark.parametrize("wide", [True, False], ids=["wide", "scalar"])
+def test_texel_codes_identical(wide, monkeypatch):
     """texel_codes: the same counts, boxes, part sums and gathered deviations and tilts from both
     versions, on bands of near-unit, random and edge codes (0, 32767, 32768, 65535), with and
     without a mask, the space statistics and the clipping test; z <= 0 and clipped counted as
-    the codes say (code <= 32767; R or G at 0 or 65535)."""
+    the codes say (code <= 32767; R or G at 0 or 65535). Both ways the kernel can go: four texels
+    at a time (where the CPU has AVX2; the widths 13 and 33 leave a remainder) and one by one."""
+    from tangentbake.validate import native as validate_native
+
+    monkeypatch.setattr(validate_native, "TEXELS_WIDE", wide)
     rng = np.random.default_rng(23)
     for rows, width, stride in [(1, 1, 3), (7, 13, 3), (6, 40, 4), (64, 33, 3)]:
         v = rng.normal(size=(rows, width, 3))

@@ -213,6 +213,11 @@ def _box(y0, rows_hit, columns_hit):
     return y0 + int(rows[0]), y0 + int(rows[-1]), columns_hit.view(np.bool_)
 
 
+# texel_codes' arithmetic four texels at a time where the CPU has AVX2 (the same bits; the tests
+# run both paths).
+TEXELS_WIDE = True
+
+
 def texel_codes(raw, y0, mask, eps, tol, limits, with_clipping, exponent, deviation, tilt):
     """normalmap.texel_codes compiled; a band with a part outside the parts' bound is left to the
     numpy twin, which decides what it gives."""
@@ -229,6 +234,7 @@ def texel_codes(raw, y0, mask, eps, tol, limits, with_clipping, exponent, deviat
         float(limits[0]) if limits is not None else -1.0, -float(limits[1]) if limits is not None else 0.0,
         float(limits[2]) if limits is not None else 0.0,
         part_scale(exponent), PART, out[0][0].reshape(-1), out[1][0].reshape(-1), rows_hit, columns_hit, counts, sums,
+        TEXELS_WIDE,
     )  # fmt: skip
     if not done or int(counts[6]) != deviation.size:
         return kernels.TWINS["tangentbake.validate.normalmap.texel_codes"].numpy(
