@@ -11,9 +11,15 @@ from tangentbake.validate import normalmap as N
 
 
 @pytest.mark.parametrize("limit", [1 << 24, 1 << 16, 1000, 1])
-def test_code_table_reads_back_every_counted_key(limit):
+@pytest.mark.parametrize("memory", ["fresh", "used"])
+def test_code_table_reads_back_every_counted_key(limit, memory):
+    """memory "used": the table's memory held other values before (a heap block reused): a page is
+    zeroed when a key first lands on it, so no value it held shows, neither as a count nor as a
+    key, in the last page's padding either."""
     rng = np.random.default_rng(limit)
     table, expected = N._CodeTable(limit), np.zeros(limit, dtype=np.int64)
+    if memory == "used":
+        table.table.fill(-7)
     edges = [0, limit - 1] + [k for k in (511, 512, 513, 1023) if k < limit]
     for band in range(7):
         keys = np.unique(np.concatenate([rng.integers(0, limit, size=rng.integers(0, 300)), edges if band == 3 else []]))

@@ -929,29 +929,35 @@ class _CodeTable:
     """Counts per code key in [0, limit), added band by band (distinct keys within a band), and
     which pages of the table any count went to: the keys found are read back from those pages
     only, never the whole table (2^24 counts, 128 MiB, of which a map touches a few percent; the
-    pages it never touched are never faulted in)."""
+    pages it never touched are never faulted in). The table's memory is not zeroed up front: a
+    page is zeroed when a key first lands on it, so its first touch is a write. (Zeroed memory
+    from calloc is the kernel's zero page until written; adding to it read the zero page in and
+    then faulted again on the write, each such fault flushing the other core's TLB: 4.5 % of an
+    8-bit 4096² validate's CPU.)"""
 
     PAGE = 512  # counts per page: 4 KiB
 
     def __init__(self, limit: int):
-        self.counts = np.zeros(limit, dtype=np.int64)
-        self.touched = np.zeros(-(-limit // self.PAGE), dtype=bool)
+        pages = -(-limit // self.PAGE)
+        self.table = np.empty((pages, self.PAGE), dtype=np.int64)  # page p zeroed when first touched
+        self.counts = self.table.reshape(-1)[:limit]
+        self.touched = np.zeros(pages, dtype=bool)
 
     def add(self, distinct: np.ndarray, counts: np.ndarray) -> None:
+        pages = np.unique(distinct // self.PAGE)
+        fresh = pages[~self.touched[pages]]
+        if fresh.size:
+            self.table[fresh] = 0
+            self.touched[fresh] = True
         self.counts[distinct] += counts  # distinct: no repeated index
-        self.touched[distinct // self.PAGE] = True
 
     def found(self):
         """(the keys with a count, ascending; their counts), int64 both."""
-        pages, size = np.flatnonzero(self.touched), self.counts.size
-        padded = np.zeros(len(self.touched) * self.PAGE, dtype=np.int64) if size % self.PAGE else None
-        if padded is not None:  # a table of a size no page divides (none of validate's): read padded
-            padded[:size] = self.counts
-        table = (padded if padded is not None else self.counts).reshape(-1, self.PAGE)
+        pages = np.flatnonzero(self.touched)
         keys = []
         for start in range(0, len(pages), 256):  # 1 MiB of counts copied at a time
             chosen = pages[start : start + 256]
-            where = np.flatnonzero(table[chosen])
+            where = np.flatnonzero(self.table[chosen])
             keys.append(chosen[where // self.PAGE] * self.PAGE + where % self.PAGE)
         keys = np.concatenate(keys) if keys else np.zeros(0, dtype=np.int64)
         return keys.astype(np.int64), self.counts[keys]
