@@ -939,7 +939,9 @@ class _CodeTable:
 
     def __init__(self, limit: int):
         pages = -(-limit // self.PAGE)
-        self.table = np.empty((pages, self.PAGE), dtype=np.int64)  # page p zeroed when first touched
+        # Not zeroed here (see above): add zeroes a page before anything reads or adds to it, and
+        # found reads touched pages only; tests/test_validate_codes.py fills the memory first.
+        self.table = np.empty((pages, self.PAGE), dtype=np.int64)  # noqa: TID251
         self.counts = self.table.reshape(-1)[:limit]
         self.touched = np.zeros(pages, dtype=bool)
 
