@@ -946,7 +946,9 @@ class _CodeTable:
         self.touched = np.zeros(pages, dtype=bool)
 
     def add(self, distinct: np.ndarray, counts: np.ndarray) -> None:
-        pages = np.unique(distinct // self.PAGE)
+        """Add ``counts`` at the keys ``distinct`` (ascending, no key twice: code_histogram's)."""
+        pages = distinct // self.PAGE  # ascending too: each page once is where it changes
+        pages = pages[np.flatnonzero(np.diff(pages, prepend=-1))]
         fresh = pages[~self.touched[pages]]
         if fresh.size:
             self.table[fresh] = 0
