@@ -906,7 +906,7 @@ def test_texel_codes_identical(wide, monkeypatch):
     at a time (where the CPU has AVX2; the widths 13 and 33 leave a remainder) and one by one."""
     from tangentbake.validate import native as validate_native
 
-    monkeypatch.setattr(validate_native, "TEXELS_WIDE", wide)
+    monkeypatch.setattr(validate_native, "WIDE", wide)
     rng = np.random.default_rng(23)
     for rows, width, stride in [(1, 1, 3), (7, 13, 3), (6, 40, 4), (64, 33, 3)]:
         v = rng.normal(size=(rows, width, 3))

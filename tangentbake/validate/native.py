@@ -57,6 +57,12 @@ def box_down(nx, ny, nz, valid, out_x, out_y, out_z, out_ok):
         finish()
 
 
+# texel_codes' arithmetic four texels at a time where the CPU has AVX2 (the same bits; the tests
+# run both paths). (green_codes' slope rows the same way were slower: 16.8 against 11.0 ms on a
+# 513-row band of an 8-bit 4096² map, its per-code lookups being the work, not the square root.)
+WIDE = True
+
+
 def code_blocks(raw, tables, valid, min_z, a, b, block_ok, down, top):
     """green.code_blocks compiled (uint8 or uint16 codes; the twin decides, see its ``when``)."""
     rows, width, stride = raw.shape
@@ -213,11 +219,6 @@ def _box(y0, rows_hit, columns_hit):
     return y0 + int(rows[0]), y0 + int(rows[-1]), columns_hit.view(np.bool_)
 
 
-# texel_codes' arithmetic four texels at a time where the CPU has AVX2 (the same bits; the tests
-# run both paths).
-TEXELS_WIDE = True
-
-
 def texel_codes(raw, y0, mask, eps, tol, limits, with_clipping, exponent, deviation, tilt):
     """normalmap.texel_codes compiled; a band with a part outside the parts' bound is left to the
     numpy twin, which decides what it gives."""
@@ -234,7 +235,7 @@ def texel_codes(raw, y0, mask, eps, tol, limits, with_clipping, exponent, deviat
         float(limits[0]) if limits is not None else -1.0, -float(limits[1]) if limits is not None else 0.0,
         float(limits[2]) if limits is not None else 0.0,
         part_scale(exponent), PART, out[0][0].reshape(-1), out[1][0].reshape(-1), rows_hit, columns_hit, counts, sums,
-        TEXELS_WIDE,
+        WIDE,
     )  # fmt: skip
     if not done or int(counts[6]) != deviation.size:
         return kernels.TWINS["tangentbake.validate.normalmap.texel_codes"].numpy(
